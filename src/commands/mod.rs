@@ -1,0 +1,4 @@
+//! The subcommands' edges: each turns parsed arguments into calls on the pure core and
+//! prints or writes the result.
+
+pub mod model;

@@ -1,0 +1,6 @@
+//! Experiments: profiles, reference signals, the runner loop, metrics and logs.
+
+pub mod profile;
+pub mod signal;
+
+pub use profile::Profile;

@@ -1,0 +1,776 @@
+//! Profiles: every setting of an experiment, from TOML, validated, with the paper's defaults.
+//!
+//! Every section and key is optional: what a file leaves out takes the default shown by
+//! `ppybench model --profile typical` and written into every log header. Unknown keys are
+//! errors, so a typo never silently falls back to a default.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::model::{Actuator, Geometry};
+
+/// Profiles built into the binary: `--profile NAME` works from any directory.
+pub const BUILTIN: &[(&str, &str)] = &[
+    ("typical", include_str!("../../profiles/typical.toml")),
+    ("batch-one", include_str!("../../profiles/batch-one.toml")),
+    ("batch-two", include_str!("../../profiles/batch-two.toml")),
+    ("non-pe", include_str!("../../profiles/non-pe.toml")),
+];
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Profile {
+    /// Short name, used in log file names.
+    pub name: String,
+    pub description: String,
+    pub actuator: ActuatorConfig,
+    pub plant: PlantConfig,
+    pub sim: SimConfig,
+    pub controller: ControllerConfig,
+    pub experiment: ExperimentConfig,
+    pub guard: GuardConfig,
+    pub logging: LoggingConfig,
+}
+
+/// Table I and the beam geometry. C_m comes from `geometry` unless `cm_m_per_c` is given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActuatorConfig {
+    pub d_m2_per_s: f64,
+    pub h_m: f64,
+    pub r_ohm: f64,
+    pub delta_m: f64,
+    pub c_f: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cm_m_per_c: Option<f64>,
+    pub geometry: Geometry,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantKind {
+    Sim,
+    Serial,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    pub kind: PlantKind,
+    pub sample_rate_hz: f64,
+    /// Serial DAQ port (only for kind = "serial").
+    pub port: String,
+    pub baud: u32,
+}
+
+/// The simulated trilayer's effects; each can be switched off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// The plant's own input range: it clamps any command to ±this, V.
+    pub input_limit_v: f64,
+    /// Simulated seconds between re-discretisations of the drifting network.
+    pub rediscretise_every_s: f64,
+    /// Allowed deviation of the network from eq. (16), 1 mHz–100 Hz (relative).
+    pub network_tolerance: f64,
+    pub drying: DryingConfig,
+    pub sensor: SensorConfig,
+    pub hysteresis: HysteresisConfig,
+    pub damage: DamageConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DryingLaw {
+    /// No drift.
+    None,
+    /// x(t) = x0 · ratio^(t / over_s).
+    Exponential,
+    /// x(t) = x0 · (1 − (1 − ratio)·t/over_s), held at x0·ratio after over_s.
+    Linear,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DryingConfig {
+    pub law: DryingLaw,
+    /// D(over_s) / D(0).
+    pub d_ratio: f64,
+    /// R(over_s) / R(0) (1 = no drift).
+    pub r_ratio: f64,
+    /// C_m(over_s) / C_m(0) (1 = no drift).
+    pub cm_ratio: f64,
+    /// The time over which the ratios are reached, s.
+    pub over_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorConfig {
+    /// Quantisation step of the displacement reading, mm (0 = off).
+    pub resolution_mm: f64,
+    /// Standard deviation of Gaussian measurement noise, mm (0 = off).
+    pub noise_sd_mm: f64,
+}
+
+/// Charge-to-bending hysteresis: y = (1 − weight)·y_lin + weight·play(y_lin, width).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HysteresisConfig {
+    pub enabled: bool,
+    /// Share of the output that passes through the play operator (0…1).
+    pub weight: f64,
+    /// Half-width of the play operator, mm of linear displacement.
+    pub play_mm: f64,
+}
+
+/// Damage from sustained high voltage: above `threshold_v` for longer than `grace_s`, the
+/// output gain decays with time constant `time_constant_s` (it never recovers).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DamageConfig {
+    pub enabled: bool,
+    pub threshold_v: f64,
+    pub grace_s: f64,
+    pub time_constant_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    Adaptive,
+    Pid,
+    FixedMf,
+}
+
+impl ControllerKind {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ControllerKind::Adaptive => "adaptive",
+            ControllerKind::Pid => "pid",
+            ControllerKind::FixedMf => "fixed-mf",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    pub kind: ControllerKind,
+    pub reference_model: ReferenceModelConfig,
+    pub estimator: EstimatorConfig,
+    pub pid: PidConfig,
+    pub fixed_mf: FixedMfConfig,
+    pub identify: IdentifyConfig,
+}
+
+/// G_m(s) = (b1m s + b2m)/(s² + a1m s + a2m), eq. (29). Output in mm per mm of reference.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReferenceModelConfig {
+    pub b1m: f64,
+    pub b2m: f64,
+    pub a1m: f64,
+    pub a2m: f64,
+}
+
+/// Least squares with forgetting and projection, eq. (25)–(28), (31). θ in mm-based units.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    /// Forgetting rate β, 1/s.
+    pub beta: f64,
+    /// H_f(s) = 1/(s² + λ1 s + λ2).
+    pub lambda1: f64,
+    pub lambda2: f64,
+    /// Projection bounds m and M of (31).
+    pub theta_min: f64,
+    pub theta_max: f64,
+    /// Initial θ̂ = (â1, â2, b̂1, b̂2).
+    pub theta0: [f64; 4],
+    /// Initial P = p0·I.
+    pub p0: f64,
+    /// Cap on trace(P): P is scaled down when it exceeds this.
+    pub trace_max: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PidConfig {
+    /// V/mm.
+    pub kp: f64,
+    /// V/(mm·s).
+    pub ki: f64,
+    /// V·s/mm.
+    pub kd: f64,
+    /// Corner of the first-order filter on the derivative, Hz.
+    pub derivative_filter_hz: f64,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FixedMfConfig {
+    /// File with a1, a2, b1, b2 written by `ppybench identify`; empty: identify first.
+    pub theta_file: String,
+}
+
+/// The identification run made before a fixed-model-following run (and by `identify`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IdentifyConfig {
+    pub duration_s: f64,
+    /// Exciting input, a signal SPEC in volts.
+    pub input: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperimentConfig {
+    pub duration_s: f64,
+    /// Reference r(t) in mm, a signal SPEC (`sine:AMP@FREQ_HZ+…`).
+    pub reference: String,
+    pub seed: u64,
+    /// Window T of the metrics (34)–(35), s.
+    pub metric_window_s: f64,
+    /// Spacing of the metric checkpoints, s.
+    pub checkpoint_every_s: f64,
+    /// Corner of the low-pass on the measured output, Hz.
+    pub output_filter_hz: f64,
+    /// Pacing: "1" real time, "10" ten times faster, "max" as fast as possible.
+    pub speed: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuardConfig {
+    /// Commands are clipped to ±v_limit, V.
+    pub v_limit: f64,
+    /// Level above which sustained voltage damages an actuator, V.
+    pub v_warn: f64,
+    /// Stop the run safely once the total time above v_warn exceeds this, s (0 = never).
+    pub above_warn_budget_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoggingConfig {
+    pub enabled: bool,
+    pub dir: String,
+}
+
+impl Default for Profile {
+    fn default() -> Self {
+        Profile {
+            name: "typical".into(),
+            description: "Table I of the paper on the 20 x 5 x 0.17 mm^3 trilayer".into(),
+            actuator: ActuatorConfig::default(),
+            plant: PlantConfig::default(),
+            sim: SimConfig::default(),
+            controller: ControllerConfig::default(),
+            experiment: ExperimentConfig::default(),
+            guard: GuardConfig::default(),
+            logging: LoggingConfig::default(),
+        }
+    }
+}
+
+impl Default for ActuatorConfig {
+    fn default() -> Self {
+        let a = Actuator::table_one();
+        ActuatorConfig {
+            d_m2_per_s: a.d,
+            h_m: a.h,
+            r_ohm: a.r,
+            delta_m: a.delta,
+            c_f: a.c,
+            cm_m_per_c: None,
+            geometry: Geometry::default(),
+        }
+    }
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        PlantConfig {
+            kind: PlantKind::Sim,
+            sample_rate_hz: 1000.0,
+            port: String::new(),
+            baud: 115_200,
+        }
+    }
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            input_limit_v: 2.0,
+            rediscretise_every_s: 5.0,
+            network_tolerance: 0.004,
+            drying: DryingConfig::default(),
+            sensor: SensorConfig::default(),
+            hysteresis: HysteresisConfig::default(),
+            damage: DamageConfig::default(),
+        }
+    }
+}
+
+impl Default for DryingConfig {
+    fn default() -> Self {
+        DryingConfig {
+            law: DryingLaw::Exponential,
+            d_ratio: 0.2,
+            r_ratio: 1.0,
+            cm_ratio: 1.0,
+            over_s: 4.0 * 3600.0,
+        }
+    }
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        SensorConfig {
+            resolution_mm: 0.005,
+            noise_sd_mm: 0.002,
+        }
+    }
+}
+
+impl Default for HysteresisConfig {
+    fn default() -> Self {
+        HysteresisConfig {
+            enabled: true,
+            weight: 0.1,
+            play_mm: 0.01,
+        }
+    }
+}
+
+impl Default for DamageConfig {
+    fn default() -> Self {
+        DamageConfig {
+            enabled: true,
+            threshold_v: 1.5,
+            grace_s: 1.0,
+            time_constant_s: 600.0,
+        }
+    }
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            kind: ControllerKind::Adaptive,
+            reference_model: ReferenceModelConfig::default(),
+            estimator: EstimatorConfig::default(),
+            pid: PidConfig::default(),
+            fixed_mf: FixedMfConfig::default(),
+            identify: IdentifyConfig::default(),
+        }
+    }
+}
+
+impl Default for ReferenceModelConfig {
+    fn default() -> Self {
+        ReferenceModelConfig {
+            b1m: 1.0,
+            b2m: 1.5,
+            a1m: 4.0,
+            a2m: 4.0,
+        }
+    }
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        EstimatorConfig {
+            beta: 0.05,
+            lambda1: 4.0,
+            lambda2: 4.0,
+            theta_min: 0.001,
+            theta_max: 1.0e4,
+            theta0: [4.0, 2.0, 1.0, 3.0],
+            p0: 100.0,
+            trace_max: 1.0e4,
+        }
+    }
+}
+
+impl Default for PidConfig {
+    fn default() -> Self {
+        PidConfig {
+            kp: 6.0,
+            ki: 6.0,
+            kd: 0.02,
+            derivative_filter_hz: 30.0,
+        }
+    }
+}
+
+impl Default for IdentifyConfig {
+    fn default() -> Self {
+        IdentifyConfig {
+            duration_s: 120.0,
+            input: "sine:0.2@0.05+sine:0.2@0.2+sine:0.2@0.7+sine:0.1@2".into(),
+        }
+    }
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        ExperimentConfig {
+            duration_s: 4.0 * 3600.0,
+            reference: "sine:0.5@0.5+sine:0.5@0.1".into(),
+            seed: 1,
+            metric_window_s: 100.0,
+            checkpoint_every_s: 1800.0,
+            output_filter_hz: 30.0,
+            speed: "1".into(),
+        }
+    }
+}
+
+impl Default for GuardConfig {
+    fn default() -> Self {
+        GuardConfig {
+            v_limit: 1.6,
+            v_warn: 1.5,
+            above_warn_budget_s: 0.0,
+        }
+    }
+}
+
+impl Default for LoggingConfig {
+    fn default() -> Self {
+        LoggingConfig {
+            enabled: true,
+            dir: "logs".into(),
+        }
+    }
+}
+
+/// How fast a run goes relative to the plant's clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Speed {
+    /// N simulated seconds per wall second (1 = real time).
+    Factor(f64),
+    /// As fast as the machine can.
+    Max,
+}
+
+impl std::str::FromStr for Speed {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let t = s.trim().trim_end_matches('x');
+        if t.eq_ignore_ascii_case("max") {
+            return Ok(Speed::Max);
+        }
+        match t.parse::<f64>() {
+            Ok(x) if x.is_finite() && x > 0.0 => Ok(Speed::Factor(x)),
+            _ => bail!("bad speed '{s}': expected a factor > 0 (1 = real time, 10, 100) or 'max'"),
+        }
+    }
+}
+
+fn check(ok: bool, file: &str, field: &str, msg: impl std::fmt::Display) -> Result<()> {
+    if ok {
+        Ok(())
+    } else {
+        bail!("{file}: {field} {msg}")
+    }
+}
+
+fn positive(file: &str, field: &str, x: f64) -> Result<()> {
+    check(
+        x.is_finite() && x > 0.0,
+        file,
+        field,
+        format!("must be a finite number > 0 (got {x})"),
+    )
+}
+
+fn non_negative(file: &str, field: &str, x: f64) -> Result<()> {
+    check(
+        x.is_finite() && x >= 0.0,
+        file,
+        field,
+        format!("must be a finite number >= 0 (got {x})"),
+    )
+}
+
+impl Profile {
+    /// Parse and validate TOML text; `origin` (a file path or `builtin:NAME`) names errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Profile> {
+        let profile: Profile = toml::from_str(text).map_err(|e| {
+            let line = e
+                .span()
+                .map(|span| text[..span.start.min(text.len())].lines().count().max(1));
+            match line {
+                Some(line) => anyhow::anyhow!("{origin}:{line}: {}", e.message()),
+                None => anyhow::anyhow!("{origin}: {}", e.message()),
+            }
+        })?;
+        profile.validate(origin)?;
+        Ok(profile)
+    }
+
+    /// `NAME` of a built-in profile, or a path to a TOML file.
+    pub fn load(name_or_path: &str) -> Result<Profile> {
+        let looks_like_path = name_or_path.contains('/')
+            || name_or_path.contains('\\')
+            || name_or_path.ends_with(".toml");
+        if !looks_like_path {
+            if let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_path) {
+                return Profile::from_toml(text, &format!("builtin:{name_or_path}"));
+            }
+            if !Path::new(name_or_path).exists() {
+                let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+                bail!(
+                    "no profile '{name_or_path}': built-in profiles are {}; or give a path to a .toml file",
+                    names.join(", ")
+                );
+            }
+        }
+        let text = std::fs::read_to_string(name_or_path)
+            .with_context(|| format!("cannot read profile {name_or_path}"))?;
+        Profile::from_toml(&text, name_or_path)
+    }
+
+    /// Every setting, defaults filled in, as TOML (written into log headers).
+    pub fn resolved_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# cannot serialise profile: {e}\n"))
+    }
+
+    /// The physical actuator at t = 0.
+    pub fn actuator(&self) -> Actuator {
+        let a = &self.actuator;
+        Actuator {
+            d: a.d_m2_per_s,
+            h: a.h_m,
+            r: a.r_ohm,
+            delta: a.delta_m,
+            c: a.c_f,
+            cm: a.cm_m_per_c.unwrap_or_else(|| a.geometry.cm(a.h_m)),
+        }
+    }
+
+    pub fn speed(&self) -> Result<Speed> {
+        self.experiment
+            .speed
+            .parse()
+            .map_err(|e| anyhow::anyhow!("experiment.speed: {e}"))
+    }
+
+    /// Check every value for physical sense; errors name `file` and the field.
+    pub fn validate(&self, file: &str) -> Result<()> {
+        let a = &self.actuator;
+        positive(file, "actuator.d_m2_per_s", a.d_m2_per_s)?;
+        positive(file, "actuator.h_m", a.h_m)?;
+        positive(file, "actuator.r_ohm", a.r_ohm)?;
+        positive(file, "actuator.delta_m", a.delta_m)?;
+        positive(file, "actuator.c_f", a.c_f)?;
+        if let Some(cm) = a.cm_m_per_c {
+            positive(file, "actuator.cm_m_per_c", cm)?;
+        }
+        let g = &a.geometry;
+        positive(file, "actuator.geometry.alpha_m3_per_c", g.alpha_m3_per_c)?;
+        positive(file, "actuator.geometry.e_ppy_pa", g.e_ppy_pa)?;
+        positive(file, "actuator.geometry.e_pvdf_pa", g.e_pvdf_pa)?;
+        positive(file, "actuator.geometry.h_pvdf_m", g.h_pvdf_m)?;
+        positive(file, "actuator.geometry.width_m", g.width_m)?;
+        positive(file, "actuator.geometry.length_m", g.length_m)?;
+        positive(
+            file,
+            "actuator.geometry.laser_distance_m",
+            g.laser_distance_m,
+        )?;
+
+        let p = &self.plant;
+        positive(file, "plant.sample_rate_hz", p.sample_rate_hz)?;
+        check(
+            p.sample_rate_hz <= 10_000.0,
+            file,
+            "plant.sample_rate_hz",
+            "must be <= 10000 Hz",
+        )?;
+        check(p.baud > 0, file, "plant.baud", "must be > 0")?;
+
+        let s = &self.sim;
+        positive(file, "sim.input_limit_v", s.input_limit_v)?;
+        positive(file, "sim.rediscretise_every_s", s.rediscretise_every_s)?;
+        positive(file, "sim.network_tolerance", s.network_tolerance)?;
+        check(
+            s.network_tolerance < 0.5,
+            file,
+            "sim.network_tolerance",
+            "must be < 0.5",
+        )?;
+        positive(file, "sim.drying.d_ratio", s.drying.d_ratio)?;
+        positive(file, "sim.drying.r_ratio", s.drying.r_ratio)?;
+        positive(file, "sim.drying.cm_ratio", s.drying.cm_ratio)?;
+        positive(file, "sim.drying.over_s", s.drying.over_s)?;
+        non_negative(file, "sim.sensor.resolution_mm", s.sensor.resolution_mm)?;
+        non_negative(file, "sim.sensor.noise_sd_mm", s.sensor.noise_sd_mm)?;
+        check(
+            (0.0..=1.0).contains(&s.hysteresis.weight),
+            file,
+            "sim.hysteresis.weight",
+            format!("must be within 0…1 (got {})", s.hysteresis.weight),
+        )?;
+        non_negative(file, "sim.hysteresis.play_mm", s.hysteresis.play_mm)?;
+        positive(file, "sim.damage.threshold_v", s.damage.threshold_v)?;
+        non_negative(file, "sim.damage.grace_s", s.damage.grace_s)?;
+        positive(file, "sim.damage.time_constant_s", s.damage.time_constant_s)?;
+
+        let rm = &self.controller.reference_model;
+        positive(file, "controller.reference_model.a1m", rm.a1m)?;
+        positive(file, "controller.reference_model.a2m", rm.a2m)?;
+        positive(file, "controller.reference_model.b2m", rm.b2m)?;
+        non_negative(file, "controller.reference_model.b1m", rm.b1m)?;
+
+        let e = &self.controller.estimator;
+        positive(file, "controller.estimator.beta", e.beta)?;
+        positive(file, "controller.estimator.lambda1", e.lambda1)?;
+        positive(file, "controller.estimator.lambda2", e.lambda2)?;
+        positive(file, "controller.estimator.theta_min", e.theta_min)?;
+        positive(file, "controller.estimator.theta_max", e.theta_max)?;
+        check(
+            e.theta_min < e.theta_max,
+            file,
+            "controller.estimator.theta_min",
+            format!(
+                "must be < theta_max (m = {} >= M = {})",
+                e.theta_min, e.theta_max
+            ),
+        )?;
+        for (i, th) in e.theta0.iter().enumerate() {
+            check(
+                th.is_finite() && (e.theta_min..=e.theta_max).contains(th),
+                file,
+                &format!("controller.estimator.theta0[{i}]"),
+                format!(
+                    "must lie in [theta_min, theta_max] = [{}, {}] (got {th})",
+                    e.theta_min, e.theta_max
+                ),
+            )?;
+        }
+        positive(file, "controller.estimator.p0", e.p0)?;
+        positive(file, "controller.estimator.trace_max", e.trace_max)?;
+        check(
+            4.0 * e.p0 <= e.trace_max,
+            file,
+            "controller.estimator.p0",
+            format!("4·p0 = {} exceeds trace_max = {}", 4.0 * e.p0, e.trace_max),
+        )?;
+
+        let pid = &self.controller.pid;
+        non_negative(file, "controller.pid.kp", pid.kp)?;
+        non_negative(file, "controller.pid.ki", pid.ki)?;
+        non_negative(file, "controller.pid.kd", pid.kd)?;
+        positive(
+            file,
+            "controller.pid.derivative_filter_hz",
+            pid.derivative_filter_hz,
+        )?;
+
+        let id = &self.controller.identify;
+        positive(file, "controller.identify.duration_s", id.duration_s)?;
+        id.input
+            .parse::<crate::experiment::signal::Signal>()
+            .map_err(|err| anyhow::anyhow!("{file}: controller.identify.input: {err}"))?;
+
+        let x = &self.experiment;
+        positive(file, "experiment.duration_s", x.duration_s)?;
+        x.reference
+            .parse::<crate::experiment::signal::Signal>()
+            .map_err(|err| anyhow::anyhow!("{file}: experiment.reference: {err}"))?;
+        positive(file, "experiment.metric_window_s", x.metric_window_s)?;
+        positive(file, "experiment.checkpoint_every_s", x.checkpoint_every_s)?;
+        positive(file, "experiment.output_filter_hz", x.output_filter_hz)?;
+        check(
+            x.output_filter_hz < p.sample_rate_hz / 2.0,
+            file,
+            "experiment.output_filter_hz",
+            "must be below half the sample rate",
+        )?;
+        self.speed()
+            .map_err(|err| anyhow::anyhow!("{file}: {err}"))?;
+
+        let gd = &self.guard;
+        positive(file, "guard.v_limit", gd.v_limit)?;
+        positive(file, "guard.v_warn", gd.v_warn)?;
+        non_negative(file, "guard.above_warn_budget_s", gd.above_warn_budget_s)?;
+        check(
+            gd.v_warn <= gd.v_limit,
+            file,
+            "guard.v_warn",
+            format!("must be <= guard.v_limit ({} > {})", gd.v_warn, gd.v_limit),
+        )?;
+        Ok(())
+    }
+
+    /// Apply `section.key=value` overrides (as `--set` gives them), then validate again.
+    pub fn with_overrides(&self, sets: &[String]) -> Result<Profile> {
+        if sets.is_empty() {
+            return Ok(self.clone());
+        }
+        let mut doc: toml::Table = toml::from_str(&self.resolved_toml())?;
+        for set in sets {
+            let Some((path, value)) = set.split_once('=') else {
+                bail!("bad --set '{set}': expected section.key=value");
+            };
+            let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
+                Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(value.into())),
+                Err(_) => toml::Value::String(value.trim().into()),
+            };
+            let keys: Vec<&str> = path.trim().split('.').collect();
+            let mut table = &mut doc;
+            for key in &keys[..keys.len() - 1] {
+                table = table
+                    .entry(key.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                    .as_table_mut()
+                    .with_context(|| format!("bad --set '{set}': '{key}' is not a section"))?;
+            }
+            table.insert(keys[keys.len() - 1].to_string(), value);
+        }
+        let text = toml::to_string(&doc)?;
+        Profile::from_toml(&text, "--set")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_load_and_validate() {
+        for (name, _) in BUILTIN {
+            let p = Profile::load(name).unwrap();
+            assert_eq!(&p.name, name);
+        }
+    }
+
+    #[test]
+    fn resolved_profile_round_trips() {
+        let p = Profile::load("batch-two").unwrap();
+        let again = Profile::from_toml(&p.resolved_toml(), "resolved").unwrap();
+        assert_eq!(p, again);
+    }
+
+    #[test]
+    fn overrides_apply_and_validate() {
+        let p = Profile::default();
+        let q = p
+            .with_overrides(&[
+                "controller.estimator.beta=0.2".into(),
+                "controller.kind=pid".into(),
+            ])
+            .unwrap();
+        assert_eq!(q.controller.estimator.beta, 0.2);
+        assert_eq!(q.controller.kind, ControllerKind::Pid);
+        let err = p.with_overrides(&["actuator.r_ohm=-1".into()]).unwrap_err();
+        assert!(err.to_string().contains("actuator.r_ohm"), "{err}");
+    }
+}

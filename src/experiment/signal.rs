@@ -1,0 +1,188 @@
+//! Signal and duration specifications typed by users: `sine:0.5@0.5+step:0.2`, `100s`, `4h`.
+
+use std::f64::consts::PI;
+use std::fmt;
+use std::str::FromStr;
+
+use anyhow::{bail, Result};
+
+/// The forms a signal SPEC accepts, for error messages and `--help`.
+pub const SIGNAL_FORMS: &str =
+    "step:AMP, sine:AMP@FREQ_HZ, or a sum joined by '+' (e.g. sine:0.3@0.5+sine:0.2@0.1)";
+
+/// One term of a signal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Term {
+    /// A constant from t = 0 on.
+    Step { amp: f64 },
+    /// amp·sin(2π·freq_hz·t).
+    Sine { amp: f64, freq_hz: f64 },
+}
+
+/// A sum of steps and sines, evaluated at time t (s).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Signal {
+    pub terms: Vec<Term>,
+}
+
+impl Signal {
+    pub fn at(&self, t: f64) -> f64 {
+        self.terms
+            .iter()
+            .map(|term| match *term {
+                Term::Step { amp } => amp,
+                Term::Sine { amp, freq_hz } => amp * (2.0 * PI * freq_hz * t).sin(),
+            })
+            .sum()
+    }
+
+    /// Largest |value| the signal can reach (sum of amplitudes).
+    pub fn peak(&self) -> f64 {
+        self.terms
+            .iter()
+            .map(|t| match *t {
+                Term::Step { amp } | Term::Sine { amp, .. } => amp.abs(),
+            })
+            .sum()
+    }
+}
+
+fn number(text: &str, what: &str, spec: &str) -> Result<f64> {
+    match text.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() => Ok(x),
+        _ => bail!(
+            "bad signal '{spec}': {what} '{text}' is not a number; accepted forms: {SIGNAL_FORMS}"
+        ),
+    }
+}
+
+impl FromStr for Signal {
+    type Err = anyhow::Error;
+
+    fn from_str(spec: &str) -> Result<Self> {
+        let mut terms = Vec::new();
+        for part in spec.split('+') {
+            let part = part.trim();
+            let Some((kind, args)) = part.split_once(':') else {
+                bail!(
+                    "bad signal '{spec}': term '{part}' has no ':'; accepted forms: {SIGNAL_FORMS}"
+                );
+            };
+            let term = match kind.trim() {
+                "step" => Term::Step {
+                    amp: number(args, "amplitude", spec)?,
+                },
+                "sine" => {
+                    let Some((amp, freq)) = args.split_once('@') else {
+                        bail!("bad signal '{spec}': sine needs AMP@FREQ_HZ; accepted forms: {SIGNAL_FORMS}");
+                    };
+                    let freq_hz = number(freq, "frequency", spec)?;
+                    if freq_hz <= 0.0 {
+                        bail!("bad signal '{spec}': frequency must be > 0 Hz; accepted forms: {SIGNAL_FORMS}");
+                    }
+                    Term::Sine {
+                        amp: number(amp, "amplitude", spec)?,
+                        freq_hz,
+                    }
+                }
+                other => bail!(
+                    "bad signal '{spec}': unknown term '{other}'; accepted forms: {SIGNAL_FORMS}"
+                ),
+            };
+            terms.push(term);
+        }
+        Ok(Signal { terms })
+    }
+}
+
+impl fmt::Display for Signal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, term) in self.terms.iter().enumerate() {
+            if i > 0 {
+                f.write_str("+")?;
+            }
+            match term {
+                Term::Step { amp } => write!(f, "step:{amp}")?,
+                Term::Sine { amp, freq_hz } => write!(f, "sine:{amp}@{freq_hz}")?,
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The forms a duration accepts.
+pub const DURATION_FORMS: &str =
+    "a number with a unit: 500ms, 100s, 30m, 4h (or plain seconds: 100)";
+
+/// Parse `100s`, `30m`, `4h`, `500ms` or plain seconds into seconds.
+pub fn parse_duration(text: &str) -> Result<f64> {
+    let t = text.trim();
+    let (num, scale) = if let Some(n) = t.strip_suffix("ms") {
+        (n, 1e-3)
+    } else if let Some(n) = t.strip_suffix('s') {
+        (n, 1.0)
+    } else if let Some(n) = t.strip_suffix('m') {
+        (n, 60.0)
+    } else if let Some(n) = t.strip_suffix('h') {
+        (n, 3600.0)
+    } else {
+        (t, 1.0)
+    };
+    match num.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x * scale),
+        _ => bail!("bad duration '{text}': expected {DURATION_FORMS}"),
+    }
+}
+
+/// Seconds as the shortest of `4h`, `30m`, `100s`, `0.5s`.
+pub fn format_duration(seconds: f64) -> String {
+    if seconds >= 3600.0 && (seconds / 3600.0).fract() == 0.0 {
+        format!("{}h", seconds / 3600.0)
+    } else if seconds >= 60.0 && (seconds / 60.0).fract() == 0.0 {
+        format!("{}m", seconds / 60.0)
+    } else {
+        format!("{seconds}s")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_sums_of_sines_and_steps() {
+        let s: Signal = "sine:0.5@0.5 + sine:0.5@0.1+step:0.2".parse().unwrap();
+        assert_eq!(s.terms.len(), 3);
+        assert!((s.at(0.5) - (0.5 + 0.5 * (0.1 * PI).sin() + 0.2)).abs() < 1e-12);
+        assert_eq!(s.to_string().parse::<Signal>().unwrap(), s);
+        assert!((s.peak() - 1.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_signals_show_the_accepted_forms() {
+        for bad in [
+            "", "sine:1", "sine:x@1", "ramp:1", "sine:1@0", "step:", "step:inf",
+        ] {
+            let err = bad.parse::<Signal>().unwrap_err().to_string();
+            assert!(err.contains("accepted forms"), "{bad}: {err}");
+        }
+    }
+
+    #[test]
+    fn durations() {
+        assert_eq!(parse_duration("100s").unwrap(), 100.0);
+        assert_eq!(parse_duration("30m").unwrap(), 1800.0);
+        assert_eq!(parse_duration("4h").unwrap(), 14400.0);
+        assert_eq!(parse_duration("250ms").unwrap(), 0.25);
+        assert_eq!(parse_duration("12").unwrap(), 12.0);
+        for bad in ["", "h", "-1s", "4d", "nan"] {
+            assert!(parse_duration(bad)
+                .unwrap_err()
+                .to_string()
+                .contains("500ms"));
+        }
+        assert_eq!(format_duration(14400.0), "4h");
+        assert_eq!(format_duration(1800.0), "30m");
+        assert_eq!(format_duration(100.0), "100s");
+    }
+}

@@ -1,0 +1,10 @@
+//! Physics of the trilayer PPy actuator (paper Sections II–III). Pure: numbers in, numbers out.
+
+pub mod full;
+pub mod network;
+pub mod params;
+pub mod reduced;
+
+pub use full::full_tf;
+pub use params::{Actuator, Geometry};
+pub use reduced::{SecondOrder, ThirdOrder};

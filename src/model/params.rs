@@ -1,0 +1,103 @@
+//! Physical parameters: Table I of the paper and the geometry behind C_m of eq. (15).
+
+use serde::{Deserialize, Serialize};
+
+/// What C_m (eq. 15) is made of: electromechanical coupling and beam geometry.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Geometry {
+    /// Strain-to-charge ratio α, m³/C.
+    pub alpha_m3_per_c: f64,
+    /// Young's modulus of PPy, Pa.
+    pub e_ppy_pa: f64,
+    /// Young's modulus of the PVDF layer, Pa.
+    pub e_pvdf_pa: f64,
+    /// Half the PVDF thickness, m.
+    pub h_pvdf_m: f64,
+    /// Width W of the PPy layer, m.
+    pub width_m: f64,
+    /// Length L of the PPy layer, m.
+    pub length_m: f64,
+    /// Distance l from the clamp to the laser spot, m.
+    pub laser_distance_m: f64,
+}
+
+impl Geometry {
+    /// C_m of eq. (15) in m/C, for PPy thickness `h_m`.
+    pub fn cm(&self, h_m: f64) -> f64 {
+        let k = 1.0 + h_m / self.h_pvdf_m;
+        let l = self.laser_distance_m;
+        3.0 * self.alpha_m3_per_c * l * l * (k * k - 1.0)
+            / (8.0
+                * self.h_pvdf_m
+                * h_m
+                * self.width_m
+                * self.length_m
+                * (k * k * k + self.e_pvdf_pa / self.e_ppy_pa - 1.0))
+    }
+}
+
+impl Default for Geometry {
+    /// The 20 × 5 × 0.17 mm³ sample of the paper (Sec. V): PPy 30 µm a side on 110 µm PVDF.
+    /// α = 2e-10 m³/C and E_ppy = 0.8 GPa are in the range Madden reports for PF6-doped PPy,
+    /// E_pvdf = 0.44 GPa for the porous PVDF (Alici et al.); the laser spot sits 17.5 mm from
+    /// the clamp, near the free tip. The result, about 3.4 mm/V static, puts the paper's
+    /// batch-two reference near 1 V at the start of a run, as in its Fig. 14.
+    fn default() -> Self {
+        Geometry {
+            alpha_m3_per_c: 2.0e-10,
+            e_ppy_pa: 0.8e9,
+            e_pvdf_pa: 440.0e6,
+            h_pvdf_m: 55.0e-6,
+            width_m: 5.0e-3,
+            length_m: 20.0e-3,
+            laser_distance_m: 17.5e-3,
+        }
+    }
+}
+
+/// The diffusive–elastic–metal model's parameters, SI units throughout.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Actuator {
+    /// Diffusion coefficient D, m²/s.
+    pub d: f64,
+    /// PPy layer thickness h, m.
+    pub h: f64,
+    /// Electrolyte and contact resistance R, Ω.
+    pub r: f64,
+    /// Double-layer thickness δ, m.
+    pub delta: f64,
+    /// Double-layer capacitance C, F.
+    pub c: f64,
+    /// Displacement per transferred charge C_m of eq. (15), m/C.
+    pub cm: f64,
+}
+
+impl Actuator {
+    /// Table I with C_m from the default geometry.
+    pub fn table_one() -> Self {
+        Actuator {
+            d: 2.0e-10,
+            h: 30.0e-6,
+            r: 15.0,
+            delta: 25.0e-9,
+            c: 5.33e-5,
+            cm: Geometry::default().cm(30.0e-6),
+        }
+    }
+
+    /// The same actuator with another diffusion coefficient.
+    pub fn with_d(self, d: f64) -> Self {
+        Actuator { d, ..self }
+    }
+
+    /// Static gain of the full model (16), m/V: C_m·C·(1 + h/δ).
+    pub fn static_gain_m_per_v(&self) -> f64 {
+        self.cm * self.c * (1.0 + self.h / self.delta)
+    }
+
+    /// π²D/(2h)²: the slowest diffusion pole of the series (17), rad/s.
+    pub fn diffusion_rate(&self) -> f64 {
+        std::f64::consts::PI.powi(2) * self.d / (4.0 * self.h * self.h)
+    }
+}

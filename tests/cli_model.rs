@@ -1,0 +1,77 @@
+//! `ppybench model` end to end: the binary prints the paper's numbers and writes Fig. 5/6 data.
+
+use std::process::Command;
+
+fn ppybench() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ppybench"))
+}
+
+#[test]
+fn model_json_has_the_paper_numbers() {
+    let out = ppybench().args(["model", "--json"]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let a = v["a_prime"].as_array().unwrap();
+    let close = |x: &serde_json::Value, want: f64| (x.as_f64().unwrap() / want - 1.0).abs() < 0.01;
+    assert!(
+        close(&a[0], 2.32e3) && close(&a[1], 9.79e3) && close(&a[2], 3.38e3),
+        "{v}"
+    );
+    let p = v["poles"].as_array().unwrap();
+    assert!(
+        close(&p[0], -0.38) && close(&p[1], -2319.0) && close(&p[2], -3.84),
+        "{v}"
+    );
+}
+
+#[test]
+fn model_writes_bode_and_ratio_csv() {
+    let dir = std::env::temp_dir().join(format!("ppybench-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bode = dir.join("bode.csv");
+    let ratio = dir.join("ratio.csv");
+    let out = ppybench()
+        .args(["model", "--bode"])
+        .arg(&bode)
+        .arg("--ratio")
+        .arg(&ratio)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&bode).unwrap();
+    let rows: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    assert!(rows[0].starts_with("freq_hz,"), "{}", rows[0]);
+    assert_eq!(rows.len(), 602);
+    let text = std::fs::read_to_string(&ratio).unwrap();
+    assert!(text.lines().filter(|l| !l.starts_with('#')).count() > 100);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn model_bad_profile_fails_with_a_clear_error() {
+    let dir = std::env::temp_dir().join(format!("ppybench-badp-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("bad.toml");
+    std::fs::write(&file, "[actuator]\nd_m2_per_s = -2e-10\n").unwrap();
+    let out = ppybench()
+        .args(["model", "--profile"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("bad.toml") && err.contains("actuator.d_m2_per_s"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
