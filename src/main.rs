@@ -1,13 +1,12 @@
 //! The `ppybench` command line: parse, load the profile, pick the front end. Nothing else.
+//! Each subcommand's arguments and work live in `ppybench::commands::<name>`.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 use ppybench::commands;
-use ppybench::experiment::Profile;
 
 #[derive(Parser)]
 #[command(
@@ -26,39 +25,12 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// The paper's reduced models (eq. 18, 24) from a profile's physical parameters.
-    Model {
-        /// Built-in profile name or path to a TOML file.
-        #[arg(long, default_value = "typical")]
-        profile: String,
-        /// Print one JSON object instead of text.
-        #[arg(long)]
-        json: bool,
-        /// Write Bode data of (16), (18), (24) from 1 mHz to 1 kHz (Fig. 6) to this CSV.
-        #[arg(long, value_name = "FILE.csv")]
-        bode: Option<PathBuf>,
-        /// Write the Fig. 5 separation ratio for D from 1e-14 to 1e-9 m^2/s to this CSV.
-        #[arg(long, value_name = "FILE.csv")]
-        ratio: Option<PathBuf>,
-    },
+    Model(commands::model::ModelArgs),
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        Some(Command::Model {
-            profile,
-            json,
-            bode,
-            ratio,
-        }) => {
-            let profile = Profile::load(&profile)?;
-            commands::model::run(commands::model::ModelArgs {
-                profile: &profile,
-                json,
-                bode: bode.as_deref(),
-                ratio: ratio.as_deref(),
-            })?;
-            Ok(ExitCode::SUCCESS)
-        }
+        Some(Command::Model(args)) => commands::model::run(args).map(|()| ExitCode::SUCCESS),
         None => {
             eprintln!(
                 "ppybench: the experiment front ends are not built yet; try `ppybench model`"

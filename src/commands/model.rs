@@ -2,7 +2,7 @@
 
 use std::f64::consts::PI;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use nalgebra::Complex;
@@ -167,21 +167,32 @@ fn write_csv<const N: usize>(path: &Path, header: &str, rows: &[[f64; N]]) -> Re
         .with_context(|| format!("cannot write {}", path.display()))
 }
 
-pub struct ModelArgs<'a> {
-    pub profile: &'a Profile,
+/// `ppybench model`: the paper's reduced models (eq. 18, 24) from a profile's physical parameters.
+#[derive(Debug, clap::Args)]
+pub struct ModelArgs {
+    /// Built-in profile name or path to a TOML file.
+    #[arg(long, default_value = "typical")]
+    pub profile: String,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
     pub json: bool,
-    pub bode: Option<&'a Path>,
-    pub ratio: Option<&'a Path>,
+    /// Write Bode data of (16), (18), (24) from 1 mHz to 1 kHz (Fig. 6) to this CSV.
+    #[arg(long, value_name = "FILE.csv")]
+    pub bode: Option<PathBuf>,
+    /// Write the Fig. 5 separation ratio for D from 1e-14 to 1e-9 m^2/s to this CSV.
+    #[arg(long, value_name = "FILE.csv")]
+    pub ratio: Option<PathBuf>,
 }
 
 pub fn run(args: ModelArgs) -> Result<()> {
-    let report = ModelReport::new(args.profile.actuator());
+    let profile = Profile::load(&args.profile)?;
+    let report = ModelReport::new(profile.actuator());
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report.json())?);
     } else {
         print!("{}", report.text());
     }
-    if let Some(path) = args.bode {
+    if let Some(path) = args.bode.as_deref() {
         write_csv(
             path,
             "freq_hz,mag_full_db,phase_full_deg,mag_third_db,phase_third_deg,mag_reduced_db,phase_reduced_deg",
@@ -191,7 +202,7 @@ pub fn run(args: ModelArgs) -> Result<()> {
             println!("Bode data (Fig. 6) written to {}", path.display());
         }
     }
-    if let Some(path) = args.ratio {
+    if let Some(path) = args.ratio.as_deref() {
         write_csv(path, "d_m2_per_s,ratio", &ratio_rows(&report.actuator, 201))?;
         if !args.json {
             println!("Fig. 5 ratio data written to {}", path.display());
