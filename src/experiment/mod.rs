@@ -4,3 +4,5 @@ pub mod profile;
 pub mod signal;
 
 pub use profile::Profile;
+pub mod guard;
+pub mod summary;

@@ -1,0 +1,146 @@
+//! The one voltage safety gate (DESIGN.md §1): every command passes here before the plant.
+//!
+//! It clips to ±v_limit, counts saturated samples, accumulates time above v_warn (the level
+//! above which the paper damaged an actuator) and its longest stretch, and says when that
+//! time has used up the profile's budget so the runner can stop safely.
+
+use crate::experiment::profile::GuardConfig;
+use crate::plant::flags;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Guard {
+    v_limit: f64,
+    v_warn: f64,
+    budget_s: f64,
+    /// What the guard has seen so far.
+    pub stats: GuardStats,
+}
+
+/// Counters shown live and in the summary.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct GuardStats {
+    /// Samples whose command was clipped to ±v_limit.
+    pub saturated_samples: u64,
+    /// Total time with |V| > v_warn, s.
+    pub above_warn_s: f64,
+    /// Longest uninterrupted stretch with |V| > v_warn, s.
+    pub longest_above_warn_s: f64,
+    /// The present stretch above v_warn, s (0 when below).
+    pub current_above_warn_s: f64,
+    /// Largest |V| applied, V.
+    pub v_max_abs: f64,
+}
+
+impl Guard {
+    pub fn new(cfg: &GuardConfig) -> Guard {
+        Guard {
+            v_limit: cfg.v_limit,
+            v_warn: cfg.v_warn,
+            budget_s: cfg.above_warn_budget_s,
+            stats: GuardStats::default(),
+        }
+    }
+
+    pub fn v_limit(&self) -> f64 {
+        self.v_limit
+    }
+
+    pub fn v_warn(&self) -> f64 {
+        self.v_warn
+    }
+
+    /// The voltage to apply for a command held over a step of `h` seconds, and the sample
+    /// flags it earns. A non-finite command (a controller fault) becomes 0 V and counts as
+    /// saturated, so it is visible rather than silently passed on.
+    pub fn clip(&mut self, v_cmd: f64, h: f64) -> (f64, u32) {
+        let mut sample_flags = 0;
+        let v = if !v_cmd.is_finite() {
+            sample_flags |= flags::SATURATED;
+            0.0
+        } else if v_cmd.abs() > self.v_limit {
+            sample_flags |= flags::SATURATED;
+            self.v_limit.copysign(v_cmd)
+        } else {
+            v_cmd
+        };
+        if sample_flags & flags::SATURATED != 0 {
+            self.stats.saturated_samples += 1;
+        }
+        self.account(v, h);
+        if v.abs() > self.v_warn {
+            sample_flags |= flags::ABOVE_WARN;
+        }
+        (v, sample_flags)
+    }
+
+    /// Account for the voltage the plant actually held (it may clamp further).
+    fn account(&mut self, v: f64, h: f64) {
+        let s = &mut self.stats;
+        s.v_max_abs = s.v_max_abs.max(v.abs());
+        if v.abs() > self.v_warn {
+            s.above_warn_s += h;
+            s.current_above_warn_s += h;
+            s.longest_above_warn_s = s.longest_above_warn_s.max(s.current_above_warn_s);
+        } else {
+            s.current_above_warn_s = 0.0;
+        }
+    }
+
+    /// Some(reason) once the time above v_warn exceeds the budget (0 = no budget).
+    pub fn budget_exceeded(&self) -> Option<String> {
+        (self.budget_s > 0.0 && self.stats.above_warn_s > self.budget_s).then(|| {
+            format!(
+                "voltage budget used up: {:.3} s above {} V (budget {} s)",
+                self.stats.above_warn_s, self.v_warn, self.budget_s
+            )
+        })
+    }
+
+    /// True while the present command is being clipped or is above the warning level.
+    pub fn warning(&self, last_flags: u32) -> bool {
+        last_flags & (flags::SATURATED | flags::ABOVE_WARN) != 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn guard(budget: f64) -> Guard {
+        Guard::new(&GuardConfig {
+            v_limit: 1.6,
+            v_warn: 1.5,
+            above_warn_budget_s: budget,
+        })
+    }
+
+    #[test]
+    fn clips_and_counts() {
+        let mut g = guard(0.0);
+        assert_eq!(g.clip(1.0, 1e-3), (1.0, 0));
+        let (v, f) = g.clip(-3.0, 1e-3);
+        assert_eq!(v, -1.6);
+        assert_eq!(f, flags::SATURATED | flags::ABOVE_WARN);
+        let (v, f) = g.clip(f64::NAN, 1e-3);
+        assert_eq!((v, f), (0.0, flags::SATURATED));
+        assert_eq!(g.stats.saturated_samples, 2);
+        assert_eq!(g.stats.v_max_abs, 1.6);
+    }
+
+    #[test]
+    fn stretches_above_warning_and_budget() {
+        let mut g = guard(0.0045);
+        for _ in 0..3 {
+            g.clip(1.55, 1e-3);
+        }
+        g.clip(0.0, 1e-3);
+        assert!(g.budget_exceeded().is_none());
+        for _ in 0..2 {
+            g.clip(1.55, 1e-3);
+        }
+        assert!((g.stats.above_warn_s - 5e-3).abs() < 1e-12);
+        assert!((g.stats.longest_above_warn_s - 3e-3).abs() < 1e-12);
+        assert!(g.budget_exceeded().unwrap().contains("budget"));
+        assert!(guard(0.0).budget_exceeded().is_none());
+    }
+}

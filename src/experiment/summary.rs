@@ -1,0 +1,273 @@
+//! The end-of-run summary (`--batch --summary FILE.json`, `compare.json`, the log footer),
+//! its paper-style table, and `--fail-if` conditions for CI.
+
+use std::fmt::Write as _;
+
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+/// One row of the e_a / e_m table (eq. 34–35 over [t0, t0 + T]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointRow {
+    /// Window start t0, hours.
+    pub t_h: f64,
+    pub e_a: f64,
+    pub e_m: f64,
+    /// max |V| over the window, V.
+    pub v_max: f64,
+    /// RMS V over the window, V.
+    pub v_rms: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub profile: String,
+    pub controller: String,
+    pub plant: String,
+    pub seed: u64,
+    /// Samples taken (including missing ones).
+    pub samples: u64,
+    /// Plant time covered, s.
+    pub duration_s: f64,
+    /// Wall-clock time of the run, s.
+    pub wall_s: f64,
+    pub checkpoints: Vec<CheckpointRow>,
+    pub saturated_samples: u64,
+    /// Samples missing or corrupt on the link.
+    pub dropped_samples: u64,
+    /// Time with |V| above the warning level, s, and its longest stretch.
+    pub above_warn_s: f64,
+    pub longest_above_warn_s: f64,
+    /// Largest |V| applied over the whole run, V.
+    pub v_max: f64,
+    pub stop_reason: String,
+    /// The log file, if one was written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log: Option<String>,
+}
+
+impl Summary {
+    /// True when the run went to its planned end.
+    pub fn completed(&self) -> bool {
+        self.stop_reason == STOP_COMPLETED
+    }
+
+    /// The paper-style table: e_a and e_m per checkpoint, max and RMS |V|.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "{} / {} on {}: {} samples, {:.1} s of plant time in {:.2} s wall; stop: {}",
+            self.profile,
+            self.controller,
+            self.plant,
+            self.samples,
+            self.duration_s,
+            self.wall_s,
+            self.stop_reason
+        );
+        let _ = writeln!(
+            out,
+            "{:>8} {:>9} {:>9} {:>10} {:>10}",
+            "t0 [h]", "e_a [%]", "e_m [%]", "max|V| [V]", "RMS V [V]"
+        );
+        for c in &self.checkpoints {
+            let _ = writeln!(
+                out,
+                "{:>8.3} {:>9.2} {:>9.2} {:>10.4} {:>10.4}",
+                c.t_h,
+                100.0 * c.e_a,
+                100.0 * c.e_m,
+                c.v_max,
+                c.v_rms
+            );
+        }
+        let _ = writeln!(
+            out,
+            "saturated samples: {}   dropped samples: {}   time above warning: {:.3} s (longest {:.3} s)   max |V|: {:.4} V",
+            self.saturated_samples,
+            self.dropped_samples,
+            self.above_warn_s,
+            self.longest_above_warn_s,
+            self.v_max
+        );
+        if let Some(log) = &self.log {
+            let _ = writeln!(out, "log: {log}");
+        }
+        out
+    }
+}
+
+pub const STOP_COMPLETED: &str = "completed";
+
+/// A `--fail-if` condition: `e_a>0.05`, `max(e_m)>=0.1`, `v_max>1.5`, `saturated_samples>0`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FailIf {
+    text: String,
+    quantity: Quantity,
+    over_all: bool,
+    op: Op,
+    threshold: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Quantity {
+    Ea,
+    Em,
+    VMax,
+    VRms,
+    Saturated,
+    Dropped,
+    AboveWarn,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Op {
+    Gt,
+    Ge,
+    Lt,
+    Le,
+}
+
+pub const FAIL_IF_FORMS: &str = "QUANTITY OP NUMBER, QUANTITY one of e_a, e_m, v_max, v_rms \
+(last checkpoint), max(e_a), max(e_m), max(v_max), max(v_rms) (over all checkpoints), \
+saturated_samples, dropped_samples, above_warn_s; OP one of > >= < <= (e.g. 'e_a>0.05')";
+
+impl std::str::FromStr for FailIf {
+    type Err = anyhow::Error;
+
+    fn from_str(text: &str) -> Result<FailIf> {
+        let compact: String = text.chars().filter(|c| !c.is_whitespace()).collect();
+        let Some(at) = compact.find(['>', '<']) else {
+            bail!("bad --fail-if '{text}': no comparison; expected {FAIL_IF_FORMS}");
+        };
+        let (lhs, rest) = compact.split_at(at);
+        let (op, rhs) = if let Some(r) = rest.strip_prefix(">=") {
+            (Op::Ge, r)
+        } else if let Some(r) = rest.strip_prefix("<=") {
+            (Op::Le, r)
+        } else if let Some(r) = rest.strip_prefix('>') {
+            (Op::Gt, r)
+        } else {
+            (Op::Lt, &rest[1..])
+        };
+        let (name, over_all) = match lhs.strip_prefix("max(").and_then(|s| s.strip_suffix(')')) {
+            Some(inner) => (inner, true),
+            None => (lhs, false),
+        };
+        let quantity = match name {
+            "e_a" => Quantity::Ea,
+            "e_m" => Quantity::Em,
+            "v_max" => Quantity::VMax,
+            "v_rms" => Quantity::VRms,
+            "saturated_samples" if !over_all => Quantity::Saturated,
+            "dropped_samples" if !over_all => Quantity::Dropped,
+            "above_warn_s" if !over_all => Quantity::AboveWarn,
+            _ => {
+                bail!("bad --fail-if '{text}': unknown quantity '{lhs}'; expected {FAIL_IF_FORMS}")
+            }
+        };
+        let threshold: f64 = match rhs.parse() {
+            Ok(x) if f64::is_finite(x) => x,
+            _ => bail!("bad --fail-if '{text}': '{rhs}' is not a number; expected {FAIL_IF_FORMS}"),
+        };
+        Ok(FailIf {
+            text: text.trim().to_string(),
+            quantity,
+            over_all,
+            op,
+            threshold,
+        })
+    }
+}
+
+impl FailIf {
+    /// Some(message) when the condition holds for this summary.
+    pub fn check(&self, s: &Summary) -> Option<String> {
+        let of = |c: &CheckpointRow| match self.quantity {
+            Quantity::Ea => c.e_a,
+            Quantity::Em => c.e_m,
+            Quantity::VMax => c.v_max,
+            _ => c.v_rms,
+        };
+        let value = match self.quantity {
+            Quantity::Saturated => s.saturated_samples as f64,
+            Quantity::Dropped => s.dropped_samples as f64,
+            Quantity::AboveWarn => s.above_warn_s,
+            _ if self.over_all => s.checkpoints.iter().map(of).fold(f64::NAN, f64::max),
+            _ => s.checkpoints.last().map(of).unwrap_or(f64::NAN),
+        };
+        // A run without any checkpoint cannot show it met the condition: fail loudly.
+        if value.is_nan() {
+            return Some(format!("--fail-if '{}': no checkpoint to test", self.text));
+        }
+        let holds = match self.op {
+            Op::Gt => value > self.threshold,
+            Op::Ge => value >= self.threshold,
+            Op::Lt => value < self.threshold,
+            Op::Le => value <= self.threshold,
+        };
+        holds.then(|| format!("--fail-if '{}' holds: value is {value:.6}", self.text))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary() -> Summary {
+        let row = |t_h, e_a| CheckpointRow {
+            t_h,
+            e_a,
+            e_m: 2.0 * e_a,
+            v_max: 1.2,
+            v_rms: 0.5,
+        };
+        Summary {
+            profile: "batch-one".into(),
+            controller: "adaptive".into(),
+            plant: "sim".into(),
+            seed: 1,
+            samples: 10,
+            duration_s: 0.01,
+            wall_s: 0.0,
+            checkpoints: vec![row(0.0, 0.08), row(0.5, 0.03)],
+            saturated_samples: 3,
+            dropped_samples: 0,
+            above_warn_s: 0.0,
+            longest_above_warn_s: 0.0,
+            v_max: 1.2,
+            stop_reason: STOP_COMPLETED.into(),
+            log: None,
+        }
+    }
+
+    #[test]
+    fn fail_if_last_and_max() {
+        let s = summary();
+        let f = |t: &str| t.parse::<FailIf>().unwrap().check(&s);
+        assert!(f("e_a>0.05").is_none());
+        assert!(f("max(e_a) > 0.05").is_some());
+        assert!(f("e_m>=0.06").is_some());
+        assert!(f("v_max<1.0").is_none());
+        assert!(f("saturated_samples>0").is_some());
+        assert!(f("dropped_samples>0").is_none());
+    }
+
+    #[test]
+    fn fail_if_errors_show_forms() {
+        for bad in ["e_a", "e_x>1", "e_a>abc", "max(saturated_samples)>1"] {
+            let err = bad.parse::<FailIf>().unwrap_err().to_string();
+            assert!(err.contains("QUANTITY OP NUMBER"), "{err}");
+        }
+    }
+
+    #[test]
+    fn summary_json_round_trips_and_table_lists_rows() {
+        let s = summary();
+        let text = serde_json::to_string(&s).unwrap();
+        assert_eq!(serde_json::from_str::<Summary>(&text).unwrap(), s);
+        let table = s.table();
+        assert!(table.contains("   0.500      3.00      6.00"), "{table}");
+    }
+}
