@@ -5,4 +5,5 @@ pub mod signal;
 
 pub use profile::Profile;
 pub mod guard;
+pub mod pacer;
 pub mod summary;

@@ -47,6 +47,67 @@ impl Signal {
     }
 }
 
+/// A signal sampled at t = k·h, k = 0, 1, 2, … without a `sin` per term per sample: each sine
+/// is a phasor rotated by ωh every step, re-anchored on the exact value every
+/// [`SignalGen::REANCHOR`] steps so rounding cannot drift (the two agree to ~1e-13).
+#[derive(Debug, Clone)]
+pub struct SignalGen {
+    signal: Signal,
+    h: f64,
+    k: u64,
+    constant: f64,
+    /// Per sine: amplitude, (cos, sin) of the present phase, (cos, sin) of ωh.
+    phasors: Vec<(f64, [f64; 2], [f64; 2])>,
+}
+
+impl SignalGen {
+    pub const REANCHOR: u64 = 1024;
+
+    pub fn new(signal: &Signal, h: f64) -> SignalGen {
+        let mut g = SignalGen {
+            signal: signal.clone(),
+            h,
+            k: 0,
+            constant: 0.0,
+            phasors: Vec::new(),
+        };
+        for term in &signal.terms {
+            match *term {
+                Term::Step { amp } => g.constant += amp,
+                Term::Sine { amp, freq_hz } => {
+                    let wh = 2.0 * PI * freq_hz * h;
+                    g.phasors.push((amp, [1.0, 0.0], [wh.cos(), wh.sin()]));
+                }
+            }
+        }
+        g
+    }
+
+    /// The value at t = k·h for the present k, then advance k.
+    pub fn next_value(&mut self) -> f64 {
+        if self.k % Self::REANCHOR == 0 && self.k > 0 {
+            let t = self.k as f64 * self.h;
+            let mut i = 0;
+            for term in &self.signal.terms {
+                if let Term::Sine { freq_hz, .. } = *term {
+                    let phase = 2.0 * PI * freq_hz * t;
+                    self.phasors[i].1 = [phase.cos(), phase.sin()];
+                    i += 1;
+                }
+            }
+        }
+        let mut value = self.constant;
+        for (amp, [c, s], [cr, sr]) in &mut self.phasors {
+            value += *amp * *s;
+            let (c2, s2) = (*c * *cr - *s * *sr, *s * *cr + *c * *sr);
+            *c = c2;
+            *s = s2;
+        }
+        self.k += 1;
+        value
+    }
+}
+
 fn number(text: &str, what: &str, spec: &str) -> Result<f64> {
     match text.trim().parse::<f64>() {
         Ok(x) if x.is_finite() => Ok(x),
@@ -184,5 +245,16 @@ mod tests {
         assert_eq!(format_duration(14400.0), "4h");
         assert_eq!(format_duration(1800.0), "30m");
         assert_eq!(format_duration(100.0), "100s");
+    }
+
+    #[test]
+    fn generator_matches_direct_evaluation() {
+        let sig: Signal = "sine:0.5@0.5+sine:0.5@0.1+step:0.2".parse().unwrap();
+        let mut g = SignalGen::new(&sig, 1e-3);
+        for k in 0..200_000u64 {
+            let v = g.next_value();
+            let want = sig.at(k as f64 * 1e-3);
+            assert!((v - want).abs() < 1e-11, "k = {k}: {v} vs {want}");
+        }
     }
 }

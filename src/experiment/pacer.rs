@@ -1,0 +1,157 @@
+//! Pacing of a counter-ticked plant against the wall clock, and loop timing statistics.
+//!
+//! The simulated trilayer produces samples as fast as asked; the pacer holds sample k back
+//! until `start + k·h/speed` so a run is real time (or N times faster). Deadlines are absolute,
+//! so sleep overshoot never accumulates. A device-timed plant (the serial DAQ) is not paced.
+
+use std::time::{Duration, Instant};
+
+use crate::experiment::profile::Speed;
+
+pub struct Pacer {
+    speed: Speed,
+    start: Option<Instant>,
+    period: Duration,
+    timing: Timing,
+}
+
+impl Pacer {
+    /// `h` is the plant's sample period in s of plant time.
+    pub fn new(speed: Speed, h: f64) -> Pacer {
+        let period = match speed {
+            Speed::Factor(f) => Duration::from_secs_f64(h / f),
+            Speed::Max => Duration::ZERO,
+        };
+        Pacer {
+            speed,
+            start: None,
+            period,
+            timing: Timing::new(period),
+        }
+    }
+
+    pub fn speed(&self) -> Speed {
+        self.speed
+    }
+
+    /// Wait for the deadline of sample `k` (no wait at `Speed::Max`), then note when it came.
+    pub fn wait(&mut self, k: u64) {
+        let start = *self.start.get_or_insert_with(Instant::now);
+        if let Speed::Factor(_) = self.speed {
+            let deadline = start + self.period.mul_f64(k as f64);
+            let now = Instant::now();
+            if deadline > now {
+                std::thread::sleep(deadline - now);
+            }
+        }
+        self.timing.tick(Instant::now());
+    }
+
+    pub fn timing(&self) -> &Timing {
+        &self.timing
+    }
+}
+
+/// Achieved sample rate and sample-period jitter, measured on the wall clock.
+#[derive(Debug, Clone)]
+pub struct Timing {
+    nominal: Duration,
+    first: Option<Instant>,
+    last: Option<Instant>,
+    ticks: u64,
+    /// Histogram of |period − nominal| in 10 µs bins (the last bin collects ≥ 10 ms).
+    jitter_bins: Vec<u64>,
+}
+
+const JITTER_BIN_S: f64 = 10e-6;
+const JITTER_BINS: usize = 1000;
+
+/// A copy of the timing figures for display and the summary.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TimingStats {
+    /// Samples per wall second since the start.
+    pub achieved_hz: f64,
+    /// 99th percentile of |sample period − nominal|, s (0 when unpaced).
+    pub jitter_p99_s: f64,
+}
+
+impl Timing {
+    fn new(nominal: Duration) -> Timing {
+        Timing {
+            nominal,
+            first: None,
+            last: None,
+            ticks: 0,
+            jitter_bins: vec![0; JITTER_BINS],
+        }
+    }
+
+    fn tick(&mut self, now: Instant) {
+        if let Some(last) = self.last {
+            let period = now.duration_since(last).as_secs_f64();
+            let dev = (period - self.nominal.as_secs_f64()).abs();
+            let bin = ((dev / JITTER_BIN_S) as usize).min(JITTER_BINS - 1);
+            self.jitter_bins[bin] += 1;
+        } else {
+            self.first = Some(now);
+        }
+        self.last = Some(now);
+        self.ticks += 1;
+    }
+
+    pub fn stats(&self) -> TimingStats {
+        let achieved_hz = match (self.first, self.last) {
+            (Some(a), Some(b)) if self.ticks > 1 && b > a => {
+                (self.ticks - 1) as f64 / b.duration_since(a).as_secs_f64()
+            }
+            _ => 0.0,
+        };
+        let total: u64 = self.jitter_bins.iter().sum();
+        let mut jitter_p99_s = 0.0;
+        if total > 0 && !self.nominal.is_zero() {
+            let want = (total as f64 * 0.99).ceil() as u64;
+            let mut seen = 0;
+            for (i, n) in self.jitter_bins.iter().enumerate() {
+                seen += n;
+                if seen >= want {
+                    jitter_p99_s = (i + 1) as f64 * JITTER_BIN_S;
+                    break;
+                }
+            }
+        }
+        TimingStats {
+            achieved_hz,
+            jitter_p99_s,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paced_run_keeps_the_rate() {
+        // 200 samples at 1 kHz plant time, 10× faster: 20 ms of wall time.
+        let mut p = Pacer::new(Speed::Factor(10.0), 1e-3);
+        let t0 = Instant::now();
+        for k in 0..200 {
+            p.wait(k);
+        }
+        let wall = t0.elapsed().as_secs_f64();
+        assert!(wall >= 0.0199 && wall < 0.2, "{wall}");
+        let s = p.timing().stats();
+        assert!(s.achieved_hz > 1_000.0 && s.achieved_hz < 10_100.0, "{s:?}");
+    }
+
+    #[test]
+    fn max_speed_never_sleeps() {
+        let mut p = Pacer::new(Speed::Max, 1.0);
+        let t0 = Instant::now();
+        for k in 0..1000 {
+            p.wait(k);
+        }
+        assert!(t0.elapsed().as_secs_f64() < 0.5);
+        assert_eq!(p.timing().stats().jitter_p99_s, 0.0);
+    }
+}
