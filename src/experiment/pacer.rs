@@ -139,7 +139,7 @@ mod tests {
             p.wait(k);
         }
         let wall = t0.elapsed().as_secs_f64();
-        assert!(wall >= 0.0199 && wall < 0.2, "{wall}");
+        assert!((0.0199..0.2).contains(&wall), "{wall}");
         let s = p.timing().stats();
         assert!(s.achieved_hz > 1_000.0 && s.achieved_hz < 10_100.0, "{s:?}");
     }
