@@ -61,7 +61,11 @@ pub struct Timing {
     ticks: u64,
     /// Histogram of |period − nominal| in 10 µs bins (the last bin collects ≥ 10 ms).
     jitter_bins: Vec<u64>,
+    /// `stats()` refreshed every [`STATS_EVERY`] ticks, cheap to read each sample.
+    cached: TimingStats,
 }
+
+const STATS_EVERY: u64 = 512;
 
 const JITTER_BIN_S: f64 = 10e-6;
 const JITTER_BINS: usize = 1000;
@@ -83,6 +87,7 @@ impl Timing {
             last: None,
             ticks: 0,
             jitter_bins: vec![0; JITTER_BINS],
+            cached: TimingStats::default(),
         }
     }
 
@@ -97,6 +102,14 @@ impl Timing {
         }
         self.last = Some(now);
         self.ticks += 1;
+        if self.ticks % STATS_EVERY == 0 {
+            self.cached = self.stats();
+        }
+    }
+
+    /// The figures as of the last refresh (at most [`STATS_EVERY`] samples old).
+    pub fn stats_cached(&self) -> TimingStats {
+        self.cached
     }
 
     pub fn stats(&self) -> TimingStats {

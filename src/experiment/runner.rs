@@ -1,0 +1,344 @@
+//! The one loop every front end drives (DESIGN.md §1):
+//! plant sample → 30 Hz output low-pass → r(t) and y_m = G_m r → controller → voltage guard →
+//! apply → metrics → record. Front ends only choose pacing and what they show.
+//!
+//! Every way out of [`Runner::run`] — completed, stop request, plant fault, error — commands 0 V,
+//! shuts the plant down and finishes the log with a footer naming the reason.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Result;
+
+use crate::control::filters::{LowPass1, Lti2};
+use crate::control::{ControlInput, Controller, Estimate};
+use crate::experiment::guard::{Guard, GuardStats};
+use crate::experiment::log::{LogFooter, LogWriter, Record};
+use crate::experiment::metrics::{Checkpoint, Metrics};
+use crate::experiment::pacer::{Pacer, TimingStats};
+use crate::experiment::signal::{Signal, SignalGen};
+use crate::experiment::summary::{CheckpointRow, Summary, STOP_COMPLETED};
+use crate::experiment::Profile;
+use crate::plant::{LinkCounters, Plant, PlantStop};
+
+/// A request to stop a run early, shared between the loop and whoever asks (keys, signals).
+#[derive(Debug, Clone, Default)]
+pub struct StopFlag(Arc<AtomicU8>);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopRequest {
+    User = 1,
+    Interrupt = 2,
+    Terminate = 3,
+}
+
+impl StopFlag {
+    pub fn request(&self, why: StopRequest) {
+        // The first request wins: a SIGTERM after `q` still reports the quit.
+        let _ = self
+            .0
+            .compare_exchange(0, why as u8, Ordering::SeqCst, Ordering::SeqCst);
+    }
+
+    pub fn requested(&self) -> Option<StopRequest> {
+        match self.0.load(Ordering::Relaxed) {
+            1 => Some(StopRequest::User),
+            2 => Some(StopRequest::Interrupt),
+            3 => Some(StopRequest::Terminate),
+            _ => None,
+        }
+    }
+
+    /// The raw flag, for `signal_hook::flag::register_conditional_*`-style handlers.
+    pub fn raw(&self) -> Arc<AtomicU8> {
+        self.0.clone()
+    }
+}
+
+impl StopRequest {
+    pub fn reason(self) -> &'static str {
+        match self {
+            StopRequest::User => "stopped by user",
+            StopRequest::Interrupt => "interrupted (SIGINT)",
+            StopRequest::Terminate => "terminated (SIGTERM)",
+        }
+    }
+}
+
+/// What a front end sees of the loop every sample.
+#[derive(Debug, Clone, Copy)]
+pub struct Live {
+    /// Samples done, and planned.
+    pub k: u64,
+    pub total: u64,
+    pub guard: GuardStats,
+    /// The command the controller asked for before the guard, V.
+    pub v_requested: f64,
+    /// (e_a, e_m) over the last T.
+    pub rolling: Option<(f64, f64)>,
+    pub estimate: Option<Estimate>,
+    pub counters: LinkCounters,
+    pub dropped: u64,
+    pub timing: TimingStats,
+}
+
+/// A front end's view of the run: called from the loop thread, must be quick.
+pub trait Observer {
+    fn sample(&mut self, _rec: &Record, _live: &Live) {}
+    fn checkpoint(&mut self, _cp: &Checkpoint) {}
+}
+
+/// An observer that sees nothing (plain batch runs).
+pub struct NoObserver;
+impl Observer for NoObserver {}
+
+/// Static facts about a run, for headers, status lines and summaries.
+#[derive(Debug, Clone)]
+pub struct RunInfo {
+    pub profile: String,
+    pub controller: String,
+    pub plant: String,
+    pub seed: u64,
+    pub h: f64,
+    pub duration_s: f64,
+    pub v_limit: f64,
+    pub v_warn: f64,
+    pub theta_bounds: (f64, f64),
+    pub log_path: Option<PathBuf>,
+}
+
+pub struct Runner {
+    plant: Box<dyn Plant>,
+    controller: Box<dyn Controller>,
+    reference: SignalGen,
+    output_filter: LowPass1,
+    reference_model: Lti2,
+    guard: Guard,
+    metrics: Metrics,
+    log: Option<LogWriter>,
+    info: RunInfo,
+    total: u64,
+    /// The filtered output last seen on a good sample (held over missing ones).
+    y_held: f64,
+    v_applied: f64,
+    dropped: u64,
+    samples: u64,
+    last_t: f64,
+}
+
+impl Runner {
+    /// A runner for `profile` (already resolved: overrides applied) on a built plant and
+    /// controller. `log`, when given, already holds the header.
+    pub fn new(
+        profile: &Profile,
+        plant: Box<dyn Plant>,
+        controller: Box<dyn Controller>,
+        reference: &Signal,
+        log: Option<(LogWriter, PathBuf)>,
+        seed: u64,
+    ) -> Runner {
+        let h = 1.0 / plant.sample_rate_hz();
+        let x = &profile.experiment;
+        let rm = &profile.controller.reference_model;
+        let (log, log_path) = match log {
+            Some((w, p)) => (Some(w), Some(p)),
+            None => (None, None),
+        };
+        let info = RunInfo {
+            profile: profile.name.clone(),
+            controller: controller.name().to_string(),
+            plant: plant.describe(),
+            seed,
+            h,
+            duration_s: x.duration_s,
+            v_limit: profile.guard.v_limit,
+            v_warn: profile.guard.v_warn,
+            theta_bounds: (
+                profile.controller.estimator.theta_min,
+                profile.controller.estimator.theta_max,
+            ),
+            log_path,
+        };
+        Runner {
+            total: (x.duration_s / h).round() as u64,
+            reference: SignalGen::new(reference, h),
+            output_filter: LowPass1::new(x.output_filter_hz, h),
+            reference_model: Lti2::new([rm.b1m, rm.b2m], [rm.a1m, rm.a2m], h),
+            guard: Guard::new(&profile.guard),
+            metrics: Metrics::new(x.metric_window_s, x.checkpoint_every_s, x.duration_s, h),
+            plant,
+            controller,
+            log,
+            info,
+            y_held: 0.0,
+            v_applied: 0.0,
+            dropped: 0,
+            samples: 0,
+            last_t: 0.0,
+        }
+    }
+
+    pub fn info(&self) -> &RunInfo {
+        &self.info
+    }
+
+    /// Run to the end (or to a stop), then command 0 V and close the log. Returns the summary
+    /// in every case; a plant fault or error shows in `stop_reason` (not completed).
+    pub fn run(
+        mut self,
+        pacer: &mut Pacer,
+        stop: &StopFlag,
+        observer: &mut dyn Observer,
+    ) -> Result<Summary> {
+        let wall = Instant::now();
+        let outcome = self.drive(pacer, stop, observer);
+        let stop_reason = match &outcome {
+            Ok(reason) => reason.clone(),
+            Err(err) => match err.downcast_ref::<PlantStop>() {
+                Some(ps) => format!("plant stopped: {ps}"),
+                None => format!("error: {err:#}"),
+            },
+        };
+        // 0 V first, whatever happened; a failure here is reported but cannot stop the rest.
+        let zero = self
+            .plant
+            .apply(0.0)
+            .and_then(|_| self.plant.shutdown())
+            .err()
+            .map(|e| format!("; shutdown failed: {e:#}"))
+            .unwrap_or_default();
+        let stop_reason = stop_reason + &zero;
+        self.metrics.finish(self.last_t + self.info.h);
+        for cp in self.metrics.checkpoints() {
+            observer.checkpoint(cp);
+        }
+        let mut summary = self.summary(wall.elapsed().as_secs_f64(), stop_reason);
+        if let Some(log) = self.log.take() {
+            let footer = LogFooter {
+                ended_utc: chrono::Utc::now(),
+                samples: summary.samples,
+                saturated_samples: summary.saturated_samples,
+                dropped_samples: summary.dropped_samples,
+                stop_reason: summary.stop_reason.clone(),
+                extra: vec![("summary_json".into(), serde_json::to_string(&summary)?)],
+            };
+            let path = log.finish(&footer)?;
+            summary.log = Some(path.display().to_string());
+        }
+        Ok(summary)
+    }
+
+    fn drive(
+        &mut self,
+        pacer: &mut Pacer,
+        stop: &StopFlag,
+        observer: &mut dyn Observer,
+    ) -> Result<String> {
+        let h = self.info.h;
+        let mut reported = 0;
+        for k in 0..self.total {
+            if let Some(why) = stop.requested() {
+                return Ok(why.reason().to_string());
+            }
+            pacer.wait(k);
+            let sample = self.plant.next_sample()?;
+            self.samples += 1;
+            self.last_t = sample.t_s;
+            let r = self.reference.next_value();
+            let ym = self.reference_model.step(r);
+            let missing = sample.is_missing();
+            let (yraw, y) = if missing {
+                self.dropped += 1;
+                (f64::NAN, f64::NAN)
+            } else {
+                self.y_held = self.output_filter.step(sample.y_mm);
+                (sample.y_mm, self.y_held)
+            };
+            let v_requested = self.controller.update(&ControlInput {
+                r,
+                ym,
+                y: self.y_held,
+                h,
+                v_applied: self.v_applied,
+            });
+            let (v_guarded, guard_flags) = self.guard.clip(v_requested, h);
+            self.v_applied = self.plant.apply(v_guarded)?;
+            let estimate = self.controller.estimate();
+            let rec = Record::new(
+                sample.t_s,
+                r,
+                ym,
+                y,
+                yraw,
+                self.v_applied,
+                estimate,
+                sample.flags | guard_flags,
+            );
+            // Metrics see exactly what the log holds, so a replay recomputes them bit for bit.
+            self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_v);
+            if let Some(log) = &mut self.log {
+                log.push(&rec);
+            }
+            let live = Live {
+                k: k + 1,
+                total: self.total,
+                guard: self.guard.stats,
+                v_requested,
+                rolling: self.metrics.rolling(),
+                estimate,
+                counters: self.plant.counters(),
+                dropped: self.dropped,
+                timing: pacer.timing().stats_cached(),
+            };
+            observer.sample(&rec, &live);
+            while reported < self.metrics.checkpoints().len() {
+                observer.checkpoint(&self.metrics.checkpoints()[reported]);
+                reported += 1;
+            }
+            if let Some(reason) = self.guard.budget_exceeded() {
+                return Ok(format!("safe stop: {reason}"));
+            }
+        }
+        Ok(STOP_COMPLETED.to_string())
+    }
+
+    fn summary(&self, wall_s: f64, stop_reason: String) -> Summary {
+        let g = self.guard.stats;
+        Summary {
+            profile: self.info.profile.clone(),
+            controller: self.info.controller.clone(),
+            plant: self.info.plant.clone(),
+            seed: self.info.seed,
+            samples: self.samples,
+            duration_s: self.samples as f64 * self.info.h,
+            wall_s,
+            checkpoints: self
+                .metrics
+                .checkpoints()
+                .iter()
+                .map(CheckpointRow::from)
+                .collect(),
+            saturated_samples: g.saturated_samples,
+            dropped_samples: self.dropped,
+            above_warn_s: g.above_warn_s,
+            longest_above_warn_s: g.longest_above_warn_s,
+            v_max: g.v_max_abs,
+            stop_reason,
+            log: None,
+        }
+    }
+}
+
+impl From<&Checkpoint> for CheckpointRow {
+    fn from(c: &Checkpoint) -> CheckpointRow {
+        CheckpointRow {
+            t_h: c.t_h,
+            e_a: c.e_a,
+            e_m: c.e_m,
+            v_max: c.v_max,
+            v_rms: c.v_rms,
+        }
+    }
+}
