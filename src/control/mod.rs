@@ -38,3 +38,4 @@ pub trait Controller: Send {
     /// The model the controller currently uses, if it has one.
     fn estimate(&self) -> Option<Estimate>;
 }
+pub mod excitation;

@@ -6,7 +6,7 @@
 //! shuts the plant down and finishes the log with a footer naming the reason.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -25,7 +25,7 @@ use crate::plant::{LinkCounters, Plant, PlantStop};
 
 /// A request to stop a run early, shared between the loop and whoever asks (keys, signals).
 #[derive(Debug, Clone, Default)]
-pub struct StopFlag(Arc<AtomicU8>);
+pub struct StopFlag(Arc<AtomicUsize>);
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopRequest {
@@ -39,7 +39,7 @@ impl StopFlag {
         // The first request wins: a SIGTERM after `q` still reports the quit.
         let _ = self
             .0
-            .compare_exchange(0, why as u8, Ordering::SeqCst, Ordering::SeqCst);
+            .compare_exchange(0, why as usize, Ordering::SeqCst, Ordering::SeqCst);
     }
 
     pub fn requested(&self) -> Option<StopRequest> {
@@ -51,8 +51,8 @@ impl StopFlag {
         }
     }
 
-    /// The raw flag, for `signal_hook::flag::register_conditional_*`-style handlers.
-    pub fn raw(&self) -> Arc<AtomicU8> {
+    /// The raw flag, for `signal_hook::flag::register_usize`.
+    pub fn raw(&self) -> Arc<AtomicUsize> {
         self.0.clone()
     }
 }

@@ -1,0 +1,145 @@
+//! The headless front end (`--batch`): progress on stderr, the e_a / e_m table on stdout,
+//! an optional summary JSON, `--fail-if` for CI. Ctrl-C and SIGTERM stop cleanly.
+
+use std::io::{IsTerminal, Write};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+
+use super::run::{exit, RunArgs};
+use crate::experiment::log::{Backpressure, Record};
+use crate::experiment::metrics::Checkpoint;
+use crate::experiment::runner::{Live, Observer, StopFlag, StopRequest};
+use crate::experiment::setup;
+use crate::experiment::signal::format_duration;
+use crate::experiment::summary::Summary;
+use crate::experiment::Profile;
+
+/// Route SIGINT and SIGTERM to the run's stop flag, so the loop ends at the next sample with
+/// 0 V commanded and the log's footer written.
+pub fn install_signal_handlers(stop: &StopFlag) -> Result<()> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    signal_hook::flag::register_usize(SIGINT, stop.raw(), StopRequest::Interrupt as usize)
+        .context("installing the SIGINT handler")?;
+    signal_hook::flag::register_usize(SIGTERM, stop.raw(), StopRequest::Terminate as usize)
+        .context("installing the SIGTERM handler")?;
+    Ok(())
+}
+
+/// Progress on stderr: a bar redrawn in place on a terminal, a plain line every 10 % otherwise.
+struct Progress {
+    tty: bool,
+    every: u64,
+    last_draw: Instant,
+    next_tenth: u64,
+}
+
+impl Progress {
+    fn new() -> Progress {
+        Progress {
+            tty: std::io::stderr().is_terminal(),
+            every: 1024,
+            last_draw: Instant::now(),
+            next_tenth: 1,
+        }
+    }
+}
+
+impl Observer for Progress {
+    fn sample(&mut self, rec: &Record, live: &Live) {
+        if live.k % self.every != 0 || live.total == 0 {
+            return;
+        }
+        let done = live.k as f64 / live.total as f64;
+        let rolling = live
+            .rolling
+            .map(|(a, m)| format!("e_a {:.2} %  e_m {:.2} %", 100.0 * a, 100.0 * m))
+            .unwrap_or_default();
+        let line = format!(
+            "{} / {}  V {:+.3}  saturated {}  {}",
+            format_duration(rec.t_s),
+            format_duration(live.total as f64 * rec.t_s / live.k as f64),
+            rec.v_v,
+            live.guard.saturated_samples,
+            rolling
+        );
+        if self.tty {
+            if self.last_draw.elapsed() >= Duration::from_millis(200) {
+                self.last_draw = Instant::now();
+                let filled = (done * 30.0) as usize;
+                eprint!(
+                    "\r[{}{}] {:5.1} %  {line}\x1b[K",
+                    "#".repeat(filled),
+                    " ".repeat(30 - filled.min(30)),
+                    100.0 * done
+                );
+            }
+        } else if done * 10.0 >= self.next_tenth as f64 {
+            self.next_tenth += 1;
+            eprintln!("progress {:5.1} %  {line}", 100.0 * done);
+        }
+    }
+
+    fn checkpoint(&mut self, cp: &Checkpoint) {
+        if self.tty {
+            eprint!("\r\x1b[K");
+        }
+        eprintln!(
+            "checkpoint t0 = {:.3} h: e_a = {:.2} %, e_m = {:.2} %, max|V| = {:.3} V",
+            cp.t_h,
+            100.0 * cp.e_a,
+            100.0 * cp.e_m,
+            cp.v_max
+        );
+    }
+}
+
+pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
+    let stop = StopFlag::default();
+    install_signal_handlers(&stop)?;
+    let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Block)?;
+    let mut progress = Progress::new();
+    let summary = setup::run(profile, runner, &stop, &mut progress)?;
+    if progress.tty {
+        eprint!("\r\x1b[K");
+    }
+    finish(args, &summary, &stop)
+}
+
+/// Print the table, write the summary JSON, and turn the outcome into an exit code.
+pub fn finish(args: &RunArgs, summary: &Summary, stop: &StopFlag) -> Result<ExitCode> {
+    print!("{}", summary.table());
+    std::io::stdout().flush().ok();
+    if let Some(path) = &args.summary {
+        write_summary(path, summary)?;
+    }
+    if let Some(why) = stop.requested() {
+        return Ok(ExitCode::from(match why {
+            StopRequest::Interrupt => exit::SIGINT,
+            StopRequest::Terminate => exit::SIGTERM,
+            StopRequest::User => exit::OK,
+        }));
+    }
+    if !summary.completed() {
+        eprintln!("ppybench: run stopped early: {}", summary.stop_reason);
+        return Ok(ExitCode::from(exit::FAULT));
+    }
+    let failed: Vec<String> = args.fail_if.iter().filter_map(|f| f.check(summary)).collect();
+    for msg in &failed {
+        eprintln!("ppybench: {msg}");
+    }
+    Ok(ExitCode::from(if failed.is_empty() {
+        exit::OK
+    } else {
+        exit::FAIL_IF
+    }))
+}
+
+pub fn write_summary(path: &std::path::Path, summary: &Summary) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let text = serde_json::to_string_pretty(summary)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+}

@@ -1,0 +1,100 @@
+//! `ppybench identify`: excite the plant open loop, fit θ of model (24), write a θ file for
+//! the fixed model-following controller.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+
+use crate::control::identify::write_theta_file;
+use crate::experiment::runner::StopFlag;
+use crate::experiment::setup::{self, Overrides};
+use crate::experiment::signal::parse_duration;
+use crate::model::SecondOrder;
+
+/// `ppybench identify`: fit θ = (a1, a2, b1, b2) of model (24) to the plant.
+///
+/// The plant is driven open loop, through the voltage guard, with `controller.identify.input`
+/// (default four sines from 0.05 to 2 Hz, within ±0.7 V: it excites both poles and the zero of
+/// (24) without approaching the warning level), and θ is fitted by least squares on the same
+/// filtered regressors the adaptive controller uses.
+#[derive(Debug, clap::Args)]
+pub struct IdentifyArgs {
+    /// Built-in profile name or path to a TOML file.
+    #[arg(long, short, default_value = "typical")]
+    pub profile: String,
+    /// Length of the excitation (default: the profile's controller.identify.duration_s).
+    #[arg(long, short, value_name = "DUR", value_parser = parse_duration)]
+    pub duration: Option<f64>,
+    /// Exciting voltage, a signal SPEC in V (default: the profile's controller.identify.input).
+    #[arg(long, value_name = "SPEC")]
+    pub input: Option<String>,
+    /// Seed of the simulated plant's noise.
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+    /// Where to write the θ file.
+    #[arg(long, value_name = "FILE.toml")]
+    pub out: PathBuf,
+    /// Also log the excitation run to this CSV file.
+    #[arg(long, value_name = "FILE.csv")]
+    pub log: Option<PathBuf>,
+    /// Serial DAQ port instead of the simulated trilayer.
+    #[arg(long, value_name = "PATH")]
+    pub port: Option<String>,
+}
+
+pub fn run(args: IdentifyArgs) -> Result<()> {
+    let mut sets = Vec::new();
+    if let Some(d) = args.duration {
+        sets.push(format!("controller.identify.duration_s={d:?}"));
+    }
+    if let Some(i) = &args.input {
+        sets.push(format!("controller.identify.input={i:?}"));
+    }
+    let overrides = Overrides {
+        seed: args.seed,
+        plant: args
+            .port
+            .as_ref()
+            .map(|_| crate::experiment::profile::PlantKind::Serial),
+        port: args.port.clone(),
+        sets,
+        ..Overrides::default()
+    };
+    let profile = setup::resolve_profile(&args.profile, &overrides)?;
+    let stop = StopFlag::default();
+    crate::commands::batch::install_signal_handlers(&stop)?;
+    let id = setup::identify(&profile, &stop, args.log.as_deref())?;
+    let model = SecondOrder::from_theta(id.theta);
+    let [a1, a2, b1, b2] = id.theta;
+    println!(
+        "identified on {} ({} samples, input {} V):",
+        profile.name, id.samples, profile.controller.identify.input
+    );
+    println!("  a1 = {a1:.6} 1/s   a2 = {a2:.6} 1/s^2   b1 = {b1:.6} mm/(V s)   b2 = {b2:.6} mm/(V s^2)");
+    println!(
+        "  fit = {:.2} %   static gain = {:.4} mm/V   poles = {:?}   zero = {:.4} rad/s",
+        id.fit_percent,
+        id.static_gain_mm_per_v,
+        model.poles(),
+        model.zero()
+    );
+    let header = format!(
+        "theta of model (24) identified by ppybench {} on {} UTC\nprofile {}, plant {}, seed {}\n\
+         input {} V for {} s; fit {:.2} %, static gain {:.4} mm/V",
+        env!("CARGO_PKG_VERSION"),
+        chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ"),
+        profile.name,
+        match profile.plant.kind {
+            crate::experiment::profile::PlantKind::Sim => "simulated trilayer".to_string(),
+            crate::experiment::profile::PlantKind::Serial => format!("serial {}", profile.plant.port),
+        },
+        profile.experiment.seed,
+        profile.controller.identify.input,
+        profile.controller.identify.duration_s,
+        id.fit_percent,
+        id.static_gain_mm_per_v
+    );
+    write_theta_file(&args.out, &id, &header)?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,139 @@
+//! `ppybench [OPTIONS]`: run an experiment — in the TUI on a terminal, headless with `--batch`
+//! (or when stdout is not a terminal).
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+
+use crate::experiment::profile::{ControllerKind, PlantKind};
+use crate::experiment::setup::{resolve_profile, LogChoice, Overrides};
+use crate::experiment::signal::parse_duration;
+use crate::experiment::summary::FailIf;
+
+/// Exit codes of a run (also listed in `--help`).
+pub mod exit {
+    /// The run completed and no `--fail-if` held.
+    pub const OK: u8 = 0;
+    /// An error, a plant fault or a safe stop before the end.
+    pub const FAULT: u8 = 1;
+    /// A `--fail-if` condition held.
+    pub const FAIL_IF: u8 = 3;
+    /// Stopped by SIGINT (Ctrl-C) / SIGTERM, cleanly.
+    pub const SIGINT: u8 = 130;
+    pub const SIGTERM: u8 = 143;
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Built-in profile (batch-one, batch-two, non-pe, typical) or a path to a TOML file.
+    #[arg(long, short, default_value = "batch-one")]
+    pub profile: String,
+    /// Controller: adaptive (the robust self-tuning regulator), pid, or fixed-mf.
+    #[arg(long, short, value_enum)]
+    pub controller: Option<ControllerArg>,
+    /// Plant: the built-in simulated trilayer, or a serial DAQ (needs --port).
+    #[arg(long, value_enum)]
+    pub plant: Option<PlantArg>,
+    /// Serial port of the DAQ (e.g. /dev/ttyACM0; `ppybench ports` lists them).
+    #[arg(long, value_name = "PATH")]
+    pub port: Option<String>,
+    /// Serial baud rate.
+    #[arg(long, value_name = "B")]
+    pub baud: Option<u32>,
+    /// Run length: 100s, 30m, 4h, 1h30m, or plain seconds.
+    #[arg(long, short, value_name = "DUR", value_parser = parse_duration)]
+    pub duration: Option<f64>,
+    /// Seed of the simulated plant's noise.
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+    /// Pacing of the simulated plant: 1 = real time, N = N times faster, max = as fast as it can.
+    /// Default: the profile's (real time) in the TUI, max with --batch.
+    #[arg(long, value_name = "N|max")]
+    pub speed: Option<String>,
+    /// Log every sample to this CSV file (default: logs/<UTC time>_<profile>_<controller>.csv).
+    #[arg(long, value_name = "FILE", conflicts_with = "no_log")]
+    pub log: Option<PathBuf>,
+    /// Do not write a log.
+    #[arg(long)]
+    pub no_log: bool,
+    /// θ file (from `ppybench identify`) for the fixed model-following controller.
+    #[arg(long, value_name = "FILE.toml")]
+    pub theta: Option<PathBuf>,
+    /// Override any profile key, e.g. --set controller.estimator.beta=0.1 (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Headless: no terminal UI, progress on stderr, the e_a / e_m table at the end.
+    #[arg(long)]
+    pub batch: bool,
+    /// Write the run's summary as JSON to this file.
+    #[arg(long, value_name = "FILE.json")]
+    pub summary: Option<PathBuf>,
+    /// Exit with code 3 when this holds at the end, e.g. 'e_a>0.05' or 'max(e_m)>0.1' (repeatable).
+    #[arg(long = "fail-if", value_name = "EXPR")]
+    pub fail_if: Vec<FailIf>,
+    /// TUI frame rate limit, frames per second.
+    #[arg(long, default_value_t = 30.0, value_name = "FPS")]
+    pub fps: f64,
+    /// TUI: draw charts with dots instead of Braille (for fonts without Braille).
+    #[arg(long)]
+    pub no_braille: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ControllerArg {
+    Adaptive,
+    Pid,
+    FixedMf,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlantArg {
+    Sim,
+    Serial,
+}
+
+impl RunArgs {
+    pub fn overrides(&self, batch: bool) -> Overrides {
+        Overrides {
+            controller: self.controller.map(|c| match c {
+                ControllerArg::Adaptive => ControllerKind::Adaptive,
+                ControllerArg::Pid => ControllerKind::Pid,
+                ControllerArg::FixedMf => ControllerKind::FixedMf,
+            }),
+            duration_s: self.duration,
+            seed: self.seed,
+            speed: self
+                .speed
+                .clone()
+                .or_else(|| batch.then(|| "max".to_string())),
+            plant: self.plant.map(|p| match p {
+                PlantArg::Sim => PlantKind::Sim,
+                PlantArg::Serial => PlantKind::Serial,
+            }),
+            port: self.port.clone(),
+            baud: self.baud,
+            theta_file: self.theta.clone(),
+            sets: self.sets.clone(),
+        }
+    }
+
+    pub fn log_choice(&self) -> LogChoice {
+        match (&self.log, self.no_log) {
+            (_, true) => LogChoice::Off,
+            (Some(p), false) => LogChoice::File(p.clone()),
+            (None, false) => LogChoice::Default,
+        }
+    }
+}
+
+pub fn run(args: RunArgs) -> Result<ExitCode> {
+    let batch = args.batch || !std::io::stdout().is_terminal();
+    let profile = resolve_profile(&args.profile, &args.overrides(batch))?;
+    if batch {
+        super::batch::run(&args, &profile)
+    } else {
+        crate::tui::run(&args, &profile)
+    }
+}

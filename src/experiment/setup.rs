@@ -1,0 +1,254 @@
+//! From command-line choices to a ready [`Runner`]: resolve the profile, build the plant and
+//! the controller (identifying first for fixed model-following without a θ file), open the log.
+//! Shared by `--batch`, the TUI, `identify` and `compare`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+
+use crate::control::identify::{read_theta_file, Identified, Identifier};
+use crate::control::{self, excitation::Excitation, Controller};
+use crate::experiment::log::{default_log_path, Backpressure, LogHeader, LogWriter, Record};
+use crate::experiment::pacer::Pacer;
+use crate::experiment::profile::{ControllerKind, PlantKind, Speed};
+use crate::experiment::runner::{Live, Observer, Runner, StopFlag};
+use crate::experiment::signal::Signal;
+use crate::experiment::summary::Summary;
+use crate::experiment::Profile;
+use crate::plant::sim::SimPlant;
+use crate::plant::Plant;
+
+/// Command-line choices that override a profile. Each becomes a `section.key=value` override,
+/// so the resolved profile in the log header says exactly what ran.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    pub controller: Option<ControllerKind>,
+    pub duration_s: Option<f64>,
+    pub seed: Option<u64>,
+    pub speed: Option<String>,
+    pub plant: Option<PlantKind>,
+    pub port: Option<String>,
+    pub baud: Option<u32>,
+    pub theta_file: Option<PathBuf>,
+    /// Free `--set section.key=value` overrides, applied last.
+    pub sets: Vec<String>,
+}
+
+/// Load a profile by name or path and apply the overrides (validated again).
+pub fn resolve_profile(name_or_path: &str, o: &Overrides) -> Result<Profile> {
+    let profile = Profile::load(name_or_path)?;
+    let mut sets = Vec::new();
+    let quoted = |s: &str| format!("{:?}", s);
+    if let Some(c) = o.controller {
+        sets.push(format!("controller.kind={}", quoted(c.as_str())));
+    }
+    if let Some(d) = o.duration_s {
+        sets.push(format!("experiment.duration_s={d:?}"));
+    }
+    if let Some(s) = o.seed {
+        sets.push(format!("experiment.seed={s}"));
+    }
+    if let Some(s) = &o.speed {
+        sets.push(format!("experiment.speed={}", quoted(s)));
+    }
+    if let Some(p) = o.plant {
+        let name = match p {
+            PlantKind::Sim => "sim",
+            PlantKind::Serial => "serial",
+        };
+        sets.push(format!("plant.kind={}", quoted(name)));
+    }
+    if let Some(p) = &o.port {
+        sets.push(format!("plant.port={}", quoted(p)));
+    }
+    if let Some(b) = o.baud {
+        sets.push(format!("plant.baud={b}"));
+    }
+    if let Some(t) = &o.theta_file {
+        sets.push(format!(
+            "controller.fixed_mf.theta_file={}",
+            quoted(&t.display().to_string())
+        ));
+    }
+    sets.extend(o.sets.iter().cloned());
+    profile.with_overrides(&sets)
+}
+
+/// The plant a profile names. A simulated trilayer is fresh for every call (same seed, same
+/// actuator), so identification and the run that follows see the same starting actuator.
+pub fn build_plant(profile: &Profile) -> Result<Box<dyn Plant>> {
+    match profile.plant.kind {
+        PlantKind::Sim => Ok(Box::new(SimPlant::from_profile(
+            profile,
+            profile.experiment.seed,
+            false,
+        )?)),
+        PlantKind::Serial => {
+            if profile.plant.port.is_empty() {
+                bail!("plant.kind = \"serial\" needs a port: give --port PATH (see `ppybench ports`)");
+            }
+            open_serial(profile)
+        }
+    }
+}
+
+fn open_serial(profile: &Profile) -> Result<Box<dyn Plant>> {
+    Ok(Box::new(crate::plant::serial::SerialPlant::open(
+        &profile.plant.port,
+        profile.plant.baud,
+        profile.plant.sample_rate_hz,
+    )?))
+}
+
+/// Where θ for fixed model-following came from (for the log header and the summary).
+#[derive(Debug, Clone)]
+pub enum ThetaSource {
+    File(PathBuf),
+    Identified(Identified),
+}
+
+/// The controller a profile names. Fixed model-following reads its θ file or, without one,
+/// identifies the plant first, as the paper did shortly before each run.
+pub fn build_controller(
+    profile: &Profile,
+    h: f64,
+) -> Result<(Box<dyn Controller>, Option<ThetaSource>)> {
+    let cfg = &profile.controller;
+    let (theta, source) = match cfg.kind {
+        ControllerKind::FixedMf if !cfg.fixed_mf.theta_file.is_empty() => {
+            let path = PathBuf::from(&cfg.fixed_mf.theta_file);
+            (Some(read_theta_file(&path)?), Some(ThetaSource::File(path)))
+        }
+        ControllerKind::FixedMf => {
+            let id = identify(profile, &StopFlag::default(), None)?;
+            (Some(id.theta), Some(ThetaSource::Identified(id)))
+        }
+        _ => (None, None),
+    };
+    Ok((
+        control::build(cfg, profile.guard.v_limit, h, theta)?,
+        source,
+    ))
+}
+
+/// Feeds the recorded applied voltage and filtered output of a run into an [`Identifier`].
+struct Collect<'a>(&'a mut Identifier);
+
+impl Observer for Collect<'_> {
+    fn sample(&mut self, rec: &Record, _live: &Live) {
+        if rec.y_mm.is_finite() {
+            self.0.push(rec.v_v, rec.y_mm);
+        }
+    }
+}
+
+/// Identify θ of model (24): drive the profile's plant open loop with `controller.identify.input`
+/// for `controller.identify.duration_s` (through the same runner and voltage guard), then fit.
+pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Result<Identified> {
+    let id = &profile.controller.identify;
+    let mut p = profile.clone();
+    p.experiment.duration_s = id.duration_s;
+    let input: Signal = id
+        .input
+        .parse()
+        .context("controller.identify.input")?;
+    let plant = build_plant(&p)?;
+    let h = 1.0 / plant.sample_rate_hz();
+    let controller: Box<dyn Controller> = Box::new(Excitation::new(&input, h));
+    let zero: Signal = "step:0".parse()?;
+    let log = match log {
+        Some(path) => Some(open_log(&p, path, &*plant, &*controller, Backpressure::Block)?),
+        None => None,
+    };
+    let runner = Runner::new(&p, plant, controller, &zero, log, p.experiment.seed);
+    let mut identifier = Identifier::new(&p.controller.estimator, h);
+    let speed = if p.plant.kind == PlantKind::Sim {
+        Speed::Max
+    } else {
+        Speed::Factor(1.0)
+    };
+    let summary = runner.run(&mut Pacer::new(speed, h), stop, &mut Collect(&mut identifier))?;
+    if !summary.completed() {
+        bail!("identification did not complete: {}", summary.stop_reason);
+    }
+    identifier.finish()
+}
+
+/// Open a log at `path` with the run's header.
+pub fn open_log(
+    profile: &Profile,
+    path: &Path,
+    plant: &dyn Plant,
+    controller: &dyn Controller,
+    mode: Backpressure,
+) -> Result<(LogWriter, PathBuf)> {
+    let header = LogHeader {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        profile_name: profile.name.clone(),
+        profile_toml: profile.resolved_toml(),
+        plant: plant.describe(),
+        controller: controller.describe(),
+        seed: profile.experiment.seed,
+        sample_rate_hz: plant.sample_rate_hz(),
+        started_utc: chrono::Utc::now(),
+        extra: Vec::new(),
+    };
+    let writer = LogWriter::create(path, &header, mode)?;
+    Ok((writer, path.to_path_buf()))
+}
+
+/// Where a run logs: `Some(file)`, the profile's default directory, or nowhere.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LogChoice {
+    Default,
+    File(PathBuf),
+    Off,
+}
+
+/// A runner for the resolved profile: plant, controller (identified first if needed), log.
+pub fn prepare(profile: &Profile, log: &LogChoice, mode: Backpressure) -> Result<Runner> {
+    let plant = build_plant(profile)?;
+    let h = 1.0 / plant.sample_rate_hz();
+    let (controller, _source) = build_controller(profile, h)?;
+    let reference: Signal = profile.experiment.reference.parse()?;
+    let path = match log {
+        LogChoice::Off => None,
+        LogChoice::File(p) => Some(p.clone()),
+        LogChoice::Default if !profile.logging.enabled => None,
+        LogChoice::Default => Some(default_log_path(
+            Path::new(&profile.logging.dir),
+            &profile.name,
+            controller.name(),
+            chrono::Utc::now(),
+        )),
+    };
+    let log = match path {
+        Some(p) => Some(open_log(profile, &p, &*plant, &*controller, mode)?),
+        None => None,
+    };
+    Ok(Runner::new(
+        profile,
+        plant,
+        controller,
+        &reference,
+        log,
+        profile.experiment.seed,
+    ))
+}
+
+/// Run a prepared profile to the end at the profile's speed (simulated plants) or the
+/// device's pace (serial), with an observer.
+pub fn run(
+    profile: &Profile,
+    runner: Runner,
+    stop: &StopFlag,
+    observer: &mut dyn Observer,
+) -> Result<Summary> {
+    let speed = match profile.plant.kind {
+        PlantKind::Sim => profile.speed()?,
+        // The device owns the clock.
+        PlantKind::Serial => Speed::Max,
+    };
+    let mut pacer = Pacer::new(speed, runner.info().h);
+    runner.run(&mut pacer, stop, observer)
+}
