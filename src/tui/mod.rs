@@ -1,0 +1,121 @@
+//! The terminal UI: the control loop runs in its own thread at the plant's pace and publishes
+//! into a [`feed::Feed`]; this thread draws snapshots of it at ≤ `--fps`, each frame one
+//! synchronized terminal update, and never makes the loop wait.
+
+pub mod app;
+pub mod feed;
+
+use std::io::Write;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context, Result};
+use crossterm::event::{self, Event, KeyCode, KeyEventKind};
+use crossterm::terminal::{BeginSynchronizedUpdate, EndSynchronizedUpdate};
+
+use crate::commands::batch::{finish, install_signal_handlers};
+use crate::commands::run::RunArgs;
+use crate::experiment::log::Backpressure;
+use crate::experiment::runner::{StopFlag, StopRequest};
+use crate::experiment::setup;
+use crate::experiment::Profile;
+use app::{Action, App, Snapshot};
+use feed::{lock, new_feed, Feed, FeedObserver};
+
+/// Run an experiment with the TUI. Returns once the user quits; the summary is printed after
+/// the terminal is restored.
+pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
+    let stop = StopFlag::default();
+    install_signal_handlers(&stop)?;
+    let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Count)?;
+    let feed = new_feed(runner.info().clone());
+    let (loop_feed, loop_stop, loop_profile) = (feed.clone(), stop.clone(), profile.clone());
+    let handle = std::thread::Builder::new()
+        .name("control-loop".into())
+        .spawn(move || {
+            let mut observer = FeedObserver::new(loop_feed.clone());
+            let result = setup::run(&loop_profile, runner, &loop_stop, &mut observer);
+            if let Ok(summary) = &result {
+                lock(&loop_feed).summary = Some(summary.clone());
+            }
+            result
+        })
+        .context("starting the control loop thread")?;
+
+    let mut app = App::new(!args.no_braille);
+    let ui = ui_loop(&feed, &mut app, args.fps, &[], |_, _| false, &stop);
+    // Whatever ended the UI (quit, error), the loop stops: 0 V, footer.
+    stop.request(StopRequest::User);
+    let summary = handle
+        .join()
+        .map_err(|_| anyhow!("the control loop panicked (0 V was commanded on unwind)"))??;
+    ui?;
+    finish(args, &summary, &stop)
+}
+
+/// Draw from `feed` until `q`/Esc (or a stop request from a signal). `on_other` gets keys the
+/// common bindings don't use and returns true to quit.
+pub fn ui_loop(
+    feed: &Feed,
+    app: &mut App,
+    fps: f64,
+    extra_keys: &[(&str, &str)],
+    mut on_other: impl FnMut(KeyCode, &mut App) -> bool,
+    stop: &StopFlag,
+) -> Result<()> {
+    let mut terminal = ratatui::try_init().context("opening the terminal")?;
+    let result = draw_loop(&mut terminal, feed, app, fps, extra_keys, &mut on_other, stop);
+    ratatui::restore();
+    result
+}
+
+fn draw_loop(
+    terminal: &mut ratatui::DefaultTerminal,
+    feed: &Feed,
+    app: &mut App,
+    fps: f64,
+    extra_keys: &[(&str, &str)],
+    on_other: &mut dyn FnMut(KeyCode, &mut App) -> bool,
+    stop: &StopFlag,
+) -> Result<()> {
+    let frame_time = Duration::from_secs_f64(1.0 / fps.clamp(0.5, 120.0));
+    let mut out = std::io::stdout();
+    loop {
+        let next_frame = Instant::now() + frame_time;
+        // Two Braille dots per column: decimate to twice the width.
+        let columns = 2 * terminal.size()?.width as usize;
+        let snap = Snapshot::take(&lock(feed), app.window_s(), columns);
+        crossterm::queue!(out, BeginSynchronizedUpdate)?;
+        terminal.draw(|f| app.render(f, &snap, extra_keys))?;
+        crossterm::queue!(out, EndSynchronizedUpdate)?;
+        out.flush()?;
+        loop {
+            if matches!(stop.requested(), Some(StopRequest::Interrupt | StopRequest::Terminate)) {
+                return Ok(());
+            }
+            let now = Instant::now();
+            if now >= next_frame {
+                break;
+            }
+            if !event::poll(next_frame - now)? {
+                break;
+            }
+            match event::read()? {
+                Event::Key(key) if key.kind != KeyEventKind::Release => {
+                    match app.on_key(key, &snap) {
+                        Action::Quit => return Ok(()),
+                        Action::Other(code) => {
+                            if on_other(code, app) {
+                                return Ok(());
+                            }
+                        }
+                        Action::None => {}
+                    }
+                    break;
+                }
+                Event::Resize(..) => break,
+                _ => {}
+            }
+        }
+    }
+}
