@@ -31,6 +31,22 @@ pub struct GuardStats {
     pub v_max_abs: f64,
 }
 
+impl GuardStats {
+    /// Account for one step of `h` s with `v` applied. The live guard and a replay of its log
+    /// both count through here, so their figures agree.
+    pub fn record(&mut self, v: f64, saturated: bool, v_warn: f64, h: f64) {
+        self.saturated_samples += u64::from(saturated);
+        self.v_max_abs = self.v_max_abs.max(v.abs());
+        if v.abs() > v_warn {
+            self.above_warn_s += h;
+            self.current_above_warn_s += h;
+            self.longest_above_warn_s = self.longest_above_warn_s.max(self.current_above_warn_s);
+        } else {
+            self.current_above_warn_s = 0.0;
+        }
+    }
+}
+
 impl Guard {
     pub fn new(cfg: &GuardConfig) -> Guard {
         Guard {
@@ -49,10 +65,10 @@ impl Guard {
         self.v_warn
     }
 
-    /// The voltage to apply for a command held over a step of `h` seconds, and the sample
-    /// flags it earns. A non-finite command (a controller fault) becomes 0 V and counts as
+    /// The voltage to apply for a command, and the sample flags it earns. The runner then
+    /// accounts for what was applied, as logged, with [`Guard::record`]. A non-finite command (a controller fault) becomes 0 V and counts as
     /// saturated, so it is visible rather than silently passed on.
-    pub fn clip(&mut self, v_cmd: f64, h: f64) -> (f64, u32) {
+    pub fn clip(&self, v_cmd: f64) -> (f64, u32) {
         let mut sample_flags = 0;
         let v = if !v_cmd.is_finite() {
             sample_flags |= flags::SATURATED;
@@ -63,27 +79,16 @@ impl Guard {
         } else {
             v_cmd
         };
-        if sample_flags & flags::SATURATED != 0 {
-            self.stats.saturated_samples += 1;
-        }
-        self.account(v, h);
         if v.abs() > self.v_warn {
             sample_flags |= flags::ABOVE_WARN;
         }
         (v, sample_flags)
     }
 
-    /// Account for the voltage the plant actually held (it may clamp further).
-    fn account(&mut self, v: f64, h: f64) {
-        let s = &mut self.stats;
-        s.v_max_abs = s.v_max_abs.max(v.abs());
-        if v.abs() > self.v_warn {
-            s.above_warn_s += h;
-            s.current_above_warn_s += h;
-            s.longest_above_warn_s = s.longest_above_warn_s.max(s.current_above_warn_s);
-        } else {
-            s.current_above_warn_s = 0.0;
-        }
+    /// Account for a step of `h` s with `v` applied (as logged) and the flags `clip` gave.
+    pub fn record(&mut self, v: f64, sample_flags: u32, h: f64) {
+        self.stats
+            .record(v, sample_flags & flags::SATURATED != 0, self.v_warn, h);
     }
 
     /// Some(reason) once the time above v_warn exceeds the budget (0 = no budget).
@@ -117,11 +122,16 @@ mod tests {
     #[test]
     fn clips_and_counts() {
         let mut g = guard(0.0);
-        assert_eq!(g.clip(1.0, 1e-3), (1.0, 0));
-        let (v, f) = g.clip(-3.0, 1e-3);
+        let mut step = |g: &mut Guard, cmd: f64| {
+            let (v, f) = g.clip(cmd);
+            g.record(v, f, 1e-3);
+            (v, f)
+        };
+        assert_eq!(step(&mut g, 1.0), (1.0, 0));
+        let (v, f) = step(&mut g, -3.0);
         assert_eq!(v, -1.6);
         assert_eq!(f, flags::SATURATED | flags::ABOVE_WARN);
-        let (v, f) = g.clip(f64::NAN, 1e-3);
+        let (v, f) = step(&mut g, f64::NAN);
         assert_eq!((v, f), (0.0, flags::SATURATED));
         assert_eq!(g.stats.saturated_samples, 2);
         assert_eq!(g.stats.v_max_abs, 1.6);
@@ -130,13 +140,17 @@ mod tests {
     #[test]
     fn stretches_above_warning_and_budget() {
         let mut g = guard(0.0045);
+        let step = |g: &mut Guard, cmd: f64| {
+            let (v, f) = g.clip(cmd);
+            g.record(v, f, 1e-3);
+        };
         for _ in 0..3 {
-            g.clip(1.55, 1e-3);
+            step(&mut g, 1.55);
         }
-        g.clip(0.0, 1e-3);
+        step(&mut g, 0.0);
         assert!(g.budget_exceeded().is_none());
         for _ in 0..2 {
-            g.clip(1.55, 1e-3);
+            step(&mut g, 1.55);
         }
         assert!((g.stats.above_warn_s - 5e-3).abs() < 1e-12);
         assert!((g.stats.longest_above_warn_s - 3e-3).abs() < 1e-12);

@@ -263,7 +263,7 @@ impl Runner {
                 h,
                 v_applied: self.v_applied,
             });
-            let (v_guarded, guard_flags) = self.guard.clip(v_requested, h);
+            let (v_guarded, guard_flags) = self.guard.clip(v_requested);
             self.v_applied = self.plant.apply(v_guarded)?;
             let estimate = self.controller.estimate();
             let rec = Record::new(
@@ -276,7 +276,9 @@ impl Runner {
                 estimate,
                 sample.flags | guard_flags,
             );
-            // Metrics see exactly what the log holds, so a replay recomputes them bit for bit.
+            // Metrics and the guard's figures see exactly what the log holds, so a replay
+            // recomputes them bit for bit.
+            self.guard.record(rec.v_v, rec.flags, h);
             self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_v);
             if let Some(log) = &mut self.log {
                 log.push(&rec);
