@@ -122,7 +122,7 @@ mod tests {
     #[test]
     fn clips_and_counts() {
         let mut g = guard(0.0);
-        let mut step = |g: &mut Guard, cmd: f64| {
+        let step = |g: &mut Guard, cmd: f64| {
             let (v, f) = g.clip(cmd);
             g.record(v, f, 1e-3);
             (v, f)
