@@ -60,7 +60,7 @@ impl Observer for Progress {
             "{} / {}  V {:+.3}  saturated {}  {}",
             format_duration(rec.t_s),
             format_duration(live.total as f64 * rec.t_s / live.k as f64),
-            rec.v_v,
+            rec.v_V,
             live.guard.saturated_samples,
             rolling
         );

@@ -182,11 +182,19 @@ pub struct ModelArgs {
     /// Write the Fig. 5 separation ratio for D from 1e-14 to 1e-9 m^2/s to this CSV.
     #[arg(long, value_name = "FILE.csv")]
     pub ratio: Option<PathBuf>,
+    /// Draw Fig. 5 (separation ratio) and Fig. 6 (Bode plots) as SVG and PNG into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
 }
 
 pub fn run(args: ModelArgs) -> Result<()> {
     let profile = Profile::load(&args.profile)?;
     let report = ModelReport::new(profile.actuator());
+    if let Some(dir) = args.plot.as_deref() {
+        for f in crate::report::model_figures(&profile.actuator(), dir)? {
+            eprintln!("wrote {}", f.display());
+        }
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report.json())?);
     } else {

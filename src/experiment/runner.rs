@@ -266,20 +266,22 @@ impl Runner {
             let (v_guarded, guard_flags) = self.guard.clip(v_requested);
             self.v_applied = self.plant.apply(v_guarded)?;
             let estimate = self.controller.estimate();
-            let rec = Record::new(
-                sample.t_s,
-                r,
-                ym,
-                y,
-                yraw,
-                self.v_applied,
-                estimate,
-                sample.flags | guard_flags,
-            );
+            let rec = Record {
+                t_s: sample.t_s,
+                r_mm: r,
+                ym_mm: ym,
+                y_mm: y,
+                yraw_mm: yraw,
+                v_V: self.v_applied,
+                theta: estimate.map_or([f64::NAN; 4], |e| e.theta),
+                trace_p: estimate.map_or(f64::NAN, |e| e.trace_p),
+                flags: sample.flags | guard_flags,
+            }
+            .rounded();
             // Metrics and the guard's figures see exactly what the log holds, so a replay
             // recomputes them bit for bit.
-            self.guard.record(rec.v_v, rec.flags, h);
-            self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_v);
+            self.guard.record(rec.v_V, rec.flags, h);
+            self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
             if let Some(log) = &mut self.log {
                 log.push(&rec);
             }

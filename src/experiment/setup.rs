@@ -137,7 +137,7 @@ struct Collect<'a>(&'a mut Identifier);
 impl Observer for Collect<'_> {
     fn sample(&mut self, rec: &Record, _live: &Live) {
         if rec.y_mm.is_finite() {
-            self.0.push(rec.v_v, rec.y_mm);
+            self.0.push(rec.v_V, rec.y_mm);
         }
     }
 }
@@ -174,6 +174,9 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     identifier.finish()
 }
 
+/// Header key naming the controller (`adaptive`, `pid`, `fixed-mf`, `excitation`).
+pub const CONTROLLER_KIND_KEY: &str = "controller_kind";
+
 /// Open a log at `path` with the run's header.
 pub fn open_log(
     profile: &Profile,
@@ -191,7 +194,7 @@ pub fn open_log(
         seed: profile.experiment.seed,
         sample_rate_hz: plant.sample_rate_hz(),
         started_utc: chrono::Utc::now(),
-        extra: Vec::new(),
+        extra: vec![(CONTROLLER_KIND_KEY.into(), controller.name().into())],
     };
     let writer = LogWriter::create(path, &header, mode)?;
     Ok((writer, path.to_path_buf()))

@@ -64,6 +64,8 @@ impl Shared {
             checkpoints: self.checkpoints.clone(),
             summary: self.summary.clone(),
             header: self.header.clone(),
+            mode_line: self.mode_line.clone(),
+            reestimate: self.reestimate.clone(),
         }
     }
 }
@@ -74,10 +76,6 @@ pub struct App {
     pub show_r: bool,
     pub help: bool,
     pub braille: bool,
-    /// A line of front-end status (replay: play/pause, speed, position).
-    pub mode_line: String,
-    /// Re-estimated θ shown beside the logged one (replay --reestimate).
-    pub second_estimate: Option<(String, Estimate)>,
 }
 
 impl App {
@@ -88,8 +86,6 @@ impl App {
             show_r: false,
             help: false,
             braille,
-            mode_line: String::new(),
-            second_estimate: None,
         }
     }
 
@@ -138,7 +134,7 @@ impl App {
         let warning = warning_text(s);
         let [status, banner, body] = Layout::vertical([
             Constraint::Length(1),
-            Constraint::Length(u16::from(warning.is_some() || !self.mode_line.is_empty())),
+            Constraint::Length(u16::from(warning.is_some() || !s.mode_line.is_empty())),
             Constraint::Min(0),
         ])
         .areas(area);
@@ -148,9 +144,9 @@ impl App {
                 Paragraph::new(w.as_str()).style(Style::new().fg(Color::White).bg(Color::Red).bold()),
                 banner,
             );
-        } else if !self.mode_line.is_empty() {
+        } else if !s.mode_line.is_empty() {
             frame.render_widget(
-                Paragraph::new(self.mode_line.as_str()).style(Style::new().reversed()),
+                Paragraph::new(s.mode_line.as_str()).style(Style::new().reversed()),
                 banner,
             );
         }
@@ -171,7 +167,7 @@ impl App {
         if sparks > 0 {
             sparklines(frame, spark, &snap.view);
         }
-        let est_h = if self.second_estimate.is_some() { 12 } else { 8 };
+        let est_h = if s.reestimate.is_some() { 15 } else { 8 };
         let [est, metrics, safety] = Layout::vertical([
             Constraint::Length(est_h),
             Constraint::Min(4),
@@ -343,7 +339,7 @@ impl App {
                 model.static_gain()
             )));
         };
-        match &self.second_estimate {
+        match &s.reestimate {
             Some((label, second)) => {
                 block_title = " estimates: logged vs re-estimated ".into();
                 show("logged", logged, &mut lines);
@@ -466,7 +462,7 @@ fn warning_text(s: &Shared) -> Option<String> {
             " ⚠ SATURATING: controller asks {:+.3} V, clipped to ±{} V ({} samples so far) ",
             live.v_requested, info.v_limit, live.guard.saturated_samples
         ))
-    } else if last.v_v.abs() > info.v_warn {
+    } else if last.v_V.abs() > info.v_warn {
         Some(format!(
             " ⚠ ABOVE {} V for {:.2} s: sustained high voltage damages the actuator ",
             info.v_warn, live.guard.current_above_warn_s
@@ -521,7 +517,7 @@ fn metrics_pane(frame: &mut TermFrame, area: Rect, s: &Shared) {
 
 fn safety_pane(frame: &mut TermFrame, area: Rect, s: &Shared, short: bool) {
     let (v_now, g) = match (s.last, s.live) {
-        (Some(r), Some(l)) => (r.v_v, l.guard),
+        (Some(r), Some(l)) => (r.v_V, l.guard),
         _ => (0.0, Default::default()),
     };
     let danger = v_now.abs() > s.info.v_warn;

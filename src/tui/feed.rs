@@ -81,12 +81,12 @@ impl Bucket {
         self.y.add(rec.y_mm);
         self.ym.add(rec.ym_mm);
         self.r.add(rec.r_mm);
-        self.v.add(rec.v_v);
+        self.v.add(rec.v_V);
         let e = (rec.y_mm - rec.ym_mm).abs();
         if e.is_finite() {
             self.e_abs = self.e_abs.max(e);
         }
-        self.v_abs = self.v_abs.max(rec.v_v.abs());
+        self.v_abs = self.v_abs.max(rec.v_V.abs());
     }
 
     fn merge(&mut self, o: &Bucket) {
@@ -111,6 +111,10 @@ pub struct Shared {
     pub summary: Option<Summary>,
     /// Extra header lines to show (replay: the log's header).
     pub header: Vec<(String, String)>,
+    /// A front end's status line (replay: play/pause, speed, position).
+    pub mode_line: String,
+    /// A second estimate shown beside the controller's (replay --reestimate), and its label.
+    pub reestimate: Option<(String, crate::control::Estimate)>,
 }
 
 pub type Feed = Arc<Mutex<Shared>>;
@@ -124,6 +128,8 @@ pub fn new_feed(info: RunInfo) -> Feed {
         checkpoints: Vec::new(),
         summary: None,
         header: Vec::new(),
+        mode_line: String::new(),
+        reestimate: None,
     }))
 }
 

@@ -1,0 +1,205 @@
+//! Recompute a run's figures from its log: the e_a / e_m checkpoints, the guard's counters and
+//! the summary, with the same code the live run used (metrics and [`GuardStats::record`] fed
+//! the logged values), so a complete log reproduces the run's own summary exactly.
+
+use anyhow::{bail, Context, Result};
+
+use crate::experiment::guard::GuardStats;
+use crate::experiment::log::{LogHeader, LogReader, Record};
+use crate::experiment::metrics::Metrics;
+use crate::experiment::runner::{Live, RunInfo};
+use crate::experiment::setup::CONTROLLER_KIND_KEY;
+use crate::experiment::summary::{CheckpointRow, Summary};
+use crate::experiment::Profile;
+use crate::plant::{flags, LinkCounters};
+use crate::control::estimator::{Estimator, Regressor};
+use crate::control::Estimate;
+use crate::experiment::profile::EstimatorConfig;
+
+/// The profile a log was recorded with (from its header).
+pub fn log_profile(header: &LogHeader) -> Result<Profile> {
+    if header.profile_toml.trim().is_empty() {
+        bail!("the log's header holds no profile (`# profile.toml | …` lines)");
+    }
+    Profile::from_toml(&header.profile_toml, "the log's profile header")
+}
+
+/// The controller's short name recorded in a header.
+pub fn log_controller(header: &LogHeader) -> String {
+    header
+        .extra
+        .iter()
+        .find(|(k, _)| k == CONTROLLER_KIND_KEY)
+        .map(|(_, v)| v.clone())
+        .unwrap_or_else(|| header.controller.clone())
+}
+
+/// Static run facts from a log, as a live run would have them.
+pub fn log_info(header: &LogHeader, profile: &Profile, path: &std::path::Path) -> RunInfo {
+    RunInfo {
+        profile: header.profile_name.clone(),
+        controller: log_controller(header),
+        plant: header.plant.clone(),
+        seed: header.seed,
+        h: 1.0 / header.sample_rate_hz,
+        duration_s: profile.experiment.duration_s,
+        v_limit: profile.guard.v_limit,
+        v_warn: profile.guard.v_warn,
+        theta_bounds: (
+            profile.controller.estimator.theta_min,
+            profile.controller.estimator.theta_max,
+        ),
+        log_path: Some(path.to_path_buf()),
+    }
+}
+
+/// Figures rebuilt sample by sample from logged records.
+pub struct Recompute {
+    pub info: RunInfo,
+    metrics: Metrics,
+    guard: GuardStats,
+    samples: u64,
+    dropped: u64,
+    last_t: f64,
+    total: u64,
+}
+
+impl Recompute {
+    pub fn new(info: RunInfo, profile: &Profile) -> Result<Recompute> {
+        let x = &profile.experiment;
+        if !(info.h.is_finite() && info.h > 0.0) {
+            bail!("the log's header has no valid sample_rate_hz");
+        }
+        let metrics = Metrics::try_new(x.metric_window_s, x.checkpoint_every_s, x.duration_s, info.h)
+            .context("metric settings of the log's profile")?;
+        Ok(Recompute {
+            total: (x.duration_s / info.h).round() as u64,
+            info,
+            metrics,
+            guard: GuardStats::default(),
+            samples: 0,
+            dropped: 0,
+            last_t: 0.0,
+        })
+    }
+
+    /// One logged sample; returns the live figures as the run showed them at that sample.
+    pub fn push(&mut self, rec: &Record) -> Live {
+        self.samples += 1;
+        self.last_t = rec.t_s;
+        if rec.flags & (flags::MISSING | flags::CORRUPT) != 0 {
+            self.dropped += 1;
+        }
+        self.guard.record(
+            rec.v_V,
+            rec.flags & flags::SATURATED != 0,
+            self.info.v_warn,
+            self.info.h,
+        );
+        self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
+        let (m, big_m) = self.info.theta_bounds;
+        let estimate = rec.theta[0].is_finite().then(|| Estimate {
+            theta: rec.theta,
+            trace_p: rec.trace_p,
+            pinned: rec.theta.map(|th| th <= m || th >= big_m),
+        });
+        Live {
+            k: self.samples,
+            total: self.total.max(self.samples),
+            guard: self.guard,
+            v_requested: rec.v_V,
+            rolling: self.metrics.rolling(),
+            estimate,
+            counters: LinkCounters::default(),
+            dropped: self.dropped,
+            timing: Default::default(),
+        }
+    }
+
+    pub fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    /// Close the run the way the live runner did and build its summary.
+    pub fn finish(&mut self, stop_reason: String, wall_s: f64) -> Summary {
+        self.metrics.finish(self.last_t + self.info.h);
+        Summary {
+            profile: self.info.profile.clone(),
+            controller: self.info.controller.clone(),
+            plant: self.info.plant.clone(),
+            seed: self.info.seed,
+            samples: self.samples,
+            duration_s: self.samples as f64 * self.info.h,
+            wall_s,
+            checkpoints: self.metrics.checkpoints().iter().map(CheckpointRow::from).collect(),
+            saturated_samples: self.guard.saturated_samples,
+            dropped_samples: self.dropped,
+            above_warn_s: self.guard.above_warn_s,
+            longest_above_warn_s: self.guard.longest_above_warn_s,
+            v_max: self.guard.v_max_abs,
+            stop_reason,
+            log: self.info.log_path.as_ref().map(|p| p.display().to_string()),
+        }
+    }
+}
+
+/// The stop reason a log's footer gives, or why there is none.
+pub fn stop_reason(reader: &LogReader) -> String {
+    match reader.footer() {
+        Some(f) => f.stop_reason.clone(),
+        None => "log ends without a footer (the run did not finish cleanly)".into(),
+    }
+}
+
+/// The summary a run wrote into its own footer, if any.
+pub fn footer_summary(reader: &LogReader) -> Option<Summary> {
+    let footer = reader.footer()?;
+    let (_, json) = footer.extra.iter().find(|(k, _)| k == "summary_json")?;
+    serde_json::from_str(json).ok()
+}
+
+/// The estimator run again over a log's applied voltage and output, with other settings.
+pub struct Reestimator {
+    regressor: Regressor,
+    estimator: Estimator,
+    v_prev: f64,
+}
+
+impl Reestimator {
+    pub fn new(cfg: &EstimatorConfig, h: f64) -> Reestimator {
+        Reestimator {
+            regressor: Regressor::new(cfg.lambda1, cfg.lambda2, h),
+            estimator: Estimator::new(cfg, h),
+            v_prev: 0.0,
+        }
+    }
+
+    /// One logged sample: as live, the estimator sees this sample's output and the voltage
+    /// held over the step that led to it (the previous row's `v_V`).
+    pub fn push(&mut self, rec: &Record) -> Estimate {
+        let (phi, z) = self.regressor.push(self.v_prev, rec.y_mm);
+        self.estimator.update(phi, z);
+        self.v_prev = rec.v_V;
+        Estimate {
+            theta: self.estimator.theta(),
+            trace_p: self.estimator.trace_p(),
+            pinned: self.estimator.pinned(),
+        }
+    }
+}
+
+/// Apply `--set` overrides to a log's profile. `estimator.beta=…` is short for
+/// `controller.estimator.beta=…`.
+pub fn with_sets(profile: &Profile, sets: &[String]) -> Result<Profile> {
+    let full: Vec<String> = sets
+        .iter()
+        .map(|s| {
+            if s.trim_start().starts_with("estimator.") {
+                format!("controller.{}", s.trim_start())
+            } else {
+                s.clone()
+            }
+        })
+        .collect();
+    profile.with_overrides(&full)
+}

@@ -1,0 +1,282 @@
+//! Figures of the paper from logs (`ppybench report`) and from the model (`model --plot`):
+//! tracking and error at the start and end of a run (Fig. 9, 10, 12), e_a and e_m over time
+//! (Fig. 11, 13), voltage magnitude (Fig. 14), the estimate's poles and zero (Fig. 15), the
+//! separation ratio (Fig. 5) and the Bode plots of (16), (18), (24) (Fig. 6).
+
+pub mod plot;
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+use crate::commands::model::{bode_rows, ratio_rows, ModelReport};
+use crate::experiment::log::LogReader;
+use crate::experiment::replay::{log_info, log_profile, stop_reason, Recompute};
+use crate::experiment::summary::Summary;
+use crate::model::{Actuator, SecondOrder};
+use plot::{Figure, Panel, Series};
+
+/// Seconds of tracking shown at the start and at the end of a run.
+pub const TRACKING_WINDOW_S: f64 = 20.0;
+/// Plant time per point of the slow traces (|V|, poles and zero), s.
+pub const SLOW_STEP_S: f64 = 10.0;
+
+/// What one pass over a log keeps for the figures (bounded: nothing holds the whole run).
+pub struct LogDigest {
+    pub path: PathBuf,
+    pub label: String,
+    pub summary: Summary,
+    /// (t, y_m, y) over the first and the last [`TRACKING_WINDOW_S`].
+    pub start: Vec<(f64, f64, f64)>,
+    pub end: VecDeque<(f64, f64, f64)>,
+    /// (t_h, max |V|) per [`SLOW_STEP_S`].
+    pub v_abs: Vec<(f64, f64)>,
+    /// (t_h, θ̂) every [`SLOW_STEP_S`], for logs with an estimate.
+    pub theta: Vec<(f64, [f64; 4])>,
+}
+
+/// Read a log once and keep what the figures need.
+pub fn digest(path: &Path) -> Result<LogDigest> {
+    let mut reader = LogReader::open(path, false)?;
+    let header = reader.header().clone();
+    let profile = log_profile(&header).with_context(|| path.display().to_string())?;
+    let info = log_info(&header, &profile, path);
+    let h = info.h;
+    let label = format!("{} ({})", info.controller, header.profile_name);
+    let mut re = Recompute::new(info, &profile)?;
+    // Keep about 4000 points per tracking window whatever the sample rate.
+    let keep_every = ((TRACKING_WINDOW_S / h) / 4000.0).ceil().max(1.0) as u64;
+    let (mut start, mut end) = (Vec::new(), VecDeque::new());
+    let (mut v_abs, mut theta) = (Vec::new(), Vec::new());
+    let (mut bucket_end, mut bucket_max) = (SLOW_STEP_S, 0.0f64);
+    let mut k = 0u64;
+    while let Some(rec) = reader.next_record()? {
+        re.push(&rec);
+        if k % keep_every == 0 {
+            let p = (rec.t_s, rec.ym_mm, rec.y_mm);
+            if rec.t_s < TRACKING_WINDOW_S {
+                start.push(p);
+            }
+            end.push_back(p);
+            while end.front().is_some_and(|f| f.0 < rec.t_s - TRACKING_WINDOW_S) {
+                end.pop_front();
+            }
+        }
+        k += 1;
+        bucket_max = bucket_max.max(rec.v_V.abs());
+        if rec.t_s + 0.5 * h >= bucket_end {
+            v_abs.push((bucket_end / 3600.0, bucket_max));
+            if rec.theta[0].is_finite() {
+                theta.push((rec.t_s / 3600.0, rec.theta));
+            }
+            bucket_max = 0.0;
+            bucket_end += SLOW_STEP_S;
+        }
+    }
+    for w in reader.warnings() {
+        eprintln!("ppybench: {}: {w}", path.display());
+    }
+    let summary = re.finish(stop_reason(&reader), 0.0);
+    Ok(LogDigest {
+        path: path.to_path_buf(),
+        label,
+        summary,
+        start,
+        end,
+        v_abs,
+        theta,
+    })
+}
+
+fn stem(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "log".into())
+}
+
+fn tracking_figure(d: &LogDigest, at_end: bool) -> Figure {
+    let pts: Vec<(f64, f64, f64)> = if at_end {
+        d.end.iter().copied().collect()
+    } else {
+        d.start.clone()
+    };
+    let when = if at_end {
+        format!("end of run (t = {:.2} h)", pts.first().map_or(0.0, |p| p.0 / 3600.0))
+    } else {
+        "start of run".to_string()
+    };
+    let t0 = pts.first().map_or(0.0, |p| p.0);
+    let xs = |f: fn(&(f64, f64, f64)) -> f64| pts.iter().map(|p| (p.0 - t0, f(p))).collect();
+    Figure {
+        title: format!("Tracking, {}: {}", d.label, when),
+        size: (1100, 760),
+        panels: vec![
+            Panel {
+                title: "desired y_m and measured y".into(),
+                x_label: format!("t - {t0:.1} s [s]"),
+                y_label: "displacement [mm]".into(),
+                series: vec![
+                    Series::line("y_m", 0, xs(|p| p.1)).dashed(),
+                    Series::line("y", 1, xs(|p| p.2)),
+                ],
+                ..Panel::default()
+            },
+            Panel {
+                title: "tracking error y - y_m".into(),
+                x_label: format!("t - {t0:.1} s [s]"),
+                y_label: "error [mm]".into(),
+                series: vec![Series::line("y - y_m", 2, xs(|p| p.2 - p.1))],
+                ..Panel::default()
+            },
+        ],
+    }
+}
+
+fn metrics_figure(all: &[LogDigest]) -> Figure {
+    let per = |f: fn(&crate::experiment::summary::CheckpointRow) -> f64| -> Vec<Series> {
+        all.iter()
+            .enumerate()
+            .map(|(i, d)| {
+                let pts = d.summary.checkpoints.iter().map(|c| (c.t_h, 100.0 * f(c))).collect();
+                Series::line(d.label.clone(), i, pts).with_markers()
+            })
+            .collect()
+    };
+    Figure {
+        title: "Normalized errors every checkpoint (eq. 34, 35)".into(),
+        size: (1000, 800),
+        panels: vec![
+            Panel {
+                title: "normalized average error e_a".into(),
+                x_label: "t0 [h]".into(),
+                y_label: "e_a [%]".into(),
+                series: per(|c| c.e_a),
+                ..Panel::default()
+            },
+            Panel {
+                title: "normalized maximum error e_m".into(),
+                x_label: "t0 [h]".into(),
+                y_label: "e_m [%]".into(),
+                series: per(|c| c.e_m),
+                ..Panel::default()
+            },
+        ],
+    }
+}
+
+fn voltage_figure(all: &[LogDigest]) -> Figure {
+    Figure {
+        title: "Voltage magnitude over the run".into(),
+        size: (1000, 500),
+        panels: vec![Panel {
+            title: format!("max |V| per {SLOW_STEP_S} s"),
+            x_label: "t [h]".into(),
+            y_label: "|V| [V]".into(),
+            series: all
+                .iter()
+                .enumerate()
+                .map(|(i, d)| Series::line(d.label.clone(), i, d.v_abs.clone()))
+                .collect(),
+            ..Panel::default()
+        }],
+    }
+}
+
+fn poles_zero_figure(d: &LogDigest) -> Figure {
+    let (mut p1, mut p2, mut z) = (Vec::new(), Vec::new(), Vec::new());
+    for &(t, theta) in &d.theta {
+        let m = SecondOrder::from_theta(theta);
+        let [a, b] = m.poles();
+        // Magnitudes on a log axis: the poles and the zero of (24) are in the left half-plane.
+        p1.push((t, a.norm().min(b.norm())));
+        p2.push((t, a.norm().max(b.norm())));
+        z.push((t, m.zero().abs()));
+    }
+    Figure {
+        title: format!("Estimated model (24) over the run: {}", d.label),
+        size: (1000, 560),
+        panels: vec![Panel {
+            title: "|pole| and |zero| of the estimate (all in the left half-plane)".into(),
+            x_label: "t [h]".into(),
+            y_label: "magnitude [rad/s]".into(),
+            log_y: true,
+            series: vec![
+                Series::line("slow pole", 0, p1),
+                Series::line("fast pole", 1, p2),
+                Series::line("zero", 2, z).dashed(),
+            ],
+            ..Panel::default()
+        }],
+    }
+}
+
+/// `ppybench report`: every figure for the given logs into `dir`. Returns the files written.
+pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
+    let digests: Vec<LogDigest> = logs.iter().map(|p| digest(p)).collect::<Result<_>>()?;
+    let mut out = Vec::new();
+    for d in &digests {
+        let s = stem(&d.path);
+        out.extend(tracking_figure(d, false).save(dir, &format!("{s}_tracking_start"))?);
+        out.extend(tracking_figure(d, true).save(dir, &format!("{s}_tracking_end"))?);
+        if !d.theta.is_empty() {
+            out.extend(poles_zero_figure(d).save(dir, &format!("{s}_poles_zero"))?);
+        }
+    }
+    out.extend(metrics_figure(&digests).save(dir, "errors")?);
+    out.extend(voltage_figure(&digests).save(dir, "voltage")?);
+    Ok(out)
+}
+
+/// `ppybench model --plot DIR`: Fig. 5 and Fig. 6 of the paper.
+pub fn model_figures(actuator: &Actuator, dir: &Path) -> Result<Vec<PathBuf>> {
+    let ratio: Vec<(f64, f64)> = ratio_rows(actuator, 201).iter().map(|r| (r[0], r[1])).collect();
+    let fig5 = Figure {
+        title: "Fig. 5: pole-zero separation of (18) against D".into(),
+        size: (900, 560),
+        panels: vec![Panel {
+            title: "min(|p2|, |z1|) / max(|p1|, |p3|, |z2|)".into(),
+            x_label: "diffusion coefficient D [m^2/s]".into(),
+            y_label: "ratio [-]".into(),
+            log_x: true,
+            log_y: true,
+            series: vec![Series::line("ratio", 0, ratio)],
+        }],
+    };
+    let report = ModelReport::new(*actuator);
+    let rows = bode_rows(&report, 601);
+    let col = |i: usize| -> Vec<(f64, f64)> { rows.iter().map(|r| (r[0], r[i])).collect() };
+    let fig6 = Figure {
+        title: "Fig. 6: Bode plots of the full (16), third-order (18) and reduced (24) models".into(),
+        size: (1000, 800),
+        panels: vec![
+            Panel {
+                title: "magnitude".into(),
+                x_label: "frequency [Hz]".into(),
+                y_label: "|G| [dB re 1 mm/V]".into(),
+                log_x: true,
+                series: vec![
+                    Series::line("full (16)", 0, col(1)),
+                    Series::line("third order (18)", 1, col(3)).dashed(),
+                    Series::line("second order (24)", 2, col(5)).dashed(),
+                ],
+                ..Panel::default()
+            },
+            Panel {
+                title: "phase".into(),
+                x_label: "frequency [Hz]".into(),
+                y_label: "phase [deg]".into(),
+                log_x: true,
+                series: vec![
+                    Series::line("full (16)", 0, col(2)),
+                    Series::line("third order (18)", 1, col(4)).dashed(),
+                    Series::line("second order (24)", 2, col(6)).dashed(),
+                ],
+                ..Panel::default()
+            },
+        ],
+    };
+    let mut out = fig5.save(dir, "fig5_separation_ratio")?;
+    out.extend(fig6.save(dir, "fig6_bode")?);
+    Ok(out)
+}
