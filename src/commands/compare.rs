@@ -1,0 +1,194 @@
+//! `ppybench compare`: the paper's Section V on the simulated trilayer — identify the plant,
+//! then run the adaptive, PID and fixed model-following controllers on identical actuators
+//! (same profile, seed and drying) in parallel, and print the paper-style table.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{anyhow, Context, Result};
+use serde_json::json;
+
+use crate::control::identify::write_theta_file;
+use crate::experiment::log::Backpressure;
+use crate::experiment::profile::ControllerKind;
+use crate::experiment::runner::{NoObserver, StopFlag};
+use crate::experiment::setup::{self, LogChoice, Overrides};
+use crate::experiment::signal::parse_duration;
+use crate::experiment::summary::Summary;
+
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// Built-in profile (batch-one, batch-two, non-pe, typical) or a path to a TOML file.
+    #[arg(long, short, default_value = "batch-one")]
+    pub profile: String,
+    /// Run length: 100s, 30m, 4h (default: the profile's).
+    #[arg(long, short, value_name = "DUR", value_parser = parse_duration)]
+    pub duration: Option<f64>,
+    /// Seed of the simulated plant (the same for all three runs).
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+    /// Override any profile key for all three runs (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Directory for the logs, the θ file and compare.json.
+    #[arg(long, value_name = "DIR", default_value = "out/compare")]
+    pub out: PathBuf,
+}
+
+pub const CONTROLLERS: [ControllerKind; 3] = [
+    ControllerKind::Adaptive,
+    ControllerKind::Pid,
+    ControllerKind::FixedMf,
+];
+
+pub fn run(args: CompareArgs) -> Result<ExitCode> {
+    let base = setup::resolve_profile(
+        &args.profile,
+        &Overrides {
+            duration_s: args.duration,
+            seed: args.seed,
+            speed: Some("max".into()),
+            sets: args.sets.clone(),
+            ..Overrides::default()
+        },
+    )?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let stop = StopFlag::default();
+    super::batch::install_signal_handlers(&stop)?;
+
+    // Identify once, shortly before the runs, as the paper did for its fixed controller.
+    eprintln!(
+        "identifying the plant ({} s of {} V)…",
+        base.controller.identify.duration_s, base.controller.identify.input
+    );
+    let id = setup::identify(&base, &stop, None)?;
+    let theta_path = args.out.join("theta.toml");
+    write_theta_file(
+        &theta_path,
+        &id,
+        &format!(
+            "identified by `ppybench compare` on {} UTC before the runs; profile {}, seed {}",
+            chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ"),
+            base.name,
+            base.experiment.seed
+        ),
+    )?;
+    eprintln!(
+        "identified θ = {:?} (fit {:.2} %, static gain {:.4} mm/V)",
+        id.theta, id.fit_percent, id.static_gain_mm_per_v
+    );
+
+    let mut profiles = Vec::new();
+    for kind in CONTROLLERS {
+        let mut p = base.clone();
+        p.controller.kind = kind;
+        p.controller.fixed_mf.theta_file = theta_path.display().to_string();
+        profiles.push(p);
+    }
+    let summaries: Vec<Summary> = std::thread::scope(|scope| {
+        let handles: Vec<_> = profiles
+            .iter()
+            .map(|p| {
+                let log = args
+                    .out
+                    .join(format!("{}_{}.csv", p.name, p.controller.kind.as_str()));
+                let stop = stop.clone();
+                scope.spawn(move || -> Result<Summary> {
+                    let runner = setup::prepare(p, &LogChoice::File(log), Backpressure::Block)?;
+                    setup::run(p, runner, &stop, &mut NoObserver)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().map_err(|_| anyhow!("a run panicked"))?)
+            .collect::<Result<Vec<_>>>()
+    })?;
+
+    print!("{}", table(&base.name, &summaries));
+    let mut controllers = serde_json::Map::new();
+    for s in &summaries {
+        controllers.insert(s.controller.clone(), serde_json::to_value(s)?);
+    }
+    let doc = json!({
+        "profile": base.name,
+        "identified": {
+            "theta": id.theta,
+            "fit_percent": id.fit_percent,
+            "static_gain_mm_per_v": id.static_gain_mm_per_v,
+            "file": theta_path.display().to_string(),
+        },
+        "controllers": controllers,
+    });
+    let json_path = args.out.join("compare.json");
+    std::fs::write(&json_path, serde_json::to_string_pretty(&doc)? + "\n")
+        .with_context(|| format!("writing {}", json_path.display()))?;
+    println!("wrote {} and the three logs", json_path.display());
+    let all_done = summaries.iter().all(|s| s.completed());
+    Ok(ExitCode::from(if stop.requested().is_some() {
+        super::run::exit::SIGINT
+    } else if all_done {
+        super::run::exit::OK
+    } else {
+        // A run stopped early (e.g. a voltage budget); the table and JSON say which.
+        super::run::exit::FAULT
+    }))
+}
+
+/// The paper-style side-by-side table: e_a and e_m per checkpoint for each controller,
+/// max |V| per checkpoint, time saturated.
+pub fn table(profile: &str, runs: &[Summary]) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "\n{profile}: e_a / e_m [%] and max |V| [V] per checkpoint");
+    let _ = write!(out, "{:>7}", "t0 [h]");
+    for s in runs {
+        let _ = write!(out, " | {:^26}", s.controller);
+    }
+    let _ = writeln!(out);
+    let _ = write!(out, "{:>7}", "");
+    for _ in runs {
+        let _ = write!(out, " | {:>8} {:>8} {:>8}", "e_a", "e_m", "max|V|");
+    }
+    let _ = writeln!(out);
+    let rows = runs.iter().map(|s| s.checkpoints.len()).max().unwrap_or(0);
+    for i in 0..rows {
+        let t = runs
+            .iter()
+            .find_map(|s| s.checkpoints.get(i).map(|c| c.t_h))
+            .unwrap_or(f64::NAN);
+        let _ = write!(out, "{t:>7.3}");
+        for s in runs {
+            match s.checkpoints.get(i) {
+                Some(c) => {
+                    let _ = write!(
+                        out,
+                        " | {:>8.2} {:>8.2} {:>8.3}",
+                        100.0 * c.e_a,
+                        100.0 * c.e_m,
+                        c.v_max
+                    );
+                }
+                None => {
+                    let _ = write!(out, " | {:>26}", "(stopped)");
+                }
+            }
+        }
+        let _ = writeln!(out);
+    }
+    for s in runs {
+        let _ = writeln!(
+            out,
+            "{:>9}: saturated {} samples ({:.2} s), above warning {:.2} s (longest {:.2} s), max |V| {:.3} V, stop: {}",
+            s.controller,
+            s.saturated_samples,
+            s.saturated_samples as f64 * s.duration_s / s.samples.max(1) as f64,
+            s.above_warn_s,
+            s.longest_above_warn_s,
+            s.v_max,
+            s.stop_reason
+        );
+    }
+    out
+}
