@@ -1,0 +1,180 @@
+//! `ppybench --batch` end to end: every controller, the log, the summary, --fail-if, signals.
+
+mod common;
+
+use common::{ppybench, stderr, stdout, Scratch};
+use ppybench::experiment::log::LogReader;
+
+fn summary_of(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn short_batch_run_per_controller_logs_every_sample() {
+    let dir = Scratch::new("batch-ctl");
+    for controller in ["adaptive", "pid", "fixed-mf"] {
+        let log = dir.path(&format!("{controller}.csv"));
+        let sum = dir.path(&format!("{controller}.json"));
+        let out = ppybench()
+            .args(["--batch", "--profile", "batch-one", "--duration", "30s"])
+            .args(["--controller", controller, "--log"])
+            .arg(&log)
+            .arg("--summary")
+            .arg(&sum)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{controller}: {}", stderr(&out));
+        assert!(stdout(&out).contains("e_a [%]"), "{}", stdout(&out));
+        let s = summary_of(&sum);
+        for key in [
+            "profile",
+            "controller",
+            "samples",
+            "wall_s",
+            "checkpoints",
+            "saturated_samples",
+            "dropped_samples",
+            "above_warn_s",
+            "stop_reason",
+        ] {
+            assert!(s.get(key).is_some(), "{controller}: summary lacks {key}: {s}");
+        }
+        assert_eq!(s["controller"], controller);
+        assert_eq!(s["samples"], 30_000);
+        assert_eq!(s["stop_reason"], "completed");
+        let cps = s["checkpoints"].as_array().unwrap();
+        assert!(!cps.is_empty());
+        for key in ["t_h", "e_a", "e_m", "v_max", "v_rms"] {
+            assert!(cps[0].get(key).is_some(), "{key}");
+        }
+
+        let mut r = LogReader::open(&log, false).unwrap();
+        let mut rows = 0u64;
+        let mut last_t = -1.0;
+        while let Some(rec) = r.next_record().unwrap() {
+            assert!(rec.t_s > last_t);
+            last_t = rec.t_s;
+            rows += 1;
+        }
+        assert_eq!(rows, 30_000);
+        let footer = r.footer().expect("footer");
+        assert_eq!(footer.samples, 30_000);
+        assert_eq!(footer.stop_reason, "completed");
+        let cols = r.columns().join(",");
+        assert!(
+            cols.starts_with("t_s,r_mm,ym_mm,y_mm") && cols.contains("v_V,a1,a2,b1,b2") && cols.ends_with("flags"),
+            "{cols}"
+        );
+        assert!(r.header().profile_toml.contains("[controller]"));
+    }
+}
+
+#[test]
+fn adaptive_tracks_in_a_short_run() {
+    let dir = Scratch::new("batch-track");
+    let sum = dir.path("s.json");
+    let out = ppybench()
+        .args(["--batch", "--profile", "batch-one", "--duration", "300s", "--no-log", "--summary"])
+        .arg(&sum)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let s = summary_of(&sum);
+    let last = s["checkpoints"].as_array().unwrap().last().unwrap().clone();
+    // The window that ends the 5-minute run: the regulator has converged.
+    assert!(last["e_a"].as_f64().unwrap() < 0.10, "{s}");
+}
+
+#[test]
+fn fail_if_sets_the_exit_code() {
+    let out = ppybench()
+        .args(["--batch", "--duration", "20s", "--no-log", "--fail-if", "e_a>0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("--fail-if 'e_a>0' holds"), "{}", stderr(&out));
+    let out = ppybench()
+        .args(["--batch", "--duration", "20s", "--no-log", "--fail-if", "e_a>100"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let out = ppybench()
+        .args(["--batch", "--duration", "20s", "--no-log", "--fail-if", "e_q>1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("QUANTITY OP NUMBER"), "{}", stderr(&out));
+}
+
+#[test]
+fn bad_arguments_give_one_clear_line() {
+    let out = ppybench().args(["--batch", "--duration", "4 parsecs"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("100s"), "{}", stderr(&out));
+    let out = ppybench()
+        .args(["--batch", "--profile", "nope", "--no-log"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("nope"), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("panicked"));
+}
+
+fn wait_for_rows(path: &std::path::Path, rows: usize) {
+    let t0 = std::time::Instant::now();
+    while t0.elapsed().as_secs() < 20 {
+        if let Ok(text) = std::fs::read_to_string(path) {
+            if text.lines().filter(|l| !l.starts_with('#')).count() > rows {
+                return;
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    panic!("no rows appeared in {}", path.display());
+}
+
+#[test]
+fn sigterm_stops_cleanly_with_the_footer() {
+    let dir = Scratch::new("batch-term");
+    let log = dir.path("run.csv");
+    let mut child = ppybench()
+        .args(["--batch", "--speed", "1", "--duration", "10m", "--log"])
+        .arg(&log)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_rows(&log, 200);
+    let pid = child.id().to_string();
+    std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(143), "{}", stderr(&out));
+    let mut r = LogReader::open(&log, false).unwrap();
+    while r.next_record().unwrap().is_some() {}
+    let f = r.footer().expect("footer after SIGTERM");
+    assert!(f.stop_reason.contains("SIGTERM"), "{}", f.stop_reason);
+}
+
+#[test]
+fn sigkill_leaves_a_log_whose_complete_rows_parse() {
+    let dir = Scratch::new("batch-kill");
+    let log = dir.path("run.csv");
+    let mut child = ppybench()
+        .args(["--batch", "--speed", "1", "--duration", "10m", "--log"])
+        .arg(&log)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_rows(&log, 500);
+    std::thread::sleep(std::time::Duration::from_millis(1200));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let mut r = LogReader::open(&log, false).unwrap();
+    let mut rows = 0;
+    while r.next_record().unwrap().is_some() {
+        rows += 1;
+    }
+    assert!(rows >= 500, "{rows}");
+    assert!(r.footer().is_none());
+}

@@ -1,0 +1,76 @@
+//! `compare`, `report` and `model --plot` end to end.
+
+mod common;
+
+use common::{ppybench, stderr, stdout, Scratch};
+
+fn is_png(path: &std::path::Path) -> bool {
+    std::fs::read(path).map(|b| b.starts_with(b"\x89PNG\r\n\x1a\n") && b.len() > 2000).unwrap_or(false)
+}
+
+fn is_svg(path: &std::path::Path) -> bool {
+    std::fs::read_to_string(path).map(|t| t.contains("<svg") && t.len() > 2000).unwrap_or(false)
+}
+
+#[test]
+fn compare_runs_three_controllers_and_reports() {
+    let dir = Scratch::new("compare");
+    let out = ppybench()
+        .args(["compare", "--duration", "90s", "--set", "controller.identify.duration_s=60", "--out"])
+        .arg(&dir.0)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table = stdout(&out);
+    for c in ["adaptive", "pid", "fixed-mf"] {
+        assert!(table.contains(c), "{table}");
+        assert!(dir.path(&format!("batch-one_{c}.csv")).exists());
+    }
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path("compare.json")).unwrap()).unwrap();
+    assert_eq!(doc["profile"], "batch-one");
+    for c in ["adaptive", "pid", "fixed-mf"] {
+        let s = &doc["controllers"][c];
+        assert_eq!(s["controller"], c, "{doc}");
+        assert_eq!(s["samples"], 90_000);
+        assert!(!s["checkpoints"].as_array().unwrap().is_empty());
+    }
+
+    let figs = dir.path("fig");
+    let logs: Vec<_> = ["adaptive", "pid", "fixed-mf"]
+        .iter()
+        .map(|c| dir.path(&format!("batch-one_{c}.csv")))
+        .collect();
+    let out = ppybench().arg("report").args(&logs).arg("--out").arg(&figs).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let mut expected = vec!["errors".to_string(), "voltage".to_string(), "batch-one_adaptive_poles_zero".into()];
+    for c in ["adaptive", "pid", "fixed-mf"] {
+        expected.push(format!("batch-one_{c}_tracking_start"));
+        expected.push(format!("batch-one_{c}_tracking_end"));
+    }
+    for name in expected {
+        assert!(is_svg(&figs.join(format!("{name}.svg"))), "{name}.svg");
+        assert!(is_png(&figs.join(format!("{name}.png"))), "{name}.png");
+    }
+}
+
+#[test]
+fn model_plot_draws_fig5_and_fig6() {
+    let dir = Scratch::new("model-plot");
+    let out = ppybench().args(["model", "--plot"]).arg(&dir.0).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    for name in ["fig5_separation_ratio", "fig6_bode"] {
+        assert!(is_svg(&dir.path(&format!("{name}.svg"))), "{name}");
+        assert!(is_png(&dir.path(&format!("{name}.png"))), "{name}");
+    }
+}
+
+#[test]
+fn report_refuses_a_file_that_is_not_a_log() {
+    let dir = Scratch::new("report-bad");
+    let f = dir.path("x.csv");
+    std::fs::write(&f, "hello\n").unwrap();
+    let out = ppybench().arg("report").arg(&f).arg("--out").arg(dir.path("o")).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(!stderr(&out).contains("panicked"));
+}

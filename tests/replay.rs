@@ -1,0 +1,147 @@
+//! `ppybench replay`: recomputation equals the run's own summary; re-estimation with the log's
+//! settings reproduces the logged estimates; every bad file gives one clear error.
+
+mod common;
+
+use common::{ppybench, stderr, stdout, Scratch};
+
+fn record_run(dir: &Scratch, controller: &str, duration: &str) -> (std::path::PathBuf, serde_json::Value) {
+    let log = dir.path(&format!("{controller}.csv"));
+    let sum = dir.path(&format!("{controller}.json"));
+    let out = ppybench()
+        .args(["--batch", "--profile", "batch-one", "--duration", duration, "--controller", controller])
+        .arg("--log")
+        .arg(&log)
+        .arg("--summary")
+        .arg(&sum)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let s = serde_json::from_str(&std::fs::read_to_string(&sum).unwrap()).unwrap();
+    (log, s)
+}
+
+#[test]
+fn replay_batch_equals_the_runs_summary() {
+    let dir = Scratch::new("replay-eq");
+    // Short checkpoints so the run has several.
+    let log = dir.path("run.csv");
+    let sum = dir.path("run.json");
+    let out = ppybench()
+        .args(["--batch", "--duration", "250s", "--set", "experiment.checkpoint_every_s=60"])
+        .args(["--set", "experiment.metric_window_s=30", "--log"])
+        .arg(&log)
+        .arg("--summary")
+        .arg(&sum)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&sum).unwrap()).unwrap();
+    let re_sum = dir.path("replay.json");
+    let out = ppybench()
+        .args(["replay", "--batch"])
+        .arg(&log)
+        .arg("--summary")
+        .arg(&re_sum)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("equal the run's own summary"), "{}", stdout(&out));
+    let re: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&re_sum).unwrap()).unwrap();
+    assert_eq!(run["checkpoints"], re["checkpoints"]);
+    assert!(run["checkpoints"].as_array().unwrap().len() >= 5);
+    for key in ["samples", "saturated_samples", "dropped_samples", "above_warn_s", "v_max"] {
+        assert_eq!(run[key], re[key], "{key}");
+    }
+    assert_eq!(re["matches_run_summary"], true);
+}
+
+#[test]
+fn reestimation_with_the_logs_settings_reproduces_the_logged_estimates() {
+    let dir = Scratch::new("replay-reest");
+    let (log, _) = record_run(&dir, "adaptive", "120s");
+    let sum = dir.path("re.json");
+    let out = ppybench()
+        .args(["replay", "--batch", "--reestimate"])
+        .arg(&log)
+        .arg("--summary")
+        .arg(&sum)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let re: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&sum).unwrap()).unwrap();
+    let pairs = re["reestimate"].as_array().unwrap();
+    let last = pairs.last().unwrap();
+    for i in 0..4 {
+        let a = last["logged"][i].as_f64().unwrap();
+        let b = last["reestimated"][i].as_f64().unwrap();
+        assert!((a - b).abs() <= 2e-3 * a.abs().max(1e-3), "θ{i}: logged {a}, re-estimated {b}");
+    }
+    // Other settings give other estimates, side by side.
+    let out = ppybench()
+        .args(["replay", "--batch", "--reestimate", "--set", "estimator.beta=2.0"])
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("re-estimated a1 a2 b1 b2"), "{}", stdout(&out));
+}
+
+#[test]
+fn replay_works_for_pid_logs() {
+    let dir = Scratch::new("replay-pid");
+    let (log, run) = record_run(&dir, "pid", "20s");
+    let out = ppybench().args(["replay", "--batch"]).arg(&log).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(run["controller"], "pid");
+    assert!(stdout(&out).contains("pid"), "{}", stdout(&out));
+}
+
+#[test]
+fn bad_files_give_clear_errors_and_lenient_skips() {
+    let dir = Scratch::new("replay-bad");
+    let (log, _) = record_run(&dir, "adaptive", "5s");
+    let text = std::fs::read_to_string(&log).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let first_row = lines.iter().position(|l| l.starts_with("0.000")).expect("first data row");
+
+    // A crash cut the file mid-line: replays with a warning.
+    let cut = dir.path("cut.csv");
+    let body: String = lines[..first_row + 100].join("\n") + "\n" + &lines[first_row + 100][..7];
+    std::fs::write(&cut, body).unwrap();
+    let out = ppybench().args(["replay", "--batch"]).arg(&cut).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("warning"), "{}", stderr(&out));
+
+    // A non-numeric cell: error naming line and column; --lenient skips and counts it.
+    let mut bad: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+    bad[first_row + 10] = bad[first_row + 10].replacen(',', ",abc,", 1).replacen(",,", ",", 1);
+    let cell = dir.path("cell.csv");
+    std::fs::write(&cell, bad.join("\n") + "\n").unwrap();
+    let out = ppybench().args(["replay", "--batch"]).arg(&cell).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(err.contains(&format!("line {}", first_row + 11)), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let out = ppybench().args(["replay", "--batch", "--lenient"]).arg(&cell).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("skipped 1"), "{}", stderr(&out));
+
+    // A missing column, an empty file, a file that is not a ppybench log.
+    let nocol = dir.path("nocol.csv");
+    let header_row = lines.iter().position(|l| l.starts_with("t_s,")).unwrap();
+    let mut m: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+    m[header_row] = m[header_row].replace("v_V", "volts");
+    std::fs::write(&nocol, m.join("\n") + "\n").unwrap();
+    let empty = dir.path("empty.csv");
+    std::fs::write(&empty, "").unwrap();
+    let other = dir.path("other.csv");
+    std::fs::write(&other, "a,b\n1,2\n").unwrap();
+    for (file, what) in [(&nocol, "v_V"), (&empty, "empty"), (&other, "ppybench")] {
+        let out = ppybench().args(["replay", "--batch"]).arg(file).output().unwrap();
+        assert_eq!(out.status.code(), Some(1), "{}", file.display());
+        let err = stderr(&out);
+        assert!(err.to_lowercase().contains(&what.to_lowercase()), "{}: {err}", file.display());
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
