@@ -1,6 +1,23 @@
 //! Controllers: the robust self-tuning regulator and the paper's two baselines.
 //! Pure: numbers in, numbers out; the runner owns time, limits and I/O.
 
+pub mod adaptive;
+pub mod estimator;
+pub mod filters;
+pub mod fixed_mf;
+pub mod identify;
+pub mod pid;
+
+use anyhow::{bail, Result};
+use nalgebra::Complex;
+
+use crate::experiment::profile::{ControllerConfig, ControllerKind};
+use crate::model::SecondOrder;
+
+pub use adaptive::Adaptive;
+pub use fixed_mf::FixedMf;
+pub use pid::Pid;
+
 /// What a controller is given each sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlInput {
@@ -23,6 +40,30 @@ pub struct Estimate {
     pub theta: [f64; 4],
     /// trace(P) of the estimator (0 for fixed controllers).
     pub trace_p: f64,
+    /// Which θ̂_i sit at a projection bound of (31) (never for fixed controllers).
+    pub pinned: [bool; 4],
+}
+
+impl Estimate {
+    /// θ̂ as the model (24).
+    pub fn model(&self) -> SecondOrder {
+        SecondOrder::from_theta(self.theta)
+    }
+
+    /// Poles of the estimated (24), rad/s.
+    pub fn poles(&self) -> [Complex<f64>; 2] {
+        self.model().poles()
+    }
+
+    /// Zero −b̂2/b̂1 of the estimated (24), rad/s.
+    pub fn zero(&self) -> f64 {
+        self.model().zero()
+    }
+
+    /// Static gain b̂2/â2, mm/V.
+    pub fn static_gain(&self) -> f64 {
+        self.model().static_gain()
+    }
 }
 
 pub trait Controller: Send {
@@ -37,4 +78,33 @@ pub trait Controller: Send {
 
     /// The model the controller currently uses, if it has one.
     fn estimate(&self) -> Option<Estimate>;
+}
+
+/// The controller a profile asks for. `v_limit` is the runner's guard (V), h the step (s).
+/// `fixed_theta` is θ = (a1, a2, b1, b2) for `fixed-mf` (from an identification; required
+/// there, ignored by the other kinds).
+pub fn build(
+    cfg: &ControllerConfig,
+    v_limit: f64,
+    h: f64,
+    fixed_theta: Option<[f64; 4]>,
+) -> Result<Box<dyn Controller>> {
+    if !(h.is_finite() && h > 0.0) {
+        bail!("controller: step h must be a finite number > 0 s (got {h})");
+    }
+    if !(v_limit.is_finite() && v_limit > 0.0) {
+        bail!("controller: v_limit must be a finite number > 0 V (got {v_limit})");
+    }
+    Ok(match cfg.kind {
+        ControllerKind::Adaptive => Box::new(Adaptive::new(cfg, h)),
+        ControllerKind::Pid => Box::new(Pid::new(&cfg.pid, v_limit, h)),
+        ControllerKind::FixedMf => {
+            let Some(theta) = fixed_theta else {
+                bail!(
+                    "controller fixed-mf needs an identified θ (a theta file, or identify first)"
+                );
+            };
+            Box::new(FixedMf::new(&cfg.reference_model, theta)?)
+        }
+    })
 }

@@ -391,8 +391,11 @@ impl Default for EstimatorConfig {
             theta_min: 0.001,
             theta_max: 1.0e4,
             theta0: [4.0, 2.0, 1.0, 3.0],
-            p0: 100.0,
-            trace_max: 1.0e4,
+            // With 0.5 mm references the weakly excited direction of P settles near 6e4 under
+            // persistent excitation: p0 = 1e4 lets the data overtake the prior within ~30 s,
+            // and the cap sits well above the excited level but bounds non-PE wind-up.
+            p0: 1.0e4,
+            trace_max: 1.0e6,
         }
     }
 }

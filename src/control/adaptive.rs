@@ -1,0 +1,88 @@
+//! The robust self-tuning regulator of Section IV: the estimator (25)–(28) with projection
+//! (31), and the model-following law (30) built on its θ̂ every sample (certainty equivalence).
+
+use crate::experiment::profile::ControllerConfig;
+
+use super::estimator::{Estimator, Regressor};
+use super::fixed_mf::ModelFollowingLaw;
+use super::{ControlInput, Controller, Estimate};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adaptive {
+    regressor: Regressor,
+    estimator: Estimator,
+    law: ModelFollowingLaw,
+    /// One line of settings for log headers.
+    settings: String,
+}
+
+impl Adaptive {
+    /// From a validated profile section; h > 0 s.
+    pub fn new(cfg: &ControllerConfig, h: f64) -> Adaptive {
+        let e = &cfg.estimator;
+        let rm = &cfg.reference_model;
+        let settings = format!(
+            "robust self-tuning regulator (25)-(31): beta={} 1/s, H_f=1/(s^2 + {} s + {}), \
+             theta in [{}, {}], theta0={:?}, P0={}*I, trace(P)<={}; G_m=({} s + {})/(s^2 + {} s + {})",
+            e.beta,
+            e.lambda1,
+            e.lambda2,
+            e.theta_min,
+            e.theta_max,
+            e.theta0,
+            e.p0,
+            e.trace_max,
+            rm.b1m,
+            rm.b2m,
+            rm.a1m,
+            rm.a2m
+        );
+        Adaptive {
+            regressor: Regressor::new(e.lambda1, e.lambda2, h),
+            estimator: Estimator::new(e, h),
+            law: ModelFollowingLaw::new(rm),
+            settings,
+        }
+    }
+
+    pub fn estimator(&self) -> &Estimator {
+        &self.estimator
+    }
+
+    /// The law's first-order state x, V.
+    pub fn law_state(&self) -> f64 {
+        self.law.state()
+    }
+}
+
+impl Controller for Adaptive {
+    fn name(&self) -> &'static str {
+        "adaptive"
+    }
+
+    fn describe(&self) -> String {
+        self.settings.clone()
+    }
+
+    #[inline]
+    fn update(&mut self, input: &ControlInput) -> f64 {
+        // The regressor sees the voltage the plant really got, not what the law asked for.
+        let (phi, z) = self.regressor.push(input.v_applied, input.y);
+        self.estimator.update(phi, z);
+        self.law.update(
+            self.estimator.theta(),
+            input.r,
+            input.y,
+            input.v_applied,
+            input.h,
+        )
+    }
+
+    fn estimate(&self) -> Option<Estimate> {
+        Some(Estimate {
+            theta: self.estimator.theta(),
+            trace_p: self.estimator.trace_p(),
+            pinned: self.estimator.pinned(),
+        })
+    }
+}

@@ -1,0 +1,283 @@
+//! Exact discretisations of the small LTI filters the loop needs: H_f of (28), G_m of (29) and
+//! the first-order output low-pass.
+//!
+//! Every filter offers two holds, both exact for the input they assume over one step h:
+//! - [`Lti2::step`]: the input held constant over the step (ZOH). Right for the plant voltage,
+//!   which *is* held by the DAC.
+//! - [`Lti2::step_ramp`]: the input ramping linearly from the last value given to the new one
+//!   (first-order hold). Right for a sampled continuous signal such as y: its error is O(h²)
+//!   where a zero-order hold of a sampled signal is off by half a sample (O(h)).
+
+use nalgebra::Matrix4;
+
+/// φ₁(x) = (1 − e^{−x})/x, accurate for tiny x and finite for huge x (x ≥ 0).
+pub(crate) fn phi1(x: f64) -> f64 {
+    if x < 1e-300 {
+        1.0
+    } else {
+        -(-x).exp_m1() / x
+    }
+}
+
+/// φ₂(x) = (1 − e^{−x} − x·e^{−x})/x², the weight of the older end of a ramp through a
+/// first-order lag: accurate for tiny x (series), → 1/x² for huge x (x ≥ 0).
+pub(crate) fn phi2(x: f64) -> f64 {
+    if x < 1e-3 {
+        0.5 - x / 3.0 + x * x / 8.0 - x * x * x / 30.0
+    } else {
+        (-(-x).exp_m1() - x * (-x).exp()) / (x * x)
+    }
+}
+
+/// G(s) = (n1 s + n2)/(s² + d1 s + d2) in controllable canonical form
+/// x1 = u/(s² + d1 s + d2), x2 = s·x1, output n2·x1 + n1·x2.
+///
+/// The state is itself useful: for H_f = 1/(s² + λ1 s + λ2) it holds H_f[u] and sH_f[u].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lti2 {
+    num: [f64; 2],
+    den: [f64; 2],
+    h: f64,
+    /// e^{Ah}.
+    phi: [[f64; 2]; 2],
+    /// ∫₀ʰ e^{Aσ} dσ · B: response to a unit input held over the step.
+    gamma: [f64; 2],
+    /// ∫₀ʰ e^{Aσ}(h − σ)/h dσ · B: response to a unit ramp 0 → 1 over the step.
+    ramp: [f64; 2],
+    x: [f64; 2],
+    u_last: f64,
+}
+
+impl Lti2 {
+    /// `num` = [n1, n2], `den` = [d1, d2] of (n1 s + n2)/(s² + d1 s + d2); step h > 0 s.
+    /// The coefficients come from a validated profile; non-finite ones give NaN outputs,
+    /// never a panic.
+    pub fn new(num: [f64; 2], den: [f64; 2], h: f64) -> Lti2 {
+        // One exponential of the augmented matrix [[A, B, 0], [0, 0, 1/h], [0, 0, 0]]·h gives
+        // Φ, the held-input and the ramp-input responses at once (Van Loan).
+        let (d1, d2) = (den[0], den[1]);
+        #[rustfmt::skip]
+        let m = Matrix4::new(
+            0.0,     h,        0.0, 0.0,
+            -d2 * h, -d1 * h,  h,   0.0,
+            0.0,     0.0,      0.0, 1.0,
+            0.0,     0.0,      0.0, 0.0,
+        );
+        let e = if m.iter().all(|v| v.is_finite()) {
+            m.exp()
+        } else {
+            Matrix4::from_element(f64::NAN)
+        };
+        Lti2 {
+            num,
+            den,
+            h,
+            phi: [[e[(0, 0)], e[(0, 1)]], [e[(1, 0)], e[(1, 1)]]],
+            gamma: [e[(0, 2)], e[(1, 2)]],
+            ramp: [e[(0, 3)], e[(1, 3)]],
+            x: [0.0; 2],
+            u_last: 0.0,
+        }
+    }
+
+    /// H_f(s) = 1/(s² + λ1 s + λ2) of eq. (28).
+    pub fn hf(lambda1: f64, lambda2: f64, h: f64) -> Lti2 {
+        Lti2::new([0.0, 1.0], [lambda1, lambda2], h)
+    }
+
+    /// Advance one step with `u` held over it; returns the output at the end of the step.
+    #[inline]
+    pub fn step(&mut self, u: f64) -> f64 {
+        let [x1, x2] = self.x;
+        self.x = [
+            self.phi[0][0] * x1 + self.phi[0][1] * x2 + self.gamma[0] * u,
+            self.phi[1][0] * x1 + self.phi[1][1] * x2 + self.gamma[1] * u,
+        ];
+        self.u_last = u;
+        self.output()
+    }
+
+    /// Advance one step with the input ramping from the last value given to `u`.
+    #[inline]
+    pub fn step_ramp(&mut self, u: f64) -> f64 {
+        let [x1, x2] = self.x;
+        let (u0, du) = (self.u_last, u - self.u_last);
+        self.x = [
+            self.phi[0][0] * x1 + self.phi[0][1] * x2 + self.gamma[0] * u0 + self.ramp[0] * du,
+            self.phi[1][0] * x1 + self.phi[1][1] * x2 + self.gamma[1] * u0 + self.ramp[1] * du,
+        ];
+        self.u_last = u;
+        self.output()
+    }
+
+    /// The output n2·x1 + n1·x2 now.
+    #[inline]
+    pub fn output(&self) -> f64 {
+        self.num[1] * self.x[0] + self.num[0] * self.x[1]
+    }
+
+    /// [u/(s² + d1 s + d2), s·u/(s² + d1 s + d2)] now.
+    #[inline]
+    pub fn state(&self) -> [f64; 2] {
+        self.x
+    }
+
+    /// Back to rest (zero state, last input 0).
+    pub fn reset(&mut self) {
+        self.x = [0.0; 2];
+        self.u_last = 0.0;
+    }
+
+    /// Rest at a constant input `u` held forever (state at its equilibrium).
+    pub fn settle_at(&mut self, u: f64) {
+        self.x = [u / self.den[1], 0.0];
+        self.u_last = u;
+    }
+
+    pub fn h(&self) -> f64 {
+        self.h
+    }
+}
+
+/// First-order low-pass 1/(1 + s/ω), ω = 2π·corner_hz, exact for the chosen hold.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LowPass1 {
+    /// e^{−ωh}.
+    a: f64,
+    /// Ramp response: 1 − (1 − a)/(ωh).
+    ramp: f64,
+    y: f64,
+    u_last: f64,
+}
+
+impl LowPass1 {
+    /// Corner `corner_hz` > 0, step h > 0 s (validated by the profile).
+    pub fn new(corner_hz: f64, h: f64) -> LowPass1 {
+        let wh = 2.0 * std::f64::consts::PI * corner_hz * h;
+        LowPass1 {
+            a: (-wh).exp(),
+            ramp: 1.0 - phi1(wh),
+            y: 0.0,
+            u_last: 0.0,
+        }
+    }
+
+    /// Advance one step with `u` held over it.
+    #[inline]
+    pub fn step(&mut self, u: f64) -> f64 {
+        self.y = self.a * self.y + (1.0 - self.a) * u;
+        self.u_last = u;
+        self.y
+    }
+
+    /// Advance one step with the input ramping from the last value given to `u`.
+    #[inline]
+    pub fn step_ramp(&mut self, u: f64) -> f64 {
+        let u0 = self.u_last;
+        self.y = self.a * self.y + (1.0 - self.a) * u0 + self.ramp * (u - u0);
+        self.u_last = u;
+        self.y
+    }
+
+    #[inline]
+    pub fn output(&self) -> f64 {
+        self.y
+    }
+
+    pub fn reset(&mut self) {
+        self.y = 0.0;
+        self.u_last = 0.0;
+    }
+
+    /// Rest at a constant input `u` (the first sample of a run, to avoid a start-up transient).
+    pub fn settle_at(&mut self, u: f64) {
+        self.y = u;
+        self.u_last = u;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Closed-form step response of 1/((s + p)(s + q)), p ≠ q.
+    fn step_distinct(p: f64, q: f64, t: f64) -> f64 {
+        1.0 / (p * q) + (-p * t).exp() / (p * (p - q)) + (-q * t).exp() / (q * (q - p))
+    }
+
+    #[test]
+    fn zoh_step_response_is_exact() {
+        let h = 1e-3;
+        let mut f = Lti2::new([0.0, 1.0], [5.0, 6.0], h); // (s + 2)(s + 3)
+        for k in 1..=3000 {
+            let y = f.step(1.0);
+            let want = step_distinct(2.0, 3.0, k as f64 * h);
+            assert!((y - want).abs() < 1e-13, "k {k}: {y} vs {want}");
+        }
+        // sH[u] is the derivative of H[u].
+        let t: f64 = 3.0;
+        let d = (-2.0 * t).exp() - (-3.0 * t).exp();
+        assert!((f.state()[1] - d).abs() < 1e-13);
+    }
+
+    #[test]
+    fn ramp_hold_is_exact_for_a_ramp_and_repeated_poles() {
+        // 1/(s + 2)² driven by u = t: y = t/4 − 1/4 + (1/4 + t/4)·e^{−2t}... from rest:
+        // Y = 1/(s²(s + 2)²) ⇒ y = t/4 − 1/4 + e^{−2t}(t/4 + 1/4).
+        let h = 1e-3;
+        let mut f = Lti2::hf(4.0, 4.0, h);
+        for k in 1..=5000 {
+            let t = k as f64 * h;
+            let y = f.step_ramp(t);
+            let want = t / 4.0 - 0.25 + (-2.0 * t).exp() * (t / 4.0 + 0.25);
+            assert!((y - want).abs() < 1e-13, "k {k}: {y} vs {want}");
+        }
+    }
+
+    #[test]
+    fn numerator_and_static_gain() {
+        let mut g = Lti2::new([1.0, 1.5], [4.0, 4.0], 1e-3);
+        let mut y = 0.0;
+        for _ in 0..20_000 {
+            y = g.step(2.0);
+        }
+        assert!((y - 2.0 * 1.5 / 4.0).abs() < 1e-12);
+        g.reset();
+        assert_eq!(g.output(), 0.0);
+        g.settle_at(1.0);
+        assert!((g.step(1.0) - 1.5 / 4.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn low_pass_is_exact() {
+        let h = 1e-3;
+        let w = 2.0 * std::f64::consts::PI * 30.0;
+        let mut f = LowPass1::new(30.0, h);
+        for k in 1..=200 {
+            let y = f.step(1.0);
+            let want = 1.0 - (-w * k as f64 * h).exp();
+            assert!((y - want).abs() < 1e-14);
+        }
+        let mut f = LowPass1::new(30.0, h);
+        for k in 1..=200 {
+            let t = k as f64 * h;
+            let y = f.step_ramp(t);
+            let want = t - (1.0 - (-w * t).exp()) / w;
+            assert!((y - want).abs() < 1e-14, "{y} {want}");
+        }
+    }
+
+    #[test]
+    fn phi1_is_accurate_at_both_ends() {
+        assert_eq!(phi1(0.0), 1.0);
+        assert!((phi1(1e-12) - (1.0 - 0.5e-12)).abs() < 1e-15);
+        assert!((phi1(1e4) - 1e-4).abs() < 1e-19);
+        assert!(phi1(1e300).is_finite());
+        assert_eq!(phi2(0.0), 0.5);
+        // Both branches agree where they meet.
+        let (lo, hi) = (phi2(0.999_999e-3), phi2(1.000_001e-3));
+        assert!((lo - hi).abs() < 1e-9, "{lo} {hi}");
+        assert!((phi2(1e4) - 1e-8).abs() < 1e-20);
+        assert!(phi2(1e300) >= 0.0 && phi2(1e300).is_finite());
+    }
+}

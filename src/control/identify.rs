@@ -1,0 +1,297 @@
+//! Identification of θ = (a1, a2, b1, b2) of (24) from a recorded open-loop excitation, and the
+//! theta file the fixed model-following controller reads.
+//!
+//! Two stages, both on the same data:
+//! 1. Least squares on the filtered regressors of the adaptive loop (z = φᵀθ, eq. 28), over
+//!    all samples after the filters' start-up — linear, no initial guess needed.
+//! 2. Output-error refinement (Levenberg–Marquardt on the simulated output of (24) driven by the
+//!    recorded voltage). Stage 1 is biased by measurement noise and weights the data through
+//!    H_f; stage 2 minimises what the fit reports — the simulation error — and is unbiased
+//!    for white sensor noise. It is kept only when it lowers that error.
+//!
+//! The first sample is taken as the rest position: y is identified relative to it.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{Matrix4, Vector4};
+
+use crate::experiment::profile::EstimatorConfig;
+use crate::model::SecondOrder;
+
+use super::estimator::Regressor;
+use super::filters::Lti2;
+
+/// The result of an identification.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Identified {
+    /// (a1, a2, b1, b2) of (24): 1/s, 1/s², mm/(V·s), mm/(V·s²).
+    pub theta: [f64; 4],
+    /// 100·(1 − ‖y − ŷ‖/‖y − ȳ‖) with ŷ the simulated output of the model, %.
+    pub fit_percent: f64,
+    /// b2/a2, mm/V.
+    pub static_gain_mm_per_v: f64,
+    /// Samples recorded.
+    pub samples: u64,
+}
+
+/// Collects (voltage applied, output) pairs; [`Identifier::finish`] estimates θ.
+#[derive(Debug, Clone)]
+pub struct Identifier {
+    h: f64,
+    regressor: Regressor,
+    /// Normal equations Σφφᵀ, Σφz of stage 1.
+    rr: Matrix4<f64>,
+    rz: Vector4<f64>,
+    /// Samples before this index are the filters' start-up (excluded from both costs).
+    settle: usize,
+    theta_min: f64,
+    theta_max: f64,
+    y0: Option<f64>,
+    v: Vec<f64>,
+    y: Vec<f64>,
+}
+
+impl Identifier {
+    /// λ1, λ2 (H_f) and the bounds [m, M] come from the estimator settings; h > 0 s.
+    pub fn new(cfg: &EstimatorConfig, h: f64) -> Identifier {
+        // The slowest pole of H_f sets how long its zero initial state is felt: e^{−10}.
+        let (l1, l2) = (cfg.lambda1, cfg.lambda2);
+        let disc = l1 * l1 - 4.0 * l2;
+        let slowest = if disc > 0.0 {
+            // Smaller root magnitude, computed without cancellation.
+            2.0 * l2 / (l1 + disc.sqrt())
+        } else {
+            l1 / 2.0
+        };
+        let settle_s = 10.0 / slowest;
+        Identifier {
+            h,
+            regressor: Regressor::new(l1, l2, h),
+            rr: Matrix4::zeros(),
+            rz: Vector4::zeros(),
+            settle: (settle_s / h).ceil() as usize,
+            theta_min: cfg.theta_min,
+            theta_max: cfg.theta_max,
+            y0: None,
+            v: Vec::new(),
+            y: Vec::new(),
+        }
+    }
+
+    /// One sample: `y` (mm) measured at the end of a step over which `v_applied` (V) was held
+    /// (the convention of `ControlInput`). Non-finite samples are refused.
+    pub fn push(&mut self, v_applied: f64, y: f64) -> Result<()> {
+        if !(v_applied.is_finite() && y.is_finite()) {
+            bail!(
+                "identification sample {} is not finite (V = {v_applied}, y = {y})",
+                self.v.len()
+            );
+        }
+        let y0 = *self.y0.get_or_insert(y);
+        let y = y - y0;
+        let (phi, z) = self.regressor.push(v_applied, y);
+        if self.v.len() >= self.settle {
+            let phi = Vector4::from(phi);
+            self.rr += phi * phi.transpose();
+            self.rz += phi * z;
+        }
+        self.v.push(v_applied);
+        self.y.push(y);
+        Ok(())
+    }
+
+    pub fn samples(&self) -> u64 {
+        self.v.len() as u64
+    }
+
+    /// The least-squares then output-error estimate.
+    pub fn finish(&self) -> Result<Identified> {
+        let n = self.v.len();
+        let settle_s = self.settle as f64 * self.h;
+        if n < self.settle + 1000 {
+            bail!(
+                "identification needs at least {:.1} s of data ({} samples at h = {} s): got {n} samples",
+                settle_s + 1000.0 * self.h,
+                self.settle + 1000,
+                self.h
+            );
+        }
+        let ls = self.least_squares()?;
+        let clamp = |t: [f64; 4]| t.map(|x| x.clamp(self.theta_min, self.theta_max));
+        let mut best = clamp(ls);
+        let mut best_cost = self.sim_cost(best);
+        let refined = self.output_error(best, best_cost);
+        if refined.1 < best_cost {
+            (best, best_cost) = refined;
+        }
+        if !best_cost.is_finite() {
+            bail!("identification failed: the identified model's output is not finite");
+        }
+        let ybar = self.y[self.settle..].iter().sum::<f64>() / (n - self.settle) as f64;
+        let spread: f64 = self.y[self.settle..]
+            .iter()
+            .map(|y| (y - ybar).powi(2))
+            .sum();
+        if spread <= 0.0 {
+            bail!("identification failed: the output did not move (was the plant excited?)");
+        }
+        let model = SecondOrder::from_theta(best);
+        Ok(Identified {
+            theta: best,
+            fit_percent: 100.0 * (1.0 - (best_cost / spread).sqrt()),
+            static_gain_mm_per_v: model.static_gain(),
+            samples: n as u64,
+        })
+    }
+
+    fn least_squares(&self) -> Result<[f64; 4]> {
+        // Scale to unit diagonal so the conditioning test reads the data, not the units.
+        let d: Vector4<f64> = self.rr.diagonal().map(|x| x.sqrt());
+        if d.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+            bail!("identification failed: the input did not excite the plant (a regressor stayed zero)");
+        }
+        let scaled = Matrix4::from_fn(|i, j| self.rr[(i, j)] / (d[i] * d[j]));
+        let eig = scaled.symmetric_eigenvalues();
+        let (lo, hi) = (eig.min(), eig.max());
+        // (NaN fails this too.)
+        if lo.is_nan() || lo <= 1e-10 * hi {
+            bail!(
+                "identification failed: the input is not rich enough to identify 4 parameters \
+                 (normal matrix conditioned {:.1e}); use at least two sine frequencies",
+                hi / lo.max(f64::MIN_POSITIVE)
+            );
+        }
+        let chol = scaled
+            .cholesky()
+            .context("identification failed: the normal equations are not positive definite")?;
+        let sol = chol.solve(&self.rz.component_div(&d)).component_div(&d);
+        Ok([sol[0], sol[1], sol[2], sol[3]])
+    }
+
+    /// Σ(y − ŷ)² after the start-up, ŷ the exact-ZOH output of (24) from rest.
+    fn sim_cost(&self, theta: [f64; 4]) -> f64 {
+        let [a1, a2, b1, b2] = theta;
+        let mut g = Lti2::new([b1, b2], [a1, a2], self.h);
+        let mut cost = 0.0;
+        for (k, (&v, &y)) in self.v.iter().zip(&self.y).enumerate() {
+            let yhat = g.step(v);
+            if k >= self.settle {
+                cost += (y - yhat).powi(2);
+            }
+        }
+        cost
+    }
+
+    /// Levenberg–Marquardt on the simulation error, from `theta` with cost `cost`.
+    fn output_error(&self, mut theta: [f64; 4], mut cost: f64) -> ([f64; 4], f64) {
+        let mut mu = 1e-3;
+        for _ in 0..50 {
+            let (jtj, jtr) = self.jacobian(theta);
+            let mut improved = false;
+            for _ in 0..12 {
+                let mut a = jtj;
+                for i in 0..4 {
+                    a[(i, i)] += mu * jtj[(i, i)].max(f64::MIN_POSITIVE);
+                }
+                let Some(chol) = a.cholesky() else {
+                    mu *= 10.0;
+                    continue;
+                };
+                let step = chol.solve(&jtr);
+                let trial: [f64; 4] = std::array::from_fn(|i| {
+                    (theta[i] + step[i]).clamp(self.theta_min, self.theta_max)
+                });
+                let c = self.sim_cost(trial);
+                if c < cost {
+                    let rel = (cost - c) / cost;
+                    theta = trial;
+                    cost = c;
+                    mu = (mu * 0.3).max(1e-12);
+                    improved = rel > 1e-12;
+                    break;
+                }
+                mu *= 10.0;
+            }
+            if !improved {
+                break;
+            }
+        }
+        (theta, cost)
+    }
+
+    /// JᵀJ and Jᵀr of the simulation residual r = y − ŷ with respect to θ:
+    /// ∂ŷ/∂b1 = (s/A)[V], ∂ŷ/∂b2 = (1/A)[V], ∂ŷ/∂a1 = −(s/A)[ŷ], ∂ŷ/∂a2 = −(1/A)[ŷ].
+    fn jacobian(&self, theta: [f64; 4]) -> (Matrix4<f64>, Vector4<f64>) {
+        let [a1, a2, b1, b2] = theta;
+        let mut gv = Lti2::new([b1, b2], [a1, a2], self.h);
+        let mut gy = Lti2::new([0.0, 1.0], [a1, a2], self.h);
+        let mut jtj = Matrix4::zeros();
+        let mut jtr = Vector4::zeros();
+        for (k, (&v, &y)) in self.v.iter().zip(&self.y).enumerate() {
+            let yhat = gv.step(v);
+            gy.step_ramp(yhat);
+            if k >= self.settle {
+                let [xv1, xv2] = gv.state();
+                let [xy1, xy2] = gy.state();
+                let j = Vector4::new(-xy2, -xy1, xv2, xv1);
+                jtj += j * j.transpose();
+                jtr += j * (y - yhat);
+            }
+        }
+        (jtj, jtr)
+    }
+}
+
+/// Write θ as `a1 = …` … `b2 = …` (TOML) after a `#` comment header: `header_comment` (one or
+/// more lines, e.g. how and when it was obtained) and the fit.
+pub fn write_theta_file(path: &Path, id: &Identified, header_comment: &str) -> Result<()> {
+    let mut text = String::new();
+    text.push_str(
+        "# ppybench identified model (24): y/V = (b1 s + b2)/(s^2 + a1 s + a2), y in mm, V in volts\n",
+    );
+    for line in header_comment.lines() {
+        let _ = writeln!(text, "# {line}");
+    }
+    let _ = writeln!(
+        text,
+        "# fit {:.2} % (simulated output), static gain b2/a2 = {:.6} mm/V, {} samples",
+        id.fit_percent, id.static_gain_mm_per_v, id.samples
+    );
+    // `{:?}` is the shortest text that reads back to the same f64: the round trip is exact.
+    let [a1, a2, b1, b2] = id.theta;
+    let _ = writeln!(text, "a1 = {a1:?}   # 1/s");
+    let _ = writeln!(text, "a2 = {a2:?}   # 1/s^2");
+    let _ = writeln!(text, "b1 = {b1:?}   # mm/(V s)");
+    let _ = writeln!(text, "b2 = {b2:?}   # mm/(V s^2)");
+    std::fs::write(path, text)
+        .with_context(|| format!("cannot write theta file {}", path.display()))
+}
+
+/// Read θ = (a1, a2, b1, b2) from a theta file. Errors name the file, the line and the field;
+/// every component must be finite and > 0.
+pub fn read_theta_file(path: &Path) -> Result<[f64; 4]> {
+    let name = path.display();
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read theta file {name}"))?;
+    let model: SecondOrder = toml::from_str(&text).map_err(|e| match e.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            anyhow::anyhow!("{name}:{line}: {}", e.message().trim())
+        }
+        None => anyhow::anyhow!("{name}: {}", e.message().trim()),
+    })?;
+    let theta = model.theta();
+    for (field, v) in ["a1", "a2", "b1", "b2"].iter().zip(theta) {
+        if !(v.is_finite() && v > 0.0) {
+            let line = text
+                .lines()
+                .position(|l| l.split_once('=').is_some_and(|(k, _)| k.trim() == *field))
+                .map(|i| i + 1)
+                .unwrap_or(1);
+            bail!("{name}:{line}: {field} must be a finite number > 0 (got {v})");
+        }
+    }
+    Ok(theta)
+}

@@ -1,0 +1,620 @@
+//! Controllers and identification on plants simulated here, independently of the crate's
+//! filters: the model (24) in modal form, discretised exactly for a held voltage at h = 1 ms.
+
+use std::f64::consts::PI;
+
+use ppybench::control::adaptive::Adaptive;
+use ppybench::control::filters::Lti2;
+use ppybench::control::fixed_mf::{FixedMf, ModelFollowingLaw};
+use ppybench::control::identify::{read_theta_file, write_theta_file, Identified, Identifier};
+use ppybench::control::pid::Pid;
+use ppybench::control::{build, ControlInput, Controller};
+use ppybench::experiment::profile::{ControllerConfig, ControllerKind, Profile};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+
+const H: f64 = 1e-3;
+const V_LIMIT: f64 = 1.6;
+/// θ of the typical actuator (`ppybench model`).
+const TYPICAL: [f64; 4] = [4.21948, 1.45959, 1.83349, 5.01834];
+
+/// y/V = (b1 s + b2)/(s² + a1 s + a2) with distinct real poles, as two modes, each exact for a
+/// voltage held over the step.
+struct Plant24 {
+    decay: [f64; 2],
+    gain: [f64; 2],
+    modes: [f64; 2],
+}
+
+impl Plant24 {
+    fn new(theta: [f64; 4], h: f64) -> Plant24 {
+        let [a1, a2, b1, b2] = theta;
+        let disc = (a1 * a1 - 4.0 * a2).sqrt();
+        assert!(disc > 0.0, "this plant needs distinct real poles");
+        let p = [(-a1 + disc) / 2.0, (-a1 - disc) / 2.0];
+        let residue = [
+            (b1 * p[0] + b2) / (p[0] - p[1]),
+            (b1 * p[1] + b2) / (p[1] - p[0]),
+        ];
+        Plant24 {
+            decay: p.map(|pi| (pi * h).exp()),
+            gain: [0, 1].map(|i| residue[i] * (p[i] * h).exp_m1() / p[i]),
+            modes: [0.0; 2],
+        }
+    }
+
+    fn y(&self) -> f64 {
+        self.modes[0] + self.modes[1]
+    }
+
+    fn hold(&mut self, v: f64) {
+        for i in 0..2 {
+            self.modes[i] = self.decay[i] * self.modes[i] + self.gain[i] * v;
+        }
+    }
+}
+
+fn sines(terms: &[(f64, f64)], t: f64) -> f64 {
+    terms
+        .iter()
+        .map(|&(amp, hz)| amp * (2.0 * PI * hz * t).sin())
+        .sum()
+}
+
+/// The paper's batch one: 0.5 sin(πt) + 0.5 sin(0.2πt) mm.
+const BATCH_ONE: &[(f64, f64)] = &[(0.5, 0.5), (0.5, 0.1)];
+
+#[derive(Default)]
+struct Run {
+    /// ∫|y − y_m| and ∫|y_m| over the last `window` seconds.
+    err: f64,
+    ym: f64,
+    max_abs_v: f64,
+    max_abs_y: f64,
+    max_trace: f64,
+    saturated: u64,
+    theta_lo: f64,
+    theta_hi: f64,
+    /// Samples on which some θ̂_i sat at a projection bound.
+    pinned: u64,
+}
+
+impl Run {
+    fn ea(&self) -> f64 {
+        self.err / self.ym
+    }
+}
+
+/// Close the loop as the runner does: sample → y_m = G_m r → controller → guard → plant.
+/// `noise(t)` is added to the measured output.
+fn closed_loop(
+    ctrl: &mut dyn Controller,
+    plant: &mut Plant24,
+    reference: &dyn Fn(f64) -> f64,
+    seconds: f64,
+    window: f64,
+    noise: &mut dyn FnMut(f64) -> f64,
+) -> Run {
+    let cfg = ControllerConfig::default();
+    let rm = &cfg.reference_model;
+    let mut gm = Lti2::new([rm.b1m, rm.b2m], [rm.a1m, rm.a2m], H);
+    let steps = (seconds / H).round() as u64;
+    let from = steps - (window / H).round() as u64;
+    let mut run = Run {
+        theta_lo: f64::INFINITY,
+        theta_hi: f64::NEG_INFINITY,
+        ..Run::default()
+    };
+    let mut v_applied = 0.0;
+    for k in 0..steps {
+        let t = k as f64 * H;
+        let y_true = plant.y();
+        let y = y_true + noise(t);
+        let r = reference(t);
+        let ym = gm.step(r);
+        let v = ctrl.update(&ControlInput {
+            r,
+            ym,
+            y,
+            h: H,
+            v_applied,
+        });
+        assert!(v.is_finite(), "non-finite command at t = {t}");
+        v_applied = v.clamp(-V_LIMIT, V_LIMIT);
+        if v_applied != v {
+            run.saturated += 1;
+        }
+        plant.hold(v_applied);
+        run.max_abs_v = run.max_abs_v.max(v.abs());
+        run.max_abs_y = run.max_abs_y.max(y_true.abs());
+        if let Some(est) = ctrl.estimate() {
+            run.max_trace = run.max_trace.max(est.trace_p);
+            for th in est.theta {
+                assert!(th.is_finite(), "non-finite θ̂ at t = {t}");
+                run.theta_lo = run.theta_lo.min(th);
+                run.theta_hi = run.theta_hi.max(th);
+            }
+            if est.pinned.iter().any(|&p| p) {
+                run.pinned += 1;
+            }
+        }
+        if k >= from {
+            run.err += (y_true - ym).abs();
+            run.ym += ym.abs();
+        }
+    }
+    run
+}
+
+fn no_noise(_: f64) -> f64 {
+    0.0
+}
+
+fn rel_err(got: [f64; 4], want: [f64; 4]) -> f64 {
+    got.iter()
+        .zip(want)
+        .map(|(g, w)| ((g - w) / w).abs())
+        .fold(0.0, f64::max)
+}
+
+fn pe_run(cfg: &ControllerConfig, seconds: f64) -> (Adaptive, Run) {
+    let mut ctrl = Adaptive::new(cfg, H);
+    let mut plant = Plant24::new(TYPICAL, H);
+    let run = closed_loop(
+        &mut ctrl,
+        &mut plant,
+        &|t| sines(BATCH_ONE, t),
+        seconds,
+        100.0,
+        &mut no_noise,
+    );
+    (ctrl, run)
+}
+
+#[test]
+fn adaptive_converges_to_the_true_theta_and_follows_the_model() {
+    let cfg = ControllerConfig::default();
+    let (ctrl, run) = pe_run(&cfg, 300.0);
+    let theta = ctrl.estimator().theta();
+    eprintln!(
+        "θ̂ {theta:?}: max rel err {:.2e}; e_a {:.3e}; max |V| {:.3} V; max trace(P) {:.3e}",
+        rel_err(theta, TYPICAL),
+        run.ea(),
+        run.max_abs_v,
+        run.max_trace
+    );
+    assert!(rel_err(theta, TYPICAL) < 0.01, "θ̂ {theta:?}");
+    assert!(run.ea() < 0.005, "e_a {}", run.ea());
+    assert_eq!(run.saturated, 0);
+    // What the TUI shows: the estimated poles and zero are the plant's.
+    let est = ctrl.estimate().unwrap();
+    let truth = ppybench::model::SecondOrder::from_theta(TYPICAL);
+    for (got, want) in est.poles().iter().zip(truth.poles()) {
+        assert!((got - want).norm() < 0.01 * want.norm(), "{got} vs {want}");
+    }
+    assert!((est.zero() - truth.zero()).abs() < 0.01 * truth.zero().abs());
+    assert_eq!(est.pinned, [false; 4]);
+}
+
+#[test]
+fn non_pe_reference_keeps_p_and_signals_bounded_for_four_hours() {
+    let cfg = ControllerConfig::default();
+    let e = &cfg.estimator;
+    let mut ctrl = Adaptive::new(&cfg, H);
+    let mut plant = Plant24::new(TYPICAL, H);
+    let run = closed_loop(
+        &mut ctrl,
+        &mut plant,
+        &|t| 2.0 * (PI * t).sin(),
+        4.0 * 3600.0,
+        100.0,
+        &mut no_noise,
+    );
+    let est = ctrl.estimator();
+    eprintln!(
+        "non-PE 4 h: e_a {:.3e}, max |V| {:.3}, max |y| {:.3}, max trace {:.3e}, final trace {:.3e}, caps {}, θ̂ {:?} in [{:.3e}, {:.3e}]",
+        run.ea(),
+        run.max_abs_v,
+        run.max_abs_y,
+        run.max_trace,
+        est.trace_p(),
+        est.trace_caps(),
+        est.theta(),
+        run.theta_lo,
+        run.theta_hi
+    );
+    assert!(run.max_trace <= e.trace_max * (1.0 + 1e-9));
+    assert!(
+        est.trace_caps() > 0,
+        "the unexcited directions should reach the cap"
+    );
+    assert_eq!(est.p_resets(), 0);
+    let p = est.p();
+    let m = nalgebra::Matrix4::from_fn(|i, j| p[i][j]);
+    assert!(m.symmetric_eigenvalues().min() > 0.0, "P lost definiteness");
+    assert!(run.theta_lo >= e.theta_min && run.theta_hi <= e.theta_max);
+    // Bounded, and still tracking: 2 mm of reference needs well under the 1.6 V limit.
+    assert!(run.max_abs_v < V_LIMIT, "max |V| {}", run.max_abs_v);
+    assert!(run.max_abs_y < 3.0, "max |y| {}", run.max_abs_y);
+    assert!(run.ea() < 0.01, "e_a {}", run.ea());
+}
+
+#[test]
+fn projection_holds_theta_in_bounds_through_noise_bursts() {
+    let cfg = ControllerConfig::default();
+    let e = &cfg.estimator;
+    let mut ctrl = Adaptive::new(&cfg, H);
+    let mut plant = Plant24::new(TYPICAL, H);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let big = Normal::new(0.0, 2.0).unwrap();
+    // 2 mm of white noise (four times the reference) for 5 s in every 30 s, from t = 60 s.
+    let mut noise = |t: f64| {
+        if t > 60.0 && t < 240.0 && t % 30.0 < 5.0 {
+            big.sample(&mut rng)
+        } else {
+            0.0
+        }
+    };
+    let run = closed_loop(
+        &mut ctrl,
+        &mut plant,
+        &|t| sines(BATCH_ONE, t),
+        540.0,
+        100.0,
+        &mut noise,
+    );
+    eprintln!(
+        "bursts: θ̂ in [{:.3e}, {:.3e}], pinned samples {}, saturated {}, max |y| {:.3}, final θ̂ {:?}, e_a {:.3e}",
+        run.theta_lo,
+        run.theta_hi,
+        run.pinned,
+        run.saturated,
+        run.max_abs_y,
+        ctrl.estimator().theta(),
+        run.ea()
+    );
+    assert!(run.theta_lo >= e.theta_min && run.theta_hi <= e.theta_max);
+    assert!(
+        run.pinned > 0,
+        "the bursts should drive some θ̂_i to a bound"
+    );
+    assert!(run.max_abs_y < 10.0);
+    // Once the noise stops, the loop re-learns the plant and follows G_m again.
+    assert!(rel_err(ctrl.estimator().theta(), TYPICAL) < 0.05);
+    assert!(run.ea() < 0.02, "e_a {}", run.ea());
+}
+
+/// The continuous law (30) from rest, for r = sin(ω_r t) and y = y_amp·sin(ω_y t): the direct
+/// part plus x = (c/b̂1)/(s + p) of each sine, in closed form (finite for any p ≥ 0).
+fn law30_exact(theta: [f64; 4], t: f64, w_r: f64, y_amp: f64, w_y: f64) -> f64 {
+    let rm = ControllerConfig::default().reference_model;
+    let [a1, a2, b1, b2] = theta;
+    let p = b2 / b1;
+    let c_r = rm.b2m - rm.b1m * p;
+    let c_y = (rm.a2m - a2) - (rm.a1m - a1) * p;
+    // (1/(s + p))[sin ωt] from rest.
+    let lag =
+        |w: f64| ((p * (w * t).sin() - w * (w * t).cos()) + w * (-p * t).exp()) / (p * p + w * w);
+    let r = (w_r * t).sin();
+    let y = y_amp * (w_y * t).sin();
+    (rm.b1m * r - (rm.a1m - a1) * y) / b1 + (c_r * lag(w_r) - c_y * y_amp * lag(w_y)) / b1
+}
+
+#[test]
+fn law_discretisation_is_stable_and_accurate_for_poles_from_1e_minus7_to_1e7() {
+    let rm = ControllerConfig::default().reference_model;
+    let (w_r, y_amp, w_y) = (PI, 0.3, 1.3);
+    for k in -7..=7 {
+        // b̂1, b̂2 inside [1e-3, 1e4] with b̂2/b̂1 = 10^k; the extremes sit on the bounds.
+        let b1 = 10f64.powf(-3.0 + (7 - k) as f64 / 2.0);
+        let b2 = b1 * 10f64.powi(k);
+        let theta = [TYPICAL[0], TYPICAL[1], b1, b2];
+        let mut law = ModelFollowingLaw::new(&rm);
+        let mut v_last = 0.0;
+        let mut worst: f64 = 0.0;
+        let mut peak: f64 = 0.0;
+        for n in 0..20_000 {
+            let t = n as f64 * H;
+            let r = (w_r * t).sin();
+            let y = y_amp * (w_y * t).sin();
+            let v = law.update(theta, r, y, v_last, H);
+            v_last = v;
+            let want = law30_exact(theta, t, w_r, y_amp, w_y);
+            assert!(v.is_finite(), "pole 1e{k}: non-finite output at t = {t}");
+            worst = worst.max((v - want).abs());
+            peak = peak.max(want.abs());
+        }
+        // Exact for inputs ramping between samples; what is left is the sines' curvature over
+        // one step (at most ~1e-3 of the output, where a fast pole makes (30) nearly static).
+        // Forward Euler on the same law diverges from p = 2/h = 2000 rad/s on.
+        eprintln!("pole 1e{k} rad/s: worst error {worst:.2e} of peak {peak:.2e}");
+        assert!(
+            worst <= 3e-3 * peak,
+            "pole 1e{k} rad/s: error {worst:.3e} of {peak:.3e}"
+        );
+    }
+}
+
+#[test]
+fn adaptive_stays_bounded_from_extreme_initial_estimates_and_learns_from_poor_ones() {
+    let run_from = |theta0: [f64; 4]| {
+        let mut cfg = ControllerConfig::default();
+        cfg.estimator.theta0 = theta0;
+        let mut ctrl = Adaptive::new(&cfg, H);
+        let mut plant = Plant24::new(TYPICAL, H);
+        let run = closed_loop(
+            &mut ctrl,
+            &mut plant,
+            &|t| sines(BATCH_ONE, t),
+            300.0,
+            100.0,
+            &mut no_noise,
+        );
+        eprintln!(
+            "θ0 {theta0:?}: e_a {:.3e}, saturated {}, θ̂ {:?}",
+            run.ea(),
+            run.saturated,
+            ctrl.estimator().theta()
+        );
+        assert!(run.theta_lo >= 1e-3 && run.theta_hi <= 1e4);
+        // The guard bounds V, the plant is stable: y stays within 1.6 V × 3.44 mm/V.
+        assert!(
+            run.max_abs_y <= 5.6,
+            "θ0 {theta0:?}: max |y| {}",
+            run.max_abs_y
+        );
+        run
+    };
+    // On the bounds: finite and bounded (some of these barely excite the plant, so certainty
+    // equivalence can sit near them for a long time — the loop must not blow up meanwhile).
+    for theta0 in [
+        [1e-3, 1e-3, 1e-3, 1e4],
+        [1e4, 1e4, 1e4, 1e-3],
+        [1e-3, 1e4, 1e-3, 1e-3],
+        [1e4, 1e-3, 1e4, 1e4],
+    ] {
+        run_from(theta0);
+    }
+    // A factor of three off, either way: it learns the plant and follows G_m.
+    for k in [
+        [1.0 / 3.0, 3.0, 1.0 / 3.0, 3.0],
+        [3.0, 1.0 / 3.0, 3.0, 1.0 / 3.0],
+        [3.0; 4],
+        [1.0 / 3.0; 4],
+    ] {
+        let theta0: [f64; 4] = std::array::from_fn(|i| TYPICAL[i] * k[i]);
+        let run = run_from(theta0);
+        assert!(run.ea() < 0.01, "θ0 {theta0:?}: e_a {}", run.ea());
+    }
+}
+
+#[test]
+fn pid_with_the_paper_gains_is_stable_and_tracks() {
+    let cfg = ControllerConfig::default();
+    let mut pid = Pid::new(&cfg.pid, V_LIMIT, H);
+    let mut plant = Plant24::new(TYPICAL, H);
+    let run = closed_loop(
+        &mut pid,
+        &mut plant,
+        &|t| sines(BATCH_ONE, t),
+        200.0,
+        100.0,
+        &mut no_noise,
+    );
+    eprintln!("PID: e_a {:.3e}, max |V| {:.3}", run.ea(), run.max_abs_v);
+    assert_eq!(run.saturated, 0);
+    assert!(run.max_abs_y < 1.0);
+    // Gains tuned for the real actuator; on (24) they leave about 19 % (the paper: 7 % at t = 0).
+    assert!(run.ea() < 0.25, "e_a {}", run.ea());
+    assert!(pid.estimate().is_none());
+}
+
+#[test]
+fn fixed_model_following_with_the_true_theta_follows_g_m() {
+    let cfg = ControllerConfig::default();
+    let mut ctrl = FixedMf::new(&cfg.reference_model, TYPICAL).unwrap();
+    let mut plant = Plant24::new(TYPICAL, H);
+    let run = closed_loop(
+        &mut ctrl,
+        &mut plant,
+        &|t| sines(BATCH_ONE, t),
+        200.0,
+        100.0,
+        &mut no_noise,
+    );
+    eprintln!(
+        "fixed-mf: e_a {:.3e}, max |V| {:.3}",
+        run.ea(),
+        run.max_abs_v
+    );
+    assert!(run.ea() < 0.005, "e_a {}", run.ea());
+    // With a 30 % error in every parameter it is still stable, just less accurate.
+    let off = [0.7, 1.3, 0.7, 1.3];
+    let theta: [f64; 4] = std::array::from_fn(|i| TYPICAL[i] * off[i]);
+    let mut ctrl = FixedMf::new(&cfg.reference_model, theta).unwrap();
+    let mut plant = Plant24::new(TYPICAL, H);
+    let run = closed_loop(
+        &mut ctrl,
+        &mut plant,
+        &|t| sines(BATCH_ONE, t),
+        200.0,
+        100.0,
+        &mut no_noise,
+    );
+    eprintln!("fixed-mf, θ off by 30 %: e_a {:.3e}", run.ea());
+    assert!(run.max_abs_y < 1.0 && run.ea() < 0.5, "e_a {}", run.ea());
+    assert!(FixedMf::new(&cfg.reference_model, [1.0, 0.0, 1.0, 1.0]).is_err());
+}
+
+#[test]
+fn pid_anti_windup_bounds_the_integrator_while_saturated() {
+    let cfg = ControllerConfig::default();
+    let mut pid = Pid::new(&cfg.pid, V_LIMIT, H);
+    let mut plant = Plant24::new(TYPICAL, H);
+    let mut v_applied = 0.0;
+    let mut max_integral: f64 = 0.0;
+    let mut left_limit_at = None;
+    // y_m = 20 mm for 60 s (1.6 V gives 5.5 mm at most), then 0.
+    for k in 0..90_000 {
+        let t = k as f64 * H;
+        let ym = if t < 60.0 { 20.0 } else { 0.0 };
+        let v = pid.update(&ControlInput {
+            r: ym,
+            ym,
+            y: plant.y(),
+            h: H,
+            v_applied,
+        });
+        v_applied = v.clamp(-V_LIMIT, V_LIMIT);
+        plant.hold(v_applied);
+        max_integral = max_integral.max(pid.integrator().abs());
+        if t >= 60.0 && left_limit_at.is_none() && v < V_LIMIT {
+            left_limit_at = Some(t - 60.0);
+        }
+    }
+    assert!(max_integral <= V_LIMIT, "integrator reached {max_integral}");
+    assert!(pid.frozen_steps() > 50_000);
+    // Without anti-windup the integrator would hold about 6·15·60 = 5400 V·… and take minutes.
+    let delay = left_limit_at.expect("the output never left the limit");
+    assert!(
+        delay < 0.01,
+        "left the limit {delay} s after the reference dropped"
+    );
+    assert!(
+        plant.y().abs() < 0.05,
+        "did not settle back: y = {}",
+        plant.y()
+    );
+}
+
+/// An open-loop identification run on `plant` with the profile's default input.
+fn identify_on(plant: &mut Plant24, seconds: f64, noise: &mut dyn FnMut() -> f64) -> Identified {
+    let profile = Profile::default();
+    let input: ppybench::experiment::signal::Signal =
+        profile.controller.identify.input.parse().unwrap();
+    let mut id = Identifier::new(&profile.controller.estimator, H);
+    let mut v_applied = 0.0;
+    for k in 0..(seconds / H).round() as u64 {
+        let y = plant.y() + noise();
+        id.push(v_applied, y).unwrap();
+        v_applied = input.at(k as f64 * H).clamp(-V_LIMIT, V_LIMIT);
+        plant.hold(v_applied);
+    }
+    id.finish().unwrap()
+}
+
+#[test]
+fn identification_recovers_theta_and_static_gain() {
+    let mut plant = Plant24::new(TYPICAL, H);
+    let got = identify_on(&mut plant, 120.0, &mut || 0.0);
+    let truth = ppybench::model::SecondOrder::from_theta(TYPICAL);
+    eprintln!(
+        "identified (noise-free) {got:?}: max rel err {:.2e}",
+        rel_err(got.theta, TYPICAL)
+    );
+    assert!(rel_err(got.theta, TYPICAL) < 0.02, "{got:?}");
+    assert!((got.static_gain_mm_per_v / truth.static_gain() - 1.0).abs() < 0.1);
+    assert!(got.fit_percent > 99.0, "fit {}", got.fit_percent);
+    assert_eq!(got.samples, 120_000);
+
+    // The sensor of the paper: 5 µm resolution, here with 2 µm of noise on top.
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let nd = Normal::new(0.0, 0.002).unwrap();
+    let mut plant = Plant24::new(TYPICAL, H);
+    let mut noisy = || nd.sample(&mut rng) + (rng.random::<f64>() - 0.5) * 0.005;
+    let got = identify_on(&mut plant, 120.0, &mut noisy);
+    eprintln!(
+        "identified (noisy) {got:?}: max rel err {:.2e}",
+        rel_err(got.theta, TYPICAL)
+    );
+    assert!(rel_err(got.theta, TYPICAL) < 0.05, "{got:?}");
+    assert!((got.static_gain_mm_per_v / truth.static_gain() - 1.0).abs() < 0.1);
+}
+
+#[test]
+fn identification_refuses_poor_data() {
+    let cfg = Profile::default().controller.estimator;
+    let mut id = Identifier::new(&cfg, H);
+    for _ in 0..100 {
+        id.push(0.1, 0.0).unwrap();
+    }
+    let err = id.finish().unwrap_err().to_string();
+    assert!(err.contains("at least"), "{err}");
+    assert!(id.push(f64::NAN, 0.0).is_err());
+
+    // One sine excites two parameters' worth: not enough for four.
+    let mut id = Identifier::new(&cfg, H);
+    let mut plant = Plant24::new(TYPICAL, H);
+    let mut v = 0.0;
+    for k in 0..60_000 {
+        id.push(v, plant.y()).unwrap();
+        v = 0.5 * (PI * k as f64 * H).sin();
+        plant.hold(v);
+    }
+    let err = id.finish().unwrap_err().to_string();
+    assert!(err.contains("not rich enough"), "{err}");
+}
+
+fn temp_path(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("ppybench-controllers-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn theta_file_round_trips_and_bad_files_name_line_and_field() {
+    let id = Identified {
+        theta: [4.219_481_234_567_89, 1.459_59, 1.833_49, 5.018_34],
+        fit_percent: 98.7,
+        static_gain_mm_per_v: 5.018_34 / 1.459_59,
+        samples: 120_000,
+    };
+    let path = temp_path("theta.toml");
+    write_theta_file(&path, &id, "identified on sim, 120 s\nprofile typical").unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.lines().take(4).all(|l| l.starts_with('#')), "{text}");
+    assert!(text.contains("# profile typical"));
+    assert!(text.contains("\na1 = "));
+    assert_eq!(read_theta_file(&path).unwrap(), id.theta);
+
+    let cases: &[(&str, &str)] = &[
+        (
+            "# c\na1 = 4.2\na2 = 1.4\nb1 = -1.8\nb2 = 5.0\n",
+            "4: b1 must be",
+        ),
+        ("a1 = 4.2\na2 = 0\nb1 = 1.8\nb2 = 5.0\n", "2: a2 must be"),
+        ("a1 = 4.2\na2 = 1.4\nb1 = 1.8\nb2 = nan\n", "4: b2 must be"),
+        ("a1 = 4.2\na2 = 1.4\nb1 = 1.8\nb2 = \"five\"\n", ":4:"),
+        ("a1 = 4.2\na2 = 1.4\nb1 = 1.8\nb3 = 5.0\n", ":4:"),
+        ("a1 = 4.2\na2 = 1.4\nb1 = 1.8\n", "b2"),
+    ];
+    for (i, (body, want)) in cases.iter().enumerate() {
+        let bad = temp_path(&format!("bad{i}.toml"));
+        std::fs::write(&bad, body).unwrap();
+        let err = read_theta_file(&bad).unwrap_err().to_string();
+        assert!(err.contains(&bad.display().to_string()), "{err}");
+        assert!(err.contains(want), "case {i}: '{err}' lacks '{want}'");
+    }
+    let missing = read_theta_file(&temp_path("missing.toml")).unwrap_err();
+    assert!(missing.to_string().contains("missing.toml"));
+}
+
+#[test]
+fn build_picks_the_kind_and_fixed_mf_needs_theta() {
+    let mut cfg = ControllerConfig::default();
+    for (kind, name) in [
+        (ControllerKind::Adaptive, "adaptive"),
+        (ControllerKind::Pid, "pid"),
+        (ControllerKind::FixedMf, "fixed-mf"),
+    ] {
+        cfg.kind = kind;
+        let c = build(&cfg, V_LIMIT, H, Some(TYPICAL)).unwrap();
+        assert_eq!(c.name(), name);
+        assert!(!c.describe().is_empty());
+    }
+    cfg.kind = ControllerKind::FixedMf;
+    let err = build(&cfg, V_LIMIT, H, None).err().unwrap().to_string();
+    assert!(err.contains("fixed-mf"), "{err}");
+    assert!(build(&cfg, V_LIMIT, H, Some([1.0, -1.0, 1.0, 1.0])).is_err());
+    assert!(build(&cfg, V_LIMIT, 0.0, Some(TYPICAL)).is_err());
+}
