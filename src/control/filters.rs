@@ -19,13 +19,19 @@ pub(crate) fn phi1(x: f64) -> f64 {
     }
 }
 
-/// φ₂(x) = (1 − e^{−x} − x·e^{−x})/x², the weight of the older end of a ramp through a
-/// first-order lag: accurate for tiny x (series), → 1/x² for huge x (x ≥ 0).
-pub(crate) fn phi2(x: f64) -> f64 {
+/// (e^{−x}, φ₁(x), φ₂(x)) from a single expm1, x ≥ 0: the exact one-step weights of a
+/// first-order lag e^{−x}, and of the two ends of a ramping input, with
+/// φ₂(x) = (1 − e^{−x} − x·e^{−x})/x² (series below 1e-3, → 1/x² for huge x).
+#[inline]
+pub(crate) fn lag_weights(x: f64) -> (f64, f64, f64) {
+    let em1 = (-x).exp_m1();
+    let a = 1.0 + em1;
     if x < 1e-3 {
-        0.5 - x / 3.0 + x * x / 8.0 - x * x * x / 30.0
+        let p2 = 0.5 - x / 3.0 + x * x / 8.0 - x * x * x / 30.0;
+        let p1 = if x < 1e-300 { 1.0 } else { -em1 / x };
+        (a, p1, p2)
     } else {
-        (-(-x).exp_m1() - x * (-x).exp()) / (x * x)
+        (a, -em1 / x, (-em1 - x * a) / (x * x))
     }
 }
 
@@ -200,6 +206,15 @@ impl LowPass1 {
 mod tests {
     use super::*;
 
+    /// Reference φ₂ computed with separate exp and expm1 calls.
+    fn phi2(x: f64) -> f64 {
+        if x < 1e-3 {
+            0.5 - x / 3.0 + x * x / 8.0 - x * x * x / 30.0
+        } else {
+            (-(-x).exp_m1() - x * (-x).exp()) / (x * x)
+        }
+    }
+
     /// Closed-form step response of 1/((s + p)(s + q)), p ≠ q.
     fn step_distinct(p: f64, q: f64, t: f64) -> f64 {
         1.0 / (p * q) + (-p * t).exp() / (p * (p - q)) + (-q * t).exp() / (q * (q - p))
@@ -279,5 +294,15 @@ mod tests {
         assert!((lo - hi).abs() < 1e-9, "{lo} {hi}");
         assert!((phi2(1e4) - 1e-8).abs() < 1e-20);
         assert!(phi2(1e300) >= 0.0 && phi2(1e300).is_finite());
+        for x in [0.0, 1e-12, 1e-4, 0.999e-3, 1.001e-3, 0.37, 5.0, 1e4, 1e300] {
+            let (a, p1, p2) = lag_weights(x);
+            assert!((a - (-x).exp()).abs() <= 1e-16, "{x}");
+            assert!((p1 - phi1(x)).abs() <= 1e-15 * phi1(x), "{x}");
+            assert!(
+                (p2 - phi2(x)).abs() <= 1e-12 * phi2(x) + 1e-300,
+                "{x}: {p2} {}",
+                phi2(x)
+            );
+        }
     }
 }

@@ -65,10 +65,11 @@ impl ModelFollowingLaw {
         }
         let p = b2 / b1;
         let ph = p * h;
-        let a = (-ph).exp();
-        // φ₁, φ₂ stay accurate for tiny ph and finite for huge ph.
-        let w_old = h * super::filters::phi2(ph) / b1;
-        let w_new = h * super::filters::phi1(ph) / b1 - w_old;
+        // One transcendental per sample: a = e^{−ph}, φ₁ and φ₂ all from expm1, accurate for
+        // tiny ph and finite for huge ph.
+        let (a, phi1, phi2) = super::filters::lag_weights(ph);
+        let w_old = h * phi2 / b1;
+        let w_new = h * phi1 / b1 - w_old;
         let c_r = self.b2m - self.b1m * p;
         let c_y = (self.a2m - a2) - (self.a1m - a1) * p;
         let u_old = c_r * self.r_last - c_y * self.y_last;
