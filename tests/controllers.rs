@@ -3,6 +3,7 @@
 
 use std::f64::consts::PI;
 
+use nalgebra::{DMatrix, DVector};
 use ppybench::control::adaptive::Adaptive;
 use ppybench::control::filters::Lti2;
 use ppybench::control::fixed_mf::{FixedMf, ModelFollowingLaw};
@@ -10,6 +11,8 @@ use ppybench::control::identify::{read_theta_file, write_theta_file, Identified,
 use ppybench::control::pid::Pid;
 use ppybench::control::{build, ControlInput, Controller};
 use ppybench::experiment::profile::{ControllerConfig, ControllerKind, Profile};
+use ppybench::model::network::{choose_branches, Network};
+use ppybench::model::Actuator;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 
@@ -42,7 +45,16 @@ impl Plant24 {
             modes: [0.0; 2],
         }
     }
+}
 
+trait SimPlant {
+    /// Output now, mm.
+    fn y(&self) -> f64;
+    /// Hold `v` volts over one step.
+    fn hold(&mut self, v: f64);
+}
+
+impl SimPlant for Plant24 {
     fn y(&self) -> f64 {
         self.modes[0] + self.modes[1]
     }
@@ -51,6 +63,52 @@ impl Plant24 {
         for i in 0..2 {
             self.modes[i] = self.decay[i] * self.modes[i] + self.gain[i] * v;
         }
+    }
+}
+
+/// The ideal trilayer: eq. (17) as its RC network (series R, double layer, diffusion branches
+/// chosen within 0.5 % of eq. (16) up to 100 Hz), states the capacitor charges, y = C_m·Q.
+struct FullModel {
+    phi: DMatrix<f64>,
+    gamma: DVector<f64>,
+    q: DVector<f64>,
+    cm_mm: f64,
+    static_gain_mm_per_v: f64,
+}
+
+impl FullModel {
+    fn new(p: &Actuator, h: f64) -> FullModel {
+        let net = Network::new(p, choose_branches(p, 1e-3, 100.0, 0.005, 400));
+        let n = net.branches() + 1;
+        // dq_dl/dt = (V − u)/R − Σ i_k, dq_k/dt = i_k, u = q_dl/C_dl, i_k = (u − q_k/C_k)/R_b;
+        // exponential of [[A, B], [0, 0]]·h for the held voltage.
+        let mut m = DMatrix::zeros(n + 1, n + 1);
+        m[(0, 0)] = -1.0 / (net.r * net.c_dl);
+        m[(0, n)] = 1.0 / net.r;
+        for (k, &ck) in net.c_n.iter().enumerate() {
+            m[(0, 0)] -= 1.0 / (net.r_b * net.c_dl);
+            m[(0, k + 1)] += 1.0 / (net.r_b * ck);
+            m[(k + 1, 0)] += 1.0 / (net.r_b * net.c_dl);
+            m[(k + 1, k + 1)] -= 1.0 / (net.r_b * ck);
+        }
+        let e = (m * h).exp();
+        FullModel {
+            phi: e.view((0, 0), (n, n)).into_owned(),
+            gamma: e.view((0, n), (n, 1)).column(0).into_owned(),
+            q: DVector::zeros(n),
+            cm_mm: net.cm * 1e3,
+            static_gain_mm_per_v: net.static_gain() * 1e3,
+        }
+    }
+}
+
+impl SimPlant for FullModel {
+    fn y(&self) -> f64 {
+        self.cm_mm * self.q.sum()
+    }
+
+    fn hold(&mut self, v: f64) {
+        self.q = &self.phi * &self.q + &self.gamma * v;
     }
 }
 
@@ -89,7 +147,7 @@ impl Run {
 /// `noise(t)` is added to the measured output.
 fn closed_loop(
     ctrl: &mut dyn Controller,
-    plant: &mut Plant24,
+    plant: &mut dyn SimPlant,
     reference: &dyn Fn(f64) -> f64,
     seconds: f64,
     window: f64,
@@ -488,7 +546,11 @@ fn pid_anti_windup_bounds_the_integrator_while_saturated() {
 }
 
 /// An open-loop identification run on `plant` with the profile's default input.
-fn identify_on(plant: &mut Plant24, seconds: f64, noise: &mut dyn FnMut() -> f64) -> Identified {
+fn identify_on(
+    plant: &mut dyn SimPlant,
+    seconds: f64,
+    noise: &mut dyn FnMut() -> f64,
+) -> Identified {
     let profile = Profile::default();
     let input: ppybench::experiment::signal::Signal =
         profile.controller.identify.input.parse().unwrap();
@@ -617,4 +679,43 @@ fn build_picks_the_kind_and_fixed_mf_needs_theta() {
     assert!(err.contains("fixed-mf"), "{err}");
     assert!(build(&cfg, V_LIMIT, H, Some([1.0, -1.0, 1.0, 1.0])).is_err());
     assert!(build(&cfg, V_LIMIT, 0.0, Some(TYPICAL)).is_err());
+}
+
+#[test]
+fn on_the_full_model_identification_finds_its_static_gain_and_the_controllers_track() {
+    let p = Actuator::table_one();
+    let mut plant = FullModel::new(&p, H);
+    let sg = plant.static_gain_mm_per_v;
+    let got = identify_on(&mut plant, 120.0, &mut || 0.0);
+    eprintln!("full model: identified {got:?}, true static gain {sg:.4} mm/V");
+    // Eq. (16) is not (24): its static gain (3.82 mm/V) is not the reduced model's (3.44).
+    assert!((got.static_gain_mm_per_v / sg - 1.0).abs() < 0.05);
+    assert!(got.fit_percent > 95.0, "fit {}", got.fit_percent);
+
+    let cfg = ControllerConfig::default();
+    let mut fixed = FixedMf::new(&cfg.reference_model, got.theta).unwrap();
+    let mut adaptive = Adaptive::new(&cfg, H);
+    let mut pid = Pid::new(&cfg.pid, V_LIMIT, H);
+    let controllers: [(&str, &mut dyn Controller, f64); 3] = [
+        ("fixed-mf", &mut fixed, 0.02),
+        ("adaptive", &mut adaptive, 0.02),
+        ("pid", &mut pid, 0.25),
+    ];
+    for (name, ctrl, limit) in controllers {
+        let mut plant = FullModel::new(&p, H);
+        let run = closed_loop(
+            ctrl,
+            &mut plant,
+            &|t| sines(BATCH_ONE, t),
+            300.0,
+            100.0,
+            &mut no_noise,
+        );
+        eprintln!(
+            "full model, {name}: e_a {:.3e}, max |V| {:.3}",
+            run.ea(),
+            run.max_abs_v
+        );
+        assert!(run.ea() < limit, "{name}: e_a {}", run.ea());
+    }
 }

@@ -295,3 +295,46 @@ pub fn read_theta_file(path: &Path) -> Result<[f64; 4]> {
     }
     Ok(theta)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TRUTH: [f64; 4] = [4.21948, 1.45959, 1.83349, 5.01834];
+
+    fn recorded() -> Identifier {
+        let h = 1e-3;
+        let [a1, a2, b1, b2] = TRUTH;
+        let mut plant = Lti2::new([b1, b2], [a1, a2], h);
+        let mut id = Identifier::new(&EstimatorConfig::default(), h);
+        let mut v = 0.0;
+        for k in 0..60_000 {
+            let t = k as f64 * h;
+            id.push(v, plant.output() + 0.7).unwrap();
+            v = 0.3 * (0.3 * t).sin() + 0.3 * (2.0 * t).sin() + 0.1 * (9.0 * t).sin();
+            plant.step(v);
+        }
+        id
+    }
+
+    #[test]
+    fn output_error_stage_converges_from_a_poor_start() {
+        let id = recorded();
+        let start = [2.0, 3.0, 1.0, 9.0];
+        let (theta, cost) = id.output_error(start, id.sim_cost(start));
+        for (got, want) in theta.iter().zip(TRUTH) {
+            assert!((got / want - 1.0).abs() < 1e-6, "{theta:?}");
+        }
+        assert!(cost < 1e-12 * id.sim_cost(start));
+    }
+
+    #[test]
+    fn the_first_sample_is_the_rest_position() {
+        // The recording above sits on a 0.7 mm offset; the identification must not see it.
+        let got = recorded().finish().unwrap();
+        for (g, w) in got.theta.iter().zip(TRUTH) {
+            assert!((g / w - 1.0).abs() < 1e-6, "{got:?}");
+        }
+        assert!(got.fit_percent > 99.9);
+    }
+}

@@ -415,7 +415,11 @@ impl Default for IdentifyConfig {
     fn default() -> Self {
         IdentifyConfig {
             duration_s: 120.0,
-            input: "sine:0.2@0.05+sine:0.2@0.2+sine:0.2@0.7+sine:0.1@2".into(),
+            // Four sines across the band the references use (0.05–0.5 Hz), 0.8 V peak: six
+            // common periods of 20 s in 120 s. On the full model (16) this gives the static gain
+            // within 0.2 % and a fixed model-following e_a about half that of an input with
+            // 0.7 and 2 Hz terms on batch two, as good on batch one.
+            input: "sine:0.2@0.05+sine:0.2@0.1+sine:0.2@0.25+sine:0.2@0.5".into(),
         }
     }
 }
