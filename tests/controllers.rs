@@ -5,7 +5,7 @@ use std::f64::consts::PI;
 
 use nalgebra::{DMatrix, DVector};
 use ppybench::control::adaptive::Adaptive;
-use ppybench::control::filters::Lti2;
+use ppybench::control::filters::{LowPass1, Lti2};
 use ppybench::control::fixed_mf::{FixedMf, ModelFollowingLaw};
 use ppybench::control::identify::{read_theta_file, write_theta_file, Identified, Identifier};
 use ppybench::control::pid::Pid;
@@ -52,6 +52,10 @@ trait SimPlant {
     fn y(&self) -> f64;
     /// Hold `v` volts over one step.
     fn hold(&mut self, v: f64);
+    /// The actuator's own output, mm (what the metrics judge).
+    fn y_true(&self) -> f64 {
+        self.y()
+    }
 }
 
 impl SimPlant for Plant24 {
@@ -63,6 +67,38 @@ impl SimPlant for Plant24 {
         for i in 0..2 {
             self.modes[i] = self.decay[i] * self.modes[i] + self.gain[i] * v;
         }
+    }
+}
+
+/// A plant seen through the runner's output low-pass, as the controller sees it (the metrics
+/// here judge the actuator's own output). The low-pass ramps between samples: exact for a
+/// sampled continuous y, which is what the matched estimator assumes.
+struct Filtered<P> {
+    inner: P,
+    lp: LowPass1,
+}
+
+impl<P: SimPlant> Filtered<P> {
+    fn new(inner: P, corner_hz: f64) -> Self {
+        Filtered {
+            inner,
+            lp: LowPass1::new(corner_hz, H),
+        }
+    }
+}
+
+impl<P: SimPlant> SimPlant for Filtered<P> {
+    fn y(&self) -> f64 {
+        self.lp.output()
+    }
+
+    fn y_true(&self) -> f64 {
+        self.inner.y_true()
+    }
+
+    fn hold(&mut self, v: f64) {
+        self.inner.hold(v);
+        self.lp.step_ramp(self.inner.y());
     }
 }
 
@@ -166,8 +202,8 @@ fn closed_loop(
     let mut v_applied = 0.0;
     for k in 0..steps {
         let t = k as f64 * H;
-        let y_true = plant.y();
-        let y = y_true + noise(t);
+        let y_true = plant.y_true();
+        let y = plant.y() + noise(t);
         let r = reference(t);
         let ym = gm.step(r);
         let v = ctrl.update(&ControlInput {
@@ -718,4 +754,49 @@ fn on_the_full_model_identification_finds_its_static_gain_and_the_controllers_tr
         );
         assert!(run.ea() < limit, "{name}: e_a {}", run.ea());
     }
+}
+
+#[test]
+fn behind_the_runners_30_hz_output_filter_the_matched_estimator_still_finds_the_plant() {
+    let cfg = ControllerConfig::default();
+    let run_with = |ctrl: &mut dyn Controller| {
+        let mut plant = Filtered::new(Plant24::new(TYPICAL, H), 30.0);
+        closed_loop(
+            ctrl,
+            &mut plant,
+            &|t| sines(BATCH_ONE, t),
+            300.0,
+            100.0,
+            &mut no_noise,
+        )
+    };
+    let mut matched = Adaptive::with_output_filter(&cfg, H, Some(30.0));
+    let run = run_with(&mut matched);
+    let theta = matched.estimator().theta();
+    eprintln!("30 Hz filter, matched: θ̂ {theta:?}, e_a {:.3e}", run.ea());
+    assert!(rel_err(theta, TYPICAL) < 0.01, "θ̂ {theta:?}");
+    assert!(run.ea() < 0.005, "e_a {}", run.ea());
+    // Unmatched, θ̂ fits plant × filter: biased by far more than 1 %.
+    let mut unmatched = Adaptive::new(&cfg, H);
+    let run = run_with(&mut unmatched);
+    let theta = unmatched.estimator().theta();
+    eprintln!("30 Hz filter, unmatched: θ̂ {theta:?}, e_a {:.3e}", run.ea());
+    assert!(rel_err(theta, TYPICAL) > 0.05);
+
+    // Identification from the filtered output, told about the filter.
+    let profile = Profile::default();
+    let input: ppybench::experiment::signal::Signal =
+        profile.controller.identify.input.parse().unwrap();
+    let mut id = Identifier::with_output_filter(&profile.controller.estimator, H, Some(30.0));
+    let mut plant = Filtered::new(Plant24::new(TYPICAL, H), 30.0);
+    let mut v = 0.0;
+    for k in 0..120_000 {
+        id.push(v, plant.y()).unwrap();
+        v = input.at(k as f64 * H);
+        plant.hold(v);
+    }
+    let got = id.finish().unwrap();
+    eprintln!("30 Hz filter, identified {got:?}");
+    assert!(rel_err(got.theta, TYPICAL) < 0.01, "{got:?}");
+    assert!(got.fit_percent > 99.0);
 }

@@ -17,13 +17,26 @@ pub struct Adaptive {
 }
 
 impl Adaptive {
-    /// From a validated profile section; h > 0 s.
+    /// From a validated profile section; h > 0 s. For a y that reaches the controller
+    /// unfiltered; see [`Adaptive::with_output_filter`].
     pub fn new(cfg: &ControllerConfig, h: f64) -> Adaptive {
+        Adaptive::with_output_filter(cfg, h, None)
+    }
+
+    /// As [`Adaptive::new`], for a y that has been through a first-order low-pass at
+    /// `output_filter_hz` (the runner's 30 Hz filter): the regressor filters V the same way,
+    /// so θ̂ is the plant's and not plant × filter.
+    pub fn with_output_filter(
+        cfg: &ControllerConfig,
+        h: f64,
+        output_filter_hz: Option<f64>,
+    ) -> Adaptive {
         let e = &cfg.estimator;
         let rm = &cfg.reference_model;
         let settings = format!(
             "robust self-tuning regulator (25)-(31): beta={} 1/s, H_f=1/(s^2 + {} s + {}), \
-             theta in [{}, {}], theta0={:?}, P0={}*I, trace(P)<={}; G_m=({} s + {})/(s^2 + {} s + {})",
+             theta in [{}, {}], theta0={:?}, P0={}*I, trace(P)<={}; G_m=({} s + {})/(s^2 + {} s + {}); \
+             regressor V filtered like y: {}",
             e.beta,
             e.lambda1,
             e.lambda2,
@@ -35,10 +48,14 @@ impl Adaptive {
             rm.b1m,
             rm.b2m,
             rm.a1m,
-            rm.a2m
+            rm.a2m,
+            match output_filter_hz {
+                Some(hz) => format!("{hz} Hz"),
+                None => "no".to_string(),
+            }
         );
         Adaptive {
-            regressor: Regressor::new(e.lambda1, e.lambda2, h),
+            regressor: Regressor::new(e.lambda1, e.lambda2, h, output_filter_hz),
             estimator: Estimator::new(e, h),
             law: ModelFollowingLaw::new(rm),
             settings,

@@ -13,7 +13,7 @@
 
 use crate::experiment::profile::EstimatorConfig;
 
-use super::filters::Lti2;
+use super::filters::{LowPass1, Lti2};
 
 /// The filtered regressor of (25)–(28): φ = [−sH_f[y], −H_f[y], sH_f[V], H_f[V]] and
 /// z = s²H_f[y] = y − λ1·sH_f[y] − λ2·H_f[y] (computed algebraically, never by
@@ -26,17 +26,24 @@ pub struct Regressor {
     hy: Lti2,
     /// H_f on V: the voltage is held by the DAC, so the zero-order hold is exact.
     hv: Lti2,
+    /// The runner's low-pass on y, repeated on V (see [`Regressor::new`]).
+    v_filter: Option<LowPass1>,
     y_last: f64,
     v_last: f64,
 }
 
 impl Regressor {
-    pub fn new(lambda1: f64, lambda2: f64, h: f64) -> Regressor {
+    /// H_f = 1/(s² + λ1 s + λ2), step h. `output_filter_hz`: the corner of the low-pass the
+    /// runner puts on y before the controller sees it, if any. V then goes through the same
+    /// filter, so that z = φᵀθ still holds for the plant (24) itself; otherwise θ̂ fits
+    /// plant × filter, whose lag (5 ms at 30 Hz) biases θ̂ by about 10 %.
+    pub fn new(lambda1: f64, lambda2: f64, h: f64, output_filter_hz: Option<f64>) -> Regressor {
         Regressor {
             lambda1,
             lambda2,
             hy: Lti2::hf(lambda1, lambda2, h),
             hv: Lti2::hf(lambda1, lambda2, h),
+            v_filter: output_filter_hz.map(|hz| LowPass1::new(hz, h)),
             y_last: 0.0,
             v_last: 0.0,
         }
@@ -56,7 +63,11 @@ impl Regressor {
         self.y_last = y;
         self.v_last = v;
         self.hy.step_ramp(y);
-        self.hv.step(v);
+        match &mut self.v_filter {
+            // The filtered voltage is continuous: it ramps between samples like y.
+            Some(lp) => self.hv.step_ramp(lp.step(v)),
+            None => self.hv.step(v),
+        };
         let [hy, shy] = self.hy.state();
         let [hv, shv] = self.hv.state();
         let z = y - self.lambda1 * shy - self.lambda2 * hy;
@@ -66,6 +77,9 @@ impl Regressor {
     pub fn reset(&mut self) {
         self.hy.reset();
         self.hv.reset();
+        if let Some(lp) = &mut self.v_filter {
+            lp.reset();
+        }
         self.y_last = 0.0;
         self.v_last = 0.0;
     }

@@ -21,7 +21,7 @@ use crate::experiment::profile::EstimatorConfig;
 use crate::model::SecondOrder;
 
 use super::estimator::Regressor;
-use super::filters::Lti2;
+use super::filters::{LowPass1, Lti2};
 
 /// The result of an identification.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -40,6 +40,7 @@ pub struct Identified {
 #[derive(Debug, Clone)]
 pub struct Identifier {
     h: f64,
+    output_filter_hz: Option<f64>,
     regressor: Regressor,
     /// Normal equations Σφφᵀ, Σφz of stage 1.
     rr: Matrix4<f64>,
@@ -55,7 +56,20 @@ pub struct Identifier {
 
 impl Identifier {
     /// λ1, λ2 (H_f) and the bounds [m, M] come from the estimator settings; h > 0 s.
+    /// For a raw (unfiltered) y; see [`Identifier::with_output_filter`].
     pub fn new(cfg: &EstimatorConfig, h: f64) -> Identifier {
+        Identifier::with_output_filter(cfg, h, None)
+    }
+
+    /// As [`Identifier::new`], for a y that went through a first-order low-pass at
+    /// `output_filter_hz` (as [`LowPass1::step_ramp`] does it: exact for a sampled continuous
+    /// y): V is filtered the same way, so θ is the plant's. The output-error stage compares y
+    /// with the model's output through that filter too.
+    pub fn with_output_filter(
+        cfg: &EstimatorConfig,
+        h: f64,
+        output_filter_hz: Option<f64>,
+    ) -> Identifier {
         // The slowest pole of H_f sets how long its zero initial state is felt: e^{−10}.
         let (l1, l2) = (cfg.lambda1, cfg.lambda2);
         let disc = l1 * l1 - 4.0 * l2;
@@ -68,7 +82,8 @@ impl Identifier {
         let settle_s = 10.0 / slowest;
         Identifier {
             h,
-            regressor: Regressor::new(l1, l2, h),
+            regressor: Regressor::new(l1, l2, h, output_filter_hz),
+            output_filter_hz,
             rr: Matrix4::zeros(),
             rz: Vector4::zeros(),
             settle: (settle_s / h).ceil() as usize,
@@ -174,14 +189,20 @@ impl Identifier {
     fn sim_cost(&self, theta: [f64; 4]) -> f64 {
         let [a1, a2, b1, b2] = theta;
         let mut g = Lti2::new([b1, b2], [a1, a2], self.h);
+        let mut lp = self.output_filter();
         let mut cost = 0.0;
         for (k, (&v, &y)) in self.v.iter().zip(&self.y).enumerate() {
             let yhat = g.step(v);
+            let yhat = lp.as_mut().map_or(yhat, |f| f.step_ramp(yhat));
             if k >= self.settle {
                 cost += (y - yhat).powi(2);
             }
         }
         cost
+    }
+
+    fn output_filter(&self) -> Option<LowPass1> {
+        self.output_filter_hz.map(|hz| LowPass1::new(hz, self.h))
     }
 
     /// Levenberg–Marquardt on the simulation error, from `theta` with cost `cost`.
@@ -227,17 +248,29 @@ impl Identifier {
         let [a1, a2, b1, b2] = theta;
         let mut gv = Lti2::new([b1, b2], [a1, a2], self.h);
         let mut gy = Lti2::new([0.0, 1.0], [a1, a2], self.h);
+        // With an output filter L the residual is y − L[ŷ] and each sensitivity goes through L.
+        let mut lps: Option<[LowPass1; 5]> = self
+            .output_filter()
+            .map(|f| std::array::from_fn(|_| f.clone()));
         let mut jtj = Matrix4::zeros();
         let mut jtr = Vector4::zeros();
         for (k, (&v, &y)) in self.v.iter().zip(&self.y).enumerate() {
             let yhat = gv.step(v);
             gy.step_ramp(yhat);
+            let [xv1, xv2] = gv.state();
+            let [xy1, xy2] = gy.state();
+            let mut j = [-xy2, -xy1, xv2, xv1];
+            let mut out = yhat;
+            if let Some(f) = &mut lps {
+                for (ji, fi) in j.iter_mut().zip(f.iter_mut()) {
+                    *ji = fi.step_ramp(*ji);
+                }
+                out = f[4].step_ramp(yhat);
+            }
             if k >= self.settle {
-                let [xv1, xv2] = gv.state();
-                let [xy1, xy2] = gy.state();
-                let j = Vector4::new(-xy2, -xy1, xv2, xv1);
+                let j = Vector4::from(j);
                 jtj += j * j.transpose();
-                jtr += j * (y - yhat);
+                jtr += j * (y - out);
             }
         }
         (jtj, jtr)

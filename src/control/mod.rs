@@ -89,6 +89,27 @@ pub fn build(
     h: f64,
     fixed_theta: Option<[f64; 4]>,
 ) -> Result<Box<dyn Controller>> {
+    build_with_output_filter(cfg, v_limit, h, fixed_theta, None)
+}
+
+/// As [`build`], for a y that reaches the controller through a first-order low-pass at
+/// `output_filter_hz` (the runner's, `experiment.output_filter_hz`): the adaptive estimator
+/// then filters V the same way and identifies the plant rather than plant × filter.
+pub fn build_with_output_filter(
+    cfg: &ControllerConfig,
+    v_limit: f64,
+    h: f64,
+    fixed_theta: Option<[f64; 4]>,
+    output_filter_hz: Option<f64>,
+) -> Result<Box<dyn Controller>> {
+    if let Some(hz) = output_filter_hz {
+        if !(hz.is_finite() && hz > 0.0 && hz < 0.5 / h) {
+            bail!(
+                "controller: output filter corner must be within 0…{} Hz (got {hz})",
+                0.5 / h
+            );
+        }
+    }
     if !(h.is_finite() && h > 0.0) {
         bail!("controller: step h must be a finite number > 0 s (got {h})");
     }
@@ -96,7 +117,9 @@ pub fn build(
         bail!("controller: v_limit must be a finite number > 0 V (got {v_limit})");
     }
     Ok(match cfg.kind {
-        ControllerKind::Adaptive => Box::new(Adaptive::new(cfg, h)),
+        ControllerKind::Adaptive => {
+            Box::new(Adaptive::with_output_filter(cfg, h, output_filter_hz))
+        }
         ControllerKind::Pid => Box::new(Pid::new(&cfg.pid, v_limit, h)),
         ControllerKind::FixedMf => {
             let Some(theta) = fixed_theta else {
