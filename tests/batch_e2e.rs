@@ -37,7 +37,10 @@ fn short_batch_run_per_controller_logs_every_sample() {
             "above_warn_s",
             "stop_reason",
         ] {
-            assert!(s.get(key).is_some(), "{controller}: summary lacks {key}: {s}");
+            assert!(
+                s.get(key).is_some(),
+                "{controller}: summary lacks {key}: {s}"
+            );
         }
         assert_eq!(s["controller"], controller);
         assert_eq!(s["samples"], 30_000);
@@ -62,7 +65,9 @@ fn short_batch_run_per_controller_logs_every_sample() {
         assert_eq!(footer.stop_reason, "completed");
         let cols = r.columns().join(",");
         assert!(
-            cols.starts_with("t_s,r_mm,ym_mm,y_mm") && cols.contains("v_V,a1,a2,b1,b2") && cols.ends_with("flags"),
+            cols.starts_with("t_s,r_mm,ym_mm,y_mm")
+                && cols.contains("v_V,a1,a2,b1,b2")
+                && cols.ends_with("flags"),
             "{cols}"
         );
         assert!(r.header().profile_toml.contains("[controller]"));
@@ -74,7 +79,15 @@ fn adaptive_tracks_in_a_short_run() {
     let dir = Scratch::new("batch-track");
     let sum = dir.path("s.json");
     let out = ppybench()
-        .args(["--batch", "--profile", "batch-one", "--duration", "300s", "--no-log", "--summary"])
+        .args([
+            "--batch",
+            "--profile",
+            "batch-one",
+            "--duration",
+            "300s",
+            "--no-log",
+            "--summary",
+        ])
         .arg(&sum)
         .output()
         .unwrap();
@@ -88,27 +101,59 @@ fn adaptive_tracks_in_a_short_run() {
 #[test]
 fn fail_if_sets_the_exit_code() {
     let out = ppybench()
-        .args(["--batch", "--duration", "20s", "--no-log", "--fail-if", "e_a>0"])
+        .args([
+            "--batch",
+            "--duration",
+            "20s",
+            "--no-log",
+            "--fail-if",
+            "e_a>0",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
-    assert!(stderr(&out).contains("--fail-if 'e_a>0' holds"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("--fail-if 'e_a>0' holds"),
+        "{}",
+        stderr(&out)
+    );
     let out = ppybench()
-        .args(["--batch", "--duration", "20s", "--no-log", "--fail-if", "e_a>100"])
+        .args([
+            "--batch",
+            "--duration",
+            "20s",
+            "--no-log",
+            "--fail-if",
+            "e_a>100",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let out = ppybench()
-        .args(["--batch", "--duration", "20s", "--no-log", "--fail-if", "e_q>1"])
+        .args([
+            "--batch",
+            "--duration",
+            "20s",
+            "--no-log",
+            "--fail-if",
+            "e_q>1",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr(&out).contains("QUANTITY OP NUMBER"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("QUANTITY OP NUMBER"),
+        "{}",
+        stderr(&out)
+    );
 }
 
 #[test]
 fn bad_arguments_give_one_clear_line() {
-    let out = ppybench().args(["--batch", "--duration", "4 parsecs"]).output().unwrap();
+    let out = ppybench()
+        .args(["--batch", "--duration", "4 parsecs"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("100s"), "{}", stderr(&out));
     let out = ppybench()
@@ -146,7 +191,10 @@ fn sigterm_stops_cleanly_with_the_footer() {
         .unwrap();
     wait_for_rows(&log, 200);
     let pid = child.id().to_string();
-    std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    std::process::Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap();
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(143), "{}", stderr(&out));
     let mut r = LogReader::open(&log, false).unwrap();

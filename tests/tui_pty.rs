@@ -28,7 +28,9 @@ fn start(cols: u16, rows: u16, args: &[&str]) -> Tui {
     };
     let child = std::process::Command::new("sh")
         .arg("-c")
-        .arg(format!("stty cols {cols} rows {rows} && exec \"$0\" \"$@\""))
+        .arg(format!(
+            "stty cols {cols} rows {rows} && exec \"$0\" \"$@\""
+        ))
         .arg(env!("CARGO_BIN_EXE_ppybench"))
         .args(args)
         .env("TERM", "xterm-256color")
@@ -98,13 +100,35 @@ impl Tui {
 
 #[test]
 fn tui_draws_panes_help_and_quits_safely() {
-    let mut tui = start(120, 36, &["--profile", "batch-one", "--speed", "5", "--duration", "10m", "--no-log"]);
+    let mut tui = start(
+        120,
+        36,
+        &[
+            "--profile",
+            "batch-one",
+            "--speed",
+            "5",
+            "--duration",
+            "10m",
+            "--no-log",
+        ],
+    );
     assert!(tui.wait_for("displacement", 20), "no traces pane drawn");
-    for pane in ["voltage", "estimates", "e_a, e_m", "voltage safety", "adaptive", "batch-one"] {
+    for pane in [
+        "voltage",
+        "estimates",
+        "e_a, e_m",
+        "voltage safety",
+        "adaptive",
+        "batch-one",
+    ] {
         assert!(tui.wait_for(pane, 5), "pane {pane} missing");
     }
     let raw = String::from_utf8_lossy(&tui.screen.lock().unwrap()).into_owned();
-    assert!(raw.contains("\x1b[?2026h") && raw.contains("\x1b[?2026l"), "frames are not synchronized updates");
+    assert!(
+        raw.contains("\x1b[?2026h") && raw.contains("\x1b[?2026l"),
+        "frames are not synchronized updates"
+    );
     tui.key(b"?");
     assert!(tui.wait_for("freeze", 5), "help does not list the keys");
     tui.key(b"?");
@@ -112,13 +136,27 @@ fn tui_draws_panes_help_and_quits_safely() {
     assert!(tui.wait_for("FROZEN", 5));
     let (status, text) = tui.quit();
     assert!(status.success(), "exit {status:?}\n{text}");
-    assert!(text.contains("stopped by user"), "no summary after quit:\n{text}");
+    assert!(
+        text.contains("stopped by user"),
+        "no summary after quit:\n{text}"
+    );
     assert!(text.contains("e_a [%]"), "{text}");
 }
 
 #[test]
 fn tui_degrades_at_80_by_24() {
-    let tui = start(80, 24, &["--speed", "5", "--duration", "5m", "--no-log", "--no-braille"]);
+    let tui = start(
+        80,
+        24,
+        &[
+            "--speed",
+            "5",
+            "--duration",
+            "5m",
+            "--no-log",
+            "--no-braille",
+        ],
+    );
     assert!(tui.wait_for("displacement", 20), "no traces pane at 80x24");
     assert!(tui.wait_for("estimates", 5));
     let (status, text) = tui.quit();

@@ -391,8 +391,11 @@ impl Default for EstimatorConfig {
             theta_min: 0.001,
             theta_max: 1.0e4,
             theta0: [4.0, 2.0, 1.0, 3.0],
-            p0: 100.0,
-            trace_max: 1.0e4,
+            // With 0.5 mm references the weakly excited direction of P settles near 6e4 under
+            // persistent excitation: p0 = 1e4 lets the data overtake the prior within ~30 s,
+            // and the cap sits well above the excited level but bounds non-PE wind-up.
+            p0: 1.0e4,
+            trace_max: 1.0e6,
         }
     }
 }
@@ -412,7 +415,11 @@ impl Default for IdentifyConfig {
     fn default() -> Self {
         IdentifyConfig {
             duration_s: 120.0,
-            input: "sine:0.2@0.05+sine:0.2@0.2+sine:0.2@0.7+sine:0.1@2".into(),
+            // Four sines across the band the references use (0.05–0.5 Hz), 0.8 V peak: six
+            // common periods of 20 s in 120 s. On the full model (16) this gives the static gain
+            // within 0.2 % and a fixed model-following e_a about half that of an input with
+            // 0.7 and 2 Hz terms on batch two, as good on batch one.
+            input: "sine:0.2@0.05+sine:0.2@0.1+sine:0.2@0.25+sine:0.2@0.5".into(),
         }
     }
 }
