@@ -99,7 +99,10 @@ fn reestimator(args: &ReplayArgs, profile: &Profile, h: f64) -> Result<Option<(R
     } else {
         format!("re-estimated ({})", args.sets.join(", "))
     };
-    Ok(Some((Reestimator::new(&p.controller.estimator, h), label)))
+    Ok(Some((
+        Reestimator::new(&p.controller.estimator, h, p.experiment.output_filter_hz),
+        label,
+    )))
 }
 
 fn batch(args: &ReplayArgs) -> Result<ExitCode> {
@@ -330,7 +333,11 @@ fn play(
         let mut re = Recompute::new(info, &profile)?;
         let mut reest = if reestimate.is_some() {
             let p = with_sets(&profile, sets)?;
-            Some(Reestimator::new(&p.controller.estimator, h))
+            Some(Reestimator::new(
+                &p.controller.estimator,
+                h,
+                p.experiment.output_filter_hz,
+            ))
         } else {
             None
         };

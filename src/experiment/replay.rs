@@ -166,9 +166,10 @@ pub struct Reestimator {
 }
 
 impl Reestimator {
-    pub fn new(cfg: &EstimatorConfig, h: f64) -> Reestimator {
+    /// `output_filter_hz`: the run's output low-pass, which the live estimator matched.
+    pub fn new(cfg: &EstimatorConfig, h: f64, output_filter_hz: f64) -> Reestimator {
         Reestimator {
-            regressor: Regressor::new(cfg.lambda1, cfg.lambda2, h),
+            regressor: Regressor::new(cfg.lambda1, cfg.lambda2, h, Some(output_filter_hz)),
             estimator: Estimator::new(cfg, h),
             v_prev: 0.0,
         }

@@ -126,6 +126,7 @@ pub struct Runner {
     dropped: u64,
     samples: u64,
     last_t: f64,
+    filter_started: bool,
 }
 
 impl Runner {
@@ -177,6 +178,7 @@ impl Runner {
             dropped: 0,
             samples: 0,
             last_t: 0.0,
+            filter_started: false,
         }
     }
 
@@ -247,13 +249,19 @@ impl Runner {
             self.samples += 1;
             self.last_t = sample.t_s;
             let r = self.reference.next_value();
-            let ym = self.reference_model.step(r);
+            // r and y are samples of continuous signals: the ramp form is exact between them.
+            let ym = self.reference_model.step_ramp(r);
             let missing = sample.is_missing();
             let (yraw, y) = if missing {
                 self.dropped += 1;
                 (f64::NAN, f64::NAN)
             } else {
-                self.y_held = self.output_filter.step(sample.y_mm);
+                if !self.filter_started {
+                    self.filter_started = true;
+                    // Start the filter at rest on the first reading: no start-up transient.
+                    self.output_filter.settle_at(sample.y_mm);
+                }
+                self.y_held = self.output_filter.step_ramp(sample.y_mm);
                 (sample.y_mm, self.y_held)
             };
             let v_requested = self.controller.update(&ControlInput {

@@ -125,19 +125,34 @@ pub fn build_controller(
         }
         _ => (None, None),
     };
-    Ok((
-        control::build(cfg, profile.guard.v_limit, h, theta)?,
-        source,
-    ))
+    // The controller sees y through the runner's output low-pass: the estimator filters V
+    // the same way so it identifies the plant, not plant × filter.
+    let controller = control::build_with_output_filter(
+        cfg,
+        profile.guard.v_limit,
+        h,
+        theta,
+        Some(profile.experiment.output_filter_hz),
+    )?;
+    Ok((controller, source))
 }
 
-/// Feeds the recorded applied voltage and filtered output of a run into an [`Identifier`].
-struct Collect<'a>(&'a mut Identifier);
+/// Feeds the applied voltage and filtered output of a run into an [`Identifier`], keeping
+/// the first error (the runner's observers cannot fail).
+struct Collect<'a> {
+    identifier: &'a mut Identifier,
+    error: Option<anyhow::Error>,
+    v_prev: f64,
+}
 
 impl Observer for Collect<'_> {
     fn sample(&mut self, rec: &Record, _live: &Live) {
-        if rec.y_mm.is_finite() {
-            self.0.push(rec.v_V, rec.y_mm);
+        // The output at this sample answers the voltage held over the step before it.
+        let v = std::mem::replace(&mut self.v_prev, rec.v_V);
+        if self.error.is_none() && rec.y_mm.is_finite() {
+            if let Err(e) = self.identifier.push(v, rec.y_mm) {
+                self.error = Some(e);
+            }
         }
     }
 }
@@ -161,13 +176,22 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
         None => None,
     };
     let runner = Runner::new(&p, plant, controller, &zero, log, p.experiment.seed);
-    let mut identifier = Identifier::new(&p.controller.estimator, h);
+    let mut identifier =
+        Identifier::with_output_filter(&p.controller.estimator, h, Some(p.experiment.output_filter_hz));
     let speed = if p.plant.kind == PlantKind::Sim {
         Speed::Max
     } else {
         Speed::Factor(1.0)
     };
-    let summary = runner.run(&mut Pacer::new(speed, h), stop, &mut Collect(&mut identifier))?;
+    let mut collect = Collect {
+        identifier: &mut identifier,
+        error: None,
+        v_prev: 0.0,
+    };
+    let summary = runner.run(&mut Pacer::new(speed, h), stop, &mut collect)?;
+    if let Some(e) = collect.error {
+        return Err(e.context("identification"));
+    }
     if !summary.completed() {
         bail!("identification did not complete: {}", summary.stop_reason);
     }
