@@ -3,6 +3,8 @@
 //! Device-timed: the plant owns the clock. Each tick it delivers a [`Sample`] and then takes
 //! the voltage to hold until the next tick. Nothing closes the loop on host sleeps.
 
+pub mod sim;
+
 use anyhow::Result;
 
 /// Flags carried by every sample (bit set), logged in the CSV `flags` column.

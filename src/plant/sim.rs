@@ -1,0 +1,502 @@
+//! The built-in simulated trilayer: the full model (16) in the time domain, drying out over hours.
+//!
+//! - **Physics**: eq. (17) as an RC network (`model::network`), with as many diffusion branches as
+//!   keep its response within `sim.network_tolerance` of eq. (16) from 1 mHz to 100 Hz and the
+//!   tail lumped into the double layer (exact static gain). Stepped exactly for the voltage held
+//!   over each sample period, one multiply-add per mode ([`modal`]).
+//! - **Drying** (`sim.drying`): D, R and C_m drift by a law; every `sim.rediscretise_every_s` of
+//!   plant time the network is rebuilt for the present parameters and the *physical* state (the
+//!   capacitor voltages, hence the total charge) is carried across. When the branch count changes,
+//!   branches move between the lumped tail and the explicit ones conserving the total charge
+//!   ([`modal::regroup`]), so y = C_m·Q does not jump.
+//! - **Hysteresis** (`sim.hysteresis`): y = (1 − w)·y_lin + w·play(y_lin), a play (backlash)
+//!   operator of half-width `play_mm` on the linear displacement: a rate-independent loop of
+//!   width 2·w·play_mm whose output lags each reversal.
+//! - **Damage** (`sim.damage`): while |V| has stayed above `threshold_v` for longer than `grace_s`
+//!   without a break, the output gain decays as e^{−t/time_constant_s}; it never recovers.
+//! - **Sensor** (`sim.sensor`): Gaussian noise (seeded) is added to the displacement and the sum
+//!   is quantised to the sensor resolution, as a real laser sensor digitises its analogue signal.
+//! - **Clamp**: the plant limits any command to ±`sim.input_limit_v`.
+//!
+//! The plant is counter-ticked: `next_sample` never sleeps (a runner paces it). The same profile
+//! and seed give bit-identical samples.
+
+pub mod arrowhead;
+pub mod modal;
+
+use anyhow::{bail, Result};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+use self::modal::Discretised;
+use super::{flags, Plant, Sample};
+use crate::experiment::profile::{DryingConfig, DryingLaw, Profile};
+use crate::experiment::signal::format_duration;
+use crate::model::network::{choose_branches, max_relative_error, Network};
+use crate::model::Actuator;
+
+/// The band over which the network must match eq. (16), Hz.
+pub const BAND_HZ: (f64, f64) = (1e-3, 100.0);
+
+/// The most diffusion branches the plant will use (reached near D = 5e-12 m²/s with Table I);
+/// below that D the network falls short of the tolerance toward 100 Hz, the low band unharmed.
+pub const MAX_BRANCHES: usize = 256;
+
+/// While drifting, N is re-chosen only when D or R has moved this much (relative) since the last
+/// choice, and chosen against a tolerance tightened by [`DRIFT_MARGIN`] so that it still holds
+/// until the next choice (the error grows about 2 % per 1 % fall of D; tested over 4 h).
+const RECHOOSE_MOVE: f64 = 0.02;
+const DRIFT_MARGIN: f64 = 1.05;
+
+/// Parameter drift of a drying actuator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Drift {
+    law: DryingLaw,
+    d_ratio: f64,
+    r_ratio: f64,
+    cm_ratio: f64,
+    over_s: f64,
+}
+
+impl Drift {
+    fn from_config(c: &DryingConfig) -> Option<Drift> {
+        let still = c.d_ratio == 1.0 && c.r_ratio == 1.0 && c.cm_ratio == 1.0;
+        (c.law != DryingLaw::None && !still).then_some(Drift {
+            law: c.law,
+            d_ratio: c.d_ratio,
+            r_ratio: c.r_ratio,
+            cm_ratio: c.cm_ratio,
+            over_s: c.over_s,
+        })
+    }
+
+    fn factor(&self, ratio: f64, t: f64) -> f64 {
+        match self.law {
+            DryingLaw::None => 1.0,
+            DryingLaw::Exponential => ratio.powf(t / self.over_s),
+            DryingLaw::Linear => 1.0 - (1.0 - ratio) * (t / self.over_s).min(1.0),
+        }
+    }
+
+    fn at(&self, base: &Actuator, t: f64) -> Actuator {
+        Actuator {
+            d: base.d * self.factor(self.d_ratio, t),
+            r: base.r * self.factor(self.r_ratio, t),
+            cm: base.cm * self.factor(self.cm_ratio, t),
+            ..*base
+        }
+    }
+}
+
+/// The simulated trilayer of a profile.
+pub struct SimPlant {
+    fs: f64,
+    h: f64,
+    /// Parameters at t = 0 and now.
+    base: Actuator,
+    now: Actuator,
+    drift: Option<Drift>,
+    tolerance: f64,
+    /// D and R when N was last chosen.
+    chosen_at: (f64, f64),
+    period_k: u64,
+    next_rediscretise_k: u64,
+    rediscretisations: u64,
+    limit_v: f64,
+    resolution_mm: f64,
+    /// 1/resolution (a multiply per sample instead of a divide).
+    per_step: f64,
+    noise: Option<Normal<f64>>,
+    rng: StdRng,
+    /// (weight, half-width mm) of the play operator, and its state.
+    hysteresis: Option<(f64, f64)>,
+    play_mm: f64,
+    /// (threshold V, grace samples, per-sample decay factor).
+    damage_cfg: Option<(f64, u64, f64)>,
+    above_k: u64,
+    damage: f64,
+    disc: Discretised,
+    /// Padded modal state, scaled so that y_lin = Σ m.
+    m: Vec<f64>,
+    /// Linear displacement C_m·Q at the present sample, mm.
+    y_lin: f64,
+    k: u64,
+    delivered: bool,
+    held_v: f64,
+    held_clamped: bool,
+    description: String,
+}
+
+/// Fewest branches that fit `tol`, searching from `start` (the branch count moves by a few at a
+/// time while drying), falling back to bisection for a big move.
+fn fewest_branches(p: &Actuator, tol: f64, start: usize) -> usize {
+    let fits = |n: usize| max_relative_error(p, &Network::new(p, n), BAND_HZ.0, BAND_HZ.1) <= tol;
+    let mut n = start.clamp(1, MAX_BRANCHES);
+    if fits(n) {
+        for _ in 0..16 {
+            if n == 1 || !fits(n - 1) {
+                return n;
+            }
+            n -= 1;
+        }
+    } else {
+        for _ in 0..16 {
+            if n == MAX_BRANCHES {
+                return n;
+            }
+            n += 1;
+            if fits(n) {
+                return n;
+            }
+        }
+    }
+    choose_branches(p, BAND_HZ.0, BAND_HZ.1, tol, MAX_BRANCHES)
+}
+
+impl SimPlant {
+    /// The simulated trilayer of a profile (actuator, sim.*, plant.sample_rate_hz). `ideal`
+    /// switches off drying, noise, quantisation, hysteresis and damage. Deterministic for a given
+    /// seed.
+    pub fn from_profile(profile: &Profile, seed: u64, ideal: bool) -> Result<SimPlant> {
+        // Profiles are validated when loaded; one built in code is checked here, so that nothing
+        // below (a clamp to a negative range, a zero time constant) can panic or divide by zero.
+        profile.validate(&format!("profile '{}'", profile.name))?;
+        let s = &profile.sim;
+        let fs = profile.plant.sample_rate_hz;
+        let h = 1.0 / fs;
+        let base = profile.actuator();
+        let drift = if ideal {
+            None
+        } else {
+            Drift::from_config(&s.drying)
+        };
+        let tolerance = s.network_tolerance / if drift.is_some() { DRIFT_MARGIN } else { 1.0 };
+        let n = choose_branches(&base, BAND_HZ.0, BAND_HZ.1, tolerance, MAX_BRANCHES);
+        let disc = Discretised::new(Network::new(&base, n), h, 1e3 * base.cm, None)
+            .map_err(|e| anyhow::anyhow!("sim plant of profile '{}': {e}", profile.name))?;
+        let period_k = ((s.rediscretise_every_s * fs).round() as u64).max(1);
+        let noise = (!ideal && s.sensor.noise_sd_mm > 0.0)
+            .then(|| Normal::new(0.0, s.sensor.noise_sd_mm))
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("sim.sensor.noise_sd_mm: {e}"))?;
+        let resolution_mm = if ideal { 0.0 } else { s.sensor.resolution_mm };
+        let hy = &s.hysteresis;
+        let hysteresis = (!ideal && hy.enabled && hy.weight > 0.0 && hy.play_mm > 0.0)
+            .then_some((hy.weight, hy.play_mm));
+        let dm = &s.damage;
+        let damage_cfg = (!ideal && dm.enabled).then(|| {
+            (
+                dm.threshold_v,
+                (dm.grace_s * fs).round() as u64,
+                (-h / dm.time_constant_s).exp(),
+            )
+        });
+
+        let description = describe(
+            profile,
+            &base,
+            n,
+            fs,
+            ideal,
+            drift,
+            resolution_mm,
+            noise,
+            hysteresis,
+            seed,
+        );
+        let m = vec![0.0; disc.decay.len()];
+        Ok(SimPlant {
+            fs,
+            h,
+            base,
+            now: base,
+            drift,
+            tolerance,
+            chosen_at: (base.d, base.r),
+            period_k,
+            next_rediscretise_k: period_k,
+            rediscretisations: 0,
+            limit_v: s.input_limit_v,
+            resolution_mm,
+            per_step: if resolution_mm > 0.0 {
+                1.0 / resolution_mm
+            } else {
+                0.0
+            },
+            noise,
+            rng: StdRng::seed_from_u64(seed),
+            hysteresis,
+            play_mm: 0.0,
+            damage_cfg,
+            above_k: 0,
+            damage: 1.0,
+            disc,
+            m,
+            y_lin: 0.0,
+            k: 0,
+            delivered: false,
+            held_v: 0.0,
+            held_clamped: false,
+            description,
+        })
+    }
+
+    /// Present physical parameters (after drying) for display/tests.
+    pub fn actuator_now(&self) -> Actuator {
+        self.now
+    }
+
+    /// The parameters at t = 0.
+    pub fn actuator_start(&self) -> Actuator {
+        self.base
+    }
+
+    /// Branches in use now.
+    pub fn branches(&self) -> usize {
+        self.disc.net.branches()
+    }
+
+    /// Output gain factor in (0, 1], 1 = undamaged.
+    pub fn damage(&self) -> f64 {
+        self.damage
+    }
+
+    /// The network in use now (element values, for display/tests).
+    pub fn network(&self) -> &Network {
+        &self.disc.net
+    }
+
+    /// Total charge Q in the network at the present sample, C (y_lin = C_m·Q).
+    pub fn charge_c(&self) -> f64 {
+        self.disc.total_charge(&self.m)
+    }
+
+    /// The capacitor voltages (u, w_0 … w_{N−1}) at the present sample, V.
+    pub fn capacitor_voltages(&self) -> Vec<f64> {
+        self.disc.to_physical(&self.m)
+    }
+
+    /// How many times the network has been rebuilt for drifted parameters.
+    pub fn rediscretisations(&self) -> u64 {
+        self.rediscretisations
+    }
+
+    /// Plant time of the present sample, s.
+    pub fn time_s(&self) -> f64 {
+        self.k as f64 / self.fs
+    }
+
+    /// Rebuild the network for the parameters at the present time, carrying the physical state.
+    fn rediscretise(&mut self) -> Result<()> {
+        let Some(drift) = self.drift else {
+            return Ok(());
+        };
+        let p = drift.at(&self.base, self.time_s());
+        if p == self.now {
+            return Ok(()); // a linear law after over_s: nothing moves any more
+        }
+        let moved = |now: f64, then: f64| (now / then - 1.0).abs() > RECHOOSE_MOVE;
+        let mut n = self.branches();
+        if moved(p.d, self.chosen_at.0) || moved(p.r, self.chosen_at.1) {
+            n = fewest_branches(&p, self.tolerance, n);
+            self.chosen_at = (p.d, p.r);
+        }
+        let x = self.disc.to_physical(&self.m);
+        let net = Network::new(&p, n);
+        let x = modal::regroup(&self.disc.net, &x, &net);
+        let guess = (n == self.branches()).then_some(self.disc.lambda.as_slice());
+        let disc = Discretised::new(net, self.h, 1e3 * p.cm, guess).map_err(|e| {
+            anyhow::anyhow!(
+                "sim plant at t = {:.1} s (D = {:e}): {e}",
+                self.time_s(),
+                p.d
+            )
+        })?;
+        self.m = disc.to_modal(&x);
+        self.disc = disc;
+        self.now = p;
+        self.rediscretisations += 1;
+        Ok(())
+    }
+
+    /// One sample period with the held voltage: the hot path (no allocation).
+    fn advance(&mut self) -> Result<()> {
+        if self.drift.is_some() && self.k >= self.next_rediscretise_k {
+            self.rediscretise()?;
+            self.next_rediscretise_k += self.period_k;
+        }
+        let v = self.held_v;
+        let d = &self.disc;
+        // One pass, four modes at a time, summed in two pairs of lanes: written like this LLVM
+        // keeps each pair in one SSE register (other shapes shuffle lanes or stall on
+        // store-to-load forwarding). The padding is zero, so whole chunks are summed.
+        let (mut lo, mut hi) = ([0.0f64; 2], [0.0f64; 2]);
+        for ((s, e), g) in self
+            .m
+            .chunks_exact_mut(modal::LANES)
+            .zip(d.decay.chunks_exact(modal::LANES))
+            .zip(d.drive.chunks_exact(modal::LANES))
+        {
+            let x0 = e[0] * s[0] + g[0] * v;
+            let x1 = e[1] * s[1] + g[1] * v;
+            let x2 = e[2] * s[2] + g[2] * v;
+            let x3 = e[3] * s[3] + g[3] * v;
+            (s[0], s[1], s[2], s[3]) = (x0, x1, x2, x3);
+            lo[0] += x0;
+            lo[1] += x1;
+            hi[0] += x2;
+            hi[1] += x3;
+        }
+        self.y_lin = (lo[0] + hi[0]) + (lo[1] + hi[1]);
+        self.k += 1;
+        if let Some((threshold, grace_k, decay)) = self.damage_cfg {
+            if v.abs() > threshold {
+                self.above_k += 1;
+                if self.above_k > grace_k {
+                    self.damage *= decay;
+                }
+            } else {
+                self.above_k = 0;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Round to the nearest integer (ties to even). `f64::round` is a libm call on baseline x86-64
+/// (no SSE4.1); adding and removing 1.5·2⁵² rounds in the FPU for |x| < 2⁵¹, exactly.
+fn round_fast(x: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    if x.abs() < 2_251_799_813_685_248.0 {
+        (x + MAGIC) - MAGIC
+    } else {
+        x.round()
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn describe(
+    profile: &Profile,
+    a: &Actuator,
+    n: usize,
+    fs: f64,
+    ideal: bool,
+    drift: Option<Drift>,
+    resolution_mm: f64,
+    noise: Option<Normal<f64>>,
+    hysteresis: Option<(f64, f64)>,
+    seed: u64,
+) -> String {
+    let s = &profile.sim;
+    let mut out = format!(
+        "sim trilayer '{}': D = {:.3e} m^2/s, R = {} ohm, C = {:.3e} F, delta = {:.3e} m, h = {:.3e} m, \
+         C_m = {:.4e} m/C; {n} branches (eq. 16 within {} % over 1 mHz-100 Hz); {fs} Hz; clamp +-{} V",
+        profile.name,
+        a.d,
+        a.r,
+        a.c,
+        a.delta,
+        a.h,
+        a.cm,
+        s.network_tolerance * 100.0,
+        s.input_limit_v
+    );
+    if ideal {
+        out += "; ideal (no drying, noise, quantisation, hysteresis or damage)";
+        return out;
+    }
+    match drift {
+        Some(d) => {
+            out += &format!(
+                "; drying {} D x{} R x{} C_m x{} over {} (rebuilt every {} s)",
+                match d.law {
+                    DryingLaw::Exponential => "exponential",
+                    DryingLaw::Linear => "linear",
+                    DryingLaw::None => "none",
+                },
+                d.d_ratio,
+                d.r_ratio,
+                d.cm_ratio,
+                format_duration(d.over_s),
+                s.rediscretise_every_s
+            )
+        }
+        None => out += "; no drying",
+    }
+    out += &format!(
+        "; sensor {} mm, noise sd {} mm (seed {seed})",
+        resolution_mm,
+        noise.map_or(0.0, |n| n.std_dev())
+    );
+    match hysteresis {
+        Some((w, r)) => out += &format!("; hysteresis play {r} mm weight {w}"),
+        None => out += "; no hysteresis",
+    }
+    if s.damage.enabled {
+        out += &format!(
+            "; damage above {} V for > {} s (tau {} s)",
+            s.damage.threshold_v, s.damage.grace_s, s.damage.time_constant_s
+        );
+    } else {
+        out += "; no damage";
+    }
+    out
+}
+
+impl Plant for SimPlant {
+    fn sample_rate_hz(&self) -> f64 {
+        self.fs
+    }
+
+    fn describe(&self) -> String {
+        self.description.clone()
+    }
+
+    fn next_sample(&mut self) -> Result<Sample> {
+        if self.delivered {
+            self.advance()?;
+        }
+        self.delivered = true;
+        let mut y = self.y_lin;
+        if let Some((w, r)) = self.hysteresis {
+            self.play_mm = self.play_mm.max(y - r).min(y + r);
+            y = (1.0 - w) * y + w * self.play_mm;
+        }
+        y *= self.damage;
+        if let Some(noise) = &self.noise {
+            y += noise.sample(&mut self.rng);
+        }
+        if self.resolution_mm > 0.0 {
+            y = round_fast(y * self.per_step) * self.resolution_mm;
+        }
+        let mut f = 0;
+        if self.held_clamped && self.k > 0 {
+            f |= flags::INPUT_CLAMPED;
+        }
+        if self.damage < 1.0 {
+            f |= flags::DAMAGED;
+        }
+        Ok(Sample {
+            t_s: self.time_s(),
+            y_mm: y,
+            flags: f,
+        })
+    }
+
+    fn apply(&mut self, volts: f64) -> Result<f64> {
+        if !volts.is_finite() {
+            bail!("sim plant: commanded voltage is not finite ({volts})");
+        }
+        let v = volts.clamp(-self.limit_v, self.limit_v);
+        self.held_v = v;
+        self.held_clamped = v != volts;
+        Ok(v)
+    }
+
+    fn shutdown(&mut self) -> Result<()> {
+        self.held_v = 0.0;
+        self.held_clamped = false;
+        Ok(())
+    }
+}

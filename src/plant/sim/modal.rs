@@ -1,0 +1,312 @@
+//! The RC network of eq. (17), discretised exactly for a voltage held over each step.
+//!
+//! State: the capacitor voltages x = (u, w_0 … w_{N−1}): u across the double layer (with the
+//! lumped tail), w_n across branch capacitor C_n. With C = diag(C_dl, C_n) and G the conductance
+//! matrix of the star (1/R from the source into node u, 1/R_b from u into each branch),
+//!
+//! ```text
+//!     C ẋ = −G x + e₀ V/R,        Q = Σ C_i x_i  (total charge),   y = C_m·Q.
+//! ```
+//!
+//! z = C^{1/2} x gives ż = −A z + e₀ V/(R√C_dl) with A = C^{-1/2} G C^{-1/2} symmetric (an
+//! arrowhead), A = U Λ Uᵀ. In modal coordinates m = Uᵀ z each mode is a first-order lag, so one
+//! step with V held is m_j ← e^{−λ_j h} m_j + (1 − e^{−λ_j h})/λ_j · b_j V, exactly.
+//!
+//! The plant carries each mode scaled by its output weight, s_j = κ_j m_j with κ_j = out_scale·q_j
+//! (q_j the mode's share of the charge), so that a sample costs one multiply-add per mode and the
+//! output is the plain sum y = Σ s_j. The weights of the RC network are at least 1e-5 of the
+//! largest; a weight below 1e-14 of the largest is floored there (an output error below 1e-14).
+
+use anyhow::{bail, Result};
+use nalgebra::{DMatrix, DVector};
+
+use super::arrowhead::arrowhead_eigen;
+use crate::model::network::Network;
+
+/// Mode arrays are padded to a multiple of this so the per-sample loop has no remainder.
+pub const LANES: usize = 4;
+
+/// One discretisation of one network: what a sample costs is `decay`, `gain`, `out`.
+#[derive(Debug, Clone)]
+pub struct Discretised {
+    pub net: Network,
+    /// C_dl, C_0 … C_{N−1}, F.
+    caps: Vec<f64>,
+    sqrt_caps: Vec<f64>,
+    /// Eigenvalues of A, ascending, 1/s.
+    pub lambda: Vec<f64>,
+    /// Orthonormal eigenvectors of A (columns).
+    u: DMatrix<f64>,
+    /// e^{−λ_j h} (padded with 0).
+    pub decay: Vec<f64>,
+    /// κ_j (1 − e^{−λ_j h})/λ_j · b_j: scaled modal state per volt held one step (padded with 0).
+    pub drive: Vec<f64>,
+    /// κ_j: output (`out_scale`·Q) per unit of modal state m_j.
+    scale: Vec<f64>,
+    /// q_j: charge per unit of modal state m_j, C.
+    charge: Vec<f64>,
+    out_scale: f64,
+}
+
+/// Number of padded mode slots for `modes` modes.
+pub fn padded(modes: usize) -> usize {
+    modes.div_ceil(LANES) * LANES
+}
+
+impl Discretised {
+    /// Discretise `net` for step `h` s; the output is `out_scale`·Q (e.g. 1000·C_m for mm).
+    /// `guess`: the eigenvalues of the previous discretisation, to start the solver near.
+    pub fn new(net: Network, h: f64, out_scale: f64, guess: Option<&[f64]>) -> Result<Self> {
+        let n = net.branches();
+        let modes = n + 1;
+        let gb = 1.0 / net.r_b;
+        let mut caps = Vec::with_capacity(modes);
+        caps.push(net.c_dl);
+        caps.extend_from_slice(&net.c_n);
+        if caps.iter().any(|c| !(c.is_finite() && *c > 0.0))
+            || !(net.r.is_finite() && net.r > 0.0)
+            || !(gb.is_finite() && gb > 0.0)
+        {
+            bail!(
+                "network elements out of range (R = {} ohm, R_b = {} ohm, C_dl = {} F)",
+                net.r,
+                net.r_b,
+                net.c_dl
+            );
+        }
+        let sqrt_caps: Vec<f64> = caps.iter().map(|c| c.sqrt()).collect();
+        let a = (1.0 / net.r + n as f64 * gb) / net.c_dl;
+        let d: Vec<f64> = net.c_n.iter().map(|c| gb / c).collect();
+        let z: Vec<f64> = sqrt_caps[1..]
+            .iter()
+            .map(|s| -gb / (sqrt_caps[0] * s))
+            .collect();
+        let eig = arrowhead_eigen(a, &z, &d, guess)?;
+        if eig.values.iter().any(|&l| l.is_nan() || l <= 0.0) {
+            bail!(
+                "network matrix is not positive definite (eigenvalues {:?})",
+                eig.values
+            );
+        }
+        let u = eig.vectors;
+        let b0 = 1.0 / (net.r * sqrt_caps[0]);
+        let slots = padded(modes);
+        let mut decay = vec![0.0; slots];
+        let mut drive = vec![0.0; slots];
+        let sqrt_caps_v = DVector::from_column_slice(&sqrt_caps);
+        let charge: Vec<f64> = u.column_iter().map(|col| col.dot(&sqrt_caps_v)).collect();
+        let floor = 1e-14 * charge.iter().fold(0.0f64, |m, q| m.max(q.abs()));
+        let scale: Vec<f64> = charge
+            .iter()
+            .map(|&q| {
+                out_scale
+                    * if q.abs() >= floor {
+                        q
+                    } else {
+                        floor.copysign(q)
+                    }
+            })
+            .collect();
+        if scale.iter().any(|k| !(k.is_finite() && *k != 0.0)) {
+            bail!("network output weights out of range (out_scale = {out_scale})");
+        }
+        for (j, &l) in eig.values.iter().enumerate() {
+            let x = -l * h;
+            decay[j] = x.exp();
+            drive[j] = scale[j] * (-x.exp_m1() / l) * u[(0, j)] * b0;
+        }
+        let disc = Discretised {
+            net,
+            caps,
+            sqrt_caps,
+            lambda: eig.values,
+            u,
+            decay,
+            drive,
+            scale,
+            charge,
+            out_scale,
+        };
+        // Self-check: the discretised network keeps the static gain of eq. (16), C·(1 + h/δ)
+        // coulombs per volt (the lumped tail is there for exactly this).
+        let want = disc.caps.iter().sum::<f64>();
+        let got = disc.static_charge_per_volt();
+        if (got - want).abs().is_nan() || (got - want).abs() > 1e-9 * want {
+            bail!("discretised network lost its static gain: {got:e} C/V instead of {want:e} C/V");
+        }
+        Ok(disc)
+    }
+
+    pub fn modes(&self) -> usize {
+        self.lambda.len()
+    }
+
+    /// Q/V at DC from the modal form: Σ q_j b_j/λ_j, C/V.
+    pub fn static_charge_per_volt(&self) -> f64 {
+        (0..self.modes())
+            .map(|j| self.charge[j] * self.drive[j] / self.scale[j] / (1.0 - self.decay[j]))
+            .sum()
+    }
+
+    /// The output `out_scale`·Q of (padded, scaled) modal state `s`: Σ s_j.
+    pub fn output(&self, s: &[f64]) -> f64 {
+        s[..self.modes()].iter().sum()
+    }
+
+    /// The total charge Q of (padded, scaled) modal state `s`, C.
+    pub fn total_charge(&self, s: &[f64]) -> f64 {
+        (0..self.modes())
+            .map(|j| self.charge[j] * (s[j] / self.scale[j]))
+            .sum()
+    }
+
+    /// `out_scale` given at construction (output units per coulomb).
+    pub fn out_scale(&self) -> f64 {
+        self.out_scale
+    }
+
+    /// Capacitances C_dl, C_0 … C_{N−1}, F.
+    pub fn caps(&self) -> &[f64] {
+        &self.caps
+    }
+
+    /// Physical voltages x from (padded, scaled) modal state: x = C^{-1/2} U m, m_j = s_j/κ_j.
+    pub fn to_physical(&self, s: &[f64]) -> Vec<f64> {
+        let modes = self.modes();
+        let m = DVector::from_iterator(modes, (0..modes).map(|j| s[j] / self.scale[j]));
+        let z = &self.u * m;
+        z.iter().zip(&self.sqrt_caps).map(|(z, c)| z / c).collect()
+    }
+
+    /// Padded, scaled modal state from physical voltages: s_j = κ_j (Uᵀ C^{1/2} x)_j.
+    pub fn to_modal(&self, x: &[f64]) -> Vec<f64> {
+        let modes = self.modes();
+        let z = DVector::from_iterator(modes, x.iter().zip(&self.sqrt_caps).map(|(x, c)| x * c));
+        let mut s = vec![0.0; padded(modes)];
+        for ((sj, col), k) in s.iter_mut().zip(self.u.column_iter()).zip(&self.scale) {
+            *sj = k * col.dot(&z);
+        }
+        s
+    }
+}
+
+/// Move the physical state of network `from` (voltages `x`) onto network `to`, which may have
+/// a different number of branches, conserving the total charge Q exactly (up to rounding).
+///
+/// Branches present in both keep their voltages. A branch that `to` adds was part of the lumped
+/// tail, which sits at the double-layer voltage u, so it starts at u. A branch that `to` drops
+/// joins the tail: its charge goes to the double-layer node. The double-layer voltage then takes
+/// whatever charge is left: u' = (Q − Σ C_n w_n)/C_dl'. Growing N therefore changes no voltage
+/// (u' = u) and shrinking N only equalises the dropped branches with the node.
+pub fn regroup(from: &Network, x: &[f64], to: &Network) -> Vec<f64> {
+    let u = x[0];
+    let q: f64 = from.c_dl * u
+        + from
+            .c_n
+            .iter()
+            .zip(&x[1..])
+            .map(|(c, w)| c * w)
+            .sum::<f64>();
+    let mut out = Vec::with_capacity(to.branches() + 1);
+    out.push(0.0);
+    for n in 0..to.branches() {
+        out.push(if n < from.branches() { x[n + 1] } else { u });
+    }
+    let in_branches: f64 = to.c_n.iter().zip(&out[1..]).map(|(c, w)| c * w).sum();
+    out[0] = (q - in_branches) / to.c_dl;
+    out
+}
+
+/// Total charge Σ C_i x_i of a network in state `x`, C.
+pub fn total_charge(net: &Network, x: &[f64]) -> f64 {
+    net.c_dl * x[0] + net.c_n.iter().zip(&x[1..]).map(|(c, w)| c * w).sum::<f64>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Actuator;
+
+    /// Dense reference: one ZOH step of C ẋ = −G x + e₀ V/R by the matrix exponential of the
+    /// augmented system [[−C⁻¹G, C⁻¹e₀/R], [0, 0]]·h.
+    fn dense_step(net: &Network, x: &[f64], v: f64, h: f64) -> Vec<f64> {
+        let n = net.branches();
+        let modes = n + 1;
+        let gb = 1.0 / net.r_b;
+        let mut caps = vec![net.c_dl];
+        caps.extend_from_slice(&net.c_n);
+        let mut m = DMatrix::<f64>::zeros(modes + 1, modes + 1);
+        m[(0, 0)] = -(1.0 / net.r + n as f64 * gb) / caps[0];
+        for i in 1..modes {
+            m[(0, i)] = gb / caps[0];
+            m[(i, 0)] = gb / caps[i];
+            m[(i, i)] = -gb / caps[i];
+        }
+        m[(0, modes)] = 1.0 / (net.r * caps[0]);
+        let phi = (m * h).exp();
+        let mut s = nalgebra::DVector::from_column_slice(x).push(v);
+        s = phi * s;
+        s.as_slice()[..modes].to_vec()
+    }
+
+    #[test]
+    fn modal_step_is_the_exact_zoh_step() {
+        let p = Actuator::table_one();
+        let net = Network::new(&p, 4);
+        let h = 1e-3;
+        let disc = Discretised::new(net.clone(), h, 1.0, None).unwrap();
+        let x0 = vec![0.3, -0.1, 0.2, 0.05, 0.0];
+        let mut m = disc.to_modal(&x0);
+        for ((m, e), g) in m.iter_mut().zip(&disc.decay).zip(&disc.drive) {
+            *m = e * *m + g * 0.7;
+        }
+        assert!((disc.output(&m) - disc.total_charge(&m)).abs() < 1e-15);
+        let ours = disc.to_physical(&m);
+        let want = dense_step(&net, &x0, 0.7, h);
+        for (a, b) in ours.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-12, "{ours:?} vs {want:?}");
+        }
+    }
+
+    #[test]
+    fn physical_and_modal_round_trip() {
+        let p = Actuator::table_one().with_d(4e-11);
+        let net = Network::new(&p, 76);
+        let disc = Discretised::new(net, 1e-3, 1.0, None).unwrap();
+        let x: Vec<f64> = (0..77)
+            .map(|i| ((i * 7919) % 13) as f64 * 0.1 - 0.6)
+            .collect();
+        let back = disc.to_physical(&disc.to_modal(&x));
+        for (a, b) in x.iter().zip(&back) {
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn static_gain_is_eq16() {
+        for (d, n) in [(2e-10, 28), (4e-11, 76), (4e-11, 3)] {
+            let p = Actuator::table_one().with_d(d);
+            let disc = Discretised::new(Network::new(&p, n), 1e-3, 1.0, None).unwrap();
+            let want = p.c * (1.0 + p.h / p.delta);
+            assert!((disc.static_charge_per_volt() / want - 1.0).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn regroup_conserves_charge_both_ways() {
+        let p = Actuator::table_one();
+        let small = Network::new(&p, 5);
+        let big = Network::new(&p, 9);
+        let x: Vec<f64> = vec![0.4, 0.1, -0.2, 0.3, 0.25, 0.05];
+        let grown = regroup(&small, &x, &big);
+        let q = total_charge(&small, &x);
+        assert!((total_charge(&big, &grown) / q - 1.0).abs() < 1e-14);
+        assert!((grown[0] - x[0]).abs() < 1e-14, "growing keeps u");
+        assert_eq!(&grown[1..6], &x[1..6]);
+        assert!(grown[6..].iter().all(|w| (w - x[0]).abs() < 1e-15));
+        let y: Vec<f64> = (0..10).map(|i| 0.1 * i as f64 - 0.3).collect();
+        let shrunk = regroup(&big, &y, &small);
+        assert!((total_charge(&small, &shrunk) / total_charge(&big, &y) - 1.0).abs() < 1e-14);
+        assert_eq!(&shrunk[1..], &y[1..6]);
+    }
+}
