@@ -26,11 +26,14 @@ struct Cli {
 enum Command {
     /// The paper's reduced models (eq. 18, 24) from a profile's physical parameters.
     Model(commands::model::ModelArgs),
+    /// Drive the simulated trilayer open loop with a voltage signal; optionally log every sample.
+    Openloop(commands::openloop::OpenloopArgs),
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Some(Command::Model(args)) => commands::model::run(args).map(|()| ExitCode::SUCCESS),
+        Some(Command::Openloop(args)) => commands::openloop::run(args).map(|()| ExitCode::SUCCESS),
         None => {
             eprintln!(
                 "ppybench: the experiment front ends are not built yet; try `ppybench model`"

@@ -2,3 +2,4 @@
 //! prints or writes the result.
 
 pub mod model;
+pub mod openloop;

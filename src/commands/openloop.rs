@@ -1,0 +1,446 @@
+//! `ppybench openloop`: drive the plant with a voltage signal, open loop, as fast as it goes.
+//!
+//! Per sample: read y at t_k, apply V(t_k) (clamped by the plant), hold it to t_{k+1}. With
+//! `--csv` every sample is a row `t_s,v_V,y_mm` (v the voltage actually held), after `#` header
+//! lines; formatting and writing run on a second thread, handed rows in batches.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+
+use crate::experiment::profile::{PlantKind, Profile};
+use crate::experiment::signal::{format_duration, parse_duration, Signal, Term, SIGNAL_FORMS};
+use crate::plant::sim::SimPlant;
+use crate::plant::{flags, Plant};
+
+/// `ppybench openloop`: drive the simulated trilayer with a voltage signal (no controller).
+#[derive(Debug, clap::Args)]
+pub struct OpenloopArgs {
+    /// Built-in profile name or path to a TOML file.
+    #[arg(long, default_value = "typical")]
+    pub profile: String,
+    /// The voltage, V: step:AMP, sine:AMP@FREQ_HZ, or a sum joined by '+'
+    /// (e.g. sine:0.3@0.5+sine:0.2@0.1).
+    #[arg(long, value_name = "SPEC", value_parser = parse_signal)]
+    pub input: Signal,
+    /// How long to run, in plant time: 500ms, 100s, 30m, 4h.
+    #[arg(long, value_name = "DUR", value_parser = parse_duration_arg, allow_hyphen_values = true)]
+    pub duration: f64,
+    /// Write every sample to this CSV file ('-' for standard output).
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+    /// Switch off drying, noise, quantisation, hysteresis and damage.
+    #[arg(long)]
+    pub ideal: bool,
+    /// Seed of the sensor noise (default: the profile's experiment.seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+fn parse_signal(text: &str) -> Result<Signal, String> {
+    let signal: Signal = text.parse().map_err(|e: anyhow::Error| e.to_string())?;
+    if signal.terms.is_empty() {
+        return Err(format!("empty signal; accepted forms: {SIGNAL_FORMS}"));
+    }
+    Ok(signal)
+}
+
+fn parse_duration_arg(text: &str) -> Result<f64, String> {
+    parse_duration(text).map_err(|e| e.to_string())
+}
+
+/// Rows handed to the writer thread at a time.
+const BATCH: usize = 16_384;
+
+/// Fixed-point decimals per column: 1 µs, 0.1 mV, 0.1 µm (the sensor resolves 5 µm).
+const T_DECIMALS: u32 = 6;
+const V_DECIMALS: u32 = 4;
+const Y_DECIMALS: u32 = 4;
+
+/// Append `x` with `decimals` fixed digits: scale, round, integer digits by `itoa`. Much faster
+/// than `format!` for millions of rows; values beyond ±9e18/10^decimals fall back to `{}`.
+pub fn push_fixed(buf: &mut Vec<u8>, x: f64, decimals: u32) {
+    if !x.is_finite() {
+        buf.extend_from_slice(b"nan");
+        return;
+    }
+    let unit = 10u64.pow(decimals);
+    let scaled = (x * unit as f64).round();
+    if scaled.abs() >= 9.0e18 {
+        let _ = write!(buf, "{x:e}");
+        return;
+    }
+    let n = scaled as i64;
+    if n < 0 {
+        buf.push(b'-');
+    }
+    let a = n.unsigned_abs();
+    let mut ib = itoa::Buffer::new();
+    buf.extend_from_slice(ib.format(a / unit).as_bytes());
+    if decimals > 0 {
+        buf.push(b'.');
+        let frac = ib.format(a % unit).as_bytes();
+        buf.extend(std::iter::repeat_n(b'0', decimals as usize - frac.len()));
+        buf.extend_from_slice(frac);
+    }
+}
+
+/// A [`Signal`] evaluated at the sample instants t_k = k/fs, fast: each sine term is a phasor
+/// turned by e^{jωh} per sample and re-set from sin/cos every [`RESYNC`] samples, so the
+/// rounding of the recurrence never builds up (it stays within 1e-9 V of `Signal::at`; a call
+/// to `sin` per term and sample costs about as much as the whole plant).
+pub struct SampledSignal {
+    constant: f64,
+    sines: Vec<Phasor>,
+    fs: f64,
+    k: u64,
+}
+
+/// One sine term: amplitude, frequency (Hz), (cos, sin) of its phase now and of one step.
+struct Phasor {
+    amp: f64,
+    freq_hz: f64,
+    now: (f64, f64),
+    step: (f64, f64),
+}
+
+/// Samples between exact re-settings of the phasors.
+pub const RESYNC: u64 = 1024;
+
+impl SampledSignal {
+    pub fn new(signal: &Signal, fs: f64) -> Self {
+        Self::starting_at(signal, fs, 0)
+    }
+
+    /// Positioned at sample `k` (t = k/fs).
+    pub fn starting_at(signal: &Signal, fs: f64, k: u64) -> Self {
+        let mut constant = 0.0;
+        let mut sines = Vec::new();
+        for term in &signal.terms {
+            match *term {
+                Term::Step { amp } => constant += amp,
+                Term::Sine { amp, freq_hz } => {
+                    let (s, c) = (2.0 * std::f64::consts::PI * freq_hz / fs).sin_cos();
+                    sines.push(Phasor {
+                        amp,
+                        freq_hz,
+                        now: (1.0, 0.0),
+                        step: (c, s),
+                    });
+                }
+            }
+        }
+        let mut out = SampledSignal {
+            constant,
+            sines,
+            fs,
+            k,
+        };
+        out.resync();
+        out
+    }
+
+    fn resync(&mut self) {
+        let (k, fs) = (self.k, self.fs);
+        for p in &mut self.sines {
+            // The phase f·k/fs reduced to one turn first: sin of a small argument is exact.
+            let turns = (p.freq_hz * k as f64 / fs).fract();
+            let (s, c) = (2.0 * std::f64::consts::PI * turns).sin_cos();
+            p.now = (c, s);
+        }
+    }
+
+    /// The value at t_k, then step to k + 1.
+    pub fn next_value(&mut self) -> f64 {
+        if self.k % RESYNC == 0 {
+            self.resync();
+        }
+        self.k += 1;
+        let mut v = self.constant;
+        for p in &mut self.sines {
+            let ((c, s), (dc, ds)) = (p.now, p.step);
+            v += p.amp * s;
+            p.now = (c * dc - s * ds, c * ds + s * dc);
+        }
+        v
+    }
+}
+
+/// What a run saw, for the summary.
+struct RunStats {
+    samples: u64,
+    clamped: u64,
+    y_min: f64,
+    y_max: f64,
+    wall_s: f64,
+}
+
+/// Drive `plant` with `signal` for `samples` ticks; `row` gets (t, v held, y) of each.
+fn drive(
+    plant: &mut dyn Plant,
+    signal: &Signal,
+    samples: u64,
+    mut row: impl FnMut(f64, f64, f64) -> Result<()>,
+) -> Result<RunStats> {
+    let start = Instant::now();
+    let (mut y_min, mut y_max, mut clamped) = (f64::INFINITY, f64::NEG_INFINITY, 0);
+    let mut result = Ok(());
+    let mut input = SampledSignal::new(signal, plant.sample_rate_hz());
+    for _ in 0..samples {
+        let s = match plant.next_sample() {
+            Ok(s) => s,
+            Err(e) => {
+                result = Err(e);
+                break;
+            }
+        };
+        if s.flags & flags::INPUT_CLAMPED != 0 {
+            clamped += 1;
+        }
+        y_min = y_min.min(s.y_mm);
+        y_max = y_max.max(s.y_mm);
+        let v = match plant.apply(input.next_value()) {
+            Ok(v) => v,
+            Err(e) => {
+                result = Err(e);
+                break;
+            }
+        };
+        if let Err(e) = row(s.t_s, v, s.y_mm) {
+            result = Err(e);
+            break;
+        }
+    }
+    // Every way out commands 0 V.
+    let stop = plant.shutdown();
+    result?;
+    stop?;
+    Ok(RunStats {
+        samples,
+        clamped,
+        y_min,
+        y_max,
+        wall_s: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// The writer thread: formats batches of rows and writes them; returns the emptied batches.
+fn spawn_writer(
+    mut out: Box<dyn Write + Send>,
+    header: String,
+    rx: mpsc::Receiver<Vec<[f64; 3]>>,
+    back: mpsc::SyncSender<Vec<[f64; 3]>>,
+) -> std::thread::JoinHandle<Result<Box<dyn Write + Send>>> {
+    std::thread::spawn(move || {
+        out.write_all(header.as_bytes())?;
+        let mut buf = Vec::with_capacity(BATCH * 32);
+        for mut batch in rx {
+            buf.clear();
+            for &[t, v, y] in &batch {
+                push_fixed(&mut buf, t, T_DECIMALS);
+                buf.push(b',');
+                push_fixed(&mut buf, v, V_DECIMALS);
+                buf.push(b',');
+                push_fixed(&mut buf, y, Y_DECIMALS);
+                buf.push(b'\n');
+            }
+            out.write_all(&buf)?;
+            batch.clear();
+            let _ = back.try_send(batch);
+        }
+        out.flush()?;
+        Ok(out)
+    })
+}
+
+fn header(profile: &Profile, plant: &dyn Plant, args: &OpenloopArgs, seed: u64) -> String {
+    let mut h = String::new();
+    h += &format!(
+        "# ppybench {} openloop\n# profile: {}\n# plant: {}\n# input: {} (V)\n# duration_s: {}\n# seed: {}\n# ideal: {}\n# start_utc: {}\n",
+        env!("CARGO_PKG_VERSION"),
+        profile.name,
+        plant.describe(),
+        args.input,
+        args.duration,
+        seed,
+        args.ideal,
+        chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+    );
+    h += "# resolved profile:\n";
+    for line in profile.resolved_toml().lines() {
+        h += "#   ";
+        h += line;
+        h += "\n";
+    }
+    h += "t_s,v_V,y_mm\n";
+    h
+}
+
+pub fn run(args: OpenloopArgs) -> Result<()> {
+    let profile = Profile::load(&args.profile)?;
+    if profile.plant.kind != PlantKind::Sim {
+        bail!(
+            "profile '{}' has plant.kind = \"serial\": openloop drives the built-in simulated trilayer \
+             only (set plant.kind = \"sim\")",
+            profile.name
+        );
+    }
+    let seed = args.seed.unwrap_or(profile.experiment.seed);
+    let mut plant = SimPlant::from_profile(&profile, seed, args.ideal)?;
+    let fs = plant.sample_rate_hz();
+    let samples = (args.duration * fs).round() as u64;
+    if samples == 0 {
+        bail!(
+            "duration {} s is shorter than one sample at {fs} Hz",
+            args.duration
+        );
+    }
+    let start_branches = plant.branches();
+    let to_stdout = args.csv.as_deref().is_some_and(|p| p.as_os_str() == "-");
+
+    let stats = match args.csv.as_deref() {
+        None => drive(&mut plant, &args.input, samples, |_, _, _| Ok(()))?,
+        Some(path) => {
+            let out: Box<dyn Write + Send> = if to_stdout {
+                Box::new(std::io::BufWriter::new(std::io::stdout()))
+            } else {
+                Box::new(
+                    std::fs::File::create(path)
+                        .with_context(|| format!("cannot create {}", path.display()))?,
+                )
+            };
+            let head = header(&profile, &plant, &args, seed);
+            let (tx, rx) = mpsc::sync_channel::<Vec<[f64; 3]>>(4);
+            let (back_tx, back_rx) = mpsc::sync_channel::<Vec<[f64; 3]>>(8);
+            let writer = spawn_writer(out, head, rx, back_tx);
+            let mut batch = Vec::with_capacity(BATCH);
+            let send = |batch: &mut Vec<[f64; 3]>| -> Result<()> {
+                let next = back_rx
+                    .try_recv()
+                    .unwrap_or_else(|_| Vec::with_capacity(BATCH));
+                let full = std::mem::replace(batch, next);
+                tx.send(full)
+                    .map_err(|_| anyhow::anyhow!("the CSV writer stopped"))
+            };
+            let run = drive(&mut plant, &args.input, samples, |t, v, y| {
+                batch.push([t, v, y]);
+                if batch.len() == BATCH {
+                    send(&mut batch)?;
+                }
+                Ok(())
+            });
+            let flushed = if batch.is_empty() {
+                Ok(())
+            } else {
+                send(&mut batch)
+            };
+            drop(tx);
+            let written = writer
+                .join()
+                .map_err(|_| anyhow::anyhow!("the CSV writer panicked"))?;
+            let place = path.display();
+            let mut out = written.with_context(|| format!("cannot write {place}"))?;
+            let stats = run?;
+            flushed?;
+            let footer = format!(
+                "# end_utc: {}\n# samples: {}, clamped: {}, damage: {:.6}, stop: done\n",
+                chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
+                stats.samples,
+                stats.clamped,
+                plant.damage()
+            );
+            out.write_all(footer.as_bytes())
+                .and_then(|()| out.flush())
+                .with_context(|| format!("cannot write {place}"))?;
+            stats
+        }
+    };
+
+    let a = plant.actuator_now();
+    let start = plant.actuator_start();
+    let summary = format!(
+        "openloop: {} samples ({} at {} Hz), input {} V{}\n\
+         \x20 plant   D = {:.3e} m^2/s (start {:.3e}), R = {:.3} ohm, C_m = {:.4e} m/C, damage {:.4}\n\
+         \x20 network {} branches (start {}), rebuilt {} times\n\
+         \x20 y       {:.4} .. {:.4} mm; {} samples clamped to the plant's range\n\
+         \x20 wall    {:.3} s ({:.2} M samples/s){}\n",
+        stats.samples,
+        format_duration(args.duration),
+        fs,
+        args.input,
+        if args.ideal { ", ideal plant" } else { "" },
+        a.d,
+        start.d,
+        a.r,
+        a.cm,
+        plant.damage(),
+        plant.branches(),
+        start_branches,
+        plant.rediscretisations(),
+        stats.y_min,
+        stats.y_max,
+        stats.clamped,
+        stats.wall_s,
+        stats.samples as f64 / stats.wall_s.max(1e-9) / 1e6,
+        match args.csv.as_deref() {
+            Some(p) if !to_stdout => format!("\n  csv     {}", p.display()),
+            _ => String::new(),
+        }
+    );
+    if to_stdout {
+        eprint!("{summary}");
+    } else {
+        print!("{summary}");
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampled_signal_follows_signal_at() {
+        let signal: Signal = "sine:0.5@0.5+sine:0.3@7.3+step:0.1+sine:1@0.0123"
+            .parse()
+            .unwrap();
+        let fs = 1000.0;
+        // From the start, and far into a run (4 h at 1 kHz is sample 14.4 million).
+        for start in [0u64, 14_399_000] {
+            let mut fast = SampledSignal::starting_at(&signal, fs, start);
+            let mut worst: f64 = 0.0;
+            for k in start..start + 1_500_000 {
+                worst = worst.max((fast.next_value() - signal.at(k as f64 / fs)).abs());
+            }
+            // Signal::at itself rounds 2πft at ~1e5 rad to ~1e-11: agreement to 1e-9 V is
+            // everything either can promise, and 1e5 times finer than the CSV's 0.1 mV.
+            assert!(worst < 1e-9, "from {start}: {worst:e}");
+        }
+    }
+
+    #[test]
+    fn fixed_point_formatting() {
+        let mut b = Vec::new();
+        for (x, d) in [
+            (0.0, 4),
+            (-0.00004, 4),
+            (-0.00006, 4),
+            (1.23456, 4),
+            (-2.5, 1),
+            (14399.999, 6),
+            (7.0, 0),
+            (f64::NAN, 3),
+            (1e300, 2),
+        ] {
+            push_fixed(&mut b, x, d);
+            b.push(b' ');
+        }
+        assert_eq!(
+            String::from_utf8(b).unwrap(),
+            "0.0000 0.0000 -0.0001 1.2346 -2.5 14399.999000 7 nan 1e300 "
+        );
+    }
+}
