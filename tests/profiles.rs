@@ -36,7 +36,10 @@ fn bounds_must_be_ordered() {
 #[test]
 fn unknown_keys_name_file_line_and_key() {
     let msg = err_of("name = \"x\"\n\n[actuator]\nr_ohn = 20.0\n");
-    assert!(msg.contains("bad.toml:3") || msg.contains("bad.toml:4"), "{msg}");
+    assert!(
+        msg.contains("bad.toml:3") || msg.contains("bad.toml:4"),
+        "{msg}"
+    );
     assert!(msg.contains("r_ohn"), "{msg}");
 }
 

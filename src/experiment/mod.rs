@@ -1,5 +1,7 @@
 //! Experiments: profiles, reference signals, the runner loop, metrics and logs.
 
+pub mod log;
+pub mod metrics;
 pub mod profile;
 pub mod signal;
 

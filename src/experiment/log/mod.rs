@@ -1,0 +1,337 @@
+//! The experiment log: one CSV row per sample, `#` metadata lines above and below.
+//!
+//! ```text
+//! # ppybench 0.1.0
+//! # started_utc: 2025-01-01T12:00:00.000000Z
+//! # profile: batch-one
+//! # plant: …
+//! # controller: …
+//! # seed: 1
+//! # sample_rate_hz: 1000
+//! # <extra key>: <value>
+//! # profile.toml | <each line of the resolved profile>
+//! t_s,r_mm,ym_mm,y_mm,yraw_mm,v_V,a1,a2,b1,b2,trace_p,flags
+//! 0.000000,0.00000,0.00000,0.00120,0.00000,0.00000,4,2,1,3,400,0
+//! …
+//! # ended_utc: 2025-01-01T16:00:00.000000Z
+//! # samples: 14400000
+//! # saturated_samples: 0
+//! # dropped_samples: 0
+//! # stop_reason: done
+//! # <extra key>: <value>
+//! ```
+//!
+//! `pandas.read_csv(path, comment='#')` reads it as is: metadata lines start with `#`, data
+//! rows never contain `#`, there are no blank lines. A log without a footer (crash, power loss)
+//! is still valid: every complete row parses, and [`LogReader`] ends with a warning at a line
+//! cut off mid-row.
+//!
+//! Numbers are written with fixed precision ([`Record::rounded`] gives exactly the values read
+//! back): `t_s` 6 decimals (1 µs), the mm columns 5 (0.01 µm, the sensor resolves 5 µm),
+//! `v_V` 5 (10 µV), θ̂ and trace(P) 6 significant digits, flags as an integer; `NaN`, `inf`.
+
+mod format;
+mod reader;
+mod writer;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Result};
+use chrono::{DateTime, SecondsFormat, Utc};
+
+pub use format::{parse_f64, round_like_log, round_sig_like_log, NumWriter};
+pub use reader::LogReader;
+pub use writer::{Backpressure, LogWriter};
+
+/// The column row, in the order the writer writes them.
+pub const COLUMNS: &str = "t_s,r_mm,ym_mm,y_mm,yraw_mm,v_V,a1,a2,b1,b2,trace_p,flags";
+
+/// Decimals of `t_s`.
+pub const T_DECIMALS: u32 = 6;
+/// Decimals of the displacement columns (`r_mm`, `ym_mm`, `y_mm`, `yraw_mm`).
+pub const MM_DECIMALS: u32 = 5;
+/// Decimals of `v_V`.
+pub const V_DECIMALS: u32 = 5;
+/// Significant digits of θ̂ (`a1`, `a2`, `b1`, `b2`) and `trace_p`.
+pub const EST_SIG_DIGITS: u32 = 6;
+
+/// One logged sample.
+#[allow(non_snake_case)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Record {
+    /// Plant time, s.
+    pub t_s: f64,
+    /// Reference r(t), mm.
+    pub r_mm: f64,
+    /// Desired output y_m = G_m r, mm.
+    pub ym_mm: f64,
+    /// Filtered output the controller saw, mm (NaN for a missing sample).
+    pub y_mm: f64,
+    /// Sensor reading before the output filter, mm.
+    pub yraw_mm: f64,
+    /// Voltage applied over the next step (after every limit), V.
+    pub v_V: f64,
+    /// θ̂ = (â1, â2, b̂1, b̂2); NaN for controllers without an estimate.
+    pub theta: [f64; 4],
+    /// trace(P) of the estimator.
+    pub trace_p: f64,
+    /// Bits of [`crate::plant::flags`].
+    pub flags: u32,
+}
+
+impl Record {
+    /// The record exactly as [`LogReader`] will read it back (bit for bit): feed metrics with
+    /// this so a live run and a replay of its log compute the same numbers.
+    pub fn rounded(&self) -> Record {
+        let sig = |x| round_sig_like_log(x, EST_SIG_DIGITS);
+        Record {
+            t_s: round_like_log(self.t_s, T_DECIMALS),
+            r_mm: round_like_log(self.r_mm, MM_DECIMALS),
+            ym_mm: round_like_log(self.ym_mm, MM_DECIMALS),
+            y_mm: round_like_log(self.y_mm, MM_DECIMALS),
+            yraw_mm: round_like_log(self.yraw_mm, MM_DECIMALS),
+            v_V: round_like_log(self.v_V, V_DECIMALS),
+            theta: self.theta.map(sig),
+            trace_p: sig(self.trace_p),
+            flags: self.flags,
+        }
+    }
+
+    /// Append this record as one CSV row (with its newline) to `out`.
+    pub fn write_row(&self, nw: &mut NumWriter, out: &mut Vec<u8>) {
+        nw.fixed(out, self.t_s, T_DECIMALS);
+        for x in [self.r_mm, self.ym_mm, self.y_mm, self.yraw_mm] {
+            out.push(b',');
+            nw.fixed(out, x, MM_DECIMALS);
+        }
+        out.push(b',');
+        nw.fixed(out, self.v_V, V_DECIMALS);
+        for x in self.theta {
+            out.push(b',');
+            nw.sig(out, x, EST_SIG_DIGITS);
+        }
+        out.push(b',');
+        nw.sig(out, self.trace_p, EST_SIG_DIGITS);
+        out.push(b',');
+        nw.uint(out, self.flags as u64);
+        out.push(b'\n');
+    }
+}
+
+/// Metadata written above the rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogHeader {
+    /// ppybench version that wrote the log.
+    pub version: String,
+    pub profile_name: String,
+    /// The resolved profile (every setting), as TOML.
+    pub profile_toml: String,
+    /// One line describing the plant.
+    pub plant: String,
+    /// One line describing the controller.
+    pub controller: String,
+    pub seed: u64,
+    pub sample_rate_hz: f64,
+    pub started_utc: DateTime<Utc>,
+    /// Further `# key: value` lines, in order.
+    pub extra: Vec<(String, String)>,
+}
+
+/// Metadata written below the rows when a run ends.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogFooter {
+    pub ended_utc: DateTime<Utc>,
+    pub samples: u64,
+    pub saturated_samples: u64,
+    pub dropped_samples: u64,
+    /// Why the run ended (`done`, `quit`, `interrupted`, `aborted`, …).
+    pub stop_reason: String,
+    /// Further `# key: value` lines, e.g. `("summary_json", "{…}")` (one line).
+    pub extra: Vec<(String, String)>,
+}
+
+/// Stop reason of the footer written when a [`LogWriter`] is dropped without `finish`.
+pub const STOP_ABORTED: &str = "aborted";
+
+const HEADER_KEYS: [&str; 6] = [
+    "started_utc",
+    "profile",
+    "plant",
+    "controller",
+    "seed",
+    "sample_rate_hz",
+];
+const FOOTER_KEYS: [&str; 5] = [
+    "ended_utc",
+    "samples",
+    "saturated_samples",
+    "dropped_samples",
+    "stop_reason",
+];
+const MAGIC: &str = "# ppybench";
+const TOML_PREFIX: &str = "# profile.toml |";
+
+fn iso8601(t: &DateTime<Utc>) -> String {
+    t.to_rfc3339_opts(SecondsFormat::Micros, true)
+}
+
+/// One line, no matter what the caller passed: newlines would break the format.
+fn one_line(s: &str) -> String {
+    s.replace(['\r', '\n'], " ")
+}
+
+fn check_extra_key(key: &str, reserved: &[&str]) -> Result<()> {
+    let bad = key.is_empty()
+        || key.trim() != key
+        || key.contains([':', '\r', '\n', ','])
+        || key.starts_with('#')
+        || key.starts_with("profile.toml")
+        || key.starts_with("ppybench")
+        || reserved.contains(&key);
+    if bad {
+        bail!(
+            "log metadata key '{}' is not allowed (it must be non-empty, without ':', ',', \
+             newlines or surrounding spaces, and not one of {})",
+            key.escape_debug(),
+            reserved.join(", ")
+        );
+    }
+    Ok(())
+}
+
+impl LogHeader {
+    /// The header lines, ending with the column row.
+    pub fn to_text(&self) -> Result<String> {
+        let mut s = String::with_capacity(1024 + self.profile_toml.len() * 2);
+        let line = |s: &mut String, k: &str, v: &str| {
+            s.push_str("# ");
+            s.push_str(k);
+            s.push_str(": ");
+            s.push_str(&one_line(v));
+            s.push('\n');
+        };
+        s.push_str(MAGIC);
+        s.push(' ');
+        s.push_str(&one_line(&self.version));
+        s.push('\n');
+        line(&mut s, "started_utc", &iso8601(&self.started_utc));
+        line(&mut s, "profile", &self.profile_name);
+        line(&mut s, "plant", &self.plant);
+        line(&mut s, "controller", &self.controller);
+        line(&mut s, "seed", &self.seed.to_string());
+        // Shortest round-trip form: the reader gets the same f64 back.
+        line(&mut s, "sample_rate_hz", &self.sample_rate_hz.to_string());
+        for (k, v) in &self.extra {
+            check_extra_key(k, &HEADER_KEYS)?;
+            line(&mut s, k, v);
+        }
+        for l in self.profile_toml.lines() {
+            s.push_str(TOML_PREFIX);
+            s.push(' ');
+            s.push_str(l);
+            s.push('\n');
+        }
+        s.push_str(COLUMNS);
+        s.push('\n');
+        Ok(s)
+    }
+}
+
+impl LogFooter {
+    /// The footer lines.
+    pub fn to_text(&self) -> Result<String> {
+        let mut s = String::with_capacity(256);
+        let mut line = |k: &str, v: &str| {
+            s.push_str("# ");
+            s.push_str(k);
+            s.push_str(": ");
+            s.push_str(&one_line(v));
+            s.push('\n');
+        };
+        line("ended_utc", &iso8601(&self.ended_utc));
+        line("samples", &self.samples.to_string());
+        line("saturated_samples", &self.saturated_samples.to_string());
+        line("dropped_samples", &self.dropped_samples.to_string());
+        line("stop_reason", &self.stop_reason);
+        for (k, v) in &self.extra {
+            check_extra_key(k, &FOOTER_KEYS)?;
+            line(k, v);
+        }
+        Ok(s)
+    }
+}
+
+/// `dir/<UTC start>_<profile>_<controller>.csv`, e.g.
+/// `logs/20250101T120000.000Z_batch-one_adaptive.csv`: milliseconds keep two quick runs apart,
+/// and anything but letters, digits, `-`, `_` and `.` in the names becomes `-`.
+pub fn default_log_path(
+    dir: &Path,
+    profile: &str,
+    controller: &str,
+    start: DateTime<Utc>,
+) -> PathBuf {
+    fn safe(s: &str) -> String {
+        let t: String = s
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') {
+                    c
+                } else {
+                    '-'
+                }
+            })
+            .collect();
+        let t = t.trim_matches('.');
+        if t.is_empty() {
+            "unnamed".to_string()
+        } else {
+            t.to_string()
+        }
+    }
+    dir.join(format!(
+        "{}_{}_{}.csv",
+        start.format("%Y%m%dT%H%M%S%.3fZ"),
+        safe(profile),
+        safe(controller)
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chrono::TimeZone;
+
+    #[test]
+    fn default_path_is_filename_safe() {
+        let t = Utc.with_ymd_and_hms(2025, 3, 4, 5, 6, 7).unwrap();
+        let p = default_log_path(Path::new("logs"), "batch one/../x", "fixed-mf", t);
+        assert_eq!(
+            p,
+            Path::new("logs").join("20250304T050607.000Z_batch-one-..-x_fixed-mf.csv")
+        );
+        let p = default_log_path(Path::new("d"), "", "..", t);
+        assert_eq!(
+            p,
+            Path::new("d").join("20250304T050607.000Z_unnamed_unnamed.csv")
+        );
+    }
+
+    #[test]
+    fn reserved_extra_keys_are_refused() {
+        let mut f = LogFooter {
+            ended_utc: Utc.with_ymd_and_hms(2025, 1, 1, 0, 0, 0).unwrap(),
+            samples: 1,
+            saturated_samples: 0,
+            dropped_samples: 0,
+            stop_reason: "done\nagain".into(),
+            extra: vec![("summary_json".into(), "{\"a\": 1}".into())],
+        };
+        let text = f.to_text().unwrap();
+        assert!(text.contains("# stop_reason: done again\n"), "{text}");
+        assert!(text.contains("# summary_json: {\"a\": 1}\n"));
+        for bad in ["samples", "", "a:b", " x", "# y", "a\nb"] {
+            f.extra = vec![(bad.into(), "v".into())];
+            assert!(f.to_text().is_err(), "key {bad:?} accepted");
+        }
+    }
+}

@@ -1,0 +1,550 @@
+//! The streaming log reader: header first, then one record at a time; never holds the file.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+use chrono::{DateTime, Utc};
+
+use super::format::{parse_f64, parse_u32};
+use super::{LogFooter, LogHeader, Record, FOOTER_KEYS, MAGIC, TOML_PREFIX};
+
+/// Where a column's value goes in a [`Record`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Slot {
+    T,
+    R,
+    Ym,
+    Y,
+    Yraw,
+    V,
+    Theta(usize),
+    Trace,
+    Flags,
+    /// A column this version does not know: read past.
+    Ignore,
+}
+
+/// Columns and whether a log must have them (`yraw_mm` and `trace_p` may be absent: NaN).
+const KNOWN: [(&str, Slot, bool); 12] = [
+    ("t_s", Slot::T, true),
+    ("r_mm", Slot::R, true),
+    ("ym_mm", Slot::Ym, true),
+    ("y_mm", Slot::Y, true),
+    ("yraw_mm", Slot::Yraw, false),
+    ("v_V", Slot::V, true),
+    ("a1", Slot::Theta(0), true),
+    ("a2", Slot::Theta(1), true),
+    ("b1", Slot::Theta(2), true),
+    ("b2", Slot::Theta(3), true),
+    ("trace_p", Slot::Trace, false),
+    ("flags", Slot::Flags, true),
+];
+
+/// Row problems listed one by one in `warnings()` (the count is in `skipped_rows()`).
+const MAX_ROW_WARNINGS: usize = 20;
+
+/// Reads a ppybench CSV log row by row.
+///
+/// Strict (`lenient = false`): the first bad row is an error naming the file, line and
+/// column, and ends the stream. Lenient: bad rows are skipped and counted. Either way a last
+/// line cut off mid-row (a crash while writing) ends the stream with a warning, not an error —
+/// even if what is left of it would parse, since its last cell may have lost digits.
+pub struct LogReader {
+    path: PathBuf,
+    input: BufReader<File>,
+    lenient: bool,
+    header: LogHeader,
+    names: Vec<String>,
+    slots: Vec<Slot>,
+    line: Vec<u8>,
+    line_no: u64,
+    rows: u64,
+    skipped: u64,
+    row_warnings: usize,
+    warnings: Vec<String>,
+    footer_lines: Vec<(u64, String, String)>,
+    footer: Option<LogFooter>,
+    done: bool,
+}
+
+/// `# key: value` → (key, value); `# key:` gives an empty value.
+fn key_value(line: &str) -> Option<(&str, &str)> {
+    let body = line.strip_prefix('#')?.trim_start();
+    let (k, v) = body.split_once(':')?;
+    let k = k.trim();
+    if k.is_empty() {
+        return None;
+    }
+    Some((k, v.strip_prefix(' ').unwrap_or(v)))
+}
+
+fn parse_time(v: &str) -> Result<DateTime<Utc>> {
+    Ok(DateTime::parse_from_rfc3339(v.trim())
+        .map_err(|e| anyhow!("'{v}' is not an ISO 8601 time ({e})"))?
+        .with_timezone(&Utc))
+}
+
+fn parse_count(v: &str) -> Result<u64> {
+    v.trim()
+        .parse()
+        .map_err(|_| anyhow!("'{v}' is not a whole number"))
+}
+
+/// A cell for an error message: lossy text, cut short.
+fn show(cell: &[u8]) -> String {
+    let s = String::from_utf8_lossy(cell);
+    if s.chars().count() > 40 {
+        format!("{}…", s.chars().take(40).collect::<String>())
+    } else {
+        s.into_owned()
+    }
+}
+
+impl LogReader {
+    /// Open a log and read its header and column row.
+    pub fn open(path: &Path, lenient: bool) -> Result<LogReader> {
+        let file =
+            File::open(path).with_context(|| format!("cannot open log {}", path.display()))?;
+        let mut r = LogReader {
+            path: path.to_path_buf(),
+            input: BufReader::with_capacity(1 << 20, file),
+            lenient,
+            header: LogHeader {
+                version: String::new(),
+                profile_name: String::new(),
+                profile_toml: String::new(),
+                plant: String::new(),
+                controller: String::new(),
+                seed: 0,
+                sample_rate_hz: 0.0,
+                started_utc: DateTime::<Utc>::UNIX_EPOCH,
+                extra: Vec::new(),
+            },
+            names: Vec::new(),
+            slots: Vec::new(),
+            line: Vec::with_capacity(256),
+            line_no: 0,
+            rows: 0,
+            skipped: 0,
+            row_warnings: 0,
+            warnings: Vec::new(),
+            footer_lines: Vec::new(),
+            footer: None,
+            done: false,
+        };
+        r.read_header()?;
+        Ok(r)
+    }
+
+    fn at(&self, line: u64) -> String {
+        format!("{}:{line}", self.path.display())
+    }
+
+    /// Next line into `self.line` without its line ending. None at end of file;
+    /// Some(false) for a last line that has no newline (cut off).
+    fn read_line(&mut self) -> Result<Option<bool>> {
+        self.line.clear();
+        let n = self
+            .input
+            .read_until(b'\n', &mut self.line)
+            .with_context(|| format!("cannot read log {}", self.path.display()))?;
+        if n == 0 {
+            return Ok(None);
+        }
+        self.line_no += 1;
+        let complete = self.line.last() == Some(&b'\n');
+        if complete {
+            self.line.pop();
+        }
+        if self.line.last() == Some(&b'\r') {
+            self.line.pop();
+        }
+        Ok(Some(complete))
+    }
+
+    fn text_line(&self) -> Result<&str> {
+        std::str::from_utf8(&self.line)
+            .map_err(|_| anyhow!("{}: not UTF-8 text", self.at(self.line_no)))
+    }
+
+    fn read_header(&mut self) -> Result<()> {
+        let shown = self.path.display().to_string();
+        match self.read_line()? {
+            None => bail!("{shown}: empty file, not a ppybench log"),
+            Some(_) => {
+                let first = String::from_utf8_lossy(&self.line);
+                let first = first.trim_start_matches('\u{feff}');
+                let version = first
+                    .strip_prefix(MAGIC)
+                    .filter(|rest| rest.is_empty() || rest.starts_with(' '));
+                match version {
+                    Some(v) => self.header.version = v.trim().to_string(),
+                    None => bail!(
+                        "{shown}: not a ppybench log (line 1 should be '{MAGIC} <version>', \
+                         found '{}')",
+                        show(first.as_bytes())
+                    ),
+                }
+            }
+        }
+        let mut toml = String::new();
+        let mut seen: Vec<&'static str> = Vec::new();
+        loop {
+            let complete = match self.read_line()? {
+                None => bail!(
+                    "{shown}: the header ends after line {} without the column row ({})",
+                    self.line_no,
+                    super::COLUMNS
+                ),
+                Some(c) => c,
+            };
+            if self.line.is_empty() {
+                continue;
+            }
+            if !complete {
+                bail!(
+                    "{}: the header is cut off (the log was never started properly)",
+                    self.at(self.line_no)
+                );
+            }
+            let line_no = self.line_no;
+            let text = self.text_line()?.to_string();
+            if !text.starts_with('#') {
+                return self.read_columns(&text, &seen);
+            }
+            if let Some(rest) = text.strip_prefix(TOML_PREFIX) {
+                toml.push_str(rest.strip_prefix(' ').unwrap_or(rest));
+                toml.push('\n');
+                self.header.profile_toml = toml.clone();
+                continue;
+            }
+            let Some((k, v)) = key_value(&text) else {
+                self.warnings.push(format!(
+                    "{}: header line ignored (not '# key: value')",
+                    self.at(line_no)
+                ));
+                continue;
+            };
+            let at = self.at(line_no);
+            let bad = |what: anyhow::Error| anyhow!("{at}: header field '{k}': {what}");
+            let h = &mut self.header;
+            let key: &'static str = match k {
+                "started_utc" => {
+                    h.started_utc = parse_time(v).map_err(bad)?;
+                    "started_utc"
+                }
+                "profile" => {
+                    h.profile_name = v.to_string();
+                    "profile"
+                }
+                "plant" => {
+                    h.plant = v.to_string();
+                    "plant"
+                }
+                "controller" => {
+                    h.controller = v.to_string();
+                    "controller"
+                }
+                "seed" => {
+                    h.seed = parse_count(v).map_err(bad)?;
+                    "seed"
+                }
+                "sample_rate_hz" => {
+                    h.sample_rate_hz = match v.trim().parse::<f64>() {
+                        Ok(x) if x.is_finite() && x > 0.0 => x,
+                        _ => return Err(bad(anyhow!("'{v}' is not a rate > 0"))),
+                    };
+                    "sample_rate_hz"
+                }
+                _ => {
+                    h.extra.push((k.to_string(), v.to_string()));
+                    continue;
+                }
+            };
+            seen.push(key);
+        }
+    }
+
+    fn read_columns(&mut self, text: &str, seen: &[&str]) -> Result<()> {
+        for key in super::HEADER_KEYS {
+            if !seen.contains(&key) {
+                bail!(
+                    "{}: not a complete ppybench header: no '# {key}:' line before the column row",
+                    self.path.display()
+                );
+            }
+        }
+        let at = self.at(self.line_no);
+        for name in text.split(',') {
+            let name = name.trim();
+            let slot = KNOWN
+                .iter()
+                .find(|(n, _, _)| *n == name)
+                .map_or(Slot::Ignore, |k| k.1);
+            if slot != Slot::Ignore && self.slots.contains(&slot) {
+                bail!("{at}: column '{name}' appears twice");
+            }
+            self.names.push(name.to_string());
+            self.slots.push(slot);
+        }
+        for (name, slot, required) in KNOWN {
+            if required && !self.slots.contains(&slot) {
+                bail!("{at}: missing column '{name}' (the column row is '{text}')");
+            }
+        }
+        Ok(())
+    }
+
+    pub fn header(&self) -> &LogHeader {
+        &self.header
+    }
+
+    /// Column names as the file gives them.
+    pub fn columns(&self) -> &[String] {
+        &self.names
+    }
+
+    /// Rows returned so far.
+    pub fn rows_read(&self) -> u64 {
+        self.rows
+    }
+
+    /// Bad rows skipped (lenient mode).
+    pub fn skipped_rows(&self) -> u64 {
+        self.skipped
+    }
+
+    /// Problems that did not stop the stream: a cut-off last line, no footer, skipped rows, …
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// The footer, once the stream is exhausted (None for a log whose run never ended
+    /// cleanly).
+    pub fn footer(&self) -> Option<&LogFooter> {
+        self.footer.as_ref()
+    }
+
+    fn parse_row(&self) -> std::result::Result<Record, String> {
+        let nan = f64::NAN;
+        let mut rec = Record {
+            t_s: nan,
+            r_mm: nan,
+            ym_mm: nan,
+            y_mm: nan,
+            yraw_mm: nan,
+            v_V: nan,
+            theta: [nan; 4],
+            trace_p: nan,
+            flags: 0,
+        };
+        let mut n = 0;
+        for (i, cell) in self.line.split(|&b| b == b',').enumerate() {
+            let Some(&slot) = self.slots.get(i) else {
+                return Err(format!(
+                    "{} fields, the column row has {}",
+                    self.line.split(|&b| b == b',').count(),
+                    self.slots.len()
+                ));
+            };
+            n += 1;
+            let target = match slot {
+                Slot::T => &mut rec.t_s,
+                Slot::R => &mut rec.r_mm,
+                Slot::Ym => &mut rec.ym_mm,
+                Slot::Y => &mut rec.y_mm,
+                Slot::Yraw => &mut rec.yraw_mm,
+                Slot::V => &mut rec.v_V,
+                Slot::Theta(k) => &mut rec.theta[k],
+                Slot::Trace => &mut rec.trace_p,
+                Slot::Ignore => continue,
+                Slot::Flags => {
+                    rec.flags = parse_u32(cell).ok_or_else(|| {
+                        format!(
+                            "column 'flags' (field {}): '{}' is not a whole number",
+                            i + 1,
+                            show(cell)
+                        )
+                    })?;
+                    continue;
+                }
+            };
+            *target = parse_f64(cell).ok_or_else(|| {
+                format!(
+                    "column '{}' (field {}): '{}' is not a number",
+                    self.names[i],
+                    i + 1,
+                    show(cell)
+                )
+            })?;
+        }
+        if n < self.slots.len() {
+            return Err(format!(
+                "{n} fields, the column row has {}",
+                self.slots.len()
+            ));
+        }
+        Ok(rec)
+    }
+
+    fn warn_row(&mut self, msg: String) {
+        self.row_warnings += 1;
+        if self.row_warnings <= MAX_ROW_WARNINGS {
+            self.warnings.push(msg);
+        }
+    }
+
+    /// The next record; None at the end of the rows. After an error the stream is over.
+    pub fn next_record(&mut self) -> Result<Option<Record>> {
+        while !self.done {
+            let Some(complete) = self.read_line()? else {
+                self.end_of_stream()?;
+                break;
+            };
+            if !complete {
+                let what = if self.line.first() == Some(&b'#') {
+                    "footer line"
+                } else {
+                    "row"
+                };
+                self.warnings.push(format!(
+                    "{}: last {what} cut off (no line end; a crash while writing?): ignored",
+                    self.at(self.line_no)
+                ));
+                self.end_of_stream()?;
+                break;
+            }
+            if self.line.is_empty() {
+                continue;
+            }
+            if self.line[0] == b'#' {
+                self.footer_line()?;
+                continue;
+            }
+            let result = if self.footer_lines.is_empty() {
+                self.parse_row()
+            } else {
+                Err("data row after the footer".to_string())
+            };
+            match result {
+                Ok(rec) => {
+                    self.rows += 1;
+                    return Ok(Some(rec));
+                }
+                Err(msg) => {
+                    let msg = format!("{}: {msg}", self.at(self.line_no));
+                    if self.lenient {
+                        self.skipped += 1;
+                        self.warn_row(format!("{msg}: row skipped"));
+                    } else {
+                        self.done = true;
+                        bail!(msg);
+                    }
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    fn footer_line(&mut self) -> Result<()> {
+        let text = String::from_utf8_lossy(&self.line).into_owned();
+        match key_value(&text) {
+            Some((k, v)) => self
+                .footer_lines
+                .push((self.line_no, k.to_string(), v.to_string())),
+            None => self.warnings.push(format!(
+                "{}: comment line ignored (not '# key: value')",
+                self.at(self.line_no)
+            )),
+        }
+        Ok(())
+    }
+
+    fn end_of_stream(&mut self) -> Result<()> {
+        self.done = true;
+        if self.row_warnings > MAX_ROW_WARNINGS {
+            self.warnings.push(format!(
+                "{} more bad rows not listed",
+                self.row_warnings - MAX_ROW_WARNINGS
+            ));
+        }
+        if self.footer_lines.is_empty() {
+            self.warnings.push(format!(
+                "{}: no footer: the run did not end cleanly (crash or power loss?)",
+                self.path.display()
+            ));
+            return Ok(());
+        }
+        let mut f = LogFooter {
+            ended_utc: DateTime::<Utc>::UNIX_EPOCH,
+            samples: 0,
+            saturated_samples: 0,
+            dropped_samples: 0,
+            stop_reason: String::new(),
+            extra: Vec::new(),
+        };
+        let mut seen: Vec<&str> = Vec::new();
+        for (line_no, k, v) in std::mem::take(&mut self.footer_lines) {
+            let parsed = match k.as_str() {
+                "ended_utc" => parse_time(&v).map(|t| f.ended_utc = t),
+                "samples" => parse_count(&v).map(|n| f.samples = n),
+                "saturated_samples" => parse_count(&v).map(|n| f.saturated_samples = n),
+                "dropped_samples" => parse_count(&v).map(|n| f.dropped_samples = n),
+                "stop_reason" => {
+                    f.stop_reason = v.clone();
+                    Ok(())
+                }
+                _ => {
+                    f.extra.push((k, v));
+                    continue;
+                }
+            };
+            match parsed {
+                Ok(()) => {
+                    if let Some(key) = FOOTER_KEYS.iter().find(|key| **key == k) {
+                        seen.push(key);
+                    }
+                }
+                Err(e) => {
+                    let msg = format!("{}: footer field '{k}': {e}", self.at(line_no));
+                    if !self.lenient {
+                        bail!(msg);
+                    }
+                    self.warnings.push(msg);
+                }
+            }
+        }
+        let missing: Vec<&str> = FOOTER_KEYS
+            .iter()
+            .copied()
+            .filter(|k| !seen.contains(k))
+            .collect();
+        if !missing.is_empty() {
+            self.warnings.push(format!(
+                "{}: incomplete footer (no {}): ignored",
+                self.path.display(),
+                missing.join(", ")
+            ));
+            return Ok(());
+        }
+        let data_rows = self.rows + self.skipped;
+        if f.samples != data_rows {
+            self.warnings.push(format!(
+                "{}: the footer counts {} samples, the file has {data_rows} rows",
+                self.path.display(),
+                f.samples
+            ));
+        }
+        self.footer = Some(f);
+        Ok(())
+    }
+}
+
+impl Iterator for LogReader {
+    type Item = Result<Record>;
+    fn next(&mut self) -> Option<Result<Record>> {
+        self.next_record().transpose()
+    }
+}

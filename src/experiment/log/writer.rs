@@ -1,0 +1,330 @@
+//! The log writer: the runner's thread copies records into batches; a writer thread formats
+//! them (on the second core), writes, flushes at least every 100 ms and syncs about every
+//! second, so a crash loses at most about a second of rows.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context, Result};
+use chrono::Utc;
+
+use super::{LogFooter, LogHeader, NumWriter, Record, STOP_ABORTED};
+use crate::plant::flags;
+
+/// Records per batch handed to the writer thread (~400 KiB).
+const BATCH: usize = 4096;
+/// Batches queued before the channel counts as full (~1.6 MiB, ~16 s at 1 kHz).
+const QUEUE: usize = 4;
+/// A partial batch is handed over once it is this old, so a slow (real-time) producer's
+/// rows reach the file promptly.
+const HANDOVER: Duration = Duration::from_millis(50);
+/// The producer looks at the clock every this many records (the clock costs ~25 ns).
+const CLOCK_EVERY: u32 = 16;
+/// The writer writes its text buffer out at least this often…
+const FLUSH: Duration = Duration::from_millis(100);
+/// …or when it holds this much.
+const WRITE_CHUNK: usize = 256 * 1024;
+/// …and asks the disk to make it durable this often.
+const SYNC: Duration = Duration::from_secs(1);
+
+/// What to do when the writer thread falls behind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backpressure {
+    /// Batch runs: a full channel slows the producer (`push` waits).
+    Block,
+    /// Real time: `push` never waits; the rows are kept (never dropped) and each time the
+    /// channel was found full is counted in [`LogWriter::backpressure_events`].
+    Count,
+}
+
+enum Msg {
+    Rows(Vec<Record>),
+    /// End of the log: the footer (None: dropped without `finish`, write an "aborted" one).
+    Finish(Option<LogFooter>),
+}
+
+/// Writes a log file on its own thread. Dropped without [`finish`](LogWriter::finish) (a panic
+/// or an early return), it still hands over every row and writes a footer with stop reason
+/// `aborted`.
+pub struct LogWriter {
+    path: PathBuf,
+    mode: Backpressure,
+    batch: Vec<Record>,
+    tx: Option<SyncSender<Msg>>,
+    recycled: Receiver<Vec<Record>>,
+    thread: Option<JoinHandle<Result<()>>>,
+    events: u64,
+    pushed: u64,
+    failed: bool,
+    last_handover: Instant,
+    clock_countdown: u32,
+    /// Batch length that triggers a hand-over (grows while the channel is full).
+    handover_len: usize,
+}
+
+impl LogWriter {
+    /// Create (or truncate) `path`, creating parent directories, and write the header.
+    pub fn create(path: &Path, header: &LogHeader, mode: Backpressure) -> Result<LogWriter> {
+        let text = header
+            .to_text()
+            .with_context(|| format!("log {}", path.display()))?;
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create log directory {}", dir.display()))?;
+        }
+        let mut file = File::create(path)
+            .with_context(|| format!("cannot create log file {}", path.display()))?;
+        file.write_all(text.as_bytes())
+            .with_context(|| format!("cannot write log file {}", path.display()))?;
+        // Only regular files can be synced (not /dev/null, pipes, terminals).
+        let regular = file.metadata().map(|m| m.is_file()).unwrap_or(false);
+
+        let (tx, rx) = mpsc::sync_channel(QUEUE);
+        let (recycle_tx, recycled) = mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("ppybench-log".into())
+            .spawn(move || writer_thread(file, regular, rx, recycle_tx))
+            .with_context(|| format!("cannot start the log writer for {}", path.display()))?;
+        Ok(LogWriter {
+            path: path.to_path_buf(),
+            mode,
+            batch: Vec::with_capacity(BATCH),
+            tx: Some(tx),
+            recycled,
+            thread: Some(thread),
+            events: 0,
+            pushed: 0,
+            failed: false,
+            last_handover: Instant::now(),
+            clock_countdown: CLOCK_EVERY,
+            handover_len: BATCH,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Queue one row. Cheap: a copy into the current batch; formatting happens on the writer
+    /// thread. After a write error the rows are discarded and `finish` reports the error.
+    #[inline]
+    pub fn push(&mut self, rec: &Record) {
+        if self.failed {
+            return;
+        }
+        self.batch.push(*rec);
+        self.pushed += 1;
+        if self.batch.len() >= self.handover_len {
+            self.hand_over(self.mode == Backpressure::Block);
+            return;
+        }
+        self.clock_countdown -= 1;
+        if self.clock_countdown == 0 {
+            self.clock_countdown = CLOCK_EVERY;
+            if self.last_handover.elapsed() >= HANDOVER {
+                self.hand_over(self.mode == Backpressure::Block);
+            }
+        }
+    }
+
+    /// Hand the rows pushed so far to the writer thread now (e.g. when a run pauses); in
+    /// `Count` mode this never waits.
+    pub fn flush(&mut self) {
+        if !self.batch.is_empty() && !self.failed {
+            self.hand_over(self.mode == Backpressure::Block);
+        }
+    }
+
+    /// How often the channel was found full in `Count` mode (rows are kept, never dropped).
+    pub fn backpressure_events(&self) -> u64 {
+        self.events
+    }
+
+    /// Rows pushed so far.
+    pub fn rows(&self) -> u64 {
+        self.pushed
+    }
+
+    /// True once the writer thread has stopped on an error (`finish` returns it).
+    pub fn failed(&self) -> bool {
+        self.failed
+    }
+
+    fn fresh_batch(&mut self) -> Vec<Record> {
+        self.recycled
+            .try_recv()
+            .unwrap_or_else(|_| Vec::with_capacity(BATCH))
+    }
+
+    fn hand_over(&mut self, block: bool) {
+        self.last_handover = Instant::now();
+        let Some(tx) = &self.tx else { return };
+        let msg = Msg::Rows(std::mem::take(&mut self.batch));
+        let result = if block {
+            tx.send(msg).map_err(|e| TrySendError::Disconnected(e.0))
+        } else {
+            tx.try_send(msg)
+        };
+        match result {
+            Ok(()) => {
+                self.batch = self.fresh_batch();
+                self.handover_len = BATCH;
+            }
+            Err(TrySendError::Full(Msg::Rows(rows))) => {
+                // Keep the rows; try again after another batch (or HANDOVER) of them.
+                self.events += 1;
+                self.handover_len = rows.len() + BATCH;
+                self.batch = rows;
+            }
+            Err(_) => {
+                self.failed = true;
+            }
+        }
+    }
+
+    fn close(&mut self, footer: Option<LogFooter>) -> Result<()> {
+        if !self.batch.is_empty() && !self.failed {
+            self.hand_over(true);
+        }
+        if let Some(tx) = self.tx.take() {
+            // If the thread is gone, its error comes out of join below.
+            let _ = tx.send(Msg::Finish(footer));
+        }
+        let Some(thread) = self.thread.take() else {
+            return Ok(());
+        };
+        match thread.join() {
+            Ok(result) => result.with_context(|| format!("writing log {}", self.path.display())),
+            Err(_) => Err(anyhow!(
+                "the log writer for {} panicked",
+                self.path.display()
+            )),
+        }
+    }
+
+    /// Write the footer, flush, sync, and stop the writer thread. Returns the log's path;
+    /// any write error since `create` comes out here.
+    pub fn finish(mut self, footer: &LogFooter) -> Result<PathBuf> {
+        self.close(Some(footer.clone()))?;
+        Ok(std::mem::take(&mut self.path))
+    }
+}
+
+impl Drop for LogWriter {
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            // Nowhere to report an error from a drop; the log keeps every complete row.
+            let _ = self.close(None);
+        }
+    }
+}
+
+struct Output {
+    file: File,
+    regular: bool,
+    text: Vec<u8>,
+    unsynced: bool,
+}
+
+impl Output {
+    fn write_out(&mut self) -> Result<()> {
+        if !self.text.is_empty() {
+            self.file.write_all(&self.text)?;
+            self.text.clear();
+            self.unsynced = true;
+        }
+        Ok(())
+    }
+
+    fn sync(&mut self) -> Result<()> {
+        if self.regular && self.unsynced {
+            self.file.sync_data()?;
+        }
+        self.unsynced = false;
+        Ok(())
+    }
+}
+
+fn writer_thread(
+    file: File,
+    regular: bool,
+    rx: Receiver<Msg>,
+    recycle: mpsc::Sender<Vec<Record>>,
+) -> Result<()> {
+    let mut out = Output {
+        file,
+        regular,
+        text: Vec::with_capacity(WRITE_CHUNK + 64 * 1024),
+        unsynced: false,
+    };
+    let mut nw = NumWriter::new();
+    let (mut samples, mut saturated, mut dropped) = (0u64, 0u64, 0u64);
+    let mut next_flush = Instant::now() + FLUSH;
+    let mut next_sync = Instant::now() + SYNC;
+    loop {
+        let wait = next_flush.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(wait) {
+            Ok(Msg::Rows(mut rows)) => {
+                for r in &rows {
+                    r.write_row(&mut nw, &mut out.text);
+                    saturated += (r.flags & flags::SATURATED != 0) as u64;
+                    dropped += (r.flags & (flags::MISSING | flags::CORRUPT) != 0) as u64;
+                    if out.text.len() >= WRITE_CHUNK {
+                        out.write_out()?;
+                    }
+                }
+                samples += rows.len() as u64;
+                rows.clear();
+                // The producer may be gone already; then the batch is simply freed.
+                let _ = recycle.send(rows);
+            }
+            Ok(Msg::Finish(footer)) => {
+                let footer = footer.unwrap_or_else(|| LogFooter {
+                    ended_utc: Utc::now(),
+                    samples,
+                    saturated_samples: saturated,
+                    dropped_samples: dropped,
+                    stop_reason: STOP_ABORTED.into(),
+                    extra: Vec::new(),
+                });
+                // An invalid footer extra must not cost the log its footer: write the
+                // standard lines, then report.
+                let (text, bad) = match footer.to_text() {
+                    Ok(t) => (t, None),
+                    Err(e) => {
+                        let plain = LogFooter {
+                            extra: Vec::new(),
+                            ..footer
+                        };
+                        (plain.to_text()?, Some(e))
+                    }
+                };
+                out.text.extend_from_slice(text.as_bytes());
+                out.write_out()?;
+                out.file.flush()?;
+                out.unsynced = true;
+                out.sync()?;
+                return bad.map_or(Ok(()), Err);
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => {
+                // Unreachable through LogWriter (it always sends Finish); keep the rows.
+                out.write_out()?;
+                return out.sync();
+            }
+        }
+        let now = Instant::now();
+        if now >= next_flush {
+            out.write_out()?;
+            next_flush = now + FLUSH;
+        }
+        if now >= next_sync {
+            out.sync()?;
+            next_sync = now + SYNC;
+        }
+    }
+}
