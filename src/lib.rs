@@ -1,11 +1,13 @@
 //! ppybench: a terminal lab bench for the robust adaptive control of conjugated-polymer
 //! (polypyrrole trilayer) actuators, after Fang, Tan and Alici.
 //!
-//! The core (`model`, `control`, `experiment::metrics`) is pure; plants, logs and the
-//! terminal sit at the edges.
+//! The core (`model`, `control`, `experiment::metrics`) is pure; plants, logs, figures and
+//! the terminal sit at the edges.
 
 pub mod commands;
 pub mod control;
 pub mod experiment;
 pub mod model;
 pub mod plant;
+pub mod report;
+pub mod tui;

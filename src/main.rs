@@ -1,4 +1,4 @@
-//! The `ppybench` command line: parse, load the profile, pick the front end. Nothing else.
+//! The `ppybench` command line: parse, pick the front end. Nothing else.
 //! Each subcommand's arguments and work live in `ppybench::commands::<name>`.
 
 use std::process::ExitCode;
@@ -15,11 +15,23 @@ use ppybench::commands;
     about = "Lab bench for robust adaptive control of conjugated-polymer (PPy trilayer) actuators",
     long_about = "Lab bench for the robust adaptive control of polypyrrole trilayer actuators \
 (Fang, Tan, Alici, Robust Adaptive Control of Conjugated Polymer Actuators).\n\n\
-Built-in profiles: typical, batch-one, batch-two, non-pe (or give a path to a .toml file)."
+Without a subcommand, runs an experiment: in the terminal UI on a terminal, headless with \
+--batch or when stdout is not a terminal. With no arguments at all it runs batch one of the \
+paper on the built-in simulated trilayer in real time.\n\n\
+Built-in profiles: typical, batch-one, batch-two, non-pe (or give a path to a .toml file).",
+    after_help = "Exit codes: 0 done; 1 error, plant fault or safe stop; 2 bad arguments; \
+3 a --fail-if condition held; 130 / 143 stopped by SIGINT / SIGTERM (cleanly, log footer written).\n\n\
+Examples:\n  ppybench                                   # TUI, batch one, adaptive, real time\n  \
+ppybench --batch --duration 10m --fail-if 'e_a>0.05'\n  \
+ppybench --controller pid --speed 20       # TUI, PID, 20x faster\n  \
+ppybench replay logs/<file>.csv            # play a log back",
+    args_conflicts_with_subcommands = true
 )]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
+    #[command(flatten)]
+    run: commands::run::RunArgs,
 }
 
 #[derive(Subcommand)]
@@ -28,18 +40,26 @@ enum Command {
     Model(commands::model::ModelArgs),
     /// Drive the simulated trilayer open loop with a voltage signal; optionally log every sample.
     Openloop(commands::openloop::OpenloopArgs),
+    /// Identify θ of model (24) from an open-loop excitation; write a θ file for fixed-mf.
+    Identify(commands::identify::IdentifyArgs),
+    /// Play a logged run back (TUI), or recompute its e_a / e_m table (--batch).
+    Replay(commands::replay::ReplayArgs),
+    /// The paper's Section V: adaptive, PID and fixed model-following side by side.
+    Compare(commands::compare::CompareArgs),
+    /// Publication-style SVG and PNG figures from logs.
+    Report(commands::report::ReportArgs),
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
+    let ok = |()| ExitCode::SUCCESS;
     match cli.command {
-        Some(Command::Model(args)) => commands::model::run(args).map(|()| ExitCode::SUCCESS),
-        Some(Command::Openloop(args)) => commands::openloop::run(args).map(|()| ExitCode::SUCCESS),
-        None => {
-            eprintln!(
-                "ppybench: the experiment front ends are not built yet; try `ppybench model`"
-            );
-            Ok(ExitCode::from(2))
-        }
+        Some(Command::Model(args)) => commands::model::run(args).map(ok),
+        Some(Command::Openloop(args)) => commands::openloop::run(args).map(ok),
+        Some(Command::Identify(args)) => commands::identify::run(args).map(ok),
+        Some(Command::Replay(args)) => commands::replay::run(args),
+        Some(Command::Compare(args)) => commands::compare::run(args),
+        Some(Command::Report(args)) => commands::report::run(args).map(ok),
+        None => commands::run::run(cli.run),
     }
 }
 

@@ -182,7 +182,7 @@ fn wait_for_rows(path: &std::path::Path, rows: usize) {
 fn sigterm_stops_cleanly_with_the_footer() {
     let dir = Scratch::new("batch-term");
     let log = dir.path("run.csv");
-    let mut child = ppybench()
+    let child = ppybench()
         .args(["--batch", "--speed", "1", "--duration", "10m", "--log"])
         .arg(&log)
         .stdout(std::process::Stdio::piped())

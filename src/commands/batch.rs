@@ -125,7 +125,11 @@ pub fn finish(args: &RunArgs, summary: &Summary, stop: &StopFlag) -> Result<Exit
         eprintln!("ppybench: run stopped early: {}", summary.stop_reason);
         return Ok(ExitCode::from(exit::FAULT));
     }
-    let failed: Vec<String> = args.fail_if.iter().filter_map(|f| f.check(summary)).collect();
+    let failed: Vec<String> = args
+        .fail_if
+        .iter()
+        .filter_map(|f| f.check(summary))
+        .collect();
     for msg in &failed {
         eprintln!("ppybench: {msg}");
     }

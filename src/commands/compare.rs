@@ -141,7 +141,10 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
 /// max |V| per checkpoint, time saturated.
 pub fn table(profile: &str, runs: &[Summary]) -> String {
     let mut out = String::new();
-    let _ = writeln!(out, "\n{profile}: e_a / e_m [%] and max |V| [V] per checkpoint");
+    let _ = writeln!(
+        out,
+        "\n{profile}: e_a / e_m [%] and max |V| [V] per checkpoint"
+    );
     let _ = write!(out, "{:>7}", "t0 [h]");
     for s in runs {
         let _ = write!(out, " | {:^26}", s.controller);

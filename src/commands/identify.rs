@@ -70,7 +70,9 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
         "identified on {} ({} samples, input {} V):",
         profile.name, id.samples, profile.controller.identify.input
     );
-    println!("  a1 = {a1:.6} 1/s   a2 = {a2:.6} 1/s^2   b1 = {b1:.6} mm/(V s)   b2 = {b2:.6} mm/(V s^2)");
+    println!(
+        "  a1 = {a1:.6} 1/s   a2 = {a2:.6} 1/s^2   b1 = {b1:.6} mm/(V s)   b2 = {b2:.6} mm/(V s^2)"
+    );
     println!(
         "  fit = {:.2} %   static gain = {:.4} mm/V   poles = {:?}   zero = {:.4} rad/s",
         id.fit_percent,
@@ -86,7 +88,8 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
         profile.name,
         match profile.plant.kind {
             crate::experiment::profile::PlantKind::Sim => "simulated trilayer".to_string(),
-            crate::experiment::profile::PlantKind::Serial => format!("serial {}", profile.plant.port),
+            crate::experiment::profile::PlantKind::Serial =>
+                format!("serial {}", profile.plant.port),
         },
         profile.experiment.seed,
         profile.controller.identify.input,

@@ -1,5 +1,11 @@
 //! The subcommands' edges: each turns parsed arguments into calls on the pure core and
 //! prints or writes the result.
 
+pub mod batch;
+pub mod compare;
+pub mod identify;
 pub mod model;
 pub mod openloop;
+pub mod replay;
+pub mod report;
+pub mod run;

@@ -42,7 +42,11 @@ pub struct ReplayArgs {
     #[arg(long)]
     pub reestimate: bool,
     /// Estimator settings for --reestimate, e.g. --set estimator.beta=0.1 (repeatable).
-    #[arg(long = "set", value_name = "estimator.KEY=VALUE", requires = "reestimate")]
+    #[arg(
+        long = "set",
+        value_name = "estimator.KEY=VALUE",
+        requires = "reestimate"
+    )]
     pub sets: Vec<String>,
     /// Skip and count bad rows instead of stopping at the first one.
     #[arg(long)]
@@ -89,7 +93,11 @@ fn open(path: &Path, lenient: bool) -> Result<(LogReader, Profile)> {
     Ok((reader, profile))
 }
 
-fn reestimator(args: &ReplayArgs, profile: &Profile, h: f64) -> Result<Option<(Reestimator, String)>> {
+fn reestimator(
+    args: &ReplayArgs,
+    profile: &Profile,
+    h: f64,
+) -> Result<Option<(Reestimator, String)>> {
     if !args.reestimate {
         return Ok(None);
     }
@@ -144,7 +152,10 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
         eprintln!("ppybench: warning: {w}");
     }
     if reader.skipped_rows() > 0 {
-        eprintln!("ppybench: skipped {} bad rows (--lenient)", reader.skipped_rows());
+        eprintln!(
+            "ppybench: skipped {} bad rows (--lenient)",
+            reader.skipped_rows()
+        );
     }
     let summary = re.finish(stop_reason(&reader), wall.elapsed().as_secs_f64());
     print!("{}", summary.table());
@@ -154,13 +165,23 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
             "recomputed checkpoints equal the run's own summary ({} checkpoints)",
             summary.checkpoints.len()
         ),
-        Some(false) => println!("WARNING: recomputed checkpoints differ from the run's own summary"),
+        Some(false) => {
+            println!("WARNING: recomputed checkpoints differ from the run's own summary")
+        }
         None => println!("(the log holds no summary of its own to compare with)"),
     }
     if !pairs.is_empty() {
-        println!("{:>7}  {:>40}  {:>40}", "t [h]", "logged a1 a2 b1 b2", "re-estimated a1 a2 b1 b2");
+        println!(
+            "{:>7}  {:>40}  {:>40}",
+            "t [h]", "logged a1 a2 b1 b2", "re-estimated a1 a2 b1 b2"
+        );
         for p in &pairs {
-            let f = |t: &[f64; 4]| t.iter().map(|x| format!("{x:>9.4}")).collect::<Vec<_>>().join(" ");
+            let f = |t: &[f64; 4]| {
+                t.iter()
+                    .map(|x| format!("{x:>9.4}"))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            };
             println!("{:>7.3}  {}  {}", p.t_h, f(&p.logged), f(&p.reestimated));
         }
     }
@@ -270,7 +291,11 @@ fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
                 KeyCode::Char('s') | KeyCode::Char('S') => {
                     let i = SPEEDS.iter().position(|s| *s == c.speed).unwrap_or(1);
                     let n = SPEEDS.len();
-                    let j = if key == KeyCode::Char('s') { (i + 1) % n } else { (i + n - 1) % n };
+                    let j = if key == KeyCode::Char('s') {
+                        (i + 1) % n
+                    } else {
+                        (i + n - 1) % n
+                    };
                     c.speed = SPEEDS[j];
                 }
                 KeyCode::Left => step(&mut c, -60.0),
@@ -377,7 +402,8 @@ fn play(
                     if let Speed::Factor(f) = c.speed {
                         match anchor {
                             Some((wall, plant, s)) if s == c.speed => {
-                                let due = wall + Duration::from_secs_f64(((t_now - plant) / f).max(0.0));
+                                let due =
+                                    wall + Duration::from_secs_f64(((t_now - plant) / f).max(0.0));
                                 let now = Instant::now();
                                 if due > now {
                                     std::thread::sleep(due - now);

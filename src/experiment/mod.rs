@@ -1,11 +1,14 @@
 //! Experiments: profiles, reference signals, the runner loop, metrics and logs.
 
+pub mod guard;
 pub mod log;
 pub mod metrics;
+pub mod pacer;
 pub mod profile;
+pub mod replay;
+pub mod runner;
+pub mod setup;
 pub mod signal;
+pub mod summary;
 
 pub use profile::Profile;
-pub mod guard;
-pub mod pacer;
-pub mod summary;

@@ -4,17 +4,17 @@
 
 use anyhow::{bail, Context, Result};
 
+use crate::control::estimator::{Estimator, Regressor};
+use crate::control::Estimate;
 use crate::experiment::guard::GuardStats;
 use crate::experiment::log::{LogHeader, LogReader, Record};
 use crate::experiment::metrics::Metrics;
+use crate::experiment::profile::EstimatorConfig;
 use crate::experiment::runner::{Live, RunInfo};
 use crate::experiment::setup::CONTROLLER_KIND_KEY;
 use crate::experiment::summary::{CheckpointRow, Summary};
 use crate::experiment::Profile;
 use crate::plant::{flags, LinkCounters};
-use crate::control::estimator::{Estimator, Regressor};
-use crate::control::Estimate;
-use crate::experiment::profile::EstimatorConfig;
 
 /// The profile a log was recorded with (from its header).
 pub fn log_profile(header: &LogHeader) -> Result<Profile> {
@@ -70,8 +70,13 @@ impl Recompute {
         if !(info.h.is_finite() && info.h > 0.0) {
             bail!("the log's header has no valid sample_rate_hz");
         }
-        let metrics = Metrics::try_new(x.metric_window_s, x.checkpoint_every_s, x.duration_s, info.h)
-            .context("metric settings of the log's profile")?;
+        let metrics = Metrics::try_new(
+            x.metric_window_s,
+            x.checkpoint_every_s,
+            x.duration_s,
+            info.h,
+        )
+        .context("metric settings of the log's profile")?;
         Ok(Recompute {
             total: (x.duration_s / info.h).round() as u64,
             info,
@@ -131,7 +136,12 @@ impl Recompute {
             samples: self.samples,
             duration_s: self.samples as f64 * self.info.h,
             wall_s,
-            checkpoints: self.metrics.checkpoints().iter().map(CheckpointRow::from).collect(),
+            checkpoints: self
+                .metrics
+                .checkpoints()
+                .iter()
+                .map(CheckpointRow::from)
+                .collect(),
             saturated_samples: self.guard.saturated_samples,
             dropped_samples: self.dropped,
             above_warn_s: self.guard.above_warn_s,

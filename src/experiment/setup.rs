@@ -85,7 +85,9 @@ pub fn build_plant(profile: &Profile) -> Result<Box<dyn Plant>> {
         )?)),
         PlantKind::Serial => {
             if profile.plant.port.is_empty() {
-                bail!("plant.kind = \"serial\" needs a port: give --port PATH (see `ppybench ports`)");
+                bail!(
+                    "plant.kind = \"serial\" needs a port: give --port PATH (see `ppybench ports`)"
+                );
             }
             open_serial(profile)
         }
@@ -93,11 +95,10 @@ pub fn build_plant(profile: &Profile) -> Result<Box<dyn Plant>> {
 }
 
 fn open_serial(profile: &Profile) -> Result<Box<dyn Plant>> {
-    Ok(Box::new(crate::plant::serial::SerialPlant::open(
-        &profile.plant.port,
-        profile.plant.baud,
-        profile.plant.sample_rate_hz,
-    )?))
+    bail!(
+        "serial plant on {}: driver not merged yet",
+        profile.plant.port
+    )
 }
 
 /// Where θ for fixed model-following came from (for the log header and the summary).
@@ -163,21 +164,27 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     let id = &profile.controller.identify;
     let mut p = profile.clone();
     p.experiment.duration_s = id.duration_s;
-    let input: Signal = id
-        .input
-        .parse()
-        .context("controller.identify.input")?;
+    let input: Signal = id.input.parse().context("controller.identify.input")?;
     let plant = build_plant(&p)?;
     let h = 1.0 / plant.sample_rate_hz();
     let controller: Box<dyn Controller> = Box::new(Excitation::new(&input, h));
     let zero: Signal = "step:0".parse()?;
     let log = match log {
-        Some(path) => Some(open_log(&p, path, &*plant, &*controller, Backpressure::Block)?),
+        Some(path) => Some(open_log(
+            &p,
+            path,
+            &*plant,
+            &*controller,
+            Backpressure::Block,
+        )?),
         None => None,
     };
     let runner = Runner::new(&p, plant, controller, &zero, log, p.experiment.seed);
-    let mut identifier =
-        Identifier::with_output_filter(&p.controller.estimator, h, Some(p.experiment.output_filter_hz));
+    let mut identifier = Identifier::with_output_filter(
+        &p.controller.estimator,
+        h,
+        Some(p.experiment.output_filter_hz),
+    );
     let speed = if p.plant.kind == PlantKind::Sim {
         Speed::Max
     } else {

@@ -59,7 +59,10 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
                 start.push(p);
             }
             end.push_back(p);
-            while end.front().is_some_and(|f| f.0 < rec.t_s - TRACKING_WINDOW_S) {
+            while end
+                .front()
+                .is_some_and(|f| f.0 < rec.t_s - TRACKING_WINDOW_S)
+            {
                 end.pop_front();
             }
         }
@@ -102,7 +105,10 @@ fn tracking_figure(d: &LogDigest, at_end: bool) -> Figure {
         d.start.clone()
     };
     let when = if at_end {
-        format!("end of run (t = {:.2} h)", pts.first().map_or(0.0, |p| p.0 / 3600.0))
+        format!(
+            "end of run (t = {:.2} h)",
+            pts.first().map_or(0.0, |p| p.0 / 3600.0)
+        )
     } else {
         "start of run".to_string()
     };
@@ -138,7 +144,12 @@ fn metrics_figure(all: &[LogDigest]) -> Figure {
         all.iter()
             .enumerate()
             .map(|(i, d)| {
-                let pts = d.summary.checkpoints.iter().map(|c| (c.t_h, 100.0 * f(c))).collect();
+                let pts = d
+                    .summary
+                    .checkpoints
+                    .iter()
+                    .map(|c| (c.t_h, 100.0 * f(c)))
+                    .collect();
                 Series::line(d.label.clone(), i, pts).with_markers()
             })
             .collect()
@@ -230,7 +241,10 @@ pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// `ppybench model --plot DIR`: Fig. 5 and Fig. 6 of the paper.
 pub fn model_figures(actuator: &Actuator, dir: &Path) -> Result<Vec<PathBuf>> {
-    let ratio: Vec<(f64, f64)> = ratio_rows(actuator, 201).iter().map(|r| (r[0], r[1])).collect();
+    let ratio: Vec<(f64, f64)> = ratio_rows(actuator, 201)
+        .iter()
+        .map(|r| (r[0], r[1]))
+        .collect();
     let fig5 = Figure {
         title: "Fig. 5: pole-zero separation of (18) against D".into(),
         size: (900, 560),
@@ -247,7 +261,8 @@ pub fn model_figures(actuator: &Actuator, dir: &Path) -> Result<Vec<PathBuf>> {
     let rows = bode_rows(&report, 601);
     let col = |i: usize| -> Vec<(f64, f64)> { rows.iter().map(|r| (r[0], r[i])).collect() };
     let fig6 = Figure {
-        title: "Fig. 6: Bode plots of the full (16), third-order (18) and reduced (24) models".into(),
+        title: "Fig. 6: Bode plots of the full (16), third-order (18) and reduced (24) models"
+            .into(),
         size: (1000, 800),
         panels: vec![
             Panel {

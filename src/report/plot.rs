@@ -90,13 +90,15 @@ impl Figure {
         let png = dir.join(format!("{name}.png"));
         {
             let root = SVGBackend::new(&svg, self.size).into_drawing_area();
-            self.draw(&root).with_context(|| format!("drawing {}", svg.display()))?;
+            self.draw(&root)
+                .with_context(|| format!("drawing {}", svg.display()))?;
             root.present()
                 .map_err(|e| anyhow!("writing {}: {e:?}", svg.display()))?;
         }
         {
             let root = BitMapBackend::new(&png, self.size).into_drawing_area();
-            self.draw(&root).with_context(|| format!("drawing {}", png.display()))?;
+            self.draw(&root)
+                .with_context(|| format!("drawing {}", png.display()))?;
             root.present()
                 .map_err(|e| anyhow!("writing {}: {e:?}", png.display()))?;
         }
@@ -106,9 +108,7 @@ impl Figure {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e:?}");
         root.fill(&WHITE).map_err(err)?;
-        let body = root
-            .titled(&self.title, (FAMILY, 22))
-            .map_err(err)?;
+        let body = root.titled(&self.title, (FAMILY, 22)).map_err(err)?;
         let areas = body.split_evenly((self.panels.len().max(1), 1));
         for (panel, area) in self.panels.iter().zip(areas.iter()) {
             draw_panel(panel, area).map_err(err)?;
@@ -133,7 +133,11 @@ fn range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
         return (0.0, 1.0);
     }
     if hi - lo < 1e-12 {
-        let d = if lo.abs() > 1e-12 { lo.abs() * 0.1 } else { 1.0 };
+        let d = if lo.abs() > 1e-12 {
+            lo.abs() * 0.1
+        } else {
+            1.0
+        };
         return (lo - d, hi + d);
     }
     let d = (hi - lo) * pad;

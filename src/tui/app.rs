@@ -95,7 +95,8 @@ impl App {
 
     /// Apply a key. `on_screen` is what the last frame showed (space freezes exactly that).
     pub fn on_key(&mut self, key: KeyEvent, on_screen: &Snapshot) -> Action {
-        let ctrl_c = key.code == KeyCode::Char('c') && key.modifiers.contains(KeyModifiers::CONTROL);
+        let ctrl_c =
+            key.code == KeyCode::Char('c') && key.modifiers.contains(KeyModifiers::CONTROL);
         match key.code {
             _ if ctrl_c => Action::Quit,
             KeyCode::Char('q') | KeyCode::Esc => Action::Quit,
@@ -138,10 +139,14 @@ impl App {
             Constraint::Min(0),
         ])
         .areas(area);
-        frame.render_widget(Paragraph::new(status_line(s, self.frozen.is_some())), status);
+        frame.render_widget(
+            Paragraph::new(status_line(s, self.frozen.is_some())),
+            status,
+        );
         if let Some(w) = &warning {
             frame.render_widget(
-                Paragraph::new(w.as_str()).style(Style::new().fg(Color::White).bg(Color::Red).bold()),
+                Paragraph::new(w.as_str())
+                    .style(Style::new().fg(Color::White).bg(Color::Red).bold()),
                 banner,
             );
         } else if !s.mode_line.is_empty() {
@@ -291,7 +296,7 @@ impl App {
         let mut lines = Vec::new();
         let logged = s.live.and_then(|l| l.estimate);
         let mut block_title = " estimates θ̂ (log scale m…M) ".to_string();
-        let mut show = |label: &str, est: Option<Estimate>, lines: &mut Vec<Line<'static>>| {
+        let show = |label: &str, est: Option<Estimate>, lines: &mut Vec<Line<'static>>| {
             if !label.is_empty() {
                 lines.push(Line::from(label.to_string()).bold());
             }
@@ -305,7 +310,9 @@ impl App {
                 let th = e.theta[i];
                 let pos = ((th / m).ln() / (big_m / m).ln()).clamp(0.0, 1.0);
                 let at = (pos * (bar_w - 1) as f64).round() as usize;
-                let bar: String = (0..bar_w).map(|k| if k == at { '●' } else { '─' }).collect();
+                let bar: String = (0..bar_w)
+                    .map(|k| if k == at { '●' } else { '─' })
+                    .collect();
                 let pinned = th <= m * (1.0 + 1e-9) || th >= big_m * (1.0 - 1e-9);
                 let style = if pinned {
                     Style::new().fg(Color::Red).bold()
@@ -388,7 +395,8 @@ fn value_axis(lo: f64, hi: f64, unit: &str) -> Axis<'static> {
 }
 
 fn sparklines(frame: &mut TermFrame, area: Rect, v: &View) {
-    let [a, b] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(area);
+    let [a, b] =
+        Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(area);
     let scaled = |get: fn(&super::feed::Bucket) -> f64, scale: f64| -> Vec<u64> {
         v.columns
             .iter()
@@ -400,7 +408,11 @@ fn sparklines(frame: &mut TermFrame, area: Rect, v: &View) {
     let vv: Vec<u64> = scaled(|c| c.v_abs, 1e4);
     frame.render_widget(
         Sparkline::default()
-            .block(Block::new().borders(Borders::TOP).title(format!(" |e| (max {e_max:.4} mm) ")))
+            .block(
+                Block::new()
+                    .borders(Borders::TOP)
+                    .title(format!(" |e| (max {e_max:.4} mm) ")),
+            )
             .data(&e)
             .style(Style::new().fg(Color::Magenta)),
         a,
@@ -442,7 +454,10 @@ fn status_line(s: &Shared, frozen: bool) -> Line<'static> {
         )),
     ];
     if frozen {
-        spans.push(Span::styled(" FROZEN ", Style::new().fg(Color::Black).bg(Color::Yellow)));
+        spans.push(Span::styled(
+            " FROZEN ",
+            Style::new().fg(Color::Black).bg(Color::Yellow),
+        ));
     }
     if let Some(sum) = &s.summary {
         spans.push(Span::styled(
@@ -527,7 +542,10 @@ fn safety_pane(frame: &mut TermFrame, area: Rect, s: &Shared, short: bool) {
         Style::new()
     };
     let mut lines = vec![
-        Line::styled(format!(" V now {:+.4} V   max |V| {:.4} V", v_now, g.v_max_abs), style),
+        Line::styled(
+            format!(" V now {:+.4} V   max |V| {:.4} V", v_now, g.v_max_abs),
+            style,
+        ),
         Line::from(format!(" saturated samples {}", g.saturated_samples)),
         Line::from(format!(
             " above {} V: {:.2} s (longest {:.2} s)",
@@ -544,9 +562,9 @@ fn safety_pane(frame: &mut TermFrame, area: Rect, s: &Shared, short: bool) {
         }
     }
     frame.render_widget(
-        Paragraph::new(lines)
-            .wrap(Wrap { trim: true })
-            .block(Block::bordered().title(format!(" voltage safety (limit ±{} V) ", s.info.v_limit))),
+        Paragraph::new(lines).wrap(Wrap { trim: true }).block(
+            Block::bordered().title(format!(" voltage safety (limit ±{} V) ", s.info.v_limit)),
+        ),
         area,
     );
 }
@@ -555,7 +573,12 @@ fn help_popup(frame: &mut TermFrame, area: Rect, extra: &[(&str, &str)]) {
     let lines: Vec<Line> = KEYS
         .iter()
         .chain(extra.iter())
-        .map(|(k, what)| Line::from(vec![Span::styled(format!(" {k:<14}"), Style::new().bold()), Span::raw(*what)]))
+        .map(|(k, what)| {
+            Line::from(vec![
+                Span::styled(format!(" {k:<14}"), Style::new().bold()),
+                Span::raw(*what),
+            ])
+        })
         .collect();
     let h = (lines.len() as u16 + 2).min(area.height);
     let w = 70.min(area.width);
@@ -566,5 +589,8 @@ fn help_popup(frame: &mut TermFrame, area: Rect, extra: &[(&str, &str)]) {
         height: h,
     };
     frame.render_widget(Clear, popup);
-    frame.render_widget(Paragraph::new(lines).block(Block::bordered().title(" keys ")), popup);
+    frame.render_widget(
+        Paragraph::new(lines).block(Block::bordered().title(" keys ")),
+        popup,
+    );
 }

@@ -64,7 +64,15 @@ pub fn ui_loop(
     stop: &StopFlag,
 ) -> Result<()> {
     let mut terminal = ratatui::try_init().context("opening the terminal")?;
-    let result = draw_loop(&mut terminal, feed, app, fps, extra_keys, &mut on_other, stop);
+    let result = draw_loop(
+        &mut terminal,
+        feed,
+        app,
+        fps,
+        extra_keys,
+        &mut on_other,
+        stop,
+    );
     ratatui::restore();
     result
 }
@@ -90,7 +98,10 @@ fn draw_loop(
         crossterm::queue!(out, EndSynchronizedUpdate)?;
         out.flush()?;
         loop {
-            if matches!(stop.requested(), Some(StopRequest::Interrupt | StopRequest::Terminate)) {
+            if matches!(
+                stop.requested(),
+                Some(StopRequest::Interrupt | StopRequest::Terminate)
+            ) {
                 return Ok(());
             }
             let now = Instant::now();
