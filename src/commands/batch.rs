@@ -12,7 +12,7 @@ use crate::experiment::log::{Backpressure, Record};
 use crate::experiment::metrics::Checkpoint;
 use crate::experiment::runner::{Live, Observer, StopFlag, StopRequest};
 use crate::experiment::setup;
-use crate::experiment::signal::format_duration;
+use crate::experiment::signal::format_clock;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 
@@ -58,8 +58,8 @@ impl Observer for Progress {
             .unwrap_or_default();
         let line = format!(
             "{} / {}  V {:+.3}  saturated {}  {}",
-            format_duration(rec.t_s),
-            format_duration(live.total as f64 * rec.t_s / live.k as f64),
+            format_clock(rec.t_s),
+            format_clock(live.total as f64 * live.h),
             rec.v_V,
             live.guard.saturated_samples,
             rolling

@@ -331,9 +331,9 @@ fn mode_line(c: &Control, reest: Option<&str>) -> String {
         " REPLAY {}  speed {}  at {}{}{}   (? for keys)",
         if c.paused { "paused" } else { "playing" },
         speed_name(c.speed),
-        crate::experiment::signal::format_duration(c.at_s),
+        crate::experiment::signal::format_clock(c.at_s),
         c.end_s
-            .map(|e| format!(" / {}", crate::experiment::signal::format_duration(e)))
+            .map(|e| format!(" / {}", crate::experiment::signal::format_clock(e)))
             .unwrap_or_default(),
         reest.map(|l| format!("   {l}")).unwrap_or_default()
     )

@@ -469,10 +469,11 @@ pub enum Speed {
 impl std::str::FromStr for Speed {
     type Err = anyhow::Error;
     fn from_str(s: &str) -> Result<Self> {
-        let t = s.trim().trim_end_matches('x');
-        if t.eq_ignore_ascii_case("max") {
+        if s.trim().eq_ignore_ascii_case("max") {
             return Ok(Speed::Max);
         }
+        // "10x" and "10×" are 10 too.
+        let t = s.trim().trim_end_matches(['x', '×']);
         match t.parse::<f64>() {
             Ok(x) if x.is_finite() && x > 0.0 => Ok(Speed::Factor(x)),
             _ => bail!("bad speed '{s}': expected a factor > 0 (1 = real time, 10, 100) or 'max'"),

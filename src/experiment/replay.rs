@@ -111,6 +111,7 @@ impl Recompute {
         Live {
             k: self.samples,
             total: self.total.max(self.samples),
+            h: self.info.h,
             guard: self.guard,
             v_requested: rec.v_V,
             rolling: self.metrics.rolling(),

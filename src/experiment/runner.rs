@@ -73,6 +73,8 @@ pub struct Live {
     /// Samples done, and planned.
     pub k: u64,
     pub total: u64,
+    /// Sample period, s.
+    pub h: f64,
     pub guard: GuardStats,
     /// The command the controller asked for before the guard, V.
     pub v_requested: f64,
@@ -127,6 +129,8 @@ pub struct Runner {
     samples: u64,
     last_t: f64,
     filter_started: bool,
+    /// Checkpoints already handed to the observer.
+    reported: usize,
 }
 
 impl Runner {
@@ -179,6 +183,7 @@ impl Runner {
             samples: 0,
             last_t: 0.0,
             filter_started: false,
+            reported: 0,
         }
     }
 
@@ -213,7 +218,7 @@ impl Runner {
             .unwrap_or_default();
         let stop_reason = stop_reason + &zero;
         self.metrics.finish(self.last_t + self.info.h);
-        for cp in self.metrics.checkpoints() {
+        for cp in &self.metrics.checkpoints()[self.reported..] {
             observer.checkpoint(cp);
         }
         let mut summary = self.summary(wall.elapsed().as_secs_f64(), stop_reason);
@@ -239,7 +244,6 @@ impl Runner {
         observer: &mut dyn Observer,
     ) -> Result<String> {
         let h = self.info.h;
-        let mut reported = 0;
         for k in 0..self.total {
             if let Some(why) = stop.requested() {
                 return Ok(why.reason().to_string());
@@ -296,6 +300,7 @@ impl Runner {
             let live = Live {
                 k: k + 1,
                 total: self.total,
+                h,
                 guard: self.guard.stats,
                 v_requested,
                 rolling: self.metrics.rolling(),
@@ -305,9 +310,9 @@ impl Runner {
                 timing: pacer.timing().stats_cached(),
             };
             observer.sample(&rec, &live);
-            while reported < self.metrics.checkpoints().len() {
-                observer.checkpoint(&self.metrics.checkpoints()[reported]);
-                reported += 1;
+            while self.reported < self.metrics.checkpoints().len() {
+                observer.checkpoint(&self.metrics.checkpoints()[self.reported]);
+                self.reported += 1;
             }
             if let Some(reason) = self.guard.budget_exceeded() {
                 return Ok(format!("safe stop: {reason}"));

@@ -206,9 +206,29 @@ pub fn format_duration(seconds: f64) -> String {
     }
 }
 
+/// A clock reading of plant time for status lines: `1:02:03.4` (h:mm:ss.s) or `2:03.4`.
+pub fn format_clock(seconds: f64) -> String {
+    let tenths = (seconds.max(0.0) * 10.0).round() as u64;
+    let (h, rem) = (tenths / 36_000, tenths % 36_000);
+    let (m, rem) = (rem / 600, rem % 600);
+    let (s, t) = (rem / 10, rem % 10);
+    if h > 0 {
+        format!("{h}:{m:02}:{s:02}.{t}")
+    } else {
+        format!("{m}:{s:02}.{t}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn clock_readings() {
+        assert_eq!(format_clock(0.0), "0:00.0");
+        assert_eq!(format_clock(83.46), "1:23.5");
+        assert_eq!(format_clock(4.0 * 3600.0 + 61.0), "4:01:01.0");
+    }
 
     #[test]
     fn parses_sums_of_sines_and_steps() {

@@ -13,7 +13,7 @@ use ratatui::Frame as TermFrame;
 
 use super::feed::{Shared, View};
 use crate::control::Estimate;
-use crate::experiment::signal::format_duration;
+use crate::experiment::signal::{format_clock, format_duration};
 use crate::model::SecondOrder;
 
 /// Time windows offered by `+` / `-`, s.
@@ -381,8 +381,8 @@ fn time_axis(window: [f64; 2]) -> Axis<'static> {
     Axis::default()
         .bounds(window)
         .labels([
-            format_duration(window[0].max(0.0)),
-            format!("{} [t]", format_duration(window[1])),
+            format_clock(window[0].max(0.0)),
+            format!("{} [t]", format_clock(window[1])),
         ])
         .style(Style::new().fg(Color::Gray))
 }
@@ -445,8 +445,8 @@ fn status_line(s: &Shared, frozen: bool) -> Line<'static> {
             info.plant,
             info.controller,
             info.profile,
-            format_duration(elapsed),
-            format_duration(total as f64 * info.h),
+            format_clock(elapsed),
+            format_clock(total as f64 * info.h),
             timing.achieved_hz,
             timing.jitter_p99_s * 1e3,
             dropped,
