@@ -182,7 +182,10 @@ fn bad_files_give_clear_errors_and_lenient_skips() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     let err = stderr(&out);
-    assert!(err.contains(&format!("cell.csv:{}:", first_row + 11)), "{err}");
+    assert!(
+        err.contains(&format!("cell.csv:{}:", first_row + 11)),
+        "{err}"
+    );
     assert!(err.contains("r_mm"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
     let out = ppybench()

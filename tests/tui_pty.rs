@@ -114,13 +114,15 @@ fn tui_draws_panes_help_and_quits_safely() {
         ],
     );
     assert!(tui.wait_for("displacement", 20), "no traces pane drawn");
+    // Only single words: the terminal diff skips blank cells with cursor moves.
     for pane in [
         "voltage",
         "estimates",
-        "e_a, e_m",
-        "voltage safety",
+        "e_a,",
+        "safety",
         "adaptive",
         "batch-one",
+        "jitter",
     ] {
         assert!(tui.wait_for(pane, 5), "pane {pane} missing");
     }

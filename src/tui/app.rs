@@ -442,7 +442,8 @@ fn status_line(s: &Shared, frozen: bool) -> Line<'static> {
         Span::styled(" ppybench ", Style::new().reversed().bold()),
         Span::raw(format!(
             " {} | {} | {} | {} / {} | {:.1} Hz | jitter p99 {:.2} ms | dropped {} | {}",
-            info.plant,
+            // The plant's one-line description starts with its short name.
+            info.plant.split(':').next().unwrap_or(&info.plant),
             info.controller,
             info.profile,
             format_clock(elapsed),
