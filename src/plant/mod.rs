@@ -95,3 +95,5 @@ pub trait Plant: Send {
         LinkCounters::default()
     }
 }
+
+pub mod serial;

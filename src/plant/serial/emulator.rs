@@ -1,0 +1,536 @@
+//! A protocol-v1 device on a pseudo-terminal, with a `Plant` behind it.
+//!
+//! The device core is [`Device`] (the twin of the C firmware); this module adds what a board
+//! adds: a sample clock, a DAC and ADC (the plant), and a serial line (the master side of a
+//! pty; hosts open the slave side). It paces on deadlines (`start + n·period`), never on
+//! accumulated sleeps, and can inject the faults a real link has.
+
+use std::io::{ErrorKind, Read, Write};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serialport::{SerialPort, TTYPort};
+
+use super::device::Device;
+use super::protocol::{error_code, status, Decoder, Frame, FrameError, Identity};
+use super::{LatencyHistogram, LatencyStats};
+use crate::experiment::Profile;
+use crate::plant::Plant;
+
+/// Builds the plant behind the device for a sample rate (Hz); called on every CONFIGURE,
+/// so each host session gets a fresh actuator.
+pub type PlantFactory = Box<dyn FnMut(f64) -> Result<Box<dyn Plant>> + Send>;
+
+/// Faults to inject. Rates are probabilities per sample frame; durations count from each START.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Faults {
+    /// Flip one random bit of this share of the sample frames.
+    pub corrupt: f64,
+    /// Leave out this share of the sample frames (the sequence number still advances).
+    pub drop: f64,
+    /// Go silent this long after START: no samples, no answers (the watchdog still runs).
+    /// A HELLO resets the device.
+    pub stall_after: Option<Duration>,
+    /// Close the terminal this long after START, as if unplugged.
+    pub hangup_after: Option<Duration>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmulatorConfig {
+    pub identity: Identity,
+    pub faults: Faults,
+    /// Seed of the fault injection.
+    pub seed: u64,
+    /// Print connection events to stderr.
+    pub verbose: bool,
+}
+
+/// Ticks more than this late are simulated but not sent (the device missed its deadline).
+const MISSED_TICK: Duration = Duration::from_millis(100);
+/// Longest a write to the host may block before the frame is dropped.
+const WRITE_TIMEOUT: Duration = Duration::from_millis(5);
+/// Longest the loop sleeps, so that stop requests and fault clocks are seen promptly.
+const MAX_WAIT: Duration = Duration::from_millis(10);
+const RTT_SLOTS: usize = 4096;
+
+impl EmulatorConfig {
+    /// The emulated DAQ of a profile: ±`sim.input_limit_v`, 10 nm per count, up to 1 kHz.
+    pub fn from_profile(profile: &Profile) -> EmulatorConfig {
+        let limit_uv = (profile.sim.input_limit_v * 1e6)
+            .round()
+            .min(i32::MAX as f64) as i32;
+        EmulatorConfig {
+            identity: Identity {
+                version: super::protocol::PROTOCOL_VERSION,
+                firmware: [
+                    env!("CARGO_PKG_VERSION_MAJOR").parse().unwrap_or(0),
+                    env!("CARGO_PKG_VERSION_MINOR").parse().unwrap_or(0),
+                    env!("CARGO_PKG_VERSION_PATCH").parse().unwrap_or(0),
+                ],
+                serial: Identity::serial_field("PPYBENCH-EMU"),
+                max_rate_hz: super::protocol::MAX_RATE_HZ,
+                v_min_uv: -limit_uv,
+                v_max_uv: limit_uv,
+                y_pm_per_count: 10_000,
+            },
+            faults: Faults::default(),
+            seed: profile.experiment.seed,
+            verbose: false,
+        }
+    }
+}
+
+/// Live counters of a running emulator (readable from other threads).
+#[derive(Debug, Default)]
+pub struct Monitor {
+    pub streaming: AtomicBool,
+    pub dac_uv: AtomicI32,
+    pub sessions: AtomicU64,
+    pub samples_sent: AtomicU64,
+    pub samples_dropped: AtomicU64,
+    pub samples_corrupted: AtomicU64,
+    pub ticks_missed: AtomicU64,
+    pub stale_samples: AtomicU64,
+    pub commands: AtomicU64,
+    pub watchdog_trips: AtomicU64,
+    pub bad_frames_received: AtomicU64,
+    pub writes_dropped: AtomicU64,
+}
+
+/// A copy of the [`Monitor`] at one moment.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MonitorSnapshot {
+    pub streaming: bool,
+    pub dac_uv: i32,
+    pub sessions: u64,
+    pub samples_sent: u64,
+    pub samples_dropped: u64,
+    pub samples_corrupted: u64,
+    pub ticks_missed: u64,
+    pub stale_samples: u64,
+    pub commands: u64,
+    pub watchdog_trips: u64,
+    pub bad_frames_received: u64,
+    pub writes_dropped: u64,
+}
+
+impl Monitor {
+    pub fn snapshot(&self) -> MonitorSnapshot {
+        let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        MonitorSnapshot {
+            streaming: self.streaming.load(Ordering::Relaxed),
+            dac_uv: self.dac_uv.load(Ordering::Relaxed),
+            sessions: g(&self.sessions),
+            samples_sent: g(&self.samples_sent),
+            samples_dropped: g(&self.samples_dropped),
+            samples_corrupted: g(&self.samples_corrupted),
+            ticks_missed: g(&self.ticks_missed),
+            stale_samples: g(&self.stale_samples),
+            commands: g(&self.commands),
+            watchdog_trips: g(&self.watchdog_trips),
+            bad_frames_received: g(&self.bad_frames_received),
+            writes_dropped: g(&self.writes_dropped),
+        }
+    }
+
+    fn add(a: &AtomicU64) {
+        a.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exit {
+    /// The stop flag was raised.
+    Stopped,
+    /// The hang-up fault closed the terminal; `replug` opens a new one.
+    HungUp,
+}
+
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    pub exit: Exit,
+    pub counters: MonitorSnapshot,
+    /// From writing a sample to reading the host's SET_VOLTAGE for it.
+    pub answer_rtt: LatencyStats,
+    /// How late the loop woke for each tick.
+    pub tick_lateness: LatencyStats,
+}
+
+pub struct Emulator {
+    cfg: EmulatorConfig,
+    factory: PlantFactory,
+    master: Option<TTYPort>,
+    // Held open so that the master never reads EOF while no host is connected.
+    slave: Option<TTYPort>,
+    slave_path: String,
+    device: Device,
+    monitor: Arc<Monitor>,
+    rng: StdRng,
+}
+
+fn open_pty() -> Result<(TTYPort, TTYPort, String)> {
+    let (master, slave) =
+        TTYPort::pair().map_err(|e| anyhow!("cannot open a pseudo-terminal: {e}"))?;
+    let path = slave
+        .name()
+        .ok_or_else(|| anyhow!("the pseudo-terminal has no name"))?;
+    Ok((master, slave, path))
+}
+
+/// Everything one `run` keeps between loop turns.
+struct Session {
+    epoch: Instant,
+    decoder: Decoder,
+    rx: Vec<Result<Frame, FrameError>>,
+    plant: Option<Box<dyn Plant>>,
+    start_at: Option<Instant>,
+    next_tick: Instant,
+    tick_n: u64,
+    stalled: bool,
+    resync: bool,
+    wire: Vec<u8>,
+    sent_at: Vec<(u32, Option<Instant>)>,
+    rtt: LatencyHistogram,
+    lateness: LatencyHistogram,
+}
+
+impl Session {
+    /// The device's µs clock: wraps like a 32-bit timer.
+    fn us(&self, t: Instant) -> u32 {
+        t.saturating_duration_since(self.epoch).as_micros() as u64 as u32
+    }
+}
+
+impl Emulator {
+    pub fn new(cfg: EmulatorConfig, factory: PlantFactory) -> Result<Emulator> {
+        for (name, rate) in [("corrupt", cfg.faults.corrupt), ("drop", cfg.faults.drop)] {
+            if !(0.0..=1.0).contains(&rate) {
+                bail!("--{name} {rate}: a rate must lie within 0…1");
+            }
+        }
+        let (master, slave, slave_path) = open_pty()?;
+        Ok(Emulator {
+            rng: StdRng::seed_from_u64(cfg.seed),
+            device: Device::new(cfg.identity),
+            cfg,
+            factory,
+            master: Some(master),
+            slave: Some(slave),
+            slave_path,
+            monitor: Arc::new(Monitor::default()),
+        })
+    }
+
+    /// The terminal hosts open (e.g. `/dev/pts/N`).
+    pub fn slave_path(&self) -> &str {
+        &self.slave_path
+    }
+
+    pub fn monitor(&self) -> Arc<Monitor> {
+        self.monitor.clone()
+    }
+
+    /// After a hang-up: a new terminal (a new path) and a freshly booted device.
+    pub fn replug(&mut self) -> Result<()> {
+        let (master, slave, path) = open_pty()?;
+        self.master = Some(master);
+        self.slave = Some(slave);
+        self.slave_path = path;
+        self.device = Device::new(self.cfg.identity);
+        self.publish();
+        Ok(())
+    }
+
+    fn log(&self, msg: impl AsRef<str>) {
+        if self.cfg.verbose {
+            eprintln!("ppybench emulate: {}", msg.as_ref());
+        }
+    }
+
+    fn publish(&self) {
+        self.monitor
+            .streaming
+            .store(self.device.streaming(), Ordering::Relaxed);
+        self.monitor
+            .dac_uv
+            .store(self.device.dac_uv(), Ordering::Relaxed);
+    }
+
+    fn write(&mut self, s: &mut Session, frame: &Frame, corrupt: bool) -> Result<bool> {
+        let Some(master) = self.master.as_mut() else {
+            return Ok(false);
+        };
+        s.wire.clear();
+        if s.resync {
+            s.wire.push(0);
+        }
+        frame.encode(&mut s.wire);
+        if corrupt {
+            let start = usize::from(s.resync);
+            let at = self.rng.random_range(start..s.wire.len() - 1);
+            s.wire[at] ^= 1 << self.rng.random_range(0..8);
+        }
+        master
+            .set_timeout(WRITE_TIMEOUT)
+            .map_err(|e| anyhow!("pty: {e}"))?;
+        match master.write_all(&s.wire) {
+            Ok(()) => {
+                s.resync = false;
+                Ok(true)
+            }
+            Err(e) if e.kind() == ErrorKind::TimedOut => {
+                // Nobody is reading: drop it, and end the torn frame before the next one.
+                s.resync = true;
+                Monitor::add(&self.monitor.writes_dropped);
+                Ok(false)
+            }
+            Err(e) => Err(anyhow!("writing to the pseudo-terminal: {e}")),
+        }
+    }
+
+    fn answer(&mut self, s: &mut Session, answer: Option<Frame>) -> Result<()> {
+        if let Some(f) = answer {
+            if let Frame::Error { code, detail, .. } = f {
+                self.log(format!(
+                    "sent ERROR {code:#04x} ({}), detail {detail}",
+                    error_code::describe(code)
+                ));
+            }
+            self.write(s, &f, false)?;
+        }
+        Ok(())
+    }
+
+    fn on_frame(&mut self, s: &mut Session, now: Instant, frame: Frame) -> Result<()> {
+        if s.stalled {
+            if !matches!(frame, Frame::Hello { .. }) {
+                return Ok(());
+            }
+            s.stalled = false;
+            self.log("HELLO while stalled: the device resets");
+        }
+        let now_us = s.us(now);
+        if let Frame::SetVoltage { seq, .. } = frame {
+            Monitor::add(&self.monitor.commands);
+            let slot = &mut s.sent_at[seq as usize % RTT_SLOTS];
+            if let (tag, Some(at)) = *slot {
+                if tag == seq {
+                    s.rtt.record(now.saturating_duration_since(at));
+                    slot.1 = None;
+                }
+            }
+        }
+        let answer = self.device.on_frame(now_us, &frame);
+        match (frame, answer) {
+            (Frame::Hello { version }, _) => {
+                Monitor::add(&self.monitor.sessions);
+                s.start_at = None;
+                self.log(format!("host connected (HELLO, protocol v{version})"));
+            }
+            (Frame::Configure { period_us }, Some(Frame::Ack { .. })) => {
+                let rate = 1e6 / period_us as f64;
+                let plant = (self.factory)(rate).context("building the emulated plant")?;
+                if (plant.sample_rate_hz() - rate).abs() > 1e-9 * rate {
+                    bail!(
+                        "the plant factory built a plant at {} Hz for {rate} Hz",
+                        plant.sample_rate_hz()
+                    );
+                }
+                self.log(format!(
+                    "configured: {rate} Hz; plant: {}",
+                    plant.describe()
+                ));
+                s.plant = Some(plant);
+            }
+            (Frame::Start, Some(Frame::Ack { .. })) => {
+                s.start_at = Some(now);
+                s.next_tick = now;
+                s.tick_n = 0;
+                s.sent_at.iter_mut().for_each(|slot| slot.1 = None);
+                self.log("streaming");
+            }
+            (Frame::Stop, _) => {
+                s.start_at = None;
+                self.log("stopped by the host (0 V)");
+            }
+            _ => {}
+        }
+        self.answer(s, answer)
+    }
+
+    fn tick(&mut self, s: &mut Session, now: Instant) -> Result<()> {
+        let deadline = s.next_tick;
+        s.tick_n += 1;
+        let period = Duration::from_micros(self.device.period_us() as u64);
+        let start = s.start_at.unwrap_or(deadline);
+        s.next_tick = start + period * s.tick_n.min(u32::MAX as u64) as u32;
+        let late = now.saturating_duration_since(deadline);
+        s.lateness.record(late);
+        let t_us = s.us(deadline);
+        if let Some(stop) = self.device.service(t_us) {
+            return self.answer(s, Some(stop));
+        }
+        let Some(plant) = s.plant.as_mut() else {
+            bail!("streaming without a plant");
+        };
+        if self.device.next_seq() > 0 {
+            plant.apply(self.device.dac_uv() as f64 * 1e-6)?;
+        }
+        let (y, overrange) = match plant.next_sample() {
+            Ok(sample) => {
+                let counts = sample.y_mm * 1e9 / self.cfg.identity.y_pm_per_count as f64;
+                if counts.is_finite() && counts.abs() < i32::MAX as f64 {
+                    (counts.round() as i32, false)
+                } else if counts.is_nan() {
+                    (0, true)
+                } else {
+                    (if counts > 0.0 { i32::MAX } else { i32::MIN }, true)
+                }
+            }
+            Err(e) => {
+                self.log(format!("the plant failed: {e:#}"));
+                let fault = self.device.fault(error_code::SENSOR_FAULT, 0);
+                return self.answer(s, Some(fault));
+            }
+        };
+        let Some(frame) = self.device.tick(t_us, y, overrange) else {
+            return Ok(());
+        };
+        let Frame::Sample(sf) = frame else {
+            return self.answer(s, Some(frame));
+        };
+        if sf.status & status::STALE != 0 {
+            Monitor::add(&self.monitor.stale_samples);
+        }
+        if late > MISSED_TICK {
+            Monitor::add(&self.monitor.ticks_missed);
+            return Ok(());
+        }
+        let f = self.cfg.faults.clone();
+        if f.drop > 0.0 && self.rng.random::<f64>() < f.drop {
+            Monitor::add(&self.monitor.samples_dropped);
+            return Ok(());
+        }
+        let corrupt = f.corrupt > 0.0 && self.rng.random::<f64>() < f.corrupt;
+        if self.write(s, &frame, corrupt)? {
+            Monitor::add(&self.monitor.samples_sent);
+            if corrupt {
+                Monitor::add(&self.monitor.samples_corrupted);
+            }
+            s.sent_at[sf.seq as usize % RTT_SLOTS] = (sf.seq, Some(Instant::now()));
+        }
+        Ok(())
+    }
+
+    /// Speak protocol v1 until `stop` is raised or the hang-up fault fires.
+    pub fn run(&mut self, stop: &AtomicBool) -> Result<RunReport> {
+        if self.master.is_none() {
+            bail!("the emulator is unplugged: replug() first");
+        }
+        let now = Instant::now();
+        let mut s = Session {
+            epoch: now,
+            decoder: Decoder::new(),
+            rx: Vec::with_capacity(16),
+            plant: None,
+            start_at: None,
+            next_tick: now,
+            tick_n: 0,
+            stalled: false,
+            resync: true,
+            wire: Vec::with_capacity(64),
+            sent_at: vec![(0, None); RTT_SLOTS],
+            rtt: LatencyHistogram::new(),
+            lateness: LatencyHistogram::new(),
+        };
+        let mut buf = [0u8; 1024];
+        let exit = loop {
+            if stop.load(Ordering::Relaxed) {
+                break Exit::Stopped;
+            }
+            let now = Instant::now();
+            if let Some(start) = s.start_at {
+                let running = now.saturating_duration_since(start);
+                if self.cfg.faults.hangup_after.is_some_and(|d| running >= d) {
+                    self.log("hang-up fault: closing the terminal");
+                    self.master = None;
+                    self.slave = None;
+                    self.device = Device::new(self.cfg.identity);
+                    break Exit::HungUp;
+                }
+                if !s.stalled && self.cfg.faults.stall_after.is_some_and(|d| running >= d) {
+                    self.log("stall fault: the device goes silent");
+                    s.stalled = true;
+                }
+            }
+            while self.device.streaming() && !s.stalled && now >= s.next_tick {
+                self.tick(&mut s, now)?;
+            }
+            let tripped = self.device.watchdog_tripped();
+            let stop_frame = self.device.service(s.us(now));
+            if !tripped && self.device.watchdog_tripped() {
+                Monitor::add(&self.monitor.watchdog_trips);
+                self.log("watchdog: no command for 100 ms, output at 0 V");
+            }
+            if !s.stalled {
+                self.answer(&mut s, stop_frame)?;
+            }
+            self.publish();
+
+            let wait = if self.device.streaming() && !s.stalled {
+                s.next_tick.saturating_duration_since(Instant::now())
+            } else {
+                MAX_WAIT
+            };
+            let master = self.master.as_mut().expect("plugged in while running");
+            master
+                .set_timeout(wait.min(MAX_WAIT))
+                .map_err(|e| anyhow!("pty: {e}"))?;
+            match master.read(&mut buf) {
+                Ok(n) if n > 0 => {
+                    let at = Instant::now();
+                    let mut rx = std::mem::take(&mut s.rx);
+                    s.decoder.push(&buf[..n], |r| rx.push(r));
+                    for r in rx.drain(..) {
+                        match r {
+                            Ok(frame) => self.on_frame(&mut s, at, frame)?,
+                            Err(FrameError::UnknownType { kind, len })
+                            | Err(FrameError::BadLength { kind, len }) => {
+                                if !s.stalled {
+                                    let answer = self.device.on_malformed(kind, len);
+                                    self.answer(&mut s, answer)?;
+                                }
+                            }
+                            Err(_) => {
+                                Monitor::add(&self.monitor.bad_frames_received);
+                                self.device.on_bad_frame();
+                            }
+                        }
+                    }
+                    s.rx = rx;
+                }
+                Ok(_) => {}
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::TimedOut | ErrorKind::Interrupted | ErrorKind::WouldBlock
+                    ) => {}
+                Err(e) => return Err(anyhow!("reading the pseudo-terminal: {e}")),
+            }
+        };
+        if exit == Exit::Stopped && self.device.streaming() {
+            self.device.on_frame(0, &Frame::Stop);
+        }
+        self.publish();
+        Ok(RunReport {
+            exit,
+            counters: self.monitor.snapshot(),
+            answer_rtt: s.rtt.stats(),
+            tick_lateness: s.lateness.stats(),
+        })
+    }
+}
