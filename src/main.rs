@@ -26,11 +26,17 @@ struct Cli {
 enum Command {
     /// The paper's reduced models (eq. 18, 24) from a profile's physical parameters.
     Model(commands::model::ModelArgs),
+    /// A protocol-v1 serial DAQ on a pseudo-terminal, the actuator behind it (until Ctrl-C).
+    Emulate(commands::emulate::EmulateArgs),
+    /// List the serial ports (to pick the DAQ's --port).
+    Ports(commands::ports::PortsArgs),
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Some(Command::Model(args)) => commands::model::run(args).map(|()| ExitCode::SUCCESS),
+        Some(Command::Emulate(args)) => commands::emulate::run(args).map(|()| ExitCode::SUCCESS),
+        Some(Command::Ports(args)) => commands::ports::run(args).map(|()| ExitCode::SUCCESS),
         None => {
             eprintln!(
                 "ppybench: the experiment front ends are not built yet; try `ppybench model`"
