@@ -1,0 +1,193 @@
+/*
+ * ppybench serial DAQ, protocol v1: the device side in portable C99.
+ *
+ * Framing (COBS with a 0x00 delimiter), CRC-32C, every frame of v1, a stream decoder, and
+ * the device state machine with its watchdog. No heap, no floating point, no hardware:
+ * the board code (see docs/firmware.md) feeds it received bytes, a microsecond clock and
+ * sensor readings, sends what it returns and drives the DAC to ppy_device_dac_uv().
+ *
+ * The specification is docs/protocol.md; firmware/test/vectors.txt holds the byte vectors
+ * this code and the host (Rust) are both checked against.
+ */
+#ifndef PPY_PROTOCOL_H
+#define PPY_PROTOCOL_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define PPY_PROTOCOL_VERSION 1u
+#define PPY_MAX_RATE_HZ 1000u
+#define PPY_MIN_PERIOD_US 1000u
+#define PPY_MAX_PERIOD_US 1000000u
+/* No SET_VOLTAGE for this long: 0 V. */
+#define PPY_WATCHDOG_US 100000u
+/* No SET_VOLTAGE for this long: streaming stops (fatal ERROR WATCHDOG_STOP). */
+#define PPY_SILENCE_STOP_US 1000000u
+#define PPY_SERIAL_LEN 16
+/* Longest payload (type byte and body): the ID frame. */
+#define PPY_MAX_PAYLOAD 37
+/* Longest COBS frame a decoder accepts, delimiter excluded. */
+#define PPY_MAX_ENCODED 64
+/* Buffer size that holds any encoded frame with its delimiter. */
+#define PPY_MAX_WIRE (PPY_MAX_PAYLOAD + 4 + 2)
+
+/* Frame types: host -> device below 0x80, device -> host from 0x80. */
+#define PPY_HELLO 0x01u
+#define PPY_CONFIGURE 0x02u
+#define PPY_START 0x03u
+#define PPY_STOP 0x04u
+#define PPY_SET_VOLTAGE 0x05u
+#define PPY_HEARTBEAT 0x06u
+#define PPY_ID 0x81u
+#define PPY_ACK 0x82u
+#define PPY_SAMPLE 0x83u
+#define PPY_HEARTBEAT_ECHO 0x84u
+#define PPY_ERROR 0x85u
+
+/* SAMPLE status bits. */
+#define PPY_ST_STALE 0x0001u     /* the answer to the previous sample had not arrived */
+#define PPY_ST_WATCHDOG 0x0002u  /* the watchdog holds 0 V */
+#define PPY_ST_CLAMPED 0x0004u   /* the voltage held was clamped to the range */
+#define PPY_ST_RX_ERROR 0x0008u  /* a bad frame was discarded since the last sample */
+#define PPY_ST_OVERRANGE 0x0010u /* the sensor reading is at the end of its range */
+
+/* ERROR codes; bit 7 set: fatal, streaming has stopped and the output is at 0 V. */
+#define PPY_E_BAD_FRAME 0x01u
+#define PPY_E_BAD_RATE 0x02u
+#define PPY_E_NOT_CONFIGURED 0x03u
+#define PPY_E_NOT_STREAMING 0x04u
+#define PPY_E_BUSY 0x05u
+#define PPY_E_BAD_SEQUENCE 0x06u
+#define PPY_E_WATCHDOG_STOP 0x81u
+#define PPY_E_SENSOR_FAULT 0x82u
+
+/* Why bytes between two delimiters are not a frame. */
+#define PPY_REJ_TOO_LONG (-1)
+#define PPY_REJ_COBS (-2)
+#define PPY_REJ_SHORT (-3)
+#define PPY_REJ_CRC (-4)
+#define PPY_REJ_UNKNOWN (-5) /* CRC good, unknown type */
+#define PPY_REJ_LENGTH (-6)  /* CRC good, wrong length for its type */
+
+typedef struct {
+    uint8_t version;
+    uint8_t firmware[3]; /* major, minor, patch */
+    uint8_t serial[PPY_SERIAL_LEN]; /* ASCII, NUL-padded */
+    uint32_t max_rate_hz;
+    int32_t v_min_uv;
+    int32_t v_max_uv;
+    uint32_t y_pm_per_count; /* displacement per sensor count, picometres */
+} ppy_identity_t;
+
+typedef struct {
+    uint32_t seq;
+    uint64_t t_us;  /* device time since sample 0 */
+    int32_t y;      /* sensor counts */
+    int32_t v_uv;   /* voltage held over the interval ending at this sample */
+    uint16_t status;
+} ppy_sample_t;
+
+typedef struct {
+    uint8_t type;
+    union {
+        uint8_t version;                       /* HELLO */
+        uint32_t period_us;                    /* CONFIGURE */
+        struct {
+            uint32_t seq;
+            int32_t v_uv;
+        } set;                                 /* SET_VOLTAGE */
+        uint32_t nonce;                        /* HEARTBEAT, HEARTBEAT_ECHO */
+        ppy_identity_t id;                     /* ID */
+        uint8_t ack_of;                        /* ACK */
+        ppy_sample_t sample;                   /* SAMPLE */
+        struct {
+            uint8_t code;
+            uint8_t about;
+            uint32_t detail;
+        } error;                               /* ERROR */
+    } u;
+} ppy_frame_t;
+
+/* CRC-32C (Castagnoli): reflected poly 0x82F63B78, init and xorout 0xFFFFFFFF;
+ * ppy_crc32c("123456789", 9) == 0xE3069283. */
+uint32_t ppy_crc32c(const uint8_t *data, size_t len);
+
+/* COBS-encode len bytes (no delimiter); returns the length written, 0 if cap is too small. */
+size_t ppy_cobs_encode(const uint8_t *in, size_t len, uint8_t *out, size_t cap);
+/* Decode COBS bytes (no delimiter); returns the decoded length or -1 if invalid or too big. */
+long ppy_cobs_decode(const uint8_t *in, size_t len, uint8_t *out, size_t cap);
+
+/* Payload length (type byte included) of a frame type, -1 if unknown. */
+int ppy_payload_len(uint8_t type);
+/* Write a frame's payload; returns its length (0 for an unknown type). */
+size_t ppy_frame_payload(const ppy_frame_t *f, uint8_t out[PPY_MAX_PAYLOAD]);
+/* Encode a frame for the wire, trailing 0x00 included; returns the length (0: unknown type). */
+size_t ppy_frame_encode(const ppy_frame_t *f, uint8_t out[PPY_MAX_WIRE]);
+/* Decode one frame from its COBS bytes (no delimiter): 0, or a PPY_REJ_* code. For
+ * PPY_REJ_UNKNOWN / PPY_REJ_LENGTH, *bad_type and *bad_len say what came (may be NULL). */
+int ppy_frame_decode(const uint8_t *enc, size_t len, ppy_frame_t *f, uint8_t *bad_type,
+                     size_t *bad_len);
+
+/* Stream decoder: feed received bytes one at a time. */
+typedef struct {
+    uint8_t buf[PPY_MAX_ENCODED];
+    size_t n;
+    int overflow;
+    uint8_t bad_type; /* of the last PPY_REJ_UNKNOWN / PPY_REJ_LENGTH */
+    size_t bad_len;
+} ppy_rx_t;
+
+void ppy_rx_init(ppy_rx_t *rx);
+/* 1: *out holds a frame; 0: nothing yet; < 0: a PPY_REJ_* reject ended at this byte. */
+int ppy_rx_push(ppy_rx_t *rx, uint8_t byte, ppy_frame_t *out);
+
+/* The device. Time is a free-running 32-bit µs counter that may wrap. */
+typedef struct {
+    ppy_identity_t id;
+    uint32_t period_us; /* 0 until CONFIGURE */
+    int streaming;
+    uint32_t seq;       /* of the next sample */
+    uint64_t t_us;
+    uint32_t last_tick_us;
+    int32_t dac_uv;
+    int clamped;
+    int answered;
+    uint32_t last_answer;
+    uint32_t last_cmd_us;
+    int wd_tripped;
+    int rx_error;
+} ppy_device_t;
+
+void ppy_device_init(ppy_device_t *d, const ppy_identity_t *id);
+/* A valid frame from the host; 1 if *out holds the answer to send. */
+int ppy_device_on_frame(ppy_device_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_frame_t *out);
+/* A frame that failed CRC or framing (noted in the next sample's status). */
+void ppy_device_on_bad_frame(ppy_device_t *d);
+/* A frame with a good CRC but an unknown type or wrong length; 1 if *out holds an ERROR. */
+int ppy_device_on_malformed(ppy_device_t *d, uint8_t type, size_t len, ppy_frame_t *out);
+/* One received byte through the stream decoder into the device; 1 if *out must be sent. */
+int ppy_device_rx_byte(ppy_device_t *d, ppy_rx_t *rx, uint8_t byte, uint32_t now_us,
+                       ppy_frame_t *out);
+/* The watchdog: call it from the main loop as often as possible. 1 if *out (a fatal ERROR,
+ * streaming stopped) must be sent. */
+int ppy_device_service(ppy_device_t *d, uint32_t now_us, ppy_frame_t *out);
+/* The sample instant (y: the sensor reading taken now). 1 if *out (the SAMPLE, or the fatal
+ * ERROR of the watchdog) must be sent; 0 when not streaming. */
+int ppy_device_tick(ppy_device_t *d, uint32_t now_us, int32_t y, int overrange, ppy_frame_t *out);
+/* A fault the board detected: stop, 0 V; *out is the fatal ERROR (code | 0x80) to send. */
+void ppy_device_fault(ppy_device_t *d, uint8_t code, uint32_t detail, ppy_frame_t *out);
+
+/* What the DAC must output now, µV. */
+int32_t ppy_device_dac_uv(const ppy_device_t *d);
+int ppy_device_streaming(const ppy_device_t *d);
+uint32_t ppy_device_period_us(const ppy_device_t *d);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* PPY_PROTOCOL_H */

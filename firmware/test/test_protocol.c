@@ -1,0 +1,488 @@
+/*
+ * Host-built unit test of the C protocol core against firmware/test/vectors.txt, the same
+ * vectors the Rust tests (tests/serial.rs) check the host side and its device twin against.
+ *
+ *   test_protocol [path/to/vectors.txt]
+ *
+ * Prints one line per failure and ends with "N passed, M failed"; exits 1 on any failure.
+ */
+#include "ppy_protocol.h"
+
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define MAX_TOKENS 64
+#define MAX_LINE 4096
+#define MAX_BYTES 1024
+
+static int passed, failed;
+static int line_no;
+
+static void fail(const char *what)
+{
+    failed++;
+    printf("FAIL line %d: %s\n", line_no, what);
+}
+
+static void check(int ok, const char *what)
+{
+    if (ok) {
+        passed++;
+    } else {
+        fail(what);
+    }
+}
+
+typedef struct {
+    char *tok[MAX_TOKENS];
+    int n;
+} tokens_t;
+
+static const char *field(const tokens_t *t, int from, int to, const char *key)
+{
+    size_t k = strlen(key);
+    int i;
+    for (i = from; i < to; i++) {
+        if (strncmp(t->tok[i], key, k) == 0 && t->tok[i][k] == '=') {
+            return t->tok[i] + k + 1;
+        }
+    }
+    return NULL;
+}
+
+/* A decimal or 0x-hex number, possibly negative; a missing field is a failure. */
+static long long number(const tokens_t *t, int from, int to, const char *key, int *ok)
+{
+    const char *s = field(t, from, to, key);
+    char *end;
+    long long v;
+    if (!s) {
+        *ok = 0;
+        return 0;
+    }
+    errno = 0;
+    if (s[0] == '-') {
+        v = strtoll(s, &end, 0);
+    } else {
+        v = (long long)strtoull(s, &end, 0);
+    }
+    if (errno || *end != '\0' || end == s) {
+        *ok = 0;
+    }
+    return v;
+}
+
+static int hexval(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+/* Hex text to bytes; -1 on a malformed string. */
+static long unhex(const char *s, uint8_t *out, size_t cap)
+{
+    size_t n = 0;
+    if (!s) {
+        return -1;
+    }
+    while (s[0] && s[1]) {
+        int hi = hexval(s[0]), lo = hexval(s[1]);
+        if (hi < 0 || lo < 0 || n >= cap) {
+            return -1;
+        }
+        out[n++] = (uint8_t)(hi << 4 | lo);
+        s += 2;
+    }
+    return s[0] ? -1 : (long)n;
+}
+
+static int identity(const tokens_t *t, int from, int to, ppy_identity_t *id)
+{
+    int ok = 1;
+    const char *serial = field(t, from, to, "serial");
+    memset(id, 0, sizeof *id);
+    id->version = (uint8_t)number(t, from, to, "version", &ok);
+    id->firmware[0] = (uint8_t)number(t, from, to, "fw_major", &ok);
+    id->firmware[1] = (uint8_t)number(t, from, to, "fw_minor", &ok);
+    id->firmware[2] = (uint8_t)number(t, from, to, "fw_patch", &ok);
+    if (!serial) {
+        return 0;
+    }
+    {
+        size_t k = strlen(serial);
+        memcpy(id->serial, serial, k < PPY_SERIAL_LEN ? k : PPY_SERIAL_LEN);
+    }
+    id->max_rate_hz = (uint32_t)number(t, from, to, "max_rate_hz", &ok);
+    id->v_min_uv = (int32_t)number(t, from, to, "v_min_uv", &ok);
+    id->v_max_uv = (int32_t)number(t, from, to, "v_max_uv", &ok);
+    id->y_pm_per_count = (uint32_t)number(t, from, to, "y_pm_per_count", &ok);
+    return ok;
+}
+
+/* tokens [from, to): KIND k=v ... -> frame; 0 on an unknown kind or a missing field. */
+static int frame_of(const tokens_t *t, int from, int to, ppy_frame_t *f)
+{
+    const char *kind = t->tok[from];
+    int ok = 1;
+    from++;
+    memset(f, 0, sizeof *f);
+    if (strcmp(kind, "hello") == 0) {
+        f->type = PPY_HELLO;
+        f->u.version = (uint8_t)number(t, from, to, "version", &ok);
+    } else if (strcmp(kind, "configure") == 0) {
+        f->type = PPY_CONFIGURE;
+        f->u.period_us = (uint32_t)number(t, from, to, "period_us", &ok);
+    } else if (strcmp(kind, "start") == 0) {
+        f->type = PPY_START;
+    } else if (strcmp(kind, "stop") == 0) {
+        f->type = PPY_STOP;
+    } else if (strcmp(kind, "set") == 0) {
+        f->type = PPY_SET_VOLTAGE;
+        f->u.set.seq = (uint32_t)number(t, from, to, "seq", &ok);
+        f->u.set.v_uv = (int32_t)number(t, from, to, "v_uv", &ok);
+    } else if (strcmp(kind, "heartbeat") == 0) {
+        f->type = PPY_HEARTBEAT;
+        f->u.nonce = (uint32_t)number(t, from, to, "nonce", &ok);
+    } else if (strcmp(kind, "id") == 0) {
+        f->type = PPY_ID;
+        ok = identity(t, from, to, &f->u.id);
+    } else if (strcmp(kind, "ack") == 0) {
+        f->type = PPY_ACK;
+        f->u.ack_of = (uint8_t)number(t, from, to, "of", &ok);
+    } else if (strcmp(kind, "sample") == 0) {
+        f->type = PPY_SAMPLE;
+        f->u.sample.seq = (uint32_t)number(t, from, to, "seq", &ok);
+        f->u.sample.t_us = (uint64_t)number(t, from, to, "t_us", &ok);
+        f->u.sample.y = (int32_t)number(t, from, to, "y", &ok);
+        f->u.sample.v_uv = (int32_t)number(t, from, to, "v_uv", &ok);
+        f->u.sample.status = (uint16_t)number(t, from, to, "status", &ok);
+    } else if (strcmp(kind, "heartbeat-echo") == 0) {
+        f->type = PPY_HEARTBEAT_ECHO;
+        f->u.nonce = (uint32_t)number(t, from, to, "nonce", &ok);
+    } else if (strcmp(kind, "error") == 0) {
+        f->type = PPY_ERROR;
+        f->u.error.code = (uint8_t)number(t, from, to, "code", &ok);
+        f->u.error.about = (uint8_t)number(t, from, to, "about", &ok);
+        f->u.error.detail = (uint32_t)number(t, from, to, "detail", &ok);
+    } else {
+        return 0;
+    }
+    return ok;
+}
+
+/* Frames are equal when their payloads are. */
+static int same_frame(const ppy_frame_t *a, const ppy_frame_t *b)
+{
+    uint8_t pa[PPY_MAX_PAYLOAD], pb[PPY_MAX_PAYLOAD];
+    size_t na = ppy_frame_payload(a, pa), nb = ppy_frame_payload(b, pb);
+    return na != 0 && na == nb && memcmp(pa, pb, na) == 0;
+}
+
+static int find(const tokens_t *t, const char *word)
+{
+    int i;
+    for (i = 0; i < t->n; i++) {
+        if (strcmp(t->tok[i], word) == 0) {
+            return i;
+        }
+    }
+    return -1;
+}
+
+static int find_prefix(const tokens_t *t, const char *prefix)
+{
+    int i;
+    for (i = 0; i < t->n; i++) {
+        if (strncmp(t->tok[i], prefix, strlen(prefix)) == 0) {
+            return i;
+        }
+    }
+    return -1;
+}
+
+static void do_crc(const tokens_t *t)
+{
+    uint8_t buf[MAX_BYTES];
+    const char *ascii = field(t, 1, t->n, "ascii");
+    long n;
+    int ok = 1;
+    uint32_t want = (uint32_t)number(t, 1, t->n, "crc", &ok);
+    if (ascii) {
+        n = (long)strlen(ascii);
+        memcpy(buf, ascii, (size_t)n);
+    } else {
+        n = unhex(field(t, 1, t->n, "hex"), buf, sizeof buf);
+    }
+    check(ok && n >= 0 && ppy_crc32c(buf, (size_t)n) == want, "crc32c");
+}
+
+static void do_cobs(const tokens_t *t)
+{
+    uint8_t raw[MAX_BYTES], enc[MAX_BYTES], out[MAX_BYTES];
+    long nr = unhex(field(t, 1, t->n, "raw"), raw, sizeof raw);
+    long ne = unhex(field(t, 1, t->n, "enc"), enc, sizeof enc);
+    size_t w;
+    long d;
+    if (nr < 0 || ne < 0) {
+        fail("cobs: bad hex");
+        return;
+    }
+    w = ppy_cobs_encode(raw, (size_t)nr, out, sizeof out);
+    check(w == (size_t)ne && memcmp(out, enc, w) == 0, "cobs encode");
+    d = ppy_cobs_decode(enc, (size_t)ne, out, sizeof out);
+    check(d == nr && memcmp(out, raw, (size_t)nr) == 0, "cobs decode");
+    /* Too small an output buffer is refused, never overrun. */
+    if (ne > 1) {
+        check(ppy_cobs_encode(raw, (size_t)nr, out, (size_t)ne - 1) == 0, "cobs encode cap");
+    }
+}
+
+static void do_frame(const tokens_t *t)
+{
+    uint8_t want[MAX_BYTES], wire[PPY_MAX_WIRE];
+    ppy_frame_t f, g;
+    int at = find_prefix(t, "wire=");
+    long n;
+    size_t w;
+    if (at < 0 || !frame_of(t, 1, at, &f)) {
+        fail("frame: cannot parse");
+        return;
+    }
+    n = unhex(t->tok[at] + 5, want, sizeof want);
+    w = ppy_frame_encode(&f, wire);
+    check(n > 0 && w == (size_t)n && memcmp(wire, want, w) == 0, "frame encode");
+    check(n > 0 && ppy_frame_decode(want, (size_t)n - 1, &g, NULL, NULL) == 0 && same_frame(&f, &g),
+          "frame decode");
+}
+
+/* Run bytes through the stream decoder; count frames and rejects, remember the last reject. */
+static void run_stream(const uint8_t *b, long n, int *frames, int *rejects, int *last)
+{
+    ppy_rx_t rx;
+    ppy_frame_t f;
+    long i;
+    ppy_rx_init(&rx);
+    *frames = *rejects = 0;
+    *last = 0;
+    for (i = 0; i < n; i++) {
+        int r = ppy_rx_push(&rx, b[i], &f);
+        if (r == 1) {
+            (*frames)++;
+        } else if (r < 0) {
+            (*rejects)++;
+            *last = r;
+        }
+    }
+}
+
+static void do_reject(const tokens_t *t)
+{
+    uint8_t b[MAX_BYTES];
+    long n = unhex(field(t, 1, t->n, "wire"), b, sizeof b);
+    const char *why = field(t, 1, t->n, "why");
+    int frames, rejects, last, want;
+    if (n < 0 || !why) {
+        fail("reject: cannot parse");
+        return;
+    }
+    want = strcmp(why, "crc") == 0       ? PPY_REJ_CRC
+           : strcmp(why, "cobs") == 0    ? PPY_REJ_COBS
+           : strcmp(why, "short") == 0   ? PPY_REJ_SHORT
+           : strcmp(why, "long") == 0    ? PPY_REJ_TOO_LONG
+           : strcmp(why, "unknown") == 0 ? PPY_REJ_UNKNOWN
+           : strcmp(why, "length") == 0  ? PPY_REJ_LENGTH
+                                         : 0;
+    run_stream(b, n, &frames, &rejects, &last);
+    check(want != 0 && frames == 0 && rejects == 1 && last == want, "reject");
+}
+
+static void do_stream(const tokens_t *t)
+{
+    static uint8_t b[MAX_LINE];
+    long n = unhex(field(t, 1, t->n, "hex"), b, sizeof b);
+    int ok = 1, frames, rejects, last;
+    long want_frames = (long)number(t, 1, t->n, "frames", &ok);
+    long want_errors = (long)number(t, 1, t->n, "errors", &ok);
+    run_stream(b, n, &frames, &rejects, &last);
+    check(ok && n >= 0 && frames == want_frames && rejects == want_errors, "stream");
+}
+
+static ppy_device_t dev;
+static int dev_ready;
+
+static void do_dev(const tokens_t *t)
+{
+    ppy_frame_t in, out, want;
+    int ok = 1, got = 0, expect;
+    int arrow = find(t, "=>");
+    uint32_t now;
+    const char *ev;
+    if (!dev_ready || arrow < 3 || arrow + 1 >= t->n || strncmp(t->tok[1], "now=", 4) != 0) {
+        fail("dev: cannot parse");
+        return;
+    }
+    now = (uint32_t)strtoul(t->tok[1] + 4, NULL, 0);
+    ev = t->tok[2];
+    expect = strcmp(t->tok[arrow + 1], "none") != 0;
+    if (expect && !frame_of(t, arrow + 1, t->n, &want)) {
+        fail("dev: cannot parse the expected frame");
+        return;
+    }
+    if (strcmp(ev, "rx") == 0) {
+        if (!frame_of(t, 3, arrow, &in)) {
+            fail("dev: cannot parse the received frame");
+            return;
+        }
+        got = ppy_device_on_frame(&dev, now, &in, &out);
+    } else if (strcmp(ev, "bad") == 0) {
+        ppy_device_on_bad_frame(&dev);
+    } else if (strcmp(ev, "malformed") == 0) {
+        uint8_t type = (uint8_t)number(t, 3, arrow, "kind", &ok);
+        size_t len = (size_t)number(t, 3, arrow, "len", &ok);
+        got = ppy_device_on_malformed(&dev, type, len, &out);
+    } else if (strcmp(ev, "tick") == 0) {
+        int32_t y = (int32_t)number(t, 3, arrow, "y", &ok);
+        int over = (int)number(t, 3, arrow, "over", &ok);
+        got = ppy_device_tick(&dev, now, y, over, &out);
+    } else if (strcmp(ev, "service") == 0) {
+        got = ppy_device_service(&dev, now, &out);
+    } else if (strcmp(ev, "fault") == 0) {
+        uint8_t code = (uint8_t)number(t, 3, arrow, "code", &ok);
+        uint32_t detail = (uint32_t)number(t, 3, arrow, "detail", &ok);
+        ppy_device_fault(&dev, code, detail, &out);
+        got = 1;
+    } else {
+        fail("dev: unknown event");
+        return;
+    }
+    if (!ok) {
+        fail("dev: missing field");
+        return;
+    }
+    if (expect) {
+        check(got == 1 && same_frame(&out, &want), "dev: wrong answer");
+    } else {
+        check(got == 0, "dev: answered where none was expected");
+    }
+}
+
+/* The device fed the wire bytes of the scenario's first HELLO answers with the ID frame. */
+static void do_dev_wire_check(void)
+{
+    ppy_identity_t id;
+    ppy_device_t d;
+    ppy_rx_t rx;
+    ppy_frame_t hello, out, back;
+    uint8_t wire[PPY_MAX_WIRE];
+    size_t n, i;
+    int answers = 0;
+    memset(&id, 0, sizeof id);
+    id.version = 1;
+    id.max_rate_hz = 1000;
+    id.v_min_uv = -1;
+    id.v_max_uv = 1;
+    id.y_pm_per_count = 1;
+    ppy_device_init(&d, &id);
+    ppy_rx_init(&rx);
+    memset(&hello, 0, sizeof hello);
+    hello.type = PPY_HELLO;
+    hello.u.version = 1;
+    n = ppy_frame_encode(&hello, wire);
+    /* Garbage first: the decoder must resync on the delimiter and note a bad frame. */
+    ppy_device_rx_byte(&d, &rx, 0x42, 0, &out);
+    ppy_device_rx_byte(&d, &rx, 0x00, 0, &out);
+    for (i = 0; i < n; i++) {
+        if (ppy_device_rx_byte(&d, &rx, wire[i], 0, &out)) {
+            answers++;
+        }
+    }
+    check(answers == 1 && out.type == PPY_ID && d.rx_error == 1, "device rx_byte path");
+    n = ppy_frame_encode(&out, wire);
+    check(n > 1 && ppy_frame_decode(wire, n - 1, &back, NULL, NULL) == 0 && same_frame(&out, &back),
+          "ID round trip");
+}
+
+static int tokenize(char *line, tokens_t *t)
+{
+    char *hash = strchr(line, '#');
+    char *p;
+    if (hash) {
+        *hash = '\0';
+    }
+    t->n = 0;
+    for (p = strtok(line, " \t\r\n"); p; p = strtok(NULL, " \t\r\n")) {
+        if (t->n == MAX_TOKENS) {
+            return 0;
+        }
+        t->tok[t->n++] = p;
+    }
+    return 1;
+}
+
+int main(int argc, char **argv)
+{
+    const char *path = argc > 1 ? argv[1] : "firmware/test/vectors.txt";
+    static char line[MAX_LINE * 3];
+    FILE *f = fopen(path, "r");
+    tokens_t t;
+    int frames = 0, devs = 0;
+    if (!f) {
+        printf("cannot open %s\n", path);
+        return 2;
+    }
+    while (fgets(line, sizeof line, f)) {
+        line_no++;
+        if (!tokenize(line, &t)) {
+            fail("too many tokens");
+            continue;
+        }
+        if (t.n == 0) {
+            continue;
+        }
+        if (strcmp(t.tok[0], "crc32c") == 0) {
+            do_crc(&t);
+        } else if (strcmp(t.tok[0], "cobs") == 0) {
+            do_cobs(&t);
+        } else if (strcmp(t.tok[0], "frame") == 0) {
+            do_frame(&t);
+            frames++;
+        } else if (strcmp(t.tok[0], "reject") == 0) {
+            do_reject(&t);
+        } else if (strcmp(t.tok[0], "stream") == 0) {
+            do_stream(&t);
+        } else if (strcmp(t.tok[0], "dev-init") == 0) {
+            ppy_identity_t id;
+            if (identity(&t, 1, t.n, &id)) {
+                ppy_device_init(&dev, &id);
+                dev_ready = 1;
+            } else {
+                fail("dev-init: cannot parse");
+            }
+        } else if (strcmp(t.tok[0], "dev") == 0) {
+            do_dev(&t);
+            devs++;
+        } else if (strcmp(t.tok[0], "dev-check") == 0) {
+            int ok = 1;
+            long long dac = number(&t, 1, t.n, "dac_uv", &ok);
+            long long streaming = number(&t, 1, t.n, "streaming", &ok);
+            check(ok && ppy_device_dac_uv(&dev) == dac && ppy_device_streaming(&dev) == streaming,
+                  "dev-check");
+        } else {
+            fail("unknown directive");
+        }
+    }
+    fclose(f);
+    line_no = 0;
+    do_dev_wire_check();
+    {
+        static const uint8_t check_text[] = "123456789";
+        check(ppy_crc32c(check_text, 9) == 0xE3069283u, "CRC-32C check value");
+    }
+    check(frames >= 11 && devs >= 40, "the vectors file has its frame and device sections");
+    printf("%d passed, %d failed\n", passed, failed);
+    return failed ? 1 : 0;
+}
