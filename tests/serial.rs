@@ -1,0 +1,1134 @@
+//! The serial DAQ: protocol v1 against the byte vectors shared with the C firmware, the
+//! examples in docs/protocol.md, the decoder under random and mutated input, and the driver
+//! against the emulator over a pseudo-terminal (streaming, every injected fault, the watchdog).
+
+use std::collections::{HashMap, HashSet};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use ppybench::experiment::Profile;
+use ppybench::plant::serial::device::Device;
+use ppybench::plant::serial::emulator::{
+    Emulator, EmulatorConfig, Exit, Faults, Monitor, PlantFactory, RunReport,
+};
+use ppybench::plant::serial::protocol::{
+    cobs_decode, cobs_encode, crc32c, decode_frame, Decoder, Frame, FrameError, Identity,
+    SampleFrame,
+};
+use ppybench::plant::serial::{SerialConfig, SerialPlant};
+use ppybench::plant::{flags, Plant, PlantStop, Sample};
+
+// ---------------------------------------------------------------- the shared vectors
+
+fn repo_file(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+/// Write via a temporary file, so that a test reading `path` meanwhile sees old or new.
+fn write_atomically(path: &std::path::Path, text: &str) {
+    let tmp = path.with_extension("blessing");
+    std::fs::write(&tmp, text).unwrap();
+    std::fs::rename(&tmp, path).unwrap();
+}
+
+fn bless() -> bool {
+    std::env::var_os("PPY_BLESS").is_some()
+}
+
+fn hex(text: &str) -> Vec<u8> {
+    assert!(text.len() % 2 == 0, "odd hex {text}");
+    (0..text.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&text[i..i + 2], 16).unwrap())
+        .collect()
+}
+
+fn to_hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+fn spaced(b: &[u8]) -> String {
+    b.iter()
+        .map(|x| format!("{x:02x}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn num(s: &str) -> i128 {
+    let (neg, t) = match s.strip_prefix('-') {
+        Some(t) => (true, t),
+        None => (false, s),
+    };
+    let v = match t.strip_prefix("0x") {
+        Some(h) => i128::from_str_radix(h, 16),
+        None => t.parse(),
+    }
+    .unwrap_or_else(|e| panic!("bad number {s}: {e}"));
+    if neg {
+        -v
+    } else {
+        v
+    }
+}
+
+type Fields<'a> = HashMap<&'a str, &'a str>;
+
+fn fields<'a>(tokens: &[&'a str]) -> Fields<'a> {
+    tokens
+        .iter()
+        .map(|t| {
+            t.split_once('=')
+                .unwrap_or_else(|| panic!("not key=value: {t}"))
+        })
+        .collect()
+}
+
+fn get(f: &Fields, key: &str) -> i128 {
+    num(f
+        .get(key)
+        .unwrap_or_else(|| panic!("missing {key} in {f:?}")))
+}
+
+fn identity(f: &Fields) -> Identity {
+    Identity {
+        version: get(f, "version") as u8,
+        firmware: [
+            get(f, "fw_major") as u8,
+            get(f, "fw_minor") as u8,
+            get(f, "fw_patch") as u8,
+        ],
+        serial: Identity::serial_field(f["serial"]),
+        max_rate_hz: get(f, "max_rate_hz") as u32,
+        v_min_uv: get(f, "v_min_uv") as i32,
+        v_max_uv: get(f, "v_max_uv") as i32,
+        y_pm_per_count: get(f, "y_pm_per_count") as u32,
+    }
+}
+
+fn frame_of(kind: &str, f: &Fields) -> Frame {
+    match kind {
+        "hello" => Frame::Hello {
+            version: get(f, "version") as u8,
+        },
+        "configure" => Frame::Configure {
+            period_us: get(f, "period_us") as u32,
+        },
+        "start" => Frame::Start,
+        "stop" => Frame::Stop,
+        "set" => Frame::SetVoltage {
+            seq: get(f, "seq") as u32,
+            v_uv: get(f, "v_uv") as i32,
+        },
+        "heartbeat" => Frame::Heartbeat {
+            nonce: get(f, "nonce") as u32,
+        },
+        "id" => Frame::Id(identity(f)),
+        "ack" => Frame::Ack {
+            of: get(f, "of") as u8,
+        },
+        "sample" => Frame::Sample(SampleFrame {
+            seq: get(f, "seq") as u32,
+            t_us: get(f, "t_us") as u64,
+            y: get(f, "y") as i32,
+            v_uv: get(f, "v_uv") as i32,
+            status: get(f, "status") as u16,
+        }),
+        "heartbeat-echo" => Frame::HeartbeatEcho {
+            nonce: get(f, "nonce") as u32,
+        },
+        "error" => Frame::Error {
+            code: get(f, "code") as u8,
+            about: get(f, "about") as u8,
+            detail: get(f, "detail") as u32,
+        },
+        other => panic!("unknown frame kind {other}"),
+    }
+}
+
+/// A frame spec `KIND k=v …` (the tokens up to `wire=` or the end).
+fn parse_spec<'a>(tokens: &[&'a str]) -> (Frame, Fields<'a>) {
+    let f = fields(&tokens[1..]);
+    (frame_of(tokens[0], &f), f)
+}
+
+fn vectors_text() -> String {
+    std::fs::read_to_string(repo_file("firmware/test/vectors.txt")).unwrap()
+}
+
+/// Lines of the vectors file as (line number, tokens), comments and blanks left out.
+fn vector_lines(text: &str) -> Vec<(usize, Vec<&str>)> {
+    text.lines()
+        .enumerate()
+        .filter_map(|(i, l)| {
+            let l = l.split('#').next().unwrap().trim();
+            (!l.is_empty()).then(|| (i + 1, l.split_whitespace().collect()))
+        })
+        .collect()
+}
+
+#[test]
+fn crc_and_cobs_match_the_shared_vectors() {
+    let text = vectors_text();
+    let (mut crcs, mut cobs) = (0, 0);
+    for (no, t) in vector_lines(&text) {
+        match t[0] {
+            "crc32c" => {
+                let f = fields(&t[1..]);
+                let data = match f.get("ascii") {
+                    Some(a) => a.as_bytes().to_vec(),
+                    None => hex(f["hex"]),
+                };
+                assert_eq!(crc32c(&data) as i128, get(&f, "crc"), "line {no}");
+                crcs += 1;
+            }
+            "cobs" => {
+                let f = fields(&t[1..]);
+                let (raw, enc) = (hex(f["raw"]), hex(f["enc"]));
+                let mut out = Vec::new();
+                cobs_encode(&raw, &mut out);
+                assert_eq!(to_hex(&out), to_hex(&enc), "line {no}");
+                let mut back = Vec::new();
+                cobs_decode(&enc, &mut back).unwrap();
+                assert_eq!(back, raw, "line {no}");
+                cobs += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        crcs >= 6 && cobs >= 12,
+        "{crcs} CRC and {cobs} COBS vectors"
+    );
+}
+
+#[test]
+fn frames_match_the_shared_vectors() {
+    let text = vectors_text();
+    let mut blessed = String::new();
+    let mut n = 0;
+    for (i, line) in text.lines().enumerate() {
+        let t: Vec<&str> = line.split_whitespace().collect();
+        if t.first() != Some(&"frame") {
+            blessed += line;
+            blessed.push('\n');
+            continue;
+        }
+        let at = t.iter().position(|w| w.starts_with("wire=")).unwrap();
+        let (frame, _) = parse_spec(&t[1..at]);
+        let wire = frame.to_wire();
+        if bless() {
+            blessed += &format!("{} wire={}\n", t[..at].join(" "), to_hex(&wire));
+            continue;
+        }
+        let want = hex(&t[at][5..]);
+        assert_eq!(to_hex(&wire), to_hex(&want), "line {}", i + 1);
+        let got = decode_frame(&want[..want.len() - 1], &mut Vec::new());
+        assert_eq!(got, Ok(frame), "line {}", i + 1);
+        n += 1;
+    }
+    if bless() {
+        write_atomically(&repo_file("firmware/test/vectors.txt"), &blessed);
+    } else {
+        assert!(n >= 11, "only {n} frame vectors");
+    }
+}
+
+#[test]
+fn rejects_and_streams_match_the_shared_vectors() {
+    let text = vectors_text();
+    let mut n = 0;
+    for (no, t) in vector_lines(&text) {
+        let f = || fields(&t[1..]);
+        match t[0] {
+            "reject" => {
+                let f = f();
+                let mut got = Vec::new();
+                Decoder::new().push(&hex(f["wire"]), |r| got.push(r));
+                assert_eq!(got.len(), 1, "line {no}: {got:?}");
+                let ok = matches!(
+                    (f["why"], got[0]),
+                    ("crc", Err(FrameError::Crc { .. }))
+                        | ("cobs", Err(FrameError::Cobs))
+                        | ("short", Err(FrameError::TooShort))
+                        | ("long", Err(FrameError::TooLong))
+                        | ("unknown", Err(FrameError::UnknownType { .. }))
+                        | ("length", Err(FrameError::BadLength { .. }))
+                );
+                assert!(ok, "line {no}: want {}, got {:?}", f["why"], got[0]);
+                n += 1;
+            }
+            "stream" => {
+                let f = f();
+                let (mut frames, mut errors) = (0, 0);
+                Decoder::new().push(&hex(f["hex"]), |r| match r {
+                    Ok(_) => frames += 1,
+                    Err(_) => errors += 1,
+                });
+                assert_eq!(
+                    (frames, errors),
+                    (get(&f, "frames"), get(&f, "errors")),
+                    "line {no}"
+                );
+                n += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(n >= 7, "only {n} reject/stream vectors");
+}
+
+#[test]
+fn device_core_follows_the_shared_scenario() {
+    let text = vectors_text();
+    let mut dev: Option<Device> = None;
+    let mut n = 0;
+    for (no, t) in vector_lines(&text) {
+        match t[0] {
+            "dev-init" => dev = Some(Device::new(identity(&fields(&t[1..])))),
+            "dev-check" => {
+                let d = dev.as_ref().unwrap();
+                let f = fields(&t[1..]);
+                assert_eq!(d.dac_uv() as i128, get(&f, "dac_uv"), "line {no}");
+                assert_eq!(d.streaming() as i128, get(&f, "streaming"), "line {no}");
+            }
+            "dev" => {
+                let d = dev.as_mut().unwrap();
+                let now = num(t[1].strip_prefix("now=").unwrap()) as u32;
+                let arrow = t.iter().position(|w| *w == "=>").unwrap();
+                let ev = &t[2..arrow];
+                let want = match t[arrow + 1] {
+                    "none" => None,
+                    _ => Some(parse_spec(&t[arrow + 1..]).0),
+                };
+                let got = match ev[0] {
+                    "rx" => d.on_frame(now, &parse_spec(&ev[1..]).0),
+                    "bad" => {
+                        d.on_bad_frame();
+                        None
+                    }
+                    "malformed" => {
+                        let f = fields(&ev[1..]);
+                        d.on_malformed(get(&f, "kind") as u8, get(&f, "len") as usize)
+                    }
+                    "tick" => {
+                        let f = fields(&ev[1..]);
+                        d.tick(now, get(&f, "y") as i32, get(&f, "over") != 0)
+                    }
+                    "service" => d.service(now),
+                    "fault" => {
+                        let f = fields(&ev[1..]);
+                        Some(d.fault(get(&f, "code") as u8, get(&f, "detail") as u32))
+                    }
+                    other => panic!("line {no}: unknown event {other}"),
+                };
+                assert_eq!(got, want, "line {no}");
+                n += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(n >= 40, "only {n} device steps");
+}
+
+// ---------------------------------------------------------------- docs/protocol.md
+
+const BEGIN: &str = "<!-- BEGIN GENERATED EXAMPLES (tests/serial.rs; PPY_BLESS=1 to update) -->";
+const END: &str = "<!-- END GENERATED EXAMPLES -->";
+
+/// Field names and sizes of each payload, in order after the type byte.
+fn layout(kind: &str) -> &'static [(&'static str, usize)] {
+    match kind {
+        "hello" => &[("version", 1)],
+        "configure" => &[("period_us", 4)],
+        "start" | "stop" => &[],
+        "set" => &[("seq", 4), ("v_uv", 4)],
+        "heartbeat" | "heartbeat-echo" => &[("nonce", 4)],
+        "id" => &[
+            ("version", 1),
+            ("fw_major", 1),
+            ("fw_minor", 1),
+            ("fw_patch", 1),
+            ("serial", 16),
+            ("max_rate_hz", 4),
+            ("v_min_uv", 4),
+            ("v_max_uv", 4),
+            ("y_pm_per_count", 4),
+        ],
+        "ack" => &[("of", 1)],
+        "sample" => &[
+            ("seq", 4),
+            ("t_us", 8),
+            ("y", 4),
+            ("v_uv", 4),
+            ("status", 2),
+        ],
+        "error" => &[("code", 1), ("about", 1), ("detail", 4)],
+        _ => panic!("no layout for {kind}"),
+    }
+}
+
+fn render_examples(text: &str) -> String {
+    let mut out = String::new();
+    for (_, t) in vector_lines(text) {
+        if t[0] != "frame" {
+            continue;
+        }
+        let at = t.iter().position(|w| w.starts_with("wire=")).unwrap();
+        let (frame, f) = parse_spec(&t[1..at]);
+        let payload = frame.payload();
+        let crc = crc32c(&payload);
+        let wire = frame.to_wire();
+        out += &format!(
+            "**{} (0x{:02x})**: `{}`\n\n```text\n",
+            t[1].to_uppercase(),
+            frame.kind(),
+            t[1..at].join(" ")
+        );
+        let mut rows = vec![(spaced(&payload[..1]), "type".to_string())];
+        let mut off = 1;
+        for (name, size) in layout(t[1]) {
+            rows.push((
+                spaced(&payload[off..off + size]),
+                format!("{name} = {}", f[name]),
+            ));
+            off += size;
+        }
+        assert_eq!(off, payload.len(), "layout of {}", t[1]);
+        let width = rows.iter().map(|r| r.0.len()).max().unwrap().min(23);
+        for (i, (bytes, what)) in rows.iter().enumerate() {
+            let head = if i == 0 { "payload" } else { "" };
+            if bytes.len() > width {
+                out += &format!("{head:<9}{bytes}\n{:<9}{:<width$}  {what}\n", "", "");
+            } else {
+                out += &format!("{head:<9}{bytes:<width$}  {what}\n");
+            }
+        }
+        out += &format!(
+            "{:<9}{:<width$}  CRC-32C = 0x{crc:08x}, little-endian\n",
+            "crc",
+            spaced(&crc.to_le_bytes())
+        );
+        out += &format!(
+            "wire     {}   ({} bytes)\n```\n\n",
+            spaced(&wire),
+            wire.len()
+        );
+    }
+    out
+}
+
+#[test]
+fn protocol_doc_examples_are_the_encoders_output() {
+    let path = repo_file("docs/protocol.md");
+    let doc = std::fs::read_to_string(&path).unwrap();
+    let (Some(b), Some(e)) = (doc.find(BEGIN), doc.find(END)) else {
+        panic!("docs/protocol.md lacks the generated-examples markers");
+    };
+    let body = render_examples(&vectors_text());
+    let region = &doc[b + BEGIN.len()..e];
+    let want = format!("\n\n{body}");
+    if bless() {
+        let new = format!("{}{want}{}", &doc[..b + BEGIN.len()], &doc[e..]);
+        write_atomically(&path, &new);
+        return;
+    }
+    assert!(
+        region == want,
+        "docs/protocol.md examples differ from the encoder; run PPY_BLESS=1 cargo test --test serial"
+    );
+    // The doc's check value and CRC parameters are the implementation's.
+    assert!(doc.contains("0xE3069283") && crc32c(b"123456789") == 0xE306_9283);
+}
+
+// ---------------------------------------------------------------- the decoder under abuse
+
+fn all_kinds(rng: &mut StdRng) -> Frame {
+    match rng.random_range(0..11) {
+        0 => Frame::Hello {
+            version: rng.random(),
+        },
+        1 => Frame::Configure {
+            period_us: rng.random(),
+        },
+        2 => Frame::Start,
+        3 => Frame::Stop,
+        4 => Frame::SetVoltage {
+            seq: rng.random(),
+            v_uv: rng.random(),
+        },
+        5 => Frame::Heartbeat {
+            nonce: rng.random(),
+        },
+        6 => Frame::Id(Identity {
+            version: rng.random(),
+            firmware: rng.random(),
+            serial: rng.random(),
+            max_rate_hz: rng.random(),
+            v_min_uv: rng.random(),
+            v_max_uv: rng.random(),
+            y_pm_per_count: rng.random(),
+        }),
+        7 => Frame::Ack { of: rng.random() },
+        8 => Frame::HeartbeatEcho {
+            nonce: rng.random(),
+        },
+        9 => Frame::Error {
+            code: rng.random(),
+            about: rng.random(),
+            detail: rng.random(),
+        },
+        _ => Frame::Sample(SampleFrame {
+            seq: rng.random(),
+            t_us: rng.random(),
+            y: rng.random(),
+            v_uv: rng.random(),
+            status: rng.random(),
+        }),
+    }
+}
+
+/// Every frame the decoder yields must be a CRC-valid frame whose encoding is in the input.
+fn check_yield(input: &[u8], frame: &Frame) {
+    let w = frame.to_wire();
+    let body = &w[..w.len() - 1];
+    assert!(
+        input.windows(body.len()).any(|win| win == body),
+        "decoded {frame:?}, which is not in the input"
+    );
+}
+
+#[test]
+fn random_bytes_never_panic_and_never_yield_a_frame() {
+    let mut rng = StdRng::seed_from_u64(1);
+    let mut yielded = 0;
+    for round in 0..300 {
+        let len = rng.random_range(0..4000);
+        // Some rounds are mostly zeros and small codes, where COBS parsing is busiest.
+        let input: Vec<u8> = (0..len)
+            .map(|_| match round % 3 {
+                0 => rng.random(),
+                1 => rng.random_range(0..8),
+                _ => [0u8, 1, 2, 0xFF][rng.random_range(0..4)],
+            })
+            .collect();
+        let mut dec = Decoder::new();
+        for chunk in input.chunks(rng.random_range(1..64)) {
+            dec.push(chunk, |r| {
+                if let Ok(f) = r {
+                    check_yield(&input, &f);
+                    yielded += 1;
+                }
+            });
+        }
+    }
+    assert_eq!(yielded, 0, "random bytes passed a CRC-32C");
+}
+
+#[test]
+fn mutated_streams_yield_only_frames_that_were_sent() {
+    let mut rng = StdRng::seed_from_u64(2);
+    let (mut sent_total, mut got_total, mut mutations) = (0usize, 0usize, 0usize);
+    for _ in 0..200 {
+        let frames: Vec<Frame> = (0..50).map(|_| all_kinds(&mut rng)).collect();
+        let sent: HashSet<Vec<u8>> = frames.iter().map(|f| f.to_wire()).collect();
+        let mut stream: Vec<u8> = frames.iter().flat_map(|f| f.to_wire()).collect();
+        let m = rng.random_range(1..20);
+        for _ in 0..m {
+            let at = rng.random_range(0..stream.len());
+            match rng.random_range(0..4) {
+                0 => stream[at] ^= 1 << rng.random_range(0..8),
+                1 => stream[at] = rng.random(),
+                2 => {
+                    stream.remove(at);
+                }
+                _ => stream.insert(at, rng.random()),
+            }
+        }
+        mutations += m;
+        let mut dec = Decoder::new();
+        for chunk in stream.chunks(rng.random_range(1..100)) {
+            dec.push(chunk, |r| {
+                if let Ok(f) = r {
+                    assert!(sent.contains(&f.to_wire()), "a mutated frame passed: {f:?}");
+                    check_yield(&stream, &f);
+                    got_total += 1;
+                }
+            });
+        }
+        sent_total += frames.len();
+    }
+    // Each mutation costs at most two frames (it can merge two into one bad one).
+    assert!(
+        got_total + 2 * mutations >= sent_total,
+        "{got_total} of {sent_total}"
+    );
+    assert!(got_total < sent_total);
+}
+
+// ---------------------------------------------------------------- end to end over a pty
+
+/// The real-time tests run one at a time: they measure timing on a shared 2-core machine.
+static REALTIME: Mutex<()> = Mutex::new(());
+
+fn realtime() -> MutexGuard<'static, ()> {
+    REALTIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// y' = (K v − y)/τ with K = 2 mm/V, τ = 20 ms, exactly discretised for a held voltage.
+struct FirstOrder {
+    a: f64,
+    y: f64,
+    v: f64,
+    h: f64,
+    k: u64,
+    awaiting: bool,
+}
+
+const GAIN: f64 = 2.0;
+const TAU: f64 = 0.02;
+
+impl FirstOrder {
+    fn new(rate: f64) -> FirstOrder {
+        FirstOrder {
+            a: (-1.0 / (rate * TAU)).exp(),
+            y: 0.0,
+            v: 0.0,
+            h: 1.0 / rate,
+            k: 0,
+            awaiting: false,
+        }
+    }
+
+    fn step(&mut self, v: f64) {
+        self.y = self.a * self.y + (1.0 - self.a) * GAIN * v;
+        self.k += 1;
+    }
+}
+
+impl Plant for FirstOrder {
+    fn sample_rate_hz(&self) -> f64 {
+        1.0 / self.h
+    }
+    fn describe(&self) -> String {
+        "first-order test plant".into()
+    }
+    fn next_sample(&mut self) -> Result<Sample> {
+        if self.awaiting {
+            self.step(self.v);
+        }
+        self.awaiting = true;
+        Ok(Sample {
+            t_s: self.k as f64 * self.h,
+            y_mm: self.y,
+            flags: 0,
+        })
+    }
+    fn apply(&mut self, volts: f64) -> Result<f64> {
+        self.v = volts;
+        self.step(volts);
+        self.awaiting = false;
+        Ok(volts)
+    }
+    fn shutdown(&mut self) -> Result<()> {
+        Ok(())
+    }
+}
+
+struct Bench {
+    path: String,
+    monitor: Arc<Monitor>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<RunReport>>>,
+}
+
+impl Bench {
+    fn new(faults: Faults) -> Bench {
+        let mut cfg = EmulatorConfig::from_profile(&Profile::default());
+        cfg.faults = faults;
+        cfg.seed = 7;
+        let factory: PlantFactory =
+            Box::new(|rate| Ok(Box::new(FirstOrder::new(rate)) as Box<dyn Plant>));
+        let mut emu = Emulator::new(cfg, factory).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        Bench {
+            path: emu.slave_path().to_string(),
+            monitor: emu.monitor(),
+            stop,
+            thread: Some(std::thread::spawn(move || emu.run(&flag))),
+        }
+    }
+
+    fn open(&self, rate: f64) -> SerialPlant {
+        SerialPlant::open(&self.path, 115_200, &SerialConfig::new(rate)).unwrap()
+    }
+
+    fn finish(mut self) -> RunReport {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap().unwrap()
+    }
+}
+
+impl Drop for Bench {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn stop_reason(err: &anyhow::Error) -> PlantStop {
+    err.downcast_ref::<PlantStop>()
+        .unwrap_or_else(|| panic!("not a PlantStop: {err:#}"))
+        .clone()
+}
+
+fn soak_seconds() -> f64 {
+    std::env::var("PPY_SERIAL_SOAK_S")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2.0)
+}
+
+#[test]
+fn streams_at_1khz_answering_every_sample() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults::default());
+    let mut plant = bench.open(1000.0);
+    assert!(
+        plant.describe().contains("PPYBENCH-EMU"),
+        "{}",
+        plant.describe()
+    );
+    assert_eq!(plant.sample_rate_hz(), 1000.0);
+    let n = (soak_seconds() * 1000.0) as u64;
+    let mut y_model = FirstOrder::new(1000.0);
+    let mut late = 0;
+    let started = Instant::now();
+    for k in 0..n {
+        let s = plant.next_sample().unwrap();
+        assert_eq!(s.flags & (flags::MISSING | flags::CORRUPT), 0, "sample {k}");
+        assert!(
+            (s.t_s - k as f64 * 1e-3).abs() < 1e-9,
+            "sample {k} at {}",
+            s.t_s
+        );
+        let report = plant.last_report().unwrap();
+        assert_eq!(report.seq as u64, k);
+        // Check the physics through the link: the voltage the device held, stepped here.
+        if k > 0 {
+            y_model.apply(report.v_applied).unwrap();
+        }
+        let want = y_model.next_sample().unwrap().y_mm;
+        assert!(
+            (s.y_mm - want).abs() <= 0.5e-5 + 1e-9,
+            "sample {k}: {} vs {want}",
+            s.y_mm
+        );
+        if s.flags & flags::LATE != 0 {
+            late += 1;
+        }
+        let v = 0.5 * (2.0 * std::f64::consts::PI * 5.0 * s.t_s).sin();
+        let applied = plant.apply(v).unwrap();
+        assert!((applied - v).abs() <= 0.5e-6);
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let c = plant.counters();
+    let host = plant.answer_latency();
+    plant.shutdown().unwrap();
+    plant.shutdown().unwrap();
+    let report = bench.finish();
+    eprintln!(
+        "1 kHz over a pty: {n} samples in {wall:.3} s = {:.1} Hz; {late} answered late; \
+         host processing {host}; device-side answer round trip {}; tick lateness {}",
+        n as f64 / wall,
+        report.answer_rtt,
+        report.tick_lateness
+    );
+    assert_eq!(c.missing_samples, 0);
+    assert_eq!(c.crc_errors, 0);
+    assert_eq!(c.sequence_gaps, 0);
+    assert_eq!(c.late_answers, late);
+    assert!(report.counters.commands >= n);
+    assert!(report.counters.samples_sent >= n);
+    assert!(!report.counters.streaming && report.counters.dac_uv == 0);
+    // Device-timed: the host keeps up with the device clock, not with its own sleeps.
+    assert!(wall < n as f64 * 1e-3 + 0.5, "{wall} s for {n} samples");
+    // Late answers are a scheduling matter on a busy machine; a wrong answer sequence would
+    // make every one of them late.
+    assert!(late * 4 <= n, "{late} of {n} answered late");
+}
+
+#[test]
+fn dropped_samples_come_out_missing_in_order() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        drop: 0.05,
+        ..Faults::default()
+    });
+    let mut plant = bench.open(1000.0);
+    let mut missing = 0;
+    for k in 0..1000u64 {
+        let s = plant.next_sample().unwrap();
+        assert!((s.t_s - k as f64 * 1e-3).abs() < 1e-9, "sample {k}");
+        if s.flags & flags::MISSING != 0 {
+            assert!(s.y_mm.is_nan() && s.is_missing());
+            assert_eq!(s.flags & flags::CORRUPT, 0, "dropped, not corrupted");
+            missing += 1;
+        } else {
+            assert!(s.y_mm.is_finite());
+        }
+        plant.apply(0.2).unwrap();
+    }
+    let c = plant.counters();
+    plant.shutdown().unwrap();
+    let dropped = bench.finish().counters.samples_dropped;
+    assert!(
+        missing >= 20,
+        "{missing} missing of 1000 at a 5 % drop rate"
+    );
+    assert_eq!(c.missing_samples, missing);
+    assert!(c.sequence_gaps >= 1 && c.sequence_gaps <= missing);
+    // The device may drop one or two more between the last sample read and STOP.
+    assert!(
+        dropped >= missing && dropped <= missing + 3,
+        "{dropped} vs {missing}"
+    );
+    assert_eq!(c.crc_errors, 0);
+    // A dropped sample is never answered in time, so the next one reports a late answer.
+    assert!(c.late_answers >= c.sequence_gaps - 1, "{c:?}");
+}
+
+#[test]
+fn corrupted_frames_are_counted_and_flagged() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        corrupt: 0.05,
+        ..Faults::default()
+    });
+    let mut plant = bench.open(1000.0);
+    let (mut corrupt, mut missing) = (0, 0);
+    for k in 0..1000u64 {
+        let s = plant.next_sample().unwrap();
+        assert!((s.t_s - k as f64 * 1e-3).abs() < 1e-9, "sample {k}");
+        if s.flags & flags::CORRUPT != 0 {
+            corrupt += 1;
+        }
+        if s.flags & flags::MISSING != 0 {
+            assert!(s.y_mm.is_nan());
+            missing += 1;
+        } else {
+            // What gets through is what was sent: the plant never jumps.
+            assert!(
+                s.y_mm.is_finite() && s.y_mm.abs() < 0.5,
+                "sample {k}: {}",
+                s.y_mm
+            );
+        }
+        plant.apply(0.1).unwrap();
+    }
+    let c = plant.counters();
+    plant.shutdown().unwrap();
+    let sent_corrupt = bench.finish().counters.samples_corrupted;
+    assert!(c.crc_errors >= 20, "{c:?}");
+    assert!(
+        corrupt >= 20 && corrupt <= missing,
+        "{corrupt} corrupt, {missing} missing"
+    );
+    assert_eq!(c.missing_samples, missing);
+    assert!(
+        c.crc_errors <= 2 * sent_corrupt,
+        "{c:?} for {sent_corrupt} corrupted"
+    );
+}
+
+#[test]
+fn a_stall_stops_within_200_ms_and_the_device_goes_to_0v() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        stall_after: Some(Duration::from_millis(300)),
+        ..Faults::default()
+    });
+    let mut plant = bench.open(1000.0);
+    let mut last_ok = Instant::now();
+    let mut n = 0;
+    let err = loop {
+        match plant.next_sample() {
+            Ok(_) => {
+                last_ok = Instant::now();
+                n += 1;
+                plant.apply(1.0).unwrap();
+            }
+            Err(e) => break e,
+        }
+    };
+    let after = last_ok.elapsed();
+    assert!(matches!(stop_reason(&err), PlantStop::Stall(_)), "{err:#}");
+    assert!(err.to_string().contains(&bench.path), "{err}");
+    assert!(
+        after >= Duration::from_millis(80) && after <= Duration::from_millis(200),
+        "stall reported {after:?} after the last sample"
+    );
+    assert!((200..=320).contains(&n), "{n} samples before the stall");
+    // Sticky: the run is over.
+    assert!(plant.next_sample().is_err() && plant.apply(0.0).is_err());
+    std::thread::sleep(Duration::from_millis(30));
+    assert_eq!(
+        bench.monitor.snapshot().dac_uv,
+        0,
+        "the device watchdog holds 0 V"
+    );
+    plant.shutdown().unwrap();
+    let report = bench.finish();
+    assert!(report.counters.watchdog_trips >= 1);
+}
+
+#[test]
+fn a_hang_up_stops_at_once() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        hangup_after: Some(Duration::from_millis(300)),
+        ..Faults::default()
+    });
+    let mut plant = bench.open(1000.0);
+    let mut last_ok = Instant::now();
+    let err = loop {
+        match plant.next_sample() {
+            Ok(_) => {
+                last_ok = Instant::now();
+                plant.apply(1.0).unwrap();
+            }
+            Err(e) => break e,
+        }
+    };
+    let after = last_ok.elapsed();
+    assert!(matches!(stop_reason(&err), PlantStop::HangUp(_)), "{err:#}");
+    assert!(
+        after <= Duration::from_millis(200),
+        "hang-up seen after {after:?}"
+    );
+    plant.shutdown().unwrap();
+    let mut bench = bench;
+    let report = bench.thread.take().unwrap().join().unwrap().unwrap();
+    assert_eq!(report.exit, Exit::HungUp);
+}
+
+#[test]
+fn the_watchdog_drives_0v_when_the_host_goes_silent() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults::default());
+    let mut plant = bench.open(1000.0);
+    for _ in 0..50 {
+        plant.next_sample().unwrap();
+        plant.apply(1.0).unwrap();
+    }
+    let silent_from = plant.last_report().unwrap().seq;
+    // Samples keep coming; the host answers none of them.
+    let mut first_zero = None;
+    for _ in 0..300 {
+        let s = plant.next_sample().unwrap();
+        let r = plant.last_report().unwrap();
+        let since = r.seq - silent_from;
+        if r.v_applied == 0.0 && first_zero.is_none() {
+            first_zero = Some(since);
+            assert_ne!(r.status & 0x02, 0, "WATCHDOG status with 0 V");
+        }
+        if since >= 2 {
+            assert_ne!(s.flags & flags::LATE, 0, "unanswered samples are late");
+        }
+        if first_zero.is_none() {
+            assert!(
+                (r.v_applied - 1.0).abs() < 1e-9,
+                "holds 1 V before the watchdog"
+            );
+        }
+    }
+    let first_zero = first_zero.expect("the watchdog never tripped");
+    // 100 ms at 1 kHz: the last SET arrived just after sample `silent_from`.
+    assert!(
+        (100..=115).contains(&first_zero),
+        "0 V {first_zero} samples after the last answer"
+    );
+    assert_eq!(bench.monitor.snapshot().dac_uv, 0);
+    // One answer re-arms it.
+    plant.next_sample().unwrap();
+    plant.apply(0.5).unwrap();
+    plant.next_sample().unwrap();
+    let r = plant.last_report().unwrap();
+    assert!(
+        (r.v_applied - 0.5).abs() < 1e-9 && r.status & 0x02 == 0,
+        "{r:?}"
+    );
+    // Silent for a second: the device gives up streaming, and says so.
+    let t0 = Instant::now();
+    let err = loop {
+        if let Err(e) = plant.next_sample() {
+            break e;
+        }
+    };
+    let PlantStop::DeviceError(why) = stop_reason(&err) else {
+        panic!("{err:#}")
+    };
+    assert!(why.contains("no command for 1 s"), "{why}");
+    let waited = t0.elapsed();
+    assert!(
+        waited >= Duration::from_millis(950) && waited <= Duration::from_millis(1500),
+        "{waited:?}"
+    );
+    plant.shutdown().unwrap();
+    assert!(!bench.finish().counters.streaming);
+}
+
+#[test]
+fn shutdown_commands_0v_and_a_new_session_can_follow() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults::default());
+    let mut plant = bench.open(500.0);
+    for k in 0..20 {
+        let s = plant.next_sample().unwrap();
+        assert!((s.t_s - k as f64 * 2e-3).abs() < 1e-9);
+        plant.apply(1.5).unwrap();
+    }
+    assert!(bench.monitor.snapshot().streaming);
+    assert_eq!(bench.monitor.snapshot().dac_uv, 1_500_000);
+    // Exclusive: a second host cannot open the port meanwhile.
+    let busy = SerialPlant::open(&bench.path, 115_200, &SerialConfig::new(500.0))
+        .err()
+        .expect("a second open succeeded");
+    assert!(busy.to_string().contains("busy"), "{busy:#}");
+    plant.shutdown().unwrap();
+    plant.shutdown().unwrap();
+    let m = bench.monitor.snapshot();
+    assert!(!m.streaming && m.dac_uv == 0, "{m:?}");
+    assert!(plant.next_sample().is_err());
+    drop(plant);
+    let mut again = bench.open(1000.0);
+    let s = again.next_sample().unwrap();
+    assert_eq!(s.t_s, 0.0, "a new session starts at sample 0");
+    again.apply(0.0).unwrap();
+    drop(again);
+    assert_eq!(bench.finish().counters.sessions, 2);
+}
+
+#[test]
+fn nothing_answering_is_one_clear_error_naming_the_port() {
+    let (_master, slave) = serialport::TTYPort::pair().unwrap();
+    use serialport::SerialPort;
+    let path = slave.name().unwrap();
+    let mut cfg = SerialConfig::new(1000.0);
+    cfg.handshake_timeout = Duration::from_millis(300);
+    let t0 = Instant::now();
+    let err = SerialPlant::open(&path, 115_200, &cfg)
+        .err()
+        .expect("opened a port where nothing answers");
+    let waited = t0.elapsed();
+    let msg = format!("{err:#}");
+    assert!(msg.contains(&path) && msg.contains("no answer"), "{msg}");
+    assert!(!msg.contains('\n'));
+    assert!(
+        waited >= Duration::from_millis(290) && waited < Duration::from_millis(800),
+        "{waited:?}"
+    );
+
+    let gone = std::env::temp_dir().join("ppybench-no-such-port");
+    let err = SerialPlant::open(gone.to_str().unwrap(), 115_200, &SerialConfig::new(1000.0))
+        .err()
+        .expect("opened a missing port");
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains("no serial port") && msg.contains(gone.to_str().unwrap()),
+        "{msg}"
+    );
+    assert!(!msg.contains('\n'));
+}
+
+#[test]
+fn rates_a_v1_device_cannot_take_are_refused_before_anything_is_sent() {
+    let err = SerialPlant::open("unused", 115_200, &SerialConfig::new(2000.0))
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("1000 Hz"), "{err}");
+    let mut p = Profile::default();
+    p.plant.port = String::new();
+    let err = SerialPlant::from_profile(&p).err().unwrap();
+    assert!(err.to_string().contains("plant.port"), "{err}");
+}
+
+// ---------------------------------------------------------------- the binary
+
+#[test]
+fn ppybench_emulate_serves_a_link_until_interrupted() {
+    let _rt = realtime();
+    let dir = std::env::temp_dir().join(format!("ppybench-emulate-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let link = dir.join("daq");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+        .args(["emulate", "--link"])
+        .arg(&link)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while std::fs::symlink_metadata(&link).is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "no link appeared");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let port = link.to_str().unwrap();
+    let mut plant = SerialPlant::open(port, 115_200, &SerialConfig::new(1000.0)).unwrap();
+    let mut last = 0.0;
+    for _ in 0..300 {
+        let s = plant.next_sample().unwrap();
+        assert_eq!(s.flags & flags::MISSING, 0);
+        last = s.y_mm;
+        plant.apply(1.0).unwrap();
+    }
+    // The model of the typical actuator bends the right way under 1 V.
+    assert!(last > 0.0, "{last}");
+    plant.shutdown().unwrap();
+    drop(plant);
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(
+        log.contains("host connected") && log.contains("stopped"),
+        "{log}"
+    );
+    assert!(
+        std::fs::symlink_metadata(&link).is_err(),
+        "the link outlived the emulator"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn ppybench_emulate_refuses_bad_rates_and_ports_lists() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+        .args(["emulate", "--link", "unused-link", "--drop", "1.5"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--drop 1.5") && err.lines().count() == 1,
+        "{err}"
+    );
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+        .arg("ports")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(!out.stdout.is_empty());
+}
