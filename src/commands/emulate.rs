@@ -112,9 +112,18 @@ pub fn run(args: EmulateArgs) -> Result<()> {
     );
     let f = &cfg.faults;
     if f.corrupt > 0.0 || f.drop > 0.0 || f.stall_after.is_some() || f.hangup_after.is_some() {
+        let after = |d: Option<Duration>| {
+            d.map_or("never".to_string(), |d| {
+                crate::experiment::signal::format_duration(d.as_secs_f64())
+            })
+        };
         eprintln!(
-            "ppybench emulate: faults: corrupt {}, drop {}, stall after {:?}, hang up after {:?} (seed {})",
-            f.corrupt, f.drop, f.stall_after, f.hangup_after, cfg.seed
+            "ppybench emulate: faults: corrupt {}, drop {}, stall after {}, hang up after {} (seed {})",
+            f.corrupt,
+            f.drop,
+            after(f.stall_after),
+            after(f.hangup_after),
+            cfg.seed
         );
     }
     let result = loop {
