@@ -48,6 +48,10 @@ enum Command {
     Compare(commands::compare::CompareArgs),
     /// Publication-style SVG and PNG figures from logs.
     Report(commands::report::ReportArgs),
+    /// A protocol-v1 serial DAQ on a pseudo-terminal, the actuator behind it (until Ctrl-C).
+    Emulate(commands::emulate::EmulateArgs),
+    /// List the serial ports (to pick the DAQ's --port).
+    Ports(commands::ports::PortsArgs),
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
@@ -59,6 +63,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Replay(args)) => commands::replay::run(args),
         Some(Command::Compare(args)) => commands::compare::run(args),
         Some(Command::Report(args)) => commands::report::run(args).map(ok),
+        Some(Command::Emulate(args)) => commands::emulate::run(args).map(ok),
+        Some(Command::Ports(args)) => commands::ports::run(args).map(ok),
         None => commands::run::run(cli.run),
     }
 }

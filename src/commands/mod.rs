@@ -3,9 +3,11 @@
 
 pub mod batch;
 pub mod compare;
+pub mod emulate;
 pub mod identify;
 pub mod model;
 pub mod openloop;
+pub mod ports;
 pub mod replay;
 pub mod report;
 pub mod run;

@@ -97,3 +97,5 @@ pub trait Plant: Send {
         LinkCounters::default()
     }
 }
+
+pub mod serial;

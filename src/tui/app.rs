@@ -438,22 +438,8 @@ fn status_line(s: &Shared, frozen: bool) -> Line<'static> {
         .as_ref()
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "no log".into());
-    let mut spans = vec![
-        Span::styled(" ppybench ", Style::new().reversed().bold()),
-        Span::raw(format!(
-            " {} | {} | {} | {} / {} | {:.1} Hz | jitter p99 {:.2} ms | dropped {} | {}",
-            // The plant's one-line description starts with its short name.
-            info.plant.split(':').next().unwrap_or(&info.plant),
-            info.controller,
-            info.profile,
-            format_clock(elapsed),
-            format_clock(total as f64 * info.h),
-            timing.achieved_hz,
-            timing.jitter_p99_s * 1e3,
-            dropped,
-            log
-        )),
-    ];
+    // Markers first: the rest may be cut off on a narrow terminal.
+    let mut spans = vec![Span::styled(" ppybench ", Style::new().reversed().bold())];
     if frozen {
         spans.push(Span::styled(
             " FROZEN ",
@@ -466,6 +452,19 @@ fn status_line(s: &Shared, frozen: bool) -> Line<'static> {
             Style::new().fg(Color::Black).bg(Color::Cyan),
         ));
     }
+    spans.push(Span::raw(format!(
+        " {} | {} | {} | {} / {} | {:.1} Hz | jitter p99 {:.2} ms | dropped {} | {}",
+        // The plant's one-line description starts with its short name.
+        info.plant.split(':').next().unwrap_or(&info.plant),
+        info.controller,
+        info.profile,
+        format_clock(elapsed),
+        format_clock(total as f64 * info.h),
+        timing.achieved_hz,
+        timing.jitter_p99_s * 1e3,
+        dropped,
+        log
+    )));
     Line::from(spans)
 }
 
