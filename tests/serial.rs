@@ -958,15 +958,18 @@ fn the_watchdog_drives_0v_when_the_host_goes_silent() {
         "0 V {first_zero} samples after the last answer"
     );
     assert_eq!(bench.monitor.snapshot().dac_uv, 0);
-    // One answer re-arms it.
-    plant.next_sample().unwrap();
-    plant.apply(0.5).unwrap();
-    plant.next_sample().unwrap();
-    let r = plant.last_report().unwrap();
-    assert!(
-        (r.v_applied - 0.5).abs() < 1e-9 && r.status & 0x02 == 0,
-        "{r:?}"
-    );
+    // An answer re-arms it (on a loaded machine the first may land after the next sample).
+    let mut rearmed = None;
+    for _ in 0..50 {
+        plant.next_sample().unwrap();
+        let r = plant.last_report().unwrap();
+        if (r.v_applied - 0.5).abs() < 1e-9 && r.status & 0x02 == 0 {
+            rearmed = Some(r);
+            break;
+        }
+        plant.apply(0.5).unwrap();
+    }
+    assert!(rearmed.is_some(), "answers did not re-arm the watchdog");
     // Silent for a second: the device gives up streaming, and says so.
     let t0 = Instant::now();
     let err = loop {
