@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
 
-use ppybench::commands::openloop::SampledSignal;
+use ppybench::experiment::signal::SignalGen;
 use ppybench::experiment::signal::Signal;
 use ppybench::experiment::Profile;
 use ppybench::plant::sim::SimPlant;
@@ -15,7 +15,7 @@ use ppybench::plant::Plant;
 
 /// Run `samples` ticks; returns (wall s, samples spent at each branch count).
 fn drive(plant: &mut SimPlant, signal: &Signal, samples: u64) -> (f64, BTreeMap<usize, u64>) {
-    let mut input = SampledSignal::new(signal, plant.sample_rate_hz());
+    let mut input = SignalGen::new(signal, 1.0 / plant.sample_rate_hz());
     let mut branches = BTreeMap::new();
     let (mut n, mut since) = (plant.branches(), 0u64);
     let start = Instant::now();

@@ -12,7 +12,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 
 use crate::experiment::profile::{PlantKind, Profile};
-use crate::experiment::signal::{format_duration, parse_duration, Signal, Term, SIGNAL_FORMS};
+use crate::experiment::signal::{format_duration, parse_duration, Signal, SignalGen, SIGNAL_FORMS};
 use crate::plant::sim::SimPlant;
 use crate::plant::{flags, Plant};
 
@@ -88,87 +88,6 @@ pub fn push_fixed(buf: &mut Vec<u8>, x: f64, decimals: u32) {
     }
 }
 
-/// A [`Signal`] evaluated at the sample instants t_k = k/fs, fast: each sine term is a phasor
-/// turned by e^{jωh} per sample and re-set from sin/cos every [`RESYNC`] samples, so the
-/// rounding of the recurrence never builds up (it stays within 1e-9 V of `Signal::at`; a call
-/// to `sin` per term and sample costs about as much as the whole plant).
-pub struct SampledSignal {
-    constant: f64,
-    sines: Vec<Phasor>,
-    fs: f64,
-    k: u64,
-}
-
-/// One sine term: amplitude, frequency (Hz), (cos, sin) of its phase now and of one step.
-struct Phasor {
-    amp: f64,
-    freq_hz: f64,
-    now: (f64, f64),
-    step: (f64, f64),
-}
-
-/// Samples between exact re-settings of the phasors.
-pub const RESYNC: u64 = 1024;
-
-impl SampledSignal {
-    pub fn new(signal: &Signal, fs: f64) -> Self {
-        Self::starting_at(signal, fs, 0)
-    }
-
-    /// Positioned at sample `k` (t = k/fs).
-    pub fn starting_at(signal: &Signal, fs: f64, k: u64) -> Self {
-        let mut constant = 0.0;
-        let mut sines = Vec::new();
-        for term in &signal.terms {
-            match *term {
-                Term::Step { amp } => constant += amp,
-                Term::Sine { amp, freq_hz } => {
-                    let (s, c) = (2.0 * std::f64::consts::PI * freq_hz / fs).sin_cos();
-                    sines.push(Phasor {
-                        amp,
-                        freq_hz,
-                        now: (1.0, 0.0),
-                        step: (c, s),
-                    });
-                }
-            }
-        }
-        let mut out = SampledSignal {
-            constant,
-            sines,
-            fs,
-            k,
-        };
-        out.resync();
-        out
-    }
-
-    fn resync(&mut self) {
-        let (k, fs) = (self.k, self.fs);
-        for p in &mut self.sines {
-            // The phase f·k/fs reduced to one turn first: sin of a small argument is exact.
-            let turns = (p.freq_hz * k as f64 / fs).fract();
-            let (s, c) = (2.0 * std::f64::consts::PI * turns).sin_cos();
-            p.now = (c, s);
-        }
-    }
-
-    /// The value at t_k, then step to k + 1.
-    pub fn next_value(&mut self) -> f64 {
-        if self.k % RESYNC == 0 {
-            self.resync();
-        }
-        self.k += 1;
-        let mut v = self.constant;
-        for p in &mut self.sines {
-            let ((c, s), (dc, ds)) = (p.now, p.step);
-            v += p.amp * s;
-            p.now = (c * dc - s * ds, c * ds + s * dc);
-        }
-        v
-    }
-}
-
 /// What a run saw, for the summary.
 struct RunStats {
     samples: u64,
@@ -188,7 +107,7 @@ fn drive(
     let start = Instant::now();
     let (mut y_min, mut y_max, mut clamped) = (f64::INFINITY, f64::NEG_INFINITY, 0);
     let mut result = Ok(());
-    let mut input = SampledSignal::new(signal, plant.sample_rate_hz());
+    let mut input = SignalGen::new(signal, 1.0 / plant.sample_rate_hz());
     for _ in 0..samples {
         let s = match plant.next_sample() {
             Ok(s) => s,
@@ -401,25 +320,6 @@ pub fn run(args: OpenloopArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn sampled_signal_follows_signal_at() {
-        let signal: Signal = "sine:0.5@0.5+sine:0.3@7.3+step:0.1+sine:1@0.0123"
-            .parse()
-            .unwrap();
-        let fs = 1000.0;
-        // From the start, and far into a run (4 h at 1 kHz is sample 14.4 million).
-        for start in [0u64, 14_399_000] {
-            let mut fast = SampledSignal::starting_at(&signal, fs, start);
-            let mut worst: f64 = 0.0;
-            for k in start..start + 1_500_000 {
-                worst = worst.max((fast.next_value() - signal.at(k as f64 / fs)).abs());
-            }
-            // Signal::at itself rounds 2πft at ~1e5 rad to ~1e-11: agreement to 1e-9 V is
-            // everything either can promise, and 1e5 times finer than the CSV's 0.1 mV.
-            assert!(worst < 1e-9, "from {start}: {worst:e}");
-        }
-    }
 
     #[test]
     fn fixed_point_formatting() {
