@@ -1,5 +1,5 @@
-//! Number formatting for the CSV log: fixed-point digits (scale, round, `itoa`) into a
-//! reused buffer, and a compact 6-significant-digit form for θ̂ and trace(P).
+//! Number formatting for the CSV log: fixed-point digits (scale, round, integer digits) into
+//! a reused buffer, and a compact 6-significant-digit form for θ̂ and trace(P).
 //!
 //! Every format has a matching `round_*` function that returns exactly the `f64` the reader
 //! parses back from the text (bit for bit), so a live run can feed its metrics with the same
@@ -21,23 +21,39 @@ pub const MAX_SIG_DIGITS: u32 = 15;
 
 /// |m| must stay below this (2^51): exact as an integer, and small enough that formatting a
 /// rounded value again gives the same text (the two roundings err by < 0.25 here).
-const FIXED_LIMIT: f64 = 2_251_799_813_685_248.0;
+const FIXED_LIMIT: u64 = 1 << 51;
 
 /// |x| below this or at/above `SIG_HI` is written in exact shortest form instead of digits.
 const SIG_LO: f64 = 1e-15;
 const SIG_HI: f64 = 1e16;
 
-/// The integer digits of `x` scaled by 10^decimals, or None when the fixed form cannot be
-/// used (non-finite, or too large for an exact integer).
-#[inline]
-fn fixed_mantissa(x: f64, decimals: u32) -> Option<i64> {
-    // f64::round: half away from zero; the cast is exact below 2^53.
-    let m = (x * POW10[decimals as usize]).round();
-    if m.abs() < FIXED_LIMIT {
-        Some(m as i64)
-    } else {
-        None
+/// Room for one number on the fast paths: at most 21 characters (a sign, 16 digits and the
+/// point; "-0.000" and 15 digits; a 20-digit integer), plus the junk of an 8-byte store.
+const NUM_MAX: usize = 32;
+
+/// round(a) half away from zero for 0 <= a < 2^62 (exact below 2^52), without a libm call (x86-64's baseline
+/// has no rounding instruction): the fraction a − trunc(a) is exact in this range.
+#[inline(always)]
+fn round_pos(a: f64) -> u64 {
+    // Through i64: x86-64 converts signed integers in one instruction, unsigned in several.
+    let t = a as i64;
+    (t + ((a - t as f64) >= 0.5) as i64) as u64
+}
+
+/// (negative, m) with |x|·10^decimals rounded to m, or None when the fixed form cannot be
+/// used (non-finite, or m too large).
+#[inline(always)]
+fn fixed_mantissa(x: f64, decimals: u32) -> Option<(bool, u64)> {
+    let scaled = x * POW10[decimals as usize];
+    let a = scaled.abs();
+    if a.is_nan() || a >= FIXED_LIMIT as f64 {
+        return None;
     }
+    let m = round_pos(a);
+    if m >= FIXED_LIMIT {
+        return None;
+    }
+    Some((scaled < 0.0 && m != 0, m))
 }
 
 /// The `f64` that the log's fixed-point text of `x` with `decimals` decimals parses back to.
@@ -47,26 +63,34 @@ fn fixed_mantissa(x: f64, decimals: u32) -> Option<i64> {
 pub fn round_like_log(x: f64, decimals: u32) -> f64 {
     let decimals = decimals.min(MAX_DECIMALS);
     match fixed_mantissa(x, decimals) {
-        // `+ 0.0` turns -0.0 into +0.0, as the text "0.00000" parses.
-        Some(m) => m as f64 / POW10[decimals as usize] + 0.0,
+        Some((neg, m)) => {
+            let v = m as i64 as f64 / POW10[decimals as usize];
+            if neg {
+                -v
+            } else {
+                v
+            }
+        }
+        // `+ 0.0` turns -0.0 into +0.0, as the text "0" parses.
         None => x + 0.0,
     }
 }
 
-/// Decimal exponent and mantissa of finite nonzero `a > 0` with `sig` significant digits:
-/// `a ≈ m · 10^(e10 + 1 - sig)` with `10^(sig-1) <= m < 10^sig`. None outside the compact
+/// Mantissa and decimal exponent of finite `a > 0` with `sig` significant digits:
+/// `a ≈ m · 10^p` with `10^(sig-1) <= m < 10^sig` and |p| <= 22. None outside the compact
 /// range (the caller writes those exactly).
-#[inline]
+#[inline(always)]
 fn sig_mantissa(a: f64, sig: u32) -> Option<(u64, i32)> {
     if !(SIG_LO..SIG_HI).contains(&a) {
         return None;
     }
     let lo = POW10[sig as usize - 1];
     let hi = POW10[sig as usize];
-    // Estimate floor(log10 a) from the binary exponent, then correct it.
+    // floor(e2 · log10 2) by integer arithmetic: the estimate of floor(log10 a) is exact or
+    // one too low; the loop corrects it.
     let e2 = ((a.to_bits() >> 52) & 0x7ff) as i32 - 1023;
-    let mut e10 = ((e2 as f64) * std::f64::consts::LOG10_2).floor() as i32;
-    for _ in 0..4 {
+    let mut e10 = (e2 * 78_913) >> 18;
+    for _ in 0..3 {
         let p = e10 + 1 - sig as i32;
         if !(-22..=22).contains(&p) {
             return None;
@@ -76,7 +100,7 @@ fn sig_mantissa(a: f64, sig: u32) -> Option<(u64, i32)> {
         } else {
             a / POW10[p as usize]
         };
-        let m = scaled.round();
+        let m = round_pos(scaled) as i64 as f64;
         if m >= hi {
             e10 += 1;
         } else if m < lo {
@@ -99,9 +123,9 @@ pub fn round_sig_like_log(x: f64, sig: u32) -> f64 {
     match sig_mantissa(x.abs(), sig) {
         Some((m, p)) => {
             let v = if p >= 0 {
-                m as f64 * POW10[p as usize]
+                m as i64 as f64 * POW10[p as usize]
             } else {
-                m as f64 / POW10[(-p) as usize]
+                m as i64 as f64 / POW10[(-p) as usize]
             };
             if x < 0.0 {
                 -v
@@ -113,39 +137,312 @@ pub fn round_sig_like_log(x: f64, sig: u32) -> f64 {
     }
 }
 
-/// Appends formatted numbers to a reused byte buffer.
-pub struct NumWriter {
-    itoa: itoa::Buffer,
-}
+/// Powers of ten as integers, for splitting a fixed-point mantissa.
+const POW10_U64: [u64; 17] = [
+    1,
+    10,
+    100,
+    1_000,
+    10_000,
+    100_000,
+    1_000_000,
+    10_000_000,
+    100_000_000,
+    1_000_000_000,
+    10_000_000_000,
+    100_000_000_000,
+    1_000_000_000_000,
+    10_000_000_000_000,
+    100_000_000_000_000,
+    1_000_000_000_000_000,
+    10_000_000_000_000_000,
+];
 
-impl Default for NumWriter {
-    fn default() -> Self {
-        Self::new()
+const ONES: u64 = 0x0101_0101_0101_0101;
+
+#[inline(always)]
+fn ndigits(m: u64) -> usize {
+    if m < 10 {
+        1
+    } else {
+        m.ilog10() as usize + 1
     }
 }
 
-impl NumWriter {
-    pub fn new() -> NumWriter {
-        NumWriter {
-            itoa: itoa::Buffer::new(),
+/// The 8 decimal digits of `n < 10^8`, zero-padded, as byte values 0…9 with the first digit
+/// in the lowest byte: a few multiplications instead of a chain of divisions (the lanes of
+/// the word are split by 100, then by 10, all at once; no lane carries into another).
+#[inline(always)]
+fn eight_digits(n: u64) -> u64 {
+    let merged = (n / 10_000) | ((n % 10_000) << 32);
+    let top = ((merged * 10_486) >> 20) & ((0x7F << 32) | 0x7F);
+    let hundreds = ((merged - 100 * top) << 16) | top;
+    let tens = ((hundreds * 103) >> 10) & (0x000F_000F_000F_000F);
+    let ones = hundreds - 10 * tens;
+    (ones << 8) | tens
+}
+
+/// Store the last `n` (1..=8) of the 8 digits of `m < 10^8` so that they end at `end`, as
+/// one 8-byte store: up to 8 − n bytes past `end` get junk, which later writes replace.
+#[inline(always)]
+fn put_last(buf: &mut [u8], end: usize, m: u64, n: usize) {
+    let w = (eight_digits(m) >> (8 * (8 - n))) + 0x30 * ONES;
+    buf[end - n..end - n + 8].copy_from_slice(&w.to_le_bytes());
+}
+
+/// Store exactly `n` (1..=16) digits of `m < 10^n` (zero-padded) ending at `end`; junk as
+/// for [`put_last`].
+#[inline(always)]
+fn put_digits(buf: &mut [u8], end: usize, m: u64, n: usize) {
+    if n == 1 {
+        // The common integer part ("0.", "4.") and flags ("0").
+        buf[end - 1] = b'0' + m as u8;
+    } else if n <= 8 {
+        put_last(buf, end, m, n);
+    } else {
+        // The high part first: its junk falls where the low part goes.
+        put_last(buf, end - 8, m / 100_000_000, n - 8);
+        put_last(buf, end, m % 100_000_000, 8);
+    }
+}
+
+/// Digits of any u64 by repeated division (for the rare long numbers).
+#[cold]
+fn put_digits_slow(buf: &mut [u8], end: usize, mut m: u64, n: usize) {
+    for i in (end - n..end).rev() {
+        buf[i] = b'0' + (m % 10) as u8;
+        m /= 10;
+    }
+}
+
+#[inline(always)]
+fn put_non_finite(buf: &mut [u8], pos: usize, x: f64) -> usize {
+    let text: &[u8] = if x.is_nan() {
+        b"NaN"
+    } else if x > 0.0 {
+        b"inf"
+    } else {
+        b"-inf"
+    };
+    buf[pos..pos + text.len()].copy_from_slice(text);
+    pos + text.len()
+}
+
+/// Fixed form of `x` at `buf[pos..]` (needs NUM_MAX bytes of room); None: needs the exact
+/// form.
+#[inline(always)]
+fn put_fixed(buf: &mut [u8], pos: usize, x: f64, decimals: u32) -> Option<usize> {
+    if !x.is_finite() {
+        return Some(put_non_finite(buf, pos, x));
+    }
+    let d = decimals.min(MAX_DECIMALS) as usize;
+    let (neg, m) = fixed_mantissa(x, d as u32)?;
+    let int = m / POW10_U64[d];
+    let int_len = ndigits(int);
+    // Without a sign the first digit overwrites the '-'.
+    buf[pos] = b'-';
+    let start = pos + neg as usize;
+    put_digits(buf, start + int_len, int, int_len);
+    if d == 0 {
+        return Some(start + int_len);
+    }
+    buf[start + int_len] = b'.';
+    let end = start + int_len + 1 + d;
+    put_digits(buf, end, m % POW10_U64[d], d);
+    Some(end)
+}
+
+/// Compact form of `x` with `sig` significant digits at `buf[pos..]`; None: needs the exact
+/// form.
+#[inline(always)]
+fn put_sig(buf: &mut [u8], pos: usize, x: f64, sig: u32) -> Option<usize> {
+    if !x.is_finite() {
+        return Some(put_non_finite(buf, pos, x));
+    }
+    if x == 0.0 {
+        buf[pos] = b'0';
+        return Some(pos + 1);
+    }
+    let sig = sig.clamp(1, MAX_SIG_DIGITS) as usize;
+    let (m, p) = sig_mantissa(x.abs(), sig as u32)?;
+    if sig > 8 {
+        return Some(put_sig_long(buf, pos, x < 0.0, m, p, sig));
+    }
+    buf[pos] = b'-';
+    let pos = pos + (x < 0.0) as usize;
+    let raw = eight_digits(m);
+    // m has sig digits, so raw is nonzero; its top zero bytes are m's trailing zeros.
+    let keep = sig - (raw.leading_zeros() / 8) as usize;
+    // m's digits from byte 0, as ASCII (bytes past `sig` become '0').
+    let ascii = (raw >> (8 * (8 - sig))) + 0x30 * ONES;
+    let e10 = p + sig as i32 - 1;
+    let end = if (-4..6).contains(&e10) {
+        let int_len = e10 + 1; // digits before the point (<= 0: none)
+        if int_len <= 0 {
+            // 0.000ddd
+            let z = (-int_len) as usize;
+            buf[pos..pos + 8].copy_from_slice(b"0.000000");
+            buf[pos + 2 + z..pos + 10 + z].copy_from_slice(&ascii.to_le_bytes());
+            pos + 2 + z + keep
+        } else {
+            let int_len = int_len as usize;
+            buf[pos..pos + 8].copy_from_slice(&ascii.to_le_bytes());
+            if int_len >= keep {
+                // ddd000: the word already holds the zeros.
+                pos + int_len
+            } else {
+                // dd.ddd
+                buf[pos + int_len] = b'.';
+                let rest = ascii >> (8 * int_len);
+                buf[pos + int_len + 1..pos + int_len + 9].copy_from_slice(&rest.to_le_bytes());
+                pos + keep + 1
+            }
+        }
+    } else {
+        // d.ddde-x
+        buf[pos..pos + 8].copy_from_slice(&ascii.to_le_bytes());
+        let mut i = pos + 1;
+        if keep > 1 {
+            buf[pos + 1] = b'.';
+            buf[pos + 2..pos + 10].copy_from_slice(&(ascii >> 8).to_le_bytes());
+            i = pos + 1 + keep;
+        }
+        buf[i] = b'e';
+        buf[i + 1] = b'-';
+        i += 1 + (e10 < 0) as usize;
+        let e = e10.unsigned_abs() as u64;
+        let n = ndigits(e);
+        put_digits(buf, i + n, e, n);
+        i + n
+    };
+    Some(end)
+}
+
+/// [`put_sig`] for more than 8 significant digits, digit by digit.
+#[cold]
+fn put_sig_long(buf: &mut [u8], pos: usize, neg: bool, mut m: u64, p: i32, sig: usize) -> usize {
+    let mut pos = pos;
+    if neg {
+        buf[pos] = b'-';
+        pos += 1;
+    }
+    let mut keep = sig;
+    while keep > 1 && m % 10 == 0 {
+        m /= 10;
+        keep -= 1;
+    }
+    let e10 = p + sig as i32 - 1;
+    if (-4..6).contains(&e10) {
+        let int_len = e10 + 1;
+        if int_len <= 0 {
+            let z = (-int_len) as usize;
+            buf[pos] = b'0';
+            buf[pos + 1] = b'.';
+            buf[pos + 2..pos + 2 + z].fill(b'0');
+            put_digits_slow(buf, pos + 2 + z + keep, m, keep);
+            pos + 2 + z + keep
+        } else {
+            let int_len = int_len as usize;
+            if int_len >= keep {
+                put_digits_slow(buf, pos + keep, m, keep);
+                buf[pos + keep..pos + int_len].fill(b'0');
+                pos + int_len
+            } else {
+                let frac = keep - int_len;
+                put_digits_slow(buf, pos + keep + 1, m % POW10_U64[frac], frac);
+                buf[pos + int_len] = b'.';
+                put_digits_slow(buf, pos + int_len, m / POW10_U64[frac], int_len);
+                pos + keep + 1
+            }
+        }
+    } else {
+        put_digits_slow(buf, pos + keep + 1, m, keep);
+        // Move the first digit in front of the point.
+        buf[pos] = buf[pos + 1];
+        let mut i = pos + 1;
+        if keep > 1 {
+            buf[pos + 1] = b'.';
+            i = pos + keep + 1;
+        }
+        buf[i] = b'e';
+        i += 1;
+        if e10 < 0 {
+            buf[i] = b'-';
+            i += 1;
+        }
+        let e = e10.unsigned_abs() as u64;
+        let n = ndigits(e);
+        put_digits_slow(buf, i + n, e, n);
+        i + n
+    }
+}
+
+#[inline(always)]
+fn put_uint(buf: &mut [u8], pos: usize, x: u64) -> usize {
+    let n = ndigits(x);
+    if n <= 16 {
+        put_digits(buf, pos + n, x, n);
+    } else {
+        put_digits_slow(buf, pos + n, x, n);
+    }
+    pos + n
+}
+
+/// Room for one row on the fast path: 12 numbers, separators, the newline.
+pub(super) const ROW_MAX: usize = 13 * NUM_MAX;
+
+/// Formats one number into a fixed buffer, or remembers that the row needs the slow path.
+pub(super) struct RowBuf {
+    pub buf: [u8; ROW_MAX],
+    pub pos: usize,
+    pub ok: bool,
+}
+
+impl RowBuf {
+    pub fn new() -> RowBuf {
+        RowBuf {
+            buf: [0; ROW_MAX],
+            pos: 0,
+            ok: true,
         }
     }
 
-    #[inline]
-    pub fn uint(&mut self, out: &mut Vec<u8>, x: u64) {
-        out.extend_from_slice(self.itoa.format(x).as_bytes());
+    #[inline(always)]
+    pub fn byte(&mut self, b: u8) {
+        self.buf[self.pos] = b;
+        self.pos += 1;
     }
 
-    /// Non-finite values: `NaN`, `inf`, `-inf` (read by pandas and by Rust's parser).
-    #[inline]
-    fn non_finite(out: &mut Vec<u8>, x: f64) {
-        out.extend_from_slice(if x.is_nan() {
-            b"NaN"
-        } else if x > 0.0 {
-            b"inf"
-        } else {
-            b"-inf"
-        });
+    #[inline(always)]
+    pub fn fixed(&mut self, x: f64, decimals: u32) {
+        match put_fixed(&mut self.buf, self.pos, x, decimals) {
+            Some(p) => self.pos = p,
+            None => self.ok = false,
+        }
+    }
+
+    #[inline(always)]
+    pub fn sig(&mut self, x: f64, sig: u32) {
+        match put_sig(&mut self.buf, self.pos, x, sig) {
+            Some(p) => self.pos = p,
+            None => self.ok = false,
+        }
+    }
+
+    #[inline(always)]
+    pub fn uint(&mut self, x: u64) {
+        self.pos = put_uint(&mut self.buf, self.pos, x);
+    }
+}
+
+/// Appends single formatted numbers to a byte buffer (rows use the faster
+/// [`crate::experiment::log::Record::write_row`]).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NumWriter;
+
+impl NumWriter {
+    pub fn new() -> NumWriter {
+        NumWriter
     }
 
     /// Exact shortest round-trip form (`1e300`), for values the digit forms cannot hold.
@@ -156,144 +453,207 @@ impl NumWriter {
         let _ = write!(out, "{:e}", x + 0.0);
     }
 
-    /// `x` with exactly `decimals` decimals (`-12.30000`), never `-0.00000`.
-    #[inline]
+    pub fn uint(&mut self, out: &mut Vec<u8>, x: u64) {
+        let mut buf = [0u8; NUM_MAX];
+        let n = put_uint(&mut buf, 0, x);
+        out.extend_from_slice(&buf[..n]);
+    }
+
+    /// `x` with exactly `decimals` decimals (`-12.30000`), never `-0.00000`; `NaN`, `inf`,
+    /// `-inf`; the exact shortest form (`1e300`) when too large for fixed point.
     pub fn fixed(&mut self, out: &mut Vec<u8>, x: f64, decimals: u32) {
-        let decimals = decimals.min(MAX_DECIMALS);
-        if !x.is_finite() {
-            return Self::non_finite(out, x);
-        }
-        let Some(m) = fixed_mantissa(x, decimals) else {
-            return Self::exact(out, x);
-        };
-        if m < 0 {
-            out.push(b'-');
-        }
-        let digits = self.itoa.format(m.unsigned_abs()).as_bytes();
-        let d = decimals as usize;
-        if d == 0 {
-            out.extend_from_slice(digits);
-        } else if digits.len() > d {
-            let (int, frac) = digits.split_at(digits.len() - d);
-            out.extend_from_slice(int);
-            out.push(b'.');
-            out.extend_from_slice(frac);
-        } else {
-            out.extend_from_slice(b"0.");
-            out.extend(std::iter::repeat_n(b'0', d - digits.len()));
-            out.extend_from_slice(digits);
+        let mut buf = [0u8; NUM_MAX];
+        match put_fixed(&mut buf, 0, x, decimals) {
+            Some(n) => out.extend_from_slice(&buf[..n]),
+            None => Self::exact(out, x),
         }
     }
 
     /// `x` with `sig` significant digits, trailing zeros dropped: plain decimals for
-    /// 1e-4 <= |x| < 1e6 (`0.00123457`, `12.5`, `4`), else `1.23457e7` / `2.5e-5`.
-    #[inline]
+    /// 1e-4 <= |x| < 1e6 (`0.00123457`, `12.5`, `4`), else `1.23457e7` / `2.5e-5`; exact
+    /// shortest form outside 1e-15 … 1e16.
     pub fn sig(&mut self, out: &mut Vec<u8>, x: f64, sig: u32) {
-        let sig = sig.clamp(1, MAX_SIG_DIGITS);
-        if !x.is_finite() {
-            return Self::non_finite(out, x);
-        }
-        if x == 0.0 {
-            out.push(b'0');
-            return;
-        }
-        let Some((m, p)) = sig_mantissa(x.abs(), sig) else {
-            return Self::exact(out, x);
-        };
-        if x < 0.0 {
-            out.push(b'-');
-        }
-        let digits = self.itoa.format(m).as_bytes();
-        debug_assert_eq!(digits.len(), sig as usize);
-        // Significant digits without trailing zeros (the first digit is never 0).
-        let keep = digits.iter().rposition(|&c| c != b'0').map_or(1, |i| i + 1);
-        let e10 = p + sig as i32 - 1;
-        if (-4..6).contains(&e10) {
-            let int_len = e10 + 1; // digits before the point (<= 0: none)
-            if int_len <= 0 {
-                out.extend_from_slice(b"0.");
-                out.extend(std::iter::repeat_n(b'0', (-int_len) as usize));
-                out.extend_from_slice(&digits[..keep]);
-            } else {
-                let int_len = int_len as usize;
-                if int_len >= keep {
-                    out.extend_from_slice(&digits[..keep]);
-                    out.extend(std::iter::repeat_n(b'0', int_len - keep));
-                } else {
-                    out.extend_from_slice(&digits[..int_len]);
-                    out.push(b'.');
-                    out.extend_from_slice(&digits[int_len..keep]);
-                }
-            }
-        } else {
-            out.push(digits[0]);
-            if keep > 1 {
-                out.push(b'.');
-                out.extend_from_slice(&digits[1..keep]);
-            }
-            out.push(b'e');
-            if e10 < 0 {
-                out.push(b'-');
-            }
-            out.extend_from_slice(self.itoa.format(e10.unsigned_abs()).as_bytes());
+        let mut buf = [0u8; NUM_MAX];
+        match put_sig(&mut buf, 0, x, sig) {
+            Some(n) => out.extend_from_slice(&buf[..n]),
+            None => Self::exact(out, x),
         }
     }
 }
 
-/// Parse a number cell. A fast exact path for the plain decimals the writer produces
-/// (`-12.34567`: at most 19 digits, value below 2^53, at most 22 decimals) — one correctly
-/// rounded division, so the result equals a correctly rounded parse — and `str::parse`
-/// for everything else (exponents, `NaN`, `inf`, long digit strings).
+/// The 8 bytes at `line[i..]` as a little-endian word (first byte lowest), zero-padded past
+/// the end of the line (0 is not a digit). `PADDED`: the caller guarantees 8 readable bytes
+/// past the logical end, so there is no tail case.
+#[inline(always)]
+fn load8<const PADDED: bool>(line: &[u8], i: usize) -> u64 {
+    if PADDED || i + 8 <= line.len() {
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&line[i..i + 8]);
+        u64::from_le_bytes(b)
+    } else {
+        // Near the end of the line: assemble in a register (a memcpy into a buffer and a
+        // wide load of it would stall on store forwarding).
+        let mut w = 0u64;
+        for (k, &c) in line[i.min(line.len())..].iter().enumerate() {
+            w |= (c as u64) << (8 * k);
+        }
+        w
+    }
+}
+
+/// How many of the 8 bytes of `w`, from the first, are ASCII digits (branch-free: a cell's
+/// variable length would otherwise mispredict a loop exit per cell).
+#[inline(always)]
+fn leading_digits(w: u64) -> usize {
+    // A digit has high nibble 3, and still 3 after adding 6 (0x3A..0x3F become 0x40..).
+    // A byte >= 0xFA carries into the next one, but it is not a digit, so the count stops
+    // there anyway.
+    let t1 = w & (0xF0 * ONES);
+    let t2 = w.wrapping_add(0x06 * ONES) & (0xF0 * ONES);
+    let d = (t1 ^ (0x30 * ONES)) | (t2 ^ (0x30 * ONES));
+    // High bit of each byte: set iff that byte of d is nonzero (not a digit).
+    let nz = ((d & (0x7F * ONES)).wrapping_add(0x7F * ONES) | d) & (0x80 * ONES);
+    (nz.trailing_zeros() / 8) as usize
+}
+
+/// The value of the first `n` (1..=8) digits of `w`: the digits are moved to the top of the
+/// word behind leading zeros, then combined pairwise by multiplication (as simdjson does).
+#[inline(always)]
+fn digits_value(w: u64, n: usize) -> u64 {
+    // The first n bytes are digits: subtracting '0' borrows nothing from them.
+    let x = w.wrapping_sub(0x30 * ONES) << (8 * (8 - n));
+    let x = x.wrapping_mul(10).wrapping_add(x >> 8);
+    let mask = 0x0000_00FF_0000_00FF;
+    let mul1 = 100 + (1_000_000 << 32);
+    let mul2 = 1 + (10_000 << 32);
+    ((x & mask)
+        .wrapping_mul(mul1)
+        .wrapping_add(((x >> 16) & mask).wrapping_mul(mul2)))
+        >> 32
+}
+
+/// Parse the number cell starting at `line[start]` and ending at the next ',' or the end of
+/// the line. Returns the value (None: not a number) and the cell's end.
+///
+/// A fast exact path for the plain decimals the writer produces (`-12.34567`: up to 7 integer
+/// digits, up to 15 decimals, at most 19 digits, value below 2^53): one correctly rounded
+/// division of exact operands, so the result equals a correctly rounded parse. Anything else
+/// (exponents, `NaN`, `inf`, long digit strings) goes to `str::parse`.
+#[inline]
+pub fn scan_f64(line: &[u8], start: usize) -> (Option<f64>, usize) {
+    scan_f64_in::<false>(line, start, line.len())
+}
+
+/// [`scan_f64`] on `buf[..len]` where `buf` has at least 8 zero bytes after `len`.
+#[inline(always)]
+pub(super) fn scan_f64_padded(buf: &[u8], start: usize, len: usize) -> (Option<f64>, usize) {
+    scan_f64_in::<true>(buf, start, len)
+}
+
+#[inline(always)]
+fn scan_f64_in<const PADDED: bool>(buf: &[u8], start: usize, len: usize) -> (Option<f64>, usize) {
+    let line = &buf[..if PADDED { buf.len() } else { len }];
+    // Padded, line[len] is a readable 0.
+    let neg = (PADDED || start < len) && line[start] == b'-';
+    let mut i = start + neg as usize;
+    let w = load8::<PADDED>(line, i);
+    let n_int = leading_digits(w);
+    if (1..8).contains(&n_int) {
+        // Most cells have one integer digit ("0.00312", "-1.20000", "4.00093").
+        let mut m = if n_int == 1 {
+            w & 0x0f
+        } else {
+            digits_value(w, n_int)
+        };
+        i += n_int;
+        let mut n_frac = 0;
+        if i < len && line[i] == b'.' {
+            i += 1;
+            let w = load8::<PADDED>(line, i);
+            n_frac = leading_digits(w);
+            if n_frac > 0 {
+                m = m * POW10_U64[n_frac] + digits_value(w, n_frac);
+            }
+            i += n_frac;
+            if n_frac == 8 {
+                let w = load8::<PADDED>(line, i);
+                let more = leading_digits(w).min(7);
+                if more > 0 {
+                    if n_int + 8 + more > 19 {
+                        return scan_slow(&line[..len], start, i);
+                    }
+                    m = m * POW10_U64[more] + digits_value(w, more);
+                }
+                i += more;
+                n_frac += more;
+            }
+        }
+        // In a padded buffer the digits stop at len (zeros follow), so i <= len.
+        if (i == len || line[i] == b',') && m < (1u64 << 53) {
+            // m < 2^53: the signed conversion is exact (and one instruction).
+            let v = m as i64 as f64 / POW10[n_frac];
+            // The sign without a branch (it is random from row to row).
+            return (Some(f64::from_bits(v.to_bits() | (neg as u64) << 63)), i);
+        }
+    }
+    scan_slow(&line[..len], start, i)
+}
+
+/// `str::parse` on the cell from `start` to the next ',' at or after `from`.
+#[cold]
+fn scan_slow(line: &[u8], start: usize, from: usize) -> (Option<f64>, usize) {
+    let from = from.min(line.len());
+    let end = line[from..]
+        .iter()
+        .position(|&b| b == b',')
+        .map_or(line.len(), |p| from + p);
+    let value = std::str::from_utf8(&line[start..end])
+        .ok()
+        .and_then(|s| s.parse().ok());
+    (value, end)
+}
+
+/// Parse a whole cell as a number (see [`scan_f64`]).
 #[inline]
 pub fn parse_f64(cell: &[u8]) -> Option<f64> {
-    let (neg, body) = match cell.first() {
-        Some(b'-') => (true, &cell[1..]),
-        _ => (false, cell),
-    };
-    let mut m: u64 = 0;
-    let mut ndigits = 0usize;
-    let mut decimals: Option<usize> = None;
-    // At most 19 characters: at most 19 digits, so `m` cannot overflow a u64.
-    let mut fast = !body.is_empty() && body.len() <= 19;
-    if fast {
-        for (i, &c) in body.iter().enumerate() {
-            match c {
-                b'0'..=b'9' => {
-                    m = m * 10 + (c - b'0') as u64;
-                    ndigits += 1;
-                }
-                b'.' if decimals.is_none() && i > 0 => decimals = Some(i),
-                _ => {
-                    fast = false;
-                    break;
-                }
-            }
-        }
+    match scan_f64(cell, 0) {
+        (v, end) if end == cell.len() => v,
+        _ => None,
     }
-    if fast && ndigits > 0 && m < (1u64 << 53) {
-        let d = decimals.map_or(0, |i| body.len() - i - 1);
-        if d <= 22 {
-            let v = m as f64 / POW10[d];
-            return Some(if neg { -v } else { v });
-        }
-    }
-    std::str::from_utf8(cell).ok()?.parse().ok()
 }
 
-/// Parse an unsigned integer cell (the `flags` column).
+/// Parse the unsigned integer cell at `line[start]` up to the next ',' or the end (the
+/// `flags` column). Returns the value (None: not a u32) and the cell's end.
+#[inline(always)]
+pub fn scan_u32(line: &[u8], start: usize) -> (Option<u32>, usize) {
+    let len = line.len();
+    let mut i = start;
+    let mut v: u64 = 0;
+    while i < len && i - start <= 10 {
+        let d = line[i].wrapping_sub(b'0');
+        if d > 9 {
+            break;
+        }
+        v = v * 10 + d as u64;
+        i += 1;
+    }
+    if i > start && (i == len || line[i] == b',') {
+        return (u32::try_from(v).ok(), i);
+    }
+    let end = line[i.min(len)..]
+        .iter()
+        .position(|&b| b == b',')
+        .map_or(len, |p| i + p);
+    (None, end)
+}
+
+/// Parse a whole cell as an unsigned integer.
 #[inline]
 pub fn parse_u32(cell: &[u8]) -> Option<u32> {
-    if cell.is_empty() || cell.len() > 10 {
-        return None;
+    match scan_u32(cell, 0) {
+        (v, end) if end == cell.len() => v,
+        _ => None,
     }
-    let mut v: u64 = 0;
-    for &c in cell {
-        if !c.is_ascii_digit() {
-            return None;
-        }
-        v = v * 10 + (c - b'0') as u64;
-    }
-    u32::try_from(v).ok()
 }
 
 #[cfg(test)]
@@ -410,7 +770,7 @@ mod tests {
                 // Idempotent: the rounded value formats to the same text.
                 assert_eq!(fixed(want, d), text, "fixed not idempotent for {x:e}");
             }
-            for s in [1, 3, 6, 10] {
+            for s in [1, 3, 6, 10, 15] {
                 let text = sig(x, s);
                 let back = parse_f64(text.as_bytes()).unwrap();
                 let want = round_sig_like_log(x, s);

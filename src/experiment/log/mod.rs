@@ -39,7 +39,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Result};
 use chrono::{DateTime, SecondsFormat, Utc};
 
-pub use format::{parse_f64, round_like_log, round_sig_like_log, NumWriter};
+pub use format::{
+    parse_f64, parse_u32, round_like_log, round_sig_like_log, scan_f64 as scan_f64_dbg, NumWriter,
+};
+
+use format::RowBuf;
 pub use reader::LogReader;
 pub use writer::{Backpressure, LogWriter};
 
@@ -97,25 +101,80 @@ impl Record {
         }
     }
 
-    /// Append this record as one CSV row (with its newline) to `out`.
-    pub fn write_row(&self, nw: &mut NumWriter, out: &mut Vec<u8>) {
-        nw.fixed(out, self.t_s, T_DECIMALS);
-        for x in [self.r_mm, self.ym_mm, self.y_mm, self.yraw_mm] {
-            out.push(b',');
-            nw.fixed(out, x, MM_DECIMALS);
-        }
-        out.push(b',');
-        nw.fixed(out, self.v_V, V_DECIMALS);
-        for x in self.theta {
-            out.push(b',');
-            nw.sig(out, x, EST_SIG_DIGITS);
-        }
-        out.push(b',');
-        nw.sig(out, self.trace_p, EST_SIG_DIGITS);
-        out.push(b',');
-        nw.uint(out, self.flags as u64);
-        out.push(b'\n');
+    /// Append this record as one CSV row (with its newline) to `out`. For many rows,
+    /// [`RowWriter`] is faster.
+    pub fn write_row(&self, out: &mut Vec<u8>) {
+        RowWriter::new().write(self, out);
     }
+}
+
+/// Formats records as CSV rows through one reused buffer: digits are written in place, the
+/// row is appended with one copy.
+pub struct RowWriter {
+    rb: RowBuf,
+}
+
+impl Default for RowWriter {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl RowWriter {
+    pub fn new() -> RowWriter {
+        RowWriter { rb: RowBuf::new() }
+    }
+
+    /// Append `rec` as one CSV row (with its newline) to `out`.
+    #[inline]
+    pub fn write(&mut self, rec: &Record, out: &mut Vec<u8>) {
+        let rb = &mut self.rb;
+        rb.pos = 0;
+        rb.ok = true;
+        rb.fixed(rec.t_s, T_DECIMALS);
+        for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
+            rb.byte(b',');
+            rb.fixed(x, MM_DECIMALS);
+        }
+        rb.byte(b',');
+        rb.fixed(rec.v_V, V_DECIMALS);
+        for x in rec.theta {
+            rb.byte(b',');
+            rb.sig(x, EST_SIG_DIGITS);
+        }
+        rb.byte(b',');
+        rb.sig(rec.trace_p, EST_SIG_DIGITS);
+        rb.byte(b',');
+        rb.uint(rec.flags as u64);
+        rb.byte(b'\n');
+        if rb.ok {
+            out.extend_from_slice(&rb.buf[..rb.pos]);
+        } else {
+            write_row_exact(rec, out);
+        }
+    }
+}
+
+/// The slow path for a row with a value too large (or small) for the digit forms.
+#[cold]
+fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
+    let mut nw = NumWriter::new();
+    nw.fixed(out, rec.t_s, T_DECIMALS);
+    for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
+        out.push(b',');
+        nw.fixed(out, x, MM_DECIMALS);
+    }
+    out.push(b',');
+    nw.fixed(out, rec.v_V, V_DECIMALS);
+    for x in rec.theta {
+        out.push(b',');
+        nw.sig(out, x, EST_SIG_DIGITS);
+    }
+    out.push(b',');
+    nw.sig(out, rec.trace_p, EST_SIG_DIGITS);
+    out.push(b',');
+    nw.uint(out, rec.flags as u64);
+    out.push(b'\n');
 }
 
 /// Metadata written above the rows.

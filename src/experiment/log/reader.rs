@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 use chrono::{DateTime, Utc};
 
-use super::format::{parse_f64, parse_u32};
+use super::format::{scan_f64_padded, scan_u32};
 use super::{LogFooter, LogHeader, Record, FOOTER_KEYS, MAGIC, TOML_PREFIX};
 
 /// Where a column's value goes in a [`Record`].
@@ -42,6 +42,21 @@ const KNOWN: [(&str, Slot, bool); 12] = [
     ("flags", Slot::Flags, true),
 ];
 
+/// Index of a value slot in the order of [`KNOWN`] (flags and ignored columns are handled
+/// apart and never get here).
+fn slot_index(slot: Slot) -> usize {
+    match slot {
+        Slot::T => 0,
+        Slot::R => 1,
+        Slot::Ym => 2,
+        Slot::Y => 3,
+        Slot::Yraw => 4,
+        Slot::V => 5,
+        Slot::Theta(k) => 6 + k.min(3),
+        Slot::Trace | Slot::Flags | Slot::Ignore => 10,
+    }
+}
+
 /// Row problems listed one by one in `warnings()` (the count is in `skipped_rows()`).
 const MAX_ROW_WARNINGS: usize = 20;
 
@@ -58,7 +73,12 @@ pub struct LogReader {
     header: LogHeader,
     names: Vec<String>,
     slots: Vec<Slot>,
-    line: Vec<u8>,
+    /// The columns are exactly [`super::COLUMNS`]: rows take the straight-line path.
+    standard: bool,
+    /// The current line, then 8 zero bytes.
+    buf: Vec<u8>,
+    /// Length of the current line in `buf`.
+    len: usize,
     line_no: u64,
     rows: u64,
     skipped: u64,
@@ -124,7 +144,9 @@ impl LogReader {
             },
             names: Vec::new(),
             slots: Vec::new(),
-            line: Vec::with_capacity(256),
+            standard: false,
+            buf: Vec::with_capacity(256),
+            len: 0,
             line_no: 0,
             rows: 0,
             skipped: 0,
@@ -142,30 +164,64 @@ impl LogReader {
         format!("{}:{line}", self.path.display())
     }
 
-    /// Next line into `self.line` without its line ending. None at end of file;
-    /// Some(false) for a last line that has no newline (cut off).
+    /// Next line into `self.buf` without its line ending (then 8 zero bytes, so the number
+    /// scanner can always load 8 bytes). None at end of file; Some(false) for a last line
+    /// that has no newline (cut off).
     fn read_line(&mut self) -> Result<Option<bool>> {
-        self.line.clear();
-        let n = self
-            .input
-            .read_until(b'\n', &mut self.line)
-            .with_context(|| format!("cannot read log {}", self.path.display()))?;
+        self.buf.clear();
+        // read_until, with a SIMD search for the line end (std's is a plain loop).
+        let mut n = 0;
+        loop {
+            let chunk = match self.input.fill_buf() {
+                Ok(c) => c,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    return Err(e)
+                        .with_context(|| format!("cannot read log {}", self.path.display()))
+                }
+            };
+            if chunk.is_empty() {
+                break;
+            }
+            match memchr::memchr(b'\n', chunk) {
+                Some(i) => {
+                    self.buf.extend_from_slice(&chunk[..=i]);
+                    self.input.consume(i + 1);
+                    n += i + 1;
+                    break;
+                }
+                None => {
+                    let k = chunk.len();
+                    self.buf.extend_from_slice(chunk);
+                    self.input.consume(k);
+                    n += k;
+                }
+            }
+        }
         if n == 0 {
+            self.len = 0;
             return Ok(None);
         }
         self.line_no += 1;
-        let complete = self.line.last() == Some(&b'\n');
+        let complete = self.buf.last() == Some(&b'\n');
         if complete {
-            self.line.pop();
+            self.buf.pop();
         }
-        if self.line.last() == Some(&b'\r') {
-            self.line.pop();
+        if self.buf.last() == Some(&b'\r') {
+            self.buf.pop();
         }
+        self.len = self.buf.len();
+        self.buf.extend_from_slice(&[0; 8]);
         Ok(Some(complete))
     }
 
+    /// The current line, without its line ending.
+    fn line(&self) -> &[u8] {
+        &self.buf[..self.len]
+    }
+
     fn text_line(&self) -> Result<&str> {
-        std::str::from_utf8(&self.line)
+        std::str::from_utf8(self.line())
             .map_err(|_| anyhow!("{}: not UTF-8 text", self.at(self.line_no)))
     }
 
@@ -174,7 +230,7 @@ impl LogReader {
         match self.read_line()? {
             None => bail!("{shown}: empty file, not a ppybench log"),
             Some(_) => {
-                let first = String::from_utf8_lossy(&self.line);
+                let first = String::from_utf8_lossy(self.line());
                 let first = first.trim_start_matches('\u{feff}');
                 let version = first
                     .strip_prefix(MAGIC)
@@ -200,7 +256,7 @@ impl LogReader {
                 ),
                 Some(c) => c,
             };
-            if self.line.is_empty() {
+            if self.len == 0 {
                 continue;
             }
             if !complete {
@@ -294,6 +350,7 @@ impl LogReader {
                 bail!("{at}: missing column '{name}' (the column row is '{text}')");
             }
         }
+        self.standard = self.slots.iter().copied().eq(KNOWN.iter().map(|k| k.1));
         Ok(())
     }
 
@@ -327,66 +384,130 @@ impl LogReader {
         self.footer.as_ref()
     }
 
+    fn fields_error(&self) -> String {
+        let n = self.line().iter().filter(|&&b| b == b',').count() + 1;
+        format!("{n} fields, the column row has {}", self.slots.len())
+    }
+
+    fn cell_error(&self, i: usize, start: usize, end: usize, what: &str) -> String {
+        format!(
+            "column '{}' (field {}): '{}' is not {what}",
+            self.names[i],
+            i + 1,
+            show(&self.line()[start..end])
+        )
+    }
+
+    /// One pass over the line: each cell is scanned and parsed in place.
     fn parse_row(&self) -> std::result::Result<Record, String> {
-        let nan = f64::NAN;
-        let mut rec = Record {
-            t_s: nan,
-            r_mm: nan,
-            ym_mm: nan,
-            y_mm: nan,
-            yraw_mm: nan,
-            v_V: nan,
-            theta: [nan; 4],
-            trace_p: nan,
-            flags: 0,
-        };
-        let mut n = 0;
-        for (i, cell) in self.line.split(|&b| b == b',').enumerate() {
-            let Some(&slot) = self.slots.get(i) else {
-                return Err(format!(
-                    "{} fields, the column row has {}",
-                    self.line.split(|&b| b == b',').count(),
-                    self.slots.len()
-                ));
-            };
-            n += 1;
-            let target = match slot {
-                Slot::T => &mut rec.t_s,
-                Slot::R => &mut rec.r_mm,
-                Slot::Ym => &mut rec.ym_mm,
-                Slot::Y => &mut rec.y_mm,
-                Slot::Yraw => &mut rec.yraw_mm,
-                Slot::V => &mut rec.v_V,
-                Slot::Theta(k) => &mut rec.theta[k],
-                Slot::Trace => &mut rec.trace_p,
-                Slot::Ignore => continue,
+        if self.standard {
+            return self.parse_standard_row();
+        }
+        let (buf, len) = (&self.buf[..], self.len);
+        // Values by slot index (no per-cell jump: a `match` per cell mispredicts).
+        let mut vals = [f64::NAN; 11];
+        let mut flags = 0;
+        let last = self.slots.len() - 1;
+        let mut pos = 0;
+        for (i, &slot) in self.slots.iter().enumerate() {
+            let end = match slot {
                 Slot::Flags => {
-                    rec.flags = parse_u32(cell).ok_or_else(|| {
-                        format!(
-                            "column 'flags' (field {}): '{}' is not a whole number",
-                            i + 1,
-                            show(cell)
-                        )
-                    })?;
-                    continue;
+                    let (v, end) = scan_u32(&buf[..len], pos);
+                    flags = v.ok_or_else(|| self.cell_error(i, pos, end, "a whole number"))?;
+                    end
+                }
+                Slot::Ignore => buf[pos..len]
+                    .iter()
+                    .position(|&b| b == b',')
+                    .map_or(len, |p| pos + p),
+                _ => {
+                    let (v, end) = scan_f64_padded(buf, pos, len);
+                    vals[slot_index(slot)] =
+                        v.ok_or_else(|| self.cell_error(i, pos, end, "a number"))?;
+                    end
                 }
             };
-            *target = parse_f64(cell).ok_or_else(|| {
-                format!(
-                    "column '{}' (field {}): '{}' is not a number",
-                    self.names[i],
-                    i + 1,
-                    show(cell)
-                )
-            })?;
+            pos = self.next_cell(i, last, end)?;
         }
-        if n < self.slots.len() {
-            return Err(format!(
-                "{n} fields, the column row has {}",
-                self.slots.len()
-            ));
+        Ok(Record {
+            t_s: vals[0],
+            r_mm: vals[1],
+            ym_mm: vals[2],
+            y_mm: vals[3],
+            yraw_mm: vals[4],
+            v_V: vals[5],
+            theta: [vals[6], vals[7], vals[8], vals[9]],
+            trace_p: vals[10],
+            flags,
+        })
+    }
+
+    /// [`Self::parse_row`] for the columns in the writer's order: no dispatch per cell, and
+    /// the error text is only built for a bad row.
+    #[inline(always)]
+    fn parse_standard_row(&self) -> std::result::Result<Record, String> {
+        let (buf, len) = (&self.buf[..], self.len);
+        let mut vals = [0.0; 11];
+        let mut pos = 0;
+        for (i, val) in vals.iter_mut().enumerate() {
+            let (v, end) = scan_f64_padded(buf, pos, len);
+            match v {
+                // A cell ends at ',' or at the end of the line: here a ',' must follow.
+                Some(v) if end < len => {
+                    *val = v;
+                    pos = end + 1;
+                }
+                _ => return Err(self.row_error(i, pos, end)),
+            }
         }
-        Ok(rec)
+        let (flags, end) = scan_u32(&buf[..len], pos);
+        match flags {
+            Some(flags) if end == len => Ok(Record {
+                t_s: vals[0],
+                r_mm: vals[1],
+                ym_mm: vals[2],
+                y_mm: vals[3],
+                yraw_mm: vals[4],
+                v_V: vals[5],
+                theta: [vals[6], vals[7], vals[8], vals[9]],
+                trace_p: vals[10],
+                flags,
+            }),
+            _ => Err(self.row_error(11, pos, end)),
+        }
+    }
+
+    /// What is wrong with field `i` (from `start` to `end`) of a standard row.
+    #[cold]
+    fn row_error(&self, i: usize, start: usize, end: usize) -> String {
+        let what = if i == 11 {
+            "a whole number"
+        } else {
+            "a number"
+        };
+        let cell = &self.line()[start..end];
+        let parses = if i == 11 {
+            super::format::parse_u32(cell).is_some()
+        } else {
+            super::format::parse_f64(cell).is_some()
+        };
+        if parses {
+            // The cell is fine: the row has too few or too many fields.
+            self.fields_error()
+        } else {
+            self.cell_error(i, start, end, what)
+        }
+    }
+
+    /// After field `i` ended at `end`: the start of the next one, or an error when the row
+    /// has too few or too many fields.
+    #[inline(always)]
+    fn next_cell(&self, i: usize, last: usize, end: usize) -> std::result::Result<usize, String> {
+        let at_end = end >= self.len;
+        if (i < last) == at_end {
+            return Err(self.fields_error());
+        }
+        Ok(end + 1)
     }
 
     fn warn_row(&mut self, msg: String) {
@@ -404,7 +525,7 @@ impl LogReader {
                 break;
             };
             if !complete {
-                let what = if self.line.first() == Some(&b'#') {
+                let what = if self.line().first() == Some(&b'#') {
                     "footer line"
                 } else {
                     "row"
@@ -416,10 +537,10 @@ impl LogReader {
                 self.end_of_stream()?;
                 break;
             }
-            if self.line.is_empty() {
+            if self.len == 0 {
                 continue;
             }
-            if self.line[0] == b'#' {
+            if self.buf[0] == b'#' {
                 self.footer_line()?;
                 continue;
             }
@@ -449,7 +570,7 @@ impl LogReader {
     }
 
     fn footer_line(&mut self) -> Result<()> {
-        let text = String::from_utf8_lossy(&self.line).into_owned();
+        let text = String::from_utf8_lossy(self.line()).into_owned();
         match key_value(&text) {
             Some((k, v)) => self
                 .footer_lines

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 use chrono::Utc;
 
-use super::{LogFooter, LogHeader, NumWriter, Record, STOP_ABORTED};
+use super::{LogFooter, LogHeader, Record, RowWriter, STOP_ABORTED};
 use crate::plant::flags;
 
 /// Records per batch handed to the writer thread (~400 KiB).
@@ -228,9 +228,42 @@ struct Output {
     regular: bool,
     text: Vec<u8>,
     unsynced: bool,
+    /// Asks the syncer thread for a `sync_data`, so formatting goes on while the disk works.
+    sync_tx: Option<SyncSender<()>>,
+    syncer: Option<JoinHandle<std::io::Result<()>>>,
 }
 
 impl Output {
+    fn new(file: File, regular: bool) -> Output {
+        let mut out = Output {
+            file,
+            regular,
+            text: Vec::with_capacity(WRITE_CHUNK + 64 * 1024),
+            unsynced: false,
+            sync_tx: None,
+            syncer: None,
+        };
+        if regular {
+            // Without a clone (or a thread) the writer syncs inline instead.
+            if let Ok(clone) = out.file.try_clone() {
+                let (tx, rx) = mpsc::sync_channel::<()>(1);
+                let spawned = std::thread::Builder::new()
+                    .name("ppybench-log-sync".into())
+                    .spawn(move || {
+                        while rx.recv().is_ok() {
+                            clone.sync_data()?;
+                        }
+                        Ok(())
+                    });
+                if let Ok(handle) = spawned {
+                    out.sync_tx = Some(tx);
+                    out.syncer = Some(handle);
+                }
+            }
+        }
+        out
+    }
+
     fn write_out(&mut self) -> Result<()> {
         if !self.text.is_empty() {
             self.file.write_all(&self.text)?;
@@ -240,8 +273,36 @@ impl Output {
         Ok(())
     }
 
-    fn sync(&mut self) -> Result<()> {
-        if self.regular && self.unsynced {
+    /// About once a second: have the data made durable, in the background if possible.
+    fn periodic_sync(&mut self) -> Result<()> {
+        if !(self.regular && self.unsynced) {
+            return Ok(());
+        }
+        self.unsynced = false;
+        match &self.sync_tx {
+            // Full: the previous sync is still running; this one can wait for the next tick.
+            Some(tx) => match tx.try_send(()) {
+                Ok(()) | Err(TrySendError::Full(())) => Ok(()),
+                Err(TrySendError::Disconnected(())) => self.stop_syncer(),
+            },
+            None => Ok(self.file.sync_data()?),
+        }
+    }
+
+    /// Stop the syncer thread and return its error, if it had one.
+    fn stop_syncer(&mut self) -> Result<()> {
+        self.sync_tx = None;
+        match self.syncer.take().map(|h| h.join()) {
+            None | Some(Ok(Ok(()))) => Ok(()),
+            Some(Ok(Err(e))) => Err(e.into()),
+            Some(Err(_)) => Err(anyhow!("the log sync thread panicked")),
+        }
+    }
+
+    /// The final sync, after the syncer has stopped.
+    fn final_sync(&mut self) -> Result<()> {
+        self.stop_syncer()?;
+        if self.regular {
             self.file.sync_data()?;
         }
         self.unsynced = false;
@@ -255,13 +316,8 @@ fn writer_thread(
     rx: Receiver<Msg>,
     recycle: mpsc::Sender<Vec<Record>>,
 ) -> Result<()> {
-    let mut out = Output {
-        file,
-        regular,
-        text: Vec::with_capacity(WRITE_CHUNK + 64 * 1024),
-        unsynced: false,
-    };
-    let mut nw = NumWriter::new();
+    let mut out = Output::new(file, regular);
+    let mut rw = RowWriter::new();
     let (mut samples, mut saturated, mut dropped) = (0u64, 0u64, 0u64);
     let mut next_flush = Instant::now() + FLUSH;
     let mut next_sync = Instant::now() + SYNC;
@@ -270,7 +326,7 @@ fn writer_thread(
         match rx.recv_timeout(wait) {
             Ok(Msg::Rows(mut rows)) => {
                 for r in &rows {
-                    r.write_row(&mut nw, &mut out.text);
+                    rw.write(r, &mut out.text);
                     saturated += (r.flags & flags::SATURATED != 0) as u64;
                     dropped += (r.flags & (flags::MISSING | flags::CORRUPT) != 0) as u64;
                     if out.text.len() >= WRITE_CHUNK {
@@ -306,15 +362,14 @@ fn writer_thread(
                 out.text.extend_from_slice(text.as_bytes());
                 out.write_out()?;
                 out.file.flush()?;
-                out.unsynced = true;
-                out.sync()?;
+                out.final_sync()?;
                 return bad.map_or(Ok(()), Err);
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => {
                 // Unreachable through LogWriter (it always sends Finish); keep the rows.
                 out.write_out()?;
-                return out.sync();
+                return out.final_sync();
             }
         }
         let now = Instant::now();
@@ -323,7 +378,7 @@ fn writer_thread(
             next_flush = now + FLUSH;
         }
         if now >= next_sync {
-            out.sync()?;
+            out.periodic_sync()?;
             next_sync = now + SYNC;
         }
     }

@@ -1,0 +1,639 @@
+//! The CSV log: round trip, header and footer, the pandas-readable shape, crashes (SIGKILL,
+//! a cut-off last line), bad files, and metrics that replay bit for bit.
+
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use chrono::{DateTime, TimeZone, Utc};
+use ppybench::experiment::log::{
+    default_log_path, Backpressure, LogFooter, LogHeader, LogReader, LogWriter, Record, COLUMNS,
+};
+use ppybench::experiment::metrics::Metrics;
+use ppybench::experiment::Profile;
+use ppybench::plant::flags;
+
+/// A fresh directory for one test, removed when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> TempDir {
+        let dir = std::env::temp_dir().join(format!(
+            "ppybench-test-{}-{name}-{}",
+            std::process::id(),
+            Utc::now().timestamp_nanos_opt().unwrap_or(0)
+        ));
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+    fn path(&self, file: &str) -> PathBuf {
+        self.0.join(file)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn micros(t: i64) -> DateTime<Utc> {
+    Utc.timestamp_micros(t).unwrap()
+}
+
+fn header() -> LogHeader {
+    let profile = Profile::load("batch-one").unwrap();
+    LogHeader {
+        version: env!("CARGO_PKG_VERSION").into(),
+        profile_name: profile.name.clone(),
+        profile_toml: profile.resolved_toml(),
+        plant: "sim: full model, 17 branches, drying exponential".into(),
+        controller: "adaptive: beta=0.05, lambda=(4, 4)".into(),
+        seed: 42,
+        sample_rate_hz: 1000.0,
+        started_utc: micros(1_736_000_000_123_456),
+        extra: vec![
+            ("git".into(), "abc123".into()),
+            ("note".into(), "a: value with a colon".into()),
+        ],
+    }
+}
+
+fn footer(samples: u64) -> LogFooter {
+    LogFooter {
+        ended_utc: micros(1_736_014_400_654_321),
+        samples,
+        saturated_samples: 3,
+        dropped_samples: 1,
+        stop_reason: "done".into(),
+        extra: vec![(
+            "summary_json".into(),
+            r#"{"profile":"batch-one","checkpoints":[{"t_h":0,"e_a":0.1}]}"#.into(),
+        )],
+    }
+}
+
+/// A sample of the kind a run produces at step k.
+fn record(k: u64) -> Record {
+    let t = k as f64 * 1e-3;
+    let ym = 0.5 * (std::f64::consts::PI * t).sin() + 0.5 * (0.2 * std::f64::consts::PI * t).sin();
+    let missing = k % 1000 == 999;
+    Record {
+        t_s: t,
+        r_mm: ym * 1.01,
+        ym_mm: ym,
+        y_mm: if missing { f64::NAN } else { ym * 1.07 + 1e-4 },
+        yraw_mm: ym * 1.07,
+        v_V: (t * 0.7).sin() * 1.55,
+        theta: [4.0 + t * 1e-3, 2.123456789, 0.001 + t * 1e-9, 9876.54321],
+        trace_p: 1e4 / (1.0 + t),
+        flags: if missing { flags::MISSING } else { 0 }
+            | if k % 500 == 0 { flags::SATURATED } else { 0 },
+    }
+}
+
+fn same(a: &Record, b: &Record) -> bool {
+    let eq = |x: f64, y: f64| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan());
+    eq(a.t_s, b.t_s)
+        && eq(a.r_mm, b.r_mm)
+        && eq(a.ym_mm, b.ym_mm)
+        && eq(a.y_mm, b.y_mm)
+        && eq(a.yraw_mm, b.yraw_mm)
+        && eq(a.v_V, b.v_V)
+        && a.theta.iter().zip(&b.theta).all(|(x, y)| eq(*x, *y))
+        && eq(a.trace_p, b.trace_p)
+        && a.flags == b.flags
+}
+
+fn write_log(path: &Path, records: &[Record], mode: Backpressure) -> PathBuf {
+    let mut w = LogWriter::create(path, &header(), mode).unwrap();
+    for r in records {
+        w.push(r);
+    }
+    w.finish(&footer(records.len() as u64)).unwrap()
+}
+
+fn read_all(path: &Path, lenient: bool) -> anyhow::Result<(LogReader, Vec<Record>)> {
+    let mut r = LogReader::open(path, lenient)?;
+    let mut out = Vec::new();
+    while let Some(rec) = r.next_record()? {
+        out.push(rec);
+    }
+    Ok((r, out))
+}
+
+fn err_text(r: anyhow::Result<impl Sized>) -> String {
+    match r {
+        Ok(_) => panic!("expected an error"),
+        Err(e) => format!("{e:#}"),
+    }
+}
+
+#[test]
+fn records_header_and_footer_round_trip() {
+    let dir = TempDir::new("round-trip");
+    let mut records: Vec<Record> = (0..20_000).map(record).collect();
+    // Awkward values: negative zero, rounding carries, huge, tiny, infinities.
+    records.push(Record {
+        t_s: 20.0,
+        r_mm: -0.0,
+        ym_mm: -0.000004,
+        y_mm: 0.999999999,
+        yraw_mm: -9.999996,
+        v_V: 1e300,
+        theta: [f64::INFINITY, -3.5e-9, 999999.7, 0.0],
+        trace_p: f64::NAN,
+        flags: u32::MAX,
+    });
+    let path = write_log(&dir.path("log.csv"), &records, Backpressure::Block);
+    let (reader, back) = read_all(&path, false).unwrap();
+
+    assert_eq!(reader.header(), &header());
+    let profile = Profile::from_toml(&reader.header().profile_toml, "log").unwrap();
+    assert_eq!(profile, Profile::load("batch-one").unwrap());
+    assert_eq!(reader.columns().join(","), COLUMNS);
+    assert_eq!(back.len(), records.len());
+    for (i, (a, b)) in records.iter().zip(&back).enumerate() {
+        assert!(same(&a.rounded(), b), "row {i}: wrote {a:?}, read {b:?}");
+    }
+    // The documented precision.
+    let r = &back[1234];
+    let w = &records[1234];
+    assert!((r.ym_mm - w.ym_mm).abs() <= 5e-6 && (r.v_V - w.v_V).abs() <= 5e-6);
+    assert!(((r.theta[1] - w.theta[1]) / w.theta[1]).abs() <= 5e-6);
+    assert_eq!(reader.footer(), Some(&footer(records.len() as u64)));
+    assert!(reader.warnings().is_empty(), "{:?}", reader.warnings());
+    assert_eq!(reader.skipped_rows(), 0);
+}
+
+/// What `pandas.read_csv(f, comment='#')` needs: every `#` line is metadata (and no `#` elsewhere,
+/// since pandas cuts a line at `#`), no blank lines, one column row, then rows with as many
+/// fields, each cell a number pandas parses (`NaN`, `inf`, plain or exponent decimals).
+#[test]
+fn the_format_is_what_pandas_reads_with_comment_hash() {
+    let dir = TempDir::new("pandas");
+    let mut records: Vec<Record> = (0..3000).map(record).collect();
+    records[10].v_V = f64::NEG_INFINITY;
+    records[11].theta[0] = 3.2e-7;
+    let path = write_log(&dir.path("log.csv"), &records, Backpressure::Block);
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.ends_with('\n'));
+    let is_number = |c: &str| {
+        if matches!(c, "NaN" | "inf" | "-inf") {
+            return true;
+        }
+        let body = c.strip_prefix('-').unwrap_or(c);
+        let (mant, exp) = body.split_once('e').unwrap_or((body, "0"));
+        let (int, frac) = mant.split_once('.').unwrap_or((mant, "0"));
+        let exp = exp.strip_prefix('-').unwrap_or(exp);
+        [int, frac, exp]
+            .iter()
+            .all(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()))
+    };
+    let mut column_row = None;
+    let mut rows = 0;
+    for (i, line) in text.lines().enumerate() {
+        assert!(!line.trim().is_empty(), "blank line {}", i + 1);
+        if line.starts_with('#') {
+            continue;
+        }
+        assert!(
+            !line.contains('#'),
+            "line {}: '#' inside data: {line}",
+            i + 1
+        );
+        assert!(
+            !line.contains('"') && !line.contains(' '),
+            "line {}: {line}",
+            i + 1
+        );
+        match column_row {
+            None => column_row = Some(line.to_string()),
+            Some(_) => {
+                let cells: Vec<&str> = line.split(',').collect();
+                assert_eq!(cells.len(), 12, "line {}: {line}", i + 1);
+                for c in cells {
+                    assert!(is_number(c), "line {}: cell '{c}'", i + 1);
+                }
+                rows += 1;
+            }
+        }
+    }
+    assert_eq!(column_row.as_deref(), Some(COLUMNS));
+    assert_eq!(rows, records.len());
+    // Metadata sits only above the column row and below the last row.
+    let first_row = text.find(COLUMNS).unwrap();
+    assert!(text[..first_row].lines().all(|l| l.starts_with('#')));
+    assert!(text.starts_with(&format!("# ppybench {}\n", env!("CARGO_PKG_VERSION"))));
+    assert!(text.contains("\n# started_utc: 2025-01-04T14:13:20.123456Z\n"));
+    assert!(text.contains("\n# profile.toml | name = \"batch-one\"\n"));
+    assert!(text.contains("\n# stop_reason: done\n# summary_json: {\"profile\""));
+}
+
+#[test]
+fn count_mode_keeps_every_row() {
+    let dir = TempDir::new("count");
+    let records: Vec<Record> = (0..50_000).map(record).collect();
+    let mut w = LogWriter::create(&dir.path("log.csv"), &header(), Backpressure::Count).unwrap();
+    for r in &records {
+        w.push(r);
+    }
+    assert_eq!(w.rows(), 50_000);
+    let path = w.finish(&footer(50_000)).unwrap();
+    let (reader, back) = read_all(&path, false).unwrap();
+    assert_eq!(back.len(), records.len());
+    assert!(records
+        .iter()
+        .zip(&back)
+        .all(|(a, b)| same(&a.rounded(), b)));
+    assert!(reader.warnings().is_empty(), "{:?}", reader.warnings());
+}
+
+#[test]
+fn a_writer_dropped_without_finish_writes_an_aborted_footer() {
+    let dir = TempDir::new("aborted");
+    let path = dir.path("sub/dir/log.csv");
+    let result = std::panic::catch_unwind(|| {
+        let mut w = LogWriter::create(&path, &header(), Backpressure::Block).unwrap();
+        for k in 0..5000 {
+            w.push(&record(k));
+        }
+        panic!("controller blew up");
+    });
+    assert!(result.is_err());
+    let (reader, back) = read_all(&path, false).unwrap();
+    assert_eq!(back.len(), 5000);
+    let f = reader.footer().expect("footer");
+    assert_eq!(f.stop_reason, "aborted");
+    assert_eq!(f.samples, 5000);
+    assert_eq!(f.saturated_samples, 10);
+    assert_eq!(f.dropped_samples, 5);
+    assert!(reader.warnings().is_empty(), "{:?}", reader.warnings());
+}
+
+#[test]
+fn create_errors_name_the_path() {
+    let dir = TempDir::new("create");
+    std::fs::write(dir.path("a-file"), "x").unwrap();
+    let bad = dir.path("a-file").join("log.csv");
+    let msg = err_text(LogWriter::create(&bad, &header(), Backpressure::Block));
+    assert!(msg.contains("a-file"), "{msg}");
+    let mut h = header();
+    h.extra.push(("seed".into(), "1".into()));
+    let msg = err_text(LogWriter::create(
+        &dir.path("x.csv"),
+        &h,
+        Backpressure::Block,
+    ));
+    assert!(msg.contains("x.csv") && msg.contains("'seed'"), "{msg}");
+}
+
+#[test]
+fn default_path_goes_under_the_directory() {
+    let dir = TempDir::new("default-path");
+    let start = micros(1_736_000_000_123_456);
+    let path = default_log_path(&dir.path("logs"), "batch-one", "adaptive", start);
+    assert_eq!(
+        path,
+        dir.path("logs")
+            .join("20250104T141320.123Z_batch-one_adaptive.csv")
+    );
+    let written = write_log(&path, &[record(0)], Backpressure::Block);
+    assert_eq!(written, path);
+    assert!(path.is_file());
+}
+
+// A child process writes a log in real time; the parent SIGKILLs it after ~1.5 s. Every
+// complete row must parse, and rows pushed more than a flush period or two before the kill
+// must be on disk.
+
+const CHILD_ENV: &str = "PPYBENCH_TEST_LOG_CHILD";
+
+/// Writes rows at ~20 kHz (paced on sleeps), reporting its count on stdout. As the child
+/// (CHILD_ENV set) it runs until killed; as a plain test it writes a short log and checks it.
+#[test]
+fn child_writer_role() {
+    let (path, limit, _dir) = match std::env::var_os(CHILD_ENV) {
+        Some(p) => (PathBuf::from(p), 60 * 20_000, None),
+        None => {
+            let dir = TempDir::new("child-role");
+            (dir.path("log.csv"), 4_000, Some(dir))
+        }
+    };
+    let mut w = LogWriter::create(&path, &header(), Backpressure::Count).unwrap();
+    let start = Instant::now();
+    let mut out = std::io::stdout();
+    for k in 0..limit {
+        w.push(&record(k));
+        if k % 20 == 19 {
+            // Pace: 20 rows per ms of wall time.
+            let due = Duration::from_micros((k + 1) / 20 * 1000);
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        if k % 500 == 499 {
+            let _ = writeln!(out, "pushed {}", k + 1);
+            let _ = out.flush();
+        }
+    }
+    let path = w.finish(&footer(limit)).unwrap();
+    let (reader, back) = read_all(&path, false).unwrap();
+    assert_eq!(back.len() as u64, limit);
+    assert_eq!(reader.footer().map(|f| f.samples), Some(limit));
+}
+
+#[test]
+fn a_sigkilled_writer_leaves_complete_rows_that_all_parse() {
+    let dir = TempDir::new("sigkill");
+    let path = dir.path("killed.csv");
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "child_writer_role",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env(CHILD_ENV, &path)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader_thread = std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(n) = line.strip_prefix("pushed ") {
+                let _ = tx.send((Instant::now(), n.trim().parse::<u64>().unwrap()));
+            }
+        }
+    });
+    // Wait for the child's first rows, then let it run ~1.5 s.
+    let first = rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("child started");
+    std::thread::sleep(Duration::from_millis(1500));
+    let killed_at = Instant::now();
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    reader_thread.join().unwrap();
+    let reports: Vec<(Instant, u64)> = std::iter::once(first).chain(rx.try_iter()).collect();
+    let last_pushed = reports.last().unwrap().1;
+    // Rows the child had pushed 0.5 s before the kill: the writer hands over every 50 ms and
+    // writes every 100 ms, so these must be in the file.
+    let surely_written = reports
+        .iter()
+        .filter(|(t, _)| killed_at.duration_since(*t) >= Duration::from_millis(500))
+        .map(|r| r.1)
+        .max()
+        .unwrap_or(0);
+
+    let (reader, back) = read_all(&path, false).expect("every complete row parses");
+    assert!(reader.footer().is_none());
+    assert!(
+        reader.warnings().iter().any(|w| w.contains("no footer")),
+        "{:?}",
+        reader.warnings()
+    );
+    let n = back.len() as u64;
+    println!(
+        "{n} rows on disk; pushed {surely_written} by 0.5 s before the kill, {last_pushed} in all"
+    );
+    assert!(
+        n >= surely_written && n <= last_pushed + 500,
+        "{n} rows on disk; pushed {surely_written} by 0.5 s before the kill, {last_pushed} at the end"
+    );
+    assert!(n > 1000, "only {n} rows");
+    for (k, r) in back.iter().enumerate() {
+        assert!(same(&record(k as u64).rounded(), r), "row {k}: {r:?}");
+    }
+}
+
+/// Header + column row as the writer makes them, then `body`.
+fn hand_made(dir: &TempDir, name: &str, body: &str) -> PathBuf {
+    let path = dir.path(name);
+    let mut text = header().to_text().unwrap();
+    text.push_str(body);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn row(k: u64) -> String {
+    let mut out = Vec::new();
+    record(k).write_row(&mut out);
+    String::from_utf8(out).unwrap()
+}
+
+#[test]
+fn a_last_line_cut_off_mid_row_ends_with_a_warning() {
+    let dir = TempDir::new("truncated");
+    let full = write_log(
+        &dir.path("full.csv"),
+        &(0..100).map(record).collect::<Vec<_>>(),
+        Backpressure::Block,
+    );
+    let text = std::fs::read_to_string(full).unwrap();
+    let last_row_start = text.find(&row(99)).unwrap();
+    for cut in [5, row(99).len() - 1] {
+        // Cut inside row 99 (even right before its newline: its last cell may be short).
+        let path = dir.path("cut.csv");
+        std::fs::write(&path, &text[..last_row_start + cut]).unwrap();
+        let (reader, back) = read_all(&path, false).expect("not an error");
+        assert_eq!(back.len(), 99);
+        assert!(reader.footer().is_none());
+        let header_lines = header().to_text().unwrap().lines().count();
+        let line = header_lines + 100;
+        assert!(
+            reader
+                .warnings()
+                .iter()
+                .any(|w| w.contains(&format!("cut.csv:{line}:")) && w.contains("cut off")),
+            "{:?}",
+            reader.warnings()
+        );
+    }
+    // Cut inside the footer: rows all there, no footer, a warning.
+    let path = dir.path("cut-footer.csv");
+    let footer_at = text.find("# saturated_samples").unwrap();
+    std::fs::write(&path, &text[..footer_at + 5]).unwrap();
+    let (reader, back) = read_all(&path, false).unwrap();
+    assert_eq!(back.len(), 100);
+    assert!(reader.footer().is_none());
+    assert!(reader
+        .warnings()
+        .iter()
+        .any(|w| w.contains("footer line cut off")));
+    assert!(reader
+        .warnings()
+        .iter()
+        .any(|w| w.contains("incomplete footer")));
+}
+
+#[test]
+fn a_bad_cell_is_an_error_naming_line_and_column() {
+    let dir = TempDir::new("bad-cell");
+    let good = row(1);
+    let mut cells: Vec<&str> = good.trim_end().split(',').collect();
+    cells[3] = "0.1x3";
+    let bad = format!("{}\n", cells.join(","));
+    let path = hand_made(&dir, "bad.csv", &format!("{}{bad}{}", row(0), row(2)));
+    let line = header().to_text().unwrap().lines().count() + 2;
+    let mut reader = LogReader::open(&path, false).unwrap();
+    assert!(reader.next_record().unwrap().is_some());
+    let msg = err_text(reader.next_record());
+    assert!(msg.contains(&format!("bad.csv:{line}:")), "{msg}");
+    assert!(
+        msg.contains("column 'y_mm' (field 4)") && msg.contains("'0.1x3'"),
+        "{msg}"
+    );
+    // The stream is over after an error.
+    assert!(reader.next_record().unwrap().is_none());
+
+    // A bad flags cell, and a row with too few fields.
+    let mut cells: Vec<String> = row(1).trim_end().split(',').map(String::from).collect();
+    cells[11] = "-1".into();
+    let path = hand_made(&dir, "flags.csv", &format!("{}\n", cells.join(",")));
+    let msg = err_text(read_all(&path, false));
+    assert!(msg.contains("column 'flags' (field 12)"), "{msg}");
+    let path = hand_made(&dir, "short.csv", "1.0,2.0,3.0\n");
+    let msg = err_text(read_all(&path, false));
+    assert!(msg.contains("3 fields, the column row has 12"), "{msg}");
+    let path = hand_made(&dir, "long.csv", &format!("{},9\n", row(0).trim_end()));
+    let msg = err_text(read_all(&path, false));
+    assert!(msg.contains("13 fields, the column row has 12"), "{msg}");
+}
+
+#[test]
+fn lenient_skips_and_counts_bad_rows() {
+    let dir = TempDir::new("lenient");
+    let mut body = String::new();
+    for k in 0..10 {
+        match k {
+            2 => body.push_str("garbage\n"),
+            5 => body.push_str(&row(k).replace("0.00", "O.00")),
+            7 => body.push_str(&row(k).replacen(',', ",,", 1)),
+            _ => body.push_str(&row(k)),
+        }
+    }
+    body.push_str(&footer(10).to_text().unwrap());
+    let path = hand_made(&dir, "lenient.csv", &body);
+    let msg = err_text(read_all(&path, false));
+    assert!(msg.contains("lenient.csv:"), "{msg}");
+    let (reader, back) = read_all(&path, true).unwrap();
+    assert_eq!(back.len(), 7);
+    assert_eq!(reader.skipped_rows(), 3);
+    assert_eq!(reader.rows_read(), 7);
+    let skipped: Vec<&String> = reader
+        .warnings()
+        .iter()
+        .filter(|w| w.contains("row skipped"))
+        .collect();
+    assert_eq!(skipped.len(), 3, "{:?}", reader.warnings());
+    assert!(reader.footer().is_some());
+}
+
+#[test]
+fn missing_column_empty_file_and_foreign_files_are_clear_errors() {
+    let dir = TempDir::new("bad-files");
+    // A column row without v_V.
+    let text = header().to_text().unwrap().replace(",v_V,", ",");
+    let path = dir.path("no-v.csv");
+    std::fs::write(&path, text).unwrap();
+    let msg = err_text(LogReader::open(&path, true));
+    assert!(
+        msg.contains("missing column 'v_V'") && msg.contains("no-v.csv:"),
+        "{msg}"
+    );
+
+    let path = dir.path("empty.csv");
+    std::fs::write(&path, "").unwrap();
+    let msg = err_text(LogReader::open(&path, true));
+    assert!(
+        msg.contains("empty.csv") && msg.contains("empty file"),
+        "{msg}"
+    );
+
+    let path = dir.path("other.csv");
+    std::fs::write(&path, "time,value\n0,1\n").unwrap();
+    let msg = err_text(LogReader::open(&path, true));
+    assert!(
+        msg.contains("other.csv") && msg.contains("not a ppybench log"),
+        "{msg}"
+    );
+
+    let path = dir.path("header-only.csv");
+    std::fs::write(&path, "# ppybench 0.1.0\n# profile: x\n").unwrap();
+    let msg = err_text(LogReader::open(&path, true));
+    assert!(msg.contains("without the column row"), "{msg}");
+
+    let text = header().to_text().unwrap().replace("# seed: 42\n", "");
+    let path = dir.path("no-seed.csv");
+    std::fs::write(&path, text).unwrap();
+    let msg = err_text(LogReader::open(&path, true));
+    assert!(msg.contains("'# seed:'"), "{msg}");
+
+    let text = header()
+        .to_text()
+        .unwrap()
+        .replace("# seed: 42\n", "# seed: forty-two\n");
+    let path = dir.path("bad-seed.csv");
+    std::fs::write(&path, text).unwrap();
+    let msg = err_text(LogReader::open(&path, true));
+    assert!(
+        msg.contains("bad-seed.csv:6:") && msg.contains("'seed'"),
+        "{msg}"
+    );
+
+    let msg = err_text(LogReader::open(&dir.path("absent.csv"), false));
+    assert!(msg.contains("absent.csv"), "{msg}");
+}
+
+#[test]
+fn older_logs_without_optional_columns_and_with_extra_ones_read() {
+    let dir = TempDir::new("columns");
+    let text = header()
+        .to_text()
+        .unwrap()
+        .replace(COLUMNS, "flags,t_s,r_mm,ym_mm,y_mm,v_V,a1,a2,b1,b2,comment");
+    let path = dir.path("old.csv");
+    std::fs::write(&path, format!("{text}8,0.5,1,2,3,0.25,4,2,1,3,x\n")).unwrap();
+    let (_, back) = read_all(&path, false).unwrap();
+    assert_eq!(back.len(), 1);
+    let r = back[0];
+    assert_eq!((r.flags, r.t_s, r.y_mm, r.v_V), (8, 0.5, 3.0, 0.25));
+    assert!(r.yraw_mm.is_nan() && r.trace_p.is_nan());
+}
+
+#[test]
+fn metrics_of_a_replay_equal_the_live_run_bit_for_bit() {
+    let dir = TempDir::new("replay");
+    let path = dir.path("run.csv");
+    let (dur, h) = (300.0, 1e-3);
+    let mut live = Metrics::new(100.0, 120.0, dur, h);
+    let mut w = LogWriter::create(&path, &header(), Backpressure::Block).unwrap();
+    for k in 0..300_000 {
+        // What the runner does: round as the log will, feed metrics, log.
+        let rec = record(k).rounded();
+        live.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
+        w.push(&rec);
+    }
+    live.finish(dur);
+    w.finish(&footer(300_000)).unwrap();
+
+    let mut replay = Metrics::new(100.0, 120.0, dur, h);
+    let mut reader = LogReader::open(&path, false).unwrap();
+    while let Some(rec) = reader.next_record().unwrap() {
+        replay.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
+    }
+    replay.finish(dur);
+    assert_eq!(live.checkpoints().len(), 3);
+    let bits = |m: &Metrics| -> Vec<[u64; 6]> {
+        m.checkpoints()
+            .iter()
+            .map(|c| [c.t0_s, c.e_a, c.e_m, c.v_max, c.v_rms, c.samples as f64].map(f64::to_bits))
+            .collect()
+    };
+    assert_eq!(bits(&live), bits(&replay));
+    assert_eq!(live.rolling(), replay.rolling());
+}
