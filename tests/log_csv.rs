@@ -606,6 +606,57 @@ fn older_logs_without_optional_columns_and_with_extra_ones_read() {
 }
 
 #[test]
+fn seeking_to_a_resume_point_reads_the_same_rows_again() {
+    let dir = TempDir::new("seek");
+    let records: Vec<Record> = (0..10_000).map(record).collect();
+    let path = write_log(&dir.path("log.csv"), &records, Backpressure::Block);
+    let mut r = LogReader::open(&path, false).unwrap();
+    let start = r.resume_point();
+    let mut middle = None;
+    let mut n = 0;
+    while let Some(rec) = r.next_record().unwrap() {
+        assert!(same(&records[n].rounded(), &rec));
+        n += 1;
+        if n == 6000 {
+            middle = Some(r.resume_point());
+        }
+    }
+    let end = r.resume_point();
+    let warnings = r.warnings().to_vec();
+    assert!(r.footer().is_some());
+
+    r.seek(middle.unwrap()).unwrap();
+    assert!(r.footer().is_none());
+    assert_eq!(r.rows_read(), 6000);
+    let rec = r.next_record().unwrap().unwrap();
+    assert!(same(&records[6000].rounded(), &rec));
+    let rest = std::iter::from_fn(|| r.next_record().unwrap()).count();
+    assert_eq!(rest, 3999);
+    assert_eq!(r.footer(), Some(&footer(10_000)));
+    assert_eq!(r.warnings(), &warnings[..]);
+
+    r.seek(start).unwrap();
+    assert_eq!(r.by_ref().count(), 10_000);
+    r.seek(end).unwrap();
+    assert!(r.next_record().unwrap().is_none());
+    assert_eq!(r.warnings(), &warnings[..]);
+}
+
+#[test]
+fn a_file_without_line_ends_is_refused_without_reading_it_whole() {
+    let dir = TempDir::new("no-newlines");
+    let path = dir.path("blob.csv");
+    let mut blob = b"# ppybench 0.1.0\n# ".to_vec();
+    blob.resize(3 << 20, b'x');
+    std::fs::write(&path, blob).unwrap();
+    let msg = err_text(LogReader::open(&path, false));
+    assert!(
+        msg.contains("blob.csv") && msg.contains("line 2 is longer than"),
+        "{msg}"
+    );
+}
+
+#[test]
 fn metrics_of_a_replay_equal_the_live_run_bit_for_bit() {
     let dir = TempDir::new("replay");
     let path = dir.path("run.csv");

@@ -103,6 +103,14 @@ fn four_hour_run_has_nine_checkpoints_the_last_ending_with_the_run() {
         );
     }
     assert_eq!(cps[8].t_h, 14_300.0 / 3600.0);
+    assert_eq!(cps[8].t_end_s, d);
+    assert_eq!(cps[3].t_end_s, 3.0 * 1800.0 + 100.0);
+    // The summary JSON takes checkpoints as they are.
+    let json = serde_json::to_string(&cps[8]).unwrap();
+    assert!(
+        json.contains("\"t_h\":3.97") && json.contains("\"e_a\":1.42999"),
+        "{json}"
+    );
     // Nothing left for finish to add.
     m.finish(d);
     assert_eq!(m.checkpoints().len(), 9);
@@ -171,6 +179,7 @@ fn early_stop_ends_with_the_window_before_the_stop() {
     m.finish(4200.0);
     let cps = m.checkpoints();
     assert_eq!(t0s(cps), vec![0.0, 1800.0, 3600.0, 4100.0]);
+    assert_eq!(cps[3].t_end_s, 4200.0);
     assert_eq!(cps[3].samples, 100_000);
     // Factors 1.82 then 1.83, 50 s each.
     assert!(close(cps[3].e_a, 0.825, 1e-9), "{:?}", cps[3]);
@@ -220,6 +229,7 @@ fn a_run_shorter_than_the_window_has_one_short_checkpoint() {
     feed(&mut m, 40_000, |_| (1.0, 1.25, 0.0));
     let cps = m.checkpoints();
     assert_eq!(cps.len(), 1);
+    assert_eq!((cps[0].t0_s, cps[0].t_end_s), (0.0, 40.0));
     assert_eq!(cps[0].samples, 40_000);
     assert!(close(cps[0].e_a, 0.25, 1e-12));
 }

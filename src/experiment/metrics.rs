@@ -30,14 +30,17 @@
 use std::collections::VecDeque;
 
 use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
 
 /// The metrics over one window.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
     /// Start of the window, s.
     pub t0_s: f64,
     /// Start of the window, h.
     pub t_h: f64,
+    /// End of the window, s (t0 + T, or the end of a run shorter than T).
+    pub t_end_s: f64,
     /// Normalised average error (34).
     pub e_a: f64,
     /// Normalised maximum error (35).
@@ -56,6 +59,7 @@ pub struct Checkpoint {
 #[derive(Debug, Clone, Copy)]
 struct Acc {
     t0_s: f64,
+    t_end_s: f64,
     start_k: i64,
     end_k: i64,
     sum_e: f64,
@@ -70,9 +74,10 @@ struct Acc {
 }
 
 impl Acc {
-    fn new(t0_s: f64, start_k: i64, end_k: i64) -> Acc {
+    fn new(t0_s: f64, t_end_s: f64, start_k: i64, end_k: i64) -> Acc {
         Acc {
             t0_s,
+            t_end_s,
             start_k,
             end_k,
             sum_e: 0.0,
@@ -119,6 +124,7 @@ impl Acc {
         Checkpoint {
             t0_s: self.t0_s,
             t_h: self.t0_s / 3600.0,
+            t_end_s: self.t_end_s,
             e_a,
             e_m,
             v_max,
@@ -151,6 +157,8 @@ enum Next {
 #[derive(Debug, Clone)]
 pub struct Metrics {
     h: f64,
+    /// 1 / h.
+    rate: f64,
     window_s: f64,
     every_s: f64,
     duration_s: f64,
@@ -212,6 +220,7 @@ impl Metrics {
         let duration_k = ((duration_s / h).round() as i64).max(1);
         let mut m = Metrics {
             h,
+            rate: 1.0 / h,
             window_s,
             every_s: checkpoint_every_s,
             duration_s,
@@ -249,7 +258,7 @@ impl Metrics {
         if start + self.n <= self.duration_k {
             self.next = Next::Regular(j + 1);
             self.last_regular_start = Some(start);
-            return Some(Acc::new(t0, start, start + self.n));
+            return Some(Acc::new(t0, t0 + self.window_s, start, start + self.n));
         }
         self.next = Next::Done;
         let start = (self.duration_k - self.n).max(0);
@@ -257,7 +266,7 @@ impl Metrics {
             return None;
         }
         let t0 = (self.duration_s - self.window_s).max(0.0);
-        Some(Acc::new(t0, start, self.duration_k))
+        Some(Acc::new(t0, self.duration_s, start, self.duration_k))
     }
 
     /// Start times (s) of every checkpoint a full run will have, in order.
@@ -291,12 +300,14 @@ impl Metrics {
     /// A sample whose time is not finite or not after the previous one is ignored (counted
     /// in [`Metrics::ignored`]); so is anything after [`Metrics::finish`].
     pub fn push(&mut self, t_s: f64, ym: f64, y: f64, v: f64) {
-        let kf = (t_s / self.h).round();
-        if self.finished || !kf.is_finite() || kf.abs() > 9.0e15 {
+        let Some(k) = self.index(t_s) else {
+            self.ignored += 1;
+            return;
+        };
+        if self.finished {
             self.ignored += 1;
             return;
         }
-        let k = kf as i64;
         if self.last_k.is_some_and(|last| k <= last) {
             self.ignored += 1;
             return;
@@ -327,6 +338,20 @@ impl Metrics {
         self.close_active_before(k + 1);
 
         self.roll_push(entry);
+    }
+
+    /// The grid index round(t / h), or None for a time that is not finite or beyond ±2^52
+    /// samples. Rounds half away from zero without a libm call (as the log's rounding does).
+    #[inline]
+    fn index(&self, t_s: f64) -> Option<i64> {
+        // A multiplication: a division here would sit on every sample's critical path.
+        let x = t_s * self.rate;
+        if x.is_nan() || x.abs() >= 4.0e15 {
+            return None;
+        }
+        let t = x as i64;
+        let f = x - t as f64;
+        Some(t + (f >= 0.5) as i64 - (f <= -0.5) as i64)
     }
 
     fn roll_push(&mut self, e: Entry) {
@@ -401,17 +426,15 @@ impl Metrics {
         self.pending = None;
         self.next = Next::Done;
         let Some(last_k) = self.last_k else { return };
-        let asked = (end_t_s / self.h).round();
-        let (end_k, end_s) = if asked.is_finite() && asked >= (last_k + 1) as f64 {
-            (asked as i64, end_t_s)
-        } else {
-            (last_k + 1, (last_k + 1) as f64 * self.h)
+        let (end_k, end_s) = match self.index(end_t_s) {
+            Some(asked) if asked > last_k => (asked, end_t_s),
+            _ => (last_k + 1, (last_k + 1) as f64 * self.h),
         };
         let start_k = (end_k - self.n).max(0);
         if self.last_done_start == Some(start_k) {
             return;
         }
-        let mut acc = Acc::new((end_s - self.window_s).max(0.0), start_k, end_k);
+        let mut acc = Acc::new((end_s - self.window_s).max(0.0), end_s, start_k, end_k);
         for e in self.recent.iter().filter(|e| e.k >= start_k && e.k < end_k) {
             acc.add(e);
         }

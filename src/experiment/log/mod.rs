@@ -44,7 +44,7 @@ pub use format::{
 };
 
 use format::RowBuf;
-pub use reader::LogReader;
+pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
 
 /// The column row, in the order the writer writes them.
@@ -278,6 +278,12 @@ impl LogHeader {
         line(&mut s, "plant", &self.plant);
         line(&mut s, "controller", &self.controller);
         line(&mut s, "seed", &self.seed.to_string());
+        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
+            bail!(
+                "log header: sample_rate_hz must be a finite number > 0 (got {})",
+                self.sample_rate_hz
+            );
+        }
         // Shortest round-trip form: the reader gets the same f64 back.
         line(&mut s, "sample_rate_hz", &self.sample_rate_hz.to_string());
         for (k, v) in &self.extra {

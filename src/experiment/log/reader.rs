@@ -1,7 +1,7 @@
 //! The streaming log reader: header first, then one record at a time; never holds the file.
 
 use std::fs::File;
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -57,6 +57,10 @@ fn slot_index(slot: Slot) -> usize {
     }
 }
 
+/// Longest line accepted: a ppybench row is ~100 bytes, a header line a few hundred; a file
+/// without line ends is not read into memory whole.
+const MAX_LINE: usize = 1 << 20;
+
 /// Row problems listed one by one in `warnings()` (the count is in `skipped_rows()`).
 const MAX_ROW_WARNINGS: usize = 20;
 
@@ -87,6 +91,27 @@ pub struct LogReader {
     footer_lines: Vec<(u64, String, String)>,
     footer: Option<LogFooter>,
     done: bool,
+    /// Bytes of the file consumed so far (the start of the next line).
+    offset: u64,
+    /// Where the rows begin (after the column row).
+    data_start: u64,
+    /// `warnings.len()` when the end of the stream was reached.
+    end_warnings_from: usize,
+    /// (offset, line number) just after the last row read or skipped: footer lines past it
+    /// are read again after a seek.
+    row_end: (u64, u64),
+}
+
+/// A place between two rows of a log, to come back to with [`LogReader::seek`] (e.g. an
+/// index of one point per minute for seeking in a replay).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ResumePoint {
+    offset: u64,
+    line_no: u64,
+    rows: u64,
+    skipped: u64,
+    row_warnings: usize,
+    warnings: usize,
 }
 
 /// `# key: value` → (key, value); `# key:` gives an empty value.
@@ -155,6 +180,10 @@ impl LogReader {
             footer_lines: Vec::new(),
             footer: None,
             done: false,
+            offset: 0,
+            data_start: 0,
+            end_warnings_from: 0,
+            row_end: (0, 0),
         };
         r.read_header()?;
         Ok(r)
@@ -195,6 +224,14 @@ impl LogReader {
                     self.buf.extend_from_slice(chunk);
                     self.input.consume(k);
                     n += k;
+                    if n > MAX_LINE {
+                        bail!(
+                            "{}: line {} is longer than {} bytes: not a ppybench log",
+                            self.path.display(),
+                            self.line_no + 1,
+                            MAX_LINE
+                        );
+                    }
                 }
             }
         }
@@ -202,6 +239,7 @@ impl LogReader {
             self.len = 0;
             return Ok(None);
         }
+        self.offset += n as u64;
         self.line_no += 1;
         let complete = self.buf.last() == Some(&b'\n');
         if complete {
@@ -268,12 +306,12 @@ impl LogReader {
             let line_no = self.line_no;
             let text = self.text_line()?.to_string();
             if !text.starts_with('#') {
+                self.header.profile_toml = toml;
                 return self.read_columns(&text, &seen);
             }
             if let Some(rest) = text.strip_prefix(TOML_PREFIX) {
                 toml.push_str(rest.strip_prefix(' ').unwrap_or(rest));
                 toml.push('\n');
-                self.header.profile_toml = toml.clone();
                 continue;
             }
             let Some((k, v)) = key_value(&text) else {
@@ -351,6 +389,8 @@ impl LogReader {
             }
         }
         self.standard = self.slots.iter().copied().eq(KNOWN.iter().map(|k| k.1));
+        self.data_start = self.offset;
+        self.row_end = (self.offset, self.line_no);
         Ok(())
     }
 
@@ -517,10 +557,55 @@ impl LogReader {
         }
     }
 
+    /// Where the next record will come from.
+    pub fn resume_point(&self) -> ResumePoint {
+        ResumePoint {
+            offset: self.row_end.0,
+            line_no: self.row_end.1,
+            rows: self.rows,
+            skipped: self.skipped,
+            row_warnings: self.row_warnings,
+            warnings: if self.done {
+                self.end_warnings_from
+            } else {
+                self.warnings.len()
+            },
+        }
+    }
+
+    /// Continue reading from `point`, taken from [`LogReader::resume_point`] on this log
+    /// (earlier or later than where the reader is). Counters and warnings are as they were
+    /// at that point; the footer is read again at the end.
+    pub fn seek(&mut self, point: ResumePoint) -> Result<()> {
+        if point.offset < self.data_start {
+            bail!(
+                "{}: cannot seek to byte {}: the rows start at byte {}",
+                self.path.display(),
+                point.offset,
+                self.data_start
+            );
+        }
+        self.input
+            .seek(SeekFrom::Start(point.offset))
+            .with_context(|| format!("cannot seek in log {}", self.path.display()))?;
+        self.offset = point.offset;
+        self.line_no = point.line_no;
+        self.rows = point.rows;
+        self.skipped = point.skipped;
+        self.row_warnings = point.row_warnings;
+        self.warnings.truncate(point.warnings);
+        self.row_end = (point.offset, point.line_no);
+        self.footer_lines.clear();
+        self.footer = None;
+        self.done = false;
+        Ok(())
+    }
+
     /// The next record; None at the end of the rows. After an error the stream is over.
     pub fn next_record(&mut self) -> Result<Option<Record>> {
         while !self.done {
-            let Some(complete) = self.read_line()? else {
+            let line = self.read_line();
+            let Some(complete) = line.inspect_err(|_| self.done = true)? else {
                 self.end_of_stream()?;
                 break;
             };
@@ -552,12 +637,14 @@ impl LogReader {
             match result {
                 Ok(rec) => {
                     self.rows += 1;
+                    self.row_end = (self.offset, self.line_no);
                     return Ok(Some(rec));
                 }
                 Err(msg) => {
                     let msg = format!("{}: {msg}", self.at(self.line_no));
                     if self.lenient {
                         self.skipped += 1;
+                        self.row_end = (self.offset, self.line_no);
                         self.warn_row(format!("{msg}: row skipped"));
                     } else {
                         self.done = true;
@@ -585,6 +672,7 @@ impl LogReader {
 
     fn end_of_stream(&mut self) -> Result<()> {
         self.done = true;
+        self.end_warnings_from = self.warnings.len();
         if self.row_warnings > MAX_ROW_WARNINGS {
             self.warnings.push(format!(
                 "{} more bad rows not listed",
