@@ -39,11 +39,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Result};
 use chrono::{DateTime, SecondsFormat, Utc};
 
-pub use format::{
-    parse_f64, parse_u32, round_like_log, round_sig_like_log, scan_f64 as scan_f64_dbg, NumWriter,
-};
-
 use format::RowBuf;
+
+pub use format::{parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter};
 pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
 

@@ -17,8 +17,10 @@ use crate::plant::flags;
 
 /// Records per batch handed to the writer thread (~400 KiB).
 const BATCH: usize = 4096;
-/// Batches queued before the channel counts as full (~1.6 MiB, ~16 s at 1 kHz).
-const QUEUE: usize = 4;
+/// Batches queued before the channel counts as full: in real time a batch is ~50 ms of rows,
+/// so this rides out ~0.8 s of a stalled disk without a backpressure event; in batch runs
+/// it holds at most ~6.5 MiB.
+const QUEUE: usize = 16;
 /// A partial batch is handed over once it is this old, so a slow (real-time) producer's
 /// rows reach the file promptly.
 const HANDOVER: Duration = Duration::from_millis(50);
@@ -278,15 +280,20 @@ impl Output {
         if !(self.regular && self.unsynced) {
             return Ok(());
         }
-        self.unsynced = false;
         match &self.sync_tx {
-            // Full: the previous sync is still running; this one can wait for the next tick.
             Some(tx) => match tx.try_send(()) {
-                Ok(()) | Err(TrySendError::Full(())) => Ok(()),
-                Err(TrySendError::Disconnected(())) => self.stop_syncer(),
+                Ok(()) => self.unsynced = false,
+                // The previous sync is still running: ask again at the next tick.
+                Err(TrySendError::Full(())) => {}
+                // The syncer stopped on an error: report it.
+                Err(TrySendError::Disconnected(())) => self.stop_syncer()?,
             },
-            None => Ok(self.file.sync_data()?),
+            None => {
+                self.file.sync_data()?;
+                self.unsynced = false;
+            }
         }
+        Ok(())
     }
 
     /// Stop the syncer thread and return its error, if it had one.
