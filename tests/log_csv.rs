@@ -232,6 +232,21 @@ fn the_format_is_what_pandas_reads_with_comment_hash() {
 }
 
 #[test]
+fn a_log_saved_with_crlf_line_ends_reads_the_same() {
+    let dir = TempDir::new("crlf");
+    let records: Vec<Record> = (0..5000).map(record).collect();
+    let path = write_log(&dir.path("log.csv"), &records, Backpressure::Block);
+    let crlf = std::fs::read_to_string(&path).unwrap().replace('\n', "\r\n");
+    let path = dir.path("crlf.csv");
+    std::fs::write(&path, crlf).unwrap();
+    let (reader, back) = read_all(&path, false).unwrap();
+    assert_eq!(reader.header(), &header());
+    assert_eq!(back.len(), records.len());
+    assert!(records.iter().zip(&back).all(|(a, b)| same(&a.rounded(), b)));
+    assert_eq!(reader.footer(), Some(&footer(5000)));
+}
+
+#[test]
 fn count_mode_keeps_every_row() {
     let dir = TempDir::new("count");
     let records: Vec<Record> = (0..50_000).map(record).collect();

@@ -57,6 +57,40 @@ fn slot_index(slot: Slot) -> usize {
     }
 }
 
+/// A row in the writer's column order from `buf[..len]`, where `buf` has 8 readable bytes
+/// past `len` and `buf[len]` is not a digit. Err: (field, start, end) of the first bad cell.
+#[inline(always)]
+fn parse_standard(buf: &[u8], len: usize) -> std::result::Result<Record, (usize, usize, usize)> {
+    let mut vals = [0.0; 11];
+    let mut pos = 0;
+    for (i, val) in vals.iter_mut().enumerate() {
+        let (v, end) = scan_f64_padded(buf, pos, len);
+        match v {
+            // A cell ends at ',' or at the end of the line: here a ',' must follow.
+            Some(v) if end < len => {
+                *val = v;
+                pos = end + 1;
+            }
+            _ => return Err((i, pos, end)),
+        }
+    }
+    let (flags, end) = scan_u32(&buf[..len], pos);
+    match flags {
+        Some(flags) if end == len => Ok(Record {
+            t_s: vals[0],
+            r_mm: vals[1],
+            ym_mm: vals[2],
+            y_mm: vals[3],
+            yraw_mm: vals[4],
+            v_V: vals[5],
+            theta: [vals[6], vals[7], vals[8], vals[9]],
+            trace_p: vals[10],
+            flags,
+        }),
+        _ => Err((11, pos, end)),
+    }
+}
+
 /// Longest line accepted: a ppybench row is ~100 bytes, a header line a few hundred; a file
 /// without line ends is not read into memory whole.
 const MAX_LINE: usize = 1 << 20;
@@ -486,35 +520,7 @@ impl LogReader {
     /// the error text is only built for a bad row.
     #[inline(always)]
     fn parse_standard_row(&self) -> std::result::Result<Record, String> {
-        let (buf, len) = (&self.buf[..], self.len);
-        let mut vals = [0.0; 11];
-        let mut pos = 0;
-        for (i, val) in vals.iter_mut().enumerate() {
-            let (v, end) = scan_f64_padded(buf, pos, len);
-            match v {
-                // A cell ends at ',' or at the end of the line: here a ',' must follow.
-                Some(v) if end < len => {
-                    *val = v;
-                    pos = end + 1;
-                }
-                _ => return Err(self.row_error(i, pos, end)),
-            }
-        }
-        let (flags, end) = scan_u32(&buf[..len], pos);
-        match flags {
-            Some(flags) if end == len => Ok(Record {
-                t_s: vals[0],
-                r_mm: vals[1],
-                ym_mm: vals[2],
-                y_mm: vals[3],
-                yraw_mm: vals[4],
-                v_V: vals[5],
-                theta: [vals[6], vals[7], vals[8], vals[9]],
-                trace_p: vals[10],
-                flags,
-            }),
-            _ => Err(self.row_error(11, pos, end)),
-        }
+        parse_standard(&self.buf, self.len).map_err(|(i, start, end)| self.row_error(i, start, end))
     }
 
     /// What is wrong with field `i` (from `start` to `end`) of a standard row.
@@ -603,6 +609,9 @@ impl LogReader {
 
     /// The next record; None at the end of the rows. After an error the stream is over.
     pub fn next_record(&mut self) -> Result<Option<Record>> {
+        if let Some(rec) = self.next_in_place() {
+            return Ok(Some(rec));
+        }
         while !self.done {
             let line = self.read_line();
             let Some(complete) = line.inspect_err(|_| self.done = true)? else {
@@ -654,6 +663,35 @@ impl LogReader {
             }
         }
         Ok(None)
+    }
+
+    /// The common case without a copy: a whole standard row in the read buffer, with 8
+    /// bytes after it. Anything else (or any problem) is left to the general path.
+    #[inline]
+    fn next_in_place(&mut self) -> Option<Record> {
+        if !self.standard || self.done || !self.footer_lines.is_empty() {
+            return None;
+        }
+        let chunk = self.input.fill_buf().ok()?;
+        let nl = memchr::memchr(b'\n', chunk)?;
+        if chunk.len() < nl + 9 || chunk[0] == b'#' {
+            return None;
+        }
+        let len = if nl > 0 && chunk[nl - 1] == b'\r' {
+            nl - 1
+        } else {
+            nl
+        };
+        if len == 0 {
+            return None;
+        }
+        let rec = parse_standard(chunk, len).ok()?;
+        self.input.consume(nl + 1);
+        self.offset += nl as u64 + 1;
+        self.line_no += 1;
+        self.rows += 1;
+        self.row_end = (self.offset, self.line_no);
+        Some(rec)
     }
 
     fn footer_line(&mut self) -> Result<()> {
