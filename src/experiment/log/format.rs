@@ -389,24 +389,17 @@ fn put_uint(buf: &mut [u8], pos: usize, x: u64) -> usize {
 }
 
 /// Room for one row on the fast path: 12 numbers, separators, the newline.
-pub(super) const ROW_MAX: usize = 13 * NUM_MAX;
+pub const ROW_MAX: usize = 13 * NUM_MAX;
 
-/// Formats one number into a fixed buffer, or remembers that the row needs the slow path.
-pub(super) struct RowBuf {
-    pub buf: [u8; ROW_MAX],
+/// Writes numbers one after another into a byte slice with room, or remembers that one of
+/// them needs the exact (slow) form.
+pub(super) struct Cursor<'a> {
+    pub buf: &'a mut [u8],
     pub pos: usize,
     pub ok: bool,
 }
 
-impl RowBuf {
-    pub fn new() -> RowBuf {
-        RowBuf {
-            buf: [0; ROW_MAX],
-            pos: 0,
-            ok: true,
-        }
-    }
-
+impl Cursor<'_> {
     #[inline(always)]
     pub fn byte(&mut self, b: u8) {
         self.buf[self.pos] = b;
@@ -415,7 +408,7 @@ impl RowBuf {
 
     #[inline(always)]
     pub fn fixed(&mut self, x: f64, decimals: u32) {
-        match put_fixed(&mut self.buf, self.pos, x, decimals) {
+        match put_fixed(self.buf, self.pos, x, decimals) {
             Some(p) => self.pos = p,
             None => self.ok = false,
         }
@@ -423,7 +416,7 @@ impl RowBuf {
 
     #[inline(always)]
     pub fn sig(&mut self, x: f64, sig: u32) {
-        match put_sig(&mut self.buf, self.pos, x, sig) {
+        match put_sig(self.buf, self.pos, x, sig) {
             Some(p) => self.pos = p,
             None => self.ok = false,
         }
@@ -431,7 +424,7 @@ impl RowBuf {
 
     #[inline(always)]
     pub fn uint(&mut self, x: u64) {
-        self.pos = put_uint(&mut self.buf, self.pos, x);
+        self.pos = put_uint(self.buf, self.pos, x);
     }
 }
 

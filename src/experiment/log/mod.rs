@@ -39,9 +39,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Result};
 use chrono::{DateTime, SecondsFormat, Utc};
 
-use format::RowBuf;
+use format::Cursor;
 
-pub use format::{parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter};
+pub use format::{parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter, ROW_MAX};
 pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
 
@@ -99,63 +99,44 @@ impl Record {
         }
     }
 
-    /// Append this record as one CSV row (with its newline) to `out`. For many rows,
-    /// [`RowWriter`] is faster.
+    /// Append this record as one CSV row (with its newline) to `out`.
     pub fn write_row(&self, out: &mut Vec<u8>) {
-        RowWriter::new().write(self, out);
+        let mut buf = [0u8; ROW_MAX];
+        match put_row(&mut buf, 0, self) {
+            Some(n) => out.extend_from_slice(&buf[..n]),
+            None => write_row_exact(self, out),
+        }
     }
 }
 
-/// Formats records as CSV rows through one reused buffer: digits are written in place, the
-/// row is appended with one copy.
-pub struct RowWriter {
-    rb: RowBuf,
-}
-
-impl Default for RowWriter {
-    fn default() -> Self {
-        Self::new()
+/// Format `rec` as one CSV row (with its newline) at `buf[pos..]`, which must have
+/// [`ROW_MAX`] bytes of room (bytes past the row may be overwritten). Returns the end of the
+/// row, or None when a value needs the exact form ([`Record::write_row`] handles that).
+#[inline]
+pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
+    let mut c = Cursor { buf, pos, ok: true };
+    c.fixed(rec.t_s, T_DECIMALS);
+    for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
+        c.byte(b',');
+        c.fixed(x, MM_DECIMALS);
     }
-}
-
-impl RowWriter {
-    pub fn new() -> RowWriter {
-        RowWriter { rb: RowBuf::new() }
+    c.byte(b',');
+    c.fixed(rec.v_V, V_DECIMALS);
+    for x in rec.theta {
+        c.byte(b',');
+        c.sig(x, EST_SIG_DIGITS);
     }
-
-    /// Append `rec` as one CSV row (with its newline) to `out`.
-    #[inline]
-    pub fn write(&mut self, rec: &Record, out: &mut Vec<u8>) {
-        let rb = &mut self.rb;
-        rb.pos = 0;
-        rb.ok = true;
-        rb.fixed(rec.t_s, T_DECIMALS);
-        for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
-            rb.byte(b',');
-            rb.fixed(x, MM_DECIMALS);
-        }
-        rb.byte(b',');
-        rb.fixed(rec.v_V, V_DECIMALS);
-        for x in rec.theta {
-            rb.byte(b',');
-            rb.sig(x, EST_SIG_DIGITS);
-        }
-        rb.byte(b',');
-        rb.sig(rec.trace_p, EST_SIG_DIGITS);
-        rb.byte(b',');
-        rb.uint(rec.flags as u64);
-        rb.byte(b'\n');
-        if rb.ok {
-            out.extend_from_slice(&rb.buf[..rb.pos]);
-        } else {
-            write_row_exact(rec, out);
-        }
-    }
+    c.byte(b',');
+    c.sig(rec.trace_p, EST_SIG_DIGITS);
+    c.byte(b',');
+    c.uint(rec.flags as u64);
+    c.byte(b'\n');
+    c.ok.then_some(c.pos)
 }
 
 /// The slow path for a row with a value too large (or small) for the digit forms.
 #[cold]
-fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
+pub(super) fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
     let mut nw = NumWriter::new();
     nw.fixed(out, rec.t_s, T_DECIMALS);
     for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {

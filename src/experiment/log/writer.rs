@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 use chrono::Utc;
 
-use super::{LogFooter, LogHeader, Record, RowWriter, STOP_ABORTED};
+use super::{put_row, write_row_exact, LogFooter, LogHeader, Record, ROW_MAX, STOP_ABORTED};
 use crate::plant::flags;
 
 /// Records per batch handed to the writer thread (~400 KiB).
@@ -228,7 +228,10 @@ impl Drop for LogWriter {
 struct Output {
     file: File,
     regular: bool,
-    text: Vec<u8>,
+    /// Rows are formatted straight into this (WRITE_CHUNK + ROW_MAX bytes), no copy per row.
+    buf: Vec<u8>,
+    /// Bytes of `buf` in use.
+    pos: usize,
     unsynced: bool,
     /// Asks the syncer thread for a `sync_data`, so formatting goes on while the disk works.
     sync_tx: Option<SyncSender<()>>,
@@ -240,7 +243,8 @@ impl Output {
         let mut out = Output {
             file,
             regular,
-            text: Vec::with_capacity(WRITE_CHUNK + 64 * 1024),
+            buf: vec![0; WRITE_CHUNK + ROW_MAX],
+            pos: 0,
             unsynced: false,
             sync_tx: None,
             syncer: None,
@@ -267,10 +271,29 @@ impl Output {
     }
 
     fn write_out(&mut self) -> Result<()> {
-        if !self.text.is_empty() {
-            self.file.write_all(&self.text)?;
-            self.text.clear();
+        if self.pos > 0 {
+            self.file.write_all(&self.buf[..self.pos])?;
+            self.pos = 0;
             self.unsynced = true;
+        }
+        Ok(())
+    }
+
+    /// Append one row; write the chunk out when it is full.
+    #[inline]
+    fn row(&mut self, r: &Record) -> Result<()> {
+        match put_row(&mut self.buf, self.pos, r) {
+            Some(end) => self.pos = end,
+            None => {
+                let mut text = Vec::new();
+                write_row_exact(r, &mut text);
+                // An exact row is at most ~300 bytes: it fits in the ROW_MAX margin.
+                self.buf[self.pos..self.pos + text.len()].copy_from_slice(&text);
+                self.pos += text.len();
+            }
+        }
+        if self.pos >= WRITE_CHUNK {
+            self.write_out()?;
         }
         Ok(())
     }
@@ -324,7 +347,6 @@ fn writer_thread(
     recycle: mpsc::Sender<Vec<Record>>,
 ) -> Result<()> {
     let mut out = Output::new(file, regular);
-    let mut rw = RowWriter::new();
     let (mut samples, mut saturated, mut dropped) = (0u64, 0u64, 0u64);
     let mut next_flush = Instant::now() + FLUSH;
     let mut next_sync = Instant::now() + SYNC;
@@ -333,12 +355,9 @@ fn writer_thread(
         match rx.recv_timeout(wait) {
             Ok(Msg::Rows(mut rows)) => {
                 for r in &rows {
-                    rw.write(r, &mut out.text);
+                    out.row(r)?;
                     saturated += (r.flags & flags::SATURATED != 0) as u64;
                     dropped += (r.flags & (flags::MISSING | flags::CORRUPT) != 0) as u64;
-                    if out.text.len() >= WRITE_CHUNK {
-                        out.write_out()?;
-                    }
                 }
                 samples += rows.len() as u64;
                 rows.clear();
@@ -366,8 +385,8 @@ fn writer_thread(
                         (plain.to_text()?, Some(e))
                     }
                 };
-                out.text.extend_from_slice(text.as_bytes());
                 out.write_out()?;
+                out.file.write_all(text.as_bytes())?;
                 out.file.flush()?;
                 out.final_sync()?;
                 return bad.map_or(Ok(()), Err);
