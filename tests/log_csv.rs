@@ -236,13 +236,18 @@ fn a_log_saved_with_crlf_line_ends_reads_the_same() {
     let dir = TempDir::new("crlf");
     let records: Vec<Record> = (0..5000).map(record).collect();
     let path = write_log(&dir.path("log.csv"), &records, Backpressure::Block);
-    let crlf = std::fs::read_to_string(&path).unwrap().replace('\n', "\r\n");
+    let crlf = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace('\n', "\r\n");
     let path = dir.path("crlf.csv");
     std::fs::write(&path, crlf).unwrap();
     let (reader, back) = read_all(&path, false).unwrap();
     assert_eq!(reader.header(), &header());
     assert_eq!(back.len(), records.len());
-    assert!(records.iter().zip(&back).all(|(a, b)| same(&a.rounded(), b)));
+    assert!(records
+        .iter()
+        .zip(&back)
+        .all(|(a, b)| same(&a.rounded(), b)));
     assert_eq!(reader.footer(), Some(&footer(5000)));
 }
 
