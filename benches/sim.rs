@@ -7,8 +7,8 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
 
-use ppybench::experiment::signal::SignalGen;
 use ppybench::experiment::signal::Signal;
+use ppybench::experiment::signal::SignalGen;
 use ppybench::experiment::Profile;
 use ppybench::plant::sim::SimPlant;
 use ppybench::plant::Plant;

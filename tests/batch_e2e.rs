@@ -71,6 +71,24 @@ fn short_batch_run_per_controller_logs_every_sample() {
             "{cols}"
         );
         assert!(r.header().profile_toml.contains("[controller]"));
+
+        // A generic CSV reader that skips `#` lines (pandas' comment='#') reads it as is.
+        let mut generic = csv::ReaderBuilder::new()
+            .comment(Some(b'#'))
+            .from_path(&log)
+            .unwrap();
+        let names = generic.headers().unwrap().clone();
+        assert_eq!(names.len(), 12, "{names:?}");
+        let mut n = 0;
+        for row in generic.records() {
+            let row = row.unwrap();
+            assert_eq!(row.len(), names.len());
+            for cell in row.iter() {
+                assert!(cell.parse::<f64>().is_ok(), "cell '{cell}' is not a number");
+            }
+            n += 1;
+        }
+        assert_eq!(n, 30_000);
     }
 }
 

@@ -39,8 +39,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Result};
 use chrono::{DateTime, SecondsFormat, Utc};
 
-pub use format::{parse_f64, round_like_log, round_sig_like_log, NumWriter};
-pub use reader::LogReader;
+use format::Cursor;
+
+pub use format::{parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter, ROW_MAX};
+pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
 
 /// The column row, in the order the writer writes them.
@@ -98,24 +100,60 @@ impl Record {
     }
 
     /// Append this record as one CSV row (with its newline) to `out`.
-    pub fn write_row(&self, nw: &mut NumWriter, out: &mut Vec<u8>) {
-        nw.fixed(out, self.t_s, T_DECIMALS);
-        for x in [self.r_mm, self.ym_mm, self.y_mm, self.yraw_mm] {
-            out.push(b',');
-            nw.fixed(out, x, MM_DECIMALS);
+    pub fn write_row(&self, out: &mut Vec<u8>) {
+        let mut buf = [0u8; ROW_MAX];
+        match put_row(&mut buf, 0, self) {
+            Some(n) => out.extend_from_slice(&buf[..n]),
+            None => write_row_exact(self, out),
         }
-        out.push(b',');
-        nw.fixed(out, self.v_V, V_DECIMALS);
-        for x in self.theta {
-            out.push(b',');
-            nw.sig(out, x, EST_SIG_DIGITS);
-        }
-        out.push(b',');
-        nw.sig(out, self.trace_p, EST_SIG_DIGITS);
-        out.push(b',');
-        nw.uint(out, self.flags as u64);
-        out.push(b'\n');
     }
+}
+
+/// Format `rec` as one CSV row (with its newline) at `buf[pos..]`, which must have
+/// [`ROW_MAX`] bytes of room (bytes past the row may be overwritten). Returns the end of the
+/// row, or None when a value needs the exact form ([`Record::write_row`] handles that).
+#[inline]
+pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
+    let mut c = Cursor { buf, pos, ok: true };
+    c.fixed(rec.t_s, T_DECIMALS);
+    for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
+        c.byte(b',');
+        c.fixed(x, MM_DECIMALS);
+    }
+    c.byte(b',');
+    c.fixed(rec.v_V, V_DECIMALS);
+    for x in rec.theta {
+        c.byte(b',');
+        c.sig(x, EST_SIG_DIGITS);
+    }
+    c.byte(b',');
+    c.sig(rec.trace_p, EST_SIG_DIGITS);
+    c.byte(b',');
+    c.uint(rec.flags as u64);
+    c.byte(b'\n');
+    c.ok.then_some(c.pos)
+}
+
+/// The slow path for a row with a value too large (or small) for the digit forms.
+#[cold]
+pub(super) fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
+    let mut nw = NumWriter::new();
+    nw.fixed(out, rec.t_s, T_DECIMALS);
+    for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
+        out.push(b',');
+        nw.fixed(out, x, MM_DECIMALS);
+    }
+    out.push(b',');
+    nw.fixed(out, rec.v_V, V_DECIMALS);
+    for x in rec.theta {
+        out.push(b',');
+        nw.sig(out, x, EST_SIG_DIGITS);
+    }
+    out.push(b',');
+    nw.sig(out, rec.trace_p, EST_SIG_DIGITS);
+    out.push(b',');
+    nw.uint(out, rec.flags as u64);
+    out.push(b'\n');
 }
 
 /// Metadata written above the rows.
@@ -219,6 +257,12 @@ impl LogHeader {
         line(&mut s, "plant", &self.plant);
         line(&mut s, "controller", &self.controller);
         line(&mut s, "seed", &self.seed.to_string());
+        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
+            bail!(
+                "log header: sample_rate_hz must be a finite number > 0 (got {})",
+                self.sample_rate_hz
+            );
+        }
         // Shortest round-trip form: the reader gets the same f64 back.
         line(&mut s, "sample_rate_hz", &self.sample_rate_hz.to_string());
         for (k, v) in &self.extra {

@@ -1,13 +1,13 @@
 //! The streaming log reader: header first, then one record at a time; never holds the file.
 
 use std::fs::File;
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
 use chrono::{DateTime, Utc};
 
-use super::format::{parse_f64, parse_u32};
+use super::format::{scan_f64_padded, scan_u32};
 use super::{LogFooter, LogHeader, Record, FOOTER_KEYS, MAGIC, TOML_PREFIX};
 
 /// Where a column's value goes in a [`Record`].
@@ -42,6 +42,59 @@ const KNOWN: [(&str, Slot, bool); 12] = [
     ("flags", Slot::Flags, true),
 ];
 
+/// Index of a value slot in the order of [`KNOWN`] (flags and ignored columns are handled
+/// apart and never get here).
+fn slot_index(slot: Slot) -> usize {
+    match slot {
+        Slot::T => 0,
+        Slot::R => 1,
+        Slot::Ym => 2,
+        Slot::Y => 3,
+        Slot::Yraw => 4,
+        Slot::V => 5,
+        Slot::Theta(k) => 6 + k.min(3),
+        Slot::Trace | Slot::Flags | Slot::Ignore => 10,
+    }
+}
+
+/// A row in the writer's column order from `buf[..len]`, where `buf` has 8 readable bytes
+/// past `len` and `buf[len]` is not a digit. Err: (field, start, end) of the first bad cell.
+#[inline(always)]
+fn parse_standard(buf: &[u8], len: usize) -> std::result::Result<Record, (usize, usize, usize)> {
+    let mut vals = [0.0; 11];
+    let mut pos = 0;
+    for (i, val) in vals.iter_mut().enumerate() {
+        let (v, end) = scan_f64_padded(buf, pos, len);
+        match v {
+            // A cell ends at ',' or at the end of the line: here a ',' must follow.
+            Some(v) if end < len => {
+                *val = v;
+                pos = end + 1;
+            }
+            _ => return Err((i, pos, end)),
+        }
+    }
+    let (flags, end) = scan_u32(&buf[..len], pos);
+    match flags {
+        Some(flags) if end == len => Ok(Record {
+            t_s: vals[0],
+            r_mm: vals[1],
+            ym_mm: vals[2],
+            y_mm: vals[3],
+            yraw_mm: vals[4],
+            v_V: vals[5],
+            theta: [vals[6], vals[7], vals[8], vals[9]],
+            trace_p: vals[10],
+            flags,
+        }),
+        _ => Err((11, pos, end)),
+    }
+}
+
+/// Longest line accepted: a ppybench row is ~100 bytes, a header line a few hundred; a file
+/// without line ends is not read into memory whole.
+const MAX_LINE: usize = 1 << 20;
+
 /// Row problems listed one by one in `warnings()` (the count is in `skipped_rows()`).
 const MAX_ROW_WARNINGS: usize = 20;
 
@@ -58,7 +111,12 @@ pub struct LogReader {
     header: LogHeader,
     names: Vec<String>,
     slots: Vec<Slot>,
-    line: Vec<u8>,
+    /// The columns are exactly [`super::COLUMNS`]: rows take the straight-line path.
+    standard: bool,
+    /// The current line, then 8 zero bytes.
+    buf: Vec<u8>,
+    /// Length of the current line in `buf`.
+    len: usize,
     line_no: u64,
     rows: u64,
     skipped: u64,
@@ -67,6 +125,27 @@ pub struct LogReader {
     footer_lines: Vec<(u64, String, String)>,
     footer: Option<LogFooter>,
     done: bool,
+    /// Bytes of the file consumed so far (the start of the next line).
+    offset: u64,
+    /// Where the rows begin (after the column row).
+    data_start: u64,
+    /// `warnings.len()` when the end of the stream was reached.
+    end_warnings_from: usize,
+    /// (offset, line number) just after the last row read or skipped: footer lines past it
+    /// are read again after a seek.
+    row_end: (u64, u64),
+}
+
+/// A place between two rows of a log, to come back to with [`LogReader::seek`] (e.g. an
+/// index of one point per minute for seeking in a replay).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ResumePoint {
+    offset: u64,
+    line_no: u64,
+    rows: u64,
+    skipped: u64,
+    row_warnings: usize,
+    warnings: usize,
 }
 
 /// `# key: value` → (key, value); `# key:` gives an empty value.
@@ -124,7 +203,9 @@ impl LogReader {
             },
             names: Vec::new(),
             slots: Vec::new(),
-            line: Vec::with_capacity(256),
+            standard: false,
+            buf: Vec::with_capacity(256),
+            len: 0,
             line_no: 0,
             rows: 0,
             skipped: 0,
@@ -133,6 +214,10 @@ impl LogReader {
             footer_lines: Vec::new(),
             footer: None,
             done: false,
+            offset: 0,
+            data_start: 0,
+            end_warnings_from: 0,
+            row_end: (0, 0),
         };
         r.read_header()?;
         Ok(r)
@@ -142,30 +227,73 @@ impl LogReader {
         format!("{}:{line}", self.path.display())
     }
 
-    /// Next line into `self.line` without its line ending. None at end of file;
-    /// Some(false) for a last line that has no newline (cut off).
+    /// Next line into `self.buf` without its line ending (then 8 zero bytes, so the number
+    /// scanner can always load 8 bytes). None at end of file; Some(false) for a last line
+    /// that has no newline (cut off).
     fn read_line(&mut self) -> Result<Option<bool>> {
-        self.line.clear();
-        let n = self
-            .input
-            .read_until(b'\n', &mut self.line)
-            .with_context(|| format!("cannot read log {}", self.path.display()))?;
+        self.buf.clear();
+        // read_until, with a SIMD search for the line end (std's is a plain loop).
+        let mut n = 0;
+        loop {
+            let chunk = match self.input.fill_buf() {
+                Ok(c) => c,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    return Err(e)
+                        .with_context(|| format!("cannot read log {}", self.path.display()))
+                }
+            };
+            if chunk.is_empty() {
+                break;
+            }
+            match memchr::memchr(b'\n', chunk) {
+                Some(i) => {
+                    self.buf.extend_from_slice(&chunk[..=i]);
+                    self.input.consume(i + 1);
+                    n += i + 1;
+                    break;
+                }
+                None => {
+                    let k = chunk.len();
+                    self.buf.extend_from_slice(chunk);
+                    self.input.consume(k);
+                    n += k;
+                    if n > MAX_LINE {
+                        bail!(
+                            "{}: line {} is longer than {} bytes: not a ppybench log",
+                            self.path.display(),
+                            self.line_no + 1,
+                            MAX_LINE
+                        );
+                    }
+                }
+            }
+        }
         if n == 0 {
+            self.len = 0;
             return Ok(None);
         }
+        self.offset += n as u64;
         self.line_no += 1;
-        let complete = self.line.last() == Some(&b'\n');
+        let complete = self.buf.last() == Some(&b'\n');
         if complete {
-            self.line.pop();
+            self.buf.pop();
         }
-        if self.line.last() == Some(&b'\r') {
-            self.line.pop();
+        if self.buf.last() == Some(&b'\r') {
+            self.buf.pop();
         }
+        self.len = self.buf.len();
+        self.buf.extend_from_slice(&[0; 8]);
         Ok(Some(complete))
     }
 
+    /// The current line, without its line ending.
+    fn line(&self) -> &[u8] {
+        &self.buf[..self.len]
+    }
+
     fn text_line(&self) -> Result<&str> {
-        std::str::from_utf8(&self.line)
+        std::str::from_utf8(self.line())
             .map_err(|_| anyhow!("{}: not UTF-8 text", self.at(self.line_no)))
     }
 
@@ -174,7 +302,7 @@ impl LogReader {
         match self.read_line()? {
             None => bail!("{shown}: empty file, not a ppybench log"),
             Some(_) => {
-                let first = String::from_utf8_lossy(&self.line);
+                let first = String::from_utf8_lossy(self.line());
                 let first = first.trim_start_matches('\u{feff}');
                 let version = first
                     .strip_prefix(MAGIC)
@@ -200,7 +328,7 @@ impl LogReader {
                 ),
                 Some(c) => c,
             };
-            if self.line.is_empty() {
+            if self.len == 0 {
                 continue;
             }
             if !complete {
@@ -212,12 +340,12 @@ impl LogReader {
             let line_no = self.line_no;
             let text = self.text_line()?.to_string();
             if !text.starts_with('#') {
+                self.header.profile_toml = toml;
                 return self.read_columns(&text, &seen);
             }
             if let Some(rest) = text.strip_prefix(TOML_PREFIX) {
                 toml.push_str(rest.strip_prefix(' ').unwrap_or(rest));
                 toml.push('\n');
-                self.header.profile_toml = toml.clone();
                 continue;
             }
             let Some((k, v)) = key_value(&text) else {
@@ -294,6 +422,9 @@ impl LogReader {
                 bail!("{at}: missing column '{name}' (the column row is '{text}')");
             }
         }
+        self.standard = self.slots.iter().copied().eq(KNOWN.iter().map(|k| k.1));
+        self.data_start = self.offset;
+        self.row_end = (self.offset, self.line_no);
         Ok(())
     }
 
@@ -327,66 +458,102 @@ impl LogReader {
         self.footer.as_ref()
     }
 
+    fn fields_error(&self) -> String {
+        let n = self.line().iter().filter(|&&b| b == b',').count() + 1;
+        format!("{n} fields, the column row has {}", self.slots.len())
+    }
+
+    fn cell_error(&self, i: usize, start: usize, end: usize, what: &str) -> String {
+        format!(
+            "column '{}' (field {}): '{}' is not {what}",
+            self.names[i],
+            i + 1,
+            show(&self.line()[start..end])
+        )
+    }
+
+    /// One pass over the line: each cell is scanned and parsed in place.
     fn parse_row(&self) -> std::result::Result<Record, String> {
-        let nan = f64::NAN;
-        let mut rec = Record {
-            t_s: nan,
-            r_mm: nan,
-            ym_mm: nan,
-            y_mm: nan,
-            yraw_mm: nan,
-            v_V: nan,
-            theta: [nan; 4],
-            trace_p: nan,
-            flags: 0,
-        };
-        let mut n = 0;
-        for (i, cell) in self.line.split(|&b| b == b',').enumerate() {
-            let Some(&slot) = self.slots.get(i) else {
-                return Err(format!(
-                    "{} fields, the column row has {}",
-                    self.line.split(|&b| b == b',').count(),
-                    self.slots.len()
-                ));
-            };
-            n += 1;
-            let target = match slot {
-                Slot::T => &mut rec.t_s,
-                Slot::R => &mut rec.r_mm,
-                Slot::Ym => &mut rec.ym_mm,
-                Slot::Y => &mut rec.y_mm,
-                Slot::Yraw => &mut rec.yraw_mm,
-                Slot::V => &mut rec.v_V,
-                Slot::Theta(k) => &mut rec.theta[k],
-                Slot::Trace => &mut rec.trace_p,
-                Slot::Ignore => continue,
+        if self.standard {
+            return self.parse_standard_row();
+        }
+        let (buf, len) = (&self.buf[..], self.len);
+        // Values by slot index (no per-cell jump: a `match` per cell mispredicts).
+        let mut vals = [f64::NAN; 11];
+        let mut flags = 0;
+        let last = self.slots.len() - 1;
+        let mut pos = 0;
+        for (i, &slot) in self.slots.iter().enumerate() {
+            let end = match slot {
                 Slot::Flags => {
-                    rec.flags = parse_u32(cell).ok_or_else(|| {
-                        format!(
-                            "column 'flags' (field {}): '{}' is not a whole number",
-                            i + 1,
-                            show(cell)
-                        )
-                    })?;
-                    continue;
+                    let (v, end) = scan_u32(&buf[..len], pos);
+                    flags = v.ok_or_else(|| self.cell_error(i, pos, end, "a whole number"))?;
+                    end
+                }
+                Slot::Ignore => buf[pos..len]
+                    .iter()
+                    .position(|&b| b == b',')
+                    .map_or(len, |p| pos + p),
+                _ => {
+                    let (v, end) = scan_f64_padded(buf, pos, len);
+                    vals[slot_index(slot)] =
+                        v.ok_or_else(|| self.cell_error(i, pos, end, "a number"))?;
+                    end
                 }
             };
-            *target = parse_f64(cell).ok_or_else(|| {
-                format!(
-                    "column '{}' (field {}): '{}' is not a number",
-                    self.names[i],
-                    i + 1,
-                    show(cell)
-                )
-            })?;
+            pos = self.next_cell(i, last, end)?;
         }
-        if n < self.slots.len() {
-            return Err(format!(
-                "{n} fields, the column row has {}",
-                self.slots.len()
-            ));
+        Ok(Record {
+            t_s: vals[0],
+            r_mm: vals[1],
+            ym_mm: vals[2],
+            y_mm: vals[3],
+            yraw_mm: vals[4],
+            v_V: vals[5],
+            theta: [vals[6], vals[7], vals[8], vals[9]],
+            trace_p: vals[10],
+            flags,
+        })
+    }
+
+    /// [`Self::parse_row`] for the columns in the writer's order: no dispatch per cell, and
+    /// the error text is only built for a bad row.
+    #[inline(always)]
+    fn parse_standard_row(&self) -> std::result::Result<Record, String> {
+        parse_standard(&self.buf, self.len).map_err(|(i, start, end)| self.row_error(i, start, end))
+    }
+
+    /// What is wrong with field `i` (from `start` to `end`) of a standard row.
+    #[cold]
+    fn row_error(&self, i: usize, start: usize, end: usize) -> String {
+        let what = if i == 11 {
+            "a whole number"
+        } else {
+            "a number"
+        };
+        let cell = &self.line()[start..end];
+        let parses = if i == 11 {
+            super::format::parse_u32(cell).is_some()
+        } else {
+            super::format::parse_f64(cell).is_some()
+        };
+        if parses {
+            // The cell is fine: the row has too few or too many fields.
+            self.fields_error()
+        } else {
+            self.cell_error(i, start, end, what)
         }
-        Ok(rec)
+    }
+
+    /// After field `i` ended at `end`: the start of the next one, or an error when the row
+    /// has too few or too many fields.
+    #[inline(always)]
+    fn next_cell(&self, i: usize, last: usize, end: usize) -> std::result::Result<usize, String> {
+        let at_end = end >= self.len;
+        if (i < last) == at_end {
+            return Err(self.fields_error());
+        }
+        Ok(end + 1)
     }
 
     fn warn_row(&mut self, msg: String) {
@@ -396,15 +563,63 @@ impl LogReader {
         }
     }
 
+    /// Where the next record will come from.
+    pub fn resume_point(&self) -> ResumePoint {
+        ResumePoint {
+            offset: self.row_end.0,
+            line_no: self.row_end.1,
+            rows: self.rows,
+            skipped: self.skipped,
+            row_warnings: self.row_warnings,
+            warnings: if self.done {
+                self.end_warnings_from
+            } else {
+                self.warnings.len()
+            },
+        }
+    }
+
+    /// Continue reading from `point`, taken from [`LogReader::resume_point`] on this log
+    /// (earlier or later than where the reader is). Counters and warnings are as they were
+    /// at that point; the footer is read again at the end.
+    pub fn seek(&mut self, point: ResumePoint) -> Result<()> {
+        if point.offset < self.data_start {
+            bail!(
+                "{}: cannot seek to byte {}: the rows start at byte {}",
+                self.path.display(),
+                point.offset,
+                self.data_start
+            );
+        }
+        self.input
+            .seek(SeekFrom::Start(point.offset))
+            .with_context(|| format!("cannot seek in log {}", self.path.display()))?;
+        self.offset = point.offset;
+        self.line_no = point.line_no;
+        self.rows = point.rows;
+        self.skipped = point.skipped;
+        self.row_warnings = point.row_warnings;
+        self.warnings.truncate(point.warnings);
+        self.row_end = (point.offset, point.line_no);
+        self.footer_lines.clear();
+        self.footer = None;
+        self.done = false;
+        Ok(())
+    }
+
     /// The next record; None at the end of the rows. After an error the stream is over.
     pub fn next_record(&mut self) -> Result<Option<Record>> {
+        if let Some(rec) = self.next_in_place() {
+            return Ok(Some(rec));
+        }
         while !self.done {
-            let Some(complete) = self.read_line()? else {
+            let line = self.read_line();
+            let Some(complete) = line.inspect_err(|_| self.done = true)? else {
                 self.end_of_stream()?;
                 break;
             };
             if !complete {
-                let what = if self.line.first() == Some(&b'#') {
+                let what = if self.line().first() == Some(&b'#') {
                     "footer line"
                 } else {
                     "row"
@@ -416,10 +631,10 @@ impl LogReader {
                 self.end_of_stream()?;
                 break;
             }
-            if self.line.is_empty() {
+            if self.len == 0 {
                 continue;
             }
-            if self.line[0] == b'#' {
+            if self.buf[0] == b'#' {
                 self.footer_line()?;
                 continue;
             }
@@ -431,12 +646,14 @@ impl LogReader {
             match result {
                 Ok(rec) => {
                     self.rows += 1;
+                    self.row_end = (self.offset, self.line_no);
                     return Ok(Some(rec));
                 }
                 Err(msg) => {
                     let msg = format!("{}: {msg}", self.at(self.line_no));
                     if self.lenient {
                         self.skipped += 1;
+                        self.row_end = (self.offset, self.line_no);
                         self.warn_row(format!("{msg}: row skipped"));
                     } else {
                         self.done = true;
@@ -448,8 +665,37 @@ impl LogReader {
         Ok(None)
     }
 
+    /// The common case without a copy: a whole standard row in the read buffer, with 8
+    /// bytes after it. Anything else (or any problem) is left to the general path.
+    #[inline]
+    fn next_in_place(&mut self) -> Option<Record> {
+        if !self.standard || self.done || !self.footer_lines.is_empty() {
+            return None;
+        }
+        let chunk = self.input.fill_buf().ok()?;
+        let nl = memchr::memchr(b'\n', chunk)?;
+        if chunk.len() < nl + 9 || chunk[0] == b'#' {
+            return None;
+        }
+        let len = if nl > 0 && chunk[nl - 1] == b'\r' {
+            nl - 1
+        } else {
+            nl
+        };
+        if len == 0 {
+            return None;
+        }
+        let rec = parse_standard(chunk, len).ok()?;
+        self.input.consume(nl + 1);
+        self.offset += nl as u64 + 1;
+        self.line_no += 1;
+        self.rows += 1;
+        self.row_end = (self.offset, self.line_no);
+        Some(rec)
+    }
+
     fn footer_line(&mut self) -> Result<()> {
-        let text = String::from_utf8_lossy(&self.line).into_owned();
+        let text = String::from_utf8_lossy(self.line()).into_owned();
         match key_value(&text) {
             Some((k, v)) => self
                 .footer_lines
@@ -464,6 +710,7 @@ impl LogReader {
 
     fn end_of_stream(&mut self) -> Result<()> {
         self.done = true;
+        self.end_warnings_from = self.warnings.len();
         if self.row_warnings > MAX_ROW_WARNINGS {
             self.warnings.push(format!(
                 "{} more bad rows not listed",

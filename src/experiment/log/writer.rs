@@ -12,13 +12,15 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 use chrono::Utc;
 
-use super::{LogFooter, LogHeader, NumWriter, Record, STOP_ABORTED};
+use super::{put_row, write_row_exact, LogFooter, LogHeader, Record, ROW_MAX, STOP_ABORTED};
 use crate::plant::flags;
 
 /// Records per batch handed to the writer thread (~400 KiB).
 const BATCH: usize = 4096;
-/// Batches queued before the channel counts as full (~1.6 MiB, ~16 s at 1 kHz).
-const QUEUE: usize = 4;
+/// Batches queued before the channel counts as full: in real time a batch is ~50 ms of rows,
+/// so this rides out ~0.8 s of a stalled disk without a backpressure event; in batch runs
+/// it holds at most ~6.5 MiB.
+const QUEUE: usize = 16;
 /// A partial batch is handed over once it is this old, so a slow (real-time) producer's
 /// rows reach the file promptly.
 const HANDOVER: Duration = Duration::from_millis(50);
@@ -226,22 +228,111 @@ impl Drop for LogWriter {
 struct Output {
     file: File,
     regular: bool,
-    text: Vec<u8>,
+    /// Rows are formatted straight into this (WRITE_CHUNK + ROW_MAX bytes), no copy per row.
+    buf: Vec<u8>,
+    /// Bytes of `buf` in use.
+    pos: usize,
     unsynced: bool,
+    /// Asks the syncer thread for a `sync_data`, so formatting goes on while the disk works.
+    sync_tx: Option<SyncSender<()>>,
+    syncer: Option<JoinHandle<std::io::Result<()>>>,
 }
 
 impl Output {
+    fn new(file: File, regular: bool) -> Output {
+        let mut out = Output {
+            file,
+            regular,
+            buf: vec![0; WRITE_CHUNK + ROW_MAX],
+            pos: 0,
+            unsynced: false,
+            sync_tx: None,
+            syncer: None,
+        };
+        if regular {
+            // Without a clone (or a thread) the writer syncs inline instead.
+            if let Ok(clone) = out.file.try_clone() {
+                let (tx, rx) = mpsc::sync_channel::<()>(1);
+                let spawned = std::thread::Builder::new()
+                    .name("ppybench-log-sync".into())
+                    .spawn(move || {
+                        while rx.recv().is_ok() {
+                            clone.sync_data()?;
+                        }
+                        Ok(())
+                    });
+                if let Ok(handle) = spawned {
+                    out.sync_tx = Some(tx);
+                    out.syncer = Some(handle);
+                }
+            }
+        }
+        out
+    }
+
     fn write_out(&mut self) -> Result<()> {
-        if !self.text.is_empty() {
-            self.file.write_all(&self.text)?;
-            self.text.clear();
+        if self.pos > 0 {
+            self.file.write_all(&self.buf[..self.pos])?;
+            self.pos = 0;
             self.unsynced = true;
         }
         Ok(())
     }
 
-    fn sync(&mut self) -> Result<()> {
-        if self.regular && self.unsynced {
+    /// Append one row; write the chunk out when it is full.
+    #[inline]
+    fn row(&mut self, r: &Record) -> Result<()> {
+        match put_row(&mut self.buf, self.pos, r) {
+            Some(end) => self.pos = end,
+            None => {
+                let mut text = Vec::new();
+                write_row_exact(r, &mut text);
+                // An exact row is at most ~300 bytes: it fits in the ROW_MAX margin.
+                self.buf[self.pos..self.pos + text.len()].copy_from_slice(&text);
+                self.pos += text.len();
+            }
+        }
+        if self.pos >= WRITE_CHUNK {
+            self.write_out()?;
+        }
+        Ok(())
+    }
+
+    /// About once a second: have the data made durable, in the background if possible.
+    fn periodic_sync(&mut self) -> Result<()> {
+        if !(self.regular && self.unsynced) {
+            return Ok(());
+        }
+        match &self.sync_tx {
+            Some(tx) => match tx.try_send(()) {
+                Ok(()) => self.unsynced = false,
+                // The previous sync is still running: ask again at the next tick.
+                Err(TrySendError::Full(())) => {}
+                // The syncer stopped on an error: report it.
+                Err(TrySendError::Disconnected(())) => self.stop_syncer()?,
+            },
+            None => {
+                self.file.sync_data()?;
+                self.unsynced = false;
+            }
+        }
+        Ok(())
+    }
+
+    /// Stop the syncer thread and return its error, if it had one.
+    fn stop_syncer(&mut self) -> Result<()> {
+        self.sync_tx = None;
+        match self.syncer.take().map(|h| h.join()) {
+            None | Some(Ok(Ok(()))) => Ok(()),
+            Some(Ok(Err(e))) => Err(e.into()),
+            Some(Err(_)) => Err(anyhow!("the log sync thread panicked")),
+        }
+    }
+
+    /// The final sync, after the syncer has stopped.
+    fn final_sync(&mut self) -> Result<()> {
+        self.stop_syncer()?;
+        if self.regular {
             self.file.sync_data()?;
         }
         self.unsynced = false;
@@ -255,13 +346,7 @@ fn writer_thread(
     rx: Receiver<Msg>,
     recycle: mpsc::Sender<Vec<Record>>,
 ) -> Result<()> {
-    let mut out = Output {
-        file,
-        regular,
-        text: Vec::with_capacity(WRITE_CHUNK + 64 * 1024),
-        unsynced: false,
-    };
-    let mut nw = NumWriter::new();
+    let mut out = Output::new(file, regular);
     let (mut samples, mut saturated, mut dropped) = (0u64, 0u64, 0u64);
     let mut next_flush = Instant::now() + FLUSH;
     let mut next_sync = Instant::now() + SYNC;
@@ -270,12 +355,9 @@ fn writer_thread(
         match rx.recv_timeout(wait) {
             Ok(Msg::Rows(mut rows)) => {
                 for r in &rows {
-                    r.write_row(&mut nw, &mut out.text);
+                    out.row(r)?;
                     saturated += (r.flags & flags::SATURATED != 0) as u64;
                     dropped += (r.flags & (flags::MISSING | flags::CORRUPT) != 0) as u64;
-                    if out.text.len() >= WRITE_CHUNK {
-                        out.write_out()?;
-                    }
                 }
                 samples += rows.len() as u64;
                 rows.clear();
@@ -303,18 +385,17 @@ fn writer_thread(
                         (plain.to_text()?, Some(e))
                     }
                 };
-                out.text.extend_from_slice(text.as_bytes());
                 out.write_out()?;
+                out.file.write_all(text.as_bytes())?;
                 out.file.flush()?;
-                out.unsynced = true;
-                out.sync()?;
+                out.final_sync()?;
                 return bad.map_or(Ok(()), Err);
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => {
                 // Unreachable through LogWriter (it always sends Finish); keep the rows.
                 out.write_out()?;
-                return out.sync();
+                return out.final_sync();
             }
         }
         let now = Instant::now();
@@ -323,7 +404,7 @@ fn writer_thread(
             next_flush = now + FLUSH;
         }
         if now >= next_sync {
-            out.sync()?;
+            out.periodic_sync()?;
             next_sync = now + SYNC;
         }
     }
