@@ -33,6 +33,7 @@ struct Progress {
     every: u64,
     last_draw: Instant,
     next_tenth: u64,
+    k: u64,
 }
 
 impl Progress {
@@ -42,13 +43,19 @@ impl Progress {
             every: 1024,
             last_draw: Instant::now(),
             next_tenth: 1,
+            k: 0,
         }
     }
 }
 
 impl Observer for Progress {
-    fn sample(&mut self, rec: &Record, live: &Live) {
-        if live.k % self.every != 0 || live.total == 0 {
+    fn sample(&mut self, rec: &Record, live: &dyn Fn() -> Live) {
+        self.k += 1;
+        if self.k % self.every != 0 {
+            return;
+        }
+        let live = live();
+        if live.total == 0 {
             return;
         }
         let done = live.k as f64 / live.total as f64;

@@ -430,7 +430,7 @@ fn play(
             // While seeking, only the last window before the target is drawn.
             let drawing = target.is_none_or(|to| rec.t_s >= to - MAX_WINDOW_S);
             if drawing {
-                observer.sample(&rec, &live);
+                observer.sample(&rec, &|| live);
                 if let Some(e) = second {
                     if k % 64 == 0 {
                         let label = reestimate.clone().unwrap_or_default();

@@ -37,14 +37,21 @@ impl Pacer {
     /// Wait for the deadline of sample `k` (no wait at `Speed::Max`), then note when it came.
     pub fn wait(&mut self, k: u64) {
         let start = *self.start.get_or_insert_with(Instant::now);
-        if let Speed::Factor(_) = self.speed {
-            let deadline = start + self.period.mul_f64(k as f64);
-            let now = Instant::now();
-            if deadline > now {
-                std::thread::sleep(deadline - now);
+        match self.speed {
+            Speed::Factor(_) => {
+                let deadline = start + self.period.mul_f64(k as f64);
+                let now = Instant::now();
+                if deadline > now {
+                    std::thread::sleep(deadline - now);
+                }
+                self.timing.tick(Instant::now(), 1);
             }
+            // Unpaced: reading the clock every sample would cost more than the physics.
+            Speed::Max if k % UNPACED_CLOCK_EVERY == 0 => {
+                self.timing.tick(Instant::now(), if k == 0 { 1 } else { UNPACED_CLOCK_EVERY });
+            }
+            Speed::Max => {}
         }
-        self.timing.tick(Instant::now());
     }
 
     pub fn timing(&self) -> &Timing {
@@ -66,6 +73,8 @@ pub struct Timing {
 }
 
 const STATS_EVERY: u64 = 512;
+/// Samples between clock readings when unpaced.
+const UNPACED_CLOCK_EVERY: u64 = 1024;
 
 const JITTER_BIN_S: f64 = 10e-6;
 const JITTER_BINS: usize = 1000;
@@ -91,18 +100,20 @@ impl Timing {
         }
     }
 
-    fn tick(&mut self, now: Instant) {
-        if let Some(last) = self.last {
+    /// `n` samples have passed since the last tick (1 when paced).
+    fn tick(&mut self, now: Instant, n: u64) {
+        if let (Some(last), 1) = (self.last, n) {
             let period = now.duration_since(last).as_secs_f64();
             let dev = (period - self.nominal.as_secs_f64()).abs();
             let bin = ((dev / JITTER_BIN_S) as usize).min(JITTER_BINS - 1);
             self.jitter_bins[bin] += 1;
-        } else {
+        } else if self.first.is_none() {
             self.first = Some(now);
         }
         self.last = Some(now);
-        self.ticks += 1;
-        if self.ticks % STATS_EVERY == 0 {
+        let before = self.ticks;
+        self.ticks += n;
+        if self.ticks / STATS_EVERY != before / STATS_EVERY {
             self.cached = self.stats();
         }
     }

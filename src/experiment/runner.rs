@@ -15,7 +15,9 @@ use anyhow::Result;
 use crate::control::filters::{LowPass1, Lti2};
 use crate::control::{ControlInput, Controller, Estimate};
 use crate::experiment::guard::{Guard, GuardStats};
-use crate::experiment::log::{LogFooter, LogWriter, Record};
+use crate::experiment::log::{
+    round_like_log, LogFooter, LogWriter, Record, MM_DECIMALS, T_DECIMALS, V_DECIMALS,
+};
 use crate::experiment::metrics::{Checkpoint, Metrics};
 use crate::experiment::pacer::{Pacer, TimingStats};
 use crate::experiment::signal::{Signal, SignalGen};
@@ -86,9 +88,11 @@ pub struct Live {
     pub timing: TimingStats,
 }
 
-/// A front end's view of the run: called from the loop thread, must be quick.
+/// A front end's view of the run: called from the loop thread, must be quick. `live` builds
+/// the [`Live`] figures on demand, so an observer that looks only now and then costs nothing
+/// on the other samples.
 pub trait Observer {
-    fn sample(&mut self, _rec: &Record, _live: &Live) {}
+    fn sample(&mut self, _rec: &Record, _live: &dyn Fn() -> Live) {}
     fn checkpoint(&mut self, _cp: &Checkpoint) {}
 }
 
@@ -278,35 +282,36 @@ impl Runner {
             let (v_guarded, guard_flags) = self.guard.clip(v_requested);
             self.v_applied = self.plant.apply(v_guarded)?;
             let estimate = self.controller.estimate();
+            // Round as the log will hold it: metrics and the guard's figures see exactly what
+            // a replay reads. θ̂ is logged to 6 digits but feeds no figure, so it stays as is.
             let rec = Record {
-                t_s: sample.t_s,
-                r_mm: r,
-                ym_mm: ym,
-                y_mm: y,
-                yraw_mm: yraw,
-                v_V: self.v_applied,
+                t_s: round_like_log(sample.t_s, T_DECIMALS),
+                r_mm: round_like_log(r, MM_DECIMALS),
+                ym_mm: round_like_log(ym, MM_DECIMALS),
+                y_mm: round_like_log(y, MM_DECIMALS),
+                yraw_mm: round_like_log(yraw, MM_DECIMALS),
+                v_V: round_like_log(self.v_applied, V_DECIMALS),
                 theta: estimate.map_or([f64::NAN; 4], |e| e.theta),
                 trace_p: estimate.map_or(f64::NAN, |e| e.trace_p),
                 flags: sample.flags | guard_flags,
-            }
-            .rounded();
-            // Metrics and the guard's figures see exactly what the log holds, so a replay
-            // recomputes them bit for bit.
+            };
             self.guard.record(rec.v_V, rec.flags, h);
             self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
             if let Some(log) = &mut self.log {
                 log.push(&rec);
             }
-            let live = Live {
+            let (guard, total, dropped) = (self.guard.stats, self.total, self.dropped);
+            let (metrics, plant) = (&self.metrics, &self.plant);
+            let live = || Live {
                 k: k + 1,
-                total: self.total,
+                total,
                 h,
-                guard: self.guard.stats,
+                guard,
                 v_requested,
-                rolling: self.metrics.rolling(),
+                rolling: metrics.rolling(),
                 estimate,
-                counters: self.plant.counters(),
-                dropped: self.dropped,
+                counters: plant.counters(),
+                dropped,
                 timing: pacer.timing().stats_cached(),
             };
             observer.sample(&rec, &live);

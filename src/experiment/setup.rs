@@ -147,7 +147,7 @@ struct Collect<'a> {
 }
 
 impl Observer for Collect<'_> {
-    fn sample(&mut self, rec: &Record, _live: &Live) {
+    fn sample(&mut self, rec: &Record, _live: &dyn Fn() -> Live) {
         // The output at this sample answers the voltage held over the step before it.
         let v = std::mem::replace(&mut self.v_prev, rec.v_V);
         if self.error.is_none() && rec.y_mm.is_finite() {

@@ -152,7 +152,7 @@ impl FeedObserver {
         }
     }
 
-    fn publish(&mut self, rec: &Record, live: &Live) {
+    fn publish(&mut self, rec: &Record, live: Live) {
         let mut s = lock(&self.feed);
         if let Some(b) = self.current.take() {
             if s.buckets.len() as f64 * BUCKET_S >= MAX_WINDOW_S {
@@ -160,7 +160,7 @@ impl FeedObserver {
             }
             s.buckets.push_back(b);
         }
-        s.live = Some(*live);
+        s.live = Some(live);
         s.last = Some(*rec);
     }
 
@@ -176,13 +176,13 @@ impl FeedObserver {
 }
 
 impl Observer for FeedObserver {
-    fn sample(&mut self, rec: &Record, live: &Live) {
+    fn sample(&mut self, rec: &Record, live: &dyn Fn() -> Live) {
         let start = (rec.t_s / BUCKET_S).floor() * BUCKET_S;
         match &mut self.current {
             Some(b) if (rec.t_s - b.t) < BUCKET_S - 1e-9 => b.add(rec),
             _ => {
                 if self.current.is_some() {
-                    self.publish(rec, live);
+                    self.publish(rec, live());
                 }
                 let mut b = Bucket::new(start);
                 b.add(rec);
