@@ -53,7 +53,8 @@ fn fixed_mantissa(x: f64, decimals: u32) -> Option<(bool, u64)> {
     if m >= FIXED_LIMIT {
         return None;
     }
-    Some((scaled < 0.0 && m != 0, m))
+    // `&`, not `&&`: the sign is random from row to row, a branch would mispredict.
+    Some(((scaled < 0.0) & (m != 0), m))
 }
 
 /// The `f64` that the log's fixed-point text of `x` with `decimals` decimals parses back to.
