@@ -345,6 +345,14 @@ fn bad_parameters_are_errors() {
         let err = Metrics::try_new(t, e, d, h).unwrap_err().to_string();
         assert!(err.contains("must be a finite number > 0"), "{err}");
     }
+    let err = Metrics::try_new(100.0, 0.01, 14_400.0, H)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("overlap"), "{err}");
+    let err = Metrics::try_new(100.0, 1800.0, 1e300, H)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("too many samples"), "{err}");
     let m = Metrics::new(100.0, 1800.0, 14_400.0, 1.0 / 3000.0);
     assert_eq!(m.window_samples(), 300_000);
 }

@@ -187,6 +187,9 @@ pub struct Metrics {
     finished: bool,
 }
 
+/// Most windows open at once (T / E); the paper's settings have 1.
+const MAX_OVERLAP: f64 = 1000.0;
+
 fn positive(name: &str, x: f64) -> Result<()> {
     if !(x.is_finite() && x > 0.0) {
         bail!("metrics: {name} must be a finite number > 0 (got {x})");
@@ -216,6 +219,17 @@ impl Metrics {
         positive("checkpoint spacing", checkpoint_every_s)?;
         positive("duration", duration_s)?;
         positive("sample period h", h)?;
+        // Sample indices stay far from i64 overflow (and exact in f64).
+        if duration_s / h > 1e15 || window_s / h > 1e15 {
+            bail!("metrics: a run of {duration_s} s (window {window_s} s) at {h} s per sample has too many samples");
+        }
+        // Windows in flight at once: each sample is added to every one of them.
+        if window_s / checkpoint_every_s > MAX_OVERLAP {
+            bail!(
+                "metrics: checkpoints every {checkpoint_every_s} s with a {window_s} s window \
+                 would overlap more than {MAX_OVERLAP} times"
+            );
+        }
         let n = ((window_s / h).round() as i64).max(1);
         let duration_k = ((duration_s / h).round() as i64).max(1);
         let mut m = Metrics {
