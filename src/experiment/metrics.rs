@@ -354,7 +354,7 @@ impl Metrics {
         self.roll_push(entry);
     }
 
-    /// The grid index round(t / h), or None for a time that is not finite or beyond ±2^52
+    /// The grid index round(t / h), or None for a time that is not finite or beyond ±4·10^15
     /// samples. Rounds half away from zero without a libm call (as the log's rounding does).
     #[inline]
     fn index(&self, t_s: f64) -> Option<i64> {
