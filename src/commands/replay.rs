@@ -22,7 +22,7 @@ use crate::experiment::runner::{Observer, StopFlag};
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::tui::app::App;
-use crate::tui::feed::{lock, new_feed, Feed, FeedObserver, MAX_WINDOW_S};
+use crate::tui::feed::{lock, new_feed, Feed, FeedObserver};
 
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {
@@ -427,15 +427,13 @@ fn play(
             t_now = rec.t_s;
             let live = re.push(&rec);
             let second = reest.as_mut().map(|r| r.push(&rec));
-            // While seeking, only the last window before the target is drawn.
-            let drawing = target.is_none_or(|to| rec.t_s >= to - MAX_WINDOW_S);
-            if drawing {
-                observer.sample(&rec, &|| live);
-                if let Some(e) = second {
-                    if k % 64 == 0 {
-                        let label = reestimate.clone().unwrap_or_default();
-                        lock(feed).reestimate = Some((label, e));
-                    }
+            // Fed while seeking too (cheap: one lock per 10 ms bucket), so the panes show the
+            // window that leads up to wherever the seek ends, including the end of the log.
+            observer.sample(&rec, &|| live);
+            if let Some(e) = second {
+                if k % 64 == 0 {
+                    let label = reestimate.clone().unwrap_or_default();
+                    lock(feed).reestimate = Some((label, e));
                 }
             }
             while reported < re.metrics().checkpoints().len() {
