@@ -163,6 +163,7 @@ fn metrics_figure(all: &[LogDigest]) -> Figure {
                 x_label: "t0 [h]".into(),
                 y_label: "e_a [%]".into(),
                 series: per(|c| c.e_a),
+                legend_left: true,
                 ..Panel::default()
             },
             Panel {
@@ -170,6 +171,7 @@ fn metrics_figure(all: &[LogDigest]) -> Figure {
                 x_label: "t0 [h]".into(),
                 y_label: "e_m [%]".into(),
                 series: per(|c| c.e_m),
+                legend_left: true,
                 ..Panel::default()
             },
         ],
@@ -182,6 +184,7 @@ fn voltage_figure(all: &[LogDigest]) -> Figure {
         size: (1000, 500),
         panels: vec![Panel {
             title: format!("max |V| per {SLOW_STEP_S} s"),
+            legend_left: true,
             x_label: "t [h]".into(),
             y_label: "|V| [V]".into(),
             series: all
@@ -230,7 +233,8 @@ pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
         let s = stem(&d.path);
         out.extend(tracking_figure(d, false).save(dir, &format!("{s}_tracking_start"))?);
         out.extend(tracking_figure(d, true).save(dir, &format!("{s}_tracking_end"))?);
-        if !d.theta.is_empty() {
+        // Only the adaptive controller's estimate moves; a fixed θ is a flat line.
+        if !d.theta.is_empty() && d.summary.controller == "adaptive" {
             out.extend(poles_zero_figure(d).save(dir, &format!("{s}_poles_zero"))?);
         }
     }
@@ -255,6 +259,7 @@ pub fn model_figures(actuator: &Actuator, dir: &Path) -> Result<Vec<PathBuf>> {
             log_x: true,
             log_y: true,
             series: vec![Series::line("ratio", 0, ratio)],
+            legend_left: false,
         }],
     };
     let report = ModelReport::new(*actuator);

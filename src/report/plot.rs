@@ -72,6 +72,8 @@ pub struct Panel {
     pub log_x: bool,
     pub log_y: bool,
     pub series: Vec<Series>,
+    /// Put the legend at the upper left (where the data leave room) instead of the right.
+    pub legend_left: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -153,7 +155,7 @@ fn draw_panel<DB: DrawingBackend>(
         .iter()
         .map(|s| s.points.iter().filter_map(|&pt| transform(p, pt)).collect())
         .collect();
-    let (x0, x1) = range(data.iter().flatten().map(|q| q.0), 0.0);
+    let (x0, x1) = range(data.iter().flatten().map(|q| q.0), 0.01);
     let (y0, y1) = range(data.iter().flatten().map(|q| q.1), 0.05);
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, (FAMILY, 17))
@@ -169,7 +171,8 @@ fn draw_panel<DB: DrawingBackend>(
             format!("{:.3}", 10f64.powf(*v))
         }
     };
-    let plain = |v: &f64| format!("{}", (v * 1e4).round() / 1e4);
+    // `+ 0.0` keeps "-0" off the axis.
+    let plain = |v: &f64| format!("{}", (v * 1e4).round() / 1e4 + 0.0);
     let (log_x, log_y) = (p.log_x, p.log_y);
     chart
         .configure_mesh()
@@ -202,7 +205,11 @@ fn draw_panel<DB: DrawingBackend>(
             .label_font((FAMILY, 13))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
+            .position(if p.legend_left {
+                SeriesLabelPosition::UpperLeft
+            } else {
+                SeriesLabelPosition::UpperRight
+            })
             .draw()?;
     }
     Ok(())
