@@ -95,10 +95,9 @@ pub fn build_plant(profile: &Profile) -> Result<Box<dyn Plant>> {
 }
 
 fn open_serial(profile: &Profile) -> Result<Box<dyn Plant>> {
-    bail!(
-        "serial plant on {}: driver not merged yet",
-        profile.plant.port
-    )
+    Ok(Box::new(crate::plant::serial::SerialPlant::from_profile(
+        profile,
+    )?))
 }
 
 /// Where θ for fixed model-following came from (for the log header and the summary).
