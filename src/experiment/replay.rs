@@ -149,6 +149,8 @@ impl Recompute {
             longest_above_warn_s: self.guard.longest_above_warn_s,
             v_max: self.guard.v_max_abs,
             stop_reason,
+            achieved_hz: 0.0,
+            jitter_p99_s: 0.0,
             log: self.info.log_path.as_ref().map(|p| p.display().to_string()),
         }
     }

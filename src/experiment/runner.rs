@@ -22,6 +22,7 @@ use crate::experiment::metrics::{Checkpoint, Metrics};
 use crate::experiment::pacer::{Pacer, TimingStats};
 use crate::experiment::signal::{Signal, SignalGen};
 use crate::experiment::summary::{CheckpointRow, Summary, STOP_COMPLETED};
+use crate::experiment::profile::Speed;
 use crate::experiment::Profile;
 use crate::plant::{LinkCounters, Plant, PlantStop};
 
@@ -226,6 +227,11 @@ impl Runner {
             observer.checkpoint(cp);
         }
         let mut summary = self.summary(wall.elapsed().as_secs_f64(), stop_reason);
+        if let Speed::Factor(_) = pacer.speed() {
+            let t = pacer.timing().stats();
+            summary.achieved_hz = t.achieved_hz;
+            summary.jitter_p99_s = t.jitter_p99_s;
+        }
         if let Some(log) = self.log.take() {
             let footer = LogFooter {
                 ended_utc: chrono::Utc::now(),
@@ -348,6 +354,8 @@ impl Runner {
             longest_above_warn_s: g.longest_above_warn_s,
             v_max: g.v_max_abs,
             stop_reason,
+            achieved_hz: 0.0,
+            jitter_p99_s: 0.0,
             log: None,
         }
     }

@@ -41,6 +41,12 @@ pub struct Summary {
     /// Largest |V| applied over the whole run, V.
     pub v_max: f64,
     pub stop_reason: String,
+    /// Samples per wall second, and the 99th percentile of |sample period − nominal| (s):
+    /// the loop's timing when paced (0 for as-fast-as-possible runs).
+    #[serde(default)]
+    pub achieved_hz: f64,
+    #[serde(default)]
+    pub jitter_p99_s: f64,
     /// The log file, if one was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log: Option<String>,
@@ -91,6 +97,14 @@ impl Summary {
             self.longest_above_warn_s,
             self.v_max
         );
+        if self.jitter_p99_s > 0.0 {
+            let _ = writeln!(
+                out,
+                "loop timing: {:.3} samples/s achieved, p99 period jitter {:.3} ms",
+                self.achieved_hz,
+                1e3 * self.jitter_p99_s
+            );
+        }
         if let Some(log) = &self.log {
             let _ = writeln!(out, "log: {log}");
         }
@@ -238,6 +252,8 @@ mod tests {
             longest_above_warn_s: 0.0,
             v_max: 1.2,
             stop_reason: STOP_COMPLETED.into(),
+            achieved_hz: 0.0,
+            jitter_p99_s: 0.0,
             log: None,
         }
     }
