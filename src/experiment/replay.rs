@@ -10,9 +10,9 @@ use crate::experiment::guard::GuardStats;
 use crate::experiment::log::{LogHeader, LogReader, Record};
 use crate::experiment::metrics::Metrics;
 use crate::experiment::profile::EstimatorConfig;
-use crate::experiment::runner::{Live, RunInfo};
+use crate::experiment::runner::{summarize, Live, RunInfo, Tally};
 use crate::experiment::setup::CONTROLLER_KIND_KEY;
-use crate::experiment::summary::{CheckpointRow, Summary};
+use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::plant::{flags, LinkCounters};
 
@@ -129,30 +129,14 @@ impl Recompute {
     /// Close the run the way the live runner did and build its summary.
     pub fn finish(&mut self, stop_reason: String, wall_s: f64) -> Summary {
         self.metrics.finish(self.last_t + self.info.h);
-        Summary {
-            profile: self.info.profile.clone(),
-            controller: self.info.controller.clone(),
-            plant: self.info.plant.clone(),
-            seed: self.info.seed,
+        let tally = Tally {
             samples: self.samples,
-            duration_s: self.samples as f64 * self.info.h,
-            wall_s,
-            checkpoints: self
-                .metrics
-                .checkpoints()
-                .iter()
-                .map(CheckpointRow::from)
-                .collect(),
-            saturated_samples: self.guard.saturated_samples,
-            dropped_samples: self.dropped,
-            above_warn_s: self.guard.above_warn_s,
-            longest_above_warn_s: self.guard.longest_above_warn_s,
-            v_max: self.guard.v_max_abs,
-            stop_reason,
-            achieved_hz: 0.0,
-            jitter_p99_s: 0.0,
-            log: self.info.log_path.as_ref().map(|p| p.display().to_string()),
-        }
+            dropped: self.dropped,
+            guard: self.guard,
+        };
+        let mut summary = summarize(&self.info, &tally, &self.metrics, stop_reason, wall_s);
+        summary.log = self.info.log_path.as_ref().map(|p| p.display().to_string());
+        summary
     }
 }
 

@@ -333,31 +333,50 @@ impl Runner {
     }
 
     fn summary(&self, wall_s: f64, stop_reason: String) -> Summary {
-        let g = self.guard.stats;
-        Summary {
-            profile: self.info.profile.clone(),
-            controller: self.info.controller.clone(),
-            plant: self.info.plant.clone(),
-            seed: self.info.seed,
+        let tally = Tally {
             samples: self.samples,
-            duration_s: self.samples as f64 * self.info.h,
-            wall_s,
-            checkpoints: self
-                .metrics
-                .checkpoints()
-                .iter()
-                .map(CheckpointRow::from)
-                .collect(),
-            saturated_samples: g.saturated_samples,
-            dropped_samples: self.dropped,
-            above_warn_s: g.above_warn_s,
-            longest_above_warn_s: g.longest_above_warn_s,
-            v_max: g.v_max_abs,
-            stop_reason,
-            achieved_hz: 0.0,
-            jitter_p99_s: 0.0,
-            log: None,
-        }
+            dropped: self.dropped,
+            guard: self.guard.stats,
+        };
+        summarize(&self.info, &tally, &self.metrics, stop_reason, wall_s)
+    }
+}
+
+/// What a run counted, live or recomputed from its log.
+#[derive(Debug, Clone, Copy)]
+pub struct Tally {
+    pub samples: u64,
+    pub dropped: u64,
+    pub guard: GuardStats,
+}
+
+/// The summary of a run from its facts, counts and metrics (live and replay build it alike).
+pub fn summarize(
+    info: &RunInfo,
+    tally: &Tally,
+    metrics: &Metrics,
+    stop_reason: String,
+    wall_s: f64,
+) -> Summary {
+    let g = &tally.guard;
+    Summary {
+        profile: info.profile.clone(),
+        controller: info.controller.clone(),
+        plant: info.plant.clone(),
+        seed: info.seed,
+        samples: tally.samples,
+        duration_s: tally.samples as f64 * info.h,
+        wall_s,
+        checkpoints: metrics.checkpoints().iter().map(CheckpointRow::from).collect(),
+        saturated_samples: g.saturated_samples,
+        dropped_samples: tally.dropped,
+        above_warn_s: g.above_warn_s,
+        longest_above_warn_s: g.longest_above_warn_s,
+        v_max: g.v_max_abs,
+        stop_reason,
+        achieved_hz: 0.0,
+        jitter_p99_s: 0.0,
+        log: None,
     }
 }
 
