@@ -298,12 +298,30 @@ fn rolling_matches_the_definition_over_the_last_window() {
         samples.push((ym, y, 0.0));
         m.push(t, ym, y, 0.0);
         if k % 997 == 0 && k > 0 {
-            let start = (k as usize + 1).saturating_sub(2000);
+            // Buckets of 10 samples (10 ms): the bucket of k and the 199 before it.
+            let start = ((k as usize / 10) * 10 + 10).saturating_sub(2000);
             let (ea, em, _, _) = brute(&samples, start, k as usize + 1);
             let (ra, rm) = m.rolling().unwrap();
             assert!(close(ra, ea, 1e-9), "k={k}: {ra} vs {ea}");
             assert_eq!(rm, em, "k={k}");
         }
+    }
+}
+
+#[test]
+fn rolling_window_edge_moves_a_bucket_at_a_time() {
+    // T = 25 ms, buckets of 10 ms: two whole buckets in reach, the older edge on a bucket
+    // boundary. y_m = 1 throughout; the error is k (mm) on sample k, so e_m names the newest
+    // sample and e_a the oldest one still counted.
+    let mut m = Metrics::new(0.025, 1.0, 1.0, H);
+    for k in 0..=47u64 {
+        m.push(k as f64 * H, 1.0, 1.0 + k as f64, 0.0);
+        let first = (k / 10 * 10).saturating_sub(10);
+        let n = (k - first + 1) as f64;
+        let mean: f64 = (first..=k).map(|j| j as f64).sum::<f64>() / n;
+        let (ea, em) = m.rolling().unwrap();
+        assert_eq!(em, k as f64, "k={k}");
+        assert!(close(ea, mean, 1e-12), "k={k}: {ea} vs {mean}");
     }
 }
 
@@ -355,4 +373,55 @@ fn bad_parameters_are_errors() {
     assert!(err.contains("too many samples"), "{err}");
     let m = Metrics::new(100.0, 1800.0, 14_400.0, 1.0 / 3000.0);
     assert_eq!(m.window_samples(), 300_000);
+}
+
+#[test]
+fn early_stop_window_is_exact_across_gaps_and_missing_samples() {
+    // A 10 s window, stopped at 37.3 s of a 100 s run, with the link dropping stretches and
+    // single samples: the final window is summed sample by sample, as the definition says.
+    let mut m = Metrics::new(10.0, 30.0, 100.0, H);
+    let mut kept = Vec::new();
+    let mut s = 0x853c_49e6_748f_ea9bu64;
+    for k in 0..37_300u64 {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        if (29_000..29_500).contains(&k) || s % 13 == 0 {
+            continue;
+        }
+        let t = k as f64 * H;
+        let ym = (0.7 * t).sin() + 0.1;
+        let y = if s % 17 == 0 {
+            f64::NAN
+        } else {
+            ym + ((s >> 20) as f64 / (1u64 << 44) as f64 - 0.5) * 0.05
+        };
+        let v = (1.3 * t).cos();
+        kept.push((k, ym, y, v));
+        m.push(t, ym, y, v);
+    }
+    m.finish(37.3);
+    let last = *m.checkpoints().last().unwrap();
+    assert!((last.t0_s - 27.3).abs() < 1e-9, "{last:?}");
+    let (mut se, mut sy, mut me, mut my, mut sv, mut mv) = (0.0, 0.0, 0.0f64, 0.0f64, 0.0, 0.0f64);
+    let (mut valid, mut missing, mut nv) = (0u64, 0u64, 0u64);
+    for &(_, ym, y, v) in kept.iter().filter(|x| x.0 >= 27_300) {
+        if y.is_finite() {
+            se += (y - ym).abs();
+            sy += ym.abs();
+            me = me.max((y - ym).abs());
+            my = my.max(ym.abs());
+            valid += 1;
+        } else {
+            missing += 1;
+        }
+        sv += v * v;
+        mv = mv.max(v.abs());
+        nv += 1;
+    }
+    assert_eq!((last.samples, last.missing), (valid, missing));
+    assert_eq!(last.e_a.to_bits(), (se / sy).to_bits());
+    assert_eq!(last.e_m.to_bits(), (me / my).to_bits());
+    assert_eq!(last.v_max.to_bits(), mv.to_bits());
+    assert_eq!(last.v_rms.to_bits(), (sv / nv as f64).sqrt().to_bits());
 }

@@ -23,6 +23,13 @@
 //! A window without one valid sample has NaN metrics; a window where y_m is 0 throughout has
 //! e_a, e_m = inf (or NaN when y = y_m too), as IEEE division gives.
 //!
+//! **Rolling figures** (live display only) are kept per bucket of 10 ms (at least one sample):
+//! sums and maxima per bucket, so a sample costs O(1) and nothing per sample is searched. The
+//! rolling window is the bucket of the newest sample and the floor(T / bucket) − 1 buckets
+//! before it, so its older edge moves a bucket at a time: it spans the last T less at most one
+//! bucket (two when the bucket does not divide T), or the whole run while that is shorter.
+//! Checkpoints are exact, sample by sample.
+//!
 //! Feeding the same numbers in the same order gives bit-identical results, so a replay of a
 //! log reproduces the live run when the run feeds the values as logged
 //! ([`crate::experiment::log::Record::rounded`]).
@@ -135,7 +142,7 @@ impl Acc {
     }
 }
 
-/// One pushed sample as the rolling window keeps it.
+/// One pushed sample as the windows see it.
 #[derive(Debug, Clone, Copy)]
 struct Entry {
     k: i64,
@@ -144,6 +151,57 @@ struct Entry {
     v: f64,
     valid: bool,
 }
+
+/// A sample as the tail keeps it (for the window of an early stop): 32 bytes, a missing one
+/// marked by `ae` = NaN (|y − y_m| of finite values never is).
+#[derive(Debug, Clone, Copy)]
+struct TailEntry {
+    k: i64,
+    ae: f64,
+    aym: f64,
+    v: f64,
+}
+
+impl TailEntry {
+    fn entry(&self) -> Entry {
+        let valid = !self.ae.is_nan();
+        Entry {
+            k: self.k,
+            ae: if valid { self.ae } else { 0.0 },
+            aym: self.aym,
+            v: self.v,
+            valid,
+        }
+    }
+}
+
+/// Sums and maxima of the valid samples of one rolling bucket.
+#[derive(Debug, Clone, Copy)]
+struct Bucket {
+    /// Bucket number, floor(k / bucket size).
+    b: i64,
+    sum_e: f64,
+    sum_ym: f64,
+    max_e: f64,
+    max_ym: f64,
+    valid: u64,
+}
+
+impl Bucket {
+    fn empty(b: i64) -> Bucket {
+        Bucket {
+            b,
+            sum_e: 0.0,
+            sum_ym: 0.0,
+            max_e: 0.0,
+            max_ym: 0.0,
+            valid: 0,
+        }
+    }
+}
+
+/// Seconds per rolling bucket.
+const BUCKET_S: f64 = 0.01;
 
 /// Where the checkpoint schedule stands.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -173,8 +231,23 @@ pub struct Metrics {
     active: Vec<Acc>,
     done: Vec<Checkpoint>,
     last_done_start: Option<i64>,
-    // Rolling window: the last n samples, with running sums and monotonic max deques.
-    recent: VecDeque<Entry>,
+    /// Start of the pending window, or i64::MAX: the cheap test for "nothing to schedule".
+    pending_start: i64,
+    /// End of the first active window, or i64::MAX.
+    first_end: i64,
+    /// The last n samples pushed, oldest at `tail_pos` once full: only an early stop's
+    /// final window reads them.
+    tail: Vec<TailEntry>,
+    tail_pos: usize,
+    // Rolling window over buckets: the bucket being filled, the completed ones still in
+    // reach (non-empty only), their running sums and monotonic max deques.
+    bucket_len: i64,
+    /// Buckets in a rolling window, floor(n / bucket_len) >= 1.
+    buckets: i64,
+    cur: Bucket,
+    /// First index past the bucket being filled (i64::MIN before the first sample).
+    cur_end_k: i64,
+    closed: VecDeque<Bucket>,
     roll_sum_e: f64,
     roll_sum_ym: f64,
     roll_valid: u64,
@@ -232,6 +305,7 @@ impl Metrics {
         }
         let n = ((window_s / h).round() as i64).max(1);
         let duration_k = ((duration_s / h).round() as i64).max(1);
+        let bucket_len = ((BUCKET_S / h).round() as i64).clamp(1, n);
         let mut m = Metrics {
             h,
             rate: 1.0 / h,
@@ -246,7 +320,15 @@ impl Metrics {
             active: Vec::new(),
             done: Vec::new(),
             last_done_start: None,
-            recent: VecDeque::with_capacity(n.min(1 << 22) as usize + 1),
+            pending_start: i64::MAX,
+            first_end: i64::MAX,
+            tail: Vec::with_capacity(n.min(1 << 22) as usize),
+            tail_pos: 0,
+            bucket_len,
+            buckets: n / bucket_len,
+            cur: Bucket::empty(i64::MIN),
+            cur_end_k: i64::MIN,
+            closed: VecDeque::new(),
             roll_sum_e: 0.0,
             roll_sum_ym: 0.0,
             roll_valid: 0,
@@ -259,6 +341,7 @@ impl Metrics {
             finished: false,
         };
         m.pending = m.schedule_next();
+        m.refresh_marks();
         Ok(m)
     }
 
@@ -291,7 +374,8 @@ impl Metrics {
             pending: None,
             active: Vec::new(),
             done: Vec::new(),
-            recent: VecDeque::new(),
+            tail: Vec::new(),
+            closed: VecDeque::new(),
             roll_max_e: VecDeque::new(),
             roll_max_ym: VecDeque::new(),
             ..*self
@@ -338,6 +422,28 @@ impl Metrics {
         };
 
         // Windows that this sample shows to be over (gaps), then windows that start by now.
+        if k >= self.first_end || k >= self.pending_start {
+            self.open_and_close(k);
+        }
+        for acc in &mut self.active {
+            acc.add(&entry);
+        }
+        if k + 1 >= self.first_end {
+            self.close_active_before(k + 1);
+            self.refresh_marks();
+        }
+
+        self.tail_push(TailEntry {
+            k,
+            ae: if valid { entry.ae } else { f64::NAN },
+            aym: entry.aym,
+            v,
+        });
+        self.roll_push(&entry);
+    }
+
+    #[cold]
+    fn open_and_close(&mut self, k: i64) {
         self.close_active_before(k);
         while self.pending.as_ref().is_some_and(|p| p.start_k <= k) {
             if let Some(p) = self.pending.take() {
@@ -346,12 +452,25 @@ impl Metrics {
             self.pending = self.schedule_next();
             self.close_active_before(k);
         }
-        for acc in &mut self.active {
-            acc.add(&entry);
-        }
-        self.close_active_before(k + 1);
+        self.refresh_marks();
+    }
 
-        self.roll_push(entry);
+    fn refresh_marks(&mut self) {
+        self.pending_start = self.pending.as_ref().map_or(i64::MAX, |p| p.start_k);
+        self.first_end = self.active.first().map_or(i64::MAX, |a| a.end_k);
+    }
+
+    #[inline]
+    fn tail_push(&mut self, e: TailEntry) {
+        if self.tail.len() < self.n as usize {
+            self.tail.push(e);
+        } else {
+            self.tail[self.tail_pos] = e;
+            self.tail_pos += 1;
+            if self.tail_pos == self.tail.len() {
+                self.tail_pos = 0;
+            }
+        }
     }
 
     /// The grid index round(t / h), or None for a time that is not finite or beyond ±4·10^15
@@ -368,36 +487,56 @@ impl Metrics {
         Some(t + (f >= 0.5) as i64 - (f <= -0.5) as i64)
     }
 
-    fn roll_push(&mut self, e: Entry) {
-        let oldest_kept = e.k - self.n + 1;
-        while self.recent.front().is_some_and(|f| f.k < oldest_kept) {
-            if let Some(old) = self.recent.pop_front() {
-                if old.valid {
-                    self.roll_sum_e -= old.ae;
-                    self.roll_sum_ym -= old.aym;
-                    self.roll_valid -= 1;
-                }
+    #[inline]
+    fn roll_push(&mut self, e: &Entry) {
+        if e.k >= self.cur_end_k {
+            self.next_bucket(e.k);
+        }
+        if e.valid {
+            let c = &mut self.cur;
+            c.sum_e += e.ae;
+            c.sum_ym += e.aym;
+            c.max_e = c.max_e.max(e.ae);
+            c.max_ym = c.max_ym.max(e.aym);
+            c.valid += 1;
+        }
+    }
+
+    /// Close the bucket being filled and start the one of sample k; buckets that fell out of
+    /// reach leave the running sums and maxima.
+    #[cold]
+    fn next_bucket(&mut self, k: i64) {
+        let done = self.cur;
+        if done.valid > 0 {
+            self.roll_sum_e += done.sum_e;
+            self.roll_sum_ym += done.sum_ym;
+            self.roll_valid += done.valid;
+            push_max(&mut self.roll_max_e, done.b, done.max_e);
+            push_max(&mut self.roll_max_ym, done.b, done.max_ym);
+            self.closed.push_back(done);
+        }
+        let b = k.div_euclid(self.bucket_len);
+        self.cur = Bucket::empty(b);
+        self.cur_end_k = (b + 1) * self.bucket_len;
+        let oldest_kept = b - self.buckets + 1;
+        while self.closed.front().is_some_and(|f| f.b < oldest_kept) {
+            if let Some(old) = self.closed.pop_front() {
+                self.roll_sum_e -= old.sum_e;
+                self.roll_sum_ym -= old.sum_ym;
+                self.roll_valid -= old.valid;
                 self.evicted_since_resum += 1;
             }
         }
-        if e.valid {
-            self.roll_sum_e += e.ae;
-            self.roll_sum_ym += e.aym;
-            self.roll_valid += 1;
-            push_max(&mut self.roll_max_e, e.k, e.ae);
-            push_max(&mut self.roll_max_ym, e.k, e.aym);
-        }
         evict_max(&mut self.roll_max_e, oldest_kept);
         evict_max(&mut self.roll_max_ym, oldest_kept);
-        self.recent.push_back(e);
         // Running sums drift by rounding; re-add from scratch once per window turnover
         // (O(1) amortised).
-        if self.evicted_since_resum >= self.n {
+        if self.evicted_since_resum >= self.buckets {
             self.evicted_since_resum = 0;
             let (mut se, mut sy) = (0.0, 0.0);
-            for x in self.recent.iter().filter(|x| x.valid) {
-                se += x.ae;
-                sy += x.aym;
+            for x in &self.closed {
+                se += x.sum_e;
+                sy += x.sum_ym;
             }
             self.roll_sum_e = se;
             self.roll_sum_ym = sy;
@@ -412,12 +551,15 @@ impl Metrics {
     /// (e_a, e_m) over the last T of samples (less at the start of a run); None while no
     /// valid sample is in reach or y_m has been 0 throughout.
     pub fn rolling(&self) -> Option<(f64, f64)> {
-        let max_ym = self.roll_max_ym.front().map_or(0.0, |x| x.1);
-        let max_e = self.roll_max_e.front().map_or(0.0, |x| x.1);
-        if self.roll_valid == 0 || self.roll_sum_ym <= 0.0 || max_ym <= 0.0 {
+        let c = &self.cur;
+        let max_ym = self.roll_max_ym.front().map_or(0.0, |x| x.1).max(c.max_ym);
+        let max_e = self.roll_max_e.front().map_or(0.0, |x| x.1).max(c.max_e);
+        let sum_e = self.roll_sum_e + c.sum_e;
+        let sum_ym = self.roll_sum_ym + c.sum_ym;
+        if self.roll_valid + c.valid == 0 || sum_ym <= 0.0 || max_ym <= 0.0 {
             return None;
         }
-        Some((self.roll_sum_e.max(0.0) / self.roll_sum_ym, max_e / max_ym))
+        Some((sum_e.max(0.0) / sum_ym, max_e / max_ym))
     }
 
     /// The run ended at `end_t_s`, the end of its last sample period (the last sample's time
@@ -439,6 +581,7 @@ impl Metrics {
         self.active.clear();
         self.pending = None;
         self.next = Next::Done;
+        self.refresh_marks();
         let Some(last_k) = self.last_k else { return };
         let (end_k, end_s) = match self.index(end_t_s) {
             Some(asked) if asked > last_k => (asked, end_t_s),
@@ -449,8 +592,14 @@ impl Metrics {
             return;
         }
         let mut acc = Acc::new((end_s - self.window_s).max(0.0), end_s, start_k, end_k);
-        for e in self.recent.iter().filter(|e| e.k >= start_k && e.k < end_k) {
-            acc.add(e);
+        // Oldest first, as pushed.
+        let (newer, older) = self.tail.split_at(self.tail_pos);
+        for e in older
+            .iter()
+            .chain(newer)
+            .filter(|e| e.k >= start_k && e.k < end_k)
+        {
+            acc.add(&e.entry());
         }
         if acc.samples + acc.missing > 0 {
             self.done.push(acc.checkpoint());

@@ -48,7 +48,8 @@ impl Pacer {
             }
             // Unpaced: reading the clock every sample would cost more than the physics.
             Speed::Max if k % UNPACED_CLOCK_EVERY == 0 => {
-                self.timing.tick(Instant::now(), if k == 0 { 1 } else { UNPACED_CLOCK_EVERY });
+                self.timing
+                    .tick(Instant::now(), if k == 0 { 1 } else { UNPACED_CLOCK_EVERY });
             }
             Speed::Max => {}
         }
