@@ -94,12 +94,13 @@ pub struct Estimator {
     lambda: f64,
     /// c = (1 − λ)/β: the weight of the newest sample.
     c: f64,
+    /// 1/λ.
+    inv_lambda: f64,
     theta_min: f64,
     theta_max: f64,
     trace_max: f64,
     p0: f64,
     theta0: [f64; 4],
-    pinned: [bool; 4],
     /// Times P lost positive definiteness (from round-off or non-finite input) and was reset.
     p_resets: u64,
     /// Times the trace cap scaled P down.
@@ -117,12 +118,12 @@ impl Estimator {
             lambda,
             // (1 − e^{−βh})/β = h·φ₁(βh), exact as β → 0.
             c: h * super::filters::phi1(cfg.beta * h),
+            inv_lambda: 1.0 / lambda,
             theta_min: cfg.theta_min,
             theta_max: cfg.theta_max,
             trace_max: cfg.trace_max,
             p0: cfg.p0,
             theta0,
-            pinned: [false; 4],
             p_resets: 0,
             trace_caps: 0,
         };
@@ -134,9 +135,6 @@ impl Estimator {
     pub fn reset(&mut self) {
         self.theta = self.theta0;
         self.reset_p();
-        self.pinned = self
-            .theta
-            .map(|t| t <= self.theta_min || t >= self.theta_max);
     }
 
     fn reset_p(&mut self) {
@@ -165,34 +163,38 @@ impl Estimator {
         ];
         let den = self.lambda + self.c * dot(&phi, &g);
         let k = self.c / den;
-        let inv_l = 1.0 / self.lambda;
-        let mut ok = true;
+        let inv_l = self.inv_lambda;
+        // The upper triangle, mirrored: P stays exactly symmetric. Built in a local and stored
+        // whole, so no later load straddles two scalar stores (a store-forwarding stall).
+        let mut np = [[0.0; 4]; 4];
         for i in 0..4 {
+            let kg = k * g[i];
             for j in i..4 {
-                let v = (self.p[i][j] - k * g[i] * g[j]) * inv_l;
-                self.p[i][j] = v;
-                self.p[j][i] = v;
+                let v = (p[i][j] - kg * g[j]) * inv_l;
+                np[i][j] = v;
+                np[j][i] = v;
             }
-            ok &= self.p[i][i] > 0.0 && self.p[i][i].is_finite();
         }
+        let d = [np[0][0], np[1][1], np[2][2], np[3][3]];
+        // Positive and finite, all four at once (NaN fails `>`).
+        let ok = d.iter().all(|&x| x > 0.0 && x < f64::INFINITY);
+        self.p = np;
         if !ok {
             self.p_resets += 1;
             self.reset_p();
-        } else {
+        } else if d[0] + d[1] + d[2] + d[3] > self.trace_max {
             self.cap_trace();
         }
         // θ̂ ← Π[θ̂ + K e], component-wise projection (31): a component at a bound whose step
         // points outwards stays at the bound.
         let ke = k * e;
         for (i, gi) in g.iter().enumerate() {
-            let t = self.theta[i] + gi * ke;
-            let clamped = t.clamp(self.theta_min, self.theta_max);
-            self.pinned[i] = clamped <= self.theta_min || clamped >= self.theta_max;
-            self.theta[i] = clamped;
+            self.theta[i] = (self.theta[i] + gi * ke).clamp(self.theta_min, self.theta_max);
         }
         e
     }
 
+    #[cold]
     fn cap_trace(&mut self) {
         let tr = self.trace_p();
         if tr > self.trace_max {
@@ -219,9 +221,11 @@ impl Estimator {
         self.p[0][0] + self.p[1][1] + self.p[2][2] + self.p[3][3]
     }
 
-    /// Which θ̂_i sit at a projection bound m or M.
+    /// Which θ̂_i sit at a projection bound m or M (θ̂ is always projected, so a component at a
+    /// bound is one the projection holds there).
     pub fn pinned(&self) -> [bool; 4] {
-        self.pinned
+        self.theta
+            .map(|t| t <= self.theta_min || t >= self.theta_max)
     }
 
     pub fn bounds(&self) -> (f64, f64) {
