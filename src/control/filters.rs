@@ -19,18 +19,68 @@ pub(crate) fn phi1(x: f64) -> f64 {
     }
 }
 
-/// (e^{−x}, φ₁(x), φ₂(x)) from a single expm1, x ≥ 0: the exact one-step weights of a
-/// first-order lag e^{−x}, and of the two ends of a ramping input, with
-/// φ₂(x) = (1 − e^{−x} − x·e^{−x})/x² (series below 1e-3, → 1/x² for huge x).
+/// Below this x, [`lag_weights`] uses two short polynomials instead of expm1.
+const LAG_SERIES_MAX: f64 = 0.0625;
+
+/// ψ(x) = (e^{−x} − 1 + x)/x² = Σ_j (−x)^j/(j+2)!, j = 0 … 10.
+const PSI: [f64; 11] = [
+    1.0 / 2.0,
+    1.0 / 6.0,
+    1.0 / 24.0,
+    1.0 / 120.0,
+    1.0 / 720.0,
+    1.0 / 5040.0,
+    1.0 / 40320.0,
+    1.0 / 362880.0,
+    1.0 / 3628800.0,
+    1.0 / 39916800.0,
+    1.0 / 479001600.0,
+];
+
+/// φ₂(x) = Σ_j (j+1)·(−x)^j/(j+2)!, j = 0 … 10.
+const PHI2: [f64; 11] = [
+    1.0 / 2.0,
+    2.0 / 6.0,
+    3.0 / 24.0,
+    4.0 / 120.0,
+    5.0 / 720.0,
+    6.0 / 5040.0,
+    7.0 / 40320.0,
+    8.0 / 362880.0,
+    9.0 / 3628800.0,
+    10.0 / 39916800.0,
+    11.0 / 479001600.0,
+];
+
+/// Σ c_j y^j by Estrin's scheme: a dependency chain of about 7 operations instead of 20.
+#[inline(always)]
+fn estrin11(y: f64, c: &[f64; 11]) -> f64 {
+    let y2 = y * y;
+    let y4 = y2 * y2;
+    let y8 = y4 * y4;
+    let r0 = (c[0] + c[1] * y) + (c[2] + c[3] * y) * y2;
+    let r1 = (c[4] + c[5] * y) + (c[6] + c[7] * y) * y2;
+    let r2 = (c[8] + c[9] * y) + c[10] * y2;
+    (r0 + r1 * y4) + r2 * y8
+}
+
+/// (e^{−x}, φ₁(x), φ₂(x)), x ≥ 0: the exact one-step weights of a first-order lag e^{−x}, and
+/// of the two ends of a ramping input, with φ₂(x) = (1 − e^{−x} − x·e^{−x})/x² (→ 1/x² for
+/// huge x). The law (30) needs them every sample on its critical path, and its pole usually
+/// gives small x: below 1/16 two polynomials (truncated below 1e-18 relative) give φ₂ and
+/// ψ = (e^{−x} − 1 + x)/x², then φ₁ = 1 − x·ψ and e^{−x} = 1 − x·φ₁, with no libm call and no
+/// division; above, a single expm1.
 #[inline]
 pub(crate) fn lag_weights(x: f64) -> (f64, f64, f64) {
-    let em1 = (-x).exp_m1();
-    let a = 1.0 + em1;
-    if x < 1e-3 {
-        let p2 = 0.5 - x / 3.0 + x * x / 8.0 - x * x * x / 30.0;
-        let p1 = if x < 1e-300 { 1.0 } else { -em1 / x };
-        (a, p1, p2)
+    if x < LAG_SERIES_MAX {
+        let y = -x;
+        let psi = estrin11(y, &PSI);
+        let p2 = estrin11(y, &PHI2);
+        let p1 = 1.0 - x * psi;
+        (1.0 - x * p1, p1, p2)
     } else {
+        let em1 = (-x).exp_m1();
+        let a = 1.0 + em1;
         (a, -em1 / x, (-em1 - x * a) / (x * x))
     }
 }
@@ -215,6 +265,43 @@ mod tests {
         }
     }
 
+    #[test]
+    fn lag_weight_polynomials_match_the_closed_forms_to_rounding() {
+        // Where the closed forms lose nothing to cancellation (x near 1/16; φ₂'s loses about
+        // 1/x bits), and at the switch the two branches meet.
+        for i in 0..=1000 {
+            let x = 0.03 + 0.0325 * i as f64 / 1000.0;
+            let (a, p1, p2) = lag_weights(x);
+            let em1 = (-x).exp_m1();
+            assert!((a - (-x).exp()).abs() <= 2.3e-16, "{x}");
+            assert!((p1 - (-em1 / x)).abs() <= 4e-16 * p1, "{x}");
+            let p2_ref = (-em1 - x * (-x).exp()) / (x * x);
+            assert!((p2 - p2_ref).abs() <= 3e-14 * p2, "{x}: {p2} {p2_ref}");
+        }
+        let below = lag_weights(LAG_SERIES_MAX * (1.0 - f64::EPSILON));
+        let above = lag_weights(LAG_SERIES_MAX);
+        assert!((below.0 - above.0).abs() < 3e-16);
+        assert!((below.1 - above.1).abs() < 3e-16);
+        assert!((below.2 - above.2).abs() < 1e-14);
+        // Small x: the truncated series agree with many more terms summed smallest first.
+        for x in [1e-9, 1e-5, 2.7e-3, 0.02, 0.06] {
+            let (mut psi, mut p2) = (0.0f64, 0.0f64);
+            let mut fact = [1.0f64; 30];
+            for n in 1..30 {
+                fact[n] = fact[n - 1] * n as f64;
+            }
+            for j in (0..25).rev() {
+                let t = (-x as f64).powi(j as i32) / fact[j + 2];
+                psi += t;
+                p2 += (j + 1) as f64 * t;
+            }
+            let (a, p1, q2) = lag_weights(x);
+            assert!((q2 - p2).abs() <= 2.3e-16 * p2, "{x}");
+            assert!((p1 - (1.0 - x * psi)).abs() <= 1.2e-16, "{x}");
+            assert!((a - (1.0 - x * (1.0 - x * psi))).abs() <= 1.2e-16, "{x}");
+        }
+    }
+
     /// Closed-form step response of 1/((s + p)(s + q)), p ≠ q.
     fn step_distinct(p: f64, q: f64, t: f64) -> f64 {
         1.0 / (p * q) + (-p * t).exp() / (p * (p - q)) + (-q * t).exp() / (q * (q - p))
@@ -294,7 +381,10 @@ mod tests {
         assert!((lo - hi).abs() < 1e-9, "{lo} {hi}");
         assert!((phi2(1e4) - 1e-8).abs() < 1e-20);
         assert!(phi2(1e300) >= 0.0 && phi2(1e300).is_finite());
-        for x in [0.0, 1e-12, 1e-4, 0.999e-3, 1.001e-3, 0.37, 5.0, 1e4, 1e300] {
+        for x in [
+            0.0, 1e-12, 1e-4, 0.999e-3, 1.001e-3, 2.7e-3, 0.01, 0.0624, 0.0626, 0.37, 5.0, 1e4,
+            1e300,
+        ] {
             let (a, p1, p2) = lag_weights(x);
             assert!((a - (-x).exp()).abs() <= 1e-16, "{x}");
             assert!((p1 - phi1(x)).abs() <= 1e-15 * phi1(x), "{x}");

@@ -64,18 +64,20 @@ impl ModelFollowingLaw {
             }
         }
         let p = b2 / b1;
-        let ph = p * h;
-        // One transcendental per sample: a = e^{−ph}, φ₁ and φ₂ all from expm1, accurate for
-        // tiny ph and finite for huge ph.
-        let (a, phi1, phi2) = super::filters::lag_weights(ph);
-        let w_old = h * phi2 / b1;
-        let w_new = h * phi1 / b1 - w_old;
+        // Divisions by b̂1 become products with one reciprocal, formed while p is (the
+        // law sits on the loop's critical path every sample).
+        let inv_b1 = 1.0 / b1;
+        let hb = h * inv_b1;
+        // a = e^{−ph}, φ₁ and φ₂ together; accurate for tiny ph and finite for huge ph.
+        let (a, phi1, phi2) = super::filters::lag_weights(p * h);
+        let w_old = phi2 * hb;
+        let w_new = phi1 * hb - w_old;
         let c_r = self.b2m - self.b1m * p;
         let c_y = (self.a2m - a2) - (self.a1m - a1) * p;
         let u_old = c_r * self.r_last - c_y * self.y_last;
         let u_new = c_r * r - c_y * y;
         let x = a * self.x + w_old * u_old + w_new * u_new;
-        let v = (self.b1m * r - (self.a1m - a1) * y) / b1 + x;
+        let v = (self.b1m * r - (self.a1m - a1) * y) * inv_b1 + x;
         if v.is_finite() {
             self.x = x;
             self.r_last = r;
