@@ -33,7 +33,8 @@ struct Progress {
     every: u64,
     last_draw: Instant,
     next_tenth: u64,
-    k: u64,
+    /// Samples until the next look (a countdown: a `%` by a runtime value is a division).
+    countdown: u64,
 }
 
 impl Progress {
@@ -43,17 +44,18 @@ impl Progress {
             every: 1024,
             last_draw: Instant::now(),
             next_tenth: 1,
-            k: 0,
+            countdown: 1024,
         }
     }
 }
 
 impl Observer for Progress {
     fn sample(&mut self, rec: &Record, live: &dyn Fn() -> Live) {
-        self.k += 1;
-        if self.k % self.every != 0 {
+        self.countdown -= 1;
+        if self.countdown != 0 {
             return;
         }
+        self.countdown = self.every;
         let live = live();
         if live.total == 0 {
             return;

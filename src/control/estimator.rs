@@ -176,13 +176,16 @@ impl Estimator {
             }
         }
         let d = [np[0][0], np[1][1], np[2][2], np[3][3]];
-        // Positive and finite, all four at once (NaN fails `>`).
-        let ok = d.iter().all(|&x| x > 0.0 && x < f64::INFINITY);
+        // The diagonal is positive (NaN fails `>`) and finite: positive numbers with a finite
+        // sum are all finite, and the sum is the trace the cap needs anyway. (A sum that
+        // overflows with finite terms counts as lost too: scaling by trace_max/∞ would zero P.)
+        let tr = d[0] + d[1] + d[2] + d[3];
+        let ok = (d[0] > 0.0) & (d[1] > 0.0) & (d[2] > 0.0) & (d[3] > 0.0) & (tr < f64::INFINITY);
         self.p = np;
         if !ok {
             self.p_resets += 1;
             self.reset_p();
-        } else if d[0] + d[1] + d[2] + d[3] > self.trace_max {
+        } else if tr > self.trace_max {
             self.cap_trace();
         }
         // θ̂ ← Π[θ̂ + K e], component-wise projection (31): a component at a bound whose step

@@ -300,13 +300,14 @@ impl Runner {
             if let Some(log) = &mut self.log {
                 log.push(&rec);
             }
-            let (guard, total, dropped) = (self.guard.stats, self.total, self.dropped);
+            // Borrowed, not copied: most samples the observer never calls `live`.
+            let (guard, total, dropped) = (&self.guard.stats, self.total, self.dropped);
             let (metrics, plant) = (&self.metrics, &self.plant);
             let live = || Live {
                 k: k + 1,
                 total,
                 h,
-                guard,
+                guard: *guard,
                 v_requested,
                 rolling: metrics.rolling(),
                 estimate,
