@@ -284,14 +284,14 @@ mod tests {
         assert!((below.1 - above.1).abs() < 3e-16);
         assert!((below.2 - above.2).abs() < 1e-14);
         // Small x: the truncated series agree with many more terms summed smallest first.
-        for x in [1e-9, 1e-5, 2.7e-3, 0.02, 0.06] {
+        for x in [1e-9f64, 1e-5, 2.7e-3, 0.02, 0.06] {
             let (mut psi, mut p2) = (0.0f64, 0.0f64);
             let mut fact = [1.0f64; 30];
             for n in 1..30 {
                 fact[n] = fact[n - 1] * n as f64;
             }
             for j in (0..25).rev() {
-                let t = (-x as f64).powi(j as i32) / fact[j + 2];
+                let t = (-x).powi(j as i32) / fact[j + 2];
                 psi += t;
                 p2 += (j + 1) as f64 * t;
             }
