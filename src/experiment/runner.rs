@@ -20,9 +20,9 @@ use crate::experiment::log::{
 };
 use crate::experiment::metrics::{Checkpoint, Metrics};
 use crate::experiment::pacer::{Pacer, TimingStats};
+use crate::experiment::profile::Speed;
 use crate::experiment::signal::{Signal, SignalGen};
 use crate::experiment::summary::{CheckpointRow, Summary, STOP_COMPLETED};
-use crate::experiment::profile::Speed;
 use crate::experiment::Profile;
 use crate::plant::{LinkCounters, Plant, PlantStop};
 
@@ -368,7 +368,11 @@ pub fn summarize(
         samples: tally.samples,
         duration_s: tally.samples as f64 * info.h,
         wall_s,
-        checkpoints: metrics.checkpoints().iter().map(CheckpointRow::from).collect(),
+        checkpoints: metrics
+            .checkpoints()
+            .iter()
+            .map(CheckpointRow::from)
+            .collect(),
         saturated_samples: g.saturated_samples,
         dropped_samples: tally.dropped,
         above_warn_s: g.above_warn_s,
