@@ -71,6 +71,15 @@ fn short_batch_run_per_controller_logs_every_sample() {
             "{cols}"
         );
         assert!(r.header().profile_toml.contains("[controller]"));
+        if controller == "fixed-mf" {
+            // Without a θ file it identified the plant first, and says so in the header.
+            let source = r.header().extra.iter().find(|(k, _)| k == "theta_source");
+            assert!(
+                source.is_some_and(|(_, v)| v.starts_with("identified before the run")),
+                "{:?}",
+                r.header().extra
+            );
+        }
 
         // A generic CSV reader that skips `#` lines (pandas' comment='#') reads it as is.
         let mut generic = csv::ReaderBuilder::new()

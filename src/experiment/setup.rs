@@ -174,6 +174,7 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
             path,
             &*plant,
             &*controller,
+            None,
             Backpressure::Block,
         )?),
         None => None,
@@ -207,14 +208,35 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
 /// Header key naming the controller (`adaptive`, `pid`, `fixed-mf`, `excitation`).
 pub const CONTROLLER_KIND_KEY: &str = "controller_kind";
 
+/// Header key saying where a fixed model-following θ came from.
+pub const THETA_SOURCE_KEY: &str = "theta_source";
+
 /// Open a log at `path` with the run's header.
 pub fn open_log(
     profile: &Profile,
     path: &Path,
     plant: &dyn Plant,
     controller: &dyn Controller,
+    theta: Option<&ThetaSource>,
     mode: Backpressure,
 ) -> Result<(LogWriter, PathBuf)> {
+    let mut extra = vec![(
+        CONTROLLER_KIND_KEY.to_string(),
+        controller.name().to_string(),
+    )];
+    match theta {
+        Some(ThetaSource::File(f)) => {
+            extra.push((THETA_SOURCE_KEY.into(), format!("file {}", f.display())));
+        }
+        Some(ThetaSource::Identified(id)) => extra.push((
+            THETA_SOURCE_KEY.into(),
+            format!(
+                "identified before the run: theta = {:?}, fit {:.2} %, static gain {:.4} mm/V",
+                id.theta, id.fit_percent, id.static_gain_mm_per_v
+            ),
+        )),
+        None => {}
+    }
     let header = LogHeader {
         version: env!("CARGO_PKG_VERSION").to_string(),
         profile_name: profile.name.clone(),
@@ -224,7 +246,7 @@ pub fn open_log(
         seed: profile.experiment.seed,
         sample_rate_hz: plant.sample_rate_hz(),
         started_utc: chrono::Utc::now(),
-        extra: vec![(CONTROLLER_KIND_KEY.into(), controller.name().into())],
+        extra,
     };
     let writer = LogWriter::create(path, &header, mode)?;
     Ok((writer, path.to_path_buf()))
@@ -242,7 +264,7 @@ pub enum LogChoice {
 pub fn prepare(profile: &Profile, log: &LogChoice, mode: Backpressure) -> Result<Runner> {
     let plant = build_plant(profile)?;
     let h = 1.0 / plant.sample_rate_hz();
-    let (controller, _source) = build_controller(profile, h)?;
+    let (controller, theta_source) = build_controller(profile, h)?;
     let reference: Signal = profile.experiment.reference.parse()?;
     let path = match log {
         LogChoice::Off => None,
@@ -256,7 +278,14 @@ pub fn prepare(profile: &Profile, log: &LogChoice, mode: Backpressure) -> Result
         )),
     };
     let log = match path {
-        Some(p) => Some(open_log(profile, &p, &*plant, &*controller, mode)?),
+        Some(p) => Some(open_log(
+            profile,
+            &p,
+            &*plant,
+            &*controller,
+            theta_source.as_ref(),
+            mode,
+        )?),
         None => None,
     };
     Ok(Runner::new(
