@@ -34,7 +34,11 @@ fn e_a(doc: &Value, controller: &str) -> Vec<f64> {
 fn batch_one_findings_hold() {
     let dir = Scratch::new("repro-one");
     let doc = compare("batch-one", &dir);
-    let (ad, pid, fixed) = (e_a(&doc, "adaptive"), e_a(&doc, "pid"), e_a(&doc, "fixed-mf"));
+    let (ad, pid, fixed) = (
+        e_a(&doc, "adaptive"),
+        e_a(&doc, "pid"),
+        e_a(&doc, "fixed-mf"),
+    );
     let last = ad.len() - 1;
     assert_eq!(ad.len(), 9);
     // Adaptive: flat (end within 2 points of the "30-min" checkpoint) and ≤ 10 % throughout.

@@ -100,6 +100,9 @@ impl Tui {
 
 #[test]
 fn tui_draws_panes_help_and_quits_safely() {
+    let dir = common::Scratch::new("tui-pty");
+    let log = dir.path("run.csv");
+    let log_arg = log.display().to_string();
     let mut tui = start(
         120,
         36,
@@ -110,7 +113,8 @@ fn tui_draws_panes_help_and_quits_safely() {
             "5",
             "--duration",
             "10m",
-            "--no-log",
+            "--log",
+            &log_arg,
         ],
     );
     assert!(tui.wait_for("displacement", 20), "no traces pane drawn");
@@ -143,6 +147,11 @@ fn tui_draws_panes_help_and_quits_safely() {
         "no summary after quit:\n{text}"
     );
     assert!(text.contains("e_a [%]"), "{text}");
+    // The log is closed with a footer naming why the run ended.
+    let mut r = ppybench::experiment::log::LogReader::open(&log, false).unwrap();
+    while r.next_record().unwrap().is_some() {}
+    let footer = r.footer().expect("footer after q");
+    assert_eq!(footer.stop_reason, "stopped by user");
 }
 
 #[test]

@@ -335,15 +335,15 @@ impl App {
                 }
             };
             lines.push(Line::from(format!(
-                " poles {}, {}  zero {:.3} rad/s",
+                " poles {}, {} rad/s",
                 fmt_pole(p[0]),
-                fmt_pole(p[1]),
-                model.zero()
+                fmt_pole(p[1])
             )));
             lines.push(Line::from(format!(
-                " tr P {:.3e}  gain {:.3} mm/V",
-                e.trace_p,
-                model.static_gain()
+                " zero {:.3} rad/s  gain {:.3} mm/V  tr P {:.3e}",
+                model.zero(),
+                model.static_gain(),
+                e.trace_p
             )));
         };
         match &s.reestimate {
