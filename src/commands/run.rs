@@ -42,7 +42,7 @@ pub struct RunArgs {
     /// Serial baud rate.
     #[arg(long, value_name = "B")]
     pub baud: Option<u32>,
-    /// Run length: 100s, 30m, 4h, 1h30m, or plain seconds.
+    /// Run length: 100s, 30m, 4h, or plain seconds.
     #[arg(long, short, value_name = "DUR", value_parser = parse_duration)]
     pub duration: Option<f64>,
     /// Seed of the simulated plant's noise.
