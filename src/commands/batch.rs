@@ -107,7 +107,7 @@ impl Observer for Progress {
 pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let stop = StopFlag::default();
     install_signal_handlers(&stop)?;
-    let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Block)?;
+    let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Block, &stop)?;
     let mut progress = Progress::new();
     let summary = setup::run(profile, runner, &stop, &mut progress)?;
     if progress.tty {

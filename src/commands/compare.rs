@@ -96,7 +96,8 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
                     .join(format!("{}_{}.csv", p.name, p.controller.kind.as_str()));
                 let stop = stop.clone();
                 scope.spawn(move || -> Result<Summary> {
-                    let runner = setup::prepare(p, &LogChoice::File(log), Backpressure::Block)?;
+                    let runner =
+                        setup::prepare(p, &LogChoice::File(log), Backpressure::Block, &stop)?;
                     setup::run(p, runner, &stop, &mut NoObserver)
                 })
             })

@@ -402,11 +402,16 @@ fn play(
                     if let Speed::Factor(f) = c.speed {
                         match anchor {
                             Some((wall, plant, s)) if s == c.speed => {
-                                let due =
-                                    wall + Duration::from_secs_f64(((t_now - plant) / f).max(0.0));
+                                let ahead = Duration::try_from_secs_f64((t_now - plant) / f)
+                                    .unwrap_or(Duration::ZERO);
                                 let now = Instant::now();
+                                let nap_max = Duration::from_millis(20);
+                                let due = wall.checked_add(ahead).unwrap_or(now + nap_max);
                                 if due > now {
-                                    std::thread::sleep(due - now);
+                                    // Short naps: quit, pause and speed keys stay responsive.
+                                    let nap = (due - now).min(nap_max);
+                                    std::thread::sleep(nap);
+                                    continue;
                                 }
                             }
                             _ => anchor = Some((Instant::now(), t_now, c.speed)),

@@ -475,8 +475,10 @@ impl std::str::FromStr for Speed {
         // "10x" and "10×" are 10 too.
         let t = s.trim().trim_end_matches(['x', '×']);
         match t.parse::<f64>() {
-            Ok(x) if x.is_finite() && x > 0.0 => Ok(Speed::Factor(x)),
-            _ => bail!("bad speed '{s}': expected a factor > 0 (1 = real time, 10, 100) or 'max'"),
+            Ok(x) if (1e-3..=1e6).contains(&x) => Ok(Speed::Factor(x)),
+            _ => bail!(
+                "bad speed '{s}': expected a factor from 0.001 to 1e6 (1 = real time, 10, 100) or 'max'"
+            ),
         }
     }
 }
@@ -704,6 +706,13 @@ impl Profile {
         )?;
         self.speed()
             .map_err(|err| anyhow::anyhow!("{file}: {err}"))?;
+        crate::experiment::metrics::Metrics::try_new(
+            x.metric_window_s,
+            x.checkpoint_every_s,
+            x.duration_s,
+            1.0 / p.sample_rate_hz,
+        )
+        .map_err(|err| anyhow::anyhow!("{file}: experiment: {err:#}"))?;
 
         let gd = &self.guard;
         positive(file, "guard.v_limit", gd.v_limit)?;

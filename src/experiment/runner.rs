@@ -214,10 +214,11 @@ impl Runner {
             },
         };
         // 0 V first, whatever happened; a failure here is reported but cannot stop the rest.
+        // `shutdown` commands 0 V itself, also after a plant fault (when `apply` would only
+        // repeat the fault).
         let zero = self
             .plant
-            .apply(0.0)
-            .and_then(|_| self.plant.shutdown())
+            .shutdown()
             .err()
             .map(|e| format!("; shutdown failed: {e:#}"))
             .unwrap_or_default();

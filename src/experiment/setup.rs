@@ -112,6 +112,7 @@ pub enum ThetaSource {
 pub fn build_controller(
     profile: &Profile,
     h: f64,
+    stop: &StopFlag,
 ) -> Result<(Box<dyn Controller>, Option<ThetaSource>)> {
     let cfg = &profile.controller;
     let (theta, source) = match cfg.kind {
@@ -120,7 +121,7 @@ pub fn build_controller(
             (Some(read_theta_file(&path)?), Some(ThetaSource::File(path)))
         }
         ControllerKind::FixedMf => {
-            let id = identify(profile, &StopFlag::default(), None)?;
+            let id = identify(profile, stop, None)?;
             (Some(id.theta), Some(ThetaSource::Identified(id)))
         }
         _ => (None, None),
@@ -261,10 +262,17 @@ pub enum LogChoice {
 }
 
 /// A runner for the resolved profile: plant, controller (identified first if needed), log.
-pub fn prepare(profile: &Profile, log: &LogChoice, mode: Backpressure) -> Result<Runner> {
+/// The controller comes first: identifying for fixed model-following opens (and closes) the
+/// plant itself, and a serial port can be open only once at a time.
+pub fn prepare(
+    profile: &Profile,
+    log: &LogChoice,
+    mode: Backpressure,
+    stop: &StopFlag,
+) -> Result<Runner> {
+    let h = 1.0 / profile.plant.sample_rate_hz;
+    let (controller, theta_source) = build_controller(profile, h, stop)?;
     let plant = build_plant(profile)?;
-    let h = 1.0 / plant.sample_rate_hz();
-    let (controller, theta_source) = build_controller(profile, h)?;
     let reference: Signal = profile.experiment.reference.parse()?;
     let path = match log {
         LogChoice::Off => None,

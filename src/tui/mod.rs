@@ -27,7 +27,7 @@ use feed::{lock, new_feed, Feed, FeedObserver};
 pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let stop = StopFlag::default();
     install_signal_handlers(&stop)?;
-    let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Count)?;
+    let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Count, &stop)?;
     let feed = new_feed(runner.info().clone());
     let (loop_feed, loop_stop, loop_profile) = (feed.clone(), stop.clone(), profile.clone());
     let handle = std::thread::Builder::new()
@@ -44,8 +44,11 @@ pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
 
     let mut app = App::new(!args.no_braille);
     let ui = ui_loop(&feed, &mut app, args.fps, &[], |_, _| false, &stop);
-    // Whatever ended the UI (quit, error), the loop stops: 0 V, footer.
-    stop.request(StopRequest::User);
+    // Whatever ended the UI (quit, error), the loop stops: 0 V, footer. A run that had already
+    // ended keeps its own outcome (completed, fault, --fail-if) for the exit code.
+    if !handle.is_finished() {
+        stop.request(StopRequest::User);
+    }
     let summary = handle
         .join()
         .map_err(|_| anyhow!("the control loop panicked (0 V was commanded on unwind)"))??;
