@@ -173,3 +173,25 @@ fn tui_degrades_at_80_by_24() {
     let (status, text) = tui.quit();
     assert!(status.success(), "{text}");
 }
+
+#[test]
+fn a_finished_tui_run_keeps_its_exit_code() {
+    // The run ends on its own (2 s at 10×); `q` afterwards must not turn a held --fail-if into 0.
+    let tui = start(
+        100,
+        30,
+        &[
+            "--speed",
+            "10",
+            "--duration",
+            "2s",
+            "--no-log",
+            "--fail-if",
+            "e_a>0",
+        ],
+    );
+    assert!(tui.wait_for("ENDED", 20), "the run did not end");
+    let (status, text) = tui.quit();
+    assert_eq!(status.code(), Some(3), "{text}");
+    assert!(text.contains("--fail-if 'e_a>0' holds"), "{text}");
+}
