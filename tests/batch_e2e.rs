@@ -5,10 +5,6 @@ mod common;
 use common::{ppybench, stderr, stdout, Scratch};
 use ppybench::experiment::log::LogReader;
 
-fn summary_of(path: &std::path::Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
 #[test]
 fn short_batch_run_per_controller_logs_every_sample() {
     let dir = Scratch::new("batch-ctl");
@@ -25,7 +21,7 @@ fn short_batch_run_per_controller_logs_every_sample() {
             .unwrap();
         assert!(out.status.success(), "{controller}: {}", stderr(&out));
         assert!(stdout(&out).contains("e_a [%]"), "{}", stdout(&out));
-        let s = summary_of(&sum);
+        let s = common::json(&sum);
         for key in [
             "profile",
             "controller",
@@ -119,7 +115,7 @@ fn adaptive_tracks_in_a_short_run() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    let s = summary_of(&sum);
+    let s = common::json(&sum);
     let last = s["checkpoints"].as_array().unwrap().last().unwrap().clone();
     // The window that ends the 5-minute run: the regulator has converged.
     assert!(last["e_a"].as_f64().unwrap() < 0.10, "{s}");
@@ -224,9 +220,7 @@ fn sigterm_stops_cleanly_with_the_footer() {
         .unwrap();
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(143), "{}", stderr(&out));
-    let mut r = LogReader::open(&log, false).unwrap();
-    while r.next_record().unwrap().is_some() {}
-    let f = r.footer().expect("footer after SIGTERM");
+    let f = common::read_log(&log).0.expect("footer after SIGTERM");
     assert!(f.stop_reason.contains("SIGTERM"), "{}", f.stop_reason);
 }
 
@@ -245,11 +239,7 @@ fn sigkill_leaves_a_log_whose_complete_rows_parse() {
     std::thread::sleep(std::time::Duration::from_millis(1200));
     child.kill().unwrap();
     child.wait().unwrap();
-    let mut r = LogReader::open(&log, false).unwrap();
-    let mut rows = 0;
-    while r.next_record().unwrap().is_some() {
-        rows += 1;
-    }
+    let (footer, rows) = common::read_log(&log);
     assert!(rows >= 500, "{rows}");
-    assert!(r.footer().is_none());
+    assert!(footer.is_none());
 }

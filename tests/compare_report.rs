@@ -37,8 +37,7 @@ fn compare_runs_three_controllers_and_reports() {
         assert!(table.contains(c), "{table}");
         assert!(dir.path(&format!("batch-one_{c}.csv")).exists());
     }
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path("compare.json")).unwrap()).unwrap();
+    let doc: serde_json::Value = common::json(&dir.path("compare.json"));
     assert_eq!(doc["profile"], "batch-one");
     for c in ["adaptive", "pid", "fixed-mf"] {
         let s = &doc["controllers"][c];

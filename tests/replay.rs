@@ -29,7 +29,7 @@ fn record_run(
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    let s = serde_json::from_str(&std::fs::read_to_string(&sum).unwrap()).unwrap();
+    let s = common::json(&sum);
     (log, s)
 }
 
@@ -54,8 +54,7 @@ fn replay_batch_equals_the_runs_summary() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    let run: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&sum).unwrap()).unwrap();
+    let run: serde_json::Value = common::json(&sum);
     let re_sum = dir.path("replay.json");
     let out = ppybench()
         .args(["replay", "--batch"])
@@ -70,8 +69,7 @@ fn replay_batch_equals_the_runs_summary() {
         "{}",
         stdout(&out)
     );
-    let re: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&re_sum).unwrap()).unwrap();
+    let re: serde_json::Value = common::json(&re_sum);
     assert_eq!(run["checkpoints"], re["checkpoints"]);
     assert!(run["checkpoints"].as_array().unwrap().len() >= 5);
     for key in [
@@ -99,8 +97,7 @@ fn reestimation_with_the_logs_settings_reproduces_the_logged_estimates() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    let re: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&sum).unwrap()).unwrap();
+    let re: serde_json::Value = common::json(&sum);
     let pairs = re["reestimate"].as_array().unwrap();
     let last = pairs.last().unwrap();
     for i in 0..4 {

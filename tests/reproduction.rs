@@ -18,7 +18,7 @@ fn compare(profile: &str, dir: &Scratch) -> Value {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    serde_json::from_str(&std::fs::read_to_string(dir.path("compare.json")).unwrap()).unwrap()
+    common::json(&dir.path("compare.json"))
 }
 
 fn e_a(doc: &Value, controller: &str) -> Vec<f64> {

@@ -57,8 +57,7 @@ fn dropped_samples_are_flagged_and_counted() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&sum).unwrap()).unwrap();
+    let s: serde_json::Value = common::json(&sum);
     let dropped = s["dropped_samples"].as_u64().unwrap();
     assert!(dropped > 10, "{s}");
     let mut r = LogReader::open(&log, false).unwrap();
@@ -88,9 +87,7 @@ fn a_stall_stops_the_run_safely() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     assert!(stderr(&out).contains("stall"), "{}", stderr(&out));
-    let mut r = LogReader::open(&log, false).unwrap();
-    while r.next_record().unwrap().is_some() {}
-    let f = r.footer().expect("footer after a stall");
+    let f = common::read_log(&log).0.expect("footer after a stall");
     assert!(f.stop_reason.contains("stall"), "{}", f.stop_reason);
 }
 

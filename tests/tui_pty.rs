@@ -148,9 +148,7 @@ fn tui_draws_panes_help_and_quits_safely() {
     );
     assert!(text.contains("e_a [%]"), "{text}");
     // The log is closed with a footer naming why the run ended.
-    let mut r = ppybench::experiment::log::LogReader::open(&log, false).unwrap();
-    while r.next_record().unwrap().is_some() {}
-    let footer = r.footer().expect("footer after q");
+    let footer = common::read_log(&log).0.expect("footer after q");
     assert_eq!(footer.stop_reason, "stopped by user");
 }
 

@@ -39,3 +39,20 @@ pub fn stderr(out: &std::process::Output) -> String {
 pub fn stdout(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
+
+/// A JSON file written by the binary (a summary, compare.json).
+pub fn json(path: &std::path::Path) -> serde_json::Value {
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Read a log to its end; its footer (None for a log cut off by a crash) and row count.
+pub fn read_log(path: &std::path::Path) -> (Option<ppybench::experiment::log::LogFooter>, u64) {
+    let mut r = ppybench::experiment::log::LogReader::open(path, false).unwrap();
+    let mut rows = 0;
+    while r.next_record().unwrap().is_some() {
+        rows += 1;
+    }
+    (r.footer().cloned(), rows)
+}
