@@ -128,8 +128,12 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         .with_context(|| format!("writing {}", json_path.display()))?;
     println!("wrote {} and the three logs", json_path.display());
     let all_done = summaries.iter().all(|s| s.completed());
-    Ok(ExitCode::from(if stop.requested().is_some() {
-        super::run::exit::SIGINT
+    use crate::experiment::runner::StopRequest;
+    Ok(ExitCode::from(if let Some(why) = stop.requested() {
+        match why {
+            StopRequest::Terminate => super::run::exit::SIGTERM,
+            _ => super::run::exit::SIGINT,
+        }
     } else if all_done {
         super::run::exit::OK
     } else {
