@@ -28,8 +28,10 @@ fn start(cols: u16, rows: u16, args: &[&str]) -> Tui {
     };
     let child = std::process::Command::new("sh")
         .arg("-c")
+        // The shell holds the terminal open a moment after ppybench exits, so what it prints
+        // after restoring the terminal is read before the pseudo-terminal hangs up.
         .arg(format!(
-            "stty cols {cols} rows {rows} && exec \"$0\" \"$@\""
+            "stty cols {cols} rows {rows} && \"$0\" \"$@\"; rc=$?; sleep 0.5; exit $rc"
         ))
         .arg(env!("CARGO_BIN_EXE_ppybench"))
         .args(args)
