@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
+use crate::experiment::log::NumWriter;
 use crate::experiment::profile::{PlantKind, Profile};
 use crate::experiment::signal::{format_duration, parse_duration, Signal, SignalGen, SIGNAL_FORMS};
 use crate::plant::sim::SimPlant;
@@ -59,34 +60,6 @@ const BATCH: usize = 16_384;
 const T_DECIMALS: u32 = 6;
 const V_DECIMALS: u32 = 4;
 const Y_DECIMALS: u32 = 4;
-
-/// Append `x` with `decimals` fixed digits: scale, round, integer digits by `itoa`. Much faster
-/// than `format!` for millions of rows; values beyond ±9e18/10^decimals fall back to `{}`.
-pub fn push_fixed(buf: &mut Vec<u8>, x: f64, decimals: u32) {
-    if !x.is_finite() {
-        buf.extend_from_slice(b"nan");
-        return;
-    }
-    let unit = 10u64.pow(decimals);
-    let scaled = (x * unit as f64).round();
-    if scaled.abs() >= 9.0e18 {
-        let _ = write!(buf, "{x:e}");
-        return;
-    }
-    let n = scaled as i64;
-    if n < 0 {
-        buf.push(b'-');
-    }
-    let a = n.unsigned_abs();
-    let mut ib = itoa::Buffer::new();
-    buf.extend_from_slice(ib.format(a / unit).as_bytes());
-    if decimals > 0 {
-        buf.push(b'.');
-        let frac = ib.format(a % unit).as_bytes();
-        buf.extend(std::iter::repeat_n(b'0', decimals as usize - frac.len()));
-        buf.extend_from_slice(frac);
-    }
-}
 
 /// What a run saw, for the summary.
 struct RunStats {
@@ -156,14 +129,16 @@ fn spawn_writer(
     std::thread::spawn(move || {
         out.write_all(header.as_bytes())?;
         let mut buf = Vec::with_capacity(BATCH * 32);
+        // The experiment log's fixed-point digits: one number formatter for the crate.
+        let mut nw = NumWriter::new();
         for mut batch in rx {
             buf.clear();
             for &[t, v, y] in &batch {
-                push_fixed(&mut buf, t, T_DECIMALS);
+                nw.fixed(&mut buf, t, T_DECIMALS);
                 buf.push(b',');
-                push_fixed(&mut buf, v, V_DECIMALS);
+                nw.fixed(&mut buf, v, V_DECIMALS);
                 buf.push(b',');
-                push_fixed(&mut buf, y, Y_DECIMALS);
+                nw.fixed(&mut buf, y, Y_DECIMALS);
                 buf.push(b'\n');
             }
             out.write_all(&buf)?;
@@ -315,32 +290,4 @@ pub fn run(args: OpenloopArgs) -> Result<()> {
         print!("{summary}");
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn fixed_point_formatting() {
-        let mut b = Vec::new();
-        for (x, d) in [
-            (0.0, 4),
-            (-0.00004, 4),
-            (-0.00006, 4),
-            (1.23456, 4),
-            (-2.5, 1),
-            (14399.999, 6),
-            (7.0, 0),
-            (f64::NAN, 3),
-            (1e300, 2),
-        ] {
-            push_fixed(&mut b, x, d);
-            b.push(b' ');
-        }
-        assert_eq!(
-            String::from_utf8(b).unwrap(),
-            "0.0000 0.0000 -0.0001 1.2346 -2.5 14399.999000 7 nan 1e300 "
-        );
-    }
 }

@@ -57,14 +57,6 @@ impl Guard {
         }
     }
 
-    pub fn v_limit(&self) -> f64 {
-        self.v_limit
-    }
-
-    pub fn v_warn(&self) -> f64 {
-        self.v_warn
-    }
-
     /// The voltage to apply for a command, and the sample flags it earns. The runner then
     /// accounts for what was applied, as logged, with [`Guard::record`]. A non-finite command (a controller fault) becomes 0 V and counts as
     /// saturated, so it is visible rather than silently passed on.
@@ -99,11 +91,6 @@ impl Guard {
                 self.stats.above_warn_s, self.v_warn, self.budget_s
             )
         })
-    }
-
-    /// True while the present command is being clipped or is above the warning level.
-    pub fn warning(&self, last_flags: u32) -> bool {
-        last_flags & (flags::SATURATED | flags::ABOVE_WARN) != 0
     }
 }
 

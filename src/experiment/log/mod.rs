@@ -82,6 +82,21 @@ pub struct Record {
 }
 
 impl Record {
+    /// A record from its eleven numeric cells in [`COLUMNS`] order, and the flags.
+    pub fn from_cells(v: [f64; 11], flags: u32) -> Record {
+        Record {
+            t_s: v[0],
+            r_mm: v[1],
+            ym_mm: v[2],
+            y_mm: v[3],
+            yraw_mm: v[4],
+            v_V: v[5],
+            theta: [v[6], v[7], v[8], v[9]],
+            trace_p: v[10],
+            flags,
+        }
+    }
+
     /// The record exactly as [`LogReader`] will read it back (bit for bit): feed metrics with
     /// this so a live run and a replay of its log compute the same numbers.
     pub fn rounded(&self) -> Record {

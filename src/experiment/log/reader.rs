@@ -76,17 +76,7 @@ fn parse_standard(buf: &[u8], len: usize) -> std::result::Result<Record, (usize,
     }
     let (flags, end) = scan_u32(&buf[..len], pos);
     match flags {
-        Some(flags) if end == len => Ok(Record {
-            t_s: vals[0],
-            r_mm: vals[1],
-            ym_mm: vals[2],
-            y_mm: vals[3],
-            yraw_mm: vals[4],
-            v_V: vals[5],
-            theta: [vals[6], vals[7], vals[8], vals[9]],
-            trace_p: vals[10],
-            flags,
-        }),
+        Some(flags) if end == len => Ok(Record::from_cells(vals, flags)),
         _ => Err((11, pos, end)),
     }
 }
@@ -503,17 +493,7 @@ impl LogReader {
             };
             pos = self.next_cell(i, last, end)?;
         }
-        Ok(Record {
-            t_s: vals[0],
-            r_mm: vals[1],
-            ym_mm: vals[2],
-            y_mm: vals[3],
-            yraw_mm: vals[4],
-            v_V: vals[5],
-            theta: [vals[6], vals[7], vals[8], vals[9]],
-            trace_p: vals[10],
-            flags,
-        })
+        Ok(Record::from_cells(vals, flags))
     }
 
     /// [`Self::parse_row`] for the columns in the writer's order: no dispatch per cell, and
