@@ -210,6 +210,8 @@ struct Control {
     /// Seek request: a plant time to go to, s.
     seek: Option<f64>,
     quit: bool,
+    /// When the log was recorded (its header's UTC start; the status line has the rest).
+    recorded: String,
     /// Where the player is, s of plant time, and the end of the log if known.
     at_s: f64,
     end_s: Option<f64>,
@@ -244,21 +246,16 @@ fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
     let header = reader.header().clone();
     let info = log_info(&header, &profile, &args.file);
     let feed = new_feed(info.clone());
-    {
-        let mut s = lock(&feed);
-        s.header = vec![
-            ("profile".into(), header.profile_name.clone()),
-            ("plant".into(), header.plant.clone()),
-            ("controller".into(), header.controller.clone()),
-            ("started".into(), header.started_utc.to_rfc3339()),
-        ];
-    }
     let speed: Speed = args.speed.parse()?;
     let control = Arc::new(Mutex::new(Control {
         paused: false,
         speed,
         seek: None,
         quit: false,
+        recorded: header
+            .started_utc
+            .format("recorded %Y-%m-%d %H:%M:%S UTC")
+            .to_string(),
         at_s: 0.0,
         end_s: None,
     }));
@@ -328,8 +325,9 @@ fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
 
 fn mode_line(c: &Control, reest: Option<&str>) -> String {
     format!(
-        " REPLAY {}  speed {}  at {}{}{}   (? for keys)",
+        " REPLAY {}  {}  speed {}  at {}{}{}   (? for keys)",
         if c.paused { "paused" } else { "playing" },
+        c.recorded,
         speed_name(c.speed),
         crate::experiment::signal::format_clock(c.at_s),
         c.end_s

@@ -63,7 +63,6 @@ impl Shared {
             last: self.last,
             checkpoints: self.checkpoints.clone(),
             summary: self.summary.clone(),
-            header: self.header.clone(),
             mode_line: self.mode_line.clone(),
             reestimate: self.reestimate.clone(),
         }

@@ -109,8 +109,6 @@ pub struct Shared {
     pub checkpoints: Vec<Checkpoint>,
     /// Set once the run has ended.
     pub summary: Option<Summary>,
-    /// Extra header lines to show (replay: the log's header).
-    pub header: Vec<(String, String)>,
     /// A front end's status line (replay: play/pause, speed, position).
     pub mode_line: String,
     /// A second estimate shown beside the controller's (replay --reestimate), and its label.
@@ -127,7 +125,6 @@ pub fn new_feed(info: RunInfo) -> Feed {
         last: None,
         checkpoints: Vec::new(),
         summary: None,
-        header: Vec::new(),
         mode_line: String::new(),
         reestimate: None,
     }))
