@@ -8,6 +8,7 @@ pub mod commands;
 pub mod control;
 pub mod experiment;
 pub mod model;
+pub mod numeric;
 pub mod plant;
 pub mod report;
 pub mod tui;

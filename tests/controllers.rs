@@ -228,7 +228,8 @@ fn closed_loop(
                 run.theta_lo = run.theta_lo.min(th);
                 run.theta_hi = run.theta_hi.max(th);
             }
-            if est.pinned.iter().any(|&p| p) {
+            let (m, big_m) = (cfg.estimator.theta_min, cfg.estimator.theta_max);
+            if est.theta.iter().any(|&th| th <= m || th >= big_m) {
                 run.pinned += 1;
             }
         }
@@ -287,7 +288,11 @@ fn adaptive_converges_to_the_true_theta_and_follows_the_model() {
         assert!((got - want).norm() < 0.01 * want.norm(), "{got} vs {want}");
     }
     assert!((est.zero() - truth.zero()).abs() < 0.01 * truth.zero().abs());
-    assert_eq!(est.pinned, [false; 4]);
+    let bounds = ControllerConfig::default().estimator;
+    assert!(est
+        .theta
+        .iter()
+        .all(|&th| th > bounds.theta_min && th < bounds.theta_max));
 }
 
 #[test]

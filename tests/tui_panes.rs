@@ -30,7 +30,6 @@ fn known_state(saturating: bool) -> Snapshot {
     let estimate = Estimate {
         theta: [4.2195, 1e4, 2.2919, 6.2729],
         trace_p: 1234.0,
-        pinned: [false, true, false, false],
     };
     let v_last = if saturating { 1.6 } else { 0.2 };
     let mut guard = GuardStats {

@@ -99,7 +99,6 @@ impl Controller for Adaptive {
         Some(Estimate {
             theta: self.estimator.theta(),
             trace_p: self.estimator.trace_p(),
-            pinned: self.estimator.pinned(),
         })
     }
 }

@@ -150,29 +150,29 @@ impl Estimator {
     #[inline]
     pub fn update(&mut self, phi: [f64; 4], z: f64) -> f64 {
         let e = z - dot(&phi, &self.theta);
-        if !e.is_finite() || phi.iter().any(|v| !v.is_finite()) {
+        // θ̂ is finite and > 0, so e is finite exactly when z and every φ_i are.
+        if !e.is_finite() {
             return f64::NAN;
         }
         // g = Pφ; K = c·g/(λ + c·φᵀg); P ← (P − c·g gᵀ/(λ + c·φᵀg))/λ.
+        // Written as whole rows so that they go two lanes at a time. P is symmetric, so the
+        // sum of its rows weighted by φ is Pφ (bit for bit the row-by-φ dot products).
         let p = &self.p;
-        let g = [
-            dot(&p[0], &phi),
-            dot(&p[1], &phi),
-            dot(&p[2], &phi),
-            dot(&p[3], &phi),
-        ];
+        let mut g = [0.0; 4];
+        for (row, &f) in p.iter().zip(&phi) {
+            for (gi, pij) in g.iter_mut().zip(row) {
+                *gi += pij * f;
+            }
+        }
         let den = self.lambda + self.c * dot(&phi, &g);
         let k = self.c / den;
         let inv_l = self.inv_lambda;
-        // The upper triangle, mirrored: P stays exactly symmetric. Built in a local and stored
-        // whole, so no later load straddles two scalar stores (a store-forwarding stall).
+        // k·(g_i·g_j) is the same number as k·(g_j·g_i): P stays exactly symmetric. Built in
+        // a local and stored whole, so no later load straddles two stores.
         let mut np = [[0.0; 4]; 4];
-        for i in 0..4 {
-            let kg = k * g[i];
-            for j in i..4 {
-                let v = (p[i][j] - kg * g[j]) * inv_l;
-                np[i][j] = v;
-                np[j][i] = v;
+        for ((out, row), &gi) in np.iter_mut().zip(p).zip(&g) {
+            for ((o, pij), gj) in out.iter_mut().zip(row).zip(&g) {
+                *o = (pij - k * (gi * gj)) * inv_l;
             }
         }
         let d = [np[0][0], np[1][1], np[2][2], np[3][3]];

@@ -19,8 +19,10 @@ pub(crate) fn phi1(x: f64) -> f64 {
     }
 }
 
-/// Below this x, [`lag_weights`] uses two short polynomials instead of expm1.
+/// Below this x, [`lag_weights`] uses two polynomials instead of expm1.
 const LAG_SERIES_MAX: f64 = 0.0625;
+/// Below this x (where the law's pole usually puts it), seven terms of each are enough.
+const LAG_SHORT_MAX: f64 = 1.0 / 128.0;
 
 /// ψ(x) = (e^{−x} − 1 + x)/x² = Σ_j (−x)^j/(j+2)!, j = 0 … 10.
 const PSI: [f64; 11] = [
@@ -64,18 +66,31 @@ fn estrin11(y: f64, c: &[f64; 11]) -> f64 {
     (r0 + r1 * y4) + r2 * y8
 }
 
+/// The first seven terms of [`estrin11`]: for |y| < 1/128 the rest is below 1e-19 relative.
+#[inline(always)]
+fn estrin7(y: f64, c: &[f64; 11]) -> f64 {
+    let y2 = y * y;
+    let y4 = y2 * y2;
+    let r0 = (c[0] + c[1] * y) + (c[2] + c[3] * y) * y2;
+    let r1 = (c[4] + c[5] * y) + c[6] * y2;
+    r0 + r1 * y4
+}
+
 /// (e^{−x}, φ₁(x), φ₂(x)), x ≥ 0: the exact one-step weights of a first-order lag e^{−x}, and
 /// of the two ends of a ramping input, with φ₂(x) = (1 − e^{−x} − x·e^{−x})/x² (→ 1/x² for
 /// huge x). The law (30) needs them every sample on its critical path, and its pole usually
-/// gives small x: below 1/16 two polynomials (truncated below 1e-18 relative) give φ₂ and
-/// ψ = (e^{−x} − 1 + x)/x², then φ₁ = 1 − x·ψ and e^{−x} = 1 − x·φ₁, with no libm call and no
-/// division; above, a single expm1.
+/// gives small x: below 1/16 two polynomials (truncated below 1e-18 relative; seven terms
+/// below 1/128) give φ₂ and ψ = (e^{−x} − 1 + x)/x², then φ₁ = 1 − x·ψ and e^{−x} = 1 − x·φ₁,
+/// with no libm call and no division; above, a single expm1.
 #[inline]
 pub(crate) fn lag_weights(x: f64) -> (f64, f64, f64) {
     if x < LAG_SERIES_MAX {
         let y = -x;
-        let psi = estrin11(y, &PSI);
-        let p2 = estrin11(y, &PHI2);
+        let (psi, p2) = if x < LAG_SHORT_MAX {
+            (estrin7(y, &PSI), estrin7(y, &PHI2))
+        } else {
+            (estrin11(y, &PSI), estrin11(y, &PHI2))
+        };
         let p1 = 1.0 - x * psi;
         (1.0 - x * p1, p1, p2)
     } else {
@@ -283,8 +298,13 @@ mod tests {
         assert!((below.0 - above.0).abs() < 3e-16);
         assert!((below.1 - above.1).abs() < 3e-16);
         assert!((below.2 - above.2).abs() < 1e-14);
+        let below = lag_weights(LAG_SHORT_MAX * (1.0 - f64::EPSILON));
+        let above = lag_weights(LAG_SHORT_MAX);
+        assert!((below.0 - above.0).abs() <= 2.3e-16);
+        assert!((below.1 - above.1).abs() <= 2.3e-16);
+        assert!((below.2 - above.2).abs() <= 2.3e-16);
         // Small x: the truncated series agree with many more terms summed smallest first.
-        for x in [1e-9f64, 1e-5, 2.7e-3, 0.02, 0.06] {
+        for x in [1e-9f64, 1e-5, 2.7e-3, 0.0078, 0.008, 0.02, 0.06] {
             let (mut psi, mut p2) = (0.0f64, 0.0f64);
             let mut fact = [1.0f64; 30];
             for n in 1..30 {

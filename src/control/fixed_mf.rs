@@ -158,7 +158,6 @@ impl Controller for FixedMf {
         Some(Estimate {
             theta: self.theta,
             trace_p: 0.0,
-            pinned: [false; 4],
         })
     }
 }

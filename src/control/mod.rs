@@ -41,8 +41,6 @@ pub struct Estimate {
     pub theta: [f64; 4],
     /// trace(P) of the estimator (0 for fixed controllers).
     pub trace_p: f64,
-    /// Which θ̂_i sit at a projection bound of (31) (never for fixed controllers).
-    pub pinned: [bool; 4],
 }
 
 impl Estimate {

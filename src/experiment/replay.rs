@@ -102,11 +102,9 @@ impl Recompute {
             self.info.h,
         );
         self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
-        let (m, big_m) = self.info.theta_bounds;
         let estimate = rec.theta[0].is_finite().then(|| Estimate {
             theta: rec.theta,
             trace_p: rec.trace_p,
-            pinned: rec.theta.map(|th| th <= m || th >= big_m),
         });
         Live {
             k: self.samples,
@@ -181,7 +179,6 @@ impl Reestimator {
         Estimate {
             theta: self.estimator.theta(),
             trace_p: self.estimator.trace_p(),
-            pinned: self.estimator.pinned(),
         }
     }
 }

@@ -8,6 +8,8 @@
 //! to `m·10^p`; `m as f64 * 10^p` (or `/ 10^-p`) is one correctly rounded IEEE operation on two
 //! exact operands and gives that same nearest `f64`.
 
+use crate::numeric::round_even_small;
+
 /// Exact powers of ten as `f64` (10^0 … 10^22 are exactly representable).
 const POW10: [f64; 23] = [
     1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
@@ -19,8 +21,9 @@ pub const MAX_DECIMALS: u32 = 15;
 /// Largest number of significant digits the compact form supports.
 pub const MAX_SIG_DIGITS: u32 = 15;
 
-/// |m| must stay below this (2^51): exact as an integer, and small enough that formatting a
-/// rounded value again gives the same text (the two roundings err by < 0.25 here).
+/// |x|·10^decimals must stay below this (2^51): it rounds exactly there, its mantissa is exact
+/// as an integer, and formatting a rounded value again gives the same text (the two roundings
+/// err by < 0.25 here).
 const FIXED_LIMIT: u64 = 1 << 51;
 
 /// |x| below this or at/above `SIG_HI` is written in exact shortest form instead of digits.
@@ -40,21 +43,18 @@ fn round_pos(a: f64) -> u64 {
     (t + ((a - t as f64) >= 0.5) as i64) as u64
 }
 
-/// (negative, m) with |x|·10^decimals rounded to m, or None when the fixed form cannot be
-/// used (non-finite, or m too large).
+/// (negative, m) with |x|·10^decimals rounded to m (ties to even), or None when the fixed form
+/// cannot be used (non-finite, or too large).
 #[inline(always)]
 fn fixed_mantissa(x: f64, decimals: u32) -> Option<(bool, u64)> {
     let scaled = x * POW10[decimals as usize];
-    let a = scaled.abs();
-    if a.is_nan() || a >= FIXED_LIMIT as f64 {
+    // `!(a < limit)` also refuses NaN.
+    if !(scaled.abs() < FIXED_LIMIT as f64) {
         return None;
     }
-    let m = round_pos(a);
-    if m >= FIXED_LIMIT {
-        return None;
-    }
+    let m = round_even_small(scaled.abs());
     // `&`, not `&&`: the sign is random from row to row, a branch would mispredict.
-    Some(((scaled < 0.0) & (m != 0), m))
+    Some(((scaled < 0.0) & (m != 0.0), m as i64 as u64))
 }
 
 /// The `f64` that the log's fixed-point text of `x` with `decimals` decimals parses back to.
@@ -62,18 +62,14 @@ fn fixed_mantissa(x: f64, decimals: u32) -> Option<(bool, u64)> {
 /// values too large for fixed point are written exactly, so they come back unchanged.
 #[inline]
 pub fn round_like_log(x: f64, decimals: u32) -> f64 {
-    let decimals = decimals.min(MAX_DECIMALS);
-    match fixed_mantissa(x, decimals) {
-        Some((neg, m)) => {
-            let v = m as i64 as f64 / POW10[decimals as usize];
-            if neg {
-                -v
-            } else {
-                v
-            }
-        }
+    let p = POW10[decimals.min(MAX_DECIMALS) as usize];
+    let scaled = x * p;
+    if scaled.abs() < FIXED_LIMIT as f64 {
+        // The same mantissa as `fixed_mantissa`, with its sign (zero as +0).
+        round_even_small(scaled) / p
+    } else {
         // `+ 0.0` turns -0.0 into +0.0, as the text "0" parses.
-        None => x + 0.0,
+        x + 0.0
     }
 }
 
