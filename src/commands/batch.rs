@@ -33,8 +33,6 @@ struct Progress {
     every: u64,
     last_draw: Instant,
     next_tenth: u64,
-    /// Samples until the next look (a countdown: a `%` by a runtime value is a division).
-    countdown: u64,
 }
 
 impl Progress {
@@ -44,18 +42,16 @@ impl Progress {
             every: 1024,
             last_draw: Instant::now(),
             next_tenth: 1,
-            countdown: 1024,
         }
     }
 }
 
 impl Observer for Progress {
+    fn every(&self) -> u64 {
+        self.every
+    }
+
     fn sample(&mut self, rec: &Record, live: &dyn Fn() -> Live) {
-        self.countdown -= 1;
-        if self.countdown != 0 {
-            return;
-        }
-        self.countdown = self.every;
         let live = live();
         if live.total == 0 {
             return;

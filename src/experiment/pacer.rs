@@ -35,7 +35,16 @@ impl Pacer {
     }
 
     /// Wait for the deadline of sample `k` (no wait at `Speed::Max`), then note when it came.
+    #[inline]
     pub fn wait(&mut self, k: u64) {
+        // Unpaced: reading the clock every sample would cost more than the physics.
+        if self.speed == Speed::Max && k % UNPACED_CLOCK_EVERY != 0 {
+            return;
+        }
+        self.wait_slow(k);
+    }
+
+    fn wait_slow(&mut self, k: u64) {
         let start = *self.start.get_or_insert_with(Instant::now);
         match self.speed {
             Speed::Factor(_) => {
@@ -46,12 +55,10 @@ impl Pacer {
                 }
                 self.timing.tick(Instant::now(), 1);
             }
-            // Unpaced: reading the clock every sample would cost more than the physics.
-            Speed::Max if k % UNPACED_CLOCK_EVERY == 0 => {
+            Speed::Max => {
                 self.timing
                     .tick(Instant::now(), if k == 0 { 1 } else { UNPACED_CLOCK_EVERY });
             }
-            Speed::Max => {}
         }
     }
 

@@ -95,6 +95,12 @@ pub struct Live {
 pub trait Observer {
     fn sample(&mut self, _rec: &Record, _live: &dyn Fn() -> Live) {}
     fn checkpoint(&mut self, _cp: &Checkpoint) {}
+    /// `sample` is called on every `every()`-th sample (the last of each run of that many);
+    /// read once, at the start of a run. An observer that only reports now and then says so
+    /// here and costs the loop nothing on the other samples.
+    fn every(&self) -> u64 {
+        1
+    }
 }
 
 /// An observer that sees nothing (plain batch runs).
@@ -255,6 +261,8 @@ impl Runner {
         observer: &mut dyn Observer,
     ) -> Result<String> {
         let h = self.info.h;
+        let every = observer.every().max(1);
+        let mut countdown = every;
         for k in 0..self.total {
             if let Some(why) = stop.requested() {
                 return Ok(why.reason().to_string());
@@ -307,22 +315,26 @@ impl Runner {
             if let Some(log) = &mut self.log {
                 log.push(&rec);
             }
-            // Borrowed, not copied: most samples the observer never calls `live`.
-            let (guard, total, dropped) = (&self.guard.stats, self.total, self.dropped);
-            let (metrics, plant) = (&self.metrics, &self.plant);
-            let live = || Live {
-                k: k + 1,
-                total,
-                h,
-                guard: *guard,
-                v_requested,
-                rolling: metrics.rolling(),
-                estimate,
-                counters: plant.counters(),
-                dropped,
-                timing: pacer.timing().stats_cached(),
-            };
-            observer.sample(&rec, &live);
+            countdown -= 1;
+            if countdown == 0 {
+                countdown = every;
+                // Borrowed, not copied: most calls the observer never asks for `live`.
+                let (guard, total, dropped) = (&self.guard.stats, self.total, self.dropped);
+                let (metrics, plant) = (&self.metrics, &self.plant);
+                let live = || Live {
+                    k: k + 1,
+                    total,
+                    h,
+                    guard: *guard,
+                    v_requested,
+                    rolling: metrics.rolling(),
+                    estimate,
+                    counters: plant.counters(),
+                    dropped,
+                    timing: pacer.timing().stats_cached(),
+                };
+                observer.sample(&rec, &live);
+            }
             while self.reported < self.metrics.checkpoints().len() {
                 observer.checkpoint(&self.metrics.checkpoints()[self.reported]);
                 self.reported += 1;

@@ -35,6 +35,7 @@ use crate::experiment::profile::{DryingConfig, DryingLaw, Profile};
 use crate::experiment::signal::format_duration;
 use crate::model::network::{choose_branches, max_relative_error, Network};
 use crate::model::Actuator;
+use crate::numeric::round_even;
 
 /// The band over which the network must match eq. (16), Hz.
 pub const BAND_HZ: (f64, f64) = (1e-3, 100.0);
@@ -328,27 +329,7 @@ impl SimPlant {
         }
         let v = self.held_v;
         let d = &self.disc;
-        // One pass, four modes at a time, summed in two pairs of lanes: written like this LLVM
-        // keeps each pair in one SSE register (other shapes shuffle lanes or stall on
-        // store-to-load forwarding). The padding is zero, so whole chunks are summed.
-        let (mut lo, mut hi) = ([0.0f64; 2], [0.0f64; 2]);
-        for ((s, e), g) in self
-            .m
-            .chunks_exact_mut(modal::LANES)
-            .zip(d.decay.chunks_exact(modal::LANES))
-            .zip(d.drive.chunks_exact(modal::LANES))
-        {
-            let x0 = e[0] * s[0] + g[0] * v;
-            let x1 = e[1] * s[1] + g[1] * v;
-            let x2 = e[2] * s[2] + g[2] * v;
-            let x3 = e[3] * s[3] + g[3] * v;
-            (s[0], s[1], s[2], s[3]) = (x0, x1, x2, x3);
-            lo[0] += x0;
-            lo[1] += x1;
-            hi[0] += x2;
-            hi[1] += x3;
-        }
-        self.y_lin = (lo[0] + hi[0]) + (lo[1] + hi[1]);
+        self.y_lin = modal::step(&mut self.m, &d.decay, &d.drive, v);
         self.k += 1;
         if let Some((threshold, grace_k, decay)) = self.damage_cfg {
             if v.abs() > threshold {
@@ -361,17 +342,6 @@ impl SimPlant {
             }
         }
         Ok(())
-    }
-}
-
-/// Round to the nearest integer (ties to even). `f64::round` is a libm call on baseline x86-64
-/// (no SSE4.1); adding and removing 1.5·2⁵² rounds in the FPU for |x| < 2⁵¹, exactly.
-fn round_fast(x: f64) -> f64 {
-    const MAGIC: f64 = 6_755_399_441_055_744.0;
-    if x.abs() < 2_251_799_813_685_248.0 {
-        (x + MAGIC) - MAGIC
-    } else {
-        x.round()
     }
 }
 
@@ -468,7 +438,7 @@ impl Plant for SimPlant {
             y += noise.sample(&mut self.rng);
         }
         if self.resolution_mm > 0.0 {
-            y = round_fast(y * self.per_step) * self.resolution_mm;
+            y = round_even(y * self.per_step) * self.resolution_mm;
         }
         let mut f = 0;
         if self.held_clamped && self.k > 0 {

@@ -26,6 +26,106 @@ use crate::model::network::Network;
 /// Mode arrays are padded to a multiple of this so the per-sample loop has no remainder.
 pub const LANES: usize = 4;
 
+/// One step of the padded, scaled modal state `s` with `v` held: s_j ← e_j·s_j + g_j·v for
+/// `decay` e and `drive` g. Returns the output Σ s_j. The hot path of the simulated trilayer.
+///
+/// Four lanes summed separately and then as (0 + 2) + (1 + 3): the same operations, in the
+/// same order, whether the CPU does them two lanes at a time (SSE2, every x86-64) or four
+/// (AVX), so the result is bit for bit the same on every machine.
+#[inline]
+pub fn step(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX (checked just above), the only requirement of `step_avx`.
+        return unsafe { step_avx(s, decay, drive, v) };
+    }
+    step_pairs(s, decay, drive, v)
+}
+
+/// [`step`] as LLVM compiles it best for two-lane registers: four modes at a time in two
+/// pairs of lanes (other shapes shuffle lanes or stall on store-to-load forwarding).
+#[inline(always)]
+fn step_pairs(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
+    let (mut lo, mut hi) = ([0.0f64; 2], [0.0f64; 2]);
+    for ((s, e), g) in s
+        .chunks_exact_mut(LANES)
+        .zip(decay.chunks_exact(LANES))
+        .zip(drive.chunks_exact(LANES))
+    {
+        let x0 = e[0] * s[0] + g[0] * v;
+        let x1 = e[1] * s[1] + g[1] * v;
+        let x2 = e[2] * s[2] + g[2] * v;
+        let x3 = e[3] * s[3] + g[3] * v;
+        (s[0], s[1], s[2], s[3]) = (x0, x1, x2, x3);
+        lo[0] += x0;
+        lo[1] += x1;
+        hi[0] += x2;
+        hi[1] += x3;
+    }
+    (lo[0] + hi[0]) + (lo[1] + hi[1])
+}
+
+/// [`step`] four lanes at a time (LLVM will not widen [`step_pairs`] to 256 bits by itself).
+/// AVX has no fused multiply-add (that is FMA, not enabled here), so every lane rounds exactly
+/// as in [`step_pairs`]; the lanes are then summed as (0 + 2) + (1 + 3), as there.
+///
+/// # Safety
+/// The CPU must support AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn step_avx(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
+    use std::arch::x86_64::*;
+    let n = s.len().min(decay.len()).min(drive.len()) / LANES * LANES;
+    let vv = _mm256_set1_pd(v);
+    let mut acc = _mm256_setzero_pd();
+    let mut i = 0;
+    while i < n {
+        // SAFETY: i + 4 <= n, and n is at most the length of each slice (unaligned loads and
+        // stores need nothing else).
+        unsafe {
+            let x = _mm256_add_pd(
+                _mm256_mul_pd(
+                    _mm256_loadu_pd(decay.as_ptr().add(i)),
+                    _mm256_loadu_pd(s.as_ptr().add(i)),
+                ),
+                _mm256_mul_pd(_mm256_loadu_pd(drive.as_ptr().add(i)), vv),
+            );
+            _mm256_storeu_pd(s.as_mut_ptr().add(i), x);
+            acc = _mm256_add_pd(acc, x);
+        }
+        i += LANES;
+    }
+    let pairs = _mm_add_pd(_mm256_castpd256_pd128(acc), _mm256_extractf128_pd(acc, 1));
+    _mm_cvtsd_f64(_mm_add_sd(pairs, _mm_unpackhi_pd(pairs, pairs)))
+}
+
+#[cfg(test)]
+mod step_tests {
+    use super::*;
+
+    /// Both code paths give the same bits (the AVX one only where the CPU has it).
+    #[test]
+    fn wide_and_pairs_agree_bit_for_bit() {
+        let n = 4 * 21;
+        let mut x = 0.123_456_789f64;
+        let mut next = || {
+            x = (x * 3.987_654_321 + 0.1).fract();
+            x - 0.3
+        };
+        let decay: Vec<f64> = (0..n).map(|_| 0.5 + next()).collect();
+        let drive: Vec<f64> = (0..n).map(|_| 1e-3 * next()).collect();
+        let start: Vec<f64> = (0..n).map(|_| 10.0 * next()).collect();
+        let (mut a, mut b) = (start.clone(), start);
+        for k in 0..1000 {
+            let v = (k as f64 * 0.01).sin();
+            let ya = step_pairs(&mut a, &decay, &drive, v);
+            let yb = step(&mut b, &decay, &drive, v);
+            assert_eq!(ya.to_bits(), yb.to_bits(), "sample {k}");
+        }
+        assert!(a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()));
+    }
+}
+
 /// One discretisation of one network: what a sample costs is `decay`, `gain`, `out`.
 #[derive(Debug, Clone)]
 pub struct Discretised {
