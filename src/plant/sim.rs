@@ -28,6 +28,7 @@ use anyhow::{bail, Result};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
+use std::sync::mpsc;
 
 use self::modal::Discretised;
 use super::{flags, Plant, Sample};
@@ -93,14 +94,11 @@ impl Drift {
 /// The simulated trilayer of a profile.
 pub struct SimPlant {
     fs: f64,
-    h: f64,
     /// Parameters at t = 0 and now.
     base: Actuator,
     now: Actuator,
-    drift: Option<Drift>,
-    tolerance: f64,
-    /// D and R when N was last chosen.
-    chosen_at: (f64, f64),
+    /// The networks to come while the actuator dries (None: it does not).
+    drying: Option<Upcoming>,
     period_k: u64,
     next_rediscretise_k: u64,
     rediscretisations: u64,
@@ -155,6 +153,94 @@ fn fewest_branches(p: &Actuator, tol: f64, start: usize) -> usize {
     choose_branches(p, BAND_HZ.0, BAND_HZ.1, tol, MAX_BRANCHES)
 }
 
+/// The networks a drying actuator moves through, one per re-discretisation: a pure function
+/// of time (and of the choices before it), so it can be worked out ahead of the plant.
+#[derive(Clone)]
+struct Schedule {
+    base: Actuator,
+    drift: Drift,
+    tolerance: f64,
+    /// D and R when N was last chosen.
+    chosen_at: (f64, f64),
+    /// The parameters, branch count and eigenvalues of the last network.
+    last: Actuator,
+    branches: usize,
+    lambda: Vec<f64>,
+    h: f64,
+    fs: f64,
+    period_k: u64,
+    /// Which re-discretisation comes next (the i-th is at sample i·period_k).
+    next: u64,
+}
+
+/// One re-discretisation: the new parameters and network, or None if nothing moved.
+type Step = Result<Option<(Actuator, Discretised)>>;
+
+impl Schedule {
+    fn step(&mut self) -> Step {
+        let t = (self.next * self.period_k) as f64 / self.fs;
+        self.next += 1;
+        let p = self.drift.at(&self.base, t);
+        if p == self.last {
+            return Ok(None);
+        }
+        let moved = |now: f64, then: f64| (now / then - 1.0).abs() > RECHOOSE_MOVE;
+        let mut n = self.branches;
+        if moved(p.d, self.chosen_at.0) || moved(p.r, self.chosen_at.1) {
+            n = fewest_branches(&p, self.tolerance, n);
+            self.chosen_at = (p.d, p.r);
+        }
+        let guess = (n == self.branches).then_some(self.lambda.as_slice());
+        let disc = Discretised::new(Network::new(&p, n), self.h, 1e3 * p.cm, guess)
+            .map_err(|e| anyhow::anyhow!("sim plant at t = {t:.1} s (D = {:e}): {e}", p.d))?;
+        self.last = p;
+        self.branches = n;
+        self.lambda.clone_from(&disc.lambda);
+        Ok(Some((p, disc)))
+    }
+}
+
+/// Where the next networks come from: a worker thread that keeps [`AHEAD`] of them ready (the
+/// eigen-decomposition costs a few percent of a run on the sampling core otherwise), or the
+/// schedule itself if no thread could be started. Either way the same networks, in order.
+enum Upcoming {
+    Worker(mpsc::Receiver<Step>),
+    Inline(Box<Schedule>),
+}
+
+/// Networks the worker may have ready before the plant asks for them.
+const AHEAD: usize = 2;
+
+impl Upcoming {
+    fn start(schedule: Schedule) -> Upcoming {
+        let (tx, rx) = mpsc::sync_channel(AHEAD);
+        let mut worker = schedule.clone();
+        // Runs until the plant is dropped (the channel closes) or a network fails.
+        let spawned = std::thread::Builder::new()
+            .name("sim-drying".into())
+            .spawn(move || loop {
+                let step = worker.step();
+                let failed = step.is_err();
+                if tx.send(step).is_err() || failed {
+                    return;
+                }
+            });
+        match spawned {
+            Ok(_) => Upcoming::Worker(rx),
+            Err(_) => Upcoming::Inline(Box::new(schedule)),
+        }
+    }
+
+    fn next(&mut self) -> Step {
+        match self {
+            Upcoming::Worker(rx) => rx
+                .recv()
+                .map_err(|_| anyhow::anyhow!("sim plant: the drying worker stopped"))?,
+            Upcoming::Inline(schedule) => schedule.step(),
+        }
+    }
+}
+
 impl SimPlant {
     /// The simulated trilayer of a profile (actuator, sim.*, plant.sample_rate_hz). `ideal`
     /// switches off drying, noise, quantisation, hysteresis and damage. Deterministic for a given
@@ -207,14 +293,26 @@ impl SimPlant {
             seed,
         );
         let m = vec![0.0; disc.decay.len()];
+        let drying = drift.map(|drift| {
+            Upcoming::start(Schedule {
+                base,
+                drift,
+                tolerance,
+                chosen_at: (base.d, base.r),
+                last: base,
+                branches: n,
+                lambda: disc.lambda.clone(),
+                h,
+                fs,
+                period_k,
+                next: 1,
+            })
+        });
         Ok(SimPlant {
             fs,
-            h,
             base,
             now: base,
-            drift,
-            tolerance,
-            chosen_at: (base.d, base.r),
+            drying,
             period_k,
             next_rediscretise_k: period_k,
             rediscretisations: 0,
@@ -288,32 +386,18 @@ impl SimPlant {
         self.k as f64 / self.fs
     }
 
-    /// Rebuild the network for the parameters at the present time, carrying the physical state.
+    /// Move onto the network for the parameters at the present time, carrying the physical
+    /// state (the capacitor voltages) across.
+    #[cold]
     fn rediscretise(&mut self) -> Result<()> {
-        let Some(drift) = self.drift else {
+        let Some(drying) = &mut self.drying else {
             return Ok(());
         };
-        let p = drift.at(&self.base, self.time_s());
-        if p == self.now {
+        let Some((p, disc)) = drying.next()? else {
             return Ok(()); // a linear law after over_s: nothing moves any more
-        }
-        let moved = |now: f64, then: f64| (now / then - 1.0).abs() > RECHOOSE_MOVE;
-        let mut n = self.branches();
-        if moved(p.d, self.chosen_at.0) || moved(p.r, self.chosen_at.1) {
-            n = fewest_branches(&p, self.tolerance, n);
-            self.chosen_at = (p.d, p.r);
-        }
+        };
         let x = self.disc.to_physical(&self.m);
-        let net = Network::new(&p, n);
-        let x = modal::regroup(&self.disc.net, &x, &net);
-        let guess = (n == self.branches()).then_some(self.disc.lambda.as_slice());
-        let disc = Discretised::new(net, self.h, 1e3 * p.cm, guess).map_err(|e| {
-            anyhow::anyhow!(
-                "sim plant at t = {:.1} s (D = {:e}): {e}",
-                self.time_s(),
-                p.d
-            )
-        })?;
+        let x = modal::regroup(&self.disc.net, &x, &disc.net);
         self.m = disc.to_modal(&x);
         self.disc = disc;
         self.now = p;
@@ -323,7 +407,7 @@ impl SimPlant {
 
     /// One sample period with the held voltage: the hot path (no allocation).
     fn advance(&mut self) -> Result<()> {
-        if self.drift.is_some() && self.k >= self.next_rediscretise_k {
+        if self.drying.is_some() && self.k >= self.next_rediscretise_k {
             self.rediscretise()?;
             self.next_rediscretise_k += self.period_k;
         }
