@@ -52,7 +52,7 @@ impl Regressor {
     /// Advance over the step that ended with the sample `y` (mm), during which `v_applied`
     /// (V) was held. Returns (φ, z) at that sample. A non-finite input is replaced by the last
     /// finite one, so one bad value cannot poison the filters for the rest of a run.
-    #[inline]
+    #[inline(always)]
     pub fn push(&mut self, v_applied: f64, y: f64) -> ([f64; 4], f64) {
         let y = if y.is_finite() { y } else { self.y_last };
         let v = if v_applied.is_finite() {
@@ -147,7 +147,7 @@ impl Estimator {
 
     /// One step with regressor φ and measurement z (z = φᵀθ for the true θ).
     /// Returns the a-priori prediction error z − φᵀθ̂. Non-finite data are ignored.
-    #[inline]
+    #[inline(always)]
     pub fn update(&mut self, phi: [f64; 4], z: f64) -> f64 {
         let e = z - dot(&phi, &self.theta);
         // θ̂ is finite and > 0, so e is finite exactly when z and every φ_i are.

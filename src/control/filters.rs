@@ -82,7 +82,7 @@ fn estrin7(y: f64, c: &[f64; 11]) -> f64 {
 /// gives small x: below 1/16 two polynomials (truncated below 1e-18 relative; seven terms
 /// below 1/128) give φ₂ and ψ = (e^{−x} − 1 + x)/x², then φ₁ = 1 − x·ψ and e^{−x} = 1 − x·φ₁,
 /// with no libm call and no division; above, a single expm1.
-#[inline]
+#[inline(always)]
 pub(crate) fn lag_weights(x: f64) -> (f64, f64, f64) {
     if x < LAG_SERIES_MAX {
         let y = -x;

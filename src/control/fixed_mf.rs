@@ -54,7 +54,7 @@ impl ModelFollowingLaw {
 
     /// The command for reference r and output y with θ̂ = `theta` (each component > 0),
     /// `v_applied` the voltage actually held over the step just ended, step h.
-    #[inline]
+    #[inline(always)]
     pub fn update(&mut self, theta: [f64; 4], r: f64, y: f64, v_applied: f64, h: f64) -> f64 {
         let [a1, a2, b1, b2] = theta;
         if let Some(last) = self.last_command {

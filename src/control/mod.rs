@@ -65,7 +65,7 @@ impl Estimate {
     }
 }
 
-pub trait Controller: Send {
+pub trait Controller: std::any::Any + Send {
     /// `adaptive`, `pid` or `fixed-mf`.
     fn name(&self) -> &'static str;
 

@@ -102,7 +102,7 @@ impl Recompute {
             self.info.h,
         );
         self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
-        let estimate = rec.theta[0].is_finite().then(|| Estimate {
+        let estimate = rec.theta[0].is_finite().then_some(Estimate {
             theta: rec.theta,
             trace_p: rec.trace_p,
         });

@@ -5,6 +5,7 @@
 //! Every way out of [`Runner::run`] — completed, stop request, plant fault, error — commands 0 V,
 //! shuts the plant down and finishes the log with a footer naming the reason.
 
+use std::any::Any;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -12,7 +13,10 @@ use std::time::Instant;
 
 use anyhow::Result;
 
+use crate::control::adaptive::Adaptive;
 use crate::control::filters::{LowPass1, Lti2};
+use crate::control::fixed_mf::FixedMf;
+use crate::control::pid::Pid;
 use crate::control::{ControlInput, Controller, Estimate};
 use crate::experiment::guard::{Guard, GuardStats};
 use crate::experiment::log::{
@@ -24,6 +28,7 @@ use crate::experiment::profile::Speed;
 use crate::experiment::signal::{Signal, SignalGen};
 use crate::experiment::summary::{CheckpointRow, Summary, STOP_COMPLETED};
 use crate::experiment::Profile;
+use crate::plant::sim::SimPlant;
 use crate::plant::{LinkCounters, Plant, PlantStop};
 
 /// A request to stop a run early, shared between the loop and whoever asks (keys, signals).
@@ -125,6 +130,12 @@ pub struct RunInfo {
 pub struct Runner {
     plant: Box<dyn Plant>,
     controller: Box<dyn Controller>,
+    st: State,
+}
+
+/// Everything of a run but its plant and controller, so that the loop can hold those two by
+/// their concrete types (see [`Runner::drive`]).
+struct State {
     reference: SignalGen,
     output_filter: LowPass1,
     reference_model: Lti2,
@@ -177,15 +188,13 @@ impl Runner {
             ),
             log_path,
         };
-        Runner {
+        let st = State {
             total: (x.duration_s / h).round() as u64,
             reference: SignalGen::new(reference, h),
             output_filter: LowPass1::new(x.output_filter_hz, h),
             reference_model: Lti2::new([rm.b1m, rm.b2m], [rm.a1m, rm.a2m], h),
             guard: Guard::new(&profile.guard),
             metrics: Metrics::new(x.metric_window_s, x.checkpoint_every_s, x.duration_s, h),
-            plant,
-            controller,
             log,
             info,
             y_held: 0.0,
@@ -195,11 +204,16 @@ impl Runner {
             last_t: 0.0,
             filter_started: false,
             reported: 0,
+        };
+        Runner {
+            plant,
+            controller,
+            st,
         }
     }
 
     pub fn info(&self) -> &RunInfo {
-        &self.info
+        &self.st.info
     }
 
     /// Run to the end (or to a stop), then command 0 V and close the log. Returns the summary
@@ -229,8 +243,8 @@ impl Runner {
             .map(|e| format!("; shutdown failed: {e:#}"))
             .unwrap_or_default();
         let stop_reason = stop_reason + &zero;
-        self.metrics.finish(self.last_t + self.info.h);
-        for cp in &self.metrics.checkpoints()[self.reported..] {
+        self.st.metrics.finish(self.st.last_t + self.st.info.h);
+        for cp in &self.st.metrics.checkpoints()[self.st.reported..] {
             observer.checkpoint(cp);
         }
         let mut summary = self.summary(wall.elapsed().as_secs_f64(), stop_reason);
@@ -239,7 +253,7 @@ impl Runner {
             summary.achieved_hz = t.achieved_hz;
             summary.jitter_p99_s = t.jitter_p99_s;
         }
-        if let Some(log) = self.log.take() {
+        if let Some(log) = self.st.log.take() {
             let footer = LogFooter {
                 ended_utc: chrono::Utc::now(),
                 samples: summary.samples,
@@ -254,106 +268,143 @@ impl Runner {
         Ok(summary)
     }
 
+    /// The loop, with the plant and controller of the usual runs by their concrete types, so
+    /// that their per-sample code inlines into it; any other pair goes through the same loop by
+    /// dynamic dispatch.
     fn drive(
         &mut self,
         pacer: &mut Pacer,
         stop: &StopFlag,
         observer: &mut dyn Observer,
     ) -> Result<String> {
-        let h = self.info.h;
-        let every = observer.every().max(1);
-        let mut countdown = every;
-        for k in 0..self.total {
-            if let Some(why) = stop.requested() {
-                return Ok(why.reason().to_string());
-            }
-            pacer.wait(k);
-            let sample = self.plant.next_sample()?;
-            self.samples += 1;
-            self.last_t = sample.t_s;
-            let r = self.reference.next_value();
-            // r and y are samples of continuous signals: the ramp form is exact between them.
-            let ym = self.reference_model.step_ramp(r);
-            let missing = sample.is_missing();
-            let (yraw, y) = if missing {
-                self.dropped += 1;
-                (f64::NAN, f64::NAN)
-            } else {
-                if !self.filter_started {
-                    self.filter_started = true;
-                    // Start the filter at rest on the first reading: no start-up transient.
-                    self.output_filter.settle_at(sample.y_mm);
-                }
-                self.y_held = self.output_filter.step_ramp(sample.y_mm);
-                (sample.y_mm, self.y_held)
-            };
-            let v_requested = self.controller.update(&ControlInput {
-                r,
-                ym,
-                y: self.y_held,
-                h,
-                v_applied: self.v_applied,
-            });
-            let (v_guarded, guard_flags) = self.guard.clip(v_requested);
-            self.v_applied = self.plant.apply(v_guarded)?;
-            let estimate = self.controller.estimate();
-            // Round as the log will hold it: metrics and the guard's figures see exactly what
-            // a replay reads. θ̂ is logged to 6 digits but feeds no figure, so it stays as is.
-            let rec = Record {
-                t_s: round_like_log(sample.t_s, T_DECIMALS),
-                r_mm: round_like_log(r, MM_DECIMALS),
-                ym_mm: round_like_log(ym, MM_DECIMALS),
-                y_mm: round_like_log(y, MM_DECIMALS),
-                yraw_mm: round_like_log(yraw, MM_DECIMALS),
-                v_V: round_like_log(self.v_applied, V_DECIMALS),
-                theta: estimate.map_or([f64::NAN; 4], |e| e.theta),
-                trace_p: estimate.map_or(f64::NAN, |e| e.trace_p),
-                flags: sample.flags | guard_flags,
-            };
-            self.guard.record(rec.v_V, rec.flags, h);
-            self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
-            if let Some(log) = &mut self.log {
-                log.push(&rec);
-            }
-            countdown -= 1;
-            if countdown == 0 {
-                countdown = every;
-                // Borrowed, not copied: most calls the observer never asks for `live`.
-                let (guard, total, dropped) = (&self.guard.stats, self.total, self.dropped);
-                let (metrics, plant) = (&self.metrics, &self.plant);
-                let live = || Live {
-                    k: k + 1,
-                    total,
-                    h,
-                    guard: *guard,
-                    v_requested,
-                    rolling: metrics.rolling(),
-                    estimate,
-                    counters: plant.counters(),
-                    dropped,
-                    timing: pacer.timing().stats_cached(),
-                };
-                observer.sample(&rec, &live);
-            }
-            while self.reported < self.metrics.checkpoints().len() {
-                observer.checkpoint(&self.metrics.checkpoints()[self.reported]);
-                self.reported += 1;
-            }
-            if let Some(reason) = self.guard.budget_exceeded() {
-                return Ok(format!("safe stop: {reason}"));
-            }
+        let st = &mut self.st;
+        let controller: &mut dyn Any = &mut *self.controller;
+        let Some(plant) = (&mut *self.plant as &mut dyn Any).downcast_mut::<SimPlant>() else {
+            return drive(
+                st,
+                &mut *self.plant,
+                &mut *self.controller,
+                pacer,
+                stop,
+                observer,
+            );
+        };
+        if let Some(c) = controller.downcast_mut::<Adaptive>() {
+            drive(st, plant, c, pacer, stop, observer)
+        } else if let Some(c) = controller.downcast_mut::<FixedMf>() {
+            drive(st, plant, c, pacer, stop, observer)
+        } else if let Some(c) = controller.downcast_mut::<Pid>() {
+            drive(st, plant, c, pacer, stop, observer)
+        } else {
+            drive(st, plant, &mut *self.controller, pacer, stop, observer)
         }
-        Ok(STOP_COMPLETED.to_string())
     }
 
     fn summary(&self, wall_s: f64, stop_reason: String) -> Summary {
+        let st = &self.st;
         let tally = Tally {
-            samples: self.samples,
-            dropped: self.dropped,
-            guard: self.guard.stats,
+            samples: st.samples,
+            dropped: st.dropped,
+            guard: st.guard.stats,
         };
-        summarize(&self.info, &tally, &self.metrics, stop_reason, wall_s)
+        summarize(&st.info, &tally, &st.metrics, stop_reason, wall_s)
     }
+}
+
+/// The one loop (see the module's doc): sample → filter → r, y_m → controller → guard →
+/// apply → metrics → record.
+fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
+    st: &mut State,
+    plant: &mut P,
+    controller: &mut C,
+    pacer: &mut Pacer,
+    stop: &StopFlag,
+    observer: &mut dyn Observer,
+) -> Result<String> {
+    let h = st.info.h;
+    let every = observer.every().max(1);
+    let mut countdown = every;
+    for k in 0..st.total {
+        if let Some(why) = stop.requested() {
+            return Ok(why.reason().to_string());
+        }
+        pacer.wait(k);
+        let sample = plant.next_sample()?;
+        st.samples += 1;
+        st.last_t = sample.t_s;
+        let r = st.reference.next_value();
+        // r and y are samples of continuous signals: the ramp form is exact between them.
+        let ym = st.reference_model.step_ramp(r);
+        let missing = sample.is_missing();
+        let (yraw, y) = if missing {
+            st.dropped += 1;
+            (f64::NAN, f64::NAN)
+        } else {
+            if !st.filter_started {
+                st.filter_started = true;
+                // Start the filter at rest on the first reading: no start-up transient.
+                st.output_filter.settle_at(sample.y_mm);
+            }
+            st.y_held = st.output_filter.step_ramp(sample.y_mm);
+            (sample.y_mm, st.y_held)
+        };
+        let v_requested = controller.update(&ControlInput {
+            r,
+            ym,
+            y: st.y_held,
+            h,
+            v_applied: st.v_applied,
+        });
+        let (v_guarded, guard_flags) = st.guard.clip(v_requested);
+        st.v_applied = plant.apply(v_guarded)?;
+        let estimate = controller.estimate();
+        // Round as the log will hold it: metrics and the guard's figures see exactly what
+        // a replay reads. θ̂ is logged to 6 digits but feeds no figure, so it stays as is.
+        let rec = Record {
+            t_s: round_like_log(sample.t_s, T_DECIMALS),
+            r_mm: round_like_log(r, MM_DECIMALS),
+            ym_mm: round_like_log(ym, MM_DECIMALS),
+            y_mm: round_like_log(y, MM_DECIMALS),
+            yraw_mm: round_like_log(yraw, MM_DECIMALS),
+            v_V: round_like_log(st.v_applied, V_DECIMALS),
+            theta: estimate.map_or([f64::NAN; 4], |e| e.theta),
+            trace_p: estimate.map_or(f64::NAN, |e| e.trace_p),
+            flags: sample.flags | guard_flags,
+        };
+        st.guard.record(rec.v_V, rec.flags, h);
+        st.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
+        if let Some(log) = &mut st.log {
+            log.push(&rec);
+        }
+        countdown -= 1;
+        if countdown == 0 {
+            countdown = every;
+            // Borrowed, not copied: most calls the observer never asks for `live`.
+            let (guard, total, dropped) = (&st.guard.stats, st.total, st.dropped);
+            let (metrics, plant) = (&st.metrics, &*plant);
+            let live = || Live {
+                k: k + 1,
+                total,
+                h,
+                guard: *guard,
+                v_requested,
+                rolling: metrics.rolling(),
+                estimate,
+                counters: plant.counters(),
+                dropped,
+                timing: pacer.timing().stats_cached(),
+            };
+            observer.sample(&rec, &live);
+        }
+        while st.reported < st.metrics.checkpoints().len() {
+            observer.checkpoint(&st.metrics.checkpoints()[st.reported]);
+            st.reported += 1;
+        }
+        if let Some(reason) = st.guard.budget_exceeded() {
+            return Ok(format!("safe stop: {reason}"));
+        }
+    }
+    Ok(STOP_COMPLETED.to_string())
 }
 
 /// What a run counted, live or recomputed from its log.

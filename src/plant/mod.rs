@@ -74,7 +74,7 @@ impl std::fmt::Display for PlantStop {
 
 impl std::error::Error for PlantStop {}
 
-pub trait Plant: Send {
+pub trait Plant: std::any::Any + Send {
     /// Samples per second of plant time.
     fn sample_rate_hz(&self) -> f64;
 

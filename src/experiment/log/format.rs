@@ -48,11 +48,11 @@ fn round_pos(a: f64) -> u64 {
 #[inline(always)]
 fn fixed_mantissa(x: f64, decimals: u32) -> Option<(bool, u64)> {
     let scaled = x * POW10[decimals as usize];
-    // `!(a < limit)` also refuses NaN.
-    if !(scaled.abs() < FIXED_LIMIT as f64) {
+    let a = scaled.abs();
+    if a.is_nan() || a >= FIXED_LIMIT as f64 {
         return None;
     }
-    let m = round_even_small(scaled.abs());
+    let m = round_even_small(a);
     // `&`, not `&&`: the sign is random from row to row, a branch would mispredict.
     Some(((scaled < 0.0) & (m != 0.0), m as i64 as u64))
 }
