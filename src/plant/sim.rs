@@ -120,6 +120,8 @@ pub struct SimPlant {
     m: Vec<f64>,
     /// Linear displacement C_m·Q at the present sample, mm.
     y_lin: f64,
+    /// What y_lin will be after the next step if 0 V is held over it ([`modal::step`]).
+    free: f64,
     k: u64,
     delivered: bool,
     held_v: f64,
@@ -333,6 +335,7 @@ impl SimPlant {
             disc,
             m,
             y_lin: 0.0,
+            free: 0.0,
             k: 0,
             delivered: false,
             held_v: 0.0,
@@ -399,6 +402,7 @@ impl SimPlant {
         let x = self.disc.to_physical(&self.m);
         let x = modal::regroup(&self.disc.net, &x, &disc.net);
         self.m = disc.to_modal(&x);
+        self.free = modal::free_response(&disc.decay, &self.m);
         self.disc = disc;
         self.now = p;
         self.rediscretisations += 1;
@@ -413,7 +417,8 @@ impl SimPlant {
         }
         let v = self.held_v;
         let d = &self.disc;
-        self.y_lin = modal::step(&mut self.m, &d.decay, &d.drive, v);
+        self.y_lin = self.free + d.gain * v;
+        self.free = modal::step(&mut self.m, &d.decay, &d.drive, v);
         self.k += 1;
         if let Some((threshold, grace_k, decay)) = self.damage_cfg {
             if v.abs() > threshold {
@@ -507,6 +512,7 @@ impl Plant for SimPlant {
         self.description.clone()
     }
 
+    #[inline(always)]
     fn next_sample(&mut self) -> Result<Sample> {
         if self.delivered {
             self.advance()?;
@@ -538,6 +544,7 @@ impl Plant for SimPlant {
         })
     }
 
+    #[inline(always)]
     fn apply(&mut self, volts: f64) -> Result<f64> {
         if !volts.is_finite() {
             bail!("sim plant: commanded voltage is not finite ({volts})");

@@ -27,7 +27,12 @@ use crate::model::network::Network;
 pub const LANES: usize = 4;
 
 /// One step of the padded, scaled modal state `s` with `v` held: s_j ← e_j·s_j + g_j·v for
-/// `decay` e and `drive` g. Returns the output Σ s_j. The hot path of the simulated trilayer.
+/// `decay` e and `drive` g. The hot path of the simulated trilayer.
+///
+/// Returns Σ e_j·s_j of the new state: the *free* part of the next output. The output after
+/// a step is Σ s_j = Σ e_j·s_j(before) + (Σ g_j)·v, so with the free part worked out a step
+/// ahead, the voltage reaches the output through one multiply-add (the plant and the
+/// controller form one loop, and this keeps the sum over the modes off its critical path).
 ///
 /// Four lanes summed separately and then as (0 + 2) + (1 + 3): the same operations, in the
 /// same order, whether the CPU does them two lanes at a time (SSE2, every x86-64) or four
@@ -40,6 +45,11 @@ pub fn step(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
         return unsafe { step_avx(s, decay, drive, v) };
     }
     step_pairs(s, decay, drive, v)
+}
+
+/// Σ e_j·s_j for a state that did not come out of [`step`] (a fresh or re-expressed one).
+pub fn free_response(decay: &[f64], s: &[f64]) -> f64 {
+    decay.iter().zip(s).map(|(e, x)| e * x).sum()
 }
 
 /// [`step`] as LLVM compiles it best for two-lane registers: four modes at a time in two
@@ -57,10 +67,10 @@ fn step_pairs(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
         let x2 = e[2] * s[2] + g[2] * v;
         let x3 = e[3] * s[3] + g[3] * v;
         (s[0], s[1], s[2], s[3]) = (x0, x1, x2, x3);
-        lo[0] += x0;
-        lo[1] += x1;
-        hi[0] += x2;
-        hi[1] += x3;
+        lo[0] += e[0] * x0;
+        lo[1] += e[1] * x1;
+        hi[0] += e[2] * x2;
+        hi[1] += e[3] * x3;
     }
     (lo[0] + hi[0]) + (lo[1] + hi[1])
 }
@@ -83,15 +93,13 @@ unsafe fn step_avx(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
         // SAFETY: i + 4 <= n, and n is at most the length of each slice (unaligned loads and
         // stores need nothing else).
         unsafe {
+            let e = _mm256_loadu_pd(decay.as_ptr().add(i));
             let x = _mm256_add_pd(
-                _mm256_mul_pd(
-                    _mm256_loadu_pd(decay.as_ptr().add(i)),
-                    _mm256_loadu_pd(s.as_ptr().add(i)),
-                ),
+                _mm256_mul_pd(e, _mm256_loadu_pd(s.as_ptr().add(i))),
                 _mm256_mul_pd(_mm256_loadu_pd(drive.as_ptr().add(i)), vv),
             );
             _mm256_storeu_pd(s.as_mut_ptr().add(i), x);
-            acc = _mm256_add_pd(acc, x);
+            acc = _mm256_add_pd(acc, _mm256_mul_pd(e, x));
         }
         i += LANES;
     }
@@ -141,6 +149,8 @@ pub struct Discretised {
     pub decay: Vec<f64>,
     /// κ_j (1 − e^{−λ_j h})/λ_j · b_j: scaled modal state per volt held one step (padded with 0).
     pub drive: Vec<f64>,
+    /// Σ_j drive_j: output per volt held over one step from rest.
+    pub gain: f64,
     /// κ_j: output (`out_scale`·Q) per unit of modal state m_j.
     scale: Vec<f64>,
     /// q_j: charge per unit of modal state m_j, C.
@@ -221,6 +231,7 @@ impl Discretised {
             sqrt_caps,
             lambda: eig.values,
             u,
+            gain: drive.iter().sum(),
             decay,
             drive,
             scale,
