@@ -298,8 +298,8 @@ fn rolling_matches_the_definition_over_the_last_window() {
         samples.push((ym, y, 0.0));
         m.push(t, ym, y, 0.0);
         if k % 997 == 0 && k > 0 {
-            // Buckets of 10 samples (10 ms): the bucket of k and the 199 before it.
-            let start = ((k as usize / 10) * 10 + 10).saturating_sub(2000);
+            // Buckets of 100 samples (100 ms): the bucket of k and the 19 before it.
+            let start = ((k as usize / 100) * 100 + 100).saturating_sub(2000);
             let (ea, em, _, _) = brute(&samples, start, k as usize + 1);
             let (ra, rm) = m.rolling().unwrap();
             assert!(close(ra, ea, 1e-9), "k={k}: {ra} vs {ea}");
@@ -310,13 +310,13 @@ fn rolling_matches_the_definition_over_the_last_window() {
 
 #[test]
 fn rolling_window_edge_moves_a_bucket_at_a_time() {
-    // T = 25 ms, buckets of 10 ms: two whole buckets in reach, the older edge on a bucket
+    // T = 250 ms, buckets of 100 ms: two whole buckets in reach, the older edge on a bucket
     // boundary. y_m = 1 throughout; the error is k (mm) on sample k, so e_m names the newest
     // sample and e_a the oldest one still counted.
-    let mut m = Metrics::new(0.025, 1.0, 1.0, H);
-    for k in 0..=47u64 {
+    let mut m = Metrics::new(0.25, 1.0, 1.0, H);
+    for k in 0..=470u64 {
         m.push(k as f64 * H, 1.0, 1.0 + k as f64, 0.0);
-        let first = (k / 10 * 10).saturating_sub(10);
+        let first = (k / 100 * 100).saturating_sub(100);
         let n = (k - first + 1) as f64;
         let mean: f64 = (first..=k).map(|j| j as f64).sum::<f64>() / n;
         let (ea, em) = m.rolling().unwrap();

@@ -23,7 +23,7 @@
 //! A window without one valid sample has NaN metrics; a window where y_m is 0 throughout has
 //! e_a, e_m = inf (or NaN when y = y_m too), as IEEE division gives.
 //!
-//! **Rolling figures** (live display only) are kept per bucket of 10 ms (at least one sample):
+//! **Rolling figures** (live display only) are kept per bucket of 100 ms (at least one sample):
 //! sums and maxima per bucket, so a sample costs O(1) and nothing per sample is searched. The
 //! rolling window is the bucket of the newest sample and the floor(T / bucket) − 1 buckets
 //! before it, so its older edge moves a bucket at a time: it spans the last T less at most one
@@ -200,8 +200,9 @@ impl Bucket {
     }
 }
 
-/// Seconds per rolling bucket.
-const BUCKET_S: f64 = 0.01;
+/// Seconds per rolling bucket: the window's older edge moves 0.1 % of a 100-s T at a time,
+/// and closing a bucket costs the loop next to nothing.
+const BUCKET_S: f64 = 0.1;
 
 /// Where the checkpoint schedule stands.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -397,6 +398,7 @@ impl Metrics {
     /// One sample: time t (s), desired output y_m, output y (mm), applied voltage V.
     /// A sample whose time is not finite or not after the previous one is ignored (counted
     /// in [`Metrics::ignored`]); so is anything after [`Metrics::finish`].
+    #[inline(always)]
     pub fn push(&mut self, t_s: f64, ym: f64, y: f64, v: f64) {
         let Some(k) = self.index(t_s) else {
             self.ignored += 1;
