@@ -81,7 +81,7 @@ impl Controller for Adaptive {
         self.settings.clone()
     }
 
-    #[inline]
+    #[inline(always)]
     fn update(&mut self, input: &ControlInput) -> f64 {
         // The regressor sees the voltage the plant really got, not what the law asked for.
         let (phi, z) = self.regressor.push(input.v_applied, input.y);

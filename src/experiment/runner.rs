@@ -290,11 +290,11 @@ impl Runner {
             );
         };
         if let Some(c) = controller.downcast_mut::<Adaptive>() {
-            drive(st, plant, c, pacer, stop, observer)
+            drive_fast(st, plant, c, pacer, stop, observer)
         } else if let Some(c) = controller.downcast_mut::<FixedMf>() {
-            drive(st, plant, c, pacer, stop, observer)
+            drive_fast(st, plant, c, pacer, stop, observer)
         } else if let Some(c) = controller.downcast_mut::<Pid>() {
-            drive(st, plant, c, pacer, stop, observer)
+            drive_fast(st, plant, c, pacer, stop, observer)
         } else {
             drive(st, plant, &mut *self.controller, pacer, stop, observer)
         }
@@ -311,8 +311,43 @@ impl Runner {
     }
 }
 
+/// [`drive`] for a typed plant and controller, compiled a second time for CPUs with AVX when
+/// this one has it: the same operations (AVX brings no fused multiply-add), so the same bits,
+/// in fewer instructions (three-operand forms instead of register copies).
+fn drive_fast<P: Plant, C: Controller>(
+    st: &mut State,
+    plant: &mut P,
+    controller: &mut C,
+    pacer: &mut Pacer,
+    stop: &StopFlag,
+    observer: &mut dyn Observer,
+) -> Result<String> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX (checked just above), the only requirement of `drive_avx`.
+        return unsafe { drive_avx(st, plant, controller, pacer, stop, observer) };
+    }
+    drive(st, plant, controller, pacer, stop, observer)
+}
+
+/// # Safety
+/// The CPU must support AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn drive_avx<P: Plant, C: Controller>(
+    st: &mut State,
+    plant: &mut P,
+    controller: &mut C,
+    pacer: &mut Pacer,
+    stop: &StopFlag,
+    observer: &mut dyn Observer,
+) -> Result<String> {
+    drive(st, plant, controller, pacer, stop, observer)
+}
+
 /// The one loop (see the module's doc): sample → filter → r, y_m → controller → guard →
 /// apply → metrics → record.
+#[inline(always)]
 fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
     st: &mut State,
     plant: &mut P,

@@ -84,17 +84,10 @@ impl SignalGen {
     }
 
     /// The value at t = k·h for the present k, then advance k.
+    #[inline]
     pub fn next_value(&mut self) -> f64 {
         if self.k % Self::REANCHOR == 0 && self.k > 0 {
-            let t = self.k as f64 * self.h;
-            let mut i = 0;
-            for term in &self.signal.terms {
-                if let Term::Sine { freq_hz, .. } = *term {
-                    let phase = 2.0 * PI * freq_hz * t;
-                    self.phasors[i].1 = [phase.cos(), phase.sin()];
-                    i += 1;
-                }
-            }
+            self.reanchor();
         }
         let mut value = self.constant;
         for (amp, [c, s], [cr, sr]) in &mut self.phasors {
@@ -105,6 +98,20 @@ impl SignalGen {
         }
         self.k += 1;
         value
+    }
+
+    /// Every phasor back on the exact phase of the present k.
+    #[cold]
+    fn reanchor(&mut self) {
+        let t = self.k as f64 * self.h;
+        let mut i = 0;
+        for term in &self.signal.terms {
+            if let Term::Sine { freq_hz, .. } = *term {
+                let phase = 2.0 * PI * freq_hz * t;
+                self.phasors[i].1 = [phase.cos(), phase.sin()];
+                i += 1;
+            }
+        }
     }
 }
 
