@@ -19,8 +19,11 @@
 //! - **Clamp**: the plant limits any command to ±`sim.input_limit_v`.
 //!
 //! The plant is counter-ticked: `next_sample` never sleeps (a runner paces it). The same profile
-//! and seed give bit-identical samples.
+//! and seed give bit-identical samples. What does not depend on the voltage — the networks of
+//! the drying actuator and the sensor noise — is worked out ahead on two helper threads
+//! ([`ahead`]), so the sampling core only does the loop's own work.
 
+pub mod ahead;
 pub mod arrowhead;
 pub mod modal;
 
@@ -28,8 +31,8 @@ use anyhow::{bail, Result};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
-use std::sync::mpsc;
 
+use self::ahead::{Ahead, Produce};
 use self::modal::Discretised;
 use super::{flags, Plant, Sample};
 use crate::experiment::profile::{DryingConfig, DryingLaw, Profile};
@@ -98,7 +101,7 @@ pub struct SimPlant {
     base: Actuator,
     now: Actuator,
     /// The networks to come while the actuator dries (None: it does not).
-    drying: Option<Upcoming>,
+    drying: Option<Ahead<Schedule>>,
     period_k: u64,
     next_rediscretise_k: u64,
     rediscretisations: u64,
@@ -106,8 +109,7 @@ pub struct SimPlant {
     resolution_mm: f64,
     /// 1/resolution (a multiply per sample instead of a divide).
     per_step: f64,
-    noise: Option<Normal<f64>>,
-    rng: StdRng,
+    noise: Option<Noise>,
     /// (weight, half-width mm) of the play operator, and its state.
     hysteresis: Option<(f64, f64)>,
     play_mm: f64,
@@ -173,6 +175,8 @@ struct Schedule {
     period_k: u64,
     /// Which re-discretisation comes next (the i-th is at sample i·period_k).
     next: u64,
+    /// A network failed: the sequence has ended.
+    failed: bool,
 }
 
 /// One re-discretisation: the new parameters and network, or None if nothing moved.
@@ -202,43 +206,71 @@ impl Schedule {
     }
 }
 
-/// Where the next networks come from: a worker thread that keeps [`AHEAD`] of them ready (the
-/// eigen-decomposition costs a few percent of a run on the sampling core otherwise), or the
-/// schedule itself if no thread could be started. Either way the same networks, in order.
-enum Upcoming {
-    Worker(mpsc::Receiver<Step>),
-    Inline(Box<Schedule>),
+/// Re-discretisations the worker may have ready before the plant asks for them.
+const NETWORKS_AHEAD: usize = 2;
+
+impl Produce for Schedule {
+    type Item = Step;
+    /// Ends after the first network that fails (the plant stops on its error).
+    fn produce(&mut self) -> Option<Step> {
+        if self.failed {
+            return None;
+        }
+        let step = self.step();
+        self.failed = step.is_err();
+        Some(step)
+    }
 }
 
-/// Networks the worker may have ready before the plant asks for them.
-const AHEAD: usize = 2;
+/// Sensor noise, drawn in blocks (ahead, on a helper thread).
+#[derive(Clone)]
+struct NoiseGen {
+    normal: Normal<f64>,
+    rng: StdRng,
+}
 
-impl Upcoming {
-    fn start(schedule: Schedule) -> Upcoming {
-        let (tx, rx) = mpsc::sync_channel(AHEAD);
-        let mut worker = schedule.clone();
-        // Runs until the plant is dropped (the channel closes) or a network fails.
-        let spawned = std::thread::Builder::new()
-            .name("sim-drying".into())
-            .spawn(move || loop {
-                let step = worker.step();
-                let failed = step.is_err();
-                if tx.send(step).is_err() || failed {
-                    return;
-                }
-            });
-        match spawned {
-            Ok(_) => Upcoming::Worker(rx),
-            Err(_) => Upcoming::Inline(Box::new(schedule)),
+/// Noise samples per block, and blocks the worker may have ready.
+const NOISE_BLOCK: usize = 4096;
+const NOISE_BLOCKS_AHEAD: usize = 4;
+
+impl Produce for NoiseGen {
+    type Item = Vec<f64>;
+    fn produce(&mut self) -> Option<Vec<f64>> {
+        Some(
+            (0..NOISE_BLOCK)
+                .map(|_| self.normal.sample(&mut self.rng))
+                .collect(),
+        )
+    }
+}
+
+/// The noise samples in order, one block at a time.
+struct Noise {
+    source: Ahead<NoiseGen>,
+    block: Vec<f64>,
+    pos: usize,
+}
+
+impl Noise {
+    #[inline(always)]
+    fn next(&mut self) -> Result<f64> {
+        if self.pos == self.block.len() {
+            self.refill()?;
         }
+        let x = self.block[self.pos];
+        self.pos += 1;
+        Ok(x)
     }
 
-    fn next(&mut self) -> Step {
-        match self {
-            Upcoming::Worker(rx) => rx
-                .recv()
-                .map_err(|_| anyhow::anyhow!("sim plant: the drying worker stopped"))?,
-            Upcoming::Inline(schedule) => schedule.step(),
+    #[cold]
+    fn refill(&mut self) -> Result<()> {
+        match self.source.next() {
+            Some(block) if !block.is_empty() => {
+                self.block = block;
+                self.pos = 0;
+                Ok(())
+            }
+            _ => bail!("sim plant: the sensor-noise worker stopped"),
         }
     }
 }
@@ -296,19 +328,24 @@ impl SimPlant {
         );
         let m = vec![0.0; disc.decay.len()];
         let drying = drift.map(|drift| {
-            Upcoming::start(Schedule {
-                base,
-                drift,
-                tolerance,
-                chosen_at: (base.d, base.r),
-                last: base,
-                branches: n,
-                lambda: disc.lambda.clone(),
-                h,
-                fs,
-                period_k,
-                next: 1,
-            })
+            Ahead::start(
+                "sim-drying",
+                NETWORKS_AHEAD,
+                Schedule {
+                    base,
+                    drift,
+                    tolerance,
+                    chosen_at: (base.d, base.r),
+                    last: base,
+                    branches: n,
+                    lambda: disc.lambda.clone(),
+                    h,
+                    fs,
+                    period_k,
+                    next: 1,
+                    failed: false,
+                },
+            )
         });
         Ok(SimPlant {
             fs,
@@ -325,8 +362,18 @@ impl SimPlant {
             } else {
                 0.0
             },
-            noise,
-            rng: StdRng::seed_from_u64(seed),
+            noise: noise.map(|normal| Noise {
+                source: Ahead::start(
+                    "sim-noise",
+                    NOISE_BLOCKS_AHEAD,
+                    NoiseGen {
+                        normal,
+                        rng: StdRng::seed_from_u64(seed),
+                    },
+                ),
+                block: Vec::new(),
+                pos: 0,
+            }),
             hysteresis,
             play_mm: 0.0,
             damage_cfg,
@@ -396,7 +443,10 @@ impl SimPlant {
         let Some(drying) = &mut self.drying else {
             return Ok(());
         };
-        let Some((p, disc)) = drying.next()? else {
+        let step = drying
+            .next()
+            .ok_or_else(|| anyhow::anyhow!("sim plant: the drying worker stopped"))?;
+        let Some((p, disc)) = step? else {
             return Ok(()); // a linear law after over_s: nothing moves any more
         };
         let x = self.disc.to_physical(&self.m);
@@ -524,8 +574,8 @@ impl Plant for SimPlant {
             y = (1.0 - w) * y + w * self.play_mm;
         }
         y *= self.damage;
-        if let Some(noise) = &self.noise {
-            y += noise.sample(&mut self.rng);
+        if let Some(noise) = &mut self.noise {
+            y += noise.next()?;
         }
         if self.resolution_mm > 0.0 {
             y = round_even(y * self.per_step) * self.resolution_mm;
