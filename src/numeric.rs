@@ -24,6 +24,21 @@ pub fn round_even(x: f64) -> f64 {
     }
 }
 
+/// Whether the hot loops take their AVX paths: when the CPU has AVX, unless the environment
+/// sets `PPYBENCH_NO_AVX` (to compare against the baseline path: the results are the same
+/// bits either way, as AVX brings no fused multiply-add). Read once.
+#[inline]
+pub fn use_avx() -> bool {
+    static AVX: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *AVX.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        let has = std::arch::is_x86_feature_detected!("avx");
+        #[cfg(not(target_arch = "x86_64"))]
+        let has = false;
+        has && std::env::var_os("PPYBENCH_NO_AVX").is_none()
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

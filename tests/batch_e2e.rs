@@ -243,3 +243,52 @@ fn sigkill_leaves_a_log_whose_complete_rows_parse() {
     assert!(rows >= 500, "{rows}");
     assert!(footer.is_none());
 }
+
+/// The AVX paths (the plant's mode loop, the loop compiled for AVX) give the same log, row for
+/// row and bit for bit, as the baseline paths (forced with PPYBENCH_NO_AVX). On a CPU without
+/// AVX both runs take the baseline and the test only checks determinism.
+#[test]
+fn avx_and_baseline_paths_log_the_same_rows() {
+    let dir = Scratch::new("avx-rows");
+    let rows = |path: &std::path::Path| -> Vec<String> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(str::to_string)
+            .collect()
+    };
+    for controller in ["adaptive", "pid"] {
+        let mut logs = Vec::new();
+        for no_avx in [false, true] {
+            let log = dir.path(&format!("{controller}-{no_avx}.csv"));
+            let mut cmd = ppybench();
+            cmd.args([
+                "--batch",
+                "--profile",
+                "batch-one",
+                "--controller",
+                controller,
+            ])
+            .args(["--duration", "90s", "--log"])
+            .arg(&log);
+            if no_avx {
+                cmd.env("PPYBENCH_NO_AVX", "1");
+            }
+            let out = cmd.output().unwrap();
+            assert!(out.status.success(), "{}", stderr(&out));
+            logs.push(rows(&log));
+        }
+        assert_eq!(
+            logs[0].len(),
+            90_001,
+            "{controller}: header row and 90 000 samples"
+        );
+        if let Some(i) = (0..logs[0].len()).find(|&i| logs[0][i] != logs[1][i]) {
+            panic!(
+                "{controller}: row {i} differs:\n  {}\n  {}",
+                logs[0][i], logs[1][i]
+            );
+        }
+    }
+}

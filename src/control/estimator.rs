@@ -150,7 +150,8 @@ impl Estimator {
     #[inline(always)]
     pub fn update(&mut self, phi: [f64; 4], z: f64) -> f64 {
         let e = z - dot(&phi, &self.theta);
-        // θ̂ is finite and > 0, so e is finite exactly when z and every φ_i are.
+        // θ̂ is finite and > 0, so a non-finite z or φ_i always makes e non-finite: this one
+        // test skips every bad sample (and one whose finite terms overflow).
         if !e.is_finite() {
             return f64::NAN;
         }

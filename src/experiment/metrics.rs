@@ -476,7 +476,7 @@ impl Metrics {
     }
 
     /// The grid index round(t / h), or None for a time that is not finite or beyond ±4·10^15
-    /// samples. Rounds half away from zero without a libm call (as the log's rounding does).
+    /// samples. Rounds half away from zero without a libm call.
     #[inline]
     fn index(&self, t_s: f64) -> Option<i64> {
         // A multiplication: a division here would sit on every sample's critical path.

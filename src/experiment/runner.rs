@@ -323,8 +323,8 @@ fn drive_fast<P: Plant, C: Controller>(
     observer: &mut dyn Observer,
 ) -> Result<String> {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the CPU has AVX (checked just above), the only requirement of `drive_avx`.
+    if crate::numeric::use_avx() {
+        // SAFETY: `use_avx` is true only on a CPU with AVX, the only requirement of `drive_avx`.
         return unsafe { drive_avx(st, plant, controller, pacer, stop, observer) };
     }
     drive(st, plant, controller, pacer, stop, observer)

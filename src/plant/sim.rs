@@ -264,7 +264,7 @@ impl Noise {
 
     #[cold]
     fn refill(&mut self) -> Result<()> {
-        match self.source.next() {
+        match self.source.next().transpose()? {
             Some(block) if !block.is_empty() => {
                 self.block = block;
                 self.pos = 0;
@@ -445,7 +445,7 @@ impl SimPlant {
         };
         let step = drying
             .next()
-            .ok_or_else(|| anyhow::anyhow!("sim plant: the drying worker stopped"))?;
+            .ok_or_else(|| anyhow::anyhow!("sim plant: the drying worker stopped"))??;
         let Some((p, disc)) = step? else {
             return Ok(()); // a linear law after over_s: nothing moves any more
         };

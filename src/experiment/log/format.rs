@@ -21,10 +21,10 @@ pub const MAX_DECIMALS: u32 = 15;
 /// Largest number of significant digits the compact form supports.
 pub const MAX_SIG_DIGITS: u32 = 15;
 
-/// |x|·10^decimals must stay below this (2^51): it rounds exactly there, its mantissa is exact
-/// as an integer, and formatting a rounded value again gives the same text (the two roundings
-/// err by < 0.25 here).
-const FIXED_LIMIT: u64 = 1 << 51;
+/// |x|·10^decimals must stay below this (2^51 − 1/2): it rounds exactly there, to a mantissa
+/// below 2^51 that is exact as an integer, and formatting a rounded value again gives the same
+/// text (the two roundings err by < 0.25 here).
+const FIXED_LIMIT: f64 = 2_251_799_813_685_247.5;
 
 /// |x| below this or at/above `SIG_HI` is written in exact shortest form instead of digits.
 const SIG_LO: f64 = 1e-15;
@@ -49,7 +49,7 @@ fn round_pos(a: f64) -> u64 {
 fn fixed_mantissa(x: f64, decimals: u32) -> Option<(bool, u64)> {
     let scaled = x * POW10[decimals as usize];
     let a = scaled.abs();
-    if a.is_nan() || a >= FIXED_LIMIT as f64 {
+    if a.is_nan() || a >= FIXED_LIMIT {
         return None;
     }
     let m = round_even_small(a);
@@ -64,7 +64,7 @@ fn fixed_mantissa(x: f64, decimals: u32) -> Option<(bool, u64)> {
 pub fn round_like_log(x: f64, decimals: u32) -> f64 {
     let p = POW10[decimals.min(MAX_DECIMALS) as usize];
     let scaled = x * p;
-    if scaled.abs() < FIXED_LIMIT as f64 {
+    if scaled.abs() < FIXED_LIMIT {
         // The same mantissa as `fixed_mantissa`, with its sign (zero as +0).
         round_even_small(scaled) / p
     } else {

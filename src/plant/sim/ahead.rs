@@ -2,7 +2,10 @@
 //! core does not stop for them; if no thread can be started, they are worked out on demand.
 //! Either way the same values come in the same order, so a run stays bit-identical.
 
+use std::panic::{self, AssertUnwindSafe};
 use std::sync::mpsc;
+
+use anyhow::{anyhow, Result};
 
 /// A sequence of values, one per call, None once it has ended.
 pub trait Produce: Clone + Send + 'static {
@@ -12,42 +15,66 @@ pub trait Produce: Clone + Send + 'static {
 
 /// The sequence of a [`Produce`], as an iterator.
 pub enum Ahead<P: Produce> {
-    Worker(mpsc::Receiver<P::Item>),
+    Worker {
+        name: String,
+        rx: mpsc::Receiver<Result<P::Item, String>>,
+    },
     Inline(P),
 }
 
 impl<P: Produce> Ahead<P> {
     /// Start a thread named `name` that keeps up to `depth` values ready. It stops when the
-    /// sequence ends or the `Ahead` is dropped.
+    /// sequence ends, when the `Ahead` is dropped, or after passing on a panic of `producer`.
     pub fn start(name: &str, depth: usize, producer: P) -> Ahead<P> {
         let (tx, rx) = mpsc::sync_channel(depth);
         let mut worker = producer.clone();
         let spawned = std::thread::Builder::new()
             .name(name.into())
-            .spawn(move || {
-                while let Some(value) = worker.produce() {
-                    if tx.send(value).is_err() {
-                        return;
-                    }
+            .spawn(move || loop {
+                let value = match panic::catch_unwind(AssertUnwindSafe(|| worker.produce())) {
+                    Ok(Some(value)) => Ok(value),
+                    Ok(None) => return,
+                    Err(payload) => Err(panic_message(payload.as_ref())),
+                };
+                let failed = value.is_err();
+                if tx.send(value).is_err() || failed {
+                    return;
                 }
             });
         match spawned {
-            Ok(_) => Ahead::Worker(rx),
+            Ok(_) => Ahead::Worker {
+                name: name.into(),
+                rx,
+            },
             Err(_) => Ahead::Inline(producer),
         }
     }
 }
 
 impl<P: Produce> Iterator for Ahead<P> {
-    type Item = P::Item;
+    type Item = Result<P::Item>;
 
-    /// The next value; None once the sequence has ended (or its thread died).
-    fn next(&mut self) -> Option<P::Item> {
+    /// The next value; None once the sequence has ended. A panic of the producer on its thread
+    /// comes back here as an error that names the thread and the panic.
+    fn next(&mut self) -> Option<Result<P::Item>> {
         match self {
-            Ahead::Worker(rx) => rx.recv().ok(),
-            Ahead::Inline(producer) => producer.produce(),
+            Ahead::Worker { name, rx } => match rx.recv() {
+                Ok(value) => {
+                    Some(value.map_err(|why| anyhow!("helper thread '{name}' panicked: {why}")))
+                }
+                Err(_) => None,
+            },
+            Ahead::Inline(producer) => producer.produce().map(Ok),
         }
     }
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(no message)".into())
 }
 
 #[cfg(test)]
@@ -68,12 +95,33 @@ mod tests {
     #[test]
     fn delivers_the_sequence_in_order_and_ends() {
         let mut ahead = Ahead::start("test-ahead", 2, Count(0));
-        assert!(matches!(ahead, Ahead::Worker(_)));
+        assert!(matches!(ahead, Ahead::Worker { .. }));
         for want in 1..=1000 {
-            assert_eq!(ahead.next(), Some(want));
+            assert_eq!(ahead.next().unwrap().unwrap(), want);
         }
-        assert_eq!(ahead.next(), None);
+        assert!(ahead.next().is_none());
         let mut inline = Ahead::Inline(Count(0));
-        assert_eq!(inline.next(), Some(1));
+        assert_eq!(inline.next().unwrap().unwrap(), 1);
+    }
+
+    #[derive(Clone)]
+    struct Fails;
+
+    impl Produce for Fails {
+        type Item = u32;
+        fn produce(&mut self) -> Option<u32> {
+            panic!("out of range");
+        }
+    }
+
+    #[test]
+    fn a_panic_on_the_thread_comes_back_as_an_error() {
+        let mut ahead = Ahead::start("test-fails", 1, Fails);
+        let err = ahead.next().unwrap().unwrap_err().to_string();
+        assert!(
+            err.contains("test-fails") && err.contains("out of range"),
+            "{err}"
+        );
+        assert!(ahead.next().is_none());
     }
 }

@@ -40,8 +40,8 @@ pub const LANES: usize = 4;
 #[inline]
 pub fn step(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the CPU has AVX (checked just above), the only requirement of `step_avx`.
+    if crate::numeric::use_avx() {
+        // SAFETY: `use_avx` is true only on a CPU with AVX, the only requirement of `step_avx`.
         return unsafe { step_avx(s, decay, drive, v) };
     }
     step_pairs(s, decay, drive, v)
