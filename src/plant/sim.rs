@@ -32,7 +32,7 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-use self::ahead::{Ahead, Produce};
+use self::ahead::{Ahead, Blocks, Produce};
 use self::modal::Discretised;
 use super::{flags, Plant, Sample};
 use crate::experiment::profile::{DryingConfig, DryingLaw, Profile};
@@ -109,7 +109,7 @@ pub struct SimPlant {
     resolution_mm: f64,
     /// 1/resolution (a multiply per sample instead of a divide).
     per_step: f64,
-    noise: Option<Noise>,
+    noise: Option<Blocks<f64, NoiseGen>>,
     /// (weight, half-width mm) of the play operator, and its state.
     hysteresis: Option<(f64, f64)>,
     play_mm: f64,
@@ -244,37 +244,6 @@ impl Produce for NoiseGen {
     }
 }
 
-/// The noise samples in order, one block at a time.
-struct Noise {
-    source: Ahead<NoiseGen>,
-    block: Vec<f64>,
-    pos: usize,
-}
-
-impl Noise {
-    #[inline(always)]
-    fn next(&mut self) -> Result<f64> {
-        if self.pos == self.block.len() {
-            self.refill()?;
-        }
-        let x = self.block[self.pos];
-        self.pos += 1;
-        Ok(x)
-    }
-
-    #[cold]
-    fn refill(&mut self) -> Result<()> {
-        match self.source.next().transpose()? {
-            Some(block) if !block.is_empty() => {
-                self.block = block;
-                self.pos = 0;
-                Ok(())
-            }
-            _ => bail!("sim plant: the sensor-noise worker stopped"),
-        }
-    }
-}
-
 impl SimPlant {
     /// The simulated trilayer of a profile (actuator, sim.*, plant.sample_rate_hz). `ideal`
     /// switches off drying, noise, quantisation, hysteresis and damage. Deterministic for a given
@@ -362,17 +331,15 @@ impl SimPlant {
             } else {
                 0.0
             },
-            noise: noise.map(|normal| Noise {
-                source: Ahead::start(
+            noise: noise.map(|normal| {
+                Blocks::start(
                     "sim-noise",
                     NOISE_BLOCKS_AHEAD,
                     NoiseGen {
                         normal,
                         rng: StdRng::seed_from_u64(seed),
                     },
-                ),
-                block: Vec::new(),
-                pos: 0,
+                )
             }),
             hysteresis,
             play_mm: 0.0,
@@ -575,7 +542,7 @@ impl Plant for SimPlant {
         }
         y *= self.damage;
         if let Some(noise) = &mut self.noise {
-            y += noise.next()?;
+            y += noise.next_value()?;
         }
         if self.resolution_mm > 0.0 {
             y = round_even(y * self.per_step) * self.resolution_mm;

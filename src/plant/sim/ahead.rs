@@ -1,11 +1,12 @@
-//! Values a plant will need in order, worked out ahead on a helper thread so that the sampling
-//! core does not stop for them; if no thread can be started, they are worked out on demand.
-//! Either way the same values come in the same order, so a run stays bit-identical.
+//! Values a plant will need in order and that do not depend on the voltage (a drying
+//! actuator's networks, sensor noise), worked out ahead on a helper thread so that the
+//! sampling core does not stop for them; if no thread can be started, they are worked out on
+//! demand. Either way the same values come in the same order, so a run stays bit-identical.
 
 use std::panic::{self, AssertUnwindSafe};
 use std::sync::mpsc;
 
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, bail, Result};
 
 /// A sequence of values, one per call, None once it has ended.
 pub trait Produce: Clone + Send + 'static {
@@ -65,6 +66,48 @@ impl<P: Produce> Iterator for Ahead<P> {
                 Err(_) => None,
             },
             Ahead::Inline(producer) => producer.produce().map(Ok),
+        }
+    }
+}
+
+/// The values of a producer of blocks, one at a time (the thread hands over a block at once,
+/// not a value at a time).
+pub struct Blocks<T, P: Produce<Item = Vec<T>>> {
+    source: Ahead<P>,
+    block: Vec<T>,
+    pos: usize,
+}
+
+impl<T: Copy + Send + 'static, P: Produce<Item = Vec<T>>> Blocks<T, P> {
+    /// As [`Ahead::start`]; `producer` returns a non-empty block per call.
+    pub fn start(name: &str, depth: usize, producer: P) -> Blocks<T, P> {
+        Blocks {
+            source: Ahead::start(name, depth, producer),
+            block: Vec::new(),
+            pos: 0,
+        }
+    }
+
+    /// The next value; an error once the sequence has ended or its producer panicked.
+    #[inline(always)]
+    pub fn next_value(&mut self) -> Result<T> {
+        if self.pos == self.block.len() {
+            self.refill()?;
+        }
+        let x = self.block[self.pos];
+        self.pos += 1;
+        Ok(x)
+    }
+
+    #[cold]
+    fn refill(&mut self) -> Result<()> {
+        match self.source.next().transpose()? {
+            Some(block) if !block.is_empty() => {
+                self.block = block;
+                self.pos = 0;
+                Ok(())
+            }
+            _ => bail!("a helper thread's sequence ended early"),
         }
     }
 }
