@@ -47,9 +47,11 @@ fn dropped_samples_are_flagged_and_counted() {
     let _emu = emulate(&link, &["--drop", "0.02"]);
     let log = dir.path("run.csv");
     let sum = dir.path("run.json");
+    // Not a test of stalls: a starved machine's scheduling gap is not taken for one.
     let out = ppybench()
         .args(["--batch", "--plant", "serial", "--port"])
         .arg(&link)
+        .args(["--set", "plant.stall_timeout_s=2"])
         .args(["--duration", "3s", "--log"])
         .arg(&log)
         .arg("--summary")

@@ -63,6 +63,10 @@ pub struct PlantConfig {
     /// Serial DAQ port (only for kind = "serial").
     pub port: String,
     pub baud: u32,
+    /// Serial DAQ: no sample for this long stops the run as a stall, s. The device's own
+    /// watchdog has already dropped it to 0 V after 100 ms without an answer, so a longer
+    /// wait (for a heavily loaded host) costs no safety.
+    pub stall_timeout_s: f64,
 }
 
 /// The simulated trilayer's effects; each can be switched off.
@@ -298,6 +302,7 @@ impl Default for PlantConfig {
             sample_rate_hz: 1000.0,
             port: String::new(),
             baud: 115_200,
+            stall_timeout_s: 0.1,
         }
     }
 }
@@ -605,6 +610,13 @@ impl Profile {
             "must be <= 10000 Hz",
         )?;
         check(p.baud > 0, file, "plant.baud", "must be > 0")?;
+        positive(file, "plant.stall_timeout_s", p.stall_timeout_s)?;
+        check(
+            p.stall_timeout_s <= 60.0,
+            file,
+            "plant.stall_timeout_s",
+            "must be <= 60 s",
+        )?;
 
         let s = &self.sim;
         positive(file, "sim.input_limit_v", s.input_limit_v)?;

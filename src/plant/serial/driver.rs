@@ -44,7 +44,10 @@ impl SerialConfig {
     }
 
     pub fn from_plant_config(plant: &PlantConfig) -> SerialConfig {
-        SerialConfig::new(plant.sample_rate_hz)
+        SerialConfig {
+            stall_timeout: Duration::from_secs_f64(plant.stall_timeout_s),
+            ..SerialConfig::new(plant.sample_rate_hz)
+        }
     }
 
     /// The sample period in whole µs, or why the rate cannot be asked of a v1 device.
