@@ -241,6 +241,23 @@ fn closed_loop(
     run
 }
 
+/// [`closed_loop`] on the paper's batch-one reference, without sensor noise.
+fn batch_one(
+    ctrl: &mut dyn Controller,
+    plant: &mut dyn SimPlant,
+    seconds: f64,
+    window: f64,
+) -> Run {
+    closed_loop(
+        ctrl,
+        plant,
+        &|t| sines(BATCH_ONE, t),
+        seconds,
+        window,
+        &mut no_noise,
+    )
+}
+
 fn no_noise(_: f64) -> f64 {
     0.0
 }
@@ -255,14 +272,7 @@ fn rel_err(got: [f64; 4], want: [f64; 4]) -> f64 {
 fn pe_run(cfg: &ControllerConfig, seconds: f64) -> (Adaptive, Run) {
     let mut ctrl = Adaptive::new(cfg, H);
     let mut plant = Plant24::new(TYPICAL, H);
-    let run = closed_loop(
-        &mut ctrl,
-        &mut plant,
-        &|t| sines(BATCH_ONE, t),
-        seconds,
-        100.0,
-        &mut no_noise,
-    );
+    let run = batch_one(&mut ctrl, &mut plant, seconds, 100.0);
     (ctrl, run)
 }
 
@@ -441,14 +451,7 @@ fn adaptive_stays_bounded_from_extreme_initial_estimates_and_learns_from_poor_on
         cfg.estimator.theta0 = theta0;
         let mut ctrl = Adaptive::new(&cfg, H);
         let mut plant = Plant24::new(TYPICAL, H);
-        let run = closed_loop(
-            &mut ctrl,
-            &mut plant,
-            &|t| sines(BATCH_ONE, t),
-            300.0,
-            100.0,
-            &mut no_noise,
-        );
+        let run = batch_one(&mut ctrl, &mut plant, 300.0, 100.0);
         eprintln!(
             "θ0 {theta0:?}: e_a {:.3e}, saturated {}, θ̂ {:?}",
             run.ea(),
@@ -492,14 +495,7 @@ fn pid_with_the_paper_gains_is_stable_and_tracks() {
     let cfg = ControllerConfig::default();
     let mut pid = Pid::new(&cfg.pid, V_LIMIT, H);
     let mut plant = Plant24::new(TYPICAL, H);
-    let run = closed_loop(
-        &mut pid,
-        &mut plant,
-        &|t| sines(BATCH_ONE, t),
-        200.0,
-        100.0,
-        &mut no_noise,
-    );
+    let run = batch_one(&mut pid, &mut plant, 200.0, 100.0);
     eprintln!("PID: e_a {:.3e}, max |V| {:.3}", run.ea(), run.max_abs_v);
     assert_eq!(run.saturated, 0);
     assert!(run.max_abs_y < 1.0);
@@ -513,14 +509,7 @@ fn fixed_model_following_with_the_true_theta_follows_g_m() {
     let cfg = ControllerConfig::default();
     let mut ctrl = FixedMf::new(&cfg.reference_model, TYPICAL).unwrap();
     let mut plant = Plant24::new(TYPICAL, H);
-    let run = closed_loop(
-        &mut ctrl,
-        &mut plant,
-        &|t| sines(BATCH_ONE, t),
-        200.0,
-        100.0,
-        &mut no_noise,
-    );
+    let run = batch_one(&mut ctrl, &mut plant, 200.0, 100.0);
     eprintln!(
         "fixed-mf: e_a {:.3e}, max |V| {:.3}",
         run.ea(),
@@ -532,14 +521,7 @@ fn fixed_model_following_with_the_true_theta_follows_g_m() {
     let theta: [f64; 4] = std::array::from_fn(|i| TYPICAL[i] * off[i]);
     let mut ctrl = FixedMf::new(&cfg.reference_model, theta).unwrap();
     let mut plant = Plant24::new(TYPICAL, H);
-    let run = closed_loop(
-        &mut ctrl,
-        &mut plant,
-        &|t| sines(BATCH_ONE, t),
-        200.0,
-        100.0,
-        &mut no_noise,
-    );
+    let run = batch_one(&mut ctrl, &mut plant, 200.0, 100.0);
     eprintln!("fixed-mf, θ off by 30 %: e_a {:.3e}", run.ea());
     assert!(run.max_abs_y < 1.0 && run.ea() < 0.5, "e_a {}", run.ea());
     assert!(FixedMf::new(&cfg.reference_model, [1.0, 0.0, 1.0, 1.0]).is_err());
@@ -744,14 +726,7 @@ fn on_the_full_model_identification_finds_its_static_gain_and_the_controllers_tr
     ];
     for (name, ctrl, limit) in controllers {
         let mut plant = FullModel::new(&p, H);
-        let run = closed_loop(
-            ctrl,
-            &mut plant,
-            &|t| sines(BATCH_ONE, t),
-            300.0,
-            100.0,
-            &mut no_noise,
-        );
+        let run = batch_one(ctrl, &mut plant, 300.0, 100.0);
         eprintln!(
             "full model, {name}: e_a {:.3e}, max |V| {:.3}",
             run.ea(),
@@ -766,14 +741,7 @@ fn behind_the_runners_30_hz_output_filter_the_matched_estimator_still_finds_the_
     let cfg = ControllerConfig::default();
     let run_with = |ctrl: &mut dyn Controller| {
         let mut plant = Filtered::new(Plant24::new(TYPICAL, H), 30.0);
-        closed_loop(
-            ctrl,
-            &mut plant,
-            &|t| sines(BATCH_ONE, t),
-            300.0,
-            100.0,
-            &mut no_noise,
-        )
+        batch_one(ctrl, &mut plant, 300.0, 100.0)
     };
     let mut matched = Adaptive::with_output_filter(&cfg, H, Some(30.0));
     let run = run_with(&mut matched);
