@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{ppybench, stderr, stdout, Scratch};
+use common::{assert_has, ppybench, run_ok, stderr, stdout, Scratch};
 use ppybench::experiment::log::LogReader;
 
 #[test]
@@ -20,7 +20,7 @@ fn short_batch_run_per_controller_logs_every_sample() {
             .output()
             .unwrap();
         assert!(out.status.success(), "{controller}: {}", stderr(&out));
-        assert!(stdout(&out).contains("e_a [%]"), "{}", stdout(&out));
+        assert_has(&stdout(&out), "e_a [%]");
         let s = common::json(&sum);
         for key in [
             "profile",
@@ -101,20 +101,19 @@ fn short_batch_run_per_controller_logs_every_sample() {
 fn adaptive_tracks_in_a_short_run() {
     let dir = Scratch::new("batch-track");
     let sum = dir.path("s.json");
-    let out = ppybench()
-        .args([
-            "--batch",
-            "--profile",
-            "batch-one",
-            "--duration",
-            "300s",
-            "--no-log",
-            "--summary",
-        ])
-        .arg(&sum)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    run_ok(
+        ppybench()
+            .args([
+                "--batch",
+                "--profile",
+                "batch-one",
+                "--duration",
+                "300s",
+                "--no-log",
+                "--summary",
+            ])
+            .arg(&sum),
+    );
     let s = common::json(&sum);
     let last = s["checkpoints"].as_array().unwrap().last().unwrap().clone();
     // The window that ends the 5-minute run: the regulator has converged.
@@ -135,11 +134,7 @@ fn fail_if_sets_the_exit_code() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
-    assert!(
-        stderr(&out).contains("--fail-if 'e_a>0' holds"),
-        "{}",
-        stderr(&out)
-    );
+    assert_has(&stderr(&out), "--fail-if 'e_a>0' holds");
     let out = ppybench()
         .args([
             "--batch",
@@ -164,11 +159,7 @@ fn fail_if_sets_the_exit_code() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(
-        stderr(&out).contains("QUANTITY OP NUMBER"),
-        "{}",
-        stderr(&out)
-    );
+    assert_has(&stderr(&out), "QUANTITY OP NUMBER");
 }
 
 #[test]
@@ -178,13 +169,13 @@ fn bad_arguments_give_one_clear_line() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr(&out).contains("100s"), "{}", stderr(&out));
+    assert_has(&stderr(&out), "100s");
     let out = ppybench()
         .args(["--batch", "--profile", "nope", "--no-log"])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("nope"), "{}", stderr(&out));
+    assert_has(&stderr(&out), "nope");
     assert!(!stderr(&out).contains("panicked"));
 }
 

@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{ppybench, stderr, stdout, Scratch};
+use common::{ppybench, run_ok, stderr, stdout, Scratch};
 
 fn is_png(path: &std::path::Path) -> bool {
     std::fs::read(path)
@@ -19,19 +19,18 @@ fn is_svg(path: &std::path::Path) -> bool {
 #[test]
 fn compare_runs_three_controllers_and_reports() {
     let dir = Scratch::new("compare");
-    let out = ppybench()
-        .args([
-            "compare",
-            "--duration",
-            "90s",
-            "--set",
-            "controller.identify.duration_s=60",
-            "--out",
-        ])
-        .arg(&dir.0)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    let out = run_ok(
+        ppybench()
+            .args([
+                "compare",
+                "--duration",
+                "90s",
+                "--set",
+                "controller.identify.duration_s=60",
+                "--out",
+            ])
+            .arg(&dir.0),
+    );
     let table = stdout(&out);
     for c in ["adaptive", "pid", "fixed-mf"] {
         assert!(table.contains(c), "{table}");
@@ -51,14 +50,7 @@ fn compare_runs_three_controllers_and_reports() {
         .iter()
         .map(|c| dir.path(&format!("batch-one_{c}.csv")))
         .collect();
-    let out = ppybench()
-        .arg("report")
-        .args(&logs)
-        .arg("--out")
-        .arg(&figs)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    run_ok(ppybench().arg("report").args(&logs).arg("--out").arg(&figs));
     let mut expected = vec![
         "errors".to_string(),
         "voltage".to_string(),
@@ -77,12 +69,7 @@ fn compare_runs_three_controllers_and_reports() {
 #[test]
 fn model_plot_draws_fig5_and_fig6() {
     let dir = Scratch::new("model-plot");
-    let out = ppybench()
-        .args(["model", "--plot"])
-        .arg(&dir.0)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    run_ok(ppybench().args(["model", "--plot"]).arg(&dir.0));
     for name in ["fig5_separation_ratio", "fig6_bode"] {
         assert!(is_svg(&dir.path(&format!("{name}.svg"))), "{name}");
         assert!(is_png(&dir.path(&format!("{name}.png"))), "{name}");

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{ppybench, stderr, stdout, Scratch};
+use common::{assert_has, ppybench, run_ok, stderr, stdout, Scratch};
 
 fn record_run(
     dir: &Scratch,
@@ -12,23 +12,22 @@ fn record_run(
 ) -> (std::path::PathBuf, serde_json::Value) {
     let log = dir.path(&format!("{controller}.csv"));
     let sum = dir.path(&format!("{controller}.json"));
-    let out = ppybench()
-        .args([
-            "--batch",
-            "--profile",
-            "batch-one",
-            "--duration",
-            duration,
-            "--controller",
-            controller,
-        ])
-        .arg("--log")
-        .arg(&log)
-        .arg("--summary")
-        .arg(&sum)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    run_ok(
+        ppybench()
+            .args([
+                "--batch",
+                "--profile",
+                "batch-one",
+                "--duration",
+                duration,
+                "--controller",
+                controller,
+            ])
+            .arg("--log")
+            .arg(&log)
+            .arg("--summary")
+            .arg(&sum),
+    );
     let s = common::json(&sum);
     (log, s)
 }
@@ -39,36 +38,30 @@ fn replay_batch_equals_the_runs_summary() {
     // Short checkpoints so the run has several.
     let log = dir.path("run.csv");
     let sum = dir.path("run.json");
-    let out = ppybench()
-        .args([
-            "--batch",
-            "--duration",
-            "250s",
-            "--set",
-            "experiment.checkpoint_every_s=60",
-        ])
-        .args(["--set", "experiment.metric_window_s=30", "--log"])
-        .arg(&log)
-        .arg("--summary")
-        .arg(&sum)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    run_ok(
+        ppybench()
+            .args([
+                "--batch",
+                "--duration",
+                "250s",
+                "--set",
+                "experiment.checkpoint_every_s=60",
+            ])
+            .args(["--set", "experiment.metric_window_s=30", "--log"])
+            .arg(&log)
+            .arg("--summary")
+            .arg(&sum),
+    );
     let run: serde_json::Value = common::json(&sum);
     let re_sum = dir.path("replay.json");
-    let out = ppybench()
-        .args(["replay", "--batch"])
-        .arg(&log)
-        .arg("--summary")
-        .arg(&re_sum)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
-    assert!(
-        stdout(&out).contains("equal the run's own summary"),
-        "{}",
-        stdout(&out)
+    let out = run_ok(
+        ppybench()
+            .args(["replay", "--batch"])
+            .arg(&log)
+            .arg("--summary")
+            .arg(&re_sum),
     );
+    assert_has(&stdout(&out), "equal the run's own summary");
     let re: serde_json::Value = common::json(&re_sum);
     assert_eq!(run["checkpoints"], re["checkpoints"]);
     assert!(run["checkpoints"].as_array().unwrap().len() >= 5);
@@ -89,14 +82,13 @@ fn reestimation_with_the_logs_settings_reproduces_the_logged_estimates() {
     let dir = Scratch::new("replay-reest");
     let (log, _) = record_run(&dir, "adaptive", "120s");
     let sum = dir.path("re.json");
-    let out = ppybench()
-        .args(["replay", "--batch", "--reestimate"])
-        .arg(&log)
-        .arg("--summary")
-        .arg(&sum)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    run_ok(
+        ppybench()
+            .args(["replay", "--batch", "--reestimate"])
+            .arg(&log)
+            .arg("--summary")
+            .arg(&sum),
+    );
     let re: serde_json::Value = common::json(&sum);
     let pairs = re["reestimate"].as_array().unwrap();
     let last = pairs.last().unwrap();
@@ -109,37 +101,27 @@ fn reestimation_with_the_logs_settings_reproduces_the_logged_estimates() {
         );
     }
     // Other settings give other estimates, side by side.
-    let out = ppybench()
-        .args([
-            "replay",
-            "--batch",
-            "--reestimate",
-            "--set",
-            "estimator.beta=2.0",
-        ])
-        .arg(&log)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
-    assert!(
-        stdout(&out).contains("re-estimated a1 a2 b1 b2"),
-        "{}",
-        stdout(&out)
+    let out = run_ok(
+        ppybench()
+            .args([
+                "replay",
+                "--batch",
+                "--reestimate",
+                "--set",
+                "estimator.beta=2.0",
+            ])
+            .arg(&log),
     );
+    assert_has(&stdout(&out), "re-estimated a1 a2 b1 b2");
 }
 
 #[test]
 fn replay_works_for_pid_logs() {
     let dir = Scratch::new("replay-pid");
     let (log, run) = record_run(&dir, "pid", "20s");
-    let out = ppybench()
-        .args(["replay", "--batch"])
-        .arg(&log)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    let out = run_ok(ppybench().args(["replay", "--batch"]).arg(&log));
     assert_eq!(run["controller"], "pid");
-    assert!(stdout(&out).contains("pid"), "{}", stdout(&out));
+    assert_has(&stdout(&out), "pid");
 }
 
 #[test]
@@ -157,13 +139,8 @@ fn bad_files_give_clear_errors_and_lenient_skips() {
     let cut = dir.path("cut.csv");
     let body: String = lines[..first_row + 100].join("\n") + "\n" + &lines[first_row + 100][..7];
     std::fs::write(&cut, body).unwrap();
-    let out = ppybench()
-        .args(["replay", "--batch"])
-        .arg(&cut)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
-    assert!(stderr(&out).contains("warning"), "{}", stderr(&out));
+    let out = run_ok(ppybench().args(["replay", "--batch"]).arg(&cut));
+    assert_has(&stderr(&out), "warning");
 
     // A non-numeric cell: error naming line and column; --lenient skips and counts it.
     let mut bad: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
@@ -185,13 +162,12 @@ fn bad_files_give_clear_errors_and_lenient_skips() {
     );
     assert!(err.contains("r_mm"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
-    let out = ppybench()
-        .args(["replay", "--batch", "--lenient"])
-        .arg(&cell)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
-    assert!(stderr(&out).contains("skipped 1"), "{}", stderr(&out));
+    let out = run_ok(
+        ppybench()
+            .args(["replay", "--batch", "--lenient"])
+            .arg(&cell),
+    );
+    assert_has(&stderr(&out), "skipped 1");
 
     // A missing column, an empty file, a file that is not a ppybench log.
     let nocol = dir.path("nocol.csv");

@@ -3,21 +3,20 @@
 
 mod common;
 
-use common::{ppybench, stderr, Scratch};
+use common::{ppybench, run_ok, Scratch};
 use serde_json::Value;
 
 fn compare(profile: &str, dir: &Scratch) -> Value {
-    let out = ppybench()
-        .args(["compare", "--profile", profile, "--duration", "20m"])
-        .args(["--set", "sim.drying.over_s=1200"])
-        .args(["--set", "experiment.checkpoint_every_s=150"])
-        .args(["--set", "experiment.metric_window_s=30"])
-        .args(["--set", "controller.identify.duration_s=60"])
-        .arg("--out")
-        .arg(&dir.0)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    run_ok(
+        ppybench()
+            .args(["compare", "--profile", profile, "--duration", "20m"])
+            .args(["--set", "sim.drying.over_s=1200"])
+            .args(["--set", "experiment.checkpoint_every_s=150"])
+            .args(["--set", "experiment.metric_window_s=30"])
+            .args(["--set", "controller.identify.duration_s=60"])
+            .arg("--out")
+            .arg(&dir.0),
+    );
     common::json(&dir.path("compare.json"))
 }
 

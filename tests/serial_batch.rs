@@ -7,7 +7,7 @@ mod common;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{ppybench, stderr, Scratch};
+use common::{assert_has, ppybench, run_ok, stderr, Scratch};
 use ppybench::experiment::log::LogReader;
 use ppybench::plant::flags;
 
@@ -48,17 +48,16 @@ fn dropped_samples_are_flagged_and_counted() {
     let log = dir.path("run.csv");
     let sum = dir.path("run.json");
     // Not a test of stalls: a starved machine's scheduling gap is not taken for one.
-    let out = ppybench()
-        .args(["--batch", "--plant", "serial", "--port"])
-        .arg(&link)
-        .args(["--set", "plant.stall_timeout_s=2"])
-        .args(["--duration", "3s", "--log"])
-        .arg(&log)
-        .arg("--summary")
-        .arg(&sum)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    run_ok(
+        ppybench()
+            .args(["--batch", "--plant", "serial", "--port"])
+            .arg(&link)
+            .args(["--set", "plant.stall_timeout_s=2"])
+            .args(["--duration", "3s", "--log"])
+            .arg(&log)
+            .arg("--summary")
+            .arg(&sum),
+    );
     let s: serde_json::Value = common::json(&sum);
     let dropped = s["dropped_samples"].as_u64().unwrap();
     assert!(dropped > 10, "{s}");
@@ -88,7 +87,7 @@ fn a_stall_stops_the_run_safely() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
-    assert!(stderr(&out).contains("stall"), "{}", stderr(&out));
+    assert_has(&stderr(&out), "stall");
     let f = common::read_log(&log).0.expect("footer after a stall");
     assert!(f.stop_reason.contains("stall"), "{}", f.stop_reason);
 }
@@ -102,6 +101,6 @@ fn nothing_answering_is_a_clear_error() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("no-such-port"), "{}", stderr(&out));
+    assert_has(&stderr(&out), "no-such-port");
     assert!(!stderr(&out).contains("panicked"));
 }

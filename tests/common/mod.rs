@@ -32,6 +32,18 @@ impl Drop for Scratch {
     }
 }
 
+/// Run a command of the binary; it must succeed (its stderr is shown if not).
+pub fn run_ok(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    out
+}
+
+/// `text` must contain `want` (the whole text is shown if not).
+pub fn assert_has(text: &str, want: &str) {
+    assert!(text.contains(want), "no {want:?} in:\n{text}");
+}
+
 pub fn stderr(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
