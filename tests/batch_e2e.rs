@@ -122,42 +122,25 @@ fn adaptive_tracks_in_a_short_run() {
 
 #[test]
 fn fail_if_sets_the_exit_code() {
-    let out = ppybench()
-        .args([
-            "--batch",
-            "--duration",
-            "20s",
-            "--no-log",
-            "--fail-if",
-            "e_a>0",
-        ])
-        .output()
-        .unwrap();
+    let fail_if = |expr: &str| {
+        ppybench()
+            .args([
+                "--batch",
+                "--duration",
+                "20s",
+                "--no-log",
+                "--fail-if",
+                expr,
+            ])
+            .output()
+            .unwrap()
+    };
+    let out = fail_if("e_a>0");
     assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
     assert_has(&stderr(&out), "--fail-if 'e_a>0' holds");
-    let out = ppybench()
-        .args([
-            "--batch",
-            "--duration",
-            "20s",
-            "--no-log",
-            "--fail-if",
-            "e_a>100",
-        ])
-        .output()
-        .unwrap();
+    let out = fail_if("e_a>100");
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
-    let out = ppybench()
-        .args([
-            "--batch",
-            "--duration",
-            "20s",
-            "--no-log",
-            "--fail-if",
-            "e_q>1",
-        ])
-        .output()
-        .unwrap();
+    let out = fail_if("e_q>1");
     assert_eq!(out.status.code(), Some(2));
     assert_has(&stderr(&out), "QUANTITY OP NUMBER");
 }

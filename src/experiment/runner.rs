@@ -277,26 +277,24 @@ impl Runner {
         stop: &StopFlag,
         observer: &mut dyn Observer,
     ) -> Result<String> {
-        let st = &mut self.st;
+        let lp = Loop {
+            st: &mut self.st,
+            pacer,
+            stop,
+            observer,
+        };
         let controller: &mut dyn Any = &mut *self.controller;
         let Some(plant) = (&mut *self.plant as &mut dyn Any).downcast_mut::<SimPlant>() else {
-            return drive(
-                st,
-                &mut *self.plant,
-                &mut *self.controller,
-                pacer,
-                stop,
-                observer,
-            );
+            return drive(lp, &mut *self.plant, &mut *self.controller);
         };
         if let Some(c) = controller.downcast_mut::<Adaptive>() {
-            drive_fast(st, plant, c, pacer, stop, observer)
+            drive_fast(lp, plant, c)
         } else if let Some(c) = controller.downcast_mut::<FixedMf>() {
-            drive_fast(st, plant, c, pacer, stop, observer)
+            drive_fast(lp, plant, c)
         } else if let Some(c) = controller.downcast_mut::<Pid>() {
-            drive_fast(st, plant, c, pacer, stop, observer)
+            drive_fast(lp, plant, c)
         } else {
-            drive(st, plant, &mut *self.controller, pacer, stop, observer)
+            drive(lp, plant, &mut *self.controller)
         }
     }
 
@@ -311,23 +309,28 @@ impl Runner {
     }
 }
 
+/// What the loop works with besides the plant and the controller.
+struct Loop<'a> {
+    st: &'a mut State,
+    pacer: &'a mut Pacer,
+    stop: &'a StopFlag,
+    observer: &'a mut dyn Observer,
+}
+
 /// [`drive`] for a typed plant and controller, compiled a second time for CPUs with AVX when
 /// this one has it: the same operations (AVX brings no fused multiply-add), so the same bits,
 /// in fewer instructions (three-operand forms instead of register copies).
 fn drive_fast<P: Plant, C: Controller>(
-    st: &mut State,
+    lp: Loop,
     plant: &mut P,
     controller: &mut C,
-    pacer: &mut Pacer,
-    stop: &StopFlag,
-    observer: &mut dyn Observer,
 ) -> Result<String> {
     #[cfg(target_arch = "x86_64")]
     if crate::numeric::use_avx() {
         // SAFETY: `use_avx` is true only on a CPU with AVX, the only requirement of `drive_avx`.
-        return unsafe { drive_avx(st, plant, controller, pacer, stop, observer) };
+        return unsafe { drive_avx(lp, plant, controller) };
     }
-    drive(st, plant, controller, pacer, stop, observer)
+    drive(lp, plant, controller)
 }
 
 /// # Safety
@@ -335,27 +338,27 @@ fn drive_fast<P: Plant, C: Controller>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
 unsafe fn drive_avx<P: Plant, C: Controller>(
-    st: &mut State,
+    lp: Loop,
     plant: &mut P,
     controller: &mut C,
-    pacer: &mut Pacer,
-    stop: &StopFlag,
-    observer: &mut dyn Observer,
 ) -> Result<String> {
-    drive(st, plant, controller, pacer, stop, observer)
+    drive(lp, plant, controller)
 }
 
 /// The one loop (see the module's doc): sample → filter → r, y_m → controller → guard →
 /// apply → metrics → record.
 #[inline(always)]
 fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
-    st: &mut State,
+    lp: Loop,
     plant: &mut P,
     controller: &mut C,
-    pacer: &mut Pacer,
-    stop: &StopFlag,
-    observer: &mut dyn Observer,
 ) -> Result<String> {
+    let Loop {
+        st,
+        pacer,
+        stop,
+        observer,
+    } = lp;
     let h = st.info.h;
     let every = observer.every().max(1);
     let mut countdown = every;
