@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use ppybench::control::filters::Lti2;
 use ppybench::control::{build, ControlInput, Controller};
-use ppybench::experiment::profile::{ControllerConfig, ControllerKind};
+use ppybench::control::{ControllerConfig, ControllerKind};
 
 const H: f64 = 1e-3;
 const STEPS: usize = 2_000_000;

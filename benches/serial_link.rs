@@ -10,18 +10,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
+use ppybench::experiment::setup::{emulator_config, model_plant};
 use ppybench::experiment::Profile;
-use ppybench::plant::serial::emulator::{Emulator, EmulatorConfig, PlantFactory};
+use ppybench::plant::serial::emulator::{Emulator, PlantFactory};
 use ppybench::plant::serial::protocol::{Decoder, Frame, SampleFrame};
-use ppybench::plant::serial::{LatencyHistogram, ModelPlant, SerialConfig, SerialPlant};
+use ppybench::plant::serial::{LatencyHistogram, SerialConfig, SerialPlant};
 use ppybench::plant::{flags, Plant};
 
 fn link(seconds: f64) {
     let profile = Profile::default();
-    let cfg = EmulatorConfig::from_profile(&profile);
-    let factory: PlantFactory = Box::new(move |rate| {
-        Ok(Box::new(ModelPlant::from_profile(&profile, rate)?) as Box<dyn Plant>)
-    });
+    let cfg = emulator_config(&profile);
+    let factory: PlantFactory =
+        Box::new(move |rate| Ok(Box::new(model_plant(&profile, rate)?) as Box<dyn Plant>));
     let mut emu = Emulator::new(cfg, factory).expect("emulator");
     let path = emu.slave_path().to_string();
     let stop = Arc::new(AtomicBool::new(false));

@@ -7,11 +7,12 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
 
-use ppybench::experiment::signal::Signal;
-use ppybench::experiment::signal::SignalGen;
+use ppybench::experiment::setup::sim_plant;
 use ppybench::experiment::Profile;
 use ppybench::plant::sim::SimPlant;
 use ppybench::plant::Plant;
+use ppybench::signal::Signal;
+use ppybench::signal::SignalGen;
 
 /// Run `samples` ticks; returns (wall s, samples spent at each branch count).
 fn drive(plant: &mut SimPlant, signal: &Signal, samples: u64) -> (f64, BTreeMap<usize, u64>) {
@@ -39,7 +40,7 @@ fn main() {
     let samples = 14_400_000u64;
 
     let built = Instant::now();
-    let mut plant = SimPlant::from_profile(&profile, 1, false).unwrap();
+    let mut plant = sim_plant(&profile, 1, false).unwrap();
     let build_s = built.elapsed().as_secs_f64();
     let (wall, branches) = drive(&mut plant, &signal, samples);
     let mean_n = branches
@@ -70,7 +71,7 @@ fn main() {
         let p = profile
             .with_overrides(&[format!("actuator.d_m2_per_s={d:e}")])
             .unwrap();
-        let mut plant = SimPlant::from_profile(&p, 1, true).unwrap();
+        let mut plant = sim_plant(&p, 1, true).unwrap();
         let n = 2_000_000;
         let (wall, _) = drive(&mut plant, &signal, n);
         println!(
@@ -85,7 +86,7 @@ fn main() {
             "experiment.output_filter_hz=0.05".into(),
         ])
         .unwrap();
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
     let (wall, _) = drive(&mut plant, &signal, 2880);
     println!(
         "  the {} re-discretisations of 4 h alone: {:.3} s ({:.1} us each)",

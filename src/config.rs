@@ -15,9 +15,15 @@ pub struct Invalid {
 impl Invalid {
     /// The same refusal with the field's path below `section` (a section checks its own
     /// keys, `beta`; the profile mounts it at `controller.estimator`).
+    /// A refusal of the section as a whole (an empty `field`) names the section alone.
     pub fn within(self, section: &str) -> Invalid {
+        let field = if self.field.is_empty() {
+            section.to_string()
+        } else {
+            format!("{section}.{}", self.field)
+        };
         Invalid {
-            field: format!("{section}.{}", self.field),
+            field,
             msg: self.msg,
         }
     }

@@ -14,4 +14,6 @@ pub mod numeric;
 pub mod outcome;
 pub mod plant;
 pub mod report;
+pub mod signal;
 pub mod tui;
+pub mod units;

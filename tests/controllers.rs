@@ -5,12 +5,14 @@ use std::f64::consts::PI;
 
 use nalgebra::{DMatrix, DVector};
 use ppybench::control::adaptive::Adaptive;
+use ppybench::control::estimator::PBound;
 use ppybench::control::filters::{LowPass1, Lti2};
 use ppybench::control::fixed_mf::{FixedMf, ModelFollowingLaw};
 use ppybench::control::identify::{read_theta_file, write_theta_file, Identified, Identifier};
 use ppybench::control::pid::Pid;
 use ppybench::control::{build, ControlInput, Controller};
-use ppybench::experiment::profile::{ControllerConfig, ControllerKind, PBound, Profile};
+use ppybench::control::{ControllerConfig, ControllerKind};
+use ppybench::experiment::profile::Profile;
 use ppybench::model::network::{choose_branches, Network};
 use ppybench::model::Actuator;
 use rand::{Rng, SeedableRng};
@@ -641,8 +643,7 @@ fn identify_on(
     noise: &mut dyn FnMut() -> f64,
 ) -> Identified {
     let profile = Profile::default();
-    let input: ppybench::experiment::signal::Signal =
-        profile.controller.identify.input.parse().unwrap();
+    let input: ppybench::signal::Signal = profile.controller.identify.input.parse().unwrap();
     let mut id = Identifier::new(&profile.controller.estimator, H);
     let mut v_applied = 0.0;
     for k in 0..(seconds / H).round() as u64 {
@@ -825,8 +826,7 @@ fn behind_the_runners_30_hz_output_filter_the_matched_estimator_still_finds_the_
 
     // Identification from the filtered output, told about the filter.
     let profile = Profile::default();
-    let input: ppybench::experiment::signal::Signal =
-        profile.controller.identify.input.parse().unwrap();
+    let input: ppybench::signal::Signal = profile.controller.identify.input.parse().unwrap();
     let mut id = Identifier::with_output_filter(&profile.controller.estimator, H, Some(30.0));
     let mut plant = Filtered::new(Plant24::new(TYPICAL, H), 30.0);
     let mut v = 0.0;

@@ -13,11 +13,10 @@ use anyhow::Result;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+use ppybench::experiment::setup::emulator_config;
 use ppybench::experiment::Profile;
 use ppybench::plant::serial::device::Device;
-use ppybench::plant::serial::emulator::{
-    Emulator, EmulatorConfig, Exit, Faults, Monitor, PlantFactory, RunReport,
-};
+use ppybench::plant::serial::emulator::{Emulator, Exit, Faults, Monitor, PlantFactory, RunReport};
 use ppybench::plant::serial::protocol::{
     cobs_decode, cobs_encode, crc32c, decode_frame, Decoder, Frame, FrameError, Identity,
     SampleFrame,
@@ -658,7 +657,7 @@ struct Bench {
 
 impl Bench {
     fn new(faults: Faults) -> Bench {
-        let mut cfg = EmulatorConfig::from_profile(&Profile::default());
+        let mut cfg = emulator_config(&Profile::default());
         cfg.faults = faults;
         cfg.seed = 7;
         let factory: PlantFactory =
@@ -1094,7 +1093,7 @@ fn rates_a_v1_device_cannot_take_are_refused_before_anything_is_sent() {
     assert!(err.to_string().contains("1000 Hz"), "{err}");
     let mut p = Profile::default();
     p.plant.port = String::new();
-    let err = SerialPlant::from_profile(&p).err().unwrap();
+    let err = SerialPlant::from_config(&p.plant).err().unwrap();
     assert!(err.to_string().contains("plant.port"), "{err}");
 }
 

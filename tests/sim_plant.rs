@@ -4,6 +4,7 @@
 use std::f64::consts::PI;
 
 use nalgebra::{Complex, DMatrix, DVector};
+use ppybench::experiment::setup::sim_plant;
 use ppybench::experiment::Profile;
 use ppybench::model::network::{max_relative_error, Network};
 use ppybench::model::{full_tf, Actuator, SecondOrder, ThirdOrder};
@@ -65,7 +66,7 @@ fn ideal_sine_response_matches_eq16() {
     let act = p.actuator();
     let h = 1.0 / p.plant.sample_rate_hz;
     for (freq, measure_s) in [(0.05, 40.0), (0.5, 10.0), (5.0, 2.0)] {
-        let mut plant = SimPlant::from_profile(&p, 1, true).unwrap();
+        let mut plant = sim_plant(&p, 1, true).unwrap();
         let amp = 0.4;
         let settle = (60.0 / h) as usize;
         let input = |t: f64| amp * (2.0 * PI * freq * t).sin();
@@ -96,7 +97,7 @@ fn ideal_step_settles_monotonically_to_the_static_gain() {
     let act = p.actuator();
     let static_mm_per_v = act.cm * act.c * (1.0 + act.h / act.delta) * 1e3;
     assert!((static_mm_per_v / (act.static_gain_m_per_v() * 1e3) - 1.0).abs() < 1e-12);
-    let mut plant = SimPlant::from_profile(&p, 1, true).unwrap();
+    let mut plant = sim_plant(&p, 1, true).unwrap();
     let rows = run(&mut plant, 120_000, |_| 0.5);
     // A passive RC network charged from rest by a positive step: the charge only grows.
     assert!(rows.windows(2).all(|w| w[1].2 >= w[0].2 - 1e-12));
@@ -177,7 +178,7 @@ fn fitted_second_order_poles_and_zero_move_toward_zero_as_d_falls() {
     for d in [2e-10, 1e-10, 4e-11] {
         let d_set = format!("actuator.d_m2_per_s={d:e}");
         let p = quiet(&[&d_set]);
-        let mut plant = SimPlant::from_profile(&p, 1, true).unwrap();
+        let mut plant = sim_plant(&p, 1, true).unwrap();
         let g = measured_response(&mut plant, &freqs, 150.0);
         let fit = fit_second_order(&freqs, &g);
         let poles = fit.poles();
@@ -226,7 +227,7 @@ fn same_seed_is_bit_identical_and_another_seed_is_not() {
     ]);
     let input = |t: f64| 1.6 * (2.0 * PI * 0.3 * t).sin() + 0.2;
     let trace = |seed: u64| -> Vec<(u64, u32)> {
-        let mut plant = SimPlant::from_profile(&p, seed, false).unwrap();
+        let mut plant = sim_plant(&p, seed, false).unwrap();
         let out: Vec<(u64, u32)> = (0..30_000)
             .map(|_| {
                 let s = plant.next_sample().unwrap();
@@ -259,7 +260,7 @@ fn drying() -> Profile {
 #[test]
 fn state_carries_across_rediscretisation_without_a_jump() {
     let p = drying();
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
     let start_branches = plant.branches();
     let mut ys = Vec::new();
     let mut rebuilt_before = Vec::new(); // sample index k: rebuilt between k−1 and k
@@ -299,7 +300,7 @@ fn state_carries_across_rediscretisation_without_a_jump() {
 fn charge_is_conserved_when_branches_change() {
     // At equilibrium no current flows: regrouping the branches must not create or lose charge.
     let p = drying();
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
     let a = p.actuator();
     let q_eq = 0.5 * a.c * (1.0 + a.h / a.delta);
     // Held at 0.5 V while D falls and N grows from 28 past 70: the charge approaches its
@@ -347,7 +348,7 @@ fn drying_follows_its_law_and_the_network_stays_within_tolerance() {
     ]);
     let d0 = p.actuator().d;
     let tol = p.sim.network_tolerance;
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
     assert_eq!(plant.actuator_now(), p.actuator());
     let mut checked = 0;
     let mut worst: f64 = 0.0;
@@ -381,7 +382,7 @@ fn drying_follows_its_law_and_the_network_stays_within_tolerance() {
         "plant.sample_rate_hz=100.0",
     ]);
     let a0 = p.actuator();
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
     run(&mut plant, 1_002, |_| 0.2);
     let a = plant.actuator_now(); // rebuilt at t = 10 s, before the step to sample 1001
     assert!((a.d / a0.d - 0.75).abs() < 1e-12 && (a.r / a0.r - 1.5).abs() < 1e-12);
@@ -397,7 +398,7 @@ fn drying_follows_its_law_and_the_network_stays_within_tolerance() {
 #[test]
 fn ideal_switches_every_effect_off() {
     let p = Profile::default();
-    let mut plant = SimPlant::from_profile(&p, 3, true).unwrap();
+    let mut plant = sim_plant(&p, 3, true).unwrap();
     let rows = run(&mut plant, 20_000, |_| 1.9);
     assert_eq!(plant.rediscretisations(), 0);
     assert_eq!(plant.damage(), 1.0);
@@ -413,7 +414,7 @@ fn ideal_switches_every_effect_off() {
 #[test]
 fn the_plant_clamps_its_input_and_flags_the_next_sample() {
     let p = quiet(&["sim.input_limit_v=1.0"]);
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
     let s0 = plant.next_sample().unwrap();
     assert_eq!(s0.flags, 0);
     assert_eq!(plant.apply(3.0).unwrap(), 1.0);
@@ -449,7 +450,7 @@ fn sustained_high_voltage_damages_for_good() {
     healthy_p.sim.damage.enabled = false;
 
     // Bursts shorter than the grace do nothing.
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
     run(
         &mut plant,
         10_000,
@@ -461,8 +462,8 @@ fn sustained_high_voltage_damages_for_good() {
     assert_eq!(plant.damage(), 1.0);
 
     // 5 s above: 4 s past the grace, gain e^{−4/10}.
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
-    let mut healthy = SimPlant::from_profile(&healthy_p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
+    let mut healthy = sim_plant(&healthy_p, 1, false).unwrap();
     let hot = |t: f64| if t < 5.0 { 1.8 } else { 0.0 };
     let rows = run(&mut plant, 5_001, hot);
     let good = run(&mut healthy, 5_001, hot);
@@ -486,7 +487,7 @@ fn sustained_high_voltage_damages_for_good() {
     }
     assert_eq!(plant.damage(), d);
     // Negative voltages count too.
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
     run(&mut plant, 3_000, |_| -1.8);
     assert!(plant.damage() < 1.0);
 }
@@ -497,7 +498,7 @@ fn the_sensor_quantises_and_adds_seeded_noise() {
         "sim.sensor.resolution_mm=0.005",
         "sim.sensor.noise_sd_mm=0.002",
     ]);
-    let mut plant = SimPlant::from_profile(&p, 11, false).unwrap();
+    let mut plant = sim_plant(&p, 11, false).unwrap();
     let rows = run(&mut plant, 20_000, |_| 0.2);
     for r in &rows {
         let q = r.2 / 0.005;
@@ -509,7 +510,7 @@ fn the_sensor_quantises_and_adds_seeded_noise() {
     }
     // Noise alone, at rest: σ as set.
     let p = quiet(&["sim.sensor.noise_sd_mm=0.002"]);
-    let mut plant = SimPlant::from_profile(&p, 11, false).unwrap();
+    let mut plant = sim_plant(&p, 11, false).unwrap();
     let ys: Vec<f64> = run(&mut plant, 40_000, |_| 0.0)
         .iter()
         .map(|r| r.2)
@@ -529,8 +530,8 @@ fn hysteresis_is_a_play_operator_on_the_displacement() {
         "sim.hysteresis.play_mm=0.05",
     ]);
     let input = |t: f64| 0.5 * (2.0 * PI * 0.05 * t).sin();
-    let mut plant = SimPlant::from_profile(&p, 1, false).unwrap();
-    let mut linear = SimPlant::from_profile(&quiet(&[]), 1, false).unwrap();
+    let mut plant = sim_plant(&p, 1, false).unwrap();
+    let mut linear = sim_plant(&quiet(&[]), 1, false).unwrap();
     let with = run(&mut plant, 60_000, input);
     let without = run(&mut linear, 60_000, input);
     let mut widest: f64 = 0.0;
@@ -565,19 +566,16 @@ fn hysteresis_is_a_play_operator_on_the_displacement() {
 fn a_profile_built_in_code_is_checked_not_trusted() {
     let mut p = Profile::default();
     p.sim.input_limit_v = -1.0;
-    let err = SimPlant::from_profile(&p, 1, false)
-        .err()
-        .unwrap()
-        .to_string();
+    let err = sim_plant(&p, 1, false).err().unwrap().to_string();
     assert!(err.contains("sim.input_limit_v"), "{err}");
     let mut p = Profile::default();
     p.actuator.d_m2_per_s = f64::NAN;
-    assert!(SimPlant::from_profile(&p, 1, true).is_err());
+    assert!(sim_plant(&p, 1, true).is_err());
 }
 
 #[test]
 fn describe_names_the_plant_and_its_effects() {
-    let plant = SimPlant::from_profile(&Profile::default(), 5, false).unwrap();
+    let plant = sim_plant(&Profile::default(), 5, false).unwrap();
     let d = plant.describe();
     for part in [
         "sim trilayer",
@@ -600,7 +598,7 @@ fn the_static_gain_is_checked_for_every_actuator() {
     // A stiff actuator with a long tail (D tiny): the network still keeps the static gain and
     // reaches it.
     let p = quiet(&["actuator.d_m2_per_s=1e-11"]);
-    let mut plant = SimPlant::from_profile(&p, 1, true).unwrap();
+    let mut plant = sim_plant(&p, 1, true).unwrap();
     assert!(plant.branches() > 100);
     let rows = run(&mut plant, 2, |_| 1.0);
     assert!(rows[1].2 > 0.0);

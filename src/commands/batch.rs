@@ -12,10 +12,10 @@ use crate::experiment::log::{Backpressure, Record};
 use crate::experiment::metrics::Checkpoint;
 use crate::experiment::runner::{Live, Observer, StopFlag};
 use crate::experiment::setup;
-use crate::experiment::signal::format_clock;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::outcome::{exit_code, install_signal_handlers};
+use crate::units::format_clock;
 
 /// Progress on stderr: a bar redrawn in place on a terminal, a plain line every 10 % otherwise.
 struct Progress {

@@ -10,12 +10,12 @@ use anyhow::{anyhow, Context, Result};
 use serde_json::json;
 
 use crate::control::identify::write_theta_file;
+use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
-use crate::experiment::profile::ControllerKind;
 use crate::experiment::runner::{NoObserver, StopFlag};
 use crate::experiment::setup::{self, LogChoice, Overrides};
-use crate::experiment::signal::parse_duration;
 use crate::experiment::summary::Summary;
+use crate::units::parse_duration;
 
 #[derive(Debug, clap::Args)]
 pub struct CompareArgs {

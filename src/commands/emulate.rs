@@ -34,7 +34,7 @@ pub struct EmulateArgs {
 }
 
 fn duration(text: &str) -> Result<Duration, String> {
-    crate::experiment::signal::parse_duration(text)
+    crate::units::parse_duration(text)
         .map(Duration::from_secs_f64)
         .map_err(|e| e.to_string())
 }
@@ -69,13 +69,12 @@ pub fn run(args: EmulateArgs) -> Result<()> {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::Arc;
 
-    use crate::experiment::Profile;
-    use crate::plant::serial::emulator::{Emulator, EmulatorConfig, Exit, Faults};
-    use crate::plant::sim::SimPlant;
+    use crate::experiment::{setup, Profile};
+    use crate::plant::serial::emulator::{Emulator, Exit, Faults};
     use crate::plant::Plant;
 
     let profile = Profile::load(&args.profile)?;
-    let mut cfg = EmulatorConfig::from_profile(&profile);
+    let mut cfg = setup::emulator_config(&profile);
     cfg.faults = Faults {
         corrupt: args.corrupt,
         drop: args.drop,
@@ -89,7 +88,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
     let factory = Box::new(move |rate: f64| -> Result<Box<dyn Plant>> {
         let mut p = plant_profile.clone();
         p.plant.sample_rate_hz = rate;
-        Ok(Box::new(SimPlant::from_profile(&p, plant_seed, false)?))
+        Ok(Box::new(setup::sim_plant(&p, plant_seed, false)?))
     });
     let mut emulator = Emulator::new(cfg.clone(), factory)?;
 
@@ -111,7 +110,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
     if f.corrupt > 0.0 || f.drop > 0.0 || f.stall_after.is_some() || f.hangup_after.is_some() {
         let after = |d: Option<Duration>| {
             d.map_or("never".to_string(), |d| {
-                crate::experiment::signal::format_duration(d.as_secs_f64())
+                crate::units::format_duration(d.as_secs_f64())
             })
         };
         eprintln!(

@@ -8,8 +8,8 @@ use anyhow::Result;
 use crate::control::identify::write_theta_file;
 use crate::experiment::runner::StopFlag;
 use crate::experiment::setup::{self, Overrides};
-use crate::experiment::signal::parse_duration;
 use crate::model::SecondOrder;
+use crate::units::parse_duration;
 
 /// `ppybench identify`: fit θ = (a1, a2, b1, b2) of model (24) to the plant.
 ///
@@ -52,10 +52,7 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
     }
     let overrides = Overrides {
         seed: args.seed,
-        plant: args
-            .port
-            .as_ref()
-            .map(|_| crate::experiment::profile::PlantKind::Serial),
+        plant: args.port.as_ref().map(|_| crate::plant::PlantKind::Serial),
         port: args.port.clone(),
         sets,
         ..Overrides::default()
@@ -89,9 +86,8 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
         chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ"),
         profile.name,
         match profile.plant.kind {
-            crate::experiment::profile::PlantKind::Sim => "simulated trilayer".to_string(),
-            crate::experiment::profile::PlantKind::Serial =>
-                format!("serial {}", profile.plant.port),
+            crate::plant::PlantKind::Sim => "simulated trilayer".to_string(),
+            crate::plant::PlantKind::Serial => format!("serial {}", profile.plant.port),
         },
         profile.experiment.seed,
         profile.controller.identify.input,

@@ -12,10 +12,12 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 
 use crate::experiment::log::NumWriter;
-use crate::experiment::profile::{PlantKind, Profile};
-use crate::experiment::signal::{format_duration, parse_duration, Signal, SignalGen, SIGNAL_FORMS};
-use crate::plant::sim::SimPlant;
+use crate::experiment::profile::Profile;
+use crate::experiment::setup;
+use crate::plant::PlantKind;
 use crate::plant::{flags, Plant};
+use crate::signal::{Signal, SignalGen, SIGNAL_FORMS};
+use crate::units::{format_duration, parse_duration};
 
 /// `ppybench openloop`: drive the simulated trilayer with a voltage signal (no controller).
 #[derive(Debug, clap::Args)]
@@ -183,7 +185,7 @@ pub fn run(args: OpenloopArgs) -> Result<()> {
         );
     }
     let seed = args.seed.unwrap_or(profile.experiment.seed);
-    let mut plant = SimPlant::from_profile(&profile, seed, args.ideal)?;
+    let mut plant = setup::sim_plant(&profile, seed, args.ideal)?;
     let fs = plant.sample_rate_hz();
     let samples = (args.duration * fs).round() as u64;
     if samples == 0 {

@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use crate::control::Estimate;
 use crate::experiment::log::{LogReader, Record};
-use crate::experiment::profile::Speed;
+use crate::experiment::pacer::Speed;
 use crate::experiment::replay::{
     footer_summary, log_info, log_profile, stop_reason, with_sets, Recompute, Reestimator,
 };
@@ -345,9 +345,9 @@ fn mode_line(c: &Control, reest: Option<&str>) -> String {
         if c.paused { "paused" } else { "playing" },
         c.recorded,
         speed_name(c.speed),
-        crate::experiment::signal::format_clock(c.at_s),
+        crate::units::format_clock(c.at_s),
         c.end_s
-            .map(|e| format!(" / {}", crate::experiment::signal::format_clock(e)))
+            .map(|e| format!(" / {}", crate::units::format_clock(e)))
             .unwrap_or_default(),
         reest.map(|l| format!("   {l}")).unwrap_or_default()
     )

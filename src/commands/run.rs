@@ -7,12 +7,13 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 
-use crate::experiment::profile::{ControllerKind, PlantKind};
+use crate::control::ControllerKind;
 use crate::experiment::runner::StopFlag;
 use crate::experiment::setup::{resolve_profile, LogChoice, Overrides};
-use crate::experiment::signal::parse_duration;
 use crate::experiment::summary::FailIf;
 use crate::outcome::install_signal_handlers;
+use crate::plant::PlantKind;
+use crate::units::parse_duration;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -192,7 +193,7 @@ pub fn parse_fps(text: &str) -> std::result::Result<f64, String> {
 
 /// `--speed`: checked here, so a bad factor is a bad argument (exit 2) named as `--speed`.
 fn parse_speed(text: &str) -> std::result::Result<String, String> {
-    text.parse::<crate::experiment::profile::Speed>()
+    text.parse::<crate::experiment::pacer::Speed>()
         .map(|_| text.to_string())
         .map_err(|e| format!("{e:#}"))
 }

@@ -37,10 +37,8 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, Context, Result};
 
 use crate::experiment::log::Backpressure;
-use crate::experiment::profile::PlantKind;
 use crate::experiment::runner::{NoObserver, StopFlag};
 use crate::experiment::setup::{self, LogChoice, Overrides};
-use crate::experiment::signal::{format_clock, parse_duration};
 use crate::experiment::summary::Summary;
 use crate::experiment::sweep::{
     parse_controllers, parse_seeds, Grid, Point, PointResult, PointsFile, SweepDoc, SweepFailIf,
@@ -48,6 +46,8 @@ use crate::experiment::sweep::{
 };
 use crate::experiment::Profile;
 use crate::outcome::{exit, exit_code};
+use crate::plant::PlantKind;
+use crate::units::{format_clock, parse_duration};
 
 /// The long help of `ppybench sweep` (set on the subcommand in main.rs, where a doc comment
 /// would otherwise take its place).
@@ -151,7 +151,7 @@ pub struct Seeds(pub Vec<u64>);
 
 /// `--controllers`, parsed.
 #[derive(Debug, Clone)]
-pub struct Controllers(pub Vec<crate::experiment::profile::ControllerKind>);
+pub struct Controllers(pub Vec<crate::control::ControllerKind>);
 
 fn parse_seeds_arg(s: &str) -> Result<Seeds, String> {
     parse_seeds(s).map(Seeds).map_err(|e| format!("{e:#}"))

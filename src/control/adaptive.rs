@@ -1,7 +1,7 @@
 //! The robust self-tuning regulator of Section IV: the estimator (25)–(28) with projection
 //! (31), and the model-following law (30) built on its θ̂ every sample (certainty equivalence).
 
-use crate::experiment::profile::ControllerConfig;
+use crate::control::ControllerConfig;
 
 use super::estimator::{Estimator, PBound, Regressor};
 use super::fixed_mf::ModelFollowingLaw;

@@ -1,7 +1,7 @@
 //! An open-loop "controller" that plays a voltage signal: the exciting input of identification.
 
 use crate::control::{ControlInput, Controller, Estimate};
-use crate::experiment::signal::{Signal, SignalGen};
+use crate::signal::{Signal, SignalGen};
 
 pub struct Excitation {
     spec: String,

@@ -19,9 +19,9 @@
 
 use anyhow::{bail, Result};
 
-use crate::experiment::profile::ReferenceModelConfig;
+use serde::{Deserialize, Serialize};
 
-use super::{ControlInput, Controller, Estimate};
+use super::{ControlInput, Controller, Estimate, ReferenceModelConfig};
 
 /// Law (30) with a state; θ̂ may change every sample.
 #[derive(Debug, Clone, PartialEq)]
@@ -161,4 +161,11 @@ impl Controller for FixedMf {
             p_bound: false,
         })
     }
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FixedMfConfig {
+    /// File with a1, a2, b1, b2 written by `ppybench identify`; empty: identify first.
+    pub theta_file: String,
 }

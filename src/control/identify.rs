@@ -17,11 +17,13 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use nalgebra::{Matrix4, Vector4};
 
-use crate::control::estimator::EstimatorConfig;
-use crate::model::SecondOrder;
+use serde::{Deserialize, Serialize};
 
-use super::estimator::Regressor;
+use super::estimator::{EstimatorConfig, Regressor};
 use super::filters::{LowPass1, Lti2};
+use crate::config::{invalid, positive, Invalid};
+use crate::model::SecondOrder;
+use crate::signal::Signal;
 
 /// The result of an identification.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -327,6 +329,39 @@ pub fn read_theta_file(path: &Path) -> Result<[f64; 4]> {
         }
     }
     Ok(theta)
+}
+
+/// The identification run made before a fixed-model-following run (and by `identify`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IdentifyConfig {
+    pub duration_s: f64,
+    /// Exciting input, a signal SPEC in volts.
+    pub input: String,
+}
+
+impl Default for IdentifyConfig {
+    fn default() -> Self {
+        IdentifyConfig {
+            duration_s: 120.0,
+            // Four sines across the band the references use (0.05–0.5 Hz), 0.8 V peak: six
+            // common periods of 20 s in 120 s. On the full model (16) this gives the static gain
+            // within 0.2 % and a fixed model-following e_a about half that of an input with
+            // 0.7 and 2 Hz terms on batch two, as good on batch one.
+            input: "sine:0.2@0.05+sine:0.2@0.1+sine:0.2@0.25+sine:0.2@0.5".into(),
+        }
+    }
+}
+
+impl IdentifyConfig {
+    /// A positive duration and an input SPEC that parses.
+    pub fn validate(&self) -> Result<(), Invalid> {
+        positive("duration_s", self.duration_s)?;
+        self.input
+            .parse::<Signal>()
+            .map(|_| ())
+            .map_err(|err| invalid("input", err))
+    }
 }
 
 #[cfg(test)]

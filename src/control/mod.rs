@@ -12,8 +12,14 @@ pub mod pid;
 use anyhow::{bail, Result};
 use nalgebra::Complex;
 
-use crate::experiment::profile::{ControllerConfig, ControllerKind};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{non_negative, positive, Invalid};
 use crate::model::SecondOrder;
+use estimator::EstimatorConfig;
+use fixed_mf::FixedMfConfig;
+use identify::IdentifyConfig;
+use pid::PidConfig;
 
 pub use adaptive::Adaptive;
 pub use fixed_mf::FixedMf;
@@ -131,4 +137,92 @@ pub fn build_with_output_filter(
             Box::new(FixedMf::new(&cfg.reference_model, theta)?)
         }
     })
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    Adaptive,
+    Pid,
+    FixedMf,
+}
+
+impl ControllerKind {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ControllerKind::Adaptive => "adaptive",
+            ControllerKind::Pid => "pid",
+            ControllerKind::FixedMf => "fixed-mf",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    pub kind: ControllerKind,
+    pub reference_model: ReferenceModelConfig,
+    pub estimator: EstimatorConfig,
+    pub pid: PidConfig,
+    pub fixed_mf: FixedMfConfig,
+    pub identify: IdentifyConfig,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            kind: ControllerKind::Adaptive,
+            reference_model: ReferenceModelConfig::default(),
+            estimator: EstimatorConfig::default(),
+            pid: PidConfig::default(),
+            fixed_mf: FixedMfConfig::default(),
+            identify: IdentifyConfig::default(),
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Every subsection's checks; fields are named below `controller`'s subsections
+    /// (`estimator.beta`, `pid.kp`).
+    pub fn validate(&self) -> Result<(), Invalid> {
+        self.reference_model
+            .validate()
+            .map_err(|e| e.within("reference_model"))?;
+        self.estimator
+            .validate()
+            .map_err(|e| e.within("estimator"))?;
+        self.pid.validate().map_err(|e| e.within("pid"))?;
+        self.identify.validate().map_err(|e| e.within("identify"))
+    }
+}
+
+/// G_m(s) = (b1m s + b2m)/(s² + a1m s + a2m), eq. (29). Output in mm per mm of reference.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReferenceModelConfig {
+    pub b1m: f64,
+    pub b2m: f64,
+    pub a1m: f64,
+    pub a2m: f64,
+}
+
+impl Default for ReferenceModelConfig {
+    fn default() -> Self {
+        ReferenceModelConfig {
+            b1m: 1.0,
+            b2m: 1.5,
+            a1m: 4.0,
+            a2m: 4.0,
+        }
+    }
+}
+
+impl ReferenceModelConfig {
+    /// A stable G_m with a positive static gain: a1m, a2m, b2m > 0, b1m ≥ 0.
+    pub fn validate(&self) -> Result<(), Invalid> {
+        positive("a1m", self.a1m)?;
+        positive("a2m", self.a2m)?;
+        positive("b2m", self.b2m)?;
+        non_negative("b1m", self.b1m)
+    }
 }

@@ -7,10 +7,11 @@
 //! - Anti-windup: the integrator does not move further in the direction the output is being
 //!   limited (conditional integration), and is itself held within ±v_limit.
 
-use crate::experiment::profile::PidConfig;
+use serde::{Deserialize, Serialize};
 
 use super::filters::LowPass1;
 use super::{ControlInput, Controller, Estimate};
+use crate::config::{non_negative, positive, Invalid};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pid {
@@ -122,5 +123,39 @@ impl Controller for Pid {
 
     fn estimate(&self) -> Option<Estimate> {
         None
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PidConfig {
+    /// V/mm.
+    pub kp: f64,
+    /// V/(mm·s).
+    pub ki: f64,
+    /// V·s/mm.
+    pub kd: f64,
+    /// Corner of the first-order filter on the derivative, Hz.
+    pub derivative_filter_hz: f64,
+}
+
+impl Default for PidConfig {
+    fn default() -> Self {
+        PidConfig {
+            kp: 6.0,
+            ki: 6.0,
+            kd: 0.02,
+            derivative_filter_hz: 30.0,
+        }
+    }
+}
+
+impl PidConfig {
+    /// Gains ≥ 0 (0 switches a term off), a derivative filter corner > 0.
+    pub fn validate(&self) -> Result<(), Invalid> {
+        non_negative("kp", self.kp)?;
+        non_negative("ki", self.ki)?;
+        non_negative("kd", self.kd)?;
+        positive("derivative_filter_hz", self.derivative_filter_hz)
     }
 }

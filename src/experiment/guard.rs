@@ -4,8 +4,9 @@
 //! above which the paper damaged an actuator) and its longest stretch, and says when that
 //! time has used up the profile's budget so the runner can stop safely.
 
-use crate::experiment::profile::GuardConfig;
+use crate::config::{check, non_negative, positive, Invalid};
 use crate::plant::flags;
+use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Guard {
@@ -93,6 +94,44 @@ impl Guard {
                 self.stats.above_warn_s, self.v_warn, self.budget_s
             )
         })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuardConfig {
+    /// Commands are clipped to ±v_limit, V.
+    pub v_limit: f64,
+    /// Level above which sustained voltage damages an actuator, V.
+    pub v_warn: f64,
+    /// Stop the run safely once the total time above v_warn exceeds this, s (0 = never).
+    pub above_warn_budget_s: f64,
+}
+
+impl Default for GuardConfig {
+    fn default() -> Self {
+        GuardConfig {
+            v_limit: 1.6,
+            v_warn: 1.5,
+            above_warn_budget_s: 0.0,
+        }
+    }
+}
+
+impl GuardConfig {
+    /// Positive levels with v_warn ≤ v_limit, a budget ≥ 0.
+    pub fn validate(&self) -> Result<(), Invalid> {
+        positive("v_limit", self.v_limit)?;
+        positive("v_warn", self.v_warn)?;
+        non_negative("above_warn_budget_s", self.above_warn_budget_s)?;
+        check(
+            self.v_warn <= self.v_limit,
+            "v_warn",
+            format!(
+                "must be <= guard.v_limit ({} > {})",
+                self.v_warn, self.v_limit
+            ),
+        )
     }
 }
 

@@ -8,7 +8,6 @@ pub mod profile;
 pub mod replay;
 pub mod runner;
 pub mod setup;
-pub mod signal;
 pub mod stop;
 pub mod summary;
 pub mod sweep;

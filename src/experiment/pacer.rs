@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::experiment::profile::Speed;
+use anyhow::{bail, Result};
 
 pub struct Pacer {
     speed: Speed,
@@ -154,6 +154,32 @@ impl Timing {
         TimingStats {
             achieved_hz,
             jitter_p99_s,
+        }
+    }
+}
+
+/// How fast a run goes relative to the plant's clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Speed {
+    /// N simulated seconds per wall second (1 = real time).
+    Factor(f64),
+    /// As fast as the machine can.
+    Max,
+}
+
+impl std::str::FromStr for Speed {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        if s.trim().eq_ignore_ascii_case("max") {
+            return Ok(Speed::Max);
+        }
+        // "10x" and "10×" are 10 too.
+        let t = s.trim().trim_end_matches(['x', '×']);
+        match t.parse::<f64>() {
+            Ok(x) if (1e-3..=1e6).contains(&x) => Ok(Speed::Factor(x)),
+            _ => bail!(
+                "bad speed '{s}': expected a factor from 0.001 to 1e6 (1 = real time, 10, 100) or 'max'"
+            ),
         }
     }
 }

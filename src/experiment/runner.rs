@@ -21,14 +21,17 @@ use crate::experiment::log::{
     round_like_log, LogFooter, LogWriter, Record, MM_DECIMALS, T_DECIMALS, V_DECIMALS,
 };
 use crate::experiment::metrics::{Checkpoint, Metrics};
+use crate::experiment::pacer::Speed;
 use crate::experiment::pacer::{Pacer, TimingStats};
-use crate::experiment::profile::Speed;
-use crate::experiment::signal::{Signal, SignalGen};
 pub use crate::experiment::stop::{StopFlag, StopReason, StopRequest};
 use crate::experiment::summary::{CheckpointRow, Summary};
 use crate::experiment::Profile;
 use crate::plant::sim::SimPlant;
 use crate::plant::{LinkCounters, Plant, PlantStop};
+use crate::signal::{Signal, SignalGen};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{check, invalid, positive, Invalid};
 
 /// What a front end sees of the loop every sample.
 #[derive(Debug, Clone, Copy)]
@@ -458,5 +461,79 @@ impl From<&Checkpoint> for CheckpointRow {
             v_max: c.v_max,
             v_rms: c.v_rms,
         }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperimentConfig {
+    pub duration_s: f64,
+    /// Reference r(t) in mm, a signal SPEC (`sine:AMP@FREQ_HZ+…`).
+    pub reference: String,
+    pub seed: u64,
+    /// Window T of the metrics (34)–(35), s.
+    pub metric_window_s: f64,
+    /// Spacing of the metric checkpoints, s.
+    pub checkpoint_every_s: f64,
+    /// Corner of the low-pass on the measured output, Hz.
+    pub output_filter_hz: f64,
+    /// Pacing: "1" real time, "10" ten times faster, "max" as fast as possible.
+    pub speed: String,
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        ExperimentConfig {
+            duration_s: 4.0 * 3600.0,
+            reference: "sine:0.5@0.5+sine:0.5@0.1".into(),
+            seed: 1,
+            metric_window_s: 100.0,
+            checkpoint_every_s: 1800.0,
+            output_filter_hz: 30.0,
+            speed: "1".into(),
+        }
+    }
+}
+
+impl ExperimentConfig {
+    /// Durations, signals, metrics and pacing that make sense at `sample_rate_hz` (the
+    /// plant's, checked first): the output filter below Nyquist, a run of at least one sample,
+    /// checkpoints the metrics can hold.
+    pub fn validate(&self, sample_rate_hz: f64) -> Result<(), Invalid> {
+        positive("duration_s", self.duration_s)?;
+        self.reference
+            .parse::<Signal>()
+            .map_err(|err| invalid("reference", err))?;
+        positive("metric_window_s", self.metric_window_s)?;
+        positive("checkpoint_every_s", self.checkpoint_every_s)?;
+        positive("output_filter_hz", self.output_filter_hz)?;
+        check(
+            self.output_filter_hz < sample_rate_hz / 2.0,
+            "output_filter_hz",
+            "must be below half the sample rate",
+        )?;
+        // A run shorter than one sample ran nothing and said "completed".
+        check(
+            self.duration_s * sample_rate_hz >= 1.0,
+            "duration_s",
+            format!(
+                "must be at least one sample (1/{sample_rate_hz} s; got {} s)",
+                self.duration_s
+            ),
+        )?;
+        self.speed
+            .parse::<Speed>()
+            .map_err(|err| invalid("speed", err))?;
+        Metrics::try_new(
+            self.metric_window_s,
+            self.checkpoint_every_s,
+            self.duration_s,
+            1.0 / sample_rate_hz,
+        )
+        .map(|_| ())
+        .map_err(|err| Invalid {
+            field: String::new(),
+            msg: format!("{err:#}"),
+        })
     }
 }

@@ -7,16 +7,22 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 
 use crate::control::identify::{read_theta_file, Identified, Identifier};
+use crate::control::ControllerKind;
 use crate::control::{self, excitation::Excitation, Controller};
 use crate::experiment::log::{default_log_path, Backpressure, LogHeader, LogWriter, Record};
 use crate::experiment::pacer::Pacer;
-use crate::experiment::profile::{ControllerKind, PlantKind, Speed};
+use crate::experiment::pacer::Speed;
 use crate::experiment::runner::{Live, Observer, Runner, StopFlag};
-use crate::experiment::signal::Signal;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
+use crate::plant::serial::emulator::EmulatorConfig;
+use crate::plant::serial::model_plant::ModelPlant;
+use crate::plant::serial::SerialPlant;
 use crate::plant::sim::SimPlant;
 use crate::plant::Plant;
+use crate::plant::PlantKind;
+use crate::signal::Signal;
+use serde::{Deserialize, Serialize};
 
 /// Command-line choices that override a profile. Each becomes a `section.key=value` override,
 /// so the resolved profile in the log header says exactly what ran.
@@ -78,7 +84,7 @@ pub fn resolve_profile(name_or_path: &str, o: &Overrides) -> Result<Profile> {
 /// actuator), so identification and the run that follows see the same starting actuator.
 pub fn build_plant(profile: &Profile) -> Result<Box<dyn Plant>> {
     match profile.plant.kind {
-        PlantKind::Sim => Ok(Box::new(SimPlant::from_profile(
+        PlantKind::Sim => Ok(Box::new(sim_plant(
             profile,
             profile.experiment.seed,
             false,
@@ -95,9 +101,34 @@ pub fn build_plant(profile: &Profile) -> Result<Box<dyn Plant>> {
 }
 
 fn open_serial(profile: &Profile) -> Result<Box<dyn Plant>> {
-    Ok(Box::new(crate::plant::serial::SerialPlant::from_profile(
-        profile,
-    )?))
+    Ok(Box::new(SerialPlant::from_config(&profile.plant)?))
+}
+
+/// The simulated trilayer of a profile (its actuator, `sim.*`, `plant.sample_rate_hz`), named
+/// after it; `ideal` switches every effect off.
+pub fn sim_plant(profile: &Profile, seed: u64, ideal: bool) -> Result<SimPlant> {
+    SimPlant::new(
+        &profile.name,
+        &profile.actuator,
+        &profile.sim,
+        profile.plant.sample_rate_hz,
+        seed,
+        ideal,
+    )
+}
+
+/// The emulated DAQ of a profile: ±`sim.input_limit_v`, faults seeded by `experiment.seed`.
+pub fn emulator_config(profile: &Profile) -> EmulatorConfig {
+    EmulatorConfig::new(profile.sim.input_limit_v, profile.experiment.seed)
+}
+
+/// Model (24) of a profile's actuator at `sample_rate_hz`, clamped at `sim.input_limit_v`.
+pub fn model_plant(profile: &Profile, sample_rate_hz: f64) -> Result<ModelPlant> {
+    ModelPlant::of_actuator(
+        &profile.actuator(),
+        sample_rate_hz,
+        profile.sim.input_limit_v,
+    )
 }
 
 /// Where θ for fixed model-following came from (for the log header and the summary).
@@ -321,4 +352,20 @@ pub fn run(
     };
     let mut pacer = Pacer::new(speed, runner.info().h);
     runner.run(&mut pacer, stop, observer)
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoggingConfig {
+    pub enabled: bool,
+    pub dir: String,
+}
+
+impl Default for LoggingConfig {
+    fn default() -> Self {
+        LoggingConfig {
+            enabled: true,
+            dir: "logs".into(),
+        }
+    }
 }

@@ -24,7 +24,7 @@ use std::fmt::Write as _;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::experiment::profile::ControllerKind;
+use crate::control::ControllerKind;
 use crate::experiment::summary::{parse_threshold, CheckpointRow, Op, Summary};
 
 /// Refuse grids larger than this (a typo such as `--seeds 1..1000000000` must not start).

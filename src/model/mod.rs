@@ -6,5 +6,5 @@ pub mod params;
 pub mod reduced;
 
 pub use full::full_tf;
-pub use params::{Actuator, Geometry};
+pub use params::{Actuator, ActuatorConfig, Geometry};
 pub use reduced::{SecondOrder, ThirdOrder};

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::{positive, Invalid};
+
 /// What C_m (eq. 15) is made of: electromechanical coupling and beam geometry.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -100,5 +102,70 @@ impl Actuator {
     /// π²D/(2h)²: the slowest diffusion pole of the series (17), rad/s.
     pub fn diffusion_rate(&self) -> f64 {
         std::f64::consts::PI.powi(2) * self.d / (4.0 * self.h * self.h)
+    }
+}
+
+/// Table I and the beam geometry. C_m comes from `geometry` unless `cm_m_per_c` is given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActuatorConfig {
+    pub d_m2_per_s: f64,
+    pub h_m: f64,
+    pub r_ohm: f64,
+    pub delta_m: f64,
+    pub c_f: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cm_m_per_c: Option<f64>,
+    pub geometry: Geometry,
+}
+
+impl Default for ActuatorConfig {
+    fn default() -> Self {
+        let a = Actuator::table_one();
+        ActuatorConfig {
+            d_m2_per_s: a.d,
+            h_m: a.h,
+            r_ohm: a.r,
+            delta_m: a.delta,
+            c_f: a.c,
+            cm_m_per_c: None,
+            geometry: Geometry::default(),
+        }
+    }
+}
+
+impl ActuatorConfig {
+    /// The physical actuator these settings describe (C_m from the geometry unless given).
+    pub fn to_actuator(&self) -> Actuator {
+        Actuator {
+            d: self.d_m2_per_s,
+            h: self.h_m,
+            r: self.r_ohm,
+            delta: self.delta_m,
+            c: self.c_f,
+            cm: self
+                .cm_m_per_c
+                .unwrap_or_else(|| self.geometry.cm(self.h_m)),
+        }
+    }
+
+    /// Every parameter a finite number > 0.
+    pub fn validate(&self) -> Result<(), Invalid> {
+        positive("d_m2_per_s", self.d_m2_per_s)?;
+        positive("h_m", self.h_m)?;
+        positive("r_ohm", self.r_ohm)?;
+        positive("delta_m", self.delta_m)?;
+        positive("c_f", self.c_f)?;
+        if let Some(cm) = self.cm_m_per_c {
+            positive("cm_m_per_c", cm)?;
+        }
+        let g = &self.geometry;
+        positive("geometry.alpha_m3_per_c", g.alpha_m3_per_c)?;
+        positive("geometry.e_ppy_pa", g.e_ppy_pa)?;
+        positive("geometry.e_pvdf_pa", g.e_pvdf_pa)?;
+        positive("geometry.h_pvdf_m", g.h_pvdf_m)?;
+        positive("geometry.width_m", g.width_m)?;
+        positive("geometry.length_m", g.length_m)?;
+        positive("geometry.laser_distance_m", g.laser_distance_m)
     }
 }

@@ -6,6 +6,9 @@
 pub mod sim;
 
 use anyhow::Result;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{check, positive, Invalid};
 
 /// Flags carried by every sample (bit set), logged in the CSV `flags` column.
 pub mod flags {
@@ -102,3 +105,55 @@ pub trait Plant: std::any::Any + Send {
 }
 
 pub mod serial;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantKind {
+    Sim,
+    Serial,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    pub kind: PlantKind,
+    pub sample_rate_hz: f64,
+    /// Serial DAQ port (only for kind = "serial").
+    pub port: String,
+    pub baud: u32,
+    /// Serial DAQ: no sample for this long stops the run as a stall, s. The device's own
+    /// watchdog has already dropped it to 0 V after 100 ms without an answer, so a longer
+    /// wait (for a heavily loaded host) costs no safety.
+    pub stall_timeout_s: f64,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        PlantConfig {
+            kind: PlantKind::Sim,
+            sample_rate_hz: 1000.0,
+            port: String::new(),
+            baud: 115_200,
+            stall_timeout_s: 0.1,
+        }
+    }
+}
+
+impl PlantConfig {
+    /// A sample rate within 0…10 kHz, a baud rate, a stall timeout within 0…60 s.
+    pub fn validate(&self) -> Result<(), Invalid> {
+        positive("sample_rate_hz", self.sample_rate_hz)?;
+        check(
+            self.sample_rate_hz <= 10_000.0,
+            "sample_rate_hz",
+            "must be <= 10000 Hz",
+        )?;
+        check(self.baud > 0, "baud", "must be > 0")?;
+        positive("stall_timeout_s", self.stall_timeout_s)?;
+        check(
+            self.stall_timeout_s <= 60.0,
+            "stall_timeout_s",
+            "must be <= 60 s",
+        )
+    }
+}

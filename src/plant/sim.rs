@@ -25,7 +25,12 @@
 
 pub mod ahead;
 pub mod arrowhead;
+pub mod config;
 pub mod modal;
+
+pub use config::{
+    DamageConfig, DryingConfig, DryingLaw, HysteresisConfig, SensorConfig, SimConfig,
+};
 
 use anyhow::{bail, Result};
 use rand::rngs::StdRng;
@@ -35,11 +40,12 @@ use rand_distr::{Distribution, Normal};
 use self::ahead::{Ahead, Blocks, Produce};
 use self::modal::Discretised;
 use super::{flags, Plant, Sample};
-use crate::experiment::profile::{DryingConfig, DryingLaw, Profile};
-use crate::experiment::signal::format_duration;
+use crate::config::{positive, Invalid};
 use crate::model::network::{choose_branches, max_relative_error, Network};
 use crate::model::Actuator;
+use crate::model::ActuatorConfig;
 use crate::numeric::round_even;
+use crate::units::format_duration;
 
 /// The band over which the network must match eq. (16), Hz.
 pub const BAND_HZ: (f64, f64) = (1e-3, 100.0);
@@ -245,17 +251,29 @@ impl Produce for NoiseGen {
 }
 
 impl SimPlant {
-    /// The simulated trilayer of a profile (actuator, sim.*, plant.sample_rate_hz). `ideal`
-    /// switches off drying, noise, quantisation, hysteresis and damage. Deterministic for a given
-    /// seed.
-    pub fn from_profile(profile: &Profile, seed: u64, ideal: bool) -> Result<SimPlant> {
-        // Profiles are validated when loaded; one built in code is checked here, so that nothing
-        // below (a clamp to a negative range, a zero time constant) can panic or divide by zero.
-        profile.validate(&format!("profile '{}'", profile.name))?;
-        let s = &profile.sim;
-        let fs = profile.plant.sample_rate_hz;
+    /// The simulated trilayer `name` (for its description and errors): `actuator` at t = 0,
+    /// the effects of `sim`, sampled at `sample_rate_hz`. `ideal` switches off drying, noise,
+    /// quantisation, hysteresis and damage. Deterministic for a given seed.
+    pub fn new(
+        name: &str,
+        actuator: &ActuatorConfig,
+        sim: &SimConfig,
+        sample_rate_hz: f64,
+        seed: u64,
+        ideal: bool,
+    ) -> Result<SimPlant> {
+        // Settings built in code are checked here too, so that nothing below (a clamp to a
+        // negative range, a zero time constant) can panic or divide by zero.
+        let refused = |e: Invalid| anyhow::anyhow!("profile '{name}': {e}");
+        actuator
+            .validate()
+            .map_err(|e| refused(e.within("actuator")))?;
+        sim.validate().map_err(|e| refused(e.within("sim")))?;
+        positive("plant.sample_rate_hz", sample_rate_hz).map_err(refused)?;
+        let s = sim;
+        let fs = sample_rate_hz;
         let h = 1.0 / fs;
-        let base = profile.actuator();
+        let base = actuator.to_actuator();
         let drift = if ideal {
             None
         } else {
@@ -264,7 +282,7 @@ impl SimPlant {
         let tolerance = s.network_tolerance / if drift.is_some() { DRIFT_MARGIN } else { 1.0 };
         let n = choose_branches(&base, BAND_HZ.0, BAND_HZ.1, tolerance, MAX_BRANCHES);
         let disc = Discretised::new(Network::new(&base, n), h, 1e3 * base.cm, None)
-            .map_err(|e| anyhow::anyhow!("sim plant of profile '{}': {e}", profile.name))?;
+            .map_err(|e| anyhow::anyhow!("sim plant of profile '{name}': {e}"))?;
         let period_k = ((s.rediscretise_every_s * fs).round() as u64).max(1);
         let noise = (!ideal && s.sensor.noise_sd_mm > 0.0)
             .then(|| Normal::new(0.0, s.sensor.noise_sd_mm))
@@ -284,7 +302,8 @@ impl SimPlant {
         });
 
         let description = describe(
-            profile,
+            name,
+            s,
             &base,
             n,
             fs,
@@ -453,7 +472,8 @@ impl SimPlant {
 
 #[allow(clippy::too_many_arguments)]
 fn describe(
-    profile: &Profile,
+    name: &str,
+    s: &SimConfig,
     a: &Actuator,
     n: usize,
     fs: f64,
@@ -464,11 +484,10 @@ fn describe(
     hysteresis: Option<(f64, f64)>,
     seed: u64,
 ) -> String {
-    let s = &profile.sim;
     let mut out = format!(
         "sim trilayer '{}': D = {:.3e} m^2/s, R = {} ohm, C = {:.3e} F, delta = {:.3e} m, h = {:.3e} m, \
          C_m = {:.4e} m/C; {n} branches (eq. 16 within {} % over 1 mHz-100 Hz); {fs} Hz; clamp +-{} V",
-        profile.name,
+        name,
         a.d,
         a.r,
         a.c,

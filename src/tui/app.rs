@@ -13,8 +13,8 @@ use ratatui::Frame as TermFrame;
 
 use super::feed::{Shared, View};
 use crate::control::Estimate;
-use crate::experiment::signal::{format_clock, format_duration};
 use crate::model::SecondOrder;
+use crate::units::{format_clock, format_duration};
 
 /// Time windows offered by `+` / `-`, s.
 pub const WINDOWS_S: &[f64] = &[2.0, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 300.0, 600.0];

@@ -18,8 +18,7 @@ use super::protocol::{
     error_code, kind, status, Decoder, Frame, Identity, SampleFrame, MAX_RATE_HZ, PROTOCOL_VERSION,
 };
 use super::{LatencyHistogram, LatencyStats};
-use crate::experiment::profile::PlantConfig;
-use crate::experiment::Profile;
+use crate::plant::PlantConfig;
 use crate::plant::{flags, LinkCounters, Plant, PlantStop, Sample};
 
 /// How the host talks to the DAQ.
@@ -180,10 +179,9 @@ fn read_loop(mut port: Box<dyn SerialPort>, tx: Sender<Event>, stop: Arc<AtomicB
 }
 
 impl SerialPlant {
-    /// The port, baud rate and sample rate of a profile (`plant.port`, `plant.baud`,
-    /// `plant.sample_rate_hz`).
-    pub fn from_profile(profile: &Profile) -> Result<SerialPlant> {
-        let p = &profile.plant;
+    /// The port, baud rate and sample rate of the `[plant]` section (`port`, `baud`,
+    /// `sample_rate_hz`, `stall_timeout_s`).
+    pub fn from_config(p: &PlantConfig) -> Result<SerialPlant> {
         if p.port.trim().is_empty() {
             bail!("plant.port is empty: give the DAQ's port (--port PATH; `ppybench ports` lists them)");
         }

@@ -18,7 +18,6 @@ use serialport::{SerialPort, TTYPort};
 use super::device::Device;
 use super::protocol::{error_code, status, Decoder, Frame, FrameError, Identity};
 use super::{LatencyHistogram, LatencyStats};
-use crate::experiment::Profile;
 use crate::plant::Plant;
 
 /// Builds the plant behind the device for a sample rate (Hz); called on every CONFIGURE,
@@ -58,11 +57,10 @@ const MAX_WAIT: Duration = Duration::from_millis(10);
 const RTT_SLOTS: usize = 4096;
 
 impl EmulatorConfig {
-    /// The emulated DAQ of a profile: ±`sim.input_limit_v`, 10 nm per count, up to 1 kHz.
-    pub fn from_profile(profile: &Profile) -> EmulatorConfig {
-        let limit_uv = (profile.sim.input_limit_v * 1e6)
-            .round()
-            .min(i32::MAX as f64) as i32;
+    /// An emulated DAQ with an output range of ±`input_limit_v`, 10 nm per count, up to
+    /// 1 kHz; `seed` seeds its fault injection.
+    pub fn new(input_limit_v: f64, seed: u64) -> EmulatorConfig {
+        let limit_uv = (input_limit_v * 1e6).round().min(i32::MAX as f64) as i32;
         EmulatorConfig {
             identity: Identity {
                 version: super::protocol::PROTOCOL_VERSION,
@@ -78,7 +76,7 @@ impl EmulatorConfig {
                 y_pm_per_count: 10_000,
             },
             faults: Faults::default(),
-            seed: profile.experiment.seed,
+            seed,
             verbose: false,
         }
     }

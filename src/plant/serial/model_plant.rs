@@ -5,8 +5,7 @@
 use anyhow::{bail, Result};
 use nalgebra::{Matrix2, Matrix3, RowVector2, Vector2};
 
-use crate::experiment::Profile;
-use crate::model::{SecondOrder, ThirdOrder};
+use crate::model::{Actuator, SecondOrder, ThirdOrder};
 use crate::plant::{flags, Plant, Sample};
 
 #[derive(Debug, Clone)]
@@ -64,12 +63,14 @@ impl ModelPlant {
         })
     }
 
-    /// Model (24) of the profile's actuator in mm/V, clamped at `sim.input_limit_v`.
-    pub fn from_profile(profile: &Profile, sample_rate_hz: f64) -> Result<ModelPlant> {
-        let model = ThirdOrder::from_actuator(&profile.actuator())
-            .reduce()
-            .scaled(1e3);
-        ModelPlant::new(model, sample_rate_hz, profile.sim.input_limit_v)
+    /// Model (24) of `actuator` in mm/V, clamped at ±`input_limit_v`.
+    pub fn of_actuator(
+        actuator: &Actuator,
+        sample_rate_hz: f64,
+        input_limit_v: f64,
+    ) -> Result<ModelPlant> {
+        let model = ThirdOrder::from_actuator(actuator).reduce().scaled(1e3);
+        ModelPlant::new(model, sample_rate_hz, input_limit_v)
     }
 
     fn step(&mut self, v: f64) {
@@ -162,10 +163,9 @@ mod tests {
 
     #[test]
     fn clamps_and_holds() {
-        let p0 = Profile::default();
-        let mut p = ModelPlant::from_profile(&p0, 1000.0).unwrap();
+        let mut p = ModelPlant::of_actuator(&Actuator::table_one(), 1000.0, 2.0).unwrap();
         p.next_sample().unwrap();
-        assert_eq!(p.apply(5.0).unwrap(), p0.sim.input_limit_v);
+        assert_eq!(p.apply(5.0).unwrap(), 2.0);
         let a = p.next_sample().unwrap();
         assert_ne!(a.flags & flags::INPUT_CLAMPED, 0);
         // Two samples without an answer: the second one still moves (the voltage holds).
