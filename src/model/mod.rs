@@ -4,6 +4,7 @@ pub mod full;
 pub mod network;
 pub mod params;
 pub mod reduced;
+pub mod report;
 
 pub use full::full_tf;
 pub use params::{Actuator, ActuatorConfig, Geometry};

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use crate::commands::model::{bode_rows, ratio_rows, ModelReport};
+use crate::model::report::{bode_rows, ratio_rows, ModelReport};
 use crate::experiment::log::LogReader;
 use crate::experiment::replay::{log_info, log_profile, stop_reason, Recompute};
 use crate::experiment::summary::Summary;
