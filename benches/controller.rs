@@ -18,7 +18,9 @@ fn controller(kind: ControllerKind) -> Box<dyn Controller> {
         kind,
         ..ControllerConfig::default()
     };
-    build(&cfg, 1.6, H, Some(TYPICAL)).expect("default controller")
+    build(&cfg, 1.6, H, Some(TYPICAL))
+        .expect("default controller")
+        .into_dyn()
 }
 
 /// The inputs a controller sees in closed loop on batch one's reference.

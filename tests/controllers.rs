@@ -10,7 +10,7 @@ use ppybench::control::filters::{LowPass1, Lti2};
 use ppybench::control::fixed_mf::{FixedMf, ModelFollowingLaw};
 use ppybench::control::identify::{read_theta_file, write_theta_file, Identified, Identifier};
 use ppybench::control::pid::Pid;
-use ppybench::control::{build, ControlInput, Controller};
+use ppybench::control::{build, BuiltController, ControlInput, Controller};
 use ppybench::control::{ControllerConfig, ControllerKind};
 use ppybench::experiment::profile::Profile;
 use ppybench::model::network::{choose_branches, Network};
@@ -760,7 +760,15 @@ fn build_picks_the_kind_and_fixed_mf_needs_theta() {
         (ControllerKind::FixedMf, "fixed-mf"),
     ] {
         cfg.kind = kind;
-        let c = build(&cfg, V_LIMIT, H, Some(TYPICAL)).unwrap();
+        let built = build(&cfg, V_LIMIT, H, Some(TYPICAL)).unwrap();
+        let matches_kind = matches!(
+            (&built, kind),
+            (BuiltController::Adaptive(_), ControllerKind::Adaptive)
+                | (BuiltController::Pid(_), ControllerKind::Pid)
+                | (BuiltController::FixedMf(_), ControllerKind::FixedMf)
+        );
+        assert!(matches_kind, "{name}");
+        let c = built.as_dyn();
         assert_eq!(c.name(), name);
         assert!(!c.describe().is_empty());
     }

@@ -87,6 +87,45 @@ pub trait Controller: std::any::Any + Send {
     fn estimate(&self) -> Option<Estimate>;
 }
 
+/// A built controller by its kind. The runner matches on it to inline the paper's three
+/// controllers into its loop; any other (the identification's excitation) runs through the
+/// same loop by dynamic dispatch.
+pub enum BuiltController {
+    Adaptive(Box<Adaptive>),
+    Pid(Box<Pid>),
+    FixedMf(Box<FixedMf>),
+    Other(Box<dyn Controller>),
+}
+
+impl BuiltController {
+    pub fn as_dyn(&self) -> &dyn Controller {
+        match self {
+            BuiltController::Adaptive(c) => &**c,
+            BuiltController::Pid(c) => &**c,
+            BuiltController::FixedMf(c) => &**c,
+            BuiltController::Other(c) => &**c,
+        }
+    }
+
+    pub fn as_dyn_mut(&mut self) -> &mut dyn Controller {
+        match self {
+            BuiltController::Adaptive(c) => &mut **c,
+            BuiltController::Pid(c) => &mut **c,
+            BuiltController::FixedMf(c) => &mut **c,
+            BuiltController::Other(c) => &mut **c,
+        }
+    }
+
+    pub fn into_dyn(self) -> Box<dyn Controller> {
+        match self {
+            BuiltController::Adaptive(c) => c,
+            BuiltController::Pid(c) => c,
+            BuiltController::FixedMf(c) => c,
+            BuiltController::Other(c) => c,
+        }
+    }
+}
+
 /// The controller a profile asks for. `v_limit` is the runner's guard (V), h the step (s).
 /// `fixed_theta` is θ = (a1, a2, b1, b2) for `fixed-mf` (from an identification; required
 /// there, ignored by the other kinds).
@@ -95,7 +134,7 @@ pub fn build(
     v_limit: f64,
     h: f64,
     fixed_theta: Option<[f64; 4]>,
-) -> Result<Box<dyn Controller>> {
+) -> Result<BuiltController> {
     build_with_output_filter(cfg, v_limit, h, fixed_theta, None)
 }
 
@@ -108,7 +147,7 @@ pub fn build_with_output_filter(
     h: f64,
     fixed_theta: Option<[f64; 4]>,
     output_filter_hz: Option<f64>,
-) -> Result<Box<dyn Controller>> {
+) -> Result<BuiltController> {
     if let Some(hz) = output_filter_hz {
         if !(hz.is_finite() && hz > 0.0 && hz < 0.5 / h) {
             bail!(
@@ -124,17 +163,17 @@ pub fn build_with_output_filter(
         bail!("controller: v_limit must be a finite number > 0 V (got {v_limit})");
     }
     Ok(match cfg.kind {
-        ControllerKind::Adaptive => {
-            Box::new(Adaptive::with_output_filter(cfg, h, output_filter_hz))
-        }
-        ControllerKind::Pid => Box::new(Pid::new(&cfg.pid, v_limit, h)),
+        ControllerKind::Adaptive => BuiltController::Adaptive(Box::new(
+            Adaptive::with_output_filter(cfg, h, output_filter_hz),
+        )),
+        ControllerKind::Pid => BuiltController::Pid(Box::new(Pid::new(&cfg.pid, v_limit, h))),
         ControllerKind::FixedMf => {
             let Some(theta) = fixed_theta else {
                 bail!(
                     "controller fixed-mf needs an identified θ (a theta file, or identify first)"
                 );
             };
-            Box::new(FixedMf::new(&cfg.reference_model, theta)?)
+            BuiltController::FixedMf(Box::new(FixedMf::new(&cfg.reference_model, theta)?))
         }
     })
 }

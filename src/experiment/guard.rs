@@ -13,8 +13,6 @@ pub struct Guard {
     v_limit: f64,
     v_warn: f64,
     budget_s: f64,
-    /// What the guard has seen so far.
-    pub stats: GuardStats,
 }
 
 /// Counters shown live and in the summary.
@@ -57,13 +55,13 @@ impl Guard {
             v_limit: cfg.v_limit,
             v_warn: cfg.v_warn,
             budget_s: cfg.above_warn_budget_s,
-            stats: GuardStats::default(),
         }
     }
 
     /// The voltage to apply for a command, and the sample flags it earns. The runner then
-    /// accounts for what was applied, as logged, with [`Guard::record`]. A non-finite command (a controller fault) becomes 0 V and counts as
-    /// saturated, so it is visible rather than silently passed on.
+    /// accounts for what was applied, as logged, with [`GuardStats::record`]. A non-finite
+    /// command (a controller fault) becomes 0 V and counts as saturated, so it is visible
+    /// rather than silently passed on.
     pub fn clip(&self, v_cmd: f64) -> (f64, u32) {
         let mut sample_flags = 0;
         let v = if !v_cmd.is_finite() {
@@ -81,17 +79,12 @@ impl Guard {
         (v, sample_flags)
     }
 
-    /// Account for a step of `h` s with `v` applied (as logged) and the flags `clip` gave.
-    pub fn record(&mut self, v: f64, sample_flags: u32, h: f64) {
-        self.stats.record(v, sample_flags, self.v_warn, h);
-    }
-
-    /// Some(reason) once the time above v_warn exceeds the budget (0 = no budget).
-    pub fn budget_exceeded(&self) -> Option<String> {
-        (self.budget_s > 0.0 && self.stats.above_warn_s > self.budget_s).then(|| {
+    /// Some(reason) once the time above v_warn in `stats` exceeds the budget (0 = no budget).
+    pub fn budget_exceeded(&self, stats: &GuardStats) -> Option<String> {
+        (self.budget_s > 0.0 && stats.above_warn_s > self.budget_s).then(|| {
             format!(
                 "voltage budget used up: {:.3} s above {} V (budget {} s)",
-                self.stats.above_warn_s, self.v_warn, self.budget_s
+                stats.above_warn_s, self.v_warn, self.budget_s
             )
         })
     }
@@ -147,42 +140,40 @@ mod tests {
         })
     }
 
+    /// Clip a command and count what was applied, as the runner does.
+    fn step(g: &Guard, stats: &mut GuardStats, cmd: f64) -> (f64, u32) {
+        let (v, f) = g.clip(cmd);
+        stats.record(v, f, 1.5, 1e-3);
+        (v, f)
+    }
+
     #[test]
     fn clips_and_counts() {
-        let mut g = guard(0.0);
-        let step = |g: &mut Guard, cmd: f64| {
-            let (v, f) = g.clip(cmd);
-            g.record(v, f, 1e-3);
-            (v, f)
-        };
-        assert_eq!(step(&mut g, 1.0), (1.0, 0));
-        let (v, f) = step(&mut g, -3.0);
+        let (g, mut stats) = (guard(0.0), GuardStats::default());
+        assert_eq!(step(&g, &mut stats, 1.0), (1.0, 0));
+        let (v, f) = step(&g, &mut stats, -3.0);
         assert_eq!(v, -1.6);
         assert_eq!(f, flags::SATURATED | flags::ABOVE_WARN);
-        let (v, f) = step(&mut g, f64::NAN);
+        let (v, f) = step(&g, &mut stats, f64::NAN);
         assert_eq!((v, f), (0.0, flags::SATURATED));
-        assert_eq!(g.stats.saturated_samples, 2);
-        assert_eq!(g.stats.v_max_abs, 1.6);
+        assert_eq!(stats.saturated_samples, 2);
+        assert_eq!(stats.v_max_abs, 1.6);
     }
 
     #[test]
     fn stretches_above_warning_and_budget() {
-        let mut g = guard(0.0045);
-        let step = |g: &mut Guard, cmd: f64| {
-            let (v, f) = g.clip(cmd);
-            g.record(v, f, 1e-3);
-        };
+        let (g, mut stats) = (guard(0.0045), GuardStats::default());
         for _ in 0..3 {
-            step(&mut g, 1.55);
+            step(&g, &mut stats, 1.55);
         }
-        step(&mut g, 0.0);
-        assert!(g.budget_exceeded().is_none());
+        step(&g, &mut stats, 0.0);
+        assert!(g.budget_exceeded(&stats).is_none());
         for _ in 0..2 {
-            step(&mut g, 1.55);
+            step(&g, &mut stats, 1.55);
         }
-        assert!((g.stats.above_warn_s - 5e-3).abs() < 1e-12);
-        assert!((g.stats.longest_above_warn_s - 3e-3).abs() < 1e-12);
-        assert!(g.budget_exceeded().unwrap().contains("budget"));
-        assert!(guard(0.0).budget_exceeded().is_none());
+        assert!((stats.above_warn_s - 5e-3).abs() < 1e-12);
+        assert!((stats.longest_above_warn_s - 3e-3).abs() < 1e-12);
+        assert!(g.budget_exceeded(&stats).unwrap().contains("budget"));
+        assert!(guard(0.0).budget_exceeded(&stats).is_none());
     }
 }

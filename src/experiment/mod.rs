@@ -11,5 +11,6 @@ pub mod setup;
 pub mod stop;
 pub mod summary;
 pub mod sweep;
+pub mod tally;
 
 pub use profile::Profile;

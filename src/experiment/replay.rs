@@ -1,18 +1,18 @@
 //! Recompute a run's figures from its log: the e_a / e_m checkpoints, the guard's counters and
-//! the summary, with the same code the live run used (metrics and [`GuardStats::record`] fed
-//! the logged values), so a complete log reproduces the run's own summary exactly.
+//! the summary, counted by the live run's own [`Tally`] from the logged values, so a complete
+//! log reproduces the run's own summary exactly.
 
 use anyhow::{bail, Context, Result};
 
 use crate::control::estimator::{Estimator, EstimatorConfig, PBound, Regressor};
 use crate::control::Estimate;
-use crate::experiment::guard::GuardStats;
 use crate::experiment::log::{LogHeader, LogReader, Record};
 use crate::experiment::metrics::Metrics;
-use crate::experiment::runner::{summarize, Live, RunInfo, Tally};
+use crate::experiment::runner::{Live, RunInfo};
 use crate::experiment::setup::CONTROLLER_KIND_KEY;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::Summary;
+use crate::experiment::tally::Tally;
 use crate::experiment::Profile;
 use crate::plant::{flags, LinkCounters};
 
@@ -77,14 +77,11 @@ pub fn log_info(header: &LogHeader, profile: &Profile, path: &std::path::Path) -
     }
 }
 
-/// Figures rebuilt sample by sample from logged records.
+/// Figures rebuilt sample by sample from logged records, counted by the runner's own
+/// [`Tally`].
 pub struct Recompute {
     pub info: RunInfo,
-    metrics: Metrics,
-    guard: GuardStats,
-    samples: u64,
-    dropped: u64,
-    last_t: f64,
+    tally: Tally,
     total: u64,
 }
 
@@ -103,57 +100,42 @@ impl Recompute {
         .context("metric settings of the log's profile")?;
         Ok(Recompute {
             total: (x.duration_s / info.h).round() as u64,
+            tally: Tally::new(metrics, info.v_warn, info.h),
             info,
-            metrics,
-            guard: GuardStats::default(),
-            samples: 0,
-            dropped: 0,
-            last_t: 0.0,
         })
     }
 
     /// One logged sample; returns the live figures as the run showed them at that sample.
     pub fn push(&mut self, rec: &Record) -> Live {
-        self.samples += 1;
-        self.last_t = rec.t_s;
-        if rec.flags & (flags::MISSING | flags::CORRUPT) != 0 {
-            self.dropped += 1;
-        }
-        self.guard
-            .record(rec.v_V, rec.flags, self.info.v_warn, self.info.h);
-        self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
+        let t = &mut self.tally;
+        t.record(rec);
         let estimate = rec.theta[0].is_finite().then_some(Estimate {
             theta: rec.theta,
             trace_p: rec.trace_p,
             p_bound: rec.flags & flags::P_BOUND != 0,
         });
         Live {
-            k: self.samples,
-            total: self.total.max(self.samples),
+            k: t.samples,
+            total: self.total.max(t.samples),
             h: self.info.h,
-            guard: self.guard,
+            guard: t.guard,
             v_requested: rec.v_V,
-            rolling: self.metrics.rolling(),
+            rolling: t.metrics.rolling(),
             estimate,
             counters: LinkCounters::default(),
-            dropped: self.dropped,
+            dropped: t.dropped,
             timing: Default::default(),
         }
     }
 
     pub fn metrics(&self) -> &Metrics {
-        &self.metrics
+        &self.tally.metrics
     }
 
     /// Close the run the way the live runner did and build its summary.
     pub fn finish(&mut self, stop_reason: StopReason, wall_s: f64) -> Summary {
-        self.metrics.finish(self.last_t + self.info.h);
-        let tally = Tally {
-            samples: self.samples,
-            dropped: self.dropped,
-            guard: self.guard,
-        };
-        let mut summary = summarize(&self.info, &tally, &self.metrics, stop_reason, wall_s);
+        self.tally.finish();
+        let mut summary = self.tally.summary(&self.info, stop_reason, wall_s);
         summary.log = self.info.log_path.as_ref().map(|p| p.display().to_string());
         summary
     }

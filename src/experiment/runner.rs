@@ -5,17 +5,13 @@
 //! Every way out of [`Runner::run`] — completed, stop request, plant fault, error — commands 0 V,
 //! shuts the plant down and finishes the log with a footer naming the reason.
 
-use std::any::Any;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Result;
 
-use crate::control::adaptive::Adaptive;
 use crate::control::filters::{LowPass1, Lti2};
-use crate::control::fixed_mf::FixedMf;
-use crate::control::pid::Pid;
-use crate::control::{ControlInput, Controller, Estimate};
+use crate::control::{BuiltController, ControlInput, Controller, Estimate};
 use crate::experiment::guard::{Guard, GuardStats};
 use crate::experiment::log::{
     round_like_log, LogFooter, LogWriter, Record, MM_DECIMALS, T_DECIMALS, V_DECIMALS,
@@ -25,9 +21,9 @@ use crate::experiment::pacer::Speed;
 use crate::experiment::pacer::{Pacer, TimingStats};
 pub use crate::experiment::stop::{StopFlag, StopReason, StopRequest};
 use crate::experiment::summary::{CheckpointRow, Summary};
+use crate::experiment::tally::Tally;
 use crate::experiment::Profile;
-use crate::plant::sim::SimPlant;
-use crate::plant::{LinkCounters, Plant, PlantStop};
+use crate::plant::{BuiltPlant, LinkCounters, Plant, PlantStop};
 use crate::signal::{Signal, SignalGen};
 use serde::{Deserialize, Serialize};
 
@@ -86,8 +82,8 @@ pub struct RunInfo {
 }
 
 pub struct Runner {
-    plant: Box<dyn Plant>,
-    controller: Box<dyn Controller>,
+    plant: BuiltPlant,
+    controller: BuiltController,
     st: State,
 }
 
@@ -98,16 +94,13 @@ struct State {
     output_filter: LowPass1,
     reference_model: Lti2,
     guard: Guard,
-    metrics: Metrics,
+    tally: Tally,
     log: Option<LogWriter>,
     info: RunInfo,
     total: u64,
     /// The filtered output last seen on a good sample (held over missing ones).
     y_held: f64,
     v_applied: f64,
-    dropped: u64,
-    samples: u64,
-    last_t: f64,
     filter_started: bool,
     /// Checkpoints already handed to the observer.
     reported: usize,
@@ -118,13 +111,13 @@ impl Runner {
     /// controller. `log`, when given, already holds the header.
     pub fn new(
         profile: &Profile,
-        plant: Box<dyn Plant>,
-        controller: Box<dyn Controller>,
+        plant: BuiltPlant,
+        controller: BuiltController,
         reference: &Signal,
         log: Option<(LogWriter, PathBuf)>,
         seed: u64,
     ) -> Runner {
-        let h = 1.0 / plant.sample_rate_hz();
+        let h = 1.0 / plant.as_dyn().sample_rate_hz();
         let x = &profile.experiment;
         let rm = &profile.controller.reference_model;
         let (log, log_path) = match log {
@@ -133,8 +126,8 @@ impl Runner {
         };
         let info = RunInfo {
             profile: profile.name.clone(),
-            controller: controller.name().to_string(),
-            plant: plant.describe(),
+            controller: controller.as_dyn().name().to_string(),
+            plant: plant.as_dyn().describe(),
             seed,
             h,
             duration_s: x.duration_s,
@@ -152,14 +145,15 @@ impl Runner {
             output_filter: LowPass1::new(x.output_filter_hz, h),
             reference_model: Lti2::new([rm.b1m, rm.b2m], [rm.a1m, rm.a2m], h),
             guard: Guard::new(&profile.guard),
-            metrics: Metrics::new(x.metric_window_s, x.checkpoint_every_s, x.duration_s, h),
+            tally: Tally::new(
+                Metrics::new(x.metric_window_s, x.checkpoint_every_s, x.duration_s, h),
+                profile.guard.v_warn,
+                h,
+            ),
             log,
             info,
             y_held: 0.0,
             v_applied: 0.0,
-            dropped: 0,
-            samples: 0,
-            last_t: 0.0,
             filter_started: false,
             reported: 0,
         };
@@ -194,18 +188,21 @@ impl Runner {
         // 0 V first, whatever happened; a failure here is reported but cannot stop the rest.
         // `shutdown` commands 0 V itself, also after a plant fault (when `apply` would only
         // repeat the fault).
-        let stop_reason = match self.plant.shutdown() {
+        let stop_reason = match self.plant.as_dyn_mut().shutdown() {
             Ok(()) => stop_reason,
             Err(e) => StopReason::ShutdownFailed {
                 reason: Box::new(stop_reason),
                 error: format!("{e:#}"),
             },
         };
-        self.st.metrics.finish(self.st.last_t + self.st.info.h);
-        for cp in &self.st.metrics.checkpoints()[self.st.reported..] {
+        self.st.tally.finish();
+        for cp in &self.st.tally.metrics.checkpoints()[self.st.reported..] {
             observer.checkpoint(cp);
         }
-        let mut summary = self.summary(wall.elapsed().as_secs_f64(), stop_reason);
+        let mut summary =
+            self.st
+                .tally
+                .summary(&self.st.info, stop_reason, wall.elapsed().as_secs_f64());
         if let Speed::Factor(_) = pacer.speed() {
             let t = pacer.timing().stats();
             summary.achieved_hz = t.achieved_hz;
@@ -241,29 +238,14 @@ impl Runner {
             stop,
             observer,
         };
-        let controller: &mut dyn Any = &mut *self.controller;
-        let Some(plant) = (&mut *self.plant as &mut dyn Any).downcast_mut::<SimPlant>() else {
-            return drive(lp, &mut *self.plant, &mut *self.controller);
-        };
-        if let Some(c) = controller.downcast_mut::<Adaptive>() {
-            drive_fast(lp, plant, c)
-        } else if let Some(c) = controller.downcast_mut::<FixedMf>() {
-            drive_fast(lp, plant, c)
-        } else if let Some(c) = controller.downcast_mut::<Pid>() {
-            drive_fast(lp, plant, c)
-        } else {
-            drive(lp, plant, &mut *self.controller)
+        match (&mut self.plant, &mut self.controller) {
+            (BuiltPlant::Sim(p), BuiltController::Adaptive(c)) => {
+                drive_fast(lp, &mut **p, &mut **c)
+            }
+            (BuiltPlant::Sim(p), BuiltController::FixedMf(c)) => drive_fast(lp, &mut **p, &mut **c),
+            (BuiltPlant::Sim(p), BuiltController::Pid(c)) => drive_fast(lp, &mut **p, &mut **c),
+            (plant, controller) => drive(lp, plant.as_dyn_mut(), controller.as_dyn_mut()),
         }
-    }
-
-    fn summary(&self, wall_s: f64, stop_reason: StopReason) -> Summary {
-        let st = &self.st;
-        let tally = Tally {
-            samples: st.samples,
-            dropped: st.dropped,
-            guard: st.guard.stats,
-        };
-        summarize(&st.info, &tally, &st.metrics, stop_reason, wall_s)
     }
 }
 
@@ -326,14 +308,11 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
         }
         pacer.wait(k);
         let sample = plant.next_sample()?;
-        st.samples += 1;
-        st.last_t = sample.t_s;
         let r = st.reference.next_value();
         // r and y are samples of continuous signals: the ramp form is exact between them.
         let ym = st.reference_model.step_ramp(r);
         let missing = sample.is_missing();
         let (yraw, y) = if missing {
-            st.dropped += 1;
             (f64::NAN, f64::NAN)
         } else {
             if !st.filter_started {
@@ -373,8 +352,7 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
                     0
                 },
         };
-        st.guard.record(rec.v_V, rec.flags, h);
-        st.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
+        st.tally.record(&rec);
         if let Some(log) = &mut st.log {
             log.push(&rec);
         }
@@ -382,8 +360,8 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
         if countdown == 0 {
             countdown = every;
             // Borrowed, not copied: most calls the observer never asks for `live`.
-            let (guard, total, dropped) = (&st.guard.stats, st.total, st.dropped);
-            let (metrics, plant) = (&st.metrics, &*plant);
+            let (guard, total, dropped) = (&st.tally.guard, st.total, st.tally.dropped);
+            let (metrics, plant) = (&st.tally.metrics, &*plant);
             let live = || Live {
                 k: k + 1,
                 total,
@@ -398,58 +376,15 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
             };
             observer.sample(&rec, &live);
         }
-        while st.reported < st.metrics.checkpoints().len() {
-            observer.checkpoint(&st.metrics.checkpoints()[st.reported]);
+        while st.reported < st.tally.metrics.checkpoints().len() {
+            observer.checkpoint(&st.tally.metrics.checkpoints()[st.reported]);
             st.reported += 1;
         }
-        if let Some(reason) = st.guard.budget_exceeded() {
+        if let Some(reason) = st.guard.budget_exceeded(&st.tally.guard) {
             return Ok(StopReason::SafeStop(reason));
         }
     }
     Ok(StopReason::Completed)
-}
-
-/// What a run counted, live or recomputed from its log.
-#[derive(Debug, Clone, Copy)]
-pub struct Tally {
-    pub samples: u64,
-    pub dropped: u64,
-    pub guard: GuardStats,
-}
-
-/// The summary of a run from its facts, counts and metrics (live and replay build it alike).
-pub fn summarize(
-    info: &RunInfo,
-    tally: &Tally,
-    metrics: &Metrics,
-    stop_reason: StopReason,
-    wall_s: f64,
-) -> Summary {
-    let g = &tally.guard;
-    Summary {
-        profile: info.profile.clone(),
-        controller: info.controller.clone(),
-        plant: info.plant.clone(),
-        seed: info.seed,
-        samples: tally.samples,
-        duration_s: tally.samples as f64 * info.h,
-        wall_s,
-        checkpoints: metrics
-            .checkpoints()
-            .iter()
-            .map(CheckpointRow::from)
-            .collect(),
-        saturated_samples: g.saturated_samples,
-        dropped_samples: tally.dropped,
-        p_bound_samples: g.p_bound_samples,
-        above_warn_s: g.above_warn_s,
-        longest_above_warn_s: g.longest_above_warn_s,
-        v_max: g.v_max_abs,
-        stop_reason,
-        achieved_hz: 0.0,
-        jitter_p99_s: 0.0,
-        log: None,
-    }
 }
 
 impl From<&Checkpoint> for CheckpointRow {

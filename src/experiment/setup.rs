@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::control::identify::{read_theta_file, Identified, Identifier};
 use crate::control::ControllerKind;
-use crate::control::{self, excitation::Excitation, Controller};
+use crate::control::{self, excitation::Excitation, BuiltController, Controller};
 use crate::experiment::log::{default_log_path, Backpressure, LogHeader, LogWriter, Record};
 use crate::experiment::pacer::Pacer;
 use crate::experiment::pacer::Speed;
@@ -19,8 +19,8 @@ use crate::plant::serial::emulator::EmulatorConfig;
 use crate::plant::serial::model_plant::ModelPlant;
 use crate::plant::serial::SerialPlant;
 use crate::plant::sim::SimPlant;
-use crate::plant::Plant;
 use crate::plant::PlantKind;
+use crate::plant::{BuiltPlant, Plant};
 use crate::signal::Signal;
 use serde::{Deserialize, Serialize};
 
@@ -82,13 +82,13 @@ pub fn resolve_profile(name_or_path: &str, o: &Overrides) -> Result<Profile> {
 
 /// The plant a profile names. A simulated trilayer is fresh for every call (same seed, same
 /// actuator), so identification and the run that follows see the same starting actuator.
-pub fn build_plant(profile: &Profile) -> Result<Box<dyn Plant>> {
+pub fn build_plant(profile: &Profile) -> Result<BuiltPlant> {
     match profile.plant.kind {
-        PlantKind::Sim => Ok(Box::new(sim_plant(
+        PlantKind::Sim => Ok(BuiltPlant::Sim(Box::new(sim_plant(
             profile,
             profile.experiment.seed,
             false,
-        )?)),
+        )?))),
         PlantKind::Serial => {
             if profile.plant.port.is_empty() {
                 bail!(
@@ -100,8 +100,10 @@ pub fn build_plant(profile: &Profile) -> Result<Box<dyn Plant>> {
     }
 }
 
-fn open_serial(profile: &Profile) -> Result<Box<dyn Plant>> {
-    Ok(Box::new(SerialPlant::from_config(&profile.plant)?))
+fn open_serial(profile: &Profile) -> Result<BuiltPlant> {
+    Ok(BuiltPlant::Other(Box::new(SerialPlant::from_config(
+        &profile.plant,
+    )?)))
 }
 
 /// The simulated trilayer of a profile (its actuator, `sim.*`, `plant.sample_rate_hz`), named
@@ -144,7 +146,7 @@ pub fn build_controller(
     profile: &Profile,
     h: f64,
     stop: &StopFlag,
-) -> Result<(Box<dyn Controller>, Option<ThetaSource>)> {
+) -> Result<(BuiltController, Option<ThetaSource>)> {
     let cfg = &profile.controller;
     let (theta, source) = match cfg.kind {
         ControllerKind::FixedMf if !cfg.fixed_mf.theta_file.is_empty() => {
@@ -197,15 +199,15 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     p.experiment.duration_s = id.duration_s;
     let input: Signal = id.input.parse().context("controller.identify.input")?;
     let plant = build_plant(&p)?;
-    let h = 1.0 / plant.sample_rate_hz();
-    let controller: Box<dyn Controller> = Box::new(Excitation::new(&input, h));
+    let h = 1.0 / plant.as_dyn().sample_rate_hz();
+    let controller = BuiltController::Other(Box::new(Excitation::new(&input, h)));
     let zero: Signal = "step:0".parse()?;
     let log = match log {
         Some(path) => Some(open_log(
             &p,
             path,
-            &*plant,
-            &*controller,
+            plant.as_dyn(),
+            controller.as_dyn(),
             None,
             Backpressure::Block,
         )?),
@@ -312,7 +314,7 @@ pub fn prepare(
         LogChoice::Default => Some(default_log_path(
             Path::new(&profile.logging.dir),
             &profile.name,
-            controller.name(),
+            controller.as_dyn().name(),
             chrono::Utc::now(),
         )),
     };
@@ -320,8 +322,8 @@ pub fn prepare(
         Some(p) => Some(open_log(
             profile,
             &p,
-            &*plant,
-            &*controller,
+            plant.as_dyn(),
+            controller.as_dyn(),
             theta_source.as_ref(),
             mode,
         )?),

@@ -10,6 +10,29 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{check, positive, Invalid};
 
+/// A built plant by its kind. The runner matches on it to inline the simulated trilayer into
+/// its loop; any other plant (serial, a test's) runs through the same loop by dynamic dispatch.
+pub enum BuiltPlant {
+    Sim(Box<sim::SimPlant>),
+    Other(Box<dyn Plant>),
+}
+
+impl BuiltPlant {
+    pub fn as_dyn(&self) -> &dyn Plant {
+        match self {
+            BuiltPlant::Sim(p) => &**p,
+            BuiltPlant::Other(p) => &**p,
+        }
+    }
+
+    pub fn as_dyn_mut(&mut self) -> &mut dyn Plant {
+        match self {
+            BuiltPlant::Sim(p) => &mut **p,
+            BuiltPlant::Other(p) => &mut **p,
+        }
+    }
+}
+
 /// Flags carried by every sample (bit set), logged in the CSV `flags` column.
 pub mod flags {
     /// The sample is missing (lost on the link); `y_mm` is NaN and must not be used.

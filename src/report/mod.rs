@@ -11,11 +11,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use crate::model::report::{bode_rows, ratio_rows, ModelReport};
 use crate::experiment::log::LogReader;
 use crate::experiment::replay::{log_info, log_profile, stop_reason, Recompute};
 use crate::experiment::summary::Summary;
 use crate::experiment::sweep::{CheckpointSpread, Spread, SweepDoc};
+use crate::model::report::{bode_rows, ratio_rows, ModelReport};
 use crate::model::{Actuator, SecondOrder};
 use plot::{Figure, Panel, Series};
 
