@@ -62,7 +62,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let ok = |()| ExitCode::SUCCESS;
     match cli.command {
         Some(Command::Model(args)) => commands::model::run(args).map(ok),
-        Some(Command::Openloop(args)) => commands::openloop::run(args).map(ok),
+        Some(Command::Openloop(args)) => commands::openloop::run(args),
         Some(Command::Identify(args)) => commands::identify::run(args).map(ok),
         Some(Command::Replay(args)) => commands::replay::run(args),
         Some(Command::Compare(args)) => commands::compare::run(args),

@@ -1,4 +1,5 @@
-//! `ppybench openloop` end to end: the CSV it writes, its summary, and its errors.
+//! `ppybench openloop` end to end: the log it writes (the experiment log's format), its
+//! summary, and its errors.
 
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
@@ -27,11 +28,17 @@ fn temp_dir(tag: &str) -> PathBuf {
     dir
 }
 
-/// (header lines, column row, data rows, footer lines) of a CSV log.
+/// The experiment log's column row.
+const LOG_COLUMNS: &str = "t_s,r_mm,ym_mm,y_mm,yraw_mm,v_V,a1,a2,b1,b2,trace_p,flags";
+
+/// (header lines, column row, data rows as [t_s, v_V, yraw_mm], footer lines) of a log.
 fn split(text: &str) -> (Vec<&str>, &str, Vec<[f64; 3]>, Vec<&str>) {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.by_ref().take_while(|l| l.starts_with('#')).collect();
     let columns = text.lines().nth(header.len()).unwrap();
+    let names: Vec<&str> = columns.split(',').collect();
+    let at = |name: &str| names.iter().position(|n| *n == name).unwrap();
+    let (t, v, y) = (at("t_s"), at("v_V"), at("yraw_mm"));
     let mut rows = Vec::new();
     let mut footer = Vec::new();
     for line in text.lines().skip(header.len() + 1) {
@@ -39,9 +46,10 @@ fn split(text: &str) -> (Vec<&str>, &str, Vec<[f64; 3]>, Vec<&str>) {
             footer.push(line);
             continue;
         }
-        let f: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
-        assert_eq!(f.len(), 3, "{line}");
-        rows.push([f[0], f[1], f[2]]);
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f.len(), names.len(), "{line}");
+        let num = |i: usize| f[i].parse::<f64>().unwrap();
+        rows.push([num(t), num(v), num(y)]);
     }
     (header, columns, rows, footer)
 }
@@ -72,19 +80,18 @@ fn openloop_writes_a_csv_with_header_rows_and_footer() {
         "# ppybench ",
         "# profile: typical",
         "# plant: sim trilayer",
-        "# input: sine:0.3@0.5+step:0.1",
+        "# controller: open-loop excitation V(t) = sine:0.3@0.5+step:0.1 V",
         "# seed: 7",
-        "# start_utc: 20",
+        "# started_utc: 20",
         "sample_rate_hz = 1000.0",
     ] {
         assert!(joined.contains(want), "{want} missing from\n{joined}");
     }
-    assert_eq!(columns, "t_s,v_V,y_mm");
+    assert_eq!(columns, LOG_COLUMNS);
     assert_eq!(rows.len(), 2000);
-    assert!(
-        footer.iter().any(|l| l.contains("samples: 2000")),
-        "{footer:?}"
-    );
+    for want in ["# samples: 2000", "# stop_reason: completed"] {
+        assert!(footer.contains(&want), "{want} missing from {footer:?}");
+    }
     for (k, r) in rows.iter().enumerate() {
         let t = k as f64 / 1000.0;
         assert!((r[0] - t).abs() < 1e-9, "row {k}: t = {}", r[0]);
@@ -115,7 +122,10 @@ fn openloop_writes_a_csv_with_header_rows_and_footer() {
     // Ideal: no quantisation.
     let ideal = csv_run(&dir.join("ideal.csv"), &["--ideal"]);
     let (header, _, rows, _) = split(&ideal);
-    assert!(header.contains(&"# ideal: true"));
+    assert!(
+        header.iter().any(|l| l.contains("ideal (no drying")),
+        "{header:?}"
+    );
     assert!(rows
         .iter()
         .any(|r| ((r[2] / 0.005) - (r[2] / 0.005).round()).abs() > 0.05));
@@ -133,11 +143,14 @@ fn openloop_summary_without_csv_and_csv_to_stdout() {
         "--duration",
         "1.5s",
     ]));
-    for want in ["1500 samples", "branches", "wall", "clamped", "D = "] {
+    for want in ["1500 samples", "branches", "wall", "held at", "D = "] {
         assert!(out.contains(want), "{want} missing from\n{out}");
     }
-    // 2.5 V is past the plant's own ±2 V range: every sample after the first says so.
-    assert!(out.contains("1499 samples clamped"), "{out}");
+    // 2.5 V is past the plant's own ±2 V range: every sample is held at it.
+    assert!(
+        out.contains("1500 samples held at the plant's range (±2 V)"),
+        "{out}"
+    );
 
     let out = ppybench(&[
         "openloop",
@@ -150,7 +163,7 @@ fn openloop_summary_without_csv_and_csv_to_stdout() {
     ]);
     let csv = ok(&out);
     let (_, columns, rows, _) = split(&csv);
-    assert_eq!(columns, "t_s,v_V,y_mm");
+    assert_eq!(columns, LOG_COLUMNS);
     assert_eq!(rows.len(), 100);
     assert!(String::from_utf8_lossy(&out.stderr).contains("100 samples"));
 }
@@ -183,16 +196,35 @@ fn openloop_bad_spec_or_duration_shows_the_accepted_forms() {
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("built-in profiles are"));
-    let missing = temp_dir("missing").join("no-such-dir").join("x.csv");
-    let out = ppybench(&[
-        "openloop",
-        "--input",
-        "step:0.1",
-        "--duration",
-        "1s",
-        "--csv",
-        missing.to_str().unwrap(),
-    ]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot create"));
+    // Like every log: an existing file is kept unless --force.
+    let dir = temp_dir("existing");
+    let kept = dir.join("kept.csv");
+    std::fs::write(&kept, "precious\n").unwrap();
+    let args = |force: bool| {
+        let mut a = vec!["openloop", "--input", "step:0.1", "--duration", "10ms"];
+        a.extend(["--csv", kept.to_str().unwrap()]);
+        if force {
+            a.push("--force");
+        }
+        ppybench(&a)
+    };
+    let out = args(false);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--force"));
+    assert_eq!(std::fs::read_to_string(&kept).unwrap(), "precious\n");
+    ok(&args(true));
+    assert!(std::fs::read_to_string(&kept)
+        .unwrap()
+        .contains(LOG_COLUMNS));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn an_openloop_log_replays() {
+    let dir = temp_dir("replay");
+    let path = dir.join("run.csv");
+    csv_run(&path, &[]);
+    let out = ok(&ppybench(&["replay", "--batch", path.to_str().unwrap()]));
+    assert!(out.contains("2000"), "{out}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -1,22 +1,26 @@
-//! `ppybench openloop`: drive the plant with a voltage signal, open loop, as fast as it goes.
+//! `ppybench openloop`: drive the simulated trilayer with a voltage signal, open loop, as fast
+//! as it goes.
 //!
-//! Per sample: read y at t_k, apply V(t_k) (clamped by the plant), hold it to t_{k+1}. With
-//! `--csv` every sample is a row `t_s,v_V,y_mm` (v the voltage actually held), after `#` header
-//! lines; formatting and writing run on a second thread, handed rows in batches.
+//! The run is the runner's, like every other: the excitation controller plays the signal
+//! through the guard (set to the plant's own input range), and `--csv` is the experiment log
+//! (same header, columns and footer, so `replay` and `report` read it too).
 
-use std::io::Write;
-use std::path::PathBuf;
-use std::sync::mpsc;
-use std::time::Instant;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 
-use crate::experiment::log::NumWriter;
+use super::outputs::{check, Kind, Output};
+use crate::control::excitation::Excitation;
+use crate::control::BuiltController;
+use crate::experiment::log::{Backpressure, Record};
+use crate::experiment::pacer::{Pacer, Speed};
 use crate::experiment::profile::Profile;
+use crate::experiment::runner::{Live, Observer, Runner, StopFlag};
 use crate::experiment::setup;
-use crate::plant::PlantKind;
-use crate::plant::{flags, Plant};
-use crate::signal::{Signal, SignalGen, SIGNAL_FORMS};
+use crate::outcome::{exit, exit_code, install_signal_handlers};
+use crate::plant::{flags, BuiltPlant, Plant, PlantKind};
+use crate::signal::{Signal, SIGNAL_FORMS};
 use crate::units::{format_duration, parse_duration};
 
 /// `ppybench openloop`: drive the simulated trilayer with a voltage signal (no controller).
@@ -32,9 +36,13 @@ pub struct OpenloopArgs {
     /// How long to run, in plant time: 500ms, 100s, 30m, 4h.
     #[arg(long, value_name = "DUR", value_parser = parse_duration_arg, allow_hyphen_values = true)]
     pub duration: f64,
-    /// Write every sample to this CSV file ('-' for standard output).
+    /// Log every sample to this CSV file ('-' for standard output), in the experiment log's
+    /// format (`# ` header with the resolved profile, one row per sample, `# ` footer).
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
+    /// Replace an existing --csv file.
+    #[arg(long)]
+    pub force: bool,
     /// Switch off drying, noise, quantisation, hysteresis and damage.
     #[arg(long)]
     pub ideal: bool,
@@ -55,128 +63,30 @@ fn parse_duration_arg(text: &str) -> Result<f64, String> {
     parse_duration(text).map_err(|e| e.to_string())
 }
 
-/// Rows handed to the writer thread at a time.
-const BATCH: usize = 16_384;
-
-/// Fixed-point decimals per column: 1 µs, 0.1 mV, 0.1 µm (the sensor resolves 5 µm).
-const T_DECIMALS: u32 = 6;
-const V_DECIMALS: u32 = 4;
-const Y_DECIMALS: u32 = 4;
-
-/// What a run saw, for the summary.
-struct RunStats {
-    samples: u64,
-    clamped: u64,
+/// What the records of an open-loop run show: the output's range and the samples held at the
+/// plant's range.
+struct Seen {
     y_min: f64,
     y_max: f64,
-    wall_s: f64,
+    clamped: u64,
 }
 
-/// Drive `plant` with `signal` for `samples` ticks; `row` gets (t, v held, y) of each.
-fn drive(
-    plant: &mut dyn Plant,
-    signal: &Signal,
-    samples: u64,
-    mut row: impl FnMut(f64, f64, f64) -> Result<()>,
-) -> Result<RunStats> {
-    let start = Instant::now();
-    let (mut y_min, mut y_max, mut clamped) = (f64::INFINITY, f64::NEG_INFINITY, 0);
-    let mut result = Ok(());
-    let mut input = SignalGen::new(signal, 1.0 / plant.sample_rate_hz());
-    for _ in 0..samples {
-        let s = match plant.next_sample() {
-            Ok(s) => s,
-            Err(e) => {
-                result = Err(e);
-                break;
-            }
-        };
-        if s.flags & flags::INPUT_CLAMPED != 0 {
-            clamped += 1;
+impl Observer for Seen {
+    fn sample(&mut self, rec: &Record, _live: &dyn Fn() -> Live) {
+        // The sensor's reading, not the 30 Hz-filtered output the loop would feed back.
+        if rec.yraw_mm.is_finite() {
+            self.y_min = self.y_min.min(rec.yraw_mm);
+            self.y_max = self.y_max.max(rec.yraw_mm);
         }
-        y_min = y_min.min(s.y_mm);
-        y_max = y_max.max(s.y_mm);
-        let v = match plant.apply(input.next_value()) {
-            Ok(v) => v,
-            Err(e) => {
-                result = Err(e);
-                break;
-            }
-        };
-        if let Err(e) = row(s.t_s, v, s.y_mm) {
-            result = Err(e);
-            break;
-        }
+        self.clamped += u64::from(rec.flags & (flags::SATURATED | flags::INPUT_CLAMPED) != 0);
     }
-    // Every way out commands 0 V.
-    let stop = plant.shutdown();
-    result?;
-    stop?;
-    Ok(RunStats {
-        samples,
-        clamped,
-        y_min,
-        y_max,
-        wall_s: start.elapsed().as_secs_f64(),
-    })
 }
 
-/// The writer thread: formats batches of rows and writes them; returns the emptied batches.
-fn spawn_writer(
-    mut out: Box<dyn Write + Send>,
-    header: String,
-    rx: mpsc::Receiver<Vec<[f64; 3]>>,
-    back: mpsc::SyncSender<Vec<[f64; 3]>>,
-) -> std::thread::JoinHandle<Result<Box<dyn Write + Send>>> {
-    std::thread::spawn(move || {
-        out.write_all(header.as_bytes())?;
-        let mut buf = Vec::with_capacity(BATCH * 32);
-        // The experiment log's fixed-point digits: one number formatter for the crate.
-        let mut nw = NumWriter::new();
-        for mut batch in rx {
-            buf.clear();
-            for &[t, v, y] in &batch {
-                nw.fixed(&mut buf, t, T_DECIMALS);
-                buf.push(b',');
-                nw.fixed(&mut buf, v, V_DECIMALS);
-                buf.push(b',');
-                nw.fixed(&mut buf, y, Y_DECIMALS);
-                buf.push(b'\n');
-            }
-            out.write_all(&buf)?;
-            batch.clear();
-            let _ = back.try_send(batch);
-        }
-        out.flush()?;
-        Ok(out)
-    })
-}
-
-fn header(profile: &Profile, plant: &dyn Plant, args: &OpenloopArgs, seed: u64) -> String {
-    let mut h = String::new();
-    h += &format!(
-        "# ppybench {} openloop\n# profile: {}\n# plant: {}\n# input: {} (V)\n# duration_s: {}\n# seed: {}\n# ideal: {}\n# start_utc: {}\n",
-        env!("CARGO_PKG_VERSION"),
-        profile.name,
-        plant.describe(),
-        args.input,
-        args.duration,
-        seed,
-        args.ideal,
-        chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
-    );
-    h += "# resolved profile:\n";
-    for line in profile.resolved_toml().lines() {
-        h += "#   ";
-        h += line;
-        h += "\n";
-    }
-    h += "t_s,v_V,y_mm\n";
-    h
-}
-
-pub fn run(args: OpenloopArgs) -> Result<()> {
-    let profile = Profile::load(&args.profile)?;
+/// The profile of an open-loop run: `args`' duration and seed, no reference, and the guard at
+/// the plant's own input range (open loop drives the voltages asked for, as far as the plant
+/// takes them; the warning level still counts).
+fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
+    let mut profile = Profile::load(&args.profile)?;
     if profile.plant.kind != PlantKind::Sim {
         bail!(
             "profile '{}' has plant.kind = \"serial\": openloop drives the built-in simulated trilayer \
@@ -184,88 +94,93 @@ pub fn run(args: OpenloopArgs) -> Result<()> {
             profile.name
         );
     }
-    let seed = args.seed.unwrap_or(profile.experiment.seed);
-    let mut plant = setup::sim_plant(&profile, seed, args.ideal)?;
-    let fs = plant.sample_rate_hz();
-    let samples = (args.duration * fs).round() as u64;
-    if samples == 0 {
+    let fs = profile.plant.sample_rate_hz;
+    if (args.duration * fs).round() < 1.0 {
         bail!(
             "duration {} s is shorter than one sample at {fs} Hz",
             args.duration
         );
     }
-    let start_branches = plant.branches();
-    let to_stdout = args.csv.as_deref().is_some_and(|p| p.as_os_str() == "-");
+    let x = &mut profile.experiment;
+    x.duration_s = args.duration;
+    x.seed = args.seed.unwrap_or(x.seed);
+    x.reference = "step:0".into();
+    x.speed = "max".into();
+    profile.guard.v_limit = profile.sim.input_limit_v;
+    profile.guard.v_warn = profile.guard.v_warn.min(profile.guard.v_limit);
+    profile.guard.above_warn_budget_s = 0.0;
+    profile.validate(&args.profile)?;
+    Ok(profile)
+}
 
-    let stats = match args.csv.as_deref() {
-        None => drive(&mut plant, &args.input, samples, |_, _, _| Ok(()))?,
-        Some(path) => {
-            let out: Box<dyn Write + Send> = if to_stdout {
-                Box::new(std::io::BufWriter::new(std::io::stdout()))
-            } else {
-                Box::new(
-                    std::fs::File::create(path)
-                        .with_context(|| format!("cannot create {}", path.display()))?,
-                )
-            };
-            let head = header(&profile, &plant, &args, seed);
-            let (tx, rx) = mpsc::sync_channel::<Vec<[f64; 3]>>(4);
-            let (back_tx, back_rx) = mpsc::sync_channel::<Vec<[f64; 3]>>(8);
-            let writer = spawn_writer(out, head, rx, back_tx);
-            let mut batch = Vec::with_capacity(BATCH);
-            let send = |batch: &mut Vec<[f64; 3]>| -> Result<()> {
-                let next = back_rx
-                    .try_recv()
-                    .unwrap_or_else(|_| Vec::with_capacity(BATCH));
-                let full = std::mem::replace(batch, next);
-                tx.send(full)
-                    .map_err(|_| anyhow::anyhow!("the CSV writer stopped"))
-            };
-            let run = drive(&mut plant, &args.input, samples, |t, v, y| {
-                batch.push([t, v, y]);
-                if batch.len() == BATCH {
-                    send(&mut batch)?;
-                }
-                Ok(())
-            });
-            let flushed = if batch.is_empty() {
-                Ok(())
-            } else {
-                send(&mut batch)
-            };
-            drop(tx);
-            let written = writer
-                .join()
-                .map_err(|_| anyhow::anyhow!("the CSV writer panicked"))?;
-            let place = path.display();
-            let mut out = written.with_context(|| format!("cannot write {place}"))?;
-            let stats = run?;
-            flushed?;
-            let footer = format!(
-                "# end_utc: {}\n# samples: {}, clamped: {}, damage: {:.6}, stop: done\n",
-                chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
-                stats.samples,
-                stats.clamped,
-                plant.damage()
-            );
-            out.write_all(footer.as_bytes())
-                .and_then(|()| out.flush())
-                .with_context(|| format!("cannot write {place}"))?;
-            stats
+pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
+    let to_stdout = args.csv.as_deref().is_some_and(|p| p.as_os_str() == "-");
+    if let (Some(csv), false) = (&args.csv, to_stdout) {
+        let profile_file = Path::new(&args.profile);
+        let inputs: Vec<(&str, &Path)> = if profile_file.is_file() {
+            vec![("profile", profile_file)]
+        } else {
+            vec![]
+        };
+        let out = Output {
+            option: "--csv",
+            path: csv,
+            kind: Kind::Log,
+        };
+        if let Err(msg) = check(&inputs, &[out], args.force) {
+            eprintln!("ppybench: error: {msg}");
+            return Ok(ExitCode::from(exit::BAD_ARGS));
         }
+    }
+    let profile = openloop_profile(&args)?;
+    let seed = profile.experiment.seed;
+    let plant = setup::sim_plant(&profile, seed, args.ideal)?;
+    let start_branches = plant.branches();
+    let h = 1.0 / plant.sample_rate_hz();
+    let plant = BuiltPlant::Sim(Box::new(plant));
+    let controller = BuiltController::Excitation(Box::new(Excitation::new(&args.input, h)));
+    let log = match args.csv.as_deref() {
+        None => None,
+        // Standard output as a file: the log writer never syncs what is not a regular file.
+        Some(_) if to_stdout => Some(Path::new("/dev/stdout")),
+        Some(path) => Some(path),
+    }
+    .map(|path| {
+        setup::open_log(
+            &profile,
+            path,
+            plant.as_dyn(),
+            controller.as_dyn(),
+            None,
+            Backpressure::Block,
+        )
+    })
+    .transpose()?;
+    let reference: Signal = profile.experiment.reference.parse()?;
+    let mut runner = Runner::new(&profile, plant, controller, &reference, log, seed);
+    let stop = StopFlag::default();
+    install_signal_handlers(&stop)?;
+    let mut seen = Seen {
+        y_min: f64::INFINITY,
+        y_max: f64::NEG_INFINITY,
+        clamped: 0,
+    };
+    let summary = runner.run(&mut Pacer::new(Speed::Max, h), &stop, &mut seen)?;
+    let BuiltPlant::Sim(plant) = runner.plant() else {
+        bail!("openloop lost its simulated trilayer");
     };
 
     let a = plant.actuator_now();
     let start = plant.actuator_start();
-    let summary = format!(
+    let text = format!(
         "openloop: {} samples ({} at {} Hz), input {} V{}\n\
          \x20 plant   D = {:.3e} m^2/s (start {:.3e}), R = {:.3} ohm, C_m = {:.4e} m/C, damage {:.4}\n\
          \x20 network {} branches (start {}), rebuilt {} times\n\
-         \x20 y       {:.4} .. {:.4} mm; {} samples clamped to the plant's range\n\
-         \x20 wall    {:.3} s ({:.2} M samples/s){}\n",
-        stats.samples,
-        format_duration(args.duration),
-        fs,
+         \x20 y       {:.4} .. {:.4} mm; {} samples held at the plant's range (±{} V)\n\
+         \x20 wall    {:.3} s ({:.2} M samples/s){}{}\n",
+        summary.samples,
+        format_duration(summary.duration_s),
+        1.0 / h,
         args.input,
         if args.ideal { ", ideal plant" } else { "" },
         a.d,
@@ -276,20 +191,31 @@ pub fn run(args: OpenloopArgs) -> Result<()> {
         plant.branches(),
         start_branches,
         plant.rediscretisations(),
-        stats.y_min,
-        stats.y_max,
-        stats.clamped,
-        stats.wall_s,
-        stats.samples as f64 / stats.wall_s.max(1e-9) / 1e6,
-        match args.csv.as_deref() {
-            Some(p) if !to_stdout => format!("\n  csv     {}", p.display()),
+        seen.y_min,
+        seen.y_max,
+        seen.clamped,
+        profile.guard.v_limit,
+        summary.wall_s,
+        summary.samples as f64 / summary.wall_s.max(1e-9) / 1e6,
+        match (&summary.log, to_stdout) {
+            (Some(p), false) => format!("\n  csv     {p}"),
             _ => String::new(),
+        },
+        if summary.completed() {
+            String::new()
+        } else {
+            format!("\n  stopped {}", summary.stop_reason)
         }
     );
     if to_stdout {
-        eprint!("{summary}");
+        eprint!("{text}");
     } else {
-        crate::out!("{summary}")?;
+        crate::out!("{text}")?;
     }
-    Ok(())
+    let stopped = stop.requested();
+    Ok(ExitCode::from(exit_code(
+        stopped,
+        summary.completed(),
+        false,
+    )))
 }

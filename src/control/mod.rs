@@ -88,12 +88,13 @@ pub trait Controller: std::any::Any + Send {
 }
 
 /// A built controller by its kind. The runner matches on it to inline the paper's three
-/// controllers into its loop; any other (the identification's excitation) runs through the
-/// same loop by dynamic dispatch.
+/// controllers and the open-loop excitation into its loop; any other runs through the same
+/// loop by dynamic dispatch.
 pub enum BuiltController {
     Adaptive(Box<Adaptive>),
     Pid(Box<Pid>),
     FixedMf(Box<FixedMf>),
+    Excitation(Box<excitation::Excitation>),
     Other(Box<dyn Controller>),
 }
 
@@ -103,6 +104,7 @@ impl BuiltController {
             BuiltController::Adaptive(c) => &**c,
             BuiltController::Pid(c) => &**c,
             BuiltController::FixedMf(c) => &**c,
+            BuiltController::Excitation(c) => &**c,
             BuiltController::Other(c) => &**c,
         }
     }
@@ -112,6 +114,7 @@ impl BuiltController {
             BuiltController::Adaptive(c) => &mut **c,
             BuiltController::Pid(c) => &mut **c,
             BuiltController::FixedMf(c) => &mut **c,
+            BuiltController::Excitation(c) => &mut **c,
             BuiltController::Other(c) => &mut **c,
         }
     }
@@ -121,6 +124,7 @@ impl BuiltController {
             BuiltController::Adaptive(c) => c,
             BuiltController::Pid(c) => c,
             BuiltController::FixedMf(c) => c,
+            BuiltController::Excitation(c) => c,
             BuiltController::Other(c) => c,
         }
     }

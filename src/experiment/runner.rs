@@ -168,10 +168,15 @@ impl Runner {
         &self.st.info
     }
 
-    /// Run to the end (or to a stop), then command 0 V and close the log. Returns the summary
+    /// The plant, as the run left it (after [`Runner::run`]: shut down, at 0 V).
+    pub fn plant(&self) -> &BuiltPlant {
+        &self.plant
+    }
+
+    /// Run to the end (or to a stop), then command 0 V and close the log (a runner runs once). Returns the summary
     /// in every case; a plant fault or error shows in `stop_reason` (not completed).
     pub fn run(
-        mut self,
+        &mut self,
         pacer: &mut Pacer,
         stop: &StopFlag,
         observer: &mut dyn Observer,
@@ -244,6 +249,9 @@ impl Runner {
             }
             (BuiltPlant::Sim(p), BuiltController::FixedMf(c)) => drive_fast(lp, &mut **p, &mut **c),
             (BuiltPlant::Sim(p), BuiltController::Pid(c)) => drive_fast(lp, &mut **p, &mut **c),
+            (BuiltPlant::Sim(p), BuiltController::Excitation(c)) => {
+                drive_fast(lp, &mut **p, &mut **c)
+            }
             (plant, controller) => drive(lp, plant.as_dyn_mut(), controller.as_dyn_mut()),
         }
     }

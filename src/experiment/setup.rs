@@ -200,7 +200,7 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     let input: Signal = id.input.parse().context("controller.identify.input")?;
     let plant = build_plant(&p)?;
     let h = 1.0 / plant.as_dyn().sample_rate_hz();
-    let controller = BuiltController::Other(Box::new(Excitation::new(&input, h)));
+    let controller = BuiltController::Excitation(Box::new(Excitation::new(&input, h)));
     let zero: Signal = "step:0".parse()?;
     let log = match log {
         Some(path) => Some(open_log(
@@ -213,7 +213,7 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
         )?),
         None => None,
     };
-    let runner = Runner::new(&p, plant, controller, &zero, log, p.experiment.seed);
+    let mut runner = Runner::new(&p, plant, controller, &zero, log, p.experiment.seed);
     let mut identifier = Identifier::with_output_filter(
         &p.controller.estimator,
         h,
@@ -343,7 +343,7 @@ pub fn prepare(
 /// device's pace (serial), with an observer.
 pub fn run(
     profile: &Profile,
-    runner: Runner,
+    mut runner: Runner,
     stop: &StopFlag,
     observer: &mut dyn Observer,
 ) -> Result<Summary> {
