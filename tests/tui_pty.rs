@@ -1,5 +1,6 @@
 //! The TUI in a pseudo-terminal: it draws its panes in synchronized frames, shows the help,
-//! quits on `q` with 0 V and prints the summary after restoring the terminal.
+//! quits on `q` with 0 V and prints the summary after restoring the terminal; replay's player
+//! answers its keys on its mode line.
 
 mod common;
 
@@ -15,6 +16,81 @@ struct Tui {
     child: Child,
     master: TTYPort,
     screen: Arc<Mutex<Vec<u8>>>,
+    size: (usize, usize),
+}
+
+/// The text a terminal of `cols` × `rows` shows after `bytes`: just enough of a VT100 for what
+/// the TUI writes (cursor moves and clears; colours and modes ignored). The byte stream alone
+/// skips unchanged cells, so a changed word on the mode line is seldom written out whole.
+fn screen_text(bytes: &[u8], cols: usize, rows: usize) -> String {
+    let text = String::from_utf8_lossy(bytes);
+    let mut grid = vec![vec![String::from(" "); cols]; rows];
+    let (mut row, mut col) = (0usize, 0usize);
+    let mut chars = text.chars().peekable();
+    while let Some(c) = chars.next() {
+        match c {
+            '\x1b' => match chars.next() {
+                Some('[') => {
+                    let mut params = String::new();
+                    let mut end = None;
+                    for p in chars.by_ref() {
+                        if ('\x40'..='\x7e').contains(&p) {
+                            end = Some(p);
+                            break;
+                        }
+                        params.push(p);
+                    }
+                    let n: Vec<usize> = params
+                        .trim_start_matches('?')
+                        .split(';')
+                        .map(|x| x.parse().unwrap_or(0))
+                        .collect();
+                    let arg = |i: usize| n.get(i).copied().unwrap_or(0);
+                    match end {
+                        Some('H') => {
+                            row = arg(0).max(1) - 1;
+                            col = arg(1).max(1) - 1;
+                        }
+                        Some('J') if arg(0) == 2 => {
+                            grid.iter_mut().flatten().for_each(|c| *c = " ".into())
+                        }
+                        Some('K') if row < rows => {
+                            grid[row].iter_mut().skip(col).for_each(|c| *c = " ".into())
+                        }
+                        Some('C') => col += arg(0).max(1),
+                        Some('G') => col = arg(0).max(1) - 1,
+                        _ => {}
+                    }
+                }
+                // An operating system command: up to BEL or ST.
+                Some(']') => {
+                    while let Some(p) = chars.next() {
+                        if p == '\x07' || (p == '\x1b' && chars.next_if_eq(&'\\').is_some()) {
+                            break;
+                        }
+                    }
+                }
+                _ => {}
+            },
+            '\r' => col = 0,
+            '\n' => row = (row + 1).min(rows - 1),
+            // A combining mark (θ̂) belongs to the cell before it.
+            '\u{300}'..='\u{36f}' if col > 0 && row < rows && col <= cols => {
+                grid[row][col - 1].push(c)
+            }
+            c if c < ' ' => {}
+            c => {
+                if row < rows && col < cols {
+                    grid[row][col] = c.to_string();
+                }
+                col += 1;
+            }
+        }
+    }
+    grid.iter()
+        .map(|r| r.concat())
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 fn start(cols: u16, rows: u16, args: &[&str]) -> Tui {
@@ -62,6 +138,7 @@ fn start(cols: u16, rows: u16, args: &[&str]) -> Tui {
         child,
         master,
         screen,
+        size: (cols as usize, rows as usize),
     }
 }
 
@@ -75,6 +152,21 @@ impl Tui {
             std::thread::sleep(Duration::from_millis(50));
         }
         false
+    }
+
+    /// Wait until the screen, as a terminal would show it, holds `text`; the screen either way.
+    fn wait_screen(&self, text: &str, secs: u64) -> (bool, String) {
+        let t0 = Instant::now();
+        loop {
+            let shown = screen_text(&self.screen.lock().unwrap(), self.size.0, self.size.1);
+            if shown.contains(text) {
+                return (true, shown);
+            }
+            if t0.elapsed() > Duration::from_secs(secs) {
+                return (false, shown);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
 
     fn key(&mut self, k: &[u8]) {
@@ -196,4 +288,76 @@ fn a_finished_tui_run_keeps_its_exit_code() {
     let (status, text) = tui.quit();
     assert_eq!(status.code(), Some(3), "{text}");
     assert!(text.contains("--fail-if 'e_a>0' holds"), "{text}");
+}
+
+#[test]
+fn replay_player_answers_its_keys_on_the_mode_line() {
+    let dir = common::Scratch::new("tui-pty-replay");
+    let log = common::record_log(&dir, "run.csv", "300s");
+    let log_arg = log.display().to_string();
+    let mut tui = start(120, 36, &["replay", &log_arg, "--speed", "1"]);
+    let expect = |tui: &Tui, text: &str| {
+        let (found, screen) = tui.wait_screen(text, 20);
+        assert!(found, "'{text}' not on screen:\n{screen}");
+    };
+    expect(&tui, " REPLAY playing  recorded 20");
+    expect(&tui, "speed 1×  at 0:0");
+    expect(&tui, "(? for keys)");
+    expect(&tui, "displacement [mm]");
+    // The help lists the common keys and the player's.
+    tui.key(b"?");
+    for keys in [
+        "space",
+        "+ / -",
+        "p ",
+        "s / S",
+        "← / →",
+        "PgUp / PgDn",
+        "Home / End",
+    ] {
+        expect(&tui, keys);
+    }
+    expect(&tui, "jump to checkpoint n (t = n × 30 min)");
+    tui.key(b"?");
+    tui.key(b"p");
+    expect(&tui, " REPLAY paused ");
+    tui.key(b"s");
+    expect(&tui, "speed 10×");
+    tui.key(b"S");
+    tui.key(b"S");
+    expect(&tui, "speed max");
+    tui.key(b"s");
+    expect(&tui, "speed 1×");
+    // Paused, a seek still goes there; past the end is the end.
+    tui.key(b"\x1b[C");
+    expect(&tui, "at 1:00.");
+    tui.key(b"\x1b[6~");
+    expect(&tui, "ENDED: completed");
+    expect(&tui, "at 5:00.0 ");
+    tui.key(b"p");
+    expect(&tui, " REPLAY playing ");
+    expect(&tui, "at 5:00.0 / 5:00.0");
+    tui.key(b"\x1b[D");
+    expect(&tui, "at 4:0");
+    tui.key(b"\x1b[5~");
+    expect(&tui, "at 0:0");
+    // The mode line shows the end once a key follows the player getting there.
+    tui.key(b"\x1b[F");
+    std::thread::sleep(Duration::from_secs(1));
+    tui.key(b"p");
+    expect(&tui, " REPLAY paused ");
+    expect(&tui, "at 5:00.0 / 5:00.0");
+    tui.key(b"\x1b[H");
+    expect(&tui, "at 0:00.0 / 5:00.0");
+    tui.key(b"1");
+    std::thread::sleep(Duration::from_secs(1));
+    tui.key(b"p");
+    expect(&tui, " REPLAY playing ");
+    expect(&tui, "at 5:00.0 / 5:00.0");
+    tui.key(b"0");
+    expect(&tui, "at 0:0");
+    let (status, text) = tui.quit();
+    assert!(status.success(), "exit {status:?}\n{text}");
+    // Played to the end once: the recomputed summary after the terminal is restored.
+    assert!(text.contains("e_a [%]"), "{text}");
 }
