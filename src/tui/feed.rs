@@ -205,6 +205,20 @@ pub struct View {
 }
 
 impl Shared {
+    /// Everything but the bucket history (what a frame copies out under the lock).
+    pub fn clone_without_buckets(&self) -> Shared {
+        Shared {
+            info: self.info.clone(),
+            buckets: Default::default(),
+            live: self.live,
+            last: self.last,
+            checkpoints: self.checkpoints.clone(),
+            summary: self.summary.clone(),
+            mode_line: self.mode_line.clone(),
+            reestimate: self.reestimate.clone(),
+        }
+    }
+
     /// The last `window_s` of plant time as at most `columns` buckets.
     pub fn view(&self, window_s: f64, columns: usize) -> View {
         let columns = columns.max(1);

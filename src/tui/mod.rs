@@ -1,9 +1,13 @@
 //! The terminal UI: the control loop runs in its own thread at the plant's pace and publishes
 //! into a [`feed::Feed`]; this thread draws snapshots of it at ≤ `--fps`, each frame one
-//! synchronized terminal update, and never makes the loop wait.
+//! synchronized terminal update, and never makes the loop wait. State and keys are in
+//! [`app`], drawing in [`layout`], [`panes`] and [`theme`].
 
 pub mod app;
 pub mod feed;
+pub mod layout;
+pub mod panes;
+pub mod theme;
 
 use std::io::Write;
 use std::time::{Duration, Instant};
