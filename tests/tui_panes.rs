@@ -89,7 +89,7 @@ fn known_state(saturating: bool) -> Snapshot {
 
 fn render(width: u16, height: u16, app: &App, snap: &Snapshot) -> String {
     let mut term = Terminal::new(TestBackend::new(width, height)).unwrap();
-    term.draw(|f| app.render(f, snap, &[])).unwrap();
+    term.draw(|f| app.render(f, snap)).unwrap();
     let buf = term.backend().buffer().clone();
     let mut text = String::new();
     for y in 0..height {

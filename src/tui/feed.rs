@@ -109,8 +109,6 @@ pub struct Shared {
     pub checkpoints: Vec<Checkpoint>,
     /// Set once the run has ended.
     pub summary: Option<Summary>,
-    /// A front end's status line (replay: play/pause, speed, position).
-    pub mode_line: String,
     /// A second estimate shown beside the controller's (replay --reestimate), and its label.
     pub reestimate: Option<(String, crate::control::Estimate)>,
 }
@@ -125,7 +123,6 @@ pub fn new_feed(info: RunInfo) -> Feed {
         last: None,
         checkpoints: Vec::new(),
         summary: None,
-        mode_line: String::new(),
         reestimate: None,
     }))
 }
@@ -214,7 +211,6 @@ impl Shared {
             last: self.last,
             checkpoints: self.checkpoints.clone(),
             summary: self.summary.clone(),
-            mode_line: self.mode_line.clone(),
             reestimate: self.reestimate.clone(),
         }
     }

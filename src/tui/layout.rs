@@ -16,20 +16,13 @@ use super::panes::{
 pub struct Screen<'a> {
     app: &'a App,
     snap: &'a Snapshot,
-    extra_keys: &'a [(&'a str, &'a str)],
 }
 
 impl<'a> Screen<'a> {
-    /// `extra_keys`: the front end's keys, listed in the help after the common ones.
-    pub fn new(
-        app: &'a App,
-        live: &'a Snapshot,
-        extra_keys: &'a [(&'a str, &'a str)],
-    ) -> Screen<'a> {
+    pub fn new(app: &'a App, live: &'a Snapshot) -> Screen<'a> {
         Screen {
             app,
             snap: app.frozen.as_ref().unwrap_or(live),
-            extra_keys,
         }
     }
 }
@@ -41,7 +34,7 @@ impl Widget for Screen<'_> {
         let warning = WarningBanner::of(s);
         let [status, banner, body] = Layout::vertical([
             Constraint::Length(1),
-            Constraint::Length(u16::from(warning.is_some() || !s.mode_line.is_empty())),
+            Constraint::Length(u16::from(warning.is_some() || !snap.mode_line.is_empty())),
             Constraint::Min(0),
         ])
         .areas(area);
@@ -52,8 +45,11 @@ impl Widget for Screen<'_> {
         .render(status, buf);
         if let Some(w) = &warning {
             w.render(banner, buf);
-        } else if !s.mode_line.is_empty() {
-            ModeLine { text: &s.mode_line }.render(banner, buf);
+        } else if !snap.mode_line.is_empty() {
+            ModeLine {
+                text: &snap.mode_line,
+            }
+            .render(banner, buf);
         }
         let narrow = area.width < 100;
         let side_width = if narrow { 34 } else { 44 };
@@ -95,7 +91,7 @@ impl Widget for Screen<'_> {
         SafetyPane { shared: s, short }.render(safety, buf);
         if app.help {
             HelpPopup {
-                tables: &[KEYS, self.extra_keys],
+                tables: &[KEYS, app.mode.keys()],
             }
             .render(area, buf);
         }

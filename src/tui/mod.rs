@@ -1,19 +1,21 @@
-//! The terminal UI: the control loop runs in its own thread at the plant's pace and publishes
-//! into a [`feed::Feed`]; this thread draws snapshots of it at ≤ `--fps`, each frame one
-//! synchronized terminal update, and never makes the loop wait. State and keys are in
-//! [`app`], drawing in [`layout`], [`panes`] and [`theme`].
+//! The terminal UI: the control loop (or replay's player) runs in its own thread at its own
+//! pace and publishes into a [`feed::Feed`]; this thread draws snapshots of it at ≤ `--fps`,
+//! each frame one synchronized terminal update, and never makes the loop wait. State and keys
+//! are in [`app`] and [`mode`], drawing in [`layout`], [`panes`] and [`theme`].
 
 pub mod app;
 pub mod feed;
 pub mod layout;
+pub mod mode;
 pub mod panes;
+pub mod replay;
 pub mod theme;
 
 use std::io::Write;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
-use crossterm::event::{self, Event, KeyCode, KeyEventKind};
+use crossterm::event::{self, Event, KeyEventKind};
 use crossterm::terminal::{BeginSynchronizedUpdate, EndSynchronizedUpdate};
 
 use crate::experiment::log::Backpressure;
@@ -51,7 +53,7 @@ pub fn run(
         .context("starting the control loop thread")?;
 
     let mut app = App::new(braille);
-    let ui = ui_loop(&feed, &mut app, fps, &[], |_, _| false, stop);
+    let ui = ui_loop(&feed, &mut app, fps, stop);
     // Whatever ended the UI (quit, error), the loop stops: 0 V, footer. A run that had already
     // ended keeps its own outcome (completed, fault, --fail-if) for the exit code.
     if !handle.is_finished() {
@@ -64,26 +66,11 @@ pub fn run(
     Ok(summary)
 }
 
-/// Draw from `feed` until `q`/Esc (or a stop request from a signal). `on_other` gets keys the
-/// common bindings don't use and returns true to quit.
-pub fn ui_loop(
-    feed: &Feed,
-    app: &mut App,
-    fps: f64,
-    extra_keys: &[(&str, &str)],
-    mut on_other: impl FnMut(KeyCode, &mut App) -> bool,
-    stop: &StopFlag,
-) -> Result<()> {
+/// Draw from `feed` until `q`/Esc (or a stop request from a signal); keys go to `app` and,
+/// through it, to its mode.
+fn ui_loop(feed: &Feed, app: &mut App, fps: f64, stop: &StopFlag) -> Result<()> {
     let mut terminal = ratatui::try_init().context("opening the terminal")?;
-    let result = draw_loop(
-        &mut terminal,
-        feed,
-        app,
-        fps,
-        extra_keys,
-        &mut on_other,
-        stop,
-    );
+    let result = draw_loop(&mut terminal, feed, app, fps, stop);
     ratatui::restore();
     result
 }
@@ -93,8 +80,6 @@ fn draw_loop(
     feed: &Feed,
     app: &mut App,
     fps: f64,
-    extra_keys: &[(&str, &str)],
-    on_other: &mut dyn FnMut(KeyCode, &mut App) -> bool,
     stop: &StopFlag,
 ) -> Result<()> {
     let frame_time = Duration::from_secs_f64(1.0 / fps.clamp(0.5, 120.0));
@@ -103,9 +88,11 @@ fn draw_loop(
         let next_frame = Instant::now() + frame_time;
         // Two Braille dots per column: decimate to twice the width.
         let columns = 2 * terminal.size()?.width as usize;
-        let snap = Snapshot::take(&lock(feed), app.window_s(), columns);
+        // The mode line first: the feed's lock is not held while the mode takes its own.
+        let mode_line = app.mode.line();
+        let snap = Snapshot::take(&lock(feed), app.window_s(), columns).with_mode_line(mode_line);
         crossterm::queue!(out, BeginSynchronizedUpdate)?;
-        terminal.draw(|f| app.render(f, &snap, extra_keys))?;
+        terminal.draw(|f| app.render(f, &snap))?;
         crossterm::queue!(out, EndSynchronizedUpdate)?;
         out.flush()?;
         loop {
@@ -126,11 +113,6 @@ fn draw_loop(
                 Event::Key(key) if key.kind != KeyEventKind::Release => {
                     match app.on_key(key, &snap) {
                         Action::Quit => return Ok(()),
-                        Action::Other(code) => {
-                            if on_other(code, app) {
-                                return Ok(());
-                            }
-                        }
                         Action::None => {}
                     }
                     break;
