@@ -1,14 +1,27 @@
 //! Every pane of the TUI rendered from a known state with ratatui's TestBackend, at 80×24 and
-//! 160×48: what a user must be able to read is on screen.
+//! 160×48, and each pane's widget alone into a buffer: what a user must be able to read is on
+//! screen. Live and replay modes answer their own keys.
 
 use ppybench::control::Estimate;
 use ppybench::experiment::guard::GuardStats;
 use ppybench::experiment::log::Record;
 use ppybench::experiment::metrics::Checkpoint;
+use ppybench::experiment::profile::Speed;
 use ppybench::experiment::runner::{Live, Observer, RunInfo};
-use ppybench::tui::app::{App, Snapshot};
+use ppybench::tui::app::{Action, App, Snapshot, KEYS};
 use ppybench::tui::feed::{lock, new_feed, FeedObserver};
+use ppybench::tui::mode::Mode;
+use ppybench::tui::panes::{
+    EstimatesPane, HelpPopup, MetricsPane, ModeLine, SafetyPane, Sparklines, StatusLine, TracePane,
+    VoltagePane, WarningBanner,
+};
+use ppybench::tui::replay::{Player, REPLAY_KEYS};
+use ppybench::tui::theme::THEME;
 use ratatui::backend::TestBackend;
+use ratatui::buffer::Buffer;
+use ratatui::layout::Rect;
+use ratatui::style::Style;
+use ratatui::widgets::Widget;
 use ratatui::Terminal;
 
 /// A run 30 s in: 1 kHz sines, â2 pinned at M; with `saturating`, the last command saturating
@@ -175,7 +188,7 @@ fn help_lists_every_key_and_freeze_marks_the_status() {
     app.help = true;
     let snap = known_state(false);
     let screen = render(160, 48, &app, &snap);
-    for (keys, _) in ppybench::tui::app::KEYS {
+    for (keys, _) in KEYS {
         assert!(screen.contains(keys), "help lacks {keys}:\n{screen}");
     }
     app.help = false;
@@ -185,4 +198,379 @@ fn help_lists_every_key_and_freeze_marks_the_status() {
         .next()
         .unwrap()
         .contains("FROZEN"));
+}
+
+/// A pane alone in a `width` × `height` buffer: the buffer and its text, a line per row.
+fn pane(width: u16, height: u16, widget: impl Widget) -> (Buffer, String) {
+    let mut buf = Buffer::empty(Rect::new(0, 0, width, height));
+    widget.render(buf.area, &mut buf);
+    let mut text = String::new();
+    for y in 0..height {
+        for x in 0..width {
+            text.push_str(buf[(x, y)].symbol());
+        }
+        text.push('\n');
+    }
+    (buf, text)
+}
+
+fn assert_shows(text: &str, wants: &[&str]) {
+    for want in wants {
+        assert!(text.contains(want), "missing '{want}':\n{text}");
+    }
+}
+
+/// Whether some non-blank cell is drawn in `style`'s colour.
+fn drawn_in(buf: &Buffer, style: Style) -> bool {
+    buf.content()
+        .iter()
+        .any(|c| c.symbol() != " " && Some(c.fg) == style.fg)
+}
+
+#[test]
+fn trace_pane_alone() {
+    let snap = known_state(false);
+    let trace = |show_r| TracePane {
+        view: &snap.view,
+        window_s: 20.0,
+        show_r,
+        braille: true,
+    };
+    let (buf, text) = pane(60, 14, trace(false));
+    assert_shows(
+        &text,
+        &[
+            "┌ displacement [mm]  window 20s ─",
+            "0.55 mm",
+            "-0.55",
+            "0:10.0",
+            "0:30.0 [t]",
+        ],
+    );
+    assert!(
+        drawn_in(&buf, THEME.y) && drawn_in(&buf, THEME.y_m),
+        "{text}"
+    );
+    assert!(!drawn_in(&buf, THEME.r), "r drawn unasked:\n{text}");
+    let (buf, text) = pane(60, 14, trace(true));
+    assert!(drawn_in(&buf, THEME.r), "r not drawn:\n{text}");
+}
+
+#[test]
+fn voltage_pane_alone() {
+    let snap = known_state(false);
+    // Tall enough that the limit and the warning level are on rows of their own.
+    let (buf, text) = pane(
+        60,
+        30,
+        VoltagePane {
+            view: &snap.view,
+            info: &snap.shared.info,
+            braille: false,
+        },
+    );
+    // The axis spans the limit ±1.6 V and a tenth more.
+    assert_shows(&text, &["┌ voltage [V] ─", "1.76 V", "-1.76", "0:30.0 [t]"]);
+    for style in [THEME.v_limit, THEME.v_warn, THEME.voltage] {
+        assert!(drawn_in(&buf, style), "{style:?} missing:\n{text}");
+    }
+}
+
+#[test]
+fn estimates_pane_alone() {
+    let snap = known_state(false);
+    let (_, text) = pane(
+        44,
+        8,
+        EstimatesPane {
+            shared: &snap.shared,
+        },
+    );
+    assert_shows(
+        &text,
+        &[
+            "estimates θ̂ (log scale m…M)",
+            " â1    4.2195 [",
+            " â2 10000.0000 [",
+            "●] PINNED",
+            " b̂1    2.2919 [",
+            " b̂2    6.2729 [",
+            " poles -2.110+99.978j, -2.110-99.978j",
+            " zero -2.737 rad/s  gain 0.001 mm/V",
+        ],
+    );
+    assert!(!text.contains("P BOUND"), "{text}");
+    // The bound on P is on the border, however short the pane.
+    let sat = known_state(true);
+    let (_, text) = pane(
+        44,
+        3,
+        EstimatesPane {
+            shared: &sat.shared,
+        },
+    );
+    assert!(text.lines().next().unwrap().contains("P BOUND"), "{text}");
+    // Replay --reestimate: both estimates, each under its label.
+    let mut re = known_state(false);
+    re.shared.reestimate = Some((
+        "re-estimated (estimator.beta=2)".into(),
+        Estimate {
+            theta: [1.5, 2.5, 3.5, 4.5],
+            trace_p: 7.0,
+            p_bound: true,
+        },
+    ));
+    let (_, text) = pane(70, 16, EstimatesPane { shared: &re.shared });
+    assert_shows(
+        &text,
+        &[
+            "estimates: logged vs re-estimated",
+            "P BOUND",
+            "│logged",
+            " â1    4.2195 [",
+            "│re-estimated (estimator.beta=2)",
+            " â1    1.5000 [",
+            "tr P 7.000e0",
+        ],
+    );
+    // A controller without an estimate (PID) says so.
+    let empty = new_feed(snap.shared.info.clone());
+    let (_, text) = pane(
+        44,
+        8,
+        EstimatesPane {
+            shared: &lock(&empty),
+        },
+    );
+    assert_shows(&text, &["(this controller has no estimate)"]);
+}
+
+#[test]
+fn metrics_pane_alone() {
+    let snap = known_state(false);
+    let (buf, text) = pane(
+        44,
+        7,
+        MetricsPane {
+            shared: &snap.shared,
+        },
+    );
+    assert_shows(
+        &text,
+        &[
+            "┌ e_a, e_m (34-35) every 30 min ─",
+            "│t0 [h]  e_a [%]  e_m [%]  max|V|",
+            "│0.00    2.20     18.41    0.228",
+            "│last T  1.23     4.56",
+        ],
+    );
+    assert!(drawn_in(&buf, THEME.rolling), "{text}");
+}
+
+#[test]
+fn safety_pane_alone() {
+    let snap = known_state(false);
+    let safety = |short| SafetyPane {
+        shared: &snap.shared,
+        short,
+    };
+    let (buf, text) = pane(44, 7, safety(false));
+    assert_shows(
+        &text,
+        &[
+            "┌ voltage safety (limit ±1.6 V) ─",
+            "│V now +0.2000 V   max |V| 0.2000 V",
+            "│saturated samples 0",
+            "│above 1.5 V: 0.00 s (longest 0.00 s)",
+            "│link: crc 0 gaps 0 late 0",
+        ],
+    );
+    assert!(!drawn_in(&buf, THEME.danger), "{text}");
+    let (_, text) = pane(44, 5, safety(true));
+    assert!(!text.contains("link:"), "{text}");
+    // Above the warning level, the voltage now is in the danger style.
+    let mut hot = known_state(false);
+    hot.shared.last.as_mut().unwrap().v_V = 1.55;
+    let (buf, text) = pane(
+        44,
+        7,
+        SafetyPane {
+            shared: &hot.shared,
+            short: false,
+        },
+    );
+    assert_shows(&text, &["V now +1.5500 V"]);
+    assert!(drawn_in(&buf, THEME.danger), "{text}");
+}
+
+#[test]
+fn status_line_alone() {
+    let snap = known_state(false);
+    let (_, text) = pane(
+        160,
+        1,
+        StatusLine {
+            shared: &snap.shared,
+            frozen: false,
+        },
+    );
+    assert!(
+        text.starts_with(
+            " ppybench  sim trilayer 'batch-one' | adaptive | batch-one | 0:30.0 / 4:00:00.0 \
+             | 0.0 Hz | jitter p99 0.00 ms | dropped 0 | logs/run.csv"
+        ),
+        "{text}"
+    );
+    // The markers come first, so a narrow terminal keeps them.
+    let mut ended = known_state(false);
+    ended.shared.summary = Some(
+        serde_json::from_value(serde_json::json!({
+            "profile": "batch-one", "controller": "adaptive", "plant": "sim", "seed": 1,
+            "samples": 30000, "duration_s": 30.0, "wall_s": 30.0, "checkpoints": [],
+            "saturated_samples": 0, "dropped_samples": 0, "above_warn_s": 0.0,
+            "longest_above_warn_s": 0.0, "v_max": 0.2, "stop_reason": "stopped by user"
+        }))
+        .unwrap(),
+    );
+    let (_, text) = pane(
+        50,
+        1,
+        StatusLine {
+            shared: &ended.shared,
+            frozen: true,
+        },
+    );
+    assert!(
+        text.starts_with(" ppybench  FROZEN  ENDED: stopped by user "),
+        "{text}"
+    );
+}
+
+#[test]
+fn sparklines_alone() {
+    let snap = known_state(false);
+    let (buf, text) = pane(80, 4, Sparklines { view: &snap.view });
+    // |y - y_m| peaks at 2 % of 0.5 mm.
+    assert_shows(&text, &[" |e| (max 0.0100 mm) ─", " |V| ─", "█"]);
+    assert!(drawn_in(&buf, THEME.error) && drawn_in(&buf, THEME.voltage));
+}
+
+#[test]
+fn help_popup_alone() {
+    let (_, text) = pane(
+        80,
+        16,
+        HelpPopup {
+            tables: &[KEYS, REPLAY_KEYS],
+        },
+    );
+    assert_shows(&text, &["┌ keys ─"]);
+    for (keys, what) in KEYS.iter().chain(REPLAY_KEYS) {
+        let line = text
+            .lines()
+            .find(|l| l.contains(&format!(" {keys:<14}{what}")));
+        assert!(line.is_some(), "help lacks '{keys}  {what}':\n{text}");
+    }
+    // Centred, and cut to a screen too small for it rather than drawn outside.
+    let (_, text) = pane(40, 5, HelpPopup { tables: &[KEYS] });
+    assert!(
+        text.lines().next().unwrap().starts_with("┌ keys ─"),
+        "{text}"
+    );
+}
+
+#[test]
+fn warning_banner_alone() {
+    assert!(WarningBanner::of(&known_state(false).shared).is_none());
+    let sat = known_state(true);
+    let banner = WarningBanner::of(&sat.shared).expect("a saturation warning");
+    let (buf, text) = pane(90, 1, &banner);
+    assert!(
+        text.starts_with(
+            " ⚠ SATURATING: controller asks +2.300 V, clipped to ±1.6 V (42 samples so far) "
+        ),
+        "{text}"
+    );
+    // The whole row, blanks too, is in the warning's colours.
+    assert!(buf.content().iter().all(|c| Some(c.bg) == THEME.warning.bg));
+    let mut hot = known_state(false);
+    hot.shared.last.as_mut().unwrap().v_V = 1.55;
+    let banner = WarningBanner::of(&hot.shared).expect("a high-voltage warning");
+    let (_, text) = pane(90, 1, &banner);
+    assert!(
+        text.starts_with(" ⚠ ABOVE 1.5 V for 0.00 s: sustained high voltage damages the actuator "),
+        "{text}"
+    );
+}
+
+fn player(reestimate: Option<&str>) -> Player {
+    let recorded = chrono::DateTime::from_timestamp(1_735_732_800, 0).unwrap();
+    Player::new(
+        recorded,
+        Speed::Factor(10.0),
+        1800.0,
+        reestimate.map(String::from),
+    )
+}
+
+#[test]
+fn mode_line_alone() {
+    let p = player(Some("re-estimated (log's settings)"));
+    let line = p.line();
+    assert_eq!(
+        line,
+        " REPLAY playing  recorded 2025-01-01 12:00:00 UTC  speed 10×  at 0:00.0   \
+         re-estimated (log's settings)   (? for keys)"
+    );
+    let (buf, text) = pane(120, 1, ModeLine { text: &line });
+    assert!(text.starts_with(&line), "{text}");
+    assert!(buf
+        .content()
+        .iter()
+        .all(|c| c.modifier == THEME.mode_line.add_modifier));
+}
+
+#[test]
+fn replay_mode_answers_its_keys_and_live_mode_ignores_them() {
+    use crossterm::event::{KeyCode, KeyEvent};
+    let snap = known_state(false);
+    let key = |app: &mut App, code| app.on_key(KeyEvent::from(code), &snap);
+    let mut app = App::with_mode(true, Mode::Replay(player(None)));
+    assert!(app.mode.line().starts_with(" REPLAY playing "));
+    assert_eq!(key(&mut app, KeyCode::Char('p')), Action::None);
+    assert!(app.mode.line().starts_with(" REPLAY paused "));
+    key(&mut app, KeyCode::Char('s'));
+    assert!(
+        app.mode.line().contains("speed 100×"),
+        "{}",
+        app.mode.line()
+    );
+    for _ in 0..2 {
+        key(&mut app, KeyCode::Char('S'));
+    }
+    assert!(app.mode.line().contains("speed 1×"), "{}", app.mode.line());
+    key(&mut app, KeyCode::Char('S'));
+    assert!(app.mode.line().contains("speed max"), "{}", app.mode.line());
+    // The common keys still come first.
+    key(&mut app, KeyCode::Char('?'));
+    assert!(app.help);
+    let screen = render(160, 48, &app, &snap.clone().with_mode_line(app.mode.line()));
+    assert!(
+        screen
+            .lines()
+            .nth(1)
+            .unwrap()
+            .starts_with(" REPLAY paused "),
+        "{screen}"
+    );
+    for (keys, _) in KEYS.iter().chain(REPLAY_KEYS) {
+        assert!(screen.contains(keys), "help lacks {keys}:\n{screen}");
+    }
+    assert_eq!(key(&mut app, KeyCode::Char('q')), Action::Quit);
+    // Live: no mode line, no player keys in the help, the player's keys do nothing.
+    let mut live = App::new(true);
+    assert_eq!(live.mode.line(), "");
+    assert_eq!(key(&mut live, KeyCode::Char('p')), Action::None);
+    assert!(live.mode.keys().is_empty());
+    assert_eq!(key(&mut live, KeyCode::Esc), Action::Quit);
 }

@@ -333,7 +333,8 @@ fn replay_player_answers_its_keys_on_the_mode_line() {
     expect(&tui, "at 1:00.");
     tui.key(b"\x1b[6~");
     expect(&tui, "ENDED: completed");
-    expect(&tui, "at 5:00.0 ");
+    // The mode line shows the end as soon as the player gets there.
+    expect(&tui, "at 5:00.0 / 5:00.0");
     tui.key(b"p");
     expect(&tui, " REPLAY playing ");
     expect(&tui, "at 5:00.0 / 5:00.0");
@@ -341,16 +342,13 @@ fn replay_player_answers_its_keys_on_the_mode_line() {
     expect(&tui, "at 4:0");
     tui.key(b"\x1b[5~");
     expect(&tui, "at 0:0");
-    // The mode line shows the end once a key follows the player getting there.
     tui.key(b"\x1b[F");
-    std::thread::sleep(Duration::from_secs(1));
     tui.key(b"p");
     expect(&tui, " REPLAY paused ");
     expect(&tui, "at 5:00.0 / 5:00.0");
     tui.key(b"\x1b[H");
     expect(&tui, "at 0:00.0 / 5:00.0");
     tui.key(b"1");
-    std::thread::sleep(Duration::from_secs(1));
     tui.key(b"p");
     expect(&tui, " REPLAY playing ");
     expect(&tui, "at 5:00.0 / 5:00.0");
