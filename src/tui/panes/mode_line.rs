@@ -7,7 +7,7 @@ use ratatui::widgets::{Paragraph, Widget};
 
 use crate::tui::theme::THEME;
 
-/// A mode line's text, as [`super::super::mode::Mode::line`] wrote it.
+/// A mode line's text, as [`Mode::line`](crate::tui::mode::Mode::line) wrote it.
 pub struct ModeLine<'a> {
     pub text: &'a str,
 }
