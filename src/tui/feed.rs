@@ -109,8 +109,6 @@ pub struct Shared {
     pub checkpoints: Vec<Checkpoint>,
     /// Set once the run has ended.
     pub summary: Option<Summary>,
-    /// A front end's status line (replay: play/pause, speed, position).
-    pub mode_line: String,
     /// A second estimate shown beside the controller's (replay --reestimate), and its label.
     pub reestimate: Option<(String, crate::control::Estimate)>,
 }
@@ -125,7 +123,6 @@ pub fn new_feed(info: RunInfo) -> Feed {
         last: None,
         checkpoints: Vec::new(),
         summary: None,
-        mode_line: String::new(),
         reestimate: None,
     }))
 }
@@ -205,6 +202,19 @@ pub struct View {
 }
 
 impl Shared {
+    /// Everything but the bucket history (what a frame copies out under the lock).
+    pub fn clone_without_buckets(&self) -> Shared {
+        Shared {
+            info: self.info.clone(),
+            buckets: Default::default(),
+            live: self.live,
+            last: self.last,
+            checkpoints: self.checkpoints.clone(),
+            summary: self.summary.clone(),
+            reestimate: self.reestimate.clone(),
+        }
+    }
+
     /// The last `window_s` of plant time as at most `columns` buckets.
     pub fn view(&self, window_s: f64, columns: usize) -> View {
         let columns = columns.max(1);
