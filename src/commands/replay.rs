@@ -4,7 +4,7 @@
 //! again over the logged data with other settings.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -12,10 +12,10 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use crate::control::Estimate;
-use crate::experiment::log::{LogReader, Record};
+use crate::experiment::log::Record;
 use crate::experiment::pacer::Speed;
 use crate::experiment::replay::{
-    footer_summary, log_info, log_profile, stop_reason, with_sets, Recompute, Reestimator,
+    footer_summary, log_info, open_log, stop_reason, with_sets, Recompute, Reestimator,
 };
 use crate::experiment::runner::StopFlag;
 use crate::experiment::summary::Summary;
@@ -98,12 +98,6 @@ pub fn run(args: ReplayArgs) -> Result<ExitCode> {
     }
 }
 
-fn open(path: &Path, lenient: bool) -> Result<(LogReader, Profile)> {
-    let reader = LogReader::open(path, lenient)?;
-    let profile = log_profile(reader.header()).with_context(|| path.display().to_string())?;
-    Ok((reader, profile))
-}
-
 fn reestimator(
     args: &ReplayArgs,
     profile: &Profile,
@@ -126,7 +120,7 @@ fn reestimator(
 
 fn batch(args: &ReplayArgs) -> Result<ExitCode> {
     let wall = Instant::now();
-    let (mut reader, profile) = open(&args.file, args.lenient)?;
+    let (mut reader, profile) = open_log(&args.file, args.lenient)?;
     let info = log_info(reader.header(), &profile, &args.file);
     let h = info.h;
     let mut re = Recompute::new(info, &profile)?;
@@ -216,7 +210,7 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
 }
 
 fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
-    let (reader, profile) = open(&args.file, args.lenient)?;
+    let (reader, profile) = open_log(&args.file, args.lenient)?;
     let header = reader.header().clone();
     let info = log_info(&header, &profile, &args.file);
     let speed: Speed = args.speed.parse()?;

@@ -35,6 +35,13 @@ pub fn log_profile(header: &LogHeader) -> Result<Profile> {
     Ok(profile)
 }
 
+/// Open a log for replay: its reader and the profile it ran with (errors name the file).
+pub fn open_log(path: &std::path::Path, lenient: bool) -> Result<(LogReader, Profile)> {
+    let reader = LogReader::open(path, lenient)?;
+    let profile = log_profile(reader.header()).with_context(|| path.display().to_string())?;
+    Ok((reader, profile))
+}
+
 /// A log's resolved profile, as it ran. A header holds every key of its profile, so one whose
 /// estimator has no `bound` was recorded before that choice existed, with the trace cap: a
 /// re-estimate of it with its own settings then repeats what ran.

@@ -7,17 +7,17 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use chrono::{DateTime, Utc};
 use crossterm::event::KeyCode;
 
 use super::app::{Action, App};
 use super::feed::{lock, new_feed, Feed, FeedObserver};
 use super::mode::Mode;
-use crate::experiment::log::{LogHeader, LogReader};
+use crate::experiment::log::LogHeader;
 use crate::experiment::pacer::Speed;
 use crate::experiment::replay::{
-    log_info, log_profile, stop_reason, with_sets, Recompute, Reestimator,
+    log_info, open_log, stop_reason, with_sets, Recompute, Reestimator,
 };
 use crate::experiment::runner::{Observer, StopFlag};
 use crate::experiment::summary::Summary;
@@ -201,12 +201,6 @@ pub fn run(replay: Replay, braille: bool, fps: f64, stop: &StopFlag) -> Result<O
     played
 }
 
-fn open(path: &Path, lenient: bool) -> Result<(LogReader, Profile)> {
-    let reader = LogReader::open(path, lenient)?;
-    let profile = log_profile(reader.header()).with_context(|| path.display().to_string())?;
-    Ok((reader, profile))
-}
-
 /// The player thread: reads the log, recomputes the figures and feeds the panes at the
 /// chosen speed; seeks by reading (forward) or reopening (backward) the file, with the
 /// metrics recomputed from the start so checkpoints stay exact.
@@ -220,7 +214,7 @@ fn play(
 ) -> Result<Option<Summary>> {
     let get = || control(ctl).clone();
     'reopen: loop {
-        let (mut reader, profile) = open(path, lenient)?;
+        let (mut reader, profile) = open_log(path, lenient)?;
         let info = log_info(reader.header(), &profile, path);
         let h = info.h;
         let mut re = Recompute::new(info, &profile)?;
