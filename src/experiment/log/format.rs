@@ -32,7 +32,7 @@ const SIG_HI: f64 = 1e16;
 
 /// Room for one number on the fast paths: at most 21 characters (a sign, 16 digits and the
 /// point; "-0.000" and 15 digits; a 20-digit integer), plus the junk of an 8-byte store.
-const NUM_MAX: usize = 32;
+pub(super) const NUM_MAX: usize = 32;
 
 /// round(a) half away from zero for 0 <= a < 2^62 (exact below 2^52), without a libm call (x86-64's baseline
 /// has no rounding instruction): the fraction a − trunc(a) is exact in this range.
@@ -384,9 +384,6 @@ fn put_uint(buf: &mut [u8], pos: usize, x: u64) -> usize {
     }
     pos + n
 }
-
-/// Room for one row on the fast path: 12 numbers, separators, the newline.
-pub const ROW_MAX: usize = 13 * NUM_MAX;
 
 /// Writes numbers one after another into a byte slice with room, or remembers that one of
 /// them needs the exact (slow) form.

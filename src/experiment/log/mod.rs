@@ -27,10 +27,12 @@
 //! is still valid: every complete row parses, and [`LogReader`] ends with a warning at a line
 //! cut off mid-row.
 //!
+//! The columns, their units and formats are one table, [`LOG_COLUMNS`] (see [`columns`]).
 //! Numbers are written with fixed precision ([`Record::rounded`] gives exactly the values read
 //! back): `t_s` 6 decimals (1 µs), the mm columns 5 (0.01 µm, the sensor resolves 5 µm),
 //! `v_V` 5 (10 µV), θ̂ and trace(P) 6 significant digits, flags as an integer; `NaN`, `inf`.
 
+pub mod columns;
 mod format;
 mod reader;
 mod writer;
@@ -41,14 +43,13 @@ use anyhow::{bail, Result};
 use chrono::{DateTime, SecondsFormat, Utc};
 
 use crate::experiment::stop::StopReason;
+use columns::write_row_exact;
 use format::Cursor;
 
-pub use format::{parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter, ROW_MAX};
+pub use columns::{Column, Format, COLUMNS, LOG_COLUMNS, N_COLUMNS, ROW_MAX};
+pub use format::{parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter};
 pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
-
-/// The column row, in the order the writer writes them.
-pub const COLUMNS: &str = "t_s,r_mm,ym_mm,y_mm,yraw_mm,v_V,a1,a2,b1,b2,trace_p,flags";
 
 /// Decimals of `t_s`.
 pub const T_DECIMALS: u32 = 6;
@@ -59,7 +60,7 @@ pub const V_DECIMALS: u32 = 5;
 /// Significant digits of θ̂ (`a1`, `a2`, `b1`, `b2`) and `trace_p`.
 pub const EST_SIG_DIGITS: u32 = 6;
 
-/// One logged sample.
+/// One logged sample: a row of the log (its columns: [`LOG_COLUMNS`]).
 #[allow(non_snake_case)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Record {
@@ -84,7 +85,9 @@ pub struct Record {
 }
 
 impl Record {
-    /// A record from its eleven numeric cells in [`COLUMNS`] order, and the flags.
+    /// A record from its eleven numeric cells in [`COLUMNS`] order, and the flags: the
+    /// reader's straight-line parser builds rows with this (a test checks it against
+    /// [`LOG_COLUMNS`]).
     pub fn from_cells(v: [f64; 11], flags: u32) -> Record {
         Record {
             t_s: v[0],
@@ -96,23 +99,6 @@ impl Record {
             theta: [v[6], v[7], v[8], v[9]],
             trace_p: v[10],
             flags,
-        }
-    }
-
-    /// The record exactly as [`LogReader`] will read it back (bit for bit): feed metrics with
-    /// this so a live run and a replay of its log compute the same numbers.
-    pub fn rounded(&self) -> Record {
-        let sig = |x| round_sig_like_log(x, EST_SIG_DIGITS);
-        Record {
-            t_s: round_like_log(self.t_s, T_DECIMALS),
-            r_mm: round_like_log(self.r_mm, MM_DECIMALS),
-            ym_mm: round_like_log(self.ym_mm, MM_DECIMALS),
-            y_mm: round_like_log(self.y_mm, MM_DECIMALS),
-            yraw_mm: round_like_log(self.yraw_mm, MM_DECIMALS),
-            v_V: round_like_log(self.v_V, V_DECIMALS),
-            theta: self.theta.map(sig),
-            trace_p: sig(self.trace_p),
-            flags: self.flags,
         }
     }
 
@@ -129,6 +115,9 @@ impl Record {
 /// Format `rec` as one CSV row (with its newline) at `buf[pos..]`, which must have
 /// [`ROW_MAX`] bytes of room (bytes past the row may be overwritten). Returns the end of the
 /// row, or None when a value needs the exact form ([`Record::write_row`] handles that).
+///
+/// The writer's hot path: [`LOG_COLUMNS`] spelled out, straight-line, with no dispatch per
+/// cell. A test checks that it writes what the table says, byte for byte.
 #[inline]
 pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
     let mut c = Cursor { buf, pos, ok: true };
@@ -149,28 +138,6 @@ pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
     c.uint(rec.flags as u64);
     c.byte(b'\n');
     c.ok.then_some(c.pos)
-}
-
-/// The slow path for a row with a value too large (or small) for the digit forms.
-#[cold]
-pub(super) fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
-    let mut nw = NumWriter::new();
-    nw.fixed(out, rec.t_s, T_DECIMALS);
-    for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
-        out.push(b',');
-        nw.fixed(out, x, MM_DECIMALS);
-    }
-    out.push(b',');
-    nw.fixed(out, rec.v_V, V_DECIMALS);
-    for x in rec.theta {
-        out.push(b',');
-        nw.sig(out, x, EST_SIG_DIGITS);
-    }
-    out.push(b',');
-    nw.sig(out, rec.trace_p, EST_SIG_DIGITS);
-    out.push(b',');
-    nw.uint(out, rec.flags as u64);
-    out.push(b'\n');
 }
 
 /// Metadata written above the rows.

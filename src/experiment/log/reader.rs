@@ -7,59 +7,22 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 use chrono::{DateTime, Utc};
 
+use super::columns::column_index;
 use super::format::{scan_f64_padded, scan_u32};
-use super::{LogFooter, LogHeader, Record, FOOTER_KEYS, MAGIC, TOML_PREFIX};
+use super::{
+    Format, LogFooter, LogHeader, Record, FOOTER_KEYS, LOG_COLUMNS, MAGIC, N_COLUMNS, TOML_PREFIX,
+};
 use crate::experiment::stop::StopReason;
 
-/// Where a column's value goes in a [`Record`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Slot {
-    T,
-    R,
-    Ym,
-    Y,
-    Yraw,
-    V,
-    Theta(usize),
-    Trace,
-    Flags,
-    /// A column this version does not know: read past.
-    Ignore,
-}
-
-/// Columns and whether a log must have them (`yraw_mm` and `trace_p` may be absent: NaN).
-const KNOWN: [(&str, Slot, bool); 12] = [
-    ("t_s", Slot::T, true),
-    ("r_mm", Slot::R, true),
-    ("ym_mm", Slot::Ym, true),
-    ("y_mm", Slot::Y, true),
-    ("yraw_mm", Slot::Yraw, false),
-    ("v_V", Slot::V, true),
-    ("a1", Slot::Theta(0), true),
-    ("a2", Slot::Theta(1), true),
-    ("b1", Slot::Theta(2), true),
-    ("b2", Slot::Theta(3), true),
-    ("trace_p", Slot::Trace, false),
-    ("flags", Slot::Flags, true),
-];
-
-/// Index of a value slot in the order of [`KNOWN`] (flags and ignored columns are handled
-/// apart and never get here).
-fn slot_index(slot: Slot) -> usize {
-    match slot {
-        Slot::T => 0,
-        Slot::R => 1,
-        Slot::Ym => 2,
-        Slot::Y => 3,
-        Slot::Yraw => 4,
-        Slot::V => 5,
-        Slot::Theta(k) => 6 + k.min(3),
-        Slot::Trace | Slot::Flags | Slot::Ignore => 10,
-    }
-}
+/// Where a column of the file goes: its index in [`LOG_COLUMNS`], or None for a column this
+/// version does not know (read past).
+type Slot = Option<usize>;
 
 /// A row in the writer's column order from `buf[..len]`, where `buf` has 8 readable bytes
 /// past `len` and `buf[len]` is not a digit. Err: (field, start, end) of the first bad cell.
+///
+/// The reader's hot path: [`LOG_COLUMNS`] spelled out (eleven numbers, then the flags) with
+/// no dispatch per cell. A test checks that it reads what the table-driven path reads.
 #[inline(always)]
 fn parse_standard(buf: &[u8], len: usize) -> std::result::Result<Record, (usize, usize, usize)> {
     let mut vals = [0.0; 11];
@@ -408,22 +371,22 @@ impl LogReader {
         let at = self.at(self.line_no);
         for name in text.split(',') {
             let name = name.trim();
-            let slot = KNOWN
-                .iter()
-                .find(|(n, _, _)| *n == name)
-                .map_or(Slot::Ignore, |k| k.1);
-            if slot != Slot::Ignore && self.slots.contains(&slot) {
+            let slot = column_index(name);
+            if slot.is_some() && self.slots.contains(&slot) {
                 bail!("{at}: column '{name}' appears twice");
             }
             self.names.push(name.to_string());
             self.slots.push(slot);
         }
-        for (name, slot, required) in KNOWN {
-            if required && !self.slots.contains(&slot) {
-                bail!("{at}: missing column '{name}' (the column row is '{text}')");
+        for (k, col) in LOG_COLUMNS.iter().enumerate() {
+            if col.required && !self.slots.contains(&Some(k)) {
+                bail!(
+                    "{at}: missing column '{}' (the column row is '{text}')",
+                    col.name
+                );
             }
         }
-        self.standard = self.slots.iter().copied().eq(KNOWN.iter().map(|k| k.1));
+        self.standard = self.slots.iter().copied().eq((0..N_COLUMNS).map(Some));
         self.data_start = self.offset;
         self.row_end = (self.offset, self.line_no);
         Ok(())
@@ -479,32 +442,32 @@ impl LogReader {
             return self.parse_standard_row();
         }
         let (buf, len) = (&self.buf[..], self.len);
-        // Values by slot index (no per-cell jump: a `match` per cell mispredicts).
-        let mut vals = [f64::NAN; 11];
-        let mut flags = 0;
+        // Values by column (no per-cell jump: a `match` on the column mispredicts); a
+        // missing optional column stays NaN.
+        let mut vals = [f64::NAN; N_COLUMNS];
         let last = self.slots.len() - 1;
         let mut pos = 0;
         for (i, &slot) in self.slots.iter().enumerate() {
             let end = match slot {
-                Slot::Flags => {
-                    let (v, end) = scan_u32(&buf[..len], pos);
-                    flags = v.ok_or_else(|| self.cell_error(i, pos, end, "a whole number"))?;
-                    end
-                }
-                Slot::Ignore => buf[pos..len]
+                None => buf[pos..len]
                     .iter()
                     .position(|&b| b == b',')
                     .map_or(len, |p| pos + p),
-                _ => {
+                Some(k) if LOG_COLUMNS[k].format == Format::Integer => {
+                    let (v, end) = scan_u32(&buf[..len], pos);
+                    let v = v.ok_or_else(|| self.cell_error(i, pos, end, "a whole number"))?;
+                    vals[k] = v as f64;
+                    end
+                }
+                Some(k) => {
                     let (v, end) = scan_f64_padded(buf, pos, len);
-                    vals[slot_index(slot)] =
-                        v.ok_or_else(|| self.cell_error(i, pos, end, "a number"))?;
+                    vals[k] = v.ok_or_else(|| self.cell_error(i, pos, end, "a number"))?;
                     end
                 }
             };
             pos = self.next_cell(i, last, end)?;
         }
-        Ok(Record::from_cells(vals, flags))
+        Ok(Record::from_columns(&vals))
     }
 
     /// [`Self::parse_row`] for the columns in the writer's order: no dispatch per cell, and
@@ -517,13 +480,14 @@ impl LogReader {
     /// What is wrong with field `i` (from `start` to `end`) of a standard row.
     #[cold]
     fn row_error(&self, i: usize, start: usize, end: usize) -> String {
-        let what = if i == 11 {
+        let integer = LOG_COLUMNS[i].format == Format::Integer;
+        let what = if integer {
             "a whole number"
         } else {
             "a number"
         };
         let cell = &self.line()[start..end];
-        let parses = if i == 11 {
+        let parses = if integer {
             super::format::parse_u32(cell).is_some()
         } else {
             super::format::parse_f64(cell).is_some()
@@ -806,5 +770,136 @@ fn file_kind(t: &std::fs::FileType) -> &'static str {
         "a directory"
     } else {
         "not a file"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::columns::tests::awkward_records;
+    use super::super::NumWriter;
+    use super::*;
+    use chrono::TimeZone;
+
+    fn header_text(columns: &str) -> String {
+        let header = LogHeader {
+            version: "test".into(),
+            profile_name: "p".into(),
+            profile_toml: String::new(),
+            plant: "plant".into(),
+            controller: "controller".into(),
+            seed: 1,
+            sample_rate_hz: 1000.0,
+            started_utc: Utc.with_ymd_and_hms(2025, 1, 1, 0, 0, 0).unwrap(),
+            extra: Vec::new(),
+        };
+        header
+            .to_text()
+            .unwrap()
+            .replace(super::super::COLUMNS, columns)
+    }
+
+    /// Every record of the log at `path`, through the straight-line parser when `fast` and
+    /// the table-driven one otherwise.
+    fn read(path: &Path, fast: bool) -> (bool, Vec<Record>) {
+        let mut r = LogReader::open(path, false).unwrap();
+        let standard = r.standard;
+        r.standard &= fast;
+        let mut out = Vec::new();
+        while let Some(rec) = r.next_record().unwrap() {
+            out.push(rec);
+        }
+        assert_eq!(r.rows_read(), out.len() as u64);
+        (standard, out)
+    }
+
+    /// The bits of each column (any NaN as the one NaN the text reads back as).
+    fn bits(r: &Record) -> Vec<u64> {
+        let bits = |x: f64| if x.is_nan() { f64::NAN } else { x }.to_bits();
+        LOG_COLUMNS.iter().map(|c| bits((c.get)(r))).collect()
+    }
+
+    /// The straight-line parser reads what the table says, bit for bit, and a log with the
+    /// columns in another order reads the same through the name map.
+    #[test]
+    fn the_fast_row_parser_agrees_with_the_table() {
+        let records = awkward_records(50_000);
+        let dir = std::env::temp_dir().join(format!(
+            "ppybench-reader-{}-{}",
+            std::process::id(),
+            Utc::now().timestamp_nanos_opt().unwrap_or(0)
+        ));
+        std::fs::create_dir_all(&dir).unwrap();
+        let standard = dir.join("standard.csv");
+        let mut text = header_text(super::super::COLUMNS).into_bytes();
+        for r in &records {
+            r.write_row(&mut text);
+        }
+        std::fs::write(&standard, &text).unwrap();
+
+        // The same rows, the columns reversed and an unknown one in the middle.
+        let order: Vec<usize> = (0..N_COLUMNS).rev().collect();
+        let mut names: Vec<&str> = order.iter().map(|&k| LOG_COLUMNS[k].name).collect();
+        names.insert(3, "comment");
+        let shuffled = dir.join("shuffled.csv");
+        let mut text = header_text(&names.join(",")).into_bytes();
+        let mut nw = NumWriter::new();
+        for r in &records {
+            for (i, &k) in order.iter().enumerate() {
+                if i == 3 {
+                    text.extend_from_slice(b"x,");
+                }
+                let col = &LOG_COLUMNS[k];
+                col.format.write(&mut nw, &mut text, (col.get)(r));
+                text.push(if i + 1 < order.len() { b',' } else { b'\n' });
+            }
+        }
+        std::fs::write(&shuffled, &text).unwrap();
+
+        let (is_standard, fast) = read(&standard, true);
+        assert!(is_standard);
+        let (_, by_table) = read(&standard, false);
+        let (is_standard, by_name) = read(&shuffled, true);
+        assert!(!is_standard);
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(fast.len(), records.len());
+        assert_eq!(by_table.len(), records.len());
+        assert_eq!(by_name.len(), records.len());
+        for (i, rec) in records.iter().enumerate() {
+            let want = bits(&rec.rounded());
+            assert_eq!(bits(&fast[i]), want, "row {i}: {rec:?}");
+            assert_eq!(bits(&by_table[i]), want, "row {i}: {rec:?}");
+            assert_eq!(bits(&by_name[i]), want, "row {i}: {rec:?}");
+        }
+    }
+
+    #[test]
+    fn a_standard_row_with_a_bad_cell_names_its_column() {
+        let dir = std::env::temp_dir().join(format!("ppybench-reader-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (k, col) in LOG_COLUMNS.iter().enumerate() {
+            let mut cells = ["1"; N_COLUMNS];
+            cells[k] = "1.5x";
+            let path = dir.join(format!("{k}.csv"));
+            let text = format!(
+                "{}{}\n",
+                header_text(super::super::COLUMNS),
+                cells.join(",")
+            );
+            std::fs::write(&path, text).unwrap();
+            let mut r = LogReader::open(&path, false).unwrap();
+            let e = r.next_record().unwrap_err().to_string();
+            let what = if col.format == Format::Integer {
+                "a whole number"
+            } else {
+                "a number"
+            };
+            let want = format!(
+                "column '{}' (field {}): '1.5x' is not {what}",
+                col.name,
+                k + 1
+            );
+            assert!(e.contains(&want), "{e}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -288,7 +288,8 @@ impl Output {
             None => {
                 let mut text = Vec::new();
                 write_row_exact(r, &mut text);
-                // An exact row is at most ~300 bytes: it fits in the ROW_MAX margin.
+                // An exact row is at most 300 bytes: it fits in the ROW_MAX margin (a
+                // compile-time check beside ROW_MAX).
                 self.buf[self.pos..self.pos + text.len()].copy_from_slice(&text);
                 self.pos += text.len();
             }
