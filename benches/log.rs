@@ -1,15 +1,30 @@
 //! Log throughput: a 4-hour run's 14.4 M rows written to /dev/null and to a file, then read
 //! back (and through the metrics, as a replay's `--batch` recompute does).
 //!
+//! Then the alternatives to the hand-written number writer and reader, on the same rows:
+//! - formatting the rows in memory (no I/O) with the log's writer, with `itoa` + `ryu` (the
+//!   fixed-point columns as itoa's integer and fraction digits, the log's own text; θ̂ and
+//!   trace(P) rounded to 6 digits, then ryu's shortest form), and with `ryu` alone (every
+//!   value rounded to its column's precision, then the shortest form): all three read back
+//!   as the same `f64`s, which the bench checks first;
+//! - reading the file with [`LogReader`], and with the `csv` crate (its `comment(b'#')`
+//!   option, which also drops the footer a replay needs), its cells parsed by `str::parse`
+//!   or by the log's own number parser.
+//!
 //! `cargo bench --bench log` (release); `cargo bench --bench log -- ROWS REPEATS` for another
 //! count, and the best and median of several runs (the machine may be shared).
 //! Peak memory: run the built binary under `/usr/bin/time -v`.
 
+use std::hint::black_box;
 use std::path::Path;
 use std::time::Instant;
 
 use chrono::Utc;
-use ppybench::experiment::log::{Backpressure, LogFooter, LogHeader, LogReader, LogWriter, Record};
+use ppybench::experiment::log::{
+    parse_f64, parse_u32, put_row, round_like_log, round_sig_like_log, Backpressure, LogFooter,
+    LogHeader, LogReader, LogWriter, Record, EST_SIG_DIGITS, MM_DECIMALS, ROW_MAX, T_DECIMALS,
+    V_DECIMALS,
+};
 use ppybench::experiment::metrics::Metrics;
 use ppybench::experiment::Profile;
 
@@ -97,6 +112,174 @@ fn write(path: &Path, rows: u64) -> anyhow::Result<(f64, f64)> {
     let pushed = start.elapsed().as_secs_f64();
     w.finish(&footer(rows))?;
     Ok((pushed, start.elapsed().as_secs_f64()))
+}
+
+/// Text is handed on in chunks of this size, as the writer thread does.
+const CHUNK: usize = 256 * 1024;
+
+/// Format `rows` records in memory with the log's writer, as its thread does (straight into
+/// a chunk buffer); (s, bytes).
+fn format_log(rows: u64) -> (f64, u64) {
+    let mut buf = vec![0u8; CHUNK + ROW_MAX];
+    let (mut pos, mut total) = (0, 0u64);
+    let mut src = Source::new();
+    let start = Instant::now();
+    for _ in 0..rows {
+        let r = src.next();
+        pos = match put_row(&mut buf, pos, &r) {
+            Some(end) => end,
+            None => {
+                let mut text = Vec::new();
+                r.write_row(&mut text);
+                buf[pos..pos + text.len()].copy_from_slice(&text);
+                pos + text.len()
+            }
+        };
+        if pos >= CHUNK {
+            black_box(&buf[..pos]);
+            total += pos as u64;
+            pos = 0;
+        }
+    }
+    black_box(&buf[..pos]);
+    (start.elapsed().as_secs_f64(), total + pos as u64)
+}
+
+/// The alternatives to the log's number writer, straight-line like its row writer, each
+/// value rounded as the log rounds it (so the text reads back as the same numbers).
+#[derive(Clone, Copy)]
+enum Alt {
+    /// The fixed-point columns as integer and fraction digits by `itoa` (the log's text),
+    /// θ̂ and trace(P) in `ryu`'s shortest form, the flags by `itoa`.
+    ItoaRyu,
+    /// Every number in `ryu`'s shortest form (`1.2` for the log's `1.20000`).
+    Ryu,
+}
+
+/// `x` with `d` decimals (rounded half to even, as the log does) by `itoa`.
+#[inline]
+fn itoa_fixed(out: &mut Vec<u8>, i: &mut itoa::Buffer, x: f64, d: u32) {
+    let scaled = (x * 10f64.powi(d as i32)).round_ties_even();
+    if !(scaled.abs() < 2_251_799_813_685_248.0) {
+        // NaN, infinities and the (here absent) huge values.
+        let _ = std::io::Write::write_fmt(out, format_args!("{x}"));
+        return;
+    }
+    let m = scaled.abs() as u64;
+    if scaled < 0.0 && m != 0 {
+        out.push(b'-');
+    }
+    let p = 10u64.pow(d);
+    out.extend_from_slice(i.format(m / p).as_bytes());
+    out.push(b'.');
+    let frac = i.format(m % p);
+    out.extend(std::iter::repeat_n(b'0', d as usize - frac.len()));
+    out.extend_from_slice(frac.as_bytes());
+}
+
+#[inline]
+fn alt_row(alt: Alt, out: &mut Vec<u8>, f: &mut ryu::Buffer, i: &mut itoa::Buffer, r: &Record) {
+    let mut fixed = |out: &mut Vec<u8>, x: f64, d: u32| {
+        match alt {
+            Alt::ItoaRyu => itoa_fixed(out, i, x, d),
+            Alt::Ryu => out.extend_from_slice(f.format(round_like_log(x, d)).as_bytes()),
+        }
+        out.push(b',');
+    };
+    fixed(out, r.t_s, T_DECIMALS);
+    for x in [r.r_mm, r.ym_mm, r.y_mm, r.yraw_mm] {
+        fixed(out, x, MM_DECIMALS);
+    }
+    fixed(out, r.v_V, V_DECIMALS);
+    for x in r.theta.into_iter().chain([r.trace_p]) {
+        out.extend_from_slice(f.format(round_sig_like_log(x, EST_SIG_DIGITS)).as_bytes());
+        out.push(b',');
+    }
+    out.extend_from_slice(i.format(r.flags).as_bytes());
+    out.push(b'\n');
+}
+
+/// [`format_log`] with an alternative; (s, bytes).
+fn format_alt(alt: Alt, rows: u64) -> (f64, u64) {
+    let mut out = Vec::with_capacity(CHUNK + ROW_MAX);
+    let (mut f, mut i) = (ryu::Buffer::new(), itoa::Buffer::new());
+    let mut total = 0u64;
+    let mut src = Source::new();
+    let start = Instant::now();
+    for _ in 0..rows {
+        alt_row(alt, &mut out, &mut f, &mut i, &src.next());
+        if out.len() >= CHUNK {
+            black_box(&out);
+            total += out.len() as u64;
+            out.clear();
+        }
+    }
+    black_box(&out);
+    (start.elapsed().as_secs_f64(), total + out.len() as u64)
+}
+
+/// The alternatives' rows hold the same numbers as the log's (a fair comparison).
+fn check_alt_rows(alt: Alt) -> anyhow::Result<()> {
+    let (mut f, mut i) = (ryu::Buffer::new(), itoa::Buffer::new());
+    let mut src = Source::new();
+    for _ in 0..10_000 {
+        let r = src.next();
+        let (mut ours, mut theirs) = (Vec::new(), Vec::new());
+        r.write_row(&mut ours);
+        alt_row(alt, &mut theirs, &mut f, &mut i, &r);
+        let cells = |row: &[u8]| -> Vec<u64> {
+            let text = std::str::from_utf8(row).unwrap().trim_end();
+            text.split(',')
+                .map(|c| c.parse::<f64>().unwrap().to_bits())
+                .collect()
+        };
+        anyhow::ensure!(
+            cells(&ours) == cells(&theirs),
+            "row differs: {r:?}\n{}\n{}",
+            String::from_utf8_lossy(&ours),
+            String::from_utf8_lossy(&theirs)
+        );
+    }
+    Ok(())
+}
+
+/// Read the log with the `csv` crate, its cells parsed by `str::parse` (`std`) or by the
+/// log's own number parser; s.
+fn read_csv_crate(path: &Path, rows: u64, std_parse: bool) -> anyhow::Result<f64> {
+    let start = Instant::now();
+    let mut reader = csv::ReaderBuilder::new()
+        .comment(Some(b'#'))
+        .from_path(path)?;
+    let mut row = csv::ByteRecord::new();
+    let (mut n, mut sum) = (0u64, 0.0);
+    while reader.read_byte_record(&mut row)? {
+        let bad = || anyhow::anyhow!("row {}: not a number", n + 1);
+        anyhow::ensure!(row.len() == 12, "row {}: {} fields", n + 1, row.len());
+        let mut v = [0.0; 11];
+        for (k, x) in v.iter_mut().enumerate() {
+            let cell = &row[k];
+            *x = if std_parse {
+                std::str::from_utf8(cell).ok().and_then(|s| s.parse().ok())
+            } else {
+                parse_f64(cell)
+            }
+            .ok_or_else(bad)?;
+        }
+        let flags = if std_parse {
+            std::str::from_utf8(&row[11])
+                .ok()
+                .and_then(|s| s.parse().ok())
+        } else {
+            parse_u32(&row[11])
+        }
+        .ok_or_else(bad)?;
+        let r = Record::from_cells(v, flags);
+        n += 1;
+        sum += r.y_mm + r.theta[0];
+    }
+    black_box(sum);
+    anyhow::ensure!(n == rows, "csv read {n} rows");
+    Ok(start.elapsed().as_secs_f64())
 }
 
 /// Best (least disturbed) and median of the runs, s.
@@ -195,6 +378,78 @@ fn main() -> anyhow::Result<()> {
             "read back + metrics:",
             runs,
             &format!(" ({checkpoints} checkpoints)"),
+        );
+
+        println!("the alternatives (same rows; ratio: their time / ours, of the medians):");
+        check_alt_rows(Alt::ItoaRyu)?;
+        check_alt_rows(Alt::Ryu)?;
+        let (mut ours, mut itoa_ryu, mut ryu_only) = (Vec::new(), Vec::new(), Vec::new());
+        let mut bytes = [0; 3];
+        for _ in 0..repeats {
+            let (t, b) = format_log(rows);
+            ours.push(t);
+            bytes[0] = b;
+            let (t, b) = format_alt(Alt::ItoaRyu, rows);
+            itoa_ryu.push(t);
+            bytes[1] = b;
+            let (t, b) = format_alt(Alt::Ryu, rows);
+            ryu_only.push(t);
+            bytes[2] = b;
+        }
+        let per_row = |b: u64| b as f64 / rows as f64;
+        let ours_median = best_median(ours.clone()).1;
+        let ratio = |runs: &[f64]| best_median(runs.to_vec()).1 / ours_median;
+        let (r_itoa_ryu, r_ryu) = (ratio(&itoa_ryu), ratio(&ryu_only));
+        report(
+            "format, log writer:",
+            ours,
+            &format!(" ({:.1} bytes/row)", per_row(bytes[0])),
+        );
+        report(
+            "format, itoa + ryu:",
+            itoa_ryu,
+            &format!(
+                " ({:.1} bytes/row): {r_itoa_ryu:.2}x the log writer's",
+                per_row(bytes[1])
+            ),
+        );
+        report(
+            "format, ryu only:",
+            ryu_only,
+            &format!(
+                " ({:.1} bytes/row): {r_ryu:.2}x the log writer's",
+                per_row(bytes[2])
+            ),
+        );
+
+        let (mut ours, mut csv_std, mut csv_own) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..repeats {
+            let start = Instant::now();
+            let mut reader = LogReader::open(&path, false)?;
+            let (mut n, mut sum) = (0u64, 0.0);
+            while let Some(r) = reader.next_record()? {
+                n += 1;
+                sum += r.y_mm + r.theta[0];
+            }
+            black_box(sum);
+            anyhow::ensure!(n == rows, "read {n} rows");
+            ours.push(start.elapsed().as_secs_f64());
+            csv_std.push(read_csv_crate(&path, rows, true)?);
+            csv_own.push(read_csv_crate(&path, rows, false)?);
+        }
+        let ours_median = best_median(ours.clone()).1;
+        let ratio = |runs: &[f64]| best_median(runs.to_vec()).1 / ours_median;
+        let (r_std, r_own) = (ratio(&csv_std), ratio(&csv_own));
+        report("read, LogReader:", ours, "");
+        report(
+            "read, csv + str::parse:",
+            csv_std,
+            &format!(": {r_std:.2}x LogReader's"),
+        );
+        report(
+            "read, csv + log parser:",
+            csv_own,
+            &format!(": {r_own:.2}x LogReader's"),
         );
         Ok(())
     })();
