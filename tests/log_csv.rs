@@ -8,7 +8,8 @@ use std::time::{Duration, Instant};
 
 use chrono::{DateTime, TimeZone, Utc};
 use ppybench::experiment::log::{
-    default_log_path, Backpressure, LogFooter, LogHeader, LogReader, LogWriter, Record, COLUMNS,
+    default_log_path, Backpressure, LogFooter, LogHeader, LogReader, LogWriter, NumWriter, Record,
+    COLUMNS, LOG_COLUMNS,
 };
 use ppybench::experiment::metrics::Metrics;
 use ppybench::experiment::stop::StopReason;
@@ -168,6 +169,55 @@ fn records_header_and_footer_round_trip() {
     assert_eq!(reader.skipped_rows(), 0);
 }
 
+/// The writer thread's rows (the straight-line fast path, and the exact forms for values
+/// too large for it) are each column of the table in its format, byte for byte, under the
+/// column row the table names.
+#[test]
+fn the_writer_writes_every_column_as_the_table_says() {
+    let dir = TempDir::new("table");
+    let mut records: Vec<Record> = (0..20_000).map(record).collect();
+    for (k, x) in [
+        1e300,
+        -2.5e12,
+        1e-300,
+        f64::NAN,
+        f64::NEG_INFINITY,
+        -0.0,
+        5e-6,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        for col in &LOG_COLUMNS[..LOG_COLUMNS.len() - 1] {
+            let mut r = record(k as u64 * 7);
+            (col.set)(&mut r, x);
+            records.push(r);
+        }
+    }
+    let path = write_log(&dir.path("log.csv"), &records, Backpressure::Block);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let names: Vec<&str> = LOG_COLUMNS.iter().map(|c| c.name).collect();
+    assert_eq!(COLUMNS, names.join(","));
+    let rows: Vec<&str> = text
+        .lines()
+        .skip_while(|l| *l != COLUMNS)
+        .skip(1)
+        .take_while(|l| !l.starts_with('#'))
+        .collect();
+    assert_eq!(rows.len(), records.len());
+    let mut nw = NumWriter::new();
+    for (r, row) in records.iter().zip(rows) {
+        let mut want = Vec::new();
+        for (i, col) in LOG_COLUMNS.iter().enumerate() {
+            if i > 0 {
+                want.push(b',');
+            }
+            col.format.write(&mut nw, &mut want, (col.get)(r));
+        }
+        assert_eq!(row, String::from_utf8(want).unwrap(), "{r:?}");
+    }
+}
+
 /// What `pandas.read_csv(f, comment='#')` needs: every `#` line is metadata (and no `#` elsewhere,
 /// since pandas cuts a line at `#`), no blank lines, one column row, then rows with as many
 /// fields, each cell a number pandas parses (`NaN`, `inf`, plain or exponent decimals).
@@ -213,7 +263,7 @@ fn the_format_is_what_pandas_reads_with_comment_hash() {
             None => column_row = Some(line.to_string()),
             Some(_) => {
                 let cells: Vec<&str> = line.split(',').collect();
-                assert_eq!(cells.len(), 12, "line {}: {line}", i + 1);
+                assert_eq!(cells.len(), LOG_COLUMNS.len(), "line {}: {line}", i + 1);
                 for c in cells {
                     assert!(is_number(c), "line {}: cell '{c}'", i + 1);
                 }
