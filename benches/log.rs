@@ -160,7 +160,7 @@ enum Alt {
 #[inline]
 fn itoa_fixed(out: &mut Vec<u8>, i: &mut itoa::Buffer, x: f64, d: u32) {
     let scaled = (x * 10f64.powi(d as i32)).round_ties_even();
-    if !(scaled.abs() < 2_251_799_813_685_248.0) {
+    if scaled.is_nan() || scaled.abs() >= 2_251_799_813_685_248.0 {
         // NaN, infinities and the (here absent) huge values.
         let _ = std::io::Write::write_fmt(out, format_args!("{x}"));
         return;
