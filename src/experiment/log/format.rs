@@ -7,6 +7,11 @@
 //! integer `|m| < 2^53` and `|p| <= 22`, so a correctly rounded parse gives the `f64` nearest
 //! to `m·10^p`; `m as f64 * 10^p` (or `/ 10^-p`) is one correctly rounded IEEE operation on two
 //! exact operands and gives that same nearest `f64`.
+//!
+//! Hand-written rather than `itoa` + `ryu`: formatting a run's rows measured 3.1× faster than
+//! `itoa` + `ryu` with the same rounding (3.5–3.7× when measured again; `ryu` alone about 5×),
+//! and the reader built on the parser here 1.8–2.4× faster than the `csv` crate. Both
+//! alternatives are in `benches/log.rs` (`cargo bench --bench log`).
 
 use crate::numeric::round_even_small;
 

@@ -27,7 +27,8 @@
 //! is still valid: every complete row parses, and [`LogReader`] ends with a warning at a line
 //! cut off mid-row.
 //!
-//! The columns, their units and formats are one table, [`LOG_COLUMNS`] (see [`columns`]).
+//! The columns are one table, [`LOG_COLUMNS`]: name, unit, format, required or optional (see
+//! [`columns`] for what follows from it and the two hot paths that spell it out again).
 //! Numbers are written with fixed precision ([`Record::rounded`] gives exactly the values read
 //! back): `t_s` 6 decimals (1 µs), the mm columns 5 (0.01 µm, the sensor resolves 5 µm),
 //! `v_V` 5 (10 µV), θ̂ and trace(P) 6 significant digits, flags as an integer; `NaN`, `inf`.

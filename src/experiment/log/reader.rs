@@ -1,4 +1,14 @@
 //! The streaming log reader: header first, then one record at a time; never holds the file.
+//!
+//! Hand-written rather than the `csv` crate: reading a run's log measured 1.8–2.4× faster
+//! than `csv` with `str::parse` (and faster than `csv` with this module's number parser
+//! behind it), and csv's comment option, which would skip the `#` header, drops the `#`
+//! footer too, whose stop reason and summary a replay needs. The alternative is in
+//! `benches/log.rs` (`cargo bench --bench log`).
+//!
+//! Columns are found by name through [`LOG_COLUMNS`], so logs with other orders, unknown
+//! columns or without the optional ones read; a log with exactly the standard columns takes
+//! a straight-line parser instead (checked against the table by a test below).
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, Seek, SeekFrom};
