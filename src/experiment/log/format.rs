@@ -9,9 +9,10 @@
 //! exact operands and gives that same nearest `f64`.
 //!
 //! Hand-written rather than `itoa` + `ryu`: formatting a run's rows measured 3.1× faster than
-//! `itoa` + `ryu` with the same rounding (3.5–3.7× when measured again; `ryu` alone about 5×),
-//! and the reader built on the parser here 1.8–2.4× faster than the `csv` crate. Both
-//! alternatives are in `benches/log.rs` (`cargo bench --bench log`).
+//! `itoa` + `ryu` with the same rounding (2.9–4.3×, median 3.6×, in eight later runs on a
+//! shared 2-core machine; `ryu` alone 3.9–6.2×), and the reader built on the parser here
+//! 1.8–2.4× faster than the `csv` crate (see the reader). Both alternatives are in
+//! `benches/log.rs` (`cargo bench --bench log`).
 
 use crate::numeric::round_even_small;
 

@@ -1,10 +1,11 @@
 //! The streaming log reader: header first, then one record at a time; never holds the file.
 //!
 //! Hand-written rather than the `csv` crate: reading a run's log measured 1.8–2.4× faster
-//! than `csv` with `str::parse` (and faster than `csv` with this module's number parser
-//! behind it), and csv's comment option, which would skip the `#` header, drops the `#`
-//! footer too, whose stop reason and summary a replay needs. The alternative is in
-//! `benches/log.rs` (`cargo bench --bench log`).
+//! than `csv` (in eight later runs on a shared 2-core machine 1.5–1.9×, median 1.8×, against
+//! `csv` with `str::parse`, and still 1.6–2.2×, median 1.7×, with this module's number parser
+//! behind `csv`: most of the gain is the splitting of lines and cells). And csv's comment
+//! option, which would skip the `#` header, drops the `#` footer too, whose stop reason and
+//! summary a replay needs. The alternative is in `benches/log.rs` (`cargo bench --bench log`).
 //!
 //! Columns are found by name through [`LOG_COLUMNS`], so logs with other orders, unknown
 //! columns or without the optional ones read; a log with exactly the standard columns takes
