@@ -1,19 +1,16 @@
 //! ppybench: a terminal lab bench for the robust adaptive control of conjugated-polymer
 //! (polypyrrole trilayer) actuators, after Fang, Tan and Alici.
 //!
-//! The core (`model`, `control`, `experiment::metrics`) is pure; plants, logs, figures and
-//! the terminal sit at the edges. The layers and what may import what:
-//! `docs/architecture.md`.
+//! The pure core (physics, controllers, the simulated plant, the run loop) is the
+//! `ppybench-core` crate, re-exported here under the same paths; this crate puts the edges
+//! around it: the CLI, the TUI, logs, figures, the serial port. The layers and what may import
+//! what: `docs/architecture.md`.
+
+pub use ppybench_core::{config, control, model, numeric, signal, units};
 
 pub mod commands;
-pub mod config;
-pub mod control;
 pub mod experiment;
-pub mod model;
-pub mod numeric;
 pub mod outcome;
 pub mod plant;
 pub mod report;
-pub mod signal;
 pub mod tui;
-pub mod units;

@@ -1,16 +1,9 @@
-//! Experiments: profiles, reference signals, the runner loop, metrics and logs.
+//! Experiments: the core's profile, run loop, guard, metrics and summary (re-exported from
+//! `ppybench_core::experiment`), and at the edge the logs, replay, setup and sweeps.
 
-pub mod guard;
+pub use ppybench_core::experiment::*;
+
 pub mod log;
-pub mod metrics;
-pub mod pacer;
-pub mod profile;
 pub mod replay;
-pub mod runner;
 pub mod setup;
-pub mod stop;
-pub mod summary;
 pub mod sweep;
-pub mod tally;
-
-pub use profile::Profile;

@@ -12,7 +12,7 @@ use crate::control::{self, excitation::Excitation, BuiltController, Controller};
 use crate::experiment::log::{default_log_path, Backpressure, LogHeader, LogWriter, Record};
 use crate::experiment::pacer::Pacer;
 use crate::experiment::pacer::Speed;
-use crate::experiment::runner::{Live, Observer, Runner, StopFlag};
+use crate::experiment::runner::{Live, Observer, RecordSink, Runner, StopFlag};
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::plant::serial::emulator::EmulatorConfig;
@@ -22,7 +22,6 @@ use crate::plant::sim::SimPlant;
 use crate::plant::PlantKind;
 use crate::plant::{BuiltPlant, Plant};
 use crate::signal::Signal;
-use serde::{Deserialize, Serialize};
 
 /// Command-line choices that override a profile. Each becomes a `section.key=value` override,
 /// so the resolved profile in the log header says exactly what ran.
@@ -253,7 +252,7 @@ pub fn open_log(
     controller: &dyn Controller,
     theta: Option<&ThetaSource>,
     mode: Backpressure,
-) -> Result<(LogWriter, PathBuf)> {
+) -> Result<Box<dyn RecordSink>> {
     let mut extra = vec![(
         CONTROLLER_KIND_KEY.to_string(),
         controller.name().to_string(),
@@ -282,8 +281,7 @@ pub fn open_log(
         started_utc: chrono::Utc::now(),
         extra,
     };
-    let writer = LogWriter::create(path, &header, mode)?;
-    Ok((writer, path.to_path_buf()))
+    Ok(Box::new(LogWriter::create(path, &header, mode)?))
 }
 
 /// Where a run logs: `Some(file)`, the profile's default directory, or nowhere.
@@ -354,20 +352,4 @@ pub fn run(
     };
     let mut pacer = Pacer::new(speed, runner.info().h);
     runner.run(&mut pacer, stop, observer)
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LoggingConfig {
-    pub enabled: bool,
-    pub dir: String,
-}
-
-impl Default for LoggingConfig {
-    fn default() -> Self {
-        LoggingConfig {
-            enabled: true,
-            dir: "logs".into(),
-        }
-    }
 }

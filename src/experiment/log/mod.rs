@@ -33,8 +33,6 @@
 //! back): `t_s` 6 decimals (1 µs), the mm columns 5 (0.01 µm, the sensor resolves 5 µm),
 //! `v_V` 5 (10 µV), θ̂ and trace(P) 6 significant digits, flags as an integer; `NaN`, `inf`.
 
-pub mod columns;
-mod format;
 mod reader;
 mod writer;
 
@@ -44,102 +42,20 @@ use anyhow::{bail, Result};
 use chrono::{DateTime, SecondsFormat, Utc};
 
 use crate::experiment::stop::StopReason;
-use columns::write_row_exact;
-use format::Cursor;
 
-pub use columns::{Column, Format, COLUMNS, LOG_COLUMNS, N_COLUMNS, ROW_MAX};
-pub use format::{parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter};
+// The record and its text form are the core's (the runner rounds as the log writes);
+// re-exported so that a log's reader and writer name them from here.
+pub use crate::experiment::record::columns::{
+    self, Column, Format, COLUMNS, LOG_COLUMNS, N_COLUMNS, ROW_MAX,
+};
+pub use crate::experiment::record::format::{
+    parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter,
+};
+pub use crate::experiment::record::{
+    put_row, Record, EST_SIG_DIGITS, MM_DECIMALS, T_DECIMALS, V_DECIMALS,
+};
 pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
-
-/// Decimals of `t_s`.
-pub const T_DECIMALS: u32 = 6;
-/// Decimals of the displacement columns (`r_mm`, `ym_mm`, `y_mm`, `yraw_mm`).
-pub const MM_DECIMALS: u32 = 5;
-/// Decimals of `v_V`.
-pub const V_DECIMALS: u32 = 5;
-/// Significant digits of θ̂ (`a1`, `a2`, `b1`, `b2`) and `trace_p`.
-pub const EST_SIG_DIGITS: u32 = 6;
-
-/// One logged sample: a row of the log (its columns: [`LOG_COLUMNS`]).
-#[allow(non_snake_case)]
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Record {
-    /// Plant time, s.
-    pub t_s: f64,
-    /// Reference r(t), mm.
-    pub r_mm: f64,
-    /// Desired output y_m = G_m r, mm.
-    pub ym_mm: f64,
-    /// Filtered output the controller saw, mm (NaN for a missing sample).
-    pub y_mm: f64,
-    /// Sensor reading before the output filter, mm.
-    pub yraw_mm: f64,
-    /// Voltage applied over the next step (after every limit), V.
-    pub v_V: f64,
-    /// θ̂ = (â1, â2, b̂1, b̂2); NaN for controllers without an estimate.
-    pub theta: [f64; 4],
-    /// trace(P) of the estimator.
-    pub trace_p: f64,
-    /// Bits of [`crate::plant::flags`].
-    pub flags: u32,
-}
-
-impl Record {
-    /// A record from its eleven numeric cells in [`COLUMNS`] order, and the flags: the
-    /// reader's straight-line parser builds rows with this (a test checks it against
-    /// [`LOG_COLUMNS`]).
-    pub fn from_cells(v: [f64; 11], flags: u32) -> Record {
-        Record {
-            t_s: v[0],
-            r_mm: v[1],
-            ym_mm: v[2],
-            y_mm: v[3],
-            yraw_mm: v[4],
-            v_V: v[5],
-            theta: [v[6], v[7], v[8], v[9]],
-            trace_p: v[10],
-            flags,
-        }
-    }
-
-    /// Append this record as one CSV row (with its newline) to `out`.
-    pub fn write_row(&self, out: &mut Vec<u8>) {
-        let mut buf = [0u8; ROW_MAX];
-        match put_row(&mut buf, 0, self) {
-            Some(n) => out.extend_from_slice(&buf[..n]),
-            None => write_row_exact(self, out),
-        }
-    }
-}
-
-/// Format `rec` as one CSV row (with its newline) at `buf[pos..]`, which must have
-/// [`ROW_MAX`] bytes of room (bytes past the row may be overwritten). Returns the end of the
-/// row, or None when a value needs the exact form ([`Record::write_row`] handles that).
-///
-/// The writer's hot path: [`LOG_COLUMNS`] spelled out, straight-line, with no dispatch per
-/// cell. A test checks that it writes what the table says, byte for byte.
-#[inline]
-pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
-    let mut c = Cursor { buf, pos, ok: true };
-    c.fixed(rec.t_s, T_DECIMALS);
-    for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
-        c.byte(b',');
-        c.fixed(x, MM_DECIMALS);
-    }
-    c.byte(b',');
-    c.fixed(rec.v_V, V_DECIMALS);
-    for x in rec.theta {
-        c.byte(b',');
-        c.sig(x, EST_SIG_DIGITS);
-    }
-    c.byte(b',');
-    c.sig(rec.trace_p, EST_SIG_DIGITS);
-    c.byte(b',');
-    c.uint(rec.flags as u64);
-    c.byte(b'\n');
-    c.ok.then_some(c.pos)
-}
 
 /// Metadata written above the rows.
 #[derive(Debug, Clone, PartialEq)]

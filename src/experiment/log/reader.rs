@@ -19,10 +19,10 @@ use anyhow::{anyhow, bail, Context, Result};
 use chrono::{DateTime, Utc};
 
 use super::columns::column_index;
-use super::format::{scan_f64_padded, scan_u32};
 use super::{
     Format, LogFooter, LogHeader, Record, FOOTER_KEYS, LOG_COLUMNS, MAGIC, N_COLUMNS, TOML_PREFIX,
 };
+use crate::experiment::record::format::{scan_f64_padded, scan_u32};
 use crate::experiment::stop::StopReason;
 
 /// Where a column of the file goes: its index in [`LOG_COLUMNS`], or None for a column this
@@ -499,9 +499,9 @@ impl LogReader {
         };
         let cell = &self.line()[start..end];
         let parses = if integer {
-            super::format::parse_u32(cell).is_some()
+            super::parse_u32(cell).is_some()
         } else {
-            super::format::parse_f64(cell).is_some()
+            super::parse_f64(cell).is_some()
         };
         if parses {
             // The cell is fine: the row has too few or too many fields.
@@ -786,7 +786,7 @@ fn file_kind(t: &std::fs::FileType) -> &'static str {
 
 #[cfg(test)]
 mod tests {
-    use super::super::columns::tests::awkward_records;
+    use super::super::columns::awkward_records;
     use super::super::NumWriter;
     use super::*;
     use chrono::TimeZone;

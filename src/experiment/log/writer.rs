@@ -12,8 +12,11 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 use chrono::Utc;
 
-use super::{put_row, write_row_exact, LogFooter, LogHeader, Record, ROW_MAX};
+use super::columns::write_row_exact;
+use super::{put_row, LogFooter, LogHeader, Record, ROW_MAX};
+use crate::experiment::runner::RecordSink;
 use crate::experiment::stop::StopReason;
+use crate::experiment::summary::Summary;
 use crate::plant::flags;
 
 /// Records per batch handed to the writer thread (~400 KiB).
@@ -214,6 +217,31 @@ impl LogWriter {
     pub fn finish(mut self, footer: &LogFooter) -> Result<PathBuf> {
         self.close(Some(footer.clone()))?;
         Ok(std::mem::take(&mut self.path))
+    }
+}
+
+/// The runner's sink: the footer comes from the run's summary (its counts, stop reason and
+/// the summary itself as JSON).
+impl RecordSink for LogWriter {
+    #[inline]
+    fn push(&mut self, rec: &Record) {
+        LogWriter::push(self, rec);
+    }
+
+    fn path(&self) -> &Path {
+        LogWriter::path(self)
+    }
+
+    fn close(self: Box<Self>, summary: &Summary) -> Result<PathBuf> {
+        let footer = LogFooter {
+            ended_utc: Utc::now(),
+            samples: summary.samples,
+            saturated_samples: summary.saturated_samples,
+            dropped_samples: summary.dropped_samples,
+            stop_reason: summary.stop_reason.clone(),
+            extra: vec![("summary_json".into(), serde_json::to_string(summary)?)],
+        };
+        self.finish(&footer)
     }
 }
 

@@ -13,18 +13,24 @@ pub use crate::config::Invalid;
 use crate::control::ControllerConfig;
 use crate::experiment::guard::GuardConfig;
 use crate::experiment::pacer::Speed;
+use crate::experiment::record::LoggingConfig;
 use crate::experiment::runner::ExperimentConfig;
-use crate::experiment::setup::LoggingConfig;
 use crate::model::{Actuator, ActuatorConfig};
 use crate::plant::sim::SimConfig;
 use crate::plant::PlantConfig;
 
 /// Profiles built into the binary: `--profile NAME` works from any directory.
 pub const BUILTIN: &[(&str, &str)] = &[
-    ("typical", include_str!("../../profiles/typical.toml")),
-    ("batch-one", include_str!("../../profiles/batch-one.toml")),
-    ("batch-two", include_str!("../../profiles/batch-two.toml")),
-    ("non-pe", include_str!("../../profiles/non-pe.toml")),
+    ("typical", include_str!("../../../../profiles/typical.toml")),
+    (
+        "batch-one",
+        include_str!("../../../../profiles/batch-one.toml"),
+    ),
+    (
+        "batch-two",
+        include_str!("../../../../profiles/batch-two.toml"),
+    ),
+    ("non-pe", include_str!("../../../../profiles/non-pe.toml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -32,7 +32,7 @@
 //!
 //! Feeding the same numbers in the same order gives bit-identical results, so a replay of a
 //! log reproduces the live run when the run feeds the values as logged
-//! ([`crate::experiment::log::Record::rounded`]).
+//! ([`crate::experiment::record::Record::rounded`]).
 
 use std::collections::VecDeque;
 

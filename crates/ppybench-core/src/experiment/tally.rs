@@ -4,8 +4,8 @@
 //! complete log reproduces the run's figures by construction, not by keeping two copies alike.
 
 use crate::experiment::guard::GuardStats;
-use crate::experiment::log::Record;
 use crate::experiment::metrics::Metrics;
+use crate::experiment::record::Record;
 use crate::experiment::runner::RunInfo;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::{CheckpointRow, Summary};

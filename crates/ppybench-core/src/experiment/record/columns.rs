@@ -252,7 +252,7 @@ pub fn column_index(name: &str) -> Option<usize> {
 /// Append `rec` as one row (with its newline) to `out`, column by column from the table: the
 /// path for a row with a value too large (or small) for the fast digit forms.
 #[cold]
-pub(super) fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
+pub fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
     let mut nw = NumWriter::new();
     for (i, col) in LOG_COLUMNS.iter().enumerate() {
         if i > 0 {
@@ -265,7 +265,7 @@ pub(super) fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
 
 impl Record {
     /// A record from one value per column of [`LOG_COLUMNS`] (flags as an `f64`).
-    pub(super) fn from_columns(values: &[f64; N_COLUMNS]) -> Record {
+    pub fn from_columns(values: &[f64; N_COLUMNS]) -> Record {
         let mut rec = Record::default();
         for (col, &v) in LOG_COLUMNS.iter().zip(values) {
             (col.set)(&mut rec, v);
@@ -273,7 +273,7 @@ impl Record {
         rec
     }
 
-    /// The record exactly as [`super::LogReader`] will read it back (bit for bit): feed
+    /// The record exactly as the log reader (`ppybench::experiment::log::LogReader`) will read it back (bit for bit): feed
     /// metrics with this so a live run and a replay of its log compute the same numbers.
     pub fn rounded(&self) -> Record {
         let mut out = *self;
@@ -284,57 +284,59 @@ impl Record {
     }
 }
 
+/// xorshift: a dependency-free deterministic stream.
+fn next(state: &mut u64) -> u64 {
+    *state ^= *state << 13;
+    *state ^= *state >> 7;
+    *state ^= *state << 17;
+    *state
+}
+
+/// A value of one of the kinds a log meets: a run's, exact ties of the rounding, tiny,
+/// huge (the exact forms), non-finite, zeros, any bit pattern.
+fn value(s: &mut u64) -> f64 {
+    let r = next(s);
+    let sign = if r & 1 != 0 { -1.0 } else { 1.0 };
+    let mant = (next(s) >> 11) as f64 / (1u64 << 53) as f64;
+    match (r >> 1) % 16 {
+        0..=5 => sign * mant * 3.0,
+        6 => sign * ((r >> 8) % 2_000_000) as f64 * 1e-5 + 5e-6,
+        7 => sign * mant * 10f64.powi(((r >> 8) % 30) as i32 - 12),
+        8 => sign * 1e4 * mant + 14_000.0,
+        9 => [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 0.0, -0.0][(r >> 8) as usize % 5],
+        10 => sign * mant * 1e300,
+        11 => f64::from_bits(next(s)),
+        _ => sign * ((r >> 8) % 1000) as f64,
+    }
+}
+
+/// Records whose every column takes values of every kind (a run's, exact ties of the
+/// rounding, tiny, huge, non-finite, any bit pattern): test vectors for the text form, here so
+/// that the log reader's tests at the edge use the same ones.
+pub fn awkward_records(n: usize) -> Vec<Record> {
+    let mut s = 0x2545_f491_4f6c_dd1du64;
+    (0..n)
+        .map(|_| {
+            let mut v = [0.0; N_COLUMNS];
+            for (col, x) in LOG_COLUMNS.iter().zip(&mut v) {
+                *x = match col.format {
+                    Format::Integer => match next(&mut s) % 4 {
+                        0 => u32::MAX as f64,
+                        1 => 0.0,
+                        _ => (next(&mut s) % 300) as f64,
+                    },
+                    _ => value(&mut s),
+                };
+            }
+            Record::from_columns(&v)
+        })
+        .collect()
+}
+
 #[cfg(test)]
-pub(super) mod tests {
+mod tests {
     use super::super::put_row;
     use super::*;
-
-    /// xorshift: a dependency-free deterministic stream.
-    fn next(state: &mut u64) -> u64 {
-        *state ^= *state << 13;
-        *state ^= *state >> 7;
-        *state ^= *state << 17;
-        *state
-    }
-
-    /// A value of one of the kinds a log meets: a run's, exact ties of the rounding, tiny,
-    /// huge (the exact forms), non-finite, zeros, any bit pattern.
-    fn value(s: &mut u64) -> f64 {
-        let r = next(s);
-        let sign = if r & 1 != 0 { -1.0 } else { 1.0 };
-        let mant = (next(s) >> 11) as f64 / (1u64 << 53) as f64;
-        match (r >> 1) % 16 {
-            0..=5 => sign * mant * 3.0,
-            6 => sign * ((r >> 8) % 2_000_000) as f64 * 1e-5 + 5e-6,
-            7 => sign * mant * 10f64.powi(((r >> 8) % 30) as i32 - 12),
-            8 => sign * 1e4 * mant + 14_000.0,
-            9 => [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 0.0, -0.0][(r >> 8) as usize % 5],
-            10 => sign * mant * 1e300,
-            11 => f64::from_bits(next(s)),
-            _ => sign * ((r >> 8) % 1000) as f64,
-        }
-    }
-
-    /// Records whose every column takes values of every kind.
-    pub(in super::super) fn awkward_records(n: usize) -> Vec<Record> {
-        let mut s = 0x2545_f491_4f6c_dd1du64;
-        (0..n)
-            .map(|_| {
-                let mut v = [0.0; N_COLUMNS];
-                for (col, x) in LOG_COLUMNS.iter().zip(&mut v) {
-                    *x = match col.format {
-                        Format::Integer => match next(&mut s) % 4 {
-                            0 => u32::MAX as f64,
-                            1 => 0.0,
-                            _ => (next(&mut s) % 300) as f64,
-                        },
-                        _ => value(&mut s),
-                    };
-                }
-                Record::from_columns(&v)
-            })
-            .collect()
-    }
 
     fn bits(r: &Record) -> Vec<u64> {
         LOG_COLUMNS.iter().map(|c| (c.get)(r).to_bits()).collect()

@@ -5,7 +5,7 @@
 //! Every way out of [`Runner::run`] — completed, stop request, plant fault, error — commands 0 V,
 //! shuts the plant down and finishes the log with a footer naming the reason.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Result;
@@ -13,12 +13,11 @@ use anyhow::Result;
 use crate::control::filters::{LowPass1, Lti2};
 use crate::control::{BuiltController, ControlInput, Controller, Estimate};
 use crate::experiment::guard::{Guard, GuardStats};
-use crate::experiment::log::{
-    round_like_log, LogFooter, LogWriter, Record, MM_DECIMALS, T_DECIMALS, V_DECIMALS,
-};
 use crate::experiment::metrics::{Checkpoint, Metrics};
 use crate::experiment::pacer::Speed;
 use crate::experiment::pacer::{Pacer, TimingStats};
+use crate::experiment::record::format::round_like_log;
+use crate::experiment::record::{Record, MM_DECIMALS, T_DECIMALS, V_DECIMALS};
 pub use crate::experiment::stop::{StopFlag, StopReason, StopRequest};
 use crate::experiment::summary::{CheckpointRow, Summary};
 use crate::experiment::tally::Tally;
@@ -62,6 +61,15 @@ pub trait Observer {
     }
 }
 
+/// Where a run's records go: the log writer at the edge. `push` is called on every sample
+/// from the loop thread and must be cheap (the writer formats and writes on a thread of its
+/// own); `close` ends the log with the run's summary and says where it went.
+pub trait RecordSink: Send {
+    fn push(&mut self, rec: &Record);
+    fn path(&self) -> &Path;
+    fn close(self: Box<Self>, summary: &Summary) -> Result<PathBuf>;
+}
+
 /// An observer that sees nothing (plain batch runs).
 pub struct NoObserver;
 impl Observer for NoObserver {}
@@ -95,7 +103,7 @@ struct State {
     reference_model: Lti2,
     guard: Guard,
     tally: Tally,
-    log: Option<LogWriter>,
+    log: Option<Box<dyn RecordSink>>,
     info: RunInfo,
     total: u64,
     /// The filtered output last seen on a good sample (held over missing ones).
@@ -114,16 +122,13 @@ impl Runner {
         plant: BuiltPlant,
         controller: BuiltController,
         reference: &Signal,
-        log: Option<(LogWriter, PathBuf)>,
+        log: Option<Box<dyn RecordSink>>,
         seed: u64,
     ) -> Runner {
         let h = 1.0 / plant.as_dyn().sample_rate_hz();
         let x = &profile.experiment;
         let rm = &profile.controller.reference_model;
-        let (log, log_path) = match log {
-            Some((w, p)) => (Some(w), Some(p)),
-            None => (None, None),
-        };
+        let log_path = log.as_ref().map(|sink| sink.path().to_path_buf());
         let info = RunInfo {
             profile: profile.name.clone(),
             controller: controller.as_dyn().name().to_string(),
@@ -214,16 +219,7 @@ impl Runner {
             summary.jitter_p99_s = t.jitter_p99_s;
         }
         if let Some(log) = self.st.log.take() {
-            let footer = LogFooter {
-                ended_utc: chrono::Utc::now(),
-                samples: summary.samples,
-                saturated_samples: summary.saturated_samples,
-                dropped_samples: summary.dropped_samples,
-                stop_reason: summary.stop_reason.clone(),
-                extra: vec![("summary_json".into(), serde_json::to_string(&summary)?)],
-            };
-            let path = log.finish(&footer)?;
-            summary.log = Some(path.display().to_string());
+            summary.log = Some(log.close(&summary)?.display().to_string());
         }
         Ok(summary)
     }
@@ -268,6 +264,7 @@ struct Loop<'a> {
 /// [`drive`] for a typed plant and controller, compiled a second time for CPUs with AVX when
 /// this one has it: the same operations (AVX brings no fused multiply-add), so the same bits,
 /// in fewer instructions (three-operand forms instead of register copies).
+#[allow(unsafe_code)] // the AVX dispatch below
 fn drive_fast<P: Plant, C: Controller>(
     lp: Loop,
     plant: &mut P,
@@ -285,6 +282,7 @@ fn drive_fast<P: Plant, C: Controller>(
 /// The CPU must support AVX.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
+#[allow(unsafe_code)] // a target-feature function is unsafe to call
 unsafe fn drive_avx<P: Plant, C: Controller>(
     lp: Loop,
     plant: &mut P,

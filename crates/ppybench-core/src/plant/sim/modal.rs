@@ -38,6 +38,7 @@ pub const LANES: usize = 4;
 /// same order, whether the CPU does them two lanes at a time (SSE2, every x86-64) or four
 /// (AVX), so the result is bit for bit the same on every machine.
 #[inline]
+#[allow(unsafe_code)] // the AVX dispatch below
 pub fn step(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
     #[cfg(target_arch = "x86_64")]
     if crate::numeric::use_avx() {
@@ -83,6 +84,7 @@ fn step_pairs(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
 /// The CPU must support AVX.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
+#[allow(unsafe_code)] // unaligned SIMD loads and stores within the slices' bounds
 unsafe fn step_avx(s: &mut [f64], decay: &[f64], drive: &[f64], v: f64) -> f64 {
     use std::arch::x86_64::*;
     let n = s.len().min(decay.len()).min(drive.len()) / LANES * LANES;

@@ -38,7 +38,7 @@ const SIG_HI: f64 = 1e16;
 
 /// Room for one number on the fast paths: at most 21 characters (a sign, 16 digits and the
 /// point; "-0.000" and 15 digits; a 20-digit integer), plus the junk of an 8-byte store.
-pub(super) const NUM_MAX: usize = 32;
+pub const NUM_MAX: usize = 32;
 
 /// round(a) half away from zero for 0 <= a < 2^62 (exact below 2^52), without a libm call (x86-64's baseline
 /// has no rounding instruction): the fraction a − trunc(a) is exact in this range.
@@ -393,7 +393,7 @@ fn put_uint(buf: &mut [u8], pos: usize, x: u64) -> usize {
 
 /// Writes numbers one after another into a byte slice with room, or remembers that one of
 /// them needs the exact (slow) form.
-pub(super) struct Cursor<'a> {
+pub struct Cursor<'a> {
     pub buf: &'a mut [u8],
     pub pos: usize,
     pub ok: bool,
@@ -429,7 +429,7 @@ impl Cursor<'_> {
 }
 
 /// Appends single formatted numbers to a byte buffer (rows use the faster
-/// [`crate::experiment::log::Record::write_row`]).
+/// [`crate::experiment::record::Record::write_row`]).
 #[derive(Debug, Default, Clone, Copy)]
 pub struct NumWriter;
 
@@ -539,7 +539,7 @@ pub fn scan_f64(line: &[u8], start: usize) -> (Option<f64>, usize) {
 
 /// [`scan_f64`] on `buf[..len]` where `buf` has at least 8 zero bytes after `len`.
 #[inline(always)]
-pub(super) fn scan_f64_padded(buf: &[u8], start: usize, len: usize) -> (Option<f64>, usize) {
+pub fn scan_f64_padded(buf: &[u8], start: usize, len: usize) -> (Option<f64>, usize) {
     scan_f64_in::<true>(buf, start, len)
 }
 
