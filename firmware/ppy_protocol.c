@@ -1,5 +1,5 @@
 /*
- * ppybench serial DAQ, protocol v1: the device side in portable C99 (see ppy_protocol.h).
+ * ppybench serial DAQ, protocol v1 (document revision 1.1): the device side in portable C99 (see ppy_protocol.h).
  * The twin of src/plant/serial/{protocol,device}.rs; both follow firmware/test/vectors.txt.
  */
 #include "ppy_protocol.h"
@@ -403,6 +403,7 @@ int ppy_device_on_frame(ppy_device_t *d, uint32_t now_us, const ppy_frame_t *in,
         d->streaming = 1;
         d->seq = 0;
         d->t_us = 0;
+        d->ticked = 0;
         d->answered = 0;
         d->rx_error = 0;
         d->last_cmd_us = now_us;
@@ -417,11 +418,15 @@ int ppy_device_on_frame(ppy_device_t *d, uint32_t now_us, const ppy_frame_t *in,
         if (!d->streaming) {
             return error(out, PPY_E_NOT_STREAMING, PPY_SET_VOLTAGE, seq);
         }
-        if (seq >= d->seq) {
+        /* Sequence numbers wrap: compare them as wrapping differences. Not sent yet: at or
+         * ahead of the next sequence number. */
+        if (!d->ticked || (uint32_t)(seq - d->seq) < 0x80000000u) {
             return error(out, PPY_E_BAD_SEQUENCE, PPY_SET_VOLTAGE, seq);
         }
-        if (d->answered && seq < d->last_answer) {
-            return 0; /* overtaken by a newer answer: the newest command wins */
+        if (d->answered && (uint32_t)(seq - d->last_answer) >= 0x80000000u) {
+            /* Overtaken by a newer answer: the newest command wins. The same sequence
+             * number as the answer held replaces it (the host's exit 0 V). */
+            return 0;
         }
         held = v < d->id.v_min_uv ? d->id.v_min_uv : v > d->id.v_max_uv ? d->id.v_max_uv : v;
         d->dac_uv = held;
@@ -500,15 +505,18 @@ int ppy_device_tick(ppy_device_t *d, uint32_t now_us, int32_t y, int overrange, 
     if (!d->streaming) {
         return 0;
     }
-    if (d->seq == 0) {
+    /* 64-bit device time from the wrapping 32-bit clock: the sum of tick-to-tick
+     * differences, each far below 2^31 us. */
+    if (!d->ticked) {
         d->t_us = 0;
     } else {
         d->t_us += elapsed_us(now_us, d->last_tick_us);
+        if (!(d->answered && d->last_answer == d->seq - 1u)) {
+            st |= PPY_ST_STALE;
+        }
     }
+    d->ticked = 1;
     d->last_tick_us = now_us;
-    if (d->seq > 0 && !(d->answered && d->last_answer == d->seq - 1u)) {
-        st |= PPY_ST_STALE;
-    }
     if (d->wd_tripped) {
         st |= PPY_ST_WATCHDOG;
     }
@@ -531,6 +539,11 @@ int ppy_device_tick(ppy_device_t *d, uint32_t now_us, int32_t y, int overrange, 
     out->u.sample.status = st;
     d->seq++;
     return 1;
+}
+
+void ppy_device_seek_seq(ppy_device_t *d, uint32_t seq)
+{
+    d->seq = seq;
 }
 
 void ppy_device_fault(ppy_device_t *d, uint8_t code, uint32_t detail, ppy_frame_t *out)

@@ -1,5 +1,5 @@
 /*
- * ppybench serial DAQ, protocol v1: the device side in portable C99.
+ * ppybench serial DAQ, protocol v1 (document revision 1.1): the device side in portable C99.
  *
  * Framing (COBS with a 0x00 delimiter), CRC-32C, every frame of v1, a stream decoder, and
  * the device state machine with its watchdog. No heap, no floating point, no hardware:
@@ -22,9 +22,10 @@ extern "C" {
 #define PPY_PROTOCOL_VERSION 1u
 #define PPY_MAX_RATE_HZ 1000u
 #define PPY_MIN_PERIOD_US 1000u
-#define PPY_MAX_PERIOD_US 1000000u
 /* No SET_VOLTAGE for this long: 0 V. */
 #define PPY_WATCHDOG_US 100000u
+/* The longest period CONFIGURE accepts: half the watchdog (document revision 1.1). */
+#define PPY_MAX_PERIOD_US 50000u
 /* No SET_VOLTAGE for this long: streaming stops (fatal ERROR WATCHDOG_STOP). */
 #define PPY_SILENCE_STOP_US 1000000u
 #define PPY_SERIAL_LEN 16
@@ -160,6 +161,7 @@ typedef struct {
     uint32_t last_cmd_us;
     int wd_tripped;
     int rx_error;
+    int ticked;         /* a sample has been taken since START */
 } ppy_device_t;
 
 void ppy_device_init(ppy_device_t *d, const ppy_identity_t *id);
@@ -178,6 +180,9 @@ int ppy_device_service(ppy_device_t *d, uint32_t now_us, ppy_frame_t *out);
 /* The sample instant (y: the sensor reading taken now). 1 if *out (the SAMPLE, or the fatal
  * ERROR of the watchdog) must be sent; 0 when not streaming. */
 int ppy_device_tick(ppy_device_t *d, uint32_t now_us, int32_t y, int overrange, ppy_frame_t *out);
+/* Set the sequence number of the next sample, as if that many ticks had passed unseen. For
+ * the shared test vectors (the wrap of the sequence number); a board never needs it. */
+void ppy_device_seek_seq(ppy_device_t *d, uint32_t seq);
 /* A fault the board detected: stop, 0 V; *out is the fatal ERROR (code | 0x80) to send. */
 void ppy_device_fault(ppy_device_t *d, uint8_t code, uint32_t detail, ppy_frame_t *out);
 

@@ -325,6 +325,10 @@ fn device_core_follows_the_shared_scenario() {
                         d.tick(now, get(&f, "y") as i32, get(&f, "over") != 0)
                     }
                     "service" => d.service(now),
+                    "seek" => {
+                        d.seek_seq(get(&fields(&ev[1..]), "seq") as u32);
+                        None
+                    }
                     "fault" => {
                         let f = fields(&ev[1..]);
                         Some(d.fault(get(&f, "code") as u8, get(&f, "detail") as u32))
@@ -377,6 +381,24 @@ fn layout(kind: &str) -> &'static [(&'static str, usize)] {
     }
 }
 
+/// A frame's name as docs/protocol.md spells it (the vectors' kinds are short, lower case).
+fn frame_name(kind: &str) -> &'static str {
+    match kind {
+        "hello" => "HELLO",
+        "configure" => "CONFIGURE",
+        "start" => "START",
+        "stop" => "STOP",
+        "set" => "SET_VOLTAGE",
+        "heartbeat" => "HEARTBEAT",
+        "id" => "ID",
+        "ack" => "ACK",
+        "sample" => "SAMPLE",
+        "heartbeat-echo" => "HEARTBEAT_ECHO",
+        "error" => "ERROR",
+        _ => panic!("no name for {kind}"),
+    }
+}
+
 fn render_examples(text: &str) -> String {
     let mut out = String::new();
     for (_, t) in vector_lines(text) {
@@ -390,7 +412,7 @@ fn render_examples(text: &str) -> String {
         let wire = frame.to_wire();
         out += &format!(
             "**{} (0x{:02x})**: `{}`\n\n```text\n",
-            t[1].to_uppercase(),
+            frame_name(t[1]),
             frame.kind(),
             t[1..at].join(" ")
         );

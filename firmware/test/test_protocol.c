@@ -350,6 +350,9 @@ static void do_dev(const tokens_t *t)
         got = ppy_device_tick(&dev, now, y, over, &out);
     } else if (strcmp(ev, "service") == 0) {
         got = ppy_device_service(&dev, now, &out);
+    } else if (strcmp(ev, "seek") == 0) {
+        uint32_t seq = (uint32_t)number(t, 3, arrow, "seq", &ok);
+        ppy_device_seek_seq(&dev, seq);
     } else if (strcmp(ev, "fault") == 0) {
         uint8_t code = (uint8_t)number(t, 3, arrow, "code", &ok);
         uint32_t detail = (uint32_t)number(t, 3, arrow, "detail", &ok);

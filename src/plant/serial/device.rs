@@ -5,7 +5,9 @@
 //! emulator wraps it with a pseudo-terminal, a pacer and a plant.
 //!
 //! Time is a free-running 32-bit µs counter that may wrap (as on a microcontroller); intervals
-//! are taken as wrapping differences, and a "negative" one counts as zero.
+//! are taken as wrapping differences, and a "negative" one counts as zero. Sequence numbers
+//! wrap too (after 2³² samples, 49.7 days at 1 kHz): they are compared as wrapping
+//! differences (docs/protocol.md, "Sequence numbers and device time").
 
 use super::protocol::{
     error_code, kind, status, Frame, Identity, SampleFrame, MAX_PERIOD_US, SILENCE_STOP_US,
@@ -37,6 +39,8 @@ pub struct Device {
     last_cmd_us: u32,
     wd_tripped: bool,
     rx_error: bool,
+    /// A sample has been taken since START (sample 0 is not STALE and is at device time 0).
+    ticked: bool,
 }
 
 impl Device {
@@ -55,6 +59,7 @@ impl Device {
             last_cmd_us: 0,
             wd_tripped: false,
             rx_error: false,
+            ticked: false,
         }
     }
 
@@ -83,6 +88,13 @@ impl Device {
 
     pub fn watchdog_tripped(&self) -> bool {
         self.wd_tripped
+    }
+
+    /// Set the sequence number of the next sample, as if that many ticks had passed unseen.
+    /// For the shared vectors (the wrap of the sequence number) and the emulator's fault
+    /// injection (a device that loses count); a real device never needs it.
+    pub fn seek_seq(&mut self, seq: u32) {
+        self.seq = seq;
     }
 
     fn error(code: u8, about: u8, detail: u32) -> Option<Frame> {
@@ -142,6 +154,7 @@ impl Device {
                 self.streaming = true;
                 self.seq = 0;
                 self.t_us = 0;
+                self.ticked = false;
                 self.answered = false;
                 self.rx_error = false;
                 self.last_cmd_us = now_us;
@@ -155,11 +168,13 @@ impl Device {
                 if !self.streaming {
                     return Device::error(error_code::NOT_STREAMING, kind::SET_VOLTAGE, seq);
                 }
-                if seq >= self.seq {
+                // Wrapping comparisons: "not sent yet" is at or ahead of the next sequence number.
+                if !self.ticked || seq.wrapping_sub(self.seq) as i32 >= 0 {
                     return Device::error(error_code::BAD_SEQUENCE, kind::SET_VOLTAGE, seq);
                 }
-                if self.answered && seq < self.last_answer {
-                    // Overtaken by a newer answer: the newest command wins.
+                if self.answered && (seq.wrapping_sub(self.last_answer) as i32) < 0 {
+                    // Overtaken by a newer answer: the newest command wins. An answer with the
+                    // same sequence number as the one held replaces it (the host's exit 0 V).
                     return None;
                 }
                 let held = v_uv.clamp(self.id.v_min_uv, self.id.v_max_uv);
@@ -222,14 +237,19 @@ impl Device {
         if !self.streaming {
             return None;
         }
-        if self.seq == 0 {
+        // Device time in 64 bits from the wrapping 32-bit clock: the sum of tick-to-tick
+        // differences, each far below 2³¹ µs.
+        let first = !self.ticked;
+        if first {
             self.t_us = 0;
         } else {
             self.t_us += elapsed_us(now_us, self.last_tick_us) as u64;
         }
+        self.ticked = true;
         self.last_tick_us = now_us;
         let mut st = 0u16;
-        if self.seq > 0 && !(self.answered && self.last_answer == self.seq - 1) {
+        let answered_previous = self.answered && self.last_answer == self.seq.wrapping_sub(1);
+        if !first && !answered_previous {
             st |= status::STALE;
         }
         if self.wd_tripped {

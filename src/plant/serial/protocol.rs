@@ -1,4 +1,5 @@
-//! Protocol v1 of the ppybench serial DAQ: CRC-32C, COBS framing and the frame layouts.
+//! Protocol v1 of the ppybench serial DAQ (document revision 1.1): CRC-32C, COBS framing and
+//! the frame layouts.
 //!
 //! `docs/protocol.md` is the specification; `firmware/ppy_protocol.c` is the same thing in C
 //! for the device, and both are checked against `firmware/test/vectors.txt`.
@@ -11,9 +12,11 @@ use std::fmt;
 pub const PROTOCOL_VERSION: u8 = 1;
 /// The fastest sample rate protocol v1 allows, Hz.
 pub const MAX_RATE_HZ: u32 = 1000;
-/// Shortest and longest sample period a CONFIGURE may ask for, µs.
+/// Shortest and longest sample period a CONFIGURE may ask for, µs. The longest is half the
+/// watchdog: a host answering every sample then feeds the watchdog with margin (v1.1; the
+/// first revision allowed 1 s, which no host could keep alive).
 pub const MIN_PERIOD_US: u32 = 1_000_000 / MAX_RATE_HZ;
-pub const MAX_PERIOD_US: u32 = 1_000_000;
+pub const MAX_PERIOD_US: u32 = WATCHDOG_US / 2;
 /// No SET_VOLTAGE for this long: the device drives 0 V.
 pub const WATCHDOG_US: u32 = 100_000;
 /// No SET_VOLTAGE for this long: the device stops streaming (fatal ERROR WATCHDOG_STOP).
@@ -68,6 +71,21 @@ pub mod error_code {
 
     pub fn is_fatal(code: u8) -> bool {
         code & 0x80 != 0
+    }
+
+    /// The code's name as docs/protocol.md spells it (`BAD_SEQUENCE`), `0xNN` for others.
+    pub fn name(code: u8) -> String {
+        match code {
+            BAD_FRAME => "BAD_FRAME".into(),
+            BAD_RATE => "BAD_RATE".into(),
+            NOT_CONFIGURED => "NOT_CONFIGURED".into(),
+            NOT_STREAMING => "NOT_STREAMING".into(),
+            BUSY => "BUSY".into(),
+            BAD_SEQUENCE => "BAD_SEQUENCE".into(),
+            WATCHDOG_STOP => "WATCHDOG_STOP".into(),
+            SENSOR_FAULT => "SENSOR_FAULT".into(),
+            other => format!("{other:#04x}"),
+        }
     }
 
     pub fn describe(code: u8) -> &'static str {
