@@ -32,6 +32,11 @@ pub struct RunArgs {
     /// Serial baud rate.
     #[arg(long, value_name = "B")]
     pub baud: Option<u32>,
+    /// Serial DAQ on a loaded host: real-time scheduling (SCHED_FIFO) for the sampling and
+    /// serial reader threads and locked memory (plant.realtime = true); a refusal is reported
+    /// on stderr and the run goes on at normal priority.
+    #[arg(long)]
+    pub realtime: bool,
     /// Run length: 100s, 30m, 4h, or plain seconds.
     #[arg(long, short, value_name = "DUR", value_parser = parse_duration, allow_hyphen_values = true)]
     pub duration: Option<f64>,
@@ -116,7 +121,13 @@ impl RunArgs {
             port: self.port.clone(),
             baud: self.baud,
             theta_file: self.theta.clone(),
-            sets: self.sets.clone(),
+            // First, so that an explicit --set plant.realtime=… still has the last word.
+            sets: self
+                .realtime
+                .then(|| "plant.realtime=true".to_string())
+                .into_iter()
+                .chain(self.sets.iter().cloned())
+                .collect(),
         }
     }
 

@@ -3,6 +3,7 @@
 //! Device-timed: the plant owns the clock. Each tick it delivers a [`Sample`] and then takes
 //! the voltage to hold until the next tick. Nothing closes the loop on host sleeps.
 
+pub mod realtime;
 pub mod sim;
 
 use anyhow::Result;
@@ -52,6 +53,10 @@ pub mod flags {
     /// The estimator's bound on P acts: a direction of θ̂ is held by the prior (stabilized
     /// forgetting), or the trace cap scaled P (see `control::estimator`).
     pub const P_BOUND: u32 = 1 << 7;
+    /// The sensor reading is at the end of its range (serial DAQ status OVERRANGE): `y_mm` is
+    /// the clipped reading, logged as such in `yraw_mm`; the runner treats the sample as
+    /// missing for control and estimation (it holds the last filtered output).
+    pub const OVERRANGE: u32 = 1 << 8;
 }
 
 /// One measurement from the plant.
@@ -69,15 +74,37 @@ impl Sample {
     pub fn is_missing(&self) -> bool {
         self.flags & (flags::MISSING | flags::CORRUPT) != 0
     }
+
+    /// No reading the controller may use: missing, corrupt, or at the end of the sensor's
+    /// range.
+    pub fn is_unusable(&self) -> bool {
+        self.flags & (flags::MISSING | flags::CORRUPT | flags::OVERRANGE) != 0
+    }
 }
 
 /// Counters a plant keeps about its link (zero for the simulated plant).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LinkCounters {
+    /// Frames discarded as line noise: CRC mismatch, invalid COBS, too short or too long.
     pub crc_errors: u64,
+    /// Frames whose CRC held but whose type or length was wrong (a protocol mismatch).
+    pub protocol_errors: u64,
+    /// Breaks in the sequence numbers: gaps (lost samples) and stale duplicates.
     pub sequence_gaps: u64,
+    /// Samples the device flagged STALE or WATCHDOG: the host's answer came too late.
     pub late_answers: u64,
     pub missing_samples: u64,
+    /// Commands the host clamped to the device's range before sending them.
+    pub clamped_commands: u64,
+    /// Non-fatal ERROR frames from the device by code: index = the code (1…6, see
+    /// docs/protocol.md §5), index 0 = any other code. Fatal ones stop the run instead.
+    pub device_errors: [u64; 8],
+    /// The device did not acknowledge STOP at shutdown (the output is then at 0 V only by
+    /// the exit SET_VOLTAGE and the device's watchdog).
+    pub stop_ack_missing: bool,
+    /// 99th percentile and largest host answer latency (sample decoded → answer written), µs.
+    pub answer_p99_us: u64,
+    pub answer_max_us: u64,
 }
 
 /// Why a plant could not deliver a sample (the run stops safely on any of these).
@@ -89,6 +116,10 @@ pub enum PlantStop {
     HangUp(String),
     /// The device reported an error.
     DeviceError(String),
+    /// The plant can no longer say what the actuator does: a sequence number or device time
+    /// that jumped, or more missing (or overrange) samples in a row than `plant.max_missing_run`.
+    /// The run stops before the controller sees an invented sample beyond that bound.
+    Blind(String),
 }
 
 impl std::fmt::Display for PlantStop {
@@ -97,6 +128,7 @@ impl std::fmt::Display for PlantStop {
             PlantStop::Stall(s) => write!(f, "stall: {s}"),
             PlantStop::HangUp(s) => write!(f, "hang-up: {s}"),
             PlantStop::DeviceError(s) => write!(f, "device error: {s}"),
+            PlantStop::Blind(s) => write!(f, "blind: {s}"),
         }
     }
 }
@@ -146,8 +178,28 @@ pub struct PlantConfig {
     pub baud: u32,
     /// Serial DAQ: no sample for this long stops the run as a stall, s. The device's own
     /// watchdog has already dropped it to 0 V after 100 ms without an answer, so a longer
-    /// wait (for a heavily loaded host) costs no safety.
+    /// wait (for a heavily loaded host) costs no safety. At least two sample periods; a
+    /// sequence gap longer than this (in samples) also stops the run.
     pub stall_timeout_s: f64,
+    /// Serial DAQ: the most samples in a row the controller may run on without a reading
+    /// (missing, corrupt or overrange; it holds the last filtered output over them), samples.
+    /// One more stops the run ("blind"); 0 stops it at the first missing sample.
+    #[serde(skip_serializing_if = "is_default_missing_run")]
+    pub max_missing_run: u64,
+    /// Serial DAQ: ask for real-time scheduling (SCHED_FIFO) of the sampling and serial
+    /// reader threads and lock the process's memory (`--realtime`); refusals are reported on
+    /// stderr and the run goes on at normal priority.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub realtime: bool,
+}
+
+/// Default of `plant.max_missing_run`, samples (50 ms at 1 kHz).
+pub const DEFAULT_MAX_MISSING_RUN: u64 = 50;
+
+// Left out of the resolved profile at their defaults, so that logs of runs that do not set
+// them read as before.
+fn is_default_missing_run(n: &u64) -> bool {
+    *n == DEFAULT_MAX_MISSING_RUN
 }
 
 impl Default for PlantConfig {
@@ -158,13 +210,21 @@ impl Default for PlantConfig {
             port: String::new(),
             baud: 115_200,
             stall_timeout_s: 0.1,
+            max_missing_run: DEFAULT_MAX_MISSING_RUN,
+            realtime: false,
         }
     }
 }
 
 impl PlantConfig {
-    /// A sample rate within 0…10 kHz, a baud rate, a stall timeout within 0…60 s.
+    /// A sample rate within 0…10 kHz, a baud rate, a stall timeout within 0…60 s, a
+    /// missing-sample bound of at most a million samples.
     pub fn validate(&self) -> Result<(), Invalid> {
+        check(
+            self.max_missing_run <= 1_000_000,
+            "max_missing_run",
+            "must be <= 1000000 samples",
+        )?;
         positive("sample_rate_hz", self.sample_rate_hz)?;
         check(
             self.sample_rate_hz <= 10_000.0,

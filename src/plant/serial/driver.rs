@@ -2,10 +2,13 @@
 //!
 //! A reader thread decodes frames and hands them over a channel; the runner's thread answers
 //! each sample with a SET_VOLTAGE. Lost samples come out as `flags::MISSING` samples, in
-//! order, never interpolated. No sample for `stall_timeout`, or a hang-up, is a `PlantStop`.
+//! order, never interpolated, and never more in a row than `plant.max_missing_run`. No
+//! sample for `stall_timeout` (once every byte the OS holds has been read), a hang-up, a
+//! fatal device error, or a sequence number or device time that jumps is a `PlantStop`.
+//! docs/protocol.md §7 and §10 say what the host does and when; this follows them.
 
 use std::io::{ErrorKind, Read, Write};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -15,22 +18,37 @@ use anyhow::{anyhow, bail, Context, Result};
 use serialport::{ClearBuffer, SerialPort};
 
 use super::protocol::{
-    error_code, kind, status, Decoder, Frame, Identity, SampleFrame, MAX_RATE_HZ, PROTOCOL_VERSION,
+    error_code, kind, status, Decoder, Frame, FrameError, Identity, SampleFrame, MAX_PERIOD_US,
+    MAX_RATE_HZ, PROTOCOL_VERSION, WATCHDOG_US,
 };
 use super::{LatencyHistogram, LatencyStats};
-use crate::plant::PlantConfig;
-use crate::plant::{flags, LinkCounters, Plant, PlantStop, Sample};
+use crate::plant::{flags, realtime, LinkCounters, Plant, PlantStop, Sample};
+use crate::plant::{PlantConfig, DEFAULT_MAX_MISSING_RUN};
 
 /// How the host talks to the DAQ.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SerialConfig {
-    /// Samples per second; 1e6 / rate must be a whole number of µs.
+    /// Samples per second; 1e6 / rate must be a whole number of µs, the period at most 50 ms.
     pub sample_rate_hz: f64,
-    /// How long to wait for the device to answer HELLO, CONFIGURE, HEARTBEAT, START, STOP.
+    /// How long to wait for the device to answer HELLO, CONFIGURE, HEARTBEAT, START.
     pub handshake_timeout: Duration,
-    /// No sample for this long is a stall.
+    /// Resend HELLO, CONFIGURE, HEARTBEAT and START this often until answered.
+    pub retry_interval: Duration,
+    /// No sample for this long is a stall; a sequence gap longer than this (in samples)
+    /// stops the run too.
     pub stall_timeout: Duration,
+    /// The most missing (or overrange) samples in a row delivered to the runner.
+    pub max_missing_run: u64,
+    /// Wait this long for the ACK of STOP at shutdown (STOP is sent twice at most).
+    pub stop_ack_timeout: Duration,
+    /// SCHED_FIFO for the reader and sampling threads, memory locked.
+    pub realtime: bool,
 }
+
+/// Longest the host waits, past the stall deadline, for the reader to report the line quiet.
+const DRAIN_WAIT: Duration = Duration::from_secs(1);
+/// The reader's read timeout: how soon it notices a stop request or a quiet line.
+const READ_TIMEOUT: Duration = Duration::from_millis(20);
 
 impl SerialConfig {
     pub fn new(sample_rate_hz: f64) -> SerialConfig {
@@ -38,29 +56,56 @@ impl SerialConfig {
             sample_rate_hz,
             // Boards that reset when the port opens (DTR) need about 1.6 s to boot.
             handshake_timeout: Duration::from_secs(2),
+            retry_interval: Duration::from_millis(200),
             stall_timeout: Duration::from_millis(100),
+            max_missing_run: DEFAULT_MAX_MISSING_RUN,
+            stop_ack_timeout: Duration::from_millis(200),
+            realtime: false,
         }
     }
 
     pub fn from_plant_config(plant: &PlantConfig) -> SerialConfig {
         SerialConfig {
             stall_timeout: Duration::from_secs_f64(plant.stall_timeout_s),
+            max_missing_run: plant.max_missing_run,
+            realtime: plant.realtime,
             ..SerialConfig::new(plant.sample_rate_hz)
         }
     }
 
-    /// The sample period in whole µs, or why the rate cannot be asked of a v1 device.
+    /// The sample period in whole µs, or why the rate cannot be asked of a v1 device: above
+    /// 1 kHz, not a whole number of µs, or a period the device's watchdog (100 ms without an
+    /// answer: 0 V) and the stall timeout (two periods at least) cannot cover.
     pub fn period_us(&self) -> Result<u32> {
         let rate = self.sample_rate_hz;
         if !(rate.is_finite() && rate > 0.0 && rate <= MAX_RATE_HZ as f64) {
             bail!("plant.sample_rate_hz = {rate}: protocol v1 streams at up to {MAX_RATE_HZ} Hz");
         }
         let period = 1e6 / rate;
+        if period > MAX_PERIOD_US as f64 {
+            bail!(
+                "plant.sample_rate_hz = {rate}: a period of {:.0} ms is longer than protocol v1.1 \
+                 allows ({} ms, i.e. {} Hz and faster): the device's watchdog drives 0 V after \
+                 {} ms without an answer",
+                period / 1e3,
+                MAX_PERIOD_US / 1000,
+                1_000_000 / MAX_PERIOD_US,
+                WATCHDOG_US / 1000
+            );
+        }
         let whole = period.round();
         if (period - whole).abs() > 1e-6 * period || whole < 1.0 || whole > u32::MAX as f64 {
             bail!(
                 "plant.sample_rate_hz = {rate}: the period {period:.3} µs is not a whole number \
                  of µs (try 1000, 500, 250, 200, 100 Hz)"
+            );
+        }
+        let stall = self.stall_timeout.as_secs_f64();
+        if stall < 2.0 * whole * 1e-6 {
+            bail!(
+                "plant.stall_timeout_s = {stall} s is shorter than two sample periods ({:.1} ms \
+                 at {rate} Hz): one late sample would stop the run as a stall; raise it or the rate",
+                2.0 * whole * 1e-3
             );
         }
         Ok(whole as u32)
@@ -79,8 +124,17 @@ pub struct DeviceReport {
 
 enum Event {
     Frame(Frame, Instant),
-    Bad,
+    Bad(FrameError),
     HangUp(String),
+}
+
+/// What the reader thread shares with the plant.
+#[derive(Debug, Default)]
+struct Shared {
+    stop: AtomicBool,
+    /// Reads that timed out with nothing to read: each one proves every byte that came
+    /// before it has been decoded and sent over the channel.
+    idle_reads: AtomicU64,
 }
 
 /// The sample the next `apply` answers.
@@ -90,15 +144,26 @@ struct Current {
     arrived: Option<Instant>,
 }
 
+/// How START was confirmed.
+enum Started {
+    Ack,
+    /// The ACK was lost, but the device streams: its first sample is the confirmation.
+    Sample(SampleFrame, Instant),
+    /// A resent START found the device streaming: the first one got through.
+    Busy,
+}
+
 pub struct SerialPlant {
     port_name: String,
     port: Box<dyn SerialPort>,
     events: Receiver<Event>,
     reader: Option<JoinHandle<()>>,
-    stop_reader: Arc<AtomicBool>,
+    shared: Arc<Shared>,
     id: Identity,
     cfg: SerialConfig,
     period_us: u32,
+    /// The stall timeout in sample periods: the longest sequence gap taken as lost samples.
+    stall_samples: u64,
     rtt: Duration,
     started: bool,
     shut: bool,
@@ -107,12 +172,16 @@ pub struct SerialPlant {
     expected: u32,
     /// A sample that arrived after a gap, delivered once the gap is filled with MISSING ones.
     pending: Option<(SampleFrame, Instant)>,
+    /// A sample that confirmed START in place of its lost ACK, delivered first.
+    early: Option<(SampleFrame, Instant)>,
     /// Of the missing samples still to deliver, how many to flag CORRUPT.
     corrupt_budget: u64,
     /// Frames rejected since the last good sample.
     bad_since_sample: u64,
-    /// Sequence and device time of the last delivered sample (times for MISSING ones).
-    base: (u32, u64),
+    /// Sequence number and device time of the last sample received (None before the first).
+    base: Option<(u32, u64)>,
+    /// Missing or overrange samples delivered in a row.
+    unusable_run: u64,
     last_arrival: Instant,
     current: Option<Current>,
     counters: LinkCounters,
@@ -138,11 +207,11 @@ fn open_error(port: &str, e: serialport::Error) -> anyhow::Error {
     }
 }
 
-fn read_loop(mut port: Box<dyn SerialPort>, tx: Sender<Event>, stop: Arc<AtomicBool>) {
+fn read_loop(mut port: Box<dyn SerialPort>, tx: Sender<Event>, shared: Arc<Shared>) {
     let mut buf = [0u8; 1024];
     let mut decoder = Decoder::new();
     let mut eof_reads = 0u32;
-    while !stop.load(Ordering::Relaxed) {
+    while !shared.stop.load(Ordering::Relaxed) {
         match port.read(&mut buf) {
             // A port that polls readable and reads nothing has hung up.
             Ok(0) => {
@@ -159,7 +228,7 @@ fn read_loop(mut port: Box<dyn SerialPort>, tx: Sender<Event>, stop: Arc<AtomicB
                 decoder.push(&buf[..n], |r| {
                     let ev = match r {
                         Ok(f) => Event::Frame(f, now),
-                        Err(_) => Event::Bad,
+                        Err(e) => Event::Bad(e),
                     };
                     gone |= tx.send(ev).is_err();
                 });
@@ -168,7 +237,10 @@ fn read_loop(mut port: Box<dyn SerialPort>, tx: Sender<Event>, stop: Arc<AtomicB
                 }
             }
             Err(e) => match e.kind() {
-                ErrorKind::TimedOut | ErrorKind::Interrupted | ErrorKind::WouldBlock => {}
+                ErrorKind::TimedOut | ErrorKind::WouldBlock => {
+                    shared.idle_reads.fetch_add(1, Ordering::Release);
+                }
+                ErrorKind::Interrupted => {}
                 _ => {
                     let _ = tx.send(Event::HangUp(e.to_string()));
                     return;
@@ -180,7 +252,7 @@ fn read_loop(mut port: Box<dyn SerialPort>, tx: Sender<Event>, stop: Arc<AtomicB
 
 impl SerialPlant {
     /// The port, baud rate and sample rate of the `[plant]` section (`port`, `baud`,
-    /// `sample_rate_hz`, `stall_timeout_s`).
+    /// `sample_rate_hz`, `stall_timeout_s`, `max_missing_run`, `realtime`).
     pub fn from_config(p: &PlantConfig) -> Result<SerialPlant> {
         if p.port.trim().is_empty() {
             bail!("plant.port is empty: give the DAQ's port (--port PATH; `ppybench ports` lists them)");
@@ -204,21 +276,48 @@ impl SerialPlant {
             .map_err(|e| anyhow!("serial port {port}: cannot clone the handle: {e}"))?;
         // Short read timeouts keep the reader responsive to shutdown.
         reader_port
-            .set_timeout(Duration::from_millis(20))
+            .set_timeout(READ_TIMEOUT)
             .map_err(|e| anyhow!("serial port {port}: {e}"))?;
+        if cfg.realtime {
+            match realtime::lock_memory() {
+                Ok(()) => eprintln!("ppybench: --realtime: memory locked"),
+                Err(why) => eprintln!("ppybench: --realtime: {why}"),
+            }
+        }
         let (tx, events) = mpsc::channel();
-        let stop_reader = Arc::new(AtomicBool::new(false));
-        let stop = stop_reader.clone();
+        let shared = Arc::new(Shared::default());
+        let reader_shared = shared.clone();
+        let (rt_tx, rt_rx) = mpsc::channel();
+        let rt = cfg.realtime;
         let reader = std::thread::Builder::new()
             .name("serial-reader".into())
-            .spawn(move || read_loop(reader_port, tx, stop))
+            .spawn(move || {
+                if rt {
+                    let _ = rt_tx.send(realtime::fifo(realtime::READER_PRIORITY));
+                }
+                read_loop(reader_port, tx, reader_shared)
+            })
             .context("cannot start the serial reader thread")?;
+        if rt {
+            match rt_rx.recv() {
+                Ok(Ok(())) => eprintln!(
+                    "ppybench: --realtime: serial reader at SCHED_FIFO {}, sampling thread at {}",
+                    realtime::READER_PRIORITY,
+                    realtime::SAMPLER_PRIORITY
+                ),
+                Ok(Err(why)) => eprintln!(
+                    "ppybench: --realtime: serial reader: {why}; running at normal priority"
+                ),
+                Err(_) => {}
+            }
+        }
+        let stall_samples = (cfg.stall_timeout.as_micros() / period_us as u128) as u64;
         let mut plant = SerialPlant {
             port_name: port.to_string(),
             port: handle,
             events,
             reader: Some(reader),
-            stop_reader,
+            shared,
             id: Identity {
                 version: 0,
                 firmware: [0; 3],
@@ -230,15 +329,18 @@ impl SerialPlant {
             },
             cfg: cfg.clone(),
             period_us,
+            stall_samples,
             rtt: Duration::ZERO,
             started: false,
             shut: false,
             stopped: None,
             expected: 0,
             pending: None,
+            early: None,
             corrupt_budget: 0,
             bad_since_sample: 0,
-            base: (0, 0),
+            base: None,
+            unusable_run: 0,
             last_arrival: Instant::now(),
             current: None,
             counters: LinkCounters::default(),
@@ -265,8 +367,8 @@ impl SerialPlant {
             self.send(Frame::Hello {
                 version: PROTOCOL_VERSION,
             })?;
-            let retry = (Instant::now() + Duration::from_millis(200)).min(deadline);
-            if let Some(id) = self.wait_for(retry, |f| match f {
+            let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
+            if let Some(id) = self.wait_for(retry, |f, _| match f {
                 Frame::Id(id) => Some(*id),
                 _ => None,
             })? {
@@ -294,6 +396,21 @@ impl SerialPlant {
                 id.y_pm_per_count
             );
         }
+        if id.v_min_uv > 0 || id.v_max_uv < 0 {
+            bail!(
+                "the device on {port} reports an output range of {:.3}…{:.3} V, which does not \
+                 contain 0 V: its idle output, the watchdog's and the host's exit 0 V would be \
+                 clamped to {:.3} V. A v1 device must have v_min_uv <= 0 <= v_max_uv",
+                id.v_min_uv as f64 * 1e-6,
+                id.v_max_uv as f64 * 1e-6,
+                if id.v_min_uv > 0 {
+                    id.v_min_uv
+                } else {
+                    id.v_max_uv
+                } as f64
+                    * 1e-6
+            );
+        }
         if self.period_us < id.min_period_us() {
             bail!(
                 "plant.sample_rate_hz = {} exceeds what the device on {port} can stream ({} Hz)",
@@ -303,68 +420,100 @@ impl SerialPlant {
         }
         self.id = id;
         let period_us = self.period_us;
-        self.send(Frame::Configure { period_us })?;
-        self.expect_ack(kind::CONFIGURE, "CONFIGURE")?;
-        self.nonce = self.nonce.wrapping_add(1);
-        let nonce = self.nonce;
-        let sent = Instant::now();
-        self.send(Frame::Heartbeat { nonce })?;
-        let until = sent + self.cfg.handshake_timeout;
-        if self
-            .wait_for(until, |f| {
-                matches!(f, Frame::HeartbeatEcho { nonce: n } if *n == nonce).then_some(())
-            })?
-            .is_none()
-        {
-            bail!("the device on {port} did not echo HEARTBEAT");
+        // CONFIGURE is idempotent before START: resent until acknowledged.
+        self.request(
+            Frame::Configure { period_us },
+            "CONFIGURE",
+            |f, _| match *f {
+                Frame::Ack { of } if of == kind::CONFIGURE => Some(Ok(())),
+                Frame::Error {
+                    code,
+                    about,
+                    detail,
+                } if about == kind::CONFIGURE || error_code::is_fatal(code) => {
+                    Some(Err((code, detail)))
+                }
+                _ => None,
+            },
+        )?;
+        // One round trip for the log header; a lost echo is retried with a new nonce.
+        let first = self.nonce.wrapping_add(1);
+        let deadline = Instant::now() + timeout;
+        let mut sent_at = Vec::new();
+        loop {
+            self.nonce = self.nonce.wrapping_add(1);
+            let nonce = self.nonce;
+            sent_at.push(Instant::now());
+            self.send(Frame::Heartbeat { nonce })?;
+            let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
+            let last = self.nonce;
+            if let Some((n, at)) = self.wait_for(retry, |f, at| match *f {
+                Frame::HeartbeatEcho { nonce: n }
+                    if n.wrapping_sub(first) <= last.wrapping_sub(first) =>
+                {
+                    Some((n, at))
+                }
+                _ => None,
+            })? {
+                let sent = sent_at[n.wrapping_sub(first) as usize];
+                self.rtt = at.saturating_duration_since(sent);
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                bail!(
+                    "the device on {port} did not echo HEARTBEAT within {} ms",
+                    timeout.as_millis()
+                );
+            }
         }
-        self.rtt = sent.elapsed();
-        Ok(())
     }
 
-    /// Wait for ACK of `what`, or turn the device's ERROR into a clear message.
-    fn expect_ack(&mut self, of: u8, what: &str) -> Result<()> {
-        let until = Instant::now() + self.cfg.handshake_timeout;
-        let answer = self.wait_for(until, |f| match *f {
-            Frame::Ack { of: o } if o == of => Some(Ok(())),
-            Frame::Error {
-                code,
-                about,
-                detail,
-            } if about == of || error_code::is_fatal(code) => Some(Err((code, detail))),
-            _ => None,
-        })?;
-        match answer {
-            Some(Ok(())) => Ok(()),
-            Some(Err((code, detail))) => bail!(
-                "the device on {} refused {what}: {} (code {code:#04x}, detail {detail})",
-                self.port_name,
-                error_code::describe(code)
-            ),
-            None => bail!(
-                "the device on {} did not acknowledge {what} within {} ms",
-                self.port_name,
-                self.cfg.handshake_timeout.as_millis()
-            ),
+    /// Send `frame` and wait for `answer` to accept a reply, resending it every retry
+    /// interval until the handshake timeout; `Err((code, detail))` from `answer` is the
+    /// device's refusal, turned into a clear message.
+    fn request<T>(
+        &mut self,
+        frame: Frame,
+        what: &str,
+        mut answer: impl FnMut(&Frame, Instant) -> Option<std::result::Result<T, (u8, u32)>>,
+    ) -> Result<T> {
+        let deadline = Instant::now() + self.cfg.handshake_timeout;
+        loop {
+            self.send(frame)?;
+            let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
+            match self.wait_for(retry, &mut answer)? {
+                Some(Ok(t)) => return Ok(t),
+                Some(Err((code, detail))) => bail!(
+                    "the device on {} refused {what}: {} (code {code:#04x}, detail {detail})",
+                    self.port_name,
+                    error_code::describe(code)
+                ),
+                None if Instant::now() >= deadline => bail!(
+                    "the device on {} did not acknowledge {what} within {} ms",
+                    self.port_name,
+                    self.cfg.handshake_timeout.as_millis()
+                ),
+                None => {}
+            }
         }
     }
 
-    /// Take events until `want` accepts a frame or `until` passes; other frames are dropped
-    /// (samples of an old session, stray answers).
+    /// Take events until `want` accepts a frame (with its arrival time) or `until` passes;
+    /// other frames are dropped (samples of an old session, stray answers).
     fn wait_for<T>(
         &mut self,
         until: Instant,
-        mut want: impl FnMut(&Frame) -> Option<T>,
+        mut want: impl FnMut(&Frame, Instant) -> Option<T>,
     ) -> Result<Option<T>> {
         loop {
             let left = until.saturating_duration_since(Instant::now());
             match self.events.recv_timeout(left) {
-                Ok(Event::Frame(f, _)) => {
-                    if let Some(t) = want(&f) {
+                Ok(Event::Frame(f, at)) => {
+                    if let Some(t) = want(&f, at) {
                         return Ok(Some(t));
                     }
                 }
-                Ok(Event::Bad) => self.counters.crc_errors += 1,
+                Ok(Event::Bad(e)) => self.count_bad(&e),
                 Ok(Event::HangUp(why)) => {
                     return Err(self.stop(PlantStop::HangUp(format!("{}: {why}", self.port_name))))
                 }
@@ -376,6 +525,15 @@ impl SerialPlant {
                     ))))
                 }
             }
+        }
+    }
+
+    fn count_bad(&mut self, e: &FrameError) {
+        if e.crc_was_good() {
+            self.counters.protocol_errors += 1;
+        } else {
+            self.counters.crc_errors += 1;
+            self.bad_since_sample += 1;
         }
     }
 
@@ -407,11 +565,35 @@ impl SerialPlant {
         r
     }
 
+    /// START, resent until confirmed: by its ACK, by a sample (the ACK was lost), or by BUSY
+    /// (an earlier START got through). Idempotent: a streaming device never restarts on it.
     fn start(&mut self) -> Result<()> {
-        self.send(Frame::Start)?;
-        self.expect_ack(kind::START, "START")?;
+        if self.cfg.realtime {
+            if let Err(why) = realtime::fifo(realtime::SAMPLER_PRIORITY) {
+                eprintln!("ppybench: --realtime: sampling thread: {why}");
+            }
+        }
+        let started = self.request(Frame::Start, "START", |f, at| match *f {
+            Frame::Ack { of } if of == kind::START => Some(Ok(Started::Ack)),
+            Frame::Sample(s) => Some(Ok(Started::Sample(s, at))),
+            Frame::Error {
+                code: error_code::BUSY,
+                about: kind::START,
+                ..
+            } => Some(Ok(Started::Busy)),
+            Frame::Error {
+                code,
+                about,
+                detail,
+            } if about == kind::START || error_code::is_fatal(code) => Some(Err((code, detail))),
+            _ => None,
+        })?;
         self.started = true;
         self.last_arrival = Instant::now();
+        if let Started::Sample(s, at) = started {
+            self.early = Some((s, at));
+            self.last_arrival = at;
+        }
         Ok(())
     }
 
@@ -444,13 +626,15 @@ impl SerialPlant {
         let seq = self.expected;
         self.expected = self.expected.wrapping_add(1);
         self.counters.missing_samples += 1;
+        self.unusable_run += 1;
         let mut f = flags::MISSING;
         if self.corrupt_budget > 0 {
             self.corrupt_budget -= 1;
             f |= flags::CORRUPT;
         }
         self.current = Some(Current { seq, arrived: None });
-        let (base_seq, base_t) = self.base;
+        // From the last sample received (sample 0 at device time 0 before the first).
+        let (base_seq, base_t) = self.base.unwrap_or((0, 0));
         let t_us = base_t + seq.wrapping_sub(base_seq) as u64 * self.period_us as u64;
         Sample {
             t_s: t_us as f64 * 1e-6,
@@ -459,9 +643,9 @@ impl SerialPlant {
         }
     }
 
-    fn deliver(&mut self, s: SampleFrame, arrived: Instant) -> Sample {
+    fn deliver(&mut self, s: SampleFrame, arrived: Instant) -> Result<Sample> {
         self.expected = s.seq.wrapping_add(1);
-        self.base = (s.seq, s.t_us);
+        self.base = Some((s.seq, s.t_us));
         self.current = Some(Current {
             seq: s.seq,
             arrived: Some(arrived),
@@ -479,29 +663,199 @@ impl SerialPlant {
             v_applied: s.v_uv as f64 * 1e-6,
             status: s.status,
         });
-        Sample {
+        if s.status & status::OVERRANGE != 0 {
+            f |= flags::OVERRANGE;
+            self.unusable_run += 1;
+            if self.unusable_run > self.cfg.max_missing_run {
+                return Err(self.stop(PlantStop::Blind(format!(
+                    "{}: {} samples in a row without a usable reading (sample {} overrange: the \
+                     sensor at the end of its range): more than plant.max_missing_run = {}",
+                    self.port_name, self.unusable_run, s.seq, self.cfg.max_missing_run
+                ))));
+            }
+        } else {
+            self.unusable_run = 0;
+        }
+        Ok(Sample {
             t_s: s.t_us as f64 * 1e-6,
             y_mm: s.y as f64 * self.id.y_pm_per_count as f64 * 1e-9,
             flags: f,
-        }
+        })
     }
 
-    /// A sample frame off the wire: deliver it, or open a gap of MISSING samples before it.
-    fn arrive(&mut self, s: SampleFrame, arrived: Instant) -> Option<Sample> {
+    /// Device time must follow the sequence numbers: between two samples received,
+    /// `Δt = Δseq · period` within half a period plus 0.1 % (docs/protocol.md §6).
+    fn check_time(&mut self, s: &SampleFrame) -> Result<()> {
+        let period = self.period_us as i128;
+        let (base_seq, base_t, first) = match self.base {
+            Some((q, t)) => (q, t, false),
+            None => (0, 0, true),
+        };
+        let dseq = s.seq.wrapping_sub(base_seq) as i128;
+        let want = dseq * period;
+        let got = s.t_us as i128 - base_t as i128;
+        let tol = period / 2 + want / 1000;
+        if (got - want).abs() <= tol && (first || got > 0) {
+            return Ok(());
+        }
+        let after = if first {
+            "the start (sample 0 is at device time 0)".to_string()
+        } else {
+            format!("sample {base_seq} at {base_t} µs")
+        };
+        Err(self.stop(PlantStop::Blind(format!(
+            "{}: device time jumped: sample {} at t = {} µs, {dseq} periods of {period} µs after \
+             {after}, should be {want} ± {tol} µs after it: the device's clock disagrees with its \
+             sequence numbers",
+            self.port_name, s.seq, s.t_us
+        ))))
+    }
+
+    /// A sample frame off the wire: deliver it, open a gap of MISSING samples before it, or
+    /// stop the run when the gap or the device time says the host has lost track.
+    fn arrive(&mut self, s: SampleFrame, arrived: Instant) -> Result<Option<Sample>> {
         let ahead = s.seq.wrapping_sub(self.expected) as i32;
         let bad = std::mem::take(&mut self.bad_since_sample);
         if ahead < 0 {
+            let back = ahead.unsigned_abs() as u64;
+            if back > self.stall_samples {
+                return Err(self.stop(PlantStop::Blind(format!(
+                    "{}: the sequence number went back by {back} (sample {} after {}): the \
+                     device restarted or lost count",
+                    self.port_name,
+                    s.seq,
+                    self.expected.wrapping_sub(1)
+                ))));
+            }
             // Older than what was delivered: a duplicate; never deliver time backwards.
             self.counters.sequence_gaps += 1;
-            return None;
+            return Ok(None);
         }
+        let ahead = ahead as u64;
+        if ahead > self.stall_samples {
+            return Err(self.stop(PlantStop::Blind(format!(
+                "{}: the sequence number jumped by {} (sample {} after {}), more than the stall \
+                 timeout covers ({} samples of {} µs): the device lost count, or the host \
+                 lost that much of the stream",
+                self.port_name,
+                ahead + 1,
+                s.seq,
+                self.expected.wrapping_sub(1),
+                self.stall_samples,
+                self.period_us
+            ))));
+        }
+        self.check_time(&s)?;
         if ahead == 0 {
-            return Some(self.deliver(s, arrived));
+            return self.deliver(s, arrived).map(Some);
+        }
+        if self.unusable_run + ahead > self.cfg.max_missing_run {
+            return Err(self.stop(PlantStop::Blind(format!(
+                "{}: {ahead} samples lost before sample {}{}: more than plant.max_missing_run = \
+                 {} samples in a row without a reading",
+                self.port_name,
+                s.seq,
+                if self.unusable_run > 0 {
+                    format!(" after {} already missing or overrange", self.unusable_run)
+                } else {
+                    String::new()
+                },
+                self.cfg.max_missing_run
+            ))));
         }
         self.counters.sequence_gaps += 1;
-        self.corrupt_budget = bad.min(ahead as u64);
+        self.corrupt_budget = bad.min(ahead);
         self.pending = Some((s, arrived));
-        Some(self.missing())
+        Ok(Some(self.missing()))
+    }
+
+    /// Past the stall deadline: before calling it a stall, wait until the reader has come
+    /// back from a read that found nothing (so every byte the OS held has been decoded and
+    /// sent here), then look once more. A host that was paused (SIGSTOP, a scheduling gap)
+    /// finds its buffered samples this way instead of reporting the device stalled.
+    fn drain(&mut self) -> Option<Event> {
+        let idle = self.shared.idle_reads.load(Ordering::Acquire);
+        let until = Instant::now() + DRAIN_WAIT;
+        loop {
+            match self.events.recv_timeout(Duration::from_millis(5)) {
+                Ok(ev) => return Some(ev),
+                Err(RecvTimeoutError::Disconnected) => {
+                    return Some(Event::HangUp("reader stopped".into()))
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    if self.shared.idle_reads.load(Ordering::Acquire) > idle {
+                        return self.events.try_recv().ok();
+                    }
+                    if Instant::now() >= until {
+                        return None;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The sample after `self.current`, from the events (the stall, error and hang-up rules).
+    fn next_from_events(&mut self) -> Result<Sample> {
+        loop {
+            let deadline = self.last_arrival + self.cfg.stall_timeout;
+            let left = deadline.saturating_duration_since(Instant::now());
+            let ev = match self.events.recv_timeout(left) {
+                Ok(ev) => ev,
+                Err(RecvTimeoutError::Timeout) => match self.drain() {
+                    Some(ev) => ev,
+                    None => {
+                        let ms = self.last_arrival.elapsed().as_millis();
+                        let last = match self.current {
+                            Some(c) => format!("after sample {}", c.seq),
+                            None => "before the first sample".into(),
+                        };
+                        return Err(self.stop(PlantStop::Stall(format!(
+                            "{}: no sample for {ms} ms ({last}; nothing left unread)",
+                            self.port_name
+                        ))));
+                    }
+                },
+                Err(RecvTimeoutError::Disconnected) => Event::HangUp("reader stopped".into()),
+            };
+            match ev {
+                Event::Frame(Frame::Sample(s), arrived) => {
+                    self.last_arrival = arrived;
+                    if let Some(sample) = self.arrive(s, arrived)? {
+                        return Ok(sample);
+                    }
+                }
+                Event::Frame(
+                    Frame::Error {
+                        code,
+                        about,
+                        detail,
+                    },
+                    _,
+                ) => {
+                    if error_code::is_fatal(code) {
+                        return Err(self.stop(PlantStop::DeviceError(format!(
+                            "{}: {} (code {code:#04x}, detail {detail})",
+                            self.port_name,
+                            error_code::describe(code)
+                        ))));
+                    }
+                    // Non-fatal: the device refused one frame and nothing changed; counted.
+                    let _ = about;
+                    let slot = if (1..8).contains(&code) {
+                        code as usize
+                    } else {
+                        0
+                    };
+                    self.counters.device_errors[slot] += 1;
+                }
+                // Late answers of the handshake (a retried CONFIGURE or START), stray IDs.
+                Event::Frame(_, _) => {}
+                Event::Bad(e) => self.count_bad(&e),
+                Event::HangUp(why) => {
+                    return Err(self.stop(PlantStop::HangUp(format!("{}: {why}", self.port_name))))
+                }
+            }
+        }
     }
 }
 
@@ -542,65 +896,16 @@ impl Plant for SerialPlant {
         if let Some((s, arrived)) = self.pending {
             if s.seq == self.expected {
                 self.pending = None;
-                return Ok(self.deliver(s, arrived));
+                return self.deliver(s, arrived);
             }
             return Ok(self.missing());
         }
-        loop {
-            let deadline = self.last_arrival + self.cfg.stall_timeout;
-            let left = deadline.saturating_duration_since(Instant::now());
-            match self.events.recv_timeout(left) {
-                Ok(Event::Frame(Frame::Sample(s), arrived)) => {
-                    self.last_arrival = arrived;
-                    if let Some(sample) = self.arrive(s, arrived) {
-                        return Ok(sample);
-                    }
-                }
-                Ok(Event::Frame(
-                    Frame::Error {
-                        code,
-                        about,
-                        detail,
-                    },
-                    _,
-                )) => {
-                    if error_code::is_fatal(code) {
-                        return Err(self.stop(PlantStop::DeviceError(format!(
-                            "{}: {} (code {code:#04x}, detail {detail})",
-                            self.port_name,
-                            error_code::describe(code)
-                        ))));
-                    }
-                    // Non-fatal: the device refused one frame (e.g. a SET it could not use).
-                    let _ = about;
-                }
-                Ok(Event::Frame(_, _)) => {}
-                Ok(Event::Bad) => {
-                    self.counters.crc_errors += 1;
-                    self.bad_since_sample += 1;
-                }
-                Ok(Event::HangUp(why)) => {
-                    return Err(self.stop(PlantStop::HangUp(format!("{}: {why}", self.port_name))))
-                }
-                Err(RecvTimeoutError::Timeout) => {
-                    let ms = self.last_arrival.elapsed().as_millis();
-                    let last = match self.current {
-                        Some(c) => format!("after sample {}", c.seq),
-                        None => "before the first sample".into(),
-                    };
-                    return Err(self.stop(PlantStop::Stall(format!(
-                        "{}: no sample for {ms} ms ({last})",
-                        self.port_name
-                    ))));
-                }
-                Err(RecvTimeoutError::Disconnected) => {
-                    return Err(self.stop(PlantStop::HangUp(format!(
-                        "{}: reader stopped",
-                        self.port_name
-                    ))))
-                }
+        if let Some((s, arrived)) = self.early.take() {
+            if let Some(sample) = self.arrive(s, arrived)? {
+                return Ok(sample);
             }
         }
+        self.next_from_events()
     }
 
     fn apply(&mut self, volts: f64) -> Result<f64> {
@@ -616,9 +921,12 @@ impl Plant for SerialPlant {
         let Some(cur) = self.current else {
             bail!("{}: apply() before the first next_sample()", self.port_name);
         };
-        let uv = (volts * 1e6)
-            .round()
-            .clamp(self.id.v_min_uv as f64, self.id.v_max_uv as f64) as i32;
+        let want = (volts * 1e6).round();
+        let held = want.clamp(self.id.v_min_uv as f64, self.id.v_max_uv as f64);
+        if held != want {
+            self.counters.clamped_commands += 1;
+        }
+        let uv = held as i32;
         self.send(Frame::SetVoltage {
             seq: cur.seq,
             v_uv: uv,
@@ -637,22 +945,33 @@ impl Plant for SerialPlant {
         let hung_up = matches!(self.stopped, Some(PlantStop::HangUp(_)));
         let mut result = Ok(());
         if !hung_up {
+            // 0 V as an answer with the sequence number of the last answer: it replaces the
+            // held command (v1.1: the same sequence number counts).
             if let (true, Some(cur)) = (self.started, self.current) {
                 result = self.send(Frame::SetVoltage {
                     seq: cur.seq,
                     v_uv: 0,
                 });
             }
-            if result.is_ok() {
+            // STOP, once more if its ACK does not come (a lost ACK, a corrupted STOP).
+            let mut acked = false;
+            for _ in 0..2 {
+                if result.is_err() || acked {
+                    break;
+                }
                 result = self.send(Frame::Stop);
+                if result.is_ok() {
+                    // A stalled device will not answer; its watchdog drives 0 V.
+                    let until = Instant::now() + self.cfg.stop_ack_timeout;
+                    acked = matches!(
+                        self.wait_for(until, |f, _| {
+                            matches!(f, Frame::Ack { of } if *of == kind::STOP).then_some(())
+                        }),
+                        Ok(Some(()))
+                    );
+                }
             }
-            if result.is_ok() {
-                // Best effort: a stalled device will not answer; its watchdog drives 0 V.
-                let until = Instant::now() + Duration::from_millis(200);
-                let _ = self.wait_for(until, |f| {
-                    matches!(f, Frame::Ack { of } if *of == kind::STOP).then_some(())
-                });
-            }
+            self.counters.stop_ack_missing = !acked;
         }
         self.close_reader();
         match result {
@@ -664,13 +983,17 @@ impl Plant for SerialPlant {
     }
 
     fn counters(&self) -> LinkCounters {
-        self.counters
+        LinkCounters {
+            answer_p99_us: self.latency.quantile_us(0.99),
+            answer_max_us: self.latency.stats().max_us,
+            ..self.counters
+        }
     }
 }
 
 impl SerialPlant {
     fn close_reader(&mut self) {
-        self.stop_reader.store(true, Ordering::Relaxed);
+        self.shared.stop.store(true, Ordering::Relaxed);
         if let Some(h) = self.reader.take() {
             let _ = h.join();
         }
@@ -695,5 +1018,23 @@ mod tests {
         assert!(err.to_string().contains("whole number"), "{err}");
         let err = SerialConfig::new(2000.0).period_us().unwrap_err();
         assert!(err.to_string().contains("1000 Hz"), "{err}");
+    }
+
+    #[test]
+    fn periods_the_watchdog_and_stall_timeout_cannot_cover_are_refused() {
+        assert_eq!(SerialConfig::new(20.0).period_us().unwrap(), 50_000);
+        for rate in [10.0, 5.0, 1.0] {
+            let err = SerialConfig::new(rate).period_us().unwrap_err().to_string();
+            assert!(err.contains("watchdog") && err.contains("20 Hz"), "{err}");
+        }
+        let cfg = SerialConfig {
+            stall_timeout: Duration::from_millis(30),
+            ..SerialConfig::new(50.0)
+        };
+        let err = cfg.period_us().unwrap_err().to_string();
+        assert!(
+            err.contains("stall_timeout_s") && err.contains("two sample periods"),
+            "{err}"
+        );
     }
 }
