@@ -208,6 +208,7 @@ impl Runner {
             self.st
                 .tally
                 .summary(&self.st.info, stop_reason, wall.elapsed().as_secs_f64());
+        summary.add_link(&self.plant.as_dyn().counters());
         if let Speed::Factor(_) = pacer.speed() {
             let t = pacer.timing().stats();
             summary.achieved_hz = t.achieved_hz;
@@ -319,9 +320,14 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
         let r = st.reference.next_value();
         // r and y are samples of continuous signals: the ramp form is exact between them.
         let ym = st.reference_model.step_ramp(r);
-        let missing = sample.is_missing();
-        let (yraw, y) = if missing {
+        // A missing sample holds the last filtered output: the controller and its estimator
+        // update once more on `y_held` (the plant bounds how many such samples come in a row,
+        // `plant.max_missing_run` for the serial DAQ, and stops the run beyond). A reading at
+        // the end of the sensor's range is logged as read but used like a missing one.
+        let (yraw, y) = if sample.is_missing() {
             (f64::NAN, f64::NAN)
+        } else if sample.flags & crate::plant::flags::OVERRANGE != 0 {
+            (sample.y_mm, f64::NAN)
         } else {
             if !st.filter_started {
                 st.filter_started = true;
@@ -340,6 +346,13 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
         });
         let (v_guarded, guard_flags) = st.guard.clip(v_requested);
         st.v_applied = plant.apply(v_guarded)?;
+        // The plant's own clamp (a device range narrower than the guard's limit) saturates the
+        // command as the guard's does; below 1 µV it is only the link's µV quantisation.
+        let clamp_flags = if (st.v_applied - v_guarded).abs() > 1e-6 {
+            crate::plant::flags::SATURATED
+        } else {
+            0
+        };
         let estimate = controller.estimate();
         // Round as the log will hold it: metrics and the guard's figures see exactly what
         // a replay reads. θ̂ is logged to 6 digits but feeds no figure, so it stays as is.
@@ -354,6 +367,7 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
             trace_p: estimate.map_or(f64::NAN, |e| e.trace_p),
             flags: sample.flags
                 | guard_flags
+                | clamp_flags
                 | if estimate.is_some_and(|e| e.p_bound) {
                     crate::plant::flags::P_BOUND
                 } else {

@@ -1,12 +1,15 @@
 //! The end-of-run summary (`--batch --summary FILE.json`, `compare.json`, the log footer),
 //! its paper-style table, and `--fail-if` conditions for CI.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::experiment::stop::StopReason;
+use crate::plant::serial::protocol::error_code;
+use crate::plant::LinkCounters;
 
 /// One row of the e_a / e_m table (eq. 34–35 over [t0, t0 + T]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -41,6 +44,13 @@ pub struct Summary {
     /// the reference does not excite, held by the prior.
     #[serde(default)]
     pub p_bound_samples: u64,
+    /// Samples flagged overrange (log flag 256): the sensor at the end of its range, used by
+    /// the controller like missing ones.
+    #[serde(default)]
+    pub overrange_samples: u64,
+    /// What the serial link counted (all zero for the simulated plant).
+    #[serde(flatten)]
+    pub link: LinkSummary,
     /// Time with |V| above the warning level, s, and its longest stretch.
     pub above_warn_s: f64,
     pub longest_above_warn_s: f64,
@@ -59,7 +69,80 @@ pub struct Summary {
     pub log: Option<String>,
 }
 
+/// The serial link's counters in a summary (keys at the summary's top level; each defaults to
+/// zero, so summaries written before they existed still read).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LinkSummary {
+    /// Frames discarded as line noise (CRC, COBS, length).
+    #[serde(default)]
+    pub crc_errors: u64,
+    /// Frames whose CRC held but whose type or length was wrong.
+    #[serde(default)]
+    pub protocol_errors: u64,
+    /// Breaks in the sequence numbers (gaps of lost samples, stale duplicates).
+    #[serde(default)]
+    pub sequence_gaps: u64,
+    /// Samples the device flagged STALE or WATCHDOG (log flag 32).
+    #[serde(default)]
+    pub late_answers: u64,
+    /// Non-fatal ERROR frames from the device, by code name (`BAD_SEQUENCE`, …).
+    #[serde(default)]
+    pub device_errors: BTreeMap<String, u64>,
+    /// Commands the host clamped to the device's output range (counted as saturated too).
+    #[serde(default)]
+    pub clamped_commands: u64,
+    /// The device did not acknowledge STOP at the end of the run.
+    #[serde(default)]
+    pub stop_ack_missing: bool,
+    /// Host answer latency (sample decoded → SET_VOLTAGE written): 99th percentile and
+    /// largest, µs.
+    #[serde(default)]
+    pub answer_p99_us: u64,
+    #[serde(default)]
+    pub answer_max_us: u64,
+}
+
+impl LinkSummary {
+    pub fn from_counters(c: &LinkCounters) -> LinkSummary {
+        let device_errors = c
+            .device_errors
+            .iter()
+            .enumerate()
+            .filter(|(_, &n)| n > 0)
+            .map(|(code, &n)| {
+                let name = if code == 0 {
+                    "other".to_string()
+                } else {
+                    error_code::name(code as u8)
+                };
+                (name, n)
+            })
+            .collect();
+        LinkSummary {
+            crc_errors: c.crc_errors,
+            protocol_errors: c.protocol_errors,
+            sequence_gaps: c.sequence_gaps,
+            late_answers: c.late_answers,
+            device_errors,
+            clamped_commands: c.clamped_commands,
+            stop_ack_missing: c.stop_ack_missing,
+            answer_p99_us: c.answer_p99_us,
+            answer_max_us: c.answer_max_us,
+        }
+    }
+
+    /// Non-fatal device errors of every code together.
+    pub fn device_errors_total(&self) -> u64 {
+        self.device_errors.values().sum()
+    }
+}
+
 impl Summary {
+    /// Take the plant's link counters (after its shutdown, so that a missing STOP ACK shows).
+    pub fn add_link(&mut self, c: &LinkCounters) {
+        self.link = LinkSummary::from_counters(c);
+    }
+
     /// True when the run went to its planned end.
     pub fn completed(&self) -> bool {
         self.stop_reason.completed()
@@ -104,6 +187,39 @@ impl Summary {
             self.longest_above_warn_s,
             self.v_max
         );
+        if self.plant.starts_with("serial") || self.link != LinkSummary::default() {
+            let l = &self.link;
+            let errors = if l.device_errors.is_empty() {
+                "none".to_string()
+            } else {
+                l.device_errors
+                    .iter()
+                    .map(|(k, n)| format!("{k} {n}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            let _ = writeln!(
+                out,
+                "link: crc errors {}   protocol errors {}   sequence gaps {}   late answers {} \
+                 ({:.2} %)   device errors {}   clamped commands {}   overrange samples {}   \
+                 answer p99 {:.3} ms (max {:.3} ms)   STOP {}",
+                l.crc_errors,
+                l.protocol_errors,
+                l.sequence_gaps,
+                l.late_answers,
+                100.0 * l.late_answers as f64 / self.samples.max(1) as f64,
+                errors,
+                l.clamped_commands,
+                self.overrange_samples,
+                l.answer_p99_us as f64 * 1e-3,
+                l.answer_max_us as f64 * 1e-3,
+                if l.stop_ack_missing {
+                    "not acknowledged"
+                } else {
+                    "acknowledged"
+                }
+            );
+        }
         if self.p_bound_samples > 0 {
             let _ = writeln!(
                 out,
@@ -147,6 +263,15 @@ enum Quantity {
     Saturated,
     Dropped,
     AboveWarn,
+    Overrange,
+    CrcErrors,
+    ProtocolErrors,
+    SequenceGaps,
+    LateAnswers,
+    DeviceErrors,
+    ClampedCommands,
+    StopAckMissing,
+    AnswerP99,
 }
 
 /// The comparison of a `--fail-if` condition.
@@ -187,8 +312,10 @@ impl Op {
 
 pub const FAIL_IF_FORMS: &str = "QUANTITY OP NUMBER, QUANTITY one of e_a, e_m, v_max, v_rms \
 (last checkpoint), max(e_a), max(e_m), max(v_max), max(v_rms) (over all checkpoints), \
-saturated_samples, dropped_samples, above_warn_s; OP one of > >= < <=; NUMBER a fraction or, \
-for e_a and e_m, a percentage (e.g. 'e_a>0.05' or 'e_a>5%')";
+saturated_samples, dropped_samples, above_warn_s, overrange_samples and the serial link's \
+crc_errors, protocol_errors, sequence_gaps, late_answers, device_errors (all codes), \
+clamped_commands, stop_ack_missing (0 or 1), answer_p99_us; OP one of > >= < <=; NUMBER a \
+fraction or, for e_a and e_m, a percentage (e.g. 'e_a>0.05' or 'e_a>5%')";
 
 /// The number of a `--fail-if` condition: a plain number, or for a fraction (`e_a`, `e_m`) a
 /// percentage with an explicit `%` (`5%` is 0.05). Returns the number as a fraction; the error
@@ -227,6 +354,15 @@ impl std::str::FromStr for FailIf {
             "saturated_samples" if !over_all => Quantity::Saturated,
             "dropped_samples" if !over_all => Quantity::Dropped,
             "above_warn_s" if !over_all => Quantity::AboveWarn,
+            "overrange_samples" if !over_all => Quantity::Overrange,
+            "crc_errors" if !over_all => Quantity::CrcErrors,
+            "protocol_errors" if !over_all => Quantity::ProtocolErrors,
+            "sequence_gaps" if !over_all => Quantity::SequenceGaps,
+            "late_answers" if !over_all => Quantity::LateAnswers,
+            "device_errors" if !over_all => Quantity::DeviceErrors,
+            "clamped_commands" if !over_all => Quantity::ClampedCommands,
+            "stop_ack_missing" if !over_all => Quantity::StopAckMissing,
+            "answer_p99_us" if !over_all => Quantity::AnswerP99,
             _ => {
                 bail!("bad --fail-if '{text}': unknown quantity '{lhs}'; expected {FAIL_IF_FORMS}")
             }
@@ -259,6 +395,15 @@ impl FailIf {
             Quantity::Saturated => s.saturated_samples as f64,
             Quantity::Dropped => s.dropped_samples as f64,
             Quantity::AboveWarn => s.above_warn_s,
+            Quantity::Overrange => s.overrange_samples as f64,
+            Quantity::CrcErrors => s.link.crc_errors as f64,
+            Quantity::ProtocolErrors => s.link.protocol_errors as f64,
+            Quantity::SequenceGaps => s.link.sequence_gaps as f64,
+            Quantity::LateAnswers => s.link.late_answers as f64,
+            Quantity::DeviceErrors => s.link.device_errors_total() as f64,
+            Quantity::ClampedCommands => s.link.clamped_commands as f64,
+            Quantity::StopAckMissing => f64::from(u8::from(s.link.stop_ack_missing)),
+            Quantity::AnswerP99 => s.link.answer_p99_us as f64,
             _ if self.over_all => s.checkpoints.iter().map(of).fold(f64::NAN, f64::max),
             _ => s.checkpoints.last().map(of).unwrap_or(f64::NAN),
         };
@@ -296,6 +441,8 @@ mod tests {
             saturated_samples: 3,
             dropped_samples: 0,
             p_bound_samples: 0,
+            overrange_samples: 0,
+            link: LinkSummary::default(),
             above_warn_s: 0.0,
             longest_above_warn_s: 0.0,
             v_max: 1.2,
@@ -354,6 +501,75 @@ mod tests {
             let err = bad.parse::<FailIf>().unwrap_err().to_string();
             assert!(err.contains("QUANTITY OP NUMBER"), "{err}");
         }
+    }
+
+    #[test]
+    fn fail_if_tests_the_link_counters() {
+        let mut s = summary();
+        let f = |s: &Summary, t: &str| t.parse::<FailIf>().unwrap().check(s).is_some();
+        for q in [
+            "crc_errors>0",
+            "protocol_errors>0",
+            "sequence_gaps>0",
+            "late_answers>0",
+            "device_errors>0",
+            "clamped_commands>0",
+            "stop_ack_missing>0",
+            "overrange_samples>0",
+            "answer_p99_us>1000",
+        ] {
+            assert!(!f(&s, q), "{q} held on a clean run");
+        }
+        s.link.crc_errors = 3;
+        s.link.late_answers = 12;
+        s.link.device_errors.insert("BAD_SEQUENCE".into(), 2);
+        s.link.device_errors.insert("BUSY".into(), 1);
+        s.link.stop_ack_missing = true;
+        s.link.answer_p99_us = 1500;
+        s.overrange_samples = 4;
+        assert!(f(&s, "crc_errors>2") && !f(&s, "crc_errors>3"));
+        assert!(f(&s, "late_answers>=12"));
+        assert!(f(&s, "device_errors>=3") && !f(&s, "device_errors>3"));
+        assert!(f(&s, "stop_ack_missing>0"));
+        assert!(f(&s, "overrange_samples>3"));
+        assert!(f(&s, "answer_p99_us>1000"));
+        assert!("max(crc_errors)>0".parse::<FailIf>().is_err());
+        let table = s.table();
+        assert!(
+            table.contains("crc errors 3") && table.contains("BAD_SEQUENCE 2, BUSY 1"),
+            "{table}"
+        );
+        assert!(table.contains("STOP not acknowledged"), "{table}");
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(
+            text.contains(r#""device_errors":{"BAD_SEQUENCE":2,"BUSY":1}"#),
+            "{text}"
+        );
+        assert_eq!(serde_json::from_str::<Summary>(&text).unwrap(), s);
+    }
+
+    #[test]
+    fn a_summary_without_the_link_keys_still_reads() {
+        let mut v = serde_json::to_value(summary()).unwrap();
+        let o = v.as_object_mut().unwrap();
+        for k in [
+            "crc_errors",
+            "protocol_errors",
+            "sequence_gaps",
+            "late_answers",
+            "device_errors",
+            "clamped_commands",
+            "stop_ack_missing",
+            "answer_p99_us",
+            "answer_max_us",
+            "overrange_samples",
+        ] {
+            assert!(o.remove(k).is_some(), "{k} not written");
+        }
+        let back: Summary = serde_json::from_value(v).unwrap();
+        assert_eq!(back, summary());
+        // A sim run's table has no link line.
+        assert!(!summary().table().contains("link:"));
     }
 
     #[test]

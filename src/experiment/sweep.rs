@@ -993,6 +993,8 @@ mod tests {
                 saturated_samples: saturated,
                 dropped_samples: 0,
                 p_bound_samples: 0,
+                overrange_samples: 0,
+                link: Default::default(),
                 above_warn_s: 0.0,
                 longest_above_warn_s: 0.0,
                 v_max: 1.0,

@@ -17,6 +17,8 @@ pub struct Tally {
     pub samples: u64,
     /// Samples the plant flagged missing or corrupt.
     pub dropped: u64,
+    /// Samples the plant flagged overrange (the sensor at the end of its range).
+    pub overrange: u64,
     pub guard: GuardStats,
     pub metrics: Metrics,
     /// Plant time of the last record, s.
@@ -31,6 +33,7 @@ impl Tally {
         Tally {
             samples: 0,
             dropped: 0,
+            overrange: 0,
             guard: GuardStats::default(),
             metrics,
             last_t: 0.0,
@@ -45,6 +48,7 @@ impl Tally {
         self.samples += 1;
         self.last_t = rec.t_s;
         self.dropped += u64::from(rec.flags & (flags::MISSING | flags::CORRUPT) != 0);
+        self.overrange += u64::from(rec.flags & flags::OVERRANGE != 0);
         self.guard.record(rec.v_V, rec.flags, self.v_warn, self.h);
         self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
     }
@@ -75,6 +79,7 @@ impl Tally {
             saturated_samples: g.saturated_samples,
             dropped_samples: self.dropped,
             p_bound_samples: g.p_bound_samples,
+            overrange_samples: self.overrange,
             above_warn_s: g.above_warn_s,
             longest_above_warn_s: g.longest_above_warn_s,
             v_max: g.v_max_abs,
@@ -82,6 +87,7 @@ impl Tally {
             achieved_hz: 0.0,
             jitter_p99_s: 0.0,
             log: None,
+            link: Default::default(),
         }
     }
 }
