@@ -28,9 +28,53 @@ pub struct EmulateArgs {
     /// Close the terminal this long after each START, as if unplugged; plugged back in 1 s later.
     #[arg(long, value_name = "DUR", value_parser = duration)]
     pub hangup_after: Option<Duration>,
+    /// After N samples of each session the sequence counter jumps ahead by K (N:K): a device
+    /// that loses count.
+    #[arg(long, value_name = "N:K", value_parser = pair::<u64, u32>)]
+    pub seq_jump: Option<(u64, u32)>,
+    /// After N samples of each session every t_us sent is off by US µs (N:US; negative goes
+    /// back): a clock that disagrees with the sequence numbers.
+    #[arg(long, value_name = "N:US", value_parser = pair::<u64, i64>, allow_hyphen_values = true)]
+    pub time_jump: Option<(u64, i64)>,
+    /// Corrupt the first ACK of these frames in every session: configure, start, stop
+    /// (comma-separated).
+    #[arg(long, value_name = "FRAMES", value_delimiter = ',', value_parser = ack_kind)]
+    pub lose_ack: Vec<u8>,
+    /// The sensor's range, mm: readings beyond ±MM go out clipped, flagged OVERRANGE.
+    #[arg(long, value_name = "MM")]
+    pub sensor_range: Option<f64>,
+    /// The output range the device reports and clamps to, V (default ±sim.input_limit_v).
+    #[arg(long, value_name = "V", allow_hyphen_values = true)]
+    pub v_min: Option<f64>,
+    #[arg(long, value_name = "V", allow_hyphen_values = true)]
+    pub v_max: Option<f64>,
+    /// Run the device loop under SCHED_FIFO with locked memory, as a board's own processor
+    /// would not share the host's load; a refusal is reported and the emulator runs on.
+    #[arg(long)]
+    pub realtime: bool,
     /// Seed of the fault injection (default: the profile's experiment.seed).
     #[arg(long)]
     pub seed: Option<u64>,
+}
+
+fn pair<A: std::str::FromStr, B: std::str::FromStr>(text: &str) -> Result<(A, B), String> {
+    let (a, b) = text
+        .split_once(':')
+        .ok_or_else(|| format!("'{text}': expected two numbers as N:M"))?;
+    match (a.trim().parse(), b.trim().parse()) {
+        (Ok(a), Ok(b)) => Ok((a, b)),
+        _ => Err(format!("'{text}': expected two numbers as N:M")),
+    }
+}
+
+fn ack_kind(text: &str) -> Result<u8, String> {
+    use crate::plant::serial::protocol::kind;
+    match text.trim().to_ascii_lowercase().as_str() {
+        "configure" => Ok(kind::CONFIGURE),
+        "start" => Ok(kind::START),
+        "stop" => Ok(kind::STOP),
+        other => Err(format!("'{other}': one of configure, start, stop")),
+    }
 }
 
 fn duration(text: &str) -> Result<Duration, String> {
@@ -80,7 +124,18 @@ pub fn run(args: EmulateArgs) -> Result<()> {
         drop: args.drop,
         stall_after: args.stall_after,
         hangup_after: args.hangup_after,
+        seq_jump: args.seq_jump,
+        time_jump: args.time_jump,
+        lose_first_ack: args.lose_ack.clone(),
+        sensor_range_mm: args.sensor_range,
     };
+    let uv = |v: f64| (v * 1e6).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+    if let Some(v) = args.v_min {
+        cfg.identity.v_min_uv = uv(v);
+    }
+    if let Some(v) = args.v_max {
+        cfg.identity.v_max_uv = uv(v);
+    }
     cfg.seed = args.seed.unwrap_or(cfg.seed);
     cfg.verbose = true;
     // The simulated trilayer behind the device, rebuilt fresh at the rate each CONFIGURE asks.
@@ -94,6 +149,20 @@ pub fn run(args: EmulateArgs) -> Result<()> {
 
     let stop = Arc::new(AtomicBool::new(false));
     crate::outcome::install_quit_handlers(&stop)?;
+    if args.realtime {
+        use crate::plant::realtime;
+        match realtime::lock_memory() {
+            Ok(()) => eprintln!("ppybench emulate: --realtime: memory locked"),
+            Err(why) => eprintln!("ppybench emulate: --realtime: {why}"),
+        }
+        match realtime::fifo(realtime::DEVICE_PRIORITY) {
+            Ok(()) => eprintln!(
+                "ppybench emulate: --realtime: device loop at SCHED_FIFO {}",
+                realtime::DEVICE_PRIORITY
+            ),
+            Err(why) => eprintln!("ppybench emulate: --realtime: device loop: {why}"),
+        }
+    }
 
     let id = &cfg.identity;
     eprintln!(
@@ -107,7 +176,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
         profile.name
     );
     let f = &cfg.faults;
-    if f.corrupt > 0.0 || f.drop > 0.0 || f.stall_after.is_some() || f.hangup_after.is_some() {
+    if *f != Faults::default() {
         let after = |d: Option<Duration>| {
             d.map_or("never".to_string(), |d| {
                 crate::units::format_duration(d.as_secs_f64())
@@ -121,6 +190,21 @@ pub fn run(args: EmulateArgs) -> Result<()> {
             after(f.hangup_after),
             cfg.seed
         );
+        if let Some((n, k)) = f.seq_jump {
+            eprintln!("ppybench emulate: fault: sequence number jumps by {k} after {n} samples");
+        }
+        if let Some((n, us)) = f.time_jump {
+            eprintln!("ppybench emulate: fault: device time off by {us} µs after {n} samples");
+        }
+        if !f.lose_first_ack.is_empty() {
+            eprintln!(
+                "ppybench emulate: fault: the first ACK of {:02x?} in each session is lost",
+                f.lose_first_ack
+            );
+        }
+        if let Some(r) = f.sensor_range_mm {
+            eprintln!("ppybench emulate: fault: sensor range ±{r} mm (OVERRANGE beyond)");
+        }
     }
     let result = loop {
         let target = emulator.slave_path().to_string();

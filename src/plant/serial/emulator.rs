@@ -36,6 +36,18 @@ pub struct Faults {
     pub stall_after: Option<Duration>,
     /// Close the terminal this long after START, as if unplugged.
     pub hangup_after: Option<Duration>,
+    /// After this many samples of each session, the device's sequence counter jumps ahead
+    /// by the second number: CRC-valid samples far ahead of the last (a device that lost
+    /// count); its clock runs on as before.
+    pub seq_jump: Option<(u64, u32)>,
+    /// After this many samples of each session, every `t_us` sent is off by the second
+    /// number, µs: a device clock that disagrees with its sequence numbers (negative: back).
+    pub time_jump: Option<(u64, i64)>,
+    /// Corrupt one bit of the first ACK of each of these frame types in every session
+    /// (after each HELLO): a lost ACK.
+    pub lose_first_ack: Vec<u8>,
+    /// The sensor's range, mm: readings beyond ±this go out clipped to it, flagged OVERRANGE.
+    pub sensor_range_mm: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -192,6 +204,8 @@ struct Session {
     resync: bool,
     wire: Vec<u8>,
     sent_at: Vec<(u32, Option<Instant>)>,
+    /// ACK types already corrupted this session (`Faults::lose_first_ack`).
+    acks_lost: Vec<u8>,
     rtt: LatencyHistogram,
     lateness: LatencyHistogram,
 }
@@ -208,6 +222,11 @@ impl Emulator {
         for (name, rate) in [("corrupt", cfg.faults.corrupt), ("drop", cfg.faults.drop)] {
             if !(0.0..=1.0).contains(&rate) {
                 bail!("--{name} {rate}: a rate must lie within 0…1");
+            }
+        }
+        if let Some(r) = cfg.faults.sensor_range_mm {
+            if !(r.is_finite() && r > 0.0) {
+                bail!("--sensor-range {r}: must be a positive number of mm");
             }
         }
         let (master, slave, slave_path) = open_pty()?;
@@ -298,7 +317,19 @@ impl Emulator {
                     error_code::describe(code)
                 ));
             }
-            self.write(s, &f, false)?;
+            let lose = match f {
+                Frame::Ack { of } => {
+                    self.cfg.faults.lose_first_ack.contains(&of) && !s.acks_lost.contains(&of)
+                }
+                _ => false,
+            };
+            if let (true, Frame::Ack { of }) = (lose, f) {
+                s.acks_lost.push(of);
+                self.log(format!(
+                    "lost-ACK fault: the ACK of {of:#04x} goes out corrupted"
+                ));
+            }
+            self.write(s, &f, lose)?;
         }
         Ok(())
     }
@@ -327,6 +358,7 @@ impl Emulator {
             (Frame::Hello { version }, _) => {
                 Monitor::add(&self.monitor.sessions);
                 s.start_at = None;
+                s.acks_lost.clear();
                 self.log(format!("host connected (HELLO, protocol v{version})"));
             }
             (Frame::Configure { period_us }, Some(Frame::Ack { .. })) => {
@@ -378,11 +410,16 @@ impl Emulator {
         if self.device.next_seq() > 0 {
             plant.apply(self.device.dac_uv() as f64 * 1e-6)?;
         }
+        let range = self.cfg.faults.sensor_range_mm;
         let (y, overrange) = match plant.next_sample() {
             Ok(sample) => {
-                let counts = sample.y_mm * 1e9 / self.cfg.identity.y_pm_per_count as f64;
+                let (y_mm, clipped) = match range {
+                    Some(r) if sample.y_mm.abs() > r => (r.copysign(sample.y_mm), true),
+                    _ => (sample.y_mm, false),
+                };
+                let counts = y_mm * 1e9 / self.cfg.identity.y_pm_per_count as f64;
                 if counts.is_finite() && counts.abs() < i32::MAX as f64 {
-                    (counts.round() as i32, false)
+                    (counts.round() as i32, clipped)
                 } else if counts.is_nan() {
                     (0, true)
                 } else {
@@ -395,11 +432,25 @@ impl Emulator {
                 return self.answer(s, Some(fault));
             }
         };
+        if let Some((after, by)) = self.cfg.faults.seq_jump {
+            if s.tick_n == after + 1 {
+                self.log(format!("sequence-jump fault: the counter jumps by {by}"));
+                self.device
+                    .seek_seq(self.device.next_seq().wrapping_add(by));
+            }
+        }
         let Some(frame) = self.device.tick(t_us, y, overrange) else {
             return Ok(());
         };
-        let Frame::Sample(sf) = frame else {
+        let Frame::Sample(mut sf) = frame else {
             return self.answer(s, Some(frame));
+        };
+        let frame = match self.cfg.faults.time_jump {
+            Some((after, by)) if s.tick_n > after => {
+                sf.t_us = (sf.t_us as i64).saturating_add(by).max(0) as u64;
+                Frame::Sample(sf)
+            }
+            _ => frame,
         };
         if sf.status & status::STALE != 0 {
             Monitor::add(&self.monitor.stale_samples);
@@ -442,6 +493,7 @@ impl Emulator {
             resync: true,
             wire: Vec::with_capacity(64),
             sent_at: vec![(0, None); RTT_SLOTS],
+            acks_lost: Vec::new(),
             rtt: LatencyHistogram::new(),
             lateness: LatencyHistogram::new(),
         };
