@@ -16,7 +16,9 @@ use rand::{Rng, SeedableRng};
 use ppybench::experiment::setup::emulator_config;
 use ppybench::experiment::Profile;
 use ppybench::plant::serial::device::Device;
-use ppybench::plant::serial::emulator::{Emulator, Exit, Faults, Monitor, PlantFactory, RunReport};
+use ppybench::plant::serial::emulator::{
+    Emulator, EmulatorConfig, Exit, Faults, Monitor, PlantFactory, RunReport,
+};
 use ppybench::plant::serial::protocol::{
     cobs_decode, cobs_encode, crc32c, decode_frame, Decoder, Frame, FrameError, Identity,
     SampleFrame,
@@ -681,6 +683,11 @@ impl Bench {
     fn new(faults: Faults) -> Bench {
         let mut cfg = emulator_config(&Profile::default());
         cfg.faults = faults;
+        Bench::with_config(cfg)
+    }
+
+    /// An emulator with its own identity (output range) as well as faults.
+    fn with_config(mut cfg: EmulatorConfig) -> Bench {
         cfg.seed = 7;
         let factory: PlantFactory =
             Box::new(|rate| Ok(Box::new(FirstOrder::new(rate)) as Box<dyn Plant>));
@@ -708,6 +715,11 @@ impl Bench {
             ..SerialConfig::new(rate)
         };
         SerialPlant::open(&self.path, 115_200, &cfg).unwrap()
+    }
+
+    /// The host side with its own settings (the rate of `cfg` is the one asked).
+    fn open_with(&self, cfg: &SerialConfig) -> SerialPlant {
+        SerialPlant::open(&self.path, 115_200, cfg).unwrap()
     }
 
     fn finish(mut self) -> RunReport {
@@ -1113,10 +1125,366 @@ fn rates_a_v1_device_cannot_take_are_refused_before_anything_is_sent() {
         .err()
         .unwrap();
     assert!(err.to_string().contains("1000 Hz"), "{err}");
+    // Host bug 5: below 20 Hz the watchdog (100 ms) and the stall timeout cannot be fed.
+    for rate in [5.0, 10.0] {
+        let err = SerialPlant::open("unused", 115_200, &SerialConfig::new(rate))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("watchdog") && err.contains("20 Hz"), "{err}");
+    }
+    let mut p = Profile::default();
+    p.plant.port = "unused".into();
+    p.plant.sample_rate_hz = 50.0;
+    p.plant.stall_timeout_s = 0.03;
+    let err = SerialPlant::from_config(&p.plant)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("plant.stall_timeout_s"), "{err}");
     let mut p = Profile::default();
     p.plant.port = String::new();
     let err = SerialPlant::from_config(&p.plant).err().unwrap();
     assert!(err.to_string().contains("plant.port"), "{err}");
+}
+
+// ---------------------------------------------------------------- issue 18: the host bugs
+
+fn blind(err: &anyhow::Error) -> String {
+    match stop_reason(err) {
+        PlantStop::Blind(why) => why,
+        other => panic!("not a blind stop: {other}"),
+    }
+}
+
+/// Read samples, answering each with `v`, until the plant stops; the samples and the error.
+fn until_stopped(plant: &mut SerialPlant, v: f64, limit: usize) -> (Vec<Sample>, anyhow::Error) {
+    let mut got = Vec::new();
+    loop {
+        match plant.next_sample() {
+            Ok(s) => {
+                got.push(s);
+                plant.apply(v).unwrap();
+                assert!(got.len() < limit, "no stop within {limit} samples");
+            }
+            Err(e) => return (got, e),
+        }
+    }
+}
+
+#[test]
+fn a_sequence_jump_stops_the_run_before_any_invented_sample() {
+    // Host bug 1: one CRC-valid sample 100 000 ahead became 7 000 MISSING samples and as
+    // many answers the controller computed blind.
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        seq_jump: Some((300, 100_000)),
+        ..Faults::default()
+    });
+    let mut plant = bench.open_patient(1000.0);
+    let (got, err) = until_stopped(&mut plant, 0.3, 5000);
+    let why = blind(&err);
+    assert!(
+        why.contains("sequence number jumped by 100001") && why.contains("sample 100300"),
+        "{why}"
+    );
+    assert_eq!(got.len(), 300, "every sample before the jump, none after");
+    assert!(got.iter().all(|s| !s.is_missing()));
+    let c = plant.counters();
+    assert_eq!(c.missing_samples, 0, "{c:?}");
+    // Sticky, and the device ends at 0 V, stopped.
+    assert!(plant.next_sample().is_err() && plant.apply(0.3).is_err());
+    plant.shutdown().unwrap();
+    assert!(!plant.counters().stop_ack_missing);
+    let m = bench.finish().counters;
+    assert!(!m.streaming && m.dac_uv == 0, "{m:?}");
+    // 300 answers and the exit 0 V; nothing for the jumped samples.
+    assert!(m.commands <= 302, "{m:?}");
+}
+
+#[test]
+fn more_missing_samples_in_a_row_than_the_bound_stop_the_run() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        drop: 0.3,
+        ..Faults::default()
+    });
+    let cfg = SerialConfig {
+        stall_timeout: Duration::from_secs(2),
+        max_missing_run: 3,
+        ..SerialConfig::new(1000.0)
+    };
+    let mut plant = bench.open_with(&cfg);
+    let (got, err) = until_stopped(&mut plant, 0.1, 20_000);
+    let why = blind(&err);
+    assert!(why.contains("plant.max_missing_run = 3"), "{why}");
+    // Never more than the bound in a row reached the runner.
+    let mut run = 0;
+    for s in &got {
+        run = if s.is_missing() { run + 1 } else { 0 };
+        assert!(run <= 3, "{run} missing in a row delivered");
+    }
+    assert!(
+        got.iter().any(|s| s.is_missing()),
+        "the drops left no gap within the bound"
+    );
+    plant.shutdown().unwrap();
+}
+
+#[test]
+fn a_lost_ack_to_configure_start_or_stop_is_retried_and_the_run_starts() {
+    // Host bug 3: one corrupted byte in the ACK of START killed the run after 1 s, with the
+    // samples that had arrived meanwhile ignored.
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        lose_first_ack: vec![0x02, 0x03, 0x04],
+        ..Faults::default()
+    });
+    let mut plant = bench.open_patient(1000.0);
+    for k in 0..1500u64 {
+        let s = plant.next_sample().unwrap();
+        assert_eq!(s.flags & flags::MISSING, 0, "sample {k}");
+        assert!(
+            (s.t_s - k as f64 * 1e-3).abs() < 1e-9,
+            "sample {k} at {}",
+            s.t_s
+        );
+        plant.apply(0.2).unwrap();
+    }
+    plant.shutdown().unwrap();
+    let c = plant.counters();
+    assert_eq!(c.crc_errors, 3, "the three corrupted ACKs: {c:?}");
+    assert!(!c.stop_ack_missing, "STOP was resent and acknowledged");
+    let m = bench.finish().counters;
+    assert!(!m.streaming && m.dac_uv == 0, "{m:?}");
+}
+
+#[test]
+fn a_device_range_without_0v_is_refused_at_the_handshake() {
+    // Host bug 6: v_min 0.5 V was accepted, and the exit "0 V" clamped to 0.5 V.
+    let _rt = realtime();
+    let mut cfg = emulator_config(&Profile::default());
+    cfg.identity.v_min_uv = 500_000;
+    let bench = Bench::with_config(cfg);
+    let err = SerialPlant::open(&bench.path, 115_200, &SerialConfig::new(1000.0))
+        .err()
+        .expect("a device that cannot drive 0 V was accepted");
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains("does not contain 0 V") && msg.contains("0.500") && msg.contains(&bench.path),
+        "{msg}"
+    );
+    let m = bench.finish().counters;
+    assert!(!m.streaming, "the host never started it");
+}
+
+#[test]
+fn overrange_samples_are_flagged_and_stop_the_run_past_the_bound() {
+    // Host bug 7: OVERRANGE was ignored (flags 0) and the controller adapted on clipped
+    // readings.
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        sensor_range_mm: Some(0.2),
+        ..Faults::default()
+    });
+    let mut plant = bench.open_patient(1000.0);
+    // 0.5 V into 2 mm/V: the output passes 0.2 mm within a few ms.
+    let (got, err) = until_stopped(&mut plant, 0.5, 5000);
+    let why = blind(&err);
+    assert!(
+        why.contains("overrange") && why.contains("max_missing_run = 50"),
+        "{why}"
+    );
+    let over: Vec<&Sample> = got
+        .iter()
+        .filter(|s| s.flags & flags::OVERRANGE != 0)
+        .collect();
+    assert_eq!(
+        over.len(),
+        50,
+        "the bound's worth of overrange samples, then the stop"
+    );
+    for s in &over {
+        assert!(
+            (s.y_mm - 0.2).abs() < 1e-9,
+            "the clipped reading: {}",
+            s.y_mm
+        );
+        assert!(s.is_unusable() && !s.is_missing());
+    }
+    assert!(got[..got.len() - 50]
+        .iter()
+        .all(|s| s.flags & flags::OVERRANGE == 0));
+    plant.shutdown().unwrap();
+}
+
+#[test]
+fn commands_beyond_the_device_range_are_clamped_and_counted() {
+    // Host bug 8 (the link side): the host clamps to the ID frame's range and counts it; the
+    // runner then flags the sample saturated (runner test below).
+    let _rt = realtime();
+    let mut cfg = emulator_config(&Profile::default());
+    cfg.identity.v_min_uv = -500_000;
+    cfg.identity.v_max_uv = 500_000;
+    let bench = Bench::with_config(cfg);
+    let mut plant = bench.open_patient(1000.0);
+    for k in 0..100 {
+        plant.next_sample().unwrap();
+        let v = if k % 2 == 0 { 1.0 } else { 0.25 };
+        let applied = plant.apply(v).unwrap();
+        assert_eq!(applied, v.min(0.5));
+    }
+    assert_eq!(plant.counters().clamped_commands, 50);
+    plant.shutdown().unwrap();
+}
+
+#[test]
+fn device_time_that_disagrees_with_the_sequence_numbers_stops_the_run() {
+    // Host bug 9: log time went backwards without a word.
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        time_jump: Some((200, -50_000)),
+        ..Faults::default()
+    });
+    let mut plant = bench.open_patient(1000.0);
+    let (got, err) = until_stopped(&mut plant, 0.1, 5000);
+    let why = blind(&err);
+    assert!(
+        why.contains("device time jumped") && why.contains("sample 200"),
+        "{why}"
+    );
+    assert_eq!(got.len(), 200);
+    assert!(
+        got.windows(2).all(|w| w[1].t_s > w[0].t_s),
+        "time went back"
+    );
+    plant.shutdown().unwrap();
+}
+
+// ---------------------------------------------------------------- the runner on such samples
+
+/// A plant that plays a script of readings and clamps commands at ±`clamp_v`.
+struct Script {
+    y: Vec<(f64, u32)>,
+    k: usize,
+    clamp_v: f64,
+}
+
+impl Plant for Script {
+    fn sample_rate_hz(&self) -> f64 {
+        1000.0
+    }
+    fn describe(&self) -> String {
+        "scripted plant".into()
+    }
+    fn next_sample(&mut self) -> Result<Sample> {
+        let (y, f) = self.y[self.k];
+        self.k += 1;
+        Ok(Sample {
+            t_s: (self.k - 1) as f64 * 1e-3,
+            y_mm: y,
+            flags: f,
+        })
+    }
+    fn apply(&mut self, volts: f64) -> Result<f64> {
+        Ok(volts.clamp(-self.clamp_v, self.clamp_v))
+    }
+    fn shutdown(&mut self) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// A controller that asks for 1 V and remembers the output it was given each sample.
+struct Recorder(Arc<Mutex<Vec<f64>>>);
+
+impl ppybench::control::Controller for Recorder {
+    fn name(&self) -> &'static str {
+        "recorder"
+    }
+    fn describe(&self) -> String {
+        "recorder".into()
+    }
+    fn update(&mut self, input: &ppybench::control::ControlInput) -> f64 {
+        self.0.lock().unwrap().push(input.y);
+        1.0
+    }
+    fn estimate(&self) -> Option<ppybench::control::Estimate> {
+        None
+    }
+}
+
+struct Rows(Vec<ppybench::experiment::log::Record>);
+
+impl ppybench::experiment::runner::Observer for Rows {
+    fn sample(
+        &mut self,
+        rec: &ppybench::experiment::log::Record,
+        _live: &dyn Fn() -> ppybench::experiment::runner::Live,
+    ) {
+        self.0.push(*rec);
+    }
+}
+
+#[test]
+fn the_runner_holds_the_output_over_missing_and_overrange_samples_and_counts_plant_clamps() {
+    use ppybench::control::BuiltController;
+    use ppybench::experiment::pacer::{Pacer, Speed};
+    use ppybench::experiment::runner::{Runner, StopFlag};
+    use ppybench::plant::BuiltPlant;
+    let _rt = realtime();
+    let n = 8;
+    let mut profile = Profile::default();
+    profile.experiment.duration_s = n as f64 * 1e-3;
+    profile.experiment.metric_window_s = profile.experiment.duration_s;
+    profile.experiment.checkpoint_every_s = profile.experiment.duration_s;
+    let mut script = vec![(0.1, 0); n];
+    script[3] = (f64::NAN, flags::MISSING);
+    script[5] = (0.9, flags::OVERRANGE);
+    for (k, s) in script.iter_mut().enumerate() {
+        if s.1 == 0 {
+            s.0 = 0.1 + 0.01 * k as f64;
+        }
+    }
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let plant = Script {
+        y: script,
+        k: 0,
+        clamp_v: 0.5,
+    };
+    let mut runner = Runner::new(
+        &profile,
+        BuiltPlant::Other(Box::new(plant)),
+        BuiltController::Other(Box::new(Recorder(seen.clone()))),
+        &"step:0".parse().unwrap(),
+        None,
+        1,
+    );
+    let mut rows = Rows(Vec::new());
+    let summary = runner
+        .run(
+            &mut Pacer::new(Speed::Max, 1e-3),
+            &StopFlag::default(),
+            &mut rows,
+        )
+        .unwrap();
+    let y = seen.lock().unwrap().clone();
+    assert_eq!(y.len(), n);
+    // A single missing sample: the controller (and any estimator in it) updates once more
+    // on the last filtered output, held; the log shows NaN for it.
+    assert_eq!(y[3], y[2]);
+    assert!(rows.0[3].y_mm.is_nan() && rows.0[3].yraw_mm.is_nan());
+    // An overrange reading: logged as read, used like a missing one.
+    assert_eq!(y[5], y[4]);
+    assert!(rows.0[5].y_mm.is_nan());
+    assert!((rows.0[5].yraw_mm - 0.9).abs() < 1e-9);
+    assert_ne!(y[6], y[5], "the next good reading is used again");
+    // Host bug 8: the plant's clamp (0.5 V, inside the guard's ±1.6 V) counts as saturated.
+    assert!(rows
+        .0
+        .iter()
+        .all(|r| r.flags & flags::SATURATED != 0 && r.v_V == 0.5));
+    assert_eq!(summary.saturated_samples, n as u64);
+    assert_eq!((summary.dropped_samples, summary.overrange_samples), (1, 1));
 }
 
 // ---------------------------------------------------------------- the binary

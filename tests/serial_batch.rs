@@ -114,3 +114,136 @@ fn nothing_answering_is_a_clear_error() {
     assert_has(&stderr(&out), "no-such-port");
     assert!(!stderr(&out).contains("panicked"));
 }
+
+/// Issue 18, host bug 2: the host process paused (SIGSTOP) for 300 ms while the device kept
+/// streaming. The samples wait in the OS buffer; a stall is declared only once every byte
+/// already there has been read, so the run goes on (those samples answered late).
+#[test]
+fn a_host_pause_with_samples_waiting_is_not_a_stall() {
+    let dir = Scratch::new("serial-pause");
+    let link = dir.path("daq");
+    let _emu = emulate(&link, &[]);
+    let sum = dir.path("run.json");
+    let host = ppybench()
+        .args(["--batch", "--plant", "serial", "--no-log", "--port"])
+        .arg(&link)
+        .args(["--duration", "3s", "--summary"])
+        .arg(&sum)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1200));
+    let pid = host.id().to_string();
+    let kill = |sig: &str| {
+        assert!(std::process::Command::new("kill")
+            .args([sig, &pid])
+            .status()
+            .unwrap()
+            .success())
+    };
+    kill("-STOP");
+    std::thread::sleep(Duration::from_millis(300));
+    kill("-CONT");
+    let out = host.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let s = common::json(&sum);
+    assert_eq!(s["stop_reason"], "completed", "{s}");
+    assert_eq!(s["dropped_samples"], 0, "{s}");
+    // The samples that waited were answered late.
+    assert!(s["late_answers"].as_u64().unwrap() >= 200, "{s}");
+}
+
+/// Issue 18, host bug 1, end to end: a sequence number 100 000 ahead stops the run at once,
+/// blind, with the reason in the footer; no invented sample reaches the log.
+#[test]
+fn a_sequence_jump_stops_the_run_with_the_reason_in_the_footer() {
+    let dir = Scratch::new("serial-jump");
+    let link = dir.path("daq");
+    let _emu = emulate(&link, &["--seq-jump", "1000:100000"]);
+    let log = dir.path("run.csv");
+    let t0 = Instant::now();
+    let out = ppybench()
+        .args(["--batch", "--plant", "serial", "--port"])
+        .arg(&link)
+        .args([
+            "--set",
+            "plant.stall_timeout_s=2",
+            "--duration",
+            "10s",
+            "--log",
+        ])
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
+    assert_has(&stderr(&out), "blind");
+    let (footer, rows) = common::read_log(&log);
+    let f = footer.expect("footer after a blind stop");
+    let why = f.stop_reason.to_string();
+    assert!(
+        why.starts_with("plant stopped: blind: ") && why.contains("sequence number jumped"),
+        "{why}"
+    );
+    assert_eq!(rows, 1000);
+    assert_eq!(f.dropped_samples, 0);
+}
+
+/// Issue 18, host bug 4: the link's counters reach the summary JSON, the footer's
+/// summary_json, the --batch table, and --fail-if.
+#[test]
+fn link_counters_reach_the_summary_the_footer_the_table_and_fail_if() {
+    let dir = Scratch::new("serial-counters");
+    let link = dir.path("daq");
+    let _emu = emulate(&link, &["--corrupt", "0.02", "--drop", "0.01"]);
+    let log = dir.path("run.csv");
+    let sum = dir.path("run.json");
+    let out = ppybench()
+        .args(["--batch", "--plant", "serial", "--port"])
+        .arg(&link)
+        .args(["--set", "plant.stall_timeout_s=2", "--duration", "3s"])
+        .args(["--fail-if", "crc_errors>0", "--log"])
+        .arg(&log)
+        .arg("--summary")
+        .arg(&sum)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert_has(&stderr(&out), "crc_errors>0");
+    let s = common::json(&sum);
+    assert!(s["crc_errors"].as_u64().unwrap() > 0, "{s}");
+    assert!(s["sequence_gaps"].as_u64().unwrap() > 0, "{s}");
+    assert!(s["late_answers"].as_u64().unwrap() > 0, "{s}");
+    assert!(s["device_errors"].is_object(), "{s}");
+    assert_eq!(s["stop_ack_missing"], false, "{s}");
+    assert_eq!(s["clamped_commands"], 0, "{s}");
+    assert!(s["answer_p99_us"].as_u64().unwrap() > 0, "{s}");
+    let mut r = LogReader::open(&log, false).unwrap();
+    while r.next_record().unwrap().is_some() {}
+    let footer = r.footer().unwrap();
+    let (_, json) = footer
+        .extra
+        .iter()
+        .find(|(k, _)| k == "summary_json")
+        .unwrap();
+    let own: serde_json::Value = serde_json::from_str(json).unwrap();
+    assert_eq!(own["crc_errors"], s["crc_errors"]);
+    assert_eq!(own["late_answers"], s["late_answers"]);
+    assert_has(&common::stdout(&out), "link: crc errors");
+}
+
+/// Issue 18, host bug 6, end to end: an output range that excludes 0 V is refused.
+#[test]
+fn a_device_range_without_0v_is_refused() {
+    let dir = Scratch::new("serial-range");
+    let link = dir.path("daq");
+    let _emu = emulate(&link, &["--v-min", "0.5"]);
+    let out = ppybench()
+        .args(["--batch", "--plant", "serial", "--no-log", "--port"])
+        .arg(&link)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert_has(&stderr(&out), "does not contain 0 V");
+}
