@@ -56,6 +56,8 @@ enum Command {
     Emulate(commands::emulate::EmulateArgs),
     /// List the serial ports (to pick the DAQ's --port).
     Ports(commands::ports::PortsArgs),
+    /// Check a serial DAQ against protocol v1.1 (docs/protocol.md §12): pass/fail per check.
+    Conform(commands::conform::ConformArgs),
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
@@ -70,6 +72,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Report(args)) => commands::report::run(args).map(ok),
         Some(Command::Emulate(args)) => commands::emulate::run(args).map(ok),
         Some(Command::Ports(args)) => commands::ports::run(args).map(ok),
+        Some(Command::Conform(args)) => commands::conform::run(args),
         None => commands::run::run(cli.run),
     }
 }

@@ -1558,3 +1558,88 @@ fn ppybench_emulate_refuses_bad_rates_and_ports_lists() {
     assert!(out.status.success());
     assert!(!out.stdout.is_empty());
 }
+
+// ---------------------------------------------------------------- ppybench conform
+
+/// `ppybench emulate` on a link in a fresh directory; killed (SIGINT) and cleaned up on drop.
+struct EmulateChild {
+    child: std::process::Child,
+    dir: PathBuf,
+    link: PathBuf,
+}
+
+impl EmulateChild {
+    fn spawn(name: &str, extra: &[&str]) -> EmulateChild {
+        let dir = std::env::temp_dir().join(format!("ppybench-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let link = dir.join("daq");
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+            .args(["emulate", "--link"])
+            .arg(&link)
+            .args(extra)
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        while std::fs::symlink_metadata(&link).is_err() {
+            assert!(t0.elapsed() < Duration::from_secs(10), "no link appeared");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        EmulateChild { child, dir, link }
+    }
+
+    fn conform(&self, extra: &[&str]) -> (Option<i32>, String) {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+            .args(["conform", "--port"])
+            .arg(&self.link)
+            .args(extra)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned()
+            + &String::from_utf8_lossy(&out.stderr);
+        (out.status.code(), text)
+    }
+}
+
+impl Drop for EmulateChild {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status();
+        let _ = self.child.wait();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[test]
+fn the_emulator_passes_every_conformance_check() {
+    let _rt = realtime();
+    let emu = EmulateChild::spawn("conform-ok", &[]);
+    let (code, text) = emu.conform(&["--drive", "--sign", "0.2"]);
+    assert_eq!(code, Some(0), "{text}");
+    for name in ppybench::commands::conform::check_names() {
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with("PASS") && l.split_whitespace().nth(1) == Some(name)),
+            "{name} did not pass:\n{text}"
+        );
+    }
+    assert!(text.contains("21 passed, 0 failed, 0 skipped"), "{text}");
+}
+
+#[test]
+fn conform_fails_a_device_whose_range_excludes_0v_and_skips_the_opt_in_checks() {
+    let _rt = realtime();
+    let emu = EmulateChild::spawn("conform-range", &["--v-min", "0.5"]);
+    let (code, text) = emu.conform(&[]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(
+        text.lines()
+            .any(|l| l.starts_with("FAIL  id-fields") && l.contains("does not contain 0 V")),
+        "{text}"
+    );
+    assert!(
+        text.contains("SKIP  clamp") && text.contains("SKIP  sign"),
+        "{text}"
+    );
+}

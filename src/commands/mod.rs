@@ -3,6 +3,7 @@
 
 pub mod batch;
 pub mod compare;
+pub mod conform;
 pub mod emulate;
 pub mod identify;
 pub mod model;
