@@ -3,4 +3,5 @@
 
 pub use ppybench_core::plant::*;
 
+pub mod realtime;
 pub mod serial;
