@@ -14,6 +14,7 @@ pub mod numeric;
 pub mod outcome;
 pub mod plant;
 pub mod report;
+pub mod session;
 pub mod signal;
 pub mod tui;
 pub mod units;

@@ -207,6 +207,34 @@ fn sigterm_and_sigquit_stop_cleanly_with_the_footer() {
 }
 
 #[test]
+fn sighup_does_not_stop_a_batch_run() {
+    // What a dropped SSH session sends: the run completes, with its footer and summary.
+    let dir = Scratch::new("batch-hup");
+    let (log, sum) = (dir.path("run.csv"), dir.path("run.json"));
+    let child = ppybench()
+        .args(["--batch", "--speed", "10", "--duration", "4s", "--log"])
+        .arg(&log)
+        .arg("--summary")
+        .arg(&sum)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_rows(&log, 200);
+    std::process::Command::new("kill")
+        .args(["-HUP", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{:?}: {}", out.status, stderr(&out));
+    assert_has(&stdout(&out), "stop: completed");
+    let (footer, rows) = common::read_log(&log);
+    assert_eq!(footer.expect("footer").stop_reason, StopReason::Completed);
+    assert_eq!(rows, 4000);
+    assert_eq!(common::json(&sum)["stop_reason"], "completed");
+}
+
+#[test]
 fn sigkill_leaves_a_log_whose_complete_rows_parse() {
     let dir = Scratch::new("batch-kill");
     let log = dir.path("run.csv");

@@ -8,8 +8,9 @@ use ppybench::experiment::log::Record;
 use ppybench::experiment::metrics::Checkpoint;
 use ppybench::experiment::pacer::Speed;
 use ppybench::experiment::runner::{Live, Observer, RunInfo};
+use ppybench::experiment::stop::{StopReason, StopRequest};
+use ppybench::session::feed::{lock, new_feed, FeedObserver};
 use ppybench::tui::app::{Action, App, Snapshot, KEYS};
-use ppybench::tui::feed::{lock, new_feed, FeedObserver};
 use ppybench::tui::mode::Mode;
 use ppybench::tui::panes::{
     EstimatesPane, HelpPopup, MetricsPane, ModeLine, SafetyPane, Sparklines, StatusLine, TracePane,
@@ -38,6 +39,8 @@ fn known_state(saturating: bool) -> Snapshot {
         v_warn: 1.5,
         theta_bounds: (1e-3, 1e4),
         log_path: Some("logs/run.csv".into()),
+        metric_window_s: 100.0,
+        checkpoint_every_s: 1800.0,
     };
     let feed = new_feed(info);
     let mut obs = FeedObserver::new(feed.clone());
@@ -423,15 +426,7 @@ fn status_line_alone() {
     );
     // The markers come first, so a narrow terminal keeps them.
     let mut ended = known_state(false);
-    ended.shared.summary = Some(
-        serde_json::from_value(serde_json::json!({
-            "profile": "batch-one", "controller": "adaptive", "plant": "sim", "seed": 1,
-            "samples": 30000, "duration_s": 30.0, "wall_s": 30.0, "checkpoints": [],
-            "saturated_samples": 0, "dropped_samples": 0, "above_warn_s": 0.0,
-            "longest_above_warn_s": 0.0, "v_max": 0.2, "stop_reason": "stopped by user"
-        }))
-        .unwrap(),
-    );
+    ended.shared.ended = Some(StopReason::Requested(StopRequest::User));
     let (_, text) = pane(
         50,
         1,
@@ -567,10 +562,13 @@ fn replay_mode_answers_its_keys_and_live_mode_ignores_them() {
         assert!(screen.contains(keys), "help lacks {keys}:\n{screen}");
     }
     assert_eq!(key(&mut app, KeyCode::Char('q')), Action::Quit);
-    // Live: no mode line, no player keys in the help, the player's keys do nothing.
+    // Live: no mode line, its own quit keys in the help, the player's keys do nothing.
     let mut live = App::new(true);
     assert_eq!(live.mode.line(), "");
     assert_eq!(key(&mut live, KeyCode::Char('p')), Action::None);
-    assert!(live.mode.keys().is_empty());
+    assert!(!live.mode.keys().iter().any(|(k, _)| *k == "p"));
     assert_eq!(key(&mut live, KeyCode::Esc), Action::Quit);
+    // Ctrl-C is SIGINT's, in every mode.
+    let ctrl_c = KeyEvent::new(KeyCode::Char('c'), crossterm::event::KeyModifiers::CONTROL);
+    assert_eq!(live.on_key(ctrl_c, &snap), Action::Interrupt);
 }

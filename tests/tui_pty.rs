@@ -169,6 +169,51 @@ impl Tui {
         }
     }
 
+    /// The ppybench process under the shell that starts it.
+    fn pid(&self) -> u32 {
+        let sh = self.child.id();
+        let t0 = Instant::now();
+        loop {
+            let children = std::fs::read_to_string(format!("/proc/{sh}/task/{sh}/children"))
+                .unwrap_or_default();
+            if let Some(pid) = children.split_whitespace().next() {
+                return pid.parse().unwrap();
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "ppybench did not start"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn signal(&self, sig: &str) {
+        let ok = std::process::Command::new("kill")
+            .args([sig, &self.pid().to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill {sig}");
+    }
+
+    /// Wait for the process to end by itself; its status and everything it wrote.
+    fn wait_exit(mut self, secs: u64) -> (std::process::ExitStatus, String) {
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            if t0.elapsed() > Duration::from_secs(secs) {
+                let _ = self.child.kill();
+                panic!("still running after {secs} s");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        std::thread::sleep(Duration::from_millis(200));
+        let text = String::from_utf8_lossy(&self.screen.lock().unwrap()).into_owned();
+        (status, text)
+    }
+
     fn key(&mut self, k: &[u8]) {
         self.master.write_all(k).unwrap();
         self.master.flush().unwrap();
@@ -317,7 +362,7 @@ fn replay_player_answers_its_keys_on_the_mode_line() {
     ] {
         expect(&tui, keys);
     }
-    expect(&tui, "jump to checkpoint n (t = n × 30 min)");
+    expect(&tui, "jump to checkpoint n (t = n × checkpoint spacing)");
     tui.key(b"?");
     tui.key(b"p");
     expect(&tui, " REPLAY paused ");
@@ -358,4 +403,117 @@ fn replay_player_answers_its_keys_on_the_mode_line() {
     assert!(status.success(), "exit {status:?}\n{text}");
     // Played to the end once: the recomputed summary after the terminal is restored.
     assert!(text.contains("e_a [%]"), "{text}");
+}
+
+#[test]
+fn exit_codes_of_ctrl_c_and_sigterm() {
+    // q is 0 (tui_draws_panes_help_and_quits_safely); Ctrl-C is SIGINT's 130, SIGTERM 143,
+    // each with the log's footer naming it.
+    let dir = common::Scratch::new("tui-pty-exit");
+    for (how, code, reason) in [
+        ("ctrl-c", 130, StopRequest::Interrupt),
+        ("-TERM", 143, StopRequest::Terminate),
+    ] {
+        let log = dir.path(&format!("{how}.csv"));
+        let log_arg = log.display().to_string();
+        let mut tui = start(
+            80,
+            24,
+            &["--speed", "5", "--duration", "10m", "--log", &log_arg],
+        );
+        assert!(tui.wait_for("displacement", 20), "no screen");
+        if how == "ctrl-c" {
+            tui.key(b"\x03");
+        } else {
+            tui.signal(how);
+        }
+        let (status, text) = tui.wait_exit(15);
+        assert_eq!(status.code(), Some(code), "{how}:\n{text}");
+        let footer = common::read_log(&log).0.expect("footer");
+        assert_eq!(footer.stop_reason, StopReason::Requested(reason), "{how}");
+    }
+}
+
+#[test]
+fn sighup_detaches_and_the_run_completes() {
+    // What a dropped SSH session sends: the screen lets go, the run goes on to its end and
+    // writes its footer and summary as usual, and the process exits with the run's outcome.
+    let dir = common::Scratch::new("tui-pty-hup");
+    let log = dir.path("run.csv");
+    let summary = dir.path("run.json");
+    let (log_arg, sum_arg) = (log.display().to_string(), summary.display().to_string());
+    let tui = start(
+        80,
+        24,
+        &[
+            "--speed",
+            "10",
+            "--duration",
+            "6s",
+            "--log",
+            &log_arg,
+            "--summary",
+            &sum_arg,
+        ],
+    );
+    assert!(tui.wait_for("displacement", 20), "no screen");
+    tui.signal("-HUP");
+    let t0 = Instant::now();
+    let (status, _) = tui.wait_exit(30);
+    assert!(status.success(), "{status:?}");
+    assert!(
+        t0.elapsed() > Duration::from_millis(200),
+        "it stopped at once"
+    );
+    let (footer, rows) = common::read_log(&log);
+    assert_eq!(footer.expect("footer").stop_reason, StopReason::Completed);
+    assert_eq!(rows, 6000);
+    assert_eq!(common::json(&summary)["stop_reason"], "completed");
+}
+
+#[test]
+fn a_tui_run_writes_its_summary_when_it_ends_and_exit_when_done_quits() {
+    let dir = common::Scratch::new("tui-pty-end");
+    let summary = dir.path("run.json");
+    let sum_arg = summary.display().to_string();
+    let tui = start(
+        80,
+        24,
+        &[
+            "--speed",
+            "10",
+            "--duration",
+            "2s",
+            "--no-log",
+            "--summary",
+            &sum_arg,
+        ],
+    );
+    let t0 = Instant::now();
+    while !summary.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no summary before q"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let (status, text) = tui.quit();
+    assert!(status.success(), "{text}");
+    assert_eq!(common::json(&summary)["stop_reason"], "completed");
+    // Scripted: the screen closes by itself at the end, the table follows.
+    let tui = start(
+        80,
+        24,
+        &[
+            "--speed",
+            "10",
+            "--duration",
+            "2s",
+            "--no-log",
+            "--exit-when-done",
+        ],
+    );
+    let (status, text) = tui.wait_exit(30);
+    assert!(status.success(), "{text}");
+    assert!(text.contains("stop: completed"), "{text}");
 }

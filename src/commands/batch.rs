@@ -1,5 +1,6 @@
 //! The headless front end (`--batch`): progress on stderr, the e_a / e_m table on stdout,
-//! an optional summary JSON, `--fail-if` for CI. Ctrl-C and SIGTERM stop cleanly.
+//! an optional summary JSON, `--fail-if` for CI. Ctrl-C and SIGTERM stop cleanly; SIGHUP (a
+//! dropped SSH session) does not stop the run, which goes on to its end without the terminal.
 
 use std::io::IsTerminal;
 use std::process::ExitCode;
@@ -8,13 +9,15 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 
 use super::run::RunArgs;
+use crate::errln;
 use crate::experiment::log::{Backpressure, Record};
 use crate::experiment::metrics::Checkpoint;
 use crate::experiment::runner::{Live, Observer, StopFlag};
 use crate::experiment::setup;
+use crate::experiment::stop::StopReason;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
-use crate::outcome::{exit_code, install_signal_handlers};
+use crate::outcome::{exit_code_of, install_signal_handlers, on_hangup, write_err};
 use crate::units::format_clock;
 
 /// Progress on stderr: a bar redrawn in place on a terminal, a plain line every 10 % otherwise.
@@ -63,24 +66,24 @@ impl Observer for Progress {
             if self.last_draw.elapsed() >= Duration::from_millis(200) {
                 self.last_draw = Instant::now();
                 let filled = (done * 30.0) as usize;
-                eprint!(
+                write_err(format_args!(
                     "\r[{}{}] {:5.1} %  {line}\x1b[K",
                     "#".repeat(filled),
                     " ".repeat(30 - filled.min(30)),
                     100.0 * done
-                );
+                ));
             }
         } else if done * 10.0 >= self.next_tenth as f64 {
             self.next_tenth += 1;
-            eprintln!("progress {:5.1} %  {line}", 100.0 * done);
+            errln!("progress {:5.1} %  {line}", 100.0 * done);
         }
     }
 
     fn checkpoint(&mut self, cp: &Checkpoint) {
         if self.tty {
-            eprint!("\r\x1b[K");
+            write_err(format_args!("\r\x1b[K"));
         }
-        eprintln!(
+        errln!(
             "checkpoint t0 = {:.3} h: e_a = {:.2} %, e_m = {:.2} %, max|V| = {:.3} V",
             cp.t_h,
             100.0 * cp.e_a,
@@ -93,35 +96,40 @@ impl Observer for Progress {
 pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let stop = StopFlag::default();
     install_signal_handlers(&stop)?;
+    // A hang-up is not a reason to stop: the run completes, its terminal streams go quiet.
+    on_hangup(true)?;
     let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Block, &stop)?;
     let mut progress = Progress::new();
     let summary = setup::run(profile, runner, &stop, &mut progress)?;
     if progress.tty {
-        eprint!("\r\x1b[K");
+        write_err(format_args!("\r\x1b[K"));
     }
-    finish(args, &summary, &stop)
+    // The file first: a failing stdout must not cost it.
+    if let Some(path) = &args.summary {
+        write_summary(path, &summary)?;
+    }
+    report(args, &summary)
 }
 
-/// Write the summary JSON, print the table, and turn the outcome into an exit code (the
-/// headless run's and the TUI's). The file first: a failing stdout must not cost it.
-pub fn finish(args: &RunArgs, summary: &Summary, stop: &StopFlag) -> Result<ExitCode> {
-    if let Some(path) = &args.summary {
-        write_summary(path, summary)?;
-    }
+/// Print the table and turn the run's outcome into an exit code (the headless run's and the
+/// TUI's, once the summary file is written): the reason the run ended decides, so a signal or
+/// a key after the end does not change it.
+pub fn report(args: &RunArgs, summary: &Summary) -> Result<ExitCode> {
     crate::out!("{}", summary.table())?;
-    let why = stop.requested();
-    let completed = summary.completed();
+    let reason = &summary.stop_reason;
     // --fail-if judges a run that went to its end; a stopped one says why instead.
     let mut held = false;
-    if why.is_none() && !completed {
-        eprintln!("ppybench: run stopped early: {}", summary.stop_reason);
-    } else if why.is_none() {
-        for msg in args.fail_if.iter().filter_map(|f| f.check(summary)) {
-            eprintln!("ppybench: {msg}");
-            held = true;
+    match reason {
+        StopReason::Completed => {
+            for msg in args.fail_if.iter().filter_map(|f| f.check(summary)) {
+                errln!("ppybench: {msg}");
+                held = true;
+            }
         }
+        StopReason::Requested(_) => {}
+        _ => errln!("ppybench: run stopped early: {reason}"),
     }
-    Ok(ExitCode::from(exit_code(why, completed, held)))
+    Ok(ExitCode::from(exit_code_of(reason, held)))
 }
 
 pub fn write_summary(path: &std::path::Path, summary: &Summary) -> Result<()> {

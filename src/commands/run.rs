@@ -1,18 +1,29 @@
 //! `ppybench [OPTIONS]`: run an experiment — in the TUI on a terminal, headless with `--batch`
 //! (or when stdout is not a terminal).
+//!
+//! In the TUI the control loop runs on a thread of its own and the screen reads its feed; when
+//! the run ends the loop thread writes the summary file at once (the log's footer is already
+//! written), and the screen says so until `q` (or closes by itself with `--exit-when-done`).
+//! A hang-up detaches the screen: the run goes on to its end without it.
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::thread::JoinHandle;
 
-use anyhow::Result;
+use anyhow::{anyhow, Context, Result};
 
 use crate::control::ControllerKind;
-use crate::experiment::runner::StopFlag;
-use crate::experiment::setup::{resolve_profile, LogChoice, Overrides};
-use crate::experiment::summary::FailIf;
-use crate::outcome::install_signal_handlers;
+use crate::experiment::log::Backpressure;
+use crate::experiment::runner::{Runner, StopFlag, StopRequest};
+use crate::experiment::setup::{self, resolve_profile, LogChoice, Overrides};
+use crate::experiment::stop::StopReason;
+use crate::experiment::summary::{FailIf, Summary};
+use crate::experiment::Profile;
+use crate::outcome::{install_signal_handlers, on_hangup};
 use crate::plant::PlantKind;
+use crate::session::feed::{lock, new_feed, Feed, FeedObserver};
+use crate::tui::{self, app::App, Ending};
 use crate::units::parse_duration;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -77,9 +88,13 @@ pub struct RunArgs {
     /// TUI frame rate limit, frames per second (0.1 to 240).
     #[arg(long, default_value_t = 30.0, value_name = "FPS", value_parser = parse_fps, allow_hyphen_values = true)]
     pub fps: f64,
-    /// TUI: draw charts with dots instead of Braille (for fonts without Braille).
+    /// TUI: draw charts with block characters instead of Braille (for fonts without Braille).
     #[arg(long)]
     pub no_braille: bool,
+    /// TUI: close the screen by itself when the run ends (for scripted runs), instead of
+    /// showing the end until `q`.
+    #[arg(long)]
+    pub exit_when_done: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -139,17 +154,77 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     if batch {
         super::batch::run(&args, &profile)
     } else {
-        let stop = StopFlag::default();
-        install_signal_handlers(&stop)?;
-        let summary = crate::tui::run(
-            &profile,
-            &args.log_choice(),
-            !args.no_braille,
-            args.fps,
-            &stop,
-        )?;
-        super::batch::finish(&args, &summary, &stop)
+        run_tui(&args, &profile)
     }
+}
+
+/// The run in the TUI: the loop on its thread, the screen on this one, then the table and the
+/// exit code of the run's own outcome.
+fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
+    let stop = StopFlag::default();
+    install_signal_handlers(&stop)?;
+    let hangup = on_hangup(false)?;
+    let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Count, &stop)?;
+    let feed = new_feed(runner.info().clone());
+    let handle = spawn_loop(profile, runner, &feed, &stop, args.summary.clone())?;
+    let mut app = App::new(!args.no_braille);
+    let shown = tui::show(
+        &feed,
+        &mut app,
+        args.fps,
+        args.exit_when_done,
+        &stop,
+        Some(&hangup),
+    );
+    // Whatever closed the screen but a hang-up, the loop stops: 0 V, footer. A run that had
+    // already ended keeps its own outcome (completed, fault, --fail-if) for the exit code.
+    let running = !handle.is_finished();
+    match shown {
+        Ok(Ending::Interrupt) if running => stop.request(StopRequest::Interrupt),
+        Ok(Ending::Quit) | Err(_) if running => stop.request(StopRequest::User),
+        _ => {}
+    }
+    let ended = handle
+        .join()
+        .map_err(|_| anyhow!("the control loop panicked (0 V was commanded on unwind)"))?;
+    shown?;
+    let summary = ended.summary?;
+    ended.written?;
+    super::batch::report(args, &summary)
+}
+
+/// What the loop thread hands back: the summary, and whether its file was written.
+struct Ended {
+    summary: Result<Summary>,
+    written: Result<()>,
+}
+
+/// Run `runner` on a thread of its own, publishing into `feed`; at the end, write the summary
+/// to `summary_path` and mark the feed ended, both at once.
+fn spawn_loop(
+    profile: &Profile,
+    runner: Runner,
+    feed: &Feed,
+    stop: &StopFlag,
+    summary_path: Option<PathBuf>,
+) -> Result<JoinHandle<Ended>> {
+    let (feed, stop, profile) = (feed.clone(), stop.clone(), profile.clone());
+    std::thread::Builder::new()
+        .name("control-loop".into())
+        .spawn(move || {
+            let mut observer = FeedObserver::new(feed.clone());
+            let summary = setup::run(&profile, runner, &stop, &mut observer);
+            let written = match (&summary, &summary_path) {
+                (Ok(s), Some(path)) => super::batch::write_summary(path, s),
+                _ => Ok(()),
+            };
+            lock(&feed).ended = Some(match &summary {
+                Ok(s) => s.stop_reason.clone(),
+                Err(e) => StopReason::Error(format!("{e:#}")),
+            });
+            Ended { summary, written }
+        })
+        .context("starting the control loop thread")
 }
 
 /// The files this run would write, against the files it reads (see [`super::outputs`]).

@@ -74,6 +74,8 @@ pub fn log_info(header: &LogHeader, profile: &Profile, path: &std::path::Path) -
             profile.controller.estimator.theta_max,
         ),
         log_path: Some(path.to_path_buf()),
+        metric_window_s: profile.experiment.metric_window_s,
+        checkpoint_every_s: profile.experiment.checkpoint_every_s,
     }
 }
 

@@ -79,6 +79,9 @@ pub struct RunInfo {
     pub v_warn: f64,
     pub theta_bounds: (f64, f64),
     pub log_path: Option<PathBuf>,
+    /// The metrics' window T and checkpoint spacing, s.
+    pub metric_window_s: f64,
+    pub checkpoint_every_s: f64,
 }
 
 pub struct Runner {
@@ -138,6 +141,8 @@ impl Runner {
                 profile.controller.estimator.theta_max,
             ),
             log_path,
+            metric_window_s: x.metric_window_s,
+            checkpoint_every_s: x.checkpoint_every_s,
         };
         let st = State {
             total: (x.duration_s / h).round() as u64,

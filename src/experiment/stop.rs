@@ -17,6 +17,8 @@ pub enum StopRequest {
     Terminate = 3,
     /// SIGQUIT (Ctrl-\\): by default it kills at once; here it stops like SIGTERM.
     Quit = 4,
+    /// `ppybench stop RUN`, or the confirmed stop key of an attached screen.
+    Request = 5,
 }
 
 impl StopFlag {
@@ -33,6 +35,7 @@ impl StopFlag {
             2 => Some(StopRequest::Interrupt),
             3 => Some(StopRequest::Terminate),
             4 => Some(StopRequest::Quit),
+            5 => Some(StopRequest::Request),
             _ => None,
         }
     }
@@ -50,6 +53,7 @@ impl StopRequest {
             StopRequest::Interrupt => "interrupted (SIGINT)",
             StopRequest::Terminate => "terminated (SIGTERM)",
             StopRequest::Quit => "quit (SIGQUIT)",
+            StopRequest::Request => "stopped by request",
         }
     }
 }
@@ -106,6 +110,7 @@ impl StopReason {
             StopRequest::Interrupt,
             StopRequest::Terminate,
             StopRequest::Quit,
+            StopRequest::Request,
         ];
         if let Some(why) = requests.into_iter().find(|r| r.reason() == text) {
             return StopReason::Requested(why);
@@ -174,6 +179,7 @@ mod tests {
             "stopped by user",
             "interrupted (SIGINT)",
             "terminated (SIGTERM)",
+            "stopped by request",
             "safe stop: 12.0 s above 1.5 V (budget 10 s)",
             "plant stopped: serial stall: no sample for 0.1 s",
             "error: cannot write log",

@@ -1,31 +1,35 @@
-//! The screen's state (time window, freeze, help, the reference, the [`Mode`]) and the keys
-//! that change it, apart from drawing: a frame is drawn from a [`Snapshot`] by
-//! [`super::layout`], so a key never waits on a frame and a pane never changes state.
+//! The screen's state (time window, freeze, help, the reference, the voltage axis, the
+//! [`Mode`]) and the keys that change it, apart from drawing: a frame is drawn from a
+//! [`Snapshot`] by [`super::layout`], so a key never waits on a frame and a pane never changes
+//! state.
 
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use ratatui::Frame as TermFrame;
 
-use super::feed::{Shared, View};
 use super::layout::Screen;
 use super::mode::Mode;
+use crate::session::feed::{Shared, View};
 
 /// Time windows offered by `+` / `-`, s.
 pub const WINDOWS_S: &[f64] = &[2.0, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 300.0, 600.0];
 
-/// The keys of every mode: keys, what they do (the `?` help lists these, then the mode's).
+/// The keys of every mode: keys, what they do (the `?` help lists the mode's keys, then these).
 pub const KEYS: &[(&str, &str)] = &[
-    ("q, Esc", "quit safely: 0 V, log footer, summary"),
-    ("space", "freeze / unfreeze the display (the loop goes on)"),
+    ("space", "freeze / unfreeze the screen (the run goes on)"),
     ("+ / -", "longer / shorter time window"),
     ("r", "show / hide the reference r"),
-    ("?", "show / hide this help"),
+    ("v", "voltage axis: fit the signal / fixed ±limit"),
+    ("?, h", "show / hide this help"),
 ];
 
 /// What a key asks of the UI loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Action {
     None,
+    /// `q` or Esc: leave the screen (what that does to the run is the mode's).
     Quit,
+    /// Ctrl-C: leave as SIGINT would.
+    Interrupt,
 }
 
 /// Everything drawn in one frame, copied out of the feed under its lock.
@@ -33,6 +37,8 @@ pub enum Action {
 pub struct Snapshot {
     pub shared: Shared,
     pub view: View,
+    /// Largest |V| over the last metric window T (what of it the feed holds), V.
+    pub v_max_last_t: Option<f64>,
     /// The mode's line when the snapshot was taken (empty: none).
     pub mode_line: String,
 }
@@ -43,6 +49,7 @@ impl Snapshot {
         Snapshot {
             shared: shared.clone_without_buckets(),
             view: shared.view(window_s, columns),
+            v_max_last_t: shared.v_max_over(shared.info.metric_window_s),
             mode_line: String::new(),
         }
     }
@@ -58,12 +65,15 @@ impl Snapshot {
 pub struct App {
     /// Index into [`WINDOWS_S`].
     pub window: usize,
-    /// What space froze, drawn instead of the live data until space again.
+    /// What space froze, drawn in the panes instead of the live data until space again (the
+    /// status and warning lines stay live).
     pub frozen: Option<Snapshot>,
     pub show_r: bool,
     pub help: bool,
     pub braille: bool,
-    /// Live run or replay: the mode's own keys and line.
+    /// The voltage axis at ±limit instead of fitted to the signal.
+    pub v_fixed: bool,
+    /// Live run, attached screen or replay: the mode's own keys and line.
     pub mode: Mode,
 }
 
@@ -80,6 +90,7 @@ impl App {
             show_r: false,
             help: false,
             braille,
+            v_fixed: false,
             mode,
         }
     }
@@ -88,13 +99,18 @@ impl App {
         WINDOWS_S[self.window]
     }
 
-    /// Apply a key: the common keys first, then the mode's. `on_screen` is what the last
-    /// frame showed (space freezes exactly that).
+    /// Apply a key: the mode's first (it may be asking for a confirmation), then the common
+    /// ones. `on_screen` is what the last frame showed (space freezes exactly that).
     pub fn on_key(&mut self, key: KeyEvent, on_screen: &Snapshot) -> Action {
         let ctrl_c =
             key.code == KeyCode::Char('c') && key.modifiers.contains(KeyModifiers::CONTROL);
+        if ctrl_c {
+            return Action::Interrupt;
+        }
+        if let Some(action) = self.mode.on_key(key.code) {
+            return action;
+        }
         match key.code {
-            _ if ctrl_c => return Action::Quit,
             KeyCode::Char('q') | KeyCode::Esc => return Action::Quit,
             KeyCode::Char(' ') => {
                 self.frozen = match self.frozen {
@@ -109,13 +125,14 @@ impl App {
                 self.window = self.window.saturating_sub(1);
             }
             KeyCode::Char('r') => self.show_r = !self.show_r,
+            KeyCode::Char('v') => self.v_fixed = !self.v_fixed,
             KeyCode::Char('?') | KeyCode::Char('h') => self.help = !self.help,
-            other => return self.mode.on_key(other),
+            _ => {}
         }
         Action::None
     }
 
-    /// Draw a frame: the frozen snapshot if frozen, else `live`.
+    /// Draw a frame of `live` (its panes frozen if the screen is).
     pub fn render(&self, frame: &mut TermFrame, live: &Snapshot) {
         frame.render_widget(Screen::new(self, live), frame.area());
     }

@@ -1,10 +1,15 @@
-//! The terminal UI: the control loop (or replay's player) runs in its own thread at its own
-//! pace and publishes into a [`feed::Feed`]; this thread draws snapshots of it at ≤ `--fps`,
-//! each frame one synchronized terminal update, and never makes the loop wait. State and keys
-//! are in [`app`] and [`mode`], drawing in [`layout`], [`panes`] and [`theme`].
+//! The terminal UI: the control loop (or replay's player, or the link to a run in another
+//! process) runs in its own thread at its own pace and publishes into a
+//! [`Feed`](crate::session::feed::Feed); this thread draws snapshots of it at ≤ `--fps`, each
+//! frame one synchronized terminal update, and never makes the loop wait. State and keys are
+//! in [`app`] and [`mode`], drawing in [`layout`], [`panes`] and [`theme`].
+//!
+//! The screen only shows a run: starting, stopping and detaching it is the caller's, from the
+//! [`Ending`] [`show`] returns. A terminal that goes away (SIGHUP, or its reads and writes
+//! failing) ends the screen as [`Ending::Detached`], with the standard streams then pointed at
+//! `/dev/null`, and nothing is written to it after that.
 
 pub mod app;
-pub mod feed;
 pub mod layout;
 pub mod mode;
 pub mod panes;
@@ -14,65 +19,61 @@ pub mod theme;
 use std::io::Write;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use crossterm::event::{self, Event, KeyEventKind};
 use crossterm::terminal::{BeginSynchronizedUpdate, EndSynchronizedUpdate};
 
-use crate::experiment::log::Backpressure;
 use crate::experiment::runner::{StopFlag, StopRequest};
-use crate::experiment::setup::{self, LogChoice};
-use crate::experiment::summary::Summary;
-use crate::experiment::Profile;
+use crate::outcome::{detach_std_ttys, Hangup};
+use crate::session::feed::{lock, Feed};
 use app::{Action, App, Snapshot};
-use feed::{lock, new_feed, Feed, FeedObserver};
 
-/// Run an experiment with the TUI (Braille plots unless `braille` is false, at most `fps`
-/// frames a second). Returns the run's summary once the user quits or the run ends, with the
-/// terminal restored; the caller prints it and turns it and `stop` into the exit code.
-/// Signals reach the run through `stop` (the caller installs the handlers).
-pub fn run(
-    profile: &Profile,
-    log: &LogChoice,
-    braille: bool,
-    fps: f64,
-    stop: &StopFlag,
-) -> Result<Summary> {
-    let runner = setup::prepare(profile, log, Backpressure::Count, stop)?;
-    let feed = new_feed(runner.info().clone());
-    let (loop_feed, loop_stop, loop_profile) = (feed.clone(), stop.clone(), profile.clone());
-    let handle = std::thread::Builder::new()
-        .name("control-loop".into())
-        .spawn(move || {
-            let mut observer = FeedObserver::new(loop_feed.clone());
-            let result = setup::run(&loop_profile, runner, &loop_stop, &mut observer);
-            if let Ok(summary) = &result {
-                lock(&loop_feed).summary = Some(summary.clone());
-            }
-            result
-        })
-        .context("starting the control loop thread")?;
-
-    let mut app = App::new(braille);
-    let ui = ui_loop(&feed, &mut app, fps, stop);
-    // Whatever ended the UI (quit, error), the loop stops: 0 V, footer. A run that had already
-    // ended keeps its own outcome (completed, fault, --fail-if) for the exit code.
-    if !handle.is_finished() {
-        stop.request(StopRequest::User);
-    }
-    let summary = handle
-        .join()
-        .map_err(|_| anyhow!("the control loop panicked (0 V was commanded on unwind)"))??;
-    ui?;
-    Ok(summary)
+/// Why the screen closed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// `q` or Esc.
+    Quit,
+    /// Ctrl-C.
+    Interrupt,
+    /// A signal raised the stop flag (SIGINT, SIGTERM, SIGQUIT).
+    Signal,
+    /// The terminal went away or the process got SIGHUP: the screen let go of it.
+    Detached,
+    /// The run ended and the screen was to close by itself (`--exit-when-done`).
+    Done,
 }
 
-/// Draw from `feed` until `q`/Esc (or a stop request from a signal); keys go to `app` and,
-/// through it, to its mode.
-fn ui_loop(feed: &Feed, app: &mut App, fps: f64, stop: &StopFlag) -> Result<()> {
+/// Draw `feed` until a key, a signal, a hang-up or (with `exit_when_done`) the run's end
+/// closes the screen, at most `fps` frames a second; keys go to `app` and, through it, to its
+/// mode. The terminal is restored in every case; an error opening it is an error, a failure
+/// while drawing is the terminal going away ([`Ending::Detached`]).
+pub fn show(
+    feed: &Feed,
+    app: &mut App,
+    fps: f64,
+    exit_when_done: bool,
+    stop: &StopFlag,
+    hangup: Option<&Hangup>,
+) -> Result<Ending> {
     let mut terminal = ratatui::try_init().context("opening the terminal")?;
-    let result = draw_loop(&mut terminal, feed, app, fps, stop);
-    ratatui::restore();
-    result
+    let ending = draw_loop(&mut terminal, feed, app, fps, exit_when_done, stop, hangup)
+        .unwrap_or(Ending::Detached);
+    let_go(terminal, ending == Ending::Detached);
+    Ok(ending)
+}
+
+/// Restore the terminal, ignoring what fails (it may be gone); with `detach`, or if it turns
+/// out to be gone, point the standard streams at `/dev/null` before the terminal is dropped
+/// (its drop writes to it, and prints to stderr, which would panic, when that fails).
+fn let_go(mut terminal: ratatui::DefaultTerminal, detach: bool) {
+    let shown = terminal.show_cursor().is_ok();
+    let _ = crossterm::terminal::disable_raw_mode();
+    let left =
+        crossterm::execute!(std::io::stdout(), crossterm::terminal::LeaveAlternateScreen).is_ok();
+    if detach || !shown || !left {
+        detach_std_ttys();
+    }
+    drop(terminal);
 }
 
 fn draw_loop(
@@ -80,8 +81,10 @@ fn draw_loop(
     feed: &Feed,
     app: &mut App,
     fps: f64,
+    exit_when_done: bool,
     stop: &StopFlag,
-) -> Result<()> {
+    hangup: Option<&Hangup>,
+) -> Result<Ending> {
     let frame_time = Duration::from_secs_f64(1.0 / fps.clamp(0.5, 120.0));
     let mut out = std::io::stdout();
     loop {
@@ -95,24 +98,32 @@ fn draw_loop(
         terminal.draw(|f| app.render(f, &snap))?;
         crossterm::queue!(out, EndSynchronizedUpdate)?;
         out.flush()?;
+        if exit_when_done && snap.shared.ended.is_some() {
+            return Ok(Ending::Done);
+        }
         loop {
+            if hangup.is_some_and(Hangup::happened) {
+                return Ok(Ending::Detached);
+            }
             if matches!(
                 stop.requested(),
                 Some(StopRequest::Interrupt | StopRequest::Terminate | StopRequest::Quit)
             ) {
-                return Ok(());
+                return Ok(Ending::Signal);
             }
             let now = Instant::now();
             if now >= next_frame {
                 break;
             }
-            if !event::poll(next_frame - now)? {
-                break;
+            // Short polls: a hang-up or a signal is seen within 50 ms at any frame rate.
+            if !event::poll((next_frame - now).min(Duration::from_millis(50)))? {
+                continue;
             }
             match event::read()? {
                 Event::Key(key) if key.kind != KeyEventKind::Release => {
                     match app.on_key(key, &snap) {
-                        Action::Quit => return Ok(()),
+                        Action::Quit => return Ok(Ending::Quit),
+                        Action::Interrupt => return Ok(Ending::Interrupt),
                         Action::None => {}
                     }
                     break;

@@ -12,7 +12,6 @@ use chrono::{DateTime, Utc};
 use crossterm::event::KeyCode;
 
 use super::app::{Action, App};
-use super::feed::{lock, new_feed, Feed, FeedObserver};
 use super::mode::Mode;
 use crate::experiment::log::{LogHeader, LogReader};
 use crate::experiment::pacer::Speed;
@@ -22,16 +21,18 @@ use crate::experiment::replay::{
 use crate::experiment::runner::{Observer, StopFlag};
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
+use crate::session::feed::{lock, new_feed, Feed, FeedObserver};
 use crate::units::format_clock;
 
-/// The player's keys (the `?` help lists them after the common ones).
+/// The player's keys (the `?` help lists them before the common ones).
 pub const REPLAY_KEYS: &[(&str, &str)] = &[
+    ("q, Esc, Ctrl-C", "quit the player"),
     ("p", "play / pause"),
     ("s / S", "next / previous speed (1×, 10×, 100×, 1000×, max)"),
     ("← / →", "back / forward one minute"),
     ("PgUp / PgDn", "back / forward ten minutes"),
     ("Home / End", "start / end of the log"),
-    ("0 … 9", "jump to checkpoint n (t = n × 30 min)"),
+    ("0 … 9", "jump to checkpoint n (t = n × checkpoint spacing)"),
 ];
 
 const SPEEDS: &[Speed] = &[
@@ -63,6 +64,10 @@ struct Control {
     speed: Speed,
     /// Seek request: a plant time to go to, s.
     seek: Option<f64>,
+    /// A seek under way: from and to, s of plant time (to: infinite for the end).
+    seeking: Option<(f64, f64)>,
+    /// The planned length of the logged run, s (how far the end is before it is reached).
+    planned_s: Option<f64>,
     quit: bool,
     /// When the log was recorded (its header's UTC start; the status line has the rest).
     recorded: String,
@@ -99,6 +104,8 @@ impl Player {
             paused: false,
             speed,
             seek: None,
+            seeking: None,
+            planned_s: None,
             quit: false,
             recorded: started_utc
                 .format("recorded %Y-%m-%d %H:%M:%S UTC")
@@ -113,7 +120,8 @@ impl Player {
         }
     }
 
-    pub fn on_key(&mut self, key: KeyCode) -> Action {
+    /// A key for the player: `Some` if it is one of [`REPLAY_KEYS`].
+    pub fn on_key(&mut self, key: KeyCode) -> Option<Action> {
         let mut c = control(&self.control);
         let step = |c: &mut Control, by: f64| c.seek = Some((c.at_s + by).max(0.0));
         match key {
@@ -137,17 +145,44 @@ impl Player {
             KeyCode::Char(d @ '0'..='9') => {
                 c.seek = Some(f64::from(d as u8 - b'0') * self.every_s);
             }
-            _ => {}
+            _ => return None,
         }
-        Action::None
+        Some(Action::None)
     }
 
-    /// ` REPLAY playing  recorded …  speed 10×  at 1:00.0 / 4:00.0   (? for keys)`.
+    /// ` REPLAY playing  recorded …  speed 10×  at 1:00.0 / 4:00.0   (? for keys)`; while a
+    /// seek is under way, `seeking → 2:00:00.0 (35 %)` instead of playing or paused.
     pub fn line(&self) -> String {
         let c = control(&self.control);
+        let state = match c.seeking {
+            Some((from, to)) => {
+                let to_s = if to.is_finite() {
+                    Some(to)
+                } else {
+                    c.end_s.or(c.planned_s)
+                };
+                let target = if to.is_finite() {
+                    format_clock(to)
+                } else {
+                    "the end".into()
+                };
+                let pct = to_s
+                    .filter(|&t| t > from)
+                    .map(|t| {
+                        format!(
+                            " ({:.0} %)",
+                            (100.0 * (c.at_s - from) / (t - from)).clamp(0.0, 99.0)
+                        )
+                    })
+                    .unwrap_or_default();
+                format!("seeking → {target}{pct}")
+            }
+            None if c.paused => "paused".into(),
+            None => "playing".into(),
+        };
         format!(
             " REPLAY {}  {}  speed {}  at {}{}{}   (? for keys)",
-            if c.paused { "paused" } else { "playing" },
+            state,
             c.recorded,
             speed_name(c.speed),
             format_clock(c.at_s),
@@ -182,6 +217,7 @@ pub fn run(replay: Replay, braille: bool, fps: f64, stop: &StopFlag) -> Result<O
         replay.reestimate.clone(),
     );
     let ctl = player.control.clone();
+    control(&ctl).planned_s = Some(replay.profile.experiment.duration_s);
     let thread = {
         let (feed, ctl) = (feed.clone(), ctl.clone());
         let (path, lenient, sets) = (replay.path.clone(), replay.lenient, replay.sets.clone());
@@ -192,7 +228,7 @@ pub fn run(replay: Replay, braille: bool, fps: f64, stop: &StopFlag) -> Result<O
     };
     let mode = Mode::Replay(player);
     let mut app = App::with_mode(braille, mode);
-    let ui = super::ui_loop(&feed, &mut app, fps, stop);
+    let ui = super::show(&feed, &mut app, fps, false, stop, None);
     control(&ctl).quit = true;
     let played = thread
         .join()
@@ -237,7 +273,11 @@ fn play(
         let mut observer = FeedObserver::new(feed.clone());
         observer.clear();
         let mut target: Option<f64> = get().seek.take();
-        control(ctl).seek = None;
+        {
+            let mut c = control(ctl);
+            c.seek = None;
+            c.seeking = target.map(|to| (0.0, to));
+        }
         let mut anchor: Option<(Instant, f64, Speed)> = None;
         let mut k = 0u64;
         let mut t_now = 0.0;
@@ -256,6 +296,7 @@ fn play(
                         continue 'reopen;
                     }
                     target = Some(to);
+                    control(ctl).seeking = Some((t_now, to));
                     anchor = None;
                 }
                 if c.paused && target.is_none() {
@@ -265,7 +306,9 @@ fn play(
                 }
                 let fast_forward = target.is_some_and(|to| t_now < to);
                 if !fast_forward {
-                    target = None;
+                    if target.take().is_some() {
+                        control(ctl).seeking = None;
+                    }
                     if let Speed::Factor(f) = c.speed {
                         match anchor {
                             Some((wall, plant, s)) if s == c.speed => {
@@ -316,8 +359,9 @@ fn play(
             let mut c = control(ctl);
             c.end_s = Some(t_now);
             c.at_s = t_now;
+            c.seeking = None;
         }
-        lock(feed).summary = Some(summary.clone());
+        lock(feed).ended = Some(summary.stop_reason.clone());
         // Stay at the end until the user quits or seeks back.
         loop {
             let c = get();

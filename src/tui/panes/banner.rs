@@ -6,7 +6,7 @@ use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
 use ratatui::widgets::{Paragraph, Widget};
 
-use crate::tui::feed::Shared;
+use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
 /// The banner's text; [`WarningBanner::of`] gives one only when there is something to warn of.

@@ -9,7 +9,7 @@ use ratatui::widgets::{Block, Paragraph, Widget};
 
 use crate::control::Estimate;
 use crate::model::SecondOrder;
-use crate::tui::feed::Shared;
+use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
 /// The controller's estimate and, in replay with `--reestimate`, the second one beside it.

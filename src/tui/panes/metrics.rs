@@ -5,7 +5,7 @@ use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Rect};
 use ratatui::widgets::{Block, Row, Table, Widget};
 
-use crate::tui::feed::Shared;
+use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
 /// The latest checkpoints that fit, then the rolling e_a / e_m.

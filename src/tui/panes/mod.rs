@@ -27,8 +27,8 @@ pub use voltage::VoltagePane;
 use ratatui::symbols::Marker;
 use ratatui::widgets::Axis;
 
-use super::feed::{Bucket, Span, View};
 use super::theme::THEME;
+use crate::session::feed::{Bucket, Span, View};
 use crate::units::format_clock;
 
 /// Braille (two dots a column) or plain dots.

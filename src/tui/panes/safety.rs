@@ -7,7 +7,7 @@ use ratatui::layout::Rect;
 use ratatui::text::Line;
 use ratatui::widgets::{Block, Paragraph, Widget, Wrap};
 
-use crate::tui::feed::Shared;
+use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
 /// The guard's figures; `short` leaves out the link counters.

@@ -5,7 +5,7 @@ use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::widgets::{Block, Borders, Sparkline, Widget};
 
-use crate::tui::feed::{Bucket, View};
+use crate::session::feed::{Bucket, View};
 use crate::tui::theme::THEME;
 
 /// |e| (titled with its largest value) beside |V|, half the width each.

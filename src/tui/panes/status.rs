@@ -7,7 +7,7 @@ use ratatui::layout::Rect;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Paragraph, Widget};
 
-use crate::tui::feed::Shared;
+use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 use crate::units::format_clock;
 
@@ -41,11 +41,8 @@ impl StatusLine<'_> {
         if self.frozen {
             spans.push(Span::styled(" FROZEN ", THEME.frozen));
         }
-        if let Some(sum) = &s.summary {
-            spans.push(Span::styled(
-                format!(" ENDED: {} ", sum.stop_reason),
-                THEME.ended,
-            ));
+        if let Some(reason) = &s.ended {
+            spans.push(Span::styled(format!(" ENDED: {reason} "), THEME.ended));
         }
         spans.push(Span::raw(format!(
             " {} | {} | {} | {} / {} | {:.1} Hz | jitter p99 {:.2} ms | dropped {} | {}",

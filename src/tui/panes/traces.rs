@@ -6,7 +6,7 @@ use ratatui::layout::Rect;
 use ratatui::widgets::{Block, Chart, Dataset, GraphType, Widget};
 
 use super::{bounds, marker, series, time_axis, value_axis};
-use crate::tui::feed::View;
+use crate::session::feed::View;
 use crate::tui::theme::THEME;
 use crate::units::format_duration;
 

@@ -7,7 +7,7 @@ use ratatui::widgets::{Block, Chart, Dataset, GraphType, Widget};
 
 use super::{marker, series, time_axis, value_axis};
 use crate::experiment::runner::RunInfo;
-use crate::tui::feed::View;
+use crate::session::feed::View;
 use crate::tui::theme::THEME;
 
 /// V over `view` between ±limit and ±warn of `info`.

@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use crate::experiment::log::Record;
 use crate::experiment::metrics::Checkpoint;
 use crate::experiment::runner::{Live, Observer, RunInfo};
-use crate::experiment::summary::Summary;
+use crate::experiment::stop::StopReason;
 
 /// Plant time per bucket, s.
 pub const BUCKET_S: f64 = 0.01;
@@ -107,8 +107,11 @@ pub struct Shared {
     pub live: Option<Live>,
     pub last: Option<Record>,
     pub checkpoints: Vec<Checkpoint>,
-    /// Set once the run has ended.
-    pub summary: Option<Summary>,
+    /// Why the run ended, once it has.
+    pub ended: Option<StopReason>,
+    /// Buckets published since the start: `buckets` holds the last of them (a screen fed
+    /// over a socket asks for the ones after the count it has).
+    pub published: u64,
     /// A second estimate shown beside the controller's (replay --reestimate), and its label.
     pub reestimate: Option<(String, crate::control::Estimate)>,
 }
@@ -122,7 +125,8 @@ pub fn new_feed(info: RunInfo) -> Feed {
         live: None,
         last: None,
         checkpoints: Vec::new(),
-        summary: None,
+        ended: None,
+        published: 0,
         reestimate: None,
     }))
 }
@@ -153,12 +157,13 @@ impl FeedObserver {
                 s.buckets.pop_front();
             }
             s.buckets.push_back(b);
+            s.published += 1;
         }
         s.live = Some(live);
         s.last = Some(*rec);
     }
 
-    /// Drop everything shown (replay seeks).
+    /// Drop everything shown (replay seeks), the end of the run too.
     pub fn clear(&mut self) {
         self.current = None;
         let mut s = lock(&self.feed);
@@ -166,6 +171,7 @@ impl FeedObserver {
         s.checkpoints.clear();
         s.live = None;
         s.last = None;
+        s.ended = None;
     }
 }
 
@@ -210,9 +216,22 @@ impl Shared {
             live: self.live,
             last: self.last,
             checkpoints: self.checkpoints.clone(),
-            summary: self.summary.clone(),
+            ended: self.ended.clone(),
+            published: self.published,
             reestimate: self.reestimate.clone(),
         }
+    }
+
+    /// The largest |V| over the last `window_s` of plant time the feed holds (None: no data).
+    pub fn v_max_over(&self, window_s: f64) -> Option<f64> {
+        let end = self.buckets.back()?.t + BUCKET_S;
+        let first = self
+            .buckets
+            .partition_point(|b| b.t < end - window_s - 1e-9);
+        self.buckets
+            .range(first..)
+            .map(|b| b.v_abs)
+            .reduce(f64::max)
     }
 
     /// The last `window_s` of plant time as at most `columns` buckets.
