@@ -1,20 +1,23 @@
-//! Every pane of the TUI rendered from a known state with ratatui's TestBackend, at 80×24 and
-//! 160×48, and each pane's widget alone into a buffer: what a user must be able to read is on
-//! screen. Live and replay modes answer their own keys.
+//! Every pane of the TUI rendered from a known state with ratatui's TestBackend, at 80×24 (a
+//! first-class size) and 200×50, for a live run, a PID run, a serial plant, a replay and a
+//! screen attached to a run in another process, and each pane's widget alone into a buffer:
+//! what a user must be able to read is on screen, whole (no number or unit cut), and a warning
+//! never moves a pane. The modes answer their own keys.
 
 use ppybench::control::Estimate;
 use ppybench::experiment::guard::GuardStats;
 use ppybench::experiment::log::Record;
 use ppybench::experiment::metrics::Checkpoint;
-use ppybench::experiment::pacer::Speed;
+use ppybench::experiment::pacer::{Speed, TimingStats};
 use ppybench::experiment::runner::{Live, Observer, RunInfo};
 use ppybench::experiment::stop::{StopReason, StopRequest};
+use ppybench::plant::LinkCounters;
 use ppybench::session::feed::{lock, new_feed, FeedObserver};
 use ppybench::tui::app::{Action, App, Snapshot, KEYS};
-use ppybench::tui::mode::Mode;
+use ppybench::tui::mode::{Mode, LIVE_KEYS};
 use ppybench::tui::panes::{
-    EstimatesPane, HelpPopup, MetricsPane, ModeLine, SafetyPane, Sparklines, StatusLine, TracePane,
-    VoltagePane, WarningBanner,
+    sig4, EstimatesPane, HelpPopup, InfoLine, MetricsPane, ModeLine, SafetyPane, Sparklines,
+    StatusLine, TracePane, VoltagePane, WarningBanner,
 };
 use ppybench::tui::replay::{Player, REPLAY_KEYS};
 use ppybench::tui::theme::THEME;
@@ -25,13 +28,43 @@ use ratatui::style::Style;
 use ratatui::widgets::Widget;
 use ratatui::Terminal;
 
-/// A run 30 s in: 1 kHz sines, â2 pinned at M; with `saturating`, the last command saturating
-/// and the estimator's bound on P acting.
-fn known_state(saturating: bool) -> Snapshot {
-    let info = RunInfo {
+const SERIAL: &str = "serial DAQ on /dev/ttyACM0 (SN PPY-0042, firmware 1.2.3, protocol v1) at \
+                      1000 Hz, -2.000…2.000 V, 10 nm/count, handshake round trip 250 µs";
+
+/// What the known state is a state of.
+#[derive(Clone)]
+struct Setup {
+    /// The last command saturating, the estimator's bound on P acting.
+    saturating: bool,
+    /// The voltage of the last 10 ms (0.2 V; 1.55 V is above the warning level).
+    v_last: f64,
+    controller: &'static str,
+    plant: &'static str,
+    counters: LinkCounters,
+    checkpoint_every_s: f64,
+    /// Seconds of plant time fed.
+    seconds: u64,
+}
+
+impl Default for Setup {
+    fn default() -> Setup {
+        Setup {
+            saturating: false,
+            v_last: 0.2,
+            controller: "adaptive",
+            plant: "sim trilayer 'batch-one': details",
+            counters: LinkCounters::default(),
+            checkpoint_every_s: 1800.0,
+            seconds: 30,
+        }
+    }
+}
+
+fn info(setup: &Setup) -> RunInfo {
+    RunInfo {
         profile: "batch-one".into(),
-        controller: "adaptive".into(),
-        plant: "sim trilayer 'batch-one': details".into(),
+        controller: setup.controller.into(),
+        plant: setup.plant.into(),
         seed: 1,
         h: 1e-3,
         duration_s: 14_400.0,
@@ -40,76 +73,98 @@ fn known_state(saturating: bool) -> Snapshot {
         theta_bounds: (1e-3, 1e4),
         log_path: Some("logs/run.csv".into()),
         metric_window_s: 100.0,
-        checkpoint_every_s: 1800.0,
-    };
-    let feed = new_feed(info);
+        checkpoint_every_s: setup.checkpoint_every_s,
+    }
+}
+
+/// A run `seconds` in at 1 kHz, real time: 0.5 mm sines, â2 pinned at M (the adaptive
+/// controller; PID has no estimate); checkpoints every `checkpoint_every_s` up to now.
+fn state(setup: &Setup) -> Snapshot {
+    let feed = new_feed(info(setup));
     let mut obs = FeedObserver::new(feed.clone());
-    let estimate = Estimate {
+    let estimate = (setup.controller == "adaptive").then_some(Estimate {
         theta: [4.2195, 1e4, 2.2919, 6.2729],
         trace_p: 1234.0,
-        p_bound: saturating,
-    };
-    let v_last = if saturating { 1.6 } else { 0.2 };
+        p_bound: setup.saturating,
+    });
     let mut guard = GuardStats {
-        saturated_samples: if saturating { 42 } else { 0 },
+        saturated_samples: if setup.saturating { 42 } else { 0 },
         ..GuardStats::default()
     };
-    // One sample into a new 10 ms bucket publishes the one before: the feed is 30 s in.
-    for k in 0..30_001u64 {
+    let n = setup.seconds * 1000;
+    // One sample into a new 10 ms bucket publishes the one before.
+    for k in 0..=n {
         let t = k as f64 * 1e-3;
         let ym = 0.5 * (std::f64::consts::PI * t).sin();
+        let last = k + 10 > n;
         let rec = Record {
             t_s: t,
             r_mm: ym,
             ym_mm: ym,
             y_mm: 0.98 * ym,
             yraw_mm: 0.98 * ym,
-            v_V: if k >= 29_990 { v_last } else { 0.2 * ym },
-            theta: estimate.theta,
-            trace_p: estimate.trace_p,
+            v_V: if last { setup.v_last } else { 0.2 * ym },
+            theta: estimate.map_or([f64::NAN; 4], |e| e.theta),
+            trace_p: estimate.map_or(f64::NAN, |e| e.trace_p),
             flags: 0,
         };
-        guard.v_max_abs = guard.v_max_abs.max(rec.v_V.abs());
+        guard.record(rec.v_V, 0, 1.5, 1e-3);
         let live = Live {
             k: k + 1,
             total: 14_400_000,
             h: 1e-3,
             guard,
-            v_requested: if saturating && k >= 29_990 {
+            v_requested: if setup.saturating && last {
                 2.3
             } else {
                 rec.v_V
             },
             rolling: Some((0.0123, 0.0456)),
-            estimate: Some(estimate),
-            counters: Default::default(),
+            estimate,
+            counters: setup.counters,
             dropped: 0,
-            timing: Default::default(),
+            timing: TimingStats {
+                achieved_hz: 1000.0,
+                jitter_p99_s: 1.3e-4,
+            },
         };
         obs.sample(&rec, &|| live);
     }
-    obs.checkpoint(&Checkpoint {
-        t0_s: 0.0,
-        t_h: 0.0,
-        t_end_s: 100.0,
-        e_a: 0.0220,
-        e_m: 0.1841,
-        v_max: 0.228,
-        v_rms: 0.1,
-        samples: 100_000,
-        missing: 0,
-    });
+    let mut t0 = 0.0;
+    while t0 + 100.0 <= setup.seconds as f64 || t0 == 0.0 {
+        obs.checkpoint(&Checkpoint {
+            t0_s: t0,
+            t_h: t0 / 3600.0,
+            t_end_s: t0 + 100.0,
+            e_a: 0.0220,
+            e_m: 0.1841,
+            v_max: 0.228,
+            v_rms: 0.1,
+            samples: 100_000,
+            missing: 0,
+        });
+        t0 += setup.checkpoint_every_s;
+    }
     let s = lock(&feed);
-    Snapshot::take(&s, 20.0, 320)
+    let mut snap = Snapshot::take(&s, 20.0, 400);
+    snap.wall = chrono::TimeZone::with_ymd_and_hms(&chrono::Local, 2025, 1, 1, 12, 0, 0).unwrap();
+    snap
 }
 
-fn render(width: u16, height: u16, app: &App, snap: &Snapshot) -> String {
-    let mut term = Terminal::new(TestBackend::new(width, height)).unwrap();
-    term.draw(|f| app.render(f, snap)).unwrap();
-    let buf = term.backend().buffer().clone();
+fn known_state(saturating: bool) -> Snapshot {
+    state(&Setup {
+        saturating,
+        v_last: if saturating { 1.6 } else { 0.2 },
+        ..Setup::default()
+    })
+}
+
+/// The screen's cells, a line per row.
+fn text_of(buf: &Buffer) -> String {
+    let area = buf.area;
     let mut text = String::new();
-    for y in 0..height {
-        for x in 0..width {
+    for y in 0..area.height {
+        for x in 0..area.width {
             text.push_str(buf[(x, y)].symbol());
         }
         text.push('\n');
@@ -117,104 +172,18 @@ fn render(width: u16, height: u16, app: &App, snap: &Snapshot) -> String {
     text
 }
 
-#[test]
-fn every_pane_at_160_by_48() {
-    let app = App::new(true);
-    let screen = render(160, 48, &app, &known_state(false));
-    for want in [
-        "displacement [mm]",
-        "voltage [V]",
-        "|e| (max",
-        "|V|",
-        "estimates",
-        "4.2195",
-        "PINNED",
-        "poles",
-        "zero",
-        "e_a, e_m (34-35) every 30 min",
-        "18.41",
-        "last T",
-        "1.23",
-        "voltage safety (limit ±1.6 V)",
-        "saturated samples 0",
-        "sim trilayer 'batch-one' | adaptive | batch-one | 0:30.0 / 4:00:00.0",
-        "logs/run.csv",
-    ] {
-        assert!(
-            screen.contains(want),
-            "missing '{want}' at 160x48:\n{screen}"
-        );
-    }
-    assert!(!screen.contains("SATURATING"), "{screen}");
-    assert!(!screen.contains("P BOUND"), "{screen}");
+fn draw(width: u16, height: u16, app: &App, snap: &Snapshot) -> Buffer {
+    let mut term = Terminal::new(TestBackend::new(width, height)).unwrap();
+    term.draw(|f| app.render(f, snap)).unwrap();
+    term.backend().buffer().clone()
 }
 
-#[test]
-fn every_pane_at_80_by_24_degrades_but_stays_readable() {
-    let app = App::new(false);
-    let screen = render(80, 24, &app, &known_state(false));
-    for want in [
-        "displacement",
-        "voltage [V]",
-        "estimates",
-        "4.2195",
-        "e_a, e_m",
-        "voltage safety",
-        "adaptive",
-    ] {
-        assert!(
-            screen.contains(want),
-            "missing '{want}' at 80x24:\n{screen}"
-        );
-    }
+fn render(width: u16, height: u16, app: &App, snap: &Snapshot) -> String {
+    text_of(&draw(width, height, app, snap))
 }
 
-#[test]
-fn saturation_warning_cannot_be_missed() {
-    let app = App::new(true);
-    for (w, h) in [(80, 24), (160, 48)] {
-        let screen = render(w, h, &app, &known_state(true));
-        let banner = screen.lines().nth(1).unwrap();
-        assert!(banner.contains("SATURATING"), "{w}x{h}:\n{screen}");
-        assert!(screen.contains("saturated samples 42"), "{screen}");
-    }
-    // The bound on P shows on the estimates pane's border, at either size.
-    for (w, h) in [(80, 24), (160, 48)] {
-        let screen = render(w, h, &app, &known_state(true));
-        assert!(screen.contains("P BOUND"), "{w}x{h}:\n{screen}");
-    }
-}
-
-#[test]
-fn help_lists_every_key_and_freeze_marks_the_status() {
-    let mut app = App::new(true);
-    app.help = true;
-    let snap = known_state(false);
-    let screen = render(160, 48, &app, &snap);
-    for (keys, _) in KEYS {
-        assert!(screen.contains(keys), "help lacks {keys}:\n{screen}");
-    }
-    app.help = false;
-    app.frozen = Some(snap.clone());
-    assert!(render(160, 48, &app, &snap)
-        .lines()
-        .next()
-        .unwrap()
-        .contains("FROZEN"));
-}
-
-/// A pane alone in a `width` × `height` buffer: the buffer and its text, a line per row.
-fn pane(width: u16, height: u16, widget: impl Widget) -> (Buffer, String) {
-    let mut buf = Buffer::empty(Rect::new(0, 0, width, height));
-    widget.render(buf.area, &mut buf);
-    let mut text = String::new();
-    for y in 0..height {
-        for x in 0..width {
-            text.push_str(buf[(x, y)].symbol());
-        }
-        text.push('\n');
-    }
-    (buf, text)
+fn row(screen: &str, n: usize) -> &str {
+    screen.lines().nth(n).unwrap()
 }
 
 fn assert_shows(text: &str, wants: &[&str]) {
@@ -223,11 +192,469 @@ fn assert_shows(text: &str, wants: &[&str]) {
     }
 }
 
+/// A one-line pane ends in a blank: nothing ran past the edge and was cut.
+fn assert_uncut(line: &str, what: &str, screen: &str) {
+    assert!(line.ends_with(' '), "{what} runs to the edge:\n{screen}");
+}
+
+/// Where the panes' corners are: a warning must not move them.
+fn corners(screen: &str) -> Vec<(usize, usize)> {
+    screen
+        .lines()
+        .enumerate()
+        .flat_map(|(y, l)| {
+            l.chars()
+                .enumerate()
+                .filter(|(_, c)| "┌┐└┘".contains(*c))
+                .map(move |(x, _)| (x, y))
+        })
+        .collect()
+}
+
 /// Whether some non-blank cell is drawn in `style`'s colour.
 fn drawn_in(buf: &Buffer, style: Style) -> bool {
     buf.content()
         .iter()
         .any(|c| c.symbol() != " " && Some(c.fg) == style.fg)
+}
+
+const SIZES: [(u16, u16); 2] = [(80, 24), (200, 50)];
+
+/// The row of the reserved line (warnings, the end, the mode's line).
+fn reserved(height: u16) -> usize {
+    if height >= 30 {
+        2
+    } else {
+        1
+    }
+}
+
+#[test]
+fn a_live_run_shows_every_field_whole_at_80_by_24_and_200_by_50() {
+    let app = App::new(true);
+    let snap = known_state(false);
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &snap);
+        let wide = w >= 100;
+        // The status line, by priority: state, elapsed / total and left, rate, dropped, log.
+        let status = row(&screen, 0);
+        assert_shows(
+            status,
+            &[
+                " RUNNING ",
+                " 0:30.0 / 4:00:00.0",
+                "3:59:30 left",
+                "1000.0 Hz",
+                "dropped 0",
+                "logs/run.csv",
+            ],
+        );
+        assert_uncut(status, "status line", &screen);
+        // Who runs what and how fast: the info line (the reserved row at 24 rows).
+        let info = row(&screen, 1);
+        assert_shows(
+            info,
+            &[" batch-one", " · adaptive", " · ×1.0", " · ETA 15:59"],
+        );
+        assert_uncut(info, "info line", &screen);
+        if wide {
+            assert_shows(info, &["sim trilayer 'batch-one'", "jitter p99 0.13 ms"]);
+            assert!(!info.contains("details"), "{screen}");
+        }
+        let mut wants = vec![
+            // The legend, always.
+            "displacement [mm] 20s",
+            "━y",
+            "╍y_m",
+            "voltage [V]",
+            "━V",
+            "━limit",
+            "━1.5 V",
+            // The axis fits the signal (0.2 V, not ±1.76 V); the limit is out of view.
+            "0.22",
+            "0:10.0",
+            "0:30.0",
+            // Estimates: every figure with its unit.
+            " â1     4.2195 [",
+            " â2 10000.0000 [",
+            "] PINNED",
+            " b̂2     6.2729 [",
+            "rad/s",
+            " zero ",
+            " mm/V",
+            " tr P 1.23e3 ",
+            // Metrics at the profile's spacing, t0 as h:mm:ss; last T with its max |V|.
+            "e_a, e_m (34-35) every 30m",
+            "t0       e_a [%] e_m [%] max [V]",
+            "0:00:00  2.20    18.41   0.228",
+            "last T   1.23    4.56    0.200",
+            // Safety: four whole lines and the link on the border.
+            "voltage safety (limit ±1.6 V)",
+            " saturated samples 0",
+            " above 1.5 V: 0.00 s",
+            " longest above: 0.00 s",
+            " link: crc 0 gaps 0 late 0 ",
+        ];
+        if wide {
+            wants.extend([
+                " V now +0.2000 V   max |V| 0.2000 V",
+                "|e| (max 0.0100 mm)",
+                "|V| (max 0.200 V)",
+            ]);
+        } else {
+            wants.extend([
+                " V now +0.2000 V  max 0.2000 V",
+                "|e|≤0.0100 mm",
+                "|V|≤0.200 V",
+            ]);
+        }
+        for want in wants {
+            assert!(
+                screen.contains(want),
+                "{w}x{h}: missing '{want}':\n{screen}"
+            );
+        }
+        assert!(!screen.contains("1.76"), "{screen}");
+        assert!(!screen.contains("SATURATING"), "{screen}");
+        assert!(!screen.contains("P BOUND"), "{screen}");
+        assert!(!screen.contains("FROZEN"), "{screen}");
+    }
+}
+
+#[test]
+fn warnings_take_the_reserved_line_and_move_nothing() {
+    let app = App::new(true);
+    let calm = known_state(false);
+    let sat = known_state(true);
+    let hot = state(&Setup {
+        v_last: 1.55,
+        ..Setup::default()
+    });
+    for (w, h) in SIZES {
+        let quiet = render(w, h, &app, &calm);
+        for (snap, want) in [
+            (
+                &sat,
+                " ⚠ SATURATING: controller asks +2.300 V, clipped to ±1.6 V (42 samples so far) ",
+            ),
+            (
+                &hot,
+                " ⚠ ABOVE 1.5 V for 0.01 s: sustained high voltage damages the actuator ",
+            ),
+        ] {
+            let screen = render(w, h, &app, snap);
+            assert!(
+                row(&screen, reserved(h)).starts_with(want),
+                "{w}x{h}:\n{screen}"
+            );
+            assert_eq!(
+                corners(&screen),
+                corners(&quiet),
+                "{w}x{h}: a pane moved:\n{screen}"
+            );
+        }
+        let screen = render(w, h, &app, &sat);
+        assert_shows(&screen, &["saturated samples 42", "P BOUND"]);
+    }
+}
+
+#[test]
+fn the_voltage_axis_fits_the_signal_labels_the_levels_in_view_and_v_fixes_it() {
+    let hot = state(&Setup {
+        v_last: 1.55,
+        ..Setup::default()
+    });
+    let mut app = App::new(true);
+    let screen = render(200, 50, &app, &hot);
+    // Up to 1.55 V: the limit and the warning level are in view, each labelled on its row.
+    assert_shows(&screen, &["+1.60", "+1.50"]);
+    assert!(!screen.contains("-1.50"), "{screen}");
+    app.v_fixed = true;
+    let screen = render(200, 50, &app, &known_state(false));
+    assert_shows(
+        &screen,
+        &["voltage [V] ±limit", "+1.60", "+1.50", "-1.50", "-1.60"],
+    );
+    // The key toggles it.
+    use crossterm::event::{KeyCode, KeyEvent};
+    let snap = known_state(false);
+    app.on_key(KeyEvent::from(KeyCode::Char('v')), &snap);
+    assert!(!app.v_fixed);
+}
+
+#[test]
+fn no_braille_draws_lines_in_half_blocks() {
+    let app = App::new(false);
+    let buf = draw(80, 24, &app, &known_state(false));
+    let text = text_of(&buf);
+    assert!(
+        !text.chars().any(|c| ('\u{2800}'..='\u{28ff}').contains(&c)),
+        "{text}"
+    );
+    // The voltage spans several rows of half blocks, not a row of dots.
+    let rows_with_blocks = text
+        .lines()
+        .skip(14)
+        .take(8)
+        .filter(|l| l.chars().any(|c| "▀▄█".contains(c)))
+        .count();
+    assert!(rows_with_blocks >= 4, "{text}");
+}
+
+#[test]
+fn freeze_keeps_the_clock_going_and_marks_the_screen() {
+    let mut app = App::new(true);
+    app.frozen = Some(state(&Setup {
+        seconds: 20,
+        ..Setup::default()
+    }));
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &known_state(false));
+        let status = row(&screen, 0);
+        assert_shows(status, &[" RUNNING ", " FROZEN ", " 0:30.0 / 4:00:00.0"]);
+        // The panes show the frozen window (to 0:20.0), the status line the run now.
+        assert!(screen.contains("0:20.0 ┘"), "{screen}");
+        assert!(!screen.contains("0:30.0 ┘"), "{screen}");
+    }
+}
+
+#[test]
+fn a_controller_without_estimates_takes_one_line() {
+    let app = App::new(true);
+    let pid = state(&Setup {
+        controller: "pid",
+        ..Setup::default()
+    });
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &pid);
+        assert_shows(
+            &screen,
+            &["┌ estimates ─", "│ none: pid has no estimator", " · pid"],
+        );
+        assert!(!screen.contains("(this controller"), "{screen}");
+        // The row under it is the metrics pane's border.
+        let at = screen
+            .lines()
+            .position(|l| l.contains("none: pid"))
+            .unwrap();
+        assert!(
+            row(&screen, at + 2).contains("┌ e_a, e_m"),
+            "{w}x{h}:\n{screen}"
+        );
+        assert_shows(
+            &screen,
+            &[
+                "0:00:00  2.20    18.41   0.228",
+                "last T   1.23    4.56    0.200",
+            ],
+        );
+    }
+}
+
+#[test]
+fn a_serial_plant_keeps_the_status_line_and_shows_its_link() {
+    let app = App::new(true);
+    let serial = state(&Setup {
+        plant: SERIAL,
+        counters: LinkCounters {
+            crc_errors: 2,
+            sequence_gaps: 1,
+            late_answers: 3,
+            missing_samples: 0,
+        },
+        ..Setup::default()
+    });
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &serial);
+        let status = row(&screen, 0);
+        assert_shows(
+            status,
+            &[
+                " RUNNING ",
+                " 0:30.0 / 4:00:00.0",
+                "3:59:30 left",
+                "logs/run.csv",
+            ],
+        );
+        assert!(!status.contains("serial"), "{screen}");
+        assert_shows(&screen, &[" link: crc 2 gaps 1 late 3 "]);
+        if w >= 100 {
+            assert_shows(row(&screen, 1), &[" · serial DAQ on /dev/ttyACM0 · "]);
+        }
+    }
+    // The whole description is in the help.
+    let mut app = App::new(true);
+    app.help = true;
+    let screen = render(200, 50, &app, &serial);
+    assert_shows(
+        &screen,
+        &[
+            "plant: serial DAQ on /dev/ttyACM0 (SN PPY-0042",
+            "handshake round trip 250 µs",
+        ],
+    );
+}
+
+#[test]
+fn checkpoints_follow_the_profiles_spacing() {
+    let app = App::new(true);
+    let snap = state(&Setup {
+        checkpoint_every_s: 60.0,
+        seconds: 200,
+        ..Setup::default()
+    });
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &snap);
+        assert_shows(&screen, &["every 1m", "0:01:00  2.20", "last T"]);
+        if h >= 30 {
+            assert_shows(&screen, &["0:00:00  2.20", "0:01:00  2.20"]);
+        }
+    }
+}
+
+#[test]
+fn the_end_says_so_and_a_fault_is_a_red_banner_with_the_reason_in_full() {
+    let app = App::new(true);
+    let mut done = known_state(false);
+    done.shared.ended = Some(StopReason::Completed);
+    let mut fault = known_state(false);
+    let reason = "serial stall: no sample for 0.100 s after sequence 123456 (3 retries; the port \
+                  /dev/ttyACM0 is still open)";
+    fault.shared.ended = Some(StopReason::PlantStopped(reason.into()));
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &done);
+        assert_shows(row(&screen, 0), &[" ENDED ", " 0:30.0 / 4:00:00.0"]);
+        assert!(!row(&screen, 0).contains("left"), "{screen}");
+        assert!(
+            row(&screen, reserved(h)).starts_with(" ENDED: completed — q to quit"),
+            "{screen}"
+        );
+        // Every way out commands 0 V.
+        assert_shows(&screen, &[" V now +0.0000 V"]);
+        let buf = draw(w, h, &app, &fault);
+        let screen = text_of(&buf);
+        assert_shows(row(&screen, 0), &[" FAULT "]);
+        assert!(
+            row(&screen, reserved(h)).starts_with(" FAULT: plant stopped: serial stall"),
+            "{screen}"
+        );
+        // The popup holds the reason in full, wrapped: every word of it is on screen.
+        assert_shows(&screen, &["┌ FAULT ─", "q to quit"]);
+        let popup: String = screen
+            .lines()
+            .filter(|l| l.contains('│'))
+            .collect::<Vec<_>>()
+            .join(" ");
+        for word in reason.split_whitespace() {
+            assert!(popup.contains(word), "{w}x{h}: '{word}' missing:\n{screen}");
+        }
+        assert!(buf
+            .content()
+            .iter()
+            .any(|c| c.symbol() == "F" && Some(c.bg) == THEME.warning.bg));
+    }
+}
+
+#[test]
+fn replay_shows_its_mode_line_and_its_own_help() {
+    let mut app = App::with_mode(
+        true,
+        Mode::Replay(player(Some("re-estimated (estimator.beta=2)"))),
+    );
+    let snap = known_state(false).with_mode_line(app.mode.line());
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &snap);
+        assert_shows(row(&screen, 0), &[" REPLAY ", " 0:30.0 / 4:00:00.0"]);
+        let line = row(&screen, reserved(h));
+        assert_shows(
+            line,
+            &[
+                " REPLAY playing",
+                "  speed 10×",
+                "  at 0:00.0",
+                "   (? for keys)",
+            ],
+        );
+        assert_uncut(line, "mode line", &screen);
+        if w >= 100 {
+            assert_shows(
+                line,
+                &[
+                    "recorded 2025-01-01 12:00:00 UTC",
+                    "re-estimated (estimator.beta=2)",
+                ],
+            );
+        }
+    }
+    app.help = true;
+    let screen = render(80, 24, &app, &snap);
+    assert_shows(
+        &screen,
+        &["q, Esc, Ctrl-C", "quit the player", "?, h", "Home / End"],
+    );
+    assert!(!screen.contains("footer"), "{screen}");
+}
+
+#[test]
+fn replay_with_a_second_estimate_fits_at_80_by_24() {
+    let app = App::with_mode(true, Mode::Replay(player(None)));
+    let mut re = known_state(true);
+    re.shared.reestimate = Some((
+        "re-estimated (estimator.beta=2)".into(),
+        Estimate {
+            theta: [1.5, 2.5, 3.5, 4.5],
+            trace_p: 7.0,
+            p_bound: true,
+        },
+    ));
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &re);
+        assert_shows(
+            &screen,
+            &[
+                "│logged  tr P 1.23e3",
+                "│re-estimated (estimator.beta=2)",
+                " b̂2     4.5000 [",
+                "P BOUND",
+                "last T",
+            ],
+        );
+    }
+}
+
+#[test]
+fn help_lists_every_key_of_the_mode_first() {
+    let mut app = App::new(true);
+    app.help = true;
+    let snap = known_state(false);
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &snap);
+        for (keys, what) in LIVE_KEYS.iter().chain(KEYS) {
+            assert!(screen.contains(keys), "help lacks {keys}:\n{screen}");
+            assert!(screen.contains(what), "help lacks '{what}':\n{screen}");
+        }
+        let help = &screen[screen.find("┌ keys").unwrap()..];
+        assert!(
+            help.find("q, Esc").unwrap() < help.find("space").unwrap(),
+            "{screen}"
+        );
+        assert_shows(
+            &screen,
+            &[
+                "?, h",
+                "plant: sim trilayer 'batch-one': details",
+                "log: logs/run.csv",
+            ],
+        );
+    }
+}
+
+/// A pane alone in a `width` × `height` buffer: the buffer and its text, a line per row.
+fn pane(width: u16, height: u16, widget: impl Widget) -> (Buffer, String) {
+    let mut buf = Buffer::empty(Rect::new(0, 0, width, height));
+    widget.render(buf.area, &mut buf);
+    let text = text_of(&buf);
+    (buf, text)
 }
 
 #[test]
@@ -243,11 +670,12 @@ fn trace_pane_alone() {
     assert_shows(
         &text,
         &[
-            "┌ displacement [mm]  window 20s ─",
-            "0.55 mm",
-            "-0.55",
-            "0:10.0",
-            "0:30.0 [t]",
+            "┌ displacement [mm] 20s ─",
+            " ━y ╍y_m ┐",
+            "│ 0.55",
+            "│-0.55",
+            "└ 0:10.0 ─",
+            "─ 0:30.0 ┘",
         ],
     );
     assert!(
@@ -257,217 +685,263 @@ fn trace_pane_alone() {
     assert!(!drawn_in(&buf, THEME.r), "r drawn unasked:\n{text}");
     let (buf, text) = pane(60, 14, trace(true));
     assert!(drawn_in(&buf, THEME.r), "r not drawn:\n{text}");
+    assert_shows(&text, &[" ━y ╍y_m ━r ┐"]);
 }
 
 #[test]
 fn voltage_pane_alone() {
-    let snap = known_state(false);
-    // Tall enough that the limit and the warning level are on rows of their own.
-    let (buf, text) = pane(
-        60,
-        30,
-        VoltagePane {
-            view: &snap.view,
-            info: &snap.shared.info,
-            braille: false,
-        },
-    );
-    // The axis spans the limit ±1.6 V and a tenth more.
-    assert_shows(&text, &["┌ voltage [V] ─", "1.76 V", "-1.76", "0:30.0 [t]"]);
+    let snap = known_state(true);
+    let volts = |fixed| VoltagePane {
+        view: &snap.view,
+        info: &snap.shared.info,
+        braille: false,
+        fixed,
+    };
+    // Fitted to a signal up to the limit: the limit and the warning level labelled.
+    let (buf, text) = pane(60, 30, volts(false));
+    assert_shows(&text, &["┌ voltage [V] ─", "+1.60", "+1.50", "─ 0:30.0 ┘"]);
     for style in [THEME.v_limit, THEME.v_warn, THEME.voltage] {
         assert!(drawn_in(&buf, style), "{style:?} missing:\n{text}");
     }
+    let (_, text) = pane(60, 30, volts(true));
+    assert_shows(
+        &text,
+        &["voltage [V] ±limit", "1.76", "-1.76", "-1.60", "-1.50"],
+    );
 }
 
 #[test]
 fn estimates_pane_alone() {
     let snap = known_state(false);
-    let (_, text) = pane(
-        44,
-        8,
-        EstimatesPane {
-            shared: &snap.shared,
-        },
-    );
-    assert_shows(
-        &text,
-        &[
-            "estimates θ̂ (log scale m…M)",
-            " â1    4.2195 [",
-            " â2 10000.0000 [",
-            "●] PINNED",
-            " b̂1    2.2919 [",
-            " b̂2    6.2729 [",
-            " poles -2.110+99.978j, -2.110-99.978j",
-            " zero -2.737 rad/s  gain 0.001 mm/V",
-        ],
-    );
-    assert!(!text.contains("P BOUND"), "{text}");
+    for width in [34, 44, 56] {
+        let (_, text) = pane(
+            width,
+            9,
+            EstimatesPane {
+                shared: &snap.shared,
+                compact: false,
+            },
+        );
+        assert_shows(
+            &text,
+            &[
+                "estimates θ̂",
+                " â1     4.2195 [",
+                " â2 10000.0000 [",
+                "●] PINNED",
+                " b̂1     2.2919 [",
+                " b̂2     6.2729 [",
+                " poles -2.110 ± 99.98j rad/s",
+                " zero -2.737 rad/s",
+                " gain 0.0006273 mm/V",
+                " tr P 1.23e3 ",
+            ],
+        );
+        assert!(!text.contains("P BOUND"), "{text}");
+    }
     // The bound on P is on the border, however short the pane.
     let sat = known_state(true);
     let (_, text) = pane(
-        44,
+        34,
         3,
         EstimatesPane {
             shared: &sat.shared,
+            compact: false,
         },
     );
-    assert!(text.lines().next().unwrap().contains("P BOUND"), "{text}");
-    // Replay --reestimate: both estimates, each under its label.
-    let mut re = known_state(false);
-    re.shared.reestimate = Some((
-        "re-estimated (estimator.beta=2)".into(),
-        Estimate {
-            theta: [1.5, 2.5, 3.5, 4.5],
-            trace_p: 7.0,
-            p_bound: true,
-        },
-    ));
-    let (_, text) = pane(70, 16, EstimatesPane { shared: &re.shared });
-    assert_shows(
-        &text,
-        &[
-            "estimates: logged vs re-estimated",
-            "P BOUND",
-            "│logged",
-            " â1    4.2195 [",
-            "│re-estimated (estimator.beta=2)",
-            " â1    1.5000 [",
-            "tr P 7.000e0",
-        ],
-    );
-    // A controller without an estimate (PID) says so.
-    let empty = new_feed(snap.shared.info.clone());
+    assert!(text.lines().next().unwrap().contains(" P BOUND "), "{text}");
+    // A controller without an estimate (PID) says so in one line.
+    let pid = state(&Setup {
+        controller: "pid",
+        ..Setup::default()
+    });
+    assert_eq!(EstimatesPane::rows(&pid.shared, true), 3);
     let (_, text) = pane(
-        44,
-        8,
+        34,
+        3,
         EstimatesPane {
-            shared: &lock(&empty),
+            shared: &pid.shared,
+            compact: true,
         },
     );
-    assert_shows(&text, &["(this controller has no estimate)"]);
+    assert_shows(&text, &["│ none: pid has no estimator"]);
 }
 
 #[test]
 fn metrics_pane_alone() {
     let snap = known_state(false);
-    let (buf, text) = pane(
-        44,
+    let metrics = MetricsPane {
+        shared: &snap.shared,
+        v_max_last_t: snap.v_max_last_t,
+    };
+    let (buf, text) = pane(34, 7, metrics);
+    assert_shows(
+        &text,
+        &[
+            "┌ e_a, e_m (34-35) every 30m ─",
+            "│t0       e_a [%] e_m [%] max [V]│",
+            "│0:00:00  2.20    18.41   0.228  │",
+            "│last T   1.23    4.56    0.200  │",
+        ],
+    );
+    assert!(drawn_in(&buf, THEME.rolling), "{text}");
+    // Room for RMS V and T in the title.
+    let (_, text) = pane(
+        56,
         7,
         MetricsPane {
+            shared: &snap.shared,
+            v_max_last_t: snap.v_max_last_t,
+        },
+    );
+    assert_shows(&text, &["every 30m, T = 100s", "RMS [V]", "0.100"]);
+}
+
+#[test]
+fn safety_pane_alone() {
+    let snap = known_state(false);
+    let (buf, text) = pane(
+        34,
+        SafetyPane::ROWS,
+        SafetyPane {
             shared: &snap.shared,
         },
     );
     assert_shows(
         &text,
         &[
-            "┌ e_a, e_m (34-35) every 30 min ─",
-            "│t0 [h]  e_a [%]  e_m [%]  max|V|",
-            "│0.00    2.20     18.41    0.228",
-            "│last T  1.23     4.56",
-        ],
-    );
-    assert!(drawn_in(&buf, THEME.rolling), "{text}");
-}
-
-#[test]
-fn safety_pane_alone() {
-    let snap = known_state(false);
-    let safety = |short| SafetyPane {
-        shared: &snap.shared,
-        short,
-    };
-    let (buf, text) = pane(44, 7, safety(false));
-    assert_shows(
-        &text,
-        &[
             "┌ voltage safety (limit ±1.6 V) ─",
-            "│V now +0.2000 V   max |V| 0.2000 V",
-            "│saturated samples 0",
-            "│above 1.5 V: 0.00 s (longest 0.00 s)",
-            "│link: crc 0 gaps 0 late 0",
+            "│ V now +0.2000 V  max 0.2000 V  │",
+            "│ saturated samples 0",
+            "│ above 1.5 V: 0.00 s",
+            "│ longest above: 0.00 s",
+            "└ link: crc 0 gaps 0 late 0 ─",
         ],
     );
     assert!(!drawn_in(&buf, THEME.danger), "{text}");
-    let (_, text) = pane(44, 5, safety(true));
-    assert!(!text.contains("link:"), "{text}");
     // Above the warning level, the voltage now is in the danger style.
-    let mut hot = known_state(false);
-    hot.shared.last.as_mut().unwrap().v_V = 1.55;
+    let hot = state(&Setup {
+        v_last: 1.55,
+        ..Setup::default()
+    });
     let (buf, text) = pane(
         44,
-        7,
+        SafetyPane::ROWS,
         SafetyPane {
             shared: &hot.shared,
-            short: false,
         },
     );
-    assert_shows(&text, &["V now +1.5500 V"]);
+    assert_shows(
+        &text,
+        &["V now +1.5500 V   max |V| 1.5500 V", "above 1.5 V: 0.01 s"],
+    );
     assert!(drawn_in(&buf, THEME.danger), "{text}");
 }
 
 #[test]
 fn status_line_alone() {
     let snap = known_state(false);
+    let state = App::new(true).mode.state(&snap.shared);
+    let status = |shared, width, frozen| {
+        pane(
+            width,
+            1,
+            StatusLine {
+                shared,
+                state: &state,
+                frozen,
+            },
+        )
+        .1
+    };
+    assert_eq!(
+        status(&snap.shared, 120, false).trim_end(),
+        " ppybench   RUNNING  0:30.0 / 4:00:00.0  3:59:30 left  1000.0 Hz  dropped 0  logs/run.csv"
+    );
+    // Narrower: the name goes first, then the log's directory, then the log; never a field cut.
+    assert_eq!(
+        status(&snap.shared, 70, false).trim_end(),
+        " RUNNING  0:30.0 / 4:00:00.0  3:59:30 left  1000.0 Hz  dropped 0"
+    );
+    let text = status(&snap.shared, 40, true);
+    assert!(
+        text.starts_with(" RUNNING   FROZEN  0:30.0 / 4:00:00.0"),
+        "{text}"
+    );
+}
+
+#[test]
+fn info_line_alone() {
+    let snap = known_state(false);
     let (_, text) = pane(
-        160,
+        120,
         1,
-        StatusLine {
+        InfoLine {
             shared: &snap.shared,
-            frozen: false,
+            now: snap.wall,
         },
     );
-    assert!(
-        text.starts_with(
-            " ppybench  sim trilayer 'batch-one' | adaptive | batch-one | 0:30.0 / 4:00:00.0 \
-             | 0.0 Hz | jitter p99 0.00 ms | dropped 0 | logs/run.csv"
-        ),
-        "{text}"
-    );
-    // The markers come first, so a narrow terminal keeps them.
-    let mut ended = known_state(false);
-    ended.shared.ended = Some(StopReason::Requested(StopRequest::User));
-    let (_, text) = pane(
-        50,
-        1,
-        StatusLine {
-            shared: &ended.shared,
-            frozen: true,
-        },
-    );
-    assert!(
-        text.starts_with(" ppybench  FROZEN  ENDED: stopped by user "),
-        "{text}"
+    // 14 370 s left at 1000 samples a second: 15:59:30 after noon.
+    assert_eq!(
+        text.trim_end(),
+        " batch-one · adaptive · sim trilayer 'batch-one' · ×1.0 · ETA 15:59 · jitter p99 0.13 ms"
     );
 }
 
 #[test]
 fn sparklines_alone() {
     let snap = known_state(false);
-    let (buf, text) = pane(80, 4, Sparklines { view: &snap.view });
+    let (buf, text) = pane(
+        80,
+        4,
+        Sparklines {
+            view: &snap.view,
+            compact: false,
+        },
+    );
     // |y - y_m| peaks at 2 % of 0.5 mm.
-    assert_shows(&text, &[" |e| (max 0.0100 mm) ─", " |V| ─", "█"]);
+    assert_shows(
+        &text,
+        &[" |e| (max 0.0100 mm) ─", " |V| (max 0.200 V) ─", "█"],
+    );
     assert!(drawn_in(&buf, THEME.error) && drawn_in(&buf, THEME.voltage));
+    let (_, text) = pane(
+        80,
+        1,
+        Sparklines {
+            view: &snap.view,
+            compact: true,
+        },
+    );
+    assert_shows(&text, &[" |e|≤0.0100 mm ", " |V|≤0.200 V "]);
 }
 
 #[test]
 fn help_popup_alone() {
     let (_, text) = pane(
         80,
-        16,
+        20,
         HelpPopup {
-            tables: &[KEYS, REPLAY_KEYS],
+            tables: &[REPLAY_KEYS, KEYS],
+            about: vec!["plant: a long description".into()],
         },
     );
-    assert_shows(&text, &["┌ keys ─"]);
-    for (keys, what) in KEYS.iter().chain(REPLAY_KEYS) {
+    assert_shows(&text, &["┌ keys ─", " plant: a long description"]);
+    for (keys, what) in REPLAY_KEYS.iter().chain(KEYS) {
         let line = text
             .lines()
             .find(|l| l.contains(&format!(" {keys:<14}{what}")));
         assert!(line.is_some(), "help lacks '{keys}  {what}':\n{text}");
     }
     // Centred, and cut to a screen too small for it rather than drawn outside.
-    let (_, text) = pane(40, 5, HelpPopup { tables: &[KEYS] });
+    let (_, text) = pane(
+        40,
+        5,
+        HelpPopup {
+            tables: &[KEYS],
+            about: Vec::new(),
+        },
+    );
     assert!(
         text.lines().next().unwrap().starts_with("┌ keys ─"),
         "{text}"
@@ -488,14 +962,10 @@ fn warning_banner_alone() {
     );
     // The whole row, blanks too, is in the warning's colours.
     assert!(buf.content().iter().all(|c| Some(c.bg) == THEME.warning.bg));
-    let mut hot = known_state(false);
-    hot.shared.last.as_mut().unwrap().v_V = 1.55;
-    let banner = WarningBanner::of(&hot.shared).expect("a high-voltage warning");
-    let (_, text) = pane(90, 1, &banner);
-    assert!(
-        text.starts_with(" ⚠ ABOVE 1.5 V for 0.00 s: sustained high voltage damages the actuator "),
-        "{text}"
-    );
+    // None once the run has ended.
+    let mut ended = known_state(true);
+    ended.shared.ended = Some(StopReason::Requested(StopRequest::User));
+    assert!(WarningBanner::of(&ended.shared).is_none());
 }
 
 fn player(reestimate: Option<&str>) -> Player {
@@ -513,62 +983,66 @@ fn mode_line_alone() {
     let p = player(Some("re-estimated (log's settings)"));
     let line = p.line();
     assert_eq!(
-        line,
+        line.to_string(),
         " REPLAY playing  recorded 2025-01-01 12:00:00 UTC  speed 10×  at 0:00.0   \
          re-estimated (log's settings)   (? for keys)"
     );
     let (buf, text) = pane(120, 1, ModeLine { text: &line });
-    assert!(text.starts_with(&line), "{text}");
+    assert!(text.starts_with(&line.to_string()), "{text}");
     assert!(buf
         .content()
         .iter()
         .all(|c| c.modifier == THEME.mode_line.add_modifier));
+    // Narrow: the recording time and the label go, whole.
+    let (_, text) = pane(60, 1, ModeLine { text: &line });
+    assert_eq!(
+        text.trim_end(),
+        " REPLAY playing  speed 10×  at 0:00.0   (? for keys)"
+    );
 }
 
 #[test]
-fn replay_mode_answers_its_keys_and_live_mode_ignores_them() {
-    use crossterm::event::{KeyCode, KeyEvent};
+fn numbers_keep_four_significant_digits() {
+    assert_eq!(sig4(-2.1104), "-2.110");
+    assert_eq!(sig4(99.978), "99.98");
+    assert_eq!(sig4(1234.56), "1235");
+    assert_eq!(sig4(0.0010234), "0.001023");
+    assert_eq!(sig4(0.0), "0.000");
+    assert_eq!(sig4(1.5e6), "1.500e6");
+}
+
+#[test]
+fn modes_answer_their_own_keys() {
+    use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
     let snap = known_state(false);
     let key = |app: &mut App, code| app.on_key(KeyEvent::from(code), &snap);
+    let line = |app: &App| app.mode.line().to_string();
     let mut app = App::with_mode(true, Mode::Replay(player(None)));
-    assert!(app.mode.line().starts_with(" REPLAY playing "));
+    assert!(line(&app).starts_with(" REPLAY playing "));
     assert_eq!(key(&mut app, KeyCode::Char('p')), Action::None);
-    assert!(app.mode.line().starts_with(" REPLAY paused "));
+    assert!(line(&app).starts_with(" REPLAY paused "));
     key(&mut app, KeyCode::Char('s'));
-    assert!(
-        app.mode.line().contains("speed 100×"),
-        "{}",
-        app.mode.line()
-    );
+    assert!(line(&app).contains("speed 100×"), "{}", line(&app));
     for _ in 0..2 {
         key(&mut app, KeyCode::Char('S'));
     }
-    assert!(app.mode.line().contains("speed 1×"), "{}", app.mode.line());
+    assert!(line(&app).contains("speed 1×"), "{}", line(&app));
     key(&mut app, KeyCode::Char('S'));
-    assert!(app.mode.line().contains("speed max"), "{}", app.mode.line());
-    // The common keys still come first.
-    key(&mut app, KeyCode::Char('?'));
+    assert!(line(&app).contains("speed max"), "{}", line(&app));
+    // The common keys work in every mode.
+    key(&mut app, KeyCode::Char('h'));
     assert!(app.help);
-    let screen = render(160, 48, &app, &snap.clone().with_mode_line(app.mode.line()));
-    assert!(
-        screen
-            .lines()
-            .nth(1)
-            .unwrap()
-            .starts_with(" REPLAY paused "),
-        "{screen}"
-    );
-    for (keys, _) in KEYS.iter().chain(REPLAY_KEYS) {
-        assert!(screen.contains(keys), "help lacks {keys}:\n{screen}");
-    }
+    key(&mut app, KeyCode::Char('?'));
+    assert!(!app.help);
     assert_eq!(key(&mut app, KeyCode::Char('q')), Action::Quit);
     // Live: no mode line, its own quit keys in the help, the player's keys do nothing.
     let mut live = App::new(true);
-    assert_eq!(live.mode.line(), "");
+    assert!(live.mode.line().is_empty());
     assert_eq!(key(&mut live, KeyCode::Char('p')), Action::None);
     assert!(!live.mode.keys().iter().any(|(k, _)| *k == "p"));
     assert_eq!(key(&mut live, KeyCode::Esc), Action::Quit);
     // Ctrl-C is SIGINT's, in every mode.
-    let ctrl_c = KeyEvent::new(KeyCode::Char('c'), crossterm::event::KeyModifiers::CONTROL);
+    let ctrl_c = KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL);
     assert_eq!(live.on_key(ctrl_c, &snap), Action::Interrupt);
+    assert_eq!(app.on_key(ctrl_c, &snap), Action::Interrupt);
 }

@@ -308,7 +308,20 @@ fn tui_degrades_at_80_by_24() {
         ],
     );
     assert!(tui.wait_for("displacement", 20), "no traces pane at 80x24");
-    assert!(tui.wait_for("estimates", 5));
+    // The status line keeps its figures at 80 columns; the legend is there.
+    let (found, shown) = tui.wait_screen(" left  ", 10);
+    assert!(found, "{shown}");
+    for want in [
+        "RUNNING",
+        "dropped 0",
+        "no log",
+        "estimates",
+        "━y",
+        "voltage safety",
+    ] {
+        let (found, shown) = tui.wait_screen(want, 5);
+        assert!(found, "'{want}' missing:\n{shown}");
+    }
     let (status, text) = tui.quit();
     assert!(status.success(), "{text}");
 }
@@ -377,7 +390,8 @@ fn replay_player_answers_its_keys_on_the_mode_line() {
     tui.key(b"\x1b[C");
     expect(&tui, "at 1:00.");
     tui.key(b"\x1b[6~");
-    expect(&tui, "ENDED: completed");
+    expect(&tui, "log ended: completed");
+    expect(&tui, " REPLAY END ");
     // The mode line shows the end as soon as the player gets there.
     expect(&tui, "at 5:00.0 / 5:00.0");
     tui.key(b"p");
@@ -393,6 +407,9 @@ fn replay_player_answers_its_keys_on_the_mode_line() {
     expect(&tui, "at 5:00.0 / 5:00.0");
     tui.key(b"\x1b[H");
     expect(&tui, "at 0:00.0 / 5:00.0");
+    // The status line follows the seek back: no longer at the end.
+    let (_, shown) = tui.wait_screen(" REPLAY  0:0", 20);
+    assert!(!shown.lines().next().unwrap().contains("END"), "{shown}");
     tui.key(b"1");
     tui.key(b"p");
     expect(&tui, " REPLAY playing ");

@@ -7,7 +7,7 @@ use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use ratatui::Frame as TermFrame;
 
 use super::layout::Screen;
-use super::mode::Mode;
+use super::mode::{Mode, ModeText};
 use crate::session::feed::{Shared, View};
 
 /// Time windows offered by `+` / `-`, s.
@@ -39,8 +39,10 @@ pub struct Snapshot {
     pub view: View,
     /// Largest |V| over the last metric window T (what of it the feed holds), V.
     pub v_max_last_t: Option<f64>,
+    /// The wall clock when it was taken (the ETA counts from it).
+    pub wall: chrono::DateTime<chrono::Local>,
     /// The mode's line when the snapshot was taken (empty: none).
-    pub mode_line: String,
+    pub mode_line: ModeText,
 }
 
 impl Snapshot {
@@ -50,12 +52,13 @@ impl Snapshot {
             shared: shared.clone_without_buckets(),
             view: shared.view(window_s, columns),
             v_max_last_t: shared.v_max_over(shared.info.metric_window_s),
-            mode_line: String::new(),
+            wall: chrono::Local::now(),
+            mode_line: ModeText::default(),
         }
     }
 
     /// The same snapshot with `line` as its mode line.
-    pub fn with_mode_line(mut self, line: String) -> Snapshot {
+    pub fn with_mode_line(mut self, line: ModeText) -> Snapshot {
         self.mode_line = line;
         self
     }

@@ -1,20 +1,27 @@
-//! Where each pane goes: the screen split by its size (narrow terminals get a narrower side
-//! column, short ones lose the sparklines and the link counters) and nothing else, so a pane
-//! is changed in its own file and placed here.
+//! Where each pane goes: the screen split by its size and nothing else, so a pane is changed
+//! in its own file and placed here. Every size has the same rows at the top — the status line,
+//! then a reserved line for warnings (the info line and the mode's line share it when there is
+//! nothing to warn of; a tall screen gives the info line a row of its own) — so a warning
+//! never moves a pane. 80×24 is a first-class size: the side column narrows to 34, the
+//! sparklines take one row; at 160 columns and more the side column widens again, and from 30
+//! rows up the sparklines get four.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::widgets::Widget;
 
 use super::app::{App, Snapshot, KEYS};
+use super::panes::banner::is_fault;
 use super::panes::{
-    EstimatesPane, HelpPopup, MetricsPane, ModeLine, SafetyPane, Sparklines, StatusLine, TracePane,
-    VoltagePane, WarningBanner,
+    EndLine, EstimatesPane, FaultPopup, HelpPopup, InfoLine, KeyHint, MetricsPane, ModeLine,
+    SafetyPane, Sparklines, StatusLine, TracePane, VoltagePane, WarningBanner,
 };
 
-/// The whole screen for one frame: the app's frozen snapshot if frozen, else the live one.
+/// The whole screen for one frame: status and warning lines from the live snapshot, the panes
+/// from the app's frozen snapshot if frozen, else the live one.
 pub struct Screen<'a> {
     app: &'a App,
+    live: &'a Snapshot,
     snap: &'a Snapshot,
 }
 
@@ -22,41 +29,73 @@ impl<'a> Screen<'a> {
     pub fn new(app: &'a App, live: &'a Snapshot) -> Screen<'a> {
         Screen {
             app,
+            live,
             snap: app.frozen.as_ref().unwrap_or(live),
         }
     }
 }
 
+/// Below this height the info line shares the reserved row and the sparklines take one row.
+pub const TALL: u16 = 30;
+
+/// The side column's width for a screen `width` wide.
+pub fn side_width(width: u16) -> u16 {
+    match width {
+        0..100 => 34,
+        100..160 => 44,
+        _ => 56,
+    }
+}
+
 impl Widget for Screen<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
-        let (app, snap) = (self.app, self.snap);
+        let (app, live, snap) = (self.app, self.live, self.snap);
         let s = &snap.shared;
-        let warning = WarningBanner::of(s);
-        let [status, banner, body] = Layout::vertical([
+        let tall = area.height >= TALL;
+        let [status, info, reserved, body] = Layout::vertical([
             Constraint::Length(1),
-            Constraint::Length(u16::from(warning.is_some() || !snap.mode_line.is_empty())),
+            Constraint::Length(u16::from(tall)),
+            Constraint::Length(1),
             Constraint::Min(0),
         ])
         .areas(area);
+        let state = app.mode.state(&live.shared);
         StatusLine {
-            shared: s,
+            shared: &live.shared,
+            state: &state,
             frozen: app.frozen.is_some(),
         }
         .render(status, buf);
-        if let Some(w) = &warning {
-            w.render(banner, buf);
-        } else if !snap.mode_line.is_empty() {
-            ModeLine {
-                text: &snap.mode_line,
-            }
-            .render(banner, buf);
+        let info_line = InfoLine {
+            shared: &live.shared,
+            now: live.wall,
+        };
+        if tall {
+            info_line.render(info, buf);
         }
-        let narrow = area.width < 100;
-        let side_width = if narrow { 34 } else { 44 };
-        let [left, right] =
-            Layout::horizontal([Constraint::Min(20), Constraint::Length(side_width)]).areas(body);
-        let short = area.height < 30;
-        let sparks = if short { 0 } else { 4 };
+        let leave = app.mode.leave();
+        let ended = live.shared.ended.as_ref().filter(|_| leave.is_some());
+        if let Some(w) = WarningBanner::of(&live.shared) {
+            w.render(reserved, buf);
+        } else if let (Some(reason), Some(leave)) = (ended, leave) {
+            EndLine { reason, leave }.render(reserved, buf);
+        } else if !live.mode_line.is_empty() {
+            ModeLine {
+                text: &live.mode_line,
+            }
+            .render(reserved, buf);
+        } else if !tall {
+            info_line.render(reserved, buf);
+        } else {
+            KeyHint.render(reserved, buf);
+        }
+
+        let [left, right] = Layout::horizontal([
+            Constraint::Min(20),
+            Constraint::Length(side_width(area.width)),
+        ])
+        .areas(body);
+        let sparks = if tall { 4 } else { 1 };
         let [traces, volts, spark] = Layout::vertical([
             Constraint::Percentage(60),
             Constraint::Min(5),
@@ -74,24 +113,49 @@ impl Widget for Screen<'_> {
             view: &snap.view,
             info: &s.info,
             braille: app.braille,
+            fixed: app.v_fixed,
         }
         .render(volts, buf);
-        if sparks > 0 {
-            Sparklines { view: &snap.view }.render(spark, buf);
+        Sparklines {
+            view: &snap.view,
+            compact: !tall,
         }
-        let est_h = if s.reestimate.is_some() { 15 } else { 8 };
+        .render(spark, buf);
         let [est, metrics, safety] = Layout::vertical([
-            Constraint::Length(est_h),
+            Constraint::Length(EstimatesPane::rows(s, !tall)),
             Constraint::Min(4),
-            Constraint::Length(if short { 5 } else { 7 }),
+            Constraint::Length(SafetyPane::ROWS),
         ])
         .areas(right);
-        EstimatesPane { shared: s }.render(est, buf);
-        MetricsPane { shared: s }.render(metrics, buf);
-        SafetyPane { shared: s, short }.render(safety, buf);
+        EstimatesPane {
+            shared: s,
+            compact: !tall,
+        }
+        .render(est, buf);
+        MetricsPane {
+            shared: s,
+            v_max_last_t: snap.v_max_last_t,
+        }
+        .render(metrics, buf);
+        SafetyPane { shared: s }.render(safety, buf);
+        if let (Some(reason), Some(leave)) = (ended, leave) {
+            if is_fault(reason) {
+                FaultPopup { reason, leave }.render(body, buf);
+            }
+        }
         if app.help {
+            let info = &live.shared.info;
+            let about = vec![
+                format!("profile {}, controller {}", info.profile, info.controller),
+                format!("plant: {}", info.plant),
+                match &info.log_path {
+                    Some(p) => format!("log: {}", p.display()),
+                    None => "no log".into(),
+                },
+            ];
             HelpPopup {
-                tables: &[KEYS, app.mode.keys()],
+                tables: &[app.mode.keys(), KEYS],
+                about,
             }
             .render(area, buf);
         }

@@ -1,6 +1,6 @@
 //! The terminal UI: the control loop (or replay's player, or the link to a run in another
 //! process) runs in its own thread at its own pace and publishes into a
-//! [`Feed`](crate::session::feed::Feed); this thread draws snapshots of it at ≤ `--fps`, each
+//! [`Feed`]; this thread draws snapshots of it at ≤ `--fps`, each
 //! frame one synchronized terminal update, and never makes the loop wait. State and keys are
 //! in [`app`] and [`mode`], drawing in [`layout`], [`panes`] and [`theme`].
 //!

@@ -14,10 +14,27 @@ use crate::session::feed::Shared;
 pub const LIVE_KEYS: &[(&str, &str)] = &[
     (
         "q, Esc",
-        "stop the run safely and quit: 0 V, log footer, summary (exit 0)",
+        "stop the run safely and quit (0 V, footer, summary; exit 0)",
     ),
     ("Ctrl-C", "the same as SIGINT (exit 130)"),
 ];
+
+/// A mode's line in pieces, each with its priority (0 is kept longest): a narrow screen drops
+/// whole pieces, never cuts one.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ModeText(pub Vec<(u8, String)>);
+
+impl ModeText {
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+impl std::fmt::Display for ModeText {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.iter().try_for_each(|(_, s)| f.write_str(s))
+    }
+}
 
 /// What the screen is showing.
 pub enum Mode {
@@ -43,6 +60,14 @@ impl Mode {
         }
     }
 
+    /// What `q` does once the run has ended, for the end line (None: the mode says it).
+    pub fn leave(&self) -> Option<&'static str> {
+        match self {
+            Mode::Live => Some("q to quit"),
+            Mode::Replay(_) => None,
+        }
+    }
+
     /// A key for the mode: `Some` if the mode took it (the common bindings do not see it).
     pub fn on_key(&mut self, code: KeyCode) -> Option<Action> {
         match self {
@@ -52,9 +77,9 @@ impl Mode {
     }
 
     /// The line under the status line when no warning needs it (empty: none).
-    pub fn line(&self) -> String {
+    pub fn line(&self) -> ModeText {
         match self {
-            Mode::Live => String::new(),
+            Mode::Live => ModeText::default(),
             Mode::Replay(player) => player.line(),
         }
     }

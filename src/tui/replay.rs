@@ -12,7 +12,7 @@ use chrono::{DateTime, Utc};
 use crossterm::event::KeyCode;
 
 use super::app::{Action, App};
-use super::mode::Mode;
+use super::mode::{Mode, ModeText};
 use crate::experiment::log::{LogHeader, LogReader};
 use crate::experiment::pacer::Speed;
 use crate::experiment::replay::{
@@ -74,6 +74,8 @@ struct Control {
     /// Where the player is, s of plant time, and the end of the log if known.
     at_s: f64,
     end_s: Option<f64>,
+    /// Why the logged run ended, once the player is at the end.
+    at_end: Option<String>,
 }
 
 type Handle = Arc<Mutex<Control>>;
@@ -112,6 +114,7 @@ impl Player {
                 .to_string(),
             at_s: 0.0,
             end_s: None,
+            at_end: None,
         };
         Player {
             control: Arc::new(Mutex::new(control)),
@@ -151,8 +154,9 @@ impl Player {
     }
 
     /// ` REPLAY playing  recorded …  speed 10×  at 1:00.0 / 4:00.0   (? for keys)`; while a
-    /// seek is under way, `seeking → 2:00:00.0 (35 %)` instead of playing or paused.
-    pub fn line(&self) -> String {
+    /// seek is under way, `seeking → 2:00:00.0 (35 %)` instead of playing or paused. A narrow
+    /// screen leaves out the recording time first, then the second estimate's label.
+    pub fn line(&self) -> ModeText {
         let c = control(&self.control);
         let state = match c.seeking {
             Some((from, to)) => {
@@ -180,20 +184,29 @@ impl Player {
             None if c.paused => "paused".into(),
             None => "playing".into(),
         };
-        format!(
-            " REPLAY {}  {}  speed {}  at {}{}{}   (? for keys)",
-            state,
-            c.recorded,
-            speed_name(c.speed),
-            format_clock(c.at_s),
-            c.end_s
-                .map(|e| format!(" / {}", format_clock(e)))
-                .unwrap_or_default(),
-            self.reestimate
-                .as_deref()
-                .map(|l| format!("   {l}"))
-                .unwrap_or_default()
-        )
+        let mut pieces = vec![
+            (0, format!(" REPLAY {state}")),
+            (5, format!("  {}", c.recorded)),
+            (2, format!("  speed {}", speed_name(c.speed))),
+            (
+                1,
+                format!(
+                    "  at {}{}",
+                    format_clock(c.at_s),
+                    c.end_s
+                        .map(|e| format!(" / {}", format_clock(e)))
+                        .unwrap_or_default()
+                ),
+            ),
+        ];
+        if let Some(why) = &c.at_end {
+            pieces.push((1, format!("  log ended: {why}")));
+        }
+        if let Some(l) = self.reestimate.as_deref() {
+            pieces.push((4, format!("   {l}")));
+        }
+        pieces.push((3, "   (? for keys)".into()));
+        ModeText(pieces)
     }
 }
 
@@ -277,6 +290,7 @@ fn play(
             let mut c = control(ctl);
             c.seek = None;
             c.seeking = target.map(|to| (0.0, to));
+            c.at_end = None;
         }
         let mut anchor: Option<(Instant, f64, Speed)> = None;
         let mut k = 0u64;
@@ -360,6 +374,7 @@ fn play(
             c.end_s = Some(t_now);
             c.at_s = t_now;
             c.seeking = None;
+            c.at_end = Some(summary.stop_reason.to_string());
         }
         lock(feed).ended = Some(summary.stop_reason.clone());
         // Stay at the end until the user quits or seeks back.
@@ -373,5 +388,42 @@ fn play(
             }
             std::thread::sleep(Duration::from_millis(30));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_seek_under_way_shows_its_progress() {
+        let p = Player::new(
+            DateTime::from_timestamp(0, 0).unwrap(),
+            Speed::Max,
+            1800.0,
+            None,
+        );
+        {
+            let mut c = control(&p.control);
+            c.seeking = Some((0.0, 600.0));
+            c.at_s = 150.0;
+        }
+        assert!(p
+            .line()
+            .to_string()
+            .starts_with(" REPLAY seeking → 10:00.0 (25 %)"));
+        {
+            let mut c = control(&p.control);
+            c.seeking = Some((60.0, f64::INFINITY));
+            c.planned_s = Some(660.0);
+            c.at_s = 360.0;
+        }
+        let line = p.line().to_string();
+        assert!(
+            line.starts_with(" REPLAY seeking → the end (50 %)"),
+            "{line}"
+        );
+        control(&p.control).seeking = None;
+        assert!(p.line().to_string().starts_with(" REPLAY playing "));
     }
 }

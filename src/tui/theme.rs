@@ -22,10 +22,15 @@ pub struct Theme {
     pub warning: Style,
     /// The mode line under the status line (replay's player).
     pub mode_line: Style,
-    /// The status line's name, `FROZEN` and `ENDED` markers.
+    /// The status line's name, its state while running, `FROZEN` and `ENDED` markers.
     pub brand: Style,
+    pub running: Style,
     pub frozen: Style,
     pub ended: Style,
+    /// The line under the status line saying the run ended (a fault uses `warning`).
+    pub end_line: Style,
+    /// The info line (profile, controller, plant, speed, ETA).
+    pub info: Style,
     /// An estimate pinned at m or M, and the estimator's bound on P acting.
     pub pinned: Style,
     pub p_bound: Style,
@@ -60,8 +65,14 @@ pub const THEME: Theme = Theme {
     brand: Style::new()
         .add_modifier(Modifier::REVERSED)
         .add_modifier(Modifier::BOLD),
+    running: Style::new().fg(Color::Black).bg(Color::Green),
     frozen: Style::new().fg(Color::Black).bg(Color::Yellow),
     ended: Style::new().fg(Color::Black).bg(Color::Cyan),
+    end_line: Style::new()
+        .fg(Color::Black)
+        .bg(Color::Cyan)
+        .add_modifier(Modifier::BOLD),
+    info: Style::new(),
     pinned: Style::new().fg(Color::Red).add_modifier(Modifier::BOLD),
     p_bound: Style::new().fg(Color::Yellow).add_modifier(Modifier::BOLD),
     heading: Style::new().add_modifier(Modifier::BOLD),

@@ -1,11 +1,13 @@
-//! The warning that must not be missed, across the full width under the status line: the
-//! controller saturating against the voltage limit, or the voltage held above the warning
-//! level, which damages the actuator.
+//! The line that must not be missed, across the full width in a row of its own that is always
+//! there (a warning never moves the panes): the controller saturating against the voltage
+//! limit, or the voltage held above the warning level, which damages the actuator; at the end,
+//! that the run ended and how to leave.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
 use ratatui::widgets::{Paragraph, Widget};
 
+use crate::experiment::stop::StopReason;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
@@ -17,6 +19,9 @@ pub struct WarningBanner {
 impl WarningBanner {
     /// The warning for `s`, if any: saturation first, then sustained high voltage.
     pub fn of(s: &Shared) -> Option<WarningBanner> {
+        if s.ended.is_some() {
+            return None;
+        }
         let (live, last) = (s.live?, s.last?);
         let info = &s.info;
         let text = if live.v_requested.abs() > info.v_limit {
@@ -44,6 +49,31 @@ impl Widget for &WarningBanner {
     fn render(self, area: Rect, buf: &mut Buffer) {
         Paragraph::new(self.text.as_str())
             .style(THEME.warning)
+            .render(area, buf);
+    }
+}
+
+/// ` ENDED: completed — q to quit`, in the warning's colours for a fault (the reason in full
+/// is then also in the [`FaultPopup`](super::FaultPopup)); `leave` is what `q` does here.
+pub struct EndLine<'a> {
+    pub reason: &'a StopReason,
+    pub leave: &'a str,
+}
+
+/// A reason that is neither the planned end nor a stop someone asked for.
+pub fn is_fault(reason: &StopReason) -> bool {
+    !reason.completed() && !matches!(reason, StopReason::Requested(_))
+}
+
+impl Widget for EndLine<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        let (word, style) = if is_fault(self.reason) {
+            ("FAULT", THEME.warning)
+        } else {
+            ("ENDED", THEME.end_line)
+        };
+        Paragraph::new(format!(" {word}: {} — {} ", self.reason, self.leave))
+            .style(style)
             .render(area, buf);
     }
 }

@@ -1,20 +1,49 @@
 //! The estimates θ̂ = (â1, â2, b̂1, b̂2) on a log scale between the projection bounds m and M,
 //! with the model they make (poles, zero, gain) and tr P: a parameter pinned at a bound, or
-//! the estimator's bound on P acting, is what tells a user the estimate cannot be trusted.
+//! the estimator's bound on P acting, is what tells a user the estimate cannot be trusted. A
+//! controller without an estimator takes one line.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Paragraph, Widget};
 
+use super::sig4;
 use crate::control::Estimate;
 use crate::model::SecondOrder;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
 /// The controller's estimate and, in replay with `--reestimate`, the second one beside it.
+/// `compact` (a short screen) leaves out the second estimate's gain lines.
 pub struct EstimatesPane<'a> {
     pub shared: &'a Shared,
+    pub compact: bool,
+}
+
+impl EstimatesPane<'_> {
+    /// Whether there is an estimate to show (before the first sample: whether the controller
+    /// is the one with an estimator).
+    fn has_estimate(s: &Shared) -> bool {
+        s.reestimate.is_some()
+            || s.live
+                .map_or(s.info.controller == "adaptive", |l| l.estimate.is_some())
+    }
+
+    /// The rows the pane needs (its place in the layout: fixed, so nothing moves).
+    pub fn rows(s: &Shared, compact: bool) -> u16 {
+        if s.reestimate.is_some() {
+            if compact {
+                12
+            } else {
+                14
+            }
+        } else if Self::has_estimate(s) {
+            9
+        } else {
+            3
+        }
+    }
 }
 
 impl Widget for EstimatesPane<'_> {
@@ -22,47 +51,96 @@ impl Widget for EstimatesPane<'_> {
         let s = self.shared;
         let bounds = s.info.theta_bounds;
         let logged = s.live.and_then(|l| l.estimate);
+        let inner = area.width.saturating_sub(2);
         let mut lines = Vec::new();
-        let block_title = match &s.reestimate {
+        let mut block = Block::bordered();
+        match &s.reestimate {
             Some((label, second)) => {
-                estimate_lines("logged", logged, bounds, area.width, &mut lines);
-                estimate_lines(label, Some(*second), bounds, area.width, &mut lines);
-                " estimates: logged vs re-estimated "
+                block = block.title(if inner >= 40 {
+                    " estimates: logged vs re-estimated "
+                } else {
+                    " estimates: logged vs re-est. "
+                });
+                for (label, est) in [("logged", logged), (label.as_str(), Some(*second))] {
+                    let trace = est.map(|e| format!("  tr P {:.2e}", e.trace_p));
+                    let head = match trace {
+                        Some(t) if label.chars().count() + t.chars().count() <= inner as usize => {
+                            format!("{label}{t}")
+                        }
+                        _ => label.to_string(),
+                    };
+                    lines.push(Line::from(head).style(THEME.heading));
+                    theta_lines(est, bounds, inner, &mut lines);
+                    if let Some(e) = est.filter(|_| !self.compact) {
+                        let model = SecondOrder::from_theta(e.theta);
+                        lines.push(Line::from(format!(
+                            " gain {} mm/V",
+                            sig4(model.static_gain())
+                        )));
+                    }
+                }
+            }
+            None if !Self::has_estimate(s) => {
+                block = block.title(" estimates ");
+                lines.push(
+                    Line::from(format!(" none: {} has no estimator", s.info.controller))
+                        .style(THEME.note),
+                );
             }
             None => {
-                estimate_lines("", logged, bounds, area.width, &mut lines);
-                " estimates θ̂ (log scale m…M) "
+                let title = if inner >= 40 {
+                    " estimates θ̂ (log scale m…M) "
+                } else {
+                    " estimates θ̂ (log m…M) "
+                };
+                block = block.title(title);
+                theta_lines(logged, bounds, inner, &mut lines);
+                if let Some(e) = logged {
+                    model_lines(e, inner, &mut lines);
+                    block = block.title_bottom(format!(" tr P {:.2e} ", e.trace_p));
+                }
             }
-        };
-        let mut block = Block::bordered().title(block_title);
+        }
         // On the border, so it shows however short the pane: a direction the reference does
         // not excite is held by the estimator's prior (see control::estimator).
         let bounded = logged.is_some_and(|e| e.p_bound)
             || s.reestimate.as_ref().is_some_and(|(_, e)| e.p_bound);
         if bounded {
-            block = block.title_top(Line::styled(" P BOUND ", THEME.p_bound).right_aligned());
+            let mark = Line::styled(" P BOUND ", THEME.p_bound).right_aligned();
+            // Two estimates' title fills the top border.
+            block = if s.reestimate.is_some() {
+                block.title_bottom(mark)
+            } else {
+                block.title_top(mark)
+            };
         }
         Paragraph::new(lines).block(block).render(area, buf);
     }
 }
 
-/// One estimate: a labelled bar per parameter, then poles, zero, gain and tr P.
-fn estimate_lines(
-    label: &str,
+/// A labelled bar per parameter, on a log scale between m and M, red and `PINNED` at either.
+fn theta_lines(
     est: Option<Estimate>,
     (m, big_m): (f64, f64),
     width: u16,
     lines: &mut Vec<Line<'static>>,
 ) {
-    if !label.is_empty() {
-        lines.push(Line::from(label.to_string()).style(THEME.heading));
-    }
     let Some(e) = est else {
-        lines.push(Line::from("  (this controller has no estimate)").style(THEME.note));
+        lines.push(Line::from(" (no estimate yet)").style(THEME.note));
         return;
     };
     let names = ["â1", "â2", "b̂1", "b̂2"];
-    let bar_w = (width as usize).saturating_sub(26).clamp(4, 30);
+    let value = |th: f64| {
+        if th.abs() < 1e5 {
+            format!("{th:>10.4}")
+        } else {
+            format!("{th:>10.3e}")
+        }
+    };
+    let label_w = 4 + value(e.theta[0]).chars().count().max(10) + 1;
+    let bar_w = (width as usize)
+        .saturating_sub(label_w + 2 + 7)
+        .clamp(4, 30);
     for (i, name) in names.iter().enumerate() {
         let th = e.theta[i];
         let pos = ((th / m).ln() / (big_m / m).ln()).clamp(0.0, 1.0);
@@ -73,29 +151,47 @@ fn estimate_lines(
         let pinned = th <= m * (1.0 + 1e-9) || th >= big_m * (1.0 - 1e-9);
         let style = if pinned { THEME.pinned } else { THEME.plain };
         lines.push(Line::from(vec![
-            Span::raw(format!(" {name} {th:>9.4} ")),
+            Span::raw(format!(" {name} {} ", value(th))),
             Span::styled(format!("[{bar}]"), style),
             Span::styled(if pinned { " PINNED" } else { "" }, style),
         ]));
     }
+}
+
+/// The first of `forms` that fits `width` (the last one otherwise).
+fn first_fitting(width: u16, forms: Vec<String>) -> String {
+    let last = forms.last().cloned().unwrap_or_default();
+    forms
+        .into_iter()
+        .find(|f| f.chars().count() <= width as usize)
+        .unwrap_or(last)
+}
+
+/// The model (24) θ̂ makes: its poles, its zero (rad/s), its static gain (mm/V).
+fn model_lines(e: Estimate, width: u16, lines: &mut Vec<Line<'static>>) {
     let model = SecondOrder::from_theta(e.theta);
     let p = model.poles();
-    let fmt_pole = |c: nalgebra::Complex<f64>| {
-        if c.im.abs() < 1e-12 {
-            format!("{:.3}", c.re)
+    let short = |x: f64| format!("{x:.2e}");
+    let poles = |f: &dyn Fn(f64) -> String| {
+        if p[0].im.abs() < 1e-12 {
+            format!(" poles {}, {} rad/s", f(p[0].re), f(p[1].re))
         } else {
-            format!("{:.3}{:+.3}j", c.re, c.im)
+            format!(" poles {} ± {}j rad/s", f(p[0].re), f(p[0].im.abs()))
         }
     };
-    lines.push(Line::from(format!(
-        " poles {}, {} rad/s",
-        fmt_pole(p[0]),
-        fmt_pole(p[1])
+    lines.push(Line::from(first_fitting(
+        width,
+        vec![poles(&sig4), poles(&short)],
     )));
-    lines.push(Line::from(format!(
-        " zero {:.3} rad/s  gain {:.3} mm/V  tr P {:.3e}",
-        model.zero(),
-        model.static_gain(),
-        e.trace_p
-    )));
+    let zero = model.zero();
+    let gain = model.static_gain();
+    let zero_line = format!(" zero {} rad/s", sig4(zero));
+    let gain_line = format!(" gain {} mm/V", sig4(gain));
+    let both = format!("{zero_line}  {}", gain_line.trim_start());
+    if both.chars().count() <= width as usize && width >= 40 {
+        lines.push(Line::from(both));
+    } else {
+        lines.push(Line::from(zero_line));
+        lines.push(Line::from(gain_line));
+    }
 }

@@ -1,32 +1,47 @@
-//! The paper's figures of merit, e_a and e_m (eq. 34–35), one row per checkpoint and the
-//! rolling value of the last window under them: the numbers a run is judged by.
+//! The paper's figures of merit, e_a and e_m (eq. 34–35), one row per checkpoint (t0 as
+//! h:mm:ss, at the spacing the profile sets) and the rolling value of the last window T under
+//! them, each with the largest |V| over its window: the numbers a run is judged by.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Rect};
 use ratatui::widgets::{Block, Row, Table, Widget};
 
+use super::hms;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
+use crate::units::format_duration;
 
-/// The latest checkpoints that fit, then the rolling e_a / e_m.
+/// The latest checkpoints that fit, then the rolling e_a / e_m; `v_max_last_t` is the
+/// largest |V| over the last T (from the screen's history).
 pub struct MetricsPane<'a> {
     pub shared: &'a Shared,
+    pub v_max_last_t: Option<f64>,
 }
 
 impl Widget for MetricsPane<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let s = self.shared;
-        let header = Row::new(["t0 [h]", "e_a [%]", "e_m [%]", "max|V|"]).style(THEME.heading);
+        // RMS V too when there is room.
+        let wide = area.width >= 42;
+        let mut head = vec!["t0", "e_a [%]", "e_m [%]", "max [V]"];
+        if wide {
+            head.push("RMS [V]");
+        }
+        let header = Row::new(head).style(THEME.heading);
         let mut rows: Vec<Row> = s
             .checkpoints
             .iter()
             .map(|c| {
-                Row::new([
-                    format!("{:.2}", c.t_h),
+                let mut cells = vec![
+                    hms(c.t0_s),
                     format!("{:.2}", 100.0 * c.e_a),
                     format!("{:.2}", 100.0 * c.e_m),
                     format!("{:.3}", c.v_max),
-                ])
+                ];
+                if wide {
+                    cells.push(format!("{:.3}", c.v_rms));
+                }
+                Row::new(cells)
             })
             .collect();
         let visible = area.height.saturating_sub(4) as usize;
@@ -35,24 +50,39 @@ impl Widget for MetricsPane<'_> {
         }
         if let Some((a, m)) = s.live.and_then(|l| l.rolling) {
             rows.push(
-                Row::new([
+                Row::new(vec![
                     "last T".to_string(),
                     format!("{:.2}", 100.0 * a),
                     format!("{:.2}", 100.0 * m),
-                    String::new(),
+                    self.v_max_last_t
+                        .map(|v| format!("{v:.3}"))
+                        .unwrap_or_default(),
                 ])
                 .style(THEME.rolling),
             );
         }
-        let widths = [
+        let mut widths = vec![
+            Constraint::Length(8),
             Constraint::Length(7),
-            Constraint::Length(8),
-            Constraint::Length(8),
+            Constraint::Length(7),
             Constraint::Length(7),
         ];
+        if wide {
+            widths.push(Constraint::Length(7));
+        }
+        let every = format_duration(s.info.checkpoint_every_s);
+        let title = if area.width >= 40 {
+            format!(
+                " e_a, e_m (34-35) every {every}, T = {} ",
+                format_duration(s.info.metric_window_s)
+            )
+        } else {
+            format!(" e_a, e_m (34-35) every {every} ")
+        };
         Table::new(rows, widths)
             .header(header)
-            .block(Block::bordered().title(" e_a, e_m (34-35) every 30 min "))
+            .column_spacing(1)
+            .block(Block::bordered().title(title))
             .render(area, buf);
     }
 }

@@ -1,54 +1,78 @@
 //! The voltage the actuator sees now and what the guard has counted (largest |V|, saturated
-//! samples, time above the warning level) and, when there is room, the serial link's
-//! counters: sustained high voltage damages a polymer actuator, so this pane stays in view.
+//! samples, time above the warning level and its longest stretch), and the serial link's
+//! counters on the border: sustained high voltage damages a polymer actuator, so this pane
+//! stays in view at every size, in four lines that never wrap.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
 use ratatui::text::Line;
-use ratatui::widgets::{Block, Paragraph, Widget, Wrap};
+use ratatui::widgets::{Block, Paragraph, Widget};
 
+use crate::experiment::stop::StopReason;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
-/// The guard's figures; `short` leaves out the link counters.
+/// The guard's figures and the link's counters.
 pub struct SafetyPane<'a> {
     pub shared: &'a Shared,
-    pub short: bool,
+}
+
+impl SafetyPane<'_> {
+    /// The rows the pane takes.
+    pub const ROWS: u16 = 6;
 }
 
 impl Widget for SafetyPane<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let s = self.shared;
-        let (v_now, g) = match (s.last, s.live) {
+        let (mut v_now, g) = match (s.last, s.live) {
             (Some(r), Some(l)) => (r.v_V, l.guard),
             _ => (0.0, Default::default()),
         };
+        // Every way out of a run commands 0 V; only a failed shutdown leaves it unknown.
+        if s.ended
+            .as_ref()
+            .is_some_and(|r| !matches!(r, StopReason::ShutdownFailed { .. }))
+        {
+            v_now = 0.0;
+        }
         let danger = v_now.abs() > s.info.v_warn;
         let style = if danger { THEME.danger } else { THEME.plain };
-        let mut lines = vec![
-            Line::styled(
-                format!(" V now {:+.4} V   max |V| {:.4} V", v_now, g.v_max_abs),
-                style,
-            ),
+        let wide = area.width >= 40;
+        let first = if wide {
+            format!(" V now {:+.4} V   max |V| {:.4} V", v_now, g.v_max_abs)
+        } else {
+            format!(" V now {:+.4} V  max {:.4} V", v_now, g.v_max_abs)
+        };
+        let above_style = if g.above_warn_s > 0.0 {
+            THEME.danger
+        } else {
+            THEME.plain
+        };
+        let lines = vec![
+            Line::styled(first, style),
             Line::from(format!(" saturated samples {}", g.saturated_samples)),
-            Line::from(format!(
-                " above {} V: {:.2} s (longest {:.2} s)",
-                s.info.v_warn, g.above_warn_s, g.longest_above_warn_s
-            )),
+            Line::styled(
+                format!(" above {} V: {:.2} s", s.info.v_warn, g.above_warn_s),
+                above_style,
+            ),
+            Line::from(format!(" longest above: {:.2} s", g.longest_above_warn_s)),
         ];
-        if !self.short {
-            if let Some(l) = s.live {
-                let c = l.counters;
-                lines.push(Line::from(format!(
-                    " link: crc {} gaps {} late {}",
-                    c.crc_errors, c.sequence_gaps, c.late_answers
-                )));
-            }
-        }
+        let c = s.live.map(|l| l.counters).unwrap_or_default();
+        let link = format!(
+            " link: crc {} gaps {} late {} ",
+            c.crc_errors, c.sequence_gaps, c.late_answers
+        );
+        let link_style = if c.crc_errors + c.sequence_gaps + c.late_answers > 0 {
+            THEME.p_bound
+        } else {
+            THEME.note
+        };
         Paragraph::new(lines)
-            .wrap(Wrap { trim: true })
             .block(
-                Block::bordered().title(format!(" voltage safety (limit ±{} V) ", s.info.v_limit)),
+                Block::bordered()
+                    .title(format!(" voltage safety (limit ±{} V) ", s.info.v_limit))
+                    .title_bottom(Line::styled(link, link_style)),
             )
             .render(area, buf);
     }

@@ -1,45 +1,113 @@
 //! |e| = |y − y_m| and |V| over the window as sparklines: how tracking error and effort
-//! move together, in four rows under the plots.
+//! move together. Four rows under the plots on a tall screen; one row, the largest value
+//! before each line, on a short one.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::text::Span;
 use ratatui::widgets::{Block, Borders, Sparkline, Widget};
 
 use crate::session::feed::{Bucket, View};
 use crate::tui::theme::THEME;
 
-/// |e| (titled with its largest value) beside |V|, half the width each.
+/// |e| beside |V|, half the width each; `compact` for the one-row form.
 pub struct Sparklines<'a> {
     pub view: &'a View,
+    pub compact: bool,
+}
+
+impl Sparklines<'_> {
+    /// The largest of `get` over the window, and the window in `width` bins of its largest
+    /// value (scaled to integers for the sparkline).
+    fn data(&self, get: fn(&Bucket) -> f64, width: u16) -> (f64, Vec<u64>) {
+        let cols = &self.view.columns;
+        let max = cols.iter().map(get).fold(0.0, f64::max);
+        let width = usize::from(width.max(1));
+        let bins = (0..width)
+            .map(|i| {
+                let (a, b) = (
+                    i * cols.len() / width,
+                    ((i + 1) * cols.len() / width).max(i * cols.len() / width + 1),
+                );
+                cols.get(a..b.min(cols.len()))
+                    .unwrap_or(&[])
+                    .iter()
+                    .map(get)
+                    .fold(0.0, f64::max)
+            })
+            .map(|x| (x * 1e5).round().max(0.0) as u64)
+            .collect();
+        (max, bins)
+    }
+
+    fn one(&self, area: Rect, buf: &mut Buffer, line: &One) {
+        let One {
+            name,
+            get,
+            unit,
+            decimals,
+            style,
+        } = *line;
+        if self.compact {
+            let label_text = format!(" {name}≤{:.decimals$} {unit} ", self.data(get, 1).0);
+            let label = Span::styled(label_text, style);
+            let lw = (label.width() as u16).min(area.width);
+            buf.set_span(area.x, area.y, &label, lw);
+            let rest = Rect {
+                x: area.x + lw,
+                width: area.width - lw,
+                ..area
+            };
+            let (_, bins) = self.data(get, rest.width);
+            Sparkline::default()
+                .data(&bins)
+                .style(style)
+                .render(rest, buf);
+        } else {
+            let (max, bins) = self.data(get, area.width);
+            Sparkline::default()
+                .block(
+                    Block::new()
+                        .borders(Borders::TOP)
+                        .title(format!(" {name} (max {max:.decimals$} {unit}) ")),
+                )
+                .data(&bins)
+                .style(style)
+                .render(area, buf);
+        }
+    }
+}
+
+/// One of the two sparklines: its name, what it plots, the unit and decimals of its largest
+/// value, its colour.
+#[derive(Clone, Copy)]
+struct One {
+    name: &'static str,
+    get: fn(&Bucket) -> f64,
+    unit: &'static str,
+    decimals: usize,
+    style: ratatui::style::Style,
 }
 
 impl Widget for Sparklines<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let [a, b] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)])
             .areas(area);
-        let scaled = |get: fn(&Bucket) -> f64, scale: f64| -> Vec<u64> {
-            self.view
-                .columns
-                .iter()
-                .map(|c| (get(c) * scale).round().max(0.0) as u64)
-                .collect()
+        let e = One {
+            name: "|e|",
+            get: |c| c.e_abs,
+            unit: "mm",
+            decimals: 4,
+            style: THEME.error,
         };
-        let e: Vec<u64> = scaled(|c| c.e_abs, 1e4);
-        let e_max = e.iter().copied().max().unwrap_or(0) as f64 / 1e4;
-        let vv: Vec<u64> = scaled(|c| c.v_abs, 1e4);
-        Sparkline::default()
-            .block(
-                Block::new()
-                    .borders(Borders::TOP)
-                    .title(format!(" |e| (max {e_max:.4} mm) ")),
-            )
-            .data(&e)
-            .style(THEME.error)
-            .render(a, buf);
-        Sparkline::default()
-            .block(Block::new().borders(Borders::TOP).title(" |V| "))
-            .data(&vv)
-            .style(THEME.voltage)
-            .render(b, buf);
+        let v = One {
+            name: "|V|",
+            get: |c| c.v_abs,
+            unit: "V",
+            decimals: 3,
+            style: THEME.voltage,
+        };
+        self.one(a, buf, &e);
+        self.one(b, buf, &v);
     }
 }

@@ -1,62 +1,111 @@
-//! The top line: which run this is (plant, controller, profile, log), how far it has got and
-//! how well the loop keeps time, with the `FROZEN` and `ENDED` markers first so a narrow
-//! terminal cuts the figures, not the markers.
+//! The top line: the run's state, how far it has got and how much is left, how well the loop
+//! keeps time, dropped samples, the log. On a narrow terminal the fields go in the reverse of
+//! that order (the name first), never cut; who ran what is on the info line and in the help.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
-use ratatui::text::{Line, Span};
+use ratatui::text::Span;
 use ratatui::widgets::{Paragraph, Widget};
 
+use super::{fit, hms};
 use crate::session::feed::Shared;
+use crate::tui::mode::State;
 use crate::tui::theme::THEME;
 use crate::units::format_clock;
 
-/// The status of `shared`; `frozen` when the screen shows a frozen snapshot.
+/// The status of `shared` in `state`; `frozen` when the panes show a frozen snapshot.
 pub struct StatusLine<'a> {
     pub shared: &'a Shared,
+    pub state: &'a State,
     pub frozen: bool,
 }
 
 impl Widget for StatusLine<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
-        Paragraph::new(self.line()).render(area, buf);
-    }
-}
-
-impl StatusLine<'_> {
-    fn line(&self) -> Line<'static> {
         let s = self.shared;
         let info = &s.info;
         let (k, total, timing, dropped) = match s.live {
             Some(l) => (l.k, l.total, l.timing, l.dropped),
-            None => (0, 0, Default::default(), 0),
+            None => (
+                0,
+                (info.duration_s / info.h).round() as u64,
+                Default::default(),
+                0,
+            ),
         };
-        let elapsed = k as f64 * info.h;
-        let log = info
-            .log_path
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_else(|| "no log".into());
-        let mut spans = vec![Span::styled(" ppybench ", THEME.brand)];
+        let (elapsed, planned) = (k as f64 * info.h, total as f64 * info.h);
+        let state_style = if self.state.alarm {
+            THEME.warning
+        } else if s.ended.is_some() {
+            THEME.ended
+        } else {
+            THEME.running
+        };
+        let mut state = vec![Span::styled(format!(" {} ", self.state.word), state_style)];
         if self.frozen {
-            spans.push(Span::styled(" FROZEN ", THEME.frozen));
+            state.push(Span::raw(" "));
+            state.push(Span::styled(" FROZEN ", THEME.frozen));
         }
-        if let Some(reason) = &s.ended {
-            spans.push(Span::styled(format!(" ENDED: {reason} "), THEME.ended));
+        let mut pieces = vec![
+            (
+                5,
+                vec![Span::styled(" ppybench ", THEME.brand), Span::raw(" ")],
+            ),
+            (0, state),
+            (
+                1,
+                vec![Span::raw(format!(
+                    " {} / {}",
+                    format_clock(elapsed),
+                    format_clock(planned)
+                ))],
+            ),
+        ];
+        if s.ended.is_none() {
+            pieces.push((
+                1,
+                vec![Span::raw(format!("  {} left", hms(planned - elapsed)))],
+            ));
         }
-        spans.push(Span::raw(format!(
-            " {} | {} | {} | {} / {} | {:.1} Hz | jitter p99 {:.2} ms | dropped {} | {}",
-            // The plant's one-line description starts with its short name.
-            info.plant.split(':').next().unwrap_or(&info.plant),
-            info.controller,
-            info.profile,
-            format_clock(elapsed),
-            format_clock(total as f64 * info.h),
-            timing.achieved_hz,
-            timing.jitter_p99_s * 1e3,
-            dropped,
+        if timing.achieved_hz > 0.0 {
+            pieces.push((
+                2,
+                vec![Span::raw(format!("  {:.1} Hz", timing.achieved_hz))],
+            ));
+        }
+        let dropped_style = if dropped > 0 {
+            THEME.danger
+        } else {
+            THEME.plain
+        };
+        pieces.push((
+            3,
+            vec![Span::styled(format!("  dropped {dropped}"), dropped_style)],
+        ));
+        let log = match &info.log_path {
+            Some(p) => p.display().to_string(),
+            None => "no log".into(),
+        };
+        let used: usize = pieces
+            .iter()
+            .filter(|(p, _)| *p < 4)
+            .flat_map(|(_, s)| s)
+            .map(Span::width)
+            .sum();
+        let room = (area.width as usize).saturating_sub(used + 2);
+        // The file's name survives a long path: `…/run.csv`.
+        let log = if log.chars().count() <= room {
             log
-        )));
-        Line::from(spans)
+        } else {
+            let name = info
+                .log_path
+                .as_ref()
+                .and_then(|p| p.file_name())
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or(log);
+            format!("…/{name}")
+        };
+        pieces.push((4, vec![Span::raw(format!("  {log}"))]));
+        Paragraph::new(fit(area.width, pieces)).render(area, buf);
     }
 }

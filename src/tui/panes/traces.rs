@@ -1,11 +1,12 @@
 //! The displacement plot: the measured y against the model output y_m it should follow, and
-//! the reference r on request, over the chosen window.
+//! the reference r on request, over the chosen window. y_m is drawn dashed over y, so where
+//! the two agree both still show; the legend on the border names the colours.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
-use ratatui::widgets::{Block, Chart, Dataset, GraphType, Widget};
+use ratatui::widgets::{Block, Widget};
 
-use super::{bounds, marker, series, time_axis, value_axis};
+use super::{bounds, legend, marker, series, Plot, Trace};
 use crate::session::feed::View;
 use crate::tui::theme::THEME;
 use crate::units::format_duration;
@@ -28,26 +29,43 @@ impl Widget for TracePane<'_> {
         } else {
             Vec::new()
         };
-        let (lo, hi) = bounds(&[&y, &ym, &r], 0.1);
-        let line = |name: &'static str, data, style| {
-            Dataset::default()
-                .name(name)
-                .marker(marker(self.braille))
-                .graph_type(GraphType::Line)
-                .style(style)
-                .data(data)
-        };
-        let mut sets = vec![line("y_m", &ym, THEME.y_m), line("y", &y, THEME.y)];
+        let range = bounds(&[&y, &ym, &r], 0.1);
+        let color = |s: ratatui::style::Style| s.fg.unwrap_or_default();
+        let mut traces = Vec::new();
+        let mut entries = vec![("━", "y", THEME.y), ("╍", "y_m", THEME.y_m)];
         if self.show_r {
-            sets.push(line("r", &r, THEME.r));
+            traces.push(Trace {
+                pts: &r,
+                color: color(THEME.r),
+                dashed: false,
+            });
+            entries.push(("━", "r", THEME.r));
         }
-        Chart::new(sets)
-            .block(Block::bordered().title(format!(
-                " displacement [mm]  window {} ",
+        traces.push(Trace {
+            pts: &y,
+            color: color(THEME.y),
+            dashed: false,
+        });
+        traces.push(Trace {
+            pts: &ym,
+            color: color(THEME.y_m),
+            dashed: true,
+        });
+        let block = Block::bordered()
+            .title(format!(
+                " displacement [mm] {} ",
                 format_duration(self.window_s)
-            )))
-            .x_axis(time_axis(v.window))
-            .y_axis(value_axis(lo, hi, "mm"))
-            .render(area, buf);
+            ))
+            .title_top(legend(&entries));
+        Plot {
+            block,
+            window: v.window,
+            range,
+            marker: marker(self.braille),
+            traces,
+            levels: Vec::new(),
+            axis: THEME.axis,
+        }
+        .render(area, buf);
     }
 }

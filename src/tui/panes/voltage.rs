@@ -1,52 +1,70 @@
-//! The voltage plot, with the limit the guard clips to and the warning level drawn across it,
-//! so how close the controller runs to either reads at a glance.
+//! The voltage plot, fitted to the signal (a 0.2 V command fills the pane) or, with `v`, fixed
+//! at ±limit; the limit the guard clips to and the warning level are drawn across it and
+//! labelled whenever they are in view, so how close the controller runs to either reads at a
+//! glance.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
-use ratatui::widgets::{Block, Chart, Dataset, GraphType, Widget};
+use ratatui::widgets::{Block, Widget};
 
-use super::{marker, series, time_axis, value_axis};
+use super::{bounds, legend, marker, series, Level, Plot, Trace};
 use crate::experiment::runner::RunInfo;
 use crate::session::feed::View;
 use crate::tui::theme::THEME;
 
-/// V over `view` between ±limit and ±warn of `info`.
+/// V over `view`, with ±limit and ±warn of `info`; `fixed` for the ±limit axis.
 pub struct VoltagePane<'a> {
     pub view: &'a View,
     pub info: &'a RunInfo,
     pub braille: bool,
+    pub fixed: bool,
 }
 
 impl Widget for VoltagePane<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let (v, info) = (self.view, self.info);
         let pts = series(v, |b| b.v);
-        let [t0, t1] = v.window;
-        let hline = |level: f64| vec![(t0, level), (t1, level)];
-        let limit_hi = hline(info.v_limit);
-        let limit_lo = hline(-info.v_limit);
-        let warn_hi = hline(info.v_warn);
-        let warn_lo = hline(-info.v_warn);
-        let line = |name: &'static str, data, style| {
-            Dataset::default()
-                .name(name)
-                .marker(marker(self.braille))
-                .graph_type(GraphType::Line)
-                .style(style)
-                .data(data)
+        let range = if self.fixed {
+            let top = info.v_limit * 1.1;
+            (-top, top)
+        } else {
+            bounds(&[&pts], 0.1)
         };
-        let sets = vec![
-            line("±limit", &limit_hi, THEME.v_limit),
-            line("", &limit_lo, THEME.v_limit),
-            line("±warn", &warn_hi, THEME.v_warn),
-            line("", &warn_lo, THEME.v_warn),
-            line("V", &pts, THEME.voltage),
+        let level = |value: f64, style| Level {
+            value,
+            style,
+            label: format!("{value:+.2}"),
+        };
+        let levels = vec![
+            level(info.v_warn, THEME.v_warn),
+            level(-info.v_warn, THEME.v_warn),
+            level(info.v_limit, THEME.v_limit),
+            level(-info.v_limit, THEME.v_limit),
         ];
-        let top = info.v_limit * 1.1;
-        Chart::new(sets)
-            .block(Block::bordered().title(" voltage [V] "))
-            .x_axis(time_axis(v.window))
-            .y_axis(value_axis(-top, top, "V"))
-            .render(area, buf);
+        let title = if self.fixed {
+            " voltage [V] ±limit "
+        } else {
+            " voltage [V] "
+        };
+        let warn = format!("{} V", info.v_warn);
+        let block = Block::bordered().title(title).title_top(legend(&[
+            ("━", "V", THEME.voltage),
+            ("━", "limit", THEME.v_limit),
+            ("━", &warn, THEME.v_warn),
+        ]));
+        Plot {
+            block,
+            window: v.window,
+            range,
+            marker: marker(self.braille),
+            traces: vec![Trace {
+                pts: &pts,
+                color: THEME.voltage.fg.unwrap_or_default(),
+                dashed: false,
+            }],
+            levels,
+            axis: THEME.axis,
+        }
+        .render(area, buf);
     }
 }
