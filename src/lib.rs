@@ -13,4 +13,5 @@ pub mod experiment;
 pub mod outcome;
 pub mod plant;
 pub mod report;
+pub mod session;
 pub mod tui;

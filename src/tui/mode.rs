@@ -1,42 +1,105 @@
-//! A live run and a replay are two modes of one screen: the common keys and panes are the
-//! same, and each mode adds its own key table (listed in the `?` help) and its own mode line.
-//! The UI loop knows only [`Mode`], never which front end started it.
+//! A live run, a screen attached to a run of another process and a replay are three modes of
+//! one screen: the common keys and panes are the same, and each mode adds its own key table
+//! (listed first in the `?` help: what `q` does is the mode's), its own mode line and the
+//! state word the status line starts with. The UI loop knows only [`Mode`], never which front
+//! end started it.
 
 use crossterm::event::KeyCode;
 
 use super::app::Action;
 use super::replay::{Player, REPLAY_KEYS};
+use crate::session::feed::Shared;
+
+/// The starting terminal's keys for its run.
+pub const LIVE_KEYS: &[(&str, &str)] = &[
+    (
+        "q, Esc",
+        "stop the run safely and quit (0 V, footer, summary; exit 0)",
+    ),
+    ("Ctrl-C", "the same as SIGINT (exit 130)"),
+];
+
+/// A mode's line in pieces, each with its priority (0 is kept longest): a narrow screen drops
+/// whole pieces, never cuts one.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ModeText(pub Vec<(u8, String)>);
+
+impl ModeText {
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+impl std::fmt::Display for ModeText {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.iter().try_for_each(|(_, s)| f.write_str(s))
+    }
+}
 
 /// What the screen is showing.
 pub enum Mode {
-    /// A run in progress: no keys and no mode line of its own.
+    /// The run this process drives.
     Live,
     /// A logged run played back, with the player's controls.
     Replay(Player),
 }
 
+/// The status line's first word, and whether it is a warning.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct State {
+    pub word: String,
+    pub alarm: bool,
+}
+
 impl Mode {
-    /// The mode's keys (after the common ones in the help).
+    /// The mode's keys (before the common ones in the help).
     pub fn keys(&self) -> &'static [(&'static str, &'static str)] {
         match self {
-            Mode::Live => &[],
+            Mode::Live => LIVE_KEYS,
             Mode::Replay(_) => REPLAY_KEYS,
         }
     }
 
-    /// A key none of the common bindings use.
-    pub fn on_key(&mut self, code: KeyCode) -> Action {
+    /// What `q` does once the run has ended, for the end line (None: the mode says it).
+    pub fn leave(&self) -> Option<&'static str> {
         match self {
-            Mode::Live => Action::None,
+            Mode::Live => Some("q to quit"),
+            Mode::Replay(_) => None,
+        }
+    }
+
+    /// A key for the mode: `Some` if the mode took it (the common bindings do not see it).
+    pub fn on_key(&mut self, code: KeyCode) -> Option<Action> {
+        match self {
+            Mode::Live => None,
             Mode::Replay(player) => player.on_key(code),
         }
     }
 
-    /// The line under the status line (empty: none).
-    pub fn line(&self) -> String {
+    /// The line under the status line when no warning needs it (empty: none).
+    pub fn line(&self) -> ModeText {
         match self {
-            Mode::Live => String::new(),
+            Mode::Live => ModeText::default(),
             Mode::Replay(player) => player.line(),
+        }
+    }
+
+    /// What the status line starts with: the run running, ended, or the player's state.
+    pub fn state(&self, s: &Shared) -> State {
+        let ended = s.ended.is_some();
+        let fault = s.ended.as_ref().is_some_and(|r| {
+            !r.completed() && !matches!(r, crate::experiment::stop::StopReason::Requested(_))
+        });
+        let word = match (self, ended) {
+            (Mode::Replay(_), false) => "REPLAY",
+            (Mode::Replay(_), true) => "REPLAY END",
+            (_, false) => "RUNNING",
+            (_, true) if fault => "FAULT",
+            (_, true) => "ENDED",
+        };
+        State {
+            word: word.into(),
+            alarm: fault,
         }
     }
 }
