@@ -5,7 +5,7 @@
 //! order, never interpolated, and never more in a row than `plant.max_missing_run`. No
 //! sample for `stall_timeout` (once every byte the OS holds has been read), a hang-up, a
 //! fatal device error, or a sequence number or device time that jumps is a `PlantStop`.
-//! docs/protocol.md §7 and §10 say what the host does and when; this follows them.
+//! docs/protocol.md §7 and §8 say what the host does and when; this follows them.
 
 use std::io::{ErrorKind, Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -298,6 +298,9 @@ impl SerialPlant {
                 read_loop(reader_port, tx, reader_shared)
             })
             .context("cannot start the serial reader thread")?;
+        // Reported here, before any front end takes the terminal. The sampling thread asks at
+        // START, only if the reader got it (the same refusal is not worth a second line).
+        let mut cfg = cfg.clone();
         if rt {
             match rt_rx.recv() {
                 Ok(Ok(())) => eprintln!(
@@ -305,9 +308,10 @@ impl SerialPlant {
                     realtime::READER_PRIORITY,
                     realtime::SAMPLER_PRIORITY
                 ),
-                Ok(Err(why)) => eprintln!(
-                    "ppybench: --realtime: serial reader: {why}; running at normal priority"
-                ),
+                Ok(Err(why)) => {
+                    eprintln!("ppybench: --realtime: {why}; running at normal priority");
+                    cfg.realtime = false;
+                }
                 Err(_) => {}
             }
         }
@@ -327,7 +331,7 @@ impl SerialPlant {
                 v_max_uv: 0,
                 y_pm_per_count: 0,
             },
-            cfg: cfg.clone(),
+            cfg,
             period_us,
             stall_samples,
             rtt: Duration::ZERO,
@@ -684,7 +688,7 @@ impl SerialPlant {
     }
 
     /// Device time must follow the sequence numbers: between two samples received,
-    /// `Δt = Δseq · period` within half a period plus 0.1 % (docs/protocol.md §6).
+    /// `Δt = Δseq · period` within half a period plus 0.1 % (docs/protocol.md §5.3).
     fn check_time(&mut self, s: &SampleFrame) -> Result<()> {
         let period = self.period_us as i128;
         let (base_seq, base_t, first) = match self.base {
