@@ -1643,3 +1643,53 @@ fn conform_fails_a_device_whose_range_excludes_0v_and_skips_the_opt_in_checks() 
         "{text}"
     );
 }
+
+/// The C core over a real byte stream: `firmware/test/pty_device.c` (the board code of
+/// docs/firmware.md on a pseudo-terminal) built with the system's C compiler, then checked by
+/// `ppybench conform`. Skipped, saying so, where there is no `cc`.
+#[test]
+fn the_c_core_passes_every_conformance_check_over_a_pty() {
+    let _rt = realtime();
+    let dir = std::env::temp_dir().join(format!("ppybench-c-core-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let exe = dir.join("pty_device");
+    let fw = repo_file("firmware");
+    let built = std::process::Command::new("cc")
+        .args(["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-I"])
+        .arg(&fw)
+        .arg("-o")
+        .arg(&exe)
+        .arg(fw.join("ppy_protocol.c"))
+        .arg(fw.join("test/pty_device.c"))
+        .arg("-lm")
+        .status();
+    match built {
+        Ok(s) if s.success() => {}
+        Ok(s) => panic!("building firmware/test/pty_device.c failed: {s}"),
+        Err(e) => {
+            eprintln!("no C compiler ({e}): the C core over a pty not checked");
+            let _ = std::fs::remove_dir_all(&dir);
+            return;
+        }
+    }
+    let link = dir.join("daq");
+    let mut device = std::process::Command::new(&exe).arg(&link).spawn().unwrap();
+    let t0 = Instant::now();
+    while std::fs::symlink_metadata(&link).is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "no link appeared");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+        .args(["conform", "--drive", "--sign", "0.2", "--port"])
+        .arg(&link)
+        .output()
+        .unwrap();
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &device.id().to_string()])
+        .status();
+    let _ = device.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("21 passed, 0 failed, 0 skipped"), "{text}");
+}
