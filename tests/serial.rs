@@ -1361,6 +1361,57 @@ fn device_time_that_disagrees_with_the_sequence_numbers_stops_the_run() {
     plant.shutdown().unwrap();
 }
 
+#[test]
+fn a_line_that_never_goes_quiet_but_brings_no_sample_is_still_a_stall() {
+    // The stall waits for the reader to find the line quiet; garbage that never stops must
+    // not put it off for ever. A fake device: the device core for the handshake, then line
+    // noise instead of samples.
+    use serialport::SerialPort;
+    use std::io::{Read, Write};
+    let _rt = realtime();
+    let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+    let path = slave.name().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let fake = std::thread::spawn(move || {
+        let mut dev = Device::new(emulator_config(&Profile::default()).identity);
+        let mut dec = Decoder::new();
+        let mut buf = [0u8; 256];
+        master.set_timeout(Duration::from_millis(1)).unwrap();
+        let t0 = Instant::now();
+        while !flag.load(Ordering::Relaxed) {
+            let now = t0.elapsed().as_micros() as u32;
+            let mut answers = Vec::new();
+            if let Ok(n) = master.read(&mut buf) {
+                dec.push(&buf[..n], |r| {
+                    if let Ok(f) = r {
+                        answers.extend(dev.on_frame(now, &f));
+                    }
+                });
+            }
+            for a in answers {
+                let _ = master.write_all(&a.to_wire());
+            }
+            if dev.streaming() {
+                let mut junk = vec![0x55u8; 28];
+                junk.push(0);
+                let _ = master.write_all(&junk);
+            }
+        }
+    });
+    let mut plant = SerialPlant::open(&path, 115_200, &SerialConfig::new(1000.0)).unwrap();
+    let t0 = Instant::now();
+    let err = plant.next_sample().expect_err("a sample out of garbage");
+    let waited = t0.elapsed();
+    assert!(matches!(stop_reason(&err), PlantStop::Stall(_)), "{err:#}");
+    assert!(waited < Duration::from_secs(3), "{waited:?}");
+    assert!(plant.counters().crc_errors > 100, "{:?}", plant.counters());
+    plant.shutdown().unwrap();
+    stop.store(true, Ordering::Relaxed);
+    fake.join().unwrap();
+    drop(slave);
+}
+
 // ---------------------------------------------------------------- the runner on such samples
 
 /// A plant that plays a script of readings and clamps commands at ±`clamp_v`.

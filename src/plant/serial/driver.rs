@@ -182,6 +182,9 @@ pub struct SerialPlant {
     base: Option<(u32, u64)>,
     /// Missing or overrange samples delivered in a row.
     unusable_run: u64,
+    /// Once past the stall deadline: the reader's idle count then, and when to give up
+    /// waiting for it to find the line quiet (cleared by the next sample).
+    stall_check: Option<(u64, Instant)>,
     last_arrival: Instant,
     current: Option<Current>,
     counters: LinkCounters,
@@ -345,6 +348,7 @@ impl SerialPlant {
             bad_since_sample: 0,
             base: None,
             unusable_run: 0,
+            stall_check: None,
             last_arrival: Instant::now(),
             current: None,
             counters: LinkCounters::default(),
@@ -776,10 +780,17 @@ impl SerialPlant {
     /// Past the stall deadline: before calling it a stall, wait until the reader has come
     /// back from a read that found nothing (so every byte the OS held has been decoded and
     /// sent here), then look once more. A host that was paused (SIGSTOP, a scheduling gap)
-    /// finds its buffered samples this way instead of reporting the device stalled.
-    fn drain(&mut self) -> Option<Event> {
-        let idle = self.shared.idle_reads.load(Ordering::Acquire);
-        let until = Instant::now() + DRAIN_WAIT;
+    /// finds its buffered samples this way instead of reporting the device stalled. Returns
+    /// the next event, or None for a stall. Frames other than samples do not put the stall
+    /// off: a line that never goes quiet (garbage, errors) is a stall `DRAIN_WAIT` later.
+    fn past_deadline(&mut self) -> Option<Event> {
+        let shared = &self.shared;
+        let (idle, give_up) = *self.stall_check.get_or_insert_with(|| {
+            (
+                shared.idle_reads.load(Ordering::Acquire),
+                Instant::now() + DRAIN_WAIT,
+            )
+        });
         loop {
             match self.events.recv_timeout(Duration::from_millis(5)) {
                 Ok(ev) => return Some(ev),
@@ -790,7 +801,7 @@ impl SerialPlant {
                     if self.shared.idle_reads.load(Ordering::Acquire) > idle {
                         return self.events.try_recv().ok();
                     }
-                    if Instant::now() >= until {
+                    if Instant::now() >= give_up {
                         return None;
                     }
                 }
@@ -805,7 +816,7 @@ impl SerialPlant {
             let left = deadline.saturating_duration_since(Instant::now());
             let ev = match self.events.recv_timeout(left) {
                 Ok(ev) => ev,
-                Err(RecvTimeoutError::Timeout) => match self.drain() {
+                Err(RecvTimeoutError::Timeout) => match self.past_deadline() {
                     Some(ev) => ev,
                     None => {
                         let ms = self.last_arrival.elapsed().as_millis();
@@ -824,6 +835,7 @@ impl SerialPlant {
             match ev {
                 Event::Frame(Frame::Sample(s), arrived) => {
                     self.last_arrival = arrived;
+                    self.stall_check = None;
                     if let Some(sample) = self.arrive(s, arrived)? {
                         return Ok(sample);
                     }
