@@ -139,11 +139,21 @@ pub fn run(args: EmulateArgs) -> Result<()> {
     cfg.seed = args.seed.unwrap_or(cfg.seed);
     cfg.verbose = true;
     // The simulated trilayer behind the device, rebuilt fresh at the rate each CONFIGURE asks.
+    // Its helper threads inherit the scheduling of the thread that builds it: with --realtime
+    // that is built at normal priority, so that only the device loop runs real-time (helpers
+    // computing ahead at SCHED_FIFO held both cores of a 2-core host, device loop included).
     let (plant_profile, plant_seed) = (profile.clone(), cfg.seed);
+    let rt = args.realtime;
     let factory = Box::new(move |rate: f64| -> Result<Box<dyn Plant>> {
+        use crate::plant::realtime;
         let mut p = plant_profile.clone();
         p.plant.sample_rate_hz = rate;
-        Ok(Box::new(setup::sim_plant(&p, plant_seed, false)?))
+        let rt_now = rt && realtime::normal().is_ok();
+        let plant = setup::sim_plant(&p, plant_seed, false);
+        if rt_now {
+            let _ = realtime::fifo(realtime::DEVICE_PRIORITY);
+        }
+        Ok(Box::new(plant?))
     });
     let mut emulator = Emulator::new(cfg.clone(), factory)?;
 

@@ -34,6 +34,31 @@ pub fn fifo(priority: i32) -> Result<(), String> {
     }
 }
 
+/// Back to normal scheduling (`SCHED_OTHER`) for the calling thread. Threads inherit their
+/// creator's policy: a real-time thread drops to normal before it starts helpers that compute
+/// (a simulated plant's), which would otherwise hold whole cores at real-time priority.
+#[cfg(unix)]
+pub fn normal() -> Result<(), String> {
+    // SAFETY: as in `fifo`.
+    let rc = unsafe {
+        let param = libc::sched_param { sched_priority: 0 };
+        libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "SCHED_OTHER refused ({})",
+            std::io::Error::from_raw_os_error(rc)
+        ))
+    }
+}
+
+#[cfg(not(unix))]
+pub fn normal() -> Result<(), String> {
+    Ok(())
+}
+
 #[cfg(not(unix))]
 pub fn fifo(priority: i32) -> Result<(), String> {
     Err(format!(
