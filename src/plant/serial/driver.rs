@@ -5,7 +5,7 @@
 //! order, never interpolated, and never more in a row than `plant.max_missing_run`. No
 //! sample for `stall_timeout` (once every byte the OS holds has been read), a hang-up, a
 //! fatal device error, or a sequence number or device time that jumps is a `PlantStop`.
-//! docs/protocol.md §7 and §10 say what the host does and when; this follows them.
+//! docs/protocol.md §7 and §8 say what the host does and when; this follows them.
 
 use std::io::{ErrorKind, Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -182,6 +182,9 @@ pub struct SerialPlant {
     base: Option<(u32, u64)>,
     /// Missing or overrange samples delivered in a row.
     unusable_run: u64,
+    /// Once past the stall deadline: the reader's idle count then, and when to give up
+    /// waiting for it to find the line quiet (cleared by the next sample).
+    stall_check: Option<(u64, Instant)>,
     last_arrival: Instant,
     current: Option<Current>,
     counters: LinkCounters,
@@ -298,6 +301,9 @@ impl SerialPlant {
                 read_loop(reader_port, tx, reader_shared)
             })
             .context("cannot start the serial reader thread")?;
+        // Reported here, before any front end takes the terminal. The sampling thread asks at
+        // START, only if the reader got it (the same refusal is not worth a second line).
+        let mut cfg = cfg.clone();
         if rt {
             match rt_rx.recv() {
                 Ok(Ok(())) => eprintln!(
@@ -305,9 +311,10 @@ impl SerialPlant {
                     realtime::READER_PRIORITY,
                     realtime::SAMPLER_PRIORITY
                 ),
-                Ok(Err(why)) => eprintln!(
-                    "ppybench: --realtime: serial reader: {why}; running at normal priority"
-                ),
+                Ok(Err(why)) => {
+                    eprintln!("ppybench: --realtime: {why}; running at normal priority");
+                    cfg.realtime = false;
+                }
                 Err(_) => {}
             }
         }
@@ -327,7 +334,7 @@ impl SerialPlant {
                 v_max_uv: 0,
                 y_pm_per_count: 0,
             },
-            cfg: cfg.clone(),
+            cfg,
             period_us,
             stall_samples,
             rtt: Duration::ZERO,
@@ -341,6 +348,7 @@ impl SerialPlant {
             bad_since_sample: 0,
             base: None,
             unusable_run: 0,
+            stall_check: None,
             last_arrival: Instant::now(),
             current: None,
             counters: LinkCounters::default(),
@@ -684,7 +692,7 @@ impl SerialPlant {
     }
 
     /// Device time must follow the sequence numbers: between two samples received,
-    /// `Δt = Δseq · period` within half a period plus 0.1 % (docs/protocol.md §6).
+    /// `Δt = Δseq · period` within half a period plus 0.1 % (docs/protocol.md §5.3).
     fn check_time(&mut self, s: &SampleFrame) -> Result<()> {
         let period = self.period_us as i128;
         let (base_seq, base_t, first) = match self.base {
@@ -772,10 +780,17 @@ impl SerialPlant {
     /// Past the stall deadline: before calling it a stall, wait until the reader has come
     /// back from a read that found nothing (so every byte the OS held has been decoded and
     /// sent here), then look once more. A host that was paused (SIGSTOP, a scheduling gap)
-    /// finds its buffered samples this way instead of reporting the device stalled.
-    fn drain(&mut self) -> Option<Event> {
-        let idle = self.shared.idle_reads.load(Ordering::Acquire);
-        let until = Instant::now() + DRAIN_WAIT;
+    /// finds its buffered samples this way instead of reporting the device stalled. Returns
+    /// the next event, or None for a stall. Frames other than samples do not put the stall
+    /// off: a line that never goes quiet (garbage, errors) is a stall `DRAIN_WAIT` later.
+    fn past_deadline(&mut self) -> Option<Event> {
+        let shared = &self.shared;
+        let (idle, give_up) = *self.stall_check.get_or_insert_with(|| {
+            (
+                shared.idle_reads.load(Ordering::Acquire),
+                Instant::now() + DRAIN_WAIT,
+            )
+        });
         loop {
             match self.events.recv_timeout(Duration::from_millis(5)) {
                 Ok(ev) => return Some(ev),
@@ -786,7 +801,7 @@ impl SerialPlant {
                     if self.shared.idle_reads.load(Ordering::Acquire) > idle {
                         return self.events.try_recv().ok();
                     }
-                    if Instant::now() >= until {
+                    if Instant::now() >= give_up {
                         return None;
                     }
                 }
@@ -801,7 +816,7 @@ impl SerialPlant {
             let left = deadline.saturating_duration_since(Instant::now());
             let ev = match self.events.recv_timeout(left) {
                 Ok(ev) => ev,
-                Err(RecvTimeoutError::Timeout) => match self.drain() {
+                Err(RecvTimeoutError::Timeout) => match self.past_deadline() {
                     Some(ev) => ev,
                     None => {
                         let ms = self.last_arrival.elapsed().as_millis();
@@ -820,6 +835,7 @@ impl SerialPlant {
             match ev {
                 Event::Frame(Frame::Sample(s), arrived) => {
                     self.last_arrival = arrived;
+                    self.stall_check = None;
                     if let Some(sample) = self.arrive(s, arrived)? {
                         return Ok(sample);
                     }
