@@ -165,11 +165,23 @@ pub fn padded(modes: usize) -> usize {
 
 impl Discretised {
     /// Discretise `net` for step `h` s; the output is `out_scale`·Q (e.g. 1000·C_m for mm).
-    /// `guess`: the eigenvalues of the previous discretisation, to start the solver near.
+    /// `guess`: the eigenvalues of the previous discretisation, to start the solver near. A
+    /// guess can shift a root to the other pole of its gap, which costs its eigenvector digits
+    /// where the branches crowd far below the double layer (δ ≈ h, D tiny: the static gain off
+    /// by 1e-10 where it is exact to 3e-15 without the guess); when the self-check refuses the
+    /// guessed decomposition it is made again without the guess.
     pub fn new(net: Network, h: f64, out_scale: f64, guess: Option<&[f64]>) -> Result<Self> {
+        match Discretised::build(net.clone(), h, out_scale, guess) {
+            Err(_) if guess.is_some() => Discretised::build(net, h, out_scale, None),
+            done => done,
+        }
+    }
+
+    fn build(net: Network, h: f64, out_scale: f64, guess: Option<&[f64]>) -> Result<Self> {
         let n = net.branches();
         let modes = n + 1;
         let gb = 1.0 / net.r_b;
+        let net_r_over_rb = net.r * gb;
         let mut caps = Vec::with_capacity(modes);
         caps.push(net.c_dl);
         caps.extend_from_slice(&net.c_n);
@@ -242,10 +254,14 @@ impl Discretised {
         // coulombs per volt (the lumped tail is there for exactly this).
         let want = disc.caps.iter().sum::<f64>();
         let got = disc.static_charge_per_volt();
-        // A sum over the modes of terms exact to a few ulps (the arrowhead solver's vectors are
-        // accurate componentwise): 16 ulps a mode is far above the arithmetic (measured
-        // ≤ 6.5e-15 relative over a 24-h drying run, 60 modes) and far below a real fault.
-        let tolerance = 16.0 * disc.modes() as f64 * f64::EPSILON;
+        // A sum over the modes of terms exact to a few ulps of the matrix's conditioning (the
+        // arrowhead solver's vectors are accurate componentwise). The slowest eigenvalue is the
+        // determinant over the others, which cancels by κ = 1 + N·R/R_b: its relative error is
+        // up to κ ulps (measured ≤ 1.7·modes·κ ulps over the profile's ranges, κ up to 1e8).
+        // 16·modes·κ ulps is far above the arithmetic (≤ 6.5e-15 relative over a 24-h drying
+        // run at Table I, 60 modes) and far below a real fault (a lost mode is percent-level).
+        let kappa = 1.0 + n as f64 * net_r_over_rb;
+        let tolerance = 16.0 * disc.modes() as f64 * f64::EPSILON * kappa;
         if (got - want).abs().is_nan() || (got - want).abs() > tolerance * want {
             bail!("discretised network lost its static gain: {got:e} C/V instead of {want:e} C/V");
         }
