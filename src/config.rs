@@ -67,3 +67,37 @@ pub fn non_negative(field: &str, x: f64) -> Result<(), Invalid> {
         format!("must be a finite number >= 0 (got {x})"),
     )
 }
+
+/// A value within its physical range, `lo ≤ x ≤ hi` in `unit` (NaN and ±∞ are outside). The
+/// message gives the range, so a refusal says what would be accepted. Every profile key's range
+/// is in its doc comment and in `docs/profile-ranges.md`.
+pub fn in_range(field: &str, x: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Invalid> {
+    check(
+        x >= lo && x <= hi,
+        field,
+        format!(
+            "must be within {} (got {})",
+            range_text(lo, hi, unit),
+            short(x)
+        ),
+    )
+}
+
+/// `lo … hi unit` as the messages and `docs/profile-ranges.md` write a range.
+pub fn range_text(lo: f64, hi: f64, unit: &str) -> String {
+    let unit = if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {unit}")
+    };
+    format!("{} … {}{unit}", short(lo), short(hi))
+}
+
+/// A bound as a person writes it: `0`, `0.01`, `10`, `1e-14`, `4e6`.
+pub fn short(x: f64) -> String {
+    if x == 0.0 || (1e-3..1e5).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}

@@ -47,6 +47,47 @@ impl Signal {
             })
             .sum()
     }
+
+    /// The highest frequency of its sines, Hz (0 for steps only).
+    pub fn max_freq_hz(&self) -> f64 {
+        self.terms
+            .iter()
+            .map(|t| match *t {
+                Term::Step { .. } => 0.0,
+                Term::Sine { freq_hz, .. } => freq_hz,
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// A signal within a profile key's range: a peak of at most `max_peak` (in `unit`) and
+    /// frequencies of at most `max_freq_hz`; the message says which is exceeded. (Parsed
+    /// amplitudes are finite; a sum of them that overflows is ∞, and refused.)
+    pub fn check_range(&self, max_peak: f64, unit: &str, max_freq_hz: f64) -> Result<(), String> {
+        let short = |x: f64| {
+            if x == 0.0 || (1e-3..1e5).contains(&x.abs()) {
+                format!("{x}")
+            } else {
+                format!("{x:e}")
+            }
+        };
+        let peak = self.peak();
+        if peak > max_peak {
+            return Err(format!(
+                "peak {} {unit} (the sum of the amplitudes) exceeds {} {unit}",
+                short(peak),
+                short(max_peak)
+            ));
+        }
+        let f = self.max_freq_hz();
+        if f > max_freq_hz {
+            return Err(format!(
+                "a frequency of {} Hz exceeds {} Hz",
+                short(f),
+                short(max_freq_hz)
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// A signal sampled at t = k·h, k = 0, 1, 2, … without a `sin` per term per sample: each sine

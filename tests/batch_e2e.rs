@@ -368,6 +368,30 @@ fn checkpoints_closer_than_a_sample_are_refused_not_spun_on() {
         30,
     );
     assert!(!out.status.success());
+    // Now below its range (issue 20, U4); a spacing within the range but under one sample of
+    // a slow plant is still refused by the metrics' own check.
+    assert_has(
+        &stderr(&out),
+        "experiment.metric_window_s: must be within 0.001 … 1e6 s",
+    );
+    let out = common::output_within(
+        ppybench().args([
+            "--batch",
+            "--no-log",
+            "--duration",
+            "10s",
+            "--set",
+            "plant.sample_rate_hz=10",
+            "--set",
+            "experiment.output_filter_hz=1",
+            "--set",
+            "experiment.checkpoint_every_s=0.01",
+            "--set",
+            "experiment.metric_window_s=0.01",
+        ]),
+        30,
+    );
+    assert!(!out.status.success());
     assert_has(&stderr(&out), "at least one sample");
 }
 

@@ -1,6 +1,9 @@
 //! Profiles: the built-ins load, and every non-physical or misspelt setting is refused with
 //! an error naming the file, the line where it can, and the field.
 
+mod common;
+
+use common::{bounds, every_key, ranges_table};
 use ppybench::experiment::Profile;
 
 fn err_of(text: &str) -> String {
@@ -47,7 +50,7 @@ fn unknown_keys_name_file_line_and_key() {
 fn refused_values_name_the_line_of_their_key() {
     let msg = err_of("name = \"x\"\n\n[actuator]\nh_m = 3e-5\nr_ohm = 0\n");
     assert!(
-        msg.starts_with("bad.toml:5: actuator.r_ohm: must be a finite number > 0"),
+        msg.starts_with("bad.toml:5: actuator.r_ohm: must be within 0.1 … 10000 Ω (got 0)"),
         "{msg}"
     );
     // Dotted keys and inline tables are found too.
@@ -91,7 +94,7 @@ fn set_errors_name_the_set_argument() {
     let msg = err_of_sets(&["experiment.seed=3", "controller.estimator.beta=-1"]);
     assert!(
         msg.starts_with(
-            "--set 'controller.estimator.beta=-1': controller.estimator.beta: must be a finite number > 0"
+            "--set 'controller.estimator.beta=-1': controller.estimator.beta: must be within 1e-6 … 10 1/s"
         ),
         "{msg}"
     );
@@ -136,8 +139,13 @@ fn a_fifth_theta0_and_a_run_shorter_than_a_sample_are_refused() {
     let msg = err_of("[controller.estimator]\ntheta0 = [4.0, 2.0, 1.0, 3.0, 9.0]\n");
     assert!(msg.starts_with("bad.toml:2:"), "{msg}");
     assert!(msg.contains("4 numbers"), "{msg}");
-    let msg = err_of("[experiment]\nduration_s = 1e-4\n");
-    assert!(msg.contains("experiment.duration_s"), "{msg}");
+    let msg = err_of(
+        "[plant]\nsample_rate_hz = 10\n[experiment]\nduration_s = 0.05\noutput_filter_hz = 1\n",
+    );
+    assert!(
+        msg.starts_with("bad.toml:4: experiment.duration_s"),
+        "{msg}"
+    );
     assert!(msg.contains("at least one sample"), "{msg}");
 }
 
@@ -159,4 +167,121 @@ fn builtins_are_the_paper_experiments() {
     assert!(two.experiment.reference.contains("2.1@0.2"));
     let npe = Profile::load("non-pe").unwrap();
     assert_eq!(npe.experiment.reference, "sine:2@0.5");
+}
+
+/// Other keys a bound needs set with it (a check across keys would refuse it otherwise).
+fn companions(key: &str, value: f64) -> Vec<String> {
+    let v = |s: &str| s.to_string();
+    match key {
+        "plant.sample_rate_hz" if value < 100.0 => vec![v("experiment.output_filter_hz=1")],
+        "experiment.output_filter_hz" if value > 100.0 => vec![v("plant.sample_rate_hz=10000")],
+        "experiment.checkpoint_every_s" if value < 1.0 => vec![
+            v("experiment.duration_s=100"),
+            v("experiment.metric_window_s=0.5"),
+        ],
+        "controller.estimator.theta_min" if value > 1.0 => {
+            vec![v("controller.estimator.theta0=[200, 200, 200, 200]")]
+        }
+        "controller.estimator.theta_max" if value < 10.0 => {
+            vec![v("controller.estimator.theta0=[0.5, 0.5, 0.5, 0.5]")]
+        }
+        "controller.estimator.p0" if value > 5e5 => vec![v("controller.estimator.p_max=1e10")],
+        "controller.estimator.p_max" if value < 1e4 => vec![v("controller.estimator.p0=1e-6")],
+        "guard.v_limit" if value < 1.5 => vec![v("guard.v_warn=0.01")],
+        "guard.v_warn" if value > 1.6 => vec![v("guard.v_limit=10")],
+        _ => Vec::new(),
+    }
+}
+
+/// Issue 20, U4: `docs/profile-ranges.md` is the code's ranges. One row per key; each default
+/// is the default; each numeric range is written as the errors write it, and its bounds are
+/// accepted at and just inside them and refused just outside, naming the key.
+#[test]
+fn the_ranges_table_is_the_code() {
+    let rows = ranges_table();
+    let keys = every_key();
+    let mut in_table: Vec<&str> = rows.iter().map(|r| r.key.as_str()).collect();
+    let mut in_code: Vec<&str> = keys.iter().map(|(k, _)| k.as_str()).collect();
+    in_table.sort_unstable();
+    in_code.sort_unstable();
+    assert_eq!(in_table, in_code, "docs/profile-ranges.md: one row per key");
+    let base = Profile::default();
+    let mut numeric = 0;
+    for row in &rows {
+        let (_, default) = keys.iter().find(|(k, _)| *k == row.key).unwrap();
+        // The default, as the table writes it (the optional C_m is unset).
+        if let Some(shown) = row
+            .default
+            .strip_prefix('`')
+            .and_then(|d| d.strip_suffix('`'))
+        {
+            let shown: toml::Value = toml::from_str::<toml::Table>(&format!("v = {shown}"))
+                .unwrap_or_else(|e| panic!("{}: default {shown}: {e}", row.key))
+                .remove("v")
+                .unwrap();
+            let same = match (&shown, default) {
+                (toml::Value::Integer(a), toml::Value::Float(b)) => *a as f64 == *b,
+                (toml::Value::Array(a), toml::Value::Array(b)) => {
+                    a.len() == b.len()
+                        && a.iter().zip(b).all(|(x, y)| {
+                            x.as_float().or(x.as_integer().map(|i| i as f64)) == y.as_float()
+                        })
+                }
+                (a, b) => a == b,
+            };
+            assert!(
+                same,
+                "{}: the table says {shown}, the code {default}",
+                row.key
+            );
+        } else {
+            assert_eq!(row.key, "actuator.cm_m_per_c", "{}: no default", row.key);
+            assert!(base.actuator.cm_m_per_c.is_none());
+        }
+        let Some((lo, hi, span)) = bounds(&row.range) else {
+            continue;
+        };
+        numeric += 1;
+        assert_eq!(
+            span,
+            ppybench::config::range_text(lo, hi, ""),
+            "{}: write the range as the errors do",
+            row.key
+        );
+        let whole = matches!(default, toml::Value::Integer(_));
+        let set = |v: f64| {
+            let mut sets = companions(&row.key, v);
+            let v = if whole {
+                format!("{}", v as i64)
+            } else {
+                format!("{v:e}")
+            };
+            sets.push(format!("{}={v}", row.key));
+            (sets, v)
+        };
+        let (step_lo, step_hi) = if whole {
+            (1.0, 1.0)
+        } else {
+            (if lo == 0.0 { 1e-12 } else { lo * 1e-9 }, hi * 1e-9)
+        };
+        for v in [lo, lo + step_lo, hi - step_hi, hi] {
+            let (sets, shown) = set(v);
+            if let Err(e) = base.with_overrides(&sets) {
+                panic!(
+                    "{} = {shown} is inside its range {span} but refused: {e:#}",
+                    row.key
+                );
+            }
+        }
+        for v in [lo - step_lo, hi + step_hi] {
+            let (sets, shown) = set(v);
+            let msg = match base.with_overrides(&sets) {
+                Ok(_) => panic!("{} = {shown} is outside {span} but accepted", row.key),
+                Err(e) => format!("{e:#}"),
+            };
+            let want = format!("{}: must be within {span}", row.key);
+            assert!(msg.contains(&want), "{} = {shown}: {msg}", row.key);
+        }
+    }
+    assert!(numeric >= 50, "only {numeric} numeric rows");
 }

@@ -67,7 +67,7 @@ use serde::{Deserialize, Serialize};
 
 use super::filters::{LowPass1, Lti2};
 use super::Estimate;
-use crate::config::{check, positive, Invalid};
+use crate::config::{check, in_range, Invalid};
 
 /// Exactly four numbers: serde's fixed-size arrays drop a fifth without a word.
 fn four_numbers<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 4], D::Error> {
@@ -82,25 +82,28 @@ fn four_numbers<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 4], D::E
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
-    /// Forgetting rate β, 1/s.
+    /// Forgetting rate β, 1/s, 1e-6 … 10.
     pub beta: f64,
-    /// H_f(s) = 1/(s² + λ1 s + λ2).
+    /// H_f(s) = 1/(s² + λ1 s + λ2): λ1 in 1/s, 0.01 … 1000.
     pub lambda1: f64,
+    /// λ2 of H_f, 1/s², 1e-4 … 1e6.
     pub lambda2: f64,
-    /// Projection bounds m and M of (31).
+    /// Projection bound m of (31), 1e-12 … 100 (below theta_max).
     pub theta_min: f64,
+    /// Projection bound M of (31), 1 … 1e12.
     pub theta_max: f64,
-    /// Initial θ̂ = (â1, â2, b̂1, b̂2).
+    /// Initial θ̂ = (â1, â2, b̂1, b̂2), each within theta_min … theta_max.
     #[serde(deserialize_with = "four_numbers")]
     pub theta0: [f64; 4],
-    /// Initial P = p0·I.
+    /// Initial P = p0·I, 1e-6 … 1e9 (at most p_max, or trace_max/4 with `bound = "trace"`).
     pub p0: f64,
     /// How P is kept bounded when the reference does not excite every direction.
     pub bound: PBound,
     /// `bound = "stabilized"`: the largest eigenvalue P may reach (the prior's information is
-    /// I/p_max), in the units of P.
+    /// I/p_max), in the units of P, 1e-6 … 1e10.
     pub p_max: f64,
-    /// `bound = "trace"`: cap on trace(P); P is scaled down whole when it exceeds this.
+    /// `bound = "trace"`: cap on trace(P); P is scaled down whole when it exceeds this,
+    /// 1e-6 … 1e11.
     pub trace_max: f64,
 }
 
@@ -154,11 +157,11 @@ impl EstimatorConfig {
     /// Check every value; a refused one names its key within the section (`beta`).
     pub fn validate(&self) -> Result<(), Invalid> {
         let e = self;
-        positive("beta", e.beta)?;
-        positive("lambda1", e.lambda1)?;
-        positive("lambda2", e.lambda2)?;
-        positive("theta_min", e.theta_min)?;
-        positive("theta_max", e.theta_max)?;
+        in_range("beta", e.beta, 1e-6, 10.0, "1/s")?;
+        in_range("lambda1", e.lambda1, 0.01, 1000.0, "1/s")?;
+        in_range("lambda2", e.lambda2, 1e-4, 1e6, "1/s²")?;
+        in_range("theta_min", e.theta_min, 1e-12, 100.0, "")?;
+        in_range("theta_max", e.theta_max, 1.0, 1e12, "")?;
         check(
             e.theta_min < e.theta_max,
             "theta_min",
@@ -177,9 +180,9 @@ impl EstimatorConfig {
                 ),
             )?;
         }
-        positive("p0", e.p0)?;
-        positive("p_max", e.p_max)?;
-        positive("trace_max", e.trace_max)?;
+        in_range("p0", e.p0, 1e-6, 1e9, "")?;
+        in_range("p_max", e.p_max, 1e-6, 1e10, "")?;
+        in_range("trace_max", e.trace_max, 1e-6, 1e11, "")?;
         match e.bound {
             // P starts inside its bound, so the bound holds from the first sample on.
             PBound::Stabilized => check(
@@ -569,7 +572,7 @@ mod tests {
         };
         let err = beta.validate().unwrap_err();
         assert_eq!(err.field, "beta");
-        assert!(err.msg.starts_with("must be a finite number > 0"), "{err}");
+        assert!(err.msg.starts_with("must be within 1e-6 … 10 1/s"), "{err}");
         let theta0 = EstimatorConfig {
             theta0: [4.0, 2.0, 1e6, 3.0],
             ..EstimatorConfig::default()

@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::estimator::{EstimatorConfig, Regressor};
 use super::filters::{LowPass1, Lti2};
-use crate::config::{invalid, positive, Invalid};
+use crate::config::{in_range, invalid, Invalid};
 use crate::model::SecondOrder;
 use crate::signal::Signal;
 
@@ -335,8 +335,10 @@ pub fn read_theta_file(path: &Path) -> Result<[f64; 4]> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IdentifyConfig {
+    /// Length of the excitation, s, 1 … 86400.
     pub duration_s: f64,
-    /// Exciting input, a signal SPEC in volts.
+    /// Exciting input, a signal SPEC in volts: peak (sum of amplitudes) at most 10 V,
+    /// frequencies at most 1000 Hz.
     pub input: String,
 }
 
@@ -354,12 +356,13 @@ impl Default for IdentifyConfig {
 }
 
 impl IdentifyConfig {
-    /// A positive duration and an input SPEC that parses.
+    /// A duration within 1 s … 24 h and an input SPEC that parses, within 10 V and 1 kHz.
     pub fn validate(&self) -> Result<(), Invalid> {
-        positive("duration_s", self.duration_s)?;
+        in_range("duration_s", self.duration_s, 1.0, 86_400.0, "s")?;
         self.input
             .parse::<Signal>()
-            .map(|_| ())
+            .map_err(|err| invalid("input", err))?
+            .check_range(10.0, "V", 1000.0)
             .map_err(|err| invalid("input", err))
     }
 }

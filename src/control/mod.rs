@@ -14,7 +14,7 @@ use nalgebra::Complex;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{non_negative, positive, Invalid};
+use crate::config::{in_range, Invalid};
 use crate::model::SecondOrder;
 use estimator::EstimatorConfig;
 use fixed_mf::FixedMfConfig;
@@ -243,9 +243,13 @@ impl ControllerConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReferenceModelConfig {
+    /// 1/s, 0 … 1000.
     pub b1m: f64,
+    /// 1/s², 1e-4 … 1e6.
     pub b2m: f64,
+    /// 1/s, 0.01 … 1000.
     pub a1m: f64,
+    /// 1/s², 1e-4 … 1e6.
     pub a2m: f64,
 }
 
@@ -261,11 +265,12 @@ impl Default for ReferenceModelConfig {
 }
 
 impl ReferenceModelConfig {
-    /// A stable G_m with a positive static gain: a1m, a2m, b2m > 0, b1m ≥ 0.
+    /// A stable G_m with a positive static gain: a1m, a2m, b2m > 0, b1m ≥ 0, each within its
+    /// range (poles and zero from 1e-7 to 1e6 rad/s, well inside what law (30) keeps finite).
     pub fn validate(&self) -> Result<(), Invalid> {
-        positive("a1m", self.a1m)?;
-        positive("a2m", self.a2m)?;
-        positive("b2m", self.b2m)?;
-        non_negative("b1m", self.b1m)
+        in_range("a1m", self.a1m, 0.01, 1000.0, "1/s")?;
+        in_range("a2m", self.a2m, 1e-4, 1e6, "1/s²")?;
+        in_range("b2m", self.b2m, 1e-4, 1e6, "1/s²")?;
+        in_range("b1m", self.b1m, 0.0, 1000.0, "1/s")
     }
 }

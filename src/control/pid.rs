@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::filters::LowPass1;
 use super::{ControlInput, Controller, Estimate};
-use crate::config::{non_negative, positive, Invalid};
+use crate::config::{in_range, Invalid};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pid {
@@ -129,13 +129,13 @@ impl Controller for Pid {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PidConfig {
-    /// V/mm.
+    /// V/mm, 0 … 1000.
     pub kp: f64,
-    /// V/(mm·s).
+    /// V/(mm·s), 0 … 1e4.
     pub ki: f64,
-    /// V·s/mm.
+    /// V·s/mm, 0 … 100.
     pub kd: f64,
-    /// Corner of the first-order filter on the derivative, Hz.
+    /// Corner of the first-order filter on the derivative, Hz, 0.1 … 1e4.
     pub derivative_filter_hz: f64,
 }
 
@@ -151,11 +151,18 @@ impl Default for PidConfig {
 }
 
 impl PidConfig {
-    /// Gains ≥ 0 (0 switches a term off), a derivative filter corner > 0.
+    /// Gains ≥ 0 (0 switches a term off) and a derivative filter corner within their ranges:
+    /// a command of at most about 1e5 V per mm of error, which the guard clips.
     pub fn validate(&self) -> Result<(), Invalid> {
-        non_negative("kp", self.kp)?;
-        non_negative("ki", self.ki)?;
-        non_negative("kd", self.kd)?;
-        positive("derivative_filter_hz", self.derivative_filter_hz)
+        in_range("kp", self.kp, 0.0, 1000.0, "V/mm")?;
+        in_range("ki", self.ki, 0.0, 1e4, "V/(mm s)")?;
+        in_range("kd", self.kd, 0.0, 100.0, "V s/mm")?;
+        in_range(
+            "derivative_filter_hz",
+            self.derivative_filter_hz,
+            0.1,
+            1e4,
+            "Hz",
+        )
     }
 }

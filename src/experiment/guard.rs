@@ -4,7 +4,7 @@
 //! above which the paper damaged an actuator) and its longest stretch, and says when that
 //! time has used up the profile's budget so the runner can stop safely.
 
-use crate::config::{check, non_negative, positive, Invalid};
+use crate::config::{check, in_range, Invalid};
 use crate::plant::flags;
 use serde::{Deserialize, Serialize};
 
@@ -93,11 +93,12 @@ impl Guard {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GuardConfig {
-    /// Commands are clipped to ±v_limit, V.
+    /// Commands are clipped to ±v_limit, V, 0.01 … 10 (a trilayer is damaged above ~1.5 V).
     pub v_limit: f64,
-    /// Level above which sustained voltage damages an actuator, V.
+    /// Level above which sustained voltage damages an actuator, V, 0.01 … 10 (at most v_limit).
     pub v_warn: f64,
-    /// Stop the run safely once the total time above v_warn exceeds this, s (0 = never).
+    /// Stop the run safely once the total time above v_warn exceeds this, s (0 = never),
+    /// 0 … 1e7.
     pub above_warn_budget_s: f64,
 }
 
@@ -112,11 +113,17 @@ impl Default for GuardConfig {
 }
 
 impl GuardConfig {
-    /// Positive levels with v_warn ≤ v_limit, a budget ≥ 0.
+    /// Levels within 0.01 … 10 V with v_warn ≤ v_limit, a budget within 0 … 1e7 s.
     pub fn validate(&self) -> Result<(), Invalid> {
-        positive("v_limit", self.v_limit)?;
-        positive("v_warn", self.v_warn)?;
-        non_negative("above_warn_budget_s", self.above_warn_budget_s)?;
+        in_range("v_limit", self.v_limit, 0.01, 10.0, "V")?;
+        in_range("v_warn", self.v_warn, 0.01, 10.0, "V")?;
+        in_range(
+            "above_warn_budget_s",
+            self.above_warn_budget_s,
+            0.0,
+            1e7,
+            "s",
+        )?;
         check(
             self.v_warn <= self.v_limit,
             "v_warn",

@@ -27,7 +27,7 @@ use crate::plant::{BuiltPlant, LinkCounters, Plant, PlantStop};
 use crate::signal::{Signal, SignalGen};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{check, invalid, positive, Invalid};
+use crate::config::{check, in_range, invalid, Invalid};
 
 /// What a front end sees of the loop every sample.
 #[derive(Debug, Clone, Copy)]
@@ -410,17 +410,22 @@ impl From<&Checkpoint> for CheckpointRow {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExperimentConfig {
+    /// Run length, s, 0.001 … 1e7 (and at least one sample).
     pub duration_s: f64,
-    /// Reference r(t) in mm, a signal SPEC (`sine:AMP@FREQ_HZ+…`).
+    /// Reference r(t) in mm, a signal SPEC (`sine:AMP@FREQ_HZ+…`): peak (sum of amplitudes)
+    /// at most 100 mm, frequencies at most 1000 Hz and below half the sample rate.
     pub reference: String,
+    /// Seed of the simulated plant's noise, any whole number ≥ 0.
     pub seed: u64,
-    /// Window T of the metrics (34)–(35), s.
+    /// Window T of the metrics (34)–(35), s, 0.001 … 1e6 (and at least one sample).
     pub metric_window_s: f64,
-    /// Spacing of the metric checkpoints, s.
+    /// Spacing of the metric checkpoints, s, 0.001 … 1e7 (and at least one sample).
     pub checkpoint_every_s: f64,
-    /// Corner of the low-pass on the measured output, Hz.
+    /// Corner of the low-pass on the measured output, Hz, 0.1 … 1000 (and below half the
+    /// sample rate).
     pub output_filter_hz: f64,
-    /// Pacing: "1" real time, "10" ten times faster, "max" as fast as possible.
+    /// Pacing: "1" real time, "10" ten times faster (a factor 0.001 … 1e6), "max" as fast as
+    /// possible.
     pub speed: String,
 }
 
@@ -443,13 +448,31 @@ impl ExperimentConfig {
     /// plant's, checked first): the output filter below Nyquist, a run of at least one sample,
     /// checkpoints the metrics can hold.
     pub fn validate(&self, sample_rate_hz: f64) -> Result<(), Invalid> {
-        positive("duration_s", self.duration_s)?;
-        self.reference
+        in_range("duration_s", self.duration_s, 1e-3, 1e7, "s")?;
+        let reference = self
+            .reference
             .parse::<Signal>()
             .map_err(|err| invalid("reference", err))?;
-        positive("metric_window_s", self.metric_window_s)?;
-        positive("checkpoint_every_s", self.checkpoint_every_s)?;
-        positive("output_filter_hz", self.output_filter_hz)?;
+        reference
+            .check_range(100.0, "mm", 1000.0)
+            .map_err(|err| invalid("reference", err))?;
+        check(
+            reference.max_freq_hz() < sample_rate_hz / 2.0,
+            "reference",
+            format!(
+                "a frequency of {} Hz is not below half the sample rate ({sample_rate_hz} Hz)",
+                reference.max_freq_hz()
+            ),
+        )?;
+        in_range("metric_window_s", self.metric_window_s, 1e-3, 1e6, "s")?;
+        in_range(
+            "checkpoint_every_s",
+            self.checkpoint_every_s,
+            1e-3,
+            1e7,
+            "s",
+        )?;
+        in_range("output_filter_hz", self.output_filter_hz, 0.1, 1000.0, "Hz")?;
         check(
             self.output_filter_hz < sample_rate_hz / 2.0,
             "output_filter_hz",

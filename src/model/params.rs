@@ -2,25 +2,27 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{positive, Invalid};
+use crate::config::{in_range, invalid, range_text, Invalid};
 
-/// What C_m (eq. 15) is made of: electromechanical coupling and beam geometry.
+/// What C_m (eq. 15) is made of: electromechanical coupling and beam geometry. Each key's
+/// range is in its comment (and `docs/profile-ranges.md`); the C_m they give must lie in the
+/// range of `actuator.cm_m_per_c`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Geometry {
-    /// Strain-to-charge ratio α, m³/C.
+    /// Strain-to-charge ratio α, m³/C, 1e-12 … 1e-8 (Madden: 1e-10 … 5e-10 for PF6-doped PPy).
     pub alpha_m3_per_c: f64,
-    /// Young's modulus of PPy, Pa.
+    /// Young's modulus of PPy, Pa, 1e7 … 1e11.
     pub e_ppy_pa: f64,
-    /// Young's modulus of the PVDF layer, Pa.
+    /// Young's modulus of the PVDF layer, Pa, 1e7 … 1e11.
     pub e_pvdf_pa: f64,
-    /// Half the PVDF thickness, m.
+    /// Half the PVDF thickness, m, 1e-6 … 1e-3.
     pub h_pvdf_m: f64,
-    /// Width W of the PPy layer, m.
+    /// Width W of the PPy layer, m, 1e-4 … 0.05.
     pub width_m: f64,
-    /// Length L of the PPy layer, m.
+    /// Length L of the PPy layer, m, 1e-3 … 0.2.
     pub length_m: f64,
-    /// Distance l from the clamp to the laser spot, m.
+    /// Distance l from the clamp to the laser spot, m, 1e-3 … 0.1.
     pub laser_distance_m: f64,
 }
 
@@ -106,18 +108,31 @@ impl Actuator {
 }
 
 /// Table I and the beam geometry. C_m comes from `geometry` unless `cm_m_per_c` is given.
+///
+/// Each key's range (in its comment and `docs/profile-ranges.md`) spans orders of magnitude
+/// around Table I: within them `ppybench model` and the simulated trilayer stay finite.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActuatorConfig {
+    /// Diffusion coefficient D, m²/s, 1e-14 … 1e-8 (Table I: 2e-10; Fig. 5 spans 1e-14 … 1e-9).
     pub d_m2_per_s: f64,
+    /// PPy layer thickness h, m, 1e-6 … 1e-3 (Table I: 3e-5).
     pub h_m: f64,
+    /// Electrolyte and contact resistance R, Ω, 0.1 … 1e4 (Table I: 15).
     pub r_ohm: f64,
+    /// Double-layer thickness δ, m, 1e-9 … 1e-6 (Table I: 2.5e-8).
     pub delta_m: f64,
+    /// Double-layer capacitance C, F, 1e-8 … 0.1 (Table I: 5.33e-5).
     pub c_f: f64,
+    /// Displacement per transferred charge C_m of eq. (15), m/C, 1e-5 … 10; unset: from
+    /// `geometry` (whose C_m must then lie in the same range).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cm_m_per_c: Option<f64>,
     pub geometry: Geometry,
 }
+
+/// The range of C_m, m/C, given (`actuator.cm_m_per_c`) or from the geometry.
+pub const CM_RANGE: (f64, f64) = (1e-5, 10.0);
 
 impl Default for ActuatorConfig {
     fn default() -> Self {
@@ -149,23 +164,52 @@ impl ActuatorConfig {
         }
     }
 
-    /// Every parameter a finite number > 0.
+    /// Every parameter within its physical range (see the fields), and C_m too when it comes
+    /// from the geometry.
     pub fn validate(&self) -> Result<(), Invalid> {
-        positive("d_m2_per_s", self.d_m2_per_s)?;
-        positive("h_m", self.h_m)?;
-        positive("r_ohm", self.r_ohm)?;
-        positive("delta_m", self.delta_m)?;
-        positive("c_f", self.c_f)?;
+        in_range("d_m2_per_s", self.d_m2_per_s, 1e-14, 1e-8, "m²/s")?;
+        in_range("h_m", self.h_m, 1e-6, 1e-3, "m")?;
+        in_range("r_ohm", self.r_ohm, 0.1, 1e4, "Ω")?;
+        in_range("delta_m", self.delta_m, 1e-9, 1e-6, "m")?;
+        in_range("c_f", self.c_f, 1e-8, 0.1, "F")?;
+        let (cm_lo, cm_hi) = CM_RANGE;
         if let Some(cm) = self.cm_m_per_c {
-            positive("cm_m_per_c", cm)?;
+            in_range("cm_m_per_c", cm, cm_lo, cm_hi, "m/C")?;
         }
         let g = &self.geometry;
-        positive("geometry.alpha_m3_per_c", g.alpha_m3_per_c)?;
-        positive("geometry.e_ppy_pa", g.e_ppy_pa)?;
-        positive("geometry.e_pvdf_pa", g.e_pvdf_pa)?;
-        positive("geometry.h_pvdf_m", g.h_pvdf_m)?;
-        positive("geometry.width_m", g.width_m)?;
-        positive("geometry.length_m", g.length_m)?;
-        positive("geometry.laser_distance_m", g.laser_distance_m)
+        in_range(
+            "geometry.alpha_m3_per_c",
+            g.alpha_m3_per_c,
+            1e-12,
+            1e-8,
+            "m³/C",
+        )?;
+        in_range("geometry.e_ppy_pa", g.e_ppy_pa, 1e7, 1e11, "Pa")?;
+        in_range("geometry.e_pvdf_pa", g.e_pvdf_pa, 1e7, 1e11, "Pa")?;
+        in_range("geometry.h_pvdf_m", g.h_pvdf_m, 1e-6, 1e-3, "m")?;
+        in_range("geometry.width_m", g.width_m, 1e-4, 0.05, "m")?;
+        in_range("geometry.length_m", g.length_m, 1e-3, 0.2, "m")?;
+        in_range(
+            "geometry.laser_distance_m",
+            g.laser_distance_m,
+            1e-3,
+            0.1,
+            "m",
+        )?;
+        if self.cm_m_per_c.is_none() {
+            let cm = g.cm(self.h_m);
+            if !(cm >= cm_lo && cm <= cm_hi) {
+                return Err(invalid(
+                    "geometry",
+                    format!(
+                        "gives C_m = {cm:e} m/C (eq. 15 with h_m = {}), outside {}: \
+                         change the geometry or give actuator.cm_m_per_c",
+                        self.h_m,
+                        range_text(cm_lo, cm_hi, "m/C")
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 }

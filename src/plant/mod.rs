@@ -8,7 +8,7 @@ pub mod sim;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{check, positive, Invalid};
+use crate::config::{in_range, Invalid};
 
 /// A built plant by its kind. The runner matches on it to inline the simulated trilayer into
 /// its loop; any other plant (serial, a test's) runs through the same loop by dynamic dispatch.
@@ -139,14 +139,17 @@ pub enum PlantKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantConfig {
+    /// `sim` (the built-in simulated trilayer) or `serial` (a DAQ on `port`).
     pub kind: PlantKind,
+    /// Samples per second, Hz, 10 … 10000.
     pub sample_rate_hz: f64,
     /// Serial DAQ port (only for kind = "serial").
     pub port: String,
+    /// Serial DAQ baud rate, 300 … 4000000.
     pub baud: u32,
-    /// Serial DAQ: no sample for this long stops the run as a stall, s. The device's own
-    /// watchdog has already dropped it to 0 V after 100 ms without an answer, so a longer
-    /// wait (for a heavily loaded host) costs no safety.
+    /// Serial DAQ: no sample for this long stops the run as a stall, s, 0.001 … 60. The
+    /// device's own watchdog has already dropped it to 0 V after 100 ms without an answer, so a
+    /// longer wait (for a heavily loaded host) costs no safety.
     pub stall_timeout_s: f64,
 }
 
@@ -163,20 +166,10 @@ impl Default for PlantConfig {
 }
 
 impl PlantConfig {
-    /// A sample rate within 0…10 kHz, a baud rate, a stall timeout within 0…60 s.
+    /// A sample rate within 10 Hz … 10 kHz, a baud rate, a stall timeout within 1 ms … 60 s.
     pub fn validate(&self) -> Result<(), Invalid> {
-        positive("sample_rate_hz", self.sample_rate_hz)?;
-        check(
-            self.sample_rate_hz <= 10_000.0,
-            "sample_rate_hz",
-            "must be <= 10000 Hz",
-        )?;
-        check(self.baud > 0, "baud", "must be > 0")?;
-        positive("stall_timeout_s", self.stall_timeout_s)?;
-        check(
-            self.stall_timeout_s <= 60.0,
-            "stall_timeout_s",
-            "must be <= 60 s",
-        )
+        in_range("sample_rate_hz", self.sample_rate_hz, 10.0, 10_000.0, "Hz")?;
+        in_range("baud", f64::from(self.baud), 300.0, 4_000_000.0, "")?;
+        in_range("stall_timeout_s", self.stall_timeout_s, 1e-3, 60.0, "s")
     }
 }

@@ -100,3 +100,62 @@ pub fn record_log(dir: &Scratch, name: &str, duration: &str) -> PathBuf {
     );
     log
 }
+
+/// Every key of a profile, dotted (`sim.drying.d_ratio`), with its default value; the optional
+/// `actuator.cm_m_per_c` too.
+pub fn every_key() -> Vec<(String, toml::Value)> {
+    fn walk(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
+        for (k, v) in t {
+            let path = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(t) => walk(&path, t, out),
+                v => out.push((path, v.clone())),
+            }
+        }
+    }
+    let mut all = ppybench::experiment::Profile::default();
+    all.actuator.cm_m_per_c = Some(all.actuator.to_actuator().cm);
+    let table: toml::Table = toml::from_str(&all.resolved_toml()).unwrap();
+    let mut out = Vec::new();
+    walk("", &table, &mut out);
+    out
+}
+
+/// A row of the key table of `docs/profile-ranges.md`: key, unit, default, range.
+pub struct Row {
+    pub key: String,
+    pub unit: String,
+    pub default: String,
+    pub range: String,
+}
+
+pub fn ranges_table() -> Vec<Row> {
+    let text = include_str!("../../docs/profile-ranges.md");
+    let keys_table = text.split("\n## ").next().unwrap();
+    keys_table
+        .lines()
+        .filter(|l| l.starts_with("| `"))
+        .map(|l| {
+            let cells: Vec<&str> = l.trim_matches('|').split(" | ").map(str::trim).collect();
+            assert_eq!(cells.len(), 4, "{l}");
+            Row {
+                key: cells[0].trim_matches('`').to_string(),
+                unit: cells[1].to_string(),
+                default: cells[2].to_string(),
+                range: cells[3].to_string(),
+            }
+        })
+        .collect()
+}
+
+/// `lo … hi` at the start of a range cell (numeric rows).
+pub fn bounds(range: &str) -> Option<(f64, f64, &str)> {
+    let inner = range.strip_prefix('`')?;
+    let (span, _) = inner.split_once('`')?;
+    let (lo, hi) = span.split_once(" … ")?;
+    Some((lo.parse().ok()?, hi.parse().ok()?, span))
+}

@@ -3,17 +3,17 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{check, non_negative, positive, Invalid};
+use crate::config::{in_range, Invalid};
 
 /// The simulated trilayer's effects; each can be switched off.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
-    /// The plant's own input range: it clamps any command to ±this, V.
+    /// The plant's own input range: it clamps any command to ±this, V, 0.01 … 10.
     pub input_limit_v: f64,
-    /// Simulated seconds between re-discretisations of the drifting network.
+    /// Simulated seconds between re-discretisations of the drifting network, s, 0.01 … 3600.
     pub rediscretise_every_s: f64,
-    /// Allowed deviation of the network from eq. (16), 1 mHz–100 Hz (relative).
+    /// Allowed deviation of the network from eq. (16), 1 mHz–100 Hz (relative), 1e-5 … 0.4.
     pub network_tolerance: f64,
     pub drying: DryingConfig,
     pub sensor: SensorConfig,
@@ -36,34 +36,32 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
-    /// Every effect's settings in physical range; fields named within `sim`.
+    /// Every effect's settings in physical range (see the fields); fields named within `sim`.
     pub fn validate(&self) -> Result<(), Invalid> {
-        positive("input_limit_v", self.input_limit_v)?;
-        positive("rediscretise_every_s", self.rediscretise_every_s)?;
-        positive("network_tolerance", self.network_tolerance)?;
-        check(
-            self.network_tolerance < 0.5,
-            "network_tolerance",
-            "must be < 0.5",
+        in_range("input_limit_v", self.input_limit_v, 0.01, 10.0, "V")?;
+        in_range(
+            "rediscretise_every_s",
+            self.rediscretise_every_s,
+            0.01,
+            3600.0,
+            "s",
         )?;
+        in_range("network_tolerance", self.network_tolerance, 1e-5, 0.4, "")?;
         let d = &self.drying;
-        positive("drying.d_ratio", d.d_ratio)?;
-        positive("drying.r_ratio", d.r_ratio)?;
-        positive("drying.cm_ratio", d.cm_ratio)?;
-        positive("drying.over_s", d.over_s)?;
-        non_negative("sensor.resolution_mm", self.sensor.resolution_mm)?;
-        non_negative("sensor.noise_sd_mm", self.sensor.noise_sd_mm)?;
+        in_range("drying.d_ratio", d.d_ratio, 0.01, 100.0, "")?;
+        in_range("drying.r_ratio", d.r_ratio, 0.01, 100.0, "")?;
+        in_range("drying.cm_ratio", d.cm_ratio, 0.01, 100.0, "")?;
+        in_range("drying.over_s", d.over_s, 1.0, 1e7, "s")?;
+        let se = &self.sensor;
+        in_range("sensor.resolution_mm", se.resolution_mm, 0.0, 1.0, "mm")?;
+        in_range("sensor.noise_sd_mm", se.noise_sd_mm, 0.0, 1.0, "mm")?;
         let hy = &self.hysteresis;
-        check(
-            (0.0..=1.0).contains(&hy.weight),
-            "hysteresis.weight",
-            format!("must be within 0…1 (got {})", hy.weight),
-        )?;
-        non_negative("hysteresis.play_mm", hy.play_mm)?;
+        in_range("hysteresis.weight", hy.weight, 0.0, 1.0, "")?;
+        in_range("hysteresis.play_mm", hy.play_mm, 0.0, 10.0, "mm")?;
         let dm = &self.damage;
-        positive("damage.threshold_v", dm.threshold_v)?;
-        non_negative("damage.grace_s", dm.grace_s)?;
-        positive("damage.time_constant_s", dm.time_constant_s)
+        in_range("damage.threshold_v", dm.threshold_v, 0.01, 10.0, "V")?;
+        in_range("damage.grace_s", dm.grace_s, 0.0, 1e6, "s")?;
+        in_range("damage.time_constant_s", dm.time_constant_s, 0.1, 1e8, "s")
     }
 }
 
@@ -81,14 +79,15 @@ pub enum DryingLaw {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DryingConfig {
+    /// `none`, `exponential` or `linear`.
     pub law: DryingLaw,
-    /// D(over_s) / D(0).
+    /// D(over_s) / D(0), 0.01 … 100.
     pub d_ratio: f64,
-    /// R(over_s) / R(0) (1 = no drift).
+    /// R(over_s) / R(0) (1 = no drift), 0.01 … 100.
     pub r_ratio: f64,
-    /// C_m(over_s) / C_m(0) (1 = no drift).
+    /// C_m(over_s) / C_m(0) (1 = no drift), 0.01 … 100.
     pub cm_ratio: f64,
-    /// The time over which the ratios are reached, s.
+    /// The time over which the ratios are reached, s, 1 … 1e7.
     pub over_s: f64,
 }
 
@@ -107,9 +106,9 @@ impl Default for DryingConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorConfig {
-    /// Quantisation step of the displacement reading, mm (0 = off).
+    /// Quantisation step of the displacement reading, mm (0 = off), 0 … 1.
     pub resolution_mm: f64,
-    /// Standard deviation of Gaussian measurement noise, mm (0 = off).
+    /// Standard deviation of Gaussian measurement noise, mm (0 = off), 0 … 1.
     pub noise_sd_mm: f64,
 }
 
@@ -127,9 +126,9 @@ impl Default for SensorConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct HysteresisConfig {
     pub enabled: bool,
-    /// Share of the output that passes through the play operator (0…1).
+    /// Share of the output that passes through the play operator, 0 … 1.
     pub weight: f64,
-    /// Half-width of the play operator, mm of linear displacement.
+    /// Half-width of the play operator, mm of linear displacement, 0 … 10.
     pub play_mm: f64,
 }
 
@@ -149,8 +148,11 @@ impl Default for HysteresisConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct DamageConfig {
     pub enabled: bool,
+    /// V, 0.01 … 10.
     pub threshold_v: f64,
+    /// s, 0 … 1e6.
     pub grace_s: f64,
+    /// s, 0.1 … 1e8.
     pub time_constant_s: f64,
 }
 
