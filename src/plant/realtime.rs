@@ -39,6 +39,7 @@ pub fn fifo(priority: i32) -> Result<(), String> {
 /// creator's policy: a real-time thread drops to normal before it starts helpers that compute
 /// (a simulated plant's), which would otherwise hold whole cores at real-time priority.
 #[cfg(unix)]
+#[allow(unsafe_code)] // libc's pthread_setschedparam
 pub fn normal() -> Result<(), String> {
     // SAFETY: as in `fifo`.
     let rc = unsafe {
