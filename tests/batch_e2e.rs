@@ -395,6 +395,54 @@ fn checkpoints_closer_than_a_sample_are_refused_not_spun_on() {
     assert_has(&stderr(&out), "at least one sample");
 }
 
+/// Issue 20, U6: `--theta` was silently ignored by the adaptive and PID controllers; it is a
+/// bad argument naming `--theta` and fixed-mf (before the θ file is read or anything runs).
+#[test]
+fn theta_with_another_controller_is_a_bad_argument() {
+    let dir = Scratch::new("theta-arg");
+    let theta = dir.path("theta.toml");
+    std::fs::write(&theta, "a1 = 4.2\na2 = 1.46\nb1 = 2.29\nb2 = 6.27\n").unwrap();
+    for controller in [None, Some("adaptive"), Some("pid")] {
+        let mut cmd = ppybench();
+        cmd.args(["--batch", "--no-log", "--duration", "1s", "--theta"])
+            .arg(&theta);
+        if let Some(c) = controller {
+            cmd.args(["--controller", c]);
+        }
+        let out = cmd.output().unwrap();
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{controller:?}: {}",
+            stderr(&out)
+        );
+        assert_has(
+            &stderr(&out),
+            "--theta applies to --controller fixed-mf only",
+        );
+    }
+    // With fixed-mf it is read, and its range checked (a1 = 1e300 was accepted).
+    std::fs::write(&theta, "a1 = 1e300\na2 = 1e9\nb1 = 2.29\nb2 = 1e-300\n").unwrap();
+    let out = ppybench()
+        .args([
+            "--batch",
+            "--no-log",
+            "--duration",
+            "1s",
+            "--controller",
+            "fixed-mf",
+            "--theta",
+        ])
+        .arg(&theta)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert_has(
+        &stderr(&out),
+        "theta.toml:1: a1 must be within 1e-8 … 1e7 1/s (got 1e300)",
+    );
+}
+
 #[test]
 fn bad_speeds_and_durations_are_bad_arguments_naming_the_option() {
     // They exited 1 as "--set: experiment.speed", or as clap's "unexpected argument '-1'".

@@ -125,3 +125,31 @@ fn report_of_a_log_with_an_absurd_value_still_ends() {
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(is_png(&dir.path("figs").join("voltage.png")));
 }
+
+/// Issue 20, U6: `compare --set controller.fixed_mf.theta_file=…` was silently ignored (compare
+/// identifies θ itself); it is a bad argument naming the set, before anything runs.
+#[test]
+fn compare_refuses_a_theta_file_it_would_ignore() {
+    let dir = Scratch::new("compare-theta");
+    let out = ppybench()
+        .args([
+            "compare",
+            "--duration",
+            "1s",
+            "--set",
+            "controller.fixed_mf.theta_file=theta.toml",
+            "--out",
+        ])
+        .arg(dir.path("out"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains(
+            "--set 'controller.fixed_mf.theta_file=theta.toml': compare identifies θ itself"
+        ),
+        "{err}"
+    );
+    assert!(!dir.path("out").exists(), "nothing ran");
+}

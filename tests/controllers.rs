@@ -747,6 +747,30 @@ fn theta_file_round_trips_and_bad_files_name_line_and_field() {
         assert!(err.contains(&bad.display().to_string()), "{err}");
         assert!(err.contains(want), "case {i}: '{err}' lacks '{want}'");
     }
+    // Issue 20, U6: finite and > 0 but no actuator's (a1 = 1e300, b2 = 1e-300 were accepted).
+    let cases: &[(&str, &str)] = &[
+        (
+            "a1 = 1e300\na2 = 1e9\nb1 = 1.8\nb2 = 1e-300\n",
+            ":1: a1 must be within 1e-8 … 1e7 1/s (got 1e300)",
+        ),
+        (
+            "a1 = 4.2\na2 = 1.4\nb1 = 1.8\nb2 = 1e-300\n",
+            ":4: b2 must be within 1e-23 … 1e12 mm/(V s²) (got 1e-300)",
+        ),
+        (
+            "a1 = 4.2\na2 = 1e12\nb1 = 1.8\nb2 = 5.0\n",
+            ":2: a2 must be within 1e-17 … 1e11 1/s²",
+        ),
+    ];
+    for (i, (body, want)) in cases.iter().enumerate() {
+        let bad = temp_path(&format!("range{i}.toml"));
+        std::fs::write(&bad, body).unwrap();
+        let err = read_theta_file(&bad).unwrap_err().to_string();
+        assert!(
+            err.contains(&format!("{}{want}", bad.display())),
+            "case {i}: {err}"
+        );
+    }
     let missing = read_theta_file(&temp_path("missing.toml")).unwrap_err();
     assert!(missing.to_string().contains("missing.toml"));
 }

@@ -285,3 +285,29 @@ fn the_ranges_table_is_the_code() {
     }
     assert!(numeric >= 50, "only {numeric} numeric rows");
 }
+
+/// Issue 20, U6: the θ table of `docs/profile-ranges.md` is `model::THETA_RANGES`.
+#[test]
+fn the_theta_table_is_the_code() {
+    let text = include_str!("../docs/profile-ranges.md");
+    let theta = text.split("\n## θ files").nth(1).expect("a θ section");
+    let rows: Vec<(String, String, String)> = theta
+        .lines()
+        .filter(|l| l.starts_with("| `"))
+        .map(|l| {
+            let c: Vec<&str> = l.trim_matches('|').split(" | ").map(str::trim).collect();
+            (
+                c[0].trim_matches('`').into(),
+                c[1].into(),
+                c[2].trim_matches('`').into(),
+            )
+        })
+        .collect();
+    assert_eq!(rows.len(), 4, "{rows:?}");
+    for ((name, unit, range), (code_name, lo, hi, code_unit)) in
+        rows.iter().zip(ppybench::model::THETA_RANGES)
+    {
+        assert_eq!((name.as_str(), unit.as_str()), (code_name, code_unit));
+        assert_eq!(range, &ppybench::config::range_text(lo, hi, ""), "{name}");
+    }
+}

@@ -28,7 +28,8 @@ pub struct CompareArgs {
     /// Seed of the simulated plant (the same for all three runs).
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
-    /// Override any profile key for all three runs (repeatable).
+    /// Override any profile key for all three runs (repeatable). Not
+    /// controller.fixed_mf.theta_file: compare identifies θ itself (an error, exit 2).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     pub sets: Vec<String>,
     /// Directory for the logs, the θ file and compare.json.
@@ -42,7 +43,22 @@ pub const CONTROLLERS: [ControllerKind; 3] = [
     ControllerKind::FixedMf,
 ];
 
+/// The key of a θ file, which compare sets itself (to the θ it identifies).
+const THETA_FILE_KEY: &str = "controller.fixed_mf.theta_file";
+
 pub fn run(args: CompareArgs) -> Result<ExitCode> {
+    let theta_set = args.sets.iter().find(|s| {
+        s.split_once('=')
+            .is_some_and(|(k, _)| k.trim() == THETA_FILE_KEY)
+    });
+    if let Some(set) = theta_set {
+        eprintln!(
+            "ppybench: error: --set '{set}': compare identifies θ itself before its runs and \
+             would ignore {THETA_FILE_KEY}; for a run with a θ file use \
+             `ppybench --controller fixed-mf --theta FILE`"
+        );
+        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
+    }
     let base = setup::resolve_profile(
         &args.profile,
         &Overrides {
@@ -53,6 +69,13 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
             ..Overrides::default()
         },
     )?;
+    if !base.controller.fixed_mf.theta_file.is_empty() {
+        eprintln!(
+            "ppybench: warning: profile {} sets {THETA_FILE_KEY} = {:?}; compare identifies θ \
+             itself and does not read it",
+            args.profile, base.controller.fixed_mf.theta_file
+        );
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let stop = StopFlag::default();

@@ -58,7 +58,9 @@ pub struct RunArgs {
     /// than a summary JSON as --summary).
     #[arg(long)]
     pub force: bool,
-    /// θ file (from `ppybench identify`) for the fixed model-following controller.
+    /// θ file (from `ppybench identify`) for the fixed model-following controller: with
+    /// --controller fixed-mf (or a profile whose controller is fixed-mf) only; with any other
+    /// controller it is an error (exit 2), not silently ignored.
     #[arg(long, value_name = "FILE.toml")]
     pub theta: Option<PathBuf>,
     /// Override any profile key, e.g. --set controller.estimator.beta=0.1 (repeatable).
@@ -136,6 +138,14 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     }
     let batch = args.batch || !std::io::stdout().is_terminal();
     let profile = resolve_profile(&args.profile, &args.overrides(batch))?;
+    if args.theta.is_some() && profile.controller.kind != ControllerKind::FixedMf {
+        eprintln!(
+            "ppybench: error: --theta applies to --controller fixed-mf only (this run's controller \
+             is {}): drop --theta, or add --controller fixed-mf",
+            profile.controller.kind.as_str()
+        );
+        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
+    }
     if batch {
         super::batch::run(&args, &profile)
     } else {

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use super::estimator::{EstimatorConfig, Regressor};
 use super::filters::{LowPass1, Lti2};
 use crate::config::{in_range, invalid, Invalid};
-use crate::model::SecondOrder;
+use crate::model::{theta_out_of_range, SecondOrder};
 use crate::signal::Signal;
 
 /// The result of an identification.
@@ -153,6 +153,14 @@ impl Identifier {
             .sum();
         if spread <= 0.0 {
             bail!("identification failed: the output did not move (was the plant excited?)");
+        }
+        // The projection bounds may be wider than any actuator: a θ no θ file would take back.
+        if let Some((_, msg)) = theta_out_of_range(best) {
+            bail!(
+                "identification failed: the fitted {msg}; no actuator within the profile ranges \
+                 has this θ (was the plant excited, is controller.estimator.theta_min/theta_max \
+                 too wide?)"
+            );
         }
         let model = SecondOrder::from_theta(best);
         Ok(Identified {
@@ -305,7 +313,7 @@ pub fn write_theta_file(path: &Path, id: &Identified, header_comment: &str) -> R
 }
 
 /// Read θ = (a1, a2, b1, b2) from a theta file. Errors name the file, the line and the field;
-/// every component must be finite and > 0.
+/// every component must lie within its physical range ([`crate::model::THETA_RANGES`]).
 pub fn read_theta_file(path: &Path) -> Result<[f64; 4]> {
     let name = path.display();
     let text =
@@ -318,15 +326,14 @@ pub fn read_theta_file(path: &Path) -> Result<[f64; 4]> {
         None => anyhow::anyhow!("{name}: {}", e.message().trim()),
     })?;
     let theta = model.theta();
-    for (field, v) in ["a1", "a2", "b1", "b2"].iter().zip(theta) {
-        if !(v.is_finite() && v > 0.0) {
-            let line = text
-                .lines()
-                .position(|l| l.split_once('=').is_some_and(|(k, _)| k.trim() == *field))
-                .map(|i| i + 1)
-                .unwrap_or(1);
-            bail!("{name}:{line}: {field} must be a finite number > 0 (got {v})");
-        }
+    if let Some((i, msg)) = theta_out_of_range(theta) {
+        let field = ["a1", "a2", "b1", "b2"][i];
+        let line = text
+            .lines()
+            .position(|l| l.split_once('=').is_some_and(|(k, _)| k.trim() == field))
+            .map(|i| i + 1)
+            .unwrap_or(1);
+        bail!("{name}:{line}: {msg} (no actuator within the profile ranges has this θ)");
     }
     Ok(theta)
 }

@@ -8,4 +8,4 @@ pub mod report;
 
 pub use full::full_tf;
 pub use params::{Actuator, ActuatorConfig, Geometry};
-pub use reduced::{SecondOrder, ThirdOrder};
+pub use reduced::{theta_out_of_range, SecondOrder, ThirdOrder, THETA_RANGES};

@@ -123,6 +123,38 @@ impl ThirdOrder {
     }
 }
 
+/// The physical range of each component of θ = (a1, a2, b1, b2) of model (24), y in mm: name,
+/// lowest, highest, unit. Model (24) of every actuator within the profile's ranges
+/// ([`crate::model::ActuatorConfig`]) lies inside, with a margin of at least ten on each side
+/// (over 20 000 actuators drawn from the ranges: a1 1.2e-7 … 2.5e5, a2 1.3e-16 … 5.5e9, b1
+/// 4e-15 … 1e5, b2 4.9e-22 … 1.2e10); a θ outside belongs to no actuator a profile can
+/// describe. θ files and identifications are checked against it.
+pub const THETA_RANGES: [(&str, f64, f64, &str); 4] = [
+    ("a1", 1e-8, 1e7, "1/s"),
+    ("a2", 1e-17, 1e11, "1/s²"),
+    ("b1", 1e-16, 1e7, "mm/(V s)"),
+    ("b2", 1e-23, 1e12, "mm/(V s²)"),
+];
+
+/// The first component of θ outside [`THETA_RANGES`]: its index and why.
+pub fn theta_out_of_range(theta: [f64; 4]) -> Option<(usize, String)> {
+    THETA_RANGES
+        .iter()
+        .zip(theta)
+        .enumerate()
+        .find(|(_, ((_, lo, hi, _), v))| !(v >= lo && v <= hi))
+        .map(|(i, ((name, lo, hi, unit), v))| {
+            (
+                i,
+                format!(
+                    "{name} must be within {} (got {})",
+                    crate::config::range_text(*lo, *hi, unit),
+                    crate::config::short(v)
+                ),
+            )
+        })
+}
+
 /// y/V = (b1 s + b2)/(s² + a1 s + a2): eq. (24), the model the controller is built on.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
