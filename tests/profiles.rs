@@ -169,6 +169,94 @@ fn builtins_are_the_paper_experiments() {
     assert_eq!(npe.experiment.reference, "sine:2@0.5");
 }
 
+/// Issue 20, U1: an unknown or duplicate key names the exact line (and column) of the key —
+/// in nested sections, inline tables, dotted keys, after multi-line strings, with CRLF.
+#[test]
+fn unknown_and_duplicate_keys_name_their_exact_line() {
+    for (text, want) in [
+        (
+            "name = \"x\"\n\n[sim.drying]\nd_rato = 0.2\n",
+            "bad.toml:4:1: unknown field `d_rato`",
+        ),
+        (
+            "name = \"x\"\n[sim]\ndamage = { grace_s = 1, gracee = 2 }\n",
+            "bad.toml:3:25: unknown field `gracee`",
+        ),
+        (
+            "name = \"x\"\ncontroller.estimator.betta = 1\n",
+            "bad.toml:2:22: unknown field `betta`",
+        ),
+        (
+            "name = \"x\"\n\n[actuatr]\nr_ohm = 1\n",
+            "bad.toml:3:2: unknown field `actuatr`",
+        ),
+        (
+            "name = \"x\"\r\n\r\n[actuator]\r\nr_ohn = 20.0\r\n",
+            "bad.toml:4:1: unknown field `r_ohn`",
+        ),
+        (
+            "description = \"\"\"\nmulti\nline\n\"\"\"\n[actuator]\nr_ohn = 1\n",
+            "bad.toml:6:1: unknown field `r_ohn`",
+        ),
+        // A duplicate: the line of its second occurrence, and the key.
+        (
+            "[actuator]\nr_ohm = 15\nh_m = 3e-5\nr_ohm = 16\n",
+            "bad.toml:4:1: duplicate key `r_ohm`",
+        ),
+        (
+            "[actuator]\nr_ohm = 15\n\n[actuator]\nh_m = 3e-5\n",
+            "bad.toml:4:2: duplicate key `actuator`",
+        ),
+        (
+            "[sim]\ndamage = { grace_s = 1, grace_s = 2 }\n",
+            "bad.toml:2:25: duplicate key `grace_s`",
+        ),
+        (
+            "[sim]\ndrying.d_ratio = 1\ndrying.d_ratio = 2\n",
+            "bad.toml:3:8: duplicate key `d_ratio`",
+        ),
+        (
+            "[sim.drying]\nd_ratio = 0.2\n[sim]\ninput_limit_v = 2\n[sim.drying]\nr_ratio = 1\n",
+            "bad.toml:5:6: duplicate key `drying`",
+        ),
+    ] {
+        let msg = err_of(text);
+        assert!(msg.starts_with(want), "{text:?}: {msg}");
+    }
+}
+
+/// Issue 20, U1: a refused value names the line where the file sets it, in a nested section,
+/// an inline table inside another, an array element on its own line, and a section whose keys
+/// together are refused (the geometry's C_m).
+#[test]
+fn range_errors_name_the_line_in_nested_and_inline_tables() {
+    for (text, want) in [
+        (
+            "[sim.drying]\nlaw = \"exponential\"\n\nd_ratio = 1e3\n",
+            "bad.toml:4: sim.drying.d_ratio: must be within 0.01 … 100 (got 1000)",
+        ),
+        (
+            "name = \"x\"\nsim = { drying = { d_ratio = 0.2, cm_ratio = 1e3 } }\n",
+            "bad.toml:2: sim.drying.cm_ratio: must be within",
+        ),
+        (
+            "[controller]\nestimator = { theta0 = [4, 2,\n  1e6,\n 3] }\n",
+            "bad.toml:3: controller.estimator.theta0[2]: must lie in",
+        ),
+        (
+            "[sim]\ninput_limit_v = 2\n\n[sim.sensor]\nnoise_sd_mm = 1e300\n",
+            "bad.toml:5: sim.sensor.noise_sd_mm: must be within 0 … 1 mm (got 1e300)",
+        ),
+        (
+            "name = \"x\"\n[actuator.geometry]\nlaser_distance_m = 0.001\nwidth_m = 0.05\nlength_m = 0.2\n",
+            "bad.toml:2: actuator.geometry: gives C_m = ",
+        ),
+    ] {
+        let msg = err_of(text);
+        assert!(msg.starts_with(want), "{text:?}: {msg}");
+    }
+}
+
 /// Other keys a bound needs set with it (a check across keys would refuse it otherwise).
 fn companions(key: &str, value: f64) -> Vec<String> {
     let v = |s: &str| s.to_string();

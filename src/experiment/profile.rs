@@ -107,7 +107,13 @@ impl Profile {
         let profile: Profile = toml::from_str(text).map_err(|e| match e.span() {
             Some(span) => {
                 let (line, col) = line_col(text, span.start);
-                anyhow::anyhow!("{origin}:{line}:{col}: {}", e.message())
+                // The parser says "duplicate key" at the second occurrence: name the key too.
+                let key = text.get(span).map(str::trim).unwrap_or("");
+                if e.message().trim() == "duplicate key" && !key.is_empty() && !key.contains('\n') {
+                    anyhow::anyhow!("{origin}:{line}:{col}: duplicate key `{key}`")
+                } else {
+                    anyhow::anyhow!("{origin}:{line}:{col}: {}", e.message())
+                }
             }
             None => anyhow::anyhow!("{origin}: {}", e.message()),
         })?;
