@@ -257,6 +257,84 @@ fn range_errors_name_the_line_in_nested_and_inline_tables() {
     }
 }
 
+/// Issue 20, U2: a `--set` error names the argument and the key — never a line of the
+/// document the sets edit — says what type the key wants, refuses a number beyond an f64
+/// (it was read as a string) or below its smallest (it was read as 0), and refuses a value
+/// with a control character (a line break once ended the value there).
+#[test]
+fn set_errors_name_the_argument_and_the_key() {
+    let base = Profile::default();
+    let err = |set: &str| format!("{:#}", base.with_overrides(&[set.to_string()]).unwrap_err());
+    for (set, want) in [
+        (
+            "plant.sample_rate_hz=abc",
+            "--set 'plant.sample_rate_hz=abc': plant.sample_rate_hz: expected a number, got the string \"abc\"",
+        ),
+        (
+            "plant.sample_rate_hz=1e400",
+            "--set 'plant.sample_rate_hz=1e400': plant.sample_rate_hz: 1e400 is out of range",
+        ),
+        (
+            "sim.sensor.noise_sd_mm=1e-400",
+            "--set 'sim.sensor.noise_sd_mm=1e-400': sim.sensor.noise_sd_mm: 1e-400 is out of range",
+        ),
+        (
+            "controller.estimator.theta0=[4, 2, 1e400, 3]",
+            "--set 'controller.estimator.theta0=[4, 2, 1e400, 3]': controller.estimator.theta0[2]: 1e400 is out of range",
+        ),
+        (
+            "experiment.reference=sine:0.5@0.5\nsine:1@1",
+            "--set 'experiment.reference=sine:0.5@0.5\\nsine:1@1': contains a line break (U+000A)",
+        ),
+        (
+            "experiment.reference=sine:0.5@0.5\r",
+            "--set 'experiment.reference=sine:0.5@0.5\\r': contains a carriage return (U+000D)",
+        ),
+        (
+            "name=x\u{7}",
+            "--set 'name=x\\u{7}': contains a control character (U+0007)",
+        ),
+        (
+            "actuator.r_ohn=20",
+            "--set 'actuator.r_ohn=20': actuator.r_ohn: unknown key `r_ohn` in [actuator]; expected one of",
+        ),
+        (
+            "actuator=20",
+            "--set 'actuator=20': actuator: is a section, not a key",
+        ),
+        (
+            "sim.hysteresis.enabled=yes",
+            "--set 'sim.hysteresis.enabled=yes': sim.hysteresis.enabled: expected true or false, got the string \"yes\"",
+        ),
+        (
+            "plant.baud=1.5",
+            "--set 'plant.baud=1.5': plant.baud: expected a whole number >= 0, got the number 1.5",
+        ),
+        (
+            "controller.kind=pidd",
+            "--set 'controller.kind=pidd': controller.kind: unknown variant `pidd`",
+        ),
+        (
+            "actuator.r_ohm",
+            "--set 'actuator.r_ohm': expected SECTION.KEY=VALUE",
+        ),
+    ] {
+        let msg = err(set);
+        assert!(msg.starts_with(want), "{set:?}: {msg}");
+        assert!(!msg.contains('\n') && !msg.contains("--set:"), "{set:?}: {msg}");
+    }
+    // A string key takes the text as typed, numbers too (`speed=10` was a type error).
+    let p = base
+        .with_overrides(&["experiment.speed=10".into(), "name=42".into()])
+        .unwrap();
+    assert_eq!((p.experiment.speed.as_str(), p.name.as_str()), ("10", "42"));
+    // Numbers as people write them.
+    let p = base
+        .with_overrides(&["actuator.r_ohm=.5e2".into(), "plant.baud=1e4".into()])
+        .unwrap();
+    assert_eq!((p.actuator.r_ohm, p.plant.baud), (50.0, 10_000));
+}
+
 /// Other keys a bound needs set with it (a check across keys would refuse it otherwise).
 fn companions(key: &str, value: f64) -> Vec<String> {
     let v = |s: &str| s.to_string();

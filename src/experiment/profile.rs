@@ -187,31 +187,33 @@ impl Profile {
     }
 
     /// Apply `section.key=value` overrides (as `--set` gives them), then validate again.
-    /// Errors name the `--set` argument at fault (the document they edit has no lines a
-    /// user wrote).
+    /// Errors name the `--set` argument at fault and the key (the document they edit has no
+    /// lines a user wrote): an unknown key, a value of the wrong type, a number beyond what an
+    /// f64 holds (`1e400`), a control character (a value is one line), a value out of range.
     pub fn with_overrides(&self, sets: &[String]) -> Result<Profile> {
         if sets.is_empty() {
             return Ok(self.clone());
         }
         let base: toml::Table = toml::from_str(&self.resolved_toml())?;
+        let keys = key_template();
         let mut doc = base.clone();
         let mut paths = Vec::with_capacity(sets.len());
         for set in sets {
-            paths.push(apply_set(&mut doc, set)?);
+            let (path, value) =
+                parse_set(set, &keys).map_err(|msg| anyhow::anyhow!("{}: {msg}", named(&[set])))?;
+            insert(&mut doc, &path, value.clone());
+            paths.push((path, value));
         }
-        let named = |sets: &[&String]| {
-            let names: Vec<String> = sets.iter().map(|s| format!("--set '{s}'")).collect();
-            names.join(" ")
-        };
         let profile = match parse_table(&doc)? {
             Ok(profile) => profile,
             Err(err) => {
-                // A wrong key or type is wrong on its own: name the first set that fails alone.
-                for set in sets {
+                // A wrong value (an unknown variant, a short theta0) is wrong on its own: name
+                // the first set that fails alone, and its key.
+                for (set, (path, value)) in sets.iter().zip(&paths) {
                     let mut one = base.clone();
-                    apply_set(&mut one, set)?;
+                    insert(&mut one, path, value.clone());
                     if let Err(e) = parse_table(&one)? {
-                        bail!("{}: {}", named(&[set]), e.message());
+                        bail!("{}: {}: {}", named(&[set]), path.join("."), e.message());
                     }
                 }
                 bail!(
@@ -227,11 +229,12 @@ impl Profile {
             let at_fault: Vec<&String> = sets
                 .iter()
                 .zip(&paths)
-                .filter(|(_, path)| {
-                    let p = path.as_str();
+                .filter(|(_, (path, _))| {
+                    let p = path.join(".");
                     let f = e.field.as_str();
                     p == f
-                        || f.strip_prefix(p).is_some_and(|r| r.starts_with('['))
+                        || f.strip_prefix(p.as_str())
+                            .is_some_and(|r| r.starts_with('['))
                         || p.strip_prefix(f).is_some_and(|r| r.starts_with('.'))
                 })
                 .map(|(set, _)| set)
@@ -246,26 +249,238 @@ impl Profile {
     }
 }
 
-/// Put one `section.key=value` into `doc`; returns the key's dotted path.
-fn apply_set(doc: &mut toml::Table, set: &str) -> Result<String> {
-    let Some((path, value)) = set.split_once('=') else {
-        bail!("bad --set '{set}': expected section.key=value");
-    };
-    let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
-        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(value.into())),
-        Err(_) => toml::Value::String(value.trim().into()),
-    };
-    let keys: Vec<&str> = path.trim().split('.').collect();
-    let mut table = doc;
-    for key in &keys[..keys.len() - 1] {
-        table = table
-            .entry(key.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
-            .as_table_mut()
-            .with_context(|| format!("bad --set '{set}': '{key}' is not a section"))?;
+/// `--set 'A' --set 'B'` for the sets named in an error; control characters are shown escaped
+/// (`\n`), so an error is one line and says what was typed.
+fn named(sets: &[&String]) -> String {
+    let names: Vec<String> = sets
+        .iter()
+        .map(|s| {
+            let shown: String = s
+                .chars()
+                .map(|c| {
+                    if c.is_control() {
+                        c.escape_default().to_string()
+                    } else {
+                        c.to_string()
+                    }
+                })
+                .collect();
+            format!("--set '{shown}'")
+        })
+        .collect();
+    names.join(" ")
+}
+
+/// Every key a profile has, as a table of its default values: the types `--set` values must
+/// have, and the names an unknown key is told about (`cm_m_per_c`, unset by default, too).
+fn key_template() -> toml::Table {
+    let mut all = Profile::default();
+    all.actuator.cm_m_per_c = Some(all.actuator.to_actuator().cm);
+    toml::from_str(&all.resolved_toml()).unwrap_or_default()
+}
+
+/// Names of a table's keys, for an error: `` `a`, `b`, `c` ``.
+fn key_names(table: &toml::Table) -> String {
+    let names: Vec<String> = table.keys().map(|k| format!("`{k}`")).collect();
+    names.join(", ")
+}
+
+/// What a TOML value is, for an error: `the string "abc"`, `the boolean true`.
+fn describe(value: &toml::Value) -> String {
+    match value {
+        toml::Value::String(s) => format!("the string {s:?}"),
+        toml::Value::Integer(i) => format!("the whole number {i}"),
+        toml::Value::Float(x) => format!("the number {x}"),
+        toml::Value::Boolean(b) => format!("the boolean {b}"),
+        toml::Value::Datetime(d) => format!("the date {d}"),
+        toml::Value::Array(_) => "an array".into(),
+        toml::Value::Table(_) => "a table".into(),
     }
-    table.insert(keys[keys.len() - 1].to_string(), value);
-    Ok(path.trim().to_string())
+}
+
+/// One control character, named: `a line break (U+000A)`.
+fn control_name(c: char) -> String {
+    let what = match c {
+        '\n' => "a line break ",
+        '\r' => "a carriage return ",
+        '\t' => "a tab ",
+        _ => "a control character ",
+    };
+    format!("{what}(U+{:04X})", u32::from(c))
+}
+
+/// A number as typed (`1e-9`, `.5`, `1_000`, `-3`), if the text is one: read by Rust's own
+/// parser, so that a number beyond an f64 is refused by name instead of becoming a string
+/// (`1e400`) or silently 0 (`1e-400`). `Ok(None)`: not a number (a word, an array, `inf`).
+fn number(path: &str, text: &str) -> std::result::Result<Option<f64>, String> {
+    let t = text.replace('_', "");
+    let digits = t.strip_prefix(['+', '-']).unwrap_or(&t);
+    let numeric = digits.starts_with(|c: char| c.is_ascii_digit())
+        || (digits.starts_with('.') && digits[1..].starts_with(|c: char| c.is_ascii_digit()));
+    if !numeric {
+        return Ok(None);
+    }
+    let Ok(x) = t.parse::<f64>() else {
+        return Ok(None);
+    };
+    let mantissa = digits.split(['e', 'E']).next().unwrap_or("");
+    if !x.is_finite() {
+        Err(format!(
+            "{path}: {text} is out of range: a number is at most 1.8e308 in magnitude"
+        ))
+    } else if x == 0.0 && mantissa.contains(|c: char| ('1'..='9').contains(&c)) {
+        Err(format!(
+            "{path}: {text} is out of range: a number other than 0 is at least 5e-324 in magnitude"
+        ))
+    } else {
+        Ok(Some(x))
+    }
+}
+
+/// One `--set` argument: the key's path and its value, of the type the key has. The error is
+/// the message to put after the argument's name.
+fn parse_set(
+    set: &str,
+    keys: &toml::Table,
+) -> std::result::Result<(Vec<String>, toml::Value), String> {
+    if let Some(c) = set.chars().find(|c| c.is_control()) {
+        return Err(format!(
+            "contains {}: a --set is one SECTION.KEY=VALUE on one line",
+            control_name(c)
+        ));
+    }
+    let Some((path, raw)) = set.split_once('=') else {
+        return Err("expected SECTION.KEY=VALUE".into());
+    };
+    let path = path.trim();
+    let parts: Vec<&str> = path.split('.').collect();
+    let plain = |k: &&str| {
+        !k.is_empty()
+            && k.chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    };
+    if !parts.iter().all(plain) {
+        return Err(format!(
+            "'{path}' is not a key: expected SECTION.KEY (letters, digits, '_' and '-', joined by '.')"
+        ));
+    }
+    let mut table = keys;
+    let mut expected = None;
+    for (i, key) in parts.iter().enumerate() {
+        let last = i + 1 == parts.len();
+        let here = parts[..=i].join(".");
+        match table.get(*key) {
+            None => {
+                let within = if i == 0 {
+                    String::new()
+                } else {
+                    format!(" in [{}]", parts[..i].join("."))
+                };
+                return Err(format!(
+                    "{path}: unknown key `{key}`{within}; expected one of {}",
+                    key_names(table)
+                ));
+            }
+            Some(toml::Value::Table(t)) if !last => table = t,
+            Some(toml::Value::Table(t)) => {
+                return Err(format!(
+                    "{path}: is a section, not a key; give {path}.KEY=VALUE with KEY one of {}",
+                    key_names(t)
+                ))
+            }
+            Some(_) if !last => return Err(format!("{path}: {here} is a key, not a section")),
+            Some(v) => expected = Some(v),
+        }
+    }
+    let raw = raw.trim();
+    let parsed: Option<toml::Value> = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"));
+    let got = || match &parsed {
+        Some(v) => describe(v),
+        None => format!("the string {raw:?}"),
+    };
+    let value = match expected {
+        Some(toml::Value::Float(_)) => match (number(path, raw)?, &parsed) {
+            (Some(x), _) => toml::Value::Float(x),
+            (None, Some(toml::Value::Float(x))) => toml::Value::Float(*x),
+            (None, Some(toml::Value::Integer(i))) => toml::Value::Float(*i as f64),
+            _ => return Err(format!("{path}: expected a number, got {}", got())),
+        },
+        Some(toml::Value::Integer(_)) => match (number(path, raw)?, &parsed) {
+            (_, Some(toml::Value::Integer(i))) if *i >= 0 => toml::Value::Integer(*i),
+            (Some(x), _) if x >= 0.0 && x.fract() == 0.0 && x < 9.223_372_036_854_775e18 => {
+                toml::Value::Integer(x as i64)
+            }
+            (Some(x), _) if x >= 0.0 && x.fract() == 0.0 => {
+                return Err(format!(
+                    "{path}: {raw} is out of range: a whole number here is at most {}",
+                    i64::MAX
+                ))
+            }
+            _ => {
+                return Err(format!(
+                    "{path}: expected a whole number >= 0, got {}",
+                    got()
+                ))
+            }
+        },
+        Some(toml::Value::Boolean(_)) => match &parsed {
+            Some(toml::Value::Boolean(b)) => toml::Value::Boolean(*b),
+            _ => return Err(format!("{path}: expected true or false, got {}", got())),
+        },
+        Some(toml::Value::Array(_)) => {
+            let Some(inner) = raw.strip_prefix('[').and_then(|r| r.strip_suffix(']')) else {
+                return Err(format!(
+                    "{path}: expected an array of numbers like [4, 2, 1, 3], got {}",
+                    got()
+                ));
+            };
+            let mut items: Vec<&str> = inner.split(',').map(str::trim).collect();
+            if items.last() == Some(&"") {
+                items.pop(); // a trailing comma, as TOML allows
+            }
+            let mut out = Vec::with_capacity(items.len());
+            for (i, item) in items.iter().enumerate() {
+                match number(&format!("{path}[{i}]"), item)? {
+                    Some(x) => out.push(toml::Value::Float(x)),
+                    None => {
+                        return Err(format!(
+                            "{path}[{i}]: expected a number, got the text {item:?}"
+                        ))
+                    }
+                }
+            }
+            toml::Value::Array(out)
+        }
+        // Strings (names, paths, signal SPECs, kinds): a quoted TOML string, or the text as typed.
+        _ => match &parsed {
+            Some(toml::Value::String(s)) => toml::Value::String(s.clone()),
+            _ => toml::Value::String(raw.to_string()),
+        },
+    };
+    Ok((parts.iter().map(|k| k.to_string()).collect(), value))
+}
+
+/// Put `value` at `path` into `doc`, making the tables on the way.
+fn insert(doc: &mut toml::Table, path: &[String], value: toml::Value) {
+    let Some((last, sections)) = path.split_last() else {
+        return;
+    };
+    let mut table = doc;
+    for key in sections {
+        let entry = table
+            .entry(key.clone())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if !entry.is_table() {
+            *entry = toml::Value::Table(toml::Table::new());
+        }
+        let toml::Value::Table(t) = entry else {
+            return;
+        };
+        table = t;
+    }
+    table.insert(last.clone(), value);
 }
 
 /// The profile a document describes, through its text as a file would be read. The outer
