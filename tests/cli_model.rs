@@ -114,3 +114,21 @@ fn a_closed_stdout_pipe_is_no_panic_and_loses_no_file() {
     assert_eq!(out.status.code(), Some(1));
     common::assert_has(&common::stderr(&out), "writing to standard output");
 }
+
+/// Issue 20, U10: a CSV that cannot be written names the file (it said only "No space left on
+/// device").
+#[test]
+fn model_csv_write_errors_name_the_file() {
+    if !std::path::Path::new("/dev/full").exists() {
+        return;
+    }
+    for option in ["--bode", "--ratio"] {
+        let out = ppybench()
+            .args(["model", option, "/dev/full"])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1), "{option}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("cannot write /dev/full"), "{option}: {err}");
+    }
+}

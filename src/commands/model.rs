@@ -12,13 +12,16 @@ fn write_csv<const N: usize>(path: &Path, header: &str, rows: &[[f64; N]]) -> Re
     let file =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut w = std::io::BufWriter::new(file);
-    writeln!(w, "{header}")?;
-    for row in rows {
-        let line: Vec<String> = row.iter().map(|x| format!("{x:.9e}")).collect();
-        writeln!(w, "{}", line.join(","))?;
-    }
-    w.flush()
-        .with_context(|| format!("cannot write {}", path.display()))
+    let mut write = || -> std::io::Result<()> {
+        writeln!(w, "{header}")?;
+        for row in rows {
+            let line: Vec<String> = row.iter().map(|x| format!("{x:.9e}")).collect();
+            writeln!(w, "{}", line.join(","))?;
+        }
+        w.flush()
+    };
+    // Every write, not only the last flush: a full disk fails on the first buffer that spills.
+    write().with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// `ppybench model`: the paper's reduced models (eq. 18, 24) from a profile's physical parameters.
