@@ -113,6 +113,28 @@ fn reestimation_with_the_logs_settings_reproduces_the_logged_estimates() {
             .arg(&log),
     );
     assert_has(&stdout(&out), "re-estimated a1 a2 b1 b2");
+    // The long form of an estimator key works too.
+    run_ok(
+        ppybench()
+            .args(["replay", "--batch", "--reestimate", "--set"])
+            .arg("controller.estimator.beta=2.0")
+            .arg(&log),
+    );
+    // Issue 20, U12: another section's key was taken (the help says estimator.KEY only): a
+    // bad argument naming the key, before the log is read.
+    for set in ["plant.sample_rate_hz=10", "controller.kind=pid"] {
+        let out = ppybench()
+            .args(["replay", "--batch", "--reestimate", "--set", set])
+            .arg(&log)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{set}: {}", stderr(&out));
+        let key = set.split('=').next().unwrap();
+        assert_has(
+            &stderr(&out),
+            &format!("--set '{set}': {key}: --reestimate takes estimator keys only"),
+        );
+    }
 }
 
 #[test]

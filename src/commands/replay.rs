@@ -16,7 +16,8 @@ use crate::control::Estimate;
 use crate::experiment::log::{LogReader, Record};
 use crate::experiment::pacer::Speed;
 use crate::experiment::replay::{
-    footer_summary, log_info, log_profile, stop_reason, with_sets, Recompute, Reestimator,
+    estimator_set, footer_summary, log_info, log_profile, stop_reason, with_sets, Recompute,
+    Reestimator,
 };
 use crate::experiment::runner::{Observer, StopFlag};
 use crate::experiment::summary::Summary;
@@ -43,7 +44,8 @@ pub struct ReplayArgs {
     /// Run the estimator again over the logged voltage and output and show both estimates.
     #[arg(long)]
     pub reestimate: bool,
-    /// Estimator settings for --reestimate, e.g. --set estimator.beta=0.1 (repeatable).
+    /// Estimator settings for --reestimate, e.g. --set estimator.beta=0.1 (repeatable; any
+    /// other key is refused).
     #[arg(
         long = "set",
         value_name = "estimator.KEY=VALUE",
@@ -82,6 +84,15 @@ struct BatchOutput<'a> {
 }
 
 pub fn run(args: ReplayArgs) -> Result<ExitCode> {
+    if let Some(Err(msg)) = args
+        .sets
+        .iter()
+        .map(|s| estimator_set(s))
+        .find(Result::is_err)
+    {
+        eprintln!("ppybench: error: {msg}");
+        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
+    }
     if let Some(summary) = &args.summary {
         use super::outputs::{check, Kind, Output};
         let output = Output {

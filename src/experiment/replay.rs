@@ -185,19 +185,30 @@ impl Reestimator {
     }
 }
 
-/// Apply `--set` overrides to a log's profile. `estimator.beta=…` is short for
-/// `controller.estimator.beta=…`.
+/// A `--reestimate --set` as the full `controller.estimator.KEY=VALUE`: `estimator.beta=…` is
+/// short for `controller.estimator.beta=…`. Any other key is refused by name (the log's plant,
+/// reference and controller are what was recorded; re-estimating cannot change them).
+pub fn estimator_set(set: &str) -> std::result::Result<String, String> {
+    let t = set.trim_start();
+    if t.starts_with("estimator.") {
+        Ok(format!("controller.{t}"))
+    } else if t.starts_with("controller.estimator.") {
+        Ok(t.to_string())
+    } else {
+        let key = t.split_once('=').map_or(t, |(k, _)| k).trim();
+        Err(format!(
+            "--set '{set}': {key}: --reestimate takes estimator keys only \
+             (--set estimator.KEY=VALUE, e.g. estimator.beta=0.1)"
+        ))
+    }
+}
+
+/// Apply `--set` overrides of the estimator's settings to a log's profile ([`estimator_set`]).
 pub fn with_sets(profile: &Profile, sets: &[String]) -> Result<Profile> {
-    let full: Vec<String> = sets
+    let full = sets
         .iter()
-        .map(|s| {
-            if s.trim_start().starts_with("estimator.") {
-                format!("controller.{}", s.trim_start())
-            } else {
-                s.clone()
-            }
-        })
-        .collect();
+        .map(|s| estimator_set(s).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
     profile.with_overrides(&full)
 }
 
