@@ -477,3 +477,75 @@ fn the_theta_table_is_the_code() {
         assert_eq!(range, &ppybench::config::range_text(lo, hi, ""), "{name}");
     }
 }
+
+/// The line `# … expect: TEXT` that heads a corpus file: TEXT.
+fn expected(path: &std::path::Path, text: &str) -> String {
+    let first = text.lines().next().unwrap_or("");
+    match first.split_once("expect: ") {
+        Some((_, want)) if first.starts_with('#') => want.to_string(),
+        _ => panic!("{}: no '# … expect: …' first line", path.display()),
+    }
+}
+
+fn corpus(dir: &str) -> Vec<std::path::PathBuf> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/corpus")
+        .join(dir);
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    files
+}
+
+/// Issue 20: the audit's inputs (`tests/corpus/`) are refused with the errors their first line
+/// names: the bad profiles (U1, U4), the `--set` values (U2, U4) and the θ files (U6).
+#[test]
+fn the_audit_corpus_is_refused_as_expected() {
+    let profiles = corpus("profiles");
+    assert!(profiles.len() >= 20, "{profiles:?}");
+    for path in &profiles {
+        let text = std::fs::read_to_string(path).unwrap();
+        let want = expected(path, &text);
+        let name = path.display().to_string();
+        match Profile::load(&name) {
+            Ok(_) => panic!("{name}: accepted; expected {want}"),
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(msg.starts_with(&name), "{msg}");
+                assert!(msg.contains(&want), "{name}: {msg}\nlacks: {want}");
+            }
+        }
+    }
+    for path in corpus("theta") {
+        let text = std::fs::read_to_string(&path).unwrap();
+        let want = expected(&path, &text);
+        let name = path.display().to_string();
+        match ppybench::control::identify::read_theta_file(&path) {
+            Ok(theta) => panic!("{name}: accepted as {theta:?}; expected {want}"),
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(msg.starts_with(&name), "{msg}");
+                assert!(msg.contains(&want), "{name}: {msg}\nlacks: {want}");
+            }
+        }
+    }
+    let sets_file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus/sets.toml");
+    let sets: toml::Table = toml::from_str(&std::fs::read_to_string(sets_file).unwrap()).unwrap();
+    let cases = sets["case"].as_array().unwrap();
+    assert!(cases.len() >= 10);
+    for case in cases {
+        let set = case["set"].as_str().unwrap();
+        let want = case["expect"].as_str().unwrap();
+        match Profile::default().with_overrides(&[set.to_string()]) {
+            Ok(_) => panic!("--set {set:?}: accepted; expected {want}"),
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(msg.starts_with("--set '"), "{msg}");
+                assert!(msg.contains(want), "--set {set:?}: {msg}\nlacks: {want}");
+            }
+        }
+    }
+}

@@ -110,8 +110,9 @@ impl Actuator {
 /// Table I and the beam geometry. C_m comes from `geometry` unless `cm_m_per_c` is given.
 ///
 /// Each key's range (in its comment and `docs/profile-ranges.md`) spans orders of magnitude
-/// around Table I: within them `ppybench model` and the simulated trilayer stay finite, and
-/// model (24) of every such actuator lies within [`crate::model::THETA_RANGES`].
+/// around Table I: within them `ppybench model` and the simulated trilayer stay finite
+/// (`tests/properties.rs` draws actuators from the ranges), and model (24) of every such
+/// actuator lies within [`crate::model::THETA_RANGES`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActuatorConfig {
