@@ -169,6 +169,172 @@ fn builtins_are_the_paper_experiments() {
     assert_eq!(npe.experiment.reference, "sine:2@0.5");
 }
 
+/// Issue 20, U1: an unknown or duplicate key names the exact line (and column) of the key —
+/// in nested sections, inline tables, dotted keys, after multi-line strings, with CRLF.
+#[test]
+fn unknown_and_duplicate_keys_name_their_exact_line() {
+    for (text, want) in [
+        (
+            "name = \"x\"\n\n[sim.drying]\nd_rato = 0.2\n",
+            "bad.toml:4:1: unknown field `d_rato`",
+        ),
+        (
+            "name = \"x\"\n[sim]\ndamage = { grace_s = 1, gracee = 2 }\n",
+            "bad.toml:3:25: unknown field `gracee`",
+        ),
+        (
+            "name = \"x\"\ncontroller.estimator.betta = 1\n",
+            "bad.toml:2:22: unknown field `betta`",
+        ),
+        (
+            "name = \"x\"\n\n[actuatr]\nr_ohm = 1\n",
+            "bad.toml:3:2: unknown field `actuatr`",
+        ),
+        (
+            "name = \"x\"\r\n\r\n[actuator]\r\nr_ohn = 20.0\r\n",
+            "bad.toml:4:1: unknown field `r_ohn`",
+        ),
+        (
+            "description = \"\"\"\nmulti\nline\n\"\"\"\n[actuator]\nr_ohn = 1\n",
+            "bad.toml:6:1: unknown field `r_ohn`",
+        ),
+        // A duplicate: the line of its second occurrence, and the key.
+        (
+            "[actuator]\nr_ohm = 15\nh_m = 3e-5\nr_ohm = 16\n",
+            "bad.toml:4:1: duplicate key `r_ohm`",
+        ),
+        (
+            "[actuator]\nr_ohm = 15\n\n[actuator]\nh_m = 3e-5\n",
+            "bad.toml:4:2: duplicate key `actuator`",
+        ),
+        (
+            "[sim]\ndamage = { grace_s = 1, grace_s = 2 }\n",
+            "bad.toml:2:25: duplicate key `grace_s`",
+        ),
+        (
+            "[sim]\ndrying.d_ratio = 1\ndrying.d_ratio = 2\n",
+            "bad.toml:3:8: duplicate key `d_ratio`",
+        ),
+        (
+            "[sim.drying]\nd_ratio = 0.2\n[sim]\ninput_limit_v = 2\n[sim.drying]\nr_ratio = 1\n",
+            "bad.toml:5:6: duplicate key `drying`",
+        ),
+    ] {
+        let msg = err_of(text);
+        assert!(msg.starts_with(want), "{text:?}: {msg}");
+    }
+}
+
+/// Issue 20, U1: a refused value names the line where the file sets it, in a nested section,
+/// an inline table inside another, an array element on its own line, and a section whose keys
+/// together are refused (the geometry's C_m).
+#[test]
+fn range_errors_name_the_line_in_nested_and_inline_tables() {
+    for (text, want) in [
+        (
+            "[sim.drying]\nlaw = \"exponential\"\n\nd_ratio = 1e3\n",
+            "bad.toml:4: sim.drying.d_ratio: must be within 0.01 … 100 (got 1000)",
+        ),
+        (
+            "name = \"x\"\nsim = { drying = { d_ratio = 0.2, cm_ratio = 1e3 } }\n",
+            "bad.toml:2: sim.drying.cm_ratio: must be within",
+        ),
+        (
+            "[controller]\nestimator = { theta0 = [4, 2,\n  1e6,\n 3] }\n",
+            "bad.toml:3: controller.estimator.theta0[2]: must lie in",
+        ),
+        (
+            "[sim]\ninput_limit_v = 2\n\n[sim.sensor]\nnoise_sd_mm = 1e300\n",
+            "bad.toml:5: sim.sensor.noise_sd_mm: must be within 0 … 1 mm (got 1e300)",
+        ),
+        (
+            "name = \"x\"\n[actuator.geometry]\nlaser_distance_m = 0.001\nwidth_m = 0.05\nlength_m = 0.2\n",
+            "bad.toml:2: actuator.geometry: gives C_m = ",
+        ),
+    ] {
+        let msg = err_of(text);
+        assert!(msg.starts_with(want), "{text:?}: {msg}");
+    }
+}
+
+/// Issue 20, U2: a `--set` error names the argument and the key — never a line of the
+/// document the sets edit — says what type the key wants, refuses a number beyond an f64
+/// (it was read as a string) or below its smallest (it was read as 0), and refuses a value
+/// with a control character (a line break once ended the value there).
+#[test]
+fn set_errors_name_the_argument_and_the_key() {
+    let base = Profile::default();
+    let err = |set: &str| format!("{:#}", base.with_overrides(&[set.to_string()]).unwrap_err());
+    for (set, want) in [
+        (
+            "plant.sample_rate_hz=abc",
+            "--set 'plant.sample_rate_hz=abc': plant.sample_rate_hz: expected a number, got the string \"abc\"",
+        ),
+        (
+            "plant.sample_rate_hz=1e400",
+            "--set 'plant.sample_rate_hz=1e400': plant.sample_rate_hz: 1e400 is out of range",
+        ),
+        (
+            "sim.sensor.noise_sd_mm=1e-400",
+            "--set 'sim.sensor.noise_sd_mm=1e-400': sim.sensor.noise_sd_mm: 1e-400 is out of range",
+        ),
+        (
+            "controller.estimator.theta0=[4, 2, 1e400, 3]",
+            "--set 'controller.estimator.theta0=[4, 2, 1e400, 3]': controller.estimator.theta0[2]: 1e400 is out of range",
+        ),
+        (
+            "experiment.reference=sine:0.5@0.5\nsine:1@1",
+            "--set 'experiment.reference=sine:0.5@0.5\\nsine:1@1': contains a line break (U+000A)",
+        ),
+        (
+            "experiment.reference=sine:0.5@0.5\r",
+            "--set 'experiment.reference=sine:0.5@0.5\\r': contains a carriage return (U+000D)",
+        ),
+        (
+            "name=x\u{7}",
+            "--set 'name=x\\u{7}': contains a control character (U+0007)",
+        ),
+        (
+            "actuator.r_ohn=20",
+            "--set 'actuator.r_ohn=20': actuator.r_ohn: unknown key `r_ohn` in [actuator]; expected one of",
+        ),
+        (
+            "actuator=20",
+            "--set 'actuator=20': actuator: is a section, not a key",
+        ),
+        (
+            "sim.hysteresis.enabled=yes",
+            "--set 'sim.hysteresis.enabled=yes': sim.hysteresis.enabled: expected true or false, got the string \"yes\"",
+        ),
+        (
+            "plant.baud=1.5",
+            "--set 'plant.baud=1.5': plant.baud: expected a whole number >= 0, got the number 1.5",
+        ),
+        (
+            "controller.kind=pidd",
+            "--set 'controller.kind=pidd': controller.kind: unknown variant `pidd`",
+        ),
+        (
+            "actuator.r_ohm",
+            "--set 'actuator.r_ohm': expected SECTION.KEY=VALUE",
+        ),
+    ] {
+        let msg = err(set);
+        assert!(msg.starts_with(want), "{set:?}: {msg}");
+        assert!(!msg.contains('\n') && !msg.contains("--set:"), "{set:?}: {msg}");
+    }
+    // A string key takes the text as typed, numbers too (`speed=10` was a type error).
+    let p = base
+        .with_overrides(&["experiment.speed=10".into(), "name=42".into()])
+        .unwrap();
+    assert_eq!((p.experiment.speed.as_str(), p.name.as_str()), ("10", "42"));
+    // Numbers as people write them.
+    let p = base
+        .with_overrides(&["actuator.r_ohm=.5e2".into(), "plant.baud=1e4".into()])
+        .unwrap();
+    assert_eq!((p.actuator.r_ohm, p.plant.baud), (50.0, 10_000));
+}
+
 /// Other keys a bound needs set with it (a check across keys would refuse it otherwise).
 fn companions(key: &str, value: f64) -> Vec<String> {
     let v = |s: &str| s.to_string();
@@ -284,4 +450,102 @@ fn the_ranges_table_is_the_code() {
         }
     }
     assert!(numeric >= 50, "only {numeric} numeric rows");
+}
+
+/// Issue 20, U6: the θ table of `docs/profile-ranges.md` is `model::THETA_RANGES`.
+#[test]
+fn the_theta_table_is_the_code() {
+    let text = include_str!("../docs/profile-ranges.md");
+    let theta = text.split("\n## θ files").nth(1).expect("a θ section");
+    let rows: Vec<(String, String, String)> = theta
+        .lines()
+        .filter(|l| l.starts_with("| `"))
+        .map(|l| {
+            let c: Vec<&str> = l.trim_matches('|').split(" | ").map(str::trim).collect();
+            (
+                c[0].trim_matches('`').into(),
+                c[1].into(),
+                c[2].trim_matches('`').into(),
+            )
+        })
+        .collect();
+    assert_eq!(rows.len(), 4, "{rows:?}");
+    for ((name, unit, range), (code_name, lo, hi, code_unit)) in
+        rows.iter().zip(ppybench::model::THETA_RANGES)
+    {
+        assert_eq!((name.as_str(), unit.as_str()), (code_name, code_unit));
+        assert_eq!(range, &ppybench::config::range_text(lo, hi, ""), "{name}");
+    }
+}
+
+/// The line `# … expect: TEXT` that heads a corpus file: TEXT.
+fn expected(path: &std::path::Path, text: &str) -> String {
+    let first = text.lines().next().unwrap_or("");
+    match first.split_once("expect: ") {
+        Some((_, want)) if first.starts_with('#') => want.to_string(),
+        _ => panic!("{}: no '# … expect: …' first line", path.display()),
+    }
+}
+
+fn corpus(dir: &str) -> Vec<std::path::PathBuf> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/corpus")
+        .join(dir);
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    files
+}
+
+/// Issue 20: the audit's inputs (`tests/corpus/`) are refused with the errors their first line
+/// names: the bad profiles (U1, U4), the `--set` values (U2, U4) and the θ files (U6).
+#[test]
+fn the_audit_corpus_is_refused_as_expected() {
+    let profiles = corpus("profiles");
+    assert!(profiles.len() >= 20, "{profiles:?}");
+    for path in &profiles {
+        let text = std::fs::read_to_string(path).unwrap();
+        let want = expected(path, &text);
+        let name = path.display().to_string();
+        match Profile::load(&name) {
+            Ok(_) => panic!("{name}: accepted; expected {want}"),
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(msg.starts_with(&name), "{msg}");
+                assert!(msg.contains(&want), "{name}: {msg}\nlacks: {want}");
+            }
+        }
+    }
+    for path in corpus("theta") {
+        let text = std::fs::read_to_string(&path).unwrap();
+        let want = expected(&path, &text);
+        let name = path.display().to_string();
+        match ppybench::control::identify::read_theta_file(&path) {
+            Ok(theta) => panic!("{name}: accepted as {theta:?}; expected {want}"),
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(msg.starts_with(&name), "{msg}");
+                assert!(msg.contains(&want), "{name}: {msg}\nlacks: {want}");
+            }
+        }
+    }
+    let sets_file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus/sets.toml");
+    let sets: toml::Table = toml::from_str(&std::fs::read_to_string(sets_file).unwrap()).unwrap();
+    let cases = sets["case"].as_array().unwrap();
+    assert!(cases.len() >= 10);
+    for case in cases {
+        let set = case["set"].as_str().unwrap();
+        let want = case["expect"].as_str().unwrap();
+        match Profile::default().with_overrides(&[set.to_string()]) {
+            Ok(_) => panic!("--set {set:?}: accepted; expected {want}"),
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(msg.starts_with("--set '"), "{msg}");
+                assert!(msg.contains(want), "--set {set:?}: {msg}\nlacks: {want}");
+            }
+        }
+    }
 }
