@@ -58,6 +58,12 @@ enum Command {
     Emulate(commands::emulate::EmulateArgs),
     /// List the serial ports (to pick the DAQ's --port).
     Ports(commands::ports::PortsArgs),
+    /// This user's running experiments: id, profile, controller, plant, elapsed / total, log, pid.
+    Ls(commands::ls::LsArgs),
+    /// Open the TUI on a running experiment from any terminal (q detaches, x then y stops it).
+    Attach(commands::attach::AttachArgs),
+    /// Stop a running experiment safely (0 V, log footer "stopped by request"), and wait for it.
+    Stop(commands::stop::StopArgs),
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
@@ -72,6 +78,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Report(args)) => commands::report::run(args).map(ok),
         Some(Command::Emulate(args)) => commands::emulate::run(args).map(ok),
         Some(Command::Ports(args)) => commands::ports::run(args).map(ok),
+        Some(Command::Ls(args)) => commands::ls::run(args).map(ok),
+        Some(Command::Attach(args)) => commands::attach::run(args),
+        Some(Command::Stop(args)) => commands::stop::run(args),
         None => commands::run::run(cli.run),
     }
 }

@@ -12,8 +12,10 @@ use ppybench::experiment::pacer::{Speed, TimingStats};
 use ppybench::experiment::runner::{Live, Observer, RunInfo};
 use ppybench::experiment::stop::{StopReason, StopRequest};
 use ppybench::plant::LinkCounters;
+use ppybench::session::client::Link;
 use ppybench::session::feed::{lock, new_feed, FeedObserver};
 use ppybench::tui::app::{Action, App, Snapshot, KEYS};
+use ppybench::tui::attached::{Attached, ATTACHED_KEYS};
 use ppybench::tui::mode::{Mode, LIVE_KEYS};
 use ppybench::tui::panes::{
     sig4, EstimatesPane, HelpPopup, InfoLine, MetricsPane, ModeLine, SafetyPane, Sparklines,
@@ -1045,4 +1047,108 @@ fn modes_answer_their_own_keys() {
     let ctrl_c = KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL);
     assert_eq!(live.on_key(ctrl_c, &snap), Action::Interrupt);
     assert_eq!(app.on_key(ctrl_c, &snap), Action::Interrupt);
+}
+
+/// A screen attached to run 1 of process 4242; the other end of its link.
+fn attached() -> (App, std::sync::Arc<Link>, std::os::unix::net::UnixStream) {
+    let (ours, theirs) = std::os::unix::net::UnixStream::pair().unwrap();
+    let link = std::sync::Arc::new(Link::new("1".into(), 4242, ours));
+    let app = App::with_mode(true, Mode::Attached(Attached::new(link.clone())));
+    (app, link, theirs)
+}
+
+#[test]
+fn an_attached_screen_shows_every_field_and_says_what_q_does() {
+    use crossterm::event::{KeyCode, KeyEvent};
+    let (mut app, link, mut theirs) = attached();
+    let live = known_state(false);
+    for (w, h) in SIZES {
+        let snap = live.clone().with_mode_line(app.mode.line());
+        let screen = render(w, h, &app, &snap);
+        let status = row(&screen, 0);
+        assert_shows(
+            status,
+            &[
+                " ATTACHED ",
+                " 0:30.0 / 4:00:00.0",
+                "3:59:30 left",
+                "1000.0 Hz",
+                "dropped 0",
+                "logs/run.csv",
+            ],
+        );
+        let line = row(&screen, reserved(h));
+        assert_shows(
+            line,
+            &[" ATTACHED to run 1 (pid 4242) · q detach · x stop the run"],
+        );
+        assert_uncut(line, "mode line", &screen);
+        assert_shows(
+            &screen,
+            &[
+                "━y",
+                "╍y_m",
+                "━limit",
+                " â1     4.2195 [",
+                " tr P 1.23e3 ",
+                "0:00:00  2.20    18.41   0.228",
+                "last T   1.23    4.56    0.200",
+                " saturated samples 0",
+                " longest above: 0.00 s",
+                " link: crc 0 gaps 0 late 0 ",
+            ],
+        );
+    }
+    // Its help: q detaches, the run is stopped by x then y.
+    app.help = true;
+    let screen = render(80, 24, &app, &live);
+    for (keys, what) in ATTACHED_KEYS.iter().chain(KEYS) {
+        assert!(
+            screen.contains(keys) && screen.contains(what),
+            "help lacks {keys}:\n{screen}"
+        );
+    }
+    app.help = false;
+    // x asks; any other key keeps the run going; y stops it over the link.
+    let key = |app: &mut App, c| app.on_key(KeyEvent::from(KeyCode::Char(c)), &live);
+    assert_eq!(key(&mut app, 'x'), Action::None);
+    assert!(app
+        .mode
+        .line()
+        .to_string()
+        .contains("STOP run 1? 0 V, log footer — y to stop"));
+    assert_eq!(
+        key(&mut app, 'q'),
+        Action::None,
+        "q answers the question, it does not quit"
+    );
+    assert!(app.mode.line().to_string().contains("q detach"));
+    key(&mut app, 'x');
+    key(&mut app, 'y');
+    assert!(app.mode.line().to_string().contains("stop requested"));
+    theirs
+        .set_read_timeout(Some(std::time::Duration::from_secs(5)))
+        .unwrap();
+    let asked: Option<ppybench::session::wire::Request> =
+        ppybench::session::wire::recv(&mut theirs).unwrap();
+    assert_eq!(asked, Some(ppybench::session::wire::Request::Stop));
+    assert_eq!(key(&mut app, 'q'), Action::Quit);
+    // The end, as the run told it; then the link closing.
+    let mut done = known_state(false);
+    done.shared.ended = Some(StopReason::Requested(StopRequest::Request));
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &done.clone().with_mode_line(app.mode.line()));
+        assert!(
+            row(&screen, reserved(h))
+                .starts_with(" ENDED: stopped by request — q to close this screen"),
+            "{screen}"
+        );
+        assert_shows(row(&screen, 0), &[" ENDED "]);
+    }
+    link.close("the run's process has exited".into());
+    let screen = render(80, 24, &app, &live.clone().with_mode_line(app.mode.line()));
+    assert_shows(
+        row(&screen, 1),
+        &["ATTACHED to run 1 (pid 4242) · the run's process has exited"],
+    );
 }

@@ -12,12 +12,14 @@ use super::run::RunArgs;
 use crate::errln;
 use crate::experiment::log::{Backpressure, Record};
 use crate::experiment::metrics::Checkpoint;
+use crate::experiment::pacer::Speed;
 use crate::experiment::runner::{Live, Observer, StopFlag};
 use crate::experiment::setup;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::outcome::{exit_code_of, install_signal_handlers, on_hangup, write_err};
+use crate::session::feed::{lock, new_feed, FeedObserver};
 use crate::units::format_clock;
 
 /// Progress on stderr: a bar redrawn in place on a terminal, a plain line every 10 % otherwise.
@@ -93,14 +95,77 @@ impl Observer for Progress {
     }
 }
 
+/// The batch run's observers: the feed its socket serves, and every 1024th sample the
+/// progress line. A paced run feeds every sample; an unpaced one (`--speed max`, over in
+/// seconds) every [`UNPACED_FEED_EVERY`]th, so that serving screens costs it nothing
+/// measurable.
+struct Both<'a> {
+    progress: &'a mut Progress,
+    feed: FeedObserver,
+    /// Samples between calls, and calls between progress lines.
+    every: u64,
+    per_progress: u64,
+    countdown: u64,
+}
+
+/// Samples between two fed to the screens of an unpaced batch run.
+const UNPACED_FEED_EVERY: u64 = 256;
+
+impl Observer for Both<'_> {
+    fn every(&self) -> u64 {
+        self.every
+    }
+
+    fn sample(&mut self, rec: &Record, live: &dyn Fn() -> Live) {
+        self.feed.sample(rec, live);
+        if self.countdown == 0 {
+            self.countdown = self.per_progress;
+        }
+        self.countdown -= 1;
+        if self.countdown == 0 {
+            self.progress.sample(rec, live);
+        }
+    }
+
+    fn checkpoint(&mut self, cp: &Checkpoint) {
+        self.feed.checkpoint(cp);
+        self.progress.checkpoint(cp);
+    }
+}
+
 pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let stop = StopFlag::default();
     install_signal_handlers(&stop)?;
     // A hang-up is not a reason to stop: the run completes, its terminal streams go quiet.
     on_hangup(true)?;
     let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Block, &stop)?;
+    let feed = new_feed(runner.info().clone());
+    let server = super::run::serve(&feed, &stop);
     let mut progress = Progress::new();
-    let summary = setup::run(profile, runner, &stop, &mut progress)?;
+    if let (Some(s), true) = (&server, progress.tty) {
+        errln!(
+            "ppybench: run {id}: `ppybench attach {id}` to watch it, `ppybench stop {id}` to stop it",
+            id = s.id()
+        );
+    }
+    let every = match profile.speed()? {
+        Speed::Max => UNPACED_FEED_EVERY,
+        Speed::Factor(_) => 1,
+    };
+    let per_progress = (progress.every / every).max(1);
+    let mut observer = Both {
+        progress: &mut progress,
+        feed: FeedObserver::new(feed.clone()),
+        every,
+        per_progress,
+        countdown: 0,
+    };
+    let summary = setup::run(profile, runner, &stop, &mut observer);
+    lock(&feed).ended = Some(match &summary {
+        Ok(s) => s.stop_reason.clone(),
+        Err(e) => StopReason::Error(format!("{e:#}")),
+    });
+    let summary = summary?;
     if progress.tty {
         write_err(format_args!("\r\x1b[K"));
     }

@@ -1,10 +1,12 @@
 //! The subcommands' edges: each turns parsed arguments into calls on the pure core and
 //! prints or writes the result.
 
+pub mod attach;
 pub mod batch;
 pub mod compare;
 pub mod emulate;
 pub mod identify;
+pub mod ls;
 pub mod model;
 pub mod openloop;
 pub mod outputs;
@@ -12,4 +14,5 @@ pub mod ports;
 pub mod replay;
 pub mod report;
 pub mod run;
+pub mod stop;
 pub mod sweep;

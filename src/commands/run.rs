@@ -23,6 +23,7 @@ use crate::experiment::Profile;
 use crate::outcome::{install_signal_handlers, on_hangup};
 use crate::plant::PlantKind;
 use crate::session::feed::{lock, new_feed, Feed, FeedObserver};
+use crate::session::server::Server;
 use crate::tui::{self, app::App, Ending};
 use crate::units::parse_duration;
 
@@ -166,6 +167,7 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let hangup = on_hangup(false)?;
     let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Count, &stop)?;
     let feed = new_feed(runner.info().clone());
+    let _server = serve(&feed, &stop);
     let handle = spawn_loop(profile, runner, &feed, &stop, args.summary.clone())?;
     let mut app = App::new(!args.no_braille);
     let shown = tui::show(
@@ -191,6 +193,21 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let summary = ended.summary?;
     ended.written?;
     super::batch::report(args, &summary)
+}
+
+/// Serve `feed` on the run's socket, for `ppybench ls`, `attach` and `stop`; a run that cannot
+/// have one (no private directory for it) runs without, and says so.
+pub fn serve(feed: &Feed, stop: &StopFlag) -> Option<Server> {
+    match Server::start(feed, stop) {
+        Ok(server) => Some(server),
+        Err(e) => {
+            crate::errln!(
+                "ppybench: warning: this run has no socket ({e:#}): `ppybench ls`, `attach` and \
+                 `stop` will not see it"
+            );
+            None
+        }
+    }
 }
 
 /// What the loop thread hands back: the summary, and whether its file was written.

@@ -10,6 +10,7 @@
 //! `/dev/null`, and nothing is written to it after that.
 
 pub mod app;
+pub mod attached;
 pub mod layout;
 pub mod mode;
 pub mod panes;

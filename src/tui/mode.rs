@@ -7,6 +7,7 @@
 use crossterm::event::KeyCode;
 
 use super::app::Action;
+use super::attached::{Attached, ATTACHED_KEYS};
 use super::replay::{Player, REPLAY_KEYS};
 use crate::session::feed::Shared;
 
@@ -40,6 +41,8 @@ impl std::fmt::Display for ModeText {
 pub enum Mode {
     /// The run this process drives.
     Live,
+    /// A run of another process, watched over its socket (`ppybench attach`).
+    Attached(Attached),
     /// A logged run played back, with the player's controls.
     Replay(Player),
 }
@@ -56,6 +59,7 @@ impl Mode {
     pub fn keys(&self) -> &'static [(&'static str, &'static str)] {
         match self {
             Mode::Live => LIVE_KEYS,
+            Mode::Attached(_) => ATTACHED_KEYS,
             Mode::Replay(_) => REPLAY_KEYS,
         }
     }
@@ -64,6 +68,7 @@ impl Mode {
     pub fn leave(&self) -> Option<&'static str> {
         match self {
             Mode::Live => Some("q to quit"),
+            Mode::Attached(_) => Some("q to close this screen"),
             Mode::Replay(_) => None,
         }
     }
@@ -72,6 +77,7 @@ impl Mode {
     pub fn on_key(&mut self, code: KeyCode) -> Option<Action> {
         match self {
             Mode::Live => None,
+            Mode::Attached(a) => a.on_key(code),
             Mode::Replay(player) => player.on_key(code),
         }
     }
@@ -80,6 +86,7 @@ impl Mode {
     pub fn line(&self) -> ModeText {
         match self {
             Mode::Live => ModeText::default(),
+            Mode::Attached(a) => a.line(),
             Mode::Replay(player) => player.line(),
         }
     }
@@ -93,6 +100,7 @@ impl Mode {
         let word = match (self, ended) {
             (Mode::Replay(_), false) => "REPLAY",
             (Mode::Replay(_), true) => "REPLAY END",
+            (Mode::Attached(_), false) => "ATTACHED",
             (_, false) => "RUNNING",
             (_, true) if fault => "FAULT",
             (_, true) => "ENDED",

@@ -1,13 +1,23 @@
 //! Helpers shared by the end-to-end tests: the binary, scratch directories.
 #![allow(dead_code)]
 
+pub mod pty;
+
 use std::path::PathBuf;
 use std::process::Command;
 
 pub fn ppybench() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_ppybench"));
-    c.env("NO_COLOR", "1");
+    c.env("NO_COLOR", "1").env("XDG_RUNTIME_DIR", runtime_dir());
     c
+}
+
+/// The runtime directory the tests' runs put their sockets in (not the user's own); a test of
+/// the sockets uses a scratch one of its own.
+pub fn runtime_dir() -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("runtime");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
 }
 
 /// A fresh scratch directory for one test (removed on drop).

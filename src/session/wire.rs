@@ -1,0 +1,447 @@
+//! The messages between a run and its screens, and how they travel: each message is a 4-byte
+//! big-endian length, then that many bytes of JSON (serde_json, externally tagged enums), at
+//! most [`MAX_MESSAGE`] bytes. JSON writes a NaN (a missing sample's y, the θ of a controller
+//! without estimator) as `null`; the readers here take `null` back as NaN.
+//!
+//! A screen sends one [`Request`]:
+//! - `"Status"`: the run answers `{"Status": RunStatus}` and closes (what `ppybench ls` shows);
+//! - `"Stop"`: the run answers `"Stopping"`, stops safely (0 V, the log's footer, reason
+//!   `stopped by request`), then answers `{"Stopped": "<reason>"}` once it has ended;
+//! - `{"Watch": {"fps": F}}`: the run answers with [`Frame`]s, at most F a second, for as long
+//!   as the screen reads them. The first has `reset` and `info` set and holds the run's history
+//!   (up to the feed's ten minutes of 10 ms buckets) and every checkpoint so far; each next one
+//!   the buckets and checkpoints published since, and the latest figures. A screen that reads
+//!   slowly gets fewer frames, never older ones, and never holds the run up: a frame is built
+//!   only when the last one has gone out. While watching, the screen may send `"Stop"` on the
+//!   same connection (its confirmed stop key).
+
+use std::io::{Read, Write};
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Deserializer, Serialize};
+
+use crate::control::Estimate;
+use crate::experiment::guard::GuardStats;
+use crate::experiment::log::Record;
+use crate::experiment::metrics::Checkpoint;
+use crate::experiment::pacer::TimingStats;
+use crate::experiment::runner::{Live, RunInfo};
+use crate::plant::LinkCounters;
+use crate::session::feed::{Bucket, Span};
+
+/// The wire format's version, in every [`RunStatus`].
+pub const PROTOCOL: u32 = 1;
+
+/// The largest message either side accepts, bytes.
+pub const MAX_MESSAGE: usize = 64 << 20;
+
+/// Write `msg` as one length-prefixed message.
+pub fn send<T: Serialize>(out: &mut impl Write, msg: &T) -> std::io::Result<()> {
+    let body = serde_json::to_vec(msg).map_err(std::io::Error::other)?;
+    out.write_all(&(body.len() as u32).to_be_bytes())?;
+    out.write_all(&body)?;
+    out.flush()
+}
+
+/// Read one message; `Ok(None)` at a clean end of the stream.
+pub fn recv<T: for<'de> Deserialize<'de>>(input: &mut impl Read) -> Result<Option<T>> {
+    let mut len = [0u8; 4];
+    match input.read_exact(&mut len) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(None),
+        Err(e) => return Err(e.into()),
+    }
+    let len = u32::from_be_bytes(len) as usize;
+    if len > MAX_MESSAGE {
+        bail!("a message of {len} bytes: not a ppybench run's socket?");
+    }
+    let mut body = vec![0u8; len];
+    input.read_exact(&mut body).context("reading a message")?;
+    Ok(Some(
+        serde_json::from_slice(&body).context("reading a message")?,
+    ))
+}
+
+/// What a screen asks of a run.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub enum Request {
+    Status,
+    Watch { fps: f64 },
+    Stop,
+}
+
+/// What a run answers.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub enum Reply {
+    Status(RunStatus),
+    Frame(Box<Frame>),
+    Stopping,
+    /// The run has ended, for this reason.
+    Stopped(String),
+}
+
+/// A run as `ppybench ls` lists it.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunStatus {
+    pub protocol: u32,
+    pub id: String,
+    pub pid: u32,
+    pub profile: String,
+    pub controller: String,
+    pub plant: String,
+    /// Plant time done and planned, s.
+    pub elapsed_s: f64,
+    pub total_s: f64,
+    pub log: Option<String>,
+    /// When the run started, s since the Unix epoch.
+    pub started_unix_s: f64,
+    /// Why it ended, once it has.
+    pub ended: Option<String>,
+}
+
+/// NaN for `null`.
+fn nan_if_null<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// A number that may be NaN (`null` on the wire).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(transparent)]
+pub struct F(#[serde(deserialize_with = "nan_if_null")] pub f64);
+
+fn f4(a: [f64; 4]) -> [F; 4] {
+    a.map(F)
+}
+
+fn u4(a: [F; 4]) -> [f64; 4] {
+    a.map(|x| x.0)
+}
+
+/// One update of a watching screen (see the module's doc).
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+pub struct Frame {
+    /// Drop what was shown before: this frame holds the whole history.
+    pub reset: bool,
+    pub info: Option<WireInfo>,
+    /// Buckets as `[t, y lo, y hi, y_m lo, y_m hi, r lo, r hi, V lo, V hi, |e|, |V|]`.
+    pub buckets: Vec<[F; 11]>,
+    /// The run's count of buckets published after these.
+    pub published: u64,
+    /// Checkpoints after the first `checkpoints_before`.
+    pub checkpoints_before: usize,
+    pub checkpoints: Vec<WireCheckpoint>,
+    pub live: Option<WireLive>,
+    pub last: Option<WireRecord>,
+    pub ended: Option<String>,
+}
+
+impl From<&Bucket> for [F; 11] {
+    fn from(b: &Bucket) -> [F; 11] {
+        [
+            b.t, b.y.lo, b.y.hi, b.ym.lo, b.ym.hi, b.r.lo, b.r.hi, b.v.lo, b.v.hi, b.e_abs, b.v_abs,
+        ]
+        .map(F)
+    }
+}
+
+/// A bucket back from the wire (an empty span, ±∞ in the feed, travels as `null`s).
+pub fn bucket(a: &[F; 11]) -> Bucket {
+    let span = |lo: F, hi: F| {
+        if lo.0.is_nan() || hi.0.is_nan() {
+            Span::default()
+        } else {
+            Span { lo: lo.0, hi: hi.0 }
+        }
+    };
+    Bucket {
+        t: a[0].0,
+        y: span(a[1], a[2]),
+        ym: span(a[3], a[4]),
+        r: span(a[5], a[6]),
+        v: span(a[7], a[8]),
+        e_abs: a[9].0,
+        v_abs: a[10].0,
+    }
+}
+
+/// [`RunInfo`] on the wire.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct WireInfo {
+    pub profile: String,
+    pub controller: String,
+    pub plant: String,
+    pub seed: u64,
+    pub h: f64,
+    pub duration_s: f64,
+    pub v_limit: f64,
+    pub v_warn: f64,
+    pub theta_bounds: (f64, f64),
+    pub log_path: Option<String>,
+    pub metric_window_s: f64,
+    pub checkpoint_every_s: f64,
+}
+
+impl From<&RunInfo> for WireInfo {
+    fn from(i: &RunInfo) -> WireInfo {
+        WireInfo {
+            profile: i.profile.clone(),
+            controller: i.controller.clone(),
+            plant: i.plant.clone(),
+            seed: i.seed,
+            h: i.h,
+            duration_s: i.duration_s,
+            v_limit: i.v_limit,
+            v_warn: i.v_warn,
+            theta_bounds: i.theta_bounds,
+            log_path: i.log_path.as_ref().map(|p| p.display().to_string()),
+            metric_window_s: i.metric_window_s,
+            checkpoint_every_s: i.checkpoint_every_s,
+        }
+    }
+}
+
+impl From<WireInfo> for RunInfo {
+    fn from(i: WireInfo) -> RunInfo {
+        RunInfo {
+            profile: i.profile,
+            controller: i.controller,
+            plant: i.plant,
+            seed: i.seed,
+            h: i.h,
+            duration_s: i.duration_s,
+            v_limit: i.v_limit,
+            v_warn: i.v_warn,
+            theta_bounds: i.theta_bounds,
+            log_path: i.log_path.map(Into::into),
+            metric_window_s: i.metric_window_s,
+            checkpoint_every_s: i.checkpoint_every_s,
+        }
+    }
+}
+
+/// [`Live`] on the wire.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct WireLive {
+    pub k: u64,
+    pub total: u64,
+    pub h: f64,
+    pub saturated_samples: u64,
+    pub above_warn_s: F,
+    pub longest_above_warn_s: F,
+    pub current_above_warn_s: F,
+    pub v_max_abs: F,
+    pub p_bound_samples: u64,
+    pub v_requested: F,
+    pub rolling: Option<(F, F)>,
+    pub estimate: Option<([F; 4], F, bool)>,
+    pub crc_errors: u64,
+    pub sequence_gaps: u64,
+    pub late_answers: u64,
+    pub missing_samples: u64,
+    pub dropped: u64,
+    pub achieved_hz: F,
+    pub jitter_p99_s: F,
+}
+
+impl From<&Live> for WireLive {
+    fn from(l: &Live) -> WireLive {
+        let g = &l.guard;
+        WireLive {
+            k: l.k,
+            total: l.total,
+            h: l.h,
+            saturated_samples: g.saturated_samples,
+            above_warn_s: F(g.above_warn_s),
+            longest_above_warn_s: F(g.longest_above_warn_s),
+            current_above_warn_s: F(g.current_above_warn_s),
+            v_max_abs: F(g.v_max_abs),
+            p_bound_samples: g.p_bound_samples,
+            v_requested: F(l.v_requested),
+            rolling: l.rolling.map(|(a, m)| (F(a), F(m))),
+            estimate: l.estimate.map(|e| (f4(e.theta), F(e.trace_p), e.p_bound)),
+            crc_errors: l.counters.crc_errors,
+            sequence_gaps: l.counters.sequence_gaps,
+            late_answers: l.counters.late_answers,
+            missing_samples: l.counters.missing_samples,
+            dropped: l.dropped,
+            achieved_hz: F(l.timing.achieved_hz),
+            jitter_p99_s: F(l.timing.jitter_p99_s),
+        }
+    }
+}
+
+impl From<WireLive> for Live {
+    fn from(l: WireLive) -> Live {
+        Live {
+            k: l.k,
+            total: l.total,
+            h: l.h,
+            guard: GuardStats {
+                saturated_samples: l.saturated_samples,
+                above_warn_s: l.above_warn_s.0,
+                longest_above_warn_s: l.longest_above_warn_s.0,
+                current_above_warn_s: l.current_above_warn_s.0,
+                v_max_abs: l.v_max_abs.0,
+                p_bound_samples: l.p_bound_samples,
+            },
+            v_requested: l.v_requested.0,
+            rolling: l.rolling.map(|(a, m)| (a.0, m.0)),
+            estimate: l.estimate.map(|(theta, trace_p, p_bound)| Estimate {
+                theta: u4(theta),
+                trace_p: trace_p.0,
+                p_bound,
+            }),
+            counters: LinkCounters {
+                crc_errors: l.crc_errors,
+                sequence_gaps: l.sequence_gaps,
+                late_answers: l.late_answers,
+                missing_samples: l.missing_samples,
+            },
+            dropped: l.dropped,
+            timing: TimingStats {
+                achieved_hz: l.achieved_hz.0,
+                jitter_p99_s: l.jitter_p99_s.0,
+            },
+        }
+    }
+}
+
+/// [`Record`] on the wire.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct WireRecord {
+    pub t_s: F,
+    pub r_mm: F,
+    pub ym_mm: F,
+    pub y_mm: F,
+    pub yraw_mm: F,
+    pub v_v: F,
+    pub theta: [F; 4],
+    pub trace_p: F,
+    pub flags: u32,
+}
+
+impl From<&Record> for WireRecord {
+    fn from(r: &Record) -> WireRecord {
+        WireRecord {
+            t_s: F(r.t_s),
+            r_mm: F(r.r_mm),
+            ym_mm: F(r.ym_mm),
+            y_mm: F(r.y_mm),
+            yraw_mm: F(r.yraw_mm),
+            v_v: F(r.v_V),
+            theta: f4(r.theta),
+            trace_p: F(r.trace_p),
+            flags: r.flags,
+        }
+    }
+}
+
+impl From<WireRecord> for Record {
+    fn from(r: WireRecord) -> Record {
+        Record {
+            t_s: r.t_s.0,
+            r_mm: r.r_mm.0,
+            ym_mm: r.ym_mm.0,
+            y_mm: r.y_mm.0,
+            yraw_mm: r.yraw_mm.0,
+            v_V: r.v_v.0,
+            theta: u4(r.theta),
+            trace_p: r.trace_p.0,
+            flags: r.flags,
+        }
+    }
+}
+
+/// [`Checkpoint`] on the wire.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct WireCheckpoint {
+    pub t0_s: F,
+    pub t_h: F,
+    pub t_end_s: F,
+    pub e_a: F,
+    pub e_m: F,
+    pub v_max: F,
+    pub v_rms: F,
+    pub samples: u64,
+    pub missing: u64,
+}
+
+impl From<&Checkpoint> for WireCheckpoint {
+    fn from(c: &Checkpoint) -> WireCheckpoint {
+        WireCheckpoint {
+            t0_s: F(c.t0_s),
+            t_h: F(c.t_h),
+            t_end_s: F(c.t_end_s),
+            e_a: F(c.e_a),
+            e_m: F(c.e_m),
+            v_max: F(c.v_max),
+            v_rms: F(c.v_rms),
+            samples: c.samples,
+            missing: c.missing,
+        }
+    }
+}
+
+impl From<WireCheckpoint> for Checkpoint {
+    fn from(c: WireCheckpoint) -> Checkpoint {
+        Checkpoint {
+            t0_s: c.t0_s.0,
+            t_h: c.t_h.0,
+            t_end_s: c.t_end_s.0,
+            e_a: c.e_a.0,
+            e_m: c.e_m.0,
+            v_max: c.v_max.0,
+            v_rms: c.v_rms.0,
+            samples: c.samples,
+            missing: c.missing,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nan_and_empty_spans_survive_the_trip() {
+        let mut b = Bucket {
+            t: 1.5,
+            y: Span::default(),
+            ym: Span { lo: -0.5, hi: 0.25 },
+            r: Span::default(),
+            v: Span { lo: 0.1, hi: 0.2 },
+            e_abs: 0.01,
+            v_abs: 0.2,
+        };
+        let mut buf = Vec::new();
+        let frame = Frame {
+            buckets: vec![(&b).into()],
+            ..Frame::default()
+        };
+        send(&mut buf, &Reply::Frame(Box::new(frame))).unwrap();
+        let Some(Reply::Frame(back)) = recv::<Reply>(&mut buf.as_slice()).unwrap() else {
+            panic!("not a frame");
+        };
+        let got = bucket(&back.buckets[0]);
+        assert!(got.y.is_empty() && got.r.is_empty());
+        b.y = Span::default();
+        assert_eq!(got, b);
+        let rec = Record {
+            t_s: 0.001,
+            r_mm: 0.1,
+            ym_mm: 0.1,
+            y_mm: f64::NAN,
+            yraw_mm: f64::NAN,
+            v_V: 0.2,
+            theta: [f64::NAN; 4],
+            trace_p: f64::NAN,
+            flags: 1,
+        };
+        let text = serde_json::to_string(&WireRecord::from(&rec)).unwrap();
+        let back: Record = serde_json::from_str::<WireRecord>(&text).unwrap().into();
+        assert!(back.y_mm.is_nan() && back.theta[3].is_nan());
+        assert_eq!(back.v_V, 0.2);
+        // A clean end of the stream is no message.
+        assert!(recv::<Reply>(&mut [].as_slice()).unwrap().is_none());
+    }
+}
