@@ -60,6 +60,12 @@ enum Command {
     Ports(commands::ports::PortsArgs),
     /// Check a serial DAQ against protocol v1.1 (docs/protocol.md §12): pass/fail per check.
     Conform(commands::conform::ConformArgs),
+    /// This user's running experiments: id, profile, controller, plant, elapsed / total, log, pid.
+    Ls(commands::ls::LsArgs),
+    /// Open the TUI on a running experiment from any terminal (q detaches, x then y stops it).
+    Attach(commands::attach::AttachArgs),
+    /// Stop a running experiment safely (0 V, log footer "stopped by request"), and wait for it.
+    Stop(commands::stop::StopArgs),
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
@@ -75,6 +81,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Emulate(args)) => commands::emulate::run(args).map(ok),
         Some(Command::Ports(args)) => commands::ports::run(args).map(ok),
         Some(Command::Conform(args)) => commands::conform::run(args),
+        Some(Command::Ls(args)) => commands::ls::run(args).map(ok),
+        Some(Command::Attach(args)) => commands::attach::run(args),
+        Some(Command::Stop(args)) => commands::stop::run(args),
         None => commands::run::run(cli.run),
     }
 }
