@@ -34,6 +34,13 @@ fn unanswered(path: &Path) -> anyhow::Error {
     )
 }
 
+fn is_reset(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == ErrorKind::ConnectionReset)
+    })
+}
+
 /// Send `request`, read the answer (None: the run closed the connection).
 fn ask(path: &Path, request: &Request) -> Result<(UnixStream, Reply)> {
     let mut s = connect(path)?;
@@ -48,6 +55,9 @@ fn ask(path: &Path, request: &Request) -> Result<(UnixStream, Reply)> {
     match wire::recv::<Reply>(&mut s) {
         Ok(Some(reply)) => Ok((s, reply)),
         Ok(None) => Err(unanswered(path)),
+        // A run that refuses closes before reading what was sent: the kernel may then
+        // answer the read with a reset rather than end-of-file.
+        Err(e) if is_reset(&e) => Err(unanswered(path)),
         Err(e) => Err(e.context(format!("reading {}", path.display()))),
     }
 }
