@@ -142,16 +142,20 @@ pub fn on_hangup(detach_now: bool) -> Result<Hangup> {
 
 /// Point each of stdin, stdout and stderr that is a terminal at `/dev/null`: what a process
 /// does when its terminal goes away (a dropped SSH session, a killed tmux pane) and it carries
-/// on without one. Streams redirected to files or pipes are left alone. Async-signal-safe.
+/// on without one. A terminal that has hung up no longer answers `isatty`, so any character
+/// device counts; streams redirected to files or pipes are left alone. Async-signal-safe.
 pub fn detach_std_ttys() {
-    // SAFETY: plain system calls on the process's own descriptors 0–2.
+    // SAFETY: plain system calls on the process's own descriptors 0–2; `st` is written by
+    // fstat before it is read.
     unsafe {
         let null = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
         if null < 0 {
             return;
         }
         for fd in 0..3 {
-            if libc::isatty(fd) == 1 {
+            let mut st: libc::stat = std::mem::zeroed();
+            let chr = libc::fstat(fd, &mut st) == 0 && st.st_mode & libc::S_IFMT == libc::S_IFCHR;
+            if libc::isatty(fd) == 1 || chr {
                 libc::dup2(null, fd);
             }
         }

@@ -18,12 +18,25 @@ use ppybench::experiment::stop::{StopReason, StopRequest};
 /// A scratch runtime directory for one test: its runs and screens see only each other.
 struct Runtime {
     scratch: Scratch,
+    /// What it started, killed if a failing test leaves it running.
+    started: std::cell::RefCell<Vec<u32>>,
+}
+
+impl Drop for Runtime {
+    fn drop(&mut self) {
+        for pid in self.started.borrow().iter() {
+            if Path::new(&format!("/proc/{pid}/exe")).exists() {
+                let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+            }
+        }
+    }
 }
 
 impl Runtime {
     fn new(name: &str) -> Runtime {
         Runtime {
             scratch: Scratch::new(name),
+            started: Default::default(),
         }
     }
 
@@ -43,13 +56,16 @@ impl Runtime {
 
     /// `ppybench --batch ARGS` in the background.
     fn batch(&self, args: &[&str]) -> Child {
-        self.cmd()
+        let child = self
+            .cmd()
             .arg("--batch")
             .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .unwrap()
+            .unwrap();
+        self.started.borrow_mut().push(child.id());
+        child
     }
 
     fn run(&self, args: &[&str]) -> std::process::Output {

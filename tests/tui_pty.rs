@@ -260,6 +260,44 @@ fn sighup_detaches_and_the_run_completes() {
 }
 
 #[test]
+fn a_terminal_that_goes_away_detaches_and_the_run_completes() {
+    // The terminal closed under the run, with no signal (a killed tmux server, an SSH
+    // connection gone): its reads and writes fail, and the run goes on without it.
+    let dir = common::Scratch::new("tui-pty-gone");
+    let log = dir.path("run.csv");
+    let summary = dir.path("run.json");
+    let (log_arg, sum_arg) = (log.display().to_string(), summary.display().to_string());
+    let mut tui = start(
+        80,
+        24,
+        &[
+            "--speed",
+            "10",
+            "--duration",
+            "6s",
+            "--log",
+            &log_arg,
+            "--summary",
+            &sum_arg,
+        ],
+    );
+    assert!(tui.wait_for("displacement", 20), "no screen");
+    let pid = tui.pid();
+    tui.hang_up();
+    let t0 = Instant::now();
+    // The shell around it may die with the terminal; ppybench itself must finish its run.
+    while std::path::Path::new(&format!("/proc/{pid}/exe")).exists() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "still running");
+        std::thread::sleep(Duration::from_millis(50));
+        let _ = tui.child.try_wait();
+    }
+    let (footer, rows) = common::read_log(&log);
+    assert_eq!(footer.expect("footer").stop_reason, StopReason::Completed);
+    assert_eq!(rows, 6000);
+    assert_eq!(common::json(&summary)["stop_reason"], "completed");
+}
+
+#[test]
 fn a_tui_run_writes_its_summary_when_it_ends_and_exit_when_done_quits() {
     let dir = common::Scratch::new("tui-pty-end");
     let summary = dir.path("run.json");

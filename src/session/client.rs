@@ -48,6 +48,12 @@ fn ask(path: &Path, request: &Request) -> Result<(UnixStream, Reply)> {
     match wire::recv::<Reply>(&mut s) {
         Ok(Some(reply)) => Ok((s, reply)),
         Ok(None) => Err(unanswered(path)),
+        Err(e)
+            if e.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == ErrorKind::ConnectionReset) =>
+        {
+            Err(unanswered(path))
+        }
         Err(e) => Err(e.context(format!("reading {}", path.display()))),
     }
 }

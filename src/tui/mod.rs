@@ -77,6 +77,71 @@ fn let_go(mut terminal: ratatui::DefaultTerminal, detach: bool) {
     drop(terminal);
 }
 
+/// The terminal the keys come from, watched for input and for going away. Crossterm reads it
+/// in a loop that never ends once it has hung up (each read returns 0 bytes or EIO, neither of
+/// which it stops on), so the screen asks here first and calls crossterm only with input
+/// waiting.
+struct Tty {
+    fd: std::os::unix::io::RawFd,
+    /// `/dev/tty` when stdin is not the terminal (what crossterm reads then).
+    _own: Option<std::fs::File>,
+}
+
+/// What [`Tty::wait`] saw.
+enum Ready {
+    Input,
+    Gone,
+    Timeout,
+}
+
+impl Tty {
+    fn open() -> Tty {
+        use std::os::unix::io::AsRawFd;
+        // SAFETY: isatty on the process's stdin.
+        if unsafe { libc::isatty(libc::STDIN_FILENO) } == 1 {
+            return Tty {
+                fd: libc::STDIN_FILENO,
+                _own: None,
+            };
+        }
+        match std::fs::File::open("/dev/tty") {
+            Ok(f) => Tty {
+                fd: f.as_raw_fd(),
+                _own: Some(f),
+            },
+            Err(_) => Tty {
+                fd: libc::STDIN_FILENO,
+                _own: None,
+            },
+        }
+    }
+
+    /// Wait up to `timeout` for a key, or for the terminal to hang up.
+    fn wait(&self, timeout: Duration) -> Ready {
+        let mut p = libc::pollfd {
+            fd: self.fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ms = timeout.as_millis().min(i32::MAX as u128) as libc::c_int;
+        // SAFETY: poll on one pollfd that lives for the call.
+        let rc = unsafe { libc::poll(&mut p, 1, ms) };
+        if rc < 0 {
+            return match std::io::Error::last_os_error().kind() {
+                std::io::ErrorKind::Interrupted => Ready::Timeout,
+                _ => Ready::Gone,
+            };
+        }
+        if rc == 0 {
+            Ready::Timeout
+        } else if p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0 {
+            Ready::Gone
+        } else {
+            Ready::Input
+        }
+    }
+}
+
 fn draw_loop(
     terminal: &mut ratatui::DefaultTerminal,
     feed: &Feed,
@@ -88,6 +153,7 @@ fn draw_loop(
 ) -> Result<Ending> {
     let frame_time = Duration::from_secs_f64(1.0 / fps.clamp(0.5, 120.0));
     let mut out = std::io::stdout();
+    let tty = Tty::open();
     loop {
         let next_frame = Instant::now() + frame_time;
         // Two Braille dots per column: decimate to twice the width.
@@ -116,9 +182,17 @@ fn draw_loop(
             if now >= next_frame {
                 break;
             }
-            // Short polls: a hang-up or a signal is seen within 50 ms at any frame rate.
-            if !event::poll((next_frame - now).min(Duration::from_millis(50)))? {
-                continue;
+            // Crossterm may hold keys it has read already: those first, once the terminal is
+            // known to be still there.
+            if matches!(tty.wait(Duration::ZERO), Ready::Gone) {
+                return Ok(Ending::Detached);
+            }
+            if !event::poll(Duration::ZERO)? {
+                // Short waits: a hang-up or a signal is seen within 50 ms at any frame rate.
+                match tty.wait((next_frame - now).min(Duration::from_millis(50))) {
+                    Ready::Gone => return Ok(Ending::Detached),
+                    Ready::Timeout | Ready::Input => continue,
+                }
             }
             match event::read()? {
                 Event::Key(key) if key.kind != KeyEventKind::Release => {

@@ -6,12 +6,15 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serialport::{SerialPort, TTYPort};
+use std::os::unix::io::AsRawFd;
 
 pub struct Tui {
     pub child: Child,
-    master: TTYPort,
+    master: Option<TTYPort>,
     pub screen: Arc<Mutex<Vec<u8>>>,
     size: (usize, usize),
+    /// Tells the reading thread to let go of its end of the terminal.
+    closed: Arc<std::sync::atomic::AtomicBool>,
 }
 
 /// The text a terminal of `cols` × `rows` shows after `bytes`: just enough of a VT100 for what
@@ -95,7 +98,18 @@ pub fn start(cols: u16, rows: u16, args: &[&str]) -> Tui {
 
 /// [`start`] with environment variables set.
 pub fn start_with(cols: u16, rows: u16, args: &[&str], envs: &[(&str, &str)]) -> Tui {
+    // One terminal made and handed out at a time, its descriptors closed on exec: a child must
+    // not hold the master end of its own (or another test's) terminal, or the terminal can
+    // never go away under it.
+    static SPAWNING: Mutex<()> = Mutex::new(());
+    let spawning = SPAWNING.lock().unwrap_or_else(|p| p.into_inner());
+    let cloexec = |fd: std::os::unix::io::RawFd| {
+        // SAFETY: fcntl on a descriptor this function owns.
+        assert!(unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) } == 0);
+    };
     let (master, slave) = TTYPort::pair().expect("pseudo-terminal pair");
+    cloexec(master.as_raw_fd());
+    cloexec(slave.as_raw_fd());
     let slave_path = slave.name().expect("slave name");
     let open = || {
         std::fs::OpenOptions::new()
@@ -124,11 +138,18 @@ pub fn start_with(cols: u16, rows: u16, args: &[&str], envs: &[(&str, &str)]) ->
     drop(slave);
     let screen = Arc::new(Mutex::new(Vec::new()));
     let mut reader = master.try_clone_native().unwrap();
+    cloexec(reader.as_raw_fd());
+    drop(spawning);
     reader.set_timeout(Duration::from_millis(50)).unwrap();
     let sink = screen.clone();
+    let closed = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let closing = closed.clone();
     std::thread::spawn(move || {
         let mut buf = [0u8; 8192];
         loop {
+            if closing.load(std::sync::atomic::Ordering::SeqCst) {
+                break;
+            }
             match reader.read(&mut buf) {
                 Ok(0) => break,
                 Ok(n) => sink.lock().unwrap().extend_from_slice(&buf[..n]),
@@ -139,13 +160,23 @@ pub fn start_with(cols: u16, rows: u16, args: &[&str], envs: &[(&str, &str)]) ->
     });
     Tui {
         child,
-        master,
+        master: Some(master),
         screen,
         size: (cols as usize, rows as usize),
+        closed,
     }
 }
 
 impl Tui {
+    /// Close the terminal, as a killed terminal emulator or a dropped SSH session does (no
+    /// signal: the processes on it only find their reads and writes failing). The process.
+    pub fn hang_up(&mut self) {
+        self.closed.store(true, std::sync::atomic::Ordering::SeqCst);
+        // The reader's 50 ms timeout lets it see the flag and drop its descriptor.
+        std::thread::sleep(Duration::from_millis(200));
+        self.master = None;
+    }
+
     pub fn wait_for(&self, text: &str, secs: u64) -> bool {
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(secs) {
@@ -218,8 +249,8 @@ impl Tui {
     }
 
     pub fn key(&mut self, k: &[u8]) {
-        self.master.write_all(k).unwrap();
-        self.master.flush().unwrap();
+        self.master.as_mut().unwrap().write_all(k).unwrap();
+        self.master.as_mut().unwrap().flush().unwrap();
     }
 
     pub fn quit(mut self) -> (std::process::ExitStatus, String) {
@@ -238,5 +269,24 @@ impl Tui {
         std::thread::sleep(Duration::from_millis(200));
         let text = String::from_utf8_lossy(&self.screen.lock().unwrap()).into_owned();
         (status, text)
+    }
+}
+
+/// A test that fails leaves no process behind: the shell and the ppybench under it are killed.
+impl Drop for Tui {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let sh = self.child.id();
+            if let Ok(children) = std::fs::read_to_string(format!("/proc/{sh}/task/{sh}/children"))
+            {
+                for pid in children.split_whitespace() {
+                    let _ = std::process::Command::new("kill")
+                        .args(["-9", pid])
+                        .status();
+                }
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
     }
 }
