@@ -536,10 +536,19 @@ fn the_end_says_so_and_a_fault_is_a_red_banner_with_the_reason_in_full() {
         let buf = draw(w, h, &app, &fault);
         let screen = text_of(&buf);
         assert_shows(row(&screen, 0), &[" FAULT "]);
-        assert!(
-            row(&screen, reserved(h)).starts_with(" FAULT: plant stopped: serial stall"),
-            "{screen}"
-        );
+        let line = row(&screen, reserved(h));
+        if w < 100 {
+            assert!(
+                line.starts_with(" FAULT: the reason is below — q to quit"),
+                "{screen}"
+            );
+        } else {
+            assert!(
+                line.starts_with(" FAULT: plant stopped: serial stall"),
+                "{screen}"
+            );
+        }
+        assert_uncut(line, "end line", &screen);
         // The popup holds the reason in full, wrapped: every word of it is on screen.
         assert_shows(&screen, &["┌ FAULT ─", "q to quit"]);
         let popup: String = screen

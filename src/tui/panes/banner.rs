@@ -72,8 +72,13 @@ impl Widget for EndLine<'_> {
         } else {
             ("ENDED", THEME.end_line)
         };
-        Paragraph::new(format!(" {word}: {} — {} ", self.reason, self.leave))
-            .style(style)
-            .render(area, buf);
+        let full = format!(" {word}: {} — {} ", self.reason, self.leave);
+        // A reason too long for the line is in the popup, whole; never cut here.
+        let text = if full.chars().count() <= usize::from(area.width) {
+            full
+        } else {
+            format!(" {word}: the reason is below — {} ", self.leave)
+        };
+        Paragraph::new(text).style(style).render(area, buf);
     }
 }
