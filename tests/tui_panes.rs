@@ -1160,4 +1160,5 @@ fn an_attached_screen_shows_every_field_and_says_what_q_does() {
         row(&screen, 1),
         &["ATTACHED to run 1 (pid 4242) · the run's process has exited"],
     );
+    assert_shows(row(&screen, 0), &[" LINK LOST "]);
 }

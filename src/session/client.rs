@@ -11,7 +11,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Context, Result};
 
 use super::dir::{self, Entry};
-use super::feed::{lock, new_feed, Feed, Shared, BUCKET_S, MAX_WINDOW_S};
+use super::feed::{lock, new_feed, Feed, Shared};
 use super::wire::{self, bucket, Frame, Reply, Request, RunStatus};
 use crate::experiment::stop::StopReason;
 
@@ -165,12 +165,8 @@ fn apply(s: &mut Shared, frame: Frame) {
         s.buckets.clear();
         s.checkpoints.clear();
     }
-    let keep = (MAX_WINDOW_S / BUCKET_S) as usize;
     for b in &frame.buckets {
-        if s.buckets.len() >= keep {
-            s.buckets.pop_front();
-        }
-        s.buckets.push_back(bucket(b));
+        s.push_bucket(bucket(b));
     }
     s.published = frame.published;
     s.checkpoints.truncate(frame.checkpoints_before);

@@ -121,7 +121,9 @@ pub type Feed = Arc<Mutex<Shared>>;
 pub fn new_feed(info: RunInfo) -> Feed {
     Arc::new(Mutex::new(Shared {
         info,
-        buckets: VecDeque::with_capacity((MAX_WINDOW_S / BUCKET_S) as usize + 1),
+        // Grown as needed: a feed of every 256th sample (an unpaced batch run) needs a few
+        // thousand buckets for its ten minutes, a paced one 60 000.
+        buckets: VecDeque::with_capacity(1024),
         live: None,
         last: None,
         checkpoints: Vec::new(),
@@ -153,10 +155,7 @@ impl FeedObserver {
     fn publish(&mut self, rec: &Record, live: Live) {
         let mut s = lock(&self.feed);
         if let Some(b) = self.current.take() {
-            if s.buckets.len() as f64 * BUCKET_S >= MAX_WINDOW_S {
-                s.buckets.pop_front();
-            }
-            s.buckets.push_back(b);
+            s.push_bucket(b);
             s.published += 1;
         }
         s.live = Some(live);
@@ -208,6 +207,19 @@ pub struct View {
 }
 
 impl Shared {
+    /// Add `b` at the end, dropping what is then more than [`MAX_WINDOW_S`] older than it.
+    pub fn push_bucket(&mut self, b: Bucket) {
+        let keep = (MAX_WINDOW_S / BUCKET_S) as usize;
+        while self
+            .buckets
+            .front()
+            .is_some_and(|f| b.t - f.t >= MAX_WINDOW_S - 1e-9 || self.buckets.len() >= keep)
+        {
+            self.buckets.pop_front();
+        }
+        self.buckets.push_back(b);
+    }
+
     /// Everything but the bucket history (what a frame copies out under the lock).
     pub fn clone_without_buckets(&self) -> Shared {
         Shared {

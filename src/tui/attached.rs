@@ -41,6 +41,11 @@ impl Attached {
         }
     }
 
+    /// Whether the link to the run has closed.
+    pub fn link_lost(&self) -> bool {
+        self.link.state() != LinkState::Open
+    }
+
     /// A key for the mode: `Some` if it took it (while asking for a confirmation, every key).
     pub fn on_key(&mut self, key: KeyCode) -> Option<Action> {
         if self.confirming {

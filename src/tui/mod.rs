@@ -123,7 +123,8 @@ impl Tty {
             events: libc::POLLIN,
             revents: 0,
         };
-        let ms = timeout.as_millis().min(i32::MAX as u128) as libc::c_int;
+        // Rounded up: a wait of less than a millisecond is not a busy loop of zero waits.
+        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as libc::c_int;
         // SAFETY: poll on one pollfd that lives for the call.
         let rc = unsafe { libc::poll(&mut p, 1, ms) };
         if rc < 0 {

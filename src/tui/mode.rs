@@ -97,7 +97,10 @@ impl Mode {
         let fault = s.ended.as_ref().is_some_and(|r| {
             !r.completed() && !matches!(r, crate::experiment::stop::StopReason::Requested(_))
         });
+        // A run whose link went before it said it had ended: what it does now is unknown.
+        let lost = matches!(self, Mode::Attached(a) if !ended && a.link_lost());
         let word = match (self, ended) {
+            _ if lost => "LINK LOST",
             (Mode::Replay(_), false) => "REPLAY",
             (Mode::Replay(_), true) => "REPLAY END",
             (Mode::Attached(_), false) => "ATTACHED",
@@ -107,7 +110,7 @@ impl Mode {
         };
         State {
             word: word.into(),
-            alarm: fault,
+            alarm: fault || lost,
         }
     }
 }
