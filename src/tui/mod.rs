@@ -96,9 +96,9 @@ enum Ready {
 
 impl Tty {
     fn open() -> Tty {
+        use std::io::IsTerminal;
         use std::os::unix::io::AsRawFd;
-        // SAFETY: isatty on the process's stdin.
-        if unsafe { libc::isatty(libc::STDIN_FILENO) } == 1 {
+        if std::io::stdin().is_terminal() {
             return Tty {
                 fd: libc::STDIN_FILENO,
                 _own: None,
@@ -117,6 +117,7 @@ impl Tty {
     }
 
     /// Wait up to `timeout` for a key, or for the terminal to hang up.
+    #[allow(unsafe_code)] // libc's poll
     fn wait(&self, timeout: Duration) -> Ready {
         let mut p = libc::pollfd {
             fd: self.fd,

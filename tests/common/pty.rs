@@ -97,6 +97,7 @@ pub fn start(cols: u16, rows: u16, args: &[&str]) -> Tui {
 }
 
 /// [`start`] with environment variables set.
+#[allow(unsafe_code)] // libc's fcntl
 pub fn start_with(cols: u16, rows: u16, args: &[&str], envs: &[(&str, &str)]) -> Tui {
     // One terminal made and handed out at a time, its descriptors closed on exec: a child must
     // not hold the master end of its own (or another test's) terminal, or the terminal can
