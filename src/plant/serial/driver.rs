@@ -792,6 +792,11 @@ impl SerialPlant {
             )
         });
         loop {
+            // Checked before each event too: frames that keep coming (noise, errors) must not
+            // put the stall off for ever.
+            if Instant::now() >= give_up {
+                return None;
+            }
             match self.events.recv_timeout(Duration::from_millis(5)) {
                 Ok(ev) => return Some(ev),
                 Err(RecvTimeoutError::Disconnected) => {
@@ -814,7 +819,14 @@ impl SerialPlant {
         loop {
             let deadline = self.last_arrival + self.cfg.stall_timeout;
             let left = deadline.saturating_duration_since(Instant::now());
-            let ev = match self.events.recv_timeout(left) {
+            // Past the deadline every event goes through `past_deadline`, which keeps the
+            // drain's own time limit.
+            let received = if left.is_zero() {
+                Err(RecvTimeoutError::Timeout)
+            } else {
+                self.events.recv_timeout(left)
+            };
+            let ev = match received {
                 Ok(ev) => ev,
                 Err(RecvTimeoutError::Timeout) => match self.past_deadline() {
                     Some(ev) => ev,
