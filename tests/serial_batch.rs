@@ -231,6 +231,21 @@ fn link_counters_reach_the_summary_the_footer_the_table_and_fail_if() {
     assert_eq!(own["crc_errors"], s["crc_errors"]);
     assert_eq!(own["late_answers"], s["late_answers"]);
     assert_has(&common::stdout(&out), "link: crc errors");
+    // Replay cannot recount what happened between samples: it carries the run's own counters.
+    let replayed = dir.path("replayed.json");
+    let out = ppybench()
+        .arg("replay")
+        .arg(&log)
+        .args(["--batch", "--summary"])
+        .arg(&replayed)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_has(&common::stdout(&out), "link: crc errors");
+    let r = common::json(&replayed);
+    for key in ["crc_errors", "sequence_gaps", "late_answers", "answer_p99_us"] {
+        assert_eq!(r[key], s[key], "{key}");
+    }
 }
 
 /// Issue 18, host bug 6, end to end: an output range that excludes 0 V is refused.

@@ -15,8 +15,7 @@ use crate::control::Estimate;
 use crate::experiment::log::Record;
 use crate::experiment::pacer::Speed;
 use crate::experiment::replay::{
-    estimator_set, footer_summary, log_info, open_log, stop_reason, with_sets, Recompute,
-    Reestimator,
+    estimator_set, footer_summary, log_info, open_log, with_sets, Recompute, Reestimator,
 };
 use crate::experiment::runner::StopFlag;
 use crate::experiment::summary::Summary;
@@ -173,7 +172,7 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
             reader.skipped_rows()
         );
     }
-    let summary = re.finish(stop_reason(&reader), wall.elapsed().as_secs_f64());
+    let summary = re.finish(&reader, wall.elapsed().as_secs_f64());
     crate::out!("{}", summary.table())?;
     let matches = footer_summary(&reader).map(|own| own.checkpoints == summary.checkpoints);
     match matches {

@@ -142,10 +142,16 @@ impl Recompute {
     }
 
     /// Close the run the way the live runner did and build its summary.
-    pub fn finish(&mut self, stop_reason: StopReason, wall_s: f64) -> Summary {
+    /// The summary of the log read by `reader`: its stop reason and the link's counters
+    /// (CRC errors, gaps, late answers… happen between samples and are not in the rows) come
+    /// from the run's own footer, everything else is recounted.
+    pub fn finish(&mut self, reader: &LogReader, wall_s: f64) -> Summary {
         self.tally.finish();
-        let mut summary = self.tally.summary(&self.info, stop_reason, wall_s);
+        let mut summary = self.tally.summary(&self.info, stop_reason(reader), wall_s);
         summary.log = self.info.log_path.as_ref().map(|p| p.display().to_string());
+        if let Some(own) = footer_summary(reader) {
+            summary.link = own.link;
+        }
         summary
     }
 }

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 
 use crate::experiment::log::LogReader;
-use crate::experiment::replay::{log_info, log_profile, stop_reason, Recompute};
+use crate::experiment::replay::{log_info, log_profile, Recompute};
 use crate::experiment::summary::Summary;
 use crate::experiment::sweep::{CheckpointSpread, Spread, SweepDoc};
 use crate::model::report::{bode_rows, ratio_rows, ModelReport};
@@ -82,7 +82,7 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
     for w in reader.warnings() {
         eprintln!("ppybench: {}: {w}", path.display());
     }
-    let summary = re.finish(stop_reason(&reader), 0.0);
+    let summary = re.finish(&reader, 0.0);
     Ok(LogDigest {
         path: path.to_path_buf(),
         label,

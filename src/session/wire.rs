@@ -234,10 +234,8 @@ pub struct WireLive {
     pub v_requested: F,
     pub rolling: Option<(F, F)>,
     pub estimate: Option<([F; 4], F, bool)>,
-    pub crc_errors: u64,
-    pub sequence_gaps: u64,
-    pub late_answers: u64,
-    pub missing_samples: u64,
+    /// The plant's link counters, every one (zero for the simulated plant).
+    pub counters: LinkCounters,
     pub dropped: u64,
     pub achieved_hz: F,
     pub jitter_p99_s: F,
@@ -259,10 +257,7 @@ impl From<&Live> for WireLive {
             v_requested: F(l.v_requested),
             rolling: l.rolling.map(|(a, m)| (F(a), F(m))),
             estimate: l.estimate.map(|e| (f4(e.theta), F(e.trace_p), e.p_bound)),
-            crc_errors: l.counters.crc_errors,
-            sequence_gaps: l.counters.sequence_gaps,
-            late_answers: l.counters.late_answers,
-            missing_samples: l.counters.missing_samples,
+            counters: l.counters,
             dropped: l.dropped,
             achieved_hz: F(l.timing.achieved_hz),
             jitter_p99_s: F(l.timing.jitter_p99_s),
@@ -291,15 +286,7 @@ impl From<WireLive> for Live {
                 trace_p: trace_p.0,
                 p_bound,
             }),
-            counters: LinkCounters {
-                crc_errors: l.crc_errors,
-                sequence_gaps: l.sequence_gaps,
-                late_answers: l.late_answers,
-                missing_samples: l.missing_samples,
-                // The serial link's other counters (issue 18's) are not on the wire yet: an
-                // attached screen shows them as zero; the run's summary has them all.
-                ..LinkCounters::default()
-            },
+            counters: l.counters,
             dropped: l.dropped,
             timing: TimingStats {
                 achieved_hz: l.achieved_hz.0,
@@ -444,6 +431,35 @@ mod tests {
         let back: Record = serde_json::from_str::<WireRecord>(&text).unwrap().into();
         assert!(back.y_mm.is_nan() && back.theta[3].is_nan());
         assert_eq!(back.v_V, 0.2);
+        // Every link counter reaches an attached screen.
+        let mut counters = LinkCounters {
+            crc_errors: 1,
+            protocol_errors: 2,
+            sequence_gaps: 3,
+            late_answers: 4,
+            missing_samples: 5,
+            clamped_commands: 6,
+            stop_ack_missing: true,
+            answer_p99_us: 7,
+            answer_max_us: 8,
+            ..LinkCounters::default()
+        };
+        counters.device_errors[3] = 9;
+        let live = Live {
+            k: 1,
+            total: 2,
+            h: 1e-3,
+            guard: Default::default(),
+            v_requested: 0.1,
+            rolling: None,
+            estimate: None,
+            counters,
+            dropped: 0,
+            timing: Default::default(),
+        };
+        let text = serde_json::to_string(&WireLive::from(&live)).unwrap();
+        let back: Live = serde_json::from_str::<WireLive>(&text).unwrap().into();
+        assert_eq!(back.counters, counters);
         // A clean end of the stream is no message.
         assert!(recv::<Reply>(&mut [].as_slice()).unwrap().is_none());
     }

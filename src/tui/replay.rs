@@ -15,9 +15,7 @@ use super::app::{Action, App};
 use super::mode::{Mode, ModeText};
 use crate::experiment::log::LogHeader;
 use crate::experiment::pacer::Speed;
-use crate::experiment::replay::{
-    log_info, open_log, stop_reason, with_sets, Recompute, Reestimator,
-};
+use crate::experiment::replay::{log_info, open_log, with_sets, Recompute, Reestimator};
 use crate::experiment::runner::{Observer, StopFlag};
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
@@ -359,7 +357,7 @@ fn play(
                 reported += 1;
             }
         }
-        let summary = re.finish(stop_reason(&reader), 0.0);
+        let summary = re.finish(&reader, 0.0);
         for cp in &re.metrics().checkpoints()[reported..] {
             observer.checkpoint(cp);
         }

@@ -9,6 +9,7 @@ use ratatui::text::Line;
 use ratatui::widgets::{Block, Paragraph, Widget};
 
 use crate::experiment::stop::StopReason;
+use crate::plant::LinkCounters;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
@@ -59,15 +60,16 @@ impl Widget for SafetyPane<'_> {
             Line::from(format!(" longest above: {:.2} s", g.longest_above_warn_s)),
         ];
         let c = s.live.map(|l| l.counters).unwrap_or_default();
-        let link = format!(
-            " link: crc {} gaps {} late {} ",
-            c.crc_errors, c.sequence_gaps, c.late_answers
-        );
-        let link_style = if c.crc_errors + c.sequence_gaps + c.late_answers > 0 {
-            THEME.p_bound
-        } else {
-            THEME.note
-        };
+        let link = link_counters(&c, area.width.saturating_sub(4) as usize);
+        let trouble = c.crc_errors
+            + c.sequence_gaps
+            + c.late_answers
+            + c.missing_samples
+            + c.clamped_commands
+            + c.device_errors.iter().sum::<u64>()
+            > 0
+            || c.stop_ack_missing;
+        let link_style = if trouble { THEME.p_bound } else { THEME.note };
         Paragraph::new(lines)
             .block(
                 Block::bordered()
@@ -75,5 +77,65 @@ impl Widget for SafetyPane<'_> {
                     .title_bottom(Line::styled(link, link_style)),
             )
             .render(area, buf);
+    }
+}
+
+/// The border's link counters: CRC errors, gaps and late answers always, then those of the
+/// others that are not zero, as many as fit in `width` columns (whole, never cut).
+fn link_counters(c: &LinkCounters, width: usize) -> String {
+    let device_errors: u64 = c.device_errors.iter().sum();
+    let mut parts = vec![
+        format!("crc {}", c.crc_errors),
+        format!("gaps {}", c.sequence_gaps),
+        format!("late {}", c.late_answers),
+    ];
+    for (name, n) in [
+        ("miss", c.missing_samples),
+        ("clamp", c.clamped_commands),
+        ("dev err", device_errors),
+    ] {
+        if n > 0 {
+            parts.push(format!("{name} {n}"));
+        }
+    }
+    if c.stop_ack_missing {
+        parts.push("no STOP ack".into());
+    }
+    let mut out = String::from(" link:");
+    for p in parts {
+        if out.chars().count() + 1 + p.chars().count() + 1 > width {
+            break;
+        }
+        out.push(' ');
+        out.push_str(&p);
+    }
+    out.push(' ');
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn link_counters_show_the_nonzero_extras_whole_as_far_as_they_fit() {
+        let mut c = LinkCounters {
+            crc_errors: 3,
+            missing_samples: 12,
+            clamped_commands: 5,
+            ..Default::default()
+        };
+        c.device_errors[2] = 1;
+        assert_eq!(
+            link_counters(&c, 80),
+            " link: crc 3 gaps 0 late 0 miss 12 clamp 5 dev err 1 "
+        );
+        assert_eq!(link_counters(&c, 30), " link: crc 3 gaps 0 late 0 ");
+        c.stop_ack_missing = true;
+        assert!(link_counters(&c, 80).ends_with("no STOP ack "));
+        assert_eq!(
+            link_counters(&LinkCounters::default(), 80),
+            " link: crc 0 gaps 0 late 0 "
+        );
     }
 }

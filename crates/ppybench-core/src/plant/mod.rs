@@ -82,7 +82,7 @@ impl Sample {
 }
 
 /// Counters a plant keeps about its link (zero for the simulated plant).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct LinkCounters {
     /// Frames discarded as line noise: CRC mismatch, invalid COBS, too short or too long.
     pub crc_errors: u64,
