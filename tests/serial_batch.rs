@@ -243,7 +243,12 @@ fn link_counters_reach_the_summary_the_footer_the_table_and_fail_if() {
     assert!(out.status.success(), "{}", stderr(&out));
     assert_has(&common::stdout(&out), "link: crc errors");
     let r = common::json(&replayed);
-    for key in ["crc_errors", "sequence_gaps", "late_answers", "answer_p99_us"] {
+    for key in [
+        "crc_errors",
+        "sequence_gaps",
+        "late_answers",
+        "answer_p99_us",
+    ] {
         assert_eq!(r[key], s[key], "{key}");
     }
 }
