@@ -1,0 +1,85 @@
+# The STM32F4 port of the ppybench DAQ firmware (docs/firmware.md, "The STM32F4 board").
+#
+#   make TARGET=nucleo-f446re            the Nucleo-F446RE (ST-LINK's 8 MHz clock, USART2 VCP)
+#   make TARGET=stm32f405                an STM32F405 board (HSE_HZ=... for its crystal)
+#   make TARGET=stm32f405 LOOPBACK=1 QEMU=1   the image `.ci/board` boots in QEMU's netduinoplus2
+#   make test                            the host unit tests of ring.c, latch.c, fxplant.c
+#
+# Options (make variables): LOOPBACK=1 puts the fixed-point actuator model in place of the
+# ADC and DAC; QEMU=1 skips the clock tree QEMU does not model; HSE_HZ, HSE_BYPASS, BAUD and
+# the calibration Y_ZERO_SUM, Y_PM_PER_COUNT, DAC_ZERO_CODE, DAC_SPAN_UV, V_MIN_UV, V_MAX_UV,
+# SERIAL (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
+
+TARGET ?= nucleo-f446re
+CROSS ?= arm-none-eabi-
+CC := $(CROSS)gcc
+OBJCOPY := $(CROSS)objcopy
+SIZE := $(CROSS)size
+HOSTCC ?= gcc
+
+ROOT := ../../..
+CORE := ../..
+
+ifeq ($(TARGET),nucleo-f446re)
+  LDSCRIPT := stm32f446re.ld
+  DEFS := -DBOARD_NUCLEO_F446RE -DBOARD_NAME='"Nucleo-F446RE"' -DHSE_BYPASS=1
+else ifeq ($(TARGET),stm32f405)
+  LDSCRIPT := stm32f405.ld
+  DEFS := -DBOARD_STM32F405 -DBOARD_NAME='"STM32F405"'
+else
+  $(error TARGET must be nucleo-f446re or stm32f405, not '$(TARGET)')
+endif
+
+VARIANT := $(TARGET)
+ifeq ($(LOOPBACK),1)
+  VARIANT := $(VARIANT)-loopback
+  DEFS += -DBOARD_LOOPBACK -DY_PM_PER_COUNT=10000u
+  SERIAL ?= PPY-F4-LOOPBACK
+endif
+ifeq ($(QEMU),1)
+  VARIANT := $(VARIANT)-qemu
+  DEFS += -DBOARD_QEMU
+endif
+# Calibration and link options given on the command line reach board.h.
+DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ,\
+          $(if $($(v)),-D$(v)=$($(v))))
+ifneq ($(SERIAL),)
+  DEFS += -DSERIAL='"$(SERIAL)"'
+endif
+
+BUILD := $(ROOT)/target/firmware/stm32f4/$(VARIANT)
+WARN := -std=c99 -pedantic -Wall -Wextra -Werror -Wconversion -Wshadow
+ARCH := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft
+CFLAGS := $(WARN) $(ARCH) -O2 -g -ffunction-sections -fdata-sections -ffreestanding \
+          -fno-common -I. -I$(CORE) $(DEFS)
+LDFLAGS := $(ARCH) -nostartfiles --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/ppydaq.map \
+           -L. -T$(LDSCRIPT)
+SRCS := startup.c board.c main.c ring.c latch.c fxplant.c $(CORE)/ppy_protocol.c
+HDRS := board.h regs.h ring.h latch.h fxplant.h $(CORE)/ppy_protocol.h
+
+all: $(BUILD)/ppydaq.bin $(BUILD)/ppydaq.hex
+	$(SIZE) $(BUILD)/ppydaq.elf
+
+# Rebuilt whenever the options may have changed: the variant directory holds one set.
+$(BUILD)/ppydaq.elf: $(SRCS) $(HDRS) $(LDSCRIPT) sections.ld Makefile FORCE
+	mkdir -p $(BUILD)
+	$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(SRCS)
+
+$(BUILD)/ppydaq.bin: $(BUILD)/ppydaq.elf
+	$(OBJCOPY) -O binary $< $@
+
+$(BUILD)/ppydaq.hex: $(BUILD)/ppydaq.elf
+	$(OBJCOPY) -O ihex $< $@
+
+# st-flash (Debian's stlink-tools) writes the image at the start of flash.
+flash: $(BUILD)/ppydaq.bin
+	st-flash --reset write $< 0x08000000
+
+HOST_BUILD := $(ROOT)/target/firmware/stm32f4/host
+test:
+	mkdir -p $(HOST_BUILD)
+	$(HOSTCC) $(WARN) -O2 -I. -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c -lm
+	$(HOST_BUILD)/test_board
+
+FORCE:
+.PHONY: all flash test FORCE

@@ -1,0 +1,599 @@
+/*
+ * The STM32F4 hardware under the protocol core: clocks, pins, USART2 to the host and USART1
+ * for debug text (interrupt-driven, ring buffers), TIM2 as the sample clock, ADC1 with DMA
+ * (16 conversions per sample, started by the timer event), DAC1 and the power stage's enable,
+ * the independent watchdog, and the cycle counter. Register-level, from regs.h.
+ *
+ * BOARD_LOOPBACK replaces the ADC and the DAC by the fixed-point actuator of fxplant.h, run
+ * in the timer interrupt; BOARD_QEMU skips what QEMU's netduinoplus2 does not model (the RCC
+ * clock tree) and takes its fixed timer clock.
+ */
+#include "board.h"
+
+#include "latch.h"
+#include "regs.h"
+#include "ring.h"
+#ifdef BOARD_LOOPBACK
+#include "fxplant.h"
+#endif
+
+#if HSE_HZ % 1000000u != 0 || HSE_HZ < 4000000u || HSE_HZ > 26000000u
+#error "HSE_HZ must be a whole number of MHz, 4 ... 26 MHz (the PLL input is 1 MHz)"
+#endif
+/* USART1 is on APB2, USART2 on APB1; 16x oversampling: BRR = f_PCLK / baud, rounded. */
+#define BRR_OF(pclk, baud) (((pclk) + (baud) / 2u) / (baud))
+#if BRR_OF(PCLK1_HZ, BAUD) < 16u
+#error "BAUD too high for USART2 on a 42 MHz APB1 (at most 2.6 Mbaud)"
+#endif
+/* The rate the divider really gives must be within 1 % of BAUD (a UART tolerates ~2 %). */
+#if (PCLK1_HZ / BRR_OF(PCLK1_HZ, BAUD)) * 100u > BAUD * 101u || \
+    (PCLK1_HZ / BRR_OF(PCLK1_HZ, BAUD)) * 100u < BAUD * 99u
+#error "BAUD cannot be made within 1 % from 42 MHz"
+#endif
+
+#define SYSTICK_RELOAD (HCLK_HZ / 1000u) /* one interrupt a millisecond */
+#define CYCLES_PER_US (HCLK_HZ / 1000000u)
+
+static volatile uint32_t ms_ticks;
+static uint8_t rx_mem[512], tx_mem[2048], dbg_mem[2048];
+static ppy_ring_t rx_ring, tx_ring, dbg_ring;
+static ppy_latch_t latch;
+static volatile uint32_t isr_max_cycles, isr_late_max_us, rx_overruns, rx_line_errors,
+    adc_faults;
+static int dwt_ok, on_hse;
+static uint32_t reset_flags;
+
+#ifdef BOARD_LOOPBACK
+#define LOOP_P1_PER_S 0.558
+#define LOOP_P2_PER_S 21.5
+#define LOOP_G1_MM_PER_V 1.0
+#define LOOP_G2_MM_PER_V 0.18
+/* The simulated trilayer: the second-order model (24) of the simulated actuator of ppybench
+ * (`ppybench model`), poles 0.558/s and 21.5/s, DC gain 1.18 mm/V; a ±10 mm sensor. */
+static ppy_fxplant_t plant;
+static volatile int32_t plant_v_uv; /* what the "DAC" holds */
+static const ppy_fxplant_params_t plant_params = {
+    {PPY_FX_GAIN_Q20(LOOP_G1_MM_PER_V), PPY_FX_GAIN_Q20(LOOP_G2_MM_PER_V)},
+    {PPY_FX_K_Q32(LOOP_P1_PER_S), PPY_FX_K_Q32(LOOP_P2_PER_S)},
+    10000000,
+};
+#else
+static volatile uint16_t adc_buf[ADC_OVERSAMPLE];
+#endif
+
+/* ------------------------------------------------------------------ pins */
+
+static void gpio_mode(uint32_t base, uint32_t pin, uint32_t mode)
+{
+    GPIO_MODER(base) = (GPIO_MODER(base) & ~(3u << (2u * pin))) | (mode << (2u * pin));
+}
+
+static void gpio_af(uint32_t base, uint32_t pin, uint32_t af)
+{
+    uint32_t n = pin / 8u, shift = 4u * (pin % 8u);
+    GPIO_AFR(base, n) = (GPIO_AFR(base, n) & ~(15u << shift)) | (af << shift);
+    gpio_mode(base, pin, GPIO_MODE_AF);
+}
+
+static void gpio_write(uint32_t base, uint32_t pin, int on)
+{
+    GPIO_BSRR(base) = on ? (1u << pin) : (1u << (pin + 16u));
+}
+
+/* ------------------------------------------------------------------ clocks */
+
+static int wait_bits(volatile uint32_t *reg, uint32_t mask, uint32_t want, uint32_t tries)
+{
+    while (tries-- > 0u) {
+        if ((*reg & mask) == want) {
+            return 1;
+        }
+        IWDG_KR = IWDG_KEY_KICK;
+    }
+    return 0;
+}
+
+static void fail_safe_reset(void);
+
+#ifndef BOARD_QEMU
+/* HSE (or, if it does not start within ~20 ms, HSI) -> PLL at 1 MHz in, 336 MHz VCO,
+ * /2 = 168 MHz SYSCLK, /7 = 48 MHz; 5 flash wait states for 168 MHz at 2.7-3.6 V. */
+static void clock_init(void)
+{
+    uint32_t pllm, src;
+    FLASH_ACR = 5u | FLASH_ACR_PRFTEN | FLASH_ACR_ICEN | FLASH_ACR_DCEN;
+    RCC_CR |= HSE_BYPASS ? RCC_CR_HSEBYP : 0u;
+    RCC_CR |= RCC_CR_HSEON;
+    on_hse = wait_bits(&RCC_CR, RCC_CR_HSERDY, RCC_CR_HSERDY, 200000u);
+    if (on_hse) {
+        pllm = HSE_HZ / 1000000u;
+        src = RCC_PLLCFGR_PLLSRC_HSE;
+    } else {
+        RCC_CR &= ~(RCC_CR_HSEON | RCC_CR_HSEBYP);
+        pllm = 16u;
+        src = 0u;
+    }
+    /* Only the fields set here change (the F446's PLLR keeps its reset value). */
+    RCC_PLLCFGR = (RCC_PLLCFGR & ~(0x3Fu | (0x1FFu << 6) | (3u << 16) | (1u << 22) | (15u << 24))) |
+                  pllm | (336u << 6) | src | (7u << 24);
+    RCC_CR |= RCC_CR_PLLON;
+    if (!wait_bits(&RCC_CR, RCC_CR_PLLRDY, RCC_CR_PLLRDY, 200000u)) {
+        fail_safe_reset(); /* a PLL that does not lock: no timing can be trusted */
+    }
+    RCC_CFGR = (RCC_CFGR & ~((15u << 4) | (7u << 10) | (7u << 13) | 3u)) | RCC_CFGR_PPRE1_DIV4 |
+               RCC_CFGR_PPRE2_DIV2 | RCC_CFGR_SW_PLL;
+    if (!wait_bits(&RCC_CFGR, RCC_CFGR_SWS_MASK, RCC_CFGR_SWS_PLL, 200000u)) {
+        fail_safe_reset();
+    }
+}
+#endif
+
+int board_on_hse(void)
+{
+    return on_hse;
+}
+
+const char *board_reset_cause(void)
+{
+    if (reset_flags & RCC_CSR_IWDGRSTF) {
+        return "independent watchdog";
+    }
+    if (reset_flags & RCC_CSR_WWDGRSTF) {
+        return "window watchdog";
+    }
+    if (reset_flags & RCC_CSR_SFTRSTF) {
+        return "software (fault handler or debugger)";
+    }
+    if (reset_flags & RCC_CSR_BORRSTF) {
+        return "brown-out";
+    }
+    if (reset_flags & RCC_CSR_PORRSTF) {
+        return "power-on";
+    }
+    if (reset_flags & RCC_CSR_PINRSTF) {
+        return "reset pin";
+    }
+    return "unknown (no flag set)";
+}
+
+/* ------------------------------------------------------------------ time, cycles */
+
+void SysTick_Handler(void)
+{
+    ms_ticks++;
+}
+
+uint32_t board_micros(void)
+{
+    uint32_t ms, left;
+    /* SysTick has the highest priority, so ms_ticks is current unless it changes between
+     * the two reads: then read again. */
+    do {
+        ms = ms_ticks;
+        left = SYST_CVR;
+    } while (ms != ms_ticks);
+    return ms * 1000u + (SYSTICK_RELOAD - 1u - left) / CYCLES_PER_US;
+}
+
+uint32_t board_cycles(void)
+{
+    uint32_t ms, left;
+    if (dwt_ok) {
+        return DWT_CYCCNT;
+    }
+    do {
+        ms = ms_ticks;
+        left = SYST_CVR;
+    } while (ms != ms_ticks);
+    return ms * SYSTICK_RELOAD + (SYSTICK_RELOAD - 1u - left);
+}
+
+int board_cycles_from_dwt(void)
+{
+    return dwt_ok;
+}
+
+static void cycles_init(void)
+{
+    uint32_t a, i;
+    DEMCR |= DEMCR_TRCENA;
+    DWT_CYCCNT = 0;
+    DWT_CTRL |= DWT_CTRL_CYCCNTENA;
+    a = DWT_CYCCNT;
+    for (i = 0; i < 100u; i++) {
+        __asm__ __volatile__("nop");
+    }
+    /* QEMU reads the DWT as zero: fall back to SysTick, which counts core clocks too. */
+    dwt_ok = DWT_CYCCNT != a;
+}
+
+/* ------------------------------------------------------------------ serial */
+
+static void usart_init(uint32_t base, uint32_t brr, uint32_t cr1)
+{
+    USART_CR1(base) = 0;
+    USART_BRR(base) = brr;
+    USART_CR3(base) = 0;
+    /* Clears TC and RXNE (TXE is read-only on the chip). QEMU up to 7.2 resets SR with TXE
+     * clear, and a write of SR is what sets it there: without this no TX interrupt comes. */
+    USART_SR(base) = 0;
+    USART_CR1(base) = USART_CR1_UE | cr1;
+}
+
+static void nvic_enable(uint32_t irq, uint8_t priority)
+{
+    NVIC_IPR(irq) = (uint8_t)(priority << 4); /* the F4 implements the top 4 bits */
+    NVIC_ISER(irq / 32u) = 1u << (irq % 32u);
+}
+
+void USART2_IRQHandler(void)
+{
+    uint32_t sr = USART_SR(USART2_BASE);
+    uint8_t byte;
+    if (sr & (USART_SR_RXNE | USART_SR_ORE | USART_SR_FE | USART_SR_NE | USART_SR_PE)) {
+        /* Reading DR after SR clears RXNE and the error flags. */
+        byte = (uint8_t)USART_DR(USART2_BASE);
+        if (sr & USART_SR_ORE) {
+            rx_overruns++;
+        }
+        if (sr & (USART_SR_FE | USART_SR_NE | USART_SR_PE)) {
+            rx_line_errors++;
+        }
+        if (sr & USART_SR_RXNE) {
+            if (!ppy_ring_put(&rx_ring, byte)) {
+                rx_overruns++;
+            }
+        }
+    }
+    if ((USART_CR1(USART2_BASE) & USART_CR1_TXEIE) && (sr & USART_SR_TXE)) {
+        if (ppy_ring_get(&tx_ring, &byte)) {
+            USART_DR(USART2_BASE) = byte;
+        } else {
+            USART_CR1(USART2_BASE) &= ~USART_CR1_TXEIE;
+        }
+    }
+}
+
+void USART1_IRQHandler(void)
+{
+    uint8_t byte;
+    if (USART_SR(USART1_BASE) & USART_SR_TXE) {
+        if (ppy_ring_get(&dbg_ring, &byte)) {
+            USART_DR(USART1_BASE) = byte;
+        } else {
+            USART_CR1(USART1_BASE) &= ~USART_CR1_TXEIE;
+        }
+    }
+}
+
+int board_rx(uint8_t *byte)
+{
+    return ppy_ring_get(&rx_ring, byte);
+}
+
+#ifdef BOARD_QEMU
+/* QEMU 7.2 (Debian 12) raises no USART transmit interrupt, and a DR write there completes at
+ * once: the loop, the rings' only consumer in this build, empties them itself. */
+static void start_tx(uint32_t base, ppy_ring_t *r)
+{
+    uint8_t byte;
+    while ((USART_SR(base) & USART_SR_TXE) && ppy_ring_get(r, &byte)) {
+        USART_DR(base) = byte;
+    }
+}
+#else
+/* The ISR clears TXEIE when its ring runs dry; setting it again is what restarts an idle
+ * transmitter. The loop's read-modify-write of CR1 must not interleave with the ISR's. */
+static void start_tx(uint32_t base, ppy_ring_t *r)
+{
+    (void)r;
+    __asm__ __volatile__("cpsid i" ::: "memory");
+    USART_CR1(base) |= USART_CR1_TXEIE;
+    __asm__ __volatile__("cpsie i" ::: "memory");
+}
+#endif
+
+int board_tx(const uint8_t *p, size_t n)
+{
+    int ok = ppy_ring_put_all(&tx_ring, p, n);
+    if (ok) {
+        start_tx(USART2_BASE, &tx_ring);
+    }
+    return ok;
+}
+
+void board_debug(const char *text)
+{
+    size_t n = 0;
+    while (text[n] != '\0') {
+        n++;
+    }
+    if (ppy_ring_put_all(&dbg_ring, (const uint8_t *)text, n)) {
+        start_tx(USART1_BASE, &dbg_ring);
+    }
+}
+
+/* ------------------------------------------------------------------ output stage */
+
+void board_output_enable(int on)
+{
+    gpio_write(GPIOA_BASE, PIN_ENABLE, on);
+}
+
+void board_led(int on)
+{
+    gpio_write(GPIOA_BASE, PIN_LED, on);
+}
+
+void board_dac_write_uv(int32_t uv)
+{
+#ifdef BOARD_LOOPBACK
+    plant_v_uv = uv;
+#else
+    /* code = zero + uv * 4096 / span, rounded, in 64 bits; clamped to the DAC's range. */
+    int64_t num = (int64_t)uv * 4096;
+    int64_t code = DAC_ZERO_CODE + (num >= 0 ? (num + DAC_SPAN_UV / 2) / DAC_SPAN_UV
+                                             : -((-num + DAC_SPAN_UV / 2) / DAC_SPAN_UV));
+    DAC_DHR12R1 = (uint32_t)(code < 0 ? 0 : code > 4095 ? 4095 : code);
+#endif
+}
+
+int board_sensor_alarm(void)
+{
+#ifdef BOARD_LOOPBACK
+    return 0;
+#else
+    return (GPIO_IDR(GPIOB_BASE) & (1u << PIN_ALARM)) == 0u;
+#endif
+}
+
+/* ------------------------------------------------------------------ sampling */
+
+static void sample_isr_done(uint32_t c0, uint32_t late_us)
+{
+    uint32_t c = board_cycles() - c0;
+    if (c > isr_max_cycles) {
+        isr_max_cycles = c;
+    }
+    if (late_us > isr_late_max_us) {
+        isr_late_max_us = late_us;
+    }
+}
+
+#ifdef BOARD_LOOPBACK
+/* The sample interrupt of the loop-back build: the actuator over the period that ends now
+ * under the voltage held, then its reading. */
+void TIM2_IRQHandler(void)
+{
+    uint32_t c0 = board_cycles(), now;
+    int over;
+    int32_t y;
+    if (!(TIM2_SR & TIM_SR_UIF)) {
+        return;
+    }
+    TIM2_SR = ~TIM_SR_UIF;
+    now = board_micros();
+    ppy_fxplant_advance(&plant, plant_v_uv, latch.period_us);
+    y = ppy_fxplant_counts(&plant, Y_PM_PER_COUNT, &over);
+    sample_isr_done(c0, ppy_latch_isr(&latch, y, over, now));
+}
+#else
+/* The sample interrupt: the 16 conversions the timer event started are in adc_buf. */
+void DMA2_Stream0_IRQHandler(void)
+{
+    uint32_t c0 = board_cycles(), now, i, sum = 0;
+    uint32_t isr = DMA2_LISR;
+    int over = 0;
+    DMA2_LIFCR = DMA_LIFCR_ALL0;
+    if ((isr & DMA_LISR_TEIF0) || (ADC1_SR & ADC_SR_OVR)) {
+        adc_faults++;
+        ADC1_SR = ~ADC_SR_OVR;
+    }
+    if (!(isr & DMA_LISR_TCIF0)) {
+        return;
+    }
+    now = board_micros();
+    for (i = 0; i < ADC_OVERSAMPLE; i++) {
+        uint16_t v = adc_buf[i];
+        /* A conversion at either end of the scale: the input is beyond the range. */
+        if (v == 0u || v >= 4095u) {
+            over = 1;
+        }
+        sum += v;
+    }
+    sample_isr_done(c0, ppy_latch_isr(&latch, (int32_t)sum - Y_ZERO_SUM, over, now));
+}
+
+static void adc_init(void)
+{
+    gpio_mode(GPIOA_BASE, 0u, GPIO_MODE_ANALOG);
+    ADC_CCR = ADC_CCR_ADCPRE_DIV4;          /* 84 / 4 = 21 MHz (at most 36) */
+    ADC1_SMPR2 = 3u;                        /* channel 0: 56 cycles, 3.2 µs a conversion */
+    ADC1_SQR1 = (ADC_OVERSAMPLE - 1u) << 20; /* 16 conversions, every rank channel 0 */
+    ADC1_SQR2 = 0;
+    ADC1_SQR3 = 0;
+    ADC1_CR1 = ADC_CR1_SCAN;
+    ADC1_CR2 = ADC_CR2_ADON;
+}
+
+/* Re-arm the DMA at the first element so that a stop in mid-sequence cannot misalign the
+ * next start. */
+static void adc_dma_arm(void)
+{
+    DMA2_S0CR &= ~DMA_SCR_EN;
+    (void)wait_bits(&DMA2_S0CR, DMA_SCR_EN, 0u, 10000u);
+    DMA2_LIFCR = DMA_LIFCR_ALL0;
+    ADC1_CR2 &= ~(ADC_CR2_DMA | ADC_CR2_DDS | ADC_CR2_EXTEN_RISING);
+    ADC1_SR = 0;
+    DMA2_S0PAR = ADC1_DR_ADDR;
+    DMA2_S0M0AR = (uint32_t)(uintptr_t)adc_buf;
+    DMA2_S0NDTR = ADC_OVERSAMPLE;
+    DMA2_S0CR = DMA_SCR_CIRC | DMA_SCR_MINC | DMA_SCR_PSIZE_16 | DMA_SCR_MSIZE_16 |
+                DMA_SCR_PL_HIGH | DMA_SCR_TCIE; /* channel 0, peripheral to memory */
+    DMA2_S0CR |= DMA_SCR_EN;
+    ADC1_CR2 |= ADC_CR2_DMA | ADC_CR2_DDS | ADC_CR2_EXTSEL_TIM2_TRGO | ADC_CR2_EXTEN_RISING;
+}
+#endif
+
+void board_timer_start(uint32_t period_us)
+{
+    board_timer_stop();
+#ifndef BOARD_LOOPBACK
+    adc_dma_arm();
+#endif
+    TIM2_PSC = TIM_CLK_HZ / 1000000u - 1u; /* 1 MHz */
+    TIM2_ARR = period_us - 1u;
+    TIM2_CNT = 0;
+    TIM2_CR2 = 0;            /* no trigger output while UG loads the prescaler */
+    TIM2_CR1 = TIM_CR1_URS;  /* ... nor an update interrupt */
+    TIM2_EGR = TIM_EGR_UG;
+    TIM2_SR = 0;
+    ppy_latch_arm(&latch, board_micros(), period_us);
+#ifdef BOARD_LOOPBACK
+    TIM2_DIER = TIM_DIER_UIE;
+#else
+    TIM2_CR2 = TIM_CR2_MMS_UPDATE; /* each update event starts the ADC sequence */
+#endif
+    TIM2_CR1 = TIM_CR1_URS | TIM_CR1_CEN;
+}
+
+void board_timer_stop(void)
+{
+    TIM2_CR1 = 0;
+    TIM2_DIER = 0;
+    TIM2_SR = 0;
+}
+
+int board_take_sample(uint32_t *t_us, int32_t *y, int *overrange, uint32_t *missed_before)
+{
+    ppy_latched_t s;
+    if (!ppy_latch_take(&latch, &s)) {
+        return 0;
+    }
+    *t_us = s.t_us;
+    *y = s.y;
+    *overrange = s.overrange;
+    *missed_before = s.missed_before;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ watchdog, faults */
+
+/* LSI ~32 kHz / 32 = 1 kHz; 50 counts: a loop that stops for ~50 ms (34-94 ms over the LSI's
+ * spread) resets the chip, and at reset the enable pin's pull-down turns the stage off. */
+static void iwdg_init(void)
+{
+    IWDG_KR = IWDG_KEY_START;
+    IWDG_KR = IWDG_KEY_UNLOCK;
+    IWDG_PR = 3u;
+    IWDG_RLR = 50u;
+    (void)wait_bits(&IWDG_SR, 3u, 0u, 100000u);
+    IWDG_KR = IWDG_KEY_KICK;
+}
+
+void board_watchdog_kick(void)
+{
+    IWDG_KR = IWDG_KEY_KICK;
+}
+
+/* Any fault: the stage off and the DAC at its zero first, then a reset. */
+static void fail_safe_reset(void)
+{
+    gpio_write(GPIOA_BASE, PIN_ENABLE, 0);
+#ifndef BOARD_LOOPBACK
+    DAC_DHR12R1 = DAC_ZERO_CODE;
+#endif
+    SCB_AIRCR = SCB_AIRCR_RESET;
+    for (;;) {
+    }
+}
+
+void board_fault_handler(void)
+{
+    fail_safe_reset();
+}
+
+void board_stats(board_stats_t *out)
+{
+    out->isr_max_cycles = isr_max_cycles;
+    out->isr_late_max_us = isr_late_max_us;
+    out->latch_missed = latch.missed_total;
+    out->rx_overruns = rx_overruns + rx_ring.dropped;
+    out->rx_line_errors = rx_line_errors;
+    out->tx_dropped = tx_ring.dropped;
+    out->adc_faults = adc_faults;
+}
+
+void board_idle(void)
+{
+    __asm__ __volatile__("cpsid i" ::: "memory");
+    if (ppy_ring_used(&rx_ring) == 0u && latch.head == latch.tail) {
+        __asm__ __volatile__("wfi"); /* a pending interrupt still wakes it */
+    }
+    __asm__ __volatile__("cpsie i" ::: "memory");
+}
+
+/* ------------------------------------------------------------------ start-up */
+
+void board_init(void)
+{
+    /* The enable pin first: driven low before anything else can happen. */
+    RCC_AHB1ENR |= RCC_AHB1ENR_GPIOAEN | RCC_AHB1ENR_GPIOBEN | RCC_AHB1ENR_DMA2EN;
+    (void)RCC_AHB1ENR;
+    gpio_write(GPIOA_BASE, PIN_ENABLE, 0);
+    gpio_mode(GPIOA_BASE, PIN_ENABLE, GPIO_MODE_OUTPUT);
+    gpio_write(GPIOA_BASE, PIN_LED, 0);
+    gpio_mode(GPIOA_BASE, PIN_LED, GPIO_MODE_OUTPUT);
+    reset_flags = RCC_CSR;
+    RCC_CSR |= RCC_CSR_RMVF;
+    iwdg_init();
+#ifndef BOARD_QEMU
+    clock_init();
+#else
+    on_hse = 1; /* QEMU's fixed 168 MHz stands for a running HSE */
+#endif
+    RCC_APB1ENR |= RCC_APB1ENR_TIM2EN | RCC_APB1ENR_USART2EN | RCC_APB1ENR_DACEN;
+    RCC_APB2ENR |= RCC_APB2ENR_USART1EN | RCC_APB2ENR_ADC1EN;
+    (void)RCC_APB2ENR;
+
+    /* DAC at its zero code before the stage can be enabled; PA4 analog. */
+    gpio_mode(GPIOA_BASE, 4u, GPIO_MODE_ANALOG);
+    DAC_CR = DAC_CR_EN1;
+    board_dac_write_uv(0);
+
+    /* Sensor alarm: input with pull-up (an open-collector alarm output pulls it low). */
+    GPIO_PUPDR(GPIOB_BASE) = (GPIO_PUPDR(GPIOB_BASE) & ~(3u << (2u * PIN_ALARM))) |
+                             (1u << (2u * PIN_ALARM));
+    gpio_mode(GPIOB_BASE, PIN_ALARM, GPIO_MODE_INPUT);
+
+    (void)ppy_ring_init(&rx_ring, rx_mem, sizeof rx_mem);
+    (void)ppy_ring_init(&tx_ring, tx_mem, sizeof tx_mem);
+    (void)ppy_ring_init(&dbg_ring, dbg_mem, sizeof dbg_mem);
+    gpio_af(GPIOA_BASE, 2u, 7u); /* USART2 TX */
+    gpio_af(GPIOA_BASE, 3u, 7u); /* USART2 RX */
+    GPIO_PUPDR(GPIOA_BASE) = (GPIO_PUPDR(GPIOA_BASE) & ~(3u << 6)) | (1u << 6); /* idle high */
+    gpio_af(GPIOA_BASE, 9u, 7u); /* USART1 TX */
+    usart_init(USART2_BASE, BRR_OF(PCLK1_HZ, BAUD),
+               USART_CR1_TE | USART_CR1_RE | USART_CR1_RXNEIE);
+    usart_init(USART1_BASE, BRR_OF(PCLK2_HZ, DEBUG_BAUD), USART_CR1_TE);
+
+#ifdef BOARD_LOOPBACK
+    (void)ppy_fxplant_init(&plant, &plant_params);
+#else
+    adc_init();
+#endif
+    cycles_init();
+
+    /* SysTick highest (board_micros relies on it), then sampling, then the serial ports. */
+    SCB_SHPR3 = (SCB_SHPR3 & 0x00FFFFFFu);
+    SYST_RVR = SYSTICK_RELOAD - 1u;
+    SYST_CVR = 0;
+    SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE_CPU;
+#ifdef BOARD_LOOPBACK
+    nvic_enable(IRQ_TIM2, 1u);
+#else
+    nvic_enable(IRQ_DMA2_STREAM0, 1u);
+#endif
+    nvic_enable(IRQ_USART2, 2u);
+    nvic_enable(IRQ_USART1, 3u);
+}

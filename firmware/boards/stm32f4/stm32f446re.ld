@@ -1,0 +1,7 @@
+/* STM32F446RE (Nucleo-F446RE): 512 KiB flash, 128 KiB SRAM. */
+MEMORY
+{
+    FLASH (rx) : ORIGIN = 0x08000000, LENGTH = 512K
+    RAM (rwx)  : ORIGIN = 0x20000000, LENGTH = 128K
+}
+INCLUDE sections.ld

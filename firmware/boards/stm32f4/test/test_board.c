@@ -1,0 +1,305 @@
+/*
+ * Host unit tests of the STM32F4 port's hardware-independent parts: the ring buffers, the
+ * sample-time latch and the fixed-point actuator of the loop-back build.
+ *   make -C firmware/boards/stm32f4 test
+ */
+#include "fxplant.h"
+#include "latch.h"
+#include "ring.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+
+static int failures, checks;
+
+#define CHECK(cond)                                                                            \
+    do {                                                                                       \
+        checks++;                                                                              \
+        if (!(cond)) {                                                                         \
+            failures++;                                                                        \
+            fprintf(stderr, "%s:%d: failed: %s\n", __FILE__, __LINE__, #cond);                \
+        }                                                                                      \
+    } while (0)
+
+/* ------------------------------------------------------------------ ring */
+
+static void test_ring_sizes(void)
+{
+    uint8_t mem[256];
+    ppy_ring_t r;
+    CHECK(!ppy_ring_init(&r, mem, 0));
+    CHECK(!ppy_ring_init(&r, mem, 1));
+    CHECK(!ppy_ring_init(&r, mem, 3));
+    CHECK(!ppy_ring_init(&r, mem, 100));
+    CHECK(ppy_ring_init(&r, mem, 2));
+    CHECK(ppy_ring_init(&r, mem, 256));
+    CHECK(ppy_ring_used(&r) == 0 && ppy_ring_free(&r) == 256);
+}
+
+static void test_ring_fifo_and_full(void)
+{
+    uint8_t mem[8], b = 0;
+    ppy_ring_t r;
+    unsigned i;
+    CHECK(ppy_ring_init(&r, mem, sizeof mem));
+    for (i = 0; i < 8; i++) {
+        CHECK(ppy_ring_put(&r, (uint8_t)(10 + i)));
+    }
+    CHECK(!ppy_ring_put(&r, 99)); /* full: refused, counted, nothing overwritten */
+    CHECK(r.dropped == 1);
+    CHECK(ppy_ring_used(&r) == 8 && ppy_ring_free(&r) == 0);
+    for (i = 0; i < 8; i++) {
+        CHECK(ppy_ring_get(&r, &b) && b == 10 + i);
+    }
+    CHECK(!ppy_ring_get(&r, &b));
+}
+
+static void test_ring_put_all_is_all_or_nothing(void)
+{
+    uint8_t mem[16], frame[10], b;
+    ppy_ring_t r;
+    unsigned i;
+    for (i = 0; i < sizeof frame; i++) {
+        frame[i] = (uint8_t)(i + 1);
+    }
+    CHECK(ppy_ring_init(&r, mem, sizeof mem));
+    CHECK(ppy_ring_put_all(&r, frame, sizeof frame));
+    CHECK(!ppy_ring_put_all(&r, frame, sizeof frame)); /* 6 free: the frame is not cut */
+    CHECK(ppy_ring_used(&r) == 10 && r.dropped == 10);
+    CHECK(ppy_ring_put_all(&r, frame, 6)); /* exactly the room left */
+    CHECK(ppy_ring_free(&r) == 0);
+    for (i = 0; i < 10; i++) {
+        CHECK(ppy_ring_get(&r, &b) && b == i + 1);
+    }
+    for (i = 0; i < 6; i++) {
+        CHECK(ppy_ring_get(&r, &b) && b == i + 1);
+    }
+    CHECK(ppy_ring_put_all(&r, frame, 0)); /* nothing is always room */
+}
+
+static void test_ring_index_wrap(void)
+{
+    uint8_t mem[4], b;
+    ppy_ring_t r;
+    uint32_t i;
+    CHECK(ppy_ring_init(&r, mem, sizeof mem));
+    /* The free-running indices just short of 2^32: they wrap while the ring holds data. */
+    r.head = r.tail = 0xFFFFFFFEu;
+    for (i = 0; i < 4; i++) {
+        CHECK(ppy_ring_put(&r, (uint8_t)(0xA0 + i)));
+    }
+    CHECK(r.head == 2u && ppy_ring_used(&r) == 4 && !ppy_ring_put(&r, 0));
+    for (i = 0; i < 4; i++) {
+        CHECK(ppy_ring_get(&r, &b) && b == 0xA0 + i);
+    }
+    CHECK(ppy_ring_used(&r) == 0);
+}
+
+/* ------------------------------------------------------------------ latch */
+
+static void test_latch_stamps_timer_instants(void)
+{
+    ppy_latch_t l;
+    ppy_latched_t s;
+    ppy_latch_arm(&l, 5000, 1000);
+    CHECK(!ppy_latch_take(&l, &s));
+    /* The interrupt ran 3, 0 and 40 µs after the events, and once (clock rounding) 1 µs early. */
+    CHECK(ppy_latch_isr(&l, 11, 0, 6003) == 3);
+    CHECK(ppy_latch_isr(&l, -12, 1, 7000) == 0);
+    CHECK(ppy_latch_isr(&l, 13, 0, 8040) == 40);
+    CHECK(ppy_latch_isr(&l, 14, 0, 8999) == 0);
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 6000 && s.y == 11 && !s.overrange &&
+          s.missed_before == 0 && s.late_us == 3);
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 7000 && s.y == -12 && s.overrange);
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 8000 && s.late_us == 40);
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 9000 && s.late_us == 0);
+    CHECK(!ppy_latch_take(&l, &s));
+}
+
+static void test_latch_counts_what_it_could_not_keep(void)
+{
+    ppy_latch_t l;
+    ppy_latched_t s;
+    uint32_t i, k;
+    ppy_latch_arm(&l, 0, 2000);
+    /* The loop stalls for DEPTH + 3 events: the first DEPTH are kept, 3 are missed. */
+    for (i = 0; i < PPY_LATCH_DEPTH + 3u; i++) {
+        ppy_latch_isr(&l, (int32_t)i, 0, (i + 1u) * 2000u);
+    }
+    CHECK(l.missed_total == 3);
+    for (i = 0; i < PPY_LATCH_DEPTH; i++) {
+        CHECK(ppy_latch_take(&l, &s) && s.y == (int32_t)i && s.missed_before == 0);
+    }
+    /* The next reading says 3 went before it; their instants follow from its own. */
+    k = PPY_LATCH_DEPTH + 3u;
+    ppy_latch_isr(&l, 777, 0, (k + 1u) * 2000u);
+    CHECK(ppy_latch_take(&l, &s) && s.y == 777 && s.missed_before == 3 &&
+          s.t_us == (k + 1u) * 2000u);
+    for (i = 1; i <= s.missed_before; i++) {
+        CHECK(s.t_us - i * l.period_us == (k + 1u - i) * 2000u);
+    }
+    ppy_latch_isr(&l, 778, 0, (k + 2u) * 2000u);
+    CHECK(ppy_latch_take(&l, &s) && s.missed_before == 0);
+    /* Arming again forgets everything. */
+    ppy_latch_arm(&l, 0, 1000);
+    CHECK(!ppy_latch_take(&l, &s) && l.missed_total == 0);
+}
+
+static void test_latch_across_the_clock_wrap(void)
+{
+    ppy_latch_t l;
+    ppy_latched_t s;
+    ppy_latch_arm(&l, 0xFFFFF000u, 1000);
+    ppy_latch_isr(&l, 1, 0, 0xFFFFF3E8u + 5u);
+    ppy_latch_isr(&l, 2, 0, 0xFFFFF7D0u);
+    ppy_latch_isr(&l, 3, 0, 0xFFFFFBB8u);
+    ppy_latch_isr(&l, 4, 0, 0xFFFFFFA0u);
+    ppy_latch_isr(&l, 5, 0, 0x0000038Au); /* 0xFFFFFFA0 + 1000, wrapped, read 2 µs late */
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 0xFFFFF3E8u && s.late_us == 5);
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 0xFFFFF7D0u);
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 0xFFFFFBB8u);
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 0xFFFFFFA0u && s.late_us == 0);
+    CHECK(ppy_latch_take(&l, &s) && s.t_us == 0x00000388u && s.late_us == 2);
+}
+
+/* ------------------------------------------------------------------ fixed-point plant */
+
+static const double P1 = 0.558, P2 = 21.5, G1 = 1.0, G2 = 0.18;
+
+static ppy_fxplant_params_t params(void)
+{
+    ppy_fxplant_params_t p = {
+        {PPY_FX_GAIN_Q20(1.0), PPY_FX_GAIN_Q20(0.18)},
+        {PPY_FX_K_Q32(0.558), PPY_FX_K_Q32(21.5)},
+        10000000,
+    };
+    return p;
+}
+
+static void test_fx_constants(void)
+{
+    double poles[] = {0.01, 0.558, 21.5, 100.0, 625.0};
+    unsigned i;
+    for (i = 0; i < sizeof poles / sizeof poles[0]; i++) {
+        double want = 4294967296.0 * (1.0 - exp(-poles[i] * 1e-4));
+        CHECK(fabs((double)PPY_FX_K_Q32(poles[i]) - want) <= 1.0);
+    }
+    CHECK(PPY_FX_GAIN_Q20(1.5) == 1572864 && PPY_FX_GAIN_Q20(-0.25) == -262144);
+}
+
+static void test_fx_refuses_what_would_overflow(void)
+{
+    ppy_fxplant_t m;
+    ppy_fxplant_params_t p = params();
+    CHECK(ppy_fxplant_init(&m, &p));
+    p.k_q32[0] = 0;
+    CHECK(!ppy_fxplant_init(&m, &p));
+    p = params();
+    p.k_q32[1] = PPY_FX_K_MAX_Q32 + 1;
+    CHECK(!ppy_fxplant_init(&m, &p));
+    p = params();
+    p.gain_q20[0] = PPY_FX_GAIN_MAX_Q20 + 1;
+    CHECK(!ppy_fxplant_init(&m, &p));
+    p = params();
+    p.range_nm = 0;
+    CHECK(!ppy_fxplant_init(&m, &p));
+}
+
+/* The model in double precision: y(t) for a step of v volts from rest, nm. */
+static double exact_step_nm(double v, double t)
+{
+    return 1e6 * v * (G1 * (1.0 - exp(-P1 * t)) + G2 * (1.0 - exp(-P2 * t)));
+}
+
+static void test_fx_follows_the_model(void)
+{
+    ppy_fxplant_t m;
+    ppy_fxplant_params_t p = params();
+    double worst = 0.0;
+    int k;
+    CHECK(ppy_fxplant_init(&m, &p));
+    for (k = 1; k <= 3000; k++) { /* 3 s at 1 kHz, 0.8 V */
+        double e;
+        ppy_fxplant_advance(&m, 800000, 1000);
+        e = fabs(ppy_fxplant_y_nm(&m) - exact_step_nm(0.8, k * 1e-3));
+        worst = e > worst ? e : worst;
+    }
+    /* Q16 states, Q20 gains, Q32 constants: within 2 nm of 0.94 mm over 30 000 steps. */
+    CHECK(worst < 2.0);
+    if (worst >= 2.0) {
+        fprintf(stderr, "fixed-point plant off the model by %.2f nm\n", worst);
+    }
+}
+
+static void test_fx_periods_that_are_not_whole_steps(void)
+{
+    ppy_fxplant_t a, b;
+    ppy_fxplant_params_t p = params();
+    int k;
+    CHECK(ppy_fxplant_init(&a, &p) && ppy_fxplant_init(&b, &p));
+    /* 1050 µs periods: the remainder is carried, so after 20 periods (21 ms) both agree. */
+    for (k = 0; k < 20; k++) {
+        ppy_fxplant_advance(&a, 500000, 1050);
+    }
+    for (k = 0; k < 21; k++) {
+        ppy_fxplant_advance(&b, 500000, 1000);
+    }
+    CHECK(a.carry_us == 0 && ppy_fxplant_y_nm(&a) == ppy_fxplant_y_nm(&b));
+    ppy_fxplant_advance(&a, 500000, 50);
+    CHECK(a.carry_us == 50 && ppy_fxplant_y_nm(&a) == ppy_fxplant_y_nm(&b));
+}
+
+static void test_fx_symmetry_limits_and_counts(void)
+{
+    ppy_fxplant_t up, down, big;
+    ppy_fxplant_params_t p = params();
+    int k, over = 0;
+    int32_t c;
+    CHECK(ppy_fxplant_init(&up, &p) && ppy_fxplant_init(&down, &p) && ppy_fxplant_init(&big, &p));
+    for (k = 0; k < 500; k++) {
+        ppy_fxplant_advance(&up, 1234567, 1000);
+        ppy_fxplant_advance(&down, -1234567, 1000);
+    }
+    CHECK(ppy_fxplant_y_nm(&up) == -ppy_fxplant_y_nm(&down) && ppy_fxplant_y_nm(&up) > 0);
+    /* 10 nm counts, rounded half away from zero. */
+    c = ppy_fxplant_counts(&up, 10000, &over);
+    CHECK(!over && c == (ppy_fxplant_y_nm(&up) + 5) / 10);
+    CHECK(ppy_fxplant_counts(&down, 10000, &over) == -c && !over);
+    /* Beyond the model's voltage limit it is clamped; at the largest gain and step constant
+     * nothing overflows and the output settles at g V, clipped at the sensor's range. */
+    p.gain_q20[0] = PPY_FX_GAIN_MAX_Q20;
+    p.gain_q20[1] = -PPY_FX_GAIN_MAX_Q20 / 2;
+    p.k_q32[0] = p.k_q32[1] = PPY_FX_K_MAX_Q32;
+    p.range_nm = 2000000000;
+    CHECK(ppy_fxplant_init(&big, &p));
+    for (k = 0; k < 100; k++) {
+        ppy_fxplant_advance(&big, 2000000000, 1000);
+    }
+    CHECK(llabs((long long)ppy_fxplant_y_nm(&big) - 4LL * PPY_FX_V_LIMIT_UV) <= 1);
+    p = params();
+    p.range_nm = 100000; /* a ±0.1 mm sensor */
+    CHECK(ppy_fxplant_init(&big, &p));
+    for (k = 0; k < 3000; k++) {
+        ppy_fxplant_advance(&big, -1000000, 1000);
+    }
+    CHECK(ppy_fxplant_counts(&big, 10000, &over) == -10000 && over);
+}
+
+int main(void)
+{
+    test_ring_sizes();
+    test_ring_fifo_and_full();
+    test_ring_put_all_is_all_or_nothing();
+    test_ring_index_wrap();
+    test_latch_stamps_timer_instants();
+    test_latch_counts_what_it_could_not_keep();
+    test_latch_across_the_clock_wrap();
+    test_fx_constants();
+    test_fx_refuses_what_would_overflow();
+    test_fx_follows_the_model();
+    test_fx_periods_that_are_not_whole_steps();
+    test_fx_symmetry_limits_and_counts();
+    printf("%d passed, %d failed\n", checks - failures, failures);
+    return failures == 0 ? 0 : 1;
+}
