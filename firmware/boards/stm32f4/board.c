@@ -17,6 +17,9 @@
 #include "fxplant.h"
 #endif
 
+#if defined(BOARD_QEMU) && !defined(BOARD_LOOPBACK)
+#error "QEMU=1 needs LOOPBACK=1: QEMU models neither the ADC's conversions nor the DAC"
+#endif
 #if HSE_HZ % 1000000u != 0 || HSE_HZ < 4000000u || HSE_HZ > 26000000u
 #error "HSE_HZ must be a whole number of MHz, 4 ... 26 MHz (the PLL input is 1 MHz)"
 #endif
@@ -34,7 +37,6 @@
 #define SYSTICK_RELOAD (HCLK_HZ / 1000u) /* one interrupt a millisecond */
 #define CYCLES_PER_US (HCLK_HZ / 1000000u)
 
-static volatile uint32_t ms_ticks;
 static uint8_t rx_mem[512], tx_mem[2048], dbg_mem[2048];
 static ppy_ring_t rx_ring, tx_ring, dbg_ring;
 static ppy_latch_t latch;
@@ -158,34 +160,82 @@ const char *board_reset_cause(void)
 
 /* ------------------------------------------------------------------ time, cycles */
 
+#ifdef BOARD_QEMU
+/* QEMU 7.2's TIM2-5 schedule each update event at the current virtual time plus the event's
+ * absolute time (a bug of that version's alarm arithmetic): the first comes after seconds and
+ * the gaps double. The QEMU build therefore takes its sample interrupt from SysTick, which QEMU
+ * models exactly, reprogrammed to the sample period while streaming. */
+#define SAMPLE_FROM_SYSTICK 1
+static void sample_isr(void);
+static volatile int systick_sampling;
+#endif
+
+/* board_micros() is the µs at SysTick's last wrap plus the part of the current period that
+ * has elapsed; the period is 1 ms, or the sample period while a SysTick-driven stream runs. */
+static volatile uint32_t systick_base_us;
+static volatile uint32_t systick_period_us = 1000u;
+static volatile uint32_t systick_reload = SYSTICK_RELOAD;
+
 void SysTick_Handler(void)
 {
-    ms_ticks++;
+    systick_base_us += systick_period_us;
+#ifdef SAMPLE_FROM_SYSTICK
+    if (systick_sampling) {
+        sample_isr();
+    }
+#endif
+}
+
+/* The SysTick base and the elapsed part of its period, consistently: a wrap whose interrupt
+ * has not run yet (pending, e.g. while a higher-priority handler runs) counts as well. */
+static void systick_now(uint32_t *base_out, uint32_t *elapsed_out)
+{
+    uint32_t base, v1, v2, pending;
+    do {
+        base = systick_base_us;
+        v1 = SYST_CVR;
+        pending = SCB_ICSR & SCB_ICSR_PENDSTSET;
+        v2 = SYST_CVR;
+    } while (base != systick_base_us);
+    if (pending) {
+        /* The wrap came before the pending bit was read, so v2 is after it. */
+        *base_out = base + systick_period_us;
+        *elapsed_out = systick_reload - 1u - v2;
+    } else {
+        *base_out = base;
+        *elapsed_out = systick_reload - 1u - v1;
+    }
 }
 
 uint32_t board_micros(void)
 {
-    uint32_t ms, left;
-    /* SysTick has the highest priority, so ms_ticks is current unless it changes between
-     * the two reads: then read again. */
-    do {
-        ms = ms_ticks;
-        left = SYST_CVR;
-    } while (ms != ms_ticks);
-    return ms * 1000u + (SYSTICK_RELOAD - 1u - left) / CYCLES_PER_US;
+    uint32_t base, elapsed;
+    systick_now(&base, &elapsed);
+    return base + elapsed / CYCLES_PER_US;
+}
+
+/* SysTick with a new period, continuing the µs clock from now. */
+static void systick_program(uint32_t period_us)
+{
+    uint32_t now = board_micros();
+    SYST_CSR = 0;
+    systick_base_us = now;
+    systick_period_us = period_us;
+    systick_reload = period_us * CYCLES_PER_US;
+    SYST_RVR = systick_reload - 1u;
+    SYST_CVR = 0;
+    SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE_CPU;
 }
 
 uint32_t board_cycles(void)
 {
-    uint32_t ms, left;
+    uint32_t base, elapsed;
     if (dwt_ok) {
         return DWT_CYCCNT;
     }
-    do {
-        ms = ms_ticks;
-        left = SYST_CVR;
-    } while (ms != ms_ticks);
-    return ms * SYSTICK_RELOAD + (SYSTICK_RELOAD - 1u - left);
+    systick_now(&base, &elapsed);
+    /* Wraps every 25 s: only differences over short spans are used. */
+    return base * CYCLES_PER_US + elapsed;
 }
 
 int board_cycles_from_dwt(void)
@@ -363,19 +413,22 @@ static void sample_isr_done(uint32_t c0, uint32_t late_us)
 #ifdef BOARD_LOOPBACK
 /* The sample interrupt of the loop-back build: the actuator over the period that ends now
  * under the voltage held, then its reading. */
-void TIM2_IRQHandler(void)
+static void sample_isr(void)
 {
-    uint32_t c0 = board_cycles(), now;
+    uint32_t c0 = board_cycles(), now = board_micros();
     int over;
     int32_t y;
-    if (!(TIM2_SR & TIM_SR_UIF)) {
-        return;
-    }
-    TIM2_SR = ~TIM_SR_UIF;
-    now = board_micros();
     ppy_fxplant_advance(&plant, plant_v_uv, latch.period_us);
     y = ppy_fxplant_counts(&plant, Y_PM_PER_COUNT, &over);
     sample_isr_done(c0, ppy_latch_isr(&latch, y, over, now));
+}
+
+void TIM2_IRQHandler(void)
+{
+    if (TIM2_SR & TIM_SR_UIF) {
+        TIM2_SR = ~TIM_SR_UIF;
+        sample_isr();
+    }
 }
 #else
 /* The sample interrupt: the 16 conversions the timer event started are in adc_buf. */
@@ -438,6 +491,11 @@ static void adc_dma_arm(void)
 void board_timer_start(uint32_t period_us)
 {
     board_timer_stop();
+#ifdef SAMPLE_FROM_SYSTICK
+    systick_program(period_us);
+    ppy_latch_arm(&latch, board_micros(), period_us);
+    systick_sampling = 1;
+#else
 #ifndef BOARD_LOOPBACK
     adc_dma_arm();
 #endif
@@ -455,13 +513,21 @@ void board_timer_start(uint32_t period_us)
     TIM2_CR2 = TIM_CR2_MMS_UPDATE; /* each update event starts the ADC sequence */
 #endif
     TIM2_CR1 = TIM_CR1_URS | TIM_CR1_CEN;
+#endif
 }
 
 void board_timer_stop(void)
 {
+#ifdef SAMPLE_FROM_SYSTICK
+    if (systick_sampling) {
+        systick_sampling = 0;
+        systick_program(1000u);
+    }
+#else
     TIM2_CR1 = 0;
     TIM2_DIER = 0;
     TIM2_SR = 0;
+#endif
 }
 
 int board_take_sample(uint32_t *t_us, int32_t *y, int *overrange, uint32_t *missed_before)
@@ -586,9 +652,7 @@ void board_init(void)
 
     /* SysTick highest (board_micros relies on it), then sampling, then the serial ports. */
     SCB_SHPR3 = (SCB_SHPR3 & 0x00FFFFFFu);
-    SYST_RVR = SYSTICK_RELOAD - 1u;
-    SYST_CVR = 0;
-    SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE_CPU;
+    systick_program(1000u);
 #ifdef BOARD_LOOPBACK
     nvic_enable(IRQ_TIM2, 1u);
 #else
