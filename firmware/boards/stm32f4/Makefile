@@ -3,12 +3,12 @@
 #   make TARGET=nucleo-f446re            the Nucleo-F446RE (ST-LINK's 8 MHz clock, USART2 VCP)
 #   make TARGET=stm32f405                an STM32F405 board (HSE_HZ=... for its crystal)
 #   make TARGET=stm32f405 LOOPBACK=1 QEMU=1   the image `.ci/board` boots in QEMU's netduinoplus2
-#   make test                            the host unit tests of ring.c, latch.c, fxplant.c
+#   make test                            the host unit tests of ring.c, latch.c, fxplant.c, stage.c
 #
 # Options (make variables): LOOPBACK=1 puts the fixed-point actuator model in place of the
 # ADC and DAC; QEMU=1 skips the clock tree QEMU does not model; HSE_HZ, HSE_BYPASS, BAUD and
 # the calibration Y_ZERO_SUM, Y_PM_PER_COUNT, DAC_ZERO_CODE, DAC_SPAN_UV, V_MIN_UV, V_MAX_UV,
-# SERIAL (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
+# SERIAL, and STAGE_OFF_MS (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
 
 TARGET ?= nucleo-f446re
 CROSS ?= arm-none-eabi-
@@ -41,7 +41,7 @@ ifeq ($(QEMU),1)
   DEFS += -DBOARD_QEMU
 endif
 # Calibration and link options given on the command line reach board.h.
-DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ,\
+DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ STAGE_OFF_MS,\
           $(if $($(v)),-D$(v)=$($(v))))
 ifneq ($(SERIAL),)
   DEFS += -DSERIAL='"$(SERIAL)"'
@@ -50,19 +50,30 @@ endif
 BUILD := $(ROOT)/target/firmware/stm32f4/$(VARIANT)
 WARN := -std=c99 -pedantic -Wall -Wextra -Werror -Wconversion -Wshadow
 ARCH := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft
+# -fcallgraph-info=su: each function's frame and calls, for the stack figure (stack.awk).
 CFLAGS := $(WARN) $(ARCH) -O2 -g -ffunction-sections -fdata-sections -ffreestanding \
-          -fno-common -I. -I$(CORE) $(DEFS)
+          -fno-common -fcallgraph-info=su -I. -I$(CORE) $(DEFS)
 LDFLAGS := $(ARCH) -nostartfiles --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/ppydaq.map \
            -L. -T$(LDSCRIPT)
-SRCS := startup.c board.c main.c ring.c latch.c fxplant.c $(CORE)/ppy_protocol.c
-HDRS := board.h regs.h ring.h latch.h fxplant.h $(CORE)/ppy_protocol.h
+SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c $(CORE)/ppy_protocol.c
+HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h $(CORE)/ppy_protocol.h
+
+# Entry points for the stack figure; each word of STACK_LEVELS is one interrupt priority
+# (board_init's order), alternatives separated by |; Default_Handler is every fault's.
+STACK_ROOTS := main SysTick_Handler TIM2_IRQHandler DMA2_Stream0_IRQHandler USART2_IRQHandler \
+               USART1_IRQHandler Default_Handler
+STACK_LEVELS := SysTick_Handler TIM2_IRQHandler|DMA2_Stream0_IRQHandler USART2_IRQHandler \
+                USART1_IRQHandler Default_Handler
 
 all: $(BUILD)/ppydaq.bin $(BUILD)/ppydaq.hex
 	$(SIZE) $(BUILD)/ppydaq.elf
+	@echo "stack, worst path of static frames (at least 4 KiB are kept free for it, sections.ld):"
+	@awk -v roots="$(STACK_ROOTS)" -v levels="$(STACK_LEVELS)" -f stack.awk $(BUILD)/*.ci
 
 # Rebuilt whenever the options may have changed: the variant directory holds one set.
-$(BUILD)/ppydaq.elf: $(SRCS) $(HDRS) $(LDSCRIPT) sections.ld Makefile FORCE
+$(BUILD)/ppydaq.elf: $(SRCS) $(HDRS) $(LDSCRIPT) sections.ld stack.awk Makefile FORCE
 	mkdir -p $(BUILD)
+	rm -f $(BUILD)/*.ci
 	$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(SRCS)
 
 $(BUILD)/ppydaq.bin: $(BUILD)/ppydaq.elf
@@ -78,7 +89,7 @@ flash: $(BUILD)/ppydaq.bin
 HOST_BUILD := $(ROOT)/target/firmware/stm32f4/host
 test:
 	mkdir -p $(HOST_BUILD)
-	$(HOSTCC) $(WARN) -O2 -I. -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c -lm
+	$(HOSTCC) $(WARN) -O2 -I. -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c -lm
 	$(HOST_BUILD)/test_board
 
 FORCE:

@@ -42,6 +42,7 @@ static ppy_ring_t rx_ring, tx_ring, dbg_ring;
 static ppy_latch_t latch;
 static volatile uint32_t isr_max_cycles, isr_late_max_us, rx_overruns, rx_line_errors,
     adc_faults;
+static volatile uint32_t isr_cycles_total; /* wraps; main.c takes differences */
 static int dwt_ok, on_hse;
 static uint32_t reset_flags;
 
@@ -243,6 +244,24 @@ int board_cycles_from_dwt(void)
     return dwt_ok;
 }
 
+/* Two reads of the cycle counter around a loop of exactly 2n instructions (subs, bne), with
+ * interrupts masked: the difference of two n says what one instruction counts, the rest is
+ * what a measurement itself costs. */
+uint32_t board_cycles_of_loop(uint32_t n)
+{
+    uint32_t c0, c1;
+    __asm__ __volatile__("cpsid i" ::: "memory");
+    c0 = board_cycles();
+    __asm__ __volatile__("1: subs %0, %0, #1\n\t"
+                         "bne 1b"
+                         : "+r"(n)
+                         :
+                         : "cc");
+    c1 = board_cycles();
+    __asm__ __volatile__("cpsie i" ::: "memory");
+    return c1 - c0;
+}
+
 static void cycles_init(void)
 {
     uint32_t a, i;
@@ -402,6 +421,7 @@ int board_sensor_alarm(void)
 static void sample_isr_done(uint32_t c0, uint32_t late_us)
 {
     uint32_t c = board_cycles() - c0;
+    isr_cycles_total += c;
     if (c > isr_max_cycles) {
         isr_max_cycles = c;
     }
@@ -579,10 +599,20 @@ void board_fault_handler(void)
     fail_safe_reset();
 }
 
+uint32_t board_isr_cycles_total(void)
+{
+    return isr_cycles_total;
+}
+
 void board_stats(board_stats_t *out)
 {
+    __asm__ __volatile__("cpsid i" ::: "memory");
     out->isr_max_cycles = isr_max_cycles;
     out->isr_late_max_us = isr_late_max_us;
+    /* The worst cases start again: each stats line covers the time since the one before. */
+    isr_max_cycles = 0;
+    isr_late_max_us = 0;
+    __asm__ __volatile__("cpsie i" ::: "memory");
     out->latch_missed = latch.missed_total;
     out->rx_overruns = rx_overruns + rx_ring.dropped;
     out->rx_line_errors = rx_line_errors;

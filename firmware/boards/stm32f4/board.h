@@ -70,6 +70,16 @@
 #ifndef SERIAL
 #define SERIAL "PPY-STM32F4"
 #endif
+/* The power stage (stage.h): on at START once the DAC has held 0 V for STAGE_SETTLE_US; off
+ * when streaming has stopped and the DAC has held 0 V for STAGE_OFF_MS (the stage brings the
+ * actuator to 0 V first; about one time constant of the trilayer's slow pole, 1/0.558 s). */
+#define STAGE_SETTLE_US 1000u
+#ifndef STAGE_OFF_MS
+#define STAGE_OFF_MS 2000
+#endif
+#if STAGE_OFF_MS < 0 || STAGE_OFF_MS > 1000000
+#error "STAGE_OFF_MS must be 0 ... 1000000 (ms)"
+#endif
 
 /* Pins (both targets; on the Nucleo's Arduino header in brackets):
  *   PA2  USART2 TX -> host          PA3  USART2 RX <- host      (ST-LINK VCP)
@@ -106,17 +116,22 @@ void board_idle(void);
 /* Cycle counts of the sample interrupt and of the loop's frame handling (the worst so far). */
 uint32_t board_cycles(void);
 int board_cycles_from_dwt(void); /* 1: DWT CYCCNT, 0: SysTick (QEMU models no DWT) */
+/* The counter's difference around a loop of 2n instructions, the two reads included. */
+uint32_t board_cycles_of_loop(uint32_t n);
+/* The sum of every sample interrupt's count (wraps): what it took out of a span of the loop. */
+uint32_t board_isr_cycles_total(void);
 
 /* Counters for the debug port's statistics. */
 typedef struct {
-    uint32_t isr_max_cycles;   /* the sample interrupt, entry to exit */
-    uint32_t isr_late_max_us;  /* how late after the timer event it latched */
+    uint32_t isr_max_cycles;   /* the sample interrupt, entry to exit (since the last call) */
+    uint32_t isr_late_max_us;  /* how late after the timer event it latched (since the last call) */
     uint32_t latch_missed;     /* readings the loop took too late to keep */
     uint32_t rx_overruns;      /* host bytes lost in the USART (ORE) or the RX ring */
     uint32_t rx_line_errors;   /* framing and noise errors */
     uint32_t tx_dropped;       /* bytes of frames dropped for a full TX ring */
     uint32_t adc_faults;       /* ADC overruns and DMA errors */
 } board_stats_t;
+/* The counters; the two worst cases start again at zero. */
 void board_stats(board_stats_t *out);
 
 /* The oldest reading the sample interrupt latched (latch.h): 1 if one was waiting. */

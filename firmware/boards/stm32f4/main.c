@@ -7,6 +7,10 @@
  */
 #include "board.h"
 #include "ppy_protocol.h"
+#include "stage.h"
+
+#define STRINGIFY_(x) #x
+#define STRINGIFY(x) STRINGIFY_(x)
 
 #define FW_MAJOR 1u
 #define FW_MINOR 0u
@@ -27,7 +31,20 @@ static const ppy_identity_t ID = {
 
 static ppy_device_t dev;
 static ppy_rx_t rx;
-static uint32_t frame_max_cycles, sample_max_cycles, samples_sent, samples_unsent;
+static ppy_stage_t stage;
+/* The worst case of turning a reading into its SAMPLE frame (the core's tick, the encoding,
+ * the frame into the TX ring), since the last stats line, without the sample interrupt. */
+static uint32_t sample_max_cycles, samples_sent, samples_unsent;
+
+/* The worst case, in cycles, of handling one received frame (its delimiter: decode, CRC, the
+ * core's action, the answer into the TX ring), by type since the last stats line; index 0 is
+ * every frame the decoder rejected or that is not a host frame. The sample interrupt's own
+ * time in between is not counted (isr_max is). */
+#define FRAME_KINDS 7u
+static const char *const FRAME_KIND_NAME[FRAME_KINDS] = {
+    "other", "HELLO", "CONFIGURE", "START", "STOP", "SET_VOLTAGE", "HEARTBEAT",
+};
+static uint32_t frame_max_cycles[FRAME_KINDS];
 
 /* ------------------------------------------------------------------ debug text */
 
@@ -62,8 +79,8 @@ static char *put_i32(char *p, int32_t v)
     return put_u32(p, (uint32_t)v);
 }
 
-/* "t=<µs> <what> dac_uv=<held> enable=<0|1>" */
-static void log_state(const char *what, int enabled)
+/* "t=<µs> <what> dac_uv=<what the DAC holds> enable=<the stage's enable pin>" */
+static void log_state(const char *what)
 {
     char line[160], *p = line;
     p = put_str(p, "t=");
@@ -71,25 +88,32 @@ static void log_state(const char *what, int enabled)
     p = put_str(p, " ");
     p = put_str(p, what);
     p = put_str(p, " dac_uv=");
-    p = put_i32(p, ppy_device_dac_uv(&dev));
+    p = put_i32(p, stage.dac_uv);
     p = put_str(p, " enable=");
-    p = put_u32(p, (uint32_t)(enabled != 0));
+    p = put_u32(p, (uint32_t)(stage.enabled != 0));
     p = put_str(p, "\r\n");
     *p = '\0';
     board_debug(line);
 }
 
+/* Two lines: the worst cases since the last stats line (they then start again) and the
+ * counters since reset; then the worst frame of each type. */
 static void log_stats(void)
 {
     board_stats_t s;
     char line[320], *p = line;
+    uint32_t frame_max = 0;
+    unsigned k;
     board_stats(&s);
+    for (k = 0; k < FRAME_KINDS; k++) {
+        frame_max = frame_max_cycles[k] > frame_max ? frame_max_cycles[k] : frame_max;
+    }
     p = put_str(p, "stats cycles=");
     p = put_str(p, board_cycles_from_dwt() ? "dwt" : "systick");
     p = put_str(p, " isr_max=");
     p = put_u32(p, s.isr_max_cycles);
     p = put_str(p, " frame_max=");
-    p = put_u32(p, frame_max_cycles);
+    p = put_u32(p, frame_max);
     p = put_str(p, " sample_max=");
     p = put_u32(p, sample_max_cycles);
     p = put_str(p, " late_max_us=");
@@ -111,6 +135,38 @@ static void log_stats(void)
     p = put_str(p, "\r\n");
     *p = '\0';
     board_debug(line);
+
+    p = put_str(line, "frame_max");
+    for (k = 0; k < FRAME_KINDS; k++) {
+        p = put_str(p, " ");
+        p = put_str(p, FRAME_KIND_NAME[k]);
+        p = put_str(p, "=");
+        p = put_u32(p, frame_max_cycles[k]);
+        frame_max_cycles[k] = 0;
+    }
+    p = put_str(p, "\r\n");
+    *p = '\0';
+    board_debug(line);
+    sample_max_cycles = 0;
+}
+
+/* How the cycle counter relates to instructions (board_cycles_of_loop), for the debug port:
+ * on a board the CPI of a tight loop, in QEMU with -icount the counts an instruction makes. */
+static void log_cycle_calibration(void)
+{
+    static const uint32_t loops[] = {100u, 1000u, 5000u};
+    char line[120], *p = line;
+    unsigned i;
+    p = put_str(p, "cycle calibration:");
+    for (i = 0; i < sizeof loops / sizeof loops[0]; i++) {
+        p = put_str(p, " ");
+        p = put_u32(p, 2u * loops[i]);
+        p = put_str(p, " instructions=");
+        p = put_u32(p, board_cycles_of_loop(loops[i]));
+    }
+    p = put_str(p, "\r\n");
+    *p = '\0';
+    board_debug(line);
 }
 
 /* ------------------------------------------------------------------ the loop */
@@ -122,6 +178,37 @@ static int send(const ppy_frame_t *f)
     /* A full transmit ring drops the whole frame: the sequence number still counts, the host
      * sees the gap, and the loop never waits for a host that stopped reading. */
     return board_tx(wire, n);
+}
+
+/* One received byte into the core; at a delimiter the frame is handled (this is
+ * ppy_device_rx_byte spelled out, to know the frame's type for its timing). */
+static void on_byte(uint8_t byte, const char **stop_why)
+{
+    uint32_t c0 = board_cycles(), isr0 = board_isr_cycles_total(), c;
+    ppy_frame_t in, out;
+    int r = ppy_rx_push(&rx, byte, &in), answer = 0;
+    unsigned kind = 0;
+    if (r == 0) {
+        return; /* a byte stored, or an empty frame */
+    }
+    if (r == 1) {
+        answer = ppy_device_on_frame(&dev, board_micros(), &in, &out);
+        kind = in.type < FRAME_KINDS ? in.type : 0u;
+    } else if (r == PPY_REJ_UNKNOWN || r == PPY_REJ_LENGTH) {
+        answer = ppy_device_on_malformed(&dev, rx.bad_type, rx.bad_len, &out);
+    } else {
+        ppy_device_on_bad_frame(&dev);
+    }
+    if (answer) {
+        (void)send(&out);
+    }
+    c = (board_cycles() - c0) - (board_isr_cycles_total() - isr0);
+    frame_max_cycles[kind] = c > frame_max_cycles[kind] ? c : frame_max_cycles[kind];
+    if (answer && out.type == PPY_ACK && out.u.ack_of == PPY_STOP) {
+        *stop_why = "stopped by STOP";
+    } else if (answer && out.type == PPY_ID) {
+        *stop_why = "stopped by HELLO (new session)";
+    }
 }
 
 static void settle_us(uint32_t us)
@@ -140,10 +227,10 @@ int main(void)
     int32_t dac = 0;
     const char *stop_why = "stopped";
 
-    board_init();
-    board_dac_write_uv(0);
-    settle_us(1000u); /* the DAC and the stage's input settle at 0 V before the stage is on */
-    board_output_enable(1);
+    board_init(); /* the stage's enable low, the DAC at 0 V */
+    ppy_stage_init(&stage, board_micros(), STAGE_SETTLE_US, (uint32_t)STAGE_OFF_MS * 1000u);
+    /* The DAC and the stage's input settle at 0 V before any START can switch the stage on. */
+    settle_us(STAGE_SETTLE_US);
     board_debug("ppybench DAQ " SERIAL ", protocol v1 (rev 1.1), " BOARD_NAME "\r\n");
     board_debug(board_on_hse() ? "clock: HSE, 168 MHz\r\n"
                                : "clock: HSE did not start, on the HSI (1 %), 168 MHz\r\n");
@@ -151,9 +238,10 @@ int main(void)
     board_debug(board_reset_cause());
     board_debug(board_cycles_from_dwt() ? "\r\ncycles: DWT CYCCNT\r\n"
                                         : "\r\ncycles: SysTick (no DWT cycle counter)\r\n");
+    log_cycle_calibration();
     ppy_device_init(&dev, &ID);
     ppy_rx_init(&rx);
-    log_state("idle 0V", 1);
+    log_state("idle 0V, output stage off");
 
     for (;;) {
         uint32_t t_us, missed;
@@ -161,25 +249,11 @@ int main(void)
         int over;
 
         while (board_rx(&byte)) {
-            uint32_t c0 = board_cycles();
-            int answer = ppy_device_rx_byte(&dev, &rx, byte, board_micros(), &out);
-            if (answer) {
-                (void)send(&out);
-            }
-            if (byte == 0u) {
-                /* The delimiter is where a frame is decoded, checked and acted on. */
-                uint32_t c = board_cycles() - c0;
-                frame_max_cycles = c > frame_max_cycles ? c : frame_max_cycles;
-                if (answer && out.type == PPY_ACK && out.u.ack_of == PPY_STOP) {
-                    stop_why = "stopped by STOP";
-                } else if (answer && out.type == PPY_ID) {
-                    stop_why = "stopped by HELLO (new session)";
-                }
-            }
+            on_byte(byte, &stop_why);
         }
 
         while (board_take_sample(&t_us, &y, &over, &missed)) {
-            uint32_t c0 = board_cycles(), c;
+            uint32_t c0 = board_cycles(), isr0 = board_isr_cycles_total(), c;
             uint32_t period = ppy_device_period_us(&dev);
             /* Readings the latch could not keep still take their sequence numbers (the host
              * sees the gap); their frames are not sent. */
@@ -203,7 +277,7 @@ int main(void)
                     stop_why = "stopped by the watchdog: 1 s without SET_VOLTAGE";
                 }
             }
-            c = board_cycles() - c0;
+            c = (board_cycles() - c0) - (board_isr_cycles_total() - isr0);
             sample_max_cycles = c > sample_max_cycles ? c : sample_max_cycles;
         }
 
@@ -217,14 +291,22 @@ int main(void)
             stop_why = "stopped: sensor alarm";
         }
 
-        if (ppy_device_dac_uv(&dev) != dac) {
-            dac = ppy_device_dac_uv(&dev);
+        /* A step changes the enable or the DAC, never both: the enable only ever changes
+         * with the DAC at 0 V. */
+        if (ppy_stage_step(&stage, board_micros(), ppy_device_streaming(&dev),
+                           ppy_device_dac_uv(&dev))) {
+            board_output_enable(stage.enabled);
+            log_state(stage.enabled ? "output stage on at 0V"
+                                    : "output stage off: 0V held " STRINGIFY(STAGE_OFF_MS) " ms");
+        }
+        if (stage.dac_uv != dac) {
+            dac = stage.dac_uv;
             board_dac_write_uv(dac);
         }
         if (dev.wd_tripped != tripped) {
             tripped = dev.wd_tripped;
             if (tripped) {
-                log_state("watchdog 0V: 100 ms without SET_VOLTAGE", 1);
+                log_state("watchdog 0V: 100 ms without SET_VOLTAGE");
             }
         }
         if (ppy_device_streaming(&dev) != streaming) {
@@ -233,11 +315,11 @@ int main(void)
                 board_timer_start(ppy_device_period_us(&dev));
                 board_led(1);
                 stop_why = "stopped";
-                log_state("streaming", 1);
+                log_state("streaming");
             } else {
                 board_timer_stop();
                 board_led(0);
-                log_state(stop_why, 1);
+                log_state(stop_why);
                 log_stats();
             }
         }

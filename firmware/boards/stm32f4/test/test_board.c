@@ -1,11 +1,13 @@
 /*
  * Host unit tests of the STM32F4 port's hardware-independent parts: the ring buffers, the
- * sample-time latch and the fixed-point actuator of the loop-back build.
+ * sample-time latch, the fixed-point actuator of the loop-back build and the power stage's
+ * enable sequencing.
  *   make -C firmware/boards/stm32f4 test
  */
 #include "fxplant.h"
 #include "latch.h"
 #include "ring.h"
+#include "stage.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -286,6 +288,97 @@ static void test_fx_symmetry_limits_and_counts(void)
     CHECK(ppy_fxplant_counts(&big, 10000, &over) == -10000 && over);
 }
 
+/* ------------------------------------------------------------------ stage */
+
+#define SETTLE_US 1000u
+#define OFF_AFTER_US 2000000u
+
+static void test_stage_on_at_start_only_with_the_dac_settled_at_zero(void)
+{
+    ppy_stage_t s;
+    ppy_stage_init(&s, 0, SETTLE_US, OFF_AFTER_US);
+    CHECK(!ppy_stage_step(&s, 10, 0, 0) && !s.enabled && s.dac_uv == 0); /* idle: off */
+    /* START (and a SET_VOLTAGE in the same burst) before the DAC has held 0 V for 1 ms. */
+    CHECK(!ppy_stage_step(&s, 500, 1, 700000) && !s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 999, 1, 700000) && !s.enabled && s.dac_uv == 0);
+    /* On, with the DAC still at 0 V in that pass; the voltage follows on the next. */
+    CHECK(ppy_stage_step(&s, 1000, 1, 700000) && s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 1001, 1, 700000) && s.enabled && s.dac_uv == 700000);
+    CHECK(!ppy_stage_step(&s, 1002, 1, -300000) && s.enabled && s.dac_uv == -300000);
+}
+
+static void test_stage_off_once_the_dac_has_held_zero(void)
+{
+    ppy_stage_t s;
+    ppy_stage_init(&s, 0, SETTLE_US, OFF_AFTER_US);
+    (void)ppy_stage_step(&s, 5000, 1, 0);
+    (void)ppy_stage_step(&s, 6000, 1, 900000);
+    CHECK(s.enabled && s.dac_uv == 900000);
+    /* STOP: 0 V at once, the stage still on and holding it. */
+    CHECK(!ppy_stage_step(&s, 10000, 0, 0) && s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 10000 + OFF_AFTER_US - 1u, 0, 0) && s.enabled && s.dac_uv == 0);
+    CHECK(ppy_stage_step(&s, 10000 + OFF_AFTER_US, 0, 0) && !s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 20000000, 0, 0) && !s.enabled);
+    /* The next START: the DAC has held 0 V for long, the stage comes on in one pass. */
+    CHECK(ppy_stage_step(&s, 30000000, 1, 400000) && s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 30000001, 1, 400000) && s.dac_uv == 400000);
+}
+
+static void test_stage_stays_on_through_a_quick_restart_and_the_watchdogs_zero(void)
+{
+    ppy_stage_t s;
+    ppy_stage_init(&s, 0, SETTLE_US, OFF_AFTER_US);
+    (void)ppy_stage_step(&s, 2000, 1, 0);
+    (void)ppy_stage_step(&s, 3000, 1, 500000);
+    (void)ppy_stage_step(&s, 4000, 0, 0);              /* STOP */
+    CHECK(!ppy_stage_step(&s, 500000, 1, 600000) && s.enabled); /* START within the delay */
+    CHECK(s.dac_uv == 600000);
+    /* The protocol watchdog's 0 V while streaming: the stage holds it, on. */
+    CHECK(!ppy_stage_step(&s, 600000, 1, 0) && s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 600000 + 3u * OFF_AFTER_US, 1, 0) && s.enabled);
+    /* Its stop after that: 0 V has been held longer than the delay, so off at once. */
+    CHECK(ppy_stage_step(&s, 600000 + 3u * OFF_AFTER_US + 1u, 0, 0) && !s.enabled);
+}
+
+static void test_stage_enable_changes_only_at_zero_volts(void)
+{
+    ppy_stage_t s;
+    uint32_t now = 0xFFFF0000u, k, changes = 0, on_passes = 0; /* across the clock's wrap */
+    srand(7);
+    ppy_stage_init(&s, now, SETTLE_US, OFF_AFTER_US);
+    for (k = 0; k < 200000u; k++) {
+        int32_t before = s.dac_uv;
+        /* ~3 s of streaming with brief stops in it, then ~3 s idle, and so on. */
+        int streaming = (k / 3000u) % 2u == 0u && rand() % 50 != 0;
+        int32_t want = streaming && rand() % 4 != 0 ? rand() % 4000001 - 2000000 : 0;
+        int changed;
+        now += (uint32_t)(rand() % 2000);
+        changed = ppy_stage_step(&s, now, streaming, want);
+        if (changed) {
+            changes++;
+            CHECK(before == 0 && s.dac_uv == 0);
+        }
+        CHECK(s.enabled || s.dac_uv == 0);
+        CHECK(streaming || s.dac_uv == 0);
+        on_passes += s.enabled ? 1u : 0u;
+    }
+    CHECK(changes > 10u && on_passes > 1000u && on_passes < 200000u); /* both states seen */
+}
+
+static void test_stage_after_an_idle_longer_than_the_clock_wraps(void)
+{
+    ppy_stage_t s;
+    uint32_t now = 0, k;
+    ppy_stage_init(&s, now, SETTLE_US, OFF_AFTER_US);
+    /* Idle for 2^32 µs and 0.5 ms: a plain difference on the wrapping clock would say 0.5 ms. */
+    for (k = 0; k < 4294u; k++) {
+        now += 1000000u;
+        (void)ppy_stage_step(&s, now, 0, 0);
+    }
+    now += 967296u + 500u;
+    CHECK(ppy_stage_step(&s, now, 1, 0) && s.enabled);
+}
+
 int main(void)
 {
     test_ring_sizes();
@@ -300,6 +393,11 @@ int main(void)
     test_fx_follows_the_model();
     test_fx_periods_that_are_not_whole_steps();
     test_fx_symmetry_limits_and_counts();
+    test_stage_on_at_start_only_with_the_dac_settled_at_zero();
+    test_stage_off_once_the_dac_has_held_zero();
+    test_stage_stays_on_through_a_quick_restart_and_the_watchdogs_zero();
+    test_stage_enable_changes_only_at_zero_volts();
+    test_stage_after_an_idle_longer_than_the_clock_wraps();
     printf("%d passed, %d failed\n", checks - failures, failures);
     return failures == 0 ? 0 : 1;
 }

@@ -1,0 +1,41 @@
+#include "stage.h"
+
+void ppy_stage_init(ppy_stage_t *s, uint32_t now_us, uint32_t settle_us, uint32_t off_after_us)
+{
+    s->enabled = 0;
+    s->dac_uv = 0;
+    s->zero_since_us = now_us;
+    s->settle_us = settle_us;
+    s->off_after_us = off_after_us;
+}
+
+/* How long the DAC has held 0 V; 0 while it holds anything else. */
+static uint32_t zero_for_us(const ppy_stage_t *s, uint32_t now_us)
+{
+    return s->dac_uv == 0 ? now_us - s->zero_since_us : 0u;
+}
+
+int ppy_stage_step(ppy_stage_t *s, uint32_t now_us, int streaming, int32_t want_uv)
+{
+    int32_t dac = s->dac_uv;
+    int was = s->enabled;
+    if (streaming) {
+        if (s->enabled) {
+            dac = want_uv;
+        } else if (zero_for_us(s, now_us) >= s->settle_us) {
+            s->enabled = 1; /* the DAC stays at 0 V for this pass */
+        }
+    } else if (dac != 0) {
+        dac = 0; /* the stage brings the actuator to 0 V before it goes off */
+    } else if (s->enabled && zero_for_us(s, now_us) >= s->off_after_us) {
+        s->enabled = 0;
+    }
+    if (dac == 0 && s->dac_uv != 0) {
+        s->zero_since_us = now_us;
+    } else if (zero_for_us(s, now_us) > PPY_STAGE_ZERO_CAP_US) {
+        /* Held long enough for any limit: keep the span short of the clock's wrap. */
+        s->zero_since_us = now_us - PPY_STAGE_ZERO_CAP_US;
+    }
+    s->dac_uv = dac;
+    return s->enabled != was;
+}

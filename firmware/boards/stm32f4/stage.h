@@ -1,0 +1,33 @@
+/*
+ * The power stage's enable, sequenced with the DAC. The stage is switched on only when
+ * streaming starts and only while the DAC holds 0 V (and has for settle_us); once streaming
+ * stops (STOP, a new HELLO, the protocol watchdog's stop, a sensor fault) the DAC goes to 0 V
+ * at once and the stage is switched off when it has held 0 V for off_after_us, so the stage
+ * first brings the actuator to 0 V and is then left off while the device is idle. While the
+ * stage is off the DAC holds 0 V whatever the core asks, and no step changes the enable and
+ * the DAC together: the enable only ever changes with the DAC at 0 V, whatever order the
+ * board applies them in. Pure logic; host-tested in test/test_board.c.
+ */
+#ifndef PPY_STAGE_H
+#define PPY_STAGE_H
+
+#include <stdint.h>
+
+/* settle_us and off_after_us are at most this (about 17 minutes). */
+#define PPY_STAGE_ZERO_CAP_US 0x40000000u
+
+typedef struct {
+    int enabled;            /* the enable pin */
+    int32_t dac_uv;         /* what the DAC is to hold */
+    uint32_t zero_since_us; /* since when it has held 0 V (valid while dac_uv == 0) */
+    uint32_t settle_us;
+    uint32_t off_after_us;
+} ppy_stage_t;
+
+/* Stage off, DAC at 0 V since now_us. */
+void ppy_stage_init(ppy_stage_t *s, uint32_t now_us, uint32_t settle_us, uint32_t off_after_us);
+/* One pass of the loop: whether the core streams and the voltage it holds, at now_us (the
+ * wrapping µs clock). Updates s->enabled and s->dac_uv; returns 1 if the enable changed. */
+int ppy_stage_step(ppy_stage_t *s, uint32_t now_us, int streaming, int32_t want_uv);
+
+#endif
