@@ -3,10 +3,23 @@
 //! `--set`); whatever the profile ranges (`docs/profile-ranges.md`) accept gives finite models,
 //! a simulated trilayer that builds and a run that ends with finite figures.
 //!
-//! Cases per property: `PROPTEST_CASES` if set (for a long campaign), a modest default
-//! otherwise so that the suite stays fast.
+//! Also the log reader on mutated logs (`properties/log.rs`, its memory counted by
+//! `properties/alloc.rs`) and protocol v1 on arbitrary bytes: the stream decoder, the device
+//! core, the host driver and the corpus the C core is fed (`properties/serial.rs`).
+//!
+//! Cases per property: `PROPTEST_CASES` if set (for a long campaign, `scripts/fuzz-campaign`),
+//! a modest default otherwise so that the suite stays fast.
 
+#[path = "properties/alloc.rs"]
+mod alloc;
 mod common;
+#[path = "properties/log.rs"]
+mod log;
+#[path = "properties/serial.rs"]
+mod serial;
+
+#[global_allocator]
+static COUNTING: alloc::Counting = alloc::Counting;
 
 use std::path::PathBuf;
 
@@ -33,6 +46,36 @@ fn config(default: u32) -> Config {
         cases,
         failure_persistence: None,
         ..Config::default()
+    }
+}
+
+/// `test` on `cases.cases` cases of `strategy` (a runner of its own: a `TestRunner` counts
+/// its cases over every `run`, so a second `run` on one runner would run none), failing the
+/// test with the (shrunk) case. With `PPY_FUZZ_REPORT` set it prints `fuzz-report: LABEL
+/// cases=N secs=S failed=F` (for `scripts/fuzz-campaign`).
+fn run<S: Strategy>(
+    cases: Config,
+    label: &str,
+    strategy: &S,
+    test: impl Fn(S::Value) -> Result<(), TestCaseError>,
+) {
+    let mut runner = TestRunner::new(cases);
+    let cases = std::sync::atomic::AtomicU64::new(0);
+    let began = std::time::Instant::now();
+    let result = runner.run(strategy, |v| {
+        cases.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        test(v)
+    });
+    if std::env::var_os("PPY_FUZZ_REPORT").is_some() {
+        eprintln!(
+            "fuzz-report: {label} cases={} secs={:.3} failed={}",
+            cases.into_inner(),
+            began.elapsed().as_secs_f64(),
+            result.is_err() as u8
+        );
+    }
+    if let Err(e) = result {
+        panic!("{label}: {e}");
     }
 }
 
@@ -140,26 +183,32 @@ fn profile_text() -> impl Strategy<Value = String> {
 #[test]
 fn profile_text_is_read_or_refused_by_line_or_field() {
     let paths = known_paths();
-    let mut runner = TestRunner::new(config(256));
-    runner
-        .run(&profile_text(), |text| {
+    let cases = config(256);
+    run(
+        cases.clone(),
+        "profile: profile-like text",
+        &profile_text(),
+        |text| {
             if let Err(e) = Profile::from_toml(&text, "prop.toml") {
                 let msg = format!("{e:#}");
                 prop_assert!(names_a_line_or_field(&msg, &paths), "{text:?}\n→ {msg}");
             }
             Ok(())
-        })
-        .unwrap();
+        },
+    );
     // Arbitrary text, too.
-    runner
-        .run(&any::<String>(), |text| {
+    run(
+        cases.clone(),
+        "profile: arbitrary text",
+        &any::<String>(),
+        |text| {
             if let Err(e) = Profile::from_toml(&text, "prop.toml") {
                 let msg = format!("{e:#}");
                 prop_assert!(names_a_line_or_field(&msg, &paths), "{text:?}\n→ {msg}");
             }
             Ok(())
-        })
-        .unwrap();
+        },
+    );
 }
 
 /// A valid profile with one value replaced (every key sits on its own line of the resolved
@@ -175,8 +224,11 @@ fn mutated_valid_profiles_are_accepted_finite_or_refused_by_line() {
         any::<prop::sample::Index>(),
         value_text(),
     );
-    TestRunner::new(config(256))
-        .run(&strategy, |(text, which, value)| {
+    run(
+        config(256),
+        "profile: one value of a valid profile replaced",
+        &strategy,
+        |(text, which, value)| {
             let lines: Vec<&str> = text.lines().collect();
             let settable: Vec<usize> = (0..lines.len())
                 .filter(|&i| lines[i].contains(" = "))
@@ -202,8 +254,8 @@ fn mutated_valid_profiles_are_accepted_finite_or_refused_by_line() {
                 }
             }
             Ok(())
-        })
-        .unwrap();
+        },
+    );
 }
 
 /// `--set` arguments: arbitrary text, and known keys with any value. Never a panic; an error
@@ -232,15 +284,25 @@ fn set_arguments_are_applied_or_refused_naming_the_set() {
         }
         Ok(())
     };
-    let mut runner = TestRunner::new(config(256));
-    runner.run(&any::<String>(), |set| check(&set)).unwrap();
+    let cases = config(256);
+    run(
+        cases.clone(),
+        "--set: arbitrary text",
+        &any::<String>(),
+        |set| check(&set),
+    );
     let keys: Vec<String> = every_key().into_iter().map(|(k, _)| k).collect();
     let structured = (
         prop::sample::select(keys),
         prop_oneof![4 => value_text(), 1 => any::<String>()],
     )
         .prop_map(|(k, v)| format!("{k}={v}"));
-    runner.run(&structured, |set| check(&set)).unwrap();
+    run(
+        cases.clone(),
+        "--set: known keys, any value",
+        &structured,
+        |set| check(&set),
+    );
 }
 
 fn spec_text() -> impl Strategy<Value = String> {
@@ -269,24 +331,34 @@ fn signal_specs_round_trip_through_their_text() {
         }
         Ok(())
     };
-    let mut runner = TestRunner::new(config(256));
-    runner.run(&spec_text(), |s| round_trip(&s)).unwrap();
-    runner.run(&any::<String>(), |s| round_trip(&s)).unwrap();
+    let cases = config(256);
+    run(cases.clone(), "signal: SPEC-like text", &spec_text(), |s| {
+        round_trip(&s)
+    });
+    run(
+        cases.clone(),
+        "signal: arbitrary text",
+        &any::<String>(),
+        |s| round_trip(&s),
+    );
 }
 
 /// A duration parses to a finite number of seconds > 0 — the number times its unit — or is
 /// refused; never a panic.
 #[test]
 fn durations_are_finite_positive_seconds_or_refused() {
-    let mut runner = TestRunner::new(config(256));
-    runner
-        .run(&any::<String>(), |text| {
+    let cases = config(256);
+    run(
+        cases.clone(),
+        "duration: arbitrary text",
+        &any::<String>(),
+        |text| {
             if let Ok(s) = parse_duration(&text) {
                 prop_assert!(s.is_finite() && s > 0.0, "{text:?} → {s}");
             }
             Ok(())
-        })
-        .unwrap();
+        },
+    );
     let unit = prop::sample::select(vec![
         ("", 1.0),
         ("s", 1.0),
@@ -294,8 +366,11 @@ fn durations_are_finite_positive_seconds_or_refused() {
         ("m", 60.0),
         ("h", 3600.0),
     ]);
-    runner
-        .run(&(number_text(), unit), |(n, (u, scale))| {
+    run(
+        cases.clone(),
+        "duration: numbers and units",
+        &(number_text(), unit),
+        |(n, (u, scale))| {
             let text = format!("{n}{u}");
             let want = n.trim().parse::<f64>().ok().map(|x| x * scale);
             match parse_duration(&text) {
@@ -309,8 +384,8 @@ fn durations_are_finite_positive_seconds_or_refused() {
                 ),
             }
             Ok(())
-        })
-        .unwrap();
+        },
+    );
 }
 
 /// A value drawn from a numeric row of `docs/profile-ranges.md`: log-uniform over a range
@@ -361,8 +436,11 @@ fn draws(n: usize) -> impl Strategy<Value = Vec<(f64, u8)>> {
 fn actuators_within_the_ranges_give_finite_models_and_a_plant() {
     let rows = numeric_rows();
     let strategy = (draws(rows.len()), any::<bool>());
-    TestRunner::new(config(64))
-        .run(&strategy, |(draws, cm_given)| {
+    run(
+        config(64),
+        "actuator within the ranges: model and plant",
+        &strategy,
+        |(draws, cm_given)| {
             let mut sets = drawn_sets(
                 &rows,
                 &["actuator.", "sim.", "plant.sample_rate_hz"],
@@ -402,8 +480,8 @@ fn actuators_within_the_ranges_give_finite_models_and_a_plant() {
                 return Err(TestCaseError::fail(format!("{sets:?}: {e:#}")));
             }
             Ok(())
-        })
-        .unwrap();
+        },
+    );
 }
 
 /// What a run logged: (t, y_m, y) of every sample.
@@ -433,8 +511,11 @@ fn profiles_within_the_ranges_run_to_a_finite_end() {
         any::<bool>(),
     );
     let case = std::sync::atomic::AtomicUsize::new(0);
-    TestRunner::new(config(24))
-        .run(&strategy, |(draws, kind, duration, trace)| {
+    run(
+        config(24),
+        "profile within the ranges: a short run",
+        &strategy,
+        |(draws, kind, duration, trace)| {
             let case = case.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let mut sets = drawn_sets(&rows, &[""], &draws);
             // The checks across keys, then a short run with its own metrics spacing.
@@ -565,6 +646,6 @@ fn profiles_within_the_ranges_run_to_a_finite_end() {
                 }
             }
             Ok(())
-        })
-        .unwrap();
+        },
+    );
 }

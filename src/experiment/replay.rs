@@ -38,15 +38,63 @@ pub fn log_profile(header: &LogHeader) -> Result<Profile> {
 /// Open a log for replay: its reader and the profile it ran with (errors name the file).
 pub fn open_log(path: &std::path::Path, lenient: bool) -> Result<(LogReader, Profile)> {
     let reader = LogReader::open(path, lenient)?;
-    let profile = log_profile(reader.header()).with_context(|| path.display().to_string())?;
+    let profile = log_profile(reader.header()).map_err(|e| at_file_line(path, e))?;
     Ok((reader, profile))
+}
+
+/// How profile errors name the header's profile (`PROFILE_HEADER:LINE:…`, LINE counted in
+/// the profile's own text).
+const PROFILE_HEADER: &str = "the log's profile header";
+
+/// A profile error as `FILE:LINE: …` with the line of the log it is on (the profile's line
+/// N is the log's Nth `# profile.toml |` line); other errors as `FILE: …`.
+fn at_file_line(path: &std::path::Path, e: anyhow::Error) -> anyhow::Error {
+    let msg = format!("{e:#}");
+    let shown = path.display();
+    let located = msg.strip_prefix(PROFILE_HEADER).and_then(|rest| {
+        let rest = rest.strip_prefix(':')?;
+        let digits = rest.find(|c: char| !c.is_ascii_digit())?;
+        let n: usize = rest[..digits].parse().ok()?;
+        let after = rest[digits..].strip_prefix(':')?;
+        let line = profile_line_in_file(path, n)?;
+        Some(anyhow::anyhow!(
+            "{shown}:{line}: the profile in the header, line {n}{}{after}",
+            if after.starts_with(|c: char| c.is_ascii_digit()) {
+                ", column "
+            } else {
+                ":"
+            }
+        ))
+    });
+    located.unwrap_or_else(|| anyhow::anyhow!("{shown}: {msg}"))
+}
+
+/// The line number in the log of the profile's line `n` (1-based), reading the header again
+/// (its lines are known to be short: the reader has read them).
+fn profile_line_in_file(path: &std::path::Path, n: usize) -> Option<u64> {
+    use std::io::BufRead;
+    let file = std::io::BufReader::new(std::fs::File::open(path).ok()?);
+    let mut seen = 0;
+    for (i, line) in file.split(b'\n').enumerate() {
+        let line = line.ok()?;
+        if i > 0 && !line.starts_with(b"#") {
+            return None;
+        }
+        if line.starts_with(b"# profile.toml |") {
+            seen += 1;
+            if seen == n {
+                return Some(i as u64 + 1);
+            }
+        }
+    }
+    None
 }
 
 /// A log's resolved profile, as it ran. A header holds every key of its profile, so one whose
 /// estimator has no `bound` was recorded before that choice existed, with the trace cap: a
 /// re-estimate of it with its own settings then repeats what ran.
 fn profile_of_log(text: &str) -> Result<Profile> {
-    let mut profile = Profile::from_toml(text, "the log's profile header")?;
+    let mut profile = Profile::from_toml(text, PROFILE_HEADER)?;
     let table: toml::Table = toml::from_str(text)?;
     let estimator = table.get("controller").and_then(|c| c.get("estimator"));
     if estimator.is_some_and(|e| e.get("bound").is_none()) {

@@ -266,11 +266,22 @@ impl SerialPlant {
     /// Open `port` exclusively, clear its buffers, shake hands and configure the device.
     /// Streaming starts at the first `next_sample`.
     pub fn open(port: &str, baud: u32, cfg: &SerialConfig) -> Result<SerialPlant> {
-        let period_us = cfg.period_us()?;
+        cfg.period_us()?;
         let handle = serialport::new(port, baud)
             .timeout(Duration::from_millis(50))
             .open()
             .map_err(|e| open_error(port, e))?;
+        SerialPlant::on_port(handle, port, cfg)
+    }
+
+    /// [`SerialPlant::open`] on a port opened elsewhere (a test's in-memory link); `port` is
+    /// its name in messages.
+    pub fn on_port(
+        handle: Box<dyn SerialPort>,
+        port: &str,
+        cfg: &SerialConfig,
+    ) -> Result<SerialPlant> {
+        let period_us = cfg.period_us()?;
         handle
             .clear(ClearBuffer::All)
             .map_err(|e| anyhow!("serial port {port}: cannot clear buffers: {e}"))?;
