@@ -6,7 +6,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::OnceLock;
 
 use proptest::prelude::*;
-use proptest::test_runner::TestRunner;
 
 use ppybench::experiment::log::Backpressure;
 use ppybench::experiment::replay::{footer_summary, log_info, open_log, stop_reason, Recompute};
@@ -305,6 +304,10 @@ fn a_bad_profile_value_in_a_log_is_named_by_its_line_in_the_log() {
     std::fs::write(&path, mutated).unwrap();
     let e = format!("{:#}", open_log(&path, false).err().unwrap());
     let _ = std::fs::remove_file(&path);
-    let want = format!("{}:{}: the profile in the header, line 2", path.display(), at + 1);
+    let want = format!(
+        "{}:{}: the profile in the header, line 2",
+        path.display(),
+        at + 1
+    );
     assert!(e.starts_with(&want), "{e}");
 }
