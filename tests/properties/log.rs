@@ -224,7 +224,9 @@ const FILE_LEVEL: [&str; 5] = [
 
 fn scratch_file() -> PathBuf {
     static N: AtomicU64 = AtomicU64::new(0);
-    let dir = std::env::temp_dir().join(format!("ppybench-prop-mut-{}", std::process::id()));
+    // Under target/: the files are removed, the directory stays for the next run.
+    let dir =
+        PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("prop-mut-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir.join(format!("m{}.csv", N.fetch_add(1, Ordering::Relaxed)))
 }
