@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 use proptest::prelude::*;
 
 use ppybench::experiment::log::Backpressure;
-use ppybench::experiment::replay::{footer_summary, log_info, open_log, stop_reason, Recompute};
+use ppybench::experiment::replay::{footer_summary, log_info, open_log, Recompute};
 use ppybench::experiment::runner::StopFlag;
 use ppybench::experiment::setup::{self, LogChoice};
 use ppybench::experiment::Profile;
@@ -207,7 +207,7 @@ fn replay(path: &Path, lenient: bool) -> anyhow::Result<u64> {
         re.push(&rec);
         n += 1;
     }
-    let summary = re.finish(stop_reason(&reader), 0.0);
+    let summary = re.finish(&reader, 0.0);
     let _ = footer_summary(&reader);
     let _ = serde_json::to_string(&summary)?;
     Ok(n)
