@@ -27,6 +27,7 @@ Examples:\n  ppybench                                   # TUI, batch one, adapti
 ppybench --batch --duration 10m --fail-if 'e_a>0.05'\n  \
 ppybench --controller pid --speed 20       # TUI, PID, 20x faster\n  \
 ppybench replay logs/<file>.csv            # play a log back\n  \
+ppybench profile show batch-one            # every key: value, unit, default, range\n  \
 ppybench ls; ppybench attach 1; ppybench stop 1   # runs of this user, from any terminal\n  \
 ppybench sweep --seeds 1..16 --controllers adaptive,pid   # the spread over 32 runs",
     args_conflicts_with_subcommands = true
@@ -40,6 +41,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Print a resolved profile (every key: unit, default, range), or check one without running.
+    Profile(commands::profile::ProfileArgs),
     /// The paper's reduced models (eq. 18, 24) from a profile's physical parameters.
     Model(commands::model::ModelArgs),
     /// Drive the simulated trilayer open loop with a voltage signal; optionally log every sample.
@@ -72,6 +75,7 @@ enum Command {
 fn run(cli: Cli) -> Result<ExitCode> {
     let ok = |()| ExitCode::SUCCESS;
     match cli.command {
+        Some(Command::Profile(args)) => commands::profile::run(args),
         Some(Command::Model(args)) => commands::model::run(args).map(ok),
         Some(Command::Openloop(args)) => commands::openloop::run(args),
         Some(Command::Identify(args)) => commands::identify::run(args).map(ok),

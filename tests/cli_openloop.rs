@@ -78,7 +78,7 @@ fn openloop_writes_a_csv_with_header_rows_and_footer() {
     let joined = header.join("\n");
     for want in [
         "# ppybench ",
-        "# profile: typical",
+        "# profile: batch-one",
         "# plant: sim trilayer",
         "# controller: open-loop excitation V(t) = sine:0.3@0.5+step:0.1 V",
         "# seed: 7",

@@ -359,7 +359,7 @@ fn companions(key: &str, value: f64) -> Vec<String> {
     }
 }
 
-/// Issue 20, U4: `docs/profile-ranges.md` is the code's ranges. One row per key; each default
+/// Issue 20, U4: the table of keys (`docs/profiles.md`) is the code's ranges. One row per key; each default
 /// is the default; each numeric range is written as the errors write it, and its bounds are
 /// accepted at and just inside them and refused just outside, naming the key.
 #[test]
@@ -370,7 +370,7 @@ fn the_ranges_table_is_the_code() {
     let mut in_code: Vec<&str> = keys.iter().map(|(k, _)| k.as_str()).collect();
     in_table.sort_unstable();
     in_code.sort_unstable();
-    assert_eq!(in_table, in_code, "docs/profile-ranges.md: one row per key");
+    assert_eq!(in_table, in_code, "keys.rs: one row per key");
     let base = Profile::default();
     let mut numeric = 0;
     for row in &rows {
@@ -452,10 +452,10 @@ fn the_ranges_table_is_the_code() {
     assert!(numeric >= 50, "only {numeric} numeric rows");
 }
 
-/// Issue 20, U6: the θ table of `docs/profile-ranges.md` is `model::THETA_RANGES`.
+/// Issue 20, U6: the θ table of `docs/profiles.md` is `model::THETA_RANGES`.
 #[test]
 fn the_theta_table_is_the_code() {
-    let text = include_str!("../docs/profile-ranges.md");
+    let text = include_str!("../docs/profiles.md");
     let theta = text.split("\n## θ files").nth(1).expect("a θ section");
     let rows: Vec<(String, String, String)> = theta
         .lines()
@@ -548,4 +548,208 @@ fn the_audit_corpus_is_refused_as_expected() {
             }
         }
     }
+}
+
+/// Issue 17: the key table of `docs/profiles.md` is the one `profile show` prints from
+/// (`keys::keys_markdown`). `PPYBENCH_BLESS=1` rewrites the block after a change to keys.rs.
+#[test]
+fn docs_profiles_md_is_the_key_table() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/profiles.md");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let (begin, end) = ("<!-- keys:begin", "<!-- keys:end -->");
+    let a = text.find(begin).expect("a keys:begin marker");
+    let a = a + text[a..].find('\n').unwrap() + 1;
+    let b = text.find(end).expect("a keys:end marker");
+    let want = ppybench::experiment::keys::keys_markdown();
+    if text[a..b] != want {
+        if std::env::var_os("PPYBENCH_BLESS").is_some() {
+            std::fs::write(&path, format!("{}{want}{}", &text[..a], &text[b..])).unwrap();
+        } else {
+            panic!(
+                "docs/profiles.md differs from the key table; rerun with PPYBENCH_BLESS=1 to \
+                 rewrite it. The table is:\n{want}"
+            );
+        }
+    }
+}
+
+/// Issue 17: `profile show` prints a valid profile that reads back to the resolved one, with
+/// every key's unit, default and range; `--set` applies as in a run.
+#[test]
+fn profile_show_reads_back_with_every_key_annotated() {
+    let dir = common::Scratch::new("profile-show");
+    for (name, sets) in [
+        ("batch-one", vec![]),
+        (
+            "typical",
+            vec!["actuator.d_m2_per_s=1e-10", "plant.realtime=true"],
+        ),
+        ("non-pe", vec!["actuator.cm_m_per_c=0.05"]),
+    ] {
+        let mut cmd = common::ppybench();
+        cmd.args(["profile", "show", name]);
+        for s in &sets {
+            cmd.args(["--set", s]);
+        }
+        let text = common::stdout(&common::run_ok(&mut cmd));
+        let file = dir.path(&format!("{name}.toml"));
+        std::fs::write(&file, &text).unwrap();
+        let back = Profile::load(file.to_str().unwrap()).unwrap();
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let want = Profile::load(name).unwrap().with_overrides(&sets).unwrap();
+        assert_eq!(back, want, "{text}");
+        for (key, _) in every_key() {
+            let leaf = key.rsplit('.').next().unwrap();
+            let info = ppybench::experiment::keys::key_info(&key).unwrap();
+            // The key's line (commented out when unset) in its section, right below its unit,
+            // default and range.
+            let (section, _) = key.rsplit_once('.').unwrap_or(("", ""));
+            let mut here = "";
+            let at = text
+                .lines()
+                .position(|l| {
+                    if let Some(h) = l.strip_prefix('[') {
+                        here = h.trim_end_matches(']');
+                    }
+                    here == section
+                        && l.trim_start_matches("# ")
+                            .starts_with(&format!("{leaf} = "))
+                })
+                .unwrap_or_else(|| panic!("{key} missing from\n{text}"));
+            let notes: String = text.lines().take(at).collect::<Vec<_>>().join("\n");
+            let facts = notes.rsplit('\n').find(|l| l.contains("· range ")).unwrap();
+            assert!(facts.contains("default "), "{key}: {facts}");
+            let range = info.range.replace('`', "");
+            assert!(facts.ends_with(&format!("range {range}")), "{key}: {facts}");
+            if info.unit != "—" {
+                assert!(
+                    facts.starts_with(&format!("# unit {}", info.unit)),
+                    "{key}: {facts}"
+                );
+            }
+        }
+        assert!(
+            text.contains("d_m2_per_s = ") && !text.contains("0.0000"),
+            "{text}"
+        );
+    }
+    // The default shown is the default, whatever the profile's value.
+    let out = common::run_ok(common::ppybench().args([
+        "profile",
+        "show",
+        "--set",
+        "controller.estimator.beta=0.2",
+    ]));
+    let text = common::stdout(&out);
+    let beta = text.find("\nbeta = 0.2\n").expect("beta = 0.2");
+    assert!(
+        text[..beta].ends_with("default 0.05 · range 1e-6 … 10"),
+        "{text}"
+    );
+}
+
+/// Issue 17: `profile check` validates without running: exit 0 for a good profile, 2 naming
+/// the file, line and field (or the `--set` argument) for a bad one.
+#[test]
+fn profile_check_names_the_file_line_and_field() {
+    let dir = common::Scratch::new("profile-check");
+    let good = dir.path("good.toml");
+    std::fs::write(&good, "name = \"mine\"\n[actuator]\nr_ohm = 20.0\n").unwrap();
+    let out = common::run_ok(common::ppybench().args(["profile", "check"]).arg(&good));
+    assert!(
+        common::stdout(&out).contains("ok (profile 'mine'"),
+        "{out:?}"
+    );
+    let bad = dir.path("bad.toml");
+    std::fs::write(&bad, "name = \"mine\"\n\n[guard]\nv_limit = 20.0\n").unwrap();
+    let out = common::ppybench()
+        .args(["profile", "check"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let msg = common::stderr(&out);
+    let want = format!(
+        "{}:4: guard.v_limit: must be within 0.01 … 10 V",
+        bad.display()
+    );
+    assert!(msg.contains(&want), "{msg}");
+    let out = common::ppybench()
+        .args(["profile", "check"])
+        .arg(&good)
+        .args(["--set", "plant.sample_rate_hz=abc"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        common::stderr(&out).contains("--set 'plant.sample_rate_hz=abc': plant.sample_rate_hz:"),
+        "{out:?}"
+    );
+    // A fixed-mf profile whose θ file is missing is refused before any run.
+    std::fs::write(
+        &bad,
+        "[controller]\nkind = \"fixed-mf\"\n[controller.fixed_mf]\ntheta_file = \"no-such.toml\"\n",
+    )
+    .unwrap();
+    let out = common::ppybench()
+        .args(["profile", "check"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(common::stderr(&out).contains("no-such.toml"), "{out:?}");
+}
+
+/// Issue 17: `--set` means the same in `model`, `identify` and `openloop` as in a run, and its
+/// errors name the argument; `openloop`'s default profile is the main command's.
+#[test]
+fn model_identify_and_openloop_take_set() {
+    let json = |sets: &[&str]| -> serde_json::Value {
+        let mut cmd = common::ppybench();
+        cmd.args(["model", "--json"]);
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        serde_json::from_slice(&common::run_ok(&mut cmd).stdout).unwrap()
+    };
+    let base = json(&[]);
+    let other = json(&["actuator.d_m2_per_s=1e-10"]);
+    assert_ne!(base["poles"], other["poles"]);
+    let out = common::ppybench()
+        .args(["model", "--set", "actuator.d_m2_per_s=1"])
+        .output()
+        .unwrap();
+    let msg = common::stderr(&out);
+    assert!(!out.status.success());
+    assert!(
+        msg.contains("--set 'actuator.d_m2_per_s=1': actuator.d_m2_per_s: must be within"),
+        "{msg}"
+    );
+    let dir = common::Scratch::new("set-everywhere");
+    let csv = dir.path("open.csv");
+    common::run_ok(
+        common::ppybench()
+            .args(["openloop", "--input", "step:0.1", "--duration", "50ms"])
+            .args(["--set", "plant.sample_rate_hz=500", "--csv"])
+            .arg(&csv),
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.contains("# profile: batch-one\n"), "{text}");
+    assert!(text.contains("# sample_rate_hz: 500\n"), "{text}");
+    let theta = dir.path("theta.toml");
+    let out = common::ppybench()
+        .args([
+            "identify",
+            "--duration",
+            "10s",
+            "--set",
+            "controller.identify.input=\"sine:0.2@0.5\"",
+        ])
+        .arg("--out")
+        .arg(&theta)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let out = common::stdout(&out);
+    assert!(out.contains("input sine:0.2@0.5 V"), "{out}");
 }

@@ -1,6 +1,6 @@
 //! Property tests (issue 20): whatever a user types — a profile, a `--set`, a signal SPEC, a
 //! duration — is read or refused without a panic, and a refusal says where (a line, a field, the
-//! `--set`); whatever the profile ranges (`docs/profile-ranges.md`) accept gives finite models,
+//! `--set`); whatever the profile ranges (`docs/profiles.md`) accept gives finite models,
 //! a simulated trilayer that builds and a run that ends with finite figures.
 //!
 //! Cases per property: `PROPTEST_CASES` if set (for a long campaign), a modest default
@@ -313,7 +313,7 @@ fn durations_are_finite_positive_seconds_or_refused() {
         .unwrap();
 }
 
-/// A value drawn from a numeric row of `docs/profile-ranges.md`: log-uniform over a range
+/// A value drawn from a numeric row of `docs/profiles.md`: log-uniform over a range
 /// that spans decades, uniform otherwise; the ends now and then.
 fn within(lo: f64, hi: f64, u: f64, end: u8) -> f64 {
     match end {

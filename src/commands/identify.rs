@@ -22,6 +22,9 @@ pub struct IdentifyArgs {
     /// Built-in profile name or path to a TOML file.
     #[arg(long, short, default_value = "typical")]
     pub profile: String,
+    /// Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub sets: Vec<String>,
     /// Length of the excitation (default: the profile's controller.identify.duration_s).
     #[arg(long, short, value_name = "DUR", value_parser = parse_duration)]
     pub duration: Option<f64>,
@@ -43,6 +46,7 @@ pub struct IdentifyArgs {
 }
 
 pub fn run(args: IdentifyArgs) -> Result<()> {
+    // The options first, so that a --set of the same key has the last word (as in a run).
     let mut sets = Vec::new();
     if let Some(d) = args.duration {
         sets.push(format!("controller.identify.duration_s={d:?}"));
@@ -50,6 +54,7 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
     if let Some(i) = &args.input {
         sets.push(format!("controller.identify.input={i:?}"));
     }
+    sets.extend(args.sets.iter().cloned());
     let overrides = Overrides {
         seed: args.seed,
         plant: args.port.as_ref().map(|_| crate::plant::PlantKind::Serial),

@@ -12,6 +12,7 @@ pub mod model;
 pub mod openloop;
 pub mod outputs;
 pub mod ports;
+pub mod profile;
 pub mod replay;
 pub mod report;
 pub mod run;

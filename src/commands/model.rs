@@ -30,6 +30,9 @@ pub struct ModelArgs {
     /// Built-in profile name or path to a TOML file.
     #[arg(long, default_value = "typical")]
     pub profile: String,
+    /// Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub sets: Vec<String>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -45,7 +48,7 @@ pub struct ModelArgs {
 }
 
 pub fn run(args: ModelArgs) -> Result<()> {
-    let profile = Profile::load(&args.profile)?;
+    let profile = Profile::load(&args.profile)?.with_overrides(&args.sets)?;
     let report = ModelReport::new(profile.actuator());
     if let Some(dir) = args.plot.as_deref() {
         for f in crate::report::model_figures(&profile.actuator(), dir)? {

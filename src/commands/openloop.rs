@@ -26,9 +26,14 @@ use crate::units::{format_duration, parse_duration};
 /// `ppybench openloop`: drive the simulated trilayer with a voltage signal (no controller).
 #[derive(Debug, clap::Args)]
 pub struct OpenloopArgs {
-    /// Built-in profile name or path to a TOML file.
-    #[arg(long, default_value = "typical")]
+    /// Built-in profile name or path to a TOML file (the actuator, sample rate, plant; the
+    /// reference, speed and guard are openloop's own).
+    #[arg(long, default_value = "batch-one")]
     pub profile: String,
+    /// Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable); applied
+    /// before openloop sets its duration, seed, zero reference and guard at the plant's range.
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub sets: Vec<String>,
     /// The voltage, V: step:AMP, sine:AMP@FREQ_HZ, or a sum joined by '+'
     /// (e.g. sine:0.3@0.5+sine:0.2@0.1).
     #[arg(long, value_name = "SPEC", value_parser = parse_signal)]
@@ -86,7 +91,7 @@ impl Observer for Seen {
 /// the plant's own input range (open loop drives the voltages asked for, as far as the plant
 /// takes them; the warning level still counts).
 fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
-    let mut profile = Profile::load(&args.profile)?;
+    let mut profile = Profile::load(&args.profile)?.with_overrides(&args.sets)?;
     if profile.plant.kind != PlantKind::Sim {
         bail!(
             "profile '{}' has plant.kind = \"serial\": openloop drives the built-in simulated trilayer \

@@ -111,8 +111,8 @@ pub fn record_log(dir: &Scratch, name: &str, duration: &str) -> PathBuf {
     log
 }
 
-/// Every key of a profile, dotted (`sim.drying.d_ratio`), with its default value; the optional
-/// `actuator.cm_m_per_c` too.
+/// Every key of a profile, dotted (`sim.drying.d_ratio`), with its default value: the optional
+/// `actuator.cm_m_per_c` and the keys a resolved profile leaves out at their defaults too.
 pub fn every_key() -> Vec<(String, toml::Value)> {
     fn walk(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
         for (k, v) in t {
@@ -127,15 +127,13 @@ pub fn every_key() -> Vec<(String, toml::Value)> {
             }
         }
     }
-    let mut all = ppybench::experiment::Profile::default();
-    all.actuator.cm_m_per_c = Some(all.actuator.to_actuator().cm);
-    let table: toml::Table = toml::from_str(&all.resolved_toml()).unwrap();
     let mut out = Vec::new();
-    walk("", &table, &mut out);
+    walk("", &ppybench::experiment::keys::key_defaults(), &mut out);
     out
 }
 
-/// A row of the key table of `docs/profile-ranges.md`: key, unit, default, range.
+/// A row of the table of profile keys (`ppybench::experiment::keys::PROFILE_KEYS`, which
+/// `docs/profiles.md` shows): key, unit, default, range.
 pub struct Row {
     pub key: String,
     pub unit: String,
@@ -144,19 +142,21 @@ pub struct Row {
 }
 
 pub fn ranges_table() -> Vec<Row> {
-    let text = include_str!("../../docs/profile-ranges.md");
-    let keys_table = text.split("\n## ").next().unwrap();
-    keys_table
-        .lines()
-        .filter(|l| l.starts_with("| `"))
-        .map(|l| {
-            let cells: Vec<&str> = l.trim_matches('|').split(" | ").map(str::trim).collect();
-            assert_eq!(cells.len(), 4, "{l}");
+    use ppybench::experiment::keys::{default_text, key_defaults, PROFILE_KEYS};
+    let defaults = key_defaults();
+    PROFILE_KEYS
+        .iter()
+        .map(|k| {
+            let default = default_text(k, &defaults);
             Row {
-                key: cells[0].trim_matches('`').to_string(),
-                unit: cells[1].to_string(),
-                default: cells[2].to_string(),
-                range: cells[3].to_string(),
+                key: k.key.to_string(),
+                unit: k.unit.to_string(),
+                default: if k.unset.is_empty() {
+                    format!("`{default}`")
+                } else {
+                    default
+                },
+                range: k.range.to_string(),
             }
         })
         .collect()

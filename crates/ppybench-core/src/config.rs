@@ -70,7 +70,7 @@ pub fn non_negative(field: &str, x: f64) -> Result<(), Invalid> {
 
 /// A value within its physical range, `lo ≤ x ≤ hi` in `unit` (NaN and ±∞ are outside). The
 /// message gives the range, so a refusal says what would be accepted. Every profile key's range
-/// is in its doc comment and in `docs/profile-ranges.md`.
+/// is in its doc comment and in `docs/profiles.md`.
 pub fn in_range(field: &str, x: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Invalid> {
     check(
         x >= lo && x <= hi,
@@ -83,7 +83,7 @@ pub fn in_range(field: &str, x: f64, lo: f64, hi: f64, unit: &str) -> Result<(),
     )
 }
 
-/// `lo … hi unit` as the messages and `docs/profile-ranges.md` write a range.
+/// `lo … hi unit` as the messages and `docs/profiles.md` write a range.
 pub fn range_text(lo: f64, hi: f64, unit: &str) -> String {
     let unit = if unit.is_empty() {
         String::new()

@@ -3,6 +3,7 @@
 //! record. Logs, replay, setup and sweeps are at the edge (`ppybench::experiment`).
 
 pub mod guard;
+pub mod keys;
 pub mod metrics;
 pub mod pacer;
 pub mod profile;

@@ -1,7 +1,8 @@
 //! Profiles: every setting of an experiment, from TOML, validated, with the paper's defaults.
 //!
 //! Every section and key is optional: what a file leaves out takes the default shown by
-//! `ppybench model --profile typical` and written into every log header. Unknown keys are
+//! `ppybench profile show` (every key with its unit, default and range: [`keys`]) and
+//! written into every log header. Unknown keys are
 //! errors, so a typo never silently falls back to a default.
 
 use std::path::Path;
@@ -12,6 +13,7 @@ use serde::{Deserialize, Serialize};
 pub use crate::config::Invalid;
 use crate::control::ControllerConfig;
 use crate::experiment::guard::GuardConfig;
+use crate::experiment::keys;
 use crate::experiment::pacer::Speed;
 use crate::experiment::record::LoggingConfig;
 use crate::experiment::runner::ExperimentConfig;
@@ -154,9 +156,16 @@ impl Profile {
         Profile::from_toml(&text, name_or_path)
     }
 
-    /// Every setting, defaults filled in, as TOML (written into log headers).
+    /// Every setting, defaults filled in, as TOML (written into log headers), floats in
+    /// plain scientific form (`2e-10`).
     pub fn resolved_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_else(|e| format!("# cannot serialise profile: {e}\n"))
+        keys::profile_toml(self, false)
+    }
+
+    /// The resolved profile as TOML with every key, each with what it is, its unit, default
+    /// and range as comments (`ppybench profile show`); it reads back to the same profile.
+    pub fn annotated_toml(&self) -> String {
+        keys::profile_toml(self, true)
     }
 
     /// The physical actuator at t = 0.
@@ -278,11 +287,10 @@ fn named(sets: &[&String]) -> String {
 }
 
 /// Every key a profile has, as a table of its default values: the types `--set` values must
-/// have, and the names an unknown key is told about (`cm_m_per_c`, unset by default, too).
+/// have, and the names an unknown key is told about (`cm_m_per_c`, unset by default, and the
+/// keys left out of a resolved profile at their defaults, `plant.realtime`, too).
 fn key_template() -> toml::Table {
-    let mut all = Profile::default();
-    all.actuator.cm_m_per_c = Some(all.actuator.to_actuator().cm);
-    toml::from_str(&all.resolved_toml()).unwrap_or_default()
+    keys::key_defaults()
 }
 
 /// Names of a table's keys, for an error: `` `a`, `b`, `c` ``.

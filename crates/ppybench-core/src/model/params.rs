@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{in_range, invalid, range_text, Invalid};
 
 /// What C_m (eq. 15) is made of: electromechanical coupling and beam geometry. Each key's
-/// range is in its comment (and `docs/profile-ranges.md`); the C_m they give must lie in the
+/// range is in its comment (and `docs/profiles.md`); the C_m they give must lie in the
 /// range of `actuator.cm_m_per_c`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -109,7 +109,7 @@ impl Actuator {
 
 /// Table I and the beam geometry. C_m comes from `geometry` unless `cm_m_per_c` is given.
 ///
-/// Each key's range (in its comment and `docs/profile-ranges.md`) spans orders of magnitude
+/// Each key's range (in its comment and `docs/profiles.md`) spans orders of magnitude
 /// around Table I: within them `ppybench model` and the simulated trilayer stay finite
 /// (`tests/properties.rs` draws actuators from the ranges), and model (24) of every such
 /// actuator lies within [`crate::model::THETA_RANGES`].

@@ -8,7 +8,7 @@ pub mod sim;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{check, in_range, Invalid};
+use crate::config::{in_range, Invalid};
 
 /// A built plant by its kind. The runner matches on it to inline the simulated trilayer into
 /// its loop; any other plant (serial, a test's) runs through the same loop by dynamic dispatch.
@@ -222,10 +222,12 @@ impl PlantConfig {
     /// A sample rate within 10 Hz … 10 kHz, a baud rate, a stall timeout within 1 ms … 60 s, a
     /// missing-sample bound of at most a million samples.
     pub fn validate(&self) -> Result<(), Invalid> {
-        check(
-            self.max_missing_run <= 1_000_000,
+        in_range(
             "max_missing_run",
-            "must be <= 1000000 samples",
+            self.max_missing_run as f64,
+            0.0,
+            1e6,
+            "samples",
         )?;
         in_range("sample_rate_hz", self.sample_rate_hz, 10.0, 10_000.0, "Hz")?;
         in_range("baud", f64::from(self.baud), 300.0, 4_000_000.0, "")?;
