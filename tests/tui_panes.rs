@@ -144,6 +144,7 @@ fn state(setup: &Setup) -> Snapshot {
             v_rms: 0.1,
             samples: 100_000,
             missing: 0,
+            final_window: false,
         });
         t0 += setup.checkpoint_every_s;
     }
@@ -807,6 +808,20 @@ fn metrics_pane_alone() {
         },
     );
     assert_shows(&text, &["every 30m, T = 100s", "RMS [V]", "0.100"]);
+    // Issue 17: the last T before the end is labelled, with its start time under the label.
+    let mut snap = known_state(false);
+    let last = snap.shared.checkpoints.last_mut().unwrap();
+    last.final_window = true;
+    last.t0_s = 14_300.0;
+    let (_, text) = pane(
+        34,
+        9,
+        MetricsPane {
+            shared: &snap.shared,
+            v_max_last_t: snap.v_max_last_t,
+        },
+    );
+    assert_shows(&text, &["│final T  2.20", "│3:58:20", "│last T"]);
 }
 
 #[test]
@@ -880,6 +895,24 @@ fn status_line_alone() {
         text.starts_with(" RUNNING   FROZEN  0:30.0 / 4:00:00.0"),
         "{text}"
     );
+    // Issue 17: replay's player shows the replay's pace, not a sample rate (1000 samples/s
+    // of a 1 kHz log is real time).
+    let replay = ppybench::tui::mode::State {
+        word: "REPLAY".into(),
+        alarm: false,
+        replay: true,
+    };
+    let (_, text) = pane(
+        120,
+        1,
+        StatusLine {
+            shared: &snap.shared,
+            state: &replay,
+            frozen: false,
+        },
+    );
+    assert!(text.contains("  replay ×1.0  dropped 0"), "{text}");
+    assert!(!text.contains("Hz"), "{text}");
 }
 
 #[test]

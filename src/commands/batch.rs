@@ -85,8 +85,13 @@ impl Observer for Progress {
         if self.tty {
             write_err(format_args!("\r\x1b[K"));
         }
+        let which = if cp.final_window {
+            "final T from"
+        } else {
+            "checkpoint"
+        };
         errln!(
-            "checkpoint t0 = {:.3} h: e_a = {:.2} %, e_m = {:.2} %, max|V| = {:.3} V",
+            "{which} t0 = {:.3} h: e_a = {:.2} %, e_m = {:.2} %, max|V| = {:.3} V",
             cp.t_h,
             100.0 * cp.e_a,
             100.0 * cp.e_m,

@@ -168,12 +168,12 @@ pub fn table(profile: &str, runs: &[Summary]) -> String {
         out,
         "\n{profile}: e_a / e_m [%] and max |V| [V] per checkpoint"
     );
-    let _ = write!(out, "{:>7}", "t0 [h]");
+    let _ = write!(out, "{:>13}", "t0 [h]");
     for s in runs {
         let _ = write!(out, " | {:^26}", s.controller);
     }
     let _ = writeln!(out);
-    let _ = write!(out, "{:>7}", "");
+    let _ = write!(out, "{:>13}", "");
     for _ in runs {
         let _ = write!(out, " | {:>8} {:>8} {:>8}", "e_a", "e_m", "max|V|");
     }
@@ -182,9 +182,9 @@ pub fn table(profile: &str, runs: &[Summary]) -> String {
     for i in 0..rows {
         let t = runs
             .iter()
-            .find_map(|s| s.checkpoints.get(i).map(|c| c.t_h))
-            .unwrap_or(f64::NAN);
-        let _ = write!(out, "{t:>7.3}");
+            .find_map(|s| s.checkpoints.get(i).map(|c| c.t0_label()))
+            .unwrap_or_default();
+        let _ = write!(out, "{t:>13}");
         for s in runs {
             match s.checkpoints.get(i) {
                 Some(c) => {

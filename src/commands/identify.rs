@@ -45,6 +45,18 @@ pub struct IdentifyArgs {
     pub port: Option<String>,
 }
 
+/// Two poles as numbers: `-0.3812, -4.6663` when real, `-0.5000 ± 1.2000j` when a complex
+/// pair (the unit follows).
+fn poles_text(poles: &[nalgebra::Complex<f64>; 2]) -> String {
+    let [p, q] = poles;
+    if p.im.abs() <= 1e-12 * p.re.abs().max(1e-300) && q.im.abs() <= 1e-12 * q.re.abs().max(1e-300)
+    {
+        format!("{:.4}, {:.4}", p.re, q.re)
+    } else {
+        format!("{:.4} ± {:.4}j", p.re, p.im.abs())
+    }
+}
+
 pub fn run(args: IdentifyArgs) -> Result<()> {
     // The options first, so that a --set of the same key has the last word (as in a run).
     let mut sets = Vec::new();
@@ -78,10 +90,10 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
         "  a1 = {a1:.6} 1/s   a2 = {a2:.6} 1/s^2   b1 = {b1:.6} mm/(V s)   b2 = {b2:.6} mm/(V s^2)"
     )?;
     crate::outln!(
-        "  fit = {:.2} %   static gain = {:.4} mm/V   poles = {:?}   zero = {:.4} rad/s",
+        "  fit = {:.2} %   static gain = {:.4} mm/V   poles = {} rad/s   zero = {:.4} rad/s",
         id.fit_percent,
         id.static_gain_mm_per_v,
-        model.poles(),
+        poles_text(&model.poles()),
         model.zero()
     )?;
     let header = format!(
@@ -103,4 +115,18 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
     write_theta_file(&args.out, &id, &header)?;
     crate::outln!("wrote {}", args.out.display())?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::poles_text;
+    use nalgebra::Complex;
+
+    #[test]
+    fn poles_are_numbers() {
+        let real = [Complex::new(-0.38123, 0.0), Complex::new(-4.6663, 0.0)];
+        assert_eq!(poles_text(&real), "-0.3812, -4.6663");
+        let pair = [Complex::new(-0.5, 1.2), Complex::new(-0.5, -1.2)];
+        assert_eq!(poles_text(&pair), "-0.5000 ± 1.2000j");
+    }
 }

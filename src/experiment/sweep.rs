@@ -977,6 +977,7 @@ mod tests {
                 e_m: 2.0 * e,
                 v_max: 4.0 * e,
                 v_rms: 0.5,
+                final_window: false,
             })
             .collect();
         PointResult {
@@ -999,8 +1000,8 @@ mod tests {
                 longest_above_warn_s: 0.0,
                 v_max: 1.0,
                 stop_reason: stop.into(),
-                achieved_hz: 0.0,
-                jitter_p99_s: 0.0,
+                achieved_hz: None,
+                jitter_p99_s: None,
                 log: None,
             }),
             error: None,

@@ -367,6 +367,8 @@ pub struct WireCheckpoint {
     pub v_rms: F,
     pub samples: u64,
     pub missing: u64,
+    #[serde(default)]
+    pub final_window: bool,
 }
 
 impl From<&Checkpoint> for WireCheckpoint {
@@ -381,6 +383,7 @@ impl From<&Checkpoint> for WireCheckpoint {
             v_rms: F(c.v_rms),
             samples: c.samples,
             missing: c.missing,
+            final_window: c.final_window,
         }
     }
 }
@@ -397,6 +400,7 @@ impl From<WireCheckpoint> for Checkpoint {
             v_rms: c.v_rms.0,
             samples: c.samples,
             missing: c.missing,
+            final_window: c.final_window,
         }
     }
 }

@@ -52,6 +52,8 @@ pub enum Mode {
 pub struct State {
     pub word: String,
     pub alarm: bool,
+    /// Replay's player: the pace shown is the replay's speed, not a sample rate.
+    pub replay: bool,
 }
 
 impl Mode {
@@ -111,6 +113,7 @@ impl Mode {
         State {
             word: word.into(),
             alarm: fault || lost,
+            replay: matches!(self, Mode::Replay(_)),
         }
     }
 }

@@ -287,6 +287,9 @@ fn play(
             c.at_end = None;
         }
         let mut anchor: Option<(Instant, f64, Speed)> = None;
+        // The pace achieved since the last change of speed, seek or pause: (wall, samples).
+        let mut pace: Option<(Instant, u64)> = None;
+        let mut achieved_hz = 0.0;
         let mut k = 0u64;
         let mut t_now = 0.0;
         let mut reported = 0;
@@ -310,6 +313,8 @@ fn play(
                 if c.paused && target.is_none() {
                     std::thread::sleep(Duration::from_millis(20));
                     anchor = None;
+                    pace = None;
+                    achieved_hz = 0.0;
                     continue;
                 }
                 let fast_forward = target.is_some_and(|to| t_now < to);
@@ -332,9 +337,27 @@ fn play(
                                     continue;
                                 }
                             }
-                            _ => anchor = Some((Instant::now(), t_now, c.speed)),
+                            _ => {
+                                anchor = Some((Instant::now(), t_now, c.speed));
+                                pace = None;
+                            }
                         }
                     }
+                    match pace {
+                        Some((wall, k0)) => {
+                            let dt = wall.elapsed().as_secs_f64();
+                            if dt >= 0.25 {
+                                achieved_hz = (k - k0) as f64 / dt;
+                            }
+                            if dt >= 2.0 {
+                                pace = Some((Instant::now(), k));
+                            }
+                        }
+                        None => pace = Some((Instant::now(), k)),
+                    }
+                } else {
+                    pace = None;
+                    achieved_hz = 0.0;
                 }
                 control(ctl).at_s = t_now;
             }
@@ -343,7 +366,8 @@ fn play(
             };
             k += 1;
             t_now = rec.t_s;
-            let live = re.push(&rec);
+            let mut live = re.push(&rec);
+            live.timing.achieved_hz = achieved_hz;
             let second = reest.as_mut().map(|r| r.push(&rec));
             // Fed while seeking too (cheap: one lock per 10 ms bucket), so the panes show the
             // window that leads up to wherever the seek ends, including the end of the log.

@@ -28,12 +28,18 @@ impl Widget for MetricsPane<'_> {
             head.push("RMS [V]");
         }
         let header = Row::new(head).style(THEME.heading);
+        // The last T before the end is labelled on a line of its own above its start time.
         let mut rows: Vec<Row> = s
             .checkpoints
             .iter()
             .map(|c| {
+                let t0 = if c.final_window {
+                    format!("final T\n{}", hms(c.t0_s))
+                } else {
+                    hms(c.t0_s)
+                };
                 let mut cells = vec![
-                    hms(c.t0_s),
+                    t0,
                     format!("{:.2}", 100.0 * c.e_a),
                     format!("{:.2}", 100.0 * c.e_m),
                     format!("{:.3}", c.v_max),
@@ -41,10 +47,12 @@ impl Widget for MetricsPane<'_> {
                 if wide {
                     cells.push(format!("{:.3}", c.v_rms));
                 }
-                Row::new(cells)
+                let lines = if c.final_window { 2 } else { 1 };
+                Row::new(cells).height(lines)
             })
             .collect();
-        let visible = area.height.saturating_sub(4) as usize;
+        let final_extra = usize::from(s.checkpoints.last().is_some_and(|c| c.final_window));
+        let visible = (area.height.saturating_sub(4) as usize).saturating_sub(final_extra);
         if rows.len() > visible {
             rows.drain(..rows.len() - visible);
         }

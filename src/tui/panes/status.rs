@@ -67,7 +67,16 @@ impl Widget for StatusLine<'_> {
                 vec![Span::raw(format!("  {} left", hms(planned - elapsed)))],
             ));
         }
-        if timing.achieved_hz > 0.0 {
+        if timing.achieved_hz > 0.0 && self.state.replay {
+            // Plant seconds per wall second: what a replay's pace means to its viewer.
+            let speed = timing.achieved_hz * info.h;
+            let speed = if speed >= 100.0 {
+                format!("{speed:.0}")
+            } else {
+                format!("{speed:.1}")
+            };
+            pieces.push((2, vec![Span::raw(format!("  replay ×{speed}"))]));
+        } else if timing.achieved_hz > 0.0 {
             pieces.push((
                 2,
                 vec![Span::raw(format!("  {:.1} Hz", timing.achieved_hz))],

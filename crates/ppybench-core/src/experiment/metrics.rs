@@ -60,6 +60,10 @@ pub struct Checkpoint {
     pub samples: u64,
     /// Samples of the window left out as missing.
     pub missing: u64,
+    /// The final window, the last T before the end (not on the checkpoint spacing): tables
+    /// label it "final T".
+    #[serde(default)]
+    pub final_window: bool,
 }
 
 /// Sums and maxima of one window, added to sample by sample.
@@ -78,6 +82,7 @@ struct Acc {
     n_v: u64,
     samples: u64,
     missing: u64,
+    final_window: bool,
 }
 
 impl Acc {
@@ -96,6 +101,7 @@ impl Acc {
             n_v: 0,
             samples: 0,
             missing: 0,
+            final_window: false,
         }
     }
 
@@ -138,6 +144,7 @@ impl Acc {
             v_rms,
             samples: self.samples,
             missing: self.missing,
+            final_window: self.final_window,
         }
     }
 }
@@ -381,7 +388,9 @@ impl Metrics {
             return None;
         }
         let t0 = (self.duration_s - self.window_s).max(0.0);
-        Some(Acc::new(t0, self.duration_s, start, self.duration_k))
+        let mut acc = Acc::new(t0, self.duration_s, start, self.duration_k);
+        acc.final_window = true;
+        Some(acc)
     }
 
     /// Start times (s) of every checkpoint a full run will have, in order.
@@ -611,6 +620,7 @@ impl Metrics {
             return;
         }
         let mut acc = Acc::new((end_s - self.window_s).max(0.0), end_s, start_k, end_k);
+        acc.final_window = true;
         // Oldest first, as pushed.
         let (newer, older) = self.tail.split_at(self.tail_pos);
         for e in older

@@ -221,8 +221,8 @@ impl Runner {
         summary.add_link(&self.plant.as_dyn().counters());
         if let Speed::Factor(_) = pacer.speed() {
             let t = pacer.timing().stats();
-            summary.achieved_hz = t.achieved_hz;
-            summary.jitter_p99_s = t.jitter_p99_s;
+            summary.achieved_hz = Some(t.achieved_hz);
+            summary.jitter_p99_s = Some(t.jitter_p99_s);
         }
         if let Some(log) = self.st.log.take() {
             summary.log = Some(log.close(&summary)?.display().to_string());
@@ -420,6 +420,7 @@ impl From<&Checkpoint> for CheckpointRow {
             e_m: c.e_m,
             v_max: c.v_max,
             v_rms: c.v_rms,
+            final_window: c.final_window,
         }
     }
 }

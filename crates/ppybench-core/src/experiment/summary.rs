@@ -22,6 +22,10 @@ pub struct CheckpointRow {
     pub v_max: f64,
     /// RMS V over the window, V.
     pub v_rms: f64,
+    /// The last T before the end rather than a window on the checkpoint spacing (written
+    /// only when true: `"final_window": true` on the last row).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub final_window: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -59,11 +63,12 @@ pub struct Summary {
     /// Serialised as its text (`completed`, `stopped by user`, …), as in the log footer.
     pub stop_reason: StopReason,
     /// Samples per wall second, and the 99th percentile of |sample period − nominal| (s):
-    /// the loop's timing when paced (0 for as-fast-as-possible runs).
+    /// the loop's timing when paced. `null` (None) where they do not apply: a run as fast as
+    /// it goes, a replay. (Summaries before this version wrote 0 there; they read as 0.)
     #[serde(default)]
-    pub achieved_hz: f64,
+    pub achieved_hz: Option<f64>,
     #[serde(default)]
-    pub jitter_p99_s: f64,
+    pub jitter_p99_s: Option<f64>,
     /// The log file, if one was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log: Option<String>,
@@ -137,6 +142,18 @@ impl LinkSummary {
     }
 }
 
+impl CheckpointRow {
+    /// The row's t0 in hours as the tables show it: `3.500`, or `final T 3.972` for the last
+    /// T before the end.
+    pub fn t0_label(&self) -> String {
+        if self.final_window {
+            format!("final T {:.3}", self.t_h)
+        } else {
+            format!("{:.3}", self.t_h)
+        }
+    }
+}
+
 impl Summary {
     /// Take the plant's link counters (after its shutdown, so that a missing STOP ACK shows).
     pub fn add_link(&mut self, c: &LinkCounters) {
@@ -164,14 +181,14 @@ impl Summary {
         );
         let _ = writeln!(
             out,
-            "{:>8} {:>9} {:>9} {:>10} {:>10}",
+            "{:>14} {:>9} {:>9} {:>10} {:>10}",
             "t0 [h]", "e_a [%]", "e_m [%]", "max|V| [V]", "RMS V [V]"
         );
         for c in &self.checkpoints {
             let _ = writeln!(
                 out,
-                "{:>8.3} {:>9.2} {:>9.2} {:>10.4} {:>10.4}",
-                c.t_h,
+                "{:>14} {:>9.2} {:>9.2} {:>10.4} {:>10.4}",
+                c.t0_label(),
                 100.0 * c.e_a,
                 100.0 * c.e_m,
                 c.v_max,
@@ -229,12 +246,11 @@ impl Summary {
                 100.0 * self.p_bound_samples as f64 / self.samples.max(1) as f64
             );
         }
-        if self.jitter_p99_s > 0.0 {
+        if let (Some(hz), Some(jitter)) = (self.achieved_hz, self.jitter_p99_s) {
             let _ = writeln!(
                 out,
-                "loop timing: {:.3} samples/s achieved, p99 period jitter {:.3} ms",
-                self.achieved_hz,
-                1e3 * self.jitter_p99_s
+                "loop timing: {hz:.3} samples/s achieved, p99 period jitter {:.3} ms",
+                1e3 * jitter
             );
         }
         if let Some(log) = &self.log {
@@ -428,6 +444,7 @@ mod tests {
             e_m: 2.0 * e_a,
             v_max: 1.2,
             v_rms: 0.5,
+            final_window: false,
         };
         Summary {
             profile: "batch-one".into(),
@@ -447,10 +464,43 @@ mod tests {
             longest_above_warn_s: 0.0,
             v_max: 1.2,
             stop_reason: StopReason::Completed,
-            achieved_hz: 0.0,
-            jitter_p99_s: 0.0,
+            achieved_hz: None,
+            jitter_p99_s: None,
             log: None,
         }
+    }
+
+    /// Issue 17: the last T before the end is labelled in the table, and marked in the JSON.
+    #[test]
+    fn the_final_window_is_labelled() {
+        let mut s = summary();
+        s.checkpoints[1].t_h = 0.0294;
+        s.checkpoints[1].final_window = true;
+        let table = s.table();
+        assert!(table.contains("\n final T 0.029 "), "{table}");
+        assert!(table.contains("\n         0.000 "), "{table}");
+        let v = serde_json::to_value(&s).unwrap();
+        assert_eq!(v["checkpoints"][1]["final_window"], true);
+        assert!(v["checkpoints"][0].get("final_window").is_none(), "{v}");
+    }
+
+    /// Issue 17: figures that do not apply are `null`, not 0, and the keys stay.
+    #[test]
+    fn timing_of_an_unpaced_run_is_null() {
+        let mut s = summary();
+        let v = serde_json::to_value(&s).unwrap();
+        assert!(
+            v["achieved_hz"].is_null() && v["jitter_p99_s"].is_null(),
+            "{v}"
+        );
+        assert!(!s.table().contains("loop timing"));
+        s.achieved_hz = Some(1000.0);
+        s.jitter_p99_s = Some(1.3e-4);
+        let v = serde_json::to_value(&s).unwrap();
+        assert_eq!(v["achieved_hz"], 1000.0);
+        assert!(s.table().contains("loop timing: 1000.000 samples/s"));
+        let back: Summary = serde_json::from_value(v).unwrap();
+        assert_eq!(back, s);
     }
 
     #[test]

@@ -84,8 +84,8 @@ impl Tally {
             longest_above_warn_s: g.longest_above_warn_s,
             v_max: g.v_max_abs,
             stop_reason,
-            achieved_hz: 0.0,
-            jitter_p99_s: 0.0,
+            achieved_hz: None,
+            jitter_p99_s: None,
             log: None,
             link: Default::default(),
         }
