@@ -51,6 +51,8 @@ enum Command {
     Identify(commands::identify::IdentifyArgs),
     /// Play a logged run back (TUI), or recompute its e_a / e_m table (--batch).
     Replay(commands::replay::ReplayArgs),
+    /// Run a logged simulated run again from its header alone: the same rows, bit for bit.
+    Rerun(commands::rerun::RerunArgs),
     /// The paper's Section V: adaptive, PID and fixed model-following side by side.
     Compare(commands::compare::CompareArgs),
     /// Robustness over seeds, controllers and profile keys: a grid of headless runs, the spread.
@@ -80,6 +82,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Openloop(args)) => commands::openloop::run(args),
         Some(Command::Identify(args)) => commands::identify::run(args).map(ok),
         Some(Command::Replay(args)) => commands::replay::run(args),
+        Some(Command::Rerun(args)) => commands::rerun::run(args),
         Some(Command::Compare(args)) => commands::compare::run(args),
         Some(Command::Sweep(args)) => commands::sweep::run(args),
         Some(Command::Report(args)) => commands::report::run(args).map(ok),

@@ -15,6 +15,7 @@ pub mod ports;
 pub mod profile;
 pub mod replay;
 pub mod report;
+pub mod rerun;
 pub mod run;
 pub mod stop;
 pub mod sweep;

@@ -42,7 +42,7 @@ pub enum ProfileAction {
 }
 
 fn resolve(profile: &str, sets: &[String]) -> Result<Profile> {
-    Profile::load(profile)?.with_overrides(sets)
+    crate::experiment::setup::load_profile(profile)?.with_overrides(sets)
 }
 
 pub fn run(args: ProfileArgs) -> Result<ExitCode> {

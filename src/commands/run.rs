@@ -29,7 +29,8 @@ use crate::units::parse_duration;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
-    /// Built-in profile (batch-one, batch-two, non-pe, typical) or a path to a TOML file.
+    /// Built-in profile (batch-one, batch-two, non-pe, typical), a path to a TOML file, or a
+    /// log (FILE.csv): the profile its header records.
     #[arg(long, short, default_value = "batch-one")]
     pub profile: String,
     /// Controller: adaptive (the robust self-tuning regulator), pid, or fixed-mf.

@@ -38,6 +38,7 @@ use anyhow::{anyhow, bail, Context, Result};
 
 use crate::experiment::log::Backpressure;
 use crate::experiment::runner::{NoObserver, StopFlag};
+use crate::experiment::setup::shell_quote;
 use crate::experiment::setup::{self, LogChoice, Overrides};
 use crate::experiment::summary::Summary;
 use crate::experiment::sweep::{
@@ -570,19 +571,6 @@ fn list(
         shell_quote(&out.display().to_string())
     );
     Ok(ExitCode::from(exit::OK))
-}
-
-/// A word for a POSIX shell: as is when it is plain, else in single quotes.
-pub fn shell_quote(word: &str) -> String {
-    let plain = !word.is_empty()
-        && word
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || "_-+=/.,:@%".contains(c));
-    if plain {
-        word.to_string()
-    } else {
-        format!("'{}'", word.replace('\'', "'\\''"))
-    }
 }
 
 /// `--merge DIR`: the points of DIR/points.json with their summaries DIR/point-NNNN.json.

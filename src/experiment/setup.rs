@@ -41,7 +41,7 @@ pub struct Overrides {
 
 /// Load a profile by name or path and apply the overrides (validated again).
 pub fn resolve_profile(name_or_path: &str, o: &Overrides) -> Result<Profile> {
-    let profile = Profile::load(name_or_path)?;
+    let profile = load_profile(name_or_path)?;
     let mut sets = Vec::new();
     let quoted = |s: &str| format!("{:?}", s);
     if let Some(c) = o.controller {
@@ -77,6 +77,63 @@ pub fn resolve_profile(name_or_path: &str, o: &Overrides) -> Result<Profile> {
     }
     sets.extend(o.sets.iter().cloned());
     profile.with_overrides(&sets)
+}
+
+/// A built-in profile's name, a TOML file, or a log (`*.csv`): the profile the log's run
+/// resolved, from its header, so that `--profile LOG.csv` repeats it. A fixed model-following
+/// run's θ file comes from the header too (`theta_file_contents`): the file it names is used
+/// if it still holds the same text, else the text is written to a new file in the temporary
+/// directory and the profile points there (said on stderr).
+pub fn load_profile(name_or_path: &str) -> Result<Profile> {
+    let is_log = Path::new(name_or_path)
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    if !is_log {
+        return Profile::load(name_or_path);
+    }
+    let path = Path::new(name_or_path);
+    let reader = crate::experiment::log::LogReader::open(path, false)?;
+    let header = reader.header();
+    let mut profile = crate::experiment::replay::log_profile(header)
+        .with_context(|| format!("{name_or_path}: the profile in its header"))?;
+    let theta = header
+        .extra
+        .iter()
+        .find(|(k, _)| k == THETA_CONTENTS_KEY)
+        .map(|(_, v)| serde_json::from_str::<String>(v))
+        .transpose()
+        .with_context(|| format!("{name_or_path}: header field '{THETA_CONTENTS_KEY}'"))?;
+    let named = &profile.controller.fixed_mf.theta_file;
+    if let (Some(text), false) = (theta, named.is_empty()) {
+        let same = std::fs::read_to_string(named).is_ok_and(|now| now == text);
+        if !same {
+            let copy = std::env::temp_dir().join(format!(
+                "ppybench-theta-{}-{}.toml",
+                std::process::id(),
+                chrono::Utc::now().format("%Y%m%dT%H%M%S%.6f")
+            ));
+            write_new(&copy, &text)?;
+            eprintln!(
+                "{name_or_path}: θ file {named} is gone or changed; the header's copy is in {}",
+                copy.display()
+            );
+            profile.controller.fixed_mf.theta_file = copy.display().to_string();
+        }
+    }
+    Ok(profile)
+}
+
+/// Write `text` to a file that must not exist yet.
+fn write_new(path: &Path, text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)
+        .with_context(|| format!("cannot create {}", path.display()))?;
+    f.write_all(text.as_bytes())
+        .and_then(|()| f.sync_all())
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// The plant a profile names. A simulated trilayer is fresh for every call (same seed, same
@@ -244,6 +301,54 @@ pub const CONTROLLER_KIND_KEY: &str = "controller_kind";
 /// Header key saying where a fixed model-following θ came from.
 pub const THETA_SOURCE_KEY: &str = "theta_source";
 
+/// Header key holding the θ file's text, as one JSON string.
+pub const THETA_CONTENTS_KEY: &str = "theta_file_contents";
+
+/// A word for a POSIX shell: as is when it is plain, else in single quotes.
+pub fn shell_quote(word: &str) -> String {
+    let plain = !word.is_empty()
+        && word
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-+=/.,:@%".contains(c));
+    if plain {
+        word.to_string()
+    } else {
+        format!("'{}'", word.replace('\'', "'\\''"))
+    }
+}
+
+/// Where a log came from, for its header: the command line (shell-quoted), the build's git
+/// commit, the host and its OS.
+fn provenance() -> Vec<(String, String)> {
+    let command: Vec<String> = std::env::args().map(|a| shell_quote(&a)).collect();
+    let read = |p: &str| {
+        std::fs::read_to_string(p)
+            .ok()
+            .map(|s| s.trim().to_string())
+            .filter(|s| !s.is_empty())
+    };
+    let host = read("/proc/sys/kernel/hostname")
+        .or_else(|| read("/etc/hostname"))
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "unknown".into());
+    let kernel = read("/proc/sys/kernel/osrelease")
+        .map(|r| format!(" {r}"))
+        .unwrap_or_default();
+    vec![
+        ("command_line".into(), command.join(" ")),
+        ("git_commit".into(), env!("PPYBENCH_GIT_COMMIT").into()),
+        ("host".into(), host),
+        (
+            "os".into(),
+            format!(
+                "{}{kernel} {}",
+                std::env::consts::OS,
+                std::env::consts::ARCH
+            ),
+        ),
+    ]
+}
+
 /// Open a log at `path` with the run's header.
 pub fn open_log(
     profile: &Profile,
@@ -257,9 +362,13 @@ pub fn open_log(
         CONTROLLER_KIND_KEY.to_string(),
         controller.name().to_string(),
     )];
+    extra.extend(provenance());
     match theta {
         Some(ThetaSource::File(f)) => {
             extra.push((THETA_SOURCE_KEY.into(), format!("file {}", f.display())));
+            let text = std::fs::read_to_string(f)
+                .with_context(|| format!("cannot read θ file {}", f.display()))?;
+            extra.push((THETA_CONTENTS_KEY.into(), serde_json::to_string(&text)?));
         }
         Some(ThetaSource::Identified(id)) => extra.push((
             THETA_SOURCE_KEY.into(),

@@ -9,6 +9,10 @@
 //! # seed: 1
 //! # sample_rate_hz: 1000
 //! # controller_kind: adaptive
+//! # command_line: ppybench --batch --log run.csv
+//! # git_commit: 0123456789abcdef0123456789abcdef01234567
+//! # host: lab-pc
+//! # os: linux 6.1.0 x86_64
 //! # <extra key>: <value>
 //! # profile.toml | <each line of the resolved profile>
 //! t_s,r_mm,ym_mm,y_mm,yraw_mm,v_V,a1,a2,b1,b2,trace_p,flags

@@ -1,0 +1,80 @@
+//! `ppybench rerun LOG.csv`: run a logged simulated run again from its header alone — the
+//! resolved profile (seed included) and, for fixed model-following, the θ file's text — as
+//! `ppybench --batch --profile LOG.csv`. The simulated trilayer owns its clock and its noise
+//! is seeded, so the new log's rows are the old one's, bit for bit.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::Parser;
+
+use super::run::RunArgs;
+use crate::experiment::setup::load_profile;
+use crate::outcome::exit;
+use crate::plant::PlantKind;
+
+/// `ppybench rerun LOG.csv [RUN OPTIONS]`.
+#[derive(Debug, clap::Args)]
+pub struct RerunArgs {
+    /// The log of the run to repeat.
+    #[arg(value_name = "LOG.csv")]
+    pub log: PathBuf,
+    /// Options of the main command, as after `ppybench --batch --profile LOG.csv`: `--log
+    /// FILE`, `--no-log`, `--summary FILE`, `--force`, `--duration`, `--set …`.
+    #[arg(
+        trailing_var_arg = true,
+        allow_hyphen_values = true,
+        value_name = "RUN OPTIONS"
+    )]
+    pub options: Vec<String>,
+}
+
+/// The main command's arguments, parsed from words.
+#[derive(Parser)]
+#[command(name = "ppybench rerun LOG.csv")]
+struct Words {
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+pub fn run(args: RerunArgs) -> Result<ExitCode> {
+    let log = args.log.display().to_string();
+    let profile = match load_profile(&log) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("ppybench: error: {e:#}");
+            return Ok(ExitCode::from(exit::BAD_ARGS));
+        }
+    };
+    if profile.plant.kind != PlantKind::Sim {
+        eprintln!(
+            "ppybench: error: {log}: a run on a serial DAQ cannot be repeated sample for sample; \
+             run its settings again with `ppybench --profile {log} …`"
+        );
+        return Ok(ExitCode::from(exit::BAD_ARGS));
+    }
+    // An open-loop or identification log ran an excitation, which its profile does not name.
+    let reader = crate::experiment::log::LogReader::open(&args.log, false)?;
+    let ran = crate::experiment::replay::log_controller(reader.header());
+    if ran != profile.controller.kind.as_str() {
+        eprintln!(
+            "ppybench: error: {log}: its controller was '{ran}', not the profile's '{}' (an \
+             open-loop or identification log): repeat it with the command line in its header \
+             (`# command_line:`)",
+            profile.controller.kind.as_str()
+        );
+        return Ok(ExitCode::from(exit::BAD_ARGS));
+    }
+    let words = ["ppybench", "--batch", "--profile", log.as_str()]
+        .into_iter()
+        .map(String::from)
+        .chain(args.options);
+    match Words::try_parse_from(words) {
+        Ok(w) => super::run::run(w.run),
+        Err(e) => {
+            let _ = e.print();
+            Ok(ExitCode::from(exit::BAD_ARGS))
+        }
+    }
+}

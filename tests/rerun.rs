@@ -1,0 +1,154 @@
+//! Issue 17, item 2: a log holds what it takes to repeat its run — the command line, the
+//! build's commit, host, OS, the resolved profile in plain numbers and the θ file's text — and
+//! `ppybench rerun LOG.csv` repeats a simulated run from the header alone, row for row.
+
+mod common;
+
+use common::{ppybench, run_ok, stderr, Scratch};
+
+fn rows(path: &std::path::Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let rows: Vec<String> = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(String::from)
+        .collect();
+    assert!(rows.len() > 1000, "{}: {} rows", path.display(), rows.len());
+    rows
+}
+
+fn header(path: &std::path::Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap();
+    let end = text.find("\nt_s,").unwrap();
+    text[..end].to_string()
+}
+
+#[test]
+fn a_rerun_gives_the_same_rows_from_the_header_alone() {
+    let dir = Scratch::new("rerun");
+    let first = dir.path("first.csv");
+    run_ok(
+        ppybench()
+            .args([
+                "--batch",
+                "--profile",
+                "batch-two",
+                "--duration",
+                "3s",
+                "--seed",
+                "5",
+            ])
+            .args(["--set", "controller.estimator.beta=0.07", "--log"])
+            .arg(&first),
+    );
+    let h = header(&first);
+    for want in [
+        "\n# command_line: ",
+        " --set controller.estimator.beta=0.07 --log ",
+        "\n# git_commit: ",
+        "\n# host: ",
+        "\n# os: ",
+        "\n# profile.toml | d_m2_per_s = 2e-10\n",
+    ] {
+        assert!(h.contains(want), "{want:?} missing from\n{h}");
+    }
+    let commit = h
+        .split("\n# git_commit: ")
+        .nth(1)
+        .unwrap()
+        .lines()
+        .next()
+        .unwrap();
+    assert!(
+        commit == "unknown"
+            || (commit.len() == 40 && commit.chars().all(|c| c.is_ascii_hexdigit())),
+        "{commit}"
+    );
+    assert!(!h.contains("0.0000"), "a float in long form:\n{h}");
+    let again = dir.path("again.csv");
+    run_ok(ppybench().arg("rerun").arg(&first).arg("--log").arg(&again));
+    assert_eq!(rows(&first), rows(&again));
+    // The same through --profile LOG.csv; and never over the log it reads.
+    let third = dir.path("third.csv");
+    run_ok(
+        ppybench()
+            .args(["--batch", "--profile"])
+            .arg(&first)
+            .arg("--log")
+            .arg(&third),
+    );
+    assert_eq!(rows(&first), rows(&third));
+    let out = ppybench()
+        .arg("rerun")
+        .arg(&first)
+        .args(["--force", "--log"])
+        .arg(&first)
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "wrote over the log it reran");
+    assert_eq!(rows(&first), rows(&again));
+}
+
+#[test]
+fn a_fixed_mf_rerun_takes_the_theta_file_from_the_header() {
+    let dir = Scratch::new("rerun-theta");
+    let theta = dir.path("theta.toml");
+    run_ok(
+        ppybench()
+            .args(["identify", "--duration", "10s", "--out"])
+            .arg(&theta),
+    );
+    let text = std::fs::read_to_string(&theta).unwrap();
+    let first = dir.path("first.csv");
+    run_ok(
+        ppybench()
+            .args([
+                "--batch",
+                "--controller",
+                "fixed-mf",
+                "--duration",
+                "2s",
+                "--theta",
+            ])
+            .arg(&theta)
+            .arg("--log")
+            .arg(&first),
+    );
+    let h = header(&first);
+    let json = serde_json::to_string(&text).unwrap();
+    assert!(
+        h.contains(&format!("\n# theta_file_contents: {json}\n")),
+        "{h}"
+    );
+    // The θ file gone: the header's copy is used.
+    std::fs::remove_file(&theta).unwrap();
+    let again = dir.path("again.csv");
+    let out = run_ok(ppybench().arg("rerun").arg(&first).arg("--log").arg(&again));
+    assert!(
+        stderr(&out).contains("the header's copy is in"),
+        "{}",
+        stderr(&out)
+    );
+    assert_eq!(rows(&first), rows(&again));
+}
+
+#[test]
+fn an_open_loop_log_is_not_rerun_as_a_closed_loop() {
+    let dir = Scratch::new("rerun-open");
+    let csv = dir.path("open.csv");
+    run_ok(
+        ppybench()
+            .args([
+                "openloop",
+                "--input",
+                "step:0.1",
+                "--duration",
+                "2s",
+                "--csv",
+            ])
+            .arg(&csv),
+    );
+    let out = ppybench().arg("rerun").arg(&csv).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("# command_line:"), "{}", stderr(&out));
+}
