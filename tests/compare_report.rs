@@ -76,6 +76,75 @@ fn model_plot_draws_fig5_and_fig6() {
     }
 }
 
+/// The text of an SVG's `<text>` elements.
+fn svg_texts(path: &std::path::Path) -> Vec<String> {
+    let svg = std::fs::read_to_string(path).unwrap();
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|t| {
+            let body = t.split_once('>')?.1;
+            Some(body.split_once("</text>")?.0.trim().to_string())
+        })
+        .collect()
+}
+
+/// Issue 17, item 6: log axes labelled at powers of ten only, on whole decades.
+#[test]
+fn log_axes_label_powers_of_ten_only() {
+    let dir = Scratch::new("model-ticks");
+    run_ok(ppybench().args(["model", "--plot"]).arg(&dir.0));
+    let texts = svg_texts(&dir.path("fig5_separation_ratio.svg"));
+    for want in [
+        "1e-14", "1e-13", "1e-12", "1e-11", "1e-10", "1e-9", "100", "1000",
+    ] {
+        assert!(
+            texts.iter().any(|t| t == want),
+            "no tick {want} in {texts:?}"
+        );
+    }
+    for t in &texts {
+        assert!(!t.starts_with("0.000") && !t.contains("346."), "tick {t:?}");
+    }
+    let bode = svg_texts(&dir.path("fig6_bode.svg"));
+    for want in ["0.001", "0.01", "0.1", "1", "10", "100", "1000"] {
+        assert!(bode.iter().any(|t| t == want), "no tick {want} in {bode:?}");
+    }
+    assert!(!bode.iter().any(|t| t == "1e0"), "{bode:?}");
+}
+
+/// Issue 17, item 6: time axes in h:mm:ss, and runs of one profile and controller told apart
+/// in the legends (here by seed).
+#[test]
+fn time_axes_are_clocks_and_runs_are_told_apart() {
+    let dir = Scratch::new("report-clock");
+    let mut logs = Vec::new();
+    for seed in ["1", "2"] {
+        let log = dir.path(&format!("s{seed}.csv"));
+        run_ok(
+            ppybench()
+                .args(["--batch", "--duration", "40s", "--seed", seed, "--log"])
+                .arg(&log),
+        );
+        logs.push(log);
+    }
+    let figs = dir.path("fig");
+    run_ok(ppybench().arg("report").args(&logs).arg("--out").arg(&figs));
+    let end = svg_texts(&figs.join("s1_tracking_end.svg"));
+    assert!(end.iter().any(|t| t == "t [h:mm:ss]"), "{end:?}");
+    assert!(end.iter().any(|t| t == "0:00:30"), "{end:?}");
+    assert!(!end.iter().any(|t| t.starts_with("t - ")), "{end:?}");
+    let errors = svg_texts(&figs.join("errors.svg"));
+    for want in [
+        "adaptive (batch-one, seed 1)",
+        "adaptive (batch-one, seed 2)",
+    ] {
+        assert!(
+            errors.iter().any(|t| t == want),
+            "no legend {want} in {errors:?}"
+        );
+    }
+}
+
 #[test]
 fn report_refuses_a_file_that_is_not_a_log() {
     let dir = Scratch::new("report-bad");

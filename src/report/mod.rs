@@ -17,7 +17,7 @@ use crate::experiment::summary::Summary;
 use crate::experiment::sweep::{CheckpointSpread, Spread, SweepDoc};
 use crate::model::report::{bode_rows, ratio_rows, ModelReport};
 use crate::model::{Actuator, SecondOrder};
-use plot::{Figure, Panel, Series};
+use plot::{clock, Figure, Panel, Series, TimeAxis};
 
 /// Seconds of tracking shown at the start and at the end of a run.
 pub const TRACKING_WINDOW_S: f64 = 20.0;
@@ -108,21 +108,21 @@ fn tracking_figure(d: &LogDigest, at_end: bool) -> Figure {
     };
     let when = if at_end {
         format!(
-            "end of run (t = {:.2} h)",
-            pts.first().map_or(0.0, |p| p.0 / 3600.0)
+            "end of run (from {})",
+            clock(pts.first().map_or(0.0, |p| p.0), true)
         )
     } else {
         "start of run".to_string()
     };
-    let t0 = pts.first().map_or(0.0, |p| p.0);
-    let xs = |f: fn(&(f64, f64, f64)) -> f64| pts.iter().map(|p| (p.0 - t0, f(p))).collect();
+    let xs = |f: fn(&(f64, f64, f64)) -> f64| pts.iter().map(|p| (p.0, f(p))).collect();
     Figure {
         title: format!("Tracking, {}: {}", d.label, when),
         size: (1100, 760),
         panels: vec![
             Panel {
                 title: "desired y_m and measured y".into(),
-                x_label: format!("t - {t0:.1} s [s]"),
+                x_label: "t [h:mm:ss]".into(),
+                x_time: TimeAxis::Seconds,
                 y_label: "displacement [mm]".into(),
                 series: vec![
                     Series::line("y_m", 0, xs(|p| p.1)).dashed(),
@@ -132,7 +132,8 @@ fn tracking_figure(d: &LogDigest, at_end: bool) -> Figure {
             },
             Panel {
                 title: "tracking error y - y_m".into(),
-                x_label: format!("t - {t0:.1} s [s]"),
+                x_label: "t [h:mm:ss]".into(),
+                x_time: TimeAxis::Seconds,
                 y_label: "error [mm]".into(),
                 series: vec![Series::line("y - y_m", 2, xs(|p| p.2 - p.1))],
                 ..Panel::default()
@@ -162,7 +163,8 @@ fn metrics_figure(all: &[LogDigest]) -> Figure {
         panels: vec![
             Panel {
                 title: "normalized average error e_a".into(),
-                x_label: "t0 [h]".into(),
+                x_label: "t0 [h:mm]".into(),
+                x_time: TimeAxis::Hours,
                 y_label: "e_a [%]".into(),
                 series: per(|c| c.e_a),
                 legend_left: true,
@@ -170,7 +172,8 @@ fn metrics_figure(all: &[LogDigest]) -> Figure {
             },
             Panel {
                 title: "normalized maximum error e_m".into(),
-                x_label: "t0 [h]".into(),
+                x_label: "t0 [h:mm]".into(),
+                x_time: TimeAxis::Hours,
                 y_label: "e_m [%]".into(),
                 series: per(|c| c.e_m),
                 legend_left: true,
@@ -187,7 +190,8 @@ fn voltage_figure(all: &[LogDigest]) -> Figure {
         panels: vec![Panel {
             title: format!("max |V| per {SLOW_STEP_S} s"),
             legend_left: true,
-            x_label: "t [h]".into(),
+            x_label: "t [h:mm]".into(),
+            x_time: TimeAxis::Hours,
             y_label: "|V| [V]".into(),
             series: all
                 .iter()
@@ -214,7 +218,8 @@ fn poles_zero_figure(d: &LogDigest) -> Figure {
         size: (1000, 560),
         panels: vec![Panel {
             title: "|pole| and |zero| of the estimate (all in the left half-plane)".into(),
-            x_label: "t [h]".into(),
+            x_label: "t [h:mm]".into(),
+            x_time: TimeAxis::Hours,
             y_label: "magnitude [rad/s]".into(),
             log_y: true,
             series: vec![
@@ -227,9 +232,40 @@ fn poles_zero_figure(d: &LogDigest) -> Figure {
     }
 }
 
+/// Runs whose labels coincide (one profile and controller) get their seed in the legend when
+/// the seeds differ, their file name otherwise.
+fn tell_apart(digests: &mut [LogDigest]) {
+    let labels: Vec<String> = digests.iter().map(|d| d.label.clone()).collect();
+    let mut unique = labels.clone();
+    unique.sort();
+    unique.dedup();
+    for label in &unique {
+        let same: Vec<usize> = (0..digests.len())
+            .filter(|&i| &labels[i] == label)
+            .collect();
+        if same.len() < 2 {
+            continue;
+        }
+        let mut seeds: Vec<u64> = same.iter().map(|&i| digests[i].summary.seed).collect();
+        seeds.sort_unstable();
+        seeds.dedup();
+        let by_seed = seeds.len() == same.len();
+        for &i in &same {
+            let d = &mut digests[i];
+            let what = if by_seed {
+                format!("seed {}", d.summary.seed)
+            } else {
+                stem(&d.path)
+            };
+            d.label = format!("{}, {what}", d.label.trim_end_matches(')')) + ")";
+        }
+    }
+}
+
 /// `ppybench report`: every figure for the given logs into `dir`. Returns the files written.
 pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
-    let digests: Vec<LogDigest> = logs.iter().map(|p| digest(p)).collect::<Result<_>>()?;
+    let mut digests: Vec<LogDigest> = logs.iter().map(|p| digest(p)).collect::<Result<_>>()?;
+    tell_apart(&mut digests);
     let mut out = Vec::new();
     for d in &digests {
         let s = stem(&d.path);
@@ -297,7 +333,8 @@ pub fn sweep_report(path: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
         panels: vec![
             Panel {
                 title: "normalized average error e_a: median and p10-p90 over the points".into(),
-                x_label: "t0 [h]".into(),
+                x_label: "t0 [h:mm]".into(),
+                x_time: TimeAxis::Hours,
                 y_label: "e_a [%]".into(),
                 series: per(|c| c.e_a, 100.0),
                 legend_left: true,
@@ -305,7 +342,8 @@ pub fn sweep_report(path: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
             },
             Panel {
                 title: "normalized maximum error e_m: median and p10-p90 over the points".into(),
-                x_label: "t0 [h]".into(),
+                x_label: "t0 [h:mm]".into(),
+                x_time: TimeAxis::Hours,
                 y_label: "e_m [%]".into(),
                 series: per(|c| c.e_m, 100.0),
                 legend_left: true,
@@ -322,7 +360,8 @@ pub fn sweep_report(path: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
         size: (1000, 500),
         panels: vec![Panel {
             title: "max |V| per checkpoint window: median and p10-p90 over the points".into(),
-            x_label: "t0 [h]".into(),
+            x_label: "t0 [h:mm]".into(),
+            x_time: TimeAxis::Hours,
             y_label: "max |V| [V]".into(),
             series: per(|c| c.v_max, 1.0),
             legend_left: true,
@@ -350,7 +389,7 @@ pub fn model_figures(actuator: &Actuator, dir: &Path) -> Result<Vec<PathBuf>> {
             log_x: true,
             log_y: true,
             series: vec![Series::line("ratio", 0, ratio)],
-            legend_left: false,
+            ..Panel::default()
         }],
     };
     let report = ModelReport::new(*actuator);
