@@ -246,7 +246,10 @@ impl Summary {
                 100.0 * self.p_bound_samples as f64 / self.samples.max(1) as f64
             );
         }
-        if let (Some(hz), Some(jitter)) = (self.achieved_hz, self.jitter_p99_s) {
+        // A summary from before null (0 for an unpaced run) shows no timing either.
+        if let (Some(hz), Some(jitter)) =
+            (self.achieved_hz.filter(|hz| *hz > 0.0), self.jitter_p99_s)
+        {
             let _ = writeln!(
                 out,
                 "loop timing: {hz:.3} samples/s achieved, p99 period jitter {:.3} ms",
