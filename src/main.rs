@@ -27,6 +27,7 @@ Examples:\n  ppybench                                   # TUI, batch one, adapti
 ppybench --batch --duration 10m --fail-if 'e_a>0.05'\n  \
 ppybench --controller pid --speed 20       # TUI, PID, 20x faster\n  \
 ppybench replay logs/<file>.csv            # play a log back\n  \
+ppybench profile show batch-one            # every key: value, unit, default, range\n  \
 ppybench ls; ppybench attach 1; ppybench stop 1   # runs of this user, from any terminal\n  \
 ppybench sweep --seeds 1..16 --controllers adaptive,pid   # the spread over 32 runs",
     args_conflicts_with_subcommands = true
@@ -40,6 +41,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Print a resolved profile (every key: unit, default, range), or check one without running.
+    Profile(commands::profile::ProfileArgs),
     /// The paper's reduced models (eq. 18, 24) from a profile's physical parameters.
     Model(commands::model::ModelArgs),
     /// Drive the simulated trilayer open loop with a voltage signal; optionally log every sample.
@@ -48,6 +51,8 @@ enum Command {
     Identify(commands::identify::IdentifyArgs),
     /// Play a logged run back (TUI), or recompute its e_a / e_m table (--batch).
     Replay(commands::replay::ReplayArgs),
+    /// Run a logged simulated run again from its header alone: the same rows, bit for bit.
+    Rerun(commands::rerun::RerunArgs),
     /// The paper's Section V: adaptive, PID and fixed model-following side by side.
     Compare(commands::compare::CompareArgs),
     /// Robustness over seeds, controllers and profile keys: a grid of headless runs, the spread.
@@ -72,10 +77,12 @@ enum Command {
 fn run(cli: Cli) -> Result<ExitCode> {
     let ok = |()| ExitCode::SUCCESS;
     match cli.command {
+        Some(Command::Profile(args)) => commands::profile::run(args),
         Some(Command::Model(args)) => commands::model::run(args).map(ok),
         Some(Command::Openloop(args)) => commands::openloop::run(args),
         Some(Command::Identify(args)) => commands::identify::run(args).map(ok),
         Some(Command::Replay(args)) => commands::replay::run(args),
+        Some(Command::Rerun(args)) => commands::rerun::run(args),
         Some(Command::Compare(args)) => commands::compare::run(args),
         Some(Command::Sweep(args)) => commands::sweep::run(args),
         Some(Command::Report(args)) => commands::report::run(args).map(ok),
