@@ -170,8 +170,14 @@ pub fn detach_std_ttys() {
 /// Route SIGINT, SIGTERM and SIGQUIT to a run's stop flag, so the loop ends at the next sample
 /// with 0 V commanded and the log's footer written. (SIGHUP, what a dropped SSH session sends,
 /// is a run's front end's to handle with [`on_hangup`]: it detaches, it does not stop.)
+///
+/// SIGXFSZ is caught too, and does nothing: by default a log that reaches the file size limit
+/// (`ulimit -f`) kills the process on the spot, with the actuator powered; caught, the write
+/// fails with EFBIG instead and the run stops safely on it (`log write failed: …`).
 pub fn install_signal_handlers(stop: &StopFlag) -> Result<()> {
-    use signal_hook::consts::{SIGINT, SIGQUIT, SIGTERM};
+    use signal_hook::consts::{SIGINT, SIGQUIT, SIGTERM, SIGXFSZ};
+    signal_hook::flag::register(SIGXFSZ, Arc::new(AtomicBool::new(false)))
+        .context("installing the SIGXFSZ handler")?;
     for (sig, why, name) in [
         (SIGINT, StopRequest::Interrupt, "SIGINT"),
         (SIGTERM, StopRequest::Terminate, "SIGTERM"),

@@ -497,3 +497,110 @@ fn bad_speeds_and_durations_are_bad_arguments_naming_the_option() {
         assert_has(&stderr(&out), &format!("for '{option} "));
     }
 }
+
+/// What a run that lost its log `log` must show: stopped early (exit 1) on `log write failed`,
+/// the file and the error named in the table, on stderr and in the summary (on another disk),
+/// and a log (read from `copy`) whose rows all read, with its footer in the room the cut rows
+/// left.
+fn check_stopped_on_the_log(
+    out: &std::process::Output,
+    log: &std::path::Path,
+    copy: &std::path::Path,
+    sum: &std::path::Path,
+    error: &str,
+) {
+    let planned = 600_000;
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(out));
+    let want = format!("log write failed: {}: {error}", log.display());
+    assert_has(&stdout(out), &format!("stop: {want}"));
+    assert_has(&stderr(out), &format!("run stopped early: {want}"));
+    let s = common::json(sum);
+    let reason = s["stop_reason"].as_str().unwrap();
+    assert!(reason.starts_with(&want), "{reason}");
+    // Stopped within a few writer queues of the failure, not at the end of the 10 minutes.
+    let samples = s["samples"].as_u64().unwrap();
+    assert!(samples < planned / 3, "{samples} of {planned} samples run");
+    assert_eq!(s["log"].as_str(), Some(log.to_str().unwrap()));
+    let (footer, rows) = common::read_log(copy);
+    assert!(
+        rows > 1000 && rows <= samples,
+        "{rows} rows of {samples} samples"
+    );
+    let footer = footer.expect("the footer");
+    assert_eq!(footer.stop_reason, StopReason::parse(reason));
+    assert_eq!(footer.samples, samples);
+}
+
+/// Issue 20, D1: a log that cannot grow (here the file size limit, `ulimit -f`: EFBIG, which
+/// any user can set) stops the run at once, safely, with the reason everywhere. The run went
+/// on to its end unrecorded (or the process died of SIGXFSZ) before.
+#[test]
+#[allow(unsafe_code)] // setrlimit in the child between fork and exec
+fn a_log_that_reaches_the_file_size_limit_stops_the_run_safely() {
+    use std::os::unix::process::CommandExt;
+    const LIMIT: u64 = 2_000_000;
+    let dir = Scratch::new("d1-fsize");
+    let (log, sum) = (dir.path("rt.csv"), dir.path("s.json"));
+    let mut cmd = ppybench();
+    cmd.args(["--batch", "--duration", "10m", "--log"])
+        .arg(&log)
+        .arg("--summary")
+        .arg(&sum);
+    // SAFETY: between fork and exec only setrlimit, which is async-signal-safe, on a struct
+    // of the closure's own.
+    unsafe {
+        cmd.pre_exec(|| {
+            let lim = libc::rlimit {
+                rlim_cur: LIMIT,
+                rlim_max: LIMIT,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let out = common::output_within(&mut cmd, 120);
+    assert!(std::fs::metadata(&log).unwrap().len() <= LIMIT);
+    check_stopped_on_the_log(&out, &log, &log, &sum, "File too large");
+}
+
+/// Issue 20, D1 as the audit found it: a full file system, a 2 MB tmpfs mounted in a mount
+/// namespace of the run's own (no root needed, nothing left behind; the log is copied out
+/// before the namespace goes). Skipped where user namespaces are not allowed.
+#[test]
+fn a_full_disk_stops_the_run_safely_and_the_summary_elsewhere_survives() {
+    let dir = Scratch::new("d1-tmpfs");
+    let full = dir.path("full");
+    std::fs::create_dir_all(&full).unwrap();
+    let (log, copy, sum) = (
+        full.join("rt.csv"),
+        dir.path("copy.csv"),
+        dir.path("s.json"),
+    );
+    let mount = "mount -t tmpfs -o size=2m tmpfs \"$0\"";
+    let probe = std::process::Command::new("unshare")
+        .args(["-rm", "sh", "-c", mount])
+        .arg(&full)
+        .output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        eprintln!("skipped: no mount namespace for a tmpfs here (unshare -rm)");
+        return;
+    }
+    // $0 the mount point, $1 the log, $2 its copy, then the command.
+    let script = format!("{mount} || exit 99; log=$1 copy=$2; shift 2; \"$@\"; rc=$?; cp \"$log\" \"$copy\"; exit $rc");
+    let mut cmd = std::process::Command::new("unshare");
+    cmd.env("NO_COLOR", "1")
+        .env("XDG_RUNTIME_DIR", common::runtime_dir())
+        .args(["-rm", "sh", "-c", &script])
+        .arg(&full)
+        .arg(&log)
+        .arg(&copy)
+        .arg(env!("CARGO_BIN_EXE_ppybench"))
+        .args(["--batch", "--duration", "10m", "--log"])
+        .arg(&log)
+        .arg("--summary")
+        .arg(&sum);
+    let out = common::output_within(&mut cmd, 120);
+    check_stopped_on_the_log(&out, &log, &copy, &sum, "No space left on device");
+}

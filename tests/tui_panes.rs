@@ -567,6 +567,41 @@ fn the_end_says_so_and_a_fault_is_a_red_banner_with_the_reason_in_full() {
     }
 }
 
+/// Issue 20, D1: a log that could not be written ends the run as a fault, the file and the
+/// error in full, and the popup does not claim a footer.
+#[test]
+fn a_log_that_could_not_be_written_is_a_fault_naming_the_file_and_the_error() {
+    let app = App::new(true);
+    let mut st = known_state(false);
+    let why = "logs/run.csv: No space left on device (os error 28)";
+    st.shared.ended = Some(StopReason::LogFailed(why.into()));
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &st);
+        assert_shows(row(&screen, 0), &[" FAULT "]);
+        assert_uncut(row(&screen, reserved(h)), "end line", &screen);
+        let popup: String = screen
+            .lines()
+            .filter(|l| l.contains('│'))
+            .collect::<Vec<_>>()
+            .join(" ");
+        for word in [
+            "log",
+            "write",
+            "failed:",
+            "logs/run.csv:",
+            "No",
+            "space",
+            "(os",
+            "28)",
+        ] {
+            assert!(popup.contains(word), "{w}x{h}: '{word}' missing:\n{screen}");
+        }
+        assert!(popup.contains("only if it still"), "{w}x{h}:\n{screen}");
+        assert!(!popup.contains("has its footer"), "{w}x{h}:\n{screen}");
+        assert_shows(&screen, &[" V now +0.0000 V"]);
+    }
+}
+
 #[test]
 fn replay_shows_its_mode_line_and_its_own_help() {
     let mut app = App::with_mode(

@@ -60,6 +60,15 @@ fn parse_standard(buf: &[u8], len: usize) -> std::result::Result<Record, (usize,
 /// without line ends is not read into memory whole.
 const MAX_LINE: usize = 1 << 20;
 
+/// What one checkpoint can add to a footer line (the summary JSON's row of five numbers is
+/// under 200 bytes). A run has at most one checkpoint per sample, so a footer line may be
+/// `MAX_LINE` plus this much per row read — and never more than the file.
+const FOOTER_BYTES_PER_ROW: usize = 256;
+
+/// The rows' mean time step may differ this much (relative) from the header's sample rate: a
+/// serial device's clock may drift by 0.1 % (docs/protocol.md §5.3), rows are rounded to 1 µs.
+const RATE_TOLERANCE: f64 = 0.01;
+
 /// Row problems listed one by one in `warnings()` (the count is in `skipped_rows()`).
 const MAX_ROW_WARNINGS: usize = 20;
 
@@ -99,6 +108,13 @@ pub struct LogReader {
     /// (offset, line number) just after the last row read or skipped: footer lines past it
     /// are read again after a seek.
     row_end: (u64, u64),
+    /// The file's size when opened: no line is longer.
+    file_len: u64,
+    /// Time and line of the last row returned (NaN before the first, and after a seek): the
+    /// next row's time must be later.
+    prev_t: (f64, u64),
+    /// Time and line of the first row returned.
+    first_t: Option<(f64, u64)>,
 }
 
 /// A place between two rows of a log, to come back to with [`LogReader::seek`] (e.g. an
@@ -128,6 +144,24 @@ fn parse_time(v: &str) -> Result<DateTime<Utc>> {
     Ok(DateTime::parse_from_rfc3339(v.trim())
         .map_err(|e| anyhow!("'{v}' is not an ISO 8601 time ({e})"))?
         .with_timezone(&Utc))
+}
+
+/// `1.2.3` (and `1.2.3-rc1`, `v1.2`) as numbers to compare; None for anything else.
+fn version_key(v: &str) -> Option<[u64; 3]> {
+    let v = v.trim().trim_start_matches('v');
+    let core = v.split(['-', '+', ' ']).next()?;
+    let mut key = [0u64; 3];
+    let mut parts = core.split('.');
+    for slot in key.iter_mut() {
+        match parts.next() {
+            Some(p) => *slot = p.parse().ok()?,
+            None => break,
+        }
+    }
+    if parts.next().is_some() || core.is_empty() {
+        return None;
+    }
+    Some(key)
 }
 
 fn parse_count(v: &str) -> Result<u64> {
@@ -193,9 +227,33 @@ impl LogReader {
             data_start: 0,
             end_warnings_from: 0,
             row_end: (0, 0),
+            file_len: meta.len(),
+            prev_t: (f64::NAN, 0),
+            first_t: None,
         };
+        r.refuse_cr_only()?;
         r.read_header()?;
         Ok(r)
+    }
+
+    /// A log saved with old Mac line endings (CR only) is one line to this reader: say so,
+    /// instead of "not a ppybench log".
+    fn refuse_cr_only(&mut self) -> Result<()> {
+        let head = self
+            .input
+            .fill_buf()
+            .with_context(|| format!("cannot read log {}", self.path.display()))?;
+        let head = head.strip_prefix("\u{feff}".as_bytes()).unwrap_or(head);
+        let first_line = &head[..memchr::memchr(b'\n', head).unwrap_or(head.len())];
+        let cr_only = memchr::memchr(b'\r', first_line).is_some_and(|i| i + 1 < first_line.len());
+        if head.starts_with(MAGIC.as_bytes()) && cr_only {
+            let p = self.path.display();
+            bail!(
+                "{p}: a ppybench log whose lines end in CR only (old Mac line endings), not LF \
+                 or CR LF: convert it first, e.g. tr '\\r' '\\n' < {p} > fixed.csv"
+            );
+        }
+        Ok(())
     }
 
     fn at(&self, line: u64) -> String {
@@ -233,13 +291,8 @@ impl LogReader {
                     self.buf.extend_from_slice(chunk);
                     self.input.consume(k);
                     n += k;
-                    if n > MAX_LINE {
-                        bail!(
-                            "{}: line {} is longer than {} bytes: not a ppybench log",
-                            self.path.display(),
-                            self.line_no + 1,
-                            MAX_LINE
-                        );
+                    if n > MAX_LINE && n > self.line_cap() {
+                        return Err(self.too_long());
                     }
                 }
             }
@@ -260,6 +313,33 @@ impl LogReader {
         self.len = self.buf.len();
         self.buf.extend_from_slice(&[0; 8]);
         Ok(Some(complete))
+    }
+
+    /// The longest the line being read may be: `MAX_LINE`, or for a footer line (its summary
+    /// JSON holds every checkpoint) a bound from the rows read and the file's size.
+    fn line_cap(&self) -> usize {
+        let footer = self.data_start > 0 && self.buf.first() == Some(&b'#');
+        if !footer {
+            return MAX_LINE;
+        }
+        let rows = (self.rows + self.skipped + 1) as usize;
+        let by_rows = MAX_LINE.saturating_add(rows.saturating_mul(FOOTER_BYTES_PER_ROW));
+        by_rows.min(usize::try_from(self.file_len).unwrap_or(usize::MAX))
+    }
+
+    #[cold]
+    fn too_long(&self) -> anyhow::Error {
+        let (p, line) = (self.path.display(), self.line_no + 1);
+        if self.line_cap() > MAX_LINE {
+            anyhow!(
+                "{p}: footer line {line} is longer than {} bytes, more than a summary of {} rows \
+                 can need: not a ppybench log's footer",
+                self.line_cap(),
+                self.rows + self.skipped
+            )
+        } else {
+            anyhow!("{p}: line {line} is longer than {MAX_LINE} bytes: not a ppybench log")
+        }
     }
 
     /// The current line, without its line ending.
@@ -283,7 +363,10 @@ impl LogReader {
                     .strip_prefix(MAGIC)
                     .filter(|rest| rest.is_empty() || rest.starts_with(' '));
                 match version {
-                    Some(v) => self.header.version = v.trim().to_string(),
+                    Some(v) => {
+                        self.header.version = v.trim().to_string();
+                        self.warn_if_newer();
+                    }
                     None => bail!(
                         "{shown}: not a ppybench log (line 1 should be '{MAGIC} <version>', \
                          found '{}')",
@@ -367,6 +450,22 @@ impl LogReader {
                 }
             };
             seen.push(key);
+        }
+    }
+
+    /// A log from a newer ppybench may hold what this one does not know (it reads by name and
+    /// ignores the rest): say so, naming both versions.
+    fn warn_if_newer(&mut self) {
+        let ours = env!("CARGO_PKG_VERSION");
+        if let (Some(theirs), Some(mine)) = (version_key(&self.header.version), version_key(ours)) {
+            if theirs > mine {
+                self.warnings.push(format!(
+                    "{}: written by ppybench {}, newer than this ppybench {ours}: columns and \
+                     lines it does not know are ignored (update ppybench to read them)",
+                    self.at(1),
+                    self.header.version
+                ));
+            }
         }
     }
 
@@ -567,6 +666,8 @@ impl LogReader {
         self.row_warnings = point.row_warnings;
         self.warnings.truncate(point.warnings);
         self.row_end = (point.offset, point.line_no);
+        // The row before the point is not known here: the next one is not compared with it.
+        self.prev_t = (f64::NAN, 0);
         self.footer_lines.clear();
         self.footer = None;
         self.done = false;
@@ -606,6 +707,7 @@ impl LogReader {
             }
             let result = if self.footer_lines.is_empty() {
                 self.parse_row()
+                    .and_then(|rec| self.time_error(rec.t_s).map_or(Ok(rec), Err))
             } else {
                 Err("data row after the footer".to_string())
             };
@@ -613,6 +715,7 @@ impl LogReader {
                 Ok(rec) => {
                     self.rows += 1;
                     self.row_end = (self.offset, self.line_no);
+                    self.took_time(rec.t_s);
                     return Ok(Some(rec));
                 }
                 Err(msg) => {
@@ -652,12 +755,73 @@ impl LogReader {
             return None;
         }
         let rec = parse_standard(chunk, len).ok()?;
+        // A time that does not go on is the general path's to report.
+        if !(rec.t_s.is_finite() && !(rec.t_s <= self.prev_t.0)) {
+            return None;
+        }
         self.input.consume(nl + 1);
         self.offset += nl as u64 + 1;
         self.line_no += 1;
         self.rows += 1;
         self.row_end = (self.offset, self.line_no);
+        self.took_time(rec.t_s);
         Some(rec)
+    }
+
+    /// Why a row's time cannot follow the last row returned: not finite, or not later.
+    #[cold]
+    fn time_error(&self, t: f64) -> Option<String> {
+        let (prev, line) = self.prev_t;
+        if !t.is_finite() {
+            Some(format!("column 't_s': time {t} is not a finite number"))
+        } else if t <= prev {
+            Some(format!(
+                "column 't_s': time {t} s does not come after {prev} s (line {line}): rows \
+                 out of order or repeated"
+            ))
+        } else {
+            None
+        }
+    }
+
+    #[inline(always)]
+    fn took_time(&mut self, t: f64) {
+        self.prev_t = (t, self.line_no);
+        if self.first_t.is_none() {
+            self.first_t = Some((t, self.line_no));
+        }
+    }
+
+    /// The rows' mean time step against the header's sample rate: a header from another run,
+    /// or an edited one, would size every figure of a replay wrong.
+    fn check_rate(&mut self) -> Result<()> {
+        let (Some((t0, first)), (t1, last)) = (self.first_t, self.prev_t) else {
+            return Ok(());
+        };
+        let steps = (self.rows + self.skipped).saturating_sub(1);
+        if steps == 0 || !t1.is_finite() {
+            return Ok(());
+        }
+        let step = (t1 - t0) / steps as f64;
+        let h = 1.0 / self.header.sample_rate_hz;
+        if (step / h - 1.0).abs() <= RATE_TOLERANCE {
+            return Ok(());
+        }
+        let msg = format!(
+            "{}: lines {first}–{last}: the rows are {:.6} ms apart on average ({:.6} Hz), but \
+             the header says sample_rate_hz: {} ({:.6} ms): a header from another run, or \
+             rows missing",
+            self.path.display(),
+            1e3 * step,
+            1.0 / step,
+            self.header.sample_rate_hz,
+            1e3 * h
+        );
+        if !self.lenient {
+            bail!(msg);
+        }
+        self.warnings.push(msg);
+        Ok(())
     }
 
     fn footer_line(&mut self) -> Result<()> {
@@ -677,6 +841,7 @@ impl LogReader {
     fn end_of_stream(&mut self) -> Result<()> {
         self.done = true;
         self.end_warnings_from = self.warnings.len();
+        self.check_rate()?;
         if self.row_warnings > MAX_ROW_WARNINGS {
             self.warnings.push(format!(
                 "{} more bad rows not listed",

@@ -1,11 +1,20 @@
 //! The log writer: the runner's thread copies records into batches; a writer thread formats
 //! them (on the second core), writes, flushes at least every 100 ms and syncs about every
 //! second, so a crash loses at most about a second of rows.
+//!
+//! A write that fails (disk full, a file size limit, an I/O error) stops the writing, not the
+//! writer: the error is published at once for the producer ([`LogWriter::failure`]; the runner
+//! then stops the run), later rows are discarded, and the footer is still tried at the end —
+//! after the last whole row, and on a full disk (or at a size limit) in the room the
+//! unfinished rows leave when they are cut back.
 
+use std::collections::VecDeque;
 use std::fs::File;
-use std::io::Write;
+use std::io::{Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -36,6 +45,9 @@ const FLUSH: Duration = Duration::from_millis(100);
 const WRITE_CHUNK: usize = 256 * 1024;
 /// …and asks the disk to make it durable this often.
 const SYNC: Duration = Duration::from_secs(1);
+/// Row boundaries remembered (the ends of the last chunks written): how far back a footer may
+/// cut rows to find room on a full disk.
+const BOUNDARIES: usize = 64;
 
 /// What to do when the writer thread falls behind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,6 +65,36 @@ enum Msg {
     Finish(Option<LogFooter>),
 }
 
+/// The first write error, published by the writer thread the moment it happens.
+#[derive(Default)]
+struct Failure {
+    happened: AtomicBool,
+    text: Mutex<Option<String>>,
+}
+
+impl Failure {
+    fn set(&self, text: String) {
+        let mut slot = self.text.lock().unwrap_or_else(|e| e.into_inner());
+        if slot.is_none() {
+            *slot = Some(text);
+        }
+        self.happened.store(true, Ordering::Release);
+    }
+
+    fn get(&self) -> Option<String> {
+        if !self.happened.load(Ordering::Acquire) {
+            return None;
+        }
+        self.text.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+}
+
+/// How the writer thread ended: whether every row was written, and whether the footer was.
+struct Ended {
+    rows: Result<()>,
+    footer: Result<()>,
+}
+
 /// Writes a log file on its own thread. Dropped without [`finish`](LogWriter::finish) (a panic
 /// or an early return), it still hands over every row and writes a footer with stop reason
 /// `aborted`.
@@ -62,10 +104,12 @@ pub struct LogWriter {
     batch: Vec<Record>,
     tx: Option<SyncSender<Msg>>,
     recycled: Receiver<Vec<Record>>,
-    thread: Option<JoinHandle<Result<()>>>,
+    thread: Option<JoinHandle<Ended>>,
     events: u64,
     pushed: u64,
-    failed: bool,
+    /// Set from `shared` at a hand-over once the writer thread has failed.
+    failure: Option<String>,
+    shared: Arc<Failure>,
     last_handover: Instant,
     clock_countdown: u32,
     /// Batch length that triggers a hand-over (grows while the channel is full).
@@ -91,9 +135,12 @@ impl LogWriter {
 
         let (tx, rx) = mpsc::sync_channel(QUEUE);
         let (recycle_tx, recycled) = mpsc::channel();
+        let shared = Arc::new(Failure::default());
+        let out = Output::new(file, regular, text.len() as u64);
+        let (name, published) = (path.display().to_string(), shared.clone());
         let thread = std::thread::Builder::new()
             .name("ppybench-log".into())
-            .spawn(move || writer_thread(file, regular, rx, recycle_tx))
+            .spawn(move || writer_thread(out, &name, &published, rx, recycle_tx))
             .with_context(|| format!("cannot start the log writer for {}", path.display()))?;
         Ok(LogWriter {
             path: path.to_path_buf(),
@@ -104,7 +151,8 @@ impl LogWriter {
             thread: Some(thread),
             events: 0,
             pushed: 0,
-            failed: false,
+            failure: None,
+            shared,
             last_handover: Instant::now(),
             clock_countdown: CLOCK_EVERY,
             handover_len: BATCH,
@@ -116,10 +164,11 @@ impl LogWriter {
     }
 
     /// Queue one row. Cheap: a copy into the current batch; formatting happens on the writer
-    /// thread. After a write error the rows are discarded and `finish` reports the error.
+    /// thread. After a write error ([`failure`](LogWriter::failure), seen at the next
+    /// hand-over: within a batch or 50 ms) the rows are discarded and `finish` reports it.
     #[inline]
     pub fn push(&mut self, rec: &Record) {
-        if self.failed {
+        if self.failure.is_some() {
             return;
         }
         self.batch.push(*rec);
@@ -140,7 +189,7 @@ impl LogWriter {
     /// Hand the rows pushed so far to the writer thread now (e.g. when a run pauses); in
     /// `Count` mode this never waits.
     pub fn flush(&mut self) {
-        if !self.batch.is_empty() && !self.failed {
+        if !self.batch.is_empty() && self.failure.is_none() {
             self.hand_over(self.mode == Backpressure::Block);
         }
     }
@@ -155,9 +204,14 @@ impl LogWriter {
         self.pushed
     }
 
-    /// True once the writer thread has stopped on an error (`finish` returns it).
+    /// True once the writer has failed to write (`finish` returns the error).
     pub fn failed(&self) -> bool {
-        self.failed
+        self.failure.is_some()
+    }
+
+    /// The write error that stopped the log (`FILE: error`), once the producer has seen it.
+    pub fn failure(&self) -> Option<&str> {
+        self.failure.as_deref()
     }
 
     fn fresh_batch(&mut self) -> Vec<Record> {
@@ -168,6 +222,11 @@ impl LogWriter {
 
     fn hand_over(&mut self, block: bool) {
         self.last_handover = Instant::now();
+        if let Some(why) = self.shared.get() {
+            self.failure = Some(why);
+            self.batch.clear();
+            return;
+        }
         let Some(tx) = &self.tx else { return };
         let msg = Msg::Rows(std::mem::take(&mut self.batch));
         let result = if block {
@@ -187,36 +246,52 @@ impl LogWriter {
                 self.batch = rows;
             }
             Err(_) => {
-                self.failed = true;
+                // Only a panicked writer thread hangs up; `close` reports it.
+                self.failure = Some(format!("{}: the log writer stopped", self.path.display()));
             }
         }
     }
 
-    fn close(&mut self, footer: Option<LogFooter>) -> Result<()> {
-        if !self.batch.is_empty() && !self.failed {
+    fn end(&mut self, footer: Option<LogFooter>) -> Ended {
+        if !self.batch.is_empty() && self.failure.is_none() {
             self.hand_over(true);
         }
         if let Some(tx) = self.tx.take() {
-            // If the thread is gone, its error comes out of join below.
+            // If the thread is gone, join below says why.
             let _ = tx.send(Msg::Finish(footer));
         }
         let Some(thread) = self.thread.take() else {
-            return Ok(());
+            return Ended {
+                rows: Ok(()),
+                footer: Ok(()),
+            };
         };
+        let path = self.path.display().to_string();
         match thread.join() {
-            Ok(result) => result.with_context(|| format!("writing log {}", self.path.display())),
-            Err(_) => Err(anyhow!(
-                "the log writer for {} panicked",
-                self.path.display()
-            )),
+            Ok(ended) => Ended {
+                rows: ended.rows.with_context(|| format!("writing log {path}")),
+                footer: ended
+                    .footer
+                    .with_context(|| format!("writing the footer of log {path}")),
+            },
+            Err(_) => Ended {
+                rows: Err(anyhow!("the log writer for {path} panicked")),
+                footer: Err(anyhow!("the log writer for {path} panicked")),
+            },
         }
     }
 
     /// Write the footer, flush, sync, and stop the writer thread. Returns the log's path;
-    /// any write error since `create` comes out here.
+    /// any write error since `create` comes out here (saying whether the footer was written
+    /// after it).
     pub fn finish(mut self, footer: &LogFooter) -> Result<PathBuf> {
-        self.close(Some(footer.clone()))?;
-        Ok(std::mem::take(&mut self.path))
+        let ended = self.end(Some(footer.clone()));
+        match (ended.rows, ended.footer) {
+            (Ok(()), Ok(())) => Ok(std::mem::take(&mut self.path)),
+            (Ok(()), Err(e)) => Err(e),
+            (Err(e), Ok(())) => Err(e.context("the footer is written, after the last whole row")),
+            (Err(e), Err(f)) => Err(e.context(format!("no footer either: {f:#}"))),
+        }
     }
 }
 
@@ -224,15 +299,22 @@ impl LogWriter {
 /// the summary itself as JSON).
 impl RecordSink for LogWriter {
     #[inline]
-    fn push(&mut self, rec: &Record) {
+    fn push(&mut self, rec: &Record) -> bool {
         LogWriter::push(self, rec);
+        self.failure.is_none()
+    }
+
+    fn failure(&self) -> Option<String> {
+        self.failure.clone()
     }
 
     fn path(&self) -> &Path {
         LogWriter::path(self)
     }
 
-    fn close(self: Box<Self>, summary: &Summary) -> Result<PathBuf> {
+    /// A write error the summary already names (the run stopped on it) is not reported
+    /// again: only a footer that could not be written, or rows lost that it does not name.
+    fn close(mut self: Box<Self>, summary: &Summary) -> Result<PathBuf> {
         let footer = LogFooter {
             ended_utc: Utc::now(),
             samples: summary.samples,
@@ -241,7 +323,12 @@ impl RecordSink for LogWriter {
             stop_reason: summary.stop_reason.clone(),
             extra: vec![("summary_json".into(), serde_json::to_string(summary)?)],
         };
-        self.finish(&footer)
+        let ended = self.end(Some(footer));
+        ended.footer?;
+        if !matches!(summary.stop_reason, StopReason::LogFailed(_)) {
+            ended.rows?;
+        }
+        Ok(std::mem::take(&mut self.path))
     }
 }
 
@@ -249,7 +336,7 @@ impl Drop for LogWriter {
     fn drop(&mut self) {
         if self.thread.is_some() {
             // Nowhere to report an error from a drop; the log keeps every complete row.
-            let _ = self.close(None);
+            let _ = self.end(None);
         }
     }
 }
@@ -265,10 +352,25 @@ struct Output {
     /// Asks the syncer thread for a `sync_data`, so formatting goes on while the disk works.
     sync_tx: Option<SyncSender<()>>,
     syncer: Option<JoinHandle<std::io::Result<()>>>,
+    /// Bytes of the file that end with a whole row (the header's end at first).
+    committed: u64,
+    /// The end of the header: a footer never cuts into it.
+    header_len: u64,
+    /// Earlier values of `committed`, oldest first (at most BOUNDARIES).
+    boundaries: VecDeque<u64>,
+}
+
+/// A write that failed for want of room (disk full, quota, file size limit): cutting rows
+/// back frees room for the footer. Any other error (EIO) is not worth the rows.
+fn out_of_room(e: &std::io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc::ENOSPC) | Some(libc::EDQUOT) | Some(libc::EFBIG)
+    )
 }
 
 impl Output {
-    fn new(file: File, regular: bool) -> Output {
+    fn new(file: File, regular: bool, header_len: u64) -> Output {
         let mut out = Output {
             file,
             regular,
@@ -277,6 +379,9 @@ impl Output {
             unsynced: false,
             sync_tx: None,
             syncer: None,
+            committed: header_len,
+            header_len,
+            boundaries: VecDeque::with_capacity(BOUNDARIES),
         };
         if regular {
             // Without a clone (or a thread) the writer syncs inline instead.
@@ -299,18 +404,48 @@ impl Output {
         out
     }
 
-    fn write_out(&mut self) -> Result<()> {
+    /// Write the buffer out. On an error the whole rows that reached the file still count
+    /// (`committed`), the rest of the buffer is dropped.
+    fn write_out(&mut self) -> std::io::Result<()> {
+        let mut done = 0;
+        while done < self.pos {
+            match self.file.write(&self.buf[done..self.pos]) {
+                Ok(0) => {
+                    self.cut_short(done);
+                    return Err(std::io::ErrorKind::WriteZero.into());
+                }
+                Ok(n) => done += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => {
+                    self.cut_short(done);
+                    return Err(e);
+                }
+            }
+        }
         if self.pos > 0 {
-            self.file.write_all(&self.buf[..self.pos])?;
+            if self.boundaries.len() == BOUNDARIES {
+                self.boundaries.pop_front();
+            }
+            self.boundaries.push_back(self.committed);
+            self.committed += self.pos as u64;
             self.pos = 0;
             self.unsynced = true;
         }
         Ok(())
     }
 
+    /// `done` bytes of the buffer reached the file: the rows among them that are whole count.
+    fn cut_short(&mut self, done: usize) {
+        if let Some(nl) = memchr::memrchr(b'\n', &self.buf[..done]) {
+            self.boundaries.push_back(self.committed);
+            self.committed += nl as u64 + 1;
+        }
+        self.pos = 0;
+    }
+
     /// Append one row; write the chunk out when it is full.
     #[inline]
-    fn row(&mut self, r: &Record) -> Result<()> {
+    fn row(&mut self, r: &Record) -> std::io::Result<()> {
         match put_row(&mut self.buf, self.pos, r) {
             Some(end) => self.pos = end,
             None => {
@@ -368,24 +503,80 @@ impl Output {
         self.unsynced = false;
         Ok(())
     }
+
+    /// The footer of a healthy log: the rest of the rows, then the footer.
+    fn footer(&mut self, text: &str) -> Result<()> {
+        self.write_out()?;
+        self.file.write_all(text.as_bytes())?;
+        self.file.flush()?;
+        self.final_sync()
+    }
+
+    /// The footer of a log whose writing failed with `error`: after the last whole row; when
+    /// the file had no room, cut back row by chunk of rows (the chunks written last, then
+    /// earlier ones) until it fits. Returns the bytes of rows cut.
+    fn footer_after(&mut self, text: &str, error: &std::io::Error) -> Result<u64> {
+        // The syncer may be stuck on the same error; it has nothing left to sync anyway.
+        let _ = self.stop_syncer();
+        let end = self.file.stream_position().unwrap_or(self.committed);
+        let mut at = self.committed;
+        loop {
+            if self.regular {
+                self.file.set_len(at)?;
+                self.file.seek(SeekFrom::Start(at))?;
+            } else if at != end {
+                anyhow::bail!("a row was cut off and the log is not a file to shorten");
+            }
+            match self.file.write_all(text.as_bytes()) {
+                Ok(()) => break,
+                Err(e) if self.regular && out_of_room(&e) && out_of_room(error) => {
+                    match self.boundaries.pop_back() {
+                        Some(b) if b >= self.header_len => at = b,
+                        _ => return Err(e.into()),
+                    }
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        self.file.flush()?;
+        if self.regular {
+            self.file.sync_data()?;
+        }
+        Ok(end.saturating_sub(at))
+    }
 }
 
 fn writer_thread(
-    file: File,
-    regular: bool,
+    mut out: Output,
+    path: &str,
+    failure: &Failure,
     rx: Receiver<Msg>,
     recycle: mpsc::Sender<Vec<Record>>,
-) -> Result<()> {
-    let mut out = Output::new(file, regular);
+) -> Ended {
     let (mut samples, mut saturated, mut dropped) = (0u64, 0u64, 0u64);
     let mut next_flush = Instant::now() + FLUSH;
     let mut next_sync = Instant::now() + SYNC;
+    // The first write error: from then on rows are counted and dropped, nothing is written
+    // but the footer.
+    let mut broken: Option<std::io::Error> = None;
+    let fail = |broken: &mut Option<std::io::Error>, e: std::io::Error| {
+        failure.set(format!("{path}: {e}"));
+        *broken = Some(e);
+    };
     loop {
-        let wait = next_flush.saturating_duration_since(Instant::now());
+        let wait = match broken {
+            // Nothing to flush or sync: wait for the footer.
+            Some(_) => Duration::from_secs(3600),
+            None => next_flush.saturating_duration_since(Instant::now()),
+        };
         match rx.recv_timeout(wait) {
             Ok(Msg::Rows(mut rows)) => {
                 for r in &rows {
-                    out.row(r)?;
+                    if broken.is_none() {
+                        if let Err(e) = out.row(r) {
+                            fail(&mut broken, e);
+                        }
+                    }
                     saturated += (r.flags & flags::SATURATED != 0) as u64;
                     dropped += (r.flags & (flags::MISSING | flags::CORRUPT) != 0) as u64;
                 }
@@ -413,29 +604,76 @@ fn writer_thread(
                             extra: Vec::new(),
                             ..footer
                         };
-                        (plain.to_text()?, Some(e))
+                        match plain.to_text() {
+                            Ok(t) => (t, Some(e)),
+                            Err(e) => {
+                                return Ended {
+                                    rows: broken.map_or(Ok(()), |b| Err(b.into())),
+                                    footer: Err(e),
+                                }
+                            }
+                        }
                     }
                 };
-                out.write_out()?;
-                out.file.write_all(text.as_bytes())?;
-                out.file.flush()?;
-                out.final_sync()?;
-                return bad.map_or(Ok(()), Err);
+                if broken.is_none() {
+                    // The rest of the rows may fail too: then the footer goes where it fits.
+                    if let Err(e) = out.write_out() {
+                        fail(&mut broken, e);
+                    }
+                }
+                let (footer, cut) = match &broken {
+                    None => (out.footer(&text), 0),
+                    Some(e) => match out.footer_after(&text, e) {
+                        Ok(cut) => (Ok(()), cut),
+                        Err(f) => (Err(f), 0),
+                    },
+                };
+                let rows = match broken {
+                    None => Ok(()),
+                    Some(b) if cut > 0 => Err(anyhow::Error::from(b).context(format!(
+                        "{cut} bytes of the last rows were cut to make room for the footer"
+                    ))),
+                    Some(b) => Err(b.into()),
+                };
+                return Ended {
+                    rows,
+                    footer: footer.and_then(|()| bad.map_or(Ok(()), Err)),
+                };
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => {
                 // Unreachable through LogWriter (it always sends Finish); keep the rows.
-                out.write_out()?;
-                return out.final_sync();
+                let rows = match broken {
+                    Some(b) => Err(b.into()),
+                    None => out
+                        .write_out()
+                        .map_err(anyhow::Error::from)
+                        .and_then(|()| out.final_sync()),
+                };
+                return Ended {
+                    rows,
+                    footer: Err(anyhow!("the log ended without a footer")),
+                };
             }
+        }
+        if broken.is_some() {
+            continue;
         }
         let now = Instant::now();
         if now >= next_flush {
-            out.write_out()?;
+            if let Err(e) = out.write_out() {
+                fail(&mut broken, e);
+            }
             next_flush = now + FLUSH;
         }
         if now >= next_sync {
-            out.periodic_sync()?;
+            if let Err(e) = out.periodic_sync() {
+                let io = match e.downcast::<std::io::Error>() {
+                    Ok(io) => io,
+                    Err(other) => std::io::Error::other(format!("{other:#}")),
+                };
+                fail(&mut broken, io);
+            }
             next_sync = now + SYNC;
         }
     }

@@ -19,10 +19,18 @@ pub struct FaultPopup<'a> {
 impl Widget for FaultPopup<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let w = 64.min(area.width.saturating_sub(2)).max(10);
+        let log = match self.reason {
+            // Disk full, a size limit, an I/O error: the footer is there only if it fitted.
+            StopReason::LogFailed(_) => {
+                "0 V was commanded. The log ends at the last whole row written; its footer is \
+                 there only if it still fitted; the --summary file, if given, has the reason."
+            }
+            _ => "0 V was commanded; the log (if any) has its footer.",
+        };
         let texts = [
             format!("The run stopped: {}", self.reason),
             String::new(),
-            "0 V was commanded; the log (if any) has its footer.".into(),
+            log.into(),
             self.leave.to_string(),
         ];
         // Word wrapping may take a row more per line than the characters need.

@@ -2,8 +2,9 @@
 //! plant sample → 30 Hz output low-pass → r(t) and y_m = G_m r → controller → voltage guard →
 //! apply → metrics → record. Front ends only choose pacing and what they show.
 //!
-//! Every way out of [`Runner::run`] — completed, stop request, plant fault, error — commands 0 V,
-//! shuts the plant down and finishes the log with a footer naming the reason.
+//! Every way out of [`Runner::run`] — completed, stop request, plant fault, a log that cannot be
+//! written, error — commands 0 V, shuts the plant down and finishes the log with a footer naming
+//! the reason (where the log still takes one).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -65,8 +66,15 @@ pub trait Observer {
 /// from the loop thread and must be cheap (the writer formats and writes on a thread of its
 /// own); `close` ends the log with the run's summary and says where it went.
 pub trait RecordSink: Send {
-    fn push(&mut self, rec: &Record);
+    /// Take one record; false once the sink can no longer record (see `failure`): the loop
+    /// then stops the run rather than drive the plant unrecorded.
+    fn push(&mut self, rec: &Record) -> bool;
+    /// Why the sink stopped recording (`FILE: error`), once `push` has returned false.
+    fn failure(&self) -> Option<String>;
     fn path(&self) -> &Path;
+    /// End the log with the summary (its stop reason names a failure of the sink's own). An
+    /// error: the log has no footer, or rows were lost that the summary's reason does not
+    /// name.
     fn close(self: Box<Self>, summary: &Summary) -> Result<PathBuf>;
 }
 
@@ -225,7 +233,21 @@ impl Runner {
             summary.jitter_p99_s = t.jitter_p99_s;
         }
         if let Some(log) = self.st.log.take() {
-            summary.log = Some(log.close(&summary)?.display().to_string());
+            let path = log.path().display().to_string();
+            if let Err(e) = log.close(&summary) {
+                // The summary is the run's record now: it must say what the log lacks, and
+                // reach the front end (the `--summary` file, the table) all the same.
+                summary.stop_reason =
+                    match std::mem::replace(&mut summary.stop_reason, StopReason::Completed) {
+                        StopReason::LogFailed(why) => {
+                            StopReason::LogFailed(format!("{why}; the log has no footer ({e:#})"))
+                        }
+                        before => StopReason::LogFailed(format!(
+                        "{e:#} (the run itself ended: {before}; the log's footer does not say so)"
+                    )),
+                    };
+            }
+            summary.log = Some(path);
         }
         Ok(summary)
     }
@@ -379,7 +401,14 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
         };
         st.tally.record(&rec);
         if let Some(log) = &mut st.log {
-            log.push(&rec);
+            if !log.push(&rec) {
+                // Disk full, a file size limit, an I/O error: stop (0 V on the way out) rather
+                // than go on driving the plant with nothing recorded.
+                let why = log
+                    .failure()
+                    .unwrap_or_else(|| "the log writer failed".into());
+                return Ok(StopReason::LogFailed(why));
+            }
         }
         countdown -= 1;
         if countdown == 0 {

@@ -73,6 +73,9 @@ pub enum StopReason {
     PlantStopped(String),
     /// Any other error: `error: …`.
     Error(String),
+    /// The log could not be written (disk full, a file size limit, an I/O error): the run
+    /// stopped rather than drive the plant unrecorded. `log write failed: FILE: error…`.
+    LogFailed(String),
     /// The log was closed without the runner's footer: `aborted`.
     Aborted,
     /// A reason, then commanding 0 V at shutdown failed: `…; shutdown failed: …`.
@@ -89,6 +92,7 @@ const ABORTED: &str = "aborted";
 const SAFE_STOP: &str = "safe stop: ";
 const PLANT_STOPPED: &str = "plant stopped: ";
 const ERROR: &str = "error: ";
+const LOG_FAILED: &str = "log write failed: ";
 const SHUTDOWN_FAILED: &str = "; shutdown failed: ";
 
 impl StopReason {
@@ -125,6 +129,8 @@ impl StopReason {
                     StopReason::PlantStopped(s.into())
                 } else if let Some(s) = text.strip_prefix(ERROR) {
                     StopReason::Error(s.into())
+                } else if let Some(s) = text.strip_prefix(LOG_FAILED) {
+                    StopReason::LogFailed(s.into())
                 } else {
                     StopReason::Other(text.into())
                 }
@@ -141,6 +147,7 @@ impl std::fmt::Display for StopReason {
             StopReason::SafeStop(s) => write!(f, "{SAFE_STOP}{s}"),
             StopReason::PlantStopped(s) => write!(f, "{PLANT_STOPPED}{s}"),
             StopReason::Error(s) => write!(f, "{ERROR}{s}"),
+            StopReason::LogFailed(s) => write!(f, "{LOG_FAILED}{s}"),
             StopReason::Aborted => f.write_str(ABORTED),
             StopReason::ShutdownFailed { reason, error } => {
                 write!(f, "{reason}{SHUTDOWN_FAILED}{error}")
@@ -183,6 +190,7 @@ mod tests {
             "safe stop: 12.0 s above 1.5 V (budget 10 s)",
             "plant stopped: serial stall: no sample for 0.1 s",
             "error: cannot write log",
+            "log write failed: out/rt.csv: File too large (os error 27)",
             "aborted",
             "completed; shutdown failed: port gone",
             "plant stopped: hang-up; shutdown failed: port gone",
@@ -218,6 +226,10 @@ mod tests {
         assert_eq!(
             StopReason::parse("safe stop: x"),
             StopReason::SafeStop("x".into())
+        );
+        assert_eq!(
+            StopReason::parse("log write failed: x.csv: disk full"),
+            StopReason::LogFailed("x.csv: disk full".into())
         );
     }
 }

@@ -11,16 +11,28 @@ use crate::experiment::stop::StopReason;
 use crate::plant::serial::protocol::error_code;
 use crate::plant::LinkCounters;
 
+/// A number of a summary: JSON has no NaN, so serde_json writes it as `null` (an e_a with
+/// r ≡ 0, a figure of a run without samples); read back, `null` is NaN again, and the summary
+/// still reads.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 /// One row of the e_a / e_m table (eq. 34–35 over [t0, t0 + T]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointRow {
     /// Window start t0, hours.
+    #[serde(deserialize_with = "nan_if_null")]
     pub t_h: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub e_a: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub e_m: f64,
     /// max |V| over the window, V.
+    #[serde(deserialize_with = "nan_if_null")]
     pub v_max: f64,
     /// RMS V over the window, V.
+    #[serde(deserialize_with = "nan_if_null")]
     pub v_rms: f64,
 }
 
@@ -33,8 +45,10 @@ pub struct Summary {
     /// Samples taken (including missing ones).
     pub samples: u64,
     /// Plant time covered, s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub duration_s: f64,
     /// Wall-clock time of the run, s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub wall_s: f64,
     pub checkpoints: Vec<CheckpointRow>,
     pub saturated_samples: u64,
@@ -52,17 +66,20 @@ pub struct Summary {
     #[serde(flatten)]
     pub link: LinkSummary,
     /// Time with |V| above the warning level, s, and its longest stretch.
+    #[serde(deserialize_with = "nan_if_null")]
     pub above_warn_s: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub longest_above_warn_s: f64,
     /// Largest |V| applied over the whole run, V.
+    #[serde(deserialize_with = "nan_if_null")]
     pub v_max: f64,
     /// Serialised as its text (`completed`, `stopped by user`, …), as in the log footer.
     pub stop_reason: StopReason,
     /// Samples per wall second, and the 99th percentile of |sample period − nominal| (s):
     /// the loop's timing when paced (0 for as-fast-as-possible runs).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "nan_if_null")]
     pub achieved_hz: f64,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "nan_if_null")]
     pub jitter_p99_s: f64,
     /// The log file, if one was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -570,6 +587,18 @@ mod tests {
         assert_eq!(back, summary());
         // A sim run's table has no link line.
         assert!(!summary().table().contains("link:"));
+    }
+
+    #[test]
+    fn a_nan_written_as_null_reads_back_as_nan() {
+        let mut s = summary();
+        s.checkpoints[0].e_a = f64::NAN;
+        s.v_max = f64::NAN;
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(text.contains(r#""e_a":null"#), "{text}");
+        let back: Summary = serde_json::from_str(&text).unwrap();
+        assert!(back.checkpoints[0].e_a.is_nan() && back.v_max.is_nan());
+        assert_eq!(back.checkpoints[1], s.checkpoints[1]);
     }
 
     #[test]
