@@ -759,3 +759,161 @@ fn metrics_of_a_replay_equal_the_live_run_bit_for_bit() {
     assert_eq!(bits(&live), bits(&replay));
     assert_eq!(live.rolling(), replay.rolling());
 }
+
+/// Rows 0..n with row `k` given the time `t(k)` (None: as written).
+fn rows_with_times(n: u64, t: impl Fn(u64) -> Option<&'static str>) -> String {
+    let mut body = String::new();
+    for k in 0..n {
+        let r = row(k);
+        match t(k) {
+            Some(time) => {
+                let rest = r.split_once(',').unwrap().1;
+                body.push_str(&format!("{time},{rest}"));
+            }
+            None => body.push_str(&r),
+        }
+    }
+    body
+}
+
+/// Issue 20, U8: a time that is NaN, infinite, repeated or going back was taken silently
+/// (its rows fell out of the metrics). It is a bad row: an error naming the line and the
+/// column, or with `lenient` a row skipped with a warning naming it.
+#[test]
+fn a_time_that_is_not_finite_or_does_not_go_on_is_a_bad_row_naming_its_line() {
+    let dir = TempDir::new("bad-time");
+    let first = header().to_text().unwrap().lines().count() as u64 + 1;
+    for (name, k, time, want) in [
+        ("nan", 3, "NaN", "time NaN is not a finite number"),
+        ("inf", 4, "inf", "time inf is not a finite number"),
+        (
+            "back",
+            5,
+            "0.001000",
+            "time 0.001 s does not come after 0.004 s (line",
+        ),
+        (
+            "repeat",
+            6,
+            "0.005000",
+            "time 0.005 s does not come after 0.005 s",
+        ),
+    ] {
+        let body =
+            rows_with_times(10, |i| (i == k).then_some(time)) + &footer(10).to_text().unwrap();
+        let path = hand_made(&dir, &format!("{name}.csv"), &body);
+        let msg = err_text(read_all(&path, false));
+        let line = first + k;
+        assert!(
+            msg.contains(&format!("{name}.csv:{line}: column 't_s'")),
+            "{msg}"
+        );
+        assert!(msg.contains(want), "{msg}");
+        let (reader, back) = read_all(&path, true).unwrap();
+        assert_eq!((back.len(), reader.skipped_rows()), (9, 1), "{name}");
+        assert!(
+            reader
+                .warnings()
+                .iter()
+                .any(|w| w.contains(&format!("{name}.csv:{line}:")) && w.contains(want)),
+            "{:?}",
+            reader.warnings()
+        );
+    }
+}
+
+/// Issue 20, U8: rows spaced otherwise than the header's sample rate says (a header from
+/// another run, an edited one) were replayed with the wrong time base, silently.
+#[test]
+fn rows_that_disagree_with_the_headers_sample_rate_are_refused_naming_the_lines() {
+    let dir = TempDir::new("bad-rate");
+    let first = header().to_text().unwrap().lines().count() + 1;
+    // The rows at 2 ms, the header says 1000 Hz.
+    let body: String = (0..50)
+        .map(|k| {
+            let r = row(k);
+            format!("{:.6},{}", k as f64 * 2e-3, r.split_once(',').unwrap().1)
+        })
+        .collect();
+    let path = hand_made(&dir, "rate.csv", &body);
+    let msg = err_text(read_all(&path, false));
+    let want = format!(
+        "rate.csv: lines {first}–{}: the rows are 2.000000 ms apart",
+        first + 49
+    );
+    assert!(msg.contains(&want), "{msg}");
+    assert!(msg.contains("sample_rate_hz: 1000 (1.000000 ms)"), "{msg}");
+    let (reader, back) = read_all(&path, true).unwrap();
+    assert_eq!(back.len(), 50);
+    assert!(
+        reader.warnings().iter().any(|w| w.contains(&want)),
+        "{:?}",
+        reader.warnings()
+    );
+    // At the rate the header says, within the rounding of t to 1 µs: no word.
+    let path = hand_made(&dir, "good.csv", &rows_with_times(50, |_| None));
+    let (reader, _) = read_all(&path, false).unwrap();
+    assert!(
+        !reader.warnings().iter().any(|w| w.contains("apart")),
+        "{:?}",
+        reader.warnings()
+    );
+}
+
+/// Issue 20, U9: a log with CR-only line ends was "not a ppybench log"; a newer version's log
+/// read without a word.
+#[test]
+fn cr_only_line_ends_and_a_newer_version_are_named() {
+    let dir = TempDir::new("cr-version");
+    let path = write_log(
+        &dir.path("log.csv"),
+        &(0..20).map(record).collect::<Vec<_>>(),
+        Backpressure::Block,
+    );
+    let text = std::fs::read_to_string(&path).unwrap();
+    let cr = dir.path("cr.csv");
+    std::fs::write(&cr, text.replace('\n', "\r")).unwrap();
+    let msg = err_text(LogReader::open(&cr, true));
+    assert!(msg.contains("cr.csv") && msg.contains("CR only"), "{msg}");
+    assert!(!msg.contains("not a ppybench log"), "{msg}");
+
+    let newer = dir.path("newer.csv");
+    let ours = env!("CARGO_PKG_VERSION");
+    std::fs::write(
+        &newer,
+        text.replacen(&format!("# ppybench {ours}"), "# ppybench 99.1.0", 1),
+    )
+    .unwrap();
+    let (reader, back) = read_all(&newer, false).unwrap();
+    assert_eq!(back.len(), 20);
+    let want = format!("newer.csv:1: written by ppybench 99.1.0, newer than this ppybench {ours}");
+    assert!(
+        reader.warnings().iter().any(|w| w.contains(&want)),
+        "{:?}",
+        reader.warnings()
+    );
+    // The same version, an older one: nothing to say.
+    let (reader, _) = read_all(&path, false).unwrap();
+    assert!(reader.warnings().is_empty(), "{:?}", reader.warnings());
+}
+
+/// Issue 20, D4: a footer line may be longer than 1 MiB (an old log's summary of thousands of
+/// checkpoints), but no longer than what the rows read can need: the memory stays bounded.
+#[test]
+fn a_footer_line_longer_than_its_rows_can_need_is_refused() {
+    let dir = TempDir::new("long-footer");
+    let mut body = rows_with_times(10, |_| None);
+    body.push_str(&footer(10).to_text().unwrap());
+    body.push_str(&format!(
+        "# summary_checkpoints: [{}]\n",
+        "0,".repeat(1 << 20)
+    ));
+    let path = hand_made(&dir, "long.csv", &body);
+    for lenient in [false, true] {
+        let msg = err_text(read_all(&path, lenient));
+        assert!(
+            msg.contains("long.csv: footer line") && msg.contains("more than a summary of 10 rows"),
+            "{msg}"
+        );
+    }
+}

@@ -233,3 +233,114 @@ fn bad_files_give_clear_errors_and_lenient_skips() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+/// Issue 20, D4: a valid run with many checkpoints (here 20 000) once wrote its summary as
+/// one footer line of over 1 MiB, and replay and report then refused the whole log, with
+/// `--lenient` too. Now the checkpoints go over several footer lines, each well under 1 MiB,
+/// and a log written the old way (one long line) still reads, up to a bound the reader
+/// derives from the rows and the file's size. The early checkpoints' e_a is infinite (r = 0
+/// at t = 0), which JSON holds as `null` (U9: that summary once read as no summary at all).
+#[test]
+fn a_run_with_many_checkpoints_replays_and_its_summary_is_its_own() {
+    let dir = Scratch::new("replay-many-cp");
+    let log = dir.path("many.csv");
+    run_ok(
+        ppybench()
+            .args(["--batch", "--speed", "max", "--duration", "20s"])
+            .args(["--set", "experiment.checkpoint_every_s=0.001"])
+            .args(["--set", "experiment.metric_window_s=0.001", "--log"])
+            .arg(&log),
+    );
+    let text = std::fs::read_to_string(&log).unwrap();
+    let longest = text.lines().map(str::len).max().unwrap();
+    assert!(longest < 300 * 1024, "a footer line of {longest} bytes");
+    assert!(text.contains("# summary_checkpoints: [{"));
+    assert!(
+        text.contains(r#""e_a":null"#),
+        "no NaN/inf checkpoint to test with"
+    );
+    let check = |file: &std::path::Path| {
+        for extra in [&[][..], &["--lenient"][..]] {
+            let out = run_ok(ppybench().args(["replay", "--batch"]).args(extra).arg(file));
+            assert_has(
+                &stdout(&out),
+                "recomputed checkpoints equal the run's own summary (20000 checkpoints)",
+            );
+        }
+    };
+    check(&log);
+
+    // The same log as the version before wrote it: the whole summary on one line.
+    let mut summary: serde_json::Value = serde_json::Value::Null;
+    let mut rows = Vec::new();
+    let mut old = String::new();
+    for line in text.lines() {
+        if let Some(json) = line.strip_prefix("# summary_json: ") {
+            summary = serde_json::from_str(json).unwrap();
+        } else if let Some(json) = line.strip_prefix("# summary_checkpoints: ") {
+            let part: Vec<serde_json::Value> = serde_json::from_str(json).unwrap();
+            rows.extend(part);
+        } else {
+            old.push_str(line);
+            old.push('\n');
+        }
+    }
+    summary["checkpoints"] = serde_json::Value::Array(rows);
+    let one_line = serde_json::to_string(&summary).unwrap();
+    assert!(one_line.len() > 1 << 20, "{} bytes", one_line.len());
+    old.push_str(&format!("# summary_json: {one_line}\n"));
+    let old_log = dir.path("old.csv");
+    std::fs::write(&old_log, old).unwrap();
+    check(&old_log);
+    let out = run_ok(
+        ppybench()
+            .args(["report", "--out"])
+            .arg(dir.path("figures"))
+            .arg(&old_log),
+    );
+    assert!(!stderr(&out).contains("longer than"), "{}", stderr(&out));
+}
+
+/// Issue 20, U8 and U9: the audit's log inputs (`tests/corpus/logs/`) are replayed with the
+/// exit code and the message their entry in `expect.toml` gives, strict and `--lenient`.
+#[test]
+fn the_audit_log_corpus_replays_as_expected() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus/logs");
+    let expect: toml::Table =
+        toml::from_str(&std::fs::read_to_string(dir.join("expect.toml")).unwrap()).unwrap();
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
+        .collect();
+    files.sort();
+    assert_eq!(
+        files.len(),
+        expect.len(),
+        "a file without an entry, or an entry without a file"
+    );
+    for file in files {
+        let name = file.file_stem().unwrap().to_str().unwrap();
+        let e = expect[name]
+            .as_table()
+            .unwrap_or_else(|| panic!("no entry for {name}"));
+        for (extra, prefix) in [(&[][..], ""), (&["--lenient"][..], "lenient_")] {
+            let out = common::output_within(
+                ppybench()
+                    .args(["replay", "--batch"])
+                    .args(extra)
+                    .arg(&file),
+                60,
+            );
+            let text = format!("{}{}", stdout(&out), stderr(&out));
+            let code = e[&format!("{prefix}exit")].as_integer().unwrap() as i32;
+            assert_eq!(out.status.code(), Some(code), "{name} {extra:?}: {text}");
+            let says = e[&format!("{prefix}says")].as_str().unwrap();
+            assert!(
+                text.contains(says),
+                "{name} {extra:?}: no {says:?} in\n{text}"
+            );
+            assert!(!text.contains("panicked"), "{name}: {text}");
+        }
+    }
+}

@@ -15,8 +15,8 @@ use crate::control::Estimate;
 use crate::experiment::log::Record;
 use crate::experiment::pacer::Speed;
 use crate::experiment::replay::{
-    estimator_set, footer_summary, log_info, open_log, stop_reason, with_sets, Recompute,
-    Reestimator,
+    estimator_set, footer_summary, log_info, open_log, same_checkpoints, stop_reason, with_sets,
+    Recompute, Reestimator,
 };
 use crate::experiment::runner::StopFlag;
 use crate::experiment::summary::Summary;
@@ -175,7 +175,8 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
     }
     let summary = re.finish(stop_reason(&reader), wall.elapsed().as_secs_f64());
     crate::out!("{}", summary.table())?;
-    let matches = footer_summary(&reader).map(|own| own.checkpoints == summary.checkpoints);
+    let matches =
+        footer_summary(&reader).map(|own| same_checkpoints(&own.checkpoints, &summary.checkpoints));
     match matches {
         Some(true) => crate::outln!(
             "recomputed checkpoints equal the run's own summary ({} checkpoints)",

@@ -11,7 +11,7 @@ use crate::experiment::metrics::Metrics;
 use crate::experiment::runner::{Live, RunInfo};
 use crate::experiment::setup::CONTROLLER_KIND_KEY;
 use crate::experiment::stop::StopReason;
-use crate::experiment::summary::Summary;
+use crate::experiment::summary::{CheckpointRow, Summary};
 use crate::experiment::tally::Tally;
 use crate::experiment::Profile;
 use crate::plant::{flags, LinkCounters};
@@ -162,9 +162,22 @@ pub fn stop_reason(reader: &LogReader) -> StopReason {
 
 /// The summary a run wrote into its own footer, if any.
 pub fn footer_summary(reader: &LogReader) -> Option<Summary> {
-    let footer = reader.footer()?;
-    let (_, json) = footer.extra.iter().find(|(k, _)| k == "summary_json")?;
-    serde_json::from_str(json).ok()
+    crate::experiment::log::footer_summary(reader.footer()?)
+}
+
+/// Whether recomputed checkpoints are the run's own: equal numbers, where a number the run
+/// could not write as JSON (NaN, ±inf: `null`) matches any such number.
+pub fn same_checkpoints(own: &[CheckpointRow], recomputed: &[CheckpointRow]) -> bool {
+    let same =
+        |a: f64, b: f64| a == b || (a.is_nan() && !b.is_finite()) || (b.is_nan() && !a.is_finite());
+    own.len() == recomputed.len()
+        && own.iter().zip(recomputed).all(|(a, b)| {
+            same(a.t_h, b.t_h)
+                && same(a.e_a, b.e_a)
+                && same(a.e_m, b.e_m)
+                && same(a.v_max, b.v_max)
+                && same(a.v_rms, b.v_rms)
+        })
 }
 
 /// The estimator run again over a log's applied voltage and output, with other settings.

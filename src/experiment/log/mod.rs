@@ -42,6 +42,7 @@ use anyhow::{bail, Result};
 use chrono::{DateTime, SecondsFormat, Utc};
 
 use crate::experiment::stop::StopReason;
+use crate::experiment::summary::{CheckpointRow, Summary};
 
 // The record and its text form are the core's (the runner rounds as the log writes);
 // re-exported so that a log's reader and writer name them from here.
@@ -201,6 +202,59 @@ impl LogFooter {
         }
         Ok(s)
     }
+}
+
+/// Footer key of the run's summary as one line of JSON.
+pub const SUMMARY_KEY: &str = "summary_json";
+/// Footer key of further lines of the summary's checkpoints (a JSON array each), in order.
+pub const CHECKPOINTS_KEY: &str = "summary_checkpoints";
+/// Longest summary line written: a summary longer than this (a run with thousands of
+/// checkpoints) keeps its checkpoints in `summary_checkpoints` lines of at most this much, so
+/// that every line stays well under what line-based readers take (this one's: 1 MiB).
+pub const SUMMARY_LINE_MAX: usize = 256 * 1024;
+
+/// The footer lines of a run's summary: `summary_json`, and for a long one its checkpoints
+/// split over `summary_checkpoints` lines.
+pub fn summary_footer_lines(summary: &Summary) -> Result<Vec<(String, String)>> {
+    let json = serde_json::to_string(summary)?;
+    if json.len() <= SUMMARY_LINE_MAX {
+        return Ok(vec![(SUMMARY_KEY.into(), json)]);
+    }
+    let head = Summary {
+        checkpoints: Vec::new(),
+        ..summary.clone()
+    };
+    let mut lines = vec![(SUMMARY_KEY.to_string(), serde_json::to_string(&head)?)];
+    let mut line = String::from("[");
+    for row in &summary.checkpoints {
+        let cell = serde_json::to_string(row)?;
+        if line.len() + cell.len() + 2 > SUMMARY_LINE_MAX && line.len() > 1 {
+            line.push(']');
+            lines.push((
+                CHECKPOINTS_KEY.into(),
+                std::mem::replace(&mut line, "[".into()),
+            ));
+        }
+        if line.len() > 1 {
+            line.push(',');
+        }
+        line.push_str(&cell);
+    }
+    line.push(']');
+    lines.push((CHECKPOINTS_KEY.into(), line));
+    Ok(lines)
+}
+
+/// The summary a footer holds (one `summary_json` line, or with its checkpoints in
+/// `summary_checkpoints` lines); None without one, or if it does not read.
+pub fn footer_summary(footer: &LogFooter) -> Option<Summary> {
+    let (_, json) = footer.extra.iter().find(|(k, _)| k == SUMMARY_KEY)?;
+    let mut summary: Summary = serde_json::from_str(json).ok()?;
+    for (_, rows) in footer.extra.iter().filter(|(k, _)| k == CHECKPOINTS_KEY) {
+        let rows: Vec<CheckpointRow> = serde_json::from_str(rows).ok()?;
+        summary.checkpoints.extend(rows);
+    }
+    Some(summary)
 }
 
 /// `dir/<UTC start>_<profile>_<controller>.csv`, e.g.

@@ -321,7 +321,7 @@ impl RecordSink for LogWriter {
             saturated_samples: summary.saturated_samples,
             dropped_samples: summary.dropped_samples,
             stop_reason: summary.stop_reason.clone(),
-            extra: vec![("summary_json".into(), serde_json::to_string(summary)?)],
+            extra: super::summary_footer_lines(summary)?,
         };
         let ended = self.end(Some(footer));
         ended.footer?;
