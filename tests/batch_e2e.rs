@@ -604,3 +604,34 @@ fn a_full_disk_stops_the_run_safely_and_the_summary_elsewhere_survives() {
     let out = common::output_within(&mut cmd, 120);
     check_stopped_on_the_log(&out, &log, &copy, &sum, "No space left on device");
 }
+
+/// The plant keys left out of a resolved profile at their defaults are keys for `--set` too:
+/// `--realtime` (which is `--set plant.realtime=true`) and `--set plant.max_missing_run=…`
+/// were refused as unknown keys once `--set` checked keys; `plant.max_missing_fraction` has
+/// its range.
+#[test]
+fn the_plant_keys_a_resolved_profile_leaves_out_can_be_set() {
+    for args in [
+        &["--realtime"][..],
+        &["--set", "plant.max_missing_run=3"][..],
+        &["--set", "plant.max_missing_fraction=0.2"][..],
+    ] {
+        let out = ppybench()
+            .args(["--batch", "--no-log", "--duration", "0.1s"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {}", stderr(&out));
+    }
+    let out = ppybench()
+        .args(["--batch", "--no-log", "--duration", "0.1s"])
+        .args(["--set", "plant.max_missing_fraction=2"])
+        .output()
+        .unwrap();
+    // Refused as any --set out of range is (exit 1, naming the argument and the key).
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert_has(
+        &stderr(&out),
+        "--set 'plant.max_missing_fraction=2': plant.max_missing_fraction: must be within 0 … 1 (got 2)",
+    );
+}

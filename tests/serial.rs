@@ -920,6 +920,42 @@ fn corrupted_frames_are_counted_and_flagged() {
     );
 }
 
+/// Issue 20, U12: every sample frame corrupted (a wrong baud rate, a bad cable) was reported
+/// as a stall, as if the device had stopped. It is a corrupt link, with the counts.
+#[test]
+fn a_link_that_corrupts_every_frame_is_named_as_such_not_as_a_stall() {
+    let _rt = realtime();
+    let bench = Bench::new(Faults {
+        corrupt: 1.0,
+        ..Faults::default()
+    });
+    let mut plant = bench.open(1000.0);
+    let err = plant
+        .next_sample()
+        .expect_err("a sample through a link that corrupts all");
+    let PlantStop::Corrupt(why) = stop_reason(&err) else {
+        panic!("not a corrupt link: {err:#}");
+    };
+    assert!(
+        why.contains("no valid sample for") && why.contains("CRC errors"),
+        "{why}"
+    );
+    let crc: u64 = why
+        .split_once("): ")
+        .and_then(|(_, t)| t.split(" CRC errors").next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no CRC count in {why}"));
+    assert!(crc >= 50, "{why}");
+    assert_eq!(
+        plant.counters().crc_errors >= crc,
+        true,
+        "{:?}",
+        plant.counters()
+    );
+    assert!(err.to_string().starts_with("corrupt link: "), "{err}");
+    plant.shutdown().unwrap();
+}
+
 #[test]
 fn a_stall_stops_within_200_ms_and_the_device_goes_to_0v() {
     let _rt = realtime();
@@ -1131,6 +1167,19 @@ fn rates_a_v1_device_cannot_take_are_refused_before_anything_is_sent() {
         .err()
         .unwrap();
     assert!(err.to_string().contains("1000 Hz"), "{err}");
+    // Issue 20, U12: 333 Hz is a period of 3003.003 µs, not a whole number: it once ran at
+    // 333.000333 Hz though the docs said it is refused. Refused, naming the nearest rates.
+    let err = SerialPlant::open("unused", 115_200, &SerialConfig::new(333.0))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("not a whole number of µs")
+            && err.contains("333.000333 Hz (3003 µs)")
+            && err.contains("332.889481 Hz (3004 µs)"),
+        "{err}"
+    );
+    assert_eq!(SerialConfig::new(1e6 / 3003.0).period_us().unwrap(), 3003);
     // Host bug 5: below 20 Hz the watchdog (100 ms) and the stall timeout cannot be fed.
     for rate in [5.0, 10.0] {
         let err = SerialPlant::open("unused", 115_200, &SerialConfig::new(rate))
@@ -1409,9 +1458,14 @@ fn a_line_that_never_goes_quiet_but_brings_no_sample_is_still_a_stall() {
     let t0 = Instant::now();
     let err = plant.next_sample().expect_err("a sample out of garbage");
     let waited = t0.elapsed();
-    assert!(matches!(stop_reason(&err), PlantStop::Stall(_)), "{err:#}");
+    // Garbage is not a device that went quiet: the stop says what came instead of samples.
+    assert!(
+        matches!(stop_reason(&err), PlantStop::Corrupt(_)),
+        "{err:#}"
+    );
+    assert!(err.to_string().contains("CRC errors"), "{err:#}");
     assert!(waited < Duration::from_secs(3), "{waited:?}");
-    assert!(plant.counters().crc_errors > 100, "{:?}", plant.counters());
+    assert!(plant.counters().crc_errors >= 50, "{:?}", plant.counters());
     plant.shutdown().unwrap();
     stop.store(true, Ordering::Relaxed);
     fake.join().unwrap();

@@ -247,3 +247,49 @@ fn a_device_range_without_0v_is_refused() {
     assert_eq!(out.status.code(), Some(1));
     assert_has(&stderr(&out), "does not contain 0 V");
 }
+
+/// Issue 20, U12: a run that lost half its samples once "completed" with exit 0. More than
+/// `plant.max_missing_fraction` (5 %) of the run's samples missing stops it safely (exit 1,
+/// the reason with the count); a profile may allow more, up to all.
+#[test]
+fn a_run_that_loses_too_many_samples_stops_and_says_so() {
+    let dir = Scratch::new("serial-lossy");
+    let link = dir.path("daq");
+    let _emu = emulate(&link, &["--drop", "0.5"]);
+    let sum = dir.path("run.json");
+    let run = |extra: &[&str]| {
+        ppybench()
+            .args(["--batch", "--plant", "serial", "--port"])
+            .arg(&link)
+            .args(["--set", "plant.stall_timeout_s=2"])
+            .args(extra)
+            .args(["--duration", "4s", "--no-log", "--summary"])
+            .arg(&sum)
+            .output()
+            .unwrap()
+    };
+    let out = run(&[]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let s = common::json(&sum);
+    let reason = s["stop_reason"].as_str().unwrap();
+    assert!(
+        reason.starts_with("plant stopped: too many samples lost: ")
+            && reason
+                .contains("more than plant.max_missing_fraction = 5 % of the run's 4000 samples"),
+        "{reason}"
+    );
+    // Stopped once the budget (200 samples) was spent, long before the end.
+    let dropped = s["dropped_samples"].as_u64().unwrap();
+    assert_eq!(dropped, 201, "{s}");
+    assert!(s["samples"].as_u64().unwrap() < 1000, "{s}");
+    assert_has(
+        &stderr(&out),
+        "run stopped early: plant stopped: too many samples lost",
+    );
+
+    let out = run(&["--set", "plant.max_missing_fraction=1"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let s = common::json(&sum);
+    assert_eq!(s["stop_reason"], "completed");
+    assert!(s["dropped_samples"].as_u64().unwrap() > 1000, "{s}");
+}

@@ -94,10 +94,16 @@ impl SerialConfig {
             );
         }
         let whole = period.round();
-        if (period - whole).abs() > 1e-6 * period || whole < 1.0 || whole > u32::MAX as f64 {
+        // Whole within the rounding of the rate as typed (1e6 / 3003 = 333.000333…): 333 Hz
+        // itself, 3003.003 µs, once ran at 333.000333 Hz, contrary to what this says.
+        if (period - whole).abs() > 1e-9 * period || whole < 1.0 || whole > u32::MAX as f64 {
+            let (below, above) = (period.floor(), period.ceil());
             bail!(
                 "plant.sample_rate_hz = {rate}: the period {period:.3} µs is not a whole number \
-                 of µs (try 1000, 500, 250, 200, 100 Hz)"
+                 of µs, which protocol v1 needs; the nearest rates are {:.6} Hz ({below} µs) and \
+                 {:.6} Hz ({above} µs), or take one of 1000, 500, 250, 200, 100 Hz",
+                1e6 / below,
+                1e6 / above
             );
         }
         let stall = self.stall_timeout.as_secs_f64();
@@ -178,6 +184,8 @@ pub struct SerialPlant {
     corrupt_budget: u64,
     /// Frames rejected since the last good sample.
     bad_since_sample: u64,
+    /// The CRC and protocol error counts when the last sample arrived (or streaming began).
+    errors_at_sample: (u64, u64),
     /// Sequence number and device time of the last sample received (None before the first).
     base: Option<(u32, u64)>,
     /// Missing or overrange samples delivered in a row.
@@ -346,6 +354,7 @@ impl SerialPlant {
             early: None,
             corrupt_budget: 0,
             bad_since_sample: 0,
+            errors_at_sample: (0, 0),
             base: None,
             unusable_run: 0,
             stall_check: None,
@@ -598,6 +607,7 @@ impl SerialPlant {
         })?;
         self.started = true;
         self.last_arrival = Instant::now();
+        self.errors_at_sample = (self.counters.crc_errors, self.counters.protocol_errors);
         if let Started::Sample(s, at) = started {
             self.early = Some((s, at));
             self.last_arrival = at;
@@ -809,26 +819,66 @@ impl SerialPlant {
         }
     }
 
+    /// The stop when no sample came for the stall timeout: a stall, or, when frames kept
+    /// arriving but none was a valid sample (at least half the samples due came corrupt or
+    /// malformed), a corrupt link, with the counts.
+    fn no_sample(&mut self) -> anyhow::Error {
+        let waited = self.last_arrival.elapsed();
+        let ms = waited.as_millis();
+        let last = match self.current {
+            Some(c) => format!("after sample {}", c.seq),
+            None => "before the first sample".into(),
+        };
+        let (crc, protocol, due) = self.bad_since_sample();
+        let port = &self.port_name;
+        let why = if self.mostly_bad() {
+            PlantStop::Corrupt(format!(
+                "{port}: no valid sample for {ms} ms ({last}): {crc} CRC errors and {protocol} \
+                 malformed frames in that time, where {due} samples were due: line noise, a \
+                 wrong baud rate or a bad cable, not a stalled device"
+            ))
+        } else if crc + protocol > 0 {
+            PlantStop::Stall(format!(
+                "{port}: no sample for {ms} ms ({last}; nothing left unread; {crc} CRC errors \
+                 and {protocol} malformed frames meanwhile)"
+            ))
+        } else {
+            PlantStop::Stall(format!(
+                "{port}: no sample for {ms} ms ({last}; nothing left unread)"
+            ))
+        };
+        self.stop(why)
+    }
+
+    /// CRC errors and malformed frames since the last sample, and the samples due since.
+    fn bad_since_sample(&self) -> (u64, u64, u64) {
+        let crc = self.counters.crc_errors - self.errors_at_sample.0;
+        let protocol = self.counters.protocol_errors - self.errors_at_sample.1;
+        let due = self.last_arrival.elapsed().as_micros() as u64 / u64::from(self.period_us);
+        (crc, protocol, due)
+    }
+
+    /// At least half the samples due since the last one came as bad frames: the line is
+    /// alive but yields nothing valid (no buffered sample waits behind such noise).
+    fn mostly_bad(&self) -> bool {
+        let (crc, protocol, due) = self.bad_since_sample();
+        (crc + protocol) * 2 >= due.max(1)
+    }
+
     /// The sample after `self.current`, from the events (the stall, error and hang-up rules).
     fn next_from_events(&mut self) -> Result<Sample> {
         loop {
             let deadline = self.last_arrival + self.cfg.stall_timeout;
             let left = deadline.saturating_duration_since(Instant::now());
+            // Past the deadline on a line full of noise: no need to wait for it to go quiet.
+            if left.is_zero() && self.mostly_bad() {
+                return Err(self.no_sample());
+            }
             let ev = match self.events.recv_timeout(left) {
                 Ok(ev) => ev,
                 Err(RecvTimeoutError::Timeout) => match self.past_deadline() {
                     Some(ev) => ev,
-                    None => {
-                        let ms = self.last_arrival.elapsed().as_millis();
-                        let last = match self.current {
-                            Some(c) => format!("after sample {}", c.seq),
-                            None => "before the first sample".into(),
-                        };
-                        return Err(self.stop(PlantStop::Stall(format!(
-                            "{}: no sample for {ms} ms ({last}; nothing left unread)",
-                            self.port_name
-                        ))));
-                    }
+                    None => return Err(self.no_sample()),
                 },
                 Err(RecvTimeoutError::Disconnected) => Event::HangUp("reader stopped".into()),
             };
@@ -836,6 +886,8 @@ impl SerialPlant {
                 Event::Frame(Frame::Sample(s), arrived) => {
                     self.last_arrival = arrived;
                     self.stall_check = None;
+                    self.errors_at_sample =
+                        (self.counters.crc_errors, self.counters.protocol_errors);
                     if let Some(sample) = self.arrive(s, arrived)? {
                         return Ok(sample);
                     }

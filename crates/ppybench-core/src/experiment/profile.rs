@@ -282,6 +282,12 @@ fn named(sets: &[&String]) -> String {
 fn key_template() -> toml::Table {
     let mut all = Profile::default();
     all.actuator.cm_m_per_c = Some(all.actuator.to_actuator().cm);
+    // Keys left out of the resolved profile at their defaults (so that old logs' headers read
+    // as before) are keys all the same: off their defaults here, they are in the template
+    // (`--realtime` is `--set plant.realtime=true`).
+    all.plant.max_missing_run += 1;
+    all.plant.max_missing_fraction /= 2.0;
+    all.plant.realtime = !all.plant.realtime;
     toml::from_str(&all.resolved_toml()).unwrap_or_default()
 }
 

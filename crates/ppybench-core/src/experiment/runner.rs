@@ -117,6 +117,10 @@ struct State {
     log: Option<Box<dyn RecordSink>>,
     info: RunInfo,
     total: u64,
+    /// Missing or corrupt samples the run may have (`plant.max_missing_fraction` of `total`).
+    missing_budget: u64,
+    /// That fraction, for the stop reason.
+    max_missing_fraction: f64,
     /// The filtered output last seen on a good sample (held over missing ones).
     y_held: f64,
     v_applied: f64,
@@ -157,8 +161,12 @@ impl Runner {
             metric_window_s: x.metric_window_s,
             checkpoint_every_s: x.checkpoint_every_s,
         };
+        let total = (x.duration_s / h).round() as u64;
+        let max_missing_fraction = profile.plant.max_missing_fraction;
         let st = State {
-            total: (x.duration_s / h).round() as u64,
+            total,
+            missing_budget: (max_missing_fraction * total as f64).floor() as u64,
+            max_missing_fraction,
             reference: SignalGen::new(reference, h),
             output_filter: LowPass1::new(x.output_filter_hz, h),
             reference_model: Lti2::new([rm.b1m, rm.b2m], [rm.a1m, rm.a2m], h),
@@ -436,6 +444,17 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
         }
         if let Some(reason) = st.guard.budget_exceeded(&st.tally.guard) {
             return Ok(StopReason::SafeStop(reason));
+        }
+        if st.tally.dropped > st.missing_budget && st.max_missing_fraction < 1.0 {
+            // Its figures would be of held outputs, not of the actuator: not a measurement.
+            return Ok(StopReason::PlantStopped(format!(
+                "too many samples lost: {} missing or corrupt by t = {:.3} s, more than \
+                 plant.max_missing_fraction = {} % of the run's {} samples",
+                st.tally.dropped,
+                rec.t_s,
+                100.0 * st.max_missing_fraction,
+                st.total
+            )));
         }
     }
     Ok(StopReason::Completed)

@@ -111,6 +111,9 @@ pub struct LinkCounters {
 pub enum PlantStop {
     /// No sample for too long.
     Stall(String),
+    /// No valid sample for too long, but frames kept coming, corrupt (CRC) or malformed: line
+    /// noise, a wrong baud rate, a bad cable — not a device that stopped.
+    Corrupt(String),
     /// The link hung up (unplugged, port closed).
     HangUp(String),
     /// The device reported an error.
@@ -125,6 +128,7 @@ impl std::fmt::Display for PlantStop {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             PlantStop::Stall(s) => write!(f, "stall: {s}"),
+            PlantStop::Corrupt(s) => write!(f, "corrupt link: {s}"),
             PlantStop::HangUp(s) => write!(f, "hang-up: {s}"),
             PlantStop::DeviceError(s) => write!(f, "device error: {s}"),
             PlantStop::Blind(s) => write!(f, "blind: {s}"),
@@ -188,6 +192,11 @@ pub struct PlantConfig {
     /// One more stops the run ("blind"); 0 stops it at the first missing sample.
     #[serde(skip_serializing_if = "is_default_missing_run")]
     pub max_missing_run: u64,
+    /// The most samples of a run, as a fraction of its planned samples, that may be missing
+    /// or corrupt (log flags 1, 2), 0 … 1: one more stops the run ("too many samples lost"),
+    /// since its figures would no longer describe the actuator. 1 never stops.
+    #[serde(skip_serializing_if = "is_default_missing_fraction")]
+    pub max_missing_fraction: f64,
     /// Serial DAQ: ask for real-time scheduling (SCHED_FIFO) of the sampling and serial
     /// reader threads and lock the process's memory (`--realtime`); refusals are reported on
     /// stderr and the run goes on at normal priority.
@@ -198,10 +207,19 @@ pub struct PlantConfig {
 /// Default of `plant.max_missing_run`, samples (50 ms at 1 kHz).
 pub const DEFAULT_MAX_MISSING_RUN: u64 = 50;
 
+/// Default of `plant.max_missing_fraction`: one sample in twenty. A sound link loses none
+/// (0 in 600 000 at 1 kHz on this project's bench); a run that loses more is not a
+/// measurement.
+pub const DEFAULT_MAX_MISSING_FRACTION: f64 = 0.05;
+
 // Left out of the resolved profile at their defaults, so that logs of runs that do not set
 // them read as before.
 fn is_default_missing_run(n: &u64) -> bool {
     *n == DEFAULT_MAX_MISSING_RUN
+}
+
+fn is_default_missing_fraction(x: &f64) -> bool {
+    *x == DEFAULT_MAX_MISSING_FRACTION
 }
 
 impl Default for PlantConfig {
@@ -213,6 +231,7 @@ impl Default for PlantConfig {
             baud: 115_200,
             stall_timeout_s: 0.1,
             max_missing_run: DEFAULT_MAX_MISSING_RUN,
+            max_missing_fraction: DEFAULT_MAX_MISSING_FRACTION,
             realtime: false,
         }
     }
@@ -220,7 +239,7 @@ impl Default for PlantConfig {
 
 impl PlantConfig {
     /// A sample rate within 10 Hz … 10 kHz, a baud rate, a stall timeout within 1 ms … 60 s, a
-    /// missing-sample bound of at most a million samples.
+    /// missing-sample bound of at most a million samples, a missing fraction within 0 … 1.
     pub fn validate(&self) -> Result<(), Invalid> {
         check(
             self.max_missing_run <= 1_000_000,
@@ -228,6 +247,13 @@ impl PlantConfig {
             "must be <= 1000000 samples",
         )?;
         in_range("sample_rate_hz", self.sample_rate_hz, 10.0, 10_000.0, "Hz")?;
+        in_range(
+            "max_missing_fraction",
+            self.max_missing_fraction,
+            0.0,
+            1.0,
+            "",
+        )?;
         in_range("baud", f64::from(self.baud), 300.0, 4_000_000.0, "")?;
         in_range("stall_timeout_s", self.stall_timeout_s, 1e-3, 60.0, "s")
     }
