@@ -74,7 +74,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Some(Command::Model(args)) => commands::model::run(args).map(ok),
         Some(Command::Openloop(args)) => commands::openloop::run(args),
-        Some(Command::Identify(args)) => commands::identify::run(args).map(ok),
+        Some(Command::Identify(args)) => commands::identify::run(args),
         Some(Command::Replay(args)) => commands::replay::run(args),
         Some(Command::Compare(args)) => commands::compare::run(args),
         Some(Command::Sweep(args)) => commands::sweep::run(args),

@@ -635,3 +635,72 @@ fn the_plant_keys_a_resolved_profile_leaves_out_can_be_set() {
         "--set 'plant.max_missing_fraction=2': plant.max_missing_fraction: must be within 0 … 1 (got 2)",
     );
 }
+
+/// Issue 20: `identify --log F` truncated an existing F. Like every other command it refuses
+/// an existing log without `--force`, never writes over the profile it reads, and replaces
+/// `--out` only if it is a θ file (it rewrites its own).
+#[test]
+fn identify_writes_over_no_log_without_force_and_no_file_but_a_theta_file() {
+    let dir = Scratch::new("identify-force");
+    let (theta, log) = (dir.path("theta.toml"), dir.path("id.csv"));
+    let precious = "t_s,precious\n1,2\n";
+    std::fs::write(&log, precious).unwrap();
+    let identify = |extra: &[&str], out: &std::path::Path| {
+        ppybench()
+            .args([
+                "identify",
+                "--profile",
+                "batch-one",
+                "--duration",
+                "20s",
+                "--out",
+            ])
+            .arg(out)
+            .arg("--log")
+            .arg(&log)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = identify(&[], &theta);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(
+        &stderr(&out),
+        &format!("--log {} exists: pass --force", log.display()),
+    );
+    assert_eq!(std::fs::read_to_string(&log).unwrap(), precious);
+    assert!(!theta.exists());
+    // With --force: the log is replaced, the θ file written; again, the θ file is rewritten.
+    for _ in 0..2 {
+        let out = identify(&["--force"], &theta);
+        assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    }
+    assert!(std::fs::read_to_string(&log)
+        .unwrap()
+        .starts_with("# ppybench"));
+    assert!(ppybench::control::identify::read_theta_file(&theta).is_ok());
+    // Anything else as --out, and the profile it reads as --log: refused, even with --force.
+    let other = dir.path("notes.toml");
+    std::fs::write(&other, "my = 'notes'\n").unwrap();
+    let out = identify(&["--force"], &other);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(&stderr(&out), "is not a θ file");
+    assert_eq!(std::fs::read_to_string(&other).unwrap(), "my = 'notes'\n");
+    let profile = dir.path("p.toml");
+    std::fs::write(&profile, "name = \"mine\"\n").unwrap();
+    let out = ppybench()
+        .args(["identify", "--force", "--profile"])
+        .arg(&profile)
+        .arg("--out")
+        .arg(&theta)
+        .arg("--log")
+        .arg(&profile)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(&stderr(&out), "is the profile this command reads");
+    assert_eq!(
+        std::fs::read_to_string(&profile).unwrap(),
+        "name = \"mine\"\n"
+    );
+}

@@ -1,7 +1,8 @@
 //! `ppybench identify`: excite the plant open loop, fit θ of model (24), write a θ file for
 //! the fixed model-following controller.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
 use anyhow::Result;
 
@@ -37,12 +38,45 @@ pub struct IdentifyArgs {
     /// Also log the excitation run to this CSV file.
     #[arg(long, value_name = "FILE.csv")]
     pub log: Option<PathBuf>,
+    /// Overwrite an existing --log file (never the profile, and never a file other than a θ
+    /// file as --out).
+    #[arg(long)]
+    pub force: bool,
     /// Serial DAQ port instead of the simulated trilayer.
     #[arg(long, value_name = "PATH")]
     pub port: Option<String>,
 }
 
-pub fn run(args: IdentifyArgs) -> Result<()> {
+/// The files `identify` writes, against the profile it reads: an existing log only with
+/// `--force`, an existing `--out` only if it is a θ file (identify rewrites its own).
+fn check_outputs(args: &IdentifyArgs) -> std::result::Result<(), String> {
+    use super::outputs::{check, Kind, Output};
+    let profile = Path::new(&args.profile);
+    let inputs: Vec<(&str, &Path)> = if profile.is_file() {
+        vec![("profile", profile)]
+    } else {
+        vec![]
+    };
+    let mut outputs = vec![Output {
+        option: "--out",
+        path: &args.out,
+        kind: Kind::Theta,
+    }];
+    if let Some(log) = &args.log {
+        outputs.push(Output {
+            option: "--log",
+            path: log,
+            kind: Kind::Log,
+        });
+    }
+    check(&inputs, &outputs, args.force)
+}
+
+pub fn run(args: IdentifyArgs) -> Result<ExitCode> {
+    if let Err(msg) = check_outputs(&args) {
+        eprintln!("ppybench: error: {msg}");
+        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
+    }
     let mut sets = Vec::new();
     if let Some(d) = args.duration {
         sets.push(format!("controller.identify.duration_s={d:?}"));
@@ -97,5 +131,5 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
     );
     write_theta_file(&args.out, &id, &header)?;
     crate::outln!("wrote {}", args.out.display())?;
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }

@@ -20,6 +20,8 @@ pub enum Kind {
     Log,
     /// A summary JSON: an existing summary may be replaced (CI rewrites them), anything else not.
     Json,
+    /// A θ file: an existing one `identify` wrote may be replaced, anything else not.
+    Theta,
 }
 
 /// The same file for two names of it: canonical where it exists, else its absolute path with
@@ -67,6 +69,7 @@ pub fn check(inputs: &[(&str, &Path)], outputs: &[Output], force: bool) -> Resul
         let refuse = match out.kind {
             Kind::Log => !force,
             Kind::Json => !meta.is_file() || !looks_like_json(out.path),
+            Kind::Theta => !meta.is_file() || !looks_like_theta(out.path),
         };
         if refuse {
             return Err(match out.kind {
@@ -80,10 +83,27 @@ pub fn check(inputs: &[(&str, &Path)], outputs: &[Output], force: bool) -> Resul
                     out.option,
                     out.path.display()
                 ),
+                Kind::Theta => format!(
+                    "{} {} exists and is not a θ file written by ppybench identify: choose \
+                     another file",
+                    out.option,
+                    out.path.display()
+                ),
             });
         }
     }
     Ok(())
+}
+
+/// Starting with the line `ppybench identify` writes first: a θ file written earlier.
+fn looks_like_theta(path: &Path) -> bool {
+    use std::io::Read;
+    let mut head = [0u8; 64];
+    let Ok(mut f) = std::fs::File::open(path) else {
+        return false;
+    };
+    let n = f.read(&mut head).unwrap_or(0);
+    head[..n].starts_with(b"# ppybench identified model (24)")
 }
 
 /// Empty, or starting with `{`: what a summary file written earlier looks like.
