@@ -19,7 +19,7 @@ Without a subcommand, runs an experiment: in the terminal UI on a terminal, head
 --batch or when stdout is not a terminal. With no arguments at all it runs batch one of the \
 paper on the built-in simulated trilayer in real time.\n\n\
 Built-in profiles: typical, batch-one, batch-two, non-pe (or give a path to a .toml file).",
-    after_help = "Exit codes: 0 done, or stopped with q in the TUI or by ppybench stop; 1 error, plant fault or safe stop; \
+    after_help = "Exit codes: 0 done, or stopped with q in the TUI or by ppybench stop; 1 error, plant fault, safe stop or a log that could not be written (disk full); \
 2 bad arguments; 3 a --fail-if condition held; 130 / 143 / 131 stopped by SIGINT (Ctrl-C) / SIGTERM / \
 SIGQUIT (cleanly, log footer written). SIGHUP (a dropped SSH session) does not stop a run: the TUI \
 detaches and the run goes on to its end, with its own exit code.\n\n\

@@ -72,7 +72,7 @@ pub fn write_err(args: std::fmt::Arguments) {
 pub mod exit {
     /// The run completed and no `--fail-if` held.
     pub const OK: u8 = 0;
-    /// An error, a plant fault or a safe stop before the end.
+    /// An error, a plant fault, a safe stop or a log that could not be written, before the end.
     pub const FAULT: u8 = 1;
     /// Bad arguments (also clap's own code).
     pub const BAD_ARGS: u8 = 2;

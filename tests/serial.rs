@@ -946,12 +946,7 @@ fn a_link_that_corrupts_every_frame_is_named_as_such_not_as_a_stall() {
         .and_then(|n| n.trim().parse().ok())
         .unwrap_or_else(|| panic!("no CRC count in {why}"));
     assert!(crc >= 50, "{why}");
-    assert_eq!(
-        plant.counters().crc_errors >= crc,
-        true,
-        "{:?}",
-        plant.counters()
-    );
+    assert!(plant.counters().crc_errors >= crc, "{:?}", plant.counters());
     assert!(err.to_string().starts_with("corrupt link: "), "{err}");
     plant.shutdown().unwrap();
 }

@@ -756,7 +756,8 @@ impl LogReader {
         }
         let rec = parse_standard(chunk, len).ok()?;
         // A time that does not go on is the general path's to report.
-        if !(rec.t_s.is_finite() && !(rec.t_s <= self.prev_t.0)) {
+        // (Before the first row `prev_t` is NaN and any finite time follows it.)
+        if !rec.t_s.is_finite() || rec.t_s <= self.prev_t.0 {
             return None;
         }
         self.input.consume(nl + 1);
@@ -998,7 +999,12 @@ mod tests {
     /// columns in another order reads the same through the name map.
     #[test]
     fn the_fast_row_parser_agrees_with_the_table() {
-        let records = awkward_records(50_000);
+        // Awkward values in every column but the time, which must go on (the reader refuses
+        // rows whose time does not); the other columns use the same number scanner.
+        let mut records = awkward_records(50_000);
+        for (k, r) in records.iter_mut().enumerate() {
+            r.t_s = k as f64 * 1e-3;
+        }
         let dir = std::env::temp_dir().join(format!(
             "ppybench-reader-{}-{}",
             std::process::id(),
