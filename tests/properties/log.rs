@@ -214,7 +214,8 @@ fn replay(path: &Path, lenient: bool) -> anyhow::Result<u64> {
 }
 
 /// Whole-file refusals (no line to name): the file is empty, or what it lacks is no line.
-const FILE_LEVEL: [&str; 5] = [
+const FILE_LEVEL: [&str; 6] = [
+    "whose lines end in CR only",
     "the log's header holds no profile",
     "empty file",
     "the header ends after line",

@@ -65,6 +65,7 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("plant.baud", "baud", "`300 … 4e6`, a whole number", "Serial DAQ baud rate."),
     k("plant.stall_timeout_s", "s", "`0.001 … 60`", "Serial DAQ: no sample for this long stops the run as a stall (at least two sample periods)."),
     k("plant.max_missing_run", "samples", "a whole number `0 … 1e6`", "Serial DAQ: the most samples in a row without a reading the controller runs on; one more stops the run (blind)."),
+    k("plant.max_missing_fraction", "—", "`0 … 1`", "Serial DAQ: the largest share of the planned samples that may be missing or corrupt; beyond it the run stops (1 never stops)."),
     k("plant.realtime", "—", "`true` or `false`", "Serial DAQ: ask for SCHED_FIFO and locked memory (`--realtime`); refusals go to stderr."),
     k("sim.input_limit_v", "V", "`0.01 … 10`", "The simulated plant's own input range: it clamps any command to ± this."),
     k("sim.rediscretise_every_s", "s", "`0.01 … 3600`", "Simulated time between re-discretisations of the drying network."),
@@ -126,7 +127,7 @@ pub fn key_info(key: &str) -> Option<&'static KeyInfo> {
 
 /// Every key a profile has, at its default: the defaults of the table, the types `--set`
 /// values must have, the names an unknown key is told about. Keys a profile leaves out when
-/// they hold their default (`plant.max_missing_run`, `plant.realtime`) and the unset
+/// they hold their default (`plant.max_missing_run`, `plant.max_missing_fraction`, `plant.realtime`) and the unset
 /// `actuator.cm_m_per_c` (here: the geometry's C_m) are in it too.
 pub fn key_defaults() -> toml::Table {
     let default = Profile::default();
@@ -135,6 +136,7 @@ pub fn key_defaults() -> toml::Table {
     // Off their defaults only so that they serialise; their default values go back below.
     all.plant.realtime = !default.plant.realtime;
     all.plant.max_missing_run = default.plant.max_missing_run + 1;
+    all.plant.max_missing_fraction = default.plant.max_missing_fraction / 2.0;
     let mut table: toml::Table = toml::Table::try_from(&all).unwrap_or_default();
     if let Some(toml::Value::Table(plant)) = table.get_mut("plant") {
         plant.insert(
@@ -144,6 +146,10 @@ pub fn key_defaults() -> toml::Table {
         plant.insert(
             "max_missing_run".into(),
             toml::Value::Integer(default.plant.max_missing_run as i64),
+        );
+        plant.insert(
+            "max_missing_fraction".into(),
+            toml::Value::Float(default.plant.max_missing_fraction),
         );
     }
     table
