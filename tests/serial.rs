@@ -1543,6 +1543,8 @@ fn the_runner_holds_the_output_over_missing_and_overrange_samples_and_counts_pla
     profile.experiment.duration_s = n as f64 * 1e-3;
     profile.experiment.metric_window_s = profile.experiment.duration_s;
     profile.experiment.checkpoint_every_s = profile.experiment.duration_s;
+    // Two unusable samples of eight: far past the share that stops a run by default.
+    profile.plant.max_missing_fraction = 1.0;
     let mut script = vec![(0.1, 0); n];
     script[3] = (f64::NAN, flags::MISSING);
     script[5] = (0.9, flags::OVERRANGE);
