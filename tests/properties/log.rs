@@ -271,7 +271,9 @@ fn fuzz_log_reader_on_mutated_logs() {
                             .skip(1)
                             .any(|rest| rest.starts_with(|c: char| c.is_ascii_digit()))
                     };
-                    let names_line = digit_after(&format!("{shown}:")) || digit_after("line ");
+                    let names_line = digit_after(&format!("{shown}:"))
+                        || digit_after("line ")
+                        || digit_after("lines ");
                     prop_assert!(
                         msg.contains(&shown)
                             && (names_line || FILE_LEVEL.iter().any(|w| msg.contains(w))),
