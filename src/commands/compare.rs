@@ -114,9 +114,12 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         let handles: Vec<_> = profiles
             .iter()
             .map(|p| {
-                let log = args
-                    .out
-                    .join(format!("{}_{}.csv", p.name, p.controller.kind.as_str()));
+                let log = args.out.join(format!(
+                    "{}_{}.{}",
+                    p.name,
+                    p.controller.kind.as_str(),
+                    p.logging.extension()
+                ));
                 let stop = stop.clone();
                 scope.spawn(move || -> Result<Summary> {
                     let runner =

@@ -186,7 +186,10 @@ pub fn run(args: SweepArgs) -> Result<ExitCode> {
     refuse_overwrite(&out, &["sweep.json", "sweep.csv"], args.force)?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     if let Some(dir) = &args.log_dir {
-        let logs: Vec<String> = points.iter().map(|(p, _)| log_name(p)).collect();
+        let logs: Vec<String> = points
+            .iter()
+            .map(|(p, profile)| log_name(p, profile))
+            .collect();
         let logs: Vec<&str> = logs.iter().map(String::as_str).collect();
         refuse_overwrite(dir, &logs, args.force)?;
     }
@@ -286,8 +289,9 @@ fn resolve(args: &SweepArgs) -> Result<(Grid, Profile, Vec<(Point, Profile)>), S
     Ok((grid, base, points))
 }
 
-fn log_name(p: &Point) -> String {
-    format!("{}.csv", p.name)
+/// `point-0001.csv`, or `.csv.zst` when the point's profile compresses its logs.
+fn log_name(p: &Point, profile: &Profile) -> String {
+    format!("{}.{}", p.name, profile.logging.extension())
 }
 
 /// Refuse to overwrite a user's files: an error naming the first of `names` in `dir` that
@@ -329,7 +333,7 @@ fn run_points(
                     return;
                 };
                 let log = match log_dir {
-                    Some(dir) => LogChoice::File(dir.join(log_name(point))),
+                    Some(dir) => LogChoice::File(dir.join(log_name(point, profile))),
                     None => LogChoice::Off,
                 };
                 // A point's own panic is its error, not the sweep's end.
@@ -532,10 +536,13 @@ fn list(
         &(serde_json::to_string_pretty(&file)? + "\n"),
     )?;
     let mut stdout = std::io::stdout().lock();
-    for (p, _) in points {
+    for (p, profile) in points {
         let mut words: Vec<String> = vec![exe.clone(), "--batch".into()];
         match &log_dir {
-            Some(d) => words.extend(["--log".into(), d.join(log_name(p)).display().to_string()]),
+            Some(d) => words.extend([
+                "--log".into(),
+                d.join(log_name(p, profile)).display().to_string(),
+            ]),
             None => words.push("--no-log".into()),
         }
         words.extend([

@@ -281,7 +281,12 @@ pub fn open_log(
         started_utc: chrono::Utc::now(),
         extra,
     };
-    Ok(Box::new(LogWriter::create(path, &header, mode)?))
+    Ok(Box::new(LogWriter::create_with_level(
+        path,
+        &header,
+        mode,
+        profile.logging.zstd_level,
+    )?))
 }
 
 /// Where a run logs: `Some(file)`, the profile's default directory, or nowhere.
@@ -309,12 +314,15 @@ pub fn prepare(
         LogChoice::Off => None,
         LogChoice::File(p) => Some(p.clone()),
         LogChoice::Default if !profile.logging.enabled => None,
-        LogChoice::Default => Some(default_log_path(
-            Path::new(&profile.logging.dir),
-            &profile.name,
-            controller.as_dyn().name(),
-            chrono::Utc::now(),
-        )),
+        LogChoice::Default => Some(
+            default_log_path(
+                Path::new(&profile.logging.dir),
+                &profile.name,
+                controller.as_dyn().name(),
+                chrono::Utc::now(),
+            )
+            .with_extension(profile.logging.extension()),
+        ),
     };
     let log = match path {
         Some(p) => Some(open_log(

@@ -33,6 +33,7 @@
 //! back): `t_s` 6 decimals (1 µs), the mm columns 5 (0.01 µm, the sensor resolves 5 µm),
 //! `v_V` 5 (10 µV), θ̂ and trace(P) 6 significant digits, flags as an integer; `NaN`, `inf`.
 
+mod compress;
 mod reader;
 mod writer;
 
@@ -52,8 +53,10 @@ pub use crate::experiment::record::format::{
     parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter,
 };
 pub use crate::experiment::record::{
-    put_row, Record, EST_SIG_DIGITS, MM_DECIMALS, T_DECIMALS, V_DECIMALS,
+    put_row, Compression, Record, DEFAULT_ZSTD_LEVEL, EST_SIG_DIGITS, MM_DECIMALS, T_DECIMALS,
+    V_DECIMALS,
 };
+pub use compress::{is_zstd_name, WINDOW_LOG_MAX};
 pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
 

@@ -13,6 +13,8 @@
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, Seek, SeekFrom};
+
+use super::compress::Source;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -71,7 +73,8 @@ const MAX_ROW_WARNINGS: usize = 20;
 /// even if what is left of it would parse, since its last cell may have lost digits.
 pub struct LogReader {
     path: PathBuf,
-    input: BufReader<File>,
+    /// The file, or the text its zstd stream decodes to.
+    input: BufReader<Source>,
     lenient: bool,
     header: LogHeader,
     names: Vec<String>,
@@ -161,9 +164,10 @@ impl LogReader {
         }
         let file =
             File::open(path).with_context(|| format!("cannot open log {}", path.display()))?;
+        let source = Source::new(file, path)?;
         let mut r = LogReader {
             path: path.to_path_buf(),
-            input: BufReader::with_capacity(1 << 20, file),
+            input: BufReader::with_capacity(1 << 20, source),
             lenient,
             header: LogHeader {
                 version: String::new(),
@@ -677,6 +681,10 @@ impl LogReader {
     fn end_of_stream(&mut self) -> Result<()> {
         self.done = true;
         self.end_warnings_from = self.warnings.len();
+        if let Some(cut) = self.input.get_ref().cut_off() {
+            self.warnings
+                .push(format!("{}: {cut}", self.path.display()));
+        }
         if self.row_warnings > MAX_ROW_WARNINGS {
             self.warnings.push(format!(
                 "{} more bad rows not listed",

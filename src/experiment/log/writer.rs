@@ -1,9 +1,10 @@
 //! The log writer: the runner's thread copies records into batches; a writer thread formats
 //! them (on the second core), writes, flushes at least every 100 ms and syncs about every
-//! second, so a crash loses at most about a second of rows.
+//! second, so a crash loses at most about a second of rows. A `.zst` path gets a zstd stream
+//! ([`super::compress`]), compressed on the same thread: a block end at every flush, a frame
+//! end before every sync.
 
 use std::fs::File;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::thread::JoinHandle;
@@ -13,7 +14,8 @@ use anyhow::{anyhow, Context, Result};
 use chrono::Utc;
 
 use super::columns::write_row_exact;
-use super::{put_row, LogFooter, LogHeader, Record, ROW_MAX};
+use super::compress::{is_zstd_name, Sink};
+use super::{put_row, LogFooter, LogHeader, Record, DEFAULT_ZSTD_LEVEL, ROW_MAX};
 use crate::experiment::runner::RecordSink;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::Summary;
@@ -34,8 +36,11 @@ const CLOCK_EVERY: u32 = 16;
 const FLUSH: Duration = Duration::from_millis(100);
 /// …or when it holds this much.
 const WRITE_CHUNK: usize = 256 * 1024;
-/// …and asks the disk to make it durable this often.
+/// …and asks the disk to make it durable this often (a compressed log ends its frame first).
 const SYNC: Duration = Duration::from_secs(1);
+/// A compressed log also ends its frame after this much text (a fast batch run writes
+/// hundreds of MB a second), so that complete frames cover all but the last few MB.
+const FRAME_TEXT: u64 = 8 << 20;
 
 /// What to do when the writer thread falls behind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -73,8 +78,20 @@ pub struct LogWriter {
 }
 
 impl LogWriter {
-    /// Create (or truncate) `path`, creating parent directories, and write the header.
+    /// Create (or truncate) `path`, creating parent directories, and write the header. A
+    /// name ending in `.zst` gets a zstd stream at [`DEFAULT_ZSTD_LEVEL`].
     pub fn create(path: &Path, header: &LogHeader, mode: Backpressure) -> Result<LogWriter> {
+        Self::create_with_level(path, header, mode, DEFAULT_ZSTD_LEVEL)
+    }
+
+    /// [`LogWriter::create`], a `.zst` log compressed at `zstd_level` (the profile's
+    /// `logging.zstd_level`).
+    pub fn create_with_level(
+        path: &Path,
+        header: &LogHeader,
+        mode: Backpressure,
+        zstd_level: i32,
+    ) -> Result<LogWriter> {
         let text = header
             .to_text()
             .with_context(|| format!("log {}", path.display()))?;
@@ -82,18 +99,27 @@ impl LogWriter {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("cannot create log directory {}", dir.display()))?;
         }
-        let mut file = File::create(path)
+        let file = File::create(path)
             .with_context(|| format!("cannot create log file {}", path.display()))?;
-        file.write_all(text.as_bytes())
-            .with_context(|| format!("cannot write log file {}", path.display()))?;
         // Only regular files can be synced (not /dev/null, pipes, terminals).
         let regular = file.metadata().map(|m| m.is_file()).unwrap_or(false);
+        let level = is_zstd_name(path).then_some(zstd_level);
+        let mut sink = Sink::new(file, level).with_context(|| {
+            format!(
+                "cannot start zstd level {zstd_level} for {}",
+                path.display()
+            )
+        })?;
+        // The header as a frame of its own: it decodes whatever happens to the run.
+        sink.write_all(text.as_bytes())
+            .and_then(|()| sink.end_frame())
+            .with_context(|| format!("cannot write log file {}", path.display()))?;
 
         let (tx, rx) = mpsc::sync_channel(QUEUE);
         let (recycle_tx, recycled) = mpsc::channel();
         let thread = std::thread::Builder::new()
             .name("ppybench-log".into())
-            .spawn(move || writer_thread(file, regular, rx, recycle_tx))
+            .spawn(move || writer_thread(sink, regular, rx, recycle_tx))
             .with_context(|| format!("cannot start the log writer for {}", path.display()))?;
         Ok(LogWriter {
             path: path.to_path_buf(),
@@ -255,7 +281,7 @@ impl Drop for LogWriter {
 }
 
 struct Output {
-    file: File,
+    sink: Sink,
     regular: bool,
     /// Rows are formatted straight into this (WRITE_CHUNK + ROW_MAX bytes), no copy per row.
     buf: Vec<u8>,
@@ -268,9 +294,9 @@ struct Output {
 }
 
 impl Output {
-    fn new(file: File, regular: bool) -> Output {
+    fn new(sink: Sink, regular: bool) -> Output {
         let mut out = Output {
-            file,
+            sink,
             regular,
             buf: vec![0; WRITE_CHUNK + ROW_MAX],
             pos: 0,
@@ -280,7 +306,7 @@ impl Output {
         };
         if regular {
             // Without a clone (or a thread) the writer syncs inline instead.
-            if let Ok(clone) = out.file.try_clone() {
+            if let Ok(clone) = out.sink.file().try_clone() {
                 let (tx, rx) = mpsc::sync_channel::<()>(1);
                 let spawned = std::thread::Builder::new()
                     .name("ppybench-log-sync".into())
@@ -301,10 +327,21 @@ impl Output {
 
     fn write_out(&mut self) -> Result<()> {
         if self.pos > 0 {
-            self.file.write_all(&self.buf[..self.pos])?;
+            self.sink.write_all(&self.buf[..self.pos])?;
             self.pos = 0;
             self.unsynced = true;
+            if self.sink.frame_text() >= FRAME_TEXT {
+                self.sink.end_frame()?;
+            }
         }
+        Ok(())
+    }
+
+    /// Everything so far into the file: written out, and (compressed) a block end, so it
+    /// decodes.
+    fn flush(&mut self) -> Result<()> {
+        self.write_out()?;
+        self.sink.flush()?;
         Ok(())
     }
 
@@ -330,6 +367,9 @@ impl Output {
 
     /// About once a second: have the data made durable, in the background if possible.
     fn periodic_sync(&mut self) -> Result<()> {
+        // Complete frames up to here, whether or not the disk is asked to keep them.
+        self.write_out()?;
+        self.sink.end_frame()?;
         if !(self.regular && self.unsynced) {
             return Ok(());
         }
@@ -342,7 +382,7 @@ impl Output {
                 Err(TrySendError::Disconnected(())) => self.stop_syncer()?,
             },
             None => {
-                self.file.sync_data()?;
+                self.sink.file().sync_data()?;
                 self.unsynced = false;
             }
         }
@@ -363,7 +403,7 @@ impl Output {
     fn final_sync(&mut self) -> Result<()> {
         self.stop_syncer()?;
         if self.regular {
-            self.file.sync_data()?;
+            self.sink.file().sync_data()?;
         }
         self.unsynced = false;
         Ok(())
@@ -371,12 +411,12 @@ impl Output {
 }
 
 fn writer_thread(
-    file: File,
+    sink: Sink,
     regular: bool,
     rx: Receiver<Msg>,
     recycle: mpsc::Sender<Vec<Record>>,
 ) -> Result<()> {
-    let mut out = Output::new(file, regular);
+    let mut out = Output::new(sink, regular);
     let (mut samples, mut saturated, mut dropped) = (0u64, 0u64, 0u64);
     let mut next_flush = Instant::now() + FLUSH;
     let mut next_sync = Instant::now() + SYNC;
@@ -417,8 +457,9 @@ fn writer_thread(
                     }
                 };
                 out.write_out()?;
-                out.file.write_all(text.as_bytes())?;
-                out.file.flush()?;
+                out.sink.write_all(text.as_bytes())?;
+                out.sink.end_frame()?;
+                out.sink.flush()?;
                 out.final_sync()?;
                 return bad.map_or(Ok(()), Err);
             }
@@ -426,12 +467,13 @@ fn writer_thread(
             Err(RecvTimeoutError::Disconnected) => {
                 // Unreachable through LogWriter (it always sends Finish); keep the rows.
                 out.write_out()?;
+                out.sink.end_frame()?;
                 return out.final_sync();
             }
         }
         let now = Instant::now();
         if now >= next_flush {
-            out.write_out()?;
+            out.flush()?;
             next_flush = now + FLUSH;
         }
         if now >= next_sync {

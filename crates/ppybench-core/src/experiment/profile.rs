@@ -189,7 +189,8 @@ impl Profile {
         self.experiment
             .validate(self.plant.sample_rate_hz)
             .map_err(|e| e.within("experiment"))?;
-        self.guard.validate().map_err(|e| e.within("guard"))
+        self.guard.validate().map_err(|e| e.within("guard"))?;
+        self.logging.validate().map_err(|e| e.within("logging"))
     }
 
     /// Apply `section.key=value` overrides (as `--set` gives them), then validate again.

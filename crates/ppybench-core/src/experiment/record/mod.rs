@@ -8,6 +8,8 @@ pub mod format;
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::{in_range, Invalid};
+
 use columns::{write_row_exact, ROW_MAX};
 use format::Cursor;
 
@@ -109,13 +111,63 @@ pub struct LoggingConfig {
     pub enabled: bool,
     /// Directory of the default log files, relative to the working directory.
     pub dir: String,
+    /// How the default log files (and a sweep's `--log-dir` logs) are written: `"none"`,
+    /// plain `.csv`, or `"zstd"`, a zstd-compressed `.csv.zst`. A `--log FILE` is compressed
+    /// when its name ends in `.zst`, whatever this says.
+    pub compression: Compression,
+    /// zstd level of `.csv.zst` logs, `1 … 19` (higher: smaller and slower; see the README's
+    /// log section for the measured trade-off). Unitless.
+    pub zstd_level: i32,
 }
+
+/// Compression of a log file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    /// Plain text, `.csv`.
+    None,
+    /// A zstd stream, `.csv.zst`.
+    Zstd,
+}
+
+/// Default of `logging.zstd_level`: the fastest level whose file is at most a quarter of the
+/// text (a 4-h batch-one log: 23.7 % at level 1, 24.8 % at 3, at more CPU time; the README's
+/// log section has the figures).
+pub const DEFAULT_ZSTD_LEVEL: i32 = 1;
+
+/// The levels `logging.zstd_level` accepts: zstd's own range without its "ultra" levels
+/// (20–22, which need windows of up to 128 MiB to decode; the reader allows 8 MiB).
+pub const ZSTD_LEVELS: (i32, i32) = (1, 19);
 
 impl Default for LoggingConfig {
     fn default() -> Self {
         LoggingConfig {
             enabled: true,
             dir: "logs".into(),
+            compression: Compression::None,
+            zstd_level: DEFAULT_ZSTD_LEVEL,
+        }
+    }
+}
+
+impl LoggingConfig {
+    /// `zstd_level` within [`ZSTD_LEVELS`].
+    pub fn validate(&self) -> Result<(), Invalid> {
+        let (lo, hi) = ZSTD_LEVELS;
+        in_range(
+            "zstd_level",
+            f64::from(self.zstd_level),
+            f64::from(lo),
+            f64::from(hi),
+            "",
+        )
+    }
+
+    /// The file name extension of default logs: `csv` or `csv.zst`.
+    pub fn extension(&self) -> &'static str {
+        match self.compression {
+            Compression::None => "csv",
+            Compression::Zstd => "csv.zst",
         }
     }
 }
