@@ -55,6 +55,8 @@ enum Command {
     Sweep(commands::sweep::SweepArgs),
     /// Publication-style SVG and PNG figures from logs, or the spread of a sweep.json.
     Report(commands::report::ReportArgs),
+    /// A log as CSV (column row on line 1) or Parquet for other tools; thinned, cut to a range.
+    Export(commands::export::ExportArgs),
     /// A protocol-v1 serial DAQ on a pseudo-terminal, the actuator behind it (until Ctrl-C).
     Emulate(commands::emulate::EmulateArgs),
     /// List the serial ports (to pick the DAQ's --port).
@@ -79,6 +81,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Compare(args)) => commands::compare::run(args),
         Some(Command::Sweep(args)) => commands::sweep::run(args),
         Some(Command::Report(args)) => commands::report::run(args).map(ok),
+        Some(Command::Export(args)) => commands::export::run(args),
         Some(Command::Emulate(args)) => commands::emulate::run(args).map(ok),
         Some(Command::Ports(args)) => commands::ports::run(args).map(ok),
         Some(Command::Conform(args)) => commands::conform::run(args),

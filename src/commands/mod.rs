@@ -6,6 +6,7 @@ pub mod batch;
 pub mod compare;
 pub mod conform;
 pub mod emulate;
+pub mod export;
 pub mod identify;
 pub mod ls;
 pub mod model;

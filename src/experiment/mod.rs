@@ -3,6 +3,7 @@
 
 pub use ppybench_core::experiment::*;
 
+pub mod export;
 pub mod log;
 pub mod replay;
 pub mod setup;
