@@ -27,6 +27,9 @@
 //! is still valid: every complete row parses, and [`LogReader`] ends with a warning at a line
 //! cut off mid-row.
 //!
+//! A `.csv.zst` log is the same text as a zstd stream (`compress`): the writer compresses on
+//! its thread, the reader decodes whatever file starts with the zstd magic number.
+//!
 //! The columns are one table, [`LOG_COLUMNS`]: name, unit, format, required or optional (see
 //! [`columns`] for what follows from it and the two hot paths that spell it out again).
 //! Numbers are written with fixed precision ([`Record::rounded`] gives exactly the values read
