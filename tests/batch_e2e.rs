@@ -535,12 +535,23 @@ fn check_stopped_on_the_log(
 /// any user can set) stops the run at once, safely, with the reason everywhere. The run went
 /// on to its end unrecorded (or the process died of SIGXFSZ) before.
 #[test]
-#[allow(unsafe_code)] // setrlimit in the child between fork and exec
 fn a_log_that_reaches_the_file_size_limit_stops_the_run_safely() {
+    reaches_the_file_size_limit("rt.csv");
+}
+
+/// D1 for a compressed log: its footer follows the last whole zstd frame (the stream still
+/// decodes, its checksums hold), cut back on EFBIG like a plain log's rows.
+#[test]
+fn a_compressed_log_that_reaches_the_file_size_limit_stops_the_run_safely() {
+    reaches_the_file_size_limit("rt.csv.zst");
+}
+
+#[allow(unsafe_code)] // setrlimit in the child between fork and exec
+fn reaches_the_file_size_limit(name: &str) {
     use std::os::unix::process::CommandExt;
     const LIMIT: u64 = 2_000_000;
-    let dir = Scratch::new("d1-fsize");
-    let (log, sum) = (dir.path("rt.csv"), dir.path("s.json"));
+    let dir = Scratch::new(&format!("d1-fsize-{name}"));
+    let (log, sum) = (dir.path(name), dir.path("s.json"));
     let mut cmd = ppybench();
     cmd.args(["--batch", "--duration", "10m", "--log"])
         .arg(&log)
@@ -563,6 +574,16 @@ fn a_log_that_reaches_the_file_size_limit_stops_the_run_safely() {
     let out = common::output_within(&mut cmd, 120);
     assert!(std::fs::metadata(&log).unwrap().len() <= LIMIT);
     check_stopped_on_the_log(&out, &log, &log, &sum, "File too large");
+    if name.ends_with(".zst") {
+        // Whole frames only: the zstd tool decodes it to the end, checksums and all.
+        if let Ok(z) = std::process::Command::new("zstd")
+            .args(["-t", "-q"])
+            .arg(&log)
+            .output()
+        {
+            assert!(z.status.success(), "{}", String::from_utf8_lossy(&z.stderr));
+        }
+    }
 }
 
 /// Issue 20, D1 as the audit found it: a full file system, a 2 MB tmpfs mounted in a mount

@@ -410,12 +410,17 @@ fn numeric_rows() -> Vec<(String, f64, f64)> {
 /// A profile with the keys of `prefixes` drawn from their ranges, the others at their
 /// defaults, as `--set` arguments.
 fn drawn_sets(rows: &[(String, f64, f64)], prefixes: &[&str], draws: &[(f64, u8)]) -> Vec<String> {
+    let whole: Vec<String> = ranges_table()
+        .into_iter()
+        .filter(|r| r.range.contains("whole number"))
+        .map(|r| r.key)
+        .collect();
     rows.iter()
         .zip(draws)
         .filter(|((key, _, _), _)| prefixes.iter().any(|p| key.starts_with(p)))
         .map(|((key, lo, hi), (u, end))| {
             let v = within(*lo, *hi, *u, *end % 8);
-            if key == "plant.baud" {
+            if whole.contains(key) {
                 format!("{key}={}", v.round())
             } else {
                 format!("{key}={v:e}")

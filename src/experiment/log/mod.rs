@@ -31,12 +31,16 @@
 //! is still valid: every complete row parses, and [`LogReader`] ends with a warning at a line
 //! cut off mid-row.
 //!
+//! A `.csv.zst` log is the same text as a zstd stream (`compress`): the writer compresses on
+//! its thread, the reader decodes whatever file starts with the zstd magic number.
+//!
 //! The columns are one table, [`LOG_COLUMNS`]: name, unit, format, required or optional (see
 //! [`columns`] for what follows from it and the two hot paths that spell it out again).
 //! Numbers are written with fixed precision ([`Record::rounded`] gives exactly the values read
 //! back): `t_s` 6 decimals (1 µs), the mm columns 5 (0.01 µm, the sensor resolves 5 µm),
 //! `v_V` 5 (10 µV), θ̂ and trace(P) 6 significant digits, flags as an integer; `NaN`, `inf`.
 
+mod compress;
 mod reader;
 mod writer;
 
@@ -57,8 +61,10 @@ pub use crate::experiment::record::format::{
     parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter,
 };
 pub use crate::experiment::record::{
-    put_row, Record, EST_SIG_DIGITS, MM_DECIMALS, T_DECIMALS, V_DECIMALS,
+    put_row, Compression, Record, DEFAULT_ZSTD_LEVEL, EST_SIG_DIGITS, MM_DECIMALS, T_DECIMALS,
+    V_DECIMALS,
 };
+pub use compress::{is_zstd_name, WINDOW_LOG_MAX};
 pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
 

@@ -1,12 +1,15 @@
 //! The log writer: the runner's thread copies records into batches; a writer thread formats
 //! them (on the second core), writes, flushes at least every 100 ms and syncs about every
-//! second, so a crash loses at most about a second of rows.
+//! second, so a crash loses at most about a second of rows. A `.zst` path gets a zstd stream
+//! ([`super::compress`]), compressed on the same thread: a block end at every flush, a frame
+//! end before every sync.
 //!
 //! A write that fails (disk full, a file size limit, an I/O error) stops the writing, not the
 //! writer: the error is published at once for the producer ([`LogWriter::failure`]; the runner
 //! then stops the run), later rows are discarded, and the footer is still tried at the end —
-//! after the last whole row, and on a full disk (or at a size limit) in the room the
-//! unfinished rows leave when they are cut back.
+//! after the last whole row (a compressed log: after the last whole frame, so it still
+//! decodes), and on a full disk (or at a size limit) in the room the unfinished rows (frames)
+//! leave when they are cut back.
 
 use std::collections::VecDeque;
 use std::fs::File;
@@ -22,7 +25,8 @@ use anyhow::{anyhow, Context, Result};
 use chrono::Utc;
 
 use super::columns::write_row_exact;
-use super::{put_row, LogFooter, LogHeader, Record, ROW_MAX};
+use super::compress::{is_zstd_name, Sink};
+use super::{put_row, LogFooter, LogHeader, Record, DEFAULT_ZSTD_LEVEL, ROW_MAX};
 use crate::experiment::runner::RecordSink;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::Summary;
@@ -43,11 +47,17 @@ const CLOCK_EVERY: u32 = 16;
 const FLUSH: Duration = Duration::from_millis(100);
 /// …or when it holds this much.
 const WRITE_CHUNK: usize = 256 * 1024;
-/// …and asks the disk to make it durable this often.
+/// …and asks the disk to make it durable this often (a compressed log ends its frame first).
 const SYNC: Duration = Duration::from_secs(1);
-/// Row boundaries remembered (the ends of the last chunks written): how far back a footer may
-/// cut rows to find room on a full disk.
+/// Boundaries remembered (the ends of the last chunks of rows written; of a compressed log,
+/// the ends of its last frames): how far back a footer may cut rows to find room on a full
+/// disk.
 const BOUNDARIES: usize = 64;
+/// A compressed log also ends its frame after this much text (a fast batch run writes
+/// hundreds of MB a second), so that complete frames cover all but the last MiB: what a
+/// failed write can cost it (the footer goes after the last whole frame). No larger than
+/// 8-MiB frames: a 1-h batch-one log was 84.39 MB with these, 84.72 MB with those.
+const FRAME_TEXT: u64 = 1 << 20;
 
 /// What to do when the writer thread falls behind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -117,8 +127,20 @@ pub struct LogWriter {
 }
 
 impl LogWriter {
-    /// Create (or truncate) `path`, creating parent directories, and write the header.
+    /// Create (or truncate) `path`, creating parent directories, and write the header. A
+    /// name ending in `.zst` gets a zstd stream at [`DEFAULT_ZSTD_LEVEL`].
     pub fn create(path: &Path, header: &LogHeader, mode: Backpressure) -> Result<LogWriter> {
+        Self::create_with_level(path, header, mode, DEFAULT_ZSTD_LEVEL)
+    }
+
+    /// [`LogWriter::create`], a `.zst` log compressed at `zstd_level` (the profile's
+    /// `logging.zstd_level`).
+    pub fn create_with_level(
+        path: &Path,
+        header: &LogHeader,
+        mode: Backpressure,
+        zstd_level: i32,
+    ) -> Result<LogWriter> {
         let text = header
             .to_text()
             .with_context(|| format!("log {}", path.display()))?;
@@ -126,17 +148,28 @@ impl LogWriter {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("cannot create log directory {}", dir.display()))?;
         }
-        let mut file = File::create(path)
+        let file = File::create(path)
             .with_context(|| format!("cannot create log file {}", path.display()))?;
-        file.write_all(text.as_bytes())
-            .with_context(|| format!("cannot write log file {}", path.display()))?;
         // Only regular files can be synced (not /dev/null, pipes, terminals).
         let regular = file.metadata().map(|m| m.is_file()).unwrap_or(false);
+        let level = is_zstd_name(path).then_some(zstd_level);
+        let mut sink = Sink::new(file, level).with_context(|| {
+            format!(
+                "cannot start zstd level {zstd_level} for {}",
+                path.display()
+            )
+        })?;
+        // The header as a frame of its own: it decodes whatever happens to the run.
+        sink.write_all(text.as_bytes())
+            .and_then(|()| sink.end_frame())
+            .with_context(|| format!("cannot write log file {}", path.display()))?;
 
         let (tx, rx) = mpsc::sync_channel(QUEUE);
         let (recycle_tx, recycled) = mpsc::channel();
         let shared = Arc::new(Failure::default());
-        let out = Output::new(file, regular, text.len() as u64);
+        // The header's end: a row's end of a plain log, a frame's end of a compressed one.
+        let header_len = sink.position().unwrap_or(text.len() as u64);
+        let out = Output::new(sink, regular, header_len);
         let (name, published) = (path.display().to_string(), shared.clone());
         let thread = std::thread::Builder::new()
             .name("ppybench-log".into())
@@ -342,7 +375,7 @@ impl Drop for LogWriter {
 }
 
 struct Output {
-    file: File,
+    sink: Sink,
     regular: bool,
     /// Rows are formatted straight into this (WRITE_CHUNK + ROW_MAX bytes), no copy per row.
     buf: Vec<u8>,
@@ -370,9 +403,9 @@ fn out_of_room(e: &std::io::Error) -> bool {
 }
 
 impl Output {
-    fn new(file: File, regular: bool, header_len: u64) -> Output {
+    fn new(sink: Sink, regular: bool, header_len: u64) -> Output {
         let mut out = Output {
-            file,
+            sink,
             regular,
             buf: vec![0; WRITE_CHUNK + ROW_MAX],
             pos: 0,
@@ -385,7 +418,7 @@ impl Output {
         };
         if regular {
             // Without a clone (or a thread) the writer syncs inline instead.
-            if let Ok(clone) = out.file.try_clone() {
+            if let Ok(clone) = out.sink.file().try_clone() {
                 let (tx, rx) = mpsc::sync_channel::<()>(1);
                 let spawned = std::thread::Builder::new()
                     .name("ppybench-log-sync".into())
@@ -405,11 +438,24 @@ impl Output {
     }
 
     /// Write the buffer out. On an error the whole rows that reached the file still count
-    /// (`committed`), the rest of the buffer is dropped.
+    /// (`committed`; a compressed log's count at its frame ends), the rest of the buffer is
+    /// dropped.
     fn write_out(&mut self) -> std::io::Result<()> {
+        if self.pos == 0 {
+            return Ok(());
+        }
+        let pos = std::mem::take(&mut self.pos);
+        self.unsynced = true;
+        let Sink::Plain(file) = &mut self.sink else {
+            self.sink.write_all(&self.buf[..pos])?;
+            if self.sink.frame_text() >= FRAME_TEXT {
+                self.end_frame()?;
+            }
+            return Ok(());
+        };
         let mut done = 0;
-        while done < self.pos {
-            match self.file.write(&self.buf[done..self.pos]) {
+        while done < pos {
+            match file.write(&self.buf[done..pos]) {
                 Ok(0) => {
                     self.cut_short(done);
                     return Err(std::io::ErrorKind::WriteZero.into());
@@ -422,25 +468,43 @@ impl Output {
                 }
             }
         }
-        if self.pos > 0 {
-            if self.boundaries.len() == BOUNDARIES {
-                self.boundaries.pop_front();
-            }
-            self.boundaries.push_back(self.committed);
-            self.committed += self.pos as u64;
-            self.pos = 0;
-            self.unsynced = true;
+        self.commit(self.committed + pos as u64);
+        Ok(())
+    }
+
+    /// The file is whole up to `at` (a row's or a frame's end).
+    fn commit(&mut self, at: u64) {
+        if self.boundaries.len() == BOUNDARIES {
+            self.boundaries.pop_front();
+        }
+        self.boundaries.push_back(self.committed);
+        self.committed = at;
+    }
+
+    /// `done` bytes of the buffer reached a plain file: the rows among them that are whole
+    /// count.
+    fn cut_short(&mut self, done: usize) {
+        if let Some(nl) = memchr::memrchr(b'\n', &self.buf[..done]) {
+            self.commit(self.committed + nl as u64 + 1);
+        }
+    }
+
+    /// End a compressed log's frame (nothing for a plain one): what precedes it decodes on
+    /// its own, so it counts as written.
+    fn end_frame(&mut self) -> std::io::Result<()> {
+        if let Sink::Zstd(_) = self.sink {
+            self.sink.end_frame()?;
+            let at = self.sink.position()?;
+            self.commit(at);
         }
         Ok(())
     }
 
-    /// `done` bytes of the buffer reached the file: the rows among them that are whole count.
-    fn cut_short(&mut self, done: usize) {
-        if let Some(nl) = memchr::memrchr(b'\n', &self.buf[..done]) {
-            self.boundaries.push_back(self.committed);
-            self.committed += nl as u64 + 1;
-        }
-        self.pos = 0;
+    /// Everything so far into the file: written out, and (compressed) a block end, so it
+    /// decodes.
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.write_out()?;
+        self.sink.flush()
     }
 
     /// Append one row; write the chunk out when it is full.
@@ -465,6 +529,9 @@ impl Output {
 
     /// About once a second: have the data made durable, in the background if possible.
     fn periodic_sync(&mut self) -> Result<()> {
+        // Complete frames up to here, whether or not the disk is asked to keep them.
+        self.write_out()?;
+        self.end_frame()?;
         if !(self.regular && self.unsynced) {
             return Ok(());
         }
@@ -477,7 +544,7 @@ impl Output {
                 Err(TrySendError::Disconnected(())) => self.stop_syncer()?,
             },
             None => {
-                self.file.sync_data()?;
+                self.sink.file().sync_data()?;
                 self.unsynced = false;
             }
         }
@@ -498,36 +565,47 @@ impl Output {
     fn final_sync(&mut self) -> Result<()> {
         self.stop_syncer()?;
         if self.regular {
-            self.file.sync_data()?;
+            self.sink.file().sync_data()?;
         }
         self.unsynced = false;
         Ok(())
     }
 
-    /// The footer of a healthy log: the rest of the rows, then the footer.
+    /// The footer of a healthy log: the rest of the rows, then the footer (a frame of its
+    /// own when compressed).
     fn footer(&mut self, text: &str) -> Result<()> {
         self.write_out()?;
-        self.file.write_all(text.as_bytes())?;
-        self.file.flush()?;
+        self.end_frame()?;
+        self.sink.write_all(text.as_bytes())?;
+        self.sink.end_frame()?;
+        self.sink.flush()?;
         self.final_sync()
     }
 
-    /// The footer of a log whose writing failed with `error`: after the last whole row; when
-    /// the file had no room, cut back row by chunk of rows (the chunks written last, then
-    /// earlier ones) until it fits. Returns the bytes of rows cut.
+    /// The footer of a log whose writing failed with `error`: after the last whole row (the
+    /// last whole frame); when the file had no room, cut back by chunks of rows (frames),
+    /// those written last first, until it fits. Returns the bytes of the file cut.
     fn footer_after(&mut self, text: &str, error: &std::io::Error) -> Result<u64> {
         // The syncer may be stuck on the same error; it has nothing left to sync anyway.
         let _ = self.stop_syncer();
-        let end = self.file.stream_position().unwrap_or(self.committed);
+        let end = self.sink.position().unwrap_or(self.committed);
         let mut at = self.committed;
         loop {
             if self.regular {
-                self.file.set_len(at)?;
-                self.file.seek(SeekFrom::Start(at))?;
+                let mut file = self.sink.file();
+                file.set_len(at)?;
+                file.seek(SeekFrom::Start(at))?;
             } else if at != end {
                 anyhow::bail!("a row was cut off and the log is not a file to shorten");
             }
-            match self.file.write_all(text.as_bytes()) {
+            // A compressed log's encoder forgets the frame it was in: the footer is a new one.
+            self.sink.restart_at(at)?;
+            let written = self
+                .sink
+                .write_all(text.as_bytes())
+                .and_then(|()| self.sink.end_frame())
+                .and_then(|()| self.sink.flush());
+            match written {
                 Ok(()) => break,
                 Err(e) if self.regular && out_of_room(&e) && out_of_room(error) => {
                     match self.boundaries.pop_back() {
@@ -538,9 +616,8 @@ impl Output {
                 Err(e) => return Err(e.into()),
             }
         }
-        self.file.flush()?;
         if self.regular {
-            self.file.sync_data()?;
+            self.sink.file().sync_data()?;
         }
         Ok(end.saturating_sub(at))
     }
@@ -631,7 +708,7 @@ fn writer_thread(
                 let rows = match broken {
                     None => Ok(()),
                     Some(b) if cut > 0 => Err(anyhow::Error::from(b).context(format!(
-                        "{cut} bytes of the last rows were cut to make room for the footer"
+                        "the last {cut} bytes of rows were cut so that the footer fits after a whole row (a compressed log: a whole frame)"
                     ))),
                     Some(b) => Err(b.into()),
                 };
@@ -648,6 +725,7 @@ fn writer_thread(
                     None => out
                         .write_out()
                         .map_err(anyhow::Error::from)
+                        .and_then(|()| out.end_frame().map_err(anyhow::Error::from))
                         .and_then(|()| out.final_sync()),
                 };
                 return Ended {
@@ -661,7 +739,7 @@ fn writer_thread(
         }
         let now = Instant::now();
         if now >= next_flush {
-            if let Err(e) = out.write_out() {
+            if let Err(e) = out.flush() {
                 fail(&mut broken, e);
             }
             next_flush = now + FLUSH;

@@ -118,6 +118,8 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("guard.above_warn_budget_s", "s", "`0 … 1e7` (0 = no budget)", "Stop the run safely once the time above `v_warn` exceeds this."),
     k("logging.enabled", "—", "`true` or `false`", "Log every run unless `--no-log` (a `--log FILE` is always written)."),
     k("logging.dir", "—", "a directory", "Directory of the default log files, relative to the working directory."),
+    k("logging.compression", "—", "`\"none\"` or `\"zstd\"`", "Default logs as plain `.csv` (`\"none\"`) or zstd-compressed `.csv.zst`; a `--log FILE` is compressed when its name ends in `.zst`."),
+    k("logging.zstd_level", "—", "`1 … 19`, a whole number", "zstd level of `.csv.zst` logs (higher: smaller and slower; level 1: 23.7 % of the text)."),
 ];
 
 /// The row of `key`, if it is a profile key.
