@@ -427,3 +427,45 @@ fn pandas_or_the_zstd_tool_read_a_compressed_log() {
         _ => eprintln!("skipped: neither pandas (python3) nor the zstd tool is installed"),
     }
 }
+
+/// The front ends take compressed logs as they take plain ones: a sweep with
+/// `logging.compression = "zstd"` writes its points' logs as `.csv.zst`, `replay --batch`
+/// recomputes a point's summary from one, and `report` draws it under the log's own stem
+/// (`point-0001_…`, not `point-0001.csv_…`).
+#[test]
+fn sweep_replay_and_report_take_compressed_logs() {
+    let dir = Scratch::new("zst-front-ends");
+    let (logs, out, figs) = (dir.path("logs"), dir.path("sweep"), dir.path("figs"));
+    run_ok(
+        ppybench()
+            .args(["sweep", "--seeds", "1..2", "--controllers", "adaptive"])
+            .args(["--set", "experiment.duration_s=3", "--set"])
+            .arg("logging.compression=\"zstd\"")
+            .arg("--log-dir")
+            .arg(&logs)
+            .arg("--out")
+            .arg(&out),
+    );
+    let mut names: Vec<String> = std::fs::read_dir(&logs)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["point-0001.csv.zst", "point-0002.csv.zst"]);
+    let log = logs.join("point-0001.csv.zst");
+    let magic = std::fs::read(&log).unwrap();
+    assert_eq!(magic[..4], [0x28, 0xb5, 0x2f, 0xfd], "not a zstd stream");
+    let replayed = run_ok(ppybench().args(["replay", "--batch"]).arg(&log));
+    assert!(
+        common::stdout(&replayed).contains("final T"),
+        "{}",
+        common::stdout(&replayed)
+    );
+    run_ok(ppybench().arg("report").arg(&log).arg("--out").arg(&figs));
+    for fig in [
+        "point-0001_tracking_end.svg",
+        "point-0001_tracking_start.png",
+    ] {
+        assert!(figs.join(fig).exists(), "no {fig}");
+    }
+}

@@ -89,6 +89,44 @@ fn a_rerun_gives_the_same_rows_from_the_header_alone() {
     assert_eq!(rows(&first), rows(&again));
 }
 
+/// A compressed log is a log: `rerun LOG.csv.zst`, `--profile LOG.csv.zst` and `profile show`
+/// read its header (they refused it as a TOML file that is not UTF-8 once).
+#[test]
+fn a_compressed_log_reruns_to_the_same_rows() {
+    let dir = Scratch::new("rerun-zst");
+    let (first, again) = (dir.path("first.csv.zst"), dir.path("again.csv"));
+    let (plain, third) = (dir.path("first.csv"), dir.path("third.csv"));
+    run_ok(
+        ppybench()
+            .args(["--batch", "--duration", "3s", "--seed", "3", "--log"])
+            .arg(&first),
+    );
+    run_ok(ppybench().arg("rerun").arg(&first).arg("--log").arg(&again));
+    run_ok(
+        ppybench()
+            .args(["--batch", "--profile"])
+            .arg(&first)
+            .arg("--log")
+            .arg(&third),
+    );
+    run_ok(
+        ppybench()
+            .args(["export", "--to", "csv", "--out"])
+            .arg(&plain)
+            .arg(&first),
+    );
+    let exported: Vec<String> = std::fs::read_to_string(&plain)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(String::from)
+        .collect();
+    assert_eq!(rows(&again)[1..], exported[..]);
+    assert_eq!(rows(&again), rows(&third));
+    let shown = common::stdout(&run_ok(ppybench().args(["profile", "show"]).arg(&first)));
+    assert!(shown.contains("[controller.estimator]"), "{shown}");
+}
+
 #[test]
 fn a_fixed_mf_rerun_takes_the_theta_file_from_the_header() {
     let dir = Scratch::new("rerun-theta");

@@ -24,7 +24,7 @@ use parquet::schema::types::{ColumnPath, Type};
 use serde_json::{json, Value};
 
 use crate::experiment::log::{
-    is_zstd_name, LogReader, Record, COLUMNS, DEFAULT_ZSTD_LEVEL, LOG_COLUMNS, T_DECIMALS,
+    is_zstd_name, log_stem, LogReader, Record, COLUMNS, DEFAULT_ZSTD_LEVEL, LOG_COLUMNS, T_DECIMALS,
 };
 
 /// Key of the Parquet key-value entry that holds the metadata document.
@@ -127,29 +127,12 @@ pub struct Exported {
 
 /// The sidecar JSON of a CSV export: `run.csv` (or `run.csv.zst`) → `run.meta.json`.
 pub fn sidecar_path(out: &Path) -> PathBuf {
-    let mut name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    for ext in [".zst", ".csv"] {
-        if name.len() > ext.len() && name.to_ascii_lowercase().ends_with(ext) {
-            name.truncate(name.len() - ext.len());
-        }
-    }
-    out.with_file_name(format!("{name}.meta.json"))
+    out.with_file_name(format!("{}.meta.json", log_stem(out)))
 }
 
 /// The default output beside the log: `logs/x.csv.zst` → `logs/x.parquet` or `logs/x.export.csv`.
 pub fn default_out(log: &Path, to: Target) -> PathBuf {
-    let mut name = log
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "log".into());
-    for ext in [".zst", ".csv"] {
-        if name.len() > ext.len() && name.to_ascii_lowercase().ends_with(ext) {
-            name.truncate(name.len() - ext.len());
-        }
-    }
+    let name = log_stem(log);
     log.with_file_name(match to {
         Target::Csv => format!("{name}.export.csv"),
         Target::Parquet => format!("{name}.parquet"),

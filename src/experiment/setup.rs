@@ -79,16 +79,13 @@ pub fn resolve_profile(name_or_path: &str, o: &Overrides) -> Result<Profile> {
     profile.with_overrides(&sets)
 }
 
-/// A built-in profile's name, a TOML file, or a log (`*.csv`): the profile the log's run
+/// A built-in profile's name, a TOML file, or a log (`*.csv`, `*.csv.zst`): the profile the log's run
 /// resolved, from its header, so that `--profile LOG.csv` repeats it. A fixed model-following
 /// run's θ file comes from the header too (`theta_file_contents`): the file it names is used
 /// if it still holds the same text, else the text is written to a new file in the temporary
 /// directory and the profile points there (said on stderr).
 pub fn load_profile(name_or_path: &str) -> Result<Profile> {
-    let is_log = Path::new(name_or_path)
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
-    if !is_log {
+    if !crate::experiment::log::is_log_name(Path::new(name_or_path)) {
         return Profile::load(name_or_path);
     }
     let path = Path::new(name_or_path);

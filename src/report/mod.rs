@@ -95,9 +95,7 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
 }
 
 fn stem(path: &Path) -> String {
-    path.file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "log".into())
+    crate::experiment::log::log_stem(path)
 }
 
 fn tracking_figure(d: &LogDigest, at_end: bool) -> Figure {

@@ -35,6 +35,27 @@ pub fn is_zstd_name(path: &Path) -> bool {
         .is_some_and(|e| e.eq_ignore_ascii_case("zst"))
 }
 
+/// A log's file name without `.csv`, `.zst` or `.csv.zst` (any case): `logs/x.csv.zst` →
+/// `x`, the stem of the files made from it (figures, exports).
+pub fn log_stem(path: &Path) -> String {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "log".into());
+    for ext in [".zst", ".csv"] {
+        if name.len() > ext.len() && name.to_ascii_lowercase().ends_with(ext) {
+            name.truncate(name.len() - ext.len());
+        }
+    }
+    name
+}
+
+/// True for a name that is a log's: `….csv` or `….csv.zst` (any case).
+pub fn is_log_name(path: &Path) -> bool {
+    let lower = path.to_string_lossy().to_ascii_lowercase();
+    lower.ends_with(".csv") || lower.ends_with(".csv.zst")
+}
+
 /// What the first bytes of a file say it is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {

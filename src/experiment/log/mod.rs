@@ -64,7 +64,7 @@ pub use crate::experiment::record::{
     put_row, Compression, Record, DEFAULT_ZSTD_LEVEL, EST_SIG_DIGITS, MM_DECIMALS, T_DECIMALS,
     V_DECIMALS,
 };
-pub use compress::{is_zstd_name, WINDOW_LOG_MAX};
+pub use compress::{is_log_name, is_zstd_name, log_stem, WINDOW_LOG_MAX};
 pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
 
