@@ -10,6 +10,7 @@ use anyhow::{Context, Result};
 
 use super::run::RunArgs;
 use crate::errln;
+use crate::experiment::drying::ObserverRow;
 use crate::experiment::log::{Backpressure, Record};
 use crate::experiment::metrics::Checkpoint;
 use crate::experiment::pacer::Speed;
@@ -130,6 +131,10 @@ impl Observer for Both<'_> {
     fn checkpoint(&mut self, cp: &Checkpoint) {
         self.feed.checkpoint(cp);
         self.progress.checkpoint(cp);
+    }
+
+    fn drying_checkpoint(&mut self, row: &ObserverRow) {
+        errln!("{}", row.line());
     }
 }
 

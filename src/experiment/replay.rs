@@ -6,6 +6,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::control::estimator::{Estimator, EstimatorConfig, PBound, Regressor};
 use crate::control::Estimate;
+use crate::experiment::drying::DryingObserver;
 use crate::experiment::log::{LogHeader, LogReader, Record};
 use crate::experiment::metrics::Metrics;
 use crate::experiment::runner::{Live, RunInfo};
@@ -15,6 +16,7 @@ use crate::experiment::summary::Summary;
 use crate::experiment::tally::Tally;
 use crate::experiment::Profile;
 use crate::plant::{flags, LinkCounters};
+use crate::signal::Signal;
 
 /// The profile a log was recorded with (from its header).
 pub fn log_profile(header: &LogHeader) -> Result<Profile> {
@@ -107,9 +109,16 @@ impl Recompute {
             info.h,
         )
         .context("metric settings of the log's profile")?;
+        let reference: Signal = x
+            .reference
+            .parse()
+            .context("experiment.reference of the log's profile")?;
+        // The observer reads θ̂ as the run did: only an adaptive run's θ̂ is an estimate.
+        let drying =
+            DryingObserver::for_profile(profile, &reference, info.controller == "adaptive");
         Ok(Recompute {
             total: (x.duration_s / info.h).round() as u64,
-            tally: Tally::new(metrics, info.v_warn, info.h),
+            tally: Tally::new(metrics, info.v_warn, info.h).with_drying(drying),
             info,
         })
     }
@@ -118,6 +127,10 @@ impl Recompute {
     pub fn push(&mut self, rec: &Record) -> Live {
         let t = &mut self.tally;
         t.record(rec);
+        if t.drying_due(rec.t_s) {
+            // A log holds no truth: the observer's own figures only.
+            t.observe(rec, [f64::NAN; 2]);
+        }
         let estimate = rec.theta[0].is_finite().then_some(Estimate {
             theta: rec.theta,
             trace_p: rec.trace_p,
@@ -139,6 +152,16 @@ impl Recompute {
 
     pub fn metrics(&self) -> &Metrics {
         &self.tally.metrics
+    }
+
+    /// The drying observer, fed from the log's records as the run fed it.
+    pub fn drying(&self) -> Option<&DryingObserver> {
+        self.tally.drying.as_ref()
+    }
+
+    /// The drying observer's rows at the checkpoints so far.
+    pub fn drying_rows(&self) -> &[crate::experiment::drying::ObserverRow] {
+        &self.tally.drying_rows
     }
 
     /// Close the run the way the live runner did and build its summary.

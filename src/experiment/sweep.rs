@@ -1002,6 +1002,7 @@ mod tests {
                 achieved_hz: 0.0,
                 jitter_p99_s: 0.0,
                 log: None,
+                observer: None,
             }),
             error: None,
         }

@@ -13,6 +13,7 @@ pub struct Guard {
     v_limit: f64,
     v_warn: f64,
     budget_s: f64,
+    forecast_stop_s: f64,
 }
 
 /// Counters shown live and in the summary.
@@ -55,7 +56,21 @@ impl Guard {
             v_limit: cfg.v_limit,
             v_warn: cfg.v_warn,
             budget_s: cfg.above_warn_budget_s,
+            forecast_stop_s: cfg.forecast_stop_s,
         }
+    }
+
+    /// Some(reason) when the drying observer forecasts |V| above v_warn sooner than
+    /// `forecast_stop_s` (the early edge of its band, `early_s` from now; 0 = never stop).
+    pub fn forecast_stop(&self, early_s: Option<f64>) -> Option<String> {
+        let early = early_s.filter(|_| self.forecast_stop_s > 0.0)?;
+        (early < self.forecast_stop_s).then(|| {
+            format!(
+                "forecast: the reference needs more than {} V in {:.0} s or less \
+                 (guard.forecast_stop_s = {} s)",
+                self.v_warn, early, self.forecast_stop_s
+            )
+        })
     }
 
     /// The voltage to apply for a command, and the sample flags it earns. The runner then
@@ -100,6 +115,10 @@ pub struct GuardConfig {
     /// Stop the run safely once the total time above v_warn exceeds this, s (0 = never),
     /// 0 … 1e7.
     pub above_warn_budget_s: f64,
+    /// Stop the run safely once the drying observer forecasts that the reference needs more
+    /// than v_warn within this many seconds (the early edge of its band), s (0 = never),
+    /// 0 … 1e7.
+    pub forecast_stop_s: f64,
 }
 
 impl Default for GuardConfig {
@@ -108,6 +127,7 @@ impl Default for GuardConfig {
             v_limit: 1.6,
             v_warn: 1.5,
             above_warn_budget_s: 0.0,
+            forecast_stop_s: 0.0,
         }
     }
 }
@@ -124,6 +144,7 @@ impl GuardConfig {
             1e7,
             "s",
         )?;
+        in_range("forecast_stop_s", self.forecast_stop_s, 0.0, 1e7, "s")?;
         check(
             self.v_warn <= self.v_limit,
             "v_warn",
@@ -144,6 +165,7 @@ mod tests {
             v_limit: 1.6,
             v_warn: 1.5,
             above_warn_budget_s: budget,
+            forecast_stop_s: 0.0,
         })
     }
 

@@ -2,6 +2,7 @@
 //! per-sample accounting (`tally`), metrics, summary, stop handling, pacing and the logged
 //! record. Logs, replay, setup and sweeps are at the edge (`ppybench::experiment`).
 
+pub mod drying;
 pub mod guard;
 pub mod metrics;
 pub mod pacer;

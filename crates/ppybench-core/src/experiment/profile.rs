@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::config::Invalid;
 use crate::control::ControllerConfig;
+use crate::experiment::drying::ObserverConfig;
 use crate::experiment::guard::GuardConfig;
 use crate::experiment::pacer::Speed;
 use crate::experiment::record::LoggingConfig;
@@ -45,6 +46,7 @@ pub struct Profile {
     pub controller: ControllerConfig,
     pub experiment: ExperimentConfig,
     pub guard: GuardConfig,
+    pub observer: ObserverConfig,
     pub logging: LoggingConfig,
 }
 
@@ -59,6 +61,7 @@ impl Default for Profile {
             controller: ControllerConfig::default(),
             experiment: ExperimentConfig::default(),
             guard: GuardConfig::default(),
+            observer: ObserverConfig::default(),
             logging: LoggingConfig::default(),
         }
     }
@@ -189,7 +192,8 @@ impl Profile {
         self.experiment
             .validate(self.plant.sample_rate_hz)
             .map_err(|e| e.within("experiment"))?;
-        self.guard.validate().map_err(|e| e.within("guard"))
+        self.guard.validate().map_err(|e| e.within("guard"))?;
+        self.observer.validate().map_err(|e| e.within("observer"))
     }
 
     /// Apply `section.key=value` overrides (as `--set` gives them), then validate again.

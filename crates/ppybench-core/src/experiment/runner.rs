@@ -12,6 +12,8 @@ use anyhow::Result;
 
 use crate::control::filters::{LowPass1, Lti2};
 use crate::control::{BuiltController, ControlInput, Controller, Estimate};
+use crate::experiment::drying::DryingObserver;
+use crate::experiment::drying::{DryingState, ObserverRow};
 use crate::experiment::guard::{Guard, GuardStats};
 use crate::experiment::metrics::{Checkpoint, Metrics};
 use crate::experiment::pacer::Speed;
@@ -53,6 +55,10 @@ pub struct Live {
 pub trait Observer {
     fn sample(&mut self, _rec: &Record, _live: &dyn Fn() -> Live) {}
     fn checkpoint(&mut self, _cp: &Checkpoint) {}
+    /// The drying observer's state after its update (about once a second of plant time).
+    fn drying(&mut self, _state: &DryingState) {}
+    /// The drying observer's row at a checkpoint (just after that checkpoint's `checkpoint`).
+    fn drying_checkpoint(&mut self, _row: &ObserverRow) {}
     /// `sample` is called on every `every()`-th sample (the last of each run of that many);
     /// read once, at the start of a run. An observer that only reports now and then says so
     /// here and costs the loop nothing on the other samples.
@@ -115,6 +121,8 @@ struct State {
     filter_started: bool,
     /// Checkpoints already handed to the observer.
     reported: usize,
+    /// The drying observer's checkpoint rows already handed to the observer.
+    drying_reported: usize,
 }
 
 impl Runner {
@@ -159,13 +167,19 @@ impl Runner {
                 Metrics::new(x.metric_window_s, x.checkpoint_every_s, x.duration_s, h),
                 profile.guard.v_warn,
                 h,
-            ),
+            )
+            .with_drying(DryingObserver::for_profile(
+                profile,
+                reference,
+                matches!(controller, BuiltController::Adaptive(_)),
+            )),
             log,
             info,
             y_held: 0.0,
             v_applied: 0.0,
             filter_started: false,
             reported: 0,
+            drying_reported: 0,
         };
         Runner {
             plant,
@@ -213,6 +227,9 @@ impl Runner {
         self.st.tally.finish();
         for cp in &self.st.tally.metrics.checkpoints()[self.st.reported..] {
             observer.checkpoint(cp);
+        }
+        for row in &self.st.tally.drying_rows[self.st.drying_reported..] {
+            observer.drying_checkpoint(row);
         }
         let mut summary =
             self.st
@@ -405,11 +422,37 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
             observer.checkpoint(&st.tally.metrics.checkpoints()[st.reported]);
             st.reported += 1;
         }
+        // About once a second of plant time: the drying observer, off the per-sample path.
+        if st.tally.drying_due(rec.t_s) {
+            if let Some(reason) = observe_drying(st, &rec, plant.truth(), observer) {
+                return Ok(StopReason::SafeStop(reason));
+            }
+        }
         if let Some(reason) = st.guard.budget_exceeded(&st.tally.guard) {
             return Ok(StopReason::SafeStop(reason));
         }
     }
     Ok(StopReason::Completed)
+}
+
+/// The drying observer's update on `rec`: its state and any new checkpoint rows to the
+/// front end, and the guard's forecast stop (Some(reason) to stop safely).
+#[cold]
+#[inline(never)]
+fn observe_drying(
+    st: &mut State,
+    rec: &Record,
+    truth: [f64; 2],
+    observer: &mut dyn Observer,
+) -> Option<String> {
+    st.tally.observe(rec, truth);
+    let drying = st.tally.drying.as_ref()?;
+    observer.drying(drying.state());
+    for row in &st.tally.drying_rows[st.drying_reported..] {
+        observer.drying_checkpoint(row);
+    }
+    st.drying_reported = st.tally.drying_rows.len();
+    st.guard.forecast_stop(drying.state().early_s())
 }
 
 impl From<&Checkpoint> for CheckpointRow {

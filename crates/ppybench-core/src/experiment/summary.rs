@@ -7,6 +7,7 @@ use std::fmt::Write as _;
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
+use crate::experiment::drying::ObserverSummary;
 use crate::experiment::stop::StopReason;
 use crate::plant::serial::protocol::error_code;
 use crate::plant::LinkCounters;
@@ -67,6 +68,10 @@ pub struct Summary {
     /// The log file, if one was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log: Option<String>,
+    /// The drying observer (`docs/observer.md`): D̂/D0, Ĉ_m/C_m0 and the forecast at each
+    /// checkpoint and at the end; absent from summaries written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observer: Option<ObserverSummary>,
 }
 
 /// The serial link's counters in a summary (keys at the summary's top level; each defaults to
@@ -450,6 +455,7 @@ mod tests {
             achieved_hz: 0.0,
             jitter_p99_s: 0.0,
             log: None,
+            observer: None,
         }
     }
 

@@ -3,6 +3,7 @@
 //! and replay's recompute both feed their records through [`Tally::record`], so a replay of a
 //! complete log reproduces the run's figures by construction, not by keeping two copies alike.
 
+use crate::experiment::drying::{DryingObserver, ObserverRow, ObserverSummary};
 use crate::experiment::guard::GuardStats;
 use crate::experiment::metrics::Metrics;
 use crate::experiment::record::Record;
@@ -23,6 +24,11 @@ pub struct Tally {
     pub metrics: Metrics,
     /// Plant time of the last record, s.
     pub last_t: f64,
+    /// The drying observer, fed from the same records (None: not asked for).
+    pub drying: Option<DryingObserver>,
+    /// The observer's state at each checkpoint (taken at its first update after the
+    /// checkpoint's window closed, or at the end).
+    pub drying_rows: Vec<ObserverRow>,
     v_warn: f64,
     h: f64,
 }
@@ -37,9 +43,48 @@ impl Tally {
             guard: GuardStats::default(),
             metrics,
             last_t: 0.0,
+            drying: None,
+            drying_rows: Vec::new(),
             v_warn,
             h,
         }
+    }
+
+    /// Feed `observer` from the records too.
+    pub fn with_drying(mut self, observer: DryingObserver) -> Tally {
+        self.drying = Some(observer);
+        self
+    }
+
+    /// True when the drying observer works on the record at `t_s` (then call
+    /// [`Tally::observe`] with it): one comparison on the other samples.
+    #[inline(always)]
+    pub fn drying_due(&self, t_s: f64) -> bool {
+        self.drying.as_ref().is_some_and(|d| d.due(t_s))
+    }
+
+    /// The drying observer's update on `rec` (already counted by [`Tally::record`]) with the
+    /// plant's truth (NaN where unknown). Returns true when a checkpoint row was added.
+    #[cold]
+    pub fn observe(&mut self, rec: &Record, truth: [f64; 2]) -> bool {
+        let Some(d) = &mut self.drying else {
+            return false;
+        };
+        d.update(rec, truth);
+        self.catch_up_rows()
+    }
+
+    fn catch_up_rows(&mut self) -> bool {
+        let Some(d) = &self.drying else {
+            return false;
+        };
+        let due = self.metrics.checkpoints().len();
+        let added = self.drying_rows.len() < due;
+        while self.drying_rows.len() < due {
+            self.drying_rows
+                .push(ObserverRow::new(d.state(), d.v_warn()));
+        }
+        added
     }
 
     /// Account for one record, rounded as the log holds it.
@@ -56,6 +101,7 @@ impl Tally {
     /// Close the last metric window at the end of the last sample's step.
     pub fn finish(&mut self) {
         self.metrics.finish(self.last_t + self.h);
+        self.catch_up_rows();
     }
 
     /// The summary of a run from its facts and these counts (no pacing figures, no log path:
@@ -88,6 +134,12 @@ impl Tally {
             jitter_p99_s: 0.0,
             log: None,
             link: Default::default(),
+            observer: self.drying.as_ref().map(|d| ObserverSummary {
+                method: d.config().method,
+                v_warn: d.v_warn(),
+                checkpoints: self.drying_rows.clone(),
+                at_end: ObserverRow::new(d.state(), d.v_warn()),
+            }),
         }
     }
 }

@@ -1,6 +1,7 @@
 //! Physics of the trilayer PPy actuator (paper Sections II–III). Pure: numbers in, numbers out.
 
 pub mod full;
+pub mod inversion;
 pub mod network;
 pub mod params;
 pub mod reduced;

@@ -156,6 +156,13 @@ pub trait Plant: std::any::Any + Send {
     fn counters(&self) -> LinkCounters {
         LinkCounters::default()
     }
+
+    /// The actuator's true D (m²/s) and effective C_m (m/C) now, where the plant knows them
+    /// (the simulated trilayer; NaN otherwise): what the drying observer is checked against.
+    #[inline(always)]
+    fn truth(&self) -> [f64; 2] {
+        [f64::NAN; 2]
+    }
 }
 
 pub mod serial;

@@ -580,6 +580,12 @@ impl Plant for SimPlant {
         })
     }
 
+    /// D of the network in use and C_m times the damage factor: the gain the actuator has.
+    #[inline(always)]
+    fn truth(&self) -> [f64; 2] {
+        [self.now.d, self.now.cm * self.damage]
+    }
+
     #[inline(always)]
     fn apply(&mut self, volts: f64) -> Result<f64> {
         if !volts.is_finite() {

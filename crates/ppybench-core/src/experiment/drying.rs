@@ -1,0 +1,790 @@
+//! The drying observer: the actuator's physical state, live. From the logged θ̂ of the
+//! adaptive controller, about once a second of plant time: D̂ and Ĉ_m by the inversion of
+//! [`crate::model::inversion`], gated by its residual, smoothed, their trend over a window
+//! (exponential or linear, whichever fits better), and the forecast time until the peak |V|
+//! the present reference needs reaches `guard.v_warn`, with an uncertainty band.
+//!
+//! It is fed from the record as the log holds it ([`DryingObserver::update`], called by the
+//! [`crate::experiment::tally::Tally`] the run and replay share), so a replay of a log gives
+//! the same figures as the run. Derivation, assumptions and measurements: `docs/observer.md`.
+
+use std::collections::VecDeque;
+
+use nalgebra::Complex;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{in_range, Invalid};
+use crate::control::ReferenceModelConfig;
+use crate::experiment::record::format::round_sig_like_log;
+use crate::experiment::record::{Record, EST_SIG_DIGITS};
+use crate::model::inversion::{invert, spectrum, Inverted, Method};
+use crate::model::{full_tf, Actuator};
+use crate::signal::Signal;
+
+type C64 = Complex<f64>;
+
+/// How θ̂ is turned into D̂ and Ĉ_m (`observer.method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InversionMethod {
+    /// Eq. (16)'s response fitted to θ̂'s at the reference's frequencies (the default).
+    Band,
+    /// θ̂ matched coefficient by coefficient to the (18) → (24) reduction.
+    Coefficients,
+}
+
+/// The drying observer's profile section, `[observer]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObserverConfig {
+    /// Run the observer (it runs only with the adaptive controller, whose θ̂ it reads).
+    pub enabled: bool,
+    /// `band` or `coefficients` (see `docs/observer.md`).
+    pub method: InversionMethod,
+    /// Fit R too (off: R stays the actuator's); needs two frequencies in the reference and
+    /// costs about ten times more per update.
+    pub fit_r: bool,
+    /// Plant time between two inversions, s, 0.01 … 3600.
+    pub update_every_s: f64,
+    /// θ̂ is ignored before this plant time, while the estimator leaves its θ0, s, 0 … 1e6.
+    pub settle_s: f64,
+    /// Time constant of the smoothing of ln D̂ and ln Ĉ_m, s, 0 … 1e5 (0 = none).
+    pub smoothing_s: f64,
+    /// An inversion whose relative residual exceeds this is ignored, 1e-6 … 1.
+    pub max_residual: f64,
+    /// The trend is fitted over this much of the latest plant time, s, 60 … 1e6 (a forecast
+    /// needs ten trend points over 300 s or half the window).
+    pub trend_window_s: f64,
+    /// Width of the forecast's band, in standard deviations of the trend, 0.5 … 10.
+    pub band_sigmas: f64,
+    /// The inversion's systematic relative error on D̂ and Ĉ_m, added to the band, 0 … 0.5
+    /// (measured within 2 % on batch one and two: `docs/observer.md`).
+    pub systematic: f64,
+    /// The forecast looks this far ahead, s, 60 … 1e7.
+    pub forecast_max_s: f64,
+    /// A forecast under this is shown as a warning (red), s, 0 … 1e7.
+    pub warn_horizon_s: f64,
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        ObserverConfig {
+            enabled: true,
+            method: InversionMethod::Band,
+            fit_r: false,
+            update_every_s: 1.0,
+            // The estimator's slowest direction settles within a few minutes (p0 = 1e4).
+            settle_s: 300.0,
+            smoothing_s: 60.0,
+            max_residual: 0.05,
+            trend_window_s: 3600.0,
+            band_sigmas: 3.0,
+            systematic: 0.02,
+            forecast_max_s: 86_400.0,
+            warn_horizon_s: 1800.0,
+        }
+    }
+}
+
+impl ObserverConfig {
+    /// Every value in range; fields named within the section (`update_every_s`).
+    pub fn validate(&self) -> Result<(), Invalid> {
+        in_range("update_every_s", self.update_every_s, 0.01, 3600.0, "s")?;
+        in_range("settle_s", self.settle_s, 0.0, 1e6, "s")?;
+        in_range("smoothing_s", self.smoothing_s, 0.0, 1e5, "s")?;
+        in_range("max_residual", self.max_residual, 1e-6, 1.0, "")?;
+        in_range("trend_window_s", self.trend_window_s, 60.0, 1e6, "s")?;
+        in_range("band_sigmas", self.band_sigmas, 0.5, 10.0, "")?;
+        in_range("systematic", self.systematic, 0.0, 0.5, "")?;
+        in_range("forecast_max_s", self.forecast_max_s, 60.0, 1e7, "s")?;
+        in_range("warn_horizon_s", self.warn_horizon_s, 0.0, 1e7, "s")
+    }
+}
+
+/// Whether the observer has figures, and why not.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DryingStatus {
+    /// No figures at all in this run (the reason, for the screen and the summary).
+    Unavailable(&'static str),
+    /// Waiting for the estimator to settle or for the first trustworthy θ̂.
+    Settling,
+    /// D̂ and Ĉ_m are known; the trend and forecast once the window holds enough points.
+    Tracking,
+}
+
+impl DryingStatus {
+    pub fn text(&self) -> &'static str {
+        match self {
+            DryingStatus::Unavailable(why) => why,
+            DryingStatus::Settling => "settling",
+            DryingStatus::Tracking => "tracking",
+        }
+    }
+}
+
+/// Which law the trend of a parameter follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrendLaw {
+    Exponential,
+    Linear,
+}
+
+/// When the reference will need more than v_warn.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Forecast {
+    /// Not yet: the trend window holds too few points.
+    Unknown,
+    /// Not within `forecast_max_s` along the trend (the value: that horizon, s).
+    Beyond(f64),
+    /// In `in_s` seconds from now, between `early_s` and `late_s` (the band; `late_s` is
+    /// infinite when the slow edge of the band does not cross within the horizon).
+    In {
+        in_s: f64,
+        early_s: f64,
+        late_s: f64,
+    },
+}
+
+/// What the observer says at one moment. NaN where a figure is not known.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DryingState {
+    /// Plant time of the last update, s.
+    pub t_s: f64,
+    pub status: DryingStatus,
+    /// Smoothed D̂ (m²/s), Ĉ_m (m/C) and R̂ (Ω), and each over the profile's value.
+    pub d: f64,
+    pub cm: f64,
+    pub r: f64,
+    pub d_ratio: f64,
+    pub cm_ratio: f64,
+    /// The residual of the last inversion (relative; NaN before the first).
+    pub residual: f64,
+    /// Inversions used and ignored (residual, pinned θ̂, no answer).
+    pub accepted: u64,
+    pub rejected: u64,
+    /// Rates of change from the trend, per hour (d ln D/dt·3600: −0.4 = falling 40 %/h).
+    pub d_rate_per_h: f64,
+    pub cm_rate_per_h: f64,
+    pub d_law: Option<TrendLaw>,
+    pub cm_law: Option<TrendLaw>,
+    /// The peak |V| the reference needs at the present D̂, Ĉ_m, V.
+    pub v_needed: f64,
+    pub forecast: Forecast,
+    /// The true D(t)/D0 and C_m(t)/C_m0 where the plant knows them (the simulated trilayer).
+    pub true_d_ratio: f64,
+    pub true_cm_ratio: f64,
+}
+
+impl DryingState {
+    fn new(status: DryingStatus) -> DryingState {
+        DryingState {
+            t_s: 0.0,
+            status,
+            d: f64::NAN,
+            cm: f64::NAN,
+            r: f64::NAN,
+            d_ratio: f64::NAN,
+            cm_ratio: f64::NAN,
+            residual: f64::NAN,
+            accepted: 0,
+            rejected: 0,
+            d_rate_per_h: f64::NAN,
+            cm_rate_per_h: f64::NAN,
+            d_law: None,
+            cm_law: None,
+            v_needed: f64::NAN,
+            forecast: Forecast::Unknown,
+            true_d_ratio: f64::NAN,
+            true_cm_ratio: f64::NAN,
+        }
+    }
+
+    /// The forecast in words: `1.5 V in 2 h 14 min ± 12 min`, `1.5 V not within 24 h`.
+    pub fn forecast_text(&self, v_warn: f64) -> String {
+        match self.forecast {
+            Forecast::Unknown => format!("{v_warn} V: forecast not yet"),
+            Forecast::Beyond(s) => format!("{v_warn} V not within {}", hours_minutes(s)),
+            Forecast::In {
+                in_s,
+                early_s,
+                late_s,
+            } => {
+                if late_s.is_finite() {
+                    let spread = (late_s - in_s).max(in_s - early_s);
+                    format!(
+                        "{v_warn} V in {} ± {}",
+                        hours_minutes(in_s),
+                        hours_minutes(spread)
+                    )
+                } else {
+                    format!(
+                        "{v_warn} V in {} (from {})",
+                        hours_minutes(in_s),
+                        hours_minutes(early_s)
+                    )
+                }
+            }
+        }
+    }
+
+    /// Seconds until the forecast crossing's early edge, if one is forecast.
+    pub fn early_s(&self) -> Option<f64> {
+        match self.forecast {
+            Forecast::In { early_s, .. } => Some(early_s),
+            _ => None,
+        }
+    }
+}
+
+/// `2 h 14 min`, `14 min`, `40 s`.
+pub fn hours_minutes(s: f64) -> String {
+    if !s.is_finite() {
+        return "∞".into();
+    }
+    let s = s.max(0.0);
+    if s < 60.0 {
+        return format!("{:.0} s", s);
+    }
+    let m = (s / 60.0).round() as u64;
+    if m < 60 {
+        format!("{m} min")
+    } else {
+        format!("{} h {} min", m / 60, m % 60)
+    }
+}
+
+/// A least-squares line y = a + b·(t − t̄) over the trend window, with what its prediction
+/// uncertainty needs.
+#[derive(Debug, Clone, Copy)]
+struct Line {
+    t_mean: f64,
+    a: f64,
+    b: f64,
+    /// Residual variance per point, inflated for the points' correlation.
+    s2: f64,
+    n: f64,
+    sxx: f64,
+}
+
+impl Line {
+    fn fit(points: &VecDeque<[f64; 3]>, value: impl Fn(&[f64; 3]) -> f64, inflate: f64) -> Line {
+        let n = points.len() as f64;
+        let t_mean = points.iter().map(|p| p[0]).sum::<f64>() / n;
+        let y_mean = points.iter().map(&value).sum::<f64>() / n;
+        let (mut sxx, mut sxy) = (0.0, 0.0);
+        for p in points {
+            let dt = p[0] - t_mean;
+            sxx += dt * dt;
+            sxy += dt * (value(p) - y_mean);
+        }
+        let b = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+        let rss: f64 = points
+            .iter()
+            .map(|p| (value(p) - y_mean - b * (p[0] - t_mean)).powi(2))
+            .sum();
+        Line {
+            t_mean,
+            a: y_mean,
+            b,
+            s2: inflate * rss / (n - 2.0).max(1.0),
+            n,
+            sxx,
+        }
+    }
+
+    fn at(&self, t: f64) -> f64 {
+        self.a + self.b * (t - self.t_mean)
+    }
+
+    /// Standard deviation of the fitted line at t.
+    fn sd(&self, t: f64) -> f64 {
+        let dt = t - self.t_mean;
+        (self.s2
+            * (1.0 / self.n
+                + if self.sxx > 0.0 {
+                    dt * dt / self.sxx
+                } else {
+                    0.0
+                }))
+        .sqrt()
+    }
+}
+
+/// The trend of one parameter: a line in ln x (exponential law) or in x (linear law).
+#[derive(Debug, Clone, Copy)]
+struct Trend {
+    law: TrendLaw,
+    line: Line,
+}
+
+impl Trend {
+    /// Both laws fitted over the window; the one with the smaller squared error in x itself.
+    fn fit(points: &VecDeque<[f64; 3]>, column: usize, inflate: f64) -> Trend {
+        let exp = Line::fit(points, |p| p[column], inflate);
+        let lin = Line::fit(points, |p| p[column].exp(), inflate);
+        let rss_exp: f64 = points
+            .iter()
+            .map(|p| (p[column].exp() - exp.at(p[0]).exp()).powi(2))
+            .sum();
+        let rss_lin: f64 = points
+            .iter()
+            .map(|p| (p[column].exp() - lin.at(p[0])).powi(2))
+            .sum();
+        if rss_lin < rss_exp {
+            Trend {
+                law: TrendLaw::Linear,
+                line: lin,
+            }
+        } else {
+            Trend {
+                law: TrendLaw::Exponential,
+                line: exp,
+            }
+        }
+    }
+
+    /// The parameter at t, `sigmas` standard deviations off the fit (NaN when a linear law
+    /// has run through zero).
+    fn at(&self, t: f64, sigmas: f64) -> f64 {
+        let y = self.line.at(t) + sigmas * self.line.sd(t);
+        match self.law {
+            TrendLaw::Exponential => y.exp(),
+            TrendLaw::Linear if y > 0.0 => y,
+            TrendLaw::Linear => f64::NAN,
+        }
+    }
+
+    /// d ln x/dt at t, per hour.
+    fn rate_per_h(&self, t: f64) -> f64 {
+        3600.0
+            * match self.law {
+                TrendLaw::Exponential => self.line.b,
+                TrendLaw::Linear => self.line.b / self.line.at(t),
+            }
+    }
+}
+
+/// Points kept in the trend window, at most (the spacing grows with the window).
+const TREND_POINTS: usize = 720;
+/// Fewest points, and shortest span, s (at most half the window), before a trend is fitted.
+const TREND_MIN_POINTS: usize = 10;
+const TREND_MIN_SPAN_S: f64 = 300.0;
+
+/// The observer of one run (see the module's doc).
+#[derive(Debug, Clone)]
+pub struct DryingObserver {
+    cfg: ObserverConfig,
+    base: Actuator,
+    method: Method,
+    /// The reference's (ω, amplitude) and |G_m(jω)| at each.
+    spectrum: Vec<(f64, f64, f64)>,
+    v_warn: f64,
+    theta_bounds: (f64, f64),
+    /// How far behind the actuator the smoothed values are, s: the smoothing's time constant
+    /// plus the estimator's memory 1/β (θ̂ weighs the last samples by e^{−β·age}).
+    lag_s: f64,
+    /// The trend's present rates d ln D/dt, d ln C_m/dt, 1/s (0 before a trend).
+    rates: [f64; 2],
+    next_update_t: f64,
+    last_t: Option<f64>,
+    /// The last answer (D, R), the warm start of the next.
+    start: Option<(f64, f64)>,
+    /// Smoothed (ln D, ln C_m, ln R).
+    smooth: Option<[f64; 3]>,
+    /// (t, ln D, ln C_m) every `trend_every` s over the window.
+    trend: VecDeque<[f64; 3]>,
+    trend_every: f64,
+    next_trend_t: f64,
+    state: DryingState,
+}
+
+/// What the observer needs of a run's profile.
+pub struct ObserverSetup<'a> {
+    pub cfg: &'a ObserverConfig,
+    pub actuator: Actuator,
+    /// The controller estimates θ online (the adaptive one): without, the observer has
+    /// nothing to read (a fixed θ̂ would give a fixed, wrong D̂).
+    pub online_estimate: bool,
+    pub reference: &'a Signal,
+    pub reference_model: &'a ReferenceModelConfig,
+    pub v_warn: f64,
+    pub theta_bounds: (f64, f64),
+    /// The estimator's forgetting rate β, 1/s.
+    pub beta: f64,
+}
+
+impl DryingObserver {
+    /// The observer of a run of `profile` on `reference`, with or without an online estimate.
+    pub fn for_profile(
+        profile: &crate::experiment::Profile,
+        reference: &Signal,
+        online_estimate: bool,
+    ) -> DryingObserver {
+        let e = &profile.controller.estimator;
+        DryingObserver::new(&ObserverSetup {
+            cfg: &profile.observer,
+            actuator: profile.actuator.to_actuator(),
+            online_estimate,
+            reference,
+            reference_model: &profile.controller.reference_model,
+            v_warn: profile.guard.v_warn,
+            theta_bounds: (e.theta_min, e.theta_max),
+            beta: e.beta,
+        })
+    }
+
+    pub fn new(s: &ObserverSetup) -> DryingObserver {
+        let cfg = s.cfg.clone();
+        let rm = s.reference_model;
+        let gm = |w: f64| {
+            let z = C64::new(0.0, w);
+            ((z * rm.b1m + rm.b2m) / ((z + rm.a1m) * z + rm.a2m)).norm()
+        };
+        let spectrum: Vec<(f64, f64, f64)> = spectrum(s.reference)
+            .into_iter()
+            .map(|(w, a)| (w, a, gm(w)))
+            .collect();
+        let sines = spectrum.iter().filter(|(w, _, _)| *w > 0.0).count();
+        let status = if !cfg.enabled {
+            DryingStatus::Unavailable("unavailable: observer off")
+        } else if !s.online_estimate {
+            DryingStatus::Unavailable("unavailable: no online estimate")
+        } else if sines == 0 {
+            DryingStatus::Unavailable("unavailable: no sine in the reference")
+        } else if cfg.fit_r && sines < 2 {
+            DryingStatus::Unavailable("unavailable: fit_r needs two sines")
+        } else {
+            DryingStatus::Settling
+        };
+        let method = match cfg.method {
+            InversionMethod::Band => Method::Band(spectrum.iter().map(|&(w, _, _)| w).collect()),
+            InversionMethod::Coefficients => Method::Coefficients,
+        };
+        let trend_every = (cfg.trend_window_s / TREND_POINTS as f64).max(10.0 * cfg.update_every_s);
+        DryingObserver {
+            base: s.actuator,
+            method,
+            spectrum,
+            v_warn: s.v_warn,
+            theta_bounds: s.theta_bounds,
+            lag_s: cfg.smoothing_s + 1.0 / s.beta,
+            rates: [0.0; 2],
+            next_update_t: cfg.settle_s,
+            last_t: None,
+            start: None,
+            smooth: None,
+            trend: VecDeque::new(),
+            trend_every,
+            next_trend_t: 0.0,
+            state: DryingState::new(status),
+            cfg,
+        }
+    }
+
+    pub fn state(&self) -> &DryingState {
+        &self.state
+    }
+
+    pub fn config(&self) -> &ObserverConfig {
+        &self.cfg
+    }
+
+    /// The level the forecast is for, V.
+    pub fn v_warn(&self) -> f64 {
+        self.v_warn
+    }
+
+    /// True when the observer can give figures in this run.
+    pub fn available(&self) -> bool {
+        !matches!(self.state.status, DryingStatus::Unavailable(_))
+    }
+
+    /// True when the record at plant time `t_s` is the next the observer works on: the
+    /// caller then passes it to [`DryingObserver::update`] (the loop asks the plant for the
+    /// truth only then).
+    #[inline(always)]
+    pub fn due(&self, t_s: f64) -> bool {
+        t_s >= self.next_update_t
+    }
+
+    /// Work on one record as the log holds it, with the plant's truth (D in m²/s, C_m in m/C;
+    /// NaN where unknown). Returns true when the state changed.
+    #[cold]
+    pub fn update(&mut self, rec: &Record, truth: [f64; 2]) -> bool {
+        if !self.available() {
+            self.next_update_t = f64::INFINITY;
+            return false;
+        }
+        let t = rec.t_s;
+        self.next_update_t = t + self.cfg.update_every_s;
+        self.state.t_s = t;
+        self.state.true_d_ratio = truth[0] / self.base.d;
+        self.state.true_cm_ratio = truth[1] / self.base.cm;
+        // θ̂ exactly as the log holds it, whether the record came from the loop or a log.
+        let theta = rec.theta.map(|x| round_sig_like_log(x, EST_SIG_DIGITS));
+        let (lo, hi) = self.theta_bounds;
+        let pinned = theta.iter().any(|&x| !(x > lo && x < hi));
+        let found = if pinned {
+            None
+        } else {
+            invert(theta, &self.base, &self.method, self.cfg.fit_r, self.start)
+        };
+        let Some(inv) = found else {
+            self.state.rejected += 1;
+            return true;
+        };
+        self.state.residual = inv.residual;
+        if inv.residual > self.cfg.max_residual {
+            self.state.rejected += 1;
+            return true;
+        }
+        self.start = Some((inv.d, inv.r));
+        self.accept(t, &inv);
+        true
+    }
+
+    fn accept(&mut self, t: f64, inv: &Inverted) {
+        let x = [inv.d.ln(), inv.cm.ln(), inv.r.ln()];
+        let smooth = match (self.smooth, self.last_t) {
+            (Some(s), Some(last)) if self.cfg.smoothing_s > 0.0 => {
+                let k = 1.0 - (-(t - last) / self.cfg.smoothing_s).exp();
+                [0, 1, 2].map(|i| s[i] + k * (x[i] - s[i]))
+            }
+            _ => x,
+        };
+        self.smooth = Some(smooth);
+        self.last_t = Some(t);
+        let st = &mut self.state;
+        st.accepted += 1;
+        st.status = DryingStatus::Tracking;
+        // Moved on by the trend over the lag: the actuator now, not a minute ago.
+        st.d = (smooth[0] + self.rates[0] * self.lag_s).exp();
+        st.cm = (smooth[1] + self.rates[1] * self.lag_s).exp();
+        st.r = smooth[2].exp();
+        st.d_ratio = st.d / self.base.d;
+        st.cm_ratio = st.cm / self.base.cm;
+        let (d, cm, r) = (st.d, st.cm, st.r);
+        self.state.v_needed = self.v_needed(d, cm, r);
+        if t >= self.next_trend_t {
+            self.next_trend_t = t + self.trend_every;
+            self.trend.push_back([t, smooth[0], smooth[1]]);
+            while self
+                .trend
+                .front()
+                .is_some_and(|p| p[0] < t - self.cfg.trend_window_s)
+                || self.trend.len() > TREND_POINTS
+            {
+                self.trend.pop_front();
+            }
+            self.forecast(t);
+        }
+    }
+
+    /// The peak |V| the reference needs from an actuator with D, C_m and R (the others the
+    /// profile's): Σ_k A_k·|G_m(jω_k)/G(jω_k)| with G of eq. (16) in mm/V.
+    fn v_needed(&self, d: f64, cm: f64, r: f64) -> f64 {
+        if !(d > 0.0 && cm > 0.0) {
+            return f64::INFINITY;
+        }
+        let p = Actuator {
+            d,
+            cm,
+            r,
+            ..self.base
+        };
+        self.spectrum
+            .iter()
+            .map(|&(w, amp, gm)| amp * gm / (full_tf(&p, C64::new(0.0, w)).norm() * 1e3))
+            .sum()
+    }
+
+    fn forecast(&mut self, t: f64) {
+        let span = match (self.trend.front(), self.trend.back()) {
+            (Some(a), Some(b)) => b[0] - a[0],
+            _ => 0.0,
+        };
+        let min_span = TREND_MIN_SPAN_S.min(0.5 * self.cfg.trend_window_s);
+        if self.trend.len() < TREND_MIN_POINTS || span < min_span {
+            return;
+        }
+        // Neighbouring points share the smoothing's memory: count about one independent
+        // point per two time constants.
+        let inflate = (2.0 * self.cfg.smoothing_s / self.trend_every).max(1.0);
+        let d = Trend::fit(&self.trend, 1, inflate);
+        let cm = Trend::fit(&self.trend, 2, inflate);
+        let r = self.state.r;
+        let st = &mut self.state;
+        st.d_law = Some(d.law);
+        st.cm_law = Some(cm.law);
+        st.d_rate_per_h = d.rate_per_h(t);
+        st.cm_rate_per_h = cm.rate_per_h(t);
+        self.rates = [st.d_rate_per_h / 3600.0, st.cm_rate_per_h / 3600.0];
+        let z = self.cfg.band_sigmas;
+        let horizon = self.cfg.forecast_max_s;
+        let sys = self.cfg.systematic;
+        // Lower D and C_m need more voltage: the early edge of the band is both trends
+        // z σ low and off by the systematic error, the late edge both high.
+        let lag = self.lag_s;
+        let needed = |sig: f64, dt: f64| {
+            // The trend is of the smoothed values, which trail the actuator by the lag.
+            let tt = t + dt + lag;
+            // (signum of 0.0 is 1: the central forecast takes no systematic shift.)
+            let k = 1.0 + sys * if sig == 0.0 { 0.0 } else { sig.signum() };
+            self.v_needed(k * d.at(tt, sig), k * cm.at(tt, sig), r)
+        };
+        let crossing = |sig: f64| first_crossing(|dt| needed(sig, dt) - self.v_warn, horizon);
+        let forecast = match crossing(0.0) {
+            None => Forecast::Beyond(horizon),
+            Some(in_s) => Forecast::In {
+                in_s,
+                early_s: crossing(-z).unwrap_or(0.0).min(in_s),
+                late_s: crossing(z).unwrap_or(f64::INFINITY).max(in_s),
+            },
+        };
+        self.state.forecast = forecast;
+    }
+}
+
+/// The first dt in [0, horizon] where f(dt) ≥ 0 (f NaN counts as ≥ 0: a linear trend through
+/// zero needs unbounded voltage): a scan, then bisection to a second. None if none.
+fn first_crossing(f: impl Fn(f64) -> f64, horizon: f64) -> Option<f64> {
+    let above = |dt: f64| {
+        let v = f(dt);
+        v.is_nan() || v >= 0.0
+    };
+    if above(0.0) {
+        return Some(0.0);
+    }
+    let steps = 24;
+    let mut lo = 0.0;
+    for i in 1..=steps {
+        // Denser near now, where a forecast matters most.
+        let hi = horizon * (i as f64 / steps as f64).powi(2);
+        if above(hi) {
+            let mut hi = hi;
+            while hi - lo > 1.0 {
+                let mid = 0.5 * (lo + hi);
+                if above(mid) {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            return Some(hi);
+        }
+        lo = hi;
+    }
+    None
+}
+
+/// A finite number, or None (JSON `null`).
+fn known(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// The observer at one moment, as the summary JSON holds it (`null` where unknown).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObserverRow {
+    /// Plant time, h.
+    pub t_h: f64,
+    /// `tracking`, `settling` or why the observer is unavailable.
+    pub status: String,
+    /// D̂/D0 and Ĉ_m/C_m0 (smoothed), R̂ in Ω.
+    pub d_ratio: Option<f64>,
+    pub cm_ratio: Option<f64>,
+    pub r_ohm: Option<f64>,
+    /// The last inversion's relative residual.
+    pub residual: Option<f64>,
+    /// d ln D/dt and d ln C_m/dt from the trend, 1/h, and the laws chosen.
+    pub d_rate_per_h: Option<f64>,
+    pub cm_rate_per_h: Option<f64>,
+    pub d_law: Option<TrendLaw>,
+    pub cm_law: Option<TrendLaw>,
+    /// Peak |V| the reference needs now, V.
+    pub v_needed: Option<f64>,
+    /// Seconds until the peak needed reaches v_warn, and the band's edges (late: null when
+    /// beyond the horizon); all null when none is forecast within `forecast_max_s`.
+    pub forecast_s: Option<f64>,
+    pub forecast_early_s: Option<f64>,
+    pub forecast_late_s: Option<f64>,
+    /// The forecast in words (`1.5 V in 2 h 14 min ± 12 min`).
+    pub forecast: String,
+    /// The truth where the plant knows it (the simulated trilayer).
+    pub true_d_ratio: Option<f64>,
+    pub true_cm_ratio: Option<f64>,
+    pub accepted: u64,
+    pub rejected: u64,
+}
+
+impl ObserverRow {
+    pub fn new(s: &DryingState, v_warn: f64) -> ObserverRow {
+        let (f, e, l) = match s.forecast {
+            Forecast::In {
+                in_s,
+                early_s,
+                late_s,
+            } => (Some(in_s), Some(early_s), known(late_s)),
+            _ => (None, None, None),
+        };
+        ObserverRow {
+            t_h: s.t_s / 3600.0,
+            status: s.status.text().to_string(),
+            d_ratio: known(s.d_ratio),
+            cm_ratio: known(s.cm_ratio),
+            r_ohm: known(s.r),
+            residual: known(s.residual),
+            d_rate_per_h: known(s.d_rate_per_h),
+            cm_rate_per_h: known(s.cm_rate_per_h),
+            d_law: s.d_law,
+            cm_law: s.cm_law,
+            v_needed: known(s.v_needed),
+            forecast_s: f,
+            forecast_early_s: e,
+            forecast_late_s: l,
+            forecast: if matches!(s.status, DryingStatus::Tracking) {
+                s.forecast_text(v_warn)
+            } else {
+                s.status.text().to_string()
+            },
+            true_d_ratio: known(s.true_d_ratio),
+            true_cm_ratio: known(s.true_cm_ratio),
+            accepted: s.accepted,
+            rejected: s.rejected,
+        }
+    }
+
+    /// One line for `--batch` at a checkpoint.
+    pub fn line(&self) -> String {
+        let pct = |x: Option<f64>| x.map_or("—".to_string(), |v| format!("{:.1} %", 100.0 * v));
+        if self.status != "tracking" {
+            return format!("observer at {:.3} h: {}", self.t_h, self.status);
+        }
+        let truth = match (self.true_d_ratio, self.true_cm_ratio) {
+            (Some(d), Some(c)) => format!(" (true {:.1} %, {:.1} %)", 100.0 * d, 100.0 * c),
+            _ => String::new(),
+        };
+        format!(
+            "observer at {:.3} h: D/D0 = {}, C_m/C_m0 = {}{truth}, D {} /h, needs {} V; {}",
+            self.t_h,
+            pct(self.d_ratio),
+            pct(self.cm_ratio),
+            self.d_rate_per_h
+                .map_or("—".to_string(), |r| format!("{:+.1} %", 100.0 * r)),
+            self.v_needed.map_or("—".to_string(), |v| format!("{v:.3}")),
+            self.forecast
+        )
+    }
+}
+
+/// The observer in the summary JSON (`observer`): its settings' gist, a row at every
+/// checkpoint, and the last state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObserverSummary {
+    /// `band` or `coefficients`.
+    pub method: InversionMethod,
+    /// The level the forecast is for, V.
+    pub v_warn: f64,
+    pub checkpoints: Vec<ObserverRow>,
+    pub at_end: ObserverRow,
+}

@@ -1,0 +1,152 @@
+//! The drying observer end to end (the binary): on a simulated trilayer that dries six times
+//! faster than the default and loses a fifth of C_m, D̂ and Ĉ_m follow the truth within 3 %
+//! from 10 minutes on and the forecast made at 20 minutes puts the first |V| above 1.5 V
+//! within minutes, inside its band; replay of the log gives the run's figures; a controller
+//! without an online estimate says the observer is unavailable.
+
+mod common;
+
+use common::{json, ppybench, run_ok, Scratch};
+use ppybench::experiment::log::LogReader;
+use serde_json::Value;
+
+/// Batch two's reference on an actuator whose D falls to 0.2 and C_m to 0.8 in 40 min.
+const FAST_DRYING: &str = r#"
+name = "fast-drying"
+[experiment]
+duration_s = 2700.0
+reference = "sine:2.1@0.2+sine:2.2@0.05"
+checkpoint_every_s = 300.0
+[sim.drying]
+law = "exponential"
+d_ratio = 0.2
+cm_ratio = 0.8
+over_s = 2400.0
+[observer]
+settle_s = 120.0
+smoothing_s = 20.0
+trend_window_s = 900.0
+"#;
+
+fn rows(summary: &Value) -> &Vec<Value> {
+    summary["observer"]["checkpoints"].as_array().unwrap()
+}
+
+#[test]
+fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
+    let dir = Scratch::new("drying");
+    let profile = dir.path("fast.toml");
+    std::fs::write(&profile, FAST_DRYING).unwrap();
+    let (log, run) = (dir.path("run.csv"), dir.path("run.json"));
+    run_ok(
+        ppybench()
+            .args(["--batch", "--speed", "max", "--profile"])
+            .arg(&profile)
+            .arg("--log")
+            .arg(&log)
+            .arg("--summary")
+            .arg(&run),
+    );
+    let summary = json(&run);
+    let rows = rows(&summary);
+    assert_eq!(rows.len(), 10, "{rows:?}");
+    for row in rows
+        .iter()
+        .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
+    {
+        let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k}: {row}"));
+        assert_eq!(row["status"], "tracking", "{row}");
+        let d_err = f("d_ratio") / f("true_d_ratio") - 1.0;
+        let cm_err = f("cm_ratio") / f("true_cm_ratio") - 1.0;
+        assert!(d_err.abs() < 0.03, "D off by {:.2} %: {row}", 100.0 * d_err);
+        assert!(
+            cm_err.abs() < 0.03,
+            "C_m off by {:.2} %: {row}",
+            100.0 * cm_err
+        );
+    }
+
+    // The first sample whose |V| exceeds 1.5 V, from the log.
+    let mut reader = LogReader::open(&log, false).unwrap();
+    let mut crossed = None;
+    while let Some(rec) = reader.next_record().unwrap() {
+        if rec.v_V.abs() > 1.5 {
+            crossed = Some(rec.t_s);
+            break;
+        }
+    }
+    let crossed = crossed.expect("the run needs more than 1.5 V before its end");
+    let at_20 = rows
+        .iter()
+        .find(|r| r["t_h"].as_f64().unwrap() >= 20.0 / 60.0)
+        .unwrap();
+    let t = at_20["t_h"].as_f64().unwrap() * 3600.0;
+    let at = |k: &str| t + at_20[k].as_f64().unwrap_or_else(|| panic!("{k}: {at_20}"));
+    let (forecast, early, late) = (
+        at("forecast_s"),
+        at("forecast_early_s"),
+        at("forecast_late_s"),
+    );
+    assert!(
+        (forecast - crossed).abs() < 180.0,
+        "forecast {forecast:.0} s, crossed at {crossed:.0} s: {at_20}"
+    );
+    assert!(
+        early <= crossed && crossed <= late,
+        "band {early:.0}…{late:.0} s misses {crossed:.0} s"
+    );
+
+    // Replay: the same observer figures from the logged θ̂ (the log holds no truth).
+    let replayed = dir.path("replay.json");
+    run_ok(
+        ppybench()
+            .args(["replay", "--batch", "--summary"])
+            .arg(&replayed)
+            .arg(&log),
+    );
+    let replayed = json(&replayed);
+    let strip = |rows: &Vec<Value>| -> Vec<Value> {
+        rows.iter()
+            .map(|r| {
+                let mut r = r.clone();
+                let o = r.as_object_mut().unwrap();
+                o.remove("true_d_ratio");
+                o.remove("true_cm_ratio");
+                r
+            })
+            .collect()
+    };
+    assert_eq!(strip(rows), strip(self::rows(&replayed)));
+    assert!(self::rows(&replayed)
+        .iter()
+        .all(|r| r["true_d_ratio"].is_null()));
+}
+
+#[test]
+fn without_an_online_estimate_the_observer_is_unavailable() {
+    let dir = Scratch::new("drying-pid");
+    let path = dir.path("pid.json");
+    run_ok(
+        ppybench()
+            .args([
+                "--batch",
+                "--no-log",
+                "--speed",
+                "max",
+                "--controller",
+                "pid",
+                "--duration",
+                "10m",
+                "--summary",
+            ])
+            .arg(&path),
+    );
+    let s = json(&path);
+    let end = &s["observer"]["at_end"];
+    assert_eq!(end["status"], "unavailable: no online estimate", "{end}");
+    assert!(
+        end["d_ratio"].is_null() && end["forecast_s"].is_null(),
+        "{end}"
+    );
+    assert!(rows(&s).iter().all(|r| r["cm_ratio"].is_null()));
+}
