@@ -5,6 +5,7 @@
 //! never moves a pane. The modes answer their own keys.
 
 use ppybench::control::Estimate;
+use ppybench::experiment::drying::{DryingGlance, DryingState, DryingStatus, Forecast};
 use ppybench::experiment::guard::GuardStats;
 use ppybench::experiment::log::Record;
 use ppybench::experiment::metrics::Checkpoint;
@@ -46,6 +47,8 @@ struct Setup {
     checkpoint_every_s: f64,
     /// Seconds of plant time fed.
     seconds: u64,
+    /// The drying observer's figures (None: before its first update).
+    drying: Option<DryingGlance>,
 }
 
 impl Default for Setup {
@@ -58,6 +61,7 @@ impl Default for Setup {
             counters: LinkCounters::default(),
             checkpoint_every_s: 1800.0,
             seconds: 30,
+            drying: None,
         }
     }
 }
@@ -129,6 +133,7 @@ fn state(setup: &Setup) -> Snapshot {
                 achieved_hz: 1000.0,
                 jitter_p99_s: 1.3e-4,
             },
+            drying: setup.drying,
         };
         obs.sample(&rec, &|| live);
     }
@@ -421,7 +426,7 @@ fn freeze_keeps_the_clock_going_and_marks_the_screen() {
 }
 
 #[test]
-fn a_controller_without_estimates_takes_one_line() {
+fn a_controller_without_estimates_takes_two_lines_and_no_observer_figure() {
     let app = App::new(true);
     let pid = state(&Setup {
         controller: "pid",
@@ -431,16 +436,22 @@ fn a_controller_without_estimates_takes_one_line() {
         let screen = render(w, h, &app, &pid);
         assert_shows(
             &screen,
-            &["┌ estimates ─", "│ none: pid has no estimator", " · pid"],
+            &[
+                "┌ estimates ─",
+                "│ none: pid has no estimator",
+                "│ observer: unavailable",
+                " · pid",
+            ],
         );
         assert!(!screen.contains("(this controller"), "{screen}");
-        // The row under it is the metrics pane's border.
+        assert!(!screen.contains("D/D0"), "{screen}");
+        // The row under them is the metrics pane's border.
         let at = screen
             .lines()
             .position(|l| l.contains("none: pid"))
             .unwrap();
         assert!(
-            row(&screen, at + 2).contains("┌ e_a, e_m"),
+            row(&screen, at + 3).contains("┌ e_a, e_m"),
             "{w}x{h}:\n{screen}"
         );
         assert_shows(
@@ -728,7 +739,7 @@ fn estimates_pane_alone() {
     for width in [34, 44, 56] {
         let (_, text) = pane(
             width,
-            9,
+            EstimatesPane::rows(&snap.shared, false),
             EstimatesPane {
                 shared: &snap.shared,
                 compact: false,
@@ -746,6 +757,8 @@ fn estimates_pane_alone() {
                 " poles -2.110 ± 99.98j rad/s",
                 " zero -2.737 rad/s",
                 " gain 0.0006273 mm/V",
+                // Before the observer's first update.
+                " observer: waiting",
                 " tr P 1.23e3 ",
             ],
         );
@@ -767,16 +780,19 @@ fn estimates_pane_alone() {
         controller: "pid",
         ..Setup::default()
     });
-    assert_eq!(EstimatesPane::rows(&pid.shared, true), 3);
+    assert_eq!(EstimatesPane::rows(&pid.shared, true), 4);
     let (_, text) = pane(
         34,
-        3,
+        4,
         EstimatesPane {
             shared: &pid.shared,
             compact: true,
         },
     );
-    assert_shows(&text, &["│ none: pid has no estimator"]);
+    assert_shows(
+        &text,
+        &["│ none: pid has no estimator", "│ observer: unavailable"],
+    );
 }
 
 #[test]
@@ -1162,4 +1178,132 @@ fn an_attached_screen_shows_every_field_and_says_what_q_does() {
         &["ATTACHED to run 1 (pid 4242) · the run's process has exited"],
     );
     assert_shows(row(&screen, 0), &[" LINK LOST "]);
+}
+
+/// The observer tracking: D at 44 %, C_m at 98 %, the limit `in_s` away (±10 min).
+fn drying_glance(in_s: f64) -> DryingGlance {
+    let mut state = DryingState::new(DryingStatus::Tracking);
+    state.d_ratio = 0.4412;
+    state.cm_ratio = 0.9796;
+    state.d_rate_per_h = -0.392;
+    state.forecast = Forecast::In {
+        in_s,
+        early_s: in_s - 600.0,
+        late_s: in_s + 600.0,
+    };
+    DryingGlance {
+        state,
+        warn_horizon_s: 1800.0,
+    }
+}
+
+#[test]
+fn the_observer_line_fits_at_80_by_24_and_turns_red_under_the_horizon() {
+    let app = App::new(true);
+    for (w, h) in SIZES {
+        let far = state(&Setup {
+            drying: Some(drying_glance(2.0 * 3600.0 + 12.0 * 60.0)),
+            ..Setup::default()
+        });
+        let buf = draw(w, h, &app, &far);
+        let screen = text_of(&buf);
+        assert_shows(
+            &screen,
+            &[
+                "│ D/D0 0.44  C_m/C0 0.98",
+                "│ 1.5 V in 2 h 12 min ± 10 min",
+                // The estimates above it stay whole.
+                "│ b̂2",
+                "┌ voltage safety",
+            ],
+        );
+        assert!(
+            screen.contains("-39 %/h") || screen.contains("-39%/h"),
+            "{screen}"
+        );
+        assert!(!forecast_in(&buf, THEME.danger), "{w}x{h}:\n{screen}");
+        // Nearer than observer.warn_horizon_s: the same line in red, nothing moved.
+        let near = state(&Setup {
+            drying: Some(drying_glance(20.0 * 60.0)),
+            ..Setup::default()
+        });
+        let near_buf = draw(w, h, &app, &near);
+        let near_screen = text_of(&near_buf);
+        assert_shows(&near_screen, &["│ 1.5 V in 20 min ± 10 min"]);
+        assert!(
+            forecast_in(&near_buf, THEME.danger),
+            "{w}x{h}:\n{near_screen}"
+        );
+        assert_eq!(corners(&screen), corners(&near_screen));
+        // An adaptive run whose observer is off says so, with no figure.
+        let mut off = drying_glance(0.0);
+        off.state = DryingState::new(DryingStatus::Unavailable("unavailable: observer off"));
+        let off_screen = render(
+            w,
+            h,
+            &app,
+            &state(&Setup {
+                drying: Some(off),
+                ..Setup::default()
+            }),
+        );
+        assert_shows(&off_screen, &["│ observer: unavailable"]);
+        assert!(!off_screen.contains("D/D0"), "{off_screen}");
+    }
+}
+
+#[test]
+fn the_observer_crosses_the_session_wire_whole() {
+    use ppybench::session::wire::WireLive;
+    let snap = state(&Setup {
+        drying: Some(drying_glance(7920.0)),
+        ..Setup::default()
+    });
+    let live = snap.shared.live.unwrap();
+    let json = serde_json::to_string(&WireLive::from(&live)).unwrap();
+    let back: Live = serde_json::from_str::<WireLive>(&json).unwrap().into();
+    assert_eq!(shown(back.drying), shown(live.drying));
+    // An unbounded late edge (null on the wire) comes back unbounded.
+    let mut open = drying_glance(7920.0);
+    open.state.forecast = Forecast::In {
+        in_s: 7920.0,
+        early_s: 7000.0,
+        late_s: f64::INFINITY,
+    };
+    let live = Live {
+        drying: Some(open),
+        ..live
+    };
+    let json = serde_json::to_string(&WireLive::from(&live)).unwrap();
+    let back: Live = serde_json::from_str::<WireLive>(&json).unwrap().into();
+    assert_eq!(shown(back.drying), shown(Some(open)));
+    // A run from before the observer sends no `drying`: the screen shows none.
+    let old = json.replace(&json[json.find(",\"drying\"").unwrap()..json.len() - 1], "");
+    let back: Live = serde_json::from_str::<WireLive>(&old).unwrap().into();
+    assert!(back.drying.is_none());
+}
+
+/// Whether the forecast's line (`1.5 V in …`) is drawn in `style`'s colour.
+fn forecast_in(buf: &Buffer, style: Style) -> bool {
+    let text = text_of(buf);
+    let (y, line) = text
+        .lines()
+        .enumerate()
+        .find(|(_, l)| l.contains("1.5 V in"))
+        .expect("a forecast line");
+    let x = line.chars().take_while(|&c| c != '1').count();
+    Some(buf[(x as u16, y as u16)].fg) == style.fg
+}
+
+/// What the screen shows of a glance (NaN-free, so comparable).
+fn shown(g: Option<DryingGlance>) -> Option<(String, String, String, f64)> {
+    g.map(|g| {
+        let s = g.state;
+        (
+            s.status.text().to_string(),
+            format!("{:.4} {:.4} {:.4}", s.d_ratio, s.cm_ratio, s.d_rate_per_h),
+            format!("{:?}", s.forecast),
+            g.warn_horizon_s,
+        )
+    })
 }

@@ -147,6 +147,7 @@ impl Recompute {
             counters: LinkCounters::default(),
             dropped: t.dropped,
             timing: Default::default(),
+            drying: t.drying.as_ref().map(DryingObserver::glance),
         }
     }
 

@@ -21,6 +21,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::control::Estimate;
+use crate::experiment::drying::{DryingGlance, DryingState, DryingStatus, Forecast};
 use crate::experiment::guard::GuardStats;
 use crate::experiment::log::Record;
 use crate::experiment::metrics::Checkpoint;
@@ -241,6 +242,83 @@ pub struct WireLive {
     pub dropped: u64,
     pub achieved_hz: F,
     pub jitter_p99_s: F,
+    /// The drying observer's figures the screen shows (absent from a run before it).
+    #[serde(default)]
+    pub drying: Option<WireDrying>,
+}
+
+/// What a screen shows of the drying observer, on the wire.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct WireDrying {
+    /// [`DryingStatus::code`].
+    pub status: u8,
+    pub d_ratio: F,
+    pub cm_ratio: F,
+    pub d_rate_per_h: F,
+    pub cm_rate_per_h: F,
+    pub v_needed: F,
+    /// (in, early, late) s when a crossing is forecast; `beyond_s` when none is within it.
+    pub forecast: Option<[F; 3]>,
+    pub beyond_s: Option<F>,
+    pub true_d_ratio: F,
+    pub true_cm_ratio: F,
+    pub warn_horizon_s: F,
+}
+
+impl From<&DryingGlance> for WireDrying {
+    fn from(g: &DryingGlance) -> WireDrying {
+        let s = &g.state;
+        WireDrying {
+            status: s.status.code(),
+            d_ratio: F(s.d_ratio),
+            cm_ratio: F(s.cm_ratio),
+            d_rate_per_h: F(s.d_rate_per_h),
+            cm_rate_per_h: F(s.cm_rate_per_h),
+            v_needed: F(s.v_needed),
+            forecast: match s.forecast {
+                Forecast::In {
+                    in_s,
+                    early_s,
+                    late_s,
+                } => Some([F(in_s), F(early_s), F(late_s)]),
+                _ => None,
+            },
+            beyond_s: match s.forecast {
+                Forecast::Beyond(h) => Some(F(h)),
+                _ => None,
+            },
+            true_d_ratio: F(s.true_d_ratio),
+            true_cm_ratio: F(s.true_cm_ratio),
+            warn_horizon_s: F(g.warn_horizon_s),
+        }
+    }
+}
+
+impl From<WireDrying> for DryingGlance {
+    fn from(w: WireDrying) -> DryingGlance {
+        let mut state = DryingState::new(DryingStatus::from_code(w.status));
+        state.d_ratio = w.d_ratio.0;
+        state.cm_ratio = w.cm_ratio.0;
+        state.d_rate_per_h = w.d_rate_per_h.0;
+        state.cm_rate_per_h = w.cm_rate_per_h.0;
+        state.v_needed = w.v_needed.0;
+        state.forecast = match (w.forecast, w.beyond_s) {
+            // An infinite late edge goes as null, back as NaN: infinite again.
+            (Some([i, e, l]), _) => Forecast::In {
+                in_s: i.0,
+                early_s: e.0,
+                late_s: if l.0.is_nan() { f64::INFINITY } else { l.0 },
+            },
+            (None, Some(h)) => Forecast::Beyond(h.0),
+            (None, None) => Forecast::Unknown,
+        };
+        state.true_d_ratio = w.true_d_ratio.0;
+        state.true_cm_ratio = w.true_cm_ratio.0;
+        DryingGlance {
+            state,
+            warn_horizon_s: w.warn_horizon_s.0,
+        }
+    }
 }
 
 impl From<&Live> for WireLive {
@@ -266,6 +344,7 @@ impl From<&Live> for WireLive {
             dropped: l.dropped,
             achieved_hz: F(l.timing.achieved_hz),
             jitter_p99_s: F(l.timing.jitter_p99_s),
+            drying: l.drying.as_ref().map(WireDrying::from),
         }
     }
 }
@@ -305,6 +384,7 @@ impl From<WireLive> for Live {
                 achieved_hz: l.achieved_hz.0,
                 jitter_p99_s: l.jitter_p99_s.0,
             },
+            drying: l.drying.map(DryingGlance::from),
         }
     }
 }

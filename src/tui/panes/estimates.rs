@@ -1,7 +1,9 @@
 //! The estimates θ̂ = (â1, â2, b̂1, b̂2) on a log scale between the projection bounds m and M,
 //! with the model they make (poles, zero, gain) and tr P: a parameter pinned at a bound, or
 //! the estimator's bound on P acting, is what tells a user the estimate cannot be trusted. A
-//! controller without an estimator takes one line.
+//! controller without an estimator takes one line. Below, the drying observer read from θ̂
+//! (`docs/observer.md`): D/D0, C_m/C0 and D's trend, and when the reference will need more
+//! than v_warn, red when that is nearer than `observer.warn_horizon_s`.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
@@ -10,9 +12,13 @@ use ratatui::widgets::{Block, Paragraph, Widget};
 
 use super::sig4;
 use crate::control::Estimate;
+use crate::experiment::drying::{DryingGlance, DryingStatus};
 use crate::model::SecondOrder;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
+
+/// Rows of the drying observer's lines under the estimates.
+const OBSERVER_ROWS: u16 = 2;
 
 /// The controller's estimate and, in replay with `--reestimate`, the second one beside it.
 /// `compact` (a short screen) leaves out the second estimate's gain lines.
@@ -39,9 +45,9 @@ impl EstimatesPane<'_> {
                 14
             }
         } else if Self::has_estimate(s) {
-            9
+            9 + OBSERVER_ROWS
         } else {
-            3
+            4
         }
     }
 }
@@ -86,6 +92,8 @@ impl Widget for EstimatesPane<'_> {
                     Line::from(format!(" none: {} has no estimator", s.info.controller))
                         .style(THEME.note),
                 );
+                // Without θ̂ there is nothing to read D and C_m from: no number, not a wrong one.
+                lines.push(Line::from(" observer: unavailable").style(THEME.note));
             }
             None => {
                 let title = if inner >= 40 {
@@ -99,6 +107,12 @@ impl Widget for EstimatesPane<'_> {
                     model_lines(e, inner, &mut lines);
                     block = block.title_bottom(format!(" tr P {:.2e} ", e.trace_p));
                 }
+                // The observer's lines at the pane's foot, wherever the estimate's end.
+                let top = (area.height.saturating_sub(2 + OBSERVER_ROWS)) as usize;
+                lines.truncate(top);
+                lines.resize(top, Line::default());
+                let drying = s.live.and_then(|l| l.drying);
+                observer_lines(drying, s.info.v_warn, inner, &mut lines);
             }
         }
         // On the border, so it shows however short the pane: a direction the reference does
@@ -116,6 +130,53 @@ impl Widget for EstimatesPane<'_> {
         }
         Paragraph::new(lines).block(block).render(area, buf);
     }
+}
+
+/// The drying observer in two lines: `D/D0 0.44  C_m/C0 0.98  D −39 %/h`, then
+/// `1.5 V in 2 h 12 min ± 10 min` (red when its early edge is under the warning horizon), or
+/// its status while it has no figures.
+fn observer_lines(
+    glance: Option<DryingGlance>,
+    v_warn: f64,
+    width: u16,
+    lines: &mut Vec<Line<'static>>,
+) {
+    let Some(g) = glance else {
+        lines.push(Line::from(" observer: waiting").style(THEME.note));
+        return;
+    };
+    let st = &g.state;
+    if !matches!(st.status, DryingStatus::Tracking) {
+        let why = st.status.text();
+        let short = why.split(':').next().unwrap_or(why);
+        lines.push(
+            Line::from(first_fitting(
+                width,
+                vec![format!(" observer: {why}"), format!(" observer: {short}")],
+            ))
+            .style(THEME.note),
+        );
+        return;
+    }
+    let ratios = format!(" D/D0 {:.2}  C_m/C0 {:.2}", st.d_ratio, st.cm_ratio);
+    let mut forms = Vec::new();
+    if st.d_rate_per_h.is_finite() {
+        let rate = 100.0 * st.d_rate_per_h;
+        forms.push(format!("{ratios}  D {rate:+.0} %/h"));
+        forms.push(format!("{ratios} {rate:+.0}%/h"));
+    }
+    forms.push(ratios);
+    lines.push(Line::from(first_fitting(width, forms)));
+    let text = format!(
+        " {}",
+        st.forecast_line(v_warn, (width as usize).saturating_sub(1))
+    );
+    let style = if st.warns(g.warn_horizon_s) {
+        THEME.danger
+    } else {
+        THEME.plain
+    };
+    lines.push(Line::styled(text, style));
 }
 
 /// A labelled bar per parameter, on a log scale between m and M, red and `PINNED` at either.

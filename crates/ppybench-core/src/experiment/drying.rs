@@ -112,7 +112,42 @@ pub enum DryingStatus {
     Tracking,
 }
 
+/// The reasons an observer gives for having no figures (numbered by [`DryingStatus::code`]).
+const UNAVAILABLE: [&str; 4] = [
+    "unavailable: observer off",
+    "unavailable: no online estimate",
+    "unavailable: no sine in the reference",
+    "unavailable: fit_r needs two sines",
+];
+
 impl DryingStatus {
+    /// A small number for the session wire: 0 settling, 1 tracking, 2 + i the i-th reason
+    /// of unavailability.
+    pub fn code(&self) -> u8 {
+        match self {
+            DryingStatus::Settling => 0,
+            DryingStatus::Tracking => 1,
+            DryingStatus::Unavailable(why) => UNAVAILABLE
+                .iter()
+                .position(|u| u == why)
+                .map_or(u8::MAX, |i| 2 + i as u8),
+        }
+    }
+
+    /// The status of [`DryingStatus::code`] (an unknown code: a plain `unavailable`).
+    pub fn from_code(code: u8) -> DryingStatus {
+        match code {
+            0 => DryingStatus::Settling,
+            1 => DryingStatus::Tracking,
+            c => DryingStatus::Unavailable(
+                UNAVAILABLE
+                    .get(usize::from(c).wrapping_sub(2))
+                    .copied()
+                    .unwrap_or("unavailable"),
+            ),
+        }
+    }
+
     pub fn text(&self) -> &'static str {
         match self {
             DryingStatus::Unavailable(why) => why,
@@ -120,6 +155,14 @@ impl DryingStatus {
             DryingStatus::Tracking => "tracking",
         }
     }
+}
+
+/// What a screen shows of the observer: its state and the profile's warning horizon
+/// (`observer.warn_horizon_s`: a forecast whose early edge is nearer is shown in red).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DryingGlance {
+    pub state: DryingState,
+    pub warn_horizon_s: f64,
 }
 
 /// Which law the trend of a parameter follows.
@@ -177,7 +220,8 @@ pub struct DryingState {
 }
 
 impl DryingState {
-    fn new(status: DryingStatus) -> DryingState {
+    /// A state with this status and no figures (NaN) yet.
+    pub fn new(status: DryingStatus) -> DryingState {
         DryingState {
             t_s: 0.0,
             status,
@@ -228,6 +272,28 @@ impl DryingState {
         }
     }
 
+    /// The screen's line of the forecast, to fit `width` characters: the band left out first
+    /// (`1.5 V in 2 h 14 min ± 12 min`, then `1.5 V in 2 h 14 min`); the status while there
+    /// are no figures.
+    pub fn forecast_line(&self, v_warn: f64, width: usize) -> String {
+        if !matches!(self.status, DryingStatus::Tracking) {
+            return self.status.text().to_string();
+        }
+        let full = self.forecast_text(v_warn);
+        if full.chars().count() <= width {
+            return full;
+        }
+        match self.forecast {
+            Forecast::In { in_s, .. } => format!("{v_warn} V in {}", hours_minutes(in_s)),
+            _ => full,
+        }
+    }
+
+    /// True when the forecast's early edge is under `horizon_s` from now (a warning).
+    pub fn warns(&self, horizon_s: f64) -> bool {
+        self.early_s().is_some_and(|e| e < horizon_s)
+    }
+
     /// Seconds until the forecast crossing's early edge, if one is forecast.
     pub fn early_s(&self) -> Option<f64> {
         match self.forecast {
@@ -268,7 +334,11 @@ struct Line {
 }
 
 impl Line {
-    fn fit(points: &VecDeque<[f64; 3]>, value: impl Fn(&[f64; 3]) -> f64, inflate: f64) -> Line {
+    fn fit(
+        points: &VecDeque<TrendPoint>,
+        value: impl Fn(&TrendPoint) -> f64,
+        inflate: f64,
+    ) -> Line {
         let n = points.len() as f64;
         let t_mean = points.iter().map(|p| p[0]).sum::<f64>() / n;
         let y_mean = points.iter().map(&value).sum::<f64>() / n;
@@ -320,16 +390,17 @@ struct Trend {
 
 impl Trend {
     /// Both laws fitted over the window; the one with the smaller squared error in x itself.
-    fn fit(points: &VecDeque<[f64; 3]>, column: usize, inflate: f64) -> Trend {
+    /// `column`: 1 for D, 2 for C_m (ln x there, x two columns on).
+    fn fit(points: &VecDeque<TrendPoint>, column: usize, inflate: f64) -> Trend {
         let exp = Line::fit(points, |p| p[column], inflate);
-        let lin = Line::fit(points, |p| p[column].exp(), inflate);
+        let lin = Line::fit(points, |p| p[column + 2], inflate);
         let rss_exp: f64 = points
             .iter()
-            .map(|p| (p[column].exp() - exp.at(p[0]).exp()).powi(2))
+            .map(|p| (p[column + 2] - exp.at(p[0]).exp()).powi(2))
             .sum();
         let rss_lin: f64 = points
             .iter()
-            .map(|p| (p[column].exp() - lin.at(p[0])).powi(2))
+            .map(|p| (p[column + 2] - lin.at(p[0])).powi(2))
             .sum();
         if rss_lin < rss_exp {
             Trend {
@@ -365,8 +436,16 @@ impl Trend {
     }
 }
 
+/// A point of the trend: (t, ln D, ln C_m, D, C_m), the exponentials kept so that a fit
+/// does not take them again.
+type TrendPoint = [f64; 5];
+
 /// Points kept in the trend window, at most (the spacing grows with the window).
 const TREND_POINTS: usize = 720;
+/// Plant time between two forecasts, s, at least (a fit of the window and three crossing
+/// searches: once a minute keeps the observer near 1 % of a run's instructions, and a
+/// forecast of minutes' resolution moves little in a minute).
+const FORECAST_EVERY_S: f64 = 60.0;
 /// Fewest points, and shortest span, s (at most half the window), before a trend is fitted.
 const TREND_MIN_POINTS: usize = 10;
 const TREND_MIN_SPAN_S: f64 = 300.0;
@@ -392,10 +471,11 @@ pub struct DryingObserver {
     start: Option<(f64, f64)>,
     /// Smoothed (ln D, ln C_m, ln R).
     smooth: Option<[f64; 3]>,
-    /// (t, ln D, ln C_m) every `trend_every` s over the window.
-    trend: VecDeque<[f64; 3]>,
+    /// A point every `trend_every` s over the window.
+    trend: VecDeque<TrendPoint>,
     trend_every: f64,
     next_trend_t: f64,
+    next_forecast_t: f64,
     state: DryingState,
 }
 
@@ -447,13 +527,13 @@ impl DryingObserver {
             .collect();
         let sines = spectrum.iter().filter(|(w, _, _)| *w > 0.0).count();
         let status = if !cfg.enabled {
-            DryingStatus::Unavailable("unavailable: observer off")
+            DryingStatus::Unavailable(UNAVAILABLE[0])
         } else if !s.online_estimate {
-            DryingStatus::Unavailable("unavailable: no online estimate")
+            DryingStatus::Unavailable(UNAVAILABLE[1])
         } else if sines == 0 {
-            DryingStatus::Unavailable("unavailable: no sine in the reference")
+            DryingStatus::Unavailable(UNAVAILABLE[2])
         } else if cfg.fit_r && sines < 2 {
-            DryingStatus::Unavailable("unavailable: fit_r needs two sines")
+            DryingStatus::Unavailable(UNAVAILABLE[3])
         } else {
             DryingStatus::Settling
         };
@@ -477,6 +557,7 @@ impl DryingObserver {
             trend: VecDeque::new(),
             trend_every,
             next_trend_t: 0.0,
+            next_forecast_t: 0.0,
             state: DryingState::new(status),
             cfg,
         }
@@ -484,6 +565,14 @@ impl DryingObserver {
 
     pub fn state(&self) -> &DryingState {
         &self.state
+    }
+
+    /// What a screen shows (the runner's `Live` carries it).
+    pub fn glance(&self) -> DryingGlance {
+        DryingGlance {
+            state: self.state,
+            warn_horizon_s: self.cfg.warn_horizon_s,
+        }
     }
 
     pub fn config(&self) -> &ObserverConfig {
@@ -568,7 +657,8 @@ impl DryingObserver {
         self.state.v_needed = self.v_needed(d, cm, r);
         if t >= self.next_trend_t {
             self.next_trend_t = t + self.trend_every;
-            self.trend.push_back([t, smooth[0], smooth[1]]);
+            self.trend
+                .push_back([t, smooth[0], smooth[1], smooth[0].exp(), smooth[1].exp()]);
             while self
                 .trend
                 .front()
@@ -577,7 +667,10 @@ impl DryingObserver {
             {
                 self.trend.pop_front();
             }
-            self.forecast(t);
+            if t >= self.next_forecast_t {
+                self.next_forecast_t = t + FORECAST_EVERY_S;
+                self.forecast(t);
+            }
         }
     }
 
@@ -647,7 +740,11 @@ impl DryingObserver {
 }
 
 /// The first dt in [0, horizon] where f(dt) ≥ 0 (f NaN counts as ≥ 0: a linear trend through
-/// zero needs unbounded voltage): a scan, then bisection to a second. None if none.
+/// zero needs unbounded voltage): a scan, then bisection to [`CROSSING_RESOLUTION_S`]. None
+/// if none.
+/// How finely a forecast crossing is located, s (a forecast is shown to the minute).
+const CROSSING_RESOLUTION_S: f64 = 5.0;
+
 fn first_crossing(f: impl Fn(f64) -> f64, horizon: f64) -> Option<f64> {
     let above = |dt: f64| {
         let v = f(dt);
@@ -663,7 +760,7 @@ fn first_crossing(f: impl Fn(f64) -> f64, horizon: f64) -> Option<f64> {
         let hi = horizon * (i as f64 / steps as f64).powi(2);
         if above(hi) {
             let mut hi = hi;
-            while hi - lo > 1.0 {
+            while hi - lo > CROSSING_RESOLUTION_S {
                 let mid = 0.5 * (lo + hi);
                 if above(mid) {
                     hi = mid;

@@ -13,7 +13,7 @@ use anyhow::Result;
 use crate::control::filters::{LowPass1, Lti2};
 use crate::control::{BuiltController, ControlInput, Controller, Estimate};
 use crate::experiment::drying::DryingObserver;
-use crate::experiment::drying::{DryingState, ObserverRow};
+use crate::experiment::drying::{DryingGlance, DryingState, ObserverRow};
 use crate::experiment::guard::{Guard, GuardStats};
 use crate::experiment::metrics::{Checkpoint, Metrics};
 use crate::experiment::pacer::Speed;
@@ -47,6 +47,8 @@ pub struct Live {
     pub counters: LinkCounters,
     pub dropped: u64,
     pub timing: TimingStats,
+    /// The drying observer's figures (None: the run has no observer at all).
+    pub drying: Option<DryingGlance>,
 }
 
 /// A front end's view of the run: called from the loop thread, must be quick. `live` builds
@@ -403,7 +405,7 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
             countdown = every;
             // Borrowed, not copied: most calls the observer never asks for `live`.
             let (guard, total, dropped) = (&st.tally.guard, st.total, st.tally.dropped);
-            let (metrics, plant) = (&st.tally.metrics, &*plant);
+            let (metrics, plant, drying) = (&st.tally.metrics, &*plant, &st.tally.drying);
             let live = || Live {
                 k: k + 1,
                 total,
@@ -415,6 +417,7 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
                 counters: plant.counters(),
                 dropped,
                 timing: pacer.timing().stats_cached(),
+                drying: drying.as_ref().map(DryingObserver::glance),
             };
             observer.sample(&rec, &live);
         }

@@ -174,8 +174,11 @@ fn search_log(
     (l.exp(), v)
 }
 
+/// A Newton step under this (in ln x) ends the search (see [`newton_near`]).
+const NEWTON_DONE: f64 = 1e-4;
+
 /// Newton's method on ln x from `start` with derivatives by central differences: near the
-/// last answer (the online observer's case) it converges in two or three steps of three
+/// last answer (the online observer's case) it converges in one or two steps of three
 /// evaluations, where a golden-section search takes forty. None when it does not converge
 /// within a few steps or leaves [lo, hi] or a neighbourhood of `start`: the caller then
 /// searches the whole range.
@@ -194,12 +197,16 @@ fn newton_near(
         if !(curvature > 0.0 && curvature.is_finite()) {
             return None;
         }
-        let step = (-0.5 * h * (fp - fm) / curvature).clamp(-0.1, 0.1);
+        let raw = -0.5 * h * (fp - fm) / curvature;
+        let step = raw.clamp(-0.1, 0.1);
         x += step;
         if !(x > lo && x < hi && (x - start).abs() < 0.5) {
             return None;
         }
-        if step.abs() < tol.max(1e-7) {
+        // Newton's error after an unclamped step is of the order of the step squared: a step
+        // under NEWTON_DONE leaves less than ~1e-8 in ln x, and saves the step that would
+        // only confirm it (the online observer's usual case: one step from the last answer).
+        if step.abs() < tol.max(1e-7) || (step == raw && step.abs() < NEWTON_DONE) {
             return Some((x, g(x)));
         }
     }
