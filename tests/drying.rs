@@ -150,3 +150,36 @@ fn without_an_online_estimate_the_observer_is_unavailable() {
     );
     assert!(rows(&s).iter().all(|r| r["cm_ratio"].is_null()));
 }
+
+#[test]
+fn a_forecast_under_guard_forecast_stop_s_stops_the_run_safely_before_the_limit() {
+    let dir = Scratch::new("drying-stop");
+    let profile = dir.path("fast.toml");
+    std::fs::write(&profile, FAST_DRYING).unwrap();
+    let (log, path) = (dir.path("run.csv"), dir.path("run.json"));
+    let out = ppybench()
+        .args(["--batch", "--speed", "max", "--profile"])
+        .arg(&profile)
+        .args(["--set", "guard.forecast_stop_s=600", "--log"])
+        .arg(&log)
+        .arg("--summary")
+        .arg(&path)
+        .output()
+        .unwrap();
+    // A safe stop exits 1 (README, exit codes), with the reason in the log's footer.
+    assert_eq!(out.status.code(), Some(1), "{}", common::stderr(&out));
+    let (footer, rows) = common::read_log(&log);
+    let footer = footer.expect("a footer");
+    let reason = footer.stop_reason.to_string();
+    assert!(
+        reason.starts_with("safe stop") && reason.contains("forecast:"),
+        "{reason}"
+    );
+    assert!(reason.contains("guard.forecast_stop_s = 600 s"), "{reason}");
+    // Stopped before the actuator needed 1.5 V, and before the planned end.
+    let s = json(&path);
+    assert!(s["v_max"].as_f64().unwrap() < 1.5, "{}", s["v_max"]);
+    assert!(rows < 2_700_000, "{rows} rows: the run was not stopped");
+    let end = &s["observer"]["at_end"];
+    assert!(end["forecast_early_s"].as_f64().unwrap() < 600.0, "{end}");
+}
