@@ -183,3 +183,39 @@ fn a_forecast_under_guard_forecast_stop_s_stops_the_run_safely_before_the_limit(
     let end = &s["observer"]["at_end"];
     assert!(end["forecast_early_s"].as_f64().unwrap() < 600.0, "{end}");
 }
+
+#[test]
+fn on_batch_ones_small_sines_the_hysteresis_does_not_bias_the_observer() {
+    // The simulated play (0.01 mm) is 2 % of these 0.5-mm sines: without its describing
+    // function in the fit, D̂ read 6 % high once D had fallen to a fifth.
+    let dir = Scratch::new("drying-one");
+    let profile = dir.path("fast-one.toml");
+    std::fs::write(
+        &profile,
+        FAST_DRYING.replace("sine:2.1@0.2+sine:2.2@0.05", "sine:0.5@0.5+sine:0.5@0.1"),
+    )
+    .unwrap();
+    let path = dir.path("run.json");
+    run_ok(
+        ppybench()
+            .args(["--batch", "--no-log", "--speed", "max", "--profile"])
+            .arg(&profile)
+            .arg("--summary")
+            .arg(&path),
+    );
+    let summary = json(&path);
+    for row in rows(&summary)
+        .iter()
+        .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
+    {
+        let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k}: {row}"));
+        let d_err = f("d_ratio") / f("true_d_ratio") - 1.0;
+        let cm_err = f("cm_ratio") / f("true_cm_ratio") - 1.0;
+        assert!(d_err.abs() < 0.03, "D off by {:.2} %: {row}", 100.0 * d_err);
+        assert!(
+            cm_err.abs() < 0.03,
+            "C_m off by {:.2} %: {row}",
+            100.0 * cm_err
+        );
+    }
+}

@@ -17,7 +17,7 @@ use crate::config::{in_range, Invalid};
 use crate::control::ReferenceModelConfig;
 use crate::experiment::record::format::round_sig_like_log;
 use crate::experiment::record::{Record, EST_SIG_DIGITS};
-use crate::model::inversion::{invert, spectrum, Inverted, Method};
+use crate::model::inversion::{invert, play_factors, spectrum, Inverted, Method};
 use crate::model::{full_tf, Actuator};
 use crate::signal::Signal;
 
@@ -440,6 +440,10 @@ impl Trend {
 /// does not take them again.
 type TrendPoint = [f64; 5];
 
+/// Periods of the reference's slowest sine over which the hysteresis' describing function is
+/// taken (once, when the observer is built).
+const HYSTERESIS_PERIODS: f64 = 10.0;
+
 /// Points kept in the trend window, at most (the spacing grows with the window).
 const TREND_POINTS: usize = 720;
 /// Plant time between two forecasts, s, at least (a fit of the window and three crossing
@@ -492,6 +496,11 @@ pub struct ObserverSetup<'a> {
     pub theta_bounds: (f64, f64),
     /// The estimator's forgetting rate β, 1/s.
     pub beta: f64,
+    /// The actuator's hysteresis (weight, play half-width mm), where the profile describes
+    /// it (the simulated trilayer's `sim.hysteresis`): folded into the band fit.
+    pub hysteresis: Option<(f64, f64)>,
+    /// The sample period, s (the step of the hysteresis' describing function).
+    pub h: f64,
 }
 
 impl DryingObserver {
@@ -511,16 +520,26 @@ impl DryingObserver {
             v_warn: profile.guard.v_warn,
             theta_bounds: (e.theta_min, e.theta_max),
             beta: e.beta,
+            hysteresis: {
+                let hy = &profile.sim.hysteresis;
+                (profile.plant.kind == crate::plant::PlantKind::Sim
+                    && hy.enabled
+                    && hy.weight > 0.0
+                    && hy.play_mm > 0.0)
+                    .then_some((hy.weight, hy.play_mm))
+            },
+            h: 1.0 / profile.plant.sample_rate_hz,
         })
     }
 
     pub fn new(s: &ObserverSetup) -> DryingObserver {
         let cfg = s.cfg.clone();
         let rm = s.reference_model;
-        let gm = |w: f64| {
+        let gm_c = |w: f64| {
             let z = C64::new(0.0, w);
-            ((z * rm.b1m + rm.b2m) / ((z + rm.a1m) * z + rm.a2m)).norm()
+            (z * rm.b1m + rm.b2m) / ((z + rm.a1m) * z + rm.a2m)
         };
+        let gm = |w: f64| gm_c(w).norm();
         let spectrum: Vec<(f64, f64, f64)> = spectrum(s.reference)
             .into_iter()
             .map(|(w, a)| (w, a, gm(w)))
@@ -538,7 +557,27 @@ impl DryingObserver {
             DryingStatus::Settling
         };
         let method = match cfg.method {
-            InversionMethod::Band => Method::Band(spectrum.iter().map(|&(w, _, _)| w).collect()),
+            InversionMethod::Band => {
+                let omegas: Vec<f64> = spectrum.iter().map(|&(w, _, _)| w).collect();
+                match s.hysteresis {
+                    // y follows y_m = G_m r: the play acts on that signal.
+                    Some((weight, play)) => {
+                        let components: Vec<(f64, f64, f64)> = spectrum
+                            .iter()
+                            .map(|&(w, a, g)| (w, a * g, gm_c(w).arg()))
+                            .collect();
+                        let factors = play_factors(
+                            &components,
+                            weight,
+                            play,
+                            HYSTERESIS_PERIODS,
+                            s.h.max(1e-4),
+                        );
+                        Method::BandScaled(omegas, factors)
+                    }
+                    None => Method::Band(omegas),
+                }
+            }
             InversionMethod::Coefficients => Method::Coefficients,
         };
         let trend_every = (cfg.trend_window_s / TREND_POINTS as f64).max(10.0 * cfg.update_every_s);

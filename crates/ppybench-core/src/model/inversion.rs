@@ -35,6 +35,10 @@ pub const R_SEARCH: (f64, f64) = (0.1, 1e4);
 pub enum Method {
     /// Eq. (16)'s response against θ's at these angular frequencies, rad/s (0 for a step).
     Band(Vec<f64>),
+    /// The same with eq. (16)'s response multiplied at each frequency by a known factor: the
+    /// describing function of the actuator's hysteresis on the run's signal
+    /// ([`play_factors`]).
+    BandScaled(Vec<f64>, Vec<C64>),
     /// θ against the (18) → (24) reduction of the actuator, coefficient by coefficient.
     Coefficients,
 }
@@ -82,11 +86,15 @@ fn trial(
         ..*base
     };
     match method {
-        Method::Band(omegas) => {
+        Method::Band(omegas) | Method::BandScaled(omegas, _) => {
+            let factor = |k: usize| match method {
+                Method::BandScaled(_, f) => f.get(k).copied().unwrap_or(C64::new(1.0, 0.0)),
+                _ => C64::new(1.0, 0.0),
+            };
             // Σ|C u − 1|² = C²Σ|u|² − 2CΣRe u + n, minimised at C = ΣRe u / Σ|u|².
             let (mut su2, mut sre) = (0.0, 0.0);
-            for (&w, &g) in omegas.iter().zip(g24) {
-                let u = full_tf(&unit, C64::new(0.0, w)) * 1e3 / g;
+            for (k, (&w, &g)) in omegas.iter().zip(g24).enumerate() {
+                let u = full_tf(&unit, C64::new(0.0, w)) * factor(k) * 1e3 / g;
                 su2 += u.norm_sqr();
                 sre += u.re;
             }
@@ -237,8 +245,8 @@ pub fn invert(
         return None;
     }
     let g24 = match method {
-        Method::Band(omegas) if omegas.is_empty() => return None,
-        Method::Band(omegas) => reduced_response(&theta, omegas)?,
+        Method::Band(omegas) | Method::BandScaled(omegas, _) if omegas.is_empty() => return None,
+        Method::Band(omegas) | Method::BandScaled(omegas, _) => reduced_response(&theta, omegas)?,
         Method::Coefficients => Vec::new(),
     };
     let tol = 1e-9;
@@ -294,6 +302,65 @@ pub fn band_theta(p: &Actuator, omegas: &[f64]) -> Option<[f64; 4]> {
     let theta = a.svd(true, true).solve(&rhs, 1e-14).ok()?;
     let theta = [theta[0], theta[1], theta[2], theta[3]];
     theta.iter().all(|x| x.is_finite()).then_some(theta)
+}
+
+/// The describing function, at each of `components`' angular frequencies, of the hysteresis
+/// y = (1 − w)·x + w·play(x) (a play of half-width `play_mm`, as the simulated trilayer has it)
+/// on the signal x(t) = Σ_k a_k·sin(ω_k t + φ_k), `components` = (ω_k, a_k mm, φ_k): the
+/// output's Fourier coefficient at ω_k over the input's, over `periods` periods of the slowest
+/// component after one to settle the play, at `step_s`. One play on the sum: its reversals
+/// follow the fastest component, so the slow one is hardly delayed (a describing function per
+/// component alone would overstate its lag). 1 where a component has no amplitude.
+pub fn play_factors(
+    components: &[(f64, f64, f64)],
+    weight: f64,
+    play_mm: f64,
+    periods: f64,
+    step_s: f64,
+) -> Vec<C64> {
+    let slowest = components
+        .iter()
+        .map(|c| c.0)
+        .filter(|w| *w > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    if !slowest.is_finite() || !(step_s > 0.0) {
+        return vec![C64::new(1.0, 0.0); components.len()];
+    }
+    let period = 2.0 * PI / slowest;
+    // At most a few million steps however the arguments come.
+    let steps = (((1.0 + periods) * period / step_s).ceil() as usize).min(4_000_000);
+    let settle = (period / step_s).ceil() as usize;
+    let x_at = |t: f64| -> f64 {
+        components
+            .iter()
+            .map(|&(w, a, phi)| a * (w * t + phi).sin())
+            .sum()
+    };
+    let mut play = x_at(0.0);
+    let mut sums = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0)); components.len()];
+    for i in 0..steps {
+        let t = i as f64 * step_s;
+        let x = x_at(t);
+        play = play.max(x - play_mm).min(x + play_mm);
+        if i < settle {
+            continue;
+        }
+        let y = (1.0 - weight) * x + weight * play;
+        for (sum, &(w, _, _)) in sums.iter_mut().zip(components) {
+            let e = C64::new(0.0, -w * t).exp();
+            sum.0 += e * y;
+            sum.1 += e * x;
+        }
+    }
+    sums.iter()
+        .map(|(out, inp)| {
+            if inp.norm() > 0.0 {
+                out / inp
+            } else {
+                C64::new(1.0, 0.0)
+            }
+        })
+        .collect()
 }
 
 /// The angular frequencies of a sum of sines (and steps: ω = 0) with their amplitudes, the
@@ -416,6 +483,22 @@ mod tests {
         );
         assert!(invert([f64::NAN, 1.0, 1.0, 1.0], &base, &method, false, None).is_none());
         assert!(invert(theta, &base, &Method::Band(vec![]), false, None).is_none());
+    }
+
+    #[test]
+    fn the_play_lags_a_lone_sine_as_its_describing_function_says() {
+        // Backlash of half-width p on a sine of amplitude A: Im N = −(4p/πA)(1 − p/A).
+        let (a, p, w) = (0.5, 0.01, 0.1);
+        let n = play_factors(&[(PI, a, 0.0)], w, p, 20.0, 1e-4)[0];
+        let im = -w * 4.0 * p / (PI * a) * (1.0 - p / a);
+        assert!((n.im / im - 1.0).abs() < 0.01, "{n} against {im}");
+        assert!(n.re < 1.0 && n.re > 1.0 - 0.01 * w, "{n}");
+        // No play, no change.
+        let one = play_factors(&[(PI, a, 0.0), (0.2 * PI, a, 0.3)], w, 0.0, 5.0, 1e-3);
+        assert!(
+            one.iter().all(|f| (f - C64::new(1.0, 0.0)).norm() < 1e-9),
+            "{one:?}"
+        );
     }
 
     #[test]
