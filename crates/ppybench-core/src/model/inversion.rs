@@ -3,17 +3,19 @@
 //! other parameters as the profile's actuator has them, with a residual that says how well
 //! those parameters explain θ. Derivation, assumptions and measurements: `docs/observer.md`.
 //!
-//! Two ways, measured against each other there:
+//! Two ways (the first with a variant), measured against each other there:
 //!
 //! - [`Method::Band`] (the default): fit eq. (16)'s frequency response to θ's at the
 //!   reference's frequencies ω_k, minimising Σ_k |G16(jω_k)/G24(jω_k; θ) − 1|². This compares
 //!   like with like: an estimator identifies the actuator on the band its reference excites,
 //!   not the (24) reduction of eq. (16) (whose static gain, 4.30 mm/V with Table I, is below
 //!   eq. (16)'s 4.77; the estimator reads 4.7–4.9).
+//! - [`Method::BandScaled`]: the same with eq. (16)'s response times a known factor per
+//!   frequency, the describing function of the actuator's hysteresis ([`play_factors`]).
 //! - [`Method::Coefficients`]: match θ coefficient by coefficient to the reduction
 //!   (18) → (24) of the actuator, minimising Σ_i (θ_i(D, C_m)/θ̂_i − 1)².
 //!
-//! Both are linear in C_m (every response and both numerator coefficients scale with it), so
+//! All are linear in C_m (every response and both numerator coefficients scale with it), so
 //! C_m is solved in closed form for each trial (D, R): a one-dimensional search over log D (two
 //! nested ones with R). The residual is the root-mean-square relative misfit at the optimum.
 
@@ -323,33 +325,40 @@ pub fn play_factors(
         .map(|c| c.0)
         .filter(|w| *w > 0.0)
         .fold(f64::INFINITY, f64::min);
-    if !slowest.is_finite() || !(step_s > 0.0) {
+    if !slowest.is_finite() || step_s.is_nan() || step_s <= 0.0 {
         return vec![C64::new(1.0, 0.0); components.len()];
     }
     let period = 2.0 * PI / slowest;
     // At most a few million steps however the arguments come.
     let steps = (((1.0 + periods) * period / step_s).ceil() as usize).min(4_000_000);
     let settle = (period / step_s).ceil() as usize;
-    let x_at = |t: f64| -> f64 {
-        components
-            .iter()
-            .map(|&(w, a, phi)| a * (w * t + phi).sin())
-            .sum()
-    };
-    let mut play = x_at(0.0);
+    // e^{jω_k t}, turned on by a step's rotation (no sin or exp per step; the rounding it
+    // gathers over a few million steps stays near 1e-10).
+    let turn: Vec<C64> = components
+        .iter()
+        .map(|&(w, _, _)| C64::new(0.0, w * step_s).exp())
+        .collect();
+    let start: Vec<C64> = components
+        .iter()
+        .map(|&(_, a, phi)| C64::new(0.0, phi).exp() * a)
+        .collect();
+    let mut z = vec![C64::new(1.0, 0.0); components.len()];
+    let x_now = |z: &[C64]| -> f64 { z.iter().zip(&start).map(|(z, s)| (z * s).im).sum() };
+    let mut play = x_now(&z);
     let mut sums = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0)); components.len()];
     for i in 0..steps {
-        let t = i as f64 * step_s;
-        let x = x_at(t);
+        let x = x_now(&z);
         play = play.max(x - play_mm).min(x + play_mm);
-        if i < settle {
-            continue;
+        if i >= settle {
+            let y = (1.0 - weight) * x + weight * play;
+            for (sum, z) in sums.iter_mut().zip(&z) {
+                let e = z.conj();
+                sum.0 += e * y;
+                sum.1 += e * x;
+            }
         }
-        let y = (1.0 - weight) * x + weight * play;
-        for (sum, &(w, _, _)) in sums.iter_mut().zip(components) {
-            let e = C64::new(0.0, -w * t).exp();
-            sum.0 += e * y;
-            sum.1 += e * x;
+        for (z, t) in z.iter_mut().zip(&turn) {
+            *z *= t;
         }
     }
     sums.iter()
