@@ -559,7 +559,8 @@ impl DryingObserver {
         let method = match cfg.method {
             InversionMethod::Band => {
                 let omegas: Vec<f64> = spectrum.iter().map(|&(w, _, _)| w).collect();
-                match s.hysteresis {
+                // (Not worked out for an observer that will never update.)
+                match s.hysteresis.filter(|_| status == DryingStatus::Settling) {
                     // y follows y_m = G_m r: the play acts on that signal.
                     Some((weight, play)) => {
                         let components: Vec<(f64, f64, f64)> = spectrum
