@@ -269,10 +269,16 @@ fn a_run_with_many_checkpoints_replays_and_its_summary_is_its_own() {
         }
     };
     check(&log);
+    // The observer's rows read back from their own lines.
+    let (footer, _) = common::read_log(&log);
+    let back = ppybench::experiment::log::footer_summary(&footer.unwrap()).unwrap();
+    assert_eq!(back.checkpoints.len(), 20_000);
+    assert_eq!(back.observer.unwrap().checkpoints.len(), 20_000);
 
     // The same log as the version before wrote it: the whole summary on one line.
     let mut summary: serde_json::Value = serde_json::Value::Null;
     let mut rows = Vec::new();
+    let mut observer_rows = Vec::new();
     let mut old = String::new();
     for line in text.lines() {
         if let Some(json) = line.strip_prefix("# summary_json: ") {
@@ -280,12 +286,19 @@ fn a_run_with_many_checkpoints_replays_and_its_summary_is_its_own() {
         } else if let Some(json) = line.strip_prefix("# summary_checkpoints: ") {
             let part: Vec<serde_json::Value> = serde_json::from_str(json).unwrap();
             rows.extend(part);
+        } else if let Some(json) = line.strip_prefix("# summary_observer_checkpoints: ") {
+            let part: Vec<serde_json::Value> = serde_json::from_str(json).unwrap();
+            observer_rows.extend(part);
         } else {
             old.push_str(line);
             old.push('\n');
         }
     }
     summary["checkpoints"] = serde_json::Value::Array(rows);
+    // The version before had no drying observer (whose rows, one per checkpoint, have lines
+    // of their own now).
+    assert_eq!(observer_rows.len(), 20_000);
+    summary.as_object_mut().unwrap().remove("observer");
     let one_line = serde_json::to_string(&summary).unwrap();
     assert!(one_line.len() > 1 << 20, "{} bytes", one_line.len());
     old.push_str(&format!("# summary_json: {one_line}\n"));

@@ -1003,6 +1003,7 @@ mod tests {
                 achieved_hz: None,
                 jitter_p99_s: None,
                 log: None,
+                observer: None,
             }),
             error: None,
         }

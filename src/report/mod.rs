@@ -94,8 +94,15 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
     })
 }
 
+/// `run.csv.zst` → `run`, as `run.csv` and `sweep.json` → `sweep`.
 fn stem(path: &Path) -> String {
-    crate::experiment::log::log_stem(path)
+    use crate::experiment::log::{is_log_name, log_stem};
+    if is_log_name(path) {
+        return log_stem(path);
+    }
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "log".into())
 }
 
 fn tracking_figure(d: &LogDigest, at_end: bool) -> Figure {

@@ -49,6 +49,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Result};
 use chrono::{DateTime, SecondsFormat, Utc};
 
+use crate::experiment::drying::ObserverRow;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::{CheckpointRow, Summary};
 
@@ -218,32 +219,50 @@ impl LogFooter {
 pub const SUMMARY_KEY: &str = "summary_json";
 /// Footer key of further lines of the summary's checkpoints (a JSON array each), in order.
 pub const CHECKPOINTS_KEY: &str = "summary_checkpoints";
+/// Footer key of further lines of the drying observer's checkpoints (`observer.checkpoints`
+/// of the summary; a JSON array each), in order.
+pub const OBSERVER_CHECKPOINTS_KEY: &str = "summary_observer_checkpoints";
 /// Longest summary line written: a summary longer than this (a run with thousands of
-/// checkpoints) keeps its checkpoints in `summary_checkpoints` lines of at most this much, so
-/// that every line stays well under what line-based readers take (this one's: 1 MiB).
+/// checkpoints) keeps its checkpoints in `summary_checkpoints` (and the observer's in
+/// `summary_observer_checkpoints`) lines of at most this much, so that every line stays well
+/// under what line-based readers take (this one's: 1 MiB).
 pub const SUMMARY_LINE_MAX: usize = 256 * 1024;
 
 /// The footer lines of a run's summary: `summary_json`, and for a long one its checkpoints
-/// split over `summary_checkpoints` lines.
+/// (and the observer's) split over further lines.
 pub fn summary_footer_lines(summary: &Summary) -> Result<Vec<(String, String)>> {
     let json = serde_json::to_string(summary)?;
     if json.len() <= SUMMARY_LINE_MAX {
         return Ok(vec![(SUMMARY_KEY.into(), json)]);
     }
-    let head = Summary {
+    let mut head = Summary {
         checkpoints: Vec::new(),
         ..summary.clone()
     };
+    if let Some(o) = &mut head.observer {
+        o.checkpoints.clear();
+    }
     let mut lines = vec![(SUMMARY_KEY.to_string(), serde_json::to_string(&head)?)];
+    array_lines(&mut lines, CHECKPOINTS_KEY, &summary.checkpoints)?;
+    if let Some(o) = &summary.observer {
+        array_lines(&mut lines, OBSERVER_CHECKPOINTS_KEY, &o.checkpoints)?;
+    }
+    Ok(lines)
+}
+
+/// `rows` as JSON arrays under `key`, each line at most [`SUMMARY_LINE_MAX`] (unless one row
+/// is longer).
+fn array_lines<T: serde::Serialize>(
+    lines: &mut Vec<(String, String)>,
+    key: &str,
+    rows: &[T],
+) -> Result<()> {
     let mut line = String::from("[");
-    for row in &summary.checkpoints {
+    for row in rows {
         let cell = serde_json::to_string(row)?;
         if line.len() + cell.len() + 2 > SUMMARY_LINE_MAX && line.len() > 1 {
             line.push(']');
-            lines.push((
-                CHECKPOINTS_KEY.into(),
-                std::mem::replace(&mut line, "[".into()),
-            ));
+            lines.push((key.into(), std::mem::replace(&mut line, "[".into())));
         }
         if line.len() > 1 {
             line.push(',');
@@ -251,18 +270,23 @@ pub fn summary_footer_lines(summary: &Summary) -> Result<Vec<(String, String)>> 
         line.push_str(&cell);
     }
     line.push(']');
-    lines.push((CHECKPOINTS_KEY.into(), line));
-    Ok(lines)
+    lines.push((key.into(), line));
+    Ok(())
 }
 
-/// The summary a footer holds (one `summary_json` line, or with its checkpoints in
-/// `summary_checkpoints` lines); None without one, or if it does not read.
+/// The summary a footer holds (one `summary_json` line, or with its checkpoints in further
+/// lines); None without one, or if it does not read.
 pub fn footer_summary(footer: &LogFooter) -> Option<Summary> {
     let (_, json) = footer.extra.iter().find(|(k, _)| k == SUMMARY_KEY)?;
     let mut summary: Summary = serde_json::from_str(json).ok()?;
-    for (_, rows) in footer.extra.iter().filter(|(k, _)| k == CHECKPOINTS_KEY) {
-        let rows: Vec<CheckpointRow> = serde_json::from_str(rows).ok()?;
-        summary.checkpoints.extend(rows);
+    for (key, rows) in &footer.extra {
+        if key == CHECKPOINTS_KEY {
+            let rows: Vec<CheckpointRow> = serde_json::from_str(rows).ok()?;
+            summary.checkpoints.extend(rows);
+        } else if key == OBSERVER_CHECKPOINTS_KEY {
+            let rows: Vec<ObserverRow> = serde_json::from_str(rows).ok()?;
+            summary.observer.as_mut()?.checkpoints.extend(rows);
+        }
     }
     Some(summary)
 }

@@ -1,7 +1,9 @@
 //! The estimates θ̂ = (â1, â2, b̂1, b̂2) on a log scale between the projection bounds m and M,
 //! with the model they make (poles, zero, gain) and tr P: a parameter pinned at a bound, or
 //! the estimator's bound on P acting, is what tells a user the estimate cannot be trusted. A
-//! controller without an estimator takes one line.
+//! controller without an estimator takes one line. Below, the drying observer read from θ̂
+//! (`docs/observer.md`): D/D0, C_m/C0 and D's trend, and when the reference will need more
+//! than v_warn, red when that is nearer than `observer.warn_horizon_s`.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
@@ -10,9 +12,23 @@ use ratatui::widgets::{Block, Paragraph, Widget};
 
 use super::sig4;
 use crate::control::Estimate;
+use crate::experiment::drying::{DryingGlance, DryingStatus};
 use crate::model::SecondOrder;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
+
+/// Rows of the drying observer's lines under the estimates (one on a short screen).
+const OBSERVER_ROWS: u16 = 2;
+
+/// The observer's rows: on a short screen one, so that (with the zero left out) the pane is
+/// no taller than without the observer and the checkpoint table keeps its rows.
+fn observer_rows(compact: bool) -> u16 {
+    if compact {
+        1
+    } else {
+        OBSERVER_ROWS
+    }
+}
 
 /// The controller's estimate and, in replay with `--reestimate`, the second one beside it.
 /// `compact` (a short screen) leaves out the second estimate's gain lines.
@@ -39,9 +55,14 @@ impl EstimatesPane<'_> {
                 14
             }
         } else if Self::has_estimate(s) {
-            9
+            // Borders, θ̂, poles, zero and gain (a short screen: no zero), the observer.
+            if compact {
+                8 + observer_rows(true)
+            } else {
+                9 + OBSERVER_ROWS
+            }
         } else {
-            3
+            4
         }
     }
 }
@@ -86,6 +107,8 @@ impl Widget for EstimatesPane<'_> {
                     Line::from(format!(" none: {} has no estimator", s.info.controller))
                         .style(THEME.note),
                 );
+                // Without θ̂ there is nothing to read D and C_m from: no number, not a wrong one.
+                lines.push(Line::from(" observer: unavailable").style(THEME.note));
             }
             None => {
                 let title = if inner >= 40 {
@@ -96,8 +119,18 @@ impl Widget for EstimatesPane<'_> {
                 block = block.title(title);
                 theta_lines(logged, bounds, inner, &mut lines);
                 if let Some(e) = logged {
-                    model_lines(e, inner, &mut lines);
+                    model_lines(e, inner, self.compact, &mut lines);
                     block = block.title_bottom(format!(" tr P {:.2e} ", e.trace_p));
+                }
+                // The observer's lines at the pane's foot, wherever the estimate's end.
+                let rows = observer_rows(self.compact);
+                let top = (area.height.saturating_sub(2 + rows)) as usize;
+                lines.truncate(top);
+                lines.resize(top, Line::default());
+                let drying = s.live.and_then(|l| l.drying);
+                observer_lines(drying, s.info.v_warn, inner, self.compact, &mut lines);
+                if let Some(ratio) = drying.and_then(compact_ratio).filter(|_| self.compact) {
+                    block = block.title_bottom(Line::from(ratio).right_aligned());
                 }
             }
         }
@@ -116,6 +149,66 @@ impl Widget for EstimatesPane<'_> {
         }
         Paragraph::new(lines).block(block).render(area, buf);
     }
+}
+
+/// The drying observer in two lines: `D/D0 0.44  C_m/C0 0.98  D −39 %/h`, then
+/// `1.5 V in 2 h 12 min ± 10 min` (red when its early edge is under the warning horizon), or
+/// its status while it has no figures. `compact`: the forecast's line only (D/D0 on the
+/// border: [`compact_ratio`]).
+fn observer_lines(
+    glance: Option<DryingGlance>,
+    v_warn: f64,
+    width: u16,
+    compact: bool,
+    lines: &mut Vec<Line<'static>>,
+) {
+    let Some(g) = glance else {
+        lines.push(Line::from(" observer: waiting").style(THEME.note));
+        return;
+    };
+    let st = &g.state;
+    if !matches!(st.status, DryingStatus::Tracking) {
+        let why = st.status.text();
+        let short = why.split(':').next().unwrap_or(why);
+        lines.push(
+            Line::from(first_fitting(
+                width,
+                vec![format!(" observer: {why}"), format!(" observer: {short}")],
+            ))
+            .style(THEME.note),
+        );
+        return;
+    }
+    let style = if st.warns(g.warn_horizon_s) {
+        THEME.danger
+    } else {
+        THEME.plain
+    };
+    let forecast = format!(
+        " {}",
+        st.forecast_line(v_warn, (width as usize).saturating_sub(1))
+    );
+    if compact {
+        // D/D0 goes on the pane's border (`compact_ratio`).
+        lines.push(Line::styled(forecast, style));
+        return;
+    }
+    let ratios = format!(" D/D0 {:.2}  C_m/C0 {:.2}", st.d_ratio, st.cm_ratio);
+    let mut forms = Vec::new();
+    if st.d_rate_per_h.is_finite() {
+        let rate = 100.0 * st.d_rate_per_h;
+        forms.push(format!("{ratios}  D {rate:+.0} %/h"));
+        forms.push(format!("{ratios} {rate:+.0}%/h"));
+    }
+    forms.push(ratios);
+    lines.push(Line::from(first_fitting(width, forms)));
+    lines.push(Line::styled(forecast, style));
+}
+
+/// A short screen's D/D0, on the estimates pane's lower border, while the observer tracks.
+fn compact_ratio(g: DryingGlance) -> Option<String> {
+    matches!(g.state.status, DryingStatus::Tracking)
+        .then(|| format!(" D/D0 {:.2} ", g.state.d_ratio))
 }
 
 /// A labelled bar per parameter, on a log scale between m and M, red and `PINNED` at either.
@@ -167,8 +260,9 @@ fn first_fitting(width: u16, forms: Vec<String>) -> String {
         .unwrap_or(last)
 }
 
-/// The model (24) θ̂ makes: its poles, its zero (rad/s), its static gain (mm/V).
-fn model_lines(e: Estimate, width: u16, lines: &mut Vec<Line<'static>>) {
+/// The model (24) θ̂ makes: its poles, its zero (rad/s), its static gain (mm/V); `compact`
+/// (a short screen): the zero only where it shares the gain's line.
+fn model_lines(e: Estimate, width: u16, compact: bool, lines: &mut Vec<Line<'static>>) {
     let model = SecondOrder::from_theta(e.theta);
     let p = model.poles();
     let short = |x: f64| format!("{x:.2e}");
@@ -190,6 +284,8 @@ fn model_lines(e: Estimate, width: u16, lines: &mut Vec<Line<'static>>) {
     let both = format!("{zero_line}  {}", gain_line.trim_start());
     if both.chars().count() <= width as usize && width >= 40 {
         lines.push(Line::from(both));
+    } else if compact {
+        lines.push(Line::from(gain_line));
     } else {
         lines.push(Line::from(zero_line));
         lines.push(Line::from(gain_line));

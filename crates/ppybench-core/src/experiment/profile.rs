@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::config::Invalid;
 use crate::control::ControllerConfig;
+use crate::experiment::drying::ObserverConfig;
 use crate::experiment::guard::GuardConfig;
 use crate::experiment::keys;
 use crate::experiment::pacer::Speed;
@@ -47,6 +48,7 @@ pub struct Profile {
     pub controller: ControllerConfig,
     pub experiment: ExperimentConfig,
     pub guard: GuardConfig,
+    pub observer: ObserverConfig,
     pub logging: LoggingConfig,
 }
 
@@ -61,6 +63,7 @@ impl Default for Profile {
             controller: ControllerConfig::default(),
             experiment: ExperimentConfig::default(),
             guard: GuardConfig::default(),
+            observer: ObserverConfig::default(),
             logging: LoggingConfig::default(),
         }
     }
@@ -199,7 +202,8 @@ impl Profile {
             .validate(self.plant.sample_rate_hz)
             .map_err(|e| e.within("experiment"))?;
         self.guard.validate().map_err(|e| e.within("guard"))?;
-        self.logging.validate().map_err(|e| e.within("logging"))
+        self.logging.validate().map_err(|e| e.within("logging"))?;
+        self.observer.validate().map_err(|e| e.within("observer"))
     }
 
     /// Apply `section.key=value` overrides (as `--set` gives them), then validate again.

@@ -13,6 +13,8 @@ use anyhow::Result;
 
 use crate::control::filters::{LowPass1, Lti2};
 use crate::control::{BuiltController, ControlInput, Controller, Estimate};
+use crate::experiment::drying::DryingObserver;
+use crate::experiment::drying::{DryingGlance, DryingState, ObserverRow};
 use crate::experiment::guard::{Guard, GuardStats};
 use crate::experiment::metrics::{Checkpoint, Metrics};
 use crate::experiment::pacer::Speed;
@@ -46,6 +48,8 @@ pub struct Live {
     pub counters: LinkCounters,
     pub dropped: u64,
     pub timing: TimingStats,
+    /// The drying observer's figures (None: the run has no observer at all).
+    pub drying: Option<DryingGlance>,
 }
 
 /// A front end's view of the run: called from the loop thread, must be quick. `live` builds
@@ -54,6 +58,10 @@ pub struct Live {
 pub trait Observer {
     fn sample(&mut self, _rec: &Record, _live: &dyn Fn() -> Live) {}
     fn checkpoint(&mut self, _cp: &Checkpoint) {}
+    /// The drying observer's state after its update (about once a second of plant time).
+    fn drying(&mut self, _state: &DryingState) {}
+    /// The drying observer's row at a checkpoint (just after that checkpoint's `checkpoint`).
+    fn drying_checkpoint(&mut self, _row: &ObserverRow) {}
     /// `sample` is called on every `every()`-th sample (the last of each run of that many);
     /// read once, at the start of a run. An observer that only reports now and then says so
     /// here and costs the loop nothing on the other samples.
@@ -127,6 +135,8 @@ struct State {
     filter_started: bool,
     /// Checkpoints already handed to the observer.
     reported: usize,
+    /// The drying observer's checkpoint rows already handed to the observer.
+    drying_reported: usize,
 }
 
 impl Runner {
@@ -175,13 +185,19 @@ impl Runner {
                 Metrics::new(x.metric_window_s, x.checkpoint_every_s, x.duration_s, h),
                 profile.guard.v_warn,
                 h,
-            ),
+            )
+            .with_drying(DryingObserver::for_profile(
+                profile,
+                reference,
+                matches!(controller, BuiltController::Adaptive(_)),
+            )),
             log,
             info,
             y_held: 0.0,
             v_applied: 0.0,
             filter_started: false,
             reported: 0,
+            drying_reported: 0,
         };
         Runner {
             plant,
@@ -229,6 +245,9 @@ impl Runner {
         self.st.tally.finish();
         for cp in &self.st.tally.metrics.checkpoints()[self.st.reported..] {
             observer.checkpoint(cp);
+        }
+        for row in &self.st.tally.drying_rows[self.st.drying_reported..] {
+            observer.drying_checkpoint(row);
         }
         let mut summary =
             self.st
@@ -423,7 +442,7 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
             countdown = every;
             // Borrowed, not copied: most calls the observer never asks for `live`.
             let (guard, total, dropped) = (&st.tally.guard, st.total, st.tally.dropped);
-            let (metrics, plant) = (&st.tally.metrics, &*plant);
+            let (metrics, plant, drying) = (&st.tally.metrics, &*plant, &st.tally.drying);
             let live = || Live {
                 k: k + 1,
                 total,
@@ -435,12 +454,19 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
                 counters: plant.counters(),
                 dropped,
                 timing: pacer.timing().stats_cached(),
+                drying: drying.as_ref().map(DryingObserver::glance),
             };
             observer.sample(&rec, &live);
         }
         while st.reported < st.tally.metrics.checkpoints().len() {
             observer.checkpoint(&st.tally.metrics.checkpoints()[st.reported]);
             st.reported += 1;
+        }
+        // About once a second of plant time: the drying observer, off the per-sample path.
+        if st.tally.drying_due(rec.t_s) {
+            if let Some(reason) = observe_drying(st, &rec, plant.truth(), observer) {
+                return Ok(StopReason::SafeStop(reason));
+            }
         }
         if let Some(reason) = st.guard.budget_exceeded(&st.tally.guard) {
             return Ok(StopReason::SafeStop(reason));
@@ -458,6 +484,26 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
         }
     }
     Ok(StopReason::Completed)
+}
+
+/// The drying observer's update on `rec`: its state and any new checkpoint rows to the
+/// front end, and the guard's forecast stop (Some(reason) to stop safely).
+#[cold]
+#[inline(never)]
+fn observe_drying(
+    st: &mut State,
+    rec: &Record,
+    truth: [f64; 2],
+    observer: &mut dyn Observer,
+) -> Option<String> {
+    st.tally.observe(rec, truth);
+    let drying = st.tally.drying.as_ref()?;
+    observer.drying(drying.state());
+    for row in &st.tally.drying_rows[st.drying_reported..] {
+        observer.drying_checkpoint(row);
+    }
+    st.drying_reported = st.tally.drying_rows.len();
+    st.guard.forecast_stop(drying.state().early_s())
 }
 
 impl From<&Checkpoint> for CheckpointRow {
