@@ -95,6 +95,43 @@ fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
         early <= crossed && crossed <= late,
         "band {early:.0}…{late:.0} s misses {crossed:.0} s"
     );
+    // Every forecast made before the crossing has it in its band, the first ones too (while
+    // a line fits the short trend as well as an exponential, the band spans both laws).
+    let mut forecasts = 0;
+    for row in rows {
+        let t = row["t_h"].as_f64().unwrap() * 3600.0;
+        let (Some(early), Some(late)) = (
+            row["forecast_early_s"].as_f64(),
+            row["forecast_late_s"].as_f64(),
+        ) else {
+            continue;
+        };
+        if t < crossed {
+            forecasts += 1;
+            assert!(
+                t + early <= crossed && crossed <= t + late,
+                "made at {t:.0} s: band {:.0}…{:.0} s misses {crossed:.0} s",
+                t + early,
+                t + late
+            );
+        }
+    }
+    assert!(forecasts >= 3, "{forecasts} forecasts before the crossing");
+
+    // report draws it: the observer against the truth, the forecast against the crossing.
+    let figs = dir.path("figs");
+    run_ok(ppybench().arg("report").arg(&log).arg("--out").arg(&figs));
+    let svg = std::fs::read_to_string(figs.join("run_drying.svg")).unwrap();
+    for want in [
+        "D/D0 (observer)",
+        "true D/D0 (simulator)",
+        "true C_m/C_m0 (simulator)",
+        "forecast, made at t",
+        "first |V| &gt; 1.5 V in the log",
+    ] {
+        assert!(svg.contains(want), "run_drying.svg has no {want:?}");
+    }
+    assert!(figs.join("run_drying.png").exists());
 
     // Replay: the same observer figures from the logged θ̂ (the log holds no truth).
     let replayed = dir.path("replay.json");

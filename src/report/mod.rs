@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
+use crate::experiment::drying::{DryingState, DryingStatus, Forecast};
 use crate::experiment::log::LogReader;
 use crate::experiment::replay::{log_info, log_profile, Recompute};
 use crate::experiment::summary::Summary;
@@ -36,6 +37,26 @@ pub struct LogDigest {
     pub v_abs: Vec<(f64, f64)>,
     /// (t_h, θ̂) every [`SLOW_STEP_S`], for logs with an estimate.
     pub theta: Vec<(f64, [f64; 4])>,
+    /// The drying observer replayed from the logged θ̂, every [`SLOW_STEP_S`] while it tracks.
+    pub drying: Vec<DryingPoint>,
+    /// The first logged |V| above `guard.v_warn`, h (the moment the forecast is of).
+    pub first_over_warn_h: Option<f64>,
+    /// `guard.v_warn` of the run, V.
+    pub v_warn: f64,
+    /// The simulated trilayer's true (t_h, D/D0, C_m/C_m0) at the checkpoints, from the run's
+    /// own summary in the footer (empty for a serial DAQ's log, or a log without footer).
+    pub truth: Vec<(f64, f64, f64)>,
+}
+
+/// The drying observer at one moment of a replayed log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DryingPoint {
+    pub t_h: f64,
+    pub d_ratio: f64,
+    pub cm_ratio: f64,
+    /// The forecast moment of |V| reaching v_warn and its band's edges, h of plant time
+    /// (None: none forecast within the horizon; late edge None: beyond it).
+    pub forecast_h: Option<(f64, f64, Option<f64>)>,
 }
 
 /// Read a log once and keep what the figures need.
@@ -46,11 +67,13 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
     let info = log_info(&header, &profile, path);
     let h = info.h;
     let label = format!("{} ({})", info.controller, header.profile_name);
+    let v_warn = info.v_warn;
     let mut re = Recompute::new(info, &profile)?;
     // Keep about 4000 points per tracking window whatever the sample rate.
     let keep_every = ((TRACKING_WINDOW_S / h) / 4000.0).ceil().max(1.0) as u64;
     let (mut start, mut end) = (Vec::new(), VecDeque::new());
-    let (mut v_abs, mut theta) = (Vec::new(), Vec::new());
+    let (mut v_abs, mut theta, mut drying) = (Vec::new(), Vec::new(), Vec::new());
+    let mut first_over_warn_h = None;
     let (mut bucket_end, mut bucket_max) = (SLOW_STEP_S, 0.0f64);
     let mut k = 0u64;
     while let Some(rec) = reader.next_record()? {
@@ -70,10 +93,16 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
         }
         k += 1;
         bucket_max = bucket_max.max(rec.v_V.abs());
+        if first_over_warn_h.is_none() && rec.v_V.abs() > v_warn {
+            first_over_warn_h = Some(rec.t_s / 3600.0);
+        }
         if rec.t_s + 0.5 * h >= bucket_end {
             v_abs.push((bucket_end / 3600.0, bucket_max));
             if rec.theta[0].is_finite() {
                 theta.push((rec.t_s / 3600.0, rec.theta));
+            }
+            if let Some(p) = re.drying().and_then(|o| drying_point(o.state())) {
+                drying.push(p);
             }
             bucket_max = 0.0;
             bucket_end += SLOW_STEP_S;
@@ -83,6 +112,18 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
         eprintln!("ppybench: {}: {w}", path.display());
     }
     let summary = re.finish(&reader, 0.0);
+    let truth = crate::experiment::replay::footer_summary(&reader)
+        .and_then(|own| own.observer)
+        .map(|o| {
+            o.checkpoints
+                .iter()
+                .filter_map(|r| match (r.true_d_ratio, r.true_cm_ratio) {
+                    (Some(d), Some(c)) if d.is_finite() && c.is_finite() => Some((r.t_h, d, c)),
+                    _ => None,
+                })
+                .collect()
+        })
+        .unwrap_or_default();
     Ok(LogDigest {
         path: path.to_path_buf(),
         label,
@@ -91,6 +132,36 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
         end,
         v_abs,
         theta,
+        drying,
+        first_over_warn_h,
+        v_warn,
+        truth,
+    })
+}
+
+/// The observer's figures while it tracks (None before, or when it cannot).
+fn drying_point(s: &DryingState) -> Option<DryingPoint> {
+    if !matches!(s.status, DryingStatus::Tracking) {
+        return None;
+    }
+    let t_h = s.t_s / 3600.0;
+    let forecast_h = match s.forecast {
+        Forecast::In {
+            in_s,
+            early_s,
+            late_s,
+        } => Some((
+            t_h + in_s / 3600.0,
+            t_h + early_s / 3600.0,
+            late_s.is_finite().then(|| t_h + late_s / 3600.0),
+        )),
+        _ => None,
+    };
+    Some(DryingPoint {
+        t_h,
+        d_ratio: s.d_ratio,
+        cm_ratio: s.cm_ratio,
+        forecast_h,
     })
 }
 
@@ -237,6 +308,86 @@ fn poles_zero_figure(d: &LogDigest) -> Figure {
     }
 }
 
+/// The drying observer over the run (`{stem}_drying`): D̂/D0 and Ĉ_m/C_m0 replayed from the
+/// logged θ̂ against the simulated trilayer's truth (its values at the checkpoints, from the
+/// run's own summary; a serial DAQ's log has none), and the forecast of the first |V| above
+/// v_warn with its band, as made over the run, against the moment the log shows it.
+fn drying_figure(d: &LogDigest) -> Figure {
+    let ratios = |f: fn(&DryingPoint) -> f64| d.drying.iter().map(|p| (p.t_h, f(p))).collect();
+    let mut ratio_series = vec![
+        Series::line("D/D0 (observer)", 0, ratios(|p| p.d_ratio)),
+        Series::line("C_m/C_m0 (observer)", 1, ratios(|p| p.cm_ratio)),
+    ];
+    if !d.truth.is_empty() {
+        let true_d = d.truth.iter().map(|&(t, x, _)| (t, x)).collect();
+        let true_cm = d.truth.iter().map(|&(t, _, x)| (t, x)).collect();
+        ratio_series.push(
+            Series::line("true D/D0 (simulator)", 0, true_d)
+                .with_markers()
+                .dashed(),
+        );
+        ratio_series.push(
+            Series::line("true C_m/C_m0 (simulator)", 1, true_cm)
+                .with_markers()
+                .dashed(),
+        );
+    }
+    let forecasts: Vec<(f64, (f64, f64, Option<f64>))> = d
+        .drying
+        .iter()
+        .filter_map(|p| p.forecast_h.map(|f| (p.t_h, f)))
+        .collect();
+    let mut forecast_series = vec![Series::line(
+        "forecast, made at t",
+        0,
+        forecasts.iter().map(|&(t, (at, _, _))| (t, at)).collect(),
+    )
+    .with_band(
+        forecasts
+            .iter()
+            .map(|&(t, (at, early, late))| (t, early, late.unwrap_or(at)))
+            .collect(),
+    )];
+    if let (Some(at), Some(first), Some(last)) =
+        (d.first_over_warn_h, forecasts.first(), forecasts.last())
+    {
+        forecast_series.push(
+            Series::line(
+                format!("first |V| > {} V in the log", d.v_warn),
+                1,
+                vec![(first.0, at), (last.0, at)],
+            )
+            .dashed(),
+        );
+    }
+    Figure {
+        title: format!("Drying observer: {}", d.label),
+        size: (1000, 800),
+        panels: vec![
+            Panel {
+                title: "the actuator's state from the estimates (eq. 16 fitted at the reference's frequencies)"
+                    .into(),
+                x_label: "t [h:mm]".into(),
+                x_time: TimeAxis::Hours,
+                y_label: "ratio to t = 0".into(),
+                series: ratio_series,
+                ..Panel::default()
+            },
+            Panel {
+                title: format!(
+                    "when the reference will need more than {} V (band: early to late edge)",
+                    d.v_warn
+                ),
+                x_label: "forecast made at t [h:mm]".into(),
+                x_time: TimeAxis::Hours,
+                y_label: "forecast moment [h]".into(),
+                series: forecast_series,
+                ..Panel::default()
+            },
+        ],
+    }
+}
+
 /// Runs whose labels coincide (one profile and controller) get their seed in the legend when
 /// the seeds differ, their file name otherwise.
 fn tell_apart(digests: &mut [LogDigest]) {
@@ -279,6 +430,10 @@ pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
         // Only the adaptive controller's estimate moves; a fixed θ is a flat line.
         if !d.theta.is_empty() && d.summary.controller == "adaptive" {
             out.extend(poles_zero_figure(d).save(dir, &format!("{s}_poles_zero"))?);
+        }
+        // Once the observer has tracked (an adaptive run past observer.settle_s).
+        if !d.drying.is_empty() {
+            out.extend(drying_figure(d).save(dir, &format!("{s}_drying"))?);
         }
     }
     out.extend(metrics_figure(&digests).save(dir, "errors")?);

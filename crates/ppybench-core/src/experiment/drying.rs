@@ -244,22 +244,35 @@ impl DryingState {
         }
     }
 
-    /// The forecast in words: `1.5 V in 2 h 14 min ± 12 min`, `1.5 V not within 24 h`.
+    /// The forecast in words: `1.5 V in 2 h 14 min ± 12 min`, a lopsided band as
+    /// `1.5 V in 3 h 40 min (2 h 5 min to 3 h 52 min)`, `1.5 V needed now`,
+    /// `1.5 V not within 24 h`.
     pub fn forecast_text(&self, v_warn: f64) -> String {
         match self.forecast {
             Forecast::Unknown => format!("{v_warn} V: forecast not yet"),
             Forecast::Beyond(s) => format!("{v_warn} V not within {}", hours_minutes(s)),
+            Forecast::In { in_s, .. } if in_s <= 0.0 => format!("{v_warn} V needed now"),
             Forecast::In {
                 in_s,
                 early_s,
                 late_s,
             } => {
-                if late_s.is_finite() {
-                    let spread = (late_s - in_s).max(in_s - early_s);
+                let (before, after) = (in_s - early_s, late_s - in_s);
+                // Within a minute or a factor 1.5 of each other: one ± says it.
+                let even =
+                    (before - after).abs() <= 60.0 || before.max(after) <= 1.5 * before.min(after);
+                if late_s.is_finite() && even {
                     format!(
                         "{v_warn} V in {} ± {}",
                         hours_minutes(in_s),
-                        hours_minutes(spread)
+                        hours_minutes(before.max(after))
+                    )
+                } else if late_s.is_finite() {
+                    format!(
+                        "{v_warn} V in {} ({} to {})",
+                        hours_minutes(in_s),
+                        hours_minutes(early_s),
+                        hours_minutes(late_s)
                     )
                 } else {
                     format!(
@@ -284,7 +297,9 @@ impl DryingState {
             return full;
         }
         match self.forecast {
-            Forecast::In { in_s, .. } => format!("{v_warn} V in {}", hours_minutes(in_s)),
+            Forecast::In { in_s, .. } if in_s > 0.0 => {
+                format!("{v_warn} V in {}", hours_minutes(in_s))
+            }
             _ => full,
         }
     }
@@ -388,10 +403,27 @@ struct Trend {
     line: Line,
 }
 
-impl Trend {
-    /// Both laws fitted over the window; the one with the smaller squared error in x itself.
-    /// `column`: 1 for D, 2 for C_m (ln x there, x two columns on).
-    fn fit(points: &VecDeque<TrendPoint>, column: usize, inflate: f64) -> Trend {
+/// The other law stays in the forecast's band until the trend window is full and its squared
+/// error is this many times the better one's. Over a short trend a line and an exponential
+/// fit a drying actuator alike — and the estimator's settling can make the line fit better
+/// by far (batch two from 0.18 h to 0.5 h: the line's crossing at 2.1–2.4 h with a band
+/// that missed the log's 4.265 h at every one of 20 forecasts, the squared errors more than 4
+/// apart) — so neither law is ruled out on a part of the window.
+const LAW_DECISIVE: f64 = 4.0;
+
+/// Both laws' trends of one parameter: the better fit, and the other while it is not ruled
+/// out ([`LAW_DECISIVE`]).
+#[derive(Debug, Clone, Copy)]
+struct Trends {
+    best: Trend,
+    other: Option<Trend>,
+}
+
+impl Trends {
+    /// Both laws fitted over the window, ranked by the squared error in x itself.
+    /// `column`: 1 for D, 2 for C_m (ln x there, x two columns on); `full`: the points span
+    /// the whole trend window.
+    fn fit(points: &VecDeque<TrendPoint>, column: usize, inflate: f64, full: bool) -> Trends {
         let exp = Line::fit(points, |p| p[column], inflate);
         let lin = Line::fit(points, |p| p[column + 2], inflate);
         let rss_exp: f64 = points
@@ -402,19 +434,33 @@ impl Trend {
             .iter()
             .map(|p| (p[column + 2] - lin.at(p[0])).powi(2))
             .sum();
-        if rss_lin < rss_exp {
-            Trend {
-                law: TrendLaw::Linear,
-                line: lin,
-            }
+        let lin = Trend {
+            law: TrendLaw::Linear,
+            line: lin,
+        };
+        let exp = Trend {
+            law: TrendLaw::Exponential,
+            line: exp,
+        };
+        let (best, other, ratio) = if rss_lin < rss_exp {
+            (lin, exp, rss_exp / rss_lin)
         } else {
-            Trend {
-                law: TrendLaw::Exponential,
-                line: exp,
-            }
+            (exp, lin, rss_lin / rss_exp)
+        };
+        Trends {
+            best,
+            // (NaN, 0/0 for a perfect fit of both: not ruled out.)
+            other: (!(full && ratio >= LAW_DECISIVE)).then_some(other),
         }
     }
 
+    /// The best trend, then the other while it is in play.
+    fn each(&self) -> impl Iterator<Item = Trend> + '_ {
+        std::iter::once(self.best).chain(self.other)
+    }
+}
+
+impl Trend {
     /// The parameter at t, `sigmas` standard deviations off the fit (NaN when a linear law
     /// has run through zero).
     fn at(&self, t: f64, sigmas: f64) -> f64 {
@@ -744,8 +790,11 @@ impl DryingObserver {
         // Neighbouring points share the smoothing's memory: count about one independent
         // point per two time constants.
         let inflate = (2.0 * self.cfg.smoothing_s / self.trend_every).max(1.0);
-        let d = Trend::fit(&self.trend, 1, inflate);
-        let cm = Trend::fit(&self.trend, 2, inflate);
+        // (A point every trend step: full once the span is within a step of the window.)
+        let full = span + self.trend_every >= self.cfg.trend_window_s;
+        let d_fits = Trends::fit(&self.trend, 1, inflate, full);
+        let cm_fits = Trends::fit(&self.trend, 2, inflate, full);
+        let (d, cm) = (d_fits.best, cm_fits.best);
         let r = self.state.r;
         let st = &mut self.state;
         st.d_law = Some(d.law);
@@ -759,21 +808,33 @@ impl DryingObserver {
         // Lower D and C_m need more voltage: the early edge of the band is both trends
         // z σ low and off by the systematic error, the late edge both high.
         let lag = self.lag_s;
-        let needed = |sig: f64, dt: f64| {
+        let needed = |d: &Trend, cm: &Trend, sig: f64, dt: f64| {
             // The trend is of the smoothed values, which trail the actuator by the lag.
             let tt = t + dt + lag;
             // (signum of 0.0 is 1: the central forecast takes no systematic shift.)
             let k = 1.0 + sys * if sig == 0.0 { 0.0 } else { sig.signum() };
             self.v_needed(k * d.at(tt, sig), k * cm.at(tt, sig), r)
         };
-        let crossing = |sig: f64| first_crossing(|dt| needed(sig, dt) - self.v_warn, horizon);
-        let forecast = match crossing(0.0) {
+        let crossing = |d: &Trend, cm: &Trend, sig: f64| {
+            first_crossing(|dt| needed(d, cm, sig, dt) - self.v_warn, horizon)
+        };
+        let forecast = match crossing(&d, &cm, 0.0) {
             None => Forecast::Beyond(horizon),
-            Some(in_s) => Forecast::In {
-                in_s,
-                early_s: crossing(-z).unwrap_or(0.0).min(in_s),
-                late_s: crossing(z).unwrap_or(f64::INFINITY).max(in_s),
-            },
+            Some(in_s) => {
+                // The band's edges over every law not ruled out.
+                let (mut early_s, mut late_s) = (in_s, in_s);
+                for dl in d_fits.each() {
+                    for cl in cm_fits.each() {
+                        early_s = early_s.min(crossing(&dl, &cl, -z).unwrap_or(0.0));
+                        late_s = late_s.max(crossing(&dl, &cl, z).unwrap_or(f64::INFINITY));
+                    }
+                }
+                Forecast::In {
+                    in_s,
+                    early_s,
+                    late_s,
+                }
+            }
         };
         self.state.forecast = forecast;
     }
@@ -924,4 +985,65 @@ pub struct ObserverSummary {
     pub v_warn: f64,
     pub checkpoints: Vec<ObserverRow>,
     pub at_end: ObserverRow,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Trend points of D(t) = e^{−rate·t} (C_m constant) every `step` s over `span` s, with a
+    /// deterministic ±`wobble` relative ripple (the smoothed estimate's scatter).
+    fn points(rate: f64, span: f64, step: f64, wobble: f64) -> VecDeque<TrendPoint> {
+        (0..=(span / step) as usize)
+            .map(|i| {
+                let t = i as f64 * step;
+                let d = (-rate * t).exp() * (1.0 + wobble * (1.7 * i as f64).sin());
+                [t, d.ln(), 0.0, d, 1.0]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_short_trend_keeps_both_laws_and_a_long_one_only_the_exponential() {
+        // Batch two's drying (−40 %/h) seen over its first 5 minutes: a line fits as well.
+        let rate = 0.4 / 3600.0;
+        let short = Trends::fit(&points(rate, 300.0, 10.0, 2e-4), 1, 1.0, true);
+        assert!(short.other.is_some(), "the line was ruled out over 5 min");
+        assert_eq!(short.each().count(), 2);
+        // Over two hours the curvature shows: the line is ruled out.
+        let long = Trends::fit(&points(rate, 7200.0, 10.0, 2e-4), 1, 1.0, true);
+        // …but not on a part of the window, however well the exponential fits.
+        let part = Trends::fit(&points(rate, 7200.0, 10.0, 2e-4), 1, 1.0, false);
+        assert!(part.other.is_some());
+        assert_eq!(long.best.law, TrendLaw::Exponential);
+        assert!(long.other.is_none(), "the line still in play over 2 h");
+        assert!((long.best.rate_per_h(7200.0) + 0.4).abs() < 1e-3);
+    }
+
+    #[test]
+    fn forecast_text_says_a_lopsided_band_and_a_crossing_already_reached() {
+        let mut s = DryingState::new(DryingStatus::Tracking);
+        s.forecast = Forecast::In {
+            in_s: 8040.0,
+            early_s: 7500.0,
+            late_s: 8580.0,
+        };
+        assert_eq!(s.forecast_text(1.5), "1.5 V in 2 h 14 min ± 9 min");
+        s.forecast = Forecast::In {
+            in_s: 13500.0,
+            early_s: 6100.0,
+            late_s: 14300.0,
+        };
+        assert_eq!(
+            s.forecast_text(1.5),
+            "1.5 V in 3 h 45 min (1 h 42 min to 3 h 58 min)"
+        );
+        s.forecast = Forecast::In {
+            in_s: 0.0,
+            early_s: 0.0,
+            late_s: 0.0,
+        };
+        assert_eq!(s.forecast_text(1.5), "1.5 V needed now");
+        assert_eq!(s.forecast_line(1.5, 10), "1.5 V needed now");
+    }
 }
