@@ -54,9 +54,17 @@ pub struct DryingPoint {
     pub t_h: f64,
     pub d_ratio: f64,
     pub cm_ratio: f64,
-    /// The forecast moment of |V| reaching v_warn and its band's edges, h of plant time
-    /// (None: none forecast within the horizon; late edge None: beyond it).
-    pub forecast_h: Option<(f64, f64, Option<f64>)>,
+    /// The forecast (None: none within the horizon).
+    pub forecast_h: Option<ForecastMoment>,
+}
+
+/// The moment a forecast puts |V| reaching v_warn at, and its band's edges, h of plant time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForecastMoment {
+    pub at: f64,
+    pub early: f64,
+    /// None: beyond the forecast's horizon.
+    pub late: Option<f64>,
 }
 
 /// Read a log once and keep what the figures need.
@@ -150,11 +158,11 @@ fn drying_point(s: &DryingState) -> Option<DryingPoint> {
             in_s,
             early_s,
             late_s,
-        } => Some((
-            t_h + in_s / 3600.0,
-            t_h + early_s / 3600.0,
-            late_s.is_finite().then(|| t_h + late_s / 3600.0),
-        )),
+        } => Some(ForecastMoment {
+            at: t_h + in_s / 3600.0,
+            early: t_h + early_s / 3600.0,
+            late: late_s.is_finite().then(|| t_h + late_s / 3600.0),
+        }),
         _ => None,
     };
     Some(DryingPoint {
@@ -332,7 +340,7 @@ fn drying_figure(d: &LogDigest) -> Figure {
                 .dashed(),
         );
     }
-    let forecasts: Vec<(f64, (f64, f64, Option<f64>))> = d
+    let forecasts: Vec<(f64, ForecastMoment)> = d
         .drying
         .iter()
         .filter_map(|p| p.forecast_h.map(|f| (p.t_h, f)))
@@ -340,12 +348,12 @@ fn drying_figure(d: &LogDigest) -> Figure {
     let mut forecast_series = vec![Series::line(
         "forecast, made at t",
         0,
-        forecasts.iter().map(|&(t, (at, _, _))| (t, at)).collect(),
+        forecasts.iter().map(|&(t, f)| (t, f.at)).collect(),
     )
     .with_band(
         forecasts
             .iter()
-            .map(|&(t, (at, early, late))| (t, early, late.unwrap_or(at)))
+            .map(|&(t, f)| (t, f.early, f.late.unwrap_or(f.at)))
             .collect(),
     )];
     if let (Some(at), Some(first), Some(last)) =
