@@ -1,9 +1,10 @@
 //! The CSV log: round trip, header and footer, the pandas-readable shape, crashes (SIGKILL,
 //! a cut-off last line), bad files, and metrics that replay bit for bit.
 
-use std::io::{BufRead, BufReader, Write};
+mod common;
+
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use chrono::{DateTime, TimeZone, Utc};
@@ -419,46 +420,16 @@ fn child_writer_role() {
 fn a_sigkilled_writer_leaves_complete_rows_that_all_parse() {
     let dir = TempDir::new("sigkill");
     let path = dir.path("killed.csv");
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "child_writer_role",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env(CHILD_ENV, &path)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let stdout = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let reader_thread = std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Some(n) = line.strip_prefix("pushed ") {
-                let _ = tx.send((Instant::now(), n.trim().parse::<u64>().unwrap()));
-            }
-        }
-    });
-    // Wait for the child's first rows, then let it run ~1.5 s.
-    let first = rx
-        .recv_timeout(Duration::from_secs(30))
-        .expect("child started");
-    std::thread::sleep(Duration::from_millis(1500));
-    let killed_at = Instant::now();
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
-    reader_thread.join().unwrap();
-    let reports: Vec<(Instant, u64)> = std::iter::once(first).chain(rx.try_iter()).collect();
-    let last_pushed = reports.last().unwrap().1;
-    // Rows the child had pushed 0.5 s before the kill: the writer hands over every 50 ms and
-    // writes every 100 ms, so these must be in the file.
-    let surely_written = reports
-        .iter()
-        .filter(|(t, _)| killed_at.duration_since(*t) >= Duration::from_millis(500))
-        .map(|r| r.1)
-        .max()
-        .unwrap_or(0);
+    // Let it run ~1.5 s after its first rows.
+    let common::Killed {
+        last_pushed,
+        surely_written,
+    } = common::kill_writer_child(
+        "child_writer_role",
+        CHILD_ENV,
+        &path,
+        Duration::from_millis(1500),
+    );
 
     let (reader, back) = read_all(&path, false).expect("every complete row parses");
     assert!(reader.footer().is_none());

@@ -4,9 +4,9 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use chrono::{TimeZone, Utc};
@@ -292,43 +292,13 @@ fn child_zstd_writer_role() {
 fn a_sigkilled_zstd_writer_leaves_frames_that_decode() {
     let dir = Scratch::new("zst-sigkill");
     let path = dir.path("killed.csv.zst");
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "child_zstd_writer_role",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env(CHILD_ENV, &path)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let stdout = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let lines = std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Some(n) = line.strip_prefix("pushed ") {
-                let _ = tx.send((Instant::now(), n.trim().parse::<u64>().unwrap()));
-            }
-        }
-    });
-    let first = rx
-        .recv_timeout(Duration::from_secs(30))
-        .expect("child started");
     // Past two frame ends (one a second).
-    std::thread::sleep(Duration::from_millis(2500));
-    let killed_at = Instant::now();
-    child.kill().unwrap();
-    child.wait().unwrap();
-    lines.join().unwrap();
-    let reports: Vec<(Instant, u64)> = std::iter::once(first).chain(rx.try_iter()).collect();
-    let surely_written = reports
-        .iter()
-        .filter(|(t, _)| killed_at.duration_since(*t) >= Duration::from_millis(500))
-        .map(|r| r.1)
-        .max()
-        .unwrap_or(0);
+    let common::Killed { surely_written, .. } = common::kill_writer_child(
+        "child_zstd_writer_role",
+        CHILD_ENV,
+        &path,
+        Duration::from_millis(2500),
+    );
     assert!(surely_written >= 20_000, "{surely_written}");
 
     let (r, rows) = read_all(&path).expect("every complete row parses");

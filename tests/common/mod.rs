@@ -169,3 +169,59 @@ pub fn bounds(range: &str) -> Option<(f64, f64, &str)> {
     let (lo, hi) = span.split_once(" … ")?;
     Some((lo.parse().ok()?, hi.parse().ok()?, span))
 }
+
+/// What a writer child had done when [`kill_writer_child`] killed it.
+pub struct Killed {
+    /// Rows the child had pushed at its last report.
+    pub last_pushed: u64,
+    /// Rows it had pushed at least 0.5 s before the kill: the writer hands over every 50 ms
+    /// and writes every 100 ms, so these must be in the file.
+    pub surely_written: u64,
+}
+
+/// Run this test binary's `role` test as a child writing to `path` (given in `env`), which
+/// prints `pushed N` as it goes; SIGKILL it `run_for` after its first report.
+pub fn kill_writer_child(
+    role: &str,
+    env: &str,
+    path: &std::path::Path,
+    run_for: std::time::Duration,
+) -> Killed {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", role, "--nocapture", "--test-threads=1"])
+        .env(env, path)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let lines = std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(n) = line.strip_prefix("pushed ") {
+                let _ = tx.send((Instant::now(), n.trim().parse::<u64>().unwrap()));
+            }
+        }
+    });
+    let first = rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("child started");
+    std::thread::sleep(run_for);
+    let killed_at = Instant::now();
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    lines.join().unwrap();
+    let reports: Vec<(Instant, u64)> = std::iter::once(first).chain(rx.try_iter()).collect();
+    Killed {
+        last_pushed: reports.last().unwrap().1,
+        surely_written: reports
+            .iter()
+            .filter(|(t, _)| killed_at.duration_since(*t) >= Duration::from_millis(500))
+            .map(|r| r.1)
+            .max()
+            .unwrap_or(0),
+    }
+}
