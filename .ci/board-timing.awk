@@ -3,13 +3,16 @@
 # to instructions by the boot line's loops (their slope, and the measurement's own cost);
 # instructions to Cortex-M4 cycles at 1, 1.5 and 3 cycles an instruction. The ISR at 1 kHz is
 # the last stats line's (the 1 kHz run); the rest is the worst of all stats lines (the
-# conformance checks send every frame type, bad ones too, and stream at 5 ms).
+# conformance checks send every frame type, bad ones too, and stream at 5 ms). Exits 1 if a
+# 1 kHz period does not fit the budget at 3 cycles an instruction, if SysTick does not count
+# instructions, or if the firmware counted a span it measured wrong (span_faults, span.h).
 #   awk -v budget=168000 -f .ci/board-timing.awk measure.log
 function fail(why) {
     print ".ci/board: " why > "/dev/stderr"
     failed = 1
     exit 1
 }
+{ sub(/\r$/, "") } # the debug port's lines end in CR LF
 /^cycle calibration:/ {
     for (i = 1; i <= NF; i++) {
         if ($i ~ /^instructions=/) {
@@ -24,6 +27,7 @@ function fail(why) {
         v[kv[1]] = kv[2]
     }
     isr1k = v["isr_max"]
+    faults = ("span_faults" in v) ? v["span_faults"] : "missing"
     if (v["isr_max"] + 0 > isr) isr = v["isr_max"] + 0
     if (v["sample_max"] + 0 > smp) smp = v["sample_max"] + 0
     lines++
@@ -41,12 +45,16 @@ function ins(x) {
 }
 function row(what, x,   i) {
     i = ins(x)
-    printf "   %-30s %7d %9d %9d %9d  %5.2f %%\n", what, i + 0.5, i + 0.5, 1.5 * i + 0.5,
-        3 * i + 0.5, 100 * 1.5 * i / budget
+    printf "   %-30s %7.0f %9.0f %9.0f %9.0f  %5.2f %%\n", what, i, i, 1.5 * i, 3 * i,
+        100 * 1.5 * i / budget
 }
 END {
     if (failed) exit 1
     if (n != 3 || lines == 0 || m == 0) fail("no calibration or stats lines on the debug port")
+    # A span whose ends said the sample interrupt took more than all of it (span.h): since
+    # reset, so the last line's count is every one.
+    if (faults == "missing") fail("the stats lines have no span_faults (an older firmware?)")
+    if (faults != "0") fail("span_faults=" faults " on the last stats line (a span measured wrong)")
     slope = (c[3] - c[2]) / 8000
     cost = c[2] - 2000 * slope
     predicted = cost + 200 * slope
@@ -67,7 +75,7 @@ END {
         if (fr[order[k]] > fmax) fmax = fr[order[k]]
     }
     period = ins(isr1k) + ins(smp) + ins(fmax)
-    printf "   one 1 kHz period (ISR + SAMPLE + the longest frame): %d instructions, ", period + 0.5
+    printf "   one 1 kHz period (ISR + SAMPLE + the longest frame): %.0f instructions, ", period
     printf "%.1f %% of %d cycles at CPI 1.5, %.1f %% at CPI 3\n", 100 * 1.5 * period / budget,
         budget, 100 * 3 * period / budget
     if (3 * period > budget) fail("a 1 kHz period does not fit 1 ms at 3 cycles an instruction")

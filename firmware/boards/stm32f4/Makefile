@@ -3,7 +3,8 @@
 #   make TARGET=nucleo-f446re            the Nucleo-F446RE (ST-LINK's 8 MHz clock, USART2 VCP)
 #   make TARGET=stm32f405                an STM32F405 board (HSE_HZ=... for its crystal)
 #   make TARGET=stm32f405 LOOPBACK=1 QEMU=1   the image `.ci/board` boots in QEMU's netduinoplus2
-#   make test                            the host unit tests of ring.c, latch.c, fxplant.c, stage.c
+#   make test                            the host unit tests of ring.c, latch.c, fxplant.c, stage.c,
+#                                        span.c
 #
 # Options (make variables): LOOPBACK=1 puts the fixed-point actuator model in place of the
 # ADC and DAC; QEMU=1 skips the clock tree QEMU does not model; HSE_HZ, HSE_BYPASS, BAUD and
@@ -55,8 +56,8 @@ CFLAGS := $(WARN) $(ARCH) -O2 -g -ffunction-sections -fdata-sections -ffreestand
           -fno-common -fcallgraph-info=su -I. -I$(CORE) $(DEFS)
 LDFLAGS := $(ARCH) -nostartfiles --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/ppydaq.map \
            -L. -T$(LDSCRIPT)
-SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c $(CORE)/ppy_protocol.c
-HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h $(CORE)/ppy_protocol.h
+SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c $(CORE)/ppy_protocol.c
+HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h $(CORE)/ppy_protocol.h
 
 # Entry points for the stack figure; each word of STACK_LEVELS is one interrupt priority
 # (board_init's order), alternatives separated by |; Default_Handler is every fault's.
@@ -89,7 +90,7 @@ flash: $(BUILD)/ppydaq.bin
 HOST_BUILD := $(ROOT)/target/firmware/stm32f4/host
 test:
 	mkdir -p $(HOST_BUILD)
-	$(HOSTCC) $(WARN) -O2 -I. -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c -lm
+	$(HOSTCC) $(WARN) -O2 -I. -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c span.c -lm
 	$(HOST_BUILD)/test_board
 
 FORCE:

@@ -599,9 +599,9 @@ void board_fault_handler(void)
     fail_safe_reset();
 }
 
-uint32_t board_isr_cycles_total(void)
+ppy_span_t board_span_now(void)
 {
-    return isr_cycles_total;
+    return ppy_span_take(board_cycles, &isr_cycles_total);
 }
 
 void board_stats(board_stats_t *out)

@@ -9,6 +9,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "span.h"
+
 #if !defined(BOARD_NUCLEO_F446RE) && !defined(BOARD_STM32F405)
 #error "define BOARD_NUCLEO_F446RE or BOARD_STM32F405 (make TARGET=...)"
 #endif
@@ -118,8 +120,9 @@ uint32_t board_cycles(void);
 int board_cycles_from_dwt(void); /* 1: DWT CYCCNT, 0: SysTick (QEMU models no DWT) */
 /* The counter's difference around a loop of 2n instructions, the two reads included. */
 uint32_t board_cycles_of_loop(uint32_t n);
-/* The sum of every sample interrupt's count (wraps): what it took out of a span of the loop. */
-uint32_t board_isr_cycles_total(void);
+/* The cycle counter and the sum of every sample interrupt's count, as one pair (span.h): an
+ * end of a span of the loop's work, whose net time ppy_span_cycles gives. */
+ppy_span_t board_span_now(void);
 
 /* Counters for the debug port's statistics. */
 typedef struct {

@@ -7,6 +7,7 @@
  */
 #include "board.h"
 #include "ppy_protocol.h"
+#include "span.h"
 #include "stage.h"
 
 #define STRINGIFY_(x) #x
@@ -35,6 +36,9 @@ static ppy_stage_t stage;
 /* The worst case of turning a reading into its SAMPLE frame (the core's tick, the encoding,
  * the frame into the TX ring), since the last stats line, without the sample interrupt. */
 static uint32_t sample_max_cycles, samples_sent, samples_unsent;
+/* Spans whose ends said the interrupts took more than the span (span.h): none, unless the
+ * cycle counter went backwards. Since reset. */
+static uint32_t span_faults;
 
 /* The worst case, in cycles, of handling one received frame (its delimiter: decode, CRC, the
  * core's action, the answer into the TX ring), by type since the last stats line; index 0 is
@@ -132,6 +136,8 @@ static void log_stats(void)
     p = put_u32(p, s.tx_dropped);
     p = put_str(p, " adc_faults=");
     p = put_u32(p, s.adc_faults);
+    p = put_str(p, " span_faults=");
+    p = put_u32(p, span_faults);
     p = put_str(p, "\r\n");
     *p = '\0';
     board_debug(line);
@@ -184,7 +190,7 @@ static int send(const ppy_frame_t *f)
  * ppy_device_rx_byte spelled out, to know the frame's type for its timing). */
 static void on_byte(uint8_t byte, const char **stop_why)
 {
-    uint32_t c0 = board_cycles(), isr0 = board_isr_cycles_total(), c;
+    ppy_span_t s0 = board_span_now();
     ppy_frame_t in, out;
     int r = ppy_rx_push(&rx, byte, &in), answer = 0;
     unsigned kind = 0;
@@ -202,8 +208,7 @@ static void on_byte(uint8_t byte, const char **stop_why)
     if (answer) {
         (void)send(&out);
     }
-    c = (board_cycles() - c0) - (board_isr_cycles_total() - isr0);
-    frame_max_cycles[kind] = c > frame_max_cycles[kind] ? c : frame_max_cycles[kind];
+    ppy_span_max(&frame_max_cycles[kind], ppy_span_cycles(s0, board_span_now(), &span_faults));
     if (answer && out.type == PPY_ACK && out.u.ack_of == PPY_STOP) {
         *stop_why = "stopped by STOP";
     } else if (answer && out.type == PPY_ID) {
@@ -253,7 +258,7 @@ int main(void)
         }
 
         while (board_take_sample(&t_us, &y, &over, &missed)) {
-            uint32_t c0 = board_cycles(), isr0 = board_isr_cycles_total(), c;
+            ppy_span_t s0 = board_span_now();
             uint32_t period = ppy_device_period_us(&dev);
             /* Readings the latch could not keep still take their sequence numbers (the host
              * sees the gap); their frames are not sent. */
@@ -277,8 +282,7 @@ int main(void)
                     stop_why = "stopped by the watchdog: 1 s without SET_VOLTAGE";
                 }
             }
-            c = (board_cycles() - c0) - (board_isr_cycles_total() - isr0);
-            sample_max_cycles = c > sample_max_cycles ? c : sample_max_cycles;
+            ppy_span_max(&sample_max_cycles, ppy_span_cycles(s0, board_span_now(), &span_faults));
         }
 
         if (ppy_device_service(&dev, board_micros(), &out)) {

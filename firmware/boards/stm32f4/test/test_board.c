@@ -1,12 +1,13 @@
 /*
  * Host unit tests of the STM32F4 port's hardware-independent parts: the ring buffers, the
- * sample-time latch, the fixed-point actuator of the loop-back build and the power stage's
- * enable sequencing.
+ * sample-time latch, the fixed-point actuator of the loop-back build, the power stage's
+ * enable sequencing and the timing statistics' spans.
  *   make -C firmware/boards/stm32f4 test
  */
 #include "fxplant.h"
 #include "latch.h"
 #include "ring.h"
+#include "span.h"
 #include "stage.h"
 
 #include <math.h>
@@ -379,6 +380,117 @@ static void test_stage_after_an_idle_longer_than_the_clock_wraps(void)
     CHECK(ppy_stage_step(&s, now, 1, 0) && s.enabled);
 }
 
+/* ------------------------------------------------------------------ span */
+
+/* A simulated core: the cycle counter, the sample interrupt's running total, and interrupts
+ * that come at chosen reads of the counter, just before it is sampled (so between the read of
+ * the total before it and the counter's value). Each takes isr_len cycles and counts them all
+ * in the total. */
+static uint32_t sim_now;
+static volatile uint32_t sim_isr_total;
+static unsigned sim_reads, sim_isr_at_read[4], sim_isrs;
+static uint32_t sim_isr_len;
+
+static void sim_reset(uint32_t now, uint32_t isr_total, uint32_t isr_len)
+{
+    sim_now = now;
+    sim_isr_total = isr_total;
+    sim_reads = 0;
+    sim_isrs = 0;
+    sim_isr_len = isr_len;
+}
+
+static void sim_interrupt(void)
+{
+    sim_now += sim_isr_len;
+    sim_isr_total += sim_isr_len;
+}
+
+static uint32_t sim_cycles(void)
+{
+    unsigned i;
+    sim_reads++;
+    for (i = 0; i < sim_isrs; i++) {
+        if (sim_isr_at_read[i] == sim_reads) {
+            sim_interrupt();
+        }
+    }
+    return sim_now;
+}
+
+static void sim_work(uint32_t cycles)
+{
+    sim_now += cycles;
+}
+
+static void test_span_an_interrupt_between_the_end_reads_is_not_subtracted(void)
+{
+    /* The timing table's 2^31 - 1: a SET_VOLTAGE of 861 counts, and the 1 kHz sample interrupt
+     * (1475 counts) between the two reads of the span's end. */
+    ppy_span_t a, b;
+    uint32_t faults = 0, naive;
+    sim_reset(5000u, 70000u, 1475u);
+    sim_isrs = 1;
+    sim_isr_at_read[0] = 2; /* the end's first counter read */
+    a = ppy_span_take(sim_cycles, &sim_isr_total);
+    sim_work(861u);
+    b = ppy_span_take(sim_cycles, &sim_isr_total);
+    CHECK(ppy_span_cycles(a, b, &faults) == 861u && faults == 0);
+    CHECK(sim_reads == 3); /* the end was read again, once */
+    CHECK(b.cycles == 5000u + 861u + 1475u && b.isr == 70000u + 1475u);
+    /* The old order (the counter, then the total, no re-read) read that end as (5861, 71475):
+     * the stats line's SET_VOLTAGE=4294966682 with isr_max=1475. */
+    naive = (5861u - a.cycles) - (71475u - a.isr);
+    CHECK(naive == 4294966682u);
+}
+
+static void test_span_an_interrupt_between_the_start_reads_is_not_counted(void)
+{
+    ppy_span_t a, b;
+    uint32_t faults = 0;
+    sim_reset(100u, 0u, 2000u);
+    sim_isrs = 1;
+    sim_isr_at_read[0] = 1;
+    a = ppy_span_take(sim_cycles, &sim_isr_total);
+    sim_work(700u);
+    b = ppy_span_take(sim_cycles, &sim_isr_total);
+    CHECK(ppy_span_cycles(a, b, &faults) == 700u && faults == 0);
+    CHECK(a.cycles == 2100u && a.isr == 2000u);
+}
+
+static void test_span_interrupts_inside_and_the_counters_wrap(void)
+{
+    /* Work of 0x300 cycles around the counter's wrap, two interrupts of 0x100 inside it (each
+     * at a read the work makes, here simulated as plain interrupts), the total wrapping too. */
+    ppy_span_t a, b;
+    uint32_t faults = 0;
+    sim_reset(0xFFFFFE00u, 0xFFFFFF80u, 0x100u);
+    a = ppy_span_take(sim_cycles, &sim_isr_total);
+    sim_work(0x100u);
+    sim_interrupt();
+    sim_work(0x100u);
+    sim_interrupt();
+    sim_work(0x100u);
+    b = ppy_span_take(sim_cycles, &sim_isr_total);
+    CHECK(b.cycles < a.cycles && b.isr < a.isr); /* both wrapped */
+    CHECK(ppy_span_cycles(a, b, &faults) == 0x300u && faults == 0);
+}
+
+static void test_span_that_cannot_be_is_zero_and_counted(void)
+{
+    ppy_span_t a = {1000u, 500u}, b = {1100u, 700u};
+    uint32_t faults = 0, max = 0;
+    CHECK(ppy_span_cycles(a, b, &faults) == 0u && faults == 1);
+    CHECK(ppy_span_cycles(a, a, &faults) == 0u && faults == 1); /* an empty span is no fault */
+    b.isr = 600u;
+    CHECK(ppy_span_cycles(a, b, &faults) == 0u && faults == 1); /* all of it the interrupt's */
+    ppy_span_max(&max, 30u);
+    ppy_span_max(&max, 20u);
+    CHECK(max == 30u);
+    ppy_span_max(&max, 4000000000u);
+    CHECK(max == 4000000000u);
+}
+
 int main(void)
 {
     test_ring_sizes();
@@ -398,6 +510,10 @@ int main(void)
     test_stage_stays_on_through_a_quick_restart_and_the_watchdogs_zero();
     test_stage_enable_changes_only_at_zero_volts();
     test_stage_after_an_idle_longer_than_the_clock_wraps();
+    test_span_an_interrupt_between_the_end_reads_is_not_subtracted();
+    test_span_an_interrupt_between_the_start_reads_is_not_counted();
+    test_span_interrupts_inside_and_the_counters_wrap();
+    test_span_that_cannot_be_is_zero_and_counted();
     printf("%d passed, %d failed\n", checks - failures, failures);
     return failures == 0 ? 0 : 1;
 }
