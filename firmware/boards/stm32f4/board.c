@@ -314,6 +314,9 @@ void USART2_IRQHandler(void)
             }
         }
     }
+#ifndef BOARD_QEMU
+    /* (The QEMU build never sets TXEIE: its loop writes DR, start_tx below. Its interrupt is
+     * the received byte's alone, and a CR1 read less a byte counts there.) */
     if ((USART_CR1(USART2_BASE) & USART_CR1_TXEIE) && (sr & USART_SR_TXE)) {
         if (ppy_ring_get(&tx_ring, &byte)) {
             USART_DR(USART2_BASE) = byte;
@@ -321,6 +324,7 @@ void USART2_IRQHandler(void)
             USART_CR1(USART2_BASE) &= ~USART_CR1_TXEIE;
         }
     }
+#endif
 }
 
 void USART1_IRQHandler(void)
@@ -342,12 +346,17 @@ int board_rx(uint8_t *byte)
 
 #ifdef BOARD_QEMU
 /* QEMU 7.2 (Debian 12) raises no USART transmit interrupt, and a DR write there completes at
- * once: the loop, the rings' only consumer in this build, empties them itself. */
+ * once: the loop, the rings' only consumer in this build, empties them itself. TXE is read
+ * once: QEMU's DR write leaves it set, and every read of SR also wakes QEMU's main loop to look
+ * for host input (qemu_chr_fe_accept_input), which with one read a byte was 29 wake-ups for
+ * nothing per SAMPLE frame, each taking the lock the next host byte needs. */
 static void start_tx(uint32_t base, ppy_ring_t *r)
 {
     uint8_t byte;
-    while ((USART_SR(base) & USART_SR_TXE) && ppy_ring_get(r, &byte)) {
-        USART_DR(base) = byte;
+    if (USART_SR(base) & USART_SR_TXE) {
+        while (ppy_ring_get(r, &byte)) {
+            USART_DR(base) = byte;
+        }
     }
 }
 #else

@@ -187,15 +187,23 @@ static int send(const ppy_frame_t *f)
 }
 
 /* One received byte into the core; at a delimiter the frame is handled (this is
- * ppy_device_rx_byte spelled out, to know the frame's type for its timing). */
+ * ppy_device_rx_byte spelled out, to know the frame's type for its timing). Any other byte is
+ * only stored (ppy_rx_push returns 0 for it): nothing to time, and in QEMU each read of the
+ * cycle counter is three accesses to SysTick that hold up the next host byte. */
 static void on_byte(uint8_t byte, const char **stop_why)
 {
-    ppy_span_t s0 = board_span_now();
+    ppy_span_t s0;
     ppy_frame_t in, out;
-    int r = ppy_rx_push(&rx, byte, &in), answer = 0;
+    int r, answer = 0;
     unsigned kind = 0;
+    if (byte != 0u) {
+        (void)ppy_rx_push(&rx, byte, &in);
+        return;
+    }
+    s0 = board_span_now();
+    r = ppy_rx_push(&rx, byte, &in);
     if (r == 0) {
-        return; /* a byte stored, or an empty frame */
+        return; /* an empty frame */
     }
     if (r == 1) {
         answer = ppy_device_on_frame(&dev, board_micros(), &in, &out);
@@ -249,7 +257,7 @@ int main(void)
     log_state("idle 0V, output stage off");
 
     for (;;) {
-        uint32_t t_us, missed;
+        uint32_t t_us, missed, now;
         int32_t y;
         int over;
 
@@ -285,7 +293,9 @@ int main(void)
             ppy_span_max(&sample_max_cycles, ppy_span_cycles(s0, board_span_now(), &span_faults));
         }
 
-        if (ppy_device_service(&dev, board_micros(), &out)) {
+        /* One reading of the clock a turn: in QEMU the loop turns once for each host byte. */
+        now = board_micros();
+        if (ppy_device_service(&dev, now, &out)) {
             (void)send(&out);
             stop_why = "stopped by the watchdog: 1 s without SET_VOLTAGE";
         }
@@ -297,7 +307,7 @@ int main(void)
 
         /* A step changes the enable or the DAC, never both: the enable only ever changes
          * with the DAC at 0 V. */
-        if (ppy_stage_step(&stage, board_micros(), ppy_device_streaming(&dev),
+        if (ppy_stage_step(&stage, now, ppy_device_streaming(&dev),
                            ppy_device_dac_uv(&dev))) {
             board_output_enable(stage.enabled);
             log_state(stage.enabled ? "output stage on at 0V"
