@@ -313,3 +313,56 @@ fn a_run_that_loses_too_many_samples_stops_and_says_so() {
     assert_eq!(s["stop_reason"], "completed");
     assert!(s["dropped_samples"].as_u64().unwrap() > 1000, "{s}");
 }
+
+/// Issue 14 on a serial DAQ: the drying observer runs on the device's θ̂ as on the simulated
+/// trilayer's, without a truth to show (the rows' `true_*` are null, not a number), and replay
+/// of the log gives the live run's rows exactly.
+#[test]
+fn the_drying_observer_runs_on_a_serial_daq_without_a_truth_and_replays_the_same() {
+    let dir = Scratch::new("serial-observer");
+    let link = dir.path("daq");
+    let _emu = emulate(&link, &[]);
+    let (log, sum, again) = (
+        dir.path("run.csv"),
+        dir.path("run.json"),
+        dir.path("again.json"),
+    );
+    run_ok(
+        ppybench()
+            .args(["--batch", "--plant", "serial", "--port"])
+            .arg(&link)
+            .args(["--set", "plant.stall_timeout_s=2", "--duration", "4s"])
+            .args(["--set", "experiment.checkpoint_every_s=0.5"])
+            .args(["--set", "experiment.metric_window_s=0.5"])
+            .args([
+                "--set",
+                "observer.settle_s=1",
+                "--set",
+                "observer.update_every_s=0.1",
+            ])
+            .arg("--log")
+            .arg(&log)
+            .arg("--summary")
+            .arg(&sum),
+    );
+    run_ok(
+        ppybench()
+            .args(["replay", "--batch", "--summary"])
+            .arg(&again)
+            .arg(&log),
+    );
+    let (live, replayed) = (common::json(&sum), common::json(&again));
+    let rows = live["observer"]["checkpoints"].as_array().unwrap();
+    assert!(rows.len() >= 6, "{rows:?}");
+    assert!(
+        rows.iter().any(|r| r["d_ratio"].as_f64().is_some()),
+        "the observer never read D: {rows:?}"
+    );
+    for r in rows {
+        assert!(
+            r["true_d_ratio"].is_null() && r["true_cm_ratio"].is_null(),
+            "{r}"
+        );
+    }
+    assert_eq!(live["observer"], replayed["observer"]);
+}
