@@ -474,6 +474,10 @@ impl Output {
 
     /// The file is whole up to `at` (a row's or a frame's end).
     fn commit(&mut self, at: u64) {
+        // (An empty frame's end, or an empty write: no new boundary.)
+        if at == self.committed {
+            return;
+        }
         if self.boundaries.len() == BOUNDARIES {
             self.boundaries.pop_front();
         }
