@@ -28,6 +28,19 @@ smoothing_s = 20.0
 trend_window_s = 900.0
 "#;
 
+/// An observer row's D̂ and Ĉ_m within 3 % of the simulator's truth (issue 14, item 3).
+fn assert_within_3_percent_of_the_truth(row: &Value) {
+    let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k}: {row}"));
+    let d_err = f("d_ratio") / f("true_d_ratio") - 1.0;
+    let cm_err = f("cm_ratio") / f("true_cm_ratio") - 1.0;
+    assert!(d_err.abs() < 0.03, "D off by {:.2} %: {row}", 100.0 * d_err);
+    assert!(
+        cm_err.abs() < 0.03,
+        "C_m off by {:.2} %: {row}",
+        100.0 * cm_err
+    );
+}
+
 fn rows(summary: &Value) -> &Vec<Value> {
     summary["observer"]["checkpoints"].as_array().unwrap()
 }
@@ -54,16 +67,8 @@ fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
         .iter()
         .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
     {
-        let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k}: {row}"));
         assert_eq!(row["status"], "tracking", "{row}");
-        let d_err = f("d_ratio") / f("true_d_ratio") - 1.0;
-        let cm_err = f("cm_ratio") / f("true_cm_ratio") - 1.0;
-        assert!(d_err.abs() < 0.03, "D off by {:.2} %: {row}", 100.0 * d_err);
-        assert!(
-            cm_err.abs() < 0.03,
-            "C_m off by {:.2} %: {row}",
-            100.0 * cm_err
-        );
+        assert_within_3_percent_of_the_truth(row);
     }
 
     // The first sample whose |V| exceeds 1.5 V, from the log.
@@ -245,14 +250,6 @@ fn on_batch_ones_small_sines_the_hysteresis_does_not_bias_the_observer() {
         .iter()
         .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
     {
-        let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k}: {row}"));
-        let d_err = f("d_ratio") / f("true_d_ratio") - 1.0;
-        let cm_err = f("cm_ratio") / f("true_cm_ratio") - 1.0;
-        assert!(d_err.abs() < 0.03, "D off by {:.2} %: {row}", 100.0 * d_err);
-        assert!(
-            cm_err.abs() < 0.03,
-            "C_m off by {:.2} %: {row}",
-            100.0 * cm_err
-        );
+        assert_within_3_percent_of_the_truth(row);
     }
 }
