@@ -1,5 +1,5 @@
-"""What pandas and polars users do with ppybench's files, checked (run by tests/log_zstd.rs and
-tests/export.rs when pandas is installed; each check that needs another package says so and
+"""What pandas and polars users do with ppybench's files, checked (run by tests/integration/log_zstd.rs and
+tests/integration/export.rs when pandas is installed; each check that needs another package says so and
 is skipped without it).
 
     python3 read_exports.py log RUN.csv.zst RUN.csv

@@ -2,7 +2,7 @@
 //! the resolved profile as TOML (log headers), the same annotated (`ppybench profile show`)
 //! and the key table of `docs/profiles.md`. Defaults are not written here: they come from the
 //! sections' `Default`s ([`key_defaults`]), so the table cannot disagree with them; the
-//! ranges are each section's `validate()`, and `tests/profiles.rs` holds every row's range to
+//! ranges are each section's `validate()`, and `tests/integration/profiles.rs` holds every row's range to
 //! it (accepted at its bounds, refused just outside) and `docs/profiles.md` to this table.
 
 use crate::experiment::Profile;

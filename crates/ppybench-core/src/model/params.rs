@@ -111,7 +111,7 @@ impl Actuator {
 ///
 /// Each key's range (in its comment and `docs/profiles.md`) spans orders of magnitude
 /// around Table I: within them `ppybench model` and the simulated trilayer stay finite
-/// (`tests/properties.rs` draws actuators from the ranges), and model (24) of every such
+/// (`tests/integration/properties.rs` draws actuators from the ranges), and model (24) of every such
 /// actuator lies within [`crate::model::THETA_RANGES`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

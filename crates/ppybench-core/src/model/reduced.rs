@@ -127,7 +127,7 @@ impl ThirdOrder {
 /// lowest, highest, unit. Model (24) of every actuator within the profile's ranges
 /// ([`crate::model::ActuatorConfig`]) lies inside, with a margin of at least ten on each side
 /// (over 20 000 actuators drawn from the ranges: a1 1.2e-7 … 2.5e5, a2 1.3e-16 … 5.5e9, b1
-/// 4e-15 … 1e5, b2 4.9e-22 … 1.2e10; `tests/properties.rs` draws them and checks it); a θ
+/// 4e-15 … 1e5, b2 4.9e-22 … 1.2e10; `tests/integration/properties.rs` draws them and checks it); a θ
 /// outside belongs to no actuator a profile can describe. θ files and identifications are
 /// checked against it.
 pub const THETA_RANGES: [(&str, f64, f64, &str); 4] = [

@@ -1,6 +1,6 @@
 //! `ppybench --batch` end to end: every controller, the log, the summary, --fail-if, signals.
 
-mod common;
+use crate::common;
 
 use common::{assert_has, ppybench, run_ok, stderr, stdout, Scratch};
 use ppybench::experiment::log::LogReader;

@@ -1,6 +1,6 @@
 //! `compare`, `report` and `model --plot` end to end.
 
-mod common;
+use crate::common;
 
 use common::{ppybench, run_ok, stderr, stdout, Scratch};
 

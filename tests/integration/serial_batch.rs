@@ -2,7 +2,7 @@
 //! `ppybench --batch --plant serial` against it — dropped samples flagged and counted, a stall
 //! stopping the run safely with the reason in the log's footer and a non-zero exit.
 
-mod common;
+use crate::common;
 
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};

@@ -3,7 +3,7 @@
 
 use std::f64::consts::PI;
 
-use ppybench::experiment::metrics::{Checkpoint, Metrics};
+use ppybench_core::experiment::metrics::{Checkpoint, Metrics};
 
 const H: f64 = 1e-3;
 

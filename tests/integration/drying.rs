@@ -4,7 +4,7 @@
 //! within minutes, inside its band; replay of the log gives the run's figures; a controller
 //! without an online estimate says the observer is unavailable.
 
-mod common;
+use crate::common;
 
 use common::{json, ppybench, run_ok, Scratch};
 use ppybench::experiment::log::LogReader;

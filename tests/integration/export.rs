@@ -2,7 +2,7 @@
 //! typed columns and key-value metadata, thinning and time ranges, no overwriting without
 //! `--force`; pandas and polars read the files (when installed).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

@@ -4,17 +4,17 @@
 use std::f64::consts::PI;
 
 use nalgebra::{DMatrix, DVector};
-use ppybench::control::adaptive::Adaptive;
-use ppybench::control::estimator::PBound;
-use ppybench::control::filters::{LowPass1, Lti2};
-use ppybench::control::fixed_mf::{FixedMf, ModelFollowingLaw};
-use ppybench::control::identify::{read_theta_file, write_theta_file, Identified, Identifier};
-use ppybench::control::pid::Pid;
-use ppybench::control::{build, BuiltController, ControlInput, Controller};
-use ppybench::control::{ControllerConfig, ControllerKind};
-use ppybench::experiment::profile::Profile;
-use ppybench::model::network::{choose_branches, Network};
-use ppybench::model::Actuator;
+use ppybench_core::control::adaptive::Adaptive;
+use ppybench_core::control::estimator::PBound;
+use ppybench_core::control::filters::{LowPass1, Lti2};
+use ppybench_core::control::fixed_mf::{FixedMf, ModelFollowingLaw};
+use ppybench_core::control::identify::{read_theta_file, write_theta_file, Identified, Identifier};
+use ppybench_core::control::pid::Pid;
+use ppybench_core::control::{build, BuiltController, ControlInput, Controller};
+use ppybench_core::control::{ControllerConfig, ControllerKind};
+use ppybench_core::experiment::profile::Profile;
+use ppybench_core::model::network::{choose_branches, Network};
+use ppybench_core::model::Actuator;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 
@@ -309,7 +309,7 @@ fn adaptive_converges_to_the_true_theta_and_follows_the_model() {
     assert_eq!(ctrl.estimator().trace_caps(), 0);
     // What the TUI shows: the estimated poles and zero are the plant's.
     let est = ctrl.estimate().unwrap();
-    let truth = ppybench::model::SecondOrder::from_theta(TYPICAL);
+    let truth = ppybench_core::model::SecondOrder::from_theta(TYPICAL);
     for (got, want) in est.poles().iter().zip(truth.poles()) {
         assert!((got - want).norm() < 0.01 * want.norm(), "{got} vs {want}");
     }
@@ -643,7 +643,7 @@ fn identify_on(
     noise: &mut dyn FnMut() -> f64,
 ) -> Identified {
     let profile = Profile::default();
-    let input: ppybench::signal::Signal = profile.controller.identify.input.parse().unwrap();
+    let input: ppybench_core::signal::Signal = profile.controller.identify.input.parse().unwrap();
     let mut id = Identifier::new(&profile.controller.estimator, H);
     let mut v_applied = 0.0;
     for k in 0..(seconds / H).round() as u64 {
@@ -659,7 +659,7 @@ fn identify_on(
 fn identification_recovers_theta_and_static_gain() {
     let mut plant = Plant24::new(TYPICAL, H);
     let got = identify_on(&mut plant, 120.0, &mut || 0.0);
-    let truth = ppybench::model::SecondOrder::from_theta(TYPICAL);
+    let truth = ppybench_core::model::SecondOrder::from_theta(TYPICAL);
     eprintln!(
         "identified (noise-free) {got:?}: max rel err {:.2e}",
         rel_err(got.theta, TYPICAL)
@@ -858,7 +858,7 @@ fn behind_the_runners_30_hz_output_filter_the_matched_estimator_still_finds_the_
 
     // Identification from the filtered output, told about the filter.
     let profile = Profile::default();
-    let input: ppybench::signal::Signal = profile.controller.identify.input.parse().unwrap();
+    let input: ppybench_core::signal::Signal = profile.controller.identify.input.parse().unwrap();
     let mut id = Identifier::with_output_filter(&profile.controller.estimator, H, Some(30.0));
     let mut plant = Filtered::new(Plant24::new(TYPICAL, H), 30.0);
     let mut v = 0.0;

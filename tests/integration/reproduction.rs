@@ -1,7 +1,7 @@
 //! The paper's findings (issue 9) on a shortened, faster-drying run: the drying of 4 h squeezed
 //! into 20 min, checkpoints every 150 s (the "30 min" of the full run) over T = 30 s.
 
-mod common;
+use crate::common;
 
 use common::{ppybench, run_ok, Scratch};
 use serde_json::Value;

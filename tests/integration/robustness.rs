@@ -3,7 +3,7 @@
 //! estimator, bursts with the trace cap, and batch one and two keep the tables of
 //! `docs/reproduction.md`.
 
-mod common;
+use crate::common;
 
 use common::{json, ppybench, read_log, run_ok, Scratch};
 use serde_json::Value;

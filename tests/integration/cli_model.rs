@@ -1,6 +1,6 @@
 //! `ppybench model` end to end: the binary prints the paper's numbers and writes Fig. 5/6 data.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -2,7 +2,7 @@
 //! quits on `q` with 0 V and prints the summary after restoring the terminal; replay's player
 //! answers its keys on its mode line.
 
-mod common;
+use crate::common;
 
 use std::time::{Duration, Instant};
 

@@ -1,10 +1,10 @@
 //! The paper's Section III numbers and the model identities of eq. (16)–(18).
 
 use nalgebra::Complex;
-use ppybench::model::full::series_tf;
-use ppybench::model::network::{choose_branches, max_relative_error, Network};
-use ppybench::model::reduced::separation_ratio;
-use ppybench::model::{full_tf, Actuator, ThirdOrder};
+use ppybench_core::model::full::series_tf;
+use ppybench_core::model::network::{choose_branches, max_relative_error, Network};
+use ppybench_core::model::reduced::separation_ratio;
+use ppybench_core::model::{full_tf, Actuator, ThirdOrder};
 
 fn close(x: f64, want: f64, digits_rel: f64) -> bool {
     ((x - want) / want).abs() <= digits_rel

@@ -4,7 +4,7 @@
 //! lost its terminal to SIGHUP goes on and can be attached; another user can neither watch nor
 //! stop a run; the socket of a run that died is cleared, not taken for a live one.
 
-mod common;
+use crate::common;
 
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};

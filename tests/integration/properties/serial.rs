@@ -966,7 +966,7 @@ impl Feed {
             self.dev.period_us()
         ));
         let mut t = format!(
-            "# {name}.bin through the stream decoder and the device core (tests/properties/serial.rs\n\
+            "# {name}.bin through the stream decoder and the device core (tests/integration/properties/serial.rs\n\
              # writes this; firmware/test/feed_corpus.c checks the C core against it)\n"
         );
         for l in self.lines {
@@ -1062,7 +1062,7 @@ fn generated_corpus() -> Vec<(String, Vec<u8>)> {
 
 /// `tests/corpus/serial/`: every `.bin` (generated or added by hand for a finding) gives the
 /// transcript in its `.txt`, which the C core must give too (`.ci/firmware`); the generated
-/// files are what their seeds give. `PPY_BLESS=1 cargo test --release --test properties
+/// files are what their seeds give. `PPY_BLESS=1 cargo test --release --test integration properties::
 /// serial_corpus` rewrites the generated files and every transcript (review the diff).
 #[test]
 fn serial_corpus_transcripts_are_current() {

@@ -1,7 +1,7 @@
 //! The CSV log: round trip, header and footer, the pandas-readable shape, crashes (SIGKILL,
 //! a cut-off last line), bad files, and metrics that replay bit for bit.
 
-mod common;
+use crate::common;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -425,7 +425,7 @@ fn a_sigkilled_writer_leaves_complete_rows_that_all_parse() {
         last_pushed,
         surely_written,
     } = common::kill_writer_child(
-        "child_writer_role",
+        "log_csv::child_writer_role",
         CHILD_ENV,
         &path,
         Duration::from_millis(1500),

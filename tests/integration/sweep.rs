@@ -2,7 +2,7 @@
 //! line by line then `--merge` against the direct sweep, refused arguments, `--fail-if` with
 //! fractions and percentages (also the main command's), `report sweep.json`.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -1,7 +1,7 @@
 //! Profiles: the built-ins load, and every non-physical or misspelt setting is refused with
 //! an error naming the file, the line where it can, and the field.
 
-mod common;
+use crate::common;
 
 use common::{bounds, every_key, ranges_table};
 use ppybench::experiment::Profile;
@@ -455,7 +455,7 @@ fn the_ranges_table_is_the_code() {
 /// Issue 20, U6: the θ table of `docs/profiles.md` is `model::THETA_RANGES`.
 #[test]
 fn the_theta_table_is_the_code() {
-    let text = include_str!("../docs/profiles.md");
+    let text = include_str!("../../docs/profiles.md");
     let theta = text.split("\n## θ files").nth(1).expect("a θ section");
     let rows: Vec<(String, String, String)> = theta
         .lines()

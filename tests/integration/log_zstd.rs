@@ -2,7 +2,7 @@
 //! off or corrupt files, bounded memory on hostile input, seeking, a SIGKILLed writer, and
 //! the external readers (pandas, or the zstd tool when pandas is not installed).
 
-mod common;
+use crate::common;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -294,7 +294,7 @@ fn a_sigkilled_zstd_writer_leaves_frames_that_decode() {
     let path = dir.path("killed.csv.zst");
     // Past two frame ends (one a second).
     let common::Killed { surely_written, .. } = common::kill_writer_child(
-        "child_zstd_writer_role",
+        "log_zstd::child_zstd_writer_role",
         CHILD_ENV,
         &path,
         Duration::from_millis(2500),

@@ -1,7 +1,7 @@
 //! `ppybench replay`: recomputation equals the run's own summary; re-estimation with the log's
 //! settings reproduces the logged estimates; every bad file gives one clear error.
 
-mod common;
+use crate::common;
 
 use common::{assert_has, ppybench, run_ok, stderr, stdout, Scratch};
 

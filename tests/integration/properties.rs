@@ -10,12 +10,11 @@
 //! Cases per property: `PROPTEST_CASES` if set (for a long campaign, `scripts/fuzz-campaign`),
 //! a modest default otherwise so that the suite stays fast.
 
-#[path = "properties/alloc.rs"]
 mod alloc;
-mod common;
-#[path = "properties/log.rs"]
+use crate::common;
+
 mod log;
-#[path = "properties/serial.rs"]
+
 mod serial;
 
 #[global_allocator]

@@ -2,7 +2,7 @@
 //! build's commit, host, OS, the resolved profile in plain numbers and the θ file's text — and
 //! `ppybench rerun LOG.csv` repeats a simulated run from the header alone, row for row.
 
-mod common;
+use crate::common;
 
 use common::{ppybench, run_ok, stderr, Scratch};
 

@@ -348,7 +348,8 @@ fn device_core_follows_the_shared_scenario() {
 
 // ---------------------------------------------------------------- docs/protocol.md
 
-const BEGIN: &str = "<!-- BEGIN GENERATED EXAMPLES (tests/serial.rs; PPY_BLESS=1 to update) -->";
+const BEGIN: &str =
+    "<!-- BEGIN GENERATED EXAMPLES (tests/integration/serial.rs; PPY_BLESS=1 to update) -->";
 const END: &str = "<!-- END GENERATED EXAMPLES -->";
 
 /// Field names and sizes of each payload, in order after the type byte.
@@ -469,7 +470,7 @@ fn protocol_doc_examples_are_the_encoders_output() {
     }
     assert!(
         region == want,
-        "docs/protocol.md examples differ from the encoder; run PPY_BLESS=1 cargo test --test serial"
+        "docs/protocol.md examples differ from the encoder; run PPY_BLESS=1 cargo test --release --test integration protocol_doc"
     );
     // The doc's check value and CRC parameters are the implementation's.
     assert!(doc.contains("0xE3069283") && crc32c(b"123456789") == 0xE306_9283);

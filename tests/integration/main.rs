@@ -1,0 +1,28 @@
+//! The end-to-end tests: the binary, the logs, the serial path, the TUI in buffers and in a
+//! pseudo-terminal, property tests. One binary, so the suite links once (24 binaries each
+//! linking parquet, plotters and ratatui took most of the test build); a test file is a module
+//! here. `cargo test --release --test integration NAME` runs the tests whose path holds NAME.
+
+mod common;
+
+mod batch_e2e;
+mod cli_model;
+mod cli_openloop;
+mod compare_report;
+mod drying;
+mod export;
+mod log_csv;
+mod log_zstd;
+mod profiles;
+mod properties;
+mod replay;
+mod reproduction;
+mod rerun;
+mod robustness;
+mod serial;
+mod serial_batch;
+mod session;
+mod sim_plant;
+mod sweep;
+mod tui_panes;
+mod tui_pty;
