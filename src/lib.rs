@@ -11,6 +11,7 @@ pub use ppybench_core::{config, control, model, numeric, signal, units};
 pub mod commands;
 pub mod experiment;
 pub mod outcome;
+pub mod output;
 pub mod plant;
 pub mod report;
 pub mod session;

@@ -103,8 +103,9 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("ppybench: error: {err:#}");
-            ExitCode::from(ppybench::outcome::exit::FAULT)
+            ppybench::errln!("ppybench: error: {err:#}");
+            ppybench::output::remove_temporaries();
+            ExitCode::from(ppybench::outcome::exit_code_of_error(&err))
         }
     }
 }

@@ -68,6 +68,35 @@ pub fn write_err(args: std::fmt::Arguments) {
     let _ = stderr.write_fmt(args).and_then(|()| stderr.flush());
 }
 
+/// An error in what the user gave — an argument, a profile, a `--set`, a file or a path —
+/// found before anything ran: the process exits with [`exit::BAD_ARGS`] (2) where any error
+/// in the chain is one of these (see `main`).
+#[derive(Debug)]
+pub struct BadInput(pub String);
+
+impl std::fmt::Display for BadInput {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadInput {}
+
+/// A [`BadInput`] error with this message.
+pub fn bad_input(message: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(BadInput(message.into()))
+}
+
+/// The exit code for an error a command returned: 2 if it is about the user's input
+/// ([`BadInput`] anywhere in its chain), else 1.
+pub fn exit_code_of_error(err: &anyhow::Error) -> u8 {
+    if err.chain().any(|e| e.is::<BadInput>()) {
+        exit::BAD_ARGS
+    } else {
+        exit::FAULT
+    }
+}
+
 /// Exit codes of a run (also listed in `--help` and the README).
 pub mod exit {
     /// The run completed and no `--fail-if` held.
