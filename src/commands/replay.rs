@@ -238,7 +238,7 @@ fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
         reestimate,
         sets: args.sets.clone(),
     };
-    let summary = crate::tui::replay::run(replay, !args.no_braille, args.fps, &stop)?;
+    let summary = crate::tui::play(replay, !args.no_braille, args.fps, &stop)?;
     if let Some(s) = summary {
         crate::out!("{}", s.table())?;
     }

@@ -1,13 +1,13 @@
 //! The screen's state (time window, freeze, help, the reference, the voltage axis, the
 //! [`Mode`]) and the keys that change it, apart from drawing: a frame is drawn from a
-//! [`Snapshot`] by [`super::layout`], so a key never waits on a frame and a pane never changes
+//! [`Snapshot`] by [`super::layout::Screen`], so a key never waits on a frame and a pane never changes
 //! state.
 
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
-use ratatui::Frame as TermFrame;
 
-use super::layout::Screen;
-use super::mode::{Mode, ModeText};
+pub use super::action::Action;
+use super::action::ModeText;
+use super::mode::Mode;
 use crate::session::feed::{Shared, View};
 
 /// Time windows offered by `+` / `-`, s.
@@ -21,16 +21,6 @@ pub const KEYS: &[(&str, &str)] = &[
     ("v", "voltage axis: fit the signal / fixed ±limit"),
     ("?, h", "show / hide this help"),
 ];
-
-/// What a key asks of the UI loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Action {
-    None,
-    /// `q` or Esc: leave the screen (what that does to the run is the mode's).
-    Quit,
-    /// Ctrl-C: leave as SIGINT would.
-    Interrupt,
-}
 
 /// Everything drawn in one frame, copied out of the feed under its lock.
 #[derive(Debug, Clone)]
@@ -133,10 +123,5 @@ impl App {
             _ => {}
         }
         Action::None
-    }
-
-    /// Draw a frame of `live` (its panes frozen if the screen is).
-    pub fn render(&self, frame: &mut TermFrame, live: &Snapshot) {
-        frame.render_widget(Screen::new(self, live), frame.area());
     }
 }

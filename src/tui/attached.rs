@@ -7,8 +7,7 @@ use std::sync::Arc;
 
 use crossterm::event::KeyCode;
 
-use super::app::Action;
-use super::mode::ModeText;
+use super::action::{Action, ModeText};
 use crate::session::client::{Link, LinkState};
 
 /// The attached mode's keys (the `?` help lists them before the common ones).

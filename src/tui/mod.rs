@@ -9,6 +9,7 @@
 //! failing) ends the screen as [`Ending::Detached`], with the standard streams then pointed at
 //! `/dev/null`, and nothing is written to it after that.
 
+pub mod action;
 pub mod app;
 pub mod attached;
 pub mod layout;
@@ -61,6 +62,23 @@ pub fn show(
         .unwrap_or(Ending::Detached);
     let_go(terminal, ending == Ending::Detached);
     Ok(ending)
+}
+
+/// Play `replay` in the TUI (Braille plots unless `braille` is false, at most `fps` frames a
+/// second) until the user quits or `stop` is raised. Returns the recomputed summary if the
+/// player got to the end of the log, with the terminal restored.
+pub fn play(
+    replay: replay::Replay,
+    braille: bool,
+    fps: f64,
+    stop: &StopFlag,
+) -> Result<Option<crate::experiment::summary::Summary>> {
+    let (feed, player, playing) = replay::start(replay)?;
+    let mut app = App::with_mode(braille, mode::Mode::Replay(player));
+    let ui = show(&feed, &mut app, fps, false, stop, None);
+    let played = playing.finish();
+    ui?;
+    played
 }
 
 /// Restore the terminal, ignoring what fails (it may be gone); with `detach`, or if it turns
@@ -164,7 +182,7 @@ fn draw_loop(
         let mode_line = app.mode.line();
         let snap = Snapshot::take(&lock(feed), app.window_s(), columns).with_mode_line(mode_line);
         crossterm::queue!(out, BeginSynchronizedUpdate)?;
-        terminal.draw(|f| app.render(f, &snap))?;
+        terminal.draw(|f| f.render_widget(layout::Screen::new(app, &snap), f.area()))?;
         crossterm::queue!(out, EndSynchronizedUpdate)?;
         out.flush()?;
         if exit_when_done && snap.shared.ended.is_some() {

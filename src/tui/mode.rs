@@ -6,7 +6,8 @@
 
 use crossterm::event::KeyCode;
 
-use super::app::Action;
+use super::action::Action;
+pub use super::action::ModeText;
 use super::attached::{Attached, ATTACHED_KEYS};
 use super::replay::{Player, REPLAY_KEYS};
 use crate::session::feed::Shared;
@@ -19,23 +20,6 @@ pub const LIVE_KEYS: &[(&str, &str)] = &[
     ),
     ("Ctrl-C", "the same as SIGINT (exit 130)"),
 ];
-
-/// A mode's line in pieces, each with its priority (0 is kept longest): a narrow screen drops
-/// whole pieces, never cuts one.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct ModeText(pub Vec<(u8, String)>);
-
-impl ModeText {
-    pub fn is_empty(&self) -> bool {
-        self.0.is_empty()
-    }
-}
-
-impl std::fmt::Display for ModeText {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        self.0.iter().try_for_each(|(_, s)| f.write_str(s))
-    }
-}
 
 /// What the screen is showing.
 pub enum Mode {

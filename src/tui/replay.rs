@@ -11,12 +11,11 @@ use anyhow::Result;
 use chrono::{DateTime, Utc};
 use crossterm::event::KeyCode;
 
-use super::app::{Action, App};
-use super::mode::{Mode, ModeText};
+use super::action::{Action, ModeText};
 use crate::experiment::log::LogHeader;
 use crate::experiment::pacer::Speed;
 use crate::experiment::replay::{log_info, open_log, with_sets, Recompute, Reestimator};
-use crate::experiment::runner::{Observer, StopFlag};
+use crate::experiment::runner::Observer;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::session::feed::{lock, new_feed, Feed, FeedObserver};
@@ -215,10 +214,15 @@ fn speed_name(s: Speed) -> String {
     }
 }
 
-/// Play `replay` in the TUI (Braille plots unless `braille` is false, at most `fps` frames a
-/// second) until the user quits or `stop` is raised. Returns the recomputed summary if the
-/// player got to the end of the log, with the terminal restored.
-pub fn run(replay: Replay, braille: bool, fps: f64, stop: &StopFlag) -> Result<Option<Summary>> {
+/// A log being played: the thread that reads it and feeds the screen, until [`Playing::finish`].
+pub struct Playing {
+    ctl: Handle,
+    thread: std::thread::JoinHandle<Result<Option<Summary>>>,
+}
+
+/// Start playing `replay`: the feed the screen draws, the [`Player`] its replay mode steers
+/// with keys, and the playing thread.
+pub fn start(replay: Replay) -> Result<(Feed, Player, Playing)> {
     let info = log_info(&replay.header, &replay.profile, &replay.path);
     let feed = new_feed(info);
     let player = Player::new(
@@ -237,15 +241,18 @@ pub fn run(replay: Replay, braille: bool, fps: f64, stop: &StopFlag) -> Result<O
             .name("replay".into())
             .spawn(move || play(&path, lenient, label, &sets, &feed, &ctl))?
     };
-    let mode = Mode::Replay(player);
-    let mut app = App::with_mode(braille, mode);
-    let ui = super::show(&feed, &mut app, fps, false, stop, None);
-    control(&ctl).quit = true;
-    let played = thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the replay thread panicked"))?;
-    ui?;
-    played
+    Ok((feed, player, Playing { ctl, thread }))
+}
+
+impl Playing {
+    /// Stop playing and wait for the thread: the recomputed summary if it got to the end of
+    /// the log.
+    pub fn finish(self) -> Result<Option<Summary>> {
+        control(&self.ctl).quit = true;
+        self.thread
+            .join()
+            .map_err(|_| anyhow::anyhow!("the replay thread panicked"))?
+    }
 }
 
 /// The player thread: reads the log, recomputes the figures and feeds the panes at the

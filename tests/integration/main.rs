@@ -5,6 +5,7 @@
 
 mod common;
 
+mod architecture;
 mod batch_e2e;
 mod cli_model;
 mod cli_openloop;

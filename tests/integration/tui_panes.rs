@@ -17,6 +17,7 @@ use ppybench::session::client::Link;
 use ppybench::session::feed::{lock, new_feed, FeedObserver};
 use ppybench::tui::app::{Action, App, Snapshot, KEYS};
 use ppybench::tui::attached::{Attached, ATTACHED_KEYS};
+use ppybench::tui::layout::Screen;
 use ppybench::tui::mode::{Mode, LIVE_KEYS};
 use ppybench::tui::panes::{
     sig4, EstimatesPane, HelpPopup, InfoLine, MetricsPane, ModeLine, SafetyPane, Sparklines,
@@ -182,7 +183,8 @@ fn text_of(buf: &Buffer) -> String {
 
 fn draw(width: u16, height: u16, app: &App, snap: &Snapshot) -> Buffer {
     let mut term = Terminal::new(TestBackend::new(width, height)).unwrap();
-    term.draw(|f| app.render(f, snap)).unwrap();
+    term.draw(|f| f.render_widget(Screen::new(app, snap), f.area()))
+        .unwrap();
     term.backend().buffer().clone()
 }
 

@@ -4,6 +4,7 @@
 
 pub mod drying;
 pub mod guard;
+pub mod info;
 pub mod keys;
 pub mod metrics;
 pub mod pacer;

@@ -6,6 +6,7 @@
 //! written, error — commands 0 V, shuts the plant down and finishes the log with a footer naming
 //! the reason (where the log still takes one).
 
+pub use super::info::RunInfo;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -89,24 +90,6 @@ pub trait RecordSink: Send {
 /// An observer that sees nothing (plain batch runs).
 pub struct NoObserver;
 impl Observer for NoObserver {}
-
-/// Static facts about a run, for headers, status lines and summaries.
-#[derive(Debug, Clone)]
-pub struct RunInfo {
-    pub profile: String,
-    pub controller: String,
-    pub plant: String,
-    pub seed: u64,
-    pub h: f64,
-    pub duration_s: f64,
-    pub v_limit: f64,
-    pub v_warn: f64,
-    pub theta_bounds: (f64, f64),
-    pub log_path: Option<PathBuf>,
-    /// The metrics' window T and checkpoint spacing, s.
-    pub metric_window_s: f64,
-    pub checkpoint_every_s: f64,
-}
 
 pub struct Runner {
     plant: BuiltPlant,

@@ -5,9 +5,9 @@
 
 use crate::experiment::drying::{DryingObserver, ObserverRow, ObserverSummary};
 use crate::experiment::guard::GuardStats;
+use crate::experiment::info::RunInfo;
 use crate::experiment::metrics::Metrics;
 use crate::experiment::record::Record;
-use crate::experiment::runner::RunInfo;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::{CheckpointRow, Summary};
 use crate::plant::flags;
