@@ -13,6 +13,7 @@ mod drying;
 mod export;
 mod log_csv;
 mod log_zstd;
+mod outputs;
 mod profiles;
 mod properties;
 mod replay;
