@@ -6,15 +6,21 @@
 //!   it points to): the same in every command. Nothing here ever blocks in `open` (a FIFO is
 //!   refused before it is opened, and the open itself is non-blocking, so one made in between
 //!   fails instead of waiting for a reader).
-//! - A regular file is replaced only where the caller says it may be (`--force`, or a kind of
-//!   file the command owns, such as a summary over a summary).
+//! - A regular file is replaced only where the caller says it may be: [`check_kind`] holds the
+//!   rule of each [`Kind`] of file (`--force` for data and θ files; a summary over a summary and
+//!   a figure over a figure without it). Commands check every output this way before anything
+//!   runs (`commands::outputs`, which also refuses a file the command reads or writes twice);
+//!   the opens here enforce the file-type rules again, so a target that changed in between is
+//!   still never a FIFO, a device or a link.
 //! - Whole-file outputs (summaries, sweep files, θ files, Bode and ratio data, exports, figures)
 //!   are written to a temporary file beside the target, synced, and renamed over it when
 //!   complete ([`WholeFile`]): a crash, a signal or a full disk leaves the old file or the new
 //!   one, never a partial or an empty file. A temporary is removed when its writer is dropped
 //!   unfinished, by [`remove_temporaries`] on a signal's way out, and, if the process was
 //!   killed, by the next writer of the same target once its owner is gone.
-//! - Every error names the file (and the option, where an option named it).
+//! - Every error names the file (and the option, where an option named it): the writer of a
+//!   whole file ([`Contents`]) puts the name into every I/O error it returns, so a library
+//!   writing through it (Parquet, zstd, serde) reports the file too.
 //!
 //! The log is the exception to the whole-file rule: it is the record of a live experiment and
 //! is streamed ([`open_stream`]), with its own footer guarantees (`experiment::log`).
@@ -27,6 +33,7 @@ use std::sync::Mutex;
 
 use anyhow::{Context, Result};
 
+use crate::control::identify::THETA_FILE_MARK;
 use crate::outcome::bad_input;
 
 /// What stands at a path, in words for an error.
@@ -81,6 +88,100 @@ pub fn check_target(option: &str, path: &Path, replace: bool) -> Result<()> {
         path.display(),
         what_is_there(&meta)
     )))
+}
+
+/// What an output is, for whether an existing file of that name may be replaced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// Recorded or computed data (a log, an export, Bode or ratio data): an existing file is
+    /// replaced only with `--force`.
+    Log,
+    /// A summary JSON: an existing summary may be replaced (CI rewrites them), anything else
+    /// not, even with `--force`.
+    Json,
+    /// A θ file: an existing one `identify` wrote is replaced only with `--force` (fixed-mf
+    /// runs and their logs name it, like a log it is a record), anything else never.
+    Theta,
+    /// A figure (`.svg`, `.png`): an existing figure of the same format may be replaced (a
+    /// report is drawn again into its directory), anything else not.
+    Figure,
+}
+
+/// Ok if `path` may be written as an output of `kind` (named by `option` in errors): nothing
+/// there, or a regular file the kind's rule lets go (see [`Kind`]). Otherwise a bad-input error
+/// (exit 2) naming the option and the file.
+pub fn check_kind(option: &str, path: &Path, kind: Kind, force: bool) -> Result<()> {
+    // The file-type rules first: only a regular file, never through a link.
+    check_target(option, path, true)?;
+    if std::fs::symlink_metadata(path).is_err() {
+        return Ok(());
+    }
+    let head = head_of(path);
+    let name = path.display();
+    let refusal = match kind {
+        Kind::Log if force => return Ok(()),
+        Kind::Log => {
+            format!("{option} {name} exists: pass --force to overwrite it, or choose another file")
+        }
+        Kind::Json if is_json_text(&head) => return Ok(()),
+        Kind::Json => {
+            format!("{option} {name} exists and is not a summary JSON: choose another file")
+        }
+        Kind::Theta if !head.starts_with(THETA_FILE_MARK.as_bytes()) => format!(
+            "{option} {name} exists and is not a θ file written by ppybench identify: choose \
+             another file"
+        ),
+        Kind::Theta if force => return Ok(()),
+        Kind::Theta => format!(
+            "{option} {name} exists (a θ file): pass --force to replace it, or choose another \
+             file"
+        ),
+        Kind::Figure if is_figure_of(path, &head) => return Ok(()),
+        Kind::Figure => format!(
+            "{option} {name} exists and is not a figure ppybench draws: choose another \
+             directory"
+        ),
+    };
+    Err(bad_input(refusal))
+}
+
+/// The first bytes of a regular file (what tells a summary, a θ file or a figure from the rest),
+/// read without following a link or waiting on a FIFO; empty if it cannot be read.
+fn head_of(path: &Path) -> Vec<u8> {
+    use std::io::Read;
+    let mut head = vec![0u8; 64];
+    let file = OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK)
+        .open(path);
+    let n = match file {
+        Ok(f) if f.metadata().is_ok_and(|m| m.is_file()) => {
+            let mut f = f;
+            f.read(&mut head).unwrap_or(0)
+        }
+        _ => 0,
+    };
+    head.truncate(n);
+    head
+}
+
+/// Empty, or starting with `{`: what a summary written earlier looks like.
+fn is_json_text(head: &[u8]) -> bool {
+    head.iter()
+        .find(|b| !b.is_ascii_whitespace())
+        .is_none_or(|&b| b == b'{')
+}
+
+/// An SVG or PNG as its name says (what `report` and `model --plot` draw).
+fn is_figure_of(path: &Path, head: &[u8]) -> bool {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase());
+    match ext.as_deref() {
+        Some("png") => head.starts_with(b"\x89PNG\r\n\x1a\n"),
+        Some("svg") => head.starts_with(b"<svg") || head.starts_with(b"<?xml"),
+        _ => false,
+    }
 }
 
 /// Create the directory a target goes in, if it has one that is missing.
@@ -194,19 +295,48 @@ fn process_exists(pid: i32) -> bool {
     r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
-/// A whole-file output being written: a temporary beside the target, renamed over it by
+/// A whole-file output being written: a temporary beside the target, moved into place by
 /// [`WholeFile::commit`]. Dropped without a commit (an error, a signal), the temporary is
 /// removed and the target is as it was.
 pub struct WholeFile {
-    option: String,
     dest: PathBuf,
     tmp: PathBuf,
-    out: Option<BufWriter<File>>,
+    replace: bool,
+    out: Option<Contents>,
+}
+
+/// The contents of a [`WholeFile`]: buffered, and every I/O error it returns names the target
+/// (`--out: cannot write run.parquet: No space left on device`).
+pub struct Contents {
+    out: BufWriter<File>,
+    /// `OPTION: cannot write PATH`, the start of every error.
+    what: String,
+}
+
+impl Contents {
+    fn named(&self, e: std::io::Error) -> std::io::Error {
+        std::io::Error::new(e.kind(), format!("{}: {e}", self.what))
+    }
+}
+
+impl Write for Contents {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.out.write(buf).map_err(|e| self.named(e))
+    }
+
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        self.out.write_all(buf).map_err(|e| self.named(e))
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush().map_err(|e| self.named(e))
+    }
 }
 
 impl WholeFile {
     /// Start writing `dest` (named by `option` in errors), after [`check_target`] with
-    /// `replace`.
+    /// `replace`. Without `replace` the commit never replaces a file either: one that appeared
+    /// meanwhile makes it fail, and it stays as it is.
     pub fn create(option: &str, dest: &Path, replace: bool) -> Result<WholeFile> {
         check_target(option, dest, replace)?;
         make_parent(dest)?;
@@ -226,15 +356,18 @@ impl WholeFile {
             })?;
         live().push(tmp.clone());
         Ok(WholeFile {
-            option: option.to_string(),
             dest: dest.to_path_buf(),
             tmp,
-            out: Some(BufWriter::new(file)),
+            replace,
+            out: Some(Contents {
+                out: BufWriter::new(file),
+                what: format!("{option}: cannot write {}", dest.display()),
+            }),
         })
     }
 
     /// Where to write the contents.
-    pub fn writer(&mut self) -> &mut BufWriter<File> {
+    pub fn writer(&mut self) -> &mut Contents {
         self.out
             .as_mut()
             .expect("a WholeFile writes until committed")
@@ -250,18 +383,26 @@ impl WholeFile {
         &self.tmp
     }
 
-    /// Flush, sync and rename the temporary over the target.
+    /// Flush, sync and move the temporary into place: renamed over the target, or (without
+    /// `replace`) linked to its name, which fails rather than replace a file that appeared.
     pub fn commit(mut self) -> Result<()> {
-        let out = self.out.take().expect("committed once");
-        let what = || format!("{}: cannot write {}", self.option, self.dest.display());
-        let file = out
-            .into_inner()
-            .map_err(|e| e.into_error())
-            .with_context(what)?;
-        file.sync_all().with_context(what)?;
-        drop(file);
-        std::fs::rename(&self.tmp, &self.dest).with_context(what)?;
+        let Contents { out, what } = self.out.take().expect("committed once");
+        let placed = (|| -> std::io::Result<()> {
+            let file = out.into_inner().map_err(|e| e.into_error())?;
+            file.sync_all()?;
+            drop(file);
+            if self.replace {
+                std::fs::rename(&self.tmp, &self.dest)
+            } else {
+                std::fs::hard_link(&self.tmp, &self.dest)?;
+                std::fs::remove_file(&self.tmp)
+            }
+        })();
         live().retain(|p| p != &self.tmp);
+        if let Err(e) = placed {
+            let _ = std::fs::remove_file(&self.tmp);
+            return Err(e).context(what);
+        }
         // The rename is durable once the directory is synced (best effort: not every
         // filesystem lets a directory be opened for that).
         if let Some(dir) = self.dest.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -285,9 +426,7 @@ impl Drop for WholeFile {
 /// Write `bytes` as the whole of `dest` (see [`WholeFile`]).
 pub fn write_whole(option: &str, dest: &Path, replace: bool, bytes: &[u8]) -> Result<()> {
     let mut f = WholeFile::create(option, dest, replace)?;
-    f.writer()
-        .write_all(bytes)
-        .with_context(|| format!("{option}: cannot write {}", dest.display()))?;
+    f.writer().write_all(bytes)?;
     f.commit()
 }
 
@@ -348,6 +487,91 @@ mod tests {
         std::fs::write(&stale, "x").unwrap();
         write_whole("--summary", &dest, true, b"newer").unwrap();
         assert!(!stale.exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn each_kind_replaces_only_its_own_files() {
+        let dir = scratch("kinds");
+        let (data, json, theta, svg, png) = (
+            dir.join("a.csv"),
+            dir.join("s.json"),
+            dir.join("th.toml"),
+            dir.join("f.svg"),
+            dir.join("f.png"),
+        );
+        std::fs::write(&data, "t_s\n").unwrap();
+        std::fs::write(&json, " {\"a\": 1}").unwrap();
+        std::fs::write(&theta, format!("{THETA_FILE_MARK}: …\na1 = 1\n")).unwrap();
+        std::fs::write(&svg, "<svg>").unwrap();
+        std::fs::write(&png, b"\x89PNG\r\n\x1a\n....").unwrap();
+        let ok = |path: &Path, kind, force| check_kind("--x", path, kind, force).is_ok();
+        let err = |path: &Path, kind, force| {
+            check_kind("--x", path, kind, force)
+                .unwrap_err()
+                .to_string()
+        };
+        // Data: only with --force.
+        assert!(err(&data, Kind::Log, false).contains("pass --force"));
+        assert!(ok(&data, Kind::Log, true));
+        // A summary over a summary, never over anything else.
+        assert!(ok(&json, Kind::Json, false));
+        assert!(err(&data, Kind::Json, true).contains("not a summary JSON"));
+        // A θ file over a θ file with --force; anything else never.
+        assert!(err(&theta, Kind::Theta, false).contains("pass --force"));
+        assert!(ok(&theta, Kind::Theta, true));
+        assert!(err(&json, Kind::Theta, true).contains("not a θ file"));
+        // A figure over a figure of its format.
+        assert!(ok(&svg, Kind::Figure, false) && ok(&png, Kind::Figure, false));
+        let fake = dir.join("g.png");
+        std::fs::write(&fake, "<svg>").unwrap();
+        assert!(err(&fake, Kind::Figure, false).contains("not a figure"));
+        // Nothing there: every kind may write it; a link: none, even with --force.
+        assert!(ok(&dir.join("new"), Kind::Theta, false));
+        let link = dir.join("link.json");
+        std::os::unix::fs::symlink(&json, &link).unwrap();
+        assert!(err(&link, Kind::Json, true).contains("symbolic link"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_new_file_is_never_replaced_by_its_commit() {
+        let dir = scratch("new");
+        let dest = dir.join("copy.toml");
+        let mut f = WholeFile::create("--copy", &dest, false).unwrap();
+        f.writer().write_all(b"mine").unwrap();
+        // Someone else's file appears before the commit: it stays, the commit fails.
+        std::fs::write(&dest, "theirs").unwrap();
+        let e = format!("{:#}", f.commit().unwrap_err());
+        assert!(
+            e.contains("--copy: cannot write") && e.contains("copy.toml"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read_to_string(&dest).unwrap(), "theirs");
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+        std::fs::remove_file(&dest).unwrap();
+        write_whole("--copy", &dest, false, b"mine").unwrap();
+        assert_eq!(std::fs::read_to_string(&dest).unwrap(), "mine");
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn write_errors_name_the_file() {
+        let dir = scratch("named");
+        let dest = dir.join("out.parquet");
+        let f = WholeFile::create("--out", &dest, false).unwrap();
+        let c = f.out.as_ref().unwrap();
+        let e = c.named(std::io::Error::from_raw_os_error(libc::ENOSPC));
+        assert_eq!(e.kind(), std::io::ErrorKind::StorageFull);
+        let text = e.to_string();
+        assert!(
+            text.starts_with(&format!("--out: cannot write {}: ", dest.display()))
+                && text.contains("No space left"),
+            "{text}"
+        );
+        drop(f);
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

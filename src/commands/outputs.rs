@@ -1,10 +1,14 @@
 //! What a command may write over: never a file it reads (the profile, a θ file, the log being
-//! replayed), never one of its own outputs twice, never an existing log unless `--force`, and
-//! never a non-JSON file in place of a summary. Checked before anything runs, so a clash costs
-//! nothing (a mistyped `--log` once truncated an 11 MB log; `--log X --summary X` replaced a log
-//! with JSON; `replay L --summary L` destroyed the log it was reading).
+//! replayed), never one of its own outputs twice, and each output only as the output layer's
+//! rules for its kind allow (`crate::output::check_kind`: only regular files, never through a
+//! symbolic link; data and θ files replaced only with `--force`, a summary only over a summary).
+//! Checked before anything runs, so a clash costs nothing (a mistyped `--log` once truncated an
+//! 11 MB log; `--log X --summary X` replaced a log with JSON; `replay L --summary L` destroyed
+//! the log it was reading; `--log FIFO --force` blocked for ever).
 
 use std::path::{Path, PathBuf};
+
+pub use crate::output::Kind;
 
 /// One file a command is about to write, and how precious an existing one is.
 pub struct Output<'a> {
@@ -12,16 +16,6 @@ pub struct Output<'a> {
     pub option: &'a str,
     pub path: &'a Path,
     pub kind: Kind,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub enum Kind {
-    /// Recorded data: an existing file is replaced only with `--force`.
-    Log,
-    /// A summary JSON: an existing summary may be replaced (CI rewrites them), anything else not.
-    Json,
-    /// A θ file: an existing one `identify` wrote may be replaced, anything else not.
-    Theta,
 }
 
 /// The same file for two names of it: canonical where it exists, else its absolute path with
@@ -63,61 +57,10 @@ pub fn check(inputs: &[(&str, &Path)], outputs: &[Output], force: bool) -> Resul
                 ));
             }
         }
-        let Ok(meta) = std::fs::metadata(out.path) else {
-            continue;
-        };
-        let refuse = match out.kind {
-            Kind::Log => !force,
-            Kind::Json => !meta.is_file() || !looks_like_json(out.path),
-            Kind::Theta => !meta.is_file() || !looks_like_theta(out.path),
-        };
-        if refuse {
-            return Err(match out.kind {
-                Kind::Log => format!(
-                    "{} {} exists: pass --force to overwrite it, or choose another file",
-                    out.option,
-                    out.path.display()
-                ),
-                Kind::Json => format!(
-                    "{} {} exists and is not a summary JSON: choose another file",
-                    out.option,
-                    out.path.display()
-                ),
-                Kind::Theta => format!(
-                    "{} {} exists and is not a θ file written by ppybench identify: choose \
-                     another file",
-                    out.option,
-                    out.path.display()
-                ),
-            });
-        }
+        crate::output::check_kind(out.option, out.path, out.kind, force)
+            .map_err(|e| e.to_string())?;
     }
     Ok(())
-}
-
-/// Starting with the line `ppybench identify` writes first: a θ file written earlier.
-fn looks_like_theta(path: &Path) -> bool {
-    use std::io::Read;
-    let mut head = [0u8; 64];
-    let Ok(mut f) = std::fs::File::open(path) else {
-        return false;
-    };
-    let n = f.read(&mut head).unwrap_or(0);
-    head[..n].starts_with(b"# ppybench identified model (24)")
-}
-
-/// Empty, or starting with `{`: what a summary file written earlier looks like.
-fn looks_like_json(path: &Path) -> bool {
-    use std::io::Read;
-    let mut head = [0u8; 64];
-    let Ok(mut f) = std::fs::File::open(path) else {
-        return false;
-    };
-    let n = f.read(&mut head).unwrap_or(0);
-    head[..n]
-        .iter()
-        .find(|b| !b.is_ascii_whitespace())
-        .is_none_or(|&b| b == b'{')
 }
 
 #[cfg(test)]

@@ -287,13 +287,16 @@ impl Identifier {
     }
 }
 
-/// Write θ as `a1 = …` … `b2 = …` (TOML) after a `#` comment header: `header_comment` (one or
-/// more lines, e.g. how and when it was obtained) and the fit.
-pub fn write_theta_file(path: &Path, id: &Identified, header_comment: &str) -> Result<()> {
-    let mut text = String::new();
-    text.push_str(
-        "# ppybench identified model (24): y/V = (b1 s + b2)/(s^2 + a1 s + a2), y in mm, V in volts\n",
-    );
+/// How every θ file [`theta_file_text`] makes begins: what tells one from other TOML files
+/// (an existing θ file may be replaced by a new one, other files never).
+pub const THETA_FILE_MARK: &str = "# ppybench identified model (24)";
+
+/// The text of a θ file: `a1 = …` … `b2 = …` (TOML) after a `#` comment header,
+/// `header_comment` (one or more lines, e.g. how and when it was obtained) and the fit. The
+/// edge writes it (through its output layer); [`read_theta_file`] reads it back exactly.
+pub fn theta_file_text(id: &Identified, header_comment: &str) -> String {
+    let mut text = String::from(THETA_FILE_MARK);
+    text.push_str(": y/V = (b1 s + b2)/(s^2 + a1 s + a2), y in mm, V in volts\n");
     for line in header_comment.lines() {
         let _ = writeln!(text, "# {line}");
     }
@@ -308,8 +311,7 @@ pub fn write_theta_file(path: &Path, id: &Identified, header_comment: &str) -> R
     let _ = writeln!(text, "a2 = {a2:?}   # 1/s^2");
     let _ = writeln!(text, "b1 = {b1:?}   # mm/(V s)");
     let _ = writeln!(text, "b2 = {b2:?}   # mm/(V s^2)");
-    std::fs::write(path, text)
-        .with_context(|| format!("cannot write theta file {}", path.display()))
+    text
 }
 
 /// Read θ = (a1, a2, b1, b2) from a theta file. Errors name the file, the line and the field;

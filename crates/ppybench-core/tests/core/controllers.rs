@@ -8,7 +8,7 @@ use ppybench_core::control::adaptive::Adaptive;
 use ppybench_core::control::estimator::PBound;
 use ppybench_core::control::filters::{LowPass1, Lti2};
 use ppybench_core::control::fixed_mf::{FixedMf, ModelFollowingLaw};
-use ppybench_core::control::identify::{read_theta_file, write_theta_file, Identified, Identifier};
+use ppybench_core::control::identify::{read_theta_file, theta_file_text, Identified, Identifier};
 use ppybench_core::control::pid::Pid;
 use ppybench_core::control::{build, BuiltController, ControlInput, Controller};
 use ppybench_core::control::{ControllerConfig, ControllerKind};
@@ -722,8 +722,8 @@ fn theta_file_round_trips_and_bad_files_name_line_and_field() {
         samples: 120_000,
     };
     let path = temp_path("theta.toml");
-    write_theta_file(&path, &id, "identified on sim, 120 s\nprofile typical").unwrap();
-    let text = std::fs::read_to_string(&path).unwrap();
+    let text = theta_file_text(&id, "identified on sim, 120 s\nprofile typical");
+    std::fs::write(&path, &text).unwrap();
     assert!(text.lines().take(4).all(|l| l.starts_with('#')), "{text}");
     assert!(text.contains("# profile typical"));
     assert!(text.contains("\na1 = "));
