@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use anyhow::{anyhow, Context, Result};
 use serde_json::json;
 
-use crate::control::identify::write_theta_file;
+use crate::control::identify::theta_file_text;
 use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
 use crate::experiment::runner::{NoObserver, StopFlag};
@@ -35,6 +35,11 @@ pub struct CompareArgs {
     /// Directory for the logs, the θ file and compare.json.
     #[arg(long, value_name = "DIR", default_value = "out/compare")]
     pub out: PathBuf,
+    /// Replace the files of an earlier compare in --out (its three logs, theta.toml,
+    /// compare.json): regular files only (never a directory, FIFO, device or symbolic link,
+    /// which are refused).
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub const CONTROLLERS: [ControllerKind; 3] = [
@@ -52,7 +57,7 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
             .is_some_and(|(k, _)| k.trim() == THETA_FILE_KEY)
     });
     if let Some(set) = theta_set {
-        eprintln!(
+        crate::errln!(
             "ppybench: error: --set '{set}': compare identifies θ itself before its runs and \
              would ignore {THETA_FILE_KEY}; for a run with a θ file use \
              `ppybench --controller fixed-mf --theta FILE`"
@@ -70,11 +75,30 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         },
     )?;
     if !base.controller.fixed_mf.theta_file.is_empty() {
-        eprintln!(
+        crate::errln!(
             "ppybench: warning: profile {} sets {THETA_FILE_KEY} = {:?}; compare identifies θ \
              itself and does not read it",
-            args.profile, base.controller.fixed_mf.theta_file
+            args.profile,
+            base.controller.fixed_mf.theta_file
         );
+    }
+    // Every file it will write, checked before the identification and the runs.
+    let logs: Vec<PathBuf> = CONTROLLERS
+        .iter()
+        .map(|kind| {
+            args.out.join(format!(
+                "{}_{}.{}",
+                base.name,
+                kind.as_str(),
+                base.logging.extension()
+            ))
+        })
+        .collect();
+    let theta_path = args.out.join("theta.toml");
+    let json_path = args.out.join("compare.json");
+    if let Err(msg) = check_outputs(&args, &logs, &theta_path, &json_path) {
+        crate::errln!("ppybench: error: {msg}");
+        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -82,14 +106,13 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
     crate::outcome::install_signal_handlers(&stop)?;
 
     // Identify once, shortly before the runs, as the paper did for its fixed controller.
-    eprintln!(
+    crate::errln!(
         "identifying the plant ({} s of {} V)…",
-        base.controller.identify.duration_s, base.controller.identify.input
+        base.controller.identify.duration_s,
+        base.controller.identify.input
     );
     let id = setup::identify(&base, &stop, None)?;
-    let theta_path = args.out.join("theta.toml");
-    write_theta_file(
-        &theta_path,
+    let theta = theta_file_text(
         &id,
         &format!(
             "identified by `ppybench compare` on {} UTC before the runs; profile {}, seed {}",
@@ -97,10 +120,13 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
             base.name,
             base.experiment.seed
         ),
-    )?;
-    eprintln!(
+    );
+    crate::output::write_whole("--out", &theta_path, true, theta.as_bytes())?;
+    crate::errln!(
         "identified θ = {:?} (fit {:.2} %, static gain {:.4} mm/V)",
-        id.theta, id.fit_percent, id.static_gain_mm_per_v
+        id.theta,
+        id.fit_percent,
+        id.static_gain_mm_per_v
     );
 
     let mut profiles = Vec::new();
@@ -113,13 +139,9 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
     let summaries: Vec<Summary> = std::thread::scope(|scope| {
         let handles: Vec<_> = profiles
             .iter()
-            .map(|p| {
-                let log = args.out.join(format!(
-                    "{}_{}.{}",
-                    p.name,
-                    p.controller.kind.as_str(),
-                    p.logging.extension()
-                ));
+            .zip(&logs)
+            .map(|(p, log)| {
+                let log = log.clone();
                 let stop = stop.clone();
                 scope.spawn(move || -> Result<Summary> {
                     let runner =
@@ -149,9 +171,8 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         },
         "controllers": controllers,
     });
-    let json_path = args.out.join("compare.json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&doc)? + "\n")
-        .with_context(|| format!("writing {}", json_path.display()))?;
+    let text = serde_json::to_string_pretty(&doc)? + "\n";
+    crate::output::write_whole("--out", &json_path, true, text.as_bytes())?;
     crate::outln!("wrote {} and the three logs", json_path.display())?;
     // A run stopped early (e.g. a voltage budget) fails the comparison; the table and JSON
     // say which.
@@ -161,6 +182,42 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         all_done,
         false,
     )))
+}
+
+/// The files of a comparison in `--out`, against the profile it reads: the logs and the θ file
+/// replaced only with `--force`, compare.json only over a JSON file.
+fn check_outputs(
+    args: &CompareArgs,
+    logs: &[PathBuf],
+    theta: &std::path::Path,
+    json: &std::path::Path,
+) -> std::result::Result<(), String> {
+    use super::outputs::{check, Kind, Output};
+    let profile = std::path::Path::new(&args.profile);
+    let inputs: Vec<(&str, &std::path::Path)> = if profile.is_file() {
+        vec![("profile", profile)]
+    } else {
+        vec![]
+    };
+    let mut outputs: Vec<Output> = logs
+        .iter()
+        .map(|log| Output {
+            option: "--out",
+            path: log,
+            kind: Kind::Log,
+        })
+        .collect();
+    outputs.push(Output {
+        option: "--out",
+        path: theta,
+        kind: Kind::Theta,
+    });
+    outputs.push(Output {
+        option: "--out",
+        path: json,
+        kind: Kind::Json,
+    });
+    check(&inputs, &outputs, args.force)
 }
 
 /// The paper-style side-by-side table: e_a and e_m per checkpoint for each controller,

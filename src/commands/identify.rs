@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 
-use crate::control::identify::write_theta_file;
+use crate::control::identify::theta_file_text;
 use crate::experiment::runner::StopFlag;
 use crate::experiment::setup::{self, Overrides};
 use crate::model::SecondOrder;
@@ -35,14 +35,16 @@ pub struct IdentifyArgs {
     /// Seed of the simulated plant's noise.
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
-    /// Where to write the θ file.
+    /// Where to write the θ file (written whole: under a temporary name, renamed when
+    /// complete).
     #[arg(long, value_name = "FILE.toml")]
     pub out: PathBuf,
     /// Also log the excitation run to this CSV file.
     #[arg(long, value_name = "FILE.csv")]
     pub log: Option<PathBuf>,
-    /// Overwrite an existing --log file (never the profile, and never a file other than a θ
-    /// file as --out).
+    /// Replace an existing --log file and an existing θ file at --out: a regular file only
+    /// (never a directory, FIFO, device or symbolic link, which are refused), never the
+    /// profile, and never a file other than a θ file as --out.
     #[arg(long)]
     pub force: bool,
     /// Serial DAQ port instead of the simulated trilayer.
@@ -62,8 +64,9 @@ fn poles_text(poles: &[nalgebra::Complex<f64>; 2]) -> String {
     }
 }
 
-/// The files `identify` writes, against the profile it reads: an existing log only with
-/// `--force`, an existing `--out` only if it is a θ file (identify rewrites its own).
+/// The files `identify` writes, against the profile it reads: an existing log, and an existing
+/// `--out` that is a θ file, only with `--force` (like a log, a θ file is a record: fixed-mf
+/// runs and their logs name it); any other file as `--out` never.
 fn check_outputs(args: &IdentifyArgs) -> std::result::Result<(), String> {
     use super::outputs::{check, Kind, Output};
     let profile = Path::new(&args.profile);
@@ -89,7 +92,7 @@ fn check_outputs(args: &IdentifyArgs) -> std::result::Result<(), String> {
 
 pub fn run(args: IdentifyArgs) -> Result<ExitCode> {
     if let Err(msg) = check_outputs(&args) {
-        eprintln!("ppybench: error: {msg}");
+        crate::errln!("ppybench: error: {msg}");
         return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
     }
     // The options first, so that a --set of the same key has the last word (as in a run).
@@ -146,7 +149,8 @@ pub fn run(args: IdentifyArgs) -> Result<ExitCode> {
         id.fit_percent,
         id.static_gain_mm_per_v
     );
-    write_theta_file(&args.out, &id, &header)?;
+    let text = theta_file_text(&id, &header);
+    crate::output::write_whole("--out", &args.out, true, text.as_bytes())?;
     crate::outln!("wrote {}", args.out.display())?;
     Ok(ExitCode::SUCCESS)
 }
