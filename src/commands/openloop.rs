@@ -45,7 +45,8 @@ pub struct OpenloopArgs {
     /// format (`# ` header with the resolved profile, one row per sample, `# ` footer).
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
-    /// Replace an existing --csv file.
+    /// Replace an existing --csv file: a regular file only (never a directory, FIFO, device
+    /// or symbolic link, which are refused).
     #[arg(long)]
     pub force: bool,
     /// Switch off drying, noise, quantisation, hysteresis and damage.
@@ -133,7 +134,7 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
             kind: Kind::Log,
         };
         if let Err(msg) = check(&inputs, &[out], args.force) {
-            eprintln!("ppybench: error: {msg}");
+            crate::errln!("ppybench: error: {msg}");
             return Ok(ExitCode::from(exit::BAD_ARGS));
         }
     }
@@ -146,21 +147,23 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
     let controller = BuiltController::Excitation(Box::new(Excitation::new(&args.input, h)));
     let log = match args.csv.as_deref() {
         None => None,
-        // Standard output as a file: the log writer never syncs what is not a regular file.
-        Some(_) if to_stdout => Some(Path::new("/dev/stdout")),
-        Some(path) => Some(path),
-    }
-    .map(|path| {
-        setup::open_log(
+        // The descriptor this process was given, not a path opened again (which would
+        // truncate a redirected file, or wait on a FIFO).
+        Some(_) if to_stdout => Some(setup::open_log_stdout(
+            &profile,
+            plant.as_dyn(),
+            controller.as_dyn(),
+            Backpressure::Block,
+        )?),
+        Some(path) => Some(setup::open_log(
             &profile,
             path,
             plant.as_dyn(),
             controller.as_dyn(),
             None,
             Backpressure::Block,
-        )
-    })
-    .transpose()?;
+        )?),
+    };
     let reference: Signal = profile.experiment.reference.parse()?;
     let mut runner = Runner::new(&profile, plant, controller, &reference, log, seed);
     let stop = StopFlag::default();
@@ -213,7 +216,7 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
         }
     );
     if to_stdout {
-        eprint!("{text}");
+        crate::outcome::write_err(format_args!("{text}"));
     } else {
         crate::out!("{text}")?;
     }

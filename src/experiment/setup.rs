@@ -109,8 +109,9 @@ pub fn load_profile(name_or_path: &str) -> Result<Profile> {
                 std::process::id(),
                 chrono::Utc::now().format("%Y%m%dT%H%M%S%.6f")
             ));
-            write_new(&copy, &text)?;
-            eprintln!(
+            // A new file of its own (never one that is there already), written whole.
+            crate::output::write_whole("the θ file's copy", &copy, false, text.as_bytes())?;
+            crate::errln!(
                 "{name_or_path}: θ file {named} is gone or changed; the header's copy is in {}",
                 copy.display()
             );
@@ -118,19 +119,6 @@ pub fn load_profile(name_or_path: &str) -> Result<Profile> {
         }
     }
     Ok(profile)
-}
-
-/// Write `text` to a file that must not exist yet.
-fn write_new(path: &Path, text: &str) -> Result<()> {
-    use std::io::Write;
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(path)
-        .with_context(|| format!("cannot create {}", path.display()))?;
-    f.write_all(text.as_bytes())
-        .and_then(|()| f.sync_all())
-        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// The plant a profile names. A simulated trilayer is fresh for every call (same seed, same
@@ -346,7 +334,9 @@ fn provenance() -> Vec<(String, String)> {
     ]
 }
 
-/// Open a log at `path` with the run's header.
+/// Open a log at `path` with the run's header (through the output layer: a regular file only,
+/// never through a link, never waiting on a FIFO; whether an existing file may be replaced is
+/// the command's check, made before anything ran).
 pub fn open_log(
     profile: &Profile,
     path: &Path,
@@ -355,6 +345,33 @@ pub fn open_log(
     theta: Option<&ThetaSource>,
     mode: Backpressure,
 ) -> Result<Box<dyn RecordSink>> {
+    let header = log_header(profile, plant, controller, theta)?;
+    Ok(Box::new(LogWriter::create_with_level(
+        path,
+        &header,
+        mode,
+        profile.logging.zstd_level,
+    )?))
+}
+
+/// A log on standard output (`openloop --csv -`), with the run's header.
+pub fn open_log_stdout(
+    profile: &Profile,
+    plant: &dyn Plant,
+    controller: &dyn Controller,
+    mode: Backpressure,
+) -> Result<Box<dyn RecordSink>> {
+    let header = log_header(profile, plant, controller, None)?;
+    Ok(Box::new(LogWriter::to_stdout(&header, mode)?))
+}
+
+/// The header of a run's log.
+fn log_header(
+    profile: &Profile,
+    plant: &dyn Plant,
+    controller: &dyn Controller,
+    theta: Option<&ThetaSource>,
+) -> Result<LogHeader> {
     let mut extra = vec![(
         CONTROLLER_KIND_KEY.to_string(),
         controller.name().to_string(),
@@ -376,7 +393,7 @@ pub fn open_log(
         )),
         None => {}
     }
-    let header = LogHeader {
+    Ok(LogHeader {
         version: env!("CARGO_PKG_VERSION").to_string(),
         profile_name: profile.name.clone(),
         profile_toml: profile.resolved_toml(),
@@ -386,13 +403,7 @@ pub fn open_log(
         sample_rate_hz: plant.sample_rate_hz(),
         started_utc: chrono::Utc::now(),
         extra,
-    };
-    Ok(Box::new(LogWriter::create_with_level(
-        path,
-        &header,
-        mode,
-        profile.logging.zstd_level,
-    )?))
+    })
 }
 
 /// Where a run logs: `Some(file)`, the profile's default directory, or nowhere.
@@ -430,6 +441,17 @@ pub fn prepare(
             .with_extension(profile.logging.extension()),
         ),
     };
+    if let (LogChoice::Default, Some(p)) = (log, &path) {
+        // A name of the program's own choosing never replaces a file (two runs started in
+        // the same millisecond).
+        if std::fs::symlink_metadata(p).is_ok() {
+            bail!(
+                "the log's default name {} is taken (a run started in the same millisecond?): \
+                 nothing was replaced; run again, or name the log with --log",
+                p.display()
+            );
+        }
+    }
     let log = match path {
         Some(p) => Some(open_log(
             profile,

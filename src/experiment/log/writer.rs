@@ -134,28 +134,52 @@ impl LogWriter {
     }
 
     /// [`LogWriter::create`], a `.zst` log compressed at `zstd_level` (the profile's
-    /// `logging.zstd_level`).
+    /// `logging.zstd_level`). Opened through the output layer (`crate::output::open_stream`):
+    /// a regular file only, never through a symbolic link, never waiting on a FIFO.
     pub fn create_with_level(
         path: &Path,
         header: &LogHeader,
         mode: Backpressure,
         zstd_level: i32,
     ) -> Result<LogWriter> {
+        // The header's text first: a header that cannot be written truncates nothing.
         let text = header
             .to_text()
             .with_context(|| format!("log {}", path.display()))?;
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create log directory {}", dir.display()))?;
-        }
-        let file = File::create(path)
-            .with_context(|| format!("cannot create log file {}", path.display()))?;
-        // Only regular files can be synced (not /dev/null, pipes, terminals).
-        let regular = file.metadata().map(|m| m.is_file()).unwrap_or(false);
+        let file = crate::output::open_stream("log", path, true)?;
         let level = is_zstd_name(path).then_some(zstd_level);
+        Self::start(file, path, true, &text, mode, level)
+    }
+
+    /// A plain log on this process's standard output (`openloop --csv -`): written to the
+    /// descriptor it was given (not opened again by name), never synced or cut back.
+    pub fn to_stdout(header: &LogHeader, mode: Backpressure) -> Result<LogWriter> {
+        use std::os::fd::AsFd;
+        let name = Path::new("standard output");
+        let text = header
+            .to_text()
+            .with_context(|| format!("log on {}", name.display()))?;
+        let fd = std::io::stdout()
+            .as_fd()
+            .try_clone_to_owned()
+            .context("cannot log to standard output")?;
+        Self::start(File::from(fd), name, false, &text, mode, None)
+    }
+
+    /// Write the header to `file` and start the writer thread. Only a regular file is synced
+    /// and cut back after a failed write.
+    fn start(
+        file: File,
+        path: &Path,
+        regular: bool,
+        text: &str,
+        mode: Backpressure,
+        level: Option<i32>,
+    ) -> Result<LogWriter> {
         let mut sink = Sink::new(file, level).with_context(|| {
             format!(
-                "cannot start zstd level {zstd_level} for {}",
+                "cannot start zstd level {} for {}",
+                level.unwrap_or_default(),
                 path.display()
             )
         })?;
