@@ -1,6 +1,8 @@
 //! `ppybench export LOG --to csv|parquet`: a log (plain or `.csv.zst`) as a file that
 //! spreadsheets, PlotJuggler, pandas and polars open without options; the work is in
-//! [`crate::experiment::export`].
+//! [`crate::experiment::export`]. SIGINT, SIGTERM and SIGQUIT stop it at the next chunk, with
+//! nothing written and the signal's exit code; SIGHUP (a dropped SSH session) does not: the
+//! export goes on to its end without the terminal.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -9,8 +11,10 @@ use std::time::Instant;
 use anyhow::Result;
 
 use crate::experiment::export::{
-    check_selection, default_out, export, parse_time, sidecar_path, Selection, Target, Thin,
+    check_selection, default_out, export, parse_time, sidecar_path, Interrupted, Selection, Target,
+    Thin,
 };
+use crate::experiment::stop::StopFlag;
 use crate::outcome::exit;
 use crate::units::parse_duration;
 
@@ -33,7 +37,8 @@ pub struct ExportArgs {
     /// ending in .zst is written zstd-compressed.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
-    /// Overwrite an existing output file (and sidecar).
+    /// Replace an existing output file (and sidecar): a regular file only (never a
+    /// directory, FIFO, device or symbolic link, which are refused).
     #[arg(long)]
     pub force: bool,
     /// First plant time kept (rows with t_s at or after it): 0, 90s, 1.5h …
@@ -85,13 +90,37 @@ pub fn run(args: ExportArgs) -> Result<ExitCode> {
         .map_err(|e| e.to_string())
         .and_then(|()| check(&[("log", &args.log)], &outputs, args.force));
     if let Err(msg) = refused {
-        eprintln!("ppybench: error: {msg}");
+        crate::errln!("ppybench: error: {msg}");
         return Ok(ExitCode::from(exit::BAD_ARGS));
     }
+    let stop = StopFlag::default();
+    crate::outcome::install_signal_handlers(&stop)?;
+    crate::outcome::on_hangup(true)?;
     let wall = Instant::now();
-    let done = export(&args.log, &out, args.to, sel, args.lenient)?;
+    let done = match export(
+        &args.log,
+        &out,
+        args.to,
+        sel,
+        args.lenient,
+        args.force,
+        &stop,
+    ) {
+        Ok(done) => done,
+        Err(e) => match e.downcast_ref::<Interrupted>() {
+            Some(&Interrupted(why)) => {
+                crate::errln!("ppybench: {e}: {} is as it was", out.display());
+                return Ok(ExitCode::from(crate::outcome::exit_code(
+                    Some(why),
+                    false,
+                    false,
+                )));
+            }
+            None => return Err(e),
+        },
+    };
     for w in &done.warnings {
-        eprintln!("ppybench: warning: {w}");
+        crate::errln!("ppybench: warning: {w}");
     }
     let files: Vec<String> = done.files.iter().map(|f| f.display().to_string()).collect();
     crate::outln!(

@@ -6,15 +6,17 @@
 //! The rows are the log's, as the reader reads them (the same values, bit for bit); a thinned
 //! export picks rows, it does not average them (a flag set on a row left out is not carried).
 //! The log is read to its end even when the range ends earlier: the metadata carries the
-//! footer (stop reason, summary). Output goes to a temporary file beside the target, renamed
-//! into place when complete, so a failed export leaves nothing half written.
+//! footer (stop reason, summary). Output goes through the output layer ([`crate::output`]): to
+//! a temporary file beside the target, renamed into place when complete, so a failed or
+//! interrupted export leaves the older file (or none) and no partial one; every write error
+//! names the file. A stop request (a signal) is looked at every [`POLL_ROWS`] rows read: the
+//! export then ends with [`Interrupted`].
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use parquet::basic::{Compression as PqCompression, Encoding, ZstdLevel};
 use parquet::data_type::{DoubleType, Int32Type};
 use parquet::file::metadata::KeyValue;
@@ -26,6 +28,8 @@ use serde_json::{json, Value};
 use crate::experiment::log::{
     is_zstd_name, log_stem, LogReader, Record, COLUMNS, DEFAULT_ZSTD_LEVEL, LOG_COLUMNS, T_DECIMALS,
 };
+use crate::experiment::stop::{StopFlag, StopRequest};
+use crate::output::{Contents, WholeFile};
 
 /// Key of the Parquet key-value entry that holds the metadata document.
 pub const PARQUET_META_KEY: &str = "ppybench";
@@ -36,6 +40,50 @@ const PARQUET_ZSTD_LEVEL: i32 = 3;
 
 /// Rows per Parquet row group: 256 Ki rows, ~25 MB of columns held while a group is built.
 const ROW_GROUP: usize = 1 << 18;
+
+/// Rows read between two looks at the stop flag: ~10 ms of an export (1.5 M rows/s read from a
+/// compressed log), so a signal ends it at once; the look is one atomic load.
+pub const POLL_ROWS: u64 = 1 << 14;
+
+/// An export stopped by a request (SIGINT, SIGTERM, SIGQUIT) before it was complete: its
+/// temporary is gone and the target is as it was.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Interrupted(pub StopRequest);
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "export {} before its end", self.0.reason())
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// Counts rows read and says when a stop was requested (every [`POLL_ROWS`] rows).
+struct Poll<'a> {
+    stop: &'a StopFlag,
+    countdown: u64,
+}
+
+impl Poll<'_> {
+    fn new(stop: &StopFlag) -> Poll<'_> {
+        Poll {
+            stop,
+            countdown: POLL_ROWS,
+        }
+    }
+
+    #[inline]
+    fn row(&mut self) -> Result<()> {
+        self.countdown -= 1;
+        if self.countdown == 0 {
+            self.countdown = POLL_ROWS;
+            if let Some(why) = self.stop.requested() {
+                return Err(Interrupted(why).into());
+            }
+        }
+        Ok(())
+    }
+}
 
 /// Output format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -139,43 +187,44 @@ pub fn default_out(log: &Path, to: Target) -> PathBuf {
     })
 }
 
-/// Export `log` to `out`. The caller has checked that `out` (and its sidecar) may be written.
+/// Export `log` to `out` (and its sidecar), replacing older files only with `replace` (the
+/// caller has checked the targets against the rules of `--force`); stops with [`Interrupted`]
+/// once `stop` is raised.
 pub fn export(
     log: &Path,
     out: &Path,
     to: Target,
     sel: Selection,
     lenient: bool,
+    replace: bool,
+    stop: &StopFlag,
 ) -> Result<Exported> {
     let mut reader = LogReader::open(log, lenient)?;
     let mut picker = Picker::new(sel);
-    let tmp = temporary_beside(out);
-    let result = match to {
-        Target::Csv => write_csv(&mut reader, &mut picker, &tmp),
-        Target::Parquet => write_parquet(&mut reader, &mut picker, &tmp, log, sel),
-    };
-    let rows_written = match result {
-        Ok(r) => r,
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(e);
-        }
+    let mut poll = Poll::new(stop);
+    let mut data = WholeFile::create("--out", out, replace)?;
+    let rows_written = match to {
+        Target::Csv => write_csv(&mut reader, &mut picker, &mut poll, &mut data)?,
+        Target::Parquet => write_parquet(&mut reader, &mut picker, &mut poll, &mut data, log, sel)?,
     };
     let mut files = vec![out.to_path_buf()];
-    if to == Target::Csv {
-        let meta = metadata(&reader, log, sel, rows_written);
-        let side = sidecar_path(out);
-        let text = serde_json::to_string_pretty(&meta)? + "\n";
-        if let Err(e) = std::fs::write(&side, text) {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(e).with_context(|| format!("cannot write {}", side.display()));
+    // The sidecar is written whole before either file is moved into place.
+    let sidecar = match to {
+        Target::Csv => {
+            let side = sidecar_path(out);
+            let meta = metadata(&reader, log, sel, rows_written);
+            let mut f = WholeFile::create("the metadata sidecar", &side, replace)?;
+            f.writer()
+                .write_all((serde_json::to_string_pretty(&meta)? + "\n").as_bytes())?;
+            files.push(side);
+            Some(f)
         }
-        files.push(side);
+        Target::Parquet => None,
+    };
+    data.commit()?;
+    if let Some(f) = sidecar {
+        f.commit()?;
     }
-    std::fs::rename(&tmp, out).with_context(|| {
-        let _ = std::fs::remove_file(&tmp);
-        format!("cannot move the export into place at {}", out.display())
-    })?;
     Ok(Exported {
         files,
         rows_written,
@@ -184,37 +233,27 @@ pub fn export(
     })
 }
 
-/// `dir/.name.partial-PID`: the same directory, so the rename is atomic.
-fn temporary_beside(out: &Path) -> PathBuf {
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "export".into());
-    out.with_file_name(format!(".{name}.partial-{}", std::process::id()))
-}
-
-fn create(path: &Path) -> Result<File> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create directory {}", dir.display()))?;
-    }
-    File::create(path).with_context(|| format!("cannot create {}", path.display()))
-}
-
 /// The CSV: the column row, then the kept rows exactly as a log writes them; a `.zst` name
 /// gets a zstd stream.
-fn write_csv(reader: &mut LogReader, picker: &mut Picker, tmp: &Path) -> Result<u64> {
-    let file = create(tmp)?;
-    let mut out = if is_zstd_name(tmp_target_name(tmp)) {
-        CsvOut::Zstd(zstd::stream::write::Encoder::new(file, DEFAULT_ZSTD_LEVEL)?)
+fn write_csv(
+    reader: &mut LogReader,
+    picker: &mut Picker,
+    poll: &mut Poll,
+    file: &mut WholeFile,
+) -> Result<u64> {
+    let zstd = is_zstd_name(file.dest());
+    let w = file.writer();
+    let mut out = if zstd {
+        CsvOut::Zstd(zstd::stream::write::Encoder::new(w, DEFAULT_ZSTD_LEVEL)?)
     } else {
-        CsvOut::Plain(BufWriter::with_capacity(1 << 20, file))
+        CsvOut::Plain(w)
     };
     let mut buf = Vec::with_capacity(1 << 20);
     buf.extend_from_slice(COLUMNS.as_bytes());
     buf.push(b'\n');
     let mut n = 0u64;
     while let Some(rec) = reader.next_record()? {
+        poll.row()?;
         if picker.keep(&rec) {
             rec.write_row(&mut buf);
             n += 1;
@@ -225,16 +264,17 @@ fn write_csv(reader: &mut LogReader, picker: &mut Picker, tmp: &Path) -> Result<
         }
     }
     out.write_all(&buf)?;
-    out.finish()?.sync_all()?;
+    out.finish()?;
     Ok(n)
 }
 
-enum CsvOut {
-    Plain(BufWriter<File>),
-    Zstd(zstd::stream::write::Encoder<'static, File>),
+/// Where the CSV goes: straight into the whole file (its writer buffers), or through zstd.
+enum CsvOut<'a> {
+    Plain(&'a mut Contents),
+    Zstd(zstd::stream::write::Encoder<'static, &'a mut Contents>),
 }
 
-impl CsvOut {
+impl CsvOut<'_> {
     fn write_all(&mut self, data: &[u8]) -> std::io::Result<()> {
         match self {
             CsvOut::Plain(w) => w.write_all(data),
@@ -242,24 +282,13 @@ impl CsvOut {
         }
     }
 
-    /// Everything written (the zstd frame ended), and the file back.
-    fn finish(self) -> std::io::Result<File> {
+    /// Everything handed on (the zstd frame ended); the whole file flushes it at its commit.
+    fn finish(self) -> std::io::Result<()> {
         match self {
-            CsvOut::Plain(w) => w.into_inner().map_err(|e| e.into_error()),
-            CsvOut::Zstd(w) => w.finish(),
+            CsvOut::Plain(_) => Ok(()),
+            CsvOut::Zstd(w) => w.finish().map(|_| ()),
         }
     }
-}
-
-/// The name the temporary file stands for (`.x.csv.zst.partial-7` → `x.csv.zst`), for the
-/// choice of compression.
-fn tmp_target_name(tmp: &Path) -> &Path {
-    let name = tmp.file_name().and_then(|n| n.to_str()).unwrap_or("");
-    let stripped = name
-        .strip_prefix('.')
-        .and_then(|n| n.rsplit_once(".partial-"))
-        .map_or(name, |(n, _)| n);
-    Path::new(stripped)
 }
 
 /// The Parquet schema: one required column per log column, f64 but the flags (u32).
@@ -291,11 +320,11 @@ fn schema() -> Result<Type> {
 fn write_parquet(
     reader: &mut LogReader,
     picker: &mut Picker,
-    tmp: &Path,
+    poll: &mut Poll,
+    file: &mut WholeFile,
     log: &Path,
     sel: Selection,
 ) -> Result<u64> {
-    let file = create(tmp)?;
     let mut props = WriterProperties::builder()
         .set_writer_version(WriterVersion::PARQUET_2_0)
         .set_created_by(format!("ppybench {}", env!("CARGO_PKG_VERSION")))
@@ -311,12 +340,14 @@ fn write_parquet(
         .set_column_dictionary_enabled(ColumnPath::from("flags"), true)
         .set_column_encoding(ColumnPath::from("flags"), Encoding::PLAIN);
     // The writer buffers (its TrackedWrite is a BufWriter).
-    let mut writer = SerializedFileWriter::new(file, Arc::new(schema()?), Arc::new(props.build()))?;
+    let mut writer =
+        SerializedFileWriter::new(file.writer(), Arc::new(schema()?), Arc::new(props.build()))?;
     let mut cols: Vec<Vec<f64>> = vec![Vec::with_capacity(ROW_GROUP); LOG_COLUMNS.len() - 1];
     let mut flags: Vec<i32> = Vec::with_capacity(ROW_GROUP);
     let flags_at = flags_column();
     let mut n = 0u64;
     while let Some(rec) = reader.next_record()? {
+        poll.row()?;
         if !picker.keep(&rec) {
             continue;
         }
@@ -341,7 +372,8 @@ fn write_parquet(
         PARQUET_META_KEY.to_string(),
         serde_json::to_string(&meta)?,
     ));
-    writer.into_inner()?.sync_all()?;
+    // Everything handed to the whole file, which syncs it at its commit.
+    writer.into_inner()?;
     Ok(n)
 }
 
@@ -354,8 +386,8 @@ fn flags_column() -> usize {
 }
 
 /// One row group from the buffered columns (nothing when they are empty), then clear them.
-fn write_group(
-    writer: &mut SerializedFileWriter<File>,
+fn write_group<W: Write + Send>(
+    writer: &mut SerializedFileWriter<W>,
     cols: &mut [Vec<f64>],
     flags: &mut Vec<i32>,
 ) -> Result<()> {
@@ -547,10 +579,6 @@ mod tests {
         assert_eq!(
             sidecar_path(Path::new("o/data")),
             Path::new("o/data.meta.json")
-        );
-        assert_eq!(
-            tmp_target_name(&temporary_beside(Path::new("d/x.csv.zst"))),
-            Path::new("x.csv.zst")
         );
     }
 
