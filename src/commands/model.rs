@@ -1,27 +1,27 @@
 //! `ppybench model`: the paper's reduced models from a profile's physical parameters.
 
-use std::io::Write;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 use crate::experiment::Profile;
 use crate::model::report::{bode_rows, ratio_rows, ModelReport};
 
-fn write_csv<const N: usize>(path: &Path, header: &str, rows: &[[f64; N]]) -> Result<()> {
-    let file =
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut w = std::io::BufWriter::new(file);
-    let mut write = || -> std::io::Result<()> {
-        writeln!(w, "{header}")?;
-        for row in rows {
-            let line: Vec<String> = row.iter().map(|x| format!("{x:.9e}")).collect();
-            writeln!(w, "{}", line.join(","))?;
-        }
-        w.flush()
-    };
-    // Every write, not only the last flush: a full disk fails on the first buffer that spills.
-    write().with_context(|| format!("cannot write {}", path.display()))
+/// A CSV of `rows` under `header`, written whole (see [`crate::output::WholeFile`]): the older
+/// file or the new one, never half of one.
+fn write_csv<const N: usize>(
+    option: &str,
+    path: &Path,
+    header: &str,
+    rows: &[[f64; N]],
+) -> Result<()> {
+    let mut text = format!("{header}\n");
+    for row in rows {
+        let line: Vec<String> = row.iter().map(|x| format!("{x:.9e}")).collect();
+        let _ = writeln!(text, "{}", line.join(","));
+    }
+    crate::output::write_whole(option, path, true, text.as_bytes())
 }
 
 /// `ppybench model`: the paper's reduced models (eq. 18, 24) from a profile's physical parameters.
@@ -42,17 +42,46 @@ pub struct ModelArgs {
     /// Write the Fig. 5 separation ratio for D from 1e-14 to 1e-9 m^2/s to this CSV.
     #[arg(long, value_name = "FILE.csv")]
     pub ratio: Option<PathBuf>,
-    /// Draw Fig. 5 (separation ratio) and Fig. 6 (Bode plots) as SVG and PNG into this directory.
+    /// Draw Fig. 5 (separation ratio) and Fig. 6 (Bode plots) as SVG and PNG into this directory
+    /// (figures drawn earlier are replaced, other files never).
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
+    /// Replace an existing --bode or --ratio file: a regular file only (never a directory,
+    /// FIFO, device or symbolic link, which are refused).
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// The CSV files `model` writes, against the profile it reads.
+fn check_outputs(args: &ModelArgs) -> std::result::Result<(), String> {
+    use super::outputs::{check, Kind, Output};
+    let profile = Path::new(&args.profile);
+    let inputs: Vec<(&str, &Path)> = if profile.is_file() {
+        vec![("profile", profile)]
+    } else {
+        vec![]
+    };
+    let outputs: Vec<Output> = [("--bode", &args.bode), ("--ratio", &args.ratio)]
+        .into_iter()
+        .filter_map(|(option, path)| {
+            path.as_deref().map(|path| Output {
+                option,
+                path,
+                kind: Kind::Log,
+            })
+        })
+        .collect();
+    check(&inputs, &outputs, args.force)
 }
 
 pub fn run(args: ModelArgs) -> Result<()> {
+    // Refused before anything is computed or drawn (exit 2, see `main`).
+    check_outputs(&args).map_err(crate::outcome::bad_input)?;
     let profile = Profile::load(&args.profile)?.with_overrides(&args.sets)?;
     let report = ModelReport::new(profile.actuator());
     if let Some(dir) = args.plot.as_deref() {
         for f in crate::report::model_figures(&profile.actuator(), dir)? {
-            eprintln!("wrote {}", f.display());
+            crate::errln!("wrote {}", f.display());
         }
     }
     if args.json {
@@ -62,6 +91,7 @@ pub fn run(args: ModelArgs) -> Result<()> {
     }
     if let Some(path) = args.bode.as_deref() {
         write_csv(
+            "--bode",
             path,
             "freq_hz,mag_full_db,phase_full_deg,mag_third_db,phase_third_deg,mag_reduced_db,phase_reduced_deg",
             &bode_rows(&report, 601),
@@ -71,7 +101,12 @@ pub fn run(args: ModelArgs) -> Result<()> {
         }
     }
     if let Some(path) = args.ratio.as_deref() {
-        write_csv(path, "d_m2_per_s,ratio", &ratio_rows(&report.actuator, 201))?;
+        write_csv(
+            "--ratio",
+            path,
+            "d_m2_per_s,ratio",
+            &ratio_rows(&report.actuator, 201),
+        )?;
         if !args.json {
             crate::outln!("Fig. 5 ratio data written to {}", path.display())?;
         }

@@ -116,19 +116,55 @@ fn a_closed_stdout_pipe_is_no_panic_and_loses_no_file() {
 }
 
 /// Issue 20, U10: a CSV that cannot be written names the file (it said only "No space left on
-/// device").
+/// device"), and (issue 25) leaves no partial file. A device such as /dev/full is refused
+/// before it is opened (exit 2): only regular files are written.
 #[test]
+#[allow(unsafe_code)] // setrlimit in the child between fork and exec
 fn model_csv_write_errors_name_the_file() {
-    if !std::path::Path::new("/dev/full").exists() {
-        return;
+    use std::os::unix::process::CommandExt;
+    if std::path::Path::new("/dev/full").exists() {
+        for option in ["--bode", "--ratio"] {
+            let out = ppybench()
+                .args(["model", "--force", option, "/dev/full"])
+                .output()
+                .unwrap();
+            assert_eq!(out.status.code(), Some(2), "{option}");
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                err.contains("/dev/full exists and is a device"),
+                "{option}: {err}"
+            );
+        }
     }
+    // A write that fails (the file size limit, as a full disk): the error names the file.
+    let dir = common::Scratch::new("model-efbig");
     for option in ["--bode", "--ratio"] {
-        let out = ppybench()
-            .args(["model", option, "/dev/full"])
-            .output()
-            .unwrap();
+        let file = dir.path(&format!("{}.csv", &option[2..]));
+        let mut cmd = ppybench();
+        cmd.args(["model", option]).arg(&file);
+        // SAFETY: between fork and exec only signal and setrlimit, async-signal-safe, on a
+        // local struct. SIGXFSZ ignored, so that the write fails (EFBIG) as on a full disk
+        // instead of the signal ending the process (`model` installs no handler for it).
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+                let lim = libc::rlimit {
+                    rlim_cur: 4096,
+                    rlim_max: 4096,
+                };
+                if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let out = cmd.output().unwrap();
         assert_eq!(out.status.code(), Some(1), "{option}");
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains("cannot write /dev/full"), "{option}: {err}");
+        assert!(
+            err.contains(&format!("{option}: cannot write {}", file.display())),
+            "{option}: {err}"
+        );
+        assert_eq!(std::fs::read_dir(&dir.0).unwrap().count(), 0, "{option}");
     }
 }
