@@ -6,7 +6,7 @@ use std::io::IsTerminal;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 use super::run::RunArgs;
 use crate::errln;
@@ -207,10 +207,10 @@ pub fn report(args: &RunArgs, summary: &Summary) -> Result<ExitCode> {
     Ok(ExitCode::from(exit_code_of(reason, held)))
 }
 
+/// The summary JSON, written whole: a full disk or a signal leaves the older summary or none,
+/// never an empty or partial one. (`--summary` was checked before the run: a summary over a
+/// summary only.)
 pub fn write_summary(path: &std::path::Path, summary: &Summary) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let text = serde_json::to_string_pretty(summary)?;
-    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+    let text = serde_json::to_string_pretty(summary)? + "\n";
+    crate::output::write_whole("--summary", path, true, text.as_bytes())
 }

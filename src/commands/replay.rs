@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::Serialize;
 
 use crate::control::Estimate;
@@ -87,7 +87,7 @@ pub fn run(args: ReplayArgs) -> Result<ExitCode> {
         .map(|s| estimator_set(s))
         .find(Result::is_err)
     {
-        eprintln!("ppybench: error: {msg}");
+        crate::errln!("ppybench: error: {msg}");
         return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
     }
     if let Some(summary) = &args.summary {
@@ -98,7 +98,7 @@ pub fn run(args: ReplayArgs) -> Result<ExitCode> {
             kind: Kind::Json,
         };
         if let Err(msg) = check(&[("log", &args.file)], &[output], false) {
-            eprintln!("ppybench: error: {msg}");
+            crate::errln!("ppybench: error: {msg}");
             return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
         }
     }
@@ -165,10 +165,10 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
         }
     }
     for w in reader.warnings() {
-        eprintln!("ppybench: warning: {w}");
+        crate::errln!("ppybench: warning: {w}");
     }
     if reader.skipped_rows() > 0 {
-        eprintln!(
+        crate::errln!(
             "ppybench: skipped {} bad rows (--lenient)",
             reader.skipped_rows()
         );
@@ -212,11 +212,8 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
             warnings: reader.warnings(),
             reestimate: pairs,
         };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)?;
-        }
-        std::fs::write(path, serde_json::to_string_pretty(&out)? + "\n")
-            .with_context(|| format!("writing {}", path.display()))?;
+        let text = serde_json::to_string_pretty(&out)? + "\n";
+        crate::output::write_whole("--summary", path, true, text.as_bytes())?;
     }
     Ok(ExitCode::SUCCESS)
 }
