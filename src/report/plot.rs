@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use anyhow::{anyhow, Context, Result};
+use image::ImageEncoder;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -110,26 +111,41 @@ pub struct Figure {
 }
 
 impl Figure {
-    /// Write `dir/name.svg` and `dir/name.png`; returns both paths.
+    /// Write `dir/name.svg` and `dir/name.png`; returns both paths. Each is drawn in memory
+    /// and written whole through the output layer: an existing figure is replaced, anything
+    /// else at either name is refused before anything is drawn.
     pub fn save(&self, dir: &Path, name: &str) -> Result<Vec<PathBuf>> {
+        use crate::output::{check_kind, write_whole, Kind};
         register_font()?;
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let svg = dir.join(format!("{name}.svg"));
         let png = dir.join(format!("{name}.png"));
+        for path in [&svg, &png] {
+            check_kind("figure", path, Kind::Figure, false)?;
+        }
+        let mut text = String::new();
         {
-            let root = SVGBackend::new(&svg, self.size).into_drawing_area();
+            let root = SVGBackend::with_string(&mut text, self.size).into_drawing_area();
             self.draw(&root)
                 .with_context(|| format!("drawing {}", svg.display()))?;
             root.present()
-                .map_err(|e| anyhow!("writing {}: {e:?}", svg.display()))?;
+                .map_err(|e| anyhow!("drawing {}: {e:?}", svg.display()))?;
         }
+        write_whole("figure", &svg, true, text.as_bytes())?;
+        let (w, h) = self.size;
+        let mut pixels = vec![0u8; w as usize * h as usize * 3];
         {
-            let root = BitMapBackend::new(&png, self.size).into_drawing_area();
+            let root = BitMapBackend::with_buffer(&mut pixels, self.size).into_drawing_area();
             self.draw(&root)
                 .with_context(|| format!("drawing {}", png.display()))?;
             root.present()
-                .map_err(|e| anyhow!("writing {}: {e:?}", png.display()))?;
+                .map_err(|e| anyhow!("drawing {}: {e:?}", png.display()))?;
         }
+        // The encoder plotters would have used for a path ending in .png, with its defaults.
+        let mut bytes = Vec::new();
+        image::codecs::png::PngEncoder::new(&mut bytes)
+            .write_image(&pixels, w, h, image::ColorType::Rgb8)
+            .with_context(|| format!("encoding {}", png.display()))?;
+        write_whole("figure", &png, true, &bytes)?;
         Ok(vec![svg, png])
     }
 
