@@ -72,8 +72,9 @@ pub struct RunArgs {
     /// Do not write a log.
     #[arg(long)]
     pub no_log: bool,
-    /// Overwrite an existing --log file (never the profile or θ file, and never a file other
-    /// than a summary JSON as --summary).
+    /// Replace an existing --log file: a regular file only (never a directory, FIFO, device or
+    /// symbolic link, which are refused), never the profile or θ file, and never a file other
+    /// than a summary JSON as --summary.
     #[arg(long)]
     pub force: bool,
     /// θ file (from `ppybench identify`) for the fixed model-following controller: with

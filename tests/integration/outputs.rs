@@ -61,14 +61,19 @@ fn partials(dir: &Path) -> Vec<String> {
 /// What a refusal must look like: exit 2 at once, naming the path. The output, for more.
 fn refused(out: Option<Output>, path: &Path, what: &str) -> Result<Output, String> {
     let Some(out) = out else {
-        return Err(format!("{what}: still running after the timeout (blocked?)"));
+        return Err(format!(
+            "{what}: still running after the timeout (blocked?)"
+        ));
     };
     let err = stderr(&out);
     if out.status.code() != Some(2) {
         return Err(format!("{what}: exit {:?}, not 2: {err}", out.status));
     }
     if !err.contains(&path.display().to_string()) {
-        return Err(format!("{what}: the error does not name {}: {err}", path.display()));
+        return Err(format!(
+            "{what}: the error does not name {}: {err}",
+            path.display()
+        ));
     }
     Ok(out)
 }
@@ -116,7 +121,14 @@ fn openloop_refuses_a_fifo_as_its_csv_at_once() {
     mkfifo(&fifo);
     let out = run_within(
         ppybench()
-            .args(["openloop", "--input", "step:0.1", "--duration", "1s", "--force"])
+            .args([
+                "openloop",
+                "--input",
+                "step:0.1",
+                "--duration",
+                "1s",
+                "--force",
+            ])
             .arg("--csv")
             .arg(&fifo),
         20,
@@ -177,7 +189,11 @@ fn export_force_replaces_only_a_regular_file() {
         std::os::unix::fs::symlink(&precious, &link).unwrap();
         let sub = dir.path(&format!("dir.{to}"));
         std::fs::create_dir(&sub).unwrap();
-        for (what, target) in [("FIFO", &fifo), ("symbolic link", &link), ("directory", &sub)] {
+        for (what, target) in [
+            ("FIFO", &fifo),
+            ("symbolic link", &link),
+            ("directory", &sub),
+        ] {
             if let Err(e) = refused(export(to, target), target, &format!("--to {to} {what}")) {
                 failures.push(e);
             }
@@ -196,7 +212,10 @@ fn export_force_replaces_only_a_regular_file() {
     assert!(failures.is_empty(), "{failures:#?}");
     // A scratch device where this user may make one (root): refused like /dev/null would be.
     let null = dir.path("null.csv");
-    let made = Command::new("mknod").arg(&null).args(["c", "1", "3"]).status();
+    let made = Command::new("mknod")
+        .arg(&null)
+        .args(["c", "1", "3"])
+        .status();
     if made.is_ok_and(|s| s.success()) {
         refused(export("csv", &null), &null, "a device").unwrap();
         use std::os::unix::fs::FileTypeExt;
@@ -208,7 +227,12 @@ fn export_force_replaces_only_a_regular_file() {
     // /dev/null itself only now that a device has been refused: the check comes before any
     // open or rename, so this cannot touch it.
     for to in ["csv", "parquet"] {
-        refused(export(to, Path::new("/dev/null")), Path::new("/dev/null"), "/dev/null").unwrap();
+        refused(
+            export(to, Path::new("/dev/null")),
+            Path::new("/dev/null"),
+            "/dev/null",
+        )
+        .unwrap();
     }
     assert!(partials(&dir.0).is_empty(), "{:?}", listing(&dir.0));
 }
@@ -252,12 +276,31 @@ fn every_output_refuses_what_is_not_a_regular_file() {
     };
     let log_for = log.clone();
     let mut cases: Vec<(&str, Build)> = vec![
-        ("--log", cmd(&["--batch", "--duration", "0.2s", "--force"], "--log")),
-        ("--summary", cmd(&["--batch", "--duration", "0.2s", "--no-log"], "--summary")),
-        ("identify --out", cmd(&["identify", "--duration", "10s", "--force"], "--out")),
+        (
+            "--log",
+            cmd(&["--batch", "--duration", "0.2s", "--force"], "--log"),
+        ),
+        (
+            "--summary",
+            cmd(&["--batch", "--duration", "0.2s", "--no-log"], "--summary"),
+        ),
+        (
+            "identify --out",
+            cmd(&["identify", "--duration", "10s", "--force"], "--out"),
+        ),
         (
             "openloop --csv",
-            cmd(&["openloop", "--input", "step:0.1", "--duration", "0.2s", "--force"], "--csv"),
+            cmd(
+                &[
+                    "openloop",
+                    "--input",
+                    "step:0.1",
+                    "--duration",
+                    "0.2s",
+                    "--force",
+                ],
+                "--csv",
+            ),
         ),
         ("model --bode", cmd(&["model"], "--bode")),
         ("model --ratio", cmd(&["model"], "--ratio")),
@@ -265,7 +308,10 @@ fn every_output_refuses_what_is_not_a_regular_file() {
             "replay --summary",
             Box::new(move |t: &Path| {
                 let mut c = ppybench();
-                c.args(["replay", "--batch"]).arg(&log_for).arg("--summary").arg(t);
+                c.args(["replay", "--batch"])
+                    .arg(&log_for)
+                    .arg("--summary")
+                    .arg(t);
                 c
             }),
         ),
@@ -287,7 +333,10 @@ fn every_output_refuses_what_is_not_a_regular_file() {
         "report --out DIR (errors.png)",
         Box::new(move |t: &Path| {
             let mut c = ppybench();
-            c.arg("report").arg(&log_for).arg("--out").arg(t.parent().unwrap());
+            c.arg("report")
+                .arg(&log_for)
+                .arg("--out")
+                .arg(t.parent().unwrap());
             c
         }),
     ));
@@ -340,10 +389,16 @@ fn every_output_refuses_what_is_not_a_regular_file() {
             }
         }
         if std::fs::read(&precious).unwrap() != b"{\"mine\": 1}\n" {
-            failures.push(format!("{what}: the file behind a symbolic link was written"));
+            failures.push(format!(
+                "{what}: the file behind a symbolic link was written"
+            ));
         }
     }
-    assert!(failures.is_empty(), "{} failures: {failures:#?}", failures.len());
+    assert!(
+        failures.is_empty(),
+        "{} failures: {failures:#?}",
+        failures.len()
+    );
 }
 
 /// A log long enough for an export to be caught in the middle (a 30-min batch-one run, ~40 MB
@@ -395,7 +450,10 @@ fn signal_export(dir: &Scratch, to: &str, signal: &str) -> (Option<Output>, Path
         e.file_name().to_string_lossy().contains(".partial-")
             && e.metadata().is_ok_and(|m| m.len() > 0)
     }) {
-        assert!(start.elapsed() < Duration::from_secs(30), "no temporary appeared");
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "no temporary appeared"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
     let sent = Command::new("kill")
@@ -453,7 +511,13 @@ fn a_hangup_does_not_stop_an_export() {
     let dir = Scratch::new("out-export-hup");
     let (out, target) = signal_export(&dir, "parquet", "HUP");
     let out = out.expect("still running a minute later");
-    assert_eq!(out.status.code(), Some(0), "{:?} {}", out.status, stderr(&out));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{:?} {}",
+        out.status,
+        stderr(&out)
+    );
     assert_has(&common::stdout(&out), "1800000 of 1800000 rows");
     assert!(std::fs::metadata(&target).unwrap().len() > 1_000_000);
     assert!(partials(&dir.0).is_empty(), "{:?}", listing(&dir.0));
@@ -542,7 +606,11 @@ fn model_csv_files_are_replaced_only_with_force() {
     for option in ["--bode", "--ratio"] {
         let file = dir.path(&format!("{}.csv", &option[2..]));
         std::fs::write(&file, "mine\n").unwrap();
-        let out = ppybench().args(["model", option]).arg(&file).output().unwrap();
+        let out = ppybench()
+            .args(["model", option])
+            .arg(&file)
+            .output()
+            .unwrap();
         assert_eq!(out.status.code(), Some(2), "{option}: {}", stderr(&out));
         assert_has(&stderr(&out), &file.display().to_string());
         assert_has(&stderr(&out), "--force");
@@ -584,7 +652,11 @@ fn compare_into_the_same_directory_twice_needs_force() {
     assert_has(&stderr(&again), "--force");
     assert_has(&stderr(&again), &dir.0.display().to_string());
     for (name, bytes) in &before {
-        assert_eq!(&std::fs::read(dir.path(name)).unwrap(), bytes, "{name} changed");
+        assert_eq!(
+            &std::fs::read(dir.path(name)).unwrap(),
+            bytes,
+            "{name} changed"
+        );
     }
     let forced = compare(true);
     assert_eq!(forced.status.code(), Some(0), "{}", stderr(&forced));
@@ -696,14 +768,17 @@ fn force_is_documented_the_same_everywhere() {
     ] {
         let out = ppybench().args(cmd).arg("--help").output().unwrap();
         let help = common::stdout(&out);
-        // The option's line, then its description up to the next option.
-        let mut lines = help.lines().skip_while(|l| l.trim() != "--force");
-        if lines.next().is_none() {
+        // The option's line (its description may start on it), then the lines up to the next
+        // option.
+        let mut lines = help
+            .lines()
+            .skip_while(|l| !l.trim_start().starts_with("--force"));
+        let Some(first) = lines.next() else {
             failures.push(format!("{cmd:?}: no --force"));
             continue;
-        }
-        let text = lines
-            .take_while(|l| !l.trim_start().starts_with('-'))
+        };
+        let text = std::iter::once(first.trim_start().trim_start_matches("--force"))
+            .chain(lines.take_while(|l| !l.trim_start().starts_with('-')))
             .flat_map(str::split_whitespace)
             .collect::<Vec<_>>()
             .join(" ");
