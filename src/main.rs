@@ -28,7 +28,8 @@ ppybench --batch --duration 10m --fail-if 'e_a>0.05'\n  \
 ppybench --controller pid --speed 20       # TUI, PID, 20x faster\n  \
 ppybench replay logs/<file>.csv            # play a log back\n  \
 ppybench profile show batch-one            # every key: value, unit, default, range\n  \
-ppybench ls; ppybench attach 1; ppybench stop 1   # runs of this user, from any terminal\n  \
+ppybench ls; ppybench attach 1; ppybench stop 1   # runs of this user, from any terminal (stop asks y/N)\n  \
+ppybench --batch --name nightly; ppybench stop --yes nightly   # by name, without asking (scripts)\n  \
 ppybench sweep --seeds 1..16 --controllers adaptive,pid   # the spread over 32 runs",
     args_conflicts_with_subcommands = true
 )]
@@ -68,11 +69,13 @@ enum Command {
     Ports(commands::ports::PortsArgs),
     /// Check a serial DAQ against protocol v1.1 (docs/protocol.md §12): pass/fail per check.
     Conform(commands::conform::ConformArgs),
-    /// This user's running experiments: id, profile, controller, plant, elapsed / total, log, pid.
+    /// This user's running experiments: id, name, profile, controller, plant, elapsed / total,
+    /// started, from (terminal), log, pid.
     Ls(commands::ls::LsArgs),
     /// Open the TUI on a running experiment from any terminal (q detaches, x then y stops it).
     Attach(commands::attach::AttachArgs),
-    /// Stop a running experiment safely (0 V, log footer "stopped by request"), and wait for it.
+    /// Stop a running experiment safely (0 V, log footer "stopped by request"), and wait for it;
+    /// on a terminal it shows the run and asks first (--yes: without asking).
     Stop(commands::stop::StopArgs),
 }
 

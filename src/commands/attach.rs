@@ -16,8 +16,8 @@ use crate::tui::{self, app::App, attached::Attached, mode::Mode, Ending};
 
 #[derive(Args, Debug)]
 pub struct AttachArgs {
-    /// The run: its id from `ppybench ls`, or the path of its socket (default: the only
-    /// running experiment, or the one started last).
+    /// The run: its id or name from `ppybench ls`, or the path of its socket (default: the
+    /// only running experiment, or the one started last).
     pub run: Option<String>,
     /// Frame rate limit, frames per second (0.1 to 240; the run sends at most 60).
     #[arg(long, default_value_t = 30.0, value_name = "FPS", value_parser = parse_fps, allow_hyphen_values = true)]
@@ -28,11 +28,11 @@ pub struct AttachArgs {
 }
 
 pub fn run(args: AttachArgs) -> Result<ExitCode> {
-    let entry = client::find(args.run.as_deref())?;
+    let found = client::find(args.run.as_deref())?;
     if !std::io::stdout().is_terminal() {
         bail!("attach shows the TUI: it needs a terminal (`ppybench ls` lists the runs)");
     }
-    let (feed, link) = client::watch(&entry.path, args.fps)?;
+    let (feed, link) = client::watch(&found.entry.path, args.fps)?;
     // Signals to this screen end the screen, never the run.
     let quit = StopFlag::default();
     install_signal_handlers(&quit)?;

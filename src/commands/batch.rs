@@ -150,7 +150,7 @@ pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     on_hangup(true)?;
     let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Block, &stop)?;
     let feed = new_feed(runner.info().clone());
-    let server = super::run::serve(&feed, &stop);
+    let server = super::run::serve(&feed, &stop, args.name.as_deref());
     let mut progress = Progress::new();
     if let (Some(s), true) = (&server, progress.tty) {
         errln!(

@@ -1,16 +1,29 @@
-//! `ppybench ls`: this user's running experiments (TUI and batch alike), one a line — id,
-//! profile, controller, plant, elapsed / total, log, pid. Sockets left by runs that died are
-//! cleared on the way.
+//! `ppybench ls`: this user's running experiments (TUI and batch alike), one a line — id, name,
+//! profile, controller, plant, elapsed / total, when it started and from which terminal, log,
+//! pid. A run that does not answer in time (its process stopped, or hung) is listed as not
+//! answering, with what its card says and what to do on stderr. Sockets left by runs that died
+//! are cleared on the way.
 
 use anyhow::Result;
 use clap::Args;
 
-use crate::session::client;
+use crate::session::client::{self, Seen};
 use crate::tui::panes::info::plant_name;
 use crate::units::format_clock;
 
 #[derive(Args, Debug)]
 pub struct LsArgs {}
+
+/// A start time as `ls` and `stop` show it: local, to the second.
+pub fn format_start(unix_s: f64) -> String {
+    chrono::DateTime::from_timestamp(unix_s.floor() as i64, 0)
+        .map(|t| {
+            t.with_timezone(&chrono::Local)
+                .format("%Y-%m-%d %H:%M:%S")
+                .to_string()
+        })
+        .unwrap_or_else(|| "?".into())
+}
 
 pub fn run(_args: LsArgs) -> Result<()> {
     let runs = client::list()?;
@@ -20,33 +33,68 @@ pub fn run(_args: LsArgs) -> Result<()> {
     }
     let mut rows = vec![[
         "ID".to_string(),
+        "NAME".into(),
         "PROFILE".into(),
         "CONTROLLER".into(),
         "PLANT".into(),
         "ELAPSED / TOTAL".into(),
+        "STARTED".into(),
+        "FROM".into(),
         "LOG".into(),
         "PID".into(),
     ]];
-    for (_, st) in &runs {
-        let progress = match &st.ended {
-            Some(why) => format!("ended: {why}"),
-            None => format!(
-                "{} / {}",
-                format_clock(st.elapsed_s),
-                format_clock(st.total_s)
-            ),
+    let dash = || "-".to_string();
+    let mut silent = Vec::new();
+    for listed in &runs {
+        let name = listed.name().map_or_else(dash, str::to_string);
+        let row = match &listed.seen {
+            Seen::Answering(st) => {
+                let progress = match &st.ended {
+                    Some(why) => format!("ended: {why}"),
+                    None => format!(
+                        "{} / {}",
+                        format_clock(st.elapsed_s),
+                        format_clock(st.total_s)
+                    ),
+                };
+                [
+                    st.id.clone(),
+                    name,
+                    st.profile.clone(),
+                    st.controller.clone(),
+                    plant_name(&st.plant).to_string(),
+                    progress,
+                    format_start(st.started_unix_s),
+                    st.tty.clone().unwrap_or_else(dash),
+                    st.log.clone().unwrap_or_else(dash),
+                    st.pid.to_string(),
+                ]
+            }
+            Seen::NotAnswering(silence) => {
+                silent.push(silence.explain(&listed.entry.id));
+                let card = silence.card.as_ref();
+                let or_unknown = |f: &dyn Fn(&crate::session::dir::RunCard) -> String| {
+                    card.map_or_else(|| "?".to_string(), f)
+                };
+                [
+                    listed.entry.id.clone(),
+                    name,
+                    or_unknown(&|c| c.profile.clone()),
+                    or_unknown(&|c| c.controller.clone()),
+                    or_unknown(&|c| plant_name(&c.plant).to_string()),
+                    silence.state().to_string(),
+                    or_unknown(&|c| format_start(c.started_unix_s)),
+                    or_unknown(&|c| c.tty.clone().unwrap_or_else(dash)),
+                    or_unknown(&|c| c.log.clone().unwrap_or_else(dash)),
+                    silence
+                        .pid
+                        .map_or_else(|| "?".to_string(), |p| p.to_string()),
+                ]
+            }
         };
-        rows.push([
-            st.id.clone(),
-            st.profile.clone(),
-            st.controller.clone(),
-            plant_name(&st.plant).to_string(),
-            progress,
-            st.log.clone().unwrap_or_else(|| "-".into()),
-            st.pid.to_string(),
-        ]);
+        rows.push(row);
     }
-    let widths: Vec<usize> = (0..7)
+    let widths: Vec<usize> = (0..rows[0].len())
         .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
         .collect();
     for r in &rows {
@@ -56,6 +104,9 @@ pub fn run(_args: LsArgs) -> Result<()> {
             .map(|(cell, w)| format!("{cell:<w$}"))
             .collect();
         crate::outln!("{}", line.join("  ").trim_end())?;
+    }
+    for why in silent {
+        crate::errln!("ppybench: {why}");
     }
     Ok(())
 }

@@ -104,6 +104,11 @@ pub struct RunArgs {
     /// showing the end until `q`.
     #[arg(long)]
     pub exit_when_done: bool,
+    /// A name for the run, which `ppybench ls` shows and `attach` and `stop` take in place of
+    /// its id: 1 to 32 printable characters, no spaces, no '/', not only digits; no other
+    /// running experiment of this user may have it.
+    #[arg(long, value_name = "NAME", value_parser = crate::session::dir::check_name)]
+    pub name: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -164,6 +169,21 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         eprintln!("ppybench: error: {msg}");
         return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
     }
+    if let Some(name) = &args.name {
+        // Before anything is opened: a refused run leaves no log behind. (A runtime directory
+        // that cannot be used is the socket's warning to give, not a reason to refuse.)
+        if let Some(e) = crate::session::client::named(name).ok().flatten() {
+            let pid = e
+                .card
+                .map(|c| format!(", pid {}", c.pid))
+                .unwrap_or_default();
+            return Err(crate::outcome::bad_input(format!(
+                "--name {name:?}: run {}{pid} already has that name: pick another, or stop that \
+                 run first (`ppybench ls` lists them)",
+                e.id
+            )));
+        }
+    }
     let batch = args.batch || !std::io::stdout().is_terminal();
     let profile = resolve_profile(&args.profile, &args.overrides(batch))?;
     if args.theta.is_some() && profile.controller.kind != ControllerKind::FixedMf {
@@ -189,7 +209,7 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let hangup = on_hangup(false)?;
     let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Count, &stop)?;
     let feed = new_feed(runner.info().clone());
-    let _server = serve(&feed, &stop);
+    let _server = serve(&feed, &stop, args.name.as_deref());
     let handle = spawn_loop(profile, runner, &feed, &stop, args.summary.clone())?;
     let mut app = App::new(!args.no_braille);
     let shown = tui::show(
@@ -217,10 +237,11 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     super::batch::report(args, &summary)
 }
 
-/// Serve `feed` on the run's socket, for `ppybench ls`, `attach` and `stop`; a run that cannot
-/// have one (no private directory for it) runs without, and says so.
-pub fn serve(feed: &Feed, stop: &StopFlag) -> Option<Server> {
-    match Server::start(feed, stop) {
+/// Serve `feed` on the run's socket, for `ppybench ls`, `attach` and `stop`, as the run
+/// `name` (`--name`) if it has one; a run that cannot have one (no private directory for it)
+/// runs without, and says so.
+pub fn serve(feed: &Feed, stop: &StopFlag, name: Option<&str>) -> Option<Server> {
+    match Server::start(feed, stop, name) {
         Ok(server) => Some(server),
         Err(e) => {
             crate::errln!(

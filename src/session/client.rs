@@ -1,29 +1,151 @@
-//! The screens' side of a run's socket: find a run, ask how it is, stop it, or watch it — its
-//! frames applied to a [`Feed`] of this process, which the TUI draws exactly as it draws a run
-//! of its own.
+//! The screens' side of a run's socket: find a run (by id, name or socket path), ask how it is,
+//! stop it, or watch it — its frames applied to a [`Feed`] of this process, which the TUI draws
+//! exactly as it draws a run of its own.
+//!
+//! A run has [`ANSWER_DEADLINE`] to answer a status request, all of it (connecting, the request,
+//! the whole answer): one that does not — its process stopped (SIGSTOP, Ctrl-Z) or hung — is
+//! listed as not answering, with its pid and what to do, never taken for absent. A path that
+//! is not a run's socket, or a socket that answers with something else, is said to be not a
+//! ppybench run (a [`BadInput`](crate::outcome::BadInput) error: exit 2).
 
-use std::io::ErrorKind;
+use std::io::{ErrorKind, Read};
+use std::os::unix::fs::FileTypeExt;
 use std::os::unix::net::UnixStream;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 
-use super::dir::{self, Entry};
+use super::dir::{self, Entry, RunCard};
 use super::feed::{lock, new_feed, Feed, Shared};
-use super::wire::{self, bucket, Frame, Reply, Request, RunStatus};
+use super::wire::{self, bucket, Frame, NotOurs, Reply, Request, RunStatus};
 use crate::experiment::stop::StopReason;
+use crate::outcome::bad_input;
 
-fn connect(path: &Path) -> Result<UnixStream> {
-    match dir::probe(path)? {
-        dir::Probe::Live(s) => Ok(s),
-        dir::Probe::Stale => bail!(
-            "{}: the run is no longer there (a stale socket)",
-            path.display()
-        ),
-        dir::Probe::Gone => bail!("{}: no such run (it has ended?)", path.display()),
+/// How long a run has to answer a status request, from the connection to the answer's last
+/// byte.
+pub const ANSWER_DEADLINE: Duration = Duration::from_millis(750);
+
+/// Runs asked at once by [`list`] (so one that does not answer costs one deadline, not one
+/// each).
+pub const ASK_AT_ONCE: usize = 16;
+
+/// A run that did not answer in time: what is known of it without its answer.
+#[derive(Debug, Clone)]
+pub struct Silence {
+    /// Its process: from the socket (the process listening on it) or its card.
+    pub pid: Option<u32>,
+    /// Whether that process is stopped (SIGSTOP, Ctrl-Z): it cannot answer until continued.
+    pub stopped: bool,
+    pub card: Option<RunCard>,
+}
+
+impl Silence {
+    fn of(pid: Option<u32>, card: Option<RunCard>) -> Silence {
+        let pid = pid.or(card.as_ref().map(|c| c.pid));
+        Silence {
+            pid,
+            stopped: pid.is_some_and(process_stopped),
+            card,
+        }
     }
+
+    /// What `ls` shows in the run's progress column.
+    pub fn state(&self) -> &'static str {
+        if self.stopped {
+            "not answering (stopped)"
+        } else {
+            "not answering"
+        }
+    }
+
+    /// Why run `id` does not answer, and what to do about it.
+    pub fn explain(&self, id: &str) -> String {
+        let deadline = ANSWER_DEADLINE.as_secs_f64();
+        match self.pid {
+            Some(pid) if self.stopped => format!(
+                "run {id} (pid {pid}) is not answering: its process is stopped (SIGSTOP, or \
+                 Ctrl-Z in its terminal). `kill -CONT {pid}` lets it go on, and then `ppybench \
+                 stop {id}` stops it safely; `kill -TERM {pid}; kill -CONT {pid}` stops it \
+                 safely at once"
+            ),
+            Some(pid) => format!(
+                "run {id} (pid {pid}) is not answering within {deadline} s (a hung process, or \
+                 one starved of CPU?): try again; `kill -TERM {pid}` asks it to stop safely (0 V, \
+                 the log's footer) if its loop still runs"
+            ),
+            None => format!("run {id} is not answering within {deadline} s: try again"),
+        }
+    }
+}
+
+/// Whether process `pid` is stopped (its state in /proc is T or t).
+fn process_stopped(pid: u32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // pid (comm) STATE …: comm may hold spaces and parentheses, so the state follows the last ')'.
+    stat.rsplit_once(')')
+        .and_then(|(_, rest)| rest.split_whitespace().next())
+        .is_some_and(|state| state == "T" || state == "t")
+}
+
+/// How a run answered.
+#[derive(Debug, Clone)]
+pub enum Seen {
+    Answering(RunStatus),
+    /// Its socket is there and a process listens on it, but it did not answer in time.
+    NotAnswering(Silence),
+}
+
+/// A run of the runtime directory, and how it answered.
+#[derive(Debug, Clone)]
+pub struct Listed {
+    pub entry: Entry,
+    pub seen: Seen,
+}
+
+impl Listed {
+    /// Its name: from its answer, or else its card.
+    pub fn name(&self) -> Option<&str> {
+        match &self.seen {
+            Seen::Answering(st) => st.name.as_deref(),
+            Seen::NotAnswering(_) => self.entry.card.as_ref().and_then(|c| c.name.as_deref()),
+        }
+    }
+}
+
+/// A stream whose reads share one deadline.
+struct By<'a> {
+    stream: &'a UnixStream,
+    deadline: Instant,
+}
+
+impl Read for By<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let left = self.deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(ErrorKind::TimedOut.into());
+        }
+        self.stream.set_read_timeout(Some(left))?;
+        let mut stream = self.stream;
+        stream.read(buf)
+    }
+}
+
+/// What asking a run came to.
+enum Answer {
+    Reply(UnixStream, Box<Reply>),
+    /// Connected (or its queue full), but no whole answer in time; the listening process.
+    Silent(Option<u32>),
+}
+
+fn is_kind(e: &anyhow::Error, kinds: &[ErrorKind]) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| kinds.contains(&io.kind()))
+    })
 }
 
 /// What a run that closes a connection unanswered means (it answers its own user only).
@@ -34,84 +156,229 @@ fn unanswered(path: &Path) -> anyhow::Error {
     )
 }
 
-fn is_reset(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| {
-        c.downcast_ref::<std::io::Error>()
-            .is_some_and(|io| io.kind() == ErrorKind::ConnectionReset)
-    })
+fn not_a_run(path: &Path, why: &dyn std::fmt::Display) -> anyhow::Error {
+    bad_input(format!("{} is not a ppybench run: {why}", path.display()))
 }
 
-/// Send `request`, read the answer (None: the run closed the connection).
-fn ask(path: &Path, request: &Request) -> Result<(UnixStream, Reply)> {
-    let mut s = connect(path)?;
-    s.set_read_timeout(Some(Duration::from_secs(5)))?;
-    match wire::send(&mut s, request) {
+/// Send `request` to the run at `path` and read its first answer, all within `deadline`.
+fn ask(path: &Path, request: &Request, deadline: Duration) -> Result<Answer> {
+    let by = Instant::now() + deadline;
+    let s = match dir::probe(path)? {
+        dir::Probe::Live(s) => s,
+        dir::Probe::Full => return Ok(Answer::Silent(None)),
+        dir::Probe::Stale => bail!(
+            "{}: the run is no longer there (a stale socket)",
+            path.display()
+        ),
+        dir::Probe::Gone => bail!("{}: no such run (it has ended?)", path.display()),
+    };
+    let pid = dir::peer(&s).pid;
+    s.set_write_timeout(Some(deadline))?;
+    match wire::send(&mut &s, request) {
         Ok(()) => {}
         Err(e) if matches!(e.kind(), ErrorKind::BrokenPipe | ErrorKind::ConnectionReset) => {
             return Err(unanswered(path))
         }
+        Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+            return Ok(Answer::Silent(pid))
+        }
         Err(e) => return Err(e).with_context(|| format!("writing to {}", path.display())),
     }
-    match wire::recv::<Reply>(&mut s) {
-        Ok(Some(reply)) => Ok((s, reply)),
+    let got = wire::recv::<Reply>(&mut By {
+        stream: &s,
+        deadline: by,
+    });
+    match got {
+        Ok(Some(reply)) => Ok(Answer::Reply(s, Box::new(reply))),
         Ok(None) => Err(unanswered(path)),
+        Err(e) if e.chain().any(|c| c.is::<NotOurs>()) => Err(not_a_run(path, &e)),
+        Err(e) if is_kind(&e, &[ErrorKind::WouldBlock, ErrorKind::TimedOut]) => {
+            Ok(Answer::Silent(pid))
+        }
         // A run that refuses closes before reading what was sent: the kernel may then
         // answer the read with a reset rather than end-of-file.
-        Err(e) if is_reset(&e) => Err(unanswered(path)),
+        Err(e) if is_kind(&e, &[ErrorKind::ConnectionReset]) => Err(unanswered(path)),
         Err(e) => Err(e.context(format!("reading {}", path.display()))),
     }
 }
 
-/// How the run at `path` is.
-pub fn status(path: &Path) -> Result<RunStatus> {
-    match ask(path, &Request::Status)?.1 {
-        Reply::Status(st) => Ok(st),
-        other => bail!("{}: unexpected answer {other:?}", path.display()),
+/// How the run at `path` is (its card, if known, for a run that does not answer).
+fn look(path: &Path, card: Option<RunCard>) -> Result<Seen> {
+    match ask(path, &Request::Status, ANSWER_DEADLINE)? {
+        Answer::Reply(_, reply) => match *reply {
+            Reply::Status(st) => Ok(Seen::Answering(st)),
+            other => Err(not_a_run(path, &format!("it answered {other:?}"))),
+        },
+        Answer::Silent(pid) => Ok(Seen::NotAnswering(Silence::of(pid, card))),
     }
 }
 
-/// The live runs, each with its status (runs that end meanwhile are left out).
-pub fn list() -> Result<Vec<(Entry, RunStatus)>> {
+/// How the run at `path` is, if it answers.
+pub fn status(path: &Path) -> Result<RunStatus> {
+    match look(path, None)? {
+        Seen::Answering(st) => Ok(st),
+        Seen::NotAnswering(silence) => bail!(
+            "{}: {}",
+            path.display(),
+            silence.explain(&path.display().to_string())
+        ),
+    }
+}
+
+/// This user's live runs, each as it answered; runs that end meanwhile are left out. They are
+/// asked [`ASK_AT_ONCE`] at a time.
+pub fn list() -> Result<Vec<Listed>> {
+    let entries = dir::live_runs()?;
+    let mut out = Vec::with_capacity(entries.len());
+    for chunk in entries.chunks(ASK_AT_ONCE) {
+        std::thread::scope(|scope| {
+            let asked: Vec<_> = chunk
+                .iter()
+                .map(|e| scope.spawn(move || look(&e.path, e.card.clone())))
+                .collect();
+            for (entry, seen) in chunk.iter().zip(asked) {
+                if let Ok(Ok(seen)) = seen.join() {
+                    out.push(Listed {
+                        entry: entry.clone(),
+                        seen,
+                    });
+                }
+            }
+        });
+    }
+    Ok(out)
+}
+
+/// The live run named `name`, if any (from the runs' cards: nothing is asked of them).
+pub fn named(name: &str) -> Result<Option<Entry>> {
     Ok(dir::live_runs()?
         .into_iter()
-        .filter_map(|e| status(&e.path).ok().map(|st| (e, st)))
-        .collect())
+        .find(|e| e.card.as_ref().and_then(|c| c.name.as_deref()) == Some(name)))
 }
 
-/// The run `run` names — an id from `ppybench ls` or a socket's path — or, without one, the
-/// only run, or the one started last. A path must lead to a run that answers.
-pub fn find(run: Option<&str>) -> Result<Entry> {
+/// A run found to act on, and how it answered.
+#[derive(Debug, Clone)]
+pub struct Found {
+    pub entry: Entry,
+    pub status: RunStatus,
+}
+
+/// The run `run` names — an id or a name from `ppybench ls`, or a socket's path — or, without
+/// one, the only run, or the one started last. It must answer: one that does not is an error
+/// that says why and what to do.
+pub fn find(run: Option<&str>) -> Result<Found> {
     if let Some(r) = run.filter(|r| r.contains('/')) {
-        let path = PathBuf::from(r);
-        let st = status(&path)?;
-        return Ok(Entry { id: st.id, path });
+        return find_path(Path::new(r));
     }
     let runs = list()?;
-    match run {
-        Some(id) => runs
-            .into_iter()
-            .find(|(e, _)| e.id == id)
-            .map(|(e, _)| e)
-            .ok_or_else(|| anyhow!("no running experiment has id {id} (`ppybench ls` lists them)")),
-        None => runs
-            .into_iter()
-            .max_by(|(_, a), (_, b)| a.started_unix_s.total_cmp(&b.started_unix_s))
-            .map(|(e, _)| e)
-            .ok_or_else(|| anyhow!("no experiment is running (as this user)")),
+    let chosen = match run {
+        Some(key) => {
+            let by_id: Vec<&Listed> = runs.iter().filter(|l| l.entry.id == key).collect();
+            let by_name: Vec<&Listed> = runs.iter().filter(|l| l.name() == Some(key)).collect();
+            match (by_id.first(), by_name.as_slice()) {
+                (Some(l), _) => (*l).clone(),
+                (None, [l]) => (*l).clone(),
+                (None, []) if key.chars().all(|c| c.is_ascii_digit()) => {
+                    bail!("no running experiment has id {key} (`ppybench ls` lists them)")
+                }
+                (None, []) => {
+                    bail!("no running experiment is named {key:?} (`ppybench ls` lists them)")
+                }
+                (None, several) => {
+                    let ids: Vec<&str> = several.iter().map(|l| l.entry.id.as_str()).collect();
+                    bail!(
+                        "{} running experiments are named {key:?} (ids {}): give the id",
+                        several.len(),
+                        ids.join(", ")
+                    )
+                }
+            }
+        }
+        None => {
+            let latest = runs
+                .iter()
+                .filter_map(|l| match &l.seen {
+                    Seen::Answering(st) => Some((l, st.started_unix_s)),
+                    Seen::NotAnswering(_) => None,
+                })
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(l, _)| l.clone());
+            match (latest, runs.first()) {
+                (Some(l), _) => l,
+                (None, Some(l)) => l.clone(),
+                (None, None) => bail!("no experiment is running (as this user)"),
+            }
+        }
+    };
+    match chosen.seen {
+        Seen::Answering(status) => Ok(Found {
+            entry: chosen.entry,
+            status,
+        }),
+        Seen::NotAnswering(silence) => bail!("{}", silence.explain(&chosen.entry.id)),
+    }
+}
+
+/// The run whose socket is at `path`: it must be a socket, and a run must answer on it.
+fn find_path(path: &Path) -> Result<Found> {
+    let meta = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == ErrorKind::NotFound => {
+            bail!("{}: no such run (it has ended?)", path.display())
+        }
+        Err(e) => return Err(e).with_context(|| format!("{}", path.display())),
+    };
+    let kind = meta.file_type();
+    if !kind.is_socket() {
+        let what = if kind.is_dir() {
+            "a directory"
+        } else if kind.is_file() {
+            "a regular file"
+        } else if kind.is_fifo() {
+            "a FIFO"
+        } else {
+            "a device or other special file"
+        };
+        return Err(not_a_run(
+            path,
+            &format!("it is {what}, not a run's socket (`ppybench ls` lists the runs)"),
+        ));
+    }
+    match look(path, None)? {
+        Seen::Answering(status) => Ok(Found {
+            entry: Entry {
+                id: status.id.clone(),
+                path: path.to_path_buf(),
+                card: None,
+            },
+            status,
+        }),
+        Seen::NotAnswering(silence) => bail!(
+            "{}: {} (or it is not a ppybench run's socket)",
+            path.display(),
+            silence.explain(&path.display().to_string())
+        ),
     }
 }
 
 /// Stop the run at `path` safely and wait up to `wait` for it to end: why it ended, if it said
 /// so in time (None: it was asked, and its process went away or took longer).
 pub fn stop(path: &Path, wait: Duration) -> Result<Option<String>> {
-    let (mut s, reply) = ask(path, &Request::Stop)?;
+    let (s, reply) = match ask(path, &Request::Stop, ANSWER_DEADLINE)? {
+        Answer::Reply(s, reply) => (s, *reply),
+        Answer::Silent(pid) => bail!(
+            "{}: {}",
+            path.display(),
+            Silence::of(pid, None).explain(&path.display().to_string())
+        ),
+    };
     match reply {
         Reply::Stopping => {}
         Reply::Stopped(reason) => return Ok(Some(reason)),
         other => bail!("{}: unexpected answer {other:?}", path.display()),
     }
     s.set_read_timeout(Some(wait))?;
-    match wire::recv::<Reply>(&mut s) {
+    match wire::recv::<Reply>(&mut &s) {
         Ok(Some(Reply::Stopped(reason))) => Ok(Some(reason)),
         _ => Ok(None),
     }
@@ -189,11 +456,15 @@ fn apply(s: &mut Shared, frame: Frame) {
 /// date by a thread of its own, and the link.
 pub fn watch(path: &Path, fps: f64) -> Result<(Feed, Arc<Link>)> {
     let st = status(path)?;
-    let mut s = connect(path)?;
+    let mut s = match dir::probe(path)? {
+        dir::Probe::Live(s) => s,
+        _ => bail!("{}: the run has ended", path.display()),
+    };
     wire::send(&mut s, &Request::Watch { fps }).context("asking to watch")?;
     s.set_read_timeout(Some(Duration::from_secs(10)))?;
     let first = match wire::recv::<Reply>(&mut s)? {
         Some(Reply::Frame(f)) if f.reset && f.info.is_some() => f,
+        Some(Reply::Busy(why)) => bail!("{why}"),
         other => bail!("{}: not a run's first frame: {other:?}", path.display()),
     };
     s.set_read_timeout(None)?;

@@ -3,21 +3,28 @@
 //! alone (0700, owned by them, not a symbolic link), checked every time it is used, so no other
 //! user can reach a socket in it, nor put one there.
 //!
-//! A run's socket is `<id>.sock`, the id the smallest number no live run uses. Picking it and
-//! clearing the sockets of runs that died without removing theirs (a SIGKILL, a power cut)
-//! happen under a lock on `lock` in the same directory, so two runs starting together never
-//! take one id and a run just binding its socket is never taken for a dead one.
+//! A run's socket is `<id>.sock`, beside it its card `<id>.run` (a [`RunCard`]: what it is,
+//! which process, started when and from which terminal — what `ls` shows of a run that does not
+//! answer). Ids are never taken twice while the directory exists: the next one is kept in
+//! `next-id`, so `ppybench stop 2` cannot reach a run that started after run 2 ended. Picking
+//! the id and clearing the sockets of runs that died without removing theirs (a SIGKILL, a
+//! power cut) happen under a lock on `lock` in the same directory, so two runs starting
+//! together never take one id and a run just binding its socket is never taken for a dead one.
+//!
+//! A run may also have a name (`--name`, checked by [`check_name`]), which `ls` shows and
+//! `attach` and `stop` take in place of the id.
 
-#![allow(unsafe_code)] // libc's getuid and flock, each call with its SAFETY note
+#![allow(unsafe_code)] // libc's getuid, flock, socket, connect and getsockopt, each call with its SAFETY note
 
 use std::fs::{DirBuilder, File, OpenOptions};
-use std::io::ErrorKind;
+use std::io::{ErrorKind, Read, Write};
 use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt, PermissionsExt};
-use std::os::unix::io::AsRawFd;
+use std::os::unix::io::{AsRawFd, FromRawFd, OwnedFd};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
 
 /// This process's user id.
 pub fn uid() -> u32 {
@@ -92,11 +99,127 @@ impl DirLock {
     }
 }
 
+/// The most characters a run's name has.
+pub const NAME_MAX_CHARS: usize = 32;
+
+/// `--name`: 1 to [`NAME_MAX_CHARS`] printable characters, no space and no `/` (a name is one
+/// word in `ls`, and a `/` would make it a socket's path to `stop`), not only digits (that is
+/// an id).
+pub fn check_name(text: &str) -> std::result::Result<String, String> {
+    let shown = format!("{text:?}");
+    let n = text.chars().count();
+    let why = if text.is_empty() {
+        "it is empty".to_string()
+    } else if n > NAME_MAX_CHARS {
+        format!("{n} characters, more than {NAME_MAX_CHARS}")
+    } else if text.contains('/') {
+        "a '/' is not allowed (that makes it a socket's path to `stop` and `attach`)".to_string()
+    } else if let Some(c) = text.chars().find(|c| c.is_control()) {
+        format!("{c:?} is not printable")
+    } else if text.chars().any(char::is_whitespace) {
+        "a space is not allowed (a name is one word in `ppybench ls`)".to_string()
+    } else if text.chars().all(|c| c.is_ascii_digit()) {
+        "only digits is an id's form, not a name's".to_string()
+    } else {
+        return Ok(text.to_string());
+    };
+    Err(format!("{shown} is not a run's name: {why}"))
+}
+
+/// What a run writes beside its socket when it starts: what it is and where it came from, for
+/// `ls` and `stop` to show even when it does not answer.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunCard {
+    pub pid: u32,
+    #[serde(default)]
+    pub name: Option<String>,
+    pub profile: String,
+    pub controller: String,
+    pub plant: String,
+    pub log: Option<String>,
+    /// Plant time planned, s.
+    pub total_s: f64,
+    /// When the run started, s since the Unix epoch.
+    pub started_unix_s: f64,
+    /// The terminal it was started from, if any.
+    #[serde(default)]
+    pub tty: Option<String>,
+}
+
+/// The largest card read back, bytes (one is a few hundred).
+const MAX_CARD: u64 = 16 << 10;
+
+fn card_path(dir: &Path, id: &str) -> PathBuf {
+    dir.join(format!("{id}.run"))
+}
+
+/// Write run `id`'s card (the caller holds the directory's lock).
+pub fn write_card(dir: &Path, id: &str, card: &RunCard) -> Result<()> {
+    let path = card_path(dir, id);
+    let text = serde_json::to_vec(card)?;
+    let mut file = OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(&path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    file.write_all(&text)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Run `id`'s card, if it has a readable one.
+pub fn read_card(dir: &Path, id: &str) -> Option<RunCard> {
+    let mut text = Vec::new();
+    File::open(card_path(dir, id))
+        .ok()?
+        .take(MAX_CARD)
+        .read_to_end(&mut text)
+        .ok()?;
+    serde_json::from_slice(&text).ok()
+}
+
+/// Remove run `id`'s card.
+pub fn remove_card(dir: &Path, id: &str) {
+    let _ = std::fs::remove_file(card_path(dir, id));
+}
+
+/// The id for a new run in `dir` (the caller holds its lock): the one after every id ever
+/// handed out there, never one taken before (the counter in `next-id`, or, if that is missing
+/// or unreadable, one more than any id in use).
+pub fn next_id(dir: &Path) -> Result<u64> {
+    let counter = dir.join("next-id");
+    let kept = std::fs::read_to_string(&counter)
+        .ok()
+        .and_then(|t| t.trim().parse::<u64>().ok())
+        .unwrap_or(1);
+    let in_use = entries(dir)?
+        .iter()
+        .filter_map(|e| e.id.parse::<u64>().ok())
+        .max()
+        .map_or(1, |n| n.saturating_add(1));
+    let id = kept.max(in_use).max(1);
+    // Written aside, then renamed: a crash never leaves a cut counter.
+    let fresh = dir.join("next-id.new");
+    OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(&fresh)
+        .and_then(|mut f| writeln!(f, "{}", id.saturating_add(1)))
+        .with_context(|| format!("writing {}", fresh.display()))?;
+    std::fs::rename(&fresh, &counter).with_context(|| format!("writing {}", counter.display()))?;
+    Ok(id)
+}
+
 /// A run's socket in a runtime directory.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub struct Entry {
     pub id: String,
     pub path: PathBuf,
+    /// Its card, when it has one (a run of an older version has none).
+    pub card: Option<RunCard>,
 }
 
 /// The sockets in `dir`, by id.
@@ -113,6 +236,7 @@ pub fn entries(dir: &Path) -> Result<Vec<Entry>> {
         };
         out.push(Entry {
             id: id.to_string(),
+            card: read_card(dir, id),
             path: path.clone(),
         });
     }
@@ -122,36 +246,153 @@ pub fn entries(dir: &Path) -> Result<Vec<Entry>> {
 
 /// What connecting to a socket found.
 pub enum Probe {
-    /// A run answers.
+    /// Something listens and took the connection (a run, if the socket is one of ours).
     Live(UnixStream),
+    /// Something listens but its queue of connections is full: a process that does not accept
+    /// (stopped, or hung).
+    Full,
     /// Nobody listens: the socket of a run that died.
     Stale,
     /// The socket went away meanwhile (its run ended).
     Gone,
 }
 
-/// Connect to `path` and say what is there; any other failure (not allowed, say) is an error.
+/// Connect to `path` without ever waiting (a full queue is [`Probe::Full`], not a wait), and say
+/// what is there; any other failure (not allowed, say) is an error.
 pub fn probe(path: &Path) -> Result<Probe> {
-    match UnixStream::connect(path) {
+    match connect_now(path) {
         Ok(s) => Ok(Probe::Live(s)),
+        Err(e) if e.kind() == ErrorKind::WouldBlock => Ok(Probe::Full),
         Err(e) if e.kind() == ErrorKind::ConnectionRefused => Ok(Probe::Stale),
         Err(e) if e.kind() == ErrorKind::NotFound => Ok(Probe::Gone),
         Err(e) => Err(e).with_context(|| format!("connecting to {}", path.display())),
     }
 }
 
-/// Remove the sockets of dead runs from `dir` (the caller holds its lock); the live ones.
+/// A non-blocking connect to the Unix socket at `path` (a full backlog is `WouldBlock` at once,
+/// where `UnixStream::connect` would wait for room), the stream then made blocking again.
+fn connect_now(path: &Path) -> std::io::Result<UnixStream> {
+    use std::os::unix::ffi::OsStrExt;
+    let bytes = path.as_os_str().as_bytes();
+    // SAFETY: an all-zero sockaddr_un is a valid (empty) address.
+    let mut addr: libc::sockaddr_un = unsafe { std::mem::zeroed() };
+    if bytes.len() >= addr.sun_path.len() || bytes.contains(&0) {
+        return Err(std::io::Error::new(
+            ErrorKind::InvalidInput,
+            format!(
+                "a socket's path is at most {} bytes, without NUL",
+                addr.sun_path.len() - 1
+            ),
+        ));
+    }
+    addr.sun_family = libc::AF_UNIX as libc::sa_family_t;
+    for (dst, src) in addr.sun_path.iter_mut().zip(bytes) {
+        *dst = *src as libc::c_char;
+    }
+    // SAFETY: socket has no preconditions; the descriptor is owned at once.
+    let fd = unsafe {
+        libc::socket(
+            libc::AF_UNIX,
+            libc::SOCK_STREAM | libc::SOCK_CLOEXEC | libc::SOCK_NONBLOCK,
+            0,
+        )
+    };
+    if fd < 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    // SAFETY: fd is a fresh descriptor nothing else owns.
+    let fd = unsafe { OwnedFd::from_raw_fd(fd) };
+    let len = std::mem::size_of::<libc::sa_family_t>() + bytes.len() + 1;
+    // SAFETY: addr is a valid sockaddr_un of at least `len` bytes.
+    let rc = unsafe {
+        libc::connect(
+            fd.as_raw_fd(),
+            (&addr as *const libc::sockaddr_un).cast(),
+            len as libc::socklen_t,
+        )
+    };
+    if rc != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    let stream = UnixStream::from(fd);
+    stream.set_nonblocking(false)?;
+    Ok(stream)
+}
+
+/// The process at the other end of a Unix stream: for an accepted connection the client, for
+/// a connected one the process that listens.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Peer {
+    pub pid: Option<u32>,
+    pub uid: Option<u32>,
+}
+
+/// Who is at the other end of `s`.
+pub fn peer(s: &UnixStream) -> Peer {
+    #[cfg(target_os = "linux")]
+    {
+        let mut cred = libc::ucred {
+            pid: 0,
+            uid: 0,
+            gid: 0,
+        };
+        let mut len = std::mem::size_of::<libc::ucred>() as libc::socklen_t;
+        // SAFETY: getsockopt writes at most `len` bytes into `cred`.
+        let rc = unsafe {
+            libc::getsockopt(
+                s.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_PEERCRED,
+                (&mut cred as *mut libc::ucred).cast(),
+                &mut len,
+            )
+        };
+        if rc != 0 {
+            return Peer::default();
+        }
+        Peer {
+            pid: u32::try_from(cred.pid).ok().filter(|p| *p > 0),
+            uid: Some(cred.uid),
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let (mut uid, mut gid) = (0, 0);
+        // SAFETY: getpeereid writes the two ids.
+        let rc = unsafe { libc::getpeereid(s.as_raw_fd(), &mut uid, &mut gid) };
+        Peer {
+            pid: None,
+            uid: (rc == 0).then_some(uid),
+        }
+    }
+}
+
+/// Remove the sockets (and cards) of dead runs from `dir` (the caller holds its lock); the
+/// live ones — those that took the connection, and those that listen without taking it.
 pub fn sweep(dir: &Path) -> Result<Vec<Entry>> {
     let mut live = Vec::new();
     for e in entries(dir)? {
         match probe(&e.path) {
-            Ok(Probe::Live(_)) => live.push(e),
+            Ok(Probe::Live(_) | Probe::Full) => live.push(e),
             Ok(Probe::Stale) => {
                 let _ = std::fs::remove_file(&e.path);
+                remove_card(dir, &e.id);
             }
             Ok(Probe::Gone) => {}
             // Not ours to judge (cannot be, in a private directory): left alone.
             Err(_) => live.push(e),
+        }
+    }
+    // Cards whose socket is gone (a run that died while starting).
+    if let Ok(read) = std::fs::read_dir(dir) {
+        for f in read.flatten() {
+            let name = f.file_name();
+            let Some(id) = name.to_str().and_then(|n| n.strip_suffix(".run")) else {
+                continue;
+            };
+            if !dir.join(format!("{id}.sock")).exists() {
+                remove_card(dir, id);
+            }
         }
     }
     Ok(live)
@@ -162,4 +403,75 @@ pub fn live_runs() -> Result<Vec<Entry>> {
     let dir = runtime_dir()?;
     let _lock = DirLock::take(&dir)?;
     sweep(&dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_name_is_one_short_printable_word_that_is_no_id() {
+        for good in ["anna", "bench-2", "ü-test", "n".repeat(32).as_str(), "2b"] {
+            assert_eq!(check_name(good).as_deref(), Ok(good));
+        }
+        for (bad, why) in [
+            ("", "empty"),
+            ("a/b", "'/'"),
+            ("tab\there", "printable"),
+            ("two words", "space"),
+            ("42", "digits"),
+            (&"n".repeat(33), "33 characters"),
+        ] {
+            let err = check_name(bad).unwrap_err();
+            assert!(err.contains(why), "{bad:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn ids_go_on_from_the_counter_and_past_any_in_use() {
+        let dir = std::env::temp_dir().join(format!("ppybench-ids-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(next_id(&dir).unwrap(), 1);
+        assert_eq!(next_id(&dir).unwrap(), 2);
+        // A socket of a run with a higher id (one of a version without the counter).
+        drop(std::os::unix::net::UnixListener::bind(dir.join("7.sock")).unwrap());
+        assert_eq!(next_id(&dir).unwrap(), 8);
+        // A counter gone or spoiled: still past the ids in use, never back to 1.
+        std::fs::write(dir.join("next-id"), "garbage").unwrap();
+        assert_eq!(next_id(&dir).unwrap(), 8);
+        std::fs::remove_file(dir.join("next-id")).unwrap();
+        assert_eq!(next_id(&dir).unwrap(), 8);
+        assert_eq!(next_id(&dir).unwrap(), 9);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_full_queue_is_said_at_once_not_waited_for() {
+        let dir = std::env::temp_dir().join(format!("ppybench-full-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("1.sock");
+        // A listener that never accepts: its queue (of two) fills, then a connect would wait
+        // for ever.
+        let listener = std::os::unix::net::UnixListener::bind(&path).unwrap();
+        // SAFETY: listen again on a listening socket this test owns only sets its backlog.
+        assert_eq!(unsafe { libc::listen(listener.as_raw_fd(), 2) }, 0);
+        let mut held = Vec::new();
+        let t0 = std::time::Instant::now();
+        let full = loop {
+            match probe(&path).unwrap() {
+                Probe::Live(s) => held.push(s),
+                Probe::Full => break true,
+                _ => break false,
+            }
+            assert!(held.len() < 100, "no end to the queue");
+        };
+        assert!(full, "not found full");
+        assert!(t0.elapsed() < std::time::Duration::from_secs(10));
+        // The listener's pid, from the connected end.
+        assert_eq!(peer(&held[0]).pid, Some(std::process::id()));
+        drop(held);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

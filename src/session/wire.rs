@@ -1,19 +1,30 @@
 //! The messages between a run and its screens, and how they travel: each message is a 4-byte
-//! big-endian length, then that many bytes of JSON (serde_json, externally tagged enums), at
-//! most [`MAX_MESSAGE`] bytes. JSON writes a NaN (a missing sample's y, the θ of a controller
-//! without estimator) as `null`; the readers here take `null` back as NaN.
+//! big-endian length, then that many bytes of JSON (serde_json, externally tagged enums). A run
+//! reads requests of at most [`MAX_REQUEST`] bytes — a longer length is refused from its prefix,
+//! before anything is allocated for it — and a screen reads replies of at most [`MAX_MESSAGE`],
+//! its buffer growing with the bytes that actually arrive. JSON writes a NaN (a missing sample's
+//! y, the θ of a controller without estimator) as `null`; the readers here take `null` back as
+//! NaN.
 //!
 //! A screen sends one [`Request`]:
 //! - `"Status"`: the run answers `{"Status": RunStatus}` and closes (what `ppybench ls` shows);
 //! - `"Stop"`: the run answers `"Stopping"`, stops safely (0 V, the log's footer, reason
 //!   `stopped by request`), then answers `{"Stopped": "<reason>"}` once it has ended;
 //! - `{"Watch": {"fps": F}}`: the run answers with [`Frame`]s, at most F a second, for as long
-//!   as the screen reads them. The first has `reset` and `info` set and holds the run's history
-//!   (up to the feed's ten minutes of 10 ms buckets) and every checkpoint so far; each next one
-//!   the buckets and checkpoints published since, and the latest figures. A screen that reads
-//!   slowly gets fewer frames, never older ones, and never holds the run up: a frame is built
-//!   only when the last one has gone out. While watching, the screen may send `"Stop"` on the
-//!   same connection (its confirmed stop key).
+//!   as the screen reads them. The first has `reset` and `info` set and holds every checkpoint
+//!   so far and the start of the run's history (up to the feed's ten minutes of 10 ms buckets,
+//!   at most [`FRAME_BUCKETS`] a frame: the frames right after it bring the rest); each next
+//!   one the buckets and checkpoints published since, and the latest figures. A screen that
+//!   reads slowly gets fewer frames, never older ones, and never holds the run up: a frame is
+//!   built only when the last one has gone out. While watching, the screen may send `"Stop"`
+//!   on the same connection (its confirmed stop key).
+//!
+//! A run serves a few screens at once (see `session::server` for the numbers); one it has no
+//! room for is answered `{"Busy": "<why>"}` and closed.
+//!
+//! Compatibility: fields are only ever added, and added as optional (`#[serde(default)]`), so a
+//! screen reads a run older than itself; an older screen ignores the fields it does not know
+//! (serde's default). [`RunStatus::name`] and [`RunStatus::tty`] came after protocol 1 began.
 
 use std::io::{Read, Write};
 
@@ -33,34 +44,90 @@ use crate::session::feed::{Bucket, Span};
 /// The wire format's version, in every [`RunStatus`].
 pub const PROTOCOL: u32 = 1;
 
-/// The largest message either side accepts, bytes.
+/// The largest message a screen accepts (a frame), bytes.
 pub const MAX_MESSAGE: usize = 64 << 20;
+
+/// The largest request a run accepts, bytes (its requests are a few dozen).
+pub const MAX_REQUEST: usize = 4096;
+
+/// The most buckets one frame carries: a screen's first frames bring a long history in
+/// pieces, so no frame costs either side more than about half a megabyte.
+pub const FRAME_BUCKETS: usize = 2048;
+
+/// What a message that is not one of ours was: another program's socket, not a run.
+#[derive(Debug)]
+pub struct NotOurs(pub String);
+
+impl std::fmt::Display for NotOurs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for NotOurs {}
+
+/// A message as it goes on the wire: the length, then the JSON.
+pub fn encode<T: Serialize>(msg: &T) -> std::io::Result<Vec<u8>> {
+    let mut out = vec![0u8; 4];
+    serde_json::to_writer(&mut out, msg).map_err(std::io::Error::other)?;
+    let len = (out.len() - 4) as u32;
+    out[..4].copy_from_slice(&len.to_be_bytes());
+    Ok(out)
+}
 
 /// Write `msg` as one length-prefixed message.
 pub fn send<T: Serialize>(out: &mut impl Write, msg: &T) -> std::io::Result<()> {
-    let body = serde_json::to_vec(msg).map_err(std::io::Error::other)?;
-    out.write_all(&(body.len() as u32).to_be_bytes())?;
-    out.write_all(&body)?;
+    out.write_all(&encode(msg)?)?;
     out.flush()
 }
 
-/// Read one message; `Ok(None)` at a clean end of the stream.
+/// The body length a 4-byte prefix announces, if it is at most `max`.
+pub fn body_len(prefix: [u8; 4], max: usize) -> Result<usize, NotOurs> {
+    let len = u32::from_be_bytes(prefix) as usize;
+    if len > max {
+        return Err(NotOurs(format!(
+            "a message of {len} bytes, more than the {max} allowed"
+        )));
+    }
+    Ok(len)
+}
+
+/// A message's body as one of ours.
+pub fn decode<T: for<'de> Deserialize<'de>>(body: &[u8]) -> Result<T, NotOurs> {
+    serde_json::from_slice(body).map_err(|e| NotOurs(format!("not a message of ours ({e})")))
+}
+
+/// Read one message of at most [`MAX_MESSAGE`] bytes; `Ok(None)` at a clean end of the stream.
 pub fn recv<T: for<'de> Deserialize<'de>>(input: &mut impl Read) -> Result<Option<T>> {
-    let mut len = [0u8; 4];
-    match input.read_exact(&mut len) {
+    recv_at_most(input, MAX_MESSAGE)
+}
+
+/// Read one message of at most `max` bytes; `Ok(None)` at a clean end of the stream. The
+/// body's buffer grows with what arrives, not with what the prefix promises; a message too long
+/// or not ours is a [`NotOurs`] error.
+pub fn recv_at_most<T: for<'de> Deserialize<'de>>(
+    input: &mut impl Read,
+    max: usize,
+) -> Result<Option<T>> {
+    let mut prefix = [0u8; 4];
+    match input.read_exact(&mut prefix) {
         Ok(()) => {}
         Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(None),
         Err(e) => return Err(e.into()),
     }
-    let len = u32::from_be_bytes(len) as usize;
-    if len > MAX_MESSAGE {
-        bail!("a message of {len} bytes: not a ppybench run's socket?");
+    let len = body_len(prefix, max)?;
+    let mut body = Vec::with_capacity(len.min(64 << 10));
+    input
+        .take(len as u64)
+        .read_to_end(&mut body)
+        .context("reading a message")?;
+    if body.len() < len {
+        bail!(
+            "reading a message: the stream ended after {} of its {len} bytes",
+            body.len()
+        );
     }
-    let mut body = vec![0u8; len];
-    input.read_exact(&mut body).context("reading a message")?;
-    Ok(Some(
-        serde_json::from_slice(&body).context("reading a message")?,
-    ))
+    Ok(Some(decode(&body)?))
 }
 
 /// What a screen asks of a run.
@@ -79,6 +146,8 @@ pub enum Reply {
     Stopping,
     /// The run has ended, for this reason.
     Stopped(String),
+    /// The run serves as many screens as it can already: this one is refused, and why.
+    Busy(String),
 }
 
 /// A run as `ppybench ls` lists it.
@@ -98,6 +167,12 @@ pub struct RunStatus {
     pub started_unix_s: f64,
     /// Why it ended, once it has.
     pub ended: Option<String>,
+    /// The name it was given (`--name`), if any.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// The terminal it was started from (its standard input's or output's), if any.
+    #[serde(default)]
+    pub tty: Option<String>,
 }
 
 /// NaN for `null`.
@@ -475,6 +550,85 @@ impl From<WireCheckpoint> for Checkpoint {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A reader of `bytes` that counts what is read from it.
+    struct Counted<'a> {
+        bytes: &'a [u8],
+        read: usize,
+    }
+
+    impl Read for Counted<'_> {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            let n = buf.len().min(self.bytes.len() - self.read);
+            buf[..n].copy_from_slice(&self.bytes[self.read..self.read + n]);
+            self.read += n;
+            Ok(n)
+        }
+    }
+
+    #[test]
+    fn a_long_message_is_refused_from_its_prefix_and_a_promise_allocates_nothing() {
+        // A request longer than a run takes: refused after the prefix, nothing else read.
+        let mut long = vec![0, 0, 0x10, 1];
+        long.extend(std::iter::repeat_n(b' ', 4097));
+        let mut input = Counted {
+            bytes: &long,
+            read: 0,
+        };
+        let err = recv_at_most::<Request>(&mut input, MAX_REQUEST).unwrap_err();
+        assert!(err.chain().any(|c| c.is::<NotOurs>()), "{err:#}");
+        assert_eq!(input.read, 4);
+        // 64 MiB promised, 10 bytes sent: an error at the end of those, not 64 MiB taken.
+        let mut promise = vec![0x04, 0, 0, 0];
+        promise.extend_from_slice(b"0123456789");
+        let err = recv::<Reply>(&mut promise.as_slice()).unwrap_err();
+        assert!(
+            format!("{err:#}").contains("after 10 of its 67108864 bytes"),
+            "{err:#}"
+        );
+        // More than a screen takes.
+        let err = recv::<Reply>(&mut [0x7f, 0, 0, 0].as_slice()).unwrap_err();
+        assert!(err.chain().any(|c| c.is::<NotOurs>()), "{err:#}");
+        // What another program says is not ours.
+        let err = recv::<Reply>(&mut b"\0\0\0\x05hello".as_slice()).unwrap_err();
+        assert!(err.chain().any(|c| c.is::<NotOurs>()), "{err:#}");
+        // Every request fits the limit by far.
+        for req in [
+            Request::Status,
+            Request::Stop,
+            Request::Watch { fps: 1e300 },
+        ] {
+            assert!(encode(&req).unwrap().len() < MAX_REQUEST / 16);
+        }
+    }
+
+    #[test]
+    fn a_status_without_the_newer_fields_reads_and_an_old_screen_ignores_them() {
+        let old = r#"{"protocol":1,"id":"3","pid":77,"profile":"batch-one","controller":"adaptive",
+            "plant":"sim","elapsed_s":1.5,"total_s":600.0,"log":null,"started_unix_s":1.0,
+            "ended":null}"#;
+        let st: RunStatus = serde_json::from_str(old).unwrap();
+        assert_eq!((st.name, st.tty), (None, None));
+        /// What a screen of the first protocol-1 version read.
+        #[derive(Deserialize)]
+        #[allow(dead_code)]
+        struct FirstStatus {
+            protocol: u32,
+            id: String,
+            pid: u32,
+            elapsed_s: f64,
+        }
+        let new = RunStatus {
+            name: Some("anna".into()),
+            tty: Some("/dev/pts/3".into()),
+            ..serde_json::from_str(old).unwrap()
+        };
+        let text = serde_json::to_string(&new).unwrap();
+        let seen: FirstStatus = serde_json::from_str(&text).unwrap();
+        assert_eq!((seen.id.as_str(), seen.pid), ("3", 77));
+        let back: RunStatus = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, new);
+    }
 
     #[test]
     fn nan_and_empty_spans_survive_the_trip() {
