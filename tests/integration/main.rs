@@ -22,6 +22,7 @@ mod robustness;
 mod serial;
 mod serial_batch;
 mod session;
+mod session_abuse;
 mod sim_plant;
 mod sweep;
 mod tui_panes;

@@ -60,6 +60,8 @@ impl Runtime {
             .cmd()
             .arg("--batch")
             .args(args)
+            // Not this test's terminal, if it has one: the run's FROM is then `-`.
+            .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -126,10 +128,13 @@ fn ls_lists_a_run_and_stop_ends_it_safely_with_the_reason() {
     let header = listed.lines().next().unwrap();
     for col in [
         "ID",
+        "NAME",
         "PROFILE",
         "CONTROLLER",
         "PLANT",
         "ELAPSED / TOTAL",
+        "STARTED",
+        "FROM",
         "LOG",
         "PID",
     ] {
@@ -152,7 +157,7 @@ fn ls_lists_a_run_and_stop_ends_it_safely_with_the_reason() {
     let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode(&sock), 0o600);
     assert_eq!(mode(&rt.sockets()), 0o700);
-    let out = rt.run(&["stop", "1"]);
+    let out = rt.run(&["stop", "--yes", "1"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_has(&stdout(&out), "run 1 ended: stopped by request");
     let out = run.wait_with_output().unwrap();
@@ -168,7 +173,7 @@ fn ls_lists_a_run_and_stop_ends_it_safely_with_the_reason() {
     assert!(!sock.exists(), "the socket outlived its run");
     assert_has(&stdout(&rt.run(&["ls"])), "no experiment is running");
     // Nothing to stop: a clear error.
-    let out = rt.run(&["stop", "1"]);
+    let out = rt.run(&["stop", "--yes", "1"]);
     assert_eq!(out.status.code(), Some(1));
     assert_has(&stderr(&out), "no running experiment has id 1");
 }
@@ -189,21 +194,23 @@ fn a_stale_socket_is_cleared_and_its_id_taken_again() {
     assert_has(&stderr(&out), "no running experiment has id 1");
     assert_has(&stdout(&rt.run(&["ls"])), "no experiment is running");
     assert!(!sock.exists(), "the stale socket is still there");
-    // One made by hand, too; a new run takes id 1 again, not 2.
+    // One made by hand, too; it is cleared, and a new run takes a new id (2: ids are never
+    // taken again, so a stale `stop 1` cannot reach it).
     drop(std::os::unix::net::UnixListener::bind(&sock).unwrap());
     assert!(sock.exists());
     let mut run = rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]);
     let listed = rt.wait_listed(1);
+    assert!(!sock.exists(), "the stale socket is still there");
     assert!(
-        listed.lines().nth(1).unwrap().starts_with("1  "),
+        listed.lines().nth(1).unwrap().starts_with("2  "),
         "{listed}"
     );
-    let out = rt.run(&["stop", "1"]);
+    let out = rt.run(&["stop", "--yes", "2"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(run.wait().unwrap().success());
     // A path works as the run too, and a stale one is named as such.
     drop(std::os::unix::net::UnixListener::bind(&sock).unwrap());
-    let out = rt.run(&["stop", &sock.display().to_string()]);
+    let out = rt.run(&["stop", "--yes", &sock.display().to_string()]);
     assert_eq!(out.status.code(), Some(1));
     assert_has(&stderr(&out), "stale socket");
 }
@@ -296,7 +303,7 @@ fn a_tui_run_that_lost_its_terminal_goes_on_and_can_be_attached_and_stopped() {
     assert!(status.success());
     // Detached, it still runs.
     wait_rows(&log, before as usize + 2000);
-    let out = rt.run(&["stop", "1"]);
+    let out = rt.run(&["stop", "--yes", "1"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_has(&stdout(&out), "run 1 ended: stopped by request");
     let (status, _) = run.wait_exit(20);
@@ -340,7 +347,7 @@ fn stop_on_the_emulated_serial_plant_commands_0_v() {
     ]);
     rt.wait_listed(1);
     wait_rows(&log, 500);
-    let out = rt.run(&["stop", "1"]);
+    let out = rt.run(&["stop", "--yes", "1"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let out = run.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
@@ -412,7 +419,10 @@ fn another_user_can_neither_watch_nor_stop_a_run() {
     let out = as_other(&["ls"]);
     assert!(!out.status.success(), "{}", stdout(&out));
     assert_has(&stderr(&out), "belongs to another user");
-    for args in [["stop", sock_arg.as_str()], ["attach", sock_arg.as_str()]] {
+    for args in [
+        vec!["stop", "--yes", sock_arg.as_str()],
+        vec!["attach", sock_arg.as_str()],
+    ] {
         let out = as_other(&args);
         assert!(!out.status.success(), "{args:?}: {}", stdout(&out));
         assert_has(&stderr(&out), "ermission denied");
@@ -420,7 +430,7 @@ fn another_user_can_neither_watch_nor_stop_a_run() {
     // Even with the directory and the socket opened up, the run answers its owner only.
     std::fs::set_permissions(rt.sockets(), std::fs::Permissions::from_mode(0o755)).unwrap();
     std::fs::set_permissions(&sock, std::fs::Permissions::from_mode(0o666)).unwrap();
-    let out = as_other(&["stop", &sock_arg]);
+    let out = as_other(&["stop", "--yes", &sock_arg]);
     assert!(!out.status.success(), "{}", stdout(&out));
     assert_has(&stderr(&out), "closed the connection unanswered");
     assert!(
@@ -428,7 +438,7 @@ fn another_user_can_neither_watch_nor_stop_a_run() {
         "the other user stopped the run"
     );
     // The owner still can (and the directory is private again).
-    let out = rt.run(&["stop", "1"]);
+    let out = rt.run(&["stop", "--yes", "1"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(run.wait().unwrap().success());
     let mode = std::fs::metadata(rt.sockets())
@@ -452,7 +462,7 @@ fn sighup_leaves_a_batch_runs_socket_up() {
     std::thread::sleep(Duration::from_millis(300));
     assert!(run.try_wait().unwrap().is_none(), "SIGHUP ended the run");
     rt.wait_listed(1);
-    assert!(rt.run(&["stop", "1"]).status.success());
+    assert!(rt.run(&["stop", "--yes", "1"]).status.success());
     assert!(run.wait().unwrap().success());
 }
 
@@ -495,4 +505,336 @@ fn a_stuck_screen_does_not_slow_the_run() {
     // The run waits at most a second for screens that never take its last frame.
     assert!(wall < 2.0 + 1.0 + 3.0, "{wall} s");
     drop(stuck);
+}
+
+/// The id `ppybench ls` shows for the run of process `pid`.
+fn listed_id(listed: &str, pid: u32) -> String {
+    let pid = pid.to_string();
+    let line = listed
+        .lines()
+        .find(|l| l.split_whitespace().last() == Some(pid.as_str()))
+        .unwrap_or_else(|| panic!("no run of pid {pid} in:\n{listed}"));
+    line.split_whitespace().next().unwrap().to_string()
+}
+
+#[test]
+fn ids_are_never_taken_again_while_the_runtime_directory_exists() {
+    let rt = Runtime::new("session-ids");
+    let mut seen = Vec::new();
+    for _ in 0..3 {
+        let mut run = rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]);
+        let id = listed_id(&rt.wait_listed(1), run.id());
+        assert!(!seen.contains(&id), "id {id} again after {seen:?}");
+        seen.push(id);
+        // Ended by a signal, not `stop`: the id is free again for a run that reuses ids.
+        Command::new("kill")
+            .args(["-TERM", &run.id().to_string()])
+            .status()
+            .unwrap();
+        assert_eq!(run.wait().unwrap().code(), Some(143));
+    }
+    // Two at once, too.
+    let (a, b) = (
+        rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]),
+        rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]),
+    );
+    let listed = rt.wait_listed(2);
+    for run in [&a, &b] {
+        let id = listed_id(&listed, run.id());
+        assert!(!seen.contains(&id), "id {id} again after {seen:?}");
+        seen.push(id);
+    }
+    for mut run in [a, b] {
+        let _ = run.kill();
+        let _ = run.wait();
+    }
+}
+
+#[test]
+fn a_named_run_is_listed_and_found_by_its_name() {
+    let rt = Runtime::new("session-name");
+    let log = rt.scratch.path("run.csv");
+    let log_arg = log.display().to_string();
+    let run = rt.batch(&[
+        "--speed",
+        "5",
+        "--duration",
+        "10m",
+        "--log",
+        &log_arg,
+        "--name",
+        "anna-bench-2",
+    ]);
+    let listed = rt.wait_listed(1);
+    let line = listed.lines().nth(1).unwrap();
+    assert!(line.contains("  anna-bench-2  "), "{listed}");
+    // attach takes the name.
+    let xdg = rt.xdg();
+    let env = [("XDG_RUNTIME_DIR", xdg.as_str())];
+    let tui = start_with(80, 24, &["attach", "anna-bench-2"], &env);
+    let (found, screen) = tui.wait_screen("ATTACHED to run 1", 20);
+    assert!(found, "{screen}");
+    let (status, _) = tui.quit();
+    assert!(status.success());
+    // A second run may not take a name a running one has: refused before it writes anything.
+    let other_log = rt.scratch.path("other.csv");
+    let out = rt.run(&[
+        "--batch",
+        "--duration",
+        "1s",
+        "--log",
+        &other_log.display().to_string(),
+        "--name",
+        "anna-bench-2",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(&stderr(&out), "--name");
+    assert_has(&stderr(&out), "anna-bench-2");
+    assert!(!other_log.exists(), "the refused run wrote its log");
+    // stop takes it too.
+    let out = rt.run(&["stop", "--yes", "anna-bench-2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_has(&stdout(&out), "ended: stopped by request");
+    assert!(run.wait_with_output().unwrap().status.success());
+    let out = rt.run(&["stop", "--yes", "anna-bench-2"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert_has(&stderr(&out), "anna-bench-2");
+}
+
+#[test]
+fn a_bad_name_is_refused_before_the_run() {
+    let rt = Runtime::new("session-bad-name");
+    let long = "n".repeat(33);
+    for (name, why) in [
+        ("a/b", "/"),
+        ("", "empty"),
+        (long.as_str(), "32"),
+        ("tab\there", "printable"),
+        ("42", "digits"),
+        (" lead", "space"),
+    ] {
+        let log = rt.scratch.path("run.csv");
+        let out = rt.run(&[
+            "--batch",
+            "--duration",
+            "1s",
+            "--log",
+            &log.display().to_string(),
+            "--name",
+            name,
+        ]);
+        assert_eq!(out.status.code(), Some(2), "{name:?}: {}", stderr(&out));
+        let err = stderr(&out);
+        assert_has(&err, "--name");
+        assert_has(&err, why);
+        assert!(!log.exists(), "{name:?}: the refused run wrote its log");
+    }
+}
+
+#[test]
+fn ls_shows_when_and_from_which_terminal_each_run_started() {
+    let rt = Runtime::new("session-from");
+    let batch = rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]);
+    let xdg = rt.xdg();
+    let env = [("XDG_RUNTIME_DIR", xdg.as_str())];
+    let tui = start_with(
+        80,
+        24,
+        &["--speed", "5", "--duration", "10m", "--no-log"],
+        &env,
+    );
+    let listed = rt.wait_listed(2);
+    let header = listed.lines().next().unwrap();
+    let (started, from) = (
+        header.find("STARTED").unwrap(),
+        header.find("FROM").unwrap(),
+    );
+    let row = |pid: u32| {
+        let pid = pid.to_string();
+        listed
+            .lines()
+            .find(|l| l.split_whitespace().last() == Some(pid.as_str()))
+            .unwrap_or_else(|| panic!("no pid {pid} in:\n{listed}"))
+            .to_string()
+    };
+    let today = chrono::Local::now().format("%Y-%m-%d").to_string();
+    let yesterday = (chrono::Local::now() - chrono::Duration::hours(1))
+        .format("%Y-%m-%d")
+        .to_string();
+    let (batch_row, tui_row) = (row(batch.id()), row(tui.pid()));
+    for r in [&batch_row, &tui_row] {
+        let when = &r[started..];
+        assert!(
+            when.starts_with(&today) || when.starts_with(&yesterday),
+            "no start date under STARTED:\n{listed}"
+        );
+    }
+    // The batch run's streams are pipes: no terminal. The TUI's is the pseudo-terminal.
+    assert!(batch_row[from..].starts_with("-  "), "{listed}");
+    let tty = std::fs::read_link(format!("/proc/{}/fd/0", tui.pid())).unwrap();
+    assert!(
+        tui_row[from..].starts_with(&format!("{}  ", tty.display())),
+        "not from {}:\n{listed}",
+        tty.display()
+    );
+    drop(tui);
+    let mut batch = batch;
+    let _ = batch.kill();
+    let _ = batch.wait();
+}
+
+#[test]
+fn stop_on_a_terminal_shows_the_run_and_asks_first() {
+    let rt = Runtime::new("session-ask");
+    let log = rt.scratch.path("run.csv");
+    let log_arg = log.display().to_string();
+    let mut run = rt.batch(&["--speed", "5", "--duration", "10m", "--log", &log_arg]);
+    rt.wait_listed(1);
+    let xdg = rt.xdg();
+    let env = [("XDG_RUNTIME_DIR", xdg.as_str())];
+    let pid = run.id().to_string();
+    // What the terminal got (the test's terminal is raw: no carriage return is added to a line
+    // feed, so the text is read as written, not as a screen).
+    let written =
+        |ask: &common::pty::Tui| String::from_utf8_lossy(&ask.screen.lock().unwrap()).into_owned();
+    // Anything but y: nothing is stopped.
+    let mut ask = start_with(120, 30, &["stop", "1"], &env);
+    assert!(ask.wait_for("[y/N]", 20), "{}", written(&ask));
+    let screen = written(&ask);
+    for want in [
+        "batch-one",
+        log_arg.as_str(),
+        &format!("pid {pid}"),
+        "elapsed",
+        "started",
+        "from -",
+    ] {
+        assert!(screen.contains(want), "no {want:?} in:\n{screen}");
+    }
+    ask.key(b"n\n");
+    let (status, text) = ask.wait_exit(20);
+    assert!(status.success(), "{status:?}: {text}");
+    assert!(text.contains("not stopped"), "{text}");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(run.try_wait().unwrap().is_none(), "the run was stopped");
+    // y stops it.
+    let mut ask = start_with(120, 30, &["stop", "1"], &env);
+    assert!(ask.wait_for("[y/N]", 20), "{}", written(&ask));
+    ask.key(b"y\n");
+    let (status, text) = ask.wait_exit(30);
+    assert!(status.success(), "{status:?}: {text}");
+    assert!(text.contains("ended: stopped by request"), "{text}");
+    assert!(run.wait().unwrap().success());
+}
+
+#[test]
+fn stop_without_a_terminal_wants_yes() {
+    let rt = Runtime::new("session-yes");
+    let mut run = rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]);
+    rt.wait_listed(1);
+    let out = rt.run(&["stop", "1"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(&stderr(&out), "--yes");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(run.try_wait().unwrap().is_none(), "the run was stopped");
+    let out = rt.run(&["stop", "--yes", "1"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(run.wait().unwrap().success());
+}
+
+#[test]
+fn a_stopped_run_is_listed_as_not_answering() {
+    let rt = Runtime::new("session-sigstop");
+    let mut run = rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]);
+    rt.wait_listed(1);
+    let pid = run.id().to_string();
+    let kill = |sig: &str| {
+        assert!(Command::new("kill")
+            .args([sig, &pid])
+            .status()
+            .unwrap()
+            .success())
+    };
+    kill("-STOP");
+    let t0 = Instant::now();
+    let out = rt.run(&["ls"]);
+    let took = t0.elapsed();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let listed = stdout(&out);
+    assert!(took < Duration::from_millis(1500), "ls took {took:?}");
+    let line = listed
+        .lines()
+        .find(|l| l.split_whitespace().last() == Some(pid.as_str()))
+        .unwrap_or_else(|| panic!("the stopped run is not listed:\n{listed}"));
+    assert!(line.starts_with("1  "), "{listed}");
+    assert!(line.contains("not answering"), "{listed}");
+    // stop says so, and how to go on.
+    let out = rt.run(&["stop", "--yes", "1"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert_has(&err, "not answering");
+    assert_has(&err, &format!("kill -CONT {pid}"));
+    // Continued, it answers and stops as ever.
+    kill("-CONT");
+    let out = rt.run(&["stop", "--yes", "1"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(run.wait().unwrap().success());
+}
+
+#[test]
+fn stop_on_a_path_that_is_not_a_run_says_so() {
+    let rt = Runtime::new("session-not-a-run");
+    let file = rt.scratch.path("passwd");
+    std::fs::write(&file, "root:x:0:0:root:/root:/bin/sh\n").unwrap();
+    // A socket of something else, which answers with text.
+    let other = rt.scratch.path("other.sock");
+    let listener = std::os::unix::net::UnixListener::bind(&other).unwrap();
+    std::thread::spawn(move || {
+        for s in listener.incoming().flatten() {
+            let mut s = s;
+            let _ = std::io::Write::write_all(&mut s, b"HTTP/1.1 400 Bad Request\r\n\r\n");
+        }
+    });
+    for path in [&file, &rt.scratch.0, &other] {
+        let arg = path.display().to_string();
+        let out = rt.run(&["stop", "--yes", &arg]);
+        assert_eq!(out.status.code(), Some(2), "{arg}: {}", stderr(&out));
+        let err = stderr(&out);
+        assert_has(&err, &arg);
+        assert_has(&err, "not a ppybench run");
+        let out = rt.run(&["attach", &arg]);
+        assert_eq!(out.status.code(), Some(2), "{arg}: {}", stderr(&out));
+        assert_has(&stderr(&out), "not a ppybench run");
+    }
+}
+
+#[test]
+fn a_run_whose_socket_was_removed_still_ends() {
+    let rt = Runtime::new("session-unlinked");
+    let sum = rt.scratch.path("run.json");
+    // 10 s of plant time at 5×: 2 s.
+    let run = rt.batch(&[
+        "--speed",
+        "5",
+        "--duration",
+        "10s",
+        "--no-log",
+        "--summary",
+        &sum.display().to_string(),
+    ]);
+    let id = listed_id(&rt.wait_listed(1), run.id());
+    // Removed under it (a cleaner of the runtime directory, a user's rm).
+    std::fs::remove_file(rt.sockets().join(format!("{id}.sock"))).unwrap();
+    let pid = run.id();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(run.wait_with_output()));
+    let out = match rx.recv_timeout(Duration::from_secs(20)) {
+        Ok(out) => out.unwrap(),
+        Err(_) => {
+            let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+            panic!("the run did not end after its socket was removed");
+        }
+    };
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(common::json(&sum)["stop_reason"], "completed");
 }
