@@ -4,7 +4,7 @@
 use std::process::ExitCode;
 
 use anyhow::Result;
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 use ppybench::commands;
 
@@ -19,18 +19,6 @@ Without a subcommand, runs an experiment: in the terminal UI on a terminal, head
 --batch or when stdout is not a terminal. With no arguments at all it runs batch one of the \
 paper on the built-in simulated trilayer in real time.\n\n\
 Built-in profiles: typical, batch-one, batch-two, non-pe (or give a path to a .toml file).",
-    after_help = "Exit codes: 0 done, or stopped with q in the TUI or by ppybench stop; 1 error, plant fault, safe stop or a log that could not be written (disk full); \
-2 bad arguments; 3 a --fail-if condition held; 130 / 143 / 131 stopped by SIGINT (Ctrl-C) / SIGTERM / \
-SIGQUIT (cleanly, log footer written). SIGHUP (a dropped SSH session) does not stop a run: the TUI \
-detaches and the run goes on to its end, with its own exit code.\n\n\
-Examples:\n  ppybench                                   # TUI, batch one, adaptive, real time\n  \
-ppybench --batch --duration 10m --fail-if 'e_a>0.05'\n  \
-ppybench --controller pid --speed 20       # TUI, PID, 20x faster\n  \
-ppybench replay logs/<file>.csv            # play a log back\n  \
-ppybench profile show batch-one            # every key: value, unit, default, range\n  \
-ppybench ls; ppybench attach 1; ppybench stop 1   # runs of this user, from any terminal (stop asks y/N)\n  \
-ppybench --batch --name nightly; ppybench stop --yes nightly   # by name, without asking (scripts)\n  \
-ppybench sweep --seeds 1..16 --controllers adaptive,pid   # the spread over 32 runs",
     args_conflicts_with_subcommands = true
 )]
 struct Cli {
@@ -92,7 +80,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Sweep(args)) => commands::sweep::run(args),
         Some(Command::Report(args)) => commands::report::run(args).map(ok),
         Some(Command::Export(args)) => commands::export::run(args),
-        Some(Command::Emulate(args)) => commands::emulate::run(args).map(ok),
+        Some(Command::Emulate(args)) => commands::emulate::run(args),
         Some(Command::Ports(args)) => commands::ports::run(args).map(ok),
         Some(Command::Conform(args)) => commands::conform::run(args),
         Some(Command::Ls(args)) => commands::ls::run(args).map(ok),
@@ -102,13 +90,36 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
 }
 
+/// What `--help` shows under the options: the exit codes (from the one table,
+/// `outcome::exit`), then examples.
+fn after_help() -> String {
+    ppybench::outcome::exit::help_text()
+        + "\n\nExamples:\n  ppybench                                   # TUI, batch one, adaptive, real time\n  \
+ppybench --batch --duration 10m --fail-if 'e_a>0.05'\n  \
+ppybench --controller pid --speed 20       # TUI, PID, 20x faster\n  \
+ppybench replay logs/<file>.csv            # play a log back\n  \
+ppybench profile show batch-one            # every key: value, unit, default, range\n  \
+ppybench ls; ppybench attach 1; ppybench stop 1   # runs of this user, from any terminal (stop asks y/N)\n  \
+ppybench --batch --name nightly; ppybench stop --yes nightly   # by name, without asking (scripts)\n  \
+ppybench sweep --seeds 1..16 --controllers adaptive,pid   # the spread over 32 runs"
+}
+
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
-        Ok(code) => code,
-        Err(err) => {
-            ppybench::errln!("ppybench: error: {err:#}");
-            ppybench::output::remove_temporaries();
-            ExitCode::from(ppybench::outcome::exit_code_of_error(&err))
-        }
+    // clap's own errors (and --help, --version) end here, before any signal rule: exit 2 (0).
+    let matches = Cli::command()
+        .after_help(after_help())
+        .mut_subcommands(|sub| match sub.get_after_help() {
+            // A subcommand with a text of its own (sweep's codes, export's examples) keeps it.
+            Some(_) => sub,
+            None => sub.after_help(ppybench::outcome::exit::help_text()),
+        })
+        .get_matches();
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(cli) => cli,
+        Err(e) => e.exit(),
+    };
+    if let Err(e) = ppybench::outcome::install_process_rules() {
+        return ppybench::outcome::finish(Err(e));
     }
+    ppybench::outcome::finish(run(cli))
 }

@@ -34,7 +34,7 @@ use std::sync::Mutex;
 use anyhow::{Context, Result};
 
 use crate::control::identify::THETA_FILE_MARK;
-use crate::outcome::bad_input;
+use crate::outcome::input::bad_input;
 
 /// What stands at a path, in words for an error.
 fn what_is_there(meta: &std::fs::Metadata) -> &'static str {

@@ -9,8 +9,7 @@ use anyhow::{bail, Result};
 use clap::Args;
 
 use super::run::parse_fps;
-use crate::experiment::stop::StopFlag;
-use crate::outcome::{exit, exit_code, install_signal_handlers, on_hangup};
+use crate::outcome::{self, exit, exit_code};
 use crate::session::client;
 use crate::tui::{self, app::App, attached::Attached, mode::Mode, Ending};
 
@@ -33,10 +32,9 @@ pub fn run(args: AttachArgs) -> Result<ExitCode> {
         bail!("attach shows the TUI: it needs a terminal (`ppybench ls` lists the runs)");
     }
     let (feed, link) = client::watch(&found.entry.path, args.fps)?;
-    // Signals to this screen end the screen, never the run.
-    let quit = StopFlag::default();
-    install_signal_handlers(&quit)?;
-    let hangup = on_hangup(false)?;
+    // Signals to this screen end the screen, never the run (they are this process's).
+    outcome::tui_owns_terminal();
+    let (quit, hangup) = (outcome::stop_flag(), outcome::hangup());
     let id = link.id.clone();
     let mut app = App::with_mode(!args.no_braille, Mode::Attached(Attached::new(link)));
     let ending = tui::show(&feed, &mut app, args.fps, false, &quit, Some(&hangup))?;

@@ -12,9 +12,10 @@ use serde_json::json;
 use crate::control::identify::theta_file_text;
 use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
-use crate::experiment::runner::{NoObserver, StopFlag};
+use crate::experiment::runner::NoObserver;
 use crate::experiment::setup::{self, LogChoice, Overrides};
 use crate::experiment::summary::Summary;
+use crate::outcome::bad_input;
 use crate::units::parse_duration;
 
 #[derive(Debug, clap::Args)]
@@ -57,12 +58,11 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
             .is_some_and(|(k, _)| k.trim() == THETA_FILE_KEY)
     });
     if let Some(set) = theta_set {
-        crate::errln!(
-            "ppybench: error: --set '{set}': compare identifies θ itself before its runs and \
-             would ignore {THETA_FILE_KEY}; for a run with a θ file use \
+        return Err(bad_input(format!(
+            "--set '{set}': compare identifies θ itself before its runs and would ignore \
+             {THETA_FILE_KEY}; for a run with a θ file use \
              `ppybench --controller fixed-mf --theta FILE`"
-        );
-        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
+        )));
     }
     let base = setup::resolve_profile(
         &args.profile,
@@ -96,14 +96,11 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         .collect();
     let theta_path = args.out.join("theta.toml");
     let json_path = args.out.join("compare.json");
-    if let Err(msg) = check_outputs(&args, &logs, &theta_path, &json_path) {
-        crate::errln!("ppybench: error: {msg}");
-        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
-    }
+    check_outputs(&args, &logs, &theta_path, &json_path).map_err(bad_input)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let stop = StopFlag::default();
-    crate::outcome::install_signal_handlers(&stop)?;
+    // Identification and the three runs poll it: a signal stops them all (0 V, footers).
+    let stop = crate::outcome::stop_flag();
 
     // Identify once, shortly before the runs, as the paper did for its fixed controller.
     crate::errln!(

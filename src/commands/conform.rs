@@ -1,7 +1,9 @@
 //! `ppybench conform --port P`: the conformance checks of docs/protocol.md §12 against any
-//! device (a board, `ppybench emulate`), one line per check; exit 0 when every check that ran
-//! passed, 1 otherwise. Each check opens its own session with HELLO, so one failure does not
-//! hide the others, and the device is left idle at 0 V.
+//! device (a board, `ppybench emulate`), one line per check; exit 0 when no check that ran
+//! failed (a WARN — a revision-1.0 device — is not a failure), 1 otherwise, 2 for a bad
+//! argument (a path that is not a serial port, a `--sign` voltage out of bounds), 128 + n on a
+//! signal, after leaving the device idle. Each check opens its own session with HELLO, so one
+//! failure does not hide the others, and the device is left idle at 0 V.
 //!
 //! Timing is judged on the device's own clock (`t_us`) wherever it can be, so that a loaded
 //! host does not fail a correct device.
@@ -36,19 +38,41 @@ pub struct ConformArgs {
     #[arg(long)]
     pub drive: bool,
     /// Also check the sign convention: hold VOLTS for 0.5 s and expect y to rise (actuator
-    /// and sensor mounted; keep it small, e.g. 0.2).
-    #[arg(long, value_name = "VOLTS", allow_hyphen_values = true)]
+    /// and sensor mounted; keep it small, e.g. 0.2). 0.05 to 1.5 V in magnitude, and within
+    /// the device's output range.
+    #[arg(long, value_name = "VOLTS", allow_hyphen_values = true, value_parser = sign_volts)]
     pub sign: Option<f64>,
 }
 
+/// The bounds of `--sign`, V in magnitude: enough to move a trilayer visibly, at most the
+/// warning level of the guard (1.5 V, where PPy starts to degrade).
+pub const SIGN_VOLTS: (f64, f64) = (0.05, 1.5);
+
+/// `--sign VOLTS`: finite, nonzero, within [`SIGN_VOLTS`] in magnitude, checked before the
+/// device is opened (`1e308` drove the device at its full range and passed; `nan` sent 0 V).
+fn sign_volts(text: &str) -> Result<f64, String> {
+    let (lo, hi) = SIGN_VOLTS;
+    match text.trim().parse::<f64>() {
+        Ok(v) if (lo..=hi).contains(&v.abs()) => Ok(v),
+        _ => Err(format!(
+            "'{text}' is not a voltage to hold for the sign check: give {lo} to {hi} V in \
+             magnitude, positive or negative (e.g. 0.2)"
+        )),
+    }
+}
+
 /// The outcome of one check.
+#[derive(Debug, PartialEq)]
 enum Verdict {
     Pass(String),
+    /// Allowed by the protocol's version but not by this document revision (a revision-1.0
+    /// device): printed and counted, not a failure.
+    Warn(String),
     Fail(String),
     Skip(String),
 }
 
-use Verdict::{Fail, Pass, Skip};
+use Verdict::{Fail, Pass, Skip, Warn};
 
 /// How often a check that needs an answer taken in time (a sample not STALE) tries for one;
 /// on a loaded host most answers can be late.
@@ -90,41 +114,117 @@ pub fn check_names() -> Vec<&'static str> {
 
 pub fn run(args: ConformArgs) -> Result<ExitCode> {
     let mut cx = Cx::open(&args)?;
+    // The checks poll the stop flag between frames: a signal ends them with the device left
+    // idle at 0 V, and the signal's exit code.
+    let stop = crate::outcome::stop_flag();
+    cx.link.stop = Some(stop.clone());
     crate::outln!(
         "ppybench conform: protocol v1 (document revision 1.1) checks of the device on {}",
         args.port
     )?;
-    let (mut passed, mut failed, mut skipped) = (0, 0, 0);
+    let mut tally = Tally::default();
+    let mut refused = None;
     for (name, check) in CHECKS {
+        if stop.requested().is_some() {
+            break;
+        }
         let verdict = if cx.id.is_none() && *name != "hello" {
             Skip("no ID frame: the device did not answer HELLO".into())
         } else {
             check(&mut cx).unwrap_or_else(|e| Fail(format!("{e:#}")))
         };
-        let (tag, text) = match verdict {
+        if stop.requested().is_some() {
+            break;
+        }
+        let (tag, text) = tally.count(verdict);
+        crate::outln!("{tag}  {name:<14} {text}")?;
+        // --sign against the range the device states, before any check drives it.
+        if let (true, Some(id), Some(v)) = (*name == "hello", cx.id, args.sign) {
+            if let Some(msg) = sign_outside(v, &id) {
+                refused = Some(msg);
+                break;
+            }
+        }
+    }
+    // Leave the device idle at 0 V (also after a signal: the flag no longer stops the link).
+    cx.link.stop = None;
+    let _ = cx.link.hello(Duration::from_millis(500));
+    if let Some(msg) = refused {
+        return Err(crate::outcome::bad_input(msg));
+    }
+    if let Some(why) = stop.requested() {
+        crate::errln!(
+            "ppybench conform: {}: checks stopped, device left idle",
+            why.reason()
+        );
+        return Ok(ExitCode::from(crate::outcome::exit_code(
+            Some(why),
+            false,
+            false,
+        )));
+    }
+    crate::outln!("{}", tally.line())?;
+    Ok(ExitCode::from(tally.exit_code()))
+}
+
+/// `--sign VOLTS` outside the output range the device's ID states: the message, if so.
+fn sign_outside(volts: f64, id: &Identity) -> Option<String> {
+    let (lo, hi) = (id.v_min_uv as f64 * 1e-6, id.v_max_uv as f64 * 1e-6);
+    (volts < lo || volts > hi).then(|| {
+        format!(
+            "--sign {volts}: outside the device's output range {lo:.3}…{hi:.3} V (its ID): give a \
+             voltage within it; no check drove the device"
+        )
+    })
+}
+
+/// The verdicts counted.
+#[derive(Debug, Default)]
+struct Tally {
+    passed: u32,
+    warned: u32,
+    failed: u32,
+    skipped: u32,
+}
+
+impl Tally {
+    /// Count `verdict`; its tag and text, to print.
+    fn count(&mut self, verdict: Verdict) -> (&'static str, String) {
+        match verdict {
             Pass(t) => {
-                passed += 1;
+                self.passed += 1;
                 ("PASS", t)
             }
+            Warn(t) => {
+                self.warned += 1;
+                ("WARN", t)
+            }
             Fail(t) => {
-                failed += 1;
+                self.failed += 1;
                 ("FAIL", t)
             }
             Skip(t) => {
-                skipped += 1;
+                self.skipped += 1;
                 ("SKIP", t)
             }
-        };
-        crate::outln!("{tag}  {name:<14} {text}")?;
+        }
     }
-    // Leave the device idle at 0 V.
-    let _ = cx.link.hello(Duration::from_millis(500));
-    crate::outln!("{passed} passed, {failed} failed, {skipped} skipped")?;
-    Ok(if failed == 0 {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
-    })
+
+    fn line(&self) -> String {
+        format!(
+            "{} passed, {} warned, {} failed, {} skipped",
+            self.passed, self.warned, self.failed, self.skipped
+        )
+    }
+
+    /// 0 when nothing failed (warnings included), else 1.
+    fn exit_code(&self) -> u8 {
+        if self.failed == 0 {
+            crate::outcome::exit::OK
+        } else {
+            crate::outcome::exit::FAULT
+        }
+    }
 }
 
 /// The line to the device: frames in, in order, with their arrival time.
@@ -137,6 +237,8 @@ struct Link {
     eofs: u32,
     buf: Vec<u8>,
     name: String,
+    /// While set, a raised flag ends every wait for a frame with an error (the checks stop).
+    stop: Option<crate::experiment::stop::StopFlag>,
 }
 
 impl Link {
@@ -156,6 +258,9 @@ impl Link {
         loop {
             if let Some(x) = self.inbox.pop_front() {
                 return Ok(Some(x));
+            }
+            if self.stop.as_ref().and_then(|s| s.requested()).is_some() {
+                bail!("stopped by a signal");
             }
             let now = Instant::now();
             if now >= until {
@@ -266,10 +371,17 @@ struct Cx {
 
 impl Cx {
     fn open(args: &ConformArgs) -> Result<Cx> {
+        use crate::experiment::setup::not_a_serial_port;
+        if let Some(msg) = not_a_serial_port(&args.port, false) {
+            return Err(crate::outcome::bad_input(msg));
+        }
         let port = serialport::new(&args.port, args.baud)
             .timeout(Duration::from_millis(10))
             .open()
-            .map_err(|e| anyhow!("cannot open serial port {}: {}", args.port, e.description))?;
+            .map_err(|e| match not_a_serial_port(&args.port, true) {
+                Some(msg) => crate::outcome::bad_input(msg),
+                None => anyhow!("cannot open serial port {}: {}", args.port, e.description),
+            })?;
         port.clear(ClearBuffer::All)
             .map_err(|e| anyhow!("serial port {}: cannot clear buffers: {e}", args.port))?;
         Ok(Cx {
@@ -281,6 +393,7 @@ impl Cx {
                 eofs: 0,
                 buf: vec![0; 4096],
                 name: args.port.clone(),
+                stop: None,
             },
             id: None,
             period_us: args.period_us.unwrap_or(0),
@@ -544,32 +657,83 @@ fn check_idle(cx: &mut Cx) -> Result<Verdict> {
 
 fn check_configure(cx: &mut Cx) -> Result<Verdict> {
     cx.link.hello(Duration::from_secs(2))?;
-    let mut bad = Vec::new();
     let short = cx.id().min_period_us() - 1;
-    for p in [short, MAX_PERIOD_US + 1] {
-        cx.link.send(&Frame::Configure { period_us: p })?;
-        let a = cx.link.answer(Duration::from_millis(500))?;
-        if let Some(why) = expect_error(a, error_code::BAD_RATE, kind::CONFIGURE, Some(p)) {
-            bad.push(format!("period {p} µs: {why}"));
-        }
-    }
+    cx.link.send(&Frame::Configure { period_us: short })?;
+    let short_answer = cx.link.answer(Duration::from_millis(500))?;
+    let long = MAX_PERIOD_US + 1;
+    cx.link.send(&Frame::Configure { period_us: long })?;
+    let long_answer = cx.link.answer(Duration::from_millis(500))?;
+    let mut acks = Vec::new();
     for _ in 0..2 {
         let p = cx.period_us;
         cx.link.send(&Frame::Configure { period_us: p })?;
-        match cx.link.answer(Duration::from_millis(500))? {
-            Some(Frame::Ack { of }) if of == kind::CONFIGURE => {}
-            other => bad.push(format!("CONFIGURE {p} answered with {other:?}")),
+        acks.push(cx.link.answer(Duration::from_millis(500))?);
+    }
+    Ok(configure_verdict(
+        short,
+        short_answer,
+        long_answer,
+        cx.period_us,
+        acks,
+    ))
+}
+
+/// The `configure` check from the answers: to one period below the shortest (`short`), to
+/// 50 001 µs, and to the period of the checks twice. A device that acknowledges 50 001 µs but
+/// answers everything else right is a revision-1.0 device (which allowed periods up to 1 s):
+/// the protocol's version is the same, so it is a WARN naming revision 1.1's bound, not a FAIL.
+fn configure_verdict(
+    short: u32,
+    short_answer: Option<Frame>,
+    long_answer: Option<Frame>,
+    period_us: u32,
+    acks: Vec<Option<Frame>>,
+) -> Verdict {
+    let long = MAX_PERIOD_US + 1;
+    let mut bad = Vec::new();
+    if let Some(why) = expect_error(
+        short_answer,
+        error_code::BAD_RATE,
+        kind::CONFIGURE,
+        Some(short),
+    ) {
+        bad.push(format!("period {short} µs: {why}"));
+    }
+    let long_acked = matches!(long_answer, Some(Frame::Ack { of }) if of == kind::CONFIGURE);
+    if !long_acked {
+        if let Some(why) = expect_error(
+            long_answer,
+            error_code::BAD_RATE,
+            kind::CONFIGURE,
+            Some(long),
+        ) {
+            bad.push(format!("period {long} µs: {why}"));
         }
     }
-    Ok(if bad.is_empty() {
-        Pass(format!(
-            "{short} and {} µs refused (BAD_RATE), {} µs acknowledged twice",
-            MAX_PERIOD_US + 1,
-            cx.period_us
-        ))
-    } else {
-        Fail(bad.join("; "))
-    })
+    for answer in acks {
+        match answer {
+            Some(Frame::Ack { of }) if of == kind::CONFIGURE => {}
+            other => bad.push(format!("CONFIGURE {period_us} answered with {other:?}")),
+        }
+    }
+    if !bad.is_empty() {
+        if long_acked {
+            bad.push(format!(
+                "period {long} µs acknowledged (revision 1.1 refuses it)"
+            ));
+        }
+        return Fail(bad.join("; "));
+    }
+    if long_acked {
+        return Warn(format!(
+            "{long} µs acknowledged: a revision-1.0 device; revision 1.1 requires BAD_RATE for \
+             periods above {MAX_PERIOD_US} µs (half the 100 ms watchdog, docs/protocol.md §6); \
+             {short} µs refused, {period_us} µs acknowledged twice"
+        ));
+    }
+    Pass(format!(
+        "{short} and {long} µs refused (BAD_RATE), {period_us} µs acknowledged twice"
+    ))
 }
 
 fn check_heartbeat(cx: &mut Cx) -> Result<Verdict> {
@@ -1216,9 +1380,12 @@ fn check_sign(cx: &mut Cx) -> Result<Verdict> {
             "needs the actuator and sensor: give --sign VOLTS (small, e.g. 0.2)".into(),
         ));
     };
+    // Within ±1.5 V (the parser) and the device's range (`run`, after `hello`): no clamp.
+    if let Some(msg) = sign_outside(volts, &cx.id()) {
+        return Ok(Skip(msg));
+    }
     cx.session()?;
-    let id = cx.id();
-    let uv = ((volts * 1e6).round() as i64).clamp(id.v_min_uv as i64, id.v_max_uv as i64) as i32;
+    let uv = (volts * 1e6).round() as i32;
     let n = (500_000 / cx.period_us as usize).max(10);
     let got = cx.stream_until(n, |_| Some(uv), |_| false)?;
     let last = got.last().expect("samples");

@@ -1,5 +1,10 @@
 //! `ppybench emulate`: a protocol-v1 DAQ on a pseudo-terminal, the plant behind it, until
 //! Ctrl-C. PATH becomes a symbolic link to the terminal a host connects to.
+//!
+//! SIGINT, SIGTERM and SIGQUIT stop it (the link removed, exit 130 / 143 / 131, as every
+//! command). SIGHUP does not: an emulator is a device other processes may be running an
+//! experiment on, and the terminal it was started in going away (a dropped SSH session) is
+//! no reason to pull that device from under them; its messages then go to /dev/null.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -17,10 +22,10 @@ pub struct EmulateArgs {
     #[arg(long, value_name = "PATH")]
     pub link: PathBuf,
     /// Flip one bit in this share of the sample frames (0…1).
-    #[arg(long, value_name = "RATE", default_value_t = 0.0)]
+    #[arg(long, value_name = "RATE", default_value_t = 0.0, value_parser = rate, allow_hyphen_values = true)]
     pub corrupt: f64,
     /// Leave out this share of the sample frames (0…1).
-    #[arg(long, value_name = "RATE", default_value_t = 0.0)]
+    #[arg(long, value_name = "RATE", default_value_t = 0.0, value_parser = rate, allow_hyphen_values = true)]
     pub drop: f64,
     /// Go silent this long after each START (250ms, 10s, 5m): the host must stop on a stall.
     #[arg(long, value_name = "DUR", value_parser = duration)]
@@ -41,12 +46,13 @@ pub struct EmulateArgs {
     #[arg(long, value_name = "FRAMES", value_delimiter = ',', value_parser = ack_kind)]
     pub lose_ack: Vec<u8>,
     /// The sensor's range, mm: readings beyond ±MM go out clipped, flagged OVERRANGE.
-    #[arg(long, value_name = "MM")]
+    #[arg(long, value_name = "MM", value_parser = sensor_range)]
     pub sensor_range: Option<f64>,
-    /// The output range the device reports and clamps to, V (default ±sim.input_limit_v).
-    #[arg(long, value_name = "V", allow_hyphen_values = true)]
+    /// The output range the device reports and clamps to, V (default ±sim.input_limit_v;
+    /// within ±2147 V, what the ID's µV fields hold).
+    #[arg(long, value_name = "V", allow_hyphen_values = true, value_parser = volts)]
     pub v_min: Option<f64>,
-    #[arg(long, value_name = "V", allow_hyphen_values = true)]
+    #[arg(long, value_name = "V", allow_hyphen_values = true, value_parser = volts)]
     pub v_max: Option<f64>,
     /// Run the device loop under SCHED_FIFO with locked memory, as a board's own processor
     /// would not share the host's load; a refusal is reported and the emulator runs on.
@@ -55,6 +61,40 @@ pub struct EmulateArgs {
     /// Seed of the fault injection (default: the profile's experiment.seed).
     #[arg(long)]
     pub seed: Option<u64>,
+}
+
+/// A share of the frames: a number from 0 to 1 (`nan` and `inf` are not).
+fn rate(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        _ => Err(format!(
+            "'{text}' is not a share of the frames: give a number from 0 to 1 (0.01 is 1 %)"
+        )),
+    }
+}
+
+/// A sensor range, mm: a finite number above 0.
+fn sensor_range(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!(
+            "'{text}' is not a range in mm: give a number above 0"
+        )),
+    }
+}
+
+/// The largest output voltage an ID frame can state, V (its fields are i32 µV).
+const ID_VOLTS: f64 = i32::MAX as f64 * 1e-6;
+
+/// An end of the output range, V: finite, within what the ID's µV fields hold.
+fn volts(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(x) if x.abs() <= ID_VOLTS => Ok(x),
+        _ => Err(format!(
+            "'{text}' is not a voltage the device's ID can state: give a number within ±{:.0} V",
+            ID_VOLTS.floor()
+        )),
+    }
 }
 
 fn pair<A: std::str::FromStr, B: std::str::FromStr>(text: &str) -> Result<(A, B), String> {
@@ -109,15 +149,22 @@ fn remove_link(link: &std::path::Path, target: &str) {
 }
 
 #[cfg(unix)]
-pub fn run(args: EmulateArgs) -> Result<()> {
+pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::Arc;
 
-    use crate::experiment::{setup, Profile};
+    use crate::experiment::setup;
     use crate::plant::serial::emulator::{Emulator, Exit, Faults};
     use crate::plant::Plant;
 
-    let profile = Profile::load(&args.profile)?;
+    if let (Some(lo), Some(hi)) = (args.v_min, args.v_max) {
+        if lo >= hi {
+            return Err(crate::outcome::bad_input(format!(
+                "--v-min {lo} is not below --v-max {hi}: the output range needs v_min < v_max"
+            )));
+        }
+    }
+    let profile = setup::load_profile(&args.profile).map_err(crate::outcome::as_bad_input)?;
     let mut cfg = setup::emulator_config(&profile);
     cfg.faults = Faults {
         corrupt: args.corrupt,
@@ -157,25 +204,28 @@ pub fn run(args: EmulateArgs) -> Result<()> {
     });
     let mut emulator = Emulator::new(cfg.clone(), factory)?;
 
+    // The device loop polls a flag of its own; the process's flag names the signal for the
+    // exit code. A hang-up leaves both alone (see the module's doc).
     let stop = Arc::new(AtomicBool::new(false));
     crate::outcome::install_quit_handlers(&stop)?;
+    let signal = crate::outcome::stop_flag();
     if args.realtime {
         use crate::plant::realtime;
         match realtime::lock_memory() {
-            Ok(()) => eprintln!("ppybench emulate: --realtime: memory locked"),
-            Err(why) => eprintln!("ppybench emulate: --realtime: {why}"),
+            Ok(()) => crate::errln!("ppybench emulate: --realtime: memory locked"),
+            Err(why) => crate::errln!("ppybench emulate: --realtime: {why}"),
         }
         match realtime::fifo(realtime::DEVICE_PRIORITY) {
-            Ok(()) => eprintln!(
+            Ok(()) => crate::errln!(
                 "ppybench emulate: --realtime: device loop at SCHED_FIFO {}",
                 realtime::DEVICE_PRIORITY
             ),
-            Err(why) => eprintln!("ppybench emulate: --realtime: device loop: {why}"),
+            Err(why) => crate::errln!("ppybench emulate: --realtime: device loop: {why}"),
         }
     }
 
     let id = &cfg.identity;
-    eprintln!(
+    crate::errln!(
         "ppybench emulate: protocol v1 DAQ (SN {}, up to {} Hz, {:.3}…{:.3} V, {} nm/count), \
          profile {}",
         id.serial_str(),
@@ -192,7 +242,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
                 crate::units::format_duration(d.as_secs_f64())
             })
         };
-        eprintln!(
+        crate::errln!(
             "ppybench emulate: faults: corrupt {}, drop {}, stall after {}, hang up after {} (seed {})",
             f.corrupt,
             f.drop,
@@ -201,19 +251,21 @@ pub fn run(args: EmulateArgs) -> Result<()> {
             cfg.seed
         );
         if let Some((n, k)) = f.seq_jump {
-            eprintln!("ppybench emulate: fault: sequence number jumps by {k} after {n} samples");
+            crate::errln!(
+                "ppybench emulate: fault: sequence number jumps by {k} after {n} samples"
+            );
         }
         if let Some((n, us)) = f.time_jump {
-            eprintln!("ppybench emulate: fault: device time off by {us} µs after {n} samples");
+            crate::errln!("ppybench emulate: fault: device time off by {us} µs after {n} samples");
         }
         if !f.lose_first_ack.is_empty() {
-            eprintln!(
+            crate::errln!(
                 "ppybench emulate: fault: the first ACK of {:02x?} in each session is lost",
                 f.lose_first_ack
             );
         }
         if let Some(r) = f.sensor_range_mm {
-            eprintln!("ppybench emulate: fault: sensor range ±{r} mm (OVERRANGE beyond)");
+            crate::errln!("ppybench emulate: fault: sensor range ±{r} mm (OVERRANGE beyond)");
         }
     }
     let result = loop {
@@ -221,7 +273,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
         if let Err(e) = make_link(&args.link, &target) {
             break Err(e);
         }
-        eprintln!(
+        crate::errln!(
             "ppybench emulate: {} -> {target}; connect with --plant serial --port {}; Ctrl-C to stop",
             args.link.display(),
             args.link.display()
@@ -232,7 +284,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
             Err(e) => break Err(e),
             Ok(r) => {
                 let c = r.counters;
-                eprintln!(
+                crate::errln!(
                     "ppybench emulate: {} samples sent, {} dropped, {} corrupted, {} ticks missed, \
                      {} stale, {} watchdog trips, {} bad frames received",
                     c.samples_sent,
@@ -244,7 +296,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
                     c.bad_frames_received
                 );
                 if r.answer_rtt.count > 0 {
-                    eprintln!("ppybench emulate: answer round trip: {}", r.answer_rtt);
+                    crate::errln!("ppybench emulate: answer round trip: {}", r.answer_rtt);
                 }
                 if r.exit == Exit::Stopped {
                     break Ok(());
@@ -260,12 +312,17 @@ pub fn run(args: EmulateArgs) -> Result<()> {
             break Err(e);
         }
     };
-    eprintln!("ppybench emulate: stopped");
-    result
+    crate::errln!("ppybench emulate: stopped");
+    result?;
+    Ok(std::process::ExitCode::from(crate::outcome::exit_code(
+        signal.requested(),
+        true,
+        false,
+    )))
 }
 
 #[cfg(not(unix))]
-pub fn run(args: EmulateArgs) -> Result<()> {
+pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
     let _ = args;
     anyhow::bail!("ppybench emulate needs a Unix pseudo-terminal")
 }

@@ -14,8 +14,6 @@ use crate::experiment::export::{
     check_selection, default_out, export, parse_time, sidecar_path, Interrupted, Selection, Target,
     Thin,
 };
-use crate::experiment::stop::StopFlag;
-use crate::outcome::exit;
 use crate::units::parse_duration;
 
 use super::outputs::{check, Kind, Output};
@@ -89,13 +87,9 @@ pub fn run(args: ExportArgs) -> Result<ExitCode> {
     let refused = check_selection(&sel)
         .map_err(|e| e.to_string())
         .and_then(|()| check(&[("log", &args.log)], &outputs, args.force));
-    if let Err(msg) = refused {
-        crate::errln!("ppybench: error: {msg}");
-        return Ok(ExitCode::from(exit::BAD_ARGS));
-    }
-    let stop = StopFlag::default();
-    crate::outcome::install_signal_handlers(&stop)?;
-    crate::outcome::on_hangup(true)?;
+    refused.map_err(crate::outcome::bad_input)?;
+    // The export polls it every POLL_ROWS rows; SIGHUP does not stop it (the process rules).
+    let stop = crate::outcome::stop_flag();
     let wall = Instant::now();
     let done = match export(
         &args.log,

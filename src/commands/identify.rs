@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 
 use crate::control::identify::theta_file_text;
-use crate::experiment::runner::StopFlag;
+use crate::experiment::profile::Override;
 use crate::experiment::setup::{self, Overrides};
 use crate::model::SecondOrder;
 use crate::units::parse_duration;
@@ -91,29 +91,32 @@ fn check_outputs(args: &IdentifyArgs) -> std::result::Result<(), String> {
 }
 
 pub fn run(args: IdentifyArgs) -> Result<ExitCode> {
-    if let Err(msg) = check_outputs(&args) {
-        crate::errln!("ppybench: error: {msg}");
-        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
-    }
-    // The options first, so that a --set of the same key has the last word (as in a run).
-    let mut sets = Vec::new();
+    check_outputs(&args).map_err(crate::outcome::bad_input)?;
+    // The options before the --sets, so that a --set of the same key has the last word (as
+    // in a run); errors name them as typed.
+    let mut options = Vec::new();
     if let Some(d) = args.duration {
-        sets.push(format!("controller.identify.duration_s={d:?}"));
+        options.push(Override::option(
+            format!("controller.identify.duration_s={d:?}"),
+            format!("--duration {}", crate::units::format_duration(d)),
+        ));
     }
     if let Some(i) = &args.input {
-        sets.push(format!("controller.identify.input={i:?}"));
+        options.push(Override::option(
+            format!("controller.identify.input={i:?}"),
+            format!("--input {i}"),
+        ));
     }
-    sets.extend(args.sets.iter().cloned());
     let overrides = Overrides {
         seed: args.seed,
         plant: args.port.as_ref().map(|_| crate::plant::PlantKind::Serial),
         port: args.port.clone(),
-        sets,
+        options,
+        sets: args.sets.clone(),
         ..Overrides::default()
     };
     let profile = setup::resolve_profile(&args.profile, &overrides)?;
-    let stop = StopFlag::default();
-    crate::outcome::install_signal_handlers(&stop)?;
+    let stop = crate::outcome::stop_flag();
     let id = setup::identify(&profile, &stop, args.log.as_deref())?;
     let model = SecondOrder::from_theta(id.theta);
     let [a1, a2, b1, b2] = id.theta;

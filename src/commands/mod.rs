@@ -2,7 +2,6 @@
 //! prints or writes the result.
 
 pub mod attach;
-pub mod batch;
 pub mod compare;
 pub mod conform;
 pub mod emulate;

@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 
-use crate::experiment::Profile;
+use crate::experiment::setup::{resolve_profile, Overrides};
 use crate::model::report::{bode_rows, ratio_rows, ModelReport};
+use crate::outcome::as_bad_input;
 
 /// A CSV of `rows` under `header`, written whole (see [`crate::output::WholeFile`]): the older
 /// file or the new one, never half of one.
@@ -77,7 +78,11 @@ fn check_outputs(args: &ModelArgs) -> std::result::Result<(), String> {
 pub fn run(args: ModelArgs) -> Result<()> {
     // Refused before anything is computed or drawn (exit 2, see `main`).
     check_outputs(&args).map_err(crate::outcome::bad_input)?;
-    let profile = Profile::load(&args.profile)?.with_overrides(&args.sets)?;
+    let overrides = Overrides {
+        sets: args.sets.clone(),
+        ..Overrides::default()
+    };
+    let profile = resolve_profile(&args.profile, &overrides).map_err(as_bad_input)?;
     let report = ModelReport::new(profile.actuator());
     if let Some(dir) = args.plot.as_deref() {
         for f in crate::report::model_figures(&profile.actuator(), dir)? {

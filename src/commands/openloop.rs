@@ -16,9 +16,9 @@ use crate::control::BuiltController;
 use crate::experiment::log::{Backpressure, Record};
 use crate::experiment::pacer::{Pacer, Speed};
 use crate::experiment::profile::Profile;
-use crate::experiment::runner::{Live, Observer, Runner, StopFlag};
+use crate::experiment::runner::{Live, Observer, Runner};
 use crate::experiment::setup;
-use crate::outcome::{exit, exit_code, install_signal_handlers};
+use crate::outcome::{self, bad_input, exit_code};
 use crate::plant::{flags, BuiltPlant, Plant, PlantKind};
 use crate::signal::{Signal, SIGNAL_FORMS};
 use crate::units::{format_duration, parse_duration};
@@ -92,20 +92,24 @@ impl Observer for Seen {
 /// the plant's own input range (open loop drives the voltages asked for, as far as the plant
 /// takes them; the warning level still counts).
 fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
-    let mut profile = Profile::load(&args.profile)?.with_overrides(&args.sets)?;
+    let overrides = setup::Overrides {
+        sets: args.sets.clone(),
+        ..setup::Overrides::default()
+    };
+    let mut profile = setup::resolve_profile(&args.profile, &overrides)?;
     if profile.plant.kind != PlantKind::Sim {
-        bail!(
-            "profile '{}' has plant.kind = \"serial\": openloop drives the built-in simulated trilayer \
-             only (set plant.kind = \"sim\")",
+        return Err(bad_input(format!(
+            "profile '{}' has plant.kind = \"serial\": openloop drives the built-in simulated \
+             trilayer only (set plant.kind = \"sim\")",
             profile.name
-        );
+        )));
     }
     let fs = profile.plant.sample_rate_hz;
     if (args.duration * fs).round() < 1.0 {
-        bail!(
-            "duration {} s is shorter than one sample at {fs} Hz",
-            args.duration
-        );
+        return Err(bad_input(format!(
+            "--duration {}: shorter than one sample at {fs} Hz",
+            format_duration(args.duration)
+        )));
     }
     let x = &mut profile.experiment;
     x.duration_s = args.duration;
@@ -115,7 +119,9 @@ fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
     profile.guard.v_limit = profile.sim.input_limit_v;
     profile.guard.v_warn = profile.guard.v_warn.min(profile.guard.v_limit);
     profile.guard.above_warn_budget_s = 0.0;
-    profile.validate(&args.profile)?;
+    profile
+        .validate(&args.profile)
+        .map_err(outcome::as_bad_input)?;
     Ok(profile)
 }
 
@@ -133,10 +139,7 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
             path: csv,
             kind: Kind::Log,
         };
-        if let Err(msg) = check(&inputs, &[out], args.force) {
-            crate::errln!("ppybench: error: {msg}");
-            return Ok(ExitCode::from(exit::BAD_ARGS));
-        }
+        check(&inputs, &[out], args.force).map_err(bad_input)?;
     }
     let profile = openloop_profile(&args)?;
     let seed = profile.experiment.seed;
@@ -166,8 +169,7 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
     };
     let reference: Signal = profile.experiment.reference.parse()?;
     let mut runner = Runner::new(&profile, plant, controller, &reference, log, seed);
-    let stop = StopFlag::default();
-    install_signal_handlers(&stop)?;
+    let stop = outcome::stop_flag();
     let mut seen = Seen {
         y_min: f64::INFINITY,
         y_max: f64::NEG_INFINITY,

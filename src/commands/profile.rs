@@ -8,7 +8,7 @@ use anyhow::Result;
 
 use crate::control::identify::read_theta_file;
 use crate::experiment::Profile;
-use crate::outcome::exit;
+use crate::outcome::as_bad_input;
 
 /// `ppybench profile`: print a resolved profile, or check one.
 #[derive(Debug, clap::Args)]
@@ -41,17 +41,20 @@ pub enum ProfileAction {
     },
 }
 
+/// The profile with its `--set`s; a refusal is a bad input (exit 2) naming the file, line and
+/// field or the `--set`.
 fn resolve(profile: &str, sets: &[String]) -> Result<Profile> {
-    crate::experiment::setup::load_profile(profile)?.with_overrides(sets)
+    let overrides = crate::experiment::setup::Overrides {
+        sets: sets.to_vec(),
+        ..Default::default()
+    };
+    crate::experiment::setup::resolve_profile(profile, &overrides).map_err(as_bad_input)
 }
 
 pub fn run(args: ProfileArgs) -> Result<ExitCode> {
     match args.action {
         ProfileAction::Show { profile, sets } => {
-            let resolved = match resolve(&profile, &sets) {
-                Ok(p) => p,
-                Err(e) => return Ok(refused(&e)),
-            };
+            let resolved = resolve(&profile, &sets)?;
             let with = if sets.is_empty() {
                 String::new()
             } else {
@@ -66,17 +69,12 @@ pub fn run(args: ProfileArgs) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         ProfileAction::Check { profile, sets } => {
-            let resolved = match resolve(&profile, &sets) {
-                Ok(p) => p,
-                Err(e) => return Ok(refused(&e)),
-            };
+            let resolved = resolve(&profile, &sets)?;
             let theta = &resolved.controller.fixed_mf.theta_file;
             if !theta.is_empty() {
-                if let Err(e) = read_theta_file(Path::new(theta)) {
-                    return Ok(refused(
-                        &e.context(format!("{profile}: controller.fixed_mf.theta_file")),
-                    ));
-                }
+                read_theta_file(Path::new(theta)).map_err(|e| {
+                    as_bad_input(e.context(format!("{profile}: controller.fixed_mf.theta_file")))
+                })?;
             }
             crate::outln!(
                 "{profile}: ok (profile '{}', controller {}, plant {}, {} s)",
@@ -91,10 +89,4 @@ pub fn run(args: ProfileArgs) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
-}
-
-/// A refused profile: the error (file, line, field or `--set` argument) and exit 2.
-fn refused(e: &anyhow::Error) -> ExitCode {
-    eprintln!("ppybench: error: {e:#}");
-    ExitCode::from(exit::BAD_ARGS)
 }

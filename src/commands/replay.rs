@@ -18,9 +18,9 @@ use crate::experiment::replay::{
     estimator_set, footer_summary, log_info, open_log, same_checkpoints, with_sets, Recompute,
     Reestimator,
 };
-use crate::experiment::runner::StopFlag;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
+use crate::outcome::{self, as_bad_input, bad_input};
 
 use super::run::parse_fps;
 
@@ -87,8 +87,7 @@ pub fn run(args: ReplayArgs) -> Result<ExitCode> {
         .map(|s| estimator_set(s))
         .find(Result::is_err)
     {
-        crate::errln!("ppybench: error: {msg}");
-        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
+        return Err(bad_input(msg));
     }
     if let Some(summary) = &args.summary {
         use super::outputs::{check, Kind, Output};
@@ -97,10 +96,7 @@ pub fn run(args: ReplayArgs) -> Result<ExitCode> {
             path: summary,
             kind: Kind::Json,
         };
-        if let Err(msg) = check(&[("log", &args.file)], &[output], false) {
-            crate::errln!("ppybench: error: {msg}");
-            return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
-        }
+        check(&[("log", &args.file)], &[output], false).map_err(bad_input)?;
     }
     if args.batch || !std::io::stdout().is_terminal() {
         batch(&args)
@@ -117,7 +113,7 @@ fn reestimator(
     if !args.reestimate {
         return Ok(None);
     }
-    let p = with_sets(profile, &args.sets)?;
+    let p = with_sets(profile, &args.sets).map_err(as_bad_input)?;
     let label = if args.sets.is_empty() {
         "re-estimated (log's settings)".to_string()
     } else {
@@ -129,9 +125,11 @@ fn reestimator(
     )))
 }
 
+/// `replay --batch`: it does not poll the stop flag (it reads and counts, nothing is powered),
+/// so a signal ends it through the process rules' watcher, with the signal's code.
 fn batch(args: &ReplayArgs) -> Result<ExitCode> {
     let wall = Instant::now();
-    let (mut reader, profile) = open_log(&args.file, args.lenient)?;
+    let (mut reader, profile) = open_log(&args.file, args.lenient).map_err(as_bad_input)?;
     let info = log_info(reader.header(), &profile, &args.file);
     let h = info.h;
     let mut re = Recompute::new(info, &profile)?;
@@ -140,6 +138,7 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
     let every = profile.experiment.checkpoint_every_s;
     let mut next_pair_t = 0.0;
     let mut last: Option<(Record, Estimate)> = None;
+    // A bad row found while replaying is 1, as the run it describes would be (README, Exit codes).
     while let Some(rec) = reader.next_record()? {
         re.push(&rec);
         if let Some((r, _)) = &mut reest {
@@ -219,13 +218,18 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
 }
 
 fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
-    let (reader, profile) = open_log(&args.file, args.lenient)?;
+    let (reader, profile) = open_log(&args.file, args.lenient).map_err(as_bad_input)?;
     let header = reader.header().clone();
     let info = log_info(&header, &profile, &args.file);
-    let speed: Speed = args.speed.parse()?;
+    let speed: Speed = args
+        .speed
+        .parse()
+        .map_err(|e| bad_input(format!("--speed {}: {e:#}", args.speed)))?;
     let reestimate = reestimator(args, &profile, info.h)?.map(|(_, label)| label);
-    let stop = StopFlag::default();
-    crate::outcome::install_signal_handlers(&stop)?;
+    // The player owns the terminal (a hang-up ends it when the terminal goes), and polls the
+    // stop flag: a signal closes it with the signal's code, as a live run's screen.
+    outcome::tui_owns_terminal();
+    let stop = outcome::stop_flag();
     let replay = crate::tui::replay::Replay {
         path: args.file.clone(),
         lenient: args.lenient,
@@ -239,5 +243,9 @@ fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
     if let Some(s) = summary {
         crate::out!("{}", s.table())?;
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(ExitCode::from(outcome::exit_code(
+        stop.requested(),
+        true,
+        false,
+    )))
 }

@@ -2,7 +2,9 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{Context, Result};
+
+use crate::outcome::{as_bad_input, bad_input};
 
 /// `ppybench report FILE.csv… --out DIR`: SVG and PNG figures of the paper from logs.
 ///
@@ -29,6 +31,15 @@ pub fn run(args: ReportArgs) -> Result<()> {
         p.extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("json"))
     };
+    // The inputs first, so that a file that is no log or sweep.json is a bad input (exit 2)
+    // and not a failure halfway through the figures.
+    for path in &args.logs {
+        if is_json(path) {
+            check_sweep_json(path).map_err(as_bad_input)?;
+        } else {
+            crate::experiment::replay::open_log(path, false).map_err(as_bad_input)?;
+        }
+    }
     let files = match args.logs.iter().filter(|p| is_json(p)).count() {
         0 => crate::report::report(&args.logs, &args.out)?,
         n if n == args.logs.len() => {
@@ -38,10 +49,29 @@ pub fn run(args: ReportArgs) -> Result<()> {
             }
             files
         }
-        _ => bail!("report takes either logs (.csv) or sweep.json files, not both at once"),
+        _ => {
+            return Err(bad_input(
+                "report takes either logs (.csv) or sweep.json files, not both at once",
+            ))
+        }
     };
     for f in &files {
         crate::outln!("{}", f.display())?;
+    }
+    Ok(())
+}
+
+/// A sweep.json that reads and is JSON with the sweep's `aggregates` (what the figures use).
+fn check_sweep_json(path: &std::path::Path) -> Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let doc: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    if doc.get("aggregates").is_none() {
+        anyhow::bail!(
+            "{} is not a sweep.json (written by `ppybench sweep`): it has no \"aggregates\"",
+            path.display()
+        );
     }
     Ok(())
 }

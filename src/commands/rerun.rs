@@ -11,7 +11,7 @@ use clap::Parser;
 
 use super::run::RunArgs;
 use crate::experiment::setup::load_profile;
-use crate::outcome::exit;
+use crate::outcome::{as_bad_input, bad_input, exit};
 use crate::plant::PlantKind;
 
 /// `ppybench rerun LOG.csv [RUN OPTIONS]`.
@@ -40,31 +40,23 @@ struct Words {
 
 pub fn run(args: RerunArgs) -> Result<ExitCode> {
     let log = args.log.display().to_string();
-    let profile = match load_profile(&log) {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("ppybench: error: {e:#}");
-            return Ok(ExitCode::from(exit::BAD_ARGS));
-        }
-    };
+    let profile = load_profile(&log).map_err(as_bad_input)?;
     if profile.plant.kind != PlantKind::Sim {
-        eprintln!(
-            "ppybench: error: {log}: a run on a serial DAQ cannot be repeated sample for sample; \
-             run its settings again with `ppybench --profile {log} …`"
-        );
-        return Ok(ExitCode::from(exit::BAD_ARGS));
+        return Err(bad_input(format!(
+            "{log}: a run on a serial DAQ cannot be repeated sample for sample; run its \
+             settings again with `ppybench --profile {log} …`"
+        )));
     }
     // An open-loop or identification log ran an excitation, which its profile does not name.
-    let reader = crate::experiment::log::LogReader::open(&args.log, false)?;
+    let reader = crate::experiment::log::LogReader::open(&args.log, false).map_err(as_bad_input)?;
     let ran = crate::experiment::replay::log_controller(reader.header());
     if ran != profile.controller.kind.as_str() {
-        eprintln!(
-            "ppybench: error: {log}: its controller was '{ran}', not the profile's '{}' (an \
-             open-loop or identification log): repeat it with the command line in its header \
+        return Err(bad_input(format!(
+            "{log}: its controller was '{ran}', not the profile's '{}' (an open-loop or \
+             identification log): repeat it with the command line in its header \
              (`# command_line:`)",
             profile.controller.kind.as_str()
-        );
-        return Ok(ExitCode::from(exit::BAD_ARGS));
+        )));
     }
     let words = ["ppybench", "--batch", "--profile", log.as_str()]
         .into_iter()
@@ -72,6 +64,7 @@ pub fn run(args: RerunArgs) -> Result<ExitCode> {
         .chain(args.options);
     match Words::try_parse_from(words) {
         Ok(w) => super::run::run(w.run),
+        // clap's own message (usage, the option at fault) and its code, 2.
         Err(e) => {
             let _ = e.print();
             Ok(ExitCode::from(exit::BAD_ARGS))

@@ -7,10 +7,10 @@ use anyhow::{bail, Context, Result};
 use crate::control::estimator::{Estimator, EstimatorConfig, PBound, Regressor};
 use crate::control::Estimate;
 use crate::experiment::drying::DryingObserver;
+use crate::experiment::log::CONTROLLER_KIND_KEY;
 use crate::experiment::log::{LogHeader, LogReader, Record};
 use crate::experiment::metrics::Metrics;
 use crate::experiment::runner::{Live, RunInfo};
-use crate::experiment::setup::CONTROLLER_KIND_KEY;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::{CheckpointRow, Summary};
 use crate::experiment::tally::Tally;
@@ -304,12 +304,19 @@ pub fn estimator_set(set: &str) -> std::result::Result<String, String> {
 }
 
 /// Apply `--set` overrides of the estimator's settings to a log's profile ([`estimator_set`]).
+/// An error names each `--set` as the user typed it (`estimator.beta=5`, not the full key).
 pub fn with_sets(profile: &Profile, sets: &[String]) -> Result<Profile> {
     let full = sets
         .iter()
-        .map(|s| estimator_set(s).map_err(anyhow::Error::msg))
+        .map(|s| {
+            let set = estimator_set(s).map_err(anyhow::Error::msg)?;
+            Ok(crate::experiment::profile::Override::option(
+                set,
+                format!("--set '{s}'"),
+            ))
+        })
         .collect::<Result<Vec<_>>>()?;
-    profile.with_overrides(&full)
+    profile.with_typed_overrides(&full)
 }
 
 #[cfg(test)]

@@ -12,9 +12,11 @@ use crate::control::{self, excitation::Excitation, BuiltController, Controller};
 use crate::experiment::log::{default_log_path, Backpressure, LogHeader, LogWriter, Record};
 use crate::experiment::pacer::Pacer;
 use crate::experiment::pacer::Speed;
+use crate::experiment::profile::Override;
 use crate::experiment::runner::{Live, Observer, RecordSink, Runner, StopFlag};
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
+use crate::outcome::as_bad_input;
 use crate::plant::serial::emulator::EmulatorConfig;
 use crate::plant::serial::model_plant::ModelPlant;
 use crate::plant::serial::SerialPlant;
@@ -24,7 +26,8 @@ use crate::plant::{BuiltPlant, Plant};
 use crate::signal::Signal;
 
 /// Command-line choices that override a profile. Each becomes a `section.key=value` override,
-/// so the resolved profile in the log header says exactly what ran.
+/// so the resolved profile in the log header says exactly what ran; an error names each as
+/// the user typed it (`--controller pid`, `--duration 10s`, `--set 'KEY=VALUE'`).
 #[derive(Debug, Clone, Default)]
 pub struct Overrides {
     pub controller: Option<ControllerKind>,
@@ -35,56 +38,88 @@ pub struct Overrides {
     pub port: Option<String>,
     pub baud: Option<u32>,
     pub theta_file: Option<PathBuf>,
+    /// Other options, each as the override it makes and how it was typed (or implied: the
+    /// speed `--batch` runs at), applied after the fields above and before `sets`.
+    pub options: Vec<Override>,
     /// Free `--set section.key=value` overrides, applied last.
     pub sets: Vec<String>,
 }
 
-/// Load a profile by name or path and apply the overrides (validated again).
+impl Overrides {
+    /// Every override in the order applied, each with what the user typed for it.
+    pub fn typed(&self) -> Vec<Override> {
+        let quoted = |s: &str| format!("{:?}", s);
+        let mut all = Vec::new();
+        let mut option = |set: String, typed: String| all.push(Override::option(set, typed));
+        if let Some(c) = self.controller {
+            option(
+                format!("controller.kind={}", quoted(c.as_str())),
+                format!("--controller {}", c.as_str()),
+            );
+        }
+        if let Some(d) = self.duration_s {
+            option(
+                format!("experiment.duration_s={d:?}"),
+                format!("--duration {}", crate::units::format_duration(d)),
+            );
+        }
+        if let Some(s) = self.seed {
+            option(format!("experiment.seed={s}"), format!("--seed {s}"));
+        }
+        if let Some(s) = &self.speed {
+            option(
+                format!("experiment.speed={}", quoted(s)),
+                format!("--speed {s}"),
+            );
+        }
+        if let Some(p) = self.plant {
+            let name = match p {
+                PlantKind::Sim => "sim",
+                PlantKind::Serial => "serial",
+            };
+            option(
+                format!("plant.kind={}", quoted(name)),
+                format!("--plant {name}"),
+            );
+        }
+        if let Some(p) = &self.port {
+            option(format!("plant.port={}", quoted(p)), format!("--port {p}"));
+        }
+        if let Some(b) = self.baud {
+            option(format!("plant.baud={b}"), format!("--baud {b}"));
+        }
+        if let Some(t) = &self.theta_file {
+            let t = t.display().to_string();
+            option(
+                format!("controller.fixed_mf.theta_file={}", quoted(&t)),
+                format!("--theta {t}"),
+            );
+        }
+        all.extend(self.options.iter().cloned());
+        all.extend(self.sets.iter().map(|s| Override::set(s)));
+        all
+    }
+}
+
+/// Load a profile by name or path and apply the overrides (validated again). Every error is
+/// about the user's input (exit 2): the profile, or an override, named as typed.
 pub fn resolve_profile(name_or_path: &str, o: &Overrides) -> Result<Profile> {
-    let profile = load_profile(name_or_path)?;
-    let mut sets = Vec::new();
-    let quoted = |s: &str| format!("{:?}", s);
-    if let Some(c) = o.controller {
-        sets.push(format!("controller.kind={}", quoted(c.as_str())));
-    }
-    if let Some(d) = o.duration_s {
-        sets.push(format!("experiment.duration_s={d:?}"));
-    }
-    if let Some(s) = o.seed {
-        sets.push(format!("experiment.seed={s}"));
-    }
-    if let Some(s) = &o.speed {
-        sets.push(format!("experiment.speed={}", quoted(s)));
-    }
-    if let Some(p) = o.plant {
-        let name = match p {
-            PlantKind::Sim => "sim",
-            PlantKind::Serial => "serial",
-        };
-        sets.push(format!("plant.kind={}", quoted(name)));
-    }
-    if let Some(p) = &o.port {
-        sets.push(format!("plant.port={}", quoted(p)));
-    }
-    if let Some(b) = o.baud {
-        sets.push(format!("plant.baud={b}"));
-    }
-    if let Some(t) = &o.theta_file {
-        sets.push(format!(
-            "controller.fixed_mf.theta_file={}",
-            quoted(&t.display().to_string())
-        ));
-    }
-    sets.extend(o.sets.iter().cloned());
-    profile.with_overrides(&sets)
+    load_profile(name_or_path)
+        .and_then(|profile| profile.with_typed_overrides(&o.typed()))
+        .map_err(as_bad_input)
 }
 
 /// A built-in profile's name, a TOML file, or a log (`*.csv`, `*.csv.zst`): the profile the log's run
 /// resolved, from its header, so that `--profile LOG.csv` repeats it. A fixed model-following
 /// run's θ file comes from the header too (`theta_file_contents`): the file it names is used
 /// if it still holds the same text, else the text is written to a new file in the temporary
-/// directory and the profile points there (said on stderr).
+/// directory and the profile points there (said on stderr). Every error is about the user's
+/// input (exit 2).
 pub fn load_profile(name_or_path: &str) -> Result<Profile> {
+    load_any_profile(name_or_path).map_err(as_bad_input)
+}
+
+fn load_any_profile(name_or_path: &str) -> Result<Profile> {
     if !crate::experiment::log::is_log_name(Path::new(name_or_path)) {
         return Profile::load(name_or_path);
     }
@@ -142,9 +177,64 @@ pub fn build_plant(profile: &Profile) -> Result<BuiltPlant> {
 }
 
 fn open_serial(profile: &Profile) -> Result<BuiltPlant> {
-    Ok(BuiltPlant::Other(Box::new(SerialPlant::from_config(
-        &profile.plant,
-    )?)))
+    let port = &profile.plant.port;
+    if let Some(msg) = not_a_serial_port(port, false) {
+        return Err(crate::outcome::bad_input(msg));
+    }
+    match SerialPlant::from_config(&profile.plant) {
+        Ok(plant) => Ok(BuiltPlant::Other(Box::new(plant))),
+        Err(e) => Err(match not_a_serial_port(port, true) {
+            Some(msg) => crate::outcome::bad_input(msg),
+            None => e,
+        }),
+    }
+}
+
+/// Why `path` cannot be a serial port, in the user's terms (`regular.csv is not a serial port
+/// (a regular file); see ppybench ports`), or None if it may be one. Without `probe` only
+/// what the file system says is looked at (nothing is opened: opening a board's port may
+/// reset it); with it, a character device is opened, without waiting, to ask whether it is a
+/// terminal (for after an open failed: `/dev/null` is a character device too).
+pub fn not_a_serial_port(path: &str, probe: bool) -> Option<String> {
+    use std::io::IsTerminal;
+    use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
+    let see = "see `ppybench ports` for this machine's serial ports";
+    let meta = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Some(format!(
+                "{path}: no such file or device (a board not plugged in, or an emulator not \
+                 started?); {see}"
+            ))
+        }
+        Err(e) => return Some(format!("{path}: {e}; {see}")),
+    };
+    let t = meta.file_type();
+    let what = if t.is_char_device() {
+        let tty = !probe
+            || std::fs::OpenOptions::new()
+                .read(true)
+                .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
+                .open(path)
+                .map_or(true, |f| f.is_terminal());
+        if tty {
+            return None;
+        }
+        "a character device that is not a terminal"
+    } else if t.is_file() {
+        "a regular file"
+    } else if t.is_dir() {
+        "a directory"
+    } else if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_socket() {
+        "a socket"
+    } else if t.is_block_device() {
+        "a block device"
+    } else {
+        "not a device"
+    };
+    Some(format!("{path} is not a serial port ({what}); {see}"))
 }
 
 /// The simulated trilayer of a profile (its actuator, `sim.*`, `plant.sample_rate_hz`), named
@@ -192,7 +282,9 @@ pub fn build_controller(
     let (theta, source) = match cfg.kind {
         ControllerKind::FixedMf if !cfg.fixed_mf.theta_file.is_empty() => {
             let path = PathBuf::from(&cfg.fixed_mf.theta_file);
-            (Some(read_theta_file(&path)?), Some(ThetaSource::File(path)))
+            // The θ file is an input: one that does not read or is out of range is exit 2.
+            let theta = read_theta_file(&path).map_err(as_bad_input)?;
+            (Some(theta), Some(ThetaSource::File(path)))
         }
         ControllerKind::FixedMf => {
             let id = identify(profile, stop, None)?;
@@ -280,11 +372,7 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     identifier.finish()
 }
 
-/// Header key naming the controller (`adaptive`, `pid`, `fixed-mf`, `excitation`).
-pub const CONTROLLER_KIND_KEY: &str = "controller_kind";
-
-/// Header key saying where a fixed model-following θ came from.
-pub const THETA_SOURCE_KEY: &str = "theta_source";
+pub use crate::experiment::log::{CONTROLLER_KIND_KEY, THETA_SOURCE_KEY};
 
 /// Header key holding the θ file's text, as one JSON string.
 pub const THETA_CONTENTS_KEY: &str = "theta_file_contents";

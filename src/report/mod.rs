@@ -117,7 +117,7 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
         }
     }
     for w in reader.warnings() {
-        eprintln!("ppybench: {}: {w}", path.display());
+        crate::errln!("ppybench: {}: {w}", path.display());
     }
     let summary = re.finish(&reader, 0.0);
     let truth = crate::experiment::replay::footer_summary(&reader)

@@ -172,7 +172,18 @@ fn ask(path: &Path, request: &Request, deadline: Duration) -> Result<Answer> {
         ),
         dir::Probe::Gone => bail!("{}: no such run (it has ended?)", path.display()),
     };
-    let pid = dir::peer(&s).pid;
+    let peer = dir::peer(&s);
+    let pid = peer.pid;
+    // A run closes unanswered only on another user; a socket of this user's that does so is
+    // something else (a web server's, a test's), whatever the kernel's timing shows of it.
+    let ours = peer.uid == Some(dir::uid());
+    let unanswered = |path: &Path| {
+        if ours {
+            not_a_run(path, &"it closed the connection without a run's answer")
+        } else {
+            unanswered(path)
+        }
+    };
     s.set_write_timeout(Some(deadline))?;
     match wire::send(&mut &s, request) {
         Ok(()) => {}

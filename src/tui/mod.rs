@@ -76,6 +76,10 @@ pub fn play(
     let (feed, player, playing) = replay::start(replay)?;
     let mut app = App::with_mode(braille, mode::Mode::Replay(player));
     let ui = show(&feed, &mut app, fps, false, stop, None);
+    // Ctrl-C is SIGINT's key, here as in a live run: the caller's exit code is 130.
+    if matches!(ui, Ok(Ending::Interrupt)) {
+        stop.request(crate::experiment::runner::StopRequest::Interrupt);
+    }
     let played = playing.finish();
     ui?;
     played

@@ -157,7 +157,7 @@ fn report_refuses_a_file_that_is_not_a_log() {
         .arg(dir.path("o"))
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     assert!(!stderr(&out).contains("panicked"));
 }
 

@@ -11,6 +11,7 @@ mod cli_model;
 mod cli_openloop;
 mod compare_report;
 mod drying;
+mod exit_codes;
 mod export;
 mod log_csv;
 mod log_zstd;

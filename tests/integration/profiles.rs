@@ -113,12 +113,15 @@ fn set_errors_name_the_set_argument() {
         ),
         "{msg}"
     );
-    // No set names the refused field: all of them are named.
+    // No set names the refused field: the one that clashes with it is named, not every --set,
+    // and what to change.
     let msg = err_of_sets(&["experiment.seed=3", "guard.v_limit=1.0"]);
     assert!(
-        msg.starts_with("--set 'experiment.seed=3' --set 'guard.v_limit=1.0': guard.v_warn: "),
+        msg.starts_with("--set 'guard.v_limit=1.0': guard.v_warn: must be <= guard.v_limit"),
         "{msg}"
     );
+    assert!(!msg.contains("experiment.seed"), "{msg}");
+    assert!(msg.contains("--set guard.v_warn=VALUE"), "{msg}");
 }
 
 #[test]

@@ -223,7 +223,7 @@ fn bad_files_give_clear_errors_and_lenient_skips() {
         (&fifo, "not a regular file (a FIFO)"),
     ] {
         let out = common::output_within(ppybench().args(["replay", "--batch"]).arg(file), 60);
-        assert_eq!(out.status.code(), Some(1), "{}", file.display());
+        assert_eq!(out.status.code(), Some(2), "{}", file.display());
         let err = stderr(&out);
         assert!(
             err.to_lowercase().contains(&what.to_lowercase()),

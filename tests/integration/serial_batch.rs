@@ -110,7 +110,7 @@ fn nothing_answering_is_a_clear_error() {
         .arg(dir.path("no-such-port"))
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     assert_has(&stderr(&out), "no-such-port");
     assert!(!stderr(&out).contains("panicked"));
 }

@@ -58,6 +58,7 @@ use crate::experiment::summary::{CheckpointRow, Summary};
 pub use crate::experiment::record::columns::{
     self, Column, Format, COLUMNS, LOG_COLUMNS, N_COLUMNS, ROW_MAX,
 };
+
 pub use crate::experiment::record::format::{
     parse_f64, parse_u32, round_like_log, round_sig_like_log, NumWriter,
 };
@@ -68,6 +69,12 @@ pub use crate::experiment::record::{
 pub use compress::{is_log_name, is_zstd_name, log_stem, WINDOW_LOG_MAX};
 pub use reader::{LogReader, ResumePoint};
 pub use writer::{Backpressure, LogWriter};
+
+/// Header key naming the controller (`adaptive`, `pid`, `fixed-mf`, `excitation`).
+pub const CONTROLLER_KIND_KEY: &str = "controller_kind";
+
+/// Header key saying where a fixed model-following θ came from.
+pub const THETA_SOURCE_KEY: &str = "theta_source";
 
 /// Metadata written above the rows.
 #[derive(Debug, Clone, PartialEq)]

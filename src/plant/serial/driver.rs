@@ -302,8 +302,8 @@ impl SerialPlant {
             .map_err(|e| anyhow!("serial port {port}: {e}"))?;
         if cfg.realtime {
             match realtime::lock_memory() {
-                Ok(()) => eprintln!("ppybench: --realtime: memory locked"),
-                Err(why) => eprintln!("ppybench: --realtime: {why}"),
+                Ok(()) => crate::errln!("ppybench: --realtime: memory locked"),
+                Err(why) => crate::errln!("ppybench: --realtime: {why}"),
             }
         }
         let (tx, events) = mpsc::channel();
@@ -325,13 +325,13 @@ impl SerialPlant {
         let mut cfg = cfg.clone();
         if rt {
             match rt_rx.recv() {
-                Ok(Ok(())) => eprintln!(
+                Ok(Ok(())) => crate::errln!(
                     "ppybench: --realtime: serial reader at SCHED_FIFO {}, sampling thread at {}",
                     realtime::READER_PRIORITY,
                     realtime::SAMPLER_PRIORITY
                 ),
                 Ok(Err(why)) => {
-                    eprintln!("ppybench: --realtime: {why}; running at normal priority");
+                    crate::errln!("ppybench: --realtime: {why}; running at normal priority");
                     cfg.realtime = false;
                 }
                 Err(_) => {}
@@ -598,7 +598,7 @@ impl SerialPlant {
     fn start(&mut self) -> Result<()> {
         if self.cfg.realtime {
             if let Err(why) = realtime::fifo(realtime::SAMPLER_PRIORITY) {
-                eprintln!("ppybench: --realtime: sampling thread: {why}");
+                crate::errln!("ppybench: --realtime: sampling thread: {why}");
             }
         }
         let started = self.request(Frame::Start, "START", |f, at| match *f {

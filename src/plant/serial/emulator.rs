@@ -264,7 +264,7 @@ impl Emulator {
 
     fn log(&self, msg: impl AsRef<str>) {
         if self.cfg.verbose {
-            eprintln!("ppybench emulate: {}", msg.as_ref());
+            crate::errln!("ppybench emulate: {}", msg.as_ref());
         }
     }
 

@@ -110,6 +110,78 @@ fn field_line(text: &str, field: &str) -> Option<usize> {
     span.map(|s| line_col(text, s.start).0)
 }
 
+/// A type error of the TOML reader (`invalid type: map, expected f64`) in the words of the
+/// profile: the key, what it takes and what the file gives (`actuator.r_ohm: expected a
+/// number, found a date-time (1979-05-27)`). None for any other message.
+fn type_error(text: &str, span: std::ops::Range<usize>, message: &str) -> Option<String> {
+    let (found, expected) = message
+        .trim()
+        .strip_prefix("invalid type: ")?
+        .rsplit_once(", expected ")?;
+    let value = text.get(span.clone())?.trim();
+    let found = if value.parse::<toml::value::Datetime>().is_ok() {
+        format!("a date-time ({value})")
+    } else if let Some(s) = found.strip_prefix("string ") {
+        format!("the string {s}")
+    } else if let Some(i) = found.strip_prefix("integer ") {
+        format!("the whole number {}", i.trim_matches('`'))
+    } else if let Some(x) = found.strip_prefix("floating point ") {
+        format!("the number {}", x.trim_matches('`'))
+    } else if let Some(b) = found.strip_prefix("boolean ") {
+        format!("the boolean {}", b.trim_matches('`'))
+    } else {
+        match found {
+            "map" => "a table".to_string(),
+            "sequence" => "an array".to_string(),
+            other => other.to_string(),
+        }
+    };
+    let expected = match expected {
+        "f64" | "f32" => "a number",
+        "u8" | "u16" | "u32" | "u64" | "usize" | "i8" | "i16" | "i32" | "i64" => "a whole number",
+        "a boolean" => "true or false",
+        "a sequence" => "an array",
+        other => other,
+    };
+    let key = key_at(text, span)
+        .map(|k| format!("{k}: "))
+        .unwrap_or_default();
+    Some(format!("{key}expected {expected}, found {found}"))
+}
+
+/// The dotted key (`actuator.r_ohm`, `controller.estimator.theta0[1]`) whose value the TOML
+/// `text` has at `span`.
+fn key_at(text: &str, span: std::ops::Range<usize>) -> Option<String> {
+    use toml::de::{DeTable, DeValue};
+    fn walk(table: &DeTable, prefix: &str, span: &std::ops::Range<usize>) -> Option<String> {
+        for (k, v) in table.iter() {
+            let path = match prefix {
+                "" => k.get_ref().to_string(),
+                _ => format!("{prefix}.{}", k.get_ref()),
+            };
+            if v.span() == *span {
+                return Some(path);
+            }
+            match v.get_ref() {
+                DeValue::Table(t) => {
+                    if let Some(found) = walk(t, &path, span) {
+                        return Some(found);
+                    }
+                }
+                DeValue::Array(items) => {
+                    if let Some(i) = items.iter().position(|item| item.span() == *span) {
+                        return Some(format!("{path}[{i}]"));
+                    }
+                }
+                _ => {}
+            }
+        }
+        None
+    }
+    let doc = DeTable::parse(text).ok()?;
+    walk(doc.get_ref(), "", &span)
+}
+
 impl Profile {
     /// Parse and validate TOML text; `origin` (a file path or `builtin:NAME`) names errors,
     /// with the line and column of a syntax or type error and the line of a refused value
@@ -119,9 +191,11 @@ impl Profile {
             Some(span) => {
                 let (line, col) = line_col(text, span.start);
                 // The parser says "duplicate key" at the second occurrence: name the key too.
-                let key = text.get(span).map(str::trim).unwrap_or("");
+                let key = text.get(span.clone()).map(str::trim).unwrap_or("");
                 if e.message().trim() == "duplicate key" && !key.is_empty() && !key.contains('\n') {
                     anyhow::anyhow!("{origin}:{line}:{col}: duplicate key `{key}`")
+                } else if let Some(msg) = type_error(text, span.clone(), e.message()) {
+                    anyhow::anyhow!("{origin}:{line}:{col}: {msg}")
                 } else {
                     anyhow::anyhow!("{origin}:{line}:{col}: {}", e.message())
                 }
@@ -211,84 +285,158 @@ impl Profile {
     /// lines a user wrote): an unknown key, a value of the wrong type, a number beyond what an
     /// f64 holds (`1e400`), a control character (a value is one line), a value out of range.
     pub fn with_overrides(&self, sets: &[String]) -> Result<Profile> {
-        if sets.is_empty() {
+        let typed: Vec<Override> = sets.iter().map(|s| Override::set(s)).collect();
+        self.with_typed_overrides(&typed)
+    }
+
+    /// [`Profile::with_overrides`] for overrides that each know how the user typed them: an
+    /// error names only what the user typed (`--duration 10s`, `--set 'KEY=VALUE'`), never an
+    /// override a front end implied (the speed of `--batch`), and, when the value refused is
+    /// the profile's own (a check across keys), says what to change.
+    pub fn with_typed_overrides(&self, overrides: &[Override]) -> Result<Profile> {
+        if overrides.is_empty() {
             return Ok(self.clone());
         }
         let base: toml::Table = toml::from_str(&self.resolved_toml())?;
         let keys = key_template();
         let mut doc = base.clone();
-        let mut paths = Vec::with_capacity(sets.len());
-        for set in sets {
+        let mut paths = Vec::with_capacity(overrides.len());
+        for o in overrides {
             let (path, value) =
-                parse_set(set, &keys).map_err(|msg| anyhow::anyhow!("{}: {msg}", named(&[set])))?;
+                parse_set(&o.set, &keys).map_err(|msg| anyhow::anyhow!("{}: {msg}", o.shown()))?;
             insert(&mut doc, &path, value.clone());
             paths.push((path, value));
         }
+        let alone = |path: &[String], value: &toml::Value| {
+            let mut one = base.clone();
+            insert(&mut one, path, value.clone());
+            one
+        };
         let profile = match parse_table(&doc)? {
             Ok(profile) => profile,
             Err(err) => {
                 // A wrong value (an unknown variant, a short theta0) is wrong on its own: name
-                // the first set that fails alone, and its key.
-                for (set, (path, value)) in sets.iter().zip(&paths) {
-                    let mut one = base.clone();
-                    insert(&mut one, path, value.clone());
-                    if let Err(e) = parse_table(&one)? {
-                        bail!("{}: {}: {}", named(&[set]), path.join("."), e.message());
+                // the first override that fails alone, and its key.
+                for (o, (path, value)) in overrides.iter().zip(&paths) {
+                    if let Err(e) = parse_table(&alone(path, value))? {
+                        bail!("{}: {}: {}", o.shown(), path.join("."), e.message());
                     }
                 }
-                bail!(
-                    "{}: {}",
-                    named(&sets.iter().collect::<Vec<_>>()),
-                    err.message()
-                );
+                bail!("{}{}", named(overrides.iter()), err.message());
             }
         };
         profile.check_values().map_err(|e| {
-            // The sets of the refused field (or of its section); a check across fields that
-            // no set names directly (theta_min < theta_max) names them all.
-            let at_fault: Vec<&String> = sets
-                .iter()
-                .zip(&paths)
-                .filter(|(_, (path, _))| {
-                    let p = path.join(".");
-                    let f = e.field.as_str();
-                    p == f
-                        || f.strip_prefix(p.as_str())
-                            .is_some_and(|r| r.starts_with('['))
-                        || p.strip_prefix(f).is_some_and(|r| r.starts_with('.'))
-                })
-                .map(|(set, _)| set)
-                .collect();
-            if at_fault.is_empty() {
-                anyhow::anyhow!("{}: {e}", named(&sets.iter().collect::<Vec<_>>()))
-            } else {
-                anyhow::anyhow!("{}: {e}", named(&at_fault))
+            // The overrides of the refused field (or of its section).
+            let f = e.field.as_str();
+            let of_field = |path: &[String]| {
+                let p = path.join(".");
+                p == f
+                    || f.strip_prefix(p.as_str())
+                        .is_some_and(|r| r.starts_with('['))
+                    || p.strip_prefix(f).is_some_and(|r| r.starts_with('.'))
+            };
+            let pairs = || overrides.iter().zip(&paths);
+            let set_field = pairs().any(|(_, (path, _))| of_field(path));
+            if set_field {
+                let at_fault = pairs()
+                    .filter(|(_, (path, _))| of_field(path))
+                    .map(|(o, _)| o);
+                return anyhow::anyhow!("{}{e}", named(at_fault));
             }
+            // A check across keys refused a value nobody set (the profile's): the overrides
+            // that make it fail on their own, else all the user typed together.
+            let fails_alone: Vec<&Override> = pairs()
+                .filter(|(o, (path, value))| {
+                    o.typed.is_some()
+                        && parse_table(&alone(path, value))
+                            .ok()
+                            .and_then(Result::ok)
+                            .is_some_and(|p| p.check_values().is_err())
+                })
+                .map(|(o, _)| o)
+                .collect();
+            let culprits = if fails_alone.is_empty() {
+                named(overrides.iter())
+            } else {
+                named(fails_alone.into_iter())
+            };
+            if culprits.is_empty() {
+                return anyhow::anyhow!("{e}");
+            }
+            anyhow::anyhow!(
+                "{culprits}{e}; {f} is the profile's own value: change it as well (--set \
+                 {f}=VALUE), or change what you set"
+            )
         })?;
         Ok(profile)
     }
 }
 
-/// `--set 'A' --set 'B'` for the sets named in an error; control characters are shown escaped
-/// (`\n`), so an error is one line and says what was typed.
-fn named(sets: &[&String]) -> String {
-    let names: Vec<String> = sets
-        .iter()
-        .map(|s| {
-            let shown: String = s
-                .chars()
-                .map(|c| {
-                    if c.is_control() {
-                        c.escape_default().to_string()
-                    } else {
-                        c.to_string()
-                    }
-                })
-                .collect();
-            format!("--set '{shown}'")
+/// One override of a profile key (`section.key=value`) and what the user typed for it, for
+/// errors to name: `--set 'KEY=VALUE'` for a `--set`, the option a front end turned into the
+/// override (`--duration 10s`), or nothing for one the front end implied (the speed of
+/// `--batch`), which errors never name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Override {
+    /// `section.key=value`.
+    pub set: String,
+    /// What the user typed, as an error shows it.
+    pub typed: Option<String>,
+}
+
+impl Override {
+    /// A `--set` as typed.
+    pub fn set(set: &str) -> Override {
+        Override {
+            set: set.to_string(),
+            typed: Some(format!("--set '{}'", shown(set))),
+        }
+    }
+
+    /// The override an option makes (`experiment.duration_s=10.0` for `--duration 10s`).
+    pub fn option(set: String, typed: String) -> Override {
+        Override {
+            set,
+            typed: Some(shown(&typed)),
+        }
+    }
+
+    /// An override no one typed (a front end's default).
+    pub fn implied(set: String) -> Override {
+        Override { set, typed: None }
+    }
+
+    /// How an error names it: as typed, or (implied) as the override it is.
+    fn shown(&self) -> String {
+        self.typed
+            .clone()
+            .unwrap_or_else(|| format!("the setting {}", shown(&self.set)))
+    }
+}
+
+/// `text` with control characters escaped (`\n`), so an error is one line and says what was
+/// typed.
+fn shown(text: &str) -> String {
+    text.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
         })
-        .collect();
-    names.join(" ")
+        .collect()
+}
+
+/// `--set 'A' --duration 10s: ` for the overrides named in an error (the typed ones only), or
+/// nothing when none was typed.
+fn named<'a>(overrides: impl Iterator<Item = &'a Override>) -> String {
+    let names: Vec<String> = overrides.filter_map(|o| o.typed.clone()).collect();
+    if names.is_empty() {
+        String::new()
+    } else {
+        names.join(" ") + ": "
+    }
 }
 
 /// Every key a profile has, as a table of its default values: the types `--set` values must

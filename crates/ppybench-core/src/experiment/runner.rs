@@ -571,7 +571,12 @@ impl ExperimentConfig {
         check(
             self.output_filter_hz < sample_rate_hz / 2.0,
             "output_filter_hz",
-            "must be below half the sample rate",
+            format!(
+                "must be below half the sample rate ({} Hz at plant.sample_rate_hz = {sample_rate_hz}; \
+                 got {} Hz)",
+                sample_rate_hz / 2.0,
+                self.output_filter_hz
+            ),
         )?;
         // A run shorter than one sample ran nothing and said "completed".
         check(

@@ -6,6 +6,8 @@
 //! written), and the screen says so until `q` (or closes by itself with `--exit-when-done`).
 //! A hang-up detaches the screen: the run goes on to its end without it.
 
+pub mod batch;
+
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -15,12 +17,13 @@ use anyhow::{anyhow, Context, Result};
 
 use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
+use crate::experiment::profile::Override;
 use crate::experiment::runner::{Runner, StopFlag, StopRequest};
 use crate::experiment::setup::{self, resolve_profile, LogChoice, Overrides};
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::{FailIf, Summary};
 use crate::experiment::Profile;
-use crate::outcome::{install_signal_handlers, on_hangup};
+use crate::outcome::{self, bad_input};
 use crate::plant::PlantKind;
 use crate::session::feed::{lock, new_feed, Feed, FeedObserver};
 use crate::session::server::Server;
@@ -127,6 +130,18 @@ pub enum PlantArg {
 
 impl RunArgs {
     pub fn overrides(&self, batch: bool) -> Overrides {
+        let mut options = Vec::new();
+        if self.speed.is_none() && batch {
+            // --batch's own pace, which no error should name: the user did not type it.
+            options.push(Override::implied(r#"experiment.speed="max""#.into()));
+        }
+        if self.realtime {
+            // Before the --sets, so that an explicit --set plant.realtime=… has the last word.
+            options.push(Override::option(
+                "plant.realtime=true".into(),
+                "--realtime".into(),
+            ));
+        }
         Overrides {
             controller: self.controller.map(|c| match c {
                 ControllerArg::Adaptive => ControllerKind::Adaptive,
@@ -135,10 +150,7 @@ impl RunArgs {
             }),
             duration_s: self.duration,
             seed: self.seed,
-            speed: self
-                .speed
-                .clone()
-                .or_else(|| batch.then(|| "max".to_string())),
+            speed: self.speed.clone(),
             plant: self.plant.map(|p| match p {
                 PlantArg::Sim => PlantKind::Sim,
                 PlantArg::Serial => PlantKind::Serial,
@@ -146,13 +158,8 @@ impl RunArgs {
             port: self.port.clone(),
             baud: self.baud,
             theta_file: self.theta.clone(),
-            // First, so that an explicit --set plant.realtime=… still has the last word.
-            sets: self
-                .realtime
-                .then(|| "plant.realtime=true".to_string())
-                .into_iter()
-                .chain(self.sets.iter().cloned())
-                .collect(),
+            options,
+            sets: self.sets.clone(),
         }
     }
 
@@ -166,10 +173,7 @@ impl RunArgs {
 }
 
 pub fn run(args: RunArgs) -> Result<ExitCode> {
-    if let Err(msg) = check_outputs(&args) {
-        eprintln!("ppybench: error: {msg}");
-        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
-    }
+    check_outputs(&args).map_err(bad_input)?;
     if let Some(name) = &args.name {
         // Before anything is opened: a refused run leaves no log behind. (A runtime directory
         // that cannot be used is the socket's warning to give, not a reason to refuse.)
@@ -188,15 +192,14 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     let batch = args.batch || !std::io::stdout().is_terminal();
     let profile = resolve_profile(&args.profile, &args.overrides(batch))?;
     if args.theta.is_some() && profile.controller.kind != ControllerKind::FixedMf {
-        eprintln!(
-            "ppybench: error: --theta applies to --controller fixed-mf only (this run's controller \
-             is {}): drop --theta, or add --controller fixed-mf",
+        return Err(bad_input(format!(
+            "--theta applies to --controller fixed-mf only (this run's controller is {}): drop \
+             --theta, or add --controller fixed-mf",
             profile.controller.kind.as_str()
-        );
-        return Ok(ExitCode::from(crate::outcome::exit::BAD_ARGS));
+        )));
     }
     if batch {
-        super::batch::run(&args, &profile)
+        batch::run(&args, &profile)
     } else {
         run_tui(&args, &profile)
     }
@@ -205,9 +208,9 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
 /// The run in the TUI: the loop on its thread, the screen on this one, then the table and the
 /// exit code of the run's own outcome.
 fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
-    let stop = StopFlag::default();
-    install_signal_handlers(&stop)?;
-    let hangup = on_hangup(false)?;
+    // The screen owns the terminal: on SIGHUP it lets go by itself and the run goes on.
+    outcome::tui_owns_terminal();
+    let (stop, hangup) = (outcome::stop_flag(), outcome::hangup());
     let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Count, &stop)?;
     let feed = new_feed(runner.info().clone());
     let _server = serve(&feed, &stop, args.name.as_deref());
@@ -235,7 +238,7 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     shown?;
     let summary = ended.summary?;
     ended.written?;
-    super::batch::report(args, &summary)
+    batch::report(args, &summary)
 }
 
 /// Serve `feed` on the run's socket, for `ppybench ls`, `attach` and `stop`, as the run
@@ -276,7 +279,7 @@ fn spawn_loop(
             let mut observer = FeedObserver::new(feed.clone());
             let summary = setup::run(&profile, runner, &stop, &mut observer);
             let written = match (&summary, &summary_path) {
-                (Ok(s), Some(path)) => super::batch::write_summary(path, s),
+                (Ok(s), Some(path)) => batch::write_summary(path, s),
                 _ => Ok(()),
             };
             lock(&feed).ended = Some(match &summary {

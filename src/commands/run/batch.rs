@@ -8,18 +8,18 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 
-use super::run::RunArgs;
+use super::RunArgs;
 use crate::errln;
 use crate::experiment::drying::ObserverRow;
 use crate::experiment::log::{Backpressure, Record};
 use crate::experiment::metrics::Checkpoint;
 use crate::experiment::pacer::Speed;
-use crate::experiment::runner::{Live, Observer, StopFlag};
+use crate::experiment::runner::{Live, Observer};
 use crate::experiment::setup;
 use crate::experiment::stop::StopReason;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
-use crate::outcome::{exit_code_of, install_signal_handlers, on_hangup, write_err};
+use crate::outcome::{exit_code_of, write_err};
 use crate::session::feed::{lock, new_feed, FeedObserver};
 use crate::units::format_clock;
 
@@ -144,13 +144,12 @@ impl Observer for Both<'_> {
 }
 
 pub fn run(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
-    let stop = StopFlag::default();
-    install_signal_handlers(&stop)?;
-    // A hang-up is not a reason to stop: the run completes, its terminal streams go quiet.
-    on_hangup(true)?;
+    // A hang-up is not a reason to stop: the run completes, its terminal streams go quiet
+    // (the process rules point them at /dev/null).
+    let stop = crate::outcome::stop_flag();
     let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Block, &stop)?;
     let feed = new_feed(runner.info().clone());
-    let server = super::run::serve(&feed, &stop, args.name.as_deref());
+    let server = super::serve(&feed, &stop, args.name.as_deref());
     let mut progress = Progress::new();
     if let (Some(s), true) = (&server, progress.tty) {
         errln!(
