@@ -158,7 +158,7 @@ fn bad_arguments_give_one_clear_line() {
         .args(["--batch", "--profile", "nope", "--no-log"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     assert_has(&stderr(&out), "nope");
     assert!(!stderr(&out).contains("panicked"));
 }
@@ -617,7 +617,7 @@ fn a_full_disk_stops_the_run_safely_and_the_summary_elsewhere_survives() {
         .arg(&full)
         .arg(&log)
         .arg(&copy)
-        .arg(env!("CARGO_BIN_EXE_ppybench"))
+        .arg(crate::common::binary())
         .args(["--batch", "--duration", "10m", "--log"])
         .arg(&log)
         .arg("--summary")
@@ -649,8 +649,8 @@ fn the_plant_keys_a_resolved_profile_leaves_out_can_be_set() {
         .args(["--set", "plant.max_missing_fraction=2"])
         .output()
         .unwrap();
-    // Refused as any --set out of range is (exit 1, naming the argument and the key).
-    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    // Refused as any --set out of range is (exit 2, naming the argument and the key).
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert_has(
         &stderr(&out),
         "--set 'plant.max_missing_fraction=2': plant.max_missing_fraction: must be within 0 … 1 (got 2)",

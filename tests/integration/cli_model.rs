@@ -5,7 +5,7 @@ use crate::common;
 use std::process::Command;
 
 fn ppybench() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ppybench"))
+    Command::new(crate::common::binary())
 }
 
 #[test]
@@ -68,7 +68,7 @@ fn model_bad_profile_fails_with_a_clear_error() {
         .arg(&file)
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("bad.toml") && err.contains("actuator.d_m2_per_s"),
@@ -84,7 +84,7 @@ fn a_closed_stdout_pipe_is_no_panic_and_loses_no_file() {
     // --summary that way. The reader here is gone before ppybench has started.
     let dir = common::Scratch::new("broken-pipe");
     let summary = dir.path("s.json");
-    let bin = env!("CARGO_BIN_EXE_ppybench");
+    let bin = common::binary();
     for args in [
         "model".to_string(),
         format!(
@@ -97,7 +97,7 @@ fn a_closed_stdout_pipe_is_no_panic_and_loses_no_file() {
             .arg(format!(
                 "\"$0\" {args} | bash -c 'exec 0<&-'; echo \"rc=${{PIPESTATUS[0]}}\" >&2"
             ))
-            .arg(bin)
+            .arg(&bin)
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn ppybench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ppybench"))
+    Command::new(crate::common::binary())
         .args(args)
         .output()
         .unwrap()

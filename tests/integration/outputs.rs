@@ -744,7 +744,7 @@ fn a_summary_on_a_full_disk_leaves_nothing() {
         .env("XDG_RUNTIME_DIR", common::runtime_dir())
         .args(["-rm", "sh", "-c", &script])
         .arg(&full)
-        .arg(env!("CARGO_BIN_EXE_ppybench"))
+        .arg(crate::common::binary())
         .args(["--batch", "--no-log", "--duration", "1s", "--summary"])
         .arg(&sum);
     let out = run_within(&mut cmd, 60).expect("finished");

@@ -1006,7 +1006,11 @@ fn a_hang_up_stops_at_once() {
         match plant.next_sample() {
             Ok(_) => {
                 last_ok = Instant::now();
-                plant.apply(1.0).unwrap();
+                // The hang-up may come between the sample and its answer: then it is the
+                // answer that fails, with the same stop reason.
+                if let Err(e) = plant.apply(1.0) {
+                    break e;
+                }
             }
             Err(e) => break e,
         }
@@ -1604,7 +1608,7 @@ fn ppybench_emulate_serves_a_link_until_interrupted() {
     let dir = std::env::temp_dir().join(format!("ppybench-emulate-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let link = dir.join("daq");
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+    let child = std::process::Command::new(crate::common::binary())
         .args(["emulate", "--link"])
         .arg(&link)
         .stderr(std::process::Stdio::piped())
@@ -1635,7 +1639,8 @@ fn ppybench_emulate_serves_a_link_until_interrupted() {
     assert!(status.success());
     let out = child.wait_with_output().unwrap();
     let log = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{log}");
+    // Stopped by SIGINT: 130, as every command (the exit-code table).
+    assert_eq!(out.status.code(), Some(130), "{log}");
     assert!(
         log.contains("host connected") && log.contains("stopped"),
         "{log}"
@@ -1650,17 +1655,18 @@ fn ppybench_emulate_serves_a_link_until_interrupted() {
 #[test]
 fn ppybench_emulate_refuses_bad_rates_and_ports_lists() {
     let _rt = realtime();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+    let out = std::process::Command::new(crate::common::binary())
         .args(["emulate", "--link", "unused-link", "--drop", "1.5"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
+    // Refused by the argument parser, as every value out of its range (exit 2).
     assert!(
-        err.contains("--drop 1.5") && err.lines().count() == 1,
+        err.contains("'1.5' for '--drop <RATE>'") && err.contains("from 0 to 1"),
         "{err}"
     );
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+    let out = std::process::Command::new(crate::common::binary())
         .arg("ports")
         .output()
         .unwrap();
@@ -1682,7 +1688,7 @@ impl EmulateChild {
         let dir = std::env::temp_dir().join(format!("ppybench-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let link = dir.join("daq");
-        let child = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+        let child = std::process::Command::new(crate::common::binary())
             .args(["emulate", "--link"])
             .arg(&link)
             .args(extra)
@@ -1698,7 +1704,7 @@ impl EmulateChild {
     }
 
     fn conform(&self, extra: &[&str]) -> (Option<i32>, String) {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+        let out = std::process::Command::new(crate::common::binary())
             .args(["conform", "--port"])
             .arg(&self.link)
             .args(extra)
@@ -1733,7 +1739,10 @@ fn the_emulator_passes_every_conformance_check() {
             "{name} did not pass:\n{text}"
         );
     }
-    assert!(text.contains("21 passed, 0 failed, 0 skipped"), "{text}");
+    assert!(
+        text.contains("21 passed, 0 warned, 0 failed, 0 skipped"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -1788,7 +1797,7 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
         assert!(t0.elapsed() < Duration::from_secs(10), "no link appeared");
         std::thread::sleep(Duration::from_millis(10));
     }
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ppybench"))
+    let out = std::process::Command::new(crate::common::binary())
         .args(["conform", "--drive", "--sign", "0.2", "--port"])
         .arg(&link)
         .output()
@@ -1800,5 +1809,8 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
     let _ = std::fs::remove_dir_all(&dir);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}");
-    assert!(text.contains("21 passed, 0 failed, 0 skipped"), "{text}");
+    assert!(
+        text.contains("21 passed, 0 warned, 0 failed, 0 skipped"),
+        "{text}"
+    );
 }

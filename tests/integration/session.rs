@@ -400,7 +400,7 @@ fn another_user_can_neither_watch_nor_stop_a_run() {
     let rt = Runtime::new("session-uid");
     // The binary where the other user can run it.
     let bin = rt.scratch.path("ppybench-bin");
-    std::fs::copy(env!("CARGO_BIN_EXE_ppybench"), &bin).unwrap();
+    std::fs::copy(crate::common::binary(), &bin).unwrap();
     std::fs::set_permissions(&rt.scratch.0, std::fs::Permissions::from_mode(0o755)).unwrap();
     let mut run = rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]);
     rt.wait_listed(1);

@@ -11,7 +11,7 @@ use std::io::Write;
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -66,6 +66,10 @@ fn runtime(scratch: &Scratch, name: &str) -> PathBuf {
 /// running.
 struct Run {
     pid: i32,
+    /// When it was started: its plant time runs from about here (--speed 1).
+    started: Instant,
+    /// Its peak resident size so far, kB, kept by a sampler thread from `/proc`.
+    peak_kb: Arc<AtomicI64>,
     reaped: std::cell::Cell<bool>,
     xdg: PathBuf,
     log: PathBuf,
@@ -127,8 +131,11 @@ fn start(
     // Reaped by wait4 (for its resource usage) or by Run's drop, not by Child.
     #[allow(clippy::zombie_processes)]
     let child = cmd.spawn().unwrap();
+    let pid = child.id() as i32;
     Run {
-        pid: child.id() as i32,
+        pid,
+        started: Instant::now(),
+        peak_kb: sample_resident_peak(pid),
         reaped: std::cell::Cell::new(false),
         xdg: xdg.to_path_buf(),
         log,
@@ -153,7 +160,7 @@ impl Drop for Run {
 impl Run {
     /// Wait for the run to end (killed after `secs`).
     fn reap(&self, secs: u64) -> Ended {
-        let ended = reap(self.pid, secs);
+        let ended = reap(self.pid, secs, &self.peak_kb);
         self.reaped.set(true);
         ended
     }
@@ -188,9 +195,32 @@ struct Ended {
     max_rss_kb: i64,
 }
 
-/// Wait for `pid` (a child of this process) to end, killing it after `secs`.
+/// The high-water mark of `pid`'s resident memory since its exec (`VmHWM`), kB.
+fn resident_peak_kb(pid: i32) -> Option<i64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// Keep the peak of `pid`'s resident memory, read every 20 ms from `/proc` until it has ended
+/// (a zombie has no `VmHWM`). Not wait4's `ru_maxrss`: that counts the memory of this test
+/// process too, which the child shared until its exec (vfork).
+fn sample_resident_peak(pid: i32) -> Arc<AtomicI64> {
+    let peak_kb = Arc::new(AtomicI64::new(0));
+    let kept = peak_kb.clone();
+    std::thread::spawn(move || {
+        while let Some(kb) = resident_peak_kb(pid) {
+            kept.fetch_max(kb, Ordering::SeqCst);
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    });
+    peak_kb
+}
+
+/// Wait for `pid` (a child of this process) to end, killing it after `secs`; `peak_kb` is its
+/// sampled peak resident size.
 #[allow(unsafe_code)] // wait4 and kill on our own child
-fn reap(pid: i32, secs: u64) -> Ended {
+fn reap(pid: i32, secs: u64, peak_kb: &AtomicI64) -> Ended {
     let reaped = Arc::new(AtomicBool::new(false));
     let watchdog = {
         let reaped = reaped.clone();
@@ -223,7 +253,7 @@ fn reap(pid: i32, secs: u64) -> Ended {
         code: libc::WIFEXITED(status).then(|| libc::WEXITSTATUS(status)),
         signal: libc::WIFSIGNALED(status).then(|| libc::WTERMSIG(status)),
         cpu_s: secs_of(usage.ru_utime) + secs_of(usage.ru_stime),
-        max_rss_kb: usage.ru_maxrss,
+        max_rss_kb: peak_kb.load(Ordering::SeqCst),
     }
 }
 
@@ -489,11 +519,12 @@ fn replay(scratch: &Scratch, tag: &str, cases: &[Case], secs: u32, xdg: &Path) -
             (case, made)
         })
         .collect();
-    // `ls` is watched until a second before the run's end (it then leaves, by design).
+    // `ls` is watched until two seconds before the run's end, counted from its start (it then
+    // leaves, by design; the socket and the abusers take a moment to come up).
     let ls = watch_ls(
         xdg,
         run.pid,
-        Instant::now() + Duration::from_secs(secs as u64 - 1),
+        run.started + Duration::from_secs(secs as u64 - 2),
     );
     Abused {
         run,

@@ -6,8 +6,16 @@ pub mod pty;
 use std::path::PathBuf;
 use std::process::Command;
 
+/// The binary under test: this build's, or the one `PPYBENCH_TEST_BIN` names — how a new test
+/// is shown to fail on an older binary (`PPYBENCH_TEST_BIN=old/ppybench cargo test …`).
+pub fn binary() -> PathBuf {
+    std::env::var_os("PPYBENCH_TEST_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_ppybench")))
+}
+
 pub fn ppybench() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_ppybench"));
+    let mut c = Command::new(binary());
     c.env("NO_COLOR", "1").env("XDG_RUNTIME_DIR", runtime_dir());
     c
 }

@@ -126,7 +126,7 @@ pub fn start_with(cols: u16, rows: u16, args: &[&str], envs: &[(&str, &str)]) ->
         .arg(format!(
             "stty cols {cols} rows {rows} && \"$0\" \"$@\"; rc=$?; sleep 0.5; exit $rc"
         ))
-        .arg(env!("CARGO_BIN_EXE_ppybench"))
+        .arg(super::binary())
         .args(args)
         .env("TERM", "xterm-256color")
         .env("XDG_RUNTIME_DIR", super::runtime_dir())
