@@ -90,6 +90,36 @@ pub fn check_target(option: &str, path: &Path, replace: bool) -> Result<()> {
     )))
 }
 
+/// Ok if `dir` may hold a command's outputs (named by `option` in errors): nothing there (it is
+/// created when the first file is written), or a directory (a link to one counts). A file or
+/// anything else at that name is a bad-input error saying what is there, checked before
+/// anything runs instead of failing at the first write with "File exists".
+pub fn check_dir(option: &str, dir: &Path) -> Result<()> {
+    let meta = match std::fs::metadata(dir) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => {
+            return Err(bad_input(format!(
+                "{option} {}: cannot look at it: {e}",
+                dir.display()
+            )))
+        }
+    };
+    if meta.is_dir() {
+        return Ok(());
+    }
+    let what = if meta.is_file() {
+        "a file"
+    } else {
+        what_is_there(&meta)
+    };
+    Err(bad_input(format!(
+        "{option} {} exists and is {what}, not a directory: give a directory (it is created if \
+         missing)",
+        dir.display()
+    )))
+}
+
 /// What an output is, for whether an existing file of that name may be replaced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
@@ -464,6 +494,29 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("is a device"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_output_directory_is_a_directory_or_nothing() {
+        let dir = scratch("dirs");
+        let file = dir.join("f");
+        std::fs::write(&file, "x").unwrap();
+        assert!(check_dir("--out", &dir).is_ok());
+        assert!(check_dir("--out", &dir.join("new/deeper")).is_ok());
+        let e = check_dir("--out", &file).unwrap_err().to_string();
+        assert!(
+            e.contains("--out") && e.contains("exists and is a file, not a directory"),
+            "{e}"
+        );
+        let e = check_dir("--out", Path::new("/dev/null"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("is a device"), "{e}");
+        let e = check_dir("--out", &file.join("below"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cannot look at it"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 
