@@ -487,5 +487,42 @@ pub fn run(
         PlantKind::Serial => Speed::Max,
     };
     let mut pacer = Pacer::new(speed, runner.info().h);
-    runner.run(&mut pacer, stop, observer)
+    let mut summary = runner.run(&mut pacer, stop, observer)?;
+    summary.profile_hash = Some(profile_hash(profile));
+    Ok(summary)
+}
+
+/// A fingerprint of a resolved profile: FNV-1a (64 bit) of its TOML as a log header holds it
+/// (`Profile::resolved_toml`), as 16 hex digits. Equal settings give equal fingerprints in
+/// every process and version that writes the TOML the same way; a sweep checks a point's
+/// summary against its point by it. It catches files swapped or taken from another grid, not
+/// forgeries (FNV is no cryptographic hash, which nothing here needs).
+pub fn profile_hash(profile: &Profile) -> String {
+    format!("{:016x}", fnv1a_64(profile.resolved_toml().as_bytes()))
+}
+
+/// FNV-1a, 64 bit (offset basis and prime of the FNV specification).
+fn fnv1a_64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn profile_hash_is_fnv1a_of_the_resolved_profile() {
+        // The specification's test vectors.
+        assert_eq!(fnv1a_64(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a_64(b"a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(fnv1a_64(b"foobar"), 0x8594_4171_f739_67e8);
+        let base = Profile::load("non-pe").unwrap();
+        let same = base.with_overrides(&["experiment.seed=1".into()]).unwrap();
+        let other = base.with_overrides(&["actuator.r_ohm=37".into()]).unwrap();
+        assert_eq!(profile_hash(&base).len(), 16);
+        assert_eq!(profile_hash(&base), profile_hash(&same));
+        assert_ne!(profile_hash(&base), profile_hash(&other));
+    }
 }

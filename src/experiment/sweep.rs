@@ -1004,6 +1004,7 @@ mod tests {
                 jitter_p99_s: None,
                 log: None,
                 observer: None,
+                profile_hash: None,
             }),
             error: None,
         }

@@ -94,6 +94,12 @@ pub struct Summary {
     /// checkpoint and at the end; absent from summaries written before it existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observer: Option<ObserverSummary>,
+    /// A fingerprint of the resolved profile the run used (16 hex digits, set by the front
+    /// end that ran it: `setup::profile_hash`), so that a sweep can tell which of its points a
+    /// summary is. Absent where the profile is not known (a replay) and in summaries written
+    /// before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub profile_hash: Option<String>,
 }
 
 /// The serial link's counters in a summary (keys at the summary's top level; each defaults to
@@ -493,6 +499,7 @@ mod tests {
             jitter_p99_s: None,
             log: None,
             observer: None,
+            profile_hash: None,
         }
     }
 

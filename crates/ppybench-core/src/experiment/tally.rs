@@ -140,6 +140,7 @@ impl Tally {
                 checkpoints: self.drying_rows.clone(),
                 at_end: ObserverRow::new(d.state(), d.v_warn()),
             }),
+            profile_hash: None,
         }
     }
 }
