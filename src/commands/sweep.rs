@@ -5,6 +5,20 @@
 //! `--list` prints one self-contained `ppybench --batch` command per point instead (for GNU
 //! parallel or a Slurm job array), and `--merge DIR` aggregates their summary files.
 //!
+//! # Nothing finished is lost
+//!
+//! A sweep records its grid in `DIR/points.json` before any point runs (the file `--list`
+//! writes), and each point's summary in `DIR/point-NNNN.json` as soon as the point ends (the
+//! file a `--list` line writes), each by temporary and rename: at any moment the directory
+//! holds every finished point whole. SIGHUP does not stop a sweep (`outcome::on_hangup`
+//! detaches it from the terminal); SIGINT, SIGTERM and SIGQUIT stop the running points at
+//! their next sample (their logs get their footers), and the points done are written as an
+//! incomplete `sweep.json` and `sweep.csv`. A point stopped by the signal is not a result: it
+//! gets no summary file, and `--resume DIR` runs it, with every other point that has none,
+//! then merges them all. `--merge` and `--resume` take a point file only if it is the
+//! summary of its point (`PointsFile::check_summary`: the seed, the controller, the
+//! fingerprint of the resolved profile).
+//!
 //! # Running points in parallel
 //!
 //! `std::thread::scope` with `--jobs` workers and an atomic next-point index: each worker takes
@@ -27,28 +41,31 @@
 //! gain of a few per cent at most (the CPU per point would stay about the same: the helpers'
 //! work has to be done either way).
 
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, Context, Result};
 
 use crate::experiment::log::Backpressure;
 use crate::experiment::runner::{NoObserver, StopFlag};
 use crate::experiment::setup::shell_quote;
 use crate::experiment::setup::{self, LogChoice, Overrides};
+use crate::experiment::stop::{StopReason, StopRequest};
 use crate::experiment::summary::Summary;
 use crate::experiment::sweep::{
-    parse_controllers, parse_seeds, Grid, Point, PointResult, PointsFile, SweepDoc, SweepFailIf,
-    Vary,
+    parse_controllers, parse_seeds, Grid, PointEntry, PointResult, PointsFile, SweepDoc,
+    SweepFailIf, Vary,
 };
 use crate::experiment::Profile;
-use crate::outcome::{exit, exit_code};
+use crate::outcome::{bad_input, exit, exit_code, write_err};
+use crate::output::{check_dir, check_target, write_whole};
 use crate::plant::PlantKind;
 use crate::units::{format_clock, parse_duration};
+use crate::{errln, outln};
 
 /// The long help of `ppybench sweep` (set on the subcommand in main.rs, where a doc comment
 /// would otherwise take its place).
@@ -61,22 +78,31 @@ sweep.csv into --out.\n\n\
 The grid is the product of --seeds, --controllers and every --vary. Points are numbered from 1 \
 (point-0001, ...): controller outermost, then the --vary keys in the order given, seed innermost. \
 Every point's profile is checked before any runs.\n\n\
+Nothing finished is lost: the grid goes into --out/points.json before any point runs, and each \
+point's summary into --out/point-NNNN.json as soon as it ends. A hang-up (SIGHUP: a dropped SSH \
+session) does not stop the sweep. Stopped by a signal, it writes sweep.json (\"complete\": false) \
+and sweep.csv of the points done; --resume DIR runs the points that have no summary and writes \
+the whole sweep.\n\n\
 Past one machine: --list prints one self-contained ppybench command per point (line N is point \
 N) and writes DIR/points.json; run the lines anywhere (GNU parallel, a Slurm array), then \
 --merge DIR builds the same table, sweep.json and sweep.csv from DIR/point-NNNN.json.";
 
 #[derive(Debug, Clone, clap::Args)]
 #[command(
-    after_help = "Exit codes: 0 done (points that stopped early are results, listed in the table: \
-use --fail-if 'any(stopped)' to fail on them); 1 error (e.g. sweep.json exists without --force, \
-a point summary missing at --merge); 2 bad arguments; 3 a --fail-if held; 130 / 143 / 131 \
-stopped by SIGINT / SIGTERM / SIGQUIT (every running point stops cleanly; sweep.json and \
-sweep.csv are not written).\n\n\
+    after_help = "Exit codes: 0 done (points that stopped early or failed to run are results, \
+listed in the table: use --fail-if 'any(stopped)' to fail on them); 1 the sweep itself failed \
+(e.g. a file could not be written); 2 bad arguments or inputs (a profile, --set or --vary value, \
+an --out or --log-dir file that exists without --force, a points.json or point summary that is \
+missing or does not agree with its grid at --merge or --resume); 3 a --fail-if held; \
+130 / 143 / 131 stopped by SIGINT / SIGTERM / SIGQUIT (every running point stops cleanly; \
+sweep.json and sweep.csv hold the points done, marked incomplete; --resume finishes the sweep). \
+SIGHUP does not stop a sweep.\n\n\
 Examples:\n  \
 ppybench sweep --seeds 1..16 --duration 30m\n  \
 ppybench sweep --seeds 1..8 --controllers adaptive,pid,fixed-mf --out out/three\n  \
 ppybench sweep --seeds 1,2,5 --vary controller.estimator.beta=0.05,0.1,0.2\n  \
 ppybench sweep --seeds 1..4 --vary actuator.r_ohm=10..20:5 --fail-if 'p90(e_a)>5%'\n  \
+ppybench sweep --resume out/three   # after Ctrl-C: run the points not done\n  \
 ppybench sweep --seeds 1..64 --list --out out/cluster > points.txt   # then run each line\n  \
 ppybench sweep --merge out/cluster --fail-if 'max(e_m)>0.1' --fail-if 'any(stopped)'\n  \
 ppybench report out/sweep/sweep.json --out out/sweep/figures"
@@ -116,11 +142,12 @@ pub struct SweepArgs {
     /// Do not log (the default; says so explicitly).
     #[arg(long, conflicts_with = "log_dir")]
     pub no_log: bool,
-    /// Directory for sweep.json and sweep.csv (and for --list, points.json and the points'
-    /// summaries). Default: out/sweep; with --merge, the merged directory.
+    /// Directory for points.json, the points' summaries point-NNNN.json, sweep.json and
+    /// sweep.csv. Default: out/sweep; with --merge, the merged directory.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Overwrite sweep.json, sweep.csv (and points.json, point logs) if they exist.
+    /// Start over: replace the sweep in --out (points.json, the points' summaries, sweep.json,
+    /// sweep.csv) and the point logs, if they exist.
     #[arg(long)]
     pub force: bool,
     /// Exit with code 3 when this holds (repeatable): AGG(QUANTITY) OP NUMBER with AGG median,
@@ -135,15 +162,23 @@ pub struct SweepArgs {
     /// point N; its summary goes to --out/point-NNNN.json) and write --out/points.json.
     #[arg(long, conflicts_with_all = ["merge", "fail_if", "jobs"])]
     pub list: bool,
-    /// Do not run: aggregate DIR/point-NNNN.json (written by the --list commands) as
-    /// DIR/points.json describes them. A missing point file is an error naming it, unless
-    /// --allow-missing.
+    /// Do not run: aggregate DIR/point-NNNN.json (written by the --list commands, or by a
+    /// sweep) as DIR/points.json describes them. A missing point file is an error naming it,
+    /// unless --allow-missing; a point file that is not its point's summary is an error.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["seeds", "vary", "controllers", "sets", "duration", "log_dir", "jobs"])]
     pub merge: Option<PathBuf>,
     /// With --merge: aggregate the points that have a summary; the others are listed as
     /// missing (in the table, sweep.json and sweep.csv) and count for any(stopped).
     #[arg(long, requires = "merge")]
     pub allow_missing: bool,
+    /// Finish the sweep in DIR (one that was stopped, or a --list of which some lines ran):
+    /// run the points of DIR/points.json that have no summary, as it records them (the grid
+    /// and log directory come from there), then write DIR/sweep.json and sweep.csv of all.
+    #[arg(long, value_name = "DIR", conflicts_with_all = [
+        "merge", "list", "seeds", "vary", "controllers", "sets", "duration", "profile",
+        "log_dir", "no_log", "out", "force", "allow_missing",
+    ])]
+    pub resume: Option<PathBuf>,
 }
 
 /// `--seeds`, parsed.
@@ -164,95 +199,77 @@ fn parse_controllers_arg(s: &str) -> Result<Controllers, String> {
         .map_err(|e| format!("{e:#}"))
 }
 
-fn bad_args(msg: String) -> ExitCode {
-    eprintln!("ppybench: error: {msg}");
-    ExitCode::from(exit::BAD_ARGS)
-}
+/// Largest points.json read (a grid of `MAX_POINTS` points takes about 30 MB).
+const POINTS_FILE_MAX: u64 = 64 << 20;
+/// Largest point summary read (a million checkpoints take about 150 MB).
+const SUMMARY_MAX: u64 = 256 << 20;
 
 pub fn run(args: SweepArgs) -> Result<ExitCode> {
+    // Directories first: a file where one should be is named at once, in those words.
     if let Some(dir) = &args.merge {
+        check_dir("--merge", dir)?;
+        check_dir("--out", args.out.as_deref().unwrap_or(dir))?;
         return merge(&args, dir);
     }
-    let (grid, base, points) = match resolve(&args) {
-        Ok(x) => x,
-        Err(msg) => return Ok(bad_args(msg)),
-    };
+    if !args.list {
+        // From here on the sweep runs: before its grid is resolved (minutes for a large one),
+        // so that neither a signal nor a hang-up meanwhile ends it without its outputs.
+        install_handlers()?;
+    }
+    if let Some(dir) = &args.resume {
+        check_dir("--resume", dir)?;
+        return resume(&args, dir);
+    }
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out/sweep"));
+    check_dir("--out", &out)?;
+    if let Some(d) = &args.log_dir {
+        check_dir("--log-dir", d)?;
+    }
+    let (grid, base) = grid_of_args(&args)?;
+    let points = resolve_points(&grid)?;
+    if let Some(code) = stopped_before_running() {
+        return Ok(code);
+    }
+    let log_dir = match &args.log_dir {
+        Some(d) => {
+            Some(std::path::absolute(d).with_context(|| format!("--log-dir {}", d.display()))?)
+        }
+        None => None,
+    };
+    let file = PointsFile {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        profile: base.name.clone(),
+        grid,
+        log_dir,
+        points: points.iter().map(|(e, _)| e.clone()).collect(),
+    };
     if args.list {
-        return list(&args, &out, &grid, &base, &points);
+        return list(&args, &out, &file, &points);
     }
-    refuse_overwrite(&out, &["sweep.json", "sweep.csv"], args.force)?;
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    if let Some(dir) = &args.log_dir {
-        let logs: Vec<String> = points
-            .iter()
-            .map(|(p, profile)| log_name(p, profile))
-            .collect();
-        let logs: Vec<&str> = logs.iter().map(String::as_str).collect();
-        refuse_overwrite(dir, &logs, args.force)?;
-    }
-
-    let stop = StopFlag::default();
-    crate::outcome::install_signal_handlers(&stop)?;
-    let jobs = args.jobs.map(|j| j as usize).unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    });
-    let wall = Instant::now();
-    let results = run_points(&points, jobs, args.log_dir.as_deref(), &stop);
-    let wall_s = wall.elapsed().as_secs_f64();
-    let doc = SweepDoc::new(base.name.clone(), grid, results, Some(wall_s));
-    crate::out!("{}", doc.table())?;
-    std::io::stdout().flush().ok();
-    if let Some(why) = stop.requested() {
-        let not_run = doc.points.iter().filter(|p| p.summary.is_none()).count();
-        eprintln!(
-            "ppybench: sweep stopped ({}): {not_run} of {} points not run; {} and {} not written",
-            why.reason(),
-            doc.points.len(),
-            out.join("sweep.json").display(),
-            out.join("sweep.csv").display()
-        );
-        return Ok(ExitCode::from(exit_code(Some(why), true, false)));
-    }
-    write_outputs(&out, &doc)?;
-    Ok(fail_ifs(&args, &doc))
+    start(&args, &out, &file, &points)
 }
 
-/// The grid, the base profile and every point with its resolved profile; or a message about
-/// the argument that is wrong.
-#[allow(clippy::type_complexity)]
-fn resolve(args: &SweepArgs) -> Result<(Grid, Profile, Vec<(Point, Profile)>), String> {
-    let overrides = |seed, controller, sets: Vec<String>| Overrides {
-        seed,
-        controller,
-        duration_s: args.duration,
-        speed: Some("max".into()),
-        sets,
-        ..Overrides::default()
-    };
-    let base = setup::resolve_profile(&args.profile, &overrides(None, None, args.sets.clone()))
-        .map_err(|e| format!("bad --profile '{}' or --set: {e:#}", args.profile))?;
+/// The grid the arguments give, and the base profile; a bad-input error about the argument
+/// that is wrong. The grid's size is checked before any value, so that a grid far over the
+/// limit is refused at once, not after checking each of its values.
+fn grid_of_args(args: &SweepArgs) -> Result<(Grid, Profile)> {
+    let base = setup::resolve_profile(
+        &args.profile,
+        &overrides(args.duration, None, None, &args.sets),
+    )
+    .map_err(|e| bad_input(format!("bad --profile '{}' or --set: {e:#}", args.profile)))?;
     let mut keys = Vec::new();
     for v in &args.vary {
         if keys.contains(&&v.key) {
-            return Err(format!("--vary {}: the key is varied twice", v.key));
+            return Err(bad_input(format!(
+                "--vary {}: the key is varied twice",
+                v.key
+            )));
         }
         keys.push(&v.key);
-        // Each value alone first, so that an error names the --vary it comes from.
-        for value in &v.values {
-            let mut sets = args.sets.clone();
-            sets.push(format!("{}={value}", v.key));
-            setup::resolve_profile(&args.profile, &overrides(None, None, sets)).map_err(|e| {
-                format!(
-                    "bad --vary '{}={}': the value '{value}': {e:#}",
-                    v.key,
-                    v.values.join(",")
-                )
-            })?;
-        }
     }
     let grid = Grid {
         profile: args.profile.clone(),
@@ -265,105 +282,373 @@ fn resolve(args: &SweepArgs) -> Result<(Grid, Profile, Vec<(Point, Profile)>), S
         controllers: args.controllers.0.clone(),
         vary: args.vary.clone(),
     };
-    grid.size().map_err(|e| format!("{e:#}"))?;
+    grid.size().map_err(|e| bad_input(format!("{e:#}")))?;
+    for v in &args.vary {
+        // Each value alone first, so that an error names the --vary it comes from.
+        for value in &v.values {
+            let mut sets = args.sets.clone();
+            sets.push(format!("{}={value}", v.key));
+            setup::resolve_profile(&args.profile, &overrides(args.duration, None, None, &sets))
+                .map_err(|e| {
+                    bad_input(format!(
+                        "bad --vary '{}={}': the value '{value}': {e:#}",
+                        v.key,
+                        v.values.join(",")
+                    ))
+                })?;
+        }
+    }
+    Ok((grid, base))
+}
+
+/// A sweep point's overrides: as fast as it goes, on top of the profile.
+fn overrides(
+    duration_s: Option<f64>,
+    seed: Option<u64>,
+    controller: Option<crate::control::ControllerKind>,
+    sets: &[String],
+) -> Overrides {
+    Overrides {
+        seed,
+        controller,
+        duration_s,
+        speed: Some("max".into()),
+        sets: sets.to_vec(),
+        ..Overrides::default()
+    }
+}
+
+/// Every point of `grid` with its resolved profile and what points.json records of it; a
+/// bad-input error naming the first point that is not a valid profile. Cut short when the
+/// sweep is told to stop (see [`stopped_before_running`]).
+fn resolve_points(grid: &Grid) -> Result<Vec<(PointEntry, Profile)>> {
     let mut points = Vec::new();
     for p in grid.points() {
-        let profile = setup::resolve_profile(
-            &args.profile,
-            &overrides(Some(p.seed), Some(p.controller), grid.sets_of(&p)),
-        )
-        .map_err(|e| {
-            format!(
+        if stop_requested().is_some() {
+            break;
+        }
+        let o = overrides(
+            grid.duration_s,
+            Some(p.seed),
+            Some(p.controller),
+            &grid.sets_of(&p),
+        );
+        let profile = setup::resolve_profile(&grid.profile, &o).map_err(|e| {
+            bad_input(format!(
                 "{} ({}) is not a valid profile: {e:#}",
                 p.name,
                 grid.describe(&p)
-            )
+            ))
         })?;
         if profile.plant.kind != PlantKind::Sim {
-            return Err(format!(
+            return Err(bad_input(format!(
                 "{}: a sweep runs the simulated trilayer only (plant.kind = \"sim\"), not a serial DAQ",
                 p.name
-            ));
+            )));
         }
-        points.push((p, profile));
+        let entry = PointEntry {
+            duration_s: profile.experiment.duration_s,
+            profile_hash: setup::profile_hash(&profile),
+            point: p,
+        };
+        points.push((entry, profile));
     }
-    Ok((grid, base, points))
+    Ok(points)
+}
+
+/// The exit code of a sweep stopped by a signal while it resolved its grid (which takes
+/// minutes for a large one), before any point ran or any file was written; None if it goes on.
+fn stopped_before_running() -> Option<ExitCode> {
+    let why = stop_requested()?;
+    errln!(
+        "ppybench: sweep stopped ({}) before any point ran; nothing was written",
+        why.reason()
+    );
+    Some(ExitCode::from(exit_code(Some(why), true, false)))
 }
 
 /// `point-0001.csv`, or `.csv.zst` when the point's profile compresses its logs.
-fn log_name(p: &Point, profile: &Profile) -> String {
-    format!("{}.{}", p.name, profile.logging.extension())
+fn log_name(name: &str, profile: &Profile) -> String {
+    format!("{name}.{}", profile.logging.extension())
 }
 
-/// Refuse to overwrite a user's files: an error naming the first of `names` in `dir` that
-/// exists, unless `force`.
-fn refuse_overwrite(dir: &Path, names: &[&str], force: bool) -> Result<()> {
-    if force {
-        return Ok(());
+fn summary_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.json"))
+}
+
+/// A new sweep into `out`: check that it replaces nothing of the user's (unless --force,
+/// which clears the old sweep's results first), record the grid, run every point.
+fn start(
+    args: &SweepArgs,
+    out: &Path,
+    file: &PointsFile,
+    points: &[(PointEntry, Profile)],
+) -> Result<ExitCode> {
+    let index = out.join("points.json");
+    if !args.force && index.exists() {
+        return Err(bad_input(format!(
+            "--out {} holds a sweep ({} exists): `ppybench sweep --resume {}` finishes it, \
+             --force starts it over, or give another --out",
+            out.display(),
+            index.display(),
+            shell_quote(&out.display().to_string())
+        )));
     }
-    if let Some(name) = names.iter().find(|n| dir.join(n).exists()) {
-        bail!(
-            "{} exists: give another --out (or --log-dir), or --force to overwrite it",
-            dir.join(name).display()
+    let mut ours: Vec<PathBuf> = ["sweep.json", "sweep.csv"]
+        .iter()
+        .map(|n| out.join(n))
+        .collect();
+    ours.extend(points.iter().map(|(e, _)| summary_path(out, &e.point.name)));
+    for path in std::iter::once(&index).chain(&ours) {
+        check_target("--out", path, args.force)?;
+    }
+    if let Some(dir) = &file.log_dir {
+        for (e, profile) in points {
+            check_target(
+                "--log-dir",
+                &dir.join(log_name(&e.point.name, profile)),
+                args.force,
+            )?;
+        }
+    }
+    // Starting over: no result of the old sweep may pass for one of this sweep.
+    for path in &ours {
+        if path.is_file() {
+            std::fs::remove_file(path)
+                .with_context(|| format!("--force: cannot remove {}", path.display()))?;
+        }
+    }
+    let text = serde_json::to_string_pretty(file)? + "\n";
+    write_whole("--out", &index, args.force, text.as_bytes())?;
+    let todo: Vec<usize> = (0..points.len()).collect();
+    execute(
+        args,
+        out,
+        file,
+        points,
+        vec![None; points.len()],
+        &todo,
+        true,
+    )
+}
+
+/// `--resume DIR`: the points of DIR/points.json without a summary file, then the whole sweep.
+fn resume(args: &SweepArgs, dir: &Path) -> Result<ExitCode> {
+    let (index, file) = read_points_file(dir)?;
+    // The grid resolved again must run what it ran when the sweep started.
+    let points = resolve_points(&file.grid)
+        .map_err(|e| e.context(format!("{}: its grid no longer resolves", index.display())))?;
+    if let Some(code) = stopped_before_running() {
+        return Ok(code);
+    }
+    for ((now, _), then) in points.iter().zip(&file.points) {
+        if now.profile_hash != then.profile_hash {
+            return Err(bad_input(format!(
+                "{}: {} ({}) resolves to other settings now (profile_hash {}) than its points \
+                 were listed with ({}): the grid, its profile file or ppybench's defaults \
+                 changed since. Start a new sweep (another --out, or --force)",
+                index.display(),
+                then.point.name,
+                file.grid.describe(&then.point),
+                now.profile_hash,
+                then.profile_hash
+            )));
+        }
+    }
+    let mut results = Vec::with_capacity(points.len());
+    let mut todo = Vec::new();
+    for (i, (entry, _)) in points.iter().enumerate() {
+        let path = summary_path(dir, &entry.point.name);
+        match read_point(&path)? {
+            Some(summary) => {
+                check_point(&file, entry, &summary, &path, &index)?;
+                results.push(Some(PointResult::ran(entry.point.clone(), summary)));
+            }
+            None => {
+                results.push(None);
+                todo.push(i);
+            }
+        }
+    }
+    for name in ["sweep.json", "sweep.csv"] {
+        // The sweep's own (incomplete) results: replaced.
+        check_target("--resume", &dir.join(name), true)?;
+    }
+    if let Some(log_dir) = &file.log_dir {
+        check_dir(&format!("{}: log_dir", index.display()), log_dir)?;
+        for &i in &todo {
+            let (e, profile) = &points[i];
+            // A log of a point without a summary is of a run that did not finish: replaced.
+            check_target(
+                "--resume",
+                &log_dir.join(log_name(&e.point.name, profile)),
+                true,
+            )?;
+        }
+    }
+    errln!(
+        "ppybench: resuming {}: {} of {} points have a summary; running the other {}",
+        dir.display(),
+        points.len() - todo.len(),
+        points.len(),
+        todo.len()
+    );
+    execute(args, dir, &file, &points, results, &todo, false)
+}
+
+/// Run the points `todo` of `points` (the others' results are in `results` already), each
+/// summary into `out` as its point ends; then write sweep.json and sweep.csv of all, and turn
+/// the outcome into the exit code. `fresh`: a new sweep (its wall time goes into sweep.json,
+/// and its outputs replace files only with --force); otherwise a resumed one (its own
+/// outputs are replaced).
+fn execute(
+    args: &SweepArgs,
+    out: &Path,
+    file: &PointsFile,
+    points: &[(PointEntry, Profile)],
+    mut results: Vec<Option<PointResult>>,
+    todo: &[usize],
+    fresh: bool,
+) -> Result<ExitCode> {
+    let jobs = args.jobs.map(|j| j as usize).unwrap_or_else(|| {
+        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    });
+    let wall = Instant::now();
+    let ran = run_points(points, todo, jobs, out, file.log_dir.as_deref());
+    let wall_s = wall.elapsed().as_secs_f64();
+    for (&i, r) in todo.iter().zip(ran.results) {
+        results[i] = Some(r);
+    }
+    let stopped = stop_requested();
+    let results: Vec<PointResult> = results
+        .into_iter()
+        .zip(points)
+        .map(|(r, (e, _))| {
+            r.unwrap_or_else(|| {
+                let why = stopped.map_or("interrupted", |w| w.reason());
+                PointResult::not_run(
+                    e.point.clone(),
+                    format!("not run: the sweep was stopped first ({why})"),
+                )
+            })
+        })
+        .collect();
+    let doc = SweepDoc::new(
+        file.profile.clone(),
+        file.grid.clone(),
+        results,
+        fresh.then_some(wall_s),
+    );
+    crate::out!("{}", doc.table())?;
+    write_outputs(out, &doc, args.force || !fresh)?;
+    for e in &ran.write_errors {
+        errln!("ppybench: error: {e:#}");
+    }
+    if let Some(why) = stopped {
+        errln!(
+            "ppybench: sweep stopped ({}): {} of {} points done, {} not run; {} and sweep.csv \
+             hold the points done (\"complete\": false). To finish it: ppybench sweep --resume {}",
+            why.reason(),
+            doc.points_done,
+            doc.points.len(),
+            doc.points_not_run,
+            out.join("sweep.json").display(),
+            shell_quote(&out.display().to_string())
         );
+        return Ok(ExitCode::from(exit_code(Some(why), true, false)));
     }
-    Ok(())
+    if let Some(e) = ran.write_errors.into_iter().next() {
+        return Err(e.context(
+            "a point's summary could not be written (its point runs again with --resume)",
+        ));
+    }
+    Ok(fail_ifs(args, &doc))
 }
 
-/// Run the points on `jobs` threads, each taking the next point when it is free; points not
-/// started when a stop is requested have neither summary nor error.
+/// What [`run_points`] did: a result per point it was given, and the summary files it could
+/// not write.
+struct Ran {
+    results: Vec<PointResult>,
+    write_errors: Vec<anyhow::Error>,
+}
+
+/// Run the points `todo` on `jobs` threads, each taking the next point when it is free, and
+/// write each result's summary into `out` as its point ends. A point stopped by the stop flag
+/// (a signal), or not started when it was raised, is not run: it gets no summary file.
 fn run_points(
-    points: &[(Point, Profile)],
+    points: &[(PointEntry, Profile)],
+    todo: &[usize],
     jobs: usize,
+    out: &Path,
     log_dir: Option<&Path>,
-    stop: &StopFlag,
-) -> Vec<PointResult> {
+) -> Ran {
     let next = AtomicUsize::new(0);
-    let slots: Vec<Mutex<Option<PointResult>>> = points.iter().map(|_| Mutex::new(None)).collect();
-    let progress = Mutex::new(Progress::new(points.len()));
+    let slots: Vec<Mutex<Option<PointResult>>> = todo.iter().map(|_| Mutex::new(None)).collect();
+    let write_errors = Mutex::new(Vec::new());
+    let progress = Mutex::new(Progress::new(todo.len()));
     let finished = AtomicUsize::new(0);
-    let jobs = jobs.clamp(1, points.len().max(1));
+    let jobs = jobs.clamp(1, todo.len().max(1));
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| loop {
-                if stop.requested().is_some() {
+                if stop_requested().is_some() {
                     return;
                 }
-                let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some((point, profile)) = points.get(i) else {
+                let slot = next.fetch_add(1, Ordering::SeqCst);
+                let Some(&i) = todo.get(slot) else {
                     return;
                 };
+                let (entry, profile) = &points[i];
+                let point = &entry.point;
                 let log = match log_dir {
-                    Some(dir) => LogChoice::File(dir.join(log_name(point, profile))),
+                    Some(dir) => LogChoice::File(dir.join(log_name(&point.name, profile))),
                     None => LogChoice::Off,
                 };
                 // A point's own panic is its error, not the sweep's end.
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    run_point(profile, &log, stop)
+                    run_point(profile, &log)
                 }))
                 .unwrap_or_else(|_| Err(anyhow!("the run panicked")));
                 let result = match outcome {
-                    Ok(summary) => PointResult {
-                        point: point.clone(),
-                        summary: Some(summary),
-                        error: None,
-                    },
-                    Err(e) => PointResult {
-                        point: point.clone(),
-                        summary: None,
-                        error: Some(format!("error: {e:#}")),
-                    },
+                    Ok(s) if matches!(s.stop_reason, StopReason::Requested(_)) => {
+                        PointResult::not_run(
+                            point.clone(),
+                            format!(
+                                "not run to its end: {} at {} of {}",
+                                s.stop_reason,
+                                format_clock(s.duration_s),
+                                format_clock(entry.duration_s)
+                            ),
+                        )
+                    }
+                    // A run that failed while the sweep was being stopped failed of the stop.
+                    Err(e) if stop_requested().is_some() => PointResult::not_run(
+                        point.clone(),
+                        format!("not run: stopped before it ran ({e:#})"),
+                    ),
+                    Ok(summary) => PointResult::ran(point.clone(), summary),
+                    Err(e) => PointResult::failed(point.clone(), format!("error: {e:#}")),
                 };
+                if let Some(summary) = &result.summary {
+                    if let Err(e) = write_point(out, &point.name, summary) {
+                        write_errors
+                            .lock()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .push(e);
+                    }
+                }
                 let line = format!(
                     "{} {}",
                     point.name,
                     if result.completed() {
                         "done".to_string()
+                    } else if result.not_run {
+                        result.stop_reason()
                     } else {
                         format!("did not complete: {}", result.stop_reason())
                     }
                 );
-                *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(result);
+                *slots[slot].lock().unwrap_or_else(|e| e.into_inner()) = Some(result);
                 finished.fetch_add(1, Ordering::SeqCst);
                 progress
                     .lock()
@@ -375,7 +660,7 @@ fn run_points(
         let tty = progress.lock().map(|p| p.tty).unwrap_or(false);
         if tty {
             scope.spawn(|| {
-                while finished.load(Ordering::SeqCst) < points.len() && stop.requested().is_none() {
+                while finished.load(Ordering::SeqCst) < todo.len() && stop_requested().is_none() {
                     std::thread::sleep(Duration::from_millis(250));
                     if let Ok(mut p) = progress.lock() {
                         p.redraw();
@@ -385,29 +670,64 @@ fn run_points(
         }
     });
     progress.lock().unwrap_or_else(|e| e.into_inner()).finish();
-    points
+    let why = stop_requested().map_or("interrupted", |w| w.reason());
+    let results = todo
         .iter()
         .zip(slots)
-        .map(|((point, _), slot)| {
+        .map(|(&i, slot)| {
             slot.into_inner()
                 .unwrap_or_else(|e| e.into_inner())
-                .unwrap_or_else(|| PointResult {
-                    point: point.clone(),
-                    summary: None,
-                    error: Some("not run (the sweep was stopped)".into()),
+                .unwrap_or_else(|| {
+                    PointResult::not_run(
+                        points[i].0.point.clone(),
+                        format!("not run: the sweep was stopped first ({why})"),
+                    )
                 })
         })
-        .collect()
+        .collect();
+    Ran {
+        results,
+        write_errors: write_errors.into_inner().unwrap_or_else(|e| e.into_inner()),
+    }
 }
 
 /// One point: the `--batch` code path without its front end.
-fn run_point(profile: &Profile, log: &LogChoice, stop: &StopFlag) -> Result<Summary> {
-    let runner = setup::prepare(profile, log, Backpressure::Block, stop)?;
-    setup::run(profile, runner, stop, &mut NoObserver)
+fn run_point(profile: &Profile, log: &LogChoice) -> Result<Summary> {
+    let runner = setup::prepare(profile, log, Backpressure::Block, stop_flag())?;
+    setup::run(profile, runner, stop_flag(), &mut NoObserver)
+}
+
+/// The flag SIGINT, SIGTERM and SIGQUIT raise (`execute` routes them to it), which every
+/// point's run polls at each sample. One for the process, named in one place, so that it can
+/// become a process-wide flag shared with the other commands.
+fn stop_flag() -> &'static StopFlag {
+    static FLAG: OnceLock<StopFlag> = OnceLock::new();
+    FLAG.get_or_init(StopFlag::default)
+}
+
+/// SIGINT, SIGTERM and SIGQUIT to [`stop_flag`]; a hang-up is not a reason to stop: the
+/// sweep goes on, its terminal streams go quiet.
+fn install_handlers() -> Result<()> {
+    crate::outcome::install_signal_handlers(stop_flag())?;
+    crate::outcome::on_hangup(true)?;
+    Ok(())
+}
+
+/// Whether, and why, the sweep was told to stop: what every check of the sweep reads.
+fn stop_requested() -> Option<StopRequest> {
+    stop_flag().requested()
+}
+
+/// A point's summary as `--batch --summary` writes it, into `out/NAME.json`, whole or not at
+/// all. Never over another file: the sweep checked at its start that none was there.
+fn write_point(out: &Path, name: &str, summary: &Summary) -> Result<()> {
+    let text = serde_json::to_string_pretty(summary)? + "\n";
+    write_whole("--out", &summary_path(out, name), false, text.as_bytes())
 }
 
 /// Points done / total, elapsed and ETA on stderr: redrawn in place on a terminal, a plain
-/// line per point otherwise.
+/// line per point otherwise. Its writes never fail the sweep (a terminal that went away
+/// takes them, or after SIGHUP /dev/null).
 struct Progress {
     tty: bool,
     total: usize,
@@ -444,36 +764,35 @@ impl Progress {
         self.done += 1;
         if self.tty {
             if !line.ends_with(" done") {
-                eprintln!("\r\x1b[K{line}");
+                errln!("\r\x1b[K{line}");
             }
             self.redraw();
         } else {
-            eprintln!("{}  ({line})", self.status());
+            errln!("{}  ({line})", self.status());
         }
     }
 
     fn redraw(&mut self) {
         if self.tty {
-            eprint!("\r{}\x1b[K", self.status());
+            write_err(format_args!("\r{}\x1b[K", self.status()));
         }
     }
 
     fn finish(&mut self) {
         if self.tty {
-            eprintln!();
+            errln!("");
         }
     }
 }
 
-/// Write sweep.json and sweep.csv (each to a temporary name first, then renamed, so that a
-/// reader never sees half a file).
-fn write_outputs(out: &Path, doc: &SweepDoc) -> Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+/// Write sweep.json and sweep.csv, each whole or not at all; `replace`: over files of those
+/// names.
+fn write_outputs(out: &Path, doc: &SweepDoc, replace: bool) -> Result<()> {
     let json = serde_json::to_string_pretty(doc)? + "\n";
     for (name, text) in [("sweep.json", json), ("sweep.csv", doc.csv())] {
-        write_atomically(&out.join(name), &text)?;
+        write_whole("--out", &out.join(name), replace, text.as_bytes())?;
     }
-    crate::outln!(
+    outln!(
         "wrote {} and {}",
         out.join("sweep.json").display(),
         out.join("sweep.csv").display()
@@ -481,17 +800,11 @@ fn write_outputs(out: &Path, doc: &SweepDoc) -> Result<()> {
     Ok(())
 }
 
-fn write_atomically(path: &Path, text: &str) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
-}
-
 fn fail_ifs(args: &SweepArgs, doc: &SweepDoc) -> ExitCode {
     let mut held = false;
     for f in &args.fail_if {
         for msg in f.check(&doc.grid, &doc.points) {
-            eprintln!("ppybench: {msg}");
+            errln!("ppybench: {msg}");
             held = true;
         }
     }
@@ -503,12 +816,11 @@ fn fail_ifs(args: &SweepArgs, doc: &SweepDoc) -> ExitCode {
 fn list(
     args: &SweepArgs,
     out: &Path,
-    grid: &Grid,
-    base: &Profile,
-    points: &[(Point, Profile)],
+    file: &PointsFile,
+    points: &[(PointEntry, Profile)],
 ) -> Result<ExitCode> {
-    refuse_overwrite(out, &["points.json"], args.force)?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let index = out.join("points.json");
+    check_target("--out", &index, args.force)?;
     let out_abs = std::path::absolute(out).with_context(|| format!("{}", out.display()))?;
     // A profile file by its absolute path, so that the lines run from any directory.
     let profile_arg = if Path::new(&args.profile).exists() {
@@ -519,30 +831,20 @@ fn list(
     } else {
         args.profile.clone()
     };
-    let log_dir = match &args.log_dir {
-        Some(d) => Some(std::path::absolute(d).with_context(|| format!("{}", d.display()))?),
-        None => None,
-    };
     let exe = std::env::current_exe()
         .map(|p| p.display().to_string())
         .unwrap_or_else(|_| "ppybench".into());
-    let file = PointsFile {
-        version: env!("CARGO_PKG_VERSION").to_string(),
-        profile: base.name.clone(),
-        grid: grid.clone(),
-        points: points.iter().map(|(p, _)| p.clone()).collect(),
-    };
-    write_atomically(
-        &out.join("points.json"),
-        &(serde_json::to_string_pretty(&file)? + "\n"),
-    )?;
-    let mut stdout = std::io::stdout().lock();
-    for (p, profile) in points {
+    let text = serde_json::to_string_pretty(file)? + "\n";
+    write_whole("--out", &index, args.force, text.as_bytes())?;
+    let grid = &file.grid;
+    let mut lines = String::new();
+    for (e, profile) in points {
+        let p = &e.point;
         let mut words: Vec<String> = vec![exe.clone(), "--batch".into()];
-        match &log_dir {
+        match &file.log_dir {
             Some(d) => words.extend([
                 "--log".into(),
-                d.join(log_name(p, profile)).display().to_string(),
+                d.join(log_name(&p.name, profile)).display().to_string(),
             ]),
             None => words.push("--no-log".into()),
         }
@@ -562,105 +864,190 @@ fn list(
         }
         words.extend([
             "--summary".into(),
-            out_abs
-                .join(format!("{}.json", p.name))
-                .display()
-                .to_string(),
+            summary_path(&out_abs, &p.name).display().to_string(),
         ]);
         let line: Vec<String> = words.iter().map(|w| shell_quote(w)).collect();
-        writeln!(stdout, "{}", line.join(" "))?;
+        lines.push_str(&line.join(" "));
+        lines.push('\n');
     }
-    stdout.flush()?;
-    eprintln!(
+    crate::out!("{lines}")?;
+    errln!(
         "ppybench: {} commands; wrote {}; after they ran: ppybench sweep --merge {}",
         points.len(),
-        out.join("points.json").display(),
+        index.display(),
         shell_quote(&out.display().to_string())
     );
     Ok(ExitCode::from(exit::OK))
 }
 
+/// Read a file of ppybench's own for `option`: a regular file (a FIFO is refused, not waited
+/// on) of at most `limit` bytes. None if there is no such file.
+fn read_own_file(option: &str, path: &Path, limit: u64) -> Result<Option<String>> {
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    let file = match std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)
+    {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => {
+            return Err(bad_input(format!(
+                "{option}: cannot open {}: {e}",
+                path.display()
+            )))
+        }
+    };
+    let meta = file
+        .metadata()
+        .with_context(|| format!("{option}: cannot look at {}", path.display()))?;
+    if !meta.is_file() {
+        return Err(bad_input(format!(
+            "{option}: {} is not a regular file",
+            path.display()
+        )));
+    }
+    if meta.len() > limit {
+        return Err(bad_input(format!(
+            "{option}: {} is {} bytes, more than any file ppybench writes there ({limit})",
+            path.display(),
+            meta.len()
+        )));
+    }
+    let mut text = String::new();
+    file.take(limit)
+        .read_to_string(&mut text)
+        .map_err(|e| bad_input(format!("{option}: cannot read {}: {e}", path.display())))?;
+    Ok(Some(text))
+}
+
+/// DIR/points.json, read and checked against its own grid (`PointsFile::check`).
+fn read_points_file(dir: &Path) -> Result<(PathBuf, PointsFile)> {
+    let index = dir.join("points.json");
+    let option = "points.json";
+    let text = read_own_file(option, &index, POINTS_FILE_MAX)?.ok_or_else(|| {
+        bad_input(format!(
+            "{} does not exist: DIR must be the --out of a sweep or of `ppybench sweep --list`",
+            index.display()
+        ))
+    })?;
+    let file: PointsFile = serde_json::from_str(&text).map_err(|e| {
+        bad_input(format!(
+            "{}: not a points file of this ppybench: {e}",
+            index.display()
+        ))
+    })?;
+    if let Err(e) = file.check() {
+        let mut msg = format!("{}: {e:#}", index.display());
+        if file.points.is_empty() {
+            let point_files = std::fs::read_dir(dir)
+                .map(|d| {
+                    d.flatten()
+                        .filter(|f| {
+                            let n = f.file_name();
+                            let n = n.to_string_lossy();
+                            n.starts_with("point-") && n.ends_with(".json")
+                        })
+                        .count()
+                })
+                .unwrap_or(0);
+            if point_files > 0 {
+                msg.push_str(&format!(" (and {point_files} point files are beside it)"));
+            }
+        }
+        return Err(bad_input(msg));
+    }
+    // Entries in grid order (the file may list them in any): each is then the grid's point
+    // at its position, as a sweep's points are.
+    let mut file = file;
+    file.points.sort_by_key(|e| e.point.index);
+    Ok((index, file))
+}
+
+/// A point's summary file: None if it does not exist; a bad-input error if it is not a
+/// summary.
+fn read_point(path: &Path) -> Result<Option<Summary>> {
+    let Some(text) = read_own_file("point summary", path, SUMMARY_MAX)? else {
+        return Ok(None);
+    };
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| bad_input(format!("{}: not a run's summary: {e}", path.display())))
+}
+
+/// `summary` (read from `path`) must be the summary of `entry` of `file` (read from `index`).
+fn check_point(
+    file: &PointsFile,
+    entry: &PointEntry,
+    summary: &Summary,
+    path: &Path,
+    index: &Path,
+) -> Result<()> {
+    file.check_summary(entry, summary).map_err(|e| {
+        bad_input(format!(
+            "{} is not the summary {} lists for {}: {e:#}",
+            path.display(),
+            index.display(),
+            entry.point.name
+        ))
+    })
+}
+
 /// `--merge DIR`: the points of DIR/points.json with their summaries DIR/point-NNNN.json.
 fn merge(args: &SweepArgs, dir: &Path) -> Result<ExitCode> {
-    let index = dir.join("points.json");
-    let text = std::fs::read_to_string(&index).with_context(|| {
-        format!(
-            "reading {} (written by `ppybench sweep --list --out {}`)",
-            index.display(),
-            dir.display()
-        )
-    })?;
-    let file: PointsFile =
-        serde_json::from_str(&text).with_context(|| format!("reading {}", index.display()))?;
+    let (index, file) = read_points_file(dir)?;
     let out = args.out.clone().unwrap_or_else(|| dir.to_path_buf());
-    refuse_overwrite(&out, &["sweep.json", "sweep.csv"], args.force)?;
+    for name in ["sweep.json", "sweep.csv"] {
+        check_target("--out", &out.join(name), args.force)?;
+    }
     let mut results = Vec::new();
     let mut missing = Vec::new();
-    for p in &file.points {
-        let path = dir.join(format!("{}.json", p.name));
-        let summary = match std::fs::read_to_string(&path) {
-            Ok(text) => serde_json::from_str::<Summary>(&text)
-                .with_context(|| format!("reading {}", path.display())),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+    for entry in &file.points {
+        let p = &entry.point;
+        let path = summary_path(dir, &p.name);
+        let summary = match read_point(&path) {
+            Ok(Some(s)) => s,
+            Ok(None) => {
                 missing.push(path.display().to_string());
-                results.push(PointResult {
-                    point: p.clone(),
-                    summary: None,
-                    error: Some(format!("missing: no {}.json", p.name)),
-                });
+                results.push(PointResult::not_run(
+                    p.clone(),
+                    format!("not run: missing (no {}.json)", p.name),
+                ));
                 continue;
             }
-            Err(e) => Err(anyhow!(e)).with_context(|| format!("reading {}", path.display())),
-        };
-        let summary = match summary {
-            Ok(s) => s,
             // A file cut short (a task killed while writing) is as good as missing.
             Err(e) if args.allow_missing => {
                 missing.push(path.display().to_string());
-                results.push(PointResult {
-                    point: p.clone(),
-                    summary: None,
-                    error: Some(format!("unreadable: {e:#}")),
-                });
+                results.push(PointResult::not_run(
+                    p.clone(),
+                    format!("not run: unreadable ({e:#})"),
+                ));
                 continue;
             }
             Err(e) => return Err(e),
         };
-        if summary.seed != p.seed || summary.controller != p.controller.as_str() {
-            bail!(
-                "{} is of seed {} and controller {}, but {} says point {} is seed {} and {}: \
-                 is it from another sweep?",
-                path.display(),
-                summary.seed,
-                summary.controller,
-                index.display(),
-                p.name,
-                p.seed,
-                p.controller.as_str()
-            );
-        }
-        results.push(PointResult {
-            point: p.clone(),
-            summary: Some(summary),
-            error: None,
-        });
+        check_point(&file, entry, &summary, &path, &index)?;
+        results.push(PointResult::ran(p.clone(), summary));
     }
     if !missing.is_empty() {
         for m in &missing {
-            eprintln!("ppybench: missing point summary: {m}");
+            errln!("ppybench: missing point summary: {m}");
         }
         if !args.allow_missing {
-            bail!(
+            return Err(bad_input(format!(
                 "{} of {} point summaries are missing (listed above): run their lines of the \
-                 list again, or merge the rest with --allow-missing",
+                 list again (or `ppybench sweep --resume {}`), or merge the rest with \
+                 --allow-missing",
                 missing.len(),
-                file.points.len()
-            );
+                file.points.len(),
+                shell_quote(&dir.display().to_string())
+            )));
         }
     }
     let doc = SweepDoc::new(file.profile, file.grid, results, None);
     crate::out!("{}", doc.table())?;
-    write_outputs(&out, &doc)?;
+    write_outputs(&out, &doc, args.force)?;
     Ok(fail_ifs(args, &doc))
 }
 

@@ -74,15 +74,19 @@ pub fn parse_controllers(text: &str) -> Result<Vec<ControllerKind>> {
             other => bail!("unknown controller '{other}'; expected {CONTROLLERS_FORMS}"),
         })
         .collect::<Result<Vec<_>>>()?;
-    no_repeats(&kinds, "controller")?;
+    no_repeats(
+        &kinds.iter().map(|k| k.as_str()).collect::<Vec<_>>(),
+        "controller",
+    )?;
     Ok(kinds)
 }
 
-fn no_repeats<T: PartialEq + std::fmt::Debug>(items: &[T], what: &str) -> Result<()> {
-    for (i, x) in items.iter().enumerate() {
-        if items[..i].contains(x) {
-            bail!("{what} {x:?} is given twice");
-        }
+/// The first item given twice, if any: in O(n) (a range of 100 000 seeds or values is checked
+/// at once, where comparing each with all before it took seconds).
+fn no_repeats<T: Eq + std::hash::Hash + std::fmt::Debug>(items: &[T], what: &str) -> Result<()> {
+    let mut seen = std::collections::HashSet::with_capacity(items.len());
+    if let Some(x) = items.iter().find(|x| !seen.insert(*x)) {
+        bail!("{what} {x:?} is given twice");
     }
     Ok(())
 }
@@ -112,19 +116,7 @@ impl std::str::FromStr for Vary {
             bail!("no '=' in '{text}'; expected {VARY_FORMS}");
         };
         let key = key.trim();
-        let good_key = !key.is_empty()
-            && key.split('.').all(|part| {
-                !part.is_empty()
-                    && part
-                        .chars()
-                        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-            });
-        if !good_key {
-            bail!("'{key}' is not a profile key (section.key); expected {VARY_FORMS}");
-        }
-        if let Some((_, instead)) = OWN_KEYS.iter().find(|(k, _)| *k == key) {
-            bail!("{key} is set by the sweep: use {instead}");
-        }
+        check_vary_key(key)?;
         let spec = spec.trim();
         let values = match spec.rsplit_once(':') {
             Some((range, n)) if range.contains("..") => linspace(range, n)?,
@@ -145,6 +137,24 @@ impl std::str::FromStr for Vary {
             values,
         })
     }
+}
+
+/// A `--vary` key: dotted words, and none the sweep sets itself.
+fn check_vary_key(key: &str) -> Result<()> {
+    let good_key = !key.is_empty()
+        && key.split('.').all(|part| {
+            !part.is_empty()
+                && part
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        });
+    if !good_key {
+        bail!("'{key}' is not a profile key (section.key); expected {VARY_FORMS}");
+    }
+    if let Some((_, instead)) = OWN_KEYS.iter().find(|(k, _)| *k == key) {
+        bail!("{key} is set by the sweep: use {instead}");
+    }
+    Ok(())
 }
 
 /// `LO..HI` and `N`: N numbers evenly spaced from LO to HI, both ends included, written as TOML
@@ -234,6 +244,45 @@ impl Grid {
         Ok(n)
     }
 
+    /// What the command line's parsers make sure of, checked again for a grid read from a
+    /// file (`points.json`): seeds, controllers and every `--vary` present, none repeated, a
+    /// positive duration, at most [`MAX_POINTS`] points. The number of points.
+    pub fn check(&self) -> Result<usize> {
+        if self.seeds.is_empty() {
+            bail!("no seeds");
+        }
+        no_repeats(&self.seeds, "seed")?;
+        if self.controllers.is_empty() {
+            bail!("no controllers");
+        }
+        no_repeats(
+            &self
+                .controllers
+                .iter()
+                .map(|k| k.as_str())
+                .collect::<Vec<_>>(),
+            "controller",
+        )?;
+        let keys: Vec<&String> = self.vary.iter().map(|v| &v.key).collect();
+        no_repeats(&keys, "--vary key")?;
+        for v in &self.vary {
+            check_vary_key(&v.key)?;
+            if v.values.is_empty() {
+                bail!("--vary {} has no values", v.key);
+            }
+            if v.values.iter().any(|x| x.trim().is_empty()) {
+                bail!("--vary {} has an empty value", v.key);
+            }
+            no_repeats(&v.values, &format!("--vary {} value", v.key))?;
+        }
+        if let Some(d) = self.duration_s {
+            if !(d.is_finite() && d > 0.0) {
+                bail!("duration_s {d} is not a run length (a positive number of seconds)");
+            }
+        }
+        self.size()
+    }
+
     /// Every point, in grid order (see the module doc).
     pub fn points(&self) -> Vec<Point> {
         let mut combos: Vec<BTreeMap<String, String>> = vec![BTreeMap::new()];
@@ -303,9 +352,44 @@ pub struct PointResult {
     /// Why there is no summary (the run could not start, or its file is missing at a merge).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// The point has no result yet: the sweep was stopped before it ran or while it ran, or
+    /// its summary is missing at a merge. `sweep --resume` runs it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub not_run: bool,
 }
 
 impl PointResult {
+    /// A point that ran (to its end or not: a point that stops early is a result).
+    pub fn ran(point: Point, summary: Summary) -> PointResult {
+        PointResult {
+            point,
+            summary: Some(summary),
+            error: None,
+            not_run: false,
+        }
+    }
+
+    /// A point whose run failed before it had a summary.
+    pub fn failed(point: Point, error: String) -> PointResult {
+        PointResult {
+            point,
+            summary: None,
+            error: Some(error),
+            not_run: false,
+        }
+    }
+
+    /// A point without a result yet, and why; `why` starts with "not run", which is also its
+    /// row's stop_reason in sweep.csv.
+    pub fn not_run(point: Point, why: String) -> PointResult {
+        PointResult {
+            point,
+            summary: None,
+            error: Some(why),
+            not_run: true,
+        }
+    }
+
     /// True when the point ran to its planned end.
     pub fn completed(&self) -> bool {
         self.summary.as_ref().is_some_and(Summary::completed)
@@ -486,10 +570,25 @@ pub struct SweepDoc {
     pub profile: String,
     pub grid: Grid,
     pub points: Vec<PointResult>,
+    /// False when points have no result yet (the sweep was stopped, or a merge is missing
+    /// summaries): the aggregates are over the points done only. (Files written before this
+    /// field existed were always complete.)
+    #[serde(default = "complete_by_default")]
+    pub complete: bool,
+    /// Points with a result (a summary, or the error that kept one from running), and points
+    /// without one ([`PointResult::not_run`]).
+    #[serde(default)]
+    pub points_done: usize,
+    #[serde(default)]
+    pub points_not_run: usize,
     pub aggregates: Vec<ControllerAggregate>,
-    /// Wall-clock time of the whole sweep, s (a merge has none).
+    /// Wall-clock time of the whole sweep, s (a merge or a resumed sweep has none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wall_s: Option<f64>,
+}
+
+fn complete_by_default() -> bool {
+    true
 }
 
 impl SweepDoc {
@@ -500,10 +599,14 @@ impl SweepDoc {
         wall_s: Option<f64>,
     ) -> SweepDoc {
         let aggregates = aggregate(&grid, &points);
+        let points_not_run = points.iter().filter(|p| p.not_run).count();
         SweepDoc {
             version: env!("CARGO_PKG_VERSION").to_string(),
             profile,
             grid,
+            complete: points_not_run == 0,
+            points_done: points.len() - points_not_run,
+            points_not_run,
             points,
             aggregates,
             wall_s,
@@ -580,14 +683,35 @@ impl SweepDoc {
                     name_settings(name)
                 );
             }
-            if a.stopped.is_empty() {
+            let not_run = self
+                .points
+                .iter()
+                .filter(|p| p.point.controller == a.controller && p.not_run)
+                .count();
+            let stopped: Vec<&(String, String)> = a
+                .stopped
+                .iter()
+                .filter(|(name, _)| {
+                    self.points
+                        .iter()
+                        .any(|p| &p.point.name == name && !p.not_run)
+                })
+                .collect();
+            if stopped.is_empty() {
                 let _ = writeln!(out, "did not complete: none");
             }
-            for (name, why) in &a.stopped {
+            for (name, why) in stopped {
                 let _ = writeln!(
                     out,
                     "did not complete: {name} ({}): {why}",
                     name_settings(name)
+                );
+            }
+            if not_run > 0 {
+                let _ = writeln!(
+                    out,
+                    "not run: {not_run} of {} points (no result yet; sweep --resume runs them)",
+                    a.points
                 );
             }
             if let Some(w) = &a.worst {
@@ -653,14 +777,169 @@ fn csv_cell(s: &str) -> String {
     }
 }
 
-/// `points.json` of `sweep --list`: the grid and its points, so that `--merge` needs only the
-/// directory.
+/// A point as `points.json` records it: where it is in the grid, and what it runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PointEntry {
+    #[serde(flatten)]
+    pub point: Point,
+    /// Its run length, s (`--duration`, or the profile's).
+    pub duration_s: f64,
+    /// The fingerprint of its resolved profile (`setup::profile_hash`): what its summary must
+    /// carry to be its summary.
+    pub profile_hash: String,
+}
+
+/// `points.json`, written by `sweep --list` and at the start of every sweep: the grid and its
+/// points, so that `--merge` and `--resume` need only the directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PointsFile {
     pub version: String,
+    /// The resolved profile's name (the `profile` of the points' summaries).
     pub profile: String,
     pub grid: Grid,
-    pub points: Vec<Point>,
+    /// Where the points' logs go (absolute), if they are logged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_dir: Option<std::path::PathBuf>,
+    pub points: Vec<PointEntry>,
+}
+
+/// `adaptive, seed 3, controller.estimator.beta=0.1`: a point by what it says of itself (its
+/// own `vary`, whatever the grid's keys), for messages about a file that may not agree with
+/// its grid.
+fn describe_entry(p: &Point) -> String {
+    let mut s = format!("{}, seed {}", p.controller.as_str(), p.seed);
+    for (k, v) in &p.vary {
+        let _ = write!(s, ", {k}={v}");
+    }
+    s
+}
+
+impl PointsFile {
+    /// A points file that is its grid: the grid valid ([`Grid::check`]), its points exactly
+    /// the grid's points (each index once, in 1..=N, each entry the grid's point of that
+    /// index), every duration positive (the grid's, if it sets one), every fingerprint 16 hex
+    /// digits and none twice. The message says what is wrong (the caller names the file).
+    pub fn check(&self) -> Result<()> {
+        let n = self.grid.check().context("its grid")?;
+        if self.points.is_empty() {
+            bail!("lists no points, but its grid has {n}");
+        }
+        let mut seen: Vec<Option<&str>> = vec![None; n];
+        for e in &self.points {
+            let p = &e.point;
+            let Some(slot) = p.index.checked_sub(1).and_then(|i| seen.get_mut(i)) else {
+                bail!(
+                    "{} has index {}, not one of 1..={n} (its grid has {n} points)",
+                    p.name,
+                    p.index
+                );
+            };
+            if let Some(first) = slot {
+                bail!(
+                    "index {} is given twice ({first} and {}): each point once",
+                    p.index,
+                    p.name
+                );
+            }
+            *slot = Some(&p.name);
+        }
+        if self.points.len() != n {
+            bail!("lists {} points, but its grid has {n}", self.points.len());
+        }
+        let grid_points = self.grid.points();
+        let mut hashes: BTreeMap<&str, &str> = BTreeMap::new();
+        for e in &self.points {
+            let p = &e.point;
+            let want = &grid_points[p.index - 1];
+            if p != want {
+                bail!(
+                    "point {} is {} ({}), but point {} of its grid is {} ({})",
+                    p.index,
+                    p.name,
+                    describe_entry(p),
+                    want.index,
+                    want.name,
+                    describe_entry(want)
+                );
+            }
+            if !(e.duration_s.is_finite() && e.duration_s > 0.0) {
+                bail!(
+                    "{}: duration_s {} is not a run length (a positive number of seconds)",
+                    p.name,
+                    e.duration_s
+                );
+            }
+            if let Some(d) = self.grid.duration_s.filter(|&d| d != e.duration_s) {
+                bail!(
+                    "{}: duration_s {}, but its grid's duration_s is {d}",
+                    p.name,
+                    e.duration_s
+                );
+            }
+            let hex =
+                e.profile_hash.len() == 16 && e.profile_hash.bytes().all(|b| b.is_ascii_hexdigit());
+            if !hex {
+                bail!(
+                    "{}: profile_hash '{}' is not a fingerprint (16 hex digits)",
+                    p.name,
+                    e.profile_hash
+                );
+            }
+            if let Some(other) = hashes.insert(&e.profile_hash, &p.name) {
+                bail!(
+                    "{other} and {} have the same profile_hash: two points of a grid never run \
+                     the same settings",
+                    p.name
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether `summary` is the summary of `entry`: its seed, controller and fingerprint
+    /// (which stands for every setting: each `--vary` value, the duration, the `--set`s), and
+    /// no more plant time than the point runs. The message says how it differs (and whose
+    /// summary it is, if it is another point's of this grid); the caller names the files.
+    pub fn check_summary(&self, entry: &PointEntry, summary: &Summary) -> Result<()> {
+        let p = &entry.point;
+        let this = format!("{} ({})", p.name, describe_entry(p));
+        if summary.seed != p.seed || summary.controller != p.controller.as_str() {
+            bail!(
+                "it is of seed {} and controller {}, not of {this}",
+                summary.seed,
+                summary.controller
+            );
+        }
+        let Some(hash) = &summary.profile_hash else {
+            bail!(
+                "it has no profile_hash (written by an older ppybench, or not by a run), so \
+                 nothing says it is of {this}: run the point again"
+            );
+        };
+        if hash != &entry.profile_hash {
+            if let Some(other) = self.points.iter().find(|e| &e.profile_hash == hash) {
+                bail!(
+                    "it is the summary of {} ({}), not of {this}: files swapped or renamed?",
+                    other.point.name,
+                    describe_entry(&other.point)
+                );
+            }
+            bail!(
+                "it was run with other settings than {this} (profile_hash {hash}, the point's \
+                 is {}): is it from another sweep?",
+                entry.profile_hash
+            );
+        }
+        // Plant time is samples × h: equal to the duration up to rounding when complete.
+        if summary.duration_s > entry.duration_s * (1.0 + 1e-9) + 1e-9 {
+            bail!(
+                "it covers {} s of plant time, more than the {} s {this} runs",
+                summary.duration_s,
+                entry.duration_s
+            );
+        }
+        Ok(())
+    }
 }
 
 pub const SWEEP_FAIL_IF_FORMS: &str = "AGG(QUANTITY) OP NUMBER, AGG one of median, max, min, \
@@ -946,6 +1225,139 @@ mod tests {
         assert!(big.size().unwrap_err().to_string().contains("more than"));
     }
 
+    /// The points file of `grid()` with made-up fingerprints (point i: i as 16 hex digits).
+    fn points_file() -> PointsFile {
+        let g = grid();
+        PointsFile {
+            version: "0".into(),
+            profile: "batch-one".into(),
+            points: g
+                .points()
+                .into_iter()
+                .map(|point| PointEntry {
+                    duration_s: 60.0,
+                    profile_hash: format!("{:016x}", point.index),
+                    point,
+                })
+                .collect(),
+            grid: g,
+            log_dir: None,
+        }
+    }
+
+    #[test]
+    fn a_points_file_must_be_its_grid() {
+        assert!(points_file().check().is_ok());
+        type Edit = fn(&mut PointsFile);
+        let cases: [(Edit, &str); 13] = [
+            (|f| f.points[1].point.index = 1, "index 1 is given twice"),
+            (
+                |f| f.points[0].point.index = 0,
+                "index 0, not one of 1..=24",
+            ),
+            (
+                |f| f.points[0].point.index = usize::MAX,
+                "not one of 1..=24",
+            ),
+            (|f| f.points.clear(), "lists no points, but its grid has 24"),
+            (|f| drop(f.points.pop()), "lists 23 points"),
+            (|f| f.grid.duration_s = Some(-5.0), "duration_s -5"),
+            (|f| f.grid.duration_s = Some(f64::NAN), "duration_s NaN"),
+            (|f| f.points[3].duration_s = 0.0, "point-0004: duration_s 0"),
+            (|f| f.grid.seeds = vec![1, 5], "seed 5"),
+            (|f| f.grid.seeds.clear(), "no seeds"),
+            (
+                |f| drop(f.points[4].point.vary.insert("a.x".into(), "9".into())),
+                "a.x=9",
+            ),
+            (|f| f.points[5].profile_hash = "xyz".into(), "16 hex digits"),
+            (
+                |f| f.points[6].profile_hash = f.points[7].profile_hash.clone(),
+                "the same profile_hash",
+            ),
+        ];
+        for (edit, says) in cases {
+            let mut f = points_file();
+            edit(&mut f);
+            let err = format!("{:#}", f.check().unwrap_err());
+            assert!(err.contains(says), "{says}: {err}");
+        }
+        // Entries in another order are still the grid's points.
+        let mut f = points_file();
+        f.points.swap(2, 9);
+        assert!(f.check().is_ok());
+    }
+
+    #[test]
+    fn a_summary_must_be_its_points() {
+        let f = points_file();
+        let entry = &f.points[4];
+        let mut summary = result(&entry.point, &[0.01], 0, "completed")
+            .summary
+            .unwrap();
+        summary.duration_s = 60.0;
+        summary.profile_hash = Some(entry.profile_hash.clone());
+        assert!(f.check_summary(entry, &summary).is_ok());
+        let err = |s: &Summary| format!("{:#}", f.check_summary(entry, s).unwrap_err());
+        let mut other = summary.clone();
+        other.profile_hash = Some(f.points[6].profile_hash.clone());
+        assert!(
+            err(&other).contains("the summary of point-0007 (adaptive, seed 1, a.x=2, b.y=1.0)"),
+            "{}",
+            err(&other)
+        );
+        other.profile_hash = Some("00000000000000ff".into());
+        assert!(err(&other).contains("another sweep"), "{}", err(&other));
+        other.profile_hash = None;
+        assert!(err(&other).contains("no profile_hash"), "{}", err(&other));
+        let mut other = summary.clone();
+        other.seed = 2;
+        assert!(err(&other).contains("of seed 2"), "{}", err(&other));
+        let mut other = summary.clone();
+        other.controller = "pid".into();
+        assert!(err(&other).contains("controller pid"), "{}", err(&other));
+        let mut other = summary.clone();
+        other.duration_s = 61.0;
+        assert!(
+            err(&other).contains("more than the 60 s"),
+            "{}",
+            err(&other)
+        );
+        // Stopped early: less plant time is a result.
+        other.duration_s = 12.0;
+        assert!(f.check_summary(entry, &other).is_ok());
+    }
+
+    #[test]
+    fn an_incomplete_sweep_says_so() {
+        let (g, mut results) = small();
+        let p = results[3].point.clone();
+        results[3] = PointResult::not_run(p, "not run: the sweep was stopped first".into());
+        let doc = SweepDoc::new("batch-one".into(), g, results, None);
+        assert!(!doc.complete);
+        assert_eq!((doc.points_done, doc.points_not_run), (3, 1));
+        let table = doc.table();
+        assert!(table.contains("not run: 1 of 4 points"), "{table}");
+        assert!(!table.contains("did not complete: point-0004"), "{table}");
+        let csv = doc.csv();
+        assert!(
+            csv.lines()
+                .last()
+                .unwrap()
+                .ends_with(",0,not run: the sweep was stopped first"),
+            "{csv}"
+        );
+        let back: SweepDoc = serde_json::from_str(&serde_json::to_string(&doc).unwrap()).unwrap();
+        assert_eq!(back, doc);
+        // sweep.json before `complete` existed: always complete.
+        let mut old = serde_json::to_value(&doc).unwrap();
+        for k in ["complete", "points_done", "points_not_run"] {
+            old.as_object_mut().unwrap().remove(k);
+        }
+        let old: SweepDoc = serde_json::from_value(old).unwrap();
+        assert!(old.complete);
+    }
+
     #[test]
     fn percentile_interpolates_between_ranks() {
         let x = [1.0, 2.0, 3.0, 4.0];
@@ -1007,6 +1419,7 @@ mod tests {
                 profile_hash: None,
             }),
             error: None,
+            not_run: false,
         }
     }
 

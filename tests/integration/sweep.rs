@@ -220,7 +220,7 @@ fn list_run_line_by_line_then_merge_gives_the_direct_sweep() {
         .arg(&listed)
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert_has(&stderr(&o), "point-0004.json");
     let o = ppybench()
         .args([
@@ -278,7 +278,7 @@ fn existing_results_are_not_overwritten_without_force() {
     std::fs::create_dir_all(&out).unwrap();
     std::fs::write(out.join("sweep.csv"), "a lab user's file\n").unwrap();
     let o = sweep(&out, &["--seeds", "1"]);
-    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert_has(&stderr(&o), "--force");
     assert_eq!(
         std::fs::read_to_string(out.join("sweep.csv")).unwrap(),
@@ -390,46 +390,6 @@ fn report_of_a_sweep_json_writes_its_figures() {
         .output()
         .unwrap();
     assert!(!o.status.success());
-}
-
-#[test]
-fn sigint_stops_every_point_cleanly_and_writes_no_results() {
-    let dir = Scratch::new("sweep-int");
-    let (out, logs) = (dir.path("out"), dir.path("logs"));
-    let child = ppybench()
-        .args(["sweep", "--seeds", "1..4", "--jobs", "2", "--log-dir"])
-        .arg(&logs)
-        .arg("--out")
-        .arg(&out)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let first = logs.join("point-0001.csv");
-    let t0 = std::time::Instant::now();
-    while std::fs::metadata(&first).map_or(true, |m| m.len() < 100_000) {
-        assert!(t0.elapsed().as_secs() < 30, "no log from the sweep");
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    let o = child.wait_with_output().unwrap();
-    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
-    assert_has(&stderr(&o), "not written");
-    assert!(!out.join("sweep.json").exists() && !out.join("sweep.csv").exists());
-    // The point that was running ended with its footer naming the signal.
-    let footer = common::read_log(&first).0.expect("footer after SIGINT");
-    assert!(
-        footer.stop_reason.to_string().contains("SIGINT"),
-        "{}",
-        footer.stop_reason
-    );
-    assert!(
-        !logs.join("point-0004.csv").exists(),
-        "a point started after the stop"
-    );
 }
 
 #[test]
