@@ -27,5 +27,6 @@ mod session;
 mod session_abuse;
 mod sim_plant;
 mod sweep;
+mod sweep_resume;
 mod tui_panes;
 mod tui_pty;

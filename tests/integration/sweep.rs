@@ -1,6 +1,8 @@
 //! `ppybench sweep` end to end: aggregates against the points' own summaries, `--list` run
-//! line by line then `--merge` against the direct sweep, refused arguments, `--fail-if` with
-//! fractions and percentages (also the main command's), `report sweep.json`.
+//! line by line then `--merge` against the direct sweep, `--merge` refusing point files and
+//! points.json files that do not agree, refused arguments (a grid over the limit at once),
+//! `--fail-if` with fractions and percentages (also the main command's), `report sweep.json`.
+//! Signals and `--resume`: `sweep_resume`.
 
 use crate::common;
 
@@ -272,6 +274,48 @@ fn bad_grids_are_refused_naming_the_argument() {
 }
 
 #[test]
+fn a_file_where_a_directory_goes_is_refused_in_those_words() {
+    // Finding 11: `sweep --out FILE` said `creating FILE: File exists`.
+    let dir = Scratch::new("sweep-out-file");
+    let file = dir.path("results");
+    std::fs::write(&file, "a lab user's file\n").unwrap();
+    let name = file.display().to_string();
+    let out = dir.path("out").display().to_string();
+    for (args, option) in [
+        (&["sweep", "--duration", "1s", "--out", &name][..], "--out"),
+        (
+            &["sweep", "--duration", "1s", "--list", "--out", &name],
+            "--out",
+        ),
+        (
+            &[
+                "sweep",
+                "--duration",
+                "1s",
+                "--log-dir",
+                &name,
+                "--out",
+                &out,
+            ],
+            "--log-dir",
+        ),
+        (&["sweep", "--merge", &name], "--merge"),
+        (&["sweep", "--resume", &name], "--resume"),
+    ] {
+        let o = common::output_within(ppybench().args(args), 20);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert_has(
+            &stderr(&o),
+            &format!("{option} {name} exists and is a file, not a directory"),
+        );
+        assert_eq!(
+            std::fs::read_to_string(&file).unwrap(),
+            "a lab user's file\n"
+        );
+    }
+}
+
+#[test]
 fn existing_results_are_not_overwritten_without_force() {
     let dir = Scratch::new("sweep-force");
     let out = dir.path("out");
@@ -426,4 +470,182 @@ fn a_short_non_pe_sweep_with_fast_drying_never_saturates() {
         assert_eq!(s["checkpoints"].as_array().unwrap().len(), 7, "{p}");
         assert!(s["p_bound_samples"].as_u64().unwrap() > 0, "{p}");
     }
+}
+
+/// A `--list` of `--vary actuator.r_ohm=R_OHM` (two values, one seed, 2 min points) in
+/// `dir/name`, its two lines run: the summaries `point-0001.json` and `point-0002.json`.
+fn listed_and_run(dir: &Scratch, name: &str, r_ohm: &str) -> std::path::PathBuf {
+    let listed = dir.path(name);
+    let o = ppybench()
+        .args([
+            "sweep",
+            "--profile",
+            "non-pe",
+            "--duration",
+            "2m",
+            "--seeds",
+            "1",
+        ])
+        .args([
+            "--vary",
+            &format!("actuator.r_ohm={r_ohm}"),
+            "--list",
+            "--out",
+        ])
+        .arg(&listed)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    for line in common::stdout(&o).lines() {
+        let o = std::process::Command::new("sh")
+            .args(["-c", line])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{line}: {}", stderr(&o));
+    }
+    listed
+}
+
+fn merge_in(dir: &Path) -> std::process::Output {
+    ppybench()
+        .args(["sweep", "--force", "--merge"])
+        .arg(dir)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn merge_refuses_point_files_that_are_not_their_points_naming_both_files() {
+    let dir = Scratch::new("sweep-merge-swap");
+    let listed = listed_and_run(&dir, "listed", "10,20");
+    let o = merge_in(&listed);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (one, two) = (
+        listed.join("point-0001.json"),
+        listed.join("point-0002.json"),
+    );
+
+    // Swapped: the seed and the controller agree, the actuator does not.
+    let tmp = listed.join("swap");
+    std::fs::rename(&one, &tmp).unwrap();
+    std::fs::rename(&two, &one).unwrap();
+    std::fs::rename(&tmp, &two).unwrap();
+    let o = merge_in(&listed);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert_has(&err, &one.display().to_string());
+    assert_has(&err, &listed.join("points.json").display().to_string());
+    assert_has(&err, "actuator.r_ohm=10");
+
+    // Points of another sweep with the same seeds and controller, over 20 and 30 Ω: its
+    // 20 Ω point is this sweep's point-0002 (the same settings), its 30 Ω point is nobody's.
+    std::fs::rename(&two, &one).unwrap();
+    let other = listed_and_run(&dir, "other", "20,30");
+    std::fs::copy(other.join("point-0001.json"), &two).unwrap();
+    let o = merge_in(&listed);
+    assert!(o.status.success(), "the same settings: {}", stderr(&o));
+    std::fs::copy(other.join("point-0002.json"), &two).unwrap();
+    let o = merge_in(&listed);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert_has(&stderr(&o), &two.display().to_string());
+    assert_has(&stderr(&o), "points.json");
+}
+
+#[test]
+fn merge_refuses_a_points_json_that_is_not_its_grid() {
+    let dir = Scratch::new("sweep-merge-index");
+    let listed = listed_and_run(&dir, "listed", "10,20");
+    let index = listed.join("points.json");
+    let good = json(&index);
+    type Edit = fn(&mut Value);
+    let cases: [(&str, Edit, &str); 9] = [
+        (
+            "a duplicate index",
+            |f| f["points"][1]["index"] = 1.into(),
+            "index 1 is given twice",
+        ),
+        (
+            "index 0",
+            |f| f["points"][0]["index"] = 0.into(),
+            "index 0, not one of 1..=2",
+        ),
+        (
+            "index 2^64 - 1",
+            |f| f["points"][1]["index"] = u64::MAX.into(),
+            "not one of 1..=2",
+        ),
+        (
+            "a negative duration",
+            |f| f["grid"]["duration_s"] = (-5.0).into(),
+            "duration_s -5 is not a run length",
+        ),
+        (
+            "a point's negative duration",
+            |f| f["points"][0]["duration_s"] = (-5.0).into(),
+            "point-0001: duration_s -5",
+        ),
+        (
+            "a point's seed that is not the grid's",
+            |f| f["points"][1]["seed"] = 7.into(),
+            "seed 7",
+        ),
+        (
+            "seeds that are not the grid's",
+            |f| f["grid"]["seeds"] = serde_json::json!([5]),
+            "seed",
+        ),
+        (
+            "no points while point files exist",
+            |f| f["points"] = serde_json::json!([]),
+            "lists no points, but its grid has 2 (and 2 point files are beside it)",
+        ),
+        (
+            "a --vary value that is not the grid's",
+            |f| f["points"][1]["vary"]["actuator.r_ohm"] = "30.0".into(),
+            "actuator.r_ohm",
+        ),
+    ];
+    for (what, edit, says) in cases {
+        let mut f = good.clone();
+        edit(&mut f);
+        std::fs::write(&index, serde_json::to_string_pretty(&f).unwrap()).unwrap();
+        let o = merge_in(&listed);
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", stderr(&o));
+        assert_has(&stderr(&o), &index.display().to_string());
+        assert_has(&stderr(&o), says);
+    }
+    std::fs::write(&index, serde_json::to_string_pretty(&good).unwrap()).unwrap();
+    let o = merge_in(&listed);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let merged = std::fs::read_to_string(listed.join("sweep.csv")).unwrap();
+    // The same entries in another order are the same grid, merged in grid order.
+    let mut reversed = good.clone();
+    reversed["points"].as_array_mut().unwrap().reverse();
+    std::fs::write(&index, serde_json::to_string_pretty(&reversed).unwrap()).unwrap();
+    let o = merge_in(&listed);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read_to_string(listed.join("sweep.csv")).unwrap(),
+        merged
+    );
+}
+
+#[test]
+fn a_grid_over_the_limit_is_refused_before_its_values_are_checked() {
+    // 100 000 seeds × 100 000 values: refused by its size, not after checking each value
+    // (about 4 ms each).
+    let dir = Scratch::new("sweep-limit");
+    let t0 = std::time::Instant::now();
+    let o = common::output_within(
+        ppybench()
+            .args(["sweep", "--seeds", "1..100000"])
+            .args(["--vary", "actuator.r_ohm=10..20:100000", "--list", "--out"])
+            .arg(dir.path("out")),
+        20,
+    );
+    let took = t0.elapsed();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert_has(&stderr(&o), "more than 100000 points");
+    assert!(took.as_secs_f64() < 1.0, "refused after {took:?}");
+    assert!(!dir.path("out").join("points.json").exists());
 }
