@@ -10,8 +10,8 @@
 //! A sweep records its grid in `DIR/points.json` before any point runs (the file `--list`
 //! writes), and each point's summary in `DIR/point-NNNN.json` as soon as the point ends (the
 //! file a `--list` line writes), each by temporary and rename: at any moment the directory
-//! holds every finished point whole. SIGHUP does not stop a sweep (`outcome::on_hangup`
-//! detaches it from the terminal); SIGINT, SIGTERM and SIGQUIT stop the running points at
+//! holds every finished point whole. SIGHUP does not stop a sweep (the process rules
+//! of `outcome` detach it from the terminal); SIGINT, SIGTERM and SIGQUIT stop the running points at
 //! their next sample (their logs get their footers), and the points done are written as an
 //! incomplete `sweep.json` and `sweep.csv`. A point stopped by the signal is not a result: it
 //! gets no summary file, and `--resume DIR` runs it, with every other point that has none,
@@ -214,7 +214,7 @@ pub fn run(args: SweepArgs) -> Result<ExitCode> {
     if !args.list {
         // From here on the sweep runs: before its grid is resolved (minutes for a large one),
         // so that neither a signal nor a hang-up meanwhile ends it without its outputs.
-        install_handlers()?;
+        install_handlers();
     }
     if let Some(dir) = &args.resume {
         check_dir("--resume", dir)?;
@@ -697,20 +697,18 @@ fn run_point(profile: &Profile, log: &LogChoice) -> Result<Summary> {
     setup::run(profile, runner, stop_flag(), &mut NoObserver)
 }
 
-/// The flag SIGINT, SIGTERM and SIGQUIT raise (`execute` routes them to it), which every
-/// point's run polls at each sample. One for the process, named in one place, so that it can
-/// become a process-wide flag shared with the other commands.
+/// The process's stop flag (SIGINT, SIGTERM and SIGQUIT raise it; see `outcome`), which every
+/// point's run polls at each sample.
 fn stop_flag() -> &'static StopFlag {
     static FLAG: OnceLock<StopFlag> = OnceLock::new();
-    FLAG.get_or_init(StopFlag::default)
+    FLAG.get_or_init(crate::outcome::stop_flag)
 }
 
-/// SIGINT, SIGTERM and SIGQUIT to [`stop_flag`]; a hang-up is not a reason to stop: the
-/// sweep goes on, its terminal streams go quiet.
-fn install_handlers() -> Result<()> {
-    crate::outcome::install_signal_handlers(stop_flag())?;
-    crate::outcome::on_hangup(true)?;
-    Ok(())
+/// Say that the sweep polls the stop flag, before the grid is resolved: from then on a signal
+/// ends it through its own path (the points done written, exit 128 + n). A hang-up is not a
+/// reason to stop (the process rules): the sweep goes on, its terminal streams go quiet.
+fn install_handlers() {
+    let _ = stop_flag();
 }
 
 /// Whether, and why, the sweep was told to stop: what every check of the sweep reads.

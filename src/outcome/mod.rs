@@ -354,35 +354,6 @@ pub fn detach_std_ttys() {
     }
 }
 
-/// Route SIGINT, SIGTERM and SIGQUIT to `stop` as well as to the process's flag, and say that
-/// the caller polls it. A shim for commands not yet moved to [`stop_flag`], which is what to
-/// use (it is the same flag for the whole process); it goes once they are.
-pub fn install_signal_handlers(stop: &StopFlag) -> Result<()> {
-    use signal_hook::consts::{SIGINT, SIGQUIT, SIGTERM};
-    install_process_rules()?;
-    let _ = stop_flag();
-    for (sig, why, name) in [
-        (SIGINT, StopRequest::Interrupt, "SIGINT"),
-        (SIGTERM, StopRequest::Terminate, "SIGTERM"),
-        (SIGQUIT, StopRequest::Quit, "SIGQUIT"),
-    ] {
-        signal_hook::flag::register_usize(sig, stop.raw(), why as usize)
-            .with_context(|| format!("installing the {name} handler"))?;
-    }
-    Ok(())
-}
-
-/// The process's [`Hangup`]; with `detach_now` false the caller is a screen that owns the
-/// terminal ([`tui_owns_terminal`]). A shim for commands not yet moved to [`hangup`], which
-/// is what to use; it goes once they are.
-pub fn on_hangup(detach_now: bool) -> Result<Hangup> {
-    install_process_rules()?;
-    if !detach_now {
-        tui_owns_terminal();
-    }
-    Ok(hangup())
-}
-
 /// Raise `flag` on SIGINT, SIGTERM or SIGQUIT, for a service that polls a flag of its own
 /// (`emulate`), and say that the process polls: it ends through its own path, with the code
 /// of [`stop_flag`]'s request. SIGHUP does not stop it (see the module's doc).
