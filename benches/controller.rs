@@ -1,6 +1,7 @@
 //! ns per `Controller::update` at 1 kHz, measured on inputs recorded from each controller's own
 //! closed loop with the typical plant (24), replayed so that only the controller is timed.
 //! Run: `cargo bench --bench controller`.
+#![allow(clippy::disallowed_macros)] // a test or bench prints to its own terminal
 
 use std::hint::black_box;
 use std::time::Instant;

@@ -14,6 +14,7 @@
 //! `cargo bench --bench log` (release); `cargo bench --bench log -- ROWS REPEATS` for another
 //! count, and the best and median of several runs (the machine may be shared).
 //! Peak memory: run the built binary under `/usr/bin/time -v`.
+#![allow(clippy::disallowed_macros)] // a test or bench prints to its own terminal
 
 use std::hint::black_box;
 use std::path::Path;

@@ -11,6 +11,7 @@
 //!
 //!   cargo bench --bench serial_gate                        # 100 000 samples
 //!   PPY_BENCH_SAMPLES=20000 cargo bench --bench serial_gate
+#![allow(clippy::disallowed_macros)] // a test or bench prints to its own terminal
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};

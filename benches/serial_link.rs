@@ -5,6 +5,7 @@
 //!
 //!   cargo bench --bench serial_link              # 20 s
 //!   PPY_BENCH_SECS=600 cargo bench --bench serial_link
+#![allow(clippy::disallowed_macros)] // a test or bench prints to its own terminal
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -2,6 +2,7 @@
 //! as `ppybench openloop --input sine:0.5@0.5 --duration 4h` runs it (no CSV). Budget: 1.5 s.
 //!
 //! `cargo bench --bench sim`
+#![allow(clippy::disallowed_macros)] // a test or bench prints to its own terminal
 
 use std::collections::BTreeMap;
 use std::hint::black_box;

@@ -2,6 +2,7 @@
 //! pseudo-terminal, property tests. One binary, so the suite links once (24 binaries each
 //! linking parquet, plotters and ratatui took most of the test build); a test file is a module
 //! here. `cargo test --release --test integration NAME` runs the tests whose path holds NAME.
+#![allow(clippy::disallowed_macros)] // a test or bench prints to its own terminal
 
 mod common;
 
