@@ -223,6 +223,49 @@ fn newton_near(
     None
 }
 
+/// Newton's method on (ln D, ln R) together from the last answer `start`, with the gradient
+/// and Hessian by differences (six evaluations a step): the online observer's case with
+/// `fit_r`, where the nested search (a search in D for each trial R) takes 25–40 evaluations
+/// for the one or two steps this takes. None when it does not converge within a few steps,
+/// meets a Hessian that is not positive definite or leaves the box `lo`…`hi` or a
+/// neighbourhood of `start`: the caller then does the nested search.
+fn newton_near_2d(
+    start: (f64, f64),
+    lo: (f64, f64),
+    hi: (f64, f64),
+    g: &mut dyn FnMut(f64, f64) -> f64,
+) -> Option<(f64, f64, f64)> {
+    let h = 1e-4;
+    let (mut x, mut y) = start;
+    for _ in 0..8 {
+        let f0 = g(x, y);
+        let (fxp, fxm) = (g(x + h, y), g(x - h, y));
+        let (fyp, fym) = (g(x, y + h), g(x, y - h));
+        let fxy = g(x + h, y + h);
+        let (gx, gy) = ((fxp - fxm) / (2.0 * h), (fyp - fym) / (2.0 * h));
+        let hxx = (fxp - 2.0 * f0 + fxm) / (h * h);
+        let hyy = (fyp - 2.0 * f0 + fym) / (h * h);
+        let hxy = (fxy - fxp - fyp + f0) / (h * h);
+        let det = hxx * hyy - hxy * hxy;
+        if !(hxx > 0.0 && det > 0.0 && det.is_finite()) {
+            return None;
+        }
+        let raw = (-(hyy * gx - hxy * gy) / det, -(hxx * gy - hxy * gx) / det);
+        // At most 0.1 in ln x along the step's larger coordinate, as in one dimension.
+        let scale = (0.1 / raw.0.abs().max(raw.1.abs())).min(1.0);
+        let step = (raw.0 * scale, raw.1 * scale);
+        (x, y) = (x + step.0, y + step.1);
+        let inside = x > lo.0 && x < hi.0 && y > lo.1 && y < hi.1;
+        if !(inside && (x - start.0).abs() < 0.5 && (y - start.1).abs() < 0.5) {
+            return None;
+        }
+        if scale == 1.0 && step.0.abs().max(step.1.abs()) < NEWTON_DONE {
+            return Some((x, y, g(x, y)));
+        }
+    }
+    None
+}
+
 /// θ's response at `omegas`, mm/V (None when θ is not finite or its response vanishes).
 fn reduced_response(theta: &[f64; 4], omegas: &[f64]) -> Option<Vec<C64>> {
     let m = SecondOrder::from_theta(*theta);
@@ -253,7 +296,20 @@ pub fn invert(
     };
     let tol = 1e-9;
     let near_d = start.map(|s| s.0);
-    let (d, r, misfit) = if fit_r {
+    let joint = || {
+        let (d, r) = start.filter(|&(d, r)| d > 0.0 && r > 0.0)?;
+        let (lo, hi) = (
+            (D_SEARCH.0.ln(), R_SEARCH.0.ln()),
+            (D_SEARCH.1.ln(), R_SEARCH.1.ln()),
+        );
+        let (ld, lr, v) = newton_near_2d((d.ln(), r.ln()), lo, hi, &mut |ld, lr| {
+            trial(method, &g24, &theta, base, ld.exp(), lr.exp()).1
+        })?;
+        Some((ld.exp(), lr.exp(), v))
+    };
+    let (d, r, misfit) = if let Some(found) = if fit_r { joint() } else { None } {
+        found
+    } else if fit_r {
         let mut best_d = near_d;
         let (r, _) = search_log(R_SEARCH.0, R_SEARCH.1, start.map(|s| s.1), tol, &mut |r| {
             let (d, v) = search_log(D_SEARCH.0, D_SEARCH.1, best_d, tol, &mut |d| {
@@ -470,10 +526,17 @@ mod tests {
             ..base
         };
         let theta = band_theta(&truth, &band).unwrap();
-        let got = invert(theta, &base, &Method::Band(band), true, None).unwrap();
+        let method = Method::Band(band);
+        let got = invert(theta, &base, &method, true, None).unwrap();
         assert!((got.d / truth.d - 1.0).abs() < 1e-3, "{got:?}");
         assert!((got.cm / truth.cm - 1.0).abs() < 1e-3, "{got:?}");
         assert!((got.r / truth.r - 1.0).abs() < 1e-3, "{got:?}");
+        // From near the last answer (the online case: Newton in D and R together), the same.
+        let start = Some((truth.d * 1.05, truth.r * 0.97));
+        let warm = invert(theta, &base, &method, true, start).unwrap();
+        for (a, b) in [(warm.d, got.d), (warm.cm, got.cm), (warm.r, got.r)] {
+            assert!((a / b - 1.0).abs() < 1e-5, "{warm:?} against {got:?}");
+        }
     }
 
     #[test]
