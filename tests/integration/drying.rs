@@ -253,3 +253,147 @@ fn on_batch_ones_small_sines_the_hysteresis_does_not_bias_the_observer() {
         assert_within_3_percent_of_the_truth(row);
     }
 }
+
+/// A batch run of `profile` with these `--set`s, its summary. Checkpoints every 5 min over
+/// windows of 5 min, so that the windows tile the run and the first whose max |V| is at the
+/// guard's limit holds the first clipped sample.
+fn batch_summary(dir: &Scratch, name: &str, profile: &str, duration: &str, sets: &[&str]) -> Value {
+    let path = dir.path(&format!("{name}.json"));
+    let mut cmd = ppybench();
+    cmd.args(["--batch", "--no-log", "--speed", "max", "--profile", profile])
+        .args(["--duration", duration])
+        .args(["--set", "experiment.checkpoint_every_s=300"])
+        .args(["--set", "experiment.metric_window_s=300"]);
+    for set in sets {
+        cmd.args(["--set", set]);
+    }
+    run_ok(cmd.arg("--summary").arg(&path));
+    json(&path)
+}
+
+/// The start, h, of the first metric window in which the guard clipped (max |V| at its limit).
+fn first_clipped_window_h(summary: &Value, v_limit: f64) -> Option<f64> {
+    summary["checkpoints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["v_max"].as_f64().unwrap() >= v_limit - 1e-9)
+        .map(|c| c["t_h"].as_f64().unwrap())
+}
+
+/// A row's relative errors of D̂ and Ĉ_m against the simulator's truth.
+fn errors(row: &Value) -> (f64, f64) {
+    let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k}: {row}"));
+    (
+        f("d_ratio") / f("true_d_ratio") - 1.0,
+        f("cm_ratio") / f("true_cm_ratio") - 1.0,
+    )
+}
+
+/// Issue 30, item 1: once the loop saturates, θ̂ is fitted to a clipped input and the
+/// observer's figures drifted off the truth (C_m drying: Ĉ_m 0.026 against 0.051 at 5.5 h) while
+/// it said `tracking`. From the first clipped window on, a row that says `tracking` is within
+/// 10 % of the truth; the others hold the last good figures, say why, and the forecast says
+/// that the loop saturates instead of refitting.
+#[test]
+fn past_the_saturation_no_row_says_tracking_with_a_wrong_estimate() {
+    let dir = Scratch::new("drying-saturation");
+    for (name, set) in [
+        ("cm", "sim.drying.cm_ratio=0.7"),
+        ("fast", "sim.drying.d_ratio=0.1"),
+    ] {
+        let summary = batch_summary(&dir, name, "batch-two", "6h", &[set]);
+        let clip_h = first_clipped_window_h(&summary, 1.6)
+            .unwrap_or_else(|| panic!("{set}: the loop never saturated"));
+        let mut held_after_clip = 0;
+        for row in rows(&summary) {
+            let t_h = row["t_h"].as_f64().unwrap();
+            let status = row["status"].as_str().unwrap();
+            if t_h < clip_h {
+                if t_h >= 10.0 / 60.0 {
+                    assert_eq!(status, "tracking", "{set}: {row}");
+                    assert_within_3_percent_of_the_truth(row);
+                }
+                continue;
+            }
+            if status == "tracking" {
+                let (d, cm) = errors(row);
+                assert!(
+                    d.abs() < 0.1 && cm.abs() < 0.1,
+                    "{set}: tracking at {t_h:.3} h with D off by {:.1} %, C_m by {:.1} %: {row}",
+                    100.0 * d,
+                    100.0 * cm
+                );
+            } else {
+                assert!(status.starts_with("held: the loop saturates"), "{set}: {row}");
+                let forecast = row["forecast"].as_str().unwrap();
+                assert!(forecast.contains("saturates"), "{set}: {row}");
+                held_after_clip += 1;
+            }
+        }
+        assert!(held_after_clip > 0, "{set}: no row held after the clip at {clip_h} h");
+        // The loop stays saturated to the end: the last row holds the figures from before.
+        let end = &summary["observer"]["at_end"];
+        assert!(
+            end["status"].as_str().unwrap().starts_with("held"),
+            "{set}: {end}"
+        );
+        let since = end["held_since_h"].as_f64().unwrap_or_else(|| panic!("{end}"));
+        assert!(
+            since >= clip_h && since < clip_h + 300.0 / 3600.0,
+            "{set}: held since {since} h, the first clipped window starts at {clip_h} h"
+        );
+    }
+}
+
+/// Issue 30, item 2: R rising 50 % over 4 h was read as D and C_m (D̂ 31 % off at 4 h) while
+/// the observer said `tracking`. Where the reference has two sines R is fitted by default:
+/// D̂ and Ĉ_m stay within 3 % of the truth, R̂ within 3 % of the simulator's law.
+#[test]
+fn a_drifting_r_is_fitted_by_default() {
+    let dir = Scratch::new("drying-r");
+    for profile in ["batch-two", "batch-one"] {
+        let summary = batch_summary(&dir, profile, profile, "4h", &["sim.drying.r_ratio=1.5"]);
+        let mut checked = 0;
+        for row in rows(&summary)
+            .iter()
+            .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
+        {
+            assert_eq!(row["status"], "tracking", "{profile}: {row}");
+            assert_within_3_percent_of_the_truth(row);
+            let t_h = row["t_h"].as_f64().unwrap();
+            let true_r = 15.0 * 1.5f64.powf(t_h / 4.0);
+            let r = row["r_ohm"].as_f64().unwrap();
+            assert!(
+                (r / true_r - 1.0).abs() < 0.03,
+                "{profile}: R {r:.2} Ω at {t_h:.3} h, the simulator's {true_r:.2} Ω"
+            );
+            checked += 1;
+        }
+        assert!(checked >= 40, "{profile}: {checked} rows");
+    }
+}
+
+/// Issue 30, item 1: a reference too weak for the estimator (batch two's sines at a hundredth,
+/// 0.02 mm; one sine of 0.005 mm) left θ̂ mostly the estimator's prior, and the observer read
+/// D̂ 25–44 % off (C_m 25 % off) as `tracking`. It now holds, and says why, rather than read.
+#[test]
+fn too_little_excitation_holds_the_figures_instead_of_guessing() {
+    let dir = Scratch::new("drying-weak");
+    for reference in ["sine:0.021@0.2+sine:0.022@0.05", "sine:0.005@0.5"] {
+        let set = format!("experiment.reference={reference}");
+        let summary = batch_summary(&dir, "weak", "batch-two", "1h", &[&set]);
+        let mut held = 0;
+        for row in rows(&summary) {
+            let status = row["status"].as_str().unwrap();
+            if status == "tracking" {
+                let (d, cm) = errors(row);
+                assert!(d.abs() < 0.1 && cm.abs() < 0.1, "{reference}: {row}");
+            } else if status.starts_with("held") {
+                assert!(status.contains("excitation"), "{reference}: {row}");
+                held += 1;
+            }
+        }
+        assert!(held > 0, "{reference}: no row held");
+    }
+}
