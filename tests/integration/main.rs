@@ -5,6 +5,7 @@
 
 mod common;
 
+mod architecture;
 mod batch_e2e;
 mod cli_model;
 mod cli_openloop;
@@ -13,6 +14,7 @@ mod drying;
 mod export;
 mod log_csv;
 mod log_zstd;
+mod outputs;
 mod profiles;
 mod properties;
 mod replay;
@@ -22,6 +24,7 @@ mod robustness;
 mod serial;
 mod serial_batch;
 mod session;
+mod session_abuse;
 mod sim_plant;
 mod sweep;
 mod tui_panes;
