@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use crate::experiment::drying::{DryingState, DryingStatus, Forecast};
+use crate::experiment::drying::{DryingState, DryingStatus, Forecast, HoldReason};
 use crate::experiment::log::LogReader;
 use crate::experiment::replay::{log_info, log_profile, Recompute};
 use crate::experiment::summary::Summary;
@@ -37,7 +37,8 @@ pub struct LogDigest {
     pub v_abs: Vec<(f64, f64)>,
     /// (t_h, θ̂) every [`SLOW_STEP_S`], for logs with an estimate.
     pub theta: Vec<(f64, [f64; 4])>,
-    /// The drying observer replayed from the logged θ̂, every [`SLOW_STEP_S`] while it tracks.
+    /// The drying observer replayed from the logged θ̂, every [`SLOW_STEP_S`] while it tracks
+    /// or holds figures.
     pub drying: Vec<DryingPoint>,
     /// The first logged |V| above `guard.v_warn`, h (the moment the forecast is of).
     pub first_over_warn_h: Option<f64>,
@@ -54,7 +55,10 @@ pub struct DryingPoint {
     pub t_h: f64,
     pub d_ratio: f64,
     pub cm_ratio: f64,
-    /// The forecast (None: none within the horizon).
+    /// Why the observer holds the last good figures (it cannot read θ̂ now:
+    /// `DryingStatus::Held`), None while it tracks.
+    pub held: Option<HoldReason>,
+    /// The forecast made while tracking (None: none within the horizon, or held).
     pub forecast_h: Option<ForecastMoment>,
 }
 
@@ -147,13 +151,16 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
     })
 }
 
-/// The observer's figures while it tracks (None before, or when it cannot).
+/// The observer's figures while it tracks or holds them (None before, or when it has none).
 fn drying_point(s: &DryingState) -> Option<DryingPoint> {
-    if !matches!(s.status, DryingStatus::Tracking) {
-        return None;
-    }
+    let held = match s.status {
+        DryingStatus::Held(why) if s.d_ratio.is_finite() => Some(why),
+        DryingStatus::Tracking => None,
+        _ => return None,
+    };
     let t_h = s.t_s / 3600.0;
     let forecast_h = match s.forecast {
+        _ if held.is_some() => None,
         Forecast::In {
             in_s,
             early_s,
@@ -169,6 +176,7 @@ fn drying_point(s: &DryingState) -> Option<DryingPoint> {
         t_h,
         d_ratio: s.d_ratio,
         cm_ratio: s.cm_ratio,
+        held,
         forecast_h,
     })
 }
@@ -316,16 +324,64 @@ fn poles_zero_figure(d: &LogDigest) -> Figure {
     }
 }
 
+/// The points of `d` in runs of one kind (tracking, or held for one reason), each run its own
+/// line so that none is drawn across another's stretch.
+fn drying_runs(d: &LogDigest, held: Option<HoldReason>) -> Vec<&[DryingPoint]> {
+    d.drying
+        .chunk_by(|a, b| a.held == b.held)
+        .filter(|run| run[0].held == held)
+        .collect()
+}
+
+/// One line per run of `runs`, named once (the legend shows a name one time).
+fn run_lines(
+    name: &str,
+    color: usize,
+    runs: &[&[DryingPoint]],
+    value: fn(&DryingPoint) -> f64,
+    dashed: bool,
+) -> Vec<Series> {
+    runs.iter()
+        .enumerate()
+        .map(|(i, run)| {
+            let line = Series::line(
+                if i == 0 { name } else { "" },
+                color,
+                run.iter().map(|p| (p.t_h, value(p))).collect(),
+            );
+            if dashed {
+                line.dashed()
+            } else {
+                line
+            }
+        })
+        .collect()
+}
+
 /// The drying observer over the run (`{stem}_drying`): D̂/D0 and Ĉ_m/C_m0 replayed from the
 /// logged θ̂ against the simulated trilayer's truth (its values at the checkpoints, from the
-/// run's own summary; a serial DAQ's log has none), and the forecast of the first |V| above
-/// v_warn with its band, as made over the run, against the moment the log shows it.
+/// run's own summary; a serial DAQ's log has none), the figures it held where it could not
+/// read θ̂ (a saturated loop, too little excitation: `docs/observer.md`), and the forecast of
+/// the first |V| above v_warn with its band, as made over the run, against the moment the log
+/// shows it.
 fn drying_figure(d: &LogDigest) -> Figure {
-    let ratios = |f: fn(&DryingPoint) -> f64| d.drying.iter().map(|p| (p.t_h, f(p))).collect();
-    let mut ratio_series = vec![
-        Series::line("D/D0 (observer)", 0, ratios(|p| p.d_ratio)),
-        Series::line("C_m/C_m0 (observer)", 1, ratios(|p| p.cm_ratio)),
-    ];
+    let tracking = drying_runs(d, None);
+    let mut ratio_series = run_lines("D/D0 (observer)", 0, &tracking, |p| p.d_ratio, false);
+    ratio_series.extend(run_lines(
+        "C_m/C_m0 (observer)",
+        1,
+        &tracking,
+        |p| p.cm_ratio,
+        false,
+    ));
+    // Held figures in a colour of their own, named with the reason: the last good values,
+    // not the actuator now.
+    for why in HoldReason::ALL {
+        let held = drying_runs(d, Some(why));
+        let name = format!("held: last good D/D0, C_m/C_m0 ({})", why.short());
+        ratio_series.extend(run_lines(&name, 4, &held, |p| p.d_ratio, true));
+        ratio_series.extend(run_lines("", 4, &held, |p| p.cm_ratio, true));
+    }
     if !d.truth.is_empty() {
         let true_d = d.truth.iter().map(|&(t, x, _)| (t, x)).collect();
         let true_cm = d.truth.iter().map(|&(t, _, x)| (t, x)).collect();

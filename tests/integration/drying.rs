@@ -63,24 +63,48 @@ fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
     let summary = json(&run);
     let rows = rows(&summary);
     assert_eq!(rows.len(), 10, "{rows:?}");
-    for row in rows
-        .iter()
-        .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
-    {
-        assert_eq!(row["status"], "tracking", "{row}");
-        assert_within_3_percent_of_the_truth(row);
-    }
 
-    // The first sample whose |V| exceeds 1.5 V, from the log.
+    // The first sample whose |V| exceeds 1.5 V, and the first the guard clipped, from the log.
     let mut reader = LogReader::open(&log, false).unwrap();
-    let mut crossed = None;
+    let (mut crossed, mut clipped) = (None, None);
     while let Some(rec) = reader.next_record().unwrap() {
-        if rec.v_V.abs() > 1.5 {
+        if crossed.is_none() && rec.v_V.abs() > 1.5 {
             crossed = Some(rec.t_s);
+        }
+        if rec.flags & ppybench::plant::flags::SATURATED != 0 {
+            clipped = Some(rec.t_s);
             break;
         }
     }
     let crossed = crossed.expect("the run needs more than 1.5 V before its end");
+    let clipped = clipped.expect("the loop saturates before the end");
+    // Until the loop saturates the observer tracks the truth; from then on it holds the
+    // figures from before (issue 30), and says why.
+    for row in rows
+        .iter()
+        .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
+    {
+        if row["t_h"].as_f64().unwrap() * 3600.0 < clipped {
+            assert_eq!(row["status"], "tracking", "{row}");
+        }
+        if row["status"] == "tracking" {
+            assert_within_3_percent_of_the_truth(row);
+        } else {
+            assert_eq!(
+                row["status"], "held: the loop saturates (the guard clips V)",
+                "{row}"
+            );
+            let since = row["held_since_h"].as_f64().unwrap() * 3600.0;
+            assert!(
+                since >= clipped && since < clipped + 1.5,
+                "{since} s: {row}"
+            );
+        }
+    }
+    assert!(
+        rows.last().unwrap()["status"] != "tracking",
+        "the last row tracks through the saturation"
+    );
     let at_20 = rows
         .iter()
         .find(|r| r["t_h"].as_f64().unwrap() >= 20.0 / 60.0)
@@ -133,6 +157,7 @@ fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
         "true C_m/C_m0 (simulator)",
         "forecast, made at t",
         "first |V| &gt; 1.5 V in the log",
+        "held: last good D/D0, C_m/C_m0 (saturated)",
     ] {
         assert!(svg.contains(want), "run_drying.svg has no {want:?}");
     }
@@ -260,10 +285,17 @@ fn on_batch_ones_small_sines_the_hysteresis_does_not_bias_the_observer() {
 fn batch_summary(dir: &Scratch, name: &str, profile: &str, duration: &str, sets: &[&str]) -> Value {
     let path = dir.path(&format!("{name}.json"));
     let mut cmd = ppybench();
-    cmd.args(["--batch", "--no-log", "--speed", "max", "--profile", profile])
-        .args(["--duration", duration])
-        .args(["--set", "experiment.checkpoint_every_s=300"])
-        .args(["--set", "experiment.metric_window_s=300"]);
+    cmd.args([
+        "--batch",
+        "--no-log",
+        "--speed",
+        "max",
+        "--profile",
+        profile,
+    ])
+    .args(["--duration", duration])
+    .args(["--set", "experiment.checkpoint_every_s=300"])
+    .args(["--set", "experiment.metric_window_s=300"]);
     for set in sets {
         cmd.args(["--set", set]);
     }
@@ -325,20 +357,28 @@ fn past_the_saturation_no_row_says_tracking_with_a_wrong_estimate() {
                     100.0 * cm
                 );
             } else {
-                assert!(status.starts_with("held: the loop saturates"), "{set}: {row}");
+                assert!(
+                    status.starts_with("held: the loop saturates"),
+                    "{set}: {row}"
+                );
                 let forecast = row["forecast"].as_str().unwrap();
                 assert!(forecast.contains("saturates"), "{set}: {row}");
                 held_after_clip += 1;
             }
         }
-        assert!(held_after_clip > 0, "{set}: no row held after the clip at {clip_h} h");
+        assert!(
+            held_after_clip > 0,
+            "{set}: no row held after the clip at {clip_h} h"
+        );
         // The loop stays saturated to the end: the last row holds the figures from before.
         let end = &summary["observer"]["at_end"];
         assert!(
             end["status"].as_str().unwrap().starts_with("held"),
             "{set}: {end}"
         );
-        let since = end["held_since_h"].as_f64().unwrap_or_else(|| panic!("{end}"));
+        let since = end["held_since_h"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{end}"));
         assert!(
             since >= clip_h && since < clip_h + 300.0 / 3600.0,
             "{set}: held since {since} h, the first clipped window starts at {clip_h} h"

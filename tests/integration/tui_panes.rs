@@ -1328,6 +1328,64 @@ fn the_observer_line_fits_at_80_by_24_and_turns_red_under_the_horizon() {
     }
 }
 
+/// Issue 30: while θ̂ cannot be read (here the loop saturates) the pane shows the last good
+/// figures marked `held`, and why, in red; never as the actuator's state, never a forecast
+/// fitted to the clipped stretch. The status crosses the session wire.
+#[test]
+fn a_held_observer_shows_its_last_figures_marked_held_and_why() {
+    use ppybench::experiment::drying::HoldReason;
+    use ppybench::session::wire::WireLive;
+    let app = App::new(true);
+    let mut held = drying_glance(0.0);
+    held.state.status = DryingStatus::Held(HoldReason::Saturated);
+    held.state.d_ratio = 0.3061;
+    held.state.cm_ratio = 0.7689;
+    held.state.forecast = Forecast::Saturated;
+    for (w, h) in SIZES {
+        let snap = state(&Setup {
+            drying: Some(held),
+            ..Setup::default()
+        });
+        let buf = draw(w, h, &app, &snap);
+        let screen = text_of(&buf);
+        assert!(!screen.contains("1.5 V in"), "{w}x{h}:\n{screen}");
+        let (y, line) = screen
+            .lines()
+            .enumerate()
+            .find(|(_, l)| l.contains("│ held: "))
+            .unwrap_or_else(|| panic!("no reason:\n{screen}"));
+        assert!(
+            line.contains("held: the loop saturates") || line.contains("held: saturated"),
+            "{line}"
+        );
+        let x = line.find("held: ").unwrap();
+        let x = line[..x].chars().count() as u16;
+        assert_eq!(
+            Some(buf[(x, y as u16)].fg),
+            THEME.danger.fg,
+            "{w}x{h}:\n{screen}"
+        );
+        if h >= 30 {
+            assert_shows(&screen, &["│ D/D0 0.31  C_m/C0 0.77  held"]);
+        } else {
+            assert_shows(&screen, &[" D/D0 0.31 held ┘"]);
+        }
+    }
+    let live = state(&Setup {
+        drying: Some(held),
+        ..Setup::default()
+    })
+    .shared
+    .live
+    .unwrap();
+    let json = serde_json::to_string(&WireLive::from(&live)).unwrap();
+    let back: Live = serde_json::from_str::<WireLive>(&json).unwrap().into();
+    assert_eq!(
+        back.drying.unwrap().state.status,
+        DryingStatus::Held(HoldReason::Saturated)
+    );
+}
+
 #[test]
 fn the_observer_crosses_the_session_wire_whole() {
     use ppybench::session::wire::WireLive;

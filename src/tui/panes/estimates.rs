@@ -3,7 +3,8 @@
 //! the estimator's bound on P acting, is what tells a user the estimate cannot be trusted. A
 //! controller without an estimator takes one line. Below, the drying observer read from θ̂
 //! (`docs/observer.md`): D/D0, C_m/C0 and D's trend, and when the reference will need more
-//! than v_warn, red when that is nearer than `observer.warn_horizon_s`.
+//! than v_warn, red when that is nearer than `observer.warn_horizon_s`; while θ̂ cannot be
+//! read (a saturated loop, too little excitation) the last good figures marked `held` and why.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
@@ -153,8 +154,9 @@ impl Widget for EstimatesPane<'_> {
 
 /// The drying observer in two lines: `D/D0 0.44  C_m/C0 0.98  D −39 %/h`, then
 /// `1.5 V in 2 h 12 min ± 10 min` (red when its early edge is under the warning horizon), or
-/// its status while it has no figures. `compact`: the forecast's line only (D/D0 on the
-/// border: [`compact_ratio`]).
+/// its status while it has no figures; while it holds them, `D/D0 0.31  C_m/C0 0.77  held`
+/// and the reason (`held: the loop saturates (the guard clips V)`) in red. `compact`: the
+/// forecast's line (or the reason) only (D/D0 on the border: [`compact_ratio`]).
 fn observer_lines(
     glance: Option<DryingGlance>,
     v_warn: f64,
@@ -167,6 +169,32 @@ fn observer_lines(
         return;
     };
     let st = &g.state;
+    if let DryingStatus::Held(why) = st.status {
+        // The last good figures, marked: never shown as the actuator's state now.
+        let reason = Line::styled(
+            first_fitting(
+                width,
+                vec![
+                    format!(" {}", why.text()),
+                    format!(" held: {}", why.short()),
+                ],
+            ),
+            THEME.danger,
+        );
+        if !compact {
+            let ratios = if st.d_ratio.is_finite() {
+                format!(" D/D0 {:.2}  C_m/C0 {:.2}", st.d_ratio, st.cm_ratio)
+            } else {
+                " D/D0 —  C_m/C0 —".to_string()
+            };
+            lines.push(Line::from(vec![
+                Span::raw(ratios),
+                Span::styled("  held", THEME.danger),
+            ]));
+        }
+        lines.push(reason);
+        return;
+    }
     if !matches!(st.status, DryingStatus::Tracking) {
         let why = st.status.text();
         let short = why.split(':').next().unwrap_or(why);
@@ -205,10 +233,16 @@ fn observer_lines(
     lines.push(Line::styled(forecast, style));
 }
 
-/// A short screen's D/D0, on the estimates pane's lower border, while the observer tracks.
+/// A short screen's D/D0, on the estimates pane's lower border, while the observer tracks
+/// (marked `held` while it holds the last good one).
 fn compact_ratio(g: DryingGlance) -> Option<String> {
-    matches!(g.state.status, DryingStatus::Tracking)
-        .then(|| format!(" D/D0 {:.2} ", g.state.d_ratio))
+    match g.state.status {
+        DryingStatus::Tracking => Some(format!(" D/D0 {:.2} ", g.state.d_ratio)),
+        DryingStatus::Held(_) if g.state.d_ratio.is_finite() => {
+            Some(format!(" D/D0 {:.2} held ", g.state.d_ratio))
+        }
+        _ => None,
+    }
 }
 
 /// A labelled bar per parameter, on a log scale between m and M, red and `PINNED` at either.

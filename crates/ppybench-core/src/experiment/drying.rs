@@ -110,7 +110,61 @@ pub enum DryingStatus {
     Settling,
     /// D̂ and Ĉ_m are known; the trend and forecast once the window holds enough points.
     Tracking,
+    /// θ̂ cannot be read as the actuator now (the reason): the last good D̂ and Ĉ_m are held
+    /// (NaN when there were none), and neither the trend nor the forecast takes anything in.
+    Held(HoldReason),
 }
+
+/// Why θ̂ cannot be inverted at the moment (see `docs/observer.md`, "When it cannot see").
+/// Each holds the figures while its cause lasts and for [`HOLD_MEMORIES`] memories of the
+/// estimator (1/β each) after, until the estimate has forgotten the stretch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoldReason {
+    /// The guard clipped the command (or the plant clamped it): the loop is saturated, the
+    /// actuator no longer follows the reference model, and θ̂ is fitted to a clipped input.
+    Saturated,
+    /// The estimator's bound on P acted in a direction the inversion reads: the prior, not
+    /// the data, holds θ̂ there.
+    Bound,
+    /// The directions of θ̂ the reference excites are held mostly by the estimator's prior
+    /// (their share of tr P is over half the prior's level): too little excitation.
+    Excitation,
+}
+
+impl HoldReason {
+    /// Every reason, in the order of their status codes.
+    pub const ALL: [HoldReason; 3] = [
+        HoldReason::Saturated,
+        HoldReason::Bound,
+        HoldReason::Excitation,
+    ];
+
+    /// The reason in the status (`held: …`).
+    pub fn text(self) -> &'static str {
+        match self {
+            HoldReason::Saturated => "held: the loop saturates (the guard clips V)",
+            HoldReason::Bound => "held: the estimator's bound on P acts (too little excitation)",
+            HoldReason::Excitation => "held: too little excitation at the reference's frequencies",
+        }
+    }
+
+    /// A few words for a narrow screen.
+    pub fn short(self) -> &'static str {
+        match self {
+            HoldReason::Saturated => "saturated",
+            HoldReason::Bound => "P bound",
+            HoldReason::Excitation => "weak excitation",
+        }
+    }
+
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// The first status code of [`DryingStatus::Held`] on the session wire (16 + the reason's
+/// index; a screen from before reads an unknown code as `unavailable`).
+const HELD_CODE: u8 = 16;
 
 /// The reasons an observer gives for having no figures (numbered by [`DryingStatus::code`]).
 const UNAVAILABLE: [&str; 4] = [
@@ -122,11 +176,12 @@ const UNAVAILABLE: [&str; 4] = [
 
 impl DryingStatus {
     /// A small number for the session wire: 0 settling, 1 tracking, 2 + i the i-th reason
-    /// of unavailability.
+    /// of unavailability, 16 + i the i-th reason for holding.
     pub fn code(&self) -> u8 {
         match self {
             DryingStatus::Settling => 0,
             DryingStatus::Tracking => 1,
+            DryingStatus::Held(why) => HELD_CODE + why.index() as u8,
             DryingStatus::Unavailable(why) => UNAVAILABLE
                 .iter()
                 .position(|u| u == why)
@@ -139,6 +194,9 @@ impl DryingStatus {
         match code {
             0 => DryingStatus::Settling,
             1 => DryingStatus::Tracking,
+            c if c >= HELD_CODE && usize::from(c - HELD_CODE) < HoldReason::ALL.len() => {
+                DryingStatus::Held(HoldReason::ALL[usize::from(c - HELD_CODE)])
+            }
             c => DryingStatus::Unavailable(
                 UNAVAILABLE
                     .get(usize::from(c).wrapping_sub(2))
@@ -153,7 +211,13 @@ impl DryingStatus {
             DryingStatus::Unavailable(why) => why,
             DryingStatus::Settling => "settling",
             DryingStatus::Tracking => "tracking",
+            DryingStatus::Held(why) => why.text(),
         }
+    }
+
+    /// True while the figures are held (see [`HoldReason`]).
+    pub fn is_held(&self) -> bool {
+        matches!(self, DryingStatus::Held(_))
     }
 }
 
@@ -187,6 +251,28 @@ pub enum Forecast {
         early_s: f64,
         late_s: f64,
     },
+    /// The loop saturates: the reference already needs more than the guard lets through,
+    /// and no forecast is fitted to the clipped stretch.
+    Saturated,
+}
+
+impl Forecast {
+    /// The same forecast `dt` s after it was made: the moments it names stay where they were
+    /// (a forecast of 2 h made a minute ago says 1 h 59 min now).
+    fn aged(self, dt: f64) -> Forecast {
+        match self {
+            Forecast::In {
+                in_s,
+                early_s,
+                late_s,
+            } => Forecast::In {
+                in_s: (in_s - dt).max(0.0),
+                early_s: (early_s - dt).max(0.0),
+                late_s: (late_s - dt).max(0.0),
+            },
+            other => other,
+        }
+    }
 }
 
 /// What the observer says at one moment. NaN where a figure is not known.
@@ -203,9 +289,12 @@ pub struct DryingState {
     pub cm_ratio: f64,
     /// The residual of the last inversion (relative; NaN before the first).
     pub residual: f64,
-    /// Inversions used and ignored (residual, pinned θ̂, no answer).
+    /// Inversions used and ignored (residual, pinned θ̂, no answer), and updates held.
     pub accepted: u64,
     pub rejected: u64,
+    pub held: u64,
+    /// Plant time the present hold began, s (NaN when not held).
+    pub held_since_s: f64,
     /// Rates of change from the trend, per hour (d ln D/dt·3600: −0.4 = falling 40 %/h).
     pub d_rate_per_h: f64,
     pub cm_rate_per_h: f64,
@@ -233,6 +322,8 @@ impl DryingState {
             residual: f64::NAN,
             accepted: 0,
             rejected: 0,
+            held: 0,
+            held_since_s: f64::NAN,
             d_rate_per_h: f64::NAN,
             cm_rate_per_h: f64::NAN,
             d_law: None,
@@ -250,6 +341,7 @@ impl DryingState {
     pub fn forecast_text(&self, v_warn: f64) -> String {
         match self.forecast {
             Forecast::Unknown => format!("{v_warn} V: forecast not yet"),
+            Forecast::Saturated => format!("{v_warn} V passed: the loop saturates"),
             Forecast::Beyond(s) => format!("{v_warn} V not within {}", hours_minutes(s)),
             Forecast::In { in_s, .. } if in_s <= 0.0 => format!("{v_warn} V needed now"),
             Forecast::In {
@@ -289,7 +381,7 @@ impl DryingState {
     /// (`1.5 V in 2 h 14 min ± 12 min`, then `1.5 V in 2 h 14 min`); the status while there
     /// are no figures.
     pub fn forecast_line(&self, v_warn: f64, width: usize) -> String {
-        if !matches!(self.status, DryingStatus::Tracking) {
+        if !matches!(self.status, DryingStatus::Tracking | DryingStatus::Held(_)) {
             return self.status.text().to_string();
         }
         let full = self.forecast_text(v_warn);
@@ -309,10 +401,12 @@ impl DryingState {
         self.early_s().is_some_and(|e| e < horizon_s)
     }
 
-    /// Seconds until the forecast crossing's early edge, if one is forecast.
+    /// Seconds until the forecast crossing's early edge, if one is forecast (0 once the
+    /// loop saturates: the level is passed).
     pub fn early_s(&self) -> Option<f64> {
         match self.forecast {
             Forecast::In { early_s, .. } => Some(early_s),
+            Forecast::Saturated => Some(0.0),
             _ => None,
         }
     }
@@ -500,12 +594,53 @@ const FORECAST_EVERY_S: f64 = 60.0;
 const TREND_MIN_POINTS: usize = 10;
 const TREND_MIN_SPAN_S: f64 = 300.0;
 
+/// A hold lasts this many memories of the estimator (1/β each) after its cause was last seen.
+/// θ̂ minimises an error whose samples weigh e^{−β·age}, so a stretch that ended Δ s ago holds at
+/// most e^{−βΔ} of the weight: after 5/β (100 s at β = 0.05 1/s) 0.7 %, under the observer's 2 %
+/// systematic error even where the stretch's own θ̂ was off by its whole value. The estimator's
+/// filter H_f (poles at −2 rad/s by default) and the loop's recovery settle well within that.
+pub const HOLD_MEMORIES: f64 = 5.0;
+
+/// The excited directions' share of tr P, over the prior's level per direction, above which
+/// θ̂ there is more the prior's than the data's (the estimator's own bound acts at the same
+/// half, `control::estimator`). Batch one and two run at 0.05–0.09; batch two's sines at a
+/// hundredth at 1.3, one sine of 0.005 mm at 0.95 (`docs/observer.md`).
+const PRIOR_SHARE_HELD: f64 = 0.5;
+
+/// What the tally has counted of the run so far that the observer needs (per sample it is
+/// counted anyway; the observer compares the counts once an update).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counted {
+    /// Samples whose command was clipped or clamped (flag `SATURATED`).
+    pub saturated: u64,
+    /// Samples on which the estimator's bound on P acted (flag `P_BOUND`).
+    pub p_bound: u64,
+}
+
 /// The observer of one run (see the module's doc).
 #[derive(Debug, Clone)]
 pub struct DryingObserver {
     cfg: ObserverConfig,
     base: Actuator,
     method: Method,
+    /// R is fitted (`observer.fit_r` on this reference).
+    fit_r: bool,
+    /// The counts at the last update, and the plant time each [`HoldReason`]'s cause was last
+    /// seen (−∞: never).
+    counted: Counted,
+    last_seen: [f64; 3],
+    /// How long a hold outlasts its cause, s ([`HOLD_MEMORIES`]/β).
+    hold_after_s: f64,
+    /// The inversion reads every direction of θ̂ (two sines or more, or the coefficient
+    /// match): the estimator's bound acting anywhere is in a direction it needs.
+    reads_every_direction: bool,
+    /// Directions of θ̂ the reference cannot excite (4 less two a sine, one for a step), and
+    /// the level of P per direction at which the prior holds it all (p_max; trace_max/4).
+    unexcited: f64,
+    p_level: f64,
+    /// The last forecast as made, and when (the state shows it aged to the present).
+    made: Forecast,
+    made_t: f64,
     /// The reference's (ω, amplitude) and |G_m(jω)| at each.
     spectrum: Vec<(f64, f64, f64)>,
     v_warn: f64,
@@ -547,6 +682,9 @@ pub struct ObserverSetup<'a> {
     pub hysteresis: Option<(f64, f64)>,
     /// The sample period, s (the step of the hysteresis' describing function).
     pub h: f64,
+    /// The level of P per direction at which the estimator's prior holds all of θ̂ there:
+    /// p_max with stabilized forgetting, trace_max/4 with the trace cap.
+    pub p_level: f64,
 }
 
 impl DryingObserver {
@@ -575,6 +713,10 @@ impl DryingObserver {
                     .then_some((hy.weight, hy.play_mm))
             },
             h: 1.0 / profile.plant.sample_rate_hz,
+            p_level: match e.bound {
+                crate::control::estimator::PBound::Stabilized => e.p_max,
+                crate::control::estimator::PBound::Trace => e.trace_max / 4.0,
+            },
         })
     }
 
@@ -628,15 +770,29 @@ impl DryingObserver {
             InversionMethod::Coefficients => Method::Coefficients,
         };
         let trend_every = (cfg.trend_window_s / TREND_POINTS as f64).max(10.0 * cfg.update_every_s);
+        let steps = spectrum.iter().any(|(w, _, _)| *w == 0.0);
+        let excited = 2 * sines + usize::from(steps);
+        let hold_after_s = HOLD_MEMORIES / s.beta;
         DryingObserver {
             base: s.actuator,
+            fit_r: cfg.fit_r,
+            counted: Counted::default(),
+            last_seen: [f64::NEG_INFINITY; 3],
+            hold_after_s,
+            reads_every_direction: excited >= 4 || cfg.method == InversionMethod::Coefficients,
+            unexcited: 4usize.saturating_sub(excited) as f64,
+            p_level: s.p_level,
+            made: Forecast::Unknown,
+            made_t: 0.0,
             method,
             spectrum,
             v_warn: s.v_warn,
             theta_bounds: s.theta_bounds,
             lag_s: cfg.smoothing_s + 1.0 / s.beta,
             rates: [0.0; 2],
-            next_update_t: cfg.settle_s,
+            // A first look at the counts a hold's length before settle_s, so that a cause
+            // seen before then (a clip at start-up) is known to have ended, or not.
+            next_update_t: (cfg.settle_s - hold_after_s).max(0.0),
             last_t: None,
             start: None,
             smooth: None,
@@ -684,18 +840,45 @@ impl DryingObserver {
     }
 
     /// Work on one record as the log holds it, with the plant's truth (D in m²/s, C_m in m/C;
-    /// NaN where unknown). Returns true when the state changed.
+    /// NaN where unknown) and what the tally has counted so far. Returns true when the state
+    /// changed.
     #[cold]
-    pub fn update(&mut self, rec: &Record, truth: [f64; 2]) -> bool {
+    pub fn update(&mut self, rec: &Record, truth: [f64; 2], counted: Counted) -> bool {
         if !self.available() {
             self.next_update_t = f64::INFINITY;
             return false;
         }
         let t = rec.t_s;
+        // Clipped samples, or the bound acting, since the last update.
+        if counted.saturated > self.counted.saturated {
+            self.last_seen[HoldReason::Saturated.index()] = t;
+        }
+        if counted.p_bound > self.counted.p_bound && self.reads_every_direction {
+            self.last_seen[HoldReason::Bound.index()] = t;
+        }
+        self.counted = counted;
+        if t < self.cfg.settle_s {
+            // The first look (see `new`): the counts only.
+            self.next_update_t = self.cfg.settle_s;
+            return false;
+        }
         self.next_update_t = t + self.cfg.update_every_s;
         self.state.t_s = t;
         self.state.true_d_ratio = truth[0] / self.base.d;
         self.state.true_cm_ratio = truth[1] / self.base.cm;
+        // tr P as the log holds it: the prior's share of the excited directions (those the
+        // reference cannot excite sit at the prior's level, p_level each).
+        let trace_p = round_sig_like_log(rec.trace_p, EST_SIG_DIGITS);
+        if (trace_p - self.unexcited * self.p_level) / self.p_level > PRIOR_SHARE_HELD {
+            self.last_seen[HoldReason::Excitation.index()] = t;
+        }
+        if let Some(why) = HoldReason::ALL
+            .into_iter()
+            .find(|why| t < self.last_seen[why.index()] + self.hold_after_s)
+        {
+            self.hold(t, why);
+            return true;
+        }
         // θ̂ exactly as the log holds it, whether the record came from the loop or a log.
         let theta = rec.theta.map(|x| round_sig_like_log(x, EST_SIG_DIGITS));
         let (lo, hi) = self.theta_bounds;
@@ -703,7 +886,7 @@ impl DryingObserver {
         let found = if pinned {
             None
         } else {
-            invert(theta, &self.base, &self.method, self.cfg.fit_r, self.start)
+            invert(theta, &self.base, &self.method, self.fit_r, self.start)
         };
         let Some(inv) = found else {
             self.state.rejected += 1;
@@ -717,6 +900,23 @@ impl DryingObserver {
         self.start = Some((inv.d, inv.r));
         self.accept(t, &inv);
         true
+    }
+
+    /// Keep the last good figures, say why, and take nothing into the trend or the forecast;
+    /// a saturated loop replaces the forecast (it is passed), any other cause leaves the last
+    /// one, aged.
+    fn hold(&mut self, t: f64, why: HoldReason) {
+        let st = &mut self.state;
+        if !st.status.is_held() {
+            st.held_since_s = t;
+        }
+        st.status = DryingStatus::Held(why);
+        st.held += 1;
+        if why == HoldReason::Saturated {
+            self.made = Forecast::Saturated;
+            self.made_t = t;
+        }
+        st.forecast = self.made.aged(t - self.made_t);
     }
 
     fn accept(&mut self, t: f64, inv: &Inverted) {
@@ -733,6 +933,11 @@ impl DryingObserver {
         let st = &mut self.state;
         st.accepted += 1;
         st.status = DryingStatus::Tracking;
+        st.held_since_s = f64::NAN;
+        if self.made == Forecast::Saturated {
+            // The loop no longer saturates: no forecast until the trend is refitted.
+            self.made = Forecast::Unknown;
+        }
         // Moved on by the trend over the lag: the actuator now, not a minute ago.
         st.d = (smooth[0] + self.rates[0] * self.lag_s).exp();
         st.cm = (smooth[1] + self.rates[1] * self.lag_s).exp();
@@ -758,6 +963,7 @@ impl DryingObserver {
                 self.forecast(t);
             }
         }
+        self.state.forecast = self.made.aged(t - self.made_t);
     }
 
     /// The peak |V| the reference needs from an actuator with D, C_m and R (the others the
@@ -787,6 +993,7 @@ impl DryingObserver {
         if self.trend.len() < TREND_MIN_POINTS || span < min_span {
             return;
         }
+        self.made_t = t;
         // Neighbouring points share the smoothing's memory: count about one independent
         // point per two time constants.
         let inflate = (2.0 * self.cfg.smoothing_s / self.trend_every).max(1.0);
@@ -836,7 +1043,7 @@ impl DryingObserver {
                 }
             }
         };
-        self.state.forecast = forecast;
+        self.made = forecast;
     }
 }
 
@@ -886,8 +1093,12 @@ fn known(x: f64) -> Option<f64> {
 pub struct ObserverRow {
     /// Plant time, h.
     pub t_h: f64,
-    /// `tracking`, `settling` or why the observer is unavailable.
+    /// `tracking`, `settling`, `held: …` (why θ̂ cannot be read now) or why the observer is
+    /// unavailable.
     pub status: String,
+    /// While held: since when, h (the figures are the last good ones, from before then).
+    #[serde(default)]
+    pub held_since_h: Option<f64>,
     /// D̂/D0 and Ĉ_m/C_m0 (smoothed), R̂ in Ω.
     pub d_ratio: Option<f64>,
     pub cm_ratio: Option<f64>,
@@ -913,6 +1124,9 @@ pub struct ObserverRow {
     pub true_cm_ratio: Option<f64>,
     pub accepted: u64,
     pub rejected: u64,
+    /// Updates held (see `status`).
+    #[serde(default)]
+    pub held: u64,
 }
 
 impl ObserverRow {
@@ -923,11 +1137,14 @@ impl ObserverRow {
                 early_s,
                 late_s,
             } => (Some(in_s), Some(early_s), known(late_s)),
+            // Passed: the level is needed now.
+            Forecast::Saturated => (Some(0.0), Some(0.0), Some(0.0)),
             _ => (None, None, None),
         };
         ObserverRow {
             t_h: s.t_s / 3600.0,
             status: s.status.text().to_string(),
+            held_since_h: known(s.held_since_s / 3600.0),
             d_ratio: known(s.d_ratio),
             cm_ratio: known(s.cm_ratio),
             r_ohm: known(s.r),
@@ -940,7 +1157,7 @@ impl ObserverRow {
             forecast_s: f,
             forecast_early_s: e,
             forecast_late_s: l,
-            forecast: if matches!(s.status, DryingStatus::Tracking) {
+            forecast: if matches!(s.status, DryingStatus::Tracking | DryingStatus::Held(_)) {
                 s.forecast_text(v_warn)
             } else {
                 s.status.text().to_string()
@@ -949,19 +1166,35 @@ impl ObserverRow {
             true_cm_ratio: known(s.true_cm_ratio),
             accepted: s.accepted,
             rejected: s.rejected,
+            held: s.held,
         }
     }
 
     /// One line for `--batch` at a checkpoint.
     pub fn line(&self) -> String {
         let pct = |x: Option<f64>| x.map_or("—".to_string(), |v| format!("{:.1} %", 100.0 * v));
-        if self.status != "tracking" {
-            return format!("observer at {:.3} h: {}", self.t_h, self.status);
-        }
         let truth = match (self.true_d_ratio, self.true_cm_ratio) {
             (Some(d), Some(c)) => format!(" (true {:.1} %, {:.1} %)", 100.0 * d, 100.0 * c),
             _ => String::new(),
         };
+        if let Some(since) = self.held_since_h {
+            // The figures are from before the hold, and say so; the truth is today's.
+            let figures = match (self.d_ratio, self.cm_ratio) {
+                (Some(_), Some(_)) => format!(
+                    "D/D0 = {}, C_m/C_m0 = {} as before {since:.3} h",
+                    pct(self.d_ratio),
+                    pct(self.cm_ratio)
+                ),
+                _ => format!("no figures since {since:.3} h"),
+            };
+            return format!(
+                "observer at {:.3} h: {}: {figures}{truth}; {}",
+                self.t_h, self.status, self.forecast
+            );
+        }
+        if self.status != "tracking" {
+            return format!("observer at {:.3} h: {}", self.t_h, self.status);
+        }
         format!(
             "observer at {:.3} h: D/D0 = {}, C_m/C_m0 = {}{truth}, D {} /h, needs {} V; {}",
             self.t_h,

@@ -3,7 +3,7 @@
 //! and replay's recompute both feed their records through [`Tally::record`], so a replay of a
 //! complete log reproduces the run's figures by construction, not by keeping two copies alike.
 
-use crate::experiment::drying::{DryingObserver, ObserverRow, ObserverSummary};
+use crate::experiment::drying::{Counted, DryingObserver, ObserverRow, ObserverSummary};
 use crate::experiment::guard::GuardStats;
 use crate::experiment::info::RunInfo;
 use crate::experiment::metrics::Metrics;
@@ -64,13 +64,19 @@ impl Tally {
     }
 
     /// The drying observer's update on `rec` (already counted by [`Tally::record`]) with the
-    /// plant's truth (NaN where unknown). Returns true when a checkpoint row was added.
+    /// plant's truth (NaN where unknown) and the guard's counts so far (whether it clipped,
+    /// whether the estimator's bound acted since the last update: counted per sample anyway).
+    /// Returns true when a checkpoint row was added.
     #[cold]
     pub fn observe(&mut self, rec: &Record, truth: [f64; 2]) -> bool {
         let Some(d) = &mut self.drying else {
             return false;
         };
-        d.update(rec, truth);
+        let counted = Counted {
+            saturated: self.guard.saturated_samples,
+            p_bound: self.guard.p_bound_samples,
+        };
+        d.update(rec, truth, counted);
         self.catch_up_rows()
     }
 
