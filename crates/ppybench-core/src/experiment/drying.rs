@@ -9,9 +9,11 @@
 //! the same figures as the run. Derivation, assumptions and measurements: `docs/observer.md`.
 
 use std::collections::VecDeque;
+use std::fmt;
 
 use nalgebra::Complex;
-use serde::{Deserialize, Serialize};
+use serde::de::{self, Unexpected, Visitor};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::config::{in_range, Invalid};
 use crate::control::ReferenceModelConfig;
@@ -33,6 +35,51 @@ pub enum InversionMethod {
     Coefficients,
 }
 
+/// Whether R is fitted with D and C_m (`observer.fit_r`): `"auto"` (the default) where the
+/// reference has two sines or more, `true` always (the observer is unavailable on one sine),
+/// `false` never. Written `"auto"`, `true` or `false` (the text `"true"` as `--set` gives it,
+/// too).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FitR {
+    Auto,
+    Always,
+    Never,
+}
+
+impl Serialize for FitR {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            FitR::Auto => s.serialize_str("auto"),
+            FitR::Always => s.serialize_bool(true),
+            FitR::Never => s.serialize_bool(false),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for FitR {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<FitR, D::Error> {
+        struct Choice;
+        impl Visitor<'_> for Choice {
+            type Value = FitR;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("\"auto\", true or false")
+            }
+            fn visit_bool<E: de::Error>(self, b: bool) -> Result<FitR, E> {
+                Ok(if b { FitR::Always } else { FitR::Never })
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<FitR, E> {
+                match v {
+                    "auto" => Ok(FitR::Auto),
+                    "true" => Ok(FitR::Always),
+                    "false" => Ok(FitR::Never),
+                    _ => Err(E::invalid_value(Unexpected::Str(v), &self)),
+                }
+            }
+        }
+        d.deserialize_any(Choice)
+    }
+}
+
 /// The drying observer's profile section, `[observer]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -41,9 +88,10 @@ pub struct ObserverConfig {
     pub enabled: bool,
     /// `band` or `coefficients` (see `docs/observer.md`).
     pub method: InversionMethod,
-    /// Fit R too (off: R stays the actuator's); needs two frequencies in the reference and
-    /// costs about ten times more per update.
-    pub fit_r: bool,
+    /// Fit R too: `"auto"` where the reference has two sines or more (a trilayer's R changes
+    /// as it dries, and a fixed R reads that change as D and C_m), `true` always (needs two
+    /// sines), `false` never (R stays the actuator's).
+    pub fit_r: FitR,
     /// Plant time between two inversions, s, 0.01 … 3600.
     pub update_every_s: f64,
     /// θ̂ is ignored before this plant time, while the estimator leaves its θ0, s, 0 … 1e6.
@@ -71,7 +119,7 @@ impl Default for ObserverConfig {
         ObserverConfig {
             enabled: true,
             method: InversionMethod::Band,
-            fit_r: false,
+            fit_r: FitR::Auto,
             update_every_s: 1.0,
             // The estimator's slowest direction settles within a few minutes (p0 = 1e4).
             settle_s: 300.0,
@@ -739,7 +787,7 @@ impl DryingObserver {
             DryingStatus::Unavailable(UNAVAILABLE[1])
         } else if sines == 0 {
             DryingStatus::Unavailable(UNAVAILABLE[2])
-        } else if cfg.fit_r && sines < 2 {
+        } else if cfg.fit_r == FitR::Always && sines < 2 {
             DryingStatus::Unavailable(UNAVAILABLE[3])
         } else {
             DryingStatus::Settling
@@ -775,7 +823,11 @@ impl DryingObserver {
         let hold_after_s = HOLD_MEMORIES / s.beta;
         DryingObserver {
             base: s.actuator,
-            fit_r: cfg.fit_r,
+            fit_r: match cfg.fit_r {
+                FitR::Auto => sines >= 2,
+                FitR::Always => true,
+                FitR::Never => false,
+            },
             counted: Counted::default(),
             last_seen: [f64::NEG_INFINITY; 3],
             hold_after_s,

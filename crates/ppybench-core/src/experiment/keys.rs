@@ -119,7 +119,7 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("guard.forecast_stop_s", "s", "`0 … 1e7` (0 = never)", "Stop the run safely when the drying observer forecasts `v_warn` nearer than this."),
     k("observer.enabled", "—", "`true` or `false`", "Run the drying observer (it reads the adaptive controller's θ̂; `docs/observer.md`)."),
     k("observer.method", "—", "`\"band\"` or `\"coefficients\"`", "Inversion: eq. (16) fitted at the reference's frequencies, or (18) → (24) coefficient by coefficient."),
-    k("observer.fit_r", "—", "`true` or `false`", "Fit R too (needs two frequencies in the reference; about ten times the cost per update)."),
+    k("observer.fit_r", "—", "`\"auto\"`, `true` or `false`", "Fit R too: `\"auto\"` where the reference has two sines or more (R changes as a trilayer dries), `true` always (needs two sines), `false` never."),
     k("observer.update_every_s", "s", "`0.01 … 3600`", "Plant time between two inversions."),
     k("observer.settle_s", "s", "`0 … 1e6`", "θ̂ is ignored before this plant time, while the estimator leaves θ0."),
     k("observer.smoothing_s", "s", "`0 … 1e5` (0 = none)", "Time constant of the smoothing of ln D̂ and ln Ĉ_m."),
