@@ -440,25 +440,32 @@ fn draw_panel<DB: DrawingBackend>(
         } else {
             chart.draw_series(LineSeries::new(pts.clone(), style))?
         };
-        // The swatch in the line's own style: dashed for a dashed line, with its marker.
+        // The swatch in the line's own style: dashed for a dashed line, with its marker. A
+        // series without a name (a further piece of a named line) has none.
         let (dashed, markers) = (s.dashed, s.markers);
-        anno.label(&s.name).legend(move |(x, y)| {
-            // Three pieces, joined for a solid line, apart for a dashed one.
-            let [a, b, c] = if dashed {
-                [(0, 6), (10, 16), (20, 22)]
-            } else {
-                [(0, 8), (8, 16), (16, 22)]
-            };
-            let piece = |(from, to): (i32, i32)| {
-                PathElement::new(vec![(from, 0), (to, 0)], color.stroke_width(2))
-            };
-            let dot = if markers {
-                color.filled()
-            } else {
-                TRANSPARENT.filled()
-            };
-            EmptyElement::at((x, y)) + piece(a) + piece(b) + piece(c) + Circle::new((11, 0), 4, dot)
-        });
+        if !s.name.is_empty() {
+            anno.label(&s.name).legend(move |(x, y)| {
+                // Three pieces, joined for a solid line, apart for a dashed one.
+                let [a, b, c] = if dashed {
+                    [(0, 6), (10, 16), (20, 22)]
+                } else {
+                    [(0, 8), (8, 16), (16, 22)]
+                };
+                let piece = |(from, to): (i32, i32)| {
+                    PathElement::new(vec![(from, 0), (to, 0)], color.stroke_width(2))
+                };
+                let dot = if markers {
+                    color.filled()
+                } else {
+                    TRANSPARENT.filled()
+                };
+                EmptyElement::at((x, y))
+                    + piece(a)
+                    + piece(b)
+                    + piece(c)
+                    + Circle::new((11, 0), 4, dot)
+            });
+        }
         if s.markers {
             chart.draw_series(pts.iter().map(|&q| Circle::new(q, 4, color.filled())))?;
         }
