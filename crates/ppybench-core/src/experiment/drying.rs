@@ -1331,4 +1331,40 @@ mod tests {
         assert_eq!(s.forecast_text(1.5), "1.5 V needed now");
         assert_eq!(s.forecast_line(1.5, 10), "1.5 V needed now");
     }
+
+    /// Every status, a held one with each reason too, crosses the session wire as itself; a
+    /// code no status has reads as unavailable, never as tracking.
+    #[test]
+    fn every_status_crosses_the_wire_as_itself() {
+        let mut all = vec![DryingStatus::Settling, DryingStatus::Tracking];
+        all.extend(HoldReason::ALL.map(DryingStatus::Held));
+        all.extend(UNAVAILABLE.map(DryingStatus::Unavailable));
+        for s in &all {
+            assert_eq!(DryingStatus::from_code(s.code()), *s, "{}", s.text());
+        }
+        for code in [2 + UNAVAILABLE.len() as u8, HELD_CODE + 3, 255] {
+            assert!(matches!(
+                DryingStatus::from_code(code),
+                DryingStatus::Unavailable(_)
+            ));
+        }
+    }
+
+    /// `observer.fit_r` reads `"auto"`, `true`, `false` (and `--set`'s texts of the two), and
+    /// names what it takes otherwise.
+    #[test]
+    fn fit_r_reads_auto_true_or_false() {
+        #[derive(Deserialize)]
+        struct T {
+            fit_r: FitR,
+        }
+        let read = |v: &str| toml::from_str::<T>(&format!("fit_r = {v}")).map(|t| t.fit_r);
+        assert_eq!(read("\"auto\"").unwrap(), FitR::Auto);
+        assert_eq!(read("true").unwrap(), FitR::Always);
+        assert_eq!(read("\"false\"").unwrap(), FitR::Never);
+        let err = read("\"maybe\"").unwrap_err().to_string();
+        assert!(err.contains("\"auto\", true or false"), "{err}");
+        assert!(read("1").is_err());
+        assert_eq!(ObserverConfig::default().fit_r, FitR::Auto);
+    }
 }
