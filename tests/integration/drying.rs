@@ -416,7 +416,7 @@ fn a_drifting_r_is_fitted_by_default() {
 
 /// Issue 30, item 1: a reference too weak for the estimator (batch two's sines at a hundredth,
 /// 0.02 mm; one sine of 0.005 mm) left θ̂ mostly the estimator's prior, and the observer read
-/// D̂ 25–44 % off (C_m 25 % off) as `tracking`. It now holds, and says why, rather than read.
+/// D̂ up to 33 % and 25 % off (Ĉ_m 13 % and 28 %) as `tracking`. It now holds, and says why.
 #[test]
 fn too_little_excitation_holds_the_figures_instead_of_guessing() {
     let dir = Scratch::new("drying-weak");
@@ -435,5 +435,78 @@ fn too_little_excitation_holds_the_figures_instead_of_guessing() {
             }
         }
         assert!(held > 0, "{reference}: no row held");
+    }
+}
+
+/// The table under "Measured" in `docs/observer.md`: each row's t (h) and the errors of D̂ and
+/// Ĉ_m against the truth, per cent, on batch two, then batch one (the plain band fit's column,
+/// the first version of the observer, is history and not rerun).
+fn measured_table() -> Vec<(f64, [f64; 4])> {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/observer.md"))
+        .expect("docs/observer.md");
+    let section = doc
+        .split("\n## Measured")
+        .nth(1)
+        .expect("docs/observer.md has no \"Measured\" section");
+    section
+        .lines()
+        .skip_while(|l| !l.starts_with("| t (h)"))
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<f64> = l
+                .trim_matches('|')
+                .split('|')
+                .map(|c| {
+                    let c = c.trim().trim_end_matches('%').trim().replace('−', "-");
+                    c.parse()
+                        .unwrap_or_else(|_| panic!("docs/observer.md: {c:?} in {l:?}"))
+                })
+                .collect();
+            (cells[0], [cells[1], cells[2], cells[3], cells[4]])
+        })
+        .collect()
+}
+
+/// Issue 30, item 3: the checkpoints `docs/observer.md` gives for batch one (4 h) and two (6 h)
+/// at seed 1 are what the binary gives, to the table's 0.01 %; with R fitted by default
+/// (two sines) they moved by up to 0.29 % on batch one, and the table says so.
+#[test]
+fn the_checkpoints_in_docs_observer_md_are_the_runs() {
+    let table = measured_table();
+    assert_eq!(table.len(), 5, "{table:?}");
+    let dir = Scratch::new("drying-doc");
+    for (col, profile, duration) in [(0, "batch-two", "6h"), (2, "batch-one", "4h")] {
+        let path = dir.path(&format!("{profile}.json"));
+        run_ok(
+            ppybench()
+                .args([
+                    "--batch",
+                    "--no-log",
+                    "--speed",
+                    "max",
+                    "--profile",
+                    profile,
+                ])
+                .args(["--duration", duration, "--seed", "1", "--summary"])
+                .arg(&path),
+        );
+        let summary = json(&path);
+        for (t_doc, want) in &table {
+            // The doc's 4.00 of batch two is its row at 4.03 h.
+            let row = rows(&summary)
+                .iter()
+                .find(|r| (r["t_h"].as_f64().unwrap() - t_doc).abs() < 0.04)
+                .unwrap_or_else(|| panic!("{profile}: no row at {t_doc} h"));
+            assert_eq!(row["status"], "tracking", "{profile}: {row}");
+            let (d, cm) = errors(row);
+            for (got, want, what) in [(d, want[col], "D"), (cm, want[col + 1], "C_m")] {
+                assert!(
+                    (100.0 * got - want).abs() < 0.0051,
+                    "{profile} at {t_doc} h: {what} off by {:+.3} %, docs/observer.md says {want:+.2} %: {row}",
+                    100.0 * got
+                );
+            }
+        }
     }
 }
