@@ -63,24 +63,48 @@ fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
     let summary = json(&run);
     let rows = rows(&summary);
     assert_eq!(rows.len(), 10, "{rows:?}");
-    for row in rows
-        .iter()
-        .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
-    {
-        assert_eq!(row["status"], "tracking", "{row}");
-        assert_within_3_percent_of_the_truth(row);
-    }
 
-    // The first sample whose |V| exceeds 1.5 V, from the log.
+    // The first sample whose |V| exceeds 1.5 V, and the first the guard clipped, from the log.
     let mut reader = LogReader::open(&log, false).unwrap();
-    let mut crossed = None;
+    let (mut crossed, mut clipped) = (None, None);
     while let Some(rec) = reader.next_record().unwrap() {
-        if rec.v_V.abs() > 1.5 {
+        if crossed.is_none() && rec.v_V.abs() > 1.5 {
             crossed = Some(rec.t_s);
+        }
+        if rec.flags & ppybench::plant::flags::SATURATED != 0 {
+            clipped = Some(rec.t_s);
             break;
         }
     }
     let crossed = crossed.expect("the run needs more than 1.5 V before its end");
+    let clipped = clipped.expect("the loop saturates before the end");
+    // Until the loop saturates the observer tracks the truth; from then on it holds the
+    // figures from before (issue 30), and says why.
+    for row in rows
+        .iter()
+        .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
+    {
+        if row["t_h"].as_f64().unwrap() * 3600.0 < clipped {
+            assert_eq!(row["status"], "tracking", "{row}");
+        }
+        if row["status"] == "tracking" {
+            assert_within_3_percent_of_the_truth(row);
+        } else {
+            assert_eq!(
+                row["status"], "held: the loop saturates (the guard clips V)",
+                "{row}"
+            );
+            let since = row["held_since_h"].as_f64().unwrap() * 3600.0;
+            assert!(
+                since >= clipped && since < clipped + 1.5,
+                "{since} s: {row}"
+            );
+        }
+    }
+    assert!(
+        rows.last().unwrap()["status"] != "tracking",
+        "the last row tracks through the saturation"
+    );
     let at_20 = rows
         .iter()
         .find(|r| r["t_h"].as_f64().unwrap() >= 20.0 / 60.0)
@@ -133,6 +157,7 @@ fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
         "true C_m/C_m0 (simulator)",
         "forecast, made at t",
         "first |V| &gt; 1.5 V in the log",
+        "held: last good D/D0, C_m/C_m0 (saturated)",
     ] {
         assert!(svg.contains(want), "run_drying.svg has no {want:?}");
     }
@@ -251,5 +276,237 @@ fn on_batch_ones_small_sines_the_hysteresis_does_not_bias_the_observer() {
         .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
     {
         assert_within_3_percent_of_the_truth(row);
+    }
+}
+
+/// A batch run of `profile` with these `--set`s, its summary. Checkpoints every 5 min over
+/// windows of 5 min, so that the windows tile the run and the first whose max |V| is at the
+/// guard's limit holds the first clipped sample.
+fn batch_summary(dir: &Scratch, name: &str, profile: &str, duration: &str, sets: &[&str]) -> Value {
+    let path = dir.path(&format!("{name}.json"));
+    let mut cmd = ppybench();
+    cmd.args([
+        "--batch",
+        "--no-log",
+        "--speed",
+        "max",
+        "--profile",
+        profile,
+    ])
+    .args(["--duration", duration])
+    .args(["--set", "experiment.checkpoint_every_s=300"])
+    .args(["--set", "experiment.metric_window_s=300"]);
+    for set in sets {
+        cmd.args(["--set", set]);
+    }
+    run_ok(cmd.arg("--summary").arg(&path));
+    json(&path)
+}
+
+/// The start, h, of the first metric window in which the guard clipped (max |V| at its limit).
+fn first_clipped_window_h(summary: &Value, v_limit: f64) -> Option<f64> {
+    summary["checkpoints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["v_max"].as_f64().unwrap() >= v_limit - 1e-9)
+        .map(|c| c["t_h"].as_f64().unwrap())
+}
+
+/// A row's relative errors of D̂ and Ĉ_m against the simulator's truth.
+fn errors(row: &Value) -> (f64, f64) {
+    let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k}: {row}"));
+    (
+        f("d_ratio") / f("true_d_ratio") - 1.0,
+        f("cm_ratio") / f("true_cm_ratio") - 1.0,
+    )
+}
+
+/// Issue 30, item 1: once the loop saturates, θ̂ is fitted to a clipped input and the
+/// observer's figures drifted off the truth (C_m drying: Ĉ_m 0.026 against 0.051 at 5.5 h) while
+/// it said `tracking`. From the first clipped window on, a row that says `tracking` is within
+/// 10 % of the truth; the others hold the last good figures, say why, and the forecast says
+/// that the loop saturates instead of refitting.
+#[test]
+fn past_the_saturation_no_row_says_tracking_with_a_wrong_estimate() {
+    let dir = Scratch::new("drying-saturation");
+    for (name, set) in [
+        ("cm", "sim.drying.cm_ratio=0.7"),
+        ("fast", "sim.drying.d_ratio=0.1"),
+    ] {
+        let summary = batch_summary(&dir, name, "batch-two", "6h", &[set]);
+        let clip_h = first_clipped_window_h(&summary, 1.6)
+            .unwrap_or_else(|| panic!("{set}: the loop never saturated"));
+        let mut held_after_clip = 0;
+        for row in rows(&summary) {
+            let t_h = row["t_h"].as_f64().unwrap();
+            let status = row["status"].as_str().unwrap();
+            if t_h < clip_h {
+                if t_h >= 10.0 / 60.0 {
+                    assert_eq!(status, "tracking", "{set}: {row}");
+                    assert_within_3_percent_of_the_truth(row);
+                }
+                continue;
+            }
+            if status == "tracking" {
+                let (d, cm) = errors(row);
+                assert!(
+                    d.abs() < 0.1 && cm.abs() < 0.1,
+                    "{set}: tracking at {t_h:.3} h with D off by {:.1} %, C_m by {:.1} %: {row}",
+                    100.0 * d,
+                    100.0 * cm
+                );
+            } else {
+                assert!(
+                    status.starts_with("held: the loop saturates"),
+                    "{set}: {row}"
+                );
+                let forecast = row["forecast"].as_str().unwrap();
+                assert!(forecast.contains("saturates"), "{set}: {row}");
+                held_after_clip += 1;
+            }
+        }
+        assert!(
+            held_after_clip > 0,
+            "{set}: no row held after the clip at {clip_h} h"
+        );
+        // The loop stays saturated to the end: the last row holds the figures from before.
+        let end = &summary["observer"]["at_end"];
+        assert!(
+            end["status"].as_str().unwrap().starts_with("held"),
+            "{set}: {end}"
+        );
+        let since = end["held_since_h"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{end}"));
+        assert!(
+            since >= clip_h && since < clip_h + 300.0 / 3600.0,
+            "{set}: held since {since} h, the first clipped window starts at {clip_h} h"
+        );
+    }
+}
+
+/// Issue 30, item 2: R rising 50 % over 4 h was read as D and C_m (D̂ 31 % off at 4 h) while
+/// the observer said `tracking`. Where the reference has two sines R is fitted by default:
+/// D̂ and Ĉ_m stay within 3 % of the truth, R̂ within 3 % of the simulator's law.
+#[test]
+fn a_drifting_r_is_fitted_by_default() {
+    let dir = Scratch::new("drying-r");
+    for profile in ["batch-two", "batch-one"] {
+        let summary = batch_summary(&dir, profile, profile, "4h", &["sim.drying.r_ratio=1.5"]);
+        let mut checked = 0;
+        for row in rows(&summary)
+            .iter()
+            .filter(|r| r["t_h"].as_f64().unwrap() >= 10.0 / 60.0)
+        {
+            assert_eq!(row["status"], "tracking", "{profile}: {row}");
+            assert_within_3_percent_of_the_truth(row);
+            let t_h = row["t_h"].as_f64().unwrap();
+            let true_r = 15.0 * 1.5f64.powf(t_h / 4.0);
+            let r = row["r_ohm"].as_f64().unwrap();
+            assert!(
+                (r / true_r - 1.0).abs() < 0.03,
+                "{profile}: R {r:.2} Ω at {t_h:.3} h, the simulator's {true_r:.2} Ω"
+            );
+            checked += 1;
+        }
+        assert!(checked >= 40, "{profile}: {checked} rows");
+    }
+}
+
+/// Issue 30, item 1: a reference too weak for the estimator (batch two's sines at a hundredth,
+/// 0.02 mm; one sine of 0.005 mm) left θ̂ mostly the estimator's prior, and the observer read
+/// D̂ up to 33 % and 25 % off (Ĉ_m 13 % and 28 %) as `tracking`. It now holds, and says why.
+#[test]
+fn too_little_excitation_holds_the_figures_instead_of_guessing() {
+    let dir = Scratch::new("drying-weak");
+    for reference in ["sine:0.021@0.2+sine:0.022@0.05", "sine:0.005@0.5"] {
+        let set = format!("experiment.reference={reference}");
+        let summary = batch_summary(&dir, "weak", "batch-two", "1h", &[&set]);
+        let mut held = 0;
+        for row in rows(&summary) {
+            let status = row["status"].as_str().unwrap();
+            if status == "tracking" {
+                let (d, cm) = errors(row);
+                assert!(d.abs() < 0.1 && cm.abs() < 0.1, "{reference}: {row}");
+            } else if status.starts_with("held") {
+                assert!(status.contains("excitation"), "{reference}: {row}");
+                held += 1;
+            }
+        }
+        assert!(held > 0, "{reference}: no row held");
+    }
+}
+
+/// The table under "Measured" in `docs/observer.md`: each row's t (h) and the errors of D̂ and
+/// Ĉ_m against the truth, per cent, on batch two, then batch one (the plain band fit's column,
+/// the first version of the observer, is history and not rerun).
+fn measured_table() -> Vec<(f64, [f64; 4])> {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/observer.md"))
+        .expect("docs/observer.md");
+    let section = doc
+        .split("\n## Measured")
+        .nth(1)
+        .expect("docs/observer.md has no \"Measured\" section");
+    section
+        .lines()
+        .skip_while(|l| !l.starts_with("| t (h)"))
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<f64> = l
+                .trim_matches('|')
+                .split('|')
+                .map(|c| {
+                    let c = c.trim().trim_end_matches('%').trim().replace('−', "-");
+                    c.parse()
+                        .unwrap_or_else(|_| panic!("docs/observer.md: {c:?} in {l:?}"))
+                })
+                .collect();
+            (cells[0], [cells[1], cells[2], cells[3], cells[4]])
+        })
+        .collect()
+}
+
+/// Issue 30, item 3: the checkpoints `docs/observer.md` gives for batch one (4 h) and two (6 h)
+/// at seed 1 are what the binary gives, to the table's 0.01 %; with R fitted by default
+/// (two sines) they moved by up to 0.29 % on batch one, and the table says so.
+#[test]
+fn the_checkpoints_in_docs_observer_md_are_the_runs() {
+    let table = measured_table();
+    assert_eq!(table.len(), 5, "{table:?}");
+    let dir = Scratch::new("drying-doc");
+    for (col, profile, duration) in [(0, "batch-two", "6h"), (2, "batch-one", "4h")] {
+        let path = dir.path(&format!("{profile}.json"));
+        run_ok(
+            ppybench()
+                .args([
+                    "--batch",
+                    "--no-log",
+                    "--speed",
+                    "max",
+                    "--profile",
+                    profile,
+                ])
+                .args(["--duration", duration, "--seed", "1", "--summary"])
+                .arg(&path),
+        );
+        let summary = json(&path);
+        for (t_doc, want) in &table {
+            // The doc's 4.00 of batch two is its row at 4.03 h.
+            let row = rows(&summary)
+                .iter()
+                .find(|r| (r["t_h"].as_f64().unwrap() - t_doc).abs() < 0.04)
+                .unwrap_or_else(|| panic!("{profile}: no row at {t_doc} h"));
+            assert_eq!(row["status"], "tracking", "{profile}: {row}");
+            let (d, cm) = errors(row);
+            for (got, want, what) in [(d, want[col], "D"), (cm, want[col + 1], "C_m")] {
+                assert!(
+                    (100.0 * got - want).abs() < 0.0051,
+                    "{profile} at {t_doc} h: {what} off by {:+.3} %, docs/observer.md says {want:+.2} %: {row}",
+                    100.0 * got
+                );
+            }
+        }
     }
 }
