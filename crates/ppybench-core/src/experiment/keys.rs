@@ -257,9 +257,16 @@ pub fn default_text(info: &KeyInfo, defaults: &toml::Table) -> String {
 
 /// Where `key` comes in the table's order (keys the table lacks go last).
 fn rank(prefix: &str) -> usize {
+    // No string is built here: it ran for every key of the table at every comparison of the
+    // sort, and a profile's TOML (each log header, each summary's fingerprint) cost ~20 M
+    // instructions a run, more than a minute of samples.
+    let within = |key: &str| {
+        key.strip_prefix(prefix)
+            .is_some_and(|rest| rest.is_empty() || rest.starts_with('.'))
+    };
     PROFILE_KEYS
         .iter()
-        .position(|k| k.key == prefix || k.key.starts_with(&format!("{prefix}.")))
+        .position(|k| within(k.key))
         .unwrap_or(PROFILE_KEYS.len())
 }
 
@@ -280,7 +287,7 @@ fn write_table(
         }
     };
     let mut keys: Vec<&String> = table.keys().collect();
-    keys.sort_by_key(|k| (rank(&full(k)), (*k).clone()));
+    keys.sort_by_cached_key(|k| (rank(&full(k)), (*k).clone()));
     let (subtables, values): (Vec<&String>, Vec<&String>) =
         keys.into_iter().partition(|k| table[k.as_str()].is_table());
     if !path.is_empty() {
