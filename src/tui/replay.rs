@@ -1,7 +1,7 @@
 //! Replay's player, the TUI's second mode: a thread reads the log, recomputes the figures with
 //! the same code as a live run and feeds the panes at the chosen speed, while the keys
 //! (pause, speed, seeks) reach it through a shared `Control`. The mode line says where the
-//! player is; `commands::replay` only checks the arguments and calls [`run`].
+//! player is; `commands::replay` only checks the arguments and calls [`super::play`].
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -91,7 +91,7 @@ pub struct Player {
 
 impl Player {
     /// A player at the start of a log recorded at `started_utc`, playing at `speed`;
-    /// checkpoints every `every_s`; `reestimate` labels a second estimate. [`run`] starts the
+    /// checkpoints every `every_s`; `reestimate` labels a second estimate. [`start`] starts the
     /// thread that plays it.
     pub fn new(
         started_utc: DateTime<Utc>,
