@@ -543,16 +543,29 @@ fn revision_1_0_proxy(
         .timeout(Duration::from_millis(1))
         .open_native()
         .unwrap();
+    host.set_timeout(Duration::from_millis(1)).unwrap();
+    // One thread a direction: a single thread polling both sides in turn held each byte up to
+    // a poll of the other side, and the same-seq check (two SETs within a sample) then failed
+    // on a loaded machine.
+    let (mut host_in, mut dev_out) = (
+        host.try_clone_native().unwrap(),
+        dev.try_clone_native().unwrap(),
+    );
+    let upstream = stop.clone();
     std::thread::spawn(move || {
-        host.set_timeout(Duration::from_millis(1)).unwrap();
-        let mut decoder = Decoder::new();
         let mut buf = [0u8; 4096];
-        while !stop.load(Ordering::Relaxed) {
-            if let Ok(n) = host.read(&mut buf) {
-                if n > 0 && dev.write_all(&buf[..n]).is_err() {
+        while !upstream.load(Ordering::Relaxed) {
+            if let Ok(n) = host_in.read(&mut buf) {
+                if n > 0 && dev_out.write_all(&buf[..n]).is_err() {
                     return;
                 }
             }
+        }
+    });
+    std::thread::spawn(move || {
+        let mut decoder = Decoder::new();
+        let mut buf = [0u8; 4096];
+        while !stop.load(Ordering::Relaxed) {
             if let Ok(n) = dev.read(&mut buf) {
                 let mut frames = Vec::new();
                 decoder.push(&buf[..n], |f| frames.extend(f.ok()));

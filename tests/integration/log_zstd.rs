@@ -362,8 +362,9 @@ fn pandas_or_the_zstd_tool_read_a_compressed_log() {
         );
     }
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/read_exports.py");
+    // pandas reads .zst through the zstandard module: without it, the zstd tool checks instead.
     let pandas = Command::new("python3")
-        .args(["-c", "import pandas"])
+        .args(["-c", "import pandas, zstandard"])
         .output()
         .is_ok_and(|o| o.status.success());
     if pandas {
