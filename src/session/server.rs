@@ -9,8 +9,10 @@
 //!   all of them at once: a request is at most [`wire::MAX_REQUEST`] bytes (a longer one is
 //!   refused from its length prefix, before anything is allocated for it) and must be whole
 //!   within [`REQUEST_DEADLINE`] of the connection (a total deadline, however slowly its bytes
-//!   come); at most [`MAX_WAITING`] connections wait for theirs (one more pushes out the one
-//!   that has waited longest, so a prompt `ppybench ls` is always heard);
+//!   come); a request already there when its connection is accepted is answered at once; at
+//!   most [`MAX_WAITING`] connections wait for theirs (one more pushes out the one that has
+//!   waited longest, if it has had a poll since it came; else accepting pauses until the next
+//!   poll), so a prompt `ppybench ls` is always heard;
 //! - that thread answers `Status` itself and holds up to [`MAX_STOPPERS`] `Stop` connections
 //!   until the run has ended (at most [`STOP_WAIT`]);
 //! - at most [`MAX_WATCHERS`] screens watch at once, each on a thread of its own that copies
@@ -457,6 +459,13 @@ fn serve(listener: UnixListener, ctx: Ctx) {
 
         if accepting && fds[0].revents != 0 {
             for _ in 0..ACCEPT_BURST {
+                // Only a connection that has had a poll of its own is pushed out: when all that
+                // wait came in this burst, the rest wait in the backlog for the next poll.
+                if waiting.len() >= ctx.room.waiting
+                    && waiting.front().is_some_and(|f| f.since >= now)
+                {
+                    break;
+                }
                 match listener.accept() {
                     Ok((stream, _)) => {
                         // Another user is not answered at all (the directory and the socket's
@@ -466,14 +475,25 @@ fn serve(listener: UnixListener, ctx: Ctx) {
                         {
                             continue;
                         }
-                        if waiting.len() >= ctx.room.waiting {
-                            waiting.pop_front();
-                        }
-                        waiting.push_back(Waiting {
+                        let mut w = Waiting {
                             stream,
                             got: Vec::new(),
                             since: Instant::now(),
-                        });
+                        };
+                        // A prompt client (`ls`) has sent its request before it was accepted:
+                        // answered here, it cannot be pushed out by the connections behind it.
+                        match w.read() {
+                            Came::Request(req) => {
+                                dispatch(w.stream, req, &ctx, &mut stoppers);
+                                continue;
+                            }
+                            Came::Done => continue,
+                            Came::Partial => {}
+                        }
+                        if waiting.len() >= ctx.room.waiting {
+                            waiting.pop_front();
+                        }
+                        waiting.push_back(w);
                     }
                     Err(e) if e.kind() == ErrorKind::WouldBlock => break,
                     // EMFILE, ENFILE, ENOBUFS, ENOMEM, or worse: back off, never spin.

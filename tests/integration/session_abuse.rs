@@ -2,8 +2,8 @@
 //! against a live 1 kHz run (`--batch --speed 1`) under the resource limits it used. Whatever
 //! arrives on the socket, the run keeps every sample, completes, writes its footer and summary,
 //! stays under 32 MB resident, and `ppybench ls` keeps answering within a second. The last test
-//! replays them all at once against a 60-s run (60 000 samples) beside an unwatched twin, whose
-//! CPU time the abused run's must stay within 10 % of.
+//! replays them all at once against a 60-s run (60 000 samples) beside an unwatched twin: the
+//! CPU the abused run's socket threads spend must stay within 10 % of the twin's CPU time.
 
 use crate::common;
 
@@ -68,8 +68,9 @@ struct Run {
     pid: i32,
     /// When it was started: its plant time runs from about here (--speed 1).
     started: Instant,
-    /// Its peak resident size so far, kB, kept by a sampler thread from `/proc`.
-    peak_kb: Arc<AtomicI64>,
+    /// Its peak resident size so far, kB, and the CPU ticks of its socket threads, kept by a
+    /// sampler thread from `/proc`.
+    sampled: Arc<Sampled>,
     reaped: std::cell::Cell<bool>,
     xdg: PathBuf,
     log: PathBuf,
@@ -135,7 +136,7 @@ fn start(
     Run {
         pid,
         started: Instant::now(),
-        peak_kb: sample_resident_peak(pid),
+        sampled: sample_while_alive(pid),
         reaped: std::cell::Cell::new(false),
         xdg: xdg.to_path_buf(),
         log,
@@ -160,7 +161,7 @@ impl Drop for Run {
 impl Run {
     /// Wait for the run to end (killed after `secs`).
     fn reap(&self, secs: u64) -> Ended {
-        let ended = reap(self.pid, secs, &self.peak_kb);
+        let ended = reap(self.pid, secs, &self.sampled);
         self.reaped.set(true);
         ended
     }
@@ -193,6 +194,8 @@ struct Ended {
     signal: Option<i32>,
     cpu_s: f64,
     max_rss_kb: i64,
+    /// CPU of its socket server's threads ([`Sampled::server_ticks`]).
+    server_cpu_s: f64,
 }
 
 /// The high-water mark of `pid`'s resident memory since its exec (`VmHWM`), kB.
@@ -202,25 +205,61 @@ fn resident_peak_kb(pid: i32) -> Option<i64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
-/// Keep the peak of `pid`'s resident memory, read every 20 ms from `/proc` until it has ended
-/// (a zombie has no `VmHWM`). Not wait4's `ru_maxrss`: that counts the memory of this test
-/// process too, which the child shared until its exec (vfork).
-fn sample_resident_peak(pid: i32) -> Arc<AtomicI64> {
-    let peak_kb = Arc::new(AtomicI64::new(0));
-    let kept = peak_kb.clone();
+/// What the sampler saw of a run while it lived.
+#[derive(Default)]
+struct Sampled {
+    peak_kb: AtomicI64,
+    /// CPU ticks (user + system) of each of the socket server's threads ("socket", "screen"),
+    /// the last reading of each: what serving the socket cost the run, apart from its loop.
+    server_ticks: std::sync::Mutex<std::collections::HashMap<i32, u64>>,
+}
+
+/// The CPU ticks of `pid`'s threads named "socket" or "screen" (the session server's).
+fn server_threads_ticks(pid: i32) -> Vec<(i32, u64)> {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return Vec::new();
+    };
+    tasks
+        .filter_map(|t| {
+            let tid: i32 = t.ok()?.file_name().to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/stat")).ok()?;
+            // pid (comm) state ... : the name is between the parentheses, utime and stime are
+            // the 14th and 15th fields.
+            let (name, rest) = stat.split_once(" (")?.1.rsplit_once(") ")?;
+            if name != "socket" && name != "screen" {
+                return None;
+            }
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+            Some((tid, ticks))
+        })
+        .collect()
+}
+
+/// Keep the peak of `pid`'s resident memory and its server threads' CPU, read every 20 ms
+/// from `/proc` until it has ended (a zombie has no `VmHWM`). Not wait4's `ru_maxrss`: that
+/// counts the memory of this test process too, which the child shared until its exec (vfork).
+fn sample_while_alive(pid: i32) -> Arc<Sampled> {
+    let sampled = Arc::new(Sampled::default());
+    let kept = sampled.clone();
     std::thread::spawn(move || {
         while let Some(kb) = resident_peak_kb(pid) {
-            kept.fetch_max(kb, Ordering::SeqCst);
+            kept.peak_kb.fetch_max(kb, Ordering::SeqCst);
+            let mut ticks = kept.server_ticks.lock().unwrap();
+            for (tid, t) in server_threads_ticks(pid) {
+                ticks.insert(tid, t);
+            }
+            drop(ticks);
             std::thread::sleep(Duration::from_millis(20));
         }
     });
-    peak_kb
+    sampled
 }
 
-/// Wait for `pid` (a child of this process) to end, killing it after `secs`; `peak_kb` is its
-/// sampled peak resident size.
+/// Wait for `pid` (a child of this process) to end, killing it after `secs`; `sampled` is what
+/// the sampler saw of it.
 #[allow(unsafe_code)] // wait4 and kill on our own child
-fn reap(pid: i32, secs: u64, peak_kb: &AtomicI64) -> Ended {
+fn reap(pid: i32, secs: u64, sampled: &Sampled) -> Ended {
     let reaped = Arc::new(AtomicBool::new(false));
     let watchdog = {
         let reaped = reaped.clone();
@@ -253,7 +292,10 @@ fn reap(pid: i32, secs: u64, peak_kb: &AtomicI64) -> Ended {
         code: libc::WIFEXITED(status).then(|| libc::WEXITSTATUS(status)),
         signal: libc::WIFSIGNALED(status).then(|| libc::WTERMSIG(status)),
         cpu_s: secs_of(usage.ru_utime) + secs_of(usage.ru_stime),
-        max_rss_kb: peak_kb.load(Ordering::SeqCst),
+        max_rss_kb: sampled.peak_kb.load(Ordering::SeqCst),
+        // SAFETY: sysconf has no preconditions.
+        server_cpu_s: sampled.server_ticks.lock().unwrap().values().sum::<u64>() as f64
+            / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64,
     }
 }
 
@@ -783,10 +825,13 @@ fn every_case_at_once_against_a_60_s_run_costs_it_nothing() {
     let s = common::json(&twin.summary);
     assert_eq!(s["stop_reason"], "completed");
     let ratio = abused.ended.cpu_s / twin_ended.cpu_s;
+    let serving = abused.ended.server_cpu_s / twin_ended.cpu_s;
     println!(
-        "abused run: {:.3} s CPU, {} kB peak resident, ls ×{} slowest {:.0} ms; unwatched twin: \
-         {:.3} s CPU, {} kB; ratio {ratio:.3}; the machine {:.0} % busy",
+        "abused run: {:.3} s CPU, of it {:.3} s in its socket threads, {} kB peak resident, ls ×{} \
+         slowest {:.0} ms; unwatched twin: {:.3} s CPU, {} kB; whole-process ratio {ratio:.3}; \
+         serving / twin {serving:.3}; the machine {:.0} % busy",
         abused.ended.cpu_s,
+        abused.ended.server_cpu_s,
         abused.ended.max_rss_kb,
         abused.ls.calls,
         abused.ls.slowest.as_secs_f64() * 1e3,
@@ -794,20 +839,15 @@ fn every_case_at_once_against_a_60_s_run_costs_it_nothing() {
         twin_ended.max_rss_kb,
         busy * 100.0
     );
-    if busy > 0.8 {
-        println!(
-            "CPU comparison NOT ASSERTED: the machine's CPUs were {:.0} % busy over the runs (other \
-             work beside the test), too loaded for a 10 % comparison of two runs' CPU time",
-            busy * 100.0
-        );
-    } else {
-        // What the abuse may cost is judged: a run that happened to take less than its twin
-        // (noise of a few per cent either way) passes.
-        assert!(
-            ratio <= 1.10,
-            "the abused run took {:.3} s of CPU, the unwatched one {:.3} s",
-            abused.ended.cpu_s,
-            twin_ended.cpu_s
-        );
-    }
+    // What the abuse costs the run is what its socket threads spent, held to 10 % of the
+    // unwatched twin's CPU. Not the two runs' whole CPU times: a paced run mostly sleeps, and
+    // identical unwatched 20-s runs took 0.32–0.52 s of CPU on a quiet machine, a spread
+    // wider than the 10 % to be judged.
+    assert!(
+        serving <= 0.10,
+        "the abused run's socket threads took {:.3} s of CPU, {:.1} % of the unwatched run's {:.3} s",
+        abused.ended.server_cpu_s,
+        serving * 100.0,
+        twin_ended.cpu_s
+    );
 }
