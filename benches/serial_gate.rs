@@ -14,8 +14,6 @@
 #![allow(clippy::disallowed_macros)] // a test or bench prints to its own terminal
 
 use std::collections::VecDeque;
-use std::io::{Read, Write};
-use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use ppybench::experiment::setup::{emulator_config, model_plant};
@@ -24,6 +22,10 @@ use ppybench::plant::serial::device::Device;
 use ppybench::plant::serial::protocol::{Decoder, Frame};
 use ppybench::plant::serial::{ModelPlant, SerialConfig, SerialPlant};
 use ppybench::plant::Plant;
+
+// The in-memory port the serial property tests use too.
+#[path = "../tests/integration/common/mem_port.rs"]
+mod mem_port;
 
 const RATE_HZ: f64 = 1000.0;
 
@@ -87,125 +89,13 @@ impl Link {
     }
 }
 
-#[derive(Clone)]
-struct MemPort {
-    link: Arc<(Mutex<Link>, Condvar)>,
-    timeout: Duration,
-}
-
-impl Read for MemPort {
-    /// What the device has queued; else wait for it up to the port's timeout (the driver's
-    /// reader uses a short one to notice its stop flag), as a serial port does.
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let (lock, cv) = &*self.link;
-        let mut link = lock.lock().unwrap();
-        let until = Instant::now() + self.timeout;
-        loop {
-            if !link.to_host.is_empty() {
-                let n = buf.len().min(link.to_host.len());
-                for (d, s) in buf.iter_mut().zip(link.to_host.drain(..n)) {
-                    *d = s;
-                }
-                return Ok(n);
-            }
-            let left = until.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Err(std::io::ErrorKind::TimedOut.into());
-            }
-            link = cv.wait_timeout(link, left).unwrap().0;
-        }
-    }
-}
-
-impl Write for MemPort {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let (lock, cv) = &*self.link;
-        lock.lock().unwrap().on_bytes(buf);
-        cv.notify_all();
-        Ok(buf.len())
+impl mem_port::DeviceEnd for Link {
+    fn to_host(&mut self) -> &mut VecDeque<u8> {
+        &mut self.to_host
     }
 
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
-impl serialport::SerialPort for MemPort {
-    fn name(&self) -> Option<String> {
-        Some("mem".into())
-    }
-    fn baud_rate(&self) -> serialport::Result<u32> {
-        Ok(115_200)
-    }
-    fn data_bits(&self) -> serialport::Result<serialport::DataBits> {
-        Ok(serialport::DataBits::Eight)
-    }
-    fn flow_control(&self) -> serialport::Result<serialport::FlowControl> {
-        Ok(serialport::FlowControl::None)
-    }
-    fn parity(&self) -> serialport::Result<serialport::Parity> {
-        Ok(serialport::Parity::None)
-    }
-    fn stop_bits(&self) -> serialport::Result<serialport::StopBits> {
-        Ok(serialport::StopBits::One)
-    }
-    fn timeout(&self) -> Duration {
-        self.timeout
-    }
-    fn set_baud_rate(&mut self, _: u32) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_data_bits(&mut self, _: serialport::DataBits) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_flow_control(&mut self, _: serialport::FlowControl) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_parity(&mut self, _: serialport::Parity) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_stop_bits(&mut self, _: serialport::StopBits) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_timeout(&mut self, timeout: Duration) -> serialport::Result<()> {
-        self.timeout = timeout;
-        Ok(())
-    }
-    fn write_request_to_send(&mut self, _: bool) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn write_data_terminal_ready(&mut self, _: bool) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn read_clear_to_send(&mut self) -> serialport::Result<bool> {
-        Ok(true)
-    }
-    fn read_data_set_ready(&mut self) -> serialport::Result<bool> {
-        Ok(true)
-    }
-    fn read_ring_indicator(&mut self) -> serialport::Result<bool> {
-        Ok(false)
-    }
-    fn read_carrier_detect(&mut self) -> serialport::Result<bool> {
-        Ok(true)
-    }
-    fn bytes_to_read(&self) -> serialport::Result<u32> {
-        Ok(self.link.0.lock().unwrap().to_host.len() as u32)
-    }
-    fn bytes_to_write(&self) -> serialport::Result<u32> {
-        Ok(0)
-    }
-    fn clear(&self, _: serialport::ClearBuffer) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn try_clone(&self) -> serialport::Result<Box<dyn serialport::SerialPort>> {
-        Ok(Box::new(self.clone()))
-    }
-    fn set_break(&self) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn clear_break(&self) -> serialport::Result<()> {
-        Ok(())
+    fn on_host_bytes(&mut self, bytes: &[u8]) {
+        self.on_bytes(bytes);
     }
 }
 
@@ -216,22 +106,16 @@ fn main() {
         .unwrap_or(100_000);
     let profile = Profile::default();
     let cfg = emulator_config(&profile);
-    let port = MemPort {
-        link: Arc::new((
-            Mutex::new(Link {
-                to_host: VecDeque::new(),
-                decoder: Decoder::new(),
-                device: Device::new(cfg.identity),
-                plant: None,
-                profile,
-                y_pm_per_count: cfg.identity.y_pm_per_count,
-                now_us: 0,
-                wire: Vec::new(),
-            }),
-            Condvar::new(),
-        )),
-        timeout: Duration::from_millis(50),
-    };
+    let port = mem_port::MemPort::new(Link {
+        to_host: VecDeque::new(),
+        decoder: Decoder::new(),
+        device: Device::new(cfg.identity),
+        plant: None,
+        profile,
+        y_pm_per_count: cfg.identity.y_pm_per_count,
+        now_us: 0,
+        wire: Vec::new(),
+    });
     // No sample is ever late here: a stall timeout far above any pause of a loaded (or
     // valgrind-slowed) host keeps the driver on its one path, sample after sample.
     let serial = SerialConfig {

@@ -1,6 +1,7 @@
 //! Helpers shared by the end-to-end tests: the binary, scratch directories.
 #![allow(dead_code)]
 
+pub mod mem_port;
 pub mod pty;
 
 use std::path::PathBuf;

@@ -3,9 +3,7 @@
 //! (`firmware/test/feed_corpus.c` in `.ci/firmware`).
 
 use std::collections::VecDeque;
-use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use proptest::prelude::*;
@@ -501,177 +499,62 @@ struct Link {
     hang_up: bool,
 }
 
-#[derive(Clone)]
-struct MemPort {
-    link: Arc<(Mutex<Link>, Condvar)>,
-    timeout: Duration,
+type MemPort = crate::common::mem_port::MemPort<Link>;
+
+fn mem_port(device: Device, noise: Vec<u8>, stream: Vec<u8>, hang_up: bool) -> MemPort {
+    MemPort::new(Link {
+        to_host: VecDeque::new(),
+        from_host: Vec::new(),
+        decoder: Decoder::new(),
+        device,
+        noise,
+        stream: Some(stream),
+        streamed: false,
+        hang_up,
+    })
 }
 
-impl MemPort {
-    fn new(device: Device, noise: Vec<u8>, stream: Vec<u8>, hang_up: bool) -> MemPort {
-        MemPort {
-            link: Arc::new((
-                Mutex::new(Link {
-                    to_host: VecDeque::new(),
-                    from_host: Vec::new(),
-                    decoder: Decoder::new(),
-                    device,
-                    noise,
-                    stream: Some(stream),
-                    streamed: false,
-                    hang_up,
-                }),
-                Condvar::new(),
-            )),
-            timeout: Duration::from_millis(50),
-        }
-    }
-
-    fn written(&self) -> Vec<u8> {
-        self.link.0.lock().unwrap().from_host.clone()
-    }
+/// What the host wrote to `port`.
+fn written(port: &MemPort) -> Vec<u8> {
+    port.link.0.lock().unwrap().from_host.clone()
 }
 
-impl Read for MemPort {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let (lock, cv) = &*self.link;
-        let mut link = lock.lock().unwrap();
-        let until = Instant::now() + self.timeout;
-        loop {
-            if !link.to_host.is_empty() {
-                let n = buf.len().min(link.to_host.len());
-                for (d, s) in buf.iter_mut().zip(link.to_host.drain(..n)) {
-                    *d = s;
-                }
-                return Ok(n);
-            }
-            if link.streamed && link.hang_up {
-                return Ok(0);
-            }
-            let left = until.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Err(std::io::ErrorKind::TimedOut.into());
-            }
-            link = cv.wait_timeout(link, left).unwrap().0;
-        }
+impl crate::common::mem_port::DeviceEnd for Link {
+    fn to_host(&mut self) -> &mut VecDeque<u8> {
+        &mut self.to_host
     }
-}
 
-impl Write for MemPort {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let (lock, cv) = &*self.link;
-        let mut link = lock.lock().unwrap();
-        link.from_host.extend_from_slice(buf);
+    fn hung_up(&self) -> bool {
+        self.streamed && self.hang_up
+    }
+
+    fn on_host_bytes(&mut self, buf: &[u8]) {
+        self.from_host.extend_from_slice(buf);
         let mut frames = Vec::new();
-        link.decoder.push(buf, |r| frames.extend(r.ok()));
+        self.decoder.push(buf, |r| frames.extend(r.ok()));
         for f in frames {
             let answer = match f {
                 Frame::Hello { .. }
                 | Frame::Configure { .. }
                 | Frame::Heartbeat { .. }
                 | Frame::Start
-                | Frame::Stop => link.device.on_frame(0, &f),
+                | Frame::Stop => self.device.on_frame(0, &f),
                 _ => None,
             };
             if matches!(f, Frame::Hello { .. }) {
-                let noise = std::mem::take(&mut link.noise);
-                link.to_host.extend(noise);
+                let noise = std::mem::take(&mut self.noise);
+                self.to_host.extend(noise);
             }
             if let Some(a) = answer {
-                link.to_host.extend(a.to_wire());
+                self.to_host.extend(a.to_wire());
             }
             if matches!(f, Frame::Start) {
-                if let Some(stream) = link.stream.take() {
-                    link.to_host.extend(stream);
-                    link.streamed = true;
+                if let Some(stream) = self.stream.take() {
+                    self.to_host.extend(stream);
+                    self.streamed = true;
                 }
             }
         }
-        cv.notify_all();
-        Ok(buf.len())
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
-impl serialport::SerialPort for MemPort {
-    fn name(&self) -> Option<String> {
-        Some("mem".into())
-    }
-    fn baud_rate(&self) -> serialport::Result<u32> {
-        Ok(115_200)
-    }
-    fn data_bits(&self) -> serialport::Result<serialport::DataBits> {
-        Ok(serialport::DataBits::Eight)
-    }
-    fn flow_control(&self) -> serialport::Result<serialport::FlowControl> {
-        Ok(serialport::FlowControl::None)
-    }
-    fn parity(&self) -> serialport::Result<serialport::Parity> {
-        Ok(serialport::Parity::None)
-    }
-    fn stop_bits(&self) -> serialport::Result<serialport::StopBits> {
-        Ok(serialport::StopBits::One)
-    }
-    fn timeout(&self) -> Duration {
-        self.timeout
-    }
-    fn set_baud_rate(&mut self, _: u32) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_data_bits(&mut self, _: serialport::DataBits) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_flow_control(&mut self, _: serialport::FlowControl) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_parity(&mut self, _: serialport::Parity) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_stop_bits(&mut self, _: serialport::StopBits) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn set_timeout(&mut self, timeout: Duration) -> serialport::Result<()> {
-        self.timeout = timeout;
-        Ok(())
-    }
-    fn write_request_to_send(&mut self, _: bool) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn write_data_terminal_ready(&mut self, _: bool) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn read_clear_to_send(&mut self) -> serialport::Result<bool> {
-        Ok(true)
-    }
-    fn read_data_set_ready(&mut self) -> serialport::Result<bool> {
-        Ok(true)
-    }
-    fn read_ring_indicator(&mut self) -> serialport::Result<bool> {
-        Ok(false)
-    }
-    fn read_carrier_detect(&mut self) -> serialport::Result<bool> {
-        Ok(true)
-    }
-    fn bytes_to_read(&self) -> serialport::Result<u32> {
-        Ok(self.link.0.lock().unwrap().to_host.len() as u32)
-    }
-    fn bytes_to_write(&self) -> serialport::Result<u32> {
-        Ok(0)
-    }
-    fn clear(&self, _: serialport::ClearBuffer) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn try_clone(&self) -> serialport::Result<Box<dyn serialport::SerialPort>> {
-        Ok(Box::new(self.clone()))
-    }
-    fn set_break(&self) -> serialport::Result<()> {
-        Ok(())
-    }
-    fn clear_break(&self) -> serialport::Result<()> {
-        Ok(())
     }
 }
 
@@ -775,7 +658,7 @@ fn fuzz_serial_driver_on_a_device_streaming_arbitrary_bytes() {
             };
             let noise: Vec<u8> = noise.iter().flat_map(piece_bytes).collect();
             let (stream, samples) = dev_stream(&pieces, period_us);
-            let port = MemPort::new(Device::new(id), noise, stream, hang_up);
+            let port = mem_port(Device::new(id), noise, stream, hang_up);
             let cfg = SerialConfig {
                 handshake_timeout: Duration::from_millis(500),
                 retry_interval: Duration::from_millis(50),
@@ -840,7 +723,7 @@ fn fuzz_serial_driver_on_a_device_streaming_arbitrary_bytes() {
                 began.elapsed()
             );
             let mut sets = Vec::new();
-            Decoder::new().push(&port.written(), |r| {
+            Decoder::new().push(&written(&port), |r| {
                 if let Ok(Frame::SetVoltage { v_uv, .. }) = r {
                     sets.push(v_uv);
                 }
