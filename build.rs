@@ -2,6 +2,8 @@
 //! source is a git checkout and git is installed, "unknown" otherwise (a source tarball, a
 //! crate download). Rebuilt when HEAD or the branch it points to moves.
 
+// A build script talks to cargo on stdout; the project's print rule is for the program.
+#![allow(clippy::disallowed_macros)]
 use std::process::Command;
 
 fn git(args: &[&str]) -> Option<String> {
