@@ -163,19 +163,6 @@ fn bad_arguments_give_one_clear_line() {
     assert!(!stderr(&out).contains("panicked"));
 }
 
-fn wait_for_rows(path: &std::path::Path, rows: usize) {
-    let t0 = std::time::Instant::now();
-    while t0.elapsed().as_secs() < 20 {
-        if let Ok(text) = std::fs::read_to_string(path) {
-            if text.lines().filter(|l| !l.starts_with('#')).count() > rows {
-                return;
-            }
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
-    panic!("no rows appeared in {}", path.display());
-}
-
 #[test]
 fn sigterm_and_sigquit_stop_cleanly_with_the_footer() {
     // SIGQUIT killed at once by default: no 0 V, no footer.
@@ -189,7 +176,7 @@ fn sigterm_and_sigquit_stop_cleanly_with_the_footer() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
-        wait_for_rows(&log, 200);
+        common::wait_for_rows(&log, 200);
         let pid = child.id().to_string();
         std::process::Command::new("kill")
             .args([signal, &pid])
@@ -220,7 +207,7 @@ fn sighup_does_not_stop_a_batch_run() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    wait_for_rows(&log, 200);
+    common::wait_for_rows(&log, 200);
     std::process::Command::new("kill")
         .args(["-HUP", &child.id().to_string()])
         .status()
@@ -245,7 +232,7 @@ fn sigkill_leaves_a_log_whose_complete_rows_parse() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    wait_for_rows(&log, 500);
+    common::wait_for_rows(&log, 500);
     std::thread::sleep(std::time::Duration::from_millis(1200));
     child.kill().unwrap();
     child.wait().unwrap();
@@ -605,7 +592,11 @@ fn a_full_disk_stops_the_run_safely_and_the_summary_elsewhere_survives() {
         .arg(&full)
         .output();
     if !probe.is_ok_and(|o| o.status.success()) {
-        eprintln!("skipped: no mount namespace for a tmpfs here (unshare -rm)");
+        common::skip::skip(
+            "batch_e2e full disk",
+            "no mount namespace for a tmpfs here (unshare -rm)",
+            common::skip::Need::Host,
+        );
         return;
     }
     // $0 the mount point, $1 the log, $2 its copy, then the command.

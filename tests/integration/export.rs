@@ -223,7 +223,11 @@ fn parquet_export_has_typed_columns_and_the_metadata() {
         .output()
         .is_ok_and(|o| o.status.success());
     if !pandas {
-        eprintln!("skipped the pandas/polars check: pandas is not installed for python3");
+        common::skip::skip(
+            "export pandas/polars read-back",
+            "pandas is not installed for python3",
+            common::skip::Need::Provided,
+        );
         return;
     }
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/read_exports.py");

@@ -348,7 +348,7 @@ fn a_sigkilled_zstd_writer_leaves_frames_that_decode() {
 
 /// pandas reads a `.csv.zst` log as it is (`pd.read_csv(path, comment='#')`, zstd inferred
 /// from the name), and the same frame as from the plain log; without pandas, the zstd tool
-/// must give back the plain log's text. Skips, saying why, when neither is installed.
+/// must give back the plain log's text (`common::skip` says which was missing).
 #[test]
 fn pandas_or_the_zstd_tool_read_a_compressed_log() {
     let dir = Scratch::new("zst-pandas");
@@ -379,6 +379,11 @@ fn pandas_or_the_zstd_tool_read_a_compressed_log() {
         assert_has(&String::from_utf8_lossy(&out.stdout), "20000 rows");
         return;
     }
+    common::skip::skip(
+        "pandas reads a .csv.zst log",
+        "pandas or zstandard is not installed for python3 (the zstd tool checks the text instead)",
+        common::skip::Need::Provided,
+    );
     match Command::new("zstd").arg("-dc").arg(&packed).output() {
         Ok(out) if out.status.success() => {
             // The header's start time and the footer differ between the two runs.
@@ -393,9 +398,12 @@ fn pandas_or_the_zstd_tool_read_a_compressed_log() {
                 keep(&String::from_utf8_lossy(&out.stdout)),
                 keep(&plain_text)
             );
-            eprintln!("pandas not installed: checked with the zstd tool instead");
         }
-        _ => eprintln!("skipped: neither pandas (python3) nor the zstd tool is installed"),
+        _ => common::skip::skip(
+            "the zstd tool reads a .csv.zst log",
+            "the zstd tool is not installed either",
+            common::skip::Need::Host,
+        ),
     }
 }
 

@@ -730,7 +730,11 @@ fn a_summary_on_a_full_disk_leaves_nothing() {
         .arg(&full)
         .output();
     if !probe.is_ok_and(|o| o.status.success()) {
-        eprintln!("skipped: no mount namespace for a tmpfs here (unshare -rm)");
+        common::skip::skip(
+            "outputs full disk",
+            "no mount namespace for a tmpfs here (unshare -rm)",
+            common::skip::Need::Host,
+        );
         return;
     }
     // Fill the tmpfs, run, then list what is there but the filler.

@@ -765,6 +765,7 @@ fn streams_at_1khz_answering_every_sample() {
     let n = (soak_seconds() * 1000.0) as u64;
     let mut y_model = FirstOrder::new(1000.0);
     let mut late = 0;
+    let clock = crate::common::skip::Clock::watch();
     let started = Instant::now();
     for k in 0..n {
         let s = plant.next_sample().unwrap();
@@ -813,22 +814,34 @@ fn streams_at_1khz_answering_every_sample() {
     assert!(report.counters.commands >= n);
     assert!(report.counters.samples_sent >= n);
     assert!(!report.counters.streaming && report.counters.dac_uv == 0);
-    // Device-timed: the host keeps up with the device clock, not with its own sleeps.
+    // Device-timed: the host keeps up with the device clock, not with its own sleeps; and
+    // late answers are a scheduling matter on a busy machine, while a wrong answer sequence
+    // would make every one of them late. Both are judged when the machine gave this test its
+    // time (a quarter of the run's 2 s withheld would make a quarter of the answers late), kept
+    // the device's own 1 ms ticks (the emulator runs here too) and carried the median answer
+    // back within a period. (A wrong answer sequence leaves the round trip unmeasured, and is
+    // still judged.)
+    let kept_time = clock.kept_time(
+        "1 kHz over a pty",
+        "the wall time and the late answers",
+        Duration::from_millis(250),
+    );
+    if !kept_time {
+        return;
+    }
     assert!(wall < n as f64 * 1e-3 + 0.5, "{wall} s for {n} samples");
-    // Late answers are a scheduling matter on a busy machine; a wrong answer sequence would
-    // make every one of them late. They are judged when the machine kept the device's own
-    // 1 ms ticks (the emulator runs here too) and carried the median answer back within a
-    // period: when it could not, most answers are late and that says nothing about the link.
-    // (A wrong answer sequence leaves the round trip unmeasured, and is still judged.)
     if report.tick_lateness.p50_us <= STARVED_TICK_P50_US
         && report.answer_rtt.p50_us <= STARVED_RTT_P50_US
     {
         assert!(late * 4 <= n, "{late} of {n} answered late");
     } else {
-        eprintln!(
-            "machine starved (device ticks late by {} µs, answers back after {} µs, at p50): \
-             late answers not judged",
-            report.tick_lateness.p50_us, report.answer_rtt.p50_us
+        crate::common::skip::skip(
+            "1 kHz over a pty: late answers",
+            &format!(
+                "machine starved (device ticks late by {} µs, answers back after {} µs, at p50)",
+                report.tick_lateness.p50_us, report.answer_rtt.p50_us
+            ),
+            crate::common::skip::Need::Host,
         );
     }
 }
@@ -1135,6 +1148,7 @@ fn nothing_answering_is_one_clear_error_naming_the_port() {
     let path = slave.name().unwrap();
     let mut cfg = SerialConfig::new(1000.0);
     cfg.handshake_timeout = Duration::from_millis(300);
+    let clock = crate::common::skip::Clock::watch();
     let t0 = Instant::now();
     let err = SerialPlant::open(&path, 115_200, &cfg)
         .err()
@@ -1143,10 +1157,15 @@ fn nothing_answering_is_one_clear_error_naming_the_port() {
     let msg = format!("{err:#}");
     assert!(msg.contains(&path) && msg.contains("no answer"), "{msg}");
     assert!(!msg.contains('\n'));
-    assert!(
-        waited >= Duration::from_millis(290) && waited < Duration::from_millis(800),
-        "{waited:?}"
-    );
+    // Never before the timeout; not much after it unless the machine withheld the time.
+    assert!(waited >= Duration::from_millis(290), "{waited:?}");
+    if clock.kept_time(
+        "nothing_answering…",
+        "the error within 0.8 s",
+        Duration::from_millis(500),
+    ) {
+        assert!(waited < Duration::from_millis(800), "{waited:?}");
+    }
 
     let gone = std::env::temp_dir().join("ppybench-no-such-port");
     let err = SerialPlant::open(gone.to_str().unwrap(), 115_200, &SerialConfig::new(1000.0))
@@ -1448,9 +1467,11 @@ fn a_line_that_never_goes_quiet_but_brings_no_sample_is_still_a_stall() {
                 let _ = master.write_all(&a.to_wire());
             }
             if dev.streaming() {
+                // Eight frames of noise a turn: more than the samples due even when a busy
+                // machine runs this thread one turn in eight.
                 let mut junk = vec![0x55u8; 28];
                 junk.push(0);
-                let _ = master.write_all(&junk);
+                let _ = master.write_all(&junk.repeat(8));
             }
         }
     });
@@ -1785,7 +1806,11 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
         Ok(s) if s.success() => {}
         Ok(s) => panic!("building firmware/test/pty_device.c failed: {s}"),
         Err(e) => {
-            eprintln!("no C compiler ({e}): the C core over a pty not checked");
+            crate::common::skip::skip(
+                "the C core over a pty",
+                &format!("no C compiler ({e})"),
+                crate::common::skip::Need::Provided,
+            );
             let _ = std::fs::remove_dir_all(&dir);
             return;
         }

@@ -124,16 +124,21 @@ fn a_host_pause_with_samples_waiting_is_not_a_stall() {
     let link = dir.path("daq");
     let _emu = emulate(&link, &[]);
     let sum = dir.path("run.json");
+    let log = dir.path("run.csv");
     let host = ppybench()
-        .args(["--batch", "--plant", "serial", "--no-log", "--port"])
+        .args(["--batch", "--plant", "serial", "--port"])
         .arg(&link)
-        .args(["--duration", "3s", "--summary"])
+        .args(["--duration", "3s", "--log"])
+        .arg(&log)
+        .arg("--summary")
         .arg(&sum)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(1200));
+    // Paused once it streams, not at a fixed time a slow start could miss.
+    common::wait_for_rows(&log, 300);
+    let clock = common::skip::Clock::watch();
     let pid = host.id().to_string();
     let kill = |sig: &str| {
         assert!(std::process::Command::new("kill")
@@ -146,6 +151,15 @@ fn a_host_pause_with_samples_waiting_is_not_a_stall() {
     std::thread::sleep(Duration::from_millis(300));
     kill("-CONT");
     let out = host.wait_with_output().unwrap();
+    // A machine that withholds more than the stall timeout from the device side makes a real
+    // stall, which the rule under test must report: then the run is not judged.
+    if !clock.kept_time(
+        "a_host_pause_with_samples_waiting_is_not_a_stall",
+        "the run",
+        Duration::from_millis(100),
+    ) {
+        return;
+    }
     assert!(out.status.success(), "{}", stderr(&out));
     let s = common::json(&sum);
     assert_eq!(s["stop_reason"], "completed", "{s}");

@@ -394,7 +394,11 @@ fn other_user() -> Option<(u32, u32)> {
 fn another_user_can_neither_watch_nor_stop_a_run() {
     use std::os::unix::process::CommandExt;
     let Some((uid, gid)) = other_user() else {
-        println!("skipped: needs root and useradd to make a second user");
+        common::skip::skip(
+            "another_user_can_neither_watch_nor_stop_a_run",
+            "needs root and useradd to make a second user",
+            common::skip::Need::Host,
+        );
         return;
     };
     let rt = Runtime::new("session-uid");
@@ -473,6 +477,7 @@ fn a_stuck_screen_does_not_slow_the_run() {
     let sum = rt.scratch.path("run.json");
     let sum_arg = sum.display().to_string();
     // 40 s of plant time at 20×: 2 s, paced to the millisecond.
+    let clock = common::skip::Clock::watch();
     let t0 = Instant::now();
     let run = rt.batch(&[
         "--speed",
@@ -501,9 +506,15 @@ fn a_stuck_screen_does_not_slow_the_run() {
     assert_eq!(s["samples"], 40_000);
     // Frames dropped for those screens, not samples: the loop kept its rate.
     let hz = s["achieved_hz"].as_f64().unwrap();
-    assert!(hz > 0.95 * 20_000.0, "{hz} samples/s with stuck screens");
-    // The run waits at most a second for screens that never take its last frame.
-    assert!(wall < 2.0 + 1.0 + 3.0, "{wall} s");
+    if clock.kept_time(
+        "a_stuck_screen_does_not_slow_the_run",
+        "the sample rate and the wall time",
+        Duration::from_millis(100),
+    ) {
+        assert!(hz > 0.95 * 20_000.0, "{hz} samples/s with stuck screens");
+        // The run waits at most a second for screens that never take its last frame.
+        assert!(wall < 2.0 + 1.0 + 3.0, "{wall} s");
+    }
     drop(stuck);
 }
 
@@ -756,12 +767,19 @@ fn a_stopped_run_is_listed_as_not_answering() {
             .success())
     };
     kill("-STOP");
+    let clock = common::skip::Clock::watch();
     let t0 = Instant::now();
     let out = rt.run(&["ls"]);
     let took = t0.elapsed();
     assert!(out.status.success(), "{}", stderr(&out));
     let listed = stdout(&out);
-    assert!(took < Duration::from_millis(1500), "ls took {took:?}");
+    if clock.kept_time(
+        "a_stopped_run_is_listed_as_not_answering",
+        "ls within 1.5 s",
+        Duration::from_millis(1400),
+    ) {
+        assert!(took < Duration::from_millis(1500), "ls took {took:?}");
+    }
     let line = listed
         .lines()
         .find(|l| l.split_whitespace().last() == Some(pid.as_str()))

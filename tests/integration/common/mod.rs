@@ -3,6 +3,7 @@
 
 pub mod mem_port;
 pub mod pty;
+pub mod skip;
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -233,4 +234,18 @@ pub fn kill_writer_child(
             .max()
             .unwrap_or(0),
     }
+}
+
+/// Wait (up to 20 s) until the log at `path` holds more than `rows` data rows.
+pub fn wait_for_rows(path: &std::path::Path, rows: usize) {
+    let t0 = std::time::Instant::now();
+    while t0.elapsed().as_secs() < 20 {
+        if let Ok(text) = std::fs::read_to_string(path) {
+            if text.lines().filter(|l| !l.starts_with('#')).count() > rows {
+                return;
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    panic!("no rows appeared in {}", path.display());
 }
