@@ -90,7 +90,8 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
                 "{}_{}.{}",
                 base.name,
                 kind.as_str(),
-                base.logging.extension()
+                // Its 4-h logs: compressed unless the profile says "none" (3.8 GB plain, a quarter of it).
+                base.logging.extension(true)
             ))
         })
         .collect();

@@ -369,7 +369,8 @@ fn stopped_before_running() -> Option<ExitCode> {
 
 /// `point-0001.csv`, or `.csv.zst` when the point's profile compresses its logs.
 fn log_name(name: &str, profile: &Profile) -> String {
-    format!("{name}.{}", profile.logging.extension())
+    // Sweeps run at max speed: "auto" leaves them plain.
+    format!("{name}.{}", profile.logging.extension(false))
 }
 
 fn summary_path(dir: &Path, name: &str) -> PathBuf {

@@ -526,7 +526,7 @@ pub fn prepare(
                 controller.as_dyn().name(),
                 chrono::Utc::now(),
             )
-            .with_extension(profile.logging.extension()),
+            .with_extension(profile.logging.extension(paced(profile))),
         ),
     };
     if let (LogChoice::Default, Some(p)) = (log, &path) {
@@ -539,6 +539,9 @@ pub fn prepare(
                 p.display()
             );
         }
+    }
+    if let Some(p) = &path {
+        check_log_room(profile, p)?;
     }
     let log = match path {
         Some(p) => Some(open_log(
@@ -559,6 +562,67 @@ pub fn prepare(
         log,
         profile.experiment.seed,
     ))
+}
+
+/// Bytes a logged sample takes, measured on a 1-h batch-one log: 343 985 143 bytes plain and
+/// 84 408 626 as `.csv.zst` (zstd level 1) for 3.6 million rows.
+const LOG_BYTES_PER_ROW: f64 = 95.6;
+const ZSTD_BYTES_PER_ROW: f64 = 23.4;
+
+/// Refuse a log that cannot fit on its filesystem, and warn of one that would take more than
+/// half of what is free, before anything is written: a four-hour run that ends on a full disk
+/// has lost its last hours. The size is the run's samples at the measured bytes a row (a
+/// header and footer aside); an unknown free space (no `statvfs`) is no reason to refuse.
+fn check_log_room(profile: &Profile, path: &Path) -> Result<()> {
+    let rows = profile.experiment.duration_s * profile.plant.sample_rate_hz;
+    let compressed = crate::experiment::log::is_zstd_name(path);
+    let per_row = if compressed {
+        ZSTD_BYTES_PER_ROW
+    } else {
+        LOG_BYTES_PER_ROW
+    };
+    let need = rows * per_row;
+    let Some(free) = crate::output::free_bytes(path) else {
+        return Ok(());
+    };
+    let gb = |b: f64| format!("{:.2} GB", b / 1e9);
+    let what = format!(
+        "the log {} of this run takes about {} ({} at {} Hz, ≈ {per_row} bytes a sample{}), \
+         and its filesystem has {} free",
+        path.display(),
+        gb(need),
+        crate::units::format_duration(profile.experiment.duration_s),
+        profile.plant.sample_rate_hz,
+        if compressed { " compressed" } else { "" },
+        gb(free as f64)
+    );
+    let smaller = if compressed {
+        String::new()
+    } else {
+        format!(
+            "a .csv.zst log (--log NAME.csv.zst, about {}), ",
+            gb(rows * ZSTD_BYTES_PER_ROW)
+        )
+    };
+    if need > free as f64 {
+        return Err(crate::outcome::bad_input(format!(
+            "{what}: it cannot fit. Use {smaller}--no-log, a shorter --duration, or a --log on \
+             another filesystem"
+        )));
+    }
+    if need > 0.5 * free as f64 {
+        crate::errln!(
+            "ppybench: warning: {what}: more than half of it ({smaller}--no-log or a shorter \
+             --duration take less)"
+        );
+    }
+    Ok(())
+}
+
+/// Whether a run of `profile` is paced (real time, a finite speed, the device's clock): its
+/// log writer has time to spare, so `logging.compression = "auto"` compresses.
+fn paced(profile: &Profile) -> bool {
+    profile.plant.kind == PlantKind::Serial || !matches!(profile.speed(), Ok(Speed::Max))
 }
 
 /// Run a prepared profile to the end at the profile's speed (simulated plants) or the

@@ -9,6 +9,8 @@ pub enum Action {
     Quit,
     /// Ctrl-C: leave as SIGINT would.
     Interrupt,
+    /// `d` on a live run: close the screen, the run goes on.
+    Detach,
 }
 
 /// A mode's line in pieces, each with its priority (0 is kept longest): a narrow screen drops

@@ -15,7 +15,7 @@ pub const WINDOWS_S: &[f64] = &[2.0, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 300.0, 
 
 /// The keys of every mode: keys, what they do (the `?` help lists the mode's keys, then these).
 pub const KEYS: &[(&str, &str)] = &[
-    ("space", "freeze / unfreeze the screen (the run goes on)"),
+    ("space", "freeze / unfreeze the screen (the data goes on)"),
     ("+ / -", "longer / shorter time window"),
     ("r", "show / hide the reference r"),
     ("v", "voltage axis: fit the signal / fixed ±limit"),
@@ -73,7 +73,7 @@ pub struct App {
 impl App {
     /// A live run's screen.
     pub fn new(braille: bool) -> App {
-        App::with_mode(braille, Mode::Live)
+        App::with_mode(braille, Mode::Live(Default::default()))
     }
 
     pub fn with_mode(braille: bool, mode: Mode) -> App {
@@ -100,7 +100,7 @@ impl App {
         if ctrl_c {
             return Action::Interrupt;
         }
-        if let Some(action) = self.mode.on_key(key.code) {
+        if let Some(action) = self.mode.on_key(key.code, &on_screen.shared) {
             return action;
         }
         match key.code {

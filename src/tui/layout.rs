@@ -137,7 +137,11 @@ impl Widget for Screen<'_> {
             v_max_last_t: snap.v_max_last_t,
         }
         .render(metrics, buf);
-        SafetyPane { shared: s }.render(safety, buf);
+        SafetyPane {
+            shared: s,
+            hint: app.mode.hint(live.shared.ended.is_some()),
+        }
+        .render(safety, buf);
         if let (Some(reason), Some(leave)) = (ended, leave) {
             if is_fault(reason) {
                 FaultPopup { reason, leave }.render(body, buf);

@@ -13,6 +13,7 @@ pub mod action;
 pub mod app;
 pub mod attached;
 pub mod layout;
+pub mod live;
 pub mod mode;
 pub mod panes;
 pub mod replay;
@@ -41,6 +42,9 @@ pub enum Ending {
     Signal,
     /// The terminal went away or the process got SIGHUP: the screen let go of it.
     Detached,
+    /// `d`: the user closed the screen on a running experiment; the terminal is restored and
+    /// still there.
+    Released,
     /// The run ended and the screen was to close by itself (`--exit-when-done`).
     Done,
 }
@@ -223,6 +227,7 @@ fn draw_loop(
                     match app.on_key(key, &snap) {
                         Action::Quit => return Ok(Ending::Quit),
                         Action::Interrupt => return Ok(Ending::Interrupt),
+                        Action::Detach => return Ok(Ending::Released),
                         Action::None => {}
                     }
                     break;

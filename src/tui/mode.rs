@@ -9,22 +9,14 @@ use crossterm::event::KeyCode;
 use super::action::Action;
 pub use super::action::ModeText;
 use super::attached::{Attached, ATTACHED_KEYS};
+use super::live::{Live, LIVE_KEYS};
 use super::replay::{Player, REPLAY_KEYS};
 use crate::session::feed::Shared;
-
-/// The starting terminal's keys for its run.
-pub const LIVE_KEYS: &[(&str, &str)] = &[
-    (
-        "q, Esc",
-        "stop the run safely and quit (0 V, footer, summary; exit 0)",
-    ),
-    ("Ctrl-C", "the same as SIGINT (exit 130)"),
-];
 
 /// What the screen is showing.
 pub enum Mode {
     /// The run this process drives.
-    Live,
+    Live(Live),
     /// A run of another process, watched over its socket (`ppybench attach`).
     Attached(Attached),
     /// A logged run played back, with the player's controls.
@@ -44,7 +36,7 @@ impl Mode {
     /// The mode's keys (before the common ones in the help).
     pub fn keys(&self) -> &'static [(&'static str, &'static str)] {
         match self {
-            Mode::Live => LIVE_KEYS,
+            Mode::Live(_) => LIVE_KEYS,
             Mode::Attached(_) => ATTACHED_KEYS,
             Mode::Replay(_) => REPLAY_KEYS,
         }
@@ -53,16 +45,17 @@ impl Mode {
     /// What `q` does once the run has ended, for the end line (None: the mode says it).
     pub fn leave(&self) -> Option<&'static str> {
         match self {
-            Mode::Live => Some("q to quit"),
+            Mode::Live(_) => Some("q to quit"),
             Mode::Attached(_) => Some("q to close this screen"),
             Mode::Replay(_) => None,
         }
     }
 
-    /// A key for the mode: `Some` if the mode took it (the common bindings do not see it).
-    pub fn on_key(&mut self, code: KeyCode) -> Option<Action> {
+    /// A key for the mode, on the run as `shared` last showed it: `Some` if the mode took it
+    /// (the common bindings do not see it).
+    pub fn on_key(&mut self, code: KeyCode, shared: &Shared) -> Option<Action> {
         match self {
-            Mode::Live => None,
+            Mode::Live(live) => live.on_key(code, shared),
             Mode::Attached(a) => a.on_key(code),
             Mode::Replay(player) => player.on_key(code),
         }
@@ -71,9 +64,18 @@ impl Mode {
     /// The line under the status line when no warning needs it (empty: none).
     pub fn line(&self) -> ModeText {
         match self {
-            Mode::Live => ModeText::default(),
+            Mode::Live(live) => live.line(),
             Mode::Attached(a) => a.line(),
             Mode::Replay(player) => player.line(),
+        }
+    }
+
+    /// The keys that leave or stop, for the hint every screen size shows.
+    pub fn hint(&self, ended: bool) -> &'static str {
+        match (self, ended) {
+            (Mode::Live(_), false) => " q stop · d detach · ? keys ",
+            (Mode::Attached(_), false) => " q detach · x stop · ? keys ",
+            _ => " q quit · ? keys ",
         }
     }
 

@@ -586,7 +586,9 @@ fn a_full_disk_stops_the_run_safely_and_the_summary_elsewhere_survives() {
         dir.path("copy.csv"),
         dir.path("s.json"),
     );
-    let mount = "mount -t tmpfs -o size=2m tmpfs \"$0\"";
+    // Room for the run's 57 MB when it starts (a warning: more than half); then another
+    // process fills the disk under it.
+    let mount = "mount -t tmpfs -o size=64m tmpfs \"$0\"";
     let probe = std::process::Command::new("unshare")
         .args(["-rm", "sh", "-c", mount])
         .arg(&full)
@@ -600,7 +602,11 @@ fn a_full_disk_stops_the_run_safely_and_the_summary_elsewhere_survives() {
         return;
     }
     // $0 the mount point, $1 the log, $2 its copy, then the command.
-    let script = format!("{mount} || exit 99; log=$1 copy=$2; shift 2; \"$@\"; rc=$?; cp \"$log\" \"$copy\"; exit $rc");
+    let script = format!(
+        "{mount} || exit 99; log=$1 copy=$2; shift 2; \"$@\" & pid=$!; sleep 1; \
+         dd if=/dev/zero of=\"$0/filler\" bs=1M 2>/dev/null; wait $pid; rc=$?; \
+         rm -f \"$0/filler\"; cp \"$log\" \"$copy\"; exit $rc"
+    );
     let mut cmd = std::process::Command::new("unshare");
     cmd.env("NO_COLOR", "1")
         .env("XDG_RUNTIME_DIR", common::runtime_dir())
@@ -609,12 +615,53 @@ fn a_full_disk_stops_the_run_safely_and_the_summary_elsewhere_survives() {
         .arg(&log)
         .arg(&copy)
         .arg(crate::common::binary())
-        .args(["--batch", "--duration", "10m", "--log"])
+        .args(["--batch", "--speed", "20", "--duration", "10m", "--log"])
         .arg(&log)
         .arg("--summary")
         .arg(&sum);
     let out = common::output_within(&mut cmd, 120);
+    assert_has(&stderr(&out), "more than half of it");
     check_stopped_on_the_log(&out, &log, &copy, &sum, "No space left on device");
+}
+
+/// A log that cannot fit on its filesystem is refused before anything is written, with the
+/// figures and the options that fit.
+#[test]
+fn a_log_that_cannot_fit_is_refused_before_the_run() {
+    let dir = Scratch::new("room-tmpfs");
+    let full = dir.path("full");
+    std::fs::create_dir_all(&full).unwrap();
+    let log = full.join("run.csv");
+    let mount = "mount -t tmpfs -o size=2m tmpfs \"$0\"";
+    let probe = std::process::Command::new("unshare")
+        .args(["-rm", "sh", "-c", mount])
+        .arg(&full)
+        .output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        common::skip::skip(
+            "a log that cannot fit",
+            "no mount namespace for a tmpfs here (unshare -rm)",
+            common::skip::Need::Host,
+        );
+        return;
+    }
+    // $0 the mount point, then the command; what is on the tmpfs afterwards is printed.
+    let script = format!("{mount} || exit 99; \"$@\"; rc=$?; ls -A \"$0\"; exit $rc");
+    let mut cmd = std::process::Command::new("unshare");
+    cmd.env("NO_COLOR", "1")
+        .env("XDG_RUNTIME_DIR", common::runtime_dir())
+        .args(["-rm", "sh", "-c", &script])
+        .arg(&full)
+        .arg(crate::common::binary())
+        .args(["--batch", "--duration", "4h", "--log"])
+        .arg(&log);
+    let out = common::output_within(&mut cmd, 60);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let err = stderr(&out);
+    for want in ["takes about 1.38 GB", "cannot fit", ".csv.zst", "--no-log"] {
+        assert_has(&err, want);
+    }
+    assert_eq!(stdout(&out).trim(), "", "something was written");
 }
 
 /// The plant keys left out of a resolved profile at their defaults are keys for `--set` too:

@@ -34,7 +34,7 @@ fn compare_runs_three_controllers_and_reports() {
     let table = stdout(&out);
     for c in ["adaptive", "pid", "fixed-mf"] {
         assert!(table.contains(c), "{table}");
-        assert!(dir.path(&format!("batch-one_{c}.csv")).exists());
+        assert!(dir.path(&format!("batch-one_{c}.csv.zst")).exists());
     }
     let doc: serde_json::Value = common::json(&dir.path("compare.json"));
     assert_eq!(doc["profile"], "batch-one");
@@ -48,7 +48,7 @@ fn compare_runs_three_controllers_and_reports() {
     let figs = dir.path("fig");
     let logs: Vec<_> = ["adaptive", "pid", "fixed-mf"]
         .iter()
-        .map(|c| dir.path(&format!("batch-one_{c}.csv")))
+        .map(|c| dir.path(&format!("batch-one_{c}.csv.zst")))
         .collect();
     run_ok(ppybench().arg("report").args(&logs).arg("--out").arg(&figs));
     let mut expected = vec![

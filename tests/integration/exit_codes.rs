@@ -149,12 +149,23 @@ fn wait_for_rules(child: &mut Child) {
 }
 
 /// Whether a plain-text log at `path` has a data row yet (the loop is running and polling).
+/// Whether the log at `path` (plain, or a `.zst` still being written: what its blocks so far
+/// decode to) holds a data row.
 fn has_rows(path: &Path) -> bool {
-    std::fs::read(path).is_ok_and(|bytes| {
-        bytes
-            .split(|&b| b == b'\n')
-            .any(|line| line.first().is_some_and(u8::is_ascii_digit))
-    })
+    let Ok(mut bytes) = std::fs::read(path) else {
+        return false;
+    };
+    if path.extension().is_some_and(|e| e == "zst") {
+        let mut text = Vec::new();
+        if let Ok(mut d) = zstd::stream::read::Decoder::new(&bytes[..]) {
+            // A stream cut off mid-block ends in an error after what it could decode.
+            let _ = std::io::Read::read_to_end(&mut d, &mut text);
+        }
+        bytes = text;
+    }
+    bytes
+        .split(|&b| b == b'\n')
+        .any(|line| line.first().is_some_and(u8::is_ascii_digit))
 }
 
 fn footer_reason(log: &Path) -> StopReason {
@@ -708,12 +719,12 @@ fn compare_ends_on_each_stop_signal_with_its_code_and_footers() {
             ])
         },
         |tag, child| {
-            let log = dir.path(tag).join("batch-one_adaptive.csv");
+            let log = dir.path(tag).join("batch-one_adaptive.csv.zst");
             wait_until(60, "rows", child, || has_rows(&log))
         },
         |tag, why, _| {
             for c in ["adaptive", "pid", "fixed-mf"] {
-                let log = dir.path(tag).join(format!("batch-one_{c}.csv"));
+                let log = dir.path(tag).join(format!("batch-one_{c}.csv.zst"));
                 assert_eq!(footer_reason(&log), StopReason::Requested(why), "{c}");
             }
         },
@@ -944,7 +955,7 @@ fn batch_goes_on_through_sighup() {
 fn compare_goes_on_through_sighup() {
     // SIGHUP killed it, mid-run (finding 5).
     let dir = Scratch::new("exit-hup-compare");
-    let log = dir.path("out").join("batch-one_adaptive.csv");
+    let log = dir.path("out").join("batch-one_adaptive.csv.zst");
     through_sighup(
         &dir,
         "compare",
@@ -961,7 +972,7 @@ fn compare_goes_on_through_sighup() {
     );
     assert!(dir.path("out").join("compare.json").exists());
     for c in ["adaptive", "pid", "fixed-mf"] {
-        let log = dir.path("out").join(format!("batch-one_{c}.csv"));
+        let log = dir.path("out").join(format!("batch-one_{c}.csv.zst"));
         assert_eq!(footer_reason(&log), StopReason::Completed, "{c}");
     }
 }

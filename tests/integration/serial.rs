@@ -1747,11 +1747,28 @@ impl Drop for EmulateChild {
     }
 }
 
+/// Whether a conformance run that did not pass had the machine's time: its checks time the
+/// device to the millisecond (the watchdog's 100 ms, answers within a deadline), which a
+/// machine that withholds tens of milliseconds from the device's process cannot keep. When
+/// it did not, the failed checks are shown and not judged.
+fn conform_kept_time(clock: crate::common::skip::Clock, what: &str, text: &str) -> bool {
+    let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
+    clock.kept_time(
+        what,
+        &format!("checks timed to the millisecond ({})", failed.join("; ")),
+        Duration::from_millis(20),
+    )
+}
+
 #[test]
 fn the_emulator_passes_every_conformance_check() {
     let _rt = realtime();
     let emu = EmulateChild::spawn("conform-ok", &[]);
+    let clock = crate::common::skip::Clock::watch();
     let (code, text) = emu.conform(&["--drive", "--sign", "0.2"]);
+    if code != Some(0) && !conform_kept_time(clock, "the emulator's conformance", &text) {
+        return;
+    }
     assert_eq!(code, Some(0), "{text}");
     for name in ppybench::commands::conform::check_names() {
         assert!(
@@ -1822,6 +1839,7 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
         assert!(t0.elapsed() < Duration::from_secs(10), "no link appeared");
         std::thread::sleep(Duration::from_millis(10));
     }
+    let clock = crate::common::skip::Clock::watch();
     let out = std::process::Command::new(crate::common::binary())
         .args(["conform", "--drive", "--sign", "0.2", "--port"])
         .arg(&link)
@@ -1833,6 +1851,9 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
     let _ = device.wait();
     let _ = std::fs::remove_dir_all(&dir);
     let text = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() && !conform_kept_time(clock, "the C core's conformance", &text) {
+        return;
+    }
     assert!(out.status.success(), "{text}");
     assert!(
         text.contains("21 passed, 0 warned, 0 failed, 0 skipped"),

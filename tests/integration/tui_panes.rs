@@ -18,7 +18,8 @@ use ppybench::session::feed::{lock, new_feed, FeedObserver};
 use ppybench::tui::app::{Action, App, Snapshot, KEYS};
 use ppybench::tui::attached::{Attached, ATTACHED_KEYS};
 use ppybench::tui::layout::Screen;
-use ppybench::tui::mode::{Mode, LIVE_KEYS};
+use ppybench::tui::live::LIVE_KEYS;
+use ppybench::tui::mode::Mode;
 use ppybench::tui::panes::{
     sig4, EstimatesPane, HelpPopup, InfoLine, MetricsPane, ModeLine, SafetyPane, Sparklines,
     StatusLine, TracePane, VoltagePane, WarningBanner,
@@ -297,12 +298,12 @@ fn a_live_run_shows_every_field_whole_at_80_by_24_and_200_by_50() {
             "t0       e_a [%] e_m [%] max [V]",
             "0:00:00  2.20    18.41   0.228",
             "last T   1.23    4.56    0.200",
-            // Safety: four whole lines and the link on the border.
+            // Safety: four whole lines and the way out on the border, at every size.
             "voltage safety (limit ±1.6 V)",
             " saturated samples 0",
             " above 1.5 V: 0.00 s",
             " longest above: 0.00 s",
-            " link: crc 0 gaps 0 late 0 ",
+            " q stop · d detach · ? keys ",
         ];
         if wide {
             // A short screen leaves the zero out (the checkpoint table keeps its rows).
@@ -329,6 +330,8 @@ fn a_live_run_shows_every_field_whole_at_80_by_24_and_200_by_50() {
         assert!(!screen.contains("SATURATING"), "{screen}");
         assert!(!screen.contains("P BOUND"), "{screen}");
         assert!(!screen.contains("FROZEN"), "{screen}");
+        // A simulated plant has no link to count.
+        assert!(!screen.contains("link:"), "{screen}");
     }
 }
 
@@ -886,6 +889,7 @@ fn safety_pane_alone() {
         SafetyPane::ROWS,
         SafetyPane {
             shared: &snap.shared,
+            hint: " q stop · d detach · ? keys ",
         },
     );
     assert_shows(
@@ -896,7 +900,7 @@ fn safety_pane_alone() {
             "│ saturated samples 0",
             "│ above 1.5 V: 0.00 s",
             "│ longest above: 0.00 s",
-            "└ link: crc 0 gaps 0 late 0 ─",
+            "└ q stop · d detach · ? keys ─",
         ],
     );
     assert!(!drawn_in(&buf, THEME.danger), "{text}");
@@ -910,6 +914,7 @@ fn safety_pane_alone() {
         SafetyPane::ROWS,
         SafetyPane {
             shared: &hot.shared,
+            hint: "",
         },
     );
     assert_shows(
@@ -1015,6 +1020,52 @@ fn sparklines_alone() {
     assert_shows(&text, &[" |e|≤0.0100 mm ", " |V|≤0.200 V "]);
 }
 
+/// The help over the live panes, in every mode: a blank margin round its border (no pane's
+/// border runs into it: no `┌┌`, `└│`), and no text against its border inside.
+#[test]
+fn the_help_is_drawn_on_a_cleared_area_with_its_text_inside_its_border() {
+    let snap = known_state(false);
+    let (attached_app, _link, _theirs) = attached();
+    let mut apps = vec![
+        App::new(true),
+        App::with_mode(true, Mode::Replay(player(None))),
+        attached_app,
+    ];
+    for app in &mut apps {
+        app.help = true;
+        for (w, h) in SIZES {
+            let screen = render(w, h, app, &snap);
+            let rows: Vec<Vec<char>> = screen.lines().map(|l| l.chars().collect()).collect();
+            let top = rows
+                .iter()
+                .position(|r| r.iter().collect::<String>().contains("┌ keys "))
+                .unwrap_or_else(|| panic!("no help at {w}x{h}:\n{screen}"));
+            let left = rows[top].iter().position(|&c| c == '┌').unwrap();
+            let right = left + rows[top][left..].iter().position(|&c| c == '┐').unwrap();
+            let bottom = top + rows[top..].iter().position(|r| r[left] == '└').unwrap();
+            let blank =
+                |y: usize, x: usize| rows.get(y).and_then(|r| r.get(x)).is_none_or(|&c| c == ' ');
+            for y in top.saturating_sub(1)..=bottom + 1 {
+                for x in [left.wrapping_sub(1), right + 1] {
+                    assert!(blank(y, x), "{w}x{h}: no margin at row {y}:\n{screen}");
+                }
+            }
+            for x in left.saturating_sub(1)..=right + 1 {
+                if top > 0 {
+                    assert!(blank(top - 1, x), "{w}x{h}: no margin above:\n{screen}");
+                }
+                assert!(blank(bottom + 1, x), "{w}x{h}: no margin below:\n{screen}");
+            }
+            for y in top + 1..bottom {
+                assert!(
+                    blank(y, left + 1) && blank(y, right - 1),
+                    "{w}x{h}: text against the border at row {y}:\n{screen}"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn help_popup_alone() {
     let (_, text) = pane(
@@ -1029,7 +1080,7 @@ fn help_popup_alone() {
     for (keys, what) in REPLAY_KEYS.iter().chain(KEYS) {
         let line = text
             .lines()
-            .find(|l| l.contains(&format!(" {keys:<14}{what}")));
+            .find(|l| l.contains(&format!(" {keys:<15} {what}")));
         assert!(line.is_some(), "help lacks '{keys}  {what}':\n{text}");
     }
     // Centred, and cut to a screen too small for it rather than drawn outside.
@@ -1139,7 +1190,30 @@ fn modes_answer_their_own_keys() {
     assert!(live.mode.line().is_empty());
     assert_eq!(key(&mut live, KeyCode::Char('p')), Action::None);
     assert!(!live.mode.keys().iter().any(|(k, _)| *k == "p"));
-    assert_eq!(key(&mut live, KeyCode::Esc), Action::Quit);
+    // q or Esc on a running experiment asks; only y stops it.
+    for (quit, answer, then) in [
+        (KeyCode::Esc, 'n', Action::None),
+        (KeyCode::Char('q'), 'q', Action::None),
+        (KeyCode::Char('q'), 'y', Action::Quit),
+    ] {
+        assert_eq!(key(&mut live, quit), Action::None);
+        let asked = live.mode.line().to_string();
+        assert!(asked.contains("STOP the run? 3:59:30 left"), "{asked}");
+        assert_eq!(key(&mut live, KeyCode::Char(answer)), then);
+        assert!(live.mode.line().is_empty());
+    }
+    assert_eq!(key(&mut live, KeyCode::Char('d')), Action::Detach);
+    // An ended run quits at once, and d has nothing to leave running.
+    let mut ended = known_state(false);
+    ended.shared.ended = Some(StopReason::Completed);
+    assert_eq!(
+        live.on_key(KeyEvent::from(KeyCode::Char('q')), &ended),
+        Action::Quit
+    );
+    assert_eq!(
+        live.on_key(KeyEvent::from(KeyCode::Char('d')), &ended),
+        Action::None
+    );
     // Ctrl-C is SIGINT's, in every mode.
     let ctrl_c = KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL);
     assert_eq!(live.on_key(ctrl_c, &snap), Action::Interrupt);
@@ -1192,7 +1266,7 @@ fn an_attached_screen_shows_every_field_and_says_what_q_does() {
                 "last T   1.23    4.56    0.200",
                 " saturated samples 0",
                 " longest above: 0.00 s",
-                " link: crc 0 gaps 0 late 0 ",
+                " q detach · x stop · ? keys ",
             ],
         );
     }

@@ -1,6 +1,6 @@
 //! The TUI in a pseudo-terminal: it draws its panes in synchronized frames, shows the help,
-//! quits on `q` with 0 V and prints the summary after restoring the terminal; replay's player
-//! answers its keys on its mode line.
+//! stops on `q` then `y` with 0 V and prints the summary after restoring the terminal, detaches
+//! on `d`; replay's player answers its keys on its mode line.
 
 use crate::common;
 
@@ -95,6 +95,40 @@ fn tui_degrades_at_80_by_24() {
     }
     let (status, text) = tui.quit();
     assert!(status.success(), "{text}");
+}
+
+#[test]
+fn q_asks_before_stopping_a_run_and_d_leaves_it_running() {
+    let mut tui = start(80, 24, &["--speed", "5", "--duration", "10m", "--no-log"]);
+    // The way out is on the smallest screen.
+    let (found, shown) = tui.wait_screen("q stop · d detach · ? keys", 20);
+    assert!(found, "no key hint at 80x24:\n{shown}");
+    tui.key(b"q");
+    let (found, shown) = tui.wait_screen("STOP the run?", 5);
+    assert!(found, "q did not ask:\n{shown}");
+    assert!(
+        shown.contains(" left"),
+        "the question says what is left:\n{shown}"
+    );
+    // Any key but y keeps the experiment going.
+    tui.key(b"n");
+    std::thread::sleep(Duration::from_millis(500));
+    let (asking, shown) = tui.wait_screen("STOP the run?", 0);
+    assert!(!asking, "the question stayed:\n{shown}");
+    assert!(shown.contains("RUNNING"), "{shown}");
+    // d closes the screen; the run goes on in the process and says how to reach it.
+    tui.key(b"d");
+    assert!(
+        tui.wait_for("the run goes on in this process", 5),
+        "d did not detach"
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(tui.wait_for("ppybench attach", 1));
+    // Still running: SIGINT now stops it as it would any run, 0 V and exit 130.
+    tui.signal("-INT");
+    let (status, text) = tui.wait_exit(15);
+    assert_eq!(status.code(), Some(130), "{text}");
+    assert!(text.contains("interrupted (SIGINT)"), "{text}");
 }
 
 #[test]
@@ -323,8 +357,12 @@ fn a_tui_run_writes_its_summary_when_it_ends_and_exit_when_done_quits() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
+    // Ended: q quits at once, no question.
+    let (ended, shown) = tui.wait_screen("ENDED", 10);
+    assert!(ended, "{shown}");
     let (status, text) = tui.quit();
     assert!(status.success(), "{text}");
+    assert!(!text.contains("STOP the run?"), "an ended run asked");
     assert_eq!(common::json(&summary)["stop_reason"], "completed");
     // Scripted: the screen closes by itself at the end, the table follows.
     let tui = start(

@@ -213,7 +213,7 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let (stop, hangup) = (outcome::stop_flag(), outcome::hangup());
     let runner = setup::prepare(profile, &args.log_choice(), Backpressure::Count, &stop)?;
     let feed = new_feed(runner.info().clone());
-    let _server = serve(&feed, &stop, args.name.as_deref());
+    let server = serve(&feed, &stop, args.name.as_deref());
     let handle = spawn_loop(profile, runner, &feed, &stop, args.summary.clone())?;
     let mut app = App::new(!args.no_braille);
     let shown = tui::show(
@@ -230,6 +230,7 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     match shown {
         Ok(Ending::Interrupt) if running => stop.request(StopRequest::Interrupt),
         Ok(Ending::Quit) | Err(_) if running => stop.request(StopRequest::User),
+        Ok(Ending::Released) if running => say_released(server.as_ref()),
         _ => {}
     }
     let ended = handle
@@ -239,6 +240,23 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let summary = ended.summary?;
     ended.written?;
     batch::report(args, &summary)
+}
+
+/// What `d` left: the run going on in this process, and how to reach it.
+fn say_released(server: Option<&Server>) {
+    let pid = std::process::id();
+    let how = match server {
+        Some(s) => format!(
+            "`ppybench attach {id}` shows it again, `ppybench stop {id}` stops it",
+            id = s.id()
+        ),
+        None => "it has no socket, so only Ctrl-C here or a signal stops it".into(),
+    };
+    // The screen is gone; a closed terminal here is no reason to stop the run.
+    let _ = crate::outln!(
+        "detached: the run goes on in this process (pid {pid}) to its end; {how}. This \
+         terminal may be closed: the run survives the hang-up (Ctrl-C here stops it safely)."
+    );
 }
 
 /// Serve `feed` on the run's socket, for `ppybench ls`, `attach` and `stop`, as the run

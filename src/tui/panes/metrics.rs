@@ -1,6 +1,7 @@
 //! The paper's figures of merit, e_a and e_m (eq. 34–35), one row per checkpoint (t0 as
 //! h:mm:ss, at the spacing the profile sets) and the rolling value of the last window T under
-//! them, each with the largest |V| over its window: the numbers a run is judged by.
+//! them, each with the largest |V| over its window: the numbers a run is judged by. A serial
+//! plant's link counters go on its lower border.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Rect};
@@ -87,10 +88,14 @@ impl Widget for MetricsPane<'_> {
         } else {
             format!(" e_a, e_m (34-35) every {every} ")
         };
+        let mut block = Block::bordered().title(title);
+        if let Some(link) = super::safety::link_line(s, area.width) {
+            block = block.title_bottom(link);
+        }
         Table::new(rows, widths)
             .header(header)
             .column_spacing(1)
-            .block(Block::bordered().title(title))
+            .block(block)
             .render(area, buf);
     }
 }

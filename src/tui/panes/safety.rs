@@ -1,7 +1,9 @@
 //! The voltage the actuator sees now and what the guard has counted (largest |V|, saturated
-//! samples, time above the warning level and its longest stretch), and the serial link's
-//! counters on the border: sustained high voltage damages a polymer actuator, so this pane
-//! stays in view at every size, in four lines that never wrap.
+//! samples, time above the warning level and its longest stretch), and on its lower border
+//! the keys that leave or stop (the bottom right corner of every screen size): sustained high
+//! voltage damages a polymer actuator, so this pane stays in view at every size, in four
+//! lines that never wrap. The serial link's counters, drawn on the e_a/e_m pane's border for
+//! a serial plant, are written here too.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
@@ -13,9 +15,10 @@ use crate::plant::LinkCounters;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 
-/// The guard's figures and the link's counters.
+/// The guard's figures, and `hint` (the mode's keys to leave) on the border.
 pub struct SafetyPane<'a> {
     pub shared: &'a Shared,
+    pub hint: &'a str,
 }
 
 impl SafetyPane<'_> {
@@ -59,25 +62,37 @@ impl Widget for SafetyPane<'_> {
             ),
             Line::from(format!(" longest above: {:.2} s", g.longest_above_warn_s)),
         ];
-        let c = s.live.map(|l| l.counters).unwrap_or_default();
-        let link = link_counters(&c, area.width.saturating_sub(4) as usize);
-        let trouble = c.crc_errors
-            + c.sequence_gaps
-            + c.late_answers
-            + c.missing_samples
-            + c.clamped_commands
-            + c.device_errors.iter().sum::<u64>()
-            > 0
-            || c.stop_ack_missing;
-        let link_style = if trouble { THEME.p_bound } else { THEME.note };
         Paragraph::new(lines)
             .block(
                 Block::bordered()
                     .title(format!(" voltage safety (limit ±{} V) ", s.info.v_limit))
-                    .title_bottom(Line::styled(link, link_style)),
+                    .title_bottom(Line::styled(self.hint, THEME.key)),
             )
             .render(area, buf);
     }
+}
+
+/// The link's counters for a border `width` columns wide: for a serial plant (a live run's or
+/// a replayed log's), or any plant whose counters are not all zero; in the warning colour when
+/// one that means trouble is not zero.
+pub fn link_line(s: &Shared, width: u16) -> Option<Line<'static>> {
+    let c = s.live.map(|l| l.counters).unwrap_or_default();
+    let trouble = c.crc_errors
+        + c.sequence_gaps
+        + c.late_answers
+        + c.missing_samples
+        + c.clamped_commands
+        + c.device_errors.iter().sum::<u64>()
+        > 0
+        || c.stop_ack_missing;
+    // The serial driver's description starts so (crate::plant::serial::driver).
+    let serial = s.info.plant.starts_with("serial");
+    if !(serial || trouble) {
+        return None;
+    }
+    let style = if trouble { THEME.p_bound } else { THEME.note };
+    let text = link_counters(&c, width.saturating_sub(4) as usize);
+    Some(Line::styled(text, style))
 }
 
 /// The border's link counters: CRC errors, gaps and late answers always, then those of the

@@ -254,12 +254,21 @@ impl Tui {
         self.master.as_mut().unwrap().flush().unwrap();
     }
 
+    /// `q`, and `y` when a running experiment asks whether to stop it.
     pub fn quit(mut self) -> (std::process::ExitStatus, String) {
         self.key(b"q");
         let t0 = Instant::now();
+        let mut answered = false;
         let status = loop {
             if let Some(s) = self.child.try_wait().unwrap() {
                 break s;
+            }
+            if !answered
+                && screen_text(&self.screen.lock().unwrap(), self.size.0, self.size.1)
+                    .contains("STOP the run?")
+            {
+                self.key(b"y");
+                answered = true;
             }
             if t0.elapsed() > Duration::from_secs(15) {
                 let _ = self.child.kill();

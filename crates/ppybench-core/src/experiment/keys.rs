@@ -131,7 +131,7 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("observer.warn_horizon_s", "s", "`0 … 1e7`", "A forecast nearer than this is shown as a warning (red)."),
     k("logging.enabled", "—", "`true` or `false`", "Log every run unless `--no-log` (a `--log FILE` is always written)."),
     k("logging.dir", "—", "a directory", "Directory of the default log files, relative to the working directory."),
-    k("logging.compression", "—", "`\"none\"` or `\"zstd\"`", "Default logs as plain `.csv` (`\"none\"`) or zstd-compressed `.csv.zst`; a `--log FILE` is compressed when its name ends in `.zst`."),
+    k("logging.compression", "—", "`\"auto\"`, `\"none\"` or `\"zstd\"`", "Default logs as plain `.csv` (`\"none\"`) or zstd-compressed `.csv.zst` (`\"zstd\"`); `\"auto\"` compresses a paced run's log (real time, a finite speed, a serial plant) and `compare`'s, and leaves `--speed max` runs plain; a `--log FILE` is compressed when its name ends in `.zst`."),
     k("logging.zstd_level", "—", "`1 … 19`, a whole number", "zstd level of `.csv.zst` logs (higher: smaller and slower; level 1: 23.7 % of the text)."),
 ];
 

@@ -111,9 +111,10 @@ pub struct LoggingConfig {
     pub enabled: bool,
     /// Directory of the default log files, relative to the working directory.
     pub dir: String,
-    /// How the default log files (and a sweep's `--log-dir` logs) are written: `"none"`,
-    /// plain `.csv`, or `"zstd"`, a zstd-compressed `.csv.zst`. A `--log FILE` is compressed
-    /// when its name ends in `.zst`, whatever this says.
+    /// How the default log files (and a sweep's `--log-dir` logs, `compare`'s logs) are
+    /// written: `"none"`, plain `.csv`; `"zstd"`, a zstd-compressed `.csv.zst`; or `"auto"`
+    /// (the default), compressed where it costs nothing measurable (see [`Compression::Auto`]).
+    /// A `--log FILE` is compressed when its name ends in `.zst`, whatever this says.
     pub compression: Compression,
     /// zstd level of `.csv.zst` logs, `1 … 19` (higher: smaller and slower; see the README's
     /// log section for the measured trade-off). Unitless.
@@ -128,6 +129,12 @@ pub enum Compression {
     None,
     /// A zstd stream, `.csv.zst`.
     Zstd,
+    /// zstd where the writer has time to spare: a paced run (real time, a finite `--speed`, a
+    /// serial plant) and `compare`'s logs; plain text at `--speed max` (`--batch`, sweeps),
+    /// where compressing would be most of the run's CPU. A 1-h batch-one log: 344 MB plain,
+    /// 84 MB compressed, for ≈ 2 s more CPU on the writer's thread (1.3 s → 3.3 s user, the
+    /// loop's thread unchanged): 0.06 % of a core over a real-time hour.
+    Auto,
 }
 
 /// Default of `logging.zstd_level`: the fastest level whose file is at most a quarter of the
@@ -144,7 +151,7 @@ impl Default for LoggingConfig {
         LoggingConfig {
             enabled: true,
             dir: "logs".into(),
-            compression: Compression::None,
+            compression: Compression::Auto,
             zstd_level: DEFAULT_ZSTD_LEVEL,
         }
     }
@@ -163,11 +170,22 @@ impl LoggingConfig {
         )
     }
 
-    /// The file name extension of default logs: `csv` or `csv.zst`.
-    pub fn extension(&self) -> &'static str {
+    /// Whether default logs are compressed, where `"auto"` compresses when `auto_compresses`
+    /// (the run is paced, or the command compresses its logs, as `compare` does).
+    pub fn compresses(&self, auto_compresses: bool) -> bool {
         match self.compression {
-            Compression::None => "csv",
-            Compression::Zstd => "csv.zst",
+            Compression::None => false,
+            Compression::Zstd => true,
+            Compression::Auto => auto_compresses,
+        }
+    }
+
+    /// The file name extension of default logs: `csv` or `csv.zst` (see [`Self::compresses`]).
+    pub fn extension(&self, auto_compresses: bool) -> &'static str {
+        if self.compresses(auto_compresses) {
+            "csv.zst"
+        } else {
+            "csv"
         }
     }
 }
