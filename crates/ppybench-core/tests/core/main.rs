@@ -4,5 +4,6 @@
 #![allow(clippy::disallowed_macros)] // a test or bench prints to its own terminal
 
 mod controllers;
+mod firmware_vectors;
 mod metrics;
 mod model_paper;
