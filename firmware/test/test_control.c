@@ -228,7 +228,7 @@ static int check_run(const run_t *run, const unsigned char *data, int report)
     ppy_step_t out;
     size_t rec = 4 + 8 + (run->has_theta ? 32u : 0u) + 1;
     const unsigned char *rs = data + rec * (size_t)run->steps;
-    double max_v = 0, max_theta = 0, max_r = 0;
+    double max_v = 0, max_theta = 0, max_r = 0, max_dv = 0;
     long k, worst_v = 0, worst_theta = 0, flag_mismatches = 0, first_flag = -1;
     const char *bad = ppy_loop_init(&loop, &run->cfg);
     int i, ok;
@@ -241,6 +241,7 @@ static int check_run(const run_t *run, const unsigned char *data, int report)
         double e;
         ppy_loop_step(&loop, (double)get_f32(p), 1, &out);
         e = rel_err((double)out.v, get_f64(p + 4));
+        max_dv = fabs((double)out.v - get_f64(p + 4)) > max_dv ? fabs((double)out.v - get_f64(p + 4)) : max_dv;
         if (e > max_v) {
             max_v = e;
             worst_v = k;
@@ -266,9 +267,9 @@ static int check_run(const run_t *run, const unsigned char *data, int report)
         }
     }
     ok = max_v <= TOL && max_theta <= TOL && max_r <= TOL && flag_mismatches == 0;
-    printf("%s %-11s %6ld steps: max error v %.2e (step %ld), theta %.2e (step %ld), r %.2e; "
-           "flags differ on %ld steps",
-           report ? "    " : (ok ? "ok  " : "FAIL"), run->name, run->steps, max_v, worst_v,
+    printf("%s %-11s %6ld steps: max error v %.2e (step %ld; %.1e V), theta %.2e (step %ld), "
+           "r %.2e; flags differ on %ld steps",
+           report ? "    " : (ok ? "ok  " : "FAIL"), run->name, run->steps, max_v, worst_v, max_dv,
            max_theta, worst_theta, max_r, flag_mismatches);
     if (first_flag >= 0) {
         printf(" (first %ld)", first_flag);
