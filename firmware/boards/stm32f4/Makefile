@@ -5,6 +5,8 @@
 #   make TARGET=stm32f405 LOOPBACK=1 QEMU=1   the image `.ci/board` boots in QEMU's netduinoplus2
 #   make test                            the host unit tests of ring.c, latch.c, fxplant.c, stage.c,
 #                                        span.c
+#   make bench                           the control loop's cost images for QEMU (bench_control.c):
+#                                        double in software and float on the FPU
 #
 # Options (make variables): LOOPBACK=1 puts the fixed-point actuator model in place of the
 # ADC and DAC; QEMU=1 skips the clock tree QEMU does not model; HSE_HZ, HSE_BYPASS, BAUD and
@@ -93,5 +95,26 @@ test:
 	$(HOSTCC) $(WARN) -O2 -I. -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c span.c -lm
 	$(HOST_BUILD)/test_board
 
+# The control loop (firmware/ppy_control.c) in the closed loop with the fixed-point plant,
+# each step's instructions counted under QEMU's -icount (.ci/board-control runs them).
+BENCH_SRCS := startup.c bench_control.c fxplant.c $(CORE)/ppy_control.c
+BENCH_CFLAGS := $(WARN) -O2 -g -ffunction-sections -fdata-sections -fno-common -I. -I$(CORE) \
+                -DBOARD_STM32F405
+BENCH_LDFLAGS := -nostartfiles --specs=nano.specs -Wl,--gc-sections -L. -Tstm32f405.ld -lm
+BENCH_DOUBLE := $(ROOT)/target/firmware/stm32f4/bench-double/bench.elf
+BENCH_FLOAT := $(ROOT)/target/firmware/stm32f4/bench-float/bench.elf
+bench: $(BENCH_DOUBLE) $(BENCH_FLOAT)
+	$(SIZE) $^
+
+$(BENCH_DOUBLE): $(BENCH_SRCS) fxplant.h $(CORE)/ppy_control.h stm32f405.ld sections.ld Makefile
+	mkdir -p $(dir $@)
+	$(CC) $(BENCH_CFLAGS) -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -o $@ $(BENCH_SRCS) $(BENCH_LDFLAGS)
+
+# -ffp-contract=off: no fused multiply-add, so the FPU rounds each operation as the host does.
+$(BENCH_FLOAT): $(BENCH_SRCS) fxplant.h $(CORE)/ppy_control.h stm32f405.ld sections.ld Makefile
+	mkdir -p $(dir $@)
+	$(CC) $(BENCH_CFLAGS) -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 \
+	    -ffp-contract=off -DPPY_CONTROL_FLOAT -o $@ $(BENCH_SRCS) $(BENCH_LDFLAGS)
+
 FORCE:
-.PHONY: all flash test FORCE
+.PHONY: all flash test bench FORCE
