@@ -12,24 +12,39 @@
 #define R(x) ((ppy_real)(x))
 
 #ifdef PPY_CONTROL_FLOAT
-#define RSQRT sqrtf
 #define REXP expf
-#define RINF ((ppy_real)INFINITY)
 #else
-#define RSQRT sqrt
 #define REXP exp
-#define RINF ((ppy_real)INFINITY)
 #endif
+#define E(x) ((ppy_est_real)(x))
+#if defined(PPY_CONTROL_FLOAT) && defined(PPY_CONTROL_FLOAT_ESTIMATOR)
+#define ESQRT sqrtf
+#else
+#define ESQRT sqrt
+#endif
+#define EINF ((ppy_est_real)INFINITY)
 
 /* Samples between two steps of the prior, and between two checks of the bound (estimator.rs). */
 #define PRIOR_EVERY 16u
 #define BOUND_CHECK_EVERY 128u
 
 static int finite_r(ppy_real x) { return x - x == x - x; }
+static int finite_e(ppy_est_real x) { return x - x == x - x; }
 static int finite_d(double x) { return x - x == x - x; }
 
 /* Rust's f64::clamp: NaN stays NaN. */
 static ppy_real clamp_r(ppy_real x, ppy_real lo, ppy_real hi)
+{
+    if (x < lo) {
+        return lo;
+    }
+    if (x > hi) {
+        return hi;
+    }
+    return x;
+}
+
+static ppy_est_real clamp_e(ppy_est_real x, ppy_est_real lo, ppy_est_real hi)
 {
     if (x < lo) {
         return lo;
@@ -357,11 +372,11 @@ static ppy_real regressor_push(ppy_regressor_t *r, ppy_real v_applied, ppy_real 
 }
 
 /* P·x for a symmetric P, as the sum of P's rows weighted by x (estimator.rs, mat_vec). */
-static void mat_vec(ppy_real (*p)[4], const ppy_real x[4], ppy_real out[4])
+static void mat_vec(ppy_est_real (*p)[4], const ppy_est_real x[4], ppy_est_real out[4])
 {
     int k, j;
     for (j = 0; j < 4; j++) {
-        out[j] = R(0.0);
+        out[j] = E(0.0);
     }
     for (k = 0; k < 4; k++) {
         for (j = 0; j < 4; j++) {
@@ -370,21 +385,21 @@ static void mat_vec(ppy_real (*p)[4], const ppy_real x[4], ppy_real out[4])
     }
 }
 
-static ppy_real dot4(const ppy_real a[4], const ppy_real b[4])
+static ppy_est_real dot4(const ppy_est_real a[4], const ppy_est_real b[4])
 {
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3];
 }
 
-static ppy_real trace_p(const ppy_estimator_t *e)
+static ppy_est_real trace_p(const ppy_estimator_t *e)
 {
     return e->p[0][0] + e->p[1][1] + e->p[2][2] + e->p[3][3];
 }
 
 static void cap_trace(ppy_estimator_t *e)
 {
-    ppy_real tr = trace_p(e);
+    ppy_est_real tr = trace_p(e);
     if (tr > e->trace_max) {
-        ppy_real s = e->trace_max / tr;
+        ppy_est_real s = e->trace_max / tr;
         int i, j;
         for (i = 0; i < 4; i++) {
             for (j = 0; j < 4; j++) {
@@ -401,7 +416,7 @@ static void reset_p(ppy_estimator_t *e)
     int i, j;
     for (i = 0; i < 4; i++) {
         for (j = 0; j < 4; j++) {
-            e->p[i][j] = i == j ? e->p0 : R(0.0);
+            e->p[i][j] = i == j ? e->p0 : E(0.0);
         }
     }
     cap_trace(e);
@@ -411,28 +426,28 @@ void ppy_estimator_init(ppy_estimator_t *e, const ppy_estimator_cfg_t *cfg, doub
 {
     double lambda = exp(-cfg->beta * h);
     int i;
-    e->lambda = R(lambda);
-    e->c = R(h * phi1_d(cfg->beta * h));
-    e->inv_lambda = R(1.0 / lambda);
-    e->theta_min = R(cfg->theta_min);
-    e->theta_max = R(cfg->theta_max);
+    e->lambda = E(lambda);
+    e->c = E(h * phi1_d(cfg->beta * h));
+    e->inv_lambda = E(1.0 / lambda);
+    e->theta_min = E(cfg->theta_min);
+    e->theta_max = E(cfg->theta_max);
     if (cfg->bound == PPY_BOUND_STABILIZED) {
         double nh = (double)PRIOR_EVERY * h;
         double one_minus = cfg->beta * nh * phi1_d(cfg->beta * nh);
-        e->delta = R(one_minus / cfg->p_max);
-        e->trace_max = RINF;
+        e->delta = E(one_minus / cfg->p_max);
+        e->trace_max = EINF;
         e->trace_cap = 0;
     } else {
-        e->delta = R(0.0);
-        e->trace_max = R(cfg->trace_max);
+        e->delta = E(0.0);
+        e->trace_max = E(cfg->trace_max);
         e->trace_cap = 1;
     }
-    e->held_above = R(0.5 * cfg->p_max);
-    e->p0 = R(cfg->p0);
+    e->held_above = E(0.5 * cfg->p_max);
+    e->p0 = E(cfg->p0);
     for (i = 0; i < 4; i++) {
-        e->theta0[i] = clamp_r(R(cfg->theta0[i]), e->theta_min, e->theta_max);
+        e->theta0[i] = clamp_e(E(cfg->theta0[i]), e->theta_min, e->theta_max);
         e->theta[i] = e->theta0[i];
-        e->u[i] = R(0.5);
+        e->u[i] = E(0.5);
     }
     e->p_resets = 0;
     e->trace_caps = 0;
@@ -446,17 +461,17 @@ void ppy_estimator_init(ppy_estimator_t *e, const ppy_estimator_cfg_t *cfg, doub
 /* One power-iteration step towards λ_max(P); the stabilized bound acts above p_max/2. */
 static void check_bound(ppy_estimator_t *e)
 {
-    ppy_real w[4], norm;
+    ppy_est_real w[4], norm;
     int i;
     mat_vec(e->p, e->u, w);
-    norm = RSQRT(dot4(w, w));
-    if (norm > R(0.0) && finite_r(norm)) {
+    norm = ESQRT(dot4(w, w));
+    if (norm > E(0.0) && finite_e(norm)) {
         e->lambda_max = norm;
         for (i = 0; i < 4; i++) {
             e->u[i] = w[i] / norm;
         }
     }
-    if (e->delta > R(0.0)) {
+    if (e->delta > E(0.0)) {
         e->bound_active = e->lambda_max > e->held_above;
     }
 }
@@ -466,8 +481,8 @@ static void prior_step(ppy_estimator_t *e)
 {
     int i, j;
     e->prior_in = PRIOR_EVERY;
-    if (e->delta > R(0.0)) {
-        ppy_real q[4][4], sq[4], to_prior[4], pull[4];
+    if (e->delta > E(0.0)) {
+        ppy_est_real q[4][4], sq[4], to_prior[4], pull[4];
         for (i = 0; i < 4; i++) {
             for (j = 0; j < 4; j++) {
                 q[i][j] = e->p[i][j];
@@ -484,7 +499,7 @@ static void prior_step(ppy_estimator_t *e)
         }
         mat_vec(e->p, to_prior, pull);
         for (i = 0; i < 4; i++) {
-            e->theta[i] = clamp_r(e->theta[i] + e->delta * pull[i], e->theta_min, e->theta_max);
+            e->theta[i] = clamp_e(e->theta[i] + e->delta * pull[i], e->theta_min, e->theta_max);
         }
     }
     e->check_in--;
@@ -494,13 +509,13 @@ static void prior_step(ppy_estimator_t *e)
     }
 }
 
-ppy_real ppy_estimator_update(ppy_estimator_t *e, const ppy_real phi[4], ppy_real z)
+ppy_est_real ppy_estimator_update(ppy_estimator_t *e, const ppy_est_real phi[4], ppy_est_real z)
 {
-    ppy_real err = z - dot4(phi, e->theta);
-    ppy_real g[4], np[4][4], d[4], den, k, tr, ke;
+    ppy_est_real err = z - dot4(phi, e->theta);
+    ppy_est_real g[4], np[4][4], d[4], den, k, tr, ke;
     int i, j, ok;
-    if (!finite_r(err)) {
-        return R(NAN);
+    if (!finite_e(err)) {
+        return E(NAN);
     }
     mat_vec(e->p, phi, g);
     den = e->lambda + e->c * dot4(phi, g);
@@ -510,14 +525,14 @@ ppy_real ppy_estimator_update(ppy_estimator_t *e, const ppy_real phi[4], ppy_rea
             np[i][j] = (e->p[i][j] - k * (g[i] * g[j])) * e->inv_lambda;
         }
     }
-    if (e->delta == R(0.0)) {
+    if (e->delta == E(0.0)) {
         e->bound_active = 0;
     }
     for (i = 0; i < 4; i++) {
         d[i] = np[i][i];
     }
     tr = d[0] + d[1] + d[2] + d[3];
-    ok = d[0] > R(0.0) && d[1] > R(0.0) && d[2] > R(0.0) && d[3] > R(0.0) && tr < RINF;
+    ok = d[0] > E(0.0) && d[1] > E(0.0) && d[2] > E(0.0) && d[3] > E(0.0) && tr < EINF;
     for (i = 0; i < 4; i++) {
         for (j = 0; j < 4; j++) {
             e->p[i][j] = np[i][j];
@@ -531,7 +546,7 @@ ppy_real ppy_estimator_update(ppy_estimator_t *e, const ppy_real phi[4], ppy_rea
     }
     ke = k * err;
     for (i = 0; i < 4; i++) {
-        e->theta[i] = clamp_r(e->theta[i] + g[i] * ke, e->theta_min, e->theta_max);
+        e->theta[i] = clamp_e(e->theta[i] + g[i] * ke, e->theta_min, e->theta_max);
     }
     e->prior_in--;
     if (e->prior_in == 0) {
@@ -818,13 +833,18 @@ void ppy_loop_step(ppy_loop_t *loop, double y_mm, int valid, ppy_step_t *out)
     }
     switch (loop->kind) {
     case PPY_CTRL_ADAPTIVE: {
-        ppy_real phi[4];
+        ppy_real phi[4], theta[4];
+        ppy_est_real phi_e[4];
         ppy_real z = regressor_push(&loop->reg, loop->v_applied, loop->y_held, phi);
-        (void)ppy_estimator_update(&loop->est, phi, z);
-        v_req = law_update(&loop->law, loop->est.theta, rr, loop->y_held, loop->v_applied, loop->h);
         for (i = 0; i < 4; i++) {
-            out->theta[i] = loop->est.theta[i];
+            phi_e[i] = phi[i];
         }
+        (void)ppy_estimator_update(&loop->est, phi_e, z);
+        for (i = 0; i < 4; i++) {
+            theta[i] = (ppy_real)loop->est.theta[i];
+            out->theta[i] = (double)loop->est.theta[i];
+        }
+        v_req = law_update(&loop->law, theta, rr, loop->y_held, loop->v_applied, loop->h);
         if (loop->est.bound_active) {
             flags |= PPY_CF_P_BOUND;
         }
@@ -833,13 +853,13 @@ void ppy_loop_step(ppy_loop_t *loop, double y_mm, int valid, ppy_step_t *out)
     case PPY_CTRL_FIXED_MF:
         v_req = law_update(&loop->law, loop->fixed_theta, rr, loop->y_held, loop->v_applied, loop->h);
         for (i = 0; i < 4; i++) {
-            out->theta[i] = loop->fixed_theta[i];
+            out->theta[i] = (double)loop->fixed_theta[i];
         }
         break;
     default:
         v_req = pid_update(&loop->pid, ym, loop->y_held, loop->v_applied);
         for (i = 0; i < 4; i++) {
-            out->theta[i] = R(0.0);
+            out->theta[i] = 0.0;
         }
         break;
     }

@@ -16,10 +16,10 @@
  * profile's own parameters, in its units, so a host can fill it from a profile.
  *
  * Precision: every per-sample quantity is a ppy_real, double unless PPY_CONTROL_FLOAT is
- * defined (then float, the Cortex-M4F's FPU precision); the one-time coefficients (filter
- * discretisations) are computed in double either way, and the reference generator runs in
- * double either way (a phase of 10^4 rad in float is off by 10^-3 rad). docs/firmware.md
- * says which the board uses and why.
+ * defined (then float, the Cortex-M4F's FPU precision), except the estimator's (ppy_est_real,
+ * double in both builds); the one-time coefficients (filter discretisations) are computed in
+ * double either way, and the reference generator runs in double either way (a phase of
+ * 10^4 rad in float is off by 10^-3 rad). docs/firmware.md says which the board uses and why.
  *
  * Checked against the Rust core by firmware/test/control_vectors.bin (test_control.c).
  */
@@ -36,6 +36,14 @@ extern "C" {
 typedef float ppy_real;
 #else
 typedef double ppy_real;
+#endif
+/* The estimator's P and θ̂ stay double in the float build: in float, P's update loses positive
+ * definiteness over hours (docs/firmware.md). PPY_CONTROL_FLOAT_ESTIMATOR puts them in float
+ * too, for that comparison only. */
+#if defined(PPY_CONTROL_FLOAT) && defined(PPY_CONTROL_FLOAT_ESTIMATOR)
+typedef float ppy_est_real;
+#else
+typedef double ppy_est_real;
 #endif
 
 /* Sample flags the loop sets, the same bits as the Rust core's plant::flags. */
@@ -113,19 +121,19 @@ typedef struct {
 } ppy_regressor_t;
 
 typedef struct {
-    ppy_real theta[4];
-    ppy_real p[4][4];
-    ppy_real lambda, c, inv_lambda;
-    ppy_real theta_min, theta_max;
-    ppy_real delta;      /* stabilized: the prior's information per PRIOR_EVERY steps; 0 with trace */
-    ppy_real held_above; /* p_max/2 */
-    ppy_real trace_max;  /* the trace cap; +inf with stabilized forgetting */
+    ppy_est_real theta[4];
+    ppy_est_real p[4][4];
+    ppy_est_real lambda, c, inv_lambda;
+    ppy_est_real theta_min, theta_max;
+    ppy_est_real delta;      /* stabilized: the prior's information per PRIOR_EVERY steps; 0 with trace */
+    ppy_est_real held_above; /* p_max/2 */
+    ppy_est_real trace_max;  /* the trace cap; +inf with stabilized forgetting */
     int trace_cap;       /* bound = trace */
-    ppy_real p0;
-    ppy_real theta0[4];
+    ppy_est_real p0;
+    ppy_est_real theta0[4];
     uint32_t p_resets, trace_caps;
-    ppy_real u[4];
-    ppy_real lambda_max;
+    ppy_est_real u[4];
+    ppy_est_real lambda_max;
     uint32_t prior_in, check_in;
     int bound_active;
 } ppy_estimator_t;
@@ -185,7 +193,7 @@ typedef struct {
     ppy_real y;         /* the filtered y the controller used, mm */
     ppy_real v_request; /* the controller's command before the guard, V */
     ppy_real v;         /* the voltage to apply, V (within ±v_limit; 0 for a non-finite command) */
-    ppy_real theta[4];  /* θ̂ (adaptive), θ (fixed-mf), 0 (pid) */
+    double theta[4];    /* θ̂ (adaptive), θ (fixed-mf), 0 (pid) */
     uint32_t flags;     /* PPY_CF_* */
     int budget_used_up; /* the time above v_warn exceeded guard.above_warn_budget_s: stop */
 } ppy_step_t;
@@ -209,7 +217,7 @@ void ppy_lowpass_init(ppy_lowpass_t *f, double corner_hz, double h);
 ppy_real ppy_lowpass_step(ppy_lowpass_t *f, ppy_real u);
 ppy_real ppy_lowpass_step_ramp(ppy_lowpass_t *f, ppy_real u);
 void ppy_estimator_init(ppy_estimator_t *e, const ppy_estimator_cfg_t *cfg, double h);
-ppy_real ppy_estimator_update(ppy_estimator_t *e, const ppy_real phi[4], ppy_real z);
+ppy_est_real ppy_estimator_update(ppy_estimator_t *e, const ppy_est_real phi[4], ppy_est_real z);
 
 #ifdef __cplusplus
 }

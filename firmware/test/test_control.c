@@ -9,9 +9,14 @@
  * (relative 1e-9, and an absolute 1e-12 near zero), the flags exactly. Then the
  * configuration checks: a refused value is named by its key.
  *
+ * Built with PPY_CONTROL_FLOAT (the board's precision, docs/firmware.md) it holds the float
+ * loop to the same double vectors by what float can keep: v within FLOAT_V_ABS (a fifth of a
+ * 12-bit DAC's 1 mV code; 57 µV measured), θ̂ within FLOAT_THETA relative (2.4e-4 measured),
+ * r (double in both builds) within 1e-9, the flags on all but FLOAT_FLAG_STEPS steps of a run
+ * (a command that rounds to the other side of the guard's limit; 2 measured).
+ *
  *   test_control FILE            the check; exit 1 on any mismatch
- *   test_control --report FILE   print the largest errors per run, never fail (the float
- *                                build, PPY_CONTROL_FLOAT, against the double vectors)
+ *   test_control --report FILE   print the largest errors per run, never fail
  */
 #include "ppy_control.h"
 
@@ -23,6 +28,9 @@
 #define TOL 1e-9
 #define FLOOR 1e-3
 #define MAX_FILE (64L * 1024 * 1024)
+#define FLOAT_V_ABS 2e-4
+#define FLOAT_THETA 2e-3
+#define FLOAT_FLAG_STEPS 10
 
 static int failures;
 
@@ -266,7 +274,12 @@ static int check_run(const run_t *run, const unsigned char *data, int report)
             max_r = e > max_r ? e : max_r;
         }
     }
+#ifdef PPY_CONTROL_FLOAT
+    ok = max_dv <= FLOAT_V_ABS && max_theta <= FLOAT_THETA && max_r <= TOL &&
+         flag_mismatches <= FLOAT_FLAG_STEPS;
+#else
     ok = max_v <= TOL && max_theta <= TOL && max_r <= TOL && flag_mismatches == 0;
+#endif
     printf("%s %-11s %6ld steps: max error v %.2e (step %ld; %.1e V), theta %.2e (step %ld), "
            "r %.2e; flags differ on %ld steps",
            report ? "    " : (ok ? "ok  " : "FAIL"), run->name, run->steps, max_v, worst_v, max_dv,
@@ -427,6 +440,11 @@ int main(int argc, char **argv)
     if (report) {
         return 0;
     }
+#ifdef PPY_CONTROL_FLOAT
+    printf("%s: %d runs, float build, %s\n", path, n_runs,
+           failures ? "FAILED" : "every step within the float tolerances");
+#else
     printf("%s: %d runs, %s\n", path, n_runs, failures ? "FAILED" : "every step within 1e-9");
+#endif
     return failures ? 1 : 0;
 }

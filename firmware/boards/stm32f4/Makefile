@@ -6,7 +6,8 @@
 #   make test                            the host unit tests of ring.c, latch.c, fxplant.c, stage.c,
 #                                        span.c
 #   make bench                           the control loop's cost images for QEMU (bench_control.c):
-#                                        double in software and float on the FPU
+#                                        double in software, and float on the FPU (the estimator
+#                                        in double)
 #
 # Options (make variables): LOOPBACK=1 puts the fixed-point actuator model in place of the
 # ADC and DAC; QEMU=1 skips the clock tree QEMU does not model; HSE_HZ, HSE_BYPASS, BAUD and

@@ -4,9 +4,9 @@
  * controller of firmware/ppy_control.c in the closed loop with the loop-back build's
  * fixed-point trilayer (fxplant.c, its gains scaled to the typical actuator's 4.3 mm/V) and
  * counts the instructions of every ppy_loop_step with SysTick, interrupts masked. Built twice
- * (`make bench`): double in software (-mfloat-abi=soft) and float on the FPU
- * (-mfloat-abi=hard -mfpu=fpv4-sp-d16 -DPPY_CONTROL_FLOAT). Each run also reports e_a over its
- * last 10 s, so the two precisions can be compared on the same plant.
+ * (`make bench`): double in software (-mfloat-abi=soft) and the board's float build on the FPU
+ * (-mfloat-abi=hard -mfpu=fpv4-sp-d16 -DPPY_CONTROL_FLOAT: the estimator stays double). Each
+ * run also reports e_a over its last 10 s, so the precisions can be compared on the same plant.
  *
  * With -icount shift=3 QEMU's virtual clock advances 8 ns an instruction and SysTick counts
  * the 168 MHz core clock on it: 1.344 counts an instruction. The boot lines give the counts
@@ -133,7 +133,7 @@ static void run(const char *name, const ppy_loop_cfg_t *cfg)
         100000000, /* ±100 mm: never overrange here */
     };
     ppy_step_t out;
-    uint32_t k, ovh, worst = 0, best = 0xFFFFFFFFu, saturated = 0, bound = 0;
+    uint32_t k, ovh, worst = 0, best = 0xFFFFFFFFu, saturated = 0, bound = 0, v_max_k = 0;
     uint64_t sum = 0;
     double err = 0.0, ref = 0.0, v_max = 0.0;
     const char *bad = ppy_loop_init(&loop, cfg);
@@ -162,7 +162,10 @@ static void run(const char *name, const ppy_loop_cfg_t *cfg)
         saturated += (out.flags & PPY_CF_SATURATED) != 0;
         bound += (out.flags & PPY_CF_P_BOUND) != 0;
         v = v < 0 ? -v : v;
-        v_max = v > v_max ? v : v_max;
+        if (v > v_max) {
+            v_max = v;
+            v_max_k = k;
+        }
         if (k >= steps - WINDOW) {
             double e = (double)out.y - (double)out.ym, m = (double)out.ym;
             err += e < 0 ? -e : e;
@@ -185,6 +188,8 @@ static void run(const char *name, const ppy_loop_cfg_t *cfg)
     put_kv("v_max_uv", (uint32_t)(v_max * 1e6 + 0.5));
     put_kv("saturated", saturated);
     put_kv("bound", bound);
+    put_kv("p_resets", loop.est.p_resets);
+    put_kv("v_max_at_s", v_max_k / 1000u);
     put("\r\n");
 }
 
