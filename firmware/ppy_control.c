@@ -482,16 +482,23 @@ static void prior_step(ppy_estimator_t *e)
     int i, j;
     e->prior_in = PRIOR_EVERY;
     if (e->delta > E(0.0)) {
-        ppy_est_real q[4][4], sq[4], to_prior[4], pull[4];
+        ppy_est_real q[4][4], to_prior[4], pull[4];
+        int m;
         for (i = 0; i < 4; i++) {
             for (j = 0; j < 4; j++) {
                 q[i][j] = e->p[i][j];
             }
         }
+        /* (P²)_ij = Σ_k P_kj·P_ik in the order of estimator.rs's row sums; P_kj·P_ik is
+         * P_ki·P_jk, so (P²)_ji is the same number: the upper triangle, mirrored. */
         for (i = 0; i < 4; i++) {
-            mat_vec(q, q[i], sq);
-            for (j = 0; j < 4; j++) {
-                e->p[i][j] -= e->delta * sq[j];
+            for (j = i; j < 4; j++) {
+                ppy_est_real sum = E(0.0);
+                for (m = 0; m < 4; m++) {
+                    sum += q[m][j] * q[i][m];
+                }
+                e->p[i][j] -= e->delta * sum;
+                e->p[j][i] = e->p[i][j];
             }
         }
         for (i = 0; i < 4; i++) {
@@ -520,9 +527,12 @@ ppy_est_real ppy_estimator_update(ppy_estimator_t *e, const ppy_est_real phi[4],
     mat_vec(e->p, phi, g);
     den = e->lambda + e->c * dot4(phi, g);
     k = e->c / den;
+    /* P is exactly symmetric (estimator.rs builds it so) and g_i·g_j is g_j·g_i: the lower
+     * triangle is the upper one's numbers, bit for bit, at 10 of 16 entries' cost. */
     for (i = 0; i < 4; i++) {
-        for (j = 0; j < 4; j++) {
+        for (j = i; j < 4; j++) {
             np[i][j] = (e->p[i][j] - k * (g[i] * g[j])) * e->inv_lambda;
+            np[j][i] = np[i][j];
         }
     }
     if (e->delta == E(0.0)) {
