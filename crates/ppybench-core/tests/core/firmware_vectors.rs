@@ -322,7 +322,10 @@ fn one_run(run: &Run) -> (String, Vec<u8>, usize) {
 fn firmware_control_vectors_are_the_cores() {
     let (want, offsets) = generate();
     if std::env::var_os("PPYBENCH_BLESS").is_some() {
-        std::fs::write(FILE, &want).unwrap();
+        // Whole or not at all: a temporary beside it, renamed over it.
+        let tmp = format!("{FILE}.blessing");
+        std::fs::write(&tmp, &want).unwrap();
+        std::fs::rename(&tmp, FILE).unwrap();
         return;
     }
     let have = std::fs::read(FILE).unwrap_or_else(|e| {
