@@ -88,7 +88,7 @@ static int parse_line(run_t *run, const char *line)
     const char *val = sp ? sp + 1 : "";
 #define KEY(k) (klen == strlen(k) && strncmp(line, k, klen) == 0)
     if (line[0] == '#' || KEY("profile") || KEY("sets") || KEY("seed") || KEY("reference") ||
-        KEY("bound_steps") || KEY("saturated_steps")) {
+        KEY("bound_steps") || KEY("saturated_steps") || KEY("missing_every")) {
         return 1;
     }
     if (KEY("controller")) {
@@ -246,8 +246,9 @@ static int check_run(const run_t *run, const unsigned char *data, int report)
     }
     for (k = 0; k < run->steps; k++) {
         const unsigned char *p = data + rec * (size_t)k;
-        double e;
-        ppy_loop_step(&loop, (double)get_f32(p), 1, &out);
+        double e, y = (double)get_f32(p);
+        /* A NaN reading is a lost sample: the loop holds its filtered output. */
+        ppy_loop_step(&loop, y, y == y, &out);
         e = rel_err((double)out.v, get_f64(p + 4));
         max_dv = fabs((double)out.v - get_f64(p + 4)) > max_dv ? fabs((double)out.v - get_f64(p + 4)) : max_dv;
         if (e > max_v) {

@@ -9,7 +9,8 @@
 //!
 //! Format (little-endian): a text header, one block of `key value` lines per run, each ended by
 //! `end`; the line `data`; then per run its `steps` records — y (f32, mm: the sensor reading,
-//! rounded to f32 *before* the loop sees it, so the stored value is the exact input), v (f64,
+//! rounded to f32 *before* the loop sees it, so the stored value is the exact input; NaN for a
+//! lost sample, on which the loop holds its filtered output), v (f64,
 //! V: the voltage applied after the guard), θ̂ (4 × f64, only for `controller adaptive`) and
 //! the flags (u8: the core's `SATURATED`, `ABOVE_WARN`, `P_BOUND` bits) — followed by r (f64,
 //! mm) at every `r_every`-th step (k = 0, 64, …; the phasors re-anchor every 1024), the check of the reference generator.
@@ -37,6 +38,9 @@ struct Run {
     profile: &'static str,
     sets: &'static [&'static str],
     steps: usize,
+    /// Every this many steps (0: never) the sample is lost, as a serial link loses one: stored
+    /// as a NaN y, on which the loop holds the filtered output (the runner's missing sample).
+    missing_every: usize,
     /// Why the run is there, for the header.
     what: &'static str,
 }
@@ -47,6 +51,7 @@ const RUNS: &[Run] = &[
         profile: "batch-one",
         sets: &[],
         steps: 20_000,
+        missing_every: 0,
         what: "the paper's batch one, adaptive, the defaults",
     },
     Run {
@@ -54,6 +59,7 @@ const RUNS: &[Run] = &[
         profile: "batch-two",
         sets: &[],
         steps: 20_000,
+        missing_every: 0,
         what: "the paper's batch two, adaptive, the defaults",
     },
     Run {
@@ -63,6 +69,7 @@ const RUNS: &[Run] = &[
         // p_max/2 and the stabilized bound acts (with the default 0.05 1/s that takes ~64 s).
         sets: &["controller.estimator.beta=0.5"],
         steps: 20_000,
+        missing_every: 0,
         what: "not persistently exciting: the estimator's bound acts",
     },
     Run {
@@ -75,13 +82,15 @@ const RUNS: &[Run] = &[
         ],
         // Short: the committed file stays within 4 MB, and the cap acts from the start.
         steps: 2_000,
-        what: "the trace option on the non-exciting reference: the cap acts",
+        missing_every: 37,
+        what: "the trace option on the non-exciting reference: the cap acts; lost samples",
     },
     Run {
         name: "saturating",
         profile: "batch-two",
         sets: &["guard.v_limit=0.6", "guard.v_warn=0.5"],
         steps: 20_000,
+        missing_every: 0,
         what: "batch two against a 0.6 V guard: the guard clips, the law's anti-windup acts",
     },
     Run {
@@ -89,6 +98,7 @@ const RUNS: &[Run] = &[
         profile: "batch-one",
         sets: &["controller.kind=pid"],
         steps: 20_000,
+        missing_every: 0,
         what: "PID (33) with its derivative filter on batch one",
     },
     Run {
@@ -96,7 +106,8 @@ const RUNS: &[Run] = &[
         profile: "batch-one",
         sets: &["controller.kind=fixed-mf"],
         steps: 2_000,
-        what: "fixed model-following (30) with the typical actuator's theta",
+        missing_every: 23,
+        what: "fixed model-following (30) with the typical actuator's theta; lost samples",
     },
 ];
 
@@ -166,22 +177,24 @@ fn one_run(run: &Run) -> (String, Vec<u8>, usize) {
 
     let mut data = Vec::new();
     let mut rs = Vec::new();
-    let (mut started, mut v_applied) = (false, 0.0);
+    let (mut started, mut v_applied, mut y_held) = (false, 0.0, 0.0);
     let (mut bound, mut saturated) = (0usize, 0usize);
     for k in 0..run.steps {
         let sample = plant.next_sample().unwrap();
         assert!(!sample.is_missing(), "the simulated plant loses no sample");
-        let y32 = sample.y_mm as f32;
+        let lost = run.missing_every > 0 && k % run.missing_every == run.missing_every - 1;
+        let y32 = if lost { f32::NAN } else { sample.y_mm as f32 };
         let y = f64::from(y32);
         // The runner's order (runner.rs, drive): r, y_m, the output filter, the controller.
         let r = gen.next_value();
         let ym = gm.step_ramp(r);
-        if !started {
-            started = true;
-            out_filter.settle_at(y);
+        if !lost {
+            if !started {
+                started = true;
+                out_filter.settle_at(y);
+            }
+            y_held = out_filter.step_ramp(y);
         }
-        // The sim loses no sample, so the filtered output is never held over one.
-        let y_held = out_filter.step_ramp(y);
         let v_requested = controller.as_dyn_mut().update(&ControlInput {
             r,
             ym,
@@ -233,6 +246,7 @@ fn one_run(run: &Run) -> (String, Vec<u8>, usize) {
     let _ = writeln!(t, "seed {}", x.seed);
     let _ = writeln!(t, "controller {}", cfg.kind.as_str());
     let _ = writeln!(t, "steps {}", run.steps);
+    let _ = writeln!(t, "missing_every {}", run.missing_every);
     let _ = writeln!(t, "sample_rate_hz {}", f(rate));
     let _ = writeln!(t, "reference {}", x.reference);
     for term in &reference.terms {
