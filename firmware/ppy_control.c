@@ -757,11 +757,12 @@ static const char *check_cfg(const ppy_loop_cfg_t *c)
         if (!in_range(e->trace_max, 1e-6, 1e11)) {
             return "controller.estimator.trace_max";
         }
-        if (e->bound == PPY_BOUND_STABILIZED ? e->p0 > e->p_max
-                                              : e->bound != PPY_BOUND_TRACE || 4.0 * e->p0 > e->trace_max) {
-            return e->bound == PPY_BOUND_STABILIZED || e->bound == PPY_BOUND_TRACE
-                       ? "controller.estimator.p0"
-                       : "controller.estimator.bound";
+        if (e->bound != PPY_BOUND_STABILIZED && e->bound != PPY_BOUND_TRACE) {
+            return "controller.estimator.bound";
+        }
+        /* P starts inside its bound (estimator.rs, validate). */
+        if (e->bound == PPY_BOUND_STABILIZED ? e->p0 > e->p_max : 4.0 * e->p0 > e->trace_max) {
+            return "controller.estimator.p0";
         }
         break;
     case PPY_CTRL_PID:
