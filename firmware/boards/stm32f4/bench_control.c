@@ -134,6 +134,7 @@ static void run(const char *name, const ppy_loop_cfg_t *cfg)
     };
     ppy_step_t out;
     uint32_t k, ovh, worst = 0, best = 0xFFFFFFFFu, saturated = 0, bound = 0, v_max_k = 0;
+    uint32_t worst_k = 0, worst_other = 0;
     uint64_t sum = 0;
     double err = 0.0, ref = 0.0, v_max = 0.0;
     const char *bad = ppy_loop_init(&loop, cfg);
@@ -155,7 +156,14 @@ static void run(const char *name, const ppy_loop_cfg_t *cfg)
         t1 = ticks();
         c = elapsed(t0, t1) - ovh;
         sum += c;
-        worst = c > worst ? c : worst;
+        if (c > worst) {
+            worst = c;
+            worst_k = k;
+        }
+        /* The estimator's bound check comes with every 128th sample's prior step (k + 1 ≡ 0). */
+        if ((k + 1u) % 128u != 0u && c > worst_other) {
+            worst_other = c;
+        }
         best = c < best ? c : best;
         v = (double)out.v;
         ppy_fxplant_advance(&plant, (int32_t)(v * 1e6 + (v < 0 ? -0.5 : 0.5)), 1000u);
@@ -184,6 +192,8 @@ static void run(const char *name, const ppy_loop_cfg_t *cfg)
     put_kv("instr_min", (uint32_t)(((uint64_t)best * 1000u + 672u) / 1344u));
     put_kv("instr_mean", (uint32_t)((sum * 1000u / steps + 672u) / 1344u));
     put_kv("instr_max", (uint32_t)(((uint64_t)worst * 1000u + 672u) / 1344u));
+    put_kv("instr_max_other", (uint32_t)(((uint64_t)worst_other * 1000u + 672u) / 1344u));
+    put_kv("worst_at", worst_k);
     put_kv("e_a_ppm", (uint32_t)(err / ref * 1e6 + 0.5));
     put_kv("v_max_uv", (uint32_t)(v_max * 1e6 + 0.5));
     put_kv("saturated", saturated);
