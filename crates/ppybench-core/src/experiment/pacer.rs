@@ -3,21 +3,95 @@
 //! The simulated trilayer produces samples as fast as asked; the pacer holds sample k back
 //! until `start + k·h/speed` so a run is real time (or N times faster). Deadlines are absolute,
 //! so sleep overshoot never accumulates. A device-timed plant (the serial DAQ) is not paced.
+//! Replay's player paces its log with the same deadlines ([`Pacer::due_in`]), waking in short
+//! naps so its keys stay answered; its tests run on a [`Clock`] of their own.
 
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Result};
 
-pub struct Pacer {
+/// The clock a pacer reads and sleeps on: the wall clock, or a test's own.
+pub trait Clock {
+    fn now(&self) -> Instant;
+    fn sleep(&self, d: Duration);
+}
+
+/// The wall clock (the monotonic one) and the thread's sleep.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct WallClock;
+
+impl Clock for WallClock {
+    #[inline]
+    fn now(&self) -> Instant {
+        Instant::now()
+    }
+
+    fn sleep(&self, d: Duration) {
+        std::thread::sleep(d)
+    }
+}
+
+/// A clock that moves only when slept on or [`ManualClock::advance`]d: pacing checked to the
+/// nanosecond without waiting (tests of the pacer and of replay's player). Clones share it.
+#[derive(Debug, Clone)]
+pub struct ManualClock {
+    origin: Instant,
+    elapsed: std::rc::Rc<std::cell::Cell<Duration>>,
+}
+
+impl ManualClock {
+    pub fn new() -> ManualClock {
+        ManualClock {
+            origin: Instant::now(),
+            elapsed: Default::default(),
+        }
+    }
+
+    /// Move the clock on by `d` (what happens elsewhere while the paced code runs).
+    pub fn advance(&self, d: Duration) {
+        self.elapsed.set(self.elapsed.get() + d);
+    }
+
+    /// The time since the clock was made.
+    pub fn elapsed(&self) -> Duration {
+        self.elapsed.get()
+    }
+}
+
+impl Default for ManualClock {
+    fn default() -> ManualClock {
+        ManualClock::new()
+    }
+}
+
+impl Clock for ManualClock {
+    fn now(&self) -> Instant {
+        self.origin + self.elapsed.get()
+    }
+
+    fn sleep(&self, d: Duration) {
+        self.advance(d);
+    }
+}
+
+pub struct Pacer<C: Clock = WallClock> {
     speed: Speed,
     start: Option<Instant>,
     period: Duration,
     timing: Timing,
+    clock: C,
 }
 
 impl Pacer {
     /// `h` is the plant's sample period in s of plant time.
     pub fn new(speed: Speed, h: f64) -> Pacer {
+        Pacer::with_clock(speed, h, WallClock)
+    }
+}
+
+impl<C: Clock> Pacer<C> {
+    /// A pacer on `clock` (`h` as for [`Pacer::new`]).
+    pub fn with_clock(speed: Speed, h: f64, clock: C) -> Pacer<C> {
         let period = match speed {
             Speed::Factor(f) => Duration::from_secs_f64(h / f),
             Speed::Max => Duration::ZERO,
@@ -27,11 +101,21 @@ impl Pacer {
             start: None,
             period,
             timing: Timing::new(period),
+            clock,
         }
     }
 
     pub fn speed(&self) -> Speed {
         self.speed
+    }
+
+    /// How long until sample `k` is due (zero when it is, and always at `Speed::Max`),
+    /// without waiting: for a caller that waits in steps of its own. The first call, or
+    /// [`Pacer::wait`], starts the clock: sample 0 is due then.
+    pub fn due_in(&mut self, k: u64) -> Duration {
+        let start = *self.start.get_or_insert_with(|| self.clock.now());
+        let deadline = start + self.period.mul_f64(k as f64);
+        deadline.saturating_duration_since(self.clock.now())
     }
 
     /// Wait for the deadline of sample `k` (no wait at `Speed::Max`), then note when it came.
@@ -45,19 +129,21 @@ impl Pacer {
     }
 
     fn wait_slow(&mut self, k: u64) {
-        let start = *self.start.get_or_insert_with(Instant::now);
+        let start = *self.start.get_or_insert_with(|| self.clock.now());
         match self.speed {
             Speed::Factor(_) => {
                 let deadline = start + self.period.mul_f64(k as f64);
-                let now = Instant::now();
+                let now = self.clock.now();
                 if deadline > now {
-                    std::thread::sleep(deadline - now);
+                    self.clock.sleep(deadline - now);
                 }
-                self.timing.tick(Instant::now(), 1);
+                self.timing.tick(self.clock.now(), 1);
             }
             Speed::Max => {
-                self.timing
-                    .tick(Instant::now(), if k == 0 { 1 } else { UNPACED_CLOCK_EVERY });
+                self.timing.tick(
+                    self.clock.now(),
+                    if k == 0 { 1 } else { UNPACED_CLOCK_EVERY },
+                );
             }
         }
     }
@@ -200,6 +286,47 @@ mod tests {
         assert!((0.0199..0.2).contains(&wall), "{wall}");
         let s = p.timing().stats();
         assert!(s.achieved_hz > 1_000.0 && s.achieved_hz < 10_100.0, "{s:?}");
+    }
+
+    /// The deadlines themselves, on a clock that moves only when told: sample k of a 1 kHz
+    /// plant at 10× is due k × 100 µs after the first call, whatever the caller did between.
+    #[test]
+    fn deadlines_are_absolute_at_the_chosen_speed() {
+        let clock = ManualClock::new();
+        let mut p = Pacer::with_clock(Speed::Factor(10.0), 1e-3, clock.clone());
+        assert_eq!(p.due_in(0), Duration::ZERO, "sample 0 is due at the start");
+        assert_eq!(p.due_in(100), Duration::from_millis(10));
+        clock.advance(Duration::from_millis(4));
+        assert_eq!(p.due_in(100), Duration::from_millis(6));
+        clock.advance(Duration::from_millis(7));
+        assert_eq!(
+            p.due_in(100),
+            Duration::ZERO,
+            "late is due now, not negative"
+        );
+        assert_eq!(
+            p.due_in(200),
+            Duration::from_millis(9),
+            "lateness is not carried"
+        );
+        // `wait` sleeps on the same clock to the same deadlines.
+        p.wait(300);
+        assert_eq!(clock.elapsed(), Duration::from_millis(30));
+        let mut max = Pacer::with_clock(Speed::Max, 1e-3, clock.clone());
+        assert_eq!(max.due_in(1_000_000), Duration::ZERO);
+    }
+
+    #[test]
+    fn a_paced_run_on_a_manual_clock_takes_exactly_its_time() {
+        let clock = ManualClock::new();
+        let mut p = Pacer::with_clock(Speed::Factor(10.0), 1e-3, clock.clone());
+        for k in 0..200 {
+            p.wait(k);
+        }
+        assert_eq!(clock.elapsed(), Duration::from_micros(19_900));
+        let s = p.timing().stats();
+        assert!((s.achieved_hz - 10_000.0).abs() < 1e-6, "{s:?}");
+        assert_eq!(s.jitter_p99_s, 1e-5, "every period on time: the first bin");
     }
 
     #[test]
