@@ -239,7 +239,7 @@ pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
     if *f != Faults::default() {
         let after = |d: Option<Duration>| {
             d.map_or("never".to_string(), |d| {
-                crate::units::format_duration(d.as_secs_f64())
+                crate::units::format_duration(d.as_secs_f64(), crate::units::DurationStyle::Typed)
             })
         };
         crate::errln!(

@@ -98,7 +98,10 @@ pub fn run(args: IdentifyArgs) -> Result<ExitCode> {
     if let Some(d) = args.duration {
         options.push(Override::option(
             format!("controller.identify.duration_s={d:?}"),
-            format!("--duration {}", crate::units::format_duration(d)),
+            format!(
+                "--duration {}",
+                crate::units::format_duration(d, crate::units::DurationStyle::Typed)
+            ),
         ));
     }
     if let Some(i) = &args.input {

@@ -9,7 +9,7 @@ use clap::Args;
 
 use crate::session::client::{self, Seen};
 use crate::tui::panes::info::plant_name;
-use crate::units::format_clock;
+use crate::units::{format_duration, DurationStyle};
 
 #[derive(Args, Debug)]
 pub struct LsArgs {}
@@ -53,8 +53,8 @@ pub fn run(_args: LsArgs) -> Result<()> {
                     Some(why) => format!("ended: {why}"),
                     None => format!(
                         "{} / {}",
-                        format_clock(st.elapsed_s),
-                        format_clock(st.total_s)
+                        format_duration(st.elapsed_s, DurationStyle::Clock),
+                        format_duration(st.total_s, DurationStyle::Clock)
                     ),
                 };
                 [

@@ -21,7 +21,7 @@ use crate::experiment::setup;
 use crate::outcome::{self, bad_input, exit_code};
 use crate::plant::{flags, BuiltPlant, Plant, PlantKind};
 use crate::signal::{Signal, SIGNAL_FORMS};
-use crate::units::{format_duration, parse_duration};
+use crate::units::{format_duration, parse_duration, DurationStyle};
 
 /// `ppybench openloop`: drive the simulated trilayer with a voltage signal (no controller).
 #[derive(Debug, clap::Args)]
@@ -108,7 +108,7 @@ fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
     if (args.duration * fs).round() < 1.0 {
         return Err(bad_input(format!(
             "--duration {}: shorter than one sample at {fs} Hz",
-            format_duration(args.duration)
+            format_duration(args.duration, DurationStyle::Typed)
         )));
     }
     let x = &mut profile.experiment;
@@ -189,7 +189,7 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
          \x20 y       {:.4} .. {:.4} mm; {} samples held at the plant's range (±{} V)\n\
          \x20 wall    {:.3} s ({:.2} M samples/s){}{}\n",
         summary.samples,
-        format_duration(summary.duration_s),
+        format_duration(summary.duration_s, DurationStyle::Typed),
         1.0 / h,
         args.input,
         if args.ideal { ", ideal plant" } else { "" },

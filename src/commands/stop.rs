@@ -17,7 +17,7 @@ use crate::outcome::{bad_input, exit};
 use crate::session::client;
 use crate::session::wire::RunStatus;
 use crate::tui::panes::info::plant_name;
-use crate::units::format_clock;
+use crate::units::{format_duration, DurationStyle};
 
 #[derive(Args, Debug)]
 pub struct StopArgs {
@@ -47,8 +47,8 @@ fn describe(st: &RunStatus) -> String {
         controller = st.controller,
         plant = plant_name(&st.plant),
         log = st.log.as_deref().unwrap_or("none"),
-        elapsed = format_clock(st.elapsed_s),
-        total = format_clock(st.total_s),
+        elapsed = format_duration(st.elapsed_s, DurationStyle::Clock),
+        total = format_duration(st.total_s, DurationStyle::Clock),
         started = format_start(st.started_unix_s),
         from = st.tty.as_deref().unwrap_or("-"),
     )

@@ -64,7 +64,7 @@ use crate::experiment::Profile;
 use crate::outcome::{bad_input, exit, exit_code, write_err};
 use crate::output::{check_dir, check_target, write_whole};
 use crate::plant::PlantKind;
-use crate::units::{format_clock, parse_duration};
+use crate::units::{format_duration, parse_duration, DurationStyle};
 use crate::{errln, outln};
 
 /// The long help of `ppybench sweep` (set on the subcommand in main.rs, where a doc comment
@@ -616,8 +616,8 @@ fn run_points(
                             format!(
                                 "not run to its end: {} at {} of {}",
                                 s.stop_reason,
-                                format_clock(s.duration_s),
-                                format_clock(entry.duration_s)
+                                format_duration(s.duration_s, DurationStyle::Clock),
+                                format_duration(entry.duration_s, DurationStyle::Clock)
                             ),
                         )
                     }
@@ -748,13 +748,16 @@ impl Progress {
         let eta = if self.done == 0 {
             "?".to_string()
         } else {
-            format_clock(elapsed / self.done as f64 * (self.total - self.done) as f64)
+            format_duration(
+                elapsed / self.done as f64 * (self.total - self.done) as f64,
+                DurationStyle::Clock,
+            )
         };
         format!(
             "sweep: {} / {} points  elapsed {}  ETA {eta}",
             self.done,
             self.total,
-            format_clock(elapsed)
+            format_duration(elapsed, DurationStyle::Clock)
         )
     }
 

@@ -60,7 +60,10 @@ impl Overrides {
         if let Some(d) = self.duration_s {
             option(
                 format!("experiment.duration_s={d:?}"),
-                format!("--duration {}", crate::units::format_duration(d)),
+                format!(
+                    "--duration {}",
+                    crate::units::format_duration(d, crate::units::DurationStyle::Typed)
+                ),
             );
         }
         if let Some(s) = self.seed {

@@ -18,7 +18,8 @@ use crate::experiment::summary::Summary;
 use crate::experiment::sweep::{CheckpointSpread, Spread, SweepDoc};
 use crate::model::report::{bode_rows, ratio_rows, ModelReport};
 use crate::model::{Actuator, SecondOrder};
-use plot::{clock, Figure, Panel, Series, TimeAxis};
+use crate::units::{format_duration, DurationStyle};
+use plot::{Figure, Panel, Series, TimeAxis};
 
 /// Seconds of tracking shown at the start and at the end of a run.
 pub const TRACKING_WINDOW_S: f64 = 20.0;
@@ -201,7 +202,10 @@ fn tracking_figure(d: &LogDigest, at_end: bool) -> Figure {
     let when = if at_end {
         format!(
             "end of run (from {})",
-            clock(pts.first().map_or(0.0, |p| p.0), true)
+            format_duration(
+                pts.first().map_or(0.0, |p| p.0),
+                DurationStyle::ClockSeconds
+            )
         )
     } else {
         "start of run".to_string()

@@ -12,6 +12,8 @@ use image::ImageEncoder;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use crate::units::{format_duration, DurationStyle};
+
 /// The font used for every figure (shipped in the repository: PNG text needs a TTF).
 const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 const FAMILY: &str = "sans-serif";
@@ -86,6 +88,19 @@ pub enum TimeAxis {
     Seconds,
     /// Hours, labelled h:mm (h:mm:ss when the span is under 0.1 h).
     Hours,
+}
+
+impl TimeAxis {
+    /// The clock label of `v` on an axis that spans `span` (None: a plain number).
+    fn label(self, v: f64, span: f64) -> Option<String> {
+        let (seconds, style) = match self {
+            TimeAxis::None => return None,
+            TimeAxis::Seconds => (v, DurationStyle::ClockSeconds),
+            TimeAxis::Hours if span < 0.1 => (v * 3600.0, DurationStyle::ClockSeconds),
+            TimeAxis::Hours => (v * 3600.0, DurationStyle::ClockMinutes),
+        };
+        Some(format_duration(seconds, style))
+    }
 }
 
 #[derive(Debug, Clone, Default)]
@@ -191,21 +206,6 @@ fn range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
     }
     let d = (hi - lo) * pad;
     (lo - d, hi + d)
-}
-
-/// `t` as h:mm:ss (`0:59:40`), or h:mm; never `-0`.
-pub fn clock(seconds: f64, with_seconds: bool) -> String {
-    if !seconds.is_finite() {
-        return String::new();
-    }
-    let total = seconds.round().max(0.0) as u64;
-    let (h, m, s) = (total / 3600, (total / 60) % 60, total % 60);
-    if with_seconds {
-        format!("{h}:{m:02}:{s:02}")
-    } else {
-        let total_m = (seconds / 60.0).round().max(0.0) as u64;
-        format!("{}:{:02}", total_m / 60, total_m % 60)
-    }
 }
 
 /// A power of ten as an axis writes it: `0.01`, `1`, `1000`, `1e-14`, `1e6`.
@@ -359,11 +359,7 @@ fn draw_panel<DB: DrawingBackend>(
     // `+ 0.0` keeps "-0" off the axis.
     let plain = |v: &f64| format!("{}", (v * 1e4).round() / 1e4 + 0.0);
     let time = p.x_time;
-    let x_fmt = move |v: &f64| match time {
-        TimeAxis::None => plain(v),
-        TimeAxis::Seconds => clock(*v, true),
-        TimeAxis::Hours => clock(*v * 3600.0, (x1 - x0) < 0.1),
-    };
+    let x_fmt = move |v: &f64| time.label(*v, x1 - x0).unwrap_or_else(|| plain(v));
     let (log_x, log_y) = (p.log_x, p.log_y);
     let labels = |log: bool, lo: f64, hi: f64, default: usize| {
         if log {
@@ -487,10 +483,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn clocks_and_decades_read_as_people_write_them() {
-        assert_eq!(clock(14380.0, true), "3:59:40");
-        assert_eq!(clock(1800.0, false), "0:30");
-        assert_eq!(clock(-0.0, true), "0:00:00");
+    fn time_labels_and_decades_read_as_people_write_them() {
+        assert_eq!(TimeAxis::Seconds.label(14380.0, 1e4).unwrap(), "3:59:40");
+        assert_eq!(TimeAxis::Hours.label(0.5, 4.0).unwrap(), "0:30");
+        assert_eq!(TimeAxis::Hours.label(0.5, 0.05).unwrap(), "0:30:00");
+        assert_eq!(TimeAxis::Seconds.label(-0.0, 1.0).unwrap(), "0:00:00");
+        assert_eq!(TimeAxis::None.label(3.0, 1.0), None);
         assert_eq!(decade_label(-14), "1e-14");
         assert_eq!(decade_label(0), "1");
         assert_eq!(decade_label(-2), "0.01");

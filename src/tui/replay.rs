@@ -19,7 +19,7 @@ use crate::experiment::runner::Observer;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::session::feed::{lock, new_feed, Feed, FeedObserver};
-use crate::units::format_clock;
+use crate::units::{format_duration, DurationStyle};
 
 /// The player's keys (the `?` help lists them before the common ones).
 pub const REPLAY_KEYS: &[(&str, &str)] = &[
@@ -163,7 +163,7 @@ impl Player {
                     c.end_s.or(c.planned_s)
                 };
                 let target = if to.is_finite() {
-                    format_clock(to)
+                    format_duration(to, DurationStyle::Clock)
                 } else {
                     "the end".into()
                 };
@@ -189,9 +189,9 @@ impl Player {
                 1,
                 format!(
                     "  at {}{}",
-                    format_clock(c.at_s),
+                    format_duration(c.at_s, DurationStyle::Clock),
                     c.end_s
-                        .map(|e| format!(" / {}", format_clock(e)))
+                        .map(|e| format!(" / {}", format_duration(e, DurationStyle::Clock)))
                         .unwrap_or_default()
                 ),
             ),

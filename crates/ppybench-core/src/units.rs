@@ -33,8 +33,59 @@ pub fn parse_duration(text: &str) -> Result<f64> {
     }
 }
 
-/// Seconds as the shortest of `4h`, `30m`, `100s`, `0.5s`.
-pub fn format_duration(seconds: f64) -> String {
+/// How a duration is written: every duration the program shows or writes goes through
+/// [`format_duration`] in one of these.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DurationStyle {
+    /// As typed (`--duration`), the shortest of `4h`, `30m`, `100s`, `0.5s`.
+    Typed,
+    /// A status line's clock of plant time, to a tenth of a second: `1:02:03.4`, or `2:03.4`
+    /// under an hour (below zero: `0:00.0`).
+    Clock,
+    /// A clock to the second with the hours always: `3:59:40` (a figure's time axis; not
+    /// finite: empty).
+    ClockSeconds,
+    /// A clock to the minute: `0:30` is half an hour (a figure's hours axis; not finite:
+    /// empty).
+    ClockMinutes,
+    /// In words, to the second under a minute and to the minute above: `45 s`, `12 min`,
+    /// `2 h 5 min` (a forecast; not finite: `∞`).
+    Words,
+}
+
+/// `seconds` written in `style` (see [`DurationStyle`] for each shape).
+pub fn format_duration(seconds: f64, style: DurationStyle) -> String {
+    match style {
+        DurationStyle::Typed => typed(seconds),
+        DurationStyle::Clock => {
+            let tenths = (seconds.max(0.0) * 10.0).round() as u64;
+            let (h, m, s) = hms(tenths / 10);
+            let t = tenths % 10;
+            if h > 0 {
+                format!("{h}:{m:02}:{s:02}.{t}")
+            } else {
+                format!("{m}:{s:02}.{t}")
+            }
+        }
+        _ if !seconds.is_finite() && style != DurationStyle::Words => String::new(),
+        DurationStyle::ClockSeconds => {
+            let (h, m, s) = hms(seconds.round().max(0.0) as u64);
+            format!("{h}:{m:02}:{s:02}")
+        }
+        DurationStyle::ClockMinutes => {
+            let minutes = (seconds / 60.0).round().max(0.0) as u64;
+            format!("{}:{:02}", minutes / 60, minutes % 60)
+        }
+        DurationStyle::Words => words(seconds),
+    }
+}
+
+/// Whole seconds as hours, minutes and seconds.
+fn hms(total: u64) -> (u64, u64, u64) {
+    (total / 3600, (total / 60) % 60, total % 60)
+}
+
+fn typed(seconds: f64) -> String {
     if seconds >= 3600.0 && (seconds / 3600.0).fract() == 0.0 {
         format!("{}h", seconds / 3600.0)
     } else if seconds >= 60.0 && (seconds / 60.0).fract() == 0.0 {
@@ -44,16 +95,19 @@ pub fn format_duration(seconds: f64) -> String {
     }
 }
 
-/// A clock reading of plant time for status lines: `1:02:03.4` (h:mm:ss.s) or `2:03.4`.
-pub fn format_clock(seconds: f64) -> String {
-    let tenths = (seconds.max(0.0) * 10.0).round() as u64;
-    let (h, rem) = (tenths / 36_000, tenths % 36_000);
-    let (m, rem) = (rem / 600, rem % 600);
-    let (s, t) = (rem / 10, rem % 10);
-    if h > 0 {
-        format!("{h}:{m:02}:{s:02}.{t}")
+fn words(seconds: f64) -> String {
+    if !seconds.is_finite() {
+        return "∞".into();
+    }
+    let s = seconds.max(0.0);
+    if s < 60.0 {
+        return format!("{s:.0} s");
+    }
+    let m = (s / 60.0).round() as u64;
+    if m < 60 {
+        format!("{m} min")
     } else {
-        format!("{m}:{s:02}.{t}")
+        format!("{} h {} min", m / 60, m % 60)
     }
 }
 
@@ -63,9 +117,42 @@ mod tests {
 
     #[test]
     fn clock_readings() {
-        assert_eq!(format_clock(0.0), "0:00.0");
-        assert_eq!(format_clock(83.46), "1:23.5");
-        assert_eq!(format_clock(4.0 * 3600.0 + 61.0), "4:01:01.0");
+        let clock = |s| format_duration(s, DurationStyle::Clock);
+        assert_eq!(clock(0.0), "0:00.0");
+        assert_eq!(clock(83.46), "1:23.5");
+        assert_eq!(clock(59.96), "1:00.0", "a tenth rounds up into the minute");
+        assert_eq!(clock(4.0 * 3600.0 + 61.0), "4:01:01.0");
+        assert_eq!(clock(-3.0), "0:00.0");
+    }
+
+    #[test]
+    fn axis_clocks() {
+        let secs = |s| format_duration(s, DurationStyle::ClockSeconds);
+        let mins = |s| format_duration(s, DurationStyle::ClockMinutes);
+        assert_eq!(secs(14380.0), "3:59:40");
+        assert_eq!(secs(59.6), "0:01:00");
+        assert_eq!(secs(-0.0), "0:00:00");
+        assert_eq!(mins(1800.0), "0:30");
+        assert_eq!(mins(5.0 * 3600.0 + 89.6), "5:01", "to the nearest minute");
+        assert_eq!(mins(-20.0), "0:00");
+        for style in [DurationStyle::ClockSeconds, DurationStyle::ClockMinutes] {
+            assert_eq!(format_duration(f64::NAN, style), "");
+            assert_eq!(format_duration(f64::INFINITY, style), "");
+        }
+    }
+
+    #[test]
+    fn durations_in_words() {
+        let words = |s| format_duration(s, DurationStyle::Words);
+        assert_eq!(words(44.6), "45 s");
+        assert_eq!(words(-5.0), "0 s");
+        assert_eq!(words(59.4), "59 s");
+        assert_eq!(words(60.0), "1 min");
+        assert_eq!(words(3569.0), "59 min");
+        assert_eq!(words(3570.0), "1 h 0 min", "rounded to the minute first");
+        assert_eq!(words(8040.0), "2 h 14 min");
+        assert_eq!(words(f64::INFINITY), "∞");
+        assert_eq!(words(f64::NAN), "∞");
     }
 
     #[test]
@@ -81,8 +168,11 @@ mod tests {
                 .to_string()
                 .contains("500ms"));
         }
-        assert_eq!(format_duration(14400.0), "4h");
-        assert_eq!(format_duration(1800.0), "30m");
-        assert_eq!(format_duration(100.0), "100s");
+        let typed = |s| format_duration(s, DurationStyle::Typed);
+        assert_eq!(typed(14400.0), "4h");
+        assert_eq!(typed(1800.0), "30m");
+        assert_eq!(typed(100.0), "100s");
+        assert_eq!(typed(90.0), "90s", "not a whole number of minutes");
+        assert_eq!(typed(0.5), "0.5s");
     }
 }

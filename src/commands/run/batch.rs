@@ -21,7 +21,7 @@ use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::outcome::{exit_code_of, write_err};
 use crate::session::feed::{lock, new_feed, FeedObserver};
-use crate::units::format_clock;
+use crate::units::{format_duration, DurationStyle};
 
 /// Progress on stderr: a bar redrawn in place on a terminal, a plain line every 10 % otherwise.
 struct Progress {
@@ -59,8 +59,8 @@ impl Observer for Progress {
             .unwrap_or_default();
         let line = format!(
             "{} / {}  V {:+.3}  saturated {}  {}",
-            format_clock(rec.t_s),
-            format_clock(live.total as f64 * live.h),
+            format_duration(rec.t_s, DurationStyle::Clock),
+            format_duration(live.total as f64 * live.h, DurationStyle::Clock),
             rec.v_V,
             live.guard.saturated_samples,
             rolling

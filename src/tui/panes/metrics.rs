@@ -9,7 +9,7 @@ use ratatui::widgets::{Block, Row, Table, Widget};
 use super::hms;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
-use crate::units::format_duration;
+use crate::units::{format_duration, DurationStyle};
 
 /// The latest checkpoints that fit, then the rolling e_a / e_m; `v_max_last_t` is the
 /// largest |V| over the last T (from the screen's history).
@@ -78,11 +78,11 @@ impl Widget for MetricsPane<'_> {
         if wide {
             widths.push(Constraint::Length(7));
         }
-        let every = format_duration(s.info.checkpoint_every_s);
+        let every = format_duration(s.info.checkpoint_every_s, DurationStyle::Typed);
         let title = if area.width >= 40 {
             format!(
                 " e_a, e_m (34-35) every {every}, T = {} ",
-                format_duration(s.info.metric_window_s)
+                format_duration(s.info.metric_window_s, DurationStyle::Typed)
             )
         } else {
             format!(" e_a, e_m (34-35) every {every} ")

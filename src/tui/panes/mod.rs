@@ -41,7 +41,7 @@ use ratatui::widgets::canvas::{Canvas, Line as Segment};
 use ratatui::widgets::{Block, Widget};
 
 use crate::session::feed::{Bucket, Span as Range, View};
-use crate::units::format_clock;
+use crate::units::{format_duration, DurationStyle};
 
 /// Braille (2 × 4 dots a cell) or, for fonts without Braille, half blocks (1 × 2 a cell:
 /// `▀ ▄ █`, in every terminal font), both fine enough for a line to read as one.
@@ -189,11 +189,15 @@ impl Widget for Plot<'_> {
         let block = self
             .block
             .title_bottom(Line::styled(
-                format!(" {} ", format_clock(t0.max(0.0))),
+                format!(" {} ", format_duration(t0.max(0.0), DurationStyle::Clock)),
                 self.axis,
             ))
             .title_bottom(
-                Line::styled(format!(" {} ", format_clock(t1)), self.axis).right_aligned(),
+                Line::styled(
+                    format!(" {} ", format_duration(t1, DurationStyle::Clock)),
+                    self.axis,
+                )
+                .right_aligned(),
             );
         let inner = block.inner(area);
         block.render(area, buf);

@@ -11,7 +11,7 @@ use super::{fit, hms};
 use crate::session::feed::Shared;
 use crate::tui::mode::State;
 use crate::tui::theme::THEME;
-use crate::units::format_clock;
+use crate::units::{format_duration, DurationStyle};
 
 /// The status of `shared` in `state`; `frozen` when the panes show a frozen snapshot.
 pub struct StatusLine<'a> {
@@ -56,8 +56,8 @@ impl Widget for StatusLine<'_> {
                 1,
                 vec![Span::raw(format!(
                     " {} / {}",
-                    format_clock(elapsed),
-                    format_clock(planned)
+                    format_duration(elapsed, DurationStyle::Clock),
+                    format_duration(planned, DurationStyle::Clock)
                 ))],
             ),
         ];

@@ -9,7 +9,7 @@ use ratatui::widgets::{Block, Widget};
 use super::{bounds, legend, marker, series, Plot, Trace};
 use crate::session::feed::View;
 use crate::tui::theme::THEME;
-use crate::units::format_duration;
+use crate::units::{format_duration, DurationStyle};
 
 /// y, y_m (and r) over `view`; the title names the window the keys chose.
 pub struct TracePane<'a> {
@@ -54,7 +54,7 @@ impl Widget for TracePane<'_> {
         let block = Block::bordered()
             .title(format!(
                 " displacement [mm] {} ",
-                format_duration(self.window_s)
+                format_duration(self.window_s, DurationStyle::Typed)
             ))
             .title_top(legend(&entries));
         Plot {

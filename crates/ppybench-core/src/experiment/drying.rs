@@ -22,6 +22,7 @@ use crate::experiment::record::{Record, EST_SIG_DIGITS};
 use crate::model::inversion::{invert, play_factors, spectrum, Inverted, Method};
 use crate::model::{full_tf, Actuator};
 use crate::signal::Signal;
+use crate::units::{format_duration, DurationStyle};
 
 type C64 = Complex<f64>;
 
@@ -390,7 +391,10 @@ impl DryingState {
         match self.forecast {
             Forecast::Unknown => format!("{v_warn} V: forecast not yet"),
             Forecast::Saturated => format!("{v_warn} V passed: the loop saturates"),
-            Forecast::Beyond(s) => format!("{v_warn} V not within {}", hours_minutes(s)),
+            Forecast::Beyond(s) => format!(
+                "{v_warn} V not within {}",
+                format_duration(s, DurationStyle::Words)
+            ),
             Forecast::In { in_s, .. } if in_s <= 0.0 => format!("{v_warn} V needed now"),
             Forecast::In {
                 in_s,
@@ -404,21 +408,21 @@ impl DryingState {
                 if late_s.is_finite() && even {
                     format!(
                         "{v_warn} V in {} ± {}",
-                        hours_minutes(in_s),
-                        hours_minutes(before.max(after))
+                        format_duration(in_s, DurationStyle::Words),
+                        format_duration(before.max(after), DurationStyle::Words)
                     )
                 } else if late_s.is_finite() {
                     format!(
                         "{v_warn} V in {} ({} to {})",
-                        hours_minutes(in_s),
-                        hours_minutes(early_s),
-                        hours_minutes(late_s)
+                        format_duration(in_s, DurationStyle::Words),
+                        format_duration(early_s, DurationStyle::Words),
+                        format_duration(late_s, DurationStyle::Words)
                     )
                 } else {
                     format!(
                         "{v_warn} V in {} (from {})",
-                        hours_minutes(in_s),
-                        hours_minutes(early_s)
+                        format_duration(in_s, DurationStyle::Words),
+                        format_duration(early_s, DurationStyle::Words)
                     )
                 }
             }
@@ -438,7 +442,10 @@ impl DryingState {
         }
         match self.forecast {
             Forecast::In { in_s, .. } if in_s > 0.0 => {
-                format!("{v_warn} V in {}", hours_minutes(in_s))
+                format!(
+                    "{v_warn} V in {}",
+                    format_duration(in_s, DurationStyle::Words)
+                )
             }
             _ => full,
         }
@@ -457,23 +464,6 @@ impl DryingState {
             Forecast::Saturated => Some(0.0),
             _ => None,
         }
-    }
-}
-
-/// `2 h 14 min`, `14 min`, `40 s`.
-pub fn hours_minutes(s: f64) -> String {
-    if !s.is_finite() {
-        return "∞".into();
-    }
-    let s = s.max(0.0);
-    if s < 60.0 {
-        return format!("{:.0} s", s);
-    }
-    let m = (s / 60.0).round() as u64;
-    if m < 60 {
-        format!("{m} min")
-    } else {
-        format!("{} h {} min", m / 60, m % 60)
     }
 }
 

@@ -45,7 +45,7 @@ use crate::model::network::{choose_branches, max_relative_error, Network};
 use crate::model::Actuator;
 use crate::model::ActuatorConfig;
 use crate::numeric::round_even;
-use crate::units::format_duration;
+use crate::units::{format_duration, DurationStyle};
 
 /// The band over which the network must match eq. (16), Hz.
 pub const BAND_HZ: (f64, f64) = (1e-3, 100.0);
@@ -513,7 +513,7 @@ fn describe(
                 d.d_ratio,
                 d.r_ratio,
                 d.cm_ratio,
-                format_duration(d.over_s),
+                format_duration(d.over_s, DurationStyle::Typed),
                 s.rediscretise_every_s
             )
         }
