@@ -13,10 +13,11 @@ use ratatui::widgets::{Block, Paragraph, Widget};
 
 use super::sig4;
 use crate::control::Estimate;
-use crate::experiment::drying::{DryingGlance, DryingStatus};
+use crate::experiment::drying::{DryingGlance, DryingState, DryingStatus, Forecast};
 use crate::model::SecondOrder;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
+use crate::units::{format_duration, DurationStyle};
 
 /// Rows of the drying observer's lines under the estimates (one on a short screen).
 const OBSERVER_ROWS: u16 = 2;
@@ -214,7 +215,7 @@ fn observer_lines(
     };
     let forecast = format!(
         " {}",
-        st.forecast_line(v_warn, (width as usize).saturating_sub(1))
+        forecast_line(st, v_warn, (width as usize).saturating_sub(1))
     );
     if compact {
         // D/D0 goes on the pane's border (`compact_ratio`).
@@ -323,5 +324,53 @@ fn model_lines(e: Estimate, width: u16, compact: bool, lines: &mut Vec<Line<'sta
     } else {
         lines.push(Line::from(zero_line));
         lines.push(Line::from(gain_line));
+    }
+}
+
+/// The forecast's line, to fit `width` characters: the band left out first
+/// (`1.5 V in 2 h 14 min ± 12 min`, then `1.5 V in 2 h 14 min`); the status while there are no
+/// figures.
+fn forecast_line(st: &DryingState, v_warn: f64, width: usize) -> String {
+    if !matches!(st.status, DryingStatus::Tracking | DryingStatus::Held(_)) {
+        return st.status.text().to_string();
+    }
+    let full = st.forecast_text(v_warn);
+    if full.chars().count() <= width {
+        return full;
+    }
+    match st.forecast {
+        Forecast::In { in_s, .. } if in_s > 0.0 => {
+            format!(
+                "{v_warn} V in {}",
+                format_duration(in_s, DurationStyle::Words)
+            )
+        }
+        _ => full,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_forecast_line_drops_its_band_before_it_would_not_fit() {
+        let mut s = DryingState::new(DryingStatus::Tracking);
+        s.forecast = Forecast::In {
+            in_s: 8040.0,
+            early_s: 7500.0,
+            late_s: 8580.0,
+        };
+        assert_eq!(forecast_line(&s, 1.5, 40), "1.5 V in 2 h 14 min ± 9 min");
+        assert_eq!(forecast_line(&s, 1.5, 27), "1.5 V in 2 h 14 min ± 9 min");
+        assert_eq!(forecast_line(&s, 1.5, 26), "1.5 V in 2 h 14 min");
+        s.forecast = Forecast::In {
+            in_s: 0.0,
+            early_s: 0.0,
+            late_s: 0.0,
+        };
+        assert_eq!(forecast_line(&s, 1.5, 10), "1.5 V needed now");
+        s.status = DryingStatus::Settling;
+        assert_eq!(forecast_line(&s, 1.5, 40), "settling");
     }
 }

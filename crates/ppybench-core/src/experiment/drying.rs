@@ -429,28 +429,6 @@ impl DryingState {
         }
     }
 
-    /// The screen's line of the forecast, to fit `width` characters: the band left out first
-    /// (`1.5 V in 2 h 14 min ± 12 min`, then `1.5 V in 2 h 14 min`); the status while there
-    /// are no figures.
-    pub fn forecast_line(&self, v_warn: f64, width: usize) -> String {
-        if !matches!(self.status, DryingStatus::Tracking | DryingStatus::Held(_)) {
-            return self.status.text().to_string();
-        }
-        let full = self.forecast_text(v_warn);
-        if full.chars().count() <= width {
-            return full;
-        }
-        match self.forecast {
-            Forecast::In { in_s, .. } if in_s > 0.0 => {
-                format!(
-                    "{v_warn} V in {}",
-                    format_duration(in_s, DurationStyle::Words)
-                )
-            }
-            _ => full,
-        }
-    }
-
     /// True when the forecast's early edge is under `horizon_s` from now (a warning).
     pub fn warns(&self, horizon_s: f64) -> bool {
         self.early_s().is_some_and(|e| e < horizon_s)
@@ -1319,7 +1297,6 @@ mod tests {
             late_s: 0.0,
         };
         assert_eq!(s.forecast_text(1.5), "1.5 V needed now");
-        assert_eq!(s.forecast_line(1.5, 10), "1.5 V needed now");
     }
 
     /// Every status, a held one with each reason too, crosses the session wire as itself; a
