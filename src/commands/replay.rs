@@ -12,12 +12,12 @@ use anyhow::Result;
 use serde::Serialize;
 
 use crate::control::Estimate;
-use crate::experiment::log::Record;
-use crate::experiment::pacer::Speed;
+use crate::experiment::log::{LogReader, Record};
+use crate::experiment::pacer::{Speed, WallClock};
 use crate::experiment::replay::{
-    estimator_set, footer_summary, log_info, open_log, same_checkpoints, with_sets, Recompute,
-    Reestimator,
+    estimator_set, footer_summary, open_log, same_checkpoints, with_sets, PlaySink, Player, Source,
 };
+use crate::experiment::runner::Live;
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::outcome::{self, as_bad_input, bad_input};
@@ -105,64 +105,97 @@ pub fn run(args: ReplayArgs) -> Result<ExitCode> {
     }
 }
 
-fn reestimator(
-    args: &ReplayArgs,
-    profile: &Profile,
-    h: f64,
-) -> Result<Option<(Reestimator, String)>> {
+/// With `--reestimate`: its estimator `--set`s, checked against the log's profile, and the
+/// second estimate's label.
+fn reestimate(args: &ReplayArgs, profile: &Profile) -> Result<Option<(Vec<String>, String)>> {
     if !args.reestimate {
         return Ok(None);
     }
-    let p = with_sets(profile, &args.sets).map_err(as_bad_input)?;
+    with_sets(profile, &args.sets).map_err(as_bad_input)?;
     let label = if args.sets.is_empty() {
         "re-estimated (log's settings)".to_string()
     } else {
         format!("re-estimated ({})", args.sets.join(", "))
     };
-    Ok(Some((
-        Reestimator::new(&p.controller.estimator, h, p.experiment.output_filter_hz),
-        label,
-    )))
+    Ok(Some((args.sets.clone(), label)))
+}
+
+/// The log opened for the player (its errors are bad input: exit 2).
+fn open(args: &ReplayArgs) -> Result<(LogReader, Profile)> {
+    open_log(&args.file, args.lenient).map_err(as_bad_input)
+}
+
+/// The player's source, and the second estimate's label.
+fn source(args: &ReplayArgs, profile: &Profile) -> Result<(Source, Option<String>)> {
+    let (sets, label) = reestimate(args, profile)?.unzip();
+    let source = Source {
+        path: args.file.clone(),
+        lenient: args.lenient,
+        reestimate: sets,
+    };
+    Ok((source, label))
+}
+
+/// The logged and re-estimated θ once per checkpoint spacing, and at the last sample.
+struct Pairs {
+    h: f64,
+    every: f64,
+    next_t: f64,
+    pairs: Vec<EstimatePair>,
+    last: Option<(Record, Estimate)>,
+}
+
+impl PlaySink for Pairs {
+    fn sample(&mut self, _k: u64, rec: &Record, _: &dyn Fn() -> Live, second: Option<Estimate>) {
+        let Some(e) = second else {
+            return;
+        };
+        if rec.t_s + 0.5 * self.h >= self.next_t {
+            self.pairs.push(EstimatePair {
+                t_h: rec.t_s / 3600.0,
+                logged: rec.theta,
+                reestimated: e.theta,
+            });
+            self.next_t += self.every;
+        }
+        self.last = Some((*rec, e));
+    }
+}
+
+impl Pairs {
+    fn finish(mut self) -> Vec<EstimatePair> {
+        if let Some((rec, e)) = self.last {
+            if self.pairs.last().is_none_or(|p| p.t_h < rec.t_s / 3600.0) {
+                self.pairs.push(EstimatePair {
+                    t_h: rec.t_s / 3600.0,
+                    logged: rec.theta,
+                    reestimated: e.theta,
+                });
+            }
+        }
+        self.pairs
+    }
 }
 
 /// `replay --batch`: it does not poll the stop flag (it reads and counts, nothing is powered),
 /// so a signal ends it through the process rules' watcher, with the signal's code.
 fn batch(args: &ReplayArgs) -> Result<ExitCode> {
     let wall = Instant::now();
-    let (mut reader, profile) = open_log(&args.file, args.lenient).map_err(as_bad_input)?;
-    let info = log_info(reader.header(), &profile, &args.file);
-    let h = info.h;
-    let mut re = Recompute::new(info, &profile)?;
-    let mut reest = reestimator(args, &profile, h)?;
-    let mut pairs = Vec::new();
-    let every = profile.experiment.checkpoint_every_s;
-    let mut next_pair_t = 0.0;
-    let mut last: Option<(Record, Estimate)> = None;
+    let log = open(args)?;
+    let (source, _) = source(args, &log.1)?;
+    let mut pairs = Pairs {
+        h: 1.0 / log.0.header().sample_rate_hz,
+        every: log.1.experiment.checkpoint_every_s,
+        next_t: 0.0,
+        pairs: Vec::new(),
+        last: None,
+    };
+    let mut player = Player::new(source, log, Speed::Max, WallClock)?;
     // A bad row found while replaying is 1, as the run it describes would be (README, Exit codes).
-    while let Some(rec) = reader.next_record()? {
-        re.push(&rec);
-        if let Some((r, _)) = &mut reest {
-            let e = r.push(&rec);
-            if rec.t_s + 0.5 * h >= next_pair_t {
-                pairs.push(EstimatePair {
-                    t_h: rec.t_s / 3600.0,
-                    logged: rec.theta,
-                    reestimated: e.theta,
-                });
-                next_pair_t += every;
-            }
-            last = Some((rec, e));
-        }
-    }
-    if let Some((rec, e)) = last {
-        if pairs.last().is_none_or(|p| p.t_h < rec.t_s / 3600.0) {
-            pairs.push(EstimatePair {
-                t_h: rec.t_s / 3600.0,
-                logged: rec.theta,
-                reestimated: e.theta,
-            });
-        }
-    }
+    let mut summary = player.play_to_end(&mut pairs)?;
+    summary.wall_s = wall.elapsed().as_secs_f64();
+    let pairs = pairs.finish();
+    let reader = player.reader();
     for w in reader.warnings() {
         crate::errln!("ppybench: warning: {w}");
     }
@@ -172,10 +205,9 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
             reader.skipped_rows()
         );
     }
-    let summary = re.finish(&reader, wall.elapsed().as_secs_f64());
     crate::out!("{}", summary.table())?;
     let matches =
-        footer_summary(&reader).map(|own| same_checkpoints(&own.checkpoints, &summary.checkpoints));
+        footer_summary(reader).map(|own| same_checkpoints(&own.checkpoints, &summary.checkpoints));
     match matches {
         Some(true) => crate::outln!(
             "recomputed checkpoints equal the run's own summary ({} checkpoints)",
@@ -218,26 +250,21 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
 }
 
 fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
-    let (reader, profile) = open_log(&args.file, args.lenient).map_err(as_bad_input)?;
-    let header = reader.header().clone();
-    let info = log_info(&header, &profile, &args.file);
+    let log = open(args)?;
     let speed: Speed = args
         .speed
         .parse()
         .map_err(|e| bad_input(format!("--speed {}: {e:#}", args.speed)))?;
-    let reestimate = reestimator(args, &profile, info.h)?.map(|(_, label)| label);
+    let (source, label) = source(args, &log.1)?;
     // The player owns the terminal (a hang-up ends it when the terminal goes), and polls the
     // stop flag: a signal closes it with the signal's code, as a live run's screen.
     outcome::tui_owns_terminal();
     let stop = outcome::stop_flag();
     let replay = crate::tui::replay::Replay {
-        path: args.file.clone(),
-        lenient: args.lenient,
-        header,
-        profile,
+        source,
+        log,
         speed,
-        reestimate,
-        sets: args.sets.clone(),
+        label,
     };
     let summary = crate::tui::play(replay, !args.no_braille, args.fps, &stop)?;
     if let Some(s) = summary {

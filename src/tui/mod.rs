@@ -73,8 +73,8 @@ pub fn play(
     fps: f64,
     stop: &StopFlag,
 ) -> Result<Option<crate::experiment::summary::Summary>> {
-    let (feed, player, playing) = replay::start(replay)?;
-    let mut app = App::with_mode(braille, mode::Mode::Replay(player));
+    let (feed, keys, playing) = replay::start(replay)?;
+    let mut app = App::with_mode(braille, mode::Mode::Replay(keys));
     let ui = show(&feed, &mut app, fps, false, stop, None);
     // Ctrl-C is SIGINT's key, here as in a live run: the caller's exit code is 130.
     if matches!(ui, Ok(Ending::Interrupt)) {

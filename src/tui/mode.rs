@@ -9,7 +9,7 @@ use crossterm::event::KeyCode;
 use super::action::Action;
 pub use super::action::ModeText;
 use super::attached::{Attached, ATTACHED_KEYS};
-use super::replay::{Player, REPLAY_KEYS};
+use super::replay::{PlayerKeys, REPLAY_KEYS};
 use crate::session::feed::Shared;
 
 /// The starting terminal's keys for its run.
@@ -28,7 +28,7 @@ pub enum Mode {
     /// A run of another process, watched over its socket (`ppybench attach`).
     Attached(Attached),
     /// A logged run played back, with the player's controls.
-    Replay(Player),
+    Replay(PlayerKeys),
 }
 
 /// The status line's first word, and whether it is a warning.

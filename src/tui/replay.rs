@@ -1,21 +1,26 @@
-//! Replay's player, the TUI's second mode: a thread reads the log, recomputes the figures with
-//! the same code as a live run and feeds the panes at the chosen speed, while the keys
-//! (pause, speed, seeks) reach it through a shared `Control`. The mode line says where the
-//! player is; `commands::replay` only checks the arguments and calls [`super::play`].
+//! Replay's player, the TUI's second mode: a thread drives the playback engine
+//! ([`crate::experiment::replay::Player`]) into the feed the panes draw, while the keys
+//! (pause, speed, seeks) reach it through a shared `Control` as the engine's commands and
+//! its status comes back the same way for the mode line. Here are only the keys, the line and
+//! that thread; `commands::replay` checks the arguments, opens the log and calls
+//! [`super::play`].
 
-use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Result;
 use chrono::{DateTime, Utc};
 use crossterm::event::KeyCode;
 
 use super::action::{Action, ModeText};
-use crate::experiment::log::LogHeader;
-use crate::experiment::pacer::Speed;
-use crate::experiment::replay::{log_info, open_log, with_sets, Recompute, Reestimator};
-use crate::experiment::runner::Observer;
+use crate::control::Estimate;
+use crate::experiment::log::{LogReader, Record};
+use crate::experiment::metrics::Checkpoint;
+use crate::experiment::pacer::{Speed, WallClock};
+use crate::experiment::replay::{
+    log_info, Command, PlaySink, Player, Source, Status, Step, CHECK_EVERY,
+};
+use crate::experiment::runner::{Live, Observer};
 use crate::experiment::summary::Summary;
 use crate::experiment::Profile;
 use crate::session::feed::{lock, new_feed, Feed, FeedObserver};
@@ -42,37 +47,28 @@ const SPEEDS: &[Speed] = &[
 
 /// A log to play back, and how (what `ppybench replay` was given).
 pub struct Replay {
-    pub path: PathBuf,
-    pub lenient: bool,
-    /// The log's header and the profile it records, as the command opened them.
-    pub header: LogHeader,
-    pub profile: Profile,
+    pub source: Source,
+    /// The log and the profile it records, as the command opened them.
+    pub log: (LogReader, Profile),
     pub speed: Speed,
     /// With `--reestimate`: the second estimate's label (None: no second estimate).
-    pub reestimate: Option<String>,
-    /// Estimator settings for the second estimate (`--set estimator.KEY=VALUE`).
-    pub sets: Vec<String>,
+    pub label: Option<String>,
 }
 
-/// Playback settings shared between the keys (UI thread) and the player thread.
+/// What the keys ask of the player thread, and what it last said back.
 #[derive(Debug, Clone)]
 struct Control {
     paused: bool,
     speed: Speed,
-    /// Seek request: a plant time to go to, s.
+    /// A seek to hand to the player: a plant time to go to, s.
     seek: Option<f64>,
-    /// A seek under way: from and to, s of plant time (to: infinite for the end).
-    seeking: Option<(f64, f64)>,
+    quit: bool,
+    /// The player's status after its last step.
+    status: Status,
     /// The planned length of the logged run, s (how far the end is before it is reached).
     planned_s: Option<f64>,
-    quit: bool,
     /// When the log was recorded (its header's UTC start; the status line has the rest).
     recorded: String,
-    /// Where the player is, s of plant time, and the end of the log if known.
-    at_s: f64,
-    end_s: Option<f64>,
-    /// Why the logged run ended, once the player is at the end.
-    at_end: Option<String>,
 }
 
 type Handle = Arc<Mutex<Control>>;
@@ -81,39 +77,37 @@ fn control(c: &Handle) -> MutexGuard<'_, Control> {
     c.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// The replay mode's side of the screen: its keys act on the player, its line shows it.
-pub struct Player {
+/// The replay mode's side of the screen: its keys become the player's commands, its line
+/// shows where the player is.
+pub struct PlayerKeys {
     control: Handle,
     /// Checkpoint spacing, s (the digit keys jump to checkpoints).
     every_s: f64,
     reestimate: Option<String>,
 }
 
-impl Player {
-    /// A player at the start of a log recorded at `started_utc`, playing at `speed`;
-    /// checkpoints every `every_s`; `reestimate` labels a second estimate. [`start`] starts the
-    /// thread that plays it.
+impl PlayerKeys {
+    /// The keys of a player at the start of a log recorded at `started_utc`, playing at
+    /// `speed`; checkpoints every `every_s`; `reestimate` labels a second estimate. [`start`]
+    /// starts the thread that plays it.
     pub fn new(
         started_utc: DateTime<Utc>,
         speed: Speed,
         every_s: f64,
         reestimate: Option<String>,
-    ) -> Player {
+    ) -> PlayerKeys {
         let control = Control {
             paused: false,
             speed,
             seek: None,
-            seeking: None,
-            planned_s: None,
             quit: false,
+            status: Status::default(),
+            planned_s: None,
             recorded: started_utc
                 .format("recorded %Y-%m-%d %H:%M:%S UTC")
                 .to_string(),
-            at_s: 0.0,
-            end_s: None,
-            at_end: None,
         };
-        Player {
+        PlayerKeys {
             control: Arc::new(Mutex::new(control)),
             every_s,
             reestimate,
@@ -123,7 +117,7 @@ impl Player {
     /// A key for the player: `Some` if it is one of [`REPLAY_KEYS`].
     pub fn on_key(&mut self, key: KeyCode) -> Option<Action> {
         let mut c = control(&self.control);
-        let step = |c: &mut Control, by: f64| c.seek = Some((c.at_s + by).max(0.0));
+        let step = |c: &mut Control, by: f64| c.seek = Some((c.status.at_s + by).max(0.0));
         match key {
             KeyCode::Char('p') => c.paused = !c.paused,
             KeyCode::Char('s') | KeyCode::Char('S') => {
@@ -155,12 +149,13 @@ impl Player {
     /// screen leaves out the recording time first, then the second estimate's label.
     pub fn line(&self) -> ModeText {
         let c = control(&self.control);
-        let state = match c.seeking {
+        let st = &c.status;
+        let state = match st.seeking {
             Some((from, to)) => {
                 let to_s = if to.is_finite() {
                     Some(to)
                 } else {
-                    c.end_s.or(c.planned_s)
+                    st.end_s.or(c.planned_s)
                 };
                 let target = if to.is_finite() {
                     format_duration(to, DurationStyle::Clock)
@@ -172,7 +167,7 @@ impl Player {
                     .map(|t| {
                         format!(
                             " ({:.0} %)",
-                            (100.0 * (c.at_s - from) / (t - from)).clamp(0.0, 99.0)
+                            (100.0 * (st.at_s - from) / (t - from)).clamp(0.0, 99.0)
                         )
                     })
                     .unwrap_or_default();
@@ -189,14 +184,14 @@ impl Player {
                 1,
                 format!(
                     "  at {}{}",
-                    format_duration(c.at_s, DurationStyle::Clock),
-                    c.end_s
+                    format_duration(st.at_s, DurationStyle::Clock),
+                    st.end_s
                         .map(|e| format!(" / {}", format_duration(e, DurationStyle::Clock)))
                         .unwrap_or_default()
                 ),
             ),
         ];
-        if let Some(why) = &c.at_end {
+        if let Some(why) = &st.at_end {
             pieces.push((1, format!("  log ended: {why}")));
         }
         if let Some(l) = self.reestimate.as_deref() {
@@ -214,39 +209,43 @@ fn speed_name(s: Speed) -> String {
     }
 }
 
-/// A log being played: the thread that reads it and feeds the screen, until [`Playing::finish`].
+/// A log being played: the thread that drives the player, until [`Playing::finish`].
 pub struct Playing {
     ctl: Handle,
     thread: std::thread::JoinHandle<Result<Option<Summary>>>,
 }
 
-/// Start playing `replay`: the feed the screen draws, the [`Player`] its replay mode steers
-/// with keys, and the playing thread.
-pub fn start(replay: Replay) -> Result<(Feed, Player, Playing)> {
-    let info = log_info(&replay.header, &replay.profile, &replay.path);
-    let feed = new_feed(info);
-    let player = Player::new(
-        replay.header.started_utc,
+/// Start playing `replay`: the feed the screen draws, the [`PlayerKeys`] its replay mode
+/// steers with, and the playing thread.
+pub fn start(replay: Replay) -> Result<(Feed, PlayerKeys, Playing)> {
+    let (header, profile) = (replay.log.0.header().clone(), &replay.log.1);
+    let feed = new_feed(log_info(&header, profile, &replay.source.path));
+    let keys = PlayerKeys::new(
+        header.started_utc,
         replay.speed,
-        replay.profile.experiment.checkpoint_every_s,
-        replay.reestimate.clone(),
+        profile.experiment.checkpoint_every_s,
+        replay.label.clone(),
     );
-    let ctl = player.control.clone();
-    control(&ctl).planned_s = Some(replay.profile.experiment.duration_s);
+    let ctl = keys.control.clone();
+    control(&ctl).planned_s = Some(profile.experiment.duration_s);
+    let player = Player::new(replay.source, replay.log, replay.speed, WallClock)?;
     let thread = {
-        let (feed, ctl) = (feed.clone(), ctl.clone());
-        let (path, lenient, sets) = (replay.path.clone(), replay.lenient, replay.sets.clone());
-        let label = replay.reestimate;
+        let mut sink = FeedSink {
+            observer: FeedObserver::new(feed.clone()),
+            feed: feed.clone(),
+            label: replay.label.unwrap_or_default(),
+        };
+        let ctl = ctl.clone();
         std::thread::Builder::new()
             .name("replay".into())
-            .spawn(move || play(&path, lenient, label, &sets, &feed, &ctl))?
+            .spawn(move || drive(player, &mut sink, &ctl))?
     };
-    Ok((feed, player, Playing { ctl, thread }))
+    Ok((feed, keys, Playing { ctl, thread }))
 }
 
 impl Playing {
-    /// Stop playing and wait for the thread: the recomputed summary if it got to the end of
-    /// the log.
+    /// Stop playing and wait for the thread: the recomputed summary if the player is at the
+    /// end of the log.
     pub fn finish(self) -> Result<Option<Summary>> {
         control(&self.ctl).quit = true;
         self.thread
@@ -255,162 +254,61 @@ impl Playing {
     }
 }
 
-/// The player thread: reads the log, recomputes the figures and feeds the panes at the
-/// chosen speed; seeks by reading (forward) or reopening (backward) the file, with the
-/// metrics recomputed from the start so checkpoints stay exact.
-fn play(
-    path: &Path,
-    lenient: bool,
-    reestimate: Option<String>,
-    sets: &[String],
-    feed: &Feed,
-    ctl: &Handle,
-) -> Result<Option<Summary>> {
-    let get = || control(ctl).clone();
-    'reopen: loop {
-        let (mut reader, profile) = open_log(path, lenient)?;
-        let info = log_info(reader.header(), &profile, path);
-        let h = info.h;
-        let mut re = Recompute::new(info, &profile)?;
-        let mut reest = if reestimate.is_some() {
-            let p = with_sets(&profile, sets)?;
-            Some(Reestimator::new(
-                &p.controller.estimator,
-                h,
-                p.experiment.output_filter_hz,
-            ))
-        } else {
-            None
-        };
-        let mut observer = FeedObserver::new(feed.clone());
-        observer.clear();
-        let mut target: Option<f64> = get().seek.take();
+/// How often the thread looks at the keys while the player waits at the end of the log.
+const AT_END_NAP: Duration = Duration::from_millis(30);
+
+/// The player thread: the keys' wishes to the player before each step, its status back after.
+fn drive(mut player: Player, sink: &mut FeedSink, ctl: &Handle) -> Result<Option<Summary>> {
+    loop {
         {
             let mut c = control(ctl);
-            c.seek = None;
-            c.seeking = target.map(|to| (0.0, to));
-            c.at_end = None;
-        }
-        let mut anchor: Option<(Instant, f64, Speed)> = None;
-        // The pace achieved since the last change of speed, seek or pause: (wall, samples).
-        let mut pace: Option<(Instant, u64)> = None;
-        let mut achieved_hz = 0.0;
-        let mut k = 0u64;
-        let mut t_now = 0.0;
-        let mut reported = 0;
-        loop {
-            // Check the controls every 64 samples (and always while paused).
-            if k % 64 == 0 {
-                let c = get();
-                if c.quit {
-                    return Ok(None);
-                }
-                if let Some(to) = c.seek {
-                    control(ctl).seek = None;
-                    if to < t_now {
-                        control(ctl).seek = Some(to);
-                        continue 'reopen;
-                    }
-                    target = Some(to);
-                    control(ctl).seeking = Some((t_now, to));
-                    anchor = None;
-                }
-                if c.paused && target.is_none() {
-                    std::thread::sleep(Duration::from_millis(20));
-                    anchor = None;
-                    pace = None;
-                    achieved_hz = 0.0;
-                    continue;
-                }
-                let fast_forward = target.is_some_and(|to| t_now < to);
-                if !fast_forward {
-                    if target.take().is_some() {
-                        control(ctl).seeking = None;
-                    }
-                    if let Speed::Factor(f) = c.speed {
-                        match anchor {
-                            Some((wall, plant, s)) if s == c.speed => {
-                                let ahead = Duration::try_from_secs_f64((t_now - plant) / f)
-                                    .unwrap_or(Duration::ZERO);
-                                let now = Instant::now();
-                                let nap_max = Duration::from_millis(20);
-                                let due = wall.checked_add(ahead).unwrap_or(now + nap_max);
-                                if due > now {
-                                    // Short naps: quit, pause and speed keys stay responsive.
-                                    let nap = (due - now).min(nap_max);
-                                    std::thread::sleep(nap);
-                                    continue;
-                                }
-                            }
-                            _ => {
-                                anchor = Some((Instant::now(), t_now, c.speed));
-                                pace = None;
-                            }
-                        }
-                    }
-                    match pace {
-                        Some((wall, k0)) => {
-                            let dt = wall.elapsed().as_secs_f64();
-                            if dt >= 0.25 {
-                                achieved_hz = (k - k0) as f64 / dt;
-                            }
-                            if dt >= 2.0 {
-                                pace = Some((Instant::now(), k));
-                            }
-                        }
-                        None => pace = Some((Instant::now(), k)),
-                    }
-                } else {
-                    pace = None;
-                    achieved_hz = 0.0;
-                }
-                control(ctl).at_s = t_now;
-            }
-            let Some(rec) = reader.next_record()? else {
-                break;
-            };
-            k += 1;
-            t_now = rec.t_s;
-            let mut live = re.push(&rec);
-            live.timing.achieved_hz = achieved_hz;
-            let second = reest.as_mut().map(|r| r.push(&rec));
-            // Fed while seeking too (cheap: one lock per 10 ms bucket), so the panes show the
-            // window that leads up to wherever the seek ends, including the end of the log.
-            observer.sample(&rec, &|| live);
-            if let Some(e) = second {
-                if k % 64 == 0 {
-                    let label = reestimate.clone().unwrap_or_default();
-                    lock(feed).reestimate = Some((label, e));
-                }
-            }
-            while reported < re.metrics().checkpoints().len() {
-                observer.checkpoint(&re.metrics().checkpoints()[reported]);
-                reported += 1;
-            }
-        }
-        let summary = re.finish(&reader, 0.0);
-        for cp in &re.metrics().checkpoints()[reported..] {
-            observer.checkpoint(cp);
-        }
-        {
-            let mut c = control(ctl);
-            c.end_s = Some(t_now);
-            c.at_s = t_now;
-            c.seeking = None;
-            c.at_end = Some(summary.stop_reason.to_string());
-        }
-        lock(feed).ended = Some(summary.stop_reason.clone());
-        // Stay at the end until the user quits or seeks back.
-        loop {
-            let c = get();
             if c.quit {
-                return Ok(Some(summary));
+                return Ok(player.into_summary());
             }
-            if c.seek.is_some_and(|to| to < t_now) {
-                continue 'reopen;
+            player.command(Command::Pause(c.paused));
+            player.command(Command::Speed(c.speed));
+            if let Some(to) = c.seek.take() {
+                player.command(Command::Seek(to));
             }
-            std::thread::sleep(Duration::from_millis(30));
         }
+        let step = player.step(sink)?;
+        control(ctl).status = player.status().clone();
+        if step == Step::End {
+            std::thread::sleep(AT_END_NAP);
+        }
+    }
+}
+
+/// The played samples into the feed the panes draw.
+struct FeedSink {
+    observer: FeedObserver,
+    feed: Feed,
+    /// The second estimate's label.
+    label: String,
+}
+
+impl PlaySink for FeedSink {
+    fn restart(&mut self) {
+        self.observer.clear();
+    }
+
+    fn sample(&mut self, k: u64, rec: &Record, live: &dyn Fn() -> Live, second: Option<Estimate>) {
+        // Fed while seeking too (cheap: one lock per 10 ms bucket), so the panes show the
+        // window that leads up to wherever the seek ends, including the end of the log.
+        self.observer.sample(rec, live);
+        if let Some(e) = second {
+            if k % CHECK_EVERY == 0 {
+                lock(&self.feed).reestimate = Some((self.label.clone(), e));
+            }
+        }
+    }
+
+    fn checkpoint(&mut self, cp: &Checkpoint) {
+        self.observer.checkpoint(cp);
+    }
+
+    fn end(&mut self, summary: &Summary) {
+        lock(&self.feed).ended = Some(summary.stop_reason.clone());
     }
 }
 
@@ -420,7 +318,7 @@ mod tests {
 
     #[test]
     fn a_seek_under_way_shows_its_progress() {
-        let p = Player::new(
+        let p = PlayerKeys::new(
             DateTime::from_timestamp(0, 0).unwrap(),
             Speed::Max,
             1800.0,
@@ -428,8 +326,8 @@ mod tests {
         );
         {
             let mut c = control(&p.control);
-            c.seeking = Some((0.0, 600.0));
-            c.at_s = 150.0;
+            c.status.seeking = Some((0.0, 600.0));
+            c.status.at_s = 150.0;
         }
         assert!(p
             .line()
@@ -437,16 +335,16 @@ mod tests {
             .starts_with(" REPLAY seeking → 10:00.0 (25 %)"));
         {
             let mut c = control(&p.control);
-            c.seeking = Some((60.0, f64::INFINITY));
+            c.status.seeking = Some((60.0, f64::INFINITY));
             c.planned_s = Some(660.0);
-            c.at_s = 360.0;
+            c.status.at_s = 360.0;
         }
         let line = p.line().to_string();
         assert!(
             line.starts_with(" REPLAY seeking → the end (50 %)"),
             "{line}"
         );
-        control(&p.control).seeking = None;
+        control(&p.control).status.seeking = None;
         assert!(p.line().to_string().starts_with(" REPLAY playing "));
     }
 }

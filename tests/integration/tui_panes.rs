@@ -23,7 +23,7 @@ use ppybench::tui::panes::{
     sig4, EstimatesPane, HelpPopup, InfoLine, MetricsPane, ModeLine, SafetyPane, Sparklines,
     StatusLine, TracePane, VoltagePane, WarningBanner,
 };
-use ppybench::tui::replay::{Player, REPLAY_KEYS};
+use ppybench::tui::replay::{PlayerKeys, REPLAY_KEYS};
 use ppybench::tui::theme::THEME;
 use ratatui::backend::TestBackend;
 use ratatui::buffer::Buffer;
@@ -1067,9 +1067,9 @@ fn warning_banner_alone() {
     assert!(WarningBanner::of(&ended.shared).is_none());
 }
 
-fn player(reestimate: Option<&str>) -> Player {
+fn player(reestimate: Option<&str>) -> PlayerKeys {
     let recorded = chrono::DateTime::from_timestamp(1_735_732_800, 0).unwrap();
-    Player::new(
+    PlayerKeys::new(
         recorded,
         Speed::Factor(10.0),
         1800.0,

@@ -1,6 +1,10 @@
 //! Recompute a run's figures from its log: the e_a / e_m checkpoints, the guard's counters and
 //! the summary, counted by the live run's own [`Tally`] from the logged values, so a complete
-//! log reproduces the run's own summary exactly.
+//! log reproduces the run's own summary exactly. [`Player`] plays a log through them, for
+//! `replay --batch` and the TUI's player alike.
+
+mod player;
+pub use player::{Command, PlaySink, Player, Source, Status, Step, CHECK_EVERY, NAP};
 
 use anyhow::{bail, Context, Result};
 
@@ -173,12 +177,24 @@ impl Recompute {
 
     /// One logged sample; returns the live figures as the run showed them at that sample.
     pub fn push(&mut self, rec: &Record) -> Live {
+        self.record(rec);
+        self.live(rec)
+    }
+
+    /// One logged sample counted, without the live figures (what only a screen needs).
+    #[inline]
+    pub fn record(&mut self, rec: &Record) {
         let t = &mut self.tally;
         t.record(rec);
         if t.drying_due(rec.t_s) {
             // A log holds no truth: the observer's own figures only.
             t.observe(rec, [f64::NAN; 2]);
         }
+    }
+
+    /// The live figures as the run showed them at `rec`, the last sample counted.
+    pub fn live(&self, rec: &Record) -> Live {
+        let t = &self.tally;
         let estimate = rec.theta[0].is_finite().then_some(Estimate {
             theta: rec.theta,
             trace_p: rec.trace_p,
