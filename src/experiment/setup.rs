@@ -60,7 +60,10 @@ impl Overrides {
         if let Some(d) = self.duration_s {
             option(
                 format!("experiment.duration_s={d:?}"),
-                format!("--duration {}", crate::units::format_duration(d)),
+                format!(
+                    "--duration {}",
+                    crate::units::format_duration(d, crate::units::DurationStyle::Typed)
+                ),
             );
         }
         if let Some(s) = self.seed {
@@ -591,7 +594,7 @@ fn check_log_room(profile: &Profile, path: &Path) -> Result<()> {
          and its filesystem has {} free",
         path.display(),
         gb(need),
-        crate::units::format_duration(profile.experiment.duration_s),
+        crate::units::format_duration(profile.experiment.duration_s, crate::units::DurationStyle::Typed),
         profile.plant.sample_rate_hz,
         if compressed { " compressed" } else { "" },
         gb(free as f64)

@@ -41,7 +41,7 @@ use ratatui::widgets::canvas::{Canvas, Line as Segment};
 use ratatui::widgets::{Block, Widget};
 
 use crate::session::feed::{Bucket, Span as Range, View};
-use crate::units::format_clock;
+use crate::units::{format_duration, DurationStyle};
 
 /// Braille (2 × 4 dots a cell) or, for fonts without Braille, half blocks (1 × 2 a cell:
 /// `▀ ▄ █`, in every terminal font), both fine enough for a line to read as one.
@@ -125,10 +125,9 @@ pub fn sig4(x: f64) -> String {
     format!("{x:.digits$}")
 }
 
-/// Plant or wall time as `h:mm:ss` (checkpoints, time left).
+/// A plant time as the screen shows it, `3:59:40` (one formatter: `units::format_duration`).
 pub fn hms(seconds: f64) -> String {
-    let s = seconds.max(0.0).round() as u64;
-    format!("{}:{:02}:{:02}", s / 3600, (s / 60) % 60, s % 60)
+    crate::units::format_duration(seconds.max(0.0), crate::units::DurationStyle::ClockSeconds)
 }
 
 /// Pieces of a one-line pane: shown by priority (0 first) while they fit `width`, in their
@@ -189,11 +188,15 @@ impl Widget for Plot<'_> {
         let block = self
             .block
             .title_bottom(Line::styled(
-                format!(" {} ", format_clock(t0.max(0.0))),
+                format!(" {} ", format_duration(t0.max(0.0), DurationStyle::Clock)),
                 self.axis,
             ))
             .title_bottom(
-                Line::styled(format!(" {} ", format_clock(t1)), self.axis).right_aligned(),
+                Line::styled(
+                    format!(" {} ", format_duration(t1, DurationStyle::Clock)),
+                    self.axis,
+                )
+                .right_aligned(),
             );
         let inner = block.inner(area);
         block.render(area, buf);

@@ -22,6 +22,7 @@ use crate::experiment::record::{Record, EST_SIG_DIGITS};
 use crate::model::inversion::{invert, play_factors, spectrum, Inverted, Method};
 use crate::model::{full_tf, Actuator};
 use crate::signal::Signal;
+use crate::units::{format_duration, DurationStyle};
 
 type C64 = Complex<f64>;
 
@@ -390,7 +391,10 @@ impl DryingState {
         match self.forecast {
             Forecast::Unknown => format!("{v_warn} V: forecast not yet"),
             Forecast::Saturated => format!("{v_warn} V passed: the loop saturates"),
-            Forecast::Beyond(s) => format!("{v_warn} V not within {}", hours_minutes(s)),
+            Forecast::Beyond(s) => format!(
+                "{v_warn} V not within {}",
+                format_duration(s, DurationStyle::Words)
+            ),
             Forecast::In { in_s, .. } if in_s <= 0.0 => format!("{v_warn} V needed now"),
             Forecast::In {
                 in_s,
@@ -404,43 +408,24 @@ impl DryingState {
                 if late_s.is_finite() && even {
                     format!(
                         "{v_warn} V in {} ± {}",
-                        hours_minutes(in_s),
-                        hours_minutes(before.max(after))
+                        format_duration(in_s, DurationStyle::Words),
+                        format_duration(before.max(after), DurationStyle::Words)
                     )
                 } else if late_s.is_finite() {
                     format!(
                         "{v_warn} V in {} ({} to {})",
-                        hours_minutes(in_s),
-                        hours_minutes(early_s),
-                        hours_minutes(late_s)
+                        format_duration(in_s, DurationStyle::Words),
+                        format_duration(early_s, DurationStyle::Words),
+                        format_duration(late_s, DurationStyle::Words)
                     )
                 } else {
                     format!(
                         "{v_warn} V in {} (from {})",
-                        hours_minutes(in_s),
-                        hours_minutes(early_s)
+                        format_duration(in_s, DurationStyle::Words),
+                        format_duration(early_s, DurationStyle::Words)
                     )
                 }
             }
-        }
-    }
-
-    /// The screen's line of the forecast, to fit `width` characters: the band left out first
-    /// (`1.5 V in 2 h 14 min ± 12 min`, then `1.5 V in 2 h 14 min`); the status while there
-    /// are no figures.
-    pub fn forecast_line(&self, v_warn: f64, width: usize) -> String {
-        if !matches!(self.status, DryingStatus::Tracking | DryingStatus::Held(_)) {
-            return self.status.text().to_string();
-        }
-        let full = self.forecast_text(v_warn);
-        if full.chars().count() <= width {
-            return full;
-        }
-        match self.forecast {
-            Forecast::In { in_s, .. } if in_s > 0.0 => {
-                format!("{v_warn} V in {}", hours_minutes(in_s))
-            }
-            _ => full,
         }
     }
 
@@ -457,23 +442,6 @@ impl DryingState {
             Forecast::Saturated => Some(0.0),
             _ => None,
         }
-    }
-}
-
-/// `2 h 14 min`, `14 min`, `40 s`.
-pub fn hours_minutes(s: f64) -> String {
-    if !s.is_finite() {
-        return "∞".into();
-    }
-    let s = s.max(0.0);
-    if s < 60.0 {
-        return format!("{:.0} s", s);
-    }
-    let m = (s / 60.0).round() as u64;
-    if m < 60 {
-        format!("{m} min")
-    } else {
-        format!("{} h {} min", m / 60, m % 60)
     }
 }
 
@@ -1329,7 +1297,6 @@ mod tests {
             late_s: 0.0,
         };
         assert_eq!(s.forecast_text(1.5), "1.5 V needed now");
-        assert_eq!(s.forecast_line(1.5, 10), "1.5 V needed now");
     }
 
     /// Every status, a held one with each reason too, crosses the session wire as itself; a
