@@ -839,6 +839,20 @@ fn every_case_at_once_against_a_60_s_run_costs_it_nothing() {
         twin_ended.max_rss_kb,
         busy * 100.0
     );
+    // A machine busy to the last cycle (other builds, the rest of the suite) makes every
+    // thread's CPU time dearer (cache, switches): the 10 % is then not judged, and said so.
+    if busy > 0.95 {
+        crate::common::skip::skip(
+            "every_case_at_once…: the socket threads' CPU",
+            &format!(
+                "the machine was {:.0} % busy (socket threads {:.1} % of the twin)",
+                busy * 100.0,
+                serving * 100.0
+            ),
+            crate::common::skip::Need::Host,
+        );
+        return;
+    }
     // What the abuse costs the run is what its socket threads spent, held to 10 % of the
     // unwatched twin's CPU. Not the two runs' whole CPU times: a paced run mostly sleeps, and
     // identical unwatched 20-s runs took 0.32–0.52 s of CPU on a quiet machine, a spread
