@@ -23,8 +23,8 @@ use std::time::Instant;
 use chrono::Utc;
 use ppybench::experiment::log::{
     parse_f64, parse_u32, put_row, round_like_log, round_sig_like_log, Backpressure, LogFooter,
-    LogHeader, LogReader, LogWriter, Record, EST_SIG_DIGITS, MM_DECIMALS, ROW_MAX, T_DECIMALS,
-    V_DECIMALS,
+    LogHeader, LogReader, LogWriter, Record, EST_SIG_DIGITS, FLAGS_COLUMN, MM_DECIMALS, N_COLUMNS,
+    ROW_MAX, T_DECIMALS, V_DECIMALS,
 };
 use ppybench::experiment::metrics::Metrics;
 use ppybench::experiment::Profile;
@@ -49,6 +49,8 @@ impl Source {
     }
 
     #[inline]
+    // Every field given: the default only fills a column added later.
+    #[allow(clippy::needless_update)]
     fn next(&mut self) -> Record {
         // Rotate by π·h (0.5 Hz at 1 kHz).
         const COS: f64 = 0.999_995_065_201_567_2;
@@ -72,6 +74,7 @@ impl Source {
             theta: [4.0 + 0.3 * s, 2.0 + 0.01 * u, 1.0 + 1e-3 * c, 3.0 + 0.2 * u],
             trace_p: 400.0 + 100.0 * s,
             flags: (self.k % 1000 == 0) as u32 * 8,
+            ..Record::default()
         }
     }
 }
@@ -255,9 +258,14 @@ fn read_csv_crate(path: &Path, rows: u64, std_parse: bool) -> anyhow::Result<f64
     let (mut n, mut sum) = (0u64, 0.0);
     while reader.read_byte_record(&mut row)? {
         let bad = || anyhow::anyhow!("row {}: not a number", n + 1);
-        anyhow::ensure!(row.len() == 12, "row {}: {} fields", n + 1, row.len());
-        let mut v = [0.0; 11];
-        for (k, x) in v.iter_mut().enumerate() {
+        anyhow::ensure!(
+            row.len() == N_COLUMNS,
+            "row {}: {} fields",
+            n + 1,
+            row.len()
+        );
+        let mut v = [0.0; N_COLUMNS];
+        for (k, x) in v[..FLAGS_COLUMN].iter_mut().enumerate() {
             let cell = &row[k];
             *x = if std_parse {
                 std::str::from_utf8(cell).ok().and_then(|s| s.parse().ok())
@@ -267,14 +275,15 @@ fn read_csv_crate(path: &Path, rows: u64, std_parse: bool) -> anyhow::Result<f64
             .ok_or_else(bad)?;
         }
         let flags = if std_parse {
-            std::str::from_utf8(&row[11])
+            std::str::from_utf8(&row[FLAGS_COLUMN])
                 .ok()
                 .and_then(|s| s.parse().ok())
         } else {
-            parse_u32(&row[11])
+            parse_u32(&row[FLAGS_COLUMN])
         }
         .ok_or_else(bad)?;
-        let r = Record::from_cells(v, flags);
+        v[FLAGS_COLUMN] = f64::from(flags);
+        let r = Record::from_cells(&v);
         n += 1;
         sum += r.y_mm + r.theta[0];
     }

@@ -451,51 +451,78 @@ impl From<WireLive> for Live {
     }
 }
 
-/// [`Record`] on the wire.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-pub struct WireRecord {
-    pub t_s: F,
-    pub r_mm: F,
-    pub ym_mm: F,
-    pub y_mm: F,
-    pub yraw_mm: F,
-    pub v_v: F,
-    pub theta: [F; 4],
-    pub trace_p: F,
-    pub flags: u32,
+/// A [`Record`] field's type on the wire: a number as an [`F`] (NaN as `null`), the flags as
+/// they are.
+pub trait OnWire: Copy {
+    type Wire;
+    fn to_wire(self) -> Self::Wire;
+    fn from_wire(w: Self::Wire) -> Self;
 }
 
-impl From<&Record> for WireRecord {
-    fn from(r: &Record) -> WireRecord {
-        WireRecord {
-            t_s: F(r.t_s),
-            r_mm: F(r.r_mm),
-            ym_mm: F(r.ym_mm),
-            y_mm: F(r.y_mm),
-            yraw_mm: F(r.yraw_mm),
-            v_v: F(r.v_V),
-            theta: f4(r.theta),
-            trace_p: F(r.trace_p),
-            flags: r.flags,
-        }
+impl OnWire for f64 {
+    type Wire = F;
+    fn to_wire(self) -> F {
+        F(self)
+    }
+    fn from_wire(w: F) -> f64 {
+        w.0
     }
 }
 
-impl From<WireRecord> for Record {
-    fn from(r: WireRecord) -> Record {
-        Record {
-            t_s: r.t_s.0,
-            r_mm: r.r_mm.0,
-            ym_mm: r.ym_mm.0,
-            y_mm: r.y_mm.0,
-            yraw_mm: r.yraw_mm.0,
-            v_V: r.v_v.0,
-            theta: u4(r.theta),
-            trace_p: r.trace_p.0,
-            flags: r.flags,
-        }
+impl OnWire for u32 {
+    type Wire = u32;
+    fn to_wire(self) -> u32 {
+        self
+    }
+    fn from_wire(w: u32) -> u32 {
+        w
     }
 }
+
+impl<const N: usize> OnWire for [f64; N] {
+    type Wire = [F; N];
+    fn to_wire(self) -> [F; N] {
+        self.map(F)
+    }
+    fn from_wire(w: [F; N]) -> [f64; N] {
+        w.map(|x| x.0)
+    }
+}
+
+/// [`WireRecord`] from the core's declaration of the log's fields
+/// (`ppybench_core::log_record_fields`): a field each, under its wire key.
+macro_rules! wire_record {
+    ($(
+        $(#[$doc:meta])*
+        $field:ident $(as $wire:literal)?: $ty:ty { $($columns:tt)+ }
+    )+) => {
+        /// [`Record`] on the wire: its fields, under their names (or the key the declaration
+        /// gives), numbers as [`F`].
+        #[allow(non_snake_case)]
+        #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+        pub struct WireRecord {
+            $( $(#[serde(rename = $wire)])? pub $field: <$ty as OnWire>::Wire, )+
+        }
+
+        impl From<&Record> for WireRecord {
+            fn from(r: &Record) -> WireRecord {
+                WireRecord {
+                    $( $field: OnWire::to_wire(r.$field), )+
+                }
+            }
+        }
+
+        impl From<WireRecord> for Record {
+            fn from(r: WireRecord) -> Record {
+                Record {
+                    $( $field: OnWire::from_wire(r.$field), )+
+                }
+            }
+        }
+    };
+}
+
+ppybench_core::log_record_fields!(wire_record);
 
 /// [`Checkpoint`] on the wire.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
@@ -550,6 +577,7 @@ impl From<WireCheckpoint> for Checkpoint {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::experiment::log::N_COLUMNS;
 
     /// A reader of `bytes` that counts what is read from it.
     struct Counted<'a> {
@@ -654,18 +682,23 @@ mod tests {
         assert!(got.y.is_empty() && got.r.is_empty());
         b.y = Span::default();
         assert_eq!(got, b);
+        // y, y_raw, θ̂ and trace(P) missing, as NaN.
         let rec = Record {
             t_s: 0.001,
             r_mm: 0.1,
             ym_mm: 0.1,
-            y_mm: f64::NAN,
-            yraw_mm: f64::NAN,
             v_V: 0.2,
-            theta: [f64::NAN; 4],
-            trace_p: f64::NAN,
             flags: 1,
+            ..Record::from_cells(&[f64::NAN; N_COLUMNS])
         };
         let text = serde_json::to_string(&WireRecord::from(&rec)).unwrap();
+        // The keys screens of other versions read.
+        for key in [
+            r#""t_s":0.001,"r_mm":0.1,"ym_mm":0.1,"y_mm":null,"yraw_mm":null,"v_v":0.2,"#,
+            r#""theta":[null,null,null,null],"trace_p":null,"flags":1"#,
+        ] {
+            assert!(text.contains(key), "{text}");
+        }
         let back: Record = serde_json::from_str::<WireRecord>(&text).unwrap().into();
         assert!(back.y_mm.is_nan() && back.theta[3].is_nan());
         assert_eq!(back.v_V, 0.2);

@@ -29,7 +29,7 @@ fn temp_dir(tag: &str) -> PathBuf {
 }
 
 /// The experiment log's column row.
-const LOG_COLUMNS: &str = "t_s,r_mm,ym_mm,y_mm,yraw_mm,v_V,a1,a2,b1,b2,trace_p,flags";
+const LOG_COLUMNS: &str = ppybench::experiment::log::COLUMNS;
 
 /// (header lines, column row, data rows as [t_s, v_V, yraw_mm], footer lines) of a log.
 fn split(text: &str) -> (Vec<&str>, &str, Vec<[f64; 3]>, Vec<&str>) {

@@ -78,6 +78,8 @@ fn footer(samples: u64) -> LogFooter {
 }
 
 /// A sample of the kind a run produces at step k.
+// Every field given: the default only fills a column added later.
+#[allow(clippy::needless_update)]
 fn record(k: u64) -> Record {
     let t = k as f64 * 1e-3;
     let ym = 0.5 * (std::f64::consts::PI * t).sin() + 0.5 * (0.2 * std::f64::consts::PI * t).sin();
@@ -93,20 +95,16 @@ fn record(k: u64) -> Record {
         trace_p: 1e4 / (1.0 + t),
         flags: if missing { flags::MISSING } else { 0 }
             | if k % 500 == 0 { flags::SATURATED } else { 0 },
+        ..Record::default()
     }
 }
 
 fn same(a: &Record, b: &Record) -> bool {
     let eq = |x: f64, y: f64| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan());
-    eq(a.t_s, b.t_s)
-        && eq(a.r_mm, b.r_mm)
-        && eq(a.ym_mm, b.ym_mm)
-        && eq(a.y_mm, b.y_mm)
-        && eq(a.yraw_mm, b.yraw_mm)
-        && eq(a.v_V, b.v_V)
-        && a.theta.iter().zip(&b.theta).all(|(x, y)| eq(*x, *y))
-        && eq(a.trace_p, b.trace_p)
-        && a.flags == b.flags
+    a.to_cells()
+        .into_iter()
+        .zip(b.to_cells())
+        .all(|(x, y)| eq(x, y))
 }
 
 fn write_log(path: &Path, records: &[Record], mode: Backpressure) -> PathBuf {
@@ -134,6 +132,8 @@ fn err_text(r: anyhow::Result<impl Sized>) -> String {
 }
 
 #[test]
+// Every field given: the default only fills a column added later.
+#[allow(clippy::needless_update)]
 fn records_header_and_footer_round_trip() {
     let dir = TempDir::new("round-trip");
     let mut records: Vec<Record> = (0..20_000).map(record).collect();
@@ -148,6 +148,7 @@ fn records_header_and_footer_round_trip() {
         theta: [f64::INFINITY, -3.5e-9, 999999.7, 0.0],
         trace_p: f64::NAN,
         flags: u32::MAX,
+        ..Record::default()
     });
     let path = write_log(&dir.path("log.csv"), &records, Backpressure::Block);
     let (reader, back) = read_all(&path, false).unwrap();

@@ -43,6 +43,8 @@ fn footer(samples: u64) -> LogFooter {
 }
 
 /// A run-like sample at step k (noise-like digits, so the text does not compress to nothing).
+// Every field given: the default only fills a column added later.
+#[allow(clippy::needless_update)]
 fn record(k: u64) -> Record {
     let t = k as f64 * 1e-3;
     let noise = ((k.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as f64) * 1e-9;
@@ -57,6 +59,7 @@ fn record(k: u64) -> Record {
         theta: [4.0 + noise, 2.0 - noise, 1.0, 3.0],
         trace_p: 1e4 / (1.0 + t),
         flags: 0,
+        ..Record::default()
     }
 }
 

@@ -86,6 +86,8 @@ fn info(setup: &Setup) -> RunInfo {
 
 /// A run `seconds` in at 1 kHz, real time: 0.5 mm sines, â2 pinned at M (the adaptive
 /// controller; PID has no estimate); checkpoints every `checkpoint_every_s` up to now.
+// Every field given: the default only fills a column added later.
+#[allow(clippy::needless_update)]
 fn state(setup: &Setup) -> Snapshot {
     let feed = new_feed(info(setup));
     let mut obs = FeedObserver::new(feed.clone());
@@ -114,6 +116,7 @@ fn state(setup: &Setup) -> Snapshot {
             theta: estimate.map_or([f64::NAN; 4], |e| e.theta),
             trace_p: estimate.map_or(f64::NAN, |e| e.trace_p),
             flags: 0,
+            ..Record::default()
         };
         guard.record(rec.v_V, 0, 1.5, 1e-3);
         let live = Live {

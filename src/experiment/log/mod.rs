@@ -34,8 +34,9 @@
 //! A `.csv.zst` log is the same text as a zstd stream (`compress`): the writer compresses on
 //! its thread, the reader decodes whatever file starts with the zstd magic number.
 //!
-//! The columns are one table, [`LOG_COLUMNS`]: name, unit, format, required or optional (see
-//! [`columns`] for what follows from it and the two hot paths that spell it out again).
+//! The columns are one table, [`LOG_COLUMNS`]: name, unit, format, required or optional, made
+//! with [`Record`], its row writer and the fast reader's cells from the core's one declaration
+//! of the columns (`ppybench_core::log_record_fields`; see [`columns`] for what follows).
 //! Numbers are written with fixed precision ([`Record::rounded`] gives exactly the values read
 //! back): `t_s` 6 decimals (1 µs), the mm columns 5 (0.01 µm, the sensor resolves 5 µm),
 //! `v_V` 5 (10 µV), θ̂ and trace(P) 6 significant digits, flags as an integer; `NaN`, `inf`.
@@ -56,7 +57,7 @@ use crate::experiment::summary::{CheckpointRow, Summary};
 // The record and its text form are the core's (the runner rounds as the log writes);
 // re-exported so that a log's reader and writer name them from here.
 pub use crate::experiment::record::columns::{
-    self, Column, Format, COLUMNS, LOG_COLUMNS, N_COLUMNS, ROW_MAX,
+    self, Column, Format, COLUMNS, FLAGS_COLUMN, LOG_COLUMNS, N_COLUMNS, ROW_MAX,
 };
 
 pub use crate::experiment::record::format::{

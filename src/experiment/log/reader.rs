@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 use chrono::{DateTime, Utc};
 
-use super::columns::column_index;
+use super::columns::{column_index, FLAGS_COLUMN};
 use super::{
     Format, LogFooter, LogHeader, Record, FOOTER_KEYS, LOG_COLUMNS, MAGIC, N_COLUMNS, TOML_PREFIX,
 };
@@ -34,13 +34,14 @@ type Slot = Option<usize>;
 /// A row in the writer's column order from `buf[..len]`, where `buf` has 8 readable bytes
 /// past `len` and `buf[len]` is not a digit. Err: (field, start, end) of the first bad cell.
 ///
-/// The reader's hot path: [`LOG_COLUMNS`] spelled out (eleven numbers, then the flags) with
-/// no dispatch per cell. A test checks that it reads what the table-driven path reads.
+/// The reader's hot path: the numbers of [`LOG_COLUMNS`], then the flags (the last column, the
+/// core checks) with no dispatch per cell. A test checks that it reads what the table-driven
+/// path reads.
 #[inline(always)]
 fn parse_standard(buf: &[u8], len: usize) -> std::result::Result<Record, (usize, usize, usize)> {
-    let mut vals = [0.0; 11];
+    let mut vals = [0.0; N_COLUMNS];
     let mut pos = 0;
-    for (i, val) in vals.iter_mut().enumerate() {
+    for (i, val) in vals[..FLAGS_COLUMN].iter_mut().enumerate() {
         let (v, end) = scan_f64_padded(buf, pos, len);
         match v {
             // A cell ends at ',' or at the end of the line: here a ',' must follow.
@@ -53,8 +54,11 @@ fn parse_standard(buf: &[u8], len: usize) -> std::result::Result<Record, (usize,
     }
     let (flags, end) = scan_u32(&buf[..len], pos);
     match flags {
-        Some(flags) if end == len => Ok(Record::from_cells(vals, flags)),
-        _ => Err((11, pos, end)),
+        Some(flags) if end == len => {
+            vals[FLAGS_COLUMN] = f64::from(flags);
+            Ok(Record::from_cells(&vals))
+        }
+        _ => Err((FLAGS_COLUMN, pos, end)),
     }
 }
 
@@ -581,7 +585,7 @@ impl LogReader {
             };
             pos = self.next_cell(i, last, end)?;
         }
-        Ok(Record::from_columns(&vals))
+        Ok(Record::from_cells(&vals))
     }
 
     /// [`Self::parse_row`] for the columns in the writer's order: no dispatch per cell, and

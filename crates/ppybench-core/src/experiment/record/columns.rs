@@ -1,5 +1,7 @@
-//! The log's columns, once: [`LOG_COLUMNS`] gives each column's name, unit, meaning, number
-//! format, whether the reader requires it, and where its value lives in a [`Record`].
+//! The log's columns as a table: [`LOG_COLUMNS`] gives each column's name, unit, meaning, number
+//! format, whether the reader requires it, and where its value lives in a [`Record`]. The table,
+//! like [`Record`] and its fast paths, is made from the one declaration of the columns,
+//! [`log_record_fields`](crate::log_record_fields).
 //!
 //! Derived from the table: the column row ([`COLUMNS`]), the reader's map from column names
 //! to record fields (old logs with other orders, extra columns or without the optional
@@ -7,14 +9,12 @@
 //! row writer for values the fast digit forms cannot hold, and the room a row needs
 //! ([`ROW_MAX`]).
 //!
-//! Two paths spell the standard columns out again on purpose, because they are the measured
-//! hot paths: the straight-line row writer ([`super::put_row`]) and the reader's straight-line
-//! parser for a log with exactly the standard columns (with [`Record::from_cells`]). A loop
-//! over the table there costs a dispatch per cell. Tests check that both agree with the table
-//! byte for byte and bit for bit (here and in the reader's tests), so a column changed in the
-//! table and not in a fast path fails a test instead of writing a different log.
+//! The hot paths — the row writer ([`super::put_row`]), [`Record::from_cells`] which the
+//! reader's parser for a log with exactly the standard columns fills — are made from the same
+//! declaration straight-line, with no dispatch per cell. Tests check that they agree with the
+//! table byte for byte and bit for bit (here and in the reader's tests).
 
-use super::format::{round_like_log, round_sig_like_log, NumWriter, NUM_MAX};
+use super::format::{round_like_log, round_sig_like_log, Cursor, NumWriter, NUM_MAX};
 use super::{Record, EST_SIG_DIGITS, MM_DECIMALS, T_DECIMALS, V_DECIMALS};
 
 /// How a column's values are written (and so rounded).
@@ -69,125 +69,133 @@ pub struct Column {
     pub set: fn(&mut Record, f64),
 }
 
-const FIXED_T: Format = Format::Decimals(T_DECIMALS);
-const FIXED_MM: Format = Format::Decimals(MM_DECIMALS);
-const FIXED_V: Format = Format::Decimals(V_DECIMALS);
-const SIG_EST: Format = Format::SigDigits(EST_SIG_DIGITS);
+pub(super) const FIXED_T: Format = Format::Decimals(T_DECIMALS);
+pub(super) const FIXED_MM: Format = Format::Decimals(MM_DECIMALS);
+pub(super) const FIXED_V: Format = Format::Decimals(V_DECIMALS);
+pub(super) const SIG_EST: Format = Format::SigDigits(EST_SIG_DIGITS);
+pub(super) const INTEGER: Format = Format::Integer;
 
-/// The columns, in the order the writer writes them.
-pub const LOG_COLUMNS: [Column; 12] = [
-    Column {
-        name: "t_s",
-        unit: "s",
-        description: "plant time (1 µs resolution)",
-        format: FIXED_T,
-        required: true,
-        get: |r| r.t_s,
-        set: |r, v| r.t_s = v,
-    },
-    Column {
-        name: "r_mm",
-        unit: "mm",
-        description: "reference r(t)",
-        format: FIXED_MM,
-        required: true,
-        get: |r| r.r_mm,
-        set: |r, v| r.r_mm = v,
-    },
-    Column {
-        name: "ym_mm",
-        unit: "mm",
-        description: "desired output y_m = G_m r",
-        format: FIXED_MM,
-        required: true,
-        get: |r| r.ym_mm,
-        set: |r, v| r.ym_mm = v,
-    },
-    Column {
-        name: "y_mm",
-        unit: "mm",
-        description: "filtered output the controller saw (NaN for a missing sample)",
-        format: FIXED_MM,
-        required: true,
-        get: |r| r.y_mm,
-        set: |r, v| r.y_mm = v,
-    },
-    Column {
-        name: "yraw_mm",
-        unit: "mm",
-        description: "sensor reading before the output filter",
-        format: FIXED_MM,
-        required: false,
-        get: |r| r.yraw_mm,
-        set: |r, v| r.yraw_mm = v,
-    },
-    Column {
-        name: "v_V",
-        unit: "V",
-        description: "voltage applied over the next step, after every limit",
-        format: FIXED_V,
-        required: true,
-        get: |r| r.v_V,
-        set: |r, v| r.v_V = v,
-    },
-    Column {
-        name: "a1",
-        unit: "1/s",
-        description: "estimate â1 of model (24) (NaN without an estimator)",
-        format: SIG_EST,
-        required: true,
-        get: |r| r.theta[0],
-        set: |r, v| r.theta[0] = v,
-    },
-    Column {
-        name: "a2",
-        unit: "1/s^2",
-        description: "estimate â2 of model (24) (NaN without an estimator)",
-        format: SIG_EST,
-        required: true,
-        get: |r| r.theta[1],
-        set: |r, v| r.theta[1] = v,
-    },
-    Column {
-        name: "b1",
-        unit: "mm/(V s)",
-        description: "estimate b̂1 of model (24) (NaN without an estimator)",
-        format: SIG_EST,
-        required: true,
-        get: |r| r.theta[2],
-        set: |r, v| r.theta[2] = v,
-    },
-    Column {
-        name: "b2",
-        unit: "mm/(V s^2)",
-        description: "estimate b̂2 of model (24) (NaN without an estimator)",
-        format: SIG_EST,
-        required: true,
-        get: |r| r.theta[3],
-        set: |r, v| r.theta[3] = v,
-    },
-    Column {
-        name: "trace_p",
-        unit: "",
-        description: "trace(P) of the estimator (NaN without one)",
-        format: SIG_EST,
-        required: false,
-        get: |r| r.trace_p,
-        set: |r, v| r.trace_p = v,
-    },
-    Column {
-        name: "flags",
-        unit: "",
-        description: "bits of crate::plant::flags",
-        format: Format::Integer,
-        required: true,
-        get: |r| r.flags as f64,
-        set: |r, v| r.flags = v as u32,
-    },
-];
+/// How many columns a field of this type fills: one per number.
+pub trait Width {
+    /// Columns a field of this type fills.
+    const WIDTH: usize;
+}
 
-/// Number of columns.
-pub const N_COLUMNS: usize = LOG_COLUMNS.len();
+impl Width for f64 {
+    const WIDTH: usize = 1;
+}
+
+impl Width for u32 {
+    const WIDTH: usize = 1;
+}
+
+/// An array field fills a column per element, each column naming its index.
+impl<const N: usize> Width for [f64; N] {
+    const WIDTH: usize = N;
+}
+
+/// One cell's value: an `f64`, or the flags' `u32` (exact as an `f64`).
+pub trait CellValue: Copy {
+    /// The value as a cell.
+    fn get(self) -> f64;
+    /// Store a cell's value.
+    fn set(&mut self, v: f64);
+    /// Append the value in `format` at the cursor.
+    fn put(self, c: &mut Cursor, format: Format);
+}
+
+impl CellValue for f64 {
+    #[inline(always)]
+    fn get(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn set(&mut self, v: f64) {
+        *self = v;
+    }
+    #[inline(always)]
+    fn put(self, c: &mut Cursor, format: Format) {
+        match format {
+            Format::Decimals(d) => c.fixed(self, d),
+            Format::SigDigits(s) => c.sig(self, s),
+            Format::Integer => c.uint(self as u64),
+        }
+    }
+}
+
+impl CellValue for u32 {
+    #[inline(always)]
+    fn get(self) -> f64 {
+        f64::from(self)
+    }
+    #[inline(always)]
+    fn set(&mut self, v: f64) {
+        *self = v as u32;
+    }
+    #[inline(always)]
+    fn put(self, c: &mut Cursor, format: Format) {
+        match format {
+            Format::Integer => c.uint(u64::from(self)),
+            other => f64::from(self).put(c, other),
+        }
+    }
+}
+
+/// `required` or `optional` in the declaration.
+macro_rules! required {
+    (required) => {
+        true
+    };
+    (optional) => {
+        false
+    };
+}
+
+/// [`LOG_COLUMNS`] and [`N_COLUMNS`] from [`log_record_fields`](crate::log_record_fields).
+macro_rules! define_columns {
+    ($(
+        $(#[$doc:meta])*
+        $field:ident $(as $wire:literal)?: $ty:ty {
+            $( $col:ident $([$i:literal])? ($unit:literal, $format:expr, $req:ident) $desc:literal; )+
+        }
+    )+) => {
+        /// The columns, in the order the writer writes them.
+        pub const LOG_COLUMNS: [Column; N_COLUMNS] = [
+            $($(
+                Column {
+                    name: stringify!($col),
+                    unit: $unit,
+                    description: $desc,
+                    format: $format,
+                    required: required!($req),
+                    get: |r| CellValue::get(r.$field $([$i])?),
+                    set: |r, v| CellValue::set(&mut r.$field $([$i])?, v),
+                },
+            )+)+
+        ];
+
+        /// Number of columns.
+        pub const N_COLUMNS: usize = [$($(stringify!($col)),+),+].len();
+    };
+}
+
+crate::log_record_fields!(define_columns);
+
+/// The flags' place: the last column, the only integer one. The reader's straight-line parser
+/// reads the numbers, then the flags; keep the integer column last.
+pub const FLAGS_COLUMN: usize = N_COLUMNS - 1;
+
+const _: () = {
+    let mut i = 0;
+    while i < N_COLUMNS {
+        let integer = matches!(LOG_COLUMNS[i].format, Format::Integer);
+        assert!(
+            integer == (i == FLAGS_COLUMN),
+            "the integer column (the flags) is the last column, and the only one"
+        );
+        i += 1;
+    }
+};
 
 /// The column row: the names of [`LOG_COLUMNS`] joined by `,`.
 pub const COLUMNS: &str = match std::str::from_utf8(&COLUMN_ROW) {
@@ -264,15 +272,6 @@ pub fn write_row_exact(rec: &Record, out: &mut Vec<u8>) {
 }
 
 impl Record {
-    /// A record from one value per column of [`LOG_COLUMNS`] (flags as an `f64`).
-    pub fn from_columns(values: &[f64; N_COLUMNS]) -> Record {
-        let mut rec = Record::default();
-        for (col, &v) in LOG_COLUMNS.iter().zip(values) {
-            (col.set)(&mut rec, v);
-        }
-        rec
-    }
-
     /// The record exactly as the log reader (`ppybench::experiment::log::LogReader`) will read it back (bit for bit): feed
     /// metrics with this so a live run and a replay of its log compute the same numbers.
     pub fn rounded(&self) -> Record {
@@ -328,7 +327,7 @@ pub fn awkward_records(n: usize) -> Vec<Record> {
                     _ => value(&mut s),
                 };
             }
-            Record::from_columns(&v)
+            Record::from_cells(&v)
         })
         .collect()
 }
@@ -373,15 +372,25 @@ mod tests {
     }
 
     #[test]
-    fn from_cells_agrees_with_the_table() {
+    fn cells_agree_with_the_table() {
         for rec in awkward_records(2_000) {
-            let cells: Vec<f64> = LOG_COLUMNS[..N_COLUMNS - 1]
-                .iter()
-                .map(|c| (c.get)(&rec))
-                .collect();
-            let built = Record::from_cells(cells.try_into().unwrap(), rec.flags);
+            let cells: Vec<f64> = LOG_COLUMNS.iter().map(|c| (c.get)(&rec)).collect();
+            assert_eq!(
+                rec.to_cells().map(f64::to_bits).to_vec(),
+                cells.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+            let built = Record::from_cells(&cells.try_into().unwrap());
             assert_eq!(bits(&built), bits(&rec));
         }
+    }
+
+    /// Every field is some column's: a record whose every cell is 1 has no field left at its
+    /// default.
+    #[test]
+    fn the_columns_cover_every_field() {
+        let rec = Record::from_cells(&[1.0; N_COLUMNS]);
+        let shown = format!("{rec:?}");
+        assert!(!shown.contains("0.0") && !shown.contains(": 0"), "{shown}");
     }
 
     /// The straight-line row writer writes what the table says, byte for byte.

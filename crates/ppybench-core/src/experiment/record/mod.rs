@@ -10,7 +10,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{in_range, Invalid};
 
-use columns::{write_row_exact, ROW_MAX};
+use columns::{
+    write_row_exact, CellValue, Width, FIXED_MM, FIXED_T, FIXED_V, INTEGER, N_COLUMNS, ROW_MAX,
+    SIG_EST,
+};
 use format::Cursor;
 
 /// Decimals of `t_s`.
@@ -22,48 +25,140 @@ pub const V_DECIMALS: u32 = 5;
 /// Significant digits of θ̂ (`a1`, `a2`, `b1`, `b2`) and `trace_p`.
 pub const EST_SIG_DIGITS: u32 = 6;
 
-/// One logged sample: a row of the log (its columns: [`LOG_COLUMNS`](columns::LOG_COLUMNS)).
-#[allow(non_snake_case)]
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Record {
-    /// Plant time, s.
-    pub t_s: f64,
-    /// Reference r(t), mm.
-    pub r_mm: f64,
-    /// Desired output y_m = G_m r, mm.
-    pub ym_mm: f64,
-    /// Filtered output the controller saw, mm (NaN for a missing sample).
-    pub y_mm: f64,
-    /// Sensor reading before the output filter, mm.
-    pub yraw_mm: f64,
-    /// Voltage applied over the next step (after every limit), V.
-    pub v_V: f64,
-    /// θ̂ = (â1, â2, b̂1, b̂2); NaN for controllers without an estimate.
-    pub theta: [f64; 4],
-    /// trace(P) of the estimator.
-    pub trace_p: f64,
-    /// Bits of [`crate::plant::flags`].
-    pub flags: u32,
+/// The log's columns, declared once: each field of [`Record`] with the column or columns that
+/// hold it — name, unit, number format, `required` or `optional` (a log without an optional
+/// column reads it as NaN), what it holds. The macro hands the list to the macro named by its
+/// argument, which makes something of it: here [`Record`], `from_cells` / `to_cells` and the
+/// row writer [`put_row`]; in [`columns`] the table [`LOG_COLUMNS`](columns::LOG_COLUMNS) and
+/// [`N_COLUMNS`](columns::N_COLUMNS); at the edge the session's wire record. A field holding
+/// several numbers (an array) gives each column its index; `as "key"` is a field's key on the
+/// wire where it differs from its name (kept, so screens of other versions still read it).
+///
+/// A new column is a line here, the value the runner puts in it, and the docs that list the
+/// columns. The fast paths need the one integer column (the flags) to stay last.
+#[macro_export]
+macro_rules! log_record_fields {
+    ($then:ident) => {
+        $then! {
+            /// Plant time, s.
+            t_s: f64 {
+                t_s ("s", FIXED_T, required) "plant time (1 µs resolution)";
+            }
+            /// Reference r(t), mm.
+            r_mm: f64 {
+                r_mm ("mm", FIXED_MM, required) "reference r(t)";
+            }
+            /// Desired output y_m = G_m r, mm.
+            ym_mm: f64 {
+                ym_mm ("mm", FIXED_MM, required) "desired output y_m = G_m r";
+            }
+            /// Filtered output the controller saw, mm (NaN for a missing sample).
+            y_mm: f64 {
+                y_mm ("mm", FIXED_MM, required)
+                    "filtered output the controller saw (NaN for a missing sample)";
+            }
+            /// Sensor reading before the output filter, mm.
+            yraw_mm: f64 {
+                yraw_mm ("mm", FIXED_MM, optional) "sensor reading before the output filter";
+            }
+            /// Voltage applied over the next step (after every limit), V.
+            v_V as "v_v": f64 {
+                v_V ("V", FIXED_V, required)
+                    "voltage applied over the next step, after every limit";
+            }
+            /// θ̂ = (â1, â2, b̂1, b̂2); NaN for controllers without an estimate.
+            theta: [f64; 4] {
+                a1[0] ("1/s", SIG_EST, required)
+                    "estimate â1 of model (24) (NaN without an estimator)";
+                a2[1] ("1/s^2", SIG_EST, required)
+                    "estimate â2 of model (24) (NaN without an estimator)";
+                b1[2] ("mm/(V s)", SIG_EST, required)
+                    "estimate b̂1 of model (24) (NaN without an estimator)";
+                b2[3] ("mm/(V s^2)", SIG_EST, required)
+                    "estimate b̂2 of model (24) (NaN without an estimator)";
+            }
+            /// trace(P) of the estimator.
+            trace_p: f64 {
+                trace_p ("", SIG_EST, optional) "trace(P) of the estimator (NaN without one)";
+            }
+            /// Bits of [`crate::plant::flags`].
+            flags: u32 {
+                flags ("", INTEGER, required) "bits of crate::plant::flags";
+            }
+        }
+    };
 }
 
-impl Record {
-    /// A record from its eleven numeric cells in [`COLUMNS`](columns::COLUMNS) order, and the flags: the
-    /// reader's straight-line parser builds rows with this (a test checks it against
-    /// [`LOG_COLUMNS`](columns::LOG_COLUMNS)).
-    pub fn from_cells(v: [f64; 11], flags: u32) -> Record {
-        Record {
-            t_s: v[0],
-            r_mm: v[1],
-            ym_mm: v[2],
-            y_mm: v[3],
-            yraw_mm: v[4],
-            v_V: v[5],
-            theta: [v[6], v[7], v[8], v[9]],
-            trace_p: v[10],
-            flags,
+/// [`Record`], its cells and its row writer from [`log_record_fields`].
+macro_rules! define_record {
+    ($(
+        $(#[$doc:meta])*
+        $field:ident $(as $wire:literal)?: $ty:ty {
+            $( $col:ident $([$i:literal])? ($unit:literal, $format:expr, $req:ident) $desc:literal; )+
         }
-    }
+    )+) => {
+        /// One logged sample: a row of the log (its columns:
+        /// [`LOG_COLUMNS`](columns::LOG_COLUMNS)).
+        #[allow(non_snake_case)]
+        #[derive(Debug, Clone, Copy, PartialEq, Default)]
+        pub struct Record {
+            $( $(#[$doc])* pub $field: $ty, )+
+        }
 
+        // Each field has a column per number it holds.
+        $(
+            const _: () = assert!(
+                <$ty as Width>::WIDTH == [$(stringify!($col)),+].len(),
+                concat!("field ", stringify!($field), ": one column per number it holds")
+            );
+        )+
+
+        impl Record {
+            /// A record from one value per column, in [`COLUMNS`](columns::COLUMNS) order (the
+            /// flags as an exact `f64`): straight-line, no dispatch per cell (the reader's hot
+            /// path builds rows with it).
+            #[allow(non_snake_case)]
+            #[inline(always)]
+            pub fn from_cells(cells: &[f64; N_COLUMNS]) -> Record {
+                let [$($($col),+),+] = *cells;
+                let mut rec = Record::default();
+                $($( CellValue::set(&mut rec.$field $([$i])?, $col); )+)+
+                rec
+            }
+
+            /// One value per column, in [`COLUMNS`](columns::COLUMNS) order (the flags as an
+            /// exact `f64`).
+            #[inline]
+            pub fn to_cells(&self) -> [f64; N_COLUMNS] {
+                [$($( CellValue::get(self.$field $([$i])?) ),+),+]
+            }
+        }
+
+        /// Format `rec` as one CSV row (with its newline) at `buf[pos..]`, which must have
+        /// [`ROW_MAX`] bytes of room (bytes past the row may be overwritten). Returns the end of
+        /// the row, or None when a value needs the exact form ([`Record::write_row`] handles
+        /// that).
+        ///
+        /// The writer's hot path: the columns straight-line, each with its format as a constant,
+        /// no dispatch per cell. A test checks it against the table's writer byte for byte.
+        #[inline]
+        pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
+            let mut c = Cursor { buf, pos, ok: true };
+            $($(
+                CellValue::put(rec.$field $([$i])?, &mut c, $format);
+                c.byte(b',');
+            )+)+
+            // The last separator is the line's end.
+            c.pos -= 1;
+            c.byte(b'\n');
+            c.ok.then_some(c.pos)
+        }
+    };
+}
+
+log_record_fields!(define_record);
+
+impl Record {
     /// Append this record as one CSV row (with its newline) to `out`.
     pub fn write_row(&self, out: &mut Vec<u8>) {
         let mut buf = [0u8; ROW_MAX];
@@ -72,34 +167,6 @@ impl Record {
             None => write_row_exact(self, out),
         }
     }
-}
-
-/// Format `rec` as one CSV row (with its newline) at `buf[pos..]`, which must have
-/// [`ROW_MAX`] bytes of room (bytes past the row may be overwritten). Returns the end of the
-/// row, or None when a value needs the exact form ([`Record::write_row`] handles that).
-///
-/// The writer's hot path: [`LOG_COLUMNS`](columns::LOG_COLUMNS) spelled out, straight-line, with no dispatch per
-/// cell. A test checks that it writes what the table says, byte for byte.
-#[inline]
-pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
-    let mut c = Cursor { buf, pos, ok: true };
-    c.fixed(rec.t_s, T_DECIMALS);
-    for x in [rec.r_mm, rec.ym_mm, rec.y_mm, rec.yraw_mm] {
-        c.byte(b',');
-        c.fixed(x, MM_DECIMALS);
-    }
-    c.byte(b',');
-    c.fixed(rec.v_V, V_DECIMALS);
-    for x in rec.theta {
-        c.byte(b',');
-        c.sig(x, EST_SIG_DIGITS);
-    }
-    c.byte(b',');
-    c.sig(rec.trace_p, EST_SIG_DIGITS);
-    c.byte(b',');
-    c.uint(rec.flags as u64);
-    c.byte(b'\n');
-    c.ok.then_some(c.pos)
 }
 
 /// Where runs keep their logs (`[logging]`). The log writer at the edge consumes it; the type
