@@ -43,11 +43,8 @@ pub struct CompareArgs {
     pub force: bool,
 }
 
-pub const CONTROLLERS: [ControllerKind; 3] = [
-    ControllerKind::Adaptive,
-    ControllerKind::Pid,
-    ControllerKind::FixedMf,
-];
+/// The controllers compared: every one the core knows.
+pub const CONTROLLERS: [ControllerKind; ControllerKind::ALL.len()] = ControllerKind::ALL;
 
 /// The key of a θ file, which compare sets itself (to the θ it identifies).
 const THETA_FILE_KEY: &str = "controller.fixed_mf.theta_file";

@@ -34,7 +34,10 @@ pub const SEEDS_FORMS: &str = "an inclusive range LO..HI (1..16 is 16 seeds), a 
 or one seed 3";
 pub const VARY_FORMS: &str = "SECTION.KEY=V1,V2,... (values as for --set) or \
 SECTION.KEY=LO..HI:N (N >= 2 numbers evenly spaced from LO to HI, both included)";
-pub const CONTROLLERS_FORMS: &str = "a list of adaptive, pid, fixed-mf (e.g. adaptive,pid)";
+/// What `--controllers` takes: a list of the core's controllers.
+pub fn controllers_forms() -> String {
+    format!("a list of {} (e.g. adaptive,pid)", ControllerKind::names())
+}
 
 /// `--seeds`: `1..16` (inclusive), `1,2,5` or `3`.
 pub fn parse_seeds(text: &str) -> Result<Vec<u64>> {
@@ -67,11 +70,11 @@ pub fn parse_seeds(text: &str) -> Result<Vec<u64>> {
 pub fn parse_controllers(text: &str) -> Result<Vec<ControllerKind>> {
     let kinds = text
         .split(',')
-        .map(|c| match c.trim() {
-            "adaptive" => Ok(ControllerKind::Adaptive),
-            "pid" => Ok(ControllerKind::Pid),
-            "fixed-mf" => Ok(ControllerKind::FixedMf),
-            other => bail!("unknown controller '{other}'; expected {CONTROLLERS_FORMS}"),
+        .map(|c| {
+            let c = c.trim();
+            c.parse::<ControllerKind>().map_err(|_| {
+                anyhow::anyhow!("unknown controller '{c}'; expected {}", controllers_forms())
+            })
         })
         .collect::<Result<Vec<_>>>()?;
     no_repeats(
@@ -1184,7 +1187,10 @@ mod tests {
             ]
         );
         let err = parse_controllers("adaptive,lqr").unwrap_err().to_string();
-        assert!(err.contains("unknown controller 'lqr'"), "{err}");
+        assert_eq!(
+            err,
+            "unknown controller 'lqr'; expected a list of adaptive, pid, fixed-mf (e.g. adaptive,pid)"
+        );
         assert!(parse_controllers("pid,pid").is_err());
     }
 

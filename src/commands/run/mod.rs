@@ -37,8 +37,8 @@ pub struct RunArgs {
     #[arg(long, short, default_value = "batch-one")]
     pub profile: String,
     /// Controller: adaptive (the robust self-tuning regulator), pid, or fixed-mf.
-    #[arg(long, short, value_enum)]
-    pub controller: Option<ControllerArg>,
+    #[arg(long, short, value_parser = controller_parser())]
+    pub controller: Option<ControllerKind>,
     /// Plant: the built-in simulated trilayer, or a serial DAQ (needs --port).
     #[arg(long, value_enum)]
     pub plant: Option<PlantArg>,
@@ -115,11 +115,11 @@ pub struct RunArgs {
     pub name: Option<String>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ControllerArg {
-    Adaptive,
-    Pid,
-    FixedMf,
+/// `--controller`: one of the core's [`ControllerKind::ALL`], listed as clap's possible values.
+pub fn controller_parser() -> impl clap::builder::TypedValueParser<Value = ControllerKind> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(ControllerKind::ALL.map(|k| k.as_str()))
+        .try_map(|s| s.parse::<ControllerKind>())
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -143,11 +143,7 @@ impl RunArgs {
             ));
         }
         Overrides {
-            controller: self.controller.map(|c| match c {
-                ControllerArg::Adaptive => ControllerKind::Adaptive,
-                ControllerArg::Pid => ControllerKind::Pid,
-                ControllerArg::FixedMf => ControllerKind::FixedMf,
-            }),
+            controller: self.controller,
             duration_s: self.duration,
             seed: self.seed,
             speed: self.speed.clone(),

@@ -191,13 +191,105 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    pub fn as_str(&self) -> &'static str {
+    /// Every controller, in the order front ends list them (`--controller`, `sweep
+    /// --controllers`, `compare`, the profile key `controller.kind`): a new one is added here
+    /// and in [`ControllerKind::as_str`], and every front end takes it.
+    pub const ALL: [ControllerKind; 3] = [
+        ControllerKind::Adaptive,
+        ControllerKind::Pid,
+        ControllerKind::FixedMf,
+    ];
+
+    /// Its name in profiles, on the command line and in logs (the serde name too).
+    pub const fn as_str(&self) -> &'static str {
         match self {
             ControllerKind::Adaptive => "adaptive",
             ControllerKind::Pid => "pid",
             ControllerKind::FixedMf => "fixed-mf",
         }
     }
+
+    /// The names of [`ControllerKind::ALL`] joined by `, ` (for errors and help).
+    pub fn names() -> String {
+        Self::ALL.map(|k| k.as_str()).join(", ")
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A controller name that is not one of [`ControllerKind::ALL`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownController(pub String);
+
+impl std::fmt::Display for UnknownController {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "unknown controller '{}'; expected one of {}",
+            self.0,
+            ControllerKind::names()
+        )
+    }
+}
+
+impl std::error::Error for UnknownController {}
+
+impl std::str::FromStr for ControllerKind {
+    type Err = UnknownController;
+
+    fn from_str(s: &str) -> Result<Self, UnknownController> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| UnknownController(s.to_string()))
+    }
+}
+
+/// The allowed values of `controller.kind` as the key table writes them (markdown):
+/// `` `"adaptive"`, `"pid"` or `"fixed-mf"` ``, made from [`ControllerKind::ALL`].
+pub const KIND_RANGE: &str = match std::str::from_utf8(&KIND_RANGE_BYTES) {
+    Ok(s) => s,
+    Err(_) => panic!("controller names are UTF-8"),
+};
+
+const KIND_RANGE_BYTES: [u8; kind_range(&mut [])] = {
+    let mut out = [0u8; kind_range(&mut [])];
+    kind_range(&mut out);
+    out
+};
+
+/// Writes the range text into `out` when it has room (a first call with no room gives the
+/// length): each name as `` `"name"` ``, separated by `, ` and the last by ` or `.
+const fn kind_range(out: &mut [u8]) -> usize {
+    const fn put(out: &mut [u8], mut pos: usize, text: &[u8]) -> usize {
+        let mut i = 0;
+        while i < text.len() {
+            if pos < out.len() {
+                out[pos] = text[i];
+            }
+            pos += 1;
+            i += 1;
+        }
+        pos
+    }
+    let all = ControllerKind::ALL;
+    let mut pos = 0;
+    let mut i = 0;
+    while i < all.len() {
+        if i > 0 {
+            let sep: &[u8] = if i + 1 == all.len() { b" or " } else { b", " };
+            pos = put(out, pos, sep);
+        }
+        pos = put(out, pos, b"`\"");
+        pos = put(out, pos, all[i].as_str().as_bytes());
+        pos = put(out, pos, b"\"`");
+        i += 1;
+    }
+    pos
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -84,7 +84,7 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("sim.damage.threshold_v", "V", "`0.01 … 10`", "Voltage above which damage accrues."),
     k("sim.damage.grace_s", "s", "`0 … 1e6`", "Time above the threshold before damage starts."),
     k("sim.damage.time_constant_s", "s", "`0.1 … 1e8`", "Time constant of the damage once it starts."),
-    k("controller.kind", "—", "`\"adaptive\"`, `\"pid\"` or `\"fixed-mf\"`", "The controller (`--controller`)."),
+    k("controller.kind", "—", crate::control::KIND_RANGE, "The controller (`--controller`)."),
     k("controller.reference_model.b1m", "1/s", "`0 … 1000`", "b1m of the reference model G_m = (b1m s + b2m)/(s² + a1m s + a2m)."),
     k("controller.reference_model.b2m", "1/s²", "`1e-4 … 1e6`", "b2m of the reference model."),
     k("controller.reference_model.a1m", "1/s", "`0.01 … 1000`", "a1m of the reference model."),

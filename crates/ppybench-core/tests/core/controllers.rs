@@ -803,6 +803,33 @@ fn build_picks_the_kind_and_fixed_mf_needs_theta() {
     assert!(build(&cfg, V_LIMIT, 0.0, Some(TYPICAL)).is_err());
 }
 
+/// One list of controllers: each name parses back to its kind, is the profile's (serde) name
+/// and the built controller's, and an unknown name is refused with the list.
+#[test]
+fn the_controller_names_are_one_list() {
+    let mut cfg = ControllerConfig::default();
+    for kind in ControllerKind::ALL {
+        let name = kind.as_str();
+        assert_eq!(name.parse::<ControllerKind>(), Ok(kind));
+        assert_eq!(kind.to_string(), name);
+        assert_eq!(serde_json::to_string(&kind).unwrap(), format!("\"{name}\""));
+        cfg.kind = kind;
+        let built = build(&cfg, V_LIMIT, H, Some(TYPICAL)).unwrap();
+        assert_eq!(built.as_dyn().name(), name);
+    }
+    assert_eq!(ControllerKind::names(), "adaptive, pid, fixed-mf");
+    assert_eq!(
+        ppybench_core::control::KIND_RANGE,
+        "`\"adaptive\"`, `\"pid\"` or `\"fixed-mf\"`"
+    );
+    let err = "lqr".parse::<ControllerKind>().unwrap_err().to_string();
+    assert_eq!(
+        err,
+        "unknown controller 'lqr'; expected one of adaptive, pid, fixed-mf"
+    );
+    assert!("Adaptive".parse::<ControllerKind>().is_err());
+}
+
 #[test]
 fn on_the_full_model_identification_finds_its_static_gain_and_the_controllers_track() {
     let p = Actuator::table_one();
