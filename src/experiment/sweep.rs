@@ -1189,7 +1189,11 @@ mod tests {
         let err = parse_controllers("adaptive,lqr").unwrap_err().to_string();
         assert_eq!(
             err,
-            "unknown controller 'lqr'; expected a list of adaptive, pid, fixed-mf (e.g. adaptive,pid)"
+            format!("unknown controller 'lqr'; expected {}", controllers_forms())
+        );
+        assert!(
+            controllers_forms().starts_with("a list of adaptive, pid, fixed-mf"),
+            "{err}"
         );
         assert!(parse_controllers("pid,pid").is_err());
     }

@@ -817,15 +817,23 @@ fn the_controller_names_are_one_list() {
         let built = build(&cfg, V_LIMIT, H, Some(TYPICAL)).unwrap();
         assert_eq!(built.as_dyn().name(), name);
     }
-    assert_eq!(ControllerKind::names(), "adaptive, pid, fixed-mf");
+    let names: Vec<&str> = ControllerKind::ALL.iter().map(|k| k.as_str()).collect();
+    assert_eq!(ControllerKind::names(), names.join(", "));
+    assert!(ControllerKind::names().starts_with("adaptive, pid, fixed-mf"));
+    // The key table's range, built at compile time: `"a"`, `"b"` or `"c"`.
+    let quoted: Vec<String> = names.iter().map(|n| format!("`\"{n}\"`")).collect();
+    let (last, rest) = quoted.split_last().unwrap();
     assert_eq!(
         ppybench_core::control::KIND_RANGE,
-        "`\"adaptive\"`, `\"pid\"` or `\"fixed-mf\"`"
+        format!("{} or {last}", rest.join(", "))
     );
     let err = "lqr".parse::<ControllerKind>().unwrap_err().to_string();
     assert_eq!(
         err,
-        "unknown controller 'lqr'; expected one of adaptive, pid, fixed-mf"
+        format!(
+            "unknown controller 'lqr'; expected one of {}",
+            names.join(", ")
+        )
     );
     assert!("Adaptive".parse::<ControllerKind>().is_err());
 }
