@@ -34,7 +34,7 @@ pub const EST_SIG_DIGITS: u32 = 6;
 /// several numbers (an array) gives each column its index; `as "key"` is a field's key on the
 /// wire where it differs from its name (kept, so screens of other versions still read it).
 ///
-/// A new column is a line here, the value the runner puts in it, and the docs that list the
+/// A new column is an entry here, the value the runner puts in it, and the docs that list the
 /// columns. The fast paths need the one integer column (the flags) to stay last.
 #[macro_export]
 macro_rules! log_record_fields {
