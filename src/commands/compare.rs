@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use anyhow::{anyhow, Context, Result};
 use serde_json::json;
 
+use crate::commands::ProfileArgs;
 use crate::control::identify::theta_file_text;
 use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
@@ -19,20 +20,17 @@ use crate::outcome::bad_input;
 use crate::units::parse_duration;
 
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("profile", |a| a.help("Built-in profile (batch-one, batch-two, non-pe, typical) or a path to a TOML file")))]
+#[command(mut_arg("sets", |a| a.help("Override any profile key for all three runs (repeatable). Not controller.fixed_mf.theta_file: compare identifies θ itself (an error, exit 2)")))]
 pub struct CompareArgs {
-    /// Built-in profile (batch-one, batch-two, non-pe, typical) or a path to a TOML file.
-    #[arg(long, short, default_value = "batch-one")]
-    pub profile: String,
+    #[command(flatten)]
+    pub profile: ProfileArgs,
     /// Run length: 100s, 30m, 4h (default: the profile's).
     #[arg(long, short, value_name = "DUR", value_parser = parse_duration, allow_hyphen_values = true)]
     pub duration: Option<f64>,
     /// Seed of the simulated plant (the same for all three runs).
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
-    /// Override any profile key for all three runs (repeatable). Not
-    /// controller.fixed_mf.theta_file: compare identifies θ itself (an error, exit 2).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    pub sets: Vec<String>,
     /// Directory for the logs, the θ file and compare.json.
     #[arg(long, value_name = "DIR", default_value = "out/compare")]
     pub out: PathBuf,
@@ -50,7 +48,7 @@ pub const CONTROLLERS: [ControllerKind; ControllerKind::ALL.len()] = ControllerK
 const THETA_FILE_KEY: &str = "controller.fixed_mf.theta_file";
 
 pub fn run(args: CompareArgs) -> Result<ExitCode> {
-    let theta_set = args.sets.iter().find(|s| {
+    let theta_set = args.profile.sets.iter().find(|s| {
         s.split_once('=')
             .is_some_and(|(k, _)| k.trim() == THETA_FILE_KEY)
     });
@@ -62,12 +60,12 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         )));
     }
     let base = setup::resolve_profile(
-        &args.profile,
+        &args.profile.profile,
         &Overrides {
             duration_s: args.duration,
             seed: args.seed,
             speed: Some("max".into()),
-            sets: args.sets.clone(),
+            sets: args.profile.sets.clone(),
             ..Overrides::default()
         },
     )?;
@@ -75,7 +73,7 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         crate::errln!(
             "ppybench: warning: profile {} sets {THETA_FILE_KEY} = {:?}; compare identifies θ \
              itself and does not read it",
-            args.profile,
+            args.profile.profile,
             base.controller.fixed_mf.theta_file
         );
     }
@@ -187,7 +185,7 @@ fn check_outputs(
     json: &std::path::Path,
 ) -> std::result::Result<(), String> {
     use super::outputs::{check, Kind, Output};
-    let profile = std::path::Path::new(&args.profile);
+    let profile = std::path::Path::new(&args.profile.profile);
     let inputs: Vec<(&str, &std::path::Path)> = if profile.is_file() {
         vec![("profile", profile)]
     } else {

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 
+use crate::commands::ProfileArgs;
 use crate::control::identify::theta_file_text;
 use crate::experiment::profile::Override;
 use crate::experiment::setup::{self, Overrides};
@@ -19,13 +20,11 @@ use crate::units::parse_duration;
 /// (24) without approaching the warning level), and θ is fitted by least squares on the same
 /// filtered regressors the adaptive controller uses.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file").default_value("typical")))]
+#[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable)")))]
 pub struct IdentifyArgs {
-    /// Built-in profile name or path to a TOML file.
-    #[arg(long, short, default_value = "typical")]
-    pub profile: String,
-    /// Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    pub sets: Vec<String>,
+    #[command(flatten)]
+    pub profile: ProfileArgs,
     /// Length of the excitation (default: the profile's controller.identify.duration_s).
     #[arg(long, short, value_name = "DUR", value_parser = parse_duration)]
     pub duration: Option<f64>,
@@ -69,7 +68,7 @@ fn poles_text(poles: &[nalgebra::Complex<f64>; 2]) -> String {
 /// runs and their logs name it); any other file as `--out` never.
 fn check_outputs(args: &IdentifyArgs) -> std::result::Result<(), String> {
     use super::outputs::{check, Kind, Output};
-    let profile = Path::new(&args.profile);
+    let profile = Path::new(&args.profile.profile);
     let inputs: Vec<(&str, &Path)> = if profile.is_file() {
         vec![("profile", profile)]
     } else {
@@ -112,10 +111,10 @@ pub fn run(args: IdentifyArgs) -> Result<ExitCode> {
         plant: args.port.as_ref().map(|_| crate::plant::PlantKind::Serial),
         port: args.port.clone(),
         options,
-        sets: args.sets.clone(),
+        sets: args.profile.sets.clone(),
         ..Overrides::default()
     };
-    let profile = setup::resolve_profile(&args.profile, &overrides)?;
+    let profile = setup::resolve_profile(&args.profile.profile, &overrides)?;
     let stop = crate::outcome::stop_flag();
     let id = setup::identify(&profile, &stop, args.log.as_deref())?;
     let model = SecondOrder::from_theta(id.theta);

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 
+use crate::commands::ProfileArgs;
 use crate::experiment::setup::{resolve_profile, Overrides};
 use crate::model::report::{bode_rows, ratio_rows, ModelReport};
 use crate::outcome::as_bad_input;
@@ -27,13 +28,11 @@ fn write_csv<const N: usize>(
 
 /// `ppybench model`: the paper's reduced models (eq. 18, 24) from a profile's physical parameters.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file").default_value("typical").short(None)))]
+#[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable)")))]
 pub struct ModelArgs {
-    /// Built-in profile name or path to a TOML file.
-    #[arg(long, default_value = "typical")]
-    pub profile: String,
-    /// Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    pub sets: Vec<String>,
+    #[command(flatten)]
+    pub profile: ProfileArgs,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -56,7 +55,7 @@ pub struct ModelArgs {
 /// The CSV files `model` writes, against the profile it reads.
 fn check_outputs(args: &ModelArgs) -> std::result::Result<(), String> {
     use super::outputs::{check, Kind, Output};
-    let profile = Path::new(&args.profile);
+    let profile = Path::new(&args.profile.profile);
     let inputs: Vec<(&str, &Path)> = if profile.is_file() {
         vec![("profile", profile)]
     } else {
@@ -79,10 +78,10 @@ pub fn run(args: ModelArgs) -> Result<()> {
     // Refused before anything is computed or drawn (exit 2, see `main`).
     check_outputs(&args).map_err(crate::outcome::bad_input)?;
     let overrides = Overrides {
-        sets: args.sets.clone(),
+        sets: args.profile.sets.clone(),
         ..Overrides::default()
     };
-    let profile = resolve_profile(&args.profile, &overrides).map_err(as_bad_input)?;
+    let profile = resolve_profile(&args.profile.profile, &overrides).map_err(as_bad_input)?;
     let report = ModelReport::new(profile.actuator());
     if let Some(dir) = args.plot.as_deref() {
         for f in crate::report::model_figures(&profile.actuator(), dir)? {

@@ -11,6 +11,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Result};
 
 use super::outputs::{check, Kind, Output};
+use crate::commands::ProfileArgs;
 use crate::control::excitation::Excitation;
 use crate::control::BuiltController;
 use crate::experiment::log::{Backpressure, Record};
@@ -25,15 +26,11 @@ use crate::units::{format_duration, parse_duration};
 
 /// `ppybench openloop`: drive the simulated trilayer with a voltage signal (no controller).
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file (the actuator, sample rate, plant; the reference, speed and guard are openloop's own)").short(None)))]
+#[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable); applied before openloop sets its duration, seed, zero reference and guard at the plant's range")))]
 pub struct OpenloopArgs {
-    /// Built-in profile name or path to a TOML file (the actuator, sample rate, plant; the
-    /// reference, speed and guard are openloop's own).
-    #[arg(long, default_value = "batch-one")]
-    pub profile: String,
-    /// Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable); applied
-    /// before openloop sets its duration, seed, zero reference and guard at the plant's range.
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    pub sets: Vec<String>,
+    #[command(flatten)]
+    pub profile: ProfileArgs,
     /// The voltage, V: step:AMP, sine:AMP@FREQ_HZ, or a sum joined by '+'
     /// (e.g. sine:0.3@0.5+sine:0.2@0.1).
     #[arg(long, value_name = "SPEC", value_parser = parse_signal)]
@@ -93,10 +90,10 @@ impl Observer for Seen {
 /// takes them; the warning level still counts).
 fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
     let overrides = setup::Overrides {
-        sets: args.sets.clone(),
+        sets: args.profile.sets.clone(),
         ..setup::Overrides::default()
     };
-    let mut profile = setup::resolve_profile(&args.profile, &overrides)?;
+    let mut profile = setup::resolve_profile(&args.profile.profile, &overrides)?;
     if profile.plant.kind != PlantKind::Sim {
         return Err(bad_input(format!(
             "profile '{}' has plant.kind = \"serial\": openloop drives the built-in simulated \
@@ -120,7 +117,7 @@ fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
     profile.guard.v_warn = profile.guard.v_warn.min(profile.guard.v_limit);
     profile.guard.above_warn_budget_s = 0.0;
     profile
-        .validate(&args.profile)
+        .validate(&args.profile.profile)
         .map_err(outcome::as_bad_input)?;
     Ok(profile)
 }
@@ -128,7 +125,7 @@ fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
 pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
     let to_stdout = args.csv.as_deref().is_some_and(|p| p.as_os_str() == "-");
     if let (Some(csv), false) = (&args.csv, to_stdout) {
-        let profile_file = Path::new(&args.profile);
+        let profile_file = Path::new(&args.profile.profile);
         let inputs: Vec<(&str, &Path)> = if profile_file.is_file() {
             vec![("profile", profile_file)]
         } else {

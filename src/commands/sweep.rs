@@ -50,6 +50,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
 
+use crate::commands::ProfileArgs;
 use crate::experiment::log::Backpressure;
 use crate::experiment::runner::{NoObserver, StopFlag};
 use crate::experiment::setup::shell_quote;
@@ -107,18 +108,14 @@ ppybench sweep --seeds 1..64 --list --out out/cluster > points.txt   # then run 
 ppybench sweep --merge out/cluster --fail-if 'max(e_m)>0.1' --fail-if 'any(stopped)'\n  \
 ppybench report out/sweep/sweep.json --out out/sweep/figures"
 )]
+#[command(mut_arg("profile", |a| a.help("Built-in profile (batch-one, batch-two, non-pe, typical) or a path to a TOML file: the base of every point")))]
+#[command(mut_arg("sets", |a| a.help("Override a profile key for every point, e.g. --set sim.sensor.noise_sd_mm=0.002 (repeatable; --vary values are applied after these)")))]
 pub struct SweepArgs {
-    /// Built-in profile (batch-one, batch-two, non-pe, typical) or a path to a TOML file: the
-    /// base of every point.
-    #[arg(long, short, default_value = "batch-one")]
-    pub profile: String,
+    #[command(flatten)]
+    pub profile: ProfileArgs,
     /// Run length of every point: 100s, 30m, 4h, or plain seconds (default: the profile's).
     #[arg(long, short, value_name = "DUR", value_parser = parse_duration, allow_hyphen_values = true)]
     pub duration: Option<f64>,
-    /// Override a profile key for every point, e.g. --set sim.sensor.noise_sd_mm=0.002
-    /// (repeatable; --vary values are applied after these).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    pub sets: Vec<String>,
     /// Seeds of the simulated plant (its noise): an inclusive range 1..16 (16 seeds), a list
     /// 1,2,5, or one seed 3 (default: the profile's seed).
     #[arg(long, value_name = "LO..HI|LIST", value_parser = parse_seeds_arg)]
@@ -257,10 +254,15 @@ pub fn run(args: SweepArgs) -> Result<ExitCode> {
 /// limit is refused at once, not after checking each of its values.
 fn grid_of_args(args: &SweepArgs) -> Result<(Grid, Profile)> {
     let base = setup::resolve_profile(
-        &args.profile,
-        &overrides(args.duration, None, None, &args.sets),
+        &args.profile.profile,
+        &overrides(args.duration, None, None, &args.profile.sets),
     )
-    .map_err(|e| bad_input(format!("bad --profile '{}' or --set: {e:#}", args.profile)))?;
+    .map_err(|e| {
+        bad_input(format!(
+            "bad --profile '{}' or --set: {e:#}",
+            args.profile.profile
+        ))
+    })?;
     let mut keys = Vec::new();
     for v in &args.vary {
         if keys.contains(&&v.key) {
@@ -272,9 +274,9 @@ fn grid_of_args(args: &SweepArgs) -> Result<(Grid, Profile)> {
         keys.push(&v.key);
     }
     let grid = Grid {
-        profile: args.profile.clone(),
+        profile: args.profile.profile.clone(),
         duration_s: args.duration,
-        sets: args.sets.clone(),
+        sets: args.profile.sets.clone(),
         seeds: args
             .seeds
             .clone()
@@ -286,16 +288,19 @@ fn grid_of_args(args: &SweepArgs) -> Result<(Grid, Profile)> {
     for v in &args.vary {
         // Each value alone first, so that an error names the --vary it comes from.
         for value in &v.values {
-            let mut sets = args.sets.clone();
+            let mut sets = args.profile.sets.clone();
             sets.push(format!("{}={value}", v.key));
-            setup::resolve_profile(&args.profile, &overrides(args.duration, None, None, &sets))
-                .map_err(|e| {
-                    bad_input(format!(
-                        "bad --vary '{}={}': the value '{value}': {e:#}",
-                        v.key,
-                        v.values.join(",")
-                    ))
-                })?;
+            setup::resolve_profile(
+                &args.profile.profile,
+                &overrides(args.duration, None, None, &sets),
+            )
+            .map_err(|e| {
+                bad_input(format!(
+                    "bad --vary '{}={}': the value '{value}': {e:#}",
+                    v.key,
+                    v.values.join(",")
+                ))
+            })?;
         }
     }
     Ok((grid, base))
@@ -821,13 +826,13 @@ fn list(
     check_target("--out", &index, args.force)?;
     let out_abs = std::path::absolute(out).with_context(|| format!("{}", out.display()))?;
     // A profile file by its absolute path, so that the lines run from any directory.
-    let profile_arg = if Path::new(&args.profile).exists() {
-        std::path::absolute(&args.profile)
-            .with_context(|| args.profile.clone())?
+    let profile_arg = if Path::new(&args.profile.profile).exists() {
+        std::path::absolute(&args.profile.profile)
+            .with_context(|| args.profile.profile.clone())?
             .display()
             .to_string()
     } else {
-        args.profile.clone()
+        args.profile.profile.clone()
     };
     let exe = std::env::current_exe()
         .map(|p| p.display().to_string())

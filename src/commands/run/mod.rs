@@ -15,6 +15,7 @@ use std::thread::JoinHandle;
 
 use anyhow::{anyhow, Context, Result};
 
+use crate::commands::ProfileArgs;
 use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
 use crate::experiment::profile::Override;
@@ -31,11 +32,11 @@ use crate::tui::{self, app::App, Ending};
 use crate::units::parse_duration;
 
 #[derive(Debug, Clone, clap::Args)]
+#[command(mut_arg("profile", |a| a.help("Built-in profile (batch-one, batch-two, non-pe, typical), a path to a TOML file, or a log (FILE.csv): the profile its header records")))]
+#[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set controller.estimator.beta=0.1 (repeatable)")))]
 pub struct RunArgs {
-    /// Built-in profile (batch-one, batch-two, non-pe, typical), a path to a TOML file, or a
-    /// log (FILE.csv): the profile its header records.
-    #[arg(long, short, default_value = "batch-one")]
-    pub profile: String,
+    #[command(flatten)]
+    pub profile: ProfileArgs,
     /// Controller: adaptive (the robust self-tuning regulator), pid, or fixed-mf.
     #[arg(long, short, value_parser = controller_parser())]
     pub controller: Option<ControllerKind>,
@@ -85,9 +86,6 @@ pub struct RunArgs {
     /// controller it is an error (exit 2), not silently ignored.
     #[arg(long, value_name = "FILE.toml")]
     pub theta: Option<PathBuf>,
-    /// Override any profile key, e.g. --set controller.estimator.beta=0.1 (repeatable).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    pub sets: Vec<String>,
     /// Headless: no terminal UI, progress on stderr, the e_a / e_m table at the end.
     #[arg(long)]
     pub batch: bool,
@@ -155,7 +153,7 @@ impl RunArgs {
             baud: self.baud,
             theta_file: self.theta.clone(),
             options,
-            sets: self.sets.clone(),
+            sets: self.profile.sets.clone(),
         }
     }
 
@@ -186,7 +184,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         }
     }
     let batch = args.batch || !std::io::stdout().is_terminal();
-    let profile = resolve_profile(&args.profile, &args.overrides(batch))?;
+    let profile = resolve_profile(&args.profile.profile, &args.overrides(batch))?;
     if args.theta.is_some() && profile.controller.kind != ControllerKind::FixedMf {
         return Err(bad_input(format!(
             "--theta applies to --controller fixed-mf only (this run's controller is {}): drop \
@@ -290,7 +288,7 @@ fn spawn_loop(
 /// The files this run would write, against the files it reads (see [`super::outputs`]).
 fn check_outputs(args: &RunArgs) -> std::result::Result<(), String> {
     use super::outputs::{check, Kind, Output};
-    let profile = std::path::Path::new(&args.profile);
+    let profile = std::path::Path::new(&args.profile.profile);
     let mut inputs = Vec::new();
     if profile.is_file() {
         inputs.push(("profile", profile));
