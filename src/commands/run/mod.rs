@@ -15,6 +15,7 @@ use std::thread::JoinHandle;
 
 use anyhow::{anyhow, Context, Result};
 
+use crate::commands::ProfileArgs;
 use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
 use crate::experiment::profile::Override;
@@ -31,14 +32,14 @@ use crate::tui::{self, app::App, Ending};
 use crate::units::parse_duration;
 
 #[derive(Debug, Clone, clap::Args)]
+#[command(mut_arg("profile", |a| a.help("Built-in profile (batch-one, batch-two, non-pe, typical), a path to a TOML file, or a log (FILE.csv): the profile its header records")))]
+#[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set controller.estimator.beta=0.1 (repeatable)")))]
 pub struct RunArgs {
-    /// Built-in profile (batch-one, batch-two, non-pe, typical), a path to a TOML file, or a
-    /// log (FILE.csv): the profile its header records.
-    #[arg(long, short, default_value = "batch-one")]
-    pub profile: String,
+    #[command(flatten)]
+    pub profile: ProfileArgs,
     /// Controller: adaptive (the robust self-tuning regulator), pid, or fixed-mf.
-    #[arg(long, short, value_enum)]
-    pub controller: Option<ControllerArg>,
+    #[arg(long, short, value_parser = controller_parser())]
+    pub controller: Option<ControllerKind>,
     /// Plant: the built-in simulated trilayer, or a serial DAQ (needs --port).
     #[arg(long, value_enum)]
     pub plant: Option<PlantArg>,
@@ -85,9 +86,6 @@ pub struct RunArgs {
     /// controller it is an error (exit 2), not silently ignored.
     #[arg(long, value_name = "FILE.toml")]
     pub theta: Option<PathBuf>,
-    /// Override any profile key, e.g. --set controller.estimator.beta=0.1 (repeatable).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    pub sets: Vec<String>,
     /// Headless: no terminal UI, progress on stderr, the e_a / e_m table at the end.
     #[arg(long)]
     pub batch: bool,
@@ -115,11 +113,11 @@ pub struct RunArgs {
     pub name: Option<String>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ControllerArg {
-    Adaptive,
-    Pid,
-    FixedMf,
+/// `--controller`: one of the core's [`ControllerKind::ALL`], listed as clap's possible values.
+pub fn controller_parser() -> impl clap::builder::TypedValueParser<Value = ControllerKind> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(ControllerKind::ALL.map(|k| k.as_str()))
+        .try_map(|s| s.parse::<ControllerKind>())
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -143,11 +141,7 @@ impl RunArgs {
             ));
         }
         Overrides {
-            controller: self.controller.map(|c| match c {
-                ControllerArg::Adaptive => ControllerKind::Adaptive,
-                ControllerArg::Pid => ControllerKind::Pid,
-                ControllerArg::FixedMf => ControllerKind::FixedMf,
-            }),
+            controller: self.controller,
             duration_s: self.duration,
             seed: self.seed,
             speed: self.speed.clone(),
@@ -159,7 +153,7 @@ impl RunArgs {
             baud: self.baud,
             theta_file: self.theta.clone(),
             options,
-            sets: self.sets.clone(),
+            sets: self.profile.sets.clone(),
         }
     }
 
@@ -190,7 +184,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         }
     }
     let batch = args.batch || !std::io::stdout().is_terminal();
-    let profile = resolve_profile(&args.profile, &args.overrides(batch))?;
+    let profile = resolve_profile(&args.profile.profile, &args.overrides(batch))?;
     if args.theta.is_some() && profile.controller.kind != ControllerKind::FixedMf {
         return Err(bad_input(format!(
             "--theta applies to --controller fixed-mf only (this run's controller is {}): drop \
@@ -312,7 +306,7 @@ fn spawn_loop(
 /// The files this run would write, against the files it reads (see [`super::outputs`]).
 fn check_outputs(args: &RunArgs) -> std::result::Result<(), String> {
     use super::outputs::{check, Kind, Output};
-    let profile = std::path::Path::new(&args.profile);
+    let profile = std::path::Path::new(&args.profile.profile);
     let mut inputs = Vec::new();
     if profile.is_file() {
         inputs.push(("profile", profile));

@@ -803,6 +803,41 @@ fn build_picks_the_kind_and_fixed_mf_needs_theta() {
     assert!(build(&cfg, V_LIMIT, 0.0, Some(TYPICAL)).is_err());
 }
 
+/// One list of controllers: each name parses back to its kind, is the profile's (serde) name
+/// and the built controller's, and an unknown name is refused with the list.
+#[test]
+fn the_controller_names_are_one_list() {
+    let mut cfg = ControllerConfig::default();
+    for kind in ControllerKind::ALL {
+        let name = kind.as_str();
+        assert_eq!(name.parse::<ControllerKind>(), Ok(kind));
+        assert_eq!(kind.to_string(), name);
+        assert_eq!(serde_json::to_string(&kind).unwrap(), format!("\"{name}\""));
+        cfg.kind = kind;
+        let built = build(&cfg, V_LIMIT, H, Some(TYPICAL)).unwrap();
+        assert_eq!(built.as_dyn().name(), name);
+    }
+    let names: Vec<&str> = ControllerKind::ALL.iter().map(|k| k.as_str()).collect();
+    assert_eq!(ControllerKind::names(), names.join(", "));
+    assert!(ControllerKind::names().starts_with("adaptive, pid, fixed-mf"));
+    // The key table's range, built at compile time: `"a"`, `"b"` or `"c"`.
+    let quoted: Vec<String> = names.iter().map(|n| format!("`\"{n}\"`")).collect();
+    let (last, rest) = quoted.split_last().unwrap();
+    assert_eq!(
+        ppybench_core::control::KIND_RANGE,
+        format!("{} or {last}", rest.join(", "))
+    );
+    let err = "lqr".parse::<ControllerKind>().unwrap_err().to_string();
+    assert_eq!(
+        err,
+        format!(
+            "unknown controller 'lqr'; expected one of {}",
+            names.join(", ")
+        )
+    );
+    assert!("Adaptive".parse::<ControllerKind>().is_err());
+}
+
 #[test]
 fn on_the_full_model_identification_finds_its_static_gain_and_the_controllers_track() {
     let p = Actuator::table_one();
