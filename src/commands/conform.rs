@@ -8,18 +8,17 @@
 //! Timing is judged on the device's own clock (`t_us`) wherever it can be, so that a loaded
 //! host does not fail a correct device.
 
-use std::collections::VecDeque;
-use std::io::{ErrorKind, Read, Write};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Result};
 use clap::Args;
-use serialport::{ClearBuffer, SerialPort};
+use serialport::ClearBuffer;
 
+use crate::plant::serial::link::{Event, Link, LinkError, HELLO_RETRY};
 use crate::plant::serial::protocol::{
-    cobs_encode, crc32c, error_code, kind, status, Decoder, Frame, Identity, SampleFrame,
-    MAX_PERIOD_US, PROTOCOL_VERSION, SILENCE_STOP_US, WATCHDOG_US,
+    cobs_encode, crc32c, error_code, kind, status, Frame, Identity, SampleFrame, MAX_PERIOD_US,
+    PROTOCOL_VERSION, SILENCE_STOP_US, WATCHDOG_US,
 };
 
 #[derive(Args, Debug)]
@@ -117,7 +116,7 @@ pub fn run(args: ConformArgs) -> Result<ExitCode> {
     // The checks poll the stop flag between frames: a signal ends them with the device left
     // idle at 0 V, and the signal's exit code.
     let stop = crate::outcome::stop_flag();
-    cx.link.stop = Some(stop.clone());
+    cx.link.stop_on(Some(stop.clone()));
     crate::outln!(
         "ppybench conform: protocol v1 (document revision 1.1) checks of the device on {}",
         args.port
@@ -147,7 +146,7 @@ pub fn run(args: ConformArgs) -> Result<ExitCode> {
         }
     }
     // Leave the device idle at 0 V (also after a signal: the flag no longer stops the link).
-    cx.link.stop = None;
+    cx.link.stop_on(None);
     let _ = cx.link.hello(Duration::from_millis(500));
     if let Some(msg) = refused {
         return Err(crate::outcome::bad_input(msg));
@@ -227,71 +226,49 @@ impl Tally {
     }
 }
 
-/// The line to the device: frames in, in order, with their arrival time.
-struct Link {
-    port: Box<dyn SerialPort>,
-    decoder: Decoder,
-    inbox: VecDeque<(Frame, Instant)>,
+/// The line to the device (the driver's [`Link`], read on this thread): frames in, in order,
+/// with their arrival time.
+struct Line {
+    link: Link,
     /// Frames the decoder rejected (the device should never send one).
     rejects: u64,
-    eofs: u32,
-    buf: Vec<u8>,
-    name: String,
-    /// While set, a raised flag ends every wait for a frame with an error (the checks stop).
-    stop: Option<crate::experiment::stop::StopFlag>,
 }
 
-impl Link {
+impl Line {
     fn send(&mut self, f: &Frame) -> Result<()> {
-        let w = f.to_wire();
-        self.send_raw(&w)
+        self.link.send(f).map_err(|e| self.lost(e))
     }
 
     fn send_raw(&mut self, bytes: &[u8]) -> Result<()> {
-        self.port
-            .write_all(bytes)
-            .map_err(|e| anyhow!("writing to {}: {e}", self.name))
+        self.link.send_raw(bytes).map_err(|e| self.lost(e))
+    }
+
+    /// While `stop` is set, a raised flag ends every wait for a frame with an error (the
+    /// checks stop).
+    fn stop_on(&mut self, stop: Option<crate::experiment::stop::StopFlag>) {
+        self.link.set_interrupt(
+            stop.map(|s| Box::new(move || s.requested().is_some()) as Box<dyn Fn() -> bool + Send>),
+        );
+    }
+
+    fn lost(&self, e: LinkError) -> anyhow::Error {
+        let name = self.link.name();
+        match e {
+            LinkError::EndOfFile | LinkError::ReaderStopped => anyhow!("{name} hung up"),
+            LinkError::Read(e) => anyhow!("reading {name}: {e}"),
+            LinkError::Write(e) => anyhow!("writing to {name}: {e}"),
+            LinkError::Port(e) => anyhow!("{name}: {e}"),
+            LinkError::Interrupted => anyhow!("stopped by a signal"),
+        }
     }
 
     /// The next frame, or None when `until` passes first.
     fn recv(&mut self, until: Instant) -> Result<Option<(Frame, Instant)>> {
         loop {
-            if let Some(x) = self.inbox.pop_front() {
-                return Ok(Some(x));
-            }
-            if self.stop.as_ref().and_then(|s| s.requested()).is_some() {
-                bail!("stopped by a signal");
-            }
-            let now = Instant::now();
-            if now >= until {
-                return Ok(None);
-            }
-            let wait = (until - now).clamp(Duration::from_millis(1), Duration::from_millis(10));
-            self.port
-                .set_timeout(wait)
-                .map_err(|e| anyhow!("{}: {e}", self.name))?;
-            match self.port.read(&mut self.buf) {
-                Ok(0) => {
-                    self.eofs += 1;
-                    if self.eofs >= 3 {
-                        bail!("{} hung up", self.name);
-                    }
-                }
-                Ok(n) => {
-                    self.eofs = 0;
-                    let at = Instant::now();
-                    let (inbox, rejects) = (&mut self.inbox, &mut self.rejects);
-                    self.decoder.push(&self.buf[..n], |r| match r {
-                        Ok(f) => inbox.push_back((f, at)),
-                        Err(_) => *rejects += 1,
-                    });
-                }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
-                    ) => {}
-                Err(e) => bail!("reading {}: {e}", self.name),
+            match self.link.recv(until).map_err(|e| self.lost(e))? {
+                Some(Event::Frame(f, at)) => return Ok(Some((f, at))),
+                Some(Event::Bad(_)) => self.rejects += 1,
+                None => return Ok(None),
             }
         }
     }
@@ -319,24 +296,21 @@ impl Link {
 
     /// A new session: a delimiter and HELLO, resent every 200 ms, until the ID comes.
     fn hello(&mut self, within: Duration) -> Result<Identity> {
-        let deadline = Instant::now() + within;
-        loop {
-            self.send_raw(&[0])?;
-            self.send(&Frame::Hello {
-                version: PROTOCOL_VERSION,
-            })?;
-            let retry = (Instant::now() + Duration::from_millis(200)).min(deadline);
-            while let Some((f, _)) = self.recv(retry)? {
-                if let Frame::Id(id) = f {
-                    // Let samples of an old session that were already on the way arrive.
-                    self.collect(Duration::from_millis(20))?;
-                    return Ok(id);
+        let rejects = &mut self.rejects;
+        let id = self
+            .link
+            .hello(within, HELLO_RETRY, |ev| {
+                if let Event::Bad(_) = ev {
+                    *rejects += 1;
                 }
-            }
-            if Instant::now() >= deadline {
-                bail!("no ID frame within {} ms of HELLO", within.as_millis());
-            }
-        }
+            })
+            .map_err(|e| self.lost(e))?;
+        let Some(id) = id else {
+            bail!("no ID frame within {} ms of HELLO", within.as_millis());
+        };
+        // Let samples of an old session that were already on the way arrive.
+        self.collect(Duration::from_millis(20))?;
+        Ok(id)
     }
 }
 
@@ -362,7 +336,7 @@ fn corrupted(f: &Frame) -> Vec<u8> {
 }
 
 struct Cx {
-    link: Link,
+    link: Line,
     id: Option<Identity>,
     period_us: u32,
     drive: bool,
@@ -385,15 +359,9 @@ impl Cx {
         port.clear(ClearBuffer::All)
             .map_err(|e| anyhow!("serial port {}: cannot clear buffers: {e}", args.port))?;
         Ok(Cx {
-            link: Link {
-                port,
-                decoder: Decoder::new(),
-                inbox: VecDeque::new(),
+            link: Line {
+                link: Link::here(port, &args.port),
                 rejects: 0,
-                eofs: 0,
-                buf: vec![0; 4096],
-                name: args.port.clone(),
-                stop: None,
             },
             id: None,
             period_us: args.period_us.unwrap_or(0),

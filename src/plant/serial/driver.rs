@@ -7,19 +7,17 @@
 //! fatal device error, or a sequence number or device time that jumps is a `PlantStop`.
 //! docs/protocol.md §7 and §8 say what the host does and when; this follows them.
 
-use std::io::{ErrorKind, Read, Write};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
-use std::sync::Arc;
-use std::thread::JoinHandle;
+use std::io::ErrorKind;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use serialport::{ClearBuffer, SerialPort};
 
+use super::link::{Event, Link, LinkError};
 use super::protocol::{
-    error_code, kind, status, Decoder, Frame, FrameError, Identity, SampleFrame, MAX_PERIOD_US,
-    MAX_RATE_HZ, PROTOCOL_VERSION, WATCHDOG_US,
+    error_code, kind, status, Frame, FrameError, Identity, SampleFrame, MAX_PERIOD_US, MAX_RATE_HZ,
+    PROTOCOL_VERSION, WATCHDOG_US,
 };
 use super::{LatencyHistogram, LatencyStats};
 use crate::plant::{flags, realtime, LinkCounters, Plant, PlantStop, Sample};
@@ -128,21 +126,6 @@ pub struct DeviceReport {
     pub status: u16,
 }
 
-enum Event {
-    Frame(Frame, Instant),
-    Bad(FrameError),
-    HangUp(String),
-}
-
-/// What the reader thread shares with the plant.
-#[derive(Debug, Default)]
-struct Shared {
-    stop: AtomicBool,
-    /// Reads that timed out with nothing to read: each one proves every byte that came
-    /// before it has been decoded and sent over the channel.
-    idle_reads: AtomicU64,
-}
-
 /// The sample the next `apply` answers.
 #[derive(Debug, Clone, Copy)]
 struct Current {
@@ -161,10 +144,7 @@ enum Started {
 
 pub struct SerialPlant {
     port_name: String,
-    port: Box<dyn SerialPort>,
-    events: Receiver<Event>,
-    reader: Option<JoinHandle<()>>,
-    shared: Arc<Shared>,
+    link: Link,
     id: Identity,
     cfg: SerialConfig,
     period_us: u32,
@@ -198,7 +178,6 @@ pub struct SerialPlant {
     counters: LinkCounters,
     report: Option<DeviceReport>,
     latency: LatencyHistogram,
-    wire: Vec<u8>,
     nonce: u32,
 }
 
@@ -215,49 +194,6 @@ fn open_error(port: &str, e: serialport::Error) -> anyhow::Error {
             "cannot open serial port {port}: permission denied (on Linux, join the dialout group)"
         ),
         _ => anyhow!("cannot open serial port {port}: {}", e.description),
-    }
-}
-
-fn read_loop(mut port: Box<dyn SerialPort>, tx: Sender<Event>, shared: Arc<Shared>) {
-    let mut buf = [0u8; 1024];
-    let mut decoder = Decoder::new();
-    let mut eof_reads = 0u32;
-    while !shared.stop.load(Ordering::Relaxed) {
-        match port.read(&mut buf) {
-            // A port that polls readable and reads nothing has hung up.
-            Ok(0) => {
-                eof_reads += 1;
-                if eof_reads >= 3 {
-                    let _ = tx.send(Event::HangUp("end of file".into()));
-                    return;
-                }
-            }
-            Ok(n) => {
-                eof_reads = 0;
-                let now = Instant::now();
-                let mut gone = false;
-                decoder.push(&buf[..n], |r| {
-                    let ev = match r {
-                        Ok(f) => Event::Frame(f, now),
-                        Err(e) => Event::Bad(e),
-                    };
-                    gone |= tx.send(ev).is_err();
-                });
-                if gone {
-                    return;
-                }
-            }
-            Err(e) => match e.kind() {
-                ErrorKind::TimedOut | ErrorKind::WouldBlock => {
-                    shared.idle_reads.fetch_add(1, Ordering::Release);
-                }
-                ErrorKind::Interrupted => {}
-                _ => {
-                    let _ = tx.send(Event::HangUp(e.to_string()));
-                    return;
-                }
-            },
-        }
     }
 }
 
@@ -293,33 +229,21 @@ impl SerialPlant {
         handle
             .clear(ClearBuffer::All)
             .map_err(|e| anyhow!("serial port {port}: cannot clear buffers: {e}"))?;
-        let mut reader_port = handle
-            .try_clone()
-            .map_err(|e| anyhow!("serial port {port}: cannot clone the handle: {e}"))?;
-        // Short read timeouts keep the reader responsive to shutdown.
-        reader_port
-            .set_timeout(READ_TIMEOUT)
-            .map_err(|e| anyhow!("serial port {port}: {e}"))?;
         if cfg.realtime {
             match realtime::lock_memory() {
                 Ok(()) => crate::errln!("ppybench: --realtime: memory locked"),
                 Err(why) => crate::errln!("ppybench: --realtime: {why}"),
             }
         }
-        let (tx, events) = mpsc::channel();
-        let shared = Arc::new(Shared::default());
-        let reader_shared = shared.clone();
         let (rt_tx, rt_rx) = mpsc::channel();
         let rt = cfg.realtime;
-        let reader = std::thread::Builder::new()
-            .name("serial-reader".into())
-            .spawn(move || {
-                if rt {
-                    let _ = rt_tx.send(realtime::fifo(realtime::READER_PRIORITY));
-                }
-                read_loop(reader_port, tx, reader_shared)
-            })
-            .context("cannot start the serial reader thread")?;
+        // Short read timeouts keep the reader responsive to shutdown.
+        let link = Link::threaded(handle, port, READ_TIMEOUT, move || {
+            if rt {
+                let _ = rt_tx.send(realtime::fifo(realtime::READER_PRIORITY));
+            }
+        })
+        .map_err(|why| anyhow!(why))?;
         // Reported here, before any front end takes the terminal. The sampling thread asks at
         // START, only if the reader got it (the same refusal is not worth a second line).
         let mut cfg = cfg.clone();
@@ -340,10 +264,7 @@ impl SerialPlant {
         let stall_samples = (cfg.stall_timeout.as_micros() / period_us as u128) as u64;
         let mut plant = SerialPlant {
             port_name: port.to_string(),
-            port: handle,
-            events,
-            reader: Some(reader),
-            shared,
+            link,
             id: Identity {
                 version: 0,
                 firmware: [0; 3],
@@ -374,7 +295,6 @@ impl SerialPlant {
             counters: LinkCounters::default(),
             report: None,
             latency: LatencyHistogram::new(),
-            wire: Vec::with_capacity(64),
             nonce: 0x5050_0000,
         };
         if let Err(e) = plant.handshake() {
@@ -388,27 +308,21 @@ impl SerialPlant {
     fn handshake(&mut self) -> Result<()> {
         let port = self.port_name.clone();
         let timeout = self.cfg.handshake_timeout;
-        let deadline = Instant::now() + timeout;
-        let id = loop {
-            // A leading delimiter ends whatever partial frame the device may hold.
-            self.write_raw(&[0])?;
-            self.send(Frame::Hello {
-                version: PROTOCOL_VERSION,
-            })?;
-            let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
-            if let Some(id) = self.wait_for(retry, |f, _| match f {
-                Frame::Id(id) => Some(*id),
-                _ => None,
-            })? {
-                break id;
+        let mut bad = Vec::new();
+        let hello = self.link.hello(timeout, self.cfg.retry_interval, |ev| {
+            if let Event::Bad(e) = ev {
+                bad.push(e);
             }
-            if Instant::now() >= deadline {
-                bail!(
-                    "no answer from a ppybench DAQ on {port} within {} ms: is the device \
-                     connected, powered and running protocol-v1 firmware?",
-                    timeout.as_millis()
-                );
-            }
+        });
+        for e in &bad {
+            self.count_bad(e);
+        }
+        let Some(id) = hello.map_err(|e| self.link_lost(e))? else {
+            bail!(
+                "no answer from a ppybench DAQ on {port} within {} ms: is the device \
+                 connected, powered and running protocol-v1 firmware?",
+                timeout.as_millis()
+            );
         };
         if id.version != PROTOCOL_VERSION {
             bail!(
@@ -534,24 +448,15 @@ impl SerialPlant {
         mut want: impl FnMut(&Frame, Instant) -> Option<T>,
     ) -> Result<Option<T>> {
         loop {
-            let left = until.saturating_duration_since(Instant::now());
-            match self.events.recv_timeout(left) {
-                Ok(Event::Frame(f, at)) => {
+            match self.link.recv(until) {
+                Ok(Some(Event::Frame(f, at))) => {
                     if let Some(t) = want(&f, at) {
                         return Ok(Some(t));
                     }
                 }
-                Ok(Event::Bad(e)) => self.count_bad(&e),
-                Ok(Event::HangUp(why)) => {
-                    return Err(self.stop(PlantStop::HangUp(format!("{}: {why}", self.port_name))))
-                }
-                Err(RecvTimeoutError::Timeout) => return Ok(None),
-                Err(RecvTimeoutError::Disconnected) => {
-                    return Err(self.stop(PlantStop::HangUp(format!(
-                        "{}: reader stopped",
-                        self.port_name
-                    ))))
-                }
+                Ok(Some(Event::Bad(e))) => self.count_bad(&e),
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(self.link_lost(e)),
             }
         }
     }
@@ -570,27 +475,25 @@ impl SerialPlant {
         anyhow::Error::new(why)
     }
 
-    fn write_raw(&mut self, bytes: &[u8]) -> Result<()> {
-        match self.port.write_all(bytes) {
-            Ok(()) => Ok(()),
-            Err(e) if e.kind() == ErrorKind::TimedOut => Err(self.stop(PlantStop::Stall(format!(
-                "{}: the device is not reading (write timed out)",
-                self.port_name
-            )))),
-            Err(e) => Err(self.stop(PlantStop::HangUp(format!(
-                "{}: write failed: {e}",
-                self.port_name
-            )))),
-        }
+    /// The stop for a line that can no longer be used.
+    fn link_lost(&mut self, e: LinkError) -> anyhow::Error {
+        let port = &self.port_name;
+        let why = match e {
+            LinkError::Write(e) if e.kind() == ErrorKind::TimedOut => PlantStop::Stall(format!(
+                "{port}: the device is not reading (write timed out)"
+            )),
+            LinkError::Write(e) => PlantStop::HangUp(format!("{port}: write failed: {e}")),
+            LinkError::EndOfFile => PlantStop::HangUp(format!("{port}: end of file")),
+            LinkError::Read(e) => PlantStop::HangUp(format!("{port}: {e}")),
+            LinkError::ReaderStopped => PlantStop::HangUp(format!("{port}: reader stopped")),
+            LinkError::Port(e) => PlantStop::HangUp(format!("{port}: {e}")),
+            LinkError::Interrupted => PlantStop::HangUp(format!("{port}: interrupted")),
+        };
+        self.stop(why)
     }
 
     fn send(&mut self, frame: Frame) -> Result<()> {
-        let mut wire = std::mem::take(&mut self.wire);
-        wire.clear();
-        frame.encode(&mut wire);
-        let r = self.write_raw(&wire);
-        self.wire = wire;
-        r
+        self.link.send(&frame).map_err(|e| self.link_lost(e))
     }
 
     /// START, resent until confirmed: by its ACK, by a sample (the ACK was lost), or by BUSY
@@ -804,33 +707,25 @@ impl SerialPlant {
     /// finds its buffered samples this way instead of reporting the device stalled. Returns
     /// the next event, or None for a stall. Frames other than samples do not put the stall
     /// off: a line that never goes quiet (garbage, errors) is a stall `DRAIN_WAIT` later.
-    fn past_deadline(&mut self) -> Option<Event> {
-        let shared = &self.shared;
-        let (idle, give_up) = *self.stall_check.get_or_insert_with(|| {
-            (
-                shared.idle_reads.load(Ordering::Acquire),
-                Instant::now() + DRAIN_WAIT,
-            )
-        });
+    fn past_deadline(&mut self) -> Result<Option<Event>, LinkError> {
+        let link = &self.link;
+        let (idle, give_up) = *self
+            .stall_check
+            .get_or_insert_with(|| (link.idle_reads(), Instant::now() + DRAIN_WAIT));
         loop {
             // Checked before each event too: frames that keep coming (noise, errors) must not
             // put the stall off for ever.
             if Instant::now() >= give_up {
-                return None;
+                return Ok(None);
             }
-            match self.events.recv_timeout(Duration::from_millis(5)) {
-                Ok(ev) => return Some(ev),
-                Err(RecvTimeoutError::Disconnected) => {
-                    return Some(Event::HangUp("reader stopped".into()))
-                }
-                Err(RecvTimeoutError::Timeout) => {
-                    if self.shared.idle_reads.load(Ordering::Acquire) > idle {
-                        return self.events.try_recv().ok();
-                    }
-                    if Instant::now() >= give_up {
-                        return None;
-                    }
-                }
+            if let Some(ev) = self.link.recv(Instant::now() + Duration::from_millis(5))? {
+                return Ok(Some(ev));
+            }
+            if self.link.idle_reads() > idle {
+                return self.link.try_recv();
+            }
+            if Instant::now() >= give_up {
+                return Ok(None);
             }
         }
     }
@@ -893,17 +788,18 @@ impl SerialPlant {
             // Past the deadline every event goes through `past_deadline`, which keeps the
             // drain's own time limit.
             let received = if left.is_zero() {
-                Err(RecvTimeoutError::Timeout)
+                Ok(None)
             } else {
-                self.events.recv_timeout(left)
+                self.link.recv(deadline)
+            };
+            let received = match received {
+                Ok(None) => self.past_deadline(),
+                other => other,
             };
             let ev = match received {
-                Ok(ev) => ev,
-                Err(RecvTimeoutError::Timeout) => match self.past_deadline() {
-                    Some(ev) => ev,
-                    None => return Err(self.no_sample()),
-                },
-                Err(RecvTimeoutError::Disconnected) => Event::HangUp("reader stopped".into()),
+                Ok(Some(ev)) => ev,
+                Ok(None) => return Err(self.no_sample()),
+                Err(e) => return Err(self.link_lost(e)),
             };
             match ev {
                 Event::Frame(Frame::Sample(s), arrived) => {
@@ -942,9 +838,6 @@ impl SerialPlant {
                 // Late answers of the handshake (a retried CONFIGURE or START), stray IDs.
                 Event::Frame(_, _) => {}
                 Event::Bad(e) => self.count_bad(&e),
-                Event::HangUp(why) => {
-                    return Err(self.stop(PlantStop::HangUp(format!("{}: {why}", self.port_name))))
-                }
             }
         }
     }
@@ -1084,10 +977,7 @@ impl Plant for SerialPlant {
 
 impl SerialPlant {
     fn close_reader(&mut self) {
-        self.shared.stop.store(true, Ordering::Relaxed);
-        if let Some(h) = self.reader.take() {
-            let _ = h.join();
-        }
+        self.link.close();
     }
 }
 

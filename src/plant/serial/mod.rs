@@ -8,5 +8,6 @@ pub use ppybench_core::plant::serial::*;
 pub mod driver;
 #[cfg(unix)]
 pub mod emulator;
+pub mod link;
 
 pub use driver::{DeviceReport, SerialConfig, SerialPlant};
