@@ -20,6 +20,7 @@ use crate::plant::serial::protocol::{
     cobs_encode, crc32c, error_code, kind, status, Frame, Identity, SampleFrame, MAX_PERIOD_US,
     PROTOCOL_VERSION, SILENCE_STOP_US, WATCHDOG_US,
 };
+use crate::plant::serial::sequence;
 
 #[derive(Args, Debug)]
 pub struct ConformArgs {
@@ -815,19 +816,14 @@ fn check_busy(cx: &mut Cx) -> Result<Verdict> {
     })
 }
 
-/// The device-time rule of §6 between two received samples; the error says how it fails.
+/// The device-time rule of §5.3 between two received samples (the driver's, from
+/// `sequence::time_rule`); the error says how it fails.
 fn time_rule(a: &SampleFrame, b: &SampleFrame, period_us: u32) -> Option<String> {
-    let p = period_us as i128;
-    let dseq = b.seq.wrapping_sub(a.seq) as i128;
-    let want = dseq * p;
-    let got = b.t_us as i128 - a.t_us as i128;
-    let tol = p / 2 + want / 1000;
-    ((got - want).abs() > tol || got <= 0).then(|| {
-        format!(
-            "sample {} at {} µs, {} after sample {} at {} µs (want {want} ± {tol})",
-            b.seq, b.t_us, got, a.seq, a.t_us
-        )
-    })
+    let off = sequence::time_rule(a.seq, a.t_us, b, period_us, false).err()?;
+    Some(format!(
+        "sample {} at {} µs, {} after sample {} at {} µs (want {} ± {})",
+        b.seq, b.t_us, off.got_us, a.seq, a.t_us, off.want_us, off.tol_us
+    ))
 }
 
 fn check_stream(cx: &mut Cx) -> Result<Verdict> {

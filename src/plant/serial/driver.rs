@@ -16,11 +16,12 @@ use serialport::{ClearBuffer, SerialPort};
 
 use super::link::{Event, Link, LinkError};
 use super::protocol::{
-    error_code, kind, status, Frame, FrameError, Identity, SampleFrame, MAX_PERIOD_US, MAX_RATE_HZ,
+    error_code, kind, Frame, FrameError, Identity, SampleFrame, MAX_PERIOD_US, MAX_RATE_HZ,
     PROTOCOL_VERSION, WATCHDOG_US,
 };
+use super::sequence::{Lost, Sequencer};
 use super::{LatencyHistogram, LatencyStats};
-use crate::plant::{flags, realtime, LinkCounters, Plant, PlantStop, Sample};
+use crate::plant::{realtime, LinkCounters, Plant, PlantStop, Sample};
 use crate::plant::{PlantConfig, DEFAULT_MAX_MISSING_RUN};
 
 /// How the host talks to the DAQ.
@@ -116,21 +117,27 @@ impl SerialConfig {
     }
 }
 
-/// What the device last reported with a sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DeviceReport {
-    pub seq: u32,
-    /// Voltage the device held over the interval that ended at this sample, V.
-    pub v_applied: f64,
-    /// Bits from `protocol::status`.
-    pub status: u16,
+pub use super::sequence::DeviceReport;
+
+/// Where the session is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// Configured, START not sent yet (at the first `next_sample`).
+    Ready,
+    Streaming,
+    /// `shutdown` ran (or the handshake failed): nothing more is sent.
+    Shut,
 }
 
-/// The sample the next `apply` answers.
+/// When the last sample came and what the line brought since: the stall rules' state.
 #[derive(Debug, Clone, Copy)]
-struct Current {
-    seq: u32,
-    arrived: Option<Instant>,
+struct Watch {
+    last_arrival: Instant,
+    /// The CRC and protocol error counts when the last sample arrived (or streaming began).
+    errors_at_sample: (u64, u64),
+    /// Once past the stall deadline: the reader's idle count then, and when to give up
+    /// waiting for it to find the line quiet (cleared by the next sample).
+    drain: Option<(u64, Instant)>,
 }
 
 /// How START was confirmed.
@@ -142,43 +149,22 @@ enum Started {
     Busy,
 }
 
+/// The link (port, reader thread, frames) and the sequence rules (`sequence::Sequencer`,
+/// pure), with what is the driver's own: the handshake, the stall rules, the answers.
 pub struct SerialPlant {
     port_name: String,
     link: Link,
+    seq: Sequencer<Instant>,
     id: Identity,
     cfg: SerialConfig,
     period_us: u32,
-    /// The stall timeout in sample periods: the longest sequence gap taken as lost samples.
-    stall_samples: u64,
     rtt: Duration,
-    started: bool,
-    shut: bool,
+    phase: Phase,
     stopped: Option<PlantStop>,
-    /// Next sequence number to deliver.
-    expected: u32,
-    /// A sample that arrived after a gap, delivered once the gap is filled with MISSING ones.
-    pending: Option<(SampleFrame, Instant)>,
-    /// A sample that confirmed START in place of its lost ACK, delivered first.
-    early: Option<(SampleFrame, Instant)>,
-    /// Of the missing samples still to deliver, how many to flag CORRUPT.
-    corrupt_budget: u64,
-    /// Frames rejected since the last good sample.
-    bad_since_sample: u64,
-    /// The CRC and protocol error counts when the last sample arrived (or streaming began).
-    errors_at_sample: (u64, u64),
-    /// Sequence number and device time of the last sample received (None before the first).
-    base: Option<(u32, u64)>,
-    /// Missing or overrange samples delivered in a row.
-    unusable_run: u64,
-    /// Once past the stall deadline: the reader's idle count then, and when to give up
-    /// waiting for it to find the line quiet (cleared by the next sample).
-    stall_check: Option<(u64, Instant)>,
-    last_arrival: Instant,
-    current: Option<Current>,
+    watch: Watch,
+    /// The link's counts but the sequence rules' (those are `seq`'s).
     counters: LinkCounters,
-    report: Option<DeviceReport>,
     latency: LatencyHistogram,
-    nonce: u32,
 }
 
 fn open_error(port: &str, e: serialport::Error) -> anyhow::Error {
@@ -261,7 +247,6 @@ impl SerialPlant {
                 Err(_) => {}
             }
         }
-        let stall_samples = (cfg.stall_timeout.as_micros() / period_us as u128) as u64;
         let mut plant = SerialPlant {
             port_name: port.to_string(),
             link,
@@ -274,32 +259,24 @@ impl SerialPlant {
                 v_max_uv: 0,
                 y_pm_per_count: 0,
             },
+            // Built again for the device's scale once its ID is in (`handshake`).
+            seq: Sequencer::new(period_us, 0, 0, 0),
             cfg,
             period_us,
-            stall_samples,
             rtt: Duration::ZERO,
-            started: false,
-            shut: false,
+            phase: Phase::Ready,
             stopped: None,
-            expected: 0,
-            pending: None,
-            early: None,
-            corrupt_budget: 0,
-            bad_since_sample: 0,
-            errors_at_sample: (0, 0),
-            base: None,
-            unusable_run: 0,
-            stall_check: None,
-            last_arrival: Instant::now(),
-            current: None,
+            watch: Watch {
+                last_arrival: Instant::now(),
+                errors_at_sample: (0, 0),
+                drain: None,
+            },
             counters: LinkCounters::default(),
-            report: None,
             latency: LatencyHistogram::new(),
-            nonce: 0x5050_0000,
         };
         if let Err(e) = plant.handshake() {
             plant.close_reader();
-            plant.shut = true;
+            plant.phase = Phase::Shut;
             return Err(e);
         }
         Ok(plant)
@@ -362,6 +339,15 @@ impl SerialPlant {
         }
         self.id = id;
         let period_us = self.period_us;
+        // Frames rejected as noise so far all came before the first sample.
+        let stall_samples = (self.cfg.stall_timeout.as_micros() / period_us as u128) as u64;
+        self.seq = Sequencer::new(
+            period_us,
+            stall_samples,
+            self.cfg.max_missing_run,
+            id.y_pm_per_count,
+        );
+        self.seq.corrupt_frames(self.counters.crc_errors);
         // CONFIGURE is idempotent before START: resent until acknowledged.
         self.request(
             Frame::Configure { period_us },
@@ -379,16 +365,16 @@ impl SerialPlant {
             },
         )?;
         // One round trip for the log header; a lost echo is retried with a new nonce.
-        let first = self.nonce.wrapping_add(1);
+        let mut nonce = 0x5050_0000u32;
+        let first = nonce.wrapping_add(1);
         let deadline = Instant::now() + timeout;
         let mut sent_at = Vec::new();
         loop {
-            self.nonce = self.nonce.wrapping_add(1);
-            let nonce = self.nonce;
+            nonce = nonce.wrapping_add(1);
             sent_at.push(Instant::now());
             self.send(Frame::Heartbeat { nonce })?;
             let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
-            let last = self.nonce;
+            let last = nonce;
             if let Some((n, at)) = self.wait_for(retry, |f, at| match *f {
                 Frame::HeartbeatEcho { nonce: n }
                     if n.wrapping_sub(first) <= last.wrapping_sub(first) =>
@@ -466,7 +452,7 @@ impl SerialPlant {
             self.counters.protocol_errors += 1;
         } else {
             self.counters.crc_errors += 1;
-            self.bad_since_sample += 1;
+            self.seq.corrupt_frames(1);
         }
     }
 
@@ -498,7 +484,8 @@ impl SerialPlant {
 
     /// START, resent until confirmed: by its ACK, by a sample (the ACK was lost), or by BUSY
     /// (an earlier START got through). Idempotent: a streaming device never restarts on it.
-    fn start(&mut self) -> Result<()> {
+    /// The sample that confirmed START in place of its lost ACK, if one did: delivered first.
+    fn start(&mut self) -> Result<Option<(SampleFrame, Instant)>> {
         if self.cfg.realtime {
             if let Err(why) = realtime::fifo(realtime::SAMPLER_PRIORITY) {
                 crate::errln!("ppybench: --realtime: sampling thread: {why}");
@@ -519,14 +506,14 @@ impl SerialPlant {
             } if about == kind::START || error_code::is_fatal(code) => Some(Err((code, detail))),
             _ => None,
         })?;
-        self.started = true;
-        self.last_arrival = Instant::now();
-        self.errors_at_sample = (self.counters.crc_errors, self.counters.protocol_errors);
+        self.phase = Phase::Streaming;
+        self.watch.last_arrival = Instant::now();
+        self.watch.errors_at_sample = (self.counters.crc_errors, self.counters.protocol_errors);
         if let Started::Sample(s, at) = started {
-            self.early = Some((s, at));
-            self.last_arrival = at;
+            self.watch.last_arrival = at;
+            return Ok(Some((s, at)));
         }
-        Ok(())
+        Ok(None)
     }
 
     /// The device's ID frame.
@@ -546,7 +533,7 @@ impl SerialPlant {
 
     /// What the device reported with the last sample that arrived.
     pub fn last_report(&self) -> Option<DeviceReport> {
-        self.report
+        self.seq.report()
     }
 
     /// Host processing per sample: from the reader decoding a sample to its answer written.
@@ -554,151 +541,15 @@ impl SerialPlant {
         self.latency.stats()
     }
 
-    fn missing(&mut self) -> Sample {
-        let seq = self.expected;
-        self.expected = self.expected.wrapping_add(1);
-        self.counters.missing_samples += 1;
-        self.unusable_run += 1;
-        let mut f = flags::MISSING;
-        if self.corrupt_budget > 0 {
-            self.corrupt_budget -= 1;
-            f |= flags::CORRUPT;
-        }
-        self.current = Some(Current { seq, arrived: None });
-        // From the last sample received (sample 0 at device time 0 before the first).
-        let (base_seq, base_t) = self.base.unwrap_or((0, 0));
-        let t_us = base_t + seq.wrapping_sub(base_seq) as u64 * self.period_us as u64;
-        Sample {
-            t_s: t_us as f64 * 1e-6,
-            y_mm: f64::NAN,
-            flags: f,
-        }
-    }
-
-    fn deliver(&mut self, s: SampleFrame, arrived: Instant) -> Result<Sample> {
-        self.expected = s.seq.wrapping_add(1);
-        self.base = Some((s.seq, s.t_us));
-        self.current = Some(Current {
-            seq: s.seq,
-            arrived: Some(arrived),
-        });
-        let mut f = 0;
-        if s.status & (status::STALE | status::WATCHDOG) != 0 {
-            f |= flags::LATE;
-            self.counters.late_answers += 1;
-        }
-        if s.status & status::CLAMPED != 0 {
-            f |= flags::INPUT_CLAMPED;
-        }
-        self.report = Some(DeviceReport {
-            seq: s.seq,
-            v_applied: s.v_uv as f64 * 1e-6,
-            status: s.status,
-        });
-        if s.status & status::OVERRANGE != 0 {
-            f |= flags::OVERRANGE;
-            self.unusable_run += 1;
-            if self.unusable_run > self.cfg.max_missing_run {
-                return Err(self.stop(PlantStop::Blind(format!(
-                    "{}: {} samples in a row without a usable reading (sample {} overrange: the \
-                     sensor at the end of its range): more than plant.max_missing_run = {}",
-                    self.port_name, self.unusable_run, s.seq, self.cfg.max_missing_run
-                ))));
-            }
-        } else {
-            self.unusable_run = 0;
-        }
-        Ok(Sample {
-            t_s: s.t_us as f64 * 1e-6,
-            y_mm: s.y as f64 * self.id.y_pm_per_count as f64 * 1e-9,
-            flags: f,
-        })
-    }
-
-    /// Device time must follow the sequence numbers: between two samples received,
-    /// `Δt = Δseq · period` within half a period plus 0.1 % (docs/protocol.md §5.3).
-    fn check_time(&mut self, s: &SampleFrame) -> Result<()> {
-        let period = self.period_us as i128;
-        let (base_seq, base_t, first) = match self.base {
-            Some((q, t)) => (q, t, false),
-            None => (0, 0, true),
-        };
-        let dseq = s.seq.wrapping_sub(base_seq) as i128;
-        let want = dseq * period;
-        let got = s.t_us as i128 - base_t as i128;
-        let tol = period / 2 + want / 1000;
-        if (got - want).abs() <= tol && (first || got > 0) {
-            return Ok(());
-        }
-        let after = if first {
-            "the start (sample 0 is at device time 0)".to_string()
-        } else {
-            format!("sample {base_seq} at {base_t} µs")
-        };
-        Err(self.stop(PlantStop::Blind(format!(
-            "{}: device time jumped: sample {} at t = {} µs, {dseq} periods of {period} µs after \
-             {after}, should be {want} ± {tol} µs after it: the device's clock disagrees with its \
-             sequence numbers",
-            self.port_name, s.seq, s.t_us
-        ))))
-    }
-
-    /// A sample frame off the wire: deliver it, open a gap of MISSING samples before it, or
-    /// stop the run when the gap or the device time says the host has lost track.
+    /// A sample frame off the wire through the sequence rules (a blind stop when they have
+    /// lost track).
     fn arrive(&mut self, s: SampleFrame, arrived: Instant) -> Result<Option<Sample>> {
-        let ahead = s.seq.wrapping_sub(self.expected) as i32;
-        let bad = std::mem::take(&mut self.bad_since_sample);
-        if ahead < 0 {
-            let back = ahead.unsigned_abs() as u64;
-            if back > self.stall_samples {
-                return Err(self.stop(PlantStop::Blind(format!(
-                    "{}: the sequence number went back by {back} (sample {} after {}): the \
-                     device restarted or lost count",
-                    self.port_name,
-                    s.seq,
-                    self.expected.wrapping_sub(1)
-                ))));
-            }
-            // Older than what was delivered: a duplicate; never deliver time backwards.
-            self.counters.sequence_gaps += 1;
-            return Ok(None);
-        }
-        let ahead = ahead as u64;
-        if ahead > self.stall_samples {
-            return Err(self.stop(PlantStop::Blind(format!(
-                "{}: the sequence number jumped by {} (sample {} after {}), more than the stall \
-                 timeout covers ({} samples of {} µs): the device lost count, or the host \
-                 lost that much of the stream",
-                self.port_name,
-                ahead + 1,
-                s.seq,
-                self.expected.wrapping_sub(1),
-                self.stall_samples,
-                self.period_us
-            ))));
-        }
-        self.check_time(&s)?;
-        if ahead == 0 {
-            return self.deliver(s, arrived).map(Some);
-        }
-        if self.unusable_run + ahead > self.cfg.max_missing_run {
-            return Err(self.stop(PlantStop::Blind(format!(
-                "{}: {ahead} samples lost before sample {}{}: more than plant.max_missing_run = \
-                 {} samples in a row without a reading",
-                self.port_name,
-                s.seq,
-                if self.unusable_run > 0 {
-                    format!(" after {} already missing or overrange", self.unusable_run)
-                } else {
-                    String::new()
-                },
-                self.cfg.max_missing_run
-            ))));
-        }
-        self.counters.sequence_gaps += 1;
-        self.corrupt_budget = bad.min(ahead);
-        self.pending = Some((s, arrived));
-        Ok(Some(self.missing()))
+        self.seq.arrive(s, arrived).map_err(|lost| self.blind(lost))
+    }
+
+    fn blind(&mut self, lost: Lost) -> anyhow::Error {
+        let why = PlantStop::Blind(format!("{}: {}", self.port_name, lost.0));
+        self.stop(why)
     }
 
     /// Past the stall deadline: before calling it a stall, wait until the reader has come
@@ -710,7 +561,8 @@ impl SerialPlant {
     fn past_deadline(&mut self) -> Result<Option<Event>, LinkError> {
         let link = &self.link;
         let (idle, give_up) = *self
-            .stall_check
+            .watch
+            .drain
             .get_or_insert_with(|| (link.idle_reads(), Instant::now() + DRAIN_WAIT));
         loop {
             // Checked before each event too: frames that keep coming (noise, errors) must not
@@ -734,9 +586,9 @@ impl SerialPlant {
     /// arriving but none was a valid sample (at least half the samples due came corrupt or
     /// malformed), a corrupt link, with the counts.
     fn no_sample(&mut self) -> anyhow::Error {
-        let waited = self.last_arrival.elapsed();
+        let waited = self.watch.last_arrival.elapsed();
         let ms = waited.as_millis();
-        let last = match self.current {
+        let last = match self.seq.current() {
             Some(c) => format!("after sample {}", c.seq),
             None => "before the first sample".into(),
         };
@@ -763,9 +615,9 @@ impl SerialPlant {
 
     /// CRC errors and malformed frames since the last sample, and the samples due since.
     fn bad_since_sample(&self) -> (u64, u64, u64) {
-        let crc = self.counters.crc_errors - self.errors_at_sample.0;
-        let protocol = self.counters.protocol_errors - self.errors_at_sample.1;
-        let due = self.last_arrival.elapsed().as_micros() as u64 / u64::from(self.period_us);
+        let crc = self.counters.crc_errors - self.watch.errors_at_sample.0;
+        let protocol = self.counters.protocol_errors - self.watch.errors_at_sample.1;
+        let due = self.watch.last_arrival.elapsed().as_micros() as u64 / u64::from(self.period_us);
         (crc, protocol, due)
     }
 
@@ -779,7 +631,7 @@ impl SerialPlant {
     /// The sample after `self.current`, from the events (the stall, error and hang-up rules).
     fn next_from_events(&mut self) -> Result<Sample> {
         loop {
-            let deadline = self.last_arrival + self.cfg.stall_timeout;
+            let deadline = self.watch.last_arrival + self.cfg.stall_timeout;
             let left = deadline.saturating_duration_since(Instant::now());
             // Past the deadline on a line full of noise: no need to wait for it to go quiet.
             if left.is_zero() && self.mostly_bad() {
@@ -803,10 +655,11 @@ impl SerialPlant {
             };
             match ev {
                 Event::Frame(Frame::Sample(s), arrived) => {
-                    self.last_arrival = arrived;
-                    self.stall_check = None;
-                    self.errors_at_sample =
-                        (self.counters.crc_errors, self.counters.protocol_errors);
+                    self.watch = Watch {
+                        last_arrival: arrived,
+                        errors_at_sample: (self.counters.crc_errors, self.counters.protocol_errors),
+                        drain: None,
+                    };
                     if let Some(sample) = self.arrive(s, arrived)? {
                         return Ok(sample);
                     }
@@ -871,23 +724,20 @@ impl Plant for SerialPlant {
         if let Some(why) = &self.stopped {
             return Err(anyhow::Error::new(why.clone()));
         }
-        if self.shut {
-            bail!("{}: the plant has been shut down", self.port_name);
-        }
-        if !self.started {
-            self.start()?;
-        }
-        if let Some((s, arrived)) = self.pending {
-            if s.seq == self.expected {
-                self.pending = None;
-                return self.deliver(s, arrived);
+        match self.phase {
+            Phase::Shut => bail!("{}: the plant has been shut down", self.port_name),
+            Phase::Ready => {
+                if let Some((s, arrived)) = self.start()? {
+                    if let Some(sample) = self.arrive(s, arrived)? {
+                        return Ok(sample);
+                    }
+                    return self.next_from_events();
+                }
             }
-            return Ok(self.missing());
+            Phase::Streaming => {}
         }
-        if let Some((s, arrived)) = self.early.take() {
-            if let Some(sample) = self.arrive(s, arrived)? {
-                return Ok(sample);
-            }
+        if let Some(owed) = self.seq.next_owed() {
+            return owed.map_err(|lost| self.blind(lost));
         }
         self.next_from_events()
     }
@@ -902,7 +752,7 @@ impl Plant for SerialPlant {
                 self.port_name
             );
         }
-        let Some(cur) = self.current else {
+        let Some(cur) = self.seq.current() else {
             bail!("{}: apply() before the first next_sample()", self.port_name);
         };
         let want = (volts * 1e6).round();
@@ -922,16 +772,17 @@ impl Plant for SerialPlant {
     }
 
     fn shutdown(&mut self) -> Result<()> {
-        if self.shut {
+        if self.phase == Phase::Shut {
             return Ok(());
         }
-        self.shut = true;
+        let started = self.phase == Phase::Streaming;
+        self.phase = Phase::Shut;
         let hung_up = matches!(self.stopped, Some(PlantStop::HangUp(_)));
         let mut result = Ok(());
         if !hung_up {
             // 0 V as an answer with the sequence number of the last answer: it replaces the
             // held command (v1.1: the same sequence number counts).
-            if let (true, Some(cur)) = (self.started, self.current) {
+            if let (true, Some(cur)) = (started, self.seq.current()) {
                 result = self.send(Frame::SetVoltage {
                     seq: cur.seq,
                     v_uv: 0,
@@ -967,7 +818,11 @@ impl Plant for SerialPlant {
     }
 
     fn counters(&self) -> LinkCounters {
+        let seq = self.seq.counts();
         LinkCounters {
+            sequence_gaps: seq.sequence_gaps,
+            late_answers: seq.late_answers,
+            missing_samples: seq.missing_samples,
             answer_p99_us: self.latency.quantile_us(0.99),
             answer_max_us: self.latency.stats().max_us,
             ..self.counters

@@ -1,11 +1,13 @@
 //! The serial DAQ's pure parts: protocol v1 (`protocol`), the device side as a state machine
-//! (`device`, the twin of `firmware/ppy_protocol.c`), a model plant for emulated devices and
-//! the link's latency statistics. The host driver and the emulator, which open ports, are at
+//! (`device`, the twin of `firmware/ppy_protocol.c`), the host's sequence, device-time and
+//! missing-sample rules (`sequence`), a model plant for emulated devices and the link's
+//! latency statistics. The host driver and the emulator, which open ports, are at
 //! the edge (`ppybench::plant::serial`). The protocol is specified in docs/protocol.md.
 
 pub mod device;
 pub mod model_plant;
 pub mod protocol;
+pub mod sequence;
 
 use std::time::Duration;
 

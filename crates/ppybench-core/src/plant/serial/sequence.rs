@@ -1,0 +1,606 @@
+//! The host's sequence rules (docs/protocol.md §5.3 and §8), without I/O or a clock: sample
+//! frames in, in the order they arrived, samples out in sequence order. A sample ahead of
+//! the one expected opens a gap, delivered as that many MISSING samples (CORRUPT as far as
+//! rejected frames arrived in it) before it, never interpolated; an older one is a duplicate,
+//! dropped; device time must follow the sequence numbers. What the host cannot account for —
+//! a gap or step back longer than the stall timeout, device time off the rule, more samples
+//! in a row without a reading than `plant.max_missing_run` — is [`Lost`], a blind stop.
+//!
+//! The driver (`ppybench::plant::serial::driver`) feeds it from the link; the arrival stamp
+//! `A` is carried through untouched (the driver's `Instant`, for its answer latency).
+
+use super::protocol::{status, SampleFrame};
+use crate::plant::{flags, Sample};
+
+/// What the device last reported with a sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceReport {
+    pub seq: u32,
+    /// Voltage the device held over the interval that ended at this sample, V.
+    pub v_applied: f64,
+    /// Bits from `protocol::status`.
+    pub status: u16,
+}
+
+/// The host has lost track of the stream: why, for a blind stop (the port's name is the
+/// caller's to add).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Lost(pub String);
+
+/// The sample the next answer is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Current<A> {
+    pub seq: u32,
+    /// When it arrived (None: a MISSING sample, which never did).
+    pub arrived: Option<A>,
+}
+
+/// The counts the sequence rules keep (the `LinkCounters` fields of the same names).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SequenceCounts {
+    /// Gaps (lost samples) and duplicates.
+    pub sequence_gaps: u64,
+    /// Samples flagged STALE or WATCHDOG.
+    pub late_answers: u64,
+    /// MISSING samples delivered.
+    pub missing_samples: u64,
+}
+
+pub struct Sequencer<A> {
+    period_us: u32,
+    /// The stall timeout in sample periods: the longest gap taken as lost samples.
+    stall_samples: u64,
+    max_missing_run: u64,
+    y_pm_per_count: u32,
+    /// Next sequence number to deliver.
+    expected: u32,
+    /// A sample that arrived after a gap, delivered once the gap is filled with MISSING ones.
+    pending: Option<(SampleFrame, A)>,
+    /// Of the missing samples still to deliver, how many to flag CORRUPT.
+    corrupt_budget: u64,
+    /// Frames rejected as line noise since the last sample.
+    corrupt_since_sample: u64,
+    /// Sequence number and device time of the last sample received (None before the first).
+    base: Option<(u32, u64)>,
+    /// Missing or overrange samples delivered in a row.
+    unusable_run: u64,
+    current: Option<Current<A>>,
+    report: Option<DeviceReport>,
+    counts: SequenceCounts,
+}
+
+impl<A: Copy> Sequencer<A> {
+    /// For a stream of period `period_us` (> 0), a stall timeout of `stall_samples` periods,
+    /// at most `max_missing_run` unusable samples in a row, `y_pm_per_count` the sensor scale.
+    pub fn new(
+        period_us: u32,
+        stall_samples: u64,
+        max_missing_run: u64,
+        y_pm_per_count: u32,
+    ) -> Sequencer<A> {
+        Sequencer {
+            period_us,
+            stall_samples,
+            max_missing_run,
+            y_pm_per_count,
+            expected: 0,
+            pending: None,
+            corrupt_budget: 0,
+            corrupt_since_sample: 0,
+            base: None,
+            unusable_run: 0,
+            current: None,
+            report: None,
+            counts: SequenceCounts::default(),
+        }
+    }
+
+    /// `n` frames rejected as line noise (CRC, COBS, length): the samples of a gap that
+    /// opens at the next sample are flagged CORRUPT as far as these go.
+    pub fn corrupt_frames(&mut self, n: u64) {
+        self.corrupt_since_sample += n;
+    }
+
+    /// The sample the next answer is for (None before the first).
+    pub fn current(&self) -> Option<Current<A>> {
+        self.current
+    }
+
+    /// What the device reported with the last sample delivered.
+    pub fn report(&self) -> Option<DeviceReport> {
+        self.report
+    }
+
+    pub fn counts(&self) -> SequenceCounts {
+        self.counts
+    }
+
+    /// The next sample owed without a new frame: a MISSING one of an open gap, or the sample
+    /// that closes it. None: the next must come off the wire.
+    pub fn next_owed(&mut self) -> Option<Result<Sample, Lost>> {
+        let (s, arrived) = self.pending?;
+        if s.seq == self.expected {
+            self.pending = None;
+            return Some(self.deliver(s, arrived));
+        }
+        Some(Ok(self.missing()))
+    }
+
+    /// A sample frame off the wire: the sample to deliver now (the frame itself, or the first
+    /// MISSING one of the gap before it), None for a duplicate, or `Lost`.
+    pub fn arrive(&mut self, s: SampleFrame, arrived: A) -> Result<Option<Sample>, Lost> {
+        let ahead = s.seq.wrapping_sub(self.expected) as i32;
+        let bad = std::mem::take(&mut self.corrupt_since_sample);
+        if ahead < 0 {
+            let back = ahead.unsigned_abs() as u64;
+            if back > self.stall_samples {
+                return Err(Lost(format!(
+                    "the sequence number went back by {back} (sample {} after {}): the device \
+                     restarted or lost count",
+                    s.seq,
+                    self.expected.wrapping_sub(1)
+                )));
+            }
+            // Older than what was delivered: a duplicate; never deliver time backwards.
+            self.counts.sequence_gaps += 1;
+            return Ok(None);
+        }
+        let ahead = ahead as u64;
+        if ahead > self.stall_samples {
+            return Err(Lost(format!(
+                "the sequence number jumped by {} (sample {} after {}), more than the stall \
+                 timeout covers ({} samples of {} µs): the device lost count, or the host lost \
+                 that much of the stream",
+                ahead + 1,
+                s.seq,
+                self.expected.wrapping_sub(1),
+                self.stall_samples,
+                self.period_us
+            )));
+        }
+        self.check_time(&s)?;
+        if ahead == 0 {
+            return self.deliver(s, arrived).map(Some);
+        }
+        if self.unusable_run + ahead > self.max_missing_run {
+            return Err(Lost(format!(
+                "{ahead} samples lost before sample {}{}: more than plant.max_missing_run = {} \
+                 samples in a row without a reading",
+                s.seq,
+                if self.unusable_run > 0 {
+                    format!(" after {} already missing or overrange", self.unusable_run)
+                } else {
+                    String::new()
+                },
+                self.max_missing_run
+            )));
+        }
+        self.counts.sequence_gaps += 1;
+        self.corrupt_budget = bad.min(ahead);
+        self.pending = Some((s, arrived));
+        Ok(Some(self.missing()))
+    }
+
+    fn missing(&mut self) -> Sample {
+        let seq = self.expected;
+        self.expected = self.expected.wrapping_add(1);
+        self.counts.missing_samples += 1;
+        self.unusable_run += 1;
+        let mut f = flags::MISSING;
+        if self.corrupt_budget > 0 {
+            self.corrupt_budget -= 1;
+            f |= flags::CORRUPT;
+        }
+        self.current = Some(Current { seq, arrived: None });
+        // From the last sample received (sample 0 at device time 0 before the first).
+        let (base_seq, base_t) = self.base.unwrap_or((0, 0));
+        let t_us = base_t + seq.wrapping_sub(base_seq) as u64 * self.period_us as u64;
+        Sample {
+            t_s: t_us as f64 * 1e-6,
+            y_mm: f64::NAN,
+            flags: f,
+        }
+    }
+
+    fn deliver(&mut self, s: SampleFrame, arrived: A) -> Result<Sample, Lost> {
+        self.expected = s.seq.wrapping_add(1);
+        self.base = Some((s.seq, s.t_us));
+        self.current = Some(Current {
+            seq: s.seq,
+            arrived: Some(arrived),
+        });
+        let mut f = 0;
+        if s.status & (status::STALE | status::WATCHDOG) != 0 {
+            f |= flags::LATE;
+            self.counts.late_answers += 1;
+        }
+        if s.status & status::CLAMPED != 0 {
+            f |= flags::INPUT_CLAMPED;
+        }
+        self.report = Some(DeviceReport {
+            seq: s.seq,
+            v_applied: s.v_uv as f64 * 1e-6,
+            status: s.status,
+        });
+        if s.status & status::OVERRANGE != 0 {
+            f |= flags::OVERRANGE;
+            self.unusable_run += 1;
+            if self.unusable_run > self.max_missing_run {
+                return Err(Lost(format!(
+                    "{} samples in a row without a usable reading (sample {} overrange: the \
+                     sensor at the end of its range): more than plant.max_missing_run = {}",
+                    self.unusable_run, s.seq, self.max_missing_run
+                )));
+            }
+        } else {
+            self.unusable_run = 0;
+        }
+        Ok(Sample {
+            t_s: s.t_us as f64 * 1e-6,
+            y_mm: s.y as f64 * self.y_pm_per_count as f64 * 1e-9,
+            flags: f,
+        })
+    }
+
+    /// Device time must follow the sequence numbers (against the last sample received, or
+    /// sample 0 at device time 0 before the first).
+    fn check_time(&self, s: &SampleFrame) -> Result<(), Lost> {
+        let (base_seq, base_t, first) = match self.base {
+            Some((q, t)) => (q, t, false),
+            None => (0, 0, true),
+        };
+        let Err(why) = time_rule(base_seq, base_t, s, self.period_us, first) else {
+            return Ok(());
+        };
+        let after = if first {
+            "the start (sample 0 is at device time 0)".to_string()
+        } else {
+            format!("sample {base_seq} at {base_t} µs")
+        };
+        Err(Lost(format!(
+            "device time jumped: sample {} at t = {} µs, {} periods of {} µs after {after}, \
+             should be {} ± {} µs after it: the device's clock disagrees with its sequence \
+             numbers",
+            s.seq, s.t_us, why.periods, self.period_us, why.want_us, why.tol_us
+        )))
+    }
+}
+
+/// How a pair of samples breaks the device-time rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TimeOff {
+    /// Wrapping sequence difference from the earlier sample.
+    pub periods: i128,
+    /// Device time the later one should be after the earlier, and the tolerance, µs.
+    pub want_us: i128,
+    pub tol_us: i128,
+    /// Device time it is after it, µs.
+    pub got_us: i128,
+}
+
+/// The device-time rule of docs/protocol.md §5.3 between a sample received (`seq`, `t_us`)
+/// and a later one `s`: `Δt = Δseq · period` within half a period plus 0.1 %, and time moving
+/// forward (`from_start`: the earlier one is the start, sample 0 at 0 µs, and `s` may be
+/// sample 0 itself).
+pub fn time_rule(
+    seq: u32,
+    t_us: u64,
+    s: &SampleFrame,
+    period_us: u32,
+    from_start: bool,
+) -> Result<(), TimeOff> {
+    let period = period_us as i128;
+    let periods = s.seq.wrapping_sub(seq) as i128;
+    let want_us = periods * period;
+    let got_us = s.t_us as i128 - t_us as i128;
+    let tol_us = period / 2 + want_us / 1000;
+    if (got_us - want_us).abs() <= tol_us && (from_start || got_us > 0) {
+        return Ok(());
+    }
+    Err(TimeOff {
+        periods,
+        want_us,
+        tol_us,
+        got_us,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const P: u32 = 1000;
+
+    fn frame(seq: u32, t_us: u64, status: u16) -> SampleFrame {
+        SampleFrame {
+            seq,
+            t_us,
+            y: 100,
+            v_uv: 0,
+            status,
+        }
+    }
+
+    /// Sample `seq` on time.
+    fn on_time(seq: u32) -> SampleFrame {
+        frame(seq, seq as u64 * P as u64, 0)
+    }
+
+    /// 1 kHz, a stall timeout of 100 samples, at most 5 unusable in a row, 10 nm per count.
+    fn sequencer() -> Sequencer<u32> {
+        Sequencer::new(P, 100, 5, 10_000)
+    }
+
+    fn lost(r: Result<Option<Sample>, Lost>) -> String {
+        r.expect_err("a blind stop").0
+    }
+
+    #[test]
+    fn samples_in_order_are_delivered_as_they_are() {
+        let mut q = sequencer();
+        for n in 0..3 {
+            let s = q.arrive(on_time(n), n * 7).unwrap().unwrap();
+            assert_eq!(s.flags, 0);
+            assert_eq!(s.t_s, n as f64 * 1e-3);
+            assert!((s.y_mm - 100.0 * 10_000.0 * 1e-9).abs() < 1e-15);
+            assert_eq!(
+                q.current(),
+                Some(Current {
+                    seq: n,
+                    arrived: Some(n * 7)
+                })
+            );
+            assert!(q.next_owed().is_none());
+        }
+        assert_eq!(q.counts(), SequenceCounts::default());
+    }
+
+    #[test]
+    fn a_gap_is_delivered_as_missing_samples_on_the_device_clock_then_the_sample() {
+        let mut q = sequencer();
+        q.arrive(on_time(0), 0).unwrap();
+        let first = q.arrive(on_time(3), 3).unwrap().unwrap();
+        let second = q.next_owed().unwrap().unwrap();
+        let closing = q.next_owed().unwrap().unwrap();
+        for (s, t) in [(first, 1e-3), (second, 2e-3)] {
+            assert_eq!(s.flags, flags::MISSING);
+            assert!(s.y_mm.is_nan(), "never interpolated");
+            assert!((s.t_s - t).abs() < 1e-12);
+        }
+        assert_eq!(closing.flags, 0);
+        assert!((closing.t_s - 3e-3).abs() < 1e-12);
+        assert_eq!(q.current().unwrap().arrived, Some(3));
+        assert!(q.next_owed().is_none());
+        let c = q.counts();
+        assert_eq!((c.sequence_gaps, c.missing_samples), (1, 2));
+    }
+
+    #[test]
+    fn missing_samples_are_corrupt_as_far_as_rejected_frames_came_in_the_gap() {
+        let mut q = sequencer();
+        q.arrive(on_time(0), 0).unwrap();
+        q.corrupt_frames(1);
+        let a = q.arrive(on_time(3), 0).unwrap().unwrap();
+        let b = q.next_owed().unwrap().unwrap();
+        assert_eq!(a.flags, flags::MISSING | flags::CORRUPT);
+        assert_eq!(b.flags, flags::MISSING);
+        // The count starts again at each sample.
+        q.next_owed().unwrap().unwrap();
+        q.arrive(on_time(5), 0).unwrap().unwrap();
+        assert_eq!(q.next_owed().unwrap().unwrap().flags, 0);
+    }
+
+    #[test]
+    fn a_duplicate_is_dropped_and_counted() {
+        let mut q = sequencer();
+        q.arrive(on_time(0), 0).unwrap();
+        q.arrive(on_time(1), 1).unwrap();
+        assert_eq!(q.arrive(on_time(0), 2).unwrap(), None);
+        assert_eq!(q.current().unwrap().seq, 1);
+        assert_eq!(q.counts().sequence_gaps, 1);
+        assert!(q.arrive(on_time(2), 3).unwrap().is_some());
+    }
+
+    #[test]
+    fn jumps_beyond_the_stall_timeout_are_blind() {
+        let mut q = sequencer();
+        q.arrive(on_time(0), 0).unwrap();
+        // 100 samples of stall timeout: a gap of 100 is taken, 101 is not.
+        let why = lost(q.arrive(on_time(102), 0));
+        assert!(why.contains("jumped by 102"), "{why}");
+        let mut q = Sequencer::<u32>::new(P, 100, 200, 1);
+        q.arrive(on_time(0), 0).unwrap();
+        assert!(q.arrive(on_time(101), 0).unwrap().is_some());
+        let mut q = sequencer();
+        for n in 0..=200 {
+            q.arrive(on_time(n), 0).unwrap();
+        }
+        let why = lost(q.arrive(on_time(99), 0));
+        assert!(why.contains("went back by 102"), "{why}");
+        assert_eq!(q.arrive(on_time(101), 0).unwrap(), None);
+    }
+
+    #[test]
+    fn more_unusable_samples_in_a_row_than_the_bound_are_blind() {
+        let mut q = sequencer();
+        q.arrive(on_time(0), 0).unwrap();
+        // 5 missing are allowed, 6 are not.
+        let why = lost(q.arrive(on_time(7), 0));
+        assert!(why.contains("6 samples lost before sample 7"), "{why}");
+        let mut q = sequencer();
+        q.arrive(on_time(0), 0).unwrap();
+        q.arrive(on_time(6), 0).unwrap();
+        for _ in 0..4 {
+            q.next_owed().unwrap().unwrap();
+        }
+        assert_eq!(
+            q.next_owed().unwrap().unwrap().flags,
+            0,
+            "sample 6 closes the gap"
+        );
+        assert!(q.next_owed().is_none());
+        // Overrange counts as unusable, like a missing sample.
+        let mut q = sequencer();
+        for n in 0..5 {
+            let s = q.arrive(frame(n, n as u64 * 1000, status::OVERRANGE), 0);
+            assert_eq!(s.unwrap().unwrap().flags, flags::OVERRANGE);
+        }
+        let why = lost(q.arrive(frame(5, 5000, status::OVERRANGE), 0));
+        assert!(
+            why.contains("6 samples in a row without a usable reading"),
+            "{why}"
+        );
+        // A usable reading ends the run.
+        let mut q = sequencer();
+        for n in 0..20 {
+            let st = if n % 5 == 4 { 0 } else { status::OVERRANGE };
+            q.arrive(frame(n, n as u64 * 1000, st), 0).unwrap().unwrap();
+        }
+    }
+
+    #[test]
+    fn device_time_must_follow_the_sequence_numbers() {
+        let mut q = sequencer();
+        let why = lost(q.arrive(frame(0, 600, 0), 0));
+        assert!(why.contains("after the start"), "{why}");
+        let mut q = sequencer();
+        q.arrive(frame(0, 0, 0), 0).unwrap();
+        // Half a period of jitter (and 0.1 %) passes; more does not.
+        q.arrive(frame(1, 1500, 0), 0).unwrap().unwrap();
+        let why = lost(q.arrive(frame(2, 3002, 0), 0));
+        assert!(
+            why.contains("device time jumped: sample 2 at t = 3002 µs, 1 periods of 1000 µs after sample 1 at 1500 µs, should be 1000 ± 501 µs"),
+            "{why}"
+        );
+        // Time that stands still between two samples is refused even within the tolerance.
+        assert_eq!(
+            time_rule(1, 1000, &frame(2, 1000, 0), 1, false)
+                .unwrap_err()
+                .got_us,
+            0
+        );
+        assert!(time_rule(0, 0, &frame(0, 0, 0), 1000, true).is_ok());
+        // Over a gap the tolerance grows by 0.1 % of the gap.
+        assert!(time_rule(0, 0, &frame(10_000, 10_000_000 + 10_400, 0), 1000, false).is_ok());
+        assert!(time_rule(0, 0, &frame(10_000, 10_000_000 + 10_600, 0), 1000, false).is_err());
+    }
+
+    #[test]
+    fn late_and_clamped_samples_are_flagged_and_reported() {
+        let mut q = sequencer();
+        let s = q.arrive(frame(0, 0, status::STALE | status::CLAMPED), 0);
+        assert_eq!(
+            s.unwrap().unwrap().flags,
+            flags::LATE | flags::INPUT_CLAMPED
+        );
+        let s = q.arrive(frame(1, 1000, status::WATCHDOG), 0);
+        assert_eq!(s.unwrap().unwrap().flags, flags::LATE);
+        assert_eq!(q.counts().late_answers, 2);
+        assert_eq!(q.report().unwrap().status, status::WATCHDOG);
+    }
+
+    #[test]
+    fn the_sequence_number_wraps_with_device_time_running_on() {
+        let mut q = sequencer();
+        let start = u32::MAX - 2;
+        // Reach the wrap as the device would, one period a sample.
+        let t0 = start as u64 * P as u64;
+        let mut q2 = Sequencer::<u32>::new(P, 100, 5, 1);
+        q2.base = Some((start - 1, t0 - P as u64));
+        q2.expected = start;
+        for k in 0..6u32 {
+            let seq = start.wrapping_add(k);
+            let s = q2.arrive(frame(seq, t0 + k as u64 * P as u64, 0), 0);
+            assert_eq!(s.unwrap().unwrap().flags, 0, "sample {seq}");
+        }
+        assert_eq!(q2.current().unwrap().seq, 2);
+        q.arrive(on_time(0), 0).unwrap();
+    }
+
+    /// A device that sends samples 0..n on time, some lost (`kept`), some twice (`again`).
+    fn stream(kept: &[bool], again: &[bool]) -> Vec<SampleFrame> {
+        let mut out = Vec::new();
+        for (n, (&k, &a)) in kept.iter().zip(again).enumerate() {
+            if k {
+                out.push(on_time(n as u32));
+                if a {
+                    out.push(on_time(n as u32));
+                }
+            }
+        }
+        out
+    }
+
+    proptest! {
+        /// Whatever is lost or repeated, the samples come out once each, in sequence order, on
+        /// the device's clock, the lost ones MISSING and never invented, and never more
+        /// unusable ones in a row than the bound (a blind stop instead).
+        #[test]
+        fn delivered_samples_are_the_sequence_in_order(
+            kept in proptest::collection::vec(proptest::bool::weighted(0.8), 1..300),
+            again in proptest::collection::vec(proptest::bool::weighted(0.1), 300),
+            max_run in 0u64..8,
+        ) {
+            let frames = stream(&kept, &again);
+            let mut q = Sequencer::<usize>::new(P, 100, max_run, 1);
+            let mut out = Vec::new();
+            let mut stopped = false;
+            'frames: for (i, f) in frames.iter().enumerate() {
+                match q.arrive(*f, i) {
+                    Ok(Some(s)) => out.push(s),
+                    Ok(None) => continue,
+                    Err(_) => { stopped = true; break; }
+                }
+                while let Some(r) = q.next_owed() {
+                    match r {
+                        Ok(s) => out.push(s),
+                        Err(_) => { stopped = true; break 'frames; }
+                    }
+                }
+            }
+            let mut run = 0;
+            for (n, s) in out.iter().enumerate() {
+                prop_assert!((s.t_s - n as f64 * 1e-3).abs() < 1e-9, "sample {n} at {}", s.t_s);
+                let was_sent = kept[n];
+                prop_assert_eq!(s.flags & flags::MISSING != 0, !was_sent, "sample {}", n);
+                prop_assert_eq!(s.y_mm.is_nan(), !was_sent);
+                run = if was_sent { 0 } else { run + 1 };
+                prop_assert!(run <= max_run, "{run} missing in a row delivered");
+            }
+            let last_sent = kept.iter().rposition(|&k| k).unwrap_or(0);
+            if !stopped && kept.iter().any(|&k| k) {
+                prop_assert_eq!(out.len(), last_sent + 1);
+            }
+            if stopped {
+                // Blind only where the bound would have been broken.
+                let next_sent = kept[out.len()..].iter().position(|&k| k).unwrap_or(0);
+                prop_assert!(run + next_sent as u64 > max_run, "stopped after {} with a run of {run}", out.len());
+            }
+            let c = q.counts();
+            prop_assert_eq!(c.missing_samples as usize, out.iter().filter(|s| s.is_missing()).count());
+        }
+
+        /// Device time off by more than half a period (plus 0.1 % of the gap) is a blind stop;
+        /// within it, the sample is delivered.
+        #[test]
+        fn device_time_off_the_rule_is_blind(
+            gap in 1u32..50,
+            off in -3000i64..3000,
+        ) {
+            let mut q = Sequencer::<()>::new(P, 100, 100, 1);
+            q.arrive(on_time(0), ()).unwrap();
+            let want = gap as i64 * P as i64;
+            let t = (want + off).max(0) as u64;
+            let got = t as i64;
+            let tol = P as i64 / 2 + want / 1000;
+            let r = q.arrive(frame(gap, t, 0), ());
+            if (got - want).abs() <= tol && got > 0 {
+                prop_assert!(r.is_ok(), "{:?}", r);
+            } else {
+                let why = r.unwrap_err().0;
+                prop_assert!(why.contains("device time jumped"), "{}", why);
+            }
+        }
+    }
+}
