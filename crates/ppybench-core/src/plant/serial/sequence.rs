@@ -473,9 +473,10 @@ mod tests {
             why.contains("device time jumped: sample 2 at t = 3002 µs, 1 periods of 1000 µs after sample 1 at 1500 µs, should be 1000 ± 501 µs"),
             "{why}"
         );
-        // Time that stands still between two samples is refused even within the tolerance.
+        // Time must move forward: the same sample twice (conform's pairs) is within the
+        // tolerance of no period at all, and still refused.
         assert_eq!(
-            time_rule(1, 1000, &frame(2, 1000, 0), 1, false)
+            time_rule(5, 5000, &frame(5, 5000, 0), 1000, false)
                 .unwrap_err()
                 .got_us,
             0
