@@ -24,7 +24,7 @@ use ppybench::plant::serial::protocol::{
     SampleFrame,
 };
 use ppybench::plant::serial::{SerialConfig, SerialPlant};
-use ppybench::plant::{flags, Plant, PlantStop, Sample};
+use ppybench::plant::{flags, Plant, PlantError, PlantStop, Sample};
 
 // ---------------------------------------------------------------- the shared vectors
 
@@ -651,7 +651,7 @@ impl Plant for FirstOrder {
     fn describe(&self) -> String {
         "first-order test plant".into()
     }
-    fn next_sample(&mut self) -> Result<Sample> {
+    fn next_sample(&mut self) -> Result<Sample, PlantError> {
         if self.awaiting {
             self.step(self.v);
         }
@@ -662,13 +662,13 @@ impl Plant for FirstOrder {
             flags: 0,
         })
     }
-    fn apply(&mut self, volts: f64) -> Result<f64> {
+    fn apply(&mut self, volts: f64) -> Result<f64, PlantError> {
         self.v = volts;
         self.step(volts);
         self.awaiting = false;
         Ok(volts)
     }
-    fn shutdown(&mut self) -> Result<()> {
+    fn shutdown(&mut self) -> Result<(), PlantError> {
         Ok(())
     }
 }
@@ -738,8 +738,8 @@ impl Drop for Bench {
     }
 }
 
-fn stop_reason(err: &anyhow::Error) -> PlantStop {
-    err.downcast_ref::<PlantStop>()
+fn stop_reason(err: &PlantError) -> PlantStop {
+    err.stop()
         .unwrap_or_else(|| panic!("not a PlantStop: {err:#}"))
         .clone()
 }
@@ -1205,7 +1205,7 @@ fn rates_a_v1_device_cannot_take_are_refused_before_anything_is_sent() {
 
 // ---------------------------------------------------------------- issue 18: the host bugs
 
-fn blind(err: &anyhow::Error) -> String {
+fn blind(err: &PlantError) -> String {
     match stop_reason(err) {
         PlantStop::Blind(why) => why,
         other => panic!("not a blind stop: {other}"),
@@ -1213,7 +1213,7 @@ fn blind(err: &anyhow::Error) -> String {
 }
 
 /// Read samples, answering each with `v`, until the plant stops; the samples and the error.
-fn until_stopped(plant: &mut SerialPlant, v: f64, limit: usize) -> (Vec<Sample>, anyhow::Error) {
+fn until_stopped(plant: &mut SerialPlant, v: f64, limit: usize) -> (Vec<Sample>, PlantError) {
     let mut got = Vec::new();
     loop {
         match plant.next_sample() {
@@ -1488,7 +1488,7 @@ impl Plant for Script {
     fn describe(&self) -> String {
         "scripted plant".into()
     }
-    fn next_sample(&mut self) -> Result<Sample> {
+    fn next_sample(&mut self) -> Result<Sample, PlantError> {
         let (y, f) = self.y[self.k];
         self.k += 1;
         Ok(Sample {
@@ -1497,10 +1497,10 @@ impl Plant for Script {
             flags: f,
         })
     }
-    fn apply(&mut self, volts: f64) -> Result<f64> {
+    fn apply(&mut self, volts: f64) -> Result<f64, PlantError> {
         Ok(volts.clamp(-self.clamp_v, self.clamp_v))
     }
-    fn shutdown(&mut self) -> Result<()> {
+    fn shutdown(&mut self) -> Result<(), PlantError> {
         Ok(())
     }
 }

@@ -21,7 +21,7 @@ use super::protocol::{
 };
 use super::sequence::{Lost, Sequencer};
 use super::{LatencyHistogram, LatencyStats};
-use crate::plant::{realtime, LinkCounters, Plant, PlantStop, Sample};
+use crate::plant::{realtime, LinkCounters, Plant, PlantError, PlantStop, Sample};
 use crate::plant::{PlantConfig, DEFAULT_MAX_MISSING_RUN};
 
 /// How the host talks to the DAQ.
@@ -404,23 +404,29 @@ impl SerialPlant {
         frame: Frame,
         what: &str,
         mut answer: impl FnMut(&Frame, Instant) -> Option<std::result::Result<T, (u8, u32)>>,
-    ) -> Result<T> {
+    ) -> Result<T, PlantError> {
         let deadline = Instant::now() + self.cfg.handshake_timeout;
         loop {
             self.send(frame)?;
             let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
             match self.wait_for(retry, &mut answer)? {
                 Some(Ok(t)) => return Ok(t),
-                Some(Err((code, detail))) => bail!(
-                    "the device on {} refused {what}: {} (code {code:#04x}, detail {detail})",
-                    self.port_name,
-                    error_code::describe(code)
-                ),
-                None if Instant::now() >= deadline => bail!(
-                    "the device on {} did not acknowledge {what} within {} ms",
-                    self.port_name,
-                    self.cfg.handshake_timeout.as_millis()
-                ),
+                Some(Err((code, detail))) => {
+                    return Err(anyhow!(
+                        "the device on {} refused {what}: {} (code {code:#04x}, detail {detail})",
+                        self.port_name,
+                        error_code::describe(code)
+                    )
+                    .into())
+                }
+                None if Instant::now() >= deadline => {
+                    return Err(anyhow!(
+                        "the device on {} did not acknowledge {what} within {} ms",
+                        self.port_name,
+                        self.cfg.handshake_timeout.as_millis()
+                    )
+                    .into())
+                }
                 None => {}
             }
         }
@@ -432,7 +438,7 @@ impl SerialPlant {
         &mut self,
         until: Instant,
         mut want: impl FnMut(&Frame, Instant) -> Option<T>,
-    ) -> Result<Option<T>> {
+    ) -> Result<Option<T>, PlantError> {
         loop {
             match self.link.recv(until) {
                 Ok(Some(Event::Frame(f, at))) => {
@@ -456,13 +462,13 @@ impl SerialPlant {
         }
     }
 
-    fn stop(&mut self, why: PlantStop) -> anyhow::Error {
+    fn stop(&mut self, why: PlantStop) -> PlantError {
         self.stopped = Some(why.clone());
-        anyhow::Error::new(why)
+        PlantError::Stop(why)
     }
 
     /// The stop for a line that can no longer be used.
-    fn link_lost(&mut self, e: LinkError) -> anyhow::Error {
+    fn link_lost(&mut self, e: LinkError) -> PlantError {
         let port = &self.port_name;
         let why = match e {
             LinkError::Write(e) if e.kind() == ErrorKind::TimedOut => PlantStop::Stall(format!(
@@ -478,14 +484,14 @@ impl SerialPlant {
         self.stop(why)
     }
 
-    fn send(&mut self, frame: Frame) -> Result<()> {
+    fn send(&mut self, frame: Frame) -> Result<(), PlantError> {
         self.link.send(&frame).map_err(|e| self.link_lost(e))
     }
 
     /// START, resent until confirmed: by its ACK, by a sample (the ACK was lost), or by BUSY
     /// (an earlier START got through). Idempotent: a streaming device never restarts on it.
     /// The sample that confirmed START in place of its lost ACK, if one did: delivered first.
-    fn start(&mut self) -> Result<Option<(SampleFrame, Instant)>> {
+    fn start(&mut self) -> Result<Option<(SampleFrame, Instant)>, PlantError> {
         if self.cfg.realtime {
             if let Err(why) = realtime::fifo(realtime::SAMPLER_PRIORITY) {
                 crate::errln!("ppybench: --realtime: sampling thread: {why}");
@@ -543,11 +549,11 @@ impl SerialPlant {
 
     /// A sample frame off the wire through the sequence rules (a blind stop when they have
     /// lost track).
-    fn arrive(&mut self, s: SampleFrame, arrived: Instant) -> Result<Option<Sample>> {
+    fn arrive(&mut self, s: SampleFrame, arrived: Instant) -> Result<Option<Sample>, PlantError> {
         self.seq.arrive(s, arrived).map_err(|lost| self.blind(lost))
     }
 
-    fn blind(&mut self, lost: Lost) -> anyhow::Error {
+    fn blind(&mut self, lost: Lost) -> PlantError {
         let why = PlantStop::Blind(format!("{}: {}", self.port_name, lost.0));
         self.stop(why)
     }
@@ -585,7 +591,7 @@ impl SerialPlant {
     /// The stop when no sample came for the stall timeout: a stall, or, when frames kept
     /// arriving but none was a valid sample (at least half the samples due came corrupt or
     /// malformed), a corrupt link, with the counts.
-    fn no_sample(&mut self) -> anyhow::Error {
+    fn no_sample(&mut self) -> PlantError {
         let waited = self.watch.last_arrival.elapsed();
         let ms = waited.as_millis();
         let last = match self.seq.current() {
@@ -629,7 +635,7 @@ impl SerialPlant {
     }
 
     /// The sample after `self.current`, from the events (the stall, error and hang-up rules).
-    fn next_from_events(&mut self) -> Result<Sample> {
+    fn next_from_events(&mut self) -> Result<Sample, PlantError> {
         loop {
             let deadline = self.watch.last_arrival + self.cfg.stall_timeout;
             let left = deadline.saturating_duration_since(Instant::now());
@@ -720,12 +726,14 @@ impl Plant for SerialPlant {
         )
     }
 
-    fn next_sample(&mut self) -> Result<Sample> {
+    fn next_sample(&mut self) -> Result<Sample, PlantError> {
         if let Some(why) = &self.stopped {
-            return Err(anyhow::Error::new(why.clone()));
+            return Err(PlantError::Stop(why.clone()));
         }
         match self.phase {
-            Phase::Shut => bail!("{}: the plant has been shut down", self.port_name),
+            Phase::Shut => {
+                return Err(anyhow!("{}: the plant has been shut down", self.port_name).into())
+            }
             Phase::Ready => {
                 if let Some((s, arrived)) = self.start()? {
                     if let Some(sample) = self.arrive(s, arrived)? {
@@ -742,18 +750,21 @@ impl Plant for SerialPlant {
         self.next_from_events()
     }
 
-    fn apply(&mut self, volts: f64) -> Result<f64> {
+    fn apply(&mut self, volts: f64) -> Result<f64, PlantError> {
         if let Some(why) = &self.stopped {
-            return Err(anyhow::Error::new(why.clone()));
+            return Err(PlantError::Stop(why.clone()));
         }
         if !volts.is_finite() {
-            bail!(
+            return Err(anyhow!(
                 "{}: refusing to command a non-finite voltage ({volts})",
                 self.port_name
-            );
+            )
+            .into());
         }
         let Some(cur) = self.seq.current() else {
-            bail!("{}: apply() before the first next_sample()", self.port_name);
+            return Err(
+                anyhow!("{}: apply() before the first next_sample()", self.port_name).into(),
+            );
         };
         let want = (volts * 1e6).round();
         let held = want.clamp(self.id.v_min_uv as f64, self.id.v_max_uv as f64);
@@ -771,7 +782,7 @@ impl Plant for SerialPlant {
         Ok(uv as f64 * 1e-6)
     }
 
-    fn shutdown(&mut self) -> Result<()> {
+    fn shutdown(&mut self) -> Result<(), PlantError> {
         if self.phase == Phase::Shut {
             return Ok(());
         }
@@ -811,8 +822,10 @@ impl Plant for SerialPlant {
         self.close_reader();
         match result {
             // The link is gone: nothing more can be commanded, and the watchdog has it.
-            Err(e) if matches!(e.downcast_ref(), Some(PlantStop::HangUp(_))) => Ok(()),
-            Err(e) => Err(e.context(format!("{}: could not command 0 V", self.port_name))),
+            Err(PlantError::Stop(PlantStop::HangUp(_))) => Ok(()),
+            Err(e) => Err(anyhow::Error::from(e)
+                .context(format!("{}: could not command 0 V", self.port_name))
+                .into()),
             Ok(()) => Ok(()),
         }
     }

@@ -16,7 +16,7 @@ use ppybench::plant::serial::protocol::{
     MAX_ENCODED, SERIAL_LEN, SILENCE_STOP_US, WATCHDOG_US,
 };
 use ppybench::plant::serial::{SerialConfig, SerialPlant};
-use ppybench::plant::{flags, Plant, PlantStop};
+use ppybench::plant::{flags, Plant};
 
 use super::{config, run};
 
@@ -708,10 +708,7 @@ fn fuzz_serial_driver_on_a_device_streaming_arbitrary_bytes() {
                             Err(e) => break e,
                         }
                     };
-                    prop_assert!(
-                        stop.downcast_ref::<PlantStop>().is_some(),
-                        "not a plant stop: {stop:#}"
-                    );
+                    prop_assert!(stop.stop().is_some(), "not a plant stop: {stop:#}");
                     // A runner that went on regardless is refused.
                     prop_assert!(plant.apply(0.5).is_err(), "a voltage after {stop:#}");
                     let _ = plant.shutdown();

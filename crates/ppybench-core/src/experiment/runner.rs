@@ -26,7 +26,7 @@ pub use crate::experiment::stop::{StopFlag, StopReason, StopRequest};
 use crate::experiment::summary::{CheckpointRow, Summary};
 use crate::experiment::tally::Tally;
 use crate::experiment::Profile;
-use crate::plant::{BuiltPlant, LinkCounters, Plant, PlantStop};
+use crate::plant::{BuiltPlant, LinkCounters, Plant, PlantError};
 use crate::signal::{Signal, SignalGen};
 use serde::{Deserialize, Serialize};
 
@@ -210,10 +210,8 @@ impl Runner {
         let outcome = self.drive(pacer, stop, observer);
         let stop_reason = match outcome {
             Ok(reason) => reason,
-            Err(err) => match err.downcast_ref::<PlantStop>() {
-                Some(ps) => StopReason::PlantStopped(ps.to_string()),
-                None => StopReason::Error(format!("{err:#}")),
-            },
+            Err(PlantError::Stop(ps)) => StopReason::PlantStopped(ps.to_string()),
+            Err(PlantError::Other(err)) => StopReason::Error(format!("{err:#}")),
         };
         // 0 V first, whatever happened; a failure here is reported but cannot stop the rest.
         // `shutdown` commands 0 V itself, also after a plant fault (when `apply` would only
@@ -270,7 +268,7 @@ impl Runner {
         pacer: &mut Pacer,
         stop: &StopFlag,
         observer: &mut dyn Observer,
-    ) -> Result<StopReason> {
+    ) -> Result<StopReason, PlantError> {
         let lp = Loop {
             st: &mut self.st,
             pacer,
@@ -307,7 +305,7 @@ fn drive_fast<P: Plant, C: Controller>(
     lp: Loop,
     plant: &mut P,
     controller: &mut C,
-) -> Result<StopReason> {
+) -> Result<StopReason, PlantError> {
     #[cfg(target_arch = "x86_64")]
     if crate::numeric::use_avx() {
         // SAFETY: `use_avx` is true only on a CPU with AVX, the only requirement of `drive_avx`.
@@ -325,7 +323,7 @@ unsafe fn drive_avx<P: Plant, C: Controller>(
     lp: Loop,
     plant: &mut P,
     controller: &mut C,
-) -> Result<StopReason> {
+) -> Result<StopReason, PlantError> {
     drive(lp, plant, controller)
 }
 
@@ -336,7 +334,7 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
     lp: Loop,
     plant: &mut P,
     controller: &mut C,
-) -> Result<StopReason> {
+) -> Result<StopReason, PlantError> {
     let Loop {
         st,
         pacer,

@@ -5,7 +5,6 @@
 
 pub mod sim;
 
-use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{in_range, Invalid};
@@ -138,6 +137,60 @@ impl std::fmt::Display for PlantStop {
 
 impl std::error::Error for PlantStop {}
 
+/// What a [`Plant`]'s methods return on failure: a safe stop with its reason, or a fault.
+/// `?` makes one of either (`From<PlantStop>`, `From<anyhow::Error>`), and turns one back into
+/// an `anyhow::Error` where a caller wants that (the stop as the error itself, a fault with
+/// its context chain as it was).
+#[derive(Debug)]
+pub enum PlantError {
+    /// The run stops safely, at 0 V, with this reason in the log's footer.
+    Stop(PlantStop),
+    /// Anything else: a fault.
+    Other(anyhow::Error),
+}
+
+impl PlantError {
+    /// The stop, if this is one.
+    pub fn stop(&self) -> Option<&PlantStop> {
+        match self {
+            PlantError::Stop(s) => Some(s),
+            PlantError::Other(_) => None,
+        }
+    }
+}
+
+impl From<PlantStop> for PlantError {
+    fn from(s: PlantStop) -> PlantError {
+        PlantError::Stop(s)
+    }
+}
+
+impl From<anyhow::Error> for PlantError {
+    fn from(e: anyhow::Error) -> PlantError {
+        PlantError::Other(e)
+    }
+}
+
+impl From<PlantError> for anyhow::Error {
+    fn from(e: PlantError) -> anyhow::Error {
+        match e {
+            PlantError::Stop(s) => anyhow::Error::new(s),
+            PlantError::Other(e) => e,
+        }
+    }
+}
+
+/// As the `anyhow::Error` it converts to shows (`{:#}`: with the causes).
+impl std::fmt::Display for PlantError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PlantError::Stop(s) => write!(f, "{s}"),
+            PlantError::Other(e) if f.alternate() => write!(f, "{e:#}"),
+            PlantError::Other(e) => write!(f, "{e}"),
+        }
+    }
+}
+
 pub trait Plant: std::any::Any + Send {
     /// Samples per second of plant time.
     fn sample_rate_hz(&self) -> f64;
@@ -145,16 +198,16 @@ pub trait Plant: std::any::Any + Send {
     /// One line describing the plant, for log headers and the status line.
     fn describe(&self) -> String;
 
-    /// Wait for (or produce) the next sample. An error that downcasts to [`PlantStop`]
-    /// is a safe stop with that reason; any other error is a fault.
-    fn next_sample(&mut self) -> Result<Sample>;
+    /// Wait for (or produce) the next sample. [`PlantError::Stop`] is a safe stop with that
+    /// reason; [`PlantError::Other`] a fault.
+    fn next_sample(&mut self) -> Result<Sample, PlantError>;
 
     /// The voltage to hold until the next tick, V. Returns the voltage actually applied
     /// (after the plant's own clamp).
-    fn apply(&mut self, volts: f64) -> Result<f64>;
+    fn apply(&mut self, volts: f64) -> Result<f64, PlantError>;
 
     /// Command 0 V and release the hardware. Called on every exit path; must be idempotent.
-    fn shutdown(&mut self) -> Result<()>;
+    fn shutdown(&mut self) -> Result<(), PlantError>;
 
     /// Link counters (serial plants).
     fn counters(&self) -> LinkCounters {

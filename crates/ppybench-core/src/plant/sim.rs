@@ -32,14 +32,14 @@ pub use config::{
     DamageConfig, DryingConfig, DryingLaw, HysteresisConfig, SensorConfig, SimConfig,
 };
 
-use anyhow::{bail, Result};
+use anyhow::{anyhow, Result};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
 use self::ahead::{Ahead, Blocks, Produce};
 use self::modal::Discretised;
-use super::{flags, Plant, Sample};
+use super::{flags, Plant, PlantError, Sample};
 use crate::config::{positive, Invalid};
 use crate::model::network::{choose_branches, max_relative_error, Network};
 use crate::model::Actuator;
@@ -549,7 +549,7 @@ impl Plant for SimPlant {
     }
 
     #[inline(always)]
-    fn next_sample(&mut self) -> Result<Sample> {
+    fn next_sample(&mut self) -> Result<Sample, PlantError> {
         if self.delivered {
             self.advance()?;
         }
@@ -587,9 +587,9 @@ impl Plant for SimPlant {
     }
 
     #[inline(always)]
-    fn apply(&mut self, volts: f64) -> Result<f64> {
+    fn apply(&mut self, volts: f64) -> Result<f64, PlantError> {
         if !volts.is_finite() {
-            bail!("sim plant: commanded voltage is not finite ({volts})");
+            return Err(anyhow!("sim plant: commanded voltage is not finite ({volts})").into());
         }
         let v = volts.clamp(-self.limit_v, self.limit_v);
         self.held_v = v;
@@ -597,7 +597,7 @@ impl Plant for SimPlant {
         Ok(v)
     }
 
-    fn shutdown(&mut self) -> Result<()> {
+    fn shutdown(&mut self) -> Result<(), PlantError> {
         self.held_v = 0.0;
         self.held_clamped = false;
         Ok(())

@@ -2,11 +2,11 @@
 //! y/V = (b1 s + b2)/(s² + a1 s + a2), discretised exactly for a voltage held over each step
 //! (zero-order hold). By default the paper's model (24) of a profile's actuator.
 
-use anyhow::{bail, Result};
+use anyhow::{anyhow, bail, Result};
 use nalgebra::{Matrix2, Matrix3, RowVector2, Vector2};
 
 use crate::model::{Actuator, SecondOrder, ThirdOrder};
-use crate::plant::{flags, Plant, Sample};
+use crate::plant::{flags, Plant, PlantError, Sample};
 
 #[derive(Debug, Clone)]
 pub struct ModelPlant {
@@ -98,7 +98,7 @@ impl Plant for ModelPlant {
         )
     }
 
-    fn next_sample(&mut self) -> Result<Sample> {
+    fn next_sample(&mut self) -> Result<Sample, PlantError> {
         // A sample taken without an answer to the last one: the voltage simply holds.
         if self.awaiting_apply {
             self.step(self.v);
@@ -115,9 +115,9 @@ impl Plant for ModelPlant {
         })
     }
 
-    fn apply(&mut self, volts: f64) -> Result<f64> {
+    fn apply(&mut self, volts: f64) -> Result<f64, PlantError> {
         if !volts.is_finite() {
-            bail!("model plant: non-finite voltage {volts}");
+            return Err(anyhow!("model plant: non-finite voltage {volts}").into());
         }
         let v = volts.clamp(-self.limit_v, self.limit_v);
         self.clamped = v != volts;
@@ -127,7 +127,7 @@ impl Plant for ModelPlant {
         Ok(v)
     }
 
-    fn shutdown(&mut self) -> Result<()> {
+    fn shutdown(&mut self) -> Result<(), PlantError> {
         self.v = 0.0;
         Ok(())
     }
