@@ -503,20 +503,22 @@ mod tests {
 
     #[test]
     fn the_sequence_number_wraps_with_device_time_running_on() {
-        let mut q = sequencer();
+        // Three samples before the wrap, as the device numbers them (u32) while its clock runs
+        // on (u64): the wrapping differences carry the rules across.
         let start = u32::MAX - 2;
-        // Reach the wrap as the device would, one period a sample.
         let t0 = start as u64 * P as u64;
-        let mut q2 = Sequencer::<u32>::new(P, 100, 5, 1);
-        q2.base = Some((start - 1, t0 - P as u64));
-        q2.expected = start;
+        let mut q = Sequencer::<u32>::new(P, 100, 5, 1);
+        q.base = Some((start - 1, t0 - P as u64));
+        q.expected = start;
         for k in 0..6u32 {
             let seq = start.wrapping_add(k);
-            let s = q2.arrive(frame(seq, t0 + k as u64 * P as u64, 0), 0);
+            let s = q.arrive(frame(seq, t0 + k as u64 * P as u64, 0), 0);
             assert_eq!(s.unwrap().unwrap().flags, 0, "sample {seq}");
         }
-        assert_eq!(q2.current().unwrap().seq, 2);
-        q.arrive(on_time(0), 0).unwrap();
+        assert_eq!(q.current().unwrap().seq, 2);
+        // A gap across the wrap is a gap, not a jump of 2^32.
+        let s = q.arrive(frame(5, t0 + 8 * P as u64, 0), 0);
+        assert_eq!(s.unwrap().unwrap().flags, flags::MISSING);
     }
 
     /// A device that sends samples 0..n on time, some lost (`kept`), some twice (`again`).
