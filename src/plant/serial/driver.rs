@@ -7,22 +7,21 @@
 //! fatal device error, or a sequence number or device time that jumps is a `PlantStop`.
 //! docs/protocol.md §7 and §8 say what the host does and when; this follows them.
 
-use std::io::{ErrorKind, Read, Write};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
-use std::sync::Arc;
-use std::thread::JoinHandle;
+use std::io::ErrorKind;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use serialport::{ClearBuffer, SerialPort};
 
+use super::link::{Event, Link, LinkError};
 use super::protocol::{
-    error_code, kind, status, Decoder, Frame, FrameError, Identity, SampleFrame, MAX_PERIOD_US,
-    MAX_RATE_HZ, PROTOCOL_VERSION, WATCHDOG_US,
+    error_code, kind, Frame, FrameError, Identity, SampleFrame, MAX_PERIOD_US, MAX_RATE_HZ,
+    PROTOCOL_VERSION, WATCHDOG_US,
 };
+use super::sequence::{Lost, Sequencer};
 use super::{LatencyHistogram, LatencyStats};
-use crate::plant::{flags, realtime, LinkCounters, Plant, PlantStop, Sample};
+use crate::plant::{realtime, LinkCounters, Plant, PlantError, PlantStop, Sample};
 use crate::plant::{PlantConfig, DEFAULT_MAX_MISSING_RUN};
 
 /// How the host talks to the DAQ.
@@ -118,36 +117,27 @@ impl SerialConfig {
     }
 }
 
-/// What the device last reported with a sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DeviceReport {
-    pub seq: u32,
-    /// Voltage the device held over the interval that ended at this sample, V.
-    pub v_applied: f64,
-    /// Bits from `protocol::status`.
-    pub status: u16,
+pub use super::sequence::DeviceReport;
+
+/// Where the session is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// Configured, START not sent yet (at the first `next_sample`).
+    Ready,
+    Streaming,
+    /// `shutdown` ran (or the handshake failed): nothing more is sent.
+    Shut,
 }
 
-enum Event {
-    Frame(Frame, Instant),
-    Bad(FrameError),
-    HangUp(String),
-}
-
-/// What the reader thread shares with the plant.
-#[derive(Debug, Default)]
-struct Shared {
-    stop: AtomicBool,
-    /// Reads that timed out with nothing to read: each one proves every byte that came
-    /// before it has been decoded and sent over the channel.
-    idle_reads: AtomicU64,
-}
-
-/// The sample the next `apply` answers.
+/// When the last sample came and what the line brought since: the stall rules' state.
 #[derive(Debug, Clone, Copy)]
-struct Current {
-    seq: u32,
-    arrived: Option<Instant>,
+struct Watch {
+    last_arrival: Instant,
+    /// The CRC and protocol error counts when the last sample arrived (or streaming began).
+    errors_at_sample: (u64, u64),
+    /// Once past the stall deadline: the reader's idle count then, and when to give up
+    /// waiting for it to find the line quiet (cleared by the next sample).
+    drain: Option<(u64, Instant)>,
 }
 
 /// How START was confirmed.
@@ -159,47 +149,22 @@ enum Started {
     Busy,
 }
 
+/// The link (port, reader thread, frames) and the sequence rules (`sequence::Sequencer`,
+/// pure), with what is the driver's own: the handshake, the stall rules, the answers.
 pub struct SerialPlant {
     port_name: String,
-    port: Box<dyn SerialPort>,
-    events: Receiver<Event>,
-    reader: Option<JoinHandle<()>>,
-    shared: Arc<Shared>,
+    link: Link,
+    seq: Sequencer<Instant>,
     id: Identity,
     cfg: SerialConfig,
     period_us: u32,
-    /// The stall timeout in sample periods: the longest sequence gap taken as lost samples.
-    stall_samples: u64,
     rtt: Duration,
-    started: bool,
-    shut: bool,
+    phase: Phase,
     stopped: Option<PlantStop>,
-    /// Next sequence number to deliver.
-    expected: u32,
-    /// A sample that arrived after a gap, delivered once the gap is filled with MISSING ones.
-    pending: Option<(SampleFrame, Instant)>,
-    /// A sample that confirmed START in place of its lost ACK, delivered first.
-    early: Option<(SampleFrame, Instant)>,
-    /// Of the missing samples still to deliver, how many to flag CORRUPT.
-    corrupt_budget: u64,
-    /// Frames rejected since the last good sample.
-    bad_since_sample: u64,
-    /// The CRC and protocol error counts when the last sample arrived (or streaming began).
-    errors_at_sample: (u64, u64),
-    /// Sequence number and device time of the last sample received (None before the first).
-    base: Option<(u32, u64)>,
-    /// Missing or overrange samples delivered in a row.
-    unusable_run: u64,
-    /// Once past the stall deadline: the reader's idle count then, and when to give up
-    /// waiting for it to find the line quiet (cleared by the next sample).
-    stall_check: Option<(u64, Instant)>,
-    last_arrival: Instant,
-    current: Option<Current>,
+    watch: Watch,
+    /// The link's counts but the sequence rules' (those are `seq`'s).
     counters: LinkCounters,
-    report: Option<DeviceReport>,
     latency: LatencyHistogram,
-    wire: Vec<u8>,
-    nonce: u32,
 }
 
 fn open_error(port: &str, e: serialport::Error) -> anyhow::Error {
@@ -215,49 +180,6 @@ fn open_error(port: &str, e: serialport::Error) -> anyhow::Error {
             "cannot open serial port {port}: permission denied (on Linux, join the dialout group)"
         ),
         _ => anyhow!("cannot open serial port {port}: {}", e.description),
-    }
-}
-
-fn read_loop(mut port: Box<dyn SerialPort>, tx: Sender<Event>, shared: Arc<Shared>) {
-    let mut buf = [0u8; 1024];
-    let mut decoder = Decoder::new();
-    let mut eof_reads = 0u32;
-    while !shared.stop.load(Ordering::Relaxed) {
-        match port.read(&mut buf) {
-            // A port that polls readable and reads nothing has hung up.
-            Ok(0) => {
-                eof_reads += 1;
-                if eof_reads >= 3 {
-                    let _ = tx.send(Event::HangUp("end of file".into()));
-                    return;
-                }
-            }
-            Ok(n) => {
-                eof_reads = 0;
-                let now = Instant::now();
-                let mut gone = false;
-                decoder.push(&buf[..n], |r| {
-                    let ev = match r {
-                        Ok(f) => Event::Frame(f, now),
-                        Err(e) => Event::Bad(e),
-                    };
-                    gone |= tx.send(ev).is_err();
-                });
-                if gone {
-                    return;
-                }
-            }
-            Err(e) => match e.kind() {
-                ErrorKind::TimedOut | ErrorKind::WouldBlock => {
-                    shared.idle_reads.fetch_add(1, Ordering::Release);
-                }
-                ErrorKind::Interrupted => {}
-                _ => {
-                    let _ = tx.send(Event::HangUp(e.to_string()));
-                    return;
-                }
-            },
-        }
     }
 }
 
@@ -293,33 +215,21 @@ impl SerialPlant {
         handle
             .clear(ClearBuffer::All)
             .map_err(|e| anyhow!("serial port {port}: cannot clear buffers: {e}"))?;
-        let mut reader_port = handle
-            .try_clone()
-            .map_err(|e| anyhow!("serial port {port}: cannot clone the handle: {e}"))?;
-        // Short read timeouts keep the reader responsive to shutdown.
-        reader_port
-            .set_timeout(READ_TIMEOUT)
-            .map_err(|e| anyhow!("serial port {port}: {e}"))?;
         if cfg.realtime {
             match realtime::lock_memory() {
                 Ok(()) => crate::errln!("ppybench: --realtime: memory locked"),
                 Err(why) => crate::errln!("ppybench: --realtime: {why}"),
             }
         }
-        let (tx, events) = mpsc::channel();
-        let shared = Arc::new(Shared::default());
-        let reader_shared = shared.clone();
         let (rt_tx, rt_rx) = mpsc::channel();
         let rt = cfg.realtime;
-        let reader = std::thread::Builder::new()
-            .name("serial-reader".into())
-            .spawn(move || {
-                if rt {
-                    let _ = rt_tx.send(realtime::fifo(realtime::READER_PRIORITY));
-                }
-                read_loop(reader_port, tx, reader_shared)
-            })
-            .context("cannot start the serial reader thread")?;
+        // Short read timeouts keep the reader responsive to shutdown.
+        let link = Link::threaded(handle, port, READ_TIMEOUT, move || {
+            if rt {
+                let _ = rt_tx.send(realtime::fifo(realtime::READER_PRIORITY));
+            }
+        })
+        .map_err(|why| anyhow!(why))?;
         // Reported here, before any front end takes the terminal. The sampling thread asks at
         // START, only if the reader got it (the same refusal is not worth a second line).
         let mut cfg = cfg.clone();
@@ -337,13 +247,9 @@ impl SerialPlant {
                 Err(_) => {}
             }
         }
-        let stall_samples = (cfg.stall_timeout.as_micros() / period_us as u128) as u64;
         let mut plant = SerialPlant {
             port_name: port.to_string(),
-            port: handle,
-            events,
-            reader: Some(reader),
-            shared,
+            link,
             id: Identity {
                 version: 0,
                 firmware: [0; 3],
@@ -353,33 +259,24 @@ impl SerialPlant {
                 v_max_uv: 0,
                 y_pm_per_count: 0,
             },
+            // Built again for the device's scale once its ID is in (`handshake`).
+            seq: Sequencer::new(period_us, 0, 0, 0),
             cfg,
             period_us,
-            stall_samples,
             rtt: Duration::ZERO,
-            started: false,
-            shut: false,
+            phase: Phase::Ready,
             stopped: None,
-            expected: 0,
-            pending: None,
-            early: None,
-            corrupt_budget: 0,
-            bad_since_sample: 0,
-            errors_at_sample: (0, 0),
-            base: None,
-            unusable_run: 0,
-            stall_check: None,
-            last_arrival: Instant::now(),
-            current: None,
+            watch: Watch {
+                last_arrival: Instant::now(),
+                errors_at_sample: (0, 0),
+                drain: None,
+            },
             counters: LinkCounters::default(),
-            report: None,
             latency: LatencyHistogram::new(),
-            wire: Vec::with_capacity(64),
-            nonce: 0x5050_0000,
         };
         if let Err(e) = plant.handshake() {
             plant.close_reader();
-            plant.shut = true;
+            plant.phase = Phase::Shut;
             return Err(e);
         }
         Ok(plant)
@@ -388,27 +285,21 @@ impl SerialPlant {
     fn handshake(&mut self) -> Result<()> {
         let port = self.port_name.clone();
         let timeout = self.cfg.handshake_timeout;
-        let deadline = Instant::now() + timeout;
-        let id = loop {
-            // A leading delimiter ends whatever partial frame the device may hold.
-            self.write_raw(&[0])?;
-            self.send(Frame::Hello {
-                version: PROTOCOL_VERSION,
-            })?;
-            let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
-            if let Some(id) = self.wait_for(retry, |f, _| match f {
-                Frame::Id(id) => Some(*id),
-                _ => None,
-            })? {
-                break id;
+        let mut bad = Vec::new();
+        let hello = self.link.hello(timeout, self.cfg.retry_interval, |ev| {
+            if let Event::Bad(e) = ev {
+                bad.push(e);
             }
-            if Instant::now() >= deadline {
-                bail!(
-                    "no answer from a ppybench DAQ on {port} within {} ms: is the device \
-                     connected, powered and running protocol-v1 firmware?",
-                    timeout.as_millis()
-                );
-            }
+        });
+        for e in &bad {
+            self.count_bad(e);
+        }
+        let Some(id) = hello.map_err(|e| self.link_lost(e))? else {
+            bail!(
+                "no answer from a ppybench DAQ on {port} within {} ms: is the device \
+                 connected, powered and running protocol-v1 firmware?",
+                timeout.as_millis()
+            );
         };
         if id.version != PROTOCOL_VERSION {
             bail!(
@@ -448,6 +339,15 @@ impl SerialPlant {
         }
         self.id = id;
         let period_us = self.period_us;
+        // Frames rejected as noise so far all came before the first sample.
+        let stall_samples = (self.cfg.stall_timeout.as_micros() / period_us as u128) as u64;
+        self.seq = Sequencer::new(
+            period_us,
+            stall_samples,
+            self.cfg.max_missing_run,
+            id.y_pm_per_count,
+        );
+        self.seq.corrupt_frames(self.counters.crc_errors);
         // CONFIGURE is idempotent before START: resent until acknowledged.
         self.request(
             Frame::Configure { period_us },
@@ -465,16 +365,16 @@ impl SerialPlant {
             },
         )?;
         // One round trip for the log header; a lost echo is retried with a new nonce.
-        let first = self.nonce.wrapping_add(1);
+        let mut nonce = 0x5050_0000u32;
+        let first = nonce.wrapping_add(1);
         let deadline = Instant::now() + timeout;
         let mut sent_at = Vec::new();
         loop {
-            self.nonce = self.nonce.wrapping_add(1);
-            let nonce = self.nonce;
+            nonce = nonce.wrapping_add(1);
             sent_at.push(Instant::now());
             self.send(Frame::Heartbeat { nonce })?;
             let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
-            let last = self.nonce;
+            let last = nonce;
             if let Some((n, at)) = self.wait_for(retry, |f, at| match *f {
                 Frame::HeartbeatEcho { nonce: n }
                     if n.wrapping_sub(first) <= last.wrapping_sub(first) =>
@@ -504,23 +404,29 @@ impl SerialPlant {
         frame: Frame,
         what: &str,
         mut answer: impl FnMut(&Frame, Instant) -> Option<std::result::Result<T, (u8, u32)>>,
-    ) -> Result<T> {
+    ) -> Result<T, PlantError> {
         let deadline = Instant::now() + self.cfg.handshake_timeout;
         loop {
             self.send(frame)?;
             let retry = (Instant::now() + self.cfg.retry_interval).min(deadline);
             match self.wait_for(retry, &mut answer)? {
                 Some(Ok(t)) => return Ok(t),
-                Some(Err((code, detail))) => bail!(
-                    "the device on {} refused {what}: {} (code {code:#04x}, detail {detail})",
-                    self.port_name,
-                    error_code::describe(code)
-                ),
-                None if Instant::now() >= deadline => bail!(
-                    "the device on {} did not acknowledge {what} within {} ms",
-                    self.port_name,
-                    self.cfg.handshake_timeout.as_millis()
-                ),
+                Some(Err((code, detail))) => {
+                    return Err(anyhow!(
+                        "the device on {} refused {what}: {} (code {code:#04x}, detail {detail})",
+                        self.port_name,
+                        error_code::describe(code)
+                    )
+                    .into())
+                }
+                None if Instant::now() >= deadline => {
+                    return Err(anyhow!(
+                        "the device on {} did not acknowledge {what} within {} ms",
+                        self.port_name,
+                        self.cfg.handshake_timeout.as_millis()
+                    )
+                    .into())
+                }
                 None => {}
             }
         }
@@ -532,26 +438,17 @@ impl SerialPlant {
         &mut self,
         until: Instant,
         mut want: impl FnMut(&Frame, Instant) -> Option<T>,
-    ) -> Result<Option<T>> {
+    ) -> Result<Option<T>, PlantError> {
         loop {
-            let left = until.saturating_duration_since(Instant::now());
-            match self.events.recv_timeout(left) {
-                Ok(Event::Frame(f, at)) => {
+            match self.link.recv(until) {
+                Ok(Some(Event::Frame(f, at))) => {
                     if let Some(t) = want(&f, at) {
                         return Ok(Some(t));
                     }
                 }
-                Ok(Event::Bad(e)) => self.count_bad(&e),
-                Ok(Event::HangUp(why)) => {
-                    return Err(self.stop(PlantStop::HangUp(format!("{}: {why}", self.port_name))))
-                }
-                Err(RecvTimeoutError::Timeout) => return Ok(None),
-                Err(RecvTimeoutError::Disconnected) => {
-                    return Err(self.stop(PlantStop::HangUp(format!(
-                        "{}: reader stopped",
-                        self.port_name
-                    ))))
-                }
+                Ok(Some(Event::Bad(e))) => self.count_bad(&e),
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(self.link_lost(e)),
             }
         }
     }
@@ -561,41 +458,40 @@ impl SerialPlant {
             self.counters.protocol_errors += 1;
         } else {
             self.counters.crc_errors += 1;
-            self.bad_since_sample += 1;
+            self.seq.corrupt_frames(1);
         }
     }
 
-    fn stop(&mut self, why: PlantStop) -> anyhow::Error {
+    fn stop(&mut self, why: PlantStop) -> PlantError {
         self.stopped = Some(why.clone());
-        anyhow::Error::new(why)
+        PlantError::Stop(why)
     }
 
-    fn write_raw(&mut self, bytes: &[u8]) -> Result<()> {
-        match self.port.write_all(bytes) {
-            Ok(()) => Ok(()),
-            Err(e) if e.kind() == ErrorKind::TimedOut => Err(self.stop(PlantStop::Stall(format!(
-                "{}: the device is not reading (write timed out)",
-                self.port_name
-            )))),
-            Err(e) => Err(self.stop(PlantStop::HangUp(format!(
-                "{}: write failed: {e}",
-                self.port_name
-            )))),
-        }
+    /// The stop for a line that can no longer be used.
+    fn link_lost(&mut self, e: LinkError) -> PlantError {
+        let port = &self.port_name;
+        let why = match e {
+            LinkError::Write(e) if e.kind() == ErrorKind::TimedOut => PlantStop::Stall(format!(
+                "{port}: the device is not reading (write timed out)"
+            )),
+            LinkError::Write(e) => PlantStop::HangUp(format!("{port}: write failed: {e}")),
+            LinkError::EndOfFile => PlantStop::HangUp(format!("{port}: end of file")),
+            LinkError::Read(e) => PlantStop::HangUp(format!("{port}: {e}")),
+            LinkError::ReaderStopped => PlantStop::HangUp(format!("{port}: reader stopped")),
+            LinkError::Port(e) => PlantStop::HangUp(format!("{port}: {e}")),
+            LinkError::Interrupted => PlantStop::HangUp(format!("{port}: interrupted")),
+        };
+        self.stop(why)
     }
 
-    fn send(&mut self, frame: Frame) -> Result<()> {
-        let mut wire = std::mem::take(&mut self.wire);
-        wire.clear();
-        frame.encode(&mut wire);
-        let r = self.write_raw(&wire);
-        self.wire = wire;
-        r
+    fn send(&mut self, frame: Frame) -> Result<(), PlantError> {
+        self.link.send(&frame).map_err(|e| self.link_lost(e))
     }
 
     /// START, resent until confirmed: by its ACK, by a sample (the ACK was lost), or by BUSY
     /// (an earlier START got through). Idempotent: a streaming device never restarts on it.
-    fn start(&mut self) -> Result<()> {
+    /// The sample that confirmed START in place of its lost ACK, if one did: delivered first.
+    fn start(&mut self) -> Result<Option<(SampleFrame, Instant)>, PlantError> {
         if self.cfg.realtime {
             if let Err(why) = realtime::fifo(realtime::SAMPLER_PRIORITY) {
                 crate::errln!("ppybench: --realtime: sampling thread: {why}");
@@ -616,14 +512,14 @@ impl SerialPlant {
             } if about == kind::START || error_code::is_fatal(code) => Some(Err((code, detail))),
             _ => None,
         })?;
-        self.started = true;
-        self.last_arrival = Instant::now();
-        self.errors_at_sample = (self.counters.crc_errors, self.counters.protocol_errors);
+        self.phase = Phase::Streaming;
+        self.watch.last_arrival = Instant::now();
+        self.watch.errors_at_sample = (self.counters.crc_errors, self.counters.protocol_errors);
         if let Started::Sample(s, at) = started {
-            self.early = Some((s, at));
-            self.last_arrival = at;
+            self.watch.last_arrival = at;
+            return Ok(Some((s, at)));
         }
-        Ok(())
+        Ok(None)
     }
 
     /// The device's ID frame.
@@ -643,7 +539,7 @@ impl SerialPlant {
 
     /// What the device reported with the last sample that arrived.
     pub fn last_report(&self) -> Option<DeviceReport> {
-        self.report
+        self.seq.report()
     }
 
     /// Host processing per sample: from the reader decoding a sample to its answer written.
@@ -651,151 +547,15 @@ impl SerialPlant {
         self.latency.stats()
     }
 
-    fn missing(&mut self) -> Sample {
-        let seq = self.expected;
-        self.expected = self.expected.wrapping_add(1);
-        self.counters.missing_samples += 1;
-        self.unusable_run += 1;
-        let mut f = flags::MISSING;
-        if self.corrupt_budget > 0 {
-            self.corrupt_budget -= 1;
-            f |= flags::CORRUPT;
-        }
-        self.current = Some(Current { seq, arrived: None });
-        // From the last sample received (sample 0 at device time 0 before the first).
-        let (base_seq, base_t) = self.base.unwrap_or((0, 0));
-        let t_us = base_t + seq.wrapping_sub(base_seq) as u64 * self.period_us as u64;
-        Sample {
-            t_s: t_us as f64 * 1e-6,
-            y_mm: f64::NAN,
-            flags: f,
-        }
+    /// A sample frame off the wire through the sequence rules (a blind stop when they have
+    /// lost track).
+    fn arrive(&mut self, s: SampleFrame, arrived: Instant) -> Result<Option<Sample>, PlantError> {
+        self.seq.arrive(s, arrived).map_err(|lost| self.blind(lost))
     }
 
-    fn deliver(&mut self, s: SampleFrame, arrived: Instant) -> Result<Sample> {
-        self.expected = s.seq.wrapping_add(1);
-        self.base = Some((s.seq, s.t_us));
-        self.current = Some(Current {
-            seq: s.seq,
-            arrived: Some(arrived),
-        });
-        let mut f = 0;
-        if s.status & (status::STALE | status::WATCHDOG) != 0 {
-            f |= flags::LATE;
-            self.counters.late_answers += 1;
-        }
-        if s.status & status::CLAMPED != 0 {
-            f |= flags::INPUT_CLAMPED;
-        }
-        self.report = Some(DeviceReport {
-            seq: s.seq,
-            v_applied: s.v_uv as f64 * 1e-6,
-            status: s.status,
-        });
-        if s.status & status::OVERRANGE != 0 {
-            f |= flags::OVERRANGE;
-            self.unusable_run += 1;
-            if self.unusable_run > self.cfg.max_missing_run {
-                return Err(self.stop(PlantStop::Blind(format!(
-                    "{}: {} samples in a row without a usable reading (sample {} overrange: the \
-                     sensor at the end of its range): more than plant.max_missing_run = {}",
-                    self.port_name, self.unusable_run, s.seq, self.cfg.max_missing_run
-                ))));
-            }
-        } else {
-            self.unusable_run = 0;
-        }
-        Ok(Sample {
-            t_s: s.t_us as f64 * 1e-6,
-            y_mm: s.y as f64 * self.id.y_pm_per_count as f64 * 1e-9,
-            flags: f,
-        })
-    }
-
-    /// Device time must follow the sequence numbers: between two samples received,
-    /// `Δt = Δseq · period` within half a period plus 0.1 % (docs/protocol.md §5.3).
-    fn check_time(&mut self, s: &SampleFrame) -> Result<()> {
-        let period = self.period_us as i128;
-        let (base_seq, base_t, first) = match self.base {
-            Some((q, t)) => (q, t, false),
-            None => (0, 0, true),
-        };
-        let dseq = s.seq.wrapping_sub(base_seq) as i128;
-        let want = dseq * period;
-        let got = s.t_us as i128 - base_t as i128;
-        let tol = period / 2 + want / 1000;
-        if (got - want).abs() <= tol && (first || got > 0) {
-            return Ok(());
-        }
-        let after = if first {
-            "the start (sample 0 is at device time 0)".to_string()
-        } else {
-            format!("sample {base_seq} at {base_t} µs")
-        };
-        Err(self.stop(PlantStop::Blind(format!(
-            "{}: device time jumped: sample {} at t = {} µs, {dseq} periods of {period} µs after \
-             {after}, should be {want} ± {tol} µs after it: the device's clock disagrees with its \
-             sequence numbers",
-            self.port_name, s.seq, s.t_us
-        ))))
-    }
-
-    /// A sample frame off the wire: deliver it, open a gap of MISSING samples before it, or
-    /// stop the run when the gap or the device time says the host has lost track.
-    fn arrive(&mut self, s: SampleFrame, arrived: Instant) -> Result<Option<Sample>> {
-        let ahead = s.seq.wrapping_sub(self.expected) as i32;
-        let bad = std::mem::take(&mut self.bad_since_sample);
-        if ahead < 0 {
-            let back = ahead.unsigned_abs() as u64;
-            if back > self.stall_samples {
-                return Err(self.stop(PlantStop::Blind(format!(
-                    "{}: the sequence number went back by {back} (sample {} after {}): the \
-                     device restarted or lost count",
-                    self.port_name,
-                    s.seq,
-                    self.expected.wrapping_sub(1)
-                ))));
-            }
-            // Older than what was delivered: a duplicate; never deliver time backwards.
-            self.counters.sequence_gaps += 1;
-            return Ok(None);
-        }
-        let ahead = ahead as u64;
-        if ahead > self.stall_samples {
-            return Err(self.stop(PlantStop::Blind(format!(
-                "{}: the sequence number jumped by {} (sample {} after {}), more than the stall \
-                 timeout covers ({} samples of {} µs): the device lost count, or the host \
-                 lost that much of the stream",
-                self.port_name,
-                ahead + 1,
-                s.seq,
-                self.expected.wrapping_sub(1),
-                self.stall_samples,
-                self.period_us
-            ))));
-        }
-        self.check_time(&s)?;
-        if ahead == 0 {
-            return self.deliver(s, arrived).map(Some);
-        }
-        if self.unusable_run + ahead > self.cfg.max_missing_run {
-            return Err(self.stop(PlantStop::Blind(format!(
-                "{}: {ahead} samples lost before sample {}{}: more than plant.max_missing_run = \
-                 {} samples in a row without a reading",
-                self.port_name,
-                s.seq,
-                if self.unusable_run > 0 {
-                    format!(" after {} already missing or overrange", self.unusable_run)
-                } else {
-                    String::new()
-                },
-                self.cfg.max_missing_run
-            ))));
-        }
-        self.counters.sequence_gaps += 1;
-        self.corrupt_budget = bad.min(ahead);
-        self.pending = Some((s, arrived));
-        Ok(Some(self.missing()))
+    fn blind(&mut self, lost: Lost) -> PlantError {
+        let why = PlantStop::Blind(format!("{}: {}", self.port_name, lost.0));
+        self.stop(why)
     }
 
     /// Past the stall deadline: before calling it a stall, wait until the reader has come
@@ -804,33 +564,26 @@ impl SerialPlant {
     /// finds its buffered samples this way instead of reporting the device stalled. Returns
     /// the next event, or None for a stall. Frames other than samples do not put the stall
     /// off: a line that never goes quiet (garbage, errors) is a stall `DRAIN_WAIT` later.
-    fn past_deadline(&mut self) -> Option<Event> {
-        let shared = &self.shared;
-        let (idle, give_up) = *self.stall_check.get_or_insert_with(|| {
-            (
-                shared.idle_reads.load(Ordering::Acquire),
-                Instant::now() + DRAIN_WAIT,
-            )
-        });
+    fn past_deadline(&mut self) -> Result<Option<Event>, LinkError> {
+        let link = &self.link;
+        let (idle, give_up) = *self
+            .watch
+            .drain
+            .get_or_insert_with(|| (link.idle_reads(), Instant::now() + DRAIN_WAIT));
         loop {
             // Checked before each event too: frames that keep coming (noise, errors) must not
             // put the stall off for ever.
             if Instant::now() >= give_up {
-                return None;
+                return Ok(None);
             }
-            match self.events.recv_timeout(Duration::from_millis(5)) {
-                Ok(ev) => return Some(ev),
-                Err(RecvTimeoutError::Disconnected) => {
-                    return Some(Event::HangUp("reader stopped".into()))
-                }
-                Err(RecvTimeoutError::Timeout) => {
-                    if self.shared.idle_reads.load(Ordering::Acquire) > idle {
-                        return self.events.try_recv().ok();
-                    }
-                    if Instant::now() >= give_up {
-                        return None;
-                    }
-                }
+            if let Some(ev) = self.link.recv(Instant::now() + Duration::from_millis(5))? {
+                return Ok(Some(ev));
+            }
+            if self.link.idle_reads() > idle {
+                return self.link.try_recv();
+            }
+            if Instant::now() >= give_up {
+                return Ok(None);
             }
         }
     }
@@ -838,10 +591,10 @@ impl SerialPlant {
     /// The stop when no sample came for the stall timeout: a stall, or, when frames kept
     /// arriving but none was a valid sample (at least half the samples due came corrupt or
     /// malformed), a corrupt link, with the counts.
-    fn no_sample(&mut self) -> anyhow::Error {
-        let waited = self.last_arrival.elapsed();
+    fn no_sample(&mut self) -> PlantError {
+        let waited = self.watch.last_arrival.elapsed();
         let ms = waited.as_millis();
-        let last = match self.current {
+        let last = match self.seq.current() {
             Some(c) => format!("after sample {}", c.seq),
             None => "before the first sample".into(),
         };
@@ -868,9 +621,9 @@ impl SerialPlant {
 
     /// CRC errors and malformed frames since the last sample, and the samples due since.
     fn bad_since_sample(&self) -> (u64, u64, u64) {
-        let crc = self.counters.crc_errors - self.errors_at_sample.0;
-        let protocol = self.counters.protocol_errors - self.errors_at_sample.1;
-        let due = self.last_arrival.elapsed().as_micros() as u64 / u64::from(self.period_us);
+        let crc = self.counters.crc_errors - self.watch.errors_at_sample.0;
+        let protocol = self.counters.protocol_errors - self.watch.errors_at_sample.1;
+        let due = self.watch.last_arrival.elapsed().as_micros() as u64 / u64::from(self.period_us);
         (crc, protocol, due)
     }
 
@@ -882,9 +635,9 @@ impl SerialPlant {
     }
 
     /// The sample after `self.current`, from the events (the stall, error and hang-up rules).
-    fn next_from_events(&mut self) -> Result<Sample> {
+    fn next_from_events(&mut self) -> Result<Sample, PlantError> {
         loop {
-            let deadline = self.last_arrival + self.cfg.stall_timeout;
+            let deadline = self.watch.last_arrival + self.cfg.stall_timeout;
             let left = deadline.saturating_duration_since(Instant::now());
             // Past the deadline on a line full of noise: no need to wait for it to go quiet.
             if left.is_zero() && self.mostly_bad() {
@@ -893,24 +646,26 @@ impl SerialPlant {
             // Past the deadline every event goes through `past_deadline`, which keeps the
             // drain's own time limit.
             let received = if left.is_zero() {
-                Err(RecvTimeoutError::Timeout)
+                Ok(None)
             } else {
-                self.events.recv_timeout(left)
+                self.link.recv(deadline)
+            };
+            let received = match received {
+                Ok(None) => self.past_deadline(),
+                other => other,
             };
             let ev = match received {
-                Ok(ev) => ev,
-                Err(RecvTimeoutError::Timeout) => match self.past_deadline() {
-                    Some(ev) => ev,
-                    None => return Err(self.no_sample()),
-                },
-                Err(RecvTimeoutError::Disconnected) => Event::HangUp("reader stopped".into()),
+                Ok(Some(ev)) => ev,
+                Ok(None) => return Err(self.no_sample()),
+                Err(e) => return Err(self.link_lost(e)),
             };
             match ev {
                 Event::Frame(Frame::Sample(s), arrived) => {
-                    self.last_arrival = arrived;
-                    self.stall_check = None;
-                    self.errors_at_sample =
-                        (self.counters.crc_errors, self.counters.protocol_errors);
+                    self.watch = Watch {
+                        last_arrival: arrived,
+                        errors_at_sample: (self.counters.crc_errors, self.counters.protocol_errors),
+                        drain: None,
+                    };
                     if let Some(sample) = self.arrive(s, arrived)? {
                         return Ok(sample);
                     }
@@ -942,9 +697,6 @@ impl SerialPlant {
                 // Late answers of the handshake (a retried CONFIGURE or START), stray IDs.
                 Event::Frame(_, _) => {}
                 Event::Bad(e) => self.count_bad(&e),
-                Event::HangUp(why) => {
-                    return Err(self.stop(PlantStop::HangUp(format!("{}: {why}", self.port_name))))
-                }
             }
         }
     }
@@ -974,43 +726,45 @@ impl Plant for SerialPlant {
         )
     }
 
-    fn next_sample(&mut self) -> Result<Sample> {
+    fn next_sample(&mut self) -> Result<Sample, PlantError> {
         if let Some(why) = &self.stopped {
-            return Err(anyhow::Error::new(why.clone()));
+            return Err(PlantError::Stop(why.clone()));
         }
-        if self.shut {
-            bail!("{}: the plant has been shut down", self.port_name);
-        }
-        if !self.started {
-            self.start()?;
-        }
-        if let Some((s, arrived)) = self.pending {
-            if s.seq == self.expected {
-                self.pending = None;
-                return self.deliver(s, arrived);
+        match self.phase {
+            Phase::Shut => {
+                return Err(anyhow!("{}: the plant has been shut down", self.port_name).into())
             }
-            return Ok(self.missing());
-        }
-        if let Some((s, arrived)) = self.early.take() {
-            if let Some(sample) = self.arrive(s, arrived)? {
-                return Ok(sample);
+            Phase::Ready => {
+                if let Some((s, arrived)) = self.start()? {
+                    if let Some(sample) = self.arrive(s, arrived)? {
+                        return Ok(sample);
+                    }
+                    return self.next_from_events();
+                }
             }
+            Phase::Streaming => {}
+        }
+        if let Some(owed) = self.seq.next_owed() {
+            return owed.map_err(|lost| self.blind(lost));
         }
         self.next_from_events()
     }
 
-    fn apply(&mut self, volts: f64) -> Result<f64> {
+    fn apply(&mut self, volts: f64) -> Result<f64, PlantError> {
         if let Some(why) = &self.stopped {
-            return Err(anyhow::Error::new(why.clone()));
+            return Err(PlantError::Stop(why.clone()));
         }
         if !volts.is_finite() {
-            bail!(
+            return Err(anyhow!(
                 "{}: refusing to command a non-finite voltage ({volts})",
                 self.port_name
-            );
+            )
+            .into());
         }
-        let Some(cur) = self.current else {
-            bail!("{}: apply() before the first next_sample()", self.port_name);
+        let Some(cur) = self.seq.current() else {
+            return Err(
+                anyhow!("{}: apply() before the first next_sample()", self.port_name).into(),
+            );
         };
         let want = (volts * 1e6).round();
         let held = want.clamp(self.id.v_min_uv as f64, self.id.v_max_uv as f64);
@@ -1028,17 +782,18 @@ impl Plant for SerialPlant {
         Ok(uv as f64 * 1e-6)
     }
 
-    fn shutdown(&mut self) -> Result<()> {
-        if self.shut {
+    fn shutdown(&mut self) -> Result<(), PlantError> {
+        if self.phase == Phase::Shut {
             return Ok(());
         }
-        self.shut = true;
+        let started = self.phase == Phase::Streaming;
+        self.phase = Phase::Shut;
         let hung_up = matches!(self.stopped, Some(PlantStop::HangUp(_)));
         let mut result = Ok(());
         if !hung_up {
             // 0 V as an answer with the sequence number of the last answer: it replaces the
             // held command (v1.1: the same sequence number counts).
-            if let (true, Some(cur)) = (self.started, self.current) {
+            if let (true, Some(cur)) = (started, self.seq.current()) {
                 result = self.send(Frame::SetVoltage {
                     seq: cur.seq,
                     v_uv: 0,
@@ -1067,14 +822,20 @@ impl Plant for SerialPlant {
         self.close_reader();
         match result {
             // The link is gone: nothing more can be commanded, and the watchdog has it.
-            Err(e) if matches!(e.downcast_ref(), Some(PlantStop::HangUp(_))) => Ok(()),
-            Err(e) => Err(e.context(format!("{}: could not command 0 V", self.port_name))),
+            Err(PlantError::Stop(PlantStop::HangUp(_))) => Ok(()),
+            Err(e) => Err(anyhow::Error::from(e)
+                .context(format!("{}: could not command 0 V", self.port_name))
+                .into()),
             Ok(()) => Ok(()),
         }
     }
 
     fn counters(&self) -> LinkCounters {
+        let seq = self.seq.counts();
         LinkCounters {
+            sequence_gaps: seq.sequence_gaps,
+            late_answers: seq.late_answers,
+            missing_samples: seq.missing_samples,
             answer_p99_us: self.latency.quantile_us(0.99),
             answer_max_us: self.latency.stats().max_us,
             ..self.counters
@@ -1084,10 +845,7 @@ impl Plant for SerialPlant {
 
 impl SerialPlant {
     fn close_reader(&mut self) {
-        self.shared.stop.store(true, Ordering::Relaxed);
-        if let Some(h) = self.reader.take() {
-            let _ = h.join();
-        }
+        self.link.close();
     }
 }
 
