@@ -594,7 +594,10 @@ fn check_log_room(profile: &Profile, path: &Path) -> Result<()> {
          and its filesystem has {} free",
         path.display(),
         gb(need),
-        crate::units::format_duration(profile.experiment.duration_s, crate::units::DurationStyle::Typed),
+        crate::units::format_duration(
+            profile.experiment.duration_s,
+            crate::units::DurationStyle::Typed
+        ),
         profile.plant.sample_rate_hz,
         if compressed { " compressed" } else { "" },
         gb(free as f64)
