@@ -588,19 +588,9 @@ fn a_full_disk_stops_the_run_safely_and_the_summary_elsewhere_survives() {
     );
     // Room for the run's 57 MB when it starts (a warning: more than half); then another
     // process fills the disk under it.
-    let mount = "mount -t tmpfs -o size=64m tmpfs \"$0\"";
-    let probe = std::process::Command::new("unshare")
-        .args(["-rm", "sh", "-c", mount])
-        .arg(&full)
-        .output();
-    if !probe.is_ok_and(|o| o.status.success()) {
-        common::skip::skip(
-            "batch_e2e full disk",
-            "no mount namespace for a tmpfs here (unshare -rm)",
-            common::skip::Need::Host,
-        );
+    let Some(mount) = common::tmpfs_mount(&full, "64m", "batch_e2e full disk") else {
         return;
-    }
+    };
     // $0 the mount point, $1 the log, $2 its copy, then the command.
     let script = format!(
         "{mount} || exit 99; log=$1 copy=$2; shift 2; \"$@\" & pid=$!; sleep 1; \
@@ -632,19 +622,9 @@ fn a_log_that_cannot_fit_is_refused_before_the_run() {
     let full = dir.path("full");
     std::fs::create_dir_all(&full).unwrap();
     let log = full.join("run.csv");
-    let mount = "mount -t tmpfs -o size=2m tmpfs \"$0\"";
-    let probe = std::process::Command::new("unshare")
-        .args(["-rm", "sh", "-c", mount])
-        .arg(&full)
-        .output();
-    if !probe.is_ok_and(|o| o.status.success()) {
-        common::skip::skip(
-            "a log that cannot fit",
-            "no mount namespace for a tmpfs here (unshare -rm)",
-            common::skip::Need::Host,
-        );
+    let Some(mount) = common::tmpfs_mount(&full, "2m", "a log that cannot fit") else {
         return;
-    }
+    };
     // $0 the mount point, then the command; what is on the tmpfs afterwards is printed.
     let script = format!("{mount} || exit 99; \"$@\"; rc=$?; ls -A \"$0\"; exit $rc");
     let mut cmd = std::process::Command::new("unshare");

@@ -724,19 +724,9 @@ fn a_summary_on_a_full_disk_leaves_nothing() {
     let dir = Scratch::new("out-summary-tmpfs");
     let full = dir.path("full");
     std::fs::create_dir_all(&full).unwrap();
-    let mount = "mount -t tmpfs -o size=3m tmpfs \"$0\"";
-    let probe = Command::new("unshare")
-        .args(["-rm", "sh", "-c", mount])
-        .arg(&full)
-        .output();
-    if !probe.is_ok_and(|o| o.status.success()) {
-        common::skip::skip(
-            "outputs full disk",
-            "no mount namespace for a tmpfs here (unshare -rm)",
-            common::skip::Need::Host,
-        );
+    let Some(mount) = common::tmpfs_mount(&full, "3m", "outputs full disk") else {
         return;
-    }
+    };
     // Fill the tmpfs, run, then list what is there but the filler.
     let script = format!(
         "{mount} || exit 99; dd if=/dev/zero of=\"$0/fill\" bs=4k 2>/dev/null; \

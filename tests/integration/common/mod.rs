@@ -249,3 +249,23 @@ pub fn wait_for_rows(path: &std::path::Path, rows: usize) {
     }
     panic!("no rows appeared in {}", path.display());
 }
+
+/// The shell command that mounts a `size` tmpfs on `$0` inside `unshare -rm` (a full disk a
+/// test can make without root), once it is known to work here for `dir`; None, with the skip
+/// said for `test`, where this host has no user mount namespace.
+pub fn tmpfs_mount(dir: &std::path::Path, size: &str, test: &str) -> Option<String> {
+    let mount = format!("mount -t tmpfs -o size={size} tmpfs \"$0\"");
+    let probe = Command::new("unshare")
+        .args(["-rm", "sh", "-c", &mount])
+        .arg(dir)
+        .output();
+    if probe.is_ok_and(|o| o.status.success()) {
+        return Some(mount);
+    }
+    skip::skip(
+        test,
+        "no mount namespace for a tmpfs here (unshare -rm)",
+        skip::Need::Host,
+    );
+    None
+}
