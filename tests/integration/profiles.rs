@@ -299,7 +299,7 @@ fn set_errors_name_the_argument_and_the_key() {
         ),
         (
             "actuator.r_ohn=20",
-            "--set 'actuator.r_ohn=20': actuator.r_ohn: unknown key `r_ohn` in [actuator]; expected one of",
+            "--set 'actuator.r_ohn=20': actuator.r_ohn: unknown key `r_ohn` in [actuator] (did you mean `r_ohm`?); expected one of",
         ),
         (
             "actuator=20",
@@ -755,4 +755,32 @@ fn model_identify_and_openloop_take_set() {
     assert!(out.status.success(), "{out:?}");
     let out = common::stdout(&out);
     assert!(out.contains("input sine:0.2@0.5 V"), "{out}");
+}
+
+/// A mistyped profile or key gets the name it most likely meant; the short form of a key
+/// (`estimator.beta`, as replay takes it) is pointed to its full path.
+#[test]
+fn mistyped_profiles_and_keys_say_what_was_meant() {
+    for (args, want) in [
+        (
+            &["--profile", "batch-1"][..],
+            "no profile 'batch-1' (did you mean batch-one?)",
+        ),
+        (
+            &["--set", "estimator.beta=0.2"][..],
+            "(did you mean controller.estimator.beta?)",
+        ),
+        (
+            &["--set", "controller.estimator.beat=0.2"][..],
+            "unknown key `beat` in [controller.estimator] (did you mean `beta`?)",
+        ),
+    ] {
+        let out = common::ppybench()
+            .args(["--batch", "--no-log", "--duration", "1s"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        common::assert_has(&common::stderr(&out), want);
+    }
 }

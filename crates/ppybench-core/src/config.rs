@@ -101,3 +101,55 @@ pub fn short(x: f64) -> String {
         format!("{x:e}")
     }
 }
+
+/// The candidate a mistyped `word` most likely meant: the nearest by edit distance (letters
+/// inserted, deleted or changed), if it is within half the word's length (`batch-1` →
+/// `batch-one`, `adaptve` → `adaptive`) — for an error's "did you mean".
+pub fn closest<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+    let limit = word.chars().count().div_ceil(2).max(1);
+    candidates
+        .into_iter()
+        .map(|c| (edit_distance(word, c), c))
+        .filter(|&(d, _)| d <= limit)
+        .min_by_key(|&(d, _)| d)
+        .map(|(_, c)| c)
+}
+
+/// Levenshtein distance over characters.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diagonal = row[0];
+        row[0] = i + 1;
+        for (j, &cb) in b.iter().enumerate() {
+            let above = row[j + 1];
+            row[j + 1] = (above + 1)
+                .min(row[j] + 1)
+                .min(diagonal + usize::from(ca != cb));
+            diagonal = above;
+        }
+    }
+    row[b.len()]
+}
+
+#[cfg(test)]
+mod closest_tests {
+    use super::{closest, edit_distance};
+
+    #[test]
+    fn the_nearest_name_within_half_the_word() {
+        assert_eq!(edit_distance("batch-1", "batch-one"), 3);
+        assert_eq!(edit_distance("", "abc"), 3);
+        assert_eq!(edit_distance("same", "same"), 0);
+        let profiles = ["typical", "batch-one", "batch-two", "non-pe"];
+        assert_eq!(closest("batch-1", profiles), Some("batch-one"));
+        assert_eq!(closest("batch-2", profiles), Some("batch-two"));
+        assert_eq!(closest("nonpe", profiles), Some("non-pe"));
+        assert_eq!(closest("xyz", profiles), None);
+        assert_eq!(
+            closest("adaptve", ["adaptive", "pid", "fixed-mf"]),
+            Some("adaptive")
+        );
+    }
+}

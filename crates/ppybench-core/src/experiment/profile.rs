@@ -222,8 +222,11 @@ impl Profile {
             }
             if !Path::new(name_or_path).exists() {
                 let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+                let guess = crate::config::closest(name_or_path, names.iter().copied())
+                    .map(|n| format!(" (did you mean {n}?)"))
+                    .unwrap_or_default();
                 bail!(
-                    "no profile '{name_or_path}': built-in profiles are {}; or give a path to a .toml file",
+                    "no profile '{name_or_path}'{guess}: built-in profiles are {}; or give a path to a .toml file",
                     names.join(", ")
                 );
             }
@@ -447,6 +450,44 @@ fn key_template() -> toml::Table {
 }
 
 /// Names of a table's keys, for an error: `` `a`, `b`, `c` ``.
+/// "Did you mean" for the unknown `parts[at]` of a `--set` path: the one full key that ends
+/// with the path as typed (`estimator.beta` → `controller.estimator.beta`, the short form
+/// replay takes), or else the nearest name at that level.
+fn guess_key(keys: &toml::Table, parts: &[&str], at: usize) -> String {
+    let typed = format!(".{}", parts.join("."));
+    let mut full = Vec::new();
+    leaf_paths(keys, "", &mut full);
+    let ends: Vec<&String> = full.iter().filter(|p| p.ends_with(&typed)).collect();
+    if let [one] = ends[..] {
+        return format!(" (did you mean {one}?)");
+    }
+    let mut table = keys;
+    for p in &parts[..at] {
+        match table.get(*p) {
+            Some(toml::Value::Table(t)) => table = t,
+            _ => return String::new(),
+        }
+    }
+    crate::config::closest(parts[at], table.keys().map(String::as_str))
+        .map(|k| format!(" (did you mean `{k}`?)"))
+        .unwrap_or_default()
+}
+
+/// Every key's dotted path below `prefix`.
+fn leaf_paths(table: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+    for (k, v) in table {
+        let path = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(t) => leaf_paths(t, &path, out),
+            _ => out.push(path),
+        }
+    }
+}
+
 fn key_names(table: &toml::Table) -> String {
     let names: Vec<String> = table.keys().map(|k| format!("`{k}`")).collect();
     names.join(", ")
@@ -544,7 +585,8 @@ fn parse_set(
                     format!(" in [{}]", parts[..i].join("."))
                 };
                 return Err(format!(
-                    "{path}: unknown key `{key}`{within}; expected one of {}",
+                    "{path}: unknown key `{key}`{within}{}; expected one of {}",
+                    guess_key(keys, &parts, i),
                     key_names(table)
                 ));
             }
