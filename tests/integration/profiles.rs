@@ -764,7 +764,11 @@ fn mistyped_profiles_and_keys_say_what_was_meant() {
     for (args, want) in [
         (
             &["--profile", "batch-1"][..],
-            "no profile 'batch-1' (did you mean batch-one?)",
+            "no profile 'batch-1' (did you mean batch-one or batch-two?)",
+        ),
+        (
+            &["--profile", "nonpe"][..],
+            "no profile 'nonpe' (did you mean non-pe?)",
         ),
         (
             &["--set", "estimator.beta=0.2"][..],

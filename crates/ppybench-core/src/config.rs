@@ -102,17 +102,24 @@ pub fn short(x: f64) -> String {
     }
 }
 
-/// The candidate a mistyped `word` most likely meant: the nearest by edit distance (letters
-/// inserted, deleted or changed), if it is within half the word's length (`batch-1` →
-/// `batch-one`, `adaptve` → `adaptive`) — for an error's "did you mean".
-pub fn closest<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+/// What a mistyped `word` most likely meant, for an error's "did you mean": the candidates
+/// nearest by edit distance (letters inserted, deleted or changed), within half the word's
+/// length, as `a` or `a or b` when they tie (`batch-1` is as near to `batch-one` as to
+/// `batch-two`); None when nothing is that near.
+pub fn closest<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<String> {
     let limit = word.chars().count().div_ceil(2).max(1);
-    candidates
+    let near: Vec<(usize, &str)> = candidates
         .into_iter()
         .map(|c| (edit_distance(word, c), c))
         .filter(|&(d, _)| d <= limit)
-        .min_by_key(|&(d, _)| d)
-        .map(|(_, c)| c)
+        .collect();
+    let best = near.iter().map(|&(d, _)| d).min()?;
+    let names: Vec<&str> = near
+        .iter()
+        .filter(|&&(d, _)| d == best)
+        .map(|&(_, c)| c)
+        .collect();
+    Some(names.join(" or "))
 }
 
 /// Levenshtein distance over characters.
@@ -143,13 +150,12 @@ mod closest_tests {
         assert_eq!(edit_distance("", "abc"), 3);
         assert_eq!(edit_distance("same", "same"), 0);
         let profiles = ["typical", "batch-one", "batch-two", "non-pe"];
-        assert_eq!(closest("batch-1", profiles), Some("batch-one"));
-        assert_eq!(closest("batch-2", profiles), Some("batch-two"));
-        assert_eq!(closest("nonpe", profiles), Some("non-pe"));
-        assert_eq!(closest("xyz", profiles), None);
-        assert_eq!(
-            closest("adaptve", ["adaptive", "pid", "fixed-mf"]),
-            Some("adaptive")
-        );
+        let guess = |w| closest(w, profiles);
+        assert_eq!(guess("batch-1").as_deref(), Some("batch-one or batch-two"));
+        assert_eq!(guess("batch-tow").as_deref(), Some("batch-two"));
+        assert_eq!(guess("nonpe").as_deref(), Some("non-pe"));
+        assert_eq!(guess("xyz"), None);
+        let kinds = ["adaptive", "pid", "fixed-mf"];
+        assert_eq!(closest("adaptve", kinds).as_deref(), Some("adaptive"));
     }
 }
