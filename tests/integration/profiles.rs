@@ -299,7 +299,7 @@ fn set_errors_name_the_argument_and_the_key() {
         ),
         (
             "actuator.r_ohn=20",
-            "--set 'actuator.r_ohn=20': actuator.r_ohn: unknown key `r_ohn` in [actuator] (did you mean `r_ohm`?); expected one of",
+            "--set 'actuator.r_ohn=20': actuator.r_ohn: unknown key `r_ohn` in [actuator] (did you mean r_ohm?); expected one of",
         ),
         (
             "actuator=20",
@@ -776,7 +776,7 @@ fn mistyped_profiles_and_keys_say_what_was_meant() {
         ),
         (
             &["--set", "controller.estimator.beat=0.2"][..],
-            "unknown key `beat` in [controller.estimator] (did you mean `beta`?)",
+            "unknown key `beat` in [controller.estimator] (did you mean beta?)",
         ),
     ] {
         let out = common::ppybench()

@@ -455,9 +455,11 @@ fn key_template() -> toml::Table {
 /// replay takes), or else the nearest name at that level.
 fn guess_key(keys: &toml::Table, parts: &[&str], at: usize) -> String {
     let typed = format!(".{}", parts.join("."));
-    let mut full = Vec::new();
-    leaf_paths(keys, "", &mut full);
-    let ends: Vec<&String> = full.iter().filter(|p| p.ends_with(&typed)).collect();
+    let ends: Vec<&str> = keys::PROFILE_KEYS
+        .iter()
+        .map(|k| k.key)
+        .filter(|k| k.ends_with(&typed))
+        .collect();
     if let [one] = ends[..] {
         return format!(" (did you mean {one}?)");
     }
@@ -469,23 +471,8 @@ fn guess_key(keys: &toml::Table, parts: &[&str], at: usize) -> String {
         }
     }
     crate::config::closest(parts[at], table.keys().map(String::as_str))
-        .map(|k| format!(" (did you mean `{k}`?)"))
+        .map(|k| format!(" (did you mean {k}?)"))
         .unwrap_or_default()
-}
-
-/// Every key's dotted path below `prefix`.
-fn leaf_paths(table: &toml::Table, prefix: &str, out: &mut Vec<String>) {
-    for (k, v) in table {
-        let path = if prefix.is_empty() {
-            k.clone()
-        } else {
-            format!("{prefix}.{k}")
-        };
-        match v {
-            toml::Value::Table(t) => leaf_paths(t, &path, out),
-            _ => out.push(path),
-        }
-    }
 }
 
 fn key_names(table: &toml::Table) -> String {
