@@ -27,6 +27,7 @@
 /* Samples between two steps of the prior, and between two checks of the bound (estimator.rs). */
 #define PRIOR_EVERY 16u
 #define BOUND_CHECK_EVERY 128u
+#define CHECK_AT (PRIOR_EVERY / 2u) /* the bound check's sample: never a prior step's */
 
 static int finite_r(ppy_real x) { return x - x == x - x; }
 static int finite_e(ppy_est_real x) { return x - x == x - x; }
@@ -476,7 +477,7 @@ static void check_bound(ppy_estimator_t *e)
     }
 }
 
-/* Every PRIOR_EVERY samples: P ← P − δP², θ̂ ← Π[θ̂ + δ·P(θ0 − θ̂)], now and then the bound check. */
+/* Every PRIOR_EVERY samples: P ← P − δP², θ̂ ← Π[θ̂ + δ·P(θ0 − θ̂)]; every 8th makes the bound check due. */
 static void prior_step(ppy_estimator_t *e)
 {
     int i, j;
@@ -509,11 +510,8 @@ static void prior_step(ppy_estimator_t *e)
             e->theta[i] = clamp_e(e->theta[i] + e->delta * pull[i], e->theta_min, e->theta_max);
         }
     }
+    /* Due now; run CHECK_AT samples before the next prior step (estimator.rs). */
     e->check_in--;
-    if (e->check_in == 0) {
-        e->check_in = BOUND_CHECK_EVERY / PRIOR_EVERY;
-        check_bound(e);
-    }
 }
 
 ppy_est_real ppy_estimator_update(ppy_estimator_t *e, const ppy_est_real phi[4], ppy_est_real z)
@@ -561,6 +559,9 @@ ppy_est_real ppy_estimator_update(ppy_estimator_t *e, const ppy_est_real phi[4],
     e->prior_in--;
     if (e->prior_in == 0) {
         prior_step(e);
+    } else if (e->check_in == 0 && e->prior_in == CHECK_AT) {
+        e->check_in = BOUND_CHECK_EVERY / PRIOR_EVERY;
+        check_bound(e);
     }
     return err;
 }

@@ -301,7 +301,7 @@ pub struct Estimator {
     u: [f64; 4],
     lambda_max: f64,
     /// Samples until the prior's next step, and prior steps until the next power-iteration
-    /// step.
+    /// step (0: due, at the sample when `prior_in` is [`CHECK_AT`]).
     prior_in: u32,
     check_in: u32,
     /// Whether the bound acts at this sample (see the module doc).
@@ -315,6 +315,11 @@ pub const PRIOR_EVERY: u32 = 16;
 /// Samples between two power-iteration steps of the bound indicator (0.128 s at 1 kHz): P
 /// moves with time constant 1/β = 20 s, so the estimate follows it closely at no cost.
 pub const BOUND_CHECK_EVERY: u32 = 128;
+
+/// The bound check runs half-way between two prior steps (when `PRIOR_EVERY / 2` samples are
+/// left to the next), never on the sample of a prior step: on a Cortex-M4F the two together
+/// made the loop's longest step (docs/firmware.md, "Precision").
+pub const CHECK_AT: u32 = PRIOR_EVERY / 2;
 
 impl Estimator {
     /// From a validated profile section; h > 0 s. θ0 is projected into [m, M].
@@ -423,12 +428,15 @@ impl Estimator {
         self.prior_in -= 1;
         if self.prior_in == 0 {
             self.prior_step();
+        } else if self.check_in == 0 && self.prior_in == CHECK_AT {
+            self.check_in = BOUND_CHECK_EVERY / PRIOR_EVERY;
+            self.check_bound();
         }
         e
     }
 
     /// Every [`PRIOR_EVERY`] samples: the prior's information of those samples (stabilized
-    /// forgetting), and now and then the bound indicator.
+    /// forgetting); every 8th makes the bound check due.
     #[inline(never)]
     fn prior_step(&mut self) {
         self.prior_in = PRIOR_EVERY;
@@ -450,11 +458,9 @@ impl Estimator {
                 *th = (*th + self.delta * pi).clamp(self.theta_min, self.theta_max);
             }
         }
+        // The bound check falls due here but runs CHECK_AT samples before the next prior
+        // step, on a sample of its own: the two together were a board's longest step.
         self.check_in -= 1;
-        if self.check_in == 0 {
-            self.check_in = BOUND_CHECK_EVERY / PRIOR_EVERY;
-            self.check_bound();
-        }
     }
 
     /// One power-iteration step towards P's largest eigenvalue, and whether the stabilized
