@@ -1,0 +1,224 @@
+//! The sweep's `--fail-if` language: an aggregate over the points compared with a threshold,
+//! or `any(saturated)` / `any(stopped)`.
+
+use anyhow::Result;
+
+use super::grid::{Grid, PointResult};
+use super::stats::{by_checkpoint, percentile, sorted_finite};
+use crate::experiment::summary::{parse_threshold, CheckpointRow, Op};
+
+pub const SWEEP_FAIL_IF_FORMS: &str = "AGG(QUANTITY) OP NUMBER, AGG one of median, max, min, \
+pNN (the NN-th percentile, 0..100, e.g. p90), QUANTITY one of e_a, e_m, v_max, v_rms, OP one of \
+> >= < <=, NUMBER a fraction or, for e_a and e_m, a percentage (p90(e_a)>0.05 or p90(e_a)>5%); \
+or any(saturated), any(stopped)";
+
+/// A sweep's `--fail-if`: an aggregate over the points of a controller at a checkpoint,
+/// compared with a threshold (holding if it holds at any checkpoint of any controller), or
+/// `any(saturated)` / `any(stopped)` over all points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepFailIf {
+    text: String,
+    test: Test,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Test {
+    Spread {
+        /// The percentile, 0..=1 (median 0.5, max 1, min 0).
+        p: f64,
+        quantity: Qty,
+        op: Op,
+        threshold: f64,
+    },
+    AnySaturated,
+    AnyStopped,
+}
+
+/// A checkpoint quantity of a sweep's `--fail-if`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Qty {
+    Ea,
+    Em,
+    VMax,
+    VRms,
+}
+
+impl Qty {
+    fn of(self, r: &CheckpointRow) -> f64 {
+        match self {
+            Qty::Ea => r.e_a,
+            Qty::Em => r.e_m,
+            Qty::VMax => r.v_max,
+            Qty::VRms => r.v_rms,
+        }
+    }
+}
+
+impl std::str::FromStr for SweepFailIf {
+    type Err = anyhow::Error;
+
+    fn from_str(text: &str) -> Result<SweepFailIf> {
+        let compact: String = text.chars().filter(|c| !c.is_whitespace()).collect();
+        let bad = |why: String| anyhow::anyhow!("{why}; expected {SWEEP_FAIL_IF_FORMS}");
+        let test = match compact.as_str() {
+            "any(saturated)" => Test::AnySaturated,
+            "any(stopped)" => Test::AnyStopped,
+            _ => {
+                let Some((lhs, op, rhs)) = Op::split(&compact) else {
+                    return Err(bad(format!("'{text}' has no comparison")));
+                };
+                let Some((agg, name)) = lhs.strip_suffix(')').and_then(|l| l.split_once('('))
+                else {
+                    return Err(bad(format!(
+                        "'{lhs}' is not an aggregate over the points (such as p90(e_a))"
+                    )));
+                };
+                let p = match agg {
+                    "median" => 0.5,
+                    "max" => 1.0,
+                    "min" => 0.0,
+                    _ => match agg.strip_prefix('p').map(str::parse::<f64>) {
+                        Some(Ok(nn)) if (0.0..=100.0).contains(&nn) => nn / 100.0,
+                        _ => return Err(bad(format!("unknown aggregate '{agg}'"))),
+                    },
+                };
+                let quantity = match name {
+                    "e_a" => Qty::Ea,
+                    "e_m" => Qty::Em,
+                    "v_max" => Qty::VMax,
+                    "v_rms" => Qty::VRms,
+                    _ => return Err(bad(format!("unknown quantity '{name}'"))),
+                };
+                let threshold = parse_threshold(rhs, matches!(name, "e_a" | "e_m"))
+                    .map_err(|why| bad(why.to_string()))?;
+                Test::Spread {
+                    p,
+                    quantity,
+                    op,
+                    threshold,
+                }
+            }
+        };
+        Ok(SweepFailIf {
+            text: text.trim().to_string(),
+            test,
+        })
+    }
+}
+
+impl SweepFailIf {
+    /// Messages for where the condition holds (empty when it holds nowhere).
+    pub fn check(&self, grid: &Grid, points: &[PointResult]) -> Vec<String> {
+        let text = &self.text;
+        match &self.test {
+            Test::AnySaturated => points
+                .iter()
+                .filter(|p| p.saturated_samples() > 0)
+                .map(|p| {
+                    format!(
+                        "--fail-if '{text}' holds: {} saturated {} samples",
+                        p.point.name,
+                        p.saturated_samples()
+                    )
+                })
+                .collect(),
+            Test::AnyStopped => points
+                .iter()
+                .filter(|p| !p.completed())
+                .map(|p| {
+                    format!(
+                        "--fail-if '{text}' holds: {} did not complete: {}",
+                        p.point.name,
+                        p.stop_reason()
+                    )
+                })
+                .collect(),
+            Test::Spread {
+                p,
+                quantity,
+                op,
+                threshold,
+            } => {
+                let mut found = Vec::new();
+                for &c in &grid.controllers {
+                    let groups = by_checkpoint(points, c);
+                    // A controller without any checkpoint cannot show it met the condition.
+                    if groups.is_empty() && points.iter().any(|q| q.point.controller == c) {
+                        found.push(format!(
+                            "--fail-if '{text}': {} has no checkpoint to test",
+                            c.as_str()
+                        ));
+                    }
+                    for (t_h, rows) in groups {
+                        let values: Vec<f64> = rows.iter().map(|r| quantity.of(r)).collect();
+                        let value = percentile(&sorted_finite(&values), *p);
+                        if value.is_nan() {
+                            found.push(format!(
+                                "--fail-if '{text}': {} at t0 = {t_h:.3} h has no finite value",
+                                c.as_str()
+                            ));
+                        } else if op.holds(value, *threshold) {
+                            let percent = match quantity {
+                                Qty::Ea | Qty::Em => format!(" ({:.3} %)", 100.0 * value),
+                                _ => String::new(),
+                            };
+                            found.push(format!(
+                                "--fail-if '{text}' holds for {} at t0 = {t_h:.3} h: the value is {value:.6}{percent}",
+                                c.as_str()
+                            ));
+                        }
+                    }
+                }
+                found
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::sweep::fixtures::small;
+
+    #[test]
+    fn sweep_fail_if_forms_and_semantics() {
+        let (g, results) = small();
+        let holds = |t: &str| {
+            !t.parse::<SweepFailIf>()
+                .unwrap()
+                .check(&g, &results)
+                .is_empty()
+        };
+        // p90 of e_a at t0 = 0 over 0.01, 0.02, 0.03, 0.04 is 0.037.
+        assert!(holds("p90(e_a)>0.036"));
+        assert!(!holds("p90(e_a)>0.038"));
+        assert!(holds("p90(e_a)>3.6%"));
+        assert!(!holds("p90(e_a) > 3.8 %"));
+        assert!(holds("median(e_a)>=0.025"));
+        assert!(!holds("median(e_a)>0.025"));
+        assert!(holds("max(e_m)>0.07"));
+        assert!(!holds("max(e_m)>8%"));
+        assert!(holds("min(v_max)<0.05"));
+        assert!(!holds("min(v_max)<0.04"));
+        assert!(holds("any(saturated)"));
+        assert!(holds("any(stopped)"));
+        let ok: Vec<PointResult> = results[..1].to_vec();
+        let f: SweepFailIf = "any(stopped)".parse().unwrap();
+        assert!(f.check(&g, &ok).is_empty());
+        let f: SweepFailIf = "any(saturated)".parse().unwrap();
+        assert!(f.check(&g, &ok).is_empty());
+        for bad in [
+            "e_a>0.05",
+            "p90(e_x)>1",
+            "q90(e_a)>1",
+            "p101(e_a)>1",
+            "p90(e_a)",
+            "p90(v_max)>5%",
+            "any(nothing)",
+            "median(e_a)>x",
+        ] {
+            let err = bad.parse::<SweepFailIf>().unwrap_err().to_string();
+            assert!(err.contains("AGG(QUANTITY) OP NUMBER"), "{bad}: {err}");
+        }
+    }
+}
