@@ -177,8 +177,142 @@ impl SweepFailIf {
 
 #[cfg(test)]
 mod tests {
+    use proptest::collection::vec;
+    use proptest::prelude::*;
+
     use super::*;
-    use crate::experiment::sweep::fixtures::small;
+    use crate::control::ControllerKind;
+    use crate::experiment::sweep::fixtures::{grid, result, small};
+
+    const AGGS: [(&str, f64); 3] = [("median", 0.5), ("max", 1.0), ("min", 0.0)];
+    const QTYS: [(&str, Qty); 4] = [
+        ("e_a", Qty::Ea),
+        ("e_m", Qty::Em),
+        ("v_max", Qty::VMax),
+        ("v_rms", Qty::VRms),
+    ];
+    const OPS: [(&str, Op); 4] = [(">", Op::Gt), (">=", Op::Ge), ("<", Op::Lt), ("<=", Op::Le)];
+
+    /// One controller, a point per value, each with one checkpoint whose e_a is that value.
+    fn one_checkpoint(e_a: &[f64]) -> (Grid, Vec<PointResult>) {
+        let g = Grid {
+            seeds: (1..=e_a.len() as u64).collect(),
+            controllers: vec![ControllerKind::Adaptive],
+            vary: vec![],
+            ..grid()
+        };
+        let results = g
+            .points()
+            .iter()
+            .zip(e_a)
+            .map(|(p, &e)| result(p, &[e], 0, "completed"))
+            .collect();
+        (g, results)
+    }
+
+    fn holds(text: &str, g: &Grid, results: &[PointResult]) -> bool {
+        let f: SweepFailIf = text.parse().unwrap();
+        !f.check(g, results).is_empty()
+    }
+
+    /// `text` with a space before each character whose `gaps` entry is true.
+    fn spaced(text: &str, gaps: &[bool]) -> String {
+        let mut out = String::new();
+        for (i, c) in text.chars().enumerate() {
+            if gaps.get(i).copied().unwrap_or(false) {
+                out.push(' ');
+            }
+            out.push(c);
+        }
+        out
+    }
+
+    proptest! {
+        /// Any text is a condition or is refused with the forms named; none panics.
+        #[test]
+        fn any_text_parses_or_is_refused_with_the_forms(text in "\\PC{0,40}") {
+            if let Err(e) = text.parse::<SweepFailIf>() {
+                prop_assert!(e.to_string().contains(SWEEP_FAIL_IF_FORMS), "{}", e);
+            }
+        }
+
+        /// The same for texts made of the language's own characters, which reach every branch
+        /// of the parser far more often than arbitrary text.
+        #[test]
+        fn near_misses_parse_or_are_refused_with_the_forms(
+            text in "[pmaxedinuvrsty_()<>=%.0-9e +-]{0,24}",
+        ) {
+            if let Err(e) = text.parse::<SweepFailIf>() {
+                prop_assert!(e.to_string().contains(SWEEP_FAIL_IF_FORMS), "{}", e);
+            }
+        }
+
+        /// Every well-formed condition, with spaces anywhere, parses to what it says: the
+        /// percentile, the quantity, the comparison and the threshold (a percentage divided
+        /// by 100).
+        #[test]
+        fn well_formed_conditions_parse_to_what_they_say(
+            agg in 0usize..4,
+            nn in 0u32..=100,
+            qty in 0usize..4,
+            op in 0usize..4,
+            number in -1e3f64..1e3,
+            percent in any::<bool>(),
+            gaps in vec(any::<bool>(), 40),
+        ) {
+            let (agg_text, p) = match AGGS.get(agg) {
+                Some(&(name, p)) => (name.to_string(), p),
+                None => (format!("p{nn}"), f64::from(nn) / 100.0),
+            };
+            let (name, quantity) = QTYS[qty];
+            let percent = percent && matches!(quantity, Qty::Ea | Qty::Em);
+            let text = format!(
+                "{agg_text}({name}){}{number}{}",
+                OPS[op].0,
+                if percent { "%" } else { "" }
+            );
+            let parsed: SweepFailIf = spaced(&text, &gaps)
+                .parse()
+                .map_err(|e| TestCaseError::fail(format!("{text}: {e}")))?;
+            let threshold = if percent { number / 100.0 } else { number };
+            prop_assert_eq!(
+                parsed.test,
+                Test::Spread { p, quantity, op: OPS[op].1, threshold }
+            );
+        }
+
+        /// `max` and `min` are the extremes over the points: max(e_a) > t holds exactly when
+        /// some point's e_a is over t, max(e_a) <= t when all are at most t, min(e_a) < t
+        /// when some is under t.
+        #[test]
+        fn max_and_min_are_the_extremes(e_a in vec(0.0f64..1.0, 1..12), t in 0.0f64..1.0) {
+            let (g, r) = one_checkpoint(&e_a);
+            prop_assert_eq!(holds(&format!("max(e_a)>{t}"), &g, &r), e_a.iter().any(|&e| e > t));
+            prop_assert_eq!(holds(&format!("max(e_a)<={t}"), &g, &r), e_a.iter().all(|&e| e <= t));
+            prop_assert_eq!(holds(&format!("min(e_a)<{t}"), &g, &r), e_a.iter().any(|&e| e < t));
+        }
+
+        /// A higher percentile is never lower: where pA(e_a) > t holds, pB(e_a) > t holds for
+        /// every B >= A; and the median is p50.
+        #[test]
+        fn higher_percentiles_hold_where_lower_ones_do(
+            e_a in vec(0.0f64..1.0, 1..12),
+            a in 0u32..=100,
+            b in 0u32..=100,
+            t in 0.0f64..1.0,
+        ) {
+            let (g, r) = one_checkpoint(&e_a);
+            let (lo, hi) = (a.min(b), a.max(b));
+            let higher = format!("p{hi}(e_a)>{t}");
+            if holds(&format!("p{lo}(e_a)>{t}"), &g, &r) {
+                prop_assert!(holds(&higher, &g, &r), "{} does not hold", higher);
+            }
+            prop_assert_eq!(
+                holds(&format!("median(e_a)>{t}"), &g, &r),
+                holds(&format!("p50(e_a)>{t}"), &g, &r)
+            );
+        }
+    }
 
     #[test]
     fn sweep_fail_if_forms_and_semantics() {
