@@ -605,55 +605,14 @@ fn run_points(
                     return;
                 };
                 let (entry, profile) = &points[i];
-                let point = &entry.point;
-                let log = match log_dir {
-                    Some(dir) => LogChoice::File(dir.join(log_name(&point.name, profile))),
-                    None => LogChoice::Off,
-                };
-                // A point's own panic is its error, not the sweep's end.
-                let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    run_point(profile, &log)
-                }))
-                .unwrap_or_else(|_| Err(anyhow!("the run panicked")));
-                let result = match outcome {
-                    Ok(s) if matches!(s.stop_reason, StopReason::Requested(_)) => {
-                        PointResult::not_run(
-                            point.clone(),
-                            format!(
-                                "not run to its end: {} at {} of {}",
-                                s.stop_reason,
-                                format_duration(s.duration_s, DurationStyle::Clock),
-                                format_duration(entry.duration_s, DurationStyle::Clock)
-                            ),
-                        )
-                    }
-                    // A run that failed while the sweep was being stopped failed of the stop.
-                    Err(e) if stop_requested().is_some() => PointResult::not_run(
-                        point.clone(),
-                        format!("not run: stopped before it ran ({e:#})"),
-                    ),
-                    Ok(summary) => PointResult::ran(point.clone(), summary),
-                    Err(e) => PointResult::failed(point.clone(), format!("error: {e:#}")),
-                };
-                if let Some(summary) = &result.summary {
-                    if let Err(e) = write_point(out, &point.name, summary) {
-                        write_errors
-                            .lock()
-                            .unwrap_or_else(|e| e.into_inner())
-                            .push(e);
-                    }
+                let (result, write_error) = run_one(entry, profile, out, log_dir);
+                if let Some(e) = write_error {
+                    write_errors
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .push(e);
                 }
-                let line = format!(
-                    "{} {}",
-                    point.name,
-                    if result.completed() {
-                        "done".to_string()
-                    } else if result.not_run {
-                        result.stop_reason()
-                    } else {
-                        format!("did not complete: {}", result.stop_reason())
-                    }
-                );
+                let line = progress_line(&result);
                 *slots[slot].lock().unwrap_or_else(|e| e.into_inner()) = Some(result);
                 finished.fetch_add(1, Ordering::SeqCst);
                 progress
@@ -695,6 +654,64 @@ fn run_points(
         results,
         write_errors: write_errors.into_inner().unwrap_or_else(|e| e.into_inner()),
     }
+}
+
+/// One point of the sweep run, and its summary written into `out` as it ends: its result, and
+/// the error of writing the summary if that failed. A point stopped by the stop flag is not
+/// run (its result says so, and it gets no summary file).
+fn run_one(
+    entry: &PointEntry,
+    profile: &Profile,
+    out: &Path,
+    log_dir: Option<&Path>,
+) -> (PointResult, Option<anyhow::Error>) {
+    let point = &entry.point;
+    let log = match log_dir {
+        Some(dir) => LogChoice::File(dir.join(log_name(&point.name, profile))),
+        None => LogChoice::Off,
+    };
+    // A point's own panic is its error, not the sweep's end.
+    let outcome =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_point(profile, &log)))
+            .unwrap_or_else(|_| Err(anyhow!("the run panicked")));
+    let result = match outcome {
+        Ok(s) if matches!(s.stop_reason, StopReason::Requested(_)) => PointResult::not_run(
+            point.clone(),
+            format!(
+                "not run to its end: {} at {} of {}",
+                s.stop_reason,
+                format_duration(s.duration_s, DurationStyle::Clock),
+                format_duration(entry.duration_s, DurationStyle::Clock)
+            ),
+        ),
+        // A run that failed while the sweep was being stopped failed of the stop.
+        Err(e) if stop_requested().is_some() => PointResult::not_run(
+            point.clone(),
+            format!("not run: stopped before it ran ({e:#})"),
+        ),
+        Ok(summary) => PointResult::ran(point.clone(), summary),
+        Err(e) => PointResult::failed(point.clone(), format!("error: {e:#}")),
+    };
+    let write_error = result
+        .summary
+        .as_ref()
+        .and_then(|summary| write_point(out, &point.name, summary).err());
+    (result, write_error)
+}
+
+/// A point's line of the progress: `point-0003 done`, or what became of it.
+fn progress_line(result: &PointResult) -> String {
+    format!(
+        "{} {}",
+        result.point.name,
+        if result.completed() {
+            "done".to_string()
+        } else if result.not_run {
+            result.stop_reason()
+        } else {
+            format!("did not complete: {}", result.stop_reason())
+        }
+    )
 }
 
 /// One point: the `--batch` code path without its front end.

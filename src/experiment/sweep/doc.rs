@@ -78,100 +78,112 @@ impl SweepDoc {
                 .collect::<String>()
         );
         for a in &self.aggregates {
-            let _ = writeln!(
-                out,
-                "\n{}: {} points ({} with a summary); e_a, e_m [%] and max|V| [V] over the points at each checkpoint",
-                a.controller.as_str(),
-                a.points,
-                a.with_summary
-            );
-            let _ = writeln!(
-                out,
-                "{:>7} {:>4} | {:>24} | {:>24} | {:>24}",
-                "t0 [h]", "n", "e_a [%]", "e_m [%]", "max|V| [V]"
-            );
-            let _ = writeln!(
-                out,
-                "{:>7} {:>4} | {:>7} {:>8} {:>7} | {:>7} {:>8} {:>7} | {:>7} {:>8} {:>7}",
-                "", "", "median", "p90", "max", "median", "p90", "max", "median", "p90", "max"
-            );
-            for c in &a.checkpoints {
-                let _ = writeln!(
-                    out,
-                    "{:>7.3} {:>4} | {:>7.2} {:>8.2} {:>7.2} | {:>7.2} {:>8.2} {:>7.2} | {:>7.3} {:>8.3} {:>7.3}",
-                    c.t_h,
-                    c.points,
-                    100.0 * c.e_a.median,
-                    100.0 * c.e_a.p90,
-                    100.0 * c.e_a.max,
-                    100.0 * c.e_m.median,
-                    100.0 * c.e_m.p90,
-                    100.0 * c.e_m.max,
-                    c.v_max.median,
-                    c.v_max.p90,
-                    c.v_max.max
-                );
-            }
-            let name_settings = |name: &str| {
-                self.points
-                    .iter()
-                    .find(|p| p.point.name == name)
-                    .map(|p| self.grid.describe(&p.point))
-                    .unwrap_or_default()
-            };
-            if a.saturated.is_empty() {
-                let _ = writeln!(out, "saturated: none");
-            }
-            for (name, n) in &a.saturated {
-                let _ = writeln!(
-                    out,
-                    "saturated: {name} ({}): {n} samples",
-                    name_settings(name)
-                );
-            }
-            let not_run = self
-                .points
-                .iter()
-                .filter(|p| p.point.controller == a.controller && p.not_run)
-                .count();
-            let stopped: Vec<&(String, String)> = a
-                .stopped
-                .iter()
-                .filter(|(name, _)| {
-                    self.points
-                        .iter()
-                        .any(|p| &p.point.name == name && !p.not_run)
-                })
-                .collect();
-            if stopped.is_empty() {
-                let _ = writeln!(out, "did not complete: none");
-            }
-            for (name, why) in stopped {
-                let _ = writeln!(
-                    out,
-                    "did not complete: {name} ({}): {why}",
-                    name_settings(name)
-                );
-            }
-            if not_run > 0 {
-                let _ = writeln!(
-                    out,
-                    "not run: {not_run} of {} points (no result yet; sweep --resume runs them)",
-                    a.points
-                );
-            }
-            if let Some(w) = &a.worst {
-                let _ = writeln!(
-                    out,
-                    "worst: {} ({}): e_a {:.2} % at t0 = {:.3} h",
-                    w.point,
-                    w.settings,
-                    100.0 * w.e_a,
-                    w.t_h
-                );
-            }
+            self.checkpoint_rows(&mut out, a);
+            self.points_of_note(&mut out, a);
         }
         out
+    }
+
+    /// A controller's heading and its row per checkpoint (median, p90 and max of e_a, e_m and
+    /// max |V|).
+    fn checkpoint_rows(&self, out: &mut String, a: &ControllerAggregate) {
+        let _ = writeln!(
+            out,
+            "\n{}: {} points ({} with a summary); e_a, e_m [%] and max|V| [V] over the points at each checkpoint",
+            a.controller.as_str(),
+            a.points,
+            a.with_summary
+        );
+        let _ = writeln!(
+            out,
+            "{:>7} {:>4} | {:>24} | {:>24} | {:>24}",
+            "t0 [h]", "n", "e_a [%]", "e_m [%]", "max|V| [V]"
+        );
+        let _ = writeln!(
+            out,
+            "{:>7} {:>4} | {:>7} {:>8} {:>7} | {:>7} {:>8} {:>7} | {:>7} {:>8} {:>7}",
+            "", "", "median", "p90", "max", "median", "p90", "max", "median", "p90", "max"
+        );
+        for c in &a.checkpoints {
+            let _ = writeln!(
+                out,
+                "{:>7.3} {:>4} | {:>7.2} {:>8.2} {:>7.2} | {:>7.2} {:>8.2} {:>7.2} | {:>7.3} {:>8.3} {:>7.3}",
+                c.t_h,
+                c.points,
+                100.0 * c.e_a.median,
+                100.0 * c.e_a.p90,
+                100.0 * c.e_a.max,
+                100.0 * c.e_m.median,
+                100.0 * c.e_m.p90,
+                100.0 * c.e_m.max,
+                c.v_max.median,
+                c.v_max.p90,
+                c.v_max.max
+            );
+        }
+    }
+
+    /// The points of a controller that saturated, did not complete or have not run, and its
+    /// worst point.
+    fn points_of_note(&self, out: &mut String, a: &ControllerAggregate) {
+        let name_settings = |name: &str| {
+            self.points
+                .iter()
+                .find(|p| p.point.name == name)
+                .map(|p| self.grid.describe(&p.point))
+                .unwrap_or_default()
+        };
+        if a.saturated.is_empty() {
+            let _ = writeln!(out, "saturated: none");
+        }
+        for (name, n) in &a.saturated {
+            let _ = writeln!(
+                out,
+                "saturated: {name} ({}): {n} samples",
+                name_settings(name)
+            );
+        }
+        let not_run = self
+            .points
+            .iter()
+            .filter(|p| p.point.controller == a.controller && p.not_run)
+            .count();
+        let stopped: Vec<&(String, String)> = a
+            .stopped
+            .iter()
+            .filter(|(name, _)| {
+                self.points
+                    .iter()
+                    .any(|p| &p.point.name == name && !p.not_run)
+            })
+            .collect();
+        if stopped.is_empty() {
+            let _ = writeln!(out, "did not complete: none");
+        }
+        for (name, why) in stopped {
+            let _ = writeln!(
+                out,
+                "did not complete: {name} ({}): {why}",
+                name_settings(name)
+            );
+        }
+        if not_run > 0 {
+            let _ = writeln!(
+                out,
+                "not run: {not_run} of {} points (no result yet; sweep --resume runs them)",
+                a.points
+            );
+        }
+        if let Some(w) = &a.worst {
+            let _ = writeln!(
+                out,
+                "worst: {} ({}): e_a {:.2} % at t0 = {:.3} h",
+                w.point,
+                w.settings,
+                100.0 * w.e_a,
+                w.t_h
+            );
+        }
     }
 
     /// `sweep.csv`: one row per point and checkpoint (a point without checkpoints has one row
