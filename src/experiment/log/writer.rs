@@ -691,96 +691,140 @@ fn writer_thread(
                 let _ = recycle.send(rows);
             }
             Ok(Msg::Finish(footer)) => {
-                let footer = footer.unwrap_or_else(|| LogFooter {
-                    ended_utc: Utc::now(),
-                    samples,
-                    saturated_samples: saturated,
-                    dropped_samples: dropped,
-                    // Dropped without `finish`.
-                    stop_reason: StopReason::Aborted,
-                    extra: Vec::new(),
-                });
-                // An invalid footer extra must not cost the log its footer: write the
-                // standard lines, then report.
-                let (text, bad) = match footer.to_text() {
-                    Ok(t) => (t, None),
-                    Err(e) => {
-                        let plain = LogFooter {
-                            extra: Vec::new(),
-                            ..footer
-                        };
-                        match plain.to_text() {
-                            Ok(t) => (t, Some(e)),
-                            Err(e) => {
-                                return Ended {
-                                    rows: broken.map_or(Ok(()), |b| Err(b.into())),
-                                    footer: Err(e),
-                                }
-                            }
-                        }
-                    }
-                };
-                if broken.is_none() {
-                    // The rest of the rows may fail too: then the footer goes where it fits.
-                    if let Err(e) = out.write_out() {
-                        fail(&mut broken, e);
-                    }
-                }
-                let (footer, cut) = match &broken {
-                    None => (out.footer(&text), 0),
-                    Some(e) => match out.footer_after(&text, e) {
-                        Ok(cut) => (Ok(()), cut),
-                        Err(f) => (Err(f), 0),
-                    },
-                };
-                let rows = match broken {
-                    None => Ok(()),
-                    Some(b) if cut > 0 => Err(anyhow::Error::from(b).context(format!(
-                        "the last {cut} bytes of rows were cut so that the footer fits after a whole row (a compressed log: a whole frame)"
-                    ))),
-                    Some(b) => Err(b.into()),
-                };
-                return Ended {
-                    rows,
-                    footer: footer.and_then(|()| bad.map_or(Ok(()), Err)),
-                };
+                return finish(
+                    &mut out,
+                    footer,
+                    (samples, saturated, dropped),
+                    broken,
+                    &fail,
+                )
             }
             Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => {
-                // Unreachable through LogWriter (it always sends Finish); keep the rows.
-                let rows = match broken {
-                    Some(b) => Err(b.into()),
-                    None => out
-                        .write_out()
-                        .map_err(anyhow::Error::from)
-                        .and_then(|()| out.end_frame().map_err(anyhow::Error::from))
-                        .and_then(|()| out.final_sync()),
-                };
-                return Ended {
-                    rows,
-                    footer: Err(anyhow!("the log ended without a footer")),
-                };
-            }
+            Err(RecvTimeoutError::Disconnected) => return disconnected(&mut out, broken),
         }
         if broken.is_some() {
             continue;
         }
-        let now = Instant::now();
-        if now >= next_flush {
-            if let Err(e) = out.flush() {
-                fail(&mut broken, e);
+        keep_up(
+            &mut out,
+            &mut next_flush,
+            &mut next_sync,
+            &mut broken,
+            &fail,
+        );
+    }
+}
+
+/// What a failed write does: the first error is kept (`broken`) and published for the
+/// producer.
+type Fail<'a> = dyn Fn(&mut Option<std::io::Error>, std::io::Error) + 'a;
+
+/// The end of a log at `Msg::Finish`: the rest of the rows, then the footer (`None`: the
+/// writer was dropped, stop reason `aborted`) with `counts` (samples, saturated, dropped) —
+/// after the rows, or after the last whole row when writing them failed (`broken`).
+fn finish(
+    out: &mut Output,
+    footer: Option<LogFooter>,
+    counts: (u64, u64, u64),
+    mut broken: Option<std::io::Error>,
+    fail: &Fail,
+) -> Ended {
+    let (samples, saturated, dropped) = counts;
+    let footer = footer.unwrap_or_else(|| LogFooter {
+        ended_utc: Utc::now(),
+        samples,
+        saturated_samples: saturated,
+        dropped_samples: dropped,
+        // Dropped without `finish`.
+        stop_reason: StopReason::Aborted,
+        extra: Vec::new(),
+    });
+    // An invalid footer extra must not cost the log its footer: write the
+    // standard lines, then report.
+    let (text, bad) = match footer.to_text() {
+        Ok(t) => (t, None),
+        Err(e) => {
+            let plain = LogFooter {
+                extra: Vec::new(),
+                ..footer
+            };
+            match plain.to_text() {
+                Ok(t) => (t, Some(e)),
+                Err(e) => {
+                    return Ended {
+                        rows: broken.map_or(Ok(()), |b| Err(b.into())),
+                        footer: Err(e),
+                    }
+                }
             }
-            next_flush = now + FLUSH;
         }
-        if now >= next_sync {
-            if let Err(e) = out.periodic_sync() {
-                let io = match e.downcast::<std::io::Error>() {
-                    Ok(io) => io,
-                    Err(other) => std::io::Error::other(format!("{other:#}")),
-                };
-                fail(&mut broken, io);
-            }
-            next_sync = now + SYNC;
+    };
+    if broken.is_none() {
+        // The rest of the rows may fail too: then the footer goes where it fits.
+        if let Err(e) = out.write_out() {
+            fail(&mut broken, e);
         }
+    }
+    let (footer, cut) = match &broken {
+        None => (out.footer(&text), 0),
+        Some(e) => match out.footer_after(&text, e) {
+            Ok(cut) => (Ok(()), cut),
+            Err(f) => (Err(f), 0),
+        },
+    };
+    let rows = match broken {
+        None => Ok(()),
+        Some(b) if cut > 0 => Err(anyhow::Error::from(b).context(format!(
+            "the last {cut} bytes of rows were cut so that the footer fits after a whole row (a compressed log: a whole frame)"
+        ))),
+        Some(b) => Err(b.into()),
+    };
+    Ended {
+        rows,
+        footer: footer.and_then(|()| bad.map_or(Ok(()), Err)),
+    }
+}
+
+/// The end of a log whose producer went without `Finish`: the rows kept, no footer.
+fn disconnected(out: &mut Output, broken: Option<std::io::Error>) -> Ended {
+    // Unreachable through LogWriter (it always sends Finish); keep the rows.
+    let rows = match broken {
+        Some(b) => Err(b.into()),
+        None => out
+            .write_out()
+            .map_err(anyhow::Error::from)
+            .and_then(|()| out.end_frame().map_err(anyhow::Error::from))
+            .and_then(|()| out.final_sync()),
+    };
+    Ended {
+        rows,
+        footer: Err(anyhow!("the log ended without a footer")),
+    }
+}
+
+/// Flush every `FLUSH` and sync every `SYNC`; a failure breaks the log (`fail`).
+fn keep_up(
+    out: &mut Output,
+    next_flush: &mut Instant,
+    next_sync: &mut Instant,
+    broken: &mut Option<std::io::Error>,
+    fail: &Fail,
+) {
+    let now = Instant::now();
+    if now >= *next_flush {
+        if let Err(e) = out.flush() {
+            fail(broken, e);
+        }
+        *next_flush = now + FLUSH;
+    }
+    if now >= *next_sync {
+        if let Err(e) = out.periodic_sync() {
+            let io = match e.downcast::<std::io::Error>() {
+                Ok(io) => io,
+                Err(other) => std::io::Error::other(format!("{other:#}")),
+            };
+            fail(broken, io);
+        }
+        *next_sync = now + SYNC;
     }
 }
