@@ -360,29 +360,11 @@ impl LogReader {
             .map_err(|_| anyhow!("{}: not UTF-8 text", self.at(self.line_no)))
     }
 
+    /// The header: line 1 (the magic and version), then `# key: value` lines and the
+    /// profile's TOML up to the column row.
     fn read_header(&mut self) -> Result<()> {
+        self.read_magic()?;
         let shown = self.path.display().to_string();
-        match self.read_line()? {
-            None => bail!("{shown}: empty file, not a ppybench log"),
-            Some(_) => {
-                let first = String::from_utf8_lossy(self.line());
-                let first = first.trim_start_matches('\u{feff}');
-                let version = first
-                    .strip_prefix(MAGIC)
-                    .filter(|rest| rest.is_empty() || rest.starts_with(' '));
-                match version {
-                    Some(v) => {
-                        self.header.version = v.trim().to_string();
-                        self.warn_if_newer();
-                    }
-                    None => bail!(
-                        "{shown}: not a ppybench log (line 1 should be '{MAGIC} <version>', \
-                         found '{}')",
-                        show(first.as_bytes())
-                    ),
-                }
-            }
-        }
         let mut toml = String::new();
         let mut seen: Vec<&'static str> = Vec::new();
         loop {
@@ -421,44 +403,79 @@ impl LogReader {
                 ));
                 continue;
             };
-            let at = self.at(line_no);
-            let bad = |what: anyhow::Error| anyhow!("{at}: header field '{k}': {what}");
-            let h = &mut self.header;
-            let key: &'static str = match k {
-                "started_utc" => {
-                    h.started_utc = parse_time(v).map_err(bad)?;
-                    "started_utc"
-                }
-                "profile" => {
-                    h.profile_name = v.to_string();
-                    "profile"
-                }
-                "plant" => {
-                    h.plant = v.to_string();
-                    "plant"
-                }
-                "controller" => {
-                    h.controller = v.to_string();
-                    "controller"
-                }
-                "seed" => {
-                    h.seed = parse_count(v).map_err(bad)?;
-                    "seed"
-                }
-                "sample_rate_hz" => {
-                    h.sample_rate_hz = match v.trim().parse::<f64>() {
-                        Ok(x) if x.is_finite() && x > 0.0 => x,
-                        _ => return Err(bad(anyhow!("'{v}' is not a rate > 0"))),
-                    };
-                    "sample_rate_hz"
-                }
-                _ => {
-                    h.extra.push((k.to_string(), v.to_string()));
-                    continue;
-                }
-            };
-            seen.push(key);
+            if let Some(key) = self.header_field(k, v, line_no)? {
+                seen.push(key);
+            }
         }
+    }
+
+    /// Line 1: `MAGIC <version>` (a byte-order mark allowed before it).
+    fn read_magic(&mut self) -> Result<()> {
+        let shown = self.path.display().to_string();
+        match self.read_line()? {
+            None => bail!("{shown}: empty file, not a ppybench log"),
+            Some(_) => {
+                let first = String::from_utf8_lossy(self.line());
+                let first = first.trim_start_matches('\u{feff}');
+                let version = first
+                    .strip_prefix(MAGIC)
+                    .filter(|rest| rest.is_empty() || rest.starts_with(' '));
+                match version {
+                    Some(v) => {
+                        self.header.version = v.trim().to_string();
+                        self.warn_if_newer();
+                    }
+                    None => bail!(
+                        "{shown}: not a ppybench log (line 1 should be '{MAGIC} <version>', \
+                         found '{}')",
+                        show(first.as_bytes())
+                    ),
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A `# key: value` line of the header into its field: the key, if it is one of the
+    /// header's own (the rest are kept as extra fields).
+    fn header_field(&mut self, k: &str, v: &str, line_no: u64) -> Result<Option<&'static str>> {
+        let at = self.at(line_no);
+        let bad = |what: anyhow::Error| anyhow!("{at}: header field '{k}': {what}");
+        let h = &mut self.header;
+        let key: &'static str = match k {
+            "started_utc" => {
+                h.started_utc = parse_time(v).map_err(bad)?;
+                "started_utc"
+            }
+            "profile" => {
+                h.profile_name = v.to_string();
+                "profile"
+            }
+            "plant" => {
+                h.plant = v.to_string();
+                "plant"
+            }
+            "controller" => {
+                h.controller = v.to_string();
+                "controller"
+            }
+            "seed" => {
+                h.seed = parse_count(v).map_err(bad)?;
+                "seed"
+            }
+            "sample_rate_hz" => {
+                h.sample_rate_hz = match v.trim().parse::<f64>() {
+                    Ok(x) if x.is_finite() && x > 0.0 => x,
+                    _ => return Err(bad(anyhow!("'{v}' is not a rate > 0"))),
+                };
+                "sample_rate_hz"
+            }
+            _ => {
+                h.extra.push((k.to_string(), v.to_string()));
+                return Ok(None);
+            }
+        };
+        Ok(Some(key))
     }
 
     /// A log from a newer ppybench may hold what this one does not know (it reads by name and
@@ -868,45 +885,7 @@ impl LogReader {
             ));
             return Ok(());
         }
-        let mut f = LogFooter {
-            ended_utc: DateTime::<Utc>::UNIX_EPOCH,
-            samples: 0,
-            saturated_samples: 0,
-            dropped_samples: 0,
-            stop_reason: StopReason::Other(String::new()),
-            extra: Vec::new(),
-        };
-        let mut seen: Vec<&str> = Vec::new();
-        for (line_no, k, v) in std::mem::take(&mut self.footer_lines) {
-            let parsed = match k.as_str() {
-                "ended_utc" => parse_time(&v).map(|t| f.ended_utc = t),
-                "samples" => parse_count(&v).map(|n| f.samples = n),
-                "saturated_samples" => parse_count(&v).map(|n| f.saturated_samples = n),
-                "dropped_samples" => parse_count(&v).map(|n| f.dropped_samples = n),
-                "stop_reason" => {
-                    f.stop_reason = StopReason::parse(&v);
-                    Ok(())
-                }
-                _ => {
-                    f.extra.push((k, v));
-                    continue;
-                }
-            };
-            match parsed {
-                Ok(()) => {
-                    if let Some(key) = FOOTER_KEYS.iter().find(|key| **key == k) {
-                        seen.push(key);
-                    }
-                }
-                Err(e) => {
-                    let msg = format!("{}: footer field '{k}': {e}", self.at(line_no));
-                    if !self.lenient {
-                        bail!(msg);
-                    }
-                    self.warnings.push(msg);
-                }
-            }
-        }
+        let (f, seen) = self.footer_fields()?;
         let missing: Vec<&str> = FOOTER_KEYS
             .iter()
             .copied()
@@ -930,6 +909,52 @@ impl LogReader {
         }
         self.footer = Some(f);
         Ok(())
+    }
+
+    /// The footer's `# key: value` lines as a footer, and which of its own keys were there
+    /// (the rest are kept as extra fields). A bad value is an error, or a warning when
+    /// lenient.
+    fn footer_fields(&mut self) -> Result<(LogFooter, Vec<&'static str>)> {
+        let mut f = LogFooter {
+            ended_utc: DateTime::<Utc>::UNIX_EPOCH,
+            samples: 0,
+            saturated_samples: 0,
+            dropped_samples: 0,
+            stop_reason: StopReason::Other(String::new()),
+            extra: Vec::new(),
+        };
+        let mut seen: Vec<&'static str> = Vec::new();
+        for (line_no, k, v) in std::mem::take(&mut self.footer_lines) {
+            let parsed = match k.as_str() {
+                "ended_utc" => parse_time(&v).map(|t| f.ended_utc = t),
+                "samples" => parse_count(&v).map(|n| f.samples = n),
+                "saturated_samples" => parse_count(&v).map(|n| f.saturated_samples = n),
+                "dropped_samples" => parse_count(&v).map(|n| f.dropped_samples = n),
+                "stop_reason" => {
+                    f.stop_reason = StopReason::parse(&v);
+                    Ok(())
+                }
+                _ => {
+                    f.extra.push((k, v));
+                    continue;
+                }
+            };
+            match parsed {
+                Ok(()) => {
+                    if let Some(key) = FOOTER_KEYS.iter().find(|key| **key == k) {
+                        seen.push(*key);
+                    }
+                }
+                Err(e) => {
+                    let msg = format!("{}: footer field '{k}': {e}", self.at(line_no));
+                    if !self.lenient {
+                        bail!(msg);
+                    }
+                    self.warnings.push(msg);
+                }
+            }
+        }
+        Ok((f, seen))
     }
 }
 
