@@ -3,19 +3,20 @@
 //! (same profile, seed and drying) in parallel, and print the paper-style table.
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{anyhow, Context, Result};
 use serde_json::json;
 
 use crate::commands::ProfileArgs;
-use crate::control::identify::theta_file_text;
+use crate::control::identify::{theta_file_text, Identified};
 use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
-use crate::experiment::runner::NoObserver;
+use crate::experiment::runner::{NoObserver, StopFlag};
 use crate::experiment::setup::{self, LogChoice, Overrides};
 use crate::experiment::summary::Summary;
+use crate::experiment::Profile;
 use crate::outcome::bad_input;
 use crate::units::parse_duration;
 
@@ -48,6 +49,34 @@ pub const CONTROLLERS: [ControllerKind; ControllerKind::ALL.len()] = ControllerK
 const THETA_FILE_KEY: &str = "controller.fixed_mf.theta_file";
 
 pub fn run(args: CompareArgs) -> Result<ExitCode> {
+    let base = base_profile(&args)?;
+    // Every file it will write, checked before the identification and the runs.
+    let logs = log_paths(&args.out, &base);
+    let theta_path = args.out.join("theta.toml");
+    let json_path = args.out.join("compare.json");
+    check_outputs(&args, &logs, &theta_path, &json_path).map_err(bad_input)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    // Identification and the three runs poll it: a signal stops them all (0 V, footers).
+    let stop = crate::outcome::stop_flag();
+    let id = identify_theta(&base, &stop, &theta_path)?;
+    let summaries = run_all(&base, &theta_path, &logs, &stop)?;
+    crate::out!("{}", table(&base.name, &summaries))?;
+    write_json(&base.name, &id, &theta_path, &summaries, &json_path)?;
+    crate::outln!("wrote {} and the three logs", json_path.display())?;
+    // A run stopped early (e.g. a voltage budget) fails the comparison; the table and JSON
+    // say which.
+    let all_done = summaries.iter().all(|s| s.completed());
+    Ok(ExitCode::from(crate::outcome::exit_code(
+        stop.requested(),
+        all_done,
+        false,
+    )))
+}
+
+/// The profile all three runs share: `--profile` with `--set`, `--duration` and `--seed`, as
+/// fast as it goes. A θ file set by `--set` is refused, one set by the profile ignored (said).
+fn base_profile(args: &CompareArgs) -> Result<Profile> {
     let theta_set = args.profile.sets.iter().find(|s| {
         s.split_once('=')
             .is_some_and(|(k, _)| k.trim() == THETA_FILE_KEY)
@@ -77,11 +106,15 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
             base.controller.fixed_mf.theta_file
         );
     }
-    // Every file it will write, checked before the identification and the runs.
-    let logs: Vec<PathBuf> = CONTROLLERS
+    Ok(base)
+}
+
+/// The log of each controller in `out`: `PROFILE_CONTROLLER.csv.zst` (or `.csv`).
+fn log_paths(out: &Path, base: &Profile) -> Vec<PathBuf> {
+    CONTROLLERS
         .iter()
         .map(|kind| {
-            args.out.join(format!(
+            out.join(format!(
                 "{}_{}.{}",
                 base.name,
                 kind.as_str(),
@@ -89,22 +122,18 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
                 base.logging.extension(true)
             ))
         })
-        .collect();
-    let theta_path = args.out.join("theta.toml");
-    let json_path = args.out.join("compare.json");
-    check_outputs(&args, &logs, &theta_path, &json_path).map_err(bad_input)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    // Identification and the three runs poll it: a signal stops them all (0 V, footers).
-    let stop = crate::outcome::stop_flag();
+        .collect()
+}
 
-    // Identify once, shortly before the runs, as the paper did for its fixed controller.
+/// Identify the plant once, shortly before the runs, as the paper did for its fixed
+/// controller, and write θ to `theta_path` for the fixed-mf run.
+fn identify_theta(base: &Profile, stop: &StopFlag, theta_path: &Path) -> Result<Identified> {
     crate::errln!(
         "identifying the plant ({} s of {} V)…",
         base.controller.identify.duration_s,
         base.controller.identify.input
     );
-    let id = setup::identify(&base, &stop, None)?;
+    let id = setup::identify(base, stop, None)?;
     let theta = theta_file_text(
         &id,
         &format!(
@@ -114,14 +143,23 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
             base.experiment.seed
         ),
     );
-    crate::output::write_whole("--out", &theta_path, true, theta.as_bytes())?;
+    crate::output::write_whole("--out", theta_path, true, theta.as_bytes())?;
     crate::errln!(
         "identified θ = {:?} (fit {:.2} %, static gain {:.4} mm/V)",
         id.theta,
         id.fit_percent,
         id.static_gain_mm_per_v
     );
+    Ok(id)
+}
 
+/// Every controller on `base` at once, each on a thread of its own and into its log.
+fn run_all(
+    base: &Profile,
+    theta_path: &Path,
+    logs: &[PathBuf],
+    stop: &StopFlag,
+) -> Result<Vec<Summary>> {
     let mut profiles = Vec::new();
     for kind in CONTROLLERS {
         let mut p = base.clone();
@@ -129,10 +167,10 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         p.controller.fixed_mf.theta_file = theta_path.display().to_string();
         profiles.push(p);
     }
-    let summaries: Vec<Summary> = std::thread::scope(|scope| {
+    std::thread::scope(|scope| {
         let handles: Vec<_> = profiles
             .iter()
-            .zip(&logs)
+            .zip(logs)
             .map(|(p, log)| {
                 let log = log.clone();
                 let stop = stop.clone();
@@ -147,15 +185,23 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
             .into_iter()
             .map(|h| h.join().map_err(|_| anyhow!("a run panicked"))?)
             .collect::<Result<Vec<_>>>()
-    })?;
+    })
+}
 
-    crate::out!("{}", table(&base.name, &summaries))?;
+/// `compare.json`: the profile, the identified θ and each controller's summary.
+fn write_json(
+    profile: &str,
+    id: &Identified,
+    theta_path: &Path,
+    summaries: &[Summary],
+    json_path: &Path,
+) -> Result<()> {
     let mut controllers = serde_json::Map::new();
-    for s in &summaries {
+    for s in summaries {
         controllers.insert(s.controller.clone(), serde_json::to_value(s)?);
     }
     let doc = json!({
-        "profile": base.name,
+        "profile": profile,
         "identified": {
             "theta": id.theta,
             "fit_percent": id.fit_percent,
@@ -165,16 +211,7 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
         "controllers": controllers,
     });
     let text = serde_json::to_string_pretty(&doc)? + "\n";
-    crate::output::write_whole("--out", &json_path, true, text.as_bytes())?;
-    crate::outln!("wrote {} and the three logs", json_path.display())?;
-    // A run stopped early (e.g. a voltage budget) fails the comparison; the table and JSON
-    // say which.
-    let all_done = summaries.iter().all(|s| s.completed());
-    Ok(ExitCode::from(crate::outcome::exit_code(
-        stop.requested(),
-        all_done,
-        false,
-    )))
+    crate::output::write_whole("--out", json_path, true, text.as_bytes())
 }
 
 /// The files of a comparison in `--out`, against the profile it reads: the logs and the θ file
