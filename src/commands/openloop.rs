@@ -17,7 +17,7 @@ use crate::control::BuiltController;
 use crate::experiment::log::{Backpressure, Record};
 use crate::experiment::pacer::{Pacer, Speed};
 use crate::experiment::profile::Profile;
-use crate::experiment::runner::{Live, Observer, Runner};
+use crate::experiment::runner::{Live, Observer, RecordSink, Runner};
 use crate::experiment::setup;
 use crate::outcome::{self, bad_input, exit_code};
 use crate::plant::{flags, BuiltPlant, Plant, PlantKind};
@@ -122,21 +122,55 @@ fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
     Ok(profile)
 }
 
+/// `--csv FILE` checked before anything runs: a log's target, never the profile read.
+fn check_csv(args: &OpenloopArgs, csv: &Path) -> Result<()> {
+    let profile_file = Path::new(&args.profile.profile);
+    let inputs: Vec<(&str, &Path)> = if profile_file.is_file() {
+        vec![("profile", profile_file)]
+    } else {
+        vec![]
+    };
+    let out = Output {
+        option: "--csv",
+        path: csv,
+        kind: Kind::Log,
+    };
+    check(&inputs, &[out], args.force).map_err(bad_input)
+}
+
+/// The log of `--csv`: none, stdout (`-`) or a file.
+fn csv_log(
+    csv: Option<&Path>,
+    to_stdout: bool,
+    profile: &Profile,
+    plant: &BuiltPlant,
+    controller: &BuiltController,
+) -> Result<Option<Box<dyn RecordSink>>> {
+    Ok(match csv {
+        None => None,
+        // The descriptor this process was given, not a path opened again (which would
+        // truncate a redirected file, or wait on a FIFO).
+        Some(_) if to_stdout => Some(setup::open_log_stdout(
+            profile,
+            plant.as_dyn(),
+            controller.as_dyn(),
+            Backpressure::Block,
+        )?),
+        Some(path) => Some(setup::open_log(
+            profile,
+            path,
+            plant.as_dyn(),
+            controller.as_dyn(),
+            None,
+            Backpressure::Block,
+        )?),
+    })
+}
+
 pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
     let to_stdout = args.csv.as_deref().is_some_and(|p| p.as_os_str() == "-");
     if let (Some(csv), false) = (&args.csv, to_stdout) {
-        let profile_file = Path::new(&args.profile.profile);
-        let inputs: Vec<(&str, &Path)> = if profile_file.is_file() {
-            vec![("profile", profile_file)]
-        } else {
-            vec![]
-        };
-        let out = Output {
-            option: "--csv",
-            path: csv,
-            kind: Kind::Log,
-        };
-        check(&inputs, &[out], args.force).map_err(bad_input)?;
+        check_csv(&args, csv)?;
     }
     let profile = openloop_profile(&args)?;
     let seed = profile.experiment.seed;
@@ -145,25 +179,13 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
     let h = 1.0 / plant.sample_rate_hz();
     let plant = BuiltPlant::Sim(Box::new(plant));
     let controller = BuiltController::Excitation(Box::new(Excitation::new(&args.input, h)));
-    let log = match args.csv.as_deref() {
-        None => None,
-        // The descriptor this process was given, not a path opened again (which would
-        // truncate a redirected file, or wait on a FIFO).
-        Some(_) if to_stdout => Some(setup::open_log_stdout(
-            &profile,
-            plant.as_dyn(),
-            controller.as_dyn(),
-            Backpressure::Block,
-        )?),
-        Some(path) => Some(setup::open_log(
-            &profile,
-            path,
-            plant.as_dyn(),
-            controller.as_dyn(),
-            None,
-            Backpressure::Block,
-        )?),
-    };
+    let log = csv_log(
+        args.csv.as_deref(),
+        to_stdout,
+        &profile,
+        &plant,
+        &controller,
+    )?;
     let reference: Signal = profile.experiment.reference.parse()?;
     let mut runner = Runner::new(&profile, plant, controller, &reference, log, seed);
     let stop = outcome::stop_flag();
