@@ -7,7 +7,9 @@
 use anyhow::Result;
 use clap::Args;
 
-use crate::session::client::{self, Seen};
+use crate::session::client::{self, Seen, Silence};
+use crate::session::dir::RunCard;
+use crate::session::wire::RunStatus;
 use crate::tui::panes::info::plant_name;
 use crate::units::{format_duration, DurationStyle};
 
@@ -43,70 +45,88 @@ pub fn run(_args: LsArgs) -> Result<()> {
         "LOG".into(),
         "PID".into(),
     ]];
-    let dash = || "-".to_string();
     let mut silent = Vec::new();
     for listed in &runs {
         let name = listed.name().map_or_else(dash, str::to_string);
         let row = match &listed.seen {
-            Seen::Answering(st) => {
-                let progress = match &st.ended {
-                    Some(why) => format!("ended: {why}"),
-                    None => format!(
-                        "{} / {}",
-                        format_duration(st.elapsed_s, DurationStyle::Clock),
-                        format_duration(st.total_s, DurationStyle::Clock)
-                    ),
-                };
-                [
-                    st.id.clone(),
-                    name,
-                    st.profile.clone(),
-                    st.controller.clone(),
-                    plant_name(&st.plant).to_string(),
-                    progress,
-                    format_start(st.started_unix_s),
-                    st.tty.clone().unwrap_or_else(dash),
-                    st.log.clone().unwrap_or_else(dash),
-                    st.pid.to_string(),
-                ]
-            }
+            Seen::Answering(st) => answering_row(st, name),
             Seen::NotAnswering(silence) => {
                 silent.push(silence.explain(&listed.entry.id));
-                let card = silence.card.as_ref();
-                let or_unknown = |f: &dyn Fn(&crate::session::dir::RunCard) -> String| {
-                    card.map_or_else(|| "?".to_string(), f)
-                };
-                [
-                    listed.entry.id.clone(),
-                    name,
-                    or_unknown(&|c| c.profile.clone()),
-                    or_unknown(&|c| c.controller.clone()),
-                    or_unknown(&|c| plant_name(&c.plant).to_string()),
-                    silence.state().to_string(),
-                    or_unknown(&|c| format_start(c.started_unix_s)),
-                    or_unknown(&|c| c.tty.clone().unwrap_or_else(dash)),
-                    or_unknown(&|c| c.log.clone().unwrap_or_else(dash)),
-                    silence
-                        .pid
-                        .map_or_else(|| "?".to_string(), |p| p.to_string()),
-                ]
+                silent_row(&listed.entry.id, silence, name)
             }
         };
         rows.push(row);
     }
+    print_columns(&rows)?;
+    for why in silent {
+        crate::errln!("ppybench: {why}");
+    }
+    Ok(())
+}
+
+/// One line of the table: the columns of `run`'s header.
+type Row = [String; 10];
+
+fn dash() -> String {
+    "-".to_string()
+}
+
+/// A run that answered: what its status says.
+fn answering_row(st: &RunStatus, name: String) -> Row {
+    let progress = match &st.ended {
+        Some(why) => format!("ended: {why}"),
+        None => format!(
+            "{} / {}",
+            format_duration(st.elapsed_s, DurationStyle::Clock),
+            format_duration(st.total_s, DurationStyle::Clock)
+        ),
+    };
+    [
+        st.id.clone(),
+        name,
+        st.profile.clone(),
+        st.controller.clone(),
+        plant_name(&st.plant).to_string(),
+        progress,
+        format_start(st.started_unix_s),
+        st.tty.clone().unwrap_or_else(dash),
+        st.log.clone().unwrap_or_else(dash),
+        st.pid.to_string(),
+    ]
+}
+
+/// A run that did not answer: what its card says, `?` where there is no card.
+fn silent_row(id: &str, silence: &Silence, name: String) -> Row {
+    let card = silence.card.as_ref();
+    let or_unknown = |f: &dyn Fn(&RunCard) -> String| card.map_or_else(|| "?".to_string(), f);
+    [
+        id.to_string(),
+        name,
+        or_unknown(&|c| c.profile.clone()),
+        or_unknown(&|c| c.controller.clone()),
+        or_unknown(&|c| plant_name(&c.plant).to_string()),
+        silence.state().to_string(),
+        or_unknown(&|c| format_start(c.started_unix_s)),
+        or_unknown(&|c| c.tty.clone().unwrap_or_else(dash)),
+        or_unknown(&|c| c.log.clone().unwrap_or_else(dash)),
+        silence
+            .pid
+            .map_or_else(|| "?".to_string(), |p| p.to_string()),
+    ]
+}
+
+/// The rows in columns as wide as their widest cell, two spaces apart.
+fn print_columns(rows: &[Row]) -> Result<()> {
     let widths: Vec<usize> = (0..rows[0].len())
         .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
         .collect();
-    for r in &rows {
+    for r in rows {
         let line: Vec<String> = r
             .iter()
             .zip(&widths)
             .map(|(cell, w)| format!("{cell:<w$}"))
             .collect();
         crate::outln!("{}", line.join("  ").trim_end())?;
-    }
-    for why in silent {
-        crate::errln!("ppybench: {why}");
     }
     Ok(())
 }
