@@ -391,6 +391,8 @@ fn answer(stream: &UnixStream, reply: &Reply) {
 }
 
 /// The accepting thread: accept, read requests, answer or hand over (see the module's doc).
+/// Each turn: one poll over the listener and every open connection, then the stop
+/// connections, the requests coming in and the new connections, each a step of its own.
 fn serve(listener: UnixListener, ctx: Ctx) {
     let _ = listener.set_nonblocking(true);
     let me = dir::uid();
@@ -401,108 +403,149 @@ fn serve(listener: UnixListener, ctx: Ctx) {
     while !ctx.closing.load(Ordering::SeqCst) {
         let now = Instant::now();
         let accepting = now >= accept_from;
-        let mut timeout = TICK;
-        if !accepting {
-            timeout = timeout.min(accept_from - now);
-        }
-        if let Some(w) = waiting.front() {
-            timeout = timeout.min((w.since + REQUEST_DEADLINE).saturating_duration_since(now));
-        }
-        fds.clear();
-        fds.push(pollfd(
-            listener.as_raw_fd(),
-            if accepting { libc::POLLIN } else { 0 },
-        ));
-        fds.extend(
-            waiting
-                .iter()
-                .map(|w| pollfd(w.stream.as_raw_fd(), libc::POLLIN)),
-        );
-        fds.extend(
-            stoppers
-                .iter()
-                .map(|s| pollfd(s.stream.as_raw_fd(), libc::POLLIN)),
-        );
-        poll(&mut fds, timeout);
+        poll_all(&listener, now, accept_from, &waiting, &stoppers, &mut fds);
         let ready = |i: usize| fds.get(i).is_some_and(|p| p.revents != 0);
-
-        // Stop connections: the end, once it is there; a client that left or sent more is done.
+        // The poll's entries: the listener, the waiting connections, the stop connections.
         let first_stopper = 1 + waiting.len();
-        let ended = lock(&ctx.feed).ended.as_ref().map(|r| r.to_string());
-        let mut i = first_stopper;
-        stoppers.retain(|s| {
-            let gone = ready(i);
-            i += 1;
-            if let Some(reason) = &ended {
-                answer(&s.stream, &Reply::Stopped(reason.clone()));
-                return false;
-            }
-            !gone && s.since.elapsed() < STOP_WAIT
-        });
-
-        // Requests coming in: read what is there, answer what is whole, drop the late.
+        tend_stoppers(&mut stoppers, &ctx, |i| ready(first_stopper + i));
         let now = Instant::now();
-        let mut still = VecDeque::with_capacity(waiting.len());
-        for (i, mut w) in waiting.drain(..).enumerate() {
-            let came = if ready(1 + i) {
-                w.read()
-            } else {
-                Came::Partial
-            };
-            match came {
-                Came::Partial if now < w.since + REQUEST_DEADLINE => still.push_back(w),
-                Came::Partial | Came::Done => {}
-                Came::Request(req) => dispatch(w.stream, req, &ctx, &mut stoppers),
-            }
-        }
-        waiting = still;
-
+        waiting = tend_waiting(waiting, now, &ctx, &mut stoppers, |i| ready(1 + i));
         if accepting && fds[0].revents != 0 {
-            for _ in 0..ACCEPT_BURST {
-                // Only a connection that has had a poll of its own is pushed out: when all that
-                // wait came in this burst, the rest wait in the backlog for the next poll.
-                if waiting.len() >= ctx.room.waiting
-                    && waiting.front().is_some_and(|f| f.since >= now)
-                {
-                    break;
+            accept_burst(
+                &listener,
+                (me, now),
+                &ctx,
+                &mut waiting,
+                &mut stoppers,
+                &mut accept_from,
+            );
+        }
+    }
+}
+
+/// Wait (at most a tick, less when a deadline is nearer) until the listener (while
+/// `accepting`) or a connection is ready; `fds` holds the poll's entries after.
+fn poll_all(
+    listener: &UnixListener,
+    now: Instant,
+    accept_from: Instant,
+    waiting: &VecDeque<Waiting>,
+    stoppers: &VecDeque<Stopper>,
+    fds: &mut Vec<libc::pollfd>,
+) {
+    let accepting = now >= accept_from;
+    let mut timeout = TICK;
+    if !accepting {
+        timeout = timeout.min(accept_from - now);
+    }
+    if let Some(w) = waiting.front() {
+        timeout = timeout.min((w.since + REQUEST_DEADLINE).saturating_duration_since(now));
+    }
+    fds.clear();
+    fds.push(pollfd(
+        listener.as_raw_fd(),
+        if accepting { libc::POLLIN } else { 0 },
+    ));
+    fds.extend(
+        waiting
+            .iter()
+            .map(|w| pollfd(w.stream.as_raw_fd(), libc::POLLIN)),
+    );
+    fds.extend(
+        stoppers
+            .iter()
+            .map(|s| pollfd(s.stream.as_raw_fd(), libc::POLLIN)),
+    );
+    poll(fds, timeout);
+}
+
+/// Stop connections: the end, once it is there; a client that left or sent more is done.
+/// `ready(i)`: the i-th stop connection's poll saw something.
+fn tend_stoppers(stoppers: &mut VecDeque<Stopper>, ctx: &Ctx, ready: impl Fn(usize) -> bool) {
+    let ended = lock(&ctx.feed).ended.as_ref().map(|r| r.to_string());
+    let mut i = 0;
+    stoppers.retain(|s| {
+        let gone = ready(i);
+        i += 1;
+        if let Some(reason) = &ended {
+            answer(&s.stream, &Reply::Stopped(reason.clone()));
+            return false;
+        }
+        !gone && s.since.elapsed() < STOP_WAIT
+    });
+}
+
+/// Requests coming in: read what is there, answer what is whole, drop the late. The
+/// connections still waiting; `ready(i)`: the i-th one's poll saw something.
+fn tend_waiting(
+    waiting: VecDeque<Waiting>,
+    now: Instant,
+    ctx: &Ctx,
+    stoppers: &mut VecDeque<Stopper>,
+    ready: impl Fn(usize) -> bool,
+) -> VecDeque<Waiting> {
+    let mut still = VecDeque::with_capacity(waiting.len());
+    for (i, mut w) in waiting.into_iter().enumerate() {
+        let came = if ready(i) { w.read() } else { Came::Partial };
+        match came {
+            Came::Partial if now < w.since + REQUEST_DEADLINE => still.push_back(w),
+            Came::Partial | Came::Done => {}
+            Came::Request(req) => dispatch(w.stream, req, ctx, stoppers),
+        }
+    }
+    still
+}
+
+/// New connections, a burst of them: each of this user's answered at once if its request is
+/// there, or queued (the oldest pushed out when the queue is full); `accept_from` put off when
+/// the process is out of descriptors or memory.
+fn accept_burst(
+    listener: &UnixListener,
+    (me, now): (u32, Instant),
+    ctx: &Ctx,
+    waiting: &mut VecDeque<Waiting>,
+    stoppers: &mut VecDeque<Stopper>,
+    accept_from: &mut Instant,
+) {
+    for _ in 0..ACCEPT_BURST {
+        // Only a connection that has had a poll of its own is pushed out: when all that
+        // wait came in this burst, the rest wait in the backlog for the next poll.
+        if waiting.len() >= ctx.room.waiting && waiting.front().is_some_and(|f| f.since >= now) {
+            break;
+        }
+        match listener.accept() {
+            Ok((stream, _)) => {
+                // Another user is not answered at all (the directory and the socket's
+                // mode keep them out already; this holds even if those were loosened).
+                if dir::peer(&stream).uid != Some(me) || stream.set_nonblocking(true).is_err() {
+                    continue;
                 }
-                match listener.accept() {
-                    Ok((stream, _)) => {
-                        // Another user is not answered at all (the directory and the socket's
-                        // mode keep them out already; this holds even if those were loosened).
-                        if dir::peer(&stream).uid != Some(me)
-                            || stream.set_nonblocking(true).is_err()
-                        {
-                            continue;
-                        }
-                        let mut w = Waiting {
-                            stream,
-                            got: Vec::new(),
-                            since: Instant::now(),
-                        };
-                        // A prompt client (`ls`) has sent its request before it was accepted:
-                        // answered here, it cannot be pushed out by the connections behind it.
-                        match w.read() {
-                            Came::Request(req) => {
-                                dispatch(w.stream, req, &ctx, &mut stoppers);
-                                continue;
-                            }
-                            Came::Done => continue,
-                            Came::Partial => {}
-                        }
-                        if waiting.len() >= ctx.room.waiting {
-                            waiting.pop_front();
-                        }
-                        waiting.push_back(w);
+                let mut w = Waiting {
+                    stream,
+                    got: Vec::new(),
+                    since: Instant::now(),
+                };
+                // A prompt client (`ls`) has sent its request before it was accepted:
+                // answered here, it cannot be pushed out by the connections behind it.
+                match w.read() {
+                    Came::Request(req) => {
+                        dispatch(w.stream, req, ctx, stoppers);
+                        continue;
                     }
-                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                    // EMFILE, ENFILE, ENOBUFS, ENOMEM, or worse: back off, never spin.
-                    Err(e) => {
-                        if let Some(pause) = backoff_after(&e) {
-                            accept_from = Instant::now() + pause;
-                            break;
-                        }
-                    }
+                    Came::Done => continue,
+                    Came::Partial => {}
+                }
+                if waiting.len() >= ctx.room.waiting {
+                    waiting.pop_front();
+                }
+                waiting.push_back(w);
+            }
+            Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+            // EMFILE, ENFILE, ENOBUFS, ENOMEM, or worse: back off, never spin.
+            Err(e) => {
+                if let Some(pause) = backoff_after(&e) {
+                    *accept_from = Instant::now() + pause;
+                    break;
                 }
             }
         }
