@@ -538,6 +538,15 @@ fn parse_set(
     set: &str,
     keys: &toml::Table,
 ) -> std::result::Result<(Vec<String>, toml::Value), String> {
+    let (path, parts, raw) = split_set(set)?;
+    let expected = key_in(keys, path, &parts)?;
+    let value = value_as(path, raw.trim(), expected)?;
+    Ok((parts.iter().map(|k| k.to_string()).collect(), value))
+}
+
+/// A `--set`'s key path (as given, and its parts) and its value as typed: one line, an '=',
+/// keys of plain words.
+fn split_set(set: &str) -> std::result::Result<(&str, Vec<&str>, &str), String> {
     if let Some(c) = set.chars().find(|c| c.is_control()) {
         return Err(format!(
             "contains {}: a --set is one SECTION.KEY=VALUE on one line",
@@ -559,6 +568,16 @@ fn parse_set(
             "'{path}' is not a key: expected SECTION.KEY (letters, digits, '_' and '-', joined by '.')"
         ));
     }
+    Ok((path, parts, raw))
+}
+
+/// The key `parts` (of `path`) names in the table of keys: its default value, which says the
+/// type the key takes. An unknown key, a section or a key used as a section is the error.
+fn key_in<'a>(
+    keys: &'a toml::Table,
+    path: &str,
+    parts: &[&str],
+) -> std::result::Result<Option<&'a toml::Value>, String> {
     let mut table = keys;
     let mut expected = None;
     for (i, key) in parts.iter().enumerate() {
@@ -573,7 +592,7 @@ fn parse_set(
                 };
                 return Err(format!(
                     "{path}: unknown key `{key}`{within}{}; expected one of {}",
-                    guess_key(keys, &parts, i),
+                    guess_key(keys, parts, i),
                     key_names(table)
                 ));
             }
@@ -588,7 +607,16 @@ fn parse_set(
             Some(v) => expected = Some(v),
         }
     }
-    let raw = raw.trim();
+    Ok(expected)
+}
+
+/// `raw` as a value of the type of `expected` (a key's default): numbers as `number` reads
+/// them, whole numbers >= 0, booleans, arrays of numbers, and strings quoted or as typed.
+fn value_as(
+    path: &str,
+    raw: &str,
+    expected: Option<&toml::Value>,
+) -> std::result::Result<toml::Value, String> {
     let parsed: Option<toml::Value> = toml::from_str::<toml::Table>(&format!("v = {raw}"))
         .ok()
         .and_then(|mut t| t.remove("v"));
@@ -596,7 +624,7 @@ fn parse_set(
         Some(v) => describe(v),
         None => format!("the string {raw:?}"),
     };
-    let value = match expected {
+    Ok(match expected {
         Some(toml::Value::Float(_)) => match (number(path, raw)?, &parsed) {
             (Some(x), _) => toml::Value::Float(x),
             (None, Some(toml::Value::Float(x))) => toml::Value::Float(*x),
@@ -654,8 +682,7 @@ fn parse_set(
             Some(toml::Value::String(s)) => toml::Value::String(s.clone()),
             _ => toml::Value::String(raw.to_string()),
         },
-    };
-    Ok((parts.iter().map(|k| k.to_string()).collect(), value))
+    })
 }
 
 /// Put `value` at `path` into `doc`, making the tables on the way.
