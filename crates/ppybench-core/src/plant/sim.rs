@@ -253,7 +253,8 @@ impl Produce for NoiseGen {
 impl SimPlant {
     /// The simulated trilayer `name` (for its description and errors): `actuator` at t = 0,
     /// the effects of `sim`, sampled at `sample_rate_hz`. `ideal` switches off drying, noise,
-    /// quantisation, hysteresis and damage. Deterministic for a given seed.
+    /// quantisation, hysteresis and damage. Deterministic for a given seed. (Half of it is
+    /// the plant's literal, a field a line.)
     pub fn new(
         name: &str,
         actuator: &ActuatorConfig,
@@ -274,66 +275,38 @@ impl SimPlant {
         let fs = sample_rate_hz;
         let h = 1.0 / fs;
         let base = actuator.to_actuator();
-        let drift = if ideal {
-            None
-        } else {
-            Drift::from_config(&s.drying)
-        };
-        let tolerance = s.network_tolerance / if drift.is_some() { DRIFT_MARGIN } else { 1.0 };
+        let effects = Effects::of(s, fs, ideal)?;
+        let tolerance = s.network_tolerance
+            / if effects.drift.is_some() {
+                DRIFT_MARGIN
+            } else {
+                1.0
+            };
         let n = choose_branches(&base, BAND_HZ.0, BAND_HZ.1, tolerance, MAX_BRANCHES);
         let disc = Discretised::new(Network::new(&base, n), h, 1e3 * base.cm, None)
             .map_err(|e| anyhow::anyhow!("sim plant of profile '{name}': {e}"))?;
         let period_k = ((s.rediscretise_every_s * fs).round() as u64).max(1);
-        let noise = (!ideal && s.sensor.noise_sd_mm > 0.0)
-            .then(|| Normal::new(0.0, s.sensor.noise_sd_mm))
-            .transpose()
-            .map_err(|e| anyhow::anyhow!("sim.sensor.noise_sd_mm: {e}"))?;
-        let resolution_mm = if ideal { 0.0 } else { s.sensor.resolution_mm };
-        let hy = &s.hysteresis;
-        let hysteresis = (!ideal && hy.enabled && hy.weight > 0.0 && hy.play_mm > 0.0)
-            .then_some((hy.weight, hy.play_mm));
-        let dm = &s.damage;
-        let damage_cfg = (!ideal && dm.enabled).then(|| {
-            (
-                dm.threshold_v,
-                (dm.grace_s * fs).round() as u64,
-                (-h / dm.time_constant_s).exp(),
-            )
-        });
 
-        let description = describe(
+        let description = describe(&Described {
             name,
-            s,
-            &base,
-            n,
+            sim: s,
+            actuator: &base,
+            branches: n,
             fs,
-            ideal,
-            drift,
-            resolution_mm,
-            noise,
-            hysteresis,
+            effects: &effects,
             seed,
-        );
+        });
+        let Effects {
+            drift,
+            noise,
+            resolution_mm,
+            hysteresis,
+            damage_cfg,
+            ..
+        } = effects;
         let m = vec![0.0; disc.decay.len()];
         let drying = drift.map(|drift| {
-            Ahead::start(
-                "sim-drying",
-                NETWORKS_AHEAD,
-                Schedule {
-                    base,
-                    drift,
-                    tolerance,
-                    chosen_at: (base.d, base.r),
-                    last: base,
-                    branches: n,
-                    lambda: disc.lambda.clone(),
-                    h,
-                    fs,
-                    period_k,
-                    next: 1,
-                    failed: false,
-                },
-            )
+            start_drying(base, drift, tolerance, n, disc.lambda.clone(), fs, period_k)
         });
         Ok(SimPlant {
             fs,
@@ -350,16 +323,7 @@ impl SimPlant {
             } else {
                 0.0
             },
-            noise: noise.map(|normal| {
-                Blocks::start(
-                    "sim-noise",
-                    NOISE_BLOCKS_AHEAD,
-                    NoiseGen {
-                        normal,
-                        rng: StdRng::seed_from_u64(seed),
-                    },
-                )
-            }),
+            noise: noise.map(|normal| start_noise(normal, seed)),
             hysteresis,
             play_mm: 0.0,
             damage_cfg,
@@ -470,20 +434,126 @@ impl SimPlant {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn describe(
-    name: &str,
-    s: &SimConfig,
-    a: &Actuator,
-    n: usize,
+/// The helper thread that rebuilds the drying network ahead of the plant (see `ahead`), from
+/// the network at t = 0 (`base`, `branches` chosen to `tolerance`, eigenvalues `lambda`).
+fn start_drying(
+    base: Actuator,
+    drift: Drift,
+    tolerance: f64,
+    branches: usize,
+    lambda: Vec<f64>,
     fs: f64,
+    period_k: u64,
+) -> Ahead<Schedule> {
+    Ahead::start(
+        "sim-drying",
+        NETWORKS_AHEAD,
+        Schedule {
+            base,
+            drift,
+            tolerance,
+            chosen_at: (base.d, base.r),
+            last: base,
+            branches,
+            lambda,
+            h: 1.0 / fs,
+            fs,
+            period_k,
+            next: 1,
+            failed: false,
+        },
+    )
+}
+
+/// The helper thread that draws the sensor's noise ahead of the plant, from `seed`.
+fn start_noise(normal: Normal<f64>, seed: u64) -> Blocks<f64, NoiseGen> {
+    Blocks::start(
+        "sim-noise",
+        NOISE_BLOCKS_AHEAD,
+        NoiseGen {
+            normal,
+            rng: StdRng::seed_from_u64(seed),
+        },
+    )
+}
+
+/// What of the sim section a plant applies, resolved from it: none of it when `ideal`.
+struct Effects {
     ideal: bool,
     drift: Option<Drift>,
-    resolution_mm: f64,
     noise: Option<Normal<f64>>,
+    /// The sensor's step, mm (0: none).
+    resolution_mm: f64,
+    /// (weight, play), mm.
     hysteresis: Option<(f64, f64)>,
+    /// (threshold V, grace in samples, decay per sample).
+    damage_cfg: Option<(f64, u64, f64)>,
+}
+
+impl Effects {
+    fn of(s: &SimConfig, fs: f64, ideal: bool) -> Result<Effects> {
+        let h = 1.0 / fs;
+        let drift = if ideal {
+            None
+        } else {
+            Drift::from_config(&s.drying)
+        };
+        let noise = (!ideal && s.sensor.noise_sd_mm > 0.0)
+            .then(|| Normal::new(0.0, s.sensor.noise_sd_mm))
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("sim.sensor.noise_sd_mm: {e}"))?;
+        let resolution_mm = if ideal { 0.0 } else { s.sensor.resolution_mm };
+        let hy = &s.hysteresis;
+        let hysteresis = (!ideal && hy.enabled && hy.weight > 0.0 && hy.play_mm > 0.0)
+            .then_some((hy.weight, hy.play_mm));
+        let dm = &s.damage;
+        let damage_cfg = (!ideal && dm.enabled).then(|| {
+            (
+                dm.threshold_v,
+                (dm.grace_s * fs).round() as u64,
+                (-h / dm.time_constant_s).exp(),
+            )
+        });
+        Ok(Effects {
+            ideal,
+            drift,
+            noise,
+            resolution_mm,
+            hysteresis,
+            damage_cfg,
+        })
+    }
+}
+
+/// What a simulated plant's description says of it.
+struct Described<'a> {
+    name: &'a str,
+    sim: &'a SimConfig,
+    actuator: &'a Actuator,
+    branches: usize,
+    fs: f64,
+    effects: &'a Effects,
     seed: u64,
-) -> String {
+}
+
+fn describe(d: &Described) -> String {
+    let &Described {
+        name,
+        sim: s,
+        actuator: a,
+        branches: n,
+        fs,
+        effects,
+        seed,
+    } = d;
+    let &Effects {
+        ideal,
+        drift,
+        resolution_mm,
+        noise,
+        hysteresis,
+        ..
+    } = effects;
     let mut out = format!(
         "sim trilayer '{}': D = {:.3e} m^2/s, R = {} ohm, C = {:.3e} F, delta = {:.3e} m, h = {:.3e} m, \
          C_m = {:.4e} m/C; {n} branches (eq. 16 within {} % over 1 mHz-100 Hz); {fs} Hz; clamp +-{} V",
