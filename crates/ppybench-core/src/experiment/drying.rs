@@ -749,17 +749,7 @@ impl DryingObserver {
             .map(|(w, a)| (w, a, gm(w)))
             .collect();
         let sines = spectrum.iter().filter(|(w, _, _)| *w > 0.0).count();
-        let status = if !cfg.enabled {
-            DryingStatus::Unavailable(UNAVAILABLE[0])
-        } else if !s.online_estimate {
-            DryingStatus::Unavailable(UNAVAILABLE[1])
-        } else if sines == 0 {
-            DryingStatus::Unavailable(UNAVAILABLE[2])
-        } else if cfg.fit_r == FitR::Always && sines < 2 {
-            DryingStatus::Unavailable(UNAVAILABLE[3])
-        } else {
-            DryingStatus::Settling
-        };
+        let status = first_status(&cfg, s.online_estimate, sines);
         let method = match cfg.method {
             InversionMethod::Band => {
                 let omegas: Vec<f64> = spectrum.iter().map(|&(w, _, _)| w).collect();
@@ -1238,6 +1228,22 @@ pub struct ObserverSummary {
     pub v_warn: f64,
     pub checkpoints: Vec<ObserverRow>,
     pub at_end: ObserverRow,
+}
+
+/// What an observer can do from the start: settle, or nothing and why (off, no online
+/// estimate, no sine in the reference, or one sine where R is to be fitted too).
+fn first_status(cfg: &ObserverConfig, online_estimate: bool, sines: usize) -> DryingStatus {
+    if !cfg.enabled {
+        DryingStatus::Unavailable(UNAVAILABLE[0])
+    } else if !online_estimate {
+        DryingStatus::Unavailable(UNAVAILABLE[1])
+    } else if sines == 0 {
+        DryingStatus::Unavailable(UNAVAILABLE[2])
+    } else if cfg.fit_r == FitR::Always && sines < 2 {
+        DryingStatus::Unavailable(UNAVAILABLE[3])
+    } else {
+        DryingStatus::Settling
+    }
 }
 
 #[cfg(test)]

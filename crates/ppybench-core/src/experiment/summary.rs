@@ -233,37 +233,7 @@ impl Summary {
             self.v_max
         );
         if self.plant.starts_with("serial") || self.link != LinkSummary::default() {
-            let l = &self.link;
-            let errors = if l.device_errors.is_empty() {
-                "none".to_string()
-            } else {
-                l.device_errors
-                    .iter()
-                    .map(|(k, n)| format!("{k} {n}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            };
-            let _ = writeln!(
-                out,
-                "link: crc errors {}   protocol errors {}   sequence gaps {}   late answers {} \
-                 ({:.2} %)   device errors {}   clamped commands {}   overrange samples {}   \
-                 answer p99 {:.3} ms (max {:.3} ms)   STOP {}",
-                l.crc_errors,
-                l.protocol_errors,
-                l.sequence_gaps,
-                l.late_answers,
-                100.0 * l.late_answers as f64 / self.samples.max(1) as f64,
-                errors,
-                l.clamped_commands,
-                self.overrange_samples,
-                l.answer_p99_us as f64 * 1e-3,
-                l.answer_max_us as f64 * 1e-3,
-                if l.stop_ack_missing {
-                    "not acknowledged"
-                } else {
-                    "acknowledged"
-                }
-            );
+            self.link_line(&mut out);
         }
         if self.p_bound_samples > 0 {
             let _ = writeln!(
@@ -288,6 +258,41 @@ impl Summary {
             let _ = writeln!(out, "log: {log}");
         }
         out
+    }
+
+    /// The table's line on the serial link: its errors, late answers, answer times and STOP.
+    fn link_line(&self, out: &mut String) {
+        let l = &self.link;
+        let errors = if l.device_errors.is_empty() {
+            "none".to_string()
+        } else {
+            l.device_errors
+                .iter()
+                .map(|(k, n)| format!("{k} {n}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let _ = writeln!(
+            out,
+            "link: crc errors {}   protocol errors {}   sequence gaps {}   late answers {} \
+             ({:.2} %)   device errors {}   clamped commands {}   overrange samples {}   \
+             answer p99 {:.3} ms (max {:.3} ms)   STOP {}",
+            l.crc_errors,
+            l.protocol_errors,
+            l.sequence_gaps,
+            l.late_answers,
+            100.0 * l.late_answers as f64 / self.samples.max(1) as f64,
+            errors,
+            l.clamped_commands,
+            self.overrange_samples,
+            l.answer_p99_us as f64 * 1e-3,
+            l.answer_max_us as f64 * 1e-3,
+            if l.stop_ack_missing {
+                "not acknowledged"
+            } else {
+                "acknowledged"
+            }
+        );
     }
 }
 
