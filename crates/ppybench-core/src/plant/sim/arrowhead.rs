@@ -116,6 +116,10 @@ fn partial_sums(z2: &[f64], d: &[f64], sigma: f64, tau: f64) -> (f64, f64) {
 /// Newton runs on φ(τ) = f(τ)·Π_p (δ_p − τ) over the bracketing poles p, which is smooth on the
 /// closed bracket (the two nearest poles are multiplied out analytically) and changes sign
 /// exactly once inside it.
+///
+/// One piece on purpose: the pole chosen as the shift, the bracket and the safeguarded Newton
+/// iteration share σ, the bracket's known signs and the partial sums, and the comments derive
+/// each from the one before; apart, every step would restate the others' invariants.
 fn secular_root(
     a: f64,
     z2: &[f64],

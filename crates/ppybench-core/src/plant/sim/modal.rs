@@ -179,6 +179,10 @@ impl Discretised {
         }
     }
 
+    /// One derivation, kept in one piece: the network's symmetric arrowhead form, its
+    /// eigen-decomposition, the exact zero-order-hold discretisation of each mode and the
+    /// self-check of the static gain all read the same scaled capacitances and vectors, whose
+    /// accuracy the check's tolerance is argued from.
     fn build(net: Network, h: f64, out_scale: f64, guess: Option<&[f64]>) -> Result<Self> {
         let n = net.branches();
         let modes = n + 1;
