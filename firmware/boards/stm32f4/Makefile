@@ -4,7 +4,7 @@
 #   make TARGET=stm32f405                an STM32F405 board (HSE_HZ=... for its crystal)
 #   make TARGET=stm32f405 LOOPBACK=1 QEMU=1   the image `.ci/board` boots in QEMU's netduinoplus2
 #   make test                            the host unit tests of ring.c, latch.c, fxplant.c, stage.c,
-#                                        span.c
+#                                        span.c, dac.c, power.c, frontend.c
 #   make bench                           the control loop's cost images for QEMU (bench_control.c):
 #                                        double in software, and float on the FPU (the estimator
 #                                        in double)
@@ -12,7 +12,7 @@
 # Options (make variables): LOOPBACK=1 puts the fixed-point actuator model in place of the
 # ADC and DAC; QEMU=1 skips the clock tree QEMU does not model; HSE_HZ, HSE_BYPASS, BAUD and
 # the calibration Y_ZERO_SUM, Y_PM_PER_COUNT, DAC_ZERO_CODE, DAC_SPAN_UV, V_MIN_UV, V_MAX_UV,
-# SERIAL, and STAGE_OFF_MS (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
+# SERIAL, STAGE_OFF_MS, SHUNT_OPEN_US and SENSOR_INPUT (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
 
 TARGET ?= nucleo-f446re
 CROSS ?= arm-none-eabi-
@@ -45,7 +45,7 @@ ifeq ($(QEMU),1)
   DEFS += -DBOARD_QEMU
 endif
 # Calibration and link options given on the command line reach board.h.
-DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ STAGE_OFF_MS,\
+DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ STAGE_OFF_MS SHUNT_OPEN_US SENSOR_INPUT,\
           $(if $($(v)),-D$(v)=$($(v))))
 ifneq ($(SERIAL),)
   DEFS += -DSERIAL='"$(SERIAL)"'
@@ -59,14 +59,16 @@ CFLAGS := $(WARN) $(ARCH) -O2 -g -ffunction-sections -fdata-sections -ffreestand
           -fno-common -fcallgraph-info=su -I. -I$(CORE) $(DEFS)
 LDFLAGS := $(ARCH) -nostartfiles --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/ppydaq.map \
            -L. -T$(LDSCRIPT)
-SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c $(CORE)/ppy_protocol.c
-HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h $(CORE)/ppy_protocol.h
+SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c dac.c power.c frontend.c \
+        $(CORE)/ppy_protocol.c
+HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h dac.h power.h frontend.h \
+        $(CORE)/ppy_protocol.h
 
 # Entry points for the stack figure; each word of STACK_LEVELS is one interrupt priority
 # (board_init's order), alternatives separated by |; Default_Handler is every fault's.
-STACK_ROOTS := main SysTick_Handler TIM2_IRQHandler DMA2_Stream0_IRQHandler USART2_IRQHandler \
+STACK_ROOTS := main SysTick_Handler TIM2_IRQHandler DMA2_Stream0_IRQHandler ADC_IRQHandler USART2_IRQHandler \
                USART1_IRQHandler Default_Handler
-STACK_LEVELS := SysTick_Handler TIM2_IRQHandler|DMA2_Stream0_IRQHandler USART2_IRQHandler \
+STACK_LEVELS := SysTick_Handler TIM2_IRQHandler|DMA2_Stream0_IRQHandler|ADC_IRQHandler USART2_IRQHandler \
                 USART1_IRQHandler Default_Handler
 
 all: $(BUILD)/ppydaq.bin $(BUILD)/ppydaq.hex
@@ -93,7 +95,8 @@ flash: $(BUILD)/ppydaq.bin
 HOST_BUILD := $(ROOT)/target/firmware/stm32f4/host
 test:
 	mkdir -p $(HOST_BUILD)
-	$(HOSTCC) $(WARN) -O2 -I. -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c span.c -lm
+	$(HOSTCC) $(WARN) -O2 -I. -DBOARD_NUCLEO_F446RE -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c span.c \
+	    dac.c power.c frontend.c -lm
 	$(HOST_BUILD)/test_board
 
 # The control loop (firmware/ppy_control.c) in the closed loop with the fixed-point plant,

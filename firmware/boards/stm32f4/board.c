@@ -10,7 +10,10 @@
  */
 #include "board.h"
 
+#include "dac.h"
+#include "frontend.h"
 #include "latch.h"
+#include "power.h"
 #include "regs.h"
 #include "ring.h"
 #ifdef BOARD_LOOPBACK
@@ -40,11 +43,18 @@
 static uint8_t rx_mem[512], tx_mem[2048], dbg_mem[2048];
 static ppy_ring_t rx_ring, tx_ring, dbg_ring;
 static ppy_latch_t latch;
-static volatile uint32_t isr_max_cycles, isr_late_max_us, rx_overruns, rx_line_errors,
-    adc_faults;
+static volatile uint32_t isr_max_cycles, isr_late_max_us, rx_overruns, rx_line_errors;
 static volatile uint32_t isr_cycles_total; /* wraps; main.c takes differences */
 static int dwt_ok, on_hse;
 static uint32_t reset_flags;
+static const char *bor_state = "not checked";
+/* Sensor faults (SENSOR_FAULT_*, frontend.h): raised by the interrupts, read by the loop,
+ * cleared when board_timer_start re-arms the ADC and DMA. */
+static volatile ppy_fault_t sensor_fault;
+/* What the board drives: the calibrated stage, the buffered codes, the range of board.h. */
+static const ppy_dac_t dac_table = {
+    DAC_ZERO_CODE, DAC_SPAN_UV, DAC_CODE_MIN, DAC_CODE_MAX, V_MIN_UV, V_MAX_UV,
+};
 
 #ifdef BOARD_LOOPBACK
 #define LOOP_P1_PER_S 0.558
@@ -138,26 +148,48 @@ int board_on_hse(void)
 
 const char *board_reset_cause(void)
 {
-    if (reset_flags & RCC_CSR_IWDGRSTF) {
-        return "independent watchdog";
-    }
-    if (reset_flags & RCC_CSR_WWDGRSTF) {
-        return "window watchdog";
-    }
-    if (reset_flags & RCC_CSR_SFTRSTF) {
-        return "software (fault handler or debugger)";
-    }
-    if (reset_flags & RCC_CSR_BORRSTF) {
-        return "brown-out";
-    }
-    if (reset_flags & RCC_CSR_PORRSTF) {
-        return "power-on";
-    }
-    if (reset_flags & RCC_CSR_PINRSTF) {
-        return "reset pin";
-    }
-    return "unknown (no flag set)";
+    return ppy_reset_cause(reset_flags);
 }
+
+const char *board_bor_state(void)
+{
+    return bor_state;
+}
+
+#ifndef BOARD_QEMU
+/* The brown-out reset at level 3 (2.70 V falling): below it the chip is held in reset, where
+ * 168 MHz with 5 wait states needs 2.7 V and the factory setting (BOR off) resets only at the
+ * PDR, about 1.7 V. Checked at every boot and programmed once (FLASH_OPTCR, RM0090 §3.7),
+ * then a reset so that the level in force is the one read back. */
+static void bor_init(void)
+{
+    uint32_t want;
+    if (ppy_bor_is_level3(FLASH_OPTCR, &want)) {
+        bor_state = "level 3 (2.70 V)";
+        return;
+    }
+    FLASH_OPTKEYR = FLASH_OPTKEY1;
+    FLASH_OPTKEYR = FLASH_OPTKEY2;
+    if (!wait_bits(&FLASH_SR, FLASH_SR_BSY, 0u, 1000000u)) {
+        bor_state = "NOT programmed (flash busy): BOR off";
+        FLASH_OPTCR |= FLASH_OPTCR_OPTLOCK;
+        return;
+    }
+    FLASH_OPTCR = want;
+    FLASH_OPTCR = want | FLASH_OPTCR_OPTSTRT;
+    /* The option bytes' erase and write take up to ~30 ms: wait_bits kicks the IWDG. */
+    if (!wait_bits(&FLASH_SR, FLASH_SR_BSY, 0u, 5000000u) ||
+        !ppy_bor_is_level3(FLASH_OPTCR, &want)) {
+        bor_state = "NOT programmed (the option bytes did not take it): BOR off";
+        FLASH_OPTCR |= FLASH_OPTCR_OPTLOCK;
+        return;
+    }
+    FLASH_OPTCR |= FLASH_OPTCR_OPTLOCK;
+    SCB_AIRCR = SCB_AIRCR_RESET; /* the stage is still off: nothing has enabled it */
+    for (;;) {
+    }
+}
+#endif
 
 /* ------------------------------------------------------------------ time, cycles */
 
@@ -403,27 +435,37 @@ void board_led(int on)
     gpio_write(GPIOA_BASE, PIN_LED, on);
 }
 
+int32_t board_dac_driven_uv(int32_t uv, int *clipped)
+{
+    int32_t driven;
+    (void)ppy_dac_code(&dac_table, uv, &driven, clipped);
+    return driven;
+}
+
 void board_dac_write_uv(int32_t uv)
 {
 #ifdef BOARD_LOOPBACK
-    plant_v_uv = uv;
+    plant_v_uv = board_dac_driven_uv(uv, NULL); /* the model sees what a board would drive */
 #else
-    /* code = zero + uv * 4096 / span, rounded, in 64 bits; clamped to the DAC's range. */
-    int64_t num = (int64_t)uv * 4096;
-    int64_t code = DAC_ZERO_CODE + (num >= 0 ? (num + DAC_SPAN_UV / 2) / DAC_SPAN_UV
-                                             : -((-num + DAC_SPAN_UV / 2) / DAC_SPAN_UV));
-    DAC_DHR12R1 = (uint32_t)(code < 0 ? 0 : code > 4095 ? 4095 : code);
+    /* code = zero + uv * 4096 / span, rounded, in 64 bits, within the board's range. */
+    DAC_DHR12R1 = ppy_dac_code(&dac_table, uv, NULL, NULL);
 #endif
 }
 
-int board_sensor_alarm(void)
+int board_sensor_fault(uint32_t *detail)
 {
-#ifdef BOARD_LOOPBACK
-    return 0;
-#else
-    return (GPIO_IDR(GPIOB_BASE) & (1u << PIN_ALARM)) == 0u;
+    uint32_t f = sensor_fault.first;
+#ifndef BOARD_LOOPBACK
+    /* Low: the sensor's alarm, or nothing driving the input (the pull-down). */
+    if ((GPIO_IDR(GPIOB_BASE) & (1u << PIN_ALARM)) == 0u) {
+        f = SENSOR_FAULT_ALARM;
+    }
 #endif
+    *detail = f;
+    return f != 0u;
 }
+
+
 
 /* ------------------------------------------------------------------ sampling */
 
@@ -460,30 +502,41 @@ void TIM2_IRQHandler(void)
     }
 }
 #else
-/* The sample interrupt: the 16 conversions the timer event started are in adc_buf. */
+static const ppy_frontend_t frontend = {FE_CODE_LO, FE_CODE_HI, FE_OPEN_BELOW_SUM};
+
+/* The sample interrupt: the 16 conversions the timer event started are in adc_buf. A DMA
+ * error (transfer or direct-mode) stops the stream: its buffer cannot be trusted. */
 void DMA2_Stream0_IRQHandler(void)
 {
-    uint32_t c0 = board_cycles(), now, i, sum = 0;
+    uint32_t c0 = board_cycles(), now, sum;
     uint32_t isr = DMA2_LISR;
-    int over = 0;
+    int over;
     DMA2_LIFCR = DMA_LIFCR_ALL0;
-    if ((isr & DMA_LISR_TEIF0) || (ADC1_SR & ADC_SR_OVR)) {
-        adc_faults++;
-        ADC1_SR = ~ADC_SR_OVR;
-    }
-    if (!(isr & DMA_LISR_TCIF0)) {
+    if (isr & (DMA_LISR_TEIF0 | DMA_LISR_DMEIF0)) {
+        DMA2_S0CR &= ~DMA_SCR_EN; /* the hardware has already disabled it on TEIF */
+        ppy_fault_raise(&sensor_fault, SENSOR_FAULT_DMA_ERROR);
         return;
     }
+    if (!(isr & DMA_LISR_TCIF0) || sensor_fault.first != 0u) {
+        return; /* after a fault no reading is latched until the next arm */
+    }
     now = board_micros();
-    for (i = 0; i < ADC_OVERSAMPLE; i++) {
-        uint16_t v = adc_buf[i];
-        /* A conversion at either end of the scale: the input is beyond the range. */
-        if (v == 0u || v >= 4095u) {
-            over = 1;
-        }
-        sum += v;
+    if (ppy_frontend_read(&frontend, adc_buf, ADC_OVERSAMPLE, &sum, &over) == PPY_FE_OPEN) {
+        ppy_fault_raise(&sensor_fault, SENSOR_FAULT_OPEN_INPUT);
     }
     sample_isr_done(c0, ppy_latch_isr(&latch, (int32_t)sum - Y_ZERO_SUM, over, now));
+}
+
+/* An ADC overrun: a conversion was lost, so the DMA buffer is out of step with the sequence,
+ * and the ADC stops its DMA requests (RM0090 §13.8.1). The stream stops with SENSOR_FAULT;
+ * the next START re-arms both (adc_dma_arm). */
+void ADC_IRQHandler(void)
+{
+    if (ADC1_SR & ADC_SR_OVR) {
+        ADC1_CR2 &= ~(ADC_CR2_DMA | ADC_CR2_EXTEN_RISING);
+        ADC1_SR = ~ADC_SR_OVR;
+        ppy_fault_raise(&sensor_fault, SENSOR_FAULT_ADC_OVERRUN);
+    }
 }
 
 static void adc_init(void)
@@ -494,7 +547,7 @@ static void adc_init(void)
     ADC1_SQR1 = (ADC_OVERSAMPLE - 1u) << 20; /* 16 conversions, every rank channel 0 */
     ADC1_SQR2 = 0;
     ADC1_SQR3 = 0;
-    ADC1_CR1 = ADC_CR1_SCAN;
+    ADC1_CR1 = ADC_CR1_SCAN | ADC_CR1_OVRIE;
     ADC1_CR2 = ADC_CR2_ADON;
 }
 
@@ -511,7 +564,8 @@ static void adc_dma_arm(void)
     DMA2_S0M0AR = (uint32_t)(uintptr_t)adc_buf;
     DMA2_S0NDTR = ADC_OVERSAMPLE;
     DMA2_S0CR = DMA_SCR_CIRC | DMA_SCR_MINC | DMA_SCR_PSIZE_16 | DMA_SCR_MSIZE_16 |
-                DMA_SCR_PL_HIGH | DMA_SCR_TCIE; /* channel 0, peripheral to memory */
+                DMA_SCR_PL_HIGH | DMA_SCR_TCIE | DMA_SCR_TEIE |
+                DMA_SCR_DMEIE; /* channel 0, peripheral to memory */
     DMA2_S0CR |= DMA_SCR_EN;
     ADC1_CR2 |= ADC_CR2_DMA | ADC_CR2_DDS | ADC_CR2_EXTSEL_TIM2_TRGO | ADC_CR2_EXTEN_RISING;
 }
@@ -520,6 +574,7 @@ static void adc_dma_arm(void)
 void board_timer_start(uint32_t period_us)
 {
     board_timer_stop();
+    ppy_fault_arm(&sensor_fault); /* the ADC and DMA are re-armed below: the recovery */
 #ifdef SAMPLE_FROM_SYSTICK
     systick_program(period_us);
     ppy_latch_arm(&latch, board_micros(), period_us);
@@ -626,7 +681,7 @@ void board_stats(board_stats_t *out)
     out->rx_overruns = rx_overruns + rx_ring.dropped;
     out->rx_line_errors = rx_line_errors;
     out->tx_dropped = tx_ring.dropped;
-    out->adc_faults = adc_faults;
+    out->adc_faults = sensor_fault.count;
 }
 
 void board_idle(void)
@@ -653,6 +708,7 @@ void board_init(void)
     RCC_CSR |= RCC_CSR_RMVF;
     iwdg_init();
 #ifndef BOARD_QEMU
+    bor_init();
     clock_init();
 #else
     on_hse = 1; /* QEMU's fixed 168 MHz stands for a running HSE */
@@ -661,14 +717,20 @@ void board_init(void)
     RCC_APB2ENR |= RCC_APB2ENR_USART1EN | RCC_APB2ENR_ADC1EN;
     (void)RCC_APB2ENR;
 
-    /* DAC at its zero code before the stage can be enabled; PA4 analog. */
+    /* The DAC's zero code loaded before the channel is enabled (with no trigger the holding
+     * register reaches the output register one APB1 clock after the write), so its output
+     * never starts at code 0 (-1.5 V through the stage); written again once enabled. PA4
+     * analog. The stage is off and the shunt closed meanwhile: PA8 is low. */
     gpio_mode(GPIOA_BASE, 4u, GPIO_MODE_ANALOG);
+    board_dac_write_uv(0);
+    (void)DAC_CR;
     DAC_CR = DAC_CR_EN1;
     board_dac_write_uv(0);
 
-    /* Sensor alarm: input with pull-up (an open-collector alarm output pulls it low). */
+    /* Sensor alarm: input with pull-down, so an unwired or unplugged alarm reads as a fault;
+     * the sensor's "OK" output drives it high through an optocoupler (docs/rig/). */
     GPIO_PUPDR(GPIOB_BASE) = (GPIO_PUPDR(GPIOB_BASE) & ~(3u << (2u * PIN_ALARM))) |
-                             (1u << (2u * PIN_ALARM));
+                             (2u << (2u * PIN_ALARM));
     gpio_mode(GPIOB_BASE, PIN_ALARM, GPIO_MODE_INPUT);
 
     (void)ppy_ring_init(&rx_ring, rx_mem, sizeof rx_mem);
@@ -696,6 +758,7 @@ void board_init(void)
     nvic_enable(IRQ_TIM2, 1u);
 #else
     nvic_enable(IRQ_DMA2_STREAM0, 1u);
+    nvic_enable(IRQ_ADC, 1u);
 #endif
     nvic_enable(IRQ_USART2, 2u);
     nvic_enable(IRQ_USART1, 3u);

@@ -47,27 +47,112 @@
 #define DEBUG_BAUD 115200u
 #endif
 
+/* The output stage (docs/firmware.md, "Output stage"; docs/rig/): a difference amplifier
+ * V_out = (R2/R1)·(V_dac − VDDA/2), its reference a divider of VDDA itself, so code 2048 is
+ * 0 V whatever VDDA is. The gain is chosen so that no DAC voltage a pin can produce (0 ... VDDA,
+ * buffered or not, a crash leaving any code, a floating pin pulled to either rail) gives more
+ * than ±1.6 V at the actuator with the worst documented parts (checked below). */
+#define STAGE_R1_OHM 11000 /* 0.1 % */
+#define STAGE_R2_OHM 10000 /* 0.1 % */
+#define STAGE_GAIN_TOL_PPM 2000   /* two 0.1 % resistors */
+#define STAGE_VDDA_MAX_MV 3366    /* the Nucleo's 3.3 V regulator, +2 % */
+#define STAGE_OFFSET_MAX_UV 15000 /* OPA548 10 mV, the divider's mismatch and the DAC's 3 LSB */
+#define STAGE_SAFE_UV 1600000     /* the host's default guard; damage above 1.5 V sustained */
+/* The worst |V_out| with the DAC at a rail: G·VDDA_max/2, the gain high, plus the offsets. */
+#define STAGE_ABS_MAX_UV                                                                       \
+    ((STAGE_R2_OHM * 1000LL * STAGE_VDDA_MAX_MV / 2 / STAGE_R1_OHM) *                          \
+         (1000000LL + STAGE_GAIN_TOL_PPM) / 1000000LL +                                        \
+     STAGE_OFFSET_MAX_UV)
+#if STAGE_ABS_MAX_UV > STAGE_SAFE_UV
+#error "the stage's gain can put more than 1.6 V on the actuator: see docs/firmware.md"
+#endif
+/* The DAC's buffered output reaches 0.2 V ... VDDA − 0.2 V (the F4 datasheets' DAC_OUT with
+ * the buffer on): codes 249 ... 3847 at 3.3 V, rounded inwards. Nothing outside is written. */
+#define DAC_CODE_MIN 249
+#define DAC_CODE_MAX 3847
+
 /* Calibration (docs/firmware.md, "Calibration"): the sensor's zero as the sum of the
  * ADC_OVERSAMPLE conversions, its scale in pm per count of that sum; the DAC code that makes
  * 0 V at the actuator and the stage's output span over the DAC's 4096 codes, µV. */
 #define ADC_OVERSAMPLE 16u
+/* The sensor's front end (docs/firmware.md, "Analog front end"), SENSOR_INPUT=1: ±10 V through
+ * 64.9k / 20.0k to 3.3 V / 28.7k (0.109 ... 3.183 V); 2: 0-10 V through 22.1k over 10.0k
+ * (0 ... 3.115 V); 3: 4-20 mA into 150 Ω (0.60 ... 3.00 V). Each one's window, in codes of one
+ * conversion: FE_RAIL_MARGIN codes from either rail (the MCP6002 buffer swings to 25 mV of its
+ * rails, 31 codes: a rail-to-rail buffer rarely reads exactly 0 or 4095), the 0-10 V sensor's
+ * 10.2 V, the loop's 20.5 mA; and the 4-20 mA loop's open wire, an average below 3.8 mA (NAMUR
+ * NE 43's lowest live signal). The defaults of Y_ZERO_SUM and Y_PM_PER_COUNT are each network's
+ * for a sensor of 10 mm over its output span, its zero at mid-span (docs/firmware.md's table). */
+#ifndef SENSOR_INPUT
+#define SENSOR_INPUT 1
+#endif
+#define FE_RAIL_MARGIN 40
+#if SENSOR_INPUT == 1
+#define FE_CODE_LO FE_RAIL_MARGIN
+#define FE_CODE_HI (4095 - FE_RAIL_MARGIN)
+#define FE_OPEN_BELOW_SUM 0u /* an open ±10 V input reads mid-scale: the alarm's interlock */
+#define Y_ZERO_SUM_DEFAULT 32686
+#define Y_PM_PER_COUNT_DEFAULT 163810u
+#elif SENSOR_INPUT == 2
+#define FE_CODE_LO FE_RAIL_MARGIN
+#define FE_CODE_HI 3944 /* 10.2 V */
+#define FE_OPEN_BELOW_SUM 0u
+#define Y_ZERO_SUM_DEFAULT 30934
+#define Y_PM_PER_COUNT_DEFAULT 161636u
+#elif SENSOR_INPUT == 3
+#define FE_CODE_LO 708  /* 3.8 mA */
+#define FE_CODE_HI 3816 /* 20.5 mA */
+#define FE_OPEN_BELOW_SUM (16u * 708u)
+#define Y_ZERO_SUM_DEFAULT 35747
+#define Y_PM_PER_COUNT_DEFAULT 209808u
+#else
+#error "SENSOR_INPUT must be 1 (±10 V), 2 (0-10 V) or 3 (4-20 mA)"
+#endif
 #ifndef Y_ZERO_SUM
-#define Y_ZERO_SUM 32760
+#define Y_ZERO_SUM Y_ZERO_SUM_DEFAULT
 #endif
 #ifndef Y_PM_PER_COUNT
-#define Y_PM_PER_COUNT 152588u /* a ±5 mm sensor over 16 x 4096 counts */
+#define Y_PM_PER_COUNT Y_PM_PER_COUNT_DEFAULT
 #endif
 #ifndef DAC_ZERO_CODE
 #define DAC_ZERO_CODE 2048
 #endif
 #ifndef DAC_SPAN_UV
-#define DAC_SPAN_UV 4000000 /* gain 1.21 around mid-scale: ±2 V over 0 ... 3.3 V */
+#define DAC_SPAN_UV 3000000 /* gain 10/11 over 0 ... 3.3 V */
 #endif
+#if Y_ZERO_SUM < 0 || Y_ZERO_SUM > 16 * 4095
+#error "Y_ZERO_SUM is a sum of 16 12-bit conversions: 0 ... 65520"
+#endif
+#if Y_PM_PER_COUNT < 1 || Y_PM_PER_COUNT > 100000000
+#error "Y_PM_PER_COUNT must be 1 ... 100000000 pm (0.1 mm) a count of the 16-conversion sum"
+#endif
+/* The divider reference makes the zero 2048 within the offsets (15 mV, 21 codes): a trim of
+ * more than 64 codes (47 mV) is a wrong stage or a typo, not a calibration. */
+#if DAC_ZERO_CODE < 2048 - 64 || DAC_ZERO_CODE > 2048 + 64
+#error "DAC_ZERO_CODE must be within 64 codes of 2048 (1984 ... 2112)"
+#endif
+/* 0.1 % resistors and VDDA within 2 % keep the span within 3 % of 3 V. */
+#if DAC_SPAN_UV < 2900000 || DAC_SPAN_UV > 3100000
+#error "DAC_SPAN_UV must be 2900000 ... 3100000 (the stage's 3 V over 4096 codes, within 3 %)"
+#endif
+/* The range the stage really reaches: the buffered codes through the calibrated stage,
+ * rounded inwards; the default range and the ID frame's are it, never wider than ±1.6 V. */
+#define V_REACH_MIN_UV ((DAC_CODE_MIN - DAC_ZERO_CODE) * 1LL * DAC_SPAN_UV / 4096)
+#define V_REACH_MAX_UV ((DAC_CODE_MAX - DAC_ZERO_CODE) * 1LL * DAC_SPAN_UV / 4096)
 #ifndef V_MIN_UV
-#define V_MIN_UV (-2000000)
+#define V_MIN_UV (V_REACH_MIN_UV < -STAGE_SAFE_UV ? -STAGE_SAFE_UV : V_REACH_MIN_UV)
 #endif
 #ifndef V_MAX_UV
-#define V_MAX_UV 2000000
+#define V_MAX_UV (V_REACH_MAX_UV > STAGE_SAFE_UV ? STAGE_SAFE_UV : V_REACH_MAX_UV)
+#endif
+#if V_MIN_UV < -STAGE_SAFE_UV || V_MAX_UV > STAGE_SAFE_UV
+#error "V_MIN_UV / V_MAX_UV wider than ±1.6 V, more than the actuator can safely be given"
+#endif
+#if V_MIN_UV < V_REACH_MIN_UV || V_MAX_UV > V_REACH_MAX_UV
+#error "V_MIN_UV / V_MAX_UV wider than the stage reaches with the DAC's buffered swing"
+#endif
+#if V_MIN_UV > 0 || V_MAX_UV <= 0
+#error "the range must contain 0 V with V_MIN_UV < V_MAX_UV (protocol: the ID frame)"
 #endif
 #ifndef SERIAL
 #define SERIAL "PPY-STM32F4"
@@ -76,6 +161,14 @@
  * when streaming has stopped and the DAC has held 0 V for STAGE_OFF_MS (the stage brings the
  * actuator to 0 V first; about one time constant of the trilayer's slow pole, 1/0.558 s). */
 #define STAGE_SETTLE_US 1000u
+/* The normally-closed shunt across the actuator opens with the enable: the relay's operate
+ * time (G6K: 3 ms at most) and its bounce; the DAC holds 0 V until then (stage.h). */
+#ifndef SHUNT_OPEN_US
+#define SHUNT_OPEN_US 4000
+#endif
+#if SHUNT_OPEN_US < 0 || SHUNT_OPEN_US > 20000
+#error "SHUNT_OPEN_US must be 0 ... 20000 (µs)"
+#endif
 #ifndef STAGE_OFF_MS
 #define STAGE_OFF_MS 2000
 #endif
@@ -87,14 +180,16 @@
  *   PA2  USART2 TX -> host          PA3  USART2 RX <- host      (ST-LINK VCP)
  *   PA9  USART1 TX, debug text      PA0  ADC1_IN0, sensor       [A0]
  *   PA4  DAC_OUT1, stage input [A2] PA8  stage enable, high = on [D7]
- *   PB5  sensor alarm, low = fault, pulled up [D4]
+ *   PB5  sensor alarm, high = sensor OK, pulled down: unwired reads as a fault [D4]
  *   PA5  LED, on while streaming (the Nucleo's LD2)               [D13] */
 #define PIN_ENABLE 8u  /* GPIOA */
 #define PIN_LED 5u     /* GPIOA */
 #define PIN_ALARM 5u   /* GPIOB */
 
-/* Why the board last reset (RCC_CSR), for the debug port. */
+/* Why the board last reset (RCC_CSR, power.h), for the debug port. */
 const char *board_reset_cause(void);
+/* The brown-out level's state at boot: "level 3 (2.7 V)", or why it is not. */
+const char *board_bor_state(void);
 /* 1 when the clock runs from the HSE as configured, 0 on the HSI fallback. */
 int board_on_hse(void);
 
@@ -104,14 +199,23 @@ int board_rx(uint8_t *byte);
 int board_tx(const uint8_t *p, size_t n);
 void board_debug(const char *text);
 void board_dac_write_uv(int32_t uv);
+/* The voltage board_dac_write_uv(uv) drives after the board's own clip (dac.h); *clipped 1 if
+ * it clipped. Pure: what SAMPLE reports. */
+int32_t board_dac_driven_uv(int32_t uv, int *clipped);
 void board_output_enable(int on);
 void board_led(int on);
 /* Start the sample timer (the first sample period_us from now) / stop it. */
 void board_timer_start(uint32_t period_us);
 void board_timer_stop(void);
 void board_watchdog_kick(void);
-/* 1 while the sensor's alarm input says the reading is invalid. */
-int board_sensor_alarm(void);
+/* 1 while the sensor cannot be trusted, *detail then says why (the ERROR frame's detail of
+ * SENSOR_FAULT): the alarm input low, an ADC overrun or DMA error since the sampling started,
+ * an open input. */
+#define SENSOR_FAULT_ALARM 1u
+#define SENSOR_FAULT_ADC_OVERRUN 2u
+#define SENSOR_FAULT_DMA_ERROR 3u
+#define SENSOR_FAULT_OPEN_INPUT 4u
+int board_sensor_fault(uint32_t *detail);
 /* Sleep until an interrupt unless work is already waiting. */
 void board_idle(void);
 
@@ -132,7 +236,7 @@ typedef struct {
     uint32_t rx_overruns;      /* host bytes lost in the USART (ORE) or the RX ring */
     uint32_t rx_line_errors;   /* framing and noise errors */
     uint32_t tx_dropped;       /* bytes of frames dropped for a full TX ring */
-    uint32_t adc_faults;       /* ADC overruns and DMA errors */
+    uint32_t adc_faults;       /* ADC overruns, DMA errors and open inputs (frontend.h) */
 } board_stats_t;
 /* The counters; the two worst cases start again at zero. */
 void board_stats(board_stats_t *out);

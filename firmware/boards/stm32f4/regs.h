@@ -57,6 +57,14 @@
 #define FLASH_ACR_PRFTEN (1u << 8)
 #define FLASH_ACR_ICEN (1u << 9)
 #define FLASH_ACR_DCEN (1u << 10)
+#define FLASH_OPTKEYR REG32(0x40023C08u)
+#define FLASH_SR REG32(0x40023C0Cu)
+#define FLASH_OPTCR REG32(0x40023C14u)
+#define FLASH_OPTKEY1 0x08192A3Bu
+#define FLASH_OPTKEY2 0x4C5D6E7Fu
+#define FLASH_SR_BSY (1u << 16)
+#define FLASH_OPTCR_OPTLOCK (1u << 0)
+#define FLASH_OPTCR_OPTSTRT (1u << 1)
 
 /* GPIO */
 #define GPIOA_BASE 0x40020000u
@@ -123,6 +131,7 @@
 #define ADC_CCR REG32(0x40012300u + 0x04u)
 #define ADC_SR_OVR (1u << 5)
 #define ADC_CR1_SCAN (1u << 8)
+#define ADC_CR1_OVRIE (1u << 26)
 #define ADC_CR2_ADON (1u << 0)
 #define ADC_CR2_DMA (1u << 8)
 #define ADC_CR2_DDS (1u << 9)
@@ -139,12 +148,15 @@
 #define DMA2_S0PAR REG32(DMA2_BASE + 0x18u)
 #define DMA2_S0M0AR REG32(DMA2_BASE + 0x1Cu)
 #define DMA_SCR_EN (1u << 0)
+#define DMA_SCR_DMEIE (1u << 1)
+#define DMA_SCR_TEIE (1u << 2)
 #define DMA_SCR_TCIE (1u << 4)
 #define DMA_SCR_CIRC (1u << 8)
 #define DMA_SCR_MINC (1u << 10)
 #define DMA_SCR_PSIZE_16 (1u << 11)
 #define DMA_SCR_MSIZE_16 (1u << 13)
 #define DMA_SCR_PL_HIGH (2u << 16)
+#define DMA_LISR_DMEIF0 (1u << 2)
 #define DMA_LISR_TEIF0 (1u << 3)
 #define DMA_LISR_TCIF0 (1u << 5)
 #define DMA_LIFCR_ALL0 0x3Du /* every flag of stream 0 */
@@ -188,6 +200,7 @@
 #define DWT_CTRL_CYCCNTENA (1u << 0)
 
 /* Interrupt numbers (position in the vector table after the 16 system exceptions) */
+#define IRQ_ADC 18u
 #define IRQ_TIM2 28u
 #define IRQ_USART1 37u
 #define IRQ_USART2 38u

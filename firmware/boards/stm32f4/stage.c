@@ -1,11 +1,15 @@
 #include "stage.h"
 
-void ppy_stage_init(ppy_stage_t *s, uint32_t now_us, uint32_t settle_us, uint32_t off_after_us)
+void ppy_stage_init(ppy_stage_t *s, uint32_t now_us, uint32_t settle_us, uint32_t open_us,
+                    uint32_t off_after_us)
 {
     s->enabled = 0;
     s->dac_uv = 0;
     s->zero_since_us = now_us;
+    s->on_since_us = now_us;
+    s->shunt_open = 0;
     s->settle_us = settle_us;
+    s->open_us = open_us;
     s->off_after_us = off_after_us;
 }
 
@@ -20,15 +24,20 @@ int ppy_stage_step(ppy_stage_t *s, uint32_t now_us, int streaming, int32_t want_
     int32_t dac = s->dac_uv;
     int was = s->enabled;
     if (streaming) {
-        if (s->enabled) {
+        if (s->enabled && !s->shunt_open && now_us - s->on_since_us >= s->open_us) {
+            s->shunt_open = 1;
+        }
+        if (s->shunt_open) {
             dac = want_uv;
-        } else if (zero_for_us(s, now_us) >= s->settle_us) {
-            s->enabled = 1; /* the DAC stays at 0 V for this pass */
+        } else if (!s->enabled && zero_for_us(s, now_us) >= s->settle_us) {
+            s->enabled = 1; /* the DAC stays at 0 V for this pass, and until the shunt opens */
+            s->on_since_us = now_us;
         }
     } else if (dac != 0) {
         dac = 0; /* the stage brings the actuator to 0 V before it goes off */
     } else if (s->enabled && zero_for_us(s, now_us) >= s->off_after_us) {
         s->enabled = 0;
+        s->shunt_open = 0;
     }
     if (dac == 0 && s->dac_uv != 0) {
         s->zero_since_us = now_us;
@@ -38,4 +47,9 @@ int ppy_stage_step(ppy_stage_t *s, uint32_t now_us, int streaming, int32_t want_
     }
     s->dac_uv = dac;
     return s->enabled != was;
+}
+
+int32_t ppy_stage_will_drive(const ppy_stage_t *s, int32_t want_uv)
+{
+    return s->enabled && s->shunt_open ? want_uv : 0;
 }

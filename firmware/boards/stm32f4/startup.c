@@ -27,6 +27,7 @@ HANDLER(TIM2_IRQHandler);
 HANDLER(USART1_IRQHandler);
 HANDLER(USART2_IRQHandler);
 HANDLER(DMA2_Stream0_IRQHandler);
+HANDLER(ADC_IRQHandler);
 
 typedef union {
     void (*handler)(void);
@@ -51,6 +52,7 @@ __attribute__((section(".isr_vector"), used)) const vector_t vector_table[16 + 9
     [16 + IRQ_USART1] = {.handler = USART1_IRQHandler},
     [16 + IRQ_USART2] = {.handler = USART2_IRQHandler},
     [16 + IRQ_DMA2_STREAM0] = {.handler = DMA2_Stream0_IRQHandler},
+    [16 + IRQ_ADC] = {.handler = ADC_IRQHandler},
 };
 
 void Reset_Handler(void)

@@ -1,18 +1,24 @@
 /*
  * Host unit tests of the STM32F4 port's hardware-independent parts: the ring buffers, the
  * sample-time latch, the fixed-point actuator of the loop-back build, the power stage's
- * enable sequencing and the timing statistics' spans.
+ * enable sequencing and the timing statistics' spans, the DAC's code and clip with board.h's
+ * stage, the reset cause and brown-out level, the sensor front end's range checks and faults.
  *   make -C firmware/boards/stm32f4 test
  */
+#include "board.h"
+#include "dac.h"
+#include "frontend.h"
 #include "fxplant.h"
 #include "latch.h"
 #include "ring.h"
 #include "span.h"
+#include "power.h"
 #include "stage.h"
 
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 
 static int failures, checks;
 
@@ -297,7 +303,7 @@ static void test_fx_symmetry_limits_and_counts(void)
 static void test_stage_on_at_start_only_with_the_dac_settled_at_zero(void)
 {
     ppy_stage_t s;
-    ppy_stage_init(&s, 0, SETTLE_US, OFF_AFTER_US);
+    ppy_stage_init(&s, 0, SETTLE_US, 0, OFF_AFTER_US);
     CHECK(!ppy_stage_step(&s, 10, 0, 0) && !s.enabled && s.dac_uv == 0); /* idle: off */
     /* START (and a SET_VOLTAGE in the same burst) before the DAC has held 0 V for 1 ms. */
     CHECK(!ppy_stage_step(&s, 500, 1, 700000) && !s.enabled && s.dac_uv == 0);
@@ -311,7 +317,7 @@ static void test_stage_on_at_start_only_with_the_dac_settled_at_zero(void)
 static void test_stage_off_once_the_dac_has_held_zero(void)
 {
     ppy_stage_t s;
-    ppy_stage_init(&s, 0, SETTLE_US, OFF_AFTER_US);
+    ppy_stage_init(&s, 0, SETTLE_US, 0, OFF_AFTER_US);
     (void)ppy_stage_step(&s, 5000, 1, 0);
     (void)ppy_stage_step(&s, 6000, 1, 900000);
     CHECK(s.enabled && s.dac_uv == 900000);
@@ -328,7 +334,7 @@ static void test_stage_off_once_the_dac_has_held_zero(void)
 static void test_stage_stays_on_through_a_quick_restart_and_the_watchdogs_zero(void)
 {
     ppy_stage_t s;
-    ppy_stage_init(&s, 0, SETTLE_US, OFF_AFTER_US);
+    ppy_stage_init(&s, 0, SETTLE_US, 0, OFF_AFTER_US);
     (void)ppy_stage_step(&s, 2000, 1, 0);
     (void)ppy_stage_step(&s, 3000, 1, 500000);
     (void)ppy_stage_step(&s, 4000, 0, 0);              /* STOP */
@@ -346,7 +352,7 @@ static void test_stage_enable_changes_only_at_zero_volts(void)
     ppy_stage_t s;
     uint32_t now = 0xFFFF0000u, k, changes = 0, on_passes = 0; /* across the clock's wrap */
     srand(7);
-    ppy_stage_init(&s, now, SETTLE_US, OFF_AFTER_US);
+    ppy_stage_init(&s, now, SETTLE_US, 0, OFF_AFTER_US);
     for (k = 0; k < 200000u; k++) {
         int32_t before = s.dac_uv;
         /* ~3 s of streaming with brief stops in it, then ~3 s idle, and so on. */
@@ -370,7 +376,7 @@ static void test_stage_after_an_idle_longer_than_the_clock_wraps(void)
 {
     ppy_stage_t s;
     uint32_t now = 0, k;
-    ppy_stage_init(&s, now, SETTLE_US, OFF_AFTER_US);
+    ppy_stage_init(&s, now, SETTLE_US, 0, OFF_AFTER_US);
     /* Idle for 2^32 µs and 0.5 ms: a plain difference on the wrapping clock would say 0.5 ms. */
     for (k = 0; k < 4294u; k++) {
         now += 1000000u;
@@ -378,6 +384,222 @@ static void test_stage_after_an_idle_longer_than_the_clock_wraps(void)
     }
     now += 967296u + 500u;
     CHECK(ppy_stage_step(&s, now, 1, 0) && s.enabled);
+}
+
+
+/* The shunt's opening time: once on, the DAC holds 0 V until the stage has been on for
+ * OPEN_US, then follows; a stop and a quick restart find the shunt open still. */
+#define OPEN_US 4000u
+
+static void test_stage_holds_zero_until_the_shunt_has_opened(void)
+{
+    ppy_stage_t s;
+    ppy_stage_init(&s, 0, SETTLE_US, OPEN_US, OFF_AFTER_US);
+    CHECK(ppy_stage_step(&s, 5000, 1, 800000) && s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 5001, 1, 800000) && s.dac_uv == 0 && !s.shunt_open);
+    CHECK(!ppy_stage_step(&s, 5000 + OPEN_US - 1u, 1, 800000) && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 5000 + OPEN_US, 1, 800000) && s.dac_uv == 800000 && s.shunt_open);
+    /* STOP, START within STAGE_OFF_MS: the stage never went off, the shunt is still open. */
+    CHECK(!ppy_stage_step(&s, 20000, 0, 0) && s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 30000, 1, -500000) && s.dac_uv == -500000);
+    /* Off after the delay: the shunt closes with the enable, and the next START waits again. */
+    (void)ppy_stage_step(&s, 40000, 0, 0);
+    CHECK(ppy_stage_step(&s, 40000 + OFF_AFTER_US, 0, 0) && !s.enabled && !s.shunt_open);
+    CHECK(ppy_stage_step(&s, 50000000, 1, 300000) && s.enabled && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 50000000 + OPEN_US - 1u, 1, 300000) && s.dac_uv == 0);
+    CHECK(!ppy_stage_step(&s, 50000000 + OPEN_US, 1, 300000) && s.dac_uv == 300000);
+}
+
+/* The invariant the shunt needs, on random traffic across the clock's wrap: the DAC holds
+ * anything but 0 V only while the enable has been high for OPEN_US, and the enable changes only
+ * with the DAC at 0 V. */
+static void test_stage_drives_only_through_an_open_shunt(void)
+{
+    ppy_stage_t s;
+    uint32_t now = 0xFFFF8000u, k, on_at = 0, driven = 0;
+    int was_on = 0;
+    srand(11);
+    ppy_stage_init(&s, now, SETTLE_US, OPEN_US, OFF_AFTER_US);
+    for (k = 0; k < 200000u; k++) {
+        int32_t before = s.dac_uv;
+        int streaming = (k / 2500u) % 2u == 0u && rand() % 40 != 0;
+        int32_t want = streaming && rand() % 4 != 0 ? rand() % 2600001 - 1300000 : 0;
+        now += (uint32_t)(rand() % 1500);
+        if (ppy_stage_step(&s, now, streaming, want)) {
+            CHECK(before == 0 && s.dac_uv == 0);
+        }
+        if (s.enabled && !was_on) {
+            on_at = now;
+        }
+        was_on = s.enabled;
+        if (s.dac_uv != 0) {
+            CHECK(s.enabled && now - on_at >= OPEN_US);
+            driven++;
+        }
+    }
+    CHECK(driven > 10000u); /* the voltage did follow */
+}
+
+
+/* ------------------------------------------------------------------ dac, board.h's stage */
+
+static ppy_dac_t board_dac(void)
+{
+    ppy_dac_t d = {DAC_ZERO_CODE, DAC_SPAN_UV, DAC_CODE_MIN, DAC_CODE_MAX, V_MIN_UV, V_MAX_UV};
+    return d;
+}
+
+static void test_board_range_is_what_the_stage_reaches(void)
+{
+    ppy_dac_t d = board_dac();
+    /* The defaults: the buffered codes 249 ... 3847 through gain 10/11, ±1.3176 V; the worst
+     * case at a rail 1.548 V; none wider than the host's ±1.6 V guard. */
+    CHECK(DAC_CODE_MIN == 249 && DAC_CODE_MAX == 3847);
+    CHECK(V_MIN_UV == -1317626 && V_MAX_UV == 1317626);
+    CHECK(STAGE_ABS_MAX_UV == 1548060 && STAGE_ABS_MAX_UV <= STAGE_SAFE_UV);
+    /* The range's ends are within one code of the buffer's ends, inwards. */
+    CHECK(ppy_dac_uv_of_code(&d, DAC_CODE_MIN) <= V_MIN_UV &&
+          ppy_dac_uv_of_code(&d, DAC_CODE_MIN + 1) > V_MIN_UV);
+    CHECK(ppy_dac_uv_of_code(&d, DAC_CODE_MAX) >= V_MAX_UV &&
+          ppy_dac_uv_of_code(&d, DAC_CODE_MAX - 1) < V_MAX_UV);
+    /* 0.2 V and 3.1 V of 3.3 V: codes 248.2 and 3847.8, so 249 and 3847 are inside. */
+    CHECK(DAC_CODE_MIN * 3300 >= 200 * 4096 && (DAC_CODE_MIN - 1) * 3300 < 200 * 4096);
+    CHECK(DAC_CODE_MAX * 3300 <= 3100 * 4096 && (DAC_CODE_MAX + 1) * 3300 > 3100 * 4096);
+}
+
+static void test_dac_clips_and_says_what_it_drives(void)
+{
+    ppy_dac_t d = board_dac();
+    int32_t driven = 1;
+    int clipped = 1;
+    CHECK(ppy_dac_code(&d, 0, &driven, &clipped) == 2048u && driven == 0 && !clipped);
+    /* 1 V: 4096/3 V a volt, 1365.33 codes. */
+    CHECK(ppy_dac_code(&d, 1000000, &driven, &clipped) == 2048u + 1365u && driven == 1000000 &&
+          !clipped);
+    CHECK(ppy_dac_code(&d, -1000000, &driven, &clipped) == 2048u - 1365u && !clipped);
+    /* Beyond the range: the end, and said so; a 2 V or an i32 extreme never leaves the codes. */
+    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u && driven == V_MAX_UV && clipped);
+    CHECK(ppy_dac_code(&d, -2000000, &driven, &clipped) == 249u && driven == V_MIN_UV && clipped);
+    CHECK(ppy_dac_code(&d, INT32_MAX, &driven, &clipped) == 3847u && clipped);
+    CHECK(ppy_dac_code(&d, INT32_MIN, &driven, &clipped) == 249u && clipped);
+    CHECK(ppy_dac_code(&d, V_MAX_UV, &driven, &clipped) == 3847u && !clipped);
+    /* A table built wrong (a range past the buffer) still never writes outside its codes. */
+    d.v_max_uv = 1600000;
+    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u);
+}
+
+static void test_dac_round_trip_within_half_a_code(void)
+{
+    ppy_dac_t d = board_dac();
+    int32_t uv;
+    for (uv = V_MIN_UV; uv <= V_MAX_UV; uv += 997) {
+        int32_t back = ppy_dac_uv_of_code(&d, (int32_t)ppy_dac_code(&d, uv, NULL, NULL));
+        CHECK(abs(back - uv) <= DAC_SPAN_UV / 4096 / 2 + 1); /* 366 µV */
+    }
+}
+
+static void test_sample_reports_zero_until_the_shunt_opens(void)
+{
+    ppy_stage_t s;
+    ppy_stage_init(&s, 0, SETTLE_US, 4000u, OFF_AFTER_US);
+    CHECK(ppy_stage_will_drive(&s, 500000) == 0); /* off */
+    (void)ppy_stage_step(&s, 2000, 1, 500000);
+    CHECK(s.enabled && ppy_stage_will_drive(&s, 500000) == 0); /* on, the shunt opening */
+    (void)ppy_stage_step(&s, 6000, 1, 500000);
+    CHECK(ppy_stage_will_drive(&s, 500000) == 500000 && s.dac_uv == 500000);
+    CHECK(ppy_stage_will_drive(&s, -700000) == -700000); /* the next command, as the step will */
+}
+
+/* ------------------------------------------------------------------ power, reset cause */
+
+static void test_reset_cause_power_on_is_not_a_brown_out(void)
+{
+    CHECK(strcmp(ppy_reset_cause(PPY_CSR_PORRSTF | PPY_CSR_BORRSTF | PPY_CSR_PINRSTF),
+                 "power-on") == 0);
+    CHECK(strcmp(ppy_reset_cause(PPY_CSR_BORRSTF | PPY_CSR_PINRSTF), "brown-out") == 0);
+    CHECK(strcmp(ppy_reset_cause(PPY_CSR_IWDGRSTF | PPY_CSR_PINRSTF), "independent watchdog") ==
+          0);
+    CHECK(strncmp(ppy_reset_cause(PPY_CSR_SFTRSTF | PPY_CSR_PINRSTF), "software", 8) == 0);
+    CHECK(strcmp(ppy_reset_cause(PPY_CSR_PINRSTF), "reset pin") == 0);
+    CHECK(strncmp(ppy_reset_cause(0), "unknown", 7) == 0);
+}
+
+static void test_bor_level_3_is_recognised_and_programmed(void)
+{
+    uint32_t want;
+    /* The factory option bytes (RM0090: 0x0FFFAAED, BOR_LEV = 11, off): program level 3, every
+     * other bit kept; level 3 already there: nothing to do. */
+    CHECK(!ppy_bor_is_level3(0x0FFFAAEDu, &want) && want == 0x0FFFAAE1u);
+    CHECK(ppy_bor_is_level3(want, &want) && want == 0x0FFFAAE1u);
+    CHECK(!ppy_bor_is_level3(0x0FFFAAE5u, &want) && want == 0x0FFFAAE1u); /* level 2 */
+}
+
+/* ------------------------------------------------------------------ sensor front end */
+
+static void fill(uint16_t *c, uint16_t v)
+{
+    unsigned i;
+    for (i = 0; i < 16u; i++) {
+        c[i] = v;
+    }
+}
+
+static void test_frontend_rails_with_a_margin(void)
+{
+    ppy_frontend_t pm10 = {40, 4055, 0};
+    uint16_t c[16];
+    uint32_t sum;
+    int over;
+    fill(c, 2048);
+    CHECK(ppy_frontend_read(&pm10, c, 16, &sum, &over) == PPY_FE_OK && sum == 32768u && !over);
+    /* A rail-to-rail buffer at its rail reads 25 mV (31 codes) from it, never 0: flagged. */
+    c[7] = 31;
+    CHECK(ppy_frontend_read(&pm10, c, 16, &sum, &over) == PPY_FE_OK && over);
+    fill(c, 40);
+    CHECK(ppy_frontend_read(&pm10, c, 16, &sum, &over) == PPY_FE_OK && !over);
+    c[15] = 4064;
+    CHECK(ppy_frontend_read(&pm10, c, 16, &sum, &over) == PPY_FE_OK && over);
+    /* The ±10 V network's ends (0.109 and 3.183 V: codes 135 and 3951) are inside. */
+    fill(c, 135);
+    CHECK(ppy_frontend_read(&pm10, c, 16, &sum, &over) == PPY_FE_OK && !over);
+    fill(c, 3951);
+    CHECK(ppy_frontend_read(&pm10, c, 16, &sum, &over) == PPY_FE_OK && !over);
+}
+
+static void test_frontend_4_20_ma_open_loop(void)
+{
+    /* 150 Ω: 4 mA 745 codes, 3.8 mA 707.5, 20 mA 3724, 20.5 mA 3816.7. */
+    ppy_frontend_t ma = {708, 3816, 16u * 708u};
+    uint16_t c[16];
+    uint32_t sum;
+    int over;
+    fill(c, 745);
+    CHECK(ppy_frontend_read(&ma, c, 16, &sum, &over) == PPY_FE_OK && !over);
+    fill(c, 3724);
+    CHECK(ppy_frontend_read(&ma, c, 16, &sum, &over) == PPY_FE_OK && !over);
+    fill(c, 3817);
+    CHECK(ppy_frontend_read(&ma, c, 16, &sum, &over) == PPY_FE_OK && over);
+    /* 3.79 mA on average: the loop is open (a broken wire reads 0 mA); one noisy conversion
+     * below 3.8 mA with the average above is only overrange. */
+    fill(c, 706);
+    CHECK(ppy_frontend_read(&ma, c, 16, &sum, &over) == PPY_FE_OPEN && over);
+    fill(c, 0);
+    CHECK(ppy_frontend_read(&ma, c, 16, &sum, &over) == PPY_FE_OPEN);
+    fill(c, 720);
+    c[3] = 690;
+    CHECK(ppy_frontend_read(&ma, c, 16, &sum, &over) == PPY_FE_OK && over);
+}
+
+static void test_fault_first_kept_all_counted_and_recovered_by_arming(void)
+{
+    ppy_fault_t f = {0, 0};
+    ppy_fault_raise(&f, SENSOR_FAULT_ADC_OVERRUN);
+    ppy_fault_raise(&f, SENSOR_FAULT_DMA_ERROR); /* what followed from the overrun */
+    CHECK(f.first == SENSOR_FAULT_ADC_OVERRUN && f.count == 2);
+    ppy_fault_arm(&f); /* the next START re-arms the ADC and DMA */
+    CHECK(f.first == 0 && f.count == 2);
+    ppy_fault_raise(&f, SENSOR_FAULT_OPEN_INPUT);
+    CHECK(f.first == SENSOR_FAULT_OPEN_INPUT && f.count == 3);
 }
 
 /* ------------------------------------------------------------------ span */
@@ -510,6 +732,17 @@ int main(void)
     test_stage_stays_on_through_a_quick_restart_and_the_watchdogs_zero();
     test_stage_enable_changes_only_at_zero_volts();
     test_stage_after_an_idle_longer_than_the_clock_wraps();
+    test_stage_holds_zero_until_the_shunt_has_opened();
+    test_stage_drives_only_through_an_open_shunt();
+    test_board_range_is_what_the_stage_reaches();
+    test_dac_clips_and_says_what_it_drives();
+    test_dac_round_trip_within_half_a_code();
+    test_sample_reports_zero_until_the_shunt_opens();
+    test_reset_cause_power_on_is_not_a_brown_out();
+    test_bor_level_3_is_recognised_and_programmed();
+    test_frontend_rails_with_a_margin();
+    test_frontend_4_20_ma_open_loop();
+    test_fault_first_kept_all_counted_and_recovered_by_arming();
     test_span_an_interrupt_between_the_end_reads_is_not_subtracted();
     test_span_an_interrupt_between_the_start_reads_is_not_counted();
     test_span_interrupts_inside_and_the_counters_wrap();

@@ -1,0 +1,27 @@
+/*
+ * The DAC's code for a voltage at the actuator, clipped to the codes the DAC's output buffer
+ * really reaches, and the voltage that code drives: what SAMPLE reports (board.h has the stage
+ * and the range; docs/firmware.md, "Output stage"). Pure integer logic; host-tested in
+ * test/test_board.c.
+ */
+#ifndef PPY_DAC_H
+#define PPY_DAC_H
+
+#include <stdint.h>
+
+typedef struct {
+    int32_t zero_code; /* the code that makes 0 V at the actuator */
+    int32_t span_uv;   /* the stage's output over the DAC's 4096 codes, µV (> 0) */
+    int32_t code_min;  /* the lowest and highest code the buffered output reaches */
+    int32_t code_max;
+    int32_t v_min_uv;  /* the range the board drives: within what code_min ... code_max give */
+    int32_t v_max_uv;
+} ppy_dac_t;
+
+/* The voltage code drives at the actuator, µV, rounded to nearest (half away from zero). */
+int32_t ppy_dac_uv_of_code(const ppy_dac_t *d, int32_t code);
+/* The code for uv, after clipping uv to [v_min_uv, v_max_uv]; *driven_uv (if not NULL) is the
+ * clipped voltage. Returns the code (within code_min ... code_max); *clipped 1 if uv was out. */
+uint32_t ppy_dac_code(const ppy_dac_t *d, int32_t uv, int32_t *driven_uv, int *clipped);
+
+#endif
