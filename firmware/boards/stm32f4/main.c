@@ -241,7 +241,8 @@ int main(void)
     const char *stop_why = "stopped";
 
     board_init(); /* the stage's enable low, the DAC at 0 V */
-    ppy_stage_init(&stage, board_micros(), STAGE_SETTLE_US, (uint32_t)STAGE_OFF_MS * 1000u);
+    ppy_stage_init(&stage, board_micros(), STAGE_SETTLE_US, (uint32_t)SHUNT_OPEN_US,
+                   (uint32_t)STAGE_OFF_MS * 1000u);
     /* The DAC and the stage's input settle at 0 V before any START can switch the stage on. */
     settle_us(STAGE_SETTLE_US);
     board_debug("ppybench DAQ " SERIAL ", protocol v1 (rev 1.1), " BOARD_NAME "\r\n");
@@ -249,6 +250,8 @@ int main(void)
                                : "clock: HSE did not start, on the HSI (1 %), 168 MHz\r\n");
     board_debug("reset cause: ");
     board_debug(board_reset_cause());
+    board_debug("\r\nbrown-out reset: ");
+    board_debug(board_bor_state());
     board_debug(board_cycles_from_dwt() ? "\r\ncycles: DWT CYCCNT\r\n"
                                         : "\r\ncycles: SysTick (no DWT cycle counter)\r\n");
     log_cycle_calibration();
@@ -257,7 +260,7 @@ int main(void)
     log_state("idle 0V, output stage off");
 
     for (;;) {
-        uint32_t t_us, missed, now;
+        uint32_t t_us, missed, now, fault;
         int32_t y;
         int over;
 
@@ -280,6 +283,16 @@ int main(void)
             }
             if (ppy_device_tick(&dev, t_us, y, over, &out)) {
                 if (out.type == PPY_SAMPLE) {
+                    /* The voltage the board drives from this tick on (this turn's stage step
+                     * applies it), not the core's: 0 V until the shunt has opened, and the
+                     * board's own clip. CLAMPED when that is not the core's value, as the
+                     * core sets it for its own clamp. */
+                    int32_t driven = board_dac_driven_uv(
+                        ppy_stage_will_drive(&stage, out.u.sample.v_uv), NULL);
+                    if (driven != out.u.sample.v_uv) {
+                        out.u.sample.v_uv = driven;
+                        out.u.sample.status |= PPY_ST_CLAMPED;
+                    }
                     if (send(&out)) {
                         samples_sent++;
                     } else {
@@ -299,10 +312,15 @@ int main(void)
             (void)send(&out);
             stop_why = "stopped by the watchdog: 1 s without SET_VOLTAGE";
         }
-        if (ppy_device_streaming(&dev) && board_sensor_alarm()) {
-            ppy_device_fault(&dev, PPY_E_SENSOR_FAULT, 0, &out);
+        if (ppy_device_streaming(&dev) && board_sensor_fault(&fault)) {
+            static const char *const why[] = {
+                "stopped: sensor fault", "stopped: sensor alarm (or the alarm input unwired)",
+                "stopped: sensor fault, ADC overrun", "stopped: sensor fault, DMA error",
+                "stopped: sensor fault, open input",
+            };
+            ppy_device_fault(&dev, PPY_E_SENSOR_FAULT, fault, &out);
             (void)send(&out);
-            stop_why = "stopped: sensor alarm";
+            stop_why = why[fault < sizeof why / sizeof why[0] ? fault : 0u];
         }
 
         /* A step changes the enable or the DAC, never both: the enable only ever changes
