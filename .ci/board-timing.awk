@@ -5,7 +5,8 @@
 # the last stats line's (the 1 kHz run); the rest is the worst of all stats lines (the
 # conformance checks send every frame type, bad ones too, and stream at 5 ms). Exits 1 if a
 # 1 kHz period does not fit the budget at 3 cycles an instruction, if SysTick does not count
-# instructions, or if the firmware counted a span it measured wrong (span_faults, span.h).
+# instructions, if the firmware counted a span it measured wrong (span_faults, span.h), or if
+# the 1 kHz run measured no sample-to-output latency (answer_max_us, main.c).
 #   awk -v budget=168000 -f .ci/board-timing.awk measure.log
 function fail(why) {
     print ".ci/board: " why > "/dev/stderr"
@@ -27,6 +28,10 @@ function fail(why) {
         v[kv[1]] = kv[2]
     }
     isr1k = v["isr_max"]
+    # The sample-to-output latency (main.c): the 1 kHz run's, and the worst of all lines.
+    lat1k = ("answer_max_us" in v) ? v["answer_max_us"] : "missing"
+    ans1k = v["answers"] + 0
+    if (v["answer_max_us"] + 0 > latmax) latmax = v["answer_max_us"] + 0
     faults = ("span_faults" in v) ? v["span_faults"] : "missing"
     if (v["isr_max"] + 0 > isr) isr = v["isr_max"] + 0
     if (v["sample_max"] + 0 > smp) smp = v["sample_max"] + 0
@@ -79,4 +84,8 @@ END {
     printf "%.1f %% of %d cycles at CPI 1.5, %.1f %% at CPI 3\n", 100 * 1.5 * period / budget,
         budget, 100 * 3 * period / budget
     if (3 * period > budget) fail("a 1 kHz period does not fit 1 ms at 3 cycles an instruction")
+    if (lat1k == "missing" || ans1k == 0) fail("no sample-to-output latency measured in the 1 kHz run")
+    printf "   sample-to-output latency (the sample's instant to the DAC holding its answer): "
+    printf "%d us at worst over the 1 kHz run's %d answers, %d us over every line\n", lat1k,
+        ans1k, latmax
 }

@@ -157,6 +157,16 @@
 #ifndef SERIAL
 #define SERIAL "PPY-STM32F4"
 #endif
+/* A sample's instant is the midpoint of its burst of ADC_OVERSAMPLE conversions: 16 x (56 +
+ * 12) ADC clocks at 21 MHz = 51.8 us, so 26 us after the timer event the latch stamps. The
+ * device time of SAMPLE counts from sample 0, so the constant offset cancels there; it counts
+ * in the sample-to-output latency (main.c). The loop-back build's model is read at the event. */
+#ifdef BOARD_LOOPBACK
+#define SAMPLE_MIDPOINT_US 0u
+#else
+#define SAMPLE_MIDPOINT_US 26u
+#endif
+
 /* The power stage (stage.h): on at START once the DAC has held 0 V for STAGE_SETTLE_US; off
  * when streaming has stopped and the DAC has held 0 V for STAGE_OFF_MS (the stage brings the
  * actuator to 0 V first; about one time constant of the trilayer's slow pole, 1/0.558 s). */
