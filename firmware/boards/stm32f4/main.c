@@ -39,6 +39,12 @@ static uint32_t sample_max_cycles, samples_sent, samples_unsent;
 /* Spans whose ends said the interrupts took more than the span (span.h): none, unless the
  * cycle counter went backwards. Since reset. */
 static uint32_t span_faults;
+/* The sample-to-output latency: from a sample's instant (the burst's midpoint,
+ * SAMPLE_MIDPOINT_US after the latched timer instant) to the loop pass that has applied the
+ * answer to that sample (the DAC written), µs; the worst and the count since the last stats
+ * line. Only answers to the newest sample sent count (a late answer is the host's). */
+static uint32_t answer_max_us, answer_n, last_sent_seq, last_sent_t_us, applied_seq;
+static int sent_any, applied_any;
 
 /* The worst case, in cycles, of handling one received frame (its delimiter: decode, CRC, the
  * core's action, the answer into the TX ring), by type since the last stats line; index 0 is
@@ -136,6 +142,10 @@ static void log_stats(void)
     p = put_u32(p, s.tx_dropped);
     p = put_str(p, " adc_faults=");
     p = put_u32(p, s.adc_faults);
+    p = put_str(p, " answer_max_us=");
+    p = put_u32(p, answer_max_us);
+    p = put_str(p, " answers=");
+    p = put_u32(p, answer_n);
     p = put_str(p, " span_faults=");
     p = put_u32(p, span_faults);
     p = put_str(p, "\r\n");
@@ -154,6 +164,8 @@ static void log_stats(void)
     *p = '\0';
     board_debug(line);
     sample_max_cycles = 0;
+    answer_max_us = 0;
+    answer_n = 0;
 }
 
 /* How the cycle counter relates to instructions (board_cycles_of_loop), for the debug port:
@@ -295,6 +307,9 @@ int main(void)
                     }
                     if (send(&out)) {
                         samples_sent++;
+                        last_sent_seq = out.u.sample.seq;
+                        last_sent_t_us = t_us;
+                        sent_any = 1;
                     } else {
                         samples_unsent++;
                     }
@@ -335,6 +350,15 @@ int main(void)
             dac = stage.dac_uv;
             board_dac_write_uv(dac);
         }
+        if (dev.answered && (!applied_any || dev.last_answer != applied_seq)) {
+            applied_any = 1;
+            applied_seq = dev.last_answer;
+            if (sent_any && applied_seq == last_sent_seq && ppy_device_streaming(&dev)) {
+                uint32_t lat = board_micros() - (last_sent_t_us + SAMPLE_MIDPOINT_US);
+                answer_max_us = lat > answer_max_us ? lat : answer_max_us;
+                answer_n++;
+            }
+        }
         if (dev.wd_tripped != tripped) {
             tripped = dev.wd_tripped;
             if (tripped) {
@@ -344,6 +368,7 @@ int main(void)
         if (ppy_device_streaming(&dev) != streaming) {
             streaming = ppy_device_streaming(&dev);
             if (streaming) {
+                sent_any = applied_any = 0; /* sequence numbers start again at 0 */
                 board_timer_start(ppy_device_period_us(&dev));
                 board_led(1);
                 stop_why = "stopped";
