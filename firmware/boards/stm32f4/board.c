@@ -437,9 +437,7 @@ void board_led(int on)
 
 int32_t board_dac_driven_uv(int32_t uv, int *clipped)
 {
-    int32_t driven;
-    (void)ppy_dac_code(&dac_table, uv, &driven, clipped);
-    return driven;
+    return ppy_dac_clip(&dac_table, uv, clipped);
 }
 
 void board_dac_write_uv(int32_t uv)

@@ -13,18 +13,24 @@ int32_t ppy_dac_uv_of_code(const ppy_dac_t *d, int32_t code)
     return (int32_t)div_round((int64_t)(code - d->zero_code) * d->span_uv, 4096);
 }
 
-uint32_t ppy_dac_code(const ppy_dac_t *d, int32_t uv, int32_t *driven_uv, int *clipped)
+int32_t ppy_dac_clip(const ppy_dac_t *d, int32_t uv, int *clipped)
 {
     int32_t v = uv < d->v_min_uv ? d->v_min_uv : uv > d->v_max_uv ? d->v_max_uv : uv;
+    if (clipped != NULL) {
+        *clipped = v != uv;
+    }
+    return v;
+}
+
+uint32_t ppy_dac_code(const ppy_dac_t *d, int32_t uv, int32_t *driven_uv, int *clipped)
+{
+    int32_t v = ppy_dac_clip(d, uv, clipped);
     int64_t code = d->zero_code + div_round((int64_t)v * 4096, d->span_uv);
     /* The range lies within the buffer's codes (board.h checks it at build time); this clip
      * only guards a table built wrong. */
     code = code < d->code_min ? d->code_min : code > d->code_max ? d->code_max : code;
     if (driven_uv != NULL) {
         *driven_uv = v;
-    }
-    if (clipped != NULL) {
-        *clipped = v != uv;
     }
     return (uint32_t)code;
 }

@@ -20,6 +20,9 @@ typedef struct {
 
 /* The voltage code drives at the actuator, µV, rounded to nearest (half away from zero). */
 int32_t ppy_dac_uv_of_code(const ppy_dac_t *d, int32_t code);
+/* uv clipped to [v_min_uv, v_max_uv], what the board drives for it (to the DAC's half a
+ * code); *clipped (if not NULL) 1 if it clipped. No division: SAMPLE's figure, every sample. */
+int32_t ppy_dac_clip(const ppy_dac_t *d, int32_t uv, int *clipped);
 /* The code for uv, after clipping uv to [v_min_uv, v_max_uv]; *driven_uv (if not NULL) is the
  * clipped voltage. Returns the code (within code_min ... code_max); *clipped 1 if uv was out. */
 uint32_t ppy_dac_code(const ppy_dac_t *d, int32_t uv, int32_t *driven_uv, int *clipped);

@@ -483,6 +483,10 @@ static void test_dac_clips_and_says_what_it_drives(void)
     CHECK(ppy_dac_code(&d, INT32_MAX, &driven, &clipped) == 3847u && clipped);
     CHECK(ppy_dac_code(&d, INT32_MIN, &driven, &clipped) == 249u && clipped);
     CHECK(ppy_dac_code(&d, V_MAX_UV, &driven, &clipped) == 3847u && !clipped);
+    /* The clip alone, as SAMPLE reports it, agrees with the code's. */
+    CHECK(ppy_dac_clip(&d, 1600000, &clipped) == V_MAX_UV && clipped);
+    CHECK(ppy_dac_clip(&d, -700000, &clipped) == -700000 && !clipped);
+    CHECK(ppy_dac_clip(&d, INT32_MIN, NULL) == V_MIN_UV);
     /* A table built wrong (a range past the buffer) still never writes outside its codes. */
     d.v_max_uv = 1600000;
     CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u);
