@@ -31,6 +31,7 @@ function fail(why) {
     # The sample-to-output latency (main.c): the 1 kHz run's, and the worst of all lines.
     lat1k = ("answer_max_us" in v) ? v["answer_max_us"] : "missing"
     ans1k = v["answers"] + 0
+    mean1k = v["answer_mean_us"] + 0
     if (v["answer_max_us"] + 0 > latmax) latmax = v["answer_max_us"] + 0
     faults = ("span_faults" in v) ? v["span_faults"] : "missing"
     if (v["isr_max"] + 0 > isr) isr = v["isr_max"] + 0
@@ -86,6 +87,7 @@ END {
     if (3 * period > budget) fail("a 1 kHz period does not fit 1 ms at 3 cycles an instruction")
     if (lat1k == "missing" || ans1k == 0) fail("no sample-to-output latency measured in the 1 kHz run")
     printf "   sample-to-output latency (the sample's instant to the DAC holding its answer): "
-    printf "%d us at worst over the 1 kHz run's %d answers, %d us over every line\n", lat1k,
-        ans1k, latmax
+    printf "%d us at worst, %d us on average, over the 1 kHz run's %d answers in time (%d us at\n", lat1k,
+        mean1k, ans1k, latmax
+    printf "   worst over every line); an answer after the next sample is the host's lateness, not counted\n"
 }

@@ -44,6 +44,7 @@ static uint32_t span_faults;
  * answer to that sample (the DAC written), µs; the worst and the count since the last stats
  * line. Only answers to the newest sample sent count (a late answer is the host's). */
 static uint32_t answer_max_us, answer_n, last_sent_seq, last_sent_t_us, applied_seq;
+static uint64_t answer_sum_us;
 static int sent_any, applied_any;
 
 /* The worst case, in cycles, of handling one received frame (its delimiter: decode, CRC, the
@@ -144,6 +145,8 @@ static void log_stats(void)
     p = put_u32(p, s.adc_faults);
     p = put_str(p, " answer_max_us=");
     p = put_u32(p, answer_max_us);
+    p = put_str(p, " answer_mean_us=");
+    p = put_u32(p, answer_n > 0u ? (uint32_t)(answer_sum_us / answer_n) : 0u);
     p = put_str(p, " answers=");
     p = put_u32(p, answer_n);
     p = put_str(p, " span_faults=");
@@ -165,6 +168,7 @@ static void log_stats(void)
     board_debug(line);
     sample_max_cycles = 0;
     answer_max_us = 0;
+    answer_sum_us = 0;
     answer_n = 0;
 }
 
@@ -356,6 +360,7 @@ int main(void)
             if (sent_any && applied_seq == last_sent_seq && ppy_device_streaming(&dev)) {
                 uint32_t lat = board_micros() - (last_sent_t_us + SAMPLE_MIDPOINT_US);
                 answer_max_us = lat > answer_max_us ? lat : answer_max_us;
+                answer_sum_us += lat;
                 answer_n++;
             }
         }
