@@ -39,6 +39,13 @@ static uint32_t sample_max_cycles, samples_sent, samples_unsent;
 /* Spans whose ends said the interrupts took more than the span (span.h): none, unless the
  * cycle counter went backwards. Since reset. */
 static uint32_t span_faults;
+/* The sample-to-output latency: from a sample's instant (the burst's midpoint,
+ * SAMPLE_MIDPOINT_US after the latched timer instant) to the loop pass that has applied the
+ * answer to that sample (the DAC written), µs; the worst and the count since the last stats
+ * line. Only answers to the newest sample sent count (a late answer is the host's). */
+static uint32_t answer_max_us, answer_n, last_sent_seq, last_sent_t_us, applied_seq;
+static uint64_t answer_sum_us;
+static int sent_any, applied_any;
 
 /* The worst case, in cycles, of handling one received frame (its delimiter: decode, CRC, the
  * core's action, the answer into the TX ring), by type since the last stats line; index 0 is
@@ -136,6 +143,12 @@ static void log_stats(void)
     p = put_u32(p, s.tx_dropped);
     p = put_str(p, " adc_faults=");
     p = put_u32(p, s.adc_faults);
+    p = put_str(p, " answer_max_us=");
+    p = put_u32(p, answer_max_us);
+    p = put_str(p, " answer_mean_us=");
+    p = put_u32(p, answer_n > 0u ? (uint32_t)(answer_sum_us / answer_n) : 0u);
+    p = put_str(p, " answers=");
+    p = put_u32(p, answer_n);
     p = put_str(p, " span_faults=");
     p = put_u32(p, span_faults);
     p = put_str(p, "\r\n");
@@ -154,6 +167,9 @@ static void log_stats(void)
     *p = '\0';
     board_debug(line);
     sample_max_cycles = 0;
+    answer_max_us = 0;
+    answer_sum_us = 0;
+    answer_n = 0;
 }
 
 /* How the cycle counter relates to instructions (board_cycles_of_loop), for the debug port:
@@ -241,7 +257,8 @@ int main(void)
     const char *stop_why = "stopped";
 
     board_init(); /* the stage's enable low, the DAC at 0 V */
-    ppy_stage_init(&stage, board_micros(), STAGE_SETTLE_US, (uint32_t)STAGE_OFF_MS * 1000u);
+    ppy_stage_init(&stage, board_micros(), STAGE_SETTLE_US, (uint32_t)SHUNT_OPEN_US,
+                   (uint32_t)STAGE_OFF_MS * 1000u);
     /* The DAC and the stage's input settle at 0 V before any START can switch the stage on. */
     settle_us(STAGE_SETTLE_US);
     board_debug("ppybench DAQ " SERIAL ", protocol v1 (rev 1.1), " BOARD_NAME "\r\n");
@@ -249,6 +266,8 @@ int main(void)
                                : "clock: HSE did not start, on the HSI (1 %), 168 MHz\r\n");
     board_debug("reset cause: ");
     board_debug(board_reset_cause());
+    board_debug("\r\nbrown-out reset: ");
+    board_debug(board_bor_state());
     board_debug(board_cycles_from_dwt() ? "\r\ncycles: DWT CYCCNT\r\n"
                                         : "\r\ncycles: SysTick (no DWT cycle counter)\r\n");
     log_cycle_calibration();
@@ -257,7 +276,7 @@ int main(void)
     log_state("idle 0V, output stage off");
 
     for (;;) {
-        uint32_t t_us, missed, now;
+        uint32_t t_us, missed, now, fault;
         int32_t y;
         int over;
 
@@ -280,8 +299,21 @@ int main(void)
             }
             if (ppy_device_tick(&dev, t_us, y, over, &out)) {
                 if (out.type == PPY_SAMPLE) {
+                    /* The voltage the board drives from this tick on (this turn's stage step
+                     * applies it), not the core's: 0 V until the shunt has opened, and the
+                     * board's own clip. CLAMPED when that is not the core's value, as the
+                     * core sets it for its own clamp. */
+                    int32_t driven = board_dac_driven_uv(
+                        ppy_stage_will_drive(&stage, out.u.sample.v_uv), NULL);
+                    if (driven != out.u.sample.v_uv) {
+                        out.u.sample.v_uv = driven;
+                        out.u.sample.status |= PPY_ST_CLAMPED;
+                    }
                     if (send(&out)) {
                         samples_sent++;
+                        last_sent_seq = out.u.sample.seq;
+                        last_sent_t_us = t_us;
+                        sent_any = 1;
                     } else {
                         samples_unsent++;
                     }
@@ -299,10 +331,15 @@ int main(void)
             (void)send(&out);
             stop_why = "stopped by the watchdog: 1 s without SET_VOLTAGE";
         }
-        if (ppy_device_streaming(&dev) && board_sensor_alarm()) {
-            ppy_device_fault(&dev, PPY_E_SENSOR_FAULT, 0, &out);
+        if (ppy_device_streaming(&dev) && board_sensor_fault(&fault)) {
+            static const char *const why[] = {
+                "stopped: sensor fault", "stopped: sensor alarm (or the alarm input unwired)",
+                "stopped: sensor fault, ADC overrun", "stopped: sensor fault, DMA error",
+                "stopped: sensor fault, open input",
+            };
+            ppy_device_fault(&dev, PPY_E_SENSOR_FAULT, fault, &out);
             (void)send(&out);
-            stop_why = "stopped: sensor alarm";
+            stop_why = why[fault < sizeof why / sizeof why[0] ? fault : 0u];
         }
 
         /* A step changes the enable or the DAC, never both: the enable only ever changes
@@ -317,6 +354,16 @@ int main(void)
             dac = stage.dac_uv;
             board_dac_write_uv(dac);
         }
+        if (dev.answered && (!applied_any || dev.last_answer != applied_seq)) {
+            applied_any = 1;
+            applied_seq = dev.last_answer;
+            if (sent_any && applied_seq == last_sent_seq && ppy_device_streaming(&dev)) {
+                uint32_t lat = board_micros() - (last_sent_t_us + SAMPLE_MIDPOINT_US);
+                answer_max_us = lat > answer_max_us ? lat : answer_max_us;
+                answer_sum_us += lat;
+                answer_n++;
+            }
+        }
         if (dev.wd_tripped != tripped) {
             tripped = dev.wd_tripped;
             if (tripped) {
@@ -326,6 +373,7 @@ int main(void)
         if (ppy_device_streaming(&dev) != streaming) {
             streaming = ppy_device_streaming(&dev);
             if (streaming) {
+                sent_any = applied_any = 0; /* sequence numbers start again at 0 */
                 board_timer_start(ppy_device_period_us(&dev));
                 board_led(1);
                 stop_why = "stopped";
