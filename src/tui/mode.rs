@@ -24,12 +24,15 @@ pub enum Mode {
 }
 
 /// The status line's first word, and whether it is a warning.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct State {
     pub word: String,
     pub alarm: bool,
     /// Replay's player: the pace shown is the replay's speed, not a sample rate.
     pub replay: bool,
+    /// Replay: the log's length, s, once known (the total the status line shows; the
+    /// profile's planned length is not the log's).
+    pub log_length_s: Option<f64>,
 }
 
 impl Mode {
@@ -100,6 +103,10 @@ impl Mode {
             word: word.into(),
             alarm: fault || lost,
             replay: matches!(self, Mode::Replay(_)),
+            log_length_s: match self {
+                Mode::Replay(p) => p.log_length_s(),
+                _ => None,
+            },
         }
     }
 }

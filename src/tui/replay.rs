@@ -65,8 +65,12 @@ struct Control {
     quit: bool,
     /// The player's status after its last step.
     status: Status,
-    /// The planned length of the logged run, s (how far the end is before it is reached).
+    /// The planned length of the logged run, s (how far a seek to the end has got while the
+    /// log's own length is not yet known).
     planned_s: Option<f64>,
+    /// The log's length, s (its last row's time): found by a scan of the log beside the
+    /// player, or by the player reaching the end, whichever comes first.
+    log_end_s: Option<f64>,
     /// When the log was recorded (its header's UTC start; the status line has the rest).
     recorded: String,
 }
@@ -103,6 +107,7 @@ impl PlayerKeys {
             quit: false,
             status: Status::default(),
             planned_s: None,
+            log_end_s: None,
             recorded: started_utc
                 .format("recorded %Y-%m-%d %H:%M:%S UTC")
                 .to_string(),
@@ -155,7 +160,7 @@ impl PlayerKeys {
                 let to_s = if to.is_finite() {
                     Some(to)
                 } else {
-                    st.end_s.or(c.planned_s)
+                    st.end_s.or(c.log_end_s).or(c.planned_s)
                 };
                 let target = if to.is_finite() {
                     format_duration(to, DurationStyle::Clock)
@@ -186,6 +191,7 @@ impl PlayerKeys {
                     "  at {}{}",
                     format_duration(st.at_s, DurationStyle::Clock),
                     st.end_s
+                        .or(c.log_end_s)
                         .map(|e| format!(" / {}", format_duration(e, DurationStyle::Clock)))
                         .unwrap_or_default()
                 ),
@@ -199,6 +205,51 @@ impl PlayerKeys {
         }
         pieces.push((3, "   (? for keys)".into()));
         ModeText(pieces)
+    }
+}
+
+impl PlayerKeys {
+    /// The log's length, s, once known (the status line's total): never the profile's planned
+    /// length, which a log stopped early or run longer does not have.
+    pub fn log_length_s(&self) -> Option<f64> {
+        let c = control(&self.control);
+        c.status.end_s.or(c.log_end_s)
+    }
+
+    /// Set the log's length as a scan found it (the player's own end, once reached, wins).
+    pub fn set_log_length_s(&self, end_s: f64) {
+        control(&self.control).log_end_s = Some(end_s);
+    }
+}
+
+/// How many rows the length scan reads between looks at whether the player has quit.
+const SCAN_CHECK_EVERY: u64 = 1 << 16;
+
+/// Read the log at `path` to its last row, beside the player, and hand its time to `keys`'
+/// status line; ends early when the player quits. A log that does not read to its end (a
+/// bad row) leaves the length unknown: the player reports the row itself.
+fn scan_length(path: &std::path::Path, ctl: &Handle) {
+    let Ok(mut reader) = crate::experiment::log::LogReader::open(path, true) else {
+        return;
+    };
+    let mut last = None;
+    let mut n = 0u64;
+    loop {
+        match reader.next_record() {
+            Ok(Some(rec)) => last = Some(rec.t_s),
+            Ok(None) => break,
+            Err(_) => return,
+        }
+        n += 1;
+        if n % SCAN_CHECK_EVERY == 0 {
+            let c = control(ctl);
+            if c.quit || c.status.end_s.is_some() {
+                return;
+            }
+        }
+    }
+    if let Some(t) = last {
+        control(ctl).log_end_s = Some(t);
     }
 }
 
@@ -228,6 +279,12 @@ pub fn start(replay: Replay) -> Result<(Feed, PlayerKeys, Playing)> {
     );
     let ctl = keys.control.clone();
     control(&ctl).planned_s = Some(profile.experiment.duration_s);
+    {
+        let (ctl, path) = (ctl.clone(), replay.source.path.clone());
+        std::thread::Builder::new()
+            .name("replay-length".into())
+            .spawn(move || scan_length(&path, &ctl))?;
+    }
     let player = Player::new(replay.source, replay.log, replay.speed, WallClock)?;
     let thread = {
         let mut sink = FeedSink {

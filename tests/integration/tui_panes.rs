@@ -632,7 +632,11 @@ fn replay_shows_its_mode_line_and_its_own_help() {
     let snap = known_state(false).with_mode_line(app.mode.line());
     for (w, h) in SIZES {
         let screen = render(w, h, &app, &snap);
-        assert_shows(row(&screen, 0), &[" REPLAY ", " 0:30.0 / 4:00:00.0"]);
+        // Issue 27: before the log's length is known the total is not guessed from the
+        // profile (4 h planned): an ellipsis, and no time left.
+        assert_shows(row(&screen, 0), &[" REPLAY ", " 0:30.0 / …"]);
+        assert!(!row(&screen, 0).contains("4:00:00"), "{screen}");
+        assert!(!row(&screen, 0).contains("left"), "{screen}");
         let line = row(&screen, reserved(h));
         assert_shows(
             line,
@@ -653,6 +657,21 @@ fn replay_shows_its_mode_line_and_its_own_help() {
                 ],
             );
         }
+    }
+    // The log's length once known (the scan, or the player at the end): 12:10.5 of a
+    // 4-h profile, in the status line and the mode line alike.
+    if let Mode::Replay(p) = &app.mode {
+        p.set_log_length_s(730.5);
+    }
+    let snap = known_state(false).with_mode_line(app.mode.line());
+    for (w, h) in SIZES {
+        let screen = render(w, h, &app, &snap);
+        assert_shows(
+            row(&screen, 0),
+            &[" REPLAY ", " 0:30.0 / 12:10.5", "  0:11:40 left"],
+        );
+        assert!(!screen.contains("4:00:00"), "{w}x{h}:\n{screen}");
+        assert_shows(row(&screen, reserved(h)), &["  at 0:00.0 / 12:10.5"]);
     }
     app.help = true;
     let screen = render(80, 24, &app, &snap);
@@ -963,6 +982,7 @@ fn status_line_alone() {
         word: "REPLAY".into(),
         alarm: false,
         replay: true,
+        log_length_s: None,
     };
     let (_, text) = pane(
         120,

@@ -33,7 +33,14 @@ impl Widget for StatusLine<'_> {
                 0,
             ),
         };
-        let (elapsed, planned) = (k as f64 * info.h, total as f64 * info.h);
+        let elapsed = k as f64 * info.h;
+        // A replay's total is its log's length (unknown until the scan or the player gets
+        // there), a run's its planned length.
+        let planned = if self.state.replay {
+            self.state.log_length_s
+        } else {
+            Some(total as f64 * info.h)
+        };
         let state_style = if self.state.alarm {
             THEME.warning
         } else if s.ended.is_some() {
@@ -57,11 +64,11 @@ impl Widget for StatusLine<'_> {
                 vec![Span::raw(format!(
                     " {} / {}",
                     format_duration(elapsed, DurationStyle::Clock),
-                    format_duration(planned, DurationStyle::Clock)
+                    planned.map_or("…".into(), |p| format_duration(p, DurationStyle::Clock))
                 ))],
             ),
         ];
-        if s.ended.is_none() {
+        if let (None, Some(planned)) = (&s.ended, planned) {
             pieces.push((
                 1,
                 vec![Span::raw(format!("  {} left", hms(planned - elapsed)))],
