@@ -29,12 +29,11 @@ where
     T: Into<std::ffi::OsString>,
 {
     let mut out: Vec<std::ffi::OsString> = Vec::new();
-    let mut it = args.into_iter().map(Into::into);
     // Whether the last word pushed is a duration's bare number (`4` after `--duration`, or
     // `--duration=4`): only then may a unit word follow.
     let mut value_last = false;
     let mut option_last = false;
-    while let Some(arg) = it.next() {
+    for arg in args.into_iter().map(Into::into) {
         let text = arg.to_str().unwrap_or("");
         if value_last && crate::units::is_duration_unit(text) {
             if let Some(last) = out.last_mut() {
