@@ -359,6 +359,12 @@ int main(void)
             applied_seq = dev.last_answer;
             if (sent_any && applied_seq == last_sent_seq && ppy_device_streaming(&dev)) {
                 uint32_t lat = board_micros() - (last_sent_t_us + SAMPLE_MIDPOINT_US);
+                /* The latched instant is the nominal one (latch.h); the QEMU build's SysTick
+                 * events come a few µs before it (the latch is armed after SysTick starts),
+                 * which reads as a wrapped difference: that is no latency at all. */
+                if (lat >= 0x80000000u) {
+                    lat = 0;
+                }
                 answer_max_us = lat > answer_max_us ? lat : answer_max_us;
                 answer_sum_us += lat;
                 answer_n++;
