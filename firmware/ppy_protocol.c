@@ -1,5 +1,5 @@
 /*
- * ppybench serial DAQ, protocol v1 (document revision 1.1): the device side in portable C99 (see ppy_protocol.h).
+ * ppybench serial DAQ, protocol v1 (document revision 1.2): the device side in portable C99 (see ppy_protocol.h).
  * The twin of src/plant/serial/{protocol,device}.rs; both follow firmware/test/vectors.txt.
  */
 #include "ppy_protocol.h"
@@ -98,6 +98,15 @@ int ppy_payload_len(uint8_t type)
     case PPY_SAMPLE: return 23;
     case PPY_HEARTBEAT_ECHO: return 5;
     case PPY_ERROR: return 7;
+    case PPY_CAPS: return 1;
+    case PPY_LOOP_PARAM: return 11;
+    case PPY_LOOP_START: return 1;
+    case PPY_LOOP_ACK: return 6;
+    case PPY_LOOP_STATUS_Q: return 1;
+    case PPY_CAPS_INFO: return 15;
+    case PPY_LOOP_SAMPLE: return 23;
+    case PPY_LOOP_SAMPLE_EST: return 43;
+    case PPY_LOOP_STATUS: return 15;
     default: return -1;
     }
 }
@@ -137,6 +146,44 @@ static uint64_t get_u64(const uint8_t *p)
     return (uint64_t)get_u32(p) | (uint64_t)get_u32(p + 4) << 32;
 }
 
+/* IEEE 754 values as their bit patterns (both ends of the link are IEEE 754 machines). */
+static uint64_t bits_f64(double x)
+{
+    uint64_t b;
+    memcpy(&b, &x, sizeof b);
+    return b;
+}
+
+static uint32_t bits_f32(float x)
+{
+    uint32_t b;
+    memcpy(&b, &x, sizeof b);
+    return b;
+}
+
+static double f64_bits(uint64_t b)
+{
+    double x;
+    memcpy(&x, &b, sizeof x);
+    return x;
+}
+
+static float f32_bits(uint32_t b)
+{
+    float x;
+    memcpy(&x, &b, sizeof x);
+    return x;
+}
+
+static void put_sample(uint8_t *out, const ppy_sample_t *s)
+{
+    put_u32(out + 1, s->seq);
+    put_u64(out + 5, s->t_us);
+    put_u32(out + 13, (uint32_t)s->y);
+    put_u32(out + 17, (uint32_t)s->v_uv);
+    put_u16(out + 21, s->status);
+}
+
 /* Two's complement without relying on implementation-defined conversions. */
 static int32_t as_i32(uint32_t v)
 {
@@ -144,6 +191,15 @@ static int32_t as_i32(uint32_t v)
         return (int32_t)v;
     }
     return (int32_t)(v - 0x80000000u) - (int32_t)0x7FFFFFFF - 1;
+}
+
+static void get_sample(const uint8_t *p, ppy_sample_t *s)
+{
+    s->seq = get_u32(p + 1);
+    s->t_us = get_u64(p + 5);
+    s->y = as_i32(get_u32(p + 13));
+    s->v_uv = as_i32(get_u32(p + 17));
+    s->status = get_u16(p + 21);
 }
 
 size_t ppy_frame_payload(const ppy_frame_t *f, uint8_t out[PPY_MAX_PAYLOAD])
@@ -181,18 +237,47 @@ size_t ppy_frame_payload(const ppy_frame_t *f, uint8_t out[PPY_MAX_PAYLOAD])
         out[1] = f->u.ack_of;
         break;
     case PPY_SAMPLE:
-        put_u32(out + 1, f->u.sample.seq);
-        put_u64(out + 5, f->u.sample.t_us);
-        put_u32(out + 13, (uint32_t)f->u.sample.y);
-        put_u32(out + 17, (uint32_t)f->u.sample.v_uv);
-        put_u16(out + 21, f->u.sample.status);
+        put_sample(out, &f->u.sample);
         break;
     case PPY_ERROR:
         out[1] = f->u.error.code;
         out[2] = f->u.error.about;
         put_u32(out + 3, f->u.error.detail);
         break;
-    default: /* START, STOP: the type byte alone */
+    case PPY_LOOP_PARAM:
+        put_u16(out + 1, f->u.param.index);
+        put_u64(out + 3, bits_f64(f->u.param.value));
+        break;
+    case PPY_LOOP_ACK:
+        put_u32(out + 1, f->u.loop_ack.next);
+        out[5] = f->u.loop_ack.resend;
+        break;
+    case PPY_CAPS_INFO:
+        put_u32(out + 1, f->u.caps.caps);
+        put_u32(out + 5, f->u.caps.ring_samples);
+        put_u32(out + 9, f->u.caps.max_loop_rate_hz);
+        put_u16(out + 13, f->u.caps.n_params);
+        break;
+    case PPY_LOOP_SAMPLE_EST: {
+        int i;
+        for (i = 0; i < 4; i++) {
+            put_u32(out + 23 + 4 * i, bits_f32(f->u.loop.theta[i]));
+        }
+        put_u32(out + 39, bits_f32(f->u.loop.trace_p));
+        put_sample(out, &f->u.loop.s); /* the first 22 bytes of the body are a LOOP_SAMPLE's */
+        break;
+    }
+    case PPY_LOOP_SAMPLE:
+        put_sample(out, &f->u.loop.s);
+        break;
+    case PPY_LOOP_STATUS:
+        out[1] = f->u.status.state;
+        out[2] = f->u.status.reason;
+        put_u32(out + 3, f->u.status.oldest);
+        put_u32(out + 7, f->u.status.next);
+        put_u32(out + 11, f->u.status.link_loss_ms);
+        break;
+    default: /* START, STOP, CAPS, LOOP_START, LOOP_STATUS?: the type byte alone */
         break;
     }
     return (size_t)len;
@@ -275,18 +360,47 @@ int ppy_frame_decode(const uint8_t *enc, size_t len, ppy_frame_t *f, uint8_t *ba
         f->u.ack_of = p[1];
         break;
     case PPY_SAMPLE:
-        f->u.sample.seq = get_u32(p + 1);
-        f->u.sample.t_us = get_u64(p + 5);
-        f->u.sample.y = as_i32(get_u32(p + 13));
-        f->u.sample.v_uv = as_i32(get_u32(p + 17));
-        f->u.sample.status = get_u16(p + 21);
+        get_sample(p, &f->u.sample);
         break;
     case PPY_ERROR:
         f->u.error.code = p[1];
         f->u.error.about = p[2];
         f->u.error.detail = get_u32(p + 3);
         break;
-    default: /* START, STOP */
+    case PPY_LOOP_PARAM:
+        f->u.param.index = get_u16(p + 1);
+        f->u.param.value = f64_bits(get_u64(p + 3));
+        break;
+    case PPY_LOOP_ACK:
+        f->u.loop_ack.next = get_u32(p + 1);
+        f->u.loop_ack.resend = p[5];
+        break;
+    case PPY_CAPS_INFO:
+        f->u.caps.caps = get_u32(p + 1);
+        f->u.caps.ring_samples = get_u32(p + 5);
+        f->u.caps.max_loop_rate_hz = get_u32(p + 9);
+        f->u.caps.n_params = get_u16(p + 13);
+        break;
+    case PPY_LOOP_SAMPLE_EST: {
+        int i;
+        for (i = 0; i < 4; i++) {
+            f->u.loop.theta[i] = f32_bits(get_u32(p + 23 + 4 * i));
+        }
+        f->u.loop.trace_p = f32_bits(get_u32(p + 39));
+        get_sample(p, &f->u.loop.s);
+        break;
+    }
+    case PPY_LOOP_SAMPLE:
+        get_sample(p, &f->u.loop.s);
+        break;
+    case PPY_LOOP_STATUS:
+        f->u.status.state = p[1];
+        f->u.status.reason = p[2];
+        f->u.status.oldest = get_u32(p + 3);
+        f->u.status.next = get_u32(p + 7);
+        f->u.status.link_loss_ms = get_u32(p + 11);
+        break;
+    default: /* START, STOP, CAPS, LOOP_START, LOOP_STATUS? */
         break;
     }
     return 0;

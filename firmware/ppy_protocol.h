@@ -1,8 +1,10 @@
 /*
- * ppybench serial DAQ, protocol v1 (document revision 1.1): the device side in portable C99.
+ * ppybench serial DAQ, protocol v1 (document revision 1.2): the device side in portable C99.
  *
- * Framing (COBS with a 0x00 delimiter), CRC-32C, every frame of v1, a stream decoder, and
- * the device state machine with its watchdog. No heap, no floating point, no hardware:
+ * Framing (COBS with a 0x00 delimiter), CRC-32C, every frame of v1 and of the extension LOOP
+ * (§14; its device side is ppy_loop.h), a stream decoder, and the v1 device state machine with
+ * its watchdog. No heap, no floating-point arithmetic (LOOP's f64/f32 fields are copied as
+ * IEEE 754 bit patterns), no hardware:
  * the board code (see docs/firmware.md) feeds it received bytes, a microsecond clock and
  * sensor readings, sends what it returns and drives the DAC to ppy_device_dac_uv().
  *
@@ -29,8 +31,8 @@ extern "C" {
 /* No SET_VOLTAGE for this long: streaming stops (fatal ERROR WATCHDOG_STOP). */
 #define PPY_SILENCE_STOP_US 1000000u
 #define PPY_SERIAL_LEN 16
-/* Longest payload (type byte and body): the ID frame. */
-#define PPY_MAX_PAYLOAD 37
+/* Longest payload (type byte and body): LOOP_SAMPLE_EST (43; v1's longest, ID, is 37). */
+#define PPY_MAX_PAYLOAD 43
 /* Longest COBS frame a decoder accepts, delimiter excluded. */
 #define PPY_MAX_ENCODED 64
 /* Buffer size that holds any encoded frame with its delimiter. */
@@ -43,11 +45,21 @@ extern "C" {
 #define PPY_STOP 0x04u
 #define PPY_SET_VOLTAGE 0x05u
 #define PPY_HEARTBEAT 0x06u
+/* Extension LOOP (§14). */
+#define PPY_CAPS 0x07u
+#define PPY_LOOP_PARAM 0x08u
+#define PPY_LOOP_START 0x09u
+#define PPY_LOOP_ACK 0x0Au
+#define PPY_LOOP_STATUS_Q 0x0Bu
 #define PPY_ID 0x81u
 #define PPY_ACK 0x82u
 #define PPY_SAMPLE 0x83u
 #define PPY_HEARTBEAT_ECHO 0x84u
 #define PPY_ERROR 0x85u
+#define PPY_CAPS_INFO 0x86u
+#define PPY_LOOP_SAMPLE 0x87u
+#define PPY_LOOP_SAMPLE_EST 0x88u
+#define PPY_LOOP_STATUS 0x89u
 
 /* SAMPLE status bits. */
 #define PPY_ST_STALE 0x0001u     /* the answer to the previous sample had not arrived */
@@ -55,6 +67,10 @@ extern "C" {
 #define PPY_ST_CLAMPED 0x0004u   /* the voltage held was clamped to the range */
 #define PPY_ST_RX_ERROR 0x0008u  /* a bad frame was discarded since the last sample */
 #define PPY_ST_OVERRANGE 0x0010u /* the sensor reading is at the end of its range */
+/* Loop samples only (§14.1). */
+#define PPY_ST_P_BOUND 0x0020u    /* the estimator's bound on P acts at this sample */
+#define PPY_ST_ABOVE_WARN 0x0040u /* |v| > v_warn */
+#define PPY_ST_HOST_QUIET 0x0080u /* no host frame for more than 1 s */
 
 /* ERROR codes; bit 7 set: fatal, streaming has stopped and the output is at 0 V. */
 #define PPY_E_BAD_FRAME 0x01u
@@ -65,6 +81,10 @@ extern "C" {
 #define PPY_E_BAD_SEQUENCE 0x06u
 #define PPY_E_WATCHDOG_STOP 0x81u
 #define PPY_E_SENSOR_FAULT 0x82u
+#define PPY_E_BAD_PARAM 0x07u   /* LOOP_PARAM or LOOP_START; detail the index */
+#define PPY_E_LOST 0x08u        /* LOOP_ACK; detail the oldest sequence number held */
+#define PPY_E_BUDGET_STOP 0x83u /* the time above v_warn exceeded its budget */
+#define PPY_E_LINK_LOSS 0x84u   /* no host frame for link_loss_s */
 
 /* Why bytes between two delimiters are not a frame. */
 #define PPY_REJ_TOO_LONG (-1)
@@ -110,6 +130,31 @@ typedef struct {
             uint8_t about;
             uint32_t detail;
         } error;                               /* ERROR */
+        struct {
+            uint16_t index;
+            double value;
+        } param;                               /* LOOP_PARAM */
+        struct {
+            uint32_t next;
+            uint8_t resend;
+        } loop_ack;                            /* LOOP_ACK */
+        struct {
+            uint32_t caps;
+            uint32_t ring_samples;
+            uint32_t max_loop_rate_hz;
+            uint16_t n_params;
+        } caps;                                /* CAPS_INFO */
+        struct {
+            ppy_sample_t s;                    /* v_uv: applied from this tick on */
+            float theta[4];                    /* LOOP_SAMPLE_EST only: â1, â2, b̂1, b̂2 */
+            float trace_p;
+        } loop;                                /* LOOP_SAMPLE, LOOP_SAMPLE_EST */
+        struct {
+            uint8_t state;                     /* 0 not looping, 1 looping, 2 ended */
+            uint8_t reason;                    /* PPY_LOOP_END_* */
+            uint32_t oldest, next;
+            uint32_t link_loss_ms;
+        } status;                              /* LOOP_STATUS */
     } u;
 } ppy_frame_t;
 
