@@ -1,0 +1,636 @@
+/*
+ * Extension LOOP (docs/protocol.md §14), the device side (see ppy_loop.h): the v1 device with
+ * the controller of ppy_control.c run at the sample tick, its ring and send cursor.
+ */
+#include "ppy_loop.h"
+
+#include <string.h>
+
+/* ---- parameters (§14.2) ---- */
+
+static int param_known(uint32_t i)
+{
+    return i <= 5u || (i >= 10u && i <= 13u) || (i >= 20u && i <= 32u) ||
+           (i >= 40u && i <= 43u) || (i >= 50u && i <= 53u) || (i >= 60u && i <= 84u);
+}
+
+/* An exact small integer (enums and counts are sent as exact doubles). -1 if not. */
+static int as_int(double x, int lo, int hi)
+{
+    int i;
+    if (!(x >= (double)lo && x <= (double)hi)) {
+        return -1;
+    }
+    i = (int)x;
+    return (double)i == x ? i : -1;
+}
+
+/* The first index of [lo, hi] not sent, or -1. */
+static int missing(const ppy_ld_t *d, uint32_t lo, uint32_t hi)
+{
+    uint32_t i;
+    for (i = lo; i <= hi; i++) {
+        if (!d->param_set[i]) {
+            return (int)i;
+        }
+    }
+    return -1;
+}
+
+/* The index of a key ppy_loop_init refused (check_cfg's keys); for the per-element keys the
+ * first element that fails the same test. */
+static uint32_t index_of_key(const ppy_ld_t *d, const char *key)
+{
+    static const struct {
+        const char *key;
+        uint16_t index;
+    } keys[] = {
+        {"controller.kind", 0},
+        {"experiment.output_filter_hz", 1},
+        {"plant.sample_rate_hz", 1}, /* CONFIGURE's period is always in range; the filter's
+                                        corner is what a rate limit would refuse */
+        {"guard.v_limit", 2},
+        {"guard.v_warn", 3},
+        {"guard.above_warn_budget_s", 4},
+        {"controller.reference_model.b1m", 10},
+        {"controller.reference_model.b2m", 11},
+        {"controller.reference_model.a1m", 12},
+        {"controller.reference_model.a2m", 13},
+        {"controller.estimator.beta", 20},
+        {"controller.estimator.lambda1", 21},
+        {"controller.estimator.lambda2", 22},
+        {"controller.estimator.theta_min", 23},
+        {"controller.estimator.theta_max", 24},
+        {"controller.estimator.p0", 29},
+        {"controller.estimator.bound", 30},
+        {"controller.estimator.p_max", 31},
+        {"controller.estimator.trace_max", 32},
+        {"controller.pid.kp", 40},
+        {"controller.pid.ki", 41},
+        {"controller.pid.kd", 42},
+        {"controller.pid.derivative_filter_hz", 43},
+    };
+    const ppy_loop_cfg_t *c = &d->cfg;
+    uint32_t i;
+    for (i = 0; i < sizeof keys / sizeof keys[0]; i++) {
+        if (strcmp(key, keys[i].key) == 0) {
+            return keys[i].index;
+        }
+    }
+    if (strcmp(key, "controller.estimator.theta0") == 0) {
+        for (i = 0; i < 4u; i++) {
+            double x = c->estimator.theta0[i];
+            if (!(x >= c->estimator.theta_min && x <= c->estimator.theta_max)) {
+                return 25u + i;
+            }
+        }
+        return 25u;
+    }
+    if (strcmp(key, "controller.fixed_mf.theta") == 0) {
+        for (i = 0; i < 4u; i++) {
+            if (!(c->fixed_theta[i] > 0.0 && c->fixed_theta[i] - c->fixed_theta[i] == 0.0)) {
+                return 50u + i;
+            }
+        }
+        return 50u;
+    }
+    if (strcmp(key, "experiment.reference") == 0) {
+        for (i = 0; i < c->n_terms; i++) {
+            const ppy_term_t *t = &c->terms[i];
+            if (!(t->amp - t->amp == 0.0)) {
+                return 62u + 3u * i;
+            }
+            if (t->kind == PPY_TERM_SINE &&
+                !(t->freq_hz > 0.0 && t->freq_hz <= 1000.0 && t->freq_hz < c->sample_rate_hz / 2.0)) {
+                return 63u + 3u * i;
+            }
+        }
+        return 60u; /* the sum of the amplitudes beyond 100 mm */
+    }
+    return 0xFFFFu;
+}
+
+/* The parameters as a ppy_loop_cfg_t and the loop set up at rest: -1, or the index refused. */
+static int build_loop(ppy_ld_t *d)
+{
+    ppy_loop_cfg_t *c = &d->cfg;
+    const double *p = d->param;
+    int kind, m, n, i;
+    double v_range;
+    const char *bad;
+    memset(c, 0, sizeof *c);
+    if (!d->param_set[0]) {
+        return 0;
+    }
+    kind = as_int(p[0], 0, 2);
+    if (kind < 0) {
+        return 0;
+    }
+    /* Every parameter the chosen kind uses must have been sent, but link_loss_s (default). */
+    if ((m = missing(d, 1, 4)) >= 0 || (m = missing(d, 10, 13)) >= 0 ||
+        (kind == 0 && (m = missing(d, 20, 32)) >= 0) || (kind == 1 && (m = missing(d, 40, 43)) >= 0) ||
+        (kind == 2 && (m = missing(d, 50, 53)) >= 0) || (m = missing(d, 60, 60)) >= 0) {
+        return m;
+    }
+    n = as_int(p[60], 1, PPY_REF_MAX_TERMS);
+    if (n < 0) {
+        return 60;
+    }
+    for (i = 0; i < n; i++) {
+        uint32_t at = 61u + 3u * (uint32_t)i;
+        int tk;
+        if ((m = missing(d, at, at + 1u)) >= 0) {
+            return m;
+        }
+        tk = as_int(p[at], 0, 1);
+        if (tk < 0) {
+            return (int)at;
+        }
+        if (tk == 1 && !d->param_set[at + 2u]) {
+            return (int)at + 2;
+        }
+        c->terms[i].kind = tk == 0 ? PPY_TERM_STEP : PPY_TERM_SINE;
+        c->terms[i].amp = p[at + 1u];
+        c->terms[i].freq_hz = tk == 1 ? p[at + 2u] : 0.0;
+    }
+    c->n_terms = (uint32_t)n;
+    c->kind = kind == 0 ? PPY_CTRL_ADAPTIVE : kind == 1 ? PPY_CTRL_PID : PPY_CTRL_FIXED_MF;
+    c->sample_rate_hz = 1e6 / (double)ppy_device_period_us(&d->dev);
+    c->output_filter_hz = p[1];
+    c->v_limit = p[2];
+    c->v_warn = p[3];
+    c->above_warn_budget_s = p[4];
+    /* The guard's clip must be one the output stage can drive: otherwise the loop would take
+     * as applied a voltage the device clamps to something else. */
+    v_range = (double)(-(d->dev.id.v_min_uv) < d->dev.id.v_max_uv ? -(d->dev.id.v_min_uv)
+                                                                   : d->dev.id.v_max_uv) * 1e-6;
+    if (!(c->v_limit <= v_range)) {
+        return 2;
+    }
+    c->reference_model.b1m = p[10];
+    c->reference_model.b2m = p[11];
+    c->reference_model.a1m = p[12];
+    c->reference_model.a2m = p[13];
+    c->estimator.beta = p[20];
+    c->estimator.lambda1 = p[21];
+    c->estimator.lambda2 = p[22];
+    c->estimator.theta_min = p[23];
+    c->estimator.theta_max = p[24];
+    for (i = 0; i < 4; i++) {
+        c->estimator.theta0[i] = p[25 + i];
+        c->fixed_theta[i] = p[50 + i];
+    }
+    c->estimator.p0 = p[29];
+    if (kind == 0) {
+        int b = as_int(p[30], 0, 1);
+        if (b < 0) {
+            return 30;
+        }
+        c->estimator.bound = b == 0 ? PPY_BOUND_STABILIZED : PPY_BOUND_TRACE;
+    }
+    c->estimator.p_max = p[31];
+    c->estimator.trace_max = p[32];
+    c->pid.kp = p[40];
+    c->pid.ki = p[41];
+    c->pid.kd = p[42];
+    c->pid.derivative_filter_hz = p[43];
+    if (d->param_set[5]) {
+        if (!(p[5] >= 1.0 && p[5] <= 3600.0)) {
+            return 5;
+        }
+        d->link_loss_us = (uint64_t)(p[5] * 1e6 + 0.5);
+    } else {
+        d->link_loss_us = (uint64_t)(PPY_LOOP_LINK_LOSS_DEFAULT_S * 1e6);
+    }
+    bad = ppy_loop_init(&d->loop, c);
+    return bad == NULL ? -1 : (int)index_of_key(d, bad);
+}
+
+/* ---- the ring ---- */
+
+/* The ring position of a held sample `back` samples before `next` (1 … held). */
+static uint32_t ring_pos(const ppy_ld_t *d, uint32_t back)
+{
+    return (d->wpos + PPY_LOOP_RING - back) % PPY_LOOP_RING;
+}
+
+/* The θ̂ reports (seq a multiple of 10) in (s, e], e not before s: e/10 − s/10 without a wrap
+ * of seq in between, and the multiples up to 2^32 − 1 and from 0 with one. */
+static uint32_t reports_between(uint32_t s, uint32_t e)
+{
+    if (e >= s) {
+        return e / 10u - s / 10u;
+    }
+    return (0xFFFFFFFFu / 10u - s / 10u) + e / 10u + 1u;
+}
+
+/* The slot of the θ̂ report of held sample s (seq a multiple of 10): the reports are written
+ * in seq order, so it is the newest report's slot less the reports after s. */
+static uint32_t est_slot(const ppy_ld_t *d, uint32_t s)
+{
+    uint32_t after = reports_between(s, d->next - 1u);
+    return (d->est_w + PPY_LOOP_EST_SLOTS - 1u - after) % PPY_LOOP_EST_SLOTS;
+}
+
+static int in_ring(const ppy_ld_t *d, uint32_t seq)
+{
+    uint32_t back = d->next - seq;
+    return back >= 1u && back <= d->held;
+}
+
+static uint32_t oldest(const ppy_ld_t *d)
+{
+    return d->next - d->held;
+}
+
+static void ring_put(ppy_ld_t *d, uint32_t t_lo, int32_t y, int32_t v_uv, uint16_t status,
+                     const ppy_step_t *st)
+{
+    uint32_t seq = d->next;
+    if (d->held == PPY_LOOP_RING) {
+        /* The oldest leaves the ring: if the cursor had not sent it, that sample is lost to
+         * the host (it finds the gap, asks, and is told LOST). */
+        if (d->cursor == oldest(d)) {
+            d->cursor++;
+        }
+        d->held--;
+    }
+    d->t_lo[d->wpos] = t_lo;
+    d->y[d->wpos] = y;
+    d->v_uv[d->wpos] = v_uv;
+    d->status[d->wpos] = status;
+    if (seq % 10u == 0u) {
+        float *e = d->est[d->est_w];
+        int i;
+        for (i = 0; i < 4; i++) {
+            e[i] = (float)st->theta[i];
+        }
+        e[4] = 0.0f;
+        if (d->loop.kind == PPY_CTRL_ADAPTIVE) {
+            for (i = 0; i < 4; i++) {
+                e[4] += (float)d->loop.est.p[i][i];
+            }
+        }
+        d->est_w = (d->est_w + 1u) % PPY_LOOP_EST_SLOTS;
+    }
+    d->wpos = (d->wpos + 1u) % PPY_LOOP_RING;
+    d->held++;
+    d->next = seq + 1u;
+}
+
+int ppy_ld_pending(const ppy_ld_t *d, ppy_frame_t *out)
+{
+    uint32_t seq = d->cursor, pos, lo;
+    if (!d->has_ring || !in_ring(d, seq)) {
+        return 0;
+    }
+    pos = ring_pos(d, d->next - seq);
+    memset(out, 0, sizeof *out);
+    out->type = seq % 10u == 0u ? PPY_LOOP_SAMPLE_EST : PPY_LOOP_SAMPLE;
+    out->u.loop.s.seq = seq;
+    /* The newest sample's time is d->t_us; the ring spans far less than 2^32 µs. */
+    lo = d->t_lo[ring_pos(d, 1u)];
+    out->u.loop.s.t_us = d->t_us - (uint32_t)(lo - d->t_lo[pos]);
+    out->u.loop.s.y = d->y[pos];
+    out->u.loop.s.v_uv = d->v_uv[pos];
+    out->u.loop.s.status = d->status[pos];
+    if (out->type == PPY_LOOP_SAMPLE_EST) {
+        const float *e = d->est[est_slot(d, seq)];
+        out->u.loop.theta[0] = e[0];
+        out->u.loop.theta[1] = e[1];
+        out->u.loop.theta[2] = e[2];
+        out->u.loop.theta[3] = e[3];
+        out->u.loop.trace_p = e[4];
+    }
+    return 1;
+}
+
+void ppy_ld_sent(ppy_ld_t *d)
+{
+    if (d->has_ring && in_ring(d, d->cursor)) {
+        d->cursor++;
+    }
+}
+
+/* ---- the state machine ---- */
+
+static int answer_error(ppy_frame_t *out, uint8_t code, uint8_t about, uint32_t detail)
+{
+    memset(out, 0, sizeof *out);
+    out->type = PPY_ERROR;
+    out->u.error.code = code;
+    out->u.error.about = about;
+    out->u.error.detail = detail;
+    return 1;
+}
+
+static int answer_ack(ppy_frame_t *out, uint8_t of)
+{
+    memset(out, 0, sizeof *out);
+    out->type = PPY_ACK;
+    out->u.ack_of = of;
+    return 1;
+}
+
+/* The loop ends: 0 V at once, the ring kept. */
+static void end_loop(ppy_ld_t *d, uint8_t reason)
+{
+    d->looping = 0;
+    d->dac_uv = 0;
+    d->reason = reason;
+}
+
+static void forget_ring(ppy_ld_t *d)
+{
+    d->has_ring = 0;
+    d->reason = PPY_LOOP_END_NONE;
+    d->next = d->held = d->wpos = d->cursor = d->est_w = 0;
+}
+
+void ppy_ld_init(ppy_ld_t *d, const ppy_identity_t *id)
+{
+    memset(d, 0, sizeof *d);
+    ppy_device_init(&d->dev, id);
+    d->mm_per_count = (double)id->y_pm_per_count * 1e-9;
+}
+
+/* now − then on the wrapping clock; 0 if then is (slightly) after now. */
+static uint32_t elapsed_us(uint32_t now, uint32_t then)
+{
+    uint32_t e = now - then;
+    return e > 0x7FFFFFFFu ? 0u : e;
+}
+
+static void feed_link(ppy_ld_t *d, uint32_t now_us)
+{
+    d->quiet_us = 0;
+    d->quiet_from_us = now_us;
+}
+
+static void status_of(const ppy_ld_t *d, ppy_frame_t *out)
+{
+    memset(out, 0, sizeof *out);
+    out->type = PPY_LOOP_STATUS;
+    out->u.status.state = (uint8_t)(d->looping ? PPY_LOOP_STATE_LOOPING
+                                    : d->has_ring ? PPY_LOOP_STATE_ENDED
+                                                  : PPY_LOOP_STATE_NONE);
+    out->u.status.reason = d->reason;
+    out->u.status.oldest = d->has_ring ? oldest(d) : 0u;
+    out->u.status.next = d->has_ring ? d->next : 0u;
+    if (d->looping) {
+        uint64_t left = d->link_loss_us > d->quiet_us ? d->link_loss_us - d->quiet_us : 0u;
+        out->u.status.link_loss_ms = (uint32_t)(left / 1000u);
+    }
+}
+
+static int on_loop_ack(ppy_ld_t *d, const ppy_frame_t *in, ppy_frame_t *out)
+{
+    uint32_t next = in->u.loop_ack.next;
+    if (!d->has_ring) {
+        return 0;
+    }
+    /* `next` after the newest sample: nothing the device has; the cursor goes no further
+     * than the newest. */
+    if ((uint32_t)(next - d->next) < 0x80000000u && next != d->next) {
+        next = d->next;
+    }
+    if (in->u.loop_ack.resend) {
+        if (next == d->next || in_ring(d, next)) {
+            d->cursor = next;
+            return 0;
+        }
+        d->cursor = oldest(d);
+        return answer_error(out, PPY_E_LOST, PPY_LOOP_ACK, oldest(d));
+    }
+    /* The host holds everything before `next`: no need to send it again. */
+    if ((uint32_t)(next - d->cursor) < 0x80000000u && (next == d->next || in_ring(d, next))) {
+        d->cursor = next;
+    }
+    return 0;
+}
+
+int ppy_ld_on_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_frame_t *out)
+{
+    int busy = d->looping || ppy_device_streaming(&d->dev);
+    if (in->type < 0x80u) {
+        feed_link(d, now_us);
+    }
+    switch (in->type) {
+    case PPY_HELLO:
+        /* A new session: the loop, its ring and its parameters are forgotten. */
+        end_loop(d, PPY_LOOP_END_NONE);
+        forget_ring(d);
+        memset(d->param_set, 0, sizeof d->param_set);
+        return ppy_device_on_frame(&d->dev, now_us, in, out);
+    case PPY_CONFIGURE:
+    case PPY_START:
+        if (d->looping) {
+            return answer_error(out, PPY_E_BUSY, in->type, 0);
+        }
+        if (in->type == PPY_START && !busy && ppy_device_period_us(&d->dev) != 0u) {
+            forget_ring(d);
+        }
+        return ppy_device_on_frame(&d->dev, now_us, in, out);
+    case PPY_SET_VOLTAGE:
+        if (d->looping) {
+            return answer_error(out, PPY_E_BUSY, PPY_SET_VOLTAGE, 0);
+        }
+        return ppy_device_on_frame(&d->dev, now_us, in, out);
+    case PPY_STOP:
+        if (d->looping) {
+            end_loop(d, PPY_LOOP_END_STOP);
+        }
+        return ppy_device_on_frame(&d->dev, now_us, in, out);
+    case PPY_CAPS:
+        memset(out, 0, sizeof *out);
+        out->type = PPY_CAPS_INFO;
+        out->u.caps.caps = PPY_LOOP_CAPS;
+        out->u.caps.ring_samples = PPY_LOOP_RING;
+        out->u.caps.max_loop_rate_hz = PPY_LOOP_MAX_RATE_HZ;
+        out->u.caps.n_params = PPY_LOOP_N_PARAMS;
+        return 1;
+    case PPY_LOOP_STATUS_Q:
+        status_of(d, out);
+        return 1;
+    case PPY_LOOP_PARAM: {
+        uint16_t i = in->u.param.index;
+        if (busy) {
+            return answer_error(out, PPY_E_BUSY, PPY_LOOP_PARAM, 0);
+        }
+        if (!param_known(i)) {
+            return answer_error(out, PPY_E_BAD_PARAM, PPY_LOOP_PARAM, i);
+        }
+        d->param[i] = in->u.param.value;
+        d->param_set[i] = 1;
+        return answer_ack(out, PPY_LOOP_PARAM);
+    }
+    case PPY_LOOP_START: {
+        int bad;
+        if (busy) {
+            return answer_error(out, PPY_E_BUSY, PPY_LOOP_START, 0);
+        }
+        if (ppy_device_period_us(&d->dev) == 0u) {
+            return answer_error(out, PPY_E_NOT_CONFIGURED, PPY_LOOP_START, 0);
+        }
+        bad = build_loop(d);
+        if (bad >= 0) {
+            return answer_error(out, PPY_E_BAD_PARAM, PPY_LOOP_START, (uint32_t)bad);
+        }
+        forget_ring(d);
+        d->has_ring = 1;
+        d->looping = 1;
+        d->dac_uv = 0;
+        d->ticked = 0;
+        d->t_us = 0;
+        d->dev.rx_error = 0;
+        feed_link(d, now_us);
+        return answer_ack(out, PPY_LOOP_START);
+    }
+    case PPY_LOOP_ACK:
+        return on_loop_ack(d, in, out);
+    default:
+        return ppy_device_on_frame(&d->dev, now_us, in, out);
+    }
+}
+
+void ppy_ld_on_bad_frame(ppy_ld_t *d)
+{
+    ppy_device_on_bad_frame(&d->dev);
+}
+
+int ppy_ld_on_malformed(ppy_ld_t *d, uint8_t type, size_t len, ppy_frame_t *out)
+{
+    return ppy_device_on_malformed(&d->dev, type, len, out);
+}
+
+int ppy_ld_rx_byte(ppy_ld_t *d, ppy_rx_t *rx, uint8_t byte, uint32_t now_us, ppy_frame_t *out)
+{
+    ppy_frame_t in;
+    int r = ppy_rx_push(rx, byte, &in);
+    if (r == 1) {
+        return ppy_ld_on_frame(d, now_us, &in, out);
+    }
+    if (r == PPY_REJ_UNKNOWN || r == PPY_REJ_LENGTH) {
+        return ppy_ld_on_malformed(d, rx->bad_type, rx->bad_len, out);
+    }
+    if (r < 0) {
+        ppy_ld_on_bad_frame(d);
+    }
+    return 0;
+}
+
+int ppy_ld_service(ppy_ld_t *d, uint32_t now_us, ppy_frame_t *out)
+{
+    uint32_t e;
+    if (!d->looping) {
+        return ppy_device_service(&d->dev, now_us, out);
+    }
+    e = now_us - d->quiet_from_us;
+    if (e <= 0x7FFFFFFFu) { /* a time before the last one (an ISR's instant) adds nothing */
+        d->quiet_us += e;
+        d->quiet_from_us = now_us;
+    }
+    if (d->quiet_us >= d->link_loss_us) {
+        end_loop(d, PPY_LOOP_END_LINK_LOSS);
+        return answer_error(out, PPY_E_LINK_LOSS, 0, (uint32_t)(d->quiet_us / 1000u));
+    }
+    return 0;
+}
+
+/* V to µV, rounded half away from zero; |v| ≤ v_limit ≤ 10 V. */
+static int32_t to_uv(double v)
+{
+    double x = v * 1e6;
+    return (int32_t)(x >= 0.0 ? x + 0.5 : x - 0.5);
+}
+
+int ppy_ld_tick(ppy_ld_t *d, uint32_t now_us, int32_t y, int overrange, ppy_frame_t *out)
+{
+    ppy_step_t st;
+    uint16_t status = 0;
+    int32_t v_uv;
+    int fatal = 0;
+    if (!d->looping) {
+        return ppy_device_tick(&d->dev, now_us, y, overrange, out);
+    }
+    if (ppy_ld_service(d, now_us, out)) {
+        return 1;
+    }
+    /* Device time as v1's (§5.3): t_0 = 0, then the sum of tick-to-tick differences. */
+    if (d->ticked) {
+        d->t_us += elapsed_us(now_us, d->last_tick_us);
+    }
+    d->ticked = 1;
+    d->last_tick_us = now_us;
+    ppy_loop_step(&d->loop, (double)y * d->mm_per_count, !overrange, &st);
+    v_uv = to_uv((double)st.v);
+    if (st.flags & PPY_CF_SATURATED) {
+        status |= PPY_ST_CLAMPED;
+    }
+    if (st.flags & PPY_CF_P_BOUND) {
+        status |= PPY_ST_P_BOUND;
+    }
+    if (st.flags & PPY_CF_ABOVE_WARN) {
+        status |= PPY_ST_ABOVE_WARN;
+    }
+    if (d->dev.rx_error) {
+        status |= PPY_ST_RX_ERROR;
+        d->dev.rx_error = 0;
+    }
+    if (overrange) {
+        status |= PPY_ST_OVERRANGE;
+    }
+    if (d->quiet_us > PPY_LOOP_QUIET_US) {
+        status |= PPY_ST_HOST_QUIET;
+    }
+    if (st.budget_used_up) {
+        /* The guard's budget: this sample's voltage is the 0 V the device drives now. */
+        v_uv = 0;
+        fatal = 1;
+    }
+    d->dac_uv = v_uv;
+    ring_put(d, now_us, y, v_uv, status, &st);
+    if (fatal) {
+        end_loop(d, PPY_LOOP_END_BUDGET_STOP);
+        return answer_error(out, PPY_E_BUDGET_STOP, 0, (uint32_t)(d->loop.above_warn_s * 1000.0));
+    }
+    return 0;
+}
+
+void ppy_ld_fault(ppy_ld_t *d, uint8_t code, uint32_t detail, ppy_frame_t *out)
+{
+    if (d->looping) {
+        end_loop(d, PPY_LOOP_END_FAULT);
+    }
+    ppy_device_fault(&d->dev, code, detail, out);
+}
+
+void ppy_ld_seek_seq(ppy_ld_t *d, uint32_t seq)
+{
+    if (!d->looping) {
+        ppy_device_seek_seq(&d->dev, seq);
+        return;
+    }
+    d->next = d->cursor = seq;
+    d->held = 0;
+}
+
+int32_t ppy_ld_dac_uv(const ppy_ld_t *d)
+{
+    return d->looping ? d->dac_uv : ppy_device_dac_uv(&d->dev);
+}
+
+int ppy_ld_looping(const ppy_ld_t *d)
+{
+    return d->looping;
+}
+
+int ppy_ld_active(const ppy_ld_t *d)
+{
+    return d->looping || ppy_device_streaming(&d->dev);
+}
+
+uint32_t ppy_ld_period_us(const ppy_ld_t *d)
+{
+    return ppy_device_period_us(&d->dev);
+}

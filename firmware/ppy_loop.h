@@ -1,0 +1,116 @@
+/*
+ * ppybench serial DAQ, extension LOOP (docs/protocol.md §14, revision 1.2): the device side in
+ * portable C99. The controller runs on the device (ppy_control.h) at its own sample clock; the
+ * host configures it (LOOP_PARAM), starts it (LOOP_START), stops it (STOP) and reads every
+ * sample from a ring that outlives the host's absence, through a send cursor that waits for
+ * transmit room and never drops a sample.
+ *
+ * ppy_ld_t wraps the v1 device (ppy_device_t): every v1 frame and state keeps its v1 meaning,
+ * and a v1 host never sees a difference. No heap, no hardware: the board feeds it frames, a
+ * free-running 32-bit µs clock and sensor readings, drives the DAC to ppy_ld_dac_uv(), and
+ * sends the frames ppy_ld_pending() gives while its transmit buffer takes them.
+ */
+#ifndef PPY_LOOP_H
+#define PPY_LOOP_H
+
+#include <stdint.h>
+
+#include "ppy_control.h"
+#include "ppy_protocol.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Samples the ring keeps: 6 s at the fastest loop rate (§14.4 asks for at least 5 s). A
+ * sample is 14 bytes (t_us low word, y, v_uv, status; its seq is its place), θ̂ 20 bytes for
+ * every tenth: 6000 · 14 + 602 · 20 = 96 040 bytes. */
+#ifndef PPY_LOOP_RING
+#define PPY_LOOP_RING 6000u
+#endif
+/* The θ̂ reports the ring holds: one every 10 samples, and one more where seq wraps (the
+ * multiples of 10 are 6 apart across 2^32), and one spare. */
+#define PPY_LOOP_EST_SLOTS (PPY_LOOP_RING / 10u + 2u)
+#define PPY_LOOP_MAX_RATE_HZ 1000u
+#define PPY_LOOP_CAPS 0x00000001u /* bit 0: LOOP */
+/* Parameter indices 0 … 84 (§14.2), of which PPY_LOOP_N_PARAMS are defined. */
+#define PPY_LOOP_PARAM_SLOTS 85u
+#define PPY_LOOP_N_PARAMS 56u
+#define PPY_LOOP_LINK_LOSS_DEFAULT_S 60.0
+/* HOST_QUIET in a sample: no host frame for more than this. */
+#define PPY_LOOP_QUIET_US 1000000u
+
+/* LOOP_STATUS `state` and `reason`. */
+#define PPY_LOOP_STATE_NONE 0u
+#define PPY_LOOP_STATE_LOOPING 1u
+#define PPY_LOOP_STATE_ENDED 2u
+#define PPY_LOOP_END_NONE 0u
+#define PPY_LOOP_END_STOP 1u
+#define PPY_LOOP_END_LINK_LOSS 2u
+#define PPY_LOOP_END_BUDGET_STOP 3u
+#define PPY_LOOP_END_FAULT 4u
+
+typedef struct {
+    ppy_device_t dev; /* the v1 device: session, period, v1 streaming and its watchdog */
+    double param[PPY_LOOP_PARAM_SLOTS];
+    uint8_t param_set[PPY_LOOP_PARAM_SLOTS];
+    ppy_loop_cfg_t cfg;
+    ppy_loop_t loop;
+    double mm_per_count;
+    int looping;
+    int has_ring;   /* a loop ran since the last HELLO, START or LOOP_START: its ring is kept */
+    uint8_t reason; /* PPY_LOOP_END_* of the loop that ended */
+    int32_t dac_uv; /* what the loop drives */
+    /* Time: device time as in v1 (§5.3); the host's silence summed in 64 bits, since
+     * link_loss_s may exceed the 2^31 µs a wrapping difference can span. */
+    uint64_t t_us;
+    uint32_t last_tick_us;
+    int ticked;
+    uint64_t quiet_us, link_loss_us;
+    uint32_t quiet_from_us;
+    /* The ring: `next` the seq of the next sample, `held` samples before it, written at
+     * `wpos`; the send cursor, the seq of the next sample to send. */
+    uint32_t next, held, wpos, cursor;
+    uint32_t est_w; /* the θ̂ slot the next report goes to */
+    uint32_t t_lo[PPY_LOOP_RING];
+    int32_t y[PPY_LOOP_RING];
+    int32_t v_uv[PPY_LOOP_RING];
+    uint16_t status[PPY_LOOP_RING];
+    float est[PPY_LOOP_EST_SLOTS][5]; /* â1, â2, b̂1, b̂2, trace P */
+} ppy_ld_t;
+
+void ppy_ld_init(ppy_ld_t *d, const ppy_identity_t *id);
+/* A valid frame from the host; 1 if *out holds the answer to send. */
+int ppy_ld_on_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_frame_t *out);
+/* A frame that failed COBS, length or CRC (RX_ERROR in the next sample). */
+void ppy_ld_on_bad_frame(ppy_ld_t *d);
+/* A good-CRC frame of an unknown type or the wrong length: *out the ERROR BAD_FRAME. */
+int ppy_ld_on_malformed(ppy_ld_t *d, uint8_t type, size_t len, ppy_frame_t *out);
+/* One received byte through the stream decoder; 1 if *out must be sent. */
+int ppy_ld_rx_byte(ppy_ld_t *d, ppy_rx_t *rx, uint8_t byte, uint32_t now_us, ppy_frame_t *out);
+/* The v1 watchdog or, while looping, the link-loss timer: call it from the main loop as often
+ * as possible. 1 if *out (a fatal ERROR: the output is at 0 V) must be sent. */
+int ppy_ld_service(ppy_ld_t *d, uint32_t now_us, ppy_frame_t *out);
+/* The sample instant. Streaming (v1): as ppy_device_tick, *out the SAMPLE. Looping: measure,
+ * step, drive, ring — the sample waits in the ring for ppy_ld_pending; 1 only for a fatal
+ * ERROR in *out (LINK_LOSS, BUDGET_STOP). */
+int ppy_ld_tick(ppy_ld_t *d, uint32_t now_us, int32_t y, int overrange, ppy_frame_t *out);
+/* The loop sample at the send cursor, if one is waiting: 1 and *out. It stays at the cursor
+ * until ppy_ld_sent() says the board's transmit buffer took it. */
+int ppy_ld_pending(const ppy_ld_t *d, ppy_frame_t *out);
+void ppy_ld_sent(ppy_ld_t *d);
+/* A fault the board detected: 0 V, the loop or stream ends; *out the fatal ERROR. */
+void ppy_ld_fault(ppy_ld_t *d, uint8_t code, uint32_t detail, ppy_frame_t *out);
+/* The seq of the next loop's sample 0 is seq instead of 0 (the wrap in the tests). */
+void ppy_ld_seek_seq(ppy_ld_t *d, uint32_t seq);
+
+int32_t ppy_ld_dac_uv(const ppy_ld_t *d);
+int ppy_ld_looping(const ppy_ld_t *d);
+/* Streaming or looping: the sample clock runs and the output stage is on. */
+int ppy_ld_active(const ppy_ld_t *d);
+uint32_t ppy_ld_period_us(const ppy_ld_t *d);
+
+#ifdef __cplusplus
+}
+#endif
+#endif
