@@ -4,8 +4,12 @@
  *
  *   test_protocol [path/to/vectors.txt]
  *
+ * The `dev` scenarios run on the LOOP device (ppy_ld_*, ppy_loop.h), which is the v1 device for
+ * every v1 frame: the v1 scenarios check that nothing of v1 changed under the extension.
+ *
  * Prints one line per failure and ends with "N passed, M failed"; exits 1 on any failure.
  */
+#include "ppy_loop.h"
 #include "ppy_protocol.h"
 
 #include <errno.h>
@@ -69,6 +73,23 @@ static long long number(const tokens_t *t, int from, int to, const char *key, in
         v = (long long)strtoull(s, &end, 0);
     }
     if (errno || *end != '\0' || end == s) {
+        *ok = 0;
+    }
+    return v;
+}
+
+/* A decimal floating-point number (LOOP's f64 and f32 fields); a missing field is a failure. */
+static double real(const tokens_t *t, int from, int to, const char *key, int *ok)
+{
+    const char *s = field(t, from, to, key);
+    char *end;
+    double v;
+    if (!s) {
+        *ok = 0;
+        return 0.0;
+    }
+    v = strtod(s, &end);
+    if (*end != '\0' || end == s) {
         *ok = 0;
     }
     return v;
@@ -168,6 +189,48 @@ static int frame_of(const tokens_t *t, int from, int to, ppy_frame_t *f)
         f->u.error.code = (uint8_t)number(t, from, to, "code", &ok);
         f->u.error.about = (uint8_t)number(t, from, to, "about", &ok);
         f->u.error.detail = (uint32_t)number(t, from, to, "detail", &ok);
+    } else if (strcmp(kind, "caps") == 0) {
+        f->type = PPY_CAPS;
+    } else if (strcmp(kind, "loop-param") == 0) {
+        f->type = PPY_LOOP_PARAM;
+        f->u.param.index = (uint16_t)number(t, from, to, "index", &ok);
+        f->u.param.value = real(t, from, to, "value", &ok);
+    } else if (strcmp(kind, "loop-start") == 0) {
+        f->type = PPY_LOOP_START;
+    } else if (strcmp(kind, "loop-ack") == 0) {
+        f->type = PPY_LOOP_ACK;
+        f->u.loop_ack.next = (uint32_t)number(t, from, to, "next", &ok);
+        f->u.loop_ack.resend = (uint8_t)number(t, from, to, "resend", &ok);
+    } else if (strcmp(kind, "loop-status?") == 0) {
+        f->type = PPY_LOOP_STATUS_Q;
+    } else if (strcmp(kind, "caps-info") == 0) {
+        f->type = PPY_CAPS_INFO;
+        f->u.caps.caps = (uint32_t)number(t, from, to, "caps", &ok);
+        f->u.caps.ring_samples = (uint32_t)number(t, from, to, "ring_samples", &ok);
+        f->u.caps.max_loop_rate_hz = (uint32_t)number(t, from, to, "max_loop_rate_hz", &ok);
+        f->u.caps.n_params = (uint16_t)number(t, from, to, "n_params", &ok);
+    } else if (strcmp(kind, "loop-sample") == 0 || strcmp(kind, "loop-sample-est") == 0) {
+        ppy_sample_t *smp = &f->u.loop.s;
+        f->type = kind[11] == '\0' ? PPY_LOOP_SAMPLE : PPY_LOOP_SAMPLE_EST;
+        smp->seq = (uint32_t)number(t, from, to, "seq", &ok);
+        smp->t_us = (uint64_t)number(t, from, to, "t_us", &ok);
+        smp->y = (int32_t)number(t, from, to, "y", &ok);
+        smp->v_uv = (int32_t)number(t, from, to, "v_uv", &ok);
+        smp->status = (uint16_t)number(t, from, to, "status", &ok);
+        if (f->type == PPY_LOOP_SAMPLE_EST) {
+            f->u.loop.theta[0] = (float)real(t, from, to, "a1", &ok);
+            f->u.loop.theta[1] = (float)real(t, from, to, "a2", &ok);
+            f->u.loop.theta[2] = (float)real(t, from, to, "b1", &ok);
+            f->u.loop.theta[3] = (float)real(t, from, to, "b2", &ok);
+            f->u.loop.trace_p = (float)real(t, from, to, "trace_p", &ok);
+        }
+    } else if (strcmp(kind, "loop-status") == 0) {
+        f->type = PPY_LOOP_STATUS;
+        f->u.status.state = (uint8_t)number(t, from, to, "state", &ok);
+        f->u.status.reason = (uint8_t)number(t, from, to, "reason", &ok);
+        f->u.status.oldest = (uint32_t)number(t, from, to, "oldest", &ok);
+        f->u.status.next = (uint32_t)number(t, from, to, "next", &ok);
+        f->u.status.link_loss_ms = (uint32_t)number(t, from, to, "link_loss_ms", &ok);
     } else {
         return 0;
     }
@@ -311,7 +374,7 @@ static void do_stream(const tokens_t *t)
     check(ok && n >= 0 && frames == want_frames && rejects == want_errors, "stream");
 }
 
-static ppy_device_t dev;
+static ppy_ld_t dev; /* large (the ring): static */
 static int dev_ready;
 
 static void do_dev(const tokens_t *t)
@@ -337,26 +400,26 @@ static void do_dev(const tokens_t *t)
             fail("dev: cannot parse the received frame");
             return;
         }
-        got = ppy_device_on_frame(&dev, now, &in, &out);
+        got = ppy_ld_on_frame(&dev, now, &in, &out);
     } else if (strcmp(ev, "bad") == 0) {
-        ppy_device_on_bad_frame(&dev);
+        ppy_ld_on_bad_frame(&dev);
     } else if (strcmp(ev, "malformed") == 0) {
         uint8_t type = (uint8_t)number(t, 3, arrow, "kind", &ok);
         size_t len = (size_t)number(t, 3, arrow, "len", &ok);
-        got = ppy_device_on_malformed(&dev, type, len, &out);
+        got = ppy_ld_on_malformed(&dev, type, len, &out);
     } else if (strcmp(ev, "tick") == 0) {
         int32_t y = (int32_t)number(t, 3, arrow, "y", &ok);
         int over = (int)number(t, 3, arrow, "over", &ok);
-        got = ppy_device_tick(&dev, now, y, over, &out);
+        got = ppy_ld_tick(&dev, now, y, over, &out);
     } else if (strcmp(ev, "service") == 0) {
-        got = ppy_device_service(&dev, now, &out);
+        got = ppy_ld_service(&dev, now, &out);
     } else if (strcmp(ev, "seek") == 0) {
         uint32_t seq = (uint32_t)number(t, 3, arrow, "seq", &ok);
-        ppy_device_seek_seq(&dev, seq);
+        ppy_ld_seek_seq(&dev, seq);
     } else if (strcmp(ev, "fault") == 0) {
         uint8_t code = (uint8_t)number(t, 3, arrow, "code", &ok);
         uint32_t detail = (uint32_t)number(t, 3, arrow, "detail", &ok);
-        ppy_device_fault(&dev, code, detail, &out);
+        ppy_ld_fault(&dev, code, detail, &out);
         got = 1;
     } else {
         fail("dev: unknown event");
@@ -460,7 +523,7 @@ int main(int argc, char **argv)
         } else if (strcmp(t.tok[0], "dev-init") == 0) {
             ppy_identity_t id;
             if (identity(&t, 1, t.n, &id)) {
-                ppy_device_init(&dev, &id);
+                ppy_ld_init(&dev, &id);
                 dev_ready = 1;
             } else {
                 fail("dev-init: cannot parse");
@@ -472,7 +535,7 @@ int main(int argc, char **argv)
             int ok = 1;
             long long dac = number(&t, 1, t.n, "dac_uv", &ok);
             long long streaming = number(&t, 1, t.n, "streaming", &ok);
-            check(ok && ppy_device_dac_uv(&dev) == dac && ppy_device_streaming(&dev) == streaming,
+            check(ok && ppy_ld_dac_uv(&dev) == dac && ppy_device_streaming(&dev.dev) == streaming,
                   "dev-check");
         } else {
             fail("unknown directive");
