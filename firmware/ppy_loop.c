@@ -253,6 +253,9 @@ static void ring_put(ppy_ld_t *d, uint32_t t_lo, int32_t y, int32_t v_uv, uint16
         if (d->cursor == oldest(d)) {
             d->cursor++;
         }
+        if (d->acked == oldest(d)) {
+            d->acked++; /* the window starts no earlier than the ring */
+        }
         d->held--;
     }
     d->t_lo[d->wpos] = t_lo;
@@ -281,7 +284,7 @@ static void ring_put(ppy_ld_t *d, uint32_t t_lo, int32_t y, int32_t v_uv, uint16
 int ppy_ld_pending(const ppy_ld_t *d, ppy_frame_t *out)
 {
     uint32_t seq = d->cursor, pos, lo;
-    if (!d->has_ring || !in_ring(d, seq)) {
+    if (!d->has_ring || !in_ring(d, seq) || seq - d->acked >= PPY_LOOP_WINDOW) {
         return 0;
     }
     pos = ring_pos(d, d->next - seq);
@@ -344,7 +347,7 @@ static void forget_ring(ppy_ld_t *d)
 {
     d->has_ring = 0;
     d->reason = PPY_LOOP_END_NONE;
-    d->next = d->held = d->wpos = d->cursor = d->est_w = 0;
+    d->next = d->held = d->wpos = d->cursor = d->est_w = d->acked = 0;
 }
 
 void ppy_ld_init(ppy_ld_t *d, const ppy_identity_t *id)
@@ -396,15 +399,21 @@ static int on_loop_ack(ppy_ld_t *d, const ppy_frame_t *in, ppy_frame_t *out)
     }
     if (in->u.loop_ack.resend) {
         if (next == d->next || in_ring(d, next)) {
-            d->cursor = next;
+            d->cursor = d->acked = next;
             return 0;
         }
-        d->cursor = oldest(d);
+        d->cursor = d->acked = oldest(d);
         return answer_error(out, PPY_E_LOST, PPY_LOOP_ACK, oldest(d));
     }
-    /* The host holds everything before `next`: no need to send it again. */
-    if ((uint32_t)(next - d->cursor) < 0x80000000u && (next == d->next || in_ring(d, next))) {
-        d->cursor = next;
+    if (next == d->next || in_ring(d, next)) {
+        /* The host holds everything before `next`: the window moves on, and what the host
+         * has is not sent again. An ack older than the window's start changes nothing. */
+        if ((uint32_t)(next - d->acked) < 0x80000000u) {
+            d->acked = next;
+        }
+        if ((uint32_t)(next - d->cursor) < 0x80000000u) {
+            d->cursor = next;
+        }
     }
     return 0;
 }
@@ -611,7 +620,7 @@ void ppy_ld_seek_seq(ppy_ld_t *d, uint32_t seq)
         ppy_device_seek_seq(&d->dev, seq);
         return;
     }
-    d->next = d->cursor = seq;
+    d->next = d->cursor = d->acked = seq;
     d->held = 0;
 }
 

@@ -37,6 +37,11 @@ extern "C" {
 #define PPY_LOOP_PARAM_SLOTS 85u
 #define PPY_LOOP_N_PARAMS 56u
 #define PPY_LOOP_LINK_LOSS_DEFAULT_S 60.0
+/* The send window: no sample goes out more than this many past the last `next` the host
+ * acknowledged. A host that stops reading stops the flow, not the loop: what a USB-serial
+ * bridge or a pty cannot hold (a Linux pty about 20 kB, 650 samples) would otherwise be lost
+ * (or, in QEMU, block the emulated board). 500 samples are 15.5 kB. */
+#define PPY_LOOP_WINDOW 500u
 /* HOST_QUIET in a sample: no host frame for more than this. */
 #define PPY_LOOP_QUIET_US 1000000u
 
@@ -71,6 +76,7 @@ typedef struct {
     /* The ring: `next` the seq of the next sample, `held` samples before it, written at
      * `wpos`; the send cursor, the seq of the next sample to send. */
     uint32_t next, held, wpos, cursor;
+    uint32_t acked; /* the last `next` the host acknowledged: the window's start */
     uint32_t est_w; /* the θ̂ slot the next report goes to */
     uint32_t t_lo[PPY_LOOP_RING];
     int32_t y[PPY_LOOP_RING];

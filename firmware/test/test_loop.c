@@ -243,8 +243,8 @@ static int tick(ppy_frame_t *out)
     return r;
 }
 
-/* Send every pending sample; how many. */
-static uint32_t drain(ppy_frame_t *last)
+/* Send what the window lets out, acknowledging nothing; how many. */
+static uint32_t send_window(ppy_frame_t *last)
 {
     uint32_t n = 0;
     while (ppy_ld_pending(&D, last)) {
@@ -252,6 +252,27 @@ static uint32_t drain(ppy_frame_t *last)
         n++;
     }
     return n;
+}
+
+/* As a host reads: every pending sample, a LOOP_ACK after each 100 (it feeds the link-loss
+ * timer); how many. */
+static uint32_t drain(ppy_frame_t *last)
+{
+    uint32_t n = 0;
+    while (ppy_ld_pending(&D, last)) {
+        ppy_ld_sent(&D);
+        n++;
+        if (n % 100u == 0u) {
+            (void)rx_ack(last->u.loop.s.seq + 1u, 0);
+        }
+    }
+    return n;
+}
+
+/* The status bits of the newest sample in the ring. */
+static uint16_t newest_status(void)
+{
+    return D.status[(D.wpos + PPY_LOOP_RING - 1u) % PPY_LOOP_RING];
 }
 
 /* ---- the tests ---- */
@@ -447,6 +468,9 @@ static void test_tick(void)
             ppy_loop_step(&ref, (double)y * 1e-5, 1, &st);
             CHECK(ppy_ld_pending(&D, &f));
             ppy_ld_sent(&D);
+            if (k % 50 == 0) {
+                (void)rx_ack((uint32_t)k + 1u, 0);
+            }
             seq_ok = seq_ok && f.u.loop.s.seq == (uint32_t)k && f.u.loop.s.y == y &&
                      f.type == (k % 10 == 0 ? PPY_LOOP_SAMPLE_EST : PPY_LOOP_SAMPLE);
             time_ok = time_ok && f.u.loop.s.t_us == (uint64_t)k * 1000u;
@@ -516,16 +540,16 @@ static void test_status_bits(void)
     }
     CHECK(bits_ok);
     CHECK(clamped > 100);
-    /* No host frame for 1.2 s: HOST_QUIET; a HEARTBEAT clears it. */
+    /* No host frame for 1.2 s: HOST_QUIET from the first tick more than 1 s after the last
+     * frame; a HEARTBEAT clears it. */
+    (void)rx_type(PPY_HEARTBEAT);
     for (k = 0; k < 1200; k++) {
         (void)tick(&f);
+        CHECK(((newest_status() & PPY_ST_HOST_QUIET) != 0) == (k > 1000));
     }
-    drain(&f);
-    CHECK((f.u.loop.s.status & PPY_ST_HOST_QUIET) != 0);
     (void)rx_type(PPY_HEARTBEAT);
     CHECK(tick(&f) == 0);
-    drain(&f);
-    CHECK((f.u.loop.s.status & PPY_ST_HOST_QUIET) == 0);
+    CHECK((newest_status() & PPY_ST_HOST_QUIET) == 0);
 }
 
 static void test_p_bound(void)
@@ -616,7 +640,7 @@ static void test_link_loss(void)
         if (tick(&f)) {
             stopped = k;
         }
-        drain(&f);
+        (void)send_window(&f);
     }
     /* Fed last at k = 4499 (its time 4499 ms after the first tick): 2 s later. */
     CHECK(stopped == -1);
@@ -737,7 +761,22 @@ static void test_ack_and_cursor(void)
         ppy_ld_sent(&D);
         n++;
     }
-    CHECK(n == 5000);
+    /* The window: 500 samples past the last acknowledged `next`, then the cursor waits for
+     * the host; each LOOP_ACK lets the next ones out, in order, none missing. */
+    CHECK(n == PPY_LOOP_WINDOW && !ppy_ld_pending(&D, &f));
+    CHECK(rx_ack(200, 0) == 0 && send_window(&f) == 200 && f.u.loop.s.seq == 699);
+    n = 700;
+    while (n < 5000) {
+        (void)rx_ack(n, 0);
+        while (ppy_ld_pending(&D, &f) && f.u.loop.s.seq == n) {
+            ppy_ld_sent(&D);
+            n++;
+        }
+        if (f.u.loop.s.seq != n - 1u) {
+            break;
+        }
+    }
+    CHECK(n == 5000 && !ppy_ld_pending(&D, &f));
 
     test_name = "any: LOOP_ACK, resend 0";
     CHECK(rx_ack(3000, 1) == 0 && ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 3000);
@@ -757,10 +796,12 @@ static void test_ack_and_cursor(void)
     CHECK(rx_ack(5, 1) && is_error(PPY_E_LOST, PPY_LOOP_ACK, 1000));
     CHECK(ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 1000 && f.type == PPY_LOOP_SAMPLE_EST);
     CHECK(drain(&f) == 6000);
-    for (k = 0; k < 7000; k++) {
+    for (k = 0; k < 7000; k++) { /* no host at all: nothing acknowledged */
         CHECK(tick(&f) == 0);
     }
-    CHECK(ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 8000); /* 7000 … 7999 overwritten */
+    /* 7000 … 7999 overwritten, the cursor and the window's start moved with the ring. */
+    CHECK(ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 8000);
+    CHECK(send_window(&f) == PPY_LOOP_WINDOW);
     /* After the loop ends the ring still answers (a returning host fetches the tail). */
     (void)rx_type(PPY_STOP);
     CHECK(rx_ack(13000, 1) == 0 && drain(&f) == 1000 && f.u.loop.s.seq == 13999);
