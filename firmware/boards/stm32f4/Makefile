@@ -53,14 +53,18 @@ endif
 
 BUILD := $(ROOT)/target/firmware/stm32f4/$(VARIANT)
 WARN := -std=c99 -pedantic -Wall -Wextra -Werror -Wconversion -Wshadow
-ARCH := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft
+# The FPU for the on-board loop's float build (docs/firmware.md, "Precision on the Cortex-M4F");
+# -ffp-contract=off: no fused multiply-add, so it rounds each operation as the host tests do.
+ARCH := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16
 # -fcallgraph-info=su: each function's frame and calls, for the stack figure (stack.awk).
 CFLAGS := $(WARN) $(ARCH) -O2 -g -ffunction-sections -fdata-sections -ffreestanding \
-          -fno-common -fcallgraph-info=su -I. -I$(CORE) $(DEFS)
+          -fno-common -fcallgraph-info=su -ffp-contract=off -DPPY_CONTROL_FLOAT -I. -I$(CORE) $(DEFS)
 LDFLAGS := $(ARCH) -nostartfiles --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/ppydaq.map \
            -L. -T$(LDSCRIPT)
-SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c $(CORE)/ppy_protocol.c
-HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h $(CORE)/ppy_protocol.h
+SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c $(CORE)/ppy_protocol.c \
+        $(CORE)/ppy_control.c $(CORE)/ppy_loop.c
+HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h $(CORE)/ppy_protocol.h \
+        $(CORE)/ppy_control.h $(CORE)/ppy_loop.h
 
 # Entry points for the stack figure; each word of STACK_LEVELS is one interrupt priority
 # (board_init's order), alternatives separated by |; Default_Handler is every fault's.
@@ -78,7 +82,7 @@ all: $(BUILD)/ppydaq.bin $(BUILD)/ppydaq.hex
 $(BUILD)/ppydaq.elf: $(SRCS) $(HDRS) $(LDSCRIPT) sections.ld stack.awk Makefile FORCE
 	mkdir -p $(BUILD)
 	rm -f $(BUILD)/*.ci
-	$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(SRCS)
+	$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(SRCS) -lm
 
 $(BUILD)/ppydaq.bin: $(BUILD)/ppydaq.elf
 	$(OBJCOPY) -O binary $< $@
