@@ -1,11 +1,15 @@
 /*
  * The ppybench DAQ on an STM32F4: the board code of docs/firmware.md on this board's
  * hardware (board.c). The sample interrupt latches each reading with its instant; this loop
- * turns readings into SAMPLE frames, feeds host bytes to the protocol core, services the
- * protocol watchdog, drives the DAC to what the core holds and kicks the hardware watchdog.
- * USART1 gets one text line per change of state (the safe state above all) and statistics.
+ * turns readings into SAMPLE frames (v1) or runs the controller on them (extension LOOP,
+ * ppy_loop.h: the step, the DAC, the ring), sends the ring's samples from its cursor while the
+ * transmit ring takes them, feeds host bytes to the protocol core, services the protocol
+ * watchdog or the link-loss timer, drives the DAC to what the core holds and kicks the hardware
+ * watchdog. USART1 gets one text line per change of state (the safe state above all) and
+ * statistics.
  */
 #include "board.h"
+#include "ppy_loop.h"
 #include "ppy_protocol.h"
 #include "span.h"
 #include "stage.h"
@@ -30,7 +34,8 @@ static const ppy_identity_t ID = {
     Y_PM_PER_COUNT,
 };
 
-static ppy_device_t dev;
+/* The v1 device inside the LOOP device; the ring makes it most of the RAM (ppy_loop.h). */
+static ppy_ld_t dev;
 static ppy_rx_t rx;
 static ppy_stage_t stage;
 /* The worst case of turning a reading into its SAMPLE frame (the core's tick, the encoding,
@@ -44,11 +49,20 @@ static uint32_t span_faults;
  * core's action, the answer into the TX ring), by type since the last stats line; index 0 is
  * every frame the decoder rejected or that is not a host frame. The sample interrupt's own
  * time in between is not counted (isr_max is). */
-#define FRAME_KINDS 7u
+#define FRAME_KINDS 12u
 static const char *const FRAME_KIND_NAME[FRAME_KINDS] = {
     "other", "HELLO", "CONFIGURE", "START", "STOP", "SET_VOLTAGE", "HEARTBEAT",
+    "CAPS", "LOOP_PARAM", "LOOP_START", "LOOP_ACK", "LOOP_STATUS?",
 };
 static uint32_t frame_max_cycles[FRAME_KINDS];
+
+/* The loop's own figures, since its LOOP_START: a tick (the controller's step, the guard, the
+ * ring), one sample's frame from the cursor into the TX ring, and the cursor's turns the TX
+ * ring had no room (the frame waits; board_tx counts its bytes in tx_dropped all the same). */
+static uint32_t loop_ticks, step_max_cycles, send_max_cycles, loop_sent, tx_waits;
+static uint64_t step_sum_cycles;
+static const char *const KIND_NAME[3] = {"adaptive", "pid", "fixed-mf"};
+static const char *const END_NAME[5] = {"none", "STOP", "LINK_LOSS", "BUDGET_STOP", "fault"};
 
 /* ------------------------------------------------------------------ debug text */
 
@@ -156,6 +170,39 @@ static void log_stats(void)
     sample_max_cycles = 0;
 }
 
+/* One line when a loop ends: its controller, why it ended, its ticks and worst cases. */
+static void log_loop_stats(void)
+{
+    char line[320], *p = line;
+    board_stats_t s;
+    board_stats(&s);
+    p = put_str(p, "loop stats kind=");
+    p = put_str(p, KIND_NAME[dev.loop.kind <= PPY_CTRL_FIXED_MF ? dev.loop.kind : 0]);
+    p = put_str(p, " end=");
+    p = put_str(p, END_NAME[dev.reason <= PPY_LOOP_END_FAULT ? dev.reason : 0]);
+    p = put_str(p, " ticks=");
+    p = put_u32(p, loop_ticks);
+    p = put_str(p, " isr_max=");
+    p = put_u32(p, s.isr_max_cycles);
+    p = put_str(p, " step_mean=");
+    p = put_u32(p, loop_ticks ? (uint32_t)(step_sum_cycles / loop_ticks) : 0u);
+    p = put_str(p, " step_max=");
+    p = put_u32(p, step_max_cycles);
+    p = put_str(p, " send_max=");
+    p = put_u32(p, send_max_cycles);
+    p = put_str(p, " sent=");
+    p = put_u32(p, loop_sent);
+    p = put_str(p, " tx_waits=");
+    p = put_u32(p, tx_waits);
+    p = put_str(p, " latch_missed=");
+    p = put_u32(p, s.latch_missed);
+    p = put_str(p, " span_faults=");
+    p = put_u32(p, span_faults);
+    p = put_str(p, "\r\n");
+    *p = '\0';
+    board_debug(line);
+}
+
 /* How the cycle counter relates to instructions (board_cycles_of_loop), for the debug port:
  * on a board the CPI of a tight loop, in QEMU with -icount the counts an instruction makes. */
 static void log_cycle_calibration(void)
@@ -206,12 +253,12 @@ static void on_byte(uint8_t byte, const char **stop_why)
         return; /* an empty frame */
     }
     if (r == 1) {
-        answer = ppy_device_on_frame(&dev, board_micros(), &in, &out);
+        answer = ppy_ld_on_frame(&dev, board_micros(), &in, &out);
         kind = in.type < FRAME_KINDS ? in.type : 0u;
     } else if (r == PPY_REJ_UNKNOWN || r == PPY_REJ_LENGTH) {
-        answer = ppy_device_on_malformed(&dev, rx.bad_type, rx.bad_len, &out);
+        answer = ppy_ld_on_malformed(&dev, rx.bad_type, rx.bad_len, &out);
     } else {
-        ppy_device_on_bad_frame(&dev);
+        ppy_ld_on_bad_frame(&dev);
     }
     if (answer) {
         (void)send(&out);
@@ -221,6 +268,29 @@ static void on_byte(uint8_t byte, const char **stop_why)
         *stop_why = "stopped by STOP";
     } else if (answer && out.type == PPY_ID) {
         *stop_why = "stopped by HELLO (new session)";
+    } else if (answer && out.type == PPY_ACK && out.u.ack_of == PPY_LOOP_START) {
+        loop_ticks = loop_sent = tx_waits = step_max_cycles = send_max_cycles = 0u;
+        step_sum_cycles = 0u;
+        board_stats_t s;
+        board_stats(&s); /* the ISR's worst case starts again with the loop */
+    }
+}
+
+/* The ring's samples from the cursor, as far as the TX ring takes whole frames: the cursor
+ * waits for room (and for the host's window, ppy_loop.h), never drops. */
+static void send_from_cursor(void)
+{
+    ppy_frame_t f;
+    while (ppy_ld_pending(&dev, &f)) {
+        ppy_span_t s0 = board_span_now();
+        int ok = send(&f);
+        ppy_span_max(&send_max_cycles, ppy_span_cycles(s0, board_span_now(), &span_faults));
+        if (!ok) {
+            tx_waits++;
+            return;
+        }
+        ppy_ld_sent(&dev);
+        loop_sent++;
     }
 }
 
@@ -232,11 +302,24 @@ static void settle_us(uint32_t us)
     }
 }
 
+/* The FPU (CP10 and CP11, full access) on, before the first floating-point instruction: the
+ * loop's controller runs in float on it (docs/firmware.md, "Precision on the Cortex-M4F"). */
+#define CPACR (*(volatile uint32_t *)0xE000ED88u)
+
+static void run(void) __attribute__((noinline, noreturn));
+
 int main(void)
+{
+    CPACR |= 0xFu << 20;
+    __asm__ __volatile__("dsb\n\tisb" ::: "memory");
+    run();
+}
+
+static void run(void)
 {
     ppy_frame_t out;
     uint8_t byte;
-    int streaming = 0, tripped = 0;
+    int streaming = 0, tripped = 0, was_looping = 0;
     int32_t dac = 0;
     const char *stop_why = "stopped";
 
@@ -244,7 +327,7 @@ int main(void)
     ppy_stage_init(&stage, board_micros(), STAGE_SETTLE_US, (uint32_t)STAGE_OFF_MS * 1000u);
     /* The DAC and the stage's input settle at 0 V before any START can switch the stage on. */
     settle_us(STAGE_SETTLE_US);
-    board_debug("ppybench DAQ " SERIAL ", protocol v1 (rev 1.1), " BOARD_NAME "\r\n");
+    board_debug("ppybench DAQ " SERIAL ", protocol v1 (rev 1.2) with LOOP, " BOARD_NAME "\r\n");
     board_debug(board_on_hse() ? "clock: HSE, 168 MHz\r\n"
                                : "clock: HSE did not start, on the HSI (1 %), 168 MHz\r\n");
     board_debug("reset cause: ");
@@ -252,7 +335,7 @@ int main(void)
     board_debug(board_cycles_from_dwt() ? "\r\ncycles: DWT CYCCNT\r\n"
                                         : "\r\ncycles: SysTick (no DWT cycle counter)\r\n");
     log_cycle_calibration();
-    ppy_device_init(&dev, &ID);
+    ppy_ld_init(&dev, &ID);
     ppy_rx_init(&rx);
     log_state("idle 0V, output stage off");
 
@@ -267,18 +350,34 @@ int main(void)
 
         while (board_take_sample(&t_us, &y, &over, &missed)) {
             ppy_span_t s0 = board_span_now();
-            uint32_t period = ppy_device_period_us(&dev);
+            uint32_t period = ppy_ld_period_us(&dev);
             /* Readings the latch could not keep still take their sequence numbers (the host
              * sees the gap); their frames are not sent. */
             for (; missed > 0u; missed--) {
-                if (ppy_device_tick(&dev, t_us - missed * period, 0, 1, &out)) {
+                if (ppy_ld_tick(&dev, t_us - missed * period, 0, 1, &out)) {
                     if (out.type == PPY_ERROR) {
                         (void)send(&out);
                     }
                     samples_unsent++;
                 }
             }
-            if (ppy_device_tick(&dev, t_us, y, over, &out)) {
+            if (ppy_ld_looping(&dev)) {
+                /* Measure, step, drive, ring (ppy_ld_tick); the DAC is written below, in this
+                 * turn. A fatal ERROR (BUDGET_STOP, LINK_LOSS) has already set 0 V. */
+                int fatal = ppy_ld_tick(&dev, t_us, y, over, &out);
+                uint32_t c = ppy_span_cycles(s0, board_span_now(), &span_faults);
+                loop_ticks++;
+                step_sum_cycles += c;
+                ppy_span_max(&step_max_cycles, c);
+                if (fatal) {
+                    (void)send(&out);
+                    stop_why = out.u.error.code == PPY_E_BUDGET_STOP
+                                   ? "loop stopped: time above v_warn beyond its budget"
+                                   : "loop stopped: link loss (no host frame for link_loss_s)";
+                }
+                continue;
+            }
+            if (ppy_ld_tick(&dev, t_us, y, over, &out)) {
                 if (out.type == PPY_SAMPLE) {
                     if (send(&out)) {
                         samples_sent++;
@@ -293,22 +392,27 @@ int main(void)
             ppy_span_max(&sample_max_cycles, ppy_span_cycles(s0, board_span_now(), &span_faults));
         }
 
+        send_from_cursor();
+
         /* One reading of the clock a turn: in QEMU the loop turns once for each host byte. */
         now = board_micros();
-        if (ppy_device_service(&dev, now, &out)) {
-            (void)send(&out);
-            stop_why = "stopped by the watchdog: 1 s without SET_VOLTAGE";
+        {
+            int looping = ppy_ld_looping(&dev);
+            if (ppy_ld_service(&dev, now, &out)) {
+                (void)send(&out);
+                stop_why = looping ? "loop stopped: link loss (no host frame for link_loss_s)"
+                                   : "stopped by the watchdog: 1 s without SET_VOLTAGE";
+            }
         }
-        if (ppy_device_streaming(&dev) && board_sensor_alarm()) {
-            ppy_device_fault(&dev, PPY_E_SENSOR_FAULT, 0, &out);
+        if (ppy_ld_active(&dev) && board_sensor_alarm()) {
+            ppy_ld_fault(&dev, PPY_E_SENSOR_FAULT, 0, &out);
             (void)send(&out);
             stop_why = "stopped: sensor alarm";
         }
 
         /* A step changes the enable or the DAC, never both: the enable only ever changes
          * with the DAC at 0 V. */
-        if (ppy_stage_step(&stage, now, ppy_device_streaming(&dev),
-                           ppy_device_dac_uv(&dev))) {
+        if (ppy_stage_step(&stage, now, ppy_ld_active(&dev), ppy_ld_dac_uv(&dev))) {
             board_output_enable(stage.enabled);
             log_state(stage.enabled ? "output stage on at 0V"
                                     : "output stage off: 0V held " STRINGIFY(STAGE_OFF_MS) " ms");
@@ -317,24 +421,28 @@ int main(void)
             dac = stage.dac_uv;
             board_dac_write_uv(dac);
         }
-        if (dev.wd_tripped != tripped) {
-            tripped = dev.wd_tripped;
+        if (dev.dev.wd_tripped != tripped) {
+            tripped = dev.dev.wd_tripped;
             if (tripped) {
                 log_state("watchdog 0V: 100 ms without SET_VOLTAGE");
             }
         }
-        if (ppy_device_streaming(&dev) != streaming) {
-            streaming = ppy_device_streaming(&dev);
+        if (ppy_ld_active(&dev) != streaming) {
+            streaming = ppy_ld_active(&dev);
             if (streaming) {
-                board_timer_start(ppy_device_period_us(&dev));
+                board_timer_start(ppy_ld_period_us(&dev));
                 board_led(1);
                 stop_why = "stopped";
-                log_state("streaming");
+                log_state(ppy_ld_looping(&dev) ? "looping" : "streaming");
+                was_looping = ppy_ld_looping(&dev);
             } else {
                 board_timer_stop();
                 board_led(0);
                 log_state(stop_why);
                 log_stats();
+                if (was_looping) {
+                    log_loop_stats();
+                }
             }
         }
         board_watchdog_kick();
