@@ -116,13 +116,12 @@ static void log_state(const char *what)
 
 /* Two lines: the worst cases since the last stats line (they then start again) and the
  * counters since reset; then the worst frame of each type. */
-static void log_stats(void)
+static void log_stats(const board_stats_t *sp)
 {
-    board_stats_t s;
+    board_stats_t s = *sp;
     char line[320], *p = line;
     uint32_t frame_max = 0;
     unsigned k;
-    board_stats(&s);
     for (k = 0; k < FRAME_KINDS; k++) {
         frame_max = frame_max_cycles[k] > frame_max ? frame_max_cycles[k] : frame_max;
     }
@@ -171,11 +170,10 @@ static void log_stats(void)
 }
 
 /* One line when a loop ends: its controller, why it ended, its ticks and worst cases. */
-static void log_loop_stats(void)
+static void log_loop_stats(const board_stats_t *sp)
 {
     char line[320], *p = line;
-    board_stats_t s;
-    board_stats(&s);
+    board_stats_t s = *sp;
     p = put_str(p, "loop stats kind=");
     p = put_str(p, KIND_NAME[dev.loop.kind <= PPY_CTRL_FIXED_MF ? dev.loop.kind : 0]);
     p = put_str(p, " end=");
@@ -277,21 +275,32 @@ static void on_byte(uint8_t byte, const char **stop_why)
 }
 
 /* The ring's samples from the cursor, as far as the TX ring takes whole frames: the cursor
- * waits for room (and for the host's window, ppy_loop.h), never drops. */
-static void send_from_cursor(void)
+ * waits for room (and for the host's window, ppy_loop.h), never drops. At most
+ * SEND_PER_TURN frames a turn, so that a catch-up never holds up the next reading: in QEMU a
+ * DR write completes at once and the TX ring never fills, and 500 frames in one turn (15 kB,
+ * a byte a system call) held the loop for longer than the latch's 16 periods. The loop then
+ * turns again at once (no sleep) while samples wait and the TX ring has room. 1: more wait,
+ * and there was room. */
+#define SEND_PER_TURN 8u
+static int send_from_cursor(void)
 {
     ppy_frame_t f;
-    while (ppy_ld_pending(&dev, &f)) {
+    unsigned k;
+    for (k = 0; k < SEND_PER_TURN; k++) {
+        if (!ppy_ld_pending(&dev, &f)) {
+            return 0;
+        }
         ppy_span_t s0 = board_span_now();
         int ok = send(&f);
         ppy_span_max(&send_max_cycles, ppy_span_cycles(s0, board_span_now(), &span_faults));
         if (!ok) {
             tx_waits++;
-            return;
+            return 0; /* the TX interrupt that frees room wakes the loop */
         }
         ppy_ld_sent(&dev);
         loop_sent++;
     }
+    return ppy_ld_pending(&dev, &f);
 }
 
 static void settle_us(uint32_t us)
@@ -319,7 +328,7 @@ static void run(void)
 {
     ppy_frame_t out;
     uint8_t byte;
-    int streaming = 0, tripped = 0, was_looping = 0;
+    int streaming = 0, tripped = 0, was_looping = 0, more = 0;
     int32_t dac = 0;
     const char *stop_why = "stopped";
 
@@ -392,7 +401,7 @@ static void run(void)
             ppy_span_max(&sample_max_cycles, ppy_span_cycles(s0, board_span_now(), &span_faults));
         }
 
-        send_from_cursor();
+        more = send_from_cursor();
 
         /* One reading of the clock a turn: in QEMU the loop turns once for each host byte. */
         now = board_micros();
@@ -438,14 +447,18 @@ static void run(void)
             } else {
                 board_timer_stop();
                 board_led(0);
+                board_stats_t s;
+                board_stats(&s); /* its worst cases start again */
                 log_state(stop_why);
-                log_stats();
+                log_stats(&s);
                 if (was_looping) {
-                    log_loop_stats();
+                    log_loop_stats(&s);
                 }
             }
         }
         board_watchdog_kick();
-        board_idle();
+        if (!more) {
+            board_idle();
+        }
     }
 }
