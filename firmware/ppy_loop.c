@@ -601,7 +601,7 @@ int ppy_ld_tick(ppy_ld_t *d, uint32_t now_us, int32_t y, int overrange, ppy_fram
     ring_put(d, now_us, y, v_uv, status, &st);
     if (fatal) {
         end_loop(d, PPY_LOOP_END_BUDGET_STOP);
-        return answer_error(out, PPY_E_BUDGET_STOP, 0, (uint32_t)(d->loop.above_warn_s * 1000.0));
+        return answer_error(out, PPY_E_BUDGET_STOP, 0, 0);
     }
     return 0;
 }

@@ -707,7 +707,8 @@ static void test_budget(void)
     /* 0.05 s is 50 samples above v_warn; the sum of 50 periods in floating point lands on
      * either side of it, so the 50th or the 51st stops, at once. */
     CHECK(stopped > 0 && (above == 49 || above == 50));
-    CHECK(f.type == PPY_ERROR && f.u.error.code == PPY_E_BUDGET_STOP && f.u.error.about == 0);
+    CHECK(f.type == PPY_ERROR && f.u.error.code == PPY_E_BUDGET_STOP && f.u.error.about == 0 &&
+          f.u.error.detail == 0);
     CHECK(ppy_ld_dac_uv(&D) == 0 && !ppy_ld_active(&D));
     drain(&f);
     CHECK(f.u.loop.s.seq == (uint32_t)stopped && f.u.loop.s.v_uv == 0 &&
