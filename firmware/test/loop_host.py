@@ -107,6 +107,7 @@ class Link:
         tty.setraw(self.fd)
         self.buf = bytearray()
         self.bad = 0
+        self.held = []  # frames that came after the one ask() waited for
 
     def send(self, payload):
         data = wire(payload)
@@ -118,8 +119,10 @@ class Link:
 
     def frames(self, timeout):
         """The frames that came within timeout s (at least one read)."""
+        out, self.held = self.held, []
+        if out:
+            timeout = 0
         r, _, _ = select.select([self.fd], [], [], timeout)
-        out = []
         if not r:
             return out
         try:
@@ -146,8 +149,10 @@ class Link:
             self.send(payload)
             deadline = time.monotonic() + every
             while time.monotonic() < deadline:
-                for f in self.frames(deadline - time.monotonic()):
+                got = self.frames(max(deadline - time.monotonic(), 0))
+                for k, f in enumerate(got):
                     if want(f):
+                        self.held = got[k + 1:]  # sample 0 may come with LOOP_START's ACK
                         return f
         return None
 
@@ -229,6 +234,7 @@ def run(a):
                     link.send(bytes([LOOP_ACK]) + struct.pack("<IB", nxt, 1))
                     last_resend = now
                     resends += 1
+                    print(f"gap: sample {seq} where {nxt} was due; resend from {nxt}", flush=True)
             elif f[0] == ERROR:
                 code, about, detail = error_of(f)
                 errors += 1
