@@ -187,11 +187,21 @@ impl Device {
                 None
             }
             Frame::Heartbeat { nonce } => Some(Frame::HeartbeatEcho { nonce }),
+            // A device frame, or (on a device without LOOP) a frame of §14: unknown here.
             Frame::Id(_)
             | Frame::Ack { .. }
             | Frame::Sample(_)
             | Frame::HeartbeatEcho { .. }
-            | Frame::Error { .. } => {
+            | Frame::Error { .. }
+            | Frame::Caps
+            | Frame::LoopParam { .. }
+            | Frame::LoopStart
+            | Frame::LoopAck { .. }
+            | Frame::LoopStatusQuery
+            | Frame::CapsInfo(_)
+            | Frame::LoopSample(_)
+            | Frame::LoopSampleEst(..)
+            | Frame::LoopStatus(_) => {
                 let len = Frame::payload_len(frame.kind()).unwrap_or(0);
                 Device::error(error_code::BAD_FRAME, frame.kind(), len as u32)
             }
