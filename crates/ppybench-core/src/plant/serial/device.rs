@@ -1,8 +1,14 @@
-//! The device side of protocol v1 as a pure state machine: frames and ticks in, frames out.
+//! The device side of protocol v1 as a pure state machine: frames and ticks in, frames out;
+//! with the extension LOOP (§14) when built [`Device::with_loop`]: parameters, the loop run at
+//! each tick by a [`LoopProgram`] (the core's, `experiment::onboard::CoreProgram`), the ring
+//! and its cursor, LOOP_ACK, LOOP_STATUS and link loss. A device built [`Device::new`] is a
+//! v1.1 device and answers the frames of §14 with BAD_FRAME.
 //!
-//! This is the Rust twin of `firmware/ppy_protocol.c` (`ppy_device_*`): the same states, the
-//! same answers, checked against the same scenario in `firmware/test/vectors.txt`. The
-//! emulator wraps it with a pseudo-terminal, a pacer and a plant.
+//! This is the Rust twin of `firmware/ppy_protocol.c` (`ppy_device_*`, and of the C loop's
+//! protocol side): the same states, the same answers, checked against the same scenarios in
+//! `firmware/test/vectors.txt`. The emulator wraps it with a pseudo-terminal, a pacer and a
+//! plant. What goes out of a loop's ring depends on the transmit room the caller has
+//! ([`Device::transmit`]): no I/O here.
 //!
 //! Time is a free-running 32-bit µs counter that may wrap (as on a microcontroller); intervals
 //! are taken as wrapping differences, and a "negative" one counts as zero. Sequence numbers
@@ -10,9 +16,125 @@
 //! differences (docs/protocol.md, "Sequence numbers and device time").
 
 use super::protocol::{
-    error_code, kind, status, Frame, Identity, SampleFrame, MAX_PERIOD_US, SILENCE_STOP_US,
-    WATCHDOG_US,
+    caps, error_code, kind, loop_param, loop_reason, loop_state, status, Capabilities, Frame,
+    Identity, LoopEstimate, LoopStatus, SampleFrame, MAX_PERIOD_US, SILENCE_STOP_US, WATCHDOG_US,
 };
+use super::ring::Ring;
+
+/// No host frame for longer than this: HOST_QUIET in loop samples (§14.1).
+pub const HOST_QUIET_US: u32 = 1_000_000;
+
+/// The LOOP_PARAM values a device holds (§14.2), by index; only the table's indices.
+#[derive(Debug, Clone)]
+pub struct LoopParams {
+    values: Vec<Option<f64>>,
+}
+
+impl Default for LoopParams {
+    fn default() -> Self {
+        LoopParams::new()
+    }
+}
+
+impl LoopParams {
+    pub fn new() -> LoopParams {
+        let top = loop_param::REFERENCE_TERM0 + 3 * loop_param::MAX_TERMS;
+        LoopParams {
+            values: vec![None; usize::from(top)],
+        }
+    }
+
+    /// Store one; false (nothing stored) for an index the table does not have.
+    pub fn set(&mut self, index: u16, value: f64) -> bool {
+        if loop_param::lookup(index).is_none() {
+            return false;
+        }
+        self.values[usize::from(index)] = Some(value);
+        true
+    }
+
+    pub fn get(&self, index: u16) -> Option<f64> {
+        self.values.get(usize::from(index)).copied().flatten()
+    }
+
+    pub fn clear(&mut self) {
+        self.values.iter_mut().for_each(|v| *v = None);
+    }
+}
+
+/// What one loop step drives (the device makes the loop sample of it).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LoopOutput {
+    /// The voltage applied from this tick on, after the guard, V.
+    pub v: f64,
+    /// The guard clipped the command to ±v_limit (or replaced a non-finite one by 0 V).
+    pub clamped: bool,
+    /// |v| > v_warn.
+    pub above_warn: bool,
+    /// The estimator's bound on P acts.
+    pub p_bound: bool,
+    /// The time above v_warn has used up its budget: the loop ends at 0 V.
+    pub budget_exceeded: bool,
+    /// θ̂ (â1, â2, b̂1, b̂2) and trace(P), where the controller has them.
+    pub estimate: Option<([f64; 4], f64)>,
+}
+
+/// The control loop a device runs (the core's in the emulator, the C loop on a board).
+pub trait LoopProgram: Send {
+    /// Set up at rest from the parameters held, for a period of `period_us` and an output
+    /// range of ±`v_range` V; `Err(index)` names the parameter missing or refused.
+    fn start(&mut self, params: &LoopParams, period_us: u32, v_range: f64) -> Result<(), u16>;
+    /// One tick: the reading in mm (NaN: none usable) → what to drive.
+    fn step(&mut self, y_mm: f64) -> LoopOutput;
+    /// The loop has ended.
+    fn stop(&mut self);
+}
+
+/// The extension's state: parameters, the program, the ring, the link-loss timer.
+struct LoopSide {
+    program: Box<dyn LoopProgram>,
+    params: LoopParams,
+    ring: Ring,
+    looping: bool,
+    /// A ring is held (from LOOP_START until HELLO, START or the next LOOP_START).
+    has_ring: bool,
+    reason: u8,
+    /// Time since the last host frame, µs, summed from the wrapping clock's differences at
+    /// every call (a `link_loss_s` of up to 3600 s is beyond what one wrapping difference
+    /// spans), and the clock at the last sum.
+    quiet_us: u64,
+    clock_us: u32,
+    link_loss_us: u64,
+}
+
+impl LoopSide {
+    fn advance(&mut self, now_us: u32) {
+        self.quiet_us += u64::from(elapsed_us(now_us, self.clock_us));
+        self.clock_us = now_us;
+    }
+
+    fn status(&self, quiet_us: u64) -> LoopStatus {
+        let state = if self.looping {
+            loop_state::LOOPING
+        } else if self.has_ring {
+            loop_state::ENDED
+        } else {
+            loop_state::NOT_LOOPING
+        };
+        let left_ms = if self.looping {
+            (self.link_loss_us.saturating_sub(quiet_us) / 1000) as u32
+        } else {
+            0
+        };
+        LoopStatus {
+            state,
+            reason: self.reason,
+            oldest: self.ring.oldest(),
+            next: self.ring.next(),
+            link_loss_ms: left_ms,
+        }
+    }
+}
 
 /// `now − then` on a wrapping µs clock; 0 if `then` is (slightly) after `now`.
 pub fn elapsed_us(now: u32, then: u32) -> u32 {
@@ -24,9 +146,10 @@ pub fn elapsed_us(now: u32, then: u32) -> u32 {
     }
 }
 
-#[derive(Debug, Clone)]
 pub struct Device {
     id: Identity,
+    /// The extension LOOP, on a device that has it.
+    lp: Option<LoopSide>,
     period_us: u32,
     streaming: bool,
     seq: u32,
@@ -47,6 +170,7 @@ impl Device {
     pub fn new(id: Identity) -> Device {
         Device {
             id,
+            lp: None,
             period_us: 0,
             streaming: false,
             seq: 0,
@@ -61,6 +185,40 @@ impl Device {
             rx_error: false,
             ticked: false,
         }
+    }
+
+    /// A device with the extension LOOP: `program` runs the loop, the ring holds
+    /// `ring_samples` (at least 5 s at the fastest rate, §14.4; a test may choose fewer).
+    pub fn with_loop(id: Identity, program: Box<dyn LoopProgram>, ring_samples: u32) -> Device {
+        let mut d = Device::new(id);
+        d.lp = Some(LoopSide {
+            program,
+            params: LoopParams::new(),
+            ring: Ring::new(ring_samples),
+            looping: false,
+            has_ring: false,
+            reason: loop_reason::NONE,
+            quiet_us: 0,
+            clock_us: 0,
+            link_loss_us: 0,
+        });
+        d
+    }
+
+    /// What CAPS_INFO says (`None`: a v1.1 device without LOOP).
+    pub fn capabilities(&self) -> Option<Capabilities> {
+        let lp = self.lp.as_ref()?;
+        Some(Capabilities {
+            caps: caps::LOOP,
+            ring_samples: lp.ring.capacity(),
+            max_loop_rate_hz: self.id.max_rate_hz,
+            n_params: loop_param::COUNT,
+        })
+    }
+
+    /// The loop runs (state LOOPING).
+    pub fn looping(&self) -> bool {
+        self.lp.as_ref().is_some_and(|l| l.looping)
     }
 
     pub fn identity(&self) -> &Identity {
@@ -112,6 +270,34 @@ impl Device {
         self.wd_tripped = false;
     }
 
+    /// Streaming or looping: what v1 calls busy.
+    fn busy(&self) -> bool {
+        self.streaming || self.looping()
+    }
+
+    /// The loop ends (0 V at once), its ring kept; READY.
+    fn end_loop(&mut self, reason: u8) {
+        if let Some(lp) = self.lp.as_mut().filter(|l| l.looping) {
+            lp.looping = false;
+            lp.reason = reason;
+            lp.program.stop();
+        }
+        self.go_idle();
+    }
+
+    /// The ring and the loop's state forgotten (HELLO, START); `params` too for HELLO.
+    fn forget_loop(&mut self, params: bool) {
+        self.end_loop(loop_reason::NONE);
+        if let Some(lp) = self.lp.as_mut() {
+            lp.has_ring = false;
+            lp.reason = loop_reason::NONE;
+            lp.ring.clear(0);
+            if params {
+                lp.params.clear();
+            }
+        }
+    }
+
     /// A frame that failed its CRC or framing: noted in the next sample's status.
     pub fn on_bad_frame(&mut self) {
         self.rx_error = true;
@@ -122,17 +308,28 @@ impl Device {
         Device::error(error_code::BAD_FRAME, kind, len as u32)
     }
 
-    /// A valid frame from the host; returns the answer to send, if any.
+    /// A valid frame from the host; returns the answer to send, if any. Every one feeds the
+    /// link-loss timer of a loop.
     pub fn on_frame(&mut self, now_us: u32, frame: &Frame) -> Option<Frame> {
+        let mut quiet_us = 0;
+        if let Some(lp) = self.lp.as_mut() {
+            lp.advance(now_us);
+            quiet_us = lp.quiet_us;
+            lp.quiet_us = 0;
+        }
+        if self.lp.is_some() && kind::is_loop(frame.kind()) && frame.kind() < 0x80 {
+            return self.on_loop_frame(now_us, quiet_us, frame);
+        }
         match *frame {
             Frame::Hello { .. } => {
-                // A HELLO opens a new session: whatever ran before stops.
-                self.go_idle();
+                // A HELLO opens a new session: whatever ran before stops, a loop's ring and
+                // parameters included.
+                self.forget_loop(true);
                 self.period_us = 0;
                 Some(Frame::Id(self.id))
             }
             Frame::Configure { period_us } => {
-                if self.streaming {
+                if self.busy() {
                     return Device::error(error_code::BUSY, kind::CONFIGURE, 0);
                 }
                 if period_us < self.id.min_period_us() || period_us > MAX_PERIOD_US {
@@ -144,48 +341,22 @@ impl Device {
                 })
             }
             Frame::Start => {
-                if self.streaming {
+                if self.busy() {
                     return Device::error(error_code::BUSY, kind::START, 0);
                 }
                 if self.period_us == 0 {
                     return Device::error(error_code::NOT_CONFIGURED, kind::START, 0);
                 }
-                self.go_idle();
+                self.forget_loop(false);
+                self.begin(now_us);
                 self.streaming = true;
-                self.seq = 0;
-                self.t_us = 0;
-                self.ticked = false;
-                self.answered = false;
-                self.rx_error = false;
-                self.last_cmd_us = now_us;
                 Some(Frame::Ack { of: kind::START })
             }
             Frame::Stop => {
-                self.go_idle();
+                self.end_loop(loop_reason::STOP);
                 Some(Frame::Ack { of: kind::STOP })
             }
-            Frame::SetVoltage { seq, v_uv } => {
-                if !self.streaming {
-                    return Device::error(error_code::NOT_STREAMING, kind::SET_VOLTAGE, seq);
-                }
-                // Wrapping comparisons: "not sent yet" is at or ahead of the next sequence number.
-                if !self.ticked || seq.wrapping_sub(self.seq) as i32 >= 0 {
-                    return Device::error(error_code::BAD_SEQUENCE, kind::SET_VOLTAGE, seq);
-                }
-                if self.answered && (seq.wrapping_sub(self.last_answer) as i32) < 0 {
-                    // Overtaken by a newer answer: the newest command wins. An answer with the
-                    // same sequence number as the one held replaces it (the host's exit 0 V).
-                    return None;
-                }
-                let held = v_uv.clamp(self.id.v_min_uv, self.id.v_max_uv);
-                self.dac_uv = held;
-                self.clamped = held != v_uv;
-                self.answered = true;
-                self.last_answer = seq;
-                self.last_cmd_us = now_us;
-                self.wd_tripped = false;
-                None
-            }
+            Frame::SetVoltage { seq, v_uv } => self.set_voltage(now_us, seq, v_uv),
             Frame::Heartbeat { nonce } => Some(Frame::HeartbeatEcho { nonce }),
             // A device frame, or (on a device without LOOP) a frame of §14: unknown here.
             Frame::Id(_)
@@ -208,10 +379,116 @@ impl Device {
         }
     }
 
-    /// A fault the board detects (the sensor, the plant): stop streaming, drive 0 V and say
-    /// why with a fatal ERROR (bit 7 of the code is set here).
-    pub fn fault(&mut self, code: u8, detail: u32) -> Frame {
+    /// Sequence and device time from 0, 0 V, RX_ERROR cleared, the watchdog armed (START and
+    /// LOOP_START).
+    fn begin(&mut self, now_us: u32) {
         self.go_idle();
+        self.seq = 0;
+        self.t_us = 0;
+        self.ticked = false;
+        self.answered = false;
+        self.rx_error = false;
+        self.last_cmd_us = now_us;
+    }
+
+    fn set_voltage(&mut self, now_us: u32, seq: u32, v_uv: i32) -> Option<Frame> {
+        if self.looping() {
+            // The loop drives the output itself (§14.3).
+            return Device::error(error_code::BUSY, kind::SET_VOLTAGE, 0);
+        }
+        if !self.streaming {
+            return Device::error(error_code::NOT_STREAMING, kind::SET_VOLTAGE, seq);
+        }
+        // Wrapping comparisons: "not sent yet" is at or ahead of the next sequence number.
+        if !self.ticked || seq.wrapping_sub(self.seq) as i32 >= 0 {
+            return Device::error(error_code::BAD_SEQUENCE, kind::SET_VOLTAGE, seq);
+        }
+        if self.answered && (seq.wrapping_sub(self.last_answer) as i32) < 0 {
+            // Overtaken by a newer answer: the newest command wins. An answer with the
+            // same sequence number as the one held replaces it (the host's exit 0 V).
+            return None;
+        }
+        let held = v_uv.clamp(self.id.v_min_uv, self.id.v_max_uv);
+        self.dac_uv = held;
+        self.clamped = held != v_uv;
+        self.answered = true;
+        self.last_answer = seq;
+        self.last_cmd_us = now_us;
+        self.wd_tripped = false;
+        None
+    }
+
+    /// The frames of §14 sent to a device that has the extension (`quiet_us`: the host's
+    /// silence before this frame, for LOOP_STATUS).
+    fn on_loop_frame(&mut self, now_us: u32, quiet_us: u64, frame: &Frame) -> Option<Frame> {
+        let busy = self.busy();
+        let caps = self.capabilities();
+        let (period_us, v_range) = (self.period_us, self.v_range());
+        let lp = self.lp.as_mut()?;
+        match *frame {
+            Frame::Caps => caps.map(Frame::CapsInfo),
+            Frame::LoopStatusQuery => Some(Frame::LoopStatus(lp.status(quiet_us))),
+            Frame::LoopParam { index, value } => {
+                if busy {
+                    Device::error(error_code::BUSY, kind::LOOP_PARAM, 0)
+                } else if lp.params.set(index, value) {
+                    Some(Frame::Ack {
+                        of: kind::LOOP_PARAM,
+                    })
+                } else {
+                    Device::error(error_code::BAD_PARAM, kind::LOOP_PARAM, u32::from(index))
+                }
+            }
+            Frame::LoopStart => {
+                if busy {
+                    return Device::error(error_code::BUSY, kind::LOOP_START, 0);
+                }
+                if period_us == 0 {
+                    return Device::error(error_code::NOT_CONFIGURED, kind::LOOP_START, 0);
+                }
+                if let Err(index) = lp.program.start(&lp.params, period_us, v_range) {
+                    return Device::error(error_code::BAD_PARAM, kind::LOOP_START, index.into());
+                }
+                let link_loss_s = lp
+                    .params
+                    .get(loop_param::LINK_LOSS_S)
+                    .unwrap_or(loop_param::LINK_LOSS_DEFAULT_S);
+                lp.link_loss_us = (link_loss_s * 1e6) as u64;
+                lp.ring.clear(0);
+                lp.has_ring = true;
+                lp.looping = true;
+                lp.reason = loop_reason::NONE;
+                self.begin(now_us);
+                Some(Frame::Ack {
+                    of: kind::LOOP_START,
+                })
+            }
+            Frame::LoopAck { next, resend } => {
+                if !lp.has_ring {
+                    return None;
+                }
+                if resend == 0 {
+                    lp.ring.forget_before(next);
+                    return None;
+                }
+                match lp.ring.rewind(next) {
+                    Ok(()) => None,
+                    Err(oldest) => Device::error(error_code::LOST, kind::LOOP_ACK, oldest),
+                }
+            }
+            _ => unreachable!("on_frame hands over only the host frames of §14"),
+        }
+    }
+
+    /// ±V the output reaches both ways (the loop's v_limit must be within it).
+    fn v_range(&self) -> f64 {
+        f64::from(self.id.v_max_uv.min(self.id.v_min_uv.saturating_neg())) * 1e-6
+    }
+
+    /// A fault the board detects (the sensor, the plant): stop streaming (or end the loop),
+    /// drive 0 V and say why with a fatal ERROR (bit 7 of the code is set here).
+    pub fn fault(&mut self, code: u8, detail: u32) -> Frame {
+        self.end_loop(loop_reason::FAULT);
         Frame::Error {
             code: code | 0x80,
             about: 0,
@@ -219,9 +496,19 @@ impl Device {
         }
     }
 
-    /// The watchdog; call it often (the firmware's main loop, the emulator's every wake-up).
-    /// Returns a fatal ERROR when the host has been silent so long that streaming stops.
+    /// The watchdog (v1) or the link-loss timer (a loop); call it often (the firmware's main
+    /// loop, the emulator's every wake-up). Returns a fatal ERROR when the host has been silent
+    /// so long that streaming, or the loop, stops.
     pub fn service(&mut self, now_us: u32) -> Option<Frame> {
+        if let Some(lp) = self.lp.as_mut().filter(|l| l.looping) {
+            lp.advance(now_us);
+            if lp.quiet_us >= lp.link_loss_us {
+                let ms = (lp.quiet_us / 1000).min(u64::from(u32::MAX)) as u32;
+                self.end_loop(loop_reason::LINK_LOSS);
+                return Device::error(error_code::LINK_LOSS, 0, ms);
+            }
+            return None;
+        }
         if !self.streaming {
             return None;
         }
@@ -238,17 +525,9 @@ impl Device {
         None
     }
 
-    /// The sample instant: `y` is the sensor reading taken now. Returns the SAMPLE to send
-    /// (or the fatal ERROR if the watchdog just stopped streaming); `None` when idle.
-    pub fn tick(&mut self, now_us: u32, y: i32, overrange: bool) -> Option<Frame> {
-        if let Some(stop) = self.service(now_us) {
-            return Some(stop);
-        }
-        if !self.streaming {
-            return None;
-        }
-        // Device time in 64 bits from the wrapping 32-bit clock: the sum of tick-to-tick
-        // differences, each far below 2³¹ µs.
+    /// Device time in 64 bits from the wrapping 32-bit clock: the sum of tick-to-tick
+    /// differences, each far below 2³¹ µs. Returns whether this is sample 0.
+    fn clock_tick(&mut self, now_us: u32) -> bool {
         let first = !self.ticked;
         if first {
             self.t_us = 0;
@@ -257,6 +536,24 @@ impl Device {
         }
         self.ticked = true;
         self.last_tick_us = now_us;
+        first
+    }
+
+    /// The sample instant: `y` is the sensor reading taken now. Streaming, returns the SAMPLE
+    /// to send (or the fatal ERROR if the watchdog just stopped streaming); looping, the loop
+    /// steps and its sample goes into the ring — [`Device::transmit`] sends it — and the
+    /// answer is the fatal ERROR of a loop that ends at this tick. `None` when idle.
+    pub fn tick(&mut self, now_us: u32, y: i32, overrange: bool) -> Option<Frame> {
+        if let Some(stop) = self.service(now_us) {
+            return Some(stop);
+        }
+        if self.looping() {
+            return self.loop_tick(now_us, y, overrange);
+        }
+        if !self.streaming {
+            return None;
+        }
+        let first = self.clock_tick(now_us);
         let mut st = 0u16;
         let answered_previous = self.answered && self.last_answer == self.seq.wrapping_sub(1);
         if !first && !answered_previous {
@@ -284,6 +581,72 @@ impl Device {
         });
         self.seq = self.seq.wrapping_add(1);
         Some(frame)
+    }
+
+    /// One loop tick: measure, step, drive, into the ring (§14.3).
+    fn loop_tick(&mut self, now_us: u32, y: i32, overrange: bool) -> Option<Frame> {
+        self.clock_tick(now_us);
+        let y_mm = if overrange {
+            f64::NAN
+        } else {
+            f64::from(y) * f64::from(self.id.y_pm_per_count) * 1e-9
+        };
+        let (v_min, v_max) = (self.id.v_min_uv, self.id.v_max_uv);
+        let lp = self.lp.as_mut()?;
+        let out = lp.program.step(y_mm);
+        let v_uv = (out.v * 1e6)
+            .round()
+            .clamp(f64::from(v_min), f64::from(v_max)) as i32;
+        let mut st = 0u16;
+        for (on, bit) in [
+            (out.clamped, status::CLAMPED),
+            (self.rx_error, status::RX_ERROR),
+            (overrange, status::OVERRANGE),
+            (out.p_bound, status::P_BOUND),
+            (out.above_warn, status::ABOVE_WARN),
+            (lp.quiet_us > u64::from(HOST_QUIET_US), status::HOST_QUIET),
+        ] {
+            if on {
+                st |= bit;
+            }
+        }
+        self.rx_error = false;
+        self.dac_uv = v_uv;
+        let sample = SampleFrame {
+            seq: self.seq,
+            t_us: self.t_us,
+            y,
+            v_uv,
+            status: st,
+        };
+        // θ̂ in every tenth sample (§14.1); a controller without an estimate reports zeros.
+        lp.ring.push(if self.seq % 10 == 0 {
+            let (theta, trace_p) = out.estimate.unwrap_or(([0.0; 4], 0.0));
+            Frame::LoopSampleEst(
+                sample,
+                LoopEstimate {
+                    theta: theta.map(|t| t as f32),
+                    trace_p: trace_p as f32,
+                },
+            )
+        } else {
+            Frame::LoopSample(sample)
+        });
+        self.seq = self.seq.wrapping_add(1);
+        if out.budget_exceeded {
+            self.end_loop(loop_reason::BUDGET_STOP);
+            return Device::error(error_code::BUDGET_STOP, 0, 0);
+        }
+        None
+    }
+
+    /// The ring's samples from the cursor on that fit `room` bytes on the wire (whole frames,
+    /// in order; the cursor waits for the rest). Call it at every tick and whenever the
+    /// transmit buffer has room again; a device without a ring sends nothing.
+    pub fn transmit(&mut self, room: usize, out: &mut Vec<Frame>) {
+        if let Some(lp) = self.lp.as_mut().filter(|l| l.has_ring) {
+            lp.ring.take(room, out);
+        }
     }
 }
 
@@ -342,5 +705,460 @@ mod tests {
         ));
         assert!(!d.streaming());
         assert_eq!(d.tick(1_001_000, 0, false), None);
+    }
+
+    // ------------------------------------------------------------ the extension LOOP (§14.5)
+
+    /// A loop that drives `y_mm` + 1 mV per step, clipped at v_limit (index 2, required), with
+    /// v_warn (index 3) and a budget of index 4 steps above it.
+    struct Ramp {
+        n: u32,
+        v_limit: f64,
+        v_warn: f64,
+        budget_steps: u32,
+        above: u32,
+    }
+
+    impl LoopProgram for Ramp {
+        fn start(&mut self, p: &LoopParams, _period_us: u32, v_range: f64) -> Result<(), u16> {
+            self.v_limit = p.get(2).filter(|v| *v <= v_range).ok_or(2u16)?;
+            self.v_warn = p.get(3).unwrap_or(f64::INFINITY);
+            self.budget_steps = p.get(4).unwrap_or(0.0) as u32;
+            (self.n, self.above) = (0, 0);
+            Ok(())
+        }
+
+        fn step(&mut self, y_mm: f64) -> LoopOutput {
+            self.n += 1;
+            let want = if y_mm.is_finite() { y_mm } else { 0.0 } + 0.001 * f64::from(self.n);
+            let v = want.min(self.v_limit);
+            self.above += u32::from(v > self.v_warn);
+            LoopOutput {
+                v,
+                clamped: v < want,
+                above_warn: v > self.v_warn,
+                p_bound: self.n == 3,
+                budget_exceeded: self.budget_steps > 0 && self.above > self.budget_steps,
+                estimate: Some(([1.0, 2.0, 3.0, f64::from(self.n)], 0.5)),
+            }
+        }
+
+        fn stop(&mut self) {}
+    }
+
+    fn loop_device(ring: u32) -> Device {
+        let ramp = Ramp {
+            n: 0,
+            v_limit: 0.0,
+            v_warn: 0.0,
+            budget_steps: 0,
+            above: 0,
+        };
+        Device::with_loop(device().id, Box::new(ramp), ring)
+    }
+
+    fn ready(ring: u32) -> Device {
+        let mut d = loop_device(ring);
+        d.on_frame(0, &Frame::Hello { version: 1 });
+        d.on_frame(0, &Frame::Configure { period_us: 1000 });
+        d
+    }
+
+    fn param(d: &mut Device, index: u16, value: f64) -> Option<Frame> {
+        d.on_frame(0, &Frame::LoopParam { index, value })
+    }
+
+    fn err(code: u8, about: u8, detail: u32) -> Option<Frame> {
+        Device::error(code, about, detail)
+    }
+
+    /// READY with v_limit 0.5 V, LOOP_START acknowledged at `now`.
+    fn looping(ring: u32, now: u32) -> Device {
+        let mut d = ready(ring);
+        param(&mut d, 2, 0.5);
+        assert_eq!(
+            d.on_frame(now, &Frame::LoopStart),
+            Some(Frame::Ack {
+                of: kind::LOOP_START
+            })
+        );
+        d
+    }
+
+    fn sent(d: &mut Device, room: usize) -> Vec<(u8, u32, i32, u16)> {
+        let mut out = Vec::new();
+        d.transmit(room, &mut out);
+        out.iter()
+            .map(|f| match *f {
+                Frame::LoopSample(s) | Frame::LoopSampleEst(s, _) => {
+                    (f.kind(), s.seq, s.v_uv, s.status)
+                }
+                other => panic!("not a loop sample: {other:?}"),
+            })
+            .collect()
+    }
+
+    fn status(d: &mut Device, now: u32) -> LoopStatus {
+        match d.on_frame(now, &Frame::LoopStatusQuery) {
+            Some(Frame::LoopStatus(s)) => s,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_device_without_loop_answers_the_frames_of_section_14_bad_frame() {
+        let mut d = device();
+        for f in [
+            Frame::Caps,
+            Frame::LoopStart,
+            Frame::LoopStatusQuery,
+            Frame::LoopParam {
+                index: 0,
+                value: 0.0,
+            },
+            Frame::LoopAck { next: 0, resend: 1 },
+        ] {
+            let len = Frame::payload_len(f.kind()).unwrap() as u32;
+            assert_eq!(d.on_frame(0, &f), err(error_code::BAD_FRAME, f.kind(), len));
+        }
+        assert_eq!(d.capabilities(), None);
+    }
+
+    #[test]
+    fn caps_and_loop_status_are_answered_in_any_state() {
+        let mut d = loop_device(64);
+        let caps = Some(Frame::CapsInfo(Capabilities {
+            caps: caps::LOOP,
+            ring_samples: 64,
+            max_loop_rate_hz: 1000,
+            n_params: loop_param::COUNT,
+        }));
+        assert_eq!(d.on_frame(0, &Frame::Caps), caps);
+        assert_eq!(status(&mut d, 0).state, loop_state::NOT_LOOPING);
+        let mut d = looping(64, 0);
+        assert_eq!(d.on_frame(0, &Frame::Caps), caps);
+        let s = status(&mut d, 0);
+        assert_eq!((s.state, s.reason, s.next), (loop_state::LOOPING, 0, 0));
+        assert_eq!(s.link_loss_ms, 60_000, "the default link loss, 60 s");
+    }
+
+    #[test]
+    fn loop_param_is_stored_refused_when_unknown_and_busy_while_running() {
+        let mut d = loop_device(64);
+        let ack = Some(Frame::Ack {
+            of: kind::LOOP_PARAM,
+        });
+        assert_eq!(param(&mut d, 2, 0.5), ack, "IDLE takes parameters");
+        assert_eq!(
+            param(&mut d, 7, 1.0),
+            err(error_code::BAD_PARAM, kind::LOOP_PARAM, 7)
+        );
+        assert_eq!(
+            param(&mut d, 85, 1.0),
+            err(error_code::BAD_PARAM, kind::LOOP_PARAM, 85)
+        );
+        d.on_frame(0, &Frame::Configure { period_us: 1000 });
+        assert_eq!(param(&mut d, 3, 0.4), ack, "READY takes parameters");
+        d.on_frame(0, &Frame::Start);
+        assert_eq!(
+            param(&mut d, 3, 0.4),
+            err(error_code::BUSY, kind::LOOP_PARAM, 0)
+        );
+        let mut d = looping(64, 0);
+        assert_eq!(
+            param(&mut d, 3, 0.4),
+            err(error_code::BUSY, kind::LOOP_PARAM, 0)
+        );
+    }
+
+    #[test]
+    fn loop_start_needs_a_period_and_its_parameters() {
+        let mut d = loop_device(64);
+        param(&mut d, 2, 0.5);
+        assert_eq!(
+            d.on_frame(0, &Frame::LoopStart),
+            err(error_code::NOT_CONFIGURED, kind::LOOP_START, 0)
+        );
+        let mut d = ready(64);
+        assert_eq!(
+            d.on_frame(0, &Frame::LoopStart),
+            err(error_code::BAD_PARAM, kind::LOOP_START, 2),
+            "v_limit missing"
+        );
+        // Beyond the device's ±1 V: refused, not clamped behind the guard's back.
+        param(&mut d, 2, 1.5);
+        assert_eq!(
+            d.on_frame(0, &Frame::LoopStart),
+            err(error_code::BAD_PARAM, kind::LOOP_START, 2)
+        );
+        assert!(!d.looping());
+        assert_eq!(d.tick(0, 0, false), None, "nothing started");
+    }
+
+    #[test]
+    fn start_and_loop_start_while_running_are_busy() {
+        let mut d = looping(64, 0);
+        for f in [
+            Frame::LoopStart,
+            Frame::Start,
+            Frame::Configure { period_us: 1000 },
+        ] {
+            assert_eq!(d.on_frame(0, &f), err(error_code::BUSY, f.kind(), 0));
+        }
+        assert!(d.looping());
+        let mut d = ready(64);
+        param(&mut d, 2, 0.5);
+        d.on_frame(0, &Frame::Start);
+        assert_eq!(
+            d.on_frame(0, &Frame::LoopStart),
+            err(error_code::BUSY, kind::LOOP_START, 0)
+        );
+        assert_eq!(
+            d.on_frame(0, &Frame::SetVoltage { seq: 0, v_uv: 1 }),
+            err(error_code::BAD_SEQUENCE, kind::SET_VOLTAGE, 0),
+            "a v1 stream runs on"
+        );
+    }
+
+    #[test]
+    fn looping_ticks_step_the_loop_and_send_theta_every_tenth_sample() {
+        let mut d = looping(64, 5000);
+        for k in 0..12u32 {
+            assert_eq!(d.tick(5000 + 1000 * k, 100_000, false), None);
+        }
+        let got = sent(&mut d, usize::MAX);
+        assert_eq!(got.len(), 12);
+        for (k, &(kind_byte, seq, v_uv, _)) in got.iter().enumerate() {
+            let want = if k % 10 == 0 {
+                kind::LOOP_SAMPLE_EST
+            } else {
+                kind::LOOP_SAMPLE
+            };
+            assert_eq!((kind_byte, seq), (want, k as u32));
+            // y = 100 000 counts × 1000 pm = 0.1 mm; the ramp adds 1 mV per step.
+            assert_eq!(v_uv, 100_000 + 1000 * (k as i32 + 1));
+        }
+        assert_eq!(got[2].3, status::P_BOUND, "the program's bound flag");
+        assert_eq!(d.dac_uv(), 112_000, "driven from the tick on");
+        // v_uv is the voltage applied from the tick on: device time from 0 at LOOP_START.
+        let mut out = Vec::new();
+        d.on_frame(20_000, &Frame::LoopAck { next: 0, resend: 1 });
+        d.transmit(usize::MAX, &mut out);
+        let Frame::LoopSampleEst(s, e) = out[10] else {
+            panic!("{:?}", out[10])
+        };
+        assert_eq!((s.seq, s.t_us), (10, 10_000));
+        assert_eq!(e.theta, [1.0, 2.0, 3.0, 11.0]);
+        assert_eq!(e.trace_p, 0.5);
+    }
+
+    #[test]
+    fn loop_samples_flag_the_guard_the_sensor_and_a_quiet_host() {
+        let mut d = ready(64);
+        param(&mut d, 2, 0.0015);
+        param(&mut d, 3, 0.0012);
+        d.on_frame(0, &Frame::LoopStart);
+        d.tick(0, 0, false);
+        d.on_bad_frame();
+        d.tick(1000, 0, true);
+        d.tick(1_002_000, 0, false);
+        let st: Vec<u16> = sent(&mut d, usize::MAX).iter().map(|s| s.3).collect();
+        assert_eq!(st[0], 0);
+        assert_eq!(
+            st[1],
+            status::RX_ERROR | status::OVERRANGE | status::ABOVE_WARN | status::CLAMPED
+        );
+        assert_eq!(
+            st[2],
+            status::HOST_QUIET | status::ABOVE_WARN | status::CLAMPED | status::P_BOUND
+        );
+    }
+
+    #[test]
+    fn set_voltage_while_looping_is_busy_and_stop_ends_the_loop_at_0v() {
+        let mut d = looping(64, 0);
+        d.tick(0, 0, false);
+        assert_eq!(
+            d.on_frame(10, &Frame::SetVoltage { seq: 0, v_uv: 5 }),
+            err(error_code::BUSY, kind::SET_VOLTAGE, 0)
+        );
+        assert_eq!(d.dac_uv(), 1000);
+        assert_eq!(
+            d.on_frame(20, &Frame::Stop),
+            Some(Frame::Ack { of: kind::STOP })
+        );
+        assert_eq!((d.dac_uv(), d.looping()), (0, false));
+        assert_eq!(d.tick(1000, 0, false), None);
+        let s = status(&mut d, 30);
+        assert_eq!(
+            (s.state, s.reason, s.oldest, s.next, s.link_loss_ms),
+            (loop_state::ENDED, loop_reason::STOP, 0, 1, 0)
+        );
+        // READY: the ring is kept and a returning host fetches it; a new loop may start.
+        assert_eq!(sent(&mut d, usize::MAX).len(), 1);
+        assert_eq!(
+            d.on_frame(40, &Frame::LoopStart),
+            Some(Frame::Ack {
+                of: kind::LOOP_START
+            })
+        );
+        assert_eq!(status(&mut d, 50).next, 0, "the ring cleared");
+    }
+
+    #[test]
+    fn host_frames_feed_the_link_loss_timer_and_its_silence_ends_the_loop() {
+        let mut d = ready(64);
+        param(&mut d, 2, 0.5);
+        param(&mut d, loop_param::LINK_LOSS_S, 2.0);
+        d.on_frame(0, &Frame::LoopStart);
+        // Ticks every 50 ms for 6 s, the host's frames only up to 3 s: link loss at 5 s. The
+        // 32-bit clock wraps on the way.
+        let t0 = u32::MAX - 2_000_000;
+        let mut stop = None;
+        for k in 0..120u32 {
+            let now = t0.wrapping_add(50_000 * k);
+            if k <= 60 {
+                d.on_frame(now, &Frame::Heartbeat { nonce: k });
+            }
+            if let Some(f) = d.tick(now, 0, false) {
+                stop = Some((k, f));
+                break;
+            }
+        }
+        assert_eq!(
+            stop,
+            Some((
+                100,
+                Frame::Error {
+                    code: error_code::LINK_LOSS,
+                    about: 0,
+                    detail: 2000
+                }
+            ))
+        );
+        assert_eq!((d.dac_uv(), d.looping()), (0, false));
+        let s = status(&mut d, t0.wrapping_add(5_100_000));
+        assert_eq!(
+            (s.state, s.reason, s.link_loss_ms),
+            (loop_state::ENDED, loop_reason::LINK_LOSS, 0)
+        );
+        assert_eq!(s.next, 100, "samples 0 … 99 taken");
+    }
+
+    #[test]
+    fn the_budget_and_a_board_fault_end_the_loop_with_their_fatal_errors() {
+        let mut d = ready(64);
+        param(&mut d, 2, 0.5);
+        param(&mut d, 3, 0.0015);
+        param(&mut d, 4, 2.0);
+        d.on_frame(0, &Frame::LoopStart);
+        let answers: Vec<_> = (0..4u32).map(|k| d.tick(1000 * k, 0, false)).collect();
+        // Above 1.5 mV from the second step on (v = 2, 3, 4 mV): the third above, at the
+        // fourth step, exceeds the 2 allowed.
+        assert_eq!(answers[..3], [None, None, None]);
+        assert_eq!(answers[3], err(error_code::BUDGET_STOP, 0, 0));
+        assert_eq!((d.dac_uv(), d.looping()), (0, false));
+        assert_eq!(d.tick(4000, 0, false), None, "the loop has ended");
+        assert_eq!(
+            sent(&mut d, usize::MAX).len(),
+            4,
+            "the last sample is kept and sent"
+        );
+        assert_eq!(status(&mut d, 5000).reason, loop_reason::BUDGET_STOP);
+
+        let mut d = looping(64, 0);
+        d.tick(0, 0, false);
+        assert_eq!(
+            d.fault(0x02, 9),
+            Frame::Error {
+                code: 0x82,
+                about: 0,
+                detail: 9
+            }
+        );
+        assert_eq!((d.dac_uv(), d.looping()), (0, false));
+        assert_eq!(status(&mut d, 10).reason, loop_reason::FAULT);
+    }
+
+    #[test]
+    fn the_cursor_waits_for_room_and_loop_ack_rewinds_or_says_lost() {
+        let mut d = looping(4, 0);
+        // A host without a ring's worth of reading: nothing fits, the loop runs on.
+        for k in 0..3u32 {
+            d.tick(1000 * k, 0, false);
+            assert!(
+                sent(&mut d, 48).is_empty(),
+                "an EST (49 bytes) does not fit 48"
+            );
+        }
+        let got = sent(&mut d, 49 + 29);
+        assert_eq!(got.iter().map(|s| s.1).collect::<Vec<_>>(), [0, 1]);
+        for k in 3..6u32 {
+            d.tick(1000 * k, 0, false);
+        }
+        // Ring of 4: samples 2 … 5 held; 2 was never sent and is still next.
+        assert_eq!(
+            sent(&mut d, usize::MAX)
+                .iter()
+                .map(|s| s.1)
+                .collect::<Vec<_>>(),
+            [2, 3, 4, 5]
+        );
+        assert_eq!(
+            d.on_frame(6000, &Frame::LoopAck { next: 3, resend: 1 }),
+            None
+        );
+        assert_eq!(
+            sent(&mut d, usize::MAX)
+                .iter()
+                .map(|s| s.1)
+                .collect::<Vec<_>>(),
+            [3, 4, 5]
+        );
+        assert_eq!(
+            d.on_frame(6000, &Frame::LoopAck { next: 1, resend: 1 }),
+            err(error_code::LOST, kind::LOOP_ACK, 2)
+        );
+        assert_eq!(
+            sent(&mut d, usize::MAX)
+                .iter()
+                .map(|s| s.1)
+                .collect::<Vec<_>>(),
+            [2, 3, 4, 5]
+        );
+        // resend 0 forgets: the ring's span starts at `next`.
+        assert_eq!(
+            d.on_frame(6000, &Frame::LoopAck { next: 5, resend: 0 }),
+            None
+        );
+        assert_eq!(status(&mut d, 6000).oldest, 5);
+    }
+
+    #[test]
+    fn loop_ack_without_a_ring_is_ignored_and_hello_forgets_the_loop() {
+        let mut d = ready(64);
+        assert_eq!(d.on_frame(0, &Frame::LoopAck { next: 0, resend: 1 }), None);
+        let mut d = looping(64, 0);
+        d.tick(0, 0, false);
+        assert!(matches!(
+            d.on_frame(10, &Frame::Hello { version: 1 }),
+            Some(Frame::Id(_))
+        ));
+        assert_eq!((d.dac_uv(), d.looping()), (0, false));
+        assert_eq!(status(&mut d, 20).state, loop_state::NOT_LOOPING);
+        assert_eq!(d.on_frame(30, &Frame::LoopAck { next: 0, resend: 1 }), None);
+        assert!(sent(&mut d, usize::MAX).is_empty());
+        d.on_frame(40, &Frame::Configure { period_us: 1000 });
+        assert_eq!(
+            d.on_frame(50, &Frame::LoopStart),
+            err(error_code::BAD_PARAM, kind::LOOP_START, 2),
+            "the parameters forgotten"
+        );
+        // START (v1) forgets a ring too.
+        let mut d = looping(64, 0);
+        d.tick(0, 0, false);
+        d.on_frame(10, &Frame::Stop);
+        d.on_frame(20, &Frame::Start);
+        assert_eq!(status(&mut d, 30).state, loop_state::NOT_LOOPING);
     }
 }

@@ -7,6 +7,7 @@
 pub mod device;
 pub mod model_plant;
 pub mod protocol;
+pub mod ring;
 pub mod sequence;
 
 use std::time::Duration;

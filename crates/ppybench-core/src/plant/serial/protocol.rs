@@ -908,6 +908,12 @@ impl Frame {
         out.push(0);
     }
 
+    /// Bytes on the wire, delimiter included: payload, CRC, one COBS code byte (every payload
+    /// is far below COBS's 254-byte block) and the delimiter.
+    pub fn wire_len(&self) -> usize {
+        Frame::payload_len(self.kind()).unwrap_or(MAX_PAYLOAD) + 4 + 2
+    }
+
     /// The wire bytes as a new vector.
     pub fn to_wire(&self) -> Vec<u8> {
         let mut w = Vec::with_capacity(MAX_ENCODED);
@@ -1164,6 +1170,7 @@ mod tests {
             assert_eq!(Some(p.len()), Frame::payload_len(f.kind()));
             assert!(p.len() <= MAX_PAYLOAD);
             let w = f.to_wire();
+            assert_eq!(w.len(), f.wire_len());
             assert!(w.len() - 1 <= MAX_ENCODED);
             assert_eq!(w.iter().filter(|&&b| b == 0).count(), 1);
             assert_eq!(decode_frame(&w[..w.len() - 1], &mut scratch), Ok(f));
