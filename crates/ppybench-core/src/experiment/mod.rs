@@ -7,6 +7,7 @@ pub mod guard;
 pub mod info;
 pub mod keys;
 pub mod metrics;
+pub mod onboard;
 pub mod pacer;
 pub mod profile;
 pub mod record;

@@ -1,6 +1,8 @@
 //! The control vectors of the firmware (`firmware/test/control_vectors.bin`): the core's
 //! controllers in the closed loop with the simulated trilayer, step by step as the runner
-//! does it (reference, G_m, the 30 Hz output low-pass, controller, guard), recorded so that
+//! does it (reference, G_m, the 30 Hz output low-pass, controller, guard) — the core's device
+//! loop step, `experiment::onboard::DeviceLoop`, which the emulator's device twin runs too —
+//! recorded so that
 //! the C loop (`firmware/ppy_control.c`) can be held to them by `firmware/test/test_control.c`.
 //!
 //! The test regenerates the file and fails if it differs from the committed one, so a change
@@ -16,13 +18,12 @@
 //! mm) at every `r_every`-th step (k = 0, 64, …; the phasors re-anchor every 1024), the check of the reference generator.
 
 use ppybench_core::control::estimator::PBound;
-use ppybench_core::control::filters::{LowPass1, Lti2};
-use ppybench_core::control::{self, BuiltController, ControlInput, ControllerKind};
-use ppybench_core::experiment::guard::Guard;
+use ppybench_core::control::ControllerKind;
+use ppybench_core::experiment::onboard::{DeviceLoop, LoopConfig};
 use ppybench_core::experiment::profile::Profile;
 use ppybench_core::plant::sim::SimPlant;
 use ppybench_core::plant::{flags, Plant};
-use ppybench_core::signal::{Signal, SignalGen, Term};
+use ppybench_core::signal::{Signal, Term};
 use std::fmt::Write as _;
 
 const FILE: &str = concat!(
@@ -159,58 +160,36 @@ fn one_run(run: &Run) -> (String, Vec<u8>, usize) {
         false,
     )
     .unwrap();
-    let mut controller = control::build_with_output_filter(
-        cfg,
-        profile.guard.v_limit,
-        h,
-        fixed,
-        Some(x.output_filter_hz),
-    )
-    .unwrap();
-    let adaptive = matches!(controller, BuiltController::Adaptive(_));
+    let adaptive = cfg.kind == ControllerKind::Adaptive;
     let reference: Signal = x.reference.parse().unwrap();
-    let mut gen = SignalGen::new(&reference, h);
+    // The one Rust device loop step (the emulator's device twin runs the same).
+    let loop_cfg = LoopConfig::from_profile(&profile, fixed).unwrap();
+    let mut device_loop = DeviceLoop::new(&loop_cfg, h).unwrap();
     let rm = &cfg.reference_model;
-    let mut gm = Lti2::new([rm.b1m, rm.b2m], [rm.a1m, rm.a2m], h);
-    let mut out_filter = LowPass1::new(x.output_filter_hz, h);
-    let guard = Guard::new(&profile.guard);
 
     let mut data = Vec::new();
     let mut rs = Vec::new();
-    let (mut started, mut v_applied, mut y_held) = (false, 0.0, 0.0);
     let (mut bound, mut saturated) = (0usize, 0usize);
     for k in 0..run.steps {
         let sample = plant.next_sample().unwrap();
         assert!(!sample.is_missing(), "the simulated plant loses no sample");
         let lost = run.missing_every > 0 && k % run.missing_every == run.missing_every - 1;
         let y32 = if lost { f32::NAN } else { sample.y_mm as f32 };
-        let y = f64::from(y32);
-        // The runner's order (runner.rs, drive): r, y_m, the output filter, the controller.
-        let r = gen.next_value();
-        let ym = gm.step_ramp(r);
-        if !lost {
-            if !started {
-                started = true;
-                out_filter.settle_at(y);
-            }
-            y_held = out_filter.step_ramp(y);
-        }
-        let v_requested = controller.as_dyn_mut().update(&ControlInput {
-            r,
-            ym,
-            y: y_held,
-            h,
-            v_applied,
-        });
-        let (v, mut fl) = guard.clip(v_requested);
-        v_applied = plant.apply(v).unwrap();
+        let step = device_loop.step(f64::from(y32));
+        let (r, fl, estimate) = (step.r, step.flags, step.estimate);
+        let v_applied = plant.apply(step.v).unwrap();
         // The sim clamps at sim.input_limit_v (2 V), beyond every guard here: the C loop takes
         // the guard's voltage as applied.
-        assert_eq!(v_applied, v, "{}: the plant clamped at step {k}", run.name);
-        let estimate = controller.as_dyn().estimate();
-        if estimate.is_some_and(|e| e.p_bound) {
-            fl |= flags::P_BOUND;
-        }
+        assert_eq!(
+            v_applied, step.v,
+            "{}: the plant clamped at step {k}",
+            run.name
+        );
+        assert!(
+            !step.budget_exceeded,
+            "{}: no run here has a budget",
+            run.name
+        );
         bound += usize::from(fl & flags::P_BOUND != 0);
         saturated += usize::from(fl & flags::SATURATED != 0);
         data.extend_from_slice(&y32.to_le_bytes());
