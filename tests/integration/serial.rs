@@ -13,6 +13,7 @@ use anyhow::Result;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+use ppybench::experiment::onboard::CoreProgram;
 use ppybench::experiment::setup::emulator_config;
 use ppybench::experiment::Profile;
 use ppybench::plant::serial::device::Device;
@@ -20,8 +21,8 @@ use ppybench::plant::serial::emulator::{
     Emulator, EmulatorConfig, Exit, Faults, Monitor, PlantFactory, RunReport,
 };
 use ppybench::plant::serial::protocol::{
-    cobs_decode, cobs_encode, crc32c, decode_frame, Decoder, Frame, FrameError, Identity,
-    SampleFrame,
+    cobs_decode, cobs_encode, crc32c, decode_frame, Capabilities, Decoder, Frame, FrameError,
+    Identity, LoopEstimate, LoopStatus, SampleFrame,
 };
 use ppybench::plant::serial::{SerialConfig, SerialPlant};
 use ppybench::plant::{flags, Plant, PlantError, PlantStop, Sample};
@@ -97,6 +98,26 @@ fn get(f: &Fields, key: &str) -> i128 {
         .unwrap_or_else(|| panic!("missing {key} in {f:?}")))
 }
 
+/// A float field (`value=` of LOOP_PARAM, θ̂ and trace(P)): decimal, as the shortest text
+/// that reads back as the same number (C's strtod reads it so too).
+fn float(f: &Fields, key: &str) -> f64 {
+    let text = f
+        .get(key)
+        .unwrap_or_else(|| panic!("missing {key} in {f:?}"));
+    text.parse()
+        .unwrap_or_else(|e| panic!("bad float {key}={text}: {e}"))
+}
+
+fn sample_of(f: &Fields) -> SampleFrame {
+    SampleFrame {
+        seq: get(f, "seq") as u32,
+        t_us: get(f, "t_us") as u64,
+        y: get(f, "y") as i32,
+        v_uv: get(f, "v_uv") as i32,
+        status: get(f, "status") as u16,
+    }
+}
+
 fn identity(f: &Fields) -> Identity {
     Identity {
         version: get(f, "version") as u8,
@@ -134,13 +155,7 @@ fn frame_of(kind: &str, f: &Fields) -> Frame {
         "ack" => Frame::Ack {
             of: get(f, "of") as u8,
         },
-        "sample" => Frame::Sample(SampleFrame {
-            seq: get(f, "seq") as u32,
-            t_us: get(f, "t_us") as u64,
-            y: get(f, "y") as i32,
-            v_uv: get(f, "v_uv") as i32,
-            status: get(f, "status") as u16,
-        }),
+        "sample" => Frame::Sample(sample_of(f)),
         "heartbeat-echo" => Frame::HeartbeatEcho {
             nonce: get(f, "nonce") as u32,
         },
@@ -149,8 +164,51 @@ fn frame_of(kind: &str, f: &Fields) -> Frame {
             about: get(f, "about") as u8,
             detail: get(f, "detail") as u32,
         },
+        "caps" => Frame::Caps,
+        "loop-param" => Frame::LoopParam {
+            index: get(f, "index") as u16,
+            value: float(f, "value"),
+        },
+        "loop-start" => Frame::LoopStart,
+        "loop-ack" => Frame::LoopAck {
+            next: get(f, "next") as u32,
+            resend: get(f, "resend") as u8,
+        },
+        "loop-status?" => Frame::LoopStatusQuery,
+        "caps-info" => Frame::CapsInfo(Capabilities {
+            caps: get(f, "caps") as u32,
+            ring_samples: get(f, "ring_samples") as u32,
+            max_loop_rate_hz: get(f, "max_loop_rate_hz") as u32,
+            n_params: get(f, "n_params") as u16,
+        }),
+        "loop-sample" => Frame::LoopSample(sample_of(f)),
+        "loop-sample-est" => Frame::LoopSampleEst(
+            sample_of(f),
+            LoopEstimate {
+                theta: ["theta0", "theta1", "theta2", "theta3"].map(|k| float(f, k) as f32),
+                trace_p: float(f, "trace_p") as f32,
+            },
+        ),
+        "loop-status" => Frame::LoopStatus(LoopStatus {
+            state: get(f, "state") as u8,
+            reason: get(f, "reason") as u8,
+            oldest: get(f, "oldest") as u32,
+            next: get(f, "next") as u32,
+            link_loss_ms: get(f, "link_loss_ms") as u32,
+        }),
         other => panic!("unknown frame kind {other}"),
     }
+}
+
+/// The frames of an answer: `none`, or frame specs separated by `;`.
+fn answers(tokens: &[&str]) -> Vec<Frame> {
+    if tokens == ["none"] {
+        return Vec::new();
+    }
+    tokens
+        .split(|t| *t == ";")
+        .map(|spec| parse_spec(spec).0)
+        .collect()
 }
 
 /// A frame spec `KIND k=v …` (the tokens up to `wire=` or the end).
@@ -288,62 +346,84 @@ fn rejects_and_streams_match_the_shared_vectors() {
     assert!(n >= 7, "only {n} reject/stream vectors");
 }
 
+/// One `dev` line's event on the device; the frames it answers, in order. A tick or a `send`
+/// of a looping device sends from its ring as far as `room=` bytes take (no `room=`: all),
+/// a tick's own answer (a fatal ERROR) after those.
+fn device_event(d: &mut Device, now: u32, ev: &[&str], no: usize) -> Vec<Frame> {
+    let f = || fields(&ev[1..]);
+    let room = |f: &Fields| {
+        f.get("room")
+            .map_or(usize::MAX, |_| get(f, "room") as usize)
+    };
+    let mut out = Vec::new();
+    match ev[0] {
+        "rx" => out.extend(d.on_frame(now, &parse_spec(&ev[1..]).0)),
+        "bad" => d.on_bad_frame(),
+        "malformed" => {
+            let f = f();
+            out.extend(d.on_malformed(get(&f, "kind") as u8, get(&f, "len") as usize));
+        }
+        "tick" => {
+            let f = f();
+            let answer = d.tick(now, get(&f, "y") as i32, get(&f, "over") != 0);
+            d.transmit(room(&f), &mut out);
+            out.extend(answer);
+        }
+        "send" => d.transmit(room(&f()), &mut out),
+        "service" => out.extend(d.service(now)),
+        "seek" => d.seek_seq(get(&f(), "seq") as u32),
+        "fault" => {
+            let f = f();
+            out.push(d.fault(get(&f, "code") as u8, get(&f, "detail") as u32));
+        }
+        other => panic!("line {no}: unknown event {other}"),
+    }
+    out
+}
+
 #[test]
 fn device_core_follows_the_shared_scenario() {
     let _rt = realtime();
     let text = vectors_text();
     let mut dev: Option<Device> = None;
-    let mut n = 0;
+    let (mut n, mut loop_steps) = (0, 0);
     for (no, t) in vector_lines(&text) {
         match t[0] {
             "dev-init" => dev = Some(Device::new(identity(&fields(&t[1..])))),
+            // A device with the extension LOOP, the core's loop and a ring of `ring=` samples.
+            "dev-init-loop" => {
+                let f = fields(&t[1..]);
+                let ring = get(&f, "ring") as u32;
+                dev = Some(Device::with_loop(
+                    identity(&f),
+                    Box::new(CoreProgram::new()),
+                    ring,
+                ));
+            }
             "dev-check" => {
                 let d = dev.as_ref().unwrap();
                 let f = fields(&t[1..]);
                 assert_eq!(d.dac_uv() as i128, get(&f, "dac_uv"), "line {no}");
                 assert_eq!(d.streaming() as i128, get(&f, "streaming"), "line {no}");
+                if f.contains_key("looping") {
+                    assert_eq!(d.looping() as i128, get(&f, "looping"), "line {no}");
+                }
             }
             "dev" => {
                 let d = dev.as_mut().unwrap();
                 let now = num(t[1].strip_prefix("now=").unwrap()) as u32;
                 let arrow = t.iter().position(|w| *w == "=>").unwrap();
-                let ev = &t[2..arrow];
-                let want = match t[arrow + 1] {
-                    "none" => None,
-                    _ => Some(parse_spec(&t[arrow + 1..]).0),
-                };
-                let got = match ev[0] {
-                    "rx" => d.on_frame(now, &parse_spec(&ev[1..]).0),
-                    "bad" => {
-                        d.on_bad_frame();
-                        None
-                    }
-                    "malformed" => {
-                        let f = fields(&ev[1..]);
-                        d.on_malformed(get(&f, "kind") as u8, get(&f, "len") as usize)
-                    }
-                    "tick" => {
-                        let f = fields(&ev[1..]);
-                        d.tick(now, get(&f, "y") as i32, get(&f, "over") != 0)
-                    }
-                    "service" => d.service(now),
-                    "seek" => {
-                        d.seek_seq(get(&fields(&ev[1..]), "seq") as u32);
-                        None
-                    }
-                    "fault" => {
-                        let f = fields(&ev[1..]);
-                        Some(d.fault(get(&f, "code") as u8, get(&f, "detail") as u32))
-                    }
-                    other => panic!("line {no}: unknown event {other}"),
-                };
+                let want = answers(&t[arrow + 1..]);
+                let got = device_event(d, now, &t[2..arrow], no);
                 assert_eq!(got, want, "line {no}");
                 n += 1;
+                loop_steps += usize::from(d.capabilities().is_some());
             }
             _ => {}
         }
     }
     assert!(n >= 40, "only {n} device steps");
+    assert!(loop_steps >= 40, "only {loop_steps} steps of a LOOP device");
 }
 
 // ---------------------------------------------------------------- docs/protocol.md
@@ -380,6 +460,35 @@ fn layout(kind: &str) -> &'static [(&'static str, usize)] {
             ("status", 2),
         ],
         "error" => &[("code", 1), ("about", 1), ("detail", 4)],
+        "caps" | "loop-start" | "loop-status?" => &[],
+        "loop-param" => &[("index", 2), ("value", 8)],
+        "loop-ack" => &[("next", 4), ("resend", 1)],
+        "caps-info" => &[
+            ("caps", 4),
+            ("ring_samples", 4),
+            ("max_loop_rate_hz", 4),
+            ("n_params", 2),
+        ],
+        "loop-sample" => layout("sample"),
+        "loop-sample-est" => &[
+            ("seq", 4),
+            ("t_us", 8),
+            ("y", 4),
+            ("v_uv", 4),
+            ("status", 2),
+            ("theta0", 4),
+            ("theta1", 4),
+            ("theta2", 4),
+            ("theta3", 4),
+            ("trace_p", 4),
+        ],
+        "loop-status" => &[
+            ("state", 1),
+            ("reason", 1),
+            ("oldest", 4),
+            ("next", 4),
+            ("link_loss_ms", 4),
+        ],
         _ => panic!("no layout for {kind}"),
     }
 }
@@ -398,6 +507,15 @@ fn frame_name(kind: &str) -> &'static str {
         "sample" => "SAMPLE",
         "heartbeat-echo" => "HEARTBEAT_ECHO",
         "error" => "ERROR",
+        "caps" => "CAPS",
+        "loop-param" => "LOOP_PARAM",
+        "loop-start" => "LOOP_START",
+        "loop-ack" => "LOOP_ACK",
+        "loop-status?" => "LOOP_STATUS?",
+        "caps-info" => "CAPS_INFO",
+        "loop-sample" => "LOOP_SAMPLE",
+        "loop-sample-est" => "LOOP_SAMPLE_EST",
+        "loop-status" => "LOOP_STATUS",
         _ => panic!("no name for {kind}"),
     }
 }
