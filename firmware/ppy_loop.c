@@ -211,7 +211,7 @@ static int build_loop(ppy_ld_t *d)
 /* The ring position of a held sample `back` samples before `next` (1 … held). */
 static uint32_t ring_pos(const ppy_ld_t *d, uint32_t back)
 {
-    return (d->wpos + PPY_LOOP_RING - back) % PPY_LOOP_RING;
+    return (d->wpos + d->ring_n - back) % d->ring_n;
 }
 
 /* The θ̂ reports (seq a multiple of 10) in (s, e], e not before s: e/10 − s/10 without a wrap
@@ -229,7 +229,7 @@ static uint32_t reports_between(uint32_t s, uint32_t e)
 static uint32_t est_slot(const ppy_ld_t *d, uint32_t s)
 {
     uint32_t after = reports_between(s, d->next - 1u);
-    return (d->est_w + PPY_LOOP_EST_SLOTS - 1u - after) % PPY_LOOP_EST_SLOTS;
+    return (d->est_w + d->est_n - 1u - after) % d->est_n;
 }
 
 static int in_ring(const ppy_ld_t *d, uint32_t seq)
@@ -247,7 +247,7 @@ static void ring_put(ppy_ld_t *d, uint32_t t_lo, int32_t y, int32_t v_uv, uint16
                      const ppy_step_t *st)
 {
     uint32_t seq = d->next;
-    if (d->held == PPY_LOOP_RING) {
+    if (d->held == d->ring_n) {
         /* The oldest leaves the ring: if the cursor had not sent it, that sample is lost to
          * the host (it finds the gap, asks, and is told LOST). */
         if (d->cursor == oldest(d)) {
@@ -274,9 +274,9 @@ static void ring_put(ppy_ld_t *d, uint32_t t_lo, int32_t y, int32_t v_uv, uint16
                 e[4] += (float)d->loop.est.p[i][i];
             }
         }
-        d->est_w = (d->est_w + 1u) % PPY_LOOP_EST_SLOTS;
+        d->est_w = (d->est_w + 1u) % d->est_n;
     }
-    d->wpos = (d->wpos + 1u) % PPY_LOOP_RING;
+    d->wpos = (d->wpos + 1u) % d->ring_n;
     d->held++;
     d->next = seq + 1u;
 }
@@ -350,11 +350,18 @@ static void forget_ring(ppy_ld_t *d)
     d->next = d->held = d->wpos = d->cursor = d->est_w = d->acked = 0;
 }
 
-void ppy_ld_init(ppy_ld_t *d, const ppy_identity_t *id)
+void ppy_ld_init_ring(ppy_ld_t *d, const ppy_identity_t *id, uint32_t ring_samples)
 {
     memset(d, 0, sizeof *d);
     ppy_device_init(&d->dev, id);
     d->mm_per_count = (double)id->y_pm_per_count * 1e-9;
+    d->ring_n = ring_samples >= 1u && ring_samples <= PPY_LOOP_RING ? ring_samples : PPY_LOOP_RING;
+    d->est_n = d->ring_n / 10u + 2u;
+}
+
+void ppy_ld_init(ppy_ld_t *d, const ppy_identity_t *id)
+{
+    ppy_ld_init_ring(d, id, PPY_LOOP_RING);
 }
 
 /* now − then on the wrapping clock; 0 if then is (slightly) after now. */
@@ -370,7 +377,8 @@ static void feed_link(ppy_ld_t *d, uint32_t now_us)
     d->quiet_from_us = now_us;
 }
 
-static void status_of(const ppy_ld_t *d, ppy_frame_t *out)
+/* quiet_us: the host's silence up to this frame (the frame itself feeds the timer after). */
+static void status_of(const ppy_ld_t *d, uint64_t quiet_us, ppy_frame_t *out)
 {
     memset(out, 0, sizeof *out);
     out->type = PPY_LOOP_STATUS;
@@ -381,7 +389,7 @@ static void status_of(const ppy_ld_t *d, ppy_frame_t *out)
     out->u.status.oldest = d->has_ring ? oldest(d) : 0u;
     out->u.status.next = d->has_ring ? d->next : 0u;
     if (d->looping) {
-        uint64_t left = d->link_loss_us > d->quiet_us ? d->link_loss_us - d->quiet_us : 0u;
+        uint64_t left = d->link_loss_us > quiet_us ? d->link_loss_us - quiet_us : 0u;
         out->u.status.link_loss_ms = (uint32_t)(left / 1000u);
     }
 }
@@ -405,15 +413,14 @@ static int on_loop_ack(ppy_ld_t *d, const ppy_frame_t *in, ppy_frame_t *out)
         d->cursor = d->acked = oldest(d);
         return answer_error(out, PPY_E_LOST, PPY_LOOP_ACK, oldest(d));
     }
-    if (next == d->next || in_ring(d, next)) {
-        /* The host holds everything before `next`: the window moves on, and what the host
-         * has is not sent again. An ack older than the window's start changes nothing. */
-        if ((uint32_t)(next - d->acked) < 0x80000000u) {
-            d->acked = next;
-        }
-        if ((uint32_t)(next - d->cursor) < 0x80000000u) {
-            d->cursor = next;
-        }
+    /* The host holds every sample before `next`: those it has been sent are forgotten (never
+     * beyond the cursor: it cannot hold what was not sent), and the window starts there. */
+    if ((uint32_t)(next - d->cursor) < 0x80000000u) {
+        next = d->cursor;
+    }
+    if ((uint32_t)(next - oldest(d)) < 0x80000000u) {
+        d->held = d->next - next;
+        d->acked = next;
     }
     return 0;
 }
@@ -421,6 +428,11 @@ static int on_loop_ack(ppy_ld_t *d, const ppy_frame_t *in, ppy_frame_t *out)
 int ppy_ld_on_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_frame_t *out)
 {
     int busy = d->looping || ppy_device_streaming(&d->dev);
+    uint64_t quiet_us = d->quiet_us;
+    if (d->looping) {
+        uint32_t e = now_us - d->quiet_from_us;
+        quiet_us += e <= 0x7FFFFFFFu ? e : 0u;
+    }
     if (in->type < 0x80u) {
         feed_link(d, now_us);
     }
@@ -454,12 +466,12 @@ int ppy_ld_on_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_fra
         memset(out, 0, sizeof *out);
         out->type = PPY_CAPS_INFO;
         out->u.caps.caps = PPY_LOOP_CAPS;
-        out->u.caps.ring_samples = PPY_LOOP_RING;
+        out->u.caps.ring_samples = d->ring_n;
         out->u.caps.max_loop_rate_hz = PPY_LOOP_MAX_RATE_HZ;
         out->u.caps.n_params = PPY_LOOP_N_PARAMS;
         return 1;
     case PPY_LOOP_STATUS_Q:
-        status_of(d, out);
+        status_of(d, quiet_us, out);
         return 1;
     case PPY_LOOP_PARAM: {
         uint16_t i = in->u.param.index;
@@ -558,7 +570,6 @@ int ppy_ld_tick(ppy_ld_t *d, uint32_t now_us, int32_t y, int overrange, ppy_fram
     ppy_step_t st;
     uint16_t status = 0;
     int32_t v_uv;
-    int fatal = 0;
     if (!d->looping) {
         return ppy_device_tick(&d->dev, now_us, y, overrange, out);
     }
@@ -592,14 +603,10 @@ int ppy_ld_tick(ppy_ld_t *d, uint32_t now_us, int32_t y, int overrange, ppy_fram
     if (d->quiet_us > PPY_LOOP_QUIET_US) {
         status |= PPY_ST_HOST_QUIET;
     }
-    if (st.budget_used_up) {
-        /* The guard's budget: this sample's voltage is the 0 V the device drives now. */
-        v_uv = 0;
-        fatal = 1;
-    }
     d->dac_uv = v_uv;
     ring_put(d, now_us, y, v_uv, status, &st);
-    if (fatal) {
+    if (st.budget_used_up) {
+        /* The guard's budget: the sample goes out as computed, the output to 0 V at once. */
         end_loop(d, PPY_LOOP_END_BUDGET_STOP);
         return answer_error(out, PPY_E_BUDGET_STOP, 0, 0);
     }

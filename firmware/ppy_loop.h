@@ -78,6 +78,7 @@ typedef struct {
     uint32_t next, held, wpos, cursor;
     uint32_t acked; /* the last `next` the host acknowledged: the window's start */
     uint32_t est_w; /* the θ̂ slot the next report goes to */
+    uint32_t ring_n, est_n; /* the ring's samples and θ̂ slots in use (a test may use fewer) */
     uint32_t t_lo[PPY_LOOP_RING];
     int32_t y[PPY_LOOP_RING];
     int32_t v_uv[PPY_LOOP_RING];
@@ -86,6 +87,9 @@ typedef struct {
 } ppy_ld_t;
 
 void ppy_ld_init(ppy_ld_t *d, const ppy_identity_t *id);
+/* As ppy_ld_init with a ring of ring_samples (1 … PPY_LOOP_RING; others: PPY_LOOP_RING), for
+ * the shared scenarios' tiny rings. */
+void ppy_ld_init_ring(ppy_ld_t *d, const ppy_identity_t *id, uint32_t ring_samples);
 /* A valid frame from the host; 1 if *out holds the answer to send. */
 int ppy_ld_on_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_frame_t *out);
 /* A frame that failed COBS, length or CRC (RX_ERROR in the next sample). */

@@ -317,9 +317,11 @@ static void test_status(void)
     }
     NOW += 500000; /* half a second without a host frame */
     CHECK(ppy_ld_service(&D, NOW, &f) == 0);
-    s = status(); /* itself a host frame: the timer is fed first */
+    s = status(); /* the time left as of this frame, which then feeds the timer */
     CHECK(s.u.status.state == 1 && s.u.status.reason == 0 && s.u.status.oldest == 0 &&
-          s.u.status.next == 25 && s.u.status.link_loss_ms == 60000);
+          s.u.status.next == 25 && s.u.status.link_loss_ms == 59475); /* 25 + 500 ms quiet */
+    s = status();
+    CHECK(s.u.status.link_loss_ms == 60000);
     (void)rx_type(PPY_STOP);
     s = status();
     CHECK(s.u.status.state == 2 && s.u.status.reason == PPY_LOOP_END_STOP &&
@@ -711,8 +713,9 @@ static void test_budget(void)
           f.u.error.detail == 0);
     CHECK(ppy_ld_dac_uv(&D) == 0 && !ppy_ld_active(&D));
     drain(&f);
-    CHECK(f.u.loop.s.seq == (uint32_t)stopped && f.u.loop.s.v_uv == 0 &&
-          (f.u.loop.s.status & PPY_ST_ABOVE_WARN));
+    /* The last sample goes out as computed (above v_warn); the output is at 0 V. */
+    CHECK(f.u.loop.s.seq == (uint32_t)stopped && (f.u.loop.s.status & PPY_ST_ABOVE_WARN) &&
+          (f.u.loop.s.v_uv > 100000 || f.u.loop.s.v_uv < -100000));
     CHECK(status().u.status.state == 2 && A.u.status.reason == PPY_LOOP_END_BUDGET_STOP);
 }
 
@@ -780,33 +783,35 @@ static void test_ack_and_cursor(void)
     CHECK(n == 5000 && !ppy_ld_pending(&D, &f));
 
     test_name = "any: LOOP_ACK, resend 0";
-    CHECK(rx_ack(3000, 1) == 0 && ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 3000);
-    CHECK(rx_ack(4000, 0) == 0 && ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 4000);
-    CHECK(rx_ack(3500, 0) == 0 && ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 4000);
-    CHECK(rx_ack(7000, 0) == 0 && !ppy_ld_pending(&D, &f)); /* beyond the newest: up to it */
+    /* The host holds what it acknowledges: the ring forgets it (never beyond the cursor), the
+     * cursor stays. */
+    CHECK(status().u.status.next == 5000 && A.u.status.oldest < 4900);
+    n = A.u.status.oldest; /* the last acknowledged */
+    CHECK(rx_ack(n + 100u, 0) == 0 && status().u.status.oldest == n + 100u);
+    CHECK(rx_ack(n, 0) == 0 && status().u.status.oldest == n + 100u); /* already forgotten */
+    CHECK(rx_ack(7000, 0) == 0 && status().u.status.oldest == 5000 && !ppy_ld_pending(&D, &f));
 
     test_name = "any with a ring: LOOP_ACK, resend 1";
-    CHECK(rx_ack(10, 1) == 0 && ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 10 &&
-          f.type == PPY_LOOP_SAMPLE_EST);
-    CHECK(drain(&f) == 4990 && f.u.loop.s.seq == 4999);
-    /* The ring overruns after 6000 unsent samples: the oldest go, the cursor with them. */
     for (k = 0; k < 2000; k++) {
         CHECK(tick(&f) == 0);
     }
-    CHECK(status().u.status.oldest == 1000 && A.u.status.next == 7000);
-    CHECK(rx_ack(5, 1) && is_error(PPY_E_LOST, PPY_LOOP_ACK, 1000));
-    CHECK(ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 1000 && f.type == PPY_LOOP_SAMPLE_EST);
-    CHECK(drain(&f) == 6000);
+    CHECK(send_window(&f) == PPY_LOOP_WINDOW && f.u.loop.s.seq == 5499);
+    CHECK(rx_ack(5200, 1) == 0 && ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 5200 &&
+          f.type == PPY_LOOP_SAMPLE_EST);
+    CHECK(drain(&f) == 1800 && f.u.loop.s.seq == 6999);
+    /* The ring overruns after 6000 unsent samples: the oldest go, the cursor with them. */
     for (k = 0; k < 7000; k++) { /* no host at all: nothing acknowledged */
         CHECK(tick(&f) == 0);
     }
-    /* 7000 … 7999 overwritten, the cursor and the window's start moved with the ring. */
+    CHECK(status().u.status.oldest == 8000 && A.u.status.next == 14000);
     CHECK(ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 8000);
+    CHECK(rx_ack(7500, 1) && is_error(PPY_E_LOST, PPY_LOOP_ACK, 8000));
+    CHECK(ppy_ld_pending(&D, &f) && f.u.loop.s.seq == 8000 && f.type == PPY_LOOP_SAMPLE_EST);
     CHECK(send_window(&f) == PPY_LOOP_WINDOW);
     /* After the loop ends the ring still answers (a returning host fetches the tail). */
     (void)rx_type(PPY_STOP);
     CHECK(rx_ack(13000, 1) == 0 && drain(&f) == 1000 && f.u.loop.s.seq == 13999);
-    CHECK(rx_ack(0, 1) && is_error(PPY_E_LOST, PPY_LOOP_ACK, 8000));
+    CHECK(rx_ack(0, 1) && is_error(PPY_E_LOST, PPY_LOOP_ACK, 14000));
 }
 
 /* θ̂ reports across the wrap of seq, where multiples of 10 are 6 apart: each comes back with
