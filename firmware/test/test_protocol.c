@@ -95,6 +95,23 @@ static double real(const tokens_t *t, int from, int to, const char *key, int *ok
     return v;
 }
 
+/* An f32 field: read as f32 directly (through double it could round twice). */
+static float real32(const tokens_t *t, int from, int to, const char *key, int *ok)
+{
+    const char *s = field(t, from, to, key);
+    char *end;
+    float v;
+    if (!s) {
+        *ok = 0;
+        return 0.0f;
+    }
+    v = strtof(s, &end);
+    if (*end != '\0' || end == s) {
+        *ok = 0;
+    }
+    return v;
+}
+
 static int hexval(char c)
 {
     if (c >= '0' && c <= '9') return c - '0';
@@ -218,11 +235,11 @@ static int frame_of(const tokens_t *t, int from, int to, ppy_frame_t *f)
         smp->v_uv = (int32_t)number(t, from, to, "v_uv", &ok);
         smp->status = (uint16_t)number(t, from, to, "status", &ok);
         if (f->type == PPY_LOOP_SAMPLE_EST) {
-            f->u.loop.theta[0] = (float)real(t, from, to, "a1", &ok);
-            f->u.loop.theta[1] = (float)real(t, from, to, "a2", &ok);
-            f->u.loop.theta[2] = (float)real(t, from, to, "b1", &ok);
-            f->u.loop.theta[3] = (float)real(t, from, to, "b2", &ok);
-            f->u.loop.trace_p = (float)real(t, from, to, "trace_p", &ok);
+            f->u.loop.theta[0] = real32(t, from, to, "theta0", &ok);
+            f->u.loop.theta[1] = real32(t, from, to, "theta1", &ok);
+            f->u.loop.theta[2] = real32(t, from, to, "theta2", &ok);
+            f->u.loop.theta[3] = real32(t, from, to, "theta3", &ok);
+            f->u.loop.trace_p = real32(t, from, to, "trace_p", &ok);
         }
     } else if (strcmp(kind, "loop-status") == 0) {
         f->type = PPY_LOOP_STATUS;
@@ -374,65 +391,184 @@ static void do_stream(const tokens_t *t)
     check(ok && n >= 0 && frames == want_frames && rejects == want_errors, "stream");
 }
 
+/* `dev-init`: a v1 device (ppy_device_t) — and, for every event but the frames of §14, the
+ * LOOP device beside it, which must answer v1 exactly as v1 does. `dev-init-loop`: the LOOP
+ * device alone, its ring of `ring=` samples. */
+static ppy_device_t v1dev;
 static ppy_ld_t dev; /* large (the ring): static */
-static int dev_ready;
+static int dev_ready, dev_loop;
+
+#define MAX_ANSWERS 16
+
+typedef struct {
+    ppy_frame_t f[MAX_ANSWERS];
+    int n;
+} answers_t;
+
+static void add(answers_t *a, const ppy_frame_t *f)
+{
+    if (a->n < MAX_ANSWERS) {
+        a->f[a->n++] = *f;
+    }
+}
+
+/* The ring's samples from the cursor as far as `room` wire bytes take whole frames. */
+static void transmit(ppy_ld_t *d, long long room, answers_t *a)
+{
+    ppy_frame_t f;
+    uint8_t wire[PPY_MAX_WIRE];
+    while (ppy_ld_pending(d, &f)) {
+        long long n = (long long)ppy_frame_encode(&f, wire);
+        if (n > room) {
+            break;
+        }
+        room -= n;
+        add(a, &f);
+        ppy_ld_sent(d);
+    }
+}
+
+static int is_loop_frame(uint8_t type)
+{
+    return (type >= PPY_CAPS && type <= PPY_LOOP_STATUS_Q) ||
+           (type >= PPY_CAPS_INFO && type <= PPY_LOOP_STATUS);
+}
+
+/* One event on the v1 device (ld NULL) or the LOOP device; its answers, in order: a tick's or
+ * a send's samples from the ring, then a tick's own answer. 0 on a parse error. */
+static int run_event(ppy_device_t *v1, ppy_ld_t *ld, const tokens_t *t, int arrow, uint32_t now,
+                     answers_t *a)
+{
+    const char *ev = t->tok[2];
+    ppy_frame_t in, out;
+    int ok = 1, got = 0;
+    long long room = field(t, 3, arrow, "room") ? number(t, 3, arrow, "room", &ok) : (1LL << 62);
+    a->n = 0;
+    if (strcmp(ev, "rx") == 0) {
+        if (!frame_of(t, 3, arrow, &in)) {
+            return 0;
+        }
+        got = ld ? ppy_ld_on_frame(ld, now, &in, &out) : ppy_device_on_frame(v1, now, &in, &out);
+    } else if (strcmp(ev, "bad") == 0) {
+        if (ld) {
+            ppy_ld_on_bad_frame(ld);
+        } else {
+            ppy_device_on_bad_frame(v1);
+        }
+    } else if (strcmp(ev, "malformed") == 0) {
+        uint8_t type = (uint8_t)number(t, 3, arrow, "kind", &ok);
+        size_t len = (size_t)number(t, 3, arrow, "len", &ok);
+        got = ld ? ppy_ld_on_malformed(ld, type, len, &out) : ppy_device_on_malformed(v1, type, len, &out);
+    } else if (strcmp(ev, "tick") == 0) {
+        int32_t y = (int32_t)number(t, 3, arrow, "y", &ok);
+        int over = (int)number(t, 3, arrow, "over", &ok);
+        if (ld) {
+            got = ppy_ld_tick(ld, now, y, over, &out);
+            transmit(ld, room, a);
+        } else {
+            got = ppy_device_tick(v1, now, y, over, &out);
+        }
+    } else if (strcmp(ev, "send") == 0) {
+        if (ld) {
+            transmit(ld, room, a);
+        }
+    } else if (strcmp(ev, "service") == 0) {
+        got = ld ? ppy_ld_service(ld, now, &out) : ppy_device_service(v1, now, &out);
+    } else if (strcmp(ev, "seek") == 0) {
+        uint32_t seq = (uint32_t)number(t, 3, arrow, "seq", &ok);
+        if (ld) {
+            ppy_ld_seek_seq(ld, seq);
+        } else {
+            ppy_device_seek_seq(v1, seq);
+        }
+    } else if (strcmp(ev, "fault") == 0) {
+        uint8_t code = (uint8_t)number(t, 3, arrow, "code", &ok);
+        uint32_t detail = (uint32_t)number(t, 3, arrow, "detail", &ok);
+        if (ld) {
+            ppy_ld_fault(ld, code, detail, &out);
+        } else {
+            ppy_device_fault(v1, code, detail, &out);
+        }
+        got = 1;
+    } else {
+        return 0;
+    }
+    if (got) {
+        add(a, &out);
+    }
+    return ok;
+}
+
+static int same_answers(const answers_t *a, const answers_t *b)
+{
+    int i;
+    if (a->n != b->n) {
+        return 0;
+    }
+    for (i = 0; i < a->n; i++) {
+        if (!same_frame(&a->f[i], &b->f[i])) {
+            return 0;
+        }
+    }
+    return 1;
+}
 
 static void do_dev(const tokens_t *t)
 {
-    ppy_frame_t in, out, want;
-    int ok = 1, got = 0, expect;
+    answers_t want, got;
     int arrow = find(t, "=>");
+    int i, from;
     uint32_t now;
-    const char *ev;
+    ppy_frame_t in;
     if (!dev_ready || arrow < 3 || arrow + 1 >= t->n || strncmp(t->tok[1], "now=", 4) != 0) {
         fail("dev: cannot parse");
         return;
     }
     now = (uint32_t)strtoul(t->tok[1] + 4, NULL, 0);
-    ev = t->tok[2];
-    expect = strcmp(t->tok[arrow + 1], "none") != 0;
-    if (expect && !frame_of(t, arrow + 1, t->n, &want)) {
-        fail("dev: cannot parse the expected frame");
-        return;
+    /* The answers: `none`, or frames separated by `;`. */
+    want.n = 0;
+    if (strcmp(t->tok[arrow + 1], "none") != 0) {
+        for (from = arrow + 1, i = from; i <= t->n; i++) {
+            if (i == t->n || strcmp(t->tok[i], ";") == 0) {
+                if (want.n == MAX_ANSWERS || !frame_of(t, from, i, &want.f[want.n])) {
+                    fail("dev: cannot parse the expected frame");
+                    return;
+                }
+                want.n++;
+                from = i + 1;
+            }
+        }
     }
-    if (strcmp(ev, "rx") == 0) {
-        if (!frame_of(t, 3, arrow, &in)) {
-            fail("dev: cannot parse the received frame");
+    if (!dev_loop) {
+        if (!run_event(&v1dev, NULL, t, arrow, now, &got)) {
+            fail("dev: unknown event or missing field");
             return;
         }
-        got = ppy_ld_on_frame(&dev, now, &in, &out);
-    } else if (strcmp(ev, "bad") == 0) {
-        ppy_ld_on_bad_frame(&dev);
-    } else if (strcmp(ev, "malformed") == 0) {
-        uint8_t type = (uint8_t)number(t, 3, arrow, "kind", &ok);
-        size_t len = (size_t)number(t, 3, arrow, "len", &ok);
-        got = ppy_ld_on_malformed(&dev, type, len, &out);
-    } else if (strcmp(ev, "tick") == 0) {
-        int32_t y = (int32_t)number(t, 3, arrow, "y", &ok);
-        int over = (int)number(t, 3, arrow, "over", &ok);
-        got = ppy_ld_tick(&dev, now, y, over, &out);
-    } else if (strcmp(ev, "service") == 0) {
-        got = ppy_ld_service(&dev, now, &out);
-    } else if (strcmp(ev, "seek") == 0) {
-        uint32_t seq = (uint32_t)number(t, 3, arrow, "seq", &ok);
-        ppy_ld_seek_seq(&dev, seq);
-    } else if (strcmp(ev, "fault") == 0) {
-        uint8_t code = (uint8_t)number(t, 3, arrow, "code", &ok);
-        uint32_t detail = (uint32_t)number(t, 3, arrow, "detail", &ok);
-        ppy_ld_fault(&dev, code, detail, &out);
-        got = 1;
-    } else {
-        fail("dev: unknown event");
+        check(same_answers(&got, &want), "dev: wrong answer (v1 device)");
+        /* The LOOP device answers v1 as v1 does. */
+        if (strcmp(t->tok[2], "rx") == 0 && frame_of(t, 3, arrow, &in) && is_loop_frame(in.type)) {
+            return;
+        }
+        if (run_event(NULL, &dev, t, arrow, now, &got)) {
+            check(same_answers(&got, &want), "dev: wrong answer (the LOOP device in v1)");
+        }
         return;
     }
-    if (!ok) {
-        fail("dev: missing field");
+    if (!run_event(NULL, &dev, t, arrow, now, &got)) {
+        fail("dev: unknown event or missing field");
         return;
     }
-    if (expect) {
-        check(got == 1 && same_frame(&out, &want), "dev: wrong answer");
-    } else {
-        check(got == 0, "dev: answered where none was expected");
+    check(same_answers(&got, &want), "dev: wrong answer");
+    if (!same_answers(&got, &want)) {
+        for (i = 0; i < got.n; i++) {
+            uint8_t p[PPY_MAX_PAYLOAD];
+            size_t k, n = ppy_frame_payload(&got.f[i], p);
+            printf("     got:");
+            for (k = 0; k < n; k++) {
+                printf(" %02x", p[k]);
+            }
+            printf("\n");
+        }
     }
 }
 
@@ -520,12 +656,17 @@ int main(int argc, char **argv)
             do_reject(&t);
         } else if (strcmp(t.tok[0], "stream") == 0) {
             do_stream(&t);
-        } else if (strcmp(t.tok[0], "dev-init") == 0) {
+        } else if (strcmp(t.tok[0], "dev-init") == 0 || strcmp(t.tok[0], "dev-init-loop") == 0) {
             ppy_identity_t id;
+            int ok = 1;
+            dev_loop = t.tok[0][8] != '\0';
             if (identity(&t, 1, t.n, &id)) {
-                ppy_ld_init(&dev, &id);
-                dev_ready = 1;
-            } else {
+                uint32_t ring = dev_loop ? (uint32_t)number(&t, 1, t.n, "ring", &ok) : PPY_LOOP_RING;
+                ppy_device_init(&v1dev, &id);
+                ppy_ld_init_ring(&dev, &id, ring);
+                dev_ready = ok;
+            }
+            if (!dev_ready) {
                 fail("dev-init: cannot parse");
             }
         } else if (strcmp(t.tok[0], "dev") == 0) {
@@ -535,7 +676,12 @@ int main(int argc, char **argv)
             int ok = 1;
             long long dac = number(&t, 1, t.n, "dac_uv", &ok);
             long long streaming = number(&t, 1, t.n, "streaming", &ok);
-            check(ok && ppy_ld_dac_uv(&dev) == dac && ppy_device_streaming(&dev.dev) == streaming,
+            int v1_ok = dev_loop || (ppy_device_dac_uv(&v1dev) == dac &&
+                                     ppy_device_streaming(&v1dev) == streaming);
+            check(ok && v1_ok && ppy_ld_dac_uv(&dev) == dac &&
+                      ppy_device_streaming(&dev.dev) == streaming &&
+                      (!field(&t, 1, t.n, "looping") ||
+                       ppy_ld_looping(&dev) == number(&t, 1, t.n, "looping", &ok)),
                   "dev-check");
         } else {
             fail("unknown directive");
