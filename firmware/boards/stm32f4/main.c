@@ -401,8 +401,6 @@ static void run(void)
             ppy_span_max(&sample_max_cycles, ppy_span_cycles(s0, board_span_now(), &span_faults));
         }
 
-        more = send_from_cursor();
-
         /* One reading of the clock a turn: in QEMU the loop turns once for each host byte. */
         now = board_micros();
         {
@@ -430,6 +428,8 @@ static void run(void)
             dac = stage.dac_uv;
             board_dac_write_uv(dac);
         }
+        /* The telemetry after the DAC: a loop's voltage is out before its samples are sent. */
+        more = send_from_cursor();
         if (dev.dev.wd_tripped != tripped) {
             tripped = dev.dev.wd_tripped;
             if (tripped) {
