@@ -75,8 +75,9 @@ STACK_LEVELS := SysTick_Handler TIM2_IRQHandler|DMA2_Stream0_IRQHandler USART2_I
 
 all: $(BUILD)/ppydaq.bin $(BUILD)/ppydaq.hex
 	$(SIZE) $(BUILD)/ppydaq.elf
-	@echo "stack, worst path of static frames (at least 4 KiB are kept free for it, sections.ld):"
-	@awk -v roots="$(STACK_ROOTS)" -v levels="$(STACK_LEVELS)" -f stack.awk $(BUILD)/*.ci
+	@echo "stack, worst path of static frames (at least 4 KiB are kept free for it, sections.ld;"
+	@echo "104-byte exception frames: the FPU's context stacked):"
+	@awk -v roots="$(STACK_ROOTS)" -v levels="$(STACK_LEVELS)" -v frame=104 -f stack.awk $(BUILD)/*.ci
 
 # Rebuilt whenever the options may have changed: the variant directory holds one set.
 $(BUILD)/ppydaq.elf: $(SRCS) $(HDRS) $(LDSCRIPT) sections.ld stack.awk Makefile FORCE

@@ -1,10 +1,11 @@
 # The worst-case stack of each entry point from GCC's call graphs (-fcallgraph-info=su, the
 # *.ci files of a build): the deepest path of static frames from main and from each interrupt
 # handler, and the total if every interrupt priority nests once on top of main (each level
-# adds the Cortex-M4's 32-byte exception frame; no FPU context: soft float). A callee with no
+# adds the Cortex-M4's exception frame, `-v frame=`: 32 bytes, or 104 with the FPU's context,
+# which a hard-float build's interrupts stack when the code they interrupt used the FPU). A callee with no
 # frame in the graphs (newlib: memcpy, memset, __aeabi_*divmod) is named, not counted.
 #   awk -v roots="main SysTick_Handler ..." -v levels="SysTick_Handler TIM2_IRQHandler|..." \
-#       -f stack.awk build/*.ci
+#       -v frame=104 -f stack.awk build/*.ci
 /^node:/ {
     title = $0; sub(/.*title: "/, "", title); sub(/".*/, "", title)
     if (match($0, /[0-9]+ bytes/)) {
@@ -57,7 +58,7 @@ END {
             f = resolve(alt[j])
             if (f in size && depth(f) > worst) worst = depth(f)
         }
-        if (worst >= 0) total += 32 + worst
+        if (worst >= 0) total += (frame ? frame : 32) + worst
     }
     printf "  %-24s %5d bytes: main + a handler of each priority nested + exception frames\n", \
         "worst case", total
