@@ -38,6 +38,8 @@ function ins(x) {
         if (v > fmax) { fmax = v; fname = per_period[k] }
     }
     ack = field("LOOP_ACK")
+    if (field("LOOP_START") > start_max) start_max = field("LOOP_START")
+    if (field("LOOP_PARAM") > param_max) param_max = field("LOOP_PARAM")
 }
 /^loop stats / {
     kind = substr($3, 6)
@@ -66,6 +68,8 @@ END {
         if (3 * period > budget) fail(x ": a 1 kHz period does not fit 1 ms at 3 cycles an instruction")
         if (1.5 * period > budget / 4) over = over " " x
     }
+    printf "   once, before the sample clock starts: LOOP_START (the configuration checked, the filters \
+discretised) %.0f instructions, a LOOP_PARAM %.0f\n", ins(start_max), ins(param_max)
     printf "   target: 25 %% of %d cycles at CPI 1.5 = %d instructions;%s\n", budget, budget / 4 / 1.5,
         over == "" ? " every controller's worst period meets it" : " the worst period misses it:" over
 }

@@ -35,6 +35,9 @@ function fail(why) {
 /^frame_max / {
     for (i = 2; i <= NF; i++) {
         split($i, kv, "=")
+        # LOOP_PARAM and LOOP_START come only while no sample clock runs (§14.5): never
+        # inside a period.
+        if (kv[1] == "LOOP_PARAM" || kv[1] == "LOOP_START") continue
         if (!(kv[1] in fr)) order[++m] = kv[1]
         if (kv[2] + 0 > fr[kv[1]]) fr[kv[1]] = kv[2] + 0
     }
