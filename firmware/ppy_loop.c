@@ -37,8 +37,8 @@ static int missing(const ppy_ld_t *d, uint32_t lo, uint32_t hi)
     return -1;
 }
 
-/* The index of a key ppy_loop_init refused (check_cfg's keys); for the per-element keys the
- * first element that fails the same test. */
+/* The index of a key ppy_loop_init refused (check_cfg's keys); for θ0 and fixed-mf's θ the
+ * first element that fails the same test, for the reference 60 (as the Rust twin names it). */
 static uint32_t index_of_key(const ppy_ld_t *d, const char *key)
 {
     static const struct {
@@ -95,17 +95,7 @@ static uint32_t index_of_key(const ppy_ld_t *d, const char *key)
         return 50u;
     }
     if (strcmp(key, "experiment.reference") == 0) {
-        for (i = 0; i < c->n_terms; i++) {
-            const ppy_term_t *t = &c->terms[i];
-            if (!(t->amp - t->amp == 0.0)) {
-                return 62u + 3u * i;
-            }
-            if (t->kind == PPY_TERM_SINE &&
-                !(t->freq_hz > 0.0 && t->freq_hz <= 1000.0 && t->freq_hz < c->sample_rate_hz / 2.0)) {
-                return 63u + 3u * i;
-            }
-        }
-        return 60u; /* the sum of the amplitudes beyond 100 mm */
+        return 60u; /* the reference as a whole (a missing term's value is named before) */
     }
     return 0xFFFFu;
 }

@@ -405,8 +405,8 @@ static void test_loop_start(void)
     c.n_terms = 9;
     refused(&c, -1, 0.0, 60);
     c = b;
-    c.terms[1].freq_hz = 600.0; /* above the Nyquist frequency of 1 kHz */
-    refused(&c, -1, 0.0, 66);
+    c.terms[1].freq_hz = 600.0; /* above the Nyquist frequency of 1 kHz: the reference, 60 */
+    refused(&c, -1, 0.0, 60);
     c = b;
     c.reference_model.a2m = 0.0;
     refused(&c, -1, 0.0, 13);
