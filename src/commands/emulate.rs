@@ -1,5 +1,6 @@
 //! `ppybench emulate`: a protocol-v1 DAQ on a pseudo-terminal, the plant behind it, until
-//! Ctrl-C. PATH becomes a symbolic link to the terminal a host connects to.
+//! Ctrl-C. PATH becomes a symbolic link to the terminal a host connects to. With `--loop` the
+//! device has the extension LOOP (docs/protocol.md §14) and runs the core's loop itself.
 //!
 //! SIGINT, SIGTERM and SIGQUIT stop it (the link removed, exit 130 / 143 / 131, as every
 //! command). SIGHUP does not: an emulator is a device other processes may be running an
@@ -61,6 +62,10 @@ pub struct EmulateArgs {
     /// Seed of the fault injection (default: the profile's experiment.seed).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Announce the extension LOOP (protocol §14) in CAPS_INFO and run the controller on the
+    /// device, with a ring of 6 s of samples; without it the device is a v1.1 device.
+    #[arg(long = "loop")]
+    pub with_loop: bool,
 }
 
 /// A share of the frames: a number from 0 to 1 (`nan` and `inf` are not).
@@ -148,14 +153,14 @@ fn remove_link(link: &std::path::Path, target: &str) {
     }
 }
 
+/// The emulated device the arguments ask for.
 #[cfg(unix)]
-pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::Arc;
-
+fn device_config(
+    args: &EmulateArgs,
+    profile: &crate::experiment::Profile,
+) -> Result<crate::plant::serial::emulator::EmulatorConfig> {
     use crate::experiment::setup;
-    use crate::plant::serial::emulator::{Emulator, Exit, Faults};
-    use crate::plant::Plant;
+    use crate::plant::serial::emulator::Faults;
 
     if let (Some(lo), Some(hi)) = (args.v_min, args.v_max) {
         if lo >= hi {
@@ -164,8 +169,10 @@ pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
             )));
         }
     }
-    let profile = setup::load_profile(&args.profile).map_err(crate::outcome::as_bad_input)?;
-    let mut cfg = setup::emulator_config(&profile);
+    let mut cfg = setup::emulator_config(profile);
+    if args.with_loop {
+        cfg = cfg.with_loop();
+    }
     cfg.faults = Faults {
         corrupt: args.corrupt,
         drop: args.drop,
@@ -185,23 +192,165 @@ pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
     }
     cfg.seed = args.seed.unwrap_or(cfg.seed);
     cfg.verbose = true;
-    // The simulated trilayer behind the device, rebuilt fresh at the rate each CONFIGURE asks.
-    // Its helper threads inherit the scheduling of the thread that builds it: with --realtime
-    // that is built at normal priority, so that only the device loop runs real-time (helpers
-    // computing ahead at SCHED_FIFO held both cores of a 2-core host, device loop included).
-    let (plant_profile, plant_seed) = (profile.clone(), cfg.seed);
-    let rt = args.realtime;
-    let factory = Box::new(move |rate: f64| -> Result<Box<dyn Plant>> {
+    Ok(cfg)
+}
+
+/// The simulated trilayer behind the device, rebuilt fresh at the rate each CONFIGURE asks.
+/// Its helper threads inherit the scheduling of the thread that builds it: with --realtime
+/// that is built at normal priority, so that only the device loop runs real-time (helpers
+/// computing ahead at SCHED_FIFO held both cores of a 2-core host, device loop included).
+#[cfg(unix)]
+fn plant_factory(
+    profile: &crate::experiment::Profile,
+    seed: u64,
+    rt: bool,
+) -> crate::plant::serial::emulator::PlantFactory {
+    use crate::experiment::setup;
+    use crate::plant::Plant;
+
+    let plant_profile = profile.clone();
+    Box::new(move |rate: f64| -> Result<Box<dyn Plant>> {
         use crate::plant::realtime;
         let mut p = plant_profile.clone();
         p.plant.sample_rate_hz = rate;
         let rt_now = rt && realtime::normal().is_ok();
-        let plant = setup::sim_plant(&p, plant_seed, false);
+        let plant = setup::sim_plant(&p, seed, false);
         if rt_now {
             let _ = realtime::fifo(realtime::DEVICE_PRIORITY);
         }
         Ok(Box::new(plant?))
+    })
+}
+
+/// --realtime for the device loop's thread: each refusal is reported, the emulator runs on.
+#[cfg(unix)]
+fn go_realtime() {
+    use crate::plant::realtime;
+    match realtime::lock_memory() {
+        Ok(()) => crate::errln!("ppybench emulate: --realtime: memory locked"),
+        Err(why) => crate::errln!("ppybench emulate: --realtime: {why}"),
+    }
+    match realtime::fifo(realtime::DEVICE_PRIORITY) {
+        Ok(()) => crate::errln!(
+            "ppybench emulate: --realtime: device loop at SCHED_FIFO {}",
+            realtime::DEVICE_PRIORITY
+        ),
+        Err(why) => crate::errln!("ppybench emulate: --realtime: device loop: {why}"),
+    }
+}
+
+/// What the device is and which faults it injects, on stderr.
+#[cfg(unix)]
+fn announce(cfg: &crate::plant::serial::emulator::EmulatorConfig, profile_name: &str) {
+    use crate::plant::serial::emulator::Faults;
+
+    let id = &cfg.identity;
+    let with_loop = cfg.loop_ring.map_or(String::new(), |ring| {
+        format!(", extension LOOP (ring of {ring} samples)")
     });
+    crate::errln!(
+        "ppybench emulate: protocol v1 DAQ (SN {}, up to {} Hz, {:.3}…{:.3} V, {} nm/count{with_loop}), \
+         profile {profile_name}",
+        id.serial_str(),
+        id.max_rate_hz,
+        id.v_min_uv as f64 * 1e-6,
+        id.v_max_uv as f64 * 1e-6,
+        id.y_pm_per_count as f64 * 1e-3,
+    );
+    let f = &cfg.faults;
+    if *f == Faults::default() {
+        return;
+    }
+    let after = |d: Option<Duration>| {
+        d.map_or("never".to_string(), |d| {
+            crate::units::format_duration(d.as_secs_f64(), crate::units::DurationStyle::Typed)
+        })
+    };
+    crate::errln!(
+        "ppybench emulate: faults: corrupt {}, drop {}, stall after {}, hang up after {} (seed {})",
+        f.corrupt,
+        f.drop,
+        after(f.stall_after),
+        after(f.hangup_after),
+        cfg.seed
+    );
+    if let Some((n, k)) = f.seq_jump {
+        crate::errln!("ppybench emulate: fault: sequence number jumps by {k} after {n} samples");
+    }
+    if let Some((n, us)) = f.time_jump {
+        crate::errln!("ppybench emulate: fault: device time off by {us} µs after {n} samples");
+    }
+    if !f.lose_first_ack.is_empty() {
+        crate::errln!(
+            "ppybench emulate: fault: the first ACK of {:02x?} in each session is lost",
+            f.lose_first_ack
+        );
+    }
+    if let Some(r) = f.sensor_range_mm {
+        crate::errln!("ppybench emulate: fault: sensor range ±{r} mm (OVERRANGE beyond)");
+    }
+}
+
+/// Serve the device on its link until stopped; after a hang-up fault, plug a new terminal in
+/// a second later.
+#[cfg(unix)]
+fn serve(
+    emulator: &mut crate::plant::serial::emulator::Emulator,
+    link: &std::path::Path,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<()> {
+    use crate::plant::serial::emulator::Exit;
+    use std::sync::atomic::Ordering;
+
+    loop {
+        let target = emulator.slave_path().to_string();
+        make_link(link, &target)?;
+        crate::errln!(
+            "ppybench emulate: {} -> {target}; connect with --plant serial --port {}; Ctrl-C to stop",
+            link.display(),
+            link.display()
+        );
+        let report = emulator.run(stop);
+        remove_link(link, &target);
+        let r = report?;
+        let c = r.counters;
+        crate::errln!(
+            "ppybench emulate: {} samples sent, {} dropped, {} corrupted, {} ticks missed, \
+             {} stale, {} watchdog trips, {} bad frames received",
+            c.samples_sent,
+            c.samples_dropped,
+            c.samples_corrupted,
+            c.ticks_missed,
+            c.stale_samples,
+            c.watchdog_trips,
+            c.bad_frames_received
+        );
+        if r.answer_rtt.count > 0 {
+            crate::errln!("ppybench emulate: answer round trip: {}", r.answer_rtt);
+        }
+        if r.exit == Exit::Stopped {
+            return Ok(());
+        }
+        // Unplugged: wait, then plug a new terminal in (a host must reconnect).
+        std::thread::sleep(Duration::from_secs(1));
+        if stop.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        emulator.replug()?;
+    }
+}
+
+#[cfg(unix)]
+pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+
+    use crate::experiment::setup;
+    use crate::plant::serial::emulator::Emulator;
+
+    let profile = setup::load_profile(&args.profile).map_err(crate::outcome::as_bad_input)?;
+    let cfg = device_config(&args, &profile)?;
+    let factory = plant_factory(&profile, cfg.seed, args.realtime);
     let mut emulator = Emulator::new(cfg.clone(), factory)?;
 
     // The device loop polls a flag of its own; the process's flag names the signal for the
@@ -210,108 +359,10 @@ pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
     crate::outcome::install_quit_handlers(&stop)?;
     let signal = crate::outcome::stop_flag();
     if args.realtime {
-        use crate::plant::realtime;
-        match realtime::lock_memory() {
-            Ok(()) => crate::errln!("ppybench emulate: --realtime: memory locked"),
-            Err(why) => crate::errln!("ppybench emulate: --realtime: {why}"),
-        }
-        match realtime::fifo(realtime::DEVICE_PRIORITY) {
-            Ok(()) => crate::errln!(
-                "ppybench emulate: --realtime: device loop at SCHED_FIFO {}",
-                realtime::DEVICE_PRIORITY
-            ),
-            Err(why) => crate::errln!("ppybench emulate: --realtime: device loop: {why}"),
-        }
+        go_realtime();
     }
-
-    let id = &cfg.identity;
-    crate::errln!(
-        "ppybench emulate: protocol v1 DAQ (SN {}, up to {} Hz, {:.3}…{:.3} V, {} nm/count), \
-         profile {}",
-        id.serial_str(),
-        id.max_rate_hz,
-        id.v_min_uv as f64 * 1e-6,
-        id.v_max_uv as f64 * 1e-6,
-        id.y_pm_per_count as f64 * 1e-3,
-        profile.name
-    );
-    let f = &cfg.faults;
-    if *f != Faults::default() {
-        let after = |d: Option<Duration>| {
-            d.map_or("never".to_string(), |d| {
-                crate::units::format_duration(d.as_secs_f64(), crate::units::DurationStyle::Typed)
-            })
-        };
-        crate::errln!(
-            "ppybench emulate: faults: corrupt {}, drop {}, stall after {}, hang up after {} (seed {})",
-            f.corrupt,
-            f.drop,
-            after(f.stall_after),
-            after(f.hangup_after),
-            cfg.seed
-        );
-        if let Some((n, k)) = f.seq_jump {
-            crate::errln!(
-                "ppybench emulate: fault: sequence number jumps by {k} after {n} samples"
-            );
-        }
-        if let Some((n, us)) = f.time_jump {
-            crate::errln!("ppybench emulate: fault: device time off by {us} µs after {n} samples");
-        }
-        if !f.lose_first_ack.is_empty() {
-            crate::errln!(
-                "ppybench emulate: fault: the first ACK of {:02x?} in each session is lost",
-                f.lose_first_ack
-            );
-        }
-        if let Some(r) = f.sensor_range_mm {
-            crate::errln!("ppybench emulate: fault: sensor range ±{r} mm (OVERRANGE beyond)");
-        }
-    }
-    let result = loop {
-        let target = emulator.slave_path().to_string();
-        if let Err(e) = make_link(&args.link, &target) {
-            break Err(e);
-        }
-        crate::errln!(
-            "ppybench emulate: {} -> {target}; connect with --plant serial --port {}; Ctrl-C to stop",
-            args.link.display(),
-            args.link.display()
-        );
-        let report = emulator.run(&stop);
-        remove_link(&args.link, &target);
-        match report {
-            Err(e) => break Err(e),
-            Ok(r) => {
-                let c = r.counters;
-                crate::errln!(
-                    "ppybench emulate: {} samples sent, {} dropped, {} corrupted, {} ticks missed, \
-                     {} stale, {} watchdog trips, {} bad frames received",
-                    c.samples_sent,
-                    c.samples_dropped,
-                    c.samples_corrupted,
-                    c.ticks_missed,
-                    c.stale_samples,
-                    c.watchdog_trips,
-                    c.bad_frames_received
-                );
-                if r.answer_rtt.count > 0 {
-                    crate::errln!("ppybench emulate: answer round trip: {}", r.answer_rtt);
-                }
-                if r.exit == Exit::Stopped {
-                    break Ok(());
-                }
-            }
-        }
-        // Unplugged: wait, then plug a new terminal in (a host must reconnect).
-        std::thread::sleep(Duration::from_secs(1));
-        if stop.load(Ordering::Relaxed) {
-            break Ok(());
-        }
-        if let Err(e) = emulator.replug() {
-            break Err(e);
-        }
-    };
+    announce(&cfg, &profile.name);
+    let result = serve(&mut emulator, &args.link, &stop);
     crate::errln!("ppybench emulate: stopped");
     result?;
     Ok(std::process::ExitCode::from(crate::outcome::exit_code(

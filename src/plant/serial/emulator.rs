@@ -4,6 +4,12 @@
 //! adds: a sample clock, a DAC and ADC (the plant), and a serial line (the master side of a
 //! pty; hosts open the slave side). It paces on deadlines (`start + n·period`), never on
 //! accumulated sleeps, and can inject the faults a real link has.
+//!
+//! With [`EmulatorConfig::loop_ring`] it has the extension LOOP (docs/protocol.md §14): the
+//! core's loop (`experiment::onboard::CoreProgram`) runs at each tick, and every frame goes
+//! through a bounded transmit buffer, as on a board: when the host stops reading (the pty's
+//! buffer full) the buffer fills, the ring's cursor waits and the loop ticks on; a host that
+//! closes the terminal and opens it again finds the loop still running.
 
 use std::io::{ErrorKind, Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
@@ -16,8 +22,9 @@ use rand::{Rng, SeedableRng};
 use serialport::{SerialPort, TTYPort};
 
 use super::device::Device;
-use super::protocol::{error_code, status, Decoder, Frame, FrameError, Identity};
+use super::protocol::{error_code, kind, status, Decoder, Frame, FrameError, Identity};
 use super::{LatencyHistogram, LatencyStats};
+use crate::experiment::onboard::CoreProgram;
 use crate::plant::Plant;
 
 /// Builds the plant behind the device for a sample rate (Hz); called on every CONFIGURE,
@@ -58,7 +65,17 @@ pub struct EmulatorConfig {
     pub seed: u64,
     /// Print connection events to stderr.
     pub verbose: bool,
+    /// The extension LOOP with a ring of this many samples (`None`: a v1.1 device, which
+    /// answers the frames of §14 with BAD_FRAME).
+    pub loop_ring: Option<u32>,
 }
+
+/// Seconds of samples the ring of an emulated LOOP device holds at its fastest rate (§14.4
+/// asks for at least 5).
+pub const LOOP_RING_SECONDS: u32 = 6;
+/// The transmit buffer of a LOOP device, bytes: what a board's UART or USB endpoint queues
+/// (about 140 loop samples).
+const TX_CAPACITY: usize = 4096;
 
 /// Ticks more than this late are simulated but not sent (the device missed its deadline).
 const MISSED_TICK: Duration = Duration::from_millis(100);
@@ -90,6 +107,21 @@ impl EmulatorConfig {
             faults: Faults::default(),
             seed,
             verbose: false,
+            loop_ring: None,
+        }
+    }
+
+    /// The same device with the extension LOOP, its ring [`LOOP_RING_SECONDS`] long.
+    pub fn with_loop(mut self) -> EmulatorConfig {
+        self.loop_ring = Some(LOOP_RING_SECONDS * self.identity.max_rate_hz);
+        self
+    }
+
+    /// A freshly booted device of this configuration.
+    fn device(&self) -> Device {
+        match self.loop_ring {
+            Some(ring) => Device::with_loop(self.identity, Box::new(CoreProgram::new()), ring),
+            None => Device::new(self.identity),
         }
     }
 }
@@ -98,6 +130,7 @@ impl EmulatorConfig {
 #[derive(Debug, Default)]
 pub struct Monitor {
     pub streaming: AtomicBool,
+    pub looping: AtomicBool,
     pub dac_uv: AtomicI32,
     pub sessions: AtomicU64,
     pub samples_sent: AtomicU64,
@@ -115,6 +148,7 @@ pub struct Monitor {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct MonitorSnapshot {
     pub streaming: bool,
+    pub looping: bool,
     pub dac_uv: i32,
     pub sessions: u64,
     pub samples_sent: u64,
@@ -133,6 +167,7 @@ impl Monitor {
         let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
         MonitorSnapshot {
             streaming: self.streaming.load(Ordering::Relaxed),
+            looping: self.looping.load(Ordering::Relaxed),
             dac_uv: self.dac_uv.load(Ordering::Relaxed),
             sessions: g(&self.sessions),
             samples_sent: g(&self.samples_sent),
@@ -203,6 +238,8 @@ struct Session {
     stalled: bool,
     resync: bool,
     wire: Vec<u8>,
+    /// A LOOP device's transmit buffer: whole frames queued, written as the pty takes them.
+    tx: Vec<u8>,
     sent_at: Vec<(u32, Option<Instant>)>,
     /// ACK types already corrupted this session (`Faults::lose_first_ack`).
     acks_lost: Vec<u8>,
@@ -232,7 +269,7 @@ impl Emulator {
         let (master, slave, slave_path) = open_pty()?;
         Ok(Emulator {
             rng: StdRng::seed_from_u64(cfg.seed),
-            device: Device::new(cfg.identity),
+            device: cfg.device(),
             cfg,
             factory,
             master: Some(master),
@@ -257,7 +294,7 @@ impl Emulator {
         self.master = Some(master);
         self.slave = Some(slave);
         self.slave_path = path;
-        self.device = Device::new(self.cfg.identity);
+        self.device = self.cfg.device();
         self.publish();
         Ok(())
     }
@@ -273,11 +310,17 @@ impl Emulator {
             .streaming
             .store(self.device.streaming(), Ordering::Relaxed);
         self.monitor
+            .looping
+            .store(self.device.looping(), Ordering::Relaxed);
+        self.monitor
             .dac_uv
             .store(self.device.dac_uv(), Ordering::Relaxed);
     }
 
     fn write(&mut self, s: &mut Session, frame: &Frame, corrupt: bool) -> Result<bool> {
+        if self.cfg.loop_ring.is_some() {
+            return Ok(self.queue(s, frame, corrupt));
+        }
         let Some(master) = self.master.as_mut() else {
             return Ok(false);
         };
@@ -306,6 +349,73 @@ impl Emulator {
                 Ok(false)
             }
             Err(e) => Err(anyhow!("writing to the pseudo-terminal: {e}")),
+        }
+    }
+
+    /// A LOOP device: the frame into the transmit buffer if it fits whole (else dropped, as
+    /// §6 drops a frame that does not fit; the ring's samples are only taken as room allows).
+    fn queue(&mut self, s: &mut Session, frame: &Frame, corrupt: bool) -> bool {
+        if frame.wire_len() > TX_CAPACITY - s.tx.len() {
+            Monitor::add(&self.monitor.writes_dropped);
+            return false;
+        }
+        let at = s.tx.len();
+        frame.encode(&mut s.tx);
+        if corrupt {
+            let i = self.rng.random_range(at..s.tx.len() - 1);
+            s.tx[i] ^= 1 << self.rng.random_range(0..8);
+        }
+        true
+    }
+
+    /// Write what the pty takes of the transmit buffer now (never waiting for a host that
+    /// does not read: the rest stays queued).
+    fn flush(&mut self, s: &mut Session) -> Result<()> {
+        let Some(master) = self.master.as_mut() else {
+            return Ok(());
+        };
+        while !s.tx.is_empty() {
+            master
+                .set_timeout(Duration::from_micros(200))
+                .map_err(|e| anyhow!("pty: {e}"))?;
+            match master.write(&s.tx) {
+                Ok(0) => break,
+                Ok(n) => drop(s.tx.drain(..n)),
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
+                    ) =>
+                {
+                    break
+                }
+                Err(e) => return Err(anyhow!("writing to the pseudo-terminal: {e}")),
+            }
+        }
+        Ok(())
+    }
+
+    /// The ring's samples that fit the transmit buffer, through the drop and corrupt faults
+    /// (a dropped one is a gap the host asks to have sent again).
+    fn send_loop(&mut self, s: &mut Session) {
+        if s.stalled {
+            return;
+        }
+        let mut frames = Vec::new();
+        self.device.transmit(TX_CAPACITY - s.tx.len(), &mut frames);
+        let f = self.cfg.faults.clone();
+        for frame in frames {
+            if f.drop > 0.0 && self.rng.random::<f64>() < f.drop {
+                Monitor::add(&self.monitor.samples_dropped);
+                continue;
+            }
+            let corrupt = f.corrupt > 0.0 && self.rng.random::<f64>() < f.corrupt;
+            if self.queue(s, &frame, corrupt) {
+                Monitor::add(&self.monitor.samples_sent);
+                if corrupt {
+                    Monitor::add(&self.monitor.samples_corrupted);
+                }
+            }
         }
     }
 
@@ -376,12 +486,16 @@ impl Emulator {
                 ));
                 s.plant = Some(plant);
             }
-            (Frame::Start, Some(Frame::Ack { .. })) => {
+            (Frame::Start | Frame::LoopStart, Some(Frame::Ack { of })) => {
                 s.start_at = Some(now);
                 s.next_tick = now;
                 s.tick_n = 0;
                 s.sent_at.iter_mut().for_each(|slot| slot.1 = None);
-                self.log("streaming");
+                self.log(if of == kind::LOOP_START {
+                    "looping: the controller runs on the device"
+                } else {
+                    "streaming"
+                });
             }
             (Frame::Stop, _) => {
                 s.start_at = None;
@@ -410,34 +524,27 @@ impl Emulator {
         if self.device.next_seq() > 0 {
             plant.apply(self.device.dac_uv() as f64 * 1e-6)?;
         }
-        let range = self.cfg.faults.sensor_range_mm;
         let (y, overrange) = match plant.next_sample() {
-            Ok(sample) => {
-                let (y_mm, clipped) = match range {
-                    Some(r) if sample.y_mm.abs() > r => (r.copysign(sample.y_mm), true),
-                    _ => (sample.y_mm, false),
-                };
-                let counts = y_mm * 1e9 / self.cfg.identity.y_pm_per_count as f64;
-                if counts.is_finite() && counts.abs() < i32::MAX as f64 {
-                    (counts.round() as i32, clipped)
-                } else if counts.is_nan() {
-                    (0, true)
-                } else {
-                    (if counts > 0.0 { i32::MAX } else { i32::MIN }, true)
-                }
-            }
+            Ok(sample) => self.counts(sample.y_mm),
             Err(e) => {
                 self.log(format!("the plant failed: {e:#}"));
                 let fault = self.device.fault(error_code::SENSOR_FAULT, 0);
                 return self.answer(s, Some(fault));
             }
         };
-        if let Some((after, by)) = self.cfg.faults.seq_jump {
+        if let Some((after, by)) = self.cfg.faults.seq_jump.filter(|_| !self.device.looping()) {
             if s.tick_n == after + 1 {
                 self.log(format!("sequence-jump fault: the counter jumps by {by}"));
                 self.device
                     .seek_seq(self.device.next_seq().wrapping_add(by));
             }
+        }
+        if self.device.looping() {
+            // The loop's sample goes into the ring; the ring's cursor sends it; a loop that
+            // ends here says why after its last samples.
+            let end = self.device.tick(t_us, y, overrange);
+            self.send_loop(s);
+            return self.answer(s, end);
         }
         let Some(frame) = self.device.tick(t_us, y, overrange) else {
             return Ok(());
@@ -475,7 +582,24 @@ impl Emulator {
         Ok(())
     }
 
-    /// Speak protocol v1 until `stop` is raised or the hang-up fault fires.
+    /// The ADC: a displacement in counts, clipped at the sensor's range (OVERRANGE).
+    fn counts(&self, y_mm: f64) -> (i32, bool) {
+        let (y_mm, clipped) = match self.cfg.faults.sensor_range_mm {
+            Some(r) if y_mm.abs() > r => (r.copysign(y_mm), true),
+            _ => (y_mm, false),
+        };
+        let counts = y_mm * 1e9 / self.cfg.identity.y_pm_per_count as f64;
+        if counts.is_finite() && counts.abs() < i32::MAX as f64 {
+            (counts.round() as i32, clipped)
+        } else if counts.is_nan() {
+            (0, true)
+        } else {
+            (if counts > 0.0 { i32::MAX } else { i32::MIN }, true)
+        }
+    }
+
+    /// Speak protocol v1 (and LOOP, when configured) until `stop` is raised or the hang-up
+    /// fault fires.
     pub fn run(&mut self, stop: &AtomicBool) -> Result<RunReport> {
         if self.master.is_none() {
             bail!("the emulator is unplugged: replug() first");
@@ -492,6 +616,7 @@ impl Emulator {
             stalled: false,
             resync: true,
             wire: Vec::with_capacity(64),
+            tx: Vec::with_capacity(TX_CAPACITY),
             sent_at: vec![(0, None); RTT_SLOTS],
             acks_lost: Vec::new(),
             rtt: LatencyHistogram::new(),
@@ -502,77 +627,13 @@ impl Emulator {
             if stop.load(Ordering::Relaxed) {
                 break Exit::Stopped;
             }
-            let now = Instant::now();
-            if let Some(start) = s.start_at {
-                let running = now.saturating_duration_since(start);
-                if self.cfg.faults.hangup_after.is_some_and(|d| running >= d) {
-                    self.log("hang-up fault: closing the terminal");
-                    self.master = None;
-                    self.slave = None;
-                    self.device = Device::new(self.cfg.identity);
-                    break Exit::HungUp;
-                }
-                if !s.stalled && self.cfg.faults.stall_after.is_some_and(|d| running >= d) {
-                    self.log("stall fault: the device goes silent");
-                    s.stalled = true;
-                }
+            if let Some(exit) = self.timed_faults(&mut s) {
+                break exit;
             }
-            while self.device.streaming() && !s.stalled && now >= s.next_tick {
-                self.tick(&mut s, now)?;
-            }
-            let tripped = self.device.watchdog_tripped();
-            let stop_frame = self.device.service(s.us(now));
-            if !tripped && self.device.watchdog_tripped() {
-                Monitor::add(&self.monitor.watchdog_trips);
-                self.log("watchdog: no command for 100 ms, output at 0 V");
-            }
-            if !s.stalled {
-                self.answer(&mut s, stop_frame)?;
-            }
-            self.publish();
-
-            let wait = if self.device.streaming() && !s.stalled {
-                s.next_tick.saturating_duration_since(Instant::now())
-            } else {
-                MAX_WAIT
-            };
-            let master = self.master.as_mut().expect("plugged in while running");
-            master
-                .set_timeout(wait.min(MAX_WAIT))
-                .map_err(|e| anyhow!("pty: {e}"))?;
-            match master.read(&mut buf) {
-                Ok(n) if n > 0 => {
-                    let at = Instant::now();
-                    let mut rx = std::mem::take(&mut s.rx);
-                    s.decoder.push(&buf[..n], |r| rx.push(r));
-                    for r in rx.drain(..) {
-                        match r {
-                            Ok(frame) => self.on_frame(&mut s, at, frame)?,
-                            Err(FrameError::UnknownType { kind, len })
-                            | Err(FrameError::BadLength { kind, len }) => {
-                                if !s.stalled {
-                                    let answer = self.device.on_malformed(kind, len);
-                                    self.answer(&mut s, answer)?;
-                                }
-                            }
-                            Err(_) => {
-                                Monitor::add(&self.monitor.bad_frames_received);
-                                self.device.on_bad_frame();
-                            }
-                        }
-                    }
-                    s.rx = rx;
-                }
-                Ok(_) => {}
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        ErrorKind::TimedOut | ErrorKind::Interrupted | ErrorKind::WouldBlock
-                    ) => {}
-                Err(e) => return Err(anyhow!("reading the pseudo-terminal: {e}")),
-            }
+            self.turn(&mut s)?;
+            self.read_host(&mut s, &mut buf)?;
         };
-        if exit == Exit::Stopped && self.device.streaming() {
+        if exit == Exit::Stopped && (self.device.streaming() || self.device.looping()) {
             self.device.on_frame(0, &Frame::Stop);
         }
         self.publish();
@@ -582,5 +643,103 @@ impl Emulator {
             answer_rtt: s.rtt.stats(),
             tick_lateness: s.lateness.stats(),
         })
+    }
+
+    /// The hang-up and stall faults, counted from START (or LOOP_START).
+    fn timed_faults(&mut self, s: &mut Session) -> Option<Exit> {
+        let start = s.start_at?;
+        let running = Instant::now().saturating_duration_since(start);
+        if self.cfg.faults.hangup_after.is_some_and(|d| running >= d) {
+            self.log("hang-up fault: closing the terminal");
+            self.master = None;
+            self.slave = None;
+            self.device = self.cfg.device();
+            return Some(Exit::HungUp);
+        }
+        if !s.stalled && self.cfg.faults.stall_after.is_some_and(|d| running >= d) {
+            self.log("stall fault: the device goes silent");
+            s.stalled = true;
+        }
+        None
+    }
+
+    /// The ticks due, the watchdog (or link loss), the ring's cursor and the transmit buffer.
+    fn turn(&mut self, s: &mut Session) -> Result<()> {
+        let now = Instant::now();
+        let running = |d: &Device| d.streaming() || d.looping();
+        // A loop runs on through a stall (the device only goes silent); a stream does not.
+        let due = |d: &Device, stalled: bool| (running(d) && !stalled) || d.looping();
+        while due(&self.device, s.stalled) && now >= s.next_tick {
+            self.tick(s, now)?;
+        }
+        let tripped = self.device.watchdog_tripped();
+        let stop_frame = self.device.service(s.us(now));
+        if !tripped && self.device.watchdog_tripped() {
+            Monitor::add(&self.monitor.watchdog_trips);
+            self.log("watchdog: no command for 100 ms, output at 0 V");
+        }
+        if self.cfg.loop_ring.is_some() {
+            // Samples waiting for room (a host that did not read, a resend asked for).
+            self.send_loop(s);
+        }
+        if !s.stalled {
+            self.answer(s, stop_frame)?;
+        }
+        self.flush(s)?;
+        self.publish();
+        Ok(())
+    }
+
+    /// Wait for the host's bytes until the next tick (at most [`MAX_WAIT`]; 1 ms while bytes
+    /// wait to be written) and act on every frame they complete.
+    fn read_host(&mut self, s: &mut Session, buf: &mut [u8]) -> Result<()> {
+        let running = self.device.streaming() || self.device.looping();
+        let mut wait = if running && !s.stalled {
+            s.next_tick.saturating_duration_since(Instant::now())
+        } else {
+            MAX_WAIT
+        };
+        if !s.tx.is_empty() {
+            wait = wait.min(Duration::from_millis(1));
+        }
+        let master = self.master.as_mut().expect("plugged in while running");
+        master
+            .set_timeout(wait.min(MAX_WAIT))
+            .map_err(|e| anyhow!("pty: {e}"))?;
+        match master.read(buf) {
+            Ok(n) if n > 0 => {
+                let at = Instant::now();
+                let mut rx = std::mem::take(&mut s.rx);
+                s.decoder.push(&buf[..n], |r| rx.push(r));
+                for r in rx.drain(..) {
+                    match r {
+                        Ok(frame) => self.on_frame(s, at, frame)?,
+                        Err(FrameError::UnknownType { kind, len })
+                        | Err(FrameError::BadLength { kind, len }) => {
+                            if !s.stalled {
+                                let answer = self.device.on_malformed(kind, len);
+                                self.answer(s, answer)?;
+                            }
+                        }
+                        Err(_) => {
+                            Monitor::add(&self.monitor.bad_frames_received);
+                            self.device.on_bad_frame();
+                        }
+                    }
+                }
+                s.rx = rx;
+                Ok(())
+            }
+            Ok(_) => Ok(()),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::TimedOut | ErrorKind::Interrupted | ErrorKind::WouldBlock
+                ) =>
+            {
+                Ok(())
+            }
+            Err(e) => Err(anyhow!("reading the pseudo-terminal: {e}")),
+        }
     }
 }
