@@ -884,6 +884,62 @@ static void test_hello_start_forget(void)
     CHECK(rx_type(PPY_LOOP_START) && is_ack(PPY_LOOP_START));
 }
 
+/* Bytes on the wire through the stream decoder: a LOOP_PARAM answered, a torn frame noted as
+ * RX_ERROR in the next loop sample, a good-CRC frame of a wrong length answered BAD_FRAME. */
+static void test_wire(void)
+{
+    ppy_loop_cfg_t c;
+    ppy_frame_t f, out;
+    ppy_rx_t rx;
+    uint8_t wire[PPY_MAX_WIRE];
+    size_t n, i;
+    int answers = 0;
+    test_name = "bytes through ppy_ld_rx_byte";
+    batch_one(&c);
+    ready(1000);
+    ppy_rx_init(&rx);
+    memset(&f, 0, sizeof f);
+    f.type = PPY_LOOP_PARAM;
+    f.u.param.index = 21;
+    f.u.param.value = 4.0;
+    n = ppy_frame_encode(&f, wire);
+    for (i = 0; i < n; i++) {
+        answers += ppy_ld_rx_byte(&D, &rx, wire[i], NOW, &out);
+    }
+    CHECK(answers == 1 && out.type == PPY_ACK && out.u.ack_of == PPY_LOOP_PARAM);
+    CHECK(D.param_set[21] && D.param[21] == 4.0);
+    CHECK(looping(&c, 0.0));
+    ppy_rx_init(&rx);
+    /* A LOOP_ACK cut short by a flipped byte: no answer, RX_ERROR in the next sample. */
+    memset(&f, 0, sizeof f);
+    f.type = PPY_LOOP_ACK;
+    n = ppy_frame_encode(&f, wire);
+    wire[1] ^= 0x40;
+    answers = 0;
+    for (i = 0; i < n; i++) {
+        answers += ppy_ld_rx_byte(&D, &rx, wire[i], NOW, &out);
+    }
+    CHECK(answers == 0);
+    CHECK(tick(&out) == 0 && ppy_ld_pending(&D, &f) && (f.u.loop.s.status & PPY_ST_RX_ERROR));
+    /* A CAPS with a byte too many (CRC good): BAD_FRAME about CAPS, detail its length. */
+    {
+        uint8_t raw[6] = {PPY_CAPS, 0x55, 0, 0, 0, 0};
+        uint32_t crc = ppy_crc32c(raw, 2);
+        raw[2] = (uint8_t)crc;
+        raw[3] = (uint8_t)(crc >> 8);
+        raw[4] = (uint8_t)(crc >> 16);
+        raw[5] = (uint8_t)(crc >> 24);
+        n = ppy_cobs_encode(raw, sizeof raw, wire, sizeof wire - 1u);
+        wire[n++] = 0;
+        answers = 0;
+        for (i = 0; i < n; i++) {
+            answers += ppy_ld_rx_byte(&D, &rx, wire[i], NOW, &out);
+        }
+        CHECK(answers == 1 && out.type == PPY_ERROR && out.u.error.code == PPY_E_BAD_FRAME &&
+              out.u.error.about == PPY_CAPS && out.u.error.detail == 2);
+    }
+}
+
 int main(void)
 {
     test_caps();
@@ -900,6 +956,7 @@ int main(void)
     test_ack_and_cursor();
     test_seq_wrap();
     test_hello_start_forget();
+    test_wire();
     printf("test_loop: %d passed, %d failed\n", passed, failed);
     return failed ? 1 : 0;
 }
