@@ -85,7 +85,7 @@ ST_OVERRANGE, ST_HOST_QUIET = 0x10, 0x80
 # ---- parameters (§14.2): the batch-one profile, and its PID and fixed-mf variants ----
 
 
-def params(kind, link_loss_s):
+def params(kind, link_loss_s, v_range):
     p = {
         0: {"adaptive": 0, "pid": 1, "fixed-mf": 2}[kind],
         1: 30.0, 2: 1.6, 3: 1.5, 4: 0.0,
@@ -98,6 +98,10 @@ def params(kind, link_loss_s):
     }
     if link_loss_s is not None:
         p[5] = link_loss_s
+    # The guard's clip within what the stage drives (the device refuses a wider one), as
+    # ppybench sends it; v_warn no higher than the clip.
+    p[2] = min(p[2], v_range)
+    p[3] = min(p[3], p[2])
     return p
 
 
@@ -184,6 +188,7 @@ def handshake(link, period_us):
     ident = link.ask(bytes([HELLO, 1]), is_type(ID), tries=50)
     if ident is None:
         fail("no ID: the device does not answer HELLO")
+    v_min_uv, v_max_uv = struct.unpack("<ii", ident[25:33])
     if link.ask(bytes([CONFIGURE]) + struct.pack("<I", period_us), is_ack(CONFIGURE)) is None:
         fail("CONFIGURE not acknowledged")
     caps = link.ask(bytes([CAPS]), is_type(CAPS_INFO))
@@ -193,12 +198,13 @@ def handshake(link, period_us):
     print(f"caps={bits} ring_samples={ring} max_loop_rate_hz={rate} n_params={n_params}")
     if not bits & 1 or ring < 5 * rate:
         fail("the device has no LOOP or a ring under 5 s")
+    return min(-v_min_uv, v_max_uv) * 1e-6
 
 
 def run(a):
     link = Link(a.port)
-    handshake(link, 1000)
-    for index, value in sorted(params(a.kind, a.link_loss_s).items()):
+    v_range = handshake(link, 1000)
+    for index, value in sorted(params(a.kind, a.link_loss_s, v_range).items()):
         body = bytes([LOOP_PARAM]) + struct.pack("<Hd", index, float(value))
         answer = link.ask(body, lambda f: f[0] in (ACK, ERROR))
         if answer is None or answer[0] != ACK:
