@@ -22,6 +22,12 @@ use crate::plant::serial::protocol::{
 };
 use crate::plant::serial::sequence;
 
+mod loop_checks;
+use loop_checks::{
+    check_caps_info, check_loop_param, check_loop_resend, check_loop_run, check_loop_start_refused,
+    check_loop_status, check_loop_stop,
+};
+
 #[derive(Args, Debug)]
 pub struct ConformArgs {
     /// The device's serial port (a board's, or the link of `ppybench emulate --link PATH`).
@@ -105,11 +111,28 @@ const CHECKS: &[(&str, Check)] = &[
     ("stop", check_stop),
     ("hello-resets", check_hello_resets),
     ("sign", check_sign),
+    // Extension LOOP (§14): SKIP on a device whose CAPS_INFO does not announce it.
+    ("caps-info", check_caps_info),
+    ("loop-param", check_loop_param),
+    ("loop-start-refused", check_loop_start_refused),
+    ("loop-run", check_loop_run),
+    ("loop-stop", check_loop_stop),
+    ("loop-resend", check_loop_resend),
+    ("loop-status", check_loop_status),
 ];
 
 /// The names of the checks, in order (for the tests and the document).
 pub fn check_names() -> Vec<&'static str> {
     CHECKS.iter().map(|(n, _)| *n).collect()
+}
+
+/// The names of the checks of the extension LOOP (the last ones, from `caps-info` on).
+pub fn loop_check_names() -> Vec<&'static str> {
+    CHECKS
+        .iter()
+        .map(|(n, _)| *n)
+        .skip_while(|n| *n != "caps-info")
+        .collect()
 }
 
 pub fn run(args: ConformArgs) -> Result<ExitCode> {
@@ -119,7 +142,7 @@ pub fn run(args: ConformArgs) -> Result<ExitCode> {
     let stop = crate::outcome::stop_flag();
     cx.link.stop_on(Some(stop.clone()));
     crate::outln!(
-        "ppybench conform: protocol v1 (document revision 1.1) checks of the device on {}",
+        "ppybench conform: protocol v1 (document revision 1.2) checks of the device on {}",
         args.port
     )?;
     let mut tally = Tally::default();
@@ -137,7 +160,7 @@ pub fn run(args: ConformArgs) -> Result<ExitCode> {
             break;
         }
         let (tag, text) = tally.count(verdict);
-        crate::outln!("{tag}  {name:<14} {text}")?;
+        crate::outln!("{tag}  {name:<18} {text}")?;
         // --sign against the range the device states, before any check drives it.
         if let (true, Some(id), Some(v)) = (*name == "hello", cx.id, args.sign) {
             if let Some(msg) = sign_outside(v, &id) {

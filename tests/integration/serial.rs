@@ -1878,8 +1878,18 @@ fn conform_kept_time(clock: crate::common::skip::Clock, what: &str, text: &str) 
     )
 }
 
+/// Every check named `name` in `text` has the verdict `tag` (and, if given, says `why`).
+fn verdict_of(text: &str, name: &str, tag: &str, why: Option<&str>) {
+    assert!(
+        text.lines().any(|l| l.starts_with(tag)
+            && l.split_whitespace().nth(1) == Some(name)
+            && why.is_none_or(|w| l.contains(w))),
+        "{name}: not {tag} {why:?}:\n{text}"
+    );
+}
+
 #[test]
-fn the_emulator_passes_every_conformance_check() {
+fn the_emulator_passes_every_conformance_check_and_skips_the_loop_checks() {
     let _rt = realtime();
     let emu = EmulateChild::spawn("conform-ok", &[]);
     let clock = crate::common::skip::Clock::watch();
@@ -1888,17 +1898,39 @@ fn the_emulator_passes_every_conformance_check() {
         return;
     }
     assert_eq!(code, Some(0), "{text}");
+    let loop_checks = ppybench::commands::conform::loop_check_names();
+    assert_eq!(loop_checks.len(), 7, "{loop_checks:?}");
     for name in ppybench::commands::conform::check_names() {
-        assert!(
-            text.lines()
-                .any(|l| l.starts_with("PASS") && l.split_whitespace().nth(1) == Some(name)),
-            "{name} did not pass:\n{text}"
-        );
+        if loop_checks.contains(&name) {
+            verdict_of(&text, name, "SKIP", Some("device has no LOOP capability"));
+        } else {
+            verdict_of(&text, name, "PASS", None);
+        }
     }
     assert!(
-        text.contains("21 passed, 0 warned, 0 failed, 0 skipped"),
+        text.contains("21 passed, 0 warned, 0 failed, 7 skipped"),
         "{text}"
     );
+}
+
+#[test]
+fn emulate_loop_passes_every_conformance_check_the_loop_checks_included() {
+    let _rt = realtime();
+    let emu = EmulateChild::spawn("conform-loop", &["--loop"]);
+    let clock = crate::common::skip::Clock::watch();
+    let (code, text) = emu.conform(&["--drive", "--sign", "0.2"]);
+    if code != Some(0) && !conform_kept_time(clock, "emulate --loop's conformance", &text) {
+        return;
+    }
+    assert_eq!(code, Some(0), "{text}");
+    for name in ppybench::commands::conform::check_names() {
+        verdict_of(&text, name, "PASS", None);
+    }
+    assert!(
+        text.contains("28 passed, 0 warned, 0 failed, 0 skipped"),
+        "{text}"
+    );
+    verdict_of(&text, "caps-info", "PASS", Some("a ring of 6000 samples"));
 }
 
 #[test]
@@ -1974,7 +2006,7 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
     }
     assert!(out.status.success(), "{text}");
     assert!(
-        text.contains("21 passed, 0 warned, 0 failed, 0 skipped"),
+        text.contains("21 passed, 0 warned, 0 failed, 7 skipped"),
         "{text}"
     );
 }
