@@ -2010,3 +2010,153 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
         "{text}"
     );
 }
+
+// ---------------------------------------------------------------- emulate --loop, a host away
+
+/// A bare host on `emulate --loop`'s terminal: frames out, frames in.
+struct LoopHost {
+    port: Box<dyn serialport::SerialPort>,
+    decoder: Decoder,
+    inbox: std::collections::VecDeque<Frame>,
+}
+
+impl LoopHost {
+    fn open(link: &std::path::Path) -> LoopHost {
+        let port = serialport::new(link.to_string_lossy(), 115_200)
+            .timeout(Duration::from_millis(5))
+            .open()
+            .unwrap();
+        LoopHost {
+            port,
+            decoder: Decoder::new(),
+            inbox: Default::default(),
+        }
+    }
+
+    fn send(&mut self, f: &Frame) {
+        std::io::Write::write_all(&mut self.port, &f.to_wire()).unwrap();
+    }
+
+    /// The next frame within `d`.
+    fn next(&mut self, d: Duration) -> Option<Frame> {
+        let until = Instant::now() + d;
+        let mut buf = [0u8; 4096];
+        while self.inbox.is_empty() && Instant::now() < until {
+            match std::io::Read::read(&mut self.port, &mut buf) {
+                Ok(n) => {
+                    let inbox = &mut self.inbox;
+                    self.decoder.push(&buf[..n], |r| inbox.extend(r.ok()));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(e) => panic!("reading the emulator: {e}"),
+            }
+        }
+        self.inbox.pop_front()
+    }
+
+    /// The first frame that is not a loop sample, `f` resent every 200 ms (as a host does)
+    /// for up to `d`.
+    fn answer(&mut self, f: &Frame, d: Duration) -> Option<Frame> {
+        let until = Instant::now() + d;
+        while Instant::now() < until {
+            self.send(f);
+            let retry = Instant::now() + Duration::from_millis(200);
+            while let Some(got) = self.next(retry.saturating_duration_since(Instant::now())) {
+                if !matches!(got, Frame::LoopSample(_) | Frame::LoopSampleEst(..)) {
+                    return Some(got);
+                }
+            }
+        }
+        None
+    }
+
+    /// Loop samples for `d`, in arrival order, acknowledged every 40 ms.
+    fn samples(&mut self, d: Duration) -> Vec<SampleFrame> {
+        let end = Instant::now() + d;
+        let (mut got, mut acked) = (Vec::<SampleFrame>::new(), Instant::now());
+        while Instant::now() < end {
+            if let Some(Frame::LoopSample(s) | Frame::LoopSampleEst(s, _)) =
+                self.next(Duration::from_millis(5))
+            {
+                got.push(s);
+            }
+            if acked.elapsed() > Duration::from_millis(40) {
+                let next = got.last().map_or(0, |s| s.seq + 1);
+                self.send(&Frame::LoopAck { next, resend: 0 });
+                acked = Instant::now();
+            }
+        }
+        got
+    }
+}
+
+#[test]
+fn emulate_loop_runs_on_while_the_host_is_away_and_loses_no_sample() {
+    let _rt = realtime();
+    use ppybench::experiment::onboard::LoopConfig;
+    use ppybench::plant::serial::protocol::{kind, loop_state, status};
+    let emu = EmulateChild::spawn("loop-away", &["--loop"]);
+    let mut host = LoopHost::open(&emu.link);
+    let ack = |of| Some(Frame::Ack { of });
+    assert!(matches!(
+        host.answer(&Frame::Hello { version: 1 }, Duration::from_secs(2)),
+        Some(Frame::Id(_))
+    ));
+    let wait = Duration::from_millis(500);
+    let configure = Frame::Configure { period_us: 1000 };
+    assert_eq!(host.answer(&configure, wait), ack(kind::CONFIGURE));
+    let profile = Profile::load("typical").unwrap();
+    for (index, value) in LoopConfig::from_profile(&profile, None).unwrap().params() {
+        let f = Frame::LoopParam { index, value };
+        assert_eq!(
+            host.answer(&f, wait),
+            ack(kind::LOOP_PARAM),
+            "index {index}"
+        );
+    }
+    assert_eq!(host.answer(&Frame::LoopStart, wait), ack(kind::LOOP_START));
+    let before = host.samples(Duration::from_millis(500));
+    assert!(before.len() > 300, "{} samples in 0.5 s", before.len());
+    let last = before.last().unwrap().seq;
+    assert!(before.iter().enumerate().all(|(k, s)| s.seq == k as u32));
+
+    // The host goes: the terminal closed for 2 s (longer than HOST_QUIET's 1 s, far below
+    // link loss), then opened again; it asks where the loop is and for what it missed.
+    drop(host);
+    std::thread::sleep(Duration::from_secs(2));
+    let mut host = LoopHost::open(&emu.link);
+    // No resend needed: samples leave room in the device's buffer for answers.
+    let st = match host.answer(&Frame::LoopStatusQuery, Duration::from_millis(150)) {
+        Some(Frame::LoopStatus(st)) => st,
+        other => panic!("LOOP_STATUS? answered with {other:?}"),
+    };
+    assert_eq!(st.state, loop_state::LOOPING, "{st:?}");
+    assert!(
+        st.next > last + 1500,
+        "the loop ran on: {st:?} after {last}"
+    );
+    host.send(&Frame::LoopAck {
+        next: last + 1,
+        resend: 1,
+    });
+    let after = host.samples(Duration::from_millis(1500));
+    let from = after
+        .iter()
+        .position(|s| s.seq == last + 1)
+        .expect("the samples after the last one had, sent again");
+    let caught_up = &after[from..];
+    for (k, s) in caught_up.iter().enumerate() {
+        assert_eq!(s.seq, last + 1 + k as u32, "a gap after the host came back");
+    }
+    assert!(
+        caught_up.last().unwrap().seq >= st.next,
+        "caught up past {}: {}",
+        st.next,
+        caught_up.last().unwrap().seq
+    );
+    assert!(
+        caught_up.iter().any(|s| s.status & status::HOST_QUIET != 0),
+        "samples taken while the host was away say so"
+    );
+    assert_eq!(host.answer(&Frame::Stop, wait), ack(kind::STOP));
+}

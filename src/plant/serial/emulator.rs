@@ -76,6 +76,9 @@ pub const LOOP_RING_SECONDS: u32 = 6;
 /// The transmit buffer of a LOOP device, bytes: what a board's UART or USB endpoint queues
 /// (about 140 loop samples).
 const TX_CAPACITY: usize = 4096;
+/// Of it, what the ring's samples leave free for answers: a host that comes back after the
+/// buffer filled gets its LOOP_STATUS at once, not behind a dropped answer.
+const TX_ANSWER_ROOM: usize = 256;
 
 /// Ticks more than this late are simulated but not sent (the device missed its deadline).
 const MISSED_TICK: Duration = Duration::from_millis(100);
@@ -402,7 +405,8 @@ impl Emulator {
             return;
         }
         let mut frames = Vec::new();
-        self.device.transmit(TX_CAPACITY - s.tx.len(), &mut frames);
+        let room = (TX_CAPACITY - TX_ANSWER_ROOM).saturating_sub(s.tx.len());
+        self.device.transmit(room, &mut frames);
         let f = self.cfg.faults.clone();
         for frame in frames {
             if f.drop > 0.0 && self.rng.random::<f64>() < f.drop {
