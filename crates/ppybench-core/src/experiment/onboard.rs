@@ -631,4 +631,86 @@ mod tests {
             })
         );
     }
+
+    use proptest::prelude::*;
+
+    /// One thing a host or the clock does to a device.
+    #[derive(Debug, Clone)]
+    enum Event {
+        Frame(Frame),
+        Tick { y: i32, over: bool },
+        Send(usize),
+        Service(u32),
+    }
+
+    fn event() -> impl Strategy<Value = Event> {
+        let param = (0u16..90, any::<u64>(), any::<bool>()).prop_map(|(index, bits, plain)| {
+            // Half plain values a profile could have, half any bit pattern (NaN, ∞, huge).
+            let value = if plain {
+                (bits % 2000) as f64 / 100.0
+            } else {
+                f64::from_bits(bits)
+            };
+            Event::Frame(Frame::LoopParam { index, value })
+        });
+        prop_oneof![
+            3 => param,
+            1 => Just(Event::Frame(Frame::LoopStart)),
+            1 => Just(Event::Frame(Frame::Stop)),
+            1 => Just(Event::Frame(Frame::Hello { version: 1 })),
+            1 => Just(Event::Frame(Frame::Start)),
+            1 => (0u32..60_000).prop_map(|p| Event::Frame(Frame::Configure { period_us: p })),
+            1 => (any::<u32>(), any::<u8>())
+                .prop_map(|(next, resend)| Event::Frame(Frame::LoopAck { next, resend })),
+            1 => Just(Event::Frame(Frame::LoopStatusQuery)),
+            4 => (any::<i32>(), any::<bool>()).prop_map(|(y, over)| Event::Tick { y, over }),
+            2 => (0usize..200).prop_map(Event::Send),
+            1 => (0u32..3_000_000).prop_map(Event::Service),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Whatever a host sends and the sensor reads, the device twin answers without
+        /// panicking, drives within its range, sends only the whole frames the room takes,
+        /// none longer than LOOP_SAMPLE_EST's 49 bytes.
+        #[test]
+        fn the_device_twin_takes_any_input(events in proptest::collection::vec(event(), 1..300)) {
+            let id = Identity {
+                version: 1,
+                firmware: [1, 0, 0],
+                serial: Identity::serial_field("T"),
+                max_rate_hz: 1000,
+                v_min_uv: -2_000_000,
+                v_max_uv: 2_000_000,
+                y_pm_per_count: 10_000,
+            };
+            let mut d = Device::with_loop(id, Box::new(CoreProgram::new()), 16);
+            let mut now = 0u32;
+            // A valid loop, so that runs happen among the random frames.
+            d.on_frame(0, &Frame::Configure { period_us: 1000 });
+            for (index, value) in config("batch-one", &["controller.kind=pid"]).params() {
+                d.on_frame(0, &Frame::LoopParam { index, value });
+            }
+            for e in events {
+                now = now.wrapping_add(1000);
+                let mut out = Vec::new();
+                match e {
+                    Event::Frame(f) => out.extend(d.on_frame(now, &f)),
+                    Event::Tick { y, over } => out.extend(d.tick(now, y, over)),
+                    Event::Send(room) => {
+                        d.transmit(room, &mut out);
+                        let bytes: usize = out.iter().map(Frame::wire_len).sum();
+                        prop_assert!(bytes <= room);
+                    }
+                    Event::Service(dt) => out.extend(d.service(now.wrapping_add(dt))),
+                }
+                prop_assert!((-2_000_000..=2_000_000).contains(&d.dac_uv()));
+                for f in &out {
+                    prop_assert!(f.to_wire().len() <= 49);
+                }
+            }
+        }
+    }
 }
