@@ -597,7 +597,7 @@ fn protocol_doc_examples_are_the_encoders_output() {
 // ---------------------------------------------------------------- the decoder under abuse
 
 fn all_kinds(rng: &mut StdRng) -> Frame {
-    match rng.random_range(0..11) {
+    match rng.random_range(0..16) {
         0 => Frame::Hello {
             version: rng.random(),
         },
@@ -631,6 +631,41 @@ fn all_kinds(rng: &mut StdRng) -> Frame {
             about: rng.random(),
             detail: rng.random(),
         },
+        // Extension LOOP, floats as any bit pattern.
+        10 => Frame::LoopParam {
+            index: rng.random(),
+            value: f64::from_bits(rng.random()),
+        },
+        11 => Frame::LoopAck {
+            next: rng.random(),
+            resend: rng.random(),
+        },
+        12 => Frame::CapsInfo(Capabilities {
+            caps: rng.random(),
+            ring_samples: rng.random(),
+            max_loop_rate_hz: rng.random(),
+            n_params: rng.random(),
+        }),
+        13 => Frame::LoopSampleEst(
+            SampleFrame {
+                seq: rng.random(),
+                t_us: rng.random(),
+                y: rng.random(),
+                v_uv: rng.random(),
+                status: rng.random(),
+            },
+            LoopEstimate {
+                theta: [(); 4].map(|_| f32::from_bits(rng.random())),
+                trace_p: f32::from_bits(rng.random()),
+            },
+        ),
+        14 => Frame::LoopStatus(LoopStatus {
+            state: rng.random(),
+            reason: rng.random(),
+            oldest: rng.random(),
+            next: rng.random(),
+            link_loss_ms: rng.random(),
+        }),
         _ => Frame::Sample(SampleFrame {
             seq: rng.random(),
             t_us: rng.random(),
