@@ -308,14 +308,17 @@ impl Device {
         Device::error(error_code::BAD_FRAME, kind, len as u32)
     }
 
-    /// A valid frame from the host; returns the answer to send, if any. Every one feeds the
-    /// link-loss timer of a loop.
+    /// A valid frame; returns the answer to send, if any. Every host frame (a type below
+    /// 0x80) feeds the link-loss timer of a loop; a device frame echoed back by a looped-back
+    /// line does not (§14.3), as line noise and malformed frames do not.
     pub fn on_frame(&mut self, now_us: u32, frame: &Frame) -> Option<Frame> {
         let mut quiet_us = 0;
         if let Some(lp) = self.lp.as_mut() {
             lp.advance(now_us);
             quiet_us = lp.quiet_us;
-            lp.quiet_us = 0;
+            if frame.kind() < 0x80 {
+                lp.quiet_us = 0;
+            }
         }
         if self.lp.is_some() && kind::is_loop(frame.kind()) && frame.kind() < 0x80 {
             return self.on_loop_frame(now_us, quiet_us, frame);
@@ -1019,6 +1022,9 @@ mod tests {
             let now = t0.wrapping_add(50_000 * k);
             if k <= 60 {
                 d.on_frame(now, &Frame::Heartbeat { nonce: k });
+            } else {
+                // A device frame echoed back by a looped-back line is no host.
+                d.on_frame(now, &Frame::Ack { of: kind::START });
             }
             if let Some(f) = d.tick(now, 0, false) {
                 stop = Some((k, f));

@@ -4,6 +4,10 @@
 //! ring overwrites (the host away longer than the ring spans) is lost, and the host then
 //! learns it from ERROR LOST.
 //!
+//! The cursor also stops [`SEND_WINDOW`] samples past the last `next` the host acknowledged:
+//! what a stopped host's link cannot hold would be lost on the way (§14.4). The C device
+//! (`firmware/ppy_loop.c`) keeps the same window.
+//!
 //! Sequence numbers wrap (§5.3): positions are wrapping differences from the oldest.
 
 use super::protocol::Frame;
@@ -12,6 +16,10 @@ use super::protocol::Frame;
 fn d(a: u32, b: u32) -> i32 {
     a.wrapping_sub(b) as i32
 }
+
+/// No sample goes out more than this many past the last `next` the host acknowledged (about
+/// 15.5 kB, half a second at 1 kHz, ten acknowledgements' time: §14.4).
+pub const SEND_WINDOW: u32 = 500;
 
 #[derive(Debug, Clone)]
 pub struct Ring {
@@ -25,6 +33,9 @@ pub struct Ring {
     next: u32,
     /// The next sample to send.
     cursor: u32,
+    /// The last `next` the host acknowledged (as far as the cursor had come): the send
+    /// window's start.
+    acked: u32,
 }
 
 impl Ring {
@@ -38,6 +49,7 @@ impl Ring {
             oldest: 0,
             next: 0,
             cursor: 0,
+            acked: 0,
         }
     }
 
@@ -52,6 +64,7 @@ impl Ring {
         self.oldest = seq;
         self.next = seq;
         self.cursor = seq;
+        self.acked = seq;
     }
 
     /// The oldest sample held (== `next` when empty).
@@ -86,6 +99,10 @@ impl Ring {
         if (self.buf.len() as u32) < self.capacity {
             self.buf.push(frame);
         } else if self.len() == self.capacity {
+            if self.acked == self.oldest {
+                // The window starts no earlier than the ring.
+                self.acked = self.acked.wrapping_add(1);
+            }
             self.buf[self.start] = frame;
             self.start = (self.start + 1) % self.capacity as usize;
             self.oldest = self.oldest.wrapping_add(1);
@@ -109,9 +126,10 @@ impl Ring {
             next
         };
         let n = d(to, self.oldest);
-        if n > 0 {
+        if n >= 0 {
             self.start = (self.start + n as usize) % self.capacity as usize;
             self.oldest = to;
+            self.acked = to;
         }
     }
 
@@ -121,6 +139,7 @@ impl Ring {
     pub fn rewind(&mut self, next: u32) -> Result<(), u32> {
         if d(next, self.oldest) < 0 {
             self.cursor = self.oldest;
+            self.acked = self.oldest;
             return Err(self.oldest);
         }
         self.cursor = if d(next, self.next) > 0 {
@@ -128,13 +147,14 @@ impl Ring {
         } else {
             next
         };
+        self.acked = self.cursor;
         Ok(())
     }
 
-    /// The frames from the cursor on that fit `room` bytes on the wire, whole, in order; the
-    /// cursor moves past them.
+    /// The frames from the cursor on that fit `room` bytes on the wire, whole, in order, and
+    /// lie within the send window; the cursor moves past them.
     pub fn take(&mut self, mut room: usize, out: &mut Vec<Frame>) {
-        while self.cursor != self.next {
+        while self.cursor != self.next && d(self.cursor, self.acked) < SEND_WINDOW as i32 {
             let f = self.buf[self.slot(self.cursor)];
             let len = f.wire_len();
             if len > room {
@@ -186,6 +206,35 @@ mod tests {
         assert_eq!(r.cursor(), 2);
         r.take(usize::MAX, &mut out);
         assert_eq!(seqs(&out), [0, 1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn the_cursor_stops_a_window_past_the_last_acknowledgement() {
+        let mut r = Ring::new(2000);
+        r.clear(u32::MAX - 9);
+        for k in 0..1200u32 {
+            r.push(sample((u32::MAX - 9).wrapping_add(k)));
+        }
+        let mut out = Vec::new();
+        r.take(usize::MAX, &mut out);
+        assert_eq!(
+            out.len(),
+            SEND_WINDOW as usize,
+            "a silent host gets one window"
+        );
+        out.clear();
+        r.take(usize::MAX, &mut out);
+        assert!(out.is_empty(), "and no more until it acknowledges");
+        // An acknowledgement of the first 100 opens the window by 100.
+        r.forget_before((u32::MAX - 9).wrapping_add(100));
+        r.take(usize::MAX, &mut out);
+        assert_eq!(out.len(), 100);
+        // A resend starts a window of its own.
+        out.clear();
+        assert_eq!(r.rewind((u32::MAX - 9).wrapping_add(150)), Ok(()));
+        r.take(usize::MAX, &mut out);
+        assert_eq!(out.len(), SEND_WINDOW as usize);
+        assert_eq!(seqs(&out)[0], (u32::MAX - 9).wrapping_add(150));
     }
 
     #[test]
