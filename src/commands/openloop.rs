@@ -167,6 +167,8 @@ fn csv_log(
     })
 }
 
+/// An open-loop run of the simulated trilayer and its report. Half of it is the report's one
+/// `format!`, a line a figure, which reads best whole.
 pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
     let to_stdout = args.csv.as_deref().is_some_and(|p| p.as_os_str() == "-");
     if let (Some(csv), false) = (&args.csv, to_stdout) {
