@@ -113,7 +113,7 @@ fn main() -> ExitCode {
             Some(_) => sub,
             None => sub.after_help(ppybench::outcome::exit::help_text()),
         })
-        .get_matches();
+        .get_matches_from(commands::join_duration_units(std::env::args_os()));
     let cli = match Cli::from_arg_matches(&matches) {
         Ok(cli) => cli,
         Err(e) => e.exit(),

@@ -20,6 +20,38 @@ pub mod run;
 pub mod stop;
 pub mod sweep;
 
+/// The command line with `--duration 4 hours` (two words) joined into `--duration 4 hours`
+/// (one): a unit word after a duration's number is the duration's, never a subcommand or a
+/// stray argument. Only a word that is a unit on its own is taken (`hours`, `min`, `h`).
+pub fn join_duration_units<I, T>(args: I) -> Vec<std::ffi::OsString>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString>,
+{
+    let mut out: Vec<std::ffi::OsString> = Vec::new();
+    // Whether the last word pushed is a duration's bare number (`4` after `--duration`, or
+    // `--duration=4`): only then may a unit word follow.
+    let mut value_last = false;
+    let mut option_last = false;
+    for arg in args.into_iter().map(Into::into) {
+        let text = arg.to_str().unwrap_or("");
+        if value_last && crate::units::is_duration_unit(text) {
+            if let Some(last) = out.last_mut() {
+                last.push(" ");
+                last.push(&arg);
+            }
+            value_last = false;
+            continue;
+        }
+        let number = |t: &str| t.trim().parse::<f64>().is_ok();
+        value_last =
+            option_last && number(text) || text.strip_prefix("--duration=").is_some_and(number);
+        option_last = text == "--duration" || text == "-d";
+        out.push(arg);
+    }
+    out
+}
+
 /// The profile a subcommand works on and the keys it overrides: `--profile` and `--set`,
 /// declared once and flattened into each subcommand that takes a profile; a subcommand sets
 /// its own default, short flag and help text with `mut_arg` (`profile`, `sets`).
@@ -31,4 +63,50 @@ pub struct ProfileArgs {
     /// Override any profile key, e.g. --set controller.estimator.beta=0.1 (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     pub sets: Vec<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::join_duration_units;
+
+    fn joined(words: &[&str]) -> Vec<String> {
+        join_duration_units(words.iter().copied())
+            .into_iter()
+            .map(|w| w.into_string().unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn a_unit_word_after_a_duration_joins_it() {
+        assert_eq!(
+            joined(&[
+                "ppybench",
+                "--batch",
+                "--duration",
+                "4",
+                "hours",
+                "--no-log"
+            ]),
+            ["ppybench", "--batch", "--duration", "4 hours", "--no-log"]
+        );
+        assert_eq!(
+            joined(&["ppybench", "compare", "-d", "90", "min"]),
+            ["ppybench", "compare", "-d", "90 min"]
+        );
+        assert_eq!(
+            joined(&["ppybench", "--duration=4", "h"]),
+            ["ppybench", "--duration=4 h"]
+        );
+        // Anything else is clap's to judge: a subcommand, a value already with its unit, a
+        // unit word that follows no duration.
+        for words in [
+            &["ppybench", "--duration", "4h", "hours"][..],
+            &["ppybench", "--duration", "4", "compare"],
+            &["ppybench", "replay", "h"],
+            &["ppybench", "--seed", "4", "h"],
+            &["ppybench", "--duration", "--batch", "h"],
+        ] {
+            assert_eq!(joined(words), words, "{words:?}");
+        }
+    }
 }

@@ -15,7 +15,8 @@ use crate::control::Estimate;
 use crate::experiment::log::{LogReader, Record};
 use crate::experiment::pacer::{Speed, WallClock};
 use crate::experiment::replay::{
-    estimator_set, footer_summary, open_log, same_checkpoints, with_sets, PlaySink, Player, Source,
+    estimator_set, footer_summary, open_log, same_checkpoints, short_estimator_note, with_sets,
+    PlaySink, Player, Source,
 };
 use crate::experiment::runner::Live;
 use crate::experiment::summary::Summary;
@@ -41,11 +42,11 @@ pub struct ReplayArgs {
     /// Run the estimator again over the logged voltage and output and show both estimates.
     #[arg(long)]
     pub reestimate: bool,
-    /// Estimator settings for --reestimate, e.g. --set estimator.beta=0.1 (repeatable; any
-    /// other key is refused).
+    /// Estimator settings for --reestimate, e.g. --set controller.estimator.beta=0.1
+    /// (repeatable; any other key is refused).
     #[arg(
         long = "set",
-        value_name = "estimator.KEY=VALUE",
+        value_name = "controller.estimator.KEY=VALUE",
         requires = "reestimate"
     )]
     pub sets: Vec<String>,
@@ -88,6 +89,9 @@ pub fn run(args: ReplayArgs) -> Result<ExitCode> {
         .find(Result::is_err)
     {
         return Err(bad_input(msg));
+    }
+    for note in args.sets.iter().filter_map(|s| short_estimator_note(s)) {
+        crate::errln!("{note}");
     }
     if let Some(summary) = &args.summary {
         use super::outputs::{check, Kind, Output};

@@ -62,7 +62,7 @@ pub fn run(args: RerunArgs) -> Result<ExitCode> {
         .into_iter()
         .map(String::from)
         .chain(args.options);
-    match Words::try_parse_from(words) {
+    match Words::try_parse_from(super::join_duration_units(words)) {
         Ok(w) => super::run::run(w.run),
         // clap's own message (usage, the option at fault) and its code, 2.
         Err(e) => {

@@ -163,6 +163,41 @@ fn bad_arguments_give_one_clear_line() {
     assert!(!stderr(&out).contains("panicked"));
 }
 
+/// Issue 27: a duration's unit as a word, typed as one argument or two (`--duration 2 sec`),
+/// is the duration; a unit it does not know is refused with the forms it takes.
+#[test]
+fn a_duration_takes_its_unit_as_a_word_too() {
+    let dir = Scratch::new("batch-duration-words");
+    for (i, words) in [&["2", "sec"][..], &["2 sec"], &["2seconds"]]
+        .iter()
+        .enumerate()
+    {
+        let sum = dir.path(&format!("{i}.json"));
+        let out = ppybench()
+            .args(["--batch", "--no-log", "--duration"])
+            .args(*words)
+            .arg("--summary")
+            .arg(&sum)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{words:?}: {}", stderr(&out));
+        assert_eq!(common::json(&sum)["samples"], 2000, "{words:?}");
+    }
+    let out = ppybench()
+        .args(["--batch", "--no-log", "--duration", "4", "fortnights"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let out = ppybench()
+        .args(["--batch", "--no-log", "--duration", "4 fortnights"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    for form in ["unknown unit 'fortnights'", "4 hours", "90 min", "4hr"] {
+        assert_has(&stderr(&out), form);
+    }
+}
+
 #[test]
 fn sigterm_and_sigquit_stop_cleanly_with_the_footer() {
     // SIGQUIT killed at once by default: no 0 V, no footer.

@@ -113,13 +113,32 @@ fn reestimation_with_the_logs_settings_reproduces_the_logged_estimates() {
             .arg(&log),
     );
     assert_has(&stdout(&out), "re-estimated a1 a2 b1 b2");
-    // The long form of an estimator key works too.
-    run_ok(
+    // Issue 27: the short form still works, with a one-line note pointing to the key every
+    // command takes; the full form is the one without a note.
+    let note = stderr(&out);
+    assert_has(
+        &note,
+        "--set 'estimator.beta=2.0': the short form is deprecated; write --set \
+         'controller.estimator.beta=2.0'",
+    );
+    assert_eq!(note.matches("deprecated").count(), 1, "{note}");
+    let full = run_ok(
         ppybench()
             .args(["replay", "--batch", "--reestimate", "--set"])
             .arg("controller.estimator.beta=2.0")
             .arg(&log),
     );
+    assert!(!stderr(&full).contains("deprecated"), "{}", stderr(&full));
+    // Both forms are the same setting: the same re-estimated θ (the label names the --set as
+    // typed, so only the numbers are compared).
+    let numbers = |text: &str| -> Vec<String> {
+        text.lines()
+            .filter(|l| l.contains("re-estimated"))
+            .flat_map(|l| l.split_whitespace().map(String::from).collect::<Vec<_>>())
+            .filter(|w| w.parse::<f64>().is_ok())
+            .collect()
+    };
+    assert_eq!(numbers(&stdout(&full)), numbers(&stdout(&out)));
     // Issue 20, U12: another section's key was taken (the help says estimator.KEY only): a
     // bad argument naming the key, before the log is read.
     for set in ["plant.sample_rate_hz=10", "controller.kind=pid"] {

@@ -4,22 +4,58 @@
 use anyhow::{bail, Result};
 
 /// The forms a duration accepts.
-pub const DURATION_FORMS: &str =
-    "a number with a unit: 500ms, 100s, 30m, 4h (or plain seconds: 100)";
+pub const DURATION_FORMS: &str = "a number with a unit: 500ms, 100s, 30m, 4h; the unit also as \
+     a word, with or without a space (90 min, 4 hours, 4hr, 20 sec); or plain seconds: 100";
 
-/// Parse `100s`, `30m`, `4h`, `500ms` or plain seconds into seconds.
+/// Seconds per unit, by every name a unit is typed as (`4h`, `4 hr`, `4 hours`).
+const UNITS: [(&str, f64); 17] = [
+    ("ms", 1e-3),
+    ("msec", 1e-3),
+    ("millisecond", 1e-3),
+    ("milliseconds", 1e-3),
+    ("s", 1.0),
+    ("sec", 1.0),
+    ("secs", 1.0),
+    ("second", 1.0),
+    ("seconds", 1.0),
+    ("m", 60.0),
+    ("min", 60.0),
+    ("mins", 60.0),
+    ("minute", 60.0),
+    ("minutes", 60.0),
+    ("h", 3600.0),
+    ("hr", 3600.0),
+    ("hrs", 3600.0),
+];
+
+/// Seconds per unit `unit` (lower case), hours' long names included.
+fn unit_scale(unit: &str) -> Option<f64> {
+    match unit {
+        "" => Some(1.0),
+        "hour" | "hours" => Some(3600.0),
+        _ => UNITS.iter().find(|(n, _)| *n == unit).map(|&(_, s)| s),
+    }
+}
+
+/// Whether `word` is a unit on its own (`hours`, `min`): `--duration 4 hours` typed as two
+/// arguments is joined by the command line before parsing.
+pub fn is_duration_unit(word: &str) -> bool {
+    !word.is_empty() && unit_scale(&word.to_ascii_lowercase()).is_some()
+}
+
+/// Parse `100s`, `30m`, `4h`, `500ms`, `90 min`, `4 hours` or plain seconds into seconds.
 pub fn parse_duration(text: &str) -> Result<f64> {
     let t = text.trim();
-    let (num, scale) = if let Some(n) = t.strip_suffix("ms") {
-        (n, 1e-3)
-    } else if let Some(n) = t.strip_suffix('s') {
-        (n, 1.0)
-    } else if let Some(n) = t.strip_suffix('m') {
-        (n, 60.0)
-    } else if let Some(n) = t.strip_suffix('h') {
-        (n, 3600.0)
-    } else {
-        (t, 1.0)
+    // The unit is the trailing letters (`1e3s`: the `e` is the number's).
+    let split = t
+        .char_indices()
+        .rev()
+        .take_while(|(_, c)| c.is_ascii_alphabetic())
+        .last()
+        .map_or(t.len(), |(i, _)| i);
+    let (num, unit) = t.split_at(split);
+    let Some(scale) = unit_scale(&unit.to_ascii_lowercase()) else {
+        bail!("bad duration '{text}': unknown unit '{unit}'; expected {DURATION_FORMS}")
     };
     match num.trim().parse::<f64>() {
         // The product too: 1e308h overflows to inf, 1e-322ms underflows to 0.
@@ -162,7 +198,30 @@ mod tests {
         assert_eq!(parse_duration("4h").unwrap(), 14400.0);
         assert_eq!(parse_duration("250ms").unwrap(), 0.25);
         assert_eq!(parse_duration("12").unwrap(), 12.0);
-        for bad in ["", "h", "-1s", "4d", "nan"] {
+        // Issue 27: the unit as a word, with or without a space.
+        for (text, want) in [
+            ("4 h", 14400.0),
+            ("4hours", 14400.0),
+            ("4 hours", 14400.0),
+            ("4hr", 14400.0),
+            ("1 Hour", 3600.0),
+            ("90 min", 5400.0),
+            ("90mins", 5400.0),
+            ("20 sec", 20.0),
+            ("1e3s", 1000.0),
+            ("2 minutes", 120.0),
+            ("5 ms", 5e-3),
+        ] {
+            assert_eq!(parse_duration(text).unwrap(), want, "{text}");
+        }
+        assert!(is_duration_unit("hours") && is_duration_unit("MIN") && !is_duration_unit(""));
+        assert!(!is_duration_unit("compare") && !is_duration_unit("4h"));
+        let err = parse_duration("4 weeks").unwrap_err().to_string();
+        assert!(
+            err.contains("unknown unit 'weeks'") && err.contains("4 hours"),
+            "{err}"
+        );
+        for bad in ["", "h", "-1s", "4d", "nan", "inf", "4 h s", "h4"] {
             assert!(parse_duration(bad)
                 .unwrap_err()
                 .to_string()

@@ -301,9 +301,11 @@ impl Reestimator {
     }
 }
 
-/// A `--reestimate --set` as the full `controller.estimator.KEY=VALUE`: `estimator.beta=…` is
-/// short for `controller.estimator.beta=…`. Any other key is refused by name (the log's plant,
-/// reference and controller are what was recorded; re-estimating cannot change them).
+/// A `--reestimate --set` as the full `controller.estimator.KEY=VALUE`, the key every other
+/// command takes; the older short form `estimator.beta=…` still means
+/// `controller.estimator.beta=…` ([`short_estimator_note`] says so). Any other key is refused
+/// by name (the log's plant, reference and controller are what was recorded; re-estimating
+/// cannot change them).
 pub fn estimator_set(set: &str) -> std::result::Result<String, String> {
     let t = set.trim_start();
     if t.starts_with("estimator.") {
@@ -314,9 +316,21 @@ pub fn estimator_set(set: &str) -> std::result::Result<String, String> {
         let key = t.split_once('=').map_or(t, |(k, _)| k).trim();
         Err(format!(
             "--set '{set}': {key}: --reestimate takes estimator keys only \
-             (--set estimator.KEY=VALUE, e.g. estimator.beta=0.1)"
+             (--set controller.estimator.KEY=VALUE, e.g. controller.estimator.beta=0.1)"
         ))
     }
+}
+
+/// The one-line deprecation note for a `--set` in the short form (`estimator.beta=0.2`), or
+/// None for the full form.
+pub fn short_estimator_note(set: &str) -> Option<String> {
+    let t = set.trim_start();
+    t.starts_with("estimator.").then(|| {
+        format!(
+            "ppybench: --set '{set}': the short form is deprecated; write --set 'controller.{t}' \
+             (the key as every command takes it)"
+        )
+    })
 }
 
 /// Apply `--set` overrides of the estimator's settings to a log's profile ([`estimator_set`]).
