@@ -62,6 +62,9 @@ pub struct Bucket {
     /// Largest |y − y_m| and |V|.
     pub e_abs: f64,
     pub v_abs: f64,
+    /// Sum of V² and the samples it is over (the RMS of the last T, merged exactly).
+    pub v_sq: f64,
+    pub n: f64,
 }
 
 impl Bucket {
@@ -74,6 +77,8 @@ impl Bucket {
             v: Span::default(),
             e_abs: 0.0,
             v_abs: 0.0,
+            v_sq: 0.0,
+            n: 0.0,
         }
     }
 
@@ -87,6 +92,10 @@ impl Bucket {
             self.e_abs = self.e_abs.max(e);
         }
         self.v_abs = self.v_abs.max(rec.v_V.abs());
+        if rec.v_V.is_finite() {
+            self.v_sq += rec.v_V * rec.v_V;
+            self.n += 1.0;
+        }
     }
 
     fn merge(&mut self, o: &Bucket) {
@@ -96,6 +105,8 @@ impl Bucket {
         self.v.merge(&o.v);
         self.e_abs = self.e_abs.max(o.e_abs);
         self.v_abs = self.v_abs.max(o.v_abs);
+        self.v_sq += o.v_sq;
+        self.n += o.n;
     }
 }
 
@@ -244,6 +255,20 @@ impl Shared {
             .range(first..)
             .map(|b| b.v_abs)
             .reduce(f64::max)
+    }
+
+    /// The RMS of V over the last `window_s` of plant time, as far as the feed holds it (None
+    /// before a sample).
+    pub fn v_rms_over(&self, window_s: f64) -> Option<f64> {
+        let end = self.buckets.back()?.t + BUCKET_S;
+        let first = self
+            .buckets
+            .partition_point(|b| b.t < end - window_s - 1e-9);
+        let (sq, n) = self
+            .buckets
+            .range(first..)
+            .fold((0.0, 0.0), |(s, n), b| (s + b.v_sq, n + b.n));
+        (n > 0.0).then(|| (sq / n).sqrt())
     }
 
     /// The last `window_s` of plant time as at most `columns` buckets.

@@ -611,7 +611,7 @@ fn next_frame(feed: &Feed, cur: &mut Cursor) -> (Frame, bool) {
     frame.buckets = s
         .buckets
         .range((start - first) as usize..(end - first) as usize)
-        .map(<[wire::F; 11]>::from)
+        .map(<[wire::F; 13]>::from)
         .collect();
     frame.published = end;
     cur.published = end;

@@ -199,8 +199,8 @@ pub struct Frame {
     /// Drop what was shown before: this frame holds the whole history.
     pub reset: bool,
     pub info: Option<WireInfo>,
-    /// Buckets as `[t, y lo, y hi, y_m lo, y_m hi, r lo, r hi, V lo, V hi, |e|, |V|]`.
-    pub buckets: Vec<[F; 11]>,
+    /// Buckets as `[t, y lo, y hi, y_m lo, y_m hi, r lo, r hi, V lo, V hi, |e|, |V|, ΣV², n]`.
+    pub buckets: Vec<[F; 13]>,
     /// The run's count of buckets published after these.
     pub published: u64,
     /// Checkpoints after the first `checkpoints_before`.
@@ -211,17 +211,18 @@ pub struct Frame {
     pub ended: Option<String>,
 }
 
-impl From<&Bucket> for [F; 11] {
-    fn from(b: &Bucket) -> [F; 11] {
+impl From<&Bucket> for [F; 13] {
+    fn from(b: &Bucket) -> [F; 13] {
         [
-            b.t, b.y.lo, b.y.hi, b.ym.lo, b.ym.hi, b.r.lo, b.r.hi, b.v.lo, b.v.hi, b.e_abs, b.v_abs,
+            b.t, b.y.lo, b.y.hi, b.ym.lo, b.ym.hi, b.r.lo, b.r.hi, b.v.lo, b.v.hi, b.e_abs,
+            b.v_abs, b.v_sq, b.n,
         ]
         .map(F)
     }
 }
 
 /// A bucket back from the wire (an empty span, ±∞ in the feed, travels as `null`s).
-pub fn bucket(a: &[F; 11]) -> Bucket {
+pub fn bucket(a: &[F; 13]) -> Bucket {
     let span = |lo: F, hi: F| {
         if lo.0.is_nan() || hi.0.is_nan() {
             Span::default()
@@ -237,6 +238,8 @@ pub fn bucket(a: &[F; 11]) -> Bucket {
         v: span(a[7], a[8]),
         e_abs: a[9].0,
         v_abs: a[10].0,
+        v_sq: a[11].0,
+        n: a[12].0,
     }
 }
 
@@ -668,6 +671,8 @@ mod tests {
             v: Span { lo: 0.1, hi: 0.2 },
             e_abs: 0.01,
             v_abs: 0.2,
+            v_sq: 0.4,
+            n: 10.0,
         };
         let mut buf = Vec::new();
         let frame = Frame {

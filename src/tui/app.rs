@@ -29,6 +29,8 @@ pub struct Snapshot {
     pub view: View,
     /// Largest |V| over the last metric window T (what of it the feed holds), V.
     pub v_max_last_t: Option<f64>,
+    /// RMS of V over the last T, V.
+    pub v_rms_last_t: Option<f64>,
     /// The wall clock when it was taken (the ETA counts from it).
     pub wall: chrono::DateTime<chrono::Local>,
     /// The mode's line when the snapshot was taken (empty: none).
@@ -42,6 +44,7 @@ impl Snapshot {
             shared: shared.clone_without_buckets(),
             view: shared.view(window_s, columns),
             v_max_last_t: shared.v_max_over(shared.info.metric_window_s),
+            v_rms_last_t: shared.v_rms_over(shared.info.metric_window_s),
             wall: chrono::Local::now(),
             mode_line: ModeText::default(),
         }

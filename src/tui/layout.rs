@@ -4,7 +4,8 @@
 //! nothing to warn of; a tall screen gives the info line a row of its own) — so a warning
 //! never moves a pane. 80×24 is a first-class size: the side column narrows to 34, the
 //! sparklines take one row; at 160 columns and more the side column widens again, and from 30
-//! rows up the sparklines get four.
+//! rows up the sparklines get four, or, when the side column has rows to spare beyond the
+//! checkpoint table so far, that spare room at its foot (the plots take their rows).
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -37,6 +38,9 @@ impl<'a> Screen<'a> {
 
 /// Below this height the info line shares the reserved row and the sparklines take one row.
 pub const TALL: u16 = 30;
+
+/// The fewest spare rows of the side column that take the sparklines (two of four rows).
+const SIDE_SPARKS_MIN: u16 = 8;
 
 /// The side column's width for a screen `width` wide.
 pub fn side_width(width: u16) -> u16 {
@@ -95,7 +99,19 @@ impl Widget for Screen<'_> {
             Constraint::Length(side_width(area.width)),
         ])
         .areas(body);
-        let sparks = if tall { 4 } else { 1 };
+        // The side column's panes at the height they need; on a tall screen what it has to
+        // spare goes to the sparklines at its foot, and their rows under the plots to the plots.
+        let est_rows = EstimatesPane::rows(s, !tall);
+        let table_rows = MetricsPane::rows_needed(s);
+        let spare = right
+            .height
+            .saturating_sub(est_rows + table_rows + SafetyPane::ROWS);
+        let side_sparks = tall && spare >= SIDE_SPARKS_MIN;
+        let sparks = match (tall, side_sparks) {
+            (_, true) => 0,
+            (true, false) => 4,
+            (false, _) => 1,
+        };
         let [traces, volts, spark] = Layout::vertical([
             Constraint::Percentage(60),
             Constraint::Min(5),
@@ -116,17 +132,25 @@ impl Widget for Screen<'_> {
             fixed: app.v_fixed,
         }
         .render(volts, buf);
-        Sparklines {
-            view: &snap.view,
-            compact: !tall,
-        }
-        .render(spark, buf);
-        let [est, metrics, safety] = Layout::vertical([
-            Constraint::Length(EstimatesPane::rows(s, !tall)),
-            Constraint::Min(4),
+        let (table, side) = if side_sparks {
+            (Constraint::Length(table_rows), Constraint::Min(0))
+        } else {
+            (Constraint::Min(4), Constraint::Length(0))
+        };
+        // The safety pane stays at the foot: its border holds the keys that leave.
+        let [est, metrics, side_spark, safety] = Layout::vertical([
+            Constraint::Length(est_rows),
+            table,
+            side,
             Constraint::Length(SafetyPane::ROWS),
         ])
         .areas(right);
+        Sparklines {
+            view: &snap.view,
+            compact: !tall,
+            stacked: side_sparks,
+        }
+        .render(if side_sparks { side_spark } else { spark }, buf);
         EstimatesPane {
             shared: s,
             compact: !tall,
@@ -135,6 +159,7 @@ impl Widget for Screen<'_> {
         MetricsPane {
             shared: s,
             v_max_last_t: snap.v_max_last_t,
+            v_rms_last_t: snap.v_rms_last_t,
         }
         .render(metrics, buf);
         SafetyPane {

@@ -247,9 +247,10 @@ fn attach_shows_the_run_q_detaches_and_a_second_attach_stops_it() {
     expect(&tui, "ATTACHED to run 1 (pid ");
     expect(&tui, "displacement [mm]");
     expect(&tui, "every 10s");
-    // The checkpoints from before it attached, and the history back to the start.
+    // A checkpoint from before it attached (25 s in: 0:00:10's window had closed), and the
+    // history back to the start. At 80×24 the table shows the latest two checkpoints (the
+    // observer's two rows above it: C_m/C0 and the forecast's band, issue 27).
     let screen = expect(&tui, "0:00:10  ");
-    assert!(screen.contains("0:00:00  "), "{screen}");
     assert!(screen.contains("└ 0:0"), "{screen}");
     let (status, text) = tui.quit();
     assert!(status.success(), "{status:?}\n{text}");

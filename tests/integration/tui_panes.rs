@@ -296,11 +296,10 @@ fn a_live_run_shows_every_field_whole_at_80_by_24_and_200_by_50() {
             "rad/s",
             " mm/V",
             " tr P 1.23e3 ",
-            // Metrics at the profile's spacing, t0 as h:mm:ss; last T with its max |V|.
-            "e_a, e_m (34-35) every 30m",
-            "t0       e_a [%] e_m [%] max [V]",
-            "0:00:00  2.20    18.41   0.228",
-            "last T   1.23    4.56    0.200",
+            // Metrics at the profile's spacing and window T, t0 as h:mm:ss; last T with its
+            // max |V| and RMS (issue 27: 80×24 too).
+            "every 30m, T = 100s",
+            "0.071",
             // Safety: four whole lines and the way out on the border, at every size.
             "voltage safety (limit ±1.6 V)",
             " saturated samples 0",
@@ -312,12 +311,21 @@ fn a_live_run_shows_every_field_whole_at_80_by_24_and_200_by_50() {
             // A short screen leaves the zero out (the checkpoint table keeps its rows).
             wants.push(" zero ");
             wants.extend([
+                "e_a, e_m (34-35) every 30m",
+                "t0       e_a [%] e_m [%] max [V] RMS [V]",
+                "0:00:00  2.20    18.41   0.228   0.100",
+                "last T   1.23    4.56    0.200   0.071",
+            ]);
+            wants.extend([
                 " V now +0.2000 V   max |V| 0.2000 V",
                 "|e| (max 0.0100 mm)",
                 "|V| (max 0.200 V)",
             ]);
         } else {
             wants.extend([
+                "t0       e_a%  e_m%  max V RMS V",
+                "0:00:00  2.20  18.41 0.228 0.100",
+                "last T   1.23  4.56  0.200 0.071",
                 " V now +0.2000 V  max 0.2000 V",
                 "|e|≤0.0100 mm",
                 "|V|≤0.200 V",
@@ -460,17 +468,8 @@ fn a_controller_without_estimates_takes_two_lines_and_no_observer_figure() {
             .lines()
             .position(|l| l.contains("none: pid"))
             .unwrap();
-        assert!(
-            row(&screen, at + 3).contains("┌ e_a, e_m"),
-            "{w}x{h}:\n{screen}"
-        );
-        assert_shows(
-            &screen,
-            &[
-                "0:00:00  2.20    18.41   0.228",
-                "last T   1.23    4.56    0.200",
-            ],
-        );
+        assert!(row(&screen, at + 3).contains("┌ e_a"), "{w}x{h}:\n{screen}");
+        assert_shows(&screen, &["0:00:00  2.20", "18.41", "last T   1.23"]);
     }
 }
 
@@ -862,44 +861,46 @@ fn estimates_pane_alone() {
 #[test]
 fn metrics_pane_alone() {
     let snap = known_state(false);
-    let metrics = MetricsPane {
-        shared: &snap.shared,
-        v_max_last_t: snap.v_max_last_t,
+    let pane_of = |snap: &Snapshot, w, h| {
+        pane(
+            w,
+            h,
+            MetricsPane {
+                shared: &snap.shared,
+                v_max_last_t: snap.v_max_last_t,
+                v_rms_last_t: snap.v_rms_last_t,
+            },
+        )
     };
-    let (buf, text) = pane(34, 7, metrics);
+    // Issue 27: at 80×24's side column too, the spacing T in the title and the RMS column,
+    // the last T's RMS with it (0.1 sin πt V: 0.0707 V).
+    let (buf, text) = pane_of(&snap, 34, 7);
     assert_shows(
         &text,
         &[
-            "┌ e_a, e_m (34-35) every 30m ─",
-            "│t0       e_a [%] e_m [%] max [V]│",
-            "│0:00:00  2.20    18.41   0.228  │",
-            "│last T   1.23    4.56    0.200  │",
+            "┌ e_a e_m every 30m, T = 100s ",
+            "│t0       e_a%  e_m%  max V RMS V│",
+            "│0:00:00  2.20  18.41 0.228 0.100│",
+            "│last T   1.23  4.56  0.200 0.071│",
         ],
     );
     assert!(drawn_in(&buf, THEME.rolling), "{text}");
-    // Room for RMS V and T in the title.
-    let (_, text) = pane(
-        56,
-        7,
-        MetricsPane {
-            shared: &snap.shared,
-            v_max_last_t: snap.v_max_last_t,
-        },
+    let (_, text) = pane_of(&snap, 56, 7);
+    assert_shows(
+        &text,
+        &[
+            "e_a, e_m (34-35) every 30m, T = 100s",
+            "RMS [V]",
+            "0.100",
+            "│last T   1.23    4.56    0.200   0.071",
+        ],
     );
-    assert_shows(&text, &["every 30m, T = 100s", "RMS [V]", "0.100"]);
     // Issue 17: the last T before the end is labelled, with its start time under the label.
     let mut snap = known_state(false);
     let last = snap.shared.checkpoints.last_mut().unwrap();
     last.final_window = true;
     last.t0_s = 14_300.0;
-    let (_, text) = pane(
-        34,
-        9,
-        MetricsPane {
-            shared: &snap.shared,
-            v_max_last_t: snap.v_max_last_t,
-        },
-    );
+    let (_, text) = pane_of(&snap, 34, 9);
     assert_shows(&text, &["│final T  2.20", "│3:58:20", "│last T"]);
 }
 
@@ -1024,6 +1025,7 @@ fn sparklines_alone() {
         Sparklines {
             view: &snap.view,
             compact: false,
+            stacked: false,
         },
     );
     // |y - y_m| peaks at 2 % of 0.5 mm.
@@ -1038,6 +1040,7 @@ fn sparklines_alone() {
         Sparklines {
             view: &snap.view,
             compact: true,
+            stacked: false,
         },
     );
     assert_shows(&text, &[" |e|≤0.0100 mm ", " |V|≤0.200 V "]);
@@ -1285,8 +1288,9 @@ fn an_attached_screen_shows_every_field_and_says_what_q_does() {
                 "━limit",
                 " â1     4.2195 [",
                 " tr P 1.23e3 ",
-                "0:00:00  2.20    18.41   0.228",
-                "last T   1.23    4.56    0.200",
+                "0:00:00  2.20",
+                "18.41",
+                "last T   1.23",
                 " saturated samples 0",
                 " longest above: 0.00 s",
                 " q detach · x stop · ? keys ",
@@ -1391,8 +1395,11 @@ fn the_observer_line_fits_at_80_by_24_and_turns_red_under_the_horizon() {
                 "{screen}"
             );
         } else {
-            // A short screen: D/D0 on the border, the checkpoint table keeps its rows.
-            assert_shows(&screen, &[" tr P 1.23e3 ", " D/D0 0.44 ┘"]);
+            // Issue 27: a short screen shows C_m/C0 too (and the forecast's band).
+            assert_shows(
+                &screen,
+                &[" tr P 1.23e3 ", "│ D/D0 0.44  C_m/C0 0.98", "± 10 min"],
+            );
         }
         assert!(!forecast_in(&buf, THEME.danger), "{w}x{h}:\n{screen}");
         // Nearer than observer.warn_horizon_s: the same line in red, nothing moved.
@@ -1462,11 +1469,8 @@ fn a_held_observer_shows_its_last_figures_marked_held_and_why() {
             THEME.danger.fg,
             "{w}x{h}:\n{screen}"
         );
-        if h >= 30 {
-            assert_shows(&screen, &["│ D/D0 0.31  C_m/C0 0.77  held"]);
-        } else {
-            assert_shows(&screen, &[" D/D0 0.31 held ┘"]);
-        }
+        // Issue 27: every size shows C_m/C0 beside D/D0.
+        assert_shows(&screen, &["│ D/D0 0.31  C_m/C0 0.77  held"]);
     }
     let live = state(&Setup {
         drying: Some(held),
@@ -1537,4 +1541,85 @@ fn shown(g: Option<DryingGlance>) -> Option<(String, String, String, f64)> {
             g.warn_horizon_s,
         )
     })
+}
+
+/// The rows of the box whose top border row contains `title`, in the columns from `x0`:
+/// (its top row, its bottom row).
+fn box_rows(screen: &str, x0: usize, title: &str) -> (usize, usize) {
+    let lines: Vec<Vec<char>> = screen.lines().map(|l| l.chars().collect()).collect();
+    let col = |l: &Vec<char>| l[x0..].iter().collect::<String>();
+    let top = lines
+        .iter()
+        .position(|l| col(l).contains(title))
+        .unwrap_or_else(|| panic!("no '{title}':\n{screen}"));
+    let bottom = (top + 1..lines.len())
+        .find(|&y| lines[y].get(x0) == Some(&'└'))
+        .unwrap_or_else(|| panic!("'{title}' has no foot:\n{screen}"));
+    (top, bottom)
+}
+
+/// Issue 27: what the README promises of the screen is there at 80×24 — C_m/C0, the
+/// forecast with its band, the checkpoint spacing and T, the RMS column (the last T's too),
+/// the jitter, the way out — and at 200×50 no pane of the side column is mostly empty: the
+/// checkpoint table takes the rows its checkpoints need, the sparklines the rest.
+#[test]
+fn the_promised_figures_are_on_screen_at_80_by_24_and_no_pane_is_mostly_empty_at_200_by_50() {
+    let app = App::new(true);
+    let snap = state(&Setup {
+        drying: Some(drying_glance(2.0 * 3600.0 + 12.0 * 60.0)),
+        ..Setup::default()
+    });
+    let screen = render(80, 24, &app, &snap);
+    assert_shows(
+        &screen,
+        &[
+            "C_m/C0 0.98",
+            "1.5 V in 2 h 12 min ± 10 min",
+            "every 30m, T = 100s",
+            "RMS V",
+            "last T   1.23  4.56  0.200 0.071",
+            "jitter p99 0.13 ms",
+            " q stop · d detach · ? keys ",
+            "logs/run.csv",
+        ],
+    );
+    let screen = render(200, 50, &app, &snap);
+    let side = 200 - ppybench::tui::layout::side_width(200) as usize;
+    // One checkpoint so far: heading, its row, the last T.
+    let (top, bottom) = box_rows(&screen, side, "e_a, e_m");
+    let rows: Vec<&str> = screen.lines().collect();
+    assert_eq!(bottom - top - 1, 3, "{screen}");
+    assert_shows(
+        &screen,
+        &["RMS [V]", "last T   1.23    4.56    0.200   0.071"],
+    );
+    // The sparklines sit in the side column under it, one above the other.
+    let e_row = rows
+        .iter()
+        .position(|l| l.contains("|e| (max"))
+        .unwrap_or_else(|| panic!("no |e|:\n{screen}"));
+    let v_row = rows.iter().position(|l| l.contains("|V| (max")).unwrap();
+    assert!(e_row > bottom && v_row > e_row, "{screen}");
+    let e_col = rows[e_row].chars().collect::<String>().find("|e|").unwrap();
+    assert!(
+        rows[e_row][..e_col].chars().count() >= side,
+        "the sparklines are in the side column:\n{screen}"
+    );
+    // The plots take the rows the sparklines left: the voltage pane reaches the screen's foot.
+    assert!(rows[49].starts_with('└'), "{}", rows[49]);
+    // No box of the side column is more than half empty rows.
+    for title in ["estimates", "e_a, e_m", "voltage safety"] {
+        let (top, bottom) = box_rows(&screen, side, title);
+        let empty = (top + 1..bottom)
+            .filter(|&y| {
+                let l: String = rows[y].chars().skip(side + 1).collect();
+                l.trim_matches(|c| c == ' ' || c == '│').is_empty()
+            })
+            .count();
+        assert!(
+            2 * empty < bottom - top,
+            "'{title}': {empty} of {} rows empty:\n{screen}",
+            bottom - top - 1
+        );
+    }
 }

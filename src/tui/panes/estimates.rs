@@ -19,18 +19,9 @@ use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
 use crate::units::{format_duration, DurationStyle};
 
-/// Rows of the drying observer's lines under the estimates (one on a short screen).
+/// Rows of the drying observer's lines under the estimates, at every size: D/D0 with C_m/C0,
+/// then the forecast with its band (80×24 shows both).
 const OBSERVER_ROWS: u16 = 2;
-
-/// The observer's rows: on a short screen one, so that (with the zero left out) the pane is
-/// no taller than without the observer and the checkpoint table keeps its rows.
-fn observer_rows(compact: bool) -> u16 {
-    if compact {
-        1
-    } else {
-        OBSERVER_ROWS
-    }
-}
 
 /// The controller's estimate and, in replay with `--reestimate`, the second one beside it.
 /// `compact` (a short screen) leaves out the second estimate's gain lines.
@@ -59,7 +50,7 @@ impl EstimatesPane<'_> {
         } else if Self::has_estimate(s) {
             // Borders, θ̂, poles, zero and gain (a short screen: no zero), the observer.
             if compact {
-                8 + observer_rows(true)
+                8 + OBSERVER_ROWS
             } else {
                 9 + OBSERVER_ROWS
             }
@@ -125,15 +116,12 @@ impl Widget for EstimatesPane<'_> {
                     block = block.title_bottom(format!(" tr P {:.2e} ", e.trace_p));
                 }
                 // The observer's lines at the pane's foot, wherever the estimate's end.
-                let rows = observer_rows(self.compact);
+                let rows = OBSERVER_ROWS;
                 let top = (area.height.saturating_sub(2 + rows)) as usize;
                 lines.truncate(top);
                 lines.resize(top, Line::default());
                 let drying = s.live.and_then(|l| l.drying);
-                observer_lines(drying, s.info.v_warn, inner, self.compact, &mut lines);
-                if let Some(ratio) = drying.and_then(compact_ratio).filter(|_| self.compact) {
-                    block = block.title_bottom(Line::from(ratio).right_aligned());
-                }
+                observer_lines(drying, s.info.v_warn, inner, &mut lines);
             }
         }
         // On the border, so it shows however short the pane: a direction the reference does
@@ -156,13 +144,11 @@ impl Widget for EstimatesPane<'_> {
 /// The drying observer in two lines: `D/D0 0.44  C_m/C0 0.98  D −39 %/h`, then
 /// `1.5 V in 2 h 12 min ± 10 min` (red when its early edge is under the warning horizon), or
 /// its status while it has no figures; while it holds them, `D/D0 0.31  C_m/C0 0.77  held`
-/// and the reason (`held: the loop saturates (the guard clips V)`) in red. `compact`: the
-/// forecast's line (or the reason) only (D/D0 on the border: [`compact_ratio`]).
+/// and the reason (`held: the loop saturates (the guard clips V)`) in red.
 fn observer_lines(
     glance: Option<DryingGlance>,
     v_warn: f64,
     width: u16,
-    compact: bool,
     lines: &mut Vec<Line<'static>>,
 ) {
     let Some(g) = glance else {
@@ -182,17 +168,15 @@ fn observer_lines(
             ),
             THEME.danger,
         );
-        if !compact {
-            let ratios = if st.d_ratio.is_finite() {
-                format!(" D/D0 {:.2}  C_m/C0 {:.2}", st.d_ratio, st.cm_ratio)
-            } else {
-                " D/D0 —  C_m/C0 —".to_string()
-            };
-            lines.push(Line::from(vec![
-                Span::raw(ratios),
-                Span::styled("  held", THEME.danger),
-            ]));
-        }
+        let ratios = if st.d_ratio.is_finite() {
+            format!(" D/D0 {:.2}  C_m/C0 {:.2}", st.d_ratio, st.cm_ratio)
+        } else {
+            " D/D0 —  C_m/C0 —".to_string()
+        };
+        lines.push(Line::from(vec![
+            Span::raw(ratios),
+            Span::styled("  held", THEME.danger),
+        ]));
         lines.push(reason);
         return;
     }
@@ -217,11 +201,6 @@ fn observer_lines(
         " {}",
         forecast_line(st, v_warn, (width as usize).saturating_sub(1))
     );
-    if compact {
-        // D/D0 goes on the pane's border (`compact_ratio`).
-        lines.push(Line::styled(forecast, style));
-        return;
-    }
     let ratios = format!(" D/D0 {:.2}  C_m/C0 {:.2}", st.d_ratio, st.cm_ratio);
     let mut forms = Vec::new();
     if st.d_rate_per_h.is_finite() {
@@ -232,18 +211,6 @@ fn observer_lines(
     forms.push(ratios);
     lines.push(Line::from(first_fitting(width, forms)));
     lines.push(Line::styled(forecast, style));
-}
-
-/// A short screen's D/D0, on the estimates pane's lower border, while the observer tracks
-/// (marked `held` while it holds the last good one).
-fn compact_ratio(g: DryingGlance) -> Option<String> {
-    match g.state.status {
-        DryingStatus::Tracking => Some(format!(" D/D0 {:.2} ", g.state.d_ratio)),
-        DryingStatus::Held(_) if g.state.d_ratio.is_finite() => {
-            Some(format!(" D/D0 {:.2} held ", g.state.d_ratio))
-        }
-        _ => None,
-    }
 }
 
 /// A labelled bar per parameter, on a log scale between m and M, red and `PINNED` at either.

@@ -46,8 +46,10 @@ impl Widget for InfoLine<'_> {
                     THEME.heading,
                 )],
             ),
+            // The plant's name goes before the jitter on a narrow line: it is in the help too,
+            // the jitter nowhere else.
             (
-                4,
+                5,
                 vec![Span::raw(format!(" · {}", plant_name(&info.plant)))],
             ),
         ];
@@ -75,7 +77,7 @@ impl Widget for InfoLine<'_> {
             }
             if l.timing.jitter_p99_s > 0.0 {
                 pieces.push((
-                    5,
+                    4,
                     vec![Span::raw(format!(
                         " · jitter p99 {:.2} ms",
                         l.timing.jitter_p99_s * 1e3

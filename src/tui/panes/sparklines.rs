@@ -1,6 +1,7 @@
 //! |e| = |y − y_m| and |V| over the window as sparklines: how tracking error and effort
-//! move together. Four rows under the plots on a tall screen; one row, the largest value
-//! before each line, on a short one.
+//! move together. Four rows under the plots on a tall screen, or one above the other at the
+//! foot of the side column when it has rows to spare; one row, the largest value before each
+//! line, on a short one.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -10,10 +11,12 @@ use ratatui::widgets::{Block, Borders, Sparkline, Widget};
 use crate::session::feed::{Bucket, View};
 use crate::tui::theme::THEME;
 
-/// |e| beside |V|, half the width each; `compact` for the one-row form.
+/// |e| beside |V|, half the width each (`stacked`: one above the other, half the height
+/// each); `compact` for the one-row form.
 pub struct Sparklines<'a> {
     pub view: &'a View,
     pub compact: bool,
+    pub stacked: bool,
 }
 
 impl Sparklines<'_> {
@@ -91,8 +94,12 @@ struct One {
 
 impl Widget for Sparklines<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
-        let [a, b] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)])
-            .areas(area);
+        let halves = [Constraint::Percentage(50), Constraint::Percentage(50)];
+        let [a, b] = if self.stacked {
+            Layout::vertical(halves).areas(area)
+        } else {
+            Layout::horizontal(halves).areas(area)
+        };
         let e = One {
             name: "|e|",
             get: |c| c.e_abs,
