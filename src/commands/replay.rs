@@ -195,7 +195,7 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
         last: None,
     };
     let mut player = Player::new(source, log, Speed::Max, WallClock)?;
-    // A bad row found while replaying is 1, as the run it describes would be (README, Exit codes).
+    // A bad row found while replaying is 1, as the run it describes would be (docs/usage.md, Exit codes).
     let mut summary = player.play_to_end(&mut pairs)?;
     summary.wall_s = wall.elapsed().as_secs_f64();
     let pairs = pairs.finish();

@@ -111,7 +111,7 @@ pub fn finish(result: Result<std::process::ExitCode>) -> std::process::ExitCode 
 }
 
 /// The exit codes of every command: one table, shown by `--help` ([`exit::help_text`]) and
-/// the README ([`exit::markdown`]; a test holds the README to it).
+/// docs/usage.md ([`exit::markdown`]; a test holds docs/usage.md to it).
 pub mod exit {
     /// Done: the work went to its end and no `--fail-if` held, or a run was stopped with `q`
     /// or by `ppybench stop`.
@@ -130,7 +130,7 @@ pub mod exit {
     /// Stopped by SIGTERM, cleanly: 128 + 15.
     pub const SIGTERM: u8 = 128 + 15;
 
-    /// Each code and what it means, in the order `--help` and the README list them.
+    /// Each code and what it means, in the order `--help` and docs/usage.md list them.
     pub const TABLE: &[(u8, &str)] = &[
         (
             OK,
@@ -178,7 +178,7 @@ pub mod exit {
         text + "\n" + HANGUP
     }
 
-    /// The table as the README shows it (Markdown).
+    /// The table as docs/usage.md shows it (Markdown).
     pub fn markdown() -> String {
         let mut text = String::from("| code | meaning |\n|---|---|\n");
         for (code, what) in TABLE {

@@ -233,7 +233,7 @@ fn a_forecast_under_guard_forecast_stop_s_stops_the_run_safely_before_the_limit(
         .arg(&path)
         .output()
         .unwrap();
-    // A safe stop exits 1 (README, exit codes), with the reason in the log's footer.
+    // A safe stop exits 1 (docs/usage.md, exit codes), with the reason in the log's footer.
     assert_eq!(out.status.code(), Some(1), "{}", common::stderr(&out));
     let (footer, rows) = common::read_log(&log);
     let footer = footer.expect("a footer");

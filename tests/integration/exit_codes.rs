@@ -1116,8 +1116,9 @@ fn the_tui_ends_on_sigquit_with_131_and_its_footer() {
 // ---------------------------------------------------------------------- the table
 
 #[test]
-fn the_exit_code_table_is_the_same_in_help_and_readme() {
-    // One table: --help's rows (code, meaning), each a row of the README's table, and every
+fn the_exit_code_table_is_the_same_in_help_and_the_usage_doc() {
+    // One table: --help's rows (code, meaning), each a row of docs/usage.md's table (moved
+    // there from the README, issue 27), and every
     // subcommand's --help shows it too.
     let out = common::run_ok(ppybench().arg("--help"));
     let help = common::stdout(&out);
@@ -1134,11 +1135,11 @@ fn the_exit_code_table_is_the_same_in_help_and_readme() {
         .collect();
     let codes: Vec<&str> = rows.iter().map(|(c, _)| c.as_str()).collect();
     assert_eq!(codes, ["0", "1", "2", "3", "130", "131", "143"], "{help}");
-    let readme =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
+    let doc = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/usage.md"))
+        .unwrap();
     for (code, what) in &rows {
         let row = format!("| {code} | {} |", what.replace('|', "\\|"));
-        assert!(readme.contains(&row), "README lacks {row}");
+        assert!(doc.contains(&row), "docs/usage.md lacks {row}");
     }
     for sub in ["model", "replay", "conform", "emulate", "ls"] {
         let out = common::run_ok(ppybench().args([sub, "--help"]));

@@ -44,7 +44,7 @@
 //!   constant 1/β), while in the excited directions P·R₀ ≈ p/p_max is tiny and P and θ̂
 //!   are those of plain forgetting. *Cost*: one symmetric P² and one P·(θ0 − θ̂) every N
 //!   samples. Added every sample they took the update from 37 to 65 ns; every 16th, the
-//!   4-h batch run grows by 4–5 % (`cargo bench --bench controller`; README, Performance).
+//!   4-h batch run grows by 4–5 % (`cargo bench --bench controller`; docs/performance.md).
 //! - **`trace`**: plain exponential forgetting, with P scaled down whole whenever trace(P)
 //!   exceeds trace_max. It bounds P but shrinks the well-excited directions with the
 //!   unexcited ones, again and again on a non-exciting reference.

@@ -183,8 +183,8 @@ pub struct LoggingConfig {
     /// (the default), compressed where it costs nothing measurable (see [`Compression::Auto`]).
     /// A `--log FILE` is compressed when its name ends in `.zst`, whatever this says.
     pub compression: Compression,
-    /// zstd level of `.csv.zst` logs, `1 … 19` (higher: smaller and slower; see the README's
-    /// log section for the measured trade-off). Unitless.
+    /// zstd level of `.csv.zst` logs, `1 … 19` (higher: smaller and slower; see
+    /// docs/logs.md for the measured trade-off). Unitless.
     pub zstd_level: i32,
 }
 
@@ -205,8 +205,8 @@ pub enum Compression {
 }
 
 /// Default of `logging.zstd_level`: the fastest level whose file is at most a quarter of the
-/// text (a 4-h batch-one log: 23.7 % at level 1, 24.8 % at 3, at more CPU time; the README's
-/// log section has the figures).
+/// text (a 4-h batch-one log: 23.7 % at level 1, 24.8 % at 3, at more CPU time; docs/logs.md
+/// has the figures).
 pub const DEFAULT_ZSTD_LEVEL: i32 = 1;
 
 /// The levels `logging.zstd_level` accepts: zstd's own range without its "ultra" levels
