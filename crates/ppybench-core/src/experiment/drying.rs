@@ -1004,11 +1004,23 @@ impl DryingObserver {
             .sum()
     }
 
-    fn forecast(&mut self, t: f64) {
-        let span = match (self.trend.front(), self.trend.back()) {
+    /// Plant time between the trend window's first and last points, s.
+    fn trend_span_s(&self) -> f64 {
+        match (self.trend.front(), self.trend.back()) {
             (Some(a), Some(b)) => b[0] - a[0],
             _ => 0.0,
-        };
+        }
+    }
+
+    /// True once the trend's points span the whole window (`observer.trend_window_s`): only
+    /// then can a forecast rule one law of the trend out; before, its central line may jump
+    /// from one law to the other.
+    pub fn trend_window_full(&self) -> bool {
+        self.trend_span_s() + self.trend_every >= self.cfg.trend_window_s
+    }
+
+    fn forecast(&mut self, t: f64) {
+        let span = self.trend_span_s();
         let min_span = TREND_MIN_SPAN_S.min(0.5 * self.cfg.trend_window_s);
         if self.trend.len() < TREND_MIN_POINTS || span < min_span {
             return;
@@ -1018,7 +1030,7 @@ impl DryingObserver {
         // point per two time constants.
         let inflate = (2.0 * self.cfg.smoothing_s / self.trend_every).max(1.0);
         // (A point every trend step: full once the span is within a step of the window.)
-        let full = span + self.trend_every >= self.cfg.trend_window_s;
+        let full = self.trend_window_full();
         let d_fits = Trends::fit(&self.trend, 1, inflate, full);
         let cm_fits = Trends::fit(&self.trend, 2, inflate, full);
         let (d, cm) = (d_fits.best, cm_fits.best);
