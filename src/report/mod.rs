@@ -45,6 +45,9 @@ pub struct LogDigest {
     pub first_over_warn_h: Option<f64>,
     /// `guard.v_warn` of the run, V.
     pub v_warn: f64,
+    /// `observer.trend_window_s` of the run, s (the forecasts made before one such window of
+    /// trend are provisional).
+    pub trend_window_s: f64,
     /// The simulated trilayer's true (t_h, D/D0, C_m/C_m0) at the checkpoints, from the run's
     /// own summary in the footer (empty for a serial DAQ's log, or a log without footer).
     pub truth: Vec<(f64, f64, f64)>,
@@ -61,6 +64,9 @@ pub struct DryingPoint {
     pub held: Option<HoldReason>,
     /// The forecast made while tracking (None: none within the horizon, or held).
     pub forecast_h: Option<ForecastMoment>,
+    /// The trend behind the forecast spans the observer's whole trend window (before, the
+    /// forecast may jump between the trend's laws: provisional).
+    pub trend_full: bool,
 }
 
 /// The moment a forecast puts |V| reaching v_warn at, and its band's edges, h of plant time.
@@ -87,6 +93,7 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
     let (mut start, mut end) = (Vec::new(), VecDeque::new());
     let (mut v_abs, mut theta, mut drying) = (Vec::new(), Vec::new(), Vec::new());
     let mut first_over_warn_h = None;
+    let mut trend_window_s = f64::NAN;
     let (mut bucket_end, mut bucket_max) = (SLOW_STEP_S, 0.0f64);
     let mut k = 0u64;
     while let Some(rec) = reader.next_record()? {
@@ -114,8 +121,11 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
             if rec.theta[0].is_finite() {
                 theta.push((rec.t_s / 3600.0, rec.theta));
             }
-            if let Some(p) = re.drying().and_then(|o| drying_point(o.state())) {
-                drying.push(p);
+            if let Some(o) = re.drying() {
+                trend_window_s = o.config().trend_window_s;
+                if let Some(p) = drying_point(o.state(), o.trend_window_full()) {
+                    drying.push(p);
+                }
             }
             bucket_max = 0.0;
             bucket_end += SLOW_STEP_S;
@@ -148,12 +158,13 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
         drying,
         first_over_warn_h,
         v_warn,
+        trend_window_s,
         truth,
     })
 }
 
 /// The observer's figures while it tracks or holds them (None before, or when it has none).
-fn drying_point(s: &DryingState) -> Option<DryingPoint> {
+fn drying_point(s: &DryingState, trend_full: bool) -> Option<DryingPoint> {
     let held = match s.status {
         DryingStatus::Held(why) if s.d_ratio.is_finite() => Some(why),
         DryingStatus::Tracking => None,
@@ -179,6 +190,7 @@ fn drying_point(s: &DryingState) -> Option<DryingPoint> {
         cm_ratio: s.cm_ratio,
         held,
         forecast_h,
+        trend_full,
     })
 }
 
@@ -220,9 +232,13 @@ fn tracking_figure(d: &LogDigest, at_end: bool) -> Figure {
                 x_label: "t [h:mm:ss]".into(),
                 x_time: TimeAxis::Seconds,
                 y_label: "displacement [mm]".into(),
+                // y_m on top of y, as thin and dashed with long gaps, so that where the two
+                // agree both show: y_m's dashes and y between them.
                 series: vec![
-                    Series::line("y_m", 0, xs(|p| p.1)).dashed(),
-                    Series::line("y", 1, xs(|p| p.2)),
+                    Series::line("y, measured (solid)", 1, xs(|p| p.2)),
+                    Series::line("y_m, desired (dashed, on top)", 0, xs(|p| p.1))
+                        .with_dash(6, 6)
+                        .thin(),
                 ],
                 ..Panel::default()
             },
@@ -386,48 +402,24 @@ fn drying_figure(d: &LogDigest) -> Figure {
         ratio_series.extend(run_lines(&name, 4, &held, |p| p.d_ratio, true));
         ratio_series.extend(run_lines("", 4, &held, |p| p.cm_ratio, true));
     }
+    // The truth on top, in black, thin and finely dashed with open circles: where the
+    // observer is right it lies on the observer's lines, which must still show through.
     if !d.truth.is_empty() {
         let true_d = d.truth.iter().map(|&(t, x, _)| (t, x)).collect();
         let true_cm = d.truth.iter().map(|&(t, _, x)| (t, x)).collect();
-        ratio_series.push(
-            Series::line("true D/D0 (simulator)", 0, true_d)
-                .with_markers()
-                .dashed(),
-        );
-        ratio_series.push(
-            Series::line("true C_m/C_m0 (simulator)", 1, true_cm)
-                .with_markers()
-                .dashed(),
-        );
+        for (name, pts) in [
+            ("true D/D0 (simulator, open circles)", true_d),
+            ("true C_m/C_m0 (simulator, open circles)", true_cm),
+        ] {
+            ratio_series.push(
+                Series::line(name, plot::INK, pts)
+                    .with_dash(3, 3)
+                    .thin()
+                    .with_open_markers(1),
+            );
+        }
     }
-    let forecasts: Vec<(f64, ForecastMoment)> = d
-        .drying
-        .iter()
-        .filter_map(|p| p.forecast_h.map(|f| (p.t_h, f)))
-        .collect();
-    let mut forecast_series = vec![Series::line(
-        "forecast, made at t",
-        0,
-        forecasts.iter().map(|&(t, f)| (t, f.at)).collect(),
-    )
-    .with_band(
-        forecasts
-            .iter()
-            .map(|&(t, f)| (t, f.early, f.late.unwrap_or(f.at)))
-            .collect(),
-    )];
-    if let (Some(at), Some(first), Some(last)) =
-        (d.first_over_warn_h, forecasts.first(), forecasts.last())
-    {
-        forecast_series.push(
-            Series::line(
-                format!("first |V| > {} V in the log", d.v_warn),
-                1,
-                vec![(first.0, at), (last.0, at)],
-            )
-            .dashed(),
-        );
-    }
+    let forecast_series = forecast_series(d);
     Figure {
         title: format!("Drying observer: {}", d.label),
         size: (1000, 800),
@@ -443,7 +435,7 @@ fn drying_figure(d: &LogDigest) -> Figure {
             },
             Panel {
                 title: format!(
-                    "when the reference will need more than {} V (band: early to late edge)",
+                    "when the reference will need more than {} V, as forecast at t",
                     d.v_warn
                 ),
                 x_label: "forecast made at t [h:mm]".into(),
@@ -454,6 +446,113 @@ fn drying_figure(d: &LogDigest) -> Figure {
             },
         ],
     }
+}
+
+/// The forecast panel of the drying figure: the forecast as made over the run, its band and
+/// the moment the log shows. A forecast made before the observer's trend spans a whole trend
+/// window may jump from one law of the trend (linear, exponential) to the other, and its band
+/// spans both: drawn thin and dashed as provisional. Where no band is drawn a legend line
+/// says why.
+fn forecast_series(d: &LogDigest) -> Vec<Series> {
+    let p = &d.drying;
+    let made = |i: usize| p[i].forecast_h.is_some();
+    let late = |i: usize| p[i].forecast_h.and_then(|f| f.late).is_some();
+    let mut series = Vec::new();
+    // The band where its late edge lies within the horizon.
+    for (k, run) in joined_runs(p.len(), late, late).into_iter().enumerate() {
+        let band = p[run]
+            .iter()
+            .filter_map(|q| q.forecast_h.and_then(|f| Some((q.t_h, f.early, f.late?))))
+            .collect();
+        let name = if k == 0 {
+            "band: early to late edge"
+        } else {
+            ""
+        };
+        series.push(Series::band_only(name, 0, band));
+    }
+    let (mut named_final, mut named_provisional) = (false, false);
+    for run in joined_runs(p.len(), |i| (made(i), p[i].trend_full), made) {
+        let full = p[run.end - 1].trend_full;
+        let pts: Vec<(f64, f64)> = p[run]
+            .iter()
+            .filter_map(|q| q.forecast_h.map(|f| (q.t_h, f.at)))
+            .collect();
+        if full {
+            let name = if named_final {
+                ""
+            } else {
+                "forecast, made at t"
+            };
+            named_final = true;
+            series.push(Series::line(name, 0, pts));
+        } else {
+            let name = if named_provisional {
+                String::new()
+            } else {
+                format!(
+                    "provisional: before a {} trend window",
+                    format_duration(d.trend_window_s, DurationStyle::Words)
+                )
+            };
+            named_provisional = true;
+            series.push(Series::line(name, 0, pts).with_dash(4, 3).thin());
+        }
+    }
+    let beyond = (0..p.len()).any(|i| made(i) && !late(i));
+    let made_at: Vec<f64> = (0..p.len())
+        .filter(|&i| made(i))
+        .map(|i| p[i].t_h)
+        .collect();
+    if let (Some(at), Some(first), Some(last)) =
+        (d.first_over_warn_h, made_at.first(), made_at.last())
+    {
+        series.push(
+            Series::line(
+                format!("first |V| > {} V in the log", d.v_warn),
+                1,
+                vec![(*first, at), (*last, at)],
+            )
+            .dashed(),
+        );
+    }
+    if beyond {
+        series.push(Series::note(
+            "no band where its late edge lies beyond the forecast horizon",
+        ));
+    }
+    if d.drying.iter().any(|p| p.held.is_some()) {
+        series.push(Series::note("no forecast while the observer holds"));
+    }
+    series
+}
+
+/// Index ranges of the runs of consecutive points alike by `key` whose first point `keep`s;
+/// a run starts at the last point of the run before it when that one `keep`s too, so that
+/// neighbouring runs join.
+fn joined_runs<K: PartialEq>(
+    n: usize,
+    key: impl Fn(usize) -> K,
+    keep: impl Fn(usize) -> bool,
+) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    while start < n {
+        let mut end = start + 1;
+        while end < n && key(end) == key(start) {
+            end += 1;
+        }
+        if keep(start) {
+            let from = if start > 0 && keep(start - 1) {
+                start - 1
+            } else {
+                start
+            };
+            out.push(from..end);
+        }
+        start = end;
+    }
+    out
 }
 
 /// Runs whose labels coincide (one profile and controller) get their seed in the legend when

@@ -222,3 +222,207 @@ fn compare_refuses_a_theta_file_it_would_ignore() {
     );
     assert!(!dir.path("out").exists(), "nothing ran");
 }
+
+/// An attribute of one SVG element's text (`name="value"`).
+fn attr<'a>(element: &'a str, name: &str) -> Option<&'a str> {
+    let key = format!(" {name}=\"");
+    let from = element.find(&key)? + key.len();
+    Some(&element[from..from + element[from..].find('"')?])
+}
+
+fn num(element: &str, name: &str) -> f64 {
+    attr(element, name)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no number {name} in {element}"))
+}
+
+/// Each element `<tag …>` of an SVG, the text up to its closing `>`.
+fn elements<'a>(svg: &'a str, tag: &str) -> Vec<&'a str> {
+    let open = format!("<{tag} ");
+    svg.match_indices(&open)
+        .map(|(i, _)| &svg[i..i + svg[i..].find('>').unwrap() + 1])
+        .collect()
+}
+
+/// The stroke and fill colours of data: the palette's and the truth's ink.
+const DATA_COLOURS: [&str; 7] = [
+    "#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#282828",
+];
+
+type Rect = (f64, f64, f64, f64);
+
+/// A data element: its text, its points, half its stroke.
+type Drawn = (String, Vec<(f64, f64)>, f64);
+
+/// The panels' frames: the unfilled black boxes that lie in no other one (a legend's box
+/// lies in its panel's).
+fn frames(svg: &str) -> Vec<Rect> {
+    let boxes: Vec<Rect> = elements(svg, "rect")
+        .into_iter()
+        .filter(|r| attr(r, "fill") == Some("none") && attr(r, "stroke") == Some("#000000"))
+        .map(|r| {
+            let (x, y) = (num(r, "x"), num(r, "y"));
+            (x, y, x + num(r, "width"), y + num(r, "height"))
+        })
+        .collect();
+    let within =
+        |a: &Rect, b: &Rect| a != b && a.0 >= b.0 && a.1 >= b.1 && a.2 <= b.2 && a.3 <= b.3;
+    boxes
+        .iter()
+        .filter(|a| !boxes.iter().any(|b| within(a, b)))
+        .copied()
+        .collect()
+}
+
+/// Every data element (a line, a band, a marker in a data colour) with its points and half
+/// its stroke.
+fn data(svg: &str) -> Vec<Drawn> {
+    let mut out = Vec::new();
+    for tag in ["polyline", "polygon"] {
+        for e in elements(svg, tag) {
+            let colour = attr(e, "stroke")
+                .filter(|c| *c != "none")
+                .or_else(|| attr(e, "fill"));
+            if !colour.is_some_and(|c| DATA_COLOURS.contains(&c)) {
+                continue;
+            }
+            let pts = attr(e, "points")
+                .unwrap()
+                .split_whitespace()
+                .map(|p| {
+                    let (x, y) = p.split_once(',').unwrap();
+                    (x.parse().unwrap(), y.parse().unwrap())
+                })
+                .collect();
+            let half = attr(e, "stroke-width").map_or(0.0, |w| w.parse::<f64>().unwrap() / 2.0);
+            out.push((e.to_string(), pts, half));
+        }
+    }
+    for e in elements(svg, "circle") {
+        out.push((e.to_string(), vec![(num(e, "cx"), num(e, "cy"))], 0.0));
+    }
+    out
+}
+
+/// Issue 27, must-hold 7: every point of every data element lies inside the frame of the
+/// panel it starts in (within half its stroke).
+fn assert_data_inside_frames(name: &str, svg: &str) {
+    let frames = frames(svg);
+    assert!(!frames.is_empty(), "{name}: no panel frame");
+    let data = data(svg);
+    assert!(!data.is_empty(), "{name}: no data");
+    for (e, pts, half) in data {
+        let Some(&(x, y)) = pts.first() else { continue };
+        let h = half + 1e-9;
+        let inside = |f: &Rect, (x, y): (f64, f64)| {
+            x >= f.0 - h && x <= f.2 + h && y >= f.1 - h && y <= f.3 + h
+        };
+        let frame = frames
+            .iter()
+            .find(|f| inside(f, (x, y)))
+            .unwrap_or_else(|| {
+                panic!("{name}: ({x}, {y}) of {e:.200} lies in no panel {frames:?}")
+            });
+        for &q in &pts {
+            assert!(
+                inside(frame, q),
+                "{name}: {q:?} of {e:.200} outside {frame:?}"
+            );
+        }
+    }
+}
+
+/// Issue 27, must-hold 7: every text's extent, estimated at 0.6 em a character, lies at
+/// least 2 px inside the image.
+fn assert_texts_inside_image(name: &str, svg: &str) {
+    let svg_el = elements(svg, "svg")[0];
+    let (w, h) = (num(svg_el, "width"), num(svg_el, "height"));
+    for (i, _) in svg.match_indices("<text ") {
+        let e = &svg[i..i + svg[i..].find('>').unwrap() + 1];
+        let body = &svg[i + e.len()..];
+        let text = body[..body.find("</text>").unwrap()].trim();
+        let chars = text
+            .replace("&amp;", "&")
+            .replace("&lt;", "<")
+            .replace("&gt;", ">")
+            .replace("&quot;", "\"")
+            .chars()
+            .count() as f64;
+        let (x, y, fs) = (num(e, "x"), num(e, "y"), num(e, "font-size"));
+        let len = chars * fs * 0.6;
+        let along = match attr(e, "text-anchor") {
+            Some("middle") => (-len / 2.0, len / 2.0),
+            Some("end") => (-len, 0.0),
+            _ => (0.0, len),
+        };
+        let across = match attr(e, "dy") {
+            Some("0.76em") => (0.0, fs),
+            Some("0.5ex") => (-fs / 2.0, fs / 2.0),
+            Some("-0.5ex") => (-fs, 0.0),
+            _ => (-fs, fs),
+        };
+        // Rotated by 270° (a y axis title): the text runs upwards, what lies below its
+        // baseline unrotated lies right of it.
+        let (left, right, top, bottom) =
+            if attr(e, "transform").is_some_and(|t| t.starts_with("rotate(270")) {
+                (x + across.0, x + across.1, y - along.1, y - along.0)
+            } else {
+                (x + along.0, x + along.1, y + across.0, y + across.1)
+            };
+        assert!(
+            left >= 2.0 && right <= w - 2.0 && top >= 2.0 && bottom <= h - 2.0,
+            "{name}: {text:?} spans x {left:.1}…{right:.1}, y {top:.1}…{bottom:.1} in {w}×{h}"
+        );
+    }
+}
+
+/// The two checks on every SVG in `dir`; returns how many were read.
+pub(crate) fn assert_figures_fit(dir: &std::path::Path) -> usize {
+    let mut n = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "svg") {
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            let svg = std::fs::read_to_string(&path).unwrap();
+            assert_data_inside_frames(&name, &svg);
+            assert_texts_inside_image(&name, &svg);
+            n += 1;
+        }
+    }
+    n
+}
+
+/// Issue 27, must-hold 7: the figures of a run and of the model keep their data inside
+/// their panels and their labels inside the image; y_m is drawn over y and the legend says
+/// so; a log axis over two decades is labelled at 1, 2 and 5.
+#[test]
+fn figures_keep_data_in_their_panels_and_labels_in_the_image() {
+    let dir = Scratch::new("report-fit");
+    let log = common::record_log(&dir, "run.csv", "40s");
+    let figs = dir.path("fig");
+    run_ok(ppybench().arg("report").arg(&log).arg("--out").arg(&figs));
+    // tracking start and end, poles and zero, errors, voltage
+    assert_eq!(assert_figures_fit(&figs), 5);
+    let model = dir.path("model");
+    run_ok(ppybench().args(["model", "--plot"]).arg(&model));
+    assert_eq!(assert_figures_fit(&model), 2);
+
+    let end = std::fs::read_to_string(figs.join("run_tracking_end.svg")).unwrap();
+    let (y, y_m) = (
+        end.find("y, measured (solid)").expect("a legend for y"),
+        end.find("y_m, desired (dashed, on top)")
+            .expect("a legend for y_m"),
+    );
+    assert!(y < y_m, "the legend lists y first, as drawn");
+    // y_m's dashes (blue) come after y's line (orange): drawn over it.
+    let first = |colour: &str| end.find(&format!("stroke=\"{colour}\"")).unwrap();
+    assert!(first("#D55E00") < first("#0072B2"), "y_m is drawn over y");
+
+    let pz = svg_texts(&figs.join("run_poles_zero.svg"));
+    for want in ["0.1", "0.2", "0.5", "1", "2", "5", "10"] {
+        assert!(pz.iter().any(|t| t == want), "no tick {want} in {pz:?}");
+    }
+    // Six decades: each labelled, the 2…9 between them ticked but not labelled.
+    let bode = svg_texts(&model.join("fig6_bode.svg"));
+    assert!(!bode.iter().any(|t| t == "2" || t == "50"), "{bode:?}");
+}

@@ -153,8 +153,8 @@ fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
     let svg = std::fs::read_to_string(figs.join("run_drying.svg")).unwrap();
     for want in [
         "D/D0 (observer)",
-        "true D/D0 (simulator)",
-        "true C_m/C_m0 (simulator)",
+        "true D/D0 (simulator, open circles)",
+        "true C_m/C_m0 (simulator, open circles)",
         "forecast, made at t",
         "first |V| &gt; 1.5 V in the log",
         "held: last good D/D0, C_m/C_m0 (saturated)",
@@ -162,6 +162,22 @@ fn the_observer_follows_the_truth_forecasts_the_limit_and_replays_the_same() {
         assert!(svg.contains(want), "run_drying.svg has no {want:?}");
     }
     assert!(figs.join("run_drying.png").exists());
+    // Issue 27, must-hold 7: the band has a legend line, the forecasts made before the trend
+    // window is full are marked provisional, the truth is drawn over the observer in ink,
+    // and the data stay in their panels, the labels in the image.
+    for want in [
+        "band: early to late edge",
+        "provisional: before a 15 min trend window",
+        "no forecast while the observer holds",
+    ] {
+        assert!(svg.contains(want), "run_drying.svg has no {want:?}");
+    }
+    let ink = svg.find("stroke=\"#282828\"").expect("the truth in ink");
+    assert!(
+        svg[..ink].contains("stroke=\"#0072B2\""),
+        "the observer's line is drawn before (under) the truth"
+    );
+    assert!(crate::compare_report::assert_figures_fit(&figs) >= 5);
 
     // Replay: the same observer figures from the logged θ̂ (the log holds no truth).
     let replayed = dir.path("replay.json");
