@@ -413,7 +413,7 @@ fn drying_figure(d: &LogDigest) -> Figure {
         ] {
             ratio_series.push(
                 Series::line(name, plot::INK, pts)
-                    .with_dash(3, 3)
+                    .with_dash(2, 6)
                     .thin()
                     .with_open_markers(1),
             );
@@ -451,7 +451,7 @@ fn drying_figure(d: &LogDigest) -> Figure {
 /// The forecast panel of the drying figure: the forecast as made over the run, its band and
 /// the moment the log shows. A forecast made before the observer's trend spans a whole trend
 /// window may jump from one law of the trend (linear, exponential) to the other, and its band
-/// spans both: drawn thin and dashed as provisional. Where no band is drawn a legend line
+/// spans both: drawn thin and dotted as provisional. Where no band is drawn a legend line
 /// says why.
 fn forecast_series(d: &LogDigest) -> Vec<Series> {
     let p = &d.drying;
@@ -492,11 +492,12 @@ fn forecast_series(d: &LogDigest) -> Vec<Series> {
             } else {
                 format!(
                     "provisional: before a {} trend window",
-                    format_duration(d.trend_window_s, DurationStyle::Words)
+                    window_text(d.trend_window_s)
                 )
             };
             named_provisional = true;
-            series.push(Series::line(name, 0, pts).with_dash(4, 3).thin());
+            // Dotted rather than dashed: told apart from the solid line at any scale.
+            series.push(Series::line(name, 0, pts).with_dash(2, 4).thin());
         }
     }
     let beyond = (0..p.len()).any(|i| made(i) && !late(i));
@@ -525,6 +526,15 @@ fn forecast_series(d: &LogDigest) -> Vec<Series> {
         series.push(Series::note("no forecast while the observer holds"));
     }
     series
+}
+
+/// A trend window as a legend says it: `1 h`, `15 min`, `1 h 30 min`.
+fn window_text(s: f64) -> String {
+    if s >= 3600.0 && (s / 3600.0).fract() == 0.0 {
+        format!("{} h", s / 3600.0)
+    } else {
+        format_duration(s, DurationStyle::Words)
+    }
 }
 
 /// Index ranges of the runs of consecutive points alike by `key` whose first point `keep`s;
