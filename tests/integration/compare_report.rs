@@ -88,7 +88,8 @@ fn svg_texts(path: &std::path::Path) -> Vec<String> {
         .collect()
 }
 
-/// Issue 17, item 6: log axes labelled at powers of ten only, on whole decades.
+/// Issue 17, item 6: log axes over more than three decades labelled at powers of ten only, on
+/// whole decades (issue 27: three decades or less at 1, 2 and 5).
 #[test]
 fn log_axes_label_powers_of_ten_only() {
     let dir = Scratch::new("model-ticks");
