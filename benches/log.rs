@@ -308,6 +308,7 @@ fn report(what: &str, runs: Vec<f64>, extra: &str) {
     }
 }
 
+/// The benchmark's script: each measured case in the order the report prints it.
 fn main() -> anyhow::Result<()> {
     // `-- ROWS [REPEATS]` (cargo bench adds `--bench`, which is not a number).
     let nums: Vec<u64> = std::env::args()

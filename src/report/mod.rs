@@ -79,6 +79,8 @@ pub struct ForecastMoment {
 }
 
 /// Read a log once and keep what the figures need.
+/// One pass over the log's rows, every figure's series filled in the same loop (a log of
+/// hours is read once).
 pub fn digest(path: &Path) -> Result<LogDigest> {
     let mut reader = LogReader::open(path, false)?;
     let header = reader.header().clone();
@@ -621,6 +623,9 @@ pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
 /// `ppybench report sweep.json`: the spread over a sweep's points per controller — e_a and e_m
 /// (`{stem}_errors`) and max |V| (`{stem}_voltage`) at every checkpoint as the median line with
 /// a p10–p90 band. Returns the files written.
+///
+/// One piece: reading `sweep.json`, grouping its points per controller and the two figures'
+/// median/band series are one pass over the document.
 pub fn sweep_report(path: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;

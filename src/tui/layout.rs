@@ -52,6 +52,9 @@ pub fn side_width(width: u16) -> u16 {
 }
 
 impl Widget for Screen<'_> {
+    /// The whole screen's geometry in one place: which panes a size gets and their rectangles,
+    /// read top to bottom as the screen is (docs/tui.md, "Screen sizes"); each pane draws itself.
+    /// Kept as one piece so that a size's layout is read in one pass rather than across helpers.
     fn render(self, area: Rect, buf: &mut Buffer) {
         let (app, live, snap) = (self.app, self.live, self.snap);
         let s = &snap.shared;

@@ -183,6 +183,8 @@ struct Plot<'a> {
 }
 
 impl Widget for Plot<'_> {
+    /// The frame, the value gutter (range and level labels on their rows) and the canvas share one
+    /// scaling (`row_of`); kept together so that a label and its dots cannot disagree.
     fn render(self, area: Rect, buf: &mut Buffer) {
         let [t0, t1] = self.window;
         let block = self

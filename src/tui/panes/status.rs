@@ -21,6 +21,9 @@ pub struct StatusLine<'a> {
 }
 
 impl Widget for StatusLine<'_> {
+    /// The status line's pieces with their priorities, in the order they appear; `fit` drops the
+    /// lowest-priority pieces that do not fit. One piece, so the order on the screen and the order
+    /// here are the same.
     fn render(self, area: Rect, buf: &mut Buffer) {
         let s = self.shared;
         let info = &s.info;

@@ -813,6 +813,9 @@ impl Frame {
     }
 
     /// Parse a payload (type byte and body, CRC already checked and removed).
+    ///
+    /// One match over every frame type with its layout (§5, §14.1): the table of the docs, in code;
+    /// split, the layouts would be read in as many places.
     pub fn from_payload(p: &[u8]) -> Result<Frame, FrameError> {
         let Some(&k) = p.first() else {
             return Err(FrameError::TooShort);
