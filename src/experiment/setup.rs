@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 
 use crate::control::identify::{read_theta_file, Identified, Identifier};
-use crate::control::ControllerKind;
 use crate::control::{self, excitation::Excitation, BuiltController, Controller};
+use crate::control::{ControllerKind, ControllerLocation};
 use crate::experiment::log::{default_log_path, Backpressure, LogHeader, LogWriter, Record};
 use crate::experiment::pacer::Pacer;
 use crate::experiment::pacer::Speed;
@@ -514,6 +514,7 @@ pub fn prepare(
     mode: Backpressure,
     stop: &StopFlag,
 ) -> Result<Runner> {
+    check_location(profile)?;
     let h = 1.0 / profile.plant.sample_rate_hz;
     let (controller, theta_source) = build_controller(profile, h, stop)?;
     let plant = build_plant(profile)?;
@@ -565,6 +566,20 @@ pub fn prepare(
         log,
         profile.experiment.seed,
     ))
+}
+
+/// A loop on the device needs a device: refused (exit 2) on the simulated plant, before
+/// anything is identified or opened.
+pub fn check_location(profile: &Profile) -> Result<()> {
+    if profile.controller.location == ControllerLocation::Device
+        && profile.plant.kind != PlantKind::Serial
+    {
+        return Err(crate::outcome::bad_input(
+            "controller.location = device needs --plant serial: the simulated plant has no \
+             device to run the loop",
+        ));
+    }
+    Ok(())
 }
 
 /// Bytes a logged sample takes, measured on a 1-h batch-one log: 343 985 143 bytes plain and

@@ -296,6 +296,14 @@ const fn kind_range(out: &mut [u8]) -> usize {
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerConfig {
     pub kind: ControllerKind,
+    /// Where the loop runs: `host` (ppybench computes every command) or `device` (the DAQ's
+    /// firmware runs it, docs/protocol.md §14; needs `plant.kind = "serial"`).
+    #[serde(skip_serializing_if = "ControllerLocation::is_host")]
+    pub location: ControllerLocation,
+    /// Device loop: the device drives 0 V and ends the loop after this long without a frame
+    /// from the host, s, 1 … 3600 (protocol §14.2 index 5).
+    #[serde(skip_serializing_if = "is_default_link_loss")]
+    pub link_loss_s: f64,
     pub reference_model: ReferenceModelConfig,
     pub estimator: EstimatorConfig,
     pub pid: PidConfig,
@@ -303,10 +311,49 @@ pub struct ControllerConfig {
     pub identify: IdentifyConfig,
 }
 
+/// Where the control loop runs (`controller.location`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerLocation {
+    /// ppybench computes every command and answers each sample (protocol v1).
+    #[default]
+    Host,
+    /// The DAQ runs the loop itself and streams its telemetry (protocol §14, LOOP).
+    Device,
+}
+
+impl ControllerLocation {
+    pub fn is_host(&self) -> bool {
+        *self == ControllerLocation::Host
+    }
+
+    pub const fn as_str(&self) -> &'static str {
+        match self {
+            ControllerLocation::Host => "host",
+            ControllerLocation::Device => "device",
+        }
+    }
+}
+
+/// Default of `controller.link_loss_s`: a minute. Long enough for a host to be restarted or
+/// a cable replugged without losing the experiment (the ring covers the first seconds of it,
+/// a reattached host reads why and what is left), short enough that an actuator left alone
+/// by a host that is gone for good is not driven for long unwatched (no drying observer, no
+/// forecast stop on the device).
+pub const DEFAULT_LINK_LOSS_S: f64 = 60.0;
+
+// Left out of the resolved profile at its default, so that logs of host-loop runs read as
+// before.
+fn is_default_link_loss(x: &f64) -> bool {
+    *x == DEFAULT_LINK_LOSS_S
+}
+
 impl Default for ControllerConfig {
     fn default() -> Self {
         ControllerConfig {
             kind: ControllerKind::Adaptive,
+            location: ControllerLocation::Host,
+            link_loss_s: DEFAULT_LINK_LOSS_S,
             reference_model: ReferenceModelConfig::default(),
             estimator: EstimatorConfig::default(),
             pid: PidConfig::default(),
@@ -320,6 +367,7 @@ impl ControllerConfig {
     /// Every subsection's checks; fields are named below `controller`'s subsections
     /// (`estimator.beta`, `pid.kp`).
     pub fn validate(&self) -> Result<(), Invalid> {
+        in_range("link_loss_s", self.link_loss_s, 1.0, 3600.0, "s")?;
         self.reference_model
             .validate()
             .map_err(|e| e.within("reference_model"))?;

@@ -85,6 +85,8 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("sim.damage.grace_s", "s", "`0 … 1e6`", "Time above the threshold before damage starts."),
     k("sim.damage.time_constant_s", "s", "`0.1 … 1e8`", "Time constant of the damage once it starts."),
     k("controller.kind", "—", crate::control::KIND_RANGE, "The controller (`--controller`)."),
+    k("controller.location", "—", "`\"host\"` or `\"device\"` (`\"device\"` needs `plant.kind = \"serial\"`)", "Where the loop runs: ppybench answers every sample, or the DAQ's firmware runs it and streams its telemetry (docs/protocol.md §14)."),
+    k("controller.link_loss_s", "s", "`1 … 3600`", "Device loop: without a frame from the host for this long the device drives 0 V and ends the loop."),
     k("controller.reference_model.b1m", "1/s", "`0 … 1000`", "b1m of the reference model G_m = (b1m s + b2m)/(s² + a1m s + a2m)."),
     k("controller.reference_model.b2m", "1/s²", "`1e-4 … 1e6`", "b2m of the reference model."),
     k("controller.reference_model.a1m", "1/s", "`0.01 … 1000`", "a1m of the reference model."),
@@ -142,7 +144,8 @@ pub fn key_info(key: &str) -> Option<&'static KeyInfo> {
 
 /// Every key a profile has, at its default: the defaults of the table, the types `--set`
 /// values must have, the names an unknown key is told about. Keys a profile leaves out when
-/// they hold their default (`plant.max_missing_run`, `plant.max_missing_fraction`, `plant.realtime`) and the unset
+/// they hold their default (`plant.max_missing_run`, `plant.max_missing_fraction`, `plant.realtime`,
+/// `controller.location`, `controller.link_loss_s`) and the unset
 /// `actuator.cm_m_per_c` (here: the geometry's C_m) are in it too.
 pub fn key_defaults() -> toml::Table {
     let default = Profile::default();
@@ -152,6 +155,8 @@ pub fn key_defaults() -> toml::Table {
     all.plant.realtime = !default.plant.realtime;
     all.plant.max_missing_run = default.plant.max_missing_run + 1;
     all.plant.max_missing_fraction = default.plant.max_missing_fraction / 2.0;
+    all.controller.location = crate::control::ControllerLocation::Device;
+    all.controller.link_loss_s = default.controller.link_loss_s + 1.0;
     let mut table: toml::Table = toml::Table::try_from(&all).unwrap_or_default();
     if let Some(toml::Value::Table(plant)) = table.get_mut("plant") {
         plant.insert(
@@ -165,6 +170,16 @@ pub fn key_defaults() -> toml::Table {
         plant.insert(
             "max_missing_fraction".into(),
             toml::Value::Float(default.plant.max_missing_fraction),
+        );
+    }
+    if let Some(toml::Value::Table(controller)) = table.get_mut("controller") {
+        controller.insert(
+            "location".into(),
+            toml::Value::String(default.controller.location.as_str().into()),
+        );
+        controller.insert(
+            "link_loss_s".into(),
+            toml::Value::Float(default.controller.link_loss_s),
         );
     }
     table
