@@ -5,12 +5,14 @@
 //! dropped; device time must follow the sequence numbers. What the host cannot account for —
 //! a gap or step back longer than the stall timeout, device time off the rule, more samples
 //! in a row without a reading than `plant.max_missing_run` — is [`Lost`], a blind stop.
+//! A loop on the device (§14) has rules of its own, [`LoopSequencer`]: a gap is asked for
+//! again from the device's ring instead of becoming MISSING.
 //!
 //! The driver (`ppybench::plant::serial::driver`) feeds it from the link; the arrival stamp
 //! `A` is carried through untouched (the driver's `Instant`, for its answer latency).
 
-use super::protocol::{status, SampleFrame};
-use crate::plant::{flags, Sample};
+use super::protocol::{status, LoopEstimate, SampleFrame};
+use crate::plant::{flags, DeviceStep, Sample};
 
 /// What the device last reported with a sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -303,6 +305,220 @@ pub fn time_rule(
         tol_us,
         got_us,
     })
+}
+
+/// The sequence rules of a loop on the device (docs/protocol.md §14.4), without I/O or a
+/// clock. Unlike a v1 stream, a gap is not lost: the device holds the samples in its ring, so
+/// what came after the gap is dropped and [`LoopSequencer::resend_from`] says where to ask
+/// again (LOOP_ACK with resend); samples come out once each, in order, complete. Only ERROR
+/// LOST ([`LoopSequencer::lost`]: the ring no longer holds them) makes MISSING samples, and
+/// never more in a row than `max_missing_run` (a blind stop instead). Device time must follow
+/// the sequence numbers as in a stream.
+pub struct LoopSequencer<A> {
+    period_us: u32,
+    max_missing_run: u64,
+    y_pm_per_count: u32,
+    /// Next sequence number to deliver (the `next` of LOOP_ACK).
+    expected: u32,
+    /// MISSING samples still owed before `expected` moves on (after ERROR LOST).
+    owed: u64,
+    /// A sample after `expected` came: the stream has a gap until `expected` comes again.
+    gap: bool,
+    /// Sequence number and device time of the last sample delivered.
+    base: Option<(u32, u64)>,
+    unusable_run: u64,
+    current: Option<Current<A>>,
+    step: DeviceStep,
+    counts: LoopCounts,
+}
+
+/// What a loop's sequence rules count.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoopCounts {
+    /// Gaps seen (each asked for again), and samples that came twice (resent, dropped).
+    pub sequence_gaps: u64,
+    pub duplicates: u64,
+    /// MISSING samples delivered (ERROR LOST: the ring no longer held them).
+    pub missing_samples: u64,
+}
+
+impl<A: Copy> LoopSequencer<A> {
+    /// For a loop of period `period_us` (> 0), at most `max_missing_run` unusable samples in a
+    /// row, `y_pm_per_count` the sensor scale; `theta0`, `trace0` what the estimate is before
+    /// the device's first report.
+    pub fn new(
+        period_us: u32,
+        max_missing_run: u64,
+        y_pm_per_count: u32,
+        theta0: [f64; 4],
+        trace0: f64,
+    ) -> LoopSequencer<A> {
+        LoopSequencer {
+            period_us,
+            max_missing_run,
+            y_pm_per_count,
+            expected: 0,
+            owed: 0,
+            gap: false,
+            base: None,
+            unusable_run: 0,
+            current: None,
+            step: DeviceStep {
+                v: 0.0,
+                theta: theta0,
+                trace_p: trace0,
+                p_bound: false,
+            },
+            counts: LoopCounts::default(),
+        }
+    }
+
+    /// The first sequence number not yet delivered: LOOP_ACK's `next`.
+    pub fn next(&self) -> u32 {
+        self.expected
+    }
+
+    /// The sample the last delivery was (None before the first).
+    pub fn current(&self) -> Option<Current<A>> {
+        self.current
+    }
+
+    /// What the device did at the sample last delivered.
+    pub fn step(&self) -> DeviceStep {
+        self.step
+    }
+
+    pub fn counts(&self) -> LoopCounts {
+        self.counts
+    }
+
+    /// Where to ask the device to send again from (LOOP_ACK with resend), while a gap is
+    /// open; None while the stream is in order.
+    pub fn resend_from(&self) -> Option<u32> {
+        (self.gap && self.owed == 0).then_some(self.expected)
+    }
+
+    /// A MISSING sample owed after ERROR LOST, without a new frame (None: the next must come
+    /// off the wire).
+    pub fn next_owed(&mut self) -> Option<Sample> {
+        if self.owed == 0 {
+            return None;
+        }
+        self.owed -= 1;
+        let seq = self.expected;
+        self.expected = self.expected.wrapping_add(1);
+        self.counts.missing_samples += 1;
+        self.current = Some(Current { seq, arrived: None });
+        let (base_seq, base_t) = self.base.unwrap_or((0, 0));
+        let t_us = base_t + seq.wrapping_sub(base_seq) as u64 * self.period_us as u64;
+        // The host knows neither y nor what the device applied: v held as last reported.
+        self.step.p_bound = false;
+        Some(Sample {
+            t_s: t_us as f64 * 1e-6,
+            y_mm: f64::NAN,
+            flags: flags::MISSING,
+        })
+    }
+
+    /// ERROR LOST: the ring's oldest sample is `oldest`, so every sample from the next owed up
+    /// to it is gone, delivered as MISSING (by [`LoopSequencer::next_owed`]); a LOST older
+    /// than what was delivered changes nothing. Lost when that is more in a row than the
+    /// bound.
+    pub fn lost(&mut self, oldest: u32) -> Result<(), Lost> {
+        let gone = oldest.wrapping_sub(self.expected) as i32;
+        if gone <= 0 || self.owed > 0 {
+            return Ok(());
+        }
+        let gone = gone as u64;
+        if self.unusable_run + gone > self.max_missing_run {
+            return Err(Lost(format!(
+                "the device's ring no longer holds samples {} to {} ({gone} samples, sent \
+                 again too late): more than plant.max_missing_run = {} samples in a row \
+                 without a reading",
+                self.expected,
+                oldest.wrapping_sub(1),
+                self.max_missing_run
+            )));
+        }
+        self.unusable_run += gone;
+        self.owed = gone;
+        self.gap = true;
+        Ok(())
+    }
+
+    /// A loop sample off the wire (`est`: the θ̂ of a LOOP_SAMPLE_EST): the sample to deliver
+    /// now, None for one already delivered or one after a gap (dropped; ask again from
+    /// [`LoopSequencer::resend_from`]), or Lost for device time off the rule.
+    pub fn arrive(
+        &mut self,
+        s: SampleFrame,
+        est: Option<LoopEstimate>,
+        arrived: A,
+    ) -> Result<Option<Sample>, Lost> {
+        let ahead = s.seq.wrapping_sub(self.expected) as i32;
+        if ahead < 0 || self.owed > 0 {
+            self.counts.duplicates += 1;
+            return Ok(None);
+        }
+        if ahead > 0 {
+            if !self.gap {
+                self.gap = true;
+                self.counts.sequence_gaps += 1;
+            }
+            return Ok(None);
+        }
+        self.gap = false;
+        let (base_seq, base_t, first) = match self.base {
+            Some((q, t)) => (q, t, false),
+            None => (0, 0, true),
+        };
+        if let Err(why) = time_rule(base_seq, base_t, &s, self.period_us, first) {
+            return Err(Lost(format!(
+                "device time jumped in the loop's telemetry: sample {} at t = {} µs, {} periods \
+                 of {} µs after sample {base_seq} at {base_t} µs, should be {} ± {} µs after \
+                 it: the device's clock disagrees with its sequence numbers",
+                s.seq, s.t_us, why.periods, self.period_us, why.want_us, why.tol_us
+            )));
+        }
+        self.expected = s.seq.wrapping_add(1);
+        self.base = Some((s.seq, s.t_us));
+        self.current = Some(Current {
+            seq: s.seq,
+            arrived: Some(arrived),
+        });
+        self.step.v = s.v_uv as f64 * 1e-6;
+        self.step.p_bound = s.status & status::P_BOUND != 0;
+        if let Some(e) = est {
+            self.step.theta = e.theta.map(f64::from);
+            self.step.trace_p = f64::from(e.trace_p);
+        }
+        // The device's guard clipped its command: what the host's guard flags SATURATED.
+        let mut f = 0;
+        if s.status & status::CLAMPED != 0 {
+            f |= flags::SATURATED;
+        }
+        if s.status & status::ABOVE_WARN != 0 {
+            f |= flags::ABOVE_WARN;
+        }
+        if s.status & status::OVERRANGE != 0 {
+            f |= flags::OVERRANGE;
+            self.unusable_run += 1;
+            if self.unusable_run > self.max_missing_run {
+                return Err(Lost(format!(
+                    "{} samples in a row without a usable reading (sample {} overrange: the \
+                     sensor at the end of its range): more than plant.max_missing_run = {}",
+                    self.unusable_run, s.seq, self.max_missing_run
+                )));
+            }
+        } else {
+            self.unusable_run = 0;
+        }
+        Ok(Some(Sample {
+            t_s: s.t_us as f64 * 1e-6,
+            y_mm: s.y as f64 * self.y_pm_per_count as f64 * 1e-9,
+            flags: f,
+        }))
+    }
 }
 
 #[cfg(test)]
@@ -604,6 +820,199 @@ mod tests {
                 let why = r.unwrap_err().0;
                 prop_assert!(why.contains("device time jumped"), "{}", why);
             }
+        }
+    }
+    /// A loop of 1 kHz, at most 5 unusable samples in a row, 10 nm per count.
+    fn looper() -> LoopSequencer<u32> {
+        LoopSequencer::new(P, 5, 10_000, [1.0, 2.0, 3.0, 4.0], 40.0)
+    }
+
+    fn loop_frame(seq: u32, v_uv: i32, status: u16) -> SampleFrame {
+        SampleFrame {
+            seq,
+            t_us: seq as u64 * P as u64,
+            y: 100,
+            v_uv,
+            status,
+        }
+    }
+
+    #[test]
+    fn loop_samples_in_order_carry_the_devices_step() {
+        let mut q = looper();
+        assert_eq!(q.step().theta, [1.0, 2.0, 3.0, 4.0], "θ0 before a report");
+        let est = Some(LoopEstimate {
+            theta: [0.5, 0.25, 2.0, 8.0],
+            trace_p: 3.5,
+        });
+        let s = q
+            .arrive(loop_frame(0, 250_000, 0), est, 7)
+            .unwrap()
+            .unwrap();
+        assert_eq!((s.flags, s.t_s), (0, 0.0));
+        assert_eq!(q.step().v, 0.25);
+        assert_eq!(q.step().theta, [0.5, 0.25, 2.0, 8.0]);
+        assert_eq!(q.step().trace_p, 3.5);
+        // θ̂ is held between reports; the guard's bits become the log's flags.
+        let st = status::CLAMPED | status::ABOVE_WARN | status::P_BOUND;
+        let s = q
+            .arrive(loop_frame(1, -1_000_000, st), None, 8)
+            .unwrap()
+            .unwrap();
+        assert_eq!(s.flags, flags::SATURATED | flags::ABOVE_WARN);
+        let step = q.step();
+        assert_eq!((step.v, step.p_bound, step.theta[3]), (-1.0, true, 8.0));
+        assert_eq!(q.next(), 2);
+        assert_eq!(
+            q.current(),
+            Some(Current {
+                seq: 1,
+                arrived: Some(8)
+            })
+        );
+        assert_eq!(q.resend_from(), None);
+    }
+
+    #[test]
+    fn a_loop_gap_is_asked_for_again_not_missing() {
+        let mut q = looper();
+        q.arrive(loop_frame(0, 0, 0), None, 0).unwrap().unwrap();
+        // Samples 1 and 2 lost on the line: 3 and 4 are dropped and 1 is asked for again.
+        assert_eq!(q.arrive(loop_frame(3, 0, 0), None, 0).unwrap(), None);
+        assert_eq!(q.arrive(loop_frame(4, 0, 0), None, 0).unwrap(), None);
+        assert_eq!(q.resend_from(), Some(1));
+        assert_eq!(
+            q.counts().sequence_gaps,
+            1,
+            "one gap, however many came after it"
+        );
+        for n in 1..=4 {
+            let s = q.arrive(loop_frame(n, 0, 0), None, n).unwrap().unwrap();
+            assert_eq!(s.flags, 0);
+            assert!((s.t_s - n as f64 * 1e-3).abs() < 1e-12);
+        }
+        assert_eq!(q.resend_from(), None);
+        // What comes again after the resend (in flight before it) is dropped once delivered.
+        assert_eq!(q.arrive(loop_frame(3, 0, 0), None, 0).unwrap(), None);
+        assert_eq!(q.counts().duplicates, 1);
+        assert_eq!(q.counts().missing_samples, 0);
+        assert!(q.next_owed().is_none());
+    }
+
+    #[test]
+    fn only_error_lost_makes_missing_loop_samples() {
+        let mut q = looper();
+        q.arrive(loop_frame(0, 500_000, 0), None, 0)
+            .unwrap()
+            .unwrap();
+        assert_eq!(q.arrive(loop_frame(9, 0, 0), None, 0).unwrap(), None);
+        // The ring holds 4 on: 1, 2, 3 are gone.
+        q.lost(4).unwrap();
+        assert_eq!(
+            q.resend_from(),
+            None,
+            "no resend while MISSING samples are owed"
+        );
+        for n in 1..=3u32 {
+            let m = q.next_owed().unwrap();
+            assert_eq!(m.flags, flags::MISSING);
+            assert!(m.y_mm.is_nan());
+            assert!((m.t_s - n as f64 * 1e-3).abs() < 1e-12);
+            assert_eq!(
+                q.current().unwrap(),
+                Current {
+                    seq: n,
+                    arrived: None
+                }
+            );
+            assert_eq!(q.step().v, 0.5, "v as last reported");
+        }
+        assert!(q.next_owed().is_none());
+        assert_eq!(q.resend_from(), Some(4));
+        assert_eq!(
+            q.arrive(loop_frame(4, 0, 0), None, 4)
+                .unwrap()
+                .unwrap()
+                .flags,
+            0
+        );
+        assert_eq!(q.counts().missing_samples, 3);
+        // A LOST about what was delivered already changes nothing.
+        q.lost(2).unwrap();
+        assert!(q.next_owed().is_none());
+        // More than the bound in a row: blind.
+        let why = q.lost(11).unwrap_err().0;
+        assert!(why.contains("samples 5 to 10 (6 samples"), "{why}");
+        assert!(why.contains("plant.max_missing_run = 5"), "{why}");
+    }
+
+    #[test]
+    fn loop_device_time_must_follow_the_sequence_numbers() {
+        let mut q = looper();
+        q.arrive(loop_frame(0, 0, 0), None, 0).unwrap().unwrap();
+        let mut late = loop_frame(1, 0, 0);
+        late.t_us = 2600;
+        let why = q.arrive(late, None, 0).unwrap_err().0;
+        assert!(why.contains("device time jumped"), "{why}");
+        // Overrange readings count as unusable, as in a stream.
+        let mut q = looper();
+        for n in 0..5 {
+            let s = q.arrive(loop_frame(n, 0, status::OVERRANGE), None, 0);
+            assert_eq!(s.unwrap().unwrap().flags, flags::OVERRANGE);
+        }
+        assert!(q
+            .arrive(loop_frame(5, 0, status::OVERRANGE), None, 0)
+            .is_err());
+    }
+
+    proptest! {
+        /// A device that sends from a cursor and goes back to it on a resend, over a line that
+        /// loses frames: the host gets every sample once, in order, none MISSING.
+        #[test]
+        fn a_loop_over_a_lossy_line_delivers_every_sample(
+            lost in proptest::collection::vec(proptest::bool::weighted(0.2), 400),
+            in_flight in 0usize..6,
+            n in 1u32..200,
+        ) {
+            let mut q = LoopSequencer::<()>::new(P, 0, 1, [1.0; 4], 4.0);
+            let mut cursor = 0u32;
+            // Resends take effect `in_flight` frames after they are asked for.
+            let mut asked: Option<(u32, usize)> = None;
+            let mut out = Vec::new();
+            let mut sent = 0usize;
+            while q.next() < n {
+                prop_assert!(sent < 100_000, "no progress");
+                if let Some((from, at)) = asked {
+                    if sent >= at {
+                        cursor = from;
+                        asked = None;
+                    }
+                }
+                let s = cursor;
+                cursor += 1;
+                let dropped = lost[sent % lost.len()];
+                sent += 1;
+                if s >= n + 10 {
+                    // The device is ahead; only a resend brings it back.
+                    cursor = q.next();
+                    continue;
+                }
+                if dropped {
+                    continue;
+                }
+                if let Some(sample) = q.arrive(loop_frame(s, 0, 0), None, ()).unwrap() {
+                    out.push(sample);
+                }
+                if let (Some(from), None) = (q.resend_from(), asked) {
+                    asked = Some((from, sent + in_flight));
+                }
+            }
+            prop_assert_eq!(out.len(), n as usize);
+            for (k, s) in out.iter().enumerate() {
+                prop_assert_eq!(s.flags, 0);
+                prop_assert!((s.t_s - k as f64 * 1e-3).abs() < 1e-9);
+            }
+            prop_assert_eq!(q.counts().missing_samples, 0);
         }
     }
 }
