@@ -7,6 +7,7 @@ pub mod excitation;
 pub mod filters;
 pub mod fixed_mf;
 pub mod identify;
+pub mod on_device;
 pub mod pid;
 
 use anyhow::{bail, Result};
@@ -23,6 +24,7 @@ use pid::PidConfig;
 
 pub use adaptive::Adaptive;
 pub use fixed_mf::FixedMf;
+pub use on_device::OnDevice;
 pub use pid::Pid;
 
 /// What a controller is given each sample.
@@ -85,6 +87,11 @@ pub trait Controller: std::any::Any + Send {
 
     /// The model the controller currently uses, if it has one.
     fn estimate(&self) -> Option<Estimate>;
+
+    /// What the device did at this sample, before `update`, when the loop runs on the device
+    /// (`plant::Plant::device_step`); only [`OnDevice`] uses it.
+    #[inline(always)]
+    fn device_step(&mut self, _step: &crate::plant::DeviceStep) {}
 }
 
 /// A built controller by its kind. The runner matches on it to inline the paper's three
@@ -95,6 +102,8 @@ pub enum BuiltController {
     Pid(Box<Pid>),
     FixedMf(Box<FixedMf>),
     Excitation(Box<excitation::Excitation>),
+    /// The loop runs on the device: the runner takes its steps from the plant.
+    OnDevice(Box<OnDevice>),
     Other(Box<dyn Controller>),
 }
 
@@ -105,6 +114,7 @@ impl BuiltController {
             BuiltController::Pid(c) => &**c,
             BuiltController::FixedMf(c) => &**c,
             BuiltController::Excitation(c) => &**c,
+            BuiltController::OnDevice(c) => &**c,
             BuiltController::Other(c) => &**c,
         }
     }
@@ -115,8 +125,25 @@ impl BuiltController {
             BuiltController::Pid(c) => &mut **c,
             BuiltController::FixedMf(c) => &mut **c,
             BuiltController::Excitation(c) => &mut **c,
+            BuiltController::OnDevice(c) => &mut **c,
             BuiltController::Other(c) => &mut **c,
         }
+    }
+
+    /// Whether this is the adaptive controller, on the host or on the device (the drying
+    /// observer reads its θ̂).
+    pub fn is_adaptive(&self) -> bool {
+        match self {
+            BuiltController::Adaptive(_) => true,
+            BuiltController::OnDevice(c) => c.kind() == ControllerKind::Adaptive,
+            _ => false,
+        }
+    }
+
+    /// This controller's loop on the device instead (`controller.location = "device"`).
+    pub fn on_device(self, kind: ControllerKind) -> BuiltController {
+        let host = self.into_dyn();
+        BuiltController::OnDevice(Box::new(OnDevice::new(kind, &*host)))
     }
 
     pub fn into_dyn(self) -> Box<dyn Controller> {
@@ -125,6 +152,7 @@ impl BuiltController {
             BuiltController::Pid(c) => c,
             BuiltController::FixedMf(c) => c,
             BuiltController::Excitation(c) => c,
+            BuiltController::OnDevice(c) => c,
             BuiltController::Other(c) => c,
         }
     }

@@ -172,7 +172,7 @@ impl Runner {
             .with_drying(DryingObserver::for_profile(
                 profile,
                 reference,
-                matches!(controller, BuiltController::Adaptive(_)),
+                controller.is_adaptive(),
             )),
             log,
             info,
@@ -350,6 +350,11 @@ fn drive<P: Plant + ?Sized, C: Controller + ?Sized>(
         }
         pacer.wait(k);
         let sample = plant.next_sample()?;
+        // A loop on the device: its step is the controller's answer (None, and nothing done,
+        // for every other plant).
+        if let Some(step) = plant.device_step() {
+            controller.device_step(&step);
+        }
         let r = st.reference.next_value();
         // r and y are samples of continuous signals: the ramp form is exact between them.
         let ym = st.reference_model.step_ramp(r);

@@ -80,6 +80,22 @@ impl Sample {
     }
 }
 
+/// What a device that runs the loop itself (docs/protocol.md §14) did at a sample: the runner
+/// hands it to its controller (`control::OnDevice`), which returns it in place of computing a
+/// command, so the guard's figures, the log row, the metrics and the screens are the device's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceStep {
+    /// The voltage the device applies from this sample on, after its guard, V (over a MISSING
+    /// sample: the last one reported, the host knows no other).
+    pub v: f64,
+    /// θ̂ = (â1, â2, b̂1, b̂2) and trace(P) as the device last reported them (every tenth
+    /// sample; before the first report NaN).
+    pub theta: [f64; 4],
+    pub trace_p: f64,
+    /// The device's estimator bound acts at this sample (status P_BOUND).
+    pub p_bound: bool,
+}
+
 /// Counters a plant keeps about its link (zero for the simulated plant).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct LinkCounters {
@@ -219,6 +235,14 @@ pub trait Plant: std::any::Any + Send {
     #[inline(always)]
     fn truth(&self) -> [f64; 2] {
         [f64::NAN; 2]
+    }
+
+    /// The step the device took at the sample last delivered, for a plant whose device runs
+    /// the loop (None: the host computes the command, every plant but a serial DAQ with
+    /// `controller.location = "device"`).
+    #[inline(always)]
+    fn device_step(&self) -> Option<DeviceStep> {
+        None
     }
 }
 
