@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 
 use crate::control::identify::{read_theta_file, Identified, Identifier};
 use crate::control::{self, excitation::Excitation, BuiltController, Controller};
@@ -19,11 +19,11 @@ use crate::experiment::Profile;
 use crate::outcome::as_bad_input;
 use crate::plant::serial::emulator::EmulatorConfig;
 use crate::plant::serial::model_plant::ModelPlant;
-use crate::plant::serial::SerialPlant;
+use crate::plant::serial::{LoopSetup, SerialPlant};
 use crate::plant::sim::SimPlant;
 use crate::plant::PlantKind;
 use crate::plant::{BuiltPlant, Plant};
-use crate::signal::Signal;
+use crate::signal::{Signal, Term};
 
 /// Command-line choices that override a profile. Each becomes a `section.key=value` override,
 /// so the resolved profile in the log header says exactly what ran; an error names each as
@@ -191,6 +191,89 @@ fn open_serial(profile: &Profile) -> Result<BuiltPlant> {
             None => e,
         }),
     }
+}
+
+/// The serial DAQ of a profile with the loop on the device: the profile's controller (`host`,
+/// as the host would run it: its θ for fixed model-following, its initial estimate), guard and
+/// reference sent as the loop's parameters.
+fn open_serial_loop(profile: &Profile, host: &dyn Controller) -> Result<BuiltPlant> {
+    let port = &profile.plant.port;
+    if port.is_empty() {
+        bail!("plant.kind = \"serial\" needs a port: give --port PATH (see `ppybench ports`)");
+    }
+    if let Some(msg) = not_a_serial_port(port, false) {
+        return Err(crate::outcome::bad_input(msg));
+    }
+    let estimate = host.estimate();
+    let fixed_theta = match profile.controller.kind {
+        ControllerKind::FixedMf => estimate.map(|e| e.theta),
+        _ => None,
+    };
+    let setup = LoopSetup {
+        params: loop_params(profile, fixed_theta)?,
+        theta0: estimate.map_or([f64::NAN; 4], |e| e.theta),
+        trace0: estimate.map_or(f64::NAN, |e| e.trace_p),
+        link_loss_s: profile.controller.link_loss_s,
+    };
+    match SerialPlant::from_config_loop(&profile.plant, setup) {
+        Ok(plant) => Ok(BuiltPlant::Other(Box::new(plant))),
+        Err(e) => Err(match not_a_serial_port(port, true) {
+            Some(msg) => crate::outcome::bad_input(msg),
+            None => e,
+        }),
+    }
+}
+/// The profile as the device's loop takes it: every parameter of docs/protocol.md §14.2 (the
+/// codec's `loop_param` table), by index, in the profile's units (`fixed_theta`: θ of a
+/// fixed model-following run). A reference the device cannot hold (more than its 8 terms) is
+/// refused, naming the key.
+pub fn loop_params(profile: &Profile, fixed_theta: Option<[f64; 4]>) -> Result<Vec<(u16, f64)>> {
+    use crate::plant::serial::protocol::loop_param::{self, Param, TermPart};
+    let reference: Signal = profile.experiment.reference.parse()?;
+    let n_terms = reference.terms.len();
+    if n_terms == 0 || n_terms > loop_param::MAX_TERMS as usize {
+        return Err(crate::outcome::bad_input(format!(
+            "experiment.reference = {:?}: a loop on the device takes 1 to {} terms, this has \
+             {n_terms}",
+            profile.experiment.reference,
+            loop_param::MAX_TERMS
+        )));
+    }
+    let table = toml::Table::try_from(profile)?;
+    let c = &profile.controller;
+    let mut out = Vec::new();
+    for (index, param) in loop_param::all() {
+        let value = match param {
+            Param::Key("controller.kind") => ControllerKind::ALL
+                .iter()
+                .position(|k| *k == c.kind)
+                .unwrap_or(0) as f64,
+            Param::Key("controller.estimator.bound") => match c.estimator.bound {
+                control::estimator::PBound::Stabilized => 0.0,
+                control::estimator::PBound::Trace => 1.0,
+            },
+            // Always sent: a key a profile leaves out at its default is not in its TOML.
+            Param::Key("controller.link_loss_s") => c.link_loss_s,
+            Param::Key(key) => crate::experiment::keys::lookup(&table, key)
+                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+                .ok_or_else(|| anyhow!("loop parameter {index}: {key} is not a number"))?,
+            Param::Element("controller.estimator.theta0", i) => c.estimator.theta0[i as usize],
+            // Only a fixed model-following loop uses θ; the others store it and ignore it.
+            Param::Element(_, i) => fixed_theta.map_or(0.0, |t| t[i as usize]),
+            Param::ReferenceTerms => n_terms as f64,
+            Param::ReferenceTerm { term, part } => match (reference.terms.get(term as usize), part)
+            {
+                (None, _) => continue,
+                (Some(Term::Step { .. }), TermPart::Kind) => 0.0,
+                (Some(Term::Sine { .. }), TermPart::Kind) => 1.0,
+                (Some(Term::Step { amp } | Term::Sine { amp, .. }), TermPart::Amplitude) => *amp,
+                (Some(Term::Step { .. }), TermPart::Frequency) => 0.0,
+                (Some(Term::Sine { freq_hz, .. }), TermPart::Frequency) => *freq_hz,
+            },
+        };
+        out.push((index, value));
+    }
+    Ok(out)
 }
 
 /// Why `path` cannot be a serial port, in the user's terms (`regular.csv is not a serial port
@@ -375,7 +458,7 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     identifier.finish()
 }
 
-pub use crate::experiment::log::{CONTROLLER_KIND_KEY, THETA_SOURCE_KEY};
+pub use crate::experiment::log::{CONTROLLER_KIND_KEY, LOCATION_KEY, THETA_SOURCE_KEY};
 
 /// Header key holding the θ file's text, as one JSON string.
 pub const THETA_CONTENTS_KEY: &str = "theta_file_contents";
@@ -467,6 +550,10 @@ fn log_header(
         CONTROLLER_KIND_KEY.to_string(),
         controller.name().to_string(),
     )];
+    if profile.controller.location == ControllerLocation::Device {
+        // The plant's line names the device's capabilities.
+        extra.push((LOCATION_KEY.into(), "device".into()));
+    }
     extra.extend(provenance());
     match theta {
         Some(ThetaSource::File(f)) => {
@@ -517,7 +604,13 @@ pub fn prepare(
     check_location(profile)?;
     let h = 1.0 / profile.plant.sample_rate_hz;
     let (controller, theta_source) = build_controller(profile, h, stop)?;
-    let plant = build_plant(profile)?;
+    let (plant, controller) = match profile.controller.location {
+        ControllerLocation::Host => (build_plant(profile)?, controller),
+        ControllerLocation::Device => (
+            open_serial_loop(profile, controller.as_dyn())?,
+            controller.on_device(profile.controller.kind),
+        ),
+    };
     let reference: Signal = profile.experiment.reference.parse()?;
     let path = match log {
         LogChoice::Off => None,

@@ -74,6 +74,10 @@ pub use writer::{Backpressure, LogWriter};
 /// Header key naming the controller (`adaptive`, `pid`, `fixed-mf`, `excitation`).
 pub const CONTROLLER_KIND_KEY: &str = "controller_kind";
 
+/// Header key of a run whose loop ran on the device (`device`, protocol §14); a run of the
+/// host's loop has none.
+pub const LOCATION_KEY: &str = "controller_location";
+
 /// Header key saying where a fixed model-following θ came from.
 pub const THETA_SOURCE_KEY: &str = "theta_source";
 

@@ -6,6 +6,16 @@
 //! sample for `stall_timeout` (once every byte the OS holds has been read), a hang-up, a
 //! fatal device error, or a sequence number or device time that jumps is a `PlantStop`.
 //! docs/protocol.md §7 and §8 say what the host does and when; this follows them.
+//!
+//! With a [`LoopSetup`] (`controller.location = "device"`) the device runs the loop itself
+//! (§14): the handshake adds CAPS (a device without LOOP is refused) and the parameters,
+//! the first `next_sample` sends LOOP_START, and samples come from the loop's telemetry
+//! through `sequence::LoopSequencer` — gaps asked for again, never interpolated, MISSING only
+//! where the device's ring lost them. `apply` sends nothing (the device has applied its own
+//! command, which `device_step` hands to the runner); LOOP_ACK goes out every 25 ms. The
+//! 100-ms stall rule gives way to [`LOOP_PATIENCE`] (5 s without a byte, or a port that hung
+//! up and did not come back in that time: it is opened again by its name and the host reads
+//! on from where it was); STOP ends the loop on every way out.
 
 use std::io::ErrorKind;
 use std::sync::mpsc;
@@ -16,12 +26,12 @@ use serialport::{ClearBuffer, SerialPort};
 
 use super::link::{Event, Link, LinkError};
 use super::protocol::{
-    error_code, kind, Frame, FrameError, Identity, SampleFrame, MAX_PERIOD_US, MAX_RATE_HZ,
-    PROTOCOL_VERSION, WATCHDOG_US,
+    self, error_code, kind, loop_param, loop_reason, loop_state, Capabilities, Frame, FrameError,
+    Identity, LoopStatus, SampleFrame, MAX_PERIOD_US, MAX_RATE_HZ, PROTOCOL_VERSION, WATCHDOG_US,
 };
-use super::sequence::{Lost, Sequencer};
+use super::sequence::{LoopSequencer, Lost, Sequencer};
 use super::{LatencyHistogram, LatencyStats};
-use crate::plant::{realtime, LinkCounters, Plant, PlantError, PlantStop, Sample};
+use crate::plant::{realtime, DeviceStep, LinkCounters, Plant, PlantError, PlantStop, Sample};
 use crate::plant::{PlantConfig, DEFAULT_MAX_MISSING_RUN};
 
 /// How the host talks to the DAQ.
@@ -117,6 +127,66 @@ impl SerialConfig {
     }
 }
 
+/// What a serial plant needs to run the loop on the device (`controller.location =
+/// "device"`, docs/protocol.md §14).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopSetup {
+    /// Every parameter of §14.2 by index, in the profile's units (`setup::loop_params`).
+    pub params: Vec<(u16, f64)>,
+    /// θ̂ and trace(P) shown before the device's first report.
+    pub theta0: [f64; 4],
+    pub trace0: f64,
+    /// `controller.link_loss_s`, for the messages of a host that gives up.
+    pub link_loss_s: f64,
+}
+
+/// LOOP_ACK this often while the loop runs: the spec asks for every 50 ms at least, half of it
+/// leaves room for a busy host.
+const LOOP_ACK_EVERY: Duration = Duration::from_millis(25);
+/// A gap is asked for again (LOOP_ACK with resend) at most this often (§14.4).
+const RESEND_EVERY: Duration = Duration::from_millis(50);
+/// The host's patience with a device loop: no byte for this long on an open port, or a port
+/// that hung up and did not come back within it, ends the run. The device is safe on its own
+/// meanwhile (its guard, its link-loss timer), so the 100-ms stall rule of a v1 stream does
+/// not apply; the ring holds at least 5 s, so a host that waited longer could only record the
+/// samples beyond it as MISSING.
+pub const LOOP_PATIENCE: Duration = Duration::from_secs(5);
+/// A port that hung up is tried again this often, up to `LOOP_PATIENCE`.
+const REATTACH_EVERY: Duration = Duration::from_millis(100);
+/// After a fatal error of the device's loop, how long the host reads the ring's tail (the
+/// samples before the end) before it reports the stop.
+const TAIL_WAIT: Duration = Duration::from_secs(1);
+
+/// The description of a plant whose loop runs on the device contains this (the TUI's title).
+pub const LOOP_ON_DEVICE: &str = "loop on the device";
+
+/// A loop that ended on the device: why, and where its ring ends.
+struct Ending {
+    why: PlantStop,
+    /// LOOP_STATUS's `next`: the ring's end (None until the status comes).
+    tail_end: Option<u32>,
+    give_up: Instant,
+}
+
+/// The driver's state of a loop on the device.
+struct LoopSide {
+    setup: LoopSetup,
+    caps: Capabilities,
+    seq: LoopSequencer<Instant>,
+    last_ack: Instant,
+    last_resend: Option<Instant>,
+    /// When the line last brought anything (a frame or noise).
+    last_heard: Instant,
+    /// Past the patience: the reader's idle count then (it must find the line quiet once
+    /// more before the host gives up, so a host that was paused reads what is buffered).
+    quiet_idle: Option<u64>,
+    ending: Option<Ending>,
+    /// Times the port hung up and came back.
+    reattached: u64,
+    /// Since when the line has been failing without a sample delivered (reattaching).
+    down_since: Option<Instant>,
+}
+
 pub use super::sequence::DeviceReport;
 
 /// Where the session is.
@@ -153,6 +223,8 @@ enum Started {
 /// pure), with what is the driver's own: the handshake, the stall rules, the answers.
 pub struct SerialPlant {
     port_name: String,
+    /// For opening the port again after a hang-up (a loop on the device).
+    baud: u32,
     link: Link,
     seq: Sequencer<Instant>,
     id: Identity,
@@ -165,6 +237,8 @@ pub struct SerialPlant {
     /// The link's counts but the sequence rules' (those are `seq`'s).
     counters: LinkCounters,
     latency: LatencyHistogram,
+    /// The loop on the device, when it runs there (None: protocol v1, the host's loop).
+    loop_side: Option<Box<LoopSide>>,
 }
 
 fn open_error(port: &str, e: serialport::Error) -> anyhow::Error {
@@ -193,6 +267,21 @@ impl SerialPlant {
         SerialPlant::open(&p.port, p.baud, &SerialConfig::from_plant_config(p))
     }
 
+    /// [`SerialPlant::from_config`] for a loop that runs on the device, as `setup` configures
+    /// it; the device must have the capability LOOP.
+    pub fn from_config_loop(p: &PlantConfig, setup: LoopSetup) -> Result<SerialPlant> {
+        if p.port.trim().is_empty() {
+            bail!("plant.port is empty: give the DAQ's port (--port PATH; `ppybench ports` lists them)");
+        }
+        let cfg = SerialConfig::from_plant_config(p);
+        cfg.period_us()?;
+        let handle = serialport::new(&p.port, p.baud)
+            .timeout(Duration::from_millis(50))
+            .open()
+            .map_err(|e| open_error(&p.port, e))?;
+        SerialPlant::on_port_with(handle, &p.port, p.baud, &cfg, Some(setup))
+    }
+
     /// Open `port` exclusively, clear its buffers, shake hands and configure the device.
     /// Streaming starts at the first `next_sample`.
     pub fn open(port: &str, baud: u32, cfg: &SerialConfig) -> Result<SerialPlant> {
@@ -201,7 +290,7 @@ impl SerialPlant {
             .timeout(Duration::from_millis(50))
             .open()
             .map_err(|e| open_error(port, e))?;
-        SerialPlant::on_port(handle, port, cfg)
+        SerialPlant::on_port_with(handle, port, baud, cfg, None)
     }
 
     /// [`SerialPlant::open`] on a port opened elsewhere (a test's in-memory link); `port` is
@@ -210,6 +299,17 @@ impl SerialPlant {
         handle: Box<dyn SerialPort>,
         port: &str,
         cfg: &SerialConfig,
+    ) -> Result<SerialPlant> {
+        let baud = handle.baud_rate().unwrap_or(115_200);
+        SerialPlant::on_port_with(handle, port, baud, cfg, None)
+    }
+
+    fn on_port_with(
+        handle: Box<dyn SerialPort>,
+        port: &str,
+        baud: u32,
+        cfg: &SerialConfig,
+        loop_setup: Option<LoopSetup>,
     ) -> Result<SerialPlant> {
         let period_us = cfg.period_us()?;
         handle
@@ -249,6 +349,7 @@ impl SerialPlant {
         }
         let mut plant = SerialPlant {
             port_name: port.to_string(),
+            baud,
             link,
             id: Identity {
                 version: 0,
@@ -273,8 +374,13 @@ impl SerialPlant {
             },
             counters: LinkCounters::default(),
             latency: LatencyHistogram::new(),
+            loop_side: None,
         };
-        if let Err(e) = plant.handshake() {
+        let shaken = plant.handshake().and_then(|()| match loop_setup {
+            Some(setup) => plant.loop_handshake(setup),
+            None => Ok(()),
+        });
+        if let Err(e) = shaken {
             plant.close_reader();
             plant.phase = Phase::Shut;
             return Err(e);
@@ -723,7 +829,14 @@ impl Plant for SerialPlant {
             id.v_max_uv as f64 * 1e-6,
             id.y_pm_per_count as f64 * 1e-3,
             self.rtt.as_micros()
-        )
+        ) + &match &self.loop_side {
+            Some(lp) => format!(
+                ", {LOOP_ON_DEVICE} (capabilities {:#x}: ring {} samples, loop up to {} Hz, \
+                 {} parameters)",
+                lp.caps.caps, lp.caps.ring_samples, lp.caps.max_loop_rate_hz, lp.caps.n_params
+            ),
+            None => String::new(),
+        }
     }
 
     fn next_sample(&mut self) -> Result<Sample, PlantError> {
@@ -733,6 +846,9 @@ impl Plant for SerialPlant {
         match self.phase {
             Phase::Shut => {
                 return Err(anyhow!("{}: the plant has been shut down", self.port_name).into())
+            }
+            Phase::Ready | Phase::Streaming if self.loop_side.is_some() => {
+                return self.next_loop_sample()
             }
             Phase::Ready => {
                 if let Some((s, arrived)) = self.start()? {
@@ -760,6 +876,15 @@ impl Plant for SerialPlant {
                 self.port_name
             )
             .into());
+        }
+        // The device applied its own command (the runner's controller returned it).
+        if let Some(lp) = &self.loop_side {
+            return match lp.seq.current() {
+                Some(_) => Ok(lp.seq.step().v),
+                None => Err(
+                    anyhow!("{}: apply() before the first next_sample()", self.port_name).into(),
+                ),
+            };
         }
         let Some(cur) = self.seq.current() else {
             return Err(
@@ -792,8 +917,10 @@ impl Plant for SerialPlant {
         let mut result = Ok(());
         if !hung_up {
             // 0 V as an answer with the sequence number of the last answer: it replaces the
-            // held command (v1.1: the same sequence number counts).
-            if let (true, Some(cur)) = (started, self.seq.current()) {
+            // held command (v1.1: the same sequence number counts). A looping device refuses
+            // SET_VOLTAGE: STOP alone drives its 0 V.
+            let stream = self.loop_side.is_none();
+            if let (true, true, Some(cur)) = (stream, started, self.seq.current()) {
                 result = self.send(Frame::SetVoltage {
                     seq: cur.seq,
                     v_uv: 0,
@@ -831,6 +958,14 @@ impl Plant for SerialPlant {
     }
 
     fn counters(&self) -> LinkCounters {
+        if let Some(lp) = &self.loop_side {
+            let c = lp.seq.counts();
+            return LinkCounters {
+                sequence_gaps: c.sequence_gaps,
+                missing_samples: c.missing_samples,
+                ..self.counters
+            };
+        }
         let seq = self.seq.counts();
         LinkCounters {
             sequence_gaps: seq.sequence_gaps,
@@ -841,13 +976,424 @@ impl Plant for SerialPlant {
             ..self.counters
         }
     }
+
+    fn device_step(&self) -> Option<DeviceStep> {
+        self.loop_side.as_ref().map(|lp| lp.seq.step())
+    }
 }
 
 impl SerialPlant {
+    /// Times a loop's port hung up and was opened again (0 for a stream).
+    pub fn reattached(&self) -> u64 {
+        self.loop_side.as_ref().map_or(0, |lp| lp.reattached)
+    }
+
     fn close_reader(&mut self) {
         self.link.close();
     }
 }
+
+/// The loop on the device (docs/protocol.md §14): its handshake, its telemetry, its patience.
+impl SerialPlant {
+    fn lp(&mut self) -> &mut LoopSide {
+        self.loop_side
+            .as_mut()
+            .expect("called for a loop on the device only")
+    }
+
+    /// After the v1 handshake: CAPS (a device without LOOP is refused, naming the port and
+    /// its firmware), then every parameter, each acknowledged.
+    fn loop_handshake(&mut self, setup: LoopSetup) -> Result<()> {
+        let port = self.port_name.clone();
+        let id = self.id;
+        let device = format!(
+            "the device on {port} (SN {}, firmware {}.{}.{})",
+            id.serial_str(),
+            id.firmware[0],
+            id.firmware[1],
+            id.firmware[2]
+        );
+        let refused = |why: &str| {
+            anyhow!(
+                "controller.location = device: {device} cannot run the loop: {why}; it needs a \
+                 firmware with protocol extension LOOP (docs/protocol.md §14), or run the loop \
+                 on the host (controller.location = host)"
+            )
+        };
+        let caps = self.request(Frame::Caps, "CAPS", |f, _| match *f {
+            Frame::CapsInfo(c) => Some(Ok(Some(c))),
+            // A v1 device: a frame of a type it does not know.
+            Frame::Error { about, .. } if about == kind::CAPS => Some(Ok(None)),
+            Frame::Error { code, detail, .. } if error_code::is_fatal(code) => {
+                Some(Err((code, detail)))
+            }
+            _ => None,
+        });
+        let caps = match caps {
+            Ok(Some(c)) if c.has_loop() => c,
+            Ok(Some(c)) => {
+                return Err(refused(&format!(
+                    "its capabilities ({:#x}) do not include LOOP",
+                    c.caps
+                )))
+            }
+            Ok(None) => return Err(refused("it does not know CAPS (a protocol-v1 device)")),
+            Err(PlantError::Stop(s)) => return Err(s.into()),
+            Err(_) => return Err(refused("it did not answer CAPS")),
+        };
+        let rate = self.cfg.sample_rate_hz;
+        if rate > caps.max_loop_rate_hz as f64 {
+            bail!(
+                "plant.sample_rate_hz = {rate} exceeds what {device} runs its loop at ({} Hz)",
+                caps.max_loop_rate_hz
+            );
+        }
+        for &(index, value) in &setup.params {
+            let what = format!(
+                "LOOP_PARAM {index} ({} = {value})",
+                loop_param::describe(index)
+            );
+            self.request(Frame::LoopParam { index, value }, &what, |f, _| match *f {
+                Frame::Ack { of } if of == kind::LOOP_PARAM => Some(Ok(())),
+                Frame::Error {
+                    code,
+                    about,
+                    detail,
+                } if about == kind::LOOP_PARAM || error_code::is_fatal(code) => {
+                    Some(Err((code, detail)))
+                }
+                _ => None,
+            })?;
+        }
+        let now = Instant::now();
+        self.loop_side = Some(Box::new(LoopSide {
+            seq: LoopSequencer::new(
+                self.period_us,
+                self.cfg.max_missing_run,
+                id.y_pm_per_count,
+                setup.theta0,
+                setup.trace0,
+            ),
+            setup,
+            caps,
+            last_ack: now,
+            last_resend: None,
+            last_heard: now,
+            quiet_idle: None,
+            ending: None,
+            reattached: 0,
+            down_since: None,
+        }));
+        Ok(())
+    }
+
+    /// LOOP_START, resent until confirmed: by its ACK, by a loop sample (the ACK was lost), or
+    /// by BUSY (an earlier one got through). The sample that confirmed it, if one did.
+    fn loop_start(&mut self) -> Result<Option<LoopFrame>, PlantError> {
+        if self.cfg.realtime {
+            if let Err(why) = realtime::fifo(realtime::SAMPLER_PRIORITY) {
+                crate::errln!("ppybench: --realtime: sampling thread: {why}");
+            }
+        }
+        let first = self.request(Frame::LoopStart, "LOOP_START", |f, at| match *f {
+            Frame::Ack { of } if of == kind::LOOP_START => Some(Ok(None)),
+            Frame::LoopSample(s) => Some(Ok(Some((s, None, at)))),
+            Frame::LoopSampleEst(s, e) => Some(Ok(Some((s, Some(e), at)))),
+            Frame::Error {
+                code: error_code::BUSY,
+                about: kind::LOOP_START,
+                ..
+            } => Some(Ok(None)),
+            Frame::Error {
+                code,
+                about,
+                detail,
+            } if about == kind::LOOP_START || error_code::is_fatal(code) => {
+                Some(Err((code, detail)))
+            }
+            _ => None,
+        });
+        let first = match first {
+            Err(PlantError::Other(e)) => {
+                let params = "every parameter is checked at LOOP_START; a refusal's detail is \
+                              its index in docs/protocol.md §14.2";
+                return Err(e.context(params).into());
+            }
+            other => other?,
+        };
+        self.phase = Phase::Streaming;
+        let now = Instant::now();
+        let lp = self.lp();
+        lp.last_ack = now;
+        lp.last_heard = now;
+        Ok(first)
+    }
+
+    /// The next sample of the loop's telemetry, in order and complete: gaps asked for again,
+    /// MISSING only where the device's ring lost them, the device's end reported after the
+    /// samples before it.
+    fn next_loop_sample(&mut self) -> Result<Sample, PlantError> {
+        if self.phase == Phase::Ready {
+            if let Some((s, e, at)) = self.loop_start()? {
+                self.lp().last_heard = at;
+                if let Some(sample) = self.loop_arrive(s, e, at)? {
+                    return Ok(sample);
+                }
+            }
+        }
+        loop {
+            let lp = self.lp();
+            if let Some(missing) = lp.seq.next_owed() {
+                return Ok(missing);
+            }
+            if let Some(end) = &lp.ending {
+                let all = end.tail_end.is_some_and(|n| lp.seq.next() == n);
+                if all || Instant::now() >= end.give_up {
+                    let why = end.why.clone();
+                    return Err(self.stop(why));
+                }
+            }
+            self.loop_keepalive()?;
+            let received = self.link.recv(Instant::now() + Duration::from_millis(10));
+            let ev = match received {
+                Ok(Some(ev)) => ev,
+                Ok(None) => {
+                    self.loop_quiet()?;
+                    continue;
+                }
+                Err(e) => {
+                    self.reattach(e)?;
+                    continue;
+                }
+            };
+            let lp = self.lp();
+            lp.last_heard = Instant::now();
+            lp.quiet_idle = None;
+            match ev {
+                Event::Frame(Frame::LoopSample(s), at) => {
+                    if let Some(sample) = self.loop_arrive(s, None, at)? {
+                        return Ok(sample);
+                    }
+                }
+                Event::Frame(Frame::LoopSampleEst(s, e), at) => {
+                    if let Some(sample) = self.loop_arrive(s, Some(e), at)? {
+                        return Ok(sample);
+                    }
+                }
+                Event::Frame(Frame::LoopStatus(st), _) => self.on_loop_status(&st)?,
+                Event::Frame(
+                    Frame::Error {
+                        code: error_code::LOST,
+                        detail,
+                        ..
+                    },
+                    _,
+                ) => {
+                    let r = self.lp().seq.lost(detail);
+                    r.map_err(|lost| self.blind(lost))?;
+                }
+                Event::Frame(
+                    Frame::Error {
+                        code,
+                        about,
+                        detail,
+                    },
+                    _,
+                ) if error_code::is_fatal(code) => {
+                    let why = PlantStop::DeviceError(format!(
+                        "{}: the device's loop ended: {} (code {code:#04x}, about {about:#04x}, \
+                         detail {detail})",
+                        self.port_name,
+                        error_code::describe(code)
+                    ));
+                    self.loop_ending(why)?;
+                }
+                Event::Frame(Frame::Error { code, .. }, _) => {
+                    let slot = if (1..8).contains(&code) {
+                        code as usize
+                    } else {
+                        0
+                    };
+                    self.counters.device_errors[slot] += 1;
+                }
+                // Late answers of the handshake, CAPS_INFO after a reattach, stray frames.
+                Event::Frame(_, _) => {}
+                Event::Bad(e) => self.count_bad(&e),
+            }
+        }
+    }
+
+    fn loop_arrive(
+        &mut self,
+        s: SampleFrame,
+        est: Option<protocol::LoopEstimate>,
+        arrived: Instant,
+    ) -> Result<Option<Sample>, PlantError> {
+        let r = self.lp().seq.arrive(s, est, arrived);
+        if let Ok(Some(_)) = r {
+            self.lp().down_since = None;
+        }
+        r.map_err(|lost| self.blind(lost))
+    }
+
+    /// The device's loop ended (a fatal error, or a status that says so): ask where its ring
+    /// ends, read the samples up to there (at most `TAIL_WAIT`), then stop with `why`.
+    fn loop_ending(&mut self, why: PlantStop) -> Result<(), PlantError> {
+        if self.lp().ending.is_none() {
+            self.lp().ending = Some(Ending {
+                why,
+                tail_end: None,
+                give_up: Instant::now() + TAIL_WAIT,
+            });
+            self.send(Frame::LoopStatusQuery)?;
+        }
+        Ok(())
+    }
+
+    fn on_loop_status(&mut self, st: &LoopStatus) -> Result<(), PlantError> {
+        match st.state {
+            loop_state::LOOPING => Ok(()),
+            loop_state::ENDED => {
+                let why = PlantStop::DeviceError(format!(
+                    "{}: the device's loop ended ({}) at sample {}",
+                    self.port_name,
+                    loop_reason::name(st.reason),
+                    st.next
+                ));
+                self.loop_ending(why)?;
+                if let Some(end) = &mut self.lp().ending {
+                    end.tail_end = Some(st.next);
+                }
+                Ok(())
+            }
+            _ => Err(self.stop(PlantStop::DeviceError(format!(
+                "{}: the device is not looping and holds no loop (it restarted, or another \
+                 host said HELLO): the run cannot go on",
+                self.port_name
+            )))),
+        }
+    }
+
+    /// LOOP_ACK (next, 0) every `LOOP_ACK_EVERY`; LOOP_ACK (next, 1) while a gap is open, at
+    /// most every `RESEND_EVERY`.
+    fn loop_keepalive(&mut self) -> Result<(), PlantError> {
+        let now = Instant::now();
+        let lp = self.lp();
+        let next = lp.seq.next();
+        let frame = match lp.seq.resend_from() {
+            Some(from)
+                if lp
+                    .last_resend
+                    .is_none_or(|t| now.duration_since(t) >= RESEND_EVERY) =>
+            {
+                lp.last_resend = Some(now);
+                Frame::LoopAck {
+                    next: from,
+                    resend: 1,
+                }
+            }
+            _ if now.duration_since(lp.last_ack) >= LOOP_ACK_EVERY => {
+                Frame::LoopAck { next, resend: 0 }
+            }
+            _ => return Ok(()),
+        };
+        self.lp().last_ack = now;
+        match self.link.send(&frame) {
+            Ok(()) => Ok(()),
+            Err(e) => self.reattach(e),
+        }
+    }
+
+    /// Nothing came for a while: past `LOOP_PATIENCE` without a byte (and with the reader
+    /// once more finding nothing to read), the run ends.
+    fn loop_quiet(&mut self) -> Result<(), PlantError> {
+        let idle = self.link.idle_reads();
+        let lp = self.lp();
+        if lp.last_heard.elapsed() < LOOP_PATIENCE {
+            return Ok(());
+        }
+        match lp.quiet_idle {
+            None => {
+                lp.quiet_idle = Some(idle);
+                Ok(())
+            }
+            Some(then) if idle > then => {
+                let after = match lp.seq.current() {
+                    Some(c) => format!("after sample {}", c.seq),
+                    None => "before the first sample".into(),
+                };
+                let link_loss = lp.setup.link_loss_s;
+                Err(self.stop(PlantStop::Stall(format!(
+                    "{}: nothing from the device's loop for {} s ({after}, nothing left \
+                     unread); the device ends its loop at 0 V after controller.link_loss_s = \
+                     {link_loss} s without the host",
+                    self.port_name,
+                    LOOP_PATIENCE.as_secs()
+                ))))
+            }
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// The line failed (a hang-up: the cable pulled, the board reset its USB, the pty
+    /// closed): open the port again by its name every `REATTACH_EVERY`, up to
+    /// `LOOP_PATIENCE`, and go on from what the host has — CAPS, LOOP_STATUS?, LOOP_ACK with
+    /// resend; never HELLO, which would end the device's loop.
+    fn reattach(&mut self, e: LinkError) -> Result<(), PlantError> {
+        let port = self.port_name.clone();
+        let first = format!("{e:?}");
+        self.link.close();
+        // Counted from the first failure: a port that opens and fails again at once does
+        // not put the end off.
+        let since = *self.lp().down_since.get_or_insert_with(Instant::now);
+        let give_up = since + LOOP_PATIENCE;
+        loop {
+            if Instant::now() >= give_up {
+                let link_loss = self.lp().setup.link_loss_s;
+                return Err(self.stop(PlantStop::HangUp(format!(
+                    "{port}: the line failed ({first}) and the port did not come back within \
+                     {} s; the device ends its loop at 0 V after controller.link_loss_s = \
+                     {link_loss} s without the host",
+                    LOOP_PATIENCE.as_secs()
+                ))));
+            }
+            std::thread::sleep(REATTACH_EVERY);
+            let Ok(handle) = serialport::new(&port, self.baud)
+                .timeout(Duration::from_millis(50))
+                .open()
+            else {
+                continue;
+            };
+            let Ok(link) = Link::threaded(handle, &port, READ_TIMEOUT, || {}) else {
+                continue;
+            };
+            self.link = link;
+            let now = Instant::now();
+            let next = {
+                let lp = self.lp();
+                lp.reattached += 1;
+                lp.last_heard = now;
+                lp.quiet_idle = None;
+                lp.last_ack = now;
+                lp.last_resend = Some(now);
+                lp.seq.next()
+            };
+            for frame in [
+                Frame::Caps,
+                Frame::LoopStatusQuery,
+                Frame::LoopAck { next, resend: 1 },
+            ] {
+                if self.link.send(&frame).is_err() {
+                    break;
+                }
+            }
+            return Ok(());
+        }
+    }
+}
+
+/// A loop sample as it came: the frame, θ̂ if it carried it, when it arrived.
+type LoopFrame = (SampleFrame, Option<protocol::LoopEstimate>, Instant);
 
 impl Drop for SerialPlant {
     fn drop(&mut self) {

@@ -10,4 +10,4 @@ pub mod driver;
 pub mod emulator;
 pub mod link;
 
-pub use driver::{DeviceReport, SerialConfig, SerialPlant};
+pub use driver::{DeviceReport, LoopSetup, SerialConfig, SerialPlant, LOOP_ON_DEVICE};
