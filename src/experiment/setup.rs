@@ -4,12 +4,13 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 
 use crate::control::identify::{read_theta_file, Identified, Identifier};
 use crate::control::{self, excitation::Excitation, BuiltController, Controller};
 use crate::control::{ControllerKind, ControllerLocation};
 use crate::experiment::log::{default_log_path, Backpressure, LogHeader, LogWriter, Record};
+use crate::experiment::onboard::LoopConfig;
 use crate::experiment::pacer::Pacer;
 use crate::experiment::pacer::Speed;
 use crate::experiment::profile::Override;
@@ -23,7 +24,7 @@ use crate::plant::serial::{LoopSetup, SerialPlant};
 use crate::plant::sim::SimPlant;
 use crate::plant::PlantKind;
 use crate::plant::{BuiltPlant, Plant};
-use crate::signal::{Signal, Term};
+use crate::signal::Signal;
 
 /// Command-line choices that override a profile. Each becomes a `section.key=value` override,
 /// so the resolved profile in the log header says exactly what ran; an error names each as
@@ -209,8 +210,12 @@ fn open_serial_loop(profile: &Profile, host: &dyn Controller) -> Result<BuiltPla
         ControllerKind::FixedMf => estimate.map(|e| e.theta),
         _ => None,
     };
+    // What the device cannot take (a reference of more terms than it holds) is the
+    // profile's fault: exit 2.
+    let mut config = LoopConfig::from_profile(profile, fixed_theta).map_err(as_bad_input)?;
+    config.link_loss_s = profile.controller.link_loss_s;
     let setup = LoopSetup {
-        params: loop_params(profile, fixed_theta)?,
+        params: config.params(),
         theta0: estimate.map_or([f64::NAN; 4], |e| e.theta),
         trace0: estimate.map_or(f64::NAN, |e| e.trace_p),
         link_loss_s: profile.controller.link_loss_s,
@@ -223,59 +228,6 @@ fn open_serial_loop(profile: &Profile, host: &dyn Controller) -> Result<BuiltPla
         }),
     }
 }
-/// The profile as the device's loop takes it: every parameter of docs/protocol.md §14.2 (the
-/// codec's `loop_param` table), by index, in the profile's units (`fixed_theta`: θ of a
-/// fixed model-following run). A reference the device cannot hold (more than its 8 terms) is
-/// refused, naming the key.
-pub fn loop_params(profile: &Profile, fixed_theta: Option<[f64; 4]>) -> Result<Vec<(u16, f64)>> {
-    use crate::plant::serial::protocol::loop_param::{self, Param, TermPart};
-    let reference: Signal = profile.experiment.reference.parse()?;
-    let n_terms = reference.terms.len();
-    if n_terms == 0 || n_terms > loop_param::MAX_TERMS as usize {
-        return Err(crate::outcome::bad_input(format!(
-            "experiment.reference = {:?}: a loop on the device takes 1 to {} terms, this has \
-             {n_terms}",
-            profile.experiment.reference,
-            loop_param::MAX_TERMS
-        )));
-    }
-    let table = toml::Table::try_from(profile)?;
-    let c = &profile.controller;
-    let mut out = Vec::new();
-    for (index, param) in loop_param::all() {
-        let value = match param {
-            Param::Key("controller.kind") => ControllerKind::ALL
-                .iter()
-                .position(|k| *k == c.kind)
-                .unwrap_or(0) as f64,
-            Param::Key("controller.estimator.bound") => match c.estimator.bound {
-                control::estimator::PBound::Stabilized => 0.0,
-                control::estimator::PBound::Trace => 1.0,
-            },
-            // Always sent: a key a profile leaves out at its default is not in its TOML.
-            Param::Key("controller.link_loss_s") => c.link_loss_s,
-            Param::Key(key) => crate::experiment::keys::lookup(&table, key)
-                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
-                .ok_or_else(|| anyhow!("loop parameter {index}: {key} is not a number"))?,
-            Param::Element("controller.estimator.theta0", i) => c.estimator.theta0[i as usize],
-            // Only a fixed model-following loop uses θ; the others store it and ignore it.
-            Param::Element(_, i) => fixed_theta.map_or(0.0, |t| t[i as usize]),
-            Param::ReferenceTerms => n_terms as f64,
-            Param::ReferenceTerm { term, part } => match (reference.terms.get(term as usize), part)
-            {
-                (None, _) => continue,
-                (Some(Term::Step { .. }), TermPart::Kind) => 0.0,
-                (Some(Term::Sine { .. }), TermPart::Kind) => 1.0,
-                (Some(Term::Step { amp } | Term::Sine { amp, .. }), TermPart::Amplitude) => *amp,
-                (Some(Term::Step { .. }), TermPart::Frequency) => 0.0,
-                (Some(Term::Sine { freq_hz, .. }), TermPart::Frequency) => *freq_hz,
-            },
-        };
-        out.push((index, value));
-    }
-    Ok(out)
-}
-
 /// Why `path` cannot be a serial port, in the user's terms (`regular.csv is not a serial port
 /// (a regular file); see ppybench ports`), or None if it may be one. Without `probe` only
 /// what the file system says is looked at (nothing is opened: opening a board's port may

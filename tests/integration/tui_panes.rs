@@ -907,6 +907,25 @@ fn safety_pane_alone() {
         ],
     );
     assert!(!drawn_in(&buf, THEME.danger), "{text}");
+    // A loop on the device says so in the title, whole at every width.
+    let device = state(&Setup {
+        plant: "serial DAQ on /dev/ttyACM0 at 1000 Hz, loop on the device (capabilities 0x1)",
+        ..Setup::default()
+    });
+    for (width, title) in [
+        (34, "┌ loop on device (limit ±1.6 V) ─"),
+        (60, "┌ voltage safety (limit ±1.6 V, loop on device) ─"),
+    ] {
+        let (_, text) = pane(
+            width,
+            SafetyPane::ROWS,
+            SafetyPane {
+                shared: &device.shared,
+                hint: "",
+            },
+        );
+        assert_shows(&text, &[title]);
+    }
     // Above the warning level, the voltage now is in the danger style.
     let hot = state(&Setup {
         v_last: 1.55,

@@ -11,6 +11,7 @@ use ratatui::text::Line;
 use ratatui::widgets::{Block, Paragraph, Widget};
 
 use crate::experiment::stop::StopReason;
+use crate::plant::serial::LOOP_ON_DEVICE;
 use crate::plant::LinkCounters;
 use crate::session::feed::Shared;
 use crate::tui::theme::THEME;
@@ -62,10 +63,24 @@ impl Widget for SafetyPane<'_> {
             ),
             Line::from(format!(" longest above: {:.2} s", g.longest_above_warn_s)),
         ];
+        let limit = s.info.v_limit;
+        // Where the guard runs, in the title: on the device with its loop (the driver's
+        // description says so, crate::plant::serial::driver), shorter where the full one
+        // does not fit.
+        let title = if s.info.plant.contains(LOOP_ON_DEVICE) {
+            let full = format!(" voltage safety (limit ±{limit} V, loop on device) ");
+            if full.chars().count() + 2 <= area.width as usize {
+                full
+            } else {
+                format!(" loop on device (limit ±{limit} V) ")
+            }
+        } else {
+            format!(" voltage safety (limit ±{limit} V) ")
+        };
         Paragraph::new(lines)
             .block(
                 Block::bordered()
-                    .title(format!(" voltage safety (limit ±{} V) ", s.info.v_limit))
+                    .title(title)
                     .title_bottom(Line::styled(self.hint, THEME.key)),
             )
             .render(area, buf);
