@@ -11,6 +11,7 @@ mod batch_e2e;
 mod cli_model;
 mod cli_openloop;
 mod compare_report;
+mod device_loop;
 mod drying;
 mod exit_codes;
 mod export;

@@ -12,7 +12,7 @@ use ppybench::experiment::log::LogReader;
 use ppybench::experiment::stop::StopReason;
 use ppybench::plant::flags;
 
-struct Emulator(Child);
+pub(crate) struct Emulator(Child);
 
 impl Drop for Emulator {
     fn drop(&mut self) {
@@ -23,7 +23,7 @@ impl Drop for Emulator {
     }
 }
 
-fn emulate(link: &std::path::Path, extra: &[&str]) -> Emulator {
+pub(crate) fn emulate(link: &std::path::Path, extra: &[&str]) -> Emulator {
     let child = ppybench()
         .arg("emulate")
         .arg("--link")

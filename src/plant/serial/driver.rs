@@ -304,6 +304,18 @@ impl SerialPlant {
         SerialPlant::on_port_with(handle, port, baud, cfg, None)
     }
 
+    /// [`SerialPlant::from_config_loop`] on a port opened elsewhere (a test's in-memory
+    /// link; a hang-up is not reattached, the port has no name to open again).
+    pub fn on_port_loop(
+        handle: Box<dyn SerialPort>,
+        port: &str,
+        cfg: &SerialConfig,
+        setup: LoopSetup,
+    ) -> Result<SerialPlant> {
+        let baud = handle.baud_rate().unwrap_or(115_200);
+        SerialPlant::on_port_with(handle, port, baud, cfg, Some(setup))
+    }
+
     fn on_port_with(
         handle: Box<dyn SerialPort>,
         port: &str,

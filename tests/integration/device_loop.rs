@@ -1,0 +1,491 @@
+//! The loop on the device end to end (issue 29, docs/protocol.md §14): `ppybench emulate
+//! --loop` on a pseudo-terminal and `ppybench --batch --plant serial --set
+//! controller.location=device` against it — the same figures as the host's loop, no sample
+//! lost to a paused host or a port that hung up and came back, and the refusals.
+
+use crate::common;
+use crate::serial_batch::emulate;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::{assert_has, ppybench, run_ok, stderr, Scratch};
+use ppybench::experiment::log::LogReader;
+use ppybench::plant::flags;
+
+/// The run's metrics over windows that fit a short run.
+const SHORT: [&str; 4] = [
+    "--set",
+    "experiment.metric_window_s=4",
+    "--set",
+    "experiment.checkpoint_every_s=4",
+];
+
+/// A batch run on the emulator at `link` with the loop at `location`: its summary.
+fn batch(link: &Path, location: &str, extra: &[&str], log: &Path) -> serde_json::Value {
+    let sum = log.with_extension("json");
+    run_ok(
+        ppybench()
+            .args(["--batch", "--plant", "serial", "--port"])
+            .arg(link)
+            .args(["--set", &format!("controller.location={location}")])
+            // The host loop's stall rule is not under test: a starved machine's scheduling
+            // gap must not end the reference run.
+            .args(["--set", "plant.stall_timeout_s=2"])
+            .args(SHORT)
+            .args(extra)
+            .arg("--log")
+            .arg(log)
+            .arg("--summary")
+            .arg(&sum),
+    );
+    common::json(&sum)
+}
+
+/// e_a of the last checkpoint (the final window), as a fraction.
+fn final_e_a(s: &serde_json::Value) -> f64 {
+    let cps = s["checkpoints"].as_array().expect("checkpoints");
+    cps.last().expect("a checkpoint")["e_a"].as_f64().unwrap()
+}
+
+/// Every row of a log once, in order, one period apart, none MISSING: (t_s, v_V) of each.
+fn complete_rows(log: &Path, h: f64) -> Vec<(f64, f64)> {
+    let mut r = LogReader::open(log, false).unwrap();
+    let mut rows = Vec::new();
+    while let Some(rec) = r.next_record().unwrap() {
+        let n = rows.len();
+        assert_eq!(rec.flags & (flags::MISSING | flags::CORRUPT), 0, "row {n}");
+        assert!(
+            (rec.t_s - n as f64 * h).abs() < 1e-6,
+            "row {n} at t = {} s: the log is not continuous",
+            rec.t_s
+        );
+        rows.push((rec.t_s, rec.v_V));
+    }
+    let f = r.footer().expect("a footer");
+    assert_eq!(f.dropped_samples, 0);
+    rows
+}
+
+/// Where e_a of the device's loop may lie from the host's on the same emulated plant, in
+/// points: the two compute the same law; they differ in when the command takes effect (at
+/// once on the device, one answer's latency later from the host), in the device's θ̂ sent
+/// as f32, and in the noise each run meets.
+const E_A_POINTS: f64 = 0.5;
+
+#[test]
+fn the_simulated_plant_refuses_a_loop_on_the_device() {
+    let out = ppybench()
+        .args(["--batch", "--no-log", "--duration", "1s"])
+        .args(["--set", "controller.location=device"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(
+        &stderr(&out),
+        "controller.location = device needs --plant serial: the simulated plant has no device \
+         to run the loop",
+    );
+    // The key is checked like any other.
+    let out = ppybench()
+        .args(["--batch", "--no-log", "--duration", "1s"])
+        .args(["--set", "controller.location=board"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(&stderr(&out), "controller.location");
+    let out = ppybench()
+        .args(["--batch", "--no-log", "--duration", "1s"])
+        .args(["--set", "controller.link_loss_s=0.5"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(
+        &stderr(&out),
+        "controller.link_loss_s: must be within 1 … 3600 s",
+    );
+}
+
+#[test]
+fn a_device_without_the_loop_is_refused_naming_its_port_and_firmware() {
+    let dir = Scratch::new("loop-v1");
+    let link = dir.path("daq");
+    // A protocol-v1 device: it answers CAPS with BAD_FRAME.
+    let _emu = emulate(&link, &[]);
+    let out = ppybench()
+        .args(["--batch", "--plant", "serial", "--no-log", "--port"])
+        .arg(&link)
+        .args(["--set", "controller.location=device", "--duration", "2s"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert_has(&err, &link.display().to_string());
+    assert_has(&err, "firmware ");
+    assert_has(&err, "cannot run the loop: it does not know CAPS");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+/// A θ file of the emulator's actuator (profile `typical`) for fixed model-following.
+fn theta_file(dir: &Scratch) -> PathBuf {
+    let theta = dir.path("theta.toml");
+    run_ok(
+        ppybench()
+            .args(["identify", "--profile", "typical", "--duration", "20s"])
+            .arg("--out")
+            .arg(&theta),
+    );
+    theta
+}
+
+#[test]
+fn batch_one_pid_and_fixed_mf_on_the_device_track_the_host_loop() {
+    let dir = Scratch::new("loop-vs-host");
+    let link = dir.path("daq");
+    let theta = theta_file(&dir);
+    let theta_set = format!("controller.fixed_mf.theta_file={}", theta.display());
+    let runs: [(&str, Vec<&str>); 3] = [
+        ("batch-one", vec!["--profile", "batch-one"]),
+        ("pid", vec!["--controller", "pid"]),
+        (
+            "fixed-mf",
+            vec!["--controller", "fixed-mf", "--set", &theta_set],
+        ),
+    ];
+    for (name, args) in runs {
+        let mut extra = args.clone();
+        extra.extend(["--duration", "8s"]);
+        // A fresh device for each pair, so both runs meet the same actuator.
+        let host = {
+            let _emu = emulate(&link, &["--loop"]);
+            batch(
+                &link,
+                "host",
+                &extra,
+                &dir.path(&format!("{name}-host.csv")),
+            )
+        };
+        let log = dir.path(&format!("{name}-device.csv"));
+        let device = {
+            let _emu = emulate(&link, &["--loop"]);
+            batch(&link, "device", &extra, &log)
+        };
+        assert_eq!(device["stop_reason"], "completed", "{name}: {device}");
+        assert_eq!(device["dropped_samples"], 0, "{name}: {device}");
+        assert_eq!(device["controller"], host["controller"], "{name}");
+        complete_rows(&log, 1e-3);
+        // The header says where the loop ran.
+        let r = LogReader::open(&log, false).unwrap();
+        let header = r.header();
+        assert!(
+            header
+                .extra
+                .iter()
+                .any(|(k, v)| k == "controller_location" && v == "device"),
+            "{name}: {:?}",
+            header.extra
+        );
+        assert!(
+            header.plant.contains("loop on the device"),
+            "{}",
+            header.plant
+        );
+        assert!(
+            header.profile_toml.contains("location = \"device\""),
+            "{name}"
+        );
+        let (h, d) = (final_e_a(&host), final_e_a(&device));
+        let late = host["late_answers"].as_u64().unwrap();
+        eprintln!(
+            "{name}: e_a {:.3} % with the loop on the device, {:.3} % on the host ({late} late \
+             answers)",
+            100.0 * d,
+            100.0 * h
+        );
+        // A loaded machine answers late, and the host's loop then tracks worse (the device
+        // holds the last command): what the device's loop is for, not a difference of law.
+        if late > 0 {
+            eprintln!(
+                "NOT JUDGED: batch_one_pid_and_fixed_mf_on_the_device_track_the_host_loop: \
+                 {name}'s e_a against the host's loop, which answered {late} samples late"
+            );
+            continue;
+        }
+        assert!(
+            (100.0 * (h - d)).abs() <= E_A_POINTS,
+            "{name}: e_a {:.3} % on the device, {:.3} % on the host",
+            100.0 * d,
+            100.0 * h
+        );
+    }
+}
+
+fn signal(pid: u32, sig: &str) {
+    assert!(Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+}
+
+/// Issue 29, must-hold 4: ppybench paused (SIGSTOP) for 3 s mid-run. The device's loop goes on
+/// (its voltage changes while the host sleeps), keeps the samples in its ring and sends them
+/// when the host reads again: the log is complete and continuous.
+#[test]
+fn a_host_paused_for_three_seconds_loses_no_sample() {
+    let dir = Scratch::new("loop-sigstop");
+    let link = dir.path("daq");
+    let _emu = emulate(&link, &["--loop"]);
+    let log = dir.path("run.csv");
+    let host = ppybench()
+        .args(["--batch", "--plant", "serial", "--port"])
+        .arg(&link)
+        .args(["--set", "controller.location=device", "--duration", "8s"])
+        .arg("--log")
+        .arg(&log)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    common::wait_for_rows(&log, 1000);
+    let clock = common::skip::Clock::watch();
+    let rows_before = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .count();
+    signal(host.id(), "-STOP");
+    std::thread::sleep(Duration::from_secs(3));
+    signal(host.id(), "-CONT");
+    let out = host.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    // The host's patience (5 s without a byte) leaves 2 s over the pause: a run that ended
+    // on a machine that withheld more than that from the emulator is not judged. A run that
+    // completed is judged whatever the machine did: a complete log is not a matter of timing.
+    if !out.status.success()
+        && !clock.kept_time(
+            "a_host_paused_for_three_seconds_loses_no_sample",
+            "the run's completion",
+            Duration::from_secs(2),
+        )
+    {
+        return;
+    }
+    assert!(out.status.success(), "{err}");
+    let rows = complete_rows(&log, 1e-3);
+    assert_eq!(rows.len(), 8000);
+    // The rows the host had written before the pause lag its sleep by at most a few hundred
+    // ms: the pause covers device time from there for 3 s. The loop's voltage moved in it.
+    let t0 = rows_before as f64 * 1e-3 + 0.5;
+    let during: Vec<f64> = rows
+        .iter()
+        .filter(|(t, _)| (t0..t0 + 2.0).contains(t))
+        .map(|&(_, v)| v)
+        .collect();
+    let (lo, hi) = during
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    assert!(
+        hi - lo > 0.01,
+        "the voltage held at {lo}…{hi} V while the host slept"
+    );
+}
+
+/// Issue 29, must-hold 4: the port hangs up under a running loop. emulate's --hangup-after
+/// unplugs the board and plugs a freshly booted one back 1 s later, at a new terminal behind
+/// the same link: the host opens the port again by its name, asks LOOP_STATUS? (never HELLO)
+/// and, the loop being gone with the reboot, ends the run with that reason at once — not 5 s
+/// later as a hang-up — with every sample before the hang-up in the log, continuous.
+#[test]
+fn a_port_that_hangs_up_is_reattached_and_a_rebooted_device_ends_the_run() {
+    let dir = Scratch::new("loop-hangup");
+    let link = dir.path("daq");
+    let _emu = emulate(&link, &["--loop", "--hangup-after", "2s"]);
+    let log = dir.path("run.csv");
+    let out = ppybench()
+        .args(["--batch", "--plant", "serial", "--port"])
+        .arg(&link)
+        .args(["--set", "controller.location=device", "--duration", "20s"])
+        .arg("--log")
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let (footer, _) = common::read_log(&log);
+    let why = footer.expect("a footer").stop_reason.to_string();
+    assert!(
+        why.contains("the device is not looping and holds no loop (it restarted"),
+        "{why}"
+    );
+    let rows = complete_rows(&log, 1e-3);
+    // LOOP_START to the hang-up is 2 s of samples; the host read up to it.
+    assert!((1900..2300).contains(&rows.len()), "{} rows", rows.len());
+}
+
+/// The device twin with the core's loop (`Device::with_loop`, `CoreProgram`) behind an
+/// in-memory port, ticked at 1 kHz by a thread of its own, over a line that loses the first
+/// copy of every 97th loop sample.
+mod lossy {
+    use std::collections::{HashSet, VecDeque};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
+
+    use crate::common::mem_port::{DeviceEnd, MemPort};
+    use ppybench::experiment::onboard::{CoreProgram, LoopConfig};
+    use ppybench::experiment::Profile;
+    use ppybench::plant::serial::device::Device;
+    use ppybench::plant::serial::protocol::{Decoder, Frame, Identity};
+    use ppybench::plant::serial::{LoopSetup, SerialConfig, SerialPlant};
+    use ppybench::plant::{flags, Plant};
+
+    pub struct Bench {
+        dev: Device,
+        out: VecDeque<u8>,
+        decoder: Decoder,
+        epoch: Instant,
+        /// Sequence numbers already lost once (their resend gets through).
+        lost: HashSet<u32>,
+    }
+
+    impl Bench {
+        fn us(&self) -> u32 {
+            self.epoch.elapsed().as_micros() as u32
+        }
+
+        fn put(&mut self, f: &Frame) {
+            let mut wire = Vec::new();
+            f.encode(&mut wire);
+            self.out.extend(wire);
+        }
+
+        /// The tick at `now_us` on the device's clock (its schedule: a loaded test machine's
+        /// late wake-up is not a device clock off its sequence numbers).
+        fn tick(&mut self, now_us: u32) {
+            // A steady reading: the loop's output is what it computes from it.
+            if let Some(stop) = self.dev.tick(now_us, 20_000, false) {
+                self.put(&stop);
+            }
+            let mut frames = Vec::new();
+            self.dev
+                .transmit(8192usize.saturating_sub(self.out.len()), &mut frames);
+            for f in frames {
+                let seq = match f {
+                    Frame::LoopSample(s) | Frame::LoopSampleEst(s, _) => Some(s.seq),
+                    _ => None,
+                };
+                if let Some(seq) = seq.filter(|q| q % 97 == 50) {
+                    if self.lost.insert(seq) {
+                        continue;
+                    }
+                }
+                self.put(&f);
+            }
+        }
+    }
+
+    impl DeviceEnd for Bench {
+        fn to_host(&mut self) -> &mut VecDeque<u8> {
+            &mut self.out
+        }
+
+        fn on_host_bytes(&mut self, bytes: &[u8]) {
+            let mut frames = Vec::new();
+            self.decoder.push(bytes, |r| frames.extend(r.ok()));
+            for f in frames {
+                let now = self.us();
+                if let Some(answer) = self.dev.on_frame(now, &f) {
+                    self.put(&answer);
+                }
+            }
+        }
+    }
+
+    fn identity() -> Identity {
+        let mut serial = [0u8; 16];
+        serial[..5].copy_from_slice(b"SN-29");
+        Identity {
+            version: 1,
+            firmware: [1, 2, 0],
+            serial,
+            max_rate_hz: 1000,
+            v_min_uv: -2_000_000,
+            v_max_uv: 2_000_000,
+            y_pm_per_count: 10_000,
+        }
+    }
+
+    /// Every sample comes once, in order, none MISSING, though the line lost 1 in 97 of the
+    /// frames: each gap was asked for again (LOOP_ACK with resend) and filled from the ring.
+    /// The plant hands the device's step to the runner, and `apply` returns it unchanged.
+    #[test]
+    fn a_lossy_line_loses_no_loop_sample() {
+        let epoch = Instant::now();
+        let port = MemPort::new(Bench {
+            dev: Device::with_loop(identity(), Box::new(CoreProgram::new()), 6000),
+            out: VecDeque::new(),
+            decoder: Decoder::new(),
+            epoch,
+            lost: HashSet::new(),
+        });
+        let done = Arc::new(AtomicBool::new(false));
+        let ticker = {
+            let (link, done) = (port.link.clone(), done.clone());
+            std::thread::spawn(move || {
+                let start = epoch;
+                let mut n = 0u32;
+                while !done.load(Ordering::Relaxed) {
+                    n += 1;
+                    let at = start + Duration::from_millis(n as u64);
+                    std::thread::sleep(at.saturating_duration_since(Instant::now()));
+                    link.0.lock().unwrap().tick(n * 1000);
+                    link.1.notify_all();
+                }
+            })
+        };
+        let profile = Profile::default();
+        let setup = LoopSetup {
+            params: LoopConfig::from_profile(&profile, None).unwrap().params(),
+            theta0: profile.controller.estimator.theta0,
+            trace0: 4.0 * profile.controller.estimator.p0,
+            link_loss_s: 60.0,
+        };
+        let cfg = SerialConfig::new(1000.0);
+        let mut plant = SerialPlant::on_port_loop(Box::new(port.clone()), "mem", &cfg, setup)
+            .expect("a LOOP device");
+        assert!(
+            plant.describe().contains("loop on the device"),
+            "{}",
+            plant.describe()
+        );
+        let mut moved = false;
+        for k in 0..1500u32 {
+            let s = plant.next_sample().unwrap();
+            assert_eq!(s.flags & flags::MISSING, 0, "sample {k}");
+            assert!(
+                (s.t_s - k as f64 * 1e-3).abs() < 6e-4,
+                "sample {k} at {}",
+                s.t_s
+            );
+            assert!((s.y_mm - 0.2).abs() < 1e-12, "sample {k}: {} mm", s.y_mm);
+            let step = plant.device_step().expect("the device's step");
+            assert_eq!(plant.apply(step.v).unwrap(), step.v);
+            moved |= step.v != 0.0;
+        }
+        assert!(moved, "the device's loop drove nothing");
+        let c = plant.counters();
+        assert!(c.sequence_gaps >= 10, "{c:?}");
+        assert_eq!(c.missing_samples, 0, "{c:?}");
+        plant.shutdown().unwrap();
+        assert!(
+            !port.link.0.lock().unwrap().dev.looping(),
+            "STOP ended the loop"
+        );
+        assert_eq!(port.link.0.lock().unwrap().dev.dac_uv(), 0, "at 0 V");
+        done.store(true, Ordering::Relaxed);
+        ticker.join().unwrap();
+    }
+}
