@@ -7,9 +7,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 
 use crate::control::identify::{read_theta_file, Identified, Identifier};
-use crate::control::ControllerKind;
 use crate::control::{self, excitation::Excitation, BuiltController, Controller};
+use crate::control::{ControllerKind, ControllerLocation};
 use crate::experiment::log::{default_log_path, Backpressure, LogHeader, LogWriter, Record};
+use crate::experiment::onboard::LoopConfig;
 use crate::experiment::pacer::Pacer;
 use crate::experiment::pacer::Speed;
 use crate::experiment::profile::Override;
@@ -19,7 +20,7 @@ use crate::experiment::Profile;
 use crate::outcome::as_bad_input;
 use crate::plant::serial::emulator::EmulatorConfig;
 use crate::plant::serial::model_plant::ModelPlant;
-use crate::plant::serial::SerialPlant;
+use crate::plant::serial::{LoopSetup, SerialPlant};
 use crate::plant::sim::SimPlant;
 use crate::plant::PlantKind;
 use crate::plant::{BuiltPlant, Plant};
@@ -193,6 +194,40 @@ fn open_serial(profile: &Profile) -> Result<BuiltPlant> {
     }
 }
 
+/// The serial DAQ of a profile with the loop on the device: the profile's controller (`host`,
+/// as the host would run it: its θ for fixed model-following, its initial estimate), guard and
+/// reference sent as the loop's parameters.
+fn open_serial_loop(profile: &Profile, host: &dyn Controller) -> Result<BuiltPlant> {
+    let port = &profile.plant.port;
+    if port.is_empty() {
+        bail!("plant.kind = \"serial\" needs a port: give --port PATH (see `ppybench ports`)");
+    }
+    if let Some(msg) = not_a_serial_port(port, false) {
+        return Err(crate::outcome::bad_input(msg));
+    }
+    let estimate = host.estimate();
+    let fixed_theta = match profile.controller.kind {
+        ControllerKind::FixedMf => estimate.map(|e| e.theta),
+        _ => None,
+    };
+    // What the device cannot take (a reference of more terms than it holds) is the
+    // profile's fault: exit 2.
+    let mut config = LoopConfig::from_profile(profile, fixed_theta).map_err(as_bad_input)?;
+    config.link_loss_s = profile.controller.link_loss_s;
+    let setup = LoopSetup {
+        params: config.params(),
+        theta0: estimate.map_or([f64::NAN; 4], |e| e.theta),
+        trace0: estimate.map_or(f64::NAN, |e| e.trace_p),
+        link_loss_s: profile.controller.link_loss_s,
+    };
+    match SerialPlant::from_config_loop(&profile.plant, setup) {
+        Ok(plant) => Ok(BuiltPlant::Other(Box::new(plant))),
+        Err(e) => Err(match not_a_serial_port(port, true) {
+            Some(msg) => crate::outcome::bad_input(msg),
+            None => e,
+        }),
+    }
+}
 /// Why `path` cannot be a serial port, in the user's terms (`regular.csv is not a serial port
 /// (a regular file); see ppybench ports`), or None if it may be one. Without `probe` only
 /// what the file system says is looked at (nothing is opened: opening a board's port may
@@ -375,7 +410,7 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     identifier.finish()
 }
 
-pub use crate::experiment::log::{CONTROLLER_KIND_KEY, THETA_SOURCE_KEY};
+pub use crate::experiment::log::{CONTROLLER_KIND_KEY, LOCATION_KEY, THETA_SOURCE_KEY};
 
 /// Header key holding the θ file's text, as one JSON string.
 pub const THETA_CONTENTS_KEY: &str = "theta_file_contents";
@@ -467,6 +502,10 @@ fn log_header(
         CONTROLLER_KIND_KEY.to_string(),
         controller.name().to_string(),
     )];
+    if profile.controller.location == ControllerLocation::Device {
+        // The plant's line names the device's capabilities.
+        extra.push((LOCATION_KEY.into(), "device".into()));
+    }
     extra.extend(provenance());
     match theta {
         Some(ThetaSource::File(f)) => {
@@ -514,9 +553,16 @@ pub fn prepare(
     mode: Backpressure,
     stop: &StopFlag,
 ) -> Result<Runner> {
+    check_location(profile)?;
     let h = 1.0 / profile.plant.sample_rate_hz;
     let (controller, theta_source) = build_controller(profile, h, stop)?;
-    let plant = build_plant(profile)?;
+    let (plant, controller) = match profile.controller.location {
+        ControllerLocation::Host => (build_plant(profile)?, controller),
+        ControllerLocation::Device => (
+            open_serial_loop(profile, controller.as_dyn())?,
+            controller.on_device(profile.controller.kind),
+        ),
+    };
     let reference: Signal = profile.experiment.reference.parse()?;
     let path = match log {
         LogChoice::Off => None,
@@ -565,6 +611,20 @@ pub fn prepare(
         log,
         profile.experiment.seed,
     ))
+}
+
+/// A loop on the device needs a device: refused (exit 2) on the simulated plant, before
+/// anything is identified or opened.
+pub fn check_location(profile: &Profile) -> Result<()> {
+    if profile.controller.location == ControllerLocation::Device
+        && profile.plant.kind != PlantKind::Serial
+    {
+        return Err(crate::outcome::bad_input(
+            "controller.location = device needs --plant serial: the simulated plant has no \
+             device to run the loop",
+        ));
+    }
+    Ok(())
 }
 
 /// Bytes a logged sample takes, measured on a 1-h batch-one log: 343 985 143 bytes plain and
