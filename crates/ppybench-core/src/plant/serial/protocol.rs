@@ -638,6 +638,7 @@ impl Cursor<'_> {
     }
 
     /// The 22 bytes a SAMPLE, a LOOP_SAMPLE and a LOOP_SAMPLE_EST share.
+    #[inline(always)]
     fn sample(&mut self, s: &SampleFrame) {
         self.bytes(&s.seq.to_le_bytes());
         self.bytes(&s.t_us.to_le_bytes());
@@ -647,6 +648,7 @@ impl Cursor<'_> {
     }
 }
 
+#[inline(always)]
 fn sample_at(p: &[u8]) -> SampleFrame {
     SampleFrame {
         seq: u32_at(p, 1),
@@ -657,22 +659,27 @@ fn sample_at(p: &[u8]) -> SampleFrame {
     }
 }
 
+#[inline(always)]
 fn f32_at(p: &[u8], at: usize) -> f32 {
     f32::from_bits(u32_at(p, at))
 }
 
+#[inline(always)]
 fn u16_at(p: &[u8], at: usize) -> u16 {
     u16::from_le_bytes([p[at], p[at + 1]])
 }
 
+#[inline(always)]
 fn u32_at(p: &[u8], at: usize) -> u32 {
     u32::from_le_bytes([p[at], p[at + 1], p[at + 2], p[at + 3]])
 }
 
+#[inline(always)]
 fn i32_at(p: &[u8], at: usize) -> i32 {
     u32_at(p, at) as i32
 }
 
+#[inline(always)]
 fn u64_at(p: &[u8], at: usize) -> u64 {
     u32_at(p, at) as u64 | (u32_at(p, at + 4) as u64) << 32
 }
