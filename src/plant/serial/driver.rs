@@ -1060,7 +1060,7 @@ impl SerialPlant {
                 caps.max_loop_rate_hz
             );
         }
-        for &(index, value) in &setup.params {
+        for (index, value) in within_range(&setup.params, &id) {
             let what = format!(
                 "LOOP_PARAM {index} ({} = {value})",
                 loop_param::describe(index)
@@ -1413,9 +1413,58 @@ impl Drop for SerialPlant {
     }
 }
 
+/// The loop's parameters with the guard's clip within the output range the device's ID
+/// states (and `v_warn` no higher than the clip): the device refuses a wider clip, which it
+/// could not drive, and a host-loop run clamps its commands to the same range (§8, §14.6).
+fn within_range(params: &[(u16, f64)], id: &Identity) -> Vec<(u16, f64)> {
+    let range = f64::from(id.v_max_uv.min(id.v_min_uv.saturating_neg())) * 1e-6;
+    let limit = params
+        .iter()
+        .find(|&&(i, _)| i == loop_param::V_LIMIT)
+        .map_or(range, |&(_, v)| v.min(range));
+    params
+        .iter()
+        .map(|&(i, v)| match i {
+            loop_param::V_LIMIT => (i, limit),
+            loop_param::V_WARN => (i, v.min(limit)),
+            _ => (i, v),
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_loops_clip_is_sent_within_the_devices_range() {
+        let id = |lo: i32, hi: i32| Identity {
+            version: 1,
+            firmware: [1, 0, 0],
+            serial: Identity::serial_field("T"),
+            max_rate_hz: 1000,
+            v_min_uv: lo,
+            v_max_uv: hi,
+            y_pm_per_count: 1000,
+        };
+        let params = [
+            (0, 0.0),
+            (loop_param::V_LIMIT, 1.6),
+            (loop_param::V_WARN, 1.5),
+        ];
+        // The rig's stage (±1.317 626 V): the clip and the warning level come down to it.
+        assert_eq!(
+            within_range(&params, &id(-1_317_626, 1_317_626)),
+            [(0, 0.0), (2, 1.317626), (3, 1.317626)]
+        );
+        // An asymmetric range: its narrower side.
+        assert_eq!(
+            within_range(&params, &id(-1_200_000, 2_000_000)),
+            [(0, 0.0), (2, 1.2), (3, 1.2)]
+        );
+        // A wide one changes nothing.
+        assert_eq!(within_range(&params, &id(-2_000_000, 2_000_000)), params);
+    }
 
     #[test]
     fn period_must_be_whole_microseconds() {
