@@ -421,6 +421,10 @@ fn serve(listener: UnixListener, ctx: Ctx) {
             );
         }
     }
+    // Closing: the run has ended, and a stop that came in since this thread's last turn is
+    // answered now, not left to read the end of the socket as "no confirmation" (a loaded
+    // machine can hold this thread back for the whole of the close).
+    tend_stoppers(&mut stoppers, &ctx, |_| false);
 }
 
 /// Wait (at most a tick, less when a deadline is nearer) until the listener (while

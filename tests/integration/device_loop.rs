@@ -109,6 +109,7 @@ fn the_simulated_plant_refuses_a_loop_on_the_device() {
 
 #[test]
 fn a_device_without_the_loop_is_refused_naming_its_port_and_firmware() {
+    let _rt = crate::serial::realtime();
     let dir = Scratch::new("loop-v1");
     let link = dir.path("daq");
     // A protocol-v1 device: it answers CAPS with BAD_FRAME.
@@ -141,6 +142,7 @@ fn theta_file(dir: &Scratch) -> PathBuf {
 
 #[test]
 fn batch_one_pid_and_fixed_mf_on_the_device_track_the_host_loop() {
+    let _rt = crate::serial::realtime();
     let dir = Scratch::new("loop-vs-host");
     let link = dir.path("daq");
     let theta = theta_file(&dir);
@@ -234,6 +236,7 @@ fn signal(pid: u32, sig: &str) {
 /// when the host reads again: the log is complete and continuous.
 #[test]
 fn a_host_paused_for_three_seconds_loses_no_sample() {
+    let _rt = crate::serial::realtime();
     let dir = Scratch::new("loop-sigstop");
     let link = dir.path("daq");
     let _emu = emulate(&link, &["--loop"]);
@@ -301,6 +304,7 @@ fn a_host_paused_for_three_seconds_loses_no_sample() {
 /// later as a hang-up — with every sample before the hang-up in the log, continuous.
 #[test]
 fn a_port_that_hangs_up_is_reattached_and_a_rebooted_device_ends_the_run() {
+    let _rt = crate::serial::realtime();
     let dir = Scratch::new("loop-hangup");
     let link = dir.path("daq");
     let _emu = emulate(&link, &["--loop", "--hangup-after", "2s"]);

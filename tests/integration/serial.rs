@@ -759,10 +759,11 @@ fn mutated_streams_yield_only_frames_that_were_sent() {
 // ---------------------------------------------------------------- end to end over a pty
 
 /// The tests here run one at a time: the real-time ones measure timing on a shared 2-core
-/// machine, and the others (fuzzing, the binary) would take the CPU they need.
+/// machine, and the others (fuzzing, the binary) would take the CPU they need. The loop on the
+/// device's end-to-end tests (`device_loop`) take it too: each runs a device at 1 kHz.
 static REALTIME: Mutex<()> = Mutex::new(());
 
-fn realtime() -> MutexGuard<'static, ()> {
+pub(crate) fn realtime() -> MutexGuard<'static, ()> {
     REALTIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
@@ -1162,6 +1163,7 @@ fn a_stall_stops_within_200_ms_and_the_device_goes_to_0v() {
 #[test]
 fn a_hang_up_stops_at_once() {
     let _rt = realtime();
+    let clock = crate::common::skip::Clock::watch();
     let bench = Bench::new(Faults {
         hangup_after: Some(Duration::from_millis(300)),
         ..Faults::default()
@@ -1182,11 +1184,21 @@ fn a_hang_up_stops_at_once() {
         }
     };
     let after = last_ok.elapsed();
-    assert!(matches!(stop_reason(&err), PlantStop::HangUp(_)), "{err:#}");
-    assert!(
-        after <= Duration::from_millis(200),
-        "hang-up seen after {after:?}"
-    );
+    // A reader thread the machine does not schedule for the stall timeout (100 ms) sees the
+    // silence before the end of file: a stall, as safe, but not what is judged here.
+    if clock.kept_time(
+        "a_hang_up_stops_at_once",
+        "a hang-up within 200 ms",
+        // The stall timer needs only 100 ms to win the race: a 10-ms gap in the watcher's
+        // sleeps already says the reader thread may have been held back as long.
+        Duration::from_millis(20),
+    ) {
+        assert!(matches!(stop_reason(&err), PlantStop::HangUp(_)), "{err:#}");
+        assert!(
+            after <= Duration::from_millis(200),
+            "hang-up seen after {after:?}"
+        );
+    }
     plant.shutdown().unwrap();
     let mut bench = bench;
     let report = bench.thread.take().unwrap().join().unwrap().unwrap();
