@@ -571,6 +571,16 @@ impl SerialPlant {
         }
     }
 
+    /// A non-fatal ERROR from the device, counted by its code (codes 1–7; 0 for any other).
+    fn count_device_error(&mut self, code: u8) {
+        let slot = if (1..8).contains(&code) {
+            code as usize
+        } else {
+            0
+        };
+        self.counters.device_errors[slot] += 1;
+    }
+
     fn count_bad(&mut self, e: &FrameError) {
         if e.crc_was_good() {
             self.counters.protocol_errors += 1;
@@ -805,12 +815,7 @@ impl SerialPlant {
                     }
                     // Non-fatal: the device refused one frame and nothing changed; counted.
                     let _ = about;
-                    let slot = if (1..8).contains(&code) {
-                        code as usize
-                    } else {
-                        0
-                    };
-                    self.counters.device_errors[slot] += 1;
+                    self.count_device_error(code);
                 }
                 // Late answers of the handshake (a retried CONFIGURE or START), stray IDs.
                 Event::Frame(_, _) => {}
@@ -1220,14 +1225,7 @@ impl SerialPlant {
                     ));
                     self.loop_ending(why)?;
                 }
-                Event::Frame(Frame::Error { code, .. }, _) => {
-                    let slot = if (1..8).contains(&code) {
-                        code as usize
-                    } else {
-                        0
-                    };
-                    self.counters.device_errors[slot] += 1;
-                }
+                Event::Frame(Frame::Error { code, .. }, _) => self.count_device_error(code),
                 // Late answers of the handshake, CAPS_INFO after a reattach, stray frames.
                 Event::Frame(_, _) => {}
                 Event::Bad(e) => self.count_bad(&e),
