@@ -119,7 +119,8 @@ impl<C: Clock> Pacer<C> {
     }
 
     /// Wait for the deadline of sample `k` (no wait at `Speed::Max`), then note when it came.
-    #[inline]
+    /// Always inlined: as a call, the unpaced loop paid ~20 instructions a sample for a test.
+    #[inline(always)]
     pub fn wait(&mut self, k: u64) {
         // Unpaced: reading the clock every sample would cost more than the physics.
         if self.speed == Speed::Max && k % UNPACED_CLOCK_EVERY != 0 {
@@ -128,6 +129,7 @@ impl<C: Clock> Pacer<C> {
         self.wait_slow(k);
     }
 
+    #[inline(never)]
     fn wait_slow(&mut self, k: u64) {
         let start = *self.start.get_or_insert_with(|| self.clock.now());
         match self.speed {

@@ -409,7 +409,9 @@ impl SimPlant {
         Ok(())
     }
 
-    /// One sample period with the held voltage: the hot path (no allocation).
+    /// One sample period with the held voltage: the hot path (no allocation), inlined into
+    /// the loop (as a call it cost ~17 instructions a sample of entry and exit).
+    #[inline(always)]
     fn advance(&mut self) -> Result<()> {
         if self.drying.is_some() && self.k >= self.next_rediscretise_k {
             self.rediscretise()?;
