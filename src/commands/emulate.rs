@@ -14,11 +14,11 @@ use anyhow::Result;
 use clap::Args;
 
 #[derive(Args, Debug)]
+#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file: the plant behind the device (sim.*: the trilayer, or model (24) alone with sim.model = \"second-order\") and its input range (sim.input_limit_v)").default_value("typical").short(None)))]
+#[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set sim.model=second-order --set sim.second_order.a1=22 (repeatable)")))]
 pub struct EmulateArgs {
-    /// Built-in profile name or path to a TOML file: the actuator behind the device and its
-    /// input range (sim.input_limit_v).
-    #[arg(long, default_value = "typical")]
-    pub profile: String,
+    #[command(flatten)]
+    pub profile: crate::commands::ProfileArgs,
     /// Make PATH a symbolic link to the device's terminal (connect with --port PATH).
     #[arg(long, value_name = "PATH")]
     pub link: PathBuf,
@@ -195,7 +195,7 @@ fn device_config(
     Ok(cfg)
 }
 
-/// The simulated trilayer behind the device, rebuilt fresh at the rate each CONFIGURE asks.
+/// The simulated plant behind the device (`sim.model`), rebuilt fresh at the rate each CONFIGURE asks.
 /// Its helper threads inherit the scheduling of the thread that builds it: with --realtime
 /// that is built at normal priority, so that only the device loop runs real-time (helpers
 /// computing ahead at SCHED_FIFO held both cores of a 2-core host, device loop included).
@@ -210,15 +210,18 @@ fn plant_factory(
 
     let plant_profile = profile.clone();
     Box::new(move |rate: f64| -> Result<Box<dyn Plant>> {
-        use crate::plant::realtime;
+        use crate::plant::{realtime, BuiltPlant};
         let mut p = plant_profile.clone();
         p.plant.sample_rate_hz = rate;
         let rt_now = rt && realtime::normal().is_ok();
-        let plant = setup::sim_plant(&p, seed, false);
+        let plant = setup::simulated_plant(&p, seed);
         if rt_now {
             let _ = realtime::fifo(realtime::DEVICE_PRIORITY);
         }
-        Ok(Box::new(plant?))
+        Ok(match plant? {
+            BuiltPlant::Sim(p) => p,
+            BuiltPlant::Other(p) => p,
+        })
     })
 }
 
@@ -348,7 +351,12 @@ pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
     use crate::experiment::setup;
     use crate::plant::serial::emulator::Emulator;
 
-    let profile = setup::load_profile(&args.profile).map_err(crate::outcome::as_bad_input)?;
+    let overrides = setup::Overrides {
+        sets: args.profile.sets.clone(),
+        ..setup::Overrides::default()
+    };
+    let profile = setup::resolve_profile(&args.profile.profile, &overrides)
+        .map_err(crate::outcome::as_bad_input)?;
     let cfg = device_config(&args, &profile)?;
     let factory = plant_factory(&profile, cfg.seed, args.realtime);
     let mut emulator = Emulator::new(cfg.clone(), factory)?;

@@ -175,6 +175,15 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
         check_csv(&args, csv)?;
     }
     let profile = openloop_profile(&args)?;
+    // Its report is the trilayer's (D, R, C_m, the network): model (24) has none of them.
+    if !profile.sim.model.is_trilayer() {
+        return Err(outcome::bad_input(format!(
+            "openloop reports the simulated trilayer (D, R, C_m, its network): sim.model = \
+             \"{}\" has none of them; that model runs in `ppybench --batch` and `ppybench \
+             emulate`",
+            profile.sim.model.as_str()
+        )));
+    }
     let seed = profile.experiment.seed;
     let plant = setup::sim_plant(&profile, seed, args.ideal)?;
     let start_branches = plant.branches();

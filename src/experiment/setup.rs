@@ -21,7 +21,7 @@ use crate::outcome::as_bad_input;
 use crate::plant::serial::emulator::EmulatorConfig;
 use crate::plant::serial::model_plant::ModelPlant;
 use crate::plant::serial::{LoopSetup, SerialPlant};
-use crate::plant::sim::SimPlant;
+use crate::plant::sim::{PlantModel, SimPlant};
 use crate::plant::PlantKind;
 use crate::plant::{BuiltPlant, Plant};
 use crate::signal::Signal;
@@ -164,11 +164,7 @@ fn load_any_profile(name_or_path: &str) -> Result<Profile> {
 /// actuator), so identification and the run that follows see the same starting actuator.
 pub fn build_plant(profile: &Profile) -> Result<BuiltPlant> {
     match profile.plant.kind {
-        PlantKind::Sim => Ok(BuiltPlant::Sim(Box::new(sim_plant(
-            profile,
-            profile.experiment.seed,
-            false,
-        )?))),
+        PlantKind::Sim => simulated_plant(profile, profile.experiment.seed),
         PlantKind::Serial => {
             if profile.plant.port.is_empty() {
                 bail!(
@@ -293,13 +289,25 @@ pub fn emulator_config(profile: &Profile) -> EmulatorConfig {
     EmulatorConfig::new(profile.sim.input_limit_v, profile.experiment.seed)
 }
 
-/// Model (24) of a profile's actuator at `sample_rate_hz`, clamped at `sim.input_limit_v`.
+/// Model (24) of a profile (`sim.second_order`, its actuator's own where unset) at
+/// `sample_rate_hz`, clamped at `sim.input_limit_v`.
 pub fn model_plant(profile: &Profile, sample_rate_hz: f64) -> Result<ModelPlant> {
-    ModelPlant::of_actuator(
-        &profile.actuator(),
+    ModelPlant::new(
+        profile.sim.second_order.resolve(&profile.actuator()),
         sample_rate_hz,
         profile.sim.input_limit_v,
     )
+}
+
+/// The simulated plant a profile names (`sim.model`): the trilayer, or model (24) alone.
+pub fn simulated_plant(profile: &Profile, seed: u64) -> Result<BuiltPlant> {
+    Ok(match profile.sim.model {
+        PlantModel::Trilayer => BuiltPlant::Sim(Box::new(sim_plant(profile, seed, false)?)),
+        PlantModel::SecondOrder => BuiltPlant::Other(Box::new(model_plant(
+            profile,
+            profile.plant.sample_rate_hz,
+        )?)),
+    })
 }
 
 /// Where θ for fixed model-following came from (for the log header and the summary).

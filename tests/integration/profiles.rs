@@ -404,8 +404,13 @@ fn the_ranges_table_is_the_code() {
                 row.key
             );
         } else {
-            assert_eq!(row.key, "actuator.cm_m_per_c", "{}: no default", row.key);
-            assert!(base.actuator.cm_m_per_c.is_none());
+            // The optional keys: unset, something else takes their place.
+            if row.key.starts_with("sim.second_order.") {
+                assert!(base.sim.second_order.is_unset());
+            } else {
+                assert_eq!(row.key, "actuator.cm_m_per_c", "{}: no default", row.key);
+                assert!(base.actuator.cm_m_per_c.is_none());
+            }
         }
         let Some((lo, hi, span)) = bounds(&row.range) else {
             continue;

@@ -607,3 +607,84 @@ fn the_static_gain_is_checked_for_every_actuator() {
     let c_total = n.c_dl + n.c_n.iter().sum::<f64>();
     assert!((c_total / (a.c * (1.0 + a.h / a.delta)) - 1.0).abs() < 1e-12);
 }
+
+/// `sim.model = "second-order"`: model (24) alone, with the coefficients given and the
+/// actuator's own for the rest; a run names it, and its step response settles at b2/a2 mm/V.
+#[test]
+fn the_second_order_model_is_the_plant_a_profile_names() {
+    use ppybench::experiment::setup::simulated_plant;
+    use ppybench::plant::BuiltPlant;
+
+    let board = [
+        "sim.model=second-order",
+        "sim.second_order.a1=22.058",
+        "sim.second_order.a2=11.997",
+        "sim.second_order.b1=4.428",
+        "sim.second_order.b2=14.15646",
+    ];
+    let p = with(&board);
+    let BuiltPlant::Other(mut plant) = simulated_plant(&p, 1).unwrap() else {
+        panic!("model (24) is not the trilayer");
+    };
+    assert!(
+        plant
+            .describe()
+            .contains("(4.42800 s + 14.15646)/(s^2 + 22.05800 s + 11.99700)"),
+        "{}",
+        plant.describe()
+    );
+    // 20 s at 0.5 V: the slow pole (0.558/s) has settled to 1e-5 of the way.
+    let mut y = 0.0;
+    for _ in 0..20_000 {
+        y = plant.next_sample().unwrap().y_mm;
+        plant.apply(0.5).unwrap();
+    }
+    let dc = 14.15646 / 11.997;
+    assert!(
+        (y - 0.5 * dc).abs() < 1e-4 * dc,
+        "y = {y} mm, want {}",
+        0.5 * dc
+    );
+    // Unset coefficients are the actuator's own model (24).
+    let own = ThirdOrder::from_actuator(&p.actuator())
+        .reduce()
+        .scaled(1e3);
+    let partial = with(&["sim.model=second-order", "sim.second_order.a1=22.058"]);
+    let m = partial.sim.second_order.resolve(&partial.actuator());
+    assert_eq!((m.a1, m.a2, m.b1, m.b2), (22.058, own.a2, own.b1, own.b2));
+    // The default is the trilayer.
+    assert!(matches!(
+        simulated_plant(&Profile::default(), 1).unwrap(),
+        BuiltPlant::Sim(_)
+    ));
+}
+
+/// A `--batch` run and the emulator take the key; openloop, whose report is the trilayer's,
+/// refuses it naming the key.
+#[test]
+fn runs_take_the_second_order_model_and_openloop_refuses_it() {
+    let dir = crate::common::Scratch::new("second-order");
+    let sum = dir.path("run.json");
+    crate::common::run_ok(
+        crate::common::ppybench()
+            .args(["--batch", "--no-log", "--duration", "2s", "--speed", "max"])
+            .args(["--set", "sim.model=second-order"])
+            .arg("--summary")
+            .arg(&sum),
+    );
+    let s = crate::common::json(&sum);
+    assert!(
+        s["plant"].as_str().unwrap().starts_with("linear model y/V"),
+        "{s}"
+    );
+    let out = crate::common::ppybench()
+        .args(["openloop", "--input", "sine:0.3@0.5", "--duration", "1s"])
+        .args(["--set", "sim.model=second-order"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    crate::common::assert_has(
+        &crate::common::stderr(&out),
+        "sim.model = \"second-order\" has none of them",
+    );
+}

@@ -67,6 +67,35 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("plant.max_missing_run", "samples", "a whole number `0 … 1e6`", "Serial DAQ: the most samples in a row without a reading the controller runs on; one more stops the run (blind)."),
     k("plant.max_missing_fraction", "—", "`0 … 1`", "Serial DAQ: the largest share of the planned samples that may be missing or corrupt; beyond it the run stops (1 never stops)."),
     k("plant.realtime", "—", "`true` or `false`", "Serial DAQ: ask for SCHED_FIFO and locked memory (`--realtime`); refusals go to stderr."),
+    k("sim.model", "—", "`\"trilayer\"` or `\"second-order\"`", "The simulated plant: the trilayer of eqs. (15)–(18) with the effects below, or the linear model (24) of `sim.second_order` alone (no noise, drying, hysteresis or damage), as a board's loop-back plant runs."),
+    KeyInfo {
+        key: "sim.second_order.a1",
+        unit: "1/s",
+        range: "`1e-6 … 10000`",
+        doc: "a1 of model (24), y/V = (b1 s + b2)/(s² + a1 s + a2) mm/V, for `sim.model = \"second-order\"`.",
+        unset: "the actuator's model (24)",
+    },
+    KeyInfo {
+        key: "sim.second_order.a2",
+        unit: "1/s²",
+        range: "`1e-9 … 1e6`",
+        doc: "a2 of model (24) (a1, a2 > 0: a stable model).",
+        unset: "the actuator's model (24)",
+    },
+    KeyInfo {
+        key: "sim.second_order.b1",
+        unit: "mm/(V s)",
+        range: "`0 … 10000`",
+        doc: "b1 of model (24) (b1 ≥ 0, b2 > 0: a positive DC gain, as a trilayer has).",
+        unset: "the actuator's model (24)",
+    },
+    KeyInfo {
+        key: "sim.second_order.b2",
+        unit: "mm/(V s²)",
+        range: "`1e-9 … 1e6`",
+        doc: "b2 of model (24).",
+        unset: "the actuator's model (24)",
+    },
     k("sim.input_limit_v", "V", "`0.01 … 10`", "The simulated plant's own input range: it clamps any command to ± this."),
     k("sim.rediscretise_every_s", "s", "`0.01 … 3600`", "Simulated time between re-discretisations of the drying network."),
     k("sim.network_tolerance", "—", "`1e-5 … 0.4`", "Allowed relative deviation of the RC network from eq. (16), 1 mHz–100 Hz."),
@@ -145,8 +174,9 @@ pub fn key_info(key: &str) -> Option<&'static KeyInfo> {
 /// Every key a profile has, at its default: the defaults of the table, the types `--set`
 /// values must have, the names an unknown key is told about. Keys a profile leaves out when
 /// they hold their default (`plant.max_missing_run`, `plant.max_missing_fraction`, `plant.realtime`,
-/// `controller.location`, `controller.link_loss_s`) and the unset
-/// `actuator.cm_m_per_c` (here: the geometry's C_m) are in it too.
+/// `controller.location`, `controller.link_loss_s`, `sim.model`) and the unset
+/// `actuator.cm_m_per_c` and `sim.second_order.*` (here: the geometry's C_m, the actuator's
+/// model (24)) are in it too.
 pub fn key_defaults() -> toml::Table {
     let default = Profile::default();
     let mut all = default.clone();
@@ -157,6 +187,14 @@ pub fn key_defaults() -> toml::Table {
     all.plant.max_missing_fraction = default.plant.max_missing_fraction / 2.0;
     all.controller.location = crate::control::ControllerLocation::Device;
     all.controller.link_loss_s = default.controller.link_loss_s + 1.0;
+    all.sim.model = crate::plant::sim::PlantModel::SecondOrder;
+    let own = all.sim.second_order.resolve(&all.actuator.to_actuator());
+    all.sim.second_order = crate::plant::sim::SecondOrderConfig {
+        a1: Some(own.a1),
+        a2: Some(own.a2),
+        b1: Some(own.b1),
+        b2: Some(own.b2),
+    };
     let mut table: toml::Table = toml::Table::try_from(&all).unwrap_or_default();
     if let Some(toml::Value::Table(plant)) = table.get_mut("plant") {
         plant.insert(
@@ -170,6 +208,12 @@ pub fn key_defaults() -> toml::Table {
         plant.insert(
             "max_missing_fraction".into(),
             toml::Value::Float(default.plant.max_missing_fraction),
+        );
+    }
+    if let Some(toml::Value::Table(sim)) = table.get_mut("sim") {
+        sim.insert(
+            "model".into(),
+            toml::Value::String(default.sim.model.as_str().into()),
         );
     }
     if let Some(toml::Value::Table(controller)) = table.get_mut("controller") {
@@ -366,6 +410,12 @@ pub fn profile_toml(profile: &Profile, annotate: bool) -> String {
             if info.unset.is_empty() && lookup(&table, info.key).is_none() {
                 if let Some(v) = lookup(&defaults, info.key) {
                     put(&mut table, info.key, v.clone());
+                }
+            } else if let Some((section, _)) = info.key.rsplit_once('.') {
+                // An unset key's line goes in its section, which a profile may have left
+                // out whole (`sim.second_order` with every coefficient unset).
+                if lookup(&table, section).is_none() {
+                    put(&mut table, section, toml::Value::Table(toml::Table::new()));
                 }
             }
         }

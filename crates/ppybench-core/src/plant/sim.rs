@@ -29,7 +29,8 @@ pub mod config;
 pub mod modal;
 
 pub use config::{
-    DamageConfig, DryingConfig, DryingLaw, HysteresisConfig, SensorConfig, SimConfig,
+    DamageConfig, DryingConfig, DryingLaw, HysteresisConfig, PlantModel, SecondOrderConfig,
+    SensorConfig, SimConfig,
 };
 
 use anyhow::{anyhow, Result};

@@ -9,6 +9,15 @@ use crate::config::{in_range, Invalid};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
+    /// Which plant: the trilayer of eqs. (15)–(18) with the effects below, or the paper's
+    /// linear model (24) alone (`second_order`; none of the effects). Left out of a
+    /// resolved profile at its default, so existing profiles and their hashes do not change.
+    #[serde(skip_serializing_if = "PlantModel::is_trilayer")]
+    pub model: PlantModel,
+    /// The coefficients of model (24) for `model = "second-order"`; each one left unset is
+    /// that of the actuator's own model (24).
+    #[serde(skip_serializing_if = "SecondOrderConfig::is_unset")]
+    pub second_order: SecondOrderConfig,
     /// The plant's own input range: it clamps any command to ±this, V, 0.01 … 10.
     pub input_limit_v: f64,
     /// Simulated seconds between re-discretisations of the drifting network, s, 0.01 … 3600.
@@ -24,6 +33,8 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
+            model: PlantModel::Trilayer,
+            second_order: SecondOrderConfig::default(),
             input_limit_v: 2.0,
             rediscretise_every_s: 5.0,
             network_tolerance: 0.004,
@@ -47,6 +58,17 @@ impl SimConfig {
             "s",
         )?;
         in_range("network_tolerance", self.network_tolerance, 1e-5, 0.4, "")?;
+        let so = &self.second_order;
+        for (name, x, lo, hi, unit) in [
+            ("second_order.a1", so.a1, 1e-6, 1e4, "1/s"),
+            ("second_order.a2", so.a2, 1e-9, 1e6, "1/s²"),
+            ("second_order.b1", so.b1, 0.0, 1e4, "mm/(V s)"),
+            ("second_order.b2", so.b2, 1e-9, 1e6, "mm/(V s²)"),
+        ] {
+            if let Some(x) = x {
+                in_range(name, x, lo, hi, unit)?;
+            }
+        }
         let d = &self.drying;
         in_range("drying.d_ratio", d.d_ratio, 0.01, 100.0, "")?;
         in_range("drying.r_ratio", d.r_ratio, 0.01, 100.0, "")?;
@@ -62,6 +84,66 @@ impl SimConfig {
         in_range("damage.threshold_v", dm.threshold_v, 0.01, 10.0, "V")?;
         in_range("damage.grace_s", dm.grace_s, 0.0, 1e6, "s")?;
         in_range("damage.time_constant_s", dm.time_constant_s, 0.1, 1e8, "s")
+    }
+}
+
+/// The simulated plant's model (`sim.model`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantModel {
+    /// The trilayer of eqs. (15)–(18): the RC network, drying, noise, hysteresis, damage.
+    #[default]
+    Trilayer,
+    /// The linear model (24), y/V = (b1 s + b2)/(s² + a1 s + a2) in mm/V, exactly
+    /// discretised, clamped at `input_limit_v`: what a board's loop-back plant runs
+    /// (firmware/boards/stm32f4/fxplant.c), for comparing a loop on the same model.
+    SecondOrder,
+}
+
+impl PlantModel {
+    pub fn is_trilayer(&self) -> bool {
+        *self == PlantModel::Trilayer
+    }
+
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            PlantModel::Trilayer => "trilayer",
+            PlantModel::SecondOrder => "second-order",
+        }
+    }
+}
+
+/// Model (24)'s coefficients as given; None: the actuator's own. a1, a2 > 0: a stable model;
+/// b1 ≥ 0, b2 > 0: a trilayer's, which bends the way it is driven (a positive DC gain).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SecondOrderConfig {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub a1: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub a2: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub b1: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub b2: Option<f64>,
+}
+
+impl SecondOrderConfig {
+    pub fn is_unset(&self) -> bool {
+        *self == SecondOrderConfig::default()
+    }
+
+    /// Model (24) in mm/V: the coefficients given, the actuator's own for the rest.
+    pub fn resolve(&self, actuator: &crate::model::Actuator) -> crate::model::SecondOrder {
+        let own = crate::model::ThirdOrder::from_actuator(actuator)
+            .reduce()
+            .scaled(1e3);
+        crate::model::SecondOrder {
+            a1: self.a1.unwrap_or(own.a1),
+            a2: self.a2.unwrap_or(own.a2),
+            b1: self.b1.unwrap_or(own.b1),
+            b2: self.b2.unwrap_or(own.b2),
+        }
     }
 }
 
