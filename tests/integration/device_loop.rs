@@ -156,71 +156,189 @@ fn batch_one_pid_and_fixed_mf_on_the_device_track_the_host_loop() {
         ),
     ];
     for (name, args) in runs {
-        let mut extra = args.clone();
-        extra.extend(["--duration", "8s"]);
-        // A fresh device for each pair, so both runs meet the same actuator.
-        let host = {
-            let _emu = emulate(&link, &["--loop"]);
-            batch(
-                &link,
-                "host",
-                &extra,
-                &dir.path(&format!("{name}-host.csv")),
-            )
-        };
-        let log = dir.path(&format!("{name}-device.csv"));
-        let device = {
-            let _emu = emulate(&link, &["--loop"]);
-            batch(&link, "device", &extra, &log)
-        };
-        assert_eq!(device["stop_reason"], "completed", "{name}: {device}");
-        assert_eq!(device["dropped_samples"], 0, "{name}: {device}");
-        assert_eq!(device["controller"], host["controller"], "{name}");
-        complete_rows(&log, 1e-3);
-        // The header says where the loop ran.
-        let r = LogReader::open(&log, false).unwrap();
-        let header = r.header();
-        assert!(
-            header
-                .extra
-                .iter()
-                .any(|(k, v)| k == "controller_location" && v == "device"),
-            "{name}: {:?}",
-            header.extra
-        );
-        assert!(
-            header.plant.contains("loop on the device"),
-            "{}",
-            header.plant
-        );
-        assert!(
-            header.profile_toml.contains("location = \"device\""),
-            "{name}"
-        );
-        let (h, d) = (final_e_a(&host), final_e_a(&device));
-        let late = host["late_answers"].as_u64().unwrap();
-        eprintln!(
-            "{name}: e_a {:.3} % with the loop on the device, {:.3} % on the host ({late} late \
-             answers)",
-            100.0 * d,
-            100.0 * h
-        );
-        // A loaded machine answers late, and the host's loop then tracks worse (the device
-        // holds the last command): what the device's loop is for, not a difference of law.
-        if late > 0 {
-            eprintln!(
-                "NOT JUDGED: batch_one_pid_and_fixed_mf_on_the_device_track_the_host_loop: \
-                 {name}'s e_a against the host's loop, which answered {late} samples late"
-            );
-            continue;
-        }
-        assert!(
-            (100.0 * (h - d)).abs() <= E_A_POINTS,
-            "{name}: e_a {:.3} % on the device, {:.3} % on the host",
-            100.0 * d,
-            100.0 * h
+        track_the_host_loop(
+            &dir,
+            &link,
+            name,
+            &args,
+            "batch_one_pid_and_fixed_mf_on_the_device_track_the_host_loop",
         );
     }
+}
+
+/// Batch two (two sines) and non-PE (one sine, which excites too few directions: the
+/// estimator's bound on P acts) through the same path, each against the host's loop.
+#[test]
+fn batch_two_and_non_pe_on_the_device_track_the_host_loop() {
+    let _rt = crate::serial::realtime();
+    let dir = Scratch::new("loop-vs-host-2");
+    let link = dir.path("daq");
+    // At the default p_max (50 p0) the bound first acts 40-100 s into non-PE; at twice p0 it
+    // acts within 8 s (7225 of 8000 samples on the simulated plant), so a short run shows it.
+    let non_pe = [
+        "--profile",
+        "non-pe",
+        "--set",
+        "controller.estimator.p_max=2e4",
+    ];
+    let runs: [(&str, &[&str]); 2] = [
+        ("batch-two", &["--profile", "batch-two"]),
+        ("non-pe", &non_pe),
+    ];
+    for (name, args) in runs {
+        let (host, device) = track_the_host_loop(
+            &dir,
+            &link,
+            name,
+            args,
+            "batch_two_and_non_pe_on_the_device_track_the_host_loop",
+        );
+        let bound = |s: &serde_json::Value| s["p_bound_samples"].as_u64().unwrap();
+        eprintln!(
+            "{name}: the bound on P acted at {} samples on the device, {} on the host",
+            bound(&device),
+            bound(&host)
+        );
+        if name == "non-pe" {
+            // The device said so sample by sample (P_BOUND), and the log counted it, as the
+            // host's own estimator did.
+            assert!(bound(&device) > 0 && bound(&host) > 0, "{device}");
+        }
+    }
+}
+
+/// One pair of 8-s runs with `args`, each on a freshly started emulated device at `link` (the
+/// same actuator): the host's loop, then the device's. The device's run must be complete and
+/// continuous with its header saying where the loop ran, and its e_a within [`E_A_POINTS`]
+/// of the host's where the host answered in time (`test` names the caller in a NOT JUDGED
+/// line otherwise). The two runs' summaries, the host's first.
+fn track_the_host_loop(
+    dir: &Scratch,
+    link: &Path,
+    name: &str,
+    args: &[&str],
+    test: &str,
+) -> (serde_json::Value, serde_json::Value) {
+    let mut extra = args.to_vec();
+    extra.extend(["--duration", "8s"]);
+    let host = {
+        let _emu = emulate(link, &["--loop"]);
+        batch(link, "host", &extra, &dir.path(&format!("{name}-host.csv")))
+    };
+    let log = dir.path(&format!("{name}-device.csv"));
+    let device = {
+        let _emu = emulate(link, &["--loop"]);
+        batch(link, "device", &extra, &log)
+    };
+    assert_eq!(device["stop_reason"], "completed", "{name}: {device}");
+    assert_eq!(device["dropped_samples"], 0, "{name}: {device}");
+    assert_eq!(device["controller"], host["controller"], "{name}");
+    assert_eq!(device["profile"], host["profile"], "{name}");
+    complete_rows(&log, 1e-3);
+    // The header says where the loop ran.
+    let r = LogReader::open(&log, false).unwrap();
+    let header = r.header();
+    assert!(
+        header
+            .extra
+            .iter()
+            .any(|(k, v)| k == "controller_location" && v == "device"),
+        "{name}: {:?}",
+        header.extra
+    );
+    assert!(
+        header.plant.contains("loop on the device"),
+        "{}",
+        header.plant
+    );
+    assert!(
+        header.profile_toml.contains("location = \"device\""),
+        "{name}"
+    );
+    let (h, d) = (final_e_a(&host), final_e_a(&device));
+    let late = host["late_answers"].as_u64().unwrap();
+    eprintln!(
+        "{name}: e_a {:.3} % with the loop on the device, {:.3} % on the host ({late} late \
+         answers)",
+        100.0 * d,
+        100.0 * h
+    );
+    // A loaded machine answers late, and the host's loop then tracks worse (the device
+    // holds the last command): what the device's loop is for, not a difference of law.
+    if late > 0 {
+        eprintln!(
+            "NOT JUDGED: {test}: {name}'s e_a against the host's loop, which answered {late} \
+             samples late"
+        );
+        return (host, device);
+    }
+    assert!(
+        (100.0 * (h - d)).abs() <= E_A_POINTS,
+        "{name}: e_a {:.3} % on the device, {:.3} % on the host",
+        100.0 * d,
+        100.0 * h
+    );
+    (host, device)
+}
+
+/// Issue 29, must-hold 5: replay and `report` work on a device-loop log as on any other. The
+/// replay's recount equals the run's own summary (the checkpoints, the counts, the voltage),
+/// and `report` draws every figure of a run, θ̂'s poles and zero from the device's reports.
+#[test]
+fn replay_and_report_read_a_device_loop_log() {
+    let _rt = crate::serial::realtime();
+    let dir = Scratch::new("loop-replay");
+    let link = dir.path("daq");
+    let log = dir.path("run.csv");
+    let run = {
+        let _emu = emulate(&link, &["--loop"]);
+        batch(
+            &link,
+            "device",
+            // Past report's 10-s steps of θ̂ and its 20-s tracking windows.
+            &["--profile", "batch-one", "--duration", "21s"],
+            &log,
+        )
+    };
+    assert_eq!(run["stop_reason"], "completed", "{run}");
+    let re_sum = dir.path("replay.json");
+    let out = run_ok(
+        ppybench()
+            .args(["replay", "--batch"])
+            .arg(&log)
+            .arg("--summary")
+            .arg(&re_sum),
+    );
+    common::assert_has(&common::stdout(&out), "equal the run's own summary");
+    let re = common::json(&re_sum);
+    assert_eq!(re["matches_run_summary"], true, "{re}");
+    assert_eq!(run["checkpoints"], re["checkpoints"]);
+    assert!(run["checkpoints"].as_array().unwrap().len() >= 5);
+    for key in [
+        "samples",
+        "saturated_samples",
+        "dropped_samples",
+        "above_warn_s",
+        "v_max",
+    ] {
+        assert_eq!(run[key], re[key], "{key}");
+    }
+    let figs = dir.path("fig");
+    run_ok(ppybench().arg("report").arg(&log).arg("--out").arg(&figs));
+    let mut names: Vec<String> = std::fs::read_dir(&figs)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    for want in ["tracking_end", "poles_zero", "voltage"] {
+        let name = names
+            .iter()
+            .find(|n| n.contains(want) && n.ends_with(".svg"))
+            .unwrap_or_else(|| panic!("no {want} figure in {names:?}"));
+        let svg = std::fs::read_to_string(figs.join(name)).unwrap_or_default();
+        assert!(svg.contains("<svg") && svg.len() > 2000, "{name}");
+    }
+    assert!(names.len() >= 5, "{names:?}");
 }
 
 fn signal(pid: u32, sig: &str) {
