@@ -336,12 +336,8 @@ impl SerialPlant {
         let (rt_tx, rt_rx) = mpsc::channel();
         let rt = cfg.realtime;
         // Short read timeouts keep the reader responsive to shutdown.
-        let link = Link::threaded(handle, port, READ_TIMEOUT, move || {
-            if rt {
-                let _ = rt_tx.send(realtime::fifo(realtime::READER_PRIORITY));
-            }
-        })
-        .map_err(|why| anyhow!(why))?;
+        let link = Link::threaded(handle, port, READ_TIMEOUT, reader_start(rt, Some(rt_tx)))
+            .map_err(|why| anyhow!(why))?;
         // Reported here, before any front end takes the terminal. The sampling thread asks at
         // START, only if the reader got it (the same refusal is not worth a second line).
         let mut cfg = cfg.clone();
@@ -1374,7 +1370,11 @@ impl SerialPlant {
             else {
                 continue;
             };
-            let Ok(link) = Link::threaded(handle, &port, READ_TIMEOUT, || {}) else {
+            // --realtime for the new reader too: the first one got it (cfg.realtime holds
+            // only then), and without asking, this one would inherit the sampling thread's
+            // lower priority.
+            let start = reader_start(self.cfg.realtime, None);
+            let Ok(link) = Link::threaded(handle, &port, READ_TIMEOUT, start) else {
                 continue;
             };
             self.link = link;
@@ -1398,6 +1398,24 @@ impl SerialPlant {
                 }
             }
             return Ok(());
+        }
+    }
+}
+
+/// What a reader thread runs first: with `rt` (--realtime), SCHED_FIFO at READER_PRIORITY,
+/// asked for by the thread itself (a thread inherits its creator's policy, and a reattach
+/// starts its reader from the sampling thread, one priority below); the answer goes to
+/// `report`, if given.
+fn reader_start(
+    rt: bool,
+    report: Option<mpsc::Sender<Result<(), String>>>,
+) -> impl FnOnce() + Send + 'static {
+    move || {
+        if rt {
+            let got = realtime::fifo(realtime::READER_PRIORITY);
+            if let Some(tx) = report {
+                let _ = tx.send(got);
+            }
         }
     }
 }
@@ -1462,6 +1480,60 @@ mod tests {
         );
         // A wide one changes nothing.
         assert_eq!(within_range(&params, &id(-2_000_000, 2_000_000)), params);
+    }
+
+    /// The scheduling policy and real-time priority of the calling thread (proc(5): fields
+    /// 41 and 40 of /proc/thread-self/stat, counted after the command name's parenthesis).
+    fn own_scheduling() -> (u32, u32) {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").unwrap();
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        // rest starts at field 3.
+        (f[41 - 3].parse().unwrap(), f[40 - 3].parse().unwrap())
+    }
+
+    /// Issue 29: a reader started by a reattach asks for --realtime's priority itself, from a
+    /// thread at the sampling thread's priority as from one at normal priority; without
+    /// --realtime it keeps what it inherits.
+    #[test]
+    fn a_reader_started_again_runs_at_the_readers_priority() {
+        const SCHED_FIFO: u32 = 1;
+        let probe = |creator: Option<i32>, rt: bool| {
+            std::thread::spawn(move || {
+                if let Some(p) = creator {
+                    realtime::fifo(p)?;
+                }
+                std::thread::spawn(move || {
+                    reader_start(rt, None)();
+                    own_scheduling()
+                })
+                .join()
+                .map_err(|_| "the reader panicked".to_string())
+            })
+            .join()
+            .unwrap()
+        };
+        match probe(Some(realtime::SAMPLER_PRIORITY), true) {
+            Ok(got) => assert_eq!(got, (SCHED_FIFO, realtime::READER_PRIORITY as u32)),
+            Err(why) => {
+                // Straight to stderr, as the integration tests' skips (.ci/run counts them).
+                use std::io::Write;
+                let _ = writeln!(
+                    std::io::stderr().lock(),
+                    "SKIPPED: a_reader_started_again_runs_at_the_readers_priority: {why}"
+                );
+                return;
+            }
+        }
+        assert_eq!(
+            probe(None, true).unwrap(),
+            (SCHED_FIFO, realtime::READER_PRIORITY as u32)
+        );
+        assert_eq!(
+            probe(Some(realtime::SAMPLER_PRIORITY), false).unwrap(),
+            (SCHED_FIFO, realtime::SAMPLER_PRIORITY as u32)
+        );
+        assert_eq!(probe(None, false).unwrap().0, 0, "normal (SCHED_OTHER)");
     }
 
     #[test]
