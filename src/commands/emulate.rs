@@ -34,6 +34,12 @@ pub struct EmulateArgs {
     /// Close the terminal this long after each START, as if unplugged; plugged back in 1 s later.
     #[arg(long, value_name = "DUR", value_parser = duration)]
     pub hangup_after: Option<Duration>,
+    /// With --hangup-after: the device keeps running through the hang-up (a board powered on
+    /// its own whose link was pulled, or whose host closed its port), its loop and ring
+    /// intact, at a new terminal behind the same link 1 s later; without it a freshly
+    /// booted device is plugged back.
+    #[arg(long, requires = "hangup_after")]
+    pub hangup_keeps_state: bool,
     /// After N samples of each session the sequence counter jumps ahead by K (N:K): a device
     /// that loses count.
     #[arg(long, value_name = "N:K", value_parser = pair::<u64, u32>)]
@@ -178,6 +184,7 @@ fn device_config(
         drop: args.drop,
         stall_after: args.stall_after,
         hangup_after: args.hangup_after,
+        hangup_keeps_state: args.hangup_keeps_state,
         seq_jump: args.seq_jump,
         time_jump: args.time_jump,
         lose_first_ack: args.lose_ack.clone(),
@@ -277,6 +284,11 @@ fn announce(cfg: &crate::plant::serial::emulator::EmulatorConfig, profile_name: 
         after(f.hangup_after),
         cfg.seed
     );
+    if f.hangup_keeps_state {
+        crate::errln!(
+            "ppybench emulate: fault: a hang-up keeps the device running (only its link goes)"
+        );
+    }
     if let Some((n, k)) = f.seq_jump {
         crate::errln!("ppybench emulate: fault: sequence number jumps by {k} after {n} samples");
     }
@@ -305,6 +317,16 @@ fn serve(
     use crate::plant::serial::emulator::Exit;
     use std::sync::atomic::Ordering;
 
+    // A hang-up that keeps the state plugs a new terminal in within the run: the link follows.
+    let relink = link.to_path_buf();
+    emulator.on_replug(Box::new(move |target| {
+        make_link(&relink, target)?;
+        crate::errln!(
+            "ppybench emulate: {} -> {target} (the device kept running)",
+            relink.display()
+        );
+        Ok(())
+    }));
     loop {
         let target = emulator.slave_path().to_string();
         make_link(link, &target)?;
@@ -314,7 +336,8 @@ fn serve(
             link.display()
         );
         let report = emulator.run(stop);
-        remove_link(link, &target);
+        // A hang-up that kept the state moved the link to a new terminal meanwhile.
+        remove_link(link, emulator.slave_path());
         let r = report?;
         let c = r.counters;
         crate::errln!(

@@ -447,6 +447,94 @@ fn a_port_that_hangs_up_is_reattached_and_a_rebooted_device_ends_the_run() {
     assert!((1900..2300).contains(&rows.len()), "{} rows", rows.len());
 }
 
+/// The reader thread of process `pid`: its thread id, scheduling policy and real-time
+/// priority (proc(5): fields 41 and 40 of its stat, counted after the name's parenthesis).
+fn serial_reader(pid: u32) -> Option<(String, u32, u32)> {
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
+        let dir = task.ok()?.path();
+        let comm = std::fs::read_to_string(dir.join("comm")).unwrap_or_default();
+        if comm.trim() != "serial-reader" {
+            continue;
+        }
+        let stat = std::fs::read_to_string(dir.join("stat")).ok()?;
+        let f: Vec<&str> = stat[stat.rfind(')')? + 2..].split_whitespace().collect();
+        let tid = dir.file_name()?.to_string_lossy().into_owned();
+        return Some((tid, f[41 - 3].parse().ok()?, f[40 - 3].parse().ok()?));
+    }
+    None
+}
+
+/// Issue 29, must-hold 4: the pty closed and reopened with the board's state intact (`emulate
+/// --hangup-keeps-state`: the board is powered on its own, only its link goes for 1 s). The
+/// host opens the port again by its name, asks for what it lacks from its ring and the run
+/// goes on to its end: the log complete and continuous, no MISSING, every sequence number.
+/// With --realtime the new reader thread runs at the reader's priority as the first did.
+#[test]
+fn a_port_closed_and_reopened_under_a_running_loop_loses_no_sample() {
+    let _rt = crate::serial::realtime();
+    let dir = Scratch::new("loop-reopen");
+    let link = dir.path("daq");
+    let _emu = emulate(
+        &link,
+        &["--loop", "--hangup-after", "2s", "--hangup-keeps-state"],
+    );
+    let log = dir.path("run.csv");
+    let sum = dir.path("run.json");
+    let host = ppybench()
+        .args(["--batch", "--plant", "serial", "--realtime", "--port"])
+        .arg(&link)
+        .args(["--set", "controller.location=device", "--duration", "8s"])
+        .args(SHORT)
+        .arg("--log")
+        .arg(&log)
+        .arg("--summary")
+        .arg(&sum)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    common::wait_for_rows(&log, 500);
+    let first = serial_reader(host.id());
+    // The reader after the hang-up: another thread (the first one ended with the line).
+    let mut second = None;
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < Duration::from_secs(8) {
+        match serial_reader(host.id()) {
+            Some(r) if first.as_ref().is_some_and(|f| f.0 != r.0) => {
+                second = Some(r);
+                break;
+            }
+            _ => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+    let out = host.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{err}");
+    let s = common::json(&sum);
+    assert_eq!(s["stop_reason"], "completed", "{s}");
+    let rows = complete_rows(&log, 1e-3);
+    assert_eq!(rows.len(), 8000);
+    const SCHED_FIFO: u32 = 1;
+    match (first, second) {
+        (Some((_, SCHED_FIFO, prio)), Some(again)) => {
+            assert_eq!(prio, 20, "the first reader");
+            assert_eq!(
+                (again.1, again.2),
+                (SCHED_FIFO, prio),
+                "the reader after the reattach"
+            );
+        }
+        (Some((_, SCHED_FIFO, _)), None) => panic!("no new reader thread after the hang-up: {err}"),
+        (first, _) => common::skip::skip(
+            "a_port_closed_and_reopened_under_a_running_loop_loses_no_sample",
+            &format!(
+                "the reader's priority after the reattach: --realtime was refused ({first:?})"
+            ),
+            common::skip::Need::Host,
+        ),
+    }
+}
+
 /// The device twin with the core's loop (`Device::with_loop`, `CoreProgram`) behind an
 /// in-memory port, ticked at 1 kHz by a thread of its own, over a line that loses the first
 /// copy of every 97th loop sample.

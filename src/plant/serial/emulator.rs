@@ -31,6 +31,9 @@ use crate::plant::Plant;
 /// so each host session gets a fresh actuator.
 pub type PlantFactory = Box<dyn FnMut(f64) -> Result<Box<dyn Plant>> + Send>;
 
+/// Told the path of the terminal a hang-up that keeps the device's state plugs back in.
+pub type ReplugHook = Box<dyn FnMut(&str) -> Result<()> + Send>;
+
 /// Faults to inject. Rates are probabilities per sample frame; durations count from each START.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Faults {
@@ -43,6 +46,11 @@ pub struct Faults {
     pub stall_after: Option<Duration>,
     /// Close the terminal this long after START, as if unplugged.
     pub hangup_after: Option<Duration>,
+    /// With `hangup_after`: only the link goes (a board powered on its own whose USB cable
+    /// was pulled, or the host's port closed): the device runs on, its loop and ring intact,
+    /// and a new terminal is plugged in [`REPLUG_AFTER`] later within the same `run`
+    /// (announced through [`Emulator::on_replug`]). Without it the device is rebooted.
+    pub hangup_keeps_state: bool,
     /// After this many samples of each session, the device's sequence counter jumps ahead
     /// by the second number: CRC-valid samples far ahead of the last (a device that lost
     /// count); its clock runs on as before.
@@ -80,6 +88,8 @@ const TX_CAPACITY: usize = 4096;
 /// buffer filled gets its LOOP_STATUS at once, not behind a dropped answer.
 const TX_ANSWER_ROOM: usize = 256;
 
+/// How long a hang-up that keeps the device's state leaves it without a terminal.
+pub const REPLUG_AFTER: Duration = Duration::from_secs(1);
 /// Ticks more than this late are simulated but not sent (the device missed its deadline).
 const MISSED_TICK: Duration = Duration::from_millis(100);
 /// Longest a write to the host may block before the frame is dropped.
@@ -218,6 +228,8 @@ pub struct Emulator {
     device: Device,
     monitor: Arc<Monitor>,
     rng: StdRng,
+    /// Told the new terminal's path when a hang-up that keeps the state plugs one back in.
+    on_replug: Option<ReplugHook>,
 }
 
 fn open_pty() -> Result<(TTYPort, TTYPort, String)> {
@@ -239,6 +251,10 @@ struct Session {
     next_tick: Instant,
     tick_n: u64,
     stalled: bool,
+    /// Unplugged by a hang-up that keeps the state: when the new terminal comes.
+    unplugged_until: Option<Instant>,
+    /// Such a hang-up came since the last START (it comes once per START).
+    hung_up: bool,
     resync: bool,
     wire: Vec<u8>,
     /// A LOOP device's transmit buffer: whole frames queued, written as the pty takes them.
@@ -279,7 +295,14 @@ impl Emulator {
             slave: Some(slave),
             slave_path,
             monitor: Arc::new(Monitor::default()),
+            on_replug: None,
         })
+    }
+
+    /// Call `f` with the new terminal's path each time a hang-up that keeps the device's
+    /// state plugs one back in (`ppybench emulate` points its link there).
+    pub fn on_replug(&mut self, f: ReplugHook) {
+        self.on_replug = Some(f);
     }
 
     /// The terminal hosts open (e.g. `/dev/pts/N`).
@@ -492,6 +515,7 @@ impl Emulator {
             }
             (Frame::Start | Frame::LoopStart, Some(Frame::Ack { of })) => {
                 s.start_at = Some(now);
+                s.hung_up = false;
                 s.next_tick = now;
                 s.tick_n = 0;
                 s.sent_at.iter_mut().for_each(|slot| slot.1 = None);
@@ -618,6 +642,8 @@ impl Emulator {
             next_tick: now,
             tick_n: 0,
             stalled: false,
+            unplugged_until: None,
+            hung_up: false,
             resync: true,
             wire: Vec::with_capacity(64),
             tx: Vec::with_capacity(TX_CAPACITY),
@@ -631,6 +657,7 @@ impl Emulator {
             if stop.load(Ordering::Relaxed) {
                 break Exit::Stopped;
             }
+            self.plug_back(&mut s)?;
             if let Some(exit) = self.timed_faults(&mut s) {
                 break exit;
             }
@@ -653,7 +680,18 @@ impl Emulator {
     fn timed_faults(&mut self, s: &mut Session) -> Option<Exit> {
         let start = s.start_at?;
         let running = Instant::now().saturating_duration_since(start);
-        if self.cfg.faults.hangup_after.is_some_and(|d| running >= d) {
+        if !s.hung_up && self.cfg.faults.hangup_after.is_some_and(|d| running >= d) {
+            if self.cfg.faults.hangup_keeps_state {
+                self.log("hang-up fault: closing the terminal; the device runs on");
+                self.master = None;
+                self.slave = None;
+                // What the endpoint held goes with the cable; the host asks for the samples
+                // again from what it has (LOOP_ACK with resend).
+                s.tx.clear();
+                s.unplugged_until = Some(Instant::now() + REPLUG_AFTER);
+                s.hung_up = true;
+                return None;
+            }
             self.log("hang-up fault: closing the terminal");
             self.master = None;
             self.slave = None;
@@ -665,6 +703,26 @@ impl Emulator {
             s.stalled = true;
         }
         None
+    }
+
+    /// After a hang-up that keeps the state: a new terminal once its time has come, the device
+    /// and the session as they are.
+    fn plug_back(&mut self, s: &mut Session) -> Result<()> {
+        if s.unplugged_until.is_none_or(|at| Instant::now() < at) {
+            return Ok(());
+        }
+        s.unplugged_until = None;
+        let (master, slave, path) = open_pty()?;
+        self.master = Some(master);
+        self.slave = Some(slave);
+        self.slave_path = path;
+        s.resync = true;
+        s.decoder = Decoder::new();
+        self.log(format!("plugged back in at {}", self.slave_path));
+        match self.on_replug.as_mut() {
+            Some(f) => f(&self.slave_path),
+            None => Ok(()),
+        }
     }
 
     /// The ticks due, the watchdog (or link loss), the ring's cursor and the transmit buffer.
@@ -706,7 +764,11 @@ impl Emulator {
         if !s.tx.is_empty() {
             wait = wait.min(Duration::from_millis(1));
         }
-        let master = self.master.as_mut().expect("plugged in while running");
+        let Some(master) = self.master.as_mut() else {
+            // Unplugged (a hang-up that keeps the state): the device ticks on meanwhile.
+            std::thread::sleep(wait.min(MAX_WAIT));
+            return Ok(());
+        };
         master
             .set_timeout(wait.min(MAX_WAIT))
             .map_err(|e| anyhow!("pty: {e}"))?;
