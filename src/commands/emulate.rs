@@ -14,11 +14,11 @@ use anyhow::Result;
 use clap::Args;
 
 #[derive(Args, Debug)]
+#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file: the plant behind the device (sim.*: the trilayer, or model (24) alone with sim.model = \"second-order\") and its input range (sim.input_limit_v)").default_value("typical").short(None)))]
+#[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set sim.model=second-order --set sim.second_order.a1=22 (repeatable)")))]
 pub struct EmulateArgs {
-    /// Built-in profile name or path to a TOML file: the actuator behind the device and its
-    /// input range (sim.input_limit_v).
-    #[arg(long, default_value = "typical")]
-    pub profile: String,
+    #[command(flatten)]
+    pub profile: crate::commands::ProfileArgs,
     /// Make PATH a symbolic link to the device's terminal (connect with --port PATH).
     #[arg(long, value_name = "PATH")]
     pub link: PathBuf,
@@ -34,6 +34,12 @@ pub struct EmulateArgs {
     /// Close the terminal this long after each START, as if unplugged; plugged back in 1 s later.
     #[arg(long, value_name = "DUR", value_parser = duration)]
     pub hangup_after: Option<Duration>,
+    /// With --hangup-after: the device keeps running through the hang-up (a board powered on
+    /// its own whose link was pulled, or whose host closed its port), its loop and ring
+    /// intact, at a new terminal behind the same link 1 s later; without it a freshly
+    /// booted device is plugged back.
+    #[arg(long, requires = "hangup_after")]
+    pub hangup_keeps_state: bool,
     /// After N samples of each session the sequence counter jumps ahead by K (N:K): a device
     /// that loses count.
     #[arg(long, value_name = "N:K", value_parser = pair::<u64, u32>)]
@@ -178,6 +184,7 @@ fn device_config(
         drop: args.drop,
         stall_after: args.stall_after,
         hangup_after: args.hangup_after,
+        hangup_keeps_state: args.hangup_keeps_state,
         seq_jump: args.seq_jump,
         time_jump: args.time_jump,
         lose_first_ack: args.lose_ack.clone(),
@@ -195,7 +202,7 @@ fn device_config(
     Ok(cfg)
 }
 
-/// The simulated trilayer behind the device, rebuilt fresh at the rate each CONFIGURE asks.
+/// The simulated plant behind the device (`sim.model`), rebuilt fresh at the rate each CONFIGURE asks.
 /// Its helper threads inherit the scheduling of the thread that builds it: with --realtime
 /// that is built at normal priority, so that only the device loop runs real-time (helpers
 /// computing ahead at SCHED_FIFO held both cores of a 2-core host, device loop included).
@@ -210,15 +217,18 @@ fn plant_factory(
 
     let plant_profile = profile.clone();
     Box::new(move |rate: f64| -> Result<Box<dyn Plant>> {
-        use crate::plant::realtime;
+        use crate::plant::{realtime, BuiltPlant};
         let mut p = plant_profile.clone();
         p.plant.sample_rate_hz = rate;
         let rt_now = rt && realtime::normal().is_ok();
-        let plant = setup::sim_plant(&p, seed, false);
+        let plant = setup::simulated_plant(&p, seed);
         if rt_now {
             let _ = realtime::fifo(realtime::DEVICE_PRIORITY);
         }
-        Ok(Box::new(plant?))
+        Ok(match plant? {
+            BuiltPlant::Sim(p) => p,
+            BuiltPlant::Other(p) => p,
+        })
     })
 }
 
@@ -274,6 +284,11 @@ fn announce(cfg: &crate::plant::serial::emulator::EmulatorConfig, profile_name: 
         after(f.hangup_after),
         cfg.seed
     );
+    if f.hangup_keeps_state {
+        crate::errln!(
+            "ppybench emulate: fault: a hang-up keeps the device running (only its link goes)"
+        );
+    }
     if let Some((n, k)) = f.seq_jump {
         crate::errln!("ppybench emulate: fault: sequence number jumps by {k} after {n} samples");
     }
@@ -302,6 +317,16 @@ fn serve(
     use crate::plant::serial::emulator::Exit;
     use std::sync::atomic::Ordering;
 
+    // A hang-up that keeps the state plugs a new terminal in within the run: the link follows.
+    let relink = link.to_path_buf();
+    emulator.on_replug(Box::new(move |target| {
+        make_link(&relink, target)?;
+        crate::errln!(
+            "ppybench emulate: {} -> {target} (the device kept running)",
+            relink.display()
+        );
+        Ok(())
+    }));
     loop {
         let target = emulator.slave_path().to_string();
         make_link(link, &target)?;
@@ -311,7 +336,8 @@ fn serve(
             link.display()
         );
         let report = emulator.run(stop);
-        remove_link(link, &target);
+        // A hang-up that kept the state moved the link to a new terminal meanwhile.
+        remove_link(link, emulator.slave_path());
         let r = report?;
         let c = r.counters;
         crate::errln!(
@@ -348,7 +374,12 @@ pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
     use crate::experiment::setup;
     use crate::plant::serial::emulator::Emulator;
 
-    let profile = setup::load_profile(&args.profile).map_err(crate::outcome::as_bad_input)?;
+    let overrides = setup::Overrides {
+        sets: args.profile.sets.clone(),
+        ..setup::Overrides::default()
+    };
+    let profile = setup::resolve_profile(&args.profile.profile, &overrides)
+        .map_err(crate::outcome::as_bad_input)?;
     let cfg = device_config(&args, &profile)?;
     let factory = plant_factory(&profile, cfg.seed, args.realtime);
     let mut emulator = Emulator::new(cfg.clone(), factory)?;
