@@ -2,7 +2,10 @@
 //! with the extension LOOP (§14) when built [`Device::with_loop`]: parameters, the loop run at
 //! each tick by a [`LoopProgram`] (the core's, `experiment::onboard::CoreProgram`), the ring
 //! and its cursor, LOOP_ACK, LOOP_STATUS and link loss. A device built [`Device::new`] is a
-//! v1.1 device and answers the frames of §14 with BAD_FRAME.
+//! v1.1 device and answers the frames of §14 with BAD_FRAME. [`Device::with_cal`] adds the
+//! extension CAL (§15): the calibration record, kept through a [`CalStore`] (a board's flash, an
+//! emulator's file), the DC test state TEST_HOLD and the output's readback (SENSE), whose
+//! readings the caller measures ([`OutputReading`]).
 //!
 //! This is the Rust twin of `firmware/ppy_protocol.c` (`ppy_device_*`, and of the C loop's
 //! protocol side): the same states, the same answers, checked against the same scenarios in
@@ -16,8 +19,9 @@
 //! differences (docs/protocol.md, "Sequence numbers and device time").
 
 use super::protocol::{
-    caps, error_code, kind, loop_param, loop_reason, loop_state, status, Capabilities, Frame,
-    Identity, LoopEstimate, LoopStatus, SampleFrame, MAX_PERIOD_US, SILENCE_STOP_US, WATCHDOG_US,
+    cal, caps, error_code, kind, loop_param, loop_reason, loop_state, status, CalInfo,
+    Capabilities, Frame, HoldEnd, Identity, LoopEstimate, LoopStatus, SampleFrame, Sense,
+    MAX_PERIOD_US, SILENCE_STOP_US, WATCHDOG_US,
 };
 use super::ring::Ring;
 
@@ -136,6 +140,46 @@ impl LoopSide {
     }
 }
 
+/// Where a CAL device keeps its record (a board's flash sector, an emulator's file): `store`
+/// writes it and reads it back, `Err` with why when it could not (FLASH_FAILED).
+pub trait CalStore: Send {
+    fn store(&mut self, info: &CalInfo) -> Result<(), String>;
+}
+
+/// What the output-sense channel measured, in the record's calibration (µV, µA;
+/// [`cal::NOT_MEASURED`] for a channel the device does not have), and SENSE's flags.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OutputReading {
+    pub v_sense_uv: i32,
+    pub i_sense_ua: i32,
+    pub flags: u8,
+}
+
+/// The stage's on-sequence before a hold's voltage (§15.3): the zero code held 1 ms before the
+/// enable, then the shunt's `SHUNT_OPEN_US` (4 ms on the reference board). The twin's stage is
+/// always off when a hold begins (it has no `STAGE_OFF_MS`).
+pub const HOLD_ON_SEQUENCE_US: u32 = 5_000;
+
+struct Hold {
+    v_uv: i32,
+    ms: u32,
+    /// Since the ACK, and since the last valid host frame, µs (summed, as device time is).
+    elapsed_us: u64,
+    quiet_us: u64,
+    clock_us: u32,
+    /// The next report's number; it is due at `reports × 10 ms`.
+    reports: u32,
+}
+
+struct CalSide {
+    info: CalInfo,
+    /// The build's range (a narrower one than the DAC reaches caps the record's).
+    build_range: (i32, i32),
+    store: Box<dyn CalStore>,
+    sense_every: u16,
+    hold: Option<Hold>,
+}
+
 /// `now − then` on a wrapping µs clock; 0 if `then` is (slightly) after `now`.
 pub fn elapsed_us(now: u32, then: u32) -> u32 {
     let d = now.wrapping_sub(then);
@@ -164,6 +208,10 @@ pub struct Device {
     rx_error: bool,
     /// A sample has been taken since START (sample 0 is not STALE and is at device time 0).
     ticked: bool,
+    /// The extension CAL, on a device that has it.
+    cal: Option<CalSide>,
+    /// Frames to send before the answer `on_frame` returns (a hold's HOLD_END).
+    before: Vec<Frame>,
 }
 
 impl Device {
@@ -184,6 +232,231 @@ impl Device {
             wd_tripped: false,
             rx_error: false,
             ticked: false,
+            cal: None,
+            before: Vec::new(),
+        }
+    }
+
+    /// The same device with the extension CAL (§15): `info` is the record in effect at boot
+    /// (a stored one that passes the bounds, or the build's), `store` keeps the ones CAL_SET
+    /// writes. The ID's range and scale follow the record; `id`'s range is the build's.
+    pub fn with_cal(mut self, info: CalInfo, store: Box<dyn CalStore>) -> Device {
+        let build_range = (self.id.v_min_uv, self.id.v_max_uv);
+        self.cal = Some(CalSide {
+            info,
+            build_range,
+            store,
+            sense_every: 0,
+            hold: None,
+        });
+        self.apply_record();
+        self
+    }
+
+    /// The ID's range and scale from the record in effect (§15.1).
+    fn apply_record(&mut self) {
+        if let Some(c) = &self.cal {
+            let (lo, hi) = c.info.record.range_uv(c.build_range);
+            self.id.v_min_uv = lo;
+            self.id.v_max_uv = hi;
+            self.id.y_pm_per_count = c.info.record.y_pm_per_count;
+        }
+    }
+
+    /// CAL_INFO now (`None`: a device without CAL).
+    pub fn cal_info(&self) -> Option<CalInfo> {
+        self.cal.as_ref().map(|c| c.info)
+    }
+
+    /// A TEST_HOLD holds the output (state HOLDING).
+    pub fn holding(&self) -> bool {
+        self.cal.as_ref().is_some_and(|c| c.hold.is_some())
+    }
+
+    /// The frames to send before the answer of the last `on_frame` or `on_malformed`.
+    pub fn take_before(&mut self, out: &mut Vec<Frame>) {
+        out.append(&mut self.before);
+    }
+
+    /// A SENSE is due after the sample `seq` of a stream or loop (SENSE_EVERY).
+    pub fn sense_due(&self, seq: u32) -> bool {
+        match &self.cal {
+            Some(c) if c.sense_every > 0 && self.busy() => seq % u32::from(c.sense_every) == 0,
+            _ => false,
+        }
+    }
+
+    /// The SENSE of a stream's or loop's sample `seq`, with what the channel measured.
+    pub fn stream_sense(&self, seq: u32, reading: OutputReading) -> Option<Frame> {
+        self.sense(cal::ORIGIN_STREAM, seq, 0, reading)
+    }
+
+    fn sense(&self, origin: u8, seq: u32, elapsed_us: u32, r: OutputReading) -> Option<Frame> {
+        let c = self.cal.as_ref()?;
+        Some(Frame::Sense(Sense {
+            origin,
+            seq,
+            elapsed_us,
+            dac_code: c.info.record.code(self.dac_uv).clamp(0, 4095) as u16,
+            v_cmd_uv: self.dac_uv,
+            v_sense_uv: r.v_sense_uv,
+            i_sense_ua: r.i_sense_ua,
+            flags: r.flags,
+        }))
+    }
+
+    /// The hold ends: 0 V at once, HOLD_END queued; the state it began in (IDLE or READY).
+    fn end_hold(&mut self, reason: u8, about: u8) -> Option<Frame> {
+        let hold = self.cal.as_mut()?.hold.take()?;
+        self.dac_uv = 0;
+        Some(Frame::HoldEnd(HoldEnd {
+            reason,
+            about,
+            elapsed_us: hold.elapsed_us.min(u64::from(u32::MAX)) as u32,
+        }))
+    }
+
+    /// A hold's clock: its time limit, its silence timer, the stage's on-sequence and the
+    /// SENSE reports due (every 10 ms), each measured by `read` at the voltage the device
+    /// drives then. Call it at least every millisecond while [`Device::holding`]; the frames
+    /// to send are appended to `out` in order.
+    pub fn service_hold(
+        &mut self,
+        now_us: u32,
+        mut read: impl FnMut(i32) -> OutputReading,
+        out: &mut Vec<Frame>,
+    ) {
+        let Some(h) = self.cal.as_mut().and_then(|c| c.hold.as_mut()) else {
+            return;
+        };
+        let d = u64::from(elapsed_us(now_us, h.clock_us));
+        h.clock_us = now_us;
+        h.elapsed_us += d;
+        h.quiet_us += d;
+        let (elapsed, limit) = (h.elapsed_us, u64::from(h.ms) * 1000);
+        let silent = h.quiet_us >= u64::from(cal::HOLD_SILENCE_US);
+        let due = u64::from(h.reports) * u64::from(cal::HOLD_SENSE_US);
+        let report = (elapsed >= due && due < limit && !silent).then(|| {
+            let n = h.reports;
+            // A report missed (a late call) is skipped, not sent late in a burst.
+            h.reports = (elapsed / u64::from(cal::HOLD_SENSE_US)) as u32 + 1;
+            n
+        });
+        let v = if elapsed >= u64::from(HOLD_ON_SEQUENCE_US) {
+            h.v_uv
+        } else {
+            0
+        };
+        self.dac_uv = if elapsed >= limit { 0 } else { v };
+        if let Some(n) = report {
+            let r = read(self.dac_uv);
+            out.extend(self.sense(cal::ORIGIN_HOLD, n, elapsed as u32, r));
+        }
+        if elapsed >= limit {
+            out.extend(self.end_hold(cal::hold_end::TIME, 0));
+        } else if silent {
+            out.extend(self.end_hold(cal::hold_end::SILENCE, 0));
+        }
+    }
+
+    /// The frames of §15 sent to a device that has the extension.
+    fn on_cal_frame(&mut self, now_us: u32, frame: &Frame) -> Option<Frame> {
+        let busy = self.busy();
+        let (v_min, v_max) = (self.id.v_min_uv, self.id.v_max_uv);
+        let c = self.cal.as_mut()?;
+        match *frame {
+            Frame::CalGet => Some(Frame::CalInfo(c.info)),
+            Frame::SenseEvery { every } => {
+                if every > cal::SENSE_EVERY_MAX {
+                    return Device::error(
+                        error_code::BAD_VALUE,
+                        kind::SENSE_EVERY,
+                        cal::SENSE_EVERY_OFFSET,
+                    );
+                }
+                c.sense_every = every;
+                Some(Frame::Ack {
+                    of: kind::SENSE_EVERY,
+                })
+            }
+            Frame::CalSet(record) => {
+                if busy {
+                    return Device::error(error_code::BUSY, kind::CAL_SET, 0);
+                }
+                if let Some(f) = record.first_out_of_bounds() {
+                    return Device::error(error_code::BAD_VALUE, kind::CAL_SET, f.offset);
+                }
+                let info = CalInfo {
+                    source: cal::SOURCE_FLASH,
+                    layout: cal::LAYOUT,
+                    features: c.info.features,
+                    seq: if c.info.source == cal::SOURCE_FLASH {
+                        c.info.seq.wrapping_add(1)
+                    } else {
+                        1
+                    },
+                    record,
+                };
+                if c.store.store(&info).is_err() {
+                    return Device::error(error_code::FLASH_FAILED, kind::CAL_SET, 0);
+                }
+                c.info = info;
+                // A new record ends the session as HELLO does: the ID the host holds is out
+                // of date (§15.2).
+                c.sense_every = 0;
+                self.forget_loop(true);
+                self.period_us = 0;
+                self.apply_record();
+                Some(Frame::Ack { of: kind::CAL_SET })
+            }
+            Frame::TestHold { v_uv, ms } => {
+                if busy {
+                    return Device::error(error_code::BUSY, kind::TEST_HOLD, 0);
+                }
+                if v_uv < v_min || v_uv > v_max {
+                    return Device::error(
+                        error_code::BAD_VALUE,
+                        kind::TEST_HOLD,
+                        cal::HOLD_V_OFFSET,
+                    );
+                }
+                if ms == 0 || ms > cal::HOLD_MAX_MS {
+                    return Device::error(
+                        error_code::BAD_VALUE,
+                        kind::TEST_HOLD,
+                        cal::HOLD_MS_OFFSET,
+                    );
+                }
+                c.hold = Some(Hold {
+                    v_uv,
+                    ms,
+                    elapsed_us: 0,
+                    quiet_us: 0,
+                    clock_us: now_us,
+                    reports: 0,
+                });
+                self.dac_uv = 0;
+                Some(Frame::Ack {
+                    of: kind::TEST_HOLD,
+                })
+            }
+            _ => unreachable!("on_frame hands over only the host frames of §15"),
+        }
+    }
+
+    /// While holding: every frame whose CRC holds but HEARTBEAT ends the hold (HOLD_END
+    /// before its answer); HEARTBEAT feeds the silence timer.
+    fn hold_sees(&mut self, now_us: u32, kind: u8) {
+        let Some(h) = self.cal.as_mut().and_then(|c| c.hold.as_mut()) else {
+            return;
+        };
+        let d = u64::from(elapsed_us(now_us, h.clock_us));
+        h.clock_us = now_us;
+        h.elapsed_us += d;
+        h.quiet_us = 0;
+        if kind != super::protocol::kind::HEARTBEAT {
+            let end = self.end_hold(cal::hold_end::FRAME, kind);
+            self.before.extend(end);
         }
     }
 
@@ -205,15 +478,24 @@ impl Device {
         d
     }
 
-    /// What CAPS_INFO says (`None`: a v1.1 device without LOOP).
+    /// What CAPS_INFO says (`None`: a v1.1 device, without LOOP and CAL).
     pub fn capabilities(&self) -> Option<Capabilities> {
-        let lp = self.lp.as_ref()?;
-        Some(Capabilities {
-            caps: caps::LOOP,
-            ring_samples: lp.ring.capacity(),
-            max_loop_rate_hz: self.id.max_rate_hz,
-            n_params: loop_param::COUNT,
-        })
+        let cal_bit = if self.cal.is_some() { caps::CAL } else { 0 };
+        match &self.lp {
+            Some(lp) => Some(Capabilities {
+                caps: caps::LOOP | cal_bit,
+                ring_samples: lp.ring.capacity(),
+                max_loop_rate_hz: self.id.max_rate_hz,
+                n_params: loop_param::COUNT,
+            }),
+            None if cal_bit != 0 => Some(Capabilities {
+                caps: cal_bit,
+                ring_samples: 0,
+                max_loop_rate_hz: 0,
+                n_params: 0,
+            }),
+            None => None,
+        }
     }
 
     /// The loop runs (state LOOPING).
@@ -305,6 +587,11 @@ impl Device {
 
     /// A frame whose CRC held but whose type or length is wrong.
     pub fn on_malformed(&mut self, kind: u8, len: usize) -> Option<Frame> {
+        if self.holding() {
+            // The twin has no clock here: the hold's time since the last call stands.
+            let end = self.end_hold(cal::hold_end::FRAME, kind);
+            self.before.extend(end);
+        }
         Device::error(error_code::BAD_FRAME, kind, len as u32)
     }
 
@@ -320,11 +607,22 @@ impl Device {
                 lp.quiet_us = 0;
             }
         }
+        self.hold_sees(now_us, frame.kind());
         if self.lp.is_some() && kind::is_loop(frame.kind()) && frame.kind() < 0x80 {
             return self.on_loop_frame(now_us, quiet_us, frame);
         }
+        if self.cal.is_some() && kind::is_cal(frame.kind()) && frame.kind() < 0x80 {
+            return self.on_cal_frame(now_us, frame);
+        }
+        if let (Frame::Caps, Some(c)) = (frame, self.capabilities()) {
+            // A CAL device without LOOP (§15: CAPS_INFO with `caps` 2).
+            return Some(Frame::CapsInfo(c));
+        }
         match *frame {
             Frame::Hello { .. } => {
+                if let Some(c) = self.cal.as_mut() {
+                    c.sense_every = 0;
+                }
                 // A HELLO opens a new session: whatever ran before stops, a loop's ring and
                 // parameters included.
                 self.forget_loop(true);
@@ -375,7 +673,14 @@ impl Device {
             | Frame::CapsInfo(_)
             | Frame::LoopSample(_)
             | Frame::LoopSampleEst(..)
-            | Frame::LoopStatus(_) => {
+            | Frame::LoopStatus(_)
+            | Frame::CalGet
+            | Frame::CalSet(_)
+            | Frame::TestHold { .. }
+            | Frame::SenseEvery { .. }
+            | Frame::CalInfo(_)
+            | Frame::Sense(_)
+            | Frame::HoldEnd(_) => {
                 let len = Frame::payload_len(frame.kind()).unwrap_or(0);
                 Device::error(error_code::BAD_FRAME, frame.kind(), len as u32)
             }
@@ -1166,5 +1471,362 @@ mod tests {
         d.on_frame(10, &Frame::Stop);
         d.on_frame(20, &Frame::Start);
         assert_eq!(status(&mut d, 30).state, loop_state::NOT_LOOPING);
+    }
+
+    // ----- the extension CAL (§15) -----
+
+    use crate::plant::serial::protocol::{CalRecord, HoldEnd};
+    use std::sync::{Arc, Mutex};
+
+    /// A store that keeps what it was given, or refuses every write.
+    struct Kept(Arc<Mutex<Vec<CalInfo>>>, bool);
+
+    impl CalStore for Kept {
+        fn store(&mut self, info: &CalInfo) -> Result<(), String> {
+            if self.1 {
+                return Err("worn out".into());
+            }
+            self.0.lock().unwrap().push(*info);
+            Ok(())
+        }
+    }
+
+    fn build_info() -> CalInfo {
+        CalInfo {
+            source: cal::SOURCE_BUILD,
+            layout: cal::LAYOUT,
+            features: cal::FEATURE_VOLTAGE | cal::FEATURE_CURRENT,
+            seq: 0,
+            record: CalRecord::build_default(),
+        }
+    }
+
+    fn cal_device(fail: bool) -> (Device, Arc<Mutex<Vec<CalInfo>>>) {
+        let kept = Arc::new(Mutex::new(Vec::new()));
+        let mut id = *device().identity();
+        (id.v_min_uv, id.v_max_uv) = (-1_600_000, 1_600_000);
+        let d = Device::new(id).with_cal(build_info(), Box::new(Kept(kept.clone(), fail)));
+        (d, kept)
+    }
+
+    fn reading() -> OutputReading {
+        OutputReading {
+            v_sense_uv: 7,
+            i_sense_ua: -3,
+            flags: 0,
+        }
+    }
+
+    fn hold_frames(d: &mut Device, now: u32) -> Vec<Frame> {
+        let mut out = Vec::new();
+        d.service_hold(now, |_| reading(), &mut out);
+        out
+    }
+
+    #[test]
+    fn a_device_without_cal_answers_the_frames_of_section_15_bad_frame() {
+        let mut d = device();
+        for f in [
+            Frame::CalGet,
+            Frame::CalSet(CalRecord::build_default()),
+            Frame::TestHold { v_uv: 0, ms: 10 },
+            Frame::SenseEvery { every: 1 },
+        ] {
+            let len = Frame::payload_len(f.kind()).unwrap() as u32;
+            assert_eq!(d.on_frame(0, &f), err(error_code::BAD_FRAME, f.kind(), len));
+        }
+        assert_eq!(d.capabilities(), None);
+    }
+
+    #[test]
+    fn caps_announces_cal_and_the_record_sets_the_id() {
+        let (mut d, _) = cal_device(false);
+        match d.on_frame(0, &Frame::Caps) {
+            Some(Frame::CapsInfo(c)) => {
+                assert!(c.has_cal() && !c.has_loop());
+                assert_eq!((c.ring_samples, c.max_loop_rate_hz, c.n_params), (0, 0, 0));
+            }
+            other => panic!("{other:?}"),
+        }
+        // The build's record: board.h's reach, ±1.3176 V, and its scale.
+        let id = *d.identity();
+        assert_eq!((id.v_min_uv, id.v_max_uv), (-1_317_626, 1_317_626));
+        assert_eq!(id.y_pm_per_count, 163_810);
+        assert_eq!(
+            d.on_frame(0, &Frame::CalGet),
+            Some(Frame::CalInfo(build_info()))
+        );
+    }
+
+    #[test]
+    fn cal_set_is_checked_stored_and_ends_the_session() {
+        let (mut d, kept) = cal_device(false);
+        d.on_frame(0, &Frame::Configure { period_us: 1000 });
+        let good = CalRecord {
+            stamp: 9,
+            dac_zero_code: 2051,
+            dac_span_uv: 2_991_000,
+            y_pm_per_count: 10_000,
+            ..CalRecord::build_default()
+        };
+        // Each bound, one past: refused naming the field's offset, nothing stored.
+        for (i, f) in cal::FIELDS.iter().enumerate() {
+            for v in [f.min - 1, f.max + 1] {
+                let r = good.with_value(i, v);
+                if r.values()[i] != v {
+                    continue; // below an unsigned field's 0: not expressible
+                }
+                assert_eq!(
+                    d.on_frame(0, &Frame::CalSet(r)),
+                    err(error_code::BAD_VALUE, kind::CAL_SET, f.offset),
+                    "{}",
+                    f.name
+                );
+            }
+        }
+        assert!(kept.lock().unwrap().is_empty());
+        assert_eq!(d.period_us(), 1000);
+        assert_eq!(
+            d.on_frame(0, &Frame::CalSet(good)),
+            Some(Frame::Ack { of: kind::CAL_SET })
+        );
+        let info = d.cal_info().unwrap();
+        assert_eq!(
+            (info.source, info.seq, info.record),
+            (cal::SOURCE_FLASH, 1, good)
+        );
+        assert_eq!(kept.lock().unwrap().as_slice(), &[info]);
+        // Session ended: START is NOT_CONFIGURED; the ID follows the record.
+        assert_eq!(
+            d.on_frame(0, &Frame::Start),
+            err(error_code::NOT_CONFIGURED, kind::START, 0)
+        );
+        let id = *d.identity();
+        assert_eq!(
+            (id.v_min_uv, id.v_max_uv),
+            good.range_uv((-1_600_000, 1_600_000))
+        );
+        assert_eq!(id.y_pm_per_count, 10_000);
+        d.on_frame(0, &Frame::CalSet(good));
+        assert_eq!(d.cal_info().unwrap().seq, 2);
+        // Busy while streaming.
+        d.on_frame(0, &Frame::Configure { period_us: 1000 });
+        d.on_frame(0, &Frame::Start);
+        assert_eq!(
+            d.on_frame(0, &Frame::CalSet(good)),
+            err(error_code::BUSY, kind::CAL_SET, 0)
+        );
+        assert_eq!(
+            d.on_frame(0, &Frame::TestHold { v_uv: 0, ms: 10 }),
+            err(error_code::BUSY, kind::TEST_HOLD, 0)
+        );
+        assert!(d.streaming());
+    }
+
+    #[test]
+    fn a_failed_write_is_flash_failed_and_changes_nothing() {
+        let (mut d, _) = cal_device(true);
+        d.on_frame(0, &Frame::Configure { period_us: 1000 });
+        let r = CalRecord {
+            dac_zero_code: 2000,
+            ..CalRecord::build_default()
+        };
+        assert_eq!(
+            d.on_frame(0, &Frame::CalSet(r)),
+            err(error_code::FLASH_FAILED, kind::CAL_SET, 0)
+        );
+        assert_eq!(d.cal_info(), Some(build_info()));
+        assert_eq!(d.period_us(), 1000);
+    }
+
+    #[test]
+    fn test_hold_refuses_what_it_cannot_do_and_never_clamps() {
+        let (mut d, _) = cal_device(false);
+        let (lo, hi) = (d.identity().v_min_uv, d.identity().v_max_uv);
+        for (v_uv, ms, detail) in [
+            (hi + 1, 100, 1),
+            (lo - 1, 100, 1),
+            (0, 0, 5),
+            (0, 5001, 5),
+            (hi + 1, 5001, 1),
+        ] {
+            assert_eq!(
+                d.on_frame(0, &Frame::TestHold { v_uv, ms }),
+                err(error_code::BAD_VALUE, kind::TEST_HOLD, detail)
+            );
+            assert!(!d.holding());
+            assert_eq!(d.dac_uv(), 0);
+        }
+        assert_eq!(
+            d.on_frame(0, &Frame::SenseEvery { every: 1001 }),
+            err(error_code::BAD_VALUE, kind::SENSE_EVERY, 1)
+        );
+    }
+
+    #[test]
+    fn a_hold_reports_every_10_ms_and_ends_at_its_time_at_0v() {
+        let (mut d, _) = cal_device(false);
+        let t0 = u32::MAX - 50_000; // across the clock's wrap
+        assert_eq!(
+            d.on_frame(
+                t0,
+                &Frame::TestHold {
+                    v_uv: 10_000,
+                    ms: 300
+                }
+            ),
+            Some(Frame::Ack {
+                of: kind::TEST_HOLD
+            })
+        );
+        let mut reports = Vec::new();
+        let mut end = None;
+        for ms in 0..=310u32 {
+            let now = t0.wrapping_add(ms * 1000);
+            if ms % 100 == 50 {
+                assert_eq!(
+                    d.on_frame(now, &Frame::Heartbeat { nonce: ms }),
+                    Some(Frame::HeartbeatEcho { nonce: ms })
+                );
+            }
+            for f in hold_frames(&mut d, now) {
+                match f {
+                    Frame::Sense(s) => reports.push((ms, s)),
+                    Frame::HoldEnd(h) => end = Some((ms, h)),
+                    other => panic!("{other:?}"),
+                }
+            }
+            // On the actuator after the on-sequence, until the limit, never after.
+            let want = if (5..300).contains(&ms) { 10_000 } else { 0 };
+            assert_eq!(d.dac_uv(), want, "at {ms} ms");
+        }
+        assert_eq!(reports.len(), 30);
+        for (n, (ms, s)) in reports.iter().enumerate() {
+            assert_eq!(
+                (s.origin, s.seq, *ms),
+                (cal::ORIGIN_HOLD, n as u32, 10 * n as u32)
+            );
+            assert_eq!(s.elapsed_us, 10_000 * n as u32);
+            assert_eq!((s.v_sense_uv, s.i_sense_ua), (7, -3));
+            let v = if n == 0 { 0 } else { 10_000 };
+            assert_eq!(s.v_cmd_uv, v);
+            assert_eq!(i64::from(s.dac_code), CalRecord::build_default().code(v));
+        }
+        let (at, h) = end.expect("HOLD_END");
+        assert_eq!(
+            (at, h.reason, h.about, h.elapsed_us),
+            (300, cal::hold_end::TIME, 0, 300_000)
+        );
+        assert!(!d.holding());
+        assert!(hold_frames(&mut d, t0.wrapping_add(400_000)).is_empty());
+    }
+
+    #[test]
+    fn silence_or_any_frame_but_heartbeat_ends_a_hold_first() {
+        let (mut d, _) = cal_device(false);
+        d.on_frame(
+            0,
+            &Frame::TestHold {
+                v_uv: 20_000,
+                ms: 2000,
+            },
+        );
+        // 250 ms of silence.
+        let mut end = None;
+        for ms in 0..=260u32 {
+            for f in hold_frames(&mut d, ms * 1000) {
+                if let Frame::HoldEnd(h) = f {
+                    end = Some((ms, h));
+                }
+            }
+        }
+        assert_eq!(
+            end.map(|(ms, h)| (ms, h.reason)),
+            Some((250, cal::hold_end::SILENCE))
+        );
+        assert_eq!(d.dac_uv(), 0);
+        // A frame ends it, HOLD_END before the frame's own answer; a new hold may follow.
+        for (frame, answer) in [
+            (Frame::CalGet, Some(Frame::CalInfo(build_info()))),
+            (Frame::Stop, Some(Frame::Ack { of: kind::STOP })),
+            (
+                Frame::TestHold { v_uv: 0, ms: 5 },
+                Some(Frame::Ack {
+                    of: kind::TEST_HOLD,
+                }),
+            ),
+        ] {
+            d.on_frame(
+                0,
+                &Frame::TestHold {
+                    v_uv: 20_000,
+                    ms: 2000,
+                },
+            );
+            hold_frames(&mut d, 100_000);
+            assert_eq!(d.dac_uv(), 20_000);
+            assert_eq!(d.on_frame(120_000, &frame), answer);
+            let mut before = Vec::new();
+            d.take_before(&mut before);
+            assert_eq!(
+                before,
+                vec![Frame::HoldEnd(HoldEnd {
+                    reason: cal::hold_end::FRAME,
+                    about: frame.kind(),
+                    elapsed_us: 120_000,
+                })]
+            );
+            d.on_frame(0, &Frame::Hello { version: 1 });
+            d.take_before(&mut Vec::new());
+        }
+        // A malformed frame too; line noise does not.
+        d.on_frame(
+            0,
+            &Frame::TestHold {
+                v_uv: 20_000,
+                ms: 2000,
+            },
+        );
+        d.on_bad_frame();
+        assert!(d.holding());
+        assert_eq!(d.on_malformed(0x7E, 3), err(error_code::BAD_FRAME, 0x7E, 3));
+        let mut before = Vec::new();
+        d.take_before(&mut before);
+        assert!(matches!(
+            before[..],
+            [Frame::HoldEnd(HoldEnd {
+                reason: cal::hold_end::FRAME,
+                about: 0x7E,
+                ..
+            })]
+        ));
+        assert!(!d.holding());
+    }
+
+    #[test]
+    fn sense_every_asks_for_stream_readbacks_and_hello_turns_it_off() {
+        let (mut d, _) = cal_device(false);
+        d.on_frame(0, &Frame::Configure { period_us: 1000 });
+        assert!(!d.sense_due(0));
+        assert_eq!(
+            d.on_frame(0, &Frame::SenseEvery { every: 10 }),
+            Some(Frame::Ack {
+                of: kind::SENSE_EVERY
+            })
+        );
+        assert!(!d.sense_due(0), "not streaming");
+        d.on_frame(0, &Frame::Start);
+        let due: Vec<u32> = (0..35).filter(|&q| d.sense_due(q)).collect();
+        assert_eq!(due, vec![0, 10, 20, 30]);
+        match d.stream_sense(20, reading()) {
+            Some(Frame::Sense(s)) => {
+                assert_eq!((s.origin, s.seq, s.elapsed_us), (cal::ORIGIN_STREAM, 20, 0))
+            }
+            other => panic!("{other:?}"),
+        }
+        d.on_frame(0, &Frame::Hello { version: 1 });
+        d.on_frame(0, &Frame::Configure { period_us: 1000 });
+        d.on_frame(0, &Frame::Start);
+        assert!(!d.sense_due(0));
     }
 }

@@ -1,5 +1,6 @@
-//! Protocol v1 of the ppybench serial DAQ (document revision 1.2): CRC-32C, COBS framing and
-//! the frame layouts, with the optional extension LOOP (§14: the controller on the device).
+//! Protocol v1 of the ppybench serial DAQ (document revision 1.3): CRC-32C, COBS framing and
+//! the frame layouts, with the optional extensions LOOP (§14: the controller on the device) and
+//! CAL (§15: the calibration record, the DC test state TEST_HOLD and the output's readback).
 //!
 //! `docs/protocol.md` is the specification; `firmware/ppy_protocol.c` is the same thing in C
 //! for the device, and both are checked against `firmware/test/vectors.txt`.
@@ -42,6 +43,11 @@ pub mod kind {
     pub const LOOP_START: u8 = 0x09;
     pub const LOOP_ACK: u8 = 0x0A;
     pub const LOOP_STATUS_QUERY: u8 = 0x0B;
+    /// Extension CAL (§15), host → device.
+    pub const CAL_GET: u8 = 0x0C;
+    pub const CAL_SET: u8 = 0x0D;
+    pub const TEST_HOLD: u8 = 0x0E;
+    pub const SENSE_EVERY: u8 = 0x0F;
     pub const ID: u8 = 0x81;
     pub const ACK: u8 = 0x82;
     pub const SAMPLE: u8 = 0x83;
@@ -52,6 +58,18 @@ pub mod kind {
     pub const LOOP_SAMPLE: u8 = 0x87;
     pub const LOOP_SAMPLE_EST: u8 = 0x88;
     pub const LOOP_STATUS: u8 = 0x89;
+    /// Extension CAL (§15), device → host.
+    pub const CAL_INFO: u8 = 0x8A;
+    pub const SENSE: u8 = 0x8B;
+    pub const HOLD_END: u8 = 0x8C;
+
+    /// The frames of the extension CAL: a device without it answers each with BAD_FRAME.
+    pub fn is_cal(kind: u8) -> bool {
+        matches!(
+            kind,
+            CAL_GET | CAL_SET | TEST_HOLD | SENSE_EVERY | CAL_INFO | SENSE | HOLD_END
+        )
+    }
 
     /// The frames of the extension LOOP: a v1.1 device answers each with BAD_FRAME.
     pub fn is_loop(kind: u8) -> bool {
@@ -93,6 +111,8 @@ pub mod status {
 pub mod caps {
     /// The device runs the control loop itself (extension LOOP).
     pub const LOOP: u32 = 1 << 0;
+    /// The calibration record, TEST_HOLD and the output's readback (extension CAL, §15).
+    pub const CAL: u32 = 1 << 1;
 }
 
 /// LOOP_STATUS's `state` (§14.4).
@@ -137,6 +157,10 @@ pub mod error_code {
     pub const BAD_PARAM: u8 = 0x07;
     /// LOOP: LOOP_ACK resend from a sample the ring no longer holds (detail: its oldest).
     pub const LOST: u8 = 0x08;
+    /// CAL: a field of CAL_SET, TEST_HOLD or SENSE_EVERY out of bounds (detail: its offset).
+    pub const BAD_VALUE: u8 = 0x09;
+    /// CAL: the record could not be written and read back; the one before stays in effect.
+    pub const FLASH_FAILED: u8 = 0x0A;
     pub const WATCHDOG_STOP: u8 = 0x81;
     pub const SENSOR_FAULT: u8 = 0x82;
     /// LOOP: the time above v_warn exceeded its budget; the loop ended at 0 V.
@@ -159,6 +183,8 @@ pub mod error_code {
             BAD_SEQUENCE => "BAD_SEQUENCE".into(),
             BAD_PARAM => "BAD_PARAM".into(),
             LOST => "LOST".into(),
+            BAD_VALUE => "BAD_VALUE".into(),
+            FLASH_FAILED => "FLASH_FAILED".into(),
             WATCHDOG_STOP => "WATCHDOG_STOP".into(),
             SENSOR_FAULT => "SENSOR_FAULT".into(),
             BUDGET_STOP => "BUDGET_STOP".into(),
@@ -177,6 +203,8 @@ pub mod error_code {
             BAD_SEQUENCE => "SET_VOLTAGE answers a sample not yet sent",
             BAD_PARAM => "loop parameter unknown, missing or out of range",
             LOST => "the samples asked for are no longer in the device's ring",
+            BAD_VALUE => "a field out of its bounds",
+            FLASH_FAILED => "the calibration record could not be written",
             WATCHDOG_STOP => "no command for 1 s: streaming stopped, output at 0 V",
             SENSOR_FAULT => "sensor fault: streaming stopped, output at 0 V",
             BUDGET_STOP => "time above v_warn beyond its budget: loop ended, output at 0 V",
@@ -405,6 +433,276 @@ impl Capabilities {
     pub fn has_loop(&self) -> bool {
         self.caps & caps::LOOP != 0
     }
+
+    pub fn has_cal(&self) -> bool {
+        self.caps & caps::CAL != 0
+    }
+}
+
+/// The calibration record of the extension CAL (§15.1): CAL_SET's body, CAL_INFO's from
+/// offset 8.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CalRecord {
+    /// Unix seconds of the calibration (0: not known); never checked.
+    pub stamp: u32,
+    /// The raw sensor reading at the sensor's zero: `y` = raw − `y_zero`.
+    pub y_zero: i32,
+    pub y_pm_per_count: u32,
+    pub dac_zero_code: u16,
+    /// The output's change over 4 096 codes, µV.
+    pub dac_span_uv: u32,
+    pub vsense_zero: i32,
+    pub vsense_nv_per_count: u32,
+    pub isense_zero: i32,
+    pub isense_na_per_count: u32,
+}
+
+/// CAL_INFO (§15.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CalInfo {
+    /// [`cal::SOURCE_BUILD`] or [`cal::SOURCE_FLASH`].
+    pub source: u8,
+    pub layout: u8,
+    /// Bits from [`cal::FEATURE_VOLTAGE`] and [`cal::FEATURE_CURRENT`].
+    pub features: u8,
+    /// The stored record's sequence number (0 for the build's values).
+    pub seq: u32,
+    pub record: CalRecord,
+}
+
+/// SENSE (§15.1): the output's readback.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sense {
+    /// [`cal::ORIGIN_STREAM`] or [`cal::ORIGIN_HOLD`].
+    pub origin: u8,
+    /// Streaming: the sample's seq; a hold: the report's number from 0.
+    pub seq: u32,
+    /// A hold: µs since its ACK; streaming: 0.
+    pub elapsed_us: u32,
+    pub dac_code: u16,
+    /// The voltage the device drives, µV.
+    pub v_cmd_uv: i32,
+    /// Measured at the actuator's terminal, µV ([`cal::NOT_MEASURED`]: no such channel).
+    pub v_sense_uv: i32,
+    /// Measured into the actuator, µA ([`cal::NOT_MEASURED`]: no such channel).
+    pub i_sense_ua: i32,
+    /// Bits from [`cal::SENSE_V_OVERRANGE`], [`cal::SENSE_I_OVERRANGE`], [`cal::SENSE_STAGE_OFF`].
+    pub flags: u8,
+}
+
+/// HOLD_END (§15.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HoldEnd {
+    /// From [`cal::hold_end`].
+    pub reason: u8,
+    /// FRAME: the type of the frame that ended the hold; FAULT: the fatal code.
+    pub about: u8,
+    /// From the hold's ACK to 0 V.
+    pub elapsed_us: u32,
+}
+
+/// The extension CAL's constants, bounds and derived values (§15.1), as the reference board
+/// (`firmware/boards/stm32f4/board.h`) has them.
+pub mod cal {
+    use super::CalRecord;
+
+    pub const LAYOUT: u8 = 1;
+    pub const SOURCE_BUILD: u8 = 0;
+    pub const SOURCE_FLASH: u8 = 1;
+    pub const FEATURE_VOLTAGE: u8 = 1 << 0;
+    pub const FEATURE_CURRENT: u8 = 1 << 1;
+    pub const ORIGIN_STREAM: u8 = 1;
+    pub const ORIGIN_HOLD: u8 = 2;
+    pub const SENSE_V_OVERRANGE: u8 = 1 << 0;
+    pub const SENSE_I_OVERRANGE: u8 = 1 << 1;
+    pub const SENSE_STAGE_OFF: u8 = 1 << 2;
+    /// A reading of a channel the device does not have.
+    pub const NOT_MEASURED: i32 = i32::MIN;
+    /// The longest TEST_HOLD, ms.
+    pub const HOLD_MAX_MS: u32 = 5000;
+    /// A hold ends after this long without a valid host frame, µs.
+    pub const HOLD_SILENCE_US: u32 = 250_000;
+    /// SENSE every this long during a hold, µs.
+    pub const HOLD_SENSE_US: u32 = 10_000;
+    /// The largest SENSE_EVERY.
+    pub const SENSE_EVERY_MAX: u16 = 1000;
+    /// TEST_HOLD's fields' offsets (BAD_VALUE's detail).
+    pub const HOLD_V_OFFSET: u32 = 1;
+    pub const HOLD_MS_OFFSET: u32 = 5;
+    pub const SENSE_EVERY_OFFSET: u32 = 1;
+    /// The DAC's buffered swing, codes, and the actuator's safe limit, µV (board.h).
+    pub const DAC_CODE_MIN: i64 = 249;
+    pub const DAC_CODE_MAX: i64 = 3847;
+    pub const SAFE_UV: i64 = 1_600_000;
+
+    /// HOLD_END's reasons.
+    pub mod hold_end {
+        pub const TIME: u8 = 1;
+        pub const FRAME: u8 = 2;
+        pub const SILENCE: u8 = 3;
+        pub const FAULT: u8 = 4;
+
+        pub fn name(reason: u8) -> String {
+            match reason {
+                TIME => "TIME".into(),
+                FRAME => "FRAME".into(),
+                SILENCE => "SILENCE".into(),
+                FAULT => "FAULT".into(),
+                other => format!("{other:#04x}"),
+            }
+        }
+    }
+
+    /// One bounded field of the record: its name, offset in CAL_SET, bounds and the build's
+    /// default (board.h).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct Field {
+        pub name: &'static str,
+        pub offset: u32,
+        pub min: i64,
+        pub max: i64,
+        pub default: i64,
+    }
+
+    /// The bounded fields in offset order (`stamp`, at 1, is never checked).
+    pub const FIELDS: [Field; 8] = [
+        Field {
+            name: "y_zero",
+            offset: 5,
+            min: 0,
+            max: 65_520,
+            default: 32_686,
+        },
+        Field {
+            name: "y_pm_per_count",
+            offset: 9,
+            min: 1,
+            max: 100_000_000,
+            default: 163_810,
+        },
+        Field {
+            name: "dac_zero_code",
+            offset: 13,
+            min: 1_984,
+            max: 2_112,
+            default: 2_048,
+        },
+        Field {
+            name: "dac_span_uv",
+            offset: 15,
+            min: 2_900_000,
+            max: 3_100_000,
+            default: 3_000_000,
+        },
+        Field {
+            name: "vsense_zero",
+            offset: 19,
+            min: 31_736,
+            max: 33_784,
+            default: 32_760,
+        },
+        Field {
+            name: "vsense_nv_per_count",
+            offset: 23,
+            min: 49_400,
+            max: 54_600,
+            default: 51_975,
+        },
+        Field {
+            name: "isense_zero",
+            offset: 27,
+            min: 31_736,
+            max: 33_784,
+            default: 32_760,
+        },
+        Field {
+            name: "isense_na_per_count",
+            offset: 31,
+            min: 4_780,
+            max: 5_290,
+            default: 5_035,
+        },
+    ];
+
+    impl CalRecord {
+        /// The bounded fields' values, in [`FIELDS`]' order.
+        pub fn values(&self) -> [i64; 8] {
+            [
+                self.y_zero.into(),
+                self.y_pm_per_count.into(),
+                self.dac_zero_code.into(),
+                self.dac_span_uv.into(),
+                self.vsense_zero.into(),
+                self.vsense_nv_per_count.into(),
+                self.isense_zero.into(),
+                self.isense_na_per_count.into(),
+            ]
+        }
+
+        /// The record with field `i` (of [`FIELDS`]) set to `v`, saturated to the field's type.
+        pub fn with_value(mut self, i: usize, v: i64) -> CalRecord {
+            let u32v = v.clamp(0, u32::MAX.into()) as u32;
+            let i32v = v.clamp(i32::MIN.into(), i32::MAX.into()) as i32;
+            match i {
+                0 => self.y_zero = i32v,
+                1 => self.y_pm_per_count = u32v,
+                2 => self.dac_zero_code = v.clamp(0, u16::MAX.into()) as u16,
+                3 => self.dac_span_uv = u32v,
+                4 => self.vsense_zero = i32v,
+                5 => self.vsense_nv_per_count = u32v,
+                6 => self.isense_zero = i32v,
+                _ => self.isense_na_per_count = u32v,
+            }
+            self
+        }
+
+        /// The reference board's build values (board.h, the ±10 V input), stamp 0.
+        pub fn build_default() -> CalRecord {
+            FIELDS
+                .iter()
+                .enumerate()
+                .fold(CalRecord::default(), |r, (i, f)| r.with_value(i, f.default))
+        }
+
+        /// The first field out of its bounds (CAL_SET's refusal), `None` when all hold.
+        pub fn first_out_of_bounds(&self) -> Option<&'static Field> {
+            FIELDS
+                .iter()
+                .zip(self.values())
+                .find(|(f, v)| !(f.min..=f.max).contains(v))
+                .map(|(f, _)| f)
+        }
+
+        /// The output range the record gives (§15.1: board.h's reach, within ±1.6 V and a
+        /// build's narrower range `build`), µV.
+        pub fn range_uv(&self, build: (i32, i32)) -> (i32, i32) {
+            let zero = i64::from(self.dac_zero_code);
+            let span = i64::from(self.dac_span_uv);
+            // C's int64 division truncates towards zero, as Rust's does.
+            let lo = ((DAC_CODE_MIN - zero) * span / 4096).max(-SAFE_UV);
+            let hi = ((DAC_CODE_MAX - zero) * span / 4096).min(SAFE_UV);
+            (lo.max(build.0.into()) as i32, hi.min(build.1.into()) as i32)
+        }
+
+        /// The DAC code for `v_uv`: to nearest, halves away from zero (§15.1).
+        pub fn code(&self, v_uv: i32) -> i64 {
+            let num = i64::from(v_uv) * 4096;
+            let den = i64::from(self.dac_span_uv.max(1));
+            let q = (num.abs() * 2 + den) / (2 * den);
+            i64::from(self.dac_zero_code) + if num < 0 { -q } else { q }
+        }
+    }
+
+    /// The name of CAL_SET's field at `offset` (BAD_VALUE's detail), or the offset itself.
+    pub fn field_at(offset: u32) -> String {
+        match offset {
+            1 => "stamp".into(),
+            _ => FIELDS.iter().find(|f| f.offset == offset).map_or_else(
+                || format!("the field at offset {offset}"),
+                |f| f.name.to_string(),
+            ),
+        }
+    }
 }
 
 /// θ̂ and trace(P) of a LOOP_SAMPLE_EST (f32 on the wire).
@@ -481,6 +779,20 @@ pub enum Frame {
     LoopSample(SampleFrame),
     LoopSampleEst(SampleFrame, LoopEstimate),
     LoopStatus(LoopStatus),
+    /// Extension CAL (§15), host → device.
+    CalGet,
+    CalSet(CalRecord),
+    TestHold {
+        v_uv: i32,
+        ms: u32,
+    },
+    SenseEvery {
+        every: u16,
+    },
+    /// Extension CAL, device → host.
+    CalInfo(CalInfo),
+    Sense(Sense),
+    HoldEnd(HoldEnd),
 }
 
 /// Why bytes between two delimiters are not a frame.
@@ -646,6 +958,34 @@ impl Cursor<'_> {
         self.bytes(&s.v_uv.to_le_bytes());
         self.bytes(&s.status.to_le_bytes());
     }
+
+    /// The 34 bytes of a calibration record (CAL_SET, CAL_INFO).
+    fn record(&mut self, r: &CalRecord) {
+        self.bytes(&r.stamp.to_le_bytes());
+        self.bytes(&r.y_zero.to_le_bytes());
+        self.bytes(&r.y_pm_per_count.to_le_bytes());
+        self.bytes(&r.dac_zero_code.to_le_bytes());
+        self.bytes(&r.dac_span_uv.to_le_bytes());
+        self.bytes(&r.vsense_zero.to_le_bytes());
+        self.bytes(&r.vsense_nv_per_count.to_le_bytes());
+        self.bytes(&r.isense_zero.to_le_bytes());
+        self.bytes(&r.isense_na_per_count.to_le_bytes());
+    }
+}
+
+/// A calibration record whose first byte is at `at` (1 in CAL_SET, 8 in CAL_INFO).
+fn record_at(p: &[u8], at: usize) -> CalRecord {
+    CalRecord {
+        stamp: u32_at(p, at),
+        y_zero: i32_at(p, at + 4),
+        y_pm_per_count: u32_at(p, at + 8),
+        dac_zero_code: u16_at(p, at + 12),
+        dac_span_uv: u32_at(p, at + 14),
+        vsense_zero: i32_at(p, at + 18),
+        vsense_nv_per_count: u32_at(p, at + 22),
+        isense_zero: i32_at(p, at + 26),
+        isense_na_per_count: u32_at(p, at + 30),
+    }
 }
 
 #[inline(always)]
@@ -707,6 +1047,13 @@ impl Frame {
             Frame::LoopSample(_) => kind::LOOP_SAMPLE,
             Frame::LoopSampleEst(..) => kind::LOOP_SAMPLE_EST,
             Frame::LoopStatus(_) => kind::LOOP_STATUS,
+            Frame::CalGet => kind::CAL_GET,
+            Frame::CalSet(_) => kind::CAL_SET,
+            Frame::TestHold { .. } => kind::TEST_HOLD,
+            Frame::SenseEvery { .. } => kind::SENSE_EVERY,
+            Frame::CalInfo(_) => kind::CAL_INFO,
+            Frame::Sense(_) => kind::SENSE,
+            Frame::HoldEnd(_) => kind::HOLD_END,
         }
     }
 
@@ -730,6 +1077,13 @@ impl Frame {
             kind::LOOP_SAMPLE => 23,
             kind::LOOP_SAMPLE_EST => 43,
             kind::LOOP_STATUS => 15,
+            kind::CAL_GET => 1,
+            kind::CAL_SET => 35,
+            kind::TEST_HOLD => 9,
+            kind::SENSE_EVERY => 3,
+            kind::CAL_INFO => 42,
+            kind::SENSE => 25,
+            kind::HOLD_END => 7,
             _ => return None,
         })
     }
@@ -745,7 +1099,8 @@ impl Frame {
             | Frame::Stop
             | Frame::Caps
             | Frame::LoopStart
-            | Frame::LoopStatusQuery => {}
+            | Frame::LoopStatusQuery
+            | Frame::CalGet => {}
             Frame::SetVoltage { seq, v_uv } => {
                 w.bytes(&seq.to_le_bytes());
                 w.bytes(&v_uv.to_le_bytes());
@@ -800,6 +1155,34 @@ impl Frame {
                 w.u8(code);
                 w.u8(about);
                 w.bytes(&detail.to_le_bytes());
+            }
+            Frame::CalSet(r) => w.record(&r),
+            Frame::CalInfo(c) => {
+                w.u8(c.source);
+                w.u8(c.layout);
+                w.u8(c.features);
+                w.bytes(&c.seq.to_le_bytes());
+                w.record(&c.record);
+            }
+            Frame::TestHold { v_uv, ms } => {
+                w.bytes(&v_uv.to_le_bytes());
+                w.bytes(&ms.to_le_bytes());
+            }
+            Frame::SenseEvery { every } => w.bytes(&every.to_le_bytes()),
+            Frame::Sense(x) => {
+                w.u8(x.origin);
+                w.bytes(&x.seq.to_le_bytes());
+                w.bytes(&x.elapsed_us.to_le_bytes());
+                w.bytes(&x.dac_code.to_le_bytes());
+                w.bytes(&x.v_cmd_uv.to_le_bytes());
+                w.bytes(&x.v_sense_uv.to_le_bytes());
+                w.bytes(&x.i_sense_ua.to_le_bytes());
+                w.u8(x.flags);
+            }
+            Frame::HoldEnd(h) => {
+                w.u8(h.reason);
+                w.u8(h.about);
+                w.bytes(&h.elapsed_us.to_le_bytes());
             }
         }
         w.n
@@ -901,6 +1284,37 @@ impl Frame {
                 oldest: u32_at(p, 3),
                 next: u32_at(p, 7),
                 link_loss_ms: u32_at(p, 11),
+            }),
+            kind::CAL_GET => Frame::CalGet,
+            kind::CAL_SET => Frame::CalSet(record_at(p, 1)),
+            kind::TEST_HOLD => Frame::TestHold {
+                v_uv: i32_at(p, 1),
+                ms: u32_at(p, 5),
+            },
+            kind::SENSE_EVERY => Frame::SenseEvery {
+                every: u16_at(p, 1),
+            },
+            kind::CAL_INFO => Frame::CalInfo(CalInfo {
+                source: p[1],
+                layout: p[2],
+                features: p[3],
+                seq: u32_at(p, 4),
+                record: record_at(p, 8),
+            }),
+            kind::SENSE => Frame::Sense(Sense {
+                origin: p[1],
+                seq: u32_at(p, 2),
+                elapsed_us: u32_at(p, 6),
+                dac_code: u16_at(p, 10),
+                v_cmd_uv: i32_at(p, 12),
+                v_sense_uv: i32_at(p, 16),
+                i_sense_ua: i32_at(p, 20),
+                flags: p[24],
+            }),
+            kind::HOLD_END => Frame::HoldEnd(HoldEnd {
+                reason: p[1],
+                about: p[2],
+                elapsed_us: u32_at(p, 3),
             }),
             _ => unreachable!("payload_len covers every known type"),
         })
@@ -1366,5 +1780,188 @@ mod tests {
                 Err(FrameError::BadLength { kind: f.kind(), len: p.len() })
             );
         }
+    }
+
+    fn cal_record() -> impl Strategy<Value = CalRecord> {
+        (
+            any::<(u32, i32, u32, u16, u32)>(),
+            any::<(i32, u32, i32, u32)>(),
+        )
+            .prop_map(
+                |((stamp, y_zero, y_pm, dz, ds), (vz, vn, iz, ina))| CalRecord {
+                    stamp,
+                    y_zero,
+                    y_pm_per_count: y_pm,
+                    dac_zero_code: dz,
+                    dac_span_uv: ds,
+                    vsense_zero: vz,
+                    vsense_nv_per_count: vn,
+                    isense_zero: iz,
+                    isense_na_per_count: ina,
+                },
+            )
+    }
+
+    /// Every frame of the extension CAL, with any field values.
+    fn cal_frame() -> impl Strategy<Value = Frame> {
+        prop_oneof![
+            Just(Frame::CalGet),
+            cal_record().prop_map(Frame::CalSet),
+            (any::<i32>(), any::<u32>()).prop_map(|(v_uv, ms)| Frame::TestHold { v_uv, ms }),
+            any::<u16>().prop_map(|every| Frame::SenseEvery { every }),
+            (any::<(u8, u8, u8, u32)>(), cal_record()).prop_map(
+                |((source, layout, features, seq), record)| Frame::CalInfo(CalInfo {
+                    source,
+                    layout,
+                    features,
+                    seq,
+                    record,
+                })
+            ),
+            (any::<(u8, u32, u32, u16)>(), any::<(i32, i32, i32, u8)>()).prop_map(
+                |(
+                    (origin, seq, elapsed_us, dac_code),
+                    (v_cmd_uv, v_sense_uv, i_sense_ua, flags),
+                )| {
+                    Frame::Sense(Sense {
+                        origin,
+                        seq,
+                        elapsed_us,
+                        dac_code,
+                        v_cmd_uv,
+                        v_sense_uv,
+                        i_sense_ua,
+                        flags,
+                    })
+                }
+            ),
+            any::<(u8, u8, u32)>().prop_map(|(reason, about, elapsed_us)| {
+                Frame::HoldEnd(HoldEnd {
+                    reason,
+                    about,
+                    elapsed_us,
+                })
+            }),
+        ]
+    }
+
+    proptest! {
+        #[test]
+        fn cal_frames_round_trip(f in cal_frame()) {
+            let wire = f.to_wire();
+            prop_assert!(wire.len() - 1 <= MAX_ENCODED);
+            prop_assert_eq!(wire.len(), f.wire_len());
+            prop_assert_eq!(wire.iter().filter(|&&b| b == 0).count(), 1);
+            prop_assert_eq!(decode_frame(&wire[..wire.len() - 1], &mut Vec::new()), Ok(f));
+            prop_assert!(kind::is_cal(f.kind()));
+        }
+
+        #[test]
+        fn a_cal_frame_one_byte_short_or_long_is_a_length_error(f in cal_frame(), longer: bool) {
+            let mut p = f.payload();
+            if longer { p.push(0xA5) } else { p.pop(); }
+            if p.is_empty() {
+                return Ok(());
+            }
+            prop_assert_eq!(
+                Frame::from_payload(&p),
+                Err(FrameError::BadLength { kind: f.kind(), len: p.len() })
+            );
+        }
+
+        /// Any record: refused exactly when a field lies outside §15.1's bounds, naming the
+        /// first by offset; an accepted one's range contains 0 V and stays within ±1.6 V and
+        /// the DAC's reach, and its codes for the range's ends are within the buffered swing.
+        #[test]
+        fn a_record_is_refused_by_its_first_field_out_of_bounds(r in cal_record(), pick in 0usize..8, inside: bool) {
+            let r = if inside {
+                // Moved into the bounds, field by field, to reach the accepted side too.
+                cal::FIELDS.iter().enumerate().fold(r, |r, (i, f)| {
+                    let v = r.values()[i];
+                    r.with_value(i, f.min + v.rem_euclid(f.max - f.min + 1))
+                })
+            } else {
+                r.with_value(pick, cal::FIELDS[pick].max + 1)
+            };
+            let bad = cal::FIELDS.iter().zip(r.values()).find(|(f, v)| *v < f.min || *v > f.max);
+            prop_assert_eq!(r.first_out_of_bounds().map(|f| f.offset), bad.map(|(f, _)| f.offset));
+            if r.first_out_of_bounds().is_none() {
+                let (lo, hi) = r.range_uv((i32::MIN, i32::MAX));
+                prop_assert!(lo < 0 && hi > 0 && lo >= -1_600_000 && hi <= 1_600_000);
+                prop_assert!(r.code(lo) >= cal::DAC_CODE_MIN && r.code(hi) <= cal::DAC_CODE_MAX);
+                prop_assert_eq!(r.code(0), i64::from(r.dac_zero_code));
+            }
+        }
+    }
+
+    #[test]
+    fn cal_frames_have_the_sizes_and_offsets_of_section_15() {
+        for (k, len) in [
+            (kind::CAL_GET, 1),
+            (kind::CAL_SET, 35),
+            (kind::TEST_HOLD, 9),
+            (kind::SENSE_EVERY, 3),
+            (kind::CAL_INFO, 42),
+            (kind::SENSE, 25),
+            (kind::HOLD_END, 7),
+        ] {
+            assert_eq!(Frame::payload_len(k), Some(len), "{k:#04x}");
+        }
+        // The record's offsets in CAL_SET are BAD_VALUE's details: each field's bytes there.
+        let r = CalRecord::build_default();
+        let p = Frame::CalSet(r).payload();
+        for (f, v) in cal::FIELDS.iter().zip(r.values()) {
+            let at = f.offset as usize;
+            let got = if f.name == "dac_zero_code" {
+                i64::from(u16_at(&p, at))
+            } else {
+                i64::from(u32_at(&p, at))
+            };
+            assert_eq!(got, v, "{}", f.name);
+            assert_eq!(cal::field_at(f.offset), f.name);
+        }
+        // CAL_INFO holds the record 7 bytes further on.
+        let info = Frame::CalInfo(CalInfo {
+            source: cal::SOURCE_FLASH,
+            layout: cal::LAYOUT,
+            features: 3,
+            seq: 3,
+            record: r,
+        })
+        .payload();
+        assert_eq!(&info[8..], &p[1..]);
+        assert_eq!(cal::field_at(1), "stamp");
+        assert_eq!(cal::field_at(2), "the field at offset 2");
+    }
+
+    #[test]
+    fn the_build_record_gives_board_h_range_and_codes() {
+        // board.h: codes 249 … 3847 around 2048 at 3 V over 4096 codes: ±1.3176 V.
+        let r = CalRecord::build_default();
+        assert_eq!(r.first_out_of_bounds(), None);
+        assert_eq!(r.range_uv((i32::MIN, i32::MAX)), (-1_317_626, 1_317_626));
+        assert_eq!(r.range_uv((-1_000_000, 1_200_000)), (-1_000_000, 1_200_000));
+        // §15.8's example: 1 V at zero 2051 and span 2 991 000 is code 3420.
+        let r2 = CalRecord {
+            dac_zero_code: 2051,
+            dac_span_uv: 2_991_000,
+            ..r
+        };
+        assert_eq!(r2.code(1_000_000), 3420);
+        assert_eq!(r2.code(-1_000_000), 2051 - 1369);
+        // Halves away from zero: 366.2 µV is half a code at 3 V / 4096.
+        let half = 3_000_000 / 8192;
+        assert_eq!(r.code(half + 1), 2049);
+        assert_eq!(r.code(-(half + 1)), 2047);
+        assert_eq!(
+            r.with_value(2, 1983)
+                .first_out_of_bounds()
+                .map(|f| f.offset),
+            Some(13)
+        );
+        assert_eq!(
+            r.with_value(7, 5291).first_out_of_bounds().map(|f| f.name),
+            Some("isense_na_per_count")
+        );
     }
 }
