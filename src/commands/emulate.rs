@@ -66,6 +66,27 @@ pub struct EmulateArgs {
     /// device, with a ring of 6 s of samples; without it the device is a v1.1 device.
     #[arg(long = "loop")]
     pub with_loop: bool,
+    /// Announce the extension CAL (protocol §15): a calibration record set over the link,
+    /// TEST_HOLD and the output's readback (voltage, and the simulated actuator's current).
+    /// The record lives in memory unless --cal-file keeps it.
+    #[arg(long = "cal")]
+    pub with_cal: bool,
+    /// With --cal: keep the record in this file, the emulated board's flash (read at start,
+    /// written at every CAL_SET; a file that is not such a store is refused, never replaced).
+    #[arg(long, value_name = "PATH", requires = "with_cal")]
+    pub cal_file: Option<PathBuf>,
+    /// With --cal: one of the emulated board's true values, FIELD=VALUE (repeatable; e.g.
+    /// dac_zero_code=2051, dac_span_uv=2991000, y_zero=32711): what a calibration must find.
+    #[arg(long, value_name = "FIELD=VALUE", requires = "with_cal", value_parser = cal_truth)]
+    pub cal_true: Vec<(usize, i64)>,
+    /// With --cal: a file holding the target's displacement in mm (a gauge block under the
+    /// sensor), read at every START; missing or not a number: 0.
+    #[arg(long, value_name = "PATH", requires = "with_cal")]
+    pub target_file: Option<PathBuf>,
+}
+
+fn cal_truth(text: &str) -> Result<(usize, i64), String> {
+    crate::plant::serial::calibration::parse_truth(text)
 }
 
 /// A share of the frames: a number from 0 to 1 (`nan` and `inf` are not).
@@ -173,6 +194,15 @@ fn device_config(
     if args.with_loop {
         cfg = cfg.with_loop();
     }
+    if args.with_cal {
+        cfg = cfg.with_cal(args.cal_file.clone());
+        if let Some(c) = cfg.cal.as_mut() {
+            for &(i, v) in &args.cal_true {
+                c.truth = c.truth.with_value(i, v);
+            }
+            c.target_file = args.target_file.clone();
+        }
+    }
     cfg.faults = Faults {
         corrupt: args.corrupt,
         drop: args.drop,
@@ -245,9 +275,17 @@ fn announce(cfg: &crate::plant::serial::emulator::EmulatorConfig, profile_name: 
     use crate::plant::serial::emulator::Faults;
 
     let id = &cfg.identity;
-    let with_loop = cfg.loop_ring.map_or(String::new(), |ring| {
+    let mut with_loop = cfg.loop_ring.map_or(String::new(), |ring| {
         format!(", extension LOOP (ring of {ring} samples)")
     });
+    if let Some(c) = &cfg.cal {
+        with_loop += &format!(
+            ", extension CAL (record {})",
+            c.file
+                .as_ref()
+                .map_or("in memory".to_string(), |f| format!("in {}", f.display()))
+        );
+    }
     crate::errln!(
         "ppybench emulate: protocol v1 DAQ (SN {}, up to {} Hz, {:.3}…{:.3} V, {} nm/count{with_loop}), \
          profile {profile_name}",

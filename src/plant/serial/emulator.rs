@@ -10,6 +10,12 @@
 //! through a bounded transmit buffer, as on a board: when the host stops reading (the pty's
 //! buffer full) the buffer fills, the ring's cursor waits and the loop ticks on; a host that
 //! closes the terminal and opens it again finds the loop still running.
+//!
+//! With [`EmulatorConfig::cal`] it has the extension CAL (§15): a calibration record kept in a
+//! file (its "flash"), TEST_HOLD, and an output-sense channel reading the voltage its true DAC
+//! drives and the simulated actuator's current, with a little noise. Its true values
+//! ([`CalConfig::truth`]) may differ from the build's, so that a calibration has something to
+//! find.
 
 use std::io::{ErrorKind, Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
@@ -21,8 +27,9 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serialport::{SerialPort, TTYPort};
 
-use super::device::Device;
-use super::protocol::{error_code, kind, status, Decoder, Frame, FrameError, Identity};
+use super::calibration::{boot_info, build_record, Analog, FileStore};
+use super::device::{Device, OutputReading};
+use super::protocol::{error_code, kind, status, CalRecord, Decoder, Frame, FrameError, Identity};
 use super::{LatencyHistogram, LatencyStats};
 use crate::experiment::onboard::CoreProgram;
 use crate::plant::Plant;
@@ -68,6 +75,20 @@ pub struct EmulatorConfig {
     /// The extension LOOP with a ring of this many samples (`None`: a v1.1 device, which
     /// answers the frames of §14 with BAD_FRAME).
     pub loop_ring: Option<u32>,
+    /// The extension CAL (`None`: a device without it answers §15's frames with BAD_FRAME).
+    pub cal: Option<CalConfig>,
+}
+
+/// The extension CAL of an emulated device.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalConfig {
+    /// The file the record is kept in, read at every boot (`None`: in memory only).
+    pub file: Option<std::path::PathBuf>,
+    /// The board's true values, which a calibration has to find (default: the build's).
+    pub truth: CalRecord,
+    /// A file holding the target's displacement, mm (a gauge block under the sensor), read at
+    /// every START: how a test moves the target between a calibration's two positions.
+    pub target_file: Option<std::path::PathBuf>,
 }
 
 /// Seconds of samples the ring of an emulated LOOP device holds at its fastest rate (§14.4
@@ -111,7 +132,19 @@ impl EmulatorConfig {
             seed,
             verbose: false,
             loop_ring: None,
+            cal: None,
         }
+    }
+
+    /// The same device with the extension CAL, its record kept in `file`, its true values
+    /// the build's (change [`CalConfig::truth`] for a board that needs calibrating).
+    pub fn with_cal(mut self, file: Option<std::path::PathBuf>) -> EmulatorConfig {
+        self.cal = Some(CalConfig {
+            file,
+            truth: build_record(self.identity.y_pm_per_count),
+            target_file: None,
+        });
+        self
     }
 
     /// The same device with the extension LOOP, its ring [`LOOP_RING_SECONDS`] long.
@@ -120,11 +153,28 @@ impl EmulatorConfig {
         self
     }
 
-    /// A freshly booted device of this configuration.
+    /// A freshly booted device of this configuration (a CAL device reads its store; one that
+    /// became unreadable since the start boots with the build's values).
     fn device(&self) -> Device {
-        match self.loop_ring {
+        let d = match self.loop_ring {
             Some(ring) => Device::with_loop(self.identity, Box::new(CoreProgram::new()), ring),
             None => Device::new(self.identity),
+        };
+        match &self.cal {
+            Some(c) => {
+                let build = build_record(self.identity.y_pm_per_count);
+                let info = boot_info(c.file.as_deref(), build).map_or_else(
+                    |_| boot_info(None, build).expect("no file to read").0,
+                    |(info, _)| info,
+                );
+                d.with_cal(
+                    info,
+                    Box::new(FileStore {
+                        path: c.file.clone(),
+                    }),
+                )
+            }
+            None => d,
         }
     }
 }
@@ -218,6 +268,8 @@ pub struct Emulator {
     device: Device,
     monitor: Arc<Monitor>,
     rng: StdRng,
+    /// A CAL device's analog side: its true DAC, sensor and sense channel.
+    analog: Option<Analog>,
 }
 
 fn open_pty() -> Result<(TTYPort, TTYPort, String)> {
@@ -248,6 +300,15 @@ struct Session {
     acks_lost: Vec<u8>,
     rtt: LatencyHistogram,
     lateness: LatencyHistogram,
+    /// A CAL device: the actuator behind a hold (1 kHz), when its next step is due, its
+    /// charge at the last step and the current it drew, A; the stream's current likewise.
+    hold_plant: Option<Box<dyn Plant>>,
+    hold_next: Instant,
+    charge: Option<f64>,
+    current_a: Option<f64>,
+    /// The target's displacement (a gauge block), mm, read at START.
+    target_mm: f64,
+    before: Vec<Frame>,
 }
 
 impl Session {
@@ -269,8 +330,20 @@ impl Emulator {
                 bail!("--sensor-range {r}: must be a positive number of mm");
             }
         }
+        let analog = match &cfg.cal {
+            Some(c) => {
+                let build = build_record(cfg.identity.y_pm_per_count);
+                let (_, note) = boot_info(c.file.as_deref(), build)?;
+                if let Some(note) = note {
+                    crate::errln!("ppybench emulate: {note}");
+                }
+                Some(Analog::new(c.truth, cfg.seed))
+            }
+            None => None,
+        };
         let (master, slave, slave_path) = open_pty()?;
         Ok(Emulator {
+            analog,
             rng: StdRng::seed_from_u64(cfg.seed),
             device: cfg.device(),
             cfg,
@@ -468,7 +541,19 @@ impl Emulator {
             }
         }
         let answer = self.device.on_frame(now_us, &frame);
+        self.send_before(s)?;
         match (frame, answer) {
+            (Frame::TestHold { v_uv, ms }, Some(Frame::Ack { .. })) => {
+                s.hold_plant = (self.factory)(1000.0).ok();
+                s.hold_next = now;
+                s.charge = None;
+                s.current_a = None;
+                self.log(format!("TEST_HOLD {v_uv} µV for {ms} ms"));
+            }
+            (Frame::CalSet(_), Some(Frame::Ack { .. })) => {
+                s.plant = None;
+                self.log("CAL_SET: a new calibration record stored; the session ends");
+            }
             (Frame::Hello { version }, _) => {
                 Monitor::add(&self.monitor.sessions);
                 s.start_at = None;
@@ -491,6 +576,9 @@ impl Emulator {
                 s.plant = Some(plant);
             }
             (Frame::Start | Frame::LoopStart, Some(Frame::Ack { of })) => {
+                s.target_mm = self.target_mm();
+                s.charge = None;
+                s.current_a = None;
                 s.start_at = Some(now);
                 s.next_tick = now;
                 s.tick_n = 0;
@@ -526,10 +614,18 @@ impl Emulator {
             bail!("streaming without a plant");
         };
         if self.device.next_seq() > 0 {
-            plant.apply(self.device.dac_uv() as f64 * 1e-6)?;
+            plant.apply(self.output_v(self.device.dac_uv()))?;
         }
         let (y, overrange) = match plant.next_sample() {
-            Ok(sample) => self.counts(sample.y_mm),
+            Ok(sample) => {
+                let (q, dt) = (plant.actuator_charge_c(), 1.0 / plant.sample_rate_hz());
+                s.current_a = match (s.charge, q) {
+                    (Some(q0), Some(q1)) => Some((q1 - q0) / dt),
+                    _ => None,
+                };
+                s.charge = q;
+                self.counts(sample.y_mm + s.target_mm)
+            }
             Err(e) => {
                 self.log(format!("the plant failed: {e:#}"));
                 let fault = self.device.fault(error_code::SENSOR_FAULT, 0);
@@ -546,8 +642,10 @@ impl Emulator {
         if self.device.looping() {
             // The loop's sample goes into the ring; the ring's cursor sends it; a loop that
             // ends here says why after its last samples.
+            let seq = self.device.next_seq();
             let end = self.device.tick(t_us, y, overrange);
             self.send_loop(s);
+            self.send_stream_sense(s, seq)?;
             return self.answer(s, end);
         }
         let Some(frame) = self.device.tick(t_us, y, overrange) else {
@@ -583,7 +681,135 @@ impl Emulator {
             }
             s.sent_at[sf.seq as usize % RTT_SLOTS] = (sf.seq, Some(Instant::now()));
         }
+        self.send_stream_sense(s, sf.seq)
+    }
+
+    /// The voltage the stage really drives for the command `v_uv`, V: on a CAL device through
+    /// its true DAC under the record in effect.
+    fn output_v(&self, v_uv: i32) -> f64 {
+        match (&self.analog, self.device.cal_info()) {
+            (Some(a), Some(info)) => a.output_v(&info.record, v_uv),
+            _ => f64::from(v_uv) * 1e-6,
+        }
+    }
+
+    /// What the output-sense channel reads now, at the command `v_uv`.
+    fn read_output(&mut self, v_uv: i32, current_a: Option<f64>) -> OutputReading {
+        let volts = self.output_v(v_uv);
+        let info = self.device.cal_info();
+        match (&mut self.analog, info) {
+            (Some(a), Some(info)) => a.read(&info.record, volts, current_a),
+            _ => OutputReading {
+                v_sense_uv: super::protocol::cal::NOT_MEASURED,
+                i_sense_ua: super::protocol::cal::NOT_MEASURED,
+                flags: 0,
+            },
+        }
+    }
+
+    /// The SENSE that SENSE_EVERY asks for after sample `seq`, if due.
+    fn send_stream_sense(&mut self, s: &mut Session, seq: u32) -> Result<()> {
+        if !self.device.sense_due(seq) || s.stalled {
+            return Ok(());
+        }
+        let r = self.read_output(self.device.dac_uv(), s.current_a);
+        if let Some(f) = self.device.stream_sense(seq, r) {
+            self.write(s, &f, false)?;
+        }
         Ok(())
+    }
+
+    /// Frames the device queued before its answer (a hold's HOLD_END).
+    fn send_before(&mut self, s: &mut Session) -> Result<()> {
+        let mut before = std::mem::take(&mut s.before);
+        self.device.take_before(&mut before);
+        for f in before.drain(..) {
+            if let Frame::HoldEnd(h) = f {
+                self.log(format!(
+                    "hold ended ({}) after {} µs: 0 V",
+                    super::protocol::cal::hold_end::name(h.reason),
+                    h.elapsed_us
+                ));
+            }
+            self.write(s, &f, false)?;
+        }
+        s.before = before;
+        Ok(())
+    }
+
+    /// A hold: the actuator behind it stepped at 1 kHz at the voltage driven, the device's
+    /// hold clock (its reports, its time limit, its silence timer).
+    fn serve_hold(&mut self, s: &mut Session, now: Instant) -> Result<()> {
+        if !self.device.holding() {
+            s.hold_plant = None;
+            return Ok(());
+        }
+        let volts = self.output_v(self.device.dac_uv());
+        if let Some(p) = s.hold_plant.as_mut() {
+            while s.hold_next <= now {
+                s.hold_next += Duration::from_millis(1);
+                if p.apply(volts).is_err() || p.next_sample().is_err() {
+                    s.hold_plant = None;
+                    s.current_a = None;
+                    break;
+                }
+                let q = p.actuator_charge_c();
+                s.current_a = match (s.charge, q) {
+                    (Some(q0), Some(q1)) => Some((q1 - q0) * 1000.0),
+                    _ => None,
+                };
+                s.charge = q;
+            }
+        }
+        let mut out = Vec::new();
+        let now_us = s.us(now);
+        let current = s.current_a;
+        // The reading is taken inside the device's call, at the voltage it drives then.
+        {
+            let analog = self.analog.as_mut();
+            let info = self.device.cal_info();
+            let (analog, info) = match (analog, info) {
+                (Some(a), Some(i)) => (a, i),
+                _ => return Ok(()),
+            };
+            let truth = analog.truth;
+            self.device.service_hold(
+                now_us,
+                |v_uv| {
+                    let code = info.record.code(v_uv).clamp(0, 4095) as f64;
+                    let volts = (code - f64::from(truth.dac_zero_code))
+                        * f64::from(truth.dac_span_uv)
+                        / 4096.0
+                        * 1e-6;
+                    analog.read(&info.record, volts, current)
+                },
+                &mut out,
+            );
+        }
+        for f in out {
+            if let Frame::HoldEnd(h) = f {
+                self.log(format!(
+                    "hold ended ({}) after {} µs: 0 V",
+                    super::protocol::cal::hold_end::name(h.reason),
+                    h.elapsed_us
+                ));
+            }
+            self.write(s, &f, false)?;
+        }
+        Ok(())
+    }
+
+    /// The target's displacement from `CalConfig::target_file`, mm (0 without one, or when it
+    /// does not hold a number).
+    fn target_mm(&self) -> f64 {
+        let Some(path) = self.cfg.cal.as_ref().and_then(|c| c.target_file.as_ref()) else {
+            return 0.0;
+        };
+        std::fs::read_to_string(path)
+            .ok()
+            .and_then(|t| t.trim().parse::<f64>().ok())
+            .filter(|x| x.is_finite())
+            .unwrap_or(0.0)
     }
 
     /// The ADC: a displacement in counts, clipped at the sensor's range (OVERRANGE).
@@ -592,7 +818,11 @@ impl Emulator {
             Some(r) if y_mm.abs() > r => (r.copysign(y_mm), true),
             _ => (y_mm, false),
         };
-        let counts = y_mm * 1e9 / self.cfg.identity.y_pm_per_count as f64;
+        let counts = match (&self.analog, self.device.cal_info()) {
+            // The raw reading less the record's zero: a wrong zero or scale shows.
+            (Some(a), Some(info)) => a.sensor_raw(y_mm) - f64::from(info.record.y_zero),
+            _ => y_mm * 1e9 / self.cfg.identity.y_pm_per_count as f64,
+        };
         if counts.is_finite() && counts.abs() < i32::MAX as f64 {
             (counts.round() as i32, clipped)
         } else if counts.is_nan() {
@@ -625,6 +855,12 @@ impl Emulator {
             acks_lost: Vec::new(),
             rtt: LatencyHistogram::new(),
             lateness: LatencyHistogram::new(),
+            hold_plant: None,
+            hold_next: now,
+            charge: None,
+            current_a: None,
+            target_mm: 0.0,
+            before: Vec::new(),
         };
         let mut buf = [0u8; 1024];
         let exit = loop {
@@ -687,6 +923,9 @@ impl Emulator {
             self.send_loop(s);
         }
         if !s.stalled {
+            self.serve_hold(s, now)?;
+        }
+        if !s.stalled {
             self.answer(s, stop_frame)?;
         }
         self.flush(s)?;
@@ -703,7 +942,8 @@ impl Emulator {
         } else {
             MAX_WAIT
         };
-        if !s.tx.is_empty() {
+        if !s.tx.is_empty() || self.device.holding() {
+            // A hold's clock runs at 1 ms (§15.6: its reports at most 1 ms late).
             wait = wait.min(Duration::from_millis(1));
         }
         let master = self.master.as_mut().expect("plugged in while running");
@@ -722,6 +962,7 @@ impl Emulator {
                         | Err(FrameError::BadLength { kind, len }) => {
                             if !s.stalled {
                                 let answer = self.device.on_malformed(kind, len);
+                                self.send_before(s)?;
                                 self.answer(s, answer)?;
                             }
                         }

@@ -5,6 +5,7 @@
 
 pub use ppybench_core::plant::serial::*;
 
+pub mod calibration;
 pub mod driver;
 #[cfg(unix)]
 pub mod emulator;

@@ -237,6 +237,17 @@ pub trait Plant: std::any::Any + Send {
         [f64::NAN; 2]
     }
 
+    /// The charge the actuator holds now, C, where the plant models it (the simulated
+    /// trilayer): an emulated DAQ's current sense differentiates it.
+    fn actuator_charge_c(&self) -> Option<f64> {
+        None
+    }
+
+    /// Further `# key: value` lines for the log header (a serial DAQ's calibration record).
+    fn header_lines(&self) -> Vec<(String, String)> {
+        Vec::new()
+    }
+
     /// The step the device took at the sample last delivered, for a plant whose device runs
     /// the loop (None: the host computes the command, every plant but a serial DAQ with
     /// `controller.location = "device"`).

@@ -614,6 +614,10 @@ impl Plant for SimPlant {
         self.fs
     }
 
+    fn actuator_charge_c(&self) -> Option<f64> {
+        Some(self.charge_c())
+    }
+
     fn describe(&self) -> String {
         self.description.clone()
     }

@@ -440,8 +440,10 @@ impl Capabilities {
 }
 
 /// The calibration record of the extension CAL (§15.1): CAL_SET's body, CAL_INFO's from
-/// offset 8.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// offset 8. Its JSON form (a calibration record file, the log header) names the fields as
+/// the protocol does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CalRecord {
     /// Unix seconds of the calibration (0: not known); never checked.
     pub stamp: u32,
