@@ -22,7 +22,12 @@ use crate::plant::serial::protocol::{
 };
 use crate::plant::serial::sequence;
 
+mod cal_checks;
 mod loop_checks;
+use cal_checks::{
+    check_cal_info, check_cal_refusals, check_cal_set, check_hold_frame, check_hold_refusals,
+    check_hold_silence, check_hold_time, check_sense_stream,
+};
 use loop_checks::{
     check_caps_info, check_loop_param, check_loop_resend, check_loop_run, check_loop_start_refused,
     check_loop_status, check_loop_stop,
@@ -119,6 +124,15 @@ const CHECKS: &[(&str, Check)] = &[
     ("loop-stop", check_loop_stop),
     ("loop-resend", check_loop_resend),
     ("loop-status", check_loop_status),
+    // Extension CAL (§15): SKIP on a device whose CAPS_INFO does not announce it.
+    ("cal-info", check_cal_info),
+    ("cal-set", check_cal_set),
+    ("cal-refusals", check_cal_refusals),
+    ("hold-refusals", check_hold_refusals),
+    ("hold-time", check_hold_time),
+    ("hold-frame", check_hold_frame),
+    ("hold-silence", check_hold_silence),
+    ("sense-stream", check_sense_stream),
 ];
 
 /// The names of the checks, in order (for the tests and the document).
@@ -126,12 +140,22 @@ pub fn check_names() -> Vec<&'static str> {
     CHECKS.iter().map(|(n, _)| *n).collect()
 }
 
-/// The names of the checks of the extension LOOP (the last ones, from `caps-info` on).
+/// The names of the checks of the extension LOOP (from `caps-info` to `loop-status`).
 pub fn loop_check_names() -> Vec<&'static str> {
     CHECKS
         .iter()
         .map(|(n, _)| *n)
         .skip_while(|n| *n != "caps-info")
+        .take_while(|n| *n != "cal-info")
+        .collect()
+}
+
+/// The names of the checks of the extension CAL (the last ones, from `cal-info` on).
+pub fn cal_check_names() -> Vec<&'static str> {
+    CHECKS
+        .iter()
+        .map(|(n, _)| *n)
+        .skip_while(|n| *n != "cal-info")
         .collect()
 }
 
@@ -142,7 +166,7 @@ pub fn run(args: ConformArgs) -> Result<ExitCode> {
     let stop = crate::outcome::stop_flag();
     cx.link.stop_on(Some(stop.clone()));
     crate::outln!(
-        "ppybench conform: protocol v1 (document revision 1.2) checks of the device on {}",
+        "ppybench conform: protocol v1 (document revision 1.3) checks of the device on {}",
         args.port
     )?;
     let mut tally = Tally::default();

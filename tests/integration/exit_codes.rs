@@ -634,7 +634,7 @@ fn conform_warns_a_revision_1_0_device_and_passes_it() {
         "{configure}"
     );
     assert!(
-        text.contains("18 passed, 1 warned, 0 failed, 9 skipped"),
+        text.contains("18 passed, 1 warned, 0 failed, 17 skipped"),
         "{text}"
     );
 }

@@ -1863,14 +1863,14 @@ fn ppybench_emulate_refuses_bad_rates_and_ports_lists() {
 // ---------------------------------------------------------------- ppybench conform
 
 /// `ppybench emulate` on a link in a fresh directory; killed (SIGINT) and cleaned up on drop.
-struct EmulateChild {
+pub(crate) struct EmulateChild {
     child: std::process::Child,
-    dir: PathBuf,
-    link: PathBuf,
+    pub(crate) dir: PathBuf,
+    pub(crate) link: PathBuf,
 }
 
 impl EmulateChild {
-    fn spawn(name: &str, extra: &[&str]) -> EmulateChild {
+    pub(crate) fn spawn(name: &str, extra: &[&str]) -> EmulateChild {
         let dir = std::env::temp_dir().join(format!("ppybench-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let link = dir.join("daq");
@@ -1889,7 +1889,7 @@ impl EmulateChild {
         EmulateChild { child, dir, link }
     }
 
-    fn conform(&self, extra: &[&str]) -> (Option<i32>, String) {
+    pub(crate) fn conform(&self, extra: &[&str]) -> (Option<i32>, String) {
         let out = std::process::Command::new(crate::common::binary())
             .args(["conform", "--port"])
             .arg(&self.link)
@@ -1916,7 +1916,7 @@ impl Drop for EmulateChild {
 /// device to the millisecond (the watchdog's 100 ms, answers within a deadline), which a
 /// machine that withholds tens of milliseconds from the device's process cannot keep. When
 /// it did not, the failed checks are shown and not judged.
-fn conform_kept_time(clock: crate::common::skip::Clock, what: &str, text: &str) -> bool {
+pub(crate) fn conform_kept_time(clock: crate::common::skip::Clock, what: &str, text: &str) -> bool {
     let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
     clock.kept_time(
         what,
@@ -1926,7 +1926,7 @@ fn conform_kept_time(clock: crate::common::skip::Clock, what: &str, text: &str) 
 }
 
 /// Every check named `name` in `text` has the verdict `tag` (and, if given, says `why`).
-fn verdict_of(text: &str, name: &str, tag: &str, why: Option<&str>) {
+pub(crate) fn verdict_of(text: &str, name: &str, tag: &str, why: Option<&str>) {
     assert!(
         text.lines().any(|l| l.starts_with(tag)
             && l.split_whitespace().nth(1) == Some(name)
@@ -1936,7 +1936,7 @@ fn verdict_of(text: &str, name: &str, tag: &str, why: Option<&str>) {
 }
 
 #[test]
-fn the_emulator_passes_every_conformance_check_and_skips_the_loop_checks() {
+fn the_emulator_passes_every_conformance_check_and_skips_the_loop_and_cal_checks() {
     let _rt = realtime();
     let emu = EmulateChild::spawn("conform-ok", &[]);
     let clock = crate::common::skip::Clock::watch();
@@ -1947,15 +1947,19 @@ fn the_emulator_passes_every_conformance_check_and_skips_the_loop_checks() {
     assert_eq!(code, Some(0), "{text}");
     let loop_checks = ppybench::commands::conform::loop_check_names();
     assert_eq!(loop_checks.len(), 7, "{loop_checks:?}");
+    let cal_checks = ppybench::commands::conform::cal_check_names();
+    assert_eq!(cal_checks.len(), 8, "{cal_checks:?}");
     for name in ppybench::commands::conform::check_names() {
         if loop_checks.contains(&name) {
             verdict_of(&text, name, "SKIP", Some("device has no LOOP capability"));
+        } else if cal_checks.contains(&name) {
+            verdict_of(&text, name, "SKIP", Some("device has no CAL capability"));
         } else {
             verdict_of(&text, name, "PASS", None);
         }
     }
     assert!(
-        text.contains("21 passed, 0 warned, 0 failed, 7 skipped"),
+        text.contains("21 passed, 0 warned, 0 failed, 15 skipped"),
         "{text}"
     );
 }
@@ -1970,11 +1974,16 @@ fn emulate_loop_passes_every_conformance_check_the_loop_checks_included() {
         return;
     }
     assert_eq!(code, Some(0), "{text}");
+    let cal_checks = ppybench::commands::conform::cal_check_names();
     for name in ppybench::commands::conform::check_names() {
-        verdict_of(&text, name, "PASS", None);
+        if cal_checks.contains(&name) {
+            verdict_of(&text, name, "SKIP", Some("device has no CAL capability"));
+        } else {
+            verdict_of(&text, name, "PASS", None);
+        }
     }
     assert!(
-        text.contains("28 passed, 0 warned, 0 failed, 0 skipped"),
+        text.contains("28 passed, 0 warned, 0 failed, 8 skipped"),
         "{text}"
     );
     verdict_of(&text, "caps-info", "PASS", Some("a ring of 6000 samples"));
@@ -2053,7 +2062,7 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
     }
     assert!(out.status.success(), "{text}");
     assert!(
-        text.contains("21 passed, 0 warned, 0 failed, 7 skipped"),
+        text.contains("21 passed, 0 warned, 0 failed, 15 skipped"),
         "{text}"
     );
 }
