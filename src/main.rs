@@ -57,6 +57,9 @@ enum Command {
     Ports(commands::ports::PortsArgs),
     /// Check a serial DAQ against protocol v1.1 (docs/protocol.md §12): pass/fail per check.
     Conform(commands::conform::ConformArgs),
+    /// Calibrate a serial DAQ with the extension CAL (docs/calibration.md): sensor zero and
+    /// scale, DAC zero and span with the output's readback, the record written to the device.
+    Calibrate(commands::calibrate::CalibrateArgs),
     /// This user's running experiments: id, name, profile, controller, plant, elapsed / total,
     /// started, from (terminal), log, pid.
     Ls(commands::ls::LsArgs),
@@ -83,6 +86,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Emulate(args)) => commands::emulate::run(args),
         Some(Command::Ports(args)) => commands::ports::run(args).map(ok),
         Some(Command::Conform(args)) => commands::conform::run(args),
+        Some(Command::Calibrate(args)) => commands::calibrate::run(args),
         Some(Command::Ls(args)) => commands::ls::run(args).map(ok),
         Some(Command::Attach(args)) => commands::attach::run(args),
         Some(Command::Stop(args)) => commands::stop::run(args),

@@ -2,6 +2,7 @@
 //! prints or writes the result.
 
 pub mod attach;
+pub mod calibrate;
 pub mod compare;
 pub mod conform;
 pub mod emulate;

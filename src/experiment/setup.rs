@@ -507,6 +507,8 @@ fn log_header(
         extra.push((LOCATION_KEY.into(), "device".into()));
     }
     extra.extend(provenance());
+    // A serial DAQ's calibration record (extension CAL): one `calibration` line.
+    extra.extend(plant.header_lines());
     match theta {
         Some(ThetaSource::File(f)) => {
             extra.push((THETA_SOURCE_KEY.into(), format!("file {}", f.display())));

@@ -26,6 +26,7 @@ mod rerun;
 mod robustness;
 mod serial;
 mod serial_batch;
+mod serial_cal;
 mod session;
 mod session_abuse;
 mod sim_plant;

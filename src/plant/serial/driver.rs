@@ -239,6 +239,8 @@ pub struct SerialPlant {
     latency: LatencyHistogram,
     /// The loop on the device, when it runs there (None: protocol v1, the host's loop).
     loop_side: Option<Box<LoopSide>>,
+    /// The calibration record of a device with the extension CAL (§15), for the log header.
+    cal: Option<crate::plant::serial::protocol::CalInfo>,
 }
 
 fn open_error(port: &str, e: serialport::Error) -> anyhow::Error {
@@ -387,8 +389,13 @@ impl SerialPlant {
             counters: LinkCounters::default(),
             latency: LatencyHistogram::new(),
             loop_side: None,
+            cal: None,
         };
-        let shaken = plant.handshake().and_then(|()| match loop_setup {
+        let shaken = plant.handshake().and_then(|()| {
+            plant.cal_query()?;
+            Ok(())
+        });
+        let shaken = shaken.and_then(|()| match loop_setup {
             Some(setup) => plant.loop_handshake(setup),
             None => Ok(()),
         });
@@ -512,6 +519,39 @@ impl SerialPlant {
                 );
             }
         }
+    }
+
+    /// CAPS and, on a CAL device (§15), CAL_GET: the record for the log header. A device
+    /// without CAPS answers BAD_FRAME (or, not quite to the letter, nothing: 300 ms); either is
+    /// a device without CAL, and the run goes on. Neither answer counts as a device error.
+    fn cal_query(&mut self) -> Result<(), PlantError> {
+        let wait = Duration::from_millis(300);
+        self.send(Frame::Caps)?;
+        let caps = self.wait_for(Instant::now() + wait, |f, _| match *f {
+            Frame::CapsInfo(c) => Some(Some(c)),
+            Frame::Error { about, .. } if about == kind::CAPS => Some(None),
+            _ => None,
+        })?;
+        if !caps.flatten().is_some_and(|c| c.has_cal()) {
+            return Ok(());
+        }
+        for _ in 0..2 {
+            self.send(Frame::CalGet)?;
+            let info = self.wait_for(Instant::now() + wait, |f, _| match *f {
+                Frame::CalInfo(i) => Some(i),
+                _ => None,
+            })?;
+            if info.is_some() {
+                self.cal = info;
+                return Ok(());
+            }
+        }
+        Ok(())
+    }
+
+    /// The device's calibration record (CAL_INFO), on a device with the extension CAL.
+    pub fn calibration(&self) -> Option<crate::plant::serial::protocol::CalInfo> {
+        self.cal
     }
 
     /// Send `frame` and wait for `answer` to accept a reply, resending it every retry
@@ -854,6 +894,19 @@ impl Plant for SerialPlant {
             ),
             None => String::new(),
         }
+    }
+
+    fn header_lines(&self) -> Vec<(String, String)> {
+        self.cal
+            .map(|info| {
+                let json = crate::plant::serial::calibration::info_json(&info).to_string();
+                (
+                    crate::plant::serial::calibration::HEADER_KEY.to_string(),
+                    json,
+                )
+            })
+            .into_iter()
+            .collect()
     }
 
     fn next_sample(&mut self) -> Result<Sample, PlantError> {
