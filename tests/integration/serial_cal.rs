@@ -213,25 +213,34 @@ fn calibrate_finds_the_boards_true_values_writes_them_and_every_run_after_logs_t
         .iter()
         .any(|(k, v)| k == "calibration" && v.contains("\"seq\":2")));
     drop(emu);
-    // A reboot reads the stored record.
+    // A reboot reads the stored record, its values, not the build's: the run's header says
+    // so, and conform's cal-info (run before its cal-set writes one more).
     let _emu = emulate(&link, &args);
-    let (code, text) = conform_cal_info(&link);
-    assert_eq!(code, Some(0), "{text}");
-    assert!(text.contains("record from flash (seq 2)"), "{text}");
-    // …its values, not the build's: the run's header says so.
     let log = dir.path("after-reboot.csv");
     run_ok(
         ppybench()
             .args(["--batch", "--plant", "serial", "--port"])
             .arg(&link)
-            .args(["--set", "plant.stall_timeout_s=2", "--duration", "0.2s", "--log"])
+            .args([
+                "--set",
+                "plant.stall_timeout_s=2",
+                "--duration",
+                "0.2s",
+                "--log",
+            ])
             .arg(&log),
     );
     let text = std::fs::read_to_string(&log).unwrap();
-    let line = text.lines().find(|l| l.starts_with("# calibration: ")).unwrap();
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("# calibration: "))
+        .unwrap();
     let logged: serde_json::Value =
         serde_json::from_str(line.trim_start_matches("# calibration: ")).unwrap();
     assert_eq!(&logged["record"], rec, "{line}");
+    let (code, text) = conform_cal_info(&link);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("record from flash (seq 2)"), "{text}");
 }
 
 fn conform_cal_info(link: &std::path::Path) -> (Option<i32>, String) {
@@ -360,4 +369,87 @@ fn calibrate_by_flags_alone_with_a_meter_calibrates_the_sense_channel_too() {
     // Steps not run keep the device's values.
     assert_eq!(doc["record"]["y_zero"], doc["before"]["record"]["y_zero"]);
     assert!(doc["steps"].get("zero").is_none());
+}
+
+/// §15.8's worked examples are what the encoder makes of these frames, in this order.
+#[test]
+fn the_worked_examples_of_section_15_are_the_encoders() {
+    use ppybench::plant::serial::protocol::{
+        cal, caps, error_code, CalInfo, CalRecord, Capabilities, Frame, HoldEnd, Sense,
+    };
+    let rec = CalRecord {
+        stamp: 1_798_156_800,
+        y_zero: 32711,
+        y_pm_per_count: 163_810,
+        dac_zero_code: 2051,
+        dac_span_uv: 2_991_000,
+        vsense_zero: 32744,
+        vsense_nv_per_count: 52110,
+        isense_zero: 32771,
+        isense_na_per_count: 5035,
+    };
+    let frames = [
+        Frame::CapsInfo(Capabilities {
+            caps: caps::CAL,
+            ring_samples: 0,
+            max_loop_rate_hz: 0,
+            n_params: 0,
+        }),
+        Frame::CalGet,
+        Frame::CalSet(rec),
+        Frame::CalInfo(CalInfo {
+            source: cal::SOURCE_FLASH,
+            layout: cal::LAYOUT,
+            features: cal::FEATURE_VOLTAGE | cal::FEATURE_CURRENT,
+            seq: 3,
+            record: rec,
+        }),
+        Frame::TestHold {
+            v_uv: 1_000_000,
+            ms: 2000,
+        },
+        Frame::SenseEvery { every: 10 },
+        Frame::Sense(Sense {
+            origin: cal::ORIGIN_HOLD,
+            seq: 12,
+            elapsed_us: 120_000,
+            dac_code: rec.code(1_000_000) as u16,
+            v_cmd_uv: 1_000_000,
+            v_sense_uv: 998_731,
+            i_sense_ua: 1250,
+            flags: 0,
+        }),
+        Frame::HoldEnd(HoldEnd {
+            reason: cal::hold_end::TIME,
+            about: 0,
+            elapsed_us: 2_000_000,
+        }),
+        Frame::Error {
+            code: error_code::BAD_VALUE,
+            about: ppybench::plant::serial::protocol::kind::CAL_SET,
+            detail: 13,
+        },
+    ];
+    let doc = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/protocol.md"),
+    )
+    .unwrap();
+    let section = doc.split("### 15.8").nth(1).expect("§15.8");
+    let wires: Vec<Vec<u8>> = section
+        .lines()
+        .filter_map(|l| l.strip_prefix("wire "))
+        .map(|l| {
+            l.split("   (")
+                .next()
+                .unwrap()
+                .split_whitespace()
+                .map(|h| u8::from_str_radix(h, 16).unwrap())
+                .collect()
+        })
+        .collect();
+    assert_eq!(wires.len(), frames.len(), "{section}");
+    for (f, w) in frames.iter().zip(&wires) {
+        assert_eq!(&f.to_wire(), w, "{f:?}");
+    }
+    assert_eq!(rec.code(1_000_000), 3420);
 }
