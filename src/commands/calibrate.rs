@@ -20,7 +20,7 @@ use crate::outcome::bad_input;
 use crate::plant::serial::calibration::{check_bounds, info_json};
 use crate::plant::serial::link::{Event, Link, LinkError, HELLO_RETRY};
 use crate::plant::serial::protocol::{
-    cal, error_code, kind, status, CalInfo, Frame, Identity, Sense,
+    cal, error_code, kind, status, CalInfo, CalRecord, Frame, Identity, Sense,
 };
 
 #[derive(Args, Debug)]
@@ -324,6 +324,25 @@ fn mean_sd(x: &[f64]) -> (f64, f64) {
     (m, v.sqrt())
 }
 
+/// `new` with the voltage-sense channel's zero and scale fitted to the meter's readings
+/// `truth` (µV at 0, +1, −1 V), from its readbacks `sense` under the record in effect `rec`
+/// (§15.1: raw counts = readback × 1000 / scale + zero). Unchanged without readbacks.
+fn sense_by_meter(
+    rec: &CalRecord,
+    new: CalRecord,
+    truth: &[f64; 3],
+    sense: &[f64; 3],
+) -> CalRecord {
+    if sense.iter().any(|s| s.is_nan()) || (sense[1] - sense[2]).abs() <= 1.0 {
+        return new;
+    }
+    let nv = f64::from(rec.vsense_nv_per_count);
+    let nv_new = nv * (truth[1] - truth[2]) / (sense[1] - sense[2]);
+    let raw0 = f64::from(rec.vsense_zero) + sense[0] * 1000.0 / nv;
+    new.with_value(5, nv_new.round() as i64)
+        .with_value(4, (raw0 - truth[0] * 1000.0 / nv_new).round() as i64)
+}
+
 /// What the user is told and asked: stderr for prompts, stdin for answers.
 struct Ask {
     yes: bool,
@@ -457,300 +476,34 @@ fn calibrate(dev: &mut Dev, ask: &mut Ask, args: &CalibrateArgs, steps: &[Step])
             String::new()
         }
     ));
-    let mut rec = before.record;
-    let mut steps_json = serde_json::Map::new();
+    let mut s = Calibration {
+        dev,
+        ask,
+        args,
+        device,
+        rec: before.record,
+        steps: serde_json::Map::new(),
+        dac_done: false,
+        after: None,
+        new_id: None,
+    };
 
     if steps.contains(&Step::Zero) {
-        ask.go(&format!(
-            "\nStep 1 of 4, the sensor's zero ({} s):\n  Switch the stage's supply OFF (the shunt relay closes and holds the actuator at \
-             0 V), leave the actuator at rest and the target at the sensor's zero.",
-            args.zero_time.as_secs_f64()
-        ))?;
-        let ys = dev.stream_y(args.zero_time)?;
-        if ys.len() < 10 {
-            bail!("the zero step got {} readings (OVERRANGE or none): is the sensor connected and in range?", ys.len());
-        }
-        let (m, sd) = mean_sd(&ys);
-        let new = rec.with_value(0, i64::from(rec.y_zero) + m.round() as i64);
-        check_bounds(&new, "the sensor's zero").context("the zero step")?;
-        ask.say(&format!(
-            "  y_zero: {} -> {} (the mean of {} readings: {m:+.1} counts, sd {sd:.1})",
-            rec.y_zero,
-            new.y_zero,
-            ys.len()
-        ));
-        steps_json.insert(
-            "zero".into(),
-            json!({"readings": ys.len(), "mean_counts": m, "sd_counts": sd}),
-        );
-        rec = new;
+        s.zero()?;
     }
 
     if steps.contains(&Step::Scale) {
-        let gauge = match args.gauge_mm {
-            Some(g) => g,
-            None => {
-                crate::errln!(
-                    "\nStep 2 of 4, the sensor's scale: the gauge block's thickness in mm?"
-                );
-                let l = ask.line()?;
-                gauge_mm(&l).map_err(|e| bad_input(format!("the gauge block's thickness: {e}")))?
-            }
-        };
-        ask.go(&format!(
-            "\nStep 2 of 4, the sensor's scale, position 1 of 2 ({} s):\n  The target on its reference, WITHOUT the gauge block (stage supply off as before).",
-            args.scale_time.as_secs_f64()
-        ))?;
-        let a = dev.stream_y(args.scale_time)?;
-        ask.go(&format!(
-            "\nStep 2 of 4, position 2 of 2:\n  Put the {gauge} mm gauge block between the target and its reference (the target moved by {gauge} mm)."
-        ))?;
-        let b = dev.stream_y(args.scale_time)?;
-        if a.len() < 10 || b.len() < 10 {
-            bail!("the scale step got too few readings ({} and {}): is the sensor in range at both positions?", a.len(), b.len());
-        }
-        let ((ma, sda), (mb, sdb)) = (mean_sd(&a), mean_sd(&b));
-        let moved = (mb - ma).abs();
-        if moved < 10.0 || moved < 10.0 * sda.max(sdb) {
-            bail!(
-                "the reading moved only {moved:.1} counts between the positions (noise sd {:.1}): was the gauge block put in?",
-                sda.max(sdb)
-            );
-        }
-        let pm = (gauge * 1e9 / moved).round() as i64;
-        let new = rec.with_value(1, pm);
-        check_bounds(&new, "the sensor's scale").context("the scale step")?;
-        ask.say(&format!(
-            "  y_pm_per_count: {} -> {} ({gauge} mm over {moved:.1} counts)",
-            rec.y_pm_per_count, new.y_pm_per_count
-        ));
-        steps_json.insert(
-            "scale".into(),
-            json!({"gauge_mm": gauge, "mean_counts": [ma, mb], "sd_counts": [sda, sdb], "moved_counts": moved}),
-        );
-        rec = new;
+        s.scale()?;
     }
 
-    let mut dac_done = false;
     if steps.contains(&Step::Dac) {
-        let (lo, hi) = (dev.id.v_min_uv, dev.id.v_max_uv);
-        if lo > -1_000_000 || hi < 1_000_000 {
-            bail!(
-                "{device} drives {:.3} … {:.3} V: the dac step holds ±1 V, outside it",
-                f64::from(lo) * 1e-6,
-                f64::from(hi) * 1e-6
-            );
-        }
-        ask.go(&format!(
-            "\nStep 3 of 4, the DAC's zero and span (three holds of {} ms at 0, +1 and -1 V):\n  Switch the stage's supply ON. Replace the actuator by a 15 ohm resistor (or leave it \
-             mounted: it takes 1 V for {} ms), and put a meter across the output if you have one.",
-            args.hold_ms, args.hold_ms
-        ))?;
-        let mut codes = [0i64; 3];
-        let mut sense = [f64::NAN; 3];
-        let mut current = [f64::NAN; 3];
-        let mut meter = [f64::NAN; 3];
-        for (k, &v) in DAC_POINTS_UV.iter().enumerate() {
-            ask.say(&format!(
-                "  holding {:+.3} V for {} ms…",
-                f64::from(v) * 1e-6,
-                args.hold_ms
-            ));
-            let got = dev.hold(v, args.hold_ms)?;
-            if got.is_empty() {
-                bail!(
-                    "the hold at {:+.3} V sent no readback in its second half",
-                    f64::from(v) * 1e-6
-                );
-            }
-            codes[k] = i64::from(got[got.len() - 1].dac_code);
-            let vs: Vec<f64> = got
-                .iter()
-                .filter(|s| s.v_sense_uv != cal::NOT_MEASURED)
-                .map(|s| f64::from(s.v_sense_uv))
-                .collect();
-            let is: Vec<f64> = got
-                .iter()
-                .filter(|s| s.i_sense_ua != cal::NOT_MEASURED)
-                .map(|s| f64::from(s.i_sense_ua))
-                .collect();
-            if !vs.is_empty() {
-                sense[k] = mean_sd(&vs).0;
-            }
-            if !is.is_empty() {
-                current[k] = mean_sd(&is).0;
-            }
-            meter[k] = if args.meter_v.len() == 3 {
-                args.meter_v[k] * 1e6
-            } else if !ask.yes {
-                crate::errln!(
-                    "  the meter's reading during that hold, V (Enter: none, use the readback):"
-                );
-                let l = ask.line()?;
-                if l.trim().is_empty() {
-                    f64::NAN
-                } else {
-                    meter_volts(&l).map_err(|e| bad_input(format!("the meter's reading: {e}")))?
-                        * 1e6
-                }
-            } else {
-                f64::NAN
-            };
-            ask.say(&format!(
-                "  code {}: readback {}{}",
-                codes[k],
-                if sense[k].is_nan() {
-                    "not measured".to_string()
-                } else {
-                    format!("{:+.4} V", sense[k] * 1e-6)
-                },
-                if meter[k].is_nan() {
-                    String::new()
-                } else {
-                    format!(", meter {:+.4} V", meter[k] * 1e-6)
-                }
-            ));
-        }
-        let by_meter = meter.iter().all(|m| !m.is_nan());
-        let truth = if by_meter { meter } else { sense };
-        if truth.iter().any(|t| t.is_nan()) {
-            bail!("{device} does not measure its output: give the meter's readings (--meter-v V0,V+,V-)");
-        }
-        if codes[1] == codes[2] {
-            bail!(
-                "the holds at +1 and -1 V drove the same DAC code {}",
-                codes[1]
-            );
-        }
-        let span = 4096.0 * (truth[1] - truth[2]) / (codes[1] - codes[2]) as f64;
-        let zero = codes[0] as f64 - truth[0] * 4096.0 / span;
-        let mut new = rec
-            .with_value(3, span.round() as i64)
-            .with_value(2, zero.round() as i64);
-        if by_meter && sense.iter().all(|s| !s.is_nan()) && (sense[1] - sense[2]).abs() > 1.0 {
-            // The meter is the truth for the sense channel too (§15.1's raw counts from its
-            // readings under the record in effect).
-            let nv = f64::from(rec.vsense_nv_per_count);
-            let nv_new = nv * (truth[1] - truth[2]) / (sense[1] - sense[2]);
-            let raw0 = f64::from(rec.vsense_zero) + sense[0] * 1000.0 / nv;
-            new = new
-                .with_value(5, nv_new.round() as i64)
-                .with_value(4, (raw0 - truth[0] * 1000.0 / nv_new).round() as i64);
-        }
-        if !current[0].is_nan() {
-            let na = f64::from(rec.isense_na_per_count);
-            new = new.with_value(
-                6,
-                i64::from(rec.isense_zero) + (current[0] * 1000.0 / na).round() as i64,
-            );
-        }
-        check_bounds(&new, "the DAC step").context("the dac step")?;
-        let residuals: Vec<f64> = (0..3)
-            .map(|k| {
-                truth[k]
-                    - (codes[k] as f64 - f64::from(new.dac_zero_code)) * f64::from(new.dac_span_uv)
-                        / 4096.0
-            })
-            .collect();
-        ask.say(&format!(
-            "  dac_zero_code: {} -> {}, dac_span_uv: {} -> {} (by the {}; residuals {:.0}, {:.0}, {:.0} µV)",
-            rec.dac_zero_code,
-            new.dac_zero_code,
-            rec.dac_span_uv,
-            new.dac_span_uv,
-            if by_meter { "meter" } else { "readback" },
-            residuals[0],
-            residuals[1],
-            residuals[2]
-        ));
-        let num = |a: &[f64]| {
-            a.iter()
-                .map(|x| if x.is_nan() { Value::Null } else { json!(x) })
-                .collect::<Vec<_>>()
-        };
-        steps_json.insert(
-            "dac".into(),
-            json!({
-                "hold_uv": DAC_POINTS_UV, "codes": codes, "readback_uv": num(&sense),
-                "current_ua": num(&current), "meter_uv": num(&meter), "by": if by_meter { "meter" } else { "readback" },
-                "residuals_uv": residuals,
-            }),
-        );
-        rec = new;
-        dac_done = true;
+        s.dac()?;
     }
 
     let stamp = chrono::Utc::now();
-    rec.stamp = stamp.timestamp().clamp(1, i64::from(u32::MAX)) as u32;
-    let mut after: Option<CalInfo> = None;
-    let mut new_id = None;
+    s.rec.stamp = stamp.timestamp().clamp(1, i64::from(u32::MAX)) as u32;
     if steps.contains(&Step::Write) {
-        ask.go("\nStep 4 of 4, writing the record to the device (the stage stays off).")?;
-        dev.hello()?;
-        dev.send(&Frame::CalSet(rec))?;
-        match dev.answer(Duration::from_secs(5))? {
-            Some(Frame::Ack { of }) if of == kind::CAL_SET => {}
-            Some(Frame::Error {
-                code,
-                about,
-                detail,
-            }) if about == kind::CAL_SET => bail!(
-                "{device} refused the record: {}{}",
-                error_code::name(code),
-                if code == error_code::BAD_VALUE {
-                    format!(": {} out of its bounds", cal::field_at(detail))
-                } else {
-                    format!(" ({})", error_code::describe(code))
-                }
-            ),
-            other => {
-                let now = dev.cal_get().ok();
-                bail!(
-                    "{device} did not acknowledge CAL_SET within 5 s ({other:?}); its record is now {}",
-                    now.map_or("unknown".into(), |i| format!("seq {}", i.seq))
-                )
-            }
-        }
-        // Read back in a new session: the ID and the record.
-        let id2 = dev.hello()?;
-        let info = dev.cal_get()?;
-        if info.record != rec || info.source != cal::SOURCE_FLASH {
-            bail!(
-                "{device}: the record read back differs from the one written ({:?})",
-                info.record
-            );
-        }
-        ask.say(&format!(
-            "  written as seq {}; the new ID: {:.4} … {:.4} V, {} pm/count",
-            info.seq,
-            f64::from(id2.v_min_uv) * 1e-6,
-            f64::from(id2.v_max_uv) * 1e-6,
-            id2.y_pm_per_count
-        ));
-        if dac_done && info.features & cal::FEATURE_VOLTAGE != 0 {
-            // The check: the same holds under the new record; the readback's residuals.
-            let mut res = Vec::new();
-            for &v in &DAC_POINTS_UV {
-                let got = dev.hold(v, args.hold_ms)?;
-                let vs: Vec<f64> = got
-                    .iter()
-                    .filter(|s| s.v_sense_uv != cal::NOT_MEASURED)
-                    .map(|s| f64::from(s.v_sense_uv))
-                    .collect();
-                res.push(if vs.is_empty() {
-                    f64::NAN
-                } else {
-                    mean_sd(&vs).0 - f64::from(v)
-                });
-            }
-            ask.say(&format!(
-                "  check under the new record: readback − command at 0, +1, -1 V: {:.0}, {:.0}, {:.0} µV",
-                res[0], res[1], res[2]
-            ));
-            steps_json.insert("check".into(), json!({"hold_uv": DAC_POINTS_UV, "residuals_uv": res.iter().map(|x| if x.is_nan() { Value::Null } else { json!(x) }).collect::<Vec<_>>()}));
-        }
-        after = Some(info);
-        new_id = Some(id2);
+        s.write()?;
     }
 
     let path = args.record.clone().unwrap_or_else(|| {
@@ -768,27 +521,348 @@ fn calibrate(dev: &mut Dev, ask: &mut Ask, args: &CalibrateArgs, steps: &[Step])
         "port": args.port,
         "serial": id.serial_str(),
         "firmware": format!("{}.{}.{}", id.firmware[0], id.firmware[1], id.firmware[2]),
-        "steps": Value::Object(steps_json),
+        "steps": Value::Object(s.steps),
         "before": info_json(&before),
-        "record": rec,
-        "written": after.is_some(),
-        "after": after.as_ref().map(info_json),
-        "range_uv": new_id.map(|i| json!([i.v_min_uv, i.v_max_uv])),
+        "record": s.rec,
+        "written": s.after.is_some(),
+        "after": s.after.as_ref().map(info_json),
+        "range_uv": s.new_id.map(|i| json!([i.v_min_uv, i.v_max_uv])),
     });
     let text = serde_json::to_string_pretty(&doc)? + "\n";
     crate::output::write_whole("--record", &path, args.force, text.as_bytes())?;
     crate::outln!(
         "ppybench calibrate: {} record written to {}{}",
-        if after.is_some() {
+        if s.after.is_some() {
             "calibration"
         } else {
             "calibration (not written to the device: no write step)"
         },
         path.display(),
-        after.map_or(String::new(), |i| format!(
+        s.after.map_or(String::new(), |i| format!(
             "; the device holds it as seq {}",
             i.seq
         ))
     )?;
     Ok(())
+}
+
+/// One calibration: the device, the user, the record as the steps change it, what each step
+/// measured (for the record file).
+struct Calibration<'a> {
+    dev: &'a mut Dev,
+    ask: &'a mut Ask,
+    args: &'a CalibrateArgs,
+    /// The device as errors name it.
+    device: String,
+    rec: CalRecord,
+    steps: serde_json::Map<String, Value>,
+    dac_done: bool,
+    after: Option<CalInfo>,
+    new_id: Option<Identity>,
+}
+
+impl Calibration<'_> {
+    /// Step 1: the sensor's zero, the stage off (the shunt holds the actuator at 0 V): the mean
+    /// reading over `--zero-time` is added to `y_zero`.
+    fn zero(&mut self) -> Result<()> {
+        self.ask.go(&format!(
+            "\nStep 1 of 4, the sensor's zero ({} s):\n  Switch the stage's supply OFF (the shunt relay closes and holds the actuator at \
+             0 V), leave the actuator at rest and the target at the sensor's zero.",
+            self.args.zero_time.as_secs_f64()
+        ))?;
+        let ys = self.dev.stream_y(self.args.zero_time)?;
+        if ys.len() < 10 {
+            bail!("the zero step got {} readings (OVERRANGE or none): is the sensor connected and in range?", ys.len());
+        }
+        let (m, sd) = mean_sd(&ys);
+        let new = self
+            .rec
+            .with_value(0, i64::from(self.rec.y_zero) + m.round() as i64);
+        check_bounds(&new, "the sensor's zero").context("the zero step")?;
+        self.ask.say(&format!(
+            "  y_zero: {} -> {} (the mean of {} readings: {m:+.1} counts, sd {sd:.1})",
+            self.rec.y_zero,
+            new.y_zero,
+            ys.len()
+        ));
+        self.steps.insert(
+            "zero".into(),
+            json!({"readings": ys.len(), "mean_counts": m, "sd_counts": sd}),
+        );
+        self.rec = new;
+        Ok(())
+    }
+
+    /// Step 2: the sensor's scale, a gauge block's thickness over the counts the reading moves
+    /// between two positions.
+    fn scale(&mut self) -> Result<()> {
+        let gauge = match self.args.gauge_mm {
+            Some(g) => g,
+            None => {
+                crate::errln!(
+                    "\nStep 2 of 4, the sensor's scale: the gauge block's thickness in mm?"
+                );
+                let l = self.ask.line()?;
+                gauge_mm(&l).map_err(|e| bad_input(format!("the gauge block's thickness: {e}")))?
+            }
+        };
+        self.ask.go(&format!(
+            "\nStep 2 of 4, the sensor's scale, position 1 of 2 ({} s):\n  The target on its reference, WITHOUT the gauge block (stage supply off as before).",
+            self.args.scale_time.as_secs_f64()
+        ))?;
+        let a = self.dev.stream_y(self.args.scale_time)?;
+        self.ask.go(&format!(
+            "\nStep 2 of 4, position 2 of 2:\n  Put the {gauge} mm gauge block between the target and its reference (the target moved by {gauge} mm)."
+        ))?;
+        let b = self.dev.stream_y(self.args.scale_time)?;
+        if a.len() < 10 || b.len() < 10 {
+            bail!("the scale step got too few readings ({} and {}): is the sensor in range at both positions?", a.len(), b.len());
+        }
+        let ((ma, sda), (mb, sdb)) = (mean_sd(&a), mean_sd(&b));
+        let moved = (mb - ma).abs();
+        if moved < 10.0 || moved < 10.0 * sda.max(sdb) {
+            bail!(
+                "the reading moved only {moved:.1} counts between the positions (noise sd {:.1}): was the gauge block put in?",
+                sda.max(sdb)
+            );
+        }
+        let pm = (gauge * 1e9 / moved).round() as i64;
+        let new = self.rec.with_value(1, pm);
+        check_bounds(&new, "the sensor's scale").context("the scale step")?;
+        self.ask.say(&format!(
+            "  y_pm_per_count: {} -> {} ({gauge} mm over {moved:.1} counts)",
+            self.rec.y_pm_per_count, new.y_pm_per_count
+        ));
+        self.steps.insert(
+            "scale".into(),
+            json!({"gauge_mm": gauge, "mean_counts": [ma, mb], "sd_counts": [sda, sdb], "moved_counts": moved}),
+        );
+        self.rec = new;
+        Ok(())
+    }
+
+    /// Step 3: the DAC's zero and span from holds at 0, ±1 V (the meter's readings the truth
+    /// when given, which then calibrate the sense channel too; else the readback's).
+    fn dac(&mut self) -> Result<()> {
+        let device = self.device.clone();
+        let (lo, hi) = (self.dev.id.v_min_uv, self.dev.id.v_max_uv);
+        if lo > -1_000_000 || hi < 1_000_000 {
+            bail!(
+                "{device} drives {:.3} … {:.3} V: the dac step holds ±1 V, outside it",
+                f64::from(lo) * 1e-6,
+                f64::from(hi) * 1e-6
+            );
+        }
+        self.ask.go(&format!(
+            "\nStep 3 of 4, the DAC's zero and span (three holds of {} ms at 0, +1 and -1 V):\n  Switch the stage's supply ON. Replace the actuator by a 15 ohm resistor (or leave it \
+             mounted: it takes 1 V for {} ms), and put a meter across the output if you have one.",
+            self.args.hold_ms, self.args.hold_ms
+        ))?;
+        let mut codes = [0i64; 3];
+        let mut sense = [f64::NAN; 3];
+        let mut current = [f64::NAN; 3];
+        let mut meter = [f64::NAN; 3];
+        for (k, &v) in DAC_POINTS_UV.iter().enumerate() {
+            (codes[k], sense[k], current[k], meter[k]) = self.dac_point(k, v)?;
+        }
+        let by_meter = meter.iter().all(|m| !m.is_nan());
+        let truth = if by_meter { meter } else { sense };
+        if truth.iter().any(|t| t.is_nan()) {
+            bail!("{device} does not measure its output: give the meter's readings (--meter-v V0,V+,V-)");
+        }
+        if codes[1] == codes[2] {
+            bail!(
+                "the holds at +1 and -1 V drove the same DAC code {}",
+                codes[1]
+            );
+        }
+        let span = 4096.0 * (truth[1] - truth[2]) / (codes[1] - codes[2]) as f64;
+        let zero = codes[0] as f64 - truth[0] * 4096.0 / span;
+        let mut new = self
+            .rec
+            .with_value(3, span.round() as i64)
+            .with_value(2, zero.round() as i64);
+        if by_meter {
+            new = sense_by_meter(&self.rec, new, &truth, &sense);
+        }
+        if !current[0].is_nan() {
+            let na = f64::from(self.rec.isense_na_per_count);
+            let zero = i64::from(self.rec.isense_zero) + (current[0] * 1000.0 / na).round() as i64;
+            new = new.with_value(6, zero);
+        }
+        check_bounds(&new, "the DAC step").context("the dac step")?;
+        let residuals: Vec<f64> = (0..3)
+            .map(|k| {
+                truth[k]
+                    - (codes[k] as f64 - f64::from(new.dac_zero_code)) * f64::from(new.dac_span_uv)
+                        / 4096.0
+            })
+            .collect();
+        self.ask.say(&format!(
+            "  dac_zero_code: {} -> {}, dac_span_uv: {} -> {} (by the {}; residuals {:.0}, {:.0}, {:.0} µV)",
+            self.rec.dac_zero_code,
+            new.dac_zero_code,
+            self.rec.dac_span_uv,
+            new.dac_span_uv,
+            if by_meter { "meter" } else { "readback" },
+            residuals[0],
+            residuals[1],
+            residuals[2]
+        ));
+        let num = |a: &[f64]| {
+            a.iter()
+                .map(|x| if x.is_nan() { Value::Null } else { json!(x) })
+                .collect::<Vec<_>>()
+        };
+        self.steps.insert(
+            "dac".into(),
+            json!({
+                "hold_uv": DAC_POINTS_UV, "codes": codes, "readback_uv": num(&sense),
+                "current_ua": num(&current), "meter_uv": num(&meter), "by": if by_meter { "meter" } else { "readback" },
+                "residuals_uv": residuals,
+            }),
+        );
+        self.rec = new;
+        self.dac_done = true;
+        Ok(())
+    }
+
+    /// One hold of the dac step: the DAC code, the mean readback of the hold's second half
+    /// (voltage µV, current µA; NaN when not measured) and the meter's reading (µV, NaN: none).
+    fn dac_point(&mut self, k: usize, v: i32) -> Result<(i64, f64, f64, f64)> {
+        let (mut sense, mut current) = (f64::NAN, f64::NAN);
+        self.ask.say(&format!(
+            "  holding {:+.3} V for {} ms…",
+            f64::from(v) * 1e-6,
+            self.args.hold_ms
+        ));
+        let got = self.dev.hold(v, self.args.hold_ms)?;
+        if got.is_empty() {
+            bail!(
+                "the hold at {:+.3} V sent no readback in its second half",
+                f64::from(v) * 1e-6
+            );
+        }
+        let code = i64::from(got[got.len() - 1].dac_code);
+        let vs: Vec<f64> = got
+            .iter()
+            .filter(|s| s.v_sense_uv != cal::NOT_MEASURED)
+            .map(|s| f64::from(s.v_sense_uv))
+            .collect();
+        let is: Vec<f64> = got
+            .iter()
+            .filter(|s| s.i_sense_ua != cal::NOT_MEASURED)
+            .map(|s| f64::from(s.i_sense_ua))
+            .collect();
+        if !vs.is_empty() {
+            sense = mean_sd(&vs).0;
+        }
+        if !is.is_empty() {
+            current = mean_sd(&is).0;
+        }
+        let meter = if self.args.meter_v.len() == 3 {
+            self.args.meter_v[k] * 1e6
+        } else if !self.ask.yes {
+            crate::errln!(
+                "  the meter's reading during that hold, V (Enter: none, use the readback):"
+            );
+            let l = self.ask.line()?;
+            if l.trim().is_empty() {
+                f64::NAN
+            } else {
+                meter_volts(&l).map_err(|e| bad_input(format!("the meter's reading: {e}")))? * 1e6
+            }
+        } else {
+            f64::NAN
+        };
+        self.ask.say(&format!(
+            "  code {}: readback {}{}",
+            code,
+            if sense.is_nan() {
+                "not measured".to_string()
+            } else {
+                format!("{:+.4} V", sense * 1e-6)
+            },
+            if meter.is_nan() {
+                String::new()
+            } else {
+                format!(", meter {:+.4} V", meter * 1e-6)
+            }
+        ));
+        Ok((code, sense, current, meter))
+    }
+
+    /// Step 4: CAL_SET, read back in a new session (the ID and CAL_INFO), and the check: the
+    /// holds again under the new record.
+    fn write(&mut self) -> Result<()> {
+        let device = self.device.clone();
+        self.ask
+            .go("\nStep 4 of 4, writing the record to the device (the stage stays off).")?;
+        self.dev.hello()?;
+        self.dev.send(&Frame::CalSet(self.rec))?;
+        match self.dev.answer(Duration::from_secs(5))? {
+            Some(Frame::Ack { of }) if of == kind::CAL_SET => {}
+            Some(Frame::Error {
+                code,
+                about,
+                detail,
+            }) if about == kind::CAL_SET => bail!(
+                "{device} refused the record: {}{}",
+                error_code::name(code),
+                if code == error_code::BAD_VALUE {
+                    format!(": {} out of its bounds", cal::field_at(detail))
+                } else {
+                    format!(" ({})", error_code::describe(code))
+                }
+            ),
+            other => {
+                let now = self.dev.cal_get().ok();
+                bail!(
+                    "{device} did not acknowledge CAL_SET within 5 s ({other:?}); its record is now {}",
+                    now.map_or("unknown".into(), |i| format!("seq {}", i.seq))
+                )
+            }
+        }
+        // Read back in a new session: the ID and the record.
+        let id2 = self.dev.hello()?;
+        let info = self.dev.cal_get()?;
+        if info.record != self.rec || info.source != cal::SOURCE_FLASH {
+            bail!(
+                "{device}: the record read back differs from the one written ({:?})",
+                info.record
+            );
+        }
+        self.ask.say(&format!(
+            "  written as seq {}; the new ID: {:.4} … {:.4} V, {} pm/count",
+            info.seq,
+            f64::from(id2.v_min_uv) * 1e-6,
+            f64::from(id2.v_max_uv) * 1e-6,
+            id2.y_pm_per_count
+        ));
+        if self.dac_done && info.features & cal::FEATURE_VOLTAGE != 0 {
+            // The check: the same holds under the new record; the readback's residuals.
+            let mut res = Vec::new();
+            for &v in &DAC_POINTS_UV {
+                let got = self.dev.hold(v, self.args.hold_ms)?;
+                let vs: Vec<f64> = got
+                    .iter()
+                    .filter(|s| s.v_sense_uv != cal::NOT_MEASURED)
+                    .map(|s| f64::from(s.v_sense_uv))
+                    .collect();
+                res.push(if vs.is_empty() {
+                    f64::NAN
+                } else {
+                    mean_sd(&vs).0 - f64::from(v)
+                });
+            }
+            self.ask.say(&format!(
+                "  check under the new record: readback − command at 0, +1, -1 V: {:.0}, {:.0}, {:.0} µV",
+                res[0], res[1], res[2]
+            ));
+            self.steps.insert("check".into(), json!({"hold_uv": DAC_POINTS_UV, "residuals_uv": res.iter().map(|x| if x.is_nan() { Value::Null } else { json!(x) }).collect::<Vec<_>>()}));
+        }
+        self.after = Some(info);
+        self.new_id = Some(id2);
+        Ok(())
+    }
 }
