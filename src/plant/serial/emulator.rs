@@ -544,11 +544,17 @@ impl Emulator {
         self.send_before(s)?;
         match (frame, answer) {
             (Frame::TestHold { v_uv, ms }, Some(Frame::Ack { .. })) => {
+                // The ACK and the first report first: the hold's time counts from the frame,
+                // not from the plant's build (the actuator at rest draws no current yet).
+                self.answer(s, answer)?;
+                s.hold_plant = None;
+                s.charge = None;
+                s.current_a = Some(0.0);
+                self.serve_hold(s, now)?;
                 s.hold_plant = (self.factory)(1000.0).ok();
                 s.hold_next = now;
-                s.charge = None;
-                s.current_a = None;
                 self.log(format!("TEST_HOLD {v_uv} µV for {ms} ms"));
+                return Ok(());
             }
             (Frame::CalSet(_), Some(Frame::Ack { .. })) => {
                 s.plant = None;
@@ -737,29 +743,12 @@ impl Emulator {
         Ok(())
     }
 
-    /// A hold: the actuator behind it stepped at 1 kHz at the voltage driven, the device's
-    /// hold clock (its reports, its time limit, its silence timer).
+    /// A hold: the device's hold clock (its reports, its time limit, its silence timer), then
+    /// the actuator behind it stepped at 1 kHz at the voltage driven.
     fn serve_hold(&mut self, s: &mut Session, now: Instant) -> Result<()> {
         if !self.device.holding() {
             s.hold_plant = None;
             return Ok(());
-        }
-        let volts = self.output_v(self.device.dac_uv());
-        if let Some(p) = s.hold_plant.as_mut() {
-            while s.hold_next <= now {
-                s.hold_next += Duration::from_millis(1);
-                if p.apply(volts).is_err() || p.next_sample().is_err() {
-                    s.hold_plant = None;
-                    s.current_a = None;
-                    break;
-                }
-                let q = p.actuator_charge_c();
-                s.current_a = match (s.charge, q) {
-                    (Some(q0), Some(q1)) => Some((q1 - q0) * 1000.0),
-                    _ => None,
-                };
-                s.charge = q;
-            }
         }
         let mut out = Vec::new();
         let now_us = s.us(now);
@@ -795,6 +784,25 @@ impl Emulator {
                 ));
             }
             self.write(s, &f, false)?;
+        }
+        // The actuator behind the hold, after the device's clock (its reports on time).
+        let volts = self.output_v(self.device.dac_uv());
+        if let Some(p) = s.hold_plant.as_mut() {
+            while s.hold_next <= now {
+                s.hold_next += Duration::from_millis(1);
+                if p.apply(volts).is_err() || p.next_sample().is_err() {
+                    s.hold_plant = None;
+                    s.current_a = None;
+                    break;
+                }
+                let q = p.actuator_charge_c();
+                // The first step has no charge before it: the current so far stands.
+                s.current_a = match (s.charge, q) {
+                    (Some(q0), Some(q1)) => Some((q1 - q0) * 1000.0),
+                    _ => s.current_a,
+                };
+                s.charge = q;
+            }
         }
         Ok(())
     }
