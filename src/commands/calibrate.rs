@@ -866,3 +866,46 @@ impl Calibration<'_> {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The arguments' parsers take exactly what their help texts say, and anything else is
+        /// an error naming what is wanted.
+        #[test]
+        fn the_argument_parsers_accept_their_ranges_only(text in ".{0,24}", x in -1e3f64..1e3) {
+            if let Ok(g) = gauge_mm(&text) {
+                prop_assert!(g > 0.0 && g <= 100.0);
+            }
+            if let Ok(v) = meter_volts(&text) {
+                prop_assert!(v.abs() <= 2.0);
+            }
+            let _ = step(&text);
+            prop_assert_eq!(gauge_mm(&x.to_string()).is_ok(), x > 0.0 && x <= 100.0);
+            prop_assert_eq!(meter_volts(&x.to_string()).is_ok(), x.abs() <= 2.0);
+            prop_assert!(gauge_mm("nan").is_err() && meter_volts("inf").is_err());
+        }
+    }
+
+    #[test]
+    fn a_meter_refits_the_sense_channel_to_its_readings() {
+        let rec = CalRecord::build_default();
+        // A channel reading 1 % low with a 5-count zero error: the meter's truth restores it.
+        let truth = [0.0, 1e6, -1e6];
+        let sense = [-260.0, 0.99e6 - 260.0, -0.99e6 - 260.0];
+        let new = sense_by_meter(&rec, rec, &truth, &sense);
+        let nv = f64::from(new.vsense_nv_per_count);
+        assert!((nv - 51_975.0 / 0.99).abs() < 2.0, "{new:?}");
+        let back = |s: f64| {
+            let raw = f64::from(rec.vsense_zero) + s * 1000.0 / f64::from(rec.vsense_nv_per_count);
+            (raw - f64::from(new.vsense_zero)) * nv / 1000.0
+        };
+        for (t, s) in truth.iter().zip(sense) {
+            assert!((back(s) - t).abs() < 100.0, "{t} {s}: {}", back(s));
+        }
+        assert_eq!(sense_by_meter(&rec, rec, &truth, &[f64::NAN; 3]), rec);
+    }
+}

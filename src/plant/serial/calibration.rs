@@ -360,4 +360,38 @@ mod tests {
         // 10 codes of 732 µV: the zero the host sends comes out 7.3 mV low.
         assert!((off.output_v(&build, 0) + 0.007_324).abs() < 1e-5);
     }
+
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Any file in the store's place: a clear error or a record within the bounds, never a
+        /// panic; anything `--cal-true` is given: a field within its bounds or an error.
+        #[test]
+        fn any_store_file_or_truth_is_read_or_refused(bytes in proptest::collection::vec(any::<u8>(), 0..300), text in ".{0,40}") {
+            let dir = Dir::new(&format!("prop-{}", bytes.len()));
+            let path = dir.path().join("store.json");
+            std::fs::write(&path, &bytes).unwrap();
+            if let Ok((info, _)) = boot_info(Some(&path), build_record(10_000)) {
+                prop_assert!(info.record.first_out_of_bounds().is_none());
+            }
+            if let Ok((i, v)) = parse_truth(&text) {
+                let f = cal::FIELDS[i];
+                prop_assert!((f.min..=f.max).contains(&v));
+            }
+        }
+
+        /// A store written from any record within the bounds reads back the same.
+        #[test]
+        fn a_stored_record_reads_back(seq in 1u32.., stamp: u32, picks in proptest::collection::vec(0.0f64..1.0, 8)) {
+            let record = cal::FIELDS.iter().enumerate().fold(
+                CalRecord { stamp, ..build_record(10_000) },
+                |r, (i, f)| r.with_value(i, f.min + ((f.max - f.min) as f64 * picks[i]) as i64),
+            );
+            let dir = Dir::new(&format!("prop-rt-{seq}"));
+            let path = dir.path().join("store.json");
+            let info = CalInfo { source: cal::SOURCE_FLASH, layout: cal::LAYOUT, features: 3, seq, record };
+            FileStore { path: Some(path.clone()) }.store(&info).unwrap();
+            prop_assert_eq!(boot_info(Some(&path), build_record(10_000)).unwrap(), (info, None));
+        }
+    }
 }
