@@ -107,6 +107,13 @@ int ppy_payload_len(uint8_t type)
     case PPY_LOOP_SAMPLE: return 23;
     case PPY_LOOP_SAMPLE_EST: return 43;
     case PPY_LOOP_STATUS: return 15;
+    case PPY_CAL_GET: return 1;
+    case PPY_CAL_SET: return 35;
+    case PPY_TEST_HOLD: return 9;
+    case PPY_SENSE_EVERY: return 3;
+    case PPY_CAL_INFO: return 42;
+    case PPY_SENSE: return 25;
+    case PPY_HOLD_END: return 7;
     default: return -1;
     }
 }
@@ -202,6 +209,60 @@ static void get_sample(const uint8_t *p, ppy_sample_t *s)
     s->status = get_u16(p + 21);
 }
 
+const uint8_t PPY_CAL_FIELD_OFFSET[PPY_CAL_N_FIELDS] = {5, 9, 13, 15, 19, 23, 27, 31};
+
+int64_t ppy_cal_field(const ppy_cal_record_t *r, unsigned i)
+{
+    switch (i) {
+    case 0: return r->y_zero;
+    case 1: return r->y_pm_per_count;
+    case 2: return r->dac_zero_code;
+    case 3: return r->dac_span_uv;
+    case 4: return r->vsense_zero;
+    case 5: return r->vsense_nv_per_count;
+    case 6: return r->isense_zero;
+    default: return r->isense_na_per_count;
+    }
+}
+
+uint32_t ppy_cal_check(const ppy_cal_record_t *r, const ppy_cal_bounds_t *b)
+{
+    unsigned i;
+    for (i = 0; i < PPY_CAL_N_FIELDS; i++) {
+        int64_t x = ppy_cal_field(r, i);
+        if (x < b->lo[i] || x > b->hi[i]) {
+            return PPY_CAL_FIELD_OFFSET[i];
+        }
+    }
+    return 0;
+}
+
+void ppy_cal_record_put(uint8_t out[PPY_CAL_RECORD_LEN], const ppy_cal_record_t *r)
+{
+    put_u32(out, r->stamp);
+    put_u32(out + 4, (uint32_t)r->y_zero);
+    put_u32(out + 8, r->y_pm_per_count);
+    put_u16(out + 12, r->dac_zero_code);
+    put_u32(out + 14, r->dac_span_uv);
+    put_u32(out + 18, (uint32_t)r->vsense_zero);
+    put_u32(out + 22, r->vsense_nv_per_count);
+    put_u32(out + 26, (uint32_t)r->isense_zero);
+    put_u32(out + 30, r->isense_na_per_count);
+}
+
+void ppy_cal_record_get(const uint8_t in[PPY_CAL_RECORD_LEN], ppy_cal_record_t *r)
+{
+    r->stamp = get_u32(in);
+    r->y_zero = as_i32(get_u32(in + 4));
+    r->y_pm_per_count = get_u32(in + 8);
+    r->dac_zero_code = get_u16(in + 12);
+    r->dac_span_uv = get_u32(in + 14);
+    r->vsense_zero = as_i32(get_u32(in + 18));
+    r->vsense_nv_per_count = get_u32(in + 22);
+    r->isense_zero = as_i32(get_u32(in + 26));
+    r->isense_na_per_count = get_u32(in + 30);
+}
+
 size_t ppy_frame_payload(const ppy_frame_t *f, uint8_t out[PPY_MAX_PAYLOAD])
 {
     int len = ppy_payload_len(f->type);
@@ -277,7 +338,39 @@ size_t ppy_frame_payload(const ppy_frame_t *f, uint8_t out[PPY_MAX_PAYLOAD])
         put_u32(out + 7, f->u.status.next);
         put_u32(out + 11, f->u.status.link_loss_ms);
         break;
-    default: /* START, STOP, CAPS, LOOP_START, LOOP_STATUS?: the type byte alone */
+    case PPY_CAL_SET:
+        ppy_cal_record_put(out + 1, &f->u.cal_set);
+        break;
+    case PPY_TEST_HOLD:
+        put_u32(out + 1, (uint32_t)f->u.hold.v_uv);
+        put_u32(out + 5, f->u.hold.ms);
+        break;
+    case PPY_SENSE_EVERY:
+        put_u16(out + 1, f->u.every);
+        break;
+    case PPY_CAL_INFO:
+        out[1] = f->u.cal_info.source;
+        out[2] = f->u.cal_info.layout;
+        out[3] = f->u.cal_info.features;
+        put_u32(out + 4, f->u.cal_info.seq);
+        ppy_cal_record_put(out + 8, &f->u.cal_info.rec);
+        break;
+    case PPY_SENSE:
+        out[1] = f->u.sense.origin;
+        put_u32(out + 2, f->u.sense.seq);
+        put_u32(out + 6, f->u.sense.elapsed_us);
+        put_u16(out + 10, f->u.sense.dac_code);
+        put_u32(out + 12, (uint32_t)f->u.sense.v_cmd_uv);
+        put_u32(out + 16, (uint32_t)f->u.sense.v_sense_uv);
+        put_u32(out + 20, (uint32_t)f->u.sense.i_sense_ua);
+        out[24] = f->u.sense.flags;
+        break;
+    case PPY_HOLD_END:
+        out[1] = f->u.hold_end.reason;
+        out[2] = f->u.hold_end.about;
+        put_u32(out + 3, f->u.hold_end.elapsed_us);
+        break;
+    default: /* START, STOP, CAPS, LOOP_START, LOOP_STATUS?, CAL_GET: the type byte alone */
         break;
     }
     return (size_t)len;
@@ -400,7 +493,39 @@ int ppy_frame_decode(const uint8_t *enc, size_t len, ppy_frame_t *f, uint8_t *ba
         f->u.status.next = get_u32(p + 7);
         f->u.status.link_loss_ms = get_u32(p + 11);
         break;
-    default: /* START, STOP, CAPS, LOOP_START, LOOP_STATUS? */
+    case PPY_CAL_SET:
+        ppy_cal_record_get(p + 1, &f->u.cal_set);
+        break;
+    case PPY_TEST_HOLD:
+        f->u.hold.v_uv = as_i32(get_u32(p + 1));
+        f->u.hold.ms = get_u32(p + 5);
+        break;
+    case PPY_SENSE_EVERY:
+        f->u.every = get_u16(p + 1);
+        break;
+    case PPY_CAL_INFO:
+        f->u.cal_info.source = p[1];
+        f->u.cal_info.layout = p[2];
+        f->u.cal_info.features = p[3];
+        f->u.cal_info.seq = get_u32(p + 4);
+        ppy_cal_record_get(p + 8, &f->u.cal_info.rec);
+        break;
+    case PPY_SENSE:
+        f->u.sense.origin = p[1];
+        f->u.sense.seq = get_u32(p + 2);
+        f->u.sense.elapsed_us = get_u32(p + 6);
+        f->u.sense.dac_code = get_u16(p + 10);
+        f->u.sense.v_cmd_uv = as_i32(get_u32(p + 12));
+        f->u.sense.v_sense_uv = as_i32(get_u32(p + 16));
+        f->u.sense.i_sense_ua = as_i32(get_u32(p + 20));
+        f->u.sense.flags = p[24];
+        break;
+    case PPY_HOLD_END:
+        f->u.hold_end.reason = p[1];
+        f->u.hold_end.about = p[2];
+        f->u.hold_end.elapsed_us = get_u32(p + 3);
+        break;
+    default: /* START, STOP, CAPS, LOOP_START, LOOP_STATUS?, CAL_GET */
         break;
     }
     return 0;

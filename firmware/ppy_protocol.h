@@ -51,6 +51,11 @@ extern "C" {
 #define PPY_LOOP_START 0x09u
 #define PPY_LOOP_ACK 0x0Au
 #define PPY_LOOP_STATUS_Q 0x0Bu
+/* Extension CAL (§15). */
+#define PPY_CAL_GET 0x0Cu
+#define PPY_CAL_SET 0x0Du
+#define PPY_TEST_HOLD 0x0Eu
+#define PPY_SENSE_EVERY 0x0Fu
 #define PPY_ID 0x81u
 #define PPY_ACK 0x82u
 #define PPY_SAMPLE 0x83u
@@ -60,6 +65,9 @@ extern "C" {
 #define PPY_LOOP_SAMPLE 0x87u
 #define PPY_LOOP_SAMPLE_EST 0x88u
 #define PPY_LOOP_STATUS 0x89u
+#define PPY_CAL_INFO 0x8Au
+#define PPY_SENSE 0x8Bu
+#define PPY_HOLD_END 0x8Cu
 
 /* SAMPLE status bits. */
 #define PPY_ST_STALE 0x0001u     /* the answer to the previous sample had not arrived */
@@ -85,6 +93,57 @@ extern "C" {
 #define PPY_E_LOST 0x08u        /* LOOP_ACK; detail the oldest sequence number held */
 #define PPY_E_BUDGET_STOP 0x83u /* the time above v_warn exceeded its budget */
 #define PPY_E_LINK_LOSS 0x84u   /* no host frame for link_loss_s */
+#define PPY_E_BAD_VALUE 0x09u   /* CAL_SET, TEST_HOLD, SENSE_EVERY; detail the field's offset */
+#define PPY_E_FLASH_FAILED 0x0Au /* CAL_SET could not be written and read back */
+
+/* Extension CAL (§15): the calibration record, CAL_SET's body and CAL_INFO's tail. */
+typedef struct {
+    uint32_t stamp;               /* Unix seconds of the calibration, 0: not known; unchecked */
+    int32_t y_zero;               /* the raw reading at the sensor's zero (Y_ZERO_SUM) */
+    uint32_t y_pm_per_count;      /* Y_PM_PER_COUNT */
+    uint16_t dac_zero_code;       /* DAC_ZERO_CODE */
+    uint32_t dac_span_uv;         /* DAC_SPAN_UV */
+    int32_t vsense_zero;          /* the voltage sense's raw reading (16 conversions) at 0 V */
+    uint32_t vsense_nv_per_count; /* nV at the actuator per count */
+    int32_t isense_zero;          /* the current sense's raw reading at 0 A */
+    uint32_t isense_na_per_count; /* nA per count */
+} ppy_cal_record_t;
+#define PPY_CAL_RECORD_LEN 34u
+/* The record's checked fields (all but stamp), in offset order: index i is at
+ * PPY_CAL_FIELD_OFFSET[i] of CAL_SET's payload, the detail of BAD_VALUE. */
+#define PPY_CAL_N_FIELDS 8u
+extern const uint8_t PPY_CAL_FIELD_OFFSET[PPY_CAL_N_FIELDS];
+typedef struct {
+    int64_t lo[PPY_CAL_N_FIELDS], hi[PPY_CAL_N_FIELDS]; /* inclusive */
+} ppy_cal_bounds_t;
+/* Field i's value (0 ... PPY_CAL_N_FIELDS - 1, offset order). */
+int64_t ppy_cal_field(const ppy_cal_record_t *r, unsigned i);
+/* 0 if every field is within b, else the CAL_SET offset of the first that is not. */
+uint32_t ppy_cal_check(const ppy_cal_record_t *r, const ppy_cal_bounds_t *b);
+/* The record's 34 bytes as CAL_SET and CAL_INFO carry them, little-endian. */
+void ppy_cal_record_put(uint8_t out[PPY_CAL_RECORD_LEN], const ppy_cal_record_t *r);
+void ppy_cal_record_get(const uint8_t in[PPY_CAL_RECORD_LEN], ppy_cal_record_t *r);
+
+/* CAL_INFO source, features; SENSE origin, flags; HOLD_END reason (§15.1). */
+#define PPY_CAL_SOURCE_BUILD 0u
+#define PPY_CAL_SOURCE_STORED 1u
+#define PPY_CAL_LAYOUT 1u
+#define PPY_CAL_FEAT_VOLTAGE 0x01u
+#define PPY_CAL_FEAT_CURRENT 0x02u
+#define PPY_SENSE_STREAM 1u
+#define PPY_SENSE_HOLD 2u
+#define PPY_SENSE_NONE ((int32_t)0x80000000u) /* a reading the device does not measure */
+#define PPY_SENSE_V_OVERRANGE 0x01u
+#define PPY_SENSE_I_OVERRANGE 0x02u
+#define PPY_SENSE_STAGE_OFF 0x04u
+#define PPY_HOLD_TIME 1u
+#define PPY_HOLD_FRAME 2u
+#define PPY_HOLD_SILENCE 3u
+#define PPY_HOLD_FAULT 4u
+#define PPY_HOLD_MAX_MS 5000u
+#define PPY_HOLD_SILENCE_US 250000u
+#define PPY_HOLD_SENSE_US 10000u
+#define PPY_SENSE_EVERY_MAX 1000u
 
 /* Why bytes between two delimiters are not a frame. */
 #define PPY_REJ_TOO_LONG (-1)
@@ -149,6 +208,28 @@ typedef struct {
             float theta[4];                    /* LOOP_SAMPLE_EST only: â1, â2, b̂1, b̂2 */
             float trace_p;
         } loop;                                /* LOOP_SAMPLE, LOOP_SAMPLE_EST */
+        ppy_cal_record_t cal_set;              /* CAL_SET */
+        struct {
+            int32_t v_uv;
+            uint32_t ms;
+        } hold;                                /* TEST_HOLD */
+        uint16_t every;                        /* SENSE_EVERY */
+        struct {
+            uint8_t source, layout, features;
+            uint32_t seq;
+            ppy_cal_record_t rec;
+        } cal_info;                            /* CAL_INFO */
+        struct {
+            uint8_t origin;
+            uint32_t seq, elapsed_us;
+            uint16_t dac_code;
+            int32_t v_cmd_uv, v_sense_uv, i_sense_ua;
+            uint8_t flags;
+        } sense;                               /* SENSE */
+        struct {
+            uint8_t reason, about;
+            uint32_t elapsed_us;
+        } hold_end;                            /* HOLD_END */
         struct {
             uint8_t state;                     /* 0 not looping, 1 looping, 2 ended */
             uint8_t reason;                    /* PPY_LOOP_END_* */

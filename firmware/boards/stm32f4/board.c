@@ -51,10 +51,37 @@ static const char *bor_state = "not checked";
 /* Sensor faults (SENSOR_FAULT_*, frontend.h): raised by the interrupts, read by the loop,
  * cleared when board_timer_start re-arms the ADC and DMA. */
 static volatile ppy_fault_t sensor_fault;
-/* What the board drives: the calibrated stage, the buffered codes, the range of board.h. */
-static const ppy_dac_t dac_table = {
+/* What the board drives: the calibrated stage, the buffered codes and the range, from the
+ * calibration in force (cal_apply). */
+static ppy_dac_t dac_table = {
     DAC_ZERO_CODE, DAC_SPAN_UV, DAC_CODE_MIN, DAC_CODE_MAX, V_MIN_UV, V_MAX_UV,
 };
+/* The calibration in force and the sensor's zero the sample interrupt subtracts. */
+static const ppy_cal_record_t cal_build = {
+    0,
+    Y_ZERO_SUM,
+    Y_PM_PER_COUNT,
+    DAC_ZERO_CODE,
+    DAC_SPAN_UV,
+    VSENSE_ZERO_DEFAULT,
+    VSENSE_NV_PER_COUNT_DEFAULT,
+    ISENSE_ZERO_DEFAULT,
+    ISENSE_NA_PER_COUNT_DEFAULT,
+};
+static ppy_cal_record_t cal = {
+    0,
+    Y_ZERO_SUM,
+    Y_PM_PER_COUNT,
+    DAC_ZERO_CODE,
+    DAC_SPAN_UV,
+    VSENSE_ZERO_DEFAULT,
+    VSENSE_NV_PER_COUNT_DEFAULT,
+    ISENSE_ZERO_DEFAULT,
+    ISENSE_NA_PER_COUNT_DEFAULT,
+};
+static uint32_t cal_seq;
+static volatile int32_t y_zero_sum = Y_ZERO_SUM;
+static char cal_state[96] = "not loaded";
 
 #ifdef BOARD_LOOPBACK
 #define LOOP_P1_PER_S 0.558
@@ -465,6 +492,264 @@ int board_sensor_fault(uint32_t *detail)
 
 
 
+/* ------------------------------------------------------------------ calibration */
+
+void board_cal_bounds(ppy_cal_bounds_t *b)
+{
+    static const ppy_cal_bounds_t bounds = {
+        {CAL_Y_ZERO_SUM_MIN, CAL_Y_PM_PER_COUNT_MIN, CAL_DAC_ZERO_CODE_MIN, CAL_DAC_SPAN_UV_MIN,
+         CAL_VSENSE_ZERO_MIN, CAL_VSENSE_NV_PER_COUNT_MIN, CAL_ISENSE_ZERO_MIN,
+         CAL_ISENSE_NA_PER_COUNT_MIN},
+        {CAL_Y_ZERO_SUM_MAX, CAL_Y_PM_PER_COUNT_MAX, CAL_DAC_ZERO_CODE_MAX, CAL_DAC_SPAN_UV_MAX,
+         CAL_VSENSE_ZERO_MAX, CAL_VSENSE_NV_PER_COUNT_MAX, CAL_ISENSE_ZERO_MAX,
+         CAL_ISENSE_NA_PER_COUNT_MAX},
+    };
+    *b = bounds;
+}
+
+const ppy_cal_record_t *board_cal(void)
+{
+    return &cal;
+}
+
+uint32_t board_cal_seq(void)
+{
+    return cal_seq;
+}
+
+const char *board_cal_state(void)
+{
+    return cal_state;
+}
+
+/* The range of docs/protocol.md §15.1, in board.h's own macros (the reach's DAC_CODE_MIN/MAX,
+ * STAGE_SAFE_UV, a build's V_MIN_UV/V_MAX_UV): what board.h computes at build time, again
+ * for the values in force. */
+static void range_of(const ppy_cal_record_t *r, int32_t *lo, int32_t *hi)
+{
+#if V_RANGE_SET
+    const int64_t set_lo = V_MIN_UV, set_hi = V_MAX_UV;
+#else
+    const int64_t set_lo = INT32_MIN, set_hi = INT32_MAX;
+#endif
+    ppy_dac_range(r->dac_zero_code, (int32_t)r->dac_span_uv, DAC_CODE_MIN, DAC_CODE_MAX,
+                  STAGE_SAFE_UV, set_lo, set_hi, lo, hi);
+}
+
+void board_range(int32_t *v_min_uv, int32_t *v_max_uv)
+{
+    *v_min_uv = dac_table.v_min_uv;
+    *v_max_uv = dac_table.v_max_uv;
+}
+
+static void cal_apply(const ppy_cal_record_t *r)
+{
+    cal = *r;
+    dac_table.zero_code = r->dac_zero_code;
+    dac_table.span_uv = (int32_t)r->dac_span_uv;
+    range_of(r, &dac_table.v_min_uv, &dac_table.v_max_uv);
+    y_zero_sum = r->y_zero;
+}
+
+static char *put_text(char *p, const char *end, const char *s)
+{
+    while (*s != '\0' && p < end) {
+        *p++ = *s++;
+    }
+    return p;
+}
+
+static char *put_num(char *p, const char *end, uint32_t v)
+{
+    char tmp[10];
+    int n = 0;
+    do {
+        tmp[n++] = (char)('0' + v % 10u);
+        v /= 10u;
+    } while (v != 0u);
+    while (n > 0 && p < end) {
+        *p++ = tmp[--n];
+    }
+    return p;
+}
+
+#ifdef BOARD_QEMU
+/* RAM standing in for the sector (QEMU writes nothing to its flash): erase and program as a
+ * NOR flash does them, programming only clearing bits. */
+static uint8_t cal_sector[CAL_SECTOR_BYTES] __attribute__((section(".noinit"), aligned(4)));
+
+static int sector_erase(void *ctx)
+{
+    uint32_t i;
+    (void)ctx;
+    for (i = 0; i < CAL_SECTOR_BYTES; i++) {
+        cal_sector[i] = 0xFFu;
+    }
+    return 1;
+}
+
+static int sector_program(void *ctx, uint32_t off, const uint8_t *p, uint32_t n)
+{
+    uint32_t i;
+    (void)ctx;
+    if (off > CAL_SECTOR_BYTES || n > CAL_SECTOR_BYTES - off) {
+        return 0;
+    }
+    for (i = 0; i < n; i++) {
+        cal_sector[off + i] &= p[i];
+    }
+    return 1;
+}
+#define CAL_SECTOR ((const uint8_t *)cal_sector)
+#else
+#define CAL_SECTOR ((const uint8_t *)(uintptr_t)CAL_SECTOR_ADDR)
+/* The F4's flash interface (RM0090 / RM0390 §3.6): while an erase or a write runs, a read of
+ * the flash stalls the bus, so the code that waits runs from RAM (.ramfunc, copied with
+ * .data) with the interrupts masked (a vector fetch would stall for the erase's seconds) and
+ * kicks the IWDG itself. Bounded: a flash that never ends an operation is a failure. */
+#define RAMFUNC __attribute__((section(".ramfunc"), noinline, long_call))
+
+RAMFUNC static int flash_wait(uint32_t tries)
+{
+    while ((FLASH_SR & FLASH_SR_BSY) != 0u) {
+        IWDG_KR = IWDG_KEY_KICK;
+        if (tries-- == 0u) {
+            return 0;
+        }
+    }
+    return (FLASH_SR & FLASH_SR_ERRORS) == 0u;
+}
+
+RAMFUNC static int flash_erase_sector(void)
+{
+    FLASH_CR = FLASH_CR_SER | FLASH_CR_SNB(CAL_SECTOR_NUMBER) | FLASH_CR_PSIZE_X32;
+    FLASH_CR |= FLASH_CR_STRT;
+    /* A 128 KiB sector takes 1-2 s, 4 s at most (x32); ~8 cycles a try at 168 MHz. */
+    return flash_wait(200000000u);
+}
+
+RAMFUNC static int flash_program_words(volatile uint32_t *dst, const uint32_t *src, uint32_t n)
+{
+    uint32_t i;
+    FLASH_CR = FLASH_CR_PG | FLASH_CR_PSIZE_X32;
+    for (i = 0; i < n; i++) {
+        dst[i] = src[i];
+        if (!flash_wait(100000u)) { /* 16 µs a word typically, 100 µs at most */
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* Unlock, clear old error flags, run op, lock; the data cache off meanwhile and reset after,
+ * so that no read returns what the sector held before. */
+static int flash_op(int erase, uint32_t off, const uint8_t *p, uint32_t n)
+{
+    uint32_t words[PPY_CALREC_BYTES / 4u];
+    uint32_t i;
+    int ok;
+    if (!erase) {
+        if (off % 4u != 0u || n % 4u != 0u || n > sizeof words || off > CAL_SECTOR_BYTES ||
+            n > CAL_SECTOR_BYTES - off) {
+            return 0;
+        }
+        for (i = 0; i < n; i++) {
+            ((uint8_t *)words)[i] = p[i];
+        }
+    }
+    __asm__ __volatile__("cpsid i" ::: "memory");
+    if (!wait_bits(&FLASH_SR, FLASH_SR_BSY, 0u, 1000000u)) {
+        __asm__ __volatile__("cpsie i" ::: "memory");
+        return 0;
+    }
+    FLASH_KEYR = FLASH_KEY1;
+    FLASH_KEYR = FLASH_KEY2;
+    FLASH_SR = FLASH_SR_ERRORS; /* write 1 to clear */
+    FLASH_ACR &= ~FLASH_ACR_DCEN;
+    ok = erase ? flash_erase_sector()
+               : flash_program_words((volatile uint32_t *)(uintptr_t)(CAL_SECTOR_ADDR + off),
+                                     words, n / 4u);
+    FLASH_CR = FLASH_CR_LOCK;
+    FLASH_ACR |= FLASH_ACR_DCRST;
+    FLASH_ACR &= ~FLASH_ACR_DCRST;
+    FLASH_ACR |= FLASH_ACR_DCEN;
+    __asm__ __volatile__("cpsie i" ::: "memory");
+    return ok;
+}
+
+static int sector_erase(void *ctx)
+{
+    (void)ctx;
+    return flash_op(1, 0, NULL, 0);
+}
+
+static int sector_program(void *ctx, uint32_t off, const uint8_t *p, uint32_t n)
+{
+    (void)ctx;
+    return flash_op(0, off, p, n);
+}
+#endif
+
+static const ppy_cal_flash_t cal_flash = {
+    CAL_SECTOR, CAL_SECTOR_BYTES, NULL, sector_program, sector_erase,
+};
+
+/* At boot: the newest record, checked against board.h's bounds, or the build's values. */
+static void cal_init(void)
+{
+    ppy_cal_scan_t sc;
+    ppy_cal_bounds_t b;
+    ppy_cal_record_t r;
+    uint32_t bad;
+    char *p = cal_state, *end = cal_state + sizeof cal_state - 1u;
+    board_cal_bounds(&b);
+    ppy_calrec_scan(cal_flash.sector, cal_flash.sector_bytes, &sc);
+#ifdef BOARD_QEMU
+    /* RAM after a power-on holds no erased sector: erase it, as a new chip's flash is. */
+    if (sc.valid == 0u && sc.next_free == sc.slots) {
+        (void)sector_erase(NULL);
+        ppy_calrec_scan(cal_flash.sector, cal_flash.sector_bytes, &sc);
+    }
+#endif
+    bad = ppy_calrec_load(&sc, &b, &cal_build, &r);
+    cal_apply(&r);
+    cal_seq = bad == PPY_CALREC_FROM_RECORD ? sc.seq : 0u;
+    if (bad == PPY_CALREC_FROM_RECORD) {
+        p = put_text(p, end, "record ");
+        p = put_num(p, end, sc.seq);
+        p = put_text(p, end, " (slot ");
+        p = put_num(p, end, sc.slot);
+        p = put_text(p, end, ")");
+    } else if (bad == PPY_CALREC_NO_RECORD) {
+        p = put_text(p, end, "none stored, the build's values");
+    } else {
+        p = put_text(p, end, "record ");
+        p = put_num(p, end, sc.seq);
+        p = put_text(p, end, " IGNORED (the field at offset ");
+        p = put_num(p, end, bad);
+        p = put_text(p, end, " out of its bounds), the build's values");
+    }
+    if (sc.damaged != 0u) {
+        p = put_text(p, end, "; ");
+        p = put_num(p, end, sc.damaged);
+        p = put_text(p, end, " unreadable slot(s)");
+    }
+    *p = '\0';
+}
+
+int board_cal_store(const ppy_cal_record_t *r, uint32_t *seq)
+{
+    ppy_cal_bounds_t b;
+    int rc;
+    board_cal_bounds(&b);
+    rc = ppy_calrec_store(&cal_flash, r, &b, seq);
+    if (rc >= 0) {
+        cal_apply(r);
+        cal_seq = *seq;
+    }
+    return rc;
+}
+
 /* ------------------------------------------------------------------ sampling */
 
 static void sample_isr_done(uint32_t c0, uint32_t late_us)
@@ -488,7 +773,9 @@ static void sample_isr(void)
     int over;
     int32_t y;
     ppy_fxplant_advance(&plant, plant_v_uv, latch.period_us);
-    y = ppy_fxplant_counts(&plant, Y_PM_PER_COUNT, &over);
+    /* The model's sensor at the build's scale, around the build's zero: a stored zero then
+     * shifts y as it would a board's raw sum. */
+    y = ppy_fxplant_counts(&plant, Y_PM_PER_COUNT, &over) + (Y_ZERO_SUM - y_zero_sum);
     sample_isr_done(c0, ppy_latch_isr(&latch, y, over, now));
 }
 
@@ -522,7 +809,7 @@ void DMA2_Stream0_IRQHandler(void)
     if (ppy_frontend_read(&frontend, adc_buf, ADC_OVERSAMPLE, &sum, &over) == PPY_FE_OPEN) {
         ppy_fault_raise(&sensor_fault, SENSOR_FAULT_OPEN_INPUT);
     }
-    sample_isr_done(c0, ppy_latch_isr(&latch, (int32_t)sum - Y_ZERO_SUM, over, now));
+    sample_isr_done(c0, ppy_latch_isr(&latch, (int32_t)sum - y_zero_sum, over, now));
 }
 
 /* An ADC overrun: a conversion was lost, so the DMA buffer is out of step with the sequence,
@@ -649,7 +936,7 @@ static void fail_safe_reset(void)
 {
     gpio_write(GPIOA_BASE, PIN_ENABLE, 0);
 #ifndef BOARD_LOOPBACK
-    DAC_DHR12R1 = DAC_ZERO_CODE;
+    DAC_DHR12R1 = (uint32_t)dac_table.zero_code;
 #endif
     SCB_AIRCR = SCB_AIRCR_RESET;
     for (;;) {
@@ -714,6 +1001,8 @@ void board_init(void)
     RCC_APB1ENR |= RCC_APB1ENR_TIM2EN | RCC_APB1ENR_USART2EN | RCC_APB1ENR_DACEN;
     RCC_APB2ENR |= RCC_APB2ENR_USART1EN | RCC_APB2ENR_ADC1EN;
     (void)RCC_APB2ENR;
+
+    cal_init(); /* the DAC's zero code below is the calibration's */
 
     /* The DAC's zero code loaded before the channel is enabled (with no trigger the holding
      * register reaches the output register one APB1 clock after the write), so its output

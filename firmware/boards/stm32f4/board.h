@@ -9,6 +9,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "calrec.h"
 #include "span.h"
 
 #if !defined(BOARD_NUCLEO_F446RE) && !defined(BOARD_STM32F405)
@@ -120,25 +121,42 @@
 #ifndef DAC_SPAN_UV
 #define DAC_SPAN_UV 3000000 /* gain 10/11 over 0 ... 3.3 V */
 #endif
-#if Y_ZERO_SUM < 0 || Y_ZERO_SUM > 16 * 4095
-#error "Y_ZERO_SUM is a sum of 16 12-bit conversions: 0 ... 65520"
-#endif
-#if Y_PM_PER_COUNT < 1 || Y_PM_PER_COUNT > 100000000
-#error "Y_PM_PER_COUNT must be 1 ... 100000000 pm (0.1 mm) a count of the 16-conversion sum"
-#endif
+/* Each calibration value's bounds, as macros: the build's #error checks below and the boot's
+ * check of a record stored on the board (calrec.h, board.c) apply the same figures. */
+#define CAL_Y_ZERO_SUM_MIN 0
+#define CAL_Y_ZERO_SUM_MAX (16 * 4095) /* a sum of 16 12-bit conversions */
+#define CAL_Y_PM_PER_COUNT_MIN 1
+#define CAL_Y_PM_PER_COUNT_MAX 100000000 /* 0.1 mm a count of the 16-conversion sum */
 /* The divider reference makes the zero 2048 within the offsets (15 mV, 21 codes): a trim of
  * more than 64 codes (47 mV) is a wrong stage or a typo, not a calibration. */
-#if DAC_ZERO_CODE < 2048 - 64 || DAC_ZERO_CODE > 2048 + 64
+#define CAL_DAC_ZERO_CODE_MIN (2048 - 64)
+#define CAL_DAC_ZERO_CODE_MAX (2048 + 64)
+/* 0.1 % resistors and VDDA within 2 % keep the span within 3 % of 3 V. */
+#define CAL_DAC_SPAN_UV_MIN 2900000
+#define CAL_DAC_SPAN_UV_MAX 3100000
+#if Y_ZERO_SUM < CAL_Y_ZERO_SUM_MIN || Y_ZERO_SUM > CAL_Y_ZERO_SUM_MAX
+#error "Y_ZERO_SUM is a sum of 16 12-bit conversions: 0 ... 65520"
+#endif
+#if Y_PM_PER_COUNT < CAL_Y_PM_PER_COUNT_MIN || Y_PM_PER_COUNT > CAL_Y_PM_PER_COUNT_MAX
+#error "Y_PM_PER_COUNT must be 1 ... 100000000 pm (0.1 mm) a count of the 16-conversion sum"
+#endif
+#if DAC_ZERO_CODE < CAL_DAC_ZERO_CODE_MIN || DAC_ZERO_CODE > CAL_DAC_ZERO_CODE_MAX
 #error "DAC_ZERO_CODE must be within 64 codes of 2048 (1984 ... 2112)"
 #endif
-/* 0.1 % resistors and VDDA within 2 % keep the span within 3 % of 3 V. */
-#if DAC_SPAN_UV < 2900000 || DAC_SPAN_UV > 3100000
+#if DAC_SPAN_UV < CAL_DAC_SPAN_UV_MIN || DAC_SPAN_UV > CAL_DAC_SPAN_UV_MAX
 #error "DAC_SPAN_UV must be 2900000 ... 3100000 (the stage's 3 V over 4096 codes, within 3 %)"
 #endif
 /* The range the stage really reaches: the buffered codes through the calibrated stage,
  * rounded inwards; the default range and the ID frame's are it, never wider than ±1.6 V. */
 #define V_REACH_MIN_UV ((DAC_CODE_MIN - DAC_ZERO_CODE) * 1LL * DAC_SPAN_UV / 4096)
 #define V_REACH_MAX_UV ((DAC_CODE_MAX - DAC_ZERO_CODE) * 1LL * DAC_SPAN_UV / 4096)
+/* V_RANGE_SET: the build narrowed the range (V_MIN_UV or V_MAX_UV given); otherwise the range
+ * is the reach, and board.c computes it again at boot from the calibration in force. */
+#if defined(V_MIN_UV) || defined(V_MAX_UV)
+#define V_RANGE_SET 1
+#else
+#define V_RANGE_SET 0
+#endif
 #ifndef V_MIN_UV
 #define V_MIN_UV (V_REACH_MIN_UV < -STAGE_SAFE_UV ? -STAGE_SAFE_UV : V_REACH_MIN_UV)
 #endif
@@ -154,6 +172,44 @@
 #if V_MIN_UV > 0 || V_MAX_UV <= 0
 #error "the range must contain 0 V with V_MIN_UV < V_MAX_UV (protocol: the ID frame)"
 #endif
+/* The output sense (docs/firmware.md, "Output sense"; docs/rig/): the actuator's terminal ACT+
+ * scaled from ±1.6 V into 0.1 ... 3.2 V on PA1 (ADC123_IN1, converted by ADC2), and the current as
+ * 10 x the drop across the 1 Ω isolation resistor around VDDA/2 on PB0 (ADC2_IN8). ADC2 takes
+ * both at the sensor's timer event, 8 conversions each, alternating, and a reading is their
+ * sum times 2: the scale of a sum of 16 conversions, as the record states it. The defaults and
+ * bounds are those of docs/protocol.md §15.1 for that network (a zero within 1 024 counts, a
+ * scale within 5 %); a record that fails one is not used. */
+#define VSENSE_ZERO_DEFAULT 32760
+#define VSENSE_NV_PER_COUNT_DEFAULT 51975u
+#define ISENSE_ZERO_DEFAULT 32760
+#define ISENSE_NA_PER_COUNT_DEFAULT 5035u
+#define CAL_VSENSE_ZERO_MIN 31736
+#define CAL_VSENSE_ZERO_MAX 33784
+#define CAL_VSENSE_NV_PER_COUNT_MIN 49400
+#define CAL_VSENSE_NV_PER_COUNT_MAX 54600
+#define CAL_ISENSE_ZERO_MIN 31736
+#define CAL_ISENSE_ZERO_MAX 33784
+#define CAL_ISENSE_NA_PER_COUNT_MIN 4780
+#define CAL_ISENSE_NA_PER_COUNT_MAX 5290
+/* A sense conversion within this of a rail: V_OVERRANGE / I_OVERRANGE (SENSE's flags). */
+#define SENSE_RAIL_MARGIN FE_RAIL_MARGIN
+#define PIN_ISENSE 0u /* GPIOB */
+/* The output-stage check (main.c): the stage's output as sensed (V_act + I·R7) against what
+ * the board drives; beyond SENSE_FAULT_MARGIN_UV for SENSE_FAULT_US on every sample in
+ * between is a stage that does not do what it is told: SENSOR_FAULT, detail 5, 0 V, stage off.
+ * The margin covers the sense's own error (two 0.1 % networks, 2 % of VDDA on the span: 30 mV
+ * at 1.32 V, a few codes of offset) and the DAC's; the time, the stage's settling into the
+ * actuator's capacitance through R7 and one sample's latency of the command. */
+#ifndef SENSE_FAULT_MARGIN_UV
+#define SENSE_FAULT_MARGIN_UV 150000
+#endif
+#ifndef SENSE_FAULT_US
+#define SENSE_FAULT_US 20000u
+#endif
+#if SENSE_FAULT_MARGIN_UV < 50000 || SENSE_FAULT_MARGIN_UV > 500000
+#error "SENSE_FAULT_MARGIN_UV must be 50000 ... 500000 (µV)"
+#endif
+
 #ifndef SERIAL
 #define SERIAL "PPY-STM32F4"
 #endif
@@ -195,6 +251,39 @@
 #define PIN_ENABLE 8u  /* GPIOA */
 #define PIN_LED 5u     /* GPIOA */
 #define PIN_ALARM 5u   /* GPIOB */
+
+/* The calibration stored on the board (calrec.h; docs/firmware.md, "Calibration stored on
+ * the board"): a flash sector the image never reaches (the linker scripts stop short of it).
+ * QEMU's netduinoplus2 maps the flash as ROM and models no flash interface, so the QEMU build
+ * keeps its records in RAM that a reset leaves alone (.noinit): they survive a reset, not a
+ * power cycle. */
+#if defined(BOARD_QEMU)
+#define CAL_SECTOR_BYTES 1024u /* 16 records: the erase of a full sector is reached in tests */
+#elif defined(BOARD_NUCLEO_F446RE)
+#define CAL_SECTOR_ADDR 0x08060000u
+#define CAL_SECTOR_NUMBER 7u
+#define CAL_SECTOR_BYTES 0x20000u
+#else
+#define CAL_SECTOR_ADDR 0x080E0000u
+#define CAL_SECTOR_NUMBER 11u
+#define CAL_SECTOR_BYTES 0x20000u
+#endif
+/* The record in force: the newest stored one that passes board_cal_bounds, else the build's
+ * values (source 0). */
+const ppy_cal_record_t *board_cal(void);
+uint32_t board_cal_seq(void); /* 0: the build's values */
+/* What the boot found, for the debug port: "record 3 (slot 2)", "none stored", ... */
+const char *board_cal_state(void);
+/* board.h's bounds of each field (CAL_*), the build's own #error figures. */
+void board_cal_bounds(ppy_cal_bounds_t *b);
+/* Write *r as the newest record and, read back, put it in force (the sensor's zero, the
+ * DAC's zero and span, the range): PPY_CALREC_STORED(_ERASED) and *seq, or PPY_CALREC_E_*
+ * with the one before still in force. Only while the stage is off: an erase stalls the CPU
+ * for up to 4 s with the interrupts masked. */
+int board_cal_store(const ppy_cal_record_t *r, uint32_t *seq);
+/* The range the calibration in force gives (docs/protocol.md §15.1's derived values): the
+ * reach of the DAC's buffered codes, never wider than ±1.6 V or a range the build set. */
+void board_range(int32_t *v_min_uv, int32_t *v_max_uv);
 
 /* Why the board last reset (RCC_CSR, power.h), for the debug port. */
 const char *board_reset_cause(void);

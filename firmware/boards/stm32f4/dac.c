@@ -34,3 +34,16 @@ uint32_t ppy_dac_code(const ppy_dac_t *d, int32_t uv, int32_t *driven_uv, int *c
     }
     return (uint32_t)code;
 }
+
+void ppy_dac_range(int32_t zero_code, int32_t span_uv, int32_t code_min, int32_t code_max,
+                   int32_t safe_uv, int64_t set_lo, int64_t set_hi, int32_t *lo, int32_t *hi)
+{
+    int64_t rmin = (int64_t)(code_min - zero_code) * span_uv / 4096;
+    int64_t rmax = (int64_t)(code_max - zero_code) * span_uv / 4096;
+    rmin = rmin < -(int64_t)safe_uv ? -(int64_t)safe_uv : rmin;
+    rmax = rmax > safe_uv ? safe_uv : rmax;
+    rmin = rmin < set_lo ? set_lo : rmin;
+    rmax = rmax > set_hi ? set_hi : rmax;
+    *lo = (int32_t)rmin;
+    *hi = (int32_t)rmax;
+}

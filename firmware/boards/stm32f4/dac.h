@@ -27,4 +27,10 @@ int32_t ppy_dac_clip(const ppy_dac_t *d, int32_t uv, int *clipped);
  * clipped voltage. Returns the code (within code_min ... code_max); *clipped 1 if uv was out. */
 uint32_t ppy_dac_code(const ppy_dac_t *d, int32_t uv, int32_t *driven_uv, int *clipped);
 
+/* The range a calibration gives (docs/protocol.md §15.1): codes code_min ... code_max through
+ * zero_code and span_uv, truncated towards zero as board.h's V_REACH_*_UV, within ±safe_uv
+ * and within [set_lo, set_hi] (a range the build set; the reach's own ends otherwise). */
+void ppy_dac_range(int32_t zero_code, int32_t span_uv, int32_t code_min, int32_t code_max,
+                   int32_t safe_uv, int64_t set_lo, int64_t set_hi, int32_t *lo, int32_t *hi);
+
 #endif

@@ -24,7 +24,9 @@
 /* The serial number fills at most the ID frame's 16 bytes. */
 typedef char serial_fits_the_id_frame[(sizeof(SERIAL) - 1u <= PPY_SERIAL_LEN) ? 1 : -1];
 
-static const ppy_identity_t ID = {
+/* The range and the scale are the calibration's in force (board_range, board_cal), set at
+ * boot and again when a CAL_SET puts a new record into effect. */
+static ppy_identity_t ID = {
     PPY_PROTOCOL_VERSION,
     {FW_MAJOR, FW_MINOR, FW_PATCH},
     SERIAL,
@@ -33,6 +35,12 @@ static const ppy_identity_t ID = {
     V_MAX_UV,
     Y_PM_PER_COUNT,
 };
+
+static void identity_from_calibration(void)
+{
+    board_range(&ID.v_min_uv, &ID.v_max_uv);
+    ID.y_pm_per_count = board_cal()->y_pm_per_count;
+}
 
 /* The v1 device inside the LOOP device; the ring makes it most of the RAM (ppy_loop.h). */
 static ppy_ld_t dev;
@@ -117,6 +125,28 @@ static void log_state(const char *what)
     p = put_str(p, " enable=");
     p = put_u32(p, (uint32_t)(stage.enabled != 0));
     p = put_str(p, "\r\n");
+    *p = '\0';
+    board_debug(line);
+}
+
+/* "range: <v_min_uv> ... <v_max_uv> uV, <pm> pm/count, DAC zero <code> span <uv> uV" */
+static void log_range(void)
+{
+    char line[160], *p = line;
+    const ppy_cal_record_t *c = board_cal();
+    p = put_str(p, "range: ");
+    p = put_i32(p, ID.v_min_uv);
+    p = put_str(p, " ... ");
+    p = put_i32(p, ID.v_max_uv);
+    p = put_str(p, " uV, ");
+    p = put_u32(p, ID.y_pm_per_count);
+    p = put_str(p, " pm/count, y_zero ");
+    p = put_i32(p, c->y_zero);
+    p = put_str(p, ", DAC zero ");
+    p = put_u32(p, c->dac_zero_code);
+    p = put_str(p, " span ");
+    p = put_u32(p, c->dac_span_uv);
+    p = put_str(p, " uV\r\n");
     *p = '\0';
     board_debug(line);
 }
@@ -363,6 +393,11 @@ static void run(void)
     board_debug(board_cycles_from_dwt() ? "\r\ncycles: DWT CYCCNT\r\n"
                                         : "\r\ncycles: SysTick (no DWT cycle counter)\r\n");
     log_cycle_calibration();
+    board_debug("calibration: ");
+    board_debug(board_cal_state());
+    board_debug("\r\n");
+    identity_from_calibration();
+    log_range();
     ppy_ld_init(&dev, &ID);
     ppy_rx_init(&rx);
     log_state("idle 0V, output stage off");

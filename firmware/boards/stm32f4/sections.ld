@@ -26,6 +26,7 @@ SECTIONS
         . = ALIGN(4);
         _sdata = .;
         *(.data*)
+        *(.ramfunc*) /* code that runs while the flash is busy (board.c's flash writes) */
         . = ALIGN(4);
         _edata = .;
     } > RAM AT > FLASH
@@ -39,5 +40,14 @@ SECTIONS
         _ebss = .;
     } > RAM
 
+    /* Neither loaded nor zeroed: kept across a reset (the QEMU build's calibration sector). */
+    .noinit (NOLOAD) : {
+        . = ALIGN(4);
+        *(.noinit*)
+        . = ALIGN(4);
+        _enoinit = .;
+    } > RAM
+
     ASSERT(_ebss + _min_stack <= _estack, "RAM: no room left for the stack")
+    ASSERT(_enoinit + _min_stack <= _estack, "RAM: no room left for the stack")
 }

@@ -6,6 +6,7 @@
  *   make -C firmware/boards/stm32f4 test
  */
 #include "board.h"
+#include "calrec.h"
 #include "dac.h"
 #include "frontend.h"
 #include "fxplant.h"
@@ -14,6 +15,7 @@
 #include "span.h"
 #include "power.h"
 #include "stage.h"
+#include "ppy_protocol.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -717,6 +719,303 @@ static void test_span_that_cannot_be_is_zero_and_counted(void)
     CHECK(max == 4000000000u);
 }
 
+/* ------------------------------------------------------------------ calibration record */
+
+/* A NOR flash sector: erased bytes are 0xFF, programming only clears bits (a byte programmed
+ * twice holds the AND), and a write can be cut short after `tear_at` bytes (a power loss). */
+#define SIM_SECTOR 1024u
+typedef struct {
+    uint8_t mem[SIM_SECTOR];
+    long tear_at;   /* < 0: never */
+    int fail_erase, fail_program, programs, erases;
+    int stuck_byte; /* >= 0: that byte of the sector keeps its 0xFF bits (a worn cell) */
+} sim_flash_t;
+
+static int sim_program(void *ctx, uint32_t off, const uint8_t *p, uint32_t n)
+{
+    sim_flash_t *f = ctx;
+    uint32_t i;
+    f->programs++;
+    if (f->fail_program || off + n > SIM_SECTOR || n % 4u != 0u) {
+        return 0;
+    }
+    for (i = 0; i < n; i++) {
+        if (f->tear_at >= 0 && (long)i >= f->tear_at) {
+            return 0; /* the power went */
+        }
+        if ((long)(off + i) != f->stuck_byte) {
+            f->mem[off + i] &= p[i];
+        }
+    }
+    return 1;
+}
+
+static int sim_erase(void *ctx)
+{
+    sim_flash_t *f = ctx;
+    f->erases++;
+    if (f->fail_erase) {
+        return 0;
+    }
+    memset(f->mem, 0xFF, SIM_SECTOR);
+    return 1;
+}
+
+static void sim_init(sim_flash_t *f, ppy_cal_flash_t *ops)
+{
+    memset(f, 0, sizeof *f);
+    memset(f->mem, 0xFF, SIM_SECTOR);
+    f->tear_at = -1;
+    f->stuck_byte = -1;
+    ops->sector = f->mem;
+    ops->sector_bytes = SIM_SECTOR;
+    ops->ctx = f;
+    ops->program = sim_program;
+    ops->erase = sim_erase;
+}
+
+/* board.h's bounds and defaults, as board.c builds them (board_cal_bounds). */
+static const ppy_cal_bounds_t CAL_BOUNDS = {
+    {CAL_Y_ZERO_SUM_MIN, CAL_Y_PM_PER_COUNT_MIN, CAL_DAC_ZERO_CODE_MIN, CAL_DAC_SPAN_UV_MIN,
+     CAL_VSENSE_ZERO_MIN, CAL_VSENSE_NV_PER_COUNT_MIN, CAL_ISENSE_ZERO_MIN,
+     CAL_ISENSE_NA_PER_COUNT_MIN},
+    {CAL_Y_ZERO_SUM_MAX, CAL_Y_PM_PER_COUNT_MAX, CAL_DAC_ZERO_CODE_MAX, CAL_DAC_SPAN_UV_MAX,
+     CAL_VSENSE_ZERO_MAX, CAL_VSENSE_NV_PER_COUNT_MAX, CAL_ISENSE_ZERO_MAX,
+     CAL_ISENSE_NA_PER_COUNT_MAX},
+};
+static const ppy_cal_record_t CAL_BUILD = {
+    0,
+    Y_ZERO_SUM,
+    Y_PM_PER_COUNT,
+    DAC_ZERO_CODE,
+    DAC_SPAN_UV,
+    VSENSE_ZERO_DEFAULT,
+    VSENSE_NV_PER_COUNT_DEFAULT,
+    ISENSE_ZERO_DEFAULT,
+    ISENSE_NA_PER_COUNT_DEFAULT,
+};
+
+static ppy_cal_record_t cal_with(uint16_t dac_zero)
+{
+    ppy_cal_record_t v = CAL_BUILD;
+    v.dac_zero_code = dac_zero;
+    return v;
+}
+
+static int same_record(const ppy_cal_record_t *a, const ppy_cal_record_t *b)
+{
+    uint8_t x[PPY_CAL_RECORD_LEN], y[PPY_CAL_RECORD_LEN];
+    ppy_cal_record_put(x, a);
+    ppy_cal_record_put(y, b);
+    return memcmp(x, y, sizeof x) == 0;
+}
+
+static void test_cal_record_round_trip_and_crc(void)
+{
+    uint8_t rec[PPY_CALREC_BYTES];
+    ppy_cal_record_t v = {1798156800u, 32711, 163810, 2051, 2991000, 32744, 52110, 32771, 5035}, w;
+    uint32_t seq = 0, i, crc;
+    int all_caught = 1;
+    ppy_calrec_encode(&v, 77, rec);
+    CHECK(ppy_calrec_decode(rec, &w, &seq) && seq == 77 && same_record(&v, &w));
+    CHECK(rec[0] == 'P' && rec[1] == 'P' && rec[2] == 'Y' && rec[3] == 'C');
+    /* The record's bytes are CAL_SET's body (docs/protocol.md §15.8: stamp, then y_zero). */
+    CHECK(rec[12] == 0x00 && rec[13] == 0xb2 && rec[16] == 0xc7 && rec[17] == 0x7f);
+    for (i = 0; i < PPY_CALREC_BYTES; i++) { /* any one bit flipped is caught */
+        rec[i] ^= 0x10u;
+        all_caught &= !ppy_calrec_decode(rec, &w, &seq);
+        rec[i] ^= 0x10u;
+    }
+    CHECK(all_caught);
+    rec[4] = 2; /* another layout is not read, even with its CRC right */
+    crc = ppy_crc32c(rec, PPY_CALREC_BYTES - 4u);
+    rec[60] = (uint8_t)crc;
+    rec[61] = (uint8_t)(crc >> 8);
+    rec[62] = (uint8_t)(crc >> 16);
+    rec[63] = (uint8_t)(crc >> 24);
+    CHECK(!ppy_calrec_decode(rec, &w, &seq));
+}
+
+static void test_cal_build_values_pass_their_own_bounds(void)
+{
+    unsigned i;
+    CHECK(ppy_cal_check(&CAL_BUILD, &CAL_BOUNDS) == 0u);
+    /* Each bound is inclusive, and a refusal names the field's offset in CAL_SET. */
+    for (i = 0; i < PPY_CAL_N_FIELDS; i++) {
+        ppy_cal_record_t v = CAL_BUILD;
+        int64_t lo = CAL_BOUNDS.lo[i], hi = CAL_BOUNDS.hi[i];
+        int64_t tries[4];
+        unsigned k;
+        tries[0] = lo;
+        tries[1] = hi;
+        tries[2] = hi + 1;
+        tries[3] = lo - 1;
+        for (k = 0; k < 4; k++) {
+            int64_t x = tries[k];
+            switch (i) {
+            case 0: v.y_zero = (int32_t)x; break;
+            case 1: v.y_pm_per_count = (uint32_t)x; break;
+            case 2: v.dac_zero_code = (uint16_t)x; break;
+            case 3: v.dac_span_uv = (uint32_t)x; break;
+            case 4: v.vsense_zero = (int32_t)x; break;
+            case 5: v.vsense_nv_per_count = (uint32_t)x; break;
+            case 6: v.isense_zero = (int32_t)x; break;
+            default: v.isense_na_per_count = (uint32_t)x; break;
+            }
+            CHECK(ppy_cal_check(&v, &CAL_BOUNDS) == (k < 2 ? 0u : PPY_CAL_FIELD_OFFSET[i]));
+        }
+    }
+    CHECK(PPY_CAL_FIELD_OFFSET[2] == 13 && PPY_CAL_FIELD_OFFSET[7] == 31);
+}
+
+static void test_cal_newest_wins_and_an_empty_sector_gives_the_build(void)
+{
+    sim_flash_t f;
+    ppy_cal_flash_t ops;
+    ppy_cal_scan_t sc;
+    ppy_cal_record_t v, in_force;
+    uint32_t seq = 0;
+    sim_init(&f, &ops);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(!sc.found && sc.next_free == 0 && sc.slots == SIM_SECTOR / 64u);
+    CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == PPY_CALREC_NO_RECORD);
+    CHECK(same_record(&in_force, &CAL_BUILD));
+    v = cal_with(2050);
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED && seq == 1);
+    v = cal_with(2053);
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED && seq == 2);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.found && sc.seq == 2 && sc.slot == 1 && sc.valid == 2 && sc.next_free == 2);
+    CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == PPY_CALREC_FROM_RECORD);
+    CHECK(in_force.dac_zero_code == 2053);
+}
+
+static void test_cal_a_torn_write_leaves_the_one_before(void)
+{
+    static const long tears[] = {0, 4, 12, 32, 60};
+    unsigned k;
+    for (k = 0; k < sizeof tears / sizeof tears[0]; k++) {
+        sim_flash_t f;
+        ppy_cal_flash_t ops;
+        ppy_cal_scan_t sc;
+        ppy_cal_record_t v = cal_with(2040), in_force;
+        uint32_t seq = 0;
+        sim_init(&f, &ops);
+        CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED);
+        f.tear_at = tears[k];
+        v = cal_with(2060);
+        CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_E_PROGRAM);
+        ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+        CHECK(sc.found && sc.seq == 1 && sc.v.dac_zero_code == 2040);
+        CHECK(sc.damaged == (tears[k] > 0 ? 1u : 0u)); /* 0 bytes in: the slot is still blank */
+        CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) ==
+                  PPY_CALREC_FROM_RECORD &&
+              in_force.dac_zero_code == 2040);
+        /* The next write goes past the torn slot (it cannot be programmed again unerased). */
+        f.tear_at = -1;
+        CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED && seq == 2);
+        ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+        CHECK(sc.v.dac_zero_code == 2060 && sc.slot == (tears[k] > 0 ? 2u : 1u));
+    }
+}
+
+static void test_cal_a_full_sector_is_erased_and_the_newest_written_first(void)
+{
+    sim_flash_t f;
+    ppy_cal_flash_t ops;
+    ppy_cal_scan_t sc;
+    ppy_cal_record_t v;
+    uint32_t seq = 0, i, n = SIM_SECTOR / 64u;
+    int ok = 1;
+    sim_init(&f, &ops);
+    for (i = 0; i < n; i++) {
+        v = cal_with((uint16_t)(2000u + i));
+        ok &= ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED && seq == i + 1u;
+    }
+    CHECK(ok && f.erases == 0);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.next_free == n && sc.seq == n && sc.slot == n - 1u);
+    v = cal_with(2100);
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED_ERASED &&
+          seq == n + 1u);
+    CHECK(f.erases == 1);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.found && sc.slot == 0 && sc.valid == 1 && sc.seq == n + 1u &&
+          sc.v.dac_zero_code == 2100 && sc.next_free == 1);
+}
+
+static void test_cal_out_of_bounds_is_neither_written_nor_used(void)
+{
+    sim_flash_t f;
+    ppy_cal_flash_t ops;
+    ppy_cal_scan_t sc;
+    ppy_cal_record_t v = cal_with(2300), in_force;
+    uint8_t rec[PPY_CALREC_BYTES];
+    sim_init(&f, &ops);
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_BOUNDS && f.programs == 0);
+    /* A record written by other means (another firmware's bounds) whose CRC holds: ignored as
+     * a whole, the build's values apply, and which field failed is said. */
+    v = cal_with(2048);
+    v.dac_span_uv = 4000000;
+    ppy_calrec_encode(&v, 5, rec);
+    memcpy(f.mem, rec, sizeof rec);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.found && sc.seq == 5);
+    CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == 15u);
+    CHECK(same_record(&in_force, &CAL_BUILD));
+    /* A good record after it replaces it. */
+    v.dac_span_uv = 3010000;
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_STORED);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.seq == 6 && ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == 0u &&
+          in_force.dac_span_uv == 3010000);
+}
+
+static void test_cal_range_at_run_time_is_the_builds_formula(void)
+{
+    int32_t lo, hi;
+    /* The build's values give exactly board.h's compile-time range. */
+    ppy_dac_range(DAC_ZERO_CODE, DAC_SPAN_UV, DAC_CODE_MIN, DAC_CODE_MAX, STAGE_SAFE_UV,
+                  INT32_MIN, INT32_MAX, &lo, &hi);
+    CHECK(lo == V_MIN_UV && hi == V_MAX_UV);
+    /* A stored calibration moves it: zero 2051, span 2.991 V (§15.8's example record). */
+    ppy_dac_range(2051, 2991000, DAC_CODE_MIN, DAC_CODE_MAX, STAGE_SAFE_UV, INT32_MIN, INT32_MAX,
+                  &lo, &hi);
+    CHECK(lo == (int32_t)((249LL - 2051) * 2991000 / 4096) &&
+          hi == (int32_t)((3847LL - 2051) * 2991000 / 4096));
+    CHECK(lo == -1315864 && hi == 1311483);
+    /* Never wider than ±1.6 V, nor than a range the build set. */
+    ppy_dac_range(2048, 4000000, 0, 4095, 1600000, INT32_MIN, INT32_MAX, &lo, &hi);
+    CHECK(lo == -1600000 && hi == 1600000);
+    ppy_dac_range(2048, 3000000, DAC_CODE_MIN, DAC_CODE_MAX, 1600000, -1000000, 900000, &lo, &hi);
+    CHECK(lo == -1000000 && hi == 900000);
+    /* The widest calibration board.h accepts still stays inside ±1.6 V by the reach. */
+    ppy_dac_range(CAL_DAC_ZERO_CODE_MIN, CAL_DAC_SPAN_UV_MAX, DAC_CODE_MIN, DAC_CODE_MAX,
+                  STAGE_SAFE_UV, INT32_MIN, INT32_MAX, &lo, &hi);
+    CHECK(lo <= 0 && hi > 0 && hi < STAGE_SAFE_UV && lo > -STAGE_SAFE_UV);
+}
+
+static void test_cal_flash_errors_are_reported(void)
+{
+    sim_flash_t f;
+    ppy_cal_flash_t ops;
+    ppy_cal_record_t v = cal_with(2048);
+    uint32_t i;
+    sim_init(&f, &ops);
+    f.fail_program = 1;
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_PROGRAM);
+    f.fail_program = 0;
+    for (i = 0; i < SIM_SECTOR / 64u; i++) {
+        (void)ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL);
+    }
+    f.fail_erase = 1;
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_ERASE);
+    /* A programmed byte that does not read back (a worn cell) is a failed write. */
+    sim_init(&f, &ops);
+    f.stuck_byte = 16; /* where y_zero goes: the flash says done, the cell is not */
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_PROGRAM);
+}
+
 int main(void)
 {
     test_ring_sizes();
@@ -751,6 +1050,14 @@ int main(void)
     test_span_an_interrupt_between_the_start_reads_is_not_counted();
     test_span_interrupts_inside_and_the_counters_wrap();
     test_span_that_cannot_be_is_zero_and_counted();
+    test_cal_record_round_trip_and_crc();
+    test_cal_build_values_pass_their_own_bounds();
+    test_cal_newest_wins_and_an_empty_sector_gives_the_build();
+    test_cal_a_torn_write_leaves_the_one_before();
+    test_cal_a_full_sector_is_erased_and_the_newest_written_first();
+    test_cal_out_of_bounds_is_neither_written_nor_used();
+    test_cal_flash_errors_are_reported();
+    test_cal_range_at_run_time_is_the_builds_formula();
     printf("%d passed, %d failed\n", checks - failures, failures);
     return failures == 0 ? 0 : 1;
 }
