@@ -415,6 +415,160 @@ static int on_loop_ack(ppy_ld_t *d, const ppy_frame_t *in, ppy_frame_t *out)
     return 0;
 }
 
+void ppy_ld_enable_cal(ppy_ld_t *d, const ppy_cal_bounds_t *b, const ppy_cal_record_t *rec,
+                       uint8_t source, uint32_t seq, uint8_t features, ppy_cal_store_fn store,
+                       void *ctx)
+{
+    d->cal = 1;
+    d->cal_bounds = *b;
+    d->cal_rec = *rec;
+    d->cal_source = source;
+    d->cal_seq = seq;
+    d->cal_features = features;
+    d->cal_store = store;
+    d->cal_ctx = ctx;
+}
+
+static void hold_end_frame(uint8_t reason, uint8_t about, uint32_t elapsed, ppy_frame_t *out)
+{
+    memset(out, 0, sizeof *out);
+    out->type = PPY_HOLD_END;
+    out->u.hold_end.reason = reason;
+    out->u.hold_end.about = about;
+    out->u.hold_end.elapsed_us = elapsed;
+}
+
+/* The hold ends: 0 V at once (the board's stage then goes off STAGE_OFF_MS later). */
+static void end_hold(ppy_ld_t *d, uint32_t now_us, uint8_t reason, uint8_t about,
+                     ppy_frame_t *out)
+{
+    d->holding = 0;
+    d->hold_uv = 0;
+    hold_end_frame(reason, about, now_us - d->hold_t0_us, out);
+}
+
+void ppy_ld_sense_frame(uint8_t origin, uint32_t seq, uint32_t elapsed_us, uint16_t dac_code,
+                        int32_t v_cmd_uv, ppy_frame_t *out)
+{
+    memset(out, 0, sizeof *out);
+    out->type = PPY_SENSE;
+    out->u.sense.origin = origin;
+    out->u.sense.seq = seq;
+    out->u.sense.elapsed_us = elapsed_us;
+    out->u.sense.dac_code = dac_code;
+    out->u.sense.v_cmd_uv = v_cmd_uv;
+    out->u.sense.v_sense_uv = PPY_SENSE_NONE;
+    out->u.sense.i_sense_ua = PPY_SENSE_NONE;
+}
+
+/* A frame whose CRC holds, other than HEARTBEAT, ends a hold; its HOLD_END goes first. */
+static void frame_ends_hold(ppy_ld_t *d, uint32_t now_us, uint8_t type)
+{
+    if (d->holding) {
+        end_hold(d, now_us, PPY_HOLD_FRAME, type, &d->note);
+        d->has_note = 1;
+    }
+}
+
+static int cal_info(const ppy_ld_t *d, ppy_frame_t *out)
+{
+    memset(out, 0, sizeof *out);
+    out->type = PPY_CAL_INFO;
+    out->u.cal_info.source = d->cal_source;
+    out->u.cal_info.layout = PPY_CAL_LAYOUT;
+    out->u.cal_info.features = d->cal_features;
+    out->u.cal_info.seq = d->cal_seq;
+    out->u.cal_info.rec = d->cal_rec;
+    return 1;
+}
+
+/* The frames of §15 on a CAL device; -1: not one of them (or no CAL). */
+static int on_cal_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_frame_t *out)
+{
+    int busy = d->looping || ppy_device_streaming(&d->dev);
+    if (!d->cal) {
+        return -1;
+    }
+    switch (in->type) {
+    case PPY_CAL_GET:
+        return cal_info(d, out);
+    case PPY_CAL_SET: {
+        ppy_identity_t id = d->dev.id;
+        ppy_frame_t hello, ignored;
+        uint32_t bad, seq = 0;
+        if (busy) {
+            return answer_error(out, PPY_E_BUSY, PPY_CAL_SET, 0);
+        }
+        bad = ppy_cal_check(&in->u.cal_set, &d->cal_bounds);
+        if (bad != 0u) {
+            return answer_error(out, PPY_E_BAD_VALUE, PPY_CAL_SET, bad);
+        }
+        if (d->cal_store == NULL || !d->cal_store(d->cal_ctx, &in->u.cal_set, &seq, &id)) {
+            return answer_error(out, PPY_E_FLASH_FAILED, PPY_CAL_SET, 0);
+        }
+        d->cal_rec = in->u.cal_set;
+        d->cal_source = PPY_CAL_SOURCE_STORED;
+        d->cal_seq = seq;
+        /* The session ends as at HELLO (the host's ID is out of date), with the new identity. */
+        end_loop(d, PPY_LOOP_END_NONE);
+        forget_ring(d);
+        memset(d->param_set, 0, sizeof d->param_set);
+        d->sense_every = 0;
+        d->dev.id = id;
+        d->mm_per_count = (double)id.y_pm_per_count * 1e-9;
+        memset(&hello, 0, sizeof hello);
+        hello.type = PPY_HELLO;
+        hello.u.version = PPY_PROTOCOL_VERSION;
+        (void)ppy_device_on_frame(&d->dev, now_us, &hello, &ignored);
+        return answer_ack(out, PPY_CAL_SET);
+    }
+    case PPY_TEST_HOLD:
+        if (busy) {
+            return answer_error(out, PPY_E_BUSY, PPY_TEST_HOLD, 0);
+        }
+        if (in->u.hold.v_uv < d->dev.id.v_min_uv || in->u.hold.v_uv > d->dev.id.v_max_uv) {
+            return answer_error(out, PPY_E_BAD_VALUE, PPY_TEST_HOLD, 1); /* never clamped */
+        }
+        if (in->u.hold.ms < 1u || in->u.hold.ms > PPY_HOLD_MAX_MS) {
+            return answer_error(out, PPY_E_BAD_VALUE, PPY_TEST_HOLD, 5);
+        }
+        d->holding = 1;
+        d->hold_uv = in->u.hold.v_uv;
+        d->hold_us = in->u.hold.ms * 1000u;
+        d->hold_t0_us = d->hold_host_us = d->hold_now_us = now_us;
+        d->hold_next = 0;
+        return answer_ack(out, PPY_TEST_HOLD);
+    case PPY_SENSE_EVERY:
+        if (in->u.every > PPY_SENSE_EVERY_MAX) {
+            return answer_error(out, PPY_E_BAD_VALUE, PPY_SENSE_EVERY, 1);
+        }
+        d->sense_every = in->u.every;
+        return answer_ack(out, PPY_SENSE_EVERY);
+    default:
+        return -1;
+    }
+}
+
+int ppy_ld_holding(const ppy_ld_t *d)
+{
+    return d->holding;
+}
+
+int ppy_ld_take_note(ppy_ld_t *d, ppy_frame_t *out)
+{
+    if (!d->has_note) {
+        return 0;
+    }
+    d->has_note = 0;
+    *out = d->note;
+    return 1;
+}
+
+int ppy_ld_sense_due(const ppy_ld_t *d, uint32_t seq)
+{
+    return d->cal && d->sense_every != 0u && seq % d->sense_every == 0u;
+}
+
 int ppy_ld_on_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_frame_t *out)
 {
     int busy = d->looping || ppy_device_streaming(&d->dev);
@@ -426,8 +580,22 @@ int ppy_ld_on_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_fra
     if (in->type < 0x80u) {
         feed_link(d, now_us);
     }
+    if (d->holding) {
+        d->hold_host_us = d->hold_now_us = now_us; /* a valid host frame feeds the silence timer */
+        if (in->type == PPY_HEARTBEAT) {
+            return ppy_device_on_frame(&d->dev, now_us, in, out);
+        }
+        frame_ends_hold(d, now_us, in->type);
+    }
+    {
+        int r = on_cal_frame(d, now_us, in, out);
+        if (r >= 0) {
+            return r;
+        }
+    }
     switch (in->type) {
     case PPY_HELLO:
+        d->sense_every = 0;
         /* A new session: the loop, its ring and its parameters are forgotten. */
         end_loop(d, PPY_LOOP_END_NONE);
         forget_ring(d);
@@ -455,7 +623,7 @@ int ppy_ld_on_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy_fra
     case PPY_CAPS:
         memset(out, 0, sizeof *out);
         out->type = PPY_CAPS_INFO;
-        out->u.caps.caps = PPY_LOOP_CAPS;
+        out->u.caps.caps = PPY_LOOP_CAPS | (d->cal ? PPY_CAL_CAPS : 0u);
         out->u.caps.ring_samples = d->ring_n;
         out->u.caps.max_loop_rate_hz = PPY_LOOP_MAX_RATE_HZ;
         out->u.caps.n_params = PPY_LOOP_N_PARAMS;
@@ -511,6 +679,8 @@ void ppy_ld_on_bad_frame(ppy_ld_t *d)
 
 int ppy_ld_on_malformed(ppy_ld_t *d, uint8_t type, size_t len, ppy_frame_t *out)
 {
+    /* Its CRC holds: a host is there, and the hold ends as at any frame (§15.3). */
+    frame_ends_hold(d, d->hold_now_us, type);
     return ppy_device_on_malformed(&d->dev, type, len, out);
 }
 
@@ -533,6 +703,25 @@ int ppy_ld_rx_byte(ppy_ld_t *d, ppy_rx_t *rx, uint8_t byte, uint32_t now_us, ppy
 int ppy_ld_service(ppy_ld_t *d, uint32_t now_us, ppy_frame_t *out)
 {
     uint32_t e;
+    if (d->holding) {
+        uint32_t t = now_us - d->hold_t0_us;
+        d->hold_now_us = now_us;
+        if (t >= d->hold_us) {
+            end_hold(d, now_us, PPY_HOLD_TIME, 0, out);
+            return 1;
+        }
+        if (now_us - d->hold_host_us >= PPY_HOLD_SILENCE_US) {
+            end_hold(d, now_us, PPY_HOLD_SILENCE, 0, out);
+            return 1;
+        }
+        if (t >= d->hold_next * PPY_HOLD_SENSE_US) {
+            /* Every 10 ms from the ACK, numbered by its slot; a late one is not repeated. */
+            ppy_ld_sense_frame(PPY_SENSE_HOLD, t / PPY_HOLD_SENSE_US, t, 0, d->hold_uv, out);
+            d->hold_next = t / PPY_HOLD_SENSE_US + 1u;
+            return 1;
+        }
+        return 0;
+    }
     if (!d->looping) {
         return ppy_device_service(&d->dev, now_us, out);
     }
@@ -605,6 +794,11 @@ int ppy_ld_tick(ppy_ld_t *d, uint32_t now_us, int32_t y, int overrange, ppy_fram
 
 void ppy_ld_fault(ppy_ld_t *d, uint8_t code, uint32_t detail, ppy_frame_t *out)
 {
+    if (d->holding) {
+        (void)detail;
+        end_hold(d, d->hold_now_us, PPY_HOLD_FAULT, (uint8_t)(code | 0x80u), out);
+        return;
+    }
     if (d->looping) {
         end_loop(d, PPY_LOOP_END_FAULT);
     }
@@ -623,6 +817,9 @@ void ppy_ld_seek_seq(ppy_ld_t *d, uint32_t seq)
 
 int32_t ppy_ld_dac_uv(const ppy_ld_t *d)
 {
+    if (d->holding) {
+        return d->hold_uv;
+    }
     return d->looping ? d->dac_uv : ppy_device_dac_uv(&d->dev);
 }
 

@@ -33,6 +33,7 @@ extern "C" {
 #define PPY_LOOP_EST_SLOTS (PPY_LOOP_RING / 10u + 2u)
 #define PPY_LOOP_MAX_RATE_HZ 1000u
 #define PPY_LOOP_CAPS 0x00000001u /* bit 0: LOOP */
+#define PPY_CAL_CAPS 0x00000002u  /* bit 1: CAL (§15), once ppy_ld_enable_cal is called */
 /* Parameter indices 0 … 84 (§14.2), of which PPY_LOOP_N_PARAMS are defined. */
 #define PPY_LOOP_PARAM_SLOTS 85u
 #define PPY_LOOP_N_PARAMS 56u
@@ -54,6 +55,12 @@ extern "C" {
 #define PPY_LOOP_END_LINK_LOSS 2u
 #define PPY_LOOP_END_BUDGET_STOP 3u
 #define PPY_LOOP_END_FAULT 4u
+
+/* The board's store for CAL_SET: write *r (its fields already checked against the bounds),
+ * read it back, put it into effect and fill *id with the identity it gives (the range and
+ * scale recomputed, §15.1); 1 and *seq on success, 0 if the write failed (nothing changed). */
+typedef int (*ppy_cal_store_fn)(void *ctx, const ppy_cal_record_t *r, uint32_t *seq,
+                                ppy_identity_t *id);
 
 typedef struct {
     ppy_device_t dev; /* the v1 device: session, period, v1 streaming and its watchdog */
@@ -84,6 +91,22 @@ typedef struct {
     int32_t v_uv[PPY_LOOP_RING];
     uint16_t status[PPY_LOOP_RING];
     float est[PPY_LOOP_EST_SLOTS][5]; /* â1, â2, b̂1, b̂2, trace P */
+    /* Extension CAL (§15): the record in effect, the bounds CAL_SET is checked against, the
+     * board's store, SENSE_EVERY, a hold, and a HOLD_END to send before a frame's answer. */
+    int cal;
+    ppy_cal_bounds_t cal_bounds;
+    ppy_cal_record_t cal_rec;
+    uint8_t cal_source, cal_features;
+    uint32_t cal_seq;
+    ppy_cal_store_fn cal_store;
+    void *cal_ctx;
+    uint16_t sense_every;
+    int holding;
+    int32_t hold_uv;
+    uint32_t hold_us, hold_t0_us, hold_host_us, hold_next;
+    uint32_t hold_now_us; /* the last service's clock: the instant of an end without one */
+    int has_note;
+    ppy_frame_t note;
 } ppy_ld_t;
 
 void ppy_ld_init(ppy_ld_t *d, const ppy_identity_t *id);
@@ -99,7 +122,9 @@ int ppy_ld_on_malformed(ppy_ld_t *d, uint8_t type, size_t len, ppy_frame_t *out)
 /* One received byte through the stream decoder; 1 if *out must be sent. */
 int ppy_ld_rx_byte(ppy_ld_t *d, ppy_rx_t *rx, uint8_t byte, uint32_t now_us, ppy_frame_t *out);
 /* The v1 watchdog or, while looping, the link-loss timer: call it from the main loop as often
- * as possible. 1 if *out (a fatal ERROR: the output is at 0 V) must be sent. */
+ * as possible. 1 if *out (a fatal ERROR: the output is at 0 V) must be sent. In a hold: its
+ * end (HOLD_END, TIME or SILENCE: 0 V) or the SENSE due every 10 ms (origin 2, for the board
+ * to fill, ppy_ld_sense_frame); call it again while it returns 1. */
 int ppy_ld_service(ppy_ld_t *d, uint32_t now_us, ppy_frame_t *out);
 /* The sample instant. Streaming (v1): as ppy_device_tick, *out the SAMPLE. Looping: measure,
  * step, drive, ring — the sample waits in the ring for ppy_ld_pending; 1 only for a fatal
@@ -109,10 +134,28 @@ int ppy_ld_tick(ppy_ld_t *d, uint32_t now_us, int32_t y, int overrange, ppy_fram
  * until ppy_ld_sent() says the board's transmit buffer took it. */
 int ppy_ld_pending(const ppy_ld_t *d, ppy_frame_t *out);
 void ppy_ld_sent(ppy_ld_t *d);
-/* A fault the board detected: 0 V, the loop or stream ends; *out the fatal ERROR. */
+/* A fault the board detected: 0 V, the loop or stream ends; *out the fatal ERROR. In a hold:
+ * the hold ends, *out HOLD_END (FAULT, about the fatal code). */
 void ppy_ld_fault(ppy_ld_t *d, uint8_t code, uint32_t detail, ppy_frame_t *out);
 /* The seq of the next loop's sample 0 is seq instead of 0 (the wrap in the tests). */
 void ppy_ld_seek_seq(ppy_ld_t *d, uint32_t seq);
+
+/* Extension CAL (§15): from now on the device answers CAPS with bit 1 and the CAL frames. rec,
+ * source (PPY_CAL_SOURCE_*) and seq: the record in effect; features PPY_CAL_FEAT_*. */
+void ppy_ld_enable_cal(ppy_ld_t *d, const ppy_cal_bounds_t *b, const ppy_cal_record_t *rec,
+                       uint8_t source, uint32_t seq, uint8_t features, ppy_cal_store_fn store,
+                       void *ctx);
+/* In a hold (TEST_HOLD, §15.3): the stage on, ppy_ld_dac_uv the hold's voltage. */
+int ppy_ld_holding(const ppy_ld_t *d);
+/* A HOLD_END a frame's arrival caused, to be sent before that frame's answer: 1 and *out
+ * once (after ppy_ld_on_frame / ppy_ld_on_malformed). */
+int ppy_ld_take_note(ppy_ld_t *d, ppy_frame_t *out);
+/* 1 if a SENSE (origin 1) follows the sample of this seq (SENSE_EVERY). */
+int ppy_ld_sense_due(const ppy_ld_t *d, uint32_t seq);
+/* A SENSE of this origin, seq and elapsed time with v_cmd_uv and dac_code as given and both
+ * readings PPY_SENSE_NONE: the board puts in what it measured (and its flags). */
+void ppy_ld_sense_frame(uint8_t origin, uint32_t seq, uint32_t elapsed_us, uint16_t dac_code,
+                        int32_t v_cmd_uv, ppy_frame_t *out);
 
 int32_t ppy_ld_dac_uv(const ppy_ld_t *d);
 int ppy_ld_looping(const ppy_ld_t *d);

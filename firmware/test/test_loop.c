@@ -940,6 +940,252 @@ static void test_wire(void)
     }
 }
 
+/* ---- extension CAL (§15) ---- */
+
+/* The reference board's bounds (docs/protocol.md §15.1) and a store that can be made to fail. */
+static const ppy_cal_bounds_t CAL_BOUNDS = {
+    {0, 1, 1984, 2900000, 31736, 49400, 31736, 4780},
+    {65520, 100000000, 2112, 3100000, 33784, 54600, 33784, 5290},
+};
+static const ppy_cal_record_t CAL_BUILD = {0, 32686, 163810, 2048, 3000000, 32760, 51975, 32760, 5035};
+static int store_fails, stores;
+static uint32_t store_seq;
+
+static int test_store(void *ctx, const ppy_cal_record_t *r, uint32_t *seq, ppy_identity_t *id)
+{
+    (void)ctx;
+    stores++;
+    if (store_fails) {
+        return 0;
+    }
+    *seq = ++store_seq;
+    /* As the board does: the range from the new zero and span (§15.1's formula). */
+    id->v_min_uv = (int32_t)((249 - (int64_t)r->dac_zero_code) * (int64_t)r->dac_span_uv / 4096);
+    id->v_max_uv = (int32_t)((3847 - (int64_t)r->dac_zero_code) * (int64_t)r->dac_span_uv / 4096);
+    id->y_pm_per_count = r->y_pm_per_count;
+    return 1;
+}
+
+static void cal_device(void)
+{
+    ppy_ld_init(&D, &ID);
+    ppy_ld_enable_cal(&D, &CAL_BOUNDS, &CAL_BUILD, PPY_CAL_SOURCE_BUILD, 0,
+                      PPY_CAL_FEAT_VOLTAGE | PPY_CAL_FEAT_CURRENT, test_store, NULL);
+    store_fails = stores = 0;
+    store_seq = 0;
+    NOW = 1000;
+    (void)rx_hello();
+}
+
+static int rx_hold(int32_t v_uv, uint32_t ms)
+{
+    ppy_frame_t f;
+    memset(&f, 0, sizeof f);
+    f.type = PPY_TEST_HOLD;
+    f.u.hold.v_uv = v_uv;
+    f.u.hold.ms = ms;
+    return rx(&f);
+}
+
+static int rx_cal_set(const ppy_cal_record_t *r)
+{
+    ppy_frame_t f;
+    memset(&f, 0, sizeof f);
+    f.type = PPY_CAL_SET;
+    f.u.cal_set = *r;
+    return rx(&f);
+}
+
+static int rx_every(uint16_t every)
+{
+    ppy_frame_t f;
+    memset(&f, 0, sizeof f);
+    f.type = PPY_SENSE_EVERY;
+    f.u.every = every;
+    return rx(&f);
+}
+
+static int service(ppy_frame_t *out)
+{
+    return ppy_ld_service(&D, NOW, out);
+}
+
+static void test_cal_without_cal(void)
+{
+    ppy_frame_t n;
+    test_name = "CAL frames on a device without CAL";
+    ready(1000);
+    CHECK(rx_type(PPY_CAL_GET) && is_error(PPY_E_BAD_FRAME, PPY_CAL_GET, 1));
+    CHECK(rx_hold(0, 10) && is_error(PPY_E_BAD_FRAME, PPY_TEST_HOLD, 9));
+    CHECK(!ppy_ld_holding(&D) && !ppy_ld_take_note(&D, &n));
+    CHECK(rx_type(PPY_CAPS) && A.u.caps.caps == PPY_LOOP_CAPS);
+}
+
+static void test_cal_get_set(void)
+{
+    ppy_cal_record_t r = CAL_BUILD;
+    ppy_frame_t id;
+    unsigned i;
+    test_name = "CAL_GET and CAL_SET";
+    cal_device();
+    CHECK(rx_type(PPY_CAPS) && A.u.caps.caps == (PPY_LOOP_CAPS | PPY_CAL_CAPS));
+    CHECK(rx_type(PPY_CAL_GET) && A.type == PPY_CAL_INFO && A.u.cal_info.source == 0 &&
+          A.u.cal_info.seq == 0 && A.u.cal_info.layout == 1 && A.u.cal_info.features == 3 &&
+          A.u.cal_info.rec.y_zero == 32686);
+    /* Every field's bounds, in offset order: the first refused is named, nothing stored. */
+    for (i = 0; i < PPY_CAL_N_FIELDS; i++) {
+        ppy_cal_record_t bad = CAL_BUILD;
+        switch (i) {
+        case 0: bad.y_zero = 65521; break;
+        case 1: bad.y_pm_per_count = 0; break;
+        case 2: bad.dac_zero_code = 1983; break;
+        case 3: bad.dac_span_uv = 3100001; break;
+        case 4: bad.vsense_zero = 31735; break;
+        case 5: bad.vsense_nv_per_count = 54601; break;
+        case 6: bad.isense_zero = 33785; break;
+        default: bad.isense_na_per_count = 4779; break;
+        }
+        bad.isense_na_per_count = i == 7 ? bad.isense_na_per_count : 6000; /* a later one too */
+        CHECK(rx_cal_set(&bad) &&
+              is_error(PPY_E_BAD_VALUE, PPY_CAL_SET, PPY_CAL_FIELD_OFFSET[i]));
+    }
+    CHECK(stores == 0);
+    /* A write that fails: FLASH_FAILED, the record before in effect, the session kept. */
+    (void)rx_configure(1000);
+    store_fails = 1;
+    r.dac_zero_code = 2051;
+    CHECK(rx_cal_set(&r) && is_error(PPY_E_FLASH_FAILED, PPY_CAL_SET, 0));
+    CHECK(rx_type(PPY_CAL_GET) && A.u.cal_info.source == 0 && A.u.cal_info.rec.dac_zero_code == 2048);
+    CHECK(ppy_ld_period_us(&D) == 1000u);
+    /* Written: ACK, in effect, the session ended (period forgotten), the next ID the new range. */
+    store_fails = 0;
+    r.stamp = 1798156800u;
+    r.dac_span_uv = 2991000;
+    r.y_pm_per_count = 150000;
+    CHECK(rx_cal_set(&r) && is_ack(PPY_CAL_SET) && stores == 2);
+    CHECK(ppy_ld_period_us(&D) == 0u);
+    CHECK(rx_type(PPY_START) && is_error(PPY_E_NOT_CONFIGURED, PPY_START, 0));
+    CHECK(rx_type(PPY_CAL_GET) && A.u.cal_info.source == 1 && A.u.cal_info.seq == 1 &&
+          A.u.cal_info.rec.stamp == 1798156800u && A.u.cal_info.rec.dac_zero_code == 2051);
+    CHECK(rx_hello() && A.type == PPY_ID);
+    id = A;
+    CHECK(id.u.id.v_min_uv == -1315864 && id.u.id.v_max_uv == 1311483 &&
+          id.u.id.y_pm_per_count == 150000u);
+    /* BUSY while streaming, nothing stored. */
+    (void)rx_configure(1000);
+    (void)rx_type(PPY_START);
+    CHECK(rx_cal_set(&r) && is_error(PPY_E_BUSY, PPY_CAL_SET, 0) && stores == 2);
+    CHECK(rx_hold(0, 100) && is_error(PPY_E_BUSY, PPY_TEST_HOLD, 0) && !ppy_ld_holding(&D));
+}
+
+static void test_hold_bounds_and_time(void)
+{
+    ppy_frame_t out, n;
+    uint32_t senses = 0, last_seq = 0, t0;
+    int ended = 0;
+    test_name = "TEST_HOLD: range refused never clamped, ms bounded, ends at its time at 0 V";
+    cal_device();
+    CHECK(rx_hold(2000001, 100) && is_error(PPY_E_BAD_VALUE, PPY_TEST_HOLD, 1));
+    CHECK(rx_hold(-2000001, 0) && is_error(PPY_E_BAD_VALUE, PPY_TEST_HOLD, 1)); /* v_uv first */
+    CHECK(rx_hold(0, 0) && is_error(PPY_E_BAD_VALUE, PPY_TEST_HOLD, 5));
+    CHECK(rx_hold(0, 5001) && is_error(PPY_E_BAD_VALUE, PPY_TEST_HOLD, 5));
+    CHECK(!ppy_ld_holding(&D) && ppy_ld_dac_uv(&D) == 0);
+    CHECK(rx_hold(2000000, 5000) && is_ack(PPY_TEST_HOLD) && ppy_ld_holding(&D));
+    CHECK(ppy_ld_dac_uv(&D) == 2000000 && !ppy_ld_active(&D));
+    /* 5 s with HEARTBEATs every 50 ms: SENSE every 10 ms, then HOLD_END TIME and 0 V. */
+    t0 = NOW;
+    while (!ended && NOW - t0 < 6000000u) {
+        if ((NOW - t0) % 50000u == 0u) {
+            CHECK(rx_type(PPY_HEARTBEAT) && A.type == PPY_HEARTBEAT_ECHO);
+            CHECK(ppy_ld_holding(&D) && !ppy_ld_take_note(&D, &n));
+        }
+        while (service(&out)) {
+            if (out.type == PPY_SENSE) {
+                CHECK(out.u.sense.origin == 2 && out.u.sense.seq == senses &&
+                      out.u.sense.elapsed_us == NOW - t0 && out.u.sense.v_cmd_uv == 2000000 &&
+                      out.u.sense.v_sense_uv == PPY_SENSE_NONE);
+                last_seq = out.u.sense.seq;
+                senses++;
+            } else {
+                CHECK(out.type == PPY_HOLD_END && out.u.hold_end.reason == PPY_HOLD_TIME &&
+                      out.u.hold_end.elapsed_us == 5000000u && NOW - t0 == 5000000u);
+                ended = 1;
+            }
+        }
+        NOW += 1000;
+    }
+    CHECK(ended && !ppy_ld_holding(&D) && ppy_ld_dac_uv(&D) == 0);
+    CHECK(senses == 500u && last_seq == 499u);
+    CHECK(!service(&out));
+}
+
+static void test_hold_silence_frame_fault(void)
+{
+    ppy_frame_t out, n;
+    uint32_t t0;
+    test_name = "TEST_HOLD ends at 250 ms of silence, at any frame first, on a fault";
+    cal_device();
+    (void)rx_configure(2000); /* READY: the hold returns there */
+    CHECK(rx_hold(-500000, 5000) && is_ack(PPY_TEST_HOLD));
+    t0 = NOW;
+    for (;;) {
+        NOW += 1000;
+        if (service(&out) && out.type == PPY_HOLD_END) {
+            break;
+        }
+    }
+    CHECK(out.u.hold_end.reason == PPY_HOLD_SILENCE && NOW - t0 == 250000u);
+    CHECK(ppy_ld_dac_uv(&D) == 0 && ppy_ld_period_us(&D) == 2000u);
+    /* A frame: HOLD_END (FRAME, about its type) first, then that frame's own answer. */
+    CHECK(rx_hold(100000, 1000) && is_ack(PPY_TEST_HOLD));
+    NOW += 30000;
+    CHECK(rx_type(PPY_STOP) && is_ack(PPY_STOP));
+    CHECK(ppy_ld_take_note(&D, &n) && n.type == PPY_HOLD_END &&
+          n.u.hold_end.reason == PPY_HOLD_FRAME && n.u.hold_end.about == PPY_STOP &&
+          n.u.hold_end.elapsed_us == 30000u);
+    CHECK(!ppy_ld_take_note(&D, &n) && !ppy_ld_holding(&D) && ppy_ld_dac_uv(&D) == 0);
+    /* START from the hold begun in READY starts the stream. */
+    CHECK(rx_hold(100000, 1000) && is_ack(PPY_TEST_HOLD));
+    CHECK(rx_type(PPY_START) && is_ack(PPY_START) && ppy_ld_active(&D));
+    CHECK(ppy_ld_take_note(&D, &n) && n.u.hold_end.about == PPY_START);
+    (void)rx_type(PPY_STOP);
+    /* A frame answered BAD_FRAME ends it too; line noise does not. */
+    CHECK(rx_hold(100000, 1000) && is_ack(PPY_TEST_HOLD));
+    ppy_ld_on_bad_frame(&D);
+    CHECK(ppy_ld_holding(&D));
+    CHECK(ppy_ld_on_malformed(&D, 0x77, 3, &A) && is_error(PPY_E_BAD_FRAME, 0x77, 3));
+    CHECK(ppy_ld_take_note(&D, &n) && n.u.hold_end.reason == PPY_HOLD_FRAME &&
+          n.u.hold_end.about == 0x77 && !ppy_ld_holding(&D));
+    /* Another TEST_HOLD ends this one and begins its own. */
+    CHECK(rx_hold(100000, 1000) && rx_hold(-100000, 1000) && is_ack(PPY_TEST_HOLD));
+    CHECK(ppy_ld_take_note(&D, &n) && n.u.hold_end.about == PPY_TEST_HOLD);
+    CHECK(ppy_ld_holding(&D) && ppy_ld_dac_uv(&D) == -100000);
+    /* A board fault: HOLD_END FAULT about the fatal code, 0 V. */
+    ppy_ld_fault(&D, PPY_E_SENSOR_FAULT, 5, &out);
+    CHECK(out.type == PPY_HOLD_END && out.u.hold_end.reason == PPY_HOLD_FAULT &&
+          out.u.hold_end.about == PPY_E_SENSOR_FAULT && !ppy_ld_holding(&D) &&
+          ppy_ld_dac_uv(&D) == 0);
+    /* HELLO ends it and turns SENSE_EVERY off. */
+    CHECK(rx_every(10) && is_ack(PPY_SENSE_EVERY) && ppy_ld_sense_due(&D, 20));
+    CHECK(rx_hold(100000, 1000) && rx_hello() && A.type == PPY_ID);
+    CHECK(ppy_ld_take_note(&D, &n) && n.u.hold_end.about == PPY_HELLO);
+    CHECK(!ppy_ld_sense_due(&D, 20) && !ppy_ld_holding(&D));
+}
+
+static void test_sense_every(void)
+{
+    test_name = "SENSE_EVERY";
+    cal_device();
+    CHECK(rx_every(1001) && is_error(PPY_E_BAD_VALUE, PPY_SENSE_EVERY, 1));
+    CHECK(!ppy_ld_sense_due(&D, 0));
+    CHECK(rx_every(10) && is_ack(PPY_SENSE_EVERY));
+    CHECK(ppy_ld_sense_due(&D, 0) && ppy_ld_sense_due(&D, 30) && !ppy_ld_sense_due(&D, 31));
+    (void)rx_configure(1000);
+    (void)rx_type(PPY_START);
+    CHECK(rx_every(1) && is_ack(PPY_SENSE_EVERY) && ppy_ld_sense_due(&D, 7)); /* streaming too */
+    CHECK(rx_every(0) && !ppy_ld_sense_due(&D, 0));
+}
+
 int main(void)
 {
     test_caps();
@@ -957,6 +1203,11 @@ int main(void)
     test_seq_wrap();
     test_hello_start_forget();
     test_wire();
+    test_cal_without_cal();
+    test_cal_get_set();
+    test_hold_bounds_and_time();
+    test_hold_silence_frame_fault();
+    test_sense_every();
     printf("test_loop: %d passed, %d failed\n", passed, failed);
     return failed ? 1 : 0;
 }

@@ -161,6 +161,22 @@ static int identity(const tokens_t *t, int from, int to, ppy_identity_t *id)
     return ok;
 }
 
+/* The calibration record's fields (§15.1). */
+static int record_of(const tokens_t *t, int from, int to, ppy_cal_record_t *r)
+{
+    int ok = 1;
+    r->stamp = (uint32_t)number(t, from, to, "stamp", &ok);
+    r->y_zero = (int32_t)number(t, from, to, "y_zero", &ok);
+    r->y_pm_per_count = (uint32_t)number(t, from, to, "y_pm_per_count", &ok);
+    r->dac_zero_code = (uint16_t)number(t, from, to, "dac_zero_code", &ok);
+    r->dac_span_uv = (uint32_t)number(t, from, to, "dac_span_uv", &ok);
+    r->vsense_zero = (int32_t)number(t, from, to, "vsense_zero", &ok);
+    r->vsense_nv_per_count = (uint32_t)number(t, from, to, "vsense_nv_per_count", &ok);
+    r->isense_zero = (int32_t)number(t, from, to, "isense_zero", &ok);
+    r->isense_na_per_count = (uint32_t)number(t, from, to, "isense_na_per_count", &ok);
+    return ok;
+}
+
 /* tokens [from, to): KIND k=v ... -> frame; 0 on an unknown kind or a missing field. */
 static int frame_of(const tokens_t *t, int from, int to, ppy_frame_t *f)
 {
@@ -248,6 +264,40 @@ static int frame_of(const tokens_t *t, int from, int to, ppy_frame_t *f)
         f->u.status.oldest = (uint32_t)number(t, from, to, "oldest", &ok);
         f->u.status.next = (uint32_t)number(t, from, to, "next", &ok);
         f->u.status.link_loss_ms = (uint32_t)number(t, from, to, "link_loss_ms", &ok);
+    } else if (strcmp(kind, "cal-get") == 0) {
+        f->type = PPY_CAL_GET;
+    } else if (strcmp(kind, "cal-set") == 0) {
+        f->type = PPY_CAL_SET;
+        ok = record_of(t, from, to, &f->u.cal_set);
+    } else if (strcmp(kind, "test-hold") == 0) {
+        f->type = PPY_TEST_HOLD;
+        f->u.hold.v_uv = (int32_t)number(t, from, to, "v_uv", &ok);
+        f->u.hold.ms = (uint32_t)number(t, from, to, "ms", &ok);
+    } else if (strcmp(kind, "sense-every") == 0) {
+        f->type = PPY_SENSE_EVERY;
+        f->u.every = (uint16_t)number(t, from, to, "every", &ok);
+    } else if (strcmp(kind, "cal-info") == 0) {
+        f->type = PPY_CAL_INFO;
+        f->u.cal_info.source = (uint8_t)number(t, from, to, "source", &ok);
+        f->u.cal_info.layout = (uint8_t)number(t, from, to, "layout", &ok);
+        f->u.cal_info.features = (uint8_t)number(t, from, to, "features", &ok);
+        f->u.cal_info.seq = (uint32_t)number(t, from, to, "seq", &ok);
+        ok = ok && record_of(t, from, to, &f->u.cal_info.rec);
+    } else if (strcmp(kind, "sense") == 0) {
+        f->type = PPY_SENSE;
+        f->u.sense.origin = (uint8_t)number(t, from, to, "origin", &ok);
+        f->u.sense.seq = (uint32_t)number(t, from, to, "seq", &ok);
+        f->u.sense.elapsed_us = (uint32_t)number(t, from, to, "elapsed_us", &ok);
+        f->u.sense.dac_code = (uint16_t)number(t, from, to, "dac_code", &ok);
+        f->u.sense.v_cmd_uv = (int32_t)number(t, from, to, "v_cmd_uv", &ok);
+        f->u.sense.v_sense_uv = (int32_t)number(t, from, to, "v_sense_uv", &ok);
+        f->u.sense.i_sense_ua = (int32_t)number(t, from, to, "i_sense_ua", &ok);
+        f->u.sense.flags = (uint8_t)number(t, from, to, "flags", &ok);
+    } else if (strcmp(kind, "hold-end") == 0) {
+        f->type = PPY_HOLD_END;
+        f->u.hold_end.reason = (uint8_t)number(t, from, to, "reason", &ok);
+        f->u.hold_end.about = (uint8_t)number(t, from, to, "about", &ok);
+        f->u.hold_end.elapsed_us = (uint32_t)number(t, from, to, "elapsed_us", &ok);
     } else {
         return 0;
     }
@@ -430,8 +480,34 @@ static void transmit(ppy_ld_t *d, long long room, answers_t *a)
 
 static int is_loop_frame(uint8_t type)
 {
-    return (type >= PPY_CAPS && type <= PPY_LOOP_STATUS_Q) ||
-           (type >= PPY_CAPS_INFO && type <= PPY_LOOP_STATUS);
+    return (type >= PPY_CAPS && type <= PPY_SENSE_EVERY) ||
+           (type >= PPY_CAPS_INFO && type <= PPY_HOLD_END);
+}
+
+/* `dev-init-cal`: the LOOP device with CAL (§15), the reference board's bounds and build
+ * record (§15.1's table), features 3, and a store that succeeds (each record one sequence
+ * number up, the range recomputed by §15.1's formula) until a `flash ok=0` event. */
+static const ppy_cal_bounds_t REF_BOUNDS = {
+    {0, 1, 1984, 2900000, 31736, 49400, 31736, 4780},
+    {65520, 100000000, 2112, 3100000, 33784, 54600, 33784, 5290},
+};
+static const ppy_cal_record_t REF_BUILD = {0, 32686, 163810, 2048, 3000000, 32760, 51975, 32760, 5035};
+static int flash_ok = 1;
+static uint32_t flash_seq;
+
+static int ref_store(void *ctx, const ppy_cal_record_t *r, uint32_t *seq, ppy_identity_t *id)
+{
+    int64_t lo = (249 - (int64_t)r->dac_zero_code) * (int64_t)r->dac_span_uv / 4096;
+    int64_t hi = (3847 - (int64_t)r->dac_zero_code) * (int64_t)r->dac_span_uv / 4096;
+    (void)ctx;
+    if (!flash_ok) {
+        return 0;
+    }
+    *seq = ++flash_seq;
+    id->v_min_uv = (int32_t)(lo < -1600000 ? -1600000 : lo);
+    id->v_max_uv = (int32_t)(hi > 1600000 ? 1600000 : hi);
+    id->y_pm_per_count = r->y_pm_per_count;
+    return 1;
 }
 
 /* One event on the v1 device (ld NULL) or the LOOP device; its answers, in order: a tick's or
@@ -440,7 +516,7 @@ static int run_event(ppy_device_t *v1, ppy_ld_t *ld, const tokens_t *t, int arro
                      answers_t *a)
 {
     const char *ev = t->tok[2];
-    ppy_frame_t in, out;
+    ppy_frame_t in, out, note;
     int ok = 1, got = 0;
     long long room = field(t, 3, arrow, "room") ? number(t, 3, arrow, "room", &ok) : (1LL << 62);
     a->n = 0;
@@ -449,6 +525,11 @@ static int run_event(ppy_device_t *v1, ppy_ld_t *ld, const tokens_t *t, int arro
             return 0;
         }
         got = ld ? ppy_ld_on_frame(ld, now, &in, &out) : ppy_device_on_frame(v1, now, &in, &out);
+        if (ld && ppy_ld_take_note(ld, &note)) {
+            add(a, &note); /* a hold's HOLD_END comes before the frame's answer */
+        }
+    } else if (strcmp(ev, "flash") == 0) {
+        flash_ok = (int)number(t, 3, arrow, "ok", &ok);
     } else if (strcmp(ev, "bad") == 0) {
         if (ld) {
             ppy_ld_on_bad_frame(ld);
@@ -459,6 +540,9 @@ static int run_event(ppy_device_t *v1, ppy_ld_t *ld, const tokens_t *t, int arro
         uint8_t type = (uint8_t)number(t, 3, arrow, "kind", &ok);
         size_t len = (size_t)number(t, 3, arrow, "len", &ok);
         got = ld ? ppy_ld_on_malformed(ld, type, len, &out) : ppy_device_on_malformed(v1, type, len, &out);
+        if (ld && ppy_ld_take_note(ld, &note)) {
+            add(a, &note);
+        }
     } else if (strcmp(ev, "tick") == 0) {
         int32_t y = (int32_t)number(t, 3, arrow, "y", &ok);
         int over = (int)number(t, 3, arrow, "over", &ok);
@@ -656,7 +740,8 @@ int main(int argc, char **argv)
             do_reject(&t);
         } else if (strcmp(t.tok[0], "stream") == 0) {
             do_stream(&t);
-        } else if (strcmp(t.tok[0], "dev-init") == 0 || strcmp(t.tok[0], "dev-init-loop") == 0) {
+        } else if (strcmp(t.tok[0], "dev-init") == 0 || strcmp(t.tok[0], "dev-init-loop") == 0 ||
+                   strcmp(t.tok[0], "dev-init-cal") == 0) {
             ppy_identity_t id;
             int ok = 1;
             dev_loop = t.tok[0][8] != '\0';
@@ -664,6 +749,12 @@ int main(int argc, char **argv)
                 uint32_t ring = dev_loop ? (uint32_t)number(&t, 1, t.n, "ring", &ok) : PPY_LOOP_RING;
                 ppy_device_init(&v1dev, &id);
                 ppy_ld_init_ring(&dev, &id, ring);
+                if (strcmp(t.tok[0], "dev-init-cal") == 0) {
+                    flash_ok = 1;
+                    flash_seq = 0;
+                    ppy_ld_enable_cal(&dev, &REF_BOUNDS, &REF_BUILD, PPY_CAL_SOURCE_BUILD, 0,
+                                      PPY_CAL_FEAT_VOLTAGE | PPY_CAL_FEAT_CURRENT, ref_store, NULL);
+                }
                 dev_ready = ok;
             }
             if (!dev_ready) {
