@@ -41,9 +41,9 @@ function fail(why) {
 /^frame_max / {
     for (i = 2; i <= NF; i++) {
         split($i, kv, "=")
-        # LOOP_PARAM and LOOP_START come only while no sample clock runs (§14.5): never
-        # inside a period.
-        if (kv[1] == "LOOP_PARAM" || kv[1] == "LOOP_START") continue
+        # LOOP_PARAM, LOOP_START and a stored CAL_SET come only while no sample clock runs
+        # (§14.5, §15.2; a flash erase takes seconds): never inside a period.
+        if (kv[1] == "LOOP_PARAM" || kv[1] == "LOOP_START" || kv[1] == "CAL_SET") continue
         if (!(kv[1] in fr)) order[++m] = kv[1]
         if (kv[2] + 0 > fr[kv[1]]) fr[kv[1]] = kv[2] + 0
     }

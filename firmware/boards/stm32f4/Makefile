@@ -4,7 +4,7 @@
 #   make TARGET=stm32f405                an STM32F405 board (HSE_HZ=... for its crystal)
 #   make TARGET=stm32f405 LOOPBACK=1 QEMU=1   the image `.ci/board` boots in QEMU's netduinoplus2
 #   make test                            the host unit tests of ring.c, latch.c, fxplant.c, stage.c,
-#                                        span.c, dac.c, power.c, frontend.c, calrec.c
+#                                        span.c, dac.c, power.c, frontend.c, calrec.c, sense.c
 #   make bench                           the control loop's cost images for QEMU (bench_control.c):
 #                                        double in software, and float on the FPU (the estimator
 #                                        in double)
@@ -61,9 +61,9 @@ CFLAGS := $(WARN) $(ARCH) -O2 -g -ffunction-sections -fdata-sections -ffreestand
           -fno-common -fcallgraph-info=su -ffp-contract=off -DPPY_CONTROL_FLOAT -I. -I$(CORE) $(DEFS)
 LDFLAGS := $(ARCH) -nostartfiles --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/ppydaq.map \
            -L. -T$(LDSCRIPT)
-SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c dac.c power.c frontend.c calrec.c \
+SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c dac.c power.c frontend.c calrec.c sense.c \
         $(CORE)/ppy_protocol.c $(CORE)/ppy_control.c $(CORE)/ppy_loop.c
-HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h dac.h power.h frontend.h calrec.h \
+HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h dac.h power.h frontend.h calrec.h sense.h \
         $(CORE)/ppy_protocol.h $(CORE)/ppy_control.h $(CORE)/ppy_loop.h
 
 # Entry points for the stack figure; each word of STACK_LEVELS is one interrupt priority
@@ -99,7 +99,7 @@ HOST_BUILD := $(ROOT)/target/firmware/stm32f4/host
 test:
 	mkdir -p $(HOST_BUILD)
 	$(HOSTCC) $(WARN) -O2 -I. -I$(CORE) -DBOARD_NUCLEO_F446RE -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c span.c \
-	    dac.c power.c frontend.c calrec.c $(CORE)/ppy_protocol.c -lm
+	    dac.c power.c frontend.c calrec.c sense.c $(CORE)/ppy_protocol.c -lm
 	$(HOST_BUILD)/test_board
 
 # The control loop (firmware/ppy_control.c) in the closed loop with the fixed-point plant,

@@ -16,6 +16,7 @@
 #include "power.h"
 #include "regs.h"
 #include "ring.h"
+#include "sense.h"
 #ifdef BOARD_LOOPBACK
 #include "fxplant.h"
 #endif
@@ -82,6 +83,12 @@ static ppy_cal_record_t cal = {
 static uint32_t cal_seq;
 static volatile int32_t y_zero_sum = Y_ZERO_SUM;
 static char cal_state[96] = "not loaded";
+/* The output sense's readings since the loop last took them (sample interrupt -> loop). */
+static ppy_sense_acc_t sense_acc;
+static volatile int32_t sense_last_v, sense_last_i; /* the newest reading, for the check */
+static volatile uint32_t sense_count;               /* readings since boot (wraps) */
+static volatile uint16_t dac_code_now = DAC_ZERO_CODE;
+static volatile int stage_enabled;
 
 #ifdef BOARD_LOOPBACK
 #define LOOP_P1_PER_S 0.558
@@ -97,8 +104,18 @@ static const ppy_fxplant_params_t plant_params = {
     {PPY_FX_K_Q32(LOOP_P1_PER_S), PPY_FX_K_Q32(LOOP_P2_PER_S)},
     10000000,
 };
+/* The actuator's electrical side for the sense channels: 15 Ω in series with the double
+ * layer, through the 1 Ω isolation resistor; a time constant of 16 Ω x 0.1 F driven, 15 Ω x
+ * 0.1 F through the closed shunt (docs/firmware.md, "Output sense"). */
+#define LOOP_ACT_R_MOHM 15000
+#define LOOP_R7_MOHM 1000
+#define LOOP_TAU_ON_US 1600000
+#define LOOP_TAU_SHUNT_US 1500000
+static int64_t loop_vc_uv; /* the double layer's voltage */
 #else
 static volatile uint16_t adc_buf[ADC_OVERSAMPLE];
+/* ADC2's burst at the same timer event: 8 voltage and 8 current conversions, alternating. */
+static volatile uint16_t sense_buf[16];
 #endif
 
 /* ------------------------------------------------------------------ pins */
@@ -454,7 +471,45 @@ void board_debug(const char *text)
 
 void board_output_enable(int on)
 {
+    stage_enabled = on;
     gpio_write(GPIOA_BASE, PIN_ENABLE, on);
+}
+
+uint16_t board_dac_code(void)
+{
+    return dac_code_now;
+}
+
+static void sense_put(int32_t v_raw, int32_t i_raw, uint8_t flags)
+{
+    ppy_sense_add(&sense_acc, v_raw, i_raw, flags);
+    sense_last_v = v_raw;
+    sense_last_i = i_raw;
+    sense_count++;
+}
+
+int board_sense_last(int32_t *v_raw, int32_t *i_raw, uint32_t *count)
+{
+    uint32_t c;
+    do {
+        c = sense_count;
+        *v_raw = sense_last_v;
+        *i_raw = sense_last_i;
+    } while (c != sense_count);
+    if (c == *count) {
+        return 0;
+    }
+    *count = c;
+    return 1;
+}
+
+uint32_t board_sense_take(int32_t *v_raw, int32_t *i_raw, uint8_t *flags)
+{
+    uint32_t n;
+    __asm__ __volatile__("cpsid i" ::: "memory");
+    n = ppy_sense_take(&sense_acc, v_raw, i_raw, flags);
+    __asm__ __volatile__("cpsie i" ::: "memory");
+    return n;
 }
 
 void board_led(int on)
@@ -469,11 +524,13 @@ int32_t board_dac_driven_uv(int32_t uv, int *clipped)
 
 void board_dac_write_uv(int32_t uv)
 {
+    /* code = zero + uv * 4096 / span, rounded, in 64 bits, within the board's range. */
+    uint32_t code = ppy_dac_code(&dac_table, uv, NULL, NULL);
+    dac_code_now = (uint16_t)code;
 #ifdef BOARD_LOOPBACK
     plant_v_uv = board_dac_driven_uv(uv, NULL); /* the model sees what a board would drive */
 #else
-    /* code = zero + uv * 4096 / span, rounded, in 64 bits, within the board's range. */
-    DAC_DHR12R1 = ppy_dac_code(&dac_table, uv, NULL, NULL);
+    DAC_DHR12R1 = code;
 #endif
 }
 
@@ -694,6 +751,33 @@ static const ppy_cal_flash_t cal_flash = {
     CAL_SECTOR, CAL_SECTOR_BYTES, NULL, sector_program, sector_erase,
 };
 
+/* The debug port's account of what is in force: bad is ppy_calrec_load's verdict. */
+static void cal_describe(const ppy_cal_scan_t *sc, uint32_t bad)
+{
+    char *p = cal_state, *end = cal_state + sizeof cal_state - 1u;
+    if (bad == PPY_CALREC_FROM_RECORD) {
+        p = put_text(p, end, "record ");
+        p = put_num(p, end, sc->seq);
+        p = put_text(p, end, " (slot ");
+        p = put_num(p, end, sc->slot);
+        p = put_text(p, end, ")");
+    } else if (bad == PPY_CALREC_NO_RECORD) {
+        p = put_text(p, end, "none stored, the build's values");
+    } else {
+        p = put_text(p, end, "record ");
+        p = put_num(p, end, sc->seq);
+        p = put_text(p, end, " IGNORED (the field at offset ");
+        p = put_num(p, end, bad);
+        p = put_text(p, end, " out of its bounds), the build's values");
+    }
+    if (sc->damaged != 0u) {
+        p = put_text(p, end, "; ");
+        p = put_num(p, end, sc->damaged);
+        p = put_text(p, end, " unreadable slot(s)");
+    }
+    *p = '\0';
+}
+
 /* At boot: the newest record, checked against board.h's bounds, or the build's values. */
 static void cal_init(void)
 {
@@ -701,7 +785,6 @@ static void cal_init(void)
     ppy_cal_bounds_t b;
     ppy_cal_record_t r;
     uint32_t bad;
-    char *p = cal_state, *end = cal_state + sizeof cal_state - 1u;
     board_cal_bounds(&b);
     ppy_calrec_scan(cal_flash.sector, cal_flash.sector_bytes, &sc);
 #ifdef BOARD_QEMU
@@ -714,27 +797,7 @@ static void cal_init(void)
     bad = ppy_calrec_load(&sc, &b, &cal_build, &r);
     cal_apply(&r);
     cal_seq = bad == PPY_CALREC_FROM_RECORD ? sc.seq : 0u;
-    if (bad == PPY_CALREC_FROM_RECORD) {
-        p = put_text(p, end, "record ");
-        p = put_num(p, end, sc.seq);
-        p = put_text(p, end, " (slot ");
-        p = put_num(p, end, sc.slot);
-        p = put_text(p, end, ")");
-    } else if (bad == PPY_CALREC_NO_RECORD) {
-        p = put_text(p, end, "none stored, the build's values");
-    } else {
-        p = put_text(p, end, "record ");
-        p = put_num(p, end, sc.seq);
-        p = put_text(p, end, " IGNORED (the field at offset ");
-        p = put_num(p, end, bad);
-        p = put_text(p, end, " out of its bounds), the build's values");
-    }
-    if (sc.damaged != 0u) {
-        p = put_text(p, end, "; ");
-        p = put_num(p, end, sc.damaged);
-        p = put_text(p, end, " unreadable slot(s)");
-    }
-    *p = '\0';
+    cal_describe(&sc, bad);
 }
 
 int board_cal_store(const ppy_cal_record_t *r, uint32_t *seq)
@@ -744,8 +807,11 @@ int board_cal_store(const ppy_cal_record_t *r, uint32_t *seq)
     board_cal_bounds(&b);
     rc = ppy_calrec_store(&cal_flash, r, &b, seq);
     if (rc >= 0) {
+        ppy_cal_scan_t sc;
         cal_apply(r);
         cal_seq = *seq;
+        ppy_calrec_scan(cal_flash.sector, cal_flash.sector_bytes, &sc);
+        cal_describe(&sc, PPY_CALREC_FROM_RECORD);
     }
     return rc;
 }
@@ -765,6 +831,40 @@ static void sample_isr_done(uint32_t c0, uint32_t late_us)
 }
 
 #ifdef BOARD_LOOPBACK
+/* A raw sense reading of x (µV or µA) through the default scale (a board calibrated to the
+ * build's values reads x back), clipped to the 16-sum's range; *flag if near a rail. */
+static int32_t loop_raw(int64_t x, int32_t zero, uint32_t n_per_count, uint8_t bit, uint8_t *flags)
+{
+    int64_t raw = zero + x * 1000 / (int64_t)n_per_count;
+    raw = raw < 0 ? 0 : raw > 65520 ? 65520 : raw;
+    if (raw < 16 * SENSE_RAIL_MARGIN || raw > 65520 - 16 * SENSE_RAIL_MARGIN) {
+        *flags |= bit;
+    }
+    return (int32_t)raw;
+}
+
+/* The sense channels of the loop-back build over the period that ends now: the stage drives
+ * the DAC's voltage into R7, the actuator's 15 Ω and its double layer while enabled; else the
+ * shunt holds the terminal at 0 V and the stage gives no current. */
+static void loop_sense(uint32_t period_us)
+{
+    int64_t v_out = stage_enabled ? plant_v_uv : 0, i_ua = 0, v_act = 0;
+    uint8_t flags = 0;
+    int32_t v_raw, i_raw;
+    if (stage_enabled) {
+        i_ua = (v_out - loop_vc_uv) * 1000 / (LOOP_ACT_R_MOHM + LOOP_R7_MOHM);
+        v_act = v_out - i_ua * LOOP_R7_MOHM / 1000;
+        loop_vc_uv += (v_out - loop_vc_uv) * (int64_t)period_us / LOOP_TAU_ON_US;
+    } else {
+        loop_vc_uv -= loop_vc_uv * (int64_t)period_us / LOOP_TAU_SHUNT_US;
+    }
+    v_raw = loop_raw(v_act, VSENSE_ZERO_DEFAULT, VSENSE_NV_PER_COUNT_DEFAULT,
+                     PPY_SENSE_V_OVERRANGE, &flags);
+    i_raw = loop_raw(i_ua, ISENSE_ZERO_DEFAULT, ISENSE_NA_PER_COUNT_DEFAULT,
+                     PPY_SENSE_I_OVERRANGE, &flags);
+    sense_put(v_raw, i_raw, flags);
+}
+
 /* The sample interrupt of the loop-back build: the actuator over the period that ends now
  * under the voltage held, then its reading. */
 static void sample_isr(void)
@@ -776,6 +876,7 @@ static void sample_isr(void)
     /* The model's sensor at the build's scale, around the build's zero: a stored zero then
      * shifts y as it would a board's raw sum. */
     y = ppy_fxplant_counts(&plant, Y_PM_PER_COUNT, &over) + (Y_ZERO_SUM - y_zero_sum);
+    loop_sense(latch.period_us);
     sample_isr_done(c0, ppy_latch_isr(&latch, y, over, now));
 }
 
@@ -796,7 +897,7 @@ void DMA2_Stream0_IRQHandler(void)
     uint32_t c0 = board_cycles(), now, sum;
     uint32_t isr = DMA2_LISR;
     int over;
-    DMA2_LIFCR = DMA_LIFCR_ALL0;
+    DMA2_LIFCR = DMA_LIFCR_ALL0 | DMA_LIFCR_ALL2;
     if (isr & (DMA_LISR_TEIF0 | DMA_LISR_DMEIF0)) {
         DMA2_S0CR &= ~DMA_SCR_EN; /* the hardware has already disabled it on TEIF */
         ppy_fault_raise(&sensor_fault, SENSOR_FAULT_DMA_ERROR);
@@ -805,9 +906,22 @@ void DMA2_Stream0_IRQHandler(void)
     if (!(isr & DMA_LISR_TCIF0) || sensor_fault.first != 0u) {
         return; /* after a fault no reading is latched until the next arm */
     }
+    if (isr & (DMA_LISR_TEIF2 | DMA_LISR_DMEIF2)) {
+        DMA2_S2CR &= ~DMA_SCR_EN; /* the sense's stream: its buffer cannot be trusted either */
+        ppy_fault_raise(&sensor_fault, SENSOR_FAULT_DMA_ERROR);
+        return;
+    }
     now = board_micros();
     if (ppy_frontend_read(&frontend, adc_buf, ADC_OVERSAMPLE, &sum, &over) == PPY_FE_OPEN) {
         ppy_fault_raise(&sensor_fault, SENSOR_FAULT_OPEN_INPUT);
+    }
+    {
+        /* ADC2's shorter burst (30 µs against 52) is complete by now. */
+        int v_rail, i_rail;
+        int32_t v = ppy_sense_sum16(sense_buf, 8u, 2u, SENSE_RAIL_MARGIN, &v_rail);
+        int32_t i = ppy_sense_sum16(sense_buf + 1, 8u, 2u, SENSE_RAIL_MARGIN, &i_rail);
+        sense_put(v, i, (uint8_t)((v_rail ? PPY_SENSE_V_OVERRANGE : 0u) |
+                                  (i_rail ? PPY_SENSE_I_OVERRANGE : 0u)));
     }
     sample_isr_done(c0, ppy_latch_isr(&latch, (int32_t)sum - y_zero_sum, over, now));
 }
@@ -822,6 +936,11 @@ void ADC_IRQHandler(void)
         ADC1_SR = ~ADC_SR_OVR;
         ppy_fault_raise(&sensor_fault, SENSOR_FAULT_ADC_OVERRUN);
     }
+    if (ADC2_SR & ADC_SR_OVR) { /* the sense's ADC: the same recovery */
+        ADC2_CR2 &= ~(ADC_CR2_DMA | ADC_CR2_EXTEN_RISING);
+        ADC2_SR = ~ADC_SR_OVR;
+        ppy_fault_raise(&sensor_fault, SENSOR_FAULT_ADC_OVERRUN);
+    }
 }
 
 static void adc_init(void)
@@ -834,6 +953,18 @@ static void adc_init(void)
     ADC1_SQR3 = 0;
     ADC1_CR1 = ADC_CR1_SCAN | ADC_CR1_OVRIE;
     ADC1_CR2 = ADC_CR2_ADON;
+    /* The output sense on ADC2 (board.h): PA1 (IN1) and PB0 (IN8), 28-cycle sampling (the
+     * sense nodes' RC holds them, docs/rig/), 16 conversions alternating 1, 8, 1, 8, ...:
+     * 16 x (28 + 12) clocks at 21 MHz = 30 µs, done before ADC1's 52 µs. */
+    gpio_mode(GPIOA_BASE, 1u, GPIO_MODE_ANALOG);
+    gpio_mode(GPIOB_BASE, PIN_ISENSE, GPIO_MODE_ANALOG);
+    ADC2_SMPR2 = (2u << 3) | (2u << 24); /* channel 1 and channel 8: 28 cycles */
+    /* Ranks 1-6 in SQR3, 7-12 in SQR2, 13-16 and the length in SQR1; odd ranks channel 1. */
+    ADC2_SQR3 = (1u << 0) | (8u << 5) | (1u << 10) | (8u << 15) | (1u << 20) | (8u << 25);
+    ADC2_SQR2 = (1u << 0) | (8u << 5) | (1u << 10) | (8u << 15) | (1u << 20) | (8u << 25);
+    ADC2_SQR1 = (16u - 1u) << 20 | (1u << 0) | (8u << 5) | (1u << 10) | (8u << 15);
+    ADC2_CR1 = ADC_CR1_SCAN | ADC_CR1_OVRIE;
+    ADC2_CR2 = ADC_CR2_ADON;
 }
 
 /* Re-arm the DMA at the first element so that a stop in mid-sequence cannot misalign the
@@ -853,6 +984,20 @@ static void adc_dma_arm(void)
                 DMA_SCR_DMEIE; /* channel 0, peripheral to memory */
     DMA2_S0CR |= DMA_SCR_EN;
     ADC1_CR2 |= ADC_CR2_DMA | ADC_CR2_DDS | ADC_CR2_EXTSEL_TIM2_TRGO | ADC_CR2_EXTEN_RISING;
+    /* ADC2 and its stream likewise, on the same trigger; its errors are read in stream 0's
+     * interrupt (no interrupt of its own). */
+    DMA2_S2CR &= ~DMA_SCR_EN;
+    (void)wait_bits(&DMA2_S2CR, DMA_SCR_EN, 0u, 10000u);
+    DMA2_LIFCR = DMA_LIFCR_ALL2;
+    ADC2_CR2 &= ~(ADC_CR2_DMA | ADC_CR2_DDS | ADC_CR2_EXTEN_RISING);
+    ADC2_SR = 0;
+    DMA2_S2PAR = ADC2_DR_ADDR;
+    DMA2_S2M0AR = (uint32_t)(uintptr_t)sense_buf;
+    DMA2_S2NDTR = 16u;
+    DMA2_S2CR = DMA_SCR_CHSEL(1) | DMA_SCR_CIRC | DMA_SCR_MINC | DMA_SCR_PSIZE_16 |
+                DMA_SCR_MSIZE_16 | DMA_SCR_PL_HIGH;
+    DMA2_S2CR |= DMA_SCR_EN;
+    ADC2_CR2 |= ADC_CR2_DMA | ADC_CR2_DDS | ADC_CR2_EXTSEL_TIM2_TRGO | ADC_CR2_EXTEN_RISING;
 }
 #endif
 
@@ -999,7 +1144,7 @@ void board_init(void)
     on_hse = 1; /* QEMU's fixed 168 MHz stands for a running HSE */
 #endif
     RCC_APB1ENR |= RCC_APB1ENR_TIM2EN | RCC_APB1ENR_USART2EN | RCC_APB1ENR_DACEN;
-    RCC_APB2ENR |= RCC_APB2ENR_USART1EN | RCC_APB2ENR_ADC1EN;
+    RCC_APB2ENR |= RCC_APB2ENR_USART1EN | RCC_APB2ENR_ADC1EN | RCC_APB2ENR_ADC2EN;
     (void)RCC_APB2ENR;
 
     cal_init(); /* the DAC's zero code below is the calibration's */

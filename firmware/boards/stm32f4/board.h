@@ -314,7 +314,17 @@ void board_watchdog_kick(void);
 #define SENSOR_FAULT_ADC_OVERRUN 2u
 #define SENSOR_FAULT_DMA_ERROR 3u
 #define SENSOR_FAULT_OPEN_INPUT 4u
+#define SENSOR_FAULT_OUTPUT 5u /* the output stage not doing what it is told (sense.h) */
 int board_sensor_fault(uint32_t *detail);
+/* The output sense since the last call (sense.h): the mean raw readings on the 16-sum scale and
+ * their PPY_SENSE_*_OVERRANGE flags; 0 if no sample came since. */
+uint32_t board_sense_take(int32_t *v_raw, int32_t *i_raw, uint8_t *flags);
+/* The newest sense reading (raw), 1 if it is newer than the one *count names (then updated). */
+int board_sense_last(int32_t *v_raw, int32_t *i_raw, uint32_t *count);
+/* What the output sense measures (CAL_INFO's features): voltage and current, both builds. */
+#define BOARD_SENSE_FEATURES 0x03u
+/* The DAC code board_dac_write_uv last wrote (the loop-back build: the code it stands for). */
+uint16_t board_dac_code(void);
 /* Sleep until an interrupt unless work is already waiting. */
 void board_idle(void);
 

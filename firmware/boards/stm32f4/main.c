@@ -11,6 +11,7 @@
 #include "board.h"
 #include "ppy_loop.h"
 #include "ppy_protocol.h"
+#include "sense.h"
 #include "span.h"
 #include "stage.h"
 
@@ -64,12 +65,20 @@ static int sent_any, applied_any;
  * core's action, the answer into the TX ring), by type since the last stats line; index 0 is
  * every frame the decoder rejected or that is not a host frame. The sample interrupt's own
  * time in between is not counted (isr_max is). */
-#define FRAME_KINDS 12u
+#define FRAME_KINDS 16u
 static const char *const FRAME_KIND_NAME[FRAME_KINDS] = {
     "other", "HELLO", "CONFIGURE", "START", "STOP", "SET_VOLTAGE", "HEARTBEAT",
     "CAPS", "LOOP_PARAM", "LOOP_START", "LOOP_ACK", "LOOP_STATUS?",
+    "CAL_GET", "CAL_SET", "TEST_HOLD", "SENSE_EVERY",
 };
 static uint32_t frame_max_cycles[FRAME_KINDS];
+
+/* Extension CAL (§15): the output-stage check on every sense reading while the stage may
+ * drive, and a stream's SENSE for a loop sample, sent after that sample leaves the cursor. */
+static ppy_outcheck_t outcheck;
+static uint32_t sense_seen;
+static int sense_pending;
+static ppy_frame_t sense_frame;
 
 /* The loop's own figures, since its LOOP_START: a tick (the controller's step, the guard, the
  * ring), one sample's frame from the cursor into the TX ring, and the cursor's turns the TX
@@ -277,6 +286,71 @@ static int send(const ppy_frame_t *f)
     return board_tx(wire, n);
 }
 
+/* What the stage drives now (0 V until its shunt has opened) after the board's clip. */
+static int32_t driven_now(void)
+{
+    return board_dac_driven_uv(ppy_stage_will_drive(&stage, stage.dac_uv), NULL);
+}
+
+/* A SENSE of the core's (ppy_ld_sense_frame) with what the board measured since the last:
+ * the DAC's code, the voltage and current converted by the record in force, the flags. The
+ * readings of the last report stand if no sample came since (not at 1 kHz sampling). */
+static void fill_sense(ppy_frame_t *f)
+{
+    static int32_t v_uv = PPY_SENSE_NONE, i_ua = PPY_SENSE_NONE;
+    static uint8_t flags;
+    const ppy_cal_record_t *c = board_cal();
+    int32_t v_raw, i_raw;
+    if (board_sense_take(&v_raw, &i_raw, &flags)) {
+        v_uv = ppy_sense_scale(v_raw, c->vsense_zero, c->vsense_nv_per_count);
+        i_ua = ppy_sense_scale(i_raw, c->isense_zero, c->isense_na_per_count);
+    }
+    f->u.sense.dac_code = board_dac_code();
+    f->u.sense.v_sense_uv = v_uv;
+    f->u.sense.i_sense_ua = i_ua;
+    f->u.sense.flags = (uint8_t)(flags | (stage.enabled ? 0u : PPY_SENSE_STAGE_OFF));
+}
+
+/* A hold's end, logged once this turn's stage step has taken the DAC to 0 V. */
+static const char *hold_end_log;
+
+static void log_hold_end(const ppy_frame_t *f)
+{
+    static const char *const why[] = {
+        "test hold ended", "test hold ended: its time", "test hold ended by a host frame",
+        "test hold ended: 250 ms of host silence", "test hold ended: a fault",
+    };
+    hold_end_log = why[f->u.hold_end.reason < 5u ? f->u.hold_end.reason : 0u];
+}
+
+/* CAL_SET's store (ppy_ld_enable_cal): the stage off first — 0 V, then the enable, the
+ * shunt closing — since an erase holds the CPU for seconds; the record written and read back;
+ * in effect, the identity it gives for the core. */
+static int cal_store(void *ctx, const ppy_cal_record_t *r, uint32_t *seq, ppy_identity_t *id)
+{
+    int rc;
+    (void)ctx;
+    board_dac_write_uv(0);
+    board_output_enable(0);
+    ppy_stage_init(&stage, board_micros(), STAGE_SETTLE_US, (uint32_t)SHUNT_OPEN_US,
+                   (uint32_t)STAGE_OFF_MS * 1000u);
+    log_state("calibration: writing a record, output stage off");
+    rc = board_cal_store(r, seq);
+    if (rc < 0) {
+        board_debug(rc == PPY_CALREC_E_ERASE ? "calibration: the erase FAILED, the record before stays\r\n"
+                                             : "calibration: the write FAILED, the record before stays\r\n");
+        return 0;
+    }
+    identity_from_calibration();
+    *id = ID;
+    board_debug("calibration: ");
+    board_debug(board_cal_state());
+    board_debug(rc == PPY_CALREC_STORED_ERASED ? " written (the sector erased first)\r\n"
+                                               : " written\r\n");
+    log_range();
+    return 1;
+}
+
 /* One received byte into the core; at a delimiter the frame is handled (this is
  * ppy_device_rx_byte spelled out, to know the frame's type for its timing). Any other byte is
  * only stored (ppy_rx_push returns 0 for it): nothing to time, and in QEMU each read of the
@@ -303,6 +377,13 @@ static void on_byte(uint8_t byte, const char **stop_why)
         answer = ppy_ld_on_malformed(&dev, rx.bad_type, rx.bad_len, &out);
     } else {
         ppy_ld_on_bad_frame(&dev);
+    }
+    {
+        ppy_frame_t note;
+        if (ppy_ld_take_note(&dev, &note)) {
+            (void)send(&note); /* the hold this frame ended, before the frame's answer */
+            log_hold_end(&note);
+        }
     }
     if (answer) {
         (void)send(&out);
@@ -345,6 +426,10 @@ static int send_from_cursor(void)
         }
         ppy_ld_sent(&dev);
         loop_sent++;
+        if (sense_pending && sense_frame.u.sense.seq == f.u.loop.s.seq) {
+            sense_pending = 0;
+            (void)send(&sense_frame); /* dropped, not waited for, when there is no room */
+        }
     }
     return ppy_ld_pending(&dev, &f);
 }
@@ -374,7 +459,7 @@ static void run(void)
 {
     ppy_frame_t out;
     uint8_t byte;
-    int streaming = 0, tripped = 0, was_looping = 0, more = 0;
+    int streaming = 0, tripped = 0, was_looping = 0, more = 0, hold_sampling = 0;
     int32_t dac = 0;
     const char *stop_why = "stopped";
 
@@ -399,6 +484,14 @@ static void run(void)
     identity_from_calibration();
     log_range();
     ppy_ld_init(&dev, &ID);
+    {
+        ppy_cal_bounds_t b;
+        board_cal_bounds(&b);
+        ppy_ld_enable_cal(&dev, &b, board_cal(),
+                          board_cal_seq() ? PPY_CAL_SOURCE_STORED : PPY_CAL_SOURCE_BUILD,
+                          board_cal_seq(), BOARD_SENSE_FEATURES, cal_store, NULL);
+    }
+    ppy_outcheck_init(&outcheck, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
     ppy_rx_init(&rx);
     log_state("idle 0V, output stage off");
 
@@ -427,8 +520,14 @@ static void run(void)
             if (ppy_ld_looping(&dev)) {
                 /* Measure, step, drive, ring (ppy_ld_tick); the DAC is written below, in this
                  * turn. A fatal ERROR (BUDGET_STOP, LINK_LOSS) has already set 0 V. */
+                uint32_t seq = dev.next; /* the seq this tick's sample takes */
                 int fatal = ppy_ld_tick(&dev, t_us, y, over, &out);
                 uint32_t c = ppy_span_cycles(s0, board_span_now(), &span_faults);
+                if (ppy_ld_sense_due(&dev, seq)) {
+                    ppy_ld_sense_frame(PPY_SENSE_STREAM, seq, 0, 0, driven_now(), &sense_frame);
+                    fill_sense(&sense_frame);
+                    sense_pending = 1;
+                }
                 loop_ticks++;
                 step_sum_cycles += c;
                 ppy_span_max(&step_max_cycles, c);
@@ -460,6 +559,12 @@ static void run(void)
                     } else {
                         samples_unsent++;
                     }
+                    if (ppy_ld_sense_due(&dev, out.u.sample.seq)) {
+                        ppy_frame_t sf;
+                        ppy_ld_sense_frame(PPY_SENSE_STREAM, out.u.sample.seq, 0, 0, driven, &sf);
+                        fill_sense(&sf);
+                        (void)send(&sf);
+                    }
                 } else {
                     (void)send(&out);
                     stop_why = "stopped by the watchdog: 1 s without SET_VOLTAGE";
@@ -473,16 +578,47 @@ static void run(void)
         {
             int looping = ppy_ld_looping(&dev);
             if (ppy_ld_service(&dev, now, &out)) {
-                (void)send(&out);
-                stop_why = looping ? "loop stopped: link loss (no host frame for link_loss_s)"
-                                   : "stopped by the watchdog: 1 s without SET_VOLTAGE";
+                if (out.type == PPY_SENSE) {
+                    out.u.sense.v_cmd_uv = driven_now(); /* 0 V until the shunt has opened */
+                    fill_sense(&out);
+                    (void)send(&out);
+                } else if (out.type == PPY_HOLD_END) {
+                    (void)send(&out);
+                    log_hold_end(&out);
+                } else {
+                    (void)send(&out);
+                    stop_why = looping ? "loop stopped: link loss (no host frame for link_loss_s)"
+                                       : "stopped by the watchdog: 1 s without SET_VOLTAGE";
+                }
             }
+        }
+        /* The output-stage check on each new sense reading while the stage may drive. A hold
+         * uses no sensor, so there only this check ends it (the alarm input may be unwired). */
+        if (ppy_ld_active(&dev) || ppy_ld_holding(&dev)) {
+            int32_t v_raw, i_raw;
+            if (board_sense_last(&v_raw, &i_raw, &sense_seen)) {
+                const ppy_cal_record_t *c = board_cal();
+                if (ppy_outcheck_step(&outcheck, now, driven_now(),
+                                      ppy_sense_scale(v_raw, c->vsense_zero, c->vsense_nv_per_count),
+                                      ppy_sense_scale(i_raw, c->isense_zero, c->isense_na_per_count))) {
+                    ppy_ld_fault(&dev, PPY_E_SENSOR_FAULT, SENSOR_FAULT_OUTPUT, &out);
+                    (void)send(&out);
+                    if (out.type == PPY_HOLD_END) {
+                        log_hold_end(&out);
+                    }
+                    stop_why = "stopped: the output stage does not follow its command (sense)";
+                    ppy_outcheck_init(&outcheck, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
+                }
+            }
+        } else {
+            ppy_outcheck_init(&outcheck, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
         }
         if (ppy_ld_active(&dev) && board_sensor_fault(&fault)) {
             static const char *const why[] = {
                 "stopped: sensor fault", "stopped: sensor alarm (or the alarm input unwired)",
                 "stopped: sensor fault, ADC overrun", "stopped: sensor fault, DMA error",
                 "stopped: sensor fault, open input",
+                "stopped: the output stage does not follow its command (sense)",
             };
             ppy_ld_fault(&dev, PPY_E_SENSOR_FAULT, fault, &out);
             (void)send(&out);
@@ -491,7 +627,8 @@ static void run(void)
 
         /* A step changes the enable or the DAC, never both: the enable only ever changes
          * with the DAC at 0 V. */
-        if (ppy_stage_step(&stage, now, ppy_ld_active(&dev), ppy_ld_dac_uv(&dev))) {
+        if (ppy_stage_step(&stage, now, ppy_ld_active(&dev) || ppy_ld_holding(&dev),
+                           ppy_ld_dac_uv(&dev))) {
             board_output_enable(stage.enabled);
             log_state(stage.enabled ? "output stage on at 0V"
                                     : "output stage off: 0V held " STRINGIFY(STAGE_OFF_MS) " ms");
@@ -499,6 +636,10 @@ static void run(void)
         if (stage.dac_uv != dac) {
             dac = stage.dac_uv;
             board_dac_write_uv(dac);
+        }
+        if (hold_end_log != NULL) {
+            log_state(hold_end_log);
+            hold_end_log = NULL;
         }
         /* The telemetry after the DAC: a loop's voltage is out before its samples are sent. */
         more = send_from_cursor();
@@ -522,6 +663,16 @@ static void run(void)
             tripped = dev.dev.wd_tripped;
             if (tripped) {
                 log_state("watchdog 0V: 100 ms without SET_VOLTAGE");
+            }
+        }
+        /* A hold samples at 1 kHz for the sense channels alone (no SAMPLE is sent). */
+        if (ppy_ld_holding(&dev) != hold_sampling) {
+            hold_sampling = ppy_ld_holding(&dev);
+            if (hold_sampling) {
+                board_timer_start(1000u);
+                log_state("test hold");
+            } else if (!ppy_ld_active(&dev)) {
+                board_timer_stop();
             }
         }
         if (ppy_ld_active(&dev) != streaming) {

@@ -12,6 +12,7 @@
 #include "fxplant.h"
 #include "latch.h"
 #include "ring.h"
+#include "sense.h"
 #include "span.h"
 #include "power.h"
 #include "stage.h"
@@ -1016,6 +1017,79 @@ static void test_cal_flash_errors_are_reported(void)
     CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_PROGRAM);
 }
 
+/* ------------------------------------------------------------------ output sense */
+
+static void test_sense_scale_is_the_records_formula(void)
+{
+    /* §15.1: (raw - zero) * nV per count / 1000, truncated; the defaults' full swing. */
+    CHECK(ppy_sense_scale(VSENSE_ZERO_DEFAULT, VSENSE_ZERO_DEFAULT, VSENSE_NV_PER_COUNT_DEFAULT) == 0);
+    CHECK(ppy_sense_scale(32760 + 1000, 32760, 51975) == 51975);
+    CHECK(ppy_sense_scale(32760 - 1, 32760, 51975) == -51); /* -51.975 towards zero */
+    CHECK(ppy_sense_scale(65520, 32760, 51975) == 1702701); /* a rail: beyond ±1.6 V */
+    CHECK(ppy_sense_scale(32760 + 100, 32760, ISENSE_NA_PER_COUNT_DEFAULT) == 503);
+    /* Never i32::MIN, the "not measured" of SENSE. */
+    CHECK(ppy_sense_scale(INT32_MIN, INT32_MAX, 100000) == INT32_MIN + 1);
+    CHECK(ppy_sense_scale(INT32_MAX, INT32_MIN, 100000) == INT32_MAX);
+}
+
+static void test_sense_sums_and_means(void)
+{
+    uint16_t conv[16];
+    ppy_sense_acc_t a;
+    int32_t v, i;
+    uint8_t flags;
+    int rail;
+    unsigned k;
+    for (k = 0; k < 16; k++) {
+        conv[k] = (uint16_t)(k % 2u == 0u ? 2000u + k : 100u); /* V, I alternating */
+    }
+    /* 8 conversions each, every second one, scaled to a 16-sum. */
+    CHECK(ppy_sense_sum16(conv, 8, 2, 40, &rail) == (int32_t)(2u * (8u * 2000u + 56u)) && !rail);
+    CHECK(ppy_sense_sum16(conv + 1, 8, 2, 40, &rail) == 1600 && !rail);
+    conv[3] = 30; /* within 40 codes of the rail */
+    (void)ppy_sense_sum16(conv + 1, 8, 2, 40, &rail);
+    CHECK(rail);
+    conv[3] = 4060;
+    (void)ppy_sense_sum16(conv + 1, 8, 2, 40, &rail);
+    CHECK(rail);
+    memset(&a, 0, sizeof a);
+    CHECK(ppy_sense_take(&a, &v, &i, &flags) == 0);
+    ppy_sense_add(&a, 32000, 32770, 0);
+    ppy_sense_add(&a, 32003, 32771, PPY_SENSE_I_OVERRANGE);
+    CHECK(ppy_sense_take(&a, &v, &i, &flags) == 2 && v == 32001 && i == 32770 &&
+          flags == PPY_SENSE_I_OVERRANGE);
+    CHECK(ppy_sense_take(&a, &v, &i, &flags) == 0); /* started again */
+}
+
+static void test_outcheck_needs_the_mismatch_for_its_whole_time(void)
+{
+    ppy_outcheck_t c;
+    uint32_t t;
+    int tripped = 0;
+    ppy_outcheck_init(&c, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
+    /* Within the margin, counting the drop across R7 (82 mA: 82 mV less at the terminal). */
+    CHECK(!ppy_outcheck_step(&c, 0, 1318000, 1318000 - 82000, 82000));
+    CHECK(!ppy_outcheck_step(&c, 1000, 1000000, 1000000 + SENSE_FAULT_MARGIN_UV, 0));
+    /* A stage stuck at +3.7 V while 0 V is driven: a fault once it has lasted 20 ms. */
+    for (t = 2000; t < 2000u + SENSE_FAULT_US; t += 1000) {
+        tripped |= ppy_outcheck_step(&c, t, 0, 1700000, 0);
+    }
+    CHECK(!tripped);
+    CHECK(ppy_outcheck_step(&c, 2000u + SENSE_FAULT_US, 0, 1700000, 0));
+    /* One sample within the margin starts the time again (a step's one-sample lag). */
+    ppy_outcheck_init(&c, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
+    CHECK(!ppy_outcheck_step(&c, 0, 0, -900000, 0));
+    CHECK(!ppy_outcheck_step(&c, 15000, 0, -900000, 0));
+    CHECK(!ppy_outcheck_step(&c, 16000, 0, 0, 0));
+    CHECK(!ppy_outcheck_step(&c, 30000, 0, -900000, 0));
+    CHECK(!ppy_outcheck_step(&c, 49999, 0, -900000, 0));
+    CHECK(ppy_outcheck_step(&c, 50000, 0, -900000, 0));
+    /* Across the clock's wrap. */
+    ppy_outcheck_init(&c, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
+    CHECK(!ppy_outcheck_step(&c, 0xFFFFF000u, 500000, 0, 0));
+    CHECK(ppy_outcheck_step(&c, 0xFFFFF000u + SENSE_FAULT_US, 500000, 0, 0));
+}
+
 int main(void)
 {
     test_ring_sizes();
@@ -1058,6 +1132,9 @@ int main(void)
     test_cal_out_of_bounds_is_neither_written_nor_used();
     test_cal_flash_errors_are_reported();
     test_cal_range_at_run_time_is_the_builds_formula();
+    test_sense_scale_is_the_records_formula();
+    test_sense_sums_and_means();
+    test_outcheck_needs_the_mismatch_for_its_whole_time();
     printf("%d passed, %d failed\n", checks - failures, failures);
     return failures == 0 ? 0 : 1;
 }
