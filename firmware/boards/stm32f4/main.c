@@ -389,6 +389,11 @@ static void on_byte(uint8_t byte, const char **stop_why)
         (void)send(&out);
     }
     ppy_span_max(&frame_max_cycles[kind], ppy_span_cycles(s0, board_span_now(), &span_faults));
+    if (answer && out.type == PPY_ACK && out.u.ack_of == PPY_CONFIGURE &&
+        !ppy_ld_active(&dev)) {
+        /* READY: the stage on at 0 V now, so that its shunt has opened by the START (stage.h). */
+        ppy_stage_arm(&stage, board_micros());
+    }
     if (answer && out.type == PPY_ACK && out.u.ack_of == PPY_STOP) {
         *stop_why = "stopped by STOP";
     } else if (answer && out.type == PPY_ID) {

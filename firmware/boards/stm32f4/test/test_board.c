@@ -505,6 +505,73 @@ static void test_dac_round_trip_within_half_a_code(void)
     }
 }
 
+static void test_stage_armed_at_configure_drives_from_the_first_sample(void)
+{
+    ppy_stage_t s;
+    int k;
+    ppy_stage_init(&s, 0, SETTLE_US, 4000u, OFF_AFTER_US);
+    /* CONFIGURE at 10 ms: on once the DAC has held 0 V for the settle time (long since). */
+    ppy_stage_arm(&s, 10000);
+    CHECK(ppy_stage_step(&s, 10000, 0, 0) && s.enabled && s.dac_uv == 0);
+    CHECK(ppy_stage_will_drive(&s, 300000) == 0); /* the shunt still opening */
+    (void)ppy_stage_step(&s, 13999, 0, 0);
+    CHECK(!s.shunt_open);
+    (void)ppy_stage_step(&s, 14000, 0, 700000); /* not streaming: 0 V whatever is asked */
+    CHECK(s.shunt_open && s.dac_uv == 0);
+    /* START 20 ms after CONFIGURE: the first sample's command is driven at once, no CLAMPED. */
+    CHECK(ppy_stage_will_drive(&s, 300000) == 300000);
+    CHECK(!ppy_stage_step(&s, 30000, 1, 300000) && s.dac_uv == 300000);
+    /* STOP: 0 V at once, off after off_after_us at zero as before. */
+    (void)ppy_stage_step(&s, 40000, 0, 0);
+    CHECK(s.dac_uv == 0 && s.enabled);
+    CHECK(!ppy_stage_step(&s, 40000 + OFF_AFTER_US - 1u, 0, 0) && s.enabled);
+    CHECK(ppy_stage_step(&s, 40000 + OFF_AFTER_US, 0, 0) && !s.enabled && !s.shunt_open);
+    /* Armed with no START: off again off_after_us after CONFIGURE, the enable at 0 V. */
+    ppy_stage_init(&s, 0, SETTLE_US, 4000u, OFF_AFTER_US);
+    ppy_stage_arm(&s, 5000);
+    for (k = 0; k < 10; k++) {
+        (void)ppy_stage_step(&s, 5000u + (uint32_t)k * (OFF_AFTER_US / 10u), 0, 0);
+        CHECK(s.enabled && s.dac_uv == 0);
+    }
+    CHECK(ppy_stage_step(&s, 5000u + OFF_AFTER_US, 0, 0) && !s.enabled && !s.armed);
+    /* A START within the settle time after an arm: the DAC at 0 V until the shunt opens. */
+    ppy_stage_init(&s, 0, SETTLE_US, 4000u, OFF_AFTER_US);
+    ppy_stage_arm(&s, 2000);
+    (void)ppy_stage_step(&s, 2000, 0, 0);
+    (void)ppy_stage_step(&s, 3000, 1, 500000);
+    CHECK(s.enabled && s.dac_uv == 0 && ppy_stage_will_drive(&s, 500000) == 0);
+    (void)ppy_stage_step(&s, 6000, 1, 500000);
+    CHECK(s.dac_uv == 500000);
+}
+
+static void test_stage_armed_never_drives_into_a_closed_shunt(void)
+{
+    ppy_stage_t s;
+    uint32_t now = 0xFFF00000u, k, changes = 0, on_passes = 0;
+    srand(11);
+    ppy_stage_init(&s, now, SETTLE_US, 4000u, OFF_AFTER_US);
+    for (k = 0; k < 200000u; k++) {
+        int32_t before = s.dac_uv;
+        int streaming = (k / 2000u) % 3u == 0u && rand() % 40 != 0;
+        int32_t want = streaming && rand() % 4 != 0 ? rand() % 4000001 - 2000000 : 0;
+        int changed;
+        if (rand() % 500 == 0) {
+            ppy_stage_arm(&s, now); /* a CONFIGURE, in any state */
+        }
+        now += (uint32_t)(rand() % 3000);
+        changed = ppy_stage_step(&s, now, streaming, want);
+        if (changed) {
+            changes++;
+            CHECK(before == 0 && s.dac_uv == 0); /* the enable changes only at 0 V */
+        }
+        /* Anything but 0 V only with the stage on and its shunt open for open_us. */
+        CHECK(s.dac_uv == 0 || (s.enabled && s.shunt_open && now - s.on_since_us >= 4000u));
+        CHECK(streaming || s.dac_uv == 0);
+        on_passes += s.enabled ? 1u : 0u;
+    }
+    CHECK(changes > 10u && on_passes > 1000u && on_passes < 200000u);
+}
+
 static void test_sample_reports_zero_until_the_shunt_opens(void)
 {
     ppy_stage_t s;
@@ -1115,6 +1182,8 @@ int main(void)
     test_dac_clips_and_says_what_it_drives();
     test_dac_round_trip_within_half_a_code();
     test_sample_reports_zero_until_the_shunt_opens();
+    test_stage_armed_at_configure_drives_from_the_first_sample();
+    test_stage_armed_never_drives_into_a_closed_shunt();
     test_reset_cause_power_on_is_not_a_brown_out();
     test_bor_level_3_is_recognised_and_programmed();
     test_frontend_rails_with_a_margin();
