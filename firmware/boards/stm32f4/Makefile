@@ -12,7 +12,8 @@
 # Options (make variables): LOOPBACK=1 puts the fixed-point actuator model in place of the
 # ADC and DAC; QEMU=1 skips the clock tree QEMU does not model; HSE_HZ, HSE_BYPASS, BAUD and
 # the calibration Y_ZERO_SUM, Y_PM_PER_COUNT, DAC_ZERO_CODE, DAC_SPAN_UV, V_MIN_UV, V_MAX_UV,
-# SERIAL, STAGE_OFF_MS, SHUNT_OPEN_US and SENSOR_INPUT (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
+# SERIAL, STAGE_OFF_MS, SHUNT_OPEN_US, SENSOR_INPUT and the output sense's SENSE_V_SPAN_UV,
+# SENSE_V_ZERO_CODE, SENSE_I_SPAN_UA, SENSE_I_ZERO_CODE (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
 
 TARGET ?= nucleo-f446re
 CROSS ?= arm-none-eabi-
@@ -45,7 +46,7 @@ ifeq ($(QEMU),1)
   DEFS += -DBOARD_QEMU
 endif
 # Calibration and link options given on the command line reach board.h.
-DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ STAGE_OFF_MS SHUNT_OPEN_US SENSOR_INPUT,\
+DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ STAGE_OFF_MS SHUNT_OPEN_US SENSOR_INPUT SENSE_V_SPAN_UV SENSE_V_ZERO_CODE SENSE_I_SPAN_UA SENSE_I_ZERO_CODE,\
           $(if $($(v)),-D$(v)=$($(v))))
 ifneq ($(SERIAL),)
   DEFS += -DSERIAL='"$(SERIAL)"'

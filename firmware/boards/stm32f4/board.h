@@ -47,29 +47,51 @@
 #define DEBUG_BAUD 115200u
 #endif
 
-/* The output stage (docs/firmware.md, "Output stage"; docs/rig/): a difference amplifier
- * V_out = (R2/R1)·(V_dac − VDDA/2), its reference a divider of VDDA itself, so code 2048 is
- * 0 V whatever VDDA is. The gain is chosen so that no DAC voltage a pin can produce (0 ... VDDA,
- * buffered or not, a crash leaving any code, a floating pin pulled to either rail) gives more
- * than ±1.6 V at the actuator with the worst documented parts (checked below). */
+/* The output stage (docs/firmware.md, "Output stage"; docs/rig/): PA4's DAC with its output
+ * buffer off (dac.h) into U4B, a rail-to-rail follower on 3V3, then a difference amplifier
+ * V_out = (R2/R1)·(V_buf − VDDA/2), its reference a divider of VDDA itself, so code 2048 is
+ * 0 V whatever VDDA is. The follower's output cannot leave its rails, 0 ... 3V3 (which is
+ * VDDA), whatever the DAC, the pin or the firmware does (a crash at any code, PA4 floating in
+ * reset); the gain is chosen so that neither rail gives more than ±1.6 V at the actuator with
+ * VDDA at the F4's highest operating 3.6 V, whatever regulator feeds it, and the worst
+ * documented parts (checked below). */
 #define STAGE_R1_OHM 11000 /* 0.1 % */
-#define STAGE_R2_OHM 10000 /* 0.1 % */
-#define STAGE_GAIN_TOL_PPM 2000   /* two 0.1 % resistors */
-#define STAGE_VDDA_MAX_MV 3366    /* the Nucleo's 3.3 V regulator, +2 % */
-#define STAGE_OFFSET_MAX_UV 15000 /* OPA548 10 mV, the divider's mismatch and the DAC's 3 LSB */
-#define STAGE_SAFE_UV 1600000     /* the host's default guard; damage above 1.5 V sustained */
-/* The worst |V_out| with the DAC at a rail: G·VDDA_max/2, the gain high, plus the offsets. */
+#define STAGE_R2_OHM 9530  /* 0.1 %; R2' on +In the same */
+#define STAGE_VDDA_NOM_MV 3300
+#define STAGE_VDDA_MAX_MV 3600   /* the STM32F4's highest operating VDD and VDDA */
+#define STAGE_RES_WORST_PPM 5000 /* R1, R2, R2' and the divider at 0.1 %, their worst corner:
+                                  * +0.46 % (.ci/rig-check.awk tries every corner) */
+#define STAGE_VOS_MAX_UV 12000   /* OPA548: 10 mV at 25 °C, 30 µV/°C up to 85 °C */
+#define STAGE_IOS_MAX_NA 50      /* OPA548; the two inputs see equal resistances */
+#define STAGE_SAFE_UV 1600000    /* the host's default guard; damage above 1.5 V sustained */
+/* The worst |V_out| with the follower at a rail: G·VDDA_max/2 with the resistors at their
+ * worst corner, the op-amp's offset voltage through its noise gain 1 + G and its offset
+ * current through R2 (each term truncated by under 1 µV, against a 10 mV margin). */
 #define STAGE_ABS_MAX_UV                                                                       \
     ((STAGE_R2_OHM * 1000LL * STAGE_VDDA_MAX_MV / 2 / STAGE_R1_OHM) *                          \
-         (1000000LL + STAGE_GAIN_TOL_PPM) / 1000000LL +                                        \
-     STAGE_OFFSET_MAX_UV)
+         (1000000LL + STAGE_RES_WORST_PPM) / 1000000LL +                                       \
+     STAGE_VOS_MAX_UV * (STAGE_R1_OHM + STAGE_R2_OHM) * 1LL / STAGE_R1_OHM +                   \
+     STAGE_IOS_MAX_NA * STAGE_R2_OHM * 1LL / 1000)
 #if STAGE_ABS_MAX_UV > STAGE_SAFE_UV
 #error "the stage's gain can put more than 1.6 V on the actuator: see docs/firmware.md"
 #endif
-/* The DAC's buffered output reaches 0.2 V ... VDDA − 0.2 V (the F4 datasheets' DAC_OUT with
- * the buffer on): codes 249 ... 3847 at 3.3 V, rounded inwards. Nothing outside is written. */
-#define DAC_CODE_MIN 249
-#define DAC_CODE_MAX 3847
+/* The stage's output over the DAC's 4096 codes at VDDA 3.3 V, µV (DAC_SPAN_UV's default), and
+ * the ±3 % a calibrated span may differ by (VDDA within 2 %, the gain within 0.5 %). */
+#define STAGE_SPAN_UV (STAGE_R2_OHM * 1000LL * STAGE_VDDA_NOM_MV / STAGE_R1_OHM)
+#define STAGE_SPAN_MIN_UV (STAGE_SPAN_UV * 97 / 100)
+#define STAGE_SPAN_MAX_UV (STAGE_SPAN_UV * 103 / 100)
+/* The DAC unbuffered swings 0 ... VREF+ − 1 LSB (the F4 datasheets' DAC_OUT, buffer off), its
+ * resistor string linear to the rails; the follower reaches 25 mV from its rails into 10 kΩ
+ * and keeps its loop gain to STAGE_RAIL_MARGIN_MV, twice that. The codes within it of either
+ * rail at 3.3 V, rounded inwards: 63 ... 4033, 1985 either side of 2048. (Buffered, the F4's
+ * own buffer reached only 0.2 ... VDDA − 0.2 V: 249 ... 3847.) Nothing outside is written. */
+#define STAGE_RAIL_MARGIN_MV 50
+#define DAC_CODE_MIN                                                                           \
+    ((STAGE_RAIL_MARGIN_MV * 4096 + STAGE_VDDA_NOM_MV - 1) / STAGE_VDDA_NOM_MV)
+#define DAC_CODE_MAX (4096 - DAC_CODE_MIN)
+#if DAC_CODE_MIN < 1 || DAC_CODE_MAX > 4095 || DAC_CODE_MAX - 2048 != 2048 - DAC_CODE_MIN
+#error "the DAC's codes must lie inside 1 ... 4095, symmetric about 2048"
+#endif
 
 /* Calibration (docs/firmware.md, "Calibration"): the sensor's zero as the sum of the
  * ADC_OVERSAMPLE conversions, its scale in pm per count of that sum; the DAC code that makes
@@ -118,7 +140,7 @@
 #define DAC_ZERO_CODE 2048
 #endif
 #ifndef DAC_SPAN_UV
-#define DAC_SPAN_UV 3000000 /* gain 10/11 over 0 ... 3.3 V */
+#define DAC_SPAN_UV 2859000 /* STAGE_SPAN_UV: gain 9.53/11.0 over 0 ... 3.3 V */
 #endif
 #if Y_ZERO_SUM < 0 || Y_ZERO_SUM > 16 * 4095
 #error "Y_ZERO_SUM is a sum of 16 12-bit conversions: 0 ... 65520"
@@ -131,11 +153,11 @@
 #if DAC_ZERO_CODE < 2048 - 64 || DAC_ZERO_CODE > 2048 + 64
 #error "DAC_ZERO_CODE must be within 64 codes of 2048 (1984 ... 2112)"
 #endif
-/* 0.1 % resistors and VDDA within 2 % keep the span within 3 % of 3 V. */
-#if DAC_SPAN_UV < 2900000 || DAC_SPAN_UV > 3100000
-#error "DAC_SPAN_UV must be 2900000 ... 3100000 (the stage's 3 V over 4096 codes, within 3 %)"
+/* 0.1 % resistors and VDDA within 2 % keep the span within 3 % of STAGE_SPAN_UV. */
+#if DAC_SPAN_UV < STAGE_SPAN_MIN_UV || DAC_SPAN_UV > STAGE_SPAN_MAX_UV
+#error "DAC_SPAN_UV must be 2773230 ... 2944770 (the stage's 2.859 V over 4096 codes, within 3 %)"
 #endif
-/* The range the stage really reaches: the buffered codes through the calibrated stage,
+/* The range the stage really reaches: the follower's codes through the calibrated stage,
  * rounded inwards; the default range and the ID frame's are it, never wider than ±1.6 V. */
 #define V_REACH_MIN_UV ((DAC_CODE_MIN - DAC_ZERO_CODE) * 1LL * DAC_SPAN_UV / 4096)
 #define V_REACH_MAX_UV ((DAC_CODE_MAX - DAC_ZERO_CODE) * 1LL * DAC_SPAN_UV / 4096)
@@ -149,7 +171,7 @@
 #error "V_MIN_UV / V_MAX_UV wider than ±1.6 V, more than the actuator can safely be given"
 #endif
 #if V_MIN_UV < V_REACH_MIN_UV || V_MAX_UV > V_REACH_MAX_UV
-#error "V_MIN_UV / V_MAX_UV wider than the stage reaches with the DAC's buffered swing"
+#error "V_MIN_UV / V_MAX_UV wider than the stage reaches with the DAC's codes (DAC_CODE_MIN ... MAX)"
 #endif
 #if V_MIN_UV > 0 || V_MAX_UV <= 0
 #error "the range must contain 0 V with V_MIN_UV < V_MAX_UV (protocol: the ID frame)"
@@ -184,6 +206,53 @@
 #endif
 #if STAGE_OFF_MS < 0 || STAGE_OFF_MS > 1000000
 #error "STAGE_OFF_MS must be 0 ... 1000000 (ms)"
+#endif
+
+/* ---- The output sense (docs/firmware.md, "Output sense"; docs/rig/): the scaling of the
+ * channels that read back what the actuator gets, for the firmware that samples them.
+ *   voltage: ACT+ through R20 / R21 (20.0k / 20.0k to 3V3) into U5A's follower, PA1 (ADC1_IN1,
+ *     [A1, CN8.2]): node = VDDA/2 + V_act/2, V_act = (code − 2048) · 2 · VDDA / 4096.
+ *   current: the drop across R7 (1 Ω, U1's output to ACT+) through U5B's difference amplifier,
+ *     gain 10 around VDDA/2, into PB0 (ADC1_IN8, [A3, CN8.4]): I = (code − zero) · VDDA / 4096
+ *     / (10 × 1 Ω), positive out of the stage into the actuator.
+ * Each as a span over the ADC's 4096 codes of one conversion (like DAC_SPAN_UV) and the code
+ * of one conversion at zero: a reading of N conversions summed is (sum − N·zero) · span /
+ * (4096·N). The defaults are the netlist's nominal values (.ci/rig-check.awk recomputes them);
+ * a calibration replaces them within the bounds below, which are the parts' tolerances. */
+#define SENSE_V_GPIO_PIN 1u /* GPIOA */
+#define SENSE_V_ADC_CHANNEL 1u
+#define SENSE_I_GPIO_PIN 0u /* GPIOB */
+#define SENSE_I_ADC_CHANNEL 8u
+#ifndef SENSE_V_SPAN_UV
+#define SENSE_V_SPAN_UV 6600000 /* 2 × 3.3 V: 1611.33 µV a code */
+#endif
+#ifndef SENSE_V_ZERO_CODE
+#define SENSE_V_ZERO_CODE 2048 /* VDDA/2: ratiometric, VDDA cancels */
+#endif
+#ifndef SENSE_I_SPAN_UA
+#define SENSE_I_SPAN_UA 329893 /* 3.3 V / 10.0032 V/A: 80.54 µA a code */
+#endif
+#ifndef SENSE_I_ZERO_CODE
+#define SENSE_I_ZERO_CODE 2034 /* 1.6387 V: R26 is 9.53k where 9.524k is exact */
+#endif
+/* The same scales a code of one conversion, nV and nA (truncated; the spans are exact). */
+#define SENSE_V_NV_PER_COUNT (SENSE_V_SPAN_UV * 1000LL / 4096)
+#define SENSE_I_NA_PER_COUNT (SENSE_I_SPAN_UA * 1000LL / 4096)
+/* Voltage: 0.1 % resistors and U5A's 4.5 mV put the zero within 8 codes of 2048, VDDA within
+ * 2 % the span within 2.2 %. Current: U5B's 4.5 mV through its noise gain of 21 and the
+ * divider's 0.1 % through the gain of 10 move the zero by up to 202 codes, R7's 1 %, VDDA's
+ * 2 % and the gain's 0.1 % the span by 3.2 %. More than the bounds is a wrong part or a typo. */
+#if SENSE_V_ZERO_CODE < 2048 - 32 || SENSE_V_ZERO_CODE > 2048 + 32
+#error "SENSE_V_ZERO_CODE must be within 32 codes of 2048 (2016 ... 2080)"
+#endif
+#if SENSE_V_SPAN_UV < 6402000 || SENSE_V_SPAN_UV > 6798000
+#error "SENSE_V_SPAN_UV must be 6402000 ... 6798000 (2 x 3.3 V over 4096 codes, within 3 %)"
+#endif
+#if SENSE_I_ZERO_CODE < 2048 - 256 || SENSE_I_ZERO_CODE > 2048 + 256
+#error "SENSE_I_ZERO_CODE must be within 256 codes of 2048 (1792 ... 2304)"
+#endif
+#if SENSE_I_SPAN_UA < 313398 || SENSE_I_SPAN_UA > 346388
+#error "SENSE_I_SPAN_UA must be 313398 ... 346388 (330 mA over 4096 codes, within 5 %)"
 #endif
 
 /* Pins (both targets; on the Nucleo's Arduino header in brackets):

@@ -26,7 +26,7 @@ uint32_t ppy_dac_code(const ppy_dac_t *d, int32_t uv, int32_t *driven_uv, int *c
 {
     int32_t v = ppy_dac_clip(d, uv, clipped);
     int64_t code = d->zero_code + div_round((int64_t)v * 4096, d->span_uv);
-    /* The range lies within the buffer's codes (board.h checks it at build time); this clip
+    /* The range lies within the follower's codes (board.h checks it at build time); this clip
      * only guards a table built wrong. */
     code = code < d->code_min ? d->code_min : code > d->code_max ? d->code_max : code;
     if (driven_uv != NULL) {

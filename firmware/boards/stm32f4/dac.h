@@ -1,6 +1,6 @@
 /*
- * The DAC's code for a voltage at the actuator, clipped to the codes the DAC's output buffer
- * really reaches, and the voltage that code drives: what SAMPLE reports (board.h has the stage
+ * The DAC's code for a voltage at the actuator, clipped to the codes the follower after it
+ * really follows, and the voltage that code drives: what SAMPLE reports (board.h has the stage
  * and the range; docs/firmware.md, "Output stage"). Pure integer logic; host-tested in
  * test/test_board.c.
  */
@@ -9,10 +9,19 @@
 
 #include <stdint.h>
 
+/* DAC_CR's channel-1 bits (RM0090, "DAC control register"): the channel on with its output
+ * buffer off. Buffered, PA4 swings only 0.2 ... VDDA - 0.2 V; unbuffered it swings to the
+ * rails with an output impedance of up to 15 kOhm (the F4 datasheets' R_O), which the rig's
+ * follower U4B (MCP6002: 1 pA, 10^13 Ohm) takes with no error and which the stage's R1 could
+ * not (docs/firmware.md, "Output stage"). The value board_init is to write to DAC_CR. */
+#define PPY_DAC_CR_EN1 (1u << 0)
+#define PPY_DAC_CR_BOFF1 (1u << 1)
+#define PPY_DAC_CR_CH1 (PPY_DAC_CR_EN1 | PPY_DAC_CR_BOFF1)
+
 typedef struct {
     int32_t zero_code; /* the code that makes 0 V at the actuator */
     int32_t span_uv;   /* the stage's output over the DAC's 4096 codes, µV (> 0) */
-    int32_t code_min;  /* the lowest and highest code the buffered output reaches */
+    int32_t code_min;  /* the lowest and highest code the stage's input follows */
     int32_t code_max;
     int32_t v_min_uv;  /* the range the board drives: within what code_min ... code_max give */
     int32_t v_max_uv;

@@ -452,19 +452,42 @@ static ppy_dac_t board_dac(void)
 static void test_board_range_is_what_the_stage_reaches(void)
 {
     ppy_dac_t d = board_dac();
-    /* The defaults: the buffered codes 249 ... 3847 through gain 10/11, ±1.3176 V; the worst
-     * case at a rail 1.548 V; none wider than the host's ±1.6 V guard. */
-    CHECK(DAC_CODE_MIN == 249 && DAC_CODE_MAX == 3847);
-    CHECK(V_MIN_UV == -1317626 && V_MAX_UV == 1317626);
-    CHECK(STAGE_ABS_MAX_UV == 1548060 && STAGE_ABS_MAX_UV <= STAGE_SAFE_UV);
-    /* The range's ends are within one code of the buffer's ends, inwards. */
+    /* The defaults: the follower's codes 63 ... 4033 through gain 9.53/11.0, ±1.3855 V; the
+     * worst case at a rail with VDDA at 3.6 V 1.590 V; none wider than the host's ±1.6 V. */
+    CHECK(DAC_CODE_MIN == 63 && DAC_CODE_MAX == 4033);
+    CHECK(V_MIN_UV == -1385526 && V_MAX_UV == 1385526);
+    CHECK(STAGE_SPAN_UV == 2859000 && DAC_SPAN_UV == STAGE_SPAN_UV);
+    CHECK(STAGE_ABS_MAX_UV == 1590123 && STAGE_ABS_MAX_UV <= STAGE_SAFE_UV);
+    /* The same sum by its terms: the rail 1559454, the resistors' 0.5 % of it 7797, the
+     * OPA548's 12 mV through 1 + G 22396 and 50 nA through R2 476. */
+    CHECK(1559454 * 1005LL / 1000 + 22396 + 476 == STAGE_ABS_MAX_UV);
+    /* The range's ends are within one code of the follower's ends, inwards. */
     CHECK(ppy_dac_uv_of_code(&d, DAC_CODE_MIN) <= V_MIN_UV &&
           ppy_dac_uv_of_code(&d, DAC_CODE_MIN + 1) > V_MIN_UV);
     CHECK(ppy_dac_uv_of_code(&d, DAC_CODE_MAX) >= V_MAX_UV &&
           ppy_dac_uv_of_code(&d, DAC_CODE_MAX - 1) < V_MAX_UV);
-    /* 0.2 V and 3.1 V of 3.3 V: codes 248.2 and 3847.8, so 249 and 3847 are inside. */
-    CHECK(DAC_CODE_MIN * 3300 >= 200 * 4096 && (DAC_CODE_MIN - 1) * 3300 < 200 * 4096);
-    CHECK(DAC_CODE_MAX * 3300 <= 3100 * 4096 && (DAC_CODE_MAX + 1) * 3300 > 3100 * 4096);
+    /* 50 mV from either rail of 3.3 V: codes 62.06 and 4033.94, so 63 and 4033 are inside. */
+    CHECK(DAC_CODE_MIN * 3300 >= 50 * 4096 && (DAC_CODE_MIN - 1) * 3300 < 50 * 4096);
+    CHECK((4096 - DAC_CODE_MAX) * 3300 >= 50 * 4096 && (4095 - DAC_CODE_MAX) * 3300 < 50 * 4096);
+    /* More than the buffered DAC reached (249 ... 3847 gave ±1.3176 V at gain 10/11). */
+    CHECK(V_MAX_UV > 1317626 && V_MIN_UV < -1317626);
+    /* The DAC's channel on with its output buffer off: the follower buffers PA4. */
+    CHECK(PPY_DAC_CR_CH1 == 3u && (PPY_DAC_CR_CH1 & PPY_DAC_CR_BOFF1) != 0u);
+}
+
+static void test_sense_scaling(void)
+{
+    /* Voltage: ±1.6 V at ACT+ puts the node at 0.85 ... 2.45 V, codes 1055 ... 3041; a code is
+     * 1611.328 µV of actuator voltage. */
+    CHECK(SENSE_V_NV_PER_COUNT == 1611328);
+    CHECK((3041 - SENSE_V_ZERO_CODE) * SENSE_V_NV_PER_COUNT / 1000 / 1000 == 1600);
+    CHECK((1055 - SENSE_V_ZERO_CODE) * SENSE_V_NV_PER_COUNT / 1000 / 1000 == -1600);
+    /* Current: a code is 80.54 µA; the 87 mA of a 1.39 V step into 16 Ω is 1080 codes. */
+    CHECK(SENSE_I_NA_PER_COUNT == 80540);
+    CHECK(87000000 / SENSE_I_NA_PER_COUNT == 1080);
+    /* Both channels free of the pins in use, and on ADC1. */
+    CHECK(SENSE_V_ADC_CHANNEL == 1u && SENSE_V_GPIO_PIN == 1u);
+    CHECK(SENSE_I_ADC_CHANNEL == 8u && SENSE_I_GPIO_PIN == 0u && SENSE_I_GPIO_PIN != PIN_ALARM);
 }
 
 static void test_dac_clips_and_says_what_it_drives(void)
@@ -473,23 +496,23 @@ static void test_dac_clips_and_says_what_it_drives(void)
     int32_t driven = 1;
     int clipped = 1;
     CHECK(ppy_dac_code(&d, 0, &driven, &clipped) == 2048u && driven == 0 && !clipped);
-    /* 1 V: 4096/3 V a volt, 1365.33 codes. */
-    CHECK(ppy_dac_code(&d, 1000000, &driven, &clipped) == 2048u + 1365u && driven == 1000000 &&
+    /* 1 V: 4096/2.859 V a volt, 1432.67 codes. */
+    CHECK(ppy_dac_code(&d, 1000000, &driven, &clipped) == 2048u + 1433u && driven == 1000000 &&
           !clipped);
-    CHECK(ppy_dac_code(&d, -1000000, &driven, &clipped) == 2048u - 1365u && !clipped);
+    CHECK(ppy_dac_code(&d, -1000000, &driven, &clipped) == 2048u - 1433u && !clipped);
     /* Beyond the range: the end, and said so; a 2 V or an i32 extreme never leaves the codes. */
-    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u && driven == V_MAX_UV && clipped);
-    CHECK(ppy_dac_code(&d, -2000000, &driven, &clipped) == 249u && driven == V_MIN_UV && clipped);
-    CHECK(ppy_dac_code(&d, INT32_MAX, &driven, &clipped) == 3847u && clipped);
-    CHECK(ppy_dac_code(&d, INT32_MIN, &driven, &clipped) == 249u && clipped);
-    CHECK(ppy_dac_code(&d, V_MAX_UV, &driven, &clipped) == 3847u && !clipped);
+    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 4033u && driven == V_MAX_UV && clipped);
+    CHECK(ppy_dac_code(&d, -2000000, &driven, &clipped) == 63u && driven == V_MIN_UV && clipped);
+    CHECK(ppy_dac_code(&d, INT32_MAX, &driven, &clipped) == 4033u && clipped);
+    CHECK(ppy_dac_code(&d, INT32_MIN, &driven, &clipped) == 63u && clipped);
+    CHECK(ppy_dac_code(&d, V_MAX_UV, &driven, &clipped) == 4033u && !clipped);
     /* The clip alone, as SAMPLE reports it, agrees with the code's. */
     CHECK(ppy_dac_clip(&d, 1600000, &clipped) == V_MAX_UV && clipped);
     CHECK(ppy_dac_clip(&d, -700000, &clipped) == -700000 && !clipped);
     CHECK(ppy_dac_clip(&d, INT32_MIN, NULL) == V_MIN_UV);
-    /* A table built wrong (a range past the buffer) still never writes outside its codes. */
+    /* A table built wrong (a range past the follower's codes) still never writes outside them. */
     d.v_max_uv = 1600000;
-    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u);
+    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 4033u);
 }
 
 static void test_dac_round_trip_within_half_a_code(void)
@@ -739,6 +762,7 @@ int main(void)
     test_stage_holds_zero_until_the_shunt_has_opened();
     test_stage_drives_only_through_an_open_shunt();
     test_board_range_is_what_the_stage_reaches();
+    test_sense_scaling();
     test_dac_clips_and_says_what_it_drives();
     test_dac_round_trip_within_half_a_code();
     test_sample_reports_zero_until_the_shunt_opens();
