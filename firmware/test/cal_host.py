@@ -6,8 +6,9 @@ QEMU check of `.ci/board` (the loop-back build: its sense channels model the tri
                               HEARTBEATs: ACK, SENSE every 10 ms (the readback within 10 mV of
                               the command once on), HOLD_END (TIME) at its limit; a hold left
                               silent: HOLD_END (SILENCE) at 250 ms; a frame ends one first
-    cal_host.py set PORT      CAL_SET of §15.8's record: ACK, the session ended, the next ID
-                              with the range §15.1 computes, CAL_GET source 1
+    cal_host.py set PORT      CAL_SET of a record within board.h's bounds: ACK, the session
+                              ended, the next ID with the range §15.1 computes from the DAC's
+                              codes (--code-min, --code-max), CAL_GET source 1
     cal_host.py get PORT --seq N --dac-zero CODE
                               CAL_GET after a reset: the stored record in effect
 
@@ -27,9 +28,10 @@ CAL_GET, CAL_SET, TEST_HOLD = 0x0C, 0x0D, 0x0E
 ID, ERROR, CAPS_INFO, CAL_INFO, SENSE, HOLD_END = 0x81, 0x85, 0x86, 0x8A, 0x8B, 0x8C
 BAD_VALUE = 0x09
 NONE = -0x80000000
-# §15.8's record: stamp, y_zero, y_pm_per_count, dac_zero_code, dac_span_uv, vsense_zero,
-# vsense_nv_per_count, isense_zero, isense_na_per_count.
-RECORD = (1798156800, 32711, 163810, 2051, 2991000, 32744, 52110, 32771, 5035)
+# stamp, y_zero, y_pm_per_count, dac_zero_code, dac_span_uv, vsense_zero, vsense_nv_per_count,
+# isense_zero, isense_na_per_count: within the reference board's bounds (board.h; the stage of
+# gain 9.53/11 spans 2.859 V, the voltage sense 2 x 3.3 V over a conversion's codes).
+RECORD = (1798156800, 32711, 163810, 2051, 2850000, 32770, 100500, 32544, 5040)
 RECORD_FMT = "<IiIHIiIiI"
 
 
@@ -127,7 +129,16 @@ def cmd_hold(port):
     print("hold checks passed")
 
 
-def cmd_set(port):
+def reach(zero, span, code_min, code_max):
+    """§15.1's range: the codes through zero and span, truncated towards 0, within ±1.6 V."""
+    def trunc(n):
+        return n // 4096 if n >= 0 else -(-n // 4096)
+    lo = trunc((code_min - zero) * span)
+    hi = trunc((code_max - zero) * span)
+    return max(lo, -1600000), min(hi, 1600000)
+
+
+def cmd_set(port, code_min, code_max):
     link = Link(port)
     hello(link)
     ack = link.ask(bytes([CAL_SET]) + struct.pack(RECORD_FMT, *RECORD), is_ack(CAL_SET), tries=1,
@@ -136,8 +147,9 @@ def cmd_set(port):
         fail("CAL_SET not acknowledged within 5 s")
     v_min, v_max, pm = hello(link)
     print(f"after CAL_SET range v_min_uv={v_min} v_max_uv={v_max} y_pm_per_count={pm}")
-    if (v_min, v_max, pm) != (-1315864, 1311483, 163810):
-        fail("the ID after CAL_SET: §15.1's range of zero 2051, span 2991000 expected")
+    want = reach(RECORD[3], RECORD[4], code_min, code_max) + (RECORD[2],)
+    if (v_min, v_max, pm) != want:
+        fail(f"the ID after CAL_SET: {want} (§15.1's range) expected")
     source, _, _, seq, rec = cal_info(link)
     if source != 1 or seq < 1 or rec != RECORD:
         fail("CAL_GET after CAL_SET: the record stored (source 1) expected")
@@ -160,11 +172,13 @@ def main():
     ap.add_argument("port")
     ap.add_argument("--seq", type=int, default=1)
     ap.add_argument("--dac-zero", type=int, default=RECORD[3])
+    ap.add_argument("--code-min", type=int, default=63)
+    ap.add_argument("--code-max", type=int, default=4033)
     a = ap.parse_args()
     if a.cmd == "hold":
         cmd_hold(a.port)
     elif a.cmd == "set":
-        cmd_set(a.port)
+        cmd_set(a.port, a.code_min, a.code_max)
     else:
         cmd_get(a.port, a.seq, a.dac_zero)
 

@@ -953,11 +953,14 @@ static void adc_init(void)
     ADC1_SQR3 = 0;
     ADC1_CR1 = ADC_CR1_SCAN | ADC_CR1_OVRIE;
     ADC1_CR2 = ADC_CR2_ADON;
-    /* The output sense on ADC2 (board.h): PA1 (IN1) and PB0 (IN8), 28-cycle sampling (the
-     * sense nodes' RC holds them, docs/rig/), 16 conversions alternating 1, 8, 1, 8, ...:
-     * 16 x (28 + 12) clocks at 21 MHz = 30 µs, done before ADC1's 52 µs. */
-    gpio_mode(GPIOA_BASE, 1u, GPIO_MODE_ANALOG);
-    gpio_mode(GPIOB_BASE, PIN_ISENSE, GPIO_MODE_ANALOG);
+    /* The output sense on ADC2 (board.h): PA1 (IN1) and PB0 (IN8), both ADC2's channels too,
+     * 28-cycle sampling (U5's followers drive them, docs/rig/), 16 conversions alternating
+     * 1, 8, 1, 8, ...: 16 x (28 + 12) clocks at 21 MHz = 30 µs, done before ADC1's 52 µs. */
+#if SENSE_V_ADC_CHANNEL != 1u || SENSE_I_ADC_CHANNEL != 8u
+#error "ADC2's sequence below is written for the sense on channels 1 and 8"
+#endif
+    gpio_mode(GPIOA_BASE, SENSE_V_GPIO_PIN, GPIO_MODE_ANALOG);
+    gpio_mode(GPIOB_BASE, SENSE_I_GPIO_PIN, GPIO_MODE_ANALOG);
     ADC2_SMPR2 = (2u << 3) | (2u << 24); /* channel 1 and channel 8: 28 cycles */
     /* Ranks 1-6 in SQR3, 7-12 in SQR2, 13-16 and the length in SQR1; odd ranks channel 1. */
     ADC2_SQR3 = (1u << 0) | (8u << 5) | (1u << 10) | (8u << 15) | (1u << 20) | (8u << 25);

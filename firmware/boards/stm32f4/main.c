@@ -473,7 +473,7 @@ static void run(void)
                    (uint32_t)STAGE_OFF_MS * 1000u);
     /* The DAC and the stage's input settle at 0 V before any START can switch the stage on. */
     settle_us(STAGE_SETTLE_US);
-    board_debug("ppybench DAQ " SERIAL ", protocol v1 (rev 1.2) with LOOP, " BOARD_NAME "\r\n");
+    board_debug("ppybench DAQ " SERIAL ", protocol v1 (rev 1.3) with LOOP and CAL, " BOARD_NAME "\r\n");
     board_debug(board_on_hse() ? "clock: HSE, 168 MHz\r\n"
                                : "clock: HSE did not start, on the HSI (1 %), 168 MHz\r\n");
     board_debug("reset cause: ");

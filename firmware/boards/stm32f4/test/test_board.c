@@ -455,19 +455,42 @@ static ppy_dac_t board_dac(void)
 static void test_board_range_is_what_the_stage_reaches(void)
 {
     ppy_dac_t d = board_dac();
-    /* The defaults: the buffered codes 249 ... 3847 through gain 10/11, ±1.3176 V; the worst
-     * case at a rail 1.548 V; none wider than the host's ±1.6 V guard. */
-    CHECK(DAC_CODE_MIN == 249 && DAC_CODE_MAX == 3847);
-    CHECK(V_MIN_UV == -1317626 && V_MAX_UV == 1317626);
-    CHECK(STAGE_ABS_MAX_UV == 1548060 && STAGE_ABS_MAX_UV <= STAGE_SAFE_UV);
-    /* The range's ends are within one code of the buffer's ends, inwards. */
+    /* The defaults: the follower's codes 63 ... 4033 through gain 9.53/11.0, ±1.3855 V; the
+     * worst case at a rail with VDDA at 3.6 V 1.590 V; none wider than the host's ±1.6 V. */
+    CHECK(DAC_CODE_MIN == 63 && DAC_CODE_MAX == 4033);
+    CHECK(V_MIN_UV == -1385526 && V_MAX_UV == 1385526);
+    CHECK(STAGE_SPAN_UV == 2859000 && DAC_SPAN_UV == STAGE_SPAN_UV);
+    CHECK(STAGE_ABS_MAX_UV == 1590123 && STAGE_ABS_MAX_UV <= STAGE_SAFE_UV);
+    /* The same sum by its terms: the rail 1559454, the resistors' 0.5 % of it 7797, the
+     * OPA548's 12 mV through 1 + G 22396 and 50 nA through R2 476. */
+    CHECK(1559454 * 1005LL / 1000 + 22396 + 476 == STAGE_ABS_MAX_UV);
+    /* The range's ends are within one code of the follower's ends, inwards. */
     CHECK(ppy_dac_uv_of_code(&d, DAC_CODE_MIN) <= V_MIN_UV &&
           ppy_dac_uv_of_code(&d, DAC_CODE_MIN + 1) > V_MIN_UV);
     CHECK(ppy_dac_uv_of_code(&d, DAC_CODE_MAX) >= V_MAX_UV &&
           ppy_dac_uv_of_code(&d, DAC_CODE_MAX - 1) < V_MAX_UV);
-    /* 0.2 V and 3.1 V of 3.3 V: codes 248.2 and 3847.8, so 249 and 3847 are inside. */
-    CHECK(DAC_CODE_MIN * 3300 >= 200 * 4096 && (DAC_CODE_MIN - 1) * 3300 < 200 * 4096);
-    CHECK(DAC_CODE_MAX * 3300 <= 3100 * 4096 && (DAC_CODE_MAX + 1) * 3300 > 3100 * 4096);
+    /* 50 mV from either rail of 3.3 V: codes 62.06 and 4033.94, so 63 and 4033 are inside. */
+    CHECK(DAC_CODE_MIN * 3300 >= 50 * 4096 && (DAC_CODE_MIN - 1) * 3300 < 50 * 4096);
+    CHECK((4096 - DAC_CODE_MAX) * 3300 >= 50 * 4096 && (4095 - DAC_CODE_MAX) * 3300 < 50 * 4096);
+    /* More than the buffered DAC reached (249 ... 3847 gave ±1.3176 V at gain 10/11). */
+    CHECK(V_MAX_UV > 1317626 && V_MIN_UV < -1317626);
+    /* The DAC's channel on with its output buffer off: the follower buffers PA4. */
+    CHECK(PPY_DAC_CR_CH1 == 3u && (PPY_DAC_CR_CH1 & PPY_DAC_CR_BOFF1) != 0u);
+}
+
+static void test_sense_scaling(void)
+{
+    /* Voltage: ±1.6 V at ACT+ puts the node at 0.85 ... 2.45 V, codes 1055 ... 3041; a code is
+     * 1611.328 µV of actuator voltage. */
+    CHECK(SENSE_V_NV_PER_COUNT == 1611328);
+    CHECK((3041 - SENSE_V_ZERO_CODE) * SENSE_V_NV_PER_COUNT / 1000 / 1000 == 1600);
+    CHECK((1055 - SENSE_V_ZERO_CODE) * SENSE_V_NV_PER_COUNT / 1000 / 1000 == -1600);
+    /* Current: a code is 80.54 µA; the 87 mA of a 1.39 V step into 16 Ω is 1080 codes. */
+    CHECK(SENSE_I_NA_PER_COUNT == 80540);
+    CHECK(87000000 / SENSE_I_NA_PER_COUNT == 1080);
+    /* Both channels free of the pins in use, and on ADC1. */
+    CHECK(SENSE_V_ADC_CHANNEL == 1u && SENSE_V_GPIO_PIN == 1u);
+    CHECK(SENSE_I_ADC_CHANNEL == 8u && SENSE_I_GPIO_PIN == 0u && SENSE_I_GPIO_PIN != PIN_ALARM);
 }
 
 static void test_dac_clips_and_says_what_it_drives(void)
@@ -476,23 +499,23 @@ static void test_dac_clips_and_says_what_it_drives(void)
     int32_t driven = 1;
     int clipped = 1;
     CHECK(ppy_dac_code(&d, 0, &driven, &clipped) == 2048u && driven == 0 && !clipped);
-    /* 1 V: 4096/3 V a volt, 1365.33 codes. */
-    CHECK(ppy_dac_code(&d, 1000000, &driven, &clipped) == 2048u + 1365u && driven == 1000000 &&
+    /* 1 V: 4096/2.859 V a volt, 1432.67 codes. */
+    CHECK(ppy_dac_code(&d, 1000000, &driven, &clipped) == 2048u + 1433u && driven == 1000000 &&
           !clipped);
-    CHECK(ppy_dac_code(&d, -1000000, &driven, &clipped) == 2048u - 1365u && !clipped);
+    CHECK(ppy_dac_code(&d, -1000000, &driven, &clipped) == 2048u - 1433u && !clipped);
     /* Beyond the range: the end, and said so; a 2 V or an i32 extreme never leaves the codes. */
-    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u && driven == V_MAX_UV && clipped);
-    CHECK(ppy_dac_code(&d, -2000000, &driven, &clipped) == 249u && driven == V_MIN_UV && clipped);
-    CHECK(ppy_dac_code(&d, INT32_MAX, &driven, &clipped) == 3847u && clipped);
-    CHECK(ppy_dac_code(&d, INT32_MIN, &driven, &clipped) == 249u && clipped);
-    CHECK(ppy_dac_code(&d, V_MAX_UV, &driven, &clipped) == 3847u && !clipped);
+    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 4033u && driven == V_MAX_UV && clipped);
+    CHECK(ppy_dac_code(&d, -2000000, &driven, &clipped) == 63u && driven == V_MIN_UV && clipped);
+    CHECK(ppy_dac_code(&d, INT32_MAX, &driven, &clipped) == 4033u && clipped);
+    CHECK(ppy_dac_code(&d, INT32_MIN, &driven, &clipped) == 63u && clipped);
+    CHECK(ppy_dac_code(&d, V_MAX_UV, &driven, &clipped) == 4033u && !clipped);
     /* The clip alone, as SAMPLE reports it, agrees with the code's. */
     CHECK(ppy_dac_clip(&d, 1600000, &clipped) == V_MAX_UV && clipped);
     CHECK(ppy_dac_clip(&d, -700000, &clipped) == -700000 && !clipped);
     CHECK(ppy_dac_clip(&d, INT32_MIN, NULL) == V_MIN_UV);
-    /* A table built wrong (a range past the buffer) still never writes outside its codes. */
+    /* A table built wrong (a range past the follower's codes) still never writes outside them. */
     d.v_max_uv = 1600000;
-    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u);
+    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 4033u);
 }
 
 static void test_dac_round_trip_within_half_a_code(void)
@@ -1032,11 +1055,11 @@ static void test_cal_out_of_bounds_is_neither_written_nor_used(void)
     CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == 15u);
     CHECK(same_record(&in_force, &CAL_BUILD));
     /* A good record after it replaces it. */
-    v.dac_span_uv = 3010000;
+    v.dac_span_uv = 2900000;
     CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_STORED);
     ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
     CHECK(sc.seq == 6 && ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == 0u &&
-          in_force.dac_span_uv == 3010000);
+          in_force.dac_span_uv == 2900000);
 }
 
 static void test_cal_range_at_run_time_is_the_builds_formula(void)
@@ -1046,12 +1069,12 @@ static void test_cal_range_at_run_time_is_the_builds_formula(void)
     ppy_dac_range(DAC_ZERO_CODE, DAC_SPAN_UV, DAC_CODE_MIN, DAC_CODE_MAX, STAGE_SAFE_UV,
                   INT32_MIN, INT32_MAX, &lo, &hi);
     CHECK(lo == V_MIN_UV && hi == V_MAX_UV);
-    /* A stored calibration moves it: zero 2051, span 2.991 V (§15.8's example record). */
-    ppy_dac_range(2051, 2991000, DAC_CODE_MIN, DAC_CODE_MAX, STAGE_SAFE_UV, INT32_MIN, INT32_MAX,
+    /* A stored calibration moves it: zero 2051, span 2.85 V; truncated towards zero. */
+    ppy_dac_range(2051, 2850000, DAC_CODE_MIN, DAC_CODE_MAX, STAGE_SAFE_UV, INT32_MIN, INT32_MAX,
                   &lo, &hi);
-    CHECK(lo == (int32_t)((249LL - 2051) * 2991000 / 4096) &&
-          hi == (int32_t)((3847LL - 2051) * 2991000 / 4096));
-    CHECK(lo == -1315864 && hi == 1311483);
+    CHECK(lo == (int32_t)((DAC_CODE_MIN - 2051LL) * 2850000 / 4096) &&
+          hi == (int32_t)((DAC_CODE_MAX - 2051LL) * 2850000 / 4096));
+    CHECK(DAC_CODE_MIN != 63 || (lo == -1383251 && hi == 1379077));
     /* Never wider than ±1.6 V, nor than a range the build set. */
     ppy_dac_range(2048, 4000000, 0, 4095, 1600000, INT32_MIN, INT32_MAX, &lo, &hi);
     CHECK(lo == -1600000 && hi == 1600000);
@@ -1179,6 +1202,7 @@ int main(void)
     test_stage_holds_zero_until_the_shunt_has_opened();
     test_stage_drives_only_through_an_open_shunt();
     test_board_range_is_what_the_stage_reaches();
+    test_sense_scaling();
     test_dac_clips_and_says_what_it_drives();
     test_dac_round_trip_within_half_a_code();
     test_sample_reports_zero_until_the_shunt_opens();
