@@ -608,6 +608,14 @@ static void run(void)
                                       ppy_sense_scale(i_raw, c->isense_zero, c->isense_na_per_count))) {
                     ppy_ld_fault(&dev, PPY_E_SENSOR_FAULT, SENSOR_FAULT_OUTPUT, &out);
                     (void)send(&out);
+                    /* A stage that does not follow its input is not brought to 0 V by it: the
+                     * enable drops now, not STAGE_OFF_MS later (the DAC at zero first). */
+                    board_dac_write_uv(0);
+                    dac = 0;
+                    board_output_enable(0);
+                    ppy_stage_init(&stage, now, STAGE_SETTLE_US, (uint32_t)SHUNT_OPEN_US,
+                                   (uint32_t)STAGE_OFF_MS * 1000u);
+                    log_state("output stage off at once: it did not follow its command");
                     if (out.type == PPY_HOLD_END) {
                         log_hold_end(&out);
                     }
