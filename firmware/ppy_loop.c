@@ -416,10 +416,11 @@ static int on_loop_ack(ppy_ld_t *d, const ppy_frame_t *in, ppy_frame_t *out)
 }
 
 void ppy_ld_enable_cal(ppy_ld_t *d, const ppy_cal_bounds_t *b, const ppy_cal_record_t *rec,
-                       uint8_t source, uint32_t seq, uint8_t features, ppy_cal_store_fn store,
-                       void *ctx)
+                       uint8_t source, uint32_t seq, uint8_t features, uint32_t hold_on_us,
+                       ppy_cal_store_fn store, void *ctx)
 {
     d->cal = 1;
+    d->hold_on_us = hold_on_us;
     d->cal_bounds = *b;
     d->cal_rec = *rec;
     d->cal_source = source;
@@ -444,6 +445,7 @@ static void end_hold(ppy_ld_t *d, uint32_t now_us, uint8_t reason, uint8_t about
 {
     d->holding = 0;
     d->hold_uv = 0;
+    d->hold_on = 0;
     hold_end_frame(reason, about, now_us - d->hold_t0_us, out);
 }
 
@@ -537,6 +539,7 @@ static int on_cal_frame(ppy_ld_t *d, uint32_t now_us, const ppy_frame_t *in, ppy
         d->hold_us = in->u.hold.ms * 1000u;
         d->hold_t0_us = d->hold_host_us = d->hold_now_us = now_us;
         d->hold_next = 0;
+        d->hold_on = 0;
         return answer_ack(out, PPY_TEST_HOLD);
     case PPY_SENSE_EVERY:
         if (in->u.every > PPY_SENSE_EVERY_MAX) {
@@ -714,9 +717,15 @@ int ppy_ld_service(ppy_ld_t *d, uint32_t now_us, ppy_frame_t *out)
             end_hold(d, now_us, PPY_HOLD_SILENCE, 0, out);
             return 1;
         }
+        if (t >= d->hold_on_us) {
+            d->hold_on = 1; /* the on-sequence is over: the hold's voltage */
+        }
         if (t >= d->hold_next * PPY_HOLD_SENSE_US) {
             /* Every 10 ms from the ACK, numbered by its slot; a late one is not repeated. */
-            ppy_ld_sense_frame(PPY_SENSE_HOLD, t / PPY_HOLD_SENSE_US, t, 0, d->hold_uv, out);
+            int32_t v = ppy_ld_dac_uv(d);
+            int64_t code = ppy_cal_code(&d->cal_rec, v);
+            code = code < 0 ? 0 : code > 4095 ? 4095 : code;
+            ppy_ld_sense_frame(PPY_SENSE_HOLD, t / PPY_HOLD_SENSE_US, t, (uint16_t)code, v, out);
             d->hold_next = t / PPY_HOLD_SENSE_US + 1u;
             return 1;
         }
@@ -818,7 +827,7 @@ void ppy_ld_seek_seq(ppy_ld_t *d, uint32_t seq)
 int32_t ppy_ld_dac_uv(const ppy_ld_t *d)
 {
     if (d->holding) {
-        return d->hold_uv;
+        return d->hold_on ? d->hold_uv : 0;
     }
     return d->looping ? d->dac_uv : ppy_device_dac_uv(&d->dev);
 }

@@ -105,6 +105,8 @@ typedef struct {
     int32_t hold_uv;
     uint32_t hold_us, hold_t0_us, hold_host_us, hold_next;
     uint32_t hold_now_us; /* the last service's clock: the instant of an end without one */
+    uint32_t hold_on_us;  /* the hold's voltage from this long after its ACK (0 V before) */
+    int hold_on;
     int has_note;
     ppy_frame_t note;
 } ppy_ld_t;
@@ -141,10 +143,13 @@ void ppy_ld_fault(ppy_ld_t *d, uint8_t code, uint32_t detail, ppy_frame_t *out);
 void ppy_ld_seek_seq(ppy_ld_t *d, uint32_t seq);
 
 /* Extension CAL (§15): from now on the device answers CAPS with bit 1 and the CAL frames. rec,
- * source (PPY_CAL_SOURCE_*) and seq: the record in effect; features PPY_CAL_FEAT_*. */
+ * source (PPY_CAL_SOURCE_*) and seq: the record in effect; features PPY_CAL_FEAT_*. A hold
+ * gives its voltage from hold_on_us after its ACK on (a service at or after it), 0 V before:
+ * the stage's on-sequence where the core models it (the shared scenarios' and the Rust
+ * twin's 5 000 µs); a board whose stage sequences the enable itself passes 0. */
 void ppy_ld_enable_cal(ppy_ld_t *d, const ppy_cal_bounds_t *b, const ppy_cal_record_t *rec,
-                       uint8_t source, uint32_t seq, uint8_t features, ppy_cal_store_fn store,
-                       void *ctx);
+                       uint8_t source, uint32_t seq, uint8_t features, uint32_t hold_on_us,
+                       ppy_cal_store_fn store, void *ctx);
 /* In a hold (TEST_HOLD, §15.3): the stage on, ppy_ld_dac_uv the hold's voltage. */
 int ppy_ld_holding(const ppy_ld_t *d);
 /* A HOLD_END a frame's arrival caused, to be sent before that frame's answer: 1 and *out
@@ -153,7 +158,9 @@ int ppy_ld_take_note(ppy_ld_t *d, ppy_frame_t *out);
 /* 1 if a SENSE (origin 1) follows the sample of this seq (SENSE_EVERY). */
 int ppy_ld_sense_due(const ppy_ld_t *d, uint32_t seq);
 /* A SENSE of this origin, seq and elapsed time with v_cmd_uv and dac_code as given and both
- * readings PPY_SENSE_NONE: the board puts in what it measured (and its flags). */
+ * readings PPY_SENSE_NONE: the board puts in what it measured (and its flags). The core's own
+ * (a hold's, from ppy_ld_service) has the voltage it holds and that voltage's code by the
+ * record in effect (0 ... 4095). */
 void ppy_ld_sense_frame(uint8_t origin, uint32_t seq, uint32_t elapsed_us, uint16_t dac_code,
                         int32_t v_cmd_uv, ppy_frame_t *out);
 

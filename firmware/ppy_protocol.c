@@ -237,6 +237,14 @@ uint32_t ppy_cal_check(const ppy_cal_record_t *r, const ppy_cal_bounds_t *b)
     return 0;
 }
 
+int64_t ppy_cal_code(const ppy_cal_record_t *r, int32_t v_uv)
+{
+    int64_t num = (int64_t)v_uv * 4096;
+    int64_t den = r->dac_span_uv > 0u ? (int64_t)r->dac_span_uv : 1;
+    int64_t q = ((num < 0 ? -num : num) * 2 + den) / (2 * den);
+    return (int64_t)r->dac_zero_code + (num < 0 ? -q : q);
+}
+
 void ppy_cal_record_put(uint8_t out[PPY_CAL_RECORD_LEN], const ppy_cal_record_t *r)
 {
     put_u32(out, r->stamp);

@@ -120,6 +120,9 @@ typedef struct {
 int64_t ppy_cal_field(const ppy_cal_record_t *r, unsigned i);
 /* 0 if every field is within b, else the CAL_SET offset of the first that is not. */
 uint32_t ppy_cal_check(const ppy_cal_record_t *r, const ppy_cal_bounds_t *b);
+/* The DAC code for v_uv by the record's zero and span: to nearest, halves away from zero
+ * (§15.1); not clamped. */
+int64_t ppy_cal_code(const ppy_cal_record_t *r, int32_t v_uv);
 /* The record's 34 bytes as CAL_SET and CAL_INFO carry them, little-endian. */
 void ppy_cal_record_put(uint8_t out[PPY_CAL_RECORD_LEN], const ppy_cal_record_t *r);
 void ppy_cal_record_get(const uint8_t in[PPY_CAL_RECORD_LEN], ppy_cal_record_t *r);

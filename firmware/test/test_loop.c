@@ -970,7 +970,7 @@ static void cal_device(void)
 {
     ppy_ld_init(&D, &ID);
     ppy_ld_enable_cal(&D, &CAL_BOUNDS, &CAL_BUILD, PPY_CAL_SOURCE_BUILD, 0,
-                      PPY_CAL_FEAT_VOLTAGE | PPY_CAL_FEAT_CURRENT, test_store, NULL);
+                      PPY_CAL_FEAT_VOLTAGE | PPY_CAL_FEAT_CURRENT, 5000, test_store, NULL);
     store_fails = stores = 0;
     store_seq = 0;
     NOW = 1000;
@@ -1091,7 +1091,8 @@ static void test_hold_bounds_and_time(void)
     CHECK(rx_hold(0, 5001) && is_error(PPY_E_BAD_VALUE, PPY_TEST_HOLD, 5));
     CHECK(!ppy_ld_holding(&D) && ppy_ld_dac_uv(&D) == 0);
     CHECK(rx_hold(2000000, 5000) && is_ack(PPY_TEST_HOLD) && ppy_ld_holding(&D));
-    CHECK(ppy_ld_dac_uv(&D) == 2000000 && !ppy_ld_active(&D));
+    /* 0 V through the on-sequence (5 ms here), then the hold's voltage. */
+    CHECK(ppy_ld_dac_uv(&D) == 0 && !ppy_ld_active(&D));
     /* 5 s with HEARTBEATs every 50 ms: SENSE every 10 ms, then HOLD_END TIME and 0 V. */
     t0 = NOW;
     while (!ended && NOW - t0 < 6000000u) {
@@ -1102,8 +1103,11 @@ static void test_hold_bounds_and_time(void)
         while (service(&out)) {
             if (out.type == PPY_SENSE) {
                 CHECK(out.u.sense.origin == 2 && out.u.sense.seq == senses &&
-                      out.u.sense.elapsed_us == NOW - t0 && out.u.sense.v_cmd_uv == 2000000 &&
+                      out.u.sense.elapsed_us == NOW - t0 &&
+                      out.u.sense.v_cmd_uv == (senses == 0 ? 0 : 2000000) &&
+                      out.u.sense.dac_code == (senses == 0 ? 2048 : 4095) && /* 2048 + 2731 */
                       out.u.sense.v_sense_uv == PPY_SENSE_NONE);
+                CHECK(ppy_ld_dac_uv(&D) == (NOW - t0 < 5000u ? 0 : 2000000));
                 last_seq = out.u.sense.seq;
                 senses++;
             } else {
@@ -1159,7 +1163,10 @@ static void test_hold_silence_frame_fault(void)
     /* Another TEST_HOLD ends this one and begins its own. */
     CHECK(rx_hold(100000, 1000) && rx_hold(-100000, 1000) && is_ack(PPY_TEST_HOLD));
     CHECK(ppy_ld_take_note(&D, &n) && n.u.hold_end.about == PPY_TEST_HOLD);
-    CHECK(ppy_ld_holding(&D) && ppy_ld_dac_uv(&D) == -100000);
+    CHECK(ppy_ld_holding(&D) && ppy_ld_dac_uv(&D) == 0); /* the new one's on-sequence */
+    NOW += 5000;
+    CHECK(!service(&out) || out.type == PPY_SENSE);
+    CHECK(ppy_ld_dac_uv(&D) == -100000);
     /* A board fault: HOLD_END FAULT about the fatal code, 0 V. */
     ppy_ld_fault(&D, PPY_E_SENSOR_FAULT, 5, &out);
     CHECK(out.type == PPY_HOLD_END && out.u.hold_end.reason == PPY_HOLD_FAULT &&

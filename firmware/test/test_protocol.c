@@ -733,7 +733,7 @@ int main(int argc, char **argv)
             do_crc(&t);
         } else if (strcmp(t.tok[0], "cobs") == 0) {
             do_cobs(&t);
-        } else if (strcmp(t.tok[0], "frame") == 0) {
+        } else if (strcmp(t.tok[0], "frame") == 0 || strcmp(t.tok[0], "frame-cal") == 0) {
             do_frame(&t);
             frames++;
         } else if (strcmp(t.tok[0], "reject") == 0) {
@@ -753,7 +753,8 @@ int main(int argc, char **argv)
                     flash_ok = 1;
                     flash_seq = 0;
                     ppy_ld_enable_cal(&dev, &REF_BOUNDS, &REF_BUILD, PPY_CAL_SOURCE_BUILD, 0,
-                                      PPY_CAL_FEAT_VOLTAGE | PPY_CAL_FEAT_CURRENT, ref_store, NULL);
+                                      PPY_CAL_FEAT_VOLTAGE | PPY_CAL_FEAT_CURRENT, 5000, ref_store,
+                                      NULL);
                 }
                 dev_ready = ok;
             }

@@ -494,7 +494,8 @@ static void run(void)
         board_cal_bounds(&b);
         ppy_ld_enable_cal(&dev, &b, board_cal(),
                           board_cal_seq() ? PPY_CAL_SOURCE_STORED : PPY_CAL_SOURCE_BUILD,
-                          board_cal_seq(), BOARD_SENSE_FEATURES, cal_store, NULL);
+                          board_cal_seq(), BOARD_SENSE_FEATURES, 0u /* stage.c sequences */,
+                          cal_store, NULL);
     }
     ppy_outcheck_init(&outcheck, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
     ppy_rx_init(&rx);
