@@ -16,13 +16,13 @@ use rand::{Rng, SeedableRng};
 use ppybench::experiment::onboard::CoreProgram;
 use ppybench::experiment::setup::emulator_config;
 use ppybench::experiment::Profile;
-use ppybench::plant::serial::device::Device;
+use ppybench::plant::serial::device::{CalStore, Device, OutputReading};
 use ppybench::plant::serial::emulator::{
     Emulator, EmulatorConfig, Exit, Faults, Monitor, PlantFactory, RunReport,
 };
 use ppybench::plant::serial::protocol::{
-    cobs_decode, cobs_encode, crc32c, decode_frame, Capabilities, Decoder, Frame, FrameError,
-    Identity, LoopEstimate, LoopStatus, SampleFrame,
+    cal, cobs_decode, cobs_encode, crc32c, decode_frame, CalInfo, CalRecord, Capabilities, Decoder,
+    Frame, FrameError, HoldEnd, Identity, LoopEstimate, LoopStatus, SampleFrame, Sense,
 };
 use ppybench::plant::serial::{SerialConfig, SerialPlant};
 use ppybench::plant::{flags, Plant, PlantError, PlantStop, Sample};
@@ -134,6 +134,21 @@ fn identity(f: &Fields) -> Identity {
     }
 }
 
+/// The calibration record's fields (§15.1).
+fn record_of(f: &Fields) -> CalRecord {
+    CalRecord {
+        stamp: get(f, "stamp") as u32,
+        y_zero: get(f, "y_zero") as i32,
+        y_pm_per_count: get(f, "y_pm_per_count") as u32,
+        dac_zero_code: get(f, "dac_zero_code") as u16,
+        dac_span_uv: get(f, "dac_span_uv") as u32,
+        vsense_zero: get(f, "vsense_zero") as i32,
+        vsense_nv_per_count: get(f, "vsense_nv_per_count") as u32,
+        isense_zero: get(f, "isense_zero") as i32,
+        isense_na_per_count: get(f, "isense_na_per_count") as u32,
+    }
+}
+
 fn frame_of(kind: &str, f: &Fields) -> Frame {
     match kind {
         "hello" => Frame::Hello {
@@ -195,6 +210,37 @@ fn frame_of(kind: &str, f: &Fields) -> Frame {
             oldest: get(f, "oldest") as u32,
             next: get(f, "next") as u32,
             link_loss_ms: get(f, "link_loss_ms") as u32,
+        }),
+        "cal-get" => Frame::CalGet,
+        "cal-set" => Frame::CalSet(record_of(f)),
+        "test-hold" => Frame::TestHold {
+            v_uv: get(f, "v_uv") as i32,
+            ms: get(f, "ms") as u32,
+        },
+        "sense-every" => Frame::SenseEvery {
+            every: get(f, "every") as u16,
+        },
+        "cal-info" => Frame::CalInfo(CalInfo {
+            source: get(f, "source") as u8,
+            layout: get(f, "layout") as u8,
+            features: get(f, "features") as u8,
+            seq: get(f, "seq") as u32,
+            record: record_of(f),
+        }),
+        "sense" => Frame::Sense(Sense {
+            origin: get(f, "origin") as u8,
+            seq: get(f, "seq") as u32,
+            elapsed_us: get(f, "elapsed_us") as u32,
+            dac_code: get(f, "dac_code") as u16,
+            v_cmd_uv: get(f, "v_cmd_uv") as i32,
+            v_sense_uv: get(f, "v_sense_uv") as i32,
+            i_sense_ua: get(f, "i_sense_ua") as i32,
+            flags: get(f, "flags") as u8,
+        }),
+        "hold-end" => Frame::HoldEnd(HoldEnd {
+            reason: get(f, "reason") as u8,
+            about: get(f, "about") as u8,
+            elapsed_us: get(f, "elapsed_us") as u32,
         }),
         other => panic!("unknown frame kind {other}"),
     }
@@ -276,7 +322,9 @@ fn frames_match_the_shared_vectors() {
     let mut n = 0;
     for (i, line) in text.lines().enumerate() {
         let t: Vec<&str> = line.split_whitespace().collect();
-        if t.first() != Some(&"frame") {
+        // `frame-cal`: the frames of §15, checked alike (§15.8 has them by hand, so they are
+        // not among §13's generated examples).
+        if t.first() != Some(&"frame") && t.first() != Some(&"frame-cal") {
             blessed += line;
             blessed.push('\n');
             continue;
@@ -349,7 +397,13 @@ fn rejects_and_streams_match_the_shared_vectors() {
 /// One `dev` line's event on the device; the frames it answers, in order. A tick or a `send`
 /// of a looping device sends from its ring as far as `room=` bytes take (no `room=`: all),
 /// a tick's own answer (a fatal ERROR) after those.
-fn device_event(d: &mut Device, now: u32, ev: &[&str], no: usize) -> Vec<Frame> {
+fn device_event(
+    d: &mut Device,
+    flash: &AtomicBool,
+    now: u32,
+    ev: &[&str],
+    no: usize,
+) -> Vec<Frame> {
     let f = || fields(&ev[1..]);
     let room = |f: &Fields| {
         f.get("room")
@@ -357,12 +411,29 @@ fn device_event(d: &mut Device, now: u32, ev: &[&str], no: usize) -> Vec<Frame> 
     };
     let mut out = Vec::new();
     match ev[0] {
-        "rx" => out.extend(d.on_frame(now, &parse_spec(&ev[1..]).0)),
+        "rx" => {
+            let answer = d.on_frame(now, &parse_spec(&ev[1..]).0);
+            d.take_before(&mut out); // a hold's HOLD_END before the frame's answer
+            out.extend(answer);
+        }
         "bad" => d.on_bad_frame(),
         "malformed" => {
             let f = f();
-            out.extend(d.on_malformed(get(&f, "kind") as u8, get(&f, "len") as usize));
+            let answer = d.on_malformed(get(&f, "kind") as u8, get(&f, "len") as usize);
+            d.take_before(&mut out);
+            out.extend(answer);
         }
+        "flash" => flash.store(get(&f(), "ok") != 0, Ordering::SeqCst),
+        // In a hold: its end or its SENSE, the readings the core's (not measured).
+        "service" if d.holding() => d.service_hold(
+            now,
+            |_| OutputReading {
+                v_sense_uv: cal::NOT_MEASURED,
+                i_sense_ua: cal::NOT_MEASURED,
+                flags: 0,
+            },
+            &mut out,
+        ),
         "tick" => {
             let f = f();
             let answer = d.tick(now, get(&f, "y") as i32, get(&f, "over") != 0);
@@ -381,14 +452,49 @@ fn device_event(d: &mut Device, now: u32, ev: &[&str], no: usize) -> Vec<Frame> 
     out
 }
 
+/// The shared scenario's store: it keeps nothing, and fails while the flag is clear.
+struct ScenarioStore(Arc<AtomicBool>);
+
+impl CalStore for ScenarioStore {
+    fn store(&mut self, _: &CalInfo) -> Result<(), String> {
+        if self.0.load(Ordering::SeqCst) {
+            Ok(())
+        } else {
+            Err("the scenario's flash fails".into())
+        }
+    }
+}
+
 #[test]
 fn device_core_follows_the_shared_scenario() {
     let _rt = realtime();
     let text = vectors_text();
     let mut dev: Option<Device> = None;
     let (mut n, mut loop_steps) = (0, 0);
+    let flash_ok = Arc::new(AtomicBool::new(true));
     for (no, t) in vector_lines(&text) {
         match t[0] {
+            // A LOOP device with the extension CAL: the reference board's build record, both
+            // sense channels, a store that succeeds until `flash ok=0`.
+            "dev-init-cal" => {
+                let f = fields(&t[1..]);
+                flash_ok.store(true, Ordering::SeqCst);
+                let info = CalInfo {
+                    source: cal::SOURCE_BUILD,
+                    layout: cal::LAYOUT,
+                    features: cal::FEATURE_VOLTAGE | cal::FEATURE_CURRENT,
+                    seq: 0,
+                    record: CalRecord::build_default(),
+                };
+                dev = Some(
+                    Device::with_loop(
+                        identity(&f),
+                        Box::new(CoreProgram::new()),
+                        get(&f, "ring") as u32,
+                    )
+                    .with_cal(info, Box::new(ScenarioStore(flash_ok.clone()))),
+                );
+            }
             "dev-init" => dev = Some(Device::new(identity(&fields(&t[1..])))),
             // A device with the extension LOOP, the core's loop and a ring of `ring=` samples.
             "dev-init-loop" => {
@@ -414,7 +520,7 @@ fn device_core_follows_the_shared_scenario() {
                 let now = num(t[1].strip_prefix("now=").unwrap()) as u32;
                 let arrow = t.iter().position(|w| *w == "=>").unwrap();
                 let want = answers(&t[arrow + 1..]);
-                let got = device_event(d, now, &t[2..arrow], no);
+                let got = device_event(d, &flash_ok, now, &t[2..arrow], no);
                 assert_eq!(got, want, "line {no}");
                 n += 1;
                 loop_steps += usize::from(d.capabilities().is_some());
