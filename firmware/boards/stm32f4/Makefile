@@ -4,7 +4,7 @@
 #   make TARGET=stm32f405                an STM32F405 board (HSE_HZ=... for its crystal)
 #   make TARGET=stm32f405 LOOPBACK=1 QEMU=1   the image `.ci/board` boots in QEMU's netduinoplus2
 #   make test                            the host unit tests of ring.c, latch.c, fxplant.c, stage.c,
-#                                        span.c, dac.c, power.c, frontend.c
+#                                        span.c, dac.c, power.c, frontend.c, calrec.c, sense.c
 #   make bench                           the control loop's cost images for QEMU (bench_control.c):
 #                                        double in software, and float on the FPU (the estimator
 #                                        in double)
@@ -12,7 +12,8 @@
 # Options (make variables): LOOPBACK=1 puts the fixed-point actuator model in place of the
 # ADC and DAC; QEMU=1 skips the clock tree QEMU does not model; HSE_HZ, HSE_BYPASS, BAUD and
 # the calibration Y_ZERO_SUM, Y_PM_PER_COUNT, DAC_ZERO_CODE, DAC_SPAN_UV, V_MIN_UV, V_MAX_UV,
-# SERIAL, STAGE_OFF_MS, SHUNT_OPEN_US and SENSOR_INPUT (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
+# SERIAL, STAGE_OFF_MS, SHUNT_OPEN_US, SENSOR_INPUT and the output sense's SENSE_V_SPAN_UV,
+# SENSE_V_ZERO_CODE, SENSE_I_SPAN_UA, SENSE_I_ZERO_CODE (board.h). Output: target/firmware/stm32f4/<variant>/ppydaq.{elf,bin,hex}.
 
 TARGET ?= nucleo-f446re
 CROSS ?= arm-none-eabi-
@@ -45,7 +46,7 @@ ifeq ($(QEMU),1)
   DEFS += -DBOARD_QEMU
 endif
 # Calibration and link options given on the command line reach board.h.
-DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ STAGE_OFF_MS SHUNT_OPEN_US SENSOR_INPUT,\
+DEFS += $(foreach v,HSE_HZ BAUD Y_ZERO_SUM Y_PM_PER_COUNT DAC_ZERO_CODE DAC_SPAN_UV V_MIN_UV V_MAX_UV TIM_CLK_HZ STAGE_OFF_MS SHUNT_OPEN_US SENSOR_INPUT SENSE_V_SPAN_UV SENSE_V_ZERO_CODE SENSE_I_SPAN_UA SENSE_I_ZERO_CODE,\
           $(if $($(v)),-D$(v)=$($(v))))
 ifneq ($(SERIAL),)
   DEFS += -DSERIAL='"$(SERIAL)"'
@@ -61,9 +62,9 @@ CFLAGS := $(WARN) $(ARCH) -O2 -g -ffunction-sections -fdata-sections -ffreestand
           -fno-common -fcallgraph-info=su -ffp-contract=off -DPPY_CONTROL_FLOAT -I. -I$(CORE) $(DEFS)
 LDFLAGS := $(ARCH) -nostartfiles --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/ppydaq.map \
            -L. -T$(LDSCRIPT)
-SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c dac.c power.c frontend.c \
+SRCS := startup.c board.c main.c ring.c latch.c fxplant.c stage.c span.c dac.c power.c frontend.c calrec.c sense.c \
         $(CORE)/ppy_protocol.c $(CORE)/ppy_control.c $(CORE)/ppy_loop.c
-HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h dac.h power.h frontend.h \
+HDRS := board.h regs.h ring.h latch.h fxplant.h stage.h span.h dac.h power.h frontend.h calrec.h sense.h \
         $(CORE)/ppy_protocol.h $(CORE)/ppy_control.h $(CORE)/ppy_loop.h
 
 # Entry points for the stack figure; each word of STACK_LEVELS is one interrupt priority
@@ -98,8 +99,8 @@ flash: $(BUILD)/ppydaq.bin
 HOST_BUILD := $(ROOT)/target/firmware/stm32f4/host
 test:
 	mkdir -p $(HOST_BUILD)
-	$(HOSTCC) $(WARN) -O2 -I. -DBOARD_NUCLEO_F446RE -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c span.c \
-	    dac.c power.c frontend.c -lm
+	$(HOSTCC) $(WARN) -O2 -I. -I$(CORE) -DBOARD_NUCLEO_F446RE -o $(HOST_BUILD)/test_board test/test_board.c ring.c latch.c fxplant.c stage.c span.c \
+	    dac.c power.c frontend.c calrec.c sense.c $(CORE)/ppy_protocol.c -lm
 	$(HOST_BUILD)/test_board
 
 # The control loop (firmware/ppy_control.c) in the closed loop with the fixed-point plant,

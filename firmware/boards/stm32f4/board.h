@@ -9,6 +9,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "calrec.h"
 #include "span.h"
 
 #if !defined(BOARD_NUCLEO_F446RE) && !defined(BOARD_STM32F405)
@@ -47,29 +48,51 @@
 #define DEBUG_BAUD 115200u
 #endif
 
-/* The output stage (docs/firmware.md, "Output stage"; docs/rig/): a difference amplifier
- * V_out = (R2/R1)·(V_dac − VDDA/2), its reference a divider of VDDA itself, so code 2048 is
- * 0 V whatever VDDA is. The gain is chosen so that no DAC voltage a pin can produce (0 ... VDDA,
- * buffered or not, a crash leaving any code, a floating pin pulled to either rail) gives more
- * than ±1.6 V at the actuator with the worst documented parts (checked below). */
+/* The output stage (docs/firmware.md, "Output stage"; docs/rig/): PA4's DAC with its output
+ * buffer off (dac.h) into U4B, a rail-to-rail follower on 3V3, then a difference amplifier
+ * V_out = (R2/R1)·(V_buf − VDDA/2), its reference a divider of VDDA itself, so code 2048 is
+ * 0 V whatever VDDA is. The follower's output cannot leave its rails, 0 ... 3V3 (which is
+ * VDDA), whatever the DAC, the pin or the firmware does (a crash at any code, PA4 floating in
+ * reset); the gain is chosen so that neither rail gives more than ±1.6 V at the actuator with
+ * VDDA at the F4's highest operating 3.6 V, whatever regulator feeds it, and the worst
+ * documented parts (checked below). */
 #define STAGE_R1_OHM 11000 /* 0.1 % */
-#define STAGE_R2_OHM 10000 /* 0.1 % */
-#define STAGE_GAIN_TOL_PPM 2000   /* two 0.1 % resistors */
-#define STAGE_VDDA_MAX_MV 3366    /* the Nucleo's 3.3 V regulator, +2 % */
-#define STAGE_OFFSET_MAX_UV 15000 /* OPA548 10 mV, the divider's mismatch and the DAC's 3 LSB */
-#define STAGE_SAFE_UV 1600000     /* the host's default guard; damage above 1.5 V sustained */
-/* The worst |V_out| with the DAC at a rail: G·VDDA_max/2, the gain high, plus the offsets. */
+#define STAGE_R2_OHM 9530  /* 0.1 %; R2' on +In the same */
+#define STAGE_VDDA_NOM_MV 3300
+#define STAGE_VDDA_MAX_MV 3600   /* the STM32F4's highest operating VDD and VDDA */
+#define STAGE_RES_WORST_PPM 5000 /* R1, R2, R2' and the divider at 0.1 %, their worst corner:
+                                  * +0.46 % (.ci/rig-check.awk tries every corner) */
+#define STAGE_VOS_MAX_UV 12000   /* OPA548: 10 mV at 25 °C, 30 µV/°C up to 85 °C */
+#define STAGE_IOS_MAX_NA 50      /* OPA548; the two inputs see equal resistances */
+#define STAGE_SAFE_UV 1600000    /* the host's default guard; damage above 1.5 V sustained */
+/* The worst |V_out| with the follower at a rail: G·VDDA_max/2 with the resistors at their
+ * worst corner, the op-amp's offset voltage through its noise gain 1 + G and its offset
+ * current through R2 (each term truncated by under 1 µV, against a 10 mV margin). */
 #define STAGE_ABS_MAX_UV                                                                       \
     ((STAGE_R2_OHM * 1000LL * STAGE_VDDA_MAX_MV / 2 / STAGE_R1_OHM) *                          \
-         (1000000LL + STAGE_GAIN_TOL_PPM) / 1000000LL +                                        \
-     STAGE_OFFSET_MAX_UV)
+         (1000000LL + STAGE_RES_WORST_PPM) / 1000000LL +                                       \
+     STAGE_VOS_MAX_UV * (STAGE_R1_OHM + STAGE_R2_OHM) * 1LL / STAGE_R1_OHM +                   \
+     STAGE_IOS_MAX_NA * STAGE_R2_OHM * 1LL / 1000)
 #if STAGE_ABS_MAX_UV > STAGE_SAFE_UV
 #error "the stage's gain can put more than 1.6 V on the actuator: see docs/firmware.md"
 #endif
-/* The DAC's buffered output reaches 0.2 V ... VDDA − 0.2 V (the F4 datasheets' DAC_OUT with
- * the buffer on): codes 249 ... 3847 at 3.3 V, rounded inwards. Nothing outside is written. */
-#define DAC_CODE_MIN 249
-#define DAC_CODE_MAX 3847
+/* The stage's output over the DAC's 4096 codes at VDDA 3.3 V, µV (DAC_SPAN_UV's default), and
+ * the ±3 % a calibrated span may differ by (VDDA within 2 %, the gain within 0.5 %). */
+#define STAGE_SPAN_UV (STAGE_R2_OHM * 1000LL * STAGE_VDDA_NOM_MV / STAGE_R1_OHM)
+#define STAGE_SPAN_MIN_UV (STAGE_SPAN_UV * 97 / 100)
+#define STAGE_SPAN_MAX_UV (STAGE_SPAN_UV * 103 / 100)
+/* The DAC unbuffered swings 0 ... VREF+ − 1 LSB (the F4 datasheets' DAC_OUT, buffer off), its
+ * resistor string linear to the rails; the follower reaches 25 mV from its rails into 10 kΩ
+ * and keeps its loop gain to STAGE_RAIL_MARGIN_MV, twice that. The codes within it of either
+ * rail at 3.3 V, rounded inwards: 63 ... 4033, 1985 either side of 2048. (Buffered, the F4's
+ * own buffer reached only 0.2 ... VDDA − 0.2 V: 249 ... 3847.) Nothing outside is written. */
+#define STAGE_RAIL_MARGIN_MV 50
+#define DAC_CODE_MIN                                                                           \
+    ((STAGE_RAIL_MARGIN_MV * 4096 + STAGE_VDDA_NOM_MV - 1) / STAGE_VDDA_NOM_MV)
+#define DAC_CODE_MAX (4096 - DAC_CODE_MIN)
+#if DAC_CODE_MIN < 1 || DAC_CODE_MAX > 4095 || DAC_CODE_MAX - 2048 != 2048 - DAC_CODE_MIN
+#error "the DAC's codes must lie inside 1 ... 4095, symmetric about 2048"
+#endif
 
 /* Calibration (docs/firmware.md, "Calibration"): the sensor's zero as the sum of the
  * ADC_OVERSAMPLE conversions, its scale in pm per count of that sum; the DAC code that makes
@@ -118,27 +141,44 @@
 #define DAC_ZERO_CODE 2048
 #endif
 #ifndef DAC_SPAN_UV
-#define DAC_SPAN_UV 3000000 /* gain 10/11 over 0 ... 3.3 V */
+#define DAC_SPAN_UV 2859000 /* STAGE_SPAN_UV: gain 9.53/11.0 over 0 ... 3.3 V */
 #endif
-#if Y_ZERO_SUM < 0 || Y_ZERO_SUM > 16 * 4095
-#error "Y_ZERO_SUM is a sum of 16 12-bit conversions: 0 ... 65520"
-#endif
-#if Y_PM_PER_COUNT < 1 || Y_PM_PER_COUNT > 100000000
-#error "Y_PM_PER_COUNT must be 1 ... 100000000 pm (0.1 mm) a count of the 16-conversion sum"
-#endif
+/* Each calibration value's bounds, as macros: the build's #error checks below and the boot's
+ * check of a record stored on the board (calrec.h, board.c) apply the same figures. */
+#define CAL_Y_ZERO_SUM_MIN 0
+#define CAL_Y_ZERO_SUM_MAX (16 * 4095) /* a sum of 16 12-bit conversions */
+#define CAL_Y_PM_PER_COUNT_MIN 1
+#define CAL_Y_PM_PER_COUNT_MAX 100000000 /* 0.1 mm a count of the 16-conversion sum */
 /* The divider reference makes the zero 2048 within the offsets (15 mV, 21 codes): a trim of
  * more than 64 codes (47 mV) is a wrong stage or a typo, not a calibration. */
-#if DAC_ZERO_CODE < 2048 - 64 || DAC_ZERO_CODE > 2048 + 64
+#define CAL_DAC_ZERO_CODE_MIN (2048 - 64)
+#define CAL_DAC_ZERO_CODE_MAX (2048 + 64)
+/* 0.1 % resistors and VDDA within 2 % keep the span within 3 % of STAGE_SPAN_UV. */
+#define CAL_DAC_SPAN_UV_MIN STAGE_SPAN_MIN_UV
+#define CAL_DAC_SPAN_UV_MAX STAGE_SPAN_MAX_UV
+#if Y_ZERO_SUM < CAL_Y_ZERO_SUM_MIN || Y_ZERO_SUM > CAL_Y_ZERO_SUM_MAX
+#error "Y_ZERO_SUM is a sum of 16 12-bit conversions: 0 ... 65520"
+#endif
+#if Y_PM_PER_COUNT < CAL_Y_PM_PER_COUNT_MIN || Y_PM_PER_COUNT > CAL_Y_PM_PER_COUNT_MAX
+#error "Y_PM_PER_COUNT must be 1 ... 100000000 pm (0.1 mm) a count of the 16-conversion sum"
+#endif
+#if DAC_ZERO_CODE < CAL_DAC_ZERO_CODE_MIN || DAC_ZERO_CODE > CAL_DAC_ZERO_CODE_MAX
 #error "DAC_ZERO_CODE must be within 64 codes of 2048 (1984 ... 2112)"
 #endif
-/* 0.1 % resistors and VDDA within 2 % keep the span within 3 % of 3 V. */
-#if DAC_SPAN_UV < 2900000 || DAC_SPAN_UV > 3100000
-#error "DAC_SPAN_UV must be 2900000 ... 3100000 (the stage's 3 V over 4096 codes, within 3 %)"
+#if DAC_SPAN_UV < CAL_DAC_SPAN_UV_MIN || DAC_SPAN_UV > CAL_DAC_SPAN_UV_MAX
+#error "DAC_SPAN_UV must be 2773230 ... 2944770 (the stage's 2.859 V over 4096 codes, within 3 %)"
 #endif
-/* The range the stage really reaches: the buffered codes through the calibrated stage,
+/* The range the stage really reaches: the follower's codes through the calibrated stage,
  * rounded inwards; the default range and the ID frame's are it, never wider than ±1.6 V. */
 #define V_REACH_MIN_UV ((DAC_CODE_MIN - DAC_ZERO_CODE) * 1LL * DAC_SPAN_UV / 4096)
 #define V_REACH_MAX_UV ((DAC_CODE_MAX - DAC_ZERO_CODE) * 1LL * DAC_SPAN_UV / 4096)
+/* V_RANGE_SET: the build narrowed the range (V_MIN_UV or V_MAX_UV given); otherwise the range
+ * is the reach, and board.c computes it again at boot from the calibration in force. */
+#if defined(V_MIN_UV) || defined(V_MAX_UV)
+#define V_RANGE_SET 1
+#else
+#define V_RANGE_SET 0
+#endif
 #ifndef V_MIN_UV
 #define V_MIN_UV (V_REACH_MIN_UV < -STAGE_SAFE_UV ? -STAGE_SAFE_UV : V_REACH_MIN_UV)
 #endif
@@ -149,11 +189,47 @@
 #error "V_MIN_UV / V_MAX_UV wider than ±1.6 V, more than the actuator can safely be given"
 #endif
 #if V_MIN_UV < V_REACH_MIN_UV || V_MAX_UV > V_REACH_MAX_UV
-#error "V_MIN_UV / V_MAX_UV wider than the stage reaches with the DAC's buffered swing"
+#error "V_MIN_UV / V_MAX_UV wider than the stage reaches with the DAC's codes (DAC_CODE_MIN ... MAX)"
 #endif
 #if V_MIN_UV > 0 || V_MAX_UV <= 0
 #error "the range must contain 0 V with V_MIN_UV < V_MAX_UV (protocol: the ID frame)"
 #endif
+/* The output sense in the calibration record's units (docs/protocol.md §15.1): each channel's
+ * raw reading on the scale of a sum of 16 conversions, its zero in those counts and its scale
+ * in nV (nA) a count, from the sense block's one-conversion zero codes and spans (below;
+ * ADC2 converts both pins, 8 conversions each at the sensor's timer event, scaled by 2). */
+#define VSENSE_OF_CODE(c) (16 * (c))
+#define VSENSE_NV_OF_SPAN(uv) ((uv) * 1000LL / 65536)
+#define VSENSE_ZERO_DEFAULT VSENSE_OF_CODE(SENSE_V_ZERO_CODE)
+#define VSENSE_NV_PER_COUNT_DEFAULT ((uint32_t)VSENSE_NV_OF_SPAN(SENSE_V_SPAN_UV))
+#define ISENSE_ZERO_DEFAULT VSENSE_OF_CODE(SENSE_I_ZERO_CODE)
+#define ISENSE_NA_PER_COUNT_DEFAULT ((uint32_t)VSENSE_NV_OF_SPAN(SENSE_I_SPAN_UA))
+#define CAL_VSENSE_ZERO_MIN VSENSE_OF_CODE(SENSE_V_ZERO_CODE_MIN)
+#define CAL_VSENSE_ZERO_MAX VSENSE_OF_CODE(SENSE_V_ZERO_CODE_MAX)
+#define CAL_VSENSE_NV_PER_COUNT_MIN VSENSE_NV_OF_SPAN(SENSE_V_SPAN_UV_MIN)
+#define CAL_VSENSE_NV_PER_COUNT_MAX (VSENSE_NV_OF_SPAN(SENSE_V_SPAN_UV_MAX) + 1)
+#define CAL_ISENSE_ZERO_MIN VSENSE_OF_CODE(SENSE_I_ZERO_CODE_MIN)
+#define CAL_ISENSE_ZERO_MAX VSENSE_OF_CODE(SENSE_I_ZERO_CODE_MAX)
+#define CAL_ISENSE_NA_PER_COUNT_MIN VSENSE_NV_OF_SPAN(SENSE_I_SPAN_UA_MIN)
+#define CAL_ISENSE_NA_PER_COUNT_MAX (VSENSE_NV_OF_SPAN(SENSE_I_SPAN_UA_MAX) + 1)
+/* A sense conversion within this of a rail: V_OVERRANGE / I_OVERRANGE (SENSE's flags). */
+#define SENSE_RAIL_MARGIN FE_RAIL_MARGIN
+/* The output-stage check (main.c): the stage's output as sensed (V_act + I·R7) against what
+ * the board drives; beyond SENSE_FAULT_MARGIN_UV for SENSE_FAULT_US on every sample in
+ * between is a stage that does not do what it is told: SENSOR_FAULT, detail 5, 0 V, stage off.
+ * The margin covers the sense's own error (two 0.1 % networks, 2 % of VDDA on the span: 30 mV
+ * at 1.32 V, a few codes of offset) and the DAC's; the time, the stage's settling into the
+ * actuator's capacitance through R7 and one sample's latency of the command. */
+#ifndef SENSE_FAULT_MARGIN_UV
+#define SENSE_FAULT_MARGIN_UV 150000
+#endif
+#ifndef SENSE_FAULT_US
+#define SENSE_FAULT_US 20000u
+#endif
+#if SENSE_FAULT_MARGIN_UV < 50000 || SENSE_FAULT_MARGIN_UV > 500000
+#error "SENSE_FAULT_MARGIN_UV must be 50000 ... 500000 (µV)"
+#endif
+
 #ifndef SERIAL
 #define SERIAL "PPY-STM32F4"
 #endif
@@ -186,6 +262,62 @@
 #error "STAGE_OFF_MS must be 0 ... 1000000 (ms)"
 #endif
 
+/* ---- The output sense (docs/firmware.md, "Output sense"; docs/rig/): the scaling of the
+ * channels that read back what the actuator gets, for the firmware that samples them.
+ *   voltage: ACT+ through R20 / R21 (20.0k / 20.0k to 3V3) into U5A's follower, PA1 (ADC1_IN1,
+ *     [A1, CN8.2]): node = VDDA/2 + V_act/2, V_act = (code − 2048) · 2 · VDDA / 4096.
+ *   current: the drop across R7 (1 Ω, U1's output to ACT+) through U5B's difference amplifier,
+ *     gain 10 around VDDA/2, into PB0 (ADC1_IN8, [A3, CN8.4]): I = (code − zero) · VDDA / 4096
+ *     / (10 × 1 Ω), positive out of the stage into the actuator.
+ * Each as a span over the ADC's 4096 codes of one conversion (like DAC_SPAN_UV) and the code
+ * of one conversion at zero: a reading of N conversions summed is (sum − N·zero) · span /
+ * (4096·N). The defaults are the netlist's nominal values (.ci/rig-check.awk recomputes them);
+ * a calibration replaces them within the bounds below, which are the parts' tolerances. */
+#define SENSE_V_GPIO_PIN 1u /* GPIOA */
+#define SENSE_V_ADC_CHANNEL 1u
+#define SENSE_I_GPIO_PIN 0u /* GPIOB */
+#define SENSE_I_ADC_CHANNEL 8u
+#ifndef SENSE_V_SPAN_UV
+#define SENSE_V_SPAN_UV 6600000 /* 2 × 3.3 V: 1611.33 µV a code */
+#endif
+#ifndef SENSE_V_ZERO_CODE
+#define SENSE_V_ZERO_CODE 2048 /* VDDA/2: ratiometric, VDDA cancels */
+#endif
+#ifndef SENSE_I_SPAN_UA
+#define SENSE_I_SPAN_UA 329893 /* 3.3 V / 10.0032 V/A: 80.54 µA a code */
+#endif
+#ifndef SENSE_I_ZERO_CODE
+#define SENSE_I_ZERO_CODE 2034 /* 1.6387 V: R26 is 9.53k where 9.524k is exact */
+#endif
+/* The same scales a code of one conversion, nV and nA (truncated; the spans are exact). */
+#define SENSE_V_NV_PER_COUNT (SENSE_V_SPAN_UV * 1000LL / 4096)
+#define SENSE_I_NA_PER_COUNT (SENSE_I_SPAN_UA * 1000LL / 4096)
+/* Voltage: 0.1 % resistors and U5A's 4.5 mV put the zero within 8 codes of 2048, VDDA within
+ * 2 % the span within 2.2 %. Current: U5B's 4.5 mV through its noise gain of 21 and the
+ * divider's 0.1 % through the gain of 10 move the zero by up to 202 codes, R7's 1 %, VDDA's
+ * 2 % and the gain's 0.1 % the span by 3.2 %. More than the bounds is a wrong part or a typo. */
+/* (Named, for the boot's check of a stored record too: board_cal_bounds.) */
+#define SENSE_V_ZERO_CODE_MIN (2048 - 32)
+#define SENSE_V_ZERO_CODE_MAX (2048 + 32)
+#define SENSE_V_SPAN_UV_MIN 6402000
+#define SENSE_V_SPAN_UV_MAX 6798000
+#define SENSE_I_ZERO_CODE_MIN (2048 - 256)
+#define SENSE_I_ZERO_CODE_MAX (2048 + 256)
+#define SENSE_I_SPAN_UA_MIN 313398
+#define SENSE_I_SPAN_UA_MAX 346388
+#if SENSE_V_ZERO_CODE < SENSE_V_ZERO_CODE_MIN || SENSE_V_ZERO_CODE > SENSE_V_ZERO_CODE_MAX
+#error "SENSE_V_ZERO_CODE must be within 32 codes of 2048 (2016 ... 2080)"
+#endif
+#if SENSE_V_SPAN_UV < SENSE_V_SPAN_UV_MIN || SENSE_V_SPAN_UV > SENSE_V_SPAN_UV_MAX
+#error "SENSE_V_SPAN_UV must be 6402000 ... 6798000 (2 x 3.3 V over 4096 codes, within 3 %)"
+#endif
+#if SENSE_I_ZERO_CODE < SENSE_I_ZERO_CODE_MIN || SENSE_I_ZERO_CODE > SENSE_I_ZERO_CODE_MAX
+#error "SENSE_I_ZERO_CODE must be within 256 codes of 2048 (1792 ... 2304)"
+#endif
+#if SENSE_I_SPAN_UA < SENSE_I_SPAN_UA_MIN || SENSE_I_SPAN_UA > SENSE_I_SPAN_UA_MAX
+#error "SENSE_I_SPAN_UA must be 313398 ... 346388 (330 mA over 4096 codes, within 5 %)"
+#endif
+
 /* Pins (both targets; on the Nucleo's Arduino header in brackets):
  *   PA2  USART2 TX -> host          PA3  USART2 RX <- host      (ST-LINK VCP)
  *   PA9  USART1 TX, debug text      PA0  ADC1_IN0, sensor       [A0]
@@ -195,6 +327,39 @@
 #define PIN_ENABLE 8u  /* GPIOA */
 #define PIN_LED 5u     /* GPIOA */
 #define PIN_ALARM 5u   /* GPIOB */
+
+/* The calibration stored on the board (calrec.h; docs/firmware.md, "Calibration stored on
+ * the board"): a flash sector the image never reaches (the linker scripts stop short of it).
+ * QEMU's netduinoplus2 maps the flash as ROM and models no flash interface, so the QEMU build
+ * keeps its records in RAM that a reset leaves alone (.noinit): they survive a reset, not a
+ * power cycle. */
+#if defined(BOARD_QEMU)
+#define CAL_SECTOR_BYTES 1024u /* 16 records: the erase of a full sector is reached in tests */
+#elif defined(BOARD_NUCLEO_F446RE)
+#define CAL_SECTOR_ADDR 0x08060000u
+#define CAL_SECTOR_NUMBER 7u
+#define CAL_SECTOR_BYTES 0x20000u
+#else
+#define CAL_SECTOR_ADDR 0x080E0000u
+#define CAL_SECTOR_NUMBER 11u
+#define CAL_SECTOR_BYTES 0x20000u
+#endif
+/* The record in force: the newest stored one that passes board_cal_bounds, else the build's
+ * values (source 0). */
+const ppy_cal_record_t *board_cal(void);
+uint32_t board_cal_seq(void); /* 0: the build's values */
+/* What the boot found, for the debug port: "record 3 (slot 2)", "none stored", ... */
+const char *board_cal_state(void);
+/* board.h's bounds of each field (CAL_*), the build's own #error figures. */
+void board_cal_bounds(ppy_cal_bounds_t *b);
+/* Write *r as the newest record and, read back, put it in force (the sensor's zero, the
+ * DAC's zero and span, the range): PPY_CALREC_STORED(_ERASED) and *seq, or PPY_CALREC_E_*
+ * with the one before still in force. Only while the stage is off: an erase stalls the CPU
+ * for up to 4 s with the interrupts masked. */
+int board_cal_store(const ppy_cal_record_t *r, uint32_t *seq);
+/* The range the calibration in force gives (docs/protocol.md §15.1's derived values): the
+ * reach of the DAC's buffered codes, never wider than ±1.6 V or a range the build set. */
+void board_range(int32_t *v_min_uv, int32_t *v_max_uv);
 
 /* Why the board last reset (RCC_CSR, power.h), for the debug port. */
 const char *board_reset_cause(void);
@@ -225,7 +390,17 @@ void board_watchdog_kick(void);
 #define SENSOR_FAULT_ADC_OVERRUN 2u
 #define SENSOR_FAULT_DMA_ERROR 3u
 #define SENSOR_FAULT_OPEN_INPUT 4u
+#define SENSOR_FAULT_OUTPUT 5u /* the output stage not doing what it is told (sense.h) */
 int board_sensor_fault(uint32_t *detail);
+/* The output sense since the last call (sense.h): the mean raw readings on the 16-sum scale and
+ * their PPY_SENSE_*_OVERRANGE flags; 0 if no sample came since. */
+uint32_t board_sense_take(int32_t *v_raw, int32_t *i_raw, uint8_t *flags);
+/* The newest sense reading (raw), 1 if it is newer than the one *count names (then updated). */
+int board_sense_last(int32_t *v_raw, int32_t *i_raw, uint32_t *count);
+/* What the output sense measures (CAL_INFO's features): voltage and current, both builds. */
+#define BOARD_SENSE_FEATURES 0x03u
+/* The DAC code board_dac_write_uv last wrote (the loop-back build: the code it stands for). */
+uint16_t board_dac_code(void);
 /* Sleep until an interrupt unless work is already waiting. */
 void board_idle(void);
 

@@ -42,6 +42,7 @@
 #define RCC_APB1ENR_DACEN (1u << 29)
 #define RCC_APB2ENR_USART1EN (1u << 4)
 #define RCC_APB2ENR_ADC1EN (1u << 8)
+#define RCC_APB2ENR_ADC2EN (1u << 9)
 #define RCC_CSR_LSION (1u << 0)
 #define RCC_CSR_LSIRDY (1u << 1)
 #define RCC_CSR_RMVF (1u << 24)
@@ -57,6 +58,18 @@
 #define FLASH_ACR_PRFTEN (1u << 8)
 #define FLASH_ACR_ICEN (1u << 9)
 #define FLASH_ACR_DCEN (1u << 10)
+#define FLASH_KEYR REG32(0x40023C04u)
+#define FLASH_KEY1 0x45670123u
+#define FLASH_KEY2 0xCDEF89ABu
+#define FLASH_CR REG32(0x40023C10u)
+#define FLASH_CR_PG (1u << 0)
+#define FLASH_CR_SER (1u << 1)
+#define FLASH_CR_SNB(n) ((uint32_t)(n) << 3)
+#define FLASH_CR_PSIZE_X32 (2u << 8) /* 32-bit parallelism: 2.7 ... 3.6 V */
+#define FLASH_CR_STRT (1u << 16)
+#define FLASH_CR_LOCK (1u << 31)
+#define FLASH_SR_ERRORS 0xF2u /* OPERR, WRPERR, PGAERR, PGPERR, PGSERR */
+#define FLASH_ACR_DCRST (1u << 12)
 #define FLASH_OPTKEYR REG32(0x40023C08u)
 #define FLASH_SR REG32(0x40023C0Cu)
 #define FLASH_OPTCR REG32(0x40023C14u)
@@ -128,6 +141,15 @@
 #define ADC1_SQR2 REG32(ADC1_BASE + 0x30u)
 #define ADC1_SQR3 REG32(ADC1_BASE + 0x34u)
 #define ADC1_DR_ADDR (ADC1_BASE + 0x4Cu)
+#define ADC2_BASE 0x40012100u /* the output sense (board.h) */
+#define ADC2_SR REG32(ADC2_BASE + 0x00u)
+#define ADC2_CR1 REG32(ADC2_BASE + 0x04u)
+#define ADC2_CR2 REG32(ADC2_BASE + 0x08u)
+#define ADC2_SMPR2 REG32(ADC2_BASE + 0x10u)
+#define ADC2_SQR1 REG32(ADC2_BASE + 0x2Cu)
+#define ADC2_SQR2 REG32(ADC2_BASE + 0x30u)
+#define ADC2_SQR3 REG32(ADC2_BASE + 0x34u)
+#define ADC2_DR_ADDR (ADC2_BASE + 0x4Cu)
 #define ADC_CCR REG32(0x40012300u + 0x04u)
 #define ADC_SR_OVR (1u << 5)
 #define ADC_CR1_SCAN (1u << 8)
@@ -147,6 +169,15 @@
 #define DMA2_S0NDTR REG32(DMA2_BASE + 0x14u)
 #define DMA2_S0PAR REG32(DMA2_BASE + 0x18u)
 #define DMA2_S0M0AR REG32(DMA2_BASE + 0x1Cu)
+/* DMA2 stream 2 (ADC2 is its channel 1) */
+#define DMA2_S2CR REG32(DMA2_BASE + 0x40u)
+#define DMA2_S2NDTR REG32(DMA2_BASE + 0x44u)
+#define DMA2_S2PAR REG32(DMA2_BASE + 0x48u)
+#define DMA2_S2M0AR REG32(DMA2_BASE + 0x4Cu)
+#define DMA_SCR_CHSEL(n) ((uint32_t)(n) << 25)
+#define DMA_LISR_DMEIF2 (1u << 18)
+#define DMA_LISR_TEIF2 (1u << 19)
+#define DMA_LIFCR_ALL2 (0x3Du << 16) /* every flag of stream 2 */
 #define DMA_SCR_EN (1u << 0)
 #define DMA_SCR_DMEIE (1u << 1)
 #define DMA_SCR_TEIE (1u << 2)

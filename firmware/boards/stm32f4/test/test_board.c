@@ -6,14 +6,17 @@
  *   make -C firmware/boards/stm32f4 test
  */
 #include "board.h"
+#include "calrec.h"
 #include "dac.h"
 #include "frontend.h"
 #include "fxplant.h"
 #include "latch.h"
 #include "ring.h"
+#include "sense.h"
 #include "span.h"
 #include "power.h"
 #include "stage.h"
+#include "ppy_protocol.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -452,19 +455,42 @@ static ppy_dac_t board_dac(void)
 static void test_board_range_is_what_the_stage_reaches(void)
 {
     ppy_dac_t d = board_dac();
-    /* The defaults: the buffered codes 249 ... 3847 through gain 10/11, ±1.3176 V; the worst
-     * case at a rail 1.548 V; none wider than the host's ±1.6 V guard. */
-    CHECK(DAC_CODE_MIN == 249 && DAC_CODE_MAX == 3847);
-    CHECK(V_MIN_UV == -1317626 && V_MAX_UV == 1317626);
-    CHECK(STAGE_ABS_MAX_UV == 1548060 && STAGE_ABS_MAX_UV <= STAGE_SAFE_UV);
-    /* The range's ends are within one code of the buffer's ends, inwards. */
+    /* The defaults: the follower's codes 63 ... 4033 through gain 9.53/11.0, ±1.3855 V; the
+     * worst case at a rail with VDDA at 3.6 V 1.590 V; none wider than the host's ±1.6 V. */
+    CHECK(DAC_CODE_MIN == 63 && DAC_CODE_MAX == 4033);
+    CHECK(V_MIN_UV == -1385526 && V_MAX_UV == 1385526);
+    CHECK(STAGE_SPAN_UV == 2859000 && DAC_SPAN_UV == STAGE_SPAN_UV);
+    CHECK(STAGE_ABS_MAX_UV == 1590123 && STAGE_ABS_MAX_UV <= STAGE_SAFE_UV);
+    /* The same sum by its terms: the rail 1559454, the resistors' 0.5 % of it 7797, the
+     * OPA548's 12 mV through 1 + G 22396 and 50 nA through R2 476. */
+    CHECK(1559454 * 1005LL / 1000 + 22396 + 476 == STAGE_ABS_MAX_UV);
+    /* The range's ends are within one code of the follower's ends, inwards. */
     CHECK(ppy_dac_uv_of_code(&d, DAC_CODE_MIN) <= V_MIN_UV &&
           ppy_dac_uv_of_code(&d, DAC_CODE_MIN + 1) > V_MIN_UV);
     CHECK(ppy_dac_uv_of_code(&d, DAC_CODE_MAX) >= V_MAX_UV &&
           ppy_dac_uv_of_code(&d, DAC_CODE_MAX - 1) < V_MAX_UV);
-    /* 0.2 V and 3.1 V of 3.3 V: codes 248.2 and 3847.8, so 249 and 3847 are inside. */
-    CHECK(DAC_CODE_MIN * 3300 >= 200 * 4096 && (DAC_CODE_MIN - 1) * 3300 < 200 * 4096);
-    CHECK(DAC_CODE_MAX * 3300 <= 3100 * 4096 && (DAC_CODE_MAX + 1) * 3300 > 3100 * 4096);
+    /* 50 mV from either rail of 3.3 V: codes 62.06 and 4033.94, so 63 and 4033 are inside. */
+    CHECK(DAC_CODE_MIN * 3300 >= 50 * 4096 && (DAC_CODE_MIN - 1) * 3300 < 50 * 4096);
+    CHECK((4096 - DAC_CODE_MAX) * 3300 >= 50 * 4096 && (4095 - DAC_CODE_MAX) * 3300 < 50 * 4096);
+    /* More than the buffered DAC reached (249 ... 3847 gave ±1.3176 V at gain 10/11). */
+    CHECK(V_MAX_UV > 1317626 && V_MIN_UV < -1317626);
+    /* The DAC's channel on with its output buffer off: the follower buffers PA4. */
+    CHECK(PPY_DAC_CR_CH1 == 3u && (PPY_DAC_CR_CH1 & PPY_DAC_CR_BOFF1) != 0u);
+}
+
+static void test_sense_scaling(void)
+{
+    /* Voltage: ±1.6 V at ACT+ puts the node at 0.85 ... 2.45 V, codes 1055 ... 3041; a code is
+     * 1611.328 µV of actuator voltage. */
+    CHECK(SENSE_V_NV_PER_COUNT == 1611328);
+    CHECK((3041 - SENSE_V_ZERO_CODE) * SENSE_V_NV_PER_COUNT / 1000 / 1000 == 1600);
+    CHECK((1055 - SENSE_V_ZERO_CODE) * SENSE_V_NV_PER_COUNT / 1000 / 1000 == -1600);
+    /* Current: a code is 80.54 µA; the 87 mA of a 1.39 V step into 16 Ω is 1080 codes. */
+    CHECK(SENSE_I_NA_PER_COUNT == 80540);
+    CHECK(87000000 / SENSE_I_NA_PER_COUNT == 1080);
+    /* Both channels free of the pins in use, and on ADC1. */
+    CHECK(SENSE_V_ADC_CHANNEL == 1u && SENSE_V_GPIO_PIN == 1u);
+    CHECK(SENSE_I_ADC_CHANNEL == 8u && SENSE_I_GPIO_PIN == 0u && SENSE_I_GPIO_PIN != PIN_ALARM);
 }
 
 static void test_dac_clips_and_says_what_it_drives(void)
@@ -473,23 +499,23 @@ static void test_dac_clips_and_says_what_it_drives(void)
     int32_t driven = 1;
     int clipped = 1;
     CHECK(ppy_dac_code(&d, 0, &driven, &clipped) == 2048u && driven == 0 && !clipped);
-    /* 1 V: 4096/3 V a volt, 1365.33 codes. */
-    CHECK(ppy_dac_code(&d, 1000000, &driven, &clipped) == 2048u + 1365u && driven == 1000000 &&
+    /* 1 V: 4096/2.859 V a volt, 1432.67 codes. */
+    CHECK(ppy_dac_code(&d, 1000000, &driven, &clipped) == 2048u + 1433u && driven == 1000000 &&
           !clipped);
-    CHECK(ppy_dac_code(&d, -1000000, &driven, &clipped) == 2048u - 1365u && !clipped);
+    CHECK(ppy_dac_code(&d, -1000000, &driven, &clipped) == 2048u - 1433u && !clipped);
     /* Beyond the range: the end, and said so; a 2 V or an i32 extreme never leaves the codes. */
-    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u && driven == V_MAX_UV && clipped);
-    CHECK(ppy_dac_code(&d, -2000000, &driven, &clipped) == 249u && driven == V_MIN_UV && clipped);
-    CHECK(ppy_dac_code(&d, INT32_MAX, &driven, &clipped) == 3847u && clipped);
-    CHECK(ppy_dac_code(&d, INT32_MIN, &driven, &clipped) == 249u && clipped);
-    CHECK(ppy_dac_code(&d, V_MAX_UV, &driven, &clipped) == 3847u && !clipped);
+    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 4033u && driven == V_MAX_UV && clipped);
+    CHECK(ppy_dac_code(&d, -2000000, &driven, &clipped) == 63u && driven == V_MIN_UV && clipped);
+    CHECK(ppy_dac_code(&d, INT32_MAX, &driven, &clipped) == 4033u && clipped);
+    CHECK(ppy_dac_code(&d, INT32_MIN, &driven, &clipped) == 63u && clipped);
+    CHECK(ppy_dac_code(&d, V_MAX_UV, &driven, &clipped) == 4033u && !clipped);
     /* The clip alone, as SAMPLE reports it, agrees with the code's. */
     CHECK(ppy_dac_clip(&d, 1600000, &clipped) == V_MAX_UV && clipped);
     CHECK(ppy_dac_clip(&d, -700000, &clipped) == -700000 && !clipped);
     CHECK(ppy_dac_clip(&d, INT32_MIN, NULL) == V_MIN_UV);
-    /* A table built wrong (a range past the buffer) still never writes outside its codes. */
+    /* A table built wrong (a range past the follower's codes) still never writes outside them. */
     d.v_max_uv = 1600000;
-    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 3847u);
+    CHECK(ppy_dac_code(&d, 1600000, &driven, &clipped) == 4033u);
 }
 
 static void test_dac_round_trip_within_half_a_code(void)
@@ -500,6 +526,73 @@ static void test_dac_round_trip_within_half_a_code(void)
         int32_t back = ppy_dac_uv_of_code(&d, (int32_t)ppy_dac_code(&d, uv, NULL, NULL));
         CHECK(abs(back - uv) <= DAC_SPAN_UV / 4096 / 2 + 1); /* 366 µV */
     }
+}
+
+static void test_stage_armed_at_configure_drives_from_the_first_sample(void)
+{
+    ppy_stage_t s;
+    int k;
+    ppy_stage_init(&s, 0, SETTLE_US, 4000u, OFF_AFTER_US);
+    /* CONFIGURE at 10 ms: on once the DAC has held 0 V for the settle time (long since). */
+    ppy_stage_arm(&s, 10000);
+    CHECK(ppy_stage_step(&s, 10000, 0, 0) && s.enabled && s.dac_uv == 0);
+    CHECK(ppy_stage_will_drive(&s, 300000) == 0); /* the shunt still opening */
+    (void)ppy_stage_step(&s, 13999, 0, 0);
+    CHECK(!s.shunt_open);
+    (void)ppy_stage_step(&s, 14000, 0, 700000); /* not streaming: 0 V whatever is asked */
+    CHECK(s.shunt_open && s.dac_uv == 0);
+    /* START 20 ms after CONFIGURE: the first sample's command is driven at once, no CLAMPED. */
+    CHECK(ppy_stage_will_drive(&s, 300000) == 300000);
+    CHECK(!ppy_stage_step(&s, 30000, 1, 300000) && s.dac_uv == 300000);
+    /* STOP: 0 V at once, off after off_after_us at zero as before. */
+    (void)ppy_stage_step(&s, 40000, 0, 0);
+    CHECK(s.dac_uv == 0 && s.enabled);
+    CHECK(!ppy_stage_step(&s, 40000 + OFF_AFTER_US - 1u, 0, 0) && s.enabled);
+    CHECK(ppy_stage_step(&s, 40000 + OFF_AFTER_US, 0, 0) && !s.enabled && !s.shunt_open);
+    /* Armed with no START: off again off_after_us after CONFIGURE, the enable at 0 V. */
+    ppy_stage_init(&s, 0, SETTLE_US, 4000u, OFF_AFTER_US);
+    ppy_stage_arm(&s, 5000);
+    for (k = 0; k < 10; k++) {
+        (void)ppy_stage_step(&s, 5000u + (uint32_t)k * (OFF_AFTER_US / 10u), 0, 0);
+        CHECK(s.enabled && s.dac_uv == 0);
+    }
+    CHECK(ppy_stage_step(&s, 5000u + OFF_AFTER_US, 0, 0) && !s.enabled && !s.armed);
+    /* A START within the settle time after an arm: the DAC at 0 V until the shunt opens. */
+    ppy_stage_init(&s, 0, SETTLE_US, 4000u, OFF_AFTER_US);
+    ppy_stage_arm(&s, 2000);
+    (void)ppy_stage_step(&s, 2000, 0, 0);
+    (void)ppy_stage_step(&s, 3000, 1, 500000);
+    CHECK(s.enabled && s.dac_uv == 0 && ppy_stage_will_drive(&s, 500000) == 0);
+    (void)ppy_stage_step(&s, 6000, 1, 500000);
+    CHECK(s.dac_uv == 500000);
+}
+
+static void test_stage_armed_never_drives_into_a_closed_shunt(void)
+{
+    ppy_stage_t s;
+    uint32_t now = 0xFFF00000u, k, changes = 0, on_passes = 0;
+    srand(11);
+    ppy_stage_init(&s, now, SETTLE_US, 4000u, OFF_AFTER_US);
+    for (k = 0; k < 200000u; k++) {
+        int32_t before = s.dac_uv;
+        int streaming = (k / 2000u) % 3u == 0u && rand() % 40 != 0;
+        int32_t want = streaming && rand() % 4 != 0 ? rand() % 4000001 - 2000000 : 0;
+        int changed;
+        if (rand() % 500 == 0) {
+            ppy_stage_arm(&s, now); /* a CONFIGURE, in any state */
+        }
+        now += (uint32_t)(rand() % 3000);
+        changed = ppy_stage_step(&s, now, streaming, want);
+        if (changed) {
+            changes++;
+            CHECK(before == 0 && s.dac_uv == 0); /* the enable changes only at 0 V */
+        }
+        /* Anything but 0 V only with the stage on and its shunt open for open_us. */
+        CHECK(s.dac_uv == 0 || (s.enabled && s.shunt_open && now - s.on_since_us >= 4000u));
+        CHECK(streaming || s.dac_uv == 0);
+        on_passes += s.enabled ? 1u : 0u;
+    }
+    CHECK(changes > 10u && on_passes > 1000u && on_passes < 200000u);
 }
 
 static void test_sample_reports_zero_until_the_shunt_opens(void)
@@ -717,6 +810,376 @@ static void test_span_that_cannot_be_is_zero_and_counted(void)
     CHECK(max == 4000000000u);
 }
 
+/* ------------------------------------------------------------------ calibration record */
+
+/* A NOR flash sector: erased bytes are 0xFF, programming only clears bits (a byte programmed
+ * twice holds the AND), and a write can be cut short after `tear_at` bytes (a power loss). */
+#define SIM_SECTOR 1024u
+typedef struct {
+    uint8_t mem[SIM_SECTOR];
+    long tear_at;   /* < 0: never */
+    int fail_erase, fail_program, programs, erases;
+    int stuck_byte; /* >= 0: that byte of the sector keeps its 0xFF bits (a worn cell) */
+} sim_flash_t;
+
+static int sim_program(void *ctx, uint32_t off, const uint8_t *p, uint32_t n)
+{
+    sim_flash_t *f = ctx;
+    uint32_t i;
+    f->programs++;
+    if (f->fail_program || off + n > SIM_SECTOR || n % 4u != 0u) {
+        return 0;
+    }
+    for (i = 0; i < n; i++) {
+        if (f->tear_at >= 0 && (long)i >= f->tear_at) {
+            return 0; /* the power went */
+        }
+        if ((long)(off + i) != f->stuck_byte) {
+            f->mem[off + i] &= p[i];
+        }
+    }
+    return 1;
+}
+
+static int sim_erase(void *ctx)
+{
+    sim_flash_t *f = ctx;
+    f->erases++;
+    if (f->fail_erase) {
+        return 0;
+    }
+    memset(f->mem, 0xFF, SIM_SECTOR);
+    return 1;
+}
+
+static void sim_init(sim_flash_t *f, ppy_cal_flash_t *ops)
+{
+    memset(f, 0, sizeof *f);
+    memset(f->mem, 0xFF, SIM_SECTOR);
+    f->tear_at = -1;
+    f->stuck_byte = -1;
+    ops->sector = f->mem;
+    ops->sector_bytes = SIM_SECTOR;
+    ops->ctx = f;
+    ops->program = sim_program;
+    ops->erase = sim_erase;
+}
+
+/* board.h's bounds and defaults, as board.c builds them (board_cal_bounds). */
+static const ppy_cal_bounds_t CAL_BOUNDS = {
+    {CAL_Y_ZERO_SUM_MIN, CAL_Y_PM_PER_COUNT_MIN, CAL_DAC_ZERO_CODE_MIN, CAL_DAC_SPAN_UV_MIN,
+     CAL_VSENSE_ZERO_MIN, CAL_VSENSE_NV_PER_COUNT_MIN, CAL_ISENSE_ZERO_MIN,
+     CAL_ISENSE_NA_PER_COUNT_MIN},
+    {CAL_Y_ZERO_SUM_MAX, CAL_Y_PM_PER_COUNT_MAX, CAL_DAC_ZERO_CODE_MAX, CAL_DAC_SPAN_UV_MAX,
+     CAL_VSENSE_ZERO_MAX, CAL_VSENSE_NV_PER_COUNT_MAX, CAL_ISENSE_ZERO_MAX,
+     CAL_ISENSE_NA_PER_COUNT_MAX},
+};
+static const ppy_cal_record_t CAL_BUILD = {
+    0,
+    Y_ZERO_SUM,
+    Y_PM_PER_COUNT,
+    DAC_ZERO_CODE,
+    DAC_SPAN_UV,
+    VSENSE_ZERO_DEFAULT,
+    VSENSE_NV_PER_COUNT_DEFAULT,
+    ISENSE_ZERO_DEFAULT,
+    ISENSE_NA_PER_COUNT_DEFAULT,
+};
+
+static ppy_cal_record_t cal_with(uint16_t dac_zero)
+{
+    ppy_cal_record_t v = CAL_BUILD;
+    v.dac_zero_code = dac_zero;
+    return v;
+}
+
+static int same_record(const ppy_cal_record_t *a, const ppy_cal_record_t *b)
+{
+    uint8_t x[PPY_CAL_RECORD_LEN], y[PPY_CAL_RECORD_LEN];
+    ppy_cal_record_put(x, a);
+    ppy_cal_record_put(y, b);
+    return memcmp(x, y, sizeof x) == 0;
+}
+
+static void test_cal_record_round_trip_and_crc(void)
+{
+    uint8_t rec[PPY_CALREC_BYTES];
+    ppy_cal_record_t v = {1798156800u, 32711, 163810, 2051, 2991000, 32744, 52110, 32771, 5035}, w;
+    uint32_t seq = 0, i, crc;
+    int all_caught = 1;
+    ppy_calrec_encode(&v, 77, rec);
+    CHECK(ppy_calrec_decode(rec, &w, &seq) && seq == 77 && same_record(&v, &w));
+    CHECK(rec[0] == 'P' && rec[1] == 'P' && rec[2] == 'Y' && rec[3] == 'C');
+    /* The record's bytes are CAL_SET's body (docs/protocol.md §15.8: stamp, then y_zero). */
+    CHECK(rec[12] == 0x00 && rec[13] == 0xb2 && rec[16] == 0xc7 && rec[17] == 0x7f);
+    for (i = 0; i < PPY_CALREC_BYTES; i++) { /* any one bit flipped is caught */
+        rec[i] ^= 0x10u;
+        all_caught &= !ppy_calrec_decode(rec, &w, &seq);
+        rec[i] ^= 0x10u;
+    }
+    CHECK(all_caught);
+    rec[4] = 2; /* another layout is not read, even with its CRC right */
+    crc = ppy_crc32c(rec, PPY_CALREC_BYTES - 4u);
+    rec[60] = (uint8_t)crc;
+    rec[61] = (uint8_t)(crc >> 8);
+    rec[62] = (uint8_t)(crc >> 16);
+    rec[63] = (uint8_t)(crc >> 24);
+    CHECK(!ppy_calrec_decode(rec, &w, &seq));
+}
+
+static void test_cal_build_values_pass_their_own_bounds(void)
+{
+    unsigned i;
+    CHECK(ppy_cal_check(&CAL_BUILD, &CAL_BOUNDS) == 0u);
+    /* Each bound is inclusive, and a refusal names the field's offset in CAL_SET. */
+    for (i = 0; i < PPY_CAL_N_FIELDS; i++) {
+        ppy_cal_record_t v = CAL_BUILD;
+        int64_t lo = CAL_BOUNDS.lo[i], hi = CAL_BOUNDS.hi[i];
+        int64_t tries[4];
+        unsigned k;
+        tries[0] = lo;
+        tries[1] = hi;
+        tries[2] = hi + 1;
+        tries[3] = lo - 1;
+        for (k = 0; k < 4; k++) {
+            int64_t x = tries[k];
+            switch (i) {
+            case 0: v.y_zero = (int32_t)x; break;
+            case 1: v.y_pm_per_count = (uint32_t)x; break;
+            case 2: v.dac_zero_code = (uint16_t)x; break;
+            case 3: v.dac_span_uv = (uint32_t)x; break;
+            case 4: v.vsense_zero = (int32_t)x; break;
+            case 5: v.vsense_nv_per_count = (uint32_t)x; break;
+            case 6: v.isense_zero = (int32_t)x; break;
+            default: v.isense_na_per_count = (uint32_t)x; break;
+            }
+            CHECK(ppy_cal_check(&v, &CAL_BOUNDS) == (k < 2 ? 0u : PPY_CAL_FIELD_OFFSET[i]));
+        }
+    }
+    CHECK(PPY_CAL_FIELD_OFFSET[2] == 13 && PPY_CAL_FIELD_OFFSET[7] == 31);
+}
+
+static void test_cal_newest_wins_and_an_empty_sector_gives_the_build(void)
+{
+    sim_flash_t f;
+    ppy_cal_flash_t ops;
+    ppy_cal_scan_t sc;
+    ppy_cal_record_t v, in_force;
+    uint32_t seq = 0;
+    sim_init(&f, &ops);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(!sc.found && sc.next_free == 0 && sc.slots == SIM_SECTOR / 64u);
+    CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == PPY_CALREC_NO_RECORD);
+    CHECK(same_record(&in_force, &CAL_BUILD));
+    v = cal_with(2050);
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED && seq == 1);
+    v = cal_with(2053);
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED && seq == 2);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.found && sc.seq == 2 && sc.slot == 1 && sc.valid == 2 && sc.next_free == 2);
+    CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == PPY_CALREC_FROM_RECORD);
+    CHECK(in_force.dac_zero_code == 2053);
+}
+
+static void test_cal_a_torn_write_leaves_the_one_before(void)
+{
+    static const long tears[] = {0, 4, 12, 32, 60};
+    unsigned k;
+    for (k = 0; k < sizeof tears / sizeof tears[0]; k++) {
+        sim_flash_t f;
+        ppy_cal_flash_t ops;
+        ppy_cal_scan_t sc;
+        ppy_cal_record_t v = cal_with(2040), in_force;
+        uint32_t seq = 0;
+        sim_init(&f, &ops);
+        CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED);
+        f.tear_at = tears[k];
+        v = cal_with(2060);
+        CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_E_PROGRAM);
+        ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+        CHECK(sc.found && sc.seq == 1 && sc.v.dac_zero_code == 2040);
+        CHECK(sc.damaged == (tears[k] > 0 ? 1u : 0u)); /* 0 bytes in: the slot is still blank */
+        CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) ==
+                  PPY_CALREC_FROM_RECORD &&
+              in_force.dac_zero_code == 2040);
+        /* The next write goes past the torn slot (it cannot be programmed again unerased). */
+        f.tear_at = -1;
+        CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED && seq == 2);
+        ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+        CHECK(sc.v.dac_zero_code == 2060 && sc.slot == (tears[k] > 0 ? 2u : 1u));
+    }
+}
+
+static void test_cal_a_full_sector_is_erased_and_the_newest_written_first(void)
+{
+    sim_flash_t f;
+    ppy_cal_flash_t ops;
+    ppy_cal_scan_t sc;
+    ppy_cal_record_t v;
+    uint32_t seq = 0, i, n = SIM_SECTOR / 64u;
+    int ok = 1;
+    sim_init(&f, &ops);
+    for (i = 0; i < n; i++) {
+        v = cal_with((uint16_t)(2000u + i));
+        ok &= ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED && seq == i + 1u;
+    }
+    CHECK(ok && f.erases == 0);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.next_free == n && sc.seq == n && sc.slot == n - 1u);
+    v = cal_with(2100);
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, &seq) == PPY_CALREC_STORED_ERASED &&
+          seq == n + 1u);
+    CHECK(f.erases == 1);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.found && sc.slot == 0 && sc.valid == 1 && sc.seq == n + 1u &&
+          sc.v.dac_zero_code == 2100 && sc.next_free == 1);
+}
+
+static void test_cal_out_of_bounds_is_neither_written_nor_used(void)
+{
+    sim_flash_t f;
+    ppy_cal_flash_t ops;
+    ppy_cal_scan_t sc;
+    ppy_cal_record_t v = cal_with(2300), in_force;
+    uint8_t rec[PPY_CALREC_BYTES];
+    sim_init(&f, &ops);
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_BOUNDS && f.programs == 0);
+    /* A record written by other means (another firmware's bounds) whose CRC holds: ignored as
+     * a whole, the build's values apply, and which field failed is said. */
+    v = cal_with(2048);
+    v.dac_span_uv = 4000000;
+    ppy_calrec_encode(&v, 5, rec);
+    memcpy(f.mem, rec, sizeof rec);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.found && sc.seq == 5);
+    CHECK(ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == 15u);
+    CHECK(same_record(&in_force, &CAL_BUILD));
+    /* A good record after it replaces it. */
+    v.dac_span_uv = 2900000;
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_STORED);
+    ppy_calrec_scan(f.mem, SIM_SECTOR, &sc);
+    CHECK(sc.seq == 6 && ppy_calrec_load(&sc, &CAL_BOUNDS, &CAL_BUILD, &in_force) == 0u &&
+          in_force.dac_span_uv == 2900000);
+}
+
+static void test_cal_range_at_run_time_is_the_builds_formula(void)
+{
+    int32_t lo, hi;
+    /* The build's values give exactly board.h's compile-time range. */
+    ppy_dac_range(DAC_ZERO_CODE, DAC_SPAN_UV, DAC_CODE_MIN, DAC_CODE_MAX, STAGE_SAFE_UV,
+                  INT32_MIN, INT32_MAX, &lo, &hi);
+    CHECK(lo == V_MIN_UV && hi == V_MAX_UV);
+    /* A stored calibration moves it: zero 2051, span 2.85 V; truncated towards zero. */
+    ppy_dac_range(2051, 2850000, DAC_CODE_MIN, DAC_CODE_MAX, STAGE_SAFE_UV, INT32_MIN, INT32_MAX,
+                  &lo, &hi);
+    CHECK(lo == (int32_t)((DAC_CODE_MIN - 2051LL) * 2850000 / 4096) &&
+          hi == (int32_t)((DAC_CODE_MAX - 2051LL) * 2850000 / 4096));
+    CHECK(DAC_CODE_MIN != 63 || (lo == -1383251 && hi == 1379077));
+    /* Never wider than ±1.6 V, nor than a range the build set. */
+    ppy_dac_range(2048, 4000000, 0, 4095, 1600000, INT32_MIN, INT32_MAX, &lo, &hi);
+    CHECK(lo == -1600000 && hi == 1600000);
+    ppy_dac_range(2048, 3000000, DAC_CODE_MIN, DAC_CODE_MAX, 1600000, -1000000, 900000, &lo, &hi);
+    CHECK(lo == -1000000 && hi == 900000);
+    /* The widest calibration board.h accepts still stays inside ±1.6 V by the reach. */
+    ppy_dac_range(CAL_DAC_ZERO_CODE_MIN, CAL_DAC_SPAN_UV_MAX, DAC_CODE_MIN, DAC_CODE_MAX,
+                  STAGE_SAFE_UV, INT32_MIN, INT32_MAX, &lo, &hi);
+    CHECK(lo <= 0 && hi > 0 && hi < STAGE_SAFE_UV && lo > -STAGE_SAFE_UV);
+}
+
+static void test_cal_flash_errors_are_reported(void)
+{
+    sim_flash_t f;
+    ppy_cal_flash_t ops;
+    ppy_cal_record_t v = cal_with(2048);
+    uint32_t i;
+    sim_init(&f, &ops);
+    f.fail_program = 1;
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_PROGRAM);
+    f.fail_program = 0;
+    for (i = 0; i < SIM_SECTOR / 64u; i++) {
+        (void)ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL);
+    }
+    f.fail_erase = 1;
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_ERASE);
+    /* A programmed byte that does not read back (a worn cell) is a failed write. */
+    sim_init(&f, &ops);
+    f.stuck_byte = 16; /* where y_zero goes: the flash says done, the cell is not */
+    CHECK(ppy_calrec_store(&ops, &v, &CAL_BOUNDS, NULL) == PPY_CALREC_E_PROGRAM);
+}
+
+/* ------------------------------------------------------------------ output sense */
+
+static void test_sense_scale_is_the_records_formula(void)
+{
+    /* §15.1: (raw - zero) * nV per count / 1000, truncated; the defaults' full swing. */
+    CHECK(ppy_sense_scale(VSENSE_ZERO_DEFAULT, VSENSE_ZERO_DEFAULT, VSENSE_NV_PER_COUNT_DEFAULT) == 0);
+    CHECK(ppy_sense_scale(32760 + 1000, 32760, 51975) == 51975);
+    CHECK(ppy_sense_scale(32760 - 1, 32760, 51975) == -51); /* -51.975 towards zero */
+    CHECK(ppy_sense_scale(65520, 32760, 51975) == 1702701); /* a rail: beyond ±1.6 V */
+    CHECK(ppy_sense_scale(32760 + 100, 32760, ISENSE_NA_PER_COUNT_DEFAULT) == 503);
+    /* Never i32::MIN, the "not measured" of SENSE. */
+    CHECK(ppy_sense_scale(INT32_MIN, INT32_MAX, 100000) == INT32_MIN + 1);
+    CHECK(ppy_sense_scale(INT32_MAX, INT32_MIN, 100000) == INT32_MAX);
+}
+
+static void test_sense_sums_and_means(void)
+{
+    uint16_t conv[16];
+    ppy_sense_acc_t a;
+    int32_t v, i;
+    uint8_t flags;
+    int rail;
+    unsigned k;
+    for (k = 0; k < 16; k++) {
+        conv[k] = (uint16_t)(k % 2u == 0u ? 2000u + k : 100u); /* V, I alternating */
+    }
+    /* 8 conversions each, every second one, scaled to a 16-sum. */
+    CHECK(ppy_sense_sum16(conv, 8, 2, 40, &rail) == (int32_t)(2u * (8u * 2000u + 56u)) && !rail);
+    CHECK(ppy_sense_sum16(conv + 1, 8, 2, 40, &rail) == 1600 && !rail);
+    conv[3] = 30; /* within 40 codes of the rail */
+    (void)ppy_sense_sum16(conv + 1, 8, 2, 40, &rail);
+    CHECK(rail);
+    conv[3] = 4060;
+    (void)ppy_sense_sum16(conv + 1, 8, 2, 40, &rail);
+    CHECK(rail);
+    memset(&a, 0, sizeof a);
+    CHECK(ppy_sense_take(&a, &v, &i, &flags) == 0);
+    ppy_sense_add(&a, 32000, 32770, 0);
+    ppy_sense_add(&a, 32003, 32771, PPY_SENSE_I_OVERRANGE);
+    CHECK(ppy_sense_take(&a, &v, &i, &flags) == 2 && v == 32001 && i == 32770 &&
+          flags == PPY_SENSE_I_OVERRANGE);
+    CHECK(ppy_sense_take(&a, &v, &i, &flags) == 0); /* started again */
+}
+
+static void test_outcheck_needs_the_mismatch_for_its_whole_time(void)
+{
+    ppy_outcheck_t c;
+    uint32_t t;
+    int tripped = 0;
+    ppy_outcheck_init(&c, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
+    /* Within the margin, counting the drop across R7 (82 mA: 82 mV less at the terminal). */
+    CHECK(!ppy_outcheck_step(&c, 0, 1318000, 1318000 - 82000, 82000));
+    CHECK(!ppy_outcheck_step(&c, 1000, 1000000, 1000000 + SENSE_FAULT_MARGIN_UV, 0));
+    /* A stage stuck at +3.7 V while 0 V is driven: a fault once it has lasted 20 ms. */
+    for (t = 2000; t < 2000u + SENSE_FAULT_US; t += 1000) {
+        tripped |= ppy_outcheck_step(&c, t, 0, 1700000, 0);
+    }
+    CHECK(!tripped);
+    CHECK(ppy_outcheck_step(&c, 2000u + SENSE_FAULT_US, 0, 1700000, 0));
+    /* One sample within the margin starts the time again (a step's one-sample lag). */
+    ppy_outcheck_init(&c, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
+    CHECK(!ppy_outcheck_step(&c, 0, 0, -900000, 0));
+    CHECK(!ppy_outcheck_step(&c, 15000, 0, -900000, 0));
+    CHECK(!ppy_outcheck_step(&c, 16000, 0, 0, 0));
+    CHECK(!ppy_outcheck_step(&c, 30000, 0, -900000, 0));
+    CHECK(!ppy_outcheck_step(&c, 49999, 0, -900000, 0));
+    CHECK(ppy_outcheck_step(&c, 50000, 0, -900000, 0));
+    /* Across the clock's wrap. */
+    ppy_outcheck_init(&c, SENSE_FAULT_MARGIN_UV, SENSE_FAULT_US, 1000);
+    CHECK(!ppy_outcheck_step(&c, 0xFFFFF000u, 500000, 0, 0));
+    CHECK(ppy_outcheck_step(&c, 0xFFFFF000u + SENSE_FAULT_US, 500000, 0, 0));
+}
+
 int main(void)
 {
     test_ring_sizes();
@@ -739,9 +1202,12 @@ int main(void)
     test_stage_holds_zero_until_the_shunt_has_opened();
     test_stage_drives_only_through_an_open_shunt();
     test_board_range_is_what_the_stage_reaches();
+    test_sense_scaling();
     test_dac_clips_and_says_what_it_drives();
     test_dac_round_trip_within_half_a_code();
     test_sample_reports_zero_until_the_shunt_opens();
+    test_stage_armed_at_configure_drives_from_the_first_sample();
+    test_stage_armed_never_drives_into_a_closed_shunt();
     test_reset_cause_power_on_is_not_a_brown_out();
     test_bor_level_3_is_recognised_and_programmed();
     test_frontend_rails_with_a_margin();
@@ -751,6 +1217,17 @@ int main(void)
     test_span_an_interrupt_between_the_start_reads_is_not_counted();
     test_span_interrupts_inside_and_the_counters_wrap();
     test_span_that_cannot_be_is_zero_and_counted();
+    test_cal_record_round_trip_and_crc();
+    test_cal_build_values_pass_their_own_bounds();
+    test_cal_newest_wins_and_an_empty_sector_gives_the_build();
+    test_cal_a_torn_write_leaves_the_one_before();
+    test_cal_a_full_sector_is_erased_and_the_newest_written_first();
+    test_cal_out_of_bounds_is_neither_written_nor_used();
+    test_cal_flash_errors_are_reported();
+    test_cal_range_at_run_time_is_the_builds_formula();
+    test_sense_scale_is_the_records_formula();
+    test_sense_sums_and_means();
+    test_outcheck_needs_the_mismatch_for_its_whole_time();
     printf("%d passed, %d failed\n", checks - failures, failures);
     return failures == 0 ? 0 : 1;
 }
