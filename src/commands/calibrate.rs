@@ -898,7 +898,7 @@ mod tests {
         let sense = [-260.0, 0.99e6 - 260.0, -0.99e6 - 260.0];
         let new = sense_by_meter(&rec, rec, &truth, &sense);
         let nv = f64::from(new.vsense_nv_per_count);
-        assert!((nv - 51_975.0 / 0.99).abs() < 2.0, "{new:?}");
+        assert!((nv - 100_708.0 / 0.99).abs() < 2.0, "{new:?}");
         let back = |s: f64| {
             let raw = f64::from(rec.vsense_zero) + s * 1000.0 / f64::from(rec.vsense_nv_per_count);
             (raw - f64::from(new.vsense_zero)) * nv / 1000.0

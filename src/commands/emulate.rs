@@ -82,7 +82,7 @@ pub struct EmulateArgs {
     #[arg(long, value_name = "PATH", requires = "with_cal")]
     pub cal_file: Option<PathBuf>,
     /// With --cal: one of the emulated board's true values, FIELD=VALUE (repeatable; e.g.
-    /// dac_zero_code=2051, dac_span_uv=2991000, y_zero=32711): what a calibration must find.
+    /// dac_zero_code=2051, dac_span_uv=2851000, y_zero=32711): what a calibration must find.
     #[arg(long, value_name = "FIELD=VALUE", requires = "with_cal", value_parser = cal_truth)]
     pub cal_true: Vec<(usize, i64)>,
     /// With --cal: a file holding the target's displacement in mm (a gauge block under the

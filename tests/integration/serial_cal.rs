@@ -40,7 +40,7 @@ const TRUTH: [&str; 4] = [
     "y_zero=32711",
     "y_pm_per_count=12500",
     "dac_zero_code=2051",
-    "dac_span_uv=2991000",
+    "dac_span_uv=2851000",
 ];
 
 fn truth_args(flash: &std::path::Path, target: &std::path::Path) -> Vec<String> {
@@ -167,7 +167,7 @@ fn calibrate_finds_the_boards_true_values_writes_them_and_every_run_after_logs_t
     near("y_zero", 32711.0, 25.0);
     near("y_pm_per_count", 12500.0, 125.0);
     near("dac_zero_code", 2051.0, 0.0);
-    near("dac_span_uv", 2_991_000.0, 3000.0);
+    near("dac_span_uv", 2_851_000.0, 3000.0);
     assert_eq!(doc["written"], true, "{doc:#}");
     assert_eq!(doc["after"]["source"], "flash", "{doc:#}");
     assert_eq!(doc["after"]["seq"], 2, "{doc:#}");
@@ -328,16 +328,16 @@ fn calibrate_by_flags_alone_with_a_meter_calibrates_the_sense_channel_too() {
     // A sense channel whose true scale is 1 % above the build's: it reads 1 % low.
     args.extend([
         "--cal-true".to_string(),
-        "vsense_nv_per_count=52495".to_string(),
+        "vsense_nv_per_count=101715".to_string(),
     ]);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let _emu = emulate(&link, &args);
-    // What a meter shows at the codes the build's record drives for 0, +1, −1 V (2048, 3413,
-    // 683) on this board: (code − 2051) · 2991000 / 4096 µV. The meter is the truth, for the
+    // What a meter shows at the codes the build's record drives for 0, +1, −1 V (2048, 3481,
+    // 615) on this board: (code − 2051) · 2851000 / 4096 µV. The meter is the truth, for the
     // DAC and for the sense channel.
-    let meter: Vec<String> = [2048.0f64, 3413.0, 683.0]
+    let meter: Vec<String> = [2048.0f64, 3481.0, 615.0]
         .iter()
-        .map(|c| format!("{:.6}", (c - 2051.0) * 2_991_000.0 / 4096.0 * 1e-6))
+        .map(|c| format!("{:.6}", (c - 2051.0) * 2_851_000.0 / 4096.0 * 1e-6))
         .collect();
     let record = dir.path("cal.json");
     let out = ppybench()
@@ -363,9 +363,9 @@ fn calibrate_by_flags_alone_with_a_meter_calibrates_the_sense_channel_too() {
     assert_eq!(doc["steps"]["dac"]["by"], "meter", "{doc:#}");
     assert_eq!(doc["record"]["dac_zero_code"], 2051, "{doc:#}");
     let span = doc["record"]["dac_span_uv"].as_f64().unwrap();
-    assert!((span - 2_991_000.0).abs() < 1500.0, "{doc:#}");
+    assert!((span - 2_851_000.0).abs() < 1500.0, "{doc:#}");
     let nv = doc["record"]["vsense_nv_per_count"].as_f64().unwrap();
-    assert!((nv - 52_495.0).abs() < 100.0, "{doc:#}");
+    assert!((nv - 101_715.0).abs() < 200.0, "{doc:#}");
     // Steps not run keep the device's values.
     assert_eq!(doc["record"]["y_zero"], doc["before"]["record"]["y_zero"]);
     assert!(doc["steps"].get("zero").is_none());

@@ -1159,7 +1159,7 @@ void board_init(void)
     gpio_mode(GPIOA_BASE, 4u, GPIO_MODE_ANALOG);
     board_dac_write_uv(0);
     (void)DAC_CR;
-    DAC_CR = DAC_CR_EN1;
+    DAC_CR = PPY_DAC_CR_CH1; /* buffer off: the follower U4B takes the unbuffered output */
     board_dac_write_uv(0);
 
     /* Sensor alarm: input with pull-down, so an unwired or unplugged alarm reads as a fault;

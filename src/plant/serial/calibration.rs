@@ -346,7 +346,7 @@ mod tests {
     fn the_analog_twin_is_exact_when_calibrated_and_off_by_its_error_when_not() {
         let build = build_record(10_000);
         let mut a = Analog::new(build, 1);
-        assert!((a.output_v(&build, 1_000_000) - 0.999_755).abs() < 1e-5);
+        assert!((a.output_v(&build, 1_000_000) - 1.000_232).abs() < 1e-5);
         let r = a.read(&build, 1.0, Some(0.01));
         assert!((f64::from(r.v_sense_uv) - 1e6).abs() < 500.0, "{r:?}");
         assert!((f64::from(r.i_sense_ua) - 1e4).abs() < 50.0, "{r:?}");
@@ -357,8 +357,8 @@ mod tests {
             },
             1,
         );
-        // 10 codes of 732 µV: the zero the host sends comes out 7.3 mV low.
-        assert!((off.output_v(&build, 0) + 0.007_324).abs() < 1e-5);
+        // 10 codes of 698 µV: the zero the host sends comes out 7.0 mV low.
+        assert!((off.output_v(&build, 0) + 0.006_980).abs() < 1e-5);
     }
 
     use proptest::prelude::*;

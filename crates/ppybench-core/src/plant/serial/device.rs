@@ -1548,9 +1548,9 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        // The build's record: board.h's reach, ±1.3176 V, and its scale.
+        // The build's record: board.h's reach, ±1.3855 V, and its scale.
         let id = *d.identity();
-        assert_eq!((id.v_min_uv, id.v_max_uv), (-1_317_626, 1_317_626));
+        assert_eq!((id.v_min_uv, id.v_max_uv), (-1_385_526, 1_385_526));
         assert_eq!(id.y_pm_per_count, 163_810);
         assert_eq!(
             d.on_frame(0, &Frame::CalGet),
@@ -1565,7 +1565,7 @@ mod tests {
         let good = CalRecord {
             stamp: 9,
             dac_zero_code: 2051,
-            dac_span_uv: 2_991_000,
+            dac_span_uv: 2_851_000,
             y_pm_per_count: 10_000,
             ..CalRecord::build_default()
         };

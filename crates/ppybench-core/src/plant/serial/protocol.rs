@@ -532,9 +532,10 @@ pub mod cal {
     pub const HOLD_V_OFFSET: u32 = 1;
     pub const HOLD_MS_OFFSET: u32 = 5;
     pub const SENSE_EVERY_OFFSET: u32 = 1;
-    /// The DAC's buffered swing, codes, and the actuator's safe limit, µV (board.h).
-    pub const DAC_CODE_MIN: i64 = 249;
-    pub const DAC_CODE_MAX: i64 = 3847;
+    /// The codes the stage's follower follows (the DAC unbuffered, 50 mV from either rail), and
+    /// the actuator's safe limit, µV (board.h).
+    pub const DAC_CODE_MIN: i64 = 63;
+    pub const DAC_CODE_MAX: i64 = 4033;
     pub const SAFE_UV: i64 = 1_600_000;
 
     /// HOLD_END's reasons.
@@ -592,37 +593,37 @@ pub mod cal {
         Field {
             name: "dac_span_uv",
             offset: 15,
-            min: 2_900_000,
-            max: 3_100_000,
-            default: 3_000_000,
+            min: 2_773_230,
+            max: 2_944_770,
+            default: 2_859_000,
         },
         Field {
             name: "vsense_zero",
             offset: 19,
-            min: 31_736,
-            max: 33_784,
-            default: 32_760,
+            min: 32_256,
+            max: 33_280,
+            default: 32_768,
         },
         Field {
             name: "vsense_nv_per_count",
             offset: 23,
-            min: 49_400,
-            max: 54_600,
-            default: 51_975,
+            min: 97_686,
+            max: 103_730,
+            default: 100_708,
         },
         Field {
             name: "isense_zero",
             offset: 27,
-            min: 31_736,
-            max: 33_784,
-            default: 32_760,
+            min: 28_672,
+            max: 36_864,
+            default: 32_544,
         },
         Field {
             name: "isense_na_per_count",
             offset: 31,
-            min: 4_780,
-            max: 5_290,
-            default: 5_035,
+            min: 4_782,
+            max: 5_286,
+            default: 5_033,
         },
     ];
 
@@ -1938,10 +1939,10 @@ mod tests {
 
     #[test]
     fn the_build_record_gives_board_h_range_and_codes() {
-        // board.h: codes 249 … 3847 around 2048 at 3 V over 4096 codes: ±1.3176 V.
+        // board.h: codes 63 … 4033 around 2048 at 2.859 V over 4096 codes: ±1.3855 V.
         let r = CalRecord::build_default();
         assert_eq!(r.first_out_of_bounds(), None);
-        assert_eq!(r.range_uv((i32::MIN, i32::MAX)), (-1_317_626, 1_317_626));
+        assert_eq!(r.range_uv((i32::MIN, i32::MAX)), (-1_385_526, 1_385_526));
         assert_eq!(r.range_uv((-1_000_000, 1_200_000)), (-1_000_000, 1_200_000));
         // §15.8's example: 1 V at zero 2051 and span 2 991 000 is code 3420.
         let r2 = CalRecord {
@@ -1951,8 +1952,8 @@ mod tests {
         };
         assert_eq!(r2.code(1_000_000), 3420);
         assert_eq!(r2.code(-1_000_000), 2051 - 1369);
-        // Halves away from zero: 366.2 µV is half a code at 3 V / 4096.
-        let half = 3_000_000 / 8192;
+        // Halves away from zero: 349 µV is half a code at 2.859 V / 4096.
+        let half = 2_859_000 / 8192;
         assert_eq!(r.code(half + 1), 2049);
         assert_eq!(r.code(-(half + 1)), 2047);
         assert_eq!(
