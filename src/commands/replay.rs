@@ -185,7 +185,9 @@ impl Pairs {
 /// so a signal ends it through the process rules' watcher, with the signal's code.
 fn batch(args: &ReplayArgs) -> Result<ExitCode> {
     let wall = Instant::now();
-    let log = open(args)?;
+    let mut log = open(args)?;
+    // Headless, the log is read straight through: its rows parse on every core.
+    log.0.read_in_parallel()?;
     let (source, _) = source(args, &log.1)?;
     let mut pairs = Pairs {
         h: 1.0 / log.0.header().sample_rate_hz,

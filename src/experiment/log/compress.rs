@@ -114,6 +114,8 @@ fn sniff(file: &mut File, path: &Path) -> Result<Kind> {
 pub enum Source {
     Plain(File),
     Zstd(Box<ZstdSource>),
+    /// Either of them read on other threads, its rows parsed there ([`super::parallel`]).
+    Parallel(Box<super::parallel::Pipeline>),
 }
 
 impl Source {
@@ -135,6 +137,7 @@ impl Source {
                  read up to its last complete block",
                 z.consumed()
             )),
+            Source::Parallel(p) => p.cut_off(),
             _ => None,
         }
     }
@@ -145,6 +148,7 @@ impl Read for Source {
         match self {
             Source::Plain(f) => f.read(buf),
             Source::Zstd(z) => z.read(buf),
+            Source::Parallel(p) => p.read(buf),
         }
     }
 }
@@ -162,6 +166,10 @@ impl Seek for Source {
                     "a compressed log seeks to an offset from its start only",
                 )),
             },
+            Source::Parallel(_) => Err(io::Error::new(
+                io::ErrorKind::Unsupported,
+                "a log read on several threads is read forward only",
+            )),
         }
     }
 }

@@ -42,6 +42,7 @@
 //! `v_V` 5 (10 µV), θ̂ and trace(P) 6 significant digits, flags as an integer; `NaN`, `inf`.
 
 mod compress;
+mod parallel;
 mod reader;
 mod writer;
 

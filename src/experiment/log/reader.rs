@@ -38,7 +38,10 @@ type Slot = Option<usize>;
 /// core checks) with no dispatch per cell. A test checks that it reads what the table-driven
 /// path reads.
 #[inline(always)]
-fn parse_standard(buf: &[u8], len: usize) -> std::result::Result<Record, (usize, usize, usize)> {
+pub(super) fn parse_standard(
+    buf: &[u8],
+    len: usize,
+) -> std::result::Result<Record, (usize, usize, usize)> {
     let mut vals = [0.0; N_COLUMNS];
     let mut pos = 0;
     for (i, val) in vals[..FLAGS_COLUMN].iter_mut().enumerate() {
@@ -122,6 +125,10 @@ pub struct LogReader {
     prev_t: (f64, u64),
     /// Time and line of the first row returned.
     first_t: Option<(f64, u64)>,
+    /// The rows come parsed from other threads ([`LogReader::read_in_parallel`]).
+    parallel: bool,
+    /// The record [`LogReader::next_records`] hands out when it reads one.
+    one: Record,
 }
 
 /// A place between two rows of a log, to come back to with [`LogReader::seek`] (e.g. an
@@ -238,6 +245,8 @@ impl LogReader {
             file_len: meta.len(),
             prev_t: (f64::NAN, 0),
             first_t: None,
+            parallel: false,
+            one: Record::default(),
         };
         r.refuse_cr_only()?;
         r.read_header()?;
@@ -699,8 +708,104 @@ impl LogReader {
         Ok(())
     }
 
+    /// Read the rows from here on with every core: the text is read (a compressed log
+    /// decoded) on a thread of its own and the rows parsed on one worker thread per core,
+    /// then taken in order ([`super::parallel`]). The rows, warnings and errors are the same
+    /// as read on this thread; [`LogReader::seek`] is refused afterwards. Nothing changes on
+    /// a single core, or for a log whose columns are not the standard ones (their rows take
+    /// the table-driven parser). Call it before the first row is read.
+    pub fn read_in_parallel(&mut self) -> Result<()> {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cores < 2 {
+            return Ok(());
+        }
+        self.read_in_parallel_with(cores, super::parallel::BLOCK)
+    }
+
+    /// Whether the rows are read on other threads ([`LogReader::read_in_parallel`]).
+    pub fn is_parallel(&self) -> bool {
+        self.parallel
+    }
+
+    /// [`LogReader::read_in_parallel`] with `workers` parsing threads and blocks of `block`
+    /// bytes, whatever the number of cores (for tests: small blocks put many block ends
+    /// among the rows).
+    pub fn read_in_parallel_with(&mut self, workers: usize, block: usize) -> Result<()> {
+        if self.parallel || !self.standard || self.done || self.offset != self.data_start {
+            return Ok(());
+        }
+        let cap = self.input.capacity();
+        let stand_in = BufReader::with_capacity(
+            cap,
+            Source::Parallel(Box::new(super::parallel::Pipeline::inert())),
+        );
+        let input = std::mem::replace(&mut self.input, stand_in);
+        let first = input.buffer().to_vec();
+        let started = super::parallel::Pipeline::start(input.into_inner(), first, workers, block);
+        // Without its threads the source is gone: the stream is over.
+        self.done = started.is_err();
+        let pipeline = started.with_context(|| {
+            format!(
+                "cannot start the threads reading log {}",
+                self.path.display()
+            )
+        })?;
+        *self.input.get_mut() = Source::Parallel(Box::new(pipeline));
+        self.parallel = true;
+        Ok(())
+    }
+
+    /// The next records, at least one and at most `max` (at least 1); empty at the end of the
+    /// rows. Read in parallel, these are the rows a worker parsed that come next, handed out
+    /// without a copy; otherwise one record, as [`LogReader::next_record`] reads it. After an
+    /// error the stream is over.
+    #[inline]
+    pub fn next_records(&mut self, max: usize) -> Result<&[Record]> {
+        let ready = self.parallel
+            && !self.done
+            && self.footer_lines.is_empty()
+            && self.input.buffer().is_empty();
+        if ready {
+            let taken = match self.input.get_mut() {
+                Source::Parallel(p) => p.take_rows(self.prev_t.0, max),
+                _ => None,
+            };
+            if let Some(taken) = taken {
+                let n = taken.count as u64;
+                self.offset += taken.bytes as u64;
+                if self.first_t.is_none() {
+                    self.first_t = Some((taken.t_first, self.line_no + 1));
+                }
+                self.line_no += n;
+                self.rows += n;
+                self.row_end = (self.offset, self.line_no);
+                self.prev_t = (taken.t_last, self.line_no);
+                // (Only a pipeline hands out rows.)
+                return Ok(match self.input.get_ref() {
+                    Source::Parallel(p) => p.taken(&taken),
+                    _ => &[],
+                });
+            }
+        }
+        match self.read_record()? {
+            Some(rec) => {
+                self.one = rec;
+                Ok(std::slice::from_ref(&self.one))
+            }
+            None => Ok(&[]),
+        }
+    }
+
     /// The next record; None at the end of the rows. After an error the stream is over.
     pub fn next_record(&mut self) -> Result<Option<Record>> {
+        if self.parallel {
+            return Ok(self.next_records(1)?.first().copied());
+        }
+        self.read_record()
+    }
+
+    /// The next record read on this thread, from the text.
+    fn read_record(&mut self) -> Result<Option<Record>> {
         if let Some(rec) = self.next_in_place() {
             return Ok(Some(rec));
         }

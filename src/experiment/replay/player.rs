@@ -335,22 +335,31 @@ impl<C: Clock + Clone> Player<C> {
     fn play(&mut self, sink: &mut impl PlaySink) -> Result<Step> {
         let pass = &mut self.pass;
         loop {
-            let Some(rec) = pass.reader.next_record()? else {
+            // The rows up to the next look at the commands, as many as come at once.
+            let want = CHECK_EVERY - pass.k % CHECK_EVERY;
+            let rows = pass.reader.next_records(want as usize)?;
+            if rows.is_empty() {
                 return Ok(self.end(sink));
-            };
-            pass.k += 1;
-            pass.t_s = rec.t_s;
-            pass.recompute.record(&rec);
-            let second = pass.second.as_mut().map(|r| r.push(&rec));
-            let (recompute, hz) = (&pass.recompute, self.rate.hz);
-            let live = || {
-                let mut live = recompute.live(&rec);
-                live.timing.achieved_hz = hz;
-                live
-            };
-            sink.sample(pass.k, &rec, &live, second);
-            if pass.reported < pass.recompute.metrics().checkpoints().len() {
-                pass.report(sink);
+            }
+            for rec in rows {
+                pass.k += 1;
+                pass.t_s = rec.t_s;
+                pass.recompute.record(rec);
+                let second = pass.second.as_mut().map(|r| r.push(rec));
+                let (recompute, hz) = (&pass.recompute, self.rate.hz);
+                let live = || {
+                    let mut live = recompute.live(rec);
+                    live.timing.achieved_hz = hz;
+                    live
+                };
+                sink.sample(pass.k, rec, &live, second);
+                if pass.reported < pass.recompute.metrics().checkpoints().len() {
+                    let all = pass.recompute.metrics().checkpoints();
+                    for cp in &all[pass.reported..] {
+                        sink.checkpoint(cp);
+                    }
+                    pass.reported = all.len();
+                }
             }
             if pass.k % CHECK_EVERY == 0 {
                 return Ok(Step::Played);
