@@ -59,6 +59,10 @@ const BOUNDARIES: usize = 64;
 /// 8-MiB frames: a 1-h batch-one log was 84.39 MB with these, 84.72 MB with those.
 const FRAME_TEXT: u64 = 1 << 20;
 
+/// A batch of at least this many rows is formatted on two threads (the writer and its
+/// helper, half each); a smaller one (real time: ~50 rows a hand-over) on the writer alone.
+const SPLIT_MIN: usize = 1024;
+
 /// What to do when the writer thread falls behind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backpressure {
@@ -469,30 +473,40 @@ impl Output {
             return Ok(());
         }
         let pos = std::mem::take(&mut self.pos);
+        // (Taken out for the write, not copied.)
+        let buf = std::mem::take(&mut self.buf);
+        let written = self.write_rows(&buf[..pos]);
+        self.buf = buf;
+        written
+    }
+
+    /// Write whole rows (`rows` ends with a row's end). On an error the whole rows that
+    /// reached the file still count, as for [`Output::write_out`].
+    fn write_rows(&mut self, rows: &[u8]) -> std::io::Result<()> {
         self.unsynced = true;
         let Sink::Plain(file) = &mut self.sink else {
-            self.sink.write_all(&self.buf[..pos])?;
+            self.sink.write_all(rows)?;
             if self.sink.frame_text() >= FRAME_TEXT {
                 self.end_frame()?;
             }
             return Ok(());
         };
         let mut done = 0;
-        while done < pos {
-            match file.write(&self.buf[done..pos]) {
+        while done < rows.len() {
+            match file.write(&rows[done..]) {
                 Ok(0) => {
-                    self.cut_short(done);
+                    self.cut_short(&rows[..done]);
                     return Err(std::io::ErrorKind::WriteZero.into());
                 }
                 Ok(n) => done += n,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e) => {
-                    self.cut_short(done);
+                    self.cut_short(&rows[..done]);
                     return Err(e);
                 }
             }
         }
-        self.commit(self.committed + pos as u64);
+        self.commit(self.committed + rows.len() as u64);
         Ok(())
     }
 
@@ -509,10 +523,9 @@ impl Output {
         self.committed = at;
     }
 
-    /// `done` bytes of the buffer reached a plain file: the rows among them that are whole
-    /// count.
-    fn cut_short(&mut self, done: usize) {
-        if let Some(nl) = memchr::memrchr(b'\n', &self.buf[..done]) {
+    /// `written` reached a plain file: the rows among them that are whole count.
+    fn cut_short(&mut self, written: &[u8]) {
+        if let Some(nl) = memchr::memrchr(b'\n', written) {
             self.commit(self.committed + nl as u64 + 1);
         }
     }
@@ -553,6 +566,16 @@ impl Output {
             self.write_out()?;
         }
         Ok(())
+    }
+
+    /// Append whole rows already formatted (`text` ends with a row's end): the rows in the
+    /// buffer are written out, then `text` as it is (no copy).
+    fn text(&mut self, text: &[u8]) -> std::io::Result<()> {
+        self.write_out()?;
+        if text.is_empty() {
+            return Ok(());
+        }
+        self.write_rows(text)
     }
 
     /// About once a second: have the data made durable, in the background if possible.
@@ -659,6 +682,7 @@ fn writer_thread(
     recycle: mpsc::Sender<Vec<Record>>,
 ) -> Ended {
     let (mut samples, mut saturated, mut dropped) = (0u64, 0u64, 0u64);
+    let mut helper = Formatter::start();
     let mut next_flush = Instant::now() + FLUSH;
     let mut next_sync = Instant::now() + SYNC;
     // The first write error: from then on rows are counted and dropped, nothing is written
@@ -675,13 +699,23 @@ fn writer_thread(
             None => next_flush.saturating_duration_since(Instant::now()),
         };
         match rx.recv_timeout(wait) {
-            Ok(Msg::Rows(mut rows)) => {
-                for r in &rows {
-                    if broken.is_none() {
-                        if let Err(e) = out.row(r) {
-                            fail(&mut broken, e);
-                        }
+            Ok(Msg::Rows(rows)) => {
+                let mut rows = match helper.as_mut().filter(|_| rows.len() >= SPLIT_MIN) {
+                    Some(h) if broken.is_none() => {
+                        h.write_split(rows, &mut out, &mut broken, &fail)
                     }
+                    _ => {
+                        for r in &rows {
+                            if broken.is_none() {
+                                if let Err(e) = out.row(r) {
+                                    fail(&mut broken, e);
+                                }
+                            }
+                        }
+                        rows
+                    }
+                };
+                for r in &rows {
                     saturated += (r.flags & flags::SATURATED != 0) as u64;
                     dropped += (r.flags & (flags::MISSING | flags::CORRUPT) != 0) as u64;
                 }
@@ -713,6 +747,127 @@ fn writer_thread(
             &fail,
         );
     }
+}
+
+/// A thread that formats the second half of each large batch while the writer formats the
+/// first: formatting is most of the writer's time (a 4-h batch run's rows took ~75 % of its
+/// thread, the writes the rest), and the run's loop holds the other core for less long.
+struct Formatter {
+    jobs: SyncSender<(Arc<Vec<Record>>, Vec<u8>)>,
+    /// The helper's text and its length (the buffer keeps its size: it is reused).
+    done: Receiver<(Vec<u8>, usize)>,
+    /// The text buffer, while it is here.
+    text: Option<Vec<u8>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Formatter {
+    /// None on a single core (nothing would run beside the writer), or without a thread.
+    fn start() -> Option<Formatter> {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cores < 2 {
+            return None;
+        }
+        let (jobs, job_rx) = mpsc::sync_channel::<(Arc<Vec<Record>>, Vec<u8>)>(1);
+        let (done_tx, done) = mpsc::sync_channel(1);
+        let thread = std::thread::Builder::new()
+            .name("ppybench-log-fmt".into())
+            .spawn(move || {
+                while let Ok((rows, mut text)) = job_rx.recv() {
+                    let len = format_rows(&rows[rows.len() / 2..], &mut text);
+                    // The batch goes back to the writer whole before the text says it is done.
+                    drop(rows);
+                    if done_tx.send((text, len)).is_err() {
+                        return;
+                    }
+                }
+            })
+            .ok()?;
+        Some(Formatter {
+            jobs,
+            done,
+            text: Some(Vec::new()),
+            thread: Some(thread),
+        })
+    }
+
+    /// Write `rows` to `out`: the first half formatted here, the second by the helper
+    /// meanwhile, then its text. The same bytes and writes as row by row (a helper that has
+    /// stopped leaves its half to the writer). Returns the batch, for reuse.
+    fn write_split(
+        &mut self,
+        rows: Vec<Record>,
+        out: &mut Output,
+        broken: &mut Option<std::io::Error>,
+        fail: &Fail,
+    ) -> Vec<Record> {
+        let rows = Arc::new(rows);
+        let half = rows.len() / 2;
+        let text = self.text.take().unwrap_or_default();
+        let sent = self.jobs.send((rows.clone(), text)).is_ok();
+        for r in &rows[..half] {
+            if broken.is_none() {
+                if let Err(e) = out.row(r) {
+                    fail(broken, e);
+                }
+            }
+        }
+        match self.done.recv().ok().filter(|_| sent) {
+            Some((text, len)) => {
+                if broken.is_none() {
+                    if let Err(e) = out.text(&text[..len]) {
+                        fail(broken, e);
+                    }
+                }
+                self.text = Some(text);
+            }
+            None => {
+                for r in &rows[half..] {
+                    if broken.is_none() {
+                        if let Err(e) = out.row(r) {
+                            fail(broken, e);
+                        }
+                    }
+                }
+            }
+        }
+        Arc::unwrap_or_clone(rows)
+    }
+}
+
+impl Drop for Formatter {
+    fn drop(&mut self) {
+        // Hang up, then wait: the helper ends at its next receive.
+        let (jobs, _) = mpsc::sync_channel(1);
+        drop(std::mem::replace(&mut self.jobs, jobs));
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// `rows` as the log's text at the start of `text`, exactly as [`Output::row`] formats them;
+/// the text's length.
+fn format_rows(rows: &[Record], text: &mut Vec<u8>) -> usize {
+    // Room for every row at its longest, and the margin `put_row` may write past a row.
+    let room = (rows.len() + 1) * ROW_MAX;
+    if text.len() < room {
+        text.resize(room, 0);
+    }
+    let mut pos = 0;
+    let mut exact = Vec::new();
+    for r in rows {
+        match put_row(text, pos, r) {
+            Some(end) => pos = end,
+            None => {
+                exact.clear();
+                write_row_exact(r, &mut exact);
+                text[pos..pos + exact.len()].copy_from_slice(&exact);
+                pos += exact.len();
+            }
+        }
+    }
+    pos
 }
 
 /// What a failed write does: the first error is kept (`broken`) and published for the
@@ -826,5 +981,100 @@ fn keep_up(
             fail(broken, io);
         }
         *next_sync = now + SYNC;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::columns::awkward_records;
+    use super::*;
+    use chrono::TimeZone;
+
+    /// The rows of a batch run (batches of 4096: formatted half on the helper thread, where
+    /// there are two cores) and of a real-time one (small batches, on the writer alone) come
+    /// out as the rows' text, byte for byte, in order, through the chunk boundaries, for
+    /// values of every kind (exact forms included).
+    #[test]
+    fn rows_formatted_on_two_threads_are_the_rows_text() {
+        let dir = std::env::temp_dir().join(format!("ppybench-writer-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let header = LogHeader {
+            version: "test".into(),
+            profile_name: "p".into(),
+            profile_toml: String::new(),
+            plant: "plant".into(),
+            controller: "controller".into(),
+            seed: 1,
+            sample_rate_hz: 1000.0,
+            started_utc: Utc.with_ymd_and_hms(2025, 1, 1, 0, 0, 0).unwrap(),
+            extra: Vec::new(),
+        };
+        let records = awkward_records(30_000);
+        let mut want = header.to_text().unwrap().into_bytes();
+        for r in &records {
+            r.write_row(&mut want);
+        }
+        for mode in [Backpressure::Block, Backpressure::Count] {
+            let path = dir.join(format!("{mode:?}.csv"));
+            let mut w = LogWriter::create(&path, &header, mode).unwrap();
+            for r in &records {
+                w.push(r);
+            }
+            let footer = LogFooter {
+                ended_utc: Utc.with_ymd_and_hms(2025, 1, 1, 1, 0, 0).unwrap(),
+                samples: records.len() as u64,
+                saturated_samples: 0,
+                dropped_samples: 0,
+                stop_reason: StopReason::Completed,
+                extra: Vec::new(),
+            };
+            w.finish(&footer).unwrap();
+            let got = std::fs::read(&path).unwrap();
+            let rows = &got[..want.len().min(got.len())];
+            assert!(rows == want.as_slice(), "{mode:?}: the rows differ");
+            assert!(got[want.len()..].starts_with(b"# ended_utc:"), "{mode:?}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Whole rows appended at once reach the file as row by row, and the file counts as
+    /// whole at row ends only (where a footer may go after a failed write).
+    #[test]
+    fn formatted_text_is_written_whole_rows_at_a_time() {
+        let records = awkward_records(12_000);
+        let mut text = Vec::new();
+        let len = format_rows(&records, &mut text);
+        let dir = std::env::temp_dir().join(format!("ppybench-chunks-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("rows.csv");
+        let file = File::create(&path).unwrap();
+        let mut out = Output::new(Sink::new(file, None).unwrap(), false, 0);
+        // Rows one by one and in uneven pieces of whole rows, as the halves come.
+        let mut at = 0;
+        let mut k = 0;
+        while at < len {
+            let next = memchr::memchr_iter(b'\n', &text[at..len])
+                .nth(96)
+                .map_or(len, |i| at + i + 1);
+            if k % 2 == 0 {
+                out.text(&text[at..next]).unwrap();
+            } else {
+                let rows = memchr::memchr_iter(b'\n', &text[..next]).count();
+                let before = memchr::memchr_iter(b'\n', &text[..at]).count();
+                for r in &records[before..rows] {
+                    out.row(r).unwrap();
+                }
+            }
+            at = next;
+            k += 1;
+        }
+        out.write_out().unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), &text[..len]);
+        assert_eq!(out.committed, len as u64);
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(out.boundaries.len() >= 4, "{:?}", out.boundaries);
+        for &b in &out.boundaries {
+            assert!(b == 0 || text[b as usize - 1] == b'\n', "{b}");
+        }
     }
 }
