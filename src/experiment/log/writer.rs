@@ -1,5 +1,5 @@
 //! The log writer: the runner's thread copies records into batches; a writer thread formats
-//! them (a large batch half on a helper thread: [`Formatter`]), writes, flushes at least every 100 ms and syncs about every
+//! them (a large batch half on a helper thread, `Formatter`), writes, flushes at least every 100 ms and syncs about every
 //! second, so a crash loses at most about a second of rows. A `.zst` path gets a zstd stream
 //! ([`super::compress`]), compressed on the same thread: a block end at every flush, a frame
 //! end before every sync.
