@@ -23,9 +23,43 @@ use std::sync::mpsc::{self, Receiver, Sender, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
-use super::compress::Source;
-use super::reader::parse_standard;
-use super::Record;
+use super::columns::FLAGS_COLUMN;
+use super::{Record, N_COLUMNS};
+use crate::experiment::record::format::{scan_f64_padded, scan_u32};
+
+/// A row in the writer's column order from `buf[..len]`, where `buf` has 8 readable bytes
+/// past `len` and `buf[len]` is not a digit. Err: (field, start, end) of the first bad cell.
+///
+/// The reader's hot path: the numbers of [`LOG_COLUMNS`], then the flags (the last column, the
+/// core checks) with no dispatch per cell. A test checks that it reads what the table-driven
+/// path reads.
+#[inline(always)]
+pub fn parse_standard(
+    buf: &[u8],
+    len: usize,
+) -> std::result::Result<Record, (usize, usize, usize)> {
+    let mut vals = [0.0; N_COLUMNS];
+    let mut pos = 0;
+    for (i, val) in vals[..FLAGS_COLUMN].iter_mut().enumerate() {
+        let (v, end) = scan_f64_padded(buf, pos, len);
+        match v {
+            // A cell ends at ',' or at the end of the line: here a ',' must follow.
+            Some(v) if end < len => {
+                *val = v;
+                pos = end + 1;
+            }
+            _ => return Err((i, pos, end)),
+        }
+    }
+    let (flags, end) = scan_u32(&buf[..len], pos);
+    match flags {
+        Some(flags) if end == len => {
+            vals[FLAGS_COLUMN] = f64::from(flags);
+            Ok(Record::from_cells(&vals))
+        }
+        _ => Err((FLAGS_COLUMN, pos, end)),
+    }
+}
 
 /// Text read per block. 256 KiB is ~2700 rows: the hand-overs cost nothing next to them,
 /// and the blocks in flight hold ~5 MB.
@@ -162,8 +196,9 @@ impl Pipeline {
 
     /// Read `source` on a thread of its own from where it is, after the text `first` already
     /// read from it, in blocks of `block` bytes parsed by `workers` threads.
-    pub fn start(
-        source: Source,
+    pub fn start<S: Read + Send + 'static>(
+        source: S,
+        cut_off: fn(&S) -> Option<String>,
         first: Vec<u8>,
         workers: usize,
         block: usize,
@@ -186,7 +221,9 @@ impl Pipeline {
         let block = block.max(1);
         let handle = std::thread::Builder::new()
             .name("ppybench-read".into())
-            .spawn(move || read_blocks(source, first, block, &order_tx, &job_tx, &recycled))?;
+            .spawn(move || {
+                read_blocks(source, cut_off, first, block, &order_tx, &job_tx, &recycled)
+            })?;
         p.threads.push(handle);
         Ok(p)
     }
@@ -350,8 +387,9 @@ fn work(jobs: &Mutex<Receiver<Job>>) {
 
 /// The reader thread: `source` in blocks of about `block` bytes, each cut after its last line
 /// end (the rest begins the next block), handed to the workers and, in order, to the reader.
-fn read_blocks(
-    mut source: Source,
+fn read_blocks<S: Read>(
+    mut source: S,
+    cut_off: fn(&S) -> Option<String>,
     first: Vec<u8>,
     block: usize,
     order: &SyncSender<Item>,
@@ -379,7 +417,7 @@ fn read_blocks(
             };
             match read {
                 Ok(0) => {
-                    end = Some(Item::End(source.cut_off()));
+                    end = Some(Item::End(cut_off(&source)));
                     break;
                 }
                 Ok(n) => b.len += n,

@@ -15,12 +15,13 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, Seek, SeekFrom};
 
 use super::compress::Source;
+use super::parallel::parse_standard;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
 use chrono::{DateTime, Utc};
 
-use super::columns::{column_index, FLAGS_COLUMN};
+use super::columns::column_index;
 use super::{
     Format, LogFooter, LogHeader, Record, FOOTER_KEYS, LOG_COLUMNS, MAGIC, N_COLUMNS, TOML_PREFIX,
 };
@@ -30,40 +31,6 @@ use crate::experiment::stop::StopReason;
 /// Where a column of the file goes: its index in [`LOG_COLUMNS`], or None for a column this
 /// version does not know (read past).
 type Slot = Option<usize>;
-
-/// A row in the writer's column order from `buf[..len]`, where `buf` has 8 readable bytes
-/// past `len` and `buf[len]` is not a digit. Err: (field, start, end) of the first bad cell.
-///
-/// The reader's hot path: the numbers of [`LOG_COLUMNS`], then the flags (the last column, the
-/// core checks) with no dispatch per cell. A test checks that it reads what the table-driven
-/// path reads.
-#[inline(always)]
-pub(super) fn parse_standard(
-    buf: &[u8],
-    len: usize,
-) -> std::result::Result<Record, (usize, usize, usize)> {
-    let mut vals = [0.0; N_COLUMNS];
-    let mut pos = 0;
-    for (i, val) in vals[..FLAGS_COLUMN].iter_mut().enumerate() {
-        let (v, end) = scan_f64_padded(buf, pos, len);
-        match v {
-            // A cell ends at ',' or at the end of the line: here a ',' must follow.
-            Some(v) if end < len => {
-                *val = v;
-                pos = end + 1;
-            }
-            _ => return Err((i, pos, end)),
-        }
-    }
-    let (flags, end) = scan_u32(&buf[..len], pos);
-    match flags {
-        Some(flags) if end == len => {
-            vals[FLAGS_COLUMN] = f64::from(flags);
-            Ok(Record::from_cells(&vals))
-        }
-        _ => Err((FLAGS_COLUMN, pos, end)),
-    }
-}
 
 /// Longest line accepted: a ppybench row is ~100 bytes, a header line a few hundred; a file
 /// without line ends is not read into memory whole.
@@ -741,7 +708,13 @@ impl LogReader {
         );
         let input = std::mem::replace(&mut self.input, stand_in);
         let first = input.buffer().to_vec();
-        let started = super::parallel::Pipeline::start(input.into_inner(), first, workers, block);
+        let started = super::parallel::Pipeline::start(
+            input.into_inner(),
+            Source::cut_off,
+            first,
+            workers,
+            block,
+        );
         // Without its threads the source is gone: the stream is over.
         self.done = started.is_err();
         let pipeline = started.with_context(|| {
