@@ -677,7 +677,7 @@ impl LogReader {
 
     /// Read the rows from here on with every core: the text is read (a compressed log
     /// decoded) on a thread of its own and the rows parsed on one worker thread per core,
-    /// then taken in order ([`super::parallel`]). The rows, warnings and errors are the same
+    /// then taken in order (the `parallel` module). The rows, warnings and errors are the same
     /// as read on this thread; [`LogReader::seek`] is refused afterwards. Nothing changes on
     /// a single core, or for a log whose columns are not the standard ones (their rows take
     /// the table-driven parser). Call it before the first row is read.
