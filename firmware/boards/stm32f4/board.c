@@ -58,28 +58,8 @@ static ppy_dac_t dac_table = {
     DAC_ZERO_CODE, DAC_SPAN_UV, DAC_CODE_MIN, DAC_CODE_MAX, V_MIN_UV, V_MAX_UV,
 };
 /* The calibration in force and the sensor's zero the sample interrupt subtracts. */
-static const ppy_cal_record_t cal_build = {
-    0,
-    Y_ZERO_SUM,
-    Y_PM_PER_COUNT,
-    DAC_ZERO_CODE,
-    DAC_SPAN_UV,
-    VSENSE_ZERO_DEFAULT,
-    VSENSE_NV_PER_COUNT_DEFAULT,
-    ISENSE_ZERO_DEFAULT,
-    ISENSE_NA_PER_COUNT_DEFAULT,
-};
-static ppy_cal_record_t cal = {
-    0,
-    Y_ZERO_SUM,
-    Y_PM_PER_COUNT,
-    DAC_ZERO_CODE,
-    DAC_SPAN_UV,
-    VSENSE_ZERO_DEFAULT,
-    VSENSE_NV_PER_COUNT_DEFAULT,
-    ISENSE_ZERO_DEFAULT,
-    ISENSE_NA_PER_COUNT_DEFAULT,
-};
+static const ppy_cal_record_t cal_build = CAL_BUILD_RECORD;
+static ppy_cal_record_t cal = CAL_BUILD_RECORD;
 static uint32_t cal_seq;
 static volatile int32_t y_zero_sum = Y_ZERO_SUM;
 static char cal_state[96] = "not loaded";

@@ -204,6 +204,11 @@
 #define VSENSE_NV_PER_COUNT_DEFAULT ((uint32_t)VSENSE_NV_OF_SPAN(SENSE_V_SPAN_UV))
 #define ISENSE_ZERO_DEFAULT VSENSE_OF_CODE(SENSE_I_ZERO_CODE)
 #define ISENSE_NA_PER_COUNT_DEFAULT ((uint32_t)VSENSE_NV_OF_SPAN(SENSE_I_SPAN_UA))
+/* The build's calibration record (stamp 0): a ppy_cal_record_t initializer, the values in force
+ * when the flash holds no valid record. */
+#define CAL_BUILD_RECORD                                                                       \
+    {0, Y_ZERO_SUM, Y_PM_PER_COUNT, DAC_ZERO_CODE, DAC_SPAN_UV, VSENSE_ZERO_DEFAULT,              \
+     VSENSE_NV_PER_COUNT_DEFAULT, ISENSE_ZERO_DEFAULT, ISENSE_NA_PER_COUNT_DEFAULT}
 #define CAL_VSENSE_ZERO_MIN VSENSE_OF_CODE(SENSE_V_ZERO_CODE_MIN)
 #define CAL_VSENSE_ZERO_MAX VSENSE_OF_CODE(SENSE_V_ZERO_CODE_MAX)
 #define CAL_VSENSE_NV_PER_COUNT_MIN VSENSE_NV_OF_SPAN(SENSE_V_SPAN_UV_MIN)

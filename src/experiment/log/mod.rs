@@ -101,6 +101,25 @@ pub struct LogHeader {
     pub extra: Vec<(String, String)>,
 }
 
+#[cfg(test)]
+impl LogHeader {
+    /// A plain header for the log modules' tests: 1 kHz, seed 1, started 2025-01-01.
+    pub(crate) fn for_tests() -> LogHeader {
+        use chrono::TimeZone;
+        LogHeader {
+            version: "test".into(),
+            profile_name: "p".into(),
+            profile_toml: String::new(),
+            plant: "plant".into(),
+            controller: "controller".into(),
+            seed: 1,
+            sample_rate_hz: 1000.0,
+            started_utc: Utc.with_ymd_and_hms(2025, 1, 1, 0, 0, 0).unwrap(),
+            extra: Vec::new(),
+        }
+    }
+}
+
 /// Metadata written below the rows when a run ends.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LogFooter {

@@ -488,17 +488,7 @@ mod tests {
 
     /// A log of `rows` rows of every kind of value (times going on), with its footer.
     fn log_text(rows: usize) -> String {
-        let header = LogHeader {
-            version: "test".into(),
-            profile_name: "p".into(),
-            profile_toml: String::new(),
-            plant: "plant".into(),
-            controller: "controller".into(),
-            seed: 1,
-            sample_rate_hz: 1000.0,
-            started_utc: Utc.with_ymd_and_hms(2025, 1, 1, 0, 0, 0).unwrap(),
-            extra: Vec::new(),
-        };
+        let header = LogHeader::for_tests();
         let mut text = header.to_text().unwrap().into_bytes();
         assert!(text.ends_with(format!("{COLUMNS}\n").as_bytes()));
         for (k, mut r) in awkward_records(rows).into_iter().enumerate() {

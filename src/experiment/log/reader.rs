@@ -1070,20 +1070,9 @@ mod tests {
     use super::super::columns::awkward_records;
     use super::super::NumWriter;
     use super::*;
-    use chrono::TimeZone;
 
     fn header_text(columns: &str) -> String {
-        let header = LogHeader {
-            version: "test".into(),
-            profile_name: "p".into(),
-            profile_toml: String::new(),
-            plant: "plant".into(),
-            controller: "controller".into(),
-            seed: 1,
-            sample_rate_hz: 1000.0,
-            started_utc: Utc.with_ymd_and_hms(2025, 1, 1, 0, 0, 0).unwrap(),
-            extra: Vec::new(),
-        };
+        let header = LogHeader::for_tests();
         header
             .to_text()
             .unwrap()

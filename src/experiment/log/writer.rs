@@ -998,17 +998,7 @@ mod tests {
     fn rows_formatted_on_two_threads_are_the_rows_text() {
         let dir = std::env::temp_dir().join(format!("ppybench-writer-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let header = LogHeader {
-            version: "test".into(),
-            profile_name: "p".into(),
-            profile_toml: String::new(),
-            plant: "plant".into(),
-            controller: "controller".into(),
-            seed: 1,
-            sample_rate_hz: 1000.0,
-            started_utc: Utc.with_ymd_and_hms(2025, 1, 1, 0, 0, 0).unwrap(),
-            extra: Vec::new(),
-        };
+        let header = LogHeader::for_tests();
         let records = awkward_records(30_000);
         let mut want = header.to_text().unwrap().into_bytes();
         for r in &records {

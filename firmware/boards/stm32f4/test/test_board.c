@@ -874,17 +874,7 @@ static const ppy_cal_bounds_t CAL_BOUNDS = {
      CAL_VSENSE_ZERO_MAX, CAL_VSENSE_NV_PER_COUNT_MAX, CAL_ISENSE_ZERO_MAX,
      CAL_ISENSE_NA_PER_COUNT_MAX},
 };
-static const ppy_cal_record_t CAL_BUILD = {
-    0,
-    Y_ZERO_SUM,
-    Y_PM_PER_COUNT,
-    DAC_ZERO_CODE,
-    DAC_SPAN_UV,
-    VSENSE_ZERO_DEFAULT,
-    VSENSE_NV_PER_COUNT_DEFAULT,
-    ISENSE_ZERO_DEFAULT,
-    ISENSE_NA_PER_COUNT_DEFAULT,
-};
+static const ppy_cal_record_t CAL_BUILD = CAL_BUILD_RECORD;
 
 static ppy_cal_record_t cal_with(uint16_t dac_zero)
 {
