@@ -488,17 +488,17 @@ static int is_loop_frame(uint8_t type)
  * record (§15.1's table), features 3, and a store that succeeds (each record one sequence
  * number up, the range recomputed by §15.1's formula) until a `flash ok=0` event. */
 static const ppy_cal_bounds_t REF_BOUNDS = {
-    {0, 1, 1984, 2900000, 31736, 49400, 31736, 4780},
-    {65520, 100000000, 2112, 3100000, 33784, 54600, 33784, 5290},
+    {0, 1, 1984, 2773230, 32256, 97686, 28672, 4782},
+    {65520, 100000000, 2112, 2944770, 33280, 103730, 36864, 5286},
 };
-static const ppy_cal_record_t REF_BUILD = {0, 32686, 163810, 2048, 3000000, 32760, 51975, 32760, 5035};
+static const ppy_cal_record_t REF_BUILD = {0, 32686, 163810, 2048, 2859000, 32768, 100708, 32544, 5033};
 static int flash_ok = 1;
 static uint32_t flash_seq;
 
 static int ref_store(void *ctx, const ppy_cal_record_t *r, uint32_t *seq, ppy_identity_t *id)
 {
-    int64_t lo = (249 - (int64_t)r->dac_zero_code) * (int64_t)r->dac_span_uv / 4096;
-    int64_t hi = (3847 - (int64_t)r->dac_zero_code) * (int64_t)r->dac_span_uv / 4096;
+    int64_t lo = (63 - (int64_t)r->dac_zero_code) * (int64_t)r->dac_span_uv / 4096;
+    int64_t hi = (4033 - (int64_t)r->dac_zero_code) * (int64_t)r->dac_span_uv / 4096;
     (void)ctx;
     if (!flash_ok) {
         return 0;
