@@ -149,8 +149,9 @@
 #define CAL_Y_ZERO_SUM_MAX (16 * 4095) /* a sum of 16 12-bit conversions */
 #define CAL_Y_PM_PER_COUNT_MIN 1
 #define CAL_Y_PM_PER_COUNT_MAX 100000000 /* 0.1 mm a count of the 16-conversion sum */
-/* The divider reference makes the zero 2048 within the offsets (15 mV, 21 codes): a trim of
- * more than 64 codes (47 mV) is a wrong stage or a typo, not a calibration. */
+/* The divider reference makes the zero 2048 within the offsets (the OPA548's and the follower's:
+ * about 56 codes at worst): a trim of more than 64 codes (45 mV at 698 µV a code) is a wrong
+ * stage or a typo, not a calibration. */
 #define CAL_DAC_ZERO_CODE_MIN (2048 - 64)
 #define CAL_DAC_ZERO_CODE_MAX (2048 + 64)
 /* 0.1 % resistors and VDDA within 2 % keep the span within 3 % of STAGE_SPAN_UV. */
@@ -222,8 +223,8 @@
 /* The output-stage check (main.c): the stage's output as sensed (V_act + I·R7) against what
  * the board drives; beyond SENSE_FAULT_MARGIN_UV for SENSE_FAULT_US on every sample in
  * between is a stage that does not do what it is told: SENSOR_FAULT, detail 5, 0 V, stage off.
- * The margin covers the sense's own error (two 0.1 % networks, 2 % of VDDA on the span: 30 mV
- * at 1.32 V, a few codes of offset) and the DAC's; the time, the stage's settling into the
+ * The margin covers the sense's own error (two 0.1 % networks, 2 % of VDDA on the span: 28 mV
+ * at 1.39 V, a few codes of offset) and the DAC's; the time, the stage's settling into the
  * actuator's capacitance through R7 and one sample's latency of the command. */
 #ifndef SENSE_FAULT_MARGIN_UV
 #define SENSE_FAULT_MARGIN_UV 150000
