@@ -414,14 +414,10 @@ pub fn run(args: CalibrateArgs) -> Result<ExitCode> {
     let mut dev = Dev {
         link: Link::here(port, &args.port),
         port: args.port.clone(),
+        // Not answered yet; a scale of 1 until its ID comes in.
         id: Identity {
-            version: 0,
-            firmware: [0; 3],
-            serial: [0; 16],
-            max_rate_hz: 0,
-            v_min_uv: 0,
-            v_max_uv: 0,
             y_pm_per_count: 1,
+            ..Identity::default()
         },
     };
     let mut ask = Ask {

@@ -361,15 +361,7 @@ impl SerialPlant {
             port_name: port.to_string(),
             baud,
             link,
-            id: Identity {
-                version: 0,
-                firmware: [0; 3],
-                serial: [0; 16],
-                max_rate_hz: 0,
-                v_min_uv: 0,
-                v_max_uv: 0,
-                y_pm_per_count: 0,
-            },
+            id: Identity::default(),
             // Built again for the device's scale once its ID is in (`handshake`).
             seq: Sequencer::new(period_us, 0, 0, 0),
             cfg,

@@ -355,8 +355,9 @@ pub mod loop_param {
     }
 }
 
-/// What the device says about itself in its ID frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What the device says about itself in its ID frame. `Default` is all zeros: the identity
+/// of a device that has not answered HELLO yet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Identity {
     pub version: u8,
     /// Firmware major, minor, patch.
