@@ -221,15 +221,22 @@ fn track_the_host_loop(
 ) -> (serde_json::Value, serde_json::Value) {
     let mut extra = args.to_vec();
     extra.extend(["--duration", "8s"]);
-    let host = {
-        let _emu = emulate(link, &["--loop"]);
-        batch(link, "host", &extra, &dir.path(&format!("{name}-host.csv")))
-    };
     let log = dir.path(&format!("{name}-device.csv"));
-    let device = {
-        let _emu = emulate(link, &["--loop"]);
-        batch(link, "device", &extra, &log)
-    };
+    // Side by side, each on an emulator of its own: the pair takes 8 s, not 16. A host loop
+    // that answers late is not judged (below), as when they ran one after the other.
+    let (host, device) = std::thread::scope(|s| {
+        let host = s.spawn(|| {
+            let link = dir.path(&format!("{name}-host-daq"));
+            let _emu = emulate(&link, &["--loop"]);
+            batch(&link, "host", &extra, &dir.path(&format!("{name}-host.csv")))
+        });
+        let device = {
+            let _emu = emulate(link, &["--loop"]);
+            batch(link, "device", &extra, &log)
+        };
+        let host = host.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+        (host, device)
+    });
     assert_eq!(device["stop_reason"], "completed", "{name}: {device}");
     assert_eq!(device["dropped_samples"], 0, "{name}: {device}");
     assert_eq!(device["controller"], host["controller"], "{name}");
@@ -286,7 +293,8 @@ fn track_the_host_loop(
 /// and `report` draws every figure of a run, θ̂'s poles and zero from the device's reports.
 #[test]
 fn replay_and_report_read_a_device_loop_log() {
-    let _rt = crate::serial::realtime();
+    // No timing is judged here, and the device's loop does not wait on the host: the run
+    // goes beside the other tests, not in the one-at-a-time queue of the real-time ones.
     let dir = Scratch::new("loop-replay");
     let link = dir.path("daq");
     let log = dir.path("run.csv");
