@@ -228,7 +228,12 @@ fn track_the_host_loop(
         let host = s.spawn(|| {
             let link = dir.path(&format!("{name}-host-daq"));
             let _emu = emulate(&link, &["--loop"]);
-            batch(&link, "host", &extra, &dir.path(&format!("{name}-host.csv")))
+            batch(
+                &link,
+                "host",
+                &extra,
+                &dir.path(&format!("{name}-host.csv")),
+            )
         });
         let device = {
             let _emu = emulate(link, &["--loop"]);
@@ -271,8 +276,12 @@ fn track_the_host_loop(
         100.0 * h
     );
     // A loaded machine answers late, and the host's loop then tracks worse (the device
-    // holds the last command): what the device's loop is for, not a difference of law.
-    if late > 0 {
+    // holds the last command): what the device's loop is for, not a difference of law. A
+    // 2-core machine at rest still answers some of the 8 000 late (1-14 in two runs, 16-111
+    // in a third, side by side or one after the other alike), e_a within 0.41 points of the
+    // device's whatever the count: up to 0.25 % late is judged (it was none, so never).
+    let samples = host["samples"].as_u64().unwrap();
+    if late * 400 > samples {
         eprintln!(
             "NOT JUDGED: {test}: {name}'s e_a against the host's loop, which answered {late} \
              samples late"
