@@ -282,9 +282,9 @@ fn track_the_host_loop(
     // device's whatever the count: up to 0.25 % late is judged (it was none, so never).
     let samples = host["samples"].as_u64().unwrap();
     if late * 400 > samples {
-        eprintln!(
-            "NOT JUDGED: {test}: {name}'s e_a against the host's loop, which answered {late} \
-             samples late"
+        common::skip::not_judged(
+            test,
+            &format!("{name}'s e_a against the host's loop, which answered {late} samples late"),
         );
         return (host, device);
     }

@@ -34,6 +34,12 @@ pub fn skip(test: &str, why: &str, need: Need) {
     say(&format!("SKIPPED: {test}: {why}"));
 }
 
+/// Say that `test` did not judge `what` on this machine (its other checks still made), where
+/// `.ci/run` counts it: straight to stderr, past libtest's capture of `eprintln!`.
+pub fn not_judged(test: &str, what: &str) {
+    say(&format!("NOT JUDGED: {test}: {what}"));
+}
+
 fn say(line: &str) {
     let _ = writeln!(std::io::stderr().lock(), "{line}");
 }
@@ -92,13 +98,15 @@ impl Clock {
     pub fn kept_time(mut self, test: &str, bound: &str, slack: Duration) -> bool {
         let late = self.finish();
         if late.starved(slack) {
-            say(&format!(
-                "NOT JUDGED: {test}: {bound} (machine starved: {:.0} ms of {:.1} s withheld, \
-                 worst gap {:.0} ms)",
-                late.lost.as_secs_f64() * 1e3,
-                late.watched.as_secs_f64(),
-                late.worst.as_secs_f64() * 1e3
-            ));
+            not_judged(
+                test,
+                &format!(
+                    "{bound} (machine starved: {:.0} ms of {:.1} s withheld, worst gap {:.0} ms)",
+                    late.lost.as_secs_f64() * 1e3,
+                    late.watched.as_secs_f64(),
+                    late.worst.as_secs_f64() * 1e3
+                ),
+            );
             return false;
         }
         true
