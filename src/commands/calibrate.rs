@@ -151,11 +151,15 @@ impl Dev {
         }
     }
 
-    /// The first frame within `d` that is no sample and no SENSE.
+    /// The first frame within `d` that is no sample, no SENSE and no HEARTBEAT_ECHO: the
+    /// echo of a hold's last keep-alive can trail its HOLD_END, and is no answer to anything.
     fn answer(&mut self, d: Duration) -> Result<Option<Frame>> {
         let until = Instant::now() + d;
         while let Some(f) = self.recv(until)? {
-            if !matches!(f, Frame::Sample(_) | Frame::Sense(_)) {
+            if !matches!(
+                f,
+                Frame::Sample(_) | Frame::Sense(_) | Frame::HeartbeatEcho { .. }
+            ) {
                 return Ok(Some(f));
             }
         }
@@ -884,6 +888,35 @@ mod tests {
             prop_assert_eq!(meter_volts(&x.to_string()).is_ok(), x.abs() <= 2.0);
             prop_assert!(gauge_mm("nan").is_err() && meter_volts("inf").is_err());
         }
+    }
+
+    /// A keep-alive's echo that trails a hold is skipped, not taken for the next request's
+    /// answer (seen under load: "TEST_HOLD: answered with HeartbeatEcho").
+    #[test]
+    fn a_late_heartbeat_echo_is_no_answer() {
+        use serialport::SerialPort;
+        use std::io::Write;
+        let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+        let name = slave.name().unwrap_or_default();
+        let mut dev = Dev {
+            link: Link::here(Box::new(slave), &name),
+            port: name,
+            id: Identity::default(),
+        };
+        let mut bytes = Vec::new();
+        Frame::HeartbeatEcho { nonce: 0xCA1B }.encode(&mut bytes);
+        Frame::Ack {
+            of: kind::TEST_HOLD,
+        }
+        .encode(&mut bytes);
+        master.write_all(&bytes).unwrap();
+        let got = dev.answer(Duration::from_secs(2)).unwrap();
+        assert_eq!(
+            got,
+            Some(Frame::Ack {
+                of: kind::TEST_HOLD
+            })
+        );
     }
 
     #[test]
