@@ -10,7 +10,6 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use anyhow::{anyhow, Context, Result};
-use image::ImageEncoder;
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -226,10 +225,7 @@ impl Figure {
             root.present()
                 .map_err(|e| anyhow!("drawing {}: {e:?}", png.display()))?;
         }
-        // The encoder plotters would have used for a path ending in .png, with its defaults.
-        let mut bytes = Vec::new();
-        image::codecs::png::PngEncoder::new(&mut bytes)
-            .write_image(&pixels, w, h, image::ColorType::Rgb8)
+        let bytes = encode_png(&pixels, w, h)
             .with_context(|| format!("encoding {}", png.display()))?;
         write_whole("figure", &png, true, &bytes)?;
         Ok(vec![svg, png])
@@ -247,6 +243,22 @@ impl Figure {
             .map(|(panel, area)| draw_panel(panel, area).map_err(err))
             .collect()
     }
+}
+
+/// An RGB8 image as PNG, with the settings plotters' own encoder (the `image` crate's
+/// `PngEncoder::new`) uses: fast compression, adaptive filtering; the same bytes.
+fn encode_png(pixels: &[u8], w: u32, h: u32) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let mut encoder = ::png::Encoder::new(&mut bytes, w, h);
+    encoder.set_color(::png::ColorType::Rgb);
+    encoder.set_depth(::png::BitDepth::Eight);
+    encoder.set_compression(::png::Compression::Fast);
+    encoder.set_filter(::png::FilterType::Sub);
+    encoder.set_adaptive_filter(::png::AdaptiveFilterType::Adaptive);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(pixels)?;
+    writer.finish()?;
+    Ok(bytes)
 }
 
 /// A panel's plot area in pixels of the figure: (left, top, right, bottom).
