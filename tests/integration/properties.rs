@@ -291,6 +291,15 @@ fn set_arguments_are_applied_or_refused_naming_the_set() {
         |set| check(&set),
     );
     let keys: Vec<String> = every_key().into_iter().map(|(k, _)| k).collect();
+    // Every key with a string whose escapes are control characters: the parser's message
+    // quotes the value (found at random once: `logging.compression="\n"`).
+    for key in &keys {
+        for value in [r#""\n""#, r#""a\tb""#, r#""\u001b[2J""#] {
+            if let Err(e) = check(&format!("{key}={value}")) {
+                panic!("{e}");
+            }
+        }
+    }
     let structured = (
         prop::sample::select(keys),
         prop_oneof![4 => value_text(), 1 => any::<String>()],

@@ -322,15 +322,17 @@ impl Profile {
                 // the first override that fails alone, and its key.
                 for (o, (path, value)) in overrides.iter().zip(&paths) {
                     if let Err(e) = parse_table(&alone(path, value))? {
-                        bail!("{}: {}: {}", o.shown(), path.join("."), e.message());
+                        bail!("{}: {}: {}", o.shown(), path.join("."), shown(e.message()));
                     }
                 }
-                bail!("{}{}", named(overrides.iter()), err.message());
+                bail!("{}{}", named(overrides.iter()), shown(err.message()));
             }
         };
         profile.check_values().map_err(|e| {
             // The overrides of the refused field (or of its section).
             let f = e.field.as_str();
+            // A value echoed in the message (a string with a line break) stays on its line.
+            let e = shown(&e.to_string());
             let of_field = |path: &[String]| {
                 let p = path.join(".");
                 p == f
