@@ -219,7 +219,7 @@ fn mutated_valid_profiles_are_accepted_finite_or_refused_by_line() {
         .map(|(name, _)| Profile::load(name).unwrap().resolved_toml())
         .collect();
     let strategy = (
-        prop::sample::select(texts),
+        prop::sample::select(texts.clone()),
         any::<prop::sample::Index>(),
         value_text(),
     );
@@ -250,11 +250,24 @@ fn mutated_valid_profiles_are_accepted_finite_or_refused_by_line() {
                         .and_then(|r| r.split(':').next())
                         .and_then(|n| n.parse::<usize>().ok());
                     prop_assert!(line.is_some(), "{key} = {value}: {msg}");
+                    prop_assert!(!msg.contains('\n'), "{key} = {value}: {msg}");
                 }
             }
             Ok(())
         },
     );
+    // Every key of a built-in profile given a string with a line break: one line of error.
+    let text = &texts[0];
+    let lines: Vec<&str> = text.lines().collect();
+    for (at, line) in lines.iter().enumerate().filter(|(_, l)| l.contains(" = ")) {
+        let key = line.split(" = ").next().unwrap();
+        let mut mutated: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+        mutated[at] = format!(r#"{key} = "a\nb""#);
+        if let Err(e) = Profile::from_toml(&mutated.join("\n"), "prop.toml") {
+            let msg = format!("{e:#}");
+            assert!(!msg.contains('\n'), "{key}: {msg}");
+        }
+    }
 }
 
 /// `--set` arguments: arbitrary text, and known keys with any value. Never a panic; an error

@@ -195,18 +195,18 @@ impl Profile {
                 if e.message().trim() == "duplicate key" && !key.is_empty() && !key.contains('\n') {
                     anyhow::anyhow!("{origin}:{line}:{col}: duplicate key `{key}`")
                 } else if let Some(msg) = type_error(text, span.clone(), e.message()) {
-                    anyhow::anyhow!("{origin}:{line}:{col}: {msg}")
+                    anyhow::anyhow!("{origin}:{line}:{col}: {}", shown(&msg))
                 } else {
-                    anyhow::anyhow!("{origin}:{line}:{col}: {}", e.message())
+                    anyhow::anyhow!("{origin}:{line}:{col}: {}", shown(e.message()))
                 }
             }
-            None => anyhow::anyhow!("{origin}: {}", e.message()),
+            None => anyhow::anyhow!("{origin}: {}", shown(e.message())),
         })?;
         profile
             .check_values()
             .map_err(|e| match field_line(text, &e.field) {
-                Some(line) => anyhow::anyhow!("{origin}:{line}: {e}"),
-                None => anyhow::anyhow!("{origin}: {e}"),
+                Some(line) => anyhow::anyhow!("{origin}:{line}: {}", shown(&e.to_string())),
+                None => anyhow::anyhow!("{origin}: {}", shown(&e.to_string())),
             })?;
         Ok(profile)
     }
