@@ -225,8 +225,8 @@ impl Figure {
             root.present()
                 .map_err(|e| anyhow!("drawing {}: {e:?}", png.display()))?;
         }
-        let bytes = encode_png(&pixels, w, h)
-            .with_context(|| format!("encoding {}", png.display()))?;
+        let bytes =
+            encode_png(&pixels, w, h).with_context(|| format!("encoding {}", png.display()))?;
         write_whole("figure", &png, true, &bytes)?;
         Ok(vec![svg, png])
     }
