@@ -932,6 +932,22 @@ mod tests {
     }
 
     /// A legend box covers what lies under it, points or the segments between them.
+    /// The PNG a figure writes reads back as its pixels (decoded by the same crate).
+    #[test]
+    fn a_png_reads_back_as_its_pixels() {
+        let (w, h) = (7u32, 5u32);
+        let pixels: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let bytes = encode_png(&pixels, w, h).unwrap();
+        let mut reader = ::png::Decoder::new(std::io::Cursor::new(bytes))
+            .read_info()
+            .unwrap();
+        let mut out = vec![0u8; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut out).unwrap();
+        assert_eq!((info.width, info.height), (w, h));
+        assert_eq!(info.color_type, ::png::ColorType::Rgb);
+        assert_eq!(&out[..info.buffer_size()], &pixels[..]);
+    }
+
     #[test]
     fn a_legend_corner_counts_the_data_under_it() {
         // A line rising from the lower left to the upper right, two points only.
