@@ -657,6 +657,12 @@ fn fuzz_serial_driver_on_a_device_streaming_arbitrary_bytes() {
                 y_pm_per_count: 1000,
             };
             let noise: Vec<u8> = noise.iter().flat_map(piece_bytes).collect();
+            let mut noise_ids = vec![id];
+            Decoder::new().push(&noise, |r| {
+                if let Ok(Frame::Id(other)) = r {
+                    noise_ids.push(other);
+                }
+            });
             let (stream, samples) = dev_stream(&pieces, period_us);
             let port = mem_port(Device::new(id), noise, stream, hang_up);
             let cfg = SerialConfig {
@@ -676,6 +682,10 @@ fn fuzz_serial_driver_on_a_device_streaming_arbitrary_bytes() {
                     prop_assert!(!msg.is_empty());
                 }
                 Ok(mut plant) => {
+                    // The device's range is the one of the ID the handshake took: the device's,
+                    // or one the noise after HELLO held (it comes first).
+                    let met = *plant.identity();
+                    prop_assert!(noise_ids.contains(&met), "an ID nobody sent: {met:?}");
                     let stall_samples = 10;
                     let bound = (samples as u64 + 1) * (stall_samples + 1) + 2;
                     let (mut steps, mut unusable, mut last_t) = (0u64, 0u64, f64::NEG_INFINITY);
@@ -699,7 +709,10 @@ fn fuzz_serial_driver_on_a_device_streaming_arbitrary_bytes() {
                                 match plant.apply(v) {
                                     Ok(held) => {
                                         let uv = (held * 1e6).round() as i32;
-                                        prop_assert!((id.v_min_uv..=id.v_max_uv).contains(&uv));
+                                        prop_assert!(
+                                            (met.v_min_uv..=met.v_max_uv).contains(&uv),
+                                            "{uv} µV outside {met:?}"
+                                        );
                                         applied.push(uv);
                                     }
                                     Err(e) => break e,
