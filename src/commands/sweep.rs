@@ -35,11 +35,13 @@
 //! point's loop. Measured (release, batch-one, 4 h, adaptive, no logs; four interleaved runs
 //! each while other processes used < 0.5 CPU-s): one point 1.33–1.42 s wall at ~1.57 s of
 //! CPU; 32 points with `--jobs 2` 23.4–23.9 s wall at 45.3–45.6 s user + 1.0–1.4 s sys, i.e.
-//! ~1.46 CPU-s per point. So a sweep takes 1.03–1.12 × (32 × one point's time ÷ 2): inside the
-//! 1.15 × target, the excess being the helpers' share. Points therefore keep their helpers;
-//! running them inline when the sweep fills the cores would need a switch in the plant for a
-//! gain of a few per cent at most (the CPU per point would stay about the same: the helpers'
-//! work has to be done either way).
+//! ~1.46 CPU-s per point. So a sweep takes 1.03–1.12 × (32 × one point's time ÷ 2), the excess
+//! being the helpers' share. When the workers fill the cores (`--jobs` ≥ the cores), the
+//! points work their helpers' values out on their own threads instead
+//! (`ahead::set_helper_threads`): the helpers' work is the same, but their hand-off and their
+//! waking on a full machine are gone. Three interleaved rounds, 32 4-h points, 2 workers on the
+//! 2 cores: 31.3–32.9 s and 62.0–63.9 CPU-s inline against 33.2–36.8 s and 63.2–69.6 CPU-s with
+//! helpers (one point alone 1.70–2.31 s in the same rounds); the same summaries.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -594,6 +596,8 @@ fn run_points(
     let progress = Mutex::new(Progress::new(todo.len()));
     let finished = AtomicUsize::new(0);
     let jobs = jobs.clamp(1, todo.len().max(1));
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    ppybench_core::plant::sim::ahead::set_helper_threads(jobs < cores);
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| loop {

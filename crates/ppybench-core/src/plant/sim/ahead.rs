@@ -4,9 +4,22 @@
 //! demand. Either way the same values come in the same order, so a run stays bit-identical.
 
 use std::panic::{self, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 
 use anyhow::{anyhow, bail, Result};
+
+static HELPER_THREADS: AtomicBool = AtomicBool::new(true);
+
+/// Whether the plants started from now on in this process work ahead on helper threads (the
+/// default) or on demand on the sampling thread. A sweep that already runs a point's loop on
+/// every core turns them off: there the helpers only take the CPU from another point's loop
+/// and add their hand-off (32 4-h points on 2 cores: 31.3–32.9 s against 33.2–36.8 s, 62–64
+/// against 63–70 CPU-s, three interleaved rounds). The values, and so every result, are the
+/// same either way.
+pub fn set_helper_threads(on: bool) {
+    HELPER_THREADS.store(on, Ordering::Relaxed);
+}
 
 /// A sequence of values, one per call, None once it has ended.
 pub trait Produce: Clone + Send + 'static {
@@ -27,6 +40,9 @@ impl<P: Produce> Ahead<P> {
     /// Start a thread named `name` that keeps up to `depth` values ready. It stops when the
     /// sequence ends, when the `Ahead` is dropped, or after passing on a panic of `producer`.
     pub fn start(name: &str, depth: usize, producer: P) -> Ahead<P> {
+        if !HELPER_THREADS.load(Ordering::Relaxed) {
+            return Ahead::Inline(producer);
+        }
         let (tx, rx) = mpsc::sync_channel(depth);
         let mut worker = producer.clone();
         let spawned = std::thread::Builder::new()
