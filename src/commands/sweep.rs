@@ -518,11 +518,10 @@ fn execute(
     todo: &[usize],
     fresh: bool,
 ) -> Result<ExitCode> {
-    let jobs = args.jobs.map(|j| j as usize).unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    });
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    let jobs = args.jobs.map_or(cores, |j| j as usize);
     let wall = Instant::now();
-    let ran = run_points(points, todo, jobs, out, file.log_dir.as_deref());
+    let ran = run_points(points, todo, jobs, cores, out, file.log_dir.as_deref());
     let wall_s = wall.elapsed().as_secs_f64();
     for (&i, r) in todo.iter().zip(ran.results) {
         results[i] = Some(r);
@@ -583,10 +582,12 @@ struct Ran {
 /// Run the points `todo` on `jobs` threads, each taking the next point when it is free, and
 /// write each result's summary into `out` as its point ends. A point stopped by the stop flag
 /// (a signal), or not started when it was raised, is not run: it gets no summary file.
+/// `cores`: the machine's; points whose workers leave none spare run without helper threads.
 fn run_points(
     points: &[(PointEntry, Profile)],
     todo: &[usize],
     jobs: usize,
+    cores: usize,
     out: &Path,
     log_dir: Option<&Path>,
 ) -> Ran {
@@ -596,7 +597,6 @@ fn run_points(
     let progress = Mutex::new(Progress::new(todo.len()));
     let finished = AtomicUsize::new(0);
     let jobs = jobs.clamp(1, todo.len().max(1));
-    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     ppybench_core::plant::sim::ahead::set_helper_threads(jobs < cores);
     std::thread::scope(|scope| {
         for _ in 0..jobs {
