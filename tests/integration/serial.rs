@@ -2019,15 +2019,19 @@ impl Drop for EmulateChild {
 }
 
 /// Whether a conformance run that did not pass had the machine's time: its checks time the
-/// device to the millisecond (the watchdog's 100 ms, answers within a deadline), which a
-/// machine that withholds tens of milliseconds from the device's process cannot keep. When
-/// it did not, the failed checks are shown and not judged.
+/// device to the millisecond (the watchdog's 100 ms, answers within a deadline), and the
+/// tightest, `hold-time`'s SENSE within 2 ms of 10 ms × seq, fails on one 2-ms delay of the
+/// emulator's process (a late report carries the time it was sent, as a device's must). So
+/// the slack is those 2 ms: a machine that withheld more while the checks ran could have
+/// caused the failure. (With 20 ms, emulate --cal's conformance failed one 6-thread suite run
+/// of four here; beside two busy loops it failed 3 of 16 tries, hold-time each time, with
+/// 31–55 ms withheld.) When it did, the failed checks are shown and not judged.
 pub(crate) fn conform_kept_time(clock: crate::common::skip::Clock, what: &str, text: &str) -> bool {
     let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
     clock.kept_time(
         what,
         &format!("checks timed to the millisecond ({})", failed.join("; ")),
-        Duration::from_millis(20),
+        Duration::from_millis(2),
     )
 }
 
