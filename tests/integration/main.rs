@@ -6,6 +6,11 @@
 
 mod common;
 
+// libtest starts the tests in the order of their names, one per thread as threads come free,
+// and the suite mostly waits (pseudo-terminals, 1-kHz devices, real-time runs). The 60-s run
+// under abuse, the longest wait, was started last and ended the suite 30-40 s after every
+// other test: its module's name sorts it first.
+mod abuse;
 mod architecture;
 mod batch_e2e;
 mod cli_model;
@@ -28,7 +33,6 @@ mod serial;
 mod serial_batch;
 mod serial_cal;
 mod session;
-mod session_abuse;
 mod sim_plant;
 mod sweep;
 mod sweep_resume;
