@@ -224,18 +224,14 @@ fn track_the_host_loop(
     let log = dir.path(&format!("{name}-device.csv"));
     // Side by side, each on an emulator of its own: the pair takes 8 s, not 16. A host loop
     // that answers late is not judged (below), as when they ran one after the other.
-    // The host's loop and its device at real-time priority, where the machine allows it (a
-    // refusal is a warning): the reference is judged only when it answered in time, which
-    // under CI's load it almost never did without.
-    let host_extra: Vec<&str> = extra.iter().copied().chain(["--realtime"]).collect();
     let (host, device) = std::thread::scope(|s| {
         let host = s.spawn(|| {
             let link = dir.path(&format!("{name}-host-daq"));
-            let _emu = emulate(&link, &["--loop", "--realtime"]);
+            let _emu = emulate(&link, &["--loop"]);
             batch(
                 &link,
                 "host",
-                &host_extra,
+                &extra,
                 &dir.path(&format!("{name}-host.csv")),
             )
         });
