@@ -1,7 +1,8 @@
 //! The loop on the device end to end (issue 29, docs/protocol.md §14): `ppybench emulate
 //! --loop` on a pseudo-terminal and `ppybench --batch --plant serial --set
-//! controller.location=device` against it — the same figures as the host's loop, no sample
-//! lost to a paused host or a port that hung up and came back, and the refusals.
+//! controller.location=device` against it — the same figures as the host's loop (on the
+//! simulated plant, always; over the line, where the host answered in time), no sample lost to
+//! a paused host or a port that hung up and came back, and the refusals.
 
 use crate::common;
 use crate::serial_batch::emulate;
@@ -24,8 +25,7 @@ const SHORT: [&str; 4] = [
 
 /// A batch run on the emulator at `link` with the loop at `location`: its summary.
 fn batch(link: &Path, location: &str, extra: &[&str], log: &Path) -> serde_json::Value {
-    let sum = log.with_extension("json");
-    run_ok(
+    batch_summary(
         ppybench()
             .args(["--batch", "--plant", "serial", "--port"])
             .arg(link)
@@ -36,10 +36,15 @@ fn batch(link: &Path, location: &str, extra: &[&str], log: &Path) -> serde_json:
             .args(SHORT)
             .args(extra)
             .arg("--log")
-            .arg(log)
-            .arg("--summary")
-            .arg(&sum),
-    );
+            .arg(log),
+        log,
+    )
+}
+
+/// Runs `cmd` with its summary beside `log` (a `.json` of the same name): the summary.
+fn batch_summary(cmd: &mut Command, log: &Path) -> serde_json::Value {
+    let sum = log.with_extension("json");
+    run_ok(cmd.arg("--summary").arg(&sum));
     common::json(&sum)
 }
 
@@ -73,6 +78,19 @@ fn complete_rows(log: &Path, h: f64) -> Vec<(f64, f64)> {
 /// once on the device, one answer's latency later from the host), in the device's θ̂ sent
 /// as f32, and in the noise each run meets.
 const E_A_POINTS: f64 = 0.5;
+
+/// Where e_a and e_m of the emulated device's loop may lie from the host's loop on the
+/// simulated plant, in points. The emulator runs the host's law on the same simulated
+/// actuator (its profile, its seeds), each tick simulated however late the emulator's process
+/// woke; the two differ in the command's µV quantum (the DAC field the device drives), which
+/// can move a sensor count now and then, and in the estimator's rounding (θ̂ as f32). In 8-s
+/// runs of the five cases here, seeds 1-4, e_a and e_m were equal to the bit.
+const SIM_POINTS: f64 = 0.01;
+/// Where each logged y (mm) and command (V) of the device's loop may lie from the host's on
+/// the simulated plant: 3 sensor counts and 10 log digits. They were equal in y, row for
+/// row, and within one digit of v (1e-5 V, in 398 of 8000 rows); β of the estimator 2 % off
+/// on one side moves y by 1e-3 mm and v by 4e-4 V.
+const SIM_ROW: (f64, f64) = (3e-5, 1e-4);
 
 #[test]
 fn the_simulated_plant_refuses_a_loop_on_the_device() {
@@ -209,9 +227,10 @@ fn batch_two_and_non_pe_on_the_device_track_the_host_loop() {
 
 /// One pair of 8-s runs with `args`, each on a freshly started emulated device at `link` (the
 /// same actuator): the host's loop, then the device's. The device's run must be complete and
-/// continuous with its header saying where the loop ran, and its e_a within [`E_A_POINTS`]
-/// of the host's where the host answered in time (`test` names the caller in a NOT JUDGED
-/// line otherwise). The two runs' summaries, the host's first.
+/// continuous with its header saying where the loop ran, track the host's loop on the
+/// simulated plant ([`tracks_the_simulated_plant`]), and its e_a lie within [`E_A_POINTS`] of
+/// the host's over the line where the host answered in time (`test` names the caller in a NOT
+/// JUDGED line otherwise). The two serial runs' summaries, the host's first.
 fn track_the_host_loop(
     dir: &Scratch,
     link: &Path,
@@ -222,12 +241,17 @@ fn track_the_host_loop(
     let mut extra = args.to_vec();
     extra.extend(["--duration", "8s"]);
     let log = dir.path(&format!("{name}-device.csv"));
+    // The plant behind each device is the run's profile's, as on the simulated plant.
+    let mut emulator = vec!["--loop"];
+    if let Some(i) = args.iter().position(|a| *a == "--profile") {
+        emulator.extend(&args[i..i + 2]);
+    }
     // Side by side, each on an emulator of its own: the pair takes 8 s, not 16. A host loop
     // that answers late is not judged (below), as when they ran one after the other.
     let (host, device) = std::thread::scope(|s| {
         let host = s.spawn(|| {
             let link = dir.path(&format!("{name}-host-daq"));
-            let _emu = emulate(&link, &["--loop"]);
+            let _emu = emulate(&link, &emulator);
             batch(
                 &link,
                 "host",
@@ -236,7 +260,7 @@ fn track_the_host_loop(
             )
         });
         let device = {
-            let _emu = emulate(link, &["--loop"]);
+            let _emu = emulate(link, &emulator);
             batch(link, "device", &extra, &log)
         };
         let host = host.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
@@ -267,6 +291,7 @@ fn track_the_host_loop(
         header.profile_toml.contains("location = \"device\""),
         "{name}"
     );
+    tracks_the_simulated_plant(dir, name, &extra, &log);
     let (h, d) = (final_e_a(&host), final_e_a(&device));
     let late = host["late_answers"].as_u64().unwrap();
     eprintln!(
@@ -295,6 +320,71 @@ fn track_the_host_loop(
         100.0 * h
     );
     (host, device)
+}
+
+/// The device's loop against the host's loop on the simulated plant with the same `extra`
+/// arguments: no line and no clock between the law and the actuator, so this comparison is
+/// judged whatever the machine's load (the one against the host's loop over the line is
+/// judged only where the host answered in time). Every checkpoint's e_a and e_m within
+/// [`SIM_POINTS`], every row's y and v within [`SIM_ROW`], and the bound on P acting at as
+/// many samples, within 1 %.
+fn tracks_the_simulated_plant(dir: &Scratch, name: &str, extra: &[&str], device_log: &Path) {
+    let log = dir.path(&format!("{name}-sim.csv"));
+    let sim = batch_summary(
+        ppybench()
+            .args(["--batch"])
+            .args(SHORT)
+            .args(extra)
+            .arg("--log")
+            .arg(&log),
+        &log,
+    );
+    let device = common::json(&device_log.with_extension("json"));
+    let (on_device, on_sim) = (&device["checkpoints"], &sim["checkpoints"]);
+    let (dev_cps, sim_cps) = (on_device.as_array().unwrap(), on_sim.as_array().unwrap());
+    assert_eq!(
+        dev_cps.len(),
+        sim_cps.len(),
+        "{name}: {on_device} against {on_sim}"
+    );
+    assert!(!dev_cps.is_empty(), "{name}: no checkpoint");
+    for (d, s) in dev_cps.iter().zip(sim_cps) {
+        let off = |key: &str| (d[key].as_f64().unwrap() - s[key].as_f64().unwrap()).abs();
+        assert!(
+            100.0 * off("e_a") <= SIM_POINTS && 100.0 * off("e_m") <= SIM_POINTS,
+            "{name}: checkpoint {d} on the device, {s} on the simulated plant"
+        );
+    }
+    let (dev_rows, sim_rows) = (y_and_v(device_log), y_and_v(&log));
+    assert_eq!(dev_rows.len(), sim_rows.len(), "{name}: rows");
+    for (n, (d, s)) in dev_rows.iter().zip(&sim_rows).enumerate() {
+        assert!(
+            (d.0 - s.0).abs() <= SIM_ROW.0 && (d.1 - s.1).abs() <= SIM_ROW.1,
+            "{name}: row {n}: (y mm, v V) {d:?} on the device, {s:?} on the simulated plant"
+        );
+    }
+    let bound = |s: &serde_json::Value| s["p_bound_samples"].as_u64().unwrap();
+    assert!(
+        bound(&device).abs_diff(bound(&sim)) * 100 <= sim_rows.len() as u64,
+        "{name}: the bound on P acted at {} samples on the device, {} on the simulated plant",
+        bound(&device),
+        bound(&sim)
+    );
+    eprintln!(
+        "{name}: final e_a {:.3} % on the device, {:.3} % on the simulated plant",
+        100.0 * final_e_a(&device),
+        100.0 * final_e_a(&sim)
+    );
+}
+
+/// (y mm, v V) of every row of a log.
+fn y_and_v(log: &Path) -> Vec<(f64, f64)> {
+    let mut r = LogReader::open(log, false).unwrap();
+    let mut rows = Vec::new();
+    while let Some(rec) = r.next_record().unwrap() {
+        rows.push((rec.y_mm, rec.v_V));
+    }
+    rows
 }
 
 /// Issue 29, must-hold 5: replay and `report` work on a device-loop log as on any other. The
