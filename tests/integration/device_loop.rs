@@ -12,7 +12,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use common::{assert_has, ppybench, run_ok, stderr, Scratch};
-use ppybench::experiment::log::LogReader;
+use ppybench::experiment::log::{LogReader, Record};
 use ppybench::plant::flags;
 
 /// The run's metrics over windows that fit a short run.
@@ -91,6 +91,10 @@ const SIM_POINTS: f64 = 0.01;
 /// row, and within one digit of v (1e-5 V, in 398 of 8000 rows); β of the estimator 2 % off
 /// on one side moves y by 1e-3 mm and v by 4e-4 V.
 const SIM_ROW: (f64, f64) = (3e-5, 1e-4);
+/// Where θ̂ and trace P of the device's reports (every tenth sample, §14; the rows between
+/// hold the last) may lie from the host's estimator on the simulated plant, relative: the
+/// log's six digits on both sides and the report's f32. They were within 8e-6.
+const SIM_THETA: f64 = 2e-5;
 
 #[test]
 fn the_simulated_plant_refuses_a_loop_on_the_device() {
@@ -326,8 +330,8 @@ fn track_the_host_loop(
 /// arguments: no line and no clock between the law and the actuator, so this comparison is
 /// judged whatever the machine's load (the one against the host's loop over the line is
 /// judged only where the host answered in time). Every checkpoint's e_a and e_m within
-/// [`SIM_POINTS`], every row's y and v within [`SIM_ROW`], and the bound on P acting at as
-/// many samples, within 1 %.
+/// [`SIM_POINTS`], every row's y and v within [`SIM_ROW`], every report's estimates within
+/// [`SIM_THETA`], and the bound on P acting at as many samples, within 1 %.
 fn tracks_the_simulated_plant(dir: &Scratch, name: &str, extra: &[&str], device_log: &Path) {
     let log = dir.path(&format!("{name}-sim.csv"));
     let sim = batch_summary(
@@ -355,12 +359,27 @@ fn tracks_the_simulated_plant(dir: &Scratch, name: &str, extra: &[&str], device_
             "{name}: checkpoint {d} on the device, {s} on the simulated plant"
         );
     }
-    let (dev_rows, sim_rows) = (y_and_v(device_log), y_and_v(&log));
+    let (dev_rows, sim_rows) = (records(device_log), records(&log));
     assert_eq!(dev_rows.len(), sim_rows.len(), "{name}: rows");
     for (n, (d, s)) in dev_rows.iter().zip(&sim_rows).enumerate() {
         assert!(
-            (d.0 - s.0).abs() <= SIM_ROW.0 && (d.1 - s.1).abs() <= SIM_ROW.1,
-            "{name}: row {n}: (y mm, v V) {d:?} on the device, {s:?} on the simulated plant"
+            (d.y_mm - s.y_mm).abs() <= SIM_ROW.0 && (d.v_V - s.v_V).abs() <= SIM_ROW.1,
+            "{name}: row {n}: y {} mm, v {} V on the device, {} mm, {} V on the simulated plant",
+            d.y_mm,
+            d.v_V,
+            s.y_mm,
+            s.v_V
+        );
+        let estimates = |r: &Record| [r.theta[0], r.theta[1], r.theta[2], r.theta[3], r.trace_p];
+        // PID estimates nothing: no figure on either side.
+        let near = |(a, b): (f64, f64)| {
+            (a.is_nan() && b.is_nan()) || (a - b).abs() <= SIM_THETA * b.abs().max(1e-3)
+        };
+        assert!(
+            n % 10 != 0 || estimates(d).into_iter().zip(estimates(s)).all(near),
+            "{name}: row {n}: θ̂, trace P {:?} on the device, {:?} on the simulated plant",
+            estimates(d),
+            estimates(s)
         );
     }
     let bound = |s: &serde_json::Value| s["p_bound_samples"].as_u64().unwrap();
@@ -377,12 +396,12 @@ fn tracks_the_simulated_plant(dir: &Scratch, name: &str, extra: &[&str], device_
     );
 }
 
-/// (y mm, v V) of every row of a log.
-fn y_and_v(log: &Path) -> Vec<(f64, f64)> {
+/// Every row of a log.
+fn records(log: &Path) -> Vec<Record> {
     let mut r = LogReader::open(log, false).unwrap();
     let mut rows = Vec::new();
     while let Some(rec) = r.next_record().unwrap() {
-        rows.push((rec.y_mm, rec.v_V));
+        rows.push(rec);
     }
     rows
 }
