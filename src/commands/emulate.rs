@@ -247,11 +247,12 @@ fn plant_factory(
 
     let plant_profile = profile.clone();
     Box::new(move |rate: f64| -> Result<Box<dyn Plant>> {
+        use crate::plant::sim::ahead::WorkAhead;
         use crate::plant::{realtime, BuiltPlant};
         let mut p = plant_profile.clone();
         p.plant.sample_rate_hz = rate;
         let rt_now = rt && realtime::normal().is_ok();
-        let plant = setup::simulated_plant(&p, seed);
+        let plant = setup::simulated_plant(&p, seed, WorkAhead::default());
         if rt_now {
             let _ = realtime::fifo(realtime::DEVICE_PRIORITY);
         }

@@ -38,7 +38,7 @@
 //! ~1.46 CPU-s per point. So a sweep takes 1.03–1.12 × (32 × one point's time ÷ 2), the excess
 //! being the helpers' share. When the workers fill the cores (`--jobs` ≥ the cores), the
 //! points work their helpers' values out on their own threads instead
-//! (`ahead::set_helper_threads`): the helpers' work is the same, but their hand-off and their
+//! (`WorkAhead::OnTheSamplingThread`): the helpers' work is the same, but their hand-off and their
 //! waking on a full machine are gone. Three interleaved rounds, 32 4-h points, 2 workers on the
 //! 2 cores: 31.3–32.9 s and 62.0–63.9 CPU-s inline against 33.2–36.8 s and 63.2–69.6 CPU-s with
 //! helpers (one point alone 1.70–2.31 s in the same rounds); the same summaries.
@@ -66,6 +66,7 @@ use crate::experiment::sweep::{
 use crate::experiment::Profile;
 use crate::outcome::{bad_input, exit, exit_code, write_err};
 use crate::output::{check_dir, check_target, write_whole};
+use crate::plant::sim::ahead::WorkAhead;
 use crate::plant::PlantKind;
 use crate::units::{format_duration, parse_duration, DurationStyle};
 use crate::{errln, outln};
@@ -597,7 +598,11 @@ fn run_points(
     let progress = Mutex::new(Progress::new(todo.len()));
     let finished = AtomicUsize::new(0);
     let jobs = jobs.clamp(1, todo.len().max(1));
-    ppybench_core::plant::sim::ahead::set_helper_threads(jobs < cores);
+    let work = if jobs < cores {
+        WorkAhead::OnHelperThreads
+    } else {
+        WorkAhead::OnTheSamplingThread
+    };
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| loop {
@@ -609,7 +614,7 @@ fn run_points(
                     return;
                 };
                 let (entry, profile) = &points[i];
-                let (result, write_error) = run_one(entry, profile, out, log_dir);
+                let (result, write_error) = run_one(entry, profile, work, out, log_dir);
                 if let Some(e) = write_error {
                     write_errors
                         .lock()
@@ -666,6 +671,7 @@ fn run_points(
 fn run_one(
     entry: &PointEntry,
     profile: &Profile,
+    work: WorkAhead,
     out: &Path,
     log_dir: Option<&Path>,
 ) -> (PointResult, Option<anyhow::Error>) {
@@ -675,9 +681,10 @@ fn run_one(
         None => LogChoice::Off,
     };
     // A point's own panic is its error, not the sweep's end.
-    let outcome =
-        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_point(profile, &log)))
-            .unwrap_or_else(|_| Err(anyhow!("the run panicked")));
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run_point(profile, &log, work)
+    }))
+    .unwrap_or_else(|_| Err(anyhow!("the run panicked")));
     let result = match outcome {
         Ok(s) if matches!(s.stop_reason, StopReason::Requested(_)) => PointResult::not_run(
             point.clone(),
@@ -719,8 +726,8 @@ fn progress_line(result: &PointResult) -> String {
 }
 
 /// One point: the `--batch` code path without its front end.
-fn run_point(profile: &Profile, log: &LogChoice) -> Result<Summary> {
-    let runner = setup::prepare(profile, log, Backpressure::Block, stop_flag())?;
+fn run_point(profile: &Profile, log: &LogChoice, work: WorkAhead) -> Result<Summary> {
+    let runner = setup::prepare_working(profile, log, Backpressure::Block, stop_flag(), work)?;
     setup::run(profile, runner, stop_flag(), &mut NoObserver)
 }
 

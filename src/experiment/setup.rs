@@ -21,6 +21,7 @@ use crate::outcome::as_bad_input;
 use crate::plant::serial::emulator::EmulatorConfig;
 use crate::plant::serial::model_plant::ModelPlant;
 use crate::plant::serial::{LoopSetup, SerialPlant};
+use crate::plant::sim::ahead::WorkAhead;
 use crate::plant::sim::{PlantModel, SimPlant};
 use crate::plant::PlantKind;
 use crate::plant::{BuiltPlant, Plant};
@@ -162,9 +163,9 @@ fn load_any_profile(name_or_path: &str) -> Result<Profile> {
 
 /// The plant a profile names. A simulated trilayer is fresh for every call (same seed, same
 /// actuator), so identification and the run that follows see the same starting actuator.
-pub fn build_plant(profile: &Profile) -> Result<BuiltPlant> {
+pub fn build_plant(profile: &Profile, work: WorkAhead) -> Result<BuiltPlant> {
     match profile.plant.kind {
-        PlantKind::Sim => simulated_plant(profile, profile.experiment.seed),
+        PlantKind::Sim => simulated_plant(profile, profile.experiment.seed, work),
         PlantKind::Serial => {
             if profile.plant.port.is_empty() {
                 bail!(
@@ -274,6 +275,16 @@ pub fn not_a_serial_port(path: &str, probe: bool) -> Option<String> {
 /// The simulated trilayer of a profile (its actuator, `sim.*`, `plant.sample_rate_hz`), named
 /// after it; `ideal` switches every effect off.
 pub fn sim_plant(profile: &Profile, seed: u64, ideal: bool) -> Result<SimPlant> {
+    sim_plant_working(profile, seed, ideal, WorkAhead::default())
+}
+
+/// As [`sim_plant`], working ahead where `work` says.
+fn sim_plant_working(
+    profile: &Profile,
+    seed: u64,
+    ideal: bool,
+    work: WorkAhead,
+) -> Result<SimPlant> {
     SimPlant::new(
         &profile.name,
         &profile.actuator,
@@ -281,6 +292,7 @@ pub fn sim_plant(profile: &Profile, seed: u64, ideal: bool) -> Result<SimPlant> 
         profile.plant.sample_rate_hz,
         seed,
         ideal,
+        work,
     )
 }
 
@@ -300,9 +312,11 @@ pub fn model_plant(profile: &Profile, sample_rate_hz: f64) -> Result<ModelPlant>
 }
 
 /// The simulated plant a profile names (`sim.model`): the trilayer, or model (24) alone.
-pub fn simulated_plant(profile: &Profile, seed: u64) -> Result<BuiltPlant> {
+pub fn simulated_plant(profile: &Profile, seed: u64, work: WorkAhead) -> Result<BuiltPlant> {
     Ok(match profile.sim.model {
-        PlantModel::Trilayer => BuiltPlant::Sim(Box::new(sim_plant(profile, seed, false)?)),
+        PlantModel::Trilayer => {
+            BuiltPlant::Sim(Box::new(sim_plant_working(profile, seed, false, work)?))
+        }
         PlantModel::SecondOrder => BuiltPlant::Other(Box::new(model_plant(
             profile,
             profile.plant.sample_rate_hz,
@@ -377,7 +391,7 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     let mut p = profile.clone();
     p.experiment.duration_s = id.duration_s;
     let input: Signal = id.input.parse().context("controller.identify.input")?;
-    let plant = build_plant(&p)?;
+    let plant = build_plant(&p, WorkAhead::default())?;
     let h = 1.0 / plant.as_dyn().sample_rate_hz();
     let controller = BuiltController::Excitation(Box::new(Excitation::new(&input, h)));
     let zero: Signal = "step:0".parse()?;
@@ -563,11 +577,23 @@ pub fn prepare(
     mode: Backpressure,
     stop: &StopFlag,
 ) -> Result<Runner> {
+    prepare_working(profile, log, mode, stop, WorkAhead::default())
+}
+
+/// As [`prepare`], the simulated plant working ahead where `work` says (a sweep with a point
+/// on every core: on the sampling thread).
+pub fn prepare_working(
+    profile: &Profile,
+    log: &LogChoice,
+    mode: Backpressure,
+    stop: &StopFlag,
+    work: WorkAhead,
+) -> Result<Runner> {
     check_location(profile)?;
     let h = 1.0 / profile.plant.sample_rate_hz;
     let (controller, theta_source) = build_controller(profile, h, stop)?;
     let (plant, controller) = match profile.controller.location {
-        ControllerLocation::Host => (build_plant(profile)?, controller),
+        ControllerLocation::Host => (build_plant(profile, work)?, controller),
         ControllerLocation::Device => (
             open_serial_loop(profile, controller.as_dyn())?,
             controller.on_device(profile.controller.kind),

@@ -4,13 +4,14 @@
 use std::f64::consts::PI;
 
 use nalgebra::{Complex, DMatrix, DVector};
-use ppybench::experiment::setup::sim_plant;
+use ppybench::experiment::setup::{sim_plant, simulated_plant};
 use ppybench::experiment::Profile;
 use ppybench::model::network::{max_relative_error, Network};
 use ppybench::model::{full_tf, Actuator, SecondOrder, ThirdOrder};
+use ppybench::plant::sim::ahead::WorkAhead;
 use ppybench::plant::sim::modal::{regroup, total_charge};
 use ppybench::plant::sim::{SimPlant, BAND_HZ};
-use ppybench::plant::{flags, Plant};
+use ppybench::plant::{flags, BuiltPlant, Plant};
 
 type C64 = Complex<f64>;
 
@@ -226,8 +227,10 @@ fn same_seed_is_bit_identical_and_another_seed_is_not() {
         "sim.damage.time_constant_s=20.0",
     ]);
     let input = |t: f64| 1.6 * (2.0 * PI * 0.3 * t).sin() + 0.2;
-    let trace = |seed: u64| -> Vec<(u64, u32)> {
-        let mut plant = sim_plant(&p, seed, false).unwrap();
+    let trace_working = |seed: u64, work: WorkAhead| -> Vec<(u64, u32)> {
+        let BuiltPlant::Sim(mut plant) = simulated_plant(&p, seed, work).unwrap() else {
+            panic!("not the trilayer");
+        };
         let out: Vec<(u64, u32)> = (0..30_000)
             .map(|_| {
                 let s = plant.next_sample().unwrap();
@@ -240,8 +243,12 @@ fn same_seed_is_bit_identical_and_another_seed_is_not() {
         assert!(plant.damage() < 1.0);
         out
     };
+    let trace = |seed: u64| trace_working(seed, WorkAhead::OnHelperThreads);
     let a = trace(7);
     assert_eq!(a, trace(7));
+    // The drying networks and the noise worked out on the sampling thread (a sweep's points
+    // on every core) are the helpers' to the bit.
+    assert_eq!(a, trace_working(7, WorkAhead::OnTheSamplingThread));
     let b = trace(8);
     assert_ne!(a, b);
     assert!(a.iter().zip(&b).filter(|(x, y)| x != y).count() > 10_000);
@@ -612,9 +619,6 @@ fn the_static_gain_is_checked_for_every_actuator() {
 /// actuator's own for the rest; a run names it, and its step response settles at b2/a2 mm/V.
 #[test]
 fn the_second_order_model_is_the_plant_a_profile_names() {
-    use ppybench::experiment::setup::simulated_plant;
-    use ppybench::plant::BuiltPlant;
-
     let board = [
         "sim.model=second-order",
         "sim.second_order.a1=22.058",
@@ -623,7 +627,7 @@ fn the_second_order_model_is_the_plant_a_profile_names() {
         "sim.second_order.b2=14.15646",
     ];
     let p = with(&board);
-    let BuiltPlant::Other(mut plant) = simulated_plant(&p, 1).unwrap() else {
+    let BuiltPlant::Other(mut plant) = simulated_plant(&p, 1, WorkAhead::default()).unwrap() else {
         panic!("model (24) is not the trilayer");
     };
     assert!(
@@ -654,7 +658,7 @@ fn the_second_order_model_is_the_plant_a_profile_names() {
     assert_eq!((m.a1, m.a2, m.b1, m.b2), (22.058, own.a2, own.b1, own.b2));
     // The default is the trilayer.
     assert!(matches!(
-        simulated_plant(&Profile::default(), 1).unwrap(),
+        simulated_plant(&Profile::default(), 1, WorkAhead::default()).unwrap(),
         BuiltPlant::Sim(_)
     ));
 }

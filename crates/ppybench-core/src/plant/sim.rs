@@ -38,7 +38,7 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-use self::ahead::{Ahead, Blocks, Produce};
+use self::ahead::{Ahead, Blocks, Produce, WorkAhead};
 use self::modal::Discretised;
 use super::{flags, Plant, PlantError, Sample};
 use crate::config::{positive, Invalid};
@@ -254,8 +254,9 @@ impl Produce for NoiseGen {
 impl SimPlant {
     /// The simulated trilayer `name` (for its description and errors): `actuator` at t = 0,
     /// the effects of `sim`, sampled at `sample_rate_hz`. `ideal` switches off drying, noise,
-    /// quantisation, hysteresis and damage. Deterministic for a given seed. (Half of it is
-    /// the plant's literal, a field a line.)
+    /// quantisation, hysteresis and damage. Deterministic for a given seed, wherever `work`
+    /// puts the drying networks and the noise. (Half of it is the plant's literal, a field a
+    /// line.)
     pub fn new(
         name: &str,
         actuator: &ActuatorConfig,
@@ -263,6 +264,7 @@ impl SimPlant {
         sample_rate_hz: f64,
         seed: u64,
         ideal: bool,
+        work: WorkAhead,
     ) -> Result<SimPlant> {
         // Settings built in code are checked here too, so that nothing below (a clamp to a
         // negative range, a zero time constant) can panic or divide by zero.
@@ -306,8 +308,24 @@ impl SimPlant {
             ..
         } = effects;
         let m = vec![0.0; disc.decay.len()];
+        // The drying network rebuilt ahead of the plant (see `ahead`), from the network at
+        // t = 0 (`n` branches chosen to `tolerance`, eigenvalues `lambda`).
         let drying = drift.map(|drift| {
-            start_drying(base, drift, tolerance, n, disc.lambda.clone(), fs, period_k)
+            let schedule = Schedule {
+                base,
+                drift,
+                tolerance,
+                chosen_at: (base.d, base.r),
+                last: base,
+                branches: n,
+                lambda: disc.lambda.clone(),
+                h,
+                fs,
+                period_k,
+                next: 1,
+                failed: false,
+            };
+            Ahead::start("sim-drying", NETWORKS_AHEAD, schedule, work)
         });
         Ok(SimPlant {
             fs,
@@ -324,7 +342,7 @@ impl SimPlant {
             } else {
                 0.0
             },
-            noise: noise.map(|normal| start_noise(normal, seed)),
+            noise: noise.map(|normal| start_noise(normal, seed, work)),
             hysteresis,
             play_mm: 0.0,
             damage_cfg,
@@ -437,39 +455,8 @@ impl SimPlant {
     }
 }
 
-/// The helper thread that rebuilds the drying network ahead of the plant (see `ahead`), from
-/// the network at t = 0 (`base`, `branches` chosen to `tolerance`, eigenvalues `lambda`).
-fn start_drying(
-    base: Actuator,
-    drift: Drift,
-    tolerance: f64,
-    branches: usize,
-    lambda: Vec<f64>,
-    fs: f64,
-    period_k: u64,
-) -> Ahead<Schedule> {
-    Ahead::start(
-        "sim-drying",
-        NETWORKS_AHEAD,
-        Schedule {
-            base,
-            drift,
-            tolerance,
-            chosen_at: (base.d, base.r),
-            last: base,
-            branches,
-            lambda,
-            h: 1.0 / fs,
-            fs,
-            period_k,
-            next: 1,
-            failed: false,
-        },
-    )
-}
-
 /// The helper thread that draws the sensor's noise ahead of the plant, from `seed`.
-fn start_noise(normal: Normal<f64>, seed: u64) -> Blocks<f64, NoiseGen> {
+fn start_noise(normal: Normal<f64>, seed: u64, work: WorkAhead) -> Blocks<f64, NoiseGen> {
     Blocks::start(
         "sim-noise",
         NOISE_BLOCKS_AHEAD,
@@ -477,6 +464,7 @@ fn start_noise(normal: Normal<f64>, seed: u64) -> Blocks<f64, NoiseGen> {
             normal,
             rng: StdRng::seed_from_u64(seed),
         },
+        work,
     )
 }
 

@@ -21,7 +21,7 @@ use ppybench_core::control::estimator::PBound;
 use ppybench_core::control::ControllerKind;
 use ppybench_core::experiment::onboard::{DeviceLoop, LoopConfig};
 use ppybench_core::experiment::profile::Profile;
-use ppybench_core::plant::sim::SimPlant;
+use ppybench_core::plant::sim::{ahead::WorkAhead, SimPlant};
 use ppybench_core::plant::{flags, Plant};
 use ppybench_core::signal::{Signal, Term};
 use std::fmt::Write as _;
@@ -158,6 +158,7 @@ fn one_run(run: &Run) -> (String, Vec<u8>, usize) {
         rate,
         x.seed,
         false,
+        WorkAhead::default(),
     )
     .unwrap();
     let adaptive = cfg.kind == ControllerKind::Adaptive;

@@ -4,21 +4,21 @@
 //! demand. Either way the same values come in the same order, so a run stays bit-identical.
 
 use std::panic::{self, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 
 use anyhow::{anyhow, bail, Result};
 
-static HELPER_THREADS: AtomicBool = AtomicBool::new(true);
-
-/// Whether the plants started from now on in this process work ahead on helper threads (the
-/// default) or on demand on the sampling thread. A sweep that already runs a point's loop on
-/// every core turns them off: there the helpers only take the CPU from another point's loop
-/// and add their hand-off (32 4-h points on 2 cores: 31.3–32.9 s against 33.2–36.8 s, 62–64
-/// against 63–70 CPU-s, three interleaved rounds). The values, and so every result, are the
-/// same either way.
-pub fn set_helper_threads(on: bool) {
-    HELPER_THREADS.store(on, Ordering::Relaxed);
+/// Where a plant works out what it needs ahead: on helper threads (the default: the sampling
+/// core does not stop for it), or on demand on the sampling thread. A sweep that already runs
+/// a point's loop on every core chooses the latter: there the helpers only take the CPU from
+/// another point's loop and add their hand-off (32 4-h points on 2 cores: 31.3–32.9 s against
+/// 33.2–36.8 s, 62–64 against 63–70 CPU-s, three interleaved rounds). The values, and so
+/// every result, are the same either way.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum WorkAhead {
+    #[default]
+    OnHelperThreads,
+    OnTheSamplingThread,
 }
 
 /// A sequence of values, one per call, None once it has ended.
@@ -37,10 +37,11 @@ pub enum Ahead<P: Produce> {
 }
 
 impl<P: Produce> Ahead<P> {
-    /// Start a thread named `name` that keeps up to `depth` values ready. It stops when the
-    /// sequence ends, when the `Ahead` is dropped, or after passing on a panic of `producer`.
-    pub fn start(name: &str, depth: usize, producer: P) -> Ahead<P> {
-        if !HELPER_THREADS.load(Ordering::Relaxed) {
+    /// Start a thread named `name` that keeps up to `depth` values ready (where `work` says
+    /// so; else the values are made on demand). It stops when the sequence ends, when the
+    /// `Ahead` is dropped, or after passing on a panic of `producer`.
+    pub fn start(name: &str, depth: usize, producer: P, work: WorkAhead) -> Ahead<P> {
+        if work == WorkAhead::OnTheSamplingThread {
             return Ahead::Inline(producer);
         }
         let (tx, rx) = mpsc::sync_channel(depth);
@@ -96,9 +97,9 @@ pub struct Blocks<T, P: Produce<Item = Vec<T>>> {
 
 impl<T: Copy + Send + 'static, P: Produce<Item = Vec<T>>> Blocks<T, P> {
     /// As [`Ahead::start`]; `producer` returns a non-empty block per call.
-    pub fn start(name: &str, depth: usize, producer: P) -> Blocks<T, P> {
+    pub fn start(name: &str, depth: usize, producer: P, work: WorkAhead) -> Blocks<T, P> {
         Blocks {
-            source: Ahead::start(name, depth, producer),
+            source: Ahead::start(name, depth, producer, work),
             block: Vec::new(),
             pos: 0,
         }
@@ -153,14 +154,16 @@ mod tests {
 
     #[test]
     fn delivers_the_sequence_in_order_and_ends() {
-        let mut ahead = Ahead::start("test-ahead", 2, Count(0));
+        let ahead = Ahead::start("test-ahead", 2, Count(0), WorkAhead::OnHelperThreads);
         assert!(matches!(ahead, Ahead::Worker { .. }));
-        for want in 1..=1000 {
-            assert_eq!(ahead.next().unwrap().unwrap(), want);
+        let inline = Ahead::start("test-inline", 2, Count(0), WorkAhead::OnTheSamplingThread);
+        assert!(matches!(inline, Ahead::Inline(_)));
+        for mut values in [ahead, inline] {
+            for want in 1..=1000 {
+                assert_eq!(values.next().unwrap().unwrap(), want);
+            }
+            assert!(values.next().is_none());
         }
-        assert!(ahead.next().is_none());
-        let mut inline = Ahead::Inline(Count(0));
-        assert_eq!(inline.next().unwrap().unwrap(), 1);
     }
 
     #[derive(Clone)]
@@ -175,7 +178,7 @@ mod tests {
 
     #[test]
     fn a_panic_on_the_thread_comes_back_as_an_error() {
-        let mut ahead = Ahead::start("test-fails", 1, Fails);
+        let mut ahead = Ahead::start("test-fails", 1, Fails, WorkAhead::OnHelperThreads);
         let err = ahead.next().unwrap().unwrap_err().to_string();
         assert!(
             err.contains("test-fails") && err.contains("out of range"),
