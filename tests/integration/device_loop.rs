@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{assert_has, ppybench, run_ok, stderr, Scratch};
+use common::{assert_has, ppybench, records, run_ok, stderr, Scratch};
 use ppybench::experiment::log::{LogReader, Record};
 use ppybench::plant::flags;
 
@@ -394,16 +394,6 @@ fn tracks_the_simulated_plant(dir: &Scratch, name: &str, extra: &[&str], device_
         100.0 * final_e_a(&device),
         100.0 * final_e_a(&sim)
     );
-}
-
-/// Every row of a log.
-fn records(log: &Path) -> Vec<Record> {
-    let mut r = LogReader::open(log, false).unwrap();
-    let mut rows = Vec::new();
-    while let Some(rec) = r.next_record().unwrap() {
-        rows.push(rec);
-    }
-    rows
 }
 
 /// Issue 29, must-hold 5: replay and `report` work on a device-loop log as on any other. The

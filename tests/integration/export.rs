@@ -7,19 +7,10 @@ use crate::common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{assert_has, json, ppybench, record_log, run_ok, stderr, stdout, Scratch};
+use common::{assert_has, json, ppybench, record_log, records, run_ok, stderr, stdout, Scratch};
 use parquet::file::reader::{FileReader, SerializedFileReader};
 use parquet::record::RowAccessor;
-use ppybench::experiment::log::{LogReader, Record, COLUMNS};
-
-fn records(log: &Path) -> Vec<Record> {
-    let mut r = LogReader::open(log, false).unwrap();
-    let mut out = Vec::new();
-    while let Some(rec) = r.next_record().unwrap() {
-        out.push(rec);
-    }
-    out
-}
+use ppybench::experiment::log::{Record, COLUMNS};
 
 fn export(args: &[&str]) -> std::process::Output {
     ppybench().arg("export").args(args).output().unwrap()

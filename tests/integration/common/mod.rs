@@ -79,6 +79,16 @@ pub fn json(path: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// Every row of a log, in order.
+pub fn records(path: &std::path::Path) -> Vec<ppybench::experiment::log::Record> {
+    let mut r = ppybench::experiment::log::LogReader::open(path, false).unwrap();
+    let mut rows = Vec::new();
+    while let Some(rec) = r.next_record().unwrap() {
+        rows.push(rec);
+    }
+    rows
+}
+
 /// Read a log to its end; its footer (None for a log cut off by a crash) and row count.
 pub fn read_log(path: &std::path::Path) -> (Option<ppybench::experiment::log::LogFooter>, u64) {
     let mut r = ppybench::experiment::log::LogReader::open(path, false).unwrap();
