@@ -189,7 +189,9 @@ impl EmulatorConfig {
     }
 }
 
-/// Live counters of a running emulator (readable from other threads).
+/// Live counters of a running emulator (readable from other threads). The device's state
+/// (streaming, looping, the output) is published before each frame it sends, so a host that
+/// has read an answer (STOP's ACK) finds the state that answer reports, never an older one.
 #[derive(Debug, Default)]
 pub struct Monitor {
     pub streaming: AtomicBool,
@@ -417,6 +419,10 @@ impl Emulator {
     }
 
     fn write(&mut self, s: &mut Session, frame: &Frame, corrupt: bool) -> Result<bool> {
+        // Published only at the end of a turn, the state lagged the ACK: a host could read
+        // STOP's ACK and find the device still streaming at its last command (a loaded
+        // machine's suite failed on it).
+        self.publish();
         if self.cfg.loop_ring.is_some() {
             return Ok(self.queue(s, frame, corrupt));
         }
