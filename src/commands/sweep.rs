@@ -38,10 +38,10 @@
 //! ~1.46 CPU-s per point. So a sweep takes 1.03–1.12 × (32 × one point's time ÷ 2), the excess
 //! being the helpers' share. When the workers fill the cores (`--jobs` ≥ the cores), the
 //! points work their helpers' values out on their own threads instead
-//! (`WorkAhead::OnTheSamplingThread`): the helpers' work is the same, but their hand-off and their
-//! waking on a full machine are gone. Three interleaved rounds, 32 4-h points, 2 workers on the
-//! 2 cores: 31.3–32.9 s and 62.0–63.9 CPU-s inline against 33.2–36.8 s and 63.2–69.6 CPU-s with
-//! helpers (one point alone 1.70–2.31 s in the same rounds); the same summaries.
+//! (`WorkAhead::OnTheSamplingThread`): the helpers' work is the same, but their hand-off and
+//! their waking on a full machine are gone. Three interleaved rounds, 32 4-h points, 2 workers
+//! on the 2 cores: 31.3–32.9 s and 62.0–63.9 CPU-s inline against 33.2–36.8 s and 63.2–69.6
+//! CPU-s with helpers (one point alone 1.70–2.31 s in the same rounds); the same summaries.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};

@@ -295,7 +295,7 @@ fn track_the_host_loop(
         header.profile_toml.contains("location = \"device\""),
         "{name}"
     );
-    tracks_the_simulated_plant(dir, name, &extra, &log);
+    tracks_the_simulated_plant(dir, name, &extra, &device, &log);
     let (h, d) = (final_e_a(&host), final_e_a(&device));
     let late = host["late_answers"].as_u64().unwrap();
     eprintln!(
@@ -332,7 +332,13 @@ fn track_the_host_loop(
 /// judged only where the host answered in time). Every checkpoint's e_a and e_m within
 /// [`SIM_POINTS`], every row's y and v within [`SIM_ROW`], every report's estimates within
 /// [`SIM_THETA`], and the bound on P acting at as many samples, within 1 %.
-fn tracks_the_simulated_plant(dir: &Scratch, name: &str, extra: &[&str], device_log: &Path) {
+fn tracks_the_simulated_plant(
+    dir: &Scratch,
+    name: &str,
+    extra: &[&str],
+    device: &serde_json::Value,
+    device_log: &Path,
+) {
     let log = dir.path(&format!("{name}-sim.csv"));
     let sim = batch_summary(
         ppybench()
@@ -343,7 +349,6 @@ fn tracks_the_simulated_plant(dir: &Scratch, name: &str, extra: &[&str], device_
             .arg(&log),
         &log,
     );
-    let device = common::json(&device_log.with_extension("json"));
     let (on_device, on_sim) = (&device["checkpoints"], &sim["checkpoints"]);
     let (dev_cps, sim_cps) = (on_device.as_array().unwrap(), on_sim.as_array().unwrap());
     assert_eq!(
@@ -384,14 +389,14 @@ fn tracks_the_simulated_plant(dir: &Scratch, name: &str, extra: &[&str], device_
     }
     let bound = |s: &serde_json::Value| s["p_bound_samples"].as_u64().unwrap();
     assert!(
-        bound(&device).abs_diff(bound(&sim)) * 100 <= sim_rows.len() as u64,
+        bound(device).abs_diff(bound(&sim)) * 100 <= sim_rows.len() as u64,
         "{name}: the bound on P acted at {} samples on the device, {} on the simulated plant",
-        bound(&device),
+        bound(device),
         bound(&sim)
     );
     eprintln!(
         "{name}: final e_a {:.3} % on the device, {:.3} % on the simulated plant",
-        100.0 * final_e_a(&device),
+        100.0 * final_e_a(device),
         100.0 * final_e_a(&sim)
     );
 }
