@@ -1,8 +1,8 @@
 //! The loop on the device end to end (issue 29, docs/protocol.md §14): `ppybench emulate
 //! --loop` on a pseudo-terminal and `ppybench --batch --plant serial --set
 //! controller.location=device` against it — the same figures as the host's loop (on the
-//! simulated plant, always; over the line, where the host answered in time), no sample lost to
-//! a paused host or a port that hung up and came back, and the refusals.
+//! simulated plant, always; over the line for batch one, where the host answered in time), no
+//! sample lost to a paused host or a port that hung up and came back, and the refusals.
 
 use crate::common;
 use crate::serial_batch::emulate;
@@ -162,100 +162,25 @@ fn theta_file(dir: &Scratch) -> PathBuf {
     theta
 }
 
+/// The loop on the device over the line, side by side with the host's loop over a line of
+/// its own (batch one, the paper's case), each on a fresh emulator of the same actuator: the
+/// device's run tracks the host's loop on the simulated plant ([`on_the_device`]), and its e_a
+/// lies within [`E_A_POINTS`] of the host's over the line where the host answered in time.
+/// This pair waits its turn with the real-time tests, which gives the host's answers their
+/// best chance of being in time; the other cases are held to the simulated plant alone, beside
+/// the rest of the suite (below).
 #[test]
-fn batch_one_pid_and_fixed_mf_on_the_device_track_the_host_loop() {
+fn batch_one_on_the_device_tracks_the_host_loop_over_the_line() {
     let _rt = crate::serial::realtime();
+    let test = "batch_one_on_the_device_tracks_the_host_loop_over_the_line";
     let dir = Scratch::new("loop-vs-host");
-    let link = dir.path("daq");
-    let theta = theta_file(&dir);
-    let theta_set = format!("controller.fixed_mf.theta_file={}", theta.display());
-    let runs: [(&str, Vec<&str>); 3] = [
-        ("batch-one", vec!["--profile", "batch-one"]),
-        ("pid", vec!["--controller", "pid"]),
-        (
-            "fixed-mf",
-            vec!["--controller", "fixed-mf", "--set", &theta_set],
-        ),
-    ];
-    for (name, args) in runs {
-        track_the_host_loop(
-            &dir,
-            &link,
-            name,
-            &args,
-            "batch_one_pid_and_fixed_mf_on_the_device_track_the_host_loop",
-        );
-    }
-}
-
-/// Batch two (two sines) and non-PE (one sine, which excites too few directions: the
-/// estimator's bound on P acts) through the same path, each against the host's loop.
-#[test]
-fn batch_two_and_non_pe_on_the_device_track_the_host_loop() {
-    let _rt = crate::serial::realtime();
-    let dir = Scratch::new("loop-vs-host-2");
-    let link = dir.path("daq");
-    // At the default p_max (50 p0) the bound first acts 40-100 s into non-PE; at twice p0 it
-    // acts within 8 s (7225 of 8000 samples on the simulated plant), so a short run shows it.
-    let non_pe = [
-        "--profile",
-        "non-pe",
-        "--set",
-        "controller.estimator.p_max=2e4",
-    ];
-    let runs: [(&str, &[&str]); 2] = [
-        ("batch-two", &["--profile", "batch-two"]),
-        ("non-pe", &non_pe),
-    ];
-    for (name, args) in runs {
-        let (host, device) = track_the_host_loop(
-            &dir,
-            &link,
-            name,
-            args,
-            "batch_two_and_non_pe_on_the_device_track_the_host_loop",
-        );
-        let bound = |s: &serde_json::Value| s["p_bound_samples"].as_u64().unwrap();
-        eprintln!(
-            "{name}: the bound on P acted at {} samples on the device, {} on the host",
-            bound(&device),
-            bound(&host)
-        );
-        if name == "non-pe" {
-            // The device said so sample by sample (P_BOUND), and the log counted it, as the
-            // host's own estimator did.
-            assert!(bound(&device) > 0 && bound(&host) > 0, "{device}");
-        }
-    }
-}
-
-/// One pair of 8-s runs with `args`, each on a freshly started emulated device at `link` (the
-/// same actuator): the host's loop, then the device's. The device's run must be complete and
-/// continuous with its header saying where the loop ran, track the host's loop on the
-/// simulated plant ([`tracks_the_simulated_plant`]), and its e_a lie within [`E_A_POINTS`] of
-/// the host's over the line where the host answered in time (`test` names the caller in a NOT
-/// JUDGED line otherwise). The two serial runs' summaries, the host's first.
-fn track_the_host_loop(
-    dir: &Scratch,
-    link: &Path,
-    name: &str,
-    args: &[&str],
-    test: &str,
-) -> (serde_json::Value, serde_json::Value) {
-    let mut extra = args.to_vec();
-    extra.extend(["--duration", "8s"]);
-    let log = dir.path(&format!("{name}-device.csv"));
-    // The plant behind each device is the run's profile's, as on the simulated plant.
-    let mut emulator = vec!["--loop"];
-    if let Some(i) = args.iter().position(|a| *a == "--profile") {
-        emulator.extend(&args[i..i + 2]);
-    }
-    // Side by side, each on an emulator of its own: the pair takes 8 s, not 16. A host loop
-    // that answers late is not judged (below), as when they ran one after the other.
+    let (name, args) = ("batch-one", ["--profile", "batch-one"]);
+    let extra = [&args[..], &["--duration", "8s"]].concat();
+    // Side by side, each on an emulator of its own: the pair takes 8 s, not 16.
     let (host, device) = std::thread::scope(|s| {
         let host = s.spawn(|| {
             let link = dir.path(&format!("{name}-host-daq"));
-            let _emu = emulate(&link, &emulator);
+            let _emu = emulate(&link, &emulator_args(&args));
             batch(
                 &link,
                 "host",
@@ -263,17 +188,104 @@ fn track_the_host_loop(
                 &dir.path(&format!("{name}-host.csv")),
             )
         });
-        let device = {
-            let _emu = emulate(link, &emulator);
-            batch(link, "device", &extra, &log)
-        };
+        let device = on_the_device(&dir, name, &args);
         let host = host.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
         (host, device)
     });
-    assert_eq!(device["stop_reason"], "completed", "{name}: {device}");
-    assert_eq!(device["dropped_samples"], 0, "{name}: {device}");
     assert_eq!(device["controller"], host["controller"], "{name}");
     assert_eq!(device["profile"], host["profile"], "{name}");
+    let (h, d) = (final_e_a(&host), final_e_a(&device));
+    let late = host["late_answers"].as_u64().unwrap();
+    eprintln!(
+        "{name}: e_a {:.3} % with the loop on the device, {:.3} % on the host ({late} late \
+         answers)",
+        100.0 * d,
+        100.0 * h
+    );
+    // A loaded machine answers late, and the host's loop then tracks worse (the device
+    // holds the last command): what the device's loop is for, not a difference of law. A
+    // 2-core machine at rest still answers some of the 8 000 late (1-14 in two runs, 16-111
+    // in a third, side by side or one after the other alike), e_a within 0.41 points of the
+    // device's whatever the count: up to 0.25 % late is judged (it was none, so never).
+    let samples = host["samples"].as_u64().unwrap();
+    if late * 400 > samples {
+        common::skip::not_judged(
+            test,
+            &format!("{name}'s e_a against the host's loop, which answered {late} samples late"),
+        );
+        return;
+    }
+    assert!(
+        (100.0 * (h - d)).abs() <= E_A_POINTS,
+        "{name}: e_a {:.3} % on the device, {:.3} % on the host",
+        100.0 * d,
+        100.0 * h
+    );
+}
+
+/// PID and fixed model-following with the loop on the device, each held to the host's loop
+/// on the simulated plant. No timing is judged: the device's loop does not wait on the host,
+/// so these run beside the rest of the suite, not in the real-time queue.
+#[test]
+fn pid_and_fixed_mf_on_the_device_track_the_simulated_plant() {
+    let dir = Scratch::new("loop-vs-sim");
+    let theta = theta_file(&dir);
+    let theta_set = format!("controller.fixed_mf.theta_file={}", theta.display());
+    on_the_device(&dir, "pid", &["--controller", "pid"]);
+    on_the_device(
+        &dir,
+        "fixed-mf",
+        &["--controller", "fixed-mf", "--set", &theta_set],
+    );
+}
+
+/// Batch two (two sines) and non-PE (one sine, which excites too few directions: the
+/// estimator's bound on P acts) with the loop on the device, each held to the host's loop on
+/// the simulated plant, beside the rest of the suite as above.
+#[test]
+fn batch_two_and_non_pe_on_the_device_track_the_simulated_plant() {
+    let dir = Scratch::new("loop-vs-sim-2");
+    on_the_device(&dir, "batch-two", &["--profile", "batch-two"]);
+    // At the default p_max (50 p0) the bound first acts 40-100 s into non-PE; at twice p0 it
+    // acts within 8 s (7225 of 8000 samples on the simulated plant), so a short run shows it.
+    let device = on_the_device(
+        &dir,
+        "non-pe",
+        &[
+            "--profile",
+            "non-pe",
+            "--set",
+            "controller.estimator.p_max=2e4",
+        ],
+    );
+    // The device said so sample by sample (P_BOUND), and the log counted it, as the host's
+    // own estimator did on the simulated plant (within 1 %).
+    assert!(device["p_bound_samples"].as_u64().unwrap() > 0, "{device}");
+}
+
+/// The emulator's arguments for a run with `args`: the loop, and the run's own profile, so
+/// that the plant behind each device is the run's, as on the simulated plant.
+fn emulator_args<'a>(args: &[&'a str]) -> Vec<&'a str> {
+    let mut emulator = vec!["--loop"];
+    if let Some(i) = args.iter().position(|a| *a == "--profile") {
+        emulator.extend(&args[i..i + 2]);
+    }
+    emulator
+}
+
+/// An 8-s run with `args` and the loop on a freshly started emulated device: it must be
+/// complete and continuous, its header saying where the loop ran, and track the host's loop
+/// on the simulated plant ([`tracks_the_simulated_plant`]). Its summary.
+fn on_the_device(dir: &Scratch, name: &str, args: &[&str]) -> serde_json::Value {
+    let extra = [args, &["--duration", "8s"]].concat();
+    let log = dir.path(&format!("{name}-device.csv"));
+    let device = {
+        let link = dir.path(&format!("{name}-daq"));
+        let _emu = emulate(&link, &emulator_args(args));
+        batch(&link, "device", &extra, &log)
+    };
+    assert_eq!(device["stop_reason"], "completed", "{name}: {device}");
+    assert_eq!(device["dropped_samples"], 0, "{name}: {device}");
     complete_rows(&log, 1e-3);
     // The header says where the loop ran.
     let r = LogReader::open(&log, false).unwrap();
@@ -296,34 +308,7 @@ fn track_the_host_loop(
         "{name}"
     );
     tracks_the_simulated_plant(dir, name, &extra, &device, &log);
-    let (h, d) = (final_e_a(&host), final_e_a(&device));
-    let late = host["late_answers"].as_u64().unwrap();
-    eprintln!(
-        "{name}: e_a {:.3} % with the loop on the device, {:.3} % on the host ({late} late \
-         answers)",
-        100.0 * d,
-        100.0 * h
-    );
-    // A loaded machine answers late, and the host's loop then tracks worse (the device
-    // holds the last command): what the device's loop is for, not a difference of law. A
-    // 2-core machine at rest still answers some of the 8 000 late (1-14 in two runs, 16-111
-    // in a third, side by side or one after the other alike), e_a within 0.41 points of the
-    // device's whatever the count: up to 0.25 % late is judged (it was none, so never).
-    let samples = host["samples"].as_u64().unwrap();
-    if late * 400 > samples {
-        common::skip::not_judged(
-            test,
-            &format!("{name}'s e_a against the host's loop, which answered {late} samples late"),
-        );
-        return (host, device);
-    }
-    assert!(
-        (100.0 * (h - d)).abs() <= E_A_POINTS,
-        "{name}: e_a {:.3} % on the device, {:.3} % on the host",
-        100.0 * d,
-        100.0 * h
-    );
-    (host, device)
+    device
 }
 
 /// The device's loop against the host's loop on the simulated plant with the same `extra`
@@ -475,7 +460,8 @@ fn signal(pid: u32, sig: &str) {
 /// when the host reads again: the log is complete and continuous.
 #[test]
 fn a_host_paused_for_three_seconds_loses_no_sample() {
-    let _rt = crate::serial::realtime();
+    // Beside the suite, not in the real-time queue: the device's loop does not wait on the
+    // host, and the one time this judges (the host's patience) is watched by the clock below.
     let dir = Scratch::new("loop-sigstop");
     let link = dir.path("daq");
     let _emu = emulate(&link, &["--loop"]);

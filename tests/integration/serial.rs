@@ -865,8 +865,9 @@ fn mutated_streams_yield_only_frames_that_were_sent() {
 // ---------------------------------------------------------------- end to end over a pty
 
 /// The tests here run one at a time: the real-time ones measure timing on a shared 2-core
-/// machine, and the others (fuzzing, the binary) would take the CPU they need. The loop on the
-/// device's end-to-end tests (`device_loop`) take it too: each runs a device at 1 kHz.
+/// machine, and the others (fuzzing, the binary) would take the CPU they need. Of the loop on
+/// the device's end-to-end tests (`device_loop`), those that judge the host's timing take it
+/// too; those held to the simulated plant alone judge none and run beside the suite.
 static REALTIME: Mutex<()> = Mutex::new(());
 
 pub(crate) fn realtime() -> MutexGuard<'static, ()> {
