@@ -633,7 +633,9 @@ fn merge_refuses_a_points_json_that_is_not_its_grid() {
 #[test]
 fn a_grid_over_the_limit_is_refused_before_its_values_are_checked() {
     // 100 000 seeds × 100 000 values: refused by its size, not after checking each value
-    // (about 4 ms each).
+    // (about 4 ms each, 400 s in all). The refusal takes milliseconds; the bound leaves room
+    // for a process started on a machine the rest of the suite keeps busy (over 1 s at 24
+    // test threads on 2 cores).
     let dir = Scratch::new("sweep-limit");
     let t0 = std::time::Instant::now();
     let o = common::output_within(
@@ -646,6 +648,6 @@ fn a_grid_over_the_limit_is_refused_before_its_values_are_checked() {
     let took = t0.elapsed();
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert_has(&stderr(&o), "more than 100000 points");
-    assert!(took.as_secs_f64() < 1.0, "refused after {took:?}");
+    assert!(took.as_secs_f64() < 10.0, "refused after {took:?}");
     assert!(!dir.path("out").join("points.json").exists());
 }
