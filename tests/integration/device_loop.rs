@@ -224,10 +224,12 @@ fn batch_one_on_the_device_tracks_the_host_loop_over_the_line() {
 }
 
 /// PID and fixed model-following with the loop on the device, each held to the host's loop
-/// on the simulated plant. No timing is judged: the device's loop does not wait on the host,
-/// so these run beside the rest of the suite, not in the real-time queue.
+/// on the simulated plant. No timing is judged (the device's loop does not wait on the host),
+/// so these run together with the other untimed device runs, not one at a time in the
+/// real-time queue; never beside a real-time test (`serial::untimed_device_runs`).
 #[test]
 fn pid_and_fixed_mf_on_the_device_track_the_simulated_plant() {
+    let _untimed = crate::serial::untimed_device_runs();
     let dir = Scratch::new("loop-vs-sim");
     let theta = theta_file(&dir);
     let theta_set = format!("controller.fixed_mf.theta_file={}", theta.display());
@@ -241,9 +243,10 @@ fn pid_and_fixed_mf_on_the_device_track_the_simulated_plant() {
 
 /// Batch two (two sines) and non-PE (one sine, which excites too few directions: the
 /// estimator's bound on P acts) with the loop on the device, each held to the host's loop on
-/// the simulated plant, beside the rest of the suite as above.
+/// the simulated plant, an untimed device run as above.
 #[test]
 fn batch_two_and_non_pe_on_the_device_track_the_simulated_plant() {
+    let _untimed = crate::serial::untimed_device_runs();
     let dir = Scratch::new("loop-vs-sim-2");
     on_the_device(&dir, "batch-two", &["--profile", "batch-two"]);
     // At the default p_max (50 p0) the bound first acts 40-100 s into non-PE; at twice p0 it
@@ -460,8 +463,10 @@ fn signal(pid: u32, sig: &str) {
 /// when the host reads again: the log is complete and continuous.
 #[test]
 fn a_host_paused_for_three_seconds_loses_no_sample() {
-    // Beside the suite, not in the real-time queue: the device's loop does not wait on the
-    // host, and the one time this judges (the host's patience) is watched by the clock below.
+    // An untimed device run, not a turn in the real-time queue: the device's loop does not
+    // wait on the host, and the one time this judges (the host's patience) is watched by the
+    // clock below.
+    let _untimed = crate::serial::untimed_device_runs();
     let dir = Scratch::new("loop-sigstop");
     let link = dir.path("daq");
     let _emu = emulate(&link, &["--loop"]);

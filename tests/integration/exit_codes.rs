@@ -612,17 +612,21 @@ fn conform_warns_a_revision_1_0_device_and_passes_it() {
     use serialport::SerialPort;
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::Arc;
+    // A conformance run times its checks to the millisecond: it waits its turn with the
+    // real-time tests (beside the suite, `older-ignored` failed in CI with 286 answers late).
+    let _rt = crate::serial::realtime();
     let dir = Scratch::new("exit-conform-warn");
     let (_emu, link) = emulator(&dir, "emu", &[]);
     let (master, slave) = serialport::TTYPort::pair().unwrap();
     let host_path = slave.name().unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let proxy = revision_1_0_proxy(master, &link, stop.clone());
+    let clock = common::skip::Clock::watch();
     let (code, text) = code_of(ppybench().args(["conform", "--port", &host_path]));
     stop.store(true, Ordering::Relaxed);
     proxy.join().unwrap();
     drop(slave);
-    assert_eq!(code, Some(0), "{text}");
+    // The WARN answers CONFIGURE, which no timing decides: judged whatever the machine did.
     let configure = text
         .lines()
         .find(|l| l.contains(" configure "))
@@ -633,6 +637,12 @@ fn conform_warns_a_revision_1_0_device_and_passes_it() {
         configure.contains("revision 1.1 requires BAD_RATE"),
         "{configure}"
     );
+    if code != Some(0)
+        && !crate::serial::conform_kept_time(clock, "a revision-1.0 device's conformance", &text)
+    {
+        return;
+    }
+    assert_eq!(code, Some(0), "{text}");
     assert!(
         text.contains("18 passed, 1 warned, 0 failed, 17 skipped"),
         "{text}"

@@ -5,7 +5,7 @@
 use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -867,11 +867,19 @@ fn mutated_streams_yield_only_frames_that_were_sent() {
 /// The tests here run one at a time: the real-time ones measure timing on a shared 2-core
 /// machine, and the others (fuzzing, the binary) would take the CPU they need. Of the loop on
 /// the device's end-to-end tests (`device_loop`), those that judge the host's timing take it
-/// too; those held to the simulated plant alone judge none and run beside the suite.
-static REALTIME: Mutex<()> = Mutex::new(());
+/// too; those that judge none take [`untimed_device_runs`].
+static REALTIME: RwLock<()> = RwLock::new(());
 
-pub(crate) fn realtime() -> MutexGuard<'static, ()> {
-    REALTIME.lock().unwrap_or_else(|e| e.into_inner())
+/// A turn in the real-time queue: no other real-time test and no untimed device run beside it.
+pub(crate) fn realtime() -> RwLockWriteGuard<'static, ()> {
+    REALTIME.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// For a test that runs emulated devices at 1 kHz but judges no timing (the device's loop,
+/// held to the simulated plant): any number of these at once, never beside a real-time test,
+/// whose timing their devices would take.
+pub(crate) fn untimed_device_runs() -> RwLockReadGuard<'static, ()> {
+    REALTIME.read().unwrap_or_else(|e| e.into_inner())
 }
 
 /// y' = (K v − y)/τ with K = 2 mm/V, τ = 20 ms, exactly discretised for a held voltage.
