@@ -167,15 +167,15 @@ fn theta_file(dir: &Scratch) -> PathBuf {
 /// device's run tracks the host's loop on the simulated plant ([`on_the_device`]), and its e_a
 /// lies within [`E_A_POINTS`] of the host's over the line where the host answered in time.
 /// This pair waits its turn with the real-time tests, which gives the host's answers their
-/// best chance of being in time; the other cases are held to the simulated plant alone, beside
-/// the rest of the suite (below).
+/// best chance of being in time; the other cases are held to the simulated plant alone, as
+/// untimed device runs (below).
 #[test]
 fn batch_one_on_the_device_tracks_the_host_loop_over_the_line() {
     let _rt = crate::serial::realtime();
     let test = "batch_one_on_the_device_tracks_the_host_loop_over_the_line";
     let dir = Scratch::new("loop-vs-host");
     let (name, args) = ("batch-one", ["--profile", "batch-one"]);
-    let extra = [&args[..], &["--duration", "8s"]].concat();
+    let extra = eight_seconds(&args);
     // Side by side, each on an emulator of its own: the pair takes 8 s, not 16.
     let (host, device) = std::thread::scope(|s| {
         let host = s.spawn(|| {
@@ -266,6 +266,11 @@ fn batch_two_and_non_pe_on_the_device_track_the_simulated_plant() {
     assert!(device["p_bound_samples"].as_u64().unwrap() > 0, "{device}");
 }
 
+/// A run's arguments `args` for the 8 s every device-loop comparison runs.
+fn eight_seconds<'a>(args: &[&'a str]) -> Vec<&'a str> {
+    [args, &["--duration", "8s"]].concat()
+}
+
 /// The emulator's arguments for a run with `args`: the loop, and the run's own profile, so
 /// that the plant behind each device is the run's, as on the simulated plant.
 fn emulator_args<'a>(args: &[&'a str]) -> Vec<&'a str> {
@@ -280,7 +285,7 @@ fn emulator_args<'a>(args: &[&'a str]) -> Vec<&'a str> {
 /// complete and continuous, its header saying where the loop ran, and track the host's loop
 /// on the simulated plant ([`tracks_the_simulated_plant`]). Its summary.
 fn on_the_device(dir: &Scratch, name: &str, args: &[&str]) -> serde_json::Value {
-    let extra = [args, &["--duration", "8s"]].concat();
+    let extra = eight_seconds(args);
     let log = dir.path(&format!("{name}-device.csv"));
     let device = {
         let link = dir.path(&format!("{name}-daq"));
