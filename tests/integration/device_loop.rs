@@ -176,9 +176,8 @@ fn batch_one_on_the_device_tracks_the_host_loop_over_the_line() {
     let dir = Scratch::new("loop-vs-host");
     let (name, args) = ("batch-one", ["--profile", "batch-one"]);
     let extra = eight_seconds(&args);
-    // Side by side, each on an emulator of its own: the pair takes 8 s, not 16.
-    let (host, device) = std::thread::scope(|s| {
-        let host = s.spawn(|| {
+    let (host, device) = side_by_side(
+        || {
             let link = dir.path(&format!("{name}-host-daq"));
             let _emu = emulate(&link, &emulator_args(&args));
             batch(
@@ -187,11 +186,9 @@ fn batch_one_on_the_device_tracks_the_host_loop_over_the_line() {
                 &extra,
                 &dir.path(&format!("{name}-host.csv")),
             )
-        });
-        let device = on_the_device(&dir, name, &args);
-        let host = host.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
-        (host, device)
-    });
+        },
+        || on_the_device(&dir, name, &args),
+    );
     assert_eq!(device["controller"], host["controller"], "{name}");
     assert_eq!(device["profile"], host["profile"], "{name}");
     let (h, d) = (final_e_a(&host), final_e_a(&device));
@@ -233,11 +230,15 @@ fn pid_and_fixed_mf_on_the_device_track_the_simulated_plant() {
     let dir = Scratch::new("loop-vs-sim");
     let theta = theta_file(&dir);
     let theta_set = format!("controller.fixed_mf.theta_file={}", theta.display());
-    on_the_device(&dir, "pid", &["--controller", "pid"]);
-    on_the_device(
-        &dir,
-        "fixed-mf",
-        &["--controller", "fixed-mf", "--set", &theta_set],
+    side_by_side(
+        || on_the_device(&dir, "pid", &["--controller", "pid"]),
+        || {
+            on_the_device(
+                &dir,
+                "fixed-mf",
+                &["--controller", "fixed-mf", "--set", &theta_set],
+            )
+        },
     );
 }
 
@@ -248,22 +249,36 @@ fn pid_and_fixed_mf_on_the_device_track_the_simulated_plant() {
 fn batch_two_and_non_pe_on_the_device_track_the_simulated_plant() {
     let _untimed = crate::serial::untimed_device_runs();
     let dir = Scratch::new("loop-vs-sim-2");
-    on_the_device(&dir, "batch-two", &["--profile", "batch-two"]);
     // At the default p_max (50 p0) the bound first acts 40-100 s into non-PE; at twice p0 it
     // acts within 8 s (7225 of 8000 samples on the simulated plant), so a short run shows it.
-    let device = on_the_device(
-        &dir,
-        "non-pe",
-        &[
-            "--profile",
-            "non-pe",
-            "--set",
-            "controller.estimator.p_max=2e4",
-        ],
+    let (_, device) = side_by_side(
+        || on_the_device(&dir, "batch-two", &["--profile", "batch-two"]),
+        || {
+            on_the_device(
+                &dir,
+                "non-pe",
+                &[
+                    "--profile",
+                    "non-pe",
+                    "--set",
+                    "controller.estimator.p_max=2e4",
+                ],
+            )
+        },
     );
     // The device said so sample by sample (P_BOUND), and the log counted it, as the host's
     // own estimator did on the simulated plant (within 1 %).
     assert!(device["p_bound_samples"].as_u64().unwrap() > 0, "{device}");
+}
+
+/// `a` and `b` at once, `a` on a thread of its own (a panic in either is the test's): two 8-s
+/// runs on emulators of their own hold the real-time queue back 8 s, not 16.
+fn side_by_side<A: Send, B>(a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B) -> (A, B) {
+    std::thread::scope(|s| {
+        let a = s.spawn(a);
+        let b = b();
+        (a.join().unwrap_or_else(|e| std::panic::resume_unwind(e)), b)
+    })
 }
 
 /// A run's arguments `args` for the 8 s every device-loop comparison runs.
