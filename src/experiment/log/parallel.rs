@@ -579,12 +579,10 @@ mod tests {
         }
     }
 
-    /// The damage a log may have: bad cells, times that do not go on, blank and comment
-    /// lines, CR LF, a row after the footer, a cut-off end, no footer; each read the same
-    /// way in parallel, plain and compressed.
-    #[test]
-    fn a_log_reads_the_same_in_parallel_whatever_is_wrong_with_it() {
-        let dir = Scratch::new("damage");
+    /// The damage a log may have, by name: bad cells, times that do not go on, blank and
+    /// comment lines, CR LF, a row after the footer, a cut-off end, no footer; and 40 logs
+    /// with bytes changed, put in and taken out at random among the rows.
+    fn damaged_logs() -> (Vec<(String, String)>, usize) {
         let mut rng = StdRng::seed_from_u64(26);
         let text = log_text(800);
         let lines: Vec<&str> = text.split_inclusive('\n').collect();
@@ -653,18 +651,43 @@ mod tests {
                 String::from_utf8_lossy(&t).into_owned(),
             ));
         }
-        // Blocks from a few bytes (block ends at every place of a line) to the default.
-        for (k, (what, text)) in cases.iter().enumerate() {
+        (cases, named)
+    }
+
+    /// Each damaged log (above) reads the same way in parallel as on one thread, with blocks
+    /// from a few bytes (block ends at every place of a line) to the default. Three tests, so
+    /// that they run at once: each block is a hand-off between threads, most of the time here.
+    #[test]
+    fn a_log_reads_the_same_in_parallel_whatever_is_wrong_with_it() {
+        let dir = Scratch::new("damage");
+        let mut rng = StdRng::seed_from_u64(27);
+        let (cases, named) = damaged_logs();
+        for (what, text) in &cases[..named] {
             let plain = dir.0.join("log.csv");
             std::fs::write(&plain, text).unwrap();
-            let blocks: &[usize] = if k < named {
-                &[29, 97, 333, 4096, super::BLOCK]
-            } else {
-                &[61, 211]
-            };
-            same_both_ways(&plain, &mut rng, what, blocks);
+            same_both_ways(&plain, &mut rng, what, &[29, 97, 333, 4096, super::BLOCK]);
         }
-        // Compressed: frames of the writer's kind, and a stream cut off mid-frame.
+    }
+
+    /// As above, for the logs damaged at random.
+    #[test]
+    fn a_log_damaged_at_random_reads_the_same_in_parallel() {
+        let dir = Scratch::new("damage-random");
+        let mut rng = StdRng::seed_from_u64(28);
+        let (cases, named) = damaged_logs();
+        for (what, text) in &cases[named..] {
+            let plain = dir.0.join("log.csv");
+            std::fs::write(&plain, text).unwrap();
+            same_both_ways(&plain, &mut rng, what, &[61, 211]);
+        }
+    }
+
+    /// As above, compressed: frames of the writer's kind, and a stream cut off mid-frame.
+    #[test]
+    fn a_compressed_log_reads_the_same_in_parallel_whole_or_cut_off() {
+        let dir = Scratch::new("damage-zst");
+        let mut rng = StdRng::seed_from_u64(29);
+        let (cases, _) = damaged_logs();
         for (what, text) in &cases[..4] {
             let mut z = Vec::new();
             for part in text.as_bytes().chunks(10_000) {
