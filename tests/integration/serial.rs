@@ -5,7 +5,7 @@
 use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -868,18 +868,73 @@ fn mutated_streams_yield_only_frames_that_were_sent() {
 /// machine, and the others (fuzzing, the binary) would take the CPU they need. Of the loop on
 /// the device's end-to-end tests (`device_loop`), those that judge the host's timing take it
 /// too; those that judge none take [`untimed_device_runs`].
-static REALTIME: RwLock<()> = RwLock::new(());
+static REALTIME: Queue = Queue {
+    state: Mutex::new(Turns {
+        realtime: false,
+        untimed: 0,
+    }),
+    changed: Condvar::new(),
+};
+
+/// The real-time queue: one real-time test at a time, or any number of untimed device runs.
+/// An untimed run joins those running even while a real-time test waits (std's `RwLock`
+/// makes a reader wait behind a waiting writer): the few untimed runs, which libtest starts
+/// near the suite's beginning, then share one window of the queue instead of two or three.
+struct Queue {
+    state: Mutex<Turns>,
+    changed: Condvar,
+}
+
+struct Turns {
+    realtime: bool,
+    untimed: usize,
+}
+
+impl Queue {
+    fn turns(&self) -> MutexGuard<'_, Turns> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn wait_until(&self, free: impl Fn(&Turns) -> bool) -> MutexGuard<'_, Turns> {
+        let mut turns = self.turns();
+        while !free(&turns) {
+            turns = self.changed.wait(turns).unwrap_or_else(|e| e.into_inner());
+        }
+        turns
+    }
+}
+
+/// A turn in the queue, given back when dropped (a failed test's too).
+pub(crate) struct Turn {
+    realtime: bool,
+}
+
+impl Drop for Turn {
+    fn drop(&mut self) {
+        let mut turns = REALTIME.turns();
+        if self.realtime {
+            turns.realtime = false;
+        } else {
+            turns.untimed -= 1;
+        }
+        REALTIME.changed.notify_all();
+    }
+}
 
 /// A turn in the real-time queue: no other real-time test and no untimed device run beside it.
-pub(crate) fn realtime() -> RwLockWriteGuard<'static, ()> {
-    REALTIME.write().unwrap_or_else(|e| e.into_inner())
+pub(crate) fn realtime() -> Turn {
+    REALTIME
+        .wait_until(|t| !t.realtime && t.untimed == 0)
+        .realtime = true;
+    Turn { realtime: true }
 }
 
 /// For a test that runs emulated devices at 1 kHz but judges no timing (the device's loop,
 /// held to the simulated plant): any number of these at once, never beside a real-time test,
 /// whose timing their devices would take.
-pub(crate) fn untimed_device_runs() -> RwLockReadGuard<'static, ()> {
-    REALTIME.read().unwrap_or_else(|e| e.into_inner())
+pub(crate) fn untimed_device_runs() -> Turn {
+    REALTIME.wait_until(|t| !t.realtime).untimed += 1;
+    Turn { realtime: false }
 }
 
 /// y' = (K v − y)/τ with K = 2 mm/V, τ = 20 ms, exactly discretised for a held voltage.
