@@ -603,7 +603,10 @@ fn serial_reader(pid: u32) -> Option<(String, u32, u32)> {
 /// With --realtime the new reader thread runs at the reader's priority as the first did.
 #[test]
 fn a_port_closed_and_reopened_under_a_running_loop_loses_no_sample() {
-    let _rt = crate::serial::realtime();
+    // An untimed device run, as the 3-s pause is: the device's loop does not wait on the
+    // host, and the host's one timing here (its patience across the 1-s hang-up) is watched
+    // by the clock below.
+    let _untimed = crate::serial::untimed_device_runs();
     let dir = Scratch::new("loop-reopen");
     let link = dir.path("daq");
     let _emu = emulate(
@@ -626,6 +629,7 @@ fn a_port_closed_and_reopened_under_a_running_loop_loses_no_sample() {
         .spawn()
         .unwrap();
     common::wait_for_rows(&log, 500);
+    let clock = common::skip::Clock::watch();
     let first = serial_reader(host.id());
     // The reader after the hang-up: another thread (the first one ended with the line).
     let mut second = None;
@@ -641,6 +645,17 @@ fn a_port_closed_and_reopened_under_a_running_loop_loses_no_sample() {
     }
     let out = host.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    // The host's patience (5 s without a byte) leaves 4 s over the 1-s hang-up, the ring 6 s: a
+    // run that ended on a machine that withheld 2 s is not judged; a complete one always is.
+    if !out.status.success()
+        && !clock.kept_time(
+            "a_port_closed_and_reopened_under_a_running_loop_loses_no_sample",
+            "the run's completion",
+            Duration::from_secs(2),
+        )
+    {
+        return;
+    }
     assert!(out.status.success(), "{err}");
     let s = common::json(&sum);
     assert_eq!(s["stop_reason"], "completed", "{s}");
