@@ -1333,6 +1333,37 @@ fn a_stall_stops_within_200_ms_and_the_device_goes_to_0v() {
 #[test]
 fn a_hang_up_stops_at_once() {
     let _rt = realtime();
+    // The stall timer needs only 100 ms to win the race: a 10-ms gap in the watcher's sleeps
+    // already says the reader thread may have been held back as long. So a run the machine
+    // starved says nothing of the code: the first of three that kept time is judged.
+    let slack = Duration::from_millis(20);
+    for attempt in 1..=3 {
+        let (err, after, late) = hang_up_once();
+        if late.starved(slack) && attempt < 3 {
+            continue;
+        }
+        if late.judged("a_hang_up_stops_at_once", "a hang-up within 200 ms", slack) {
+            // The figures go with a failure: a run judged on a machine that kept time on the
+            // watcher's thread and still failed (seen once, a stall after 105 ms) is the one to
+            // learn from.
+            assert!(
+                matches!(stop_reason(&err), PlantStop::HangUp(_)),
+                "{err:#} (attempt {attempt}, the watcher: {late:?})"
+            );
+            assert!(
+                after <= Duration::from_millis(200),
+                "hang-up seen after {after:?} (attempt {attempt}, the watcher: {late:?})"
+            );
+        }
+        return;
+    }
+}
+
+/// A device that hangs up 300 ms into a 1-kHz stream: the error the plant stopped with, how
+/// long after the last good sample, and how the machine kept time until then. A reader thread
+/// the machine does not schedule for the stall timeout (100 ms) sees the silence before the
+/// end of file: a stall, as safe, but not what the test judges.
+fn hang_up_once() -> (PlantError, Duration, crate::common::skip::Lateness) {
     let clock = crate::common::skip::Clock::watch();
     let bench = Bench::new(Faults {
         hangup_after: Some(Duration::from_millis(300)),
@@ -1354,25 +1385,12 @@ fn a_hang_up_stops_at_once() {
         }
     };
     let after = last_ok.elapsed();
-    // A reader thread the machine does not schedule for the stall timeout (100 ms) sees the
-    // silence before the end of file: a stall, as safe, but not what is judged here.
-    if clock.kept_time(
-        "a_hang_up_stops_at_once",
-        "a hang-up within 200 ms",
-        // The stall timer needs only 100 ms to win the race: a 10-ms gap in the watcher's
-        // sleeps already says the reader thread may have been held back as long.
-        Duration::from_millis(20),
-    ) {
-        assert!(matches!(stop_reason(&err), PlantStop::HangUp(_)), "{err:#}");
-        assert!(
-            after <= Duration::from_millis(200),
-            "hang-up seen after {after:?}"
-        );
-    }
+    let late = clock.lateness();
     plant.shutdown().unwrap();
     let mut bench = bench;
     let report = bench.thread.take().unwrap().join().unwrap().unwrap();
     assert_eq!(report.exit, Exit::HungUp);
+    (err, after, late)
 }
 
 #[test]

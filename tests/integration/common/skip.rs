@@ -68,6 +68,24 @@ impl Lateness {
     pub fn starved(&self, slack: Duration) -> bool {
         self.worst > slack / 2 || self.lost > slack
     }
+
+    /// Whether a wall-clock `bound` of `test`, which leaves `slack` over what the code needs,
+    /// can be judged. When it cannot, says so (with the figures) and returns false.
+    pub fn judged(&self, test: &str, bound: &str, slack: Duration) -> bool {
+        if self.starved(slack) {
+            not_judged(
+                test,
+                &format!(
+                    "{bound} (machine starved: {:.0} ms of {:.1} s withheld, worst gap {:.0} ms)",
+                    self.lost.as_secs_f64() * 1e3,
+                    self.watched.as_secs_f64(),
+                    self.worst.as_secs_f64() * 1e3
+                ),
+            );
+            return false;
+        }
+        true
+    }
 }
 
 impl Clock {
@@ -94,22 +112,14 @@ impl Clock {
     }
 
     /// Stop watching; whether a wall-clock `bound` of `test`, which leaves `slack` over what the
-    /// code needs, can be judged. When it cannot, says so (with the figures) and returns false.
-    pub fn kept_time(mut self, test: &str, bound: &str, slack: Duration) -> bool {
-        let late = self.finish();
-        if late.starved(slack) {
-            not_judged(
-                test,
-                &format!(
-                    "{bound} (machine starved: {:.0} ms of {:.1} s withheld, worst gap {:.0} ms)",
-                    late.lost.as_secs_f64() * 1e3,
-                    late.watched.as_secs_f64(),
-                    late.worst.as_secs_f64() * 1e3
-                ),
-            );
-            return false;
-        }
-        true
+    /// code needs, can be judged ([`Lateness::judged`]).
+    pub fn kept_time(self, test: &str, bound: &str, slack: Duration) -> bool {
+        self.lateness().judged(test, bound, slack)
+    }
+
+    /// Stop watching: how the machine kept time.
+    pub fn lateness(mut self) -> Lateness {
+        self.finish()
     }
 
     fn finish(&mut self) -> Lateness {
