@@ -470,6 +470,13 @@ fn replay_and_report_read_a_device_loop_log() {
     assert!(names.len() >= 5, "{names:?}");
 }
 
+/// Whether the completion of a host's run that leaned on its patience is judged: a run that
+/// completed always is (a complete log is not a matter of timing); one that ended on a machine
+/// that withheld 2 s of `clock`'s watch from it is not (NOT JUDGED).
+fn completion_judged(test: &str, out: &std::process::Output, clock: common::skip::Clock) -> bool {
+    out.status.success() || clock.kept_time(test, "the run's completion", Duration::from_secs(2))
+}
+
 fn signal(pid: u32, sig: &str) {
     assert!(Command::new("kill")
         .args([sig, &pid.to_string()])
@@ -513,16 +520,9 @@ fn a_host_paused_for_three_seconds_loses_no_sample() {
     signal(host.id(), "-CONT");
     let out = host.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    // The host's patience (5 s without a byte) leaves 2 s over the pause: a run that ended
-    // on a machine that withheld more than that from the emulator is not judged. A run that
-    // completed is judged whatever the machine did: a complete log is not a matter of timing.
-    if !out.status.success()
-        && !clock.kept_time(
-            "a_host_paused_for_three_seconds_loses_no_sample",
-            "the run's completion",
-            Duration::from_secs(2),
-        )
-    {
+    // The host's patience (5 s without a byte) leaves 2 s over the pause.
+    let test = "a_host_paused_for_three_seconds_loses_no_sample";
+    if !completion_judged(test, &out, clock) {
         return;
     }
     assert!(out.status.success(), "{err}");
@@ -645,15 +645,9 @@ fn a_port_closed_and_reopened_under_a_running_loop_loses_no_sample() {
     }
     let out = host.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    // The host's patience (5 s without a byte) leaves 4 s over the 1-s hang-up, the ring 6 s: a
-    // run that ended on a machine that withheld 2 s is not judged; a complete one always is.
-    if !out.status.success()
-        && !clock.kept_time(
-            "a_port_closed_and_reopened_under_a_running_loop_loses_no_sample",
-            "the run's completion",
-            Duration::from_secs(2),
-        )
-    {
+    // The host's patience (5 s without a byte) leaves 4 s over the 1-s hang-up, the ring 6 s.
+    let test = "a_port_closed_and_reopened_under_a_running_loop_loses_no_sample";
+    if !completion_judged(test, &out, clock) {
         return;
     }
     assert!(out.status.success(), "{err}");
