@@ -659,26 +659,30 @@ mod tests {
     /// that they run at once: each block is a hand-off between threads, most of the time here.
     #[test]
     fn a_log_reads_the_same_in_parallel_whatever_is_wrong_with_it() {
-        let dir = Scratch::new("damage");
-        let mut rng = StdRng::seed_from_u64(27);
         let (cases, named) = damaged_logs();
-        for (what, text) in &cases[..named] {
-            let plain = dir.0.join("log.csv");
-            std::fs::write(&plain, text).unwrap();
-            same_both_ways(&plain, &mut rng, what, &[29, 97, 333, 4096, super::BLOCK]);
-        }
+        each_read_both_ways(
+            "damage",
+            27,
+            &cases[..named],
+            &[29, 97, 333, 4096, super::BLOCK],
+        );
     }
 
     /// As above, for the logs damaged at random.
     #[test]
     fn a_log_damaged_at_random_reads_the_same_in_parallel() {
-        let dir = Scratch::new("damage-random");
-        let mut rng = StdRng::seed_from_u64(28);
         let (cases, named) = damaged_logs();
-        for (what, text) in &cases[named..] {
+        each_read_both_ways("damage-random", 28, &cases[named..], &[61, 211]);
+    }
+
+    /// Each of `cases` written as a plain log and read both ways with `blocks`.
+    fn each_read_both_ways(name: &str, seed: u64, cases: &[(String, String)], blocks: &[usize]) {
+        let dir = Scratch::new(name);
+        let mut rng = StdRng::seed_from_u64(seed);
+        for (what, text) in cases {
             let plain = dir.0.join("log.csv");
             std::fs::write(&plain, text).unwrap();
-            same_both_ways(&plain, &mut rng, what, &[61, 211]);
+            same_both_ways(&plain, &mut rng, what, blocks);
         }
     }
 
