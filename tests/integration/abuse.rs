@@ -166,14 +166,19 @@ impl Run {
         ended
     }
 
-    /// The run's socket, once it is there.
+    /// The run's socket, once it listens: its card is written after the socket is bound and
+    /// listening (a socket file alone may be seen between `bind` and `listen`, and refuses).
     fn socket(&self) -> PathBuf {
         let dir = self.xdg.join("ppybench");
         let t0 = Instant::now();
         loop {
             let found = std::fs::read_dir(&dir).ok().and_then(|d| {
-                d.filter_map(|e| e.ok().map(|e| e.path()))
-                    .find(|p| p.extension().is_some_and(|x| x == "sock"))
+                d.filter_map(|e| e.ok().map(|e| e.path())).find(|p| {
+                    p.extension().is_some_and(|x| x == "sock")
+                        && p.file_stem()
+                            .and_then(|id| id.to_str())
+                            .is_some_and(|id| ppybench::session::dir::read_card(&dir, id).is_some())
+                })
             });
             if let Some(sock) = found {
                 return sock;
@@ -328,11 +333,12 @@ fn pour(s: &mut UnixStream, mut bytes: usize, quit: &AtomicBool) -> bool {
     true
 }
 
-/// Connect without waiting for ever: a connection the run's backlog has no room for is none.
-fn connect(sock: &Path) -> Option<UnixStream> {
-    let s = UnixStream::connect(sock).ok()?;
-    s.set_write_timeout(Some(Duration::from_secs(5))).ok()?;
-    Some(s)
+/// Connect, with writes that give up after 5 s; the error says why a connection was not made
+/// (refused, no room in the run's backlog, ...).
+fn connect(sock: &Path) -> std::io::Result<UnixStream> {
+    let s = UnixStream::connect(sock)?;
+    s.set_write_timeout(Some(Duration::from_secs(5)))?;
+    Ok(s)
 }
 
 impl Case {
@@ -366,7 +372,7 @@ fn abuse(case: Case, sock: &Path, quit: &Arc<AtomicBool>, made: &Arc<AtomicUsize
             std::thread::spawn(move || {
                 let mut held = Vec::new();
                 for _ in 0..Case::Prefixes.connections() {
-                    if let Some(mut s) = connect(&sock) {
+                    if let Ok(mut s) = connect(&sock) {
                         if s.write_all(&PREFIX_64_MIB).is_ok() {
                             made.fetch_add(1, Ordering::SeqCst);
                         }
@@ -380,7 +386,7 @@ fn abuse(case: Case, sock: &Path, quit: &Arc<AtomicBool>, made: &Arc<AtomicUsize
             for _ in 0..Case::Slow.connections() {
                 let (sock, quit, made) = (sock.clone(), quit.clone(), made.clone());
                 std::thread::spawn(move || {
-                    let Some(mut s) = connect(&sock) else { return };
+                    let Ok(mut s) = connect(&sock) else { return };
                     if s.write_all(&PREFIX_64_MIB).is_err() {
                         return hold(&quit, vec![s]);
                     }
@@ -407,7 +413,7 @@ fn abuse(case: Case, sock: &Path, quit: &Arc<AtomicBool>, made: &Arc<AtomicUsize
             for _ in 0..Case::LoudWatchers.connections() {
                 let (sock, quit, made) = (sock.clone(), quit.clone(), made.clone());
                 std::thread::spawn(move || {
-                    let Some(mut s) = connect(&sock) else { return };
+                    let Ok(mut s) = connect(&sock) else { return };
                     if send(&mut s, &Request::Watch { fps: 60.0 }).is_ok() {
                         made.fetch_add(1, Ordering::SeqCst);
                         let len = (60u32 << 20).to_be_bytes();
@@ -422,7 +428,7 @@ fn abuse(case: Case, sock: &Path, quit: &Arc<AtomicBool>, made: &Arc<AtomicUsize
         Case::Idle => {
             std::thread::spawn(move || {
                 let held: Vec<_> = (0..Case::Idle.connections())
-                    .filter_map(|_| connect(&sock))
+                    .filter_map(|_| connect(&sock).ok())
                     .inspect(|_| {
                         made.fetch_add(1, Ordering::SeqCst);
                     })
@@ -437,7 +443,7 @@ fn abuse(case: Case, sock: &Path, quit: &Arc<AtomicBool>, made: &Arc<AtomicUsize
                     if quit.load(Ordering::SeqCst) {
                         break;
                     }
-                    if let Some(mut s) = connect(&sock) {
+                    if let Ok(mut s) = connect(&sock) {
                         if send(&mut s, &Request::Watch { fps: 60.0 }).is_ok() {
                             made.fetch_add(1, Ordering::SeqCst);
                         }
@@ -716,7 +722,7 @@ fn closed_within(s: &mut UnixStream, secs: u64) -> (Option<Duration>, usize) {
 fn a_request_must_be_whole_within_its_deadline_however_its_bytes_come() {
     let scratch = Scratch::new("abuse-deadline");
     let (run, sock) = probed(&scratch);
-    let mut s = connect(&sock).unwrap();
+    let mut s = connect(&sock).expect("connecting to the run's socket");
     let request = ppybench::session::wire::encode(&Request::Status).unwrap();
     // A byte every 400 ms: each read is answered in time, the whole takes 4.8 s.
     let t0 = Instant::now();
@@ -742,7 +748,7 @@ fn a_request_must_be_whole_within_its_deadline_however_its_bytes_come() {
 fn a_watch_connection_that_sends_too_much_is_closed() {
     let scratch = Scratch::new("abuse-chatty");
     let (run, sock) = probed(&scratch);
-    let mut s = connect(&sock).unwrap();
+    let mut s = connect(&sock).expect("connecting to the run's socket");
     send(&mut s, &Request::Watch { fps: 10.0 }).unwrap();
     let first: Option<ppybench::session::wire::Reply> =
         ppybench::session::wire::recv(&mut s).unwrap();
@@ -770,7 +776,7 @@ fn at_most_8_screens_watch_at_once_and_a_freed_place_is_taken_again() {
     let stop_reading: Vec<Arc<AtomicBool>> =
         (0..8)
             .map(|_| {
-                let mut s = connect(&sock).unwrap();
+                let mut s = connect(&sock).expect("connecting to the run's socket");
                 send(&mut s, &Request::Watch { fps: 10.0 }).unwrap();
                 let first: Option<Reply> = recv(&mut s).unwrap();
                 assert!(matches!(first, Some(Reply::Frame(_))), "{first:?}");
