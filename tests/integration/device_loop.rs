@@ -165,7 +165,8 @@ fn theta_file(dir: &Scratch) -> PathBuf {
 /// The loop on the device over the line, side by side with the host's loop over a line of
 /// its own (batch one, the paper's case), each on a fresh emulator of the same actuator: the
 /// device's run tracks the host's loop on the simulated plant ([`on_the_device`]), and its e_a
-/// lies within [`E_A_POINTS`] of the host's over the line where the host answered in time.
+/// lies within [`E_A_POINTS`] of the host's over the line where the host answered at least
+/// half its samples in time.
 /// This pair waits its turn with the real-time tests, which gives the host's answers their
 /// best chance of being in time; the other cases are held to the simulated plant alone, as
 /// untimed device runs (below).
@@ -199,13 +200,16 @@ fn batch_one_on_the_device_tracks_the_host_loop_over_the_line() {
         100.0 * d,
         100.0 * h
     );
-    // A loaded machine answers late, and the host's loop then tracks worse (the device
-    // holds the last command): what the device's loop is for, not a difference of law. A
-    // 2-core machine at rest still answers some of the 8 000 late (1-14 in two runs, 16-111
-    // in a third, side by side or one after the other alike), e_a within 0.41 points of the
-    // device's whatever the count: up to 0.25 % late is judged (it was none, so never).
+    // A loaded machine answers late, and the device then holds the last command a step
+    // longer: what the device's loop is for, not a difference of law. Measured (this pair
+    // alone, beside 0-24 busy loops on 2 cores, and in the suite): 11-22 of the 8 000 late
+    // at rest, 829-1 527 in the suite, 2 799-4 798 beside 8-24 busy loops, and the host's e_a
+    // within 0.002, 0.04-0.11 and 0.11-0.18 points of the device's. So the comparison is
+    // judged while the host answered at least half its samples in time; beyond that the
+    // host's loop is not the one it runs, and the pair is not judged. (The rule was 0.25 %
+    // late: never met in the suite, so never judged there.)
     let samples = host["samples"].as_u64().unwrap();
-    if late * 400 > samples {
+    if late * 2 > samples {
         common::skip::not_judged(
             test,
             &format!("{name}'s e_a against the host's loop, which answered {late} samples late"),
