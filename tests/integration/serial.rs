@@ -1333,22 +1333,22 @@ fn a_stall_stops_within_200_ms_and_the_device_goes_to_0v() {
 #[test]
 fn a_hang_up_stops_at_once() {
     let _rt = realtime();
-    // The stall timer needs only 100 ms to win the race: a 10-ms gap in the watcher's sleeps
-    // already says the reader thread may have been held back as long. So a run the machine
-    // starved says nothing of the code: the first of three that kept time is judged.
-    let slack = Duration::from_millis(20);
+    // The host waits 2 s for a sample before it calls the line stalled, so a hang-up seen
+    // within 200 ms is the hang-up's own path, not the stall timer's; a reader thread held
+    // back for less than the stall timeout still sees the end of file, not a silence. What the
+    // code needs is a few ms, the bound allows 200: a run is judged where the watcher lost
+    // no more than 100 ms in all and no single 50 ms. (Against the default 100-ms stall
+    // timer the slack was 20 ms, and the test went unjudged in 8 of ~20 suite runs.)
+    let slack = Duration::from_millis(100);
     for attempt in 1..=3 {
         let (err, after, late) = hang_up_once();
         if late.starved(slack) && attempt < 3 {
             continue;
         }
         if late.judged("a_hang_up_stops_at_once", "a hang-up within 200 ms", slack) {
-            // The figures go with a failure: a run judged on a machine that kept time on the
-            // watcher's thread and still failed (seen once, a stall after 105 ms) is the one to
-            // learn from.
             assert!(
                 matches!(stop_reason(&err), PlantStop::HangUp(_)),
-                "{err:#} (attempt {attempt}, the watcher: {late:?})"
+                "{err:#} after {after:?} (attempt {attempt}, the watcher: {late:?})"
             );
             assert!(
                 after <= Duration::from_millis(200),
@@ -1359,17 +1359,16 @@ fn a_hang_up_stops_at_once() {
     }
 }
 
-/// A device that hangs up 300 ms into a 1-kHz stream: the error the plant stopped with, how
-/// long after the last good sample, and how the machine kept time until then. A reader thread
-/// the machine does not schedule for the stall timeout (100 ms) sees the silence before the
-/// end of file: a stall, as safe, but not what the test judges.
+/// A device that hangs up 300 ms into a 1-kHz stream, read by a host whose stall timeout is
+/// 2 s: the error the plant stopped with, how long after the last good sample, and how the
+/// machine kept time until then.
 fn hang_up_once() -> (PlantError, Duration, crate::common::skip::Lateness) {
     let clock = crate::common::skip::Clock::watch();
     let bench = Bench::new(Faults {
         hangup_after: Some(Duration::from_millis(300)),
         ..Faults::default()
     });
-    let mut plant = bench.open(1000.0);
+    let mut plant = bench.open_patient(1000.0);
     let mut last_ok = Instant::now();
     let err = loop {
         match plant.next_sample() {
