@@ -289,10 +289,37 @@ pub struct Emulator {
 fn open_pty() -> Result<(TTYPort, TTYPort, String)> {
     let (master, slave) =
         TTYPort::pair().map_err(|e| anyhow!("cannot open a pseudo-terminal: {e}"))?;
+    close_on_exec(&master)?;
+    close_on_exec(&slave)?;
     let path = slave
         .name()
         .ok_or_else(|| anyhow!("the pseudo-terminal has no name"))?;
     Ok((master, slave, path))
+}
+
+/// The terminal's ends are not handed to programs started later by this process:
+/// `TTYPort::pair` opens both without `O_CLOEXEC`, so a child started while the emulator ran
+/// (in the tests, another test's `ppybench`) held the master open for as long as it lived,
+/// and closing it — the hang-up fault — reached the host only when that child ended (216
+/// and 430 ms late in two test runs, against ~1 ms). What is left is a child started in the
+/// microseconds between the pair's open and this.
+#[allow(unsafe_code)] // libc's fcntl
+fn close_on_exec(port: &TTYPort) -> Result<()> {
+    use std::os::unix::io::AsRawFd;
+    let fd = port.as_raw_fd();
+    // SAFETY: fcntl on a descriptor `port` owns and keeps open; F_GETFD/F_SETFD touch only
+    // its descriptor flags.
+    let set = unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFD);
+        flags >= 0 && libc::fcntl(fd, libc::F_SETFD, flags | libc::FD_CLOEXEC) == 0
+    };
+    if !set {
+        bail!(
+            "cannot set up the pseudo-terminal: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
 }
 
 /// Everything one `run` keeps between loop turns.
