@@ -617,31 +617,31 @@ fn conform_warns_a_revision_1_0_device_and_passes_it() {
     let _rt = crate::serial::realtime();
     let dir = Scratch::new("exit-conform-warn");
     let (_emu, link) = emulator(&dir, "emu", &[]);
-    let (master, slave) = serialport::TTYPort::pair().unwrap();
-    let host_path = slave.name().unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let proxy = revision_1_0_proxy(master, &link, stop.clone());
-    let clock = common::skip::Clock::watch();
-    let (code, text) = code_of(ppybench().args(["conform", "--port", &host_path]));
-    stop.store(true, Ordering::Relaxed);
-    proxy.join().unwrap();
-    drop(slave);
-    // The WARN answers CONFIGURE, which no timing decides: judged whatever the machine did.
-    let configure = text
-        .lines()
-        .find(|l| l.contains(" configure "))
-        .unwrap_or_default();
-    assert!(configure.starts_with("WARN  configure"), "{text}");
-    assert!(configure.contains("revision-1.0"), "{configure}");
-    assert!(
-        configure.contains("revision 1.1 requires BAD_RATE"),
-        "{configure}"
-    );
-    if code != Some(0)
-        && !crate::serial::conform_kept_time(clock, "a revision-1.0 device's conformance", &text)
-    {
+    let judged = crate::serial::conform_judged("a revision-1.0 device's conformance", || {
+        let (master, slave) = serialport::TTYPort::pair().unwrap();
+        let host_path = slave.name().unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let proxy = revision_1_0_proxy(master, &link, stop.clone());
+        let (code, text) = code_of(ppybench().args(["conform", "--port", &host_path]));
+        stop.store(true, Ordering::Relaxed);
+        proxy.join().unwrap();
+        drop(slave);
+        // The WARN answers CONFIGURE, which no timing decides: judged whatever the machine did.
+        let configure = text
+            .lines()
+            .find(|l| l.contains(" configure "))
+            .unwrap_or_default();
+        assert!(configure.starts_with("WARN  configure"), "{text}");
+        assert!(configure.contains("revision-1.0"), "{configure}");
+        assert!(
+            configure.contains("revision 1.1 requires BAD_RATE"),
+            "{configure}"
+        );
+        (code, text)
+    });
+    let Some((code, text)) = judged else {
         return;
-    }
+    };
     assert_eq!(code, Some(0), "{text}");
     assert!(
         text.contains("18 passed, 1 warned, 0 failed, 17 skipped"),

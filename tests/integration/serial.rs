@@ -2123,21 +2123,43 @@ impl Drop for EmulateChild {
     }
 }
 
-/// Whether a conformance run that did not pass had the machine's time: its checks time the
-/// device to the millisecond (the watchdog's 100 ms, answers within a deadline), and the
-/// tightest, `hold-time`'s SENSE within 2 ms of 10 ms × seq, fails on one 2-ms delay of the
-/// emulator's process (a late report carries the time it was sent, as a device's must). So
-/// the slack is those 2 ms: a machine that withheld more while the checks ran could have
-/// caused the failure. (With 20 ms, emulate --cal's conformance failed one 6-thread suite run
-/// of four here; beside two busy loops it failed 3 of 16 tries, hold-time each time, with
-/// 31–55 ms withheld.) When it did, the failed checks are shown and not judged.
-pub(crate) fn conform_kept_time(clock: crate::common::skip::Clock, what: &str, text: &str) -> bool {
-    let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
-    clock.kept_time(
-        what,
-        &format!("checks timed to the millisecond ({})", failed.join("; ")),
-        Duration::from_millis(2),
-    )
+/// A conformance run judged where the machine kept its time. `run` is one attempt: a device,
+/// its conformance run, the exit code and the report. An attempt that failed while the
+/// machine was starved is made again, up to three in all; the first that passed, or failed
+/// with the machine keeping time, is the one returned, and a failure on time is never made
+/// again. None (said NOT JUDGED, with the failed checks) when all three were starved.
+///
+/// The checks time the device to the millisecond (the watchdog's 100 ms, answers within a
+/// deadline), and the tightest, `hold-time`'s SENSE within 2 ms of 10 ms × seq, fails on one
+/// 2-ms delay of the emulator's process (a late report carries the time it was sent, as a
+/// device's must). So the slack is those 2 ms: a machine that withheld more while the checks
+/// ran could have caused the failure. (With 20 ms, emulate --cal's conformance failed one
+/// 6-thread suite run of four here; beside two busy loops it failed 3 of 16 tries, hold-time
+/// each time, with 31–55 ms withheld.) With one attempt, 5 of 24 suite runs here left one
+/// of the five conformance runs not judged.
+pub(crate) fn conform_judged(
+    what: &str,
+    mut run: impl FnMut() -> (Option<i32>, String),
+) -> Option<(Option<i32>, String)> {
+    let slack = Duration::from_millis(2);
+    for attempt in 1..=3 {
+        let clock = crate::common::skip::Clock::watch();
+        let (code, text) = run();
+        if code == Some(0) {
+            return Some((code, text));
+        }
+        let late = clock.lateness();
+        if late.starved(slack) && attempt < 3 {
+            continue;
+        }
+        let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
+        let bound = format!(
+            "checks timed to the millisecond, in each of {attempt} runs (the last: {})",
+            failed.join("; ")
+        );
+        return late.judged(what, &bound, slack).then_some((code, text));
+    }
+    unreachable!("the third attempt returns")
 }
 
 /// Every check named `name` in `text` has the verdict `tag` (and, if given, says `why`).
@@ -2153,12 +2175,11 @@ pub(crate) fn verdict_of(text: &str, name: &str, tag: &str, why: Option<&str>) {
 #[test]
 fn the_emulator_passes_every_conformance_check_and_skips_the_loop_and_cal_checks() {
     let _rt = realtime();
-    let emu = EmulateChild::spawn("conform-ok", &[]);
-    let clock = crate::common::skip::Clock::watch();
-    let (code, text) = emu.conform(&["--drive", "--sign", "0.2"]);
-    if code != Some(0) && !conform_kept_time(clock, "the emulator's conformance", &text) {
+    let Some((code, text)) = conform_judged("the emulator's conformance", || {
+        EmulateChild::spawn("conform-ok", &[]).conform(&["--drive", "--sign", "0.2"])
+    }) else {
         return;
-    }
+    };
     assert_eq!(code, Some(0), "{text}");
     let loop_checks = ppybench::commands::conform::loop_check_names();
     assert_eq!(loop_checks.len(), 7, "{loop_checks:?}");
@@ -2182,12 +2203,11 @@ fn the_emulator_passes_every_conformance_check_and_skips_the_loop_and_cal_checks
 #[test]
 fn emulate_loop_passes_every_conformance_check_the_loop_checks_included() {
     let _rt = realtime();
-    let emu = EmulateChild::spawn("conform-loop", &["--loop"]);
-    let clock = crate::common::skip::Clock::watch();
-    let (code, text) = emu.conform(&["--drive", "--sign", "0.2"]);
-    if code != Some(0) && !conform_kept_time(clock, "emulate --loop's conformance", &text) {
+    let Some((code, text)) = conform_judged("emulate --loop's conformance", || {
+        EmulateChild::spawn("conform-loop", &["--loop"]).conform(&["--drive", "--sign", "0.2"])
+    }) else {
         return;
-    }
+    };
     assert_eq!(code, Some(0), "{text}");
     let cal_checks = ppybench::commands::conform::cal_check_names();
     for name in ppybench::commands::conform::check_names() {
@@ -2254,28 +2274,32 @@ fn the_c_core_passes_every_conformance_check_over_a_pty() {
         }
     }
     let link = dir.join("daq");
-    let mut device = std::process::Command::new(&exe).arg(&link).spawn().unwrap();
-    let t0 = Instant::now();
-    while std::fs::symlink_metadata(&link).is_err() {
-        assert!(t0.elapsed() < Duration::from_secs(10), "no link appeared");
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let clock = crate::common::skip::Clock::watch();
-    let out = std::process::Command::new(crate::common::binary())
-        .args(["conform", "--drive", "--sign", "0.2", "--port"])
-        .arg(&link)
-        .output()
-        .unwrap();
-    let _ = std::process::Command::new("kill")
-        .args(["-TERM", &device.id().to_string()])
-        .status();
-    let _ = device.wait();
+    let judged = conform_judged("the C core's conformance", || {
+        let mut device = std::process::Command::new(&exe).arg(&link).spawn().unwrap();
+        let t0 = Instant::now();
+        while std::fs::symlink_metadata(&link).is_err() {
+            assert!(t0.elapsed() < Duration::from_secs(10), "no link appeared");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let out = std::process::Command::new(crate::common::binary())
+            .args(["conform", "--drive", "--sign", "0.2", "--port"])
+            .arg(&link)
+            .output()
+            .unwrap();
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", &device.id().to_string()])
+            .status();
+        let _ = device.wait();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+        )
+    });
     let _ = std::fs::remove_dir_all(&dir);
-    let text = String::from_utf8_lossy(&out.stdout);
-    if !out.status.success() && !conform_kept_time(clock, "the C core's conformance", &text) {
+    let Some((code, text)) = judged else {
         return;
-    }
-    assert!(out.status.success(), "{text}");
+    };
+    assert_eq!(code, Some(0), "{text}");
     assert!(
         text.contains("21 passed, 0 warned, 0 failed, 15 skipped"),
         "{text}"

@@ -4,19 +4,18 @@
 use std::process::Stdio;
 
 use crate::common::{self, assert_has, ppybench, run_ok, stderr, Scratch};
-use crate::serial::{conform_kept_time, realtime, verdict_of, EmulateChild};
+use crate::serial::{conform_judged, realtime, verdict_of, EmulateChild};
 use crate::serial_batch::emulate;
 use ppybench::experiment::log::LogReader;
 
 #[test]
 fn emulate_cal_passes_every_conformance_check_the_cal_checks_included() {
     let _rt = realtime();
-    let emu = EmulateChild::spawn("conform-cal", &["--cal"]);
-    let clock = crate::common::skip::Clock::watch();
-    let (code, text) = emu.conform(&["--drive"]);
-    if code != Some(0) && !conform_kept_time(clock, "emulate --cal's conformance", &text) {
+    let Some((code, text)) = conform_judged("emulate --cal's conformance", || {
+        EmulateChild::spawn("conform-cal", &["--cal"]).conform(&["--drive"])
+    }) else {
         return;
-    }
+    };
     assert_eq!(code, Some(0), "{text}");
     let loop_checks = ppybench::commands::conform::loop_check_names();
     for name in ppybench::commands::conform::check_names() {
