@@ -864,7 +864,7 @@ fn mutated_streams_yield_only_frames_that_were_sent() {
 
 // ---------------------------------------------------------------- end to end over a pty
 
-/// The tests here run [`REALTIME_SLOTS`] at a time: the real-time ones measure timing on a
+/// The tests here run [`realtime_slots`] at a time: the real-time ones measure timing on a
 /// shared 2-core machine, and the others (fuzzing, the binary) would take the CPU they need.
 /// Of the loop on the device's end-to-end tests (`device_loop`), those that judge the host's
 /// timing take it too; those that judge none take [`untimed_device_runs`].
@@ -2141,25 +2141,28 @@ pub(crate) fn conform_judged(
     what: &str,
     mut run: impl FnMut() -> (Option<i32>, String),
 ) -> Option<(Option<i32>, String)> {
+    const ATTEMPTS: usize = 3;
     let slack = Duration::from_millis(2);
-    for attempt in 1..=3 {
+    let mut attempt = 1;
+    loop {
         let clock = crate::common::skip::Clock::watch();
         let (code, text) = run();
         if code == Some(0) {
             return Some((code, text));
         }
         let late = clock.lateness();
-        if late.starved(slack) && attempt < 3 {
+        if late.starved(slack) && attempt < ATTEMPTS {
+            attempt += 1;
             continue;
         }
+        // Said only when the last attempt was starved too.
         let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
         let bound = format!(
-            "checks timed to the millisecond, in each of {attempt} runs (the last: {})",
+            "checks timed to the millisecond, in each of {ATTEMPTS} runs (the last: {})",
             failed.join("; ")
         );
         return late.judged(what, &bound, slack).then_some((code, text));
     }
-    unreachable!("the third attempt returns")
 }
 
 /// Every check named `name` in `text` has the verdict `tag` (and, if given, says `why`).
