@@ -10,7 +10,6 @@ use anyhow::Result;
 use clap::Parser;
 
 use super::run::RunArgs;
-use crate::experiment::setup::load_profile;
 use crate::outcome::{as_bad_input, bad_input, exit};
 use crate::plant::PlantKind;
 
@@ -40,7 +39,11 @@ struct Words {
 
 pub fn run(args: RerunArgs) -> Result<ExitCode> {
     let log = args.log.display().to_string();
-    let profile = load_profile(&log).map_err(as_bad_input)?;
+    // The header's profile for the checks below; the run loads it again from the log (with
+    // the θ file's copy, written once, there).
+    let reader = crate::experiment::log::LogReader::open(&args.log, false).map_err(as_bad_input)?;
+    let profile = crate::experiment::replay::log_profile(reader.header())
+        .map_err(|e| bad_input(format!("{log}: the profile in its header: {e:#}")))?;
     if profile.plant.kind != PlantKind::Sim {
         return Err(bad_input(format!(
             "{log}: a run on a serial DAQ cannot be repeated sample for sample; run its \
@@ -48,7 +51,6 @@ pub fn run(args: RerunArgs) -> Result<ExitCode> {
         )));
     }
     // An open-loop or identification log ran an excitation, which its profile does not name.
-    let reader = crate::experiment::log::LogReader::open(&args.log, false).map_err(as_bad_input)?;
     let ran = crate::experiment::replay::log_controller(reader.header());
     if ran != profile.controller.kind.as_str() {
         return Err(bad_input(format!(

@@ -158,15 +158,27 @@ fn a_fixed_mf_rerun_takes_the_theta_file_from_the_header() {
         h.contains(&format!("\n# theta_file_contents: {json}\n")),
         "{h}"
     );
-    // The θ file gone: the header's copy is used.
+    // The θ file gone: the header's copy is used, written to the temporary directory (the
+    // scratch one here, so that no run of the suite leaves it behind).
     std::fs::remove_file(&theta).unwrap();
     let again = dir.path("again.csv");
-    let out = run_ok(ppybench().arg("rerun").arg(&first).arg("--log").arg(&again));
-    assert!(
-        stderr(&out).contains("the header's copy is in"),
-        "{}",
-        stderr(&out)
+    let out = run_ok(
+        ppybench()
+            .env("TMPDIR", &dir.0)
+            .arg("rerun")
+            .arg(&first)
+            .arg("--log")
+            .arg(&again),
     );
+    let said = stderr(&out);
+    let copy = said
+        .split("the header's copy is in ")
+        .nth(1)
+        .and_then(|rest| rest.lines().next())
+        .unwrap_or_else(|| panic!("no copy named in:\n{said}"));
+    let copy = std::path::Path::new(copy);
+    assert!(copy.starts_with(&dir.0), "{}", copy.display());
+    assert_eq!(std::fs::read_to_string(copy).unwrap(), text);
     assert_eq!(rows(&first), rows(&again));
 }
 
