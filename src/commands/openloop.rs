@@ -198,7 +198,9 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
         &controller,
     )?;
     let reference: Signal = profile.experiment.reference.parse()?;
-    let mut runner = Runner::new(&profile, plant, controller, &reference, log, seed);
+    // Its report shows no e_a / e_m (against a zero reference): without --csv, none are counted.
+    let mut runner =
+        Runner::new(&profile, plant, controller, &reference, log, seed).without_metrics();
     let stop = outcome::stop_flag();
     let mut seen = Seen {
         y_min: f64::INFINITY,

@@ -779,4 +779,62 @@ mod tests {
         assert_eq!(profile_hash(&base), profile_hash(&same));
         assert_ne!(profile_hash(&base), profile_hash(&other));
     }
+
+    /// A run without its metric windows counts everything else as the full run does; with a
+    /// log the windows stay, for the footer.
+    #[test]
+    fn a_run_without_metrics_counts_the_rest_alike() {
+        let profile = Profile::load("batch-one")
+            .unwrap()
+            .with_overrides(&[
+                "experiment.duration_s=90".into(),
+                "experiment.speed=\"max\"".into(),
+                "experiment.metric_window_s=20".into(),
+                "experiment.checkpoint_every_s=30".into(),
+                // Over the warning level now and then: the guard's figures are compared too.
+                "guard.v_warn=0.2".into(),
+            ])
+            .unwrap();
+        let stop = StopFlag::default();
+        let summary = |lean: bool, log: &LogChoice| {
+            let runner = prepare(&profile, log, Backpressure::Block, &stop).unwrap();
+            let runner = if lean {
+                runner.without_metrics()
+            } else {
+                runner
+            };
+            run(
+                &profile,
+                runner,
+                &stop,
+                &mut crate::experiment::runner::NoObserver,
+            )
+            .unwrap()
+        };
+        let full = summary(false, &LogChoice::Off);
+        let lean = summary(true, &LogChoice::Off);
+        assert!(full.checkpoints.len() >= 2, "{:?}", full.checkpoints);
+        assert!(lean.checkpoints.is_empty(), "{:?}", lean.checkpoints);
+        assert!(full.above_warn_s > 0.0, "{}", full.above_warn_s);
+        let same = |s: &Summary| {
+            serde_json::json!([
+                s.samples,
+                s.saturated_samples,
+                s.dropped_samples,
+                s.p_bound_samples,
+                s.above_warn_s,
+                s.longest_above_warn_s,
+                s.v_max,
+                s.stop_reason.to_string(),
+                s.observer.as_ref().map(|o| o.at_end.clone()),
+            ])
+        };
+        assert_eq!(same(&full), same(&lean));
+
+        let dir = std::env::temp_dir().join(format!("ppybench-lean-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let logged = summary(true, &LogChoice::File(dir.join("run.csv")));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(logged.checkpoints, full.checkpoints);
+    }
 }

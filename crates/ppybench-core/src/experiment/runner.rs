@@ -189,6 +189,15 @@ impl Runner {
         }
     }
 
+    /// Leave out the e_a / e_m windows, for a front end that shows none of them and a run
+    /// with no log (see [`Tally::without_metrics`]); with a log they stay, for its footer.
+    pub fn without_metrics(mut self) -> Runner {
+        if self.st.log.is_none() {
+            self.st.tally = self.st.tally.without_metrics();
+        }
+        self
+    }
+
     pub fn info(&self) -> &RunInfo {
         &self.st.info
     }

@@ -31,6 +31,8 @@ pub struct Tally {
     pub drying_rows: Vec<ObserverRow>,
     v_warn: f64,
     h: f64,
+    /// False: [`Tally::record`] leaves the metric windows alone (see [`Tally::without_metrics`]).
+    count_metrics: bool,
 }
 
 impl Tally {
@@ -47,7 +49,17 @@ impl Tally {
             drying_rows: Vec::new(),
             v_warn,
             h,
+            count_metrics: true,
         }
+    }
+
+    /// Count everything but the e_a / e_m windows: for a run whose front end shows none of
+    /// them and that writes no log (the open loop without `--csv`, where they were a sixth of
+    /// the loop's instructions). Its summary has no checkpoints, and the drying observer no
+    /// checkpoint rows.
+    pub fn without_metrics(mut self) -> Tally {
+        self.count_metrics = false;
+        self
     }
 
     /// Feed `observer` from the records too.
@@ -101,7 +113,9 @@ impl Tally {
         self.dropped += u64::from(rec.flags & (flags::MISSING | flags::CORRUPT) != 0);
         self.overrange += u64::from(rec.flags & flags::OVERRANGE != 0);
         self.guard.record(rec.v_V, rec.flags, self.v_warn, self.h);
-        self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
+        if self.count_metrics {
+            self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
+        }
     }
 
     /// Close the last metric window at the end of the last sample's step.
