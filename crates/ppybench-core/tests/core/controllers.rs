@@ -707,10 +707,26 @@ fn identification_refuses_poor_data() {
     assert!(err.contains("not rich enough"), "{err}");
 }
 
-fn temp_path(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("ppybench-controllers-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+/// A directory of the test's own in the temporary one, removed when dropped (also when the test
+/// fails).
+struct TempDir(std::path::PathBuf);
+
+impl TempDir {
+    fn new() -> TempDir {
+        let dir = std::env::temp_dir().join(format!("ppybench-controllers-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+
+    fn path(&self, name: &str) -> std::path::PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 #[test]
@@ -721,7 +737,8 @@ fn theta_file_round_trips_and_bad_files_name_line_and_field() {
         static_gain_mm_per_v: 5.018_34 / 1.459_59,
         samples: 120_000,
     };
-    let path = temp_path("theta.toml");
+    let dir = TempDir::new();
+    let path = dir.path("theta.toml");
     let text = theta_file_text(&id, "identified on sim, 120 s\nprofile typical");
     std::fs::write(&path, &text).unwrap();
     assert!(text.lines().take(4).all(|l| l.starts_with('#')), "{text}");
@@ -741,7 +758,7 @@ fn theta_file_round_trips_and_bad_files_name_line_and_field() {
         ("a1 = 4.2\na2 = 1.4\nb1 = 1.8\n", "b2"),
     ];
     for (i, (body, want)) in cases.iter().enumerate() {
-        let bad = temp_path(&format!("bad{i}.toml"));
+        let bad = dir.path(&format!("bad{i}.toml"));
         std::fs::write(&bad, body).unwrap();
         let err = read_theta_file(&bad).unwrap_err().to_string();
         assert!(err.contains(&bad.display().to_string()), "{err}");
@@ -763,7 +780,7 @@ fn theta_file_round_trips_and_bad_files_name_line_and_field() {
         ),
     ];
     for (i, (body, want)) in cases.iter().enumerate() {
-        let bad = temp_path(&format!("range{i}.toml"));
+        let bad = dir.path(&format!("range{i}.toml"));
         std::fs::write(&bad, body).unwrap();
         let err = read_theta_file(&bad).unwrap_err().to_string();
         assert!(
@@ -771,7 +788,7 @@ fn theta_file_round_trips_and_bad_files_name_line_and_field() {
             "case {i}: {err}"
         );
     }
-    let missing = read_theta_file(&temp_path("missing.toml")).unwrap_err();
+    let missing = read_theta_file(&dir.path("missing.toml")).unwrap_err();
     assert!(missing.to_string().contains("missing.toml"));
 }
 
