@@ -54,7 +54,7 @@ impl Tally {
     }
 
     /// Count everything but the e_a / e_m windows: for a run whose front end shows none of
-    /// them and that writes no log (the open loop without `--csv`, where they were a sixth of
+    /// them and that writes no log (the open loop without `--csv`, where they were a seventh of
     /// the loop's instructions). Its summary has no checkpoints, and the drying observer no
     /// checkpoint rows.
     pub fn without_metrics(mut self) -> Tally {
