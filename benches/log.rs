@@ -1,5 +1,6 @@
-//! Log throughput: a 4-hour run's 14.4 M rows written to /dev/null and to a file, then read
-//! back (and through the metrics, as a replay's `--batch` recompute does).
+//! Log throughput: a 4-hour run's 14.4 M rows written to a file, then read back (and through
+//! the metrics, as a replay's `--batch` recompute does). (Not to /dev/null: the log writer
+//! writes regular files only, and the in-memory formatting below is the same rows without I/O.)
 //!
 //! Then the alternatives to the hand-written number writer and reader, on the same rows:
 //! - formatting the rows in memory (no I/O) with the log's writer, with `itoa` + `ryu` (the
@@ -331,12 +332,6 @@ fn main() -> anyhow::Result<()> {
         runs.push(start.elapsed().as_secs_f64());
     }
     report("making the records:", runs, "");
-
-    let mut runs = Vec::new();
-    for _ in 0..repeats {
-        runs.push(write(Path::new("/dev/null"), rows)?.1);
-    }
-    report("write to /dev/null:", runs, "");
 
     let dir = std::env::temp_dir().join(format!("ppybench-bench-log-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;

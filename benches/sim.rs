@@ -67,7 +67,9 @@ fn main() {
     println!("  plant built in {:.2} ms", build_s * 1e3);
 
     // The parts: the per-sample cost at fixed N (ideal, no drying) and the re-discretisations
-    // alone (one per sample at 0.2 Hz, rebuilt every 5 s).
+    // (rebuilt every 5 s): 4 h at the lowest rate a profile accepts, 10 Hz, where the samples
+    // are a small part of the time and are taken out at the ideal cost just measured.
+    let mut ideal_ns = 0.0;
     for d in [2e-10, 4e-11] {
         let p = profile
             .with_overrides(&[format!("actuator.d_m2_per_s={d:e}")])
@@ -75,6 +77,7 @@ fn main() {
         let mut plant = sim_plant(&p, 1, true).unwrap();
         let n = 2_000_000;
         let (wall, _) = drive(&mut plant, &signal, n);
+        ideal_ns = f64::max(ideal_ns, wall / n as f64 * 1e9);
         println!(
             "  ideal, D = {d:.0e}: {} branches, {:.1} ns/sample",
             plant.branches(),
@@ -83,16 +86,18 @@ fn main() {
     }
     let p = profile
         .with_overrides(&[
-            "plant.sample_rate_hz=0.2".into(),
-            "experiment.output_filter_hz=0.05".into(),
+            "plant.sample_rate_hz=10".into(),
+            "experiment.output_filter_hz=1".into(),
         ])
         .unwrap();
     let mut plant = sim_plant(&p, 1, false).unwrap();
-    let (wall, _) = drive(&mut plant, &signal, 2880);
+    let n = 4 * 3600 * 10;
+    let (wall, _) = drive(&mut plant, &signal, n);
+    let rebuilds = wall - n as f64 * ideal_ns * 1e-9;
     println!(
-        "  the {} re-discretisations of 4 h alone: {:.3} s ({:.1} us each)",
+        "  the {} re-discretisations of 4 h (at 10 Hz, {n} samples taken out at {ideal_ns:.1} ns): \
+         {rebuilds:.3} s ({:.1} us each)",
         plant.rediscretisations(),
-        wall,
-        wall / plant.rediscretisations() as f64 * 1e6
+        rebuilds / plant.rediscretisations().max(1) as f64 * 1e6
     );
 }
