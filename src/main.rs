@@ -108,16 +108,20 @@ ppybench --batch --name nightly; ppybench stop --yes nightly   # by name, withou
 ppybench sweep --seeds 1..16 --controllers adaptive,pid   # the spread over 32 runs"
 }
 
-fn main() -> ExitCode {
-    // clap's own errors (and --help, --version) end here, before any signal rule: exit 2 (0).
-    let matches = Cli::command()
+/// The command line's grammar, with the help texts' exit codes and examples.
+fn command() -> clap::Command {
+    Cli::command()
         .after_help(after_help())
         .mut_subcommands(|sub| match sub.get_after_help() {
             // A subcommand with a text of its own (sweep's codes, export's examples) keeps it.
             Some(_) => sub,
             None => sub.after_help(ppybench::outcome::exit::help_text()),
         })
-        .get_matches_from(commands::join_duration_units(std::env::args_os()));
+}
+
+fn main() -> ExitCode {
+    // clap's own errors (and --help, --version) end here, before any signal rule: exit 2 (0).
+    let matches = command().get_matches_from(commands::join_duration_units(std::env::args_os()));
     let cli = match Cli::from_arg_matches(&matches) {
         Ok(cli) => cli,
         Err(e) => e.exit(),
@@ -126,4 +130,235 @@ fn main() -> ExitCode {
         return ppybench::outcome::finish(Err(e));
     }
     ppybench::outcome::finish(run(cli))
+}
+
+#[cfg(test)]
+mod tests {
+    //! The examples a newcomer pastes: every `ppybench …` line of the shell blocks of
+    //! README.md and docs/*.md, and of `--help`'s examples, parses as the command line it
+    //! shows (its flags exist, their values are of the right form), so that renaming or
+    //! dropping a flag fails here rather than on a reader's terminal.
+
+    use super::*;
+
+    /// The words of one shell command line, quotes taken off. An unquoted `#` starting a
+    /// word (a comment) ends it, as do `&`, `|` and a redirection (what follows is the
+    /// shell's).
+    fn shell_words(line: &str) -> Vec<String> {
+        let (mut words, mut word, mut quote, mut in_word) =
+            (Vec::new(), String::new(), None, false);
+        let mut chars = line.chars().peekable();
+        while let Some(c) = chars.next() {
+            match (quote, c) {
+                (Some(q), c) if c == q => quote = None,
+                (Some(_), c) => word.push(c),
+                (None, '\'' | '"') => {
+                    quote = Some(c);
+                    in_word = true;
+                }
+                (None, '\\') => {
+                    if let Some(n) = chars.next() {
+                        word.push(n);
+                        in_word = true;
+                    }
+                }
+                (None, '#') if !in_word => break,
+                (None, '&' | '|') => break,
+                // A redirection (`> f`, `2> f`), not a placeholder's `<file>` inside a word.
+                (None, '>' | '<') if !in_word || word.chars().all(|d| d.is_ascii_digit()) => {
+                    in_word = false;
+                    break;
+                }
+                (None, c) if c.is_whitespace() => {
+                    if in_word {
+                        words.push(std::mem::take(&mut word));
+                        in_word = false;
+                    }
+                }
+                (None, c) => {
+                    word.push(c);
+                    in_word = true;
+                }
+            }
+        }
+        if in_word {
+            words.push(word);
+        }
+        words
+    }
+
+    /// The arguments of a command line that runs ppybench: `ppybench …`, a path to the
+    /// binary (`target/release/ppybench …`, also behind `/usr/bin/time -v`), or
+    /// `cargo run [--release] [-- …]`.
+    fn ppybench_args(words: &[String]) -> Option<&[String]> {
+        if let [cargo, run, rest @ ..] = words {
+            if cargo == "cargo" && run == "run" {
+                return Some(match rest.iter().position(|w| w == "--") {
+                    Some(i) => &rest[i + 1..],
+                    None => &[],
+                });
+            }
+        }
+        let i = words
+            .iter()
+            .position(|w| w == "ppybench" || (w.ends_with("/ppybench") && !w.contains('=')))?;
+        // Only where the binary is the command, or what `time` runs.
+        let runner = |w: &String| w.ends_with("time") || w.starts_with('-');
+        words[..i].iter().all(runner).then(|| &words[i + 1..])
+    }
+
+    /// (where, the command's words) of every ppybench command in `text`'s shell blocks
+    /// (```sh, ```bash, ```console): continuation lines joined, a `$ ` prompt and
+    /// `cmd; cmd` split. A `[--flag]` the text marks optional is taken with the flag, an
+    /// ellipsis dropped.
+    fn commands_in(name: &str, text: &str) -> Vec<(String, Vec<String>)> {
+        let mut found = Vec::new();
+        let mut shell = None::<bool>;
+        let mut pending = String::new();
+        let mut pending_line = 0;
+        for (i, raw) in text.lines().enumerate() {
+            let line = raw.trim();
+            if let Some(info) = line.strip_prefix("```") {
+                shell = match shell {
+                    None => Some(matches!(info.trim(), "sh" | "bash" | "console" | "shell")),
+                    Some(_) => None,
+                };
+                continue;
+            }
+            if shell != Some(true) {
+                continue;
+            }
+            if pending.is_empty() {
+                pending_line = i + 1;
+            }
+            let line = line.strip_prefix("$ ").unwrap_or(line);
+            match line.strip_suffix('\\') {
+                Some(head) => {
+                    pending.push_str(head);
+                    pending.push(' ');
+                    continue;
+                }
+                None => pending.push_str(line),
+            }
+            let full = std::mem::take(&mut pending);
+            for part in full.split(';') {
+                let words: Vec<String> = shell_words(part)
+                    .into_iter()
+                    .filter(|w| w != "..." && w != "…")
+                    .map(|w| w.trim_start_matches('[').trim_end_matches(']').to_string())
+                    .collect();
+                if let Some(args) = ppybench_args(&words) {
+                    let mut line = vec!["ppybench".to_string()];
+                    line.extend_from_slice(args);
+                    found.push((format!("{name}:{pending_line}"), line));
+                }
+            }
+        }
+        found
+    }
+
+    /// The line parses, and its `--set KEY=VALUE`s (and a sweep's `--vary` values) apply to
+    /// its built-in profile (batch-one where it names none, or names a file: the keys are the
+    /// same in every profile).
+    fn parses(words: &[String]) -> Result<(), String> {
+        let matches = command()
+            .try_get_matches_from(commands::join_duration_units(words))
+            .map_err(|e| e.to_string())?;
+        Cli::from_arg_matches(&matches).map_err(|e| e.to_string())?;
+        let after = |flag: &'static str| {
+            words
+                .windows(2)
+                .filter(move |w| w[0] == flag)
+                .map(|w| w[1].clone())
+        };
+        let builtin = |name: &String| {
+            ppybench::experiment::profile::BUILTIN
+                .iter()
+                .any(|(n, _)| n == name)
+        };
+        let profile = after("--profile")
+            .chain(after("-p"))
+            .find(builtin)
+            .unwrap_or_else(|| "batch-one".into());
+        let sets: Vec<String> = after("--set").collect();
+        let base = ppybench::experiment::Profile::load(&profile)
+            .and_then(|p| p.with_overrides(&sets))
+            .map_err(|e| format!("{e:#}"))?;
+        // A sweep's `--vary KEY=V1,V2,…`: each value on its own.
+        for text in after("--vary") {
+            let vary: ppybench::experiment::sweep::Vary =
+                text.parse().map_err(|e| format!("{e:#}"))?;
+            for value in &vary.values {
+                base.with_overrides(&[format!("{}={value}", vary.key)])
+                    .map_err(|e| format!("--vary {text}: {e:#}"))?;
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn every_documented_command_line_parses() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut docs = vec![root.join("README.md")];
+        let mut more: Vec<_> = std::fs::read_dir(root.join("docs"))
+            .expect("docs/")
+            .map(|e| e.expect("docs/ entry").path())
+            .filter(|p| p.extension().is_some_and(|x| x == "md"))
+            .collect();
+        more.sort();
+        docs.extend(more);
+        let mut lines = Vec::new();
+        for path in &docs {
+            let text = std::fs::read_to_string(path).expect("a doc");
+            let name = path
+                .strip_prefix(root)
+                .unwrap_or(path)
+                .display()
+                .to_string();
+            lines.extend(commands_in(&name, &text));
+        }
+        let help = format!("```sh\n{}\n```\n", after_help().replace("\n  ", "\n"));
+        lines.extend(commands_in("--help", &help));
+        // The docs hold ~108: a parser that found next to none would pass anything.
+        assert!(
+            lines.len() >= 100,
+            "only {} command lines found",
+            lines.len()
+        );
+        let bad: Vec<String> = lines
+            .iter()
+            .filter_map(|(at, words)| {
+                let e = parses(words).err()?;
+                Some(format!("{at}: {}\n{e}", words.join(" ")))
+            })
+            .collect();
+        assert!(
+            bad.is_empty(),
+            "documented commands that do not parse:\n{}",
+            bad.join("\n")
+        );
+    }
+
+    #[test]
+    fn shell_words_take_quotes_comments_and_redirections() {
+        assert_eq!(
+            shell_words("ppybench --set 'a=\"x y\"' --fail-if \"e_a>0.05\" > out.txt"),
+            ["ppybench", "--set", "a=\"x y\"", "--fail-if", "e_a>0.05"]
+        );
+        assert_eq!(shell_words("ppybench ls   # a comment"), ["ppybench", "ls"]);
+        assert_eq!(
+            shell_words("ppybench replay logs/<file>.csv 2> e"),
+            ["ppybench", "replay", "logs/<file>.csv"]
+        );
+        assert_eq!(
+            shell_words("ppybench emulate --link daq &"),
+            ["ppybench", "emulate", "--link", "daq"]
+        );
+        let found = commands_in(
+            "t",
+            "```sh\nppybench a \\\n  --b 1; ppybench ls\ncargo x\n```\n```text\nppybench c\n```\n",
+        );
+        let words: Vec<_> = found.iter().map(|(_, w)| w.join(" ")).collect();
+        assert_eq!(words, ["ppybench a --b 1", "ppybench ls"]);
+    }
 }
