@@ -135,7 +135,7 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     //! The examples a newcomer pastes: every `ppybench …` line of the shell blocks of
-    //! README.md and docs/*.md, and of `--help`'s examples, parses as the command line it
+    //! README.md and docs/*.md, and of the examples in `--help` and each subcommand's, parses as the command line it
     //! shows (its flags exist, their values are of the right form), so that renaming or
     //! dropping a flag fails here rather than on a reader's terminal.
 
@@ -317,11 +317,22 @@ mod tests {
                 .to_string();
             lines.extend(commands_in(&name, &text));
         }
-        let help = format!("```sh\n{}\n```\n", after_help().replace("\n  ", "\n"));
-        lines.extend(commands_in("--help", &help));
-        // The docs hold ~108: a parser that found next to none would pass anything.
+        // The examples of `--help` and of each subcommand's: the help's lines that start
+        // with the command.
+        let root = command();
+        for cmd in std::iter::once(&root).chain(root.get_subcommands()) {
+            let help = cmd.clone().render_long_help().to_string();
+            let examples: Vec<&str> = help
+                .lines()
+                .map(str::trim)
+                .filter(|l| l.starts_with("ppybench "))
+                .collect();
+            let block = format!("```sh\n{}\n```\n", examples.join("\n"));
+            lines.extend(commands_in(&format!("{} --help", cmd.get_name()), &block));
+        }
+        // The docs and helps hold ~120: a parser that found next to none would pass anything.
         assert!(
-            lines.len() >= 100,
+            lines.len() >= 110,
             "only {} command lines found",
             lines.len()
         );
