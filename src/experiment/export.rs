@@ -199,7 +199,8 @@ pub fn export(
     replace: bool,
     stop: &StopFlag,
 ) -> Result<Exported> {
-    let mut reader = LogReader::open(log, lenient)?;
+    // A file that is not a log (or not a file) is bad input (exit 2), as for replay.
+    let mut reader = LogReader::open(log, lenient).map_err(crate::outcome::as_bad_input)?;
     let mut picker = Picker::new(sel);
     let mut poll = Poll::new(stop);
     let mut data = WholeFile::create("--out", out, replace)?;
