@@ -374,6 +374,9 @@ pub fn sweep(dir: &Path) -> Result<Vec<Entry>> {
     for e in entries(dir)? {
         match probe(&e.path) {
             Ok(Probe::Live(_) | Probe::Full) => live.push(e),
+            // Only a socket is a dead run's: anything else with the name is not ours to
+            // remove (nor a run to list).
+            Ok(Probe::Stale) if !is_socket(&e.path) => {}
             Ok(Probe::Stale) => {
                 let _ = std::fs::remove_file(&e.path);
                 remove_card(dir, &e.id);
@@ -396,6 +399,12 @@ pub fn sweep(dir: &Path) -> Result<Vec<Entry>> {
         }
     }
     Ok(live)
+}
+
+/// Whether `path` is a Unix socket itself (not a link to one).
+fn is_socket(path: &Path) -> bool {
+    use std::os::unix::fs::FileTypeExt;
+    std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_socket())
 }
 
 /// The sockets of the live runs in this user's runtime directory, the dead ones cleared.
@@ -443,6 +452,37 @@ mod tests {
         std::fs::remove_file(dir.join("next-id")).unwrap();
         assert_eq!(next_id(&dir).unwrap(), 8);
         assert_eq!(next_id(&dir).unwrap(), 9);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_sweep_removes_dead_sockets_only() {
+        let dir = std::env::temp_dir().join(format!("ppybench-sweep-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // A dead run: its socket (nobody listens) and its card.
+        drop(std::os::unix::net::UnixListener::bind(dir.join("1.sock")).unwrap());
+        std::fs::write(dir.join("1.run"), "card").unwrap();
+        // Files that only have the name: a regular file, a FIFO, a link to a dead socket.
+        std::fs::write(dir.join("2.sock"), "not a socket").unwrap();
+        let fifo = std::ffi::CString::new(dir.join("3.sock").to_str().unwrap()).unwrap();
+        // SAFETY: mkfifo reads the NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0);
+        drop(std::os::unix::net::UnixListener::bind(dir.join("dead")).unwrap());
+        std::os::unix::fs::symlink(dir.join("dead"), dir.join("4.sock")).unwrap();
+        let live = sweep(&dir).unwrap();
+        assert!(
+            live.is_empty(),
+            "{:?}",
+            live.iter().map(|e| &e.id).collect::<Vec<_>>()
+        );
+        assert!(!dir.join("1.sock").exists() && !dir.join("1.run").exists());
+        for kept in ["2.sock", "3.sock", "4.sock", "dead"] {
+            assert!(
+                std::fs::symlink_metadata(dir.join(kept)).is_ok(),
+                "{kept} was removed"
+            );
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 
