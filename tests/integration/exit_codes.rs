@@ -377,7 +377,10 @@ fn every_bad_input_is_2_and_names_the_input() {
         (vec!["replay", "--batch", &nl], "not a ppybench log"),
         (vec!["report", &nl, "--out", &out], "not a ppybench log"),
         (vec!["rerun", &nl], "not a ppybench log"),
-        (vec!["export", &nl, "--to", "csv", "--out", &out], "not a ppybench log"),
+        (
+            vec!["export", &nl, "--to", "csv", "--out", &out],
+            "not a ppybench log",
+        ),
         (
             vec!["export", "/dev/null", "--to", "parquet", "--out", &out],
             "not a regular file",
