@@ -1006,9 +1006,13 @@ fn read_point(path: &Path) -> Result<Option<Summary>> {
     let Some(text) = read_own_file("point summary", path, SUMMARY_MAX)? else {
         return Ok(None);
     };
-    serde_json::from_str(&text)
-        .map(Some)
-        .map_err(|e| bad_input(format!("{}: not a run's summary: {e}", path.display())))
+    serde_json::from_str(&text).map(Some).map_err(|e| {
+        bad_input(format!(
+            "{}: not a run's summary: {e} (remove it and run its point again: \
+                 `ppybench sweep --resume DIR`, or its line of `--list`)",
+            path.display()
+        ))
+    })
 }
 
 /// `summary` (read from `path`) must be the summary of `entry` of `file` (read from `index`).
