@@ -63,8 +63,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
 
 /// A sweep.json that reads and is JSON with the sweep's `aggregates` (what the figures use).
 fn check_sweep_json(path: &std::path::Path) -> Result<()> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = ppybench_core::config::read_text(path)
+        .with_context(|| format!("reading {}", path.display()))?;
     let doc: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
     if doc.get("aggregates").is_none() {

@@ -950,9 +950,11 @@ fn read_own_file(option: &str, path: &Path, limit: u64) -> Result<Option<String>
             meta.len()
         )));
     }
-    let mut text = String::new();
+    let mut bytes = Vec::new();
     file.take(limit)
-        .read_to_string(&mut text)
+        .read_to_end(&mut bytes)
+        .map_err(|e| bad_input(format!("{option}: cannot read {}: {e}", path.display())))?;
+    let text = ppybench_core::config::utf8_text(bytes)
         .map_err(|e| bad_input(format!("{option}: cannot read {}: {e}", path.display())))?;
     Ok(Some(text))
 }

@@ -627,8 +627,8 @@ pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
 /// One piece: reading `sweep.json`, grouping its points per controller and the two figures'
 /// median/band series are one pass over the document.
 pub fn sweep_report(path: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = ppybench_core::config::read_text(path)
+        .with_context(|| format!("reading {}", path.display()))?;
     let doc: SweepDoc = serde_json::from_str(&text).with_context(|| {
         format!(
             "{} is not a sweep.json (written by `ppybench sweep`)",

@@ -37,6 +37,23 @@ impl std::fmt::Display for Invalid {
 
 impl std::error::Error for Invalid {}
 
+/// `bytes` as text, or where it stops being UTF-8 text: a binary file given for a profile,
+/// a θ file or a summary is named as such (std's "stream did not contain valid UTF-8" says
+/// neither where nor what).
+pub fn utf8_text(bytes: Vec<u8>) -> Result<String, String> {
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        let line = e.as_bytes()[..at].iter().filter(|&&c| c == b'\n').count() + 1;
+        format!("not UTF-8 text (byte {}, line {line})", at + 1)
+    })
+}
+
+/// The file at `path` as text: [`std::fs::read_to_string`] with [`utf8_text`]'s message.
+pub fn read_text(path: impl AsRef<std::path::Path>) -> std::io::Result<String> {
+    let bytes = std::fs::read(path)?;
+    utf8_text(bytes).map_err(|msg| std::io::Error::new(std::io::ErrorKind::InvalidData, msg))
+}
+
 pub fn invalid(field: &str, msg: impl std::fmt::Display) -> Invalid {
     Invalid {
         field: field.into(),
@@ -157,5 +174,28 @@ mod closest_tests {
         assert_eq!(guess("xyz"), None);
         let kinds = ["adaptive", "pid", "fixed-mf"];
         assert_eq!(closest("adaptve", kinds).as_deref(), Some("adaptive"));
+    }
+}
+
+#[cfg(test)]
+mod text_tests {
+    use super::utf8_text;
+
+    #[test]
+    fn text_that_is_not_utf8_is_named_by_byte_and_line() {
+        assert_eq!(utf8_text(b"a = 1\n".to_vec()).as_deref(), Ok("a = 1\n"));
+        assert_eq!(
+            utf8_text(b"\xffrest".to_vec()),
+            Err("not UTF-8 text (byte 1, line 1)".into())
+        );
+        assert_eq!(
+            utf8_text(b"a = 1\nb = \"\xc3\"\n".to_vec()),
+            Err("not UTF-8 text (byte 12, line 2)".into())
+        );
+        // A character cut short at the end is where it starts.
+        assert_eq!(
+            utf8_text("ü".as_bytes()[..1].to_vec()),
+            Err("not UTF-8 text (byte 1, line 1)".into())
+        );
     }
 }

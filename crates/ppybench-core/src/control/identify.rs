@@ -319,7 +319,7 @@ pub fn theta_file_text(id: &Identified, header_comment: &str) -> String {
 pub fn read_theta_file(path: &Path) -> Result<[f64; 4]> {
     let name = path.display();
     let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read theta file {name}"))?;
+        crate::config::read_text(path).with_context(|| format!("cannot read theta file {name}"))?;
     let model: SecondOrder = toml::from_str(&text).map_err(|e| match e.span() {
         Some(span) => {
             let line = text[..span.start.min(text.len())].matches('\n').count() + 1;

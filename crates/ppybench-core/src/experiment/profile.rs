@@ -231,7 +231,7 @@ impl Profile {
                 );
             }
         }
-        let text = std::fs::read_to_string(name_or_path)
+        let text = crate::config::read_text(name_or_path)
             .with_context(|| format!("cannot read profile {name_or_path}"))?;
         Profile::from_toml(&text, name_or_path)
     }
