@@ -172,6 +172,35 @@ fn make_link(link: &std::path::Path, target: &str) -> Result<()> {
         .with_context(|| format!("cannot create the link {} -> {target}", link.display()))
 }
 
+/// Whether `--link` can be made, before anything starts: its directory exists, and what is
+/// at the path already is at most an old link (which [`make_link`] replaces).
+#[cfg(unix)]
+fn check_link(link: &std::path::Path) -> Result<(), String> {
+    let dir = match link.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    if !dir.is_dir() {
+        let what = if dir.exists() {
+            "is not a directory"
+        } else {
+            "does not exist (create it, or choose another path)"
+        };
+        return Err(format!(
+            "--link {}: {} {what}",
+            link.display(),
+            dir.display()
+        ));
+    }
+    match std::fs::symlink_metadata(link) {
+        Ok(m) if !m.file_type().is_symlink() => Err(format!(
+            "--link {} exists and is not a symbolic link: refusing to replace it; choose another path",
+            link.display()
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Remove `link` if it still points at `target` (another emulator may have taken it over).
 #[cfg(unix)]
 fn remove_link(link: &std::path::Path, target: &str) {
@@ -420,6 +449,7 @@ pub fn run(args: EmulateArgs) -> Result<std::process::ExitCode> {
     let profile = setup::resolve_profile(&args.profile.profile, &overrides)
         .map_err(crate::outcome::as_bad_input)?;
     let cfg = device_config(&args, &profile)?;
+    check_link(&args.link).map_err(crate::outcome::bad_input)?;
     let factory = plant_factory(&profile, cfg.seed, args.realtime);
     let mut emulator = Emulator::new(cfg.clone(), factory)?;
 

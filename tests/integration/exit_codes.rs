@@ -389,6 +389,15 @@ fn every_bad_input_is_2_and_names_the_input() {
             vec!["--batch", "--no-log", "--profile", &nl],
             "not a ppybench log",
         ),
+        // An emulator's link where none can be made: checked before the device starts.
+        (
+            vec!["emulate", "--link", &nl],
+            "exists and is not a symbolic link",
+        ),
+        (
+            vec!["emulate", "--link", "no-such-dir/daq"],
+            "no-such-dir does not exist",
+        ),
         // A path that is not a serial port ("Not a typewriter" before).
         (
             vec!["conform", "--port", &rg],
