@@ -61,6 +61,9 @@ pub fn check_target(option: &str, path: &Path, replace: bool) -> Result<()> {
     let meta = match std::fs::symlink_metadata(path) {
         Ok(m) => m,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+            return Err(bad_input(not_a_directory(option, path)))
+        }
         Err(e) => {
             return Err(bad_input(format!(
                 "{option} {}: cannot look at it: {e}",
@@ -88,6 +91,27 @@ pub fn check_target(option: &str, path: &Path, replace: bool) -> Result<()> {
         path.display(),
         what_is_there(&meta)
     )))
+}
+
+/// For a path under something that is not a directory (`--out FILE/x.svg`): which of its
+/// directories is not one.
+fn not_a_directory(option: &str, path: &Path) -> String {
+    let file = path
+        .ancestors()
+        .skip(1)
+        .find(|a| std::fs::metadata(a).is_ok_and(|m| !m.is_dir()));
+    match file {
+        Some(f) => format!(
+            "{option} {}: {} is a file, not a directory: give a directory (it is created if \
+             missing)",
+            path.display(),
+            f.display()
+        ),
+        None => format!(
+            "{option} {}: a part of the path is not a directory",
+            path.display()
+        ),
+    }
 }
 
 /// Ok if `dir` may hold a command's outputs (named by `option` in errors): nothing there (it is
@@ -519,6 +543,14 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("is a device"), "{e}");
+        // Under a file, as if it were a directory: the file is named.
+        let e = check_target("--out", &file.join("deeper/x.svg"), true)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("{} is a file, not a directory", file.display())),
+            "{e}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 

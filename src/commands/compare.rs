@@ -51,6 +51,7 @@ const THETA_FILE_KEY: &str = "controller.fixed_mf.theta_file";
 pub fn run(args: CompareArgs) -> Result<ExitCode> {
     let base = base_profile(&args)?;
     // Every file it will write, checked before the identification and the runs.
+    crate::output::check_dir("--out", &args.out)?;
     let logs = log_paths(&args.out, &base);
     let theta_path = args.out.join("theta.toml");
     let json_path = args.out.join("compare.json");

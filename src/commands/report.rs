@@ -32,7 +32,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
             .is_some_and(|e| e.eq_ignore_ascii_case("json"))
     };
     // The inputs first, so that a file that is no log or sweep.json is a bad input (exit 2)
-    // and not a failure halfway through the figures.
+    // and not a failure halfway through the figures; and --out, a directory.
+    crate::output::check_dir("--out", &args.out)?;
     for path in &args.logs {
         if is_json(path) {
             check_sweep_json(path).map_err(as_bad_input)?;

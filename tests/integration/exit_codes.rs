@@ -298,6 +298,7 @@ fn every_bad_input_is_2_and_names_the_input() {
     let out = s(&dir.path("out"));
     let theta_out = s(&dir.path("identified.toml"));
     let range = "actuator.r_ohm=-1";
+    let under_file = format!("{nl}/x.csv");
     let cases: Vec<(Vec<&str>, &str)> = vec![
         // A profile that does not exist (1 in the main command and model before).
         (
@@ -388,6 +389,19 @@ fn every_bad_input_is_2_and_names_the_input() {
         (
             vec!["--batch", "--no-log", "--profile", &nl],
             "not a ppybench log",
+        ),
+        // An output directory that is a file, and a file under a file.
+        (
+            vec!["compare", "--out", &nl, "--duration", "1s"],
+            "exists and is a file, not a directory",
+        ),
+        (
+            vec!["report", &rl, "--out", &nl],
+            "exists and is a file, not a directory",
+        ),
+        (
+            vec!["--batch", "--log", &under_file, "--duration", "1s"],
+            "is a file, not a directory",
         ),
         // An emulator's link where none can be made: checked before the device starts.
         (
