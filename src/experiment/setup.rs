@@ -684,26 +684,32 @@ fn check_log_room(profile: &Profile, path: &Path) -> Result<()> {
     let Some(free) = crate::output::free_bytes(path) else {
         return Ok(());
     };
-    let gb = |b: f64| format!("{:.2} GB", b / 1e9);
+    // A size in the unit that shows it: a short run's log is kilobytes, not "0.00 GB".
+    let size = |b: f64| match b {
+        b if b < 1e3 => format!("{b:.0} bytes"),
+        b if b < 1e6 => format!("{:.1} kB", b / 1e3),
+        b if b < 1e9 => format!("{:.1} MB", b / 1e6),
+        b => format!("{:.2} GB", b / 1e9),
+    };
     let what = format!(
         "the log {} of this run takes about {} ({} at {} Hz, ≈ {per_row} bytes a sample{}), \
          and its filesystem has {} free",
         path.display(),
-        gb(need),
+        size(need),
         crate::units::format_duration(
             profile.experiment.duration_s,
             crate::units::DurationStyle::Typed
         ),
         profile.plant.sample_rate_hz,
         if compressed { " compressed" } else { "" },
-        gb(free as f64)
+        size(free as f64)
     );
     let smaller = if compressed {
         String::new()
     } else {
         format!(
             "a .csv.zst log (--log NAME.csv.zst, about {}), ",
-            gb(rows * ZSTD_BYTES_PER_ROW)
+            size(rows * ZSTD_BYTES_PER_ROW)
         )
     };
     if need > free as f64 {
