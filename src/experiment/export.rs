@@ -122,6 +122,9 @@ struct Picker {
     /// `Every`: the origin of the time grid and the next time to keep a row at.
     origin: Option<f64>,
     next_t: f64,
+    /// The first and last time read (for a range that holds no row: what the log holds).
+    first_t: Option<f64>,
+    last_t: f64,
 }
 
 impl Picker {
@@ -131,11 +134,33 @@ impl Picker {
             in_range: 0,
             origin: sel.start_s,
             next_t: f64::NEG_INFINITY,
+            first_t: None,
+            last_t: f64::NAN,
         }
+    }
+
+    /// A warning when `--start` / `--end` held none of the log's rows (the files then hold
+    /// the columns only, which is easy to take for a failed export).
+    fn empty_range(&self) -> Option<String> {
+        let first = self.first_t?;
+        if self.in_range > 0 || (self.sel.start_s.is_none() && self.sel.end_s.is_none()) {
+            return None;
+        }
+        let bound =
+            |name: &str, t: Option<f64>| t.map(|t| format!(" {name} {t} s")).unwrap_or_default();
+        Some(format!(
+            "no row is in the range{}{}: the log's rows are from {first} s to {} s; the export \
+             holds the columns only",
+            bound("--start", self.sel.start_s),
+            bound("--end", self.sel.end_s),
+            self.last_t
+        ))
     }
 
     fn keep(&mut self, r: &Record) -> bool {
         let t = r.t_s;
+        self.first_t.get_or_insert(t);
+        self.last_t = t;
         // A NaN time is in no range.
         let before = self.sel.start_s.is_some_and(|s| t < s || t.is_nan());
         let after = self.sel.end_s.is_some_and(|e| t >= e || t.is_nan());
@@ -226,11 +251,13 @@ pub fn export(
     if let Some(f) = sidecar {
         f.commit()?;
     }
+    let mut warnings = reader.warnings().to_vec();
+    warnings.extend(picker.empty_range());
     Ok(Exported {
         files,
         rows_written,
         rows_read: reader.rows_read(),
-        warnings: reader.warnings().to_vec(),
+        warnings,
     })
 }
 

@@ -130,6 +130,38 @@ fn thinning_and_ranges_pick_the_rows_they_say() {
     assert!(every[99].starts_with("5.990000,"), "{}", every[99]);
     let range = rows_of(&["--start", "19.5s"], "tail.csv");
     assert_eq!(range.len(), 500);
+    // A range past the log's end: the columns only, and a warning that says what the log holds.
+    let past = dir.path("past.csv");
+    let o = export(&[
+        log.to_str().unwrap(),
+        "--to",
+        "csv",
+        "--out",
+        past.to_str().unwrap(),
+        "--start",
+        "1h",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_has(
+        &stderr(&o),
+        "warning: no row is in the range --start 3600 s: the log's rows are from 0 s to 19.999 s",
+    );
+    assert_eq!(std::fs::read_to_string(&past).unwrap().lines().count(), 1);
+    // A range that holds rows says nothing of the kind.
+    let o = export(&[
+        log.to_str().unwrap(),
+        "--to",
+        "csv",
+        "--out",
+        dir.path("w.csv").to_str().unwrap(),
+        "--end",
+        "1s",
+    ]);
+    assert!(
+        o.status.success() && !stderr(&o).contains("no row is in"),
+        "{}",
+        stderr(&o)
+    );
 
     for (args, want) in [
         (&["--decimate", "0"][..], "--decimate 0"),
