@@ -65,7 +65,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::filters::{LowPass1, Lti2};
+use super::filters::{LowPass1, Lti2, Lti2Pair};
 use super::Estimate;
 use crate::config::{check, in_range, Invalid};
 
@@ -208,14 +208,20 @@ impl EstimatorConfig {
 pub struct Regressor {
     lambda1: f64,
     lambda2: f64,
-    /// H_f on y: y is a sampled continuous signal, so it ramps between samples.
-    hy: Lti2,
-    /// H_f on V: the voltage is held by the DAC, so the zero-order hold is exact.
-    hv: Lti2,
-    /// The runner's low-pass on y, repeated on V (see [`Regressor::new`]).
-    v_filter: Option<LowPass1>,
+    filters: Hf,
     y_last: f64,
     v_last: f64,
+}
+
+/// The regressor's two H_f filters, on y and on V.
+#[derive(Debug, Clone, PartialEq)]
+enum Hf {
+    /// V goes through the runner's low-pass on y (see [`Regressor::new`]) and then ramps
+    /// between samples like y: the two filters step together.
+    LowPassed { both: Lti2Pair, v_filter: LowPass1 },
+    /// No low-pass: y ramps between samples (a sampled continuous signal), V is held by the
+    /// DAC, so the zero-order hold is exact for it.
+    Held { hy: Lti2, hv: Lti2 },
 }
 
 impl Regressor {
@@ -224,12 +230,21 @@ impl Regressor {
     /// filter, so that z = φᵀθ still holds for the plant (24) itself; otherwise θ̂ fits
     /// plant × filter, whose lag (5 ms at 30 Hz) biases θ̂ by about 10 %.
     pub fn new(lambda1: f64, lambda2: f64, h: f64, output_filter_hz: Option<f64>) -> Regressor {
+        let hf = Lti2::hf(lambda1, lambda2, h);
+        let filters = match output_filter_hz {
+            Some(hz) => Hf::LowPassed {
+                both: Lti2Pair::new(&hf),
+                v_filter: LowPass1::new(hz, h),
+            },
+            None => Hf::Held {
+                hy: hf.clone(),
+                hv: hf,
+            },
+        };
         Regressor {
             lambda1,
             lambda2,
-            hy: Lti2::hf(lambda1, lambda2, h),
-            hv: Lti2::hf(lambda1, lambda2, h),
-            v_filter: output_filter_hz.map(|hz| LowPass1::new(hz, h)),
+            filters,
             y_last: 0.0,
             v_last: 0.0,
         }
@@ -248,23 +263,31 @@ impl Regressor {
         };
         self.y_last = y;
         self.v_last = v;
-        self.hy.step_ramp(y);
-        match &mut self.v_filter {
-            // The filtered voltage is continuous: it ramps between samples like y.
-            Some(lp) => self.hv.step_ramp(lp.step(v)),
-            None => self.hv.step(v),
+        let ([hy, shy], [hv, shv]) = match &mut self.filters {
+            Hf::LowPassed { both, v_filter } => {
+                both.step_ramp(y, v_filter.step(v));
+                both.states()
+            }
+            Hf::Held { hy, hv } => {
+                hy.step_ramp(y);
+                hv.step(v);
+                (hy.state(), hv.state())
+            }
         };
-        let [hy, shy] = self.hy.state();
-        let [hv, shv] = self.hv.state();
         let z = y - self.lambda1 * shy - self.lambda2 * hy;
         ([-shy, -hy, shv, hv], z)
     }
 
     pub fn reset(&mut self) {
-        self.hy.reset();
-        self.hv.reset();
-        if let Some(lp) = &mut self.v_filter {
-            lp.reset();
+        match &mut self.filters {
+            Hf::LowPassed { both, v_filter } => {
+                both.reset();
+                v_filter.reset();
+            }
+            Hf::Held { hy, hv } => {
+                hy.reset();
+                hv.reset();
+            }
         }
         self.y_last = 0.0;
         self.v_last = 0.0;

@@ -210,6 +210,71 @@ impl Lti2 {
     }
 }
 
+/// Two [`Lti2`] filters of the same G(s), both with ramping inputs, stepped together: the
+/// regressor's H_f on y and on the low-passed V. Each lane does what [`Lti2::step_ramp`] does,
+/// the same operations in the same order, so the states are the two filters' to the bit; laid
+/// out as four lanes (x1, x2 of the first, then of the second) the compiler steps them in one
+/// pass of four-wide arithmetic where the CPU has it (the loop's AVX copy), two-wide elsewhere.
+/// (As two `Lti2`s: ~30 more instructions a sample of the 1-h adaptive run's ~1,010.)
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lti2Pair {
+    /// Per lane: the row of Φ, Γ and the ramp response that lane's state takes.
+    phi_x1: [f64; 4],
+    phi_x2: [f64; 4],
+    gamma: [f64; 4],
+    ramp: [f64; 4],
+    /// [x1, x2] of the first filter, then of the second.
+    x: [f64; 4],
+    u_last: [f64; 2],
+}
+
+impl Lti2Pair {
+    /// Both filters `g`, at rest.
+    pub fn new(g: &Lti2) -> Lti2Pair {
+        let lanes = |a: f64, b: f64| [a, b, a, b];
+        Lti2Pair {
+            phi_x1: lanes(g.phi[0][0], g.phi[1][0]),
+            phi_x2: lanes(g.phi[0][1], g.phi[1][1]),
+            gamma: lanes(g.gamma[0], g.gamma[1]),
+            ramp: lanes(g.ramp[0], g.ramp[1]),
+            x: [0.0; 4],
+            u_last: [0.0; 2],
+        }
+    }
+
+    /// [`Lti2::step_ramp`] of the first filter with `ua` and of the second with `ub`.
+    #[inline(always)]
+    pub fn step_ramp(&mut self, ua: f64, ub: f64) {
+        let [a1, a2, b1, b2] = self.x;
+        let [ua0, ub0] = self.u_last;
+        let (dua, dub) = (ua - ua0, ub - ub0);
+        let x1 = [a1, a1, b1, b1];
+        let x2 = [a2, a2, b2, b2];
+        let u0 = [ua0, ua0, ub0, ub0];
+        let du = [dua, dua, dub, dub];
+        for i in 0..4 {
+            self.x[i] = self.phi_x1[i] * x1[i]
+                + self.phi_x2[i] * x2[i]
+                + self.gamma[i] * u0[i]
+                + self.ramp[i] * du[i];
+        }
+        self.u_last = [ua, ub];
+    }
+
+    /// The two states, as [`Lti2::state`] gives them.
+    #[inline]
+    pub fn states(&self) -> ([f64; 2], [f64; 2]) {
+        let [a1, a2, b1, b2] = self.x;
+        ([a1, a2], [b1, b2])
+    }
+
+    /// Both back to rest.
+    pub fn reset(&mut self) {
+        self.x = [0.0; 4];
+        self.u_last = [0.0; 2];
+    }
+}
+
 /// First-order low-pass 1/(1 + s/ω), ω = 2π·corner_hz, exact for the chosen hold.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LowPass1 {
@@ -368,6 +433,39 @@ mod tests {
         assert_eq!(g.output(), 0.0);
         g.settle_at(1.0);
         assert!((g.step(1.0) - 1.5 / 4.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_pair_steps_as_two_filters_to_the_bit() {
+        let g = Lti2::hf(40.0, 400.0, 1e-3);
+        let (mut a, mut b) = (g.clone(), g.clone());
+        let mut pair = Lti2Pair::new(&g);
+        let mut state = 0x9E37_79B9_7F4A_7C15_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0
+        };
+        for k in 0..20_000 {
+            let (ua, ub) = (next(), if k % 7 == 0 { 0.0 } else { next() });
+            a.step_ramp(ua);
+            b.step_ramp(ub);
+            pair.step_ramp(ua, ub);
+            let (sa, sb) = pair.states();
+            assert_eq!(
+                sa.map(f64::to_bits),
+                a.state().map(f64::to_bits),
+                "step {k}"
+            );
+            assert_eq!(
+                sb.map(f64::to_bits),
+                b.state().map(f64::to_bits),
+                "step {k}"
+            );
+        }
+        pair.reset();
+        assert_eq!(pair.states(), ([0.0; 2], [0.0; 2]));
     }
 
     #[test]
