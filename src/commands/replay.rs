@@ -30,8 +30,9 @@ pub struct ReplayArgs {
     /// A log written by ppybench (any plant, any controller).
     #[arg(value_name = "FILE.csv")]
     pub file: PathBuf,
-    /// Playback speed: 1, 10, 100, 1000 (times real time) or max.
-    #[arg(long, default_value = "10", value_name = "N|max")]
+    /// Playback speed: 1, 10, 100, 1000 (times real time) or max (the TUI; --batch reads
+    /// as fast as it can).
+    #[arg(long, default_value = "10", value_name = "N|max", value_parser = super::run::parse_speed, allow_hyphen_values = true)]
     pub speed: String,
     /// Headless: recompute the e_a / e_m table and print it (no terminal needed).
     #[arg(long)]

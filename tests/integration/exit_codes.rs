@@ -390,6 +390,12 @@ fn every_bad_input_is_2_and_names_the_input() {
             vec!["--batch", "--no-log", "--profile", &nl],
             "not a ppybench log",
         ),
+        // A replay's --speed is checked whether or not there is a screen to play at it.
+        (
+            vec!["replay", "--batch", &rl, "--speed", "nan"],
+            "bad speed 'nan'",
+        ),
+        (vec!["replay", &rl, "--speed", "-1"], "bad speed '-1'"),
         // An output directory that is a file, and a file under a file.
         (
             vec!["compare", "--out", &nl, "--duration", "1s"],

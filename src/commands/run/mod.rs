@@ -343,7 +343,7 @@ pub fn parse_fps(text: &str) -> std::result::Result<f64, String> {
 }
 
 /// `--speed`: checked here, so a bad factor is a bad argument (exit 2) named as `--speed`.
-fn parse_speed(text: &str) -> std::result::Result<String, String> {
+pub(crate) fn parse_speed(text: &str) -> std::result::Result<String, String> {
     text.parse::<crate::experiment::pacer::Speed>()
         .map(|_| text.to_string())
         .map_err(|e| format!("{e:#}"))
