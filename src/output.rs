@@ -96,16 +96,21 @@ pub fn check_target(option: &str, path: &Path, replace: bool) -> Result<()> {
 /// For a path under something that is not a directory (`--out FILE/x.svg`): which of its
 /// directories is not one.
 fn not_a_directory(option: &str, path: &Path) -> String {
-    let file = path
-        .ancestors()
-        .skip(1)
-        .find(|a| std::fs::metadata(a).is_ok_and(|m| !m.is_dir()));
-    match file {
-        Some(f) => format!(
-            "{option} {}: {} is a file, not a directory: give a directory (it is created if \
+    let found = path.ancestors().skip(1).find_map(|a| {
+        let meta = std::fs::metadata(a).ok().filter(|m| !m.is_dir())?;
+        Some((a, meta))
+    });
+    match found {
+        Some((a, meta)) => format!(
+            "{option} {}: {} is {}, not a directory: give a directory (it is created if \
              missing)",
             path.display(),
-            f.display()
+            a.display(),
+            if meta.is_file() {
+                "a file"
+            } else {
+                what_is_there(&meta)
+            }
         ),
         None => format!(
             "{option} {}: a part of the path is not a directory",
