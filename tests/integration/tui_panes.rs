@@ -1642,3 +1642,52 @@ fn the_promised_figures_are_on_screen_at_80_by_24_and_no_pane_is_mostly_empty_at
         );
     }
 }
+
+/// Any terminal size draws without a panic: a terminal dragged down to a corner (a 12×4 one
+/// panicked in the sparklines), then up again, in each state a screen has (live, saturating,
+/// PID without estimates, help open, ended with a fault, replay). Every size up to 40×30, then
+/// a sample of larger ones.
+#[test]
+fn every_terminal_size_draws_without_a_panic() {
+    let live = known_state(false);
+    let saturating = known_state(true);
+    let pid = state(&Setup {
+        controller: "pid",
+        ..Setup::default()
+    });
+    let mut fault = known_state(false);
+    fault.shared.ended = Some(StopReason::PlantStopped("serial stall".into()));
+    let mut help = App::new(true);
+    help.help = true;
+    let replay = App::with_mode(true, Mode::Replay(player(Some("re-estimated"))));
+    let replay_snap = known_state(false).with_mode_line(replay.mode.line());
+    let plain = App::new(false);
+    let cases: [(&str, &App, &Snapshot); 6] = [
+        ("live", &plain, &live),
+        ("saturating", &plain, &saturating),
+        ("pid", &plain, &pid),
+        ("help", &help, &live),
+        ("fault", &plain, &fault),
+        ("replay", &replay, &replay_snap),
+    ];
+    let mut sizes: Vec<(u16, u16)> = (1..=40)
+        .flat_map(|w| (1..=30).map(move |h| (w, h)))
+        .collect();
+    sizes.extend(
+        (41..=260)
+            .step_by(13)
+            .flat_map(|w| (31..=80).step_by(7).map(move |h| (w, h))),
+    );
+    let mut panicked = Vec::new();
+    for (name, app, snap) in cases {
+        for &(w, h) in &sizes {
+            let drawn = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                draw(w, h, app, snap);
+            }));
+            if drawn.is_err() {
+                panicked.push(format!("{name} at {w}×{h}"));
+            }
+        }
+    }
+    assert!(panicked.is_empty(), "panicked: {}", panicked.join(", "));
+}

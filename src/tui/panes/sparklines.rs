@@ -51,6 +51,11 @@ impl Sparklines<'_> {
             decimals,
             style,
         } = *line;
+        // The layout gives an empty area on a terminal too small for the pane (and one
+        // below the screen's last row, where a write would be outside the buffer).
+        if area.is_empty() || !buf.area.contains(area.as_position()) {
+            return;
+        }
         if self.compact {
             let label_text = format!(" {name}≤{:.decimals$} {unit} ", self.data(get, 1).0);
             let label = Span::styled(label_text, style);
