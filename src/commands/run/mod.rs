@@ -210,14 +210,27 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let server = serve(&feed, &stop, args.name.as_deref());
     let handle = spawn_loop(profile, runner, &feed, &stop, args.summary.clone())?;
     let mut app = App::new(!args.no_braille);
-    let shown = tui::show(
-        &feed,
-        &mut app,
-        args.fps,
-        args.exit_when_done,
-        &stop,
-        Some(&hangup),
-    );
+    // A screen that panics (a bug) must not take the loop with it: unwinding out of here
+    // would end the process with the loop's thread cut off, no 0 V commanded by the host and
+    // the log without its last rows and footer. It is an error like any failure of the
+    // screen: the loop is stopped and joined below. (ratatui's panic hook has restored the
+    // terminal and printed the panic by then.)
+    let shown = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        tui::show(
+            &feed,
+            &mut app,
+            args.fps,
+            args.exit_when_done,
+            &stop,
+            Some(&hangup),
+        )
+    }))
+    .unwrap_or_else(|panic| {
+        Err(anyhow!(
+            "the screen failed ({}): the run was stopped as on q (0 V, the log's footer written)",
+            panic_text(panic.as_ref())
+        ))
+    });
     // Whatever closed the screen but a hang-up, the loop stops: 0 V, footer. A run that had
     // already ended keeps its own outcome (completed, fault, --fail-if) for the exit code.
     let running = !handle.is_finished();
@@ -234,6 +247,15 @@ fn run_tui(args: &RunArgs, profile: &Profile) -> Result<ExitCode> {
     let summary = ended.summary?;
     ended.written?;
     batch::report(args, &summary)
+}
+
+/// A panic's message, as far as it has one.
+fn panic_text(panic: &(dyn std::any::Any + Send)) -> &str {
+    panic
+        .downcast_ref::<&str>()
+        .copied()
+        .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
+        .unwrap_or("a panic without a message")
 }
 
 /// What `d` left: the run going on in this process, and how to reach it.
