@@ -1644,9 +1644,9 @@ fn the_promised_figures_are_on_screen_at_80_by_24_and_no_pane_is_mostly_empty_at
 }
 
 /// Any terminal size draws without a panic: a terminal dragged down to a corner (a 12×4 one
-/// panicked in the sparklines), then up again, in each state a screen has (live, saturating,
-/// PID without estimates, help open, ended with a fault, replay). Every size up to 40×30, then
-/// a sample of larger ones.
+/// panicked in the sparklines), then up again, in each state a screen has (live, attached,
+/// saturating, PID without estimates, help open, ended with a fault, replay). Every size up
+/// to 40×30, then a sample of larger ones.
 #[test]
 fn every_terminal_size_draws_without_a_panic() {
     let live = known_state(false);
@@ -1662,8 +1662,10 @@ fn every_terminal_size_draws_without_a_panic() {
     let replay = App::with_mode(true, Mode::Replay(player(Some("re-estimated"))));
     let replay_snap = known_state(false).with_mode_line(replay.mode.line());
     let plain = App::new(false);
-    let cases: [(&str, &App, &Snapshot); 6] = [
+    let (attached, _link, _peer) = attached();
+    let cases: [(&str, &App, &Snapshot); 7] = [
         ("live", &plain, &live),
+        ("attached", &attached, &live),
         ("saturating", &plain, &saturating),
         ("pid", &plain, &pid),
         ("help", &help, &live),
