@@ -142,7 +142,7 @@ fn load_any_profile(name_or_path: &str) -> Result<Profile> {
         .with_context(|| format!("{name_or_path}: header field '{THETA_CONTENTS_KEY}'"))?;
     let named = &profile.controller.fixed_mf.theta_file;
     if let (Some(text), false) = (theta, named.is_empty()) {
-        let same = std::fs::read_to_string(named).is_ok_and(|now| now == text);
+        let same = ppybench_core::config::read_text(named).is_ok_and(|now| now == text);
         if !same {
             let copy = std::env::temp_dir().join(format!(
                 "ppybench-theta-{}-{}.toml",
@@ -534,7 +534,7 @@ fn log_header(
     match theta {
         Some(ThetaSource::File(f)) => {
             extra.push((THETA_SOURCE_KEY.into(), format!("file {}", f.display())));
-            let text = std::fs::read_to_string(f)
+            let text = ppybench_core::config::read_text(f)
                 .with_context(|| format!("cannot read θ file {}", f.display()))?;
             extra.push((THETA_CONTENTS_KEY.into(), serde_json::to_string(&text)?));
         }

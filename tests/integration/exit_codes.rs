@@ -299,6 +299,14 @@ fn every_bad_input_is_2_and_names_the_input() {
     let theta_out = s(&dir.path("identified.toml"));
     let range = "actuator.r_ohm=-1";
     let under_file = format!("{nl}/x.csv");
+    // A FIFO given as a text input: opening it would wait for a writer for ever.
+    let fifo = dir.path("fifo.toml");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let ff = s(&fifo);
     let cases: Vec<(Vec<&str>, &str)> = vec![
         // A profile that does not exist (1 in the main command and model before).
         (
@@ -390,6 +398,23 @@ fn every_bad_input_is_2_and_names_the_input() {
             vec!["--batch", "--no-log", "--profile", &nl],
             "not a ppybench log",
         ),
+        // Text inputs that are not regular files: read until memory ran out, or blocked.
+        (
+            vec!["--batch", "--no-log", "--profile", "/dev/zero"],
+            "cannot read profile /dev/zero: not a regular file",
+        ),
+        (
+            vec![
+                "--batch",
+                "--no-log",
+                "--controller",
+                "fixed-mf",
+                "--theta",
+                "/dev/zero",
+            ],
+            "cannot read theta file /dev/zero: not a regular file",
+        ),
+        (vec!["profile", "check", &ff], "not a regular file"),
         // A replay's --speed is checked whether or not there is a screen to play at it.
         (
             vec!["replay", "--batch", &rl, "--speed", "nan"],

@@ -48,10 +48,46 @@ pub fn utf8_text(bytes: Vec<u8>) -> Result<String, String> {
     })
 }
 
-/// The file at `path` as text: [`std::fs::read_to_string`] with [`utf8_text`]'s message.
+/// Largest text file [`read_text`] reads: a profile or θ file is a few kB.
+pub const TEXT_MAX: u64 = 4 << 20;
+
+/// The text file at `path` (a profile, a θ file, a calibration file): a regular file of at
+/// most [`TEXT_MAX`] bytes, UTF-8 ([`utf8_text`]'s message if not). Anything else is refused
+/// before it is opened or read: a FIFO would block the open for ever, `/dev/zero` would be
+/// read until memory ran out.
 pub fn read_text(path: impl AsRef<std::path::Path>) -> std::io::Result<String> {
-    let bytes = std::fs::read(path)?;
-    utf8_text(bytes).map_err(|msg| std::io::Error::new(std::io::ErrorKind::InvalidData, msg))
+    use std::io::{Error, ErrorKind, Read};
+    let path = path.as_ref();
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        let what = if meta.is_dir() {
+            "a directory"
+        } else {
+            "not a regular file (a device, FIFO or socket)"
+        };
+        return Err(Error::new(ErrorKind::InvalidInput, what));
+    }
+    if meta.len() > TEXT_MAX {
+        return Err(Error::new(
+            ErrorKind::InvalidData,
+            format!(
+                "{} bytes, more than a text input can be ({} MiB)",
+                meta.len(),
+                TEXT_MAX >> 20
+            ),
+        ));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)?
+        .take(TEXT_MAX + 1)
+        .read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > TEXT_MAX {
+        return Err(Error::new(
+            ErrorKind::InvalidData,
+            format!("more than a text input can be ({} MiB)", TEXT_MAX >> 20),
+        ));
+    }
+    utf8_text(bytes).map_err(|msg| Error::new(ErrorKind::InvalidData, msg))
 }
 
 pub fn invalid(field: &str, msg: impl std::fmt::Display) -> Invalid {
@@ -180,6 +216,28 @@ mod closest_tests {
 #[cfg(test)]
 mod text_tests {
     use super::utf8_text;
+
+    #[test]
+    fn only_a_regular_text_file_of_bounded_size_is_read() {
+        use super::{read_text, TEXT_MAX};
+        let err = |p: &str| read_text(p).unwrap_err().to_string();
+        assert!(
+            err("/dev/zero").contains("not a regular file"),
+            "{}",
+            err("/dev/zero")
+        );
+        assert!(err("/").contains("a directory"));
+        let dir = std::env::temp_dir().join(format!("ppybench-text-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let big = dir.join("big.toml");
+        std::fs::write(&big, vec![b'#'; TEXT_MAX as usize + 1]).unwrap();
+        let e = read_text(&big).unwrap_err().to_string();
+        assert!(e.contains("more than a text input can be"), "{e}");
+        let ok = dir.join("ok.toml");
+        std::fs::write(&ok, "a = 1\n").unwrap();
+        assert_eq!(read_text(&ok).unwrap(), "a = 1\n");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn text_that_is_not_utf8_is_named_by_byte_and_line() {

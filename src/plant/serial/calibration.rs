@@ -128,7 +128,7 @@ pub fn boot_info(path: Option<&Path>, build: CalRecord) -> Result<(CalInfo, Opti
     let Some(path) = path else {
         return Ok((built, None));
     };
-    let text = match std::fs::read_to_string(path) {
+    let text = match ppybench_core::config::read_text(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((built, None)),
         Err(e) => bail!("--cal-file {}: cannot read it: {e}", path.display()),

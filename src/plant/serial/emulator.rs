@@ -870,7 +870,7 @@ impl Emulator {
         let Some(path) = self.cfg.cal.as_ref().and_then(|c| c.target_file.as_ref()) else {
             return 0.0;
         };
-        std::fs::read_to_string(path)
+        ppybench_core::config::read_text(path)
             .ok()
             .and_then(|t| t.trim().parse::<f64>().ok())
             .filter(|x| x.is_finite())
