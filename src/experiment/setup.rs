@@ -391,6 +391,20 @@ pub fn identify(profile: &Profile, stop: &StopFlag, log: Option<&Path>) -> Resul
     let mut p = profile.clone();
     p.experiment.duration_s = id.duration_s;
     let input: Signal = id.input.parse().context("controller.identify.input")?;
+    // Too short an excitation to fit is refused before the plant is opened and driven.
+    let planned = Identifier::with_output_filter(
+        &p.controller.estimator,
+        1.0 / p.plant.sample_rate_hz,
+        Some(p.experiment.output_filter_hz),
+    );
+    if id.duration_s < planned.min_duration_s() {
+        return Err(crate::outcome::bad_input(format!(
+            "controller.identify.duration_s (identify's --duration) is {} s: identification \
+             needs at least {:.1} s of excitation (the H_f filters' settling and 1000 samples)",
+            id.duration_s,
+            planned.min_duration_s().ceil()
+        )));
+    }
     let plant = build_plant(&p, WorkAhead::default())?;
     let h = 1.0 / plant.as_dyn().sample_rate_hz();
     let controller = BuiltController::Excitation(Box::new(Excitation::new(&input, h)));

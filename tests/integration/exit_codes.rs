@@ -398,6 +398,11 @@ fn every_bad_input_is_2_and_names_the_input() {
             vec!["--batch", "--no-log", "--profile", &nl],
             "not a ppybench log",
         ),
+        // An excitation too short to identify from: refused before the plant is driven.
+        (
+            vec!["identify", "--out", &theta_out, "--duration", "2s"],
+            "identification needs at least",
+        ),
         // Text inputs that are not regular files: read until memory ran out, or blocked.
         (
             vec!["--batch", "--no-log", "--profile", "/dev/zero"],

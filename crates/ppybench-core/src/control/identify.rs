@@ -123,6 +123,13 @@ impl Identifier {
         self.v.len() as u64
     }
 
+    /// The shortest excitation [`Identifier::finish`] can fit, s: the filters' settling
+    /// (their zero initial state felt for 10 time constants of the slowest pole) and 1000
+    /// samples after it.
+    pub fn min_duration_s(&self) -> f64 {
+        (self.settle + 1000) as f64 * self.h
+    }
+
     /// The least-squares then output-error estimate.
     pub fn finish(&self) -> Result<Identified> {
         let n = self.v.len();

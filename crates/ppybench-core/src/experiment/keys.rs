@@ -135,7 +135,7 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("controller.pid.kd", "V s/mm", "`0 … 100`", "Derivative gain."),
     k("controller.pid.derivative_filter_hz", "Hz", "`0.1 … 10000`", "Corner of the first-order filter on the derivative."),
     k("controller.fixed_mf.theta_file", "—", "a θ file (`ppybench identify`); empty: identify first", "θ of model (24) for the fixed model-following controller (`--theta`)."),
-    k("controller.identify.duration_s", "s", "`1 … 86400`", "Length of the identification's excitation."),
+    k("controller.identify.duration_s", "s", "`1 … 86400`", "Length of the identification's excitation; at least the H_f filters' settling (10 / the slowest pole of H_f: 5 s with the default λ1, λ2) and 1000 samples, or it is refused before the plant is driven."),
     k("controller.identify.input", "V", "a signal SPEC: peak (sum of amplitudes) at most 10 V, frequencies at most 1000 Hz", "The identification's exciting voltage."),
     k("experiment.duration_s", "s", "`0.001 … 1e7`, at least one sample", "Run length (`--duration`)."),
     k("experiment.reference", "mm", "a signal SPEC: peak at most 100 mm, frequencies at most 1000 Hz and below half `plant.sample_rate_hz`", "Reference r(t), `sine:AMP@FREQ_HZ+…`."),
