@@ -214,9 +214,9 @@ impl Lti2 {
 /// regressor's H_f on y and on the low-passed V. Each lane does what [`Lti2::step_ramp`] does,
 /// the same operations in the same order, so the states are the two filters' to the bit; laid
 /// out as four lanes (x1, x2 of the first, then of the second) the compiler steps them with
-/// packed arithmetic. In the loop's AVX copy that is two 128-bit halves with broadcasts, ~27
-/// instructions where the two filters took ~45 (the 1-h adaptive run −15 a sample, −1.5 %);
-/// without AVX, about what the two filters cost.
+/// packed arithmetic. In the loop's AVX copy that is two 128-bit halves with broadcasts, 27
+/// instructions (the 1-h adaptive run −15 a sample, −1.5 %, by the instruction-count gate);
+/// without AVX, what the two filters cost (replay's re-estimation: the same count).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Lti2Pair {
     /// Per lane: the row of Φ, Γ and the ramp response that lane's state takes.
