@@ -74,7 +74,7 @@ impl Source {
             v_V: 1.2 * c + 0.01 * u,
             theta: [4.0 + 0.3 * s, 2.0 + 0.01 * u, 1.0 + 1e-3 * c, 3.0 + 0.2 * u],
             trace_p: 400.0 + 100.0 * s,
-            flags: (self.k % 1000 == 0) as u32 * 8,
+            flags: self.k.is_multiple_of(1000) as u32 * 8,
             ..Record::default()
         }
     }

@@ -171,7 +171,7 @@ impl Picker {
         self.in_range += 1;
         match self.sel.thin {
             Thin::All => true,
-            Thin::Decimate(n) => i % n == 0,
+            Thin::Decimate(n) => i.is_multiple_of(n),
             Thin::Every(dt) => {
                 // Times are decimals to 1 µs: a row within half of that of a grid point is
                 // on it (5.01 read from the log is not quite 5.0 + 0.01).

@@ -100,7 +100,7 @@ pub fn digest(path: &Path) -> Result<LogDigest> {
     let mut k = 0u64;
     while let Some(rec) = reader.next_record()? {
         re.push(&rec);
-        if k % keep_every == 0 {
+        if k.is_multiple_of(keep_every) {
             let p = (rec.t_s, rec.ym_mm, rec.y_mm);
             if rec.t_s < TRACKING_WINDOW_S {
                 start.push(p);

@@ -342,7 +342,7 @@ const CORNERS: [SeriesLabelPosition; 4] = [
 /// Points of the data (in axis fractions 0…1) that a legend of `fw` × `fh` in `corner` would
 /// cover; line segments are followed between their points.
 fn covered(lines: &[Vec<(f64, f64)>], corner: usize, fw: f64, fh: f64) -> usize {
-    let (x_lo, x_hi) = if corner % 2 == 0 {
+    let (x_lo, x_hi) = if corner.is_multiple_of(2) {
         (1.0 - fw, 1.0)
     } else {
         (0.0, fw)

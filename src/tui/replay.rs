@@ -241,7 +241,7 @@ fn scan_length(path: &std::path::Path, ctl: &Handle) {
             Err(_) => return,
         }
         n += 1;
-        if n % SCAN_CHECK_EVERY == 0 {
+        if n.is_multiple_of(SCAN_CHECK_EVERY) {
             let c = control(ctl);
             if c.quit || c.status.end_s.is_some() {
                 return;
@@ -354,7 +354,7 @@ impl PlaySink for FeedSink {
         // window that leads up to wherever the seek ends, including the end of the log.
         self.observer.sample(rec, live);
         if let Some(e) = second {
-            if k % CHECK_EVERY == 0 {
+            if k.is_multiple_of(CHECK_EVERY) {
                 lock(&self.feed).reestimate = Some((self.label.clone(), e));
             }
         }

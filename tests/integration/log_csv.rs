@@ -94,7 +94,11 @@ fn record(k: u64) -> Record {
         theta: [4.0 + t * 1e-3, 2.123456789, 0.001 + t * 1e-9, 9876.54321],
         trace_p: 1e4 / (1.0 + t),
         flags: if missing { flags::MISSING } else { 0 }
-            | if k % 500 == 0 { flags::SATURATED } else { 0 },
+            | if k.is_multiple_of(500) {
+                flags::SATURATED
+            } else {
+                0
+            },
         ..Record::default()
     }
 }

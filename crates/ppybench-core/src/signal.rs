@@ -129,7 +129,7 @@ impl SignalGen {
     /// The value at t = k·h for the present k, then advance k.
     #[inline]
     pub fn next_value(&mut self) -> f64 {
-        if self.k % Self::REANCHOR == 0 && self.k > 0 {
+        if self.k.is_multiple_of(Self::REANCHOR) && self.k > 0 {
             self.reanchor();
         }
         let mut value = self.constant;

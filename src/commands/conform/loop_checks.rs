@@ -246,7 +246,7 @@ fn judge_run(frames: &[Frame], period_us: u32) -> Vec<String> {
             break;
         }
         let est = matches!(f, Frame::LoopSampleEst(..));
-        if est != (s.seq % 10 == 0) {
+        if est != s.seq.is_multiple_of(10) {
             bad.push(format!(
                 "sample {}: θ̂ {}",
                 s.seq,

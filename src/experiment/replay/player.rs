@@ -361,7 +361,7 @@ impl<C: Clock + Clone> Player<C> {
                     pass.reported = all.len();
                 }
             }
-            if pass.k % CHECK_EVERY == 0 {
+            if pass.k.is_multiple_of(CHECK_EVERY) {
                 return Ok(Step::Played);
             }
         }

@@ -807,7 +807,7 @@ impl Feed {
     fn byte(&mut self, b: u8) -> Result<(), String> {
         let i = self.at;
         let now = (i as u32).wrapping_mul(BYTE_US);
-        if i % TICK_EVERY == 0 {
+        if i.is_multiple_of(TICK_EVERY) {
             let n = (i / TICK_EVERY) as u32;
             if let Some(f) = self.dev.tick(now, i as i32, n % 17 == 16) {
                 self.lines.push(format!("tx {i} {}", hex(&f.payload())));

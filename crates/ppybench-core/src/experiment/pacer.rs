@@ -123,7 +123,7 @@ impl<C: Clock> Pacer<C> {
     #[inline(always)]
     pub fn wait(&mut self, k: u64) {
         // Unpaced: reading the clock every sample would cost more than the physics.
-        if self.speed == Speed::Max && k % UNPACED_CLOCK_EVERY != 0 {
+        if self.speed == Speed::Max && !k.is_multiple_of(UNPACED_CLOCK_EVERY) {
             return;
         }
         self.wait_slow(k);

@@ -393,12 +393,12 @@ fn early_stop_window_is_exact_across_gaps_and_missing_samples() {
         s ^= s << 13;
         s ^= s >> 7;
         s ^= s << 17;
-        if (29_000..29_500).contains(&k) || s % 13 == 0 {
+        if (29_000..29_500).contains(&k) || s.is_multiple_of(13) {
             continue;
         }
         let t = k as f64 * H;
         let ym = (0.7 * t).sin() + 0.1;
-        let y = if s % 17 == 0 {
+        let y = if s.is_multiple_of(17) {
             f64::NAN
         } else {
             ym + ((s >> 20) as f64 / (1u64 << 44) as f64 - 0.5) * 0.05

@@ -330,7 +330,7 @@ fn put_sig_long(buf: &mut [u8], pos: usize, neg: bool, mut m: u64, p: i32, sig: 
         pos += 1;
     }
     let mut keep = sig;
-    while keep > 1 && m % 10 == 0 {
+    while keep > 1 && m.is_multiple_of(10) {
         m /= 10;
         keep -= 1;
     }

@@ -281,7 +281,9 @@ impl Device {
     /// A SENSE is due after the sample `seq` of a stream or loop (SENSE_EVERY).
     pub fn sense_due(&self, seq: u32) -> bool {
         match &self.cal {
-            Some(c) if c.sense_every > 0 && self.busy() => seq % u32::from(c.sense_every) == 0,
+            Some(c) if c.sense_every > 0 && self.busy() => {
+                seq.is_multiple_of(u32::from(c.sense_every))
+            }
             _ => false,
         }
     }
@@ -928,7 +930,7 @@ impl Device {
             status: st,
         };
         // θ̂ in every tenth sample (§14.1); a controller without an estimate reports zeros.
-        lp.ring.push(if self.seq % 10 == 0 {
+        lp.ring.push(if self.seq.is_multiple_of(10) {
             let (theta, trace_p) = out.estimate.unwrap_or(([0.0; 4], 0.0));
             Frame::LoopSampleEst(
                 sample,
