@@ -5,7 +5,7 @@
 pub const ROUND_EXACT_BELOW: f64 = 2_251_799_813_685_248.0;
 
 /// 1.5·2^52: adding it puts any |x| < 2^51 where the spacing of `f64` is exactly 1.
-const MAGIC: f64 = 6_755_399_441_055_744.0;
+pub(crate) const MAGIC: f64 = 6_755_399_441_055_744.0;
 
 /// x rounded to the nearest integer, ties to even, for |x| < 2^51 (two FPU operations). Ties
 /// to even is symmetric in sign, and -0 comes out as +0.

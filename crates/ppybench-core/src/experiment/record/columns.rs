@@ -334,7 +334,7 @@ pub fn awkward_records(n: usize) -> Vec<Record> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::put_row;
+    use super::super::{put_row, put_row_scalar};
     use super::*;
 
     fn bits(r: &Record) -> Vec<u64> {
@@ -408,6 +408,11 @@ mod tests {
                     "{rec:?}"
                 );
                 fast_rows += 1;
+            }
+            // The scalar path too, where put_row took the AVX2 lanes.
+            let mut buf = [0u8; ROW_MAX];
+            if let Some(n) = put_row_scalar(&mut buf, 0, &rec) {
+                assert_eq!(buf[..n], table[..], "{rec:?}");
             }
             let mut row = Vec::new();
             rec.write_row(&mut row);

@@ -12,12 +12,15 @@
 //! `itoa` + `ryu` with the same rounding (2.9–4.3×, median 3.6×, in eight later runs on a
 //! shared 2-core machine; `ryu` alone 3.9–6.2×), and the reader built on the parser here
 //! 1.8–2.4× faster than the `csv` crate (see the reader). Both alternatives are in
-//! `benches/log.rs` (`cargo bench --bench log`).
+//! `benches/log.rs` (`cargo bench --bench log`). With the row's numbers in AVX2 lanes
+//! ([`super::lanes`]) the log's writer formats 14.4 M rows in 1.22–1.26 s against `itoa` +
+//! `ryu`'s 5.6–6.0 s (4.6–4.7×), and in 1.95 s on this file's scalar path alone
+//! (`PPYBENCH_NO_AVX=1`; 3.0×).
 
 use crate::numeric::round_even_small;
 
 /// Exact powers of ten as `f64` (10^0 … 10^22 are exactly representable).
-const POW10: [f64; 23] = [
+pub(super) const POW10: [f64; 23] = [
     1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
     1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
 ];
@@ -33,8 +36,8 @@ pub const MAX_SIG_DIGITS: u32 = 15;
 const FIXED_LIMIT: f64 = 2_251_799_813_685_247.5;
 
 /// |x| below this or at/above `SIG_HI` is written in exact shortest form instead of digits.
-const SIG_LO: f64 = 1e-15;
-const SIG_HI: f64 = 1e16;
+pub(super) const SIG_LO: f64 = 1e-15;
+pub(super) const SIG_HI: f64 = 1e16;
 
 /// Room for one number on the fast paths: at most 21 characters (a sign, 16 digits and the
 /// point; "-0.000" and 15 digits; a 20-digit integer), plus the junk of an 8-byte store.
@@ -141,7 +144,7 @@ pub fn round_sig_like_log(x: f64, sig: u32) -> f64 {
 }
 
 /// Powers of ten as integers, for splitting a fixed-point mantissa.
-const POW10_U64: [u64; 17] = [
+pub(super) const POW10_U64: [u64; 17] = [
     1,
     10,
     100,
@@ -161,10 +164,10 @@ const POW10_U64: [u64; 17] = [
     10_000_000_000_000_000,
 ];
 
-const ONES: u64 = 0x0101_0101_0101_0101;
+pub(super) const ONES: u64 = 0x0101_0101_0101_0101;
 
 #[inline(always)]
-fn ndigits(m: u64) -> usize {
+pub(super) fn ndigits(m: u64) -> usize {
     if m < 10 {
         1
     } else {
@@ -176,7 +179,7 @@ fn ndigits(m: u64) -> usize {
 /// in the lowest byte: a few multiplications instead of a chain of divisions (the lanes of
 /// the word are split by 100, then by 10, all at once; no lane carries into another).
 #[inline(always)]
-fn eight_digits(n: u64) -> u64 {
+pub(super) fn eight_digits(n: u64) -> u64 {
     let merged = (n / 10_000) | ((n % 10_000) << 32);
     let top = ((merged * 10_486) >> 20) & ((0x7F << 32) | 0x7F);
     let hundreds = ((merged - 100 * top) << 16) | top;
@@ -189,8 +192,39 @@ fn eight_digits(n: u64) -> u64 {
 /// one 8-byte store: up to 8 − n bytes past `end` get junk, which later writes replace.
 #[inline(always)]
 fn put_last(buf: &mut [u8], end: usize, m: u64, n: usize) {
-    let w = (eight_digits(m) >> (8 * (8 - n))) + 0x30 * ONES;
+    put_last_raw(buf, end, eight_digits(m), n);
+}
+
+/// [`put_last`] from the digits `raw` = `eight_digits(m)`, worked out already (four at a
+/// time in the row writer's lanes, [`super::lanes`]).
+#[inline(always)]
+pub(super) fn put_last_raw(buf: &mut [u8], end: usize, raw: u64, n: usize) {
+    let w = (raw >> (8 * (8 - n))) + 0x30 * ONES;
     buf[end - n..end - n + 8].copy_from_slice(&w.to_le_bytes());
+}
+
+/// The fixed form of a mantissa of at most two integer digits, `m < 10^(d + 2)`, with `d`
+/// decimals (`two_int`: `m >= 10^(d + 1)`), from its digits `raw` = `eight_digits(m)`: the
+/// digits with the point put in, one 8-byte store (needs `d + 3 <= 8` with two integer
+/// digits, `d + 2 <= 8` with one; junk as for [`put_last`]). The sign as in [`put_fixed`].
+#[inline(always)]
+pub(super) fn put_fixed_short(
+    buf: &mut [u8],
+    pos: usize,
+    neg: bool,
+    raw: u64,
+    two_int: bool,
+    d: usize,
+) -> usize {
+    buf[pos] = b'-';
+    let start = pos + neg as usize;
+    let k = 1 + two_int as usize;
+    // The k + d digits from byte 0, as ASCII.
+    let a = (raw >> (8 * (8 - k - d))) + 0x30 * ONES;
+    let int = a & ((1 << (8 * k)) - 1);
+    let w = int | (u64::from(b'.') << (8 * k)) | ((a >> (8 * k)) << (8 * (k + 1)));
+    buf[start..start + 8].copy_from_slice(&w.to_le_bytes());
+    start + k + 1 + d
 }
 
 /// Store exactly `n` (1..=16) digits of `m < 10^n` (zero-padded) ending at `end`; junk as
@@ -219,7 +253,7 @@ fn put_digits_slow(buf: &mut [u8], end: usize, mut m: u64, n: usize) {
 }
 
 #[inline(always)]
-fn put_non_finite(buf: &mut [u8], pos: usize, x: f64) -> usize {
+pub(super) fn put_non_finite(buf: &mut [u8], pos: usize, x: f64) -> usize {
     let text: &[u8] = if x.is_nan() {
         b"NaN"
     } else if x > 0.0 {
@@ -240,6 +274,11 @@ fn put_fixed(buf: &mut [u8], pos: usize, x: f64, decimals: u32) -> Option<usize>
     }
     let d = decimals.min(MAX_DECIMALS) as usize;
     let (neg, m) = fixed_mantissa(x, d as u32)?;
+    // The common case (|x| < 100 at 5 decimals): one word of digits with the point put in.
+    if (1..=6).contains(&d) && m < POW10_U64[(d + 2).min(7)] {
+        let two_int = m >= POW10_U64[d + 1];
+        return Some(put_fixed_short(buf, pos, neg, eight_digits(m), two_int, d));
+    }
     let int = m / POW10_U64[d];
     let int_len = ndigits(int);
     // Without a sign the first digit overwrites the '-'.
@@ -271,15 +310,28 @@ fn put_sig(buf: &mut [u8], pos: usize, x: f64, sig: u32) -> Option<usize> {
     if sig > 8 {
         return Some(put_sig_long(buf, pos, x < 0.0, m, p, sig));
     }
+    Some(put_sig_raw(buf, pos, x < 0.0, eight_digits(m), p, sig))
+}
+
+/// The compact form of `m · 10^p` (`m` of `sig <= 8` digits, a mantissa of [`sig_mantissa`])
+/// from its digits `raw` = `eight_digits(m)`, and its sign.
+#[inline(always)]
+pub(super) fn put_sig_raw(
+    buf: &mut [u8],
+    pos: usize,
+    neg: bool,
+    raw: u64,
+    p: i32,
+    sig: usize,
+) -> usize {
     buf[pos] = b'-';
-    let pos = pos + (x < 0.0) as usize;
-    let raw = eight_digits(m);
+    let pos = pos + neg as usize;
     // m has sig digits, so raw is nonzero; its top zero bytes are m's trailing zeros.
     let keep = sig - (raw.leading_zeros() / 8) as usize;
     // m's digits from byte 0, as ASCII (bytes past `sig` become '0').
     let ascii = (raw >> (8 * (8 - sig))) + 0x30 * ONES;
     let e10 = p + sig as i32 - 1;
-    let end = if (-4..6).contains(&e10) {
+    if (-4..6).contains(&e10) {
         let int_len = e10 + 1; // digits before the point (<= 0: none)
         if int_len <= 0 {
             // 0.000ddd
@@ -317,8 +369,7 @@ fn put_sig(buf: &mut [u8], pos: usize, x: f64, sig: u32) -> Option<usize> {
         let n = ndigits(e);
         put_digits(buf, i + n, e, n);
         i + n
-    };
-    Some(end)
+    }
 }
 
 /// [`put_sig`] for more than 8 significant digits, digit by digit.

@@ -5,6 +5,8 @@
 
 pub mod columns;
 pub mod format;
+#[cfg(target_arch = "x86_64")]
+pub mod lanes;
 
 use serde::{Deserialize, Serialize};
 
@@ -134,15 +136,11 @@ macro_rules! define_record {
             }
         }
 
-        /// Format `rec` as one CSV row (with its newline) at `buf[pos..]`, which must have
-        /// [`ROW_MAX`] bytes of room (bytes past the row may be overwritten). Returns the end of
-        /// the row, or None when a value needs the exact form ([`Record::write_row`] handles
-        /// that).
-        ///
-        /// The writer's hot path: the columns straight-line, each with its format as a constant,
-        /// no dispatch per cell. A test checks it against the table's writer byte for byte.
+        /// [`put_row`] on every CPU: the columns straight-line, each with its format as a
+        /// constant, no dispatch per cell. A test checks it against the table's writer byte for
+        /// byte.
         #[inline]
-        pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
+        pub fn put_row_scalar(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
             let mut c = Cursor { buf, pos, ok: true };
             $($(
                 CellValue::put(rec.$field $([$i])?, &mut c, $format);
@@ -157,6 +155,21 @@ macro_rules! define_record {
 }
 
 log_record_fields!(define_record);
+
+/// Format `rec` as one CSV row (with its newline) at `buf[pos..]`, which must have
+/// [`ROW_MAX`] bytes of room (bytes past the row may be overwritten). Returns the end of the
+/// row, or None when a value needs the exact form ([`Record::write_row`] handles that).
+///
+/// The writer's hot path: [`put_row_scalar`]'s text, with the numbers in AVX2 lanes where the
+/// CPU has them ([`lanes`]; the same bytes, a test checks).
+#[inline]
+pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(end) = lanes::put_row(buf, pos, rec) {
+        return Some(end);
+    }
+    put_row_scalar(buf, pos, rec)
+}
 
 impl Record {
     /// Append this record as one CSV row (with its newline) to `out`.
