@@ -40,17 +40,17 @@ pub struct ExportArgs {
     #[arg(long)]
     pub force: bool,
     /// First plant time kept (rows with t_s at or after it): 0, 90s, 1.5h …
-    #[arg(long, value_name = "TIME", value_parser = parse_time)]
+    #[arg(long, value_name = "TIME", value_parser = parse_time, allow_hyphen_values = true)]
     pub start: Option<f64>,
     /// End of the range (rows with t_s before it): 10m, 4h …
-    #[arg(long, value_name = "TIME", value_parser = parse_duration)]
+    #[arg(long, value_name = "TIME", value_parser = parse_duration, allow_hyphen_values = true)]
     pub end: Option<f64>,
     /// Keep every N-th row of the range (its first row first).
-    #[arg(long, value_name = "N", conflicts_with = "every")]
+    #[arg(long, value_name = "N", conflicts_with = "every", allow_hyphen_values = true)]
     pub decimate: Option<u64>,
     /// Keep one row per DUR of plant time (the first at or after each multiple of DUR from
     /// the range's start): 10ms for 100 Hz, 1s …
-    #[arg(long, value_name = "DUR", value_parser = parse_duration)]
+    #[arg(long, value_name = "DUR", value_parser = parse_duration, allow_hyphen_values = true)]
     pub every: Option<f64>,
     /// Skip and count bad rows instead of stopping at the first one.
     #[arg(long)]

@@ -426,6 +426,19 @@ fn every_bad_input_is_2_and_names_the_input() {
             "bad speed 'nan'",
         ),
         (vec!["replay", &rl, "--speed", "-1"], "bad speed '-1'"),
+        // A negative time reaches its check (it was "unexpected argument '-5' found").
+        (
+            vec![
+                "export", &rl, "--to", "csv", "--out", &out, "--start", "-5s",
+            ],
+            "invalid value '-5s' for '--start <TIME>'",
+        ),
+        (
+            vec![
+                "export", &rl, "--to", "csv", "--out", &out, "--every", "-1ms",
+            ],
+            "invalid value '-1ms' for '--every <DUR>'",
+        ),
         // An output directory that is a file, and a file under a file.
         (
             vec!["compare", "--out", &nl, "--duration", "1s"],
