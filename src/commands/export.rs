@@ -46,7 +46,12 @@ pub struct ExportArgs {
     #[arg(long, value_name = "TIME", value_parser = parse_duration, allow_hyphen_values = true)]
     pub end: Option<f64>,
     /// Keep every N-th row of the range (its first row first).
-    #[arg(long, value_name = "N", conflicts_with = "every", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "N",
+        conflicts_with = "every",
+        allow_hyphen_values = true
+    )]
     pub decimate: Option<u64>,
     /// Keep one row per DUR of plant time (the first at or after each multiple of DUR from
     /// the range's start): 10ms for 100 Hz, 1s …
