@@ -9,6 +9,8 @@
 //! number is its layout, one or two 8-byte stores. `trace_p` and the flags take the scalar
 //! path. The same IEEE operations give the same bits in a lane as in a scalar register (no
 //! fused multiply-add), and the integer steps are the scalar ones on 16-, 32- and 64-bit lanes.
+//! Measured: 830 instructions a row against 1,324, 14.4 M rows formatted in 1.22–1.26 s
+//! against 1.95 s (`cargo bench --bench log`; docs/performance.md).
 //!
 //! A row with a number outside the lanes' range (a NaN or an infinity in a fixed-point column,
 //! a displacement or voltage of 100 or more, a θ̂ that is infinite, outside 10⁻¹⁵ … 10¹⁶ or
