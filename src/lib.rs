@@ -14,5 +14,7 @@ pub mod outcome;
 pub mod output;
 pub mod plant;
 pub mod report;
+#[cfg(test)]
+mod scratch;
 pub mod session;
 pub mod tui;

@@ -517,13 +517,10 @@ pub fn free_bytes(path: &Path) -> Option<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scratch::Scratch;
 
-    fn scratch(name: &str) -> PathBuf {
-        let dir =
-            std::env::temp_dir().join(format!("ppybench-output-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
+    fn scratch(name: &str) -> Scratch {
+        Scratch::new(&format!("output-{name}"))
     }
 
     #[test]
@@ -556,7 +553,6 @@ mod tests {
             e.contains(&format!("{} is a file, not a directory", file.display())),
             "{e}"
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -579,7 +575,6 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("cannot look at it"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -602,7 +597,6 @@ mod tests {
         std::fs::write(&stale, "x").unwrap();
         write_whole("--summary", &dest, true, b"newer").unwrap();
         assert!(!stale.exists());
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -646,7 +640,6 @@ mod tests {
         let link = dir.join("link.json");
         std::os::unix::fs::symlink(&json, &link).unwrap();
         assert!(err(&link, Kind::Json, true).contains("symbolic link"));
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -668,7 +661,6 @@ mod tests {
         write_whole("--copy", &dest, false, b"mine").unwrap();
         assert_eq!(std::fs::read_to_string(&dest).unwrap(), "mine");
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -687,7 +679,6 @@ mod tests {
         );
         drop(f);
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -703,6 +694,5 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(e.contains("FIFO"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

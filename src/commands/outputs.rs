@@ -66,11 +66,11 @@ pub fn check(inputs: &[(&str, &Path)], outputs: &[Output], force: bool) -> Resul
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scratch::Scratch;
 
     #[test]
     fn clashes_are_refused_and_the_rest_allowed() {
-        let dir = std::env::temp_dir().join(format!("ppybench-outputs-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("outputs");
         let (log, json, profile) = (dir.join("a.csv"), dir.join("s.json"), dir.join("p.toml"));
         std::fs::write(&log, "# ppybench log\n").unwrap();
         std::fs::write(&profile, "name = \"x\"\n").unwrap();
@@ -107,6 +107,5 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("same file"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

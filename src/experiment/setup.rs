@@ -785,6 +785,7 @@ fn fnv1a_64(bytes: &[u8]) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scratch::Scratch;
 
     #[test]
     fn profile_hash_is_fnv1a_of_the_resolved_profile() {
@@ -851,10 +852,8 @@ mod tests {
         };
         assert_eq!(same(&full), same(&lean));
 
-        let dir = std::env::temp_dir().join(format!("ppybench-lean-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("lean");
         let logged = summary(true, &LogChoice::File(dir.join("run.csv")));
-        let _ = std::fs::remove_dir_all(&dir);
         assert_eq!(logged.checkpoints, full.checkpoints);
     }
 }

@@ -417,6 +417,7 @@ pub fn live_runs() -> Result<Vec<Entry>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scratch::Scratch;
 
     #[test]
     fn a_name_is_one_short_printable_word_that_is_no_id() {
@@ -438,9 +439,7 @@ mod tests {
 
     #[test]
     fn ids_go_on_from_the_counter_and_past_any_in_use() {
-        let dir = std::env::temp_dir().join(format!("ppybench-ids-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("ids");
         assert_eq!(next_id(&dir).unwrap(), 1);
         assert_eq!(next_id(&dir).unwrap(), 2);
         // A socket of a run with a higher id (one of a version without the counter).
@@ -452,14 +451,11 @@ mod tests {
         std::fs::remove_file(dir.join("next-id")).unwrap();
         assert_eq!(next_id(&dir).unwrap(), 8);
         assert_eq!(next_id(&dir).unwrap(), 9);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn the_sweep_removes_dead_sockets_only() {
-        let dir = std::env::temp_dir().join(format!("ppybench-sweep-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("sweep");
         // A dead run: its socket (nobody listens) and its card.
         drop(std::os::unix::net::UnixListener::bind(dir.join("1.sock")).unwrap());
         std::fs::write(dir.join("1.run"), "card").unwrap();
@@ -483,14 +479,11 @@ mod tests {
                 "{kept} was removed"
             );
         }
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn a_full_queue_is_said_at_once_not_waited_for() {
-        let dir = std::env::temp_dir().join(format!("ppybench-full-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("full");
         let path = dir.join("1.sock");
         // A listener that never accepts: its queue (of two) fills, then a connect would wait
         // for ever.
@@ -512,6 +505,5 @@ mod tests {
         // The listener's pid, from the connected end.
         assert_eq!(peer(&held[0]).pid, Some(std::process::id()));
         drop(held);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -463,27 +463,15 @@ mod tests {
     use super::super::columns::awkward_records;
     use super::super::{LogFooter, LogHeader, LogReader, COLUMNS};
     use crate::experiment::stop::StopReason;
+    use crate::scratch::Scratch;
     use chrono::{TimeZone, Utc};
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
-    use std::path::{Path, PathBuf};
+    use std::path::Path;
 
     /// A scratch directory of the test's own, removed when it ends.
-    struct Scratch(PathBuf);
-
-    impl Scratch {
-        fn new(name: &str) -> Scratch {
-            let dir = std::env::temp_dir()
-                .join(format!("ppybench-parallel-{name}-{}", std::process::id()));
-            std::fs::create_dir_all(&dir).unwrap();
-            Scratch(dir)
-        }
-    }
-
-    impl Drop for Scratch {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
+    fn scratch(name: &str) -> Scratch {
+        Scratch::new(&format!("parallel-{name}"))
     }
 
     /// A log of `rows` rows of every kind of value (times going on), with its footer.
@@ -677,10 +665,10 @@ mod tests {
 
     /// Each of `cases` written as a plain log and read both ways with `blocks`.
     fn each_read_both_ways(name: &str, seed: u64, cases: &[(String, String)], blocks: &[usize]) {
-        let dir = Scratch::new(name);
+        let dir = scratch(name);
         let mut rng = StdRng::seed_from_u64(seed);
         for (what, text) in cases {
-            let plain = dir.0.join("log.csv");
+            let plain = dir.join("log.csv");
             std::fs::write(&plain, text).unwrap();
             same_both_ways(&plain, &mut rng, what, blocks);
         }
@@ -689,7 +677,7 @@ mod tests {
     /// As above, compressed: frames of the writer's kind, and a stream cut off mid-frame.
     #[test]
     fn a_compressed_log_reads_the_same_in_parallel_whole_or_cut_off() {
-        let dir = Scratch::new("damage-zst");
+        let dir = scratch("damage-zst");
         let mut rng = StdRng::seed_from_u64(29);
         let (cases, _) = damaged_logs();
         for (what, text) in &cases[..4] {
@@ -697,7 +685,7 @@ mod tests {
             for part in text.as_bytes().chunks(10_000) {
                 z.extend(zstd::encode_all(part, 1).unwrap());
             }
-            let zst = dir.0.join("log.csv.zst");
+            let zst = dir.join("log.csv.zst");
             std::fs::write(&zst, &z).unwrap();
             let blocks = [7, 333, super::BLOCK];
             same_both_ways(&zst, &mut rng, &format!("{what}, compressed"), &blocks);
@@ -711,8 +699,8 @@ mod tests {
     /// the channel) and returns.
     #[test]
     fn a_reader_dropped_half_way_stops_its_threads() {
-        let dir = Scratch::new("drop");
-        let path = dir.0.join("log.csv");
+        let dir = scratch("drop");
+        let path = dir.join("log.csv");
         std::fs::write(&path, log_text(20_000)).unwrap();
         for _ in 0..20 {
             let mut r = LogReader::open(&path, false).unwrap();

@@ -1070,6 +1070,7 @@ mod tests {
     use super::super::columns::awkward_records;
     use super::super::NumWriter;
     use super::*;
+    use crate::scratch::Scratch;
 
     fn header_text(columns: &str) -> String {
         let header = LogHeader::for_tests();
@@ -1109,12 +1110,7 @@ mod tests {
         for (k, r) in records.iter_mut().enumerate() {
             r.t_s = k as f64 * 1e-3;
         }
-        let dir = std::env::temp_dir().join(format!(
-            "ppybench-reader-{}-{}",
-            std::process::id(),
-            Utc::now().timestamp_nanos_opt().unwrap_or(0)
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("reader");
         let standard = dir.join("standard.csv");
         let mut text = header_text(super::super::COLUMNS).into_bytes();
         for r in &records {
@@ -1146,7 +1142,6 @@ mod tests {
         let (_, by_table) = read(&standard, false);
         let (is_standard, by_name) = read(&shuffled, true);
         assert!(!is_standard);
-        let _ = std::fs::remove_dir_all(&dir);
         assert_eq!(fast.len(), records.len());
         assert_eq!(by_table.len(), records.len());
         assert_eq!(by_name.len(), records.len());
@@ -1160,8 +1155,7 @@ mod tests {
 
     #[test]
     fn a_standard_row_with_a_bad_cell_names_its_column() {
-        let dir = std::env::temp_dir().join(format!("ppybench-reader-bad-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("reader-bad");
         for (k, col) in LOG_COLUMNS.iter().enumerate() {
             let mut cells = ["1"; N_COLUMNS];
             cells[k] = "1.5x";
@@ -1186,6 +1180,5 @@ mod tests {
             );
             assert!(e.contains(&want), "{e}");
         }
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -988,6 +988,7 @@ fn keep_up(
 mod tests {
     use super::super::columns::awkward_records;
     use super::*;
+    use crate::scratch::Scratch;
     use chrono::TimeZone;
 
     /// The rows of a batch run (batches of 4096: formatted half on the helper thread, where
@@ -996,8 +997,7 @@ mod tests {
     /// values of every kind (exact forms included).
     #[test]
     fn rows_formatted_on_two_threads_are_the_rows_text() {
-        let dir = std::env::temp_dir().join(format!("ppybench-writer-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("writer");
         let header = LogHeader::for_tests();
         let records = awkward_records(30_000);
         let mut want = header.to_text().unwrap().into_bytes();
@@ -1024,7 +1024,6 @@ mod tests {
             assert!(rows == want.as_slice(), "{mode:?}: the rows differ");
             assert!(got[want.len()..].starts_with(b"# ended_utc:"), "{mode:?}");
         }
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// Whole rows appended at once reach the file as row by row, and the file counts as
@@ -1034,8 +1033,7 @@ mod tests {
         let records = awkward_records(12_000);
         let mut text = Vec::new();
         let len = format_rows(&records, &mut text);
-        let dir = std::env::temp_dir().join(format!("ppybench-chunks-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new("chunks");
         let path = dir.join("rows.csv");
         let file = File::create(&path).unwrap();
         let mut out = Output::new(Sink::new(file, None).unwrap(), false, 0);
@@ -1061,7 +1059,6 @@ mod tests {
         out.write_out().unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), &text[..len]);
         assert_eq!(out.committed, len as u64);
-        let _ = std::fs::remove_dir_all(&dir);
         assert!(out.boundaries.len() >= 4, "{:?}", out.boundaries);
         for &b in &out.boundaries {
             assert!(b == 0 || text[b as usize - 1] == b'\n', "{b}");

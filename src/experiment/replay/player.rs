@@ -392,6 +392,7 @@ mod tests {
     use crate::experiment::pacer::ManualClock;
     use crate::experiment::runner::{NoObserver, StopFlag};
     use crate::experiment::setup::{self, LogChoice};
+    use crate::scratch::Scratch;
     use std::path::Path;
 
     /// What reached the sink.
@@ -444,21 +445,8 @@ mod tests {
     }
 
     /// A scratch directory of the test's own, removed when it ends.
-    struct Scratch(PathBuf);
-
-    impl Scratch {
-        fn new(name: &str) -> Scratch {
-            let dir =
-                std::env::temp_dir().join(format!("ppybench-player-{name}-{}", std::process::id()));
-            std::fs::create_dir_all(&dir).unwrap();
-            Scratch(dir)
-        }
-    }
-
-    impl Drop for Scratch {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
+    fn scratch(name: &str) -> Scratch {
+        Scratch::new(&format!("player-{name}"))
     }
 
     /// A 100 Hz simulated run of 120 s with checkpoints every 30 s, logged to `path`.
@@ -505,8 +493,8 @@ mod tests {
     /// on: t of plant time is t / 10 of the clock's, within one step's worth of samples.
     #[test]
     fn a_log_plays_at_the_chosen_speed_and_a_new_speed_paces_from_where_it_is() {
-        let dir = Scratch::new("pace");
-        let log = dir.0.join("run.csv");
+        let dir = scratch("pace");
+        let log = dir.join("run.csv");
         record(&log);
         let clock = ManualClock::new();
         let mut p = player(&log, Speed::Factor(10.0), &clock);
@@ -550,8 +538,8 @@ mod tests {
     /// sample (no burst to make up for the pause).
     #[test]
     fn a_pause_holds_the_player_and_a_resume_does_not_catch_up() {
-        let dir = Scratch::new("pause");
-        let log = dir.0.join("run.csv");
+        let dir = scratch("pause");
+        let log = dir.join("run.csv");
         record(&log);
         let clock = ManualClock::new();
         let mut p = player(&log, Speed::Factor(10.0), &clock);
@@ -585,8 +573,8 @@ mod tests {
     /// its start, so the checkpoints are those of the whole run, each once per pass.
     #[test]
     fn seeks_read_on_or_start_again_and_the_checkpoints_stay_exact() {
-        let dir = Scratch::new("seek");
-        let log = dir.0.join("run.csv");
+        let dir = scratch("seek");
+        let log = dir.join("run.csv");
         record(&log);
         let clock = ManualClock::new();
         let mut p = player(&log, Speed::Factor(1.0), &clock);
@@ -631,8 +619,8 @@ mod tests {
     /// forward does nothing, one back plays again (the end stays known).
     #[test]
     fn the_end_of_the_log_holds_until_a_seek_back() {
-        let dir = Scratch::new("end");
-        let log = dir.0.join("run.csv");
+        let dir = scratch("end");
+        let log = dir.join("run.csv");
         record(&log);
         let clock = ManualClock::new();
         let mut p = player(&log, Speed::Max, &clock);
@@ -669,8 +657,8 @@ mod tests {
     /// rows written after that are played once the player reads the file again (a seek back).
     #[test]
     fn a_log_that_grows_is_read_to_its_new_end_after_a_seek_back() {
-        let dir = Scratch::new("grow");
-        let whole = dir.0.join("whole.csv");
+        let dir = scratch("grow");
+        let whole = dir.join("whole.csv");
         record(&whole);
         let text = std::fs::read_to_string(&whole).unwrap();
         let lines: Vec<&str> = text.lines().collect();
@@ -679,7 +667,7 @@ mod tests {
             .position(|l| l.starts_with(|c: char| c.is_ascii_digit()))
             .unwrap();
         let upto = |n: usize| lines[..first_row + n].join("\n") + "\n";
-        let log = dir.0.join("growing.csv");
+        let log = dir.join("growing.csv");
         std::fs::write(&log, upto(3000)).unwrap();
         let clock = ManualClock::new();
         let mut p = player(&log, Speed::Max, &clock);

@@ -256,34 +256,17 @@ pub fn parse_truth(text: &str) -> Result<(usize, i64), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scratch::Scratch;
 
     /// A fresh directory of this test's own (removed when dropped).
-    struct Dir(PathBuf);
-
-    impl Dir {
-        fn new(name: &str) -> Dir {
-            let d =
-                std::env::temp_dir().join(format!("ppybench-cal-{}-{name}", std::process::id()));
-            let _ = std::fs::remove_dir_all(&d);
-            std::fs::create_dir_all(&d).unwrap();
-            Dir(d)
-        }
-
-        fn path(&self) -> &Path {
-            &self.0
-        }
-    }
-
-    impl Drop for Dir {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
+    fn scratch(name: &str) -> Scratch {
+        Scratch::new(&format!("cal-{name}"))
     }
 
     #[test]
     fn a_record_survives_its_json_and_the_store_round_trips() {
-        let dir = Dir::new("store");
-        let path = dir.path().join("flash.json");
+        let dir = scratch("store");
+        let path = dir.join("flash.json");
         let build = build_record(10_000);
         assert_eq!(
             boot_info(Some(&path), build).unwrap().0.source,
@@ -313,8 +296,8 @@ mod tests {
 
     #[test]
     fn a_foreign_or_bad_store_is_refused_or_ignored_by_name() {
-        let dir = Dir::new("foreign");
-        let path = dir.path().join("notes.txt");
+        let dir = scratch("foreign");
+        let path = dir.join("notes.txt");
         std::fs::write(&path, "my notes\n").unwrap();
         let e = boot_info(Some(&path), build_record(10_000)).unwrap_err();
         assert!(
@@ -368,8 +351,8 @@ mod tests {
         /// panic; anything `--cal-true` is given: a field within its bounds or an error.
         #[test]
         fn any_store_file_or_truth_is_read_or_refused(bytes in proptest::collection::vec(any::<u8>(), 0..300), text in ".{0,40}") {
-            let dir = Dir::new(&format!("prop-{}", bytes.len()));
-            let path = dir.path().join("store.json");
+            let dir = scratch(&format!("prop-{}", bytes.len()));
+            let path = dir.join("store.json");
             std::fs::write(&path, &bytes).unwrap();
             if let Ok((info, _)) = boot_info(Some(&path), build_record(10_000)) {
                 prop_assert!(info.record.first_out_of_bounds().is_none());
@@ -387,8 +370,8 @@ mod tests {
                 CalRecord { stamp, ..build_record(10_000) },
                 |r, (i, f)| r.with_value(i, f.min + ((f.max - f.min) as f64 * picks[i]) as i64),
             );
-            let dir = Dir::new(&format!("prop-rt-{seq}"));
-            let path = dir.path().join("store.json");
+            let dir = scratch(&format!("prop-rt-{seq}"));
+            let path = dir.join("store.json");
             let info = CalInfo { source: cal::SOURCE_FLASH, layout: cal::LAYOUT, features: 3, seq, record };
             FileStore { path: Some(path.clone()) }.store(&info).unwrap();
             prop_assert_eq!(boot_info(Some(&path), build_record(10_000)).unwrap(), (info, None));
