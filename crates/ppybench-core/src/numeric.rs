@@ -39,6 +39,20 @@ pub fn use_avx() -> bool {
     })
 }
 
+/// Whether the log's row writer takes its AVX2 lanes: [`use_avx`]'s rule for AVX2 (the CPU
+/// has it, `PPYBENCH_NO_AVX` is unset). Read once.
+#[inline]
+pub fn use_avx2() -> bool {
+    static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *AVX2.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        let has = std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(not(target_arch = "x86_64"))]
+        let has = false;
+        has && use_avx()
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -27,7 +27,7 @@ use super::{
     columns::{N_COLUMNS, ROW_MAX},
     Record, EST_SIG_DIGITS, MM_DECIMALS, T_DECIMALS, V_DECIMALS,
 };
-use crate::numeric::MAGIC;
+use crate::numeric::{use_avx2, MAGIC};
 
 // The layout below is these columns' and formats': a new column goes into `row` too.
 const _: () = assert!(
@@ -52,16 +52,6 @@ pub fn put_row(buf: &mut [u8], pos: usize, rec: &Record) -> Option<usize> {
     }
     // SAFETY: `use_avx2` is true only on a CPU with AVX2, the only requirement of `row`.
     unsafe { row(buf, pos, rec) }
-}
-
-/// Whether the CPU has AVX2 and `PPYBENCH_NO_AVX` is unset ([`crate::numeric::use_avx`]'s
-/// rule). Read once.
-#[inline]
-pub fn use_avx2() -> bool {
-    static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *AVX2.get_or_init(|| {
-        std::arch::is_x86_feature_detected!("avx2") && std::env::var_os("PPYBENCH_NO_AVX").is_none()
-    })
 }
 
 /// The integers of `x`'s lanes (integer-valued, `0 <= x < 2^51`), or of `|x|` rounded ties to
