@@ -293,11 +293,35 @@ impl Reestimator {
 
     /// One logged sample: as live, the estimator sees this sample's output and the voltage
     /// held over the step that led to it (the previous row's `v_V`).
+    #[inline(always)]
     pub fn push(&mut self, rec: &Record) -> Estimate {
         let (phi, z) = self.regressor.push(self.v_prev, rec.y_mm);
         self.estimator.update(phi, z);
         self.v_prev = rec.v_V;
         self.estimator.estimate()
+    }
+
+    /// [`Reestimator::push`] over `recs` in order, the estimates into `out` (cleared first).
+    /// Compiled a second time for CPUs with AVX, as the live loop is: the same operations (AVX
+    /// brings no fused multiply-add), so the same bits, in fewer instructions.
+    #[allow(unsafe_code)] // the AVX dispatch below
+    pub fn push_all(&mut self, recs: &[Record], out: &mut Vec<Estimate>) {
+        out.clear();
+        #[cfg(target_arch = "x86_64")]
+        if crate::numeric::use_avx() {
+            // SAFETY: `use_avx` is true only on a CPU with AVX, the only requirement.
+            return unsafe { self.push_all_avx(recs, out) };
+        }
+        out.extend(recs.iter().map(|rec| self.push(rec)));
+    }
+
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[allow(unsafe_code)] // a target-feature function is unsafe to call
+    unsafe fn push_all_avx(&mut self, recs: &[Record], out: &mut Vec<Estimate>) {
+        out.extend(recs.iter().map(|rec| self.push(rec)));
     }
 }
 
@@ -352,6 +376,50 @@ pub fn with_sets(profile: &Profile, sets: &[String]) -> Result<Profile> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX copy (on a CPU with it) gives the bits of the plain one, sample by sample,
+    /// over a rich enough input that the estimator moves, and bound and projection act.
+    #[test]
+    fn the_estimates_in_blocks_are_the_ones_sample_by_sample() {
+        let profile = Profile::default();
+        let cfg = &profile.controller.estimator;
+        let (h, fc) = (1e-3, profile.experiment.output_filter_hz);
+        let recs: Vec<Record> = (0..20_000)
+            .map(|k| {
+                let t = k as f64 * h;
+                let v = 0.5 * (2.0 * std::f64::consts::PI * 0.5 * t).sin()
+                    + 0.3 * (2.0 * std::f64::consts::PI * 3.1 * t).sin();
+                Record {
+                    t_s: t,
+                    v_V: v,
+                    // A lagged, scaled voltage and a step: the estimator has work to do.
+                    y_mm: 4.0 * (v - 0.1).tanh() + if k > 9_000 { 0.7 } else { 0.0 },
+                    ..Record::default()
+                }
+            })
+            .collect();
+        let mut one_by_one = Reestimator::new(cfg, h, fc);
+        let want: Vec<Estimate> = recs.iter().map(|r| one_by_one.push(r)).collect();
+        let mut blocks = Reestimator::new(cfg, h, fc);
+        let (mut got, mut block) = (Vec::new(), Vec::new());
+        for chunk in recs.chunks(64) {
+            blocks.push_all(chunk, &mut block);
+            got.extend_from_slice(&block);
+        }
+        assert_eq!(got.len(), want.len());
+        for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+            let bits = |e: &Estimate| e.theta.map(f64::to_bits);
+            assert_eq!(
+                (bits(g), g.trace_p.to_bits(), g.p_bound),
+                (bits(w), w.trace_p.to_bits(), w.p_bound),
+                "sample {k}"
+            );
+        }
+        assert_ne!(
+            want[0].theta, want[19_999].theta,
+            "the estimator never moved"
+        );
+    }
 
     #[test]
     fn a_log_from_before_the_bound_choice_reestimates_with_the_trace_cap() {

@@ -92,6 +92,8 @@ struct Pass {
     reader: LogReader,
     recompute: Recompute,
     second: Option<Reestimator>,
+    /// The second estimates of the rows being played.
+    seconds: Vec<Estimate>,
     h: f64,
     /// Samples played, and the last one's time.
     k: u64,
@@ -117,6 +119,7 @@ impl Pass {
             reader,
             recompute,
             second,
+            seconds: Vec::new(),
             h,
             k: 0,
             t_s: 0.0,
@@ -341,11 +344,14 @@ impl<C: Clock + Clone> Player<C> {
             if rows.is_empty() {
                 return Ok(self.end(sink));
             }
-            for rec in rows {
+            if let Some(r) = &mut pass.second {
+                r.push_all(rows, &mut pass.seconds);
+            }
+            for (i, rec) in rows.iter().enumerate() {
                 pass.k += 1;
                 pass.t_s = rec.t_s;
                 pass.recompute.record(rec);
-                let second = pass.second.as_mut().map(|r| r.push(rec));
+                let second = pass.second.as_ref().map(|_| pass.seconds[i]);
                 let (recompute, hz) = (&pass.recompute, self.rate.hz);
                 let live = || {
                     let mut live = recompute.live(rec);
