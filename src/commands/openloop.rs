@@ -14,13 +14,13 @@ use super::outputs::{check, Kind, Output};
 use crate::commands::ProfileArgs;
 use crate::control::excitation::Excitation;
 use crate::control::BuiltController;
-use crate::experiment::log::{Backpressure, Record};
+use crate::experiment::log::Backpressure;
 use crate::experiment::pacer::{Pacer, Speed};
 use crate::experiment::profile::Profile;
-use crate::experiment::runner::{Live, Observer, RecordSink, Runner};
+use crate::experiment::runner::{NoObserver, RecordSink, Runner};
 use crate::experiment::setup;
 use crate::outcome::{self, bad_input, exit_code};
-use crate::plant::{flags, BuiltPlant, Plant, PlantKind};
+use crate::plant::{BuiltPlant, Plant, PlantKind};
 use crate::signal::{Signal, SIGNAL_FORMS};
 use crate::units::{format_duration, parse_duration, DurationStyle};
 
@@ -64,25 +64,6 @@ fn parse_signal(text: &str) -> Result<Signal, String> {
 
 fn parse_duration_arg(text: &str) -> Result<f64, String> {
     parse_duration(text).map_err(|e| e.to_string())
-}
-
-/// What the records of an open-loop run show: the output's range and the samples held at the
-/// plant's range.
-struct Seen {
-    y_min: f64,
-    y_max: f64,
-    clamped: u64,
-}
-
-impl Observer for Seen {
-    fn sample(&mut self, rec: &Record, _live: &dyn Fn() -> Live) {
-        // The sensor's reading, not the 30 Hz-filtered output the loop would feed back.
-        if rec.yraw_mm.is_finite() {
-            self.y_min = self.y_min.min(rec.yraw_mm);
-            self.y_max = self.y_max.max(rec.yraw_mm);
-        }
-        self.clamped += u64::from(rec.flags & (flags::SATURATED | flags::INPUT_CLAMPED) != 0);
-    }
 }
 
 /// The profile of an open-loop run: `args`' duration and seed, no reference, and the guard at
@@ -199,15 +180,14 @@ pub fn run(args: OpenloopArgs) -> Result<ExitCode> {
     )?;
     let reference: Signal = profile.experiment.reference.parse()?;
     // Its report shows no e_a / e_m (against a zero reference): without --csv, none are counted.
-    let mut runner =
-        Runner::new(&profile, plant, controller, &reference, log, seed).without_metrics();
+    let mut runner = Runner::new(&profile, plant, controller, &reference, log, seed)
+        .without_metrics()
+        .with_output_range();
     let stop = outcome::stop_flag();
-    let mut seen = Seen {
-        y_min: f64::INFINITY,
-        y_max: f64::NEG_INFINITY,
-        clamped: 0,
+    let summary = runner.run(&mut Pacer::new(Speed::Max, h), &stop, &mut NoObserver)?;
+    let Some(seen) = runner.tally().output_range else {
+        bail!("openloop's run counted no output range");
     };
-    let summary = runner.run(&mut Pacer::new(Speed::Max, h), &stop, &mut seen)?;
     let BuiltPlant::Sim(plant) = runner.plant() else {
         bail!("openloop lost its simulated trilayer");
     };

@@ -87,9 +87,15 @@ pub trait RecordSink: Send {
     fn close(self: Box<Self>, summary: &Summary) -> Result<PathBuf>;
 }
 
-/// An observer that sees nothing (plain batch runs).
+/// An observer that sees nothing (sweep points, `compare`, the open loop): never called for
+/// a sample, so the loop builds no [`Live`] view for it (that and the call were ~25
+/// instructions a sample).
 pub struct NoObserver;
-impl Observer for NoObserver {}
+impl Observer for NoObserver {
+    fn every(&self) -> u64 {
+        u64::MAX
+    }
+}
 
 pub struct Runner {
     plant: BuiltPlant,
@@ -196,6 +202,18 @@ impl Runner {
             self.st.tally = self.st.tally.without_metrics();
         }
         self
+    }
+
+    /// Count the sensor's range of readings and the samples held at a range as well (see
+    /// [`Tally::with_output_range`]): the open loop's report.
+    pub fn with_output_range(mut self) -> Runner {
+        self.st.tally = self.st.tally.with_output_range();
+        self
+    }
+
+    /// What the run has counted (after [`Runner::run`]: the whole run).
+    pub fn tally(&self) -> &Tally {
+        &self.st.tally
     }
 
     pub fn info(&self) -> &RunInfo {

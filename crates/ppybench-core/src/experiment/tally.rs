@@ -33,6 +33,39 @@ pub struct Tally {
     h: f64,
     /// False: [`Tally::record`] leaves the metric windows alone (see [`Tally::without_metrics`]).
     count_metrics: bool,
+    /// Counted only when asked ([`Tally::with_output_range`]).
+    pub output_range: Option<OutputRange>,
+}
+
+/// The sensor's readings' range and the samples held at a range (the guard's limit or the
+/// plant's own input range): what an open-loop run reports of its output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutputRange {
+    /// Least and greatest finite reading (`yraw_mm`), mm; ±infinity before the first.
+    pub y_min: f64,
+    pub y_max: f64,
+    /// Samples flagged saturated or input-clamped.
+    pub clamped: u64,
+}
+
+impl OutputRange {
+    fn new() -> OutputRange {
+        OutputRange {
+            y_min: f64::INFINITY,
+            y_max: f64::NEG_INFINITY,
+            clamped: 0,
+        }
+    }
+
+    #[inline(always)]
+    fn record(&mut self, rec: &Record) {
+        // The sensor's reading, not the 30 Hz-filtered output the loop would feed back.
+        if rec.yraw_mm.is_finite() {
+            self.y_min = self.y_min.min(rec.yraw_mm);
+            self.y_max = self.y_max.max(rec.yraw_mm);
+        }
+        self.clamped += u64::from(rec.flags & (flags::SATURATED | flags::INPUT_CLAMPED) != 0);
+    }
 }
 
 impl Tally {
@@ -50,6 +83,7 @@ impl Tally {
             v_warn,
             h,
             count_metrics: true,
+            output_range: None,
         }
     }
 
@@ -59,6 +93,16 @@ impl Tally {
     /// checkpoint rows.
     pub fn without_metrics(mut self) -> Tally {
         self.count_metrics = false;
+        self
+    }
+
+    /// Count the output's range as well ([`OutputRange`]). In the tally rather than in a
+    /// front end's observer: an observer called for every sample costs the loop a [`Live`]
+    /// view and a dynamic call (~55 instructions a sample in the open loop; this, ~10).
+    ///
+    /// [`Live`]: crate::experiment::runner::Live
+    pub fn with_output_range(mut self) -> Tally {
+        self.output_range = Some(OutputRange::new());
         self
     }
 
@@ -116,6 +160,9 @@ impl Tally {
         if self.count_metrics {
             self.metrics.push(rec.t_s, rec.ym_mm, rec.y_mm, rec.v_V);
         }
+        if let Some(range) = &mut self.output_range {
+            range.record(rec);
+        }
     }
 
     /// Close the last metric window at the end of the last sample's step.
@@ -162,5 +209,44 @@ impl Tally {
             }),
             profile_hash: None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(yraw_mm: f64, flags: u32) -> Record {
+        Record {
+            yraw_mm,
+            flags,
+            ..Record::default()
+        }
+    }
+
+    /// The range is of finite readings only (a missing sample's NaN, an infinity never
+    /// widen it), and a sample counts once as held however many of the two flags it has.
+    #[test]
+    fn the_output_range_is_of_finite_readings_and_counts_each_held_sample_once() {
+        let h = 1e-3;
+        let metrics = Metrics::new(100.0, 1800.0, 10.0, h);
+        let mut plain = Tally::new(metrics.clone(), 1.5, h);
+        let mut tally = Tally::new(metrics, 1.5, h).with_output_range();
+        let recs = [
+            rec(f64::NAN, flags::MISSING),
+            rec(0.25, 0),
+            rec(-0.5, flags::SATURATED),
+            rec(f64::INFINITY, flags::INPUT_CLAMPED),
+            rec(1.75, flags::SATURATED | flags::INPUT_CLAMPED),
+            rec(f64::NEG_INFINITY, flags::OVERRANGE),
+        ];
+        for r in &recs {
+            plain.record(r);
+            tally.record(r);
+        }
+        assert_eq!(plain.output_range, None, "counted without being asked");
+        let range = tally.output_range.unwrap();
+        assert_eq!((range.y_min, range.y_max, range.clamped), (-0.5, 1.75, 3));
+        assert_eq!(tally.samples, 6);
     }
 }
