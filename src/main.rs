@@ -99,12 +99,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
 fn after_help() -> String {
     ppybench::outcome::exit::help_text()
         + "\n\nExamples:\n  ppybench                                   # TUI, batch one, adaptive, real time\n  \
-ppybench --batch --duration 10m --fail-if 'e_a>0.05'\n  \
+ppybench --batch --duration 10m --fail-if 'max(e_a)>0.05'   # exit 3 if any checkpoint's e_a > 5 %\n  \
 ppybench --controller pid --speed 20       # TUI, PID, 20x faster\n  \
 ppybench replay logs/<file>.csv            # play a log back\n  \
 ppybench profile show batch-one            # every key: value, unit, default, range\n  \
 ppybench ls; ppybench attach 1; ppybench stop 1   # runs of this user, from any terminal (stop asks y/N)\n  \
-ppybench --batch --name nightly; ppybench stop --yes nightly   # by name, without asking (scripts)\n  \
+ppybench --batch --speed 1 --no-log --name nightly   # headless, in real time, by a name\n  \
+ppybench stop --yes nightly                # from another terminal or script, without asking\n  \
 ppybench sweep --seeds 1..16 --controllers adaptive,pid   # the spread over 32 runs"
 }
 

@@ -59,6 +59,7 @@ pub struct EmulateArgs {
     /// within ±2147 V, what the ID's µV fields hold).
     #[arg(long, value_name = "V", allow_hyphen_values = true, value_parser = volts)]
     pub v_min: Option<f64>,
+    /// The top of that output range, V (default +sim.input_limit_v); above --v-min.
     #[arg(long, value_name = "V", allow_hyphen_values = true, value_parser = volts)]
     pub v_max: Option<f64>,
     /// Run the device loop under SCHED_FIFO with locked memory, as a board's own processor

@@ -30,8 +30,8 @@ pub struct ReplayArgs {
     /// A log written by ppybench (any plant, any controller).
     #[arg(value_name = "FILE.csv")]
     pub file: PathBuf,
-    /// Playback speed: 1, 10, 100, 1000 (times real time) or max (the TUI; --batch reads
-    /// as fast as it can).
+    /// Playback speed: N times real time, 0.001 to 1e6 (1, 10, 100, 1000 are the TUI's
+    /// steps), or max (the TUI; --batch reads as fast as it can).
     #[arg(long, default_value = "10", value_name = "N|max", value_parser = super::run::parse_speed, allow_hyphen_values = true)]
     pub speed: String,
     /// Headless: recompute the e_a / e_m table and print it (no terminal needed).
@@ -57,7 +57,7 @@ pub struct ReplayArgs {
     /// TUI frame rate limit, frames per second (0.1 to 240).
     #[arg(long, default_value_t = 30.0, value_name = "FPS", value_parser = parse_fps, allow_hyphen_values = true)]
     pub fps: f64,
-    /// TUI: dots instead of Braille.
+    /// TUI: draw charts with block characters instead of Braille (for fonts without Braille).
     #[arg(long)]
     pub no_braille: bool,
 }

@@ -37,16 +37,18 @@ use crate::units::parse_duration;
 pub struct RunArgs {
     #[command(flatten)]
     pub profile: ProfileArgs,
-    /// Controller: adaptive (the robust self-tuning regulator), pid, or fixed-mf.
+    /// Controller: adaptive (the robust self-tuning regulator), pid, or fixed-mf (default: the
+    /// profile's controller.kind, adaptive in the built-in profiles).
     #[arg(long, short, value_parser = controller_parser())]
     pub controller: Option<ControllerKind>,
-    /// Plant: the built-in simulated trilayer, or a serial DAQ (needs --port).
+    /// Plant: the built-in simulated trilayer, or a serial DAQ (needs --port) (default: the
+    /// profile's plant.kind, sim in the built-in profiles).
     #[arg(long, value_enum)]
     pub plant: Option<PlantArg>,
     /// Serial port of the DAQ (e.g. /dev/ttyACM0; `ppybench ports` lists them).
     #[arg(long, value_name = "PATH")]
     pub port: Option<String>,
-    /// Serial baud rate.
+    /// Serial baud rate, bits/s (default: the profile's plant.baud, 115200).
     #[arg(long, value_name = "B")]
     pub baud: Option<u32>,
     /// Serial DAQ on a loaded host: real-time scheduling (SCHED_FIFO) for the sampling and
@@ -54,23 +56,25 @@ pub struct RunArgs {
     /// on stderr and the run goes on at normal priority.
     #[arg(long)]
     pub realtime: bool,
-    /// Run length: 100s, 30m, 4h, or plain seconds.
+    /// Run length in plant time: 100s, 30m, 4h, '90 min', or plain seconds (default: the
+    /// profile's experiment.duration_s, 4 h in the built-in profiles).
     #[arg(long, short, value_name = "DUR", value_parser = parse_duration, allow_hyphen_values = true)]
     pub duration: Option<f64>,
-    /// Seed of the simulated plant's noise.
+    /// Seed of the simulated plant's noise (default: the profile's experiment.seed, 1).
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
     /// Pacing of the simulated plant: 1 = real time, N = N times faster, max = as fast as it can.
     /// Default: the profile's (real time) in the TUI, max with --batch.
     #[arg(long, value_name = "N|max", value_parser = parse_speed, allow_hyphen_values = true)]
     pub speed: Option<String>,
-    /// Log every sample to this CSV file (default: `logs/<UTC time>_<profile>_<controller>.csv`).
+    /// Log every sample to this CSV file (default: `logs/<UTC time>_<profile>_<controller>.csv.zst`,
+    /// `.csv` at `--speed max`).
     // The help text without the backticks rustdoc needs for the angle brackets.
     #[arg(
         long,
         value_name = "FILE",
         conflicts_with = "no_log",
-        help = "Log every sample to this CSV file (default: logs/<UTC time>_<profile>_<controller>.csv)"
+        help = "Log every sample to this CSV file, or .csv.zst for a compressed one (default: logs/<UTC time>_<profile>_<controller>.csv.zst; .csv at --speed max, as with --batch)"
     )]
     pub log: Option<PathBuf>,
     /// Do not write a log.
@@ -92,8 +96,9 @@ pub struct RunArgs {
     /// Write the run's summary as JSON to this file.
     #[arg(long, value_name = "FILE.json")]
     pub summary: Option<PathBuf>,
-    /// Exit with code 3 when this holds at the end, e.g. 'e_a>0.05' or 'max(e_m)>0.1'
-    /// (repeatable); e_a and e_m thresholds are fractions or percentages ('e_a>5%' is 'e_a>0.05').
+    /// Exit with code 3 when this holds at the end, e.g. 'max(e_a)>0.05' (at any checkpoint)
+    /// or 'e_m>0.1' (at the last one); repeatable. e_a and e_m thresholds are fractions or
+    /// percentages ('e_a>5%' is 'e_a>0.05').
     #[arg(long = "fail-if", value_name = "EXPR")]
     pub fail_if: Vec<FailIf>,
     /// TUI frame rate limit, frames per second (0.1 to 240).
