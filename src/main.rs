@@ -122,7 +122,18 @@ fn command() -> clap::Command {
 
 fn main() -> ExitCode {
     // clap's own errors (and --help, --version) end here, before any signal rule: exit 2 (0).
-    let matches = command().get_matches_from(commands::join_duration_units(std::env::args_os()));
+    let args = commands::join_duration_units(std::env::args_os());
+    let matches = match command().try_get_matches_from(&args) {
+        Ok(m) => m,
+        Err(e) => match commands::split_set(&args) {
+            // clap's own words for it ("the subcommand '0.1' cannot be used") name neither.
+            Some(hint) if e.use_stderr() => {
+                eprintln!("error: {hint}");
+                return ExitCode::from(2);
+            }
+            _ => e.exit(),
+        },
+    };
     let cli = match Cli::from_arg_matches(&matches) {
         Ok(cli) => cli,
         Err(e) => e.exit(),

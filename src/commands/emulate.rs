@@ -151,9 +151,12 @@ fn ack_kind(text: &str) -> Result<u8, String> {
 }
 
 fn duration(text: &str) -> Result<Duration, String> {
-    crate::units::parse_duration(text)
-        .map(Duration::from_secs_f64)
-        .map_err(|e| e.to_string())
+    let s = crate::units::parse_duration(text).map_err(|e| e.to_string())?;
+    // At most the longest run a profile allows: a fault later than that never comes.
+    if s > 1e7 {
+        return Err(format!("'{text}': at most 1e7 s (~116 days)"));
+    }
+    Duration::try_from_secs_f64(s).map_err(|e| format!("'{text}': {e}"))
 }
 
 /// Point `link` at `target`, replacing only a symbolic link (a stale one from an earlier run).

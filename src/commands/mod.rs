@@ -62,8 +62,31 @@ pub struct ProfileArgs {
     #[arg(long, short, default_value = "batch-one")]
     pub profile: String,
     /// Override any profile key, e.g. --set controller.estimator.beta=0.1 (repeatable).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE", value_parser = parse_set)]
     pub sets: Vec<String>,
+}
+
+/// `--set KEY VALUE` (a space for the `=`) in a command line that did not parse: what to
+/// type instead.
+pub fn split_set(args: &[std::ffi::OsString]) -> Option<String> {
+    args.windows(3).find_map(|w| {
+        let (key, value) = (w[1].to_str()?, w[2].to_str()?);
+        (w[0] == "--set" && !key.contains('=') && !value.starts_with('-')).then(|| {
+            format!("--set {key} {value}: a --set is one word, KEY=VALUE: --set {key}={value}")
+        })
+    })
+}
+
+/// A `--set` has its `=` in the same word: `--set KEY VALUE` would otherwise end as clap's
+/// "the subcommand 'VALUE' cannot be used", which names neither the option nor the fix.
+fn parse_set(text: &str) -> Result<String, String> {
+    if text.contains('=') {
+        Ok(text.to_string())
+    } else {
+        Err(format!(
+            "expected SECTION.KEY=VALUE, one word with '=' (e.g. --set {text}=…, no space)"
+        ))
+    }
 }
 
 #[cfg(test)]

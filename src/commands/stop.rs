@@ -26,9 +26,20 @@ pub struct StopArgs {
     /// Stop it without asking (for scripts; needed when stdin is not a terminal).
     #[arg(long, short)]
     pub yes: bool,
-    /// How long to wait for the run to confirm it has ended, s.
-    #[arg(long, default_value_t = 30.0, value_name = "S")]
+    /// How long to wait for the run to confirm it has ended, s (0.001 to 86400).
+    #[arg(long, default_value_t = 30.0, value_name = "S", value_parser = wait_s, allow_hyphen_values = true)]
     pub wait: f64,
+}
+
+/// `--wait`: checked before the run is asked to stop, so that a bad value never stops it
+/// and then fails.
+fn wait_s(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(s) if (1e-3..=86_400.0).contains(&s) => Ok(s),
+        _ => Err(format!(
+            "'{text}': seconds from 0.001 to 86400 (a day), e.g. --wait 60"
+        )),
+    }
 }
 
 /// The run `st` as the question shows it.
@@ -85,7 +96,7 @@ pub fn run(args: StopArgs) -> Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         }
     }
-    let wait = Duration::try_from_secs_f64(args.wait).unwrap_or(Duration::from_secs(30));
+    let wait = Duration::from_secs_f64(args.wait);
     match client::stop(&found.entry.path, wait)? {
         Some(reason) => {
             crate::outln!("run {id} ended: {reason}")?;

@@ -246,6 +246,13 @@ fn out_of_range_values_of_emulate_and_conform_are_bad_arguments() {
         &["emulate", "--link", "unused", "--drop", "-0.5"],
         &["emulate", "--link", "unused", "--v-max", "nan"],
         &["emulate", "--link", "unused", "--sensor-range", "0"],
+        // A duration past what Duration holds panicked in the parser.
+        &["emulate", "--link", "unused", "--stall-after", "1e300h"],
+        &["emulate", "--link", "unused", "--hangup-after", "1e20s"],
+        // stop asked the run to stop, then failed on a 0-s wait; -1 and nan became 30 s.
+        &["stop", "--yes", "none-such", "--wait", "0"],
+        &["stop", "--yes", "none-such", "--wait", "-1"],
+        &["stop", "--yes", "none-such", "--wait", "nan"],
         &["conform", "--port", "/nonexistent/daq", "--sign", "1e308"],
         &["conform", "--port", "/nonexistent/daq", "--sign", "-5"],
         &["conform", "--port", "/nonexistent/daq", "--sign", "nan"],
@@ -269,6 +276,30 @@ fn out_of_range_values_of_emulate_and_conform_are_bad_arguments() {
         text.contains("--v-min 1 is not below --v-max 0.5"),
         "{text}"
     );
+}
+
+/// `--set KEY VALUE` (a space for the `=`) is named as such, with the word to type, where
+/// clap alone said "the subcommand 'VALUE' cannot be used" (or, in sweep, named no fix).
+#[test]
+fn a_set_split_at_the_equals_sign_says_how_to_write_it() {
+    for args in [
+        &["--batch", "--set", "controller.estimator.beta", "0.1"][..],
+        &[
+            "sweep",
+            "--seeds",
+            "1..2",
+            "--set",
+            "controller.estimator.beta",
+            "0.1",
+        ],
+    ] {
+        let (code, text) = code_of(ppybench().args(args));
+        assert_eq!(code, Some(2), "{args:?}: {text}");
+        assert!(
+            text.contains("--set controller.estimator.beta=0.1"),
+            "{args:?}: {text}"
+        );
+    }
 }
 
 // --------------------------------------------------------------------- bad inputs: 2

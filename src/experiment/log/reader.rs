@@ -48,6 +48,19 @@ const RATE_TOLERANCE: f64 = 0.01;
 /// Row problems listed one by one in `warnings()` (the count is in `skipped_rows()`).
 const MAX_ROW_WARNINGS: usize = 20;
 
+/// `#` lines that are not `# key: value`, listed one by one in `warnings()` (the rest are
+/// counted in one more): a few compressed kilobytes can hold millions of them, and each kept
+/// would be ~100 bytes of memory and a line of every report.
+const MAX_COMMENT_WARNINGS: usize = 20;
+
+/// `# key: value` lines kept of a footer; past them the footer is not the writer's (which
+/// has ~40) and the rest are counted as ignored, not kept.
+const MAX_FOOTER_LINES: usize = 1_000;
+
+/// A header (its `# key: value` lines and the profile's TOML, ~10 KB from the writer) that
+/// runs on past this without its column row is not a log's.
+const MAX_HEADER_BYTES: usize = 8 << 20;
+
 /// Reads a ppybench CSV log row by row.
 ///
 /// Strict (`lenient = false`): the first bad row is an error naming the file, line and
@@ -73,6 +86,9 @@ pub struct LogReader {
     skipped: u64,
     row_warnings: usize,
     warnings: Vec<String>,
+    /// `#` lines ignored in the header and after the rows (see [`MAX_COMMENT_WARNINGS`]).
+    header_ignored: usize,
+    footer_ignored: usize,
     footer_lines: Vec<(u64, String, String)>,
     footer: Option<LogFooter>,
     done: bool,
@@ -202,6 +218,8 @@ impl LogReader {
             skipped: 0,
             row_warnings: 0,
             warnings: Vec::new(),
+            header_ignored: 0,
+            footer_ignored: 0,
             footer_lines: Vec::new(),
             footer: None,
             done: false,
@@ -343,6 +361,7 @@ impl LogReader {
         let shown = self.path.display().to_string();
         let mut toml = String::new();
         let mut seen: Vec<&'static str> = Vec::new();
+        let mut header_bytes = 0usize;
         loop {
             let complete = match self.read_line()? {
                 None => bail!(
@@ -365,7 +384,23 @@ impl LogReader {
             let text = self.text_line()?.to_string();
             if !text.starts_with('#') {
                 self.header.profile_toml = toml;
+                if self.header_ignored > MAX_COMMENT_WARNINGS {
+                    self.warnings.push(format!(
+                        "{shown}: {} more header lines ignored (not '# key: value')",
+                        self.header_ignored - MAX_COMMENT_WARNINGS
+                    ));
+                }
                 return self.read_columns(&text, &seen);
+            }
+            header_bytes += text.len() + 1;
+            if header_bytes > MAX_HEADER_BYTES {
+                bail!(
+                    "{}: the header runs past {} MiB without the column row ({}): not a \
+                     ppybench log",
+                    self.at(line_no),
+                    MAX_HEADER_BYTES >> 20,
+                    super::COLUMNS
+                );
             }
             if let Some(rest) = text.strip_prefix(TOML_PREFIX) {
                 toml.push_str(rest.strip_prefix(' ').unwrap_or(rest));
@@ -373,10 +408,13 @@ impl LogReader {
                 continue;
             }
             let Some((k, v)) = key_value(&text) else {
-                self.warnings.push(format!(
-                    "{}: header line ignored (not '# key: value')",
-                    self.at(line_no)
-                ));
+                self.header_ignored += 1;
+                if self.header_ignored <= MAX_COMMENT_WARNINGS {
+                    self.warnings.push(format!(
+                        "{}: header line ignored (not '# key: value')",
+                        self.at(line_no)
+                    ));
+                }
                 continue;
             };
             if let Some(key) = self.header_field(k, v, line_no)? {
@@ -670,6 +708,7 @@ impl LogReader {
         // The row before the point is not known here: the next one is not compared with it.
         self.prev_t = (f64::NAN, 0);
         self.footer_lines.clear();
+        self.footer_ignored = 0;
         self.footer = None;
         self.done = false;
         Ok(())
@@ -931,13 +970,23 @@ impl LogReader {
     fn footer_line(&mut self) -> Result<()> {
         let text = String::from_utf8_lossy(self.line()).into_owned();
         match key_value(&text) {
-            Some((k, v)) => self
-                .footer_lines
-                .push((self.line_no, k.to_string(), v.to_string())),
-            None => self.warnings.push(format!(
-                "{}: comment line ignored (not '# key: value')",
-                self.at(self.line_no)
-            )),
+            Some((k, v)) if self.footer_lines.len() < MAX_FOOTER_LINES => {
+                self.footer_lines
+                    .push((self.line_no, k.to_string(), v.to_string()))
+            }
+            kv => {
+                self.footer_ignored += 1;
+                if self.footer_ignored <= MAX_COMMENT_WARNINGS {
+                    let why = match kv {
+                        Some(_) => format!("the footer's first {MAX_FOOTER_LINES} kept"),
+                        None => "not '# key: value'".to_string(),
+                    };
+                    self.warnings.push(format!(
+                        "{}: comment line ignored ({why})",
+                        self.at(self.line_no)
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -954,6 +1003,13 @@ impl LogReader {
             self.warnings.push(format!(
                 "{} more bad rows not listed",
                 self.row_warnings - MAX_ROW_WARNINGS
+            ));
+        }
+        if self.footer_ignored > MAX_COMMENT_WARNINGS {
+            self.warnings.push(format!(
+                "{}: {} more comment lines ignored, not listed",
+                self.path.display(),
+                self.footer_ignored - MAX_COMMENT_WARNINGS
             ));
         }
         if self.footer_lines.is_empty() {
@@ -1180,5 +1236,100 @@ mod tests {
             );
             assert!(e.contains(&want), "{e}");
         }
+    }
+}
+
+#[cfg(test)]
+mod comment_bounds {
+    use super::super::columns::awkward_records;
+    use super::*;
+    use crate::scratch::Scratch;
+
+    /// A log whose header holds `header_junk` and whose end holds `footer_junk` lines `#`
+    /// (not `# key: value`) and `footer_kv` lines `# k: v`, around ten rows.
+    fn log_with(
+        dir: &Scratch,
+        header_junk: usize,
+        footer_junk: usize,
+        footer_kv: usize,
+    ) -> PathBuf {
+        let text = LogHeader::for_tests().to_text().unwrap();
+        let (head, columns) = text.split_at(text.rfind("\nt_s,").unwrap() + 1);
+        let mut out = head.as_bytes().to_vec();
+        out.extend(b"#\n".repeat(header_junk));
+        out.extend_from_slice(columns.as_bytes());
+        for (k, mut r) in awkward_records(10).into_iter().enumerate() {
+            r.t_s = k as f64 * 1e-3;
+            r.write_row(&mut out);
+        }
+        out.extend(b"#\n".repeat(footer_junk));
+        for k in 0..footer_kv {
+            out.extend(format!("# k{k}: v\n").as_bytes());
+        }
+        let path = dir.join("junk.csv");
+        std::fs::write(&path, out).unwrap();
+        path
+    }
+
+    fn warnings_of(path: &Path) -> Vec<String> {
+        let mut r = LogReader::open(path, true).unwrap();
+        while r.next_record().unwrap().is_some() {}
+        assert_eq!(r.rows_read(), 10);
+        r.warnings().to_vec()
+    }
+
+    /// Millions of `#` lines fit in a few compressed kilobytes: they are counted, and only the
+    /// first few listed, in the header and after the rows alike; a footer's `# key: value`
+    /// lines are kept only up to a bound.
+    #[test]
+    fn comment_lines_are_listed_up_to_a_bound_and_counted_past_it() {
+        let dir = Scratch::new("reader-comment-bounds");
+        let w = warnings_of(&log_with(&dir, 5_000, 100_000, 5_000));
+        let header = w
+            .iter()
+            .filter(|m| m.contains("header line ignored"))
+            .count();
+        let footer = w
+            .iter()
+            .filter(|m| m.contains("comment line ignored"))
+            .count();
+        assert_eq!(
+            (header, footer),
+            (MAX_COMMENT_WARNINGS, MAX_COMMENT_WARNINGS),
+            "{w:#?}"
+        );
+        assert!(
+            w.iter()
+                .any(|m| m.contains("4980 more header lines ignored")),
+            "{w:#?}"
+        );
+        let past = 100_000 + 5_000 - MAX_FOOTER_LINES - MAX_COMMENT_WARNINGS;
+        assert!(
+            w.iter()
+                .any(|m| m.contains(&format!("{past} more comment lines ignored"))),
+            "{w:#?}"
+        );
+        assert!(w.len() < 3 * MAX_COMMENT_WARNINGS, "{} warnings", w.len());
+        // A few of them are listed one by one, as before.
+        let w = warnings_of(&log_with(&dir, 2, 3, 0));
+        assert_eq!(
+            w.iter().filter(|m| m.contains("ignored")).count(),
+            5,
+            "{w:#?}"
+        );
+    }
+
+    /// A header that never reaches its column row is refused once it is past any header's size.
+    #[test]
+    fn a_header_past_its_bound_is_refused() {
+        let dir = Scratch::new("reader-header-bound");
+        let path = dir.join("long.csv");
+        let text = LogHeader::for_tests().to_text().unwrap();
+        let head = &text[..text.rfind("\nt_s,").unwrap() + 1];
+        let mut out = head.as_bytes().to_vec();
+        out.extend(b"# profile.toml | x = 1\n".repeat((MAX_HEADER_BYTES / 20) + 1));
+        std::fs::write(&path, out).unwrap();
+        let err = format!("{:#}", LogReader::open(&path, true).err().unwrap());
+        assert!(err.contains("the header runs past 8 MiB"), "{err}");
     }
 }

@@ -63,10 +63,12 @@ impl Widget for InfoLine<'_> {
             pieces.push((2, vec![Span::raw(format!(" · ×{speed}"))]));
             if s.ended.is_none() {
                 let left_s = l.total.saturating_sub(l.k) as f64 / l.timing.achieved_hz;
-                if let Ok(left) =
-                    chrono::Duration::from_std(std::time::Duration::from_secs_f64(left_s))
-                {
-                    let eta = self.now + left;
+                // A rate from the socket may be tiny: no ETA rather than an overflow.
+                let eta = std::time::Duration::try_from_secs_f64(left_s)
+                    .ok()
+                    .and_then(|d| chrono::Duration::from_std(d).ok())
+                    .and_then(|left| self.now.checked_add_signed(left));
+                if let Some(eta) = eta {
                     let format = if left_s < 86_400.0 {
                         "%H:%M"
                     } else {
