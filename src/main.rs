@@ -128,7 +128,7 @@ fn main() -> ExitCode {
         Err(e) => match commands::split_set(&args) {
             // clap's own words for it ("the subcommand '0.1' cannot be used") name neither.
             Some(hint) if e.use_stderr() => {
-                eprintln!("error: {hint}");
+                ppybench::errln!("error: {hint}");
                 return ExitCode::from(2);
             }
             _ => e.exit(),
