@@ -487,12 +487,21 @@ fn resume(args: &SweepArgs, dir: &Path) -> Result<ExitCode> {
         check_dir(&format!("{}: log_dir", index.display()), log_dir)?;
         for &i in &todo {
             let (e, profile) = &points[i];
-            // A log of a point without a summary is of a run that did not finish: replaced.
-            check_target(
-                "--resume",
-                &log_dir.join(log_name(&e.point.name, profile)),
-                true,
-            )?;
+            // A log of a point without a summary is of a run that did not finish: replaced,
+            // but only a ppybench log (a file of the user's under that name is not one).
+            let log = log_dir.join(log_name(&e.point.name, profile));
+            check_target("--resume", &log, true)?;
+            if log.is_file() {
+                if let Err(why) = crate::experiment::log::LogReader::open(&log, true) {
+                    return Err(bad_input(format!(
+                        "--resume: {} has the name of {}'s log but is not a ppybench log \
+                         ({why:#}): --resume replaces only the logs of points that did not \
+                         finish; move that file away, then resume",
+                        log.display(),
+                        e.point.name
+                    )));
+                }
+            }
         }
     }
     errln!(

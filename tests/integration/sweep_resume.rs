@@ -428,3 +428,32 @@ fn resume_runs_only_the_missing_points_and_gives_the_direct_sweep() {
     assert_has(&stderr(&o), "points.json");
     assert!(!resumed.join("point-0006.json").exists(), "it ran");
 }
+
+/// `--resume` replaces the log of a point without a summary (a run that did not finish), but
+/// never a file of the user's that has that name: it refuses, naming the file, and leaves it
+/// as it was.
+#[test]
+fn resume_never_replaces_a_file_that_is_not_a_log() {
+    let dir = Scratch::new("sweep-resume-not-a-log");
+    let (out, logs) = (dir.path("out"), dir.path("logs"));
+    let listed = common::output_within(
+        ppybench()
+            .args(["sweep", "--seeds", "1..2", "--duration", "2s", "--list"])
+            .arg("--log-dir")
+            .arg(&logs)
+            .arg("--out")
+            .arg(&out),
+        60,
+    );
+    assert!(listed.status.success(), "{}", stderr(&listed));
+    std::fs::create_dir_all(&logs).unwrap();
+    let notes = logs.join("point-0001.csv");
+    std::fs::write(&notes, "my notes\n").unwrap();
+    let resumed = common::output_within(ppybench().args(["sweep", "--resume"]).arg(&out), 60);
+    assert_eq!(resumed.status.code(), Some(2), "{}", stderr(&resumed));
+    assert_has(
+        &stderr(&resumed),
+        "point-0001.csv has the name of point-0001's log but is not a ppybench log",
+    );
+    assert_eq!(std::fs::read_to_string(&notes).unwrap(), "my notes\n");
+}
