@@ -22,8 +22,9 @@ use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt, PermissionsE
 use std::os::unix::io::{AsRawFd, FromRawFd, OwnedFd};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 /// This process's user id.
@@ -81,21 +82,55 @@ pub struct DirLock {
 }
 
 impl DirLock {
+    /// How long a run or `ls` waits for another process's hold on the lock (held for
+    /// milliseconds to pick an id; longer only by a process stopped with Ctrl-Z or hung).
+    const PATIENCE: Duration = Duration::from_secs(5);
+
+    /// The lock, waited for at most [`DirLock::PATIENCE`]: a lock held longer, or a `lock`
+    /// that is not a regular file (a FIFO would block `open` for ever), is an error naming it,
+    /// never a wait that no signal ends.
     pub fn take(dir: &Path) -> Result<DirLock> {
         let path = dir.join("lock");
+        let not_a_file = || {
+            anyhow!(
+                "{} is not a regular file: remove it (ppybench makes it again)",
+                path.display()
+            )
+        };
+        if std::fs::symlink_metadata(&path).is_ok_and(|m| !m.is_file()) {
+            return Err(not_a_file());
+        }
         let file = OpenOptions::new()
             .create(true)
             .truncate(false)
             .write(true)
             .mode(0o600)
+            .custom_flags(libc::O_NONBLOCK | libc::O_NOFOLLOW)
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
-        // SAFETY: flock on a descriptor this function owns.
-        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } != 0 {
-            return Err(std::io::Error::last_os_error())
-                .with_context(|| format!("locking {}", path.display()));
+        if !file.metadata().is_ok_and(|m| m.is_file()) {
+            return Err(not_a_file());
         }
-        Ok(DirLock { _file: file })
+        let deadline = Instant::now() + Self::PATIENCE;
+        loop {
+            // SAFETY: flock on a descriptor this function owns.
+            if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
+                return Ok(DirLock { _file: file });
+            }
+            let err = std::io::Error::last_os_error();
+            if err.kind() != ErrorKind::WouldBlock {
+                return Err(err).with_context(|| format!("locking {}", path.display()));
+            }
+            if Instant::now() >= deadline {
+                bail!(
+                    "{} has been held by another process for over {} s: a ppybench stopped \
+                     with Ctrl-Z (`fg` it) or hung?",
+                    path.display(),
+                    Self::PATIENCE.as_secs()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
     }
 }
 
@@ -418,6 +453,34 @@ pub fn live_runs() -> Result<Vec<Entry>> {
 mod tests {
     use super::*;
     use crate::scratch::Scratch;
+
+    /// A lock held by another open file (a stopped or hung process) is waited for a few
+    /// seconds, then an error naming it; a `lock` that is a FIFO is refused at once (opening
+    /// one blocked for ever, deaf to signals). Once let go, the lock is taken.
+    #[test]
+    fn the_directory_lock_is_never_waited_for_without_end() {
+        let dir = Scratch::new("dir-lock-patience");
+        let held = DirLock::take(&dir).unwrap();
+        let t0 = Instant::now();
+        let err = format!("{:#}", DirLock::take(&dir).err().unwrap());
+        let waited = t0.elapsed();
+        assert!(err.contains("has been held by another process"), "{err}");
+        assert!(
+            waited >= DirLock::PATIENCE && waited < DirLock::PATIENCE * 3,
+            "{waited:?}"
+        );
+        drop(held);
+        drop(DirLock::take(&dir).unwrap());
+        let fifo = dir.join("lock");
+        std::fs::remove_file(&fifo).unwrap();
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: a NUL-terminated path of our own.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let t0 = Instant::now();
+        let err = format!("{:#}", DirLock::take(&dir).err().unwrap());
+        assert!(err.contains("is not a regular file"), "{err}");
+        assert!(t0.elapsed() < Duration::from_secs(1));
+    }
 
     #[test]
     fn a_name_is_one_short_printable_word_that_is_no_id() {
