@@ -330,7 +330,10 @@ fn overrides(
 /// bad-input error naming the first point that is not a valid profile. Cut short when the
 /// sweep is told to stop (see [`stopped_before_running`]).
 fn resolve_points(grid: &Grid) -> Result<Vec<(PointEntry, Profile)>> {
-    let mut points = Vec::new();
+    let mut points: Vec<(PointEntry, Profile)> = Vec::new();
+    // Each point's settings differ from every other's (`--merge` and `--resume` hold a grid to
+    // that): a value given twice in two spellings (10 and 10.0, 1e1) is refused here.
+    let mut by_hash = std::collections::HashMap::new();
     for p in grid.points() {
         if stop_requested().is_some() {
             break;
@@ -359,6 +362,18 @@ fn resolve_points(grid: &Grid) -> Result<Vec<(PointEntry, Profile)>> {
             profile_hash: setup::profile_hash(&profile),
             point: p,
         };
+        if let Some(&i) = by_hash.get(&entry.profile_hash) {
+            let (twin, _): &(PointEntry, Profile) = &points[i];
+            return Err(bad_input(format!(
+                "{} ({}) and {} ({}) are the same settings: a --vary value given twice in two \
+                 spellings? Give each value once",
+                twin.point.name,
+                grid.describe(&twin.point),
+                entry.point.name,
+                grid.describe(&entry.point)
+            )));
+        }
+        by_hash.insert(entry.profile_hash.clone(), points.len());
         points.push((entry, profile));
     }
     Ok(points)

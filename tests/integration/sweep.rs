@@ -651,3 +651,32 @@ fn a_grid_over_the_limit_is_refused_before_its_values_are_checked() {
     assert!(took.as_secs_f64() < 10.0, "refused after {took:?}");
     assert!(!dir.path("out").join("points.json").exists());
 }
+
+/// A value given twice in two spellings (10, 10.0, 1e1) is the same point three times, which
+/// `--merge` and `--resume` refuse: the sweep refuses it before any point runs, naming both
+/// points, and writes nothing.
+#[test]
+fn a_value_in_two_spellings_is_refused_before_the_sweep_runs() {
+    let dir = Scratch::new("sweep-same-settings");
+    let out = dir.path("out");
+    let o = common::output_within(
+        ppybench()
+            .args([
+                "sweep",
+                "--duration",
+                "2s",
+                "--vary",
+                "actuator.r_ohm=10,10.0,1e1",
+                "--out",
+            ])
+            .arg(&out),
+        60,
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert_has(
+        &stderr(&o),
+        "point-0001 (adaptive, seed 1, actuator.r_ohm=10) and point-0002",
+    );
+    assert_has(&stderr(&o), "are the same settings");
+    assert!(!out.join("points.json").exists());
+}
