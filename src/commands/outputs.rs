@@ -18,20 +18,31 @@ pub struct Output<'a> {
     pub kind: Kind,
 }
 
-/// The same file for two names of it: canonical where it exists, else its absolute path with
-/// a canonical parent.
-fn identity(path: &Path) -> PathBuf {
-    if let Ok(p) = path.canonicalize() {
-        return p;
+/// The same file for two names of it: an existing file is its device and inode (a hard link,
+/// a symbolic link or `..` in the path reach the same), a new one its absolute path with a
+/// canonical parent.
+#[derive(PartialEq)]
+enum Identity {
+    File { dev: u64, ino: u64 },
+    New(PathBuf),
+}
+
+fn identity(path: &Path) -> Identity {
+    use std::os::unix::fs::MetadataExt;
+    if let Ok(m) = std::fs::metadata(path) {
+        return Identity::File {
+            dev: m.dev(),
+            ino: m.ino(),
+        };
     }
     let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
-    match (abs.parent(), abs.file_name()) {
+    Identity::New(match (abs.parent(), abs.file_name()) {
         (Some(dir), Some(name)) => dir
             .canonicalize()
             .map(|d| d.join(name))
             .unwrap_or(abs.clone()),
         _ => abs,
-    }
+    })
 }
 
 /// Ok, or what clashes and how to fix it.
@@ -107,5 +118,16 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("same file"), "{e}");
+        // A hard link to the profile is the profile, --force or not (a path comparison let
+        // `--log LINK --force` truncate it).
+        let link = dir.join("link.csv");
+        std::fs::hard_link(&profile, &link).unwrap();
+        let e = check(
+            &[("profile", &profile)],
+            &[out("--log", &link, Kind::Log)],
+            true,
+        )
+        .unwrap_err();
+        assert!(e.contains("is the profile this command reads"), "{e}");
     }
 }
