@@ -400,6 +400,26 @@ fn summary_path(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.json"))
 }
 
+/// The `point-NNNN.json` files in `out` (regular files only): an earlier sweep's summaries.
+fn old_point_summaries(out: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Vec::new();
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .and_then(|n| n.strip_prefix("point-")?.strip_suffix(".json"))
+                .is_some_and(|digits| {
+                    !digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit())
+                })
+        })
+        .collect()
+}
+
 /// A new sweep into `out`: check that it replaces nothing of the user's (unless --force,
 /// which clears the old sweep's results first), record the grid, run every point.
 fn start(
@@ -425,6 +445,11 @@ fn start(
     ours.extend(points.iter().map(|(e, _)| summary_path(out, &e.point.name)));
     for path in std::iter::once(&index).chain(&ours) {
         check_target("--out", path, args.force)?;
+    }
+    if args.force {
+        // The old sweep's point summaries past this grid's go too (a 4-point sweep restarted
+        // with 2 left point-0003.json and point-0004.json to pass for results of this one).
+        ours.extend(old_point_summaries(out));
     }
     if let Some(dir) = &file.log_dir {
         for (e, profile) in points {

@@ -680,3 +680,38 @@ fn a_value_in_two_spellings_is_refused_before_the_sweep_runs() {
     assert_has(&stderr(&o), "are the same settings");
     assert!(!out.join("points.json").exists());
 }
+
+/// `--force` starts a sweep over: none of the old sweep's point summaries is left to pass for
+/// one of the new sweep's, those past the new grid included.
+#[test]
+fn force_leaves_no_point_summary_of_the_old_sweep() {
+    let dir = Scratch::new("sweep-force-clears");
+    let out = dir.path("out");
+    let run = |seeds: &str, force: bool| {
+        let mut cmd = ppybench();
+        cmd.args(["sweep", "--seeds", seeds, "--duration", "2s", "--out"])
+            .arg(&out);
+        if force {
+            cmd.arg("--force");
+        }
+        run_ok(&mut cmd)
+    };
+    run("1..4", false);
+    assert!(out.join("point-0004.json").is_file());
+    run("1..2", true);
+    let mut left: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    left.sort();
+    assert_eq!(
+        left,
+        [
+            "point-0001.json",
+            "point-0002.json",
+            "points.json",
+            "sweep.csv",
+            "sweep.json"
+        ]
+    );
+}
