@@ -21,6 +21,17 @@ pub mod run;
 pub mod stop;
 pub mod sweep;
 
+/// The options whose value is a duration or a plant time (export's range and step, emulate's
+/// fault times), which take a unit as a word of its own (`--start 1 min`) as `--duration` does.
+const DURATION_OPTIONS: [&str; 6] = [
+    "--duration",
+    "--start",
+    "--end",
+    "--every",
+    "--stall-after",
+    "--hangup-after",
+];
+
 /// The command line with `--duration 4 hours` (two words) joined into `--duration 4 hours`
 /// (one): a unit word after a duration's number is the duration's, never a subcommand or a
 /// stray argument. Only a word that is a unit on its own is taken (`hours`, `min`, `h`).
@@ -45,9 +56,11 @@ where
             continue;
         }
         let number = |t: &str| t.trim().parse::<f64>().is_ok();
-        value_last =
-            option_last && number(text) || text.strip_prefix("--duration=").is_some_and(number);
-        option_last = text == "--duration" || text == "-d";
+        let joined_number = text
+            .split_once('=')
+            .is_some_and(|(option, value)| DURATION_OPTIONS.contains(&option) && number(value));
+        value_last = option_last && number(text) || joined_number;
+        option_last = text == "-d" || DURATION_OPTIONS.contains(&text);
         out.push(arg);
     }
     out
@@ -120,6 +133,15 @@ mod tests {
         assert_eq!(
             joined(&["ppybench", "--duration=4", "h"]),
             ["ppybench", "--duration=4 h"]
+        );
+        // export's range and step, emulate's fault times: the same.
+        assert_eq!(
+            joined(&["ppybench", "export", "L", "--start", "1", "min", "--end=2", "h"]),
+            ["ppybench", "export", "L", "--start", "1 min", "--end=2 h"]
+        );
+        assert_eq!(
+            joined(&["ppybench", "emulate", "--stall-after", "3", "s"]),
+            ["ppybench", "emulate", "--stall-after", "3 s"]
         );
         // Anything else is clap's to judge: a subcommand, a value already with its unit, a
         // unit word that follows no duration.
