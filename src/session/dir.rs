@@ -84,7 +84,7 @@ pub struct DirLock {
 impl DirLock {
     /// How long a run or `ls` waits for another process's hold on the lock (held for
     /// milliseconds to pick an id; longer only by a process stopped with Ctrl-Z or hung).
-    const PATIENCE: Duration = Duration::from_secs(5);
+    pub const PATIENCE: Duration = Duration::from_secs(5);
 
     /// The lock, waited for at most [`DirLock::PATIENCE`]: a lock held longer, or a `lock`
     /// that is not a regular file (a FIFO would block `open` for ever), is an error naming it,
