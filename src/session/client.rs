@@ -260,11 +260,30 @@ pub fn list() -> Result<Vec<Listed>> {
     Ok(out)
 }
 
-/// The live run named `name`, if any (from the runs' cards: nothing is asked of them).
-pub fn named(name: &str) -> Result<Option<Entry>> {
-    Ok(dir::live_runs()?
+/// Why `--name` could not be claimed.
+#[derive(Debug)]
+pub enum NameTaken {
+    /// A live run has it: its socket, from its card.
+    By(Entry),
+    /// A run holds it that has no card yet: one starting at this moment.
+    Starting,
+}
+
+/// Claim `name` for a run about to start, held while the returned claim is. The outer error is
+/// a runtime directory that cannot be used (then nothing can take the name from this run
+/// either: it will have no socket).
+pub fn claim_name(name: &str) -> Result<std::result::Result<dir::NameClaim, NameTaken>> {
+    let dir = dir::runtime_dir()?;
+    let _lock = dir::DirLock::take(&dir)?;
+    let live = dir::sweep(&dir)?;
+    // A run of a version before the claims has the name on its card only.
+    if let Some(e) = live
         .into_iter()
-        .find(|e| e.card.as_ref().and_then(|c| c.name.as_deref()) == Some(name)))
+        .find(|e| e.card.as_ref().and_then(|c| c.name.as_deref()) == Some(name))
+    {
+        return Ok(Err(NameTaken::By(e)));
+    }
+    Ok(dir::claim_name(&dir, name)?.ok_or(NameTaken::Starting))
 }
 
 /// A run found to act on, and how it answered.

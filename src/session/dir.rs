@@ -12,7 +12,8 @@
 //! together never take one id and a run just binding its socket is never taken for a dead one.
 //!
 //! A run may also have a name (`--name`, checked by [`check_name`]), which `ls` shows and
-//! `attach` and `stop` take in place of the id.
+//! `attach` and `stop` take in place of the id. A run holds its name as a flock on
+//! `<name>.name` ([`claim_name`]) from before it opens anything until it ends.
 
 #![allow(unsafe_code)] // libc's getuid, flock, socket, connect and getsockopt, each call with its SAFETY note
 
@@ -91,36 +92,9 @@ impl DirLock {
     /// never a wait that no signal ends.
     pub fn take(dir: &Path) -> Result<DirLock> {
         let path = dir.join("lock");
-        let not_a_file = || {
-            anyhow!(
-                "{} is not a regular file: remove it (ppybench makes it again)",
-                path.display()
-            )
-        };
-        if std::fs::symlink_metadata(&path).is_ok_and(|m| !m.is_file()) {
-            return Err(not_a_file());
-        }
-        let file = OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .mode(0o600)
-            .custom_flags(libc::O_NONBLOCK | libc::O_NOFOLLOW)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        if !file.metadata().is_ok_and(|m| m.is_file()) {
-            return Err(not_a_file());
-        }
+        let file = open_lock_file(&path)?;
         let deadline = Instant::now() + Self::PATIENCE;
-        loop {
-            // SAFETY: flock on a descriptor this function owns.
-            if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
-                return Ok(DirLock { _file: file });
-            }
-            let err = std::io::Error::last_os_error();
-            if err.kind() != ErrorKind::WouldBlock {
-                return Err(err).with_context(|| format!("locking {}", path.display()));
-            }
+        while !try_flock(&file, &path)? {
             if Instant::now() >= deadline {
                 bail!(
                     "{} has been held by another process for over {} s: a ppybench stopped \
@@ -131,7 +105,69 @@ impl DirLock {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+        Ok(DirLock { _file: file })
     }
+}
+
+/// `path` opened (made if need be) to be flocked: a regular file only, never through a link,
+/// and never a wait (a FIFO would block `open` for ever).
+fn open_lock_file(path: &Path) -> Result<File> {
+    let not_a_file = || {
+        anyhow!(
+            "{} is not a regular file: remove it (ppybench makes it again)",
+            path.display()
+        )
+    };
+    if std::fs::symlink_metadata(path).is_ok_and(|m| !m.is_file()) {
+        return Err(not_a_file());
+    }
+    let file = OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .mode(0o600)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOFOLLOW)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    if !file.metadata().is_ok_and(|m| m.is_file()) {
+        return Err(not_a_file());
+    }
+    Ok(file)
+}
+
+/// Take `file`'s exclusive flock if nobody holds it: whether it was taken.
+fn try_flock(file: &File, path: &Path) -> Result<bool> {
+    // SAFETY: flock on a descriptor the caller owns.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
+        return Ok(true);
+    }
+    let err = std::io::Error::last_os_error();
+    if err.kind() == ErrorKind::WouldBlock {
+        return Ok(false);
+    }
+    Err(err).with_context(|| format!("locking {}", path.display()))
+}
+
+/// A run's hold on its `--name`: a flock on `<name>.name` in the runtime directory, taken before
+/// the run opens anything and kept while it runs. The kernel lets go of it when the process
+/// ends, however it ends, so a dead run never keeps a name; and two runs starting at once with
+/// one name cannot both get it, as they could when a name was only read from the live runs'
+/// cards (a card is written once the log is open).
+#[derive(Debug)]
+pub struct NameClaim {
+    _file: File,
+}
+
+fn claim_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.name"))
+}
+
+/// Claim `name` in `dir` (the caller holds its lock, so that [`sweep`]'s removal of claims
+/// nobody holds cannot race it): `None` when a live process holds it.
+pub fn claim_name(dir: &Path, name: &str) -> Result<Option<NameClaim>> {
+    let path = claim_path(dir, name);
+    let file = open_lock_file(&path)?;
+    Ok(try_flock(&file, &path)?.then_some(NameClaim { _file: file }))
 }
 
 /// The most characters a run's name has.
@@ -421,15 +457,27 @@ pub fn sweep(dir: &Path) -> Result<Vec<Entry>> {
             Err(_) => live.push(e),
         }
     }
-    // Cards whose socket is gone (a run that died while starting).
+    // Cards whose socket is gone (a run that died while starting), and the name claims no
+    // process holds (that of a run that ended).
     if let Ok(read) = std::fs::read_dir(dir) {
         for f in read.flatten() {
-            let name = f.file_name();
-            let Some(id) = name.to_str().and_then(|n| n.strip_suffix(".run")) else {
+            let file_name = f.file_name();
+            let Some(file_name) = file_name.to_str() else {
                 continue;
             };
-            if !dir.join(format!("{id}.sock")).exists() {
-                remove_card(dir, id);
+            if let Some(id) = file_name.strip_suffix(".run") {
+                if !dir.join(format!("{id}.sock")).exists() {
+                    remove_card(dir, id);
+                }
+            } else if let Some(name) = file_name.strip_suffix(".name") {
+                let path = claim_path(dir, name);
+                // Only a regular file nobody holds, removed while this holds its flock.
+                let unheld = open_lock_file(&path)
+                    .ok()
+                    .filter(|f| try_flock(f, &path).unwrap_or(false));
+                if unheld.is_some() {
+                    let _ = std::fs::remove_file(&path);
+                }
             }
         }
     }
@@ -498,6 +546,33 @@ mod tests {
             let err = check_name(bad).unwrap_err();
             assert!(err.contains(why), "{bad:?}: {err}");
         }
+    }
+
+    /// One claim holds a name at a time, until it is dropped; the sweep removes the file of a
+    /// claim nobody holds, never a held one, nor a file that is not a regular one.
+    #[test]
+    fn a_name_is_held_by_one_claim_until_it_is_let_go() {
+        let dir = Scratch::new("claims");
+        let anna = claim_name(&dir, "anna").unwrap().expect("a free name");
+        assert!(claim_name(&dir, "anna").unwrap().is_none());
+        drop(
+            claim_name(&dir, "bert")
+                .unwrap()
+                .expect("another free name"),
+        );
+        sweep(&dir).unwrap();
+        assert!(dir.join("anna.name").exists(), "a held claim was removed");
+        assert!(!dir.join("bert.name").exists(), "a claim let go was kept");
+        drop(anna);
+        assert!(claim_name(&dir, "anna").unwrap().is_some());
+        let fifo = std::ffi::CString::new(dir.join("fifo.name").to_str().unwrap()).unwrap();
+        // SAFETY: mkfifo reads the NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o600) }, 0);
+        let err = format!("{:#}", claim_name(&dir, "fifo").unwrap_err());
+        assert!(err.contains("is not a regular file"), "{err}");
+        sweep(&dir).unwrap();
+        assert!(std::fs::symlink_metadata(dir.join("fifo.name")).is_ok());
+        assert!(!dir.join("anna.name").exists());
     }
 
     #[test]

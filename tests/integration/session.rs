@@ -603,6 +603,22 @@ fn a_named_run_is_listed_and_found_by_its_name() {
     assert_has(&stderr(&out), "--name");
     assert_has(&stderr(&out), "anna-bench-2");
     assert!(!other_log.exists(), "the refused run wrote its log");
+    // Nor a name that a run starting at this moment holds, before it has a card: here the
+    // test holds the claim that run would, so two runs started together cannot both get it.
+    let claim = hold_flock(&rt.sockets().join("bert.name"));
+    let out = rt.run(&[
+        "--batch",
+        "--duration",
+        "1s",
+        "--log",
+        &other_log.display().to_string(),
+        "--name",
+        "bert",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(&stderr(&out), "starting at this moment");
+    assert!(!other_log.exists(), "the refused run wrote its log");
+    drop(claim);
     // stop takes it too.
     let out = rt.run(&["stop", "--yes", "anna-bench-2"]);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -611,6 +627,19 @@ fn a_named_run_is_listed_and_found_by_its_name() {
     let out = rt.run(&["stop", "--yes", "anna-bench-2"]);
     assert_eq!(out.status.code(), Some(1));
     assert_has(&stderr(&out), "anna-bench-2");
+}
+
+/// `path` created and flocked as a run's name claim is, held until the file is dropped.
+#[allow(unsafe_code)] // libc's flock
+fn hold_flock(path: &Path) -> std::fs::File {
+    use std::os::unix::io::AsRawFd;
+    let file = std::fs::File::create(path).unwrap();
+    // SAFETY: flock on a descriptor this function owns.
+    assert_eq!(
+        unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) },
+        0
+    );
+    file
 }
 
 #[test]

@@ -26,6 +26,8 @@ use crate::experiment::summary::{FailIf, Summary};
 use crate::experiment::Profile;
 use crate::outcome::{self, bad_input};
 use crate::plant::PlantKind;
+use crate::session::client::NameTaken;
+use crate::session::dir::NameClaim;
 use crate::session::feed::{lock, new_feed, Feed, FeedObserver};
 use crate::session::server::Server;
 use crate::tui::{self, app::App, Ending};
@@ -173,21 +175,12 @@ impl RunArgs {
 
 pub fn run(args: RunArgs) -> Result<ExitCode> {
     check_outputs(&args).map_err(bad_input)?;
-    if let Some(name) = &args.name {
-        // Before anything is opened: a refused run leaves no log behind. (A runtime directory
-        // that cannot be used is the socket's warning to give, not a reason to refuse.)
-        if let Some(e) = crate::session::client::named(name).ok().flatten() {
-            let pid = e
-                .card
-                .map(|c| format!(", pid {}", c.pid))
-                .unwrap_or_default();
-            return Err(crate::outcome::bad_input(format!(
-                "--name {name:?}: run {}{pid} already has that name: pick another, or stop that \
-                 run first (`ppybench ls` lists them)",
-                e.id
-            )));
-        }
-    }
+    // Before anything is opened, and held until the run has ended: a refused run leaves no log
+    // behind, and two runs started together cannot both get one name.
+    let _name = match &args.name {
+        Some(name) => claim_name(name)?,
+        None => None,
+    };
     let batch = args.batch || !std::io::stdout().is_terminal();
     let profile = resolve_profile(&args.profile.profile, &args.overrides(batch))?;
     if args.theta.is_some() && profile.controller.kind != ControllerKind::FixedMf {
@@ -202,6 +195,29 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     } else {
         run_tui(&args, &profile)
     }
+}
+
+/// `--name`'s claim. A runtime directory that cannot be used is not a reason to refuse the
+/// run: the socket's warning says it (and no other run can see this one's name either).
+fn claim_name(name: &str) -> Result<Option<NameClaim>> {
+    let taken = match crate::session::client::claim_name(name) {
+        Ok(Ok(claim)) => return Ok(Some(claim)),
+        Ok(Err(taken)) => taken,
+        Err(_) => return Ok(None),
+    };
+    let by = match taken {
+        NameTaken::By(e) => {
+            let pid = e
+                .card
+                .map(|c| format!(", pid {}", c.pid))
+                .unwrap_or_default();
+            format!("run {}{pid} already has that name", e.id)
+        }
+        NameTaken::Starting => "a run starting at this moment has that name".to_string(),
+    };
+    Err(bad_input(format!(
+        "--name {name:?}: {by}: pick another, or stop that run first (`ppybench ls` lists them)"
+    )))
 }
 
 /// The run in the TUI: the loop on its thread, the screen on this one, then the table and the
