@@ -126,7 +126,18 @@ fn not_a_directory(option: &str, path: &Path) -> String {
 pub fn check_dir(option: &str, dir: &Path) -> Result<()> {
     let meta = match std::fs::metadata(dir) {
         Ok(m) => m,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        // A symbolic link to nothing: creating the directory would fail with "File exists".
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return match std::fs::read_link(dir) {
+                Ok(to) => Err(bad_input(format!(
+                    "{option} {} is a symbolic link to {}, which does not exist: make that \
+                     directory, or give another",
+                    dir.display(),
+                    to.display()
+                ))),
+                Err(_) => Ok(()),
+            }
+        }
         Err(e) => {
             return Err(bad_input(format!(
                 "{option} {}: cannot look at it: {e}",
@@ -575,6 +586,14 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("cannot look at it"), "{e}");
+        // A link to a directory counts as one; a link to nothing is said to be one.
+        std::os::unix::fs::symlink(&dir, dir.join("to-dir")).unwrap();
+        assert!(check_dir("--out", &dir.join("to-dir")).is_ok());
+        std::os::unix::fs::symlink(dir.join("nowhere"), dir.join("dangling")).unwrap();
+        let e = check_dir("--out", &dir.join("dangling"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nowhere, which does not exist"), "{e}");
     }
 
     #[test]
