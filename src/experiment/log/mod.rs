@@ -307,20 +307,34 @@ fn array_lines<T: serde::Serialize>(
 }
 
 /// The summary a footer holds (one `summary_json` line, or with its checkpoints in further
-/// lines); None without one, or if it does not read.
+/// lines); None without one, or if it does not read (the log's reader warns of that:
+/// [`read_footer_summary`]).
 pub fn footer_summary(footer: &LogFooter) -> Option<Summary> {
-    let (_, json) = footer.extra.iter().find(|(k, _)| k == SUMMARY_KEY)?;
-    let mut summary: Summary = serde_json::from_str(json).ok()?;
+    read_footer_summary(footer).ok().flatten()
+}
+
+/// The summary a footer holds: None without one, an error naming the line that does not read.
+pub fn read_footer_summary(footer: &LogFooter) -> Result<Option<Summary>, String> {
+    let Some((_, json)) = footer.extra.iter().find(|(k, _)| k == SUMMARY_KEY) else {
+        return Ok(None);
+    };
+    let mut summary: Summary =
+        serde_json::from_str(json).map_err(|e| format!("its {SUMMARY_KEY} line: {e}"))?;
     for (key, rows) in &footer.extra {
         if key == CHECKPOINTS_KEY {
-            let rows: Vec<CheckpointRow> = serde_json::from_str(rows).ok()?;
+            let rows: Vec<CheckpointRow> =
+                serde_json::from_str(rows).map_err(|e| format!("a {key} line: {e}"))?;
             summary.checkpoints.extend(rows);
         } else if key == OBSERVER_CHECKPOINTS_KEY {
-            let rows: Vec<ObserverRow> = serde_json::from_str(rows).ok()?;
-            summary.observer.as_mut()?.checkpoints.extend(rows);
+            let rows: Vec<ObserverRow> =
+                serde_json::from_str(rows).map_err(|e| format!("a {key} line: {e}"))?;
+            let Some(observer) = summary.observer.as_mut() else {
+                return Err(format!("a {key} line, for a run without the observer"));
+            };
+            observer.checkpoints.extend(rows);
         }
     }
-    Some(summary)
+    Ok(Some(summary))
 }
 
 /// `dir/<UTC start>_<profile>_<controller>.csv`, e.g.

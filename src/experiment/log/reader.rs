@@ -1041,6 +1041,12 @@ impl LogReader {
                 f.samples
             ));
         }
+        if let Err(why) = super::read_footer_summary(&f) {
+            self.warnings.push(format!(
+                "{}: the footer's summary does not read ({why}): it is ignored",
+                self.path.display()
+            ));
+        }
         self.footer = Some(f);
         Ok(())
     }
