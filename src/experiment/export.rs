@@ -146,8 +146,10 @@ impl Picker {
         if self.in_range > 0 || (self.sel.start_s.is_none() && self.sel.end_s.is_none()) {
             return None;
         }
-        let bound =
-            |name: &str, t: Option<f64>| t.map(|t| format!(" {name} {t} s")).unwrap_or_default();
+        let bound = |name: &str, t: Option<f64>| {
+            t.map(|t| format!(" {name} {} s", crate::config::short(t)))
+                .unwrap_or_default()
+        };
         Some(format!(
             "no row is in the range{}{}: the log's rows are from {first} s to {} s; the export \
              holds the columns only",
@@ -532,7 +534,9 @@ pub fn check_selection(sel: &Selection) -> Result<()> {
     }
     match sel.thin {
         Thin::Decimate(0) => bail!("--decimate 0: give N >= 1 (1 keeps every row)"),
-        Thin::Every(s) if !(s.is_finite() && s > 0.0) => bail!("--every must be > 0 (got {s})"),
+        Thin::Every(s) if !(s.is_finite() && s > 0.0) => {
+            bail!("--every must be > 0 (got {})", crate::config::short(s))
+        }
         _ => Ok(()),
     }
 }

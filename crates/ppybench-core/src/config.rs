@@ -109,7 +109,7 @@ pub fn positive(field: &str, x: f64) -> Result<(), Invalid> {
     check(
         x.is_finite() && x > 0.0,
         field,
-        format!("must be a finite number > 0 (got {x})"),
+        format!("must be a finite number > 0 (got {})", short(x)),
     )
 }
 
@@ -117,7 +117,7 @@ pub fn non_negative(field: &str, x: f64) -> Result<(), Invalid> {
     check(
         x.is_finite() && x >= 0.0,
         field,
-        format!("must be a finite number >= 0 (got {x})"),
+        format!("must be a finite number >= 0 (got {})", short(x)),
     )
 }
 

@@ -122,12 +122,21 @@ fn hms(total: u64) -> (u64, u64, u64) {
 }
 
 fn typed(seconds: f64) -> String {
+    // As `{}` writes it, but in exponent form where that would be a wall of digits (an
+    // error echoing `--duration 1e300s` once printed 297 of them); parse_duration reads both.
+    let number = |x: f64| {
+        if x == 0.0 || (1e-6..1e15).contains(&x.abs()) {
+            format!("{x}")
+        } else {
+            format!("{x:e}")
+        }
+    };
     if seconds >= 3600.0 && (seconds / 3600.0).fract() == 0.0 {
-        format!("{}h", seconds / 3600.0)
+        format!("{}h", number(seconds / 3600.0))
     } else if seconds >= 60.0 && (seconds / 60.0).fract() == 0.0 {
-        format!("{}m", seconds / 60.0)
+        format!("{}m", number(seconds / 60.0))
     } else {
-        format!("{seconds}s")
+        format!("{}s", number(seconds))
     }
 }
 
@@ -233,5 +242,10 @@ mod tests {
         assert_eq!(typed(100.0), "100s");
         assert_eq!(typed(90.0), "90s", "not a whole number of minutes");
         assert_eq!(typed(0.5), "0.5s");
+        // Past 15 digits or below a millionth: exponent form, which reads back the same.
+        for (s, text) in [(1e300, "2.777777777777778e296h"), (1e-300, "1e-300s")] {
+            assert_eq!(typed(s), text);
+            assert_eq!(parse_duration(text).unwrap(), s);
+        }
     }
 }

@@ -175,8 +175,10 @@ impl EstimatorConfig {
                 th.is_finite() && (e.theta_min..=e.theta_max).contains(th),
                 &format!("theta0[{i}]"),
                 format!(
-                    "must lie in [theta_min, theta_max] = [{}, {}] (got {th})",
-                    e.theta_min, e.theta_max
+                    "must lie in [theta_min, theta_max] = [{}, {}] (got {})",
+                    e.theta_min,
+                    e.theta_max,
+                    crate::config::short(*th)
                 ),
             )?;
         }

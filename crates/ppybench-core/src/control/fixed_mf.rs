@@ -108,7 +108,10 @@ impl ModelFollowingLaw {
 pub fn check_theta(theta: [f64; 4]) -> Result<()> {
     for (name, v) in ["a1", "a2", "b1", "b2"].iter().zip(theta) {
         if !(v.is_finite() && v > 0.0) {
-            bail!("θ component {name} must be a finite number > 0 (got {v})");
+            bail!(
+                "θ component {name} must be a finite number > 0 (got {})",
+                crate::config::short(v)
+            );
         }
     }
     Ok(())

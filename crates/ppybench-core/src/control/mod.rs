@@ -183,8 +183,9 @@ pub fn build_with_output_filter(
     if let Some(hz) = output_filter_hz {
         if !(hz.is_finite() && hz > 0.0 && hz < 0.5 / h) {
             bail!(
-                "controller: output filter corner must be within 0…{} Hz (got {hz})",
-                0.5 / h
+                "controller: output filter corner must be within 0…{} Hz (got {})",
+                0.5 / h,
+                crate::config::short(hz)
             );
         }
     }

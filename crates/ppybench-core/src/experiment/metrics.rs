@@ -276,7 +276,10 @@ const MAX_CHECKPOINTS: f64 = 1e6;
 
 fn positive(name: &str, x: f64) -> Result<()> {
     if !(x.is_finite() && x > 0.0) {
-        bail!("metrics: {name} must be a finite number > 0 (got {x})");
+        bail!(
+            "metrics: {name} must be a finite number > 0 (got {})",
+            crate::config::short(x)
+        );
     }
     Ok(())
 }

@@ -191,7 +191,10 @@ impl LoopConfig {
             } else {
                 Err(refuse(
                     i,
-                    format!("must be a whole number {lo} … {hi} (got {x})"),
+                    format!(
+                        "must be a whole number {lo} … {hi} (got {})",
+                        crate::config::short(x)
+                    ),
                 ))
             }
         };
@@ -223,12 +226,20 @@ impl LoopConfig {
             let at = loop_param::REFERENCE_TERM0 + 3 * t;
             let (amp, freq_hz) = (need(at + 1)?, need(at + 2)?);
             if !amp.is_finite() {
-                return Err(refuse(at + 1, format!("must be finite (got {amp})")));
+                return Err(refuse(
+                    at + 1,
+                    format!("must be finite (got {})", crate::config::short(amp)),
+                ));
             }
             cfg.reference.terms.push(match whole(at, 0.0, 1.0)? {
                 0 => Term::Step { amp },
                 _ if freq_hz.is_finite() && freq_hz > 0.0 => Term::Sine { amp, freq_hz },
-                _ => return Err(refuse(at + 2, format!("must be > 0 Hz (got {freq_hz})"))),
+                _ => {
+                    return Err(refuse(
+                        at + 2,
+                        format!("must be > 0 Hz (got {})", crate::config::short(freq_hz)),
+                    ))
+                }
             });
         }
         cfg.fill(&get, kind)?;
@@ -294,7 +305,13 @@ impl LoopConfig {
                 let i = loop_param::FIXED_THETA + k as u16;
                 *t = get(i).ok_or_else(|| refuse(i, "missing"))?;
                 if !(t.is_finite() && *t > 0.0) {
-                    return Err(refuse(i, format!("must be a finite number > 0 (got {t})")));
+                    return Err(refuse(
+                        i,
+                        format!(
+                            "must be a finite number > 0 (got {})",
+                            crate::config::short(*t)
+                        ),
+                    ));
                 }
             }
             self.fixed_theta = Some(th);
@@ -317,7 +334,10 @@ impl LoopConfig {
         if !((0.1..=1000.0).contains(&hz) && hz < sample_rate_hz / 2.0) {
             return Err(refuse(
                 loop_param::OUTPUT_FILTER_HZ,
-                format!("must be within 0.1 … 1000 Hz and below half the sample rate (got {hz})"),
+                format!(
+                    "must be within 0.1 … 1000 Hz and below half the sample rate (got {})",
+                    crate::config::short(hz)
+                ),
             ));
         }
         self.guard.validate().map_err(mapped("guard"))?;
@@ -331,7 +351,10 @@ impl LoopConfig {
         if !(1.0..=3600.0).contains(&ll) {
             return Err(refuse(
                 loop_param::LINK_LOSS_S,
-                format!("must be within 1 … 3600 s (got {ll})"),
+                format!(
+                    "must be within 1 … 3600 s (got {})",
+                    crate::config::short(ll)
+                ),
             ));
         }
         let c = &self.controller;
