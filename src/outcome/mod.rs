@@ -117,7 +117,8 @@ pub mod exit {
     /// or by `ppybench stop`.
     pub const OK: u8 = 0;
     /// The run or the device failed: an error, a plant fault, a safe stop, a log that could
-    /// not be written, a conformance check that failed.
+    /// not be written, a conformance check that failed, a run to stop or attach to that is
+    /// not running.
     pub const FAULT: u8 = 1;
     /// Bad arguments or inputs, found before anything ran (also clap's own code).
     pub const BAD_ARGS: u8 = 2;
@@ -142,7 +143,8 @@ pub mod exit {
             "the run or the device failed: an error, a plant fault, a safe stop (voltage \
              budget; serial stall, corrupt link, hang-up, device error, blind or too many \
              samples lost), a log that could not be written (disk full, quota, ulimit -f), a \
-             conformance check that failed",
+             conformance check that failed; `stop` or `attach` of a run that is not running (it \
+             may have ended: as `pkill` when nothing matched)",
         ),
         (
             BAD_ARGS,
