@@ -115,8 +115,17 @@ fn silent_row(id: &str, silence: &Silence, name: String) -> Row {
     ]
 }
 
-/// The rows in columns as wide as their widest cell, two spaces apart.
+/// The rows in columns as wide as their widest cell, two spaces apart (a cell's control
+/// characters as their escapes: a log's name may hold any).
 fn print_columns(rows: &[Row]) -> Result<()> {
+    let rows: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| {
+            r.iter()
+                .map(|c| crate::output::printable(c).into_owned())
+                .collect()
+        })
+        .collect();
     let widths: Vec<usize> = (0..rows[0].len())
         .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
         .collect();

@@ -57,7 +57,7 @@ fn describe(st: &RunStatus) -> String {
         profile = st.profile,
         controller = st.controller,
         plant = plant_name(&st.plant),
-        log = st.log.as_deref().unwrap_or("none"),
+        log = crate::output::printable(st.log.as_deref().unwrap_or("none")),
         elapsed = format_duration(st.elapsed_s, DurationStyle::Clock),
         total = format_duration(st.total_s, DurationStyle::Clock),
         started = format_start(st.started_unix_s),

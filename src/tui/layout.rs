@@ -181,7 +181,10 @@ impl Widget for Screen<'_> {
                 format!("profile {}, controller {}", info.profile, info.controller),
                 format!("plant: {}", info.plant),
                 match &info.log_path {
-                    Some(p) => format!("log: {}", p.display()),
+                    Some(p) => format!(
+                        "log: {}",
+                        crate::output::printable(&p.display().to_string())
+                    ),
                     None => "no log".into(),
                 },
             ];

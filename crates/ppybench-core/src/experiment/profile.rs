@@ -269,6 +269,22 @@ impl Profile {
     /// Check every value for physical sense: the first refused field and why. Each section
     /// checks its own keys; this names them below the section's place in the profile.
     pub fn check_values(&self) -> Result<(), Invalid> {
+        // Both are shown on screens and in `ls`: a control character there (an escape
+        // sequence) would move the cursor or clear the terminal. A description may have lines.
+        for (field, text, allowed) in [
+            ("name", &self.name, &[][..]),
+            ("description", &self.description, &['\n', '\t'][..]),
+        ] {
+            if let Some(c) = text
+                .chars()
+                .find(|c| c.is_control() && !allowed.contains(c))
+            {
+                return Err(crate::config::invalid(
+                    field,
+                    format!("the control character {c:?} is not allowed"),
+                ));
+            }
+        }
         self.actuator.validate().map_err(|e| e.within("actuator"))?;
         self.plant.validate().map_err(|e| e.within("plant"))?;
         self.sim.validate().map_err(|e| e.within("sim"))?;
@@ -751,5 +767,20 @@ mod tests {
                 .starts_with("--set 'actuator.r_ohm=-1': actuator.r_ohm: must be"),
             "{err}"
         );
+    }
+
+    /// A name or description with an escape sequence in it would clear a screen or `ls`.
+    #[test]
+    fn a_control_character_in_the_name_is_refused() {
+        let mut p = Profile::default();
+        p.description = "two\nlines\tand a tab".into();
+        assert!(p.check_values().is_ok());
+        p.name = "evil\u{1b}[2J".into();
+        let err = p.check_values().unwrap_err().to_string();
+        assert!(err.contains("name: the control character '\\u{1b}'"), "{err}");
+        p.name = "fine".into();
+        p.description = "bell\u{7}".into();
+        let err = p.check_values().unwrap_err().to_string();
+        assert!(err.contains("description: the control character"), "{err}");
     }
 }
