@@ -587,7 +587,10 @@ mod tests {
 
     #[test]
     fn a_control_character_is_shown_as_its_escape() {
-        assert!(matches!(printable("plain ü"), std::borrow::Cow::Borrowed("plain ü")));
+        assert!(matches!(
+            printable("plain ü"),
+            std::borrow::Cow::Borrowed("plain ü")
+        ));
         assert_eq!(printable("x\u{1b}[2Jy\n"), "x\\u{1b}[2Jy\\n");
     }
 

@@ -234,9 +234,10 @@ pub fn run(args: SweepArgs) -> Result<ExitCode> {
         return Ok(code);
     }
     let log_dir = match &args.log_dir {
-        Some(d) => {
-            Some(std::path::absolute(d).with_context(|| format!("--log-dir {}", d.display()))?)
-        }
+        Some(d) => Some(
+            PointsFile::kept_log_dir(d, &out)
+                .with_context(|| format!("--log-dir {}", d.display()))?,
+        ),
         None => None,
     };
     let file = PointsFile {
@@ -451,7 +452,7 @@ fn start(
         // with 2 left point-0003.json and point-0004.json to pass for results of this one).
         ours.extend(old_point_summaries(out));
     }
-    if let Some(dir) = &file.log_dir {
+    if let Some(dir) = &file.log_dir_of(out) {
         for (e, profile) in points {
             check_target(
                 "--log-dir",
@@ -523,7 +524,7 @@ fn resume(args: &SweepArgs, dir: &Path) -> Result<ExitCode> {
         // The sweep's own (incomplete) results: replaced.
         check_target("--resume", &dir.join(name), true)?;
     }
-    if let Some(log_dir) = &file.log_dir {
+    if let Some(log_dir) = &file.log_dir_of(dir) {
         check_dir(&format!("{}: log_dir", index.display()), log_dir)?;
         for &i in &todo {
             let (e, profile) = &points[i];
@@ -571,7 +572,14 @@ fn execute(
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     let jobs = args.jobs.map_or(cores, |j| j as usize);
     let wall = Instant::now();
-    let ran = run_points(points, todo, jobs, cores, out, file.log_dir.as_deref());
+    let ran = run_points(
+        points,
+        todo,
+        jobs,
+        cores,
+        out,
+        file.log_dir_of(out).as_deref(),
+    );
     let wall_s = wall.elapsed().as_secs_f64();
     for (&i, r) in todo.iter().zip(ran.results) {
         results[i] = Some(r);
@@ -925,7 +933,7 @@ fn list(
     for (e, profile) in points {
         let p = &e.point;
         let mut words: Vec<String> = vec![exe.clone(), "--batch".into()];
-        match &file.log_dir {
+        match &file.log_dir_of(out) {
             Some(d) => words.extend([
                 "--log".into(),
                 d.join(log_name(&p.name, profile)).display().to_string(),

@@ -8,7 +8,7 @@ use crate::common;
 use std::collections::BTreeSet;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, ExitStatus, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
@@ -456,4 +456,38 @@ fn resume_never_replaces_a_file_that_is_not_a_log() {
         "point-0001.csv has the name of point-0001's log but is not a ppybench log",
     );
     assert_eq!(std::fs::read_to_string(&notes).unwrap(), "my notes\n");
+}
+
+/// A sweep whose logs are inside its directory keeps `log_dir` relative to it, so a copy of
+/// the directory resumes into its own logs, never into the original's (a fault audit: the
+/// absolute path sent the copy's logs back into the sweep it was copied from).
+#[test]
+fn a_copied_sweep_resumes_into_its_own_logs() {
+    let dir = Scratch::new("sweep-resume-copied");
+    let (out, copy) = (dir.path("out"), dir.path("copy"));
+    let ran = common::output_within(
+        ppybench()
+            .args(["sweep", "--seeds", "1..2", "--duration", "2s", "--out"])
+            .arg(&out)
+            .arg("--log-dir")
+            .arg(out.join("logs")),
+        60,
+    );
+    assert!(ran.status.success(), "{}", stderr(&ran));
+    let points: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("points.json")).unwrap()).unwrap();
+    assert_eq!(points["log_dir"], "logs", "{points:#}");
+    let copied = Command::new("cp").arg("-a").arg(&out).arg(&copy).status();
+    assert!(copied.unwrap().success());
+    let original = std::fs::read(out.join("logs/point-0002.csv")).unwrap();
+    std::fs::remove_file(copy.join("point-0002.json")).unwrap();
+    std::fs::remove_file(copy.join("logs/point-0002.csv")).unwrap();
+    let resumed = common::output_within(ppybench().args(["sweep", "--resume"]).arg(&copy), 60);
+    assert!(resumed.status.success(), "{}", stderr(&resumed));
+    assert!(copy.join("logs/point-0002.csv").is_file());
+    assert!(copy.join("point-0002.json").is_file());
+    assert_eq!(
+        std::fs::read(out.join("logs/point-0002.csv")).unwrap(),
+        original
+    );
 }

@@ -30,7 +30,9 @@ pub struct PointsFile {
     /// The resolved profile's name (the `profile` of the points' summaries).
     pub profile: String,
     pub grid: Grid,
-    /// Where the points' logs go (absolute), if they are logged.
+    /// Where the points' logs go, if they are logged: relative to the sweep's directory when
+    /// it is inside it (so a sweep copied or moved with its logs resumes into its own), else
+    /// absolute. [`PointsFile::log_dir_of`] resolves it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log_dir: Option<std::path::PathBuf>,
     pub points: Vec<PointEntry>,
@@ -48,6 +50,35 @@ fn describe_entry(p: &Point) -> String {
 }
 
 impl PointsFile {
+    /// `log_dir` as the sweep whose directory is `sweep_dir` writes to: absolute, a relative
+    /// one below `sweep_dir`.
+    pub fn log_dir_of(&self, sweep_dir: &std::path::Path) -> Option<std::path::PathBuf> {
+        let dir = self.log_dir.as_ref()?;
+        let joined = sweep_dir.join(dir);
+        Some(std::path::absolute(&joined).unwrap_or(joined))
+    }
+
+    /// `log_dir` as a points file keeps it for a sweep in `sweep_dir`: relative to it when
+    /// inside it, else absolute.
+    pub fn kept_log_dir(
+        log_dir: &std::path::Path,
+        sweep_dir: &std::path::Path,
+    ) -> std::io::Result<std::path::PathBuf> {
+        let log_dir = std::path::absolute(log_dir)?;
+        let inside = std::path::absolute(sweep_dir).ok().and_then(|d| {
+            log_dir
+                .strip_prefix(d)
+                .ok()
+                .map(std::path::Path::to_path_buf)
+        });
+        Ok(match inside {
+            // The sweep's directory itself is "." (an empty path would read as no log_dir).
+            Some(rel) if rel.as_os_str().is_empty() => ".".into(),
+            Some(rel) => rel,
+            None => log_dir,
+        })
+    }
+
     /// A points file that is its grid: the grid valid ([`Grid::check`]), its points exactly
     /// the grid's points (each index once, in 1..=N, each entry the grid's point of that
     /// index), every duration positive (the grid's, if it sets one), every fingerprint 16 hex

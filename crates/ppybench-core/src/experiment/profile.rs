@@ -777,7 +777,10 @@ mod tests {
         assert!(p.check_values().is_ok());
         p.name = "evil\u{1b}[2J".into();
         let err = p.check_values().unwrap_err().to_string();
-        assert!(err.contains("name: the control character '\\u{1b}'"), "{err}");
+        assert!(
+            err.contains("name: the control character '\\u{1b}'"),
+            "{err}"
+        );
         p.name = "fine".into();
         p.description = "bell\u{7}".into();
         let err = p.check_values().unwrap_err().to_string();
