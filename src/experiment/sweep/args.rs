@@ -105,6 +105,17 @@ impl std::str::FromStr for Vary {
         let spec = spec.trim();
         let values = match spec.rsplit_once(':') {
             Some((range, n)) if range.contains("..") => linspace(range, n)?,
+            // TOML would read `10:20` as a time of day: it is a range without its `..`.
+            Some((lo, hi)) if [lo, hi].iter().all(|x| x.trim().parse::<f64>().is_ok()) => bail!(
+                "'{spec}' is no range: write {key}={}..{}:N for N numbers evenly spaced from {} \
+                 to {}, or list the values ({key}={},{})",
+                lo.trim(),
+                hi.trim(),
+                lo.trim(),
+                hi.trim(),
+                lo.trim(),
+                hi.trim()
+            ),
             _ => spec
                 .split(',')
                 .map(|v| {
@@ -235,6 +246,7 @@ mod tests {
             ("x.y=2..1:3", "empty range"),
             ("x.y=1..2:1", "N >= 2"),
             ("x.y=1..2:x", "count"),
+            ("actuator.r_ohm=10:20", "write actuator.r_ohm=10..20:N"),
             ("x.y=a..2:3", "not a number"),
             ("x.y=1,,2", "empty value"),
             ("x.y=", "empty value"),
