@@ -183,7 +183,7 @@ fn linspace(range: &str, n: &str) -> Result<Vec<String>> {
     if n > MAX_POINTS {
         bail!("'{range}:{n}' has more than {MAX_POINTS} points");
     }
-    Ok((0..n)
+    let values: Vec<String> = (0..n)
         .map(|i| {
             let t = if n == 1 {
                 0.0
@@ -195,7 +195,15 @@ fn linspace(range: &str, n: &str) -> Result<Vec<String>> {
             let x: f64 = format!("{x:.11e}").parse().unwrap_or(x);
             format!("{x:?}")
         })
-        .collect())
+        .collect();
+    if values.windows(2).any(|w| w[0] == w[1]) {
+        bail!(
+            "'{range}:{n}' spaces its points {} apart, closer than the 12 significant digits \
+             a value is written with: give fewer points or a wider range",
+            crate::config::short((hi - lo) / (n - 1) as f64)
+        );
+    }
+    Ok(values)
 }
 
 #[cfg(test)]
@@ -247,6 +255,10 @@ mod tests {
             ("x.y=1..2:1", "N >= 2"),
             ("x.y=1..2:x", "count"),
             ("actuator.r_ohm=10:20", "write actuator.r_ohm=10..20:N"),
+            (
+                "x.y=10..10.0000000000001:3",
+                "closer than the 12 significant digits",
+            ),
             ("x.y=a..2:3", "not a number"),
             ("x.y=1,,2", "empty value"),
             ("x.y=", "empty value"),
