@@ -664,7 +664,7 @@ fn revision_1_0_proxy(
     let mut dev = serialport::new(device.to_str().unwrap(), 115_200)
         .timeout(Duration::from_millis(1))
         .open_native()
-        .unwrap();
+        .unwrap_or_else(|e| panic!("the emulator at {}: {e}", device.display()));
     host.set_timeout(Duration::from_millis(1)).unwrap();
     // One thread a direction: a single thread polling both sides in turn held each byte up to
     // a poll of the other side, and the same-seq check (two SETs within a sample) then failed
@@ -674,7 +674,7 @@ fn revision_1_0_proxy(
         dev.try_clone_native().unwrap(),
     );
     let upstream = stop.clone();
-    std::thread::spawn(move || {
+    let up = std::thread::spawn(move || {
         let mut buf = [0u8; 4096];
         while !upstream.load(Ordering::Relaxed) {
             if let Ok(n) = host_in.read(&mut buf) {
@@ -708,11 +708,14 @@ fn revision_1_0_proxy(
                         f => f,
                     };
                     if host.write_all(&f.to_wire()).is_err() {
+                        let _ = up.join();
                         return;
                     }
                 }
             }
         }
+        // Joined with its other half, so that no thread of this attempt outlives it.
+        let _ = up.join();
     })
 }
 
