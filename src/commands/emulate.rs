@@ -14,7 +14,7 @@ use anyhow::Result;
 use clap::Args;
 
 #[derive(Args, Debug)]
-#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file: the plant behind the device (sim.*: the trilayer, or model (24) alone with sim.model = \"second-order\") and its input range (sim.input_limit_v)").default_value("typical").short(None)))]
+#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file: the plant behind the device (sim.*: the trilayer, or model (24) alone with sim.model = \"second-order\") and its input range (sim.input_limit_v); typical is Table I's trilayer, the settings of the runs' default batch-one but for its name").default_value("typical").short(None)))]
 #[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set sim.model=second-order --set sim.second_order.a1=22 (repeatable)")))]
 pub struct EmulateArgs {
     #[command(flatten)]

@@ -20,7 +20,7 @@ use crate::units::parse_duration;
 /// (24) without approaching the warning level), and θ is fitted by least squares on the same
 /// filtered regressors the adaptive controller uses.
 #[derive(Debug, clap::Args)]
-#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file").default_value("typical")))]
+#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file; typical is Table I's trilayer, the settings of the runs' default batch-one but for its name").default_value("typical")))]
 #[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable)")))]
 pub struct IdentifyArgs {
     #[command(flatten)]

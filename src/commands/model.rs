@@ -28,7 +28,7 @@ fn write_csv<const N: usize>(
 
 /// `ppybench model`: the paper's reduced models (eq. 18, 24) from a profile's physical parameters.
 #[derive(Debug, clap::Args)]
-#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file").default_value("typical").short(None)))]
+#[command(mut_arg("profile", |a| a.help("Built-in profile name or path to a TOML file; typical is Table I's trilayer, the settings of the runs' default batch-one but for its name").default_value("typical").short(None)))]
 #[command(mut_arg("sets", |a| a.help("Override any profile key, e.g. --set actuator.d_m2_per_s=1e-10 (repeatable)")))]
 pub struct ModelArgs {
     #[command(flatten)]
