@@ -263,8 +263,8 @@ pub fn list() -> Result<Vec<Listed>> {
 /// Why `--name` could not be claimed.
 #[derive(Debug)]
 pub enum NameTaken {
-    /// A live run has it: its socket, from its card.
-    By(Entry),
+    /// A live run has it: its id, and its pid from its card.
+    By { id: String, pid: Option<u32> },
     /// A run holds it that has no card yet: one starting at this moment.
     Starting,
 }
@@ -281,7 +281,10 @@ pub fn claim_name(name: &str) -> Result<std::result::Result<dir::NameClaim, Name
         .into_iter()
         .find(|e| e.card.as_ref().and_then(|c| c.name.as_deref()) == Some(name))
     {
-        return Ok(Err(NameTaken::By(e)));
+        return Ok(Err(NameTaken::By {
+            pid: e.card.map(|c| c.pid),
+            id: e.id,
+        }));
     }
     Ok(dir::claim_name(&dir, name)?.ok_or(NameTaken::Starting))
 }

@@ -206,12 +206,9 @@ fn claim_name(name: &str) -> Result<Option<NameClaim>> {
         Err(_) => return Ok(None),
     };
     let by = match taken {
-        NameTaken::By(e) => {
-            let pid = e
-                .card
-                .map(|c| format!(", pid {}", c.pid))
-                .unwrap_or_default();
-            format!("run {}{pid} already has that name", e.id)
+        NameTaken::By { id, pid } => {
+            let pid = pid.map(|p| format!(", pid {p}")).unwrap_or_default();
+            format!("run {id}{pid} already has that name")
         }
         NameTaken::Starting => "a run starting at this moment has that name".to_string(),
     };

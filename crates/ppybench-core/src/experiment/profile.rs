@@ -772,8 +772,10 @@ mod tests {
     /// A name or description with an escape sequence in it would clear a screen or `ls`.
     #[test]
     fn a_control_character_in_the_name_is_refused() {
-        let mut p = Profile::default();
-        p.description = "two\nlines\tand a tab".into();
+        let mut p = Profile {
+            description: "two\nlines\tand a tab".into(),
+            ..Profile::default()
+        };
         assert!(p.check_values().is_ok());
         p.name = "evil\u{1b}[2J".into();
         let err = p.check_values().unwrap_err().to_string();
