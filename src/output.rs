@@ -36,24 +36,7 @@ use anyhow::{Context, Result};
 use crate::control::identify::THETA_FILE_MARK;
 use crate::outcome::input::bad_input;
 
-/// `text` to show on a terminal: a control character (an escape sequence in a file name, say,
-/// which would move the cursor or clear the screen) written as its escape (`\u{1b}`), the
-/// rest as it is.
-pub fn printable(text: &str) -> std::borrow::Cow<'_, str> {
-    if !text.chars().any(char::is_control) {
-        return text.into();
-    }
-    text.chars()
-        .map(|c| {
-            if c.is_control() {
-                c.escape_default().to_string()
-            } else {
-                c.to_string()
-            }
-        })
-        .collect::<String>()
-        .into()
-}
+pub use crate::config::printable;
 
 /// What stands at a path, in words for an error.
 fn what_is_there(meta: &std::fs::Metadata) -> &'static str {
@@ -583,15 +566,6 @@ mod tests {
             e.contains(&format!("{} is a file, not a directory", file.display())),
             "{e}"
         );
-    }
-
-    #[test]
-    fn a_control_character_is_shown_as_its_escape() {
-        assert!(matches!(
-            printable("plain ü"),
-            std::borrow::Cow::Borrowed("plain ü")
-        ));
-        assert_eq!(printable("x\u{1b}[2Jy\n"), "x\\u{1b}[2Jy\\n");
     }
 
     #[test]

@@ -590,34 +590,20 @@ fn a_named_run_is_listed_and_found_by_its_name() {
     assert!(status.success());
     // A second run may not take a name a running one has: refused before it writes anything.
     let other_log = rt.scratch.path("other.csv");
-    let out = rt.run(&[
-        "--batch",
-        "--duration",
-        "1s",
-        "--log",
-        &other_log.display().to_string(),
-        "--name",
-        "anna-bench-2",
-    ]);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    assert_has(&stderr(&out), "--name");
-    assert_has(&stderr(&out), "anna-bench-2");
-    assert!(!other_log.exists(), "the refused run wrote its log");
+    let refused = |name: &str| {
+        let log = other_log.display().to_string();
+        let out = rt.run(&["--batch", "--duration", "1s", "--log", &log, "--name", name]);
+        assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+        assert!(!other_log.exists(), "the refused run wrote its log");
+        stderr(&out)
+    };
+    let err = refused("anna-bench-2");
+    assert_has(&err, "--name");
+    assert_has(&err, "anna-bench-2");
     // Nor a name that a run starting at this moment holds, before it has a card: here the
     // test holds the claim that run would, so two runs started together cannot both get it.
     let claim = hold_flock(&rt.sockets().join("bert.name"));
-    let out = rt.run(&[
-        "--batch",
-        "--duration",
-        "1s",
-        "--log",
-        &other_log.display().to_string(),
-        "--name",
-        "bert",
-    ]);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    assert_has(&stderr(&out), "starting at this moment");
-    assert!(!other_log.exists(), "the refused run wrote its log");
+    assert_has(&refused("bert"), "starting at this moment");
     drop(claim);
     // stop takes it too.
     let out = rt.run(&["stop", "--yes", "anna-bench-2"]);

@@ -146,6 +146,25 @@ pub fn range_text(lo: f64, hi: f64, unit: &str) -> String {
     format!("{} … {}{unit}", short(lo), short(hi))
 }
 
+/// `text` to show on a terminal: a control character (an escape sequence in a file name, say,
+/// which would move the cursor or clear the screen) written as its escape (`\u{1b}`), the
+/// rest as it is.
+pub fn printable(text: &str) -> std::borrow::Cow<'_, str> {
+    if !text.chars().any(char::is_control) {
+        return text.into();
+    }
+    text.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect::<String>()
+        .into()
+}
+
 /// A bound as a person writes it: `0`, `0.01`, `10`, `1e-14`, `4e6`.
 pub fn short(x: f64) -> String {
     if x == 0.0 || (1e-3..1e5).contains(&x.abs()) {
@@ -194,8 +213,17 @@ fn edit_distance(a: &str, b: &str) -> usize {
 }
 
 #[cfg(test)]
-mod closest_tests {
-    use super::{closest, edit_distance};
+mod message_tests {
+    use super::{closest, edit_distance, printable};
+
+    #[test]
+    fn a_control_character_is_shown_as_its_escape() {
+        assert!(matches!(
+            printable("plain ü"),
+            std::borrow::Cow::Borrowed("plain ü")
+        ));
+        assert_eq!(printable("x\u{1b}[2Jy\n"), "x\\u{1b}[2Jy\\n");
+    }
 
     #[test]
     fn the_nearest_name_within_half_the_word() {

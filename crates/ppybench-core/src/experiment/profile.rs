@@ -438,15 +438,7 @@ impl Override {
 /// `text` with control characters escaped (`\n`), so an error is one line and says what was
 /// typed.
 fn shown(text: &str) -> String {
-    text.chars()
-        .map(|c| {
-            if c.is_control() {
-                c.escape_default().to_string()
-            } else {
-                c.to_string()
-            }
-        })
-        .collect()
+    crate::config::printable(text).into_owned()
 }
 
 /// `--set 'A' --duration 10s: ` for the overrides named in an error (the typed ones only), or
