@@ -228,11 +228,13 @@ fn card_path(dir: &Path, id: &str) -> PathBuf {
 pub fn write_card(dir: &Path, id: &str, card: &RunCard) -> Result<()> {
     let path = card_path(dir, id);
     let text = serde_json::to_vec(card)?;
+    // Never through a link, never waiting on a FIFO that has the name.
     let mut file = OpenOptions::new()
         .write(true)
         .create(true)
         .truncate(true)
         .mode(0o600)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOFOLLOW)
         .open(&path)
         .with_context(|| format!("writing {}", path.display()))?;
     file.write_all(&text)
@@ -241,13 +243,23 @@ pub fn write_card(dir: &Path, id: &str, card: &RunCard) -> Result<()> {
 
 /// Run `id`'s card, if it has a readable one.
 pub fn read_card(dir: &Path, id: &str) -> Option<RunCard> {
-    let mut text = Vec::new();
-    File::open(card_path(dir, id))
-        .ok()?
-        .take(MAX_CARD)
-        .read_to_end(&mut text)
+    serde_json::from_slice(&read_small(&card_path(dir, id), MAX_CARD)?).ok()
+}
+
+/// The first `limit` bytes of the regular file at `path`; None for anything else (a FIFO, which
+/// a plain open would wait on for ever, a device, a link) or a file that does not read.
+fn read_small(path: &Path, limit: u64) -> Option<Vec<u8>> {
+    let file = OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOFOLLOW)
+        .open(path)
         .ok()?;
-    serde_json::from_slice(&text).ok()
+    if !file.metadata().is_ok_and(|m| m.is_file()) {
+        return None;
+    }
+    let mut text = Vec::new();
+    file.take(limit).read_to_end(&mut text).ok()?;
+    Some(text)
 }
 
 /// Remove run `id`'s card.
@@ -260,8 +272,8 @@ pub fn remove_card(dir: &Path, id: &str) {
 /// or unreadable, one more than any id in use).
 pub fn next_id(dir: &Path) -> Result<u64> {
     let counter = dir.join("next-id");
-    let kept = std::fs::read_to_string(&counter)
-        .ok()
+    let kept = read_small(&counter, 64)
+        .and_then(|t| String::from_utf8(t).ok())
         .and_then(|t| t.trim().parse::<u64>().ok())
         .unwrap_or(1);
     let in_use = entries(dir)?
@@ -277,6 +289,7 @@ pub fn next_id(dir: &Path) -> Result<u64> {
         .create(true)
         .truncate(true)
         .mode(0o600)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOFOLLOW)
         .open(&fresh)
         .and_then(|mut f| writeln!(f, "{}", id.saturating_add(1)))
         .with_context(|| format!("writing {}", fresh.display()))?;
@@ -589,6 +602,24 @@ mod tests {
         std::fs::remove_file(dir.join("next-id")).unwrap();
         assert_eq!(next_id(&dir).unwrap(), 8);
         assert_eq!(next_id(&dir).unwrap(), 9);
+    }
+
+    /// A FIFO where the counter or a card should be is passed over at once: opening one to
+    /// read waited for a writer for ever, deaf to SIGTERM (a run and `ls` hung; an audit).
+    #[test]
+    fn a_fifo_for_the_counter_or_a_card_is_never_waited_on() {
+        let dir = Scratch::new("fifos");
+        for name in ["next-id", "5.run"] {
+            let c = std::ffi::CString::new(dir.join(name).to_str().unwrap()).unwrap();
+            // SAFETY: mkfifo reads the NUL-terminated path.
+            assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        }
+        let t0 = Instant::now();
+        assert!(read_card(&dir, "5").is_none());
+        assert_eq!(next_id(&dir).unwrap(), 1);
+        assert!(t0.elapsed() < Duration::from_secs(1));
+        // The counter was written anew over the FIFO.
+        assert_eq!(next_id(&dir).unwrap(), 2);
     }
 
     #[test]
