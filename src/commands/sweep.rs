@@ -133,8 +133,9 @@ pub struct SweepArgs {
     /// first at every point, as the main command does without --theta).
     #[arg(long, value_name = "LIST", default_value = "adaptive", value_parser = parse_controllers_arg)]
     pub controllers: Controllers,
-    /// Points run at once (default: the number of cores).
-    #[arg(long, short, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    /// Points run at once, 1 to 1024 (default: the number of cores; a point runs as fast as
+    /// it can, so more than the cores gain nothing, and each is a thread).
+    #[arg(long, short, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=MAX_JOBS as i64))]
     pub jobs: Option<u32>,
     /// Log every sample of every point into DIR/point-NNNN.csv (default: no logs).
     #[arg(long, value_name = "DIR")]
@@ -637,6 +638,9 @@ struct Ran {
     write_errors: Vec<anyhow::Error>,
 }
 
+/// The most points a sweep runs at once (`--jobs`).
+const MAX_JOBS: u32 = 1024;
+
 /// Run the points `todo` on `jobs` threads, each taking the next point when it is free, and
 /// write each result's summary into `out` as its point ends. A point stopped by the stop flag
 /// (a signal), or not started when it was raised, is not run: it gets no summary file.
@@ -660,37 +664,49 @@ fn run_points(
     } else {
         WorkAhead::OnTheSamplingThread
     };
+    let worker = || loop {
+        if stop_requested().is_some() {
+            return;
+        }
+        let slot = next.fetch_add(1, Ordering::SeqCst);
+        let Some(&i) = todo.get(slot) else {
+            return;
+        };
+        let (entry, profile) = &points[i];
+        let (result, write_error) = run_one(entry, profile, work, out, log_dir);
+        if let Some(e) = write_error {
+            write_errors
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(e);
+        }
+        let line = progress_line(&result);
+        *slots[slot].lock().unwrap_or_else(|e| e.into_inner()) = Some(result);
+        finished.fetch_add(1, Ordering::SeqCst);
+        progress
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .point_done(&line);
+    };
     std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            scope.spawn(|| loop {
-                if stop_requested().is_some() {
-                    return;
-                }
-                let slot = next.fetch_add(1, Ordering::SeqCst);
-                let Some(&i) = todo.get(slot) else {
-                    return;
-                };
-                let (entry, profile) = &points[i];
-                let (result, write_error) = run_one(entry, profile, work, out, log_dir);
-                if let Some(e) = write_error {
-                    write_errors
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .push(e);
-                }
-                let line = progress_line(&result);
-                *slots[slot].lock().unwrap_or_else(|e| e.into_inner()) = Some(result);
-                finished.fetch_add(1, Ordering::SeqCst);
-                progress
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .point_done(&line);
-            });
+        // A thread the system will not give (a ulimit) leaves its points to the others, and
+        // with none given they run on this one: never a panic.
+        let started = (0..jobs)
+            .take_while(|_| {
+                std::thread::Builder::new()
+                    .name("sweep-point".into())
+                    .spawn_scoped(scope, worker)
+                    .is_ok()
+            })
+            .count();
+        if started < jobs {
+            errln!("ppybench: warning: {started} of {jobs} sweep workers could be started");
         }
         // On a terminal, keep the elapsed time moving between points.
         let tty = progress.lock().map(|p| p.tty).unwrap_or(false);
         if tty {
-            scope.spawn(|| {
+            // Without it (no thread to be had) the clock moves at each point's end only.
+            let _ = std::thread::Builder::new().spawn_scoped(scope, || {
                 while finished.load(Ordering::SeqCst) < todo.len() && stop_requested().is_none() {
                     std::thread::sleep(Duration::from_millis(250));
                     if let Ok(mut p) = progress.lock() {
@@ -698,6 +714,9 @@ fn run_points(
                     }
                 }
             });
+        }
+        if started == 0 {
+            worker();
         }
     });
     progress.lock().unwrap_or_else(|e| e.into_inner()).finish();

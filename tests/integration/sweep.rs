@@ -265,6 +265,7 @@ fn bad_grids_are_refused_naming_the_argument() {
         (&["--fail-if", "p90(e_q)>0.05"], "--fail-if"),
         (&["--fail-if", "p90(v_max)>5%"], "--fail-if"),
         (&["--jobs", "0"], "--jobs"),
+        (&["--jobs", "1025"], "1..=1024"),
     ] {
         let o = sweep(&out, args);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
