@@ -94,7 +94,20 @@ pub fn body_len(prefix: [u8; 4], max: usize) -> Result<usize, NotOurs> {
 
 /// A message's body as one of ours.
 pub fn decode<T: for<'de> Deserialize<'de>>(body: &[u8]) -> Result<T, NotOurs> {
-    serde_json::from_slice(body).map_err(|e| NotOurs(format!("not a message of ours ({e})")))
+    serde_json::from_slice(body)
+        .map_err(|e| NotOurs(format!("not a message of ours ({})", cut(&e.to_string()))))
+}
+
+/// The most characters of a peer's words an error quotes (serde quotes what it did not
+/// expect, and a peer's 60-MB string became a 60-MB error).
+const MAX_QUOTED: usize = 200;
+
+/// `text` to at most [`MAX_QUOTED`] characters, saying how much more there was.
+fn cut(text: &str) -> String {
+    match text.char_indices().nth(MAX_QUOTED) {
+        Some((at, _)) => format!("{}… ({} more bytes)", &text[..at], text.len() - at),
+        None => text.to_string(),
+    }
 }
 
 /// Read one message of at most [`MAX_MESSAGE`] bytes; `Ok(None)` at a clean end of the stream.
@@ -581,6 +594,15 @@ impl From<WireCheckpoint> for Checkpoint {
 mod tests {
     use super::*;
     use crate::experiment::log::N_COLUMNS;
+
+    /// A peer's long string is quoted in part, so an error stays a line.
+    #[test]
+    fn an_error_quotes_a_peer_in_part() {
+        let body = format!("{{\"{}\": 1}}", "a".repeat(1_000_000));
+        let NotOurs(why) = decode::<Request>(body.as_bytes()).unwrap_err();
+        assert!(why.len() < 400, "{} bytes", why.len());
+        assert!(why.contains("more bytes)"), "{why}");
+    }
 
     /// A reader of `bytes` that counts what is read from it.
     struct Counted<'a> {
