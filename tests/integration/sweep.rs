@@ -398,6 +398,21 @@ fn percent_and_fraction_thresholds_mean_the_same() {
     }
 }
 
+/// A point whose e_a is infinite (its reference has no amplitude over the window) is the
+/// worst, not dropped: a --fail-if on the spread holds, as it did when every point was so (an
+/// audit: the spread was of the other points alone, and `max(e_a)>5` passed).
+#[test]
+fn an_infinite_e_a_counts_in_the_spread_and_the_fail_if() {
+    let dir = Scratch::new("sweep-inf");
+    let out = dir.path("out");
+    let reference = "experiment.reference=step:0,sine:0.001@0.5";
+    let o = sweep(&out, &["--vary", reference, "--fail-if", "max(e_a)>5"]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert_has(&stderr(&o), "--fail-if 'max(e_a)>5' holds for adaptive");
+    let doc = json(&out.join("sweep.json"));
+    assert_eq!(doc["aggregates"][0]["worst"]["point"], "point-0001", "{doc:#}");
+}
+
 #[test]
 fn report_of_a_sweep_json_writes_its_figures() {
     let dir = Scratch::new("sweep-report");

@@ -4,7 +4,7 @@
 use anyhow::Result;
 
 use super::grid::{Grid, PointResult};
-use super::stats::{by_checkpoint, percentile, sorted_finite};
+use super::stats::{by_checkpoint, percentile, sorted_numbers};
 use crate::experiment::summary::{parse_threshold, CheckpointRow, Op};
 
 pub const SWEEP_FAIL_IF_FORMS: &str = "AGG(QUANTITY) OP NUMBER, AGG one of median, max, min, \
@@ -151,11 +151,16 @@ impl SweepFailIf {
                     }
                     for (t_h, rows) in groups {
                         let values: Vec<f64> = rows.iter().map(|r| quantity.of(r)).collect();
-                        let value = percentile(&sorted_finite(&values), *p);
-                        if value.is_nan() {
+                        let undefined = values.iter().filter(|x| x.is_nan()).count();
+                        let value = percentile(&sorted_numbers(&values), *p);
+                        // A point without a value cannot show it met the condition (nor can
+                        // the spread be told without it); an infinite one is a value.
+                        if undefined > 0 {
                             found.push(format!(
-                                "--fail-if '{text}': {} at t0 = {t_h:.3} h has no finite value",
-                                c.as_str()
+                                "--fail-if '{text}': {} at t0 = {t_h:.3} h: {undefined} of {} \
+                                 points have no value (NaN), so the condition cannot be judged",
+                                c.as_str(),
+                                values.len()
                             ));
                         } else if op.holds(value, *threshold) {
                             let percent = match quantity {

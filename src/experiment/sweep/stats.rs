@@ -25,7 +25,14 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     let h = (n - 1) as f64 * p.clamp(0.0, 1.0);
     let lo = h.floor() as usize;
     let hi = (lo + 1).min(n - 1);
-    sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
+    let (a, b, f) = (sorted[lo], sorted[hi], h - lo as f64);
+    // On a rank, or between equal values, the value itself: so an infinite one is taken as it
+    // is (0 · ∞ would make it NaN). Elsewhere the same sum as ever, the same bits.
+    if f == 0.0 || a == b {
+        a
+    } else {
+        a + f * (b - a)
+    }
 }
 
 /// How one quantity spreads over the points at one checkpoint.
@@ -39,9 +46,10 @@ pub struct Spread {
 }
 
 impl Spread {
-    /// The spread of the finite values; None if there are none.
+    /// The spread of the values that are numbers (an infinite e_a, of a point whose reference
+    /// had no amplitude, counts: it is the worst); None if there are none.
     pub fn of(values: &[f64]) -> Option<Spread> {
-        let sorted = sorted_finite(values);
+        let sorted = sorted_numbers(values);
         (!sorted.is_empty()).then(|| Spread {
             min: sorted[0],
             p10: percentile(&sorted, 0.1),
@@ -52,9 +60,9 @@ impl Spread {
     }
 }
 
-/// The finite values, sorted ascending.
-pub(super) fn sorted_finite(values: &[f64]) -> Vec<f64> {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+/// The values but NaN, sorted ascending (±∞ at the ends).
+pub(super) fn sorted_numbers(values: &[f64]) -> Vec<f64> {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
     v.sort_by(f64::total_cmp);
     v
 }
@@ -141,7 +149,7 @@ pub fn aggregate(grid: &Grid, points: &[PointResult]) -> Vec<ControllerAggregate
             let mut worst: Option<Worst> = None;
             for p in &mine {
                 for row in p.summary.iter().flat_map(|s| &s.checkpoints) {
-                    if row.e_a.is_finite() && worst.as_ref().is_none_or(|w| row.e_a > w.e_a) {
+                    if !row.e_a.is_nan() && worst.as_ref().is_none_or(|w| row.e_a > w.e_a) {
                         worst = Some(Worst {
                             point: p.point.name.clone(),
                             settings: grid.describe(&p.point),
@@ -191,6 +199,12 @@ mod tests {
         let ten: Vec<f64> = (1..=10).map(f64::from).collect();
         assert!((percentile(&ten, 0.9) - 9.1).abs() < 1e-12);
         assert_eq!(percentile(&ten, 0.5), 5.5);
+        // An infinite value is the top of the spread, not dropped, nor made NaN.
+        let inf = [1.0, 2.0, f64::INFINITY];
+        assert_eq!(percentile(&inf, 1.0), f64::INFINITY);
+        assert_eq!(percentile(&inf, 0.9), f64::INFINITY);
+        assert_eq!(percentile(&inf, 0.5), 2.0);
+        assert_eq!(Spread::of(&inf).unwrap().max, f64::INFINITY);
         let s = Spread::of(&[3.0, f64::NAN, 1.0, 2.0]).unwrap();
         assert_eq!((s.min, s.median, s.max), (1.0, 2.0, 3.0));
         assert!(Spread::of(&[f64::NAN]).is_none());
