@@ -212,7 +212,8 @@ fn batch(args: &ReplayArgs) -> Result<ExitCode> {
             reader.skipped_rows()
         );
     }
-    crate::out!("{}", summary.table())?;
+    // Its names come from the log's header, which may hold anything.
+    crate::out!("{}", crate::config::printable_lines(&summary.table()))?;
     let matches =
         footer_summary(reader).map(|own| same_checkpoints(&own.checkpoints, &summary.checkpoints));
     match matches {
@@ -275,7 +276,7 @@ fn interactive(args: &ReplayArgs) -> Result<ExitCode> {
     };
     let summary = crate::tui::play(replay, !args.no_braille, args.fps, &stop)?;
     if let Some(s) = summary {
-        crate::out!("{}", s.table())?;
+        crate::out!("{}", crate::config::printable_lines(&s.table()))?;
     }
     Ok(ExitCode::from(outcome::exit_code(
         stop.requested(),

@@ -605,7 +605,7 @@ fn execute(
         results,
         fresh.then_some(wall_s),
     );
-    crate::out!("{}", doc.table())?;
+    crate::out!("{}", crate::config::printable_lines(&doc.table()))?;
     write_outputs(out, &doc, args.force || !fresh)?;
     for e in &ran.write_errors {
         errln!("ppybench: error: {e:#}");
@@ -1163,7 +1163,7 @@ fn merge(args: &SweepArgs, dir: &Path) -> Result<ExitCode> {
         }
     }
     let doc = SweepDoc::new(file.profile, file.grid, results, None);
-    crate::out!("{}", doc.table())?;
+    crate::out!("{}", crate::config::printable_lines(&doc.table()))?;
     write_outputs(&out, &doc, args.force)?;
     Ok(fail_ifs(args, &doc))
 }

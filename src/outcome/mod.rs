@@ -97,11 +97,10 @@ pub fn finish(result: Result<std::process::ExitCode>) -> std::process::ExitCode 
     match result {
         Ok(code) => code,
         Err(err) => {
-            // Line by line: a message may have several, but no escape sequence (from a file's
-            // name or contents) reaches the terminal.
+            // A message may have several lines, but no escape sequence (from a file's name or
+            // contents) reaches the terminal.
             let text = format!("{err:#}");
-            let lines: Vec<_> = text.lines().map(crate::output::printable).collect();
-            crate::errln!("ppybench: error: {}", lines.join("\n"));
+            crate::errln!("ppybench: error: {}", crate::config::printable_lines(&text));
             crate::output::remove_temporaries();
             let code = match process().stop.requested() {
                 Some(

@@ -410,7 +410,10 @@ fn an_infinite_e_a_counts_in_the_spread_and_the_fail_if() {
     assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
     assert_has(&stderr(&o), "--fail-if 'max(e_a)>5' holds for adaptive");
     let doc = json(&out.join("sweep.json"));
-    assert_eq!(doc["aggregates"][0]["worst"]["point"], "point-0001", "{doc:#}");
+    assert_eq!(
+        doc["aggregates"][0]["worst"]["point"], "point-0001",
+        "{doc:#}"
+    );
 }
 
 #[test]

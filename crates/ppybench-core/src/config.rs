@@ -165,6 +165,15 @@ pub fn printable(text: &str) -> std::borrow::Cow<'_, str> {
         .into()
 }
 
+/// [`printable`] line by line: a text of several lines (a table, an error) keeps them.
+pub fn printable_lines(text: &str) -> std::borrow::Cow<'_, str> {
+    if !text.chars().any(|c| c.is_control() && c != '\n') {
+        return text.into();
+    }
+    let lines: Vec<_> = text.split('\n').map(printable).collect();
+    lines.join("\n").into()
+}
+
 /// A bound as a person writes it: `0`, `0.01`, `10`, `1e-14`, `4e6`.
 pub fn short(x: f64) -> String {
     if x == 0.0 || (1e-3..1e5).contains(&x.abs()) {
@@ -214,7 +223,7 @@ fn edit_distance(a: &str, b: &str) -> usize {
 
 #[cfg(test)]
 mod message_tests {
-    use super::{closest, edit_distance, printable};
+    use super::{closest, edit_distance, printable, printable_lines};
 
     #[test]
     fn a_control_character_is_shown_as_its_escape() {
@@ -223,6 +232,7 @@ mod message_tests {
             std::borrow::Cow::Borrowed("plain ü")
         ));
         assert_eq!(printable("x\u{1b}[2Jy\n"), "x\\u{1b}[2Jy\\n");
+        assert_eq!(printable_lines("a\u{7}\nb\n"), "a\\u{7}\nb\n");
     }
 
     #[test]
