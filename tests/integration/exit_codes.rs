@@ -249,6 +249,15 @@ fn out_of_range_values_of_emulate_and_conform_are_bad_arguments() {
         // A duration past what Duration holds panicked in the parser.
         &["emulate", "--link", "unused", "--stall-after", "1e300h"],
         &["emulate", "--link", "unused", "--hangup-after", "1e20s"],
+        // A calibration store that is a file of the user's: it gave 1.
+        &[
+            "emulate",
+            "--link",
+            "unused",
+            "--cal",
+            "--cal-file",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"),
+        ],
         // stop asked the run to stop, then failed on a 0-s wait; -1 and nan became 30 s.
         &["stop", "--yes", "none-such", "--wait", "0"],
         &["stop", "--yes", "none-such", "--wait", "-1"],

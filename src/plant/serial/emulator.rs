@@ -378,7 +378,9 @@ impl Emulator {
         let analog = match &cfg.cal {
             Some(c) => {
                 let build = build_record(cfg.identity.y_pm_per_count);
-                let (_, note) = boot_info(c.file.as_deref(), build)?;
+                // A --cal-file that is no store is the user's input to fix: exit 2.
+                let (_, note) =
+                    boot_info(c.file.as_deref(), build).map_err(crate::outcome::as_bad_input)?;
                 if let Some(note) = note {
                     crate::errln!("ppybench emulate: {note}");
                 }
