@@ -303,6 +303,15 @@ pub fn find(run: Option<&str>) -> Result<Found> {
     if let Some(r) = run.filter(|r| r.contains('/')) {
         return find_path(Path::new(r));
     }
+    // What no run can be called (empty, a space, a control character) is a mistyped argument,
+    // not a run that has ended.
+    if let Some(key) = run.filter(|k| !k.chars().all(|c| c.is_ascii_digit()) || k.is_empty()) {
+        if let Err(why) = dir::check_name(key) {
+            return Err(bad_input(format!(
+                "RUN {why}: give an id or a name that `ppybench ls` lists"
+            )));
+        }
+    }
     let runs = list()?;
     let chosen = match run {
         Some(key) => {

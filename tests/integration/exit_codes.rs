@@ -274,6 +274,12 @@ fn out_of_range_values_of_emulate_and_conform_are_bad_arguments() {
         assert!(text.contains(option), "{args:?}: {text}");
         assert!(!text.contains("panicked"), "{args:?}: {text}");
     }
+    // No run can have these names: a mistyped argument, not a run that ended (exit 1).
+    for run in ["", "two words", "tab\there"] {
+        let (code, text) = code_of(ppybench().args(["stop", "--yes", run]));
+        assert_eq!(code, Some(2), "{run:?}: {text}");
+        assert!(text.contains("is not a run's name"), "{run:?}: {text}");
+    }
     // The bounds are said, so the user knows what to give.
     let (_, text) = code_of(ppybench().args(["conform", "--port", "x", "--sign", "-5"]));
     assert!(text.contains("0.05 to 1.5 V"), "{text}");
