@@ -28,7 +28,10 @@ pub fn format_start(unix_s: f64) -> String {
 }
 
 pub fn run(_args: LsArgs) -> Result<()> {
-    let runs = client::list()?;
+    let (runs, strangers) = client::survey()?;
+    for why in &strangers {
+        crate::errln!("ppybench: warning: {}", crate::output::printable(why));
+    }
     if runs.is_empty() {
         crate::outln!("no experiment is running")?;
         return Ok(());

@@ -239,8 +239,14 @@ pub fn status(path: &Path) -> Result<RunStatus> {
 /// This user's live runs, each as it answered; runs that end meanwhile are left out. They are
 /// asked [`ASK_AT_ONCE`] at a time.
 pub fn list() -> Result<Vec<Listed>> {
+    Ok(survey()?.0)
+}
+
+/// [`list`], and what was said of each socket that answered as no run of ours does (another
+/// program's, or a ppybench of another protocol): `ls` warns of them rather than hide them.
+pub fn survey() -> Result<(Vec<Listed>, Vec<String>)> {
     let entries = dir::live_runs()?;
-    let mut out = Vec::with_capacity(entries.len());
+    let (mut out, mut strangers) = (Vec::with_capacity(entries.len()), Vec::new());
     for chunk in entries.chunks(ASK_AT_ONCE) {
         std::thread::scope(|scope| {
             let asked: Vec<_> = chunk
@@ -248,16 +254,20 @@ pub fn list() -> Result<Vec<Listed>> {
                 .map(|e| scope.spawn(move || look(&e.path, e.card.clone())))
                 .collect();
             for (entry, seen) in chunk.iter().zip(asked) {
-                if let Ok(Ok(seen)) = seen.join() {
-                    out.push(Listed {
+                match seen.join() {
+                    Ok(Ok(seen)) => out.push(Listed {
                         entry: entry.clone(),
                         seen,
-                    });
+                    }),
+                    Ok(Err(e)) if crate::outcome::is_bad_input(&e) => {
+                        strangers.push(format!("{e:#}"));
+                    }
+                    _ => {}
                 }
             }
         });
     }
-    Ok(out)
+    Ok((out, strangers))
 }
 
 /// Why `--name` could not be claimed.

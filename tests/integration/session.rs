@@ -840,6 +840,15 @@ fn stop_on_a_path_that_is_not_a_run_says_so() {
         assert_eq!(out.status.code(), Some(2), "{arg}: {}", stderr(&out));
         assert_has(&stderr(&out), "not a ppybench run");
     }
+    // Such a socket among the runs' is not hidden by ls: it is warned of (a ppybench of
+    // another protocol would otherwise vanish from the list).
+    let _ = rt.run(&["ls"]);
+    std::os::unix::fs::symlink(&other, rt.sockets().join("7.sock")).unwrap();
+    let out = rt.run(&["ls"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_has(&stdout(&out), "no experiment is running");
+    assert_has(&stderr(&out), "warning: ");
+    assert_has(&stderr(&out), "7.sock is not a ppybench run");
 }
 
 #[test]
