@@ -41,6 +41,23 @@ pub fn run(args: ReportArgs) -> Result<()> {
             crate::experiment::replay::open_log(path, false).map_err(as_bad_input)?;
         }
     }
+    // Each input's figures are named by its file's stem: two of one stem would draw over each
+    // other, and the list would name the second's files twice.
+    for (i, a) in args.logs.iter().enumerate() {
+        if let Some(b) = args.logs[..i]
+            .iter()
+            .find(|b| crate::report::stem(b) == crate::report::stem(a))
+        {
+            return Err(bad_input(format!(
+                "{} and {} would both draw {}_*.svg in --out {}: give them in two runs with \
+                 their own --out, or rename one",
+                b.display(),
+                a.display(),
+                crate::report::stem(a),
+                args.out.display()
+            )));
+        }
+    }
     let files = match args.logs.iter().filter(|p| is_json(p)).count() {
         0 => crate::report::report(&args.logs, &args.out)?,
         n if n == args.logs.len() => {

@@ -197,7 +197,7 @@ fn drying_point(s: &DryingState, trend_full: bool) -> Option<DryingPoint> {
 }
 
 /// `run.csv.zst` → `run`, as `run.csv` and `sweep.json` → `sweep`.
-fn stem(path: &Path) -> String {
+pub fn stem(path: &Path) -> String {
     use crate::experiment::log::{is_log_name, log_stem};
     if is_log_name(path) {
         return log_stem(path);

@@ -162,6 +162,32 @@ fn report_refuses_a_file_that_is_not_a_log() {
     assert!(!stderr(&out).contains("panicked"));
 }
 
+/// Two logs of one file name would draw over each other's figures: refused, naming both,
+/// before any figure is drawn (an audit: the second's overwrote the first's without a word).
+#[test]
+fn report_refuses_two_logs_of_one_name() {
+    let dir = Scratch::new("report-same-name");
+    let first = common::record_log(&dir, "run.csv", "2s");
+    std::fs::create_dir(dir.path("other")).unwrap();
+    let second = dir.path("other/run.csv");
+    std::fs::copy(&first, &second).unwrap();
+    let figs = dir.path("fig");
+    let out = ppybench()
+        .arg("report")
+        .args([&first, &second])
+        .arg("--out")
+        .arg(&figs)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("would both draw run_*.svg"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(!figs.exists());
+}
+
 #[test]
 fn report_of_a_log_with_an_absurd_value_still_ends() {
     // One voltage cell at 1.7e308 (a corrupt or edited log): the axis arithmetic overflowed
