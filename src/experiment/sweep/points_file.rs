@@ -130,14 +130,15 @@ impl PointsFile {
                 bail!(
                     "{}: duration_s {} is not a run length (a positive number of seconds)",
                     p.name,
-                    e.duration_s
+                    crate::config::short(e.duration_s)
                 );
             }
             if let Some(d) = self.grid.duration_s.filter(|&d| d != e.duration_s) {
                 bail!(
-                    "{}: duration_s {}, but its grid's duration_s is {d}",
+                    "{}: duration_s {}, but its grid's duration_s is {}",
                     p.name,
-                    e.duration_s
+                    crate::config::short(e.duration_s),
+                    crate::config::short(d)
                 );
             }
             let hex =
