@@ -546,8 +546,13 @@ fn resume(args: &SweepArgs, dir: &Path) -> Result<ExitCode> {
             }
         }
     }
+    // Where the logs go is said: it comes from points.json, a file that may have been edited.
+    let logs = file
+        .log_dir_of(dir)
+        .map(|d| format!(", their logs into {}", d.display()))
+        .unwrap_or_default();
     errln!(
-        "ppybench: resuming {}: {} of {} points have a summary; running the other {}",
+        "ppybench: resuming {}: {} of {} points have a summary; running the other {}{logs}",
         dir.display(),
         points.len() - todo.len(),
         points.len(),

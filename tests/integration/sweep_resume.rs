@@ -484,6 +484,7 @@ fn a_copied_sweep_resumes_into_its_own_logs() {
     std::fs::remove_file(copy.join("logs/point-0002.csv")).unwrap();
     let resumed = common::output_within(ppybench().args(["sweep", "--resume"]).arg(&copy), 60);
     assert!(resumed.status.success(), "{}", stderr(&resumed));
+    assert_has(&stderr(&resumed), "running the other 1, their logs into");
     assert!(copy.join("logs/point-0002.csv").is_file());
     assert!(copy.join("point-0002.json").is_file());
     assert_eq!(
