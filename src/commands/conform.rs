@@ -39,10 +39,11 @@ pub struct ConformArgs {
     #[arg(long, value_name = "PATH")]
     pub port: String,
     /// Baud rate (a UART's; USB CDC ignores it).
-    #[arg(long, value_name = "B", default_value_t = 115_200)]
+    #[arg(long, value_name = "B", default_value_t = 115_200, value_parser = clap::value_parser!(u32).range(1..))]
     pub baud: u32,
-    /// Sample period of the streaming checks, µs (default: the shortest the device takes).
-    #[arg(long, value_name = "US")]
+    /// Sample period of the streaming checks, µs: from the shortest the device takes (its ID's
+    /// rate) to the protocol's 50 000 (default: the shortest).
+    #[arg(long, value_name = "US", value_parser = clap::value_parser!(u32).range(1..))]
     pub period_us: Option<u32>,
     /// Also check clamping at the ends of the output range: drives v_max, then v_min, for
     /// one sample period each (no actuator attached, or one that takes them).
@@ -186,8 +187,12 @@ pub fn run(args: ConformArgs) -> Result<ExitCode> {
         let (tag, text) = tally.count(verdict);
         crate::outln!("{tag}  {name:<18} {text}")?;
         // --sign against the range the device states, before any check drives it.
-        if let (true, Some(id), Some(v)) = (*name == "hello", cx.id, args.sign) {
-            if let Some(msg) = sign_outside(v, &id) {
+        if let (true, Some(id)) = (*name == "hello", cx.id) {
+            let outside = args
+                .sign
+                .and_then(|v| sign_outside(v, &id))
+                .or_else(|| args.period_us.and_then(|p| period_outside(p, &id)));
+            if let Some(msg) = outside {
                 refused = Some(msg);
                 break;
             }
@@ -212,6 +217,21 @@ pub fn run(args: ConformArgs) -> Result<ExitCode> {
     }
     crate::outln!("{}", tally.line())?;
     Ok(ExitCode::from(tally.exit_code()))
+}
+
+/// `--period-us US` outside the periods the device takes (its ID's rate) and the protocol
+/// allows: the message, if so (every streaming check would fail on it, for the argument's
+/// fault, not the device's).
+fn period_outside(period_us: u32, id: &Identity) -> Option<String> {
+    let (lo, hi) = (id.min_period_us(), MAX_PERIOD_US);
+    (period_us < lo || period_us > hi).then(|| {
+        format!(
+            "--period-us {period_us}: outside the periods this device takes, {lo}…{hi} µs (its \
+             ID's {} Hz to the protocol's 50 ms): give one within, or leave it out for the \
+             shortest",
+            id.max_rate_hz
+        )
+    })
 }
 
 /// `--sign VOLTS` outside the output range the device's ID states: the message, if so.

@@ -662,6 +662,23 @@ fn conform_refuses_a_sign_outside_the_devices_range_before_driving_it() {
         .collect();
     assert_eq!(checks.len(), 1, "only hello ran: {text}");
     assert!(checks[0].starts_with("PASS  hello"), "{text}");
+    // So is a --period-us the device does not take: every streaming check FAILed on it, as if
+    // the device were at fault (exit 1).
+    for period in ["1", "4294967295"] {
+        let (code, text) = code_of(
+            ppybench()
+                .args(["conform", "--period-us", period, "--port"])
+                .arg(&link),
+        );
+        assert_eq!(code, Some(2), "{text}");
+        assert!(
+            text.contains(&format!(
+                "--period-us {period}: outside the periods this device takes"
+            )),
+            "{text}"
+        );
+        assert!(!text.contains("FAIL"), "{text}");
+    }
 }
 
 /// Forward bytes between `host` (the terminal conform opens) and the emulator at `device`,
