@@ -199,9 +199,27 @@ impl PointsFile {
         if summary.duration_s > entry.duration_s * (1.0 + 1e-9) + 1e-9 {
             bail!(
                 "it covers {} s of plant time, more than the {} s {this} runs",
-                summary.duration_s,
-                entry.duration_s
+                crate::config::short(summary.duration_s),
+                crate::config::short(entry.duration_s)
             );
+        }
+        // Its checkpoints are its run's: in plant time, each after the one before (the last T
+        // before the end may start where the last checkpoint did).
+        let mut before = f64::NEG_INFINITY;
+        for (k, c) in summary.checkpoints.iter().enumerate() {
+            let t_s = c.t_h * 3600.0;
+            let in_run = t_s >= 0.0 && t_s <= summary.duration_s * (1.0 + 1e-9) + 1e-6;
+            let after = c.t_h > before || (c.final_window && c.t_h >= before);
+            if !(in_run && after) {
+                bail!(
+                    "its checkpoint {} has t_h {}, not a time of its run after the one before \
+                     (0 … {} h, ascending)",
+                    k + 1,
+                    crate::config::short(c.t_h),
+                    crate::config::short(summary.duration_s / 3600.0)
+                );
+            }
+            before = c.t_h;
         }
         Ok(())
     }
@@ -293,5 +311,18 @@ mod tests {
         // Stopped early: less plant time is a result.
         other.duration_s = 12.0;
         assert!(f.check_summary(entry, &other).is_ok());
+        // Checkpoints outside the run, or out of order (an edited file).
+        for t_h in [-5.0, 1e9, f64::NAN] {
+            let mut other = summary.clone();
+            other.checkpoints[0].t_h = t_h;
+            assert!(
+                err(&other).contains("its checkpoint 1 has t_h"),
+                "{}",
+                err(&other)
+            );
+        }
+        let mut other = summary.clone();
+        other.checkpoints.push(other.checkpoints[0]);
+        assert!(err(&other).contains("its checkpoint 2"), "{}", err(&other));
     }
 }
