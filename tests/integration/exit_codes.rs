@@ -603,6 +603,19 @@ fn a_date_time_for_a_number_is_named_by_key_and_line() {
         "{text}"
     );
     assert!(!text.contains("invalid type: map"), "{text}");
+    // A whole number past 64 bits: said so, without serde's "` as i128".
+    let big = dir.path("big.toml");
+    std::fs::write(
+        &big,
+        "name = \"x\"\n[experiment]\nseed = 99999999999999999999\n",
+    )
+    .unwrap();
+    let (code, text) = code_of(ppybench().args(["profile", "check"]).arg(&big));
+    assert_eq!(code, Some(2), "{text}");
+    assert!(
+        text.contains("experiment.seed: expected a whole number, found the whole number 99999999999999999999, past 64 bits"),
+        "{text}"
+    );
     // The main command refuses the same file with the same words, and exit 2.
     let (code, text) = code_of(
         ppybench()

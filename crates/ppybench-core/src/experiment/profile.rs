@@ -124,7 +124,11 @@ fn type_error(text: &str, span: std::ops::Range<usize>, message: &str) -> Option
     } else if let Some(s) = found.strip_prefix("string ") {
         format!("the string {s}")
     } else if let Some(i) = found.strip_prefix("integer ") {
-        format!("the whole number {}", i.trim_matches('`'))
+        // serde says `N` as i128 of a number past 64 bits.
+        match i.strip_suffix(" as i128") {
+            Some(big) => format!("the whole number {}, past 64 bits", big.trim_matches('`')),
+            None => format!("the whole number {}", i.trim_matches('`')),
+        }
     } else if let Some(x) = found.strip_prefix("floating point ") {
         format!("the number {}", x.trim_matches('`'))
     } else if let Some(b) = found.strip_prefix("boolean ") {
