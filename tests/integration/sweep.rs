@@ -264,6 +264,14 @@ fn bad_grids_are_refused_naming_the_argument() {
         (&["--controllers", "adaptive,lqr"], "--controllers"),
         (&["--fail-if", "p90(e_q)>0.05"], "--fail-if"),
         (&["--fail-if", "p90(v_max)>5%"], "--fail-if"),
+        (
+            &["--fail-if", "max(e_a)==0.03"],
+            "'==' is no comparison here (write >= or <=",
+        ),
+        (
+            &["--fail-if", "max(e_a)≥0.05"],
+            "'≥' is no comparison here (write >=",
+        ),
         (&["--jobs", "0"], "--jobs"),
         (&["--jobs", "1025"], "1..=1024"),
     ] {

@@ -65,7 +65,7 @@ impl std::str::FromStr for SweepFailIf {
             "any(stopped)" => Test::AnyStopped,
             _ => {
                 let Some((lhs, op, rhs)) = Op::split(&compact) else {
-                    return Err(bad(format!("'{text}' has no comparison")));
+                    return Err(bad(format!("'{text}': {}", Op::why_none(&compact))));
                 };
                 let Some((agg, name)) = lhs.strip_suffix(')').and_then(|l| l.split_once('('))
                 else {

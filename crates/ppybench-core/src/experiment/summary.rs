@@ -352,6 +352,28 @@ impl Op {
         Some((lhs, op, rhs))
     }
 
+    /// Why `compact` has no comparison, for the error: what it holds in its place, if
+    /// anything looks like one (`==`, `≥`).
+    pub fn why_none(compact: &str) -> String {
+        const LOOK_ALIKES: [(&str, &str); 5] = [
+            ("==", ">= or <="),
+            ("!=", "> or <"),
+            ("≥", ">="),
+            ("≤", "<="),
+            ("=", ">= or <="),
+        ];
+        match LOOK_ALIKES
+            .iter()
+            .find(|(typed, _)| compact.contains(typed))
+        {
+            Some((typed, instead)) => format!(
+                "'{typed}' is no comparison here (write {instead}: the comparisons are >, >=, < \
+                 and <=)"
+            ),
+            None => "no comparison (>, >=, < or <=)".to_string(),
+        }
+    }
+
     pub fn holds(self, value: f64, threshold: f64) -> bool {
         match self {
             Op::Gt => value > threshold,
@@ -392,7 +414,10 @@ impl std::str::FromStr for FailIf {
     fn from_str(text: &str) -> Result<FailIf> {
         let compact: String = text.chars().filter(|c| !c.is_whitespace()).collect();
         let Some((lhs, op, rhs)) = Op::split(&compact) else {
-            bail!("bad --fail-if '{text}': no comparison; expected {FAIL_IF_FORMS}");
+            bail!(
+                "bad --fail-if '{text}': {}; expected {FAIL_IF_FORMS}",
+                Op::why_none(&compact)
+            );
         };
         let (name, over_all) = match lhs.strip_prefix("max(").and_then(|s| s.strip_suffix(')')) {
             Some(inner) => (inner, true),
@@ -588,6 +613,15 @@ mod tests {
         ] {
             let err = bad.parse::<FailIf>().unwrap_err().to_string();
             assert!(err.contains("QUANTITY OP NUMBER"), "{err}");
+        }
+        // A look-alike of a comparison is named, with the one to write.
+        for (bad, says) in [
+            ("e_a==0.05", "'==' is no comparison here (write >= or <="),
+            ("e_a≤0.05", "'≤' is no comparison here (write <="),
+            ("e_a", "no comparison (>, >=, < or <=)"),
+        ] {
+            let err = bad.parse::<FailIf>().unwrap_err().to_string();
+            assert!(err.contains(says), "{err}");
         }
     }
 
