@@ -1120,8 +1120,14 @@ fn check_point(
 fn merge(args: &SweepArgs, dir: &Path) -> Result<ExitCode> {
     let (index, file) = read_points_file(dir)?;
     let out = args.out.clone().unwrap_or_else(|| dir.to_path_buf());
+    // Named by the option that put the files there (without --out, the merge's own DIR).
+    let option = if args.out.is_some() {
+        "--out"
+    } else {
+        "--merge"
+    };
     for name in ["sweep.json", "sweep.csv"] {
-        check_target("--out", &out.join(name), args.force)?;
+        check_target(option, &out.join(name), args.force)?;
     }
     let mut results = Vec::new();
     let mut missing = Vec::new();

@@ -22,12 +22,20 @@ pub fn controllers_forms() -> String {
 pub fn parse_seeds(text: &str) -> Result<Vec<u64>> {
     let t = text.trim();
     let num = |s: &str| -> Result<u64> {
-        s.trim().parse::<u64>().with_context(|| {
+        let seed = s.trim().parse::<u64>().with_context(|| {
             format!(
                 "'{}' is not a seed (a whole number >= 0); expected {SEEDS_FORMS}",
                 s.trim()
             )
-        })
+        })?;
+        // A profile's whole numbers are TOML's, 64-bit signed.
+        if seed > i64::MAX as u64 {
+            bail!(
+                "seed {seed} is past {}, the largest a profile holds",
+                i64::MAX
+            );
+        }
+        Ok(seed)
     };
     let seeds: Vec<u64> = if let Some((lo, hi)) = t.split_once("..") {
         let (lo, hi) = (num(lo)?, num(hi)?);
@@ -249,6 +257,14 @@ mod tests {
         // A colon without a range is a plain value.
         let v: Vary = "experiment.reference=sine:0.5@0.5,step:1".parse().unwrap();
         assert_eq!(v.values, ["sine:0.5@0.5", "step:1"]);
+        assert!(
+            format!("{:#}", parse_seeds("9223372036854775808").unwrap_err())
+                .contains("the largest a profile holds")
+        );
+        assert_eq!(
+            parse_seeds("9223372036854775807").unwrap(),
+            [i64::MAX as u64]
+        );
         for (bad, says) in [
             ("x.y=1..2:0", "empty range"),
             ("x.y=2..1:3", "empty range"),
