@@ -224,7 +224,8 @@ pub fn run(args: ConformArgs) -> Result<ExitCode> {
 /// fault, not the device's).
 fn period_outside(period_us: u32, id: &Identity) -> Option<String> {
     let (lo, hi) = (id.min_period_us(), MAX_PERIOD_US);
-    (period_us < lo || period_us > hi).then(|| {
+    // An ID with no period in range (a rate of 0) is the device's fault: check_id says so.
+    (lo <= hi && (period_us < lo || period_us > hi)).then(|| {
         format!(
             "--period-us {period_us}: outside the periods this device takes, {lo}…{hi} µs (its \
              ID's {} Hz to the protocol's 50 ms): give one within, or leave it out for the \
