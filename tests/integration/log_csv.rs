@@ -70,11 +70,17 @@ fn footer(samples: u64) -> LogFooter {
         saturated_samples: 3,
         dropped_samples: 1,
         stop_reason: "done".into(),
-        extra: vec![(
-            "summary_json".into(),
-            r#"{"profile":"batch-one","checkpoints":[{"t_h":0,"e_a":0.1}]}"#.into(),
-        )],
+        extra: vec![("summary_json".into(), real_summary_json().into())],
     }
+}
+
+/// The summary of a real short run, as its footer holds it: the reader checks that a footer's
+/// summary reads (and warns of one that does not).
+fn real_summary_json() -> &'static str {
+    include_str!("../corpus/logs/u9-nan-summary.csv")
+        .lines()
+        .find_map(|l| l.strip_prefix("# summary_json: "))
+        .expect("the corpus log has a summary")
 }
 
 /// A sample of the kind a run produces at step k.
