@@ -10,6 +10,7 @@ pub use ppybench_core::{config, control, model, numeric, signal, units};
 
 pub mod commands;
 pub mod experiment;
+pub mod json;
 pub mod outcome;
 pub mod output;
 pub mod plant;

@@ -1050,7 +1050,7 @@ fn read_points_file(dir: &Path) -> Result<(PathBuf, PointsFile)> {
             index.display()
         ))
     })?;
-    let file: PointsFile = serde_json::from_str(&text).map_err(|e| {
+    let file: PointsFile = crate::json::from_str(&text).map_err(|e| {
         bad_input(format!(
             "{}: not a points file of this ppybench: {e}",
             index.display()
@@ -1089,7 +1089,7 @@ fn read_point(path: &Path) -> Result<Option<Summary>> {
     let Some(text) = read_own_file("point summary", path, SUMMARY_MAX)? else {
         return Ok(None);
     };
-    serde_json::from_str(&text).map(Some).map_err(|e| {
+    crate::json::from_str(&text).map(Some).map_err(|e| {
         bad_input(format!(
             "{}: not a run's summary: {e} (remove it and run its point again: \
                  `ppybench sweep --resume DIR`, or its line of `--list`)",

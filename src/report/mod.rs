@@ -629,9 +629,9 @@ pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
 pub fn sweep_report(path: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
     let text = ppybench_core::config::read_text(path)
         .with_context(|| format!("reading {}", path.display()))?;
-    let doc: SweepDoc = serde_json::from_str(&text).with_context(|| {
-        format!(
-            "{} is not a sweep.json (written by `ppybench sweep`)",
+    let doc: SweepDoc = crate::json::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "{} is not a sweep.json (written by `ppybench sweep`): {e}",
             path.display()
         )
     })?;

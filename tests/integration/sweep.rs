@@ -576,6 +576,15 @@ fn merge_refuses_point_files_that_are_not_their_points_naming_both_files() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert_has(&stderr(&o), &two.display().to_string());
     assert_has(&stderr(&o), "points.json");
+
+    // A summary edited by hand: the field is named by its path.
+    let mut summary = json(&one);
+    summary["checkpoints"][0]["e_a"] = "x".into();
+    std::fs::write(&one, serde_json::to_string(&summary).unwrap()).unwrap();
+    let o = merge_in(&listed);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert_has(&stderr(&o), &one.display().to_string());
+    assert_has(&stderr(&o), "checkpoints[0].e_a: invalid type: string");
 }
 
 #[test]
@@ -585,7 +594,24 @@ fn merge_refuses_a_points_json_that_is_not_its_grid() {
     let index = listed.join("points.json");
     let good = json(&index);
     type Edit = fn(&mut Value);
-    let cases: [(&str, Edit, &str); 9] = [
+    let cases: [(&str, Edit, &str); 12] = [
+        (
+            "a seed that is not a number (the field named by its path)",
+            |f| f["points"][1]["seed"] = "x".into(),
+            "points[1].seed: invalid type: string \"x\", expected u64",
+        ),
+        (
+            "a grid's duration as a string",
+            |f| f["grid"]["duration_s"] = "2".into(),
+            "grid.duration_s: invalid type: string",
+        ),
+        (
+            "a point without its index",
+            |f| {
+                f["points"][0].as_object_mut().unwrap().remove("index");
+            },
+            "points[0]: missing field `index`",
+        ),
         (
             "a duplicate index",
             |f| f["points"][1]["index"] = 1.into(),

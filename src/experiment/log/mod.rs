@@ -319,15 +319,15 @@ pub fn read_footer_summary(footer: &LogFooter) -> Result<Option<Summary>, String
         return Ok(None);
     };
     let mut summary: Summary =
-        serde_json::from_str(json).map_err(|e| format!("its {SUMMARY_KEY} line: {e}"))?;
+        crate::json::from_str(json).map_err(|e| format!("its {SUMMARY_KEY} line: {e}"))?;
     for (key, rows) in &footer.extra {
         if key == CHECKPOINTS_KEY {
             let rows: Vec<CheckpointRow> =
-                serde_json::from_str(rows).map_err(|e| format!("a {key} line: {e}"))?;
+                crate::json::from_str(rows).map_err(|e| format!("a {key} line: {e}"))?;
             summary.checkpoints.extend(rows);
         } else if key == OBSERVER_CHECKPOINTS_KEY {
             let rows: Vec<ObserverRow> =
-                serde_json::from_str(rows).map_err(|e| format!("a {key} line: {e}"))?;
+                crate::json::from_str(rows).map_err(|e| format!("a {key} line: {e}"))?;
             let Some(observer) = summary.observer.as_mut() else {
                 return Err(format!("a {key} line, for a run without the observer"));
             };

@@ -12,6 +12,7 @@ use crate::experiment::summary::Summary;
 
 /// A point as `points.json` records it: where it is in the grid, and what it runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(from = "PointEntryFields")]
 pub struct PointEntry {
     #[serde(flatten)]
     pub point: Point,
@@ -20,6 +21,36 @@ pub struct PointEntry {
     /// The fingerprint of its resolved profile (`setup::profile_hash`): what its summary must
     /// carry to be its summary.
     pub profile_hash: String,
+}
+
+/// [`PointEntry`] read field by field (its `point` flattened, as it is written): serde's
+/// `flatten` reads through a buffer, and an error of a field inside it would name only the
+/// entry (`points[1]`), not the field (`points[1].seed`).
+#[derive(Deserialize)]
+struct PointEntryFields {
+    index: usize,
+    name: String,
+    controller: crate::control::ControllerKind,
+    seed: u64,
+    vary: std::collections::BTreeMap<String, String>,
+    duration_s: f64,
+    profile_hash: String,
+}
+
+impl From<PointEntryFields> for PointEntry {
+    fn from(f: PointEntryFields) -> Self {
+        PointEntry {
+            point: Point {
+                index: f.index,
+                name: f.name,
+                controller: f.controller,
+                seed: f.seed,
+                vary: f.vary,
+            },
+            duration_s: f.duration_s,
+            profile_hash: f.profile_hash,
+        }
+    }
 }
 
 /// `points.json`, written by `sweep --list` and at the start of every sweep: the grid and its

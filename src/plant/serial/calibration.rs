@@ -41,9 +41,9 @@ pub fn info_json(info: &CalInfo) -> Value {
 /// The record from a JSON object holding every field of §15.1 (and nothing else), each within
 /// its type; `what` names the file for the error.
 pub fn record_from_json(v: &Value, what: &str) -> Result<CalRecord> {
-    serde_json::from_value(v.clone()).with_context(|| {
-        format!(
-            "{what}: not a calibration record (the fields {} with whole numbers)",
+    crate::json::from_value(v).map_err(|e| {
+        anyhow::anyhow!(
+            "{what}: not a calibration record (the fields {} with whole numbers): {e}",
             record_field_names().join(", ")
         )
     })
