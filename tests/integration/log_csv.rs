@@ -710,6 +710,28 @@ fn a_file_without_line_ends_is_refused_without_reading_it_whole() {
 }
 
 #[test]
+fn a_row_past_the_bound_is_damage_in_a_log_not_another_file() {
+    let dir = TempDir::new("long-row");
+    let path = write_log(
+        &dir.path("run.csv"),
+        &(0..100).map(record).collect::<Vec<_>>(),
+        Backpressure::Block,
+    );
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let row = lines.iter().position(|l| !l.starts_with('#')).unwrap() + 50;
+    lines[row].push_str(&"1".repeat(2 << 20));
+    std::fs::write(&path, lines.join("\n")).unwrap();
+    let msg = err_text(read_all(&path, false));
+    assert!(
+        msg.contains(&format!("run.csv: line {} is longer than", row + 1))
+            && msg.contains("the file is damaged there")
+            && !msg.contains("not a ppybench log"),
+        "{msg}"
+    );
+}
+
+#[test]
 fn metrics_of_a_replay_equal_the_live_run_bit_for_bit() {
     let dir = TempDir::new("replay");
     let path = dir.path("run.csv");

@@ -339,6 +339,12 @@ impl LogReader {
                 self.line_cap(),
                 self.rows + self.skipped
             )
+        } else if self.data_start > 0 {
+            // Past the header: a log whose rows are its own, damaged at this line.
+            anyhow!(
+                "{p}: line {line} is longer than {MAX_LINE} bytes, far more than any row a \
+                 ppybench log holds: the file is damaged there"
+            )
         } else {
             anyhow!("{p}: line {line} is longer than {MAX_LINE} bytes: not a ppybench log")
         }
