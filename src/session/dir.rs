@@ -310,7 +310,12 @@ pub struct Entry {
 pub fn entries(dir: &Path) -> Result<Vec<Entry>> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
-        let path = e?.path();
+        let e = e?;
+        // A run's socket is its own file: a link to one (made by hand) would list its run twice.
+        if e.file_type().is_ok_and(|t| t.is_symlink()) {
+            continue;
+        }
+        let path = e.path();
         let Some(id) = path
             .file_name()
             .and_then(|n| n.to_str())
@@ -648,6 +653,18 @@ mod tests {
                 "{kept} was removed"
             );
         }
+    }
+
+    /// A link to a live run's socket is not a second run: `ls` listed the run twice (an audit).
+    #[test]
+    fn a_link_to_a_live_socket_is_not_another_run() {
+        let dir = Scratch::new("linked");
+        let _listener = std::os::unix::net::UnixListener::bind(dir.join("1.sock")).unwrap();
+        std::os::unix::fs::symlink(dir.join("1.sock"), dir.join("7.sock")).unwrap();
+        std::os::unix::fs::symlink("1.sock", dir.join("x.sock")).unwrap();
+        let live = sweep(&dir).unwrap();
+        assert_eq!(live.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(), ["1"]);
+        assert!(std::fs::symlink_metadata(dir.join("7.sock")).is_ok());
     }
 
     #[test]
