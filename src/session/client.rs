@@ -228,11 +228,8 @@ fn look(path: &Path, card: Option<RunCard>) -> Result<Seen> {
 pub fn status(path: &Path) -> Result<RunStatus> {
     match look(path, None)? {
         Seen::Answering(st) => Ok(st),
-        Seen::NotAnswering(silence) => bail!(
-            "{}: {}",
-            path.display(),
-            silence.explain(&path.display().to_string())
-        ),
+        // The message begins "run PATH": the path once.
+        Seen::NotAnswering(silence) => bail!("{}", silence.explain(&path.display().to_string())),
     }
 }
 
@@ -406,8 +403,7 @@ fn find_path(path: &Path) -> Result<Found> {
             status,
         }),
         Seen::NotAnswering(silence) => bail!(
-            "{}: {} (or it is not a ppybench run's socket)",
-            path.display(),
+            "{} (or it is not a ppybench run's socket)",
             silence.explain(&path.display().to_string())
         ),
     }
@@ -419,8 +415,7 @@ pub fn stop(path: &Path, wait: Duration) -> Result<Option<String>> {
     let (s, reply) = match ask(path, &Request::Stop, ANSWER_DEADLINE)? {
         Answer::Reply(s, reply) => (s, *reply),
         Answer::Silent(pid) => bail!(
-            "{}: {}",
-            path.display(),
+            "{}",
             Silence::of(pid, None).explain(&path.display().to_string())
         ),
     };

@@ -663,7 +663,10 @@ mod tests {
         std::os::unix::fs::symlink(dir.join("1.sock"), dir.join("7.sock")).unwrap();
         std::os::unix::fs::symlink("1.sock", dir.join("x.sock")).unwrap();
         let live = sweep(&dir).unwrap();
-        assert_eq!(live.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(), ["1"]);
+        assert_eq!(
+            live.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(),
+            ["1"]
+        );
         assert!(std::fs::symlink_metadata(dir.join("7.sock")).is_ok());
     }
 

@@ -808,6 +808,17 @@ fn a_stopped_run_is_listed_as_not_answering() {
     let err = stderr(&out);
     assert_has(&err, "not answering");
     assert_has(&err, &format!("kill -CONT {pid}"));
+    // By its socket's path: the path is named once, as the run.
+    let sock = rt.sockets().join("1.sock").display().to_string();
+    let out = rt.run(&["stop", "--yes", &sock]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert_has(&err, &format!("run {sock} (pid {pid}) is not answering"));
+    assert_eq!(
+        err.matches(&sock).count(),
+        2,
+        "the run and `ppybench stop PATH`: {err}"
+    );
     // Continued, it answers and stops as ever.
     kill("-CONT");
     let out = rt.run(&["stop", "--yes", "1"]);
