@@ -445,6 +445,38 @@ fn checkpoints_closer_than_a_sample_are_refused_not_spun_on() {
     assert_has(&stderr(&out), "at least one sample");
 }
 
+/// A window of 10⁶ s at 1 kHz (within the key's range) grew the run's memory by 110 MB/s until
+/// the allocator aborted it, its log without a footer (an audit): a window holds at most 2²⁴
+/// samples, refused before anything runs, and one longer than the run is held to the run.
+#[test]
+fn a_window_of_more_samples_than_memory_keeps_is_refused_before_the_run() {
+    let dir = Scratch::new("window-memory");
+    let log = dir.path("run.csv");
+    let out = common::output_within(
+        ppybench()
+            .args(["--batch", "--duration", "1e6s", "--log"])
+            .arg(&log)
+            .args(["--set", "experiment.metric_window_s=1e6"]),
+        30,
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(&stderr(&out), "holds 1e9 samples, more than the 16777216");
+    assert_has(&stderr(&out), "make it at most 16777.216 s");
+    assert!(!log.exists());
+    let out = common::output_within(
+        ppybench().args([
+            "--batch",
+            "--no-log",
+            "--duration",
+            "2s",
+            "--set",
+            "experiment.metric_window_s=1e6",
+        ]),
+        30,
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
 /// Issue 20, U6: `--theta` was silently ignored by the adaptive and PID controllers; it is a
 /// bad argument naming `--theta` and fixed-mf (before the θ file is read or anything runs).
 #[test]

@@ -140,7 +140,7 @@ pub const PROFILE_KEYS: &[KeyInfo] = &[
     k("experiment.duration_s", "s", "`0.001 … 1e7`, at least one sample", "Run length (`--duration`)."),
     k("experiment.reference", "mm", "a signal SPEC: peak at most 100 mm, frequencies at most 1000 Hz and below half `plant.sample_rate_hz`", "Reference r(t), `sine:AMP@FREQ_HZ+…`."),
     k("experiment.seed", "—", "a whole number `0 … 9.223372036854776e18`", "Seed of the simulated plant's noise (`--seed`)."),
-    k("experiment.metric_window_s", "s", "`0.001 … 1e6`, at least one sample", "Window T of the metrics e_a, e_m (34)–(35)."),
+    k("experiment.metric_window_s", "s", "`0.001 … 1e6`, at least one sample and at most 2²⁴ (16777.216 s at 1 kHz; a window longer than the run holds the run's)", "Window T of the metrics e_a, e_m (34)–(35)."),
     k("experiment.checkpoint_every_s", "s", "`0.001 … 1e7`, at least one sample, at most 1e6 checkpoints and 1000 windows in flight", "Spacing of the metric checkpoints."),
     k("experiment.output_filter_hz", "Hz", "`0.1 … 1000`, below half `plant.sample_rate_hz`", "Corner of the low-pass on the measured output."),
     k("experiment.speed", "—", "a factor `0.001 … 1e6` (1 = real time) or `\"max\"`", "Pacing (`--speed`)."),

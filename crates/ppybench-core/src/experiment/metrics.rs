@@ -274,6 +274,12 @@ const MAX_OVERLAP: f64 = 1000.0;
 /// Checkpoints a run may have (each keeps a table row): one a second for eleven days.
 const MAX_CHECKPOINTS: f64 = 1e6;
 
+/// Samples one window may hold: an early stop's last window is summed from its samples, kept
+/// in the tail (32 bytes each), so this bounds the run's memory — 2²⁴ samples, 537 MB, a
+/// 4.66-h window at 1 kHz (a window over the whole of the default 4-h run fits). A 10⁶-s window at 1 kHz once grew the tail by 110 MB/s until the
+/// allocator aborted the run, its log without a footer (an audit).
+const MAX_WINDOW_SAMPLES: f64 = 16_777_216.0;
+
 fn positive(name: &str, x: f64) -> Result<()> {
     if !(x.is_finite() && x > 0.0) {
         bail!(
@@ -323,6 +329,19 @@ impl Metrics {
             bail!(
                 "metrics: checkpoints every {checkpoint_every_s} s with a {window_s} s window \
                  would overlap more than {MAX_OVERLAP} times"
+            );
+        }
+        // A window longer than the run holds only the run's samples.
+        let window_samples = (window_s.min(duration_s) / h).round();
+        if window_samples > MAX_WINDOW_SAMPLES {
+            bail!(
+                "metrics: a {} s window at {} samples/s holds {} samples, more than the \
+                 {MAX_WINDOW_SAMPLES} a window may keep in memory (32 bytes each, for the last \
+                 window of a run stopped early): make it at most {} s",
+                crate::config::short(window_s.min(duration_s)),
+                crate::config::short(1.0 / h),
+                crate::config::short(window_samples),
+                crate::config::short(MAX_WINDOW_SAMPLES * h)
             );
         }
         if duration_s / checkpoint_every_s > MAX_CHECKPOINTS {
