@@ -53,6 +53,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 
 use crate::commands::ProfileArgs;
+use crate::config;
 use crate::experiment::log::Backpressure;
 use crate::experiment::runner::{NoObserver, StopFlag};
 use crate::experiment::setup::shell_quote;
@@ -258,6 +259,17 @@ pub fn run(args: SweepArgs) -> Result<ExitCode> {
 /// that is wrong. The grid's size is checked before any value, so that a grid far over the
 /// limit is refused at once, not after checking each of its values.
 fn grid_of_args(args: &SweepArgs) -> Result<(Grid, Profile)> {
+    // Keys a sweep sets at every point itself (as `--vary` refuses them): a --set of one was
+    // applied over them, so every point ran the one controller or seed points.json did not say.
+    for set in &args.profile.sets {
+        let key = set.split_once('=').map_or(set.as_str(), |(k, _)| k).trim();
+        if let Some(instead) = crate::experiment::sweep::set_by_the_sweep(key) {
+            return Err(bad_input(format!(
+                "--set '{}': {key} is set by the sweep: use {instead}",
+                config::printable(set)
+            )));
+        }
+    }
     let base = setup::resolve_profile(
         &args.profile.profile,
         &overrides(args.duration, None, None, &args.profile.sets),

@@ -104,11 +104,36 @@ impl Overrides {
         all.extend(self.sets.iter().map(|s| Override::set(s)));
         all
     }
+
+    /// An error where a `--set` sets a key that an option typed also sets (`--duration 5s
+    /// --set experiment.duration_s=100`): the `--set`, applied last, won without a word, and a
+    /// 5-s run ran 100 s (an audit). An option no one typed (the speed `--batch` implies) may be
+    /// set otherwise.
+    pub fn check_conflicts(&self) -> Result<()> {
+        let key = |set: &str| set.split_once('=').map(|(k, _)| k.trim().to_string());
+        let typed = self.typed();
+        let (options, sets) = typed.split_at(typed.len() - self.sets.len());
+        for set in sets {
+            let Some(k) = key(&set.set) else { continue };
+            let clash = options
+                .iter()
+                .find(|o| o.typed.is_some() && key(&o.set).as_deref() == Some(k.as_str()));
+            if let Some(option) = clash {
+                return Err(crate::outcome::bad_input(format!(
+                    "{} and {} both set {k}: give one of them",
+                    option.typed.as_deref().unwrap_or_default(),
+                    set.typed.as_deref().unwrap_or_default(),
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Load a profile by name or path and apply the overrides (validated again). Every error is
 /// about the user's input (exit 2): the profile, or an override, named as typed.
 pub fn resolve_profile(name_or_path: &str, o: &Overrides) -> Result<Profile> {
+    o.check_conflicts()?;
     load_profile(name_or_path)
         .and_then(|profile| profile.with_typed_overrides(&o.typed()))
         .map_err(as_bad_input)

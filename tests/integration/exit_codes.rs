@@ -353,7 +353,33 @@ fn every_bad_input_is_2_and_names_the_input() {
         .unwrap()
         .success());
     let ff = s(&fifo);
-    let cases: Vec<(Vec<&str>, &str)> = vec![
+    let cases: Vec<(Vec<&str>, &str)> =
+        vec![
+        // An option and a --set of its key: the --set won, and a 5-s run ran 100 s (an audit).
+        (
+            vec![
+                "--batch",
+                "--no-log",
+                "--duration",
+                "5s",
+                "--set",
+                "experiment.duration_s=100",
+            ],
+            "--duration 5s and --set 'experiment.duration_s=100' both set experiment.duration_s",
+        ),
+        (
+            vec!["--batch", "--no-log", "--seed", "3", "--set", "experiment.seed=4"],
+            "--seed 3 and --set 'experiment.seed=4' both set experiment.seed",
+        ),
+        // In a sweep, the keys it sets at every point (points.json named the other controller).
+        (
+            vec!["sweep", "--set", "controller.kind=pid", "--out", &out],
+            "--set 'controller.kind=pid': controller.kind is set by the sweep: use --controllers",
+        ),
+        (
+            vec!["sweep", "--seeds", "1..3", "--set", "experiment.seed=2", "--out", &out],
+            "experiment.seed is set by the sweep: use --seeds",
+        ),
         // A profile that does not exist (1 in the main command and model before).
         (
             vec!["--batch", "--no-log", "--profile", "nope"],

@@ -144,6 +144,15 @@ impl std::str::FromStr for Vary {
 }
 
 /// A `--vary` key: dotted words, and none the sweep sets itself.
+/// What to use instead of `key` where the sweep sets it at every point itself (a `--vary` or
+/// a `--set` of it): None for any other key.
+pub fn set_by_the_sweep(key: &str) -> Option<&'static str> {
+    OWN_KEYS
+        .iter()
+        .find(|(k, _)| *k == key)
+        .map(|(_, instead)| *instead)
+}
+
 pub(super) fn check_vary_key(key: &str) -> Result<()> {
     let good_key = !key.is_empty()
         && key.split('.').all(|part| {
@@ -155,7 +164,7 @@ pub(super) fn check_vary_key(key: &str) -> Result<()> {
     if !good_key {
         bail!("'{key}' is not a profile key (section.key); expected {VARY_FORMS}");
     }
-    if let Some((_, instead)) = OWN_KEYS.iter().find(|(k, _)| *k == key) {
+    if let Some(instead) = set_by_the_sweep(key) {
         bail!("{key} is set by the sweep: use {instead}");
     }
     Ok(())

@@ -24,7 +24,8 @@ mod stats;
 mod fixtures;
 
 pub use args::{
-    controllers_forms, parse_controllers, parse_seeds, Vary, MAX_POINTS, SEEDS_FORMS, VARY_FORMS,
+    controllers_forms, parse_controllers, parse_seeds, set_by_the_sweep, Vary, MAX_POINTS,
+    SEEDS_FORMS, VARY_FORMS,
 };
 pub use doc::SweepDoc;
 pub use fail_if::{SweepFailIf, SWEEP_FAIL_IF_FORMS};
