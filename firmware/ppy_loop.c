@@ -152,8 +152,12 @@ static int build_loop(ppy_ld_t *d)
     c->above_warn_budget_s = p[4];
     /* The guard's clip must be one the output stage can drive: otherwise the loop would take
      * as applied a voltage the device clamps to something else. */
-    v_range = (double)(-(d->dev.id.v_min_uv) < d->dev.id.v_max_uv ? -(d->dev.id.v_min_uv)
-                                                                   : d->dev.id.v_max_uv) * 1e-6;
+    /* In 64 bits: -INT32_MIN does not fit an int32 (an identity of the full range). */
+    {
+        int64_t below = -(int64_t)d->dev.id.v_min_uv;
+        int64_t above = (int64_t)d->dev.id.v_max_uv;
+        v_range = (double)(below < above ? below : above) * 1e-6;
+    }
     if (!(c->v_limit <= v_range)) {
         return 2;
     }

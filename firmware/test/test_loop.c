@@ -424,6 +424,20 @@ static void test_loop_start(void)
     ready(1000);
     CHECK(send_cfg(&c, 22, 0.0) && rx_type(PPY_LOOP_START) && is_ack(PPY_LOOP_START));
 
+    test_name = "LOOP_START on a device of the full int32 range";
+    {
+        /* -INT32_MIN overflowed an int (UB; wrapped, the range came out negative and every
+         * v_limit was refused). */
+        ppy_identity_t wide = ID;
+        wide.v_min_uv = INT32_MIN;
+        wide.v_max_uv = INT32_MAX;
+        ppy_ld_init(&D, &wide);
+        NOW = 1000;
+        (void)rx_hello();
+        (void)rx_configure(1000);
+        CHECK(send_cfg(&b, -1, 0.0) && rx_type(PPY_LOOP_START) && is_ack(PPY_LOOP_START));
+    }
+
     test_name = "LOOP_START in READY";
     CHECK(looping(&b, 0.0));
     CHECK(ppy_ld_active(&D) && ppy_ld_dac_uv(&D) == 0);
