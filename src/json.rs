@@ -27,10 +27,16 @@ pub fn from_value<T: DeserializeOwned>(value: &serde_json::Value) -> Result<T, S
     })
 }
 
+/// serde_json's message, led by the field's path where it is about a value (a type, a missing
+/// field); a syntax error or a cut-off document has its line and column, and a path there
+/// would end in `?`.
 fn with_path(e: serde_path_to_error::Error<serde_json::Error>) -> String {
-    match e.path().to_string().as_str() {
-        "" | "." => e.into_inner().to_string(),
-        path => format!("{path}: {}", e.into_inner()),
+    let path = e.path().to_string();
+    let inner = e.into_inner();
+    match path.as_str() {
+        _ if inner.classify() != serde_json::error::Category::Data => inner.to_string(),
+        "" | "." => inner.to_string(),
+        _ => format!("{path}: {inner}"),
     }
 }
 
@@ -68,6 +74,8 @@ mod tests {
         );
         let e = from_str::<File>("[1").unwrap_err();
         assert!(!e.starts_with('.') && e.contains("line 1 column"), "{e}");
+        let e = from_str::<File>(r#"{"points": [{"seed": 1"#).unwrap_err();
+        assert!(e.starts_with("EOF while parsing"), "{e}");
         let e = from_str::<File>(r#"{"points": []} x"#).unwrap_err();
         assert!(e.starts_with("trailing characters"), "{e}");
     }
