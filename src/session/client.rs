@@ -244,6 +244,14 @@ pub fn list() -> Result<Vec<Listed>> {
 pub fn survey() -> Result<(Vec<Listed>, Vec<String>)> {
     let entries = dir::live_runs()?;
     let (mut out, mut strangers) = (Vec::with_capacity(entries.len()), Vec::new());
+    // A link among the sockets (made by hand) is no run: said, not listed twice or hidden.
+    for link in dir::linked_sockets(&dir::runtime_dir()?) {
+        let to = std::fs::read_link(&link).map_or_else(|_| "?".into(), |t| t.display().to_string());
+        strangers.push(format!(
+            "{} is not a ppybench run: it is a symbolic link (to {to}), not a run's socket",
+            link.display()
+        ));
+    }
     for chunk in entries.chunks(ASK_AT_ONCE) {
         std::thread::scope(|scope| {
             let asked: Vec<_> = chunk

@@ -306,6 +306,22 @@ pub struct Entry {
     pub card: Option<RunCard>,
 }
 
+/// The `*.sock` names in `dir` that are symbolic links: no run's (its socket is its own file),
+/// passed over by [`entries`], and for `ls` to warn of.
+pub fn linked_sockets(dir: &Path) -> Vec<PathBuf> {
+    let Ok(read) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut links: Vec<PathBuf> = read
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_symlink()))
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "sock"))
+        .collect();
+    links.sort();
+    links
+}
+
 /// The sockets in `dir`, by id.
 pub fn entries(dir: &Path) -> Result<Vec<Entry>> {
     let mut out = Vec::new();
@@ -668,6 +684,10 @@ mod tests {
             ["1"]
         );
         assert!(std::fs::symlink_metadata(dir.join("7.sock")).is_ok());
+        assert_eq!(
+            linked_sockets(&dir),
+            [dir.join("7.sock"), dir.join("x.sock")]
+        );
     }
 
     #[test]
