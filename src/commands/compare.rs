@@ -13,6 +13,7 @@ use crate::commands::ProfileArgs;
 use crate::control::identify::{theta_file_text, Identified};
 use crate::control::ControllerKind;
 use crate::experiment::log::Backpressure;
+use crate::experiment::profile::Override;
 use crate::experiment::runner::{NoObserver, StopFlag};
 use crate::experiment::setup::{self, LogChoice, Overrides};
 use crate::experiment::summary::Summary;
@@ -94,7 +95,8 @@ fn base_profile(args: &CompareArgs) -> Result<Profile> {
         &Overrides {
             duration_s: args.duration,
             seed: args.seed,
-            speed: Some("max".into()),
+            // compare's own pace, not typed: a --set experiment.speed is taken over it.
+            options: vec![Override::implied(r#"experiment.speed="max""#.into())],
             sets: args.profile.sets.clone(),
             ..Overrides::default()
         },

@@ -141,7 +141,7 @@ impl RunArgs {
             options.push(Override::implied(r#"experiment.speed="max""#.into()));
         }
         if self.realtime {
-            // Before the --sets, so that an explicit --set plant.realtime=… has the last word.
+            // A --set plant.realtime=… beside it is refused, as for every typed option.
             options.push(Override::option(
                 "plant.realtime=true".into(),
                 "--realtime".into(),
