@@ -59,6 +59,9 @@ fn parse_signal(text: &str) -> Result<Signal, String> {
     if signal.terms.is_empty() {
         return Err(format!("empty signal; accepted forms: {SIGNAL_FORMS}"));
     }
+    // As identify's input: 1e308 Hz once ran as NaN, which the guard held at 0 V while the
+    // report counted every sample "held at the plant's range" (an audit).
+    signal.check_range(10.0, "V", 1000.0)?;
     Ok(signal)
 }
 
@@ -87,6 +90,15 @@ fn openloop_profile(args: &OpenloopArgs) -> Result<Profile> {
         return Err(bad_input(format!(
             "--duration {}: shorter than one sample at {fs} Hz",
             format_duration(args.duration, DurationStyle::Typed)
+        )));
+    }
+    if args.input.max_freq_hz() >= fs / 2.0 {
+        return Err(bad_input(format!(
+            "--input: a frequency of {} Hz is not below half the sample rate ({} Hz at \
+             plant.sample_rate_hz = {})",
+            crate::config::short(args.input.max_freq_hz()),
+            crate::config::short(fs / 2.0),
+            crate::config::short(fs)
         )));
     }
     let x = &mut profile.experiment;

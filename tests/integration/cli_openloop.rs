@@ -179,6 +179,21 @@ fn openloop_bad_spec_or_duration_shows_the_accepted_forms() {
             "{spec}: {err}"
         );
     }
+    // Out of range, as identify's input: 1e308 Hz ran as NaN held at 0 V (an audit).
+    for (spec, says) in [
+        ("sine:1@1e308", "--input"),
+        ("sine:1@1e308", "a frequency of 1e308 Hz exceeds 1000 Hz"),
+        ("step:1e308+step:1e308", "exceeds 10 V"),
+        (
+            "sine:0.1@600",
+            "a frequency of 600 Hz is not below half the sample rate (500 Hz",
+        ),
+    ] {
+        let out = ppybench(&["openloop", "--input", spec, "--duration", "1s"]);
+        assert_eq!(out.status.code(), Some(2), "{spec} accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{spec}: {err}");
+    }
     for dur in ["4d", "-1s", "soon"] {
         let out = ppybench(&["openloop", "--input", "step:0.1", "--duration", dur]);
         assert!(!out.status.success(), "{dur} accepted");
