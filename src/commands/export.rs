@@ -80,13 +80,13 @@ pub fn run(args: ExportArgs) -> Result<ExitCode> {
     let mut outputs = vec![Output {
         option: "--out",
         path: &out,
-        kind: Kind::Log,
+        kind: Kind::Data,
     }];
     if args.to == Target::Csv {
         outputs.push(Output {
             option: "the metadata sidecar",
             path: &side,
-            kind: Kind::Log,
+            kind: Kind::Data,
         });
     }
     let refused = check_selection(&sel)

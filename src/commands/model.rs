@@ -67,7 +67,7 @@ fn check_outputs(args: &ModelArgs) -> std::result::Result<(), String> {
             path.as_deref().map(|path| Output {
                 option,
                 path,
-                kind: Kind::Log,
+                kind: Kind::Data,
             })
         })
         .collect();

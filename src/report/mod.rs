@@ -601,23 +601,23 @@ fn tell_apart(digests: &mut [LogDigest]) {
 pub fn report(logs: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
     let mut digests: Vec<LogDigest> = logs.iter().map(|p| digest(p)).collect::<Result<_>>()?;
     tell_apart(&mut digests);
-    let mut out = Vec::new();
+    let mut figures = Vec::new();
     for d in &digests {
         let s = stem(&d.path);
-        out.extend(tracking_figure(d, false).save(dir, &format!("{s}_tracking_start"))?);
-        out.extend(tracking_figure(d, true).save(dir, &format!("{s}_tracking_end"))?);
+        figures.push((tracking_figure(d, false), format!("{s}_tracking_start")));
+        figures.push((tracking_figure(d, true), format!("{s}_tracking_end")));
         // Only the adaptive controller's estimate moves; a fixed θ is a flat line.
         if !d.theta.is_empty() && d.summary.controller == "adaptive" {
-            out.extend(poles_zero_figure(d).save(dir, &format!("{s}_poles_zero"))?);
+            figures.push((poles_zero_figure(d), format!("{s}_poles_zero")));
         }
         // Once the observer has tracked (an adaptive run past observer.settle_s).
         if !d.drying.is_empty() {
-            out.extend(drying_figure(d).save(dir, &format!("{s}_drying"))?);
+            figures.push((drying_figure(d), format!("{s}_drying")));
         }
     }
-    out.extend(metrics_figure(&digests).save(dir, "errors")?);
-    out.extend(voltage_figure(&digests).save(dir, "voltage")?);
-    Ok(out)
+    figures.push((metrics_figure(&digests), "errors".into()));
+    figures.push((voltage_figure(&digests), "voltage".into()));
+    plot::save_all(dir, &figures)
 }
 
 /// `ppybench report sweep.json`: the spread over a sweep's points per controller — e_a and e_m
@@ -710,9 +710,13 @@ pub fn sweep_report(path: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
             ..Panel::default()
         }],
     };
-    let mut out = errors.save(dir, &format!("{s}_errors"))?;
-    out.extend(voltage.save(dir, &format!("{s}_voltage"))?);
-    Ok(out)
+    plot::save_all(
+        dir,
+        &[
+            (errors, format!("{s}_errors")),
+            (voltage, format!("{s}_voltage")),
+        ],
+    )
 }
 
 /// `ppybench model --plot DIR`: Fig. 5 and Fig. 6 of the paper.
@@ -768,7 +772,11 @@ pub fn model_figures(actuator: &Actuator, dir: &Path) -> Result<Vec<PathBuf>> {
             },
         ],
     };
-    let mut out = fig5.save(dir, "fig5_separation_ratio")?;
-    out.extend(fig6.save(dir, "fig6_bode")?);
-    Ok(out)
+    plot::save_all(
+        dir,
+        &[
+            (fig5, "fig5_separation_ratio".into()),
+            (fig6, "fig6_bode".into()),
+        ],
+    )
 }

@@ -195,18 +195,42 @@ pub struct Figure {
     pub size: (u32, u32),
 }
 
+/// Write each figure as [`Figure::save`] does, every target checked before the first is drawn:
+/// a refusal leaves nothing written (`model --plot` wrote Fig. 5, then refused Fig. 6's name
+/// with exit 2, "found before anything ran"; an audit).
+pub fn save_all(dir: &Path, figures: &[(Figure, String)]) -> Result<Vec<PathBuf>> {
+    for (_, name) in figures {
+        Figure::check_targets(dir, name)?;
+    }
+    let mut out = Vec::new();
+    for (figure, name) in figures {
+        out.extend(figure.save(dir, name)?);
+    }
+    Ok(out)
+}
+
 impl Figure {
+    /// `dir/name.svg` and `dir/name.png`, each free or a figure of its format (which is
+    /// replaced); anything else is a bad-input error naming it.
+    fn check_targets(dir: &Path, name: &str) -> Result<[PathBuf; 2]> {
+        use crate::output::{check_kind, Kind};
+        let paths = [
+            dir.join(format!("{name}.svg")),
+            dir.join(format!("{name}.png")),
+        ];
+        for path in &paths {
+            check_kind("figure", path, Kind::Figure, false)?;
+        }
+        Ok(paths)
+    }
+
     /// Write `dir/name.svg` and `dir/name.png`; returns both paths. Each is drawn in memory
     /// and written whole through the output layer: an existing figure is replaced, anything
     /// else at either name is refused before anything is drawn.
     pub fn save(&self, dir: &Path, name: &str) -> Result<Vec<PathBuf>> {
-        use crate::output::{check_kind, write_whole, Kind};
+        use crate::output::write_whole;
         register_font()?;
-        let svg = dir.join(format!("{name}.svg"));
-        let png = dir.join(format!("{name}.png"));
-        for path in [&svg, &png] {
-            check_kind("figure", path, Kind::Figure, false)?;
-        }
+        let [svg, png] = Figure::check_targets(dir, name)?;
         let mut text = String::new();
         {
             let root = SVGBackend::with_string(&mut text, self.size).into_drawing_area();

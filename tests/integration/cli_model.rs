@@ -168,3 +168,51 @@ fn model_csv_write_errors_name_the_file() {
         assert_eq!(std::fs::read_dir(&dir.0).unwrap().count(), 0, "{option}");
     }
 }
+
+/// Computed data never replaces a ppybench log, even with --force (`model --bode run.csv.zst
+/// --force` left an experiment's log a Bode table, and export did the same; an audit), and a
+/// figure refused is refused before any is drawn (`model --plot` wrote Fig. 5, then exit 2).
+#[test]
+fn data_never_replaces_a_log_and_figures_are_checked_before_any_is_drawn() {
+    let dir = common::Scratch::new("model-over-a-log");
+    for name in ["run.csv", "run.csv.zst"] {
+        let log = common::record_log(&dir, name, "1s");
+        let before = std::fs::read(&log).unwrap();
+        let out = ppybench()
+            .args(["model", "--force", "--bode"])
+            .arg(&log)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{name}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("is a ppybench log, which only a run may replace"),
+            "{err}"
+        );
+        let out = ppybench()
+            .args(["export", "--to", "csv", "--force", "--out"])
+            .arg(&log)
+            .arg(common::record_log(&dir, "other.csv", "1s"))
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{name}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("is a ppybench log"));
+        assert_eq!(std::fs::read(&log).unwrap(), before, "{name} was changed");
+        std::fs::remove_file(dir.path("other.csv")).unwrap();
+    }
+    let figures = dir.path("figures");
+    std::fs::create_dir_all(&figures).unwrap();
+    std::os::unix::fs::symlink("/etc/hostname", figures.join("fig6_bode.svg")).unwrap();
+    let out = ppybench()
+        .args(["model", "--plot"])
+        .arg(&figures)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("fig6_bode.svg"));
+    let written: Vec<_> = std::fs::read_dir(&figures)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(written, ["fig6_bode.svg"], "drawn before the refusal");
+}
