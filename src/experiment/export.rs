@@ -537,6 +537,13 @@ pub fn check_selection(sel: &Selection) -> Result<()> {
         Thin::Every(s) if !(s.is_finite() && s > 0.0) => {
             bail!("--every must be > 0 (got {})", crate::config::short(s))
         }
+        // Below the times' own resolution the grid's arithmetic runs out of digits: 1e-310 s
+        // kept 19 rows of 60,000 (an audit).
+        Thin::Every(s) if s < 10f64.powi(-(T_DECIMALS as i32)) => bail!(
+            "--every {} s is finer than the 1 µs a log's times are written to: give at least \
+             0.001ms (a spacing under the log's sample period keeps every row)",
+            crate::config::short(s)
+        ),
         _ => Ok(()),
     }
 }
@@ -632,10 +639,26 @@ mod tests {
                 end_s: None,
                 thin: Thin::Every(0.0),
             },
+            Selection {
+                start_s: None,
+                end_s: None,
+                thin: Thin::Every(1e-310),
+            },
+            Selection {
+                start_s: None,
+                end_s: None,
+                thin: Thin::Every(0.9e-6),
+            },
         ];
         for s in bad {
             assert!(check_selection(&s).is_err(), "{s:?}");
         }
+        let micro = Selection {
+            start_s: None,
+            end_s: None,
+            thin: Thin::Every(1e-6),
+        };
+        assert!(check_selection(&micro).is_ok());
         assert_eq!(parse_time("0").unwrap(), 0.0);
         assert_eq!(parse_time("1.5h").unwrap(), 5400.0);
         assert!(parse_time("-1s").is_err());
