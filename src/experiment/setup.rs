@@ -50,7 +50,9 @@ pub struct Overrides {
 impl Overrides {
     /// Every override in the order applied, each with what the user typed for it.
     pub fn typed(&self) -> Vec<Override> {
-        let quoted = |s: &str| format!("{:?}", s);
+        // A TOML string, escapes and all: Rust's `{:?}` wrote ESC as `\u{1b}`, which TOML
+        // reads as those six characters, so a θ file with one in its name was not found.
+        let quoted = |s: &str| toml::Value::String(s.to_string()).to_string();
         let mut all = Vec::new();
         let mut option = |set: String, typed: String| all.push(Override::option(set, typed));
         if let Some(c) = self.controller {

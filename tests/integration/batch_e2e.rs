@@ -479,6 +479,32 @@ fn a_window_of_more_samples_than_memory_keeps_is_refused_before_the_run() {
 
 /// Issue 20, U6: `--theta` was silently ignored by the adaptive and PID controllers; it is a
 /// bad argument naming `--theta` and fixed-mf (before the θ file is read or anything runs).
+/// A θ file is opened by the name given, whatever it holds: the name went into the profile as
+/// Rust's `{:?}` writes it, so an ESC in it became the six characters `\u{1b}` and the file
+/// was not found (an audit).
+#[test]
+fn a_theta_file_is_found_by_any_name() {
+    let dir = Scratch::new("theta-names");
+    for name in ["t\u{1b}[31m.toml", "q\"u\\ote.toml", "tab\there é.toml"] {
+        let theta = dir.path(name);
+        std::fs::write(&theta, "a1 = 4.2\na2 = 1.46\nb1 = 2.29\nb2 = 6.27\n").unwrap();
+        let out = ppybench()
+            .args([
+                "--batch",
+                "--no-log",
+                "--duration",
+                "1s",
+                "-c",
+                "fixed-mf",
+                "--theta",
+            ])
+            .arg(&theta)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{name:?}: {}", stderr(&out));
+    }
+}
+
 #[test]
 fn theta_with_another_controller_is_a_bad_argument() {
     let dir = Scratch::new("theta-arg");
