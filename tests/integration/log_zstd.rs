@@ -158,6 +158,14 @@ fn a_cut_off_zst_log_reads_to_its_last_complete_block_with_warnings() {
         assert!(r.footer().is_none() || cut == bytes.len() - 5);
     }
     assert!(read_before > 0);
+    // Cut inside the first block: bytes, but no text yet. It was called an empty file.
+    let path = dir.path("cut-30.csv.zst");
+    std::fs::write(&path, &bytes[..30]).unwrap();
+    let msg = err_text(read_all(&path));
+    assert_has(
+        &msg,
+        "a compressed log cut off before its first block ended (30 bytes",
+    );
 }
 
 #[test]

@@ -433,7 +433,13 @@ impl LogReader {
     fn read_magic(&mut self) -> Result<()> {
         let shown = self.path.display().to_string();
         match self.read_line()? {
-            None => bail!("{shown}: empty file, not a ppybench log"),
+            None if self.file_len == 0 => bail!("{shown}: empty file, not a ppybench log"),
+            // Bytes that decode to no text: a zstd stream cut off inside its first block.
+            None => bail!(
+                "{shown}: a compressed log cut off before its first block ended ({} bytes that \
+                 hold no text yet), not a whole ppybench log",
+                self.file_len
+            ),
             Some(_) => {
                 let first = String::from_utf8_lossy(self.line());
                 let first = first.trim_start_matches('\u{feff}');
