@@ -61,6 +61,16 @@ fn check_outputs(args: &ModelArgs) -> std::result::Result<(), String> {
     } else {
         vec![]
     };
+    for (option, path) in [("--bode", &args.bode), ("--ratio", &args.ratio)] {
+        // Not a file named '-' (as openloop's --csv - is standard output, which model's
+        // report has).
+        if path.as_deref().is_some_and(|p| p.as_os_str() == "-") {
+            return Err(format!(
+                "{option} -: model writes its report to standard output; give the data a file \
+                 name (./- for a file named '-')"
+            ));
+        }
+    }
     let outputs: Vec<Output> = [("--bode", &args.bode), ("--ratio", &args.ratio)]
         .into_iter()
         .filter_map(|(option, path)| {

@@ -380,6 +380,11 @@ fn every_bad_input_is_2_and_names_the_input() {
             vec!["sweep", "--seeds", "1..3", "--set", "experiment.seed=2", "--out", &out],
             "experiment.seed is set by the sweep: use --seeds",
         ),
+        // '-' is no file name for model's data (it wrote a file named '-').
+        (
+            vec!["model", "--bode", "-"],
+            "--bode -: model writes its report to standard output",
+        ),
         // A profile that does not exist (1 in the main command and model before).
         (
             vec!["--batch", "--no-log", "--profile", "nope"],
