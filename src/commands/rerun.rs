@@ -31,7 +31,11 @@ pub struct RerunArgs {
 
 /// The main command's arguments, parsed from words.
 #[derive(Parser)]
-#[command(name = "ppybench rerun LOG.csv")]
+#[command(
+    name = "ppybench rerun LOG.csv",
+    bin_name = "ppybench rerun LOG.csv",
+    override_usage = "ppybench rerun LOG.csv [RUN OPTIONS]"
+)]
 struct Words {
     #[command(flatten)]
     run: RunArgs,
@@ -60,10 +64,24 @@ pub fn run(args: RerunArgs) -> Result<ExitCode> {
             profile.controller.kind.as_str()
         )));
     }
+    // The words rerun puts before the user's: clap's "cannot be used multiple times" named
+    // options the user never typed twice.
+    if let Some(word) = args
+        .options
+        .iter()
+        .find(|w| *w == "--profile" || *w == "-p" || w.starts_with("--profile="))
+    {
+        return Err(bad_input(format!(
+            "{word}: rerun runs the log's own profile; to run another with the log's settings \
+             as a start, use `ppybench --profile {log} --set …`"
+        )));
+    }
+    // Already headless: a --batch given too changes nothing.
+    let options = args.options.into_iter().filter(|w| w != "--batch");
     let words = ["ppybench", "--batch", "--profile", log.as_str()]
         .into_iter()
         .map(String::from)
-        .chain(args.options);
+        .chain(options);
     match Words::try_parse_from(super::join_duration_units(words)) {
         Ok(w) => super::run::run(w.run),
         // clap's own message (usage, the option at fault) and its code, 2.

@@ -202,3 +202,35 @@ fn an_open_loop_log_is_not_rerun_as_a_closed_loop() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("# command_line:"), "{}", stderr(&out));
 }
+
+/// The words rerun puts before the user's are not the user's to repeat: `--profile` is refused
+/// naming what to do instead, `--batch` changes nothing (clap said "'--batch' cannot be used
+/// multiple times" of a --batch typed once), and clap's usage line is rerun's.
+#[test]
+fn rerun_options_are_judged_as_typed() {
+    let dir = Scratch::new("rerun-words");
+    let log = common::record_log(&dir, "run.csv", "1s");
+    let out = ppybench()
+        .arg("rerun")
+        .arg(&log)
+        .args(["--batch", "--no-log"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = ppybench()
+        .arg("rerun")
+        .arg(&log)
+        .args(["--profile", "typical", "--no-log"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    common::assert_has(&stderr(&out), "--profile: rerun runs the log's own profile");
+    let out = ppybench()
+        .arg("rerun")
+        .arg(&log)
+        .arg("--bogus")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    common::assert_has(&stderr(&out), "Usage: ppybench rerun LOG.csv [RUN OPTIONS]");
+}
