@@ -65,6 +65,10 @@ pub fn parse_duration(text: &str) -> Result<f64> {
         Ok(x) if x.is_finite() && x > 0.0 => {
             bail!("bad duration '{text}': out of range; expected {DURATION_FORMS}")
         }
+        // `1e400` parses, to ∞: a number, only too large for one.
+        Ok(x) if x == f64::INFINITY && !num.trim().to_ascii_lowercase().contains("inf") => {
+            bail!("bad duration '{text}': beyond what a number holds (about 1.8e308); expected {DURATION_FORMS}")
+        }
         _ => bail!("bad duration '{text}': expected a positive number, {DURATION_FORMS}"),
     }
 }
@@ -230,6 +234,10 @@ mod tests {
             err.contains("unknown unit 'weeks'") && err.contains("4 hours"),
             "{err}"
         );
+        for huge in ["1e400", "1e400s"] {
+            let err = parse_duration(huge).unwrap_err().to_string();
+            assert!(err.contains("beyond what a number holds"), "{err}");
+        }
         for bad in ["", "h", "-1s", "4d", "nan", "inf", "4 h s", "h4"] {
             assert!(parse_duration(bad)
                 .unwrap_err()
