@@ -62,7 +62,9 @@ fn what_is_there(meta: &std::fs::Metadata) -> &'static str {
 pub fn check_target(option: &str, path: &Path, replace: bool) -> Result<()> {
     let meta = match std::fs::symlink_metadata(path) {
         Ok(m) => m,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return may_create_in(option, path, path.parent())
+        }
         Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
             return Err(bad_input(not_a_directory(option, path)))
         }
@@ -75,7 +77,8 @@ pub fn check_target(option: &str, path: &Path, replace: bool) -> Result<()> {
     };
     if meta.file_type().is_file() {
         if replace {
-            return Ok(());
+            // Replaced by a rename from a temporary beside it (or truncated, a log).
+            return may_create_in(option, path, path.parent());
         }
         return Err(bad_input(format!(
             "{option} {} exists and is a file: pass --force to replace it, or choose another \
@@ -92,6 +95,52 @@ pub fn check_target(option: &str, path: &Path, replace: bool) -> Result<()> {
         "{option} {} exists and is {}: ppybench writes only regular files; {hint}",
         path.display(),
         what_is_there(&meta)
+    )))
+}
+
+/// Ok if this user may create files in `dir` (None or empty: the working directory), or where
+/// it is missing (it is created) in the nearest of its ancestors that exists: else a bad-input
+/// error naming `option` and `path`. A summary, a θ file or a figure in a directory without
+/// write permission (or on a read-only file system) failed after the work was done, a 4-h
+/// run's summary with it (an audit).
+#[allow(unsafe_code)] // access(2): may this user write and search there
+fn may_create_in(option: &str, path: &Path, dir: Option<&Path>) -> Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let dir = dir
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let Some(existing) = dir
+        .ancestors()
+        .map(|a| {
+            if a.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                a
+            }
+        })
+        .find(|a| std::fs::symlink_metadata(a).is_ok())
+    else {
+        return Ok(());
+    };
+    let Ok(c) = std::ffi::CString::new(existing.as_os_str().as_bytes()) else {
+        return Ok(());
+    };
+    // SAFETY: access reads the NUL-terminated path and touches nothing else.
+    if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } == 0 {
+        return Ok(());
+    }
+    let e = std::io::Error::last_os_error();
+    // Only a refusal is the user's to mend; anything else is left to the write itself.
+    if !matches!(
+        e.raw_os_error(),
+        Some(libc::EACCES | libc::EPERM | libc::EROFS)
+    ) {
+        return Ok(());
+    }
+    Err(bad_input(format!(
+        "{option} {}: cannot create files in {}: {e}",
+        path.display(),
+        existing.display()
     )))
 }
 
@@ -137,7 +186,7 @@ pub fn check_dir(option: &str, dir: &Path) -> Result<()> {
                     dir.display(),
                     to.display()
                 ))),
-                Err(_) => Ok(()),
+                Err(_) => may_create_in(option, dir, Some(dir)),
             }
         }
         Err(e) => {
@@ -148,7 +197,7 @@ pub fn check_dir(option: &str, dir: &Path) -> Result<()> {
         }
     };
     if meta.is_dir() {
-        return Ok(());
+        return may_create_in(option, dir, Some(dir));
     }
     let what = if meta.is_file() {
         "a file"

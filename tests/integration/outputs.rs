@@ -802,3 +802,92 @@ fn whole_files_are_renamed_into_place() {
     assert_eq!(held.metadata().unwrap().len(), old_len);
     assert_eq!(listing(&dir.0), vec!["bode.csv".to_string()]);
 }
+
+/// An output in a directory where this user may not make files (no write permission) is
+/// refused before the work, exit 2, naming the option and the directory: a summary, a θ file
+/// and Bode data failed after the run, the identification or the report (a 5-s run, or a
+/// 4-h one, then lost its summary), and a sweep's --log-dir left every point "did not
+/// complete" with exit 0 (an audit). Root may write anywhere, so as root the binary runs as
+/// `nobody` (setpriv).
+#[test]
+fn an_output_where_no_file_may_be_made_is_refused_before_the_work() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = Scratch::new("unwritable");
+    let rt = dir.path("rt");
+    std::fs::create_dir_all(&rt).unwrap();
+    let ro = dir.path("ro");
+    std::fs::create_dir_all(&ro).unwrap();
+    std::fs::set_permissions(&dir.0, std::fs::Permissions::from_mode(0o777)).unwrap();
+    std::fs::set_permissions(&rt, std::fs::Permissions::from_mode(0o777)).unwrap();
+    std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o555)).unwrap();
+    let root = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
+    let as_user = |args: &[&str]| {
+        let mut cmd = if root {
+            let mut c = Command::new("setpriv");
+            c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+                .arg(common::binary());
+            c
+        } else {
+            Command::new(common::binary())
+        };
+        cmd.current_dir(&dir.0)
+            .env("XDG_RUNTIME_DIR", &rt)
+            .env("NO_COLOR", "1")
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &[
+                "--batch",
+                "--no-log",
+                "--duration",
+                "5s",
+                "--summary",
+                "ro/s.json",
+            ],
+            "--summary ro/s.json: cannot create files in ro",
+        ),
+        (
+            &["model", "--bode", "ro/sub/b.csv"],
+            "--bode ro/sub/b.csv: cannot create files in ro",
+        ),
+        (
+            &["--batch", "--duration", "1s", "--log", "ro/run.csv"],
+            "--log ro/run.csv: cannot create files in ro",
+        ),
+        (
+            &[
+                "sweep",
+                "--duration",
+                "1s",
+                "--out",
+                "sw",
+                "--log-dir",
+                "ro/logs",
+            ],
+            "--log-dir ro/logs: cannot create files in ro",
+        ),
+    ];
+    for (args, says) in cases {
+        let t0 = Instant::now();
+        let out = as_user(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        assert_has(&stderr(&out), says);
+        assert!(t0.elapsed() < Duration::from_secs(4), "{args:?} ran first");
+    }
+    // Where it may: as ever.
+    let out = as_user(&[
+        "--batch",
+        "--no-log",
+        "--duration",
+        "1s",
+        "--summary",
+        "s.json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
