@@ -623,10 +623,10 @@ fn execute(
         fresh.then_some(wall_s),
     );
     crate::out!("{}", crate::config::printable_lines(&doc.table()))?;
-    write_outputs(out, &doc, args.force || !fresh)?;
     for e in &ran.write_errors {
         errln!("ppybench: error: {e:#}");
     }
+    write_outputs(out, &doc, args.force || !fresh)?;
     if let Some(why) = stopped {
         errln!(
             "ppybench: sweep stopped ({}): {} of {} points done, {} not run; {} and sweep.csv \
@@ -643,6 +643,22 @@ fn execute(
     if let Some(e) = ran.write_errors.into_iter().next() {
         return Err(e.context(
             "a point's summary could not be written (its point runs again with --resume)",
+        ));
+    }
+    let failed: Vec<&PointResult> = doc
+        .points
+        .iter()
+        .filter(|r| r.summary.is_none() && !r.not_run)
+        .collect();
+    if let Some(first) = failed.first() {
+        return Err(anyhow!(
+            "{} of {} points failed (the first, {}: {}); they have no summary, and `ppybench \
+             sweep --resume {}` runs them again",
+            failed.len(),
+            doc.points.len(),
+            first.point.name,
+            first.error.as_deref().unwrap_or("no summary"),
+            shell_quote(&out.display().to_string())
         ));
     }
     Ok(fail_ifs(args, &doc))
@@ -691,13 +707,15 @@ fn run_points(
         };
         let (entry, profile) = &points[i];
         let (result, write_error) = run_one(entry, profile, work, out, log_dir);
+        let mut line = progress_line(&result);
         if let Some(e) = write_error {
+            // Said with the point, not only at the sweep's end (where sweep.json may fail too).
+            line.push_str(&format!(", but its summary was not written: {e:#}"));
             write_errors
                 .lock()
                 .unwrap_or_else(|e| e.into_inner())
                 .push(e);
         }
-        let line = progress_line(&result);
         *slots[slot].lock().unwrap_or_else(|e| e.into_inner()) = Some(result);
         finished.fetch_add(1, Ordering::SeqCst);
         progress
@@ -788,6 +806,16 @@ fn run_one(
                 format_duration(entry.duration_s, DurationStyle::Clock)
             ),
         ),
+        // The tool's own fault (its log could not be written, an error), not the experiment's
+        // outcome: no summary, so that `--resume` runs it again, and the sweep exits 1.
+        Ok(s)
+            if matches!(
+                s.stop_reason,
+                StopReason::LogFailed(_) | StopReason::Error(_)
+            ) =>
+        {
+            PointResult::failed(point.clone(), s.stop_reason.to_string())
+        }
         // A run that failed while the sweep was being stopped failed of the stop.
         Err(e) if stop_requested().is_some() => PointResult::not_run(
             point.clone(),

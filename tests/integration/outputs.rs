@@ -891,3 +891,51 @@ fn an_output_where_no_file_may_be_made_is_refused_before_the_work() {
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
 }
+
+/// A sweep whose points cannot write their logs or their summaries ends with exit 1 (the table
+/// of exit codes: a log that could not be written), not 0 with `"complete": true`; a point
+/// whose log failed has no summary, so `--resume` runs it again; a summary not written is said
+/// with its point, not only at the end (an audit).
+#[test]
+fn a_sweep_whose_points_cannot_be_written_fails_and_resumes() {
+    let dir = Scratch::new("sweep-full");
+    let out = dir.path("sw");
+    let sweep = |limit: Option<u64>, resume: bool| {
+        let mut cmd = ppybench();
+        if resume {
+            cmd.args(["sweep", "--resume"]).arg(&out);
+        } else {
+            cmd.args(["sweep", "--seeds", "1..2", "--duration", "2m", "--out"])
+                .arg(&out)
+                .arg("--log-dir")
+                .arg(out.join("logs"));
+        }
+        if let Some(limit) = limit {
+            with_file_size_limit(&mut cmd, limit);
+        }
+        cmd.output().unwrap()
+    };
+    let o = sweep(Some(100_000), false);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_has(
+        &stderr(&o),
+        "2 of 2 points failed (the first, point-0001: log write failed",
+    );
+    assert!(!out.join("point-0001.json").exists());
+    let o = sweep(None, true);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_has(&stderr(&o), "running the other 2");
+    assert!(out.join("point-0002.json").exists());
+
+    // Logs written, summaries not: each said as its point ends.
+    let out2 = dir.path("sw2");
+    let mut cmd = ppybench();
+    cmd.args(["sweep", "--seeds", "1..2", "--duration", "10s", "--out"])
+        .arg(&out2);
+    let o = with_file_size_limit(&mut cmd, 2_000).output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_has(
+        &stderr(&o),
+        "point-0001 done, but its summary was not written: --out: cannot write",
+    );
+}
