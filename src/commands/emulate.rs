@@ -159,25 +159,69 @@ fn duration(text: &str) -> Result<Duration, String> {
     Duration::try_from_secs_f64(s).map_err(|e| format!("'{text}': {e}"))
 }
 
-/// Point `link` at `target`, replacing only a symbolic link (a stale one from an earlier run).
+/// Point `link` at `target`, replacing a link to a terminal: one [`check_link`] found stale
+/// at the start, or since then this emulator's own (after a hang-up its old terminal may still
+/// be open on the host's side).
 #[cfg(unix)]
 fn make_link(link: &std::path::Path, target: &str) -> Result<()> {
-    use anyhow::{bail, Context};
-    match std::fs::symlink_metadata(link) {
-        Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(link)
-            .with_context(|| format!("cannot replace the old link {}", link.display()))?,
-        Ok(_) => bail!(
-            "{} exists and is not a symbolic link: refusing to replace it",
-            link.display()
-        ),
-        Err(_) => {}
+    use anyhow::Context;
+    if let Some(old) = stale_link(link, false).map_err(anyhow::Error::msg)? {
+        std::fs::remove_file(link).with_context(|| {
+            format!(
+                "cannot replace the old link {} -> {}",
+                link.display(),
+                old.display()
+            )
+        })?;
     }
     std::os::unix::fs::symlink(target, link)
         .with_context(|| format!("cannot create the link {} -> {target}", link.display()))
 }
 
+/// What may be replaced at `link`: nothing there (None), or a link an emulator left (Some of
+/// where it points): to a pseudo-terminal, one that is gone if `at_start`. Anything else is an
+/// error saying what is there: a file, a user's link, or at the start a link to a terminal
+/// still open — a second emulator took over a live one's link, and removed it as it ended
+/// (an audit).
+#[cfg(unix)]
+fn stale_link(
+    link: &std::path::Path,
+    at_start: bool,
+) -> Result<Option<std::path::PathBuf>, String> {
+    let Ok(meta) = std::fs::symlink_metadata(link) else {
+        return Ok(None);
+    };
+    if !meta.file_type().is_symlink() {
+        return Err(format!(
+            "--link {} exists and is not a symbolic link: refusing to replace it; choose another \
+             path",
+            link.display()
+        ));
+    }
+    let to = std::fs::read_link(link).map_err(|e| format!("--link {}: {e}", link.display()))?;
+    let terminal = to.starts_with("/dev/pts/");
+    if terminal && !(at_start && to.exists()) {
+        return Ok(Some(to));
+    }
+    Err(if terminal {
+        format!(
+            "--link {} points to {}, a terminal that is open (another emulator's?): stop that \
+             one, or choose another path",
+            link.display(),
+            to.display()
+        )
+    } else {
+        format!(
+            "--link {} is a symbolic link to {}, not one an emulator left: refusing to replace \
+             it; choose another path",
+            link.display(),
+            to.display()
+        )
+    })
+}
+
 /// Whether `--link` can be made, before anything starts: its directory exists, and what is
-/// at the path already is at most an old link (which [`make_link`] replaces).
+/// at the path already is at most a stale link (which [`make_link`] replaces).
 #[cfg(unix)]
 fn check_link(link: &std::path::Path) -> Result<(), String> {
     let dir = match link.parent() {
@@ -196,13 +240,7 @@ fn check_link(link: &std::path::Path) -> Result<(), String> {
             dir.display()
         ));
     }
-    match std::fs::symlink_metadata(link) {
-        Ok(m) if !m.file_type().is_symlink() => Err(format!(
-            "--link {} exists and is not a symbolic link: refusing to replace it; choose another path",
-            link.display()
-        )),
-        _ => Ok(()),
-    }
+    stale_link(link, true).map(|_| ())
 }
 
 /// Remove `link` if it still points at `target` (another emulator may have taken it over).

@@ -1352,3 +1352,40 @@ fn the_exit_code_table_is_the_same_in_help_and_the_usage_doc() {
         }
     }
 }
+
+/// `emulate --link` replaces only a link an emulator left to a terminal that is gone: a second
+/// emulator took over a live one's link (and removed it as it ended, leaving the first without
+/// one), and a link of the user's to a file was deleted (an audit).
+#[test]
+fn emulate_replaces_only_a_stale_link_of_its_own_kind() {
+    let dir = Scratch::new("emulate-links");
+    let link = dir.path("daq");
+    let mut first = ppybench()
+        .args(["emulate", "--link"])
+        .arg(&link)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while std::fs::read_link(&link).is_err() {
+        assert!(t0.elapsed() < std::time::Duration::from_secs(20), "no link");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let live = std::fs::read_link(&link).unwrap();
+    let (code, text) = code_of(ppybench().args(["emulate", "--link"]).arg(&link));
+    assert_eq!(code, Some(2), "{text}");
+    assert!(text.contains("a terminal that is open"), "{text}");
+    assert_eq!(std::fs::read_link(&link).unwrap(), live);
+    let _ = Command::new("kill")
+        .args(["-INT", &first.id().to_string()])
+        .status();
+    first.wait().unwrap();
+
+    std::fs::write(dir.path("mine"), "precious").unwrap();
+    let mine = dir.path("mine.link");
+    std::os::unix::fs::symlink("mine", &mine).unwrap();
+    let (code, text) = code_of(ppybench().args(["emulate", "--link"]).arg(&mine));
+    assert_eq!(code, Some(2), "{text}");
+    assert!(text.contains("not one an emulator left"), "{text}");
+    assert_eq!(std::fs::read_link(&mine).unwrap(), Path::new("mine"));
+}
