@@ -233,7 +233,8 @@ pub fn export(
     let mut data = WholeFile::create("--out", out, replace)?;
     let rows_written = match to {
         Target::Csv => write_csv(&mut reader, &mut picker, &mut poll, &mut data)?,
-        Target::Parquet => write_parquet(&mut reader, &mut picker, &mut poll, &mut data, log, sel)?,
+        Target::Parquet => write_parquet(&mut reader, &mut picker, &mut poll, &mut data, log, sel)
+            .map_err(unwrap_external)?,
     };
     let mut files = vec![out.to_path_buf()];
     // The sidecar is written whole before either file is moved into place.
@@ -345,6 +346,16 @@ fn schema() -> Result<Type> {
     Ok(Type::group_type_builder("ppybench_log")
         .with_fields(fields)
         .build()?)
+}
+
+/// Our own write error as parquet hands it back, `External: E` with E again as its source
+/// ("External: --out: cannot write x.parquet: File too large: --out: cannot write …"): E alone.
+fn unwrap_external(e: anyhow::Error) -> anyhow::Error {
+    match e.downcast::<parquet::errors::ParquetError>() {
+        Ok(parquet::errors::ParquetError::External(inner)) => anyhow::anyhow!("{inner}"),
+        Ok(other) => other.into(),
+        Err(e) => e,
+    }
 }
 
 fn write_parquet(

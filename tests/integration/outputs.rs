@@ -587,7 +587,11 @@ fn an_export_that_cannot_be_written_names_the_file_and_leaves_nothing() {
             continue;
         };
         let err = stderr(&out);
-        if out.status.code() != Some(1) || !err.contains(&target.display().to_string()) {
+        // Named once, in our words: parquet's "External: E: E" is E (an audit).
+        if out.status.code() != Some(1)
+            || err.matches(&target.display().to_string()).count() != 1
+            || err.contains("External")
+        {
             failures.push(format!("{to}: exit {:?}, error {err:?}", out.status));
         }
         let left = listing(&sub);
