@@ -46,6 +46,11 @@ pub fn run(args: RerunArgs) -> Result<ExitCode> {
     // The header's profile for the checks below; the run loads it again from the log (with
     // the θ file's copy, written once, there).
     let reader = crate::experiment::log::LogReader::open(&args.log, false).map_err(as_bad_input)?;
+    // What its header made the reader say (a log of a newer ppybench, whose rows this one may
+    // not repeat to the bit; lines it ignored), as replay says it.
+    for w in reader.warnings() {
+        crate::errln!("ppybench: warning: {}", crate::config::printable(w));
+    }
     let profile = crate::experiment::replay::log_profile(reader.header())
         .map_err(|e| bad_input(format!("{log}: the profile in its header: {e:#}")))?;
     if profile.plant.kind != PlantKind::Sim {

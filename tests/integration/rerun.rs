@@ -233,4 +233,27 @@ fn rerun_options_are_judged_as_typed() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     common::assert_has(&stderr(&out), "Usage: ppybench rerun LOG.csv [RUN OPTIONS]");
+    // A log of a newer ppybench is repeated, and said to be one (as replay says it).
+    let text = std::fs::read_to_string(&log).unwrap();
+    let newer = dir.path("newer.csv");
+    std::fs::write(
+        &newer,
+        text.replacen(
+            &format!("# ppybench {}", env!("CARGO_PKG_VERSION")),
+            "# ppybench 9.9.9",
+            1,
+        ),
+    )
+    .unwrap();
+    let out = ppybench()
+        .arg("rerun")
+        .arg(&newer)
+        .arg("--no-log")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    common::assert_has(
+        &stderr(&out),
+        "written by ppybench 9.9.9, newer than this ppybench",
+    );
 }
