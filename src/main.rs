@@ -55,7 +55,7 @@ enum Command {
     Emulate(commands::emulate::EmulateArgs),
     /// List the serial ports (to pick the DAQ's --port).
     Ports(commands::ports::PortsArgs),
-    /// Check a serial DAQ against protocol v1.1 (docs/protocol.md §12): pass/fail per check.
+    /// Check a serial DAQ against protocol v1 (docs/protocol.md §12, document revision 1.3: the streaming checks, and LOOP and CAL where the device offers them): pass/fail per check.
     Conform(commands::conform::ConformArgs),
     /// Calibrate a serial DAQ with the extension CAL (docs/calibration.md): sensor zero and
     /// scale, DAC zero and span with the output's readback, the record written to the device.
