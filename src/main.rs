@@ -1,6 +1,7 @@
 //! The `ppybench` command line: parse, pick the front end. Nothing else.
 //! Each subcommand's arguments and work live in `ppybench::commands::<name>`.
 
+use std::io::IsTerminal;
 use std::process::ExitCode;
 
 use anyhow::Result;
@@ -130,6 +131,17 @@ fn main() -> ExitCode {
             Some(hint) if e.use_stderr() => {
                 ppybench::errln!("error: {hint}");
                 return ExitCode::from(2);
+            }
+            // --help and --version into a file or a pipe, through the one writer: a full disk
+            // is exit 1, said (clap's own print took it as done, exit 0); a terminal keeps
+            // clap's colours.
+            _ if !e.use_stderr() && !std::io::stdout().is_terminal() => {
+                let text = e.render().to_string();
+                return ppybench::outcome::finish(
+                    ppybench::out!("{text}")
+                        .map(|()| ExitCode::SUCCESS)
+                        .map_err(Into::into),
+                );
             }
             _ => e.exit(),
         },

@@ -113,6 +113,16 @@ fn a_closed_stdout_pipe_is_no_panic_and_loses_no_file() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     common::assert_has(&common::stderr(&out), "writing to standard output");
+    // --help and --version too (clap's own print took a full disk as done, exit 0).
+    for flag in ["--help", "--version"] {
+        let out = common::ppybench()
+            .arg(flag)
+            .stdout(std::fs::File::create("/dev/full").unwrap())
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1), "{flag}");
+        common::assert_has(&common::stderr(&out), "writing to standard output");
+    }
 }
 
 /// Issue 20, U10: a CSV that cannot be written names the file (it said only "No space left on
