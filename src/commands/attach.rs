@@ -5,7 +5,7 @@
 use std::io::IsTerminal;
 use std::process::ExitCode;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use clap::Args;
 
 use super::run::parse_fps;
@@ -29,7 +29,11 @@ pub struct AttachArgs {
 pub fn run(args: AttachArgs) -> Result<ExitCode> {
     let found = client::find(args.run.as_deref())?;
     if !std::io::stdout().is_terminal() {
-        bail!("attach shows the TUI: it needs a terminal (`ppybench ls` lists the runs)");
+        // How it was started, not the run's state: exit 2, as a bad argument is.
+        return Err(crate::outcome::bad_input(
+            "attach shows the TUI: it needs a terminal on standard output (`ppybench ls` \
+             shows the runs' progress without one)",
+        ));
     }
     let (feed, link) = client::watch(&found.entry.path, args.fps)?;
     // Signals to this screen end the screen, never the run (they are this process's).

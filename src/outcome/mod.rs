@@ -152,7 +152,8 @@ pub mod exit {
         (
             BAD_ARGS,
             "bad arguments or inputs, found before anything ran: an option, a profile, a \
-             --set, a θ file, a log, a path or a value (the message names it and what to change)",
+             --set, a θ file, a log, a path or a value (the message names it and what to \
+             change); `attach` with no terminal to draw on",
         ),
         (FAIL_IF, "a --fail-if condition held"),
         (

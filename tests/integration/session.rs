@@ -892,3 +892,18 @@ fn a_run_whose_socket_was_removed_still_ends() {
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(common::json(&sum)["stop_reason"], "completed");
 }
+
+/// `attach` where standard output is no terminal is refused as how it was started (exit 2), not
+/// as the run's failure (1, which says the run is not running; an audit).
+#[test]
+fn attach_without_a_terminal_is_a_bad_argument() {
+    let rt = Runtime::new("session-attach-no-tty");
+    let mut run = rt.batch(&["--speed", "5", "--duration", "10m", "--no-log"]);
+    let id = listed_id(&rt.wait_listed(1), run.id());
+    let out = rt.run(&["attach", &id]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert_has(&stderr(&out), "it needs a terminal on standard output");
+    let out = rt.run(&["stop", "--yes", &id]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(run.wait().unwrap().success());
+}
