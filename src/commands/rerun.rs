@@ -53,6 +53,17 @@ pub fn run(args: RerunArgs) -> Result<ExitCode> {
     }
     let profile = crate::experiment::replay::log_profile(reader.header())
         .map_err(|e| bad_input(format!("{log}: the profile in its header: {e:#}")))?;
+    // Its rows come from the profile's seed: a `# seed:` line that says another was edited,
+    // and the run it names is not the one repeated (an audit).
+    let said = reader.header().seed;
+    if said != profile.experiment.seed {
+        return Err(bad_input(format!(
+            "{log}: its header says seed: {said} but its profile ran with experiment.seed = {}: \
+             an edited or damaged header (to run another seed: `ppybench --profile {log} --seed \
+             {said}`)",
+            profile.experiment.seed
+        )));
+    }
     if profile.plant.kind != PlantKind::Sim {
         return Err(bad_input(format!(
             "{log}: a run on a serial DAQ cannot be repeated sample for sample; run its \

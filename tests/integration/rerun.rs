@@ -256,4 +256,18 @@ fn rerun_options_are_judged_as_typed() {
         &stderr(&out),
         "written by ppybench 9.9.9, newer than this ppybench",
     );
+    // A seed line edited: refused, as an edited sample rate is (it reran seed 1 as if 7).
+    let edited = dir.path("edited.csv");
+    std::fs::write(&edited, text.replacen("# seed: 1\n", "# seed: 7\n", 1)).unwrap();
+    let out = ppybench()
+        .arg("rerun")
+        .arg(&edited)
+        .arg("--no-log")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    common::assert_has(
+        &stderr(&out),
+        "its header says seed: 7 but its profile ran with experiment.seed = 1",
+    );
 }
