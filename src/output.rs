@@ -217,9 +217,10 @@ pub enum Kind {
     /// A log (an experiment's, an open loop's): an existing file is replaced only with
     /// `--force`.
     Log,
-    /// Data computed from a run (an export, Bode or ratio data): as [`Kind::Log`], but never
-    /// over a ppybench log, plain or compressed, even with `--force` (`model --bode run.csv.zst
-    /// --force` replaced an experiment's log with a Bode table; an audit).
+    /// Data computed from a run (an export, Bode or ratio data): as [`Kind::Log`] here, and
+    /// never over a ppybench log, plain or compressed, even with `--force` — which
+    /// `commands::outputs::check` adds, as telling a log takes the log module (`model --bode
+    /// run.csv.zst --force` replaced an experiment's log with a Bode table; an audit).
     Data,
     /// A summary JSON: an existing summary may be replaced (CI rewrites them), anything else
     /// not, even with `--force`.
@@ -244,10 +245,6 @@ pub fn check_kind(option: &str, path: &Path, kind: Kind, force: bool) -> Result<
     let head = head_of(path);
     let name = path.display();
     let refusal = match kind {
-        Kind::Data if is_ppybench_log(path, &head) => format!(
-            "{option} {name} exists and is a ppybench log, which only a run may replace: choose \
-             another file"
-        ),
         Kind::Log | Kind::Data if force => return Ok(()),
         Kind::Log | Kind::Data => {
             format!("{option} {name} exists: pass --force to overwrite it, or choose another file")
@@ -292,37 +289,6 @@ fn head_of(path: &Path) -> Vec<u8> {
     };
     head.truncate(n);
     head
-}
-
-/// A ppybench log: its first line's magic, as written or in a zstd frame (a prefix decoded,
-/// the window capped as the log reader caps it).
-fn is_ppybench_log(path: &Path, head: &[u8]) -> bool {
-    use std::io::Read;
-    const MAGIC: &[u8] = b"# ppybench ";
-    if head.starts_with(MAGIC) {
-        return true;
-    }
-    if !head.starts_with(&[0x28, 0xB5, 0x2F, 0xFD]) {
-        return false;
-    }
-    let Ok(file) = OpenOptions::new()
-        .read(true)
-        .custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK)
-        .open(path)
-    else {
-        return false;
-    };
-    let Ok(mut decoder) = zstd::stream::read::Decoder::new(file) else {
-        return false;
-    };
-    if decoder
-        .window_log_max(crate::experiment::log::WINDOW_LOG_MAX)
-        .is_err()
-    {
-        return false;
-    }
-    let mut start = [0u8; MAGIC.len()];
-    decoder.read_exact(&mut start).is_ok() && start == MAGIC
 }
 
 /// Empty, or starting with `{`: what a summary written earlier looks like.
@@ -733,21 +699,6 @@ mod tests {
         assert!(err(&data, Kind::Log, false).contains("pass --force"));
         assert!(ok(&data, Kind::Log, true));
         assert!(ok(&data, Kind::Data, true));
-        // A ppybench log, plain or compressed: a log over it with --force, computed data never.
-        let (log, zst) = (dir.join("run.csv"), dir.join("run.csv.zst"));
-        std::fs::write(&log, "# ppybench 0.1.0\n# started_utc: x\n").unwrap();
-        std::fs::write(
-            &zst,
-            zstd::encode_all(&b"# ppybench 0.1.0\n# started_utc: x\n"[..], 3).unwrap(),
-        )
-        .unwrap();
-        for log in [&log, &zst] {
-            assert!(ok(log, Kind::Log, true));
-            assert!(err(log, Kind::Data, true).contains("is a ppybench log"));
-        }
-        let other_zst = dir.join("other.zst");
-        std::fs::write(&other_zst, zstd::encode_all(&b"t_s,y\n"[..], 3).unwrap()).unwrap();
-        assert!(ok(&other_zst, Kind::Data, true));
         // A summary over a summary, never over anything else.
         assert!(ok(&json, Kind::Json, false));
         assert!(err(&data, Kind::Json, true).contains("not a summary JSON"));

@@ -70,6 +70,14 @@ pub fn check(inputs: &[(&str, &Path)], outputs: &[Output], force: bool) -> Resul
         }
         crate::output::check_kind(out.option, out.path, out.kind, force)
             .map_err(|e| e.to_string())?;
+        if out.kind == Kind::Data && crate::experiment::log::is_log_file(out.path) {
+            return Err(format!(
+                "{} {} exists and is a ppybench log, which only a run may replace: choose \
+                 another file",
+                out.option,
+                out.path.display()
+            ));
+        }
     }
     Ok(())
 }
@@ -95,6 +103,22 @@ mod tests {
         let e = check(&[], &[out("--log", &log, Kind::Log)], false).unwrap_err();
         assert!(e.contains("--force"), "{e}");
         assert!(check(&[], &[out("--log", &log, Kind::Log)], true).is_ok());
+        // A ppybench log, plain or compressed: a log over it with --force, computed data never.
+        let (plain, zst) = (dir.join("run.csv"), dir.join("run.csv.zst"));
+        std::fs::write(&plain, "# ppybench 0.1.0\n# started_utc: x\n").unwrap();
+        std::fs::write(
+            &zst,
+            zstd::encode_all(&b"# ppybench 0.1.0\n# started_utc: x\n"[..], 3).unwrap(),
+        )
+        .unwrap();
+        for log in [&plain, &zst] {
+            assert!(check(&[], &[out("--log", log, Kind::Log)], true).is_ok());
+            let e = check(&[], &[out("--out", log, Kind::Data)], true).unwrap_err();
+            assert!(e.contains("is a ppybench log"), "{e}");
+        }
+        let other_zst = dir.join("other.zst");
+        std::fs::write(&other_zst, zstd::encode_all(&b"t_s,y\n"[..], 3).unwrap()).unwrap();
+        assert!(check(&[], &[out("--out", &other_zst, Kind::Data)], true).is_ok());
         // A log (or anything not JSON) as the summary, even with --force.
         let e = check(&[], &[out("--summary", &log, Kind::Json)], true).unwrap_err();
         assert!(e.contains("not a summary"), "{e}");

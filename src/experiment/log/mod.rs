@@ -149,6 +149,21 @@ const FOOTER_KEYS: [&str; 5] = [
     "stop_reason",
 ];
 const MAGIC: &str = "# ppybench";
+
+/// Whether the regular file at `path` begins as a ppybench log does — its first line's magic,
+/// as written or in a zstd stream (read as the reader reads one: [`compress::Source`]) —
+/// what computed data may never replace.
+pub fn is_log_file(path: &Path) -> bool {
+    use std::io::Read;
+    let Ok(file) = std::fs::File::open(path) else {
+        return false;
+    };
+    let Ok(mut source) = compress::Source::new(file, path) else {
+        return false;
+    };
+    let mut start = [0u8; MAGIC.len() + 1];
+    source.read_exact(&mut start).is_ok() && start == *format!("{MAGIC} ").as_bytes()
+}
 const TOML_PREFIX: &str = "# profile.toml |";
 
 fn iso8601(t: &DateTime<Utc>) -> String {
