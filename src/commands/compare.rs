@@ -79,10 +79,11 @@ pub fn run(args: CompareArgs) -> Result<ExitCode> {
 /// The profile all three runs share: `--profile` with `--set`, `--duration` and `--seed`, as
 /// fast as it goes. A θ file set by `--set` is refused, one set by the profile ignored (said).
 fn base_profile(args: &CompareArgs) -> Result<Profile> {
-    let theta_set = args.profile.sets.iter().find(|s| {
-        s.split_once('=')
-            .is_some_and(|(k, _)| k.trim() == THETA_FILE_KEY)
-    });
+    let theta_set = args
+        .profile
+        .sets
+        .iter()
+        .find(|s| crate::experiment::profile::set_key(s) == THETA_FILE_KEY);
     if let Some(set) = theta_set {
         return Err(bad_input(format!(
             "--set '{set}': compare identifies θ itself before its runs and would ignore \

@@ -262,7 +262,7 @@ fn grid_of_args(args: &SweepArgs) -> Result<(Grid, Profile)> {
     // Keys a sweep sets at every point itself (as `--vary` refuses them): a --set of one was
     // applied over them, so every point ran the one controller or seed points.json did not say.
     for set in &args.profile.sets {
-        let key = set.split_once('=').map_or(set.as_str(), |(k, _)| k).trim();
+        let key = crate::experiment::profile::set_key(set);
         if let Some(instead) = crate::experiment::sweep::set_by_the_sweep(key) {
             return Err(bad_input(format!(
                 "--set '{}': {key} is set by the sweep: use {instead}",

@@ -112,14 +112,15 @@ impl Overrides {
     /// 5-s run ran 100 s (an audit). An option no one typed (the speed `--batch` implies) may be
     /// set otherwise.
     pub fn check_conflicts(&self) -> Result<()> {
-        let key = |set: &str| set.split_once('=').map(|(k, _)| k.trim().to_string());
+        use crate::experiment::profile::set_key;
         let typed = self.typed();
         let (options, sets) = typed.split_at(typed.len() - self.sets.len());
-        for set in sets {
-            let Some(k) = key(&set.set) else { continue };
+        // One without `=` is the parser's to refuse ("expected SECTION.KEY=VALUE").
+        for set in sets.iter().filter(|s| s.set.contains('=')) {
+            let k = set_key(&set.set);
             let clash = options
                 .iter()
-                .find(|o| o.typed.is_some() && key(&o.set).as_deref() == Some(k.as_str()));
+                .find(|o| o.typed.is_some() && set_key(&o.set) == k);
             if let Some(option) = clash {
                 return Err(crate::outcome::bad_input(format!(
                     "{} and {} both set {k}: give one of them",

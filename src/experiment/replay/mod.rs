@@ -337,7 +337,7 @@ pub fn estimator_set(set: &str) -> std::result::Result<String, String> {
     } else if t.starts_with("controller.estimator.") {
         Ok(t.to_string())
     } else {
-        let key = t.split_once('=').map_or(t, |(k, _)| k).trim();
+        let key = crate::experiment::profile::set_key(t);
         Err(format!(
             "--set '{set}': {key}: --reestimate takes estimator keys only \
              (--set controller.estimator.KEY=VALUE, e.g. controller.estimator.beta=0.1)"

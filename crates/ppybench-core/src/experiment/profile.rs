@@ -409,6 +409,12 @@ pub struct Override {
     pub typed: Option<String>,
 }
 
+/// The key a `section.key=value` override sets, as [`Profile::with_overrides`] reads it
+/// (trimmed; the whole text when it has no `=`).
+pub fn set_key(set: &str) -> &str {
+    set.split_once('=').map_or(set, |(k, _)| k).trim()
+}
+
 impl Override {
     /// A `--set` as typed.
     pub fn set(set: &str) -> Override {
@@ -567,10 +573,10 @@ fn split_set(set: &str) -> std::result::Result<(&str, Vec<&str>, &str), String> 
             control_name(c)
         ));
     }
-    let Some((path, raw)) = set.split_once('=') else {
+    let Some((_, raw)) = set.split_once('=') else {
         return Err("expected SECTION.KEY=VALUE".into());
     };
-    let path = path.trim();
+    let path = set_key(set);
     let parts: Vec<&str> = path.split('.').collect();
     let plain = |k: &&str| {
         !k.is_empty()
