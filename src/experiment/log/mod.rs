@@ -151,7 +151,7 @@ const FOOTER_KEYS: [&str; 5] = [
 const MAGIC: &str = "# ppybench";
 
 /// Whether the regular file at `path` begins as a ppybench log does — its first line's magic,
-/// as written or in a zstd stream (read as the reader reads one: [`compress::Source`]) —
+/// as written or in a zstd stream (read as the reader reads one: `compress::Source`) —
 /// what computed data may never replace.
 pub fn is_log_file(path: &Path) -> bool {
     use std::io::Read;
